@@ -15,6 +15,9 @@ add_library(contourd_drivers
   src/can/can_channel.cpp
   src/dynamixel/arm_driver.cpp
   src/ft300/force_driver.cpp
+  src/canopen/arm_config.cpp
+  src/canopen/arm_driver.cpp
+  src/ati/force_driver.cpp
 )
 add_library(contourd::drivers ALIAS contourd_drivers)
 target_include_directories(contourd_drivers PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
