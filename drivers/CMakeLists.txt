@@ -15,6 +15,7 @@ add_library(contourd_drivers
   src/can/can_channel.cpp
   src/dynamixel/arm_driver.cpp
   src/ft300/force_driver.cpp
+  src/canopen/master.cpp
   src/canopen/arm_config.cpp
   src/canopen/arm_driver.cpp
   src/ati/force_driver.cpp

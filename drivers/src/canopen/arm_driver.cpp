@@ -1,13 +1,957 @@
-// Placeholder while the CANopen master lands (issue 7): the factory refuses with a clear error.
-#include <stdexcept>
-
 #include "contourd/drivers/canopen/arm_driver.hpp"
+
+#include <algorithm>
+#include <array>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <mutex>
+#include <stdexcept>
+#include <thread>
+
+#include "contourd/drivers/bytes.hpp"
+#include "contourd/drivers/can/can_channel.hpp"
+#include "contourd/drivers/can/error_frame.hpp"
+#include "contourd/drivers/canopen/master.hpp"
+#include "contourd/drivers/canopen/sdo.hpp"
 
 namespace contourd::drivers::canopen {
 
-std::unique_ptr<Arm> make_canopen_arm(CanopenArmConfig config) {
+namespace {
+
+using Steady = std::chrono::steady_clock;
+using cia402::State;
+
+std::string hex(std::uint32_t v, int digits) {
+  char buf[16];
+  std::snprintf(buf, sizeof buf, "0x%0*X", digits, v);
+  return buf;
+}
+
+std::string seconds_text(double s) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.3f s", s);
+  return buf;
+}
+
+std::uint16_t steady_controlword(State s) {
+  switch (s) {
+    case State::kReadyToSwitchOn: return cia402::controlword(cia402::Command::kShutdown);
+    case State::kSwitchedOn: return cia402::controlword(cia402::Command::kSwitchOn);
+    case State::kOperationEnabled: return cia402::controlword(cia402::Command::kEnableOperation);
+    default: return cia402::controlword(cia402::Command::kDisableVoltage);
+  }
+}
+
+constexpr std::size_t kRoundTripWindow = 2000;
+
+}  // namespace
+
+struct CanopenArm::Impl final : MasterListener {
+  struct TimedCommand {
+    JointCommand cmd;
+    double t_s = 0.0;
+  };
+
+  struct Node {
+    std::uint8_t id = 0;
+    std::size_t joint = 0;
+    std::int32_t cpr = 0;
+    // I/O thread (the lifecycle thread goes through master.run_on_io()).
+    std::uint16_t sw = 0;
+    std::int32_t actual = 0;
+    bool have_tpdo = false;
+    Steady::time_point tpdo_time{};
+    bool got = false;  // TPDO1 since the last SYNC
+    std::int32_t target = 0;
+    std::int32_t hold_target = 0;
+    std::uint16_t cw = 0;
+    State want = State::kSwitchOnDisabled;
+    bool pdo_on = false;
+    bool allow_fault_reset = false;
+    State last_state = State::kUnknown;
+    Steady::time_point state_since{};
+    int pp_phase = 0;
+    std::int32_t pp_target = 0;
+    Steady::time_point pp_since{};
+    bool drive_fault = false;
+    bool needs_boot = false;
+    bool booting = false;
+    bool following_fault = false;
+    double prev_pos_rad = 0.0;
+    std::string info;
+  };
+
+  explicit Impl(CanopenArmConfig c)
+      : cfg(std::move(c)),
+        clock(cfg.clock ? cfg.clock : &SteadyClock::instance()),
+        master(make_master_config(cfg), [bus = cfg.bus, nodes = node_ids(cfg)](boost::asio::io_context& io) {
+          can::SocketCanConfig sc;
+          sc.filters = can::canopen_master_filters(nodes);
+          return can::open_can_channel(io, bus, sc);
+        }) {
+    node_index.fill(-1);
+    for (std::size_t j = 0; j < cfg.joints.size(); ++j) {
+      Node n;
+      n.id = cfg.joints[j].node_id;
+      n.joint = j;
+      n.cpr = cfg.joints[j].counts_per_revolution > 0 ? cfg.joints[j].counts_per_revolution
+                                                       : cfg.counts_per_revolution;
+      node_index[n.id] = static_cast<int>(j);
+      nodes.push_back(n);
+    }
+    rt_window.reserve(kRoundTripWindow);
+  }
+
+  static MasterConfig make_master_config(const CanopenArmConfig& c) {
+    MasterConfig m;
+    m.node_id = c.master_node_id;
+    m.heartbeat_period_s = c.master_heartbeat_period_s;
+    m.sync_period_s = c.sync_period_s;
+    m.sdo_timeout_s = c.sdo_timeout_s;
+    m.sdo_retries = c.sdo_retries;
+    m.log = c.log;
+    return m;
+  }
+  static std::vector<std::uint8_t> node_ids(const CanopenArmConfig& c) {
+    std::vector<std::uint8_t> v;
+    for (const auto& j : c.joints) v.push_back(j.node_id);
+    return v;
+  }
+
+  CanopenArmConfig cfg;
+  const Clock* clock;
+  Master master;
+  std::vector<Node> nodes;
+  std::array<int, 128> node_index{};
+
+  std::atomic<DeviceState> state{DeviceState::kUnconfigured};
+  bool was_active = false;
+  std::atomic<bool> link_lost{false};
+  std::atomic<bool> bus_off{false};
+  mutable std::mutex error_mutex;
+  std::vector<std::string> faults;
+  std::string setup_error;
+
+  // Tracker <-> I/O thread.
+  LatestValue<JointState> measured;
+  LatestValue<TimedCommand> commanded;
+  JointState tracker_view;
+  std::atomic<double> active_since_s{1e300};
+  std::atomic<bool> cyclic_active{false};
+
+  // I/O thread.
+  TimedCommand latest{};
+  bool have_command = false;
+  bool holding = true;
+  bool cycle_open = false;
+  Steady::time_point sync_time{};
+  Steady::time_point last_set_time{};
+  bool have_set = false;
+  std::uint64_t seq = 0;
+
+  // Stats.
+  std::atomic<std::uint64_t> tpdo_sets{0}, incomplete_sets{0}, emcy_received{0}, error_frames{0};
+  std::atomic<std::uint64_t> clamped{0}, stale_holds{0}, rpdo_refused{0};
+  mutable std::mutex rt_mutex;
+  std::vector<double> rt_window;
+  std::size_t rt_pos = 0;
+  double boot_time_s = 0.0, enable_time_s = 0.0;
+
+  // ---- logging and faults ----
+  void log(int level, const std::string& line) const {
+    if (cfg.log) cfg.log(level, "canopen arm " + cfg.bus + ": " + line);
+  }
+  std::string node_name(const Node& n) const {
+    return "node " + std::to_string(n.id) + " (joint " + std::to_string(n.joint + 1) + ")";
+  }
+  void fault(const std::string& text) {
+    {
+      std::lock_guard lock(error_mutex);
+      if (std::find(faults.begin(), faults.end(), text) != faults.end()) return;
+      faults.push_back(text);
+    }
+    const auto s = state.load();
+    if (s == DeviceState::kActive || s == DeviceState::kInactive) state = DeviceState::kFault;
+    log(kLogError, "fault: " + text);
+  }
+  bool has_faults() const {
+    std::lock_guard lock(error_mutex);
+    return !faults.empty();
+  }
+  std::string error_text() const {
+    std::lock_guard lock(error_mutex);
+    std::string s;
+    for (const auto& f : faults) s += (s.empty() ? "" : "; ") + f;
+    if (s.empty()) s = setup_error;
+    return s;
+  }
+  void clear_faults() {
+    std::lock_guard lock(error_mutex);
+    faults.clear();
+    setup_error.clear();
+  }
+  void set_setup_error(const std::string& e) {
+    std::lock_guard lock(error_mutex);
+    setup_error = e;
+  }
+
+  Node* find(std::uint8_t id) {
+    if (id >= 128 || node_index[id] < 0) return nullptr;
+    return &nodes[static_cast<std::size_t>(node_index[id])];
+  }
+
+  // ---- I/O thread: cyclic exchange ----
+  void on_sync(Steady::time_point now) noexcept override {
+    TimedCommand c;
+    if (commanded.take(c)) {
+      latest = c;
+      have_command = latest.t_s >= active_since_s.load();
+    }
+    if (cycle_open) {
+      bool all = true, any = false;
+      for (const auto& n : nodes) {
+        all = all && n.got;
+        any = any || n.got;
+      }
+      if (!all) {
+        incomplete_sets.fetch_add(1, std::memory_order_relaxed);
+        if (any) publish(now);
+      }
+    }
+    const bool active = cyclic_active.load();
+    const bool fresh = active && have_command &&
+                       clock->now_s() - latest.t_s <= cfg.stale_command_timeout_s;
+    if (active && have_command && !fresh && !holding) {
+      holding = true;
+      stale_holds.fetch_add(1, std::memory_order_relaxed);
+      for (auto& n : nodes) n.hold_target = n.actual;
+    }
+    if (fresh) holding = false;
+
+    for (auto& n : nodes) {
+      n.got = false;
+      if (!n.pdo_on) continue;
+      const State st = cia402::decode_state(n.sw);
+      const bool enabled = st == State::kOperationEnabled && n.have_tpdo;
+      if (!enabled) {
+        n.target = n.actual;
+        n.hold_target = n.actual;
+      } else if (fresh) {
+        const auto& jc = cfg.joints[n.joint];
+        const double q = latest.cmd.position_rad[n.joint];
+        const double qc = std::clamp(q, jc.lower_rad, jc.upper_rad);
+        if (qc != q) clamped.fetch_add(1, std::memory_order_relaxed);
+        n.target = rad_to_counts(jc, n.cpr, qc);
+      } else {
+        n.target = n.hold_target;
+      }
+      std::uint16_t cw = next_controlword(n, st);
+      std::int32_t target = n.target;
+      if (cfg.mode == CanopenMode::kProfilePosition) {
+        if (!enabled) {
+          n.pp_phase = 0;
+          n.pp_target = n.actual;
+        } else {
+          cw |= cia402::kCwChangeImmediately;
+          const bool ack = (n.sw & cia402::kSwSetPointAcknowledge) != 0;
+          if (n.pp_phase == 2 && !ack) n.pp_phase = 0;
+          if (n.pp_phase == 1 && ack) n.pp_phase = 2;
+          if (n.pp_phase == 0 && n.target != n.pp_target) {
+            n.pp_target = n.target;
+            n.pp_phase = 1;
+            n.pp_since = now;
+          }
+          if (n.pp_phase == 1) cw |= cia402::kCwNewSetPoint;
+        }
+        target = n.pp_target;
+      }
+      n.cw = cw;
+      can::Frame f;
+      f.id = cob_id(Function::kRpdo1, n.id);
+      f.len = 6;
+      bytes::put_u16_le(std::span(f.data).subspan(0, 2), cw);
+      bytes::put_u32_le(std::span(f.data).subspan(2, 4), static_cast<std::uint32_t>(target));
+      if (master.try_send(f)) rpdo_refused.fetch_add(1, std::memory_order_relaxed);
+    }
+    sync_time = now;
+    cycle_open = std::any_of(nodes.begin(), nodes.end(), [](const Node& n) { return n.pdo_on; });
+  }
+
+  std::uint16_t next_controlword(const Node& n, State st) const noexcept {
+    if ((st == State::kFault || st == State::kFaultReactionActive) && !n.allow_fault_reset) {
+      return static_cast<std::uint16_t>(n.cw & ~cia402::kCwFaultReset & ~cia402::kCwNewSetPoint);
+    }
+    if (const auto cmd = cia402::next_command(st, n.want, n.cw)) return cia402::controlword(*cmd);
+    if (st == n.want) return steady_controlword(st);
+    return static_cast<std::uint16_t>(n.cw & ~cia402::kCwFaultReset & ~cia402::kCwNewSetPoint);
+  }
+
+  void on_frame(const can::TimedFrame& tf) noexcept override {
+    const auto& f = tf.frame;
+    const CobId c = decode_cob_id(f.id);
+    if (c.kind != CobId::Kind::kTpdo || c.pdo != 1 || f.len < 6) return;
+    Node* n = find(c.node);
+    if (n == nullptr) return;
+    n->sw = bytes::get_u16_le(std::span<const std::uint8_t>(f.data).subspan(0, 2));
+    n->actual = bytes::get_i32_le(std::span<const std::uint8_t>(f.data).subspan(2, 4));
+    n->have_tpdo = true;
+    n->tpdo_time = tf.received;
+    n->got = true;
+    const State st = cia402::decode_state(n->sw);
+    if (st != n->last_state) {
+      n->last_state = st;
+      n->state_since = tf.received;
+    }
+    if ((st == State::kFault || st == State::kFaultReactionActive) && !n->allow_fault_reset &&
+        !n->drive_fault) {
+      n->drive_fault = true;
+      try {
+        fault(node_name(*n) + ": drive in " + cia402::to_string(st) + " (statusword " + hex(n->sw, 4) + ")");
+      } catch (...) {
+      }
+    }
+    if (cfg.following_error_window_rad > 0.0 && cyclic_active.load() && st == State::kOperationEnabled &&
+        !n->following_fault) {
+      const auto& jc = cfg.joints[n->joint];
+      const double err = std::abs(counts_to_rad(jc, n->cpr, n->target) - counts_to_rad(jc, n->cpr, n->actual));
+      if (err > cfg.following_error_window_rad) {
+        n->following_fault = true;
+        try {
+          char buf[96];
+          std::snprintf(buf, sizeof buf, ": following error %.4f rad > window %.4f rad", err,
+                        cfg.following_error_window_rad);
+          fault(node_name(*n) + buf);
+        } catch (...) {
+        }
+      }
+    }
+    if (cycle_open && std::all_of(nodes.begin(), nodes.end(), [](const Node& x) { return x.got || !x.pdo_on; })) {
+      cycle_open = false;
+      tpdo_sets.fetch_add(1, std::memory_order_relaxed);
+      const double rt = std::chrono::duration<double>(tf.received - sync_time).count();
+      {
+        std::lock_guard lock(rt_mutex);
+        if (rt_window.size() < kRoundTripWindow) {
+          rt_window.push_back(rt);
+        } else {
+          rt_window[rt_pos] = rt;
+          rt_pos = (rt_pos + 1) % kRoundTripWindow;
+        }
+      }
+      publish(tf.received);
+    }
+  }
+
+  void publish(Steady::time_point now) noexcept {
+    JointState s;
+    s.count = nodes.size();
+    const double dt = have_set ? std::chrono::duration<double>(now - last_set_time).count() : 0.0;
+    bool ok = true;
+    for (auto& n : nodes) {
+      const double q = counts_to_rad(cfg.joints[n.joint], n.cpr, n.actual);
+      s.position_rad[n.joint] = q;
+      s.velocity_rad_s[n.joint] = dt > 0.0 ? (q - n.prev_pos_rad) / dt : 0.0;
+      n.prev_pos_rad = q;
+      ok = ok && n.have_tpdo &&
+           std::chrono::duration<double>(now - n.tpdo_time).count() <= cfg.stale_state_timeout_s;
+    }
+    last_set_time = now;
+    have_set = true;
+    s.t_s = clock->now_s();
+    s.seq = ++seq;
+    s.ok = ok;
+    measured.publish(s);
+  }
+
+  void publish_invalid() noexcept {
+    JointState s;
+    s.count = nodes.size();
+    s.t_s = clock->now_s();
+    s.seq = ++seq;
+    s.ok = false;
+    measured.publish(s);
+  }
+
+  void on_emcy(const Emcy& e) override {
+    Node* n = find(e.node);
+    if (n == nullptr) return;
+    emcy_received.fetch_add(1, std::memory_order_relaxed);
+    const std::string text = node_name(*n) + ": EMCY " + hex(e.error_code, 4) + " " +
+                             emcy_code_meaning(e.error_code) + " (error register: " +
+                             describe_error_register(e.error_register) + ")";
+    if (e.error_code == 0) {
+      log(kLogNotice, text);
+      return;
+    }
+    if (n->booting) {
+      log(kLogWarning, text + " during boot");
+      return;
+    }
+    n->drive_fault = true;
+    fault(text);
+  }
+
+  void on_heartbeat_lost(std::uint8_t node, double silent_s) override {
+    Node* n = find(node);
+    if (n == nullptr) return;
+    n->needs_boot = true;
+    fault(node_name(*n) + ": heartbeat lost (none for " + seconds_text(silent_s) + ")");
+  }
+
+  void on_boot_up(std::uint8_t node) override {
+    Node* n = find(node);
+    if (n == nullptr || n->booting) return;
+    if (state.load() == DeviceState::kUnconfigured) return;
+    n->needs_boot = true;
+    n->pdo_on = false;
+    fault(node_name(*n) + ": unexpected boot-up (the node restarted and lost its configuration)");
+  }
+
+  void on_error_frame(const can::ErrorFrame& e) override {
+    error_frames.fetch_add(1, std::memory_order_relaxed);
+    const std::string text = can::describe(e);
+    if (e.bus_off) {
+      bus_off = true;
+      fault("bus " + master.channel_name() + ": bus-off (" + text + ")");
+    } else if (e.restarted) {
+      log(kLogNotice, "bus " + master.channel_name() + ": controller restarted (" + text + ")");
+    } else if (e.state() == can::BusState::kErrorPassive) {
+      log(kLogWarning, "bus " + master.channel_name() + ": error passive (" + text + ")");
+    } else {
+      log(kLogInfo, "bus " + master.channel_name() + ": error frame (" + text + ")");
+    }
+  }
+
+  void on_link_lost(std::error_code ec) override {
+    link_lost = true;
+    for (auto& n : nodes) n.needs_boot = true;
+    fault("bus " + master.channel_name() + ": link lost (" + ec.message() + ")");
+  }
+
+  // ---- lifecycle helpers (lifecycle thread) ----
+  template <typename F>
+  auto on_io(F&& f) {
+    using R = decltype(f());
+    if constexpr (std::is_void_v<R>) {
+      master.run_on_io(std::forward<F>(f));
+    } else {
+      R r{};
+      master.run_on_io([&] { r = f(); });
+      return r;
+    }
+  }
+
+  std::string start_master() {
+    try {
+      master.start(this);
+    } catch (const std::exception& e) {
+      return std::string("bus ") + cfg.bus + ": " + e.what();
+    }
+    link_lost = false;
+    return {};
+  }
+
+  /// Boot steps 1-5 for the given joints. Empty: success.
+  std::string boot(const std::vector<std::size_t>& js) {
+    on_io([&] {
+      for (auto j : js) {
+        nodes[j].booting = true;
+        nodes[j].pdo_on = false;
+        nodes[j].have_tpdo = false;
+      }
+    });
+    for (auto j : js) master.watch_heartbeat(nodes[j].id, 0.0);
+    master.set_heartbeat_producer(true);
+    std::vector<std::size_t> pending = js;
+    for (int attempt = 1; attempt <= cfg.boot_attempts && !pending.empty(); ++attempt) {
+      std::vector<std::uint32_t> since;
+      for (auto j : pending) {
+        since.push_back(master.boot_count(nodes[j].id));
+        if (auto ec = master.nmt(NmtCommand::kResetCommunication, nodes[j].id)) {
+          return "bus " + cfg.bus + ": NMT reset communication to node " +
+                 std::to_string(nodes[j].id) + " not sent: " + ec.message();
+        }
+      }
+      const auto deadline = Steady::now() + std::chrono::duration_cast<Steady::duration>(
+                                                std::chrono::duration<double>(cfg.boot_timeout_s));
+      std::vector<std::size_t> still;
+      for (std::size_t k = 0; k < pending.size(); ++k) {
+        const double left = std::max(0.0, std::chrono::duration<double>(deadline - Steady::now()).count());
+        if (!master.wait_boot_up(nodes[pending[k]].id, since[k], left)) still.push_back(pending[k]);
+      }
+      for (auto j : still) {
+        log(kLogWarning, node_name(nodes[j]) + ": no boot-up within " + seconds_text(cfg.boot_timeout_s) +
+                             " (attempt " + std::to_string(attempt) + " of " +
+                             std::to_string(cfg.boot_attempts) + ")");
+      }
+      pending = still;
+    }
+    if (!pending.empty()) {
+      std::string s;
+      on_io([&] {
+        for (auto j : pending) nodes[j].needs_boot = true;
+      });
+      for (auto j : pending) {
+        s += (s.empty() ? "" : "; ") + std::string("node ") + std::to_string(nodes[j].id) +
+             ": no boot-up after " + std::to_string(cfg.boot_attempts) + " attempts";
+      }
+      return s;
+    }
+    for (auto j : js) {
+      if (auto s = configure_node(nodes[j]); !s.empty()) {
+        on_io([&] { nodes[j].needs_boot = true; });
+        return s;
+      }
+    }
+    on_io([&] {
+      for (auto j : js) {
+        nodes[j].booting = false;
+        nodes[j].needs_boot = false;
+        nodes[j].drive_fault = false;
+        nodes[j].following_fault = false;
+      }
+    });
+    for (auto j : js) master.watch_heartbeat(nodes[j].id, cfg.heartbeat_timeout_s);
+    return {};
+  }
+
+  /// SDO part of the boot of one node (device checks, PDO mapping, heartbeats, mode).
+  std::string configure_node(Node& n) {
+    const std::uint8_t id = n.id;
+    SdoResult r = master.sdo_upload(id, 0x1000, 0);
+    if (!r.ok) return r.error;
+    const std::uint32_t device_type = r.u32();
+    if ((device_type & 0xFFFF) != 0x0192) {
+      return "node " + std::to_string(id) + ": device type " + hex(device_type, 8) + " is not a CiA 402 drive";
+    }
+    r = master.sdo_upload(id, 0x1018, 1);
+    if (!r.ok) return r.error;
+    const std::uint32_t vendor = r.u32();
+    r = master.sdo_upload(id, 0x1018, 2);
+    if (!r.ok) return r.error;
+    const std::uint32_t product = r.u32();
+    r = master.sdo_upload(id, cia402::kSupportedDriveModes, 0);
+    if (!r.ok) return r.error;
+    const std::uint32_t modes = r.u32();
+    const auto mode = cfg.mode == CanopenMode::kCyclicSyncPosition ? cia402::Mode::kCyclicSyncPosition
+                                                                   : cia402::Mode::kProfilePosition;
+    if (!cia402::mode_supported(modes, mode)) {
+      return "node " + std::to_string(id) + ": supported drive modes " + hex(modes, 8) +
+             " do not include " + cia402::to_string(mode);
+    }
+    n.info = "node " + std::to_string(id) + ": vendor " + hex(vendor, 8) + " product " + hex(product, 8) +
+             " device type " + hex(device_type, 8) + " drive modes " + hex(modes, 8);
+    log(kLogInfo, n.info);
+
+    struct Write {
+      std::uint16_t index;
+      std::uint8_t sub;
+      std::uint8_t size;
+      std::uint32_t value;
+    };
+    const std::uint32_t rpdo = cob_id(Function::kRpdo1, id);
+    const std::uint32_t tpdo = cob_id(Function::kTpdo1, id);
+    const auto ms = [](double s) { return static_cast<std::uint32_t>(std::lround(s * 1e3)); };
+    std::vector<Write> w = {
+        {kRpdoCommunicationBase, 1, 4, kPdoCobIdInvalid | rpdo},
+        {kRpdoMappingBase, 0, 1, 0},
+        {kRpdoMappingBase, 1, 4, pdo_mapping_entry(cia402::kControlword, 0, 16)},
+        {kRpdoMappingBase, 2, 4, pdo_mapping_entry(cia402::kTargetPosition, 0, 32)},
+        {kRpdoMappingBase, 0, 1, 2},
+        {kRpdoCommunicationBase, 2, 1, kPdoSynchronous},
+        {kRpdoCommunicationBase, 1, 4, rpdo},
+        {kTpdoCommunicationBase, 1, 4, kPdoCobIdInvalid | kPdoCobIdNoRtr | tpdo},
+        {kTpdoMappingBase, 0, 1, 0},
+        {kTpdoMappingBase, 1, 4, pdo_mapping_entry(cia402::kStatusword, 0, 16)},
+        {kTpdoMappingBase, 2, 4, pdo_mapping_entry(cia402::kPositionActualValue, 0, 32)},
+        {kTpdoMappingBase, 0, 1, 2},
+        {kTpdoCommunicationBase, 2, 1, kPdoSynchronous},
+        {kTpdoCommunicationBase, 1, 4, kPdoCobIdNoRtr | tpdo},
+        {0x1017, 0, 2, ms(cfg.node_heartbeat_period_s)},
+        {0x1016, 1, 4, (static_cast<std::uint32_t>(cfg.master_node_id) << 16) | ms(cfg.node_heartbeat_consumer_s)},
+        {cia402::kInterpolationTimePeriod, 2, 1, static_cast<std::uint8_t>(static_cast<std::int8_t>(-3))},
+        {cia402::kInterpolationTimePeriod, 1, 1, ms(cfg.sync_period_s)},
+    };
+    if (cfg.following_error_window_counts > 0) {
+      w.push_back({cia402::kFollowingErrorWindow, 0, 4, cfg.following_error_window_counts});
+      w.push_back({0x6066, 0, 2, cfg.following_error_time_ms});
+    }
+    if (cfg.mode == CanopenMode::kProfilePosition) {
+      if (cfg.profile_velocity_counts_s > 0) w.push_back({cia402::kProfileVelocity, 0, 4, cfg.profile_velocity_counts_s});
+      if (cfg.profile_acceleration_counts_s2 > 0) {
+        w.push_back({cia402::kProfileAcceleration, 0, 4, cfg.profile_acceleration_counts_s2});
+        w.push_back({cia402::kProfileDeceleration, 0, 4, cfg.profile_acceleration_counts_s2});
+      }
+      if (cfg.position_window_counts > 0) w.push_back({0x6067, 0, 4, cfg.position_window_counts});
+    }
+    w.push_back({cia402::kModesOfOperation, 0, 1, static_cast<std::uint8_t>(static_cast<std::int8_t>(mode))});
+    for (const auto& x : w) {
+      std::vector<std::uint8_t> data(x.size);
+      for (std::size_t i = 0; i < x.size; ++i) data[i] = static_cast<std::uint8_t>(x.value >> (8 * i));
+      r = master.sdo_download(id, x.index, x.sub, std::move(data));
+      if (!r.ok) return r.error;
+    }
+    r = master.sdo_upload(id, cia402::kModesOfOperationDisplay, 0);
+    if (!r.ok) return r.error;
+    if (static_cast<std::int8_t>(r.u32() & 0xFF) != static_cast<std::int8_t>(mode)) {
+      return "node " + std::to_string(id) + ": modes of operation display " +
+             std::to_string(static_cast<int>(static_cast<std::int8_t>(r.u32() & 0xFF))) + " after writing " +
+             std::to_string(static_cast<int>(mode));
+    }
+    return {};
+  }
+
+  /// Steps 6-7 for the given joints: NMT start, seed from 0x6064, PDOs on (walk starts at the
+  /// next SYNC). Empty: success.
+  std::string start_nodes(const std::vector<std::size_t>& js) {
+    for (auto j : js) {
+      if (auto ec = master.nmt(NmtCommand::kStart, nodes[j].id)) {
+        return "bus " + cfg.bus + ": NMT start to node " + std::to_string(nodes[j].id) + " not sent: " + ec.message();
+      }
+    }
+    for (auto j : js) {
+      const SdoResult r = master.sdo_upload(nodes[j].id, cia402::kPositionActualValue, 0);
+      if (!r.ok) return r.error;
+      const std::int32_t actual = r.i32();
+      const auto& jc = cfg.joints[j];
+      const double q = counts_to_rad(jc, nodes[j].cpr, actual);
+      if (q < jc.lower_rad || q > jc.upper_rad) {
+        log(kLogWarning, node_name(nodes[j]) + " is at " + std::to_string(q) +
+                             " rad, outside its limits; the first command moves it inside");
+      }
+      on_io([&] {
+        auto& n = nodes[j];
+        n.actual = actual;
+        n.target = actual;
+        n.hold_target = actual;
+        n.pp_target = actual;
+        n.pp_phase = 0;
+        n.cw = 0;
+        n.have_tpdo = false;
+        n.pdo_on = true;
+      });
+    }
+    master.set_sync(true);
+    return {};
+  }
+
+  /// Sets the wanted state of `js` and waits until they are all in it. Empty: success.
+  std::string walk(const std::vector<std::size_t>& js, State want) {
+    const auto t0 = Steady::now();
+    on_io([&] {
+      for (auto j : js) {
+        nodes[j].want = want;
+        nodes[j].state_since = Steady::now();
+        nodes[j].last_state = nodes[j].have_tpdo ? cia402::decode_state(nodes[j].sw) : State::kUnknown;
+      }
+    });
+    const auto step = std::chrono::duration<double>(cfg.state_step_timeout_s);
+    while (true) {
+      struct Snap {
+        State st;
+        std::uint16_t sw;
+        bool have;
+        Steady::time_point since;
+      };
+      std::vector<Snap> snap;
+      on_io([&] {
+        for (auto j : js) {
+          const auto& n = nodes[j];
+          snap.push_back({n.have_tpdo ? cia402::decode_state(n.sw) : State::kUnknown, n.sw, n.have_tpdo, n.state_since});
+        }
+      });
+      bool all = true;
+      const auto now = Steady::now();
+      for (std::size_t k = 0; k < js.size(); ++k) {
+        if (snap[k].have && snap[k].st == want) continue;
+        all = false;
+        if (now - snap[k].since > step) {
+          const Node& n = nodes[js[k]];
+          if (!snap[k].have) {
+            return node_name(n) + ": no TPDO1 (statusword, position) within " +
+                   seconds_text(cfg.state_step_timeout_s) + " on the way to " + cia402::to_string(want);
+          }
+          return node_name(n) + ": stuck in " + cia402::to_string(snap[k].st) + " (statusword " +
+                 hex(snap[k].sw, 4) + ") on the way to " + cia402::to_string(want);
+        }
+      }
+      if (all) break;
+      if (has_faults()) return error_text();
+      if (now - t0 > step * 8) return "state machine walk to " + std::string(cia402::to_string(want)) + " timed out";
+      std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    }
+    return {};
+  }
+
+  std::vector<std::size_t> all_joints() const {
+    std::vector<std::size_t> v(nodes.size());
+    for (std::size_t j = 0; j < v.size(); ++j) v[j] = j;
+    return v;
+  }
+
+  std::error_code fail_setup(const std::string& s, std::errc e = std::errc::io_error) {
+    set_setup_error(s);
+    log(kLogError, s);
+    return std::make_error_code(e);
+  }
+
+  std::error_code do_configure() {
+    clear_faults();
+    if (auto s = start_master(); !s.empty()) return fail_setup(s, std::errc::no_such_device);
+    const auto t0 = Steady::now();
+    if (auto s = boot(all_joints()); !s.empty()) {
+      master.stop();
+      return fail_setup(s, std::errc::no_such_device);
+    }
+    boot_time_s = std::chrono::duration<double>(Steady::now() - t0).count();
+    log(kLogInfo, "configured " + std::to_string(nodes.size()) + " nodes in " + seconds_text(boot_time_s));
+    state = DeviceState::kInactive;
+    return {};
+  }
+
+  std::error_code do_activate() {
+    const auto t0 = Steady::now();
+    if (auto s = start_nodes(all_joints()); !s.empty()) {
+      fault(s);
+      return std::make_error_code(std::errc::io_error);
+    }
+    if (auto s = walk(all_joints(), State::kOperationEnabled); !s.empty()) {
+      fault(s);
+      return std::make_error_code(std::errc::io_error);
+    }
+    enable_time_s = std::chrono::duration<double>(Steady::now() - t0).count();
+    start_cyclic();
+    was_active = true;
+    state = DeviceState::kActive;
+    log(kLogInfo, "active: " + std::string(to_string(cfg.mode)) + ", Operation enabled in " +
+                      seconds_text(enable_time_s) + ", holding the present position");
+    return {};
+  }
+
+  void start_cyclic() {
+    on_io([&] {
+      have_command = false;
+      holding = true;
+      for (auto& n : nodes) n.hold_target = n.actual;
+    });
+    active_since_s = clock->now_s();
+    cyclic_active = true;
+  }
+};
+
+// ------------------------------------------------------------------------------------------
+
+CanopenArm::CanopenArm(CanopenArmConfig config) {
   validate(config);
-  throw std::runtime_error("canopen arm on " + config.bus + ": driver not built yet (issue 7 in progress)");
+  impl_ = std::make_unique<Impl>(std::move(config));
+}
+
+CanopenArm::~CanopenArm() { impl_->master.stop(); }
+
+std::error_code CanopenArm::configure() {
+  if (impl_->state != DeviceState::kUnconfigured) return std::make_error_code(std::errc::operation_not_permitted);
+  return impl_->do_configure();
+}
+
+std::error_code CanopenArm::activate() {
+  auto& d = *impl_;
+  if (d.state == DeviceState::kActive) return {};
+  if (d.state != DeviceState::kInactive) return std::make_error_code(std::errc::operation_not_permitted);
+  return d.do_activate();
+}
+
+std::error_code CanopenArm::deactivate() {
+  auto& d = *impl_;
+  d.cyclic_active = false;
+  d.active_since_s = 1e300;
+  d.was_active = false;
+  d.publish_invalid();
+  if (d.state != DeviceState::kActive) return {};
+  std::string s = d.walk(d.all_joints(), State::kSwitchedOn);
+  if (s.empty()) s = d.walk(d.all_joints(), State::kReadyToSwitchOn);
+  if (!s.empty()) {
+    d.fault(s);
+    return std::make_error_code(std::errc::io_error);
+  }
+  d.state = DeviceState::kInactive;
+  d.log(kLogInfo, "inactive: drives disabled (Ready to switch on)");
+  return {};
+}
+
+std::error_code CanopenArm::cleanup() {
+  auto& d = *impl_;
+  d.cyclic_active = false;
+  d.was_active = false;
+  d.publish_invalid();
+  if (d.master.running()) {
+    if (!d.link_lost) {
+      // Drives disabled first, then their consumer of our heartbeat off, pre-operational,
+      // and only then our heartbeat stops.
+      (void)d.walk(d.all_joints(), State::kReadyToSwitchOn);
+      for (const auto& n : d.nodes) {
+        const auto r = d.master.sdo_download_u32(n.id, 0x1016, 1, 0);
+        if (!r.ok) d.log(kLogWarning, r.error);
+      }
+      for (const auto& n : d.nodes) (void)d.master.nmt(NmtCommand::kEnterPreOperational, n.id);
+    }
+    d.master.set_sync(false);
+    d.master.set_heartbeat_producer(false);
+    d.master.stop();
+  }
+  d.state = DeviceState::kUnconfigured;
+  return {};
+}
+
+std::error_code CanopenArm::reset() {
+  auto& d = *impl_;
+  if (d.state != DeviceState::kFault) return {};
+  const bool reactivate = d.was_active;
+  d.log(kLogNotice, "reset: " + d.error_text());
+  d.cyclic_active = false;
+  if (d.link_lost || !d.master.running()) {
+    d.master.stop();
+    if (auto s = d.start_master(); !s.empty()) {
+      d.set_setup_error(s);
+      return std::make_error_code(std::errc::no_such_device);
+    }
+    d.on_io([&] {
+      for (auto& n : d.nodes) n.needs_boot = true;
+    });
+  }
+  d.bus_off = false;
+  std::vector<std::size_t> reboot, faulted;
+  d.on_io([&] {
+    for (auto& n : d.nodes) {
+      const State st = cia402::decode_state(n.sw);
+      if (n.needs_boot) {
+        reboot.push_back(n.joint);
+      } else if (n.drive_fault || st == State::kFault || st == State::kFaultReactionActive) {
+        faulted.push_back(n.joint);
+        n.allow_fault_reset = true;
+      }
+      n.drive_fault = false;
+      n.following_fault = false;
+    }
+  });
+  d.clear_faults();
+  std::string s;
+  if (!reboot.empty()) {
+    s = d.boot(reboot);
+    if (s.empty() && reactivate) s = d.start_nodes(reboot);
+  }
+  if (s.empty()) {
+    const State want = reactivate ? State::kOperationEnabled : State::kSwitchOnDisabled;
+    s = d.walk(d.all_joints(), want);
+  }
+  d.on_io([&] {
+    for (auto& n : d.nodes) n.allow_fault_reset = false;
+  });
+  if (!s.empty()) {
+    d.fault(s);
+    return std::make_error_code(std::errc::io_error);
+  }
+  d.clear_faults();
+  if (reactivate) {
+    d.start_cyclic();
+    d.state = DeviceState::kActive;
+  } else {
+    d.state = DeviceState::kInactive;
+  }
+  d.log(kLogNotice, "reset done: " + std::to_string(reboot.size()) + " node(s) booted again, " +
+                        std::to_string(faulted.size()) + " fault reset(s)");
+  return {};
+}
+
+DeviceState CanopenArm::state() const noexcept { return impl_->state; }
+std::string CanopenArm::last_error() const { return impl_->error_text(); }
+std::size_t CanopenArm::joint_count() const noexcept { return impl_->nodes.size(); }
+
+bool CanopenArm::read(JointState& out) noexcept {
+  auto& d = *impl_;
+  (void)d.measured.take(d.tracker_view);
+  out = d.tracker_view;
+  if (d.state != DeviceState::kActive) out.ok = false;
+  if (d.clock->now_s() - out.t_s > d.cfg.stale_state_timeout_s) out.ok = false;
+  return out.ok;
+}
+
+bool CanopenArm::write(const JointCommand& cmd) noexcept {
+  auto& d = *impl_;
+  if (d.state != DeviceState::kActive || cmd.count != d.nodes.size()) return false;
+  for (std::size_t j = 0; j < cmd.count; ++j) {
+    if (!std::isfinite(cmd.position_rad[j])) return false;
+  }
+  d.commanded.publish(Impl::TimedCommand{cmd, d.clock->now_s()});
+  return true;
+}
+
+CanopenArmStats CanopenArm::stats() const {
+  const auto& d = *impl_;
+  CanopenArmStats s;
+  const SyncStats ss = d.master.sync_stats();
+  s.syncs = ss.syncs;
+  s.sync_overruns = ss.overruns;
+  s.tpdo_sets = d.tpdo_sets.load();
+  s.incomplete_sets = d.incomplete_sets.load();
+  s.write_refused = d.rpdo_refused.load() + ss.refused;
+  s.sdo_transfers = d.master.sdo_transfers();
+  s.sdo_retries = d.master.sdo_retries();
+  s.emcy_received = d.emcy_received.load();
+  s.error_frames = d.error_frames.load();
+  s.clamped_commands = d.clamped.load();
+  s.stale_holds = d.stale_holds.load();
+  s.sync_period_mean_s = ss.mean_s;
+  s.sync_period_p50_s = ss.p50_s;
+  s.sync_period_p99_s = ss.p99_s;
+  s.sync_period_max_s = ss.max_s;
+  s.sync_jitter_p99_s = ss.jitter_p99_s;
+  std::vector<double> rt;
+  {
+    std::lock_guard lock(d.rt_mutex);
+    rt = d.rt_window;
+  }
+  if (!rt.empty()) {
+    s.round_trip_p50_s = percentile(rt, 0.5);
+    s.round_trip_p99_s = percentile(rt, 0.99);
+    s.round_trip_max_s = *std::max_element(rt.begin(), rt.end());
+  }
+  s.boot_time_s = d.boot_time_s;
+  s.enable_time_s = d.enable_time_s;
+  return s;
+}
+
+std::vector<CanopenDriveStatus> CanopenArm::drive_status() const {
+  auto& d = *impl_;
+  std::vector<CanopenDriveStatus> v;
+  d.master.run_on_io([&] {
+    for (const auto& n : d.nodes) {
+      CanopenDriveStatus s;
+      s.node_id = n.id;
+      s.statusword = n.sw;
+      s.state = n.have_tpdo ? cia402::decode_state(n.sw) : State::kUnknown;
+      s.controlword = n.cw;
+      s.actual_counts = n.actual;
+      s.target_counts = d.cfg.mode == CanopenMode::kProfilePosition ? n.pp_target : n.target;
+      s.drive_fault = n.drive_fault;
+      s.needs_boot = n.needs_boot;
+      s.target_reached = (n.sw & cia402::kSwTargetReached) != 0;
+      v.push_back(s);
+    }
+  });
+  for (auto& s : v) s.nmt = d.master.node_state(s.node_id);
+  return v;
+}
+
+std::vector<std::string> CanopenArm::node_info() const {
+  std::vector<std::string> v;
+  for (const auto& n : impl_->nodes) v.push_back(n.info);
+  return v;
+}
+
+std::unique_ptr<Arm> make_canopen_arm(CanopenArmConfig config) {
+  return std::make_unique<CanopenArm>(std::move(config));
 }
 
 }  // namespace contourd::drivers::canopen

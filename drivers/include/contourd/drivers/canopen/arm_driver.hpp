@@ -26,6 +26,8 @@
 #include <string>
 #include <vector>
 
+#include "contourd/drivers/canopen/canopen.hpp"
+#include "contourd/drivers/canopen/cia402.hpp"
 #include "contourd/drivers/device.hpp"
 #include "contourd/drivers/mailbox.hpp"
 
@@ -138,6 +140,20 @@ struct CanopenArmStats {
   double enable_time_s = 0.0;           ///< last activate(): NMT start -> all Operation enabled
 };
 
+/// One drive as the master sees it (a snapshot, any thread).
+struct CanopenDriveStatus {
+  std::uint8_t node_id = 0;
+  NmtState nmt = NmtState::kBootUp;        ///< from the node's last heartbeat
+  std::uint16_t statusword = 0;            ///< last TPDO1
+  cia402::State state = cia402::State::kUnknown;
+  std::uint16_t controlword = 0;           ///< last RPDO1 sent
+  std::int32_t actual_counts = 0;
+  std::int32_t target_counts = 0;          ///< last RPDO1 target
+  bool drive_fault = false;                ///< EMCY or Fault statusword seen, not reset yet
+  bool needs_boot = false;                 ///< heartbeat lost / unexpected boot-up / no boot-up
+  bool target_reached = false;             ///< statusword bit 10
+};
+
 class CanopenArm final : public Arm {
  public:
   /// @throws std::invalid_argument (validate()).
@@ -167,6 +183,7 @@ class CanopenArm final : public Arm {
   [[nodiscard]] bool write(const JointCommand& cmd) noexcept override;
 
   [[nodiscard]] CanopenArmStats stats() const;
+  [[nodiscard]] std::vector<CanopenDriveStatus> drive_status() const;
   /// "node 1: vendor 0x00000C0D product 0x00000402 device type 0x00020192" after configure().
   [[nodiscard]] std::vector<std::string> node_info() const;
 
