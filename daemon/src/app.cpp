@@ -16,6 +16,7 @@
 #include <cstring>
 #include <deque>
 #include <filesystem>
+#include <future>
 #include <fmt/format.h>
 #include <map>
 #include <optional>
@@ -81,6 +82,7 @@ struct App::Impl {
   awaitable<void> accept_loop(Acceptor& acceptor, bool unix_socket);
   awaitable<void> pump_loop();
   awaitable<void> watchdog_loop();
+  awaitable<void> device_monitor_loop();
   awaitable<void> signal_loop();
   awaitable<void> shutdown(const char* why);
 
@@ -92,6 +94,10 @@ struct App::Impl {
   awaitable<void> start_trace(Session& s, const v1::StartTrace& m, v1::Response& r);
   awaitable<void> start_replay(Session& s, const v1::StartReplay& m, v1::Response& r);
   awaitable<void> simple_command(TrackerCommand::Kind kind, v1::Response& r, const char* what);
+  awaitable<void> reset_fault(v1::Response& r);
+  /// "arm (dynamixel arm on PATH): <what the driver says>" for each device in fault or not
+  /// active, joined by "; "; empty when both are active without error.
+  std::string device_faults() const;
   void fill_config(v1::Config& out);
 
   void session_finished(Session& s);
@@ -124,6 +130,8 @@ struct App::Impl {
   asio::steady_timer pump_timer{io};
   asio::steady_timer watchdog_timer{io};
   asio::steady_timer stall_timer{io};
+  asio::steady_timer device_timer{io};
+  std::string last_device_faults;   // what device_monitor_loop last logged
   bool stopping = false;
   bool finished = false;
   int exit_code = 0;
@@ -527,7 +535,15 @@ awaitable<void> App::Impl::pump_loop() {
       ev->set_tracker_time_s(e.t_s);
       ev->set_phase(to_proto(e.phase));
       ev->set_fault(fault_to_proto(static_cast<int>(e.fault)));
-      ev->set_message(e.message);
+      std::string text = e.message;
+      if (e.fault == tracker::FaultCode::kArm || e.fault == tracker::FaultCode::kSensorStale ||
+          e.fault == tracker::FaultCode::kSensorRange) {
+        if (const std::string dev = device_faults(); !dev.empty()) {
+          text += " [" + dev + "]";
+          spdlog::warn("tracker fault caused by: {}", dev);
+        }
+      }
+      ev->set_message(text);
       ev->set_contour_id(static_cast<std::uint64_t>(e.contour_id));
       for (auto& [id, s] : sessions)
         if (s->wants_events()) s->send(m, true);
@@ -634,6 +650,7 @@ awaitable<void> App::Impl::shutdown(const char* why) {
   signals.cancel();
   pump_timer.cancel();
   watchdog_timer.cancel();
+  device_timer.cancel();
   stall_timer.cancel();
   for (auto& [id, p] : pending) p->timer.cancel();
 }
@@ -671,6 +688,85 @@ void App::Impl::fill_status_for(Session& s, v1::Status& out) {
   out.set_lease_held(lease_holder != 0);
   out.set_you_hold_control(lease_holder == s.id());
   out.set_points_stored(writer->committed(snap.contour_id));
+  // A device fault reaches the status with what the driver says (the tracker thread only
+  // knows that the arm or the sensor is not ok).
+  if (const std::string dev = device_faults(); !dev.empty()) {
+    const std::string& tracker_text = out.fault_message();
+    out.set_fault_message(tracker_text.empty() ? dev : tracker_text + " [" + dev + "]");
+  }
+}
+
+std::string App::Impl::device_faults() const {
+  std::string s;
+  auto add = [&s](const drivers::Device& d, const char* role, const std::string& what) {
+    const auto st = d.state();
+    if (st == drivers::DeviceState::kActive) return;
+    std::string text = d.last_error();
+    if (text.empty()) text = fmt::format("state {}", drivers::to_string(st));
+    s += fmt::format("{}{} ({}): {}", s.empty() ? "" : "; ", role, what, text);
+  };
+  add(backend.backend->arm(), "arm", backend.arm_description.empty() ? backend.backend->name() + " arm" : backend.arm_description);
+  add(backend.backend->force_sensor(), "force table",
+      backend.force_description.empty() ? backend.backend->name() + " force table" : backend.force_description);
+  return s;
+}
+
+awaitable<void> App::Impl::device_monitor_loop() {
+  while (!finished) {
+    const std::string now = device_faults();
+    if (now != last_device_faults) {
+      if (!now.empty()) spdlog::error("device fault: {}", now);
+      else spdlog::info("devices ok again ({} arm and force table active)", backend.backend->name());
+      last_device_faults = now;
+    }
+    device_timer.expires_after(50ms);
+    boost::system::error_code ec;
+    co_await device_timer.async_wait(asio::redirect_error(use_awaitable, ec));
+  }
+}
+
+awaitable<void> App::Impl::reset_fault(v1::Response& r) {
+  // The devices first (a Dynamixel REBOOT and bring-up takes most of a second: run it off the
+  // I/O thread and poll), then the tracker's own fault.
+  std::string device_report;
+  const bool arm_fault = backend.backend->arm().state() == drivers::DeviceState::kFault;
+  const bool force_fault = backend.backend->force_sensor().state() == drivers::DeviceState::kFault;
+  if (arm_fault || force_fault) {
+    auto job = std::async(std::launch::async, [this, arm_fault, force_fault] {
+      std::string report;
+      auto reset_one = [&report](drivers::Device& d, const char* role) {
+        const auto ec = d.reset();
+        const std::string line = ec ? fmt::format("{} reset failed: {} ({})", role, ec.message(), d.last_error())
+                                    : fmt::format("{} reset: {}", role, drivers::to_string(d.state()));
+        if (ec) spdlog::error("ResetFault: {}", line);
+        else spdlog::info("ResetFault: {}", line);
+        report += (report.empty() ? "" : "; ") + line;
+      };
+      if (arm_fault) reset_one(backend.backend->arm(), "arm");
+      if (force_fault) reset_one(backend.backend->force_sensor(), "force table");
+      return report;
+    });
+    asio::steady_timer t(io);
+    while (job.wait_for(0s) != std::future_status::ready) {
+      t.expires_after(5ms);
+      boost::system::error_code ec;
+      co_await t.async_wait(asio::redirect_error(use_awaitable, ec));
+    }
+    device_report = job.get();
+  }
+  TrackerCommand c;
+  c.kind = TrackerCommand::Kind::kResetFault;
+  const auto reply = co_await command(c);
+  if (!reply) {
+    set_error(r, v1::Error::UNAVAILABLE, "", "ResetFault: the tracker thread did not answer");
+  } else if (!reply->ok && device_report.empty()) {
+    set_error(r, v1::Error::BUSY, "", fmt::format("ResetFault: {}", reply->message));
+  } else if (device_report.find("failed") != std::string::npos) {
+    set_error(r, v1::Error::UNAVAILABLE, "", fmt::format("ResetFault: {}", device_report));
+  } else {
+    r.mutable_ack()->set_message(device_report.empty() ? std::string(reply->message)
+                                                       : device_report + "; tracker: " + reply->message);
+  }
 }
 
 void App::Impl::fill_config(v1::Config& out) {
@@ -937,7 +1033,7 @@ awaitable<void> App::Impl::handle(Session& s, const v1::Request& req) {
         co_await simple_command(TrackerCommand::Kind::kEStop, r, "EStop");
         break;
       case B::kResetFault:
-        if (need_lease(s, r, "ResetFault")) co_await simple_command(TrackerCommand::Kind::kResetFault, r, "ResetFault");
+        if (need_lease(s, r, "ResetFault")) co_await reset_fault(r);
         break;
       case B::kHome:
         if (!need_lease(s, r, "Home")) break;
@@ -1057,6 +1153,7 @@ int App::run() {
   }
   asio::co_spawn(a.io, a.pump_loop(), asio::detached);
   asio::co_spawn(a.io, a.watchdog_loop(), asio::detached);
+  asio::co_spawn(a.io, a.device_monitor_loop(), asio::detached);
   asio::co_spawn(a.io, a.signal_loop(), asio::detached);
   if (const char* stall = std::getenv("CONTOURD_DEBUG_STALL_TRACKER"); stall != nullptr && *stall != '\0') {
     // Test hook: "AFTER_S:FOR_S" stalls the tracker thread once.

@@ -10,59 +10,17 @@
 #include <sstream>
 #include <toml++/toml.h>
 
+#include "contourd/daemon/hardware_config.hpp"
 #include "contourd/daemon/params_map.hpp"
+#include "toml_reader.hpp"
 
 namespace contourd::daemon {
 namespace {
 
 namespace fs = std::filesystem;
 
-[[noreturn]] void fail_at(const std::string& file, const toml::source_region& where,
-                          const std::string& reason) {
-  throw ConfigError(fmt::format("{}:{}:{}: {}", file, where.begin.line, where.begin.column, reason));
-}
-
-struct Reader {
-  const std::string& file;
-
-  double number(const toml::node& v, const std::string& key) const {
-    if (auto d = v.value_exact<double>()) return *d;
-    if (auto i = v.value_exact<std::int64_t>()) return static_cast<double>(*i);
-    fail_at(file, v.source(), fmt::format("{} must be a number", key));
-  }
-  double positive(const toml::node& v, const std::string& key) const {
-    const double d = number(v, key);
-    if (!(d > 0.0) || !std::isfinite(d))
-      fail_at(file, v.source(), fmt::format("{} must be a positive number, got {}", key, d));
-    return d;
-  }
-  std::int64_t integer(const toml::node& v, const std::string& key, std::int64_t lo,
-                       std::int64_t hi) const {
-    auto i = v.value_exact<std::int64_t>();
-    if (!i) fail_at(file, v.source(), fmt::format("{} must be an integer", key));
-    if (*i < lo || *i > hi)
-      fail_at(file, v.source(), fmt::format("{} must be in {}..{}, got {}", key, lo, hi, *i));
-    return *i;
-  }
-  bool boolean(const toml::node& v, const std::string& key) const {
-    auto b = v.value_exact<bool>();
-    if (!b) fail_at(file, v.source(), fmt::format("{} must be true or false", key));
-    return *b;
-  }
-  std::string string(const toml::node& v, const std::string& key) const {
-    auto s = v.value_exact<std::string>();
-    if (!s) fail_at(file, v.source(), fmt::format("{} must be a string", key));
-    return *s;
-  }
-  const toml::table& table(const toml::node& v, const std::string& key) const {
-    const toml::table* t = v.as_table();
-    if (t == nullptr) fail_at(file, v.source(), fmt::format("{} must be a table ([{}])", key, key));
-    return *t;
-  }
-  [[noreturn]] void unknown(const toml::key& k, const std::string& qualified) const {
-    fail_at(file, k.source(), fmt::format("unknown key '{}'", qualified));
-  }
-};
+using detail::fail_at;
+using detail::Reader;
 
 const char* const kLogLevels[] = {"trace", "debug", "info", "warn", "error", "critical", "off"};
 
@@ -97,6 +55,12 @@ tracker::Direction parse_direction(const std::string& s, bool& ok) {
   if (s == "ccw") return tracker::Direction::kCcw;
   ok = false;
   return tracker::Direction::kCw;
+}
+
+std::string quoted_list(const std::vector<std::string>& names) {
+  std::string s;
+  for (const auto& n : names) s += fmt::format("{}\"{}\"", s.empty() ? "" : " or ", n);
+  return s;
 }
 
 bool dir_writable(const fs::path& dir) {
@@ -297,6 +261,7 @@ Config load_config_file(const std::string& path) {
         const std::string name(k.str());
         if (name == "type") {
           c.backend = r.string(v, "backend.type");
+          c.backend_where = detail::location(path, v.source());
           if (c.backend != "sim" && c.backend != "hardware")
             fail_at(path, v.source(), fmt::format("backend.type must be \"sim\" or \"hardware\", got '{}'", c.backend));
         } else {
@@ -324,12 +289,18 @@ Config load_config_file(const std::string& path) {
         }
       }
     } else if (section == "hardware") {
-      r.table(node, section);
-      fail_at(path, key.source(), "[hardware] is not built yet: the hardware backend comes in a later "
-                                  "issue; use backend.type = \"sim\"");
+      detail::parse_hardware_section(r, r.table(node, section), c.hardware);
     } else {
       r.unknown(key, section);
     }
+  }
+  if (c.backend == "hardware") {
+    if (c.hardware.arm.driver.empty())
+      throw ConfigError(fmt::format("{}: backend.type = \"hardware\" needs a [hardware.arm] section (driver = {})",
+                                    c.backend_where, quoted_list(arm_driver_names())));
+    if (c.hardware.force.driver.empty())
+      throw ConfigError(fmt::format("{}: backend.type = \"hardware\" needs a [hardware.force] section (driver = {})",
+                                    c.backend_where, quoted_list(force_driver_names())));
   }
   return c;
 }
@@ -412,10 +383,6 @@ Config parse_command_line(int argc, const char* const* argv, CommandLine& cmd) {
       throw ConfigError(fmt::format("unknown argument '{}' (see --help)", argv[i]));
     }
   }
-  if (c.backend == "hardware")
-    throw ConfigError(fmt::format("{}backend.type = \"hardware\": the hardware backend is not built yet "
-                                  "(a later issue adds the drivers); use --sim",
-                                  c.config_file.empty() ? "" : c.config_file + ": "));
   return c;
 }
 
@@ -477,6 +444,13 @@ std::string Config::to_toml() const {
   tr.insert("params", params);
   root.insert("tracker", tr);
   root.insert("backend", toml::table{{"type", backend}});
+  if (!hardware.toml.empty()) {
+    try {
+      root.insert("hardware", toml::parse(hardware.toml));
+    } catch (const toml::parse_error&) {
+      // cannot happen: the text is toml++'s own output of a parsed table
+    }
+  }
   toml::table sim{{"object", sim_object}, {"seed", static_cast<std::int64_t>(sim_seed)}, {"noise", sim_noise}};
   if (sim_speed == 0.0) sim.insert("speed", "max");
   else sim.insert("speed", sim_speed);

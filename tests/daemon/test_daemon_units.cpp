@@ -7,7 +7,9 @@
 #include <set>
 #include <sstream>
 #include <thread>
+#include <variant>
 
+#include "contourd/daemon/backend.hpp"
 #include "contourd/daemon/config.hpp"
 #include "contourd/daemon/framing.hpp"
 #include "contourd/daemon/loop_stats.hpp"
@@ -151,14 +153,154 @@ TEST(Config, SyntaxErrorNamesFileAndLine) {
   EXPECT_NE(e.find("c.toml:2:"), std::string::npos) << e;
 }
 
-TEST(Config, HardwareBackendSaysItIsNotBuiltYet) {
+const char* const kHardwareToml = R"([backend]
+type = "hardware"
+
+[hardware.arm]
+driver = "dynamixel"
+path = "/tmp/no-such-dxl"
+baud = 57600
+ids = [11, 12, 13, 14, 15]
+zero_offset_counts = [2048, 2000, 2100, 2048, 1024]
+direction = [1, -1, 1, 1, -1]
+gear_ratio = 2.5
+upper_rad = 1.0
+retries = 4
+cycle_period_s = 0.002
+
+[hardware.force]
+driver = "ft300"
+path = "/tmp/no-such-ft300"
+mode = "poll"
+poll_period_s = 0.005
+xy_matrix = [0, -1, 1, 0]
+)";
+
+TEST(Config, HardwareSectionsFillTheDriversConfigs) {
   const auto dir = temp_dir("hw");
-  const auto f = write_file(dir / "hw.toml", "[backend]\ntype = \"hardware\"\n");
+  const auto f = write_file(dir / "hw.toml", kHardwareToml);
+  const Config c = from_args({"--config", f.c_str()});
+  EXPECT_EQ(c.backend, "hardware");
+  ASSERT_EQ(c.hardware.arm.driver, "dynamixel");
+  const auto& a = std::get<contourd::drivers::dynamixel::ArmConfig>(c.hardware.arm.settings);
+  EXPECT_EQ(a.serial.path, "/tmp/no-such-dxl");
+  EXPECT_EQ(a.serial.baud, 57600U);
+  ASSERT_EQ(a.joints.size(), 5U);
+  EXPECT_EQ(a.joints[2].id, 13);
+  EXPECT_EQ(a.joints[1].zero_offset_counts, 2000);
+  EXPECT_EQ(a.joints[4].direction, -1);
+  EXPECT_EQ(a.joints[3].gear_ratio, 2.5);
+  EXPECT_EQ(a.retries, 4);
+  EXPECT_EQ(a.cycle_period_s, 0.002);
+  EXPECT_TRUE(c.hardware.arm.lower_rad.empty());  // the arm model's
+  ASSERT_EQ(c.hardware.arm.upper_rad.size(), 5U);
+  EXPECT_EQ(c.hardware.arm.upper_rad[4], 1.0);
+  ASSERT_EQ(c.hardware.force.driver, "ft300");
+  const auto& fc = std::get<contourd::drivers::ft300::ForceConfig>(c.hardware.force.settings);
+  EXPECT_EQ(fc.serial.path, "/tmp/no-such-ft300");
+  EXPECT_EQ(fc.serial.baud, 19200U);  // the FT 300's default
+  EXPECT_EQ(fc.mode, contourd::drivers::ft300::AcquisitionMode::kPolled);
+  EXPECT_EQ(fc.poll_period_s, 0.005);
+  EXPECT_EQ(fc.xy_matrix[1], -1.0);
+  // --sim overrides the file's backend; the effective config echoes the hardware section.
+  const Config sim = from_args({"--config", f.c_str(), "--sim"});
+  EXPECT_EQ(sim.backend, "sim");
+  EXPECT_NE(c.to_toml().find("no-such-dxl"), std::string::npos) << c.to_toml();
+}
+
+TEST(Config, ShippedExampleDocumentsEveryHardwareKey) {
+  // Each driver's block in systemd/contourd.toml starts with '## driver "NAME"' and runs to the
+  // next '## driver' or section header; every key the parser accepts must be set or shown
+  // commented ("# key = ") in it.
+  const std::string text = read_file(CONTOURD_SOURCE_DIR "/systemd/contourd.toml");
+  auto block_of = [&](const std::string& driver) -> std::string {
+    const auto begin = text.find("## driver \"" + driver + "\"");
+    if (begin == std::string::npos) return "";
+    auto end = std::min(text.find("\n## driver \"", begin + 1), text.find("\n[", begin + 1));
+    return text.substr(begin, end == std::string::npos ? std::string::npos : end - begin);
+  };
+  auto documented = [](const std::string& block, const std::string& key) {
+    return block.find("\n" + key + " = ") != std::string::npos || block.find("\n# " + key + " = ") != std::string::npos;
+  };
+  ASSERT_FALSE(arm_driver_names().empty());
+  for (const auto& d : arm_driver_names()) {
+    const std::string block = block_of(d);
+    ASSERT_FALSE(block.empty()) << "arm driver " << d << " has no '## driver \"" << d << "\"' block";
+    EXPECT_TRUE(documented(block, "driver")) << d;
+    for (const auto& k : arm_driver_keys(d)) EXPECT_TRUE(documented(block, k)) << "hardware.arm." << k << " (" << d << ")";
+  }
+  ASSERT_FALSE(force_driver_names().empty());
+  for (const auto& d : force_driver_names()) {
+    const std::string block = block_of(d);
+    ASSERT_FALSE(block.empty()) << "force driver " << d << " has no '## driver \"" << d << "\"' block";
+    EXPECT_TRUE(documented(block, "driver")) << d;
+    for (const auto& k : force_driver_keys(d)) EXPECT_TRUE(documented(block, k)) << "hardware.force." << k << " (" << d << ")";
+  }
+}
+
+TEST(Config, BadHardwareValuesNameFileLineAndKey) {
+  std::string e = config_error("[hardware.arm]\ndriver = \"dynamixel\"\npath = \"/dev/x\"\nids = [1]\nbaud = 12345\n");
+  EXPECT_NE(e.find("c.toml:5:"), std::string::npos) << e;
+  EXPECT_NE(e.find("hardware.arm.baud must be a standard termios rate"), std::string::npos) << e;
+  e = config_error("[hardware.arm]\ndriver = \"herkulex\"\n");
+  EXPECT_NE(e.find("c.toml:2:"), std::string::npos) << e;
+  EXPECT_NE(e.find("hardware.arm.driver must be one of \"dynamixel\""), std::string::npos) << e;
+  e = config_error("[hardware.arm]\npath = \"/dev/x\"\n");
+  EXPECT_NE(e.find("needs driver = "), std::string::npos) << e;
+  e = config_error("[hardware.arm]\ndriver = \"dynamixel\"\npath = \"/dev/x\"\nids = [1]\nbaudrate = 1\n");
+  EXPECT_NE(e.find("c.toml:5:"), std::string::npos) << e;
+  EXPECT_NE(e.find("unknown key 'hardware.arm.baudrate'"), std::string::npos) << e;
+  e = config_error("[hardware.arm]\ndriver = \"dynamixel\"\npath = \"/dev/x\"\nids = [1, 2, 1]\n");
+  EXPECT_NE(e.find("ID 1 appears twice"), std::string::npos) << e;
+  e = config_error("[hardware.arm]\ndriver = \"dynamixel\"\npath = \"/dev/x\"\nids = [1, 2]\ndirection = [1, 1, 1]\n");
+  EXPECT_NE(e.find("c.toml:5:"), std::string::npos) << e;
+  EXPECT_NE(e.find("direction has 3 entries, hardware.arm.ids has 2"), std::string::npos) << e;
+  e = config_error("[hardware.arm]\ndriver = \"dynamixel\"\nids = [1]\n");
+  EXPECT_NE(e.find("path is required"), std::string::npos) << e;
+  e = config_error("[hardware.force]\ndriver = \"ft300\"\npath = \"/dev/y\"\nmode = \"burst\"\n");
+  EXPECT_NE(e.find("c.toml:4:"), std::string::npos) << e;
+  EXPECT_NE(e.find("hardware.force.mode must be \"stream\" or \"poll\""), std::string::npos) << e;
+  e = config_error("[hardware.force]\ndriver = \"ft300\"\npath = \"/dev/y\"\nxy_matrix = [2, 0, 0, 2]\n");
+  EXPECT_NE(e.find("rotation or reflection"), std::string::npos) << e;
+  e = config_error("[hardware.table]\n");
+  EXPECT_NE(e.find("unknown key 'hardware.table'"), std::string::npos) << e;
+  e = config_error("[backend]\ntype = \"hardware\"\n");
+  EXPECT_NE(e.find("c.toml:2:"), std::string::npos) << e;
+  EXPECT_NE(e.find("needs a [hardware.arm] section"), std::string::npos) << e;
+}
+
+TEST(Backend, HardwareJointCountMustMatchTheArmModel) {
+  const auto dir = temp_dir("hwjoints");
+  const auto f = write_file(dir / "c.toml",
+                            "[backend]\ntype = \"hardware\"\n[hardware.arm]\ndriver = \"dynamixel\"\npath = \"/tmp/x\"\n"
+                            "ids = [1, 2, 3]\n[hardware.force]\ndriver = \"ft300\"\npath = \"/tmp/y\"\n");
+  const Config c = from_args({"--config", f.c_str()});
   try {
-    (void)from_args({"--config", f.c_str()});
-    FAIL() << "accepted the hardware backend";
+    (void)make_backend(c, contourd::tracker::default_arm());
+    FAIL() << "accepted 3 servo IDs for a 5-joint arm";
   } catch (const ConfigError& e) {
-    EXPECT_NE(std::string(e.what()).find("not built yet"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("c.toml:6:"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("ids has 3 entries but the arm model has 5 joints"), std::string::npos)
+        << e.what();
+  }
+}
+
+TEST(Backend, HardwareBringUpFailureNamesTheDeviceAndPath) {
+  const auto dir = temp_dir("hwpath");
+  const std::string missing = (dir / "no-such-tty").string();
+  const auto f = write_file(dir / "c.toml", "[backend]\ntype = \"hardware\"\n[hardware.arm]\ndriver = \"dynamixel\"\n"
+                                            "path = \"" + missing + "\"\nids = [1, 2, 3, 4, 5]\n"
+                                            "[hardware.force]\ndriver = \"ft300\"\npath = \"/tmp/y\"\n");
+  const Config c = from_args({"--config", f.c_str()});
+  try {
+    (void)make_backend(c, contourd::tracker::default_arm());
+    FAIL() << "brought up a missing device";
+  } catch (const ConfigError& e) {
+    FAIL() << "a missing device is not a configuration error: " << e.what();
+  } catch (const std::runtime_error& e) {
+    const std::string what = e.what();
+    EXPECT_NE(what.find("dynamixel arm on " + missing), std::string::npos) << what;
+    EXPECT_NE(what.find("bring-up failed at configure"), std::string::npos) << what;
   }
 }
 

@@ -531,8 +531,9 @@ std::error_code Ft300Sensor::cleanup() {
 
 std::error_code Ft300Sensor::reset() {
   auto& d = *impl_;
-  d.stop_thread();
+  // Not in fault: nothing to do (and the I/O thread of an active device keeps running).
   if (d.state != DeviceState::kFault) return {};
+  d.stop_thread();
   const bool reactivate = d.was_active;
   d.log(kLogNotice, "reset: " + d.error());
   if (!d.link.is_open() || d.link.link_down()) {

@@ -1,7 +1,7 @@
 #pragma once
 /// @file
-/// The backend factory: the simulated cell (`--sim`, the default) or, in a later issue, the
-/// hardware drivers.
+/// The backend factory: the simulated cell (`--sim`, the default) or the hardware drivers
+/// (`backend.type = "hardware"`, [hardware.arm] and [hardware.force]).
 
 #include <memory>
 #include <string>
@@ -16,6 +16,8 @@ struct BackendSetup {
   std::unique_ptr<drivers::Backend> backend;
   std::string object_name;   ///< sim: the part's name
   std::string object_path;   ///< sim: the part file
+  std::string arm_description;    ///< hardware: "dynamixel arm on /dev/ttyUSB0"
+  std::string force_description;  ///< hardware: "ft300 force table on /dev/ttyUSB1"
 };
 
 /// The shipped sample part square-60.json: next to the executable
@@ -24,7 +26,10 @@ struct BackendSetup {
 std::string default_part_path();
 
 /// Builds, configures and activates the backend the config asks for.
-/// @throws std::runtime_error (or std::invalid_argument from the part reader) naming what failed.
+/// @throws ConfigError for a hardware setting the drivers refuse (joint count, limits outside
+/// the encoder's range ...), std::runtime_error naming the device, its path and what its driver
+/// said when a bring-up fails (nothing is left half-started), std::invalid_argument from the
+/// part reader.
 BackendSetup make_backend(const Config& config, const tracker::ArmSpec& arm);
 
 }  // namespace contourd::daemon

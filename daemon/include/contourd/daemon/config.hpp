@@ -10,6 +10,7 @@
 #include <string>
 #include <vector>
 
+#include "contourd/daemon/hardware_config.hpp"
 #include "contourd/tracker/params.hpp"
 
 namespace contourd::daemon {
@@ -68,6 +69,9 @@ struct Config {
   std::map<std::string, double> param_overrides;  ///< what [tracker.params] set
   // [backend]
   std::string backend = "sim";            ///< "sim" or "hardware"
+  std::string backend_where;              ///< "FILE:LINE:COL" of backend.type, if set
+  // [hardware] (backend "hardware")
+  HardwareConfig hardware;
   // [sim]
   std::string sim_object;                 ///< part file; empty: the shipped square-60
   double sim_speed = 1.0;                 ///< 0 = as fast as possible ("max"), else real-time factor
