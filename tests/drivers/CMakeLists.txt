@@ -82,3 +82,12 @@ if(TARGET contourd::emulators)
     LABELS drivers serial)
   target_compile_definitions(test_ft300_driver PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
 endif()
+
+# CANopen master, CiA 402 arm driver and ATI CAN driver against a node played by the test over
+# SOCK_SEQPACKET (frames written out from CiA 301/402 and the ATI manual).
+contourd_add_test(drivers_can_master_test
+  SOURCES
+    canopen_master_test.cpp
+  LIBS contourd::drivers
+  TIMEOUT 60
+  LABELS drivers)
