@@ -28,6 +28,8 @@ add_library(contourd_emulators
   src/emulate_cell.cpp
   src/emulate_dynamixel.cpp
   src/emulate_ft300.cpp
+  src/emulate_canopen.cpp
+  src/emulate_can_bus.cpp
 )
 add_library(contourd::emulators ALIAS contourd_emulators)
 target_link_libraries(contourd_emulators PUBLIC contourd::sim contourd::drivers)

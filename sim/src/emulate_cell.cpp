@@ -1,6 +1,7 @@
 // The emulated cell: the ODE cell stepped in real time, the device servers on pseudo-terminals,
 // the fault switches, and `contour-sim emulate`.
 #include <fcntl.h>
+#include <linux/can/error.h>
 #include <poll.h>
 #include <pty.h>
 #include <signal.h>
@@ -20,11 +21,15 @@
 #include <stdexcept>
 #include <thread>
 
+#include "contourd/drivers/can/error_frame.hpp"
 #include "contourd/drivers/dynamixel/protocol.hpp"
 #include "contourd/sim/emulator.hpp"
+#include "emulate_can.hpp"
 #include "emulate_devices.hpp"
 
 namespace contourd::sim {
+
+using detail::Frame;
 
 namespace {
 
@@ -130,6 +135,38 @@ bool parse_switch(const std::string& name, const std::string& v) {
   throw FaultError("fault " + name + ": expected on or off, not '" + v + "'");
 }
 
+std::uint8_t parse_node(const std::string& name, const std::string& v) {
+  const double d = parse_number(name, v);
+  if (d < 1 || d > 127 || d != std::floor(d)) throw FaultError("fault " + name + ": node ID must be 1..127, not " + v);
+  return static_cast<std::uint8_t>(d);
+}
+
+/// An unsigned integer in C notation (0x8611, 33297), at most `max`.
+std::uint32_t parse_code(const std::string& name, const std::string& v, std::uint32_t max) {
+  try {
+    std::size_t used = 0;
+    const unsigned long c = std::stoul(v, &used, 0);
+    if (used != v.size() || c > max || v.empty() || v[0] == '-') throw std::invalid_argument(v);
+    return static_cast<std::uint32_t>(c);
+  } catch (const std::exception&) {
+    char buf[16];
+    std::snprintf(buf, sizeof buf, "0x%X", max);
+    throw FaultError("fault " + name + ": expected a number 0.." + buf + " (hex 0x... or decimal), not '" + v + "'");
+  }
+}
+
+/// "1-5", or "1,3,4" when the IDs do not run.
+std::string node_list(const std::vector<EmulatedDrive>& drives) {
+  bool run = !drives.empty();
+  for (std::size_t i = 1; i < drives.size(); ++i) run = run && drives[i].node_id == drives[i - 1].node_id + 1;
+  if (run && drives.size() > 1) {
+    return std::to_string(drives.front().node_id) + "-" + std::to_string(drives.back().node_id);
+  }
+  std::string s;
+  for (const auto& d : drives) s += (s.empty() ? "" : ",") + std::to_string(d.node_id);
+  return s;
+}
+
 std::uint8_t hardware_error_bits(const std::string& name, const std::string& kind) {
   namespace d = drivers::dynamixel;
   if (kind == "overload") return d::kHwOverload;
@@ -145,8 +182,20 @@ std::uint8_t hardware_error_bits(const std::string& name, const std::string& kin
 
 struct CellEmulator::Impl {
   explicit Impl(EmulatorOptions o) : opt(std::move(o)), rng(opt.fault_seed) {
-    if (opt.arm_link.empty() && opt.force_link.empty()) {
-      throw std::invalid_argument("emulator: neither an arm link nor a force link is given");
+    const bool can = !opt.can_bus_path.empty();
+    if (opt.arm_link.empty() && opt.force_link.empty() && !can) {
+      throw std::invalid_argument("emulator: neither an arm link, a force link nor a CAN bus is given");
+    }
+    if (can && opt.canopen_arm && !opt.arm_link.empty()) {
+      throw std::invalid_argument("emulator: one arm at a time: a Dynamixel chain at " + opt.arm_link +
+                                  " and CANopen drives on " + opt.can_bus_path);
+    }
+    if (!can && opt.ati_can) throw std::invalid_argument("emulator: the ATI CAN box needs a CAN bus (can_bus_path)");
+    if (opt.ati_can && opt.ati_base_id > drivers::ati::kMaxBaseId) {
+      throw std::invalid_argument("emulator: ATI base ID " + std::to_string(opt.ati_base_id) + " is over 0x7F9");
+    }
+    if (opt.ati_can && !(opt.ati_counts_per_force > 0.0 && opt.ati_counts_per_torque > 0.0)) {
+      throw std::invalid_argument("emulator: ATI counts per force and per torque must be > 0");
     }
     if (!(opt.force_stream_rate_hz > 0.0)) throw std::invalid_argument("emulator: force_stream_rate_hz must be > 0");
     cell = make_sim_backend(opt.sim);
@@ -163,6 +212,23 @@ struct CellEmulator::Impl {
                                   std::to_string(joints.size()) + " joints");
     }
     dxl = std::make_unique<detail::DynamixelServer>(opt.servos, opt.counts_per_revolution, joints);
+    if (can && opt.canopen_arm) {
+      if (opt.can_drives.empty()) {
+        for (std::size_t i = 0; i < joints.size(); ++i) {
+          EmulatedDrive d;
+          d.node_id = static_cast<std::uint8_t>(i + 1);
+          opt.can_drives.push_back(d);
+        }
+      }
+      if (opt.can_drives.size() != joints.size()) {
+        throw std::invalid_argument("emulator: " + std::to_string(opt.can_drives.size()) + " CAN drives for " +
+                                    std::to_string(joints.size()) + " joints");
+      }
+      canopen = std::make_unique<detail::CanopenServer>(opt.can_drives, joints);
+    }
+    if (opt.ati_can) {
+      ati = std::make_unique<detail::AtiServer>(opt.ati_base_id, opt.ati_counts_per_force, opt.ati_counts_per_torque);
+    }
     ft = std::make_unique<detail::Ft300Server>(opt.force_power_up_stream, opt.force_stream_rate_hz);
     if (auto ec = cell->arm().configure(); ec) throw std::runtime_error("emulator: sim arm: " + ec.message());
     if (auto ec = cell->arm().activate(); ec) throw std::runtime_error("emulator: sim arm: " + ec.message());
@@ -188,6 +254,17 @@ struct CellEmulator::Impl {
       }
       ++counters.force_links;
       log("force: ft300 " + force.link_path + " -> " + force.slave_name);
+    }
+    if (can) {
+      try {
+        hub = std::make_unique<detail::CanHub>(opt.can_bus_path);
+      } catch (...) {
+        arm.destroy();
+        force.destroy();
+        throw;
+      }
+      if (canopen) log("arm: canopen unix:" + opt.can_bus_path + " (nodes " + node_list(opt.can_drives) + ")");
+      if (ati) log("force: ati-can on unix:" + opt.can_bus_path);
     }
     if (!opt.control_fifo.empty()) open_fifo();
     // One step so the accessors and the first replies have a state.
@@ -223,15 +300,29 @@ struct CellEmulator::Impl {
   void step_world() {
     drivers::JointState js;
     (void)cell->arm().read(js);
-    dxl->update_present(js);
     drivers::JointCommand cmd;
-    dxl->goals(cmd);
+    if (canopen) {
+      canopen->update_present(js);
+      canopen->goals(cmd);
+    } else {
+      dxl->update_present(js);
+      dxl->goals(cmd);
+    }
     (void)cell->arm().write(cmd);
     cell->advance(kWorldStepS);
     (void)cell->arm().read(js);
-    dxl->update_present(js);
+    if (canopen) {
+      canopen->update_present(js);
+      canopen->step(kWorldStepS, can_out);
+    } else {
+      dxl->update_present(js);
+    }
     drivers::ForceReading f;
-    if (cell->force_sensor().read(f)) ft->set_reading(f);
+    if (cell->force_sensor().read(f)) {
+      ft->set_reading(f);
+      if (ati) ati->set_reading(f);
+    }
+    if (ati) ati->sample();
     std::lock_guard lock(mutex);
     q_rad.assign(js.position_rad.begin(), js.position_rad.begin() + static_cast<std::ptrdiff_t>(js.count));
     force_n = Vec3{f.fx_n, f.fy_n, f.fz_n};
@@ -326,8 +417,16 @@ struct CellEmulator::Impl {
         ft->set_silent(false);
         ft->set_stream_stopped(false);
         ft->set_offset(0, 0, 0);
+        can_drop_p = 0.0;
+        if (canopen) canopen->clear_switches();
+        if (ati) {
+          ati->set_silent(false);
+          ati->set_status(0);
+          ati->set_offset(0, 0, 0);
+        }
       };
     }
+    if (name.rfind("can-", 0) == 0 || name.rfind("ati-", 0) == 0) return parse_can_fault(name, v);
     if (name == "arm-drop") {
       const double p = parse_probability(name, v);
       return [this, p](double) { arm.drop_p = p; };
@@ -399,7 +498,140 @@ struct CellEmulator::Impl {
     throw FaultError("unknown fault switch '" + name +
                      "' (arm-drop, arm-corrupt, arm-silent, arm-hangup, servo-error, servo-status-error, "
                      "force-drop, force-corrupt, force-silent, force-hangup, force-stream-stop, force-offset, "
-                     "clear)");
+                     "can-heartbeat-stop, can-drive-fault, can-bus-off, can-drop, can-boot-late, can-silent, "
+                     "ati-silent, ati-status, ati-offset, clear)");
+  }
+
+  std::array<double, 3> parse_offset(const std::string& name, const std::string& v) {
+    std::array<double, 3> f{0, 0, 0};
+    std::size_t start = 0;
+    for (int i = 0; i < 3; ++i) {
+      const auto comma = v.find(',', start);
+      if ((comma == std::string::npos) != (i == 2)) throw FaultError("fault " + name + ": expected FX,FY,FZ (N)");
+      f[i] = parse_number(name, v.substr(start, comma == std::string::npos ? std::string::npos : comma - start));
+      start = comma + 1;
+    }
+    return f;
+  }
+
+  /// The CAN bus switches (notes/can-contract.md, sim/README.md).
+  std::function<void(double)> parse_can_fault(const std::string& name, const std::string& v) {
+    const bool is_ati = name.rfind("ati-", 0) == 0;
+    const bool known = name == "can-heartbeat-stop" || name == "can-drive-fault" || name == "can-bus-off" ||
+                       name == "can-drop" || name == "can-boot-late" || name == "can-silent" ||
+                       name == "ati-silent" || name == "ati-status" || name == "ati-offset";
+    if (!known) {
+      throw FaultError("unknown fault switch '" + name +
+                       "' (can-heartbeat-stop, can-drive-fault, can-bus-off, can-drop, can-boot-late, can-silent, "
+                       "ati-silent, ati-status, ati-offset, clear)");
+    }
+    if (!hub) throw FaultError("fault " + name + ": no CAN bus is emulated (--arm canopen:unix:PATH)");
+    if (is_ati) {
+      if (!ati) throw FaultError("fault " + name + ": no ATI box is on the bus (--force ati-can)");
+      if (name == "ati-silent") {
+        const bool on = parse_switch(name, v);
+        return [this, on](double) { ati->set_silent(on); };
+      }
+      if (name == "ati-status") {
+        const auto bits = static_cast<std::uint16_t>(parse_code(name, v, 0xFFFF));
+        return [this, bits](double) { ati->set_status(bits); };
+      }
+      const auto f = parse_offset(name, v);
+      return [this, f](double) { ati->set_offset(f[0], f[1], f[2]); };
+    }
+    if (name == "can-drop") {
+      const double p = parse_probability(name, v);
+      return [this, p](double) { can_drop_p = p; };
+    }
+    if (name == "can-bus-off") {
+      const double s = v.empty() ? 1.0 : parse_number(name, v);
+      if (!(s > 0.0) || s > 3600.0) throw FaultError("fault can-bus-off: seconds must be > 0 (and at most 3600), not " + v);
+      return [this, s](double now_s) { start_bus_off(now_s, s); };
+    }
+    if (!canopen) throw FaultError("fault " + name + ": no CANopen drives are on the bus");
+    auto node_of = [&](const std::string& text) {
+      const auto id = parse_node(name, text);
+      if (!canopen->has_node(id)) {
+        throw FaultError("fault " + name + ": no node " + text + " on the bus (nodes " + node_list(opt.can_drives) + ")");
+      }
+      return id;
+    };
+    if (name == "can-heartbeat-stop") {
+      if (v == "off") return [this](double) {
+        for (const auto& d : opt.can_drives) canopen->set_heartbeat_stopped(d.node_id, false);
+      };
+      const auto id = node_of(v);
+      return [this, id](double) { canopen->set_heartbeat_stopped(id, true); };
+    }
+    if (name == "can-silent") {
+      if (v == "off" || v == "on" || v == "all") {
+        const bool on = v != "off";
+        return [this, on](double) { canopen->set_all_silent(on); };
+      }
+      const auto id = node_of(v);
+      return [this, id](double) { canopen->set_silent(id, true); };
+    }
+    const auto colon = v.find(':');
+    if (colon == std::string::npos) {
+      throw FaultError("fault " + name + ": expected " + (name == "can-drive-fault" ? "N:CODE" : "N:SECONDS") +
+                       ", not '" + v + "'");
+    }
+    const auto id = node_of(v.substr(0, colon));
+    const std::string what = v.substr(colon + 1);
+    if (name == "can-drive-fault") {
+      const auto code = static_cast<std::uint16_t>(parse_code(name, what, 0xFFFF));
+      if (code == 0) throw FaultError("fault can-drive-fault: code 0x0000 means no error");
+      return [this, id, code](double now_s) { canopen->raise_fault(id, code, now_s, can_out); };
+    }
+    const double s = parse_number(name, what);
+    if (s < 0.0 || s > 3600.0) throw FaultError("fault can-boot-late: seconds must be 0..3600, not " + what);
+    return [this, id, s](double) { canopen->set_boot_late(id, s); };
+  }
+
+  // ---- the CAN bus ----
+  void start_bus_off(double now_s, double s) {
+    if (!bus_off) hub->send_all(drivers::can::make_error_frame(CAN_ERR_BUSOFF));
+    bus_off = true;
+    bus_off_until_s = now_s + s;
+    log("CAN bus off for " + std::to_string(s) + " s");
+  }
+
+  void end_bus_off() {
+    bus_off = false;
+    hub->send_all(drivers::can::make_error_frame(CAN_ERR_RESTARTED));
+    log("CAN bus restarted");
+  }
+
+  bool lost_on_bus() {
+    if (bus_off) return true;
+    if (can_drop_p <= 0.0) return false;
+    std::uniform_real_distribution<double> u(0.0, 1.0);
+    return u(rng) < can_drop_p;
+  }
+
+  /// Puts what the nodes said on the bus.
+  void emit_can() {
+    for (const auto& f : can_out) {
+      ++can_frames_out;
+      if (lost_on_bus()) {
+        ++can_dropped;
+        continue;
+      }
+      hub->send_all(f);
+    }
+    can_out.clear();
+  }
+
+  /// A frame one peer put on the bus: to every other peer and to the emulated nodes.
+  void from_peer(const Frame& f, int key, double now_s) {
+    if (f.is_error()) return;  // a controller does not transmit error frames
+    if (lost_on_bus()) {
+      ++can_dropped;
+      return;
+    }
+    hub->send_all(f, key);
+    if (canopen) canopen->receive(f, now_s, can_out);
+    if (ati) ati->receive(f, can_out);
   }
 
   void apply(std::string_view line) {
@@ -450,6 +682,20 @@ struct CellEmulator::Impl {
     counters.stream_frames = ft->frames;
     counters.stream_starts = ft->starts;
     counters.stream_stops = ft->stops;
+    if (hub) {
+      counters.can_peers = hub->peers();
+      counters.can_frames_in = hub->frames_in;
+      counters.can_deliveries = hub->deliveries;
+      counters.can_overruns = hub->overruns;
+      counters.can_frames_out = can_frames_out;
+      counters.can_dropped = can_dropped;
+    }
+    if (canopen) {
+      counters.can_syncs = canopen->syncs;
+      counters.can_sdo_requests = canopen->sdo_requests;
+      counters.can_emcys = canopen->emcys;
+    }
+    if (ati) counters.ati_requests = ati->requests;
   }
 
   // ---- serving ----
@@ -458,9 +704,16 @@ struct CellEmulator::Impl {
     auto now_s = [&] { return std::chrono::duration<double>(SteadyTime::now() - t0).count(); };
     double world_s = 0.0;
     std::array<std::uint8_t, 1024> buf{};
+    bool powered_up = false;
+    std::vector<pollfd> fds;
+    std::vector<std::pair<Frame, int>> can_in;
     while (!stop_flag.load() && !stop.load()) {
       double t = now_s();
       drain_faults(t);
+      if (!powered_up) {
+        powered_up = true;
+        if (canopen) canopen->power_up(t, can_out);
+      }
       update_counters();
       int steps = 0;
       while (world_s <= t && steps < 20) {
@@ -469,6 +722,11 @@ struct CellEmulator::Impl {
         ++steps;
       }
       if (world_s < t - 0.050) world_s = t;  // fell behind (a loaded machine): skip, do not race
+      if (hub) {
+        if (bus_off && t >= bus_off_until_s) end_bus_off();
+        if (canopen) canopen->tick(t, can_out);
+        emit_can();
+      }
       come_back(arm, t);
       come_back(force, t);
       if (force.enabled() && !force.down) ft->tick(t, force.out);
@@ -477,12 +735,14 @@ struct CellEmulator::Impl {
       transmit_due(arm, t);
       transmit_due(force, t);
 
-      std::array<pollfd, 3> fds{};
-      nfds_t nf = 0;
+      fds.clear();
       int arm_i = -1, force_i = -1, fifo_i = -1;
-      if (arm.master >= 0) { arm_i = static_cast<int>(nf); fds[nf++] = {arm.master, POLLIN, 0}; }
-      if (force.master >= 0) { force_i = static_cast<int>(nf); fds[nf++] = {force.master, POLLIN, 0}; }
-      if (fifo_fd >= 0) { fifo_i = static_cast<int>(nf); fds[nf++] = {fifo_fd, POLLIN, 0}; }
+      if (arm.master >= 0) { arm_i = static_cast<int>(fds.size()); fds.push_back({arm.master, POLLIN, 0}); }
+      if (force.master >= 0) { force_i = static_cast<int>(fds.size()); fds.push_back({force.master, POLLIN, 0}); }
+      if (fifo_fd >= 0) { fifo_i = static_cast<int>(fds.size()); fds.push_back({fifo_fd, POLLIN, 0}); }
+      const std::size_t hub_i = fds.size();
+      if (hub) hub->add_poll_fds(fds);
+      const nfds_t nf = fds.size();
       t = now_s();
       double wait_s = std::max(0.0, std::min(world_s - t, kWorldStepS));
       bool spin = false;
@@ -525,6 +785,15 @@ struct CellEmulator::Impl {
         if (!force.down) ft->receive(in, out);
       });
       if (fifo_i >= 0 && (fds[fifo_i].revents & POLLIN)) read_fifo();
+      if (hub) {
+        can_in.clear();
+        hub->service(std::span<const pollfd>(fds).subspan(hub_i), can_in);
+        if (!can_in.empty()) {
+          const double now = now_s();
+          for (const auto& [f, key] : can_in) from_peer(f, key, now);
+          emit_can();
+        }
+      }
     }
   }
 
@@ -533,6 +802,15 @@ struct CellEmulator::Impl {
   std::unique_ptr<SimBackend> cell;
   std::unique_ptr<detail::DynamixelServer> dxl;
   std::unique_ptr<detail::Ft300Server> ft;
+  std::unique_ptr<detail::CanopenServer> canopen;
+  std::unique_ptr<detail::AtiServer> ati;
+  std::unique_ptr<detail::CanHub> hub;
+  std::vector<Frame> can_out;
+  double can_drop_p = 0.0;
+  bool bus_off = false;
+  double bus_off_until_s = 0.0;
+  std::uint64_t can_frames_out = 0;
+  std::uint64_t can_dropped = 0;
   Line arm, force;
   int fifo_fd = -1, fifo_keep_fd = -1;
   std::string fifo_text;
@@ -586,6 +864,7 @@ EmulatorStats CellEmulator::stats() const {
 
 std::string CellEmulator::arm_slave() const { return impl_->arm.slave_name; }
 std::string CellEmulator::force_slave() const { return impl_->force.slave_name; }
+std::string CellEmulator::can_bus_path() const { return impl_->hub ? impl_->hub->path() : std::string(); }
 
 // ---- contour-sim emulate ----------------------------------------------------------------------
 
@@ -597,20 +876,68 @@ extern "C" void on_signal(int) { g_stop.store(true); }
 }  // namespace
 
 const char* emulate_usage() noexcept {
-  return "  emulate --part PART.json [--arm dynamixel:PATH] [--force ft300:PATH] [--seed N]\n"
+  return "  emulate --part PART.json [--arm dynamixel:PATH | --arm canopen:unix:PATH]\n"
+         "          [--force ft300:PATH] [--force ati-can] [--seed N]\n"
          "          [--fault SWITCH]... [--control FIFO] [--no-noise] [--no-power-up-stream]\n"
-         "          [--arm-baud B] [--force-baud B]\n"
+         "          [--arm-baud B] [--force-baud B] [--can-nodes 1..n] [--ati-base 0x010]\n"
+         "          [--ati-counts-per-force N] [--ati-counts-per-torque N]\n"
          "        serves a Dynamixel servo chain (IDs 1..n, one per joint) and an FT 300 on\n"
-         "        pseudo-terminals linked at PATH, backed by the ODE cell in real time, until\n"
-         "        SIGTERM; fault switches on the command line or as lines written to FIFO\n"
-         "        (names in sim/README.md)\n";
+         "        pseudo-terminals linked at PATH, or CiA 402 drives (nodes 1..n) and an ATI\n"
+         "        Net F/T box on a CAN bus emulated over a SOCK_SEQPACKET socket at PATH, backed\n"
+         "        by the ODE cell in real time, until SIGTERM; fault switches on the command\n"
+         "        line or as lines written to FIFO (names in sim/README.md)\n";
 }
+
+namespace {
+
+/// "1..5", "1-5" or "1,2,3,4,5" -> node IDs.
+std::vector<std::uint8_t> parse_can_nodes(const std::string& v) {
+  std::vector<std::uint8_t> ids;
+  auto id = [&](const std::string& t) {
+    std::size_t used = 0;
+    int n = -1;
+    try {
+      n = std::stoi(t, &used, 0);
+    } catch (const std::exception&) {
+      used = 0;
+    }
+    if (used != t.size() || t.empty() || n < 1 || n > 127) {
+      throw std::invalid_argument("--can-nodes: node ID must be 1..127, not '" + t + "' in '" + v + "'");
+    }
+    return static_cast<std::uint8_t>(n);
+  };
+  std::size_t sep = v.find("..");
+  std::size_t sep_len = 2;
+  if (sep == std::string::npos && v.find(',') == std::string::npos) {
+    sep = v.find('-');
+    sep_len = 1;
+  }
+  if (sep != std::string::npos) {
+    const auto a = id(v.substr(0, sep));
+    const auto b = id(v.substr(sep + sep_len));
+    if (b < a) throw std::invalid_argument("--can-nodes: empty range '" + v + "'");
+    for (int i = a; i <= b; ++i) ids.push_back(static_cast<std::uint8_t>(i));
+    return ids;
+  }
+  std::size_t start = 0;
+  for (;;) {
+    const auto comma = v.find(',', start);
+    ids.push_back(id(v.substr(start, comma == std::string::npos ? std::string::npos : comma - start)));
+    if (comma == std::string::npos) break;
+    start = comma + 1;
+  }
+  return ids;
+}
+
+}  // namespace
 
 int emulate_main(std::span<const std::string_view> args) {
   EmulatorOptions o;
   std::string part_path;
   std::vector<std::string> faults;
   bool noise = true;
+  bool canopen_arm = false;
+  std::vector<std::uint8_t> can_nodes;
   auto value = [&](std::size_t& i) -> std::string {
     if (i + 1 >= args.size()) throw std::invalid_argument(std::string(args[i]) + " needs a value");
     return std::string(args[++i]);
@@ -620,12 +947,44 @@ int emulate_main(std::span<const std::string_view> args) {
     if (a == "--part") part_path = value(i);
     else if (a == "--arm") {
       const std::string v = value(i);
-      if (v.rfind("dynamixel:", 0) != 0) throw std::invalid_argument("--arm: expected dynamixel:PATH, not " + v);
-      o.arm_link = v.substr(10);
+      if (v.rfind("dynamixel:", 0) == 0) {
+        o.arm_link = v.substr(10);
+      } else if (v.rfind("canopen:unix:", 0) == 0) {
+        o.can_bus_path = v.substr(13);
+        canopen_arm = true;
+      } else if (v.rfind("canopen:", 0) == 0) {
+        throw std::invalid_argument("--arm " + v + ": the emulator serves a CAN bus only as canopen:unix:PATH");
+      } else {
+        throw std::invalid_argument("--arm: expected dynamixel:PATH or canopen:unix:PATH, not " + v);
+      }
     } else if (a == "--force") {
       const std::string v = value(i);
-      if (v.rfind("ft300:", 0) != 0) throw std::invalid_argument("--force: expected ft300:PATH, not " + v);
-      o.force_link = v.substr(6);
+      if (v.rfind("ft300:", 0) == 0) {
+        o.force_link = v.substr(6);
+      } else if (v == "ati-can") {
+        o.ati_can = true;
+      } else {
+        throw std::invalid_argument("--force: expected ft300:PATH or ati-can, not " + v);
+      }
+    } else if (a == "--can-nodes") {
+      can_nodes = parse_can_nodes(value(i));
+    } else if (a == "--ati-base") {
+      const std::string v = value(i);
+      std::size_t used = 0;
+      unsigned long b = 0;
+      try {
+        b = std::stoul(v, &used, 0);
+      } catch (const std::exception&) {
+        used = 0;
+      }
+      if (used != v.size() || b > drivers::ati::kMaxBaseId) {
+        throw std::invalid_argument("--ati-base: expected an 11-bit ID up to 0x7F9 (e.g. 0x010), not " + v);
+      }
+      o.ati_base_id = static_cast<std::uint32_t>(b);
+    } else if (a == "--ati-counts-per-force") {
+      o.ati_counts_per_force = std::stod(value(i));
+    } else if (a == "--ati-counts-per-torque") {
+      o.ati_counts_per_torque = std::stod(value(i));
     } else if (a == "--seed") {
       const std::string v = value(i);
       o.sim.seed = std::stoull(v);
@@ -639,7 +998,17 @@ int emulate_main(std::span<const std::string_view> args) {
     else throw std::invalid_argument("unknown option " + std::string(a));
   }
   if (part_path.empty()) throw std::invalid_argument("emulate needs --part PART.json");
-  if (o.arm_link.empty() && o.force_link.empty()) throw std::invalid_argument("emulate needs --arm and/or --force");
+  if (o.arm_link.empty() && o.force_link.empty() && o.can_bus_path.empty()) {
+    throw std::invalid_argument("emulate needs --arm and/or --force");
+  }
+  if (o.ati_can && !canopen_arm) throw std::invalid_argument("--force ati-can needs --arm canopen:unix:PATH (the box sits on the arm's bus)");
+  if (!can_nodes.empty() && !canopen_arm) throw std::invalid_argument("--can-nodes needs --arm canopen:unix:PATH");
+  o.canopen_arm = canopen_arm;
+  for (const auto id : can_nodes) {
+    EmulatedDrive d;
+    d.node_id = id;
+    o.can_drives.push_back(d);
+  }
   o.sim.part = load_part(part_path);
   if (!noise) {
     o.sim.force_noise_sigma_n = 0.0;
@@ -657,6 +1026,18 @@ int emulate_main(std::span<const std::string_view> args) {
   for (const auto& f : faults) emu.apply_fault(f);
   if (!o.arm_link.empty()) std::printf("arm: dynamixel:%s -> %s\n", o.arm_link.c_str(), emu.arm_slave().c_str());
   if (!o.force_link.empty()) std::printf("force: ft300:%s -> %s\n", o.force_link.c_str(), emu.force_slave().c_str());
+  if (canopen_arm) {
+    std::vector<EmulatedDrive> drives = o.can_drives;
+    if (drives.empty()) {
+      for (std::size_t j = 0; j < o.sim.arm.joints.size(); ++j) {
+        EmulatedDrive d;
+        d.node_id = static_cast<std::uint8_t>(j + 1);
+        drives.push_back(d);
+      }
+    }
+    std::printf("arm: canopen:unix:%s (nodes %s)\n", o.can_bus_path.c_str(), node_list(drives).c_str());
+  }
+  if (o.ati_can) std::printf("force: ati-can base 0x%03X on unix:%s\n", o.ati_base_id, o.can_bus_path.c_str());
   std::printf("ready\n");
   std::fflush(stdout);
   emu.run(g_stop);

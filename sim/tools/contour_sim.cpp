@@ -391,10 +391,12 @@ const char* kUsage =
     "  bench [--seconds S] [--parts DIR] [--json]\n"
     "        cost of one simulated millisecond (default arm, 100-vertex part) and the wall\n"
     "        time of lock-step traces of the sample parts\n"
-    "  emulate --part PART.json [--arm dynamixel:PATH] [--force ft300:PATH] [--seed N]\n"
+    "  emulate --part PART.json [--arm dynamixel:PATH | canopen:unix:PATH]\n"
+    "        [--force ft300:PATH | ati-can] [--can-nodes 1..n] [--ati-base 0x010] [--seed N]\n"
     "        [--fault SWITCH]... [--control FIFO] [--no-noise] [--no-power-up-stream]\n"
-    "        Dynamixel servos and an FT 300 on pseudo-terminals linked at PATH, backed by\n"
-    "        the cell in real time, until SIGTERM (fault switches: sim/README.md)\n";
+    "        Dynamixel servos and an FT 300 on pseudo-terminals linked at PATH, or CiA 402\n"
+    "        drives and an ATI Net F/T box on a CAN bus emulated over a Unix socket, backed\n"
+    "        by the cell in real time, until SIGTERM (options, switches: sim/README.md)\n";
 
 struct Command {
   std::string_view name;

@@ -2,7 +2,9 @@
 /// @file
 /// Device emulators backed by the simulated cell: a chain of Dynamixel Protocol 2.0 servos (one
 /// per joint of the ODE arm) and a Robotiq FT 300 force table (Modbus RTU + 100 Hz stream), each
-/// on a pseudo-terminal whose slave is linked at a given path, served byte for byte. The world
+/// on a pseudo-terminal whose slave is linked at a given path, served byte for byte; and/or a
+/// CAN bus (a Unix SOCK_SEQPACKET hub) carrying one CiA 402 drive per joint and an ATI Net F/T
+/// box, frame for frame. The world
 /// advances in real time (1 ms physics steps on a steady clock). Fault switches (names in
 /// sim/README.md, "Emulators") can be flipped at run time.
 
@@ -30,6 +32,16 @@ struct EmulatedServo {
   std::uint8_t firmware = 46;
 };
 
+/// One emulated CiA 402 drive on the CAN bus: its node ID and the conversions
+/// (counts = zero_offset + direction * round(rad * gear_ratio * counts_per_revolution / 2pi)).
+struct EmulatedDrive {
+  std::uint8_t node_id = 1;
+  std::int32_t counts_per_revolution = 131072;  ///< 17-bit encoder
+  double gear_ratio = 1.0;
+  std::int32_t zero_offset_counts = 0;
+  int direction = 1;
+};
+
 struct EmulatorOptions {
   /// The simulated cell (part, arm, seed, noise...).
   SimOptions sim;
@@ -49,6 +61,18 @@ struct EmulatorOptions {
   std::uint32_t force_baud = 0;
   /// A hung-up link comes back after this long unless the switch says otherwise, s.
   double hangup_default_s = 0.5;
+  /// Path of the emulated CAN bus (a Unix SOCK_SEQPACKET socket carrying struct can_frame
+  /// records, created here, removed at exit); empty: no CAN bus.
+  std::string can_bus_path;
+  /// CiA 402 drives on the bus, one per joint (the arm; not together with arm_link).
+  bool canopen_arm = true;
+  /// One drive per joint, in joint order; empty: nodes 1..n with the defaults.
+  std::vector<EmulatedDrive> can_drives;
+  /// The ATI Net F/T box on the bus (short format), its base ID and scaling.
+  bool ati_can = false;
+  std::uint32_t ati_base_id = 0x010;
+  double ati_counts_per_force = 100.0;   ///< counts per N
+  double ati_counts_per_torque = 1000.0; ///< counts per N*m
   /// Seed of the fault switches' randomness (dropped and corrupted bytes).
   std::uint64_t fault_seed = 1;
   /// Optional FIFO path (created, removed at exit) taking fault lines, one per line.
@@ -70,6 +94,17 @@ struct EmulatorStats {
   std::uint64_t world_steps = 0;
   std::uint64_t arm_links = 0;         ///< times the arm pty was (re)created
   std::uint64_t force_links = 0;
+  // CAN bus
+  std::uint64_t can_peers = 0;          ///< peers connected now
+  std::uint64_t can_frames_in = 0;      ///< frames received from peers
+  std::uint64_t can_frames_out = 0;     ///< frames the emulated nodes put on the bus
+  std::uint64_t can_deliveries = 0;     ///< records written to peers
+  std::uint64_t can_dropped = 0;        ///< frames lost by can-drop or bus-off
+  std::uint64_t can_overruns = 0;       ///< frames lost because a peer did not read
+  std::uint64_t can_syncs = 0;
+  std::uint64_t can_sdo_requests = 0;
+  std::uint64_t can_emcys = 0;
+  std::uint64_t ati_requests = 0;
 };
 
 /// The emulated cell. Thread: the constructor, start/stop and the accessors from one thread;
@@ -102,6 +137,8 @@ class CellEmulator {
   /// The current pty slave paths the links point at.
   [[nodiscard]] std::string arm_slave() const;
   [[nodiscard]] std::string force_slave() const;
+  /// The CAN bus socket path (empty without a bus).
+  [[nodiscard]] std::string can_bus_path() const;
 
  private:
   struct Impl;

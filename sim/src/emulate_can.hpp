@@ -1,0 +1,174 @@
+#pragma once
+// Private to sim/: the CAN side of the emulated cell (issue 7; contract in notes/can-contract.md,
+// summary in sim/README.md "Emulators"). Each server is pure "frames in -> frames out": it takes
+// the frames on the bus with the time they arrived and appends the frames its nodes send. The
+// cell moves the frames over the hub (CanHub), applies the bus faults and steps the world.
+// One thread owns each object.
+
+#include <poll.h>
+
+#include <array>
+#include <cstdint>
+#include <deque>
+#include <optional>
+#include <span>
+#include <string>
+#include <vector>
+
+#include "contourd/drivers/ati/netft_can.hpp"
+#include "contourd/drivers/can/frame.hpp"
+#include "contourd/drivers/canopen/canopen.hpp"
+#include "contourd/drivers/canopen/cia402.hpp"
+#include "contourd/drivers/device.hpp"
+#include "contourd/sim/emulator.hpp"
+
+namespace contourd::sim::detail {
+
+using drivers::can::Frame;
+
+/// counts = zero_offset + direction * round(rad * gear * cpr / 2pi) (the contract's formula).
+std::int32_t drive_counts_from_rad(const EmulatedDrive& d, double rad) noexcept;
+double drive_rad_from_counts(const EmulatedDrive& d, double counts) noexcept;
+
+/// CiA 402 servo drives speaking CiA 301 (one CANopen node per joint of the ODE arm).
+class CanopenServer {
+ public:
+  /// The device's answers to 0x1000 / 0x1018 (contract values).
+  static constexpr std::uint32_t kDeviceType = 0x00020192;
+  static constexpr std::uint32_t kVendorId = 0x00000C0D;
+  static constexpr std::uint32_t kProductCode = 0x00000402;
+  static constexpr std::uint32_t kSupportedModes = 0x00000081;
+
+  CanopenServer(std::vector<EmulatedDrive> drives, std::span<const tracker::JointSpec> joints);
+  ~CanopenServer();
+  CanopenServer(const CanopenServer&) = delete;
+  CanopenServer& operator=(const CanopenServer&) = delete;
+
+  /// Power-up: every node resets (node reset) and sends its boot-up (late if so switched).
+  void power_up(double now_s, std::vector<Frame>& out);
+  /// A frame on the bus at `now_s` (from the master or another peer).
+  void receive(const Frame& f, double now_s, std::vector<Frame>& out);
+  /// Timers: boot-ups due, heartbeats, the master-heartbeat consumer.
+  void tick(double now_s, std::vector<Frame>& out);
+
+  /// World side, once per physics step: the ODE motor angles and speeds, then the drives'
+  /// motion (profile position) and the following-error check (which may send an EMCY).
+  void update_present(const drivers::JointState& js) noexcept;
+  void step(double dt_s, std::vector<Frame>& out);
+  /// The joint set-points: the drive's demand in Operation enabled, else where the motor was
+  /// when it left it (held).
+  void goals(drivers::JointCommand& cmd) const noexcept;
+
+  // Fault switches (node IDs; false when no such node).
+  bool set_heartbeat_stopped(std::uint8_t node, bool on) noexcept;
+  bool raise_fault(std::uint8_t node, std::uint16_t code, double now_s, std::vector<Frame>& out);
+  bool set_silent(std::uint8_t node, bool on) noexcept;
+  void set_all_silent(bool on) noexcept;
+  bool set_boot_late(std::uint8_t node, double delay_s) noexcept;
+  /// Every switch off (a drive fault stays until fault reset).
+  void clear_switches() noexcept;
+
+  [[nodiscard]] bool has_node(std::uint8_t node) const noexcept;
+  /// For tests: the node's CiA 402 state and NMT state.
+  [[nodiscard]] drivers::cia402::State drive_state(std::uint8_t node) const noexcept;
+  [[nodiscard]] drivers::canopen::NmtState nmt_state(std::uint8_t node) const noexcept;
+  [[nodiscard]] std::uint16_t statusword(std::uint8_t node) const noexcept;
+  [[nodiscard]] std::size_t size() const noexcept;
+
+  std::uint64_t syncs = 0;
+  std::uint64_t sdo_requests = 0;
+  std::uint64_t sdo_aborts = 0;
+  std::uint64_t rpdos = 0;
+  std::uint64_t tpdos = 0;
+  std::uint64_t emcys = 0;
+  std::uint64_t heartbeats = 0;
+  std::uint64_t boot_ups = 0;
+
+  struct Node;  // defined in emulate_canopen.cpp
+
+ private:
+  Node* find(std::uint8_t node) noexcept;
+  const Node* find(std::uint8_t node) const noexcept;
+  std::vector<Node> nodes_;
+};
+
+/// An ATI Net F/T box on the CAN bus, short format (netft_can.hpp).
+class AtiServer {
+ public:
+  AtiServer(std::uint32_t base_id, double counts_per_force, double counts_per_torque) noexcept
+      : base_(base_id), cpf_(counts_per_force), cpt_(counts_per_torque) {}
+
+  void receive(const Frame& f, std::vector<Frame>& out);
+  /// The reading the box reports (sensor frame = table frame).
+  void set_reading(const drivers::ForceReading& r) noexcept { reading_ = r; }
+  /// One emulated millisecond: the box samples at 1 kHz.
+  void sample() noexcept { ++sample_; }
+
+  void set_silent(bool on) noexcept { silent_ = on; }
+  void set_status(std::uint16_t bits) noexcept { status_ = bits; }
+  void set_offset(double fx_n, double fy_n, double fz_n) noexcept { offset_ = {fx_n, fy_n, fz_n}; }
+  [[nodiscard]] std::uint32_t base_id() const noexcept { return base_; }
+  /// The sample a request would get now.
+  [[nodiscard]] drivers::ati::ShortSample current() const noexcept;
+
+  std::uint64_t requests = 0;
+  std::uint64_t biases = 0;
+
+ private:
+  std::array<double, 6> raw() const noexcept;  // Fx Fy Fz Tx Ty Tz, offset included
+  std::uint32_t base_;
+  double cpf_, cpt_;
+  drivers::ForceReading reading_{};
+  std::array<double, 6> bias_{};
+  std::array<double, 3> offset_{};
+  std::uint16_t sample_ = 0;
+  std::uint16_t status_ = 0;
+  bool silent_ = false;
+};
+
+/// The bus: a listening Unix SOCK_SEQPACKET socket; every connection is a peer; a record is one
+/// 16-byte struct can_frame. Frames a peer sends are handed to the caller, which forwards them
+/// (send_all with that peer excepted). Writes never block: a peer that does not read has its
+/// frames queued (bounded; the oldest are lost beyond kMaxQueued).
+class CanHub {
+ public:
+  static constexpr std::size_t kMaxQueued = 8192;
+  /// Listens at `path` (a stale socket file is removed first).
+  /// @throws std::runtime_error naming the path.
+  explicit CanHub(std::string path);
+  ~CanHub();
+  CanHub(const CanHub&) = delete;
+  CanHub& operator=(const CanHub&) = delete;
+
+  /// Appends the descriptors to poll (listener first, then the peers; POLLOUT where frames wait).
+  void add_poll_fds(std::vector<pollfd>& fds) const;
+  /// After poll: reads every record, flushes queues, accepts new peers, drops closed peers.
+  /// `fds` are exactly the ones add_poll_fds added. Received frames go to `in` with the peer's key.
+  void service(std::span<const pollfd> fds, std::vector<std::pair<Frame, int>>& in);
+  /// Sends `f` to every peer but `except` (a peer key, or -1).
+  void send_all(const Frame& f, int except = -1);
+  [[nodiscard]] std::size_t peers() const noexcept { return peers_.size(); }
+  [[nodiscard]] const std::string& path() const noexcept { return path_; }
+
+  std::uint64_t frames_in = 0;     ///< records received from peers
+  std::uint64_t deliveries = 0;    ///< records written to peers
+  std::uint64_t bad_records = 0;   ///< records that were not 16 bytes
+  std::uint64_t overruns = 0;      ///< frames lost because a peer's queue was full
+  std::uint64_t accepted = 0;
+
+ private:
+  struct Peer {
+    int fd = -1;
+    int key = 0;
+    bool dead = false;
+    std::deque<::can_frame> queue;
+  };
+  bool write_one(Peer& p, const ::can_frame& cf);
+  void reap();
+  std::string path_;
+  int listen_fd_ = -1;
+  int next_key_ = 1;
+  std::vector<Peer> peers_;
+};
+
+}  // namespace contourd::sim::detail
