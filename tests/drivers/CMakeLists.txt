@@ -88,6 +88,7 @@ endif()
 contourd_add_test(drivers_can_master_test
   SOURCES
     canopen_master_test.cpp
+    canopen_arm_test.cpp
   LIBS contourd::drivers
   TIMEOUT 60
   LABELS drivers)
