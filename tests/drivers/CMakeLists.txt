@@ -89,6 +89,7 @@ contourd_add_test(drivers_can_master_test
   SOURCES
     canopen_master_test.cpp
     canopen_arm_test.cpp
+    ati_force_driver_test.cpp
   LIBS contourd::drivers
   TIMEOUT 60
   LABELS drivers)
