@@ -277,8 +277,7 @@ struct CanopenServer::Node {
         if ((done && std::abs(pp_goal - actual) <= window) || halted) sw |= ds::kSwTargetReached;
         if (pp_ack) sw |= ds::kSwSetPointAcknowledge;
       } else if (m == ds::Mode::kCyclicSyncPosition) {
-        sw |= ds::kSwSetPointAcknowledge;  // CSP bit 12: the drive follows the target
-        if (std::abs(demand_counts - actual) <= window) sw |= ds::kSwTargetReached;
+        sw |= ds::kSwSetPointAcknowledge;  // CSP bit 12: the drive follows the target (bit 10 reserved)
       }
     }
     if (limit) sw |= ds::kSwInternalLimit;

@@ -73,3 +73,15 @@ contourd_add_test(test_unseen_parts
   TIMEOUT 120)
 target_compile_definitions(test_unseen_parts PRIVATE
   CONTOURD_MAKE_TEST_PARTS="${PROJECT_SOURCE_DIR}/scripts/make-test-parts")
+
+# The CAN bus emulator (issue 7): CiA 402 drives and the ATI box fed hand-written frames, the hub
+# and the fault switches over the Unix socket, contour-sim emulate --arm canopen:unix:PATH.
+contourd_add_test(test_can_emulator
+  SOURCES test_can_emulator.cpp
+  LIBS contourd::emulators
+  LABELS sim can
+  TIMEOUT 120)
+target_include_directories(test_can_emulator PRIVATE ${PROJECT_SOURCE_DIR}/sim/src)
+target_compile_definitions(test_can_emulator PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts"
+  CONTOUR_SIM_PATH="$<TARGET_FILE:contour-sim>")
+add_dependencies(test_can_emulator contour-sim)
