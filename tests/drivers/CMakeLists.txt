@@ -93,3 +93,13 @@ contourd_add_test(drivers_can_master_test
   LIBS contourd::drivers
   TIMEOUT 60
   LABELS drivers)
+
+# CANopen arm + ATI CAN force drivers end to end against the emulated cell's CAN bus.
+if(TARGET contourd::emulators)
+  contourd_add_test(test_can_drivers
+    SOURCES test_can_drivers.cpp
+    LIBS contourd::drivers contourd::emulators
+    TIMEOUT 120
+    LABELS drivers can)
+  target_compile_definitions(test_can_drivers PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
+endif()

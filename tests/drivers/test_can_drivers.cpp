@@ -1,0 +1,340 @@
+// The CANopen arm driver and the ATI CAN force driver end to end against the emulated cell's
+// CAN bus (CiA 402 drives per joint + the ATI box on one Unix SOCK_SEQPACKET hub, backed by the
+// ODE cell): boot of 5 nodes, PDO exchange at 1 kHz SYNC (rates and round trips printed as
+// "[ figures ]" lines), every CAN fault switch of the contract and recovery with reset().
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <thread>
+
+#include "contourd/drivers/ati/force_driver.hpp"
+#include "contourd/drivers/canopen/arm_driver.hpp"
+#include "contourd/sim/emulator.hpp"
+#include "contourd/sim/part.hpp"
+#include "contourd/tracker/kinematics.hpp"
+#include "emulated_cell.hpp"
+
+namespace contourd::drivers {
+namespace {
+
+using contourd::testing::LogLines;
+using contourd::testing::TempDir;
+using contourd::testing::wait_until;
+
+struct CanCell {
+  explicit CanCell(const std::vector<std::string>& faults_before_start = {}) {
+    sim::EmulatorOptions o;
+    o.sim.part = sim::load_part(std::filesystem::path(CONTOURD_PARTS_DIR) / "square-60.json");
+    o.can_bus_path = (dir.path() / "bus.sock").string();
+    o.canopen_arm = true;
+    o.ati_can = true;
+    o.fault_seed = 11;
+    o.sim.seed = 11;
+    emu = std::make_unique<sim::CellEmulator>(o);
+    for (const auto& f : faults_before_start) emu->apply_fault(f);
+    emu->start();
+  }
+  ~CanCell() { emu->stop(); }
+
+  [[nodiscard]] std::string bus() const { return "unix:" + (dir.path() / "bus.sock").string(); }
+
+  canopen::CanopenArmConfig arm_config(LogLines& log) const {
+    canopen::CanopenArmConfig c;
+    c.bus = bus();
+    const auto spec = tracker::default_arm();
+    c.joints = canopen::default_canopen_joints(spec.joints.size());
+    for (std::size_t i = 0; i < spec.joints.size(); ++i) {
+      c.joints[i].lower_rad = spec.joints[i].lower_rad;
+      c.joints[i].upper_rad = spec.joints[i].upper_rad;
+    }
+    c.log = log.sink();
+    return c;
+  }
+  ati::AtiCanConfig force_config(LogLines& log) const {
+    ati::AtiCanConfig c;
+    c.bus = bus();
+    c.log = log.sink();
+    return c;
+  }
+
+  TempDir dir;
+  std::unique_ptr<sim::CellEmulator> emu;
+};
+
+/// An arm brought up to Active on the cell.
+struct ActiveArm {
+  ActiveArm(CanCell& cell, LogLines& log) : arm(cell.arm_config(log)) {
+    const auto ec = arm.configure();
+    EXPECT_FALSE(ec) << arm.last_error() << "\n" << log.all();
+    if (!ec) {
+      const auto ea = arm.activate();
+      EXPECT_FALSE(ea) << arm.last_error() << "\n" << log.all();
+    }
+  }
+  ~ActiveArm() { (void)arm.cleanup(); }
+  canopen::CanopenArm arm;
+};
+
+/// Keeps writing the arm's measured position as its command (what the tracker does when idle).
+void hold_for(canopen::CanopenArm& arm, double seconds) {
+  const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
+  JointState js;
+  while (std::chrono::steady_clock::now() < end) {
+    if (arm.read(js)) {
+      JointCommand c;
+      c.count = js.count;
+      c.position_rad = js.position_rad;
+      (void)arm.write(c);
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  }
+}
+
+TEST(CanDrivers, FiveNodesBootAndEnableWithoutMoving) {
+  CanCell cell;
+  LogLines log;
+  const auto q0 = cell.emu->joint_positions_rad();
+  ActiveArm a(cell, log);
+  ASSERT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
+  ASSERT_EQ(a.arm.joint_count(), 5U);
+  JointState js;
+  ASSERT_TRUE(wait_until([&] { return a.arm.read(js); }, 1.0));
+  for (std::size_t j = 0; j < js.count; ++j) EXPECT_NEAR(js.position_rad[j], q0[j], 2e-3) << "joint " << j;
+  hold_for(a.arm, 0.2);
+  const auto q1 = cell.emu->joint_positions_rad();
+  for (std::size_t j = 0; j < q1.size(); ++j) EXPECT_NEAR(q1[j], q0[j], 2e-3) << "joint " << j << " jumped";
+  const auto info = a.arm.node_info();
+  EXPECT_NE(info[4].find("node 5: vendor 0x00000C0D product 0x00000402 device type 0x00020192"), std::string::npos)
+      << info[4];
+  const auto st = a.arm.stats();
+  std::printf("[ figures ] boot of 5 nodes (reset communication .. mode read back): %.1f ms; "
+              "NMT start .. all Operation enabled: %.1f ms; %llu SDO transfers\n",
+              st.boot_time_s * 1e3, st.enable_time_s * 1e3, static_cast<unsigned long long>(st.sdo_transfers));
+}
+
+TEST(CanDrivers, PdoExchangeHoldsOneKilohertzAndFollowsACommand) {
+  CanCell cell;
+  LogLines log;
+  ActiveArm a(cell, log);
+  ASSERT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
+  hold_for(a.arm, 0.3);
+  const auto s0 = a.arm.stats();
+  // Move joint 1 by 0.05 rad in a 0.5 s ramp while measuring.
+  JointState js;
+  ASSERT_TRUE(a.arm.read(js));
+  const double start = js.position_rad[0];
+  const auto t0 = std::chrono::steady_clock::now();
+  while (true) {
+    const double t = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    if (t > 2.0) break;
+    JointCommand c;
+    c.count = js.count;
+    c.position_rad = js.position_rad;
+    (void)a.arm.read(js);
+    c.position_rad = js.position_rad;
+    c.position_rad[0] = start + 0.05 * std::min(1.0, t / 0.5);
+    ASSERT_TRUE(a.arm.write(c));
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  }
+  const auto s = a.arm.stats();
+  EXPECT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
+  ASSERT_TRUE(a.arm.read(js));
+  EXPECT_NEAR(js.position_rad[0], start + 0.05, 5e-3);
+  EXPECT_NEAR(cell.emu->joint_positions_rad()[0], start + 0.05, 5e-3);
+  const double syncs = static_cast<double>(s.syncs - s0.syncs);
+  const double sets = static_cast<double>(s.tpdo_sets - s0.tpdo_sets);
+  EXPECT_GT(syncs, 1600);  // 2000 nominal in 2 s
+  EXPECT_GT(sets, 0.9 * syncs);
+  EXPECT_NEAR(s.sync_period_p50_s, 0.001, 0.0002);
+  EXPECT_LT(s.round_trip_p50_s, 0.001);
+  std::printf("[ figures ] SYNC at 1 kHz with 5 drives over the emulator: %.0f SYNCs in 2 s (%.1f Hz), "
+              "period p50 %.1f us p99 %.1f us max %.1f us, jitter p99 %.1f us, overruns %llu; "
+              "complete TPDO sets %.1f %%; RPDO+SYNC -> last TPDO1 p50 %.1f us p99 %.1f us max %.1f us\n",
+              syncs, syncs / 2.0, s.sync_period_p50_s * 1e6, s.sync_period_p99_s * 1e6, s.sync_period_max_s * 1e6,
+              s.sync_jitter_p99_s * 1e6, static_cast<unsigned long long>(s.sync_overruns - s0.sync_overruns),
+              100.0 * sets / syncs, s.round_trip_p50_s * 1e6, s.round_trip_p99_s * 1e6, s.round_trip_max_s * 1e6);
+}
+
+TEST(CanDrivers, StoppedHeartbeatIsReportedAndResetBootsTheNodeAgain) {
+  CanCell cell;
+  LogLines log;
+  ActiveArm a(cell, log);
+  ASSERT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
+  cell.emu->apply_fault("can-heartbeat-stop=2");
+  ASSERT_TRUE(wait_until([&] { return a.arm.state() == DeviceState::kFault; }, 2.0));
+  EXPECT_NE(a.arm.last_error().find("node 2 (joint 2): heartbeat lost"), std::string::npos) << a.arm.last_error();
+  cell.emu->apply_fault("clear");
+  ASSERT_FALSE(a.arm.reset()) << a.arm.last_error() << "\n" << log.all();
+  EXPECT_EQ(a.arm.state(), DeviceState::kActive);
+  EXPECT_TRUE(log.contains("reset done: 1 node(s) booted again")) << log.all();
+  hold_for(a.arm, 0.5);
+  EXPECT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
+}
+
+TEST(CanDrivers, DriveFaultIsReportedWithItsEmcyAndResetClearsIt) {
+  CanCell cell;
+  LogLines log;
+  ActiveArm a(cell, log);
+  ASSERT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
+  cell.emu->apply_fault("can-drive-fault=3:0x8611");
+  ASSERT_TRUE(wait_until([&] { return a.arm.state() == DeviceState::kFault; }, 1.0));
+  EXPECT_NE(a.arm.last_error().find("node 3 (joint 3): EMCY 0x8611 following error (error register:"),
+            std::string::npos)
+      << a.arm.last_error();
+  JointState js;
+  EXPECT_FALSE(a.arm.read(js));
+  ASSERT_FALSE(a.arm.reset()) << a.arm.last_error() << "\n" << log.all();
+  EXPECT_EQ(a.arm.state(), DeviceState::kActive);
+  EXPECT_TRUE(log.contains("node 3 (joint 3): EMCY 0x0000")) << log.all();
+  hold_for(a.arm, 0.3);
+  EXPECT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
+}
+
+TEST(CanDrivers, BusOffIsReportedAndResetRecoversAfterTheRestart) {
+  CanCell cell;
+  LogLines log, flog;
+  ActiveArm a(cell, log);
+  ASSERT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
+  ati::AtiCanSensor force(cell.force_config(flog));
+  ASSERT_FALSE(force.configure()) << force.last_error();
+  ASSERT_FALSE(force.activate());
+  cell.emu->apply_fault("can-bus-off=0.5");
+  ASSERT_TRUE(wait_until([&] { return a.arm.state() == DeviceState::kFault; }, 1.0));
+  EXPECT_NE(a.arm.last_error().find("bus " + cell.bus() + ": bus-off"), std::string::npos) << a.arm.last_error();
+  ASSERT_TRUE(wait_until([&] { return force.state() == DeviceState::kFault; }, 1.0));
+  EXPECT_NE(force.last_error().find("bus-off"), std::string::npos) << force.last_error();
+  ASSERT_TRUE(wait_until([&] { return log.contains("controller restarted"); }, 2.0)) << log.all();
+  std::printf("[ figures ] after a 0.5 s bus-off the arm reports: %s\n", a.arm.last_error().c_str());
+  ASSERT_FALSE(a.arm.reset()) << a.arm.last_error() << "\n" << log.all();
+  EXPECT_EQ(a.arm.state(), DeviceState::kActive);
+  ASSERT_FALSE(force.reset()) << force.last_error();
+  EXPECT_EQ(force.state(), DeviceState::kActive);
+  hold_for(a.arm, 0.3);
+  EXPECT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
+  (void)force.cleanup();
+}
+
+TEST(CanDrivers, DroppedFramesAreCountedNotFatal) {
+  CanCell cell;
+  LogLines log;
+  ActiveArm a(cell, log);
+  ASSERT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
+  const auto s0 = a.arm.stats();
+  cell.emu->apply_fault("can-drop=0.02");
+  hold_for(a.arm, 1.0);
+  cell.emu->apply_fault("clear");
+  const auto s = a.arm.stats();
+  EXPECT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
+  EXPECT_GT(s.incomplete_sets, s0.incomplete_sets);
+  std::printf("[ figures ] can-drop=0.02 for 1 s: %llu of %llu SYNC periods without a complete TPDO set\n",
+              static_cast<unsigned long long>(s.incomplete_sets - s0.incomplete_sets),
+              static_cast<unsigned long long>(s.syncs - s0.syncs));
+}
+
+TEST(CanDrivers, LateBootUpWithinTheTimeoutOnlySlowsTheBoot) {
+  CanCell cell({"can-boot-late=4:0.4"});
+  LogLines log;
+  ActiveArm a(cell, log);
+  ASSERT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
+  EXPECT_GE(a.arm.stats().boot_time_s, 0.35);
+}
+
+TEST(CanDrivers, BootUpLaterThanTheRetriesIsReported) {
+  CanCell cell({"can-boot-late=4:5"});
+  LogLines log;
+  auto cfg = cell.arm_config(log);
+  cfg.boot_timeout_s = 0.2;
+  canopen::CanopenArm arm(cfg);
+  EXPECT_TRUE(arm.configure());
+  EXPECT_EQ(arm.last_error(), "node 4: no boot-up after 3 attempts");
+  EXPECT_TRUE(log.contains("node 4 (joint 4): no boot-up within 0.200 s (attempt 1 of 3)")) << log.all();
+}
+
+TEST(CanDrivers, SilentNodeIsReportedAndResetBootsItWhenItIsBack) {
+  CanCell cell;
+  LogLines log;
+  ActiveArm a(cell, log);
+  ASSERT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
+  cell.emu->apply_fault("can-silent=5");
+  ASSERT_TRUE(wait_until([&] { return a.arm.state() == DeviceState::kFault; }, 2.0));
+  EXPECT_NE(a.arm.last_error().find("node 5 (joint 5): heartbeat lost"), std::string::npos) << a.arm.last_error();
+  JointState js;
+  EXPECT_FALSE(a.arm.read(js));
+  cell.emu->apply_fault("can-silent=off");
+  ASSERT_FALSE(a.arm.reset()) << a.arm.last_error() << "\n" << log.all();
+  EXPECT_EQ(a.arm.state(), DeviceState::kActive);
+  EXPECT_TRUE(wait_until([&] { return a.arm.read(js); }, 1.0));
+}
+
+TEST(CanDrivers, ForceTableOnTheArmsBusReadsTheCell) {
+  CanCell cell;
+  LogLines log, flog;
+  ActiveArm a(cell, log);
+  ASSERT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
+  ati::AtiCanSensor force(cell.force_config(flog));
+  ASSERT_FALSE(force.configure()) << force.last_error();
+  ASSERT_FALSE(force.activate());
+  ForceReading r;
+  ASSERT_TRUE(wait_until([&] { return force.read(r); }, 1.0)) << force.last_error();
+  const auto st0 = force.stats();
+  hold_for(a.arm, 1.0);
+  const auto st = force.stats();
+  ASSERT_TRUE(force.read(r)) << force.last_error();
+  const auto f = cell.emu->table_force_n();
+  EXPECT_NEAR(r.fx_n, f.x, 0.5);  // the cell adds noise to every sample
+  EXPECT_NEAR(r.fz_n, f.z, 0.5);
+  EXPECT_GT(st.samples - st0.samples, 400U);  // 500 nominal at 2 ms
+  EXPECT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
+  std::printf("[ figures ] ATI poll at 2 ms beside 5 drives at 1 kHz: %.1f samples/s, request -> reply 2 "
+              "p50 %.1f us max %.1f us, sample gaps %llu\n",
+              st.rate_hz, st.round_trip_p50_s * 1e6, st.round_trip_max_s * 1e6,
+              static_cast<unsigned long long>(st.sample_gaps));
+
+  // ati-offset adds a force; ati-status marks the reading not ok; ati-silent latches a fault.
+  cell.emu->apply_fault("ati-offset=0,0,5");
+  EXPECT_TRUE(wait_until([&] { return force.read(r) && std::abs(r.fz_n - (cell.emu->table_force_n().z + 5.0)) < 0.5; }, 1.0));
+  cell.emu->apply_fault("ati-status=0x8001");
+  EXPECT_TRUE(wait_until([&] { return !force.read(r) && force.state() == DeviceState::kActive; }, 1.0));
+  EXPECT_EQ(force.last_error(), "ATI 0x010: status 0x8001: bit 15 any error, bit 0");
+  cell.emu->apply_fault("ati-status=0");
+  EXPECT_TRUE(wait_until([&] { return force.read(r); }, 1.0));
+  cell.emu->apply_fault("ati-silent");
+  ASSERT_TRUE(wait_until([&] { return force.state() == DeviceState::kFault; }, 1.0));
+  EXPECT_EQ(force.last_error(), "ATI 0x010 on " + cell.bus() + ": no reply for 0.020 s");
+  cell.emu->apply_fault("ati-silent=off");
+  ASSERT_FALSE(force.reset()) << force.last_error();
+  EXPECT_TRUE(wait_until([&] { return force.read(r); }, 1.0));
+  EXPECT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
+  (void)force.cleanup();
+}
+
+TEST(CanDrivers, ProfilePositionReachesTheTarget) {
+  CanCell cell;
+  LogLines log;
+  auto cfg = cell.arm_config(log);
+  cfg.mode = canopen::CanopenMode::kProfilePosition;
+  canopen::CanopenArm arm(cfg);
+  ASSERT_FALSE(arm.configure()) << arm.last_error();
+  ASSERT_FALSE(arm.activate()) << arm.last_error();
+  JointState js;
+  ASSERT_TRUE(wait_until([&] { return arm.read(js); }, 1.0));
+  JointCommand c;
+  c.count = js.count;
+  c.position_rad = js.position_rad;
+  c.position_rad[1] += 0.03;
+  const double goal = c.position_rad[1];
+  ASSERT_TRUE(wait_until(
+      [&] {
+        (void)arm.write(c);
+        const auto s = arm.drive_status();
+        return arm.read(js) && std::abs(js.position_rad[1] - goal) < 2e-3 && s[1].target_reached;
+      },
+      3.0))
+      << arm.last_error() << " at " << js.position_rad[1] << " for " << goal;
+  (void)arm.cleanup();
+}
+
+}  // namespace
+}  // namespace contourd::drivers
