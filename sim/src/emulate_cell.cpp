@@ -7,6 +7,7 @@
 #include <signal.h>
 #include <sys/stat.h>
 #include <termios.h>
+#include <time.h>
 #include <unistd.h>
 
 #include <cerrno>
@@ -418,6 +419,7 @@ struct CellEmulator::Impl {
         ft->set_stream_stopped(false);
         ft->set_offset(0, 0, 0);
         can_drop_p = 0.0;
+        if (bus_off) end_bus_off();
         if (canopen) canopen->clear_switches();
         if (ati) {
           ati->set_silent(false);
@@ -696,6 +698,9 @@ struct CellEmulator::Impl {
       counters.can_emcys = canopen->emcys;
     }
     if (ati) counters.ati_requests = ati->requests;
+    timespec cpu{};
+    ::clock_gettime(CLOCK_THREAD_CPUTIME_ID, &cpu);
+    counters.serve_cpu_s = static_cast<double>(cpu.tv_sec) + cpu.tv_nsec * 1e-9;
   }
 
   // ---- serving ----

@@ -13,12 +13,15 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
 #include <numbers>
+#include <optional>
 #include <string>
 #include <thread>
 #include <vector>
@@ -565,13 +568,30 @@ class Peer {
     }
     return out;
   }
+  /// The ID of the next frame, within `timeout`.
+  std::optional<std::uint32_t> receive_one(std::chrono::milliseconds timeout) {
+    pollfd p{fd_, POLLIN, 0};
+    if (::poll(&p, 1, static_cast<int>(timeout.count())) <= 0) return std::nullopt;
+    std::uint8_t rec[64];
+    if (::recv(fd_, rec, sizeof rec, 0) != 16) return std::nullopt;
+    std::uint32_t id = 0;
+    std::memcpy(&id, rec, 4);
+    return id;
+  }
   /// Waits for a frame whose text starts with `prefix`; returns it or "".
   std::string wait_for(const std::string& prefix, std::chrono::milliseconds total = 1000ms) {
     const auto end = std::chrono::steady_clock::now() + total;
     while (std::chrono::steady_clock::now() < end) {
-      for (const auto& s : receive(10ms, 20ms)) {
-        if (s.rfind(prefix, 0) == 0) return s;
-      }
+      pollfd p{fd_, POLLIN, 0};
+      if (::poll(&p, 1, 10) <= 0) continue;
+      std::uint8_t rec[64];
+      if (::recv(fd_, rec, sizeof rec, 0) != 16) break;
+      Frame f;
+      std::memcpy(&f.id, rec, 4);
+      f.len = rec[4];
+      std::memcpy(f.data.data(), rec + 8, 8);
+      const std::string s = str(f);
+      if (s.rfind(prefix, 0) == 0) return s;
     }
     return "";
   }
@@ -624,6 +644,7 @@ TEST_F(CanCell, HubForwardsBetweenPeersAndNodesAnswerEveryPeer) {
   b.close();
   std::this_thread::sleep_for(20ms);
   EXPECT_EQ(a.request(0x010, {0x02}, "015:").substr(0, 4), "015:");
+  std::this_thread::sleep_for(20ms);  // the counters are copied once per serving loop
   const auto st = emu->stats();
   EXPECT_EQ(st.can_peers, 1u);
   EXPECT_GE(st.can_frames_in, 3u);
@@ -872,7 +893,7 @@ TEST(ContourSimEmulateCan, PrintsTheBusLinesServesAndRemovesTheSocket) {
   {
     Peer m(bus);
     EXPECT_EQ(m.request(0x000, {0x82, 0x0B}, "70B:"), "70B: 00");
-    EXPECT_EQ(m.request(0x020, {0x02}, "025:").substr(0, 4), "025:");
+    EXPECT_EQ(m.request(0x020, {0x02}, "026:").substr(0, 4), "026:");  // base + 6, after base + 5
     // A switch through the FIFO: node 12 goes silent.
     const int f = ::open(fifo.c_str(), O_WRONLY | O_NONBLOCK);
     ASSERT_GE(f, 0);
@@ -890,4 +911,158 @@ TEST(ContourSimEmulateCan, PrintsTheBusLinesServesAndRemovesTheSocket) {
   EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << status;
   EXPECT_FALSE(fs::exists(fs::symlink_status(bus)));
   fs::remove_all(dir);
+}
+
+// ---- figures (printed; the bounds only catch a pathological slowdown) ----------------------------
+
+namespace {
+
+/// The contract's configuration for node `n` (COB-IDs 0x200 + n, 0x180 + n), CSP, operational.
+void configure_node(Peer& m, std::uint8_t n) {
+  const auto r = static_cast<std::uint8_t>(n);            // low byte of 0x200 + n
+  const auto t = static_cast<std::uint8_t>(0x80 + n);     // low byte of 0x180 + n
+  const auto hi_r = std::uint8_t{0x02}, hi_t = std::uint8_t{0x01};
+  const std::vector<std::vector<std::uint8_t>> cmds{
+      {0x23, 0x00, 0x14, 0x01, r, hi_r, 0x00, 0x80}, {0x2F, 0x00, 0x16, 0x00, 0x00, 0, 0, 0},
+      {0x23, 0x00, 0x16, 0x01, 0x10, 0x00, 0x40, 0x60}, {0x23, 0x00, 0x16, 0x02, 0x20, 0x00, 0x7A, 0x60},
+      {0x2F, 0x00, 0x16, 0x00, 0x02, 0, 0, 0},          {0x2F, 0x00, 0x14, 0x02, 0x01, 0, 0, 0},
+      {0x23, 0x00, 0x14, 0x01, r, hi_r, 0x00, 0x00},    {0x23, 0x00, 0x18, 0x01, t, hi_t, 0x00, 0xC0},
+      {0x2F, 0x00, 0x1A, 0x00, 0x00, 0, 0, 0},          {0x23, 0x00, 0x1A, 0x01, 0x10, 0x00, 0x41, 0x60},
+      {0x23, 0x00, 0x1A, 0x02, 0x20, 0x00, 0x64, 0x60}, {0x2F, 0x00, 0x1A, 0x00, 0x02, 0, 0, 0},
+      {0x2F, 0x00, 0x18, 0x02, 0x01, 0, 0, 0},          {0x23, 0x00, 0x18, 0x01, t, hi_t, 0x00, 0x40},
+      {0x2F, 0x60, 0x60, 0x00, 0x08, 0, 0, 0}};
+  char prefix[8];
+  std::snprintf(prefix, sizeof prefix, "%03X: 60", 0x580 + n);
+  for (const auto& c : cmds) ASSERT_EQ(m.request(0x600 + n, c, prefix).substr(0, 7), prefix);
+  m.send(0x000, {0x01, n});
+}
+
+}  // namespace
+
+TEST_F(CanCell, FiguresPdoRoundTripAndServingCostWithFiveDrivesAtOneKilohertz) {
+  Peer m(bus());
+  std::this_thread::sleep_for(20ms);
+  for (std::uint8_t n = 1; n <= 5; ++n) configure_node(m, n);
+  std::this_thread::sleep_for(10ms);
+  m.receive(5ms, 20ms);
+  std::vector<double> rtt_us;
+  const auto before = emu->stats();
+  const auto wall0 = std::chrono::steady_clock::now();
+  const int cycles = 1000;
+  std::size_t tpdos = 0;
+  for (int c = 0; c < cycles; ++c) {
+    const auto t0 = std::chrono::steady_clock::now();
+    // Target = 0 with cw 0x0006: the drives stay in Ready to switch on (nothing moves).
+    for (std::uint8_t n = 1; n <= 5; ++n) m.send(0x200 + n, rpdo(0x0006, 0));
+    m.send(0x080, {});
+    std::size_t got = 0;
+    while (got < 5) {
+      const auto r = m.receive_one(20ms);
+      if (!r) break;
+      got += (*r >> 7) == 0x180 >> 7 && *r >= 0x181 && *r <= 0x185;
+    }
+    tpdos += got;
+    if (got == 5) rtt_us.push_back(std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - t0).count());
+    std::this_thread::sleep_until(t0 + 1ms);
+  }
+  const double wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - wall0).count();
+  const auto after = emu->stats();
+  ASSERT_FALSE(rtt_us.empty());
+  std::sort(rtt_us.begin(), rtt_us.end());
+  const double cpu_per_ms_us = (after.serve_cpu_s - before.serve_cpu_s) * 1e6 /
+                               static_cast<double>(after.world_steps - before.world_steps);
+  std::printf("[ figures  ] %d cycles of 5 RPDOs + SYNC -> 5 TPDOs in %.2f s: round trip median %.0f us, "
+              "p99 %.0f us, max %.0f us; %zu/%d TPDOs; serving thread %.1f us CPU per emulated ms "
+              "(%.1f %% of a core)\n",
+              cycles, wall_s, rtt_us[rtt_us.size() / 2], rtt_us[rtt_us.size() * 99 / 100], rtt_us.back(), tpdos,
+              5 * cycles, cpu_per_ms_us, cpu_per_ms_us / 10.0);
+  EXPECT_GT(tpdos, static_cast<std::size_t>(4 * cycles));
+  EXPECT_LT(rtt_us[rtt_us.size() / 2], 5000.0);
+}
+
+TEST_F(CanCell, FiguresHubForwardsFramesBetweenTwoPeers) {
+  Peer a(bus());
+  const int b_fd = [&] {
+    const int fd = ::socket(AF_UNIX, SOCK_SEQPACKET | SOCK_CLOEXEC, 0);
+    ::sockaddr_un addr{};
+    addr.sun_family = AF_UNIX;
+    std::strncpy(addr.sun_path, bus().c_str(), sizeof addr.sun_path - 1);
+    EXPECT_EQ(::connect(fd, reinterpret_cast<::sockaddr*>(&addr), sizeof addr), 0);
+    return fd;
+  }();
+  std::this_thread::sleep_for(20ms);
+  const int n = 50000;
+  std::atomic<int> received{0};
+  std::thread reader([&] {
+    std::uint8_t rec[16];
+    while (received < n) {
+      pollfd p{b_fd, POLLIN, 0};
+      if (::poll(&p, 1, 500) <= 0) break;
+      if (::recv(b_fd, rec, sizeof rec, 0) != 16) break;
+      ++received;
+    }
+  });
+  const auto t0 = std::chrono::steady_clock::now();
+  // A window of 1000 frames in flight (the hub queues for a slow reader, but only so far: a
+  // SocketCAN receive queue is bounded too).
+  for (int i = 0; i < n; ++i) {
+    while (i - received.load() > 1000) std::this_thread::yield();
+    a.send(0x123, {static_cast<std::uint8_t>(i), static_cast<std::uint8_t>(i >> 8)});
+  }
+  reader.join();
+  const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  ::close(b_fd);
+  std::printf("[ figures  ] hub: %d of %d frames forwarded peer to peer in %.3f s = %.0f frames/s (overruns %llu)\n",
+              received.load(), n, s, received / s, static_cast<unsigned long long>(emu->stats().can_overruns));
+  EXPECT_EQ(received.load(), n);
+}
+
+TEST_F(Drives, FiguresServerCostOfOneCycleWithFiveDrives) {
+  power_up();
+  // Enable all five in CSP by SDO; RPDO1/TPDO1 mapped as the contract says, for every node.
+  for (std::uint8_t n = 1; n <= 5; ++n) {
+    const auto r = n, tp = static_cast<std::uint8_t>(0x80 + n);
+    const std::uint32_t sdo = 0x600U + n;
+    for (const auto& c : std::vector<std::vector<std::uint8_t>>{
+             {0x23, 0x00, 0x14, 0x01, r, 0x02, 0x00, 0x80}, {0x23, 0x00, 0x16, 0x01, 0x10, 0x00, 0x40, 0x60},
+             {0x23, 0x00, 0x16, 0x02, 0x20, 0x00, 0x7A, 0x60}, {0x2F, 0x00, 0x16, 0x00, 0x02, 0, 0, 0},
+             {0x2F, 0x00, 0x14, 0x02, 0x01, 0, 0, 0}, {0x23, 0x00, 0x14, 0x01, r, 0x02, 0x00, 0x00},
+             {0x23, 0x00, 0x18, 0x01, tp, 0x01, 0x00, 0xC0}, {0x23, 0x00, 0x1A, 0x01, 0x10, 0x00, 0x41, 0x60},
+             {0x23, 0x00, 0x1A, 0x02, 0x20, 0x00, 0x64, 0x60}, {0x2F, 0x00, 0x1A, 0x00, 0x02, 0, 0, 0},
+             {0x2F, 0x00, 0x18, 0x02, 0x01, 0, 0, 0}, {0x23, 0x00, 0x18, 0x01, tp, 0x01, 0x00, 0x40},
+             {0x2F, 0x60, 0x60, 0x00, 0x08, 0, 0, 0}}) {
+      out.clear();
+      Frame f;
+      f.id = sdo;
+      f.len = 8;
+      std::copy(c.begin(), c.end(), f.data.begin());
+      server.receive(f, t, out);
+      ASSERT_EQ(out.size(), 1u);
+      ASSERT_EQ(out[0].data[0], 0x60) << str(out[0]);
+    }
+  }
+  send(0x000, {0x01, 0x00});
+  const int cycles = 20000;
+  const auto t0 = std::chrono::steady_clock::now();
+  std::size_t tpdos = 0;
+  for (int c = 0; c < cycles; ++c) {
+    out.clear();
+    const std::uint16_t cw = c < 10 ? 0x06 : c < 20 ? 0x07 : 0x0F;
+    for (std::uint8_t n = 1; n <= 5; ++n) {
+      const auto v = static_cast<std::uint32_t>(kQ0Counts + (c % 200));
+      server.receive(frame(0x200 + n, {static_cast<std::uint8_t>(cw), 0, static_cast<std::uint8_t>(v),
+                                       static_cast<std::uint8_t>(v >> 8), 0, 0}),
+                     t, out);
+    }
+    server.receive(frame(0x080, {}), t, out);
+    tpdos += out.size();
+    t += 0.001;
+    server.tick(t, out);
+    world_step();
+  }
+  const double us = std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - t0).count() / cycles;
+  std::printf("[ figures  ] CAN server: %.2f us per 1 ms cycle (5 RPDOs, SYNC, 5 TPDOs, tick, step)\n", us);
+  EXPECT_EQ(tpdos, static_cast<std::size_t>(5 * cycles));
+  EXPECT_EQ(server.drive_state(5), State::kOperationEnabled);
+  EXPECT_LT(us, 500.0);
 }

@@ -105,6 +105,8 @@ struct EmulatorStats {
   std::uint64_t can_sdo_requests = 0;
   std::uint64_t can_emcys = 0;
   std::uint64_t ati_requests = 0;
+  /// CPU time the serving thread has used (world steps, servers, hub), s.
+  double serve_cpu_s = 0.0;
 };
 
 /// The emulated cell. Thread: the constructor, start/stop and the accessors from one thread;
