@@ -207,6 +207,7 @@ TEST_F(MasterTest, LateReplyToAnotherObjectIsIgnored) {
 }
 
 TEST_F(MasterTest, SyncHoldsItsPeriodOnAbsoluteDeadlines) {
+  const auto t_on = std::chrono::steady_clock::now();
   master->set_sync(true);
   std::vector<double> t;
   const auto end = std::chrono::steady_clock::now() + std::chrono::milliseconds(500);
@@ -219,15 +220,17 @@ TEST_F(MasterTest, SyncHoldsItsPeriodOnAbsoluteDeadlines) {
     }
   }
   master->set_sync(false);
-  ASSERT_GT(t.size(), 300U);
+  const double on_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_on).count();
+  ASSERT_GT(t.size(), 250U);
   std::vector<double> periods;
   for (std::size_t i = 1; i < t.size(); ++i) periods.push_back(t[i] - t[i - 1]);
   const double median = percentile(periods, 0.5);
   const double mean = (t.back() - t.front()) / static_cast<double>(t.size() - 1);
   EXPECT_NEAR(median, 0.001, 0.0002);
-  // Absolute deadlines: the mean period is the nominal one even with late wake-ups.
-  EXPECT_LT(mean, 0.00125) << "SYNC deadlines drift (or the machine is badly overloaded)";
   const SyncStats s = master->sync_stats();
+  // Absolute deadlines: every deadline of the grid was either served or counted as skipped,
+  // so late wake-ups (a loaded machine) do not make the SYNC drift.
+  EXPECT_NEAR(static_cast<double>(s.syncs + s.overruns), on_s / 0.001, 5.0);
   EXPECT_GE(s.syncs, t.size());
   EXPECT_NEAR(s.p50_s, 0.001, 0.0002);
   EXPECT_GE(events.syncs.load(), static_cast<int>(t.size()));

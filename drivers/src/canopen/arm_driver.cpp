@@ -64,6 +64,7 @@ struct CanopenArm::Impl final : MasterListener {
     bool have_tpdo = false;
     Steady::time_point tpdo_time{};
     bool got = false;  // TPDO1 since the last SYNC
+    std::uint64_t tpdo_count = 0;
     std::int32_t target = 0;
     std::int32_t hold_target = 0;
     std::uint16_t cw = 0;
@@ -299,6 +300,7 @@ struct CanopenArm::Impl final : MasterListener {
     n->have_tpdo = true;
     n->tpdo_time = tf.received;
     n->got = true;
+    ++n->tpdo_count;
     const State st = cia402::decode_state(n->sw);
     if (st != n->last_state) {
       n->last_state = st;
@@ -640,7 +642,11 @@ struct CanopenArm::Impl final : MasterListener {
   /// Sets the wanted state of `js` and waits until they are all in it. Empty: success.
   std::string walk(const std::vector<std::size_t>& js, State want) {
     const auto t0 = Steady::now();
+    // A node counts as there only from its second TPDO1 after this point: what arrived before
+    // may predate an EMCY we are reacting to (the drive's Fault shows in the next TPDO).
+    std::vector<std::uint64_t> start_count(js.size());
     on_io([&] {
+      for (std::size_t k = 0; k < js.size(); ++k) start_count[k] = nodes[js[k]].tpdo_count;
       for (auto j : js) {
         nodes[j].want = want;
         nodes[j].state_since = Steady::now();
@@ -654,18 +660,20 @@ struct CanopenArm::Impl final : MasterListener {
         std::uint16_t sw;
         bool have;
         Steady::time_point since;
+        std::uint64_t count;
       };
       std::vector<Snap> snap;
       on_io([&] {
         for (auto j : js) {
           const auto& n = nodes[j];
-          snap.push_back({n.have_tpdo ? cia402::decode_state(n.sw) : State::kUnknown, n.sw, n.have_tpdo, n.state_since});
+          snap.push_back({n.have_tpdo ? cia402::decode_state(n.sw) : State::kUnknown, n.sw, n.have_tpdo,
+                          n.state_since, n.tpdo_count});
         }
       });
       bool all = true;
       const auto now = Steady::now();
       for (std::size_t k = 0; k < js.size(); ++k) {
-        if (snap[k].have && snap[k].st == want) continue;
+        if (snap[k].have && snap[k].st == want && snap[k].count >= start_count[k] + 2) continue;
         all = false;
         if (now - snap[k].since > step) {
           const Node& n = nodes[js[k]];
@@ -843,7 +851,13 @@ std::error_code CanopenArm::reset() {
   }
   if (s.empty()) {
     const State want = reactivate ? State::kOperationEnabled : State::kSwitchOnDisabled;
-    s = d.walk(d.all_joints(), want);
+    std::vector<std::size_t> walking;
+    d.on_io([&] {
+      for (const auto& n : d.nodes) {
+        if (reactivate || n.pdo_on) walking.push_back(n.joint);
+      }
+    });
+    s = d.walk(walking, want);
   }
   d.on_io([&] {
     for (auto& n : d.nodes) n.allow_fault_reset = false;
