@@ -885,7 +885,8 @@ const char* emulate_usage() noexcept {
          "          [--force ft300:PATH] [--force ati-can] [--seed N]\n"
          "          [--fault SWITCH]... [--control FIFO] [--no-noise] [--no-power-up-stream]\n"
          "          [--arm-baud B] [--force-baud B] [--can-nodes 1..n] [--ati-base 0x010]\n"
-         "          [--ati-counts-per-force N] [--ati-counts-per-torque N]\n"
+         "          [--can-counts-per-revolution 131072] [--can-gear-ratio 1] [--can-zero-offset 0]\n"
+         "          [--can-direction 1] [--ati-counts-per-force N] [--ati-counts-per-torque N]\n"
          "        serves a Dynamixel servo chain (IDs 1..n, one per joint) and an FT 300 on\n"
          "        pseudo-terminals linked at PATH, or CiA 402 drives (nodes 1..n) and an ATI\n"
          "        Net F/T box on a CAN bus emulated over a SOCK_SEQPACKET socket at PATH, backed\n"
@@ -943,6 +944,7 @@ int emulate_main(std::span<const std::string_view> args) {
   bool noise = true;
   bool canopen_arm = false;
   std::vector<std::uint8_t> can_nodes;
+  EmulatedDrive drive;  // conversions for every drive
   auto value = [&](std::size_t& i) -> std::string {
     if (i + 1 >= args.size()) throw std::invalid_argument(std::string(args[i]) + " needs a value");
     return std::string(args[++i]);
@@ -986,6 +988,14 @@ int emulate_main(std::span<const std::string_view> args) {
         throw std::invalid_argument("--ati-base: expected an 11-bit ID up to 0x7F9 (e.g. 0x010), not " + v);
       }
       o.ati_base_id = static_cast<std::uint32_t>(b);
+    } else if (a == "--can-counts-per-revolution") {
+      drive.counts_per_revolution = static_cast<std::int32_t>(std::stol(value(i)));
+    } else if (a == "--can-gear-ratio") {
+      drive.gear_ratio = std::stod(value(i));
+    } else if (a == "--can-zero-offset") {
+      drive.zero_offset_counts = static_cast<std::int32_t>(std::stol(value(i)));
+    } else if (a == "--can-direction") {
+      drive.direction = std::stoi(value(i));
     } else if (a == "--ati-counts-per-force") {
       o.ati_counts_per_force = std::stod(value(i));
     } else if (a == "--ati-counts-per-torque") {
@@ -1009,8 +1019,11 @@ int emulate_main(std::span<const std::string_view> args) {
   if (o.ati_can && !canopen_arm) throw std::invalid_argument("--force ati-can needs --arm canopen:unix:PATH (the box sits on the arm's bus)");
   if (!can_nodes.empty() && !canopen_arm) throw std::invalid_argument("--can-nodes needs --arm canopen:unix:PATH");
   o.canopen_arm = canopen_arm;
+  if (canopen_arm && can_nodes.empty()) {
+    for (std::size_t j = 0; j < o.sim.arm.joints.size(); ++j) can_nodes.push_back(static_cast<std::uint8_t>(j + 1));
+  }
   for (const auto id : can_nodes) {
-    EmulatedDrive d;
+    EmulatedDrive d = drive;
     d.node_id = id;
     o.can_drives.push_back(d);
   }
@@ -1031,17 +1044,7 @@ int emulate_main(std::span<const std::string_view> args) {
   for (const auto& f : faults) emu.apply_fault(f);
   if (!o.arm_link.empty()) std::printf("arm: dynamixel:%s -> %s\n", o.arm_link.c_str(), emu.arm_slave().c_str());
   if (!o.force_link.empty()) std::printf("force: ft300:%s -> %s\n", o.force_link.c_str(), emu.force_slave().c_str());
-  if (canopen_arm) {
-    std::vector<EmulatedDrive> drives = o.can_drives;
-    if (drives.empty()) {
-      for (std::size_t j = 0; j < o.sim.arm.joints.size(); ++j) {
-        EmulatedDrive d;
-        d.node_id = static_cast<std::uint8_t>(j + 1);
-        drives.push_back(d);
-      }
-    }
-    std::printf("arm: canopen:unix:%s (nodes %s)\n", o.can_bus_path.c_str(), node_list(drives).c_str());
-  }
+  if (canopen_arm) std::printf("arm: canopen:unix:%s (nodes %s)\n", o.can_bus_path.c_str(), node_list(o.can_drives).c_str());
   if (o.ati_can) std::printf("force: ati-can base 0x%03X on unix:%s\n", o.ati_base_id, o.can_bus_path.c_str());
   std::printf("ready\n");
   std::fflush(stdout);
