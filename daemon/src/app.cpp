@@ -374,6 +374,21 @@ App::Impl::Impl(Config c) : config(std::move(c)), kin(tracker::default_arm()) {
   if (const int n = store->mark_interrupted(); n > 0)
     spdlog::warn("store: {} contour(s) left in progress by the previous run marked incomplete", n);
   backend = make_backend(config, kin.spec());
+  // Quantised encoders: a move counts as complete when every joint is within
+  // move_tolerance_rad of its set-point, which a 4096-count servo (1.5 mrad per count) cannot
+  // meet at the default 0.05 mrad. The default is raised to one count; an explicit setting
+  // below it is kept, with a warning.
+  if (const double step = backend.position_resolution_rad; step > config.params.move_tolerance_rad) {
+    if (config.param_overrides.count("move_tolerance_rad") == 0) {
+      spdlog::info("tracker: move_tolerance_rad {:.5f} rad -> {:.5f} rad (one encoder count of the {})",
+                   config.params.move_tolerance_rad, step, backend.arm_description);
+      config.params.move_tolerance_rad = step;
+    } else {
+      spdlog::warn("tracker: move_tolerance_rad {:.5f} rad is below one encoder count ({:.5f} rad) of the {}: "
+                   "stepwise moves may never count as complete (TIMEOUT faults)",
+                   config.params.move_tolerance_rad, step, backend.arm_description);
+    }
+  }
   spdlog::info("backend {} up{}", backend.backend->name(),
                backend.object_path.empty() ? std::string()
                                            : fmt::format(" (part '{}' from {})", backend.object_name, backend.object_path));
@@ -690,9 +705,17 @@ void App::Impl::fill_status_for(Session& s, v1::Status& out) {
   out.set_points_stored(writer->committed(snap.contour_id));
   // A device fault reaches the status with what the driver says (the tracker thread only
   // knows that the arm or the sensor is not ok).
+  // While idle the tracker has no fault of its own: the device's shows (FAULT_ARM for the arm,
+  // FAULT_SENSOR_STALE for the force table) until it recovers or ResetFault resets it.
   if (const std::string dev = device_faults(); !dev.empty()) {
-    const std::string& tracker_text = out.fault_message();
-    out.set_fault_message(tracker_text.empty() ? dev : tracker_text + " [" + dev + "]");
+    if (out.fault() == v1::FAULT_NONE) {
+      out.set_fault(backend.backend->arm().state() != drivers::DeviceState::kActive ? v1::FAULT_ARM
+                                                                                    : v1::FAULT_SENSOR_STALE);
+      out.set_fault_message(dev);
+    } else {
+      const std::string& tracker_text = out.fault_message();
+      out.set_fault_message(tracker_text.empty() ? dev : tracker_text + " [" + dev + "]");
+    }
   }
 }
 

@@ -2,7 +2,9 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <array>
+#include <cmath>
 #include <filesystem>
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
@@ -150,6 +152,11 @@ BackendSetup make_hardware_backend(const Config& config, const tracker::ArmSpec&
     throw;
   }
   BackendSetup s;
+  if (const auto* dxl = std::get_if<drivers::dynamixel::ArmConfig>(&hw.arm.settings)) {
+    for (const auto& j : dxl->joints)
+      s.position_resolution_rad = std::max(s.position_resolution_rad,
+                                           2.0 * M_PI / (dxl->counts_per_revolution * j.gear_ratio));
+  }
   s.arm_description = hw.arm.describe();
   s.force_description = hw.force.describe();
   s.backend = std::make_unique<drivers::HardwareBackend>(std::move(arm_dev), std::move(force_dev),

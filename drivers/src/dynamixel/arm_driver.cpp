@@ -434,8 +434,13 @@ struct DynamixelArm::Impl {
   }
 
   void publish_invalid() {
+    // Not valid, but keep the last measured positions: a reader that holds "the measured
+    // position" on a fault must not be handed zeros (the arm would jump there after a reset).
     JointState s;
     s.count = n;
+    for (std::size_t j = 0; j < n; ++j) {
+      s.position_rad[j] = counts_to_rad(cfg.joints[j], cfg.counts_per_revolution, present_counts[j]);
+    }
     s.t_s = clock->now_s();
     s.seq = ++seq;
     s.ok = false;

@@ -18,6 +18,8 @@ struct BackendSetup {
   std::string object_path;   ///< sim: the part file
   std::string arm_description;    ///< hardware: "dynamixel arm on /dev/ttyUSB0"
   std::string force_description;  ///< hardware: "ft300 force table on /dev/ttyUSB1"
+  /// hardware: the coarsest joint's encoder step, rad (one count); 0: continuous (sim).
+  double position_resolution_rad = 0.0;
 };
 
 /// The shipped sample part square-60.json: next to the executable
