@@ -165,6 +165,33 @@ TEST_F(Drives, BootUpAtPowerUpAndAfterResetCommunicationOrResetNode) {
   EXPECT_EQ(server.drive_state(1), State::kSwitchOnDisabled);
 }
 
+TEST_F(Drives, ResetCommunicationKeepsTheDriveObjectsResetNodeDoesNot) {
+  power_up();
+  send(0x601, {0x2F, 0x60, 0x60, 0x00, 0x08, 0, 0, 0});  // 0x6060 = 8
+  send(0x601, {0x2B, 0x17, 0x10, 0x00, 0x64, 0x00, 0, 0});  // 0x1017 = 100 ms
+  send(0x000, {0x82, 0x01});
+  EXPECT_EQ(send(0x601, {0x40, 0x17, 0x10, 0x00, 0, 0, 0, 0}), Strings{"581: 4B 17 10 00 00 00 00 00"});
+  EXPECT_EQ(send(0x601, {0x40, 0x60, 0x60, 0x00, 0, 0, 0, 0}), Strings{"581: 4F 60 60 00 08 00 00 00"});
+  send(0x000, {0x81, 0x01});
+  EXPECT_EQ(send(0x601, {0x40, 0x60, 0x60, 0x00, 0, 0, 0, 0}), Strings{"581: 4F 60 60 00 00 00 00 00"});
+}
+
+TEST_F(Drives, EventDrivenTpdoGoesOutOnChange) {
+  power_up();
+  // TPDO2 (0x1801, COB-ID 0x281): statusword only, type 255, inhibit 0.
+  send(0x601, {0x23, 0x01, 0x18, 0x01, 0x81, 0x02, 0x00, 0xC0});
+  send(0x601, {0x23, 0x01, 0x1A, 0x01, 0x10, 0x00, 0x41, 0x60});
+  send(0x601, {0x2F, 0x01, 0x1A, 0x00, 0x01, 0, 0, 0});
+  EXPECT_EQ(send(0x601, {0x23, 0x01, 0x18, 0x01, 0x81, 0x02, 0x00, 0x40}), Strings{"581: 60 01 18 01 00 00 00 00"});
+  EXPECT_TRUE(tick(0.001).empty());  // pre-operational
+  send(0x000, {0x01, 0x01});
+  EXPECT_EQ(tick(0.001), Strings{"281: 40 02"});  // first one
+  EXPECT_TRUE(tick(0.001).empty());               // unchanged
+  controlword(1, 0x0006);
+  EXPECT_EQ(tick(0.001), Strings{"281: 31 02"});
+  EXPECT_TRUE(send(0x080, {}).empty());  // not a synchronous PDO
+}
+
 TEST_F(Drives, SdoExpeditedReadsOfTheIdentity) {
   power_up();
   // 0x1000 device type: 43 = 4 bytes expedited; 0x00020192 (CiA 402 servo drive).
