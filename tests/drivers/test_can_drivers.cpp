@@ -114,10 +114,22 @@ TEST(CanDrivers, FiveNodesBootAndEnableWithoutMoving) {
               st.boot_time_s * 1e3, st.enable_time_s * 1e3, static_cast<unsigned long long>(st.sdo_transfers));
 }
 
-TEST(CanDrivers, PdoExchangeHoldsOneKilohertzAndFollowsACommand) {
+/// The PDO exchange with the I/O thread at normal scheduling (0) or SCHED_FIFO (priority).
+class PdoExchange : public ::testing::TestWithParam<int> {};
+
+TEST_P(PdoExchange, HoldsOneKilohertzAndFollowsACommand) {
   CanCell cell;
   LogLines log;
-  ActiveArm a(cell, log);
+  auto cfg = cell.arm_config(log);
+  cfg.io_thread_rt_priority = GetParam();
+  struct Arm {
+    explicit Arm(canopen::CanopenArmConfig c) : arm(std::move(c)) {
+      EXPECT_FALSE(arm.configure()) << arm.last_error();
+      EXPECT_FALSE(arm.activate()) << arm.last_error();
+    }
+    ~Arm() { (void)arm.cleanup(); }
+    canopen::CanopenArm arm;
+  } a(cfg);
   ASSERT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
   hold_for(a.arm, 0.3);
   const auto s0 = a.arm.stats();
@@ -149,13 +161,18 @@ TEST(CanDrivers, PdoExchangeHoldsOneKilohertzAndFollowsACommand) {
   EXPECT_GT(sets, 0.9 * syncs);
   EXPECT_NEAR(s.sync_period_p50_s, 0.001, 0.0002);
   EXPECT_LT(s.round_trip_p50_s, 0.001);
-  std::printf("[ figures ] SYNC at 1 kHz with 5 drives over the emulator: %.0f SYNCs in 2 s (%.1f Hz), "
+  std::printf("[ figures ] I/O thread %s: SYNC at 1 kHz with 5 drives over the emulator: %.0f SYNCs in 2 s (%.1f Hz), "
               "period p50 %.1f us p99 %.1f us max %.1f us, jitter p99 %.1f us, overruns %llu; "
               "complete TPDO sets %.1f %%; RPDO+SYNC -> last TPDO1 p50 %.1f us p99 %.1f us max %.1f us\n",
-              syncs, syncs / 2.0, s.sync_period_p50_s * 1e6, s.sync_period_p99_s * 1e6, s.sync_period_max_s * 1e6,
+              GetParam() ? "SCHED_FIFO" : "SCHED_OTHER", syncs, syncs / 2.0, s.sync_period_p50_s * 1e6, s.sync_period_p99_s * 1e6, s.sync_period_max_s * 1e6,
               s.sync_jitter_p99_s * 1e6, static_cast<unsigned long long>(s.sync_overruns - s0.sync_overruns),
               100.0 * sets / syncs, s.round_trip_p50_s * 1e6, s.round_trip_p99_s * 1e6, s.round_trip_max_s * 1e6);
 }
+
+INSTANTIATE_TEST_SUITE_P(CanDrivers, PdoExchange, ::testing::Values(0, 20),
+                         [](const ::testing::TestParamInfo<int>& i) {
+                           return i.param ? std::string("RealtimeIoThread") : std::string("NormalIoThread");
+                         });
 
 TEST(CanDrivers, StoppedHeartbeatIsReportedAndResetBootsTheNodeAgain) {
   CanCell cell;

@@ -135,6 +135,9 @@ void validate(const CanopenArmConfig& c) {
   }
   positive(c.stale_command_timeout_s, "stale_command_timeout_s");
   positive(c.stale_state_timeout_s, "stale_state_timeout_s");
+  if (c.io_thread_rt_priority < 0 || c.io_thread_rt_priority > 99) {
+    throw std::invalid_argument("canopen arm: io_thread_rt_priority must be 0..99 (0 = normal scheduling)");
+  }
 }
 
 }  // namespace contourd::drivers::canopen

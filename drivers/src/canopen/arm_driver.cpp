@@ -112,6 +112,7 @@ struct CanopenArm::Impl final : MasterListener {
     m.sync_period_s = c.sync_period_s;
     m.sdo_timeout_s = c.sdo_timeout_s;
     m.sdo_retries = c.sdo_retries;
+    m.io_thread_rt_priority = c.io_thread_rt_priority;
     m.log = c.log;
     return m;
   }

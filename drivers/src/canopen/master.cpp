@@ -7,7 +7,11 @@
 #include <boost/asio/io_context.hpp>
 #include <boost/asio/post.hpp>
 #include <boost/asio/steady_timer.hpp>
+#include <pthread.h>
+#include <sched.h>
+
 #include <cmath>
+#include <cstring>
 #include <cstdio>
 #include <future>
 #include <limits>
@@ -454,6 +458,14 @@ void Master::start(MasterListener* listener) {
   auto f = started.get_future();
   d.thread = std::thread([&d, &started] {
     d.io_thread_id = std::this_thread::get_id();
+    if (d.cfg.io_thread_rt_priority > 0) {
+      ::sched_param sp{};
+      sp.sched_priority = std::min(d.cfg.io_thread_rt_priority, 99);
+      if (const int err = ::pthread_setschedparam(::pthread_self(), SCHED_FIFO, &sp)) {
+        d.log(kLogWarning, std::string("I/O thread: SCHED_FIFO ") + std::to_string(sp.sched_priority) +
+                               " refused (" + std::strerror(err) + "); normal scheduling");
+      }
+    }
     started.set_value();
     d.io.run();
   });

@@ -97,6 +97,9 @@ struct CanopenArmConfig {
   double stale_command_timeout_s = 0.050;
   /// A TPDO set older than this (no complete set of TPDO1s since) makes read() not ok, s.
   double stale_state_timeout_s = 0.020;
+  /// SCHED_FIFO priority of the driver's I/O thread (SYNC producer), 1..99; 0 = normal
+  /// scheduling. Needs CAP_SYS_NICE; refused, the driver logs a warning and runs on.
+  int io_thread_rt_priority = 0;
   /// The clock samples are stamped with; nullptr: SteadyClock::instance().
   const Clock* clock = nullptr;
   /// Log lines (boot steps, device identities, faults, error frames). May be empty.

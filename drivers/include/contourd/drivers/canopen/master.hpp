@@ -57,6 +57,9 @@ struct MasterConfig {
   int sdo_retries = 1;                        ///< extra attempts of a whole transfer after a timeout
   /// How often the heartbeat consumer checks the nodes, s.
   double heartbeat_check_period_s = 0.010;
+  /// SCHED_FIFO priority of the I/O thread (1..99); 0 leaves it SCHED_OTHER. Refused
+  /// (no CAP_SYS_NICE): a warning in the log, the thread runs on.
+  int io_thread_rt_priority = 0;
   LogSink log;
 };
 
