@@ -973,7 +973,11 @@ TEST_F(CanCell, FiguresPdoRoundTripAndServingCostWithFiveDrivesAtOneKilohertz) {
   std::this_thread::sleep_for(10ms);
   m.receive(5ms, 20ms);
   std::vector<double> rtt_us;
+  const auto idle0 = emu->stats();
+  std::this_thread::sleep_for(300ms);
   const auto before = emu->stats();
+  const double idle_us = (before.serve_cpu_s - idle0.serve_cpu_s) * 1e6 /
+                         static_cast<double>(before.world_steps - idle0.world_steps);
   const auto wall0 = std::chrono::steady_clock::now();
   const int cycles = 1000;
   std::size_t tpdos = 0;
@@ -1000,9 +1004,9 @@ TEST_F(CanCell, FiguresPdoRoundTripAndServingCostWithFiveDrivesAtOneKilohertz) {
                                static_cast<double>(after.world_steps - before.world_steps);
   std::printf("[ figures  ] %d cycles of 5 RPDOs + SYNC -> 5 TPDOs in %.2f s: round trip median %.0f us, "
               "p99 %.0f us, max %.0f us; %zu/%d TPDOs; serving thread %.1f us CPU per emulated ms "
-              "(%.1f %% of a core)\n",
+              "(%.1f %% of a core; %.1f us with no traffic)\n",
               cycles, wall_s, rtt_us[rtt_us.size() / 2], rtt_us[rtt_us.size() * 99 / 100], rtt_us.back(), tpdos,
-              5 * cycles, cpu_per_ms_us, cpu_per_ms_us / 10.0);
+              5 * cycles, cpu_per_ms_us, cpu_per_ms_us / 10.0, idle_us);
   EXPECT_GT(tpdos, static_cast<std::size_t>(4 * cycles));
   EXPECT_LT(rtt_us[rtt_us.size() / 2], 5000.0);
 }
