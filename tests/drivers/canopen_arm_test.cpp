@@ -4,6 +4,10 @@
 // CiA 402 diagram, CSP: position = target at SYNC; profile position: set-point handshake) answers
 // the PDOs.
 #include <gtest/gtest.h>
+#include <net/if.h>
+
+#include <cerrno>
+#include <cstring>
 
 #include <atomic>
 #include <cmath>
@@ -559,6 +563,36 @@ TEST(CanopenArmConfigTest, CountsAndRadiansFollowTheContractFormula) {
   EXPECT_EQ(rad_to_counts(j, 131072, 0.5), -19861);
   EXPECT_NEAR(counts_to_rad(j, 131072, -19861), 0.5, 1e-4);
   EXPECT_EQ(rad_to_counts(j, 131072, 0.0), 1000);
+}
+
+}  // namespace
+}  // namespace contourd::drivers::canopen
+
+namespace contourd::drivers::canopen {
+namespace {
+
+TEST(CanopenArmSocketCan, AMissingInterfaceOrKernelSupportIsNamedInTheError) {
+  CanopenArmConfig c;
+  c.bus = "can0";
+  c.joints = default_canopen_joints(1);
+  CanopenArm arm(c);
+  EXPECT_TRUE(arm.configure());
+  EXPECT_EQ(arm.state(), DeviceState::kUnconfigured);
+  EXPECT_EQ(arm.last_error().rfind("bus can0: SocketCAN can0: ", 0), 0U) << arm.last_error();
+}
+
+TEST(CanopenArmSocketCan, SilentVcanBusFailsTheBootLikeTheSeqpacketOne) {
+  const int fd = ::socket(PF_CAN, SOCK_RAW, CAN_RAW);
+  if (fd < 0) GTEST_SKIP() << "needs AF_CAN: socket(PF_CAN, SOCK_RAW, CAN_RAW) failed (" << std::strerror(errno) << ")";
+  ::close(fd);
+  if (::if_nametoindex("vcan0") == 0) GTEST_SKIP() << "needs a vcan0 interface (ip link add vcan0 type vcan)";
+  CanopenArmConfig c;
+  c.bus = "vcan0";
+  c.joints = default_canopen_joints(1);
+  c.boot_timeout_s = 0.05;
+  CanopenArm arm(c);
+  EXPECT_TRUE(arm.configure());
+  EXPECT_EQ(arm.last_error(), "node 1: no boot-up after 3 attempts");
 }
 
 }  // namespace
