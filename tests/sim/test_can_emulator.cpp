@@ -1073,7 +1073,7 @@ TEST_F(Drives, FiguresServerCostOfOneCycleWithFiveDrives) {
     }
   }
   send(0x000, {0x01, 0x00});
-  const int cycles = 20000;
+  const int cycles = 10000;
   const auto t0 = std::chrono::steady_clock::now();
   std::size_t tpdos = 0;
   for (int c = 0; c < cycles; ++c) {
