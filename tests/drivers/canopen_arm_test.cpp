@@ -414,6 +414,53 @@ TEST_F(ArmTest, EmcyFaultsTheArmNamingTheNodeAndResetWalksBackToOperationEnabled
   drive.stop();
 }
 
+TEST_F(ArmTest, ResetRightAfterAMoveHoldsWhereTheJointIsNotWhereItWasEnabled) {
+  CanopenArm arm(one_joint_config(listener.path()));
+  scripted_configure(arm);
+  TestDrive drive(peer, 1000);
+  drive.start();
+  ASSERT_FALSE(arm.activate()) << arm.last_error();
+  JointCommand cmd;
+  cmd.count = 1;
+  cmd.position_rad[0] = 0.1;
+  const std::int32_t moved = static_cast<std::int32_t>(std::lround(0.1 * 131072 / (2 * std::numbers::pi)));
+  ASSERT_TRUE(poll_until([&] {
+    (void)arm.write(cmd);
+    return drive.position_counts == moved;
+  }));
+  (void)arm.write(cmd);
+  drive.fault(0x7121);
+  ASSERT_TRUE(poll_until([&] { return arm.state() == DeviceState::kFault; }));
+  const std::size_t before = drive.targets().size();
+  ASSERT_FALSE(arm.reset()) << arm.last_error();  // well within stale_command_timeout_s
+  const auto targets = drive.targets();
+  for (std::size_t i = before; i < targets.size(); ++i) EXPECT_EQ(targets[i], moved) << "target " << i;
+  drive.stop();
+}
+
+TEST_F(ArmTest, DeactivateRightAfterAMoveHoldsWhereTheJointIsNotWhereItWasEnabled) {
+  CanopenArm arm(one_joint_config(listener.path()));
+  scripted_configure(arm);
+  TestDrive drive(peer, 1000);
+  drive.start();
+  ASSERT_FALSE(arm.activate()) << arm.last_error();
+  JointCommand cmd;
+  cmd.count = 1;
+  cmd.position_rad[0] = 0.1;
+  const std::int32_t moved = static_cast<std::int32_t>(std::lround(0.1 * 131072 / (2 * std::numbers::pi)));
+  ASSERT_TRUE(poll_until([&] {
+    (void)arm.write(cmd);
+    return drive.position_counts == moved;
+  }));
+  (void)arm.write(cmd);
+  const std::size_t before = drive.targets().size();
+  ASSERT_FALSE(arm.deactivate()) << arm.last_error();  // well within stale_command_timeout_s
+  const auto targets = drive.targets();
+  ASSERT_GT(targets.size(), before);
+  for (std::size_t i = before; i < targets.size(); ++i) EXPECT_EQ(targets[i], moved) << "target " << i;
+  drive.stop();
+}
+
 TEST_F(ArmTest, FaultStatuswordWithoutEmcyIsAFaultToo) {
   CanopenArm arm(one_joint_config(listener.path()));
   scripted_configure(arm);

@@ -225,9 +225,11 @@ struct CanopenArm::Impl final : MasterListener {
     const bool active = cyclic_active.load();
     const bool fresh = active && have_command &&
                        clock->now_s() - latest.t_s <= cfg.stale_command_timeout_s;
-    if (active && have_command && !fresh && !holding) {
+    if (!fresh && !holding) {
+      // Commands went stale, or the cyclic exchange stopped (fault, reset, deactivate): hold
+      // where the joints are now, never at an older hold position.
       holding = true;
-      stale_holds.fetch_add(1, std::memory_order_relaxed);
+      if (active) stale_holds.fetch_add(1, std::memory_order_relaxed);
       for (auto& n : nodes) n.hold_target = n.actual;
     }
     if (fresh) holding = false;
