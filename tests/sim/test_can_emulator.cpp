@@ -22,6 +22,7 @@
 #include <filesystem>
 #include <numbers>
 #include <optional>
+#include <random>
 #include <string>
 #include <thread>
 #include <vector>
@@ -505,6 +506,48 @@ TEST_F(Drives, SwitchesSilenceStopHeartbeatsAndBootLate) {
   EXPECT_EQ(send(0x000, {0x82, 0x02}), Strings{"702: 00"});  // one-shot
   server.clear_switches();
   EXPECT_EQ(send(0x000, {0x82, 0x03}), Strings{"703: 00"});
+}
+
+TEST_F(Drives, RandomFramesNeverGetMoreThanOneSdoAnswerAndNothingMalformed) {
+  power_up();
+  std::mt19937 rng(7);
+  const std::uint32_t ids[] = {0x000, 0x080, 0x601, 0x602, 0x605, 0x201, 0x301, 0x77F, 0x010, 0x123};
+  std::size_t answers = 0;
+  for (int i = 0; i < 100000; ++i) {
+    Frame f;
+    f.id = ids[rng() % std::size(ids)];
+    f.len = static_cast<std::uint8_t>(f.id >= 0x600 && rng() % 4 ? 8 : rng() % 9);
+    for (std::size_t k = 0; k < f.len; ++k) f.data[k] = static_cast<std::uint8_t>(rng());
+    // Keep most SDO requests on objects that exist, and NMT on our nodes, so deep paths run.
+    if (f.id >= 0x600 && rng() % 2) {
+      static const std::uint16_t idx[] = {0x1000, 0x1008, 0x1400, 0x1600, 0x1800, 0x1A00, 0x6040, 0x6060, 0x607A, 0x1016};
+      const auto x = idx[rng() % std::size(idx)];
+      f.data[1] = static_cast<std::uint8_t>(x);
+      f.data[2] = static_cast<std::uint8_t>(x >> 8);
+      f.data[3] = static_cast<std::uint8_t>(rng() % 4);
+    }
+    if (f.id == 0 && f.len == 2) f.data[1] = static_cast<std::uint8_t>(rng() % 7);
+    out.clear();
+    t += 0.0001;
+    server.receive(f, t, out);
+    std::size_t sdo = 0;
+    for (const auto& o : out) {
+      ASSERT_LE(o.len, 8u);
+      if (o.id >= 0x581 && o.id <= 0x585) {
+        ++sdo;
+        EXPECT_EQ(o.len, 8u);
+        EXPECT_EQ(o.id, f.id - 0x80);
+      }
+    }
+    EXPECT_LE(sdo, 1u) << str(f);
+    answers += sdo;
+    if (i % 100 == 0) {
+      out.clear();
+      server.tick(t, out);
+      world_step();
+    }
+  }
+  EXPECT_GT(answers, 10000u);
 }
 
 TEST(AtiBox, ShortRequestGetsTwoRepliesInTheManualsLayout) {
