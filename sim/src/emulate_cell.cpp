@@ -884,7 +884,7 @@ const char* emulate_usage() noexcept {
   return "  emulate --part PART.json [--arm dynamixel:PATH | --arm canopen:unix:PATH]\n"
          "          [--force ft300:PATH] [--force ati-can] [--seed N]\n"
          "          [--fault SWITCH]... [--control FIFO] [--no-noise] [--no-power-up-stream]\n"
-         "          [--arm-baud B] [--force-baud B] [--can-nodes 1..n] [--ati-base 0x010]\n"
+         "          [--arm-baud B] [--force-baud B] [--arm-gear-ratio G] [--can-nodes 1..n] [--ati-base 0x010]\n"
          "          [--can-counts-per-revolution 131072] [--can-gear-ratio 1] [--can-zero-offset 0]\n"
          "          [--can-direction 1] [--ati-counts-per-force N] [--ati-counts-per-torque N]\n"
          "        serves a Dynamixel servo chain (IDs 1..n, one per joint) and an FT 300 on\n"
@@ -941,6 +941,7 @@ int emulate_main(std::span<const std::string_view> args) {
   EmulatorOptions o;
   std::string part_path;
   std::vector<std::string> faults;
+  double arm_gear_ratio = 1.0;  // --arm-gear-ratio: every servo geared down by this
   bool noise = true;
   bool canopen_arm = false;
   std::vector<std::uint8_t> can_nodes;
@@ -1007,12 +1008,22 @@ int emulate_main(std::span<const std::string_view> args) {
     } else if (a == "--fault") faults.push_back(value(i));
     else if (a == "--control") o.control_fifo = value(i);
     else if (a == "--arm-baud") o.arm_baud = std::stoul(value(i));
+    else if (a == "--arm-gear-ratio") arm_gear_ratio = std::stod(value(i));
     else if (a == "--force-baud") o.force_baud = std::stoul(value(i));
     else if (a == "--no-noise") noise = false;
     else if (a == "--no-power-up-stream") o.force_power_up_stream = false;
     else throw std::invalid_argument("unknown option " + std::string(a));
   }
   if (part_path.empty()) throw std::invalid_argument("emulate needs --part PART.json");
+  if (!(arm_gear_ratio > 0.0)) throw std::invalid_argument("--arm-gear-ratio must be > 0");
+  if (arm_gear_ratio != 1.0) {
+    for (std::size_t j = 0; j < o.sim.arm.joints.size(); ++j) {
+      EmulatedServo sv;
+      sv.id = static_cast<std::uint8_t>(j + 1);
+      sv.gear_ratio = arm_gear_ratio;
+      o.servos.push_back(sv);
+    }
+  }
   if (o.arm_link.empty() && o.force_link.empty() && o.can_bus_path.empty()) {
     throw std::invalid_argument("emulate needs --arm and/or --force");
   }

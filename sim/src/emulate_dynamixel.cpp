@@ -165,8 +165,11 @@ std::uint8_t DynamixelServer::write(Servo& s, std::uint16_t address, std::span<c
   if (address < xm::kTorqueEnable.address && torque) return static_cast<std::uint8_t>(dxl::ErrorNumber::kAccess);
   if (address == xm::kGoalPosition.address && data.size() >= 4) {
     const auto goal = bytes::get_i32_le(data);
-    const auto lo = static_cast<std::int32_t>(get(s.table, xm::kMinPositionLimit));
-    const auto hi = static_cast<std::int32_t>(get(s.table, xm::kMaxPositionLimit));
+    // Position mode (3) holds the goal to the position limits; extended position mode (4) to
+    // +-1,048,575 counts (the limits do not apply).
+    const bool extended = get(s.table, xm::kOperatingMode) == static_cast<std::uint32_t>(xm::OperatingMode::kExtendedPosition);
+    const auto lo = extended ? -xm::kExtendedPositionLimitCounts : static_cast<std::int32_t>(get(s.table, xm::kMinPositionLimit));
+    const auto hi = extended ? xm::kExtendedPositionLimitCounts : static_cast<std::int32_t>(get(s.table, xm::kMaxPositionLimit));
     if (goal < lo || goal > hi) return static_cast<std::uint8_t>(dxl::ErrorNumber::kDataLimit);
   }
   if (address == xm::kTorqueEnable.address && data[0] > 1) return static_cast<std::uint8_t>(dxl::ErrorNumber::kDataRange);
