@@ -198,8 +198,8 @@ TEST_F(AtiTest, NonZeroStatusNamesItsBits) {
   ASSERT_FALSE(s.activate());
   box.status = 0x8001;
   ForceReading r;
-  ASSERT_TRUE(poll_until([&] { return s.stats().last_status == 0x8001; }));
-  EXPECT_FALSE(s.read(r));
+  ASSERT_TRUE(poll_until([&] { return !s.read(r) && r.seq > 0; }));
+  EXPECT_EQ(s.stats().last_status, 0x8001);
   EXPECT_EQ(s.last_error(), "ATI 0x010: status 0x8001: bit 15 any error, bit 0");
   EXPECT_EQ(s.state(), DeviceState::kActive);
 }

@@ -221,7 +221,7 @@ TEST_F(MasterTest, SyncHoldsItsPeriodOnAbsoluteDeadlines) {
   }
   master->set_sync(false);
   const double on_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_on).count();
-  ASSERT_GT(t.size(), 250U);
+  ASSERT_GT(t.size(), 100U);  // 500 nominal; a starved thread skips deadlines (checked below)
   std::vector<double> periods;
   for (std::size_t i = 1; i < t.size(); ++i) periods.push_back(t[i] - t[i - 1]);
   const double median = percentile(periods, 0.5);

@@ -107,12 +107,14 @@ struct AtiCanSensor::Impl {
   std::string fault_text;      // latched
   std::string condition_text;  // current non-latched condition (status, saturation)
 
-  LatestValue<ForceReading> measured;
+  LatestValue<ForceReading> measured;  // producer: the I/O thread only
   ForceReading tracker_view;
+  ForceReading last_reading;           // I/O thread
 
   // I/O thread.
   Steady::time_point deadline{}, last_request{}, last_sample{}, last_gap_log{};
   bool have_sample = false;
+  double sample_count = 0.0, ref_offset = 0.0, last_sample_s = 0.0;
   std::uint16_t last_sample_number = 0;
   Steady::time_point last_sample_time{};
   std::uint64_t seq = 0;
@@ -204,24 +206,41 @@ struct AtiCanSensor::Impl {
         rt_pos = (rt_pos + 1) % kRtWindow;
       }
     }
-    // Sample-number gaps beyond what the time between our samples explains.
+    // Sample-number gaps beyond what the elapsed time explains. offset = samples counted -
+    // seconds * rate: a reply delayed on its way lowers it for a moment, a real jump (samples
+    // the box made that we never saw beyond the poll period) raises it for good. The reference
+    // is the highest offset seen, decaying slowly (clock drift); a rise of more than 2.5
+    // samples above it counts as a gap.
+    const double t_s = std::chrono::duration<double>(t.time_since_epoch()).count();
     if (have_sample) {
-      const double dt = std::chrono::duration<double>(t - last_sample_time).count();
-      const double expected = dt * cfg.box_sample_rate_hz;  // increments the box made meanwhile
-      const double skipped = samples_skipped(last_sample_number, s.sample_number);
-      const double beyond = skipped + 1.0 - expected;
-      if (beyond > std::max(2.0, 0.5 * expected) && skipped < 30000) {
-        const auto n = static_cast<std::uint64_t>(std::lround(beyond));
-        gaps.fetch_add(n, std::memory_order_relaxed);
-        if (t - last_gap_log > std::chrono::seconds(1)) {
-          last_gap_log = t;
-          log(kLogInfo, "sample number jumped " + std::to_string(last_sample_number) + " -> " +
-                            std::to_string(s.sample_number) + " in " + std::to_string(dt * 1e3) +
-                            " ms (" + std::to_string(n) + " samples more than the poll period explains; " +
-                            std::to_string(gaps.load()) + " so far)");
+      const std::uint16_t skipped = samples_skipped(last_sample_number, s.sample_number);
+      const double dt = t_s - last_sample_s;
+      if (skipped >= 30000) {
+        sample_count = 0.0;  // went backwards (box restarted): start again
+        ref_offset = -t_s * cfg.box_sample_rate_hz;
+      } else {
+        sample_count += skipped + 1.0;
+        const double offset = sample_count - t_s * cfg.box_sample_rate_hz;
+        if (offset > ref_offset + 2.5) {
+          const auto n = static_cast<std::uint64_t>(std::lround(offset - ref_offset));
+          gaps.fetch_add(n, std::memory_order_relaxed);
+          ref_offset = offset;
+          if (t - last_gap_log > std::chrono::seconds(1)) {
+            last_gap_log = t;
+            log(kLogInfo, "sample number jumped " + std::to_string(last_sample_number) + " -> " +
+                              std::to_string(s.sample_number) + " in " + std::to_string(dt * 1e3) +
+                              " ms (" + std::to_string(n) + " samples more than the time explains; " +
+                              std::to_string(gaps.load()) + " so far)");
+          }
+        } else {
+          ref_offset = std::max(offset, ref_offset - 2.0 * dt);
         }
       }
+    } else {
+      sample_count = 0.0;
+      ref_offset = -t_s * cfg.box_sample_rate_hz;
     }
+    last_sample_s = t_s;
     have_sample = true;
     last_sample_number = s.sample_number;
     last_sample_time = t;
@@ -260,6 +279,7 @@ struct AtiCanSensor::Impl {
       }
     }
     measured.publish(r);
+    last_reading = r;
     ++window_samples;
     const double w = std::chrono::duration<double>(t - window_start).count();
     if (w >= 1.0) {
@@ -269,8 +289,9 @@ struct AtiCanSensor::Impl {
     }
   }
 
+  /// I/O thread only (the mailbox has one producer): the last values, marked not ok.
   void publish_invalid() {
-    ForceReading r;
+    ForceReading r = last_reading;
     r.t_s = clock->now_s();
     r.ok = false;
     r.seq = ++seq;
@@ -425,7 +446,6 @@ std::error_code AtiCanSensor::deactivate() {
   auto& d = *impl_;
   d.polling = false;
   d.was_active = false;
-  d.publish_invalid();
   if (d.state == DeviceState::kActive) d.state = DeviceState::kInactive;
   return {};
 }
@@ -435,7 +455,6 @@ std::error_code AtiCanSensor::cleanup() {
   d.polling = false;
   d.was_active = false;
   d.stop();
-  d.publish_invalid();
   d.state = DeviceState::kUnconfigured;
   return {};
 }

@@ -370,14 +370,6 @@ struct CanopenArm::Impl final : MasterListener {
     measured.publish(s);
   }
 
-  void publish_invalid() noexcept {
-    JointState s;
-    s.count = nodes.size();
-    s.t_s = clock->now_s();
-    s.seq = ++seq;
-    s.ok = false;
-    measured.publish(s);
-  }
 
   void on_emcy(const Emcy& e) override {
     Node* n = find(e.node);
@@ -778,7 +770,6 @@ std::error_code CanopenArm::deactivate() {
   d.cyclic_active = false;
   d.active_since_s = 1e300;
   d.was_active = false;
-  d.publish_invalid();
   if (d.state != DeviceState::kActive) return {};
   std::string s = d.walk(d.all_joints(), State::kSwitchedOn);
   if (s.empty()) s = d.walk(d.all_joints(), State::kReadyToSwitchOn);
@@ -795,7 +786,6 @@ std::error_code CanopenArm::cleanup() {
   auto& d = *impl_;
   d.cyclic_active = false;
   d.was_active = false;
-  d.publish_invalid();
   if (d.master.running()) {
     if (!d.link_lost) {
       // Drives disabled first, then their consumer of our heartbeat off, pre-operational,
