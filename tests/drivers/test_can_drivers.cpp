@@ -32,6 +32,7 @@ struct CanCell {
     o.ati_can = true;
     o.fault_seed = 11;
     o.sim.seed = 11;
+    options = o;
     emu = std::make_unique<sim::CellEmulator>(o);
     for (const auto& f : faults_before_start) emu->apply_fault(f);
     emu->start();
@@ -62,6 +63,7 @@ struct CanCell {
   }
 
   TempDir dir;
+  sim::EmulatorOptions options;
   std::unique_ptr<sim::CellEmulator> emu;
 };
 
@@ -285,6 +287,35 @@ TEST(CanDrivers, SilentNodeIsReportedAndResetBootsItWhenItIsBack) {
   ASSERT_FALSE(a.arm.reset()) << a.arm.last_error() << "\n" << log.all();
   EXPECT_EQ(a.arm.state(), DeviceState::kActive);
   EXPECT_TRUE(wait_until([&] { return a.arm.read(js); }, 1.0));
+}
+
+TEST(CanDrivers, HubGoneIsALinkLossAndResetReconnectsAndBootsAgain) {
+  CanCell cell;
+  LogLines log, flog;
+  ActiveArm a(cell, log);
+  ASSERT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
+  ati::AtiCanSensor force(cell.force_config(flog));
+  ASSERT_FALSE(force.configure()) << force.last_error();
+  ASSERT_FALSE(force.activate());
+  cell.emu->stop();
+  cell.emu.reset();  // closes every peer: EOF on the seqpacket sockets
+  ASSERT_TRUE(wait_until([&] { return a.arm.state() == DeviceState::kFault; }, 1.0));
+  EXPECT_NE(a.arm.last_error().find("bus " + cell.bus() + ": link lost"), std::string::npos) << a.arm.last_error();
+  ASSERT_TRUE(wait_until([&] { return force.state() == DeviceState::kFault; }, 1.0));
+  EXPECT_NE(force.last_error().find("link lost"), std::string::npos) << force.last_error();
+  EXPECT_TRUE(a.arm.reset());  // nobody listens yet: the reconnect fails and says so
+  EXPECT_NE(a.arm.last_error().find("connect failed"), std::string::npos) << a.arm.last_error();
+  cell.emu = std::make_unique<sim::CellEmulator>(cell.options);
+  cell.emu->start();
+  ASSERT_FALSE(a.arm.reset()) << a.arm.last_error() << "\n" << log.all();
+  EXPECT_EQ(a.arm.state(), DeviceState::kActive);
+  EXPECT_TRUE(log.contains("reset done: 5 node(s) booted again")) << log.all();
+  ASSERT_FALSE(force.reset()) << force.last_error();
+  ForceReading r;
+  EXPECT_TRUE(wait_until([&] { return force.read(r); }, 1.0));
+  hold_for(a.arm, 0.2);
+  EXPECT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
+  (void)force.cleanup();
 }
 
 TEST(CanDrivers, ForceTableOnTheArmsBusReadsTheCell) {

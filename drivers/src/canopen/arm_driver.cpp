@@ -814,7 +814,7 @@ std::error_code CanopenArm::reset() {
   if (d.link_lost || !d.master.running()) {
     d.master.stop();
     if (auto s = d.start_master(); !s.empty()) {
-      d.set_setup_error(s);
+      d.fault(s);
       return std::make_error_code(std::errc::no_such_device);
     }
     d.on_io([&] {
