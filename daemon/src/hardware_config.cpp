@@ -168,6 +168,9 @@ const std::vector<Key<DynamixelDraft>>& dynamixel_keys() {
     k.push_back({"counts_per_revolution", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
                    d.cfg.counts_per_revolution = static_cast<std::int32_t>(r.integer(v, q, 2, 1 << 24));
                  }});
+    k.push_back({"extended_position", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
+                   d.cfg.extended_position = r.boolean(v, q);
+                 }});
     k.push_back({"expected_model", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
                    d.cfg.expected_model = static_cast<std::uint16_t>(r.integer(v, q, 0, 65535));
                  }});

@@ -164,6 +164,7 @@ ids = [11, 12, 13, 14, 15]
 zero_offset_counts = [2048, 2000, 2100, 2048, 1024]
 direction = [1, -1, 1, 1, -1]
 gear_ratio = 2.5
+extended_position = true
 upper_rad = 1.0
 retries = 4
 cycle_period_s = 0.002
@@ -191,6 +192,7 @@ TEST(Config, HardwareSectionsFillTheDriversConfigs) {
   EXPECT_EQ(a.joints[4].direction, -1);
   EXPECT_EQ(a.joints[3].gear_ratio, 2.5);
   EXPECT_EQ(a.retries, 4);
+  EXPECT_TRUE(a.extended_position);
   EXPECT_EQ(a.cycle_period_s, 0.002);
   EXPECT_TRUE(c.hardware.arm.lower_rad.empty());  // the arm model's
   ASSERT_EQ(c.hardware.arm.upper_rad.size(), 5U);
@@ -282,6 +284,21 @@ TEST(Backend, HardwareJointCountMustMatchTheArmModel) {
     EXPECT_NE(std::string(e.what()).find("c.toml:6:"), std::string::npos) << e.what();
     EXPECT_NE(std::string(e.what()).find("ids has 3 entries but the arm model has 5 joints"), std::string::npos)
         << e.what();
+  }
+}
+
+TEST(Backend, AGearedJointInPositionModeIsRefusedNamingExtendedPosition) {
+  const auto dir = temp_dir("hwgear");
+  const auto f = write_file(dir / "c.toml",
+                            "[backend]\ntype = \"hardware\"\n[hardware.arm]\ndriver = \"dynamixel\"\npath = \"/tmp/x\"\n"
+                            "ids = [1, 2, 3, 4, 5]\ngear_ratio = 4\n[hardware.force]\ndriver = \"ft300\"\npath = \"/tmp/y\"\n");
+  const Config c = from_args({"--config", f.c_str()});
+  try {
+    (void)make_backend(c, contourd::tracker::default_arm());
+    FAIL() << "accepted a 4:1 joint range in single-turn position mode";
+  } catch (const ConfigError& e) {
+    EXPECT_NE(std::string(e.what()).find("c.toml:3:"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("needs extended_position"), std::string::npos) << e.what();
   }
 }
 

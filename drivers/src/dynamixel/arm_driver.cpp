@@ -66,16 +66,20 @@ void validate(const ArmConfig& c) {
     if (!(j.lower_rad < j.upper_rad)) {
       throw std::invalid_argument(at + ": lower_rad must be below upper_rad");
     }
-    // Position mode (3) accepts 0 .. counts_per_revolution - 1.
+    // Position mode (3) accepts 0 .. counts_per_revolution - 1, extended position mode (4)
+    // ±1,048,575.
     const auto a = rad_to_counts(j, c.counts_per_revolution, j.lower_rad);
     const auto b = rad_to_counts(j, c.counts_per_revolution, j.upper_rad);
-    if (std::min(a, b) < 0 || std::max(a, b) > c.counts_per_revolution - 1) {
+    const std::int32_t lo = c.extended_position ? -xm430::kExtendedPositionLimitCounts : 0;
+    const std::int32_t hi = c.extended_position ? xm430::kExtendedPositionLimitCounts : c.counts_per_revolution - 1;
+    if (std::min(a, b) < lo || std::max(a, b) > hi) {
       throw std::invalid_argument(at + ": limits [" + std::to_string(j.lower_rad) + ", " +
                                   std::to_string(j.upper_rad) + "] rad map to counts " +
                                   std::to_string(std::min(a, b)) + ".." +
-                                  std::to_string(std::max(a, b)) +
-                                  ", outside position mode's 0.." +
-                                  std::to_string(c.counts_per_revolution - 1));
+                                  std::to_string(std::max(a, b)) + ", outside " +
+                                  (c.extended_position ? "extended position mode's " : "position mode's ") +
+                                  std::to_string(lo) + ".." + std::to_string(hi) +
+                                  (c.extended_position ? "" : " (a geared joint needs extended_position)"));
     }
   }
   if (!(c.transaction_timeout_s > 0.0)) {
@@ -351,8 +355,8 @@ struct DynamixelArm::Impl {
           !s.empty())
         return s;
     }
-    if (auto s = write_all(xm430::kOperatingMode, static_cast<std::uint32_t>(xm430::OperatingMode::kPosition),
-                           "operating mode");
+    const auto mode = cfg.extended_position ? xm430::OperatingMode::kExtendedPosition : xm430::OperatingMode::kPosition;
+    if (auto s = write_all(xm430::kOperatingMode, static_cast<std::uint32_t>(mode), "operating mode");
         !s.empty())
       return s;
     if (auto s = write_all(xm430::kProfileAcceleration, cfg.profile_acceleration, "profile acceleration");

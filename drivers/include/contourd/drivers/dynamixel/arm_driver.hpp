@@ -42,6 +42,12 @@ struct ArmConfig {
   serial::SerialConfig serial;
   std::vector<JointConfig> joints;
   std::int32_t counts_per_revolution = 4096;
+  /// Operating Mode 4 (extended position: multi-turn, goals in ±1,048,575 counts) instead of 3
+  /// (position: 0..counts_per_revolution-1, one motor revolution). A joint geared down
+  /// (gear_ratio > 1) needs it once its range spans more than one motor revolution; it also
+  /// multiplies the joint's resolution by the gear ratio (4096 counts of a direct-drive joint
+  /// are 1.5 mrad, which a force-controlled trace cannot regulate finely: drivers/src/dynamixel/README.md).
+  bool extended_position = false;
   /// Model number every servo must report (XM430-W350: 1020); 0 accepts any.
   std::uint16_t expected_model = 1020;
   /// Profile Velocity (112) and Acceleration (108) in the servo's units (0.229 rpm,
