@@ -85,22 +85,48 @@ Result run(tracker::Mode mode, int counts_per_rev, double force_rate_hz) {
   return r;
 }
 
-void report(const char* what, tracker::Mode mode, int cpr, double hz) {
+Result report(const char* what, tracker::Mode mode, int cpr, double hz) {
   const Result r = run(mode, cpr, hz);
   std::printf("%-34s %-10s cpr %6d force %4.0f Hz: %4zu points rms %.3f max %.3f cov %5.1f %% closed %d fault %s\n",
               what, mode == tracker::Mode::kStepwise ? "stepwise" : "continuous", cpr, hz, r.score.points,
               r.score.rms_m * 1e3, r.score.max_m * 1e3, r.score.coverage * 100.0, r.closed,
               tracker::to_string(r.fault));
+  return r;
 }
 
-TEST(SerialLimits, ReportsWhatQuantisationAndTheSensorRateCost) {
-  for (auto mode : {tracker::Mode::kContinuous, tracker::Mode::kStepwise}) {
-    report("simulator as is", mode, 0, 500.0);
-    report("100 Hz force", mode, 0, 100.0);
-    report("4096 counts", mode, 4096, 500.0);
-    report("4096 counts + 100 Hz force", mode, 4096, 100.0);
-    report("4096 x 4 counts + 100 Hz force", mode, 4096 * 4, 100.0);
+// The simulator's bounds (tests/sim/test_sim_trace.cpp).
+void expect_within_bounds(const Result& r) {
+  EXPECT_TRUE(r.closed);
+  EXPECT_EQ(r.fault, tracker::FaultCode::kNone);
+  EXPECT_LE(r.score.rms_m, 0.00025);
+  EXPECT_LE(r.score.max_m, 0.001);
+  EXPECT_GE(r.score.coverage, 0.9);
+}
+
+class SerialLimits : public ::testing::TestWithParam<tracker::Mode> {};
+
+TEST_P(SerialLimits, TheTrackerCopesWithTheFt300RateAndAGearedChainButNotWithDirectDriveCounts) {
+  const tracker::Mode mode = GetParam();
+  (void)report("simulator as is", mode, 0, 500.0);
+  // 100 Hz force (held samples, seq unchanged between frames): the bounds hold.
+  expect_within_bounds(report("100 Hz force", mode, 0, 100.0));
+  // A 4:1 geared chain (16384 counts per joint turn, 0.38 mrad) with the FT 300: the bounds hold.
+  const Result geared = report("4096 x 4 counts + 100 Hz force", mode, 4096 * 4, 100.0);
+  expect_within_bounds(geared);
+  // Direct drive (4096 counts, 1.5 mrad: about 2 N of contact force per count): worse, and
+  // stepwise cannot settle the force in the band (it hunts between counts).
+  const Result direct = report("4096 counts + 100 Hz force", mode, 4096, 100.0);
+  if (mode == tracker::Mode::kStepwise) {
+    EXPECT_FALSE(direct.closed);
+  } else {
+    EXPECT_GT(direct.score.rms_m, geared.score.rms_m);
+    EXPECT_LT(direct.score.points, geared.score.points);
   }
 }
+
+INSTANTIATE_TEST_SUITE_P(Modes, SerialLimits, ::testing::Values(tracker::Mode::kContinuous, tracker::Mode::kStepwise),
+                         [](const auto& info) {
+                           return std::string(info.param == tracker::Mode::kStepwise ? "stepwise" : "continuous");
+                         });
 
 }  // namespace
