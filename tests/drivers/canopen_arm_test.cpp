@@ -385,7 +385,9 @@ TEST_F(ArmTest, EnablesWithoutMovingThenFollowsClampedCommandsAndHoldsWhenTheySt
   const auto sdo = drive.sdo();
   ASSERT_FALSE(sdo.empty());
   EXPECT_EQ(sdo.back(), (RawFrame{0x601, {0x23, 0x16, 0x10, 0x01, 0x00, 0x00, 0x00, 0x00}}));
-  EXPECT_EQ(drive.nmt().back(), (RawFrame{0x000, {0x80, 0x01}}));
+  // NMT has no reply: give the drive's thread the time to take it in.
+  EXPECT_TRUE(poll_until([&] { return drive.nmt().back() == RawFrame{0x000, {0x80, 0x01}}; }))
+      << to_text(drive.nmt().back());
   drive.stop();
 }
 
