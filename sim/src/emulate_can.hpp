@@ -148,6 +148,8 @@ class CanHub {
   /// Sends `f` to every peer but `except` (a peer key, or -1).
   void send_all(const Frame& f, int except = -1);
   [[nodiscard]] std::size_t peers() const noexcept { return peers_.size(); }
+  /// A paused peer is not read (its frames back up in its socket, as in a full TX queue).
+  void set_paused(int key, bool paused) noexcept;
   [[nodiscard]] const std::string& path() const noexcept { return path_; }
 
   std::uint64_t frames_in = 0;     ///< records received from peers
@@ -161,6 +163,7 @@ class CanHub {
     int fd = -1;
     int key = 0;
     bool dead = false;
+    bool paused = false;
     std::deque<::can_frame> queue;
   };
   bool write_one(Peer& p, const ::can_frame& cf);

@@ -80,7 +80,7 @@ CanHub::~CanHub() {
 void CanHub::add_poll_fds(std::vector<pollfd>& fds) const {
   fds.push_back({listen_fd_, POLLIN, 0});
   for (const auto& p : peers_) {
-    fds.push_back({p.fd, static_cast<short>(POLLIN | (p.queue.empty() ? 0 : POLLOUT)), 0});
+    fds.push_back({p.fd, static_cast<short>((p.paused ? 0 : POLLIN) | (p.queue.empty() ? 0 : POLLOUT)), 0});
   }
 }
 
@@ -93,6 +93,12 @@ bool CanHub::write_one(Peer& p, const ::can_frame& cf) {
   if (w < 0 && (errno == EAGAIN || errno == EWOULDBLOCK || errno == ENOBUFS)) return false;
   p.dead = true;  // EPIPE, ECONNRESET: the peer is gone
   return true;
+}
+
+void CanHub::set_paused(int key, bool paused) noexcept {
+  for (auto& p : peers_) {
+    if (p.key == key) p.paused = paused;
+  }
 }
 
 void CanHub::send_all(const Frame& f, int except) {

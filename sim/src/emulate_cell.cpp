@@ -5,6 +5,7 @@
 #include <poll.h>
 #include <pty.h>
 #include <signal.h>
+#include <sys/prctl.h>
 #include <sys/stat.h>
 #include <termios.h>
 #include <time.h>
@@ -257,6 +258,7 @@ struct CellEmulator::Impl {
       log("force: ft300 " + force.link_path + " -> " + force.slave_name);
     }
     if (can) {
+      if (opt.can_bitrate > 0) bit_s = 1.0 / opt.can_bitrate;
       try {
         hub = std::make_unique<detail::CanHub>(opt.can_bus_path);
       } catch (...) {
@@ -611,29 +613,90 @@ struct CellEmulator::Impl {
     return u(rng) < can_drop_p;
   }
 
-  /// Puts what the nodes said on the bus.
-  void emit_can() {
-    for (const auto& f : can_out) {
-      ++can_frames_out;
-      if (lost_on_bus()) {
-        ++can_dropped;
-        continue;
-      }
-      hub->send_all(f);
-    }
-    can_out.clear();
-  }
-
-  /// A frame one peer put on the bus: to every other peer and to the emulated nodes.
-  void from_peer(const Frame& f, int key, double now_s) {
-    if (f.is_error()) return;  // a controller does not transmit error frames
+  /// A frame leaves the wire: from a peer (`from` = its key) to every other peer and to the
+  /// emulated nodes; from the nodes (`from` = 0) to every peer.
+  void deliver(const Frame& f, int from, double now_s) {
     if (lost_on_bus()) {
       ++can_dropped;
       return;
     }
-    hub->send_all(f, key);
+    if (from == 0) {
+      hub->send_all(f);
+      return;
+    }
+    hub->send_all(f, from);
     if (canopen) canopen->receive(f, now_s, can_out);
     if (ati) ati->receive(f, can_out);
+  }
+
+  /// Puts what the nodes said on the bus (at `t_s`: when it was said).
+  void emit_can(double t_s) {
+    for (const auto& f : can_out) {
+      ++can_frames_out;
+      if (bit_s > 0.0) bus_queue.push_back({f, 0, t_s});
+      else deliver(f, 0, t_s);
+    }
+    can_out.clear();
+  }
+
+  /// A frame one peer put on the bus.
+  void from_peer(const Frame& f, int key, double now_s) {
+    if (f.is_error()) return;  // a controller does not transmit error frames
+    if (bit_s > 0.0) {
+      bus_queue.push_back({f, key, now_s});
+      pace_peer(key);
+    } else {
+      deliver(f, key, now_s);
+    }
+  }
+
+  /// Paced bus: a peer with kTxQueueFrames waiting is not read until the wire takes them.
+  static constexpr std::size_t kTxQueueFrames = 16;
+  void pace_peer(int key) {
+    std::size_t waiting = 0;
+    for (const auto& b : bus_queue) waiting += b.from == key;
+    hub->set_paused(key, waiting >= kTxQueueFrames);
+  }
+
+  /// Bits a frame occupies on the wire, worst-case bit stuffing (11-bit: 47 + 8n + stuff bits
+  /// over the 34 + 8n stuffed bits; 29-bit: 67 + 8n, over 54 + 8n).
+  static int frame_bits(const Frame& f) noexcept {
+    const int n = f.is_remote() ? 0 : std::min<int>(f.len, 8);
+    return f.is_extended() ? 67 + 8 * n + (54 + 8 * n - 1) / 4 : 47 + 8 * n + (34 + 8 * n - 1) / 4;
+  }
+  /// Arbitration: lower wins; an 11-bit frame beats a 29-bit one with the same base ID.
+  static std::uint32_t arbitration_key(const Frame& f) noexcept {
+    return f.is_extended() ? ((f.arbitration_id() >> 18) << 1) | 1U : f.arbitration_id() << 1;
+  }
+
+  /// Paced bus: moves it on to `now_s` (frames leave the wire one after the other, the lowest
+  /// identifier among those waiting first); returns when the frame on the wire is done.
+  double pump(double now_s) {
+    for (;;) {
+      if (on_wire) {
+        if (wire_done_s > now_s) return wire_done_s;
+        on_wire = false;
+        bus_free_s = wire_done_s;
+        deliver(wire.f, wire.from, now_s);
+        emit_can(wire_done_s);  // the nodes answer when the frame has arrived
+      }
+      if (bus_queue.empty()) return 1e300;
+      double first_s = bus_queue.front().t_s;
+      for (const auto& b : bus_queue) first_s = std::min(first_s, b.t_s);
+      const double start_s = std::max(bus_free_s, first_s);
+      std::size_t pick = bus_queue.size();
+      for (std::size_t i = 0; i < bus_queue.size(); ++i) {
+        if (bus_queue[i].t_s > start_s) continue;
+        if (pick == bus_queue.size() || arbitration_key(bus_queue[i].f) < arbitration_key(bus_queue[pick].f)) pick = i;
+      }
+      wire = bus_queue[pick];
+      bus_queue.erase(bus_queue.begin() + static_cast<std::ptrdiff_t>(pick));
+      if (wire.from != 0) pace_peer(wire.from);
+      on_wire = true;
+      const double d = frame_bits(wire.f) * bit_s;
+      wire_done_s = start_s + d;
+      bus_busy_s += d;
+    }
   }
 
   void apply(std::string_view line) {
@@ -691,6 +754,7 @@ struct CellEmulator::Impl {
       counters.can_overruns = hub->overruns;
       counters.can_frames_out = can_frames_out;
       counters.can_dropped = can_dropped;
+      counters.can_bus_busy_s = bus_busy_s;
     }
     if (canopen) {
       counters.can_syncs = canopen->syncs;
@@ -710,6 +774,9 @@ struct CellEmulator::Impl {
     double world_s = 0.0;
     std::array<std::uint8_t, 1024> buf{};
     bool powered_up = false;
+    double next_bus_s = 1e300;
+    // A paced bus sleeps for a frame's time (100 us at 1 Mbit/s): no timer slack.
+    if (bit_s > 0.0) ::prctl(PR_SET_TIMERSLACK, 1UL, 0UL, 0UL, 0UL);
     std::vector<pollfd> fds;
     std::vector<std::pair<Frame, int>> can_in;
     while (!stop_flag.load() && !stop.load()) {
@@ -730,7 +797,8 @@ struct CellEmulator::Impl {
       if (hub) {
         if (bus_off && t >= bus_off_until_s) end_bus_off();
         if (canopen) canopen->tick(t, can_out);
-        emit_can();
+        emit_can(t);
+        if (bit_s > 0.0) next_bus_s = pump(t);
       }
       come_back(arm, t);
       come_back(force, t);
@@ -750,6 +818,7 @@ struct CellEmulator::Impl {
       const nfds_t nf = fds.size();
       t = now_s();
       double wait_s = std::max(0.0, std::min(world_s - t, kWorldStepS));
+      if (bit_s > 0.0) wait_s = std::max(0.0, std::min(wait_s, next_bus_s - t));
       bool spin = false;
       for (const Line* l : {&arm, &force}) {
         if (l->queued.empty()) continue;
@@ -796,8 +865,9 @@ struct CellEmulator::Impl {
         if (!can_in.empty()) {
           const double now = now_s();
           for (const auto& [f, key] : can_in) from_peer(f, key, now);
-          emit_can();
+          emit_can(now);
         }
+        if (bit_s > 0.0) next_bus_s = pump(now_s());
       }
     }
   }
@@ -812,6 +882,19 @@ struct CellEmulator::Impl {
   std::unique_ptr<detail::CanHub> hub;
   std::vector<Frame> can_out;
   double can_drop_p = 0.0;
+  // Paced bus (can_bitrate > 0).
+  struct BusFrame {
+    Frame f;
+    int from = 0;     // peer key; 0: the emulated nodes
+    double t_s = 0.0; // when it was ready to send
+  };
+  double bit_s = 0.0;
+  std::vector<BusFrame> bus_queue;
+  BusFrame wire;
+  bool on_wire = false;
+  double wire_done_s = 0.0;
+  double bus_free_s = 0.0;
+  double bus_busy_s = 0.0;
   bool bus_off = false;
   double bus_off_until_s = 0.0;
   std::uint64_t can_frames_out = 0;
@@ -886,7 +969,8 @@ const char* emulate_usage() noexcept {
          "          [--fault SWITCH]... [--control FIFO] [--no-noise] [--no-power-up-stream]\n"
          "          [--arm-baud B] [--force-baud B] [--arm-gear-ratio G] [--can-nodes 1..n] [--ati-base 0x010]\n"
          "          [--can-counts-per-revolution 131072] [--can-gear-ratio 1] [--can-zero-offset 0]\n"
-         "          [--can-direction 1] [--ati-counts-per-force N] [--ati-counts-per-torque N]\n"
+         "          [--can-direction 1] [--can-bitrate B] [--ati-counts-per-force N]\n"
+         "          [--ati-counts-per-torque N]\n"
          "        serves a Dynamixel servo chain (IDs 1..n, one per joint) and an FT 300 on\n"
          "        pseudo-terminals linked at PATH, or CiA 402 drives (nodes 1..n) and an ATI\n"
          "        Net F/T box on a CAN bus emulated over a SOCK_SEQPACKET socket at PATH, backed\n"
@@ -989,6 +1073,8 @@ int emulate_main(std::span<const std::string_view> args) {
         throw std::invalid_argument("--ati-base: expected an 11-bit ID up to 0x7F9 (e.g. 0x010), not " + v);
       }
       o.ati_base_id = static_cast<std::uint32_t>(b);
+    } else if (a == "--can-bitrate") {
+      o.can_bitrate = static_cast<std::uint32_t>(std::stoul(value(i)));
     } else if (a == "--can-counts-per-revolution") {
       drive.counts_per_revolution = static_cast<std::int32_t>(std::stol(value(i)));
     } else if (a == "--can-gear-ratio") {

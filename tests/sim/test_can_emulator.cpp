@@ -1140,3 +1140,107 @@ TEST_F(Drives, FiguresServerCostOfOneCycleWithFiveDrives) {
   EXPECT_EQ(server.drive_state(5), State::kOperationEnabled);
   EXPECT_LT(us, 500.0);
 }
+
+TEST(CanBusPaced, FramesTakeTheirBitTimeAndTheLowestIdentifierWins) {
+  std::string tmp = (fs::temp_directory_path() / "contourd-can-XXXXXX").string();
+  ASSERT_TRUE(::mkdtemp(tmp.data()));
+  const fs::path dir = tmp;
+  {
+    contourd::sim::EmulatorOptions o;
+    o.sim.part = contourd::sim::load_part(fs::path(CONTOURD_PARTS_DIR) / "square-60.json");
+    o.can_bus_path = (dir / "bus").string();
+    o.ati_can = true;
+    o.can_bitrate = 10000;  // 10 kbit/s: an 8-byte frame is 135 bits (worst-case stuffing) = 13.5 ms
+    contourd::sim::CellEmulator emu(o);
+    emu.start();
+    Peer a(o.can_bus_path), b(o.can_bus_path);
+    // The five power-up boot-ups (1 byte: 65 bits = 6.5 ms each) go out first.
+    EXPECT_EQ(b.receive(60ms, 500ms).size(), 5u);
+    a.receive(5ms, 10ms);
+    const auto t0 = std::chrono::steady_clock::now();
+    a.send(0x700, {1, 2, 3, 4, 5, 6, 7, 8});
+    std::this_thread::sleep_for(3ms);  // on the wire before the others are ready
+    a.send(0x300, {1, 2, 3, 4, 5, 6, 7, 8});
+    a.send(0x100, {1, 2, 3, 4, 5, 6, 7, 8});
+    std::vector<std::uint32_t> order;
+    std::vector<double> at_ms;
+    while (order.size() < 3) {
+      const auto id = b.receive_one(500ms);
+      if (!id) break;
+      order.push_back(*id);
+      at_ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+    }
+    // 0x700 was on the wire first; of the two waiting, 0x100 wins the arbitration (frames
+    // ready at the same time go lowest identifier first too).
+    EXPECT_EQ(order, (std::vector<std::uint32_t>{0x700, 0x100, 0x300}));
+    ASSERT_EQ(at_ms.size(), 3u);
+    EXPECT_GT(at_ms[0], 12.0);
+    EXPECT_GT(at_ms[2], 39.0);
+    EXPECT_LT(at_ms[2], 150.0);
+    // ATI request (1 byte: 65 bits) and two 8-byte replies: about 33.5 ms until reply 2.
+    const auto t1 = std::chrono::steady_clock::now();
+    EXPECT_EQ(a.request(0x010, {0x02}, "016:").substr(0, 4), "016:");
+    const double ati_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t1).count();
+    EXPECT_GT(ati_ms, 32.0);
+    EXPECT_LT(ati_ms, 150.0);
+    std::this_thread::sleep_for(20ms);
+    EXPECT_NEAR(emu.stats().can_bus_busy_s, 5 * 0.0065 + 3 * 0.0135 + 0.0065 + 2 * 0.0135, 1e-6);
+  }
+  fs::remove_all(dir);
+}
+
+TEST(CanBusPaced, FiguresFiveDrivesAtOneMegabitPerSecond) {
+  std::string tmp = (fs::temp_directory_path() / "contourd-can-XXXXXX").string();
+  ASSERT_TRUE(::mkdtemp(tmp.data()));
+  const fs::path dir = tmp;
+  {
+    contourd::sim::EmulatorOptions o;
+    o.sim.part = contourd::sim::load_part(fs::path(CONTOURD_PARTS_DIR) / "square-60.json");
+    o.can_bus_path = (dir / "bus").string();
+    o.can_bitrate = 1000000;
+    contourd::sim::CellEmulator emu(o);
+    emu.start();
+    Peer m(o.can_bus_path);
+    std::this_thread::sleep_for(20ms);
+    for (std::uint8_t n = 1; n <= 5; ++n) configure_node(m, n);
+    std::this_thread::sleep_for(20ms);
+    m.receive(5ms, 20ms);
+    for (const double rate_hz : {500.0, 800.0, 1000.0}) {
+      m.receive(50ms, 3000ms);  // the bus is idle again (the last rate's backlog is gone)
+      const auto period = std::chrono::duration<double>(1.0 / rate_hz);
+      const int cycles = static_cast<int>(0.4 * rate_hz);
+      int complete = 0;
+      const double busy0 = emu.stats().can_bus_busy_s;
+      const auto w0 = std::chrono::steady_clock::now();
+      auto next = w0;
+      for (int c = 0; c < cycles; ++c) {
+        for (std::uint8_t n = 1; n <= 5; ++n) m.send(0x200 + n, rpdo(0x0006, 0));
+        m.send(0x080, {});
+        next += std::chrono::duration_cast<std::chrono::steady_clock::duration>(period);
+        int got = 0;
+        while (std::chrono::steady_clock::now() < next) {
+          const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(next - std::chrono::steady_clock::now());
+          const auto id = m.receive_one(std::max(left, 1ms));
+          if (id && *id >= 0x181 && *id <= 0x185) ++got;
+        }
+        complete += got >= 5;
+      }
+      const double wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - w0).count();
+      const double busy_s = emu.stats().can_bus_busy_s - busy0;
+      std::printf("[ figures  ] 1 Mbit/s, 5 drives, 5 RPDOs + SYNC at %.0f Hz: %d of %d periods got all 5 TPDOs "
+                  "in time; the bus carried %.0f us per period of %.0f us (over %.2f s)\n",
+                  rate_hz, complete, cycles, busy_s * 1e6 / cycles, 1e6 / rate_hz, wall_s);
+      if (rate_hz <= 500.0) {
+        EXPECT_GT(complete, cycles * 8 / 10);
+        EXPECT_NEAR(busy_s * 1e6 / cycles, 1205.0, 15.0);  // 5 x 115 x 2 + 55 bits (drivers/src/README.md)
+      }
+      if (rate_hz >= 1000.0) {
+        // 1205 bits per cycle do not fit 1 ms: the bus saturates; the TPDOs (0x181..) win the
+        // arbitration over the RPDOs (0x201..), which back up.
+        EXPECT_LT(complete, cycles * 3 / 4);
+        EXPECT_GT(busy_s * 1e6 / cycles, 950.0);
+      }
+    }
+  }
+  fs::remove_all(dir);
+}

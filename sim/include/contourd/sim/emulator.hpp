@@ -64,6 +64,9 @@ struct EmulatorOptions {
   /// Path of the emulated CAN bus (a Unix SOCK_SEQPACKET socket carrying struct can_frame
   /// records, created here, removed at exit); empty: no CAN bus.
   std::string can_bus_path;
+  /// Pace the bus at this bit rate (frames take their bit time, worst-case stuffing, one at a
+  /// time, lowest identifier first); 0: memory speed (the default, as the contract says).
+  std::uint32_t can_bitrate = 0;
   /// CiA 402 drives on the bus, one per joint (the arm; not together with arm_link).
   bool canopen_arm = true;
   /// One drive per joint, in joint order; empty: nodes 1..n with the defaults.
@@ -105,6 +108,7 @@ struct EmulatorStats {
   std::uint64_t can_sdo_requests = 0;
   std::uint64_t can_emcys = 0;
   std::uint64_t ati_requests = 0;
+  double can_bus_busy_s = 0.0;          ///< time the paced bus carried frames, s
   /// CPU time the serving thread has used (world steps, servers, hub), s.
   double serve_cpu_s = 0.0;
 };
