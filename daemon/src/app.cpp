@@ -706,11 +706,13 @@ void App::Impl::fill_status_for(Session& s, v1::Status& out) {
   // A device fault reaches the status with what the driver says (the tracker thread only
   // knows that the arm or the sensor is not ok).
   // While idle the tracker has no fault of its own: the device's shows (FAULT_ARM for the arm,
-  // FAULT_SENSOR_STALE for the force table) until it recovers or ResetFault resets it.
+  // FAULT_SENSOR_RANGE for a saturated force table, else FAULT_SENSOR_STALE) until it recovers
+  // or ResetFault resets it.
   if (const std::string dev = device_faults(); !dev.empty()) {
     if (out.fault() == v1::FAULT_NONE) {
-      out.set_fault(backend.backend->arm().state() != drivers::DeviceState::kActive ? v1::FAULT_ARM
-                                                                                    : v1::FAULT_SENSOR_STALE);
+      const bool arm_down = backend.backend->arm().state() != drivers::DeviceState::kActive;
+      const bool saturated = backend.backend->force_sensor().last_error().find("saturated") != std::string::npos;
+      out.set_fault(arm_down ? v1::FAULT_ARM : saturated ? v1::FAULT_SENSOR_RANGE : v1::FAULT_SENSOR_STALE);
       out.set_fault_message(dev);
     } else {
       const std::string& tracker_text = out.fault_message();
