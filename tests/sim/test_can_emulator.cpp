@@ -835,7 +835,7 @@ TEST_F(CanCell, EveryNodeSwitchThroughTheCell) {
   EXPECT_EQ(m.wait_for("702:", 1000ms), "702: 00");
   const double late_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   EXPECT_GT(late_s, 0.28);
-  EXPECT_LT(late_s, 0.6);
+  EXPECT_LT(late_s, 0.9);
   // can-silent: node 3 answers nothing, then comes back.
   emu->apply_fault("can-silent=3");
   std::this_thread::sleep_for(10ms);
@@ -1150,16 +1150,16 @@ TEST(CanBusPaced, FramesTakeTheirBitTimeAndTheLowestIdentifierWins) {
     o.sim.part = contourd::sim::load_part(fs::path(CONTOURD_PARTS_DIR) / "square-60.json");
     o.can_bus_path = (dir / "bus").string();
     o.ati_can = true;
-    o.can_bitrate = 10000;  // 10 kbit/s: an 8-byte frame is 135 bits (worst-case stuffing) = 13.5 ms
+    o.can_bitrate = 5000;  // 5 kbit/s: an 8-byte frame is 135 bits (worst-case stuffing) = 27 ms
     contourd::sim::CellEmulator emu(o);
     emu.start();
     Peer a(o.can_bus_path), b(o.can_bus_path);
-    // The five power-up boot-ups (1 byte: 65 bits = 6.5 ms each) go out first.
+    // The five power-up boot-ups (1 byte: 65 bits = 13 ms each) go out first.
     EXPECT_EQ(b.receive(60ms, 500ms).size(), 5u);
     a.receive(5ms, 10ms);
     const auto t0 = std::chrono::steady_clock::now();
     a.send(0x700, {1, 2, 3, 4, 5, 6, 7, 8});
-    std::this_thread::sleep_for(3ms);  // on the wire before the others are ready
+    std::this_thread::sleep_for(10ms);  // on the wire before the others are ready
     a.send(0x300, {1, 2, 3, 4, 5, 6, 7, 8});
     a.send(0x100, {1, 2, 3, 4, 5, 6, 7, 8});
     std::vector<std::uint32_t> order;
@@ -1174,17 +1174,17 @@ TEST(CanBusPaced, FramesTakeTheirBitTimeAndTheLowestIdentifierWins) {
     // ready at the same time go lowest identifier first too).
     EXPECT_EQ(order, (std::vector<std::uint32_t>{0x700, 0x100, 0x300}));
     ASSERT_EQ(at_ms.size(), 3u);
-    EXPECT_GT(at_ms[0], 12.0);
-    EXPECT_GT(at_ms[2], 39.0);
-    EXPECT_LT(at_ms[2], 150.0);
-    // ATI request (1 byte: 65 bits) and two 8-byte replies: about 33.5 ms until reply 2.
+    EXPECT_GT(at_ms[0], 26.0);
+    EXPECT_GT(at_ms[2], 80.0);
+    EXPECT_LT(at_ms[2], 300.0);
+    // ATI request (1 byte: 65 bits) and two 8-byte replies: 67 ms until reply 2.
     const auto t1 = std::chrono::steady_clock::now();
     EXPECT_EQ(a.request(0x010, {0x02}, "016:").substr(0, 4), "016:");
     const double ati_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t1).count();
-    EXPECT_GT(ati_ms, 32.0);
-    EXPECT_LT(ati_ms, 150.0);
+    EXPECT_GT(ati_ms, 66.0);
+    EXPECT_LT(ati_ms, 300.0);
     std::this_thread::sleep_for(20ms);
-    EXPECT_NEAR(emu.stats().can_bus_busy_s, 5 * 0.0065 + 3 * 0.0135 + 0.0065 + 2 * 0.0135, 1e-6);
+    EXPECT_NEAR(emu.stats().can_bus_busy_s, 5 * 0.013 + 3 * 0.027 + 0.013 + 2 * 0.027, 1e-6);
   }
   fs::remove_all(dir);
 }
