@@ -155,7 +155,7 @@ struct CanopenArm::Impl final : MasterListener {
 
   // Stats.
   std::atomic<std::uint64_t> tpdo_sets{0}, incomplete_sets{0}, emcy_received{0}, error_frames{0};
-  std::atomic<std::uint64_t> clamped{0}, stale_holds{0}, rpdo_refused{0};
+  std::atomic<std::uint64_t> clamped{0}, stale_holds{0}, rpdo_refused{0}, internal_limits{0};
   mutable std::mutex rt_mutex;
   std::vector<double> rt_window;
   std::size_t rt_pos = 0;
@@ -298,7 +298,16 @@ struct CanopenArm::Impl final : MasterListener {
     if (c.kind != CobId::Kind::kTpdo || c.pdo != 1 || f.len < 6) return;
     Node* n = find(c.node);
     if (n == nullptr) return;
+    const std::uint16_t old_sw = n->sw;
     n->sw = bytes::get_u16_le(std::span<const std::uint8_t>(f.data).subspan(0, 2));
+    if ((n->sw & cia402::kSwInternalLimit) && !(old_sw & cia402::kSwInternalLimit) && n->have_tpdo) {
+      internal_limits.fetch_add(1, std::memory_order_relaxed);
+      try {
+        log(kLogWarning, node_name(*n) + ": internal limit active (statusword " + hex(n->sw, 4) +
+                             "): the drive clamps the target (0x607D software position limits)");
+      } catch (...) {
+      }
+    }
     n->actual = bytes::get_i32_le(std::span<const std::uint8_t>(f.data).subspan(2, 4));
     n->have_tpdo = true;
     n->tpdo_time = tf.received;
@@ -909,6 +918,7 @@ CanopenArmStats CanopenArm::stats() const {
   s.error_frames = d.error_frames.load();
   s.clamped_commands = d.clamped.load();
   s.stale_holds = d.stale_holds.load();
+  s.internal_limits = d.internal_limits.load();
   s.sync_period_mean_s = ss.mean_s;
   s.sync_period_p50_s = ss.p50_s;
   s.sync_period_p99_s = ss.p99_s;

@@ -131,6 +131,7 @@ struct CanopenArmStats {
   std::uint64_t error_frames = 0;
   std::uint64_t clamped_commands = 0;   ///< set-points clamped into the joint limits
   std::uint64_t stale_holds = 0;        ///< times the stale-command watchdog took over
+  std::uint64_t internal_limits = 0;    ///< statusword bit 11 (internal limit) rising edges, logged
   double sync_period_mean_s = 0.0;      ///< SYNC-to-SYNC over the last 1000 periods
   double sync_period_p50_s = 0.0;
   double sync_period_p99_s = 0.0;
