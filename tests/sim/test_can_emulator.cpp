@@ -66,9 +66,9 @@ constexpr double kQ0Rad = 0.1;
 constexpr std::int32_t kQ0Counts = 2086;
 
 /// Five drives (the default arm) on a hand-driven clock; the motors sit at 0.1 rad.
-class Drives : public ::testing::Test {
+class CanopenDrives : public ::testing::Test {
  protected:
-  Drives() : arm(contourd::tracker::default_arm()), server(drives(arm.joints.size()), arm.joints) {
+  CanopenDrives() : arm(contourd::tracker::default_arm()), server(drives(arm.joints.size()), arm.joints) {
     js.count = arm.joints.size();
     for (std::size_t i = 0; i < js.count; ++i) js.position_rad[i] = kQ0Rad;
     server.update_present(js);
@@ -152,7 +152,7 @@ class Drives : public ::testing::Test {
 
 }  // namespace
 
-TEST_F(Drives, BootUpAtPowerUpAndAfterResetCommunicationOrResetNode) {
+TEST_F(CanopenDrives, BootUpAtPowerUpAndAfterResetCommunicationOrResetNode) {
   power_up();
   EXPECT_EQ(strs(out), (Strings{"701: 00", "702: 00", "703: 00", "704: 00", "705: 00"}));
   // NMT reset communication of node 1 (000: 82 01): only node 1 answers.
@@ -166,7 +166,7 @@ TEST_F(Drives, BootUpAtPowerUpAndAfterResetCommunicationOrResetNode) {
   EXPECT_EQ(server.drive_state(1), State::kSwitchOnDisabled);
 }
 
-TEST_F(Drives, ResetCommunicationKeepsTheDriveObjectsResetNodeDoesNot) {
+TEST_F(CanopenDrives, ResetCommunicationKeepsTheDriveObjectsResetNodeDoesNot) {
   power_up();
   send(0x601, {0x2F, 0x60, 0x60, 0x00, 0x08, 0, 0, 0});  // 0x6060 = 8
   send(0x601, {0x2B, 0x17, 0x10, 0x00, 0x64, 0x00, 0, 0});  // 0x1017 = 100 ms
@@ -177,7 +177,7 @@ TEST_F(Drives, ResetCommunicationKeepsTheDriveObjectsResetNodeDoesNot) {
   EXPECT_EQ(send(0x601, {0x40, 0x60, 0x60, 0x00, 0, 0, 0, 0}), Strings{"581: 4F 60 60 00 00 00 00 00"});
 }
 
-TEST_F(Drives, EventDrivenTpdoGoesOutOnChange) {
+TEST_F(CanopenDrives, EventDrivenTpdoGoesOutOnChange) {
   power_up();
   // TPDO2 (0x1801, COB-ID 0x281): statusword only, type 255, inhibit 0.
   send(0x601, {0x23, 0x01, 0x18, 0x01, 0x81, 0x02, 0x00, 0xC0});
@@ -193,7 +193,7 @@ TEST_F(Drives, EventDrivenTpdoGoesOutOnChange) {
   EXPECT_TRUE(send(0x080, {}).empty());  // not a synchronous PDO
 }
 
-TEST_F(Drives, SdoExpeditedReadsOfTheIdentity) {
+TEST_F(CanopenDrives, SdoExpeditedReadsOfTheIdentity) {
   power_up();
   // 0x1000 device type: 43 = 4 bytes expedited; 0x00020192 (CiA 402 servo drive).
   EXPECT_EQ(send(0x601, {0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0}), Strings{"581: 43 00 10 00 92 01 02 00"});
@@ -211,7 +211,7 @@ TEST_F(Drives, SdoExpeditedReadsOfTheIdentity) {
   EXPECT_TRUE(send(0x601, {0x40, 0x00, 0x10, 0x00}).empty());
 }
 
-TEST_F(Drives, SegmentedUploadOfTheDeviceNameWithToggling) {
+TEST_F(CanopenDrives, SegmentedUploadOfTheDeviceNameWithToggling) {
   power_up();
   // 0x1008 device name, VISIBLE_STRING: 41 = segmented, size indicated (31 = 0x1F bytes).
   EXPECT_EQ(send(0x601, {0x40, 0x08, 0x10, 0x00, 0, 0, 0, 0}), Strings{"581: 41 08 10 00 1F 00 00 00"});
@@ -240,7 +240,7 @@ TEST_F(Drives, SegmentedUploadOfTheDeviceNameWithToggling) {
   EXPECT_EQ(send(0x601, {0x40, 0x09, 0x10, 0x00, 0, 0, 0, 0}), Strings{"581: 41 09 10 00 05 00 00 00"});
 }
 
-TEST_F(Drives, SegmentedDownloadOfAU32) {
+TEST_F(CanopenDrives, SegmentedDownloadOfAU32) {
   power_up();
   // Initiate download 0x6081:00 with size 4 (21 = segmented, size indicated) -> 60.
   EXPECT_EQ(send(0x601, {0x21, 0x81, 0x60, 0x00, 0x04, 0, 0, 0}), Strings{"581: 60 81 60 00 00 00 00 00"});
@@ -253,7 +253,7 @@ TEST_F(Drives, SegmentedDownloadOfAU32) {
   EXPECT_EQ(send(0x601, {0xC0, 0x81, 0x60, 0x00, 0, 0, 0, 0}), Strings{"581: 80 81 60 00 01 00 04 05"});
 }
 
-TEST_F(Drives, SdoAbortsWithTheContractCodes) {
+TEST_F(CanopenDrives, SdoAbortsWithTheContractCodes) {
   power_up();
   // No object 0x2000: 0x06020000 (NOTES.md's example frame, node 1).
   EXPECT_EQ(send(0x601, {0x40, 0x00, 0x20, 0x00, 0, 0, 0, 0}), Strings{"581: 80 00 20 00 00 00 02 06"});
@@ -270,7 +270,7 @@ TEST_F(Drives, SdoAbortsWithTheContractCodes) {
   EXPECT_EQ(send(0x601, {0x23, 0x7A, 0x60, 0x00, 0x10, 0x27, 0, 0}), Strings{"581: 60 7A 60 00 00 00 00 00"});
 }
 
-TEST_F(Drives, PdoMappingFollowsTheCiA301OrderAndRefusesTheRest) {
+TEST_F(CanopenDrives, PdoMappingFollowsTheCiA301OrderAndRefusesTheRest) {
   power_up();
   // Defaults after reset: RPDO1 disabled (0x80000201), mapping empty.
   EXPECT_EQ(send(0x601, {0x40, 0x00, 0x14, 0x01, 0, 0, 0, 0}), Strings{"581: 43 00 14 01 01 02 00 80"});
@@ -300,7 +300,7 @@ TEST_F(Drives, PdoMappingFollowsTheCiA301OrderAndRefusesTheRest) {
   EXPECT_EQ(send(0x601, {0x2F, 0x00, 0x14, 0x02, 0xFC, 0, 0, 0}), Strings{"581: 80 00 14 02 30 00 09 06"});
 }
 
-TEST_F(Drives, SyncLatchesTheRpdoAndSendsTheTpdoWalkingTheStateMachine) {
+TEST_F(CanopenDrives, SyncLatchesTheRpdoAndSendsTheTpdoWalkingTheStateMachine) {
   power_up();
   configure_pdos_node1();
   send(0x601, {0x2F, 0x60, 0x60, 0x00, 0x08, 0, 0, 0});  // CSP
@@ -352,7 +352,7 @@ TEST_F(Drives, SyncLatchesTheRpdoAndSendsTheTpdoWalkingTheStateMachine) {
   EXPECT_TRUE(send(0x601, {0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0}).empty());  // Stopped: NMT only
 }
 
-TEST_F(Drives, StateMachineRefusesSkippedStepsAndQuickStops) {
+TEST_F(CanopenDrives, StateMachineRefusesSkippedStepsAndQuickStops) {
   power_up();
   send(0x601, {0x2F, 0x60, 0x60, 0x00, 0x08, 0, 0, 0});
   EXPECT_EQ(read_statusword(1), 0x0240);  // switch on disabled + remote
@@ -377,7 +377,7 @@ TEST_F(Drives, StateMachineRefusesSkippedStepsAndQuickStops) {
   EXPECT_EQ(read_statusword(1), 0x0231);
 }
 
-TEST_F(Drives, HeartbeatProducerAndTheMasterHeartbeatConsumer) {
+TEST_F(CanopenDrives, HeartbeatProducerAndTheMasterHeartbeatConsumer) {
   power_up();
   // 0x1017 = 100 ms (2B 17 10 00 64 00): pre-operational heartbeats 0x7F.
   send(0x601, {0x2B, 0x17, 0x10, 0x00, 0x64, 0x00, 0, 0});
@@ -416,7 +416,7 @@ TEST_F(Drives, HeartbeatProducerAndTheMasterHeartbeatConsumer) {
   EXPECT_EQ(server.drive_state(1), State::kSwitchOnDisabled);
 }
 
-TEST_F(Drives, DriveFaultSendsEmcyAndFaultResetClearsIt) {
+TEST_F(CanopenDrives, DriveFaultSendsEmcyAndFaultResetClearsIt) {
   power_up();
   out.clear();
   ASSERT_TRUE(server.raise_fault(2, 0x8611, t, out));
@@ -434,7 +434,7 @@ TEST_F(Drives, DriveFaultSendsEmcyAndFaultResetClearsIt) {
   EXPECT_FALSE(server.raise_fault(9, 0x1000, t, out));
 }
 
-TEST_F(Drives, FollowingErrorFaultsAfterItsTimeout) {
+TEST_F(CanopenDrives, FollowingErrorFaultsAfterItsTimeout) {
   power_up();
   send(0x601, {0x2F, 0x60, 0x60, 0x00, 0x08, 0, 0, 0});
   send(0x601, {0x23, 0x65, 0x60, 0x00, 0x64, 0x00, 0x00, 0x00});  // window 100 counts
@@ -456,7 +456,7 @@ TEST_F(Drives, FollowingErrorFaultsAfterItsTimeout) {
   EXPECT_EQ(server.drive_state(1), State::kFault);
 }
 
-TEST_F(Drives, ProfilePositionHandshakeAndTargetReached) {
+TEST_F(CanopenDrives, ProfilePositionHandshakeAndTargetReached) {
   power_up();
   send(0x601, {0x2F, 0x60, 0x60, 0x00, 0x01, 0, 0, 0});  // PP
   EXPECT_EQ(send(0x601, {0x40, 0x61, 0x60, 0x00, 0, 0, 0, 0}), Strings{"581: 4F 61 60 00 01 00 00 00"});
@@ -488,7 +488,7 @@ TEST_F(Drives, ProfilePositionHandshakeAndTargetReached) {
   EXPECT_EQ(send(0x601, {0x40, 0x64, 0x60, 0x00, 0, 0, 0, 0}), Strings{"581: 43 64 60 00 DE 13 00 00"});
 }
 
-TEST_F(Drives, SwitchesSilenceStopHeartbeatsAndBootLate) {
+TEST_F(CanopenDrives, SwitchesSilenceStopHeartbeatsAndBootLate) {
   power_up();
   send(0x601, {0x2B, 0x17, 0x10, 0x00, 0x0A, 0x00, 0, 0});  // 10 ms
   EXPECT_EQ(tick(0.011), Strings{"701: 7F"});
@@ -508,7 +508,7 @@ TEST_F(Drives, SwitchesSilenceStopHeartbeatsAndBootLate) {
   EXPECT_EQ(send(0x000, {0x82, 0x03}), Strings{"703: 00"});
 }
 
-TEST_F(Drives, RandomFramesNeverGetMoreThanOneSdoAnswerAndNothingMalformed) {
+TEST_F(CanopenDrives, RandomFramesNeverGetMoreThanOneSdoAnswerAndNothingMalformed) {
   power_up();
   std::mt19937 rng(7);
   const std::uint32_t ids[] = {0x000, 0x080, 0x601, 0x602, 0x605, 0x201, 0x301, 0x77F, 0x010, 0x123};
@@ -1091,7 +1091,7 @@ TEST_F(CanCell, FiguresHubForwardsFramesBetweenTwoPeers) {
   EXPECT_EQ(received.load(), n);
 }
 
-TEST_F(Drives, FiguresServerCostOfOneCycleWithFiveDrives) {
+TEST_F(CanopenDrives, FiguresServerCostOfOneCycleWithFiveDrives) {
   power_up();
   // Enable all five in CSP by SDO; RPDO1/TPDO1 mapped as the contract says, for every node.
   for (std::uint8_t n = 1; n <= 5; ++n) {
