@@ -346,6 +346,8 @@ struct AtiCanSensor::Impl {
       return name + " on " + cfg.bus + ": " + e.what();
     }
     timer = std::make_unique<asio::steady_timer>(io);
+    have_sample = false;  // the I/O thread is not running yet
+    assembler.reset();
     work = std::make_unique<asio::executor_work_guard<asio::io_context::executor_type>>(io.get_executor());
     running = true;
     link_lost = false;
