@@ -24,8 +24,9 @@ using contourd::testing::TempDir;
 using contourd::testing::wait_until;
 
 struct CanCell {
-  explicit CanCell(const std::vector<std::string>& faults_before_start = {}) {
+  explicit CanCell(const std::vector<std::string>& faults_before_start = {}, std::uint32_t bitrate = 0) {
     sim::EmulatorOptions o;
+    o.can_bitrate = bitrate;
     o.sim.part = sim::load_part(std::filesystem::path(CONTOURD_PARTS_DIR) / "square-60.json");
     o.can_bus_path = (dir.path() / "bus.sock").string();
     o.canopen_arm = true;
@@ -358,6 +359,53 @@ TEST(CanDrivers, ForceTableOnTheArmsBusReadsTheCell) {
   EXPECT_TRUE(wait_until([&] { return force.read(r); }, 1.0));
   EXPECT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
   (void)force.cleanup();
+}
+
+/// On a bus paced at 1 Mbit/s (the emulator gives each frame its worst-case bit time): 5 drives
+/// with SYNC at 500 Hz leave room for the ATI box polled every 1 ms; the contract's defaults
+/// (SYNC 1 kHz, poll 2 ms) overload the wire (drivers/src/canopen/README.md, bus budget).
+TEST(CanDrivers, OneMegabitBusCarriesFiveDrivesAt500HzAndTheBoxAt1kHz) {
+  for (const double sync_s : {0.002, 0.001}) {
+    CanCell cell({}, 1'000'000);
+    LogLines log, flog;
+    auto cfg = cell.arm_config(log);
+    cfg.sync_period_s = sync_s;
+    cfg.stale_state_timeout_s = 0.05;
+    canopen::CanopenArm arm(cfg);
+    ASSERT_FALSE(arm.configure()) << arm.last_error();
+    ASSERT_FALSE(arm.activate()) << arm.last_error();
+    auto fc = cell.force_config(flog);
+    fc.poll_period_s = sync_s == 0.002 ? 0.001 : 0.002;
+    ati::AtiCanSensor force(fc);
+    ASSERT_FALSE(force.configure()) << force.last_error();
+    ASSERT_FALSE(force.activate());
+    hold_for(arm, 0.3);
+    const auto s0 = arm.stats();
+    const auto f0 = force.stats();
+    hold_for(arm, 1.0);
+    const auto s = arm.stats();
+    const auto f = force.stats();
+    const double syncs = static_cast<double>(s.syncs - s0.syncs);
+    const double complete = static_cast<double>(s.tpdo_sets - s0.tpdo_sets) / std::max(1.0, syncs);
+    const double samples = static_cast<double>(f.samples - f0.samples);
+    std::printf("[ figures ] paced 1 Mbit/s, SYNC %.0f Hz, ATI poll %.0f ms: %.0f SYNCs/s, complete TPDO sets "
+                "%.1f %%, RPDO+SYNC -> last TPDO1 p50 %.0f us p99 %.0f us, ATI %.0f samples/s (reply p50 %.0f us); "
+                "arm %s%s%s, force %s\n",
+                1.0 / sync_s, fc.poll_period_s * 1e3, syncs, 100.0 * complete, s.round_trip_p50_s * 1e6,
+                s.round_trip_p99_s * 1e6, samples, f.round_trip_p50_s * 1e6, to_string(arm.state()),
+                arm.last_error().empty() ? "" : ": ", arm.last_error().substr(0, 120).c_str(), to_string(force.state()));
+    if (sync_s == 0.002) {
+      EXPECT_EQ(arm.state(), DeviceState::kActive) << arm.last_error();
+      EXPECT_EQ(force.state(), DeviceState::kActive) << force.last_error();
+      EXPECT_GT(complete, 0.8);
+      EXPECT_GT(samples, 600.0);  // 1000 nominal
+    } else {
+      // 1205 bits of drive traffic per 1000 us: the wire cannot carry every TPDO set.
+      EXPECT_LT(complete, 0.95);
+    }
+    (void)force.cleanup();
+    (void)arm.cleanup();
+  }
 }
 
 TEST(CanDrivers, ProfilePositionReachesTheTarget) {
