@@ -165,7 +165,8 @@ class SerialCell(unittest.TestCase):
         msg = cell.fault_message()
         self.assertIn("servo 3", msg)
         self.assertIn("dynamixel arm on", msg)
-        self.assertIn("device fault: arm", cell.log())
+        # The daemon's device monitor logs the change within its 50 ms poll.
+        self.assertTrue(wait_until(lambda: "device fault: arm" in cell.log(), 2.0), cell.log()[-2000:])
         r = cell.ctl("reset", check=False)
         self.assertEqual(r.returncode, 0, r.stdout + r.stderr)
         self.assertIn("arm reset: active", r.stdout)
