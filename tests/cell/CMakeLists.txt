@@ -3,8 +3,10 @@
 if(TARGET contourd AND TARGET contour-sim AND TARGET contourctl)
   add_test(NAME cell_serial_trace
     COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_cell_serial.py)
+  # RUN_SERIAL: a real-time chain (emulator, ptys, drivers, contourd) next to other tests on 2
+  # cores misses its deadlines (a stalled force loop jams the probe).
   set_tests_properties(cell_serial_trace PROPERTIES
-    TIMEOUT 240 LABELS "cell;integration"
+    RUN_SERIAL TRUE TIMEOUT 240 LABELS "cell;integration"
     ENVIRONMENT "CONTOURD_BUILD_DIR=${CMAKE_BINARY_DIR};CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
   # A stepwise trace through the chain takes about 110 s (label slow: ctest -LE slow skips it).
   add_test(NAME cell_serial_trace_stepwise
@@ -12,7 +14,7 @@ if(TARGET contourd AND TARGET contour-sim AND TARGET contourctl)
             SerialCell.test_1_the_daemon_runs_on_the_hardware_backend_wired_to_the_emulators
             SerialCell.test_2_traces_close_within_the_simulator_bounds)
   set_tests_properties(cell_serial_trace_stepwise PROPERTIES
-    TIMEOUT 300 LABELS "cell;integration;slow"
+    RUN_SERIAL TRUE TIMEOUT 300 LABELS "cell;integration;slow"
     ENVIRONMENT "CONTOURD_BUILD_DIR=${CMAKE_BINARY_DIR};CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR};CELL_TRACE_MODES=stepwise")
 endif()
 
