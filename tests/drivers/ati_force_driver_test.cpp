@@ -250,7 +250,7 @@ TEST(AtiConfigure, NoBoxOnTheBusFailsConfigure) {
   EXPECT_TRUE(fut.get());
   EXPECT_GT(requests, 10);
   EXPECT_NE(s.last_error().find("ATI 0x010 on unix:"), std::string::npos);
-  EXPECT_NE(s.last_error().find("no reply to short requests within 0.100 s"), std::string::npos) << s.last_error();
+  EXPECT_NE(s.last_error().find("no reply to short requests within 0.500 s"), std::string::npos) << s.last_error();
 }
 
 TEST(AtiConfigure, ValidateRefusesABaseIdWithoutRoomForTheReplies) {

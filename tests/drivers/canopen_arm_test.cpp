@@ -277,6 +277,7 @@ CanopenArmConfig one_joint_config(const std::string& path) {
   c.joints = default_canopen_joints(1);
   c.joints[0].lower_rad = -3.0;
   c.joints[0].upper_rad = 3.0;
+  c.sdo_timeout_s = 0.5;  // a descheduled test thread must not look like a silent node
   return c;
 }
 

@@ -411,7 +411,7 @@ std::error_code AtiCanSensor::configure() {
     d.log(kLogError, s);
     return std::make_error_code(std::errc::no_such_device);
   }
-  const double wait_s = std::max(0.1, 5 * d.cfg.stale_timeout_s);
+  const double wait_s = std::max(0.5, 10 * d.cfg.stale_timeout_s);
   const bool answered = d.wait_sample(wait_s);
   d.polling = false;
   if (!answered) {
@@ -473,7 +473,7 @@ std::error_code AtiCanSensor::reset() {
       return std::make_error_code(std::errc::no_such_device);
     }
   }
-  const bool answered = d.wait_sample(std::max(0.1, 5 * d.cfg.stale_timeout_s));
+  const bool answered = d.wait_sample(std::max(0.5, 10 * d.cfg.stale_timeout_s));
   d.polling = d.was_active;
   if (!answered) return std::make_error_code(std::errc::timed_out);
   {

@@ -80,8 +80,8 @@ class AtiCanSensor final : public ForceSensor {
   AtiCanSensor(const AtiCanSensor&) = delete;
   AtiCanSensor& operator=(const AtiCanSensor&) = delete;
 
-  /// Opens the channel, starts the I/O thread, one request: the box must answer within
-  /// stale_timeout_s (several tries).
+  /// Opens the channel, starts the I/O thread and polls: the box must answer within
+  /// max(0.5 s, 10 * stale_timeout_s).
   std::error_code configure() override;
   /// Optional bias, then polling.
   std::error_code activate() override;
