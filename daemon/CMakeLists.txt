@@ -22,6 +22,7 @@ configure_file(src/params_table.inc.in ${CMAKE_CURRENT_BINARY_DIR}/gen/params_ta
 add_library(contourd_daemon_lib STATIC
   src/config.cpp
   src/hardware_config.cpp
+  src/hardware_config_can.cpp
   src/params_map.cpp
   src/logging.cpp
   src/notify.cpp

@@ -97,6 +97,38 @@ std::unique_ptr<drivers::ForceSensor> build_ft300(const HardwareForceConfig& h, 
   return drivers::ft300::make_ft300_sensor(std::move(c));
 }
 
+std::unique_ptr<drivers::Arm> build_canopen(const HardwareArmConfig& h, drivers::canopen::CanopenArmConfig c,
+                                            const tracker::ArmSpec& arm) {
+  if (c.joints.size() != arm.joints.size())
+    throw ConfigError(fmt::format("{}: hardware.arm.node_ids has {} entries but the arm model has {} joints: give "
+                                  "one CANopen node ID per joint, in the arm's joint order",
+                                  h.at("node_ids"), c.joints.size(), arm.joints.size()));
+  for (std::size_t i = 0; i < c.joints.size(); ++i) {
+    const auto [lo, hi] = joint_limits(h, arm, i);
+    c.joints[i].lower_rad = lo;
+    c.joints[i].upper_rad = hi;
+  }
+  c.clock = &drivers::SteadyClock::instance();
+  c.log = log_sink(h.describe());
+  try {
+    drivers::canopen::validate(c);
+  } catch (const std::invalid_argument& e) {
+    throw ConfigError(fmt::format("{} ([hardware.arm]): {}", h.where, e.what()));
+  }
+  return drivers::canopen::make_canopen_arm(std::move(c));
+}
+
+std::unique_ptr<drivers::ForceSensor> build_ati_can(const HardwareForceConfig& h, drivers::ati::AtiCanConfig c) {
+  c.clock = &drivers::SteadyClock::instance();
+  c.log = log_sink(h.describe());
+  try {
+    drivers::ati::validate(c);
+  } catch (const std::invalid_argument& e) {
+    throw ConfigError(fmt::format("{} ([hardware.force]): {}", h.where, e.what()));
+  }
+  return drivers::ati::make_ati_can_sensor(std::move(c));
+}
+
 std::unique_ptr<drivers::Arm> build_arm(const HardwareArmConfig& h, const tracker::ArmSpec& arm) {
   return std::visit(
       Overloaded{
@@ -104,6 +136,7 @@ std::unique_ptr<drivers::Arm> build_arm(const HardwareArmConfig& h, const tracke
             throw ConfigError("backend.type = \"hardware\" needs a [hardware.arm] section");
           },
           [&](const drivers::dynamixel::ArmConfig& c) { return build_dynamixel(h, c, arm); },
+          [&](const drivers::canopen::CanopenArmConfig& c) { return build_canopen(h, c, arm); },
       },
       h.settings);
 }
@@ -115,6 +148,7 @@ std::unique_ptr<drivers::ForceSensor> build_force(const HardwareForceConfig& h) 
             throw ConfigError("backend.type = \"hardware\" needs a [hardware.force] section");
           },
           [&](const drivers::ft300::ForceConfig& c) { return build_ft300(h, c); },
+          [&](const drivers::ati::AtiCanConfig& c) { return build_ati_can(h, c); },
       },
       h.settings);
 }
@@ -156,6 +190,12 @@ BackendSetup make_hardware_backend(const Config& config, const tracker::ArmSpec&
     for (const auto& j : dxl->joints)
       s.position_resolution_rad = std::max(s.position_resolution_rad,
                                            2.0 * M_PI / (dxl->counts_per_revolution * j.gear_ratio));
+  }
+  if (const auto* co = std::get_if<drivers::canopen::CanopenArmConfig>(&hw.arm.settings)) {
+    for (const auto& j : co->joints) {
+      const double cpr = j.counts_per_revolution > 0 ? j.counts_per_revolution : co->counts_per_revolution;
+      s.position_resolution_rad = std::max(s.position_resolution_rad, 2.0 * M_PI / (cpr * j.gear_ratio));
+    }
   }
   s.arm_description = hw.arm.describe();
   s.force_description = hw.force.describe();

@@ -8,6 +8,7 @@
 #include <optional>
 #include <sstream>
 
+#include "hardware_keys.hpp"
 #include "toml_reader.hpp"
 
 namespace contourd::daemon {
@@ -17,34 +18,10 @@ using detail::fail_at;
 using detail::location;
 using detail::Reader;
 
-/// One accepted key: its name and what to do with its value.
-template <typename Draft>
-struct Key {
-  const char* name;
-  std::function<void(const Reader&, const toml::node&, const std::string& qualified, Draft&)> read;
-};
-
-/// Runs `keys` over `table` (skipping `driver`), rejecting unknown keys; records where each was set.
-template <typename Draft>
-void read_keys(const Reader& r, const toml::table& table, const std::string& section,
-               const std::vector<Key<Draft>>& keys, Draft& d, std::map<std::string, std::string>& key_where) {
-  for (auto&& [k, v] : table) {
-    const std::string name(k.str());
-    if (name == "driver") continue;
-    const std::string qualified = section + "." + name;
-    auto it = std::find_if(keys.begin(), keys.end(), [&](const Key<Draft>& key) { return name == key.name; });
-    if (it == keys.end()) r.unknown(k, qualified);
-    it->read(r, v, qualified, d);
-    key_where[name] = location(r.file, v.source());
-  }
-}
-
-template <typename Draft>
-std::vector<std::string> names_of(const std::vector<Key<Draft>>& keys) {
-  std::vector<std::string> out;
-  for (const auto& k : keys) out.emplace_back(k.name);
-  return out;
-}
+using detail::Key;
+using detail::names_of;
+using detail::PerJoint;
+using detail::read_keys;
 
 // --- serial line keys, shared by the serial drivers ---------------------------------------
 
@@ -81,42 +58,6 @@ void add_serial_keys(std::vector<Key<Draft>>& keys, drivers::serial::SerialConfi
                     (d.*serial).exclusive = r.boolean(v, q);
                   }});
 }
-
-/// A per-joint value: one number for every joint, or an array with one per joint.
-struct PerJoint {
-  bool set = false;
-  bool scalar = false;
-  std::vector<double> values;
-  std::string where;
-
-  void read(const Reader& r, const toml::node& v, const std::string& q, bool integers) {
-    set = true;
-    where = location(r.file, v.source());
-    values.clear();
-    auto one = [&](const toml::node& n, const std::string& what) {
-      if (integers) return static_cast<double>(r.integer(n, what, INT32_MIN, INT32_MAX));
-      return r.number(n, what);
-    };
-    if (const toml::array* a = v.as_array()) {
-      scalar = false;
-      if (a->empty()) fail_at(r.file, v.source(), q + " must not be an empty array");
-      for (const auto& item : *a) values.push_back(one(item, q + "[]"));
-    } else {
-      scalar = true;
-      values.push_back(one(v, q));
-    }
-  }
-  /// The value for joint i of n; checks the array's length.
-  void check_count(std::size_t n, const std::string& q, const std::string& count_from) const {
-    if (set && !scalar && values.size() != n)
-      throw ConfigError(fmt::format("{}: {} has {} entries, {} has {}: give one per joint (or a single number "
-                                    "for all joints)", where, q, values.size(), count_from, n));
-  }
-  [[nodiscard]] double at(std::size_t i, double fallback) const {
-    if (!set) return fallback;
-    return scalar ? values[0] : values[i];
-  }
-};
 
 // --- driver = "dynamixel" -----------------------------------------------------------------
 
@@ -281,14 +222,7 @@ const std::vector<Key<Ft300Draft>>& ft300_keys() {
                    d.cfg.moment_range_nm = r.positive(v, q);
                  }});
     k.push_back({"xy_matrix", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   const toml::array* a = v.as_array();
-                   if (a == nullptr || a->size() != 4)
-                     fail_at(r.file, v.source(), q + " must be an array of 4 numbers (row-major 2x2: table = R * sensor)");
-                   for (std::size_t i = 0; i < 4; ++i) d.cfg.xy_matrix[i] = r.number(*a->get(i), q + "[]");
-                   const auto& m = d.cfg.xy_matrix;
-                   const double det = m[0] * m[3] - m[1] * m[2];
-                   if (!(std::abs(std::abs(det) - 1.0) < 1e-6))
-                     fail_at(r.file, v.source(), fmt::format("{} must be a rotation or reflection (|det| = 1), det = {}", q, det));
+                   detail::read_xy_matrix(r, v, q, d.cfg.xy_matrix);
                  }});
     k.push_back({"z_sign", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
                    d.cfg.z_sign = static_cast<double>(r.integer(v, q, -1, 1));
@@ -351,9 +285,11 @@ struct ForceDriverEntry {
 
 const ArmDriverEntry kArmDrivers[] = {
     {"dynamixel", parse_dynamixel_arm, [] { return names_of(dynamixel_keys()); }},
+    {"canopen", detail::parse_canopen_arm, detail::canopen_arm_keys},
 };
 const ForceDriverEntry kForceDrivers[] = {
     {"ft300", parse_ft300_force, [] { return names_of(ft300_keys()); }},
+    {"ati-can", detail::parse_ati_can_force, detail::ati_can_force_keys},
 };
 
 template <typename Entries>
@@ -392,11 +328,15 @@ std::string HardwareForceConfig::at(const std::string& key) const {
 std::string HardwareArmConfig::describe() const {
   if (const auto* c = std::get_if<drivers::dynamixel::ArmConfig>(&settings))
     return fmt::format("dynamixel arm on {}", serial_path_of(c->serial));
+  if (const auto* c = std::get_if<drivers::canopen::CanopenArmConfig>(&settings))
+    return fmt::format("canopen arm on {}", c->bus);
   return driver.empty() ? std::string("arm") : driver + " arm";
 }
 std::string HardwareForceConfig::describe() const {
   if (const auto* c = std::get_if<drivers::ft300::ForceConfig>(&settings))
     return fmt::format("ft300 force table on {}", serial_path_of(c->serial));
+  if (const auto* c = std::get_if<drivers::ati::AtiCanConfig>(&settings))
+    return fmt::format("ati-can force table 0x{:03X} on {}", c->base_id, c->bus);
   return driver.empty() ? std::string("force table") : driver + " force table";
 }
 
