@@ -165,7 +165,10 @@ std::string node_list(const std::vector<EmulatedDrive>& drives) {
     return std::to_string(drives.front().node_id) + "-" + std::to_string(drives.back().node_id);
   }
   std::string s;
-  for (const auto& d : drives) s += (s.empty() ? "" : ",") + std::to_string(d.node_id);
+  for (const auto& d : drives) {
+    if (!s.empty()) s += ',';
+    s += std::to_string(d.node_id);
+  }
   return s;
 }
 
