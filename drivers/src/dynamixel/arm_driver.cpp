@@ -7,7 +7,7 @@
 #include <stdexcept>
 #include <thread>
 
-#include "../serial_link.hpp"
+#include "../serial_device.hpp"
 #include "contourd/drivers/bytes.hpp"
 #include "contourd/drivers/dynamixel/control_table.hpp"
 #include "contourd/drivers/dynamixel/protocol.hpp"
@@ -113,11 +113,11 @@ double counts_to_rad(const JointConfig& j, std::int32_t cpr, std::int32_t counts
 
 // ------------------------------------------------------------------------------------------
 
-struct DynamixelArm::Impl {
+struct DynamixelArm::Impl : detail::SerialDevice {
   explicit Impl(ArmConfig c)
-      : cfg(std::move(c)),
+      : SerialDevice("dynamixel", c.serial, c.log),
+        cfg(std::move(c)),
         clock(cfg.clock ? cfg.clock : &SteadyClock::instance()),
-        link(cfg.serial),
         n(cfg.joints.size()) {
     for (const auto& j : cfg.joints) ids.push_back(j.id);
     link.set_consumer([this](std::span<const std::uint8_t> in) { on_bytes(in); });
@@ -134,15 +134,11 @@ struct DynamixelArm::Impl {
 
   ArmConfig cfg;
   const Clock* clock;
-  detail::SerialLink link;
   StatusParser parser;
   std::vector<std::uint8_t> ids;
   std::size_t n;
 
-  // Lifecycle (lifecycle thread; the I/O thread moves active -> fault and back on reconnect).
-  std::atomic<DeviceState> state{DeviceState::kUnconfigured};
-  mutable std::mutex error_mutex;
-  std::string last_error;
+  // Lifecycle (state, error, link, I/O thread: SerialDevice).
   std::vector<bool> faulted = std::vector<bool>(kMaxJoints, false);
   bool was_active = false;
   std::vector<std::string> info;
@@ -154,8 +150,6 @@ struct DynamixelArm::Impl {
   std::atomic<double> active_since_s{0.0};
 
   // I/O thread.
-  std::thread io_thread;
-  std::atomic<bool> stop{false};
   std::array<std::int32_t, kMaxJoints> goal_counts{};
   std::array<std::int32_t, kMaxJoints> present_counts{};
   std::array<double, kMaxJoints> present_velocity_rad_s{};
@@ -173,24 +167,13 @@ struct DynamixelArm::Impl {
   std::array<std::array<std::uint8_t, 16>, kMaxJoints> reply_data{};
 
   // Stats (written by whichever thread does the I/O, read by anyone).
-  std::atomic<std::uint64_t> cycles{0}, retries{0}, clamped{0}, stale_holds{0}, reconnects{0};
+  std::atomic<std::uint64_t> cycles{0}, retries{0}, clamped{0}, stale_holds{0};
   std::atomic<std::uint64_t> crc_errors{0}, dropped_bytes{0};
   std::atomic<double> cycle_rate_hz{0.0}, round_trip_s{0.0}, max_round_trip_s{0.0};
   std::atomic<double> round_trip_sum_s{0.0};
   std::atomic<std::uint64_t> round_trips{0};
 
   // ---- logging and errors ----
-  void log(int level, const std::string& line) const {
-    if (cfg.log) cfg.log(level, "dynamixel " + cfg.serial.path + ": " + line);
-  }
-  void set_error(const std::string& e) {
-    std::lock_guard lock(error_mutex);
-    last_error = e;
-  }
-  std::string error() const {
-    std::lock_guard lock(error_mutex);
-    return last_error;
-  }
   void fault(const std::string& e) {
     set_error(e);
     state = DeviceState::kFault;
@@ -243,10 +226,6 @@ struct DynamixelArm::Impl {
       if (got_mask == want) return TxResult::kOk;
     }
     return TxResult::kTimeout;
-  }
-
-  std::string link_message() const {
-    return "serial " + cfg.serial.path + ": " + link.link_error().message();
   }
 
   /// Describes a transaction that timed out, naming the silent servos.
@@ -477,46 +456,15 @@ struct DynamixelArm::Impl {
     }
   }
 
-  void sleep_interruptible(double s) {
-    const auto until = after_s(s);
-    while (!stop && SteadyTime::now() < until) {
-      std::this_thread::sleep_for(std::min<SteadyTime::duration>(until - SteadyTime::now(),
-                                                                std::chrono::milliseconds(10)));
-    }
-  }
-
   /// After a hang-up: reopen with back-off and run the bring-up again. Returns false if stopped.
   bool reconnect() {
-    const std::string why = link_message();
-    set_error(why + "; reconnecting");
-    state = DeviceState::kFault;
     publish_invalid();
-    log(kLogWarning, "link lost (" + why + "); reconnecting");
-    link.close();
-    double backoff = cfg.reconnect_initial_s;
-    std::string last;
-    while (!stop) {
-      sleep_interruptible(backoff);
-      if (stop) break;
-      std::string err;
-      if (!link.open(&err)) {
-        err = ping_all();
-        if (err.empty()) err = bring_up();
-        if (err.empty()) {
-          std::fill(faulted.begin(), faulted.end(), false);
-          set_error({});
-          state = DeviceState::kActive;
-          reconnects.fetch_add(1, std::memory_order_relaxed);
-          log(kLogNotice, "reconnected; bring-up done, holding the present position");
-          return true;
-        }
-        link.close();
-      }
-      if (err != last) log(kLogInfo, "reconnect attempt failed: " + err);
-      last = err;
-      backoff = std::min(backoff * 2.0, cfg.reconnect_max_s);
-    }
-    return false;
+    return SerialDevice::reconnect(cfg.reconnect_initial_s, cfg.reconnect_max_s, [this] {
+      std::string err = ping_all();
+      if (err.empty()) err = bring_up();
+      if (err.empty()) std::fill(faulted.begin(), faulted.end(), false);
+      return err;
+    }, "reconnected; bring-up done, holding the present position");
   }
 
   void cyclic() {
@@ -557,22 +505,12 @@ struct DynamixelArm::Impl {
   }
 
   void start_thread() {
-    stop = false;
-    io_thread = std::thread([this] { cyclic(); });
-  }
-  void stop_thread() {
-    stop = true;
-    if (io_thread.joinable()) io_thread.join();
+    SerialDevice::start_thread([this] { cyclic(); });
   }
 
   // ---- lifecycle (lifecycle thread, I/O thread not running) ----
   std::error_code do_configure() {
-    std::string why;
-    if (auto ec = link.open(&why)) {
-      set_error(why);
-      log(kLogError, why);
-      return ec;
-    }
+    if (auto ec = open_link()) return ec;
     if (auto s = ping_all(); !s.empty()) {
       set_error(s);
       log(kLogError, "configure: " + s);
@@ -659,13 +597,7 @@ std::error_code DynamixelArm::reset() {
   d.stop_thread();
   const bool reactivate = d.was_active;
   d.log(kLogNotice, "reset: " + d.error());
-  if (!d.link.is_open() || d.link.link_down()) {
-    std::string why;
-    if (auto ec = d.link.open(&why)) {
-      d.set_error(why);
-      return ec;
-    }
-  }
+  if (auto ec = d.reopen_if_down()) return ec;
   bool rebooted = false;
   for (std::size_t j = 0; j < d.n; ++j) {
     if (!d.faulted[j]) continue;

@@ -7,7 +7,7 @@
 #include <stdexcept>
 #include <thread>
 
-#include "../serial_link.hpp"
+#include "../serial_device.hpp"
 #include "contourd/drivers/ft300/modbus_rtu.hpp"
 
 namespace contourd::drivers::ft300 {
@@ -79,9 +79,9 @@ ForceReading to_table_frame(const ForceConfig& c, const std::array<std::int16_t,
 
 // ------------------------------------------------------------------------------------------
 
-struct Ft300Sensor::Impl {
+struct Ft300Sensor::Impl : detail::SerialDevice {
   explicit Impl(ForceConfig c)
-      : cfg(std::move(c)), clock(cfg.clock ? cfg.clock : &SteadyClock::instance()), link(cfg.serial) {
+      : SerialDevice("ft300", c.serial, c.log), cfg(std::move(c)), clock(cfg.clock ? cfg.clock : &SteadyClock::instance()) {
     link.set_consumer([this](std::span<const std::uint8_t> in) { on_bytes(in); });
   }
 
@@ -89,19 +89,14 @@ struct Ft300Sensor::Impl {
 
   ForceConfig cfg;
   const Clock* clock;
-  detail::SerialLink link;
-
-  std::atomic<DeviceState> state{DeviceState::kUnconfigured};
-  mutable std::mutex error_mutex;
-  std::string last_error;
+  // Lifecycle (state, error, link, I/O thread: SerialDevice).
+  mutable std::mutex identity_mutex;
   std::string identity;
   bool was_active = false;
 
   LatestValue<ForceReading> latest;
   ForceReading tracker_view;  // tracker thread only
 
-  std::thread io_thread;
-  std::atomic<bool> stop{false};
 
   // Receive side (whichever thread does the I/O).
   RxMode rx_mode = RxMode::kModbus;
@@ -113,29 +108,17 @@ struct Ft300Sensor::Impl {
   double last_sample_s = -1.0;
   std::string saturation;  // set by a sample beyond the range
 
-  std::atomic<std::uint64_t> samples{0}, crc_errors{0}, dropped{0}, mb_retries{0}, reconnects{0};
+  std::atomic<std::uint64_t> samples{0}, crc_errors{0}, dropped{0}, mb_retries{0};
   std::atomic<double> rate_hz{0.0}, poll_rtt_s{0.0};
   SteadyTime::time_point window_start = SteadyTime::now();
   std::uint64_t window_samples = 0;
 
-  void log(int level, const std::string& line) const {
-    if (cfg.log) cfg.log(level, "ft300 " + cfg.serial.path + ": " + line);
-  }
-  void set_error(const std::string& e) {
-    std::lock_guard lock(error_mutex);
-    last_error = e;
-  }
-  std::string error() const {
-    std::lock_guard lock(error_mutex);
-    return last_error;
-  }
   void fault(const std::string& e) {
     set_error(e);
     state = DeviceState::kFault;
     publish_invalid();
     log(kLogError, "fault: " + e);
   }
-  std::string link_message() const { return "serial " + cfg.serial.path + ": " + link.link_error().message(); }
 
   void publish_invalid() {
     ForceReading r;
@@ -322,7 +305,7 @@ struct Ft300Sensor::Impl {
     }
     char b[64];
     std::snprintf(b, sizeof b, ", serial %04X%04X%04X%04X, year %u", sn[0], sn[1], sn[2], sn[3], year[0]);
-    std::lock_guard lock(error_mutex);
+    std::lock_guard lock(identity_mutex);
     identity = id + b;
     return {};
   }
@@ -348,45 +331,15 @@ struct Ft300Sensor::Impl {
     return {};
   }
 
-  void sleep_interruptible(double s) {
-    const auto until = after_s(s);
-    while (!stop && SteadyTime::now() < until) {
-      std::this_thread::sleep_for(std::min<SteadyTime::duration>(until - SteadyTime::now(), std::chrono::milliseconds(10)));
-    }
-  }
-
   bool reconnect() {
-    const std::string why = link_message();
-    set_error(why + "; reconnecting");
-    state = DeviceState::kFault;
     publish_invalid();
-    log(kLogWarning, "link lost (" + why + "); reconnecting");
-    link.close();
-    double backoff = cfg.reconnect_initial_s;
-    std::string last;
-    while (!stop) {
-      sleep_interruptible(backoff);
-      if (stop) break;
-      std::string err;
-      if (!link.open(&err)) {
-        err = jam();
-        if (err.empty()) err = identify();
-        if (err.empty() && cfg.mode == AcquisitionMode::kStream) err = start_stream();
-        if (err.empty()) {
-          set_error({});
-          last_sample_s = clock->now_s();
-          state = DeviceState::kActive;
-          reconnects.fetch_add(1, std::memory_order_relaxed);
-          log(kLogNotice, "reconnected");
-          return true;
-        }
-        link.close();
-      }
-      if (err != last) log(kLogInfo, "reconnect attempt failed: " + err);
-      last = err;
-      backoff = std::min(backoff * 2.0, cfg.reconnect_max_s);
-    }
-    return false;
+    return SerialDevice::reconnect(cfg.reconnect_initial_s, cfg.reconnect_max_s, [this] {
+      std::string err = jam();
+      if (err.empty()) err = identify();
+      if (err.empty() && cfg.mode == AcquisitionMode::kStream) err = start_stream();
+      if (err.empty()) last_sample_s = clock->now_s();
+      return err;
+    }, "reconnected");
   }
 
   void run() {
@@ -429,21 +382,11 @@ struct Ft300Sensor::Impl {
   }
 
   void start_thread() {
-    stop = false;
-    io_thread = std::thread([this] { run(); });
-  }
-  void stop_thread() {
-    stop = true;
-    if (io_thread.joinable()) io_thread.join();
+    SerialDevice::start_thread([this] { run(); });
   }
 
   std::error_code do_configure() {
-    std::string why;
-    if (auto ec = link.open(&why)) {
-      set_error(why);
-      log(kLogError, why);
-      return ec;
-    }
+    if (auto ec = open_link()) return ec;
     std::string s = jam();
     if (s.empty()) s = identify();
     if (!s.empty()) {
@@ -536,13 +479,7 @@ std::error_code Ft300Sensor::reset() {
   d.stop_thread();
   const bool reactivate = d.was_active;
   d.log(kLogNotice, "reset: " + d.error());
-  if (!d.link.is_open() || d.link.link_down()) {
-    std::string why;
-    if (auto ec = d.link.open(&why)) {
-      d.set_error(why);
-      return ec;
-    }
-  }
+  if (auto ec = d.reopen_if_down()) return ec;
   std::string s = d.jam();
   if (s.empty()) s = d.identify();
   if (!s.empty()) {
@@ -580,7 +517,7 @@ ForceStats Ft300Sensor::stats() const noexcept {
 }
 
 std::string Ft300Sensor::identity() const {
-  std::lock_guard lock(impl_->error_mutex);
+  std::lock_guard lock(impl_->identity_mutex);
   return impl_->identity;
 }
 
