@@ -97,6 +97,15 @@ std::unique_ptr<drivers::ForceSensor> build_ft300(const HardwareForceConfig& h, 
   return drivers::ft300::make_ft300_sensor(std::move(c));
 }
 
+/// As log_sink(), but without the driver's own prefix ("canopen arm BUS: ", "ATI 0x010 on BUS: ")
+/// when it repeats the device the daemon's prefix names already.
+drivers::LogSink log_sink_without(std::string prefix, std::string driver_prefix) {
+  return [sink = log_sink(std::move(prefix)), driver_prefix = std::move(driver_prefix)](int level, std::string line) {
+    if (line.rfind(driver_prefix, 0) == 0) line.erase(0, driver_prefix.size());
+    sink(level, std::move(line));
+  };
+}
+
 std::unique_ptr<drivers::Arm> build_canopen(const HardwareArmConfig& h, drivers::canopen::CanopenArmConfig c,
                                             const tracker::ArmSpec& arm) {
   if (c.joints.size() != arm.joints.size())
@@ -109,7 +118,7 @@ std::unique_ptr<drivers::Arm> build_canopen(const HardwareArmConfig& h, drivers:
     c.joints[i].upper_rad = hi;
   }
   c.clock = &drivers::SteadyClock::instance();
-  c.log = log_sink(h.describe());
+  c.log = log_sink_without(h.describe(), "canopen arm " + c.bus + ": ");
   try {
     drivers::canopen::validate(c);
   } catch (const std::invalid_argument& e) {
@@ -120,7 +129,7 @@ std::unique_ptr<drivers::Arm> build_canopen(const HardwareArmConfig& h, drivers:
 
 std::unique_ptr<drivers::ForceSensor> build_ati_can(const HardwareForceConfig& h, drivers::ati::AtiCanConfig c) {
   c.clock = &drivers::SteadyClock::instance();
-  c.log = log_sink(h.describe());
+  c.log = log_sink_without(h.describe(), fmt::format("ATI 0x{:03X} on {}: ", c.base_id, c.bus));
   try {
     drivers::ati::validate(c);
   } catch (const std::invalid_argument& e) {

@@ -16,6 +16,20 @@ if(TARGET contourd AND TARGET contour-sim AND TARGET contourctl)
   set_tests_properties(cell_serial_trace_stepwise PROPERTIES
     RUN_SERIAL TRUE TIMEOUT 300 LABELS "cell;integration;slow"
     ENVIRONMENT "CONTOURD_BUILD_DIR=${CMAKE_BINARY_DIR};CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR};CELL_TRACE_MODES=stepwise")
+  # The same through scripts/emulated-cell can (CiA 402 drives and the ATI box on one emulated
+  # CAN bus); helpers shared in cell_harness.py.
+  add_test(NAME cell_can_trace
+    COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_cell_can.py)
+  set_tests_properties(cell_can_trace PROPERTIES
+    TIMEOUT 240 LABELS "cell;integration"
+    ENVIRONMENT "CONTOURD_BUILD_DIR=${CMAKE_BINARY_DIR};CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
+  add_test(NAME cell_can_trace_stepwise
+    COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_cell_can.py
+            CanCell.test_1_the_daemon_runs_on_the_hardware_backend_on_the_emulated_can_bus
+            CanCell.test_2_traces_close_within_the_simulator_bounds)
+  set_tests_properties(cell_can_trace_stepwise PROPERTIES
+    TIMEOUT 300 LABELS "cell;integration;slow"
+    ENVIRONMENT "CONTOURD_BUILD_DIR=${CMAKE_BINARY_DIR};CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR};CELL_TRACE_MODES=stepwise")
 endif()
 
 if(TARGET contourd_sim)
