@@ -90,6 +90,11 @@ std::vector<std::string> TrackerThread::start() {
     } else {
       setup_warnings_.push_back("tracker thread: real-time scheduling disabled by tracker.realtime = false");
     }
+    try {
+      backend_.prepare_thread();
+    } catch (const std::exception& e) {
+      setup_warnings_.push_back(fmt::format("tracker thread: backend set-up: {}", e.what()));
+    }
     pthread_setname_np(pthread_self(), "contourd-rt");
     ready.set_value();
     run();

@@ -277,6 +277,7 @@ class SimCell final : public SimBackend {
   const drivers::Clock& clock() const noexcept override { return clock_; }
   std::string name() const override { return "sim"; }
   void advance(double dt_s) noexcept override;
+  void prepare_thread() override;
 
   void set_force_dropout(bool on) noexcept override { dropout_.store(on); }
   void set_force_freeze(bool on) noexcept override { freeze_.store(on); }
@@ -865,6 +866,24 @@ void SimCell::sample_force() noexcept {
   r.ok = true;
   sample_ = r;
   have_sample_ = true;
+}
+
+void SimCell::prepare_thread() {
+  ensure_ode_thread();
+  // OPCODE keeps the triangles a sphere touches in a container that grows (operator new) the
+  // first times more of them are touched, and never shrinks. Touch them all once, here, with a
+  // sphere holding the whole part, so that collide() in the loop never grows it.
+  const bool was_enabled = dGeomIsEnabled(part_geom_) != 0;
+  dGeomEnable(part_geom_);
+  dReal aabb[6];
+  dGeomGetAABB(part_geom_, aabb);
+  const double hx = 0.5 * (aabb[1] - aabb[0]), hy = 0.5 * (aabb[3] - aabb[2]), hz = 0.5 * (aabb[5] - aabb[4]);
+  const dGeomID all = dCreateSphere(nullptr, 1.01 * std::sqrt(hx * hx + hy * hy + hz * hz) + 1e-3);
+  dGeomSetPosition(all, aabb[0] + hx, aabb[2] + hy, aabb[4] + hz);
+  dContactGeom found[kMaxContacts];
+  (void)dCollide(all, part_geom_, kMaxContacts, found, sizeof(dContactGeom));
+  dGeomDestroy(all);
+  if (!was_enabled) dGeomDisable(part_geom_);
 }
 
 void SimCell::advance(double dt_s) noexcept {

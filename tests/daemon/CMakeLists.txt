@@ -8,6 +8,13 @@ contourd_add_test(test_daemon_units
 target_compile_definitions(test_daemon_units PRIVATE CONTOURD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
 if(TARGET contourd_sim)
+  contourd_add_test(test_tracker_loop_alloc
+    SOURCES test_tracker_loop_alloc.cpp
+    LIBS contourd::daemon contourd::sim contourd::part
+    TIMEOUT 120
+    LABELS daemon)
+  target_compile_definitions(test_tracker_loop_alloc PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
+
   contourd_add_test(test_daemon_api
     SOURCES test_daemon_api.cpp
     LIBS contourd::proto

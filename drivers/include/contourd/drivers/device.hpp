@@ -101,6 +101,10 @@ class Backend {
   [[nodiscard]] virtual bool lockstep() const noexcept { return false; }
   /// Lock-step backends advance by dt_s. Thread: tracker. RT-safe.
   virtual void advance(double dt_s) noexcept { (void)dt_s; }
+  /// Called once on the tracker thread before its loop starts. Not RT: sets up the thread-local
+  /// state and grows the caches the cyclic calls need, so that they never allocate later (the
+  /// simulator's collision buffers, for instance).
+  virtual void prepare_thread() {}
 };
 
 }  // namespace contourd::drivers

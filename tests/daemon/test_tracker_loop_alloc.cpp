@@ -1,0 +1,249 @@
+// The daemon's tracker thread never allocates in its loop: a counting operator new counts every
+// allocation made on the thread named "contourd-rt" while the loop runs traces (both modes), a
+// replay, homing, an abort, an emergency stop and a fault reset on the lock-step simulated cell,
+// exactly as contourd --sim runs them (the simulator steps inside the loop).
+// The counting operator new below is malloc-based; GCC flags its inlined pairing with free().
+#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
+
+#include <sys/prctl.h>
+
+#include <gtest/gtest.h>
+
+#include <atomic>
+#include <chrono>
+#include <cstdlib>
+#include <cstring>
+#include <memory>
+#include <new>
+#include <thread>
+#include <vector>
+
+#include "contourd/daemon/spsc.hpp"
+#include "contourd/daemon/store.hpp"
+#include "contourd/daemon/tracker_thread.hpp"
+#include "contourd/sim/part.hpp"
+#include "contourd/sim/sim.hpp"
+#include "contourd/tracker/kinematics.hpp"
+#include "contourd/tracker/replay.hpp"
+#include "contourd/tracker/tracker.hpp"
+
+namespace {
+std::atomic<bool> g_armed{false};
+std::atomic<long> g_rt_allocs{0};
+
+bool on_rt_thread() noexcept {
+  char name[17] = {};
+  if (::prctl(PR_GET_NAME, name, 0, 0, 0) != 0) return false;
+  return std::strcmp(name, "contourd-rt") == 0;
+}
+}  // namespace
+
+void* operator new(std::size_t n) {
+  if (g_armed.load(std::memory_order_relaxed) && on_rt_thread()) g_rt_allocs.fetch_add(1, std::memory_order_relaxed);
+  if (void* p = std::malloc(n == 0 ? 1 : n)) return p;
+  throw std::bad_alloc();
+}
+void operator delete(void* p) noexcept { std::free(p); }
+void operator delete(void* p, std::size_t) noexcept { std::free(p); }
+
+namespace contourd::daemon {
+namespace {
+
+using tracker::Phase;
+
+/// Drains the store ring on a thread of its own (what StoreWriter does, without SQLite), keeping
+/// the points of the contour in progress and the end records.
+class Drain {
+ public:
+  explicit Drain(SpscRing<StoreRecord>& ring) : ring_(ring), thread_([this] { run(); }) {}
+  ~Drain() {
+    stop_ = true;
+    thread_.join();
+  }
+  [[nodiscard]] int ends() const { return ends_.load(); }
+  [[nodiscard]] StoreRecord last_end() const {
+    std::lock_guard lock(mutex_);
+    return last_end_;
+  }
+  [[nodiscard]] std::vector<tracker::ContourPoint> points() const {
+    std::lock_guard lock(mutex_);
+    return points_;
+  }
+
+ private:
+  void run() {
+    StoreRecord r;
+    while (!stop_) {
+      bool any = false;
+      while (ring_.try_pop(r)) {
+        any = true;
+        std::lock_guard lock(mutex_);
+        if (r.kind == StoreRecord::Kind::kPoint) {
+          if (r.contour_id != current_) points_.clear();
+          current_ = r.contour_id;
+          points_.push_back(r.point);
+        } else {
+          last_end_ = r;
+          ends_.fetch_add(1);
+        }
+      }
+      if (!any) std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    }
+  }
+  SpscRing<StoreRecord>& ring_;
+  mutable std::mutex mutex_;
+  std::vector<tracker::ContourPoint> points_;
+  std::int64_t current_ = 0;
+  StoreRecord last_end_;
+  std::atomic<int> ends_{0};
+  std::atomic<bool> stop_{false};
+  std::thread thread_;
+};
+
+struct Rig {
+  Rig() {
+    sim::SimOptions o;
+    o.part = sim::load_part(std::string(CONTOURD_PARTS_DIR) + "/square-60.json");
+    o.arm = tracker::default_arm();
+    backend = sim::make_sim_backend(o);
+    for (drivers::Device* d : {static_cast<drivers::Device*>(&backend->arm()),
+                               static_cast<drivers::Device*>(&backend->force_sensor())}) {
+      EXPECT_FALSE(d->configure());
+      EXPECT_FALSE(d->activate());
+    }
+    TrackerThread::Options opt;
+    opt.realtime = false;
+    opt.sim_speed = 0.0;  // lock-step as fast as possible
+    tt = std::make_unique<TrackerThread>(*backend, kin, std::make_unique<tracker::Tracker>(kin, params), ring, opt);
+  }
+  ~Rig() {
+    if (tt) tt->stop();
+  }
+
+  /// Sends a command and waits for its reply; deletes what the reply hands back.
+  bool command(TrackerCommand c) {
+    c.id = ++next_id;
+    if (!tt->send(c)) return false;
+    const auto end = std::chrono::steady_clock::now() + std::chrono::seconds(10);
+    CommandReply r;
+    while (std::chrono::steady_clock::now() < end) {
+      while (tt->poll_reply(r)) {
+        delete r.dispose;
+        if (r.id == c.id) return r.ok;
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    }
+    ADD_FAILURE() << "no reply to command " << c.id;
+    return false;
+  }
+  bool start_trace(tracker::Mode mode, std::int64_t contour_id) {
+    tracker::TrackerParams p = params;
+    p.mode = mode;
+    TrackerCommand c;
+    c.kind = TrackerCommand::Kind::kStartTrace;
+    c.fresh = new tracker::Tracker(kin, p);
+    c.contour_id = contour_id;
+    return command(c);
+  }
+  bool simple(TrackerCommand::Kind kind) {
+    TrackerCommand c;
+    c.kind = kind;
+    return command(c);
+  }
+  /// Waits until the status satisfies `pred` (the loop publishes every cycle), draining events.
+  template <class Pred>
+  bool wait_status(Pred pred, double timeout_s = 60.0) {
+    const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
+    TrackerEvent e;
+    while (std::chrono::steady_clock::now() < end) {
+      while (tt->poll_event(e)) {
+      }
+      if (pred(tt->status())) return true;
+      std::this_thread::sleep_for(std::chrono::milliseconds(2));
+    }
+    return false;
+  }
+  /// Idle in a status published after every command sent so far was handled.
+  bool wait_idle() {
+    return wait_status([&](const StatusSnapshot& s) { return s.commands_done >= next_id && s.activity == Activity::kIdle; });
+  }
+  bool wait_ends(int n, double timeout_s = 60.0) {
+    return wait_status([&](const StatusSnapshot&) { return drain.ends() >= n; }, timeout_s);
+  }
+
+  tracker::Kinematics kin{tracker::default_arm()};
+  tracker::TrackerParams params;
+  std::unique_ptr<sim::SimBackend> backend;
+  SpscRing<StoreRecord> ring{16384};
+  Drain drain{ring};
+  std::unique_ptr<TrackerThread> tt;
+  std::uint64_t next_id = 0;
+};
+
+TEST(TrackerLoop, NeverAllocatesWhileTracingReplayingAndHandlingCommands) {
+  Rig rig;
+  (void)rig.tt->start();
+  g_armed = true;
+
+  // A continuous trace that closes.
+  ASSERT_TRUE(rig.start_trace(tracker::Mode::kContinuous, 1));
+  ASSERT_TRUE(rig.wait_ends(1));
+  EXPECT_TRUE(rig.drain.last_end().closed) << rig.drain.last_end().message;
+  const std::vector<tracker::ContourPoint> points = rig.drain.points();
+  ASSERT_GT(points.size(), 100U);
+
+  // A replay of it (the plan is built off the loop, as the daemon's I/O thread does).
+  g_armed = false;
+  const tracker::ReplayPlan plan = tracker::plan_replay(points, rig.kin, {}, rig.tt->options().period_s);
+  g_armed = true;
+  ASSERT_TRUE(rig.wait_idle());
+  TrackerCommand replay;
+  replay.kind = TrackerCommand::Kind::kStartReplay;
+  replay.plan = &plan;
+  ASSERT_TRUE(rig.command(replay));
+  ASSERT_TRUE(rig.wait_idle());
+  EXPECT_GT(rig.tt->status().replay_progress, 0.99);
+
+  // A stepwise trace aborted by a client mid-way, then homing.
+  ASSERT_TRUE(rig.start_trace(tracker::Mode::kStepwise, 2));
+  ASSERT_TRUE(rig.wait_status([](const StatusSnapshot& s) { return s.phase == Phase::kTrace && s.points > 20; }));
+  ASSERT_TRUE(rig.simple(TrackerCommand::Kind::kAbort));
+  ASSERT_TRUE(rig.wait_ends(2));
+  ASSERT_TRUE(rig.wait_idle());
+  ASSERT_TRUE(rig.simple(TrackerCommand::Kind::kHome));
+  ASSERT_TRUE(rig.wait_idle());
+
+  // An emergency stop mid-trace, then the fault reset.
+  ASSERT_TRUE(rig.start_trace(tracker::Mode::kContinuous, 3));
+  ASSERT_TRUE(rig.wait_status([](const StatusSnapshot& s) { return s.phase == Phase::kTrace && s.points > 20; }));
+  ASSERT_TRUE(rig.simple(TrackerCommand::Kind::kEStop));
+  ASSERT_TRUE(rig.wait_status([](const StatusSnapshot& s) { return s.phase == Phase::kFault; }));
+  ASSERT_TRUE(rig.wait_status([&](const StatusSnapshot&) {
+    return rig.simple(TrackerCommand::Kind::kResetFault);
+  }, 20.0));
+
+  const std::uint64_t cycles = rig.tt->status().cycles;
+  g_armed = false;
+  rig.tt->stop();
+  EXPECT_GT(cycles, 50000U);  // the loop really ran the traces (simulated ms)
+  EXPECT_EQ(g_rt_allocs.load(), 0) << "the tracker thread allocated in its loop";
+}
+
+// The counter sees allocations on the tracker thread (it is not blind): a thread named like it
+// that allocates is counted.
+TEST(TrackerLoop, TheCounterSeesAnAllocationOnAThreadNamedLikeTheTrackerThread) {
+  const long before = g_rt_allocs.load();
+  g_armed = true;
+  std::thread t([] {
+    pthread_setname_np(pthread_self(), "contourd-rt");
+    auto* v = new std::vector<int>(100);
+    delete v;
+  });
+  t.join();
+  g_armed = false;
+  EXPECT_GE(g_rt_allocs.load() - before, 1);
+  g_rt_allocs = before;
+}
+
+}  // namespace
+}  // namespace contourd::daemon
