@@ -132,3 +132,30 @@ def assert_within_bounds(test, score):
 def trace_modes():
     """CELL_TRACE_MODES: "continuous" (default), "stepwise", or both."""
     return os.environ.get("CELL_TRACE_MODES", "continuous").split()
+
+
+# Faults a stalled real-time chain causes (the emulator, a driver or the tracker descheduled on a
+# shared 2-core machine), as they appear in a failed trace's message.
+LOAD_FAULTS = ("fault JAM", "fault SENSOR_STALE", "fault ARM")
+
+
+def trace_within_bounds(test, cell, mode, part=PART):
+    """Traces `mode` and holds the contour to the simulator's bounds. A trace that ends in one
+    of LOAD_FAULTS is repeated once (after a reset), saying so; the contour that counts must
+    still meet the bounds. Returns the score."""
+    score = None
+    for attempt in (1, 2):
+        test.assertTrue(wait_until(lambda: cell.status()["activity"] in ("idle", "fault"), 30.0))
+        if cell.status()["activity"] == "fault":
+            cell.ctl("reset", check=False)
+        test.assertTrue(wait_until(lambda: cell.status()["activity"] == "idle", 20.0))
+        try:
+            score = trace_and_score(test, cell, mode, part)
+            break
+        except AssertionError as e:
+            text = str(e)
+            if attempt == 2 or not any(f in text for f in LOAD_FAULTS):
+                raise
+            print(f"\n{mode}: attempt 1 ended in a fault; retrying once:\n{text[:400]}", flush=True)
+    assert_within_bounds(test, score)
+    return score

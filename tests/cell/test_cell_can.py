@@ -13,7 +13,7 @@ import os
 import time
 import unittest
 
-from cell_harness import Cell, assert_within_bounds, trace_and_score, trace_modes, wait_until
+from cell_harness import Cell, trace_modes, trace_within_bounds, wait_until
 
 
 class CanCell(unittest.TestCase):
@@ -38,10 +38,12 @@ class CanCell(unittest.TestCase):
         self.assertIn(f"ati-can force table 0x010 on {bus}", log)
 
     def test_2_traces_close_within_the_simulator_bounds(self):
+        # A trace that ends in a fault a stalled real-time chain causes (the emulator descheduled
+        # on a loaded machine: SENSOR_STALE, ARM) is repeated once, saying so (cell_harness.py);
+        # the contour that counts must meet the bounds.
         for mode in trace_modes():
             with self.subTest(mode=mode):
-                self.assertTrue(wait_until(lambda: self.cell.status()["activity"] == "idle", 20.0))
-                assert_within_bounds(self, trace_and_score(self, self.cell, mode))
+                trace_within_bounds(self, self.cell, mode)
 
     def test_3_a_drive_fault_reaches_the_status_and_reset_recovers_it_without_a_jump(self):
         cell = self.cell

@@ -14,7 +14,7 @@ import subprocess
 import time
 import unittest
 
-from cell_harness import BUILD, SCRIPT, Cell, assert_within_bounds, trace_and_score, trace_modes, wait_until
+from cell_harness import BUILD, SCRIPT, Cell, trace_modes, trace_within_bounds, wait_until
 
 
 class SerialCell(unittest.TestCase):
@@ -40,24 +40,9 @@ class SerialCell(unittest.TestCase):
         # A trace that ends in a fault a stalled real-time chain causes (JAM, SENSOR_STALE, ARM:
         # the emulator, a driver or the tracker descheduled on the shared 2-core machine) is
         # repeated once, saying so; the contour that counts must still meet the bounds.
-        load_faults = ("fault JAM", "fault SENSOR_STALE", "fault ARM")
         for mode in trace_modes():
             with self.subTest(mode=mode):
-                score = None
-                for attempt in (1, 2):
-                    self.assertTrue(wait_until(lambda: self.cell.status()["activity"] in ("idle", "fault"), 30.0))
-                    if self.cell.status()["activity"] == "fault":
-                        self.cell.ctl("reset", check=False)
-                    self.assertTrue(wait_until(lambda: self.cell.status()["activity"] == "idle", 20.0))
-                    try:
-                        score = trace_and_score(self, self.cell, mode)
-                        break
-                    except AssertionError as e:
-                        text = str(e)
-                        if attempt == 2 or not any(f in text for f in load_faults):
-                            raise
-                        print(f"\n{mode}: attempt 1 ended in a fault; retrying once:\n{text[:400]}", flush=True)
-                assert_within_bounds(self, score)
+                trace_within_bounds(self, self.cell, mode)
 
     def test_3_a_servo_hardware_error_reaches_the_status_and_reset_reboots_the_servo(self):
         cell = self.cell
