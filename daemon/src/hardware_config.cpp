@@ -87,25 +87,7 @@ const std::vector<Key<DynamixelDraft>>& dynamixel_keys() {
                    }
                    d.ids_where = location(r.file, v.source());
                  }});
-    k.push_back({"zero_offset_counts", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.zero.read(r, v, q, true);
-                 }});
-    k.push_back({"direction", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.direction.read(r, v, q, true);
-                   for (double x : d.direction.values)
-                     if (x != 1.0 && x != -1.0) fail_at(r.file, v.source(), q + " entries must be 1 or -1");
-                 }});
-    k.push_back({"gear_ratio", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.gear.read(r, v, q, false);
-                   for (double x : d.gear.values)
-                     if (!(x > 0.0) || !std::isfinite(x)) fail_at(r.file, v.source(), q + " entries must be > 0");
-                 }});
-    k.push_back({"lower_rad", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.lower.read(r, v, q, false);
-                 }});
-    k.push_back({"upper_rad", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.upper.read(r, v, q, false);
-                 }});
+    add_joint_keys(k);
     k.push_back({"counts_per_revolution", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
                    d.cfg.counts_per_revolution = static_cast<std::int32_t>(r.integer(v, q, 2, 1 << 24));
                  }});

@@ -64,30 +64,12 @@ const std::vector<Key<CanopenDraft>>& canopen_keys() {
                      d.node_ids.push_back(id);
                    }
                  }});
-    k.push_back({"zero_offset_counts", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.zero.read(r, v, q, true);
-                 }});
-    k.push_back({"direction", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.direction.read(r, v, q, true);
-                   for (double x : d.direction.values)
-                     if (x != 1.0 && x != -1.0) fail_at(r.file, v.source(), q + " entries must be 1 or -1");
-                 }});
-    k.push_back({"gear_ratio", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.gear.read(r, v, q, false);
-                   for (double x : d.gear.values)
-                     if (!(x > 0.0) || !std::isfinite(x)) fail_at(r.file, v.source(), q + " entries must be > 0");
-                 }});
+    add_joint_keys(k);
     k.push_back({"counts_per_revolution", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
                    d.cpr.read(r, v, q, true);
                    for (double x : d.cpr.values)
                      if (x < 2.0 || x > static_cast<double>(1 << 30))
                        fail_at(r.file, v.source(), fmt::format("{} entries must be in 2..{}", q, 1 << 30));
-                 }});
-    k.push_back({"lower_rad", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.lower.read(r, v, q, false);
-                 }});
-    k.push_back({"upper_rad", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.upper.read(r, v, q, false);
                  }});
     k.push_back({"mode", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
                    const std::string m = r.string(v, q);

@@ -40,6 +40,32 @@ void read_keys(const Reader& r, const toml::table& table, const std::string& sec
   }
 }
 
+/// The per-joint conversion and limit keys every arm driver takes: zero_offset_counts,
+/// direction, gear_ratio, lower_rad, upper_rad (Draft's PerJoint members zero, direction, gear,
+/// lower, upper).
+template <typename Draft>
+void add_joint_keys(std::vector<Key<Draft>>& k) {
+    k.push_back({"zero_offset_counts", [](const Reader& r, const toml::node& v, const std::string& q, Draft& d) {
+                   d.zero.read(r, v, q, true);
+                 }});
+    k.push_back({"direction", [](const Reader& r, const toml::node& v, const std::string& q, Draft& d) {
+                   d.direction.read(r, v, q, true);
+                   for (double x : d.direction.values)
+                     if (x != 1.0 && x != -1.0) fail_at(r.file, v.source(), q + " entries must be 1 or -1");
+                 }});
+    k.push_back({"gear_ratio", [](const Reader& r, const toml::node& v, const std::string& q, Draft& d) {
+                   d.gear.read(r, v, q, false);
+                   for (double x : d.gear.values)
+                     if (!(x > 0.0) || !std::isfinite(x)) fail_at(r.file, v.source(), q + " entries must be > 0");
+                 }});
+    k.push_back({"lower_rad", [](const Reader& r, const toml::node& v, const std::string& q, Draft& d) {
+                   d.lower.read(r, v, q, false);
+                 }});
+    k.push_back({"upper_rad", [](const Reader& r, const toml::node& v, const std::string& q, Draft& d) {
+                   d.upper.read(r, v, q, false);
+                 }});
+}
+
 template <typename Draft>
 std::vector<std::string> names_of(const std::vector<Key<Draft>>& keys) {
   std::vector<std::string> out;
