@@ -69,7 +69,7 @@ counts_per_revolution = [131072, 131072, 65536, 131072, 131072]
 upper_rad = 1.0
 mode = "pp"
 master_node_id = 100
-sync_period_s = 0.002
+sync_period_s = 0.003
 node_heartbeat_period_s = 0.05
 heartbeat_timeout_s = 0.5
 master_heartbeat_period_s = 0.05
@@ -117,7 +117,7 @@ box_sample_rate_hz = 7000.0
   EXPECT_EQ(a.joints[0].counts_per_revolution, 131072);
   EXPECT_EQ(a.mode, canopen::CanopenMode::kProfilePosition);
   EXPECT_EQ(a.master_node_id, 100);
-  EXPECT_EQ(a.sync_period_s, 0.002);
+  EXPECT_EQ(a.sync_period_s, 0.003);
   EXPECT_EQ(a.node_heartbeat_period_s, 0.05);
   EXPECT_EQ(a.heartbeat_timeout_s, 0.5);
   EXPECT_EQ(a.master_heartbeat_period_s, 0.05);

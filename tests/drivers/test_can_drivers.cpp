@@ -127,6 +127,7 @@ TEST_P(PdoExchange, HoldsOneKilohertzAndFollowsACommand) {
   CanCell cell;
   LogLines log;
   auto cfg = cell.arm_config(log);
+  cfg.sync_period_s = 0.001;  // the emulated bus is unpaced: 1 kHz fits
   cfg.io_thread_rt_priority = GetParam();
   struct Arm {
     explicit Arm(canopen::CanopenArmConfig c) : arm(std::move(c)) {

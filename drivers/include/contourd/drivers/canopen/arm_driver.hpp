@@ -61,8 +61,11 @@ struct CanopenArmConfig {
   std::int32_t counts_per_revolution = 131072;
   /// The master's own node ID (its heartbeat is 0x700 + this), 1..127, distinct from the joints.
   std::uint8_t master_node_id = 0x7F;
-  /// SYNC period, s (0.001 = 1 kHz); written to 0x60C2 as ms, so a whole number of ms, 1..255.
-  double sync_period_s = 0.001;
+  /// SYNC period, s (0.002 = 500 Hz); written to 0x60C2 as ms, so a whole number of ms, 1..255.
+  /// The default fits a real 1 Mbit/s bus with 5 drives and the ATI box beside them; 1 kHz does
+  /// not (drivers/src/canopen/README.md, "Bus budget"): use 0.001 only with fewer drives, no box
+  /// on the bus, or a faster bus.
+  double sync_period_s = 0.002;
   CanopenMode mode = CanopenMode::kCyclicSyncPosition;
   /// Heartbeat the master asks each node to produce (0x1017), s; and how long the master waits
   /// without one before "node N: heartbeat lost", s (> producer time).
