@@ -30,6 +30,11 @@ if(TARGET contourd AND TARGET contour-sim AND TARGET contourctl)
   set_tests_properties(cell_can_trace_stepwise PROPERTIES
     TIMEOUT 300 LABELS "cell;integration;slow"
     ENVIRONMENT "CONTOURD_BUILD_DIR=${CMAKE_BINARY_DIR};CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR};CELL_TRACE_MODES=stepwise")
+  add_test(NAME cell_can_trace_pp_stepwise
+    COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_cell_can.py CanCellProfilePosition)
+  set_tests_properties(cell_can_trace_pp_stepwise PROPERTIES
+    TIMEOUT 300 LABELS "cell;integration;slow"
+    ENVIRONMENT "CONTOURD_BUILD_DIR=${CMAKE_BINARY_DIR};CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR};CELL_TRACE_MODES=stepwise")
 endif()
 
 if(TARGET contourd_sim)

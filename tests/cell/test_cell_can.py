@@ -74,5 +74,24 @@ class CanCell(unittest.TestCase):
                 os.kill(pid, 0)
 
 
+class CanCellProfilePosition(unittest.TestCase):
+    """The drives in profile position (0x6060 = 1, --can-mode pp: set-point handshake, the drive's
+    own trapezoid at the profile values the script derives from the servos' limits)."""
+
+    @classmethod
+    def setUpClass(cls):
+        cls.cell = Cell("can", "--can-mode", "pp")
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.cell.stop()
+
+    def test_traces_close_within_the_simulator_bounds_in_profile_position(self):
+        self.assertIn('mode = "pp"', open(os.path.join(self.cell.dir, "contourd.toml")).read())
+        for mode in trace_modes():
+            with self.subTest(mode=mode):
+                trace_within_bounds(self, self.cell, mode)
+
+
 if __name__ == "__main__":
     unittest.main(verbosity=2)
