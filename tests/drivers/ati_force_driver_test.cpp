@@ -169,7 +169,7 @@ TEST_F(AtiTest, SampleNumberJumpIsCountedAndLoggedNotAFault) {
   AtiCanSensor s(config());
   connect(s);
   ASSERT_FALSE(s.activate());
-  std::this_thread::sleep_for(std::chrono::milliseconds(30));
+  std::this_thread::sleep_for(std::chrono::milliseconds(100));
   box.sample_offset = 50;
   ASSERT_TRUE(poll_until([&] { return s.stats().sample_gaps >= 40; }));
   EXPECT_LE(s.stats().sample_gaps, 55U);

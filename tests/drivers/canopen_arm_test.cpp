@@ -278,6 +278,7 @@ CanopenArmConfig one_joint_config(const std::string& path) {
   c.joints[0].lower_rad = -3.0;
   c.joints[0].upper_rad = 3.0;
   c.sdo_timeout_s = 0.5;  // a descheduled test thread must not look like a silent node
+  c.sync_period_s = 0.001;  // the contract's scripted boot writes 0x60C2:01 = 1 ms
   return c;
 }
 

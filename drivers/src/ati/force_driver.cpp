@@ -41,6 +41,8 @@ std::string hex(std::uint32_t v, int digits) {
 
 constexpr std::array<const char*, 6> kChannel{"Fx", "Fy", "Fz", "Tx", "Ty", "Tz"};
 constexpr std::size_t kRtWindow = 1000;
+/// Replies after a (re)start that only set the sample-gap reference (about 50 ms at 2 ms polls).
+constexpr int kReferenceReplies = 25;
 
 }  // namespace
 
@@ -115,6 +117,7 @@ struct AtiCanSensor::Impl {
   Steady::time_point deadline{}, last_request{}, last_sample{}, last_gap_log{};
   bool have_sample = false;
   double sample_count = 0.0, ref_offset = 0.0, last_sample_s = 0.0;
+  int reference_replies = 0;  ///< replies left that only set the gap reference (see below)
   std::uint16_t last_sample_number = 0;
   Steady::time_point last_sample_time{};
   std::uint64_t seq = 0;
@@ -210,7 +213,9 @@ struct AtiCanSensor::Impl {
     // seconds * rate: a reply delayed on its way lowers it for a moment, a real jump (samples
     // the box made that we never saw beyond the poll period) raises it for good. The reference
     // is the highest offset seen, decaying slowly (clock drift); a rise of more than 2.5
-    // samples above it counts as a gap.
+    // samples above it counts as a gap. The first replies after a (re)start only raise the
+    // reference: one of them delayed on its way would otherwise set it low and the next prompt
+    // one would count as a gap.
     const double t_s = std::chrono::duration<double>(t.time_since_epoch()).count();
     if (have_sample) {
       const std::uint16_t skipped = samples_skipped(last_sample_number, s.sample_number);
@@ -218,10 +223,14 @@ struct AtiCanSensor::Impl {
       if (skipped >= 30000) {
         sample_count = 0.0;  // went backwards (box restarted): start again
         ref_offset = -t_s * cfg.box_sample_rate_hz;
+        reference_replies = kReferenceReplies;
       } else {
         sample_count += skipped + 1.0;
         const double offset = sample_count - t_s * cfg.box_sample_rate_hz;
-        if (offset > ref_offset + 2.5) {
+        if (reference_replies > 0) {
+          --reference_replies;
+          ref_offset = std::max(offset, ref_offset);
+        } else if (offset > ref_offset + 2.5) {
           const auto n = static_cast<std::uint64_t>(std::lround(offset - ref_offset));
           gaps.fetch_add(n, std::memory_order_relaxed);
           ref_offset = offset;
@@ -239,6 +248,7 @@ struct AtiCanSensor::Impl {
     } else {
       sample_count = 0.0;
       ref_offset = -t_s * cfg.box_sample_rate_hz;
+      reference_replies = kReferenceReplies;
     }
     last_sample_s = t_s;
     have_sample = true;
