@@ -286,6 +286,21 @@ class ArmTest : public ::testing::Test {
  protected:
   ArmTest() : listener(temp_socket("arm")) {}
 
+  /// Commands joint 0 to `rad` until the drive is there (one more write after); `counts` is
+  /// where that is in counts.
+  static void move_to(CanopenArm& arm, TestDrive& drive, double rad, std::int32_t& counts) {
+    JointCommand cmd;
+    cmd.count = 1;
+    cmd.position_rad[0] = rad;
+    counts = static_cast<std::int32_t>(std::lround(rad * 131072 / (2 * std::numbers::pi)));
+    const std::int32_t want = counts;
+    ASSERT_TRUE(poll_until([&] {
+      (void)arm.write(cmd);
+      return drive.position_counts == want;
+    }));
+    (void)arm.write(cmd);
+  }
+
   /// configure() with the scripted boot; leaves the peer connected.
   void scripted_configure(CanopenArm& arm) {
     auto fut = std::async(std::launch::async, [&] { return arm.configure(); });
@@ -424,15 +439,8 @@ TEST_F(ArmTest, ResetRightAfterAMoveHoldsWhereTheJointIsNotWhereItWasEnabled) {
   TestDrive drive(peer, 1000);
   drive.start();
   ASSERT_FALSE(arm.activate()) << arm.last_error();
-  JointCommand cmd;
-  cmd.count = 1;
-  cmd.position_rad[0] = 0.1;
-  const std::int32_t moved = static_cast<std::int32_t>(std::lround(0.1 * 131072 / (2 * std::numbers::pi)));
-  ASSERT_TRUE(poll_until([&] {
-    (void)arm.write(cmd);
-    return drive.position_counts == moved;
-  }));
-  (void)arm.write(cmd);
+  std::int32_t moved = 0;
+  ASSERT_NO_FATAL_FAILURE(move_to(arm, drive, 0.1, moved));
   drive.fault(0x7121);
   ASSERT_TRUE(poll_until([&] { return arm.state() == DeviceState::kFault; }));
   const std::size_t before = drive.targets().size();
@@ -448,15 +456,8 @@ TEST_F(ArmTest, DeactivateRightAfterAMoveHoldsWhereTheJointIsNotWhereItWasEnable
   TestDrive drive(peer, 1000);
   drive.start();
   ASSERT_FALSE(arm.activate()) << arm.last_error();
-  JointCommand cmd;
-  cmd.count = 1;
-  cmd.position_rad[0] = 0.1;
-  const std::int32_t moved = static_cast<std::int32_t>(std::lround(0.1 * 131072 / (2 * std::numbers::pi)));
-  ASSERT_TRUE(poll_until([&] {
-    (void)arm.write(cmd);
-    return drive.position_counts == moved;
-  }));
-  (void)arm.write(cmd);
+  std::int32_t moved = 0;
+  ASSERT_NO_FATAL_FAILURE(move_to(arm, drive, 0.1, moved));
   const std::size_t before = drive.targets().size();
   ASSERT_FALSE(arm.deactivate()) << arm.last_error();  // well within stale_command_timeout_s
   const auto targets = drive.targets();
