@@ -9,6 +9,16 @@ add_library(contourd_tracker
   src/urdf.cpp
   src/params.cpp
   src/tracker.cpp
+  src/core.cpp
+  src/motion.cpp
+  src/force_monitor.cpp
+  src/friction_estimator.cpp
+  src/contour_recorder.cpp
+  src/rate_estimator.cpp
+  src/approach.cpp
+  src/stepwise_trace.cpp
+  src/continuous_trace.cpp
+  src/replay_procedure.cpp
   src/replay.cpp
   ${CMAKE_CURRENT_BINARY_DIR}/default_arm_urdf.cpp
 )

@@ -1,0 +1,282 @@
+#include "approach.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <numbers>
+
+namespace contourd::tracker::detail {
+namespace {
+constexpr double kDegPerRad = 180.0 / std::numbers::pi;
+}  // namespace
+
+void ApproachProcedure::begin(const TraceRequest& request) noexcept {
+  Core& c = core_;
+  const TrackerParams& p = c.p;
+  c.reset_for_trace();
+  state_.reset();
+  state_.request = request;
+  state_.heading = Vec2{std::cos(request.heading_rad), std::sin(request.heading_rad)};
+  if (request.search) {
+    state_.line_count = 1 + 2 * static_cast<int>(std::floor(request.search_half_width_m /
+                                                             request.search_spacing_m + 1e-9));
+  }
+  state_.line_start_m = search_line_start(0);
+  c.hold_measured();
+  c.enter(Phase::kInitialise, Stage::kInitRise);
+  c.begin_cart_move(Vec3{c.sp.p_m.x, c.sp.p_m.y, p.safe_height_m}, p.transit_speed_m_s,
+                    p.transit_accel_m_s2, 0.0, 0);
+  if (request.search) {
+    c.say("initialise: rising to the safe height, then searching %d lines along %.0f deg",
+          state_.line_count, request.heading_rad * kDegPerRad);
+  } else {
+    c.say("initialise: rising to the safe height, then to the start (%.1f, %.1f) mm",
+          state_.line_start_m.x * kMmPerM, state_.line_start_m.y * kMmPerM);
+  }
+}
+
+Vec2 ApproachProcedure::search_line_start(int i) const noexcept {
+  const TraceRequest& r = state_.request;
+  if (!r.search) return r.start_m;
+  const int k = (i + 1) / 2;
+  const double off_m = (i % 2 == 1 ? 1.0 : -1.0) * k * r.search_spacing_m;
+  const Vec2 side = state_.heading.perp_ccw();
+  return side * off_m - state_.heading * r.search_half_width_m;
+}
+
+double ApproachProcedure::approach_limit_m() const noexcept {
+  return state_.request.search ? 2.0 * state_.request.search_half_width_m
+                               : core_.p.approach_max_distance_m;
+}
+
+void ApproachProcedure::begin_approach() noexcept {
+  const bool stepwise = core_.p.mode == Mode::kStepwise;
+  core_.enter(Phase::kApproach, stepwise ? Stage::kApproachStep : Stage::kApproachRun);
+  state_.distance_m = 0.0;
+  state_.speed_m_s = 0.0;
+  if (stepwise) next_approach_step();
+}
+
+void ApproachProcedure::next_approach_step() noexcept {
+  const TrackerParams& p = core_.p;
+  const Vec2 d = state_.heading * p.approach_step_m;
+  core_.begin_cart_move(Vec3{core_.sp.p_m.x + d.x, core_.sp.p_m.y + d.y, p.tracing_height_m},
+                        p.step_speed_m_s, p.step_accel_m_s2, p.settle_time_s,
+                        p.force_read_samples);
+}
+
+void ApproachProcedure::contact_made(Vec2 f_n) noexcept {
+  Core& c = core_;
+  const TrackerParams& p = c.p;
+  if (state_.request.search) {
+    c.say("contact at |F| = %.2f N after %.1f mm (search) on line %d of %d", f_n.norm(),
+          state_.distance_m * kMmPerM, state_.line_index + 1, state_.line_count);
+  } else {
+    c.say("contact at |F| = %.2f N after %.1f mm", f_n.norm(), state_.distance_m * kMmPerM);
+  }
+  state_.u_last = f_n.normalized();
+  c.contact.n_last = state_.u_last;
+  c.enter(Phase::kAcquire, Stage::kAcquire);
+  state_.acquire_moves = 0;
+  // Stand still, settle and read before the first correction.
+  c.begin_cart_move(c.sp.p_m, p.step_speed_m_s, p.step_accel_m_s2, p.settle_time_s,
+                    p.force_read_samples);
+}
+
+void ApproachProcedure::approach_missed() noexcept {
+  Core& c = core_;
+  const TrackerParams& p = c.p;
+  if (state_.request.search && state_.line_index + 1 < state_.line_count) {
+    ++state_.line_index;
+    state_.line_start_m = search_line_start(state_.line_index);
+    c.enter(Phase::kApproach, Stage::kSearchRise);
+    c.begin_cart_move(Vec3{c.sp.p_m.x, c.sp.p_m.y, p.safe_height_m}, p.transit_speed_m_s,
+                      p.transit_accel_m_s2, 0.0, 0);
+    return;
+  }
+  if (state_.request.search) {
+    c.say("approach failed: no contact on any of %d search lines (|F| stayed below f_contact_min "
+          "%.2f N), retreating",
+          state_.line_count, p.f_contact_min_n);
+  } else {
+    c.say("approach failed: no contact within approach_max_distance %.0f mm (|F| = %.2f N < "
+          "f_contact_min %.2f N), retreating",
+          approach_limit_m() * kMmPerM, c.force.corrected_n().norm(), p.f_contact_min_n);
+  }
+  c.begin_retreat(FaultCode::kApproachFailed, {}, false);
+}
+
+void ApproachProcedure::run_initialise() noexcept {
+  Core& c = core_;
+  const TrackerParams& p = c.p;
+  const MoveStatus st = c.run_move();
+  if (st == MoveStatus::kFailed) return;
+  const Vec2 start = state_.line_start_m;
+  switch (c.stage) {
+    case Stage::kInitRise:
+      if (st == MoveStatus::kDone) {
+        c.stage = Stage::kInitTransit;
+        c.begin_cart_move(Vec3{start.x, start.y, p.safe_height_m}, p.transit_speed_m_s,
+                          p.transit_accel_m_s2, 0.0, 0);
+      }
+      break;
+    case Stage::kInitTransit:
+      if (st == MoveStatus::kDone) {
+        c.stage = Stage::kInitReference;
+        state_.reference_sum_n = {};
+        state_.reference_count = 0;
+        c.begin_cart_move(Vec3{start.x, start.y, p.safe_height_m}, p.transit_speed_m_s,
+                          p.transit_accel_m_s2, p.bias_settle_s, 0);
+      }
+      break;
+    case Stage::kInitReference:
+      if (st == MoveStatus::kDone && c.force.fresh()) {
+        state_.reference_sum_n += c.force.raw_n();
+        if (++state_.reference_count >= kReferenceSamples) {
+          c.stage = Stage::kInitDescend;
+          c.begin_cart_move(Vec3{start.x, start.y, p.tracing_height_m}, p.transit_speed_m_s,
+                            p.transit_accel_m_s2, p.bias_settle_s, 0);
+        }
+      }
+      break;
+    case Stage::kInitDescend:
+      if (st == MoveStatus::kDone) {
+        c.stage = Stage::kInitBias;
+        c.force.begin_bias();
+      }
+      break;
+    case Stage::kInitBias:
+      if (c.force.collect_bias(p.bias_samples)) {
+        const Vec2 reference_n =
+            state_.reference_sum_n * (1.0 / std::max(1, state_.reference_count));
+        const double change_n = (c.force.bias_n() - reference_n).norm();
+        if (state_.reference_count > 0 && change_n > p.f_contact_min_n) {
+          c.say("start blocked: the force changed by %.2f N (> f_contact_min %.2f N) when the "
+                "probe came down at the start (%.1f, %.1f) mm: it touches the part there; give a "
+                "start point clear of the part",
+                change_n, p.f_contact_min_n, start.x * kMmPerM, start.y * kMmPerM);
+          c.force.set_bias(reference_n);  // the force at the safe height is the honest bias
+          c.begin_retreat(FaultCode::kApproachFailed, -c.force.corrected_n().normalized(), true);
+          return;
+        }
+        const double sigma_n = c.force.noise_sigma_n();
+        const auto issues = validate_noise(p, sigma_n);  // allocates only on failure
+        if (!issues.empty()) {
+          c.say("noise: f_contact_min %.3g N is not above %.1f x sigma = %.3g N (sigma %.4f N); "
+                "raise f_contact_min_n",
+                p.f_contact_min_n, p.noise_k_sigma, p.noise_k_sigma * sigma_n, sigma_n);
+          c.begin_retreat(FaultCode::kNoise, {}, false);
+          return;
+        }
+        c.say("approach: bias (%.3f, %.3f) N, noise sigma %.4f N over %d samples; %s approach "
+              "along %.0f deg",
+              c.force.bias_n().x, c.force.bias_n().y, sigma_n, p.bias_samples,
+              p.mode == Mode::kStepwise ? "stepwise" : "continuous",
+              state_.request.heading_rad * kDegPerRad);
+        begin_approach();
+      }
+      break;
+    default:
+      break;
+  }
+}
+
+void ApproachProcedure::run_approach() noexcept {
+  Core& c = core_;
+  const TrackerParams& p = c.p;
+  switch (c.stage) {
+    case Stage::kApproachStep: {
+      const MoveStatus st = c.run_move();
+      if (st != MoveStatus::kDone) return;
+      state_.distance_m += p.approach_step_m;
+      const Vec2 f_avg = c.motion.move().f_avg_n;
+      if (f_avg.norm() > p.f_contact_min_n) {  // eq. 1
+        contact_made(f_avg);
+      } else if (state_.distance_m + 0.5 * p.approach_step_m >= approach_limit_m()) {
+        approach_missed();
+      } else {
+        next_approach_step();
+      }
+      return;
+    }
+    case Stage::kApproachRun: {
+      const Vec2 f = c.force.corrected_n();
+      if (c.force.fresh() && f.norm() > p.f_contact_min_n) {  // eq. 1
+        contact_made(f);
+        return;
+      }
+      if (state_.distance_m >= approach_limit_m()) {
+        approach_missed();
+        return;
+      }
+      const double dt_s = c.clock.dt_s;
+      state_.speed_m_s =
+          std::min(p.approach_speed_m_s, state_.speed_m_s + p.transit_accel_m_s2 * dt_s);
+      const double ds_m = std::min(state_.speed_m_s * dt_s, approach_limit_m() - state_.distance_m);
+      state_.distance_m += ds_m;
+      const Vec2 d = state_.heading * ds_m;
+      c.command_cartesian(Vec3{c.sp.p_m.x + d.x, c.sp.p_m.y + d.y, p.tracing_height_m});
+      return;
+    }
+    case Stage::kSearchRise:
+    case Stage::kSearchTransit:
+    case Stage::kSearchDescend: {
+      const MoveStatus st = c.run_move();
+      if (st != MoveStatus::kDone) return;
+      const Vec2 start = state_.line_start_m;
+      if (c.stage == Stage::kSearchRise) {
+        c.stage = Stage::kSearchTransit;
+        c.begin_cart_move(Vec3{start.x, start.y, p.safe_height_m}, p.transit_speed_m_s,
+                          p.transit_accel_m_s2, 0.0, 0);
+      } else if (c.stage == Stage::kSearchTransit) {
+        c.stage = Stage::kSearchDescend;
+        c.begin_cart_move(Vec3{start.x, start.y, p.tracing_height_m}, p.transit_speed_m_s,
+                          p.transit_accel_m_s2, p.settle_time_s, 0);
+      } else {
+        begin_approach();
+      }
+      return;
+    }
+    default:
+      return;
+  }
+}
+
+bool ApproachProcedure::run_acquire() noexcept {
+  Core& c = core_;
+  const TrackerParams& p = c.p;
+  const MoveStatus st = c.run_move();
+  if (st != MoveStatus::kDone) return false;
+  const Vec2 f = c.motion.move().f_avg_n;
+  const double fm = f.norm();
+  if (fm > p.band_min_n() && fm < p.f_band_max_n) {  // eq. 2
+    if (!c.record_point(f)) return false;
+    const ContourPoint& pt = c.recorder.point();
+    c.say("trace: |F| = %.2f N in the band (%.2f, %.2f) N after %d acquire moves; first point "
+          "(%.2f, %.2f) mm, %s %s",
+          fm, p.band_min_n(), p.f_band_max_n, state_.acquire_moves, pt.p_m.x * kMmPerM,
+          pt.p_m.y * kMmPerM, p.mode == Mode::kStepwise ? "stepwise" : "continuous",
+          p.direction == Direction::kCw ? "cw" : "ccw");
+    return true;
+  }
+  if (++state_.acquire_moves > p.max_acquire_moves) {
+    c.say("acquire: |F| = %.2f N still outside the band (%.2f, %.2f) N after %d moves, backing "
+          "off",
+          fm, p.band_min_n(), p.f_band_max_n, p.max_acquire_moves);
+    c.fault_backoff(FaultCode::kLostContact);
+    return false;
+  }
+  Vec2 d;
+  if (fm < p.f_contact_min_n) {
+    d = state_.u_last * p.approach_step_m;  // lost it again: creep toward the part
+  } else {
+    state_.u_last = f.normalized();
+    double dn_m = (p.f_touch_n - fm) * c.compliance_along(state_.u_last);
+    if (std::fabs(dn_m) < p.dx_min_m) dn_m = std::copysign(p.dx_min_m, dn_m);
+    d = state_.u_last * dn_m;
+  }
+  c.begin_cart_move(Vec3{c.sp.p_m.x + d.x, c.sp.p_m.y + d.y, p.tracing_height_m},
+                    p.step_speed_m_s, p.step_accel_m_s2, p.settle_time_s, p.force_read_samples);
+  return false;
+}
+
+}  // namespace contourd::tracker::detail

@@ -1,0 +1,141 @@
+#pragma once
+// The tracker's shared core: what every procedure reads and writes (time, measurements, the
+// set-point, the force monitor, the motion executor, the recorder and friction estimate, the
+// phase and its message), and the faults and retreat every procedure can end in.
+// Procedures (approach, stepwise and continuous trace, replay, home) hold a Core& and their own
+// state. Everything runs on the tracker thread: noexcept, no allocation.
+#include <cstdint>
+#include <limits>
+
+#include "contour_recorder.hpp"
+#include "contourd/tracker/tracker.hpp"
+#include "force_monitor.hpp"
+#include "friction_estimator.hpp"
+#include "geometry.hpp"
+#include "motion.hpp"
+
+namespace contourd::tracker::detail {
+
+/// Sub-stages of the public phases.
+enum class Stage : std::uint8_t {
+  kNone,
+  kInitRise, kInitTransit, kInitReference, kInitDescend, kInitBias,
+  kApproachStep, kApproachRun,
+  kSearchRise, kSearchTransit, kSearchDescend,
+  kAcquire,
+  kTraceStep, kTraceRun,
+  kClosedHold,
+  kRetreatBackoff, kRetreatRise,
+  kReplayRise, kReplayBias, kReplayTransit, kReplayDescend, kReplayBlend, kReplayFollow,
+  kHomeRise, kHomeJoints,
+};
+
+/// The tracker's clock, all from TrackerInput::t_s.
+struct TrackerClock {
+  double t_now_s = 0.0;
+  double t_prev_s = std::numeric_limits<double>::quiet_NaN();
+  double dt_s = 0.0;
+  double t_start_s = std::numeric_limits<double>::quiet_NaN();  ///< NaN: no trace started
+  double approach_time_s = 0.0;
+  double tracing_time_s = 0.0;
+};
+
+/// What the last contact said. Kept across traces on purpose: a fault early in a trace backs off
+/// along the last normal known.
+struct ContactState {
+  Vec2 n_last{1.0, 0.0};    ///< inward normal at the last contact
+  Vec2 move_dir{0.0, 1.0};  ///< direction of the last move / motion
+  int bisections = 0;       ///< lost-contact recovery moves since the last contact
+};
+
+struct Core {
+  Core(const Kinematics& a, const TrackerParams& prm);
+  Core(const Core&) = delete;
+  Core& operator=(const Core&) = delete;
+
+  Kinematics arm;
+  TrackerParams p;
+  double k_eff_n_per_m = 1.0;
+  std::size_t n_joints = 0;
+
+  Phase phase = Phase::kIdle;
+  Stage stage = Stage::kNone;
+  FaultCode fault = FaultCode::kNone;
+  bool transition = false;
+  char message[sizeof(TrackerOutput::message)] = {};
+
+  TrackerClock clock;
+  JointVector q_meas_rad;
+  Vec3 tip_meas_m;
+  bool have_q = false;
+  SetPoint sp;
+
+  ForceMonitor force;
+  MotionExecutor motion;
+  ContourRecorder recorder;
+  FrictionEstimator friction;
+  ContactState contact;
+
+  // -- Messages and phases.
+  /// Words the transition of this tick (printf-style into `message`).
+  __attribute__((format(printf, 2, 3))) void say(const char* fmt, ...) noexcept;
+  void enter(Phase ph, Stage st) noexcept {
+    phase = ph;
+    stage = st;
+  }
+  [[nodiscard]] bool trace_active() const noexcept {
+    return phase == Phase::kInitialise || phase == Phase::kApproach || phase == Phase::kAcquire ||
+           phase == Phase::kTrace;
+  }
+  [[nodiscard]] bool sensing() const noexcept {
+    return trace_active() || (phase == Phase::kReplay && stage != Stage::kReplayRise);
+  }
+  /// Resets what a new trace shares with the procedures (points, friction, bias, timers, fault).
+  void reset_for_trace() noexcept;
+  /// Takes the measured pose as the set-point (nothing jumps when a procedure starts).
+  void hold_measured() noexcept;
+
+  // -- Geometry with this trace's parameters.
+  [[nodiscard]] double t_now_s() const noexcept { return clock.t_now_s; }
+  [[nodiscard]] Vec2 tangent(Vec2 n_in) const noexcept {
+    return tangent_from_force(n_in, p.direction);
+  }
+  [[nodiscard]] Vec2 inward_normal(Vec2 u) const noexcept {
+    return detail::inward_normal(u, friction.mu(), p);
+  }
+  /// Compliance along a direction (m/N) used to size force corrections.
+  [[nodiscard]] double compliance_along(Vec2 n) const noexcept;
+
+  // -- Motion.
+  void begin_cart_move(Vec3 to_m, double v_m_s, double a_m_s2, double settle_s, int reads,
+                       double guard_n = 0.0) noexcept {
+    motion.begin_cartesian(sp, to_m, v_m_s, a_m_s2, settle_s, reads, clock.t_now_s, guard_n);
+  }
+  void begin_joint_move(const JointVector& to_rad, double duration_s) noexcept {
+    motion.begin_joint(sp, to_rad, duration_s, clock.t_now_s);
+  }
+  /// Runs the move; a failed move has raised its fault.
+  [[nodiscard]] MoveStatus run_move() noexcept;
+  /// Sets the set-point to a Cartesian point; false (and a workspace fault) if IK fails.
+  bool command_cartesian(Vec3 target_m) noexcept;
+
+  // -- Recording.
+  /// Records a contact point from the measured joints and a bias-corrected table force.
+  /// Returns false if the trace ended (closed, limit).
+  bool record_point(Vec2 f_table_n) noexcept;
+
+  // -- Faults and retreat.
+  /// Starts backing off along `away` (unit, table plane) by the back-off distance plus the
+  /// current deflection, then rising to the safe height. `fault_code` kNone: a normal retreat.
+  void begin_retreat(FaultCode fault_code, Vec2 away, bool backoff) noexcept;
+  void run_retreat() noexcept;
+  /// A fault that ends the trace with a back-off away from the part.
+  void fault_backoff(FaultCode code) noexcept;
+  /// A fault that holds the set-point where it is.
+  void hold_fault(FaultCode code) noexcept;
+  void workspace_fault(Vec3 target_m) noexcept;
+  void timeout_fault() noexcept;
+  void lost_contact_fault(double f_n) noexcept;
+};
+
+}  // namespace contourd::tracker::detail

@@ -1,0 +1,71 @@
+#include "force_monitor.hpp"
+
+#include <algorithm>
+#include <cmath>
+
+namespace contourd::tracker::detail {
+namespace {
+bool finite(Vec2 v) noexcept { return std::isfinite(v.x) && std::isfinite(v.y); }
+}  // namespace
+
+void ForceMonitor::restart(double t_now_s) noexcept {
+  seq_seen_ = false;
+  last_fresh_t_s_ = t_now_s;
+  bias_known_ = false;
+}
+
+void ForceMonitor::clear_bias() noexcept {
+  bias_known_ = false;
+  bias_n_ = {};
+  noise_sigma_n_ = 0.0;
+}
+
+ForceVerdict ForceMonitor::update(const ForceSample& s, double t_now_s, const TrackerParams& p,
+                                  const ForceGuards& g) noexcept {
+  using Kind = ForceVerdict::Kind;
+  fresh_ = false;
+  if (s.valid && (!seq_seen_ || s.seq != last_seq_)) {
+    seq_seen_ = true;
+    last_seq_ = s.seq;
+    last_fresh_t_s_ = t_now_s;
+    if (!finite(s.f_n) || s.f_n.norm() > p.f_sensor_range_n) {
+      if (g.sensing) return ForceVerdict{Kind::kRange, s.f_n, 0.0, true};
+      return ForceVerdict{};
+    }
+    fresh_ = true;
+    f_raw_n_ = s.f_n;
+    f_corr_n_ = f_raw_n_ - bias_n_;
+  }
+  if (g.sensing && t_now_s - last_fresh_t_s_ > p.sensor_stale_s) {
+    return ForceVerdict{Kind::kStale, {}, t_now_s - last_fresh_t_s_, s.valid};
+  }
+  if (fresh_ && bias_known_) {
+    const double f_n = f_corr_n_.norm();
+    if (g.replay && f_n > g.replay_abort_n) return ForceVerdict{Kind::kReplayForce, {}, f_n, true};
+    if (g.jam && f_n > p.f_jam_n) return ForceVerdict{Kind::kJam, {}, f_n, true};
+  }
+  return ForceVerdict{};
+}
+
+bool ForceMonitor::collect_bias(int samples) noexcept {
+  if (!fresh_) return false;
+  bias_acc_.sum_n += f_raw_n_;
+  bias_acc_.sq_sum_n2 += f_raw_n_.dot(f_raw_n_);
+  ++bias_acc_.count;
+  if (bias_acc_.count < samples) return false;
+  const double n = bias_acc_.count;
+  bias_n_ = bias_acc_.sum_n * (1.0 / n);
+  const double var =
+      std::max(0.0, (bias_acc_.sq_sum_n2 / n - bias_n_.dot(bias_n_)) * n / (n - 1.0));
+  noise_sigma_n_ = std::sqrt(0.5 * var);  // per axis
+  bias_known_ = true;
+  f_corr_n_ = f_raw_n_ - bias_n_;
+  return true;
+}
+
+void ForceMonitor::set_bias(Vec2 bias_n) noexcept {
+  bias_n_ = bias_n;
+  f_corr_n_ = f_raw_n_ - bias_n_;
+}
+
+}  // namespace contourd::tracker::detail

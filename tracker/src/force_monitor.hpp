@@ -1,0 +1,80 @@
+#pragma once
+// Force monitor: which samples are new, the bias and noise measured standing still, and the
+// guards that pre-empt a procedure (stale sensor, reading out of range, jam, replay force).
+#include <cstdint>
+
+#include "contourd/tracker/params.hpp"
+#include "contourd/tracker/tracker.hpp"
+
+namespace contourd::tracker::detail {
+
+/// Which guards apply this tick (they depend on the phase).
+struct ForceGuards {
+  bool sensing = false;           ///< stale and range readings are faults
+  bool jam = false;               ///< |F| above f_jam_n is a fault
+  bool replay = false;            ///< |F| above replay_abort_n is a fault
+  double replay_abort_n = 0.0;
+};
+
+/// The verdict of one tick's force reading.
+struct ForceVerdict {
+  enum class Kind : std::uint8_t { kOk, kRange, kStale, kReplayForce, kJam };
+  Kind kind = Kind::kOk;
+  Vec2 reading_n;        ///< kRange: the raw reading
+  double value = 0.0;    ///< kStale: time since the last fresh sample, s; kJam/kReplayForce: |F|, N
+  bool sample_valid = true;  ///< kStale: whether the sensor flagged its latest sample valid
+};
+
+/// Running sums of raw samples taken standing still.
+struct BiasAccumulator {
+  Vec2 sum_n;
+  double sq_sum_n2 = 0.0;
+  int count = 0;
+  void reset() noexcept { *this = {}; }
+};
+
+/// RT-safe: noexcept, no allocation.
+class ForceMonitor {
+ public:
+  /// Forgets the sequence seen and the bias (a new trace or replay); the stale clock restarts at
+  /// `t_now_s`.
+  void restart(double t_now_s) noexcept;
+  /// Restarts only the stale clock (a new sensing stage).
+  void restart_stale_clock(double t_now_s) noexcept { last_fresh_t_s_ = t_now_s; }
+  /// Forgets the bias and noise measured.
+  void clear_bias() noexcept;
+
+  /// Reads this tick's sample and applies the guards.
+  [[nodiscard]] ForceVerdict update(const ForceSample& s, double t_now_s, const TrackerParams& p,
+                                    const ForceGuards& g) noexcept;
+
+  /// Starts collecting raw samples for the bias.
+  void begin_bias() noexcept { bias_acc_.reset(); }
+  /// Adds this tick's sample if fresh; true once `samples` are in and the bias and noise are
+  /// known.
+  [[nodiscard]] bool collect_bias(int samples) noexcept;
+  /// Replaces the bias (the force corrected with it follows).
+  void set_bias(Vec2 bias_n) noexcept;
+
+  [[nodiscard]] bool fresh() const noexcept { return fresh_; }
+  [[nodiscard]] std::uint64_t last_seq() const noexcept { return last_seq_; }
+  [[nodiscard]] Vec2 raw_n() const noexcept { return f_raw_n_; }
+  [[nodiscard]] Vec2 corrected_n() const noexcept { return f_corr_n_; }
+  [[nodiscard]] Vec2 bias_n() const noexcept { return bias_n_; }
+  [[nodiscard]] double noise_sigma_n() const noexcept { return noise_sigma_n_; }
+  [[nodiscard]] bool bias_known() const noexcept { return bias_known_; }
+
+ private:
+  std::uint64_t last_seq_ = 0;
+  bool seq_seen_ = false;
+  double last_fresh_t_s_ = 0.0;
+  bool fresh_ = false;
+  Vec2 f_raw_n_;
+  Vec2 f_corr_n_;
+  Vec2 bias_n_;
+  double noise_sigma_n_ = 0.0;
+  bool bias_known_ = false;
+  BiasAccumulator bias_acc_;
+};
+
+}  // namespace contourd::tracker::detail

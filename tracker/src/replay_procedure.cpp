@@ -1,0 +1,112 @@
+#include "replay_procedure.hpp"
+
+#include <algorithm>
+#include <cmath>
+
+namespace contourd::tracker::detail {
+
+void ReplayProcedure::begin(const ReplayPlan* plan) noexcept {
+  Core& c = core_;
+  const TrackerParams& p = c.p;
+  c.fault = FaultCode::kNone;
+  c.hold_measured();
+  c.force.restart(c.t_now_s());
+  state_.reset();
+  state_.plan = plan;
+  c.enter(Phase::kReplay, Stage::kReplayRise);
+  c.begin_cart_move(Vec3{c.sp.p_m.x, c.sp.p_m.y, p.safe_height_m}, p.transit_speed_m_s,
+                    p.transit_accel_m_s2, p.bias_settle_s, 0);
+  c.say("replay: rising to the safe height; plan of %zu set-points, %.1f s, %.0f mm",
+        plan->q_rad.size(), plan->duration_s, plan->path_length_m * kMmPerM);
+}
+
+void ReplayProcedure::run() noexcept {
+  Core& c = core_;
+  const TrackerParams& p = c.p;
+  const ReplayPlan& plan = *state_.plan;
+  if (c.stage == Stage::kReplayBias) {
+    if (c.force.collect_bias(p.bias_samples)) {
+      const Vec3 s = c.arm.tip_position(plan.q_rad.front());
+      c.stage = Stage::kReplayTransit;
+      c.begin_cart_move(Vec3{s.x, s.y, p.safe_height_m}, p.transit_speed_m_s,
+                        p.transit_accel_m_s2, 0.0, 0);
+    }
+    return;
+  }
+  if (c.stage == Stage::kReplayFollow) {
+    const std::size_t n = plan.q_rad.size();
+    const double period_s = plan.period_s > 0.0 ? plan.period_s : 0.001;
+    std::size_t i =
+        static_cast<std::size_t>(std::max(0.0, (c.t_now_s() - state_.t0_s) / period_s));
+    if (i >= n) i = n - 1;
+    state_.index = i;
+    c.sp.q_rad = plan.q_rad[i];
+    c.sp.q_rad.n = c.n_joints;
+    c.sp.p_m = c.arm.tip_position(c.sp.q_rad);
+    state_.progress = n > 1 ? static_cast<double>(i) / static_cast<double>(n - 1) : 1.0;
+    if (i + 1 >= n) {
+      c.say("replay done: %zu set-points in %.2f s; retreating", n, c.t_now_s() - state_.t0_s);
+      c.begin_retreat(FaultCode::kNone, {}, false);
+    }
+    return;
+  }
+  const MoveStatus st = c.run_move();
+  if (st != MoveStatus::kDone) return;
+  const Vec3 s = c.arm.tip_position(plan.q_rad.front());
+  switch (c.stage) {
+    case Stage::kReplayRise:
+      c.stage = Stage::kReplayBias;
+      c.force.begin_bias();
+      c.force.restart_stale_clock(c.t_now_s());
+      break;
+    case Stage::kReplayTransit:
+      c.stage = Stage::kReplayDescend;
+      c.begin_cart_move(s, p.transit_speed_m_s, p.transit_accel_m_s2, 0.0, 0);
+      break;
+    case Stage::kReplayDescend:
+      c.stage = Stage::kReplayBlend;
+      c.begin_joint_move(plan.q_rad.front(), 0.2);
+      break;
+    case Stage::kReplayBlend:
+      c.stage = Stage::kReplayFollow;
+      state_.t0_s = c.t_now_s();
+      break;
+    default:
+      break;
+  }
+}
+
+void HomeProcedure::begin() noexcept {
+  Core& c = core_;
+  const TrackerParams& p = c.p;
+  c.fault = FaultCode::kNone;
+  c.hold_measured();
+  c.enter(Phase::kHoming, Stage::kHomeRise);
+  c.begin_cart_move(Vec3{c.sp.p_m.x, c.sp.p_m.y, std::max(p.safe_height_m, c.sp.p_m.z)},
+                    p.transit_speed_m_s, p.transit_accel_m_s2, 0.0, 0);
+  c.say("homing: rising to the safe height, then to the home pose");
+}
+
+void HomeProcedure::run() noexcept {
+  Core& c = core_;
+  const MoveStatus st = c.run_move();
+  if (st != MoveStatus::kDone) return;
+  if (c.stage == Stage::kHomeRise) {
+    const ArmSpec& spec = c.arm.spec();
+    const JointVector& home = spec.home_rad;
+    double duration_s = 0.5;
+    for (std::size_t i = 0; i < c.n_joints && i < home.n; ++i) {
+      const double v_rad_s = 0.5 * std::max(0.05, spec.joints[i].velocity_limit_rad_s);
+      duration_s = std::max(duration_s, 1.5 * std::fabs(home[i] - c.sp.q_rad[i]) / v_rad_s);
+    }
+    c.stage = Stage::kHomeJoints;
+    JointVector target = c.sp.q_rad;
+    for (std::size_t i = 0; i < c.n_joints && i < home.n; ++i) target[i] = home[i];
+    c.begin_joint_move(target, duration_s);
+    return;
+  }
+  c.say("idle: at the home pose");
+  c.enter(Phase::kIdle, Stage::kNone);
+}
+
+}  // namespace contourd::tracker::detail
