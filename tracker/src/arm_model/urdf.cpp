@@ -30,7 +30,7 @@
 #include <string>
 #include <vector>
 
-#include "contourd/tracker/kinematics.hpp"
+#include "contourd/tracker/arm_model.hpp"
 
 namespace contourd::tracker {
 namespace {
