@@ -1,0 +1,132 @@
+// The force monitor on synthetic samples: freshness, the stale and range guards (only while
+// sensing), jam and replay force (only with the bias known), and the bias and noise estimate.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <limits>
+
+#include "force_monitor.hpp"
+
+namespace contourd::tracker::detail {
+namespace {
+
+using Kind = ForceVerdict::Kind;
+
+ForceSample sample(double fx, double fy, std::uint64_t seq, bool valid = true) {
+  ForceSample s;
+  s.f_n = Vec2{fx, fy};
+  s.seq = seq;
+  s.valid = valid;
+  return s;
+}
+
+constexpr ForceGuards kSensing{true, true, false, 0.0};
+
+TEST(ForceMonitor, ASampleIsFreshOnlyWhenItsSequenceNumberIsNew) {
+  ForceMonitor m;
+  TrackerParams p;
+  m.restart(0.0);
+  EXPECT_EQ(m.update(sample(1.0, 0.0, 7), 0.001, p, kSensing).kind, Kind::kOk);
+  EXPECT_TRUE(m.fresh());
+  EXPECT_EQ(m.update(sample(1.0, 0.0, 7), 0.002, p, kSensing).kind, Kind::kOk);
+  EXPECT_FALSE(m.fresh());
+  EXPECT_EQ(m.update(sample(2.0, 0.0, 8), 0.003, p, kSensing).kind, Kind::kOk);
+  EXPECT_TRUE(m.fresh());
+  EXPECT_DOUBLE_EQ(m.raw_n().x, 2.0);
+  EXPECT_EQ(m.last_seq(), 8u);
+}
+
+TEST(ForceMonitor, NoNewSampleForLongerThanTheStaleTimeIsStaleWhileSensing) {
+  ForceMonitor m;
+  TrackerParams p;
+  m.restart(0.0);
+  (void)m.update(sample(0.0, 0.0, 1), 0.001, p, kSensing);
+  double t_s = 0.001;
+  ForceVerdict v;
+  while (v.kind == Kind::kOk && t_s < 1.0) {
+    t_s += 0.001;
+    v = m.update(sample(0.0, 0.0, 1), t_s, p, kSensing);
+  }
+  EXPECT_EQ(v.kind, Kind::kStale);
+  EXPECT_NEAR(v.value, p.sensor_stale_s, 0.0015);
+  EXPECT_TRUE(v.sample_valid);
+  // The same gap while not sensing (free-space moves) is no fault.
+  ForceMonitor quiet;
+  quiet.restart(0.0);
+  EXPECT_EQ(quiet.update(sample(0.0, 0.0, 1, false), 0.5, p, ForceGuards{}).kind, Kind::kOk);
+  // An invalid sample does not count as new, and the verdict says so.
+  const ForceVerdict invalid = quiet.update(sample(0.0, 0.0, 2, false), 0.5, p, kSensing);
+  EXPECT_EQ(invalid.kind, Kind::kStale);
+  EXPECT_FALSE(invalid.sample_valid);
+}
+
+TEST(ForceMonitor, AReadingBeyondTheRangeOrNotFiniteIsARangeFaultOnlyWhileSensing) {
+  ForceMonitor m;
+  TrackerParams p;
+  m.restart(0.0);
+  const ForceVerdict v = m.update(sample(150.0, 0.0, 1), 0.001, p, kSensing);
+  EXPECT_EQ(v.kind, Kind::kRange);
+  EXPECT_DOUBLE_EQ(v.reading_n.x, 150.0);
+  EXPECT_EQ(m.update(sample(std::numeric_limits<double>::quiet_NaN(), 0.0, 2), 0.002, p, kSensing)
+                .kind,
+            Kind::kRange);
+  EXPECT_EQ(m.update(sample(150.0, 0.0, 3), 0.003, p, ForceGuards{}).kind, Kind::kOk);
+  EXPECT_FALSE(m.fresh());
+}
+
+TEST(ForceMonitor, TheBiasIsTheMeanAndTheNoiseThePerAxisSigmaOfTheSamplesStandingStill) {
+  ForceMonitor m;
+  TrackerParams p;
+  m.restart(0.0);
+  m.begin_bias();
+  // Alternating +-0.1 N on both axes around (0.3, -0.2) N: per-axis sigma 0.1 N.
+  bool known = false;
+  for (int i = 0; i < 200 && !known; ++i) {
+    const double d = (i % 2 == 0 ? 0.1 : -0.1);
+    (void)m.update(sample(0.3 + d, -0.2 + d, i + 1), 0.001 * (i + 1), p, kSensing);
+    known = m.collect_bias(200);
+  }
+  ASSERT_TRUE(known);
+  EXPECT_TRUE(m.bias_known());
+  EXPECT_NEAR(m.bias_n().x, 0.3, 1e-12);
+  EXPECT_NEAR(m.bias_n().y, -0.2, 1e-12);
+  EXPECT_NEAR(m.noise_sigma_n(), 0.1 * std::sqrt(200.0 / 199.0), 1e-9);
+  EXPECT_NEAR(m.corrected_n().x, -0.1, 1e-12);  // the last sample, bias removed
+}
+
+TEST(ForceMonitor, AboveTheJamForceWithTheBiasKnownIsAJam) {
+  ForceMonitor m;
+  TrackerParams p;
+  m.restart(0.0);
+  m.begin_bias();
+  for (int i = 0; i < 10; ++i) {
+    (void)m.update(sample(1.0, 0.0, i + 1), 0.001 * (i + 1), p, kSensing);
+    (void)m.collect_bias(10);
+  }
+  ASSERT_TRUE(m.bias_known());
+  // 10.5 N raw is 9.5 N corrected: below f_jam 10 N.
+  EXPECT_EQ(m.update(sample(10.5, 0.0, 20), 0.02, p, kSensing).kind, Kind::kOk);
+  const ForceVerdict v = m.update(sample(11.5, 0.0, 21), 0.021, p, kSensing);
+  EXPECT_EQ(v.kind, Kind::kJam);
+  EXPECT_NEAR(v.value, 10.5, 1e-12);
+  // Without the jam guard (not tracing) the same force passes.
+  EXPECT_EQ(m.update(sample(11.5, 0.0, 22), 0.022, p, ForceGuards{true, false, false, 0.0}).kind,
+            Kind::kOk);
+}
+
+TEST(ForceMonitor, AboveTheReplayLimitWhileReplayingIsAReplayForceFault) {
+  ForceMonitor m;
+  TrackerParams p;
+  m.restart(0.0);
+  m.begin_bias();
+  (void)m.update(sample(0.0, 0.0, 1), 0.001, p, kSensing);
+  ASSERT_TRUE(m.collect_bias(1));
+  const ForceGuards replay{true, false, true, 2.0};
+  EXPECT_EQ(m.update(sample(1.9, 0.0, 2), 0.002, p, replay).kind, Kind::kOk);
+  const ForceVerdict v = m.update(sample(0.0, 2.5, 3), 0.003, p, replay);
+  EXPECT_EQ(v.kind, Kind::kReplayForce);
+  EXPECT_NEAR(v.value, 2.5, 1e-12);
+}
+
+}  // namespace
+}  // namespace contourd::tracker::detail
