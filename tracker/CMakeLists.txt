@@ -30,6 +30,7 @@ add_library(contourd_tracker
   src/continuous_trace.cpp
   src/replay_procedure.cpp
   src/replay.cpp
+  src/wording.cpp
 )
 add_library(contourd::tracker ALIAS contourd_tracker)
 target_include_directories(contourd_tracker PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)

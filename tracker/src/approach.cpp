@@ -2,13 +2,8 @@
 
 #include <algorithm>
 #include <cmath>
-#include <numbers>
 
 namespace contourd::tracker::detail {
-namespace {
-constexpr double kDegPerRad = 180.0 / std::numbers::pi;
-}  // namespace
-
 void ApproachProcedure::begin(const TraceRequest& request) noexcept {
   Core& c = core_;
   const TrackerParams& p = c.p;
@@ -26,11 +21,9 @@ void ApproachProcedure::begin(const TraceRequest& request) noexcept {
   c.begin_cart_move(Vec3{c.sp.p_m.x, c.sp.p_m.y, p.safe_height_m}, p.transit_speed_m_s,
                     p.transit_accel_m_s2, 0.0, 0);
   if (request.search) {
-    c.say("initialise: rising to the safe height, then searching %d lines along %.0f deg",
-          state_.line_count, request.heading_rad * kDegPerRad);
+    c.emit(TransitionCode::kInitialiseSearch, {request.heading_rad}, {u32(state_.line_count)});
   } else {
-    c.say("initialise: rising to the safe height, then to the start (%.1f, %.1f) mm",
-          state_.line_start_m.x * kMmPerM, state_.line_start_m.y * kMmPerM);
+    c.emit(TransitionCode::kInitialise, {state_.line_start_m.x, state_.line_start_m.y});
   }
 }
 
@@ -68,10 +61,10 @@ void ApproachProcedure::contact_made(Vec2 f_n) noexcept {
   Core& c = core_;
   const TrackerParams& p = c.p;
   if (state_.request.search) {
-    c.say("contact at |F| = %.2f N after %.1f mm (search) on line %d of %d", f_n.norm(),
-          state_.distance_m * kMmPerM, state_.line_index + 1, state_.line_count);
+    c.emit(TransitionCode::kContactSearch, {f_n.norm(), state_.distance_m},
+           {u32(state_.line_index + 1), u32(state_.line_count)});
   } else {
-    c.say("contact at |F| = %.2f N after %.1f mm", f_n.norm(), state_.distance_m * kMmPerM);
+    c.emit(TransitionCode::kContact, {f_n.norm(), state_.distance_m});
   }
   state_.u_last = f_n.normalized();
   c.contact.n_last = state_.u_last;
@@ -94,13 +87,10 @@ void ApproachProcedure::approach_missed() noexcept {
     return;
   }
   if (state_.request.search) {
-    c.say("approach failed: no contact on any of %d search lines (|F| stayed below f_contact_min "
-          "%.2f N), retreating",
-          state_.line_count, p.f_contact_min_n);
+    c.emit(TransitionCode::kApproachFailedSearch, {p.f_contact_min_n}, {u32(state_.line_count)});
   } else {
-    c.say("approach failed: no contact within approach_max_distance %.0f mm (|F| = %.2f N < "
-          "f_contact_min %.2f N), retreating",
-          approach_limit_m() * kMmPerM, c.force.corrected_n().norm(), p.f_contact_min_n);
+    c.emit(TransitionCode::kApproachFailed,
+           {approach_limit_m(), c.force.corrected_n().norm(), p.f_contact_min_n});
   }
   c.begin_retreat(FaultCode::kApproachFailed, {}, false);
 }
@@ -150,10 +140,7 @@ void ApproachProcedure::run_initialise() noexcept {
             state_.reference_sum_n * (1.0 / std::max(1, state_.reference_count));
         const double change_n = (c.force.bias_n() - reference_n).norm();
         if (state_.reference_count > 0 && change_n > p.f_contact_min_n) {
-          c.say("start blocked: the force changed by %.2f N (> f_contact_min %.2f N) when the "
-                "probe came down at the start (%.1f, %.1f) mm: it touches the part there; give a "
-                "start point clear of the part",
-                change_n, p.f_contact_min_n, start.x * kMmPerM, start.y * kMmPerM);
+          c.emit(TransitionCode::kStartBlocked, {change_n, p.f_contact_min_n, start.x, start.y});
           c.force.set_bias(reference_n);  // the force at the safe height is the honest bias
           c.begin_retreat(FaultCode::kApproachFailed, -c.force.corrected_n().normalized(), true);
           return;
@@ -161,17 +148,14 @@ void ApproachProcedure::run_initialise() noexcept {
         const double sigma_n = c.force.noise_sigma_n();
         const auto issues = validate_noise(p, sigma_n);  // allocates only on failure
         if (!issues.empty()) {
-          c.say("noise: f_contact_min %.3g N is not above %.1f x sigma = %.3g N (sigma %.4f N); "
-                "raise f_contact_min_n",
-                p.f_contact_min_n, p.noise_k_sigma, p.noise_k_sigma * sigma_n, sigma_n);
+          c.emit(TransitionCode::kNoise, {p.f_contact_min_n, p.noise_k_sigma, sigma_n});
           c.begin_retreat(FaultCode::kNoise, {}, false);
           return;
         }
-        c.say("approach: bias (%.3f, %.3f) N, noise sigma %.4f N over %d samples; %s approach "
-              "along %.0f deg",
-              c.force.bias_n().x, c.force.bias_n().y, sigma_n, p.bias_samples,
-              p.mode == Mode::kStepwise ? "stepwise" : "continuous",
-              state_.request.heading_rad * kDegPerRad);
+        const Vec2 bias_n = c.force.bias_n();
+        c.emit(TransitionCode::kApproach, {bias_n.x, bias_n.y, sigma_n, state_.request.heading_rad},
+               {u32(p.bias_samples)})
+            .mode = p.mode;
         begin_approach();
       }
       break;
@@ -251,17 +235,16 @@ bool ApproachProcedure::run_acquire() noexcept {
   if (fm > p.band_min_n() && fm < p.f_band_max_n) {  // eq. 2
     if (!c.record_point(f)) return false;
     const ContourPoint& pt = c.recorder.point();
-    c.say("trace: |F| = %.2f N in the band (%.2f, %.2f) N after %d acquire moves; first point "
-          "(%.2f, %.2f) mm, %s %s",
-          fm, p.band_min_n(), p.f_band_max_n, state_.acquire_moves, pt.p_m.x * kMmPerM,
-          pt.p_m.y * kMmPerM, p.mode == Mode::kStepwise ? "stepwise" : "continuous",
-          p.direction == Direction::kCw ? "cw" : "ccw");
+    Transition& t = c.emit(TransitionCode::kTraceBegins,
+                           {fm, p.band_min_n(), p.f_band_max_n, pt.p_m.x, pt.p_m.y},
+                           {u32(state_.acquire_moves)});
+    t.mode = p.mode;
+    t.direction = p.direction;
     return true;
   }
   if (++state_.acquire_moves > p.max_acquire_moves) {
-    c.say("acquire: |F| = %.2f N still outside the band (%.2f, %.2f) N after %d moves, backing "
-          "off",
-          fm, p.band_min_n(), p.f_band_max_n, p.max_acquire_moves);
+    c.emit(TransitionCode::kAcquireFailed, {fm, p.band_min_n(), p.f_band_max_n},
+           {u32(p.max_acquire_moves)});
     c.fault_backoff(FaultCode::kLostContact);
     return false;
   }

@@ -2,8 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
-#include <cstdarg>
-#include <cstdio>
+#include <iterator>
 
 namespace contourd::tracker::detail {
 
@@ -14,12 +13,20 @@ Core::Core(const Kinematics& a, const TrackerParams& prm) : arm(a), p(prm), moti
   sp.q_rad.n = q_meas_rad.n = n_joints;
 }
 
-void Core::say(const char* fmt, ...) noexcept {
-  va_list ap;
-  va_start(ap, fmt);
-  std::vsnprintf(message, sizeof message, fmt, ap);
-  va_end(ap);
+Transition& Core::emit(TransitionCode code, std::initializer_list<double> values,
+                       std::initializer_list<std::uint32_t> counts) noexcept {
+  event = Transition{};
+  event.code = code;
+  std::size_t i = 0;
+  for (const double v : values) {
+    if (i < std::size(event.value)) event.value[i++] = v;
+  }
+  i = 0;
+  for (const std::uint32_t n : counts) {
+    if (i < std::size(event.count)) event.count[i++] = n;
+  }
   transition = true;
+  return event;
 }
 
 void Core::reset_for_trace() noexcept {
@@ -77,20 +84,18 @@ bool Core::record_point(Vec2 f_table_n) noexcept {
   friction.add(r.c_m, r.u, p);
   switch (r.outcome) {
     case RecordOutcome::kClosed:
-      say("closed: re-entered the stop circle (%.1f mm from the start, radius %.1f mm) after %.1f "
-          "mm and %u points",
-          recorder.distance_to_start_m() * kMmPerM, p.stop_radius_m * kMmPerM,
-          recorder.path_length_m() * kMmPerM, recorder.points());
+      emit(TransitionCode::kClosed,
+           {recorder.distance_to_start_m(), p.stop_radius_m, recorder.path_length_m()},
+           {recorder.points()});
       enter(Phase::kClosed, Stage::kClosedHold);
       motion.clear();
       return false;
     case RecordOutcome::kPointLimit:
-      say("limit: %u points (max_points) without closing, backing off", recorder.points());
+      emit(TransitionCode::kPointLimit, {}, {recorder.points()});
       fault_backoff(FaultCode::kLimit);
       return false;
     case RecordOutcome::kPathLimit:
-      say("limit: path %.0f mm >= max_path_length_m %.0f mm without closing, backing off",
-          recorder.path_length_m() * kMmPerM, p.max_path_length_m * kMmPerM);
+      emit(TransitionCode::kPathLimit, {recorder.path_length_m(), p.max_path_length_m});
       fault_backoff(FaultCode::kLimit);
       return false;
     case RecordOutcome::kSkipped:
@@ -128,11 +133,10 @@ void Core::run_retreat() noexcept {
     return;
   }
   if (fault == FaultCode::kNone) {
-    say("done: retreated to the safe height (%u points, %s)", recorder.points(),
-        recorder.closed() ? "closed" : "not closed");
+    emit(TransitionCode::kDone, {}, {recorder.points()}).flag = recorder.closed();
     enter(Phase::kDone, Stage::kNone);
   } else {
-    say("fault %s: backed off and at the safe height; reset_fault() to leave", to_string(fault));
+    emit(TransitionCode::kFaultBackedOff).fault = fault;
     enter(Phase::kFault, Stage::kNone);
   }
 }
@@ -155,8 +159,7 @@ void Core::hold_fault(FaultCode code) noexcept {
 }
 
 void Core::workspace_fault(Vec3 target_m) noexcept {
-  say("workspace: target (%.1f, %.1f, %.1f) mm unreachable or outside the joint limits; holding",
-      target_m.x * kMmPerM, target_m.y * kMmPerM, target_m.z * kMmPerM);
+  emit(TransitionCode::kWorkspace, {target_m.x, target_m.y, target_m.z});
   hold_fault(FaultCode::kWorkspace);
 }
 
@@ -165,9 +168,7 @@ void Core::timeout_fault() noexcept {
   for (std::size_t i = 0; i < n_joints; ++i) {
     err_rad = std::max(err_rad, std::fabs(q_meas_rad[i] - sp.q_rad[i]));
   }
-  say("timeout: move not completed within move_timeout_s %.2f s (joint error %.5f rad > %.5f "
-      "rad), backing off",
-      p.move_timeout_s, err_rad, p.move_tolerance_rad);
+  emit(TransitionCode::kMoveTimeout, {p.move_timeout_s, err_rad, p.move_tolerance_rad});
   if (phase == Phase::kRetreat || phase == Phase::kHoming) {
     hold_fault(FaultCode::kTimeout);
   } else {
@@ -176,9 +177,7 @@ void Core::timeout_fault() noexcept {
 }
 
 void Core::lost_contact_fault(double f_n) noexcept {
-  say("lost contact: |F| = %.2f N < f_contact_min %.2f N after %d bisections (max_bisections), "
-      "backing off",
-      f_n, p.f_contact_min_n, contact.bisections);
+  emit(TransitionCode::kLostContact, {f_n, p.f_contact_min_n}, {u32(contact.bisections)});
   begin_retreat(FaultCode::kLostContact, -contact.n_last, true);
 }
 

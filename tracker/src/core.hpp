@@ -5,6 +5,7 @@
 // Procedures (approach, stepwise and continuous trace, replay, home) hold a Core& and their own
 // state. Everything runs on the tracker thread: noexcept, no allocation.
 #include <cstdint>
+#include <initializer_list>
 #include <limits>
 
 #include "contour_recorder.hpp"
@@ -15,6 +16,9 @@
 #include "motion.hpp"
 
 namespace contourd::tracker::detail {
+
+/// A count for a Transition.
+constexpr std::uint32_t u32(int n) noexcept { return n > 0 ? static_cast<std::uint32_t>(n) : 0u; }
 
 /// Sub-stages of the public phases.
 enum class Stage : std::uint8_t {
@@ -62,7 +66,7 @@ struct Core {
   Stage stage = Stage::kNone;
   FaultCode fault = FaultCode::kNone;
   bool transition = false;
-  char message[sizeof(TrackerOutput::message)] = {};
+  Transition event;  ///< what the transition of this tick was
 
   TrackerClock clock;
   JointVector q_meas_rad;
@@ -77,8 +81,10 @@ struct Core {
   ContactState contact;
 
   // -- Messages and phases.
-  /// Words the transition of this tick (printf-style into `message`).
-  __attribute__((format(printf, 2, 3))) void say(const char* fmt, ...) noexcept;
+  /// Records the transition of this tick (a later one in the same tick replaces it); returns it
+  /// for the fields beyond the figures (phase, fault, mode, direction, flag).
+  Transition& emit(TransitionCode code, std::initializer_list<double> values = {},
+                   std::initializer_list<std::uint32_t> counts = {}) noexcept;
   void enter(Phase ph, Stage st) noexcept {
     phase = ph;
     stage = st;

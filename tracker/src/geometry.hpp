@@ -8,8 +8,6 @@
 
 namespace contourd::tracker::detail {
 
-constexpr double kMmPerM = 1000.0;
-
 /// Signed angle from a to b (both unit), rad.
 inline double angle_between_rad(Vec2 a, Vec2 b) noexcept {
   return std::atan2(a.cross(b), a.dot(b));

@@ -16,8 +16,8 @@ void ReplayProcedure::begin(const ReplayPlan* plan) noexcept {
   c.enter(Phase::kReplay, Stage::kReplayRise);
   c.begin_cart_move(Vec3{c.sp.p_m.x, c.sp.p_m.y, p.safe_height_m}, p.transit_speed_m_s,
                     p.transit_accel_m_s2, p.bias_settle_s, 0);
-  c.say("replay: rising to the safe height; plan of %zu set-points, %.1f s, %.0f mm",
-        plan->q_rad.size(), plan->duration_s, plan->path_length_m * kMmPerM);
+  c.emit(TransitionCode::kReplay, {plan->duration_s, plan->path_length_m},
+         {static_cast<std::uint32_t>(plan->q_rad.size())});
 }
 
 void ReplayProcedure::run() noexcept {
@@ -45,7 +45,8 @@ void ReplayProcedure::run() noexcept {
     c.sp.p_m = c.arm.tip_position(c.sp.q_rad);
     state_.progress = n > 1 ? static_cast<double>(i) / static_cast<double>(n - 1) : 1.0;
     if (i + 1 >= n) {
-      c.say("replay done: %zu set-points in %.2f s; retreating", n, c.t_now_s() - state_.t0_s);
+      c.emit(TransitionCode::kReplayDone, {c.t_now_s() - state_.t0_s},
+             {static_cast<std::uint32_t>(n)});
       c.begin_retreat(FaultCode::kNone, {}, false);
     }
     return;
@@ -84,7 +85,7 @@ void HomeProcedure::begin() noexcept {
   c.enter(Phase::kHoming, Stage::kHomeRise);
   c.begin_cart_move(Vec3{c.sp.p_m.x, c.sp.p_m.y, std::max(p.safe_height_m, c.sp.p_m.z)},
                     p.transit_speed_m_s, p.transit_accel_m_s2, 0.0, 0);
-  c.say("homing: rising to the safe height, then to the home pose");
+  c.emit(TransitionCode::kHoming);
 }
 
 void HomeProcedure::run() noexcept {
@@ -105,7 +106,7 @@ void HomeProcedure::run() noexcept {
     c.begin_joint_move(target, duration_s);
     return;
   }
-  c.say("idle: at the home pose");
+  c.emit(TransitionCode::kHomed);
   c.enter(Phase::kIdle, Stage::kNone);
 }
 

@@ -9,7 +9,7 @@
 
 #include <algorithm>
 #include <cmath>
-#include <cstring>
+#include "contourd/tracker/wording.hpp"
 
 #include "approach.hpp"
 #include "continuous_trace.hpp"
@@ -66,7 +66,6 @@ Vec2 remove_friction_tilt(Vec2 u, double mu, Direction direction) noexcept {
   return u.rotated(-sign * std::atan(mu));
 }
 
-using detail::kMmPerM;
 using detail::Stage;
 
 struct Tracker::Impl {
@@ -130,20 +129,19 @@ struct Tracker::Impl {
     const bool active =
         c.phase != Phase::kIdle && c.phase != Phase::kDone && c.phase != Phase::kFault;
     if (active && !in.arm_ok) {
-      c.say("arm: the arm driver reports a fault in %s; holding the measured position",
-            to_string(c.phase));
+      c.emit(TransitionCode::kArmFault).phase = c.phase;
       c.sp.q_rad = c.q_meas_rad;
       c.hold_fault(FaultCode::kArm);
     }
     if (abort_pending) {
       abort_pending = false;
       if (c.phase == Phase::kHoming) {
-        c.say("abort: homing stopped; holding");
+        c.emit(TransitionCode::kAbortHoming);
         c.sp.q_rad = c.q_meas_rad;
         c.enter(Phase::kDone, Stage::kNone);
       } else if (c.phase != Phase::kIdle && c.phase != Phase::kDone && c.phase != Phase::kFault &&
                  c.phase != Phase::kRetreat) {
-        c.say("abort: %s stopped by request, retreating", to_string(c.phase));
+        c.emit(TransitionCode::kAbort).phase = c.phase;
         Vec2 away = -c.contact.n_last;
         const bool contact = c.phase == Phase::kAcquire || c.phase == Phase::kTrace ||
                              c.phase == Phase::kClosed || c.phase == Phase::kReplay;
@@ -169,32 +167,27 @@ struct Tracker::Impl {
       case Kind::kOk:
         break;
       case Kind::kRange:
-        c.say("sensor range: reading (%.3g, %.3g) N is not finite or beyond f_sensor_range_n "
-              "%.0f N, backing off",
-              v.reading_n.x, v.reading_n.y, p.f_sensor_range_n);
+        c.emit(TransitionCode::kSensorRange, {v.reading_n.x, v.reading_n.y, p.f_sensor_range_n});
         c.fault_backoff(FaultCode::kSensorRange);
         return false;
       case Kind::kStale:
-        c.say("sensor stale: no new %sforce sample for %.0f ms (sensor_stale_s %.0f ms), backing "
-              "off",
-              v.sample_valid ? "" : "valid ", v.value * 1e3, p.sensor_stale_s * 1e3);
+        c.emit(TransitionCode::kSensorStale, {v.value, p.sensor_stale_s}).flag = v.sample_valid;
         c.fault_backoff(FaultCode::kSensorStale);
         return false;
       case Kind::kReplayForce:
-        c.say("replay force: |F| = %.2f N > f_abort %.1f N at %.0f %% of the plan, backing off",
-              v.value, guards.replay_abort_n, replay.progress() * 100.0);
+        c.emit(TransitionCode::kReplayForce,
+               {v.value, guards.replay_abort_n, replay.progress()});
         c.fault_backoff(FaultCode::kReplayForce);
         return false;
       case Kind::kJam:
-        c.say("jam: |F| = %.1f N > f_jam %.0f N, backing off", v.value, p.f_jam_n);
+        c.emit(TransitionCode::kJam, {v.value, p.f_jam_n});
         c.fault_backoff(FaultCode::kJam);
         return false;
     }
     const double t_start_s = c.clock.t_start_s;
     if (c.trace_active() && std::isfinite(t_start_s) &&
         c.t_now_s() - t_start_s > p.max_duration_s) {
-      c.say("timeout: trace running %.0f s > max_duration_s %.0f s, backing off",
-            c.t_now_s() - t_start_s, p.max_duration_s);
+      c.emit(TransitionCode::kDurationTimeout, {c.t_now_s() - t_start_s, p.max_duration_s});
       c.fault_backoff(FaultCode::kTimeout);
       return false;
     }
@@ -219,8 +212,7 @@ struct Tracker::Impl {
       case Phase::kClosed:
         // One tick in kClosed, then back off along -n and rise.
         if (!c.transition) {
-          c.say("retreat: contour closed with %u points; backing off %.1f mm along -n and rising",
-                c.recorder.points(), c.p.retreat_backoff_m * kMmPerM);
+          c.emit(TransitionCode::kRetreatClosed, {c.p.retreat_backoff_m}, {c.recorder.points()});
           c.begin_retreat(FaultCode::kNone, -c.contact.n_last, true);
         }
         break;
@@ -243,8 +235,10 @@ struct Tracker::Impl {
     out.fault = c.fault;
     out.transition = c.transition;
     if (c.transition) {
-      std::memcpy(out.message, c.message, sizeof out.message);
+      out.event = c.event;
+      word_transition(c.event, out.message, sizeof out.message);
     } else {
+      out.event = Transition{};
       out.message[0] = '\0';
     }
     c.transition = false;
@@ -344,14 +338,14 @@ void Tracker::estop() noexcept {
   detail::Core& c = m.core;
   if (c.have_q) c.sp.q_rad = c.q_meas_rad;
   c.sp.valid = c.have_q;
-  c.say("estop: emergency stop, holding the measured position (was %s)", to_string(c.phase));
+  c.emit(TransitionCode::kEStop).phase = c.phase;
   c.hold_fault(FaultCode::kEStop);
 }
 
 bool Tracker::reset_fault() noexcept {
   Impl& m = *impl_;
   if (m.core.phase != Phase::kFault) return false;
-  m.core.say("idle: fault %s reset", to_string(m.core.fault));
+  m.core.emit(TransitionCode::kFaultReset).fault = m.core.fault;
   m.core.fault = FaultCode::kNone;
   m.core.enter(Phase::kIdle, Stage::kNone);
   return true;

@@ -48,6 +48,58 @@ const char* to_string(Phase p) noexcept;
 /// Name of a fault code, e.g. "jam". Static storage.
 const char* to_string(FaultCode f) noexcept;
 
+/// What a phase change (or a fault) was, as a value: the code and the figures it is about. The
+/// tracker never words it; word_transition() (wording.hpp) does, for logs and clients.
+enum class TransitionCode : std::uint8_t {
+  kNone,
+  kInitialise,            ///< value: start x, y (m)
+  kInitialiseSearch,      ///< count[0]: search lines; value[0]: heading (rad)
+  kApproach,              ///< value: bias x, y (N), sigma (N), heading (rad); count[0]: samples; mode
+  kStartBlocked,          ///< value: force change (N), f_contact_min (N), start x, y (m)
+  kNoise,                 ///< value: f_contact_min (N), noise_k_sigma, sigma (N)
+  kContact,               ///< value: |F| (N), distance (m)
+  kContactSearch,         ///< value: |F| (N), distance (m); count: line (1-based), lines
+  kApproachFailed,        ///< value: limit (m), |F| (N), f_contact_min (N)
+  kApproachFailedSearch,  ///< count[0]: lines; value[0]: f_contact_min (N)
+  kTraceBegins,           ///< value: |F|, band min, band max (N), x, y (m); count[0]: moves;
+                          ///< mode, direction
+  kAcquireFailed,         ///< value: |F|, band min, band max (N); count[0]: moves allowed
+  kClosed,                ///< value: distance to start, stop radius, path (m); count[0]: points
+  kPointLimit,            ///< count[0]: points
+  kPathLimit,             ///< value: path, max_path_length (m)
+  kLostContact,           ///< value: |F|, f_contact_min (N); count[0]: bisections
+  kRetreatClosed,         ///< count[0]: points; value[0]: back-off (m)
+  kDone,                  ///< count[0]: points; flag: closed
+  kFaultBackedOff,        ///< fault
+  kReplay,                ///< count[0]: set-points; value: duration (s), path length (m)
+  kReplayDone,            ///< count[0]: set-points; value[0]: time (s)
+  kHoming,
+  kHomed,
+  kArmFault,              ///< phase: the phase it happened in
+  kAbortHoming,
+  kAbort,                 ///< phase: the phase stopped
+  kSensorRange,           ///< value: reading x, y (N), f_sensor_range (N)
+  kSensorStale,           ///< value: age, sensor_stale (s); flag: the latest sample was valid
+  kReplayForce,           ///< value: |F|, f_abort (N), progress (0..1)
+  kJam,                   ///< value: |F|, f_jam (N)
+  kDurationTimeout,       ///< value: running time, max_duration (s)
+  kMoveTimeout,           ///< value: move_timeout (s), joint error, move_tolerance (rad)
+  kWorkspace,             ///< value: target x, y, z (m)
+  kEStop,                 ///< phase: the phase it stopped
+  kFaultReset,            ///< fault: the fault left
+};
+
+struct Transition {
+  TransitionCode code = TransitionCode::kNone;
+  Phase phase = Phase::kIdle;
+  FaultCode fault = FaultCode::kNone;
+  Mode mode = Mode::kContinuous;
+  Direction direction = Direction::kCw;
+  bool flag = false;
+  double value[6] = {};
+  std::uint32_t count[2] = {};
+};
+
 /// Walking direction at a contact: the unit tangent at a right angle to the bias-corrected
 /// table force `f_table_n` (which points into the part), turned toward the tracing side
 /// (kCw: the part on the right; kCcw: on the left). Zero force gives zero. This is the rotation
@@ -81,8 +133,10 @@ struct TrackerOutput {
   bool command_valid = false;
   Phase phase = Phase::kIdle;
   FaultCode fault = FaultCode::kNone;
-  /// Set on the tick a phase changes; `message` then says why (NUL-terminated).
+  /// Set on the tick a phase changes; `event` then says why, and `message` words it
+  /// (word_transition(), NUL-terminated).
   bool transition = false;
+  Transition event;
   char message[192] = {};
   /// Set on the tick a point is recorded; `point` holds it.
   bool point_recorded = false;
