@@ -103,7 +103,7 @@ struct Transition {
 /// Walking direction at a contact: the unit tangent at a right angle to the bias-corrected
 /// table force `f_table_n` (which points into the part), turned toward the tracing side
 /// (kCw: the part on the right; kCcw: on the left). Zero force gives zero. This is the rotation
-/// METHOD.md step 5 asks for, not the paper's printed eq. 3-4.
+/// docs/method.md (step 5) asks for, not the paper's printed eq. 3-4.
 Vec2 tangent_from_force(Vec2 f_table_n, Direction direction) noexcept;
 
 /// Unit inward normal from the measured table-force direction `u` (unit) with the friction tilt
