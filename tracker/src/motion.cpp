@@ -51,32 +51,32 @@ void MotionExecutor::begin_cartesian(const SetPoint& sp, Vec3 to_m, double v_m_s
                                      double settle_s, int reads, double t_now_s,
                                      double guard_n) noexcept {
   move_ = Move{};
-  failure_ = MoveFailure::kNone;
-  move_.stage = Move::Stage::kProfile;
-  move_.joint_space = false;
   move_.from_m = sp.p_m;
   const Vec3 d = to_m - sp.p_m;
   const double len_m = d.norm();
   move_.dir = len_m > 0.0 ? d * (1.0 / len_m) : Vec3{};
   move_.profile.plan(len_m, v_m_s, a_m_s2);
-  move_.t0_s = t_now_s;
-  move_.settle_s = settle_s;
   move_.reads_needed = reads;
-  move_.deadline_s = t_now_s + move_.profile.t_total_s + params_->move_timeout_s + settle_s;
   move_.guard_force_n = guard_n;
+  start(false, t_now_s, settle_s);
 }
 
 void MotionExecutor::begin_joint(const SetPoint& sp, const JointVector& to_rad, double duration_s,
                                  double t_now_s) noexcept {
   move_ = Move{};
-  failure_ = MoveFailure::kNone;
-  move_.stage = Move::Stage::kProfile;
-  move_.joint_space = true;
   move_.q_from_rad = sp.q_rad;
   move_.q_to_rad = to_rad;
   move_.profile.t_total_s = std::max(duration_s, 0.05);
+  start(true, t_now_s, 0.0);
+}
+
+void MotionExecutor::start(bool joint_space, double t_now_s, double settle_s) noexcept {
+  failure_ = MoveFailure::kNone;
+  move_.stage = Move::Stage::kProfile;
+  move_.joint_space = joint_space;
   move_.t0_s = t_now_s;
-  move_.deadline_s = t_now_s + move_.profile.t_total_s + params_->move_timeout_s;
+  move_.settle_s = settle_s;
+  move_.deadline_s = t_now_s + move_.profile.t_total_s + params_->move_timeout_s + settle_s;
 }
 
 bool MotionExecutor::joints_reached(const JointVector& q_meas, const SetPoint& sp) const noexcept {

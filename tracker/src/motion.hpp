@@ -99,6 +99,8 @@ class MotionExecutor {
   [[nodiscard]] Vec3 failed_target_m() const noexcept { return failed_target_m_; }
 
  private:
+  /// Starts the planned move: its clock, settle time and deadline.
+  void start(bool joint_space, double t_now_s, double settle_s) noexcept;
   [[nodiscard]] bool joints_reached(const JointVector& q_meas, const SetPoint& sp) const noexcept;
   MoveStatus fail(MoveFailure why) noexcept {
     failure_ = why;
