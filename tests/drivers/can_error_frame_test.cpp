@@ -10,7 +10,7 @@ namespace can = contourd::drivers::can;
 
 TEST(CanErrorFrame, DecodesBusOff) {
   can::Frame f;
-  f.id = 0x20000040;  // CAN_ERR_FLAG | CAN_ERR_BUSOFF, as NOTES §2.6 says
+  f.id = 0x20000040;  // CAN_ERR_FLAG | CAN_ERR_BUSOFF, as docs/protocols.md §2.6 says
   f.len = 8;
   const auto e = can::decode_error_frame(f);
   ASSERT_TRUE(e.has_value());

@@ -1,5 +1,5 @@
 // The CiA 402 arm driver against a drive the test plays over a Unix SOCK_SEQPACKET socket:
-// the boot sequence is checked frame by frame against /work/notes/can-contract.md (bytes written
+// the boot sequence is checked frame by frame against docs/canopen-bring-up.md (bytes written
 // out by hand from CiA 301 / CiA 402), then a small hand-written drive (state machine from the
 // CiA 402 diagram, CSP: position = target at SYNC; profile position: set-point handshake) answers
 // the PDOs.

@@ -1,5 +1,5 @@
 // CANopen / CiA 402 codec against frames from public material:
-// - shared/protocols/NOTES.md §2.3 example frames for node 5 and the §2.5 statusword table;
+// - docs/protocols.md §2.3 example frames for node 5 and the §2.5 statusword table;
 // - christiansandberg/canopen test/test_sdo.py traces (taken by its authors from
 //   canopensolutions.com), node 2: expedited upload/download, segmented upload of 0x1008
 //   ("Tiny Node - Mega Domains !"), segmented download of "A long string", abort 0x06090011.

@@ -1,4 +1,4 @@
-// Dynamixel Protocol 2.0 codec against the byte sequences in shared/protocols/NOTES.md §1
+// Dynamixel Protocol 2.0 codec against the byte sequences in docs/protocols.md §1
 // (ROBOTIS e-Manual "Protocol 2.0" examples; the generated ones there were checked with an
 // independent CRC). None of the expected bytes here come from our own encoder.
 

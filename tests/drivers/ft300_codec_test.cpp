@@ -1,5 +1,5 @@
 // Modbus RTU and FT 300 stream codec against frames from vendor documents:
-// - shared/protocols/NOTES.md §3 (Robotiq FT 300 manual, vendor driver rq_sensor_com.cpp);
+// - docs/protocols.md §3 (Robotiq FT 300 manual, vendor driver rq_sensor_com.cpp);
 // - Robotiq 2-Finger Adaptive Gripper 200 manual p.60 (same Modbus RTU stack, slave 9):
 //   FC03 request 09 03 07 D0 00 03 04 0E, reply 09 03 06 39 00 00 FF 0E 0A F7 8B,
 //   FC16 echo 09 10 03 E8 00 03 01 30 (manualshive.com/en/manual/robotiq/

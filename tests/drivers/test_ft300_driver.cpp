@@ -42,7 +42,7 @@ class Ft300Driver : public ::testing::Test {
 
 TEST(Ft300Frame, ScalesAndRotatesIntoTheTableFrame) {
   ft::ForceConfig c;
-  const std::array<std::int16_t, 6> counts{100, -250, 1000, 100, -50, 7};  // NOTES §3.3 vector
+  const std::array<std::int16_t, 6> counts{100, -250, 1000, 100, -50, 7};  // docs/protocols.md §3.3 vector
   auto r = ft::to_table_frame(c, counts);
   EXPECT_DOUBLE_EQ(r.fx_n, 1.0);
   EXPECT_DOUBLE_EQ(r.fy_n, -2.5);

@@ -1,6 +1,6 @@
 #pragma once
 /// @file
-/// ATI Net F/T (9105-NETB) "CAN Bus Operation" protocol, short format (NOTES.md §4.A; ATI
+/// ATI Net F/T (9105-NETB) "CAN Bus Operation" protocol, short format (docs/protocols.md §4.A; ATI
 /// manual 9620-05-NET FT-11 §15, Tables 15.2 and 15.3):
 ///   request short: ID = base, DLC 1, data 0x02 -> two replies
 ///     base + 5, DLC 8: int16 Fx, Tx, Fy, Ty

@@ -5,21 +5,10 @@
 /// consumer) runs on the driver's own Asio I/O thread; read()/write() exchange values with it
 /// through mailboxes (RT-safe).
 ///
-/// Bring-up (configure + activate), per node, as `/work/notes/can-contract.md` fixes it
-/// (details in drivers/src/canopen/README.md): NMT reset communication and wait for the boot-up
-/// (timeout, retries), check 0x1000 device type (CiA 402), log 0x1018 vendor/product, check
-/// 0x6502 supports the mode, map RPDO1 (controlword, target position) and TPDO1 (statusword,
-/// position actual) by SDO, heartbeat producer 0x1017 and consumer 0x1016 of the master's
-/// heartbeat, interpolation period 0x60C2, profile parameters (profile position), mode 0x6060,
-/// NMT start, read 0x6064 and seed the target from it, then walk the CiA 402 state machine to
-/// Operation enabled over RPDO1 with target = actual (nothing jumps).
-/// Cyclic: every sync_period_s one RPDO1 per node, then SYNC; the drives answer TPDO1.
-/// Faults (latched, state() = kFault, last_error() names the node and the meaning): EMCY with a
-/// non-zero code, a statusword with the Fault bit, a lost heartbeat, no boot-up after the
-/// retries, an SDO abort or timeout during bring-up, bus-off, a following error beyond the
-/// window, a drive stuck in a CiA 402 state. reset(): fault reset for the nodes in Fault and
-/// back to Operation enabled with target = actual; a whole new boot for nodes whose heartbeat
-/// was lost (or that did not boot).
+/// configure() boots every node by NMT and SDO (device checks, PDO mapping, heartbeats, mode);
+/// activate() walks the drives to Operation enabled with target = actual; then one RPDO1 per
+/// node and a SYNC every sync_period_s. Faults are latched and name the node. The bring-up
+/// contract is docs/canopen-bring-up.md; the details are in drivers/src/canopen/README.md.
 
 #include <cstdint>
 #include <memory>

@@ -5,7 +5,7 @@
 /// mapping parameters. Pure functions; nothing allocates, blocks or throws (the describe_*
 /// helpers that return std::string are for logs, not for the real-time path).
 ///
-/// Facts and sources: shared/protocols/NOTES.md §2 (CANopenNode, ros_canopen, python canopen);
+/// Facts and sources: docs/protocols.md §2 (CANopenNode, ros_canopen, python canopen);
 /// SYNC counter byte confirmed in CANopenNode 301/CO_SYNC.h; CiA 402 EMCY codes 0x7121 and 0x8611
 /// confirmed in marel-keytech/openCANopen inc/canopen/cia402-error-codes.h.
 

@@ -4,7 +4,7 @@
 /// decoding to the power state machine, a pure next-command helper that walks a drive to a
 /// target state one transition at a time, and the modes of operation.
 ///
-/// Sources: NOTES.md §2.5 (ros_canopen canopen_402 motor.cpp state decode and transition table,
+/// Sources: docs/protocols.md §2.5 (ros_canopen canopen_402 motor.cpp state decode and transition table,
 /// ros2_canopen's lely CiA 402 fake slave). Pure code; nothing allocates, blocks or throws.
 
 #include <cstdint>

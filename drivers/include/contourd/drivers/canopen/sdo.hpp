@@ -12,7 +12,7 @@
 /// toggle, starting at 0. Every SDO frame is 8 bytes, little-endian (short replies from
 /// devices that omit the padding are accepted).
 ///
-/// Sources: NOTES.md §2.3; christiansandberg/canopen sdo/constants.py (command bits) and its
+/// Sources: docs/protocols.md §2.3; christiansandberg/canopen sdo/constants.py (command bits) and its
 /// test_sdo.py traces (from canopensolutions.com), used as test vectors.
 
 #include <array>

@@ -1,7 +1,7 @@
 #pragma once
 /// @file
 /// XM430-W350 control table (Protocol 2.0 X-series), from the ROBOTIS e-Manual
-/// (shared/protocols/NOTES.md §1.6). Each entry is an address and a size in bytes.
+/// (docs/protocols.md §1.6). Each entry is an address and a size in bytes.
 /// EEPROM entries (address < 64) are writable only while Torque Enable is 0.
 /// Signed entries (goal/present current, velocity, position, PWM) are two's complement,
 /// little-endian, in the entry's size (ROBOTIS in DynamixelSDK issues #533 and #382): read them

@@ -13,9 +13,9 @@
 /// serial_port whose reads are asynchronous on our single I/O thread, and it cannot share the
 /// port with the FT 300's raw stream mode, whose 16-byte frames are not Modbus at all (libmodbus
 /// would read them as garbage replies). Our needs are two function codes and a CRC, so the codec
-/// below is written here and tested against the vendor's frames (NOTES §3).
+/// below is written here and tested against the vendor's frames (docs/protocols.md §3).
 ///
-/// Sources: shared/protocols/NOTES.md §3 (Robotiq FT 300 manual and the vendor's driver
+/// Sources: docs/protocols.md §3 (Robotiq FT 300 manual and the vendor's driver
 /// rq_sensor_com.cpp); exception codes from the Modbus Application Protocol v1.1b3 §7.
 
 #include <cstddef>
