@@ -7,6 +7,14 @@ contourd_add_test(drivers_codec_test
     ati_netft_can_test.cpp
     can_error_frame_test.cpp
     link_timing_test.cpp
+  LIBS contourd::codecs
+  TIMEOUT 60
+  LABELS drivers)
+
+# Driver framework pieces: the stream buffer.
+contourd_add_test(drivers_framework_test
+  SOURCES
+    stream_buffer_test.cpp
   LIBS contourd::drivers
   TIMEOUT 60
   LABELS drivers)
@@ -29,28 +37,21 @@ set(CONTOURD_DRIVERS_FUZZ_SOURCES
   fuzz/canopen_frames_fuzz.cpp)
 contourd_add_test(drivers_fuzz_replay_test
   SOURCES fuzz/fuzz_replay_test.cpp ${CONTOURD_DRIVERS_FUZZ_SOURCES}
-  LIBS contourd::drivers
+  LIBS contourd::codecs
   TIMEOUT 120
   LABELS drivers fuzz)
 
-# Optional: real libFuzzer binaries, built with clang++-14 outside the gcc toolchain (only the
-# codec sources are needed, no third-party library). Off by default. Run e.g.
+# Optional: real libFuzzer binaries, built with clang++-14 outside the gcc toolchain from the
+# sources of contourd::codecs (no third-party library). Off by default. Run e.g.
 #   build/fuzz/fuzz_dynamixel_status -max_total_time=60 corpus_dir/
 option(CONTOURD_LIBFUZZER "Build the drivers fuzz targets with clang++-14 -fsanitize=fuzzer" OFF)
 if(CONTOURD_LIBFUZZER)
   find_program(CONTOURD_CLANGXX NAMES clang++-14 REQUIRED)
   set(_drivers ${CMAKE_SOURCE_DIR}/drivers)
   set(_fuzz ${CMAKE_CURRENT_SOURCE_DIR}/fuzz)
-  set(_codec_sources
-    ${_drivers}/src/dynamixel/protocol.cpp
-    ${_drivers}/src/ft300/modbus_rtu.cpp
-    ${_drivers}/src/ft300/stream.cpp
-    ${_drivers}/src/can/frame.cpp
-    ${_drivers}/src/can/error_frame.cpp
-    ${_drivers}/src/canopen/canopen.cpp
-    ${_drivers}/src/canopen/sdo.cpp
-    ${_drivers}/src/canopen/cia402.cpp
-    ${_drivers}/src/ati/netft_can.cpp)
+  get_target_property(_codec_dir contourd_codecs SOURCE_DIR)
+  get_target_property(_codec_sources contourd_codecs SOURCES)
+  list(TRANSFORM _codec_sources PREPEND ${_codec_dir}/)
   set(_fuzzers)
   foreach(name dynamixel_status ft300_stream canopen_frames)
     set(_out ${CMAKE_BINARY_DIR}/fuzz/fuzz_${name})

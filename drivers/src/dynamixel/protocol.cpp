@@ -243,31 +243,20 @@ std::size_t build_bulk_read(std::span<const BulkReadEntry> entries,
 // ---- parser -----------------------------------------------------------------------------------
 
 void PacketParser::drop(std::size_t n) noexcept {
-  begin_ += n;
+  buf_.consume(n);
   dropped_bytes_ += n;
 }
 
-void PacketParser::clear() noexcept {
-  dropped_bytes_ += end_ - begin_;
-  begin_ = end_ = 0;
-}
+void PacketParser::clear() noexcept { dropped_bytes_ += buf_.clear(); }
 
 std::size_t PacketParser::feed(std::span<const std::uint8_t> bytes) noexcept {
-  if (begin_ > 0) {
-    std::memmove(buf_.data(), buf_.data() + begin_, end_ - begin_);
-    end_ -= begin_;
-    begin_ = 0;
-  }
-  const std::size_t n = std::min(bytes.size(), buf_.size() - end_);
-  if (n > 0) std::memcpy(buf_.data() + end_, bytes.data(), n);
-  end_ += n;
-  return n;
+  return buf_.feed(bytes);
 }
 
 bool PacketParser::next(Packet& out) noexcept {
   while (true) {
-    const std::uint8_t* b = buf_.data() + begin_;
-    const std::size_t avail = end_ - begin_;
+    const std::uint8_t* b = buf_.unread().data();
+    const std::size_t avail = buf_.size();
 
     // Search FF FF FD x, x != FD (FF FF FD FD is stuffing, not a header).
     std::size_t i = 0;
@@ -326,7 +315,7 @@ bool PacketParser::next(Packet& out) noexcept {
     out.instruction = inst;
     out.error = mode_ == Mode::kStatus ? unstuffed_[1] : 0;
     out.params = std::span<const std::uint8_t>(unstuffed_.data() + skip, body - skip);
-    begin_ += total;
+    buf_.consume(total);
     ++packets_;
     return true;
   }

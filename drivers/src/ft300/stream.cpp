@@ -37,48 +37,37 @@ std::size_t build_stream_frame(const StreamFrame& frame, std::span<std::uint8_t>
 }
 
 std::size_t StreamParser::feed(std::span<const std::uint8_t> bytes) noexcept {
-  if (begin_ > 0) {
-    std::memmove(buf_.data(), buf_.data() + begin_, end_ - begin_);
-    end_ -= begin_;
-    begin_ = 0;
-  }
-  const std::size_t n = std::min(bytes.size(), buf_.size() - end_);
-  if (n > 0) std::memcpy(buf_.data() + end_, bytes.data(), n);
-  end_ += n;
-  return n;
+  return buf_.feed(bytes);
 }
 
-void StreamParser::clear() noexcept {
-  dropped_bytes_ += end_ - begin_;
-  begin_ = end_ = 0;
-}
+void StreamParser::clear() noexcept { dropped_bytes_ += buf_.clear(); }
 
 bool StreamParser::next(StreamFrame& out) noexcept {
   while (true) {
-    const std::uint8_t* b = buf_.data() + begin_;
-    const std::size_t avail = end_ - begin_;
+    const std::uint8_t* b = buf_.unread().data();
+    const std::size_t avail = buf_.size();
     std::size_t i = 0;
     while (i + 1 < avail && !(b[i] == kFrameHeader0 && b[i + 1] == kFrameHeader1)) ++i;
     if (i + 1 >= avail) {
       // No header: keep a trailing 0x20 that may start one.
       const std::size_t keep = (avail > 0 && b[avail - 1] == kFrameHeader0) ? 1 : 0;
       dropped_bytes_ += avail - keep;
-      begin_ += avail - keep;
+      buf_.consume(avail - keep);
       return false;
     }
     dropped_bytes_ += i;
-    begin_ += i;
+    buf_.consume(i);
     b += i;
     if (avail - i < kFrameBytes) return false;
     const std::span<const std::uint8_t> f(b, kFrameBytes);
     if (modbus::crc16(f.first(14)) != bytes::get_u16_le(f.subspan(14))) {
       ++crc_errors_;
       ++dropped_bytes_;
-      ++begin_;
+      buf_.consume(1);
       continue;
     }
     for (std::size_t k = 0; k < 6; ++k) out.counts[k] = bytes::get_i16_le(f.subspan(2 + 2 * k));
-    begin_ += kFrameBytes;
+    buf_.consume(kFrameBytes);
     ++frames_;
     return true;
   }

@@ -5,7 +5,7 @@
 /// ERR byte and the Hardware Error Status bits. Pure functions on byte spans; nothing here
 /// allocates, blocks or throws.
 ///
-/// Facts and their sources: shared/protocols/NOTES.md §1 (ROBOTIS e-Manual "Protocol 2.0" and
+/// Facts and their sources: docs/protocols.md §1 (ROBOTIS e-Manual "Protocol 2.0" and
 /// DynamixelSDK protocol2_packet_handler.cpp).
 ///
 /// Packet layout (all multi-byte fields little-endian):
@@ -18,6 +18,8 @@
 #include <cstdint>
 #include <span>
 #include <string>
+
+#include "contourd/drivers/bytes.hpp"
 
 namespace contourd::drivers::dynamixel {
 
@@ -146,16 +148,14 @@ class PacketParser {
   [[nodiscard]] std::uint64_t dropped_bytes() const noexcept { return dropped_bytes_; }
   [[nodiscard]] std::uint64_t crc_errors() const noexcept { return crc_errors_; }
   [[nodiscard]] std::uint64_t packets() const noexcept { return packets_; }
-  [[nodiscard]] std::size_t buffered() const noexcept { return end_ - begin_; }
+  [[nodiscard]] std::size_t buffered() const noexcept { return buf_.size(); }
 
  private:
   void drop(std::size_t n) noexcept;
 
   Mode mode_;
-  std::array<std::uint8_t, 2 * kMaxPacketBytes> buf_{};
+  bytes::StreamBuffer<2 * kMaxPacketBytes> buf_;
   std::array<std::uint8_t, kMaxPacketBytes> unstuffed_{};
-  std::size_t begin_ = 0;
-  std::size_t end_ = 0;
   std::uint64_t dropped_bytes_ = 0;
   std::uint64_t crc_errors_ = 0;
   std::uint64_t packets_ = 0;

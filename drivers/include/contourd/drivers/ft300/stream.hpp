@@ -3,7 +3,7 @@
 /// Robotiq FT 300 specifics: Modbus registers, the stream start/stop commands and the 16-byte
 /// stream frame parser with resynchronisation. Pure code; nothing allocates, blocks or throws.
 ///
-/// Stream frame (100 Hz after the start command), shared/protocols/NOTES.md §3.3:
+/// Stream frame (100 Hz after the start command), docs/protocols.md §3.3:
 ///   20 4E | Fx | Fy | Fz | Mx | My | Mz | CRC_L CRC_H
 /// each value int16 little-endian (force x100 = N, moment x1000 = N·m), the CRC being
 /// CRC-16/MODBUS over the first 14 bytes. Modbus register values are big-endian instead.
@@ -12,6 +12,8 @@
 #include <cstddef>
 #include <cstdint>
 #include <span>
+
+#include "contourd/drivers/bytes.hpp"
 
 namespace contourd::drivers::ft300 {
 
@@ -75,9 +77,7 @@ class StreamParser {
   [[nodiscard]] std::uint64_t frames() const noexcept { return frames_; }
 
  private:
-  std::array<std::uint8_t, 512> buf_{};
-  std::size_t begin_ = 0;
-  std::size_t end_ = 0;
+  bytes::StreamBuffer<512> buf_;
   std::uint64_t dropped_bytes_ = 0;
   std::uint64_t crc_errors_ = 0;
   std::uint64_t frames_ = 0;
