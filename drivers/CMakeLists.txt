@@ -15,10 +15,11 @@ add_library(contourd::codecs ALIAS contourd_codecs)
 target_include_directories(contourd_codecs PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 contourd_target_defaults(contourd_codecs)
 
-# contourd::drivers: device interfaces, transports and the device drivers.
+# contourd::drivers: device interfaces, transports, the I/O executor and the device drivers.
 add_library(contourd_drivers
   src/device.cpp
   src/transport_error.cpp
+  src/io_executor.cpp
   src/serial/serial_port.cpp
   src/can/can_channel.cpp
   src/dynamixel/arm_driver.cpp

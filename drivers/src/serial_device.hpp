@@ -1,8 +1,8 @@
 #pragma once
 // Private to drivers/: what the serial device drivers (Dynamixel arm, FT 300 force table) share
-// around their protocol code: the SerialLink, the lifecycle state, the last error (read from
-// any thread), log lines prefixed with the device, the I/O thread, and the reconnect loop with
-// back-off after a hang-up. A driver's Impl derives from it and keeps its protocol state.
+// around their protocol code, on top of the lifecycle (LifecycleDevice: state, last error, log
+// prefix): the SerialLink, the I/O thread, and the reconnect loop with back-off after a
+// hang-up. A driver's Impl derives from it and keeps its protocol state.
 
 #include <algorithm>
 #include <atomic>
@@ -13,30 +13,19 @@
 #include <thread>
 
 #include "contourd/drivers/device.hpp"
+#include "contourd/drivers/io_executor.hpp"
+#include "contourd/drivers/lifecycle_device.hpp"
 #include "contourd/drivers/mailbox.hpp"
+#include "contourd/drivers/meters.hpp"
 #include "serial_link.hpp"
 
 namespace contourd::drivers::detail {
 
-class SerialDevice {
+class SerialDevice : public LifecycleDevice {
  public:
   SerialDevice(std::string name, const serial::SerialConfig& serial, LogSink sink)
-      : link(serial), prefix_(std::move(name) + " " + serial.path + ": "), sink_(std::move(sink)) {}
-  ~SerialDevice() { stop_thread(); }
-  SerialDevice(const SerialDevice&) = delete;
-  SerialDevice& operator=(const SerialDevice&) = delete;
-
-  void log(int level, const std::string& line) const {
-    if (sink_) sink_(level, prefix_ + line);
-  }
-  void set_error(const std::string& e) {
-    std::lock_guard lock(error_mutex_);
-    last_error_ = e;
-  }
-  [[nodiscard]] std::string error() const {
-    std::lock_guard lock(error_mutex_);
-    return last_error_;
-  }
+      : LifecycleDevice(std::move(name) + " " + serial.path + ": ", std::move(sink)), link(serial) {}
+  ~SerialDevice() override { stop_thread(); }
   [[nodiscard]] std::string link_message() const {
     return "serial " + link.config().path + ": " + link.link_error().message();
   }
@@ -108,26 +97,20 @@ class SerialDevice {
   /// The I/O thread runs `body` until it returns (it polls `stop`).
   void start_thread(std::function<void()> body) {
     stop = false;
-    io_thread_ = std::thread(std::move(body));
+    io_.start();
+    io_.post(std::move(body));
   }
   void stop_thread() {
     stop = true;
-    if (io_thread_.joinable()) io_thread_.join();
+    io_.stop();
   }
 
   SerialLink link;
-  /// Lifecycle state: the lifecycle thread moves it; the I/O thread moves active -> fault and,
-  /// after a reconnect, back.
-  std::atomic<DeviceState> state{DeviceState::kUnconfigured};
   std::atomic<bool> stop{false};
   std::atomic<std::uint64_t> reconnects{0};
 
  private:
-  std::string prefix_;
-  LogSink sink_;
-  mutable std::mutex error_mutex_;
-  std::string last_error_;
-  std::thread io_thread_;
+  IoExecutor io_;  // runs the driver's blocking I/O loop as one long handler
 };
 
 }  // namespace contourd::drivers::detail

@@ -15,6 +15,7 @@
 
 #include <ode/ode.h>
 
+#include "contourd/drivers/lifecycle_device.hpp"
 #include "mesh.hpp"
 
 namespace contourd::sim {
@@ -139,71 +140,50 @@ struct Servo {
 
 // --- device lifecycle shared by the arm and the force table -----------------------------------
 
-class Lifecycle {
- public:
-  explicit Lifecycle(std::string what) : what_(std::move(what)) {}
+// configure() again is a no-op and a fault is left by reset() only.
+constexpr drivers::LifecycleGuards kSimGuards{.configure_again_ok = true,
+                                              .cleanup_refused_in_fault = true};
 
-  std::error_code configure() {
-    if (link_lost()) return fault("link lost");
-    const DeviceState s = state_.load();
-    if (s == DeviceState::kFault) return std::make_error_code(std::errc::operation_not_permitted);
-    if (s == DeviceState::kUnconfigured) state_ = DeviceState::kInactive;
-    return {};
-  }
-  std::error_code activate() {
-    if (link_lost()) return fault("link lost");
-    const DeviceState s = state_.load();
-    if (s == DeviceState::kActive) return {};
-    if (s != DeviceState::kInactive) return std::make_error_code(std::errc::operation_not_permitted);
-    state_ = DeviceState::kActive;
-    return {};
-  }
-  std::error_code deactivate() {
-    if (state_.load() == DeviceState::kActive) state_ = DeviceState::kInactive;
-    return {};
-  }
-  std::error_code cleanup() {
-    if (state_.load() == DeviceState::kFault) return std::make_error_code(std::errc::operation_not_permitted);
-    state_ = DeviceState::kUnconfigured;
-    return {};
-  }
-  std::error_code reset() {
-    if (link_lost()) return std::make_error_code(std::errc::io_error);
-    if (state_.load() == DeviceState::kFault) state_ = DeviceState::kInactive;
-    return {};
-  }
+class Lifecycle final : public drivers::LifecycleDevice {
+ public:
+  explicit Lifecycle(std::string what)
+      : LifecycleDevice(what + ": ", {}, kSimGuards), what_(std::move(what)) {}
+
   DeviceState state() const noexcept {
-    return link_lost() ? DeviceState::kFault : state_.load();
+    return link_lost() ? DeviceState::kFault : LifecycleDevice::state.load();
   }
-  bool active() const noexcept { return !link_lost() && state_.load() == DeviceState::kActive; }
-  std::string last_error() const {
-    std::lock_guard lock(mutex_);
-    return error_;
+  bool active() const noexcept {
+    return !link_lost() && LifecycleDevice::state.load() == DeviceState::kActive;
   }
   /// Fault hook: while on, the device is in fault; the fault stays latched until reset().
   void set_link_lost(bool on) {
     link_lost_.store(on);
     if (on) {
-      state_.store(DeviceState::kFault);
-      std::lock_guard lock(mutex_);
-      error_ = what_ + ": link lost (simulated)";
+      LifecycleDevice::state.store(DeviceState::kFault);
+      set_error(what_ + ": link lost (simulated)");
     }
   }
   bool link_lost() const noexcept { return link_lost_.load(); }
 
  private:
-  std::error_code fault(const char* why) {
-    state_ = DeviceState::kFault;
-    std::lock_guard lock(mutex_);
-    error_ = what_ + ": " + why;
+  std::error_code check_link() override {
+    if (!link_lost()) return {};
+    LifecycleDevice::state = DeviceState::kFault;
+    set_error(what_ + ": link lost");
     return std::make_error_code(std::errc::io_error);
+  }
+  std::error_code on_configure() override { return {}; }
+  std::error_code on_activate() override { return {}; }
+  std::error_code on_deactivate() override { return {}; }
+  void on_cleanup() override {}
+  std::error_code on_reset(bool) override {
+    if (link_lost()) return std::make_error_code(std::errc::io_error);
+    LifecycleDevice::state = DeviceState::kInactive;
+    return {};
   }
 
   std::string what_;
-  std::atomic<DeviceState> state_{DeviceState::kUnconfigured};
   std::atomic<bool> link_lost_{false};
-  mutable std::mutex mutex_;
-  std::string error_;
 };
 
 class SimCell;

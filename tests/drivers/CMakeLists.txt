@@ -11,10 +11,12 @@ contourd_add_test(drivers_codec_test
   TIMEOUT 60
   LABELS drivers)
 
-# Driver framework pieces: the stream buffer.
+# Driver framework pieces: stream buffer, rate meter, round-trip window, I/O executor.
 contourd_add_test(drivers_framework_test
   SOURCES
     stream_buffer_test.cpp
+    meters_test.cpp
+    io_executor_test.cpp
   LIBS contourd::drivers
   TIMEOUT 60
   LABELS drivers)

@@ -4,13 +4,9 @@
 #include <array>
 #include <functional>
 #include <atomic>
-#include <boost/asio/executor_work_guard.hpp>
-#include <boost/asio/io_context.hpp>
-#include <boost/asio/post.hpp>
 #include <boost/asio/steady_timer.hpp>
 #include <cmath>
 #include <cstdio>
-#include <future>
 #include <mutex>
 #include <stdexcept>
 #include <string>
@@ -21,6 +17,9 @@
 #include "contourd/drivers/can/can_channel.hpp"
 #include "contourd/drivers/can/error_frame.hpp"
 #include "contourd/drivers/canopen/master.hpp"  // percentile()
+#include "contourd/drivers/io_executor.hpp"
+#include "contourd/drivers/lifecycle_device.hpp"
+#include "contourd/drivers/meters.hpp"
 
 namespace contourd::drivers::ati {
 
@@ -40,7 +39,7 @@ std::string hex(std::uint32_t v, int digits) {
 }
 
 constexpr std::array<const char*, 6> kChannel{"Fx", "Fy", "Fz", "Tx", "Ty", "Tz"};
-constexpr std::size_t kRtWindow = 1000;
+constexpr std::size_t kRoundTripWindow = 1000;
 /// Replies after a (re)start that only set the sample-gap reference (about 50 ms at 2 ms polls).
 constexpr int kReferenceReplies = 25;
 
@@ -82,32 +81,34 @@ std::string describe_status(std::uint16_t status) {
   return s.empty() ? "none" : s;
 }
 
-struct AtiCanSensor::Impl {
+std::string device_name(std::uint32_t base_id) {
+  char buf[16];
+  std::snprintf(buf, sizeof buf, "0x%03X", base_id);
+  return std::string("ATI ") + buf;
+}
+
+struct AtiCanSensor::Impl final : LifecycleDevice {
   explicit Impl(AtiCanConfig c)
-      : cfg(std::move(c)), clock(cfg.clock ? cfg.clock : &SteadyClock::instance()), assembler(cfg.base_id) {
-    char buf[16];
-    std::snprintf(buf, sizeof buf, "0x%03X", cfg.base_id);
-    name = std::string("ATI ") + buf;
-  }
+      : LifecycleDevice(device_name(c.base_id) + " on " + c.bus + ": ", c.log),
+        cfg(std::move(c)),
+        clock(cfg.clock ? cfg.clock : &SteadyClock::instance()),
+        name(device_name(cfg.base_id)),
+        assembler(cfg.base_id) {}
+  ~Impl() override { stop(); }
 
   AtiCanConfig cfg;
   const Clock* clock;
   std::string name;
-  asio::io_context io;
-  std::unique_ptr<asio::executor_work_guard<asio::io_context::executor_type>> work;
-  std::thread thread;
+  IoExecutor io;
   std::unique_ptr<can::CanChannel> ch;
   std::unique_ptr<asio::steady_timer> timer;
   ShortReplyAssembler assembler;
 
-  std::atomic<DeviceState> state{DeviceState::kUnconfigured};
-  bool was_active = false;
   std::atomic<bool> running{false};
   std::atomic<bool> polling{false};
   std::atomic<bool> link_lost{false};
-  mutable std::mutex error_mutex;
-  std::string fault_text;      // latched
-  std::string condition_text;  // current non-latched condition (status, saturation)
+  // Faults are latched in the LifecycleDevice ledger (the first one only); the current
+  // non-latched condition (status, saturation) is its error().
 
   LatestValue<ForceReading> measured;  // producer: the I/O thread only
   ForceReading tracker_view;
@@ -121,38 +122,23 @@ struct AtiCanSensor::Impl {
   std::uint16_t last_sample_number = 0;
   Steady::time_point last_sample_time{};
   std::uint64_t seq = 0;
-  std::uint64_t window_samples = 0;
-  Steady::time_point window_start{};
+  RateMeter rate;
   std::atomic<std::uint64_t> samples_seen{0};
 
   std::atomic<std::uint64_t> requests{0}, samples{0}, gaps{0}, status_errors{0}, saturated{0},
       error_frames{0}, refused{0}, incomplete{0};
-  std::atomic<double> rate_hz{0.0};
   std::atomic<std::uint16_t> last_status{0};
-  mutable std::mutex rt_mutex;
-  std::vector<double> rt;
-  std::size_t rt_pos = 0;
+  RoundTripWindow round_trips{kRoundTripWindow};
 
-  void log(int level, const std::string& line) const {
-    if (cfg.log) cfg.log(level, name + " on " + cfg.bus + ": " + line);
-  }
+  /// Latches the first fault only (later ones follow from it).
   void latch(const std::string& text) {
-    {
-      std::lock_guard lock(error_mutex);
-      if (!fault_text.empty()) return;
-      fault_text = text;
-    }
-    if (state == DeviceState::kActive || state == DeviceState::kInactive) state = DeviceState::kFault;
-    log(kLogError, "fault: " + text);
+    if (has_faults()) return;
+    latch_fault(text);
   }
-  void set_condition(const std::string& text) {
-    std::lock_guard lock(error_mutex);
-    condition_text = text;
-  }
-  std::string error() const {
-    std::lock_guard lock(error_mutex);
-    if (!fault_text.empty()) return fault_text;
-    return condition_text;
+  /// Replaces the latched fault by `text` (configure or reset failed).
+  void replace_fault(const std::string& text) {
+    clear_faults();
+    record_fault(text);
   }
 
   void send(const can::Frame& f) {
@@ -199,16 +185,7 @@ struct AtiCanSensor::Impl {
   void on_sample(const ShortSample& s, Steady::time_point t) {
     samples.fetch_add(1, std::memory_order_relaxed);
     samples_seen.fetch_add(1);
-    {
-      const double r = std::chrono::duration<double>(t - last_request).count();
-      std::lock_guard lock(rt_mutex);
-      if (rt.size() < kRtWindow) {
-        rt.push_back(r);
-      } else {
-        rt[rt_pos] = r;
-        rt_pos = (rt_pos + 1) % kRtWindow;
-      }
-    }
+    round_trips.add(std::chrono::duration<double>(t - last_request).count());
     // Sample-number gaps beyond what the elapsed time explains. offset = samples counted -
     // seconds * rate: a reply delayed on its way lowers it for a moment, a real jump (samples
     // the box made that we never saw beyond the poll period) raises it for good. The reference
@@ -281,22 +258,13 @@ struct AtiCanSensor::Impl {
     }
     r.ok = cond.empty();
     if (!cond.empty()) cond = name + ": " + cond;
-    {
-      std::lock_guard lock(error_mutex);
-      if (condition_text != cond) {
-        if (!cond.empty()) log(kLogWarning, cond);
-        condition_text = cond;
-      }
+    if (error() != cond) {
+      if (!cond.empty()) log(kLogWarning, cond);
+      set_error(cond);
     }
     measured.publish(r);
     last_reading = r;
-    ++window_samples;
-    const double w = std::chrono::duration<double>(t - window_start).count();
-    if (w >= 1.0) {
-      rate_hz = window_samples / w;
-      window_samples = 0;
-      window_start = t;
-    }
+    rate.tick(t);
   }
 
   /// I/O thread only (the mailbox has one producer): the last values, marked not ok.
@@ -331,39 +299,23 @@ struct AtiCanSensor::Impl {
     });
   }
 
-  void run_on_io(const std::function<void()>& fn) {
-    if (!running) {
-      fn();
-      return;
-    }
-    std::promise<void> done;
-    auto f = done.get_future();
-    asio::post(io, [&] {
-      fn();
-      done.set_value();
-    });
-    f.wait();
-  }
-
   std::string start() {
     try {
-      io.restart();
       can::SocketCanConfig sc;
       sc.filters = {{cfg.base_id + kReply1Offset, can::kSffMask | can::kEffFlag | can::kRtrFlag},
                     {cfg.base_id + kReply2Offset, can::kSffMask | can::kEffFlag | can::kRtrFlag}};
-      ch = can::open_can_channel(io, cfg.bus, sc);
+      ch = can::open_can_channel(io.context(), cfg.bus, sc);
     } catch (const std::exception& e) {
       return name + " on " + cfg.bus + ": " + e.what();
     }
-    timer = std::make_unique<asio::steady_timer>(io);
+    timer = std::make_unique<asio::steady_timer>(io.context());
     have_sample = false;  // the I/O thread is not running yet
     assembler.reset();
-    work = std::make_unique<asio::executor_work_guard<asio::io_context::executor_type>>(io.get_executor());
     running = true;
     link_lost = false;
-    thread = std::thread([this] { io.run(); });
-    asio::post(io, [this] {
-      window_start = Steady::now();
+    io.start();
+    io.post([this] {
+      rate.restart(Steady::now());
       last_sample = Steady::now();
       deadline = Steady::now();
       read_next();
@@ -374,14 +326,12 @@ struct AtiCanSensor::Impl {
 
   void stop() {
     if (!running) return;
-    asio::post(io, [this] {
+    io.stop([this] {
       running = false;
       polling = false;
       if (timer) timer->cancel();
       if (ch) ch->close();
-      work.reset();
     });
-    if (thread.joinable()) thread.join();
     running = false;
     timer.reset();
     ch.reset();
@@ -398,105 +348,94 @@ struct AtiCanSensor::Impl {
     }
     return samples_seen.load() != since;
   }
+  // ---- lifecycle hooks (lifecycle thread) ----
+  std::error_code on_configure() override {
+    clear_faults();
+    set_error({});
+    if (auto s = start(); !s.empty()) {
+      replace_fault(s);
+      log(kLogError, s);
+      return std::make_error_code(std::errc::no_such_device);
+    }
+    const double wait_s = std::max(0.5, 10 * cfg.stale_timeout_s);
+    const bool answered = wait_sample(wait_s);
+    polling = false;
+    if (!answered) {
+      char buf[64];
+      std::snprintf(buf, sizeof buf, ": no reply to short requests within %.3f s", wait_s);
+      const std::string s = name + " on " + cfg.bus + buf;
+      stop();
+      replace_fault(s);
+      log(kLogError, s);
+      return std::make_error_code(std::errc::no_such_device);
+    }
+    log(kLogInfo, "answers; status " + hex(last_status.load(), 4));
+    return {};
+  }
+
+  std::error_code on_activate() override {
+    if (cfg.bias_on_activate) {
+      if (auto ec = send_bias()) return ec;
+    }
+    io.run([&] { last_sample = Steady::now(); });
+    polling = true;
+    return {};
+  }
+  void on_active() override {
+    log(kLogInfo, "active: polling every " + std::to_string(cfg.poll_period_s * 1e3) + " ms");
+  }
+
+  std::error_code on_deactivate() override {
+    polling = false;
+    return {};
+  }
+
+  void on_cleanup() override {
+    polling = false;
+    stop();
+  }
+
+  std::error_code on_reset(bool reactivate) override {
+    if (link_lost || !running) {
+      stop();
+      if (auto s = start(); !s.empty()) {
+        replace_fault(s);
+        return std::make_error_code(std::errc::no_such_device);
+      }
+    }
+    const bool answered = wait_sample(std::max(0.5, 10 * cfg.stale_timeout_s));
+    polling = reactivate;
+    if (!answered) return std::make_error_code(std::errc::timed_out);
+    clear_faults();
+    io.run([&] { last_sample = Steady::now(); });
+    state = reactivate ? DeviceState::kActive : DeviceState::kInactive;
+    return {};
+  }
+
+  std::error_code send_bias() {
+    if (!running) return std::make_error_code(std::errc::not_connected);
+    io.run([&] { send(bias_frame(cfg.base_id)); });
+    log(kLogInfo, "bias sent");
+    return {};
+  }
 };
+
 
 AtiCanSensor::AtiCanSensor(AtiCanConfig config) {
   validate(config);
   impl_ = std::make_unique<Impl>(std::move(config));
 }
 
-AtiCanSensor::~AtiCanSensor() { impl_->stop(); }
+AtiCanSensor::~AtiCanSensor() = default;
 
-std::error_code AtiCanSensor::configure() {
-  auto& d = *impl_;
-  if (d.state != DeviceState::kUnconfigured) return std::make_error_code(std::errc::operation_not_permitted);
-  {
-    std::lock_guard lock(d.error_mutex);
-    d.fault_text.clear();
-    d.condition_text.clear();
-  }
-  if (auto s = d.start(); !s.empty()) {
-    std::lock_guard lock(d.error_mutex);
-    d.fault_text = s;
-    d.log(kLogError, s);
-    return std::make_error_code(std::errc::no_such_device);
-  }
-  const double wait_s = std::max(0.5, 10 * d.cfg.stale_timeout_s);
-  const bool answered = d.wait_sample(wait_s);
-  d.polling = false;
-  if (!answered) {
-    char buf[64];
-    std::snprintf(buf, sizeof buf, ": no reply to short requests within %.3f s", wait_s);
-    const std::string s = d.name + " on " + d.cfg.bus + buf;
-    d.stop();
-    std::lock_guard lock(d.error_mutex);
-    d.fault_text = s;
-    d.log(kLogError, s);
-    return std::make_error_code(std::errc::no_such_device);
-  }
-  d.log(kLogInfo, "answers; status " + hex(d.last_status.load(), 4));
-  d.state = DeviceState::kInactive;
-  return {};
-}
-
-std::error_code AtiCanSensor::activate() {
-  auto& d = *impl_;
-  if (d.state == DeviceState::kActive) return {};
-  if (d.state != DeviceState::kInactive) return std::make_error_code(std::errc::operation_not_permitted);
-  if (d.cfg.bias_on_activate) {
-    if (auto ec = bias()) return ec;
-  }
-  d.run_on_io([&] { d.last_sample = Steady::now(); });
-  d.polling = true;
-  d.state = DeviceState::kActive;
-  d.was_active = true;
-  d.log(kLogInfo, "active: polling every " + std::to_string(d.cfg.poll_period_s * 1e3) + " ms");
-  return {};
-}
-
-std::error_code AtiCanSensor::deactivate() {
-  auto& d = *impl_;
-  d.polling = false;
-  d.was_active = false;
-  if (d.state == DeviceState::kActive) d.state = DeviceState::kInactive;
-  return {};
-}
-
-std::error_code AtiCanSensor::cleanup() {
-  auto& d = *impl_;
-  d.polling = false;
-  d.was_active = false;
-  d.stop();
-  d.state = DeviceState::kUnconfigured;
-  return {};
-}
-
-std::error_code AtiCanSensor::reset() {
-  auto& d = *impl_;
-  if (d.state != DeviceState::kFault) return {};
-  d.log(kLogNotice, "reset: " + d.error());
-  if (d.link_lost || !d.running) {
-    d.stop();
-    if (auto s = d.start(); !s.empty()) {
-      std::lock_guard lock(d.error_mutex);
-      d.fault_text = s;
-      return std::make_error_code(std::errc::no_such_device);
-    }
-  }
-  const bool answered = d.wait_sample(std::max(0.5, 10 * d.cfg.stale_timeout_s));
-  d.polling = d.was_active;
-  if (!answered) return std::make_error_code(std::errc::timed_out);
-  {
-    std::lock_guard lock(d.error_mutex);
-    d.fault_text.clear();
-  }
-  d.run_on_io([&] { d.last_sample = Steady::now(); });
-  d.state = d.was_active ? DeviceState::kActive : DeviceState::kInactive;
-  return {};
-}
+std::error_code AtiCanSensor::configure() { return impl_->configure(); }
+std::error_code AtiCanSensor::activate() { return impl_->activate(); }
+std::error_code AtiCanSensor::deactivate() { return impl_->deactivate(); }
+std::error_code AtiCanSensor::cleanup() { return impl_->cleanup(); }
+std::error_code AtiCanSensor::reset() { return impl_->reset(); }
 
 DeviceState AtiCanSensor::state() const noexcept { return impl_->state; }
-std::string AtiCanSensor::last_error() const { return impl_->error(); }
+std::string AtiCanSensor::last_error() const { return impl_->last_error(); }
 
 bool AtiCanSensor::read(ForceReading& out) noexcept {
   auto& d = *impl_;
@@ -507,13 +446,7 @@ bool AtiCanSensor::read(ForceReading& out) noexcept {
   return out.ok;
 }
 
-std::error_code AtiCanSensor::bias() {
-  auto& d = *impl_;
-  if (!d.running) return std::make_error_code(std::errc::not_connected);
-  d.run_on_io([&] { d.send(bias_frame(d.cfg.base_id)); });
-  d.log(kLogInfo, "bias sent");
-  return {};
-}
+std::error_code AtiCanSensor::bias() { return impl_->send_bias(); }
 
 AtiCanStats AtiCanSensor::stats() const {
   const auto& d = *impl_;
@@ -526,16 +459,12 @@ AtiCanStats AtiCanSensor::stats() const {
   s.saturated = d.saturated.load();
   s.error_frames = d.error_frames.load();
   s.write_refused = d.refused.load();
-  s.rate_hz = d.rate_hz.load();
+  s.rate_hz = d.rate.rate_hz();
   s.last_status = d.last_status.load();
-  std::vector<double> rt;
-  {
-    std::lock_guard lock(d.rt_mutex);
-    rt = d.rt;
-  }
-  if (!rt.empty()) {
-    s.round_trip_p50_s = canopen::percentile(rt, 0.5);
-    s.round_trip_max_s = *std::max_element(rt.begin(), rt.end());
+  const std::vector<double> round_trips_s = d.round_trips.snapshot();
+  if (!round_trips_s.empty()) {
+    s.round_trip_p50_s = canopen::percentile(round_trips_s, 0.5);
+    s.round_trip_max_s = *std::max_element(round_trips_s.begin(), round_trips_s.end());
   }
   return s;
 }

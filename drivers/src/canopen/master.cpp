@@ -3,7 +3,6 @@
 #include <algorithm>
 #include <array>
 #include <atomic>
-#include <boost/asio/executor_work_guard.hpp>
 #include <boost/asio/io_context.hpp>
 #include <boost/asio/post.hpp>
 #include <boost/asio/steady_timer.hpp>
@@ -21,6 +20,7 @@
 
 #include "contourd/drivers/bytes.hpp"
 #include "contourd/drivers/canopen/sdo.hpp"
+#include "contourd/drivers/io_executor.hpp"
 #include "contourd/drivers/transport_error.hpp"
 
 namespace contourd::drivers::canopen {
@@ -97,10 +97,7 @@ struct Master::Impl {
 
   MasterConfig cfg;
   ChannelFactory open;
-  asio::io_context io;
-  std::unique_ptr<asio::executor_work_guard<asio::io_context::executor_type>> work;
-  std::thread thread;
-  std::thread::id io_thread_id;
+  IoExecutor io;
   std::unique_ptr<can::CanChannel> ch;
   MasterListener* listener = nullptr;
   std::atomic<bool> running{false};
@@ -261,9 +258,9 @@ struct Master::Impl {
                           const std::vector<std::uint8_t>& data) {
     auto done = std::make_shared<std::promise<SdoResult>>();
     auto fut = done->get_future();
-    asio::post(io, [this, node, index, sub, upload, data, done] {
+    asio::post(io.context(), [this, node, index, sub, upload, data, done] {
       auto& slot = sdo[node];
-      if (!slot) slot = std::make_unique<SdoSlot>(io);
+      if (!slot) slot = std::make_unique<SdoSlot>(io.context());
       if (!running || !ch) {
         SdoResult r;
         r.error = "master stopped";
@@ -410,19 +407,7 @@ struct Master::Impl {
     });
   }
 
-  void run_on_io(std::function<void()> fn) {
-    if (std::this_thread::get_id() == io_thread_id || !running) {
-      fn();
-      return;
-    }
-    std::promise<void> done;
-    auto f = done.get_future();
-    asio::post(io, [&] {
-      fn();
-      done.set_value();
-    });
-    f.wait();
-  }
+  void run_on_io(const std::function<void()>& fn) { io.run(fn); }
 };
 
 // ------------------------------------------------------------------------------------------
@@ -441,23 +426,18 @@ Master::~Master() { stop(); }
 void Master::start(MasterListener* listener) {
   auto& d = *impl_;
   if (d.running) return;
-  d.io.restart();
-  d.ch = d.open(d.io);  // may throw
+  d.ch = d.open(d.io.context());  // may throw
   d.name = d.ch->name();
   d.listener = listener;
-  d.sync_timer = std::make_unique<asio::steady_timer>(d.io);
-  d.hb_timer = std::make_unique<asio::steady_timer>(d.io);
-  d.check_timer = std::make_unique<asio::steady_timer>(d.io);
+  d.sync_timer = std::make_unique<asio::steady_timer>(d.io.context());
+  d.hb_timer = std::make_unique<asio::steady_timer>(d.io.context());
+  d.check_timer = std::make_unique<asio::steady_timer>(d.io.context());
   for (std::size_t n = 0; n < 128; ++n) {
     d.watch_timeout_s[n] = 0.0;
     d.lost[n] = false;
   }
-  d.work = std::make_unique<asio::executor_work_guard<asio::io_context::executor_type>>(d.io.get_executor());
   d.running = true;
-  std::promise<void> started;
-  auto f = started.get_future();
-  d.thread = std::thread([&d, &started] {
-    d.io_thread_id = std::this_thread::get_id();
+  d.io.start([&d] {
     if (d.cfg.io_thread_rt_priority > 0) {
       ::sched_param sp{};
       sp.sched_priority = std::min(d.cfg.io_thread_rt_priority, 99);
@@ -466,11 +446,8 @@ void Master::start(MasterListener* listener) {
                                " refused (" + std::strerror(err) + "); normal scheduling");
       }
     }
-    started.set_value();
-    d.io.run();
   });
-  f.wait();
-  asio::post(d.io, [&d] {
+  d.io.post([&d] {
     d.read_next();
     d.wait_check();
   });
@@ -479,7 +456,7 @@ void Master::start(MasterListener* listener) {
 void Master::stop() {
   auto& d = *impl_;
   if (!d.running) return;
-  asio::post(d.io, [&d] {
+  d.io.stop([&d] {
     d.sync_on = false;
     d.hb_on = false;
     if (d.sync_timer) d.sync_timer->cancel();
@@ -494,9 +471,7 @@ void Master::stop() {
     }
     d.running = false;
     if (d.ch) d.ch->close();
-    d.work.reset();
   });
-  if (d.thread.joinable()) d.thread.join();
   d.running = false;
   d.sdo = {};
   d.sync_timer.reset();
@@ -655,7 +630,7 @@ std::error_code Master::try_send(const can::Frame& f) noexcept {
 
 void Master::post_send(const can::Frame& f) {
   if (!impl_->running) return;
-  asio::post(impl_->io, [this, f] { impl_->send(f); });
+  impl_->io.post([this, f] { impl_->send(f); });
 }
 
 void Master::run_on_io(std::function<void()> fn) { impl_->run_on_io(std::move(fn)); }

@@ -140,7 +140,6 @@ struct DynamixelArm::Impl : detail::SerialDevice {
 
   // Lifecycle (state, error, link, I/O thread: SerialDevice).
   std::vector<bool> faulted = std::vector<bool>(kMaxJoints, false);
-  bool was_active = false;
   std::vector<std::string> info;
 
   // Tracker <-> I/O thread.
@@ -169,7 +168,8 @@ struct DynamixelArm::Impl : detail::SerialDevice {
   // Stats (written by whichever thread does the I/O, read by anyone).
   std::atomic<std::uint64_t> cycles{0}, retries{0}, clamped{0}, stale_holds{0};
   std::atomic<std::uint64_t> crc_errors{0}, dropped_bytes{0};
-  std::atomic<double> cycle_rate_hz{0.0}, round_trip_s{0.0}, max_round_trip_s{0.0};
+  RateMeter cycle_rate;
+  std::atomic<double> round_trip_s{0.0}, max_round_trip_s{0.0};
   std::atomic<double> round_trip_sum_s{0.0};
   std::atomic<std::uint64_t> round_trips{0};
 
@@ -468,8 +468,7 @@ struct DynamixelArm::Impl : detail::SerialDevice {
   }
 
   void cyclic() {
-    auto window_start = SteadyTime::now();
-    std::uint64_t window_cycles = 0;
+    cycle_rate.restart(SteadyTime::now());
     auto next = SteadyTime::now();
     while (!stop) {
       if (link.link_down()) {
@@ -487,14 +486,8 @@ struct DynamixelArm::Impl : detail::SerialDevice {
       }
       publish_measurement();
       cycles.fetch_add(1, std::memory_order_relaxed);
-      ++window_cycles;
       const auto now = SteadyTime::now();
-      const double window_s = std::chrono::duration<double>(now - window_start).count();
-      if (window_s >= 1.0) {
-        cycle_rate_hz.store(window_cycles / window_s, std::memory_order_relaxed);
-        window_cycles = 0;
-        window_start = now;
-      }
+      cycle_rate.tick(now);
       if (cfg.cycle_period_s > 0.0) {
         next += std::chrono::duration_cast<SteadyTime::duration>(
             std::chrono::duration<double>(cfg.cycle_period_s));
@@ -508,8 +501,8 @@ struct DynamixelArm::Impl : detail::SerialDevice {
     SerialDevice::start_thread([this] { cyclic(); });
   }
 
-  // ---- lifecycle (lifecycle thread, I/O thread not running) ----
-  std::error_code do_configure() {
+  // ---- lifecycle hooks (lifecycle thread, I/O thread not running) ----
+  std::error_code on_configure() override {
     if (auto ec = open_link()) return ec;
     if (auto s = ping_all(); !s.empty()) {
       set_error(s);
@@ -518,20 +511,61 @@ struct DynamixelArm::Impl : detail::SerialDevice {
     }
     for (const auto& line : info) log(kLogInfo, line);
     set_error({});
-    state = DeviceState::kInactive;
     return {};
   }
 
-  std::error_code do_activate() {
+  std::error_code on_activate() override {
     if (auto s = bring_up(); !s.empty()) {
       fault(s);
       return std::make_error_code(std::errc::io_error);
     }
     set_error({});
-    state = DeviceState::kActive;
-    was_active = true;
+    return {};
+  }
+  void on_active() override {
     log(kLogInfo, "active: torque on, holding the present position");
     start_thread();
+  }
+
+  std::error_code on_deactivate() override {
+    stop_thread();
+    publish_invalid();
+    return {};
+  }
+  void on_inactive() override { log(kLogInfo, "inactive: servos hold their last goal"); }
+
+  void on_cleanup() override {
+    stop_thread();
+    publish_invalid();
+    if (cfg.torque_off_on_cleanup && link.is_open() && !link.link_down() &&
+        state != DeviceState::kUnconfigured) {
+      (void)write_all(xm430::kTorqueEnable, 0, "torque off");
+      log(kLogInfo, "torque off");
+    }
+    link.close();
+  }
+
+  std::error_code on_reset(bool reactivate) override {
+    stop_thread();
+    if (auto ec = reopen_if_down()) return ec;
+    bool rebooted = false;
+    for (std::size_t j = 0; j < n; ++j) {
+      if (!faulted[j]) continue;
+      std::array<std::uint8_t, 16> pkt{};
+      const auto len = build_reboot(ids[j], pkt);
+      (void)transact(std::span(pkt.data(), len), 1u << j, 0);  // the reply may not come
+      log(kLogNotice, "reboot sent to " + servo_name(j));
+      rebooted = true;
+    }
+    if (rebooted) sleep_interruptible(cfg.reboot_wait_s);
+    std::fill(faulted.begin(), faulted.end(), false);
+    if (auto s = ping_all(); !s.empty()) {
+      set_error(s);
+      return std::make_error_code(std::errc::no_such_device);
+    }
+    state = DeviceState::kInactive;
+    if (reactivate) return enter_active();
+    set_error({});
     return {};
   }
 };
@@ -548,79 +582,14 @@ DynamixelArm::~DynamixelArm() {
   impl_->link.close();
 }
 
-std::error_code DynamixelArm::configure() {
-  if (impl_->state != DeviceState::kUnconfigured) {
-    return std::make_error_code(std::errc::operation_not_permitted);
-  }
-  return impl_->do_configure();
-}
-
-std::error_code DynamixelArm::activate() {
-  if (impl_->state == DeviceState::kActive) return {};
-  if (impl_->state != DeviceState::kInactive) {
-    return std::make_error_code(std::errc::operation_not_permitted);
-  }
-  return impl_->do_activate();
-}
-
-std::error_code DynamixelArm::deactivate() {
-  auto& d = *impl_;
-  d.stop_thread();
-  d.was_active = false;
-  d.publish_invalid();
-  if (d.state == DeviceState::kActive) {
-    d.state = DeviceState::kInactive;
-    d.log(kLogInfo, "inactive: servos hold their last goal");
-  }
-  return {};
-}
-
-std::error_code DynamixelArm::cleanup() {
-  auto& d = *impl_;
-  d.stop_thread();
-  d.publish_invalid();
-  if (d.cfg.torque_off_on_cleanup && d.link.is_open() && !d.link.link_down() &&
-      d.state != DeviceState::kUnconfigured) {
-    (void)d.write_all(xm430::kTorqueEnable, 0, "torque off");
-    d.log(kLogInfo, "torque off");
-  }
-  d.link.close();
-  d.was_active = false;
-  d.state = DeviceState::kUnconfigured;
-  return {};
-}
-
-std::error_code DynamixelArm::reset() {
-  auto& d = *impl_;
-  // Not in fault: nothing to do (and the I/O thread of an active device keeps running).
-  if (d.state != DeviceState::kFault) return {};
-  d.stop_thread();
-  const bool reactivate = d.was_active;
-  d.log(kLogNotice, "reset: " + d.error());
-  if (auto ec = d.reopen_if_down()) return ec;
-  bool rebooted = false;
-  for (std::size_t j = 0; j < d.n; ++j) {
-    if (!d.faulted[j]) continue;
-    std::array<std::uint8_t, 16> pkt{};
-    const auto len = build_reboot(d.ids[j], pkt);
-    (void)d.transact(std::span(pkt.data(), len), 1u << j, 0);  // the reply may not come
-    d.log(kLogNotice, "reboot sent to " + d.servo_name(j));
-    rebooted = true;
-  }
-  if (rebooted) d.sleep_interruptible(d.cfg.reboot_wait_s);
-  std::fill(d.faulted.begin(), d.faulted.end(), false);
-  if (auto s = d.ping_all(); !s.empty()) {
-    d.set_error(s);
-    return std::make_error_code(std::errc::no_such_device);
-  }
-  d.state = DeviceState::kInactive;
-  if (reactivate) return d.do_activate();
-  d.set_error({});
-  return {};
-}
+std::error_code DynamixelArm::configure() { return impl_->configure(); }
+std::error_code DynamixelArm::activate() { return impl_->activate(); }
+std::error_code DynamixelArm::deactivate() { return impl_->deactivate(); }
+std::error_code DynamixelArm::cleanup() { return impl_->cleanup(); }
+std::error_code DynamixelArm::reset() { return impl_->reset(); }
 
 DeviceState DynamixelArm::state() const noexcept { return impl_->state; }
-std::string DynamixelArm::last_error() const { return impl_->error(); }
+std::string DynamixelArm::last_error() const { return impl_->last_error(); }
 std::size_t DynamixelArm::joint_count() const noexcept { return impl_->n; }
 
 bool DynamixelArm::read(JointState& out) noexcept {
@@ -651,7 +620,7 @@ ArmStats DynamixelArm::stats() const noexcept {
   s.clamped_commands = d.clamped.load();
   s.stale_holds = d.stale_holds.load();
   s.reconnects = d.reconnects.load();
-  s.cycle_rate_hz = d.cycle_rate_hz.load();
+  s.cycle_rate_hz = d.cycle_rate.rate_hz();
   s.round_trip_s = d.round_trip_s.load();
   s.max_round_trip_s = d.max_round_trip_s.load();
   const auto k = d.round_trips.load();

@@ -92,7 +92,6 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
   // Lifecycle (state, error, link, I/O thread: SerialDevice).
   mutable std::mutex identity_mutex;
   std::string identity;
-  bool was_active = false;
 
   LatestValue<ForceReading> latest;
   ForceReading tracker_view;  // tracker thread only
@@ -109,9 +108,8 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
   std::string saturation;  // set by a sample beyond the range
 
   std::atomic<std::uint64_t> samples{0}, crc_errors{0}, dropped{0}, mb_retries{0};
-  std::atomic<double> rate_hz{0.0}, poll_rtt_s{0.0};
-  SteadyTime::time_point window_start = SteadyTime::now();
-  std::uint64_t window_samples = 0;
+  std::atomic<double> poll_round_trip_s{0.0};
+  RateMeter rate;
 
   void fault(const std::string& e) {
     set_error(e);
@@ -148,14 +146,7 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
     latest.publish(r);
     last_sample_s = r.t_s;
     samples.fetch_add(1, std::memory_order_relaxed);
-    ++window_samples;
-    const auto now = SteadyTime::now();
-    const double span_s = std::chrono::duration<double>(now - window_start).count();
-    if (span_s >= 1.0) {
-      rate_hz.store(window_samples / span_s, std::memory_order_relaxed);
-      window_samples = 0;
-      window_start = now;
-    }
+    rate.tick(SteadyTime::now());
   }
 
   void on_bytes(std::span<const std::uint8_t> in) {
@@ -324,7 +315,7 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
     std::array<std::uint16_t, 6> regs{};
     const auto t0 = SteadyTime::now();
     if (auto s = read_registers(kRegForceX, 6, regs); !s.empty()) return s;
-    poll_rtt_s.store(std::chrono::duration<double>(SteadyTime::now() - t0).count(), std::memory_order_relaxed);
+    poll_round_trip_s.store(std::chrono::duration<double>(SteadyTime::now() - t0).count(), std::memory_order_relaxed);
     std::array<std::int16_t, 6> counts{};
     for (int i = 0; i < 6; ++i) counts[i] = static_cast<std::int16_t>(regs[i]);
     sample(counts);
@@ -385,7 +376,7 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
     SerialDevice::start_thread([this] { run(); });
   }
 
-  std::error_code do_configure() {
+  std::error_code on_configure() override {
     if (auto ec = open_link()) return ec;
     std::string s = jam();
     if (s.empty()) s = identify();
@@ -396,11 +387,10 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
     }
     log(kLogInfo, "identified: " + identity);
     set_error({});
-    state = DeviceState::kInactive;
     return {};
   }
 
-  std::error_code do_activate() {
+  std::error_code on_activate() override {
     if (cfg.mode == AcquisitionMode::kStream) {
       if (auto s = start_stream(); !s.empty()) {
         fault(s);
@@ -409,13 +399,42 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
     }
     last_sample_s = clock->now_s();
     saturation.clear();
-    window_start = SteadyTime::now();
-    window_samples = 0;
+    rate.restart(SteadyTime::now());
     set_error({});
-    state = DeviceState::kActive;
-    was_active = true;
+    return {};
+  }
+  void on_active() override {
     log(kLogInfo, cfg.mode == AcquisitionMode::kStream ? "streaming" : "polling registers 180..185");
     start_thread();
+  }
+
+  std::error_code on_deactivate() override {
+    stop_thread();
+    stop_stream();
+    publish_invalid();
+    return {};
+  }
+  void on_inactive() override { log(kLogInfo, "inactive: stream stopped"); }
+
+  void on_cleanup() override {
+    stop_thread();
+    if (state == DeviceState::kActive) stop_stream();
+    publish_invalid();
+    link.close();
+  }
+
+  std::error_code on_reset(bool reactivate) override {
+    stop_thread();
+    if (auto ec = reopen_if_down()) return ec;
+    std::string s = jam();
+    if (s.empty()) s = identify();
+    if (!s.empty()) {
+      set_error(s);
+      return std::make_error_code(std::errc::no_such_device);
+    }
+    state = DeviceState::kInactive;
+    if (reactivate) return enter_active();
+    set_error({});
     return {};
   }
 
@@ -437,63 +456,14 @@ Ft300Sensor::~Ft300Sensor() {
   impl_->link.close();
 }
 
-std::error_code Ft300Sensor::configure() {
-  if (impl_->state != DeviceState::kUnconfigured) return std::make_error_code(std::errc::operation_not_permitted);
-  return impl_->do_configure();
-}
-
-std::error_code Ft300Sensor::activate() {
-  if (impl_->state == DeviceState::kActive) return {};
-  if (impl_->state != DeviceState::kInactive) return std::make_error_code(std::errc::operation_not_permitted);
-  return impl_->do_activate();
-}
-
-std::error_code Ft300Sensor::deactivate() {
-  auto& d = *impl_;
-  d.stop_thread();
-  d.was_active = false;
-  d.stop_stream();
-  d.publish_invalid();
-  if (d.state == DeviceState::kActive) {
-    d.state = DeviceState::kInactive;
-    d.log(kLogInfo, "inactive: stream stopped");
-  }
-  return {};
-}
-
-std::error_code Ft300Sensor::cleanup() {
-  auto& d = *impl_;
-  d.stop_thread();
-  if (d.state == DeviceState::kActive) d.stop_stream();
-  d.publish_invalid();
-  d.link.close();
-  d.was_active = false;
-  d.state = DeviceState::kUnconfigured;
-  return {};
-}
-
-std::error_code Ft300Sensor::reset() {
-  auto& d = *impl_;
-  // Not in fault: nothing to do (and the I/O thread of an active device keeps running).
-  if (d.state != DeviceState::kFault) return {};
-  d.stop_thread();
-  const bool reactivate = d.was_active;
-  d.log(kLogNotice, "reset: " + d.error());
-  if (auto ec = d.reopen_if_down()) return ec;
-  std::string s = d.jam();
-  if (s.empty()) s = d.identify();
-  if (!s.empty()) {
-    d.set_error(s);
-    return std::make_error_code(std::errc::no_such_device);
-  }
-  d.state = DeviceState::kInactive;
-  if (reactivate) return d.do_activate();
-  d.set_error({});
-  return {};
-}
+std::error_code Ft300Sensor::configure() { return impl_->configure(); }
+std::error_code Ft300Sensor::activate() { return impl_->activate(); }
+std::error_code Ft300Sensor::deactivate() { return impl_->deactivate(); }
+std::error_code Ft300Sensor::cleanup() { return impl_->cleanup(); }
+std::error_code Ft300Sensor::reset() { return impl_->reset(); }
 
 DeviceState Ft300Sensor::state() const noexcept { return impl_->state; }
-std::string Ft300Sensor::last_error() const { return impl_->error(); }
+std::string Ft300Sensor::last_error() const { return impl_->last_error(); }
 
 bool Ft300Sensor::read(ForceReading& out) noexcept {
   auto& d = *impl_;
@@ -511,8 +481,8 @@ ForceStats Ft300Sensor::stats() const noexcept {
   s.dropped_bytes = d.dropped.load();
   s.modbus_retries = d.mb_retries.load();
   s.reconnects = d.reconnects.load();
-  s.rate_hz = d.rate_hz.load();
-  s.poll_round_trip_s = d.poll_rtt_s.load();
+  s.rate_hz = d.rate.rate_hz();
+  s.poll_round_trip_s = d.poll_round_trip_s.load();
   return s;
 }
 
