@@ -9,6 +9,7 @@ add_library(contourd_codecs
   src/canopen/canopen.cpp
   src/canopen/sdo.cpp
   src/canopen/cia402.cpp
+  src/canopen/cia402_axis.cpp
   src/ati/netft_can.cpp
 )
 add_library(contourd::codecs ALIAS contourd_codecs)
@@ -26,6 +27,7 @@ add_library(contourd_drivers
   src/ft300/force_driver.cpp
   src/canopen/master.cpp
   src/canopen/arm_config.cpp
+  src/canopen/drive_setup.cpp
   src/canopen/arm_driver.cpp
   src/ati/force_driver.cpp
 )

@@ -7,6 +7,7 @@ contourd_add_test(drivers_codec_test
     ati_netft_can_test.cpp
     can_error_frame_test.cpp
     link_timing_test.cpp
+    cia402_axis_test.cpp
   LIBS contourd::codecs
   TIMEOUT 60
   LABELS drivers)
@@ -17,6 +18,7 @@ contourd_add_test(drivers_framework_test
     stream_buffer_test.cpp
     meters_test.cpp
     io_executor_test.cpp
+    drive_setup_test.cpp
   LIBS contourd::drivers
   TIMEOUT 60
   LABELS drivers)

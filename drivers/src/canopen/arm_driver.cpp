@@ -13,8 +13,12 @@
 #include "contourd/drivers/bytes.hpp"
 #include "contourd/drivers/can/can_channel.hpp"
 #include "contourd/drivers/can/error_frame.hpp"
+#include "contourd/drivers/canopen/cia402_axis.hpp"
+#include "contourd/drivers/canopen/drive_setup.hpp"
 #include "contourd/drivers/canopen/master.hpp"
 #include "contourd/drivers/canopen/sdo.hpp"
+#include "contourd/drivers/lifecycle_device.hpp"
+#include "contourd/drivers/meters.hpp"
 
 namespace contourd::drivers::canopen {
 
@@ -35,20 +39,11 @@ std::string seconds_text(double s) {
   return buf;
 }
 
-std::uint16_t steady_controlword(State s) {
-  switch (s) {
-    case State::kReadyToSwitchOn: return cia402::controlword(cia402::Command::kShutdown);
-    case State::kSwitchedOn: return cia402::controlword(cia402::Command::kSwitchOn);
-    case State::kOperationEnabled: return cia402::controlword(cia402::Command::kEnableOperation);
-    default: return cia402::controlword(cia402::Command::kDisableVoltage);
-  }
-}
-
 constexpr std::size_t kRoundTripWindow = 2000;
 
 }  // namespace
 
-struct CanopenArm::Impl final : MasterListener {
+struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
   struct TimedCommand {
     JointCommand cmd;
     double t_s = 0.0;
@@ -67,15 +62,10 @@ struct CanopenArm::Impl final : MasterListener {
     std::uint64_t tpdo_count = 0;
     std::int32_t target = 0;
     std::int32_t hold_target = 0;
-    std::uint16_t cw = 0;
-    State want = State::kSwitchOnDisabled;
+    Cia402Axis axis;  // controlword sequencing, set-point handshake
     bool pdo_on = false;
-    bool allow_fault_reset = false;
     State last_state = State::kUnknown;
     Steady::time_point state_since{};
-    int pp_phase = 0;
-    std::int32_t pp_target = 0;
-    Steady::time_point pp_since{};
     bool drive_fault = false;
     bool needs_boot = false;
     bool booting = false;
@@ -85,7 +75,8 @@ struct CanopenArm::Impl final : MasterListener {
   };
 
   explicit Impl(CanopenArmConfig c)
-      : cfg(std::move(c)),
+      : LifecycleDevice("canopen arm " + c.bus + ": ", c.log),
+        cfg(std::move(c)),
         clock(cfg.clock ? cfg.clock : &SteadyClock::instance()),
         master(make_master_config(cfg), [bus = cfg.bus, nodes = node_ids(cfg)](boost::asio::io_context& io) {
           can::SocketCanConfig sc;
@@ -102,7 +93,6 @@ struct CanopenArm::Impl final : MasterListener {
       node_index[n.id] = static_cast<int>(j);
       nodes.push_back(n);
     }
-    rt_window.reserve(kRoundTripWindow);
   }
 
   static MasterConfig make_master_config(const CanopenArmConfig& c) {
@@ -128,13 +118,8 @@ struct CanopenArm::Impl final : MasterListener {
   std::vector<Node> nodes;
   std::array<int, 128> node_index{};
 
-  std::atomic<DeviceState> state{DeviceState::kUnconfigured};
-  bool was_active = false;
   std::atomic<bool> link_lost{false};
   std::atomic<bool> bus_off{false};
-  mutable std::mutex error_mutex;
-  std::vector<std::string> faults;
-  std::string setup_error;
 
   // Tracker <-> I/O thread.
   LatestValue<JointState> measured;
@@ -156,47 +141,16 @@ struct CanopenArm::Impl final : MasterListener {
   // Stats.
   std::atomic<std::uint64_t> tpdo_sets{0}, incomplete_sets{0}, emcy_received{0}, error_frames{0};
   std::atomic<std::uint64_t> clamped{0}, stale_holds{0}, rpdo_refused{0}, internal_limits{0};
-  mutable std::mutex rt_mutex;
-  std::vector<double> rt_window;
-  std::size_t rt_pos = 0;
+  RoundTripWindow round_trips{kRoundTripWindow};
   double boot_time_s = 0.0, enable_time_s = 0.0;
 
-  // ---- logging and faults ----
-  void log(int level, const std::string& line) const {
-    if (cfg.log) cfg.log(level, "canopen arm " + cfg.bus + ": " + line);
-  }
+  // ---- logging and faults (the ledger and log prefix: LifecycleDevice) ----
   std::string node_name(const Node& n) const {
     return "node " + std::to_string(n.id) + " (joint " + std::to_string(n.joint + 1) + ")";
   }
-  void fault(const std::string& text) {
-    {
-      std::lock_guard lock(error_mutex);
-      if (std::find(faults.begin(), faults.end(), text) != faults.end()) return;
-      faults.push_back(text);
-    }
-    const auto s = state.load();
-    if (s == DeviceState::kActive || s == DeviceState::kInactive) state = DeviceState::kFault;
-    log(kLogError, "fault: " + text);
-  }
-  bool has_faults() const {
-    std::lock_guard lock(error_mutex);
-    return !faults.empty();
-  }
-  std::string error_text() const {
-    std::lock_guard lock(error_mutex);
-    std::string s;
-    for (const auto& f : faults) s += (s.empty() ? "" : "; ") + f;
-    if (s.empty()) s = setup_error;
-    return s;
-  }
-  void clear_faults() {
-    std::lock_guard lock(error_mutex);
-    faults.clear();
-    setup_error.clear();
-  }
-  void set_setup_error(const std::string& e) {
-    std::lock_guard lock(error_mutex);
-    setup_error = e;
+  void clear_faults_and_error() {
+    clear_faults();
+    set_error({});
   }
 
   Node* find(std::uint8_t id) {
@@ -251,45 +205,17 @@ struct CanopenArm::Impl final : MasterListener {
       } else {
         n.target = n.hold_target;
       }
-      std::uint16_t cw = next_controlword(n, st);
-      std::int32_t target = n.target;
-      if (cfg.mode == CanopenMode::kProfilePosition) {
-        if (!enabled) {
-          n.pp_phase = 0;
-          n.pp_target = n.actual;
-        } else {
-          cw |= cia402::kCwChangeImmediately;
-          const bool ack = (n.sw & cia402::kSwSetPointAcknowledge) != 0;
-          if (n.pp_phase == 2 && !ack) n.pp_phase = 0;
-          if (n.pp_phase == 1 && ack) n.pp_phase = 2;
-          if (n.pp_phase == 0 && n.target != n.pp_target) {
-            n.pp_target = n.target;
-            n.pp_phase = 1;
-            n.pp_since = now;
-          }
-          if (n.pp_phase == 1) cw |= cia402::kCwNewSetPoint;
-        }
-        target = n.pp_target;
-      }
-      n.cw = cw;
+      const AxisCommand out = n.axis.cycle(n.sw, enabled, n.target, n.actual,
+                                           cfg.mode == CanopenMode::kProfilePosition);
       can::Frame f;
       f.id = cob_id(Function::kRpdo1, n.id);
       f.len = 6;
-      bytes::put_u16_le(std::span(f.data).subspan(0, 2), cw);
-      bytes::put_u32_le(std::span(f.data).subspan(2, 4), static_cast<std::uint32_t>(target));
+      bytes::put_u16_le(std::span(f.data).subspan(0, 2), out.controlword);
+      bytes::put_u32_le(std::span(f.data).subspan(2, 4), static_cast<std::uint32_t>(out.target_counts));
       if (master.try_send(f)) rpdo_refused.fetch_add(1, std::memory_order_relaxed);
     }
     sync_time = now;
     cycle_open = std::any_of(nodes.begin(), nodes.end(), [](const Node& n) { return n.pdo_on; });
-  }
-
-  std::uint16_t next_controlword(const Node& n, State st) const noexcept {
-    if ((st == State::kFault || st == State::kFaultReactionActive) && !n.allow_fault_reset) {
-      return static_cast<std::uint16_t>(n.cw & ~cia402::kCwFaultReset & ~cia402::kCwNewSetPoint);
-    }
-    if (const auto cmd = cia402::next_command(st, n.want, n.cw)) return cia402::controlword(*cmd);
-    if (st == n.want) return steady_controlword(st);
-    return static_cast<std::uint16_t>(n.cw & ~cia402::kCwFaultReset & ~cia402::kCwNewSetPoint);
   }
 
   void on_frame(const can::TimedFrame& tf) noexcept override {
@@ -318,11 +244,11 @@ struct CanopenArm::Impl final : MasterListener {
       n->last_state = st;
       n->state_since = tf.received;
     }
-    if ((st == State::kFault || st == State::kFaultReactionActive) && !n->allow_fault_reset &&
+    if ((st == State::kFault || st == State::kFaultReactionActive) && !n->axis.fault_reset_allowed() &&
         !n->drive_fault) {
       n->drive_fault = true;
       try {
-        fault(node_name(*n) + ": drive in " + cia402::to_string(st) + " (statusword " + hex(n->sw, 4) + ")");
+        latch_fault(node_name(*n) + ": drive in " + cia402::to_string(st) + " (statusword " + hex(n->sw, 4) + ")");
       } catch (...) {
       }
     }
@@ -336,7 +262,7 @@ struct CanopenArm::Impl final : MasterListener {
           char buf[96];
           std::snprintf(buf, sizeof buf, ": following error %.4f rad > window %.4f rad", err,
                         cfg.following_error_window_rad);
-          fault(node_name(*n) + buf);
+          latch_fault(node_name(*n) + buf);
         } catch (...) {
         }
       }
@@ -344,16 +270,7 @@ struct CanopenArm::Impl final : MasterListener {
     if (cycle_open && std::all_of(nodes.begin(), nodes.end(), [](const Node& x) { return x.got || !x.pdo_on; })) {
       cycle_open = false;
       tpdo_sets.fetch_add(1, std::memory_order_relaxed);
-      const double rt = std::chrono::duration<double>(tf.received - sync_time).count();
-      {
-        std::lock_guard lock(rt_mutex);
-        if (rt_window.size() < kRoundTripWindow) {
-          rt_window.push_back(rt);
-        } else {
-          rt_window[rt_pos] = rt;
-          rt_pos = (rt_pos + 1) % kRoundTripWindow;
-        }
-      }
+      round_trips.add(std::chrono::duration<double>(tf.received - sync_time).count());
       publish(tf.received);
     }
   }
@@ -396,14 +313,14 @@ struct CanopenArm::Impl final : MasterListener {
       return;
     }
     n->drive_fault = true;
-    fault(text);
+    latch_fault(text);
   }
 
   void on_heartbeat_lost(std::uint8_t node, double silent_s) override {
     Node* n = find(node);
     if (n == nullptr) return;
     n->needs_boot = true;
-    fault(node_name(*n) + ": heartbeat lost (none for " + seconds_text(silent_s) + ")");
+    latch_fault(node_name(*n) + ": heartbeat lost (none for " + seconds_text(silent_s) + ")");
   }
 
   void on_boot_up(std::uint8_t node) override {
@@ -412,7 +329,7 @@ struct CanopenArm::Impl final : MasterListener {
     if (state.load() == DeviceState::kUnconfigured) return;
     n->needs_boot = true;
     n->pdo_on = false;
-    fault(node_name(*n) + ": unexpected boot-up (the node restarted and lost its configuration)");
+    latch_fault(node_name(*n) + ": unexpected boot-up (the node restarted and lost its configuration)");
   }
 
   void on_error_frame(const can::ErrorFrame& e) override {
@@ -420,7 +337,7 @@ struct CanopenArm::Impl final : MasterListener {
     const std::string text = can::describe(e);
     if (e.bus_off) {
       bus_off = true;
-      fault("bus " + master.channel_name() + ": bus-off (" + text + ")");
+      latch_fault("bus " + master.channel_name() + ": bus-off (" + text + ")");
     } else if (e.restarted) {
       log(kLogNotice, "bus " + master.channel_name() + ": controller restarted (" + text + ")");
     } else if (e.state() == can::BusState::kErrorPassive) {
@@ -433,7 +350,7 @@ struct CanopenArm::Impl final : MasterListener {
   void on_link_lost(std::error_code ec) override {
     link_lost = true;
     for (auto& n : nodes) n.needs_boot = true;
-    fault("bus " + master.channel_name() + ": link lost (" + ec.message() + ")");
+    latch_fault("bus " + master.channel_name() + ": link lost (" + ec.message() + ")");
   }
 
   // ---- lifecycle helpers (lifecycle thread) ----
@@ -529,9 +446,7 @@ struct CanopenArm::Impl final : MasterListener {
     SdoResult r = master.sdo_upload(id, 0x1000, 0);
     if (!r.ok) return r.error;
     const std::uint32_t device_type = r.u32();
-    if ((device_type & 0xFFFF) != 0x0192) {
-      return "node " + std::to_string(id) + ": device type " + hex(device_type, 8) + " is not a CiA 402 drive";
-    }
+    if (auto why = check_device_type(id, device_type); !why.empty()) return why;
     r = master.sdo_upload(id, 0x1018, 1);
     if (!r.ok) return r.error;
     const std::uint32_t vendor = r.u32();
@@ -541,59 +456,13 @@ struct CanopenArm::Impl final : MasterListener {
     r = master.sdo_upload(id, cia402::kSupportedDriveModes, 0);
     if (!r.ok) return r.error;
     const std::uint32_t modes = r.u32();
-    const auto mode = cfg.mode == CanopenMode::kCyclicSyncPosition ? cia402::Mode::kCyclicSyncPosition
-                                                                   : cia402::Mode::kProfilePosition;
-    if (!cia402::mode_supported(modes, mode)) {
-      return "node " + std::to_string(id) + ": supported drive modes " + hex(modes, 8) +
-             " do not include " + cia402::to_string(mode);
-    }
+    const auto mode = drive_mode(cfg.mode);
+    if (auto why = check_drive_modes(id, modes, mode); !why.empty()) return why;
     n.info = "node " + std::to_string(id) + ": vendor " + hex(vendor, 8) + " product " + hex(product, 8) +
              " device type " + hex(device_type, 8) + " drive modes " + hex(modes, 8);
     log(kLogInfo, n.info);
 
-    struct Write {
-      std::uint16_t index;
-      std::uint8_t sub;
-      std::uint8_t size;
-      std::uint32_t value;
-    };
-    const std::uint32_t rpdo = cob_id(Function::kRpdo1, id);
-    const std::uint32_t tpdo = cob_id(Function::kTpdo1, id);
-    const auto ms = [](double s) { return static_cast<std::uint32_t>(std::lround(s * 1e3)); };
-    std::vector<Write> w = {
-        {kRpdoCommunicationBase, 1, 4, kPdoCobIdInvalid | rpdo},
-        {kRpdoMappingBase, 0, 1, 0},
-        {kRpdoMappingBase, 1, 4, pdo_mapping_entry(cia402::kControlword, 0, 16)},
-        {kRpdoMappingBase, 2, 4, pdo_mapping_entry(cia402::kTargetPosition, 0, 32)},
-        {kRpdoMappingBase, 0, 1, 2},
-        {kRpdoCommunicationBase, 2, 1, kPdoSynchronous},
-        {kRpdoCommunicationBase, 1, 4, rpdo},
-        {kTpdoCommunicationBase, 1, 4, kPdoCobIdInvalid | kPdoCobIdNoRtr | tpdo},
-        {kTpdoMappingBase, 0, 1, 0},
-        {kTpdoMappingBase, 1, 4, pdo_mapping_entry(cia402::kStatusword, 0, 16)},
-        {kTpdoMappingBase, 2, 4, pdo_mapping_entry(cia402::kPositionActualValue, 0, 32)},
-        {kTpdoMappingBase, 0, 1, 2},
-        {kTpdoCommunicationBase, 2, 1, kPdoSynchronous},
-        {kTpdoCommunicationBase, 1, 4, kPdoCobIdNoRtr | tpdo},
-        {0x1017, 0, 2, ms(cfg.node_heartbeat_period_s)},
-        {0x1016, 1, 4, (static_cast<std::uint32_t>(cfg.master_node_id) << 16) | ms(cfg.node_heartbeat_consumer_s)},
-        {cia402::kInterpolationTimePeriod, 2, 1, static_cast<std::uint8_t>(static_cast<std::int8_t>(-3))},
-        {cia402::kInterpolationTimePeriod, 1, 1, ms(cfg.sync_period_s)},
-    };
-    if (cfg.following_error_window_counts > 0) {
-      w.push_back({cia402::kFollowingErrorWindow, 0, 4, cfg.following_error_window_counts});
-      w.push_back({0x6066, 0, 2, cfg.following_error_time_ms});
-    }
-    if (cfg.mode == CanopenMode::kProfilePosition) {
-      if (cfg.profile_velocity_counts_s > 0) w.push_back({cia402::kProfileVelocity, 0, 4, cfg.profile_velocity_counts_s});
-      if (cfg.profile_acceleration_counts_s2 > 0) {
-        w.push_back({cia402::kProfileAcceleration, 0, 4, cfg.profile_acceleration_counts_s2});
-        w.push_back({cia402::kProfileDeceleration, 0, 4, cfg.profile_acceleration_counts_s2});
-      }
-      if (cfg.position_window_counts > 0) w.push_back({0x6067, 0, 4, cfg.position_window_counts});
-    }
-    w.push_back({cia402::kModesOfOperation, 0, 1, static_cast<std::uint8_t>(static_cast<std::int8_t>(mode))});
-    for (const auto& x : w) {
+    for (const auto& x : drive_setup_writes(cfg, id)) {
       std::vector<std::uint8_t> data(x.size);
       for (std::size_t i = 0; i < x.size; ++i) data[i] = static_cast<std::uint8_t>(x.value >> (8 * i));
       r = master.sdo_download(id, x.index, x.sub, std::move(data));
@@ -601,12 +470,7 @@ struct CanopenArm::Impl final : MasterListener {
     }
     r = master.sdo_upload(id, cia402::kModesOfOperationDisplay, 0);
     if (!r.ok) return r.error;
-    if (static_cast<std::int8_t>(r.u32() & 0xFF) != static_cast<std::int8_t>(mode)) {
-      return "node " + std::to_string(id) + ": modes of operation display " +
-             std::to_string(static_cast<int>(static_cast<std::int8_t>(r.u32() & 0xFF))) + " after writing " +
-             std::to_string(static_cast<int>(mode));
-    }
-    return {};
+    return check_mode_display(id, r.u32(), mode);
   }
 
   /// Steps 6-7 for the given joints: NMT start, seed from 0x6064, PDOs on (walk starts at the
@@ -632,9 +496,7 @@ struct CanopenArm::Impl final : MasterListener {
         n.actual = actual;
         n.target = actual;
         n.hold_target = actual;
-        n.pp_target = actual;
-        n.pp_phase = 0;
-        n.cw = 0;
+        n.axis.seed(actual);
         n.have_tpdo = false;
         n.pdo_on = true;
       });
@@ -652,7 +514,7 @@ struct CanopenArm::Impl final : MasterListener {
     on_io([&] {
       for (std::size_t k = 0; k < js.size(); ++k) start_count[k] = nodes[js[k]].tpdo_count;
       for (auto j : js) {
-        nodes[j].want = want;
+        nodes[j].axis.set_want(want);
         nodes[j].state_since = Steady::now();
         nodes[j].last_state = nodes[j].have_tpdo ? cia402::decode_state(nodes[j].sw) : State::kUnknown;
       }
@@ -690,7 +552,7 @@ struct CanopenArm::Impl final : MasterListener {
         }
       }
       if (all) break;
-      if (has_faults()) return error_text();
+      if (has_faults()) return last_error();
       if (now - t0 > step * 8) return "state machine walk to " + std::string(cia402::to_string(want)) + " timed out";
       std::this_thread::sleep_for(std::chrono::milliseconds(1));
     }
@@ -704,13 +566,14 @@ struct CanopenArm::Impl final : MasterListener {
   }
 
   std::error_code fail_setup(const std::string& s, std::errc e = std::errc::io_error) {
-    set_setup_error(s);
+    set_error(s);
     log(kLogError, s);
     return std::make_error_code(e);
   }
 
-  std::error_code do_configure() {
-    clear_faults();
+  // ---- lifecycle hooks (lifecycle thread) ----
+  std::error_code on_configure() override {
+    clear_faults_and_error();
     if (auto s = start_master(); !s.empty()) return fail_setup(s, std::errc::no_such_device);
     const auto t0 = Steady::now();
     if (auto s = boot(all_joints()); !s.empty()) {
@@ -719,28 +582,61 @@ struct CanopenArm::Impl final : MasterListener {
     }
     boot_time_s = std::chrono::duration<double>(Steady::now() - t0).count();
     log(kLogInfo, "configured " + std::to_string(nodes.size()) + " nodes in " + seconds_text(boot_time_s));
-    state = DeviceState::kInactive;
     return {};
   }
 
-  std::error_code do_activate() {
+  std::error_code on_activate() override {
     const auto t0 = Steady::now();
     if (auto s = start_nodes(all_joints()); !s.empty()) {
-      fault(s);
+      latch_fault(s);
       return std::make_error_code(std::errc::io_error);
     }
     if (auto s = walk(all_joints(), State::kOperationEnabled); !s.empty()) {
-      fault(s);
+      latch_fault(s);
       return std::make_error_code(std::errc::io_error);
     }
     enable_time_s = std::chrono::duration<double>(Steady::now() - t0).count();
     start_cyclic();
-    was_active = true;
-    state = DeviceState::kActive;
-    log(kLogInfo, "active: " + std::string(to_string(cfg.mode)) + ", Operation enabled in " +
-                      seconds_text(enable_time_s) + ", holding the present position");
     return {};
   }
+  void on_active() override {
+    log(kLogInfo, "active: " + std::string(to_string(cfg.mode)) + ", Operation enabled in " +
+                      seconds_text(enable_time_s) + ", holding the present position");
+  }
+
+  std::error_code on_deactivate() override {
+    cyclic_active = false;
+    active_since_s = 1e300;
+    if (state != DeviceState::kActive) return {};
+    std::string s = walk(all_joints(), State::kSwitchedOn);
+    if (s.empty()) s = walk(all_joints(), State::kReadyToSwitchOn);
+    if (!s.empty()) {
+      latch_fault(s);
+      return std::make_error_code(std::errc::io_error);
+    }
+    return {};
+  }
+  void on_inactive() override { log(kLogInfo, "inactive: drives disabled (Ready to switch on)"); }
+
+  void on_cleanup() override {
+    cyclic_active = false;
+    if (!master.running()) return;
+    if (!link_lost) {
+      // Drives disabled first, then their consumer of our heartbeat off, pre-operational,
+      // and only then our heartbeat stops.
+      (void)walk(all_joints(), State::kReadyToSwitchOn);
+      for (const auto& n : nodes) {
+        const auto r = master.sdo_download_u32(n.id, 0x1016, 1, 0);
+        if (!r.ok) log(kLogWarning, r.error);
+      }
+      for (const auto& n : nodes) (void)master.nmt(NmtCommand::kEnterPreOperational, n.id);
+    }
+    master.set_sync(false);
+    master.set_heartbeat_producer(false);
+    master.stop();
+  }
+
+  std::error_code on_reset(bool reactivate) override;
 
   void start_cyclic() {
     on_io([&] {
@@ -762,68 +658,19 @@ CanopenArm::CanopenArm(CanopenArmConfig config) {
 
 CanopenArm::~CanopenArm() { impl_->master.stop(); }
 
-std::error_code CanopenArm::configure() {
-  if (impl_->state != DeviceState::kUnconfigured) return std::make_error_code(std::errc::operation_not_permitted);
-  return impl_->do_configure();
-}
+std::error_code CanopenArm::configure() { return impl_->configure(); }
+std::error_code CanopenArm::activate() { return impl_->activate(); }
+std::error_code CanopenArm::deactivate() { return impl_->deactivate(); }
+std::error_code CanopenArm::cleanup() { return impl_->cleanup(); }
+std::error_code CanopenArm::reset() { return impl_->reset(); }
 
-std::error_code CanopenArm::activate() {
-  auto& d = *impl_;
-  if (d.state == DeviceState::kActive) return {};
-  if (d.state != DeviceState::kInactive) return std::make_error_code(std::errc::operation_not_permitted);
-  return d.do_activate();
-}
-
-std::error_code CanopenArm::deactivate() {
-  auto& d = *impl_;
-  d.cyclic_active = false;
-  d.active_since_s = 1e300;
-  d.was_active = false;
-  if (d.state != DeviceState::kActive) return {};
-  std::string s = d.walk(d.all_joints(), State::kSwitchedOn);
-  if (s.empty()) s = d.walk(d.all_joints(), State::kReadyToSwitchOn);
-  if (!s.empty()) {
-    d.fault(s);
-    return std::make_error_code(std::errc::io_error);
-  }
-  d.state = DeviceState::kInactive;
-  d.log(kLogInfo, "inactive: drives disabled (Ready to switch on)");
-  return {};
-}
-
-std::error_code CanopenArm::cleanup() {
-  auto& d = *impl_;
-  d.cyclic_active = false;
-  d.was_active = false;
-  if (d.master.running()) {
-    if (!d.link_lost) {
-      // Drives disabled first, then their consumer of our heartbeat off, pre-operational,
-      // and only then our heartbeat stops.
-      (void)d.walk(d.all_joints(), State::kReadyToSwitchOn);
-      for (const auto& n : d.nodes) {
-        const auto r = d.master.sdo_download_u32(n.id, 0x1016, 1, 0);
-        if (!r.ok) d.log(kLogWarning, r.error);
-      }
-      for (const auto& n : d.nodes) (void)d.master.nmt(NmtCommand::kEnterPreOperational, n.id);
-    }
-    d.master.set_sync(false);
-    d.master.set_heartbeat_producer(false);
-    d.master.stop();
-  }
-  d.state = DeviceState::kUnconfigured;
-  return {};
-}
-
-std::error_code CanopenArm::reset() {
-  auto& d = *impl_;
-  if (d.state != DeviceState::kFault) return {};
-  const bool reactivate = d.was_active;
-  d.log(kLogNotice, "reset: " + d.error_text());
+std::error_code CanopenArm::Impl::on_reset(bool reactivate) {
+  auto& d = *this;
   d.cyclic_active = false;
   if (d.link_lost || !d.master.running()) {
     d.master.stop();
     if (auto s = d.start_master(); !s.empty()) {
-      d.fault(s);
+      d.latch_fault(s);
       return std::make_error_code(std::errc::no_such_device);
     }
     d.on_io([&] {
@@ -839,13 +686,13 @@ std::error_code CanopenArm::reset() {
         reboot.push_back(n.joint);
       } else if (n.drive_fault || st == State::kFault || st == State::kFaultReactionActive) {
         faulted.push_back(n.joint);
-        n.allow_fault_reset = true;
+        n.axis.allow_fault_reset(true);
       }
       n.drive_fault = false;
       n.following_fault = false;
     }
   });
-  d.clear_faults();
+  d.clear_faults_and_error();
   std::string s;
   if (!reboot.empty()) {
     s = d.boot(reboot);
@@ -862,13 +709,13 @@ std::error_code CanopenArm::reset() {
     s = d.walk(walking, want);
   }
   d.on_io([&] {
-    for (auto& n : d.nodes) n.allow_fault_reset = false;
+    for (auto& n : d.nodes) n.axis.allow_fault_reset(false);
   });
   if (!s.empty()) {
-    d.fault(s);
+    d.latch_fault(s);
     return std::make_error_code(std::errc::io_error);
   }
-  d.clear_faults();
+  d.clear_faults_and_error();
   if (reactivate) {
     d.start_cyclic();
     d.state = DeviceState::kActive;
@@ -881,7 +728,7 @@ std::error_code CanopenArm::reset() {
 }
 
 DeviceState CanopenArm::state() const noexcept { return impl_->state; }
-std::string CanopenArm::last_error() const { return impl_->error_text(); }
+std::string CanopenArm::last_error() const { return impl_->last_error(); }
 std::size_t CanopenArm::joint_count() const noexcept { return impl_->nodes.size(); }
 
 bool CanopenArm::read(JointState& out) noexcept {
@@ -924,15 +771,11 @@ CanopenArmStats CanopenArm::stats() const {
   s.sync_period_p99_s = ss.p99_s;
   s.sync_period_max_s = ss.max_s;
   s.sync_jitter_p99_s = ss.jitter_p99_s;
-  std::vector<double> rt;
-  {
-    std::lock_guard lock(d.rt_mutex);
-    rt = d.rt_window;
-  }
-  if (!rt.empty()) {
-    s.round_trip_p50_s = percentile(rt, 0.5);
-    s.round_trip_p99_s = percentile(rt, 0.99);
-    s.round_trip_max_s = *std::max_element(rt.begin(), rt.end());
+  const std::vector<double> round_trips_s = d.round_trips.snapshot();
+  if (!round_trips_s.empty()) {
+    s.round_trip_p50_s = percentile(round_trips_s, 0.5);
+    s.round_trip_p99_s = percentile(round_trips_s, 0.99);
+    s.round_trip_max_s = *std::max_element(round_trips_s.begin(), round_trips_s.end());
   }
   s.boot_time_s = d.boot_time_s;
   s.enable_time_s = d.enable_time_s;
@@ -948,9 +791,9 @@ std::vector<CanopenDriveStatus> CanopenArm::drive_status() const {
       s.node_id = n.id;
       s.statusword = n.sw;
       s.state = n.have_tpdo ? cia402::decode_state(n.sw) : State::kUnknown;
-      s.controlword = n.cw;
+      s.controlword = n.axis.controlword();
       s.actual_counts = n.actual;
-      s.target_counts = d.cfg.mode == CanopenMode::kProfilePosition ? n.pp_target : n.target;
+      s.target_counts = d.cfg.mode == CanopenMode::kProfilePosition ? n.axis.set_point_counts() : n.target;
       s.drive_fault = n.drive_fault;
       s.needs_boot = n.needs_boot;
       s.target_reached = (n.sw & cia402::kSwTargetReached) != 0;
