@@ -12,13 +12,14 @@ contourd_add_test(drivers_codec_test
   TIMEOUT 60
   LABELS drivers)
 
-# Driver framework pieces: stream buffer, rate meter, round-trip window, I/O executor.
+# Driver framework pieces: lifecycle, stream buffer, meters, I/O executor, drive setup.
 contourd_add_test(drivers_framework_test
   SOURCES
     stream_buffer_test.cpp
     meters_test.cpp
     io_executor_test.cpp
     drive_setup_test.cpp
+    lifecycle_device_test.cpp
   LIBS contourd::drivers
   TIMEOUT 60
   LABELS drivers)
