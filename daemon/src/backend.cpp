@@ -97,15 +97,6 @@ std::unique_ptr<drivers::ForceSensor> build_ft300(const HardwareForceConfig& h, 
   return drivers::ft300::make_ft300_sensor(std::move(c));
 }
 
-/// As log_sink(), but without the driver's own prefix ("canopen arm BUS: ", "ATI 0x010 on BUS: ")
-/// when it repeats the device the daemon's prefix names already.
-drivers::LogSink log_sink_without(std::string prefix, std::string driver_prefix) {
-  return [sink = log_sink(std::move(prefix)), driver_prefix = std::move(driver_prefix)](int level, std::string line) {
-    if (line.rfind(driver_prefix, 0) == 0) line.erase(0, driver_prefix.size());
-    sink(level, std::move(line));
-  };
-}
-
 std::unique_ptr<drivers::Arm> build_canopen(const HardwareArmConfig& h, drivers::canopen::CanopenArmConfig c,
                                             const tracker::ArmSpec& arm) {
   if (c.joints.size() != arm.joints.size())
@@ -118,7 +109,8 @@ std::unique_ptr<drivers::Arm> build_canopen(const HardwareArmConfig& h, drivers:
     c.joints[i].upper_rad = hi;
   }
   c.clock = &drivers::SteadyClock::instance();
-  c.log = log_sink_without(h.describe(), "canopen arm " + c.bus + ": ");
+  c.log = log_sink(h.describe());  // names the device: the driver's own prefix is left out
+  c.log_device_prefix = false;
   try {
     drivers::canopen::validate(c);
   } catch (const std::invalid_argument& e) {
@@ -129,7 +121,8 @@ std::unique_ptr<drivers::Arm> build_canopen(const HardwareArmConfig& h, drivers:
 
 std::unique_ptr<drivers::ForceSensor> build_ati_can(const HardwareForceConfig& h, drivers::ati::AtiCanConfig c) {
   c.clock = &drivers::SteadyClock::instance();
-  c.log = log_sink_without(h.describe(), fmt::format("ATI 0x{:03X} on {}: ", c.base_id, c.bus));
+  c.log = log_sink(h.describe());
+  c.log_device_prefix = false;
   try {
     drivers::ati::validate(c);
   } catch (const std::invalid_argument& e) {

@@ -89,7 +89,8 @@ std::string device_name(std::uint32_t base_id) {
 
 struct AtiCanSensor::Impl final : LifecycleDevice {
   explicit Impl(AtiCanConfig c)
-      : LifecycleDevice(device_name(c.base_id) + " on " + c.bus + ": ", c.log),
+      : LifecycleDevice(c.log_device_prefix ? device_name(c.base_id) + " on " + c.bus + ": " : "",
+                        c.log),
         cfg(std::move(c)),
         clock(cfg.clock ? cfg.clock : &SteadyClock::instance()),
         name(device_name(cfg.base_id)),

@@ -75,7 +75,7 @@ struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
   };
 
   explicit Impl(CanopenArmConfig c)
-      : LifecycleDevice("canopen arm " + c.bus + ": ", c.log),
+      : LifecycleDevice(c.log_device_prefix ? "canopen arm " + c.bus + ": " : "", c.log),
         cfg(std::move(c)),
         clock(cfg.clock ? cfg.clock : &SteadyClock::instance()),
         master(make_master_config(cfg), [bus = cfg.bus, nodes = node_ids(cfg)](boost::asio::io_context& io) {

@@ -52,6 +52,8 @@ struct AtiCanConfig {
   /// The clock samples are stamped with; nullptr: SteadyClock::instance().
   const Clock* clock = nullptr;
   LogSink log;
+  /// Log lines start with "ATI 0xBASE on BUS: "; false when the sink names the device already.
+  bool log_device_prefix = true;
 };
 
 /// Throws std::invalid_argument naming the field.

@@ -96,6 +96,8 @@ struct CanopenArmConfig {
   const Clock* clock = nullptr;
   /// Log lines (boot steps, device identities, faults, error frames). May be empty.
   LogSink log;
+  /// Log lines start with "canopen arm BUS: "; false when the sink names the device already.
+  bool log_device_prefix = true;
 };
 
 /// Checks a configuration; throws std::invalid_argument naming the field
