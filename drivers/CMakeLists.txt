@@ -23,6 +23,7 @@ add_library(contourd_drivers
   src/io_executor.cpp
   src/serial/serial_port.cpp
   src/can/can_channel.cpp
+  src/can/memory_bus.cpp
   src/dynamixel/arm_driver.cpp
   src/ft300/force_driver.cpp
   src/canopen/master.cpp

@@ -12,7 +12,8 @@ contourd_add_test(drivers_codec_test
   TIMEOUT 60
   LABELS drivers)
 
-# Driver framework pieces: lifecycle, stream buffer, meters, I/O executor, drive setup.
+# Driver framework pieces: lifecycle, stream buffer, meters, I/O executor, drive setup,
+# manual clock, in-memory CAN bus.
 contourd_add_test(drivers_framework_test
   SOURCES
     stream_buffer_test.cpp
@@ -20,6 +21,7 @@ contourd_add_test(drivers_framework_test
     io_executor_test.cpp
     drive_setup_test.cpp
     lifecycle_device_test.cpp
+    memory_bus_test.cpp
   LIBS contourd::drivers
   TIMEOUT 60
   LABELS drivers)
@@ -96,6 +98,7 @@ contourd_add_test(drivers_can_master_test
     canopen_master_test.cpp
     canopen_arm_test.cpp
     ati_force_driver_test.cpp
+    ati_memory_bus_test.cpp
   LIBS contourd::drivers
   TIMEOUT 60
   LABELS drivers)

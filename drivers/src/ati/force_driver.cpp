@@ -305,7 +305,8 @@ struct AtiCanSensor::Impl final : LifecycleDevice {
       can::SocketCanConfig sc;
       sc.filters = {{cfg.base_id + kReply1Offset, can::kSffMask | can::kEffFlag | can::kRtrFlag},
                     {cfg.base_id + kReply2Offset, can::kSffMask | can::kEffFlag | can::kRtrFlag}};
-      ch = can::open_can_channel(io.context(), cfg.bus, sc);
+      ch = cfg.open_channel ? cfg.open_channel(io.context())
+                            : can::open_can_channel(io.context(), cfg.bus, sc);
     } catch (const std::exception& e) {
       return name + " on " + cfg.bus + ": " + e.what();
     }

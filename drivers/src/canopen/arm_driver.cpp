@@ -78,7 +78,9 @@ struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
       : LifecycleDevice(c.log_device_prefix ? "canopen arm " + c.bus + ": " : "", c.log),
         cfg(std::move(c)),
         clock(cfg.clock ? cfg.clock : &SteadyClock::instance()),
-        master(make_master_config(cfg), [bus = cfg.bus, nodes = node_ids(cfg)](boost::asio::io_context& io) {
+        master(make_master_config(cfg), [open = cfg.open_channel, bus = cfg.bus,
+                                         nodes = node_ids(cfg)](boost::asio::io_context& io) {
+          if (open) return open(io);
           can::SocketCanConfig sc;
           sc.filters = can::canopen_master_filters(nodes);
           return can::open_can_channel(io, bus, sc);

@@ -384,11 +384,14 @@ struct DynamixelArm::Impl : detail::SerialDevice {
     const auto t0 = SteadyTime::now();
     const auto r = transact(std::span(pkt.data(), len), all_mask(), length);
     if (auto s = check_replies(r, all_mask(), "sync read"); !s.empty()) return s;
-    const double rt = std::chrono::duration<double>(SteadyTime::now() - t0).count();
-    round_trip_s.store(rt, std::memory_order_relaxed);
-    round_trip_sum_s.store(round_trip_sum_s.load(std::memory_order_relaxed) + rt, std::memory_order_relaxed);
+    const double last_s = std::chrono::duration<double>(SteadyTime::now() - t0).count();
+    round_trip_s.store(last_s, std::memory_order_relaxed);
+    round_trip_sum_s.store(round_trip_sum_s.load(std::memory_order_relaxed) + last_s,
+                           std::memory_order_relaxed);
     round_trips.fetch_add(1, std::memory_order_relaxed);
-    if (rt > max_round_trip_s.load(std::memory_order_relaxed)) max_round_trip_s.store(rt, std::memory_order_relaxed);
+    if (last_s > max_round_trip_s.load(std::memory_order_relaxed)) {
+      max_round_trip_s.store(last_s, std::memory_order_relaxed);
+    }
     for (std::size_t j = 0; j < n; ++j) {
       const std::span<const std::uint8_t> d(reply_data[j]);
       const auto& jc = cfg.joints[j];

@@ -20,6 +20,7 @@
 #include <memory>
 #include <string>
 
+#include "contourd/drivers/can/can_channel.hpp"
 #include "contourd/drivers/device.hpp"
 #include "contourd/drivers/mailbox.hpp"
 
@@ -54,6 +55,9 @@ struct AtiCanConfig {
   LogSink log;
   /// Log lines start with "ATI 0xBASE on BUS: "; false when the sink names the device already.
   bool log_device_prefix = true;
+  /// Opens the channel on the driver's I/O context; empty: `bus` (SocketCAN with the reply
+  /// filters, or unix:PATH). Tests hand in a MemoryCanBus node here.
+  can::ChannelFactory open_channel;
 };
 
 /// Throws std::invalid_argument naming the field.

@@ -59,6 +59,9 @@ class CanChannel {
   [[nodiscard]] virtual std::uint64_t malformed_records() const noexcept = 0;
 };
 
+/// Opens a channel whose handlers run on the given io_context (a driver's I/O thread).
+using ChannelFactory = std::function<std::unique_ptr<CanChannel>(boost::asio::io_context&)>;
+
 /// A receive filter: a frame passes when (id & mask) == (filter.id & mask).
 struct CanFilter {
   std::uint32_t id = 0;

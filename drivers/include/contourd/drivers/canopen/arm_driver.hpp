@@ -15,6 +15,7 @@
 #include <string>
 #include <vector>
 
+#include "contourd/drivers/can/can_channel.hpp"
 #include "contourd/drivers/canopen/canopen.hpp"
 #include "contourd/drivers/canopen/cia402.hpp"
 #include "contourd/drivers/device.hpp"
@@ -98,6 +99,9 @@ struct CanopenArmConfig {
   LogSink log;
   /// Log lines start with "canopen arm BUS: "; false when the sink names the device already.
   bool log_device_prefix = true;
+  /// Opens the channel on the master's I/O context; empty: `bus` (SocketCAN with the CANopen
+  /// filters, or unix:PATH). Tests hand in a MemoryCanBus node here.
+  can::ChannelFactory open_channel;
 };
 
 /// Checks a configuration; throws std::invalid_argument naming the field

@@ -92,7 +92,7 @@ double percentile(std::vector<double> v, double p);
 
 class Master {
  public:
-  using ChannelFactory = std::function<std::unique_ptr<can::CanChannel>(boost::asio::io_context&)>;
+  using ChannelFactory = can::ChannelFactory;
 
   /// `open` is called on start() to open the channel (e.g. open_can_channel(io, "unix:...")).
   Master(MasterConfig config, ChannelFactory open);
