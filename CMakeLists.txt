@@ -26,6 +26,7 @@ if(CONTOURD_BUILD_TESTS)
 endif()
 
 # One library target per folder; dependencies point down DESIGN.md's table.
+add_subdirectory(textparse)   # header-only, standard library only: below every folder
 add_subdirectory(proto)
 add_subdirectory(tracker)
 add_subdirectory(drivers)

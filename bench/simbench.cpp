@@ -9,11 +9,10 @@
 // it at 30 mm/s for S/2 (the same protocol as `contour-sim bench`). Only advance() is timed;
 // inverse kinematics (the tracker's cost) is not.
 
-#include <time.h>
-
-#include <chrono>
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <functional>
 #include <numbers>
 #include <random>
 #include <sstream>
@@ -22,21 +21,14 @@
 #include <tuple>
 #include <vector>
 
-#include "contourd/sim/part.hpp"
+#include "contourd/part/part.hpp"
 #include "contourd/sim/sim.hpp"
-#include "contourd/tracker/kinematics.hpp"
+#include "contourd/sim/trace_run.hpp"
 
 using contourd::tracker::Vec2;
 using contourd::tracker::Vec3;
-using Clock = std::chrono::steady_clock;
 
 namespace {
-
-double thread_cpu_s() {
-  timespec ts{};
-  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
-  return static_cast<double>(ts.tv_sec) + 1e-9 * static_cast<double>(ts.tv_nsec);
-}
 
 constexpr double kRadiusM = 0.040;
 
@@ -60,38 +52,16 @@ struct Figure {
 Figure measure(int n, double seconds) {
   contourd::sim::SimOptions o;
   o.part = circleish_part(n);
-  const contourd::tracker::Kinematics kin(o.arm);
   auto sim = contourd::sim::make_sim_backend(o);
-  if (sim->arm().configure() || sim->arm().activate() || sim->force_sensor().configure() ||
-      sim->force_sensor().activate())
+  if (!contourd::sim::activate_devices(*sim)) {
     throw std::runtime_error("cannot activate the simulated devices");
-  contourd::drivers::JointState js;
-  (void)sim->arm().read(js);
-  contourd::tracker::JointVector q;
-  q.n = js.count;
-  for (std::size_t i = 0; i < js.count; ++i) q[i] = js.position_rad[i];
-  auto send = [&](const Vec3& p) {
-    contourd::tracker::JointVector out;
-    if (kin.inverse(p, q, out)) q = out;
-    contourd::drivers::JointCommand c;
-    c.count = q.n;
-    for (std::size_t i = 0; i < q.n; ++i) c.position_rad[i] = q[i];
-    (void)sim->arm().write(c);
-  };
-  auto timed = [&](double sim_s, auto&& target) {
-    double wall_s = 0.0, cpu_s = 0.0;
-    long contact_ms = 0;
+  }
+  contourd::sim::CartesianDriver driver(*sim, o.arm);
+  auto timed = [&](double sim_s, const std::function<Vec3(double)>& target) {
     const int ticks = std::max(1, static_cast<int>(sim_s * 1000.0));
-    for (int i = 0; i < ticks; ++i) {
-      send(target(i * 0.001));
-      const auto t0 = Clock::now();
-      const double c0 = thread_cpu_s();
-      sim->advance(0.001);
-      cpu_s += thread_cpu_s() - c0;
-      wall_s += std::chrono::duration<double>(Clock::now() - t0).count();
-      contact_ms += sim->contact_count() > 0;
-    }
-    return std::tuple{wall_s / ticks * 1e6, cpu_s / ticks * 1e6, static_cast<double>(contact_ms) / ticks};
+    const auto c = driver.timed_steps(ticks, target);
+    return std::tuple{c.wall_s / ticks * 1e6, c.cpu_s / ticks * 1e6,
+                      static_cast<double>(c.contact_steps) / ticks};
   };
   Figure f;
   f.vertices = n;

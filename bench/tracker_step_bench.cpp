@@ -19,7 +19,7 @@
 #include <string>
 #include <vector>
 
-#include "contourd/sim/part.hpp"
+#include "contourd/part/part.hpp"
 #include "contourd/sim/sim.hpp"
 #include "contourd/tracker/kinematics.hpp"
 #include "contourd/tracker/tracker.hpp"

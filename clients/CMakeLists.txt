@@ -26,7 +26,8 @@ contourd_target_defaults(contourd_client)
 
 # contourctl: the command-line client (build/bin/contourctl).
 add_executable(contourctl src/contourctl.cpp)
-target_link_libraries(contourctl PRIVATE contourd::client nlohmann_json::nlohmann_json fmt::fmt)
+target_link_libraries(contourctl
+  PRIVATE contourd::client contourd::textparse nlohmann_json::nlohmann_json fmt::fmt)
 contourd_target_defaults(contourctl)
 
 # The Python client package, copied next to the generated contour/v1/api_pb2.py so that

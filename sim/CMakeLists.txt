@@ -4,13 +4,14 @@ add_library(contourd_part
   src/contour_csv.cpp
 )
 add_library(contourd::part ALIAS contourd_part)
-target_include_directories(contourd_part PUBLIC
-  ${CMAKE_CURRENT_SOURCE_DIR}/include
-  ${PROJECT_SOURCE_DIR}/tracker/include)   # tracker/types.hpp only: header-only plain structs
-target_link_libraries(contourd_part PRIVATE nlohmann_json::nlohmann_json)
+# Headers: contourd/part/. The outline and contour types are the tracker's (tracker/types.hpp).
+target_include_directories(contourd_part PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+target_link_libraries(contourd_part
+  PUBLIC contourd::tracker
+  PRIVATE nlohmann_json::nlohmann_json)
 contourd_target_defaults(contourd_part)
 
-# contourd::sim: the ODE cell and its lock-step backend.
+# contourd::sim: the ODE cell and its lock-step backend. Headers: contourd/sim/.
 add_library(contourd_sim
   src/sim.cpp
   src/mesh.cpp
@@ -23,20 +24,25 @@ target_link_libraries(contourd_sim
   PRIVATE PkgConfig::ODE)
 contourd_target_defaults(contourd_sim)
 
-# contourd::emulators: Dynamixel and FT 300 emulators on pseudo-terminals, backed by the cell.
+# contourd::emulators: Dynamixel and FT 300 emulators on pseudo-terminals and the CAN bus
+# emulator, backed by the cell. Headers: contourd/emulators/.
 add_library(contourd_emulators
   src/emulate_cell.cpp
+  src/pty_line.cpp
+  src/fault_switches.cpp
   src/emulate_dynamixel.cpp
   src/emulate_ft300.cpp
   src/emulate_canopen.cpp
   src/emulate_can_bus.cpp
 )
 add_library(contourd::emulators ALIAS contourd_emulators)
-target_link_libraries(contourd_emulators PUBLIC contourd::sim contourd::drivers)
+target_link_libraries(contourd_emulators
+  PUBLIC contourd::sim contourd::drivers
+  PRIVATE contourd::textparse)
 contourd_target_defaults(contourd_emulators)
 
 # contour-sim: score a contour export against the true outline; bench the cell; emulate devices.
-add_executable(contour-sim tools/contour_sim.cpp)
-target_link_libraries(contour-sim PRIVATE contourd::sim contourd::emulators)
+add_executable(contour-sim tools/contour_sim.cpp tools/emulate_main.cpp)
+target_link_libraries(contour-sim PRIVATE contourd::sim contourd::emulators contourd::textparse)
 target_compile_definitions(contour-sim PRIVATE CONTOURD_PARTS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/parts")
 contourd_target_defaults(contour-sim)

@@ -24,6 +24,7 @@
 
 #include "contourd/clients/client.hpp"
 #include "contourd/clients/export.hpp"
+#include "contourd/textparse/number.hpp"
 
 namespace {
 
@@ -123,14 +124,8 @@ Parsed parse_args(const std::string& command, const std::vector<std::string>& ar
 }
 
 double parse_number(const std::string& text, const std::string& what) {
-  try {
-    std::size_t used = 0;
-    const double v = std::stod(text, &used);
-    if (used != text.size() || !std::isfinite(v)) throw std::invalid_argument(text);
-    return v;
-  } catch (const std::exception&) {
-    throw UsageError(what + ": '" + text + "' is not a number");
-  }
+  if (const auto v = contourd::textparse::finite_number(text)) return *v;
+  throw UsageError(what + ": '" + text + "' is not a number");
 }
 
 std::uint64_t parse_id(const Parsed& p, const std::string& command) {

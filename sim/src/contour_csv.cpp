@@ -1,4 +1,4 @@
-#include "contourd/sim/contour_csv.hpp"
+#include "contourd/part/contour_csv.hpp"
 
 #include <charconv>
 #include <cmath>

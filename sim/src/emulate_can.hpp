@@ -1,5 +1,5 @@
 #pragma once
-// Private to sim/: the CAN side of the emulated cell (issue 7; contract in notes/can-contract.md,
+// Private to sim/: the CAN side of the emulated cell (contract in docs/canopen-bring-up.md,
 // summary in sim/README.md "Emulators"). Each server is pure "frames in -> frames out": it takes
 // the frames on the bus with the time they arrived and appends the frames its nodes send. The
 // cell moves the frames over the hub (CanHub), applies the bus faults and steps the world.
@@ -10,7 +10,10 @@
 #include <array>
 #include <cstdint>
 #include <deque>
+#include <functional>
+#include <memory>
 #include <optional>
+#include <random>
 #include <span>
 #include <string>
 #include <vector>
@@ -20,7 +23,7 @@
 #include "contourd/drivers/canopen/canopen.hpp"
 #include "contourd/drivers/canopen/cia402.hpp"
 #include "contourd/drivers/device.hpp"
-#include "contourd/sim/emulator.hpp"
+#include "contourd/emulators/emulator.hpp"
 
 namespace contourd::sim::detail {
 
@@ -172,6 +175,81 @@ class CanHub {
   int listen_fd_ = -1;
   int next_key_ = 1;
   std::vector<Peer> peers_;
+};
+
+/// Bits a frame occupies on the wire, worst-case bit stuffing (11-bit: 47 + 8n + stuff bits over
+/// the 34 + 8n stuffed bits; 29-bit: 67 + 8n, over 54 + 8n).
+int frame_bits(const Frame& f) noexcept;
+/// Arbitration: lower wins; an 11-bit frame beats a 29-bit one with the same base ID.
+std::uint32_t arbitration_key(const Frame& f) noexcept;
+
+/// The bus as the emulated cell runs it: the hub, the nodes behind it (CiA 402 drives, the ATI
+/// box), the bus faults (dropped frames, bus-off) and, given a bit rate, the wire: one frame at a
+/// time for its bit time, the lowest identifier among those waiting first; a frame reaches the
+/// others when it has left the wire. Without a bit rate frames pass at memory speed.
+class CanBus {
+ public:
+  /// A peer with this many frames waiting for the paced wire is not read (a full TX queue).
+  static constexpr std::size_t kTxQueueFrames = 16;
+
+  /// Listens at `path`. `canopen` and `ati` may be null; `rng` draws the dropped frames.
+  /// @throws std::runtime_error naming the path.
+  CanBus(std::string path, std::uint32_t bitrate, CanopenServer* canopen, AtiServer* ati,
+         std::mt19937_64& rng, std::function<void(const std::string&)> log);
+
+  [[nodiscard]] CanHub& hub() noexcept { return hub_; }
+  [[nodiscard]] const CanHub& hub() const noexcept { return hub_; }
+  [[nodiscard]] bool paced() const noexcept { return bit_s_ > 0.0; }
+  /// Where the nodes' frames go (the servers append to it); emit() puts them on the bus.
+  [[nodiscard]] std::vector<Frame>& node_out() noexcept { return node_out_; }
+
+  /// Puts what the nodes said on the bus (at `t_s`: when it was said).
+  void emit(double t_s);
+  /// A frame one peer (`key`) put on the bus at `now_s`.
+  void from_peer(const Frame& f, int key, double now_s);
+  /// Paced: moves the wire on to `now_s`; returns when the frame on it is done (1e300: idle).
+  double pump(double now_s);
+
+  void set_drop(double p) noexcept { drop_p_ = p; }
+  /// Error frame "bus-off" to every peer, then nothing passes for `s` seconds.
+  void start_bus_off(double now_s, double s);
+  /// Error frame "restarted" to every peer.
+  void end_bus_off();
+  /// Ends a bus-off whose time is up.
+  void end_bus_off_if_due(double now_s);
+  [[nodiscard]] bool bus_off() const noexcept { return bus_off_; }
+
+  std::uint64_t frames_out = 0;  ///< frames the nodes put on the bus
+  std::uint64_t dropped = 0;     ///< frames lost by the drop switch or bus-off
+  double busy_s = 0.0;           ///< time the paced wire carried frames, s
+
+ private:
+  struct BusFrame {
+    Frame f;
+    int from = 0;      // peer key; 0: the emulated nodes
+    double t_s = 0.0;  // when it was ready to send
+  };
+  bool lost() noexcept;
+  /// A frame leaves the wire: from a peer to every other peer and to the nodes; from the nodes
+  /// (`from` = 0) to every peer.
+  void deliver(const Frame& f, int from, double now_s);
+  void pace_peer(int key);
+
+  CanHub hub_;
+  CanopenServer* canopen_;
+  AtiServer* ati_;
+  std::mt19937_64& rng_;
+  std::function<void(const std::string&)> log_;
+  std::vector<Frame> node_out_;
+  double drop_p_ = 0.0;
+  bool bus_off_ = false;
+  double bus_off_until_s_ = 0.0;
+  double bit_s_ = 0.0;
+  std::vector<BusFrame> queue_;
+  BusFrame wire_;
+  bool on_wire_ = false;
+  double wire_done_s_ = 0.0;
+  double bus_free_s_ = 0.0;
 };
 
 }  // namespace contourd::sim::detail

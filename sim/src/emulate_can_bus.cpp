@@ -1,4 +1,6 @@
-// The emulated CAN bus (a hub over a Unix SOCK_SEQPACKET socket) and the ATI Net F/T box on it.
+// The emulated CAN bus (a hub over a Unix SOCK_SEQPACKET socket, the bus faults and the paced
+// wire) and the ATI Net F/T box on it.
+#include <linux/can/error.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
 #include <sys/un.h>
@@ -10,6 +12,7 @@
 #include <cstring>
 #include <stdexcept>
 
+#include "contourd/drivers/can/error_frame.hpp"
 #include "emulate_can.hpp"
 
 namespace contourd::sim::detail {
@@ -168,6 +171,117 @@ void CanHub::reap() {
     if (!peers_[i].dead) continue;
     ::close(peers_[i].fd);
     peers_.erase(peers_.begin() + static_cast<std::ptrdiff_t>(i));
+  }
+}
+
+// ---- the bus: faults and the paced wire ------------------------------------------------------
+
+int frame_bits(const Frame& f) noexcept {
+  const int n = f.is_remote() ? 0 : std::min<int>(f.len, 8);
+  return f.is_extended() ? 67 + 8 * n + (54 + 8 * n - 1) / 4 : 47 + 8 * n + (34 + 8 * n - 1) / 4;
+}
+
+std::uint32_t arbitration_key(const Frame& f) noexcept {
+  return f.is_extended() ? ((f.arbitration_id() >> 18) << 1) | 1U : f.arbitration_id() << 1;
+}
+
+CanBus::CanBus(std::string path, std::uint32_t bitrate, CanopenServer* canopen, AtiServer* ati,
+               std::mt19937_64& rng, std::function<void(const std::string&)> log)
+    : hub_(std::move(path)), canopen_(canopen), ati_(ati), rng_(rng), log_(std::move(log)) {
+  if (bitrate > 0) bit_s_ = 1.0 / bitrate;
+}
+
+void CanBus::start_bus_off(double now_s, double s) {
+  if (!bus_off_) hub_.send_all(drivers::can::make_error_frame(CAN_ERR_BUSOFF));
+  bus_off_ = true;
+  bus_off_until_s_ = now_s + s;
+  if (log_) log_("CAN bus off for " + std::to_string(s) + " s");
+}
+
+void CanBus::end_bus_off() {
+  bus_off_ = false;
+  hub_.send_all(drivers::can::make_error_frame(CAN_ERR_RESTARTED));
+  if (log_) log_("CAN bus restarted");
+}
+
+void CanBus::end_bus_off_if_due(double now_s) {
+  if (bus_off_ && now_s >= bus_off_until_s_) end_bus_off();
+}
+
+bool CanBus::lost() noexcept {
+  if (bus_off_) return true;
+  if (drop_p_ <= 0.0) return false;
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  return u(rng_) < drop_p_;
+}
+
+void CanBus::deliver(const Frame& f, int from, double now_s) {
+  if (lost()) {
+    ++dropped;
+    return;
+  }
+  if (from == 0) {
+    hub_.send_all(f);
+    return;
+  }
+  hub_.send_all(f, from);
+  if (canopen_) canopen_->receive(f, now_s, node_out_);
+  if (ati_) ati_->receive(f, node_out_);
+}
+
+void CanBus::emit(double t_s) {
+  for (const auto& f : node_out_) {
+    ++frames_out;
+    if (paced()) queue_.push_back({f, 0, t_s});
+    else deliver(f, 0, t_s);
+  }
+  node_out_.clear();
+}
+
+void CanBus::from_peer(const Frame& f, int key, double now_s) {
+  if (f.is_error()) return;  // a controller does not transmit error frames
+  if (paced()) {
+    queue_.push_back({f, key, now_s});
+    pace_peer(key);
+  } else {
+    deliver(f, key, now_s);
+  }
+}
+
+void CanBus::pace_peer(int key) {
+  std::size_t waiting = 0;
+  for (const auto& b : queue_) waiting += b.from == key;
+  hub_.set_paused(key, waiting >= kTxQueueFrames);
+}
+
+double CanBus::pump(double now_s) {
+  for (;;) {
+    if (on_wire_) {
+      if (wire_done_s_ > now_s) return wire_done_s_;
+      on_wire_ = false;
+      bus_free_s_ = wire_done_s_;
+      deliver(wire_.f, wire_.from, now_s);
+      emit(wire_done_s_);  // the nodes answer when the frame has arrived
+    }
+    if (queue_.empty()) return 1e300;
+    double first_s = queue_.front().t_s;
+    for (const auto& b : queue_) first_s = std::min(first_s, b.t_s);
+    const double start_s = std::max(bus_free_s_, first_s);
+    std::size_t pick = queue_.size();
+    for (std::size_t i = 0; i < queue_.size(); ++i) {
+      if (queue_[i].t_s > start_s) continue;
+      if (pick == queue_.size() ||
+          arbitration_key(queue_[i].f) < arbitration_key(queue_[pick].f)) {
+        pick = i;
+      }
+    }
+    wire_ = queue_[pick];
+    queue_.erase(queue_.begin() + static_cast<std::ptrdiff_t>(pick));
+    if (wire_.from != 0) pace_peer(wire_.from);
+    on_wire_ = true;
+    const double d = frame_bits(wire_.f) * bit_s_;
+    wire_done_s_ = start_s + d;
+    busy_s += d;
   }
 }
 

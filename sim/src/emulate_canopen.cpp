@@ -1,6 +1,6 @@
 // The CANopen side of the emulated cell: one CiA 402 servo drive per joint of the ODE arm, each a
 // CiA 301 node (NMT, boot-up, heartbeat producer and consumer, SDO server, PDOs, SYNC, EMCY).
-// Choices the standards leave open follow notes/can-contract.md; sim/README.md summarises them.
+// Choices the standards leave open follow docs/canopen-bring-up.md; sim/README.md summarises them.
 #include <algorithm>
 #include <cmath>
 #include <cstring>

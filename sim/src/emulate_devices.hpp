@@ -10,7 +10,7 @@
 
 #include "contourd/drivers/device.hpp"
 #include "contourd/drivers/dynamixel/protocol.hpp"
-#include "contourd/sim/emulator.hpp"
+#include "contourd/emulators/emulator.hpp"
 
 namespace contourd::sim::detail {
 

@@ -1,4 +1,4 @@
-#include "contourd/sim/part.hpp"
+#include "contourd/part/part.hpp"
 
 #include <algorithm>
 #include <cmath>

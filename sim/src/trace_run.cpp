@@ -6,18 +6,17 @@
 #include <ctime>
 
 namespace contourd::sim {
-namespace {
-double thread_cpu_s() noexcept {
+
+double thread_cpu_time_s() noexcept {
   timespec ts{};
   clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
   return static_cast<double>(ts.tv_sec) + 1e-9 * static_cast<double>(ts.tv_nsec);
 }
-}  // namespace
 
 TraceRun run_lockstep(SimBackend& sim, tracker::Tracker& tracker, double t_max_s, double period_s) {
   TraceRun run;
   const auto wall0 = std::chrono::steady_clock::now();
-  const double cpu0_s = thread_cpu_s();
+  const double cpu0_s = thread_cpu_time_s();
   const double t0_s = sim.clock().now_s();
   tracker::TrackerInput in;
   tracker::TrackerOutput out;
@@ -60,8 +59,46 @@ TraceRun run_lockstep(SimBackend& sim, tracker::Tracker& tracker, double t_max_s
   }
   run.sim_time_s = sim.clock().now_s() - t0_s;
   run.wall_time_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - wall0).count();
-  run.cpu_time_s = thread_cpu_s() - cpu0_s;
+  run.cpu_time_s = thread_cpu_time_s() - cpu0_s;
   return run;
+}
+
+bool activate_devices(SimBackend& sim) {
+  return !sim.arm().configure() && !sim.arm().activate() && !sim.force_sensor().configure() &&
+         !sim.force_sensor().activate();
+}
+
+CartesianDriver::CartesianDriver(SimBackend& sim, const tracker::ArmSpec& arm)
+    : sim_(sim), kin_(arm) {
+  drivers::JointState js;
+  (void)sim_.arm().read(js);
+  q_rad_.n = js.count;
+  for (std::size_t i = 0; i < js.count; ++i) q_rad_[i] = js.position_rad[i];
+}
+
+void CartesianDriver::send(const Vec3& tip_m) {
+  tracker::JointVector solved;
+  if (kin_.inverse(tip_m, q_rad_, solved)) q_rad_ = solved;
+  drivers::JointCommand c;
+  c.count = q_rad_.n;
+  for (std::size_t i = 0; i < q_rad_.n; ++i) c.position_rad[i] = q_rad_[i];
+  (void)sim_.arm().write(c);
+}
+
+StepCost CartesianDriver::timed_steps(int steps, const std::function<Vec3(double)>& target,
+                                      double period_s) {
+  StepCost cost;
+  cost.steps = steps;
+  for (int i = 0; i < steps; ++i) {
+    send(target(i * period_s));
+    const auto t0 = std::chrono::steady_clock::now();
+    const double c0_s = thread_cpu_time_s();
+    sim_.advance(period_s);
+    cost.cpu_s += thread_cpu_time_s() - c0_s;
+    cost.wall_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    cost.contact_steps += sim_.contact_count() > 0;
+  }
+  return cost;
 }
 
 }  // namespace contourd::sim

@@ -16,14 +16,15 @@
 #include <string_view>
 #include <vector>
 
-#include "contourd/sim/contour_csv.hpp"
-#include "contourd/sim/emulator.hpp"
-#include "contourd/sim/part.hpp"
+#include "contourd/part/contour_csv.hpp"
+#include "contourd/part/part.hpp"
 #include "contourd/sim/sim.hpp"
 #include "contourd/sim/trace_run.hpp"
+#include "contourd/textparse/number.hpp"
 #include "contourd/tracker/kinematics.hpp"
 #include "contourd/tracker/params.hpp"
 #include "contourd/tracker/tracker.hpp"
+#include "emulate_main.hpp"
 
 namespace {
 
@@ -38,23 +39,11 @@ struct UsageError : std::runtime_error {
 
 using Args = std::span<const std::string_view>;
 
-double thread_cpu_s() {
-  timespec ts{};
-  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
-  return static_cast<double>(ts.tv_sec) + 1e-9 * static_cast<double>(ts.tv_nsec);
-}
-
 double number_arg(Args args, std::size_t& i, std::string_view flag) {
   if (i + 1 >= args.size()) throw UsageError(std::string(flag) + " needs a value");
-  const std::string v(args[++i]);
-  try {
-    std::size_t used = 0;
-    const double d = std::stod(v, &used);
-    if (used != v.size() || !std::isfinite(d)) throw std::invalid_argument(v);
-    return d;
-  } catch (const std::exception&) {
-    throw UsageError(std::string(flag) + ": not a number: " + v);
-  }
+  const std::string_view v = args[++i];
+  if (const auto d = contourd::textparse::finite_number(v)) return *d;
+  throw UsageError(std::string(flag) + ": not a number: " + std::string(v));
 }
 
 std::string json_string(std::string_view s) {
@@ -274,45 +263,18 @@ int bench(Args args) {
     else if (args[i] == "--parts" && i + 1 < args.size()) parts_dir = std::string(args[++i]);
     else throw UsageError("unknown option " + std::string(args[i]));
   }
-  using Clock = std::chrono::steady_clock;
   contourd::sim::SimOptions o;
   o.part = polygon_part(100, 0.040);
-  const contourd::tracker::Kinematics kin(o.arm);
   auto sim = contourd::sim::make_sim_backend(o);
-  (void)sim->arm().configure();
-  (void)sim->arm().activate();
-  (void)sim->force_sensor().configure();
-  (void)sim->force_sensor().activate();
-  contourd::drivers::JointState js;
-  (void)sim->arm().read(js);
-  contourd::tracker::JointVector q;
-  q.n = js.count;
-  for (std::size_t i = 0; i < js.count; ++i) q[i] = js.position_rad[i];
-  auto send = [&](const Vec3& p) {
-    contourd::tracker::JointVector out;
-    if (kin.inverse(p, q, out)) q = out;
-    contourd::drivers::JointCommand c;
-    c.count = q.n;
-    for (std::size_t i = 0; i < q.n; ++i) c.position_rad[i] = q[i];
-    (void)sim->arm().write(c);
-  };
+  (void)contourd::sim::activate_devices(*sim);
+  contourd::sim::CartesianDriver driver(*sim, o.arm);
   // Phase 1: free-space moves; phase 2: pressed 0.8 mm into the 100-gon, sliding round it at
   // 30 mm/s. Only advance() is timed (IK is the tracker's cost, not the cell's).
   const double r = o.arm.tip_radius_m;
-  auto timed = [&](double sim_s, auto&& target) {
-    double spent_s = 0.0, cpu_s = 0.0;
-    long contact_ms = 0;
+  auto timed = [&](double sim_s, const std::function<Vec3(double)>& target) {
     const int ticks = static_cast<int>(sim_s * 1000.0);
-    for (int i = 0; i < ticks; ++i) {
-      send(target(i * 0.001));
-      const auto t0 = Clock::now();
-      const double c0 = thread_cpu_s();
-      sim->advance(0.001);
-      cpu_s += thread_cpu_s() - c0;
-      spent_s += std::chrono::duration<double>(Clock::now() - t0).count();
-      contact_ms += sim->contact_count() > 0;
-    }
-    return std::tuple{spent_s / ticks, cpu_s / ticks, contact_ms};
+    const auto c = driver.timed_steps(ticks, target);
+    return std::tuple{c.wall_s / ticks, c.cpu_s / ticks, static_cast<long>(c.contact_steps)};
   };
   const auto [free_s, free_cpu_s, free_contacts] = timed(seconds / 2, [&](double t) {
     return Vec3{0.09 * std::cos(0.5 * t), 0.09 * std::sin(0.5 * t), 0.060};

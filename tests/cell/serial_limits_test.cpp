@@ -9,7 +9,7 @@
 #include <filesystem>
 #include <numbers>
 
-#include "contourd/sim/part.hpp"
+#include "contourd/part/part.hpp"
 #include "contourd/sim/sim.hpp"
 #include "contourd/tracker/tracker.hpp"
 

@@ -15,8 +15,8 @@
 #include <nlohmann/json.hpp>
 
 #include "contourd/clients/export.hpp"
-#include "contourd/sim/contour_csv.hpp"
-#include "contourd/sim/part.hpp"
+#include "contourd/part/contour_csv.hpp"
+#include "contourd/part/part.hpp"
 #include "daemon_fixture.hpp"
 #include "xml_check.hpp"
 

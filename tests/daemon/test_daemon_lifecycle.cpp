@@ -11,7 +11,7 @@
 #include <cstdio>
 #include <map>
 
-#include "contourd/sim/part.hpp"
+#include "contourd/part/part.hpp"
 #include "harness.hpp"
 
 using namespace contourd::test;

@@ -21,7 +21,7 @@
 #include "contourd/daemon/spsc.hpp"
 #include "contourd/daemon/store.hpp"
 #include "contourd/daemon/tracker_thread.hpp"
-#include "contourd/sim/part.hpp"
+#include "contourd/part/part.hpp"
 #include "contourd/sim/sim.hpp"
 #include "contourd/tracker/kinematics.hpp"
 #include "contourd/tracker/replay.hpp"

@@ -16,8 +16,8 @@
 
 #include "contourd/drivers/dynamixel/arm_driver.hpp"
 #include "contourd/drivers/ft300/force_driver.hpp"
-#include "contourd/sim/emulator.hpp"
-#include "contourd/sim/part.hpp"
+#include "contourd/emulators/emulator.hpp"
+#include "contourd/part/part.hpp"
 
 namespace contourd::testing {
 

@@ -11,8 +11,8 @@
 
 #include "contourd/drivers/ati/force_driver.hpp"
 #include "contourd/drivers/canopen/arm_driver.hpp"
-#include "contourd/sim/emulator.hpp"
-#include "contourd/sim/part.hpp"
+#include "contourd/emulators/emulator.hpp"
+#include "contourd/part/part.hpp"
 #include "contourd/tracker/kinematics.hpp"
 #include "emulated_cell.hpp"
 

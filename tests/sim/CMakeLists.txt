@@ -58,6 +58,13 @@ target_compile_definitions(test_emulators PRIVATE CONTOURD_PARTS_DIR="${PROJECT_
   CONTOUR_SIM_PATH="$<TARGET_FILE:contour-sim>")
 add_dependencies(test_emulators contour-sim)
 
+# The fault-switch language on its own (sim/src/fault_switches.hpp is private to sim/).
+contourd_add_test(test_fault_switches
+  SOURCES test_fault_switches.cpp
+  LIBS contourd::emulators
+  LABELS sim)
+target_include_directories(test_fault_switches PRIVATE ${PROJECT_SOURCE_DIR}/sim/src)
+
 contourd_add_test(test_sim_mesh
   SOURCES test_sim_mesh.cpp
   LIBS contourd::sim
@@ -74,7 +81,7 @@ contourd_add_test(test_unseen_parts
 target_compile_definitions(test_unseen_parts PRIVATE
   CONTOURD_MAKE_TEST_PARTS="${PROJECT_SOURCE_DIR}/scripts/make-test-parts")
 
-# The CAN bus emulator (issue 7): CiA 402 drives and the ATI box fed hand-written frames, the hub
+# The CAN bus emulator: CiA 402 drives and the ATI box fed hand-written frames, the hub
 # and the fault switches over the Unix socket, contour-sim emulate --arm canopen:unix:PATH.
 contourd_add_test(test_can_emulator
   SOURCES test_can_emulator.cpp

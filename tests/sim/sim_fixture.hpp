@@ -7,7 +7,7 @@
 
 #include <gtest/gtest.h>
 
-#include "contourd/sim/part.hpp"
+#include "contourd/part/part.hpp"
 #include "contourd/sim/sim.hpp"
 #include "contourd/tracker/kinematics.hpp"
 

@@ -1,6 +1,6 @@
-// The CAN side of the emulated cell (issue 7): the CiA 402 drives and the ATI box as pure
+// The CAN side of the emulated cell: the CiA 402 drives and the ATI box as pure
 // "frames in -> frames out" servers, fed hand-written frames worked out from CiA 301 / CiA 402
-// and ATI's manual (NOTES.md §2, §4.A; byte values in the comments), not by our encoders; then
+// and ATI's manual (docs/protocols.md; byte values in the comments), not by our encoders; then
 // the bus hub, the world and the fault switches through CellEmulator over the Unix socket.
 #include <fcntl.h>
 #include <poll.h>
@@ -27,8 +27,8 @@
 #include <thread>
 #include <vector>
 
-#include "contourd/sim/emulator.hpp"
-#include "contourd/sim/part.hpp"
+#include "contourd/emulators/emulator.hpp"
+#include "contourd/part/part.hpp"
 #include "contourd/tracker/kinematics.hpp"
 #include "emulate_can.hpp"
 
@@ -255,7 +255,7 @@ TEST_F(CanopenDrives, SegmentedDownloadOfAU32) {
 
 TEST_F(CanopenDrives, SdoAbortsWithTheContractCodes) {
   power_up();
-  // No object 0x2000: 0x06020000 (NOTES.md's example frame, node 1).
+  // No object 0x2000: 0x06020000 (the protocol notes' example frame, node 1).
   EXPECT_EQ(send(0x601, {0x40, 0x00, 0x20, 0x00, 0, 0, 0, 0}), Strings{"581: 80 00 20 00 00 00 02 06"});
   // 0x1018:07 does not exist: 0x06090011.
   EXPECT_EQ(send(0x601, {0x40, 0x18, 0x10, 0x07, 0, 0, 0, 0}), Strings{"581: 80 18 10 07 11 00 09 06"});
@@ -266,7 +266,7 @@ TEST_F(CanopenDrives, SdoAbortsWithTheContractCodes) {
   EXPECT_EQ(send(0x601, {0x2B, 0x7A, 0x60, 0x00, 0x10, 0x27, 0, 0}), Strings{"581: 80 7A 60 00 10 00 07 06"});
   // Mode 3 (profile velocity) is not supported: 0x06090030.
   EXPECT_EQ(send(0x601, {0x2F, 0x60, 0x60, 0x00, 0x03, 0, 0, 0}), Strings{"581: 80 60 60 00 30 00 09 06"});
-  // NOTES.md's example: 0x607A = 10000 (23 7A 60 00 10 27 00 00) is confirmed.
+  // The protocol notes' example: 0x607A = 10000 (23 7A 60 00 10 27 00 00) is confirmed.
   EXPECT_EQ(send(0x601, {0x23, 0x7A, 0x60, 0x00, 0x10, 0x27, 0, 0}), Strings{"581: 60 7A 60 00 00 00 00 00"});
 }
 

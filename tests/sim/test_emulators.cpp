@@ -1,4 +1,4 @@
-// The device emulators on their own: the vendors' example frames (shared/protocols/NOTES.md,
+// The device emulators on their own: the vendors' example frames (docs/protocols.md,
 // from the ROBOTIS e-Manual and the Robotiq manual) sent over the pty get the documented answers,
 // the fault switch parser, and `contour-sim emulate` as a program (links, control FIFO, SIGTERM).
 #include <fcntl.h>
@@ -23,8 +23,8 @@
 #include "contourd/drivers/dynamixel/protocol.hpp"
 #include "contourd/drivers/ft300/modbus_rtu.hpp"
 #include "contourd/drivers/ft300/stream.hpp"
-#include "contourd/sim/emulator.hpp"
-#include "contourd/sim/part.hpp"
+#include "contourd/emulators/emulator.hpp"
+#include "contourd/part/part.hpp"
 
 namespace fs = std::filesystem;
 namespace dxl = contourd::drivers::dynamixel;

@@ -11,8 +11,8 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
-#include "contourd/sim/contour_csv.hpp"
-#include "contourd/sim/part.hpp"
+#include "contourd/part/contour_csv.hpp"
+#include "contourd/part/part.hpp"
 
 namespace contourd::sim {
 namespace {

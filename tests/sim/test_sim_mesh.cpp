@@ -5,7 +5,7 @@
 
 #include <gtest/gtest.h>
 
-#include "contourd/sim/part.hpp"
+#include "contourd/part/part.hpp"
 #include "mesh.hpp"  // sim/src: internal to contourd::sim
 
 namespace contourd::sim {

@@ -21,7 +21,7 @@
 
 #include <gtest/gtest.h>
 
-#include "contourd/sim/part.hpp"
+#include "contourd/part/part.hpp"
 #include "contourd/sim/sim.hpp"
 #include "contourd/sim/trace_run.hpp"
 #include "contourd/tracker/params.hpp"

@@ -4,7 +4,7 @@
 #include <cmath>
 #include <stdexcept>
 
-#include "contourd/sim/part.hpp"
+#include "contourd/part/part.hpp"
 
 #ifndef CONTOURD_PARTS_DIR
 #error "CONTOURD_PARTS_DIR must point at the sample parts (sim/parts/)"

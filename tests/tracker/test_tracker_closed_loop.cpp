@@ -9,7 +9,7 @@
 #include <string>
 
 #include "analytic_cell.hpp"
-#include "contourd/sim/part.hpp"
+#include "contourd/part/part.hpp"
 
 namespace contourd::tracker {
 namespace {

@@ -10,7 +10,7 @@
 #include <string>
 
 #include "contourd/drivers/device.hpp"
-#include "contourd/sim/part.hpp"
+#include "contourd/part/part.hpp"
 #include "contourd/tracker/kinematics.hpp"
 #include "contourd/tracker/types.hpp"
 

@@ -151,9 +151,7 @@ class CellEmulator {
   std::unique_ptr<Impl> impl_;
 };
 
-/// `contour-sim emulate ARGS`: parses the arguments, serves until SIGTERM/SIGINT, returns the
-/// exit code. Usage text in emulate_usage().
-int emulate_main(std::span<const std::string_view> args);
-const char* emulate_usage() noexcept;
+/// The drives' node IDs as people write them: "1-5", or "1,3,4" when they do not run.
+std::string node_list(std::span<const EmulatedDrive> drives);
 
 }  // namespace contourd::sim

@@ -1,7 +1,7 @@
 #pragma once
 /// @file
 /// Parts for the simulated cell and the ground truth that traces are scored against: the
-/// outline-file reader (`shared/objects/README.md`), polygon geometry and the contour score.
+/// outline-file reader (`sim/parts/README.md`), polygon geometry and the contour score.
 /// This part of contourd::sim has no ODE in it (target contourd::part), so tests and tools that
 /// only need the ground truth link little.
 
