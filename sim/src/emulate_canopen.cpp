@@ -52,17 +52,9 @@ struct OdEntry {
   }
 };
 
-constexpr std::uint32_t kAbortToggle = 0x05030000;
-constexpr std::uint32_t kAbortCommand = 0x05040001;
-constexpr std::uint32_t kAbortReadOnly = 0x06010002;
-constexpr std::uint32_t kAbortNoObject = 0x06020000;
-constexpr std::uint32_t kAbortNotMappable = 0x06040041;
-constexpr std::uint32_t kAbortPdoTooLong = 0x06040042;
-constexpr std::uint32_t kAbortIncompatible = 0x06040043;
-constexpr std::uint32_t kAbortLength = 0x06070010;
-constexpr std::uint32_t kAbortNoSub = 0x06090011;
-constexpr std::uint32_t kAbortInvalidValue = 0x06090030;
-constexpr std::uint32_t kAbortValueTooHigh = 0x06090031;
+/// An SDO abort code as it goes on the wire (0: no abort).
+using A = co::SdoAbort;
+constexpr std::uint32_t abort_code(A a) noexcept { return static_cast<std::uint32_t>(a); }
 
 constexpr std::uint16_t kEmcyHeartbeat = 0x8130;
 constexpr std::uint16_t kEmcyPdoLength = 0x8210;
@@ -246,7 +238,7 @@ struct CanopenServer::Node {
   OdEntry* lookup(std::uint16_t index, std::uint8_t sub, std::uint32_t& code) noexcept {
     if (OdEntry* e = entry(index, sub)) return e;
     const bool any = std::any_of(od.begin(), od.end(), [&](const OdEntry& e) { return e.index == index; });
-    code = any ? kAbortNoSub : kAbortNoObject;
+    code = any ? abort_code(A::kNoSubIndex) : abort_code(A::kNoObject);
     return nullptr;
   }
   std::uint32_t u32(std::uint16_t index, std::uint8_t sub = 0) noexcept {
@@ -405,47 +397,20 @@ static void apply_controlword(CanopenServer& s, CanopenServer::Node& n, std::uin
   const std::uint16_t prev = n.cw;
   n.cw = cw;
   n.set(ds::kControlword, 0, cw);
-  const bool reset_edge = (cw & ds::kCwFaultReset) && !(prev & ds::kCwFaultReset);
-  if (n.state == State::kFault) {
-    if (reset_edge && !n.master_lost) {
+  const State before = n.state;
+  const State after = ds::device_transition(before, cw, prev, !n.master_lost);
+  if (before == State::kFault) {
+    if (after != State::kFault) {
       n.error_code = 0;
       n.error_register = 0;
-      n.state = State::kSwitchOnDisabled;
+      n.state = after;
       emcy(s, n, 0x0000, out);
     }
     return;
   }
-  using C = ds::Command;
-  const C c = ds::decode_command(static_cast<std::uint16_t>(cw & ~ds::kCwFaultReset));
-  switch (n.state) {
-    case State::kSwitchOnDisabled:
-    case State::kNotReadyToSwitchOn:
-      if (c == C::kShutdown) n.state = State::kReadyToSwitchOn;
-      break;
-    case State::kReadyToSwitchOn:
-      if (c == C::kSwitchOn) n.state = State::kSwitchedOn;
-      else if (c == C::kEnableOperation) begin_enabled(n);  // transitions 3 + 4
-      else if (c == C::kQuickStop || c == C::kDisableVoltage) n.state = State::kSwitchOnDisabled;
-      break;
-    case State::kSwitchedOn:
-      if (c == C::kEnableOperation) begin_enabled(n);
-      else if (c == C::kShutdown) n.state = State::kReadyToSwitchOn;
-      else if (c == C::kQuickStop || c == C::kDisableVoltage) n.state = State::kSwitchOnDisabled;
-      break;
-    case State::kOperationEnabled:
-      if (c != C::kEnableOperation) hold_here(n);
-      if (c == C::kSwitchOn) n.state = State::kSwitchedOn;
-      else if (c == C::kShutdown) n.state = State::kReadyToSwitchOn;
-      else if (c == C::kDisableVoltage) n.state = State::kSwitchOnDisabled;
-      else if (c == C::kQuickStop) n.state = State::kQuickStopActive;
-      break;
-    case State::kQuickStopActive:
-      if (c == C::kDisableVoltage) n.state = State::kSwitchOnDisabled;
-      else if (c == C::kEnableOperation) begin_enabled(n);  // transition 16
-      break;
-    default:
-      break;
-  }
+  if (before == State::kOperationEnabled && after != State::kOperationEnabled) hold_here(n);
+  if (after == State::kOperationEnabled && before != State::kOperationEnabled) begin_enabled(n);
+  else n.state = after;
   // Profile position: the new set-point handshake (bit 4), change immediately (bit 5),
   // relative (bit 6).
   if (n.state == State::kOperationEnabled && static_cast<ds::Mode>(n.mode()) == ds::Mode::kProfilePosition) {
@@ -501,8 +466,8 @@ static void reset_node(CanopenServer& s, CanopenServer::Node& n, bool communicat
 static std::uint32_t check_map_entry(CanopenServer::Node& n, std::uint32_t value, bool receive) noexcept {
   const auto m = co::decode_pdo_mapping_entry(value);
   const OdEntry* e = n.entry(m.index, m.sub);
-  if (e == nullptr || !e->mappable || e->size * 8 != m.bits) return kAbortNotMappable;
-  if (receive && e->access != Access::kRw) return kAbortNotMappable;
+  if (e == nullptr || !e->mappable || e->size * 8 != m.bits) return abort_code(A::kNotMappable);
+  if (receive && e->access != Access::kRw) return abort_code(A::kNotMappable);
   return 0;
 }
 
@@ -514,44 +479,44 @@ static std::uint32_t write_entry(CanopenServer& s, CanopenServer::Node& n, OdEnt
   const bool tpdo_comm = idx >= 0x1800 && idx < 0x1800 + kPdos;
   const bool rpdo_map = idx >= 0x1600 && idx < 0x1600 + kPdos;
   const bool tpdo_map = idx >= 0x1A00 && idx < 0x1A00 + kPdos;
-  if (idx == 0x1019 && (v == 1 || v > 240)) return kAbortInvalidValue;
+  if (idx == 0x1019 && (v == 1 || v > 240)) return abort_code(A::kInvalidValue);
   if (rpdo_comm || tpdo_comm) {
     const bool valid_now = (n.u32(idx, 1) & co::kPdoCobIdInvalid) == 0;
     if (e.sub == 1) {
       if (v & co::kPdoCobIdInvalid) {
         // disabling is always allowed
       } else if ((v & 0x20000000U) || (v & 0x1FFFF800U)) {
-        return kAbortInvalidValue;  // 29-bit identifiers are not supported
+        return abort_code(A::kInvalidValue);  // 29-bit identifiers are not supported
       } else if (valid_now && (v & 0x7FF) != (e.value & 0x7FF)) {
-        return kAbortInvalidValue;  // the COB-ID of a valid PDO cannot change
+        return abort_code(A::kInvalidValue);  // the COB-ID of a valid PDO cannot change
       }
     } else if (e.sub == 2) {
       const bool ok = v <= 240 || (tpdo_comm ? v >= 252 : v >= 254);
-      if (!ok) return kAbortInvalidValue;
+      if (!ok) return abort_code(A::kInvalidValue);
     } else if (e.sub == 3 && valid_now) {
-      return kAbortInvalidValue;  // inhibit time only while the PDO is disabled
+      return abort_code(A::kInvalidValue);  // inhibit time only while the PDO is disabled
     }
   }
   if (rpdo_map || tpdo_map) {
     const auto comm = static_cast<std::uint16_t>((rpdo_map ? 0x1400 : 0x1800) + (idx & 0xFF));
-    if (n.pdo_valid(comm)) return kAbortIncompatible;
+    if (n.pdo_valid(comm)) return abort_code(A::kParameterIncompatible);
     if (e.sub == 0) {
-      if (v > 8) return kAbortValueTooHigh;
+      if (v > 8) return abort_code(A::kValueTooHigh);
       unsigned bits = 0;
       for (std::uint8_t i = 1; i <= v; ++i) {
         const std::uint32_t m = n.u32(idx, i);
         if (const auto code = check_map_entry(n, m, rpdo_map)) return code;
         bits += m & 0xFF;
       }
-      if (bits > 64) return kAbortPdoTooLong;
+      if (bits > 64) return abort_code(A::kPdoTooLong);
     } else {
-      if (n.u32(idx, 0) != 0) return kAbortIncompatible;
+      if (n.u32(idx, 0) != 0) return abort_code(A::kParameterIncompatible);
       if (const auto code = check_map_entry(n, v, rpdo_map)) return code;
     }
   }
   if (idx == ds::kModesOfOperation) {
     const auto m = static_cast<std::int8_t>(v);
-    if (m != 0 && m != 1 && m != 8) return kAbortInvalidValue;
+    if (m != 0 && m != 1 && m != 8) return abort_code(A::kInvalidValue);
   }
   if (idx == ds::kControlword) {
     apply_controlword(s, n, static_cast<std::uint16_t>(v), out);
@@ -615,8 +580,8 @@ static void sdo_server(CanopenServer& s, CanopenServer::Node& n, const Frame& f,
       return;
     }
     case K::kUploadSegmentRequest: {
-      if (n.sdo != Sdo::kUpload) return abort(n.sdo_index, n.sdo_sub, kAbortCommand);
-      if (m.toggle != n.sdo_toggle) return abort(n.sdo_index, n.sdo_sub, kAbortToggle);
+      if (n.sdo != Sdo::kUpload) return abort(n.sdo_index, n.sdo_sub, abort_code(A::kInvalidCommand));
+      if (m.toggle != n.sdo_toggle) return abort(n.sdo_index, n.sdo_sub, abort_code(A::kToggleNotAlternated));
       const std::size_t k = std::min<std::size_t>(7, n.sdo_len - n.sdo_pos);
       const bool last = n.sdo_pos + k == n.sdo_len;
       out.push_back(co::sdo_upload_segment_reply(id, n.sdo_toggle, std::span(n.sdo_buf.data() + n.sdo_pos, k), last));
@@ -629,8 +594,8 @@ static void sdo_server(CanopenServer& s, CanopenServer::Node& n, const Frame& f,
       n.sdo = Sdo::kIdle;
       OdEntry* e = n.lookup(m.index, m.sub, code);
       if (e == nullptr) return abort(m.index, m.sub, code);
-      if (e->access != Access::kRw) return abort(m.index, m.sub, kAbortReadOnly);
-      if (m.size_indicated && m.data_size != e->size) return abort(m.index, m.sub, kAbortLength);
+      if (e->access != Access::kRw) return abort(m.index, m.sub, abort_code(A::kWriteReadOnly));
+      if (m.size_indicated && m.data_size != e->size) return abort(m.index, m.sub, abort_code(A::kLengthMismatch));
       std::array<std::uint8_t, 4> b{};
       std::copy_n(m.bytes.begin(), e->size, b.begin());
       if ((code = write_entry(s, n, *e, bytes::get_u32_le(b), now_s, out)) != 0) return abort(m.index, m.sub, code);
@@ -641,8 +606,8 @@ static void sdo_server(CanopenServer& s, CanopenServer::Node& n, const Frame& f,
       n.sdo = Sdo::kIdle;
       OdEntry* e = n.lookup(m.index, m.sub, code);
       if (e == nullptr) return abort(m.index, m.sub, code);
-      if (e->access != Access::kRw) return abort(m.index, m.sub, kAbortReadOnly);
-      if (m.size_indicated && m.size != e->size) return abort(m.index, m.sub, kAbortLength);
+      if (e->access != Access::kRw) return abort(m.index, m.sub, abort_code(A::kWriteReadOnly));
+      if (m.size_indicated && m.size != e->size) return abort(m.index, m.sub, abort_code(A::kLengthMismatch));
       n.sdo = Sdo::kDownload;
       n.sdo_index = m.index;
       n.sdo_sub = m.sub;
@@ -653,14 +618,14 @@ static void sdo_server(CanopenServer& s, CanopenServer::Node& n, const Frame& f,
       return;
     }
     case K::kDownloadSegment: {
-      if (n.sdo != Sdo::kDownload) return abort(n.sdo_index, n.sdo_sub, kAbortCommand);
-      if (m.toggle != n.sdo_toggle) return abort(n.sdo_index, n.sdo_sub, kAbortToggle);
+      if (n.sdo != Sdo::kDownload) return abort(n.sdo_index, n.sdo_sub, abort_code(A::kInvalidCommand));
+      if (m.toggle != n.sdo_toggle) return abort(n.sdo_index, n.sdo_sub, abort_code(A::kToggleNotAlternated));
       const auto d = m.data();
-      if (n.sdo_len + d.size() > n.sdo_expected) return abort(n.sdo_index, n.sdo_sub, kAbortLength);
+      if (n.sdo_len + d.size() > n.sdo_expected) return abort(n.sdo_index, n.sdo_sub, abort_code(A::kLengthMismatch));
       std::copy(d.begin(), d.end(), n.sdo_buf.begin() + static_cast<std::ptrdiff_t>(n.sdo_len));
       n.sdo_len += d.size();
       if (m.last) {
-        if (n.sdo_len != n.sdo_expected) return abort(n.sdo_index, n.sdo_sub, kAbortLength);
+        if (n.sdo_len != n.sdo_expected) return abort(n.sdo_index, n.sdo_sub, abort_code(A::kLengthMismatch));
         OdEntry* e = n.entry(n.sdo_index, n.sdo_sub);
         std::array<std::uint8_t, 4> b{};
         std::copy_n(n.sdo_buf.begin(), n.sdo_len, b.begin());
@@ -679,7 +644,7 @@ static void sdo_server(CanopenServer& s, CanopenServer::Node& n, const Frame& f,
     default: {
       // Block transfer, or a command specifier a server does not take.
       const auto index = static_cast<std::uint16_t>(f.data[1] | (f.data[2] << 8));
-      return abort(index, f.data[3], kAbortCommand);
+      return abort(index, f.data[3], abort_code(A::kInvalidCommand));
     }
   }
 }

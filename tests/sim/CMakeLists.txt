@@ -65,6 +65,12 @@ contourd_add_test(test_fault_switches
   LABELS sim)
 target_include_directories(test_fault_switches PRIVATE ${PROJECT_SOURCE_DIR}/sim/src)
 
+# The device side of the CiA 402 state machine the emulated drives follow (drivers/canopen).
+contourd_add_test(test_cia402_device
+  SOURCES test_cia402_device.cpp
+  LIBS contourd::drivers
+  LABELS sim can)
+
 contourd_add_test(test_sim_mesh
   SOURCES test_sim_mesh.cpp
   LIBS contourd::sim

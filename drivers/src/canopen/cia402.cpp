@@ -115,4 +115,41 @@ Command decode_command(std::uint16_t cw) noexcept {
   return Command::kEnableOperation;
 }
 
+State device_transition(State current, std::uint16_t cw, std::uint16_t previous_cw,
+                        bool fault_cause_gone) noexcept {
+  if (current == State::kFault) {
+    const bool reset_edge = (cw & kCwFaultReset) && !(previous_cw & kCwFaultReset);
+    return reset_edge && fault_cause_gone ? State::kSwitchOnDisabled : State::kFault;
+  }
+  using C = Command;
+  const C c = decode_command(static_cast<std::uint16_t>(cw & ~kCwFaultReset));
+  switch (current) {
+    case State::kSwitchOnDisabled:
+    case State::kNotReadyToSwitchOn:
+      return c == C::kShutdown ? State::kReadyToSwitchOn : current;
+    case State::kReadyToSwitchOn:
+      if (c == C::kSwitchOn) return State::kSwitchedOn;
+      if (c == C::kEnableOperation) return State::kOperationEnabled;  // transitions 3 + 4
+      if (c == C::kQuickStop || c == C::kDisableVoltage) return State::kSwitchOnDisabled;
+      return current;
+    case State::kSwitchedOn:
+      if (c == C::kEnableOperation) return State::kOperationEnabled;
+      if (c == C::kShutdown) return State::kReadyToSwitchOn;
+      if (c == C::kQuickStop || c == C::kDisableVoltage) return State::kSwitchOnDisabled;
+      return current;
+    case State::kOperationEnabled:
+      if (c == C::kSwitchOn) return State::kSwitchedOn;
+      if (c == C::kShutdown) return State::kReadyToSwitchOn;
+      if (c == C::kDisableVoltage) return State::kSwitchOnDisabled;
+      if (c == C::kQuickStop) return State::kQuickStopActive;
+      return current;
+    case State::kQuickStopActive:
+      if (c == C::kDisableVoltage) return State::kSwitchOnDisabled;
+      if (c == C::kEnableOperation) return State::kOperationEnabled;  // transition 16
+      return current;
+    default:
+      return current;
+  }
+}
+
 }  // namespace contourd::drivers::cia402

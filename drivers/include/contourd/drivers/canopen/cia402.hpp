@@ -143,4 +143,13 @@ std::optional<Command> next_command(State current, State target,
 /// kFaultReset whatever the low bits; the caller detects its rising edge.
 Command decode_command(std::uint16_t cw) noexcept;
 
+/// Device side of the state machine, the counterpart of next_command(): the state a drive in
+/// `current` is in after it receives controlword `cw`, the one before being `previous_cw`
+/// (transitions 2-12, 15 and 16; Enable operation from Ready to switch on does 3 + 4; Not ready
+/// to switch on answers as Switch on disabled). Bit 7 is ignored outside Fault; Fault is left for
+/// Switch on disabled on its rising edge, and only when `fault_cause_gone`. Fault reaction
+/// active and an unknown state stay as they are.
+State device_transition(State current, std::uint16_t cw, std::uint16_t previous_cw,
+                        bool fault_cause_gone = true) noexcept;
+
 }  // namespace contourd::drivers::cia402
