@@ -8,6 +8,7 @@
 
 #include "contourd/drivers/bytes.hpp"
 #include "contourd/drivers/canopen/sdo.hpp"
+#include "contourd/drivers/canopen/slave_od.hpp"
 #include "emulate_can.hpp"
 
 namespace contourd::sim::detail {
@@ -30,27 +31,8 @@ double drive_rad_from_counts(const EmulatedDrive& d, double counts) noexcept {
 
 namespace {
 
-enum class Access : std::uint8_t { kConst, kRo, kRw };
-
-struct OdEntry {
-  std::uint16_t index = 0;
-  std::uint8_t sub = 0;
-  std::uint8_t size = 0;  // bytes 1, 2, 4; 0: VISIBLE_STRING in `text`
-  Access access = Access::kRw;
-  bool mappable = false;
-  bool is_signed = false;
-  std::uint32_t value = 0;
-  std::uint32_t default_value = 0;
-  const char* text = nullptr;
-
-  [[nodiscard]] std::int64_t as_signed() const noexcept {
-    switch (size) {
-      case 1: return is_signed ? static_cast<std::int8_t>(value) : static_cast<std::int64_t>(value & 0xFF);
-      case 2: return is_signed ? static_cast<std::int16_t>(value) : static_cast<std::int64_t>(value & 0xFFFF);
-      default: return is_signed ? static_cast<std::int32_t>(value) : static_cast<std::int64_t>(value);
-    }
-  }
-};
+using Access = co::OdAccess;
+using co::OdEntry;
 
 /// An SDO abort code as it goes on the wire (0: no abort).
 using A = co::SdoAbort;
@@ -65,22 +47,6 @@ constexpr const char* kDeviceName = "contourd emulated CiA 402 drive";
 constexpr const char* kHardwareVersion = "ODE 1";
 constexpr const char* kSoftwareVersion = "contour-sim 1.0";
 
-/// The error register (0x1001) an error code sets: generic always, plus its class bit.
-std::uint8_t error_register_for(std::uint16_t code) noexcept {
-  std::uint8_t reg = co::kErrRegGeneric;
-  switch (code >> 12) {
-    case 0x2: reg |= co::kErrRegCurrent; break;
-    case 0x3: reg |= co::kErrRegVoltage; break;
-    case 0x4: reg |= co::kErrRegTemperature; break;
-    case 0x8:
-      reg |= ((code >> 8) == 0x81 || (code >> 8) == 0x82) ? co::kErrRegCommunication : co::kErrRegDeviceProfile;
-      break;
-    case 0xF: reg |= co::kErrRegManufacturer; break;
-    default: break;
-  }
-  return reg;
-}
-
 bool powered(State s) noexcept {
   return s == State::kReadyToSwitchOn || s == State::kSwitchedOn || s == State::kOperationEnabled ||
          s == State::kQuickStopActive || s == State::kFaultReactionActive;
@@ -91,7 +57,7 @@ bool powered(State s) noexcept {
 struct CanopenServer::Node {
   EmulatedDrive cfg;
   double lower_rad = -1e9, upper_rad = 1e9;
-  std::vector<OdEntry> od;
+  co::ObjectDictionary od;
 
   // NMT
   NmtState nmt = NmtState::kPreOperational;
@@ -153,16 +119,7 @@ struct CanopenServer::Node {
   // ---- object dictionary ----
   void add(std::uint16_t index, std::uint8_t sub, std::uint8_t size, Access a, std::uint32_t def,
            bool mappable = false, bool is_signed = false, const char* text = nullptr) {
-    OdEntry e;
-    e.index = index;
-    e.sub = sub;
-    e.size = size;
-    e.access = a;
-    e.mappable = mappable;
-    e.is_signed = is_signed;
-    e.value = e.default_value = def;
-    e.text = text;
-    od.push_back(e);
+    od.add(index, sub, size, a, def, mappable, is_signed, text);
   }
 
   void build(std::int32_t min_counts, std::int32_t max_counts) {
@@ -223,35 +180,16 @@ struct CanopenServer::Node {
     add(ds::kInterpolationTimePeriod, 1, 1, Access::kRw, 1);
     add(ds::kInterpolationTimePeriod, 2, 1, Access::kRw, static_cast<std::uint8_t>(-3), false, true);
     add(ds::kSupportedDriveModes, 0, 4, Access::kRo, kSupportedModes);
-    std::sort(od.begin(), od.end(), [](const OdEntry& a, const OdEntry& b) {
-      return a.index != b.index ? a.index < b.index : a.sub < b.sub;
-    });
+    od.sort();
   }
 
-  OdEntry* entry(std::uint16_t index, std::uint8_t sub) noexcept {
-    auto it = std::lower_bound(od.begin(), od.end(), std::pair{index, sub}, [](const OdEntry& e, const auto& k) {
-      return e.index != k.first ? e.index < k.first : e.sub < k.second;
-    });
-    return (it != od.end() && it->index == index && it->sub == sub) ? &*it : nullptr;
-  }
-  /// The entry, or nullptr with the abort code (no object / no sub-index).
+  OdEntry* entry(std::uint16_t index, std::uint8_t sub) noexcept { return od.entry(index, sub); }
   OdEntry* lookup(std::uint16_t index, std::uint8_t sub, std::uint32_t& code) noexcept {
-    if (OdEntry* e = entry(index, sub)) return e;
-    const bool any = std::any_of(od.begin(), od.end(), [&](const OdEntry& e) { return e.index == index; });
-    code = any ? abort_code(A::kNoSubIndex) : abort_code(A::kNoObject);
-    return nullptr;
+    return od.lookup(index, sub, code);
   }
-  std::uint32_t u32(std::uint16_t index, std::uint8_t sub = 0) noexcept {
-    const OdEntry* e = entry(index, sub);
-    return e ? e->value : 0;
-  }
-  std::int64_t i64(std::uint16_t index, std::uint8_t sub = 0) noexcept {
-    const OdEntry* e = entry(index, sub);
-    return e ? e->as_signed() : 0;
-  }
-  void set(std::uint16_t index, std::uint8_t sub, std::uint32_t v) noexcept {
-    if (OdEntry* e = entry(index, sub)) e->value = v;
-  }
+  std::uint32_t u32(std::uint16_t index, std::uint8_t sub = 0) noexcept { return od.u32(index, sub); }
+  std::int64_t i64(std::uint16_t index, std::uint8_t sub = 0) noexcept { return od.i64(index, sub); }
+  void set(std::uint16_t index, std::uint8_t sub, std::uint32_t v) noexcept { od.set(index, sub, v); }
 
   [[nodiscard]] std::int8_t mode() noexcept { return static_cast<std::int8_t>(u32(ds::kModesOfOperation)); }
   [[nodiscard]] double rad(double counts) const noexcept { return drive_rad_from_counts(cfg, counts); }
@@ -287,11 +225,7 @@ struct CanopenServer::Node {
     set(ds::kVelocityActualValue, 0, static_cast<std::uint32_t>(velocity_counts));
   }
 
-  void reset_od(bool communication_only) noexcept {
-    for (auto& e : od) {
-      if (e.access == Access::kRw && (!communication_only || e.index < 0x2000)) e.value = e.default_value;
-    }
-  }
+  void reset_od(bool communication_only) noexcept { od.reset(communication_only); }
 
   [[nodiscard]] bool pdo_valid(std::uint16_t comm_index) noexcept {
     return (u32(comm_index, 1) & co::kPdoCobIdInvalid) == 0;
@@ -368,7 +302,7 @@ static void enter_fault(CanopenServer& s, CanopenServer::Node& n, std::uint16_t 
   if (n.state != State::kFault) hold_here(n);
   n.state = State::kFault;
   n.error_code = code;
-  n.error_register = error_register_for(code);
+  n.error_register = co::emcy_error_register(code);
   emcy(s, n, code, out);
 }
 

@@ -71,6 +71,11 @@ contourd_add_test(test_cia402_device
   LIBS contourd::drivers
   LABELS sim can)
 
+contourd_add_test(test_canopen_slave_od
+  SOURCES test_canopen_slave_od.cpp
+  LIBS contourd::drivers
+  LABELS sim can)
+
 contourd_add_test(test_sim_mesh
   SOURCES test_sim_mesh.cpp
   LIBS contourd::sim
