@@ -13,6 +13,7 @@
 #include <system_error>
 #include <vector>
 
+#include <Eigen/Geometry>
 #include <ode/ode.h>
 
 #include "mesh.hpp"
@@ -23,51 +24,36 @@ namespace {
 using drivers::DeviceState;
 using tracker::JointVector;
 
-// --- small rigid-body maths (row-major 3x3) -----------------------------------------------
+// --- rigid-body maths: Eigen's geometry, as the tracker's kinematics and URDF reader use ------
 
-struct Mat3 {
-  std::array<double, 9> m{1, 0, 0, 0, 1, 0, 0, 0, 1};
-  Vec3 operator*(Vec3 v) const noexcept {
-    return {m[0] * v.x + m[1] * v.y + m[2] * v.z, m[3] * v.x + m[4] * v.y + m[5] * v.z,
-            m[6] * v.x + m[7] * v.y + m[8] * v.z};
-  }
-  Mat3 operator*(const Mat3& o) const noexcept {
-    Mat3 r;
-    for (int i = 0; i < 3; ++i)
-      for (int j = 0; j < 3; ++j)
-        r.m[3 * i + j] = m[3 * i] * o.m[j] + m[3 * i + 1] * o.m[3 + j] + m[3 * i + 2] * o.m[6 + j];
-    return r;
-  }
-};
+using Rigid = Eigen::Isometry3d;
 
-Mat3 axis_angle(Vec3 a, double angle) noexcept {
-  const double n = a.norm();
-  a = a * (1.0 / n);
-  const double c = std::cos(angle), s = std::sin(angle), t = 1.0 - c;
-  Mat3 r;
-  r.m = {t * a.x * a.x + c,       t * a.x * a.y - s * a.z, t * a.x * a.z + s * a.y,
-         t * a.x * a.y + s * a.z, t * a.y * a.y + c,       t * a.y * a.z - s * a.x,
-         t * a.x * a.z - s * a.y, t * a.y * a.z + s * a.x, t * a.z * a.z + c};
-  return r;
+Eigen::Vector3d eig(Vec3 v) noexcept { return {v.x, v.y, v.z}; }
+Vec3 vec3(const Eigen::Vector3d& v) noexcept { return {v.x(), v.y(), v.z()}; }
+
+Eigen::Matrix3d axis_angle(Vec3 axis, double angle_rad) noexcept {
+  return Eigen::AngleAxisd(angle_rad, eig(axis).normalized()).toRotationMatrix();
 }
 
 /// URDF rpy: R = Rz(yaw) Ry(pitch) Rx(roll).
-Mat3 rpy(Vec3 r) noexcept {
+Eigen::Matrix3d rpy(Vec3 r) noexcept {
   return axis_angle({0, 0, 1}, r.z) * axis_angle({0, 1, 0}, r.y) * axis_angle({1, 0, 0}, r.x);
 }
 
-struct Frame {
-  Mat3 r;
-  Vec3 p;
-  Frame operator*(const Frame& o) const noexcept { return {r * o.r, r * o.p + p}; }
-  Vec3 apply(Vec3 v) const noexcept { return r * v + p; }
-};
+Rigid rigid(const Eigen::Matrix3d& r, Vec3 p) noexcept {
+  Rigid f = Rigid::Identity();
+  f.linear() = r;
+  f.translation() = eig(p);
+  return f;
+}
 
-void to_ode(const Mat3& r, dMatrix3 out) noexcept {
+Vec3 apply(const Rigid& f, Vec3 v) noexcept { return vec3(f * eig(v)); }
+
+void to_ode(const Eigen::Matrix3d& r, dMatrix3 out) noexcept {
   for (int i = 0; i < 3; ++i) {
-    out[4 * i + 0] = r.m[3 * i + 0];
-    out[4 * i + 1] = r.m[3 * i + 1];
-    out[4 * i + 2] = r.m[3 * i + 2];
+    out[4 * i + 0] = r(i, 0);
+    out[4 * i + 1] = r(i, 1);
+    out[4 * i + 2] = r(i, 2);
     out[4 * i + 3] = 0.0;
   }
 }
@@ -553,15 +539,15 @@ SimCell::~SimCell() {
 
 /// Link frames of the chain at joint positions q: frames[i] is link i+1's frame (child of
 /// joint i); joints[i] the frame of joint i (before its rotation).
-void chain_frames(const tracker::ArmSpec& spec, const JointVector& q, std::vector<Frame>& joints,
-                  std::vector<Frame>& links) {
-  Frame parent{axis_angle({0, 0, 1}, spec.base_yaw_rad), spec.base_xyz_m};
+void chain_frames(const tracker::ArmSpec& spec, const JointVector& q, std::vector<Rigid>& joints,
+                  std::vector<Rigid>& links) {
+  Rigid parent = rigid(axis_angle({0, 0, 1}, spec.base_yaw_rad), spec.base_xyz_m);
   joints.clear();
   links.clear();
   for (std::size_t i = 0; i < spec.joints.size(); ++i) {
     const auto& j = spec.joints[i];
-    const Frame jf = parent * Frame{rpy(j.origin_rpy_rad), j.origin_xyz_m};
-    const Frame lf = jf * Frame{axis_angle(j.axis, q[i]), {}};
+    const Rigid jf = parent * rigid(rpy(j.origin_rpy_rad), j.origin_xyz_m);
+    const Rigid lf = jf * rigid(axis_angle(j.axis, q[i]), {});
     joints.push_back(jf);
     links.push_back(lf);
     parent = lf;
@@ -572,7 +558,7 @@ void SimCell::build_arm(const tracker::ArmSpec& spec, const JointVector& q0) {
   // Bodies and hinges at q = 0 (so each hinge angle reads the joint position), then moved to q0.
   JointVector zero;
   zero.n = n_;
-  std::vector<Frame> jf, lf;
+  std::vector<Rigid> jf, lf;
   chain_frames(spec, zero, jf, lf);
   dMatrix3 r;
   for (std::size_t i = 0; i < n_; ++i) {
@@ -584,17 +570,18 @@ void SimCell::build_arm(const tracker::ArmSpec& spec, const JointVector& q0) {
                  izz = std::max(j.child_inertia_kgm2.z, 1e-7);
     dMassSetParameters(&m, mass, 0, 0, 0, ixx, iyy, izz, 0, 0, 0);
     dBodySetMass(b, &m);
-    const Vec3 com = lf[i].apply(j.child_com_m);
+    const Vec3 com = apply(lf[i], j.child_com_m);
     dBodySetPosition(b, com.x, com.y, com.z);
-    to_ode(lf[i].r, r);
+    to_ode(lf[i].linear(), r);
     dBodySetRotation(b, r);
     dBodySetGyroscopicMode(b, 1);
     links_.push_back(b);
 
     dJointID h = dJointCreateHinge(world_, nullptr);
     dJointAttach(h, b, i == 0 ? nullptr : links_[i - 1]);  // angle = child relative to parent
-    dJointSetHingeAnchor(h, jf[i].p.x, jf[i].p.y, jf[i].p.z);
-    const Vec3 axis = jf[i].r * j.axis;
+    const Vec3 anchor = vec3(jf[i].translation());
+    dJointSetHingeAnchor(h, anchor.x, anchor.y, anchor.z);
+    const Vec3 axis = vec3(jf[i].linear() * eig(j.axis));
     dJointSetHingeAxis(h, axis.x, axis.y, axis.z);
     // The torsional spring between motor and link: a stop at the motor angle with ERP/CFM
     // from k and c (exact at rest); the damping's share of the motor's own speed is added as a
@@ -610,14 +597,14 @@ void SimCell::build_arm(const tracker::ArmSpec& spec, const JointVector& q0) {
 
   // Probe tip: a small body at the tip centre, held to the last link by a soft fixed joint (the
   // probe's own lateral stiffness), carrying the spherical tip geom.
-  const Vec3 tip = lf.back().apply(spec.tool_offset_m);
+  const Vec3 tip = apply(lf.back(), spec.tool_offset_m);
   probe_ = dBodyCreate(world_);
   dMass m;
   const double i_probe = 1e-5;  // generous, for a well-conditioned angular spring
   dMassSetParameters(&m, opt_.probe_mass_kg, 0, 0, 0, i_probe, i_probe, i_probe, 0, 0, 0);
   dBodySetMass(probe_, &m);
   dBodySetPosition(probe_, tip.x, tip.y, tip.z);
-  to_ode(lf.back().r, r);
+  to_ode(lf.back().linear(), r);
   dBodySetRotation(probe_, r);
   probe_joint_ = dJointCreateFixed(world_, nullptr);
   dJointAttach(probe_joint_, links_.back(), probe_);
@@ -633,13 +620,13 @@ void SimCell::build_arm(const tracker::ArmSpec& spec, const JointVector& q0) {
 }
 
 void SimCell::place_arm(const JointVector& q) {
-  std::vector<Frame> jf, lf;
+  std::vector<Rigid> jf, lf;
   chain_frames(opt_.arm, q, jf, lf);
   dMatrix3 r;
   for (std::size_t i = 0; i < n_; ++i) {
-    const Vec3 com = lf[i].apply(opt_.arm.joints[i].child_com_m);
+    const Vec3 com = apply(lf[i], opt_.arm.joints[i].child_com_m);
     dBodySetPosition(links_[i], com.x, com.y, com.z);
-    to_ode(lf[i].r, r);
+    to_ode(lf[i].linear(), r);
     dBodySetRotation(links_[i], r);
     dBodySetLinearVel(links_[i], 0, 0, 0);
     dBodySetAngularVel(links_[i], 0, 0, 0);
@@ -648,9 +635,9 @@ void SimCell::place_arm(const JointVector& q) {
     dJointSetHingeParam(hinge_[i], dParamHiStop, q[i]);
     dJointSetHingeParam(hinge_[i], dParamLoStop, q[i]);
   }
-  const Vec3 tip = lf.back().apply(opt_.arm.tool_offset_m);
+  const Vec3 tip = apply(lf.back(), opt_.arm.tool_offset_m);
   dBodySetPosition(probe_, tip.x, tip.y, tip.z);
-  to_ode(lf.back().r, r);
+  to_ode(lf.back().linear(), r);
   dBodySetRotation(probe_, r);
   dBodySetLinearVel(probe_, 0, 0, 0);
   dBodySetAngularVel(probe_, 0, 0, 0);
