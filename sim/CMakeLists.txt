@@ -33,6 +33,7 @@ add_library(contourd_emulators
   src/emulate_dynamixel.cpp
   src/emulate_ft300.cpp
   src/emulate_canopen.cpp
+  src/emulate_cia402.cpp
   src/emulate_can_bus.cpp
 )
 add_library(contourd::emulators ALIAS contourd_emulators)

@@ -1,5 +1,6 @@
-// The CANopen side of the emulated cell: one CiA 402 servo drive per joint of the ODE arm, each a
-// CiA 301 node (NMT, boot-up, heartbeat producer and consumer, SDO server, PDOs, SYNC, EMCY).
+// The CANopen side of the emulated cell: one CiA 301 node per joint of the ODE arm (object
+// dictionary, NMT, boot-up, heartbeat producer and consumer, SDO server, PDOs, SYNC, EMCY), each
+// carrying the CiA 402 drive of emulate_cia402.cpp.
 // Choices the standards leave open follow docs/canopen-bring-up.md; sim/README.md summarises them.
 #include <algorithm>
 #include <cmath>
@@ -7,17 +8,11 @@
 #include <numbers>
 
 #include "contourd/drivers/bytes.hpp"
-#include "contourd/drivers/canopen/sdo.hpp"
-#include "contourd/drivers/canopen/slave_od.hpp"
-#include "emulate_can.hpp"
+#include "emulate_canopen_node.hpp"
 
 namespace contourd::sim::detail {
 
-namespace co = drivers::canopen;
-namespace ds = drivers::cia402;
 namespace bytes = drivers::bytes;
-using co::NmtState;
-using ds::State;
 
 std::int32_t drive_counts_from_rad(const EmulatedDrive& d, double rad) noexcept {
   const double c = std::round(rad * d.gear_ratio * d.counts_per_revolution / (2.0 * std::numbers::pi));
@@ -28,209 +23,6 @@ double drive_rad_from_counts(const EmulatedDrive& d, double counts) noexcept {
   return (counts - d.zero_offset_counts) * d.direction * 2.0 * std::numbers::pi /
          (d.gear_ratio * d.counts_per_revolution);
 }
-
-namespace {
-
-using Access = co::OdAccess;
-using co::OdEntry;
-
-/// An SDO abort code as it goes on the wire (0: no abort).
-using A = co::SdoAbort;
-constexpr std::uint32_t abort_code(A a) noexcept { return static_cast<std::uint32_t>(a); }
-
-constexpr std::uint16_t kEmcyHeartbeat = 0x8130;
-constexpr std::uint16_t kEmcyPdoLength = 0x8210;
-constexpr std::uint16_t kEmcyFollowing = 0x8611;
-
-constexpr int kPdos = 4;
-constexpr const char* kDeviceName = "contourd emulated CiA 402 drive";
-constexpr const char* kHardwareVersion = "ODE 1";
-constexpr const char* kSoftwareVersion = "contour-sim 1.0";
-
-bool powered(State s) noexcept {
-  return s == State::kReadyToSwitchOn || s == State::kSwitchedOn || s == State::kOperationEnabled ||
-         s == State::kQuickStopActive || s == State::kFaultReactionActive;
-}
-
-}  // namespace
-
-struct CanopenServer::Node {
-  EmulatedDrive cfg;
-  double lower_rad = -1e9, upper_rad = 1e9;
-  co::ObjectDictionary od;
-
-  // NMT
-  NmtState nmt = NmtState::kPreOperational;
-  bool booting = false;
-  double boot_at_s = 0.0;
-  double boot_late_s = -1.0;  // armed for the next reset when >= 0
-  bool silent = false;
-  bool heartbeat_stopped = false;
-  double next_heartbeat_s = 0.0;
-  // Heartbeat consumer (the master)
-  bool master_seen = false;
-  bool master_lost = false;
-  double master_heartbeat_s = 0.0;
-
-  // SDO server
-  enum class Sdo : std::uint8_t { kIdle, kUpload, kDownload } sdo = Sdo::kIdle;
-  std::uint16_t sdo_index = 0;
-  std::uint8_t sdo_sub = 0;
-  bool sdo_toggle = false;
-  std::array<std::uint8_t, 64> sdo_buf{};
-  std::size_t sdo_len = 0;  // upload: total; download: received
-  std::size_t sdo_pos = 0;
-  std::size_t sdo_expected = 0;
-
-  // PDOs
-  struct Rpdo {
-    std::array<std::uint8_t, 8> data{};
-    bool pending = false;
-  };
-  std::array<Rpdo, kPdos> rpdo{};
-  struct Tpdo {
-    std::uint32_t syncs = 0;
-    std::array<std::uint8_t, 8> last{};
-    std::uint8_t last_len = 0;
-    bool sent = false;
-    double last_sent_s = -1e9;
-  };
-  std::array<Tpdo, kPdos> tpdo{};
-
-  // CiA 402 drive
-  State state = State::kSwitchOnDisabled;
-  std::uint16_t cw = 0;
-  std::uint16_t error_code = 0;
-  std::uint8_t error_register = 0;
-  bool have_present = false;
-  double present_rad = 0.0, velocity_rad_s = 0.0;
-  std::int32_t actual = 0, velocity_counts = 0;
-  double hold_rad = 0.0;
-  double demand_counts = 0.0;
-  bool limit = false;
-  bool following_error = false;
-  double following_ms = 0.0;
-  // Profile position
-  double pp_pos = 0.0, pp_vel = 0.0, pp_goal = 0.0;
-  bool pp_has_next = false;
-  double pp_next = 0.0;
-  bool pp_ack = false;
-
-  // ---- object dictionary ----
-  void add(std::uint16_t index, std::uint8_t sub, std::uint8_t size, Access a, std::uint32_t def,
-           bool mappable = false, bool is_signed = false, const char* text = nullptr) {
-    od.add(index, sub, size, a, def, mappable, is_signed, text);
-  }
-
-  void build(std::int32_t min_counts, std::int32_t max_counts) {
-    const std::uint32_t n = cfg.node_id;
-    add(0x1000, 0, 4, Access::kConst, kDeviceType);
-    add(0x1001, 0, 1, Access::kRo, 0);
-    add(0x1008, 0, 0, Access::kConst, 0, false, false, kDeviceName);
-    add(0x1009, 0, 0, Access::kConst, 0, false, false, kHardwareVersion);
-    add(0x100A, 0, 0, Access::kConst, 0, false, false, kSoftwareVersion);
-    add(0x1016, 0, 1, Access::kConst, 1);
-    add(0x1016, 1, 4, Access::kRw, 0);
-    add(0x1017, 0, 2, Access::kRw, 0);
-    add(0x1018, 0, 1, Access::kConst, 4);
-    add(0x1018, 1, 4, Access::kConst, kVendorId);
-    add(0x1018, 2, 4, Access::kConst, kProductCode);
-    add(0x1018, 3, 4, Access::kConst, 0x00010000);
-    add(0x1018, 4, 4, Access::kConst, 0x00C1A000 + n);
-    add(0x1019, 0, 1, Access::kRw, 0);
-    for (std::uint16_t k = 0; k < kPdos; ++k) {
-      add(static_cast<std::uint16_t>(0x1400 + k), 0, 1, Access::kConst, 2);
-      add(static_cast<std::uint16_t>(0x1400 + k), 1, 4, Access::kRw, co::kPdoCobIdInvalid | (0x200U + 0x100U * k + n));
-      add(static_cast<std::uint16_t>(0x1400 + k), 2, 1, Access::kRw, co::kPdoEventDriven);
-    }
-    for (std::uint16_t k = 0; k < kPdos; ++k) {
-      add(static_cast<std::uint16_t>(0x1600 + k), 0, 1, Access::kRw, 0);
-      for (std::uint8_t s = 1; s <= 8; ++s) add(static_cast<std::uint16_t>(0x1600 + k), s, 4, Access::kRw, 0);
-    }
-    for (std::uint16_t k = 0; k < kPdos; ++k) {
-      const auto i = static_cast<std::uint16_t>(0x1800 + k);
-      add(i, 0, 1, Access::kConst, 5);
-      add(i, 1, 4, Access::kRw, co::kPdoCobIdInvalid | co::kPdoCobIdNoRtr | (0x180U + 0x100U * k + n));
-      add(i, 2, 1, Access::kRw, co::kPdoEventDriven);
-      add(i, 3, 2, Access::kRw, 0);
-      add(i, 5, 2, Access::kRw, 0);
-    }
-    for (std::uint16_t k = 0; k < kPdos; ++k) {
-      add(static_cast<std::uint16_t>(0x1A00 + k), 0, 1, Access::kRw, 0);
-      for (std::uint8_t s = 1; s <= 8; ++s) add(static_cast<std::uint16_t>(0x1A00 + k), s, 4, Access::kRw, 0);
-    }
-    add(ds::kErrorCode, 0, 2, Access::kRo, 0);
-    add(ds::kControlword, 0, 2, Access::kRw, 0, true);
-    add(ds::kStatusword, 0, 2, Access::kRo, 0, true);
-    add(ds::kModesOfOperation, 0, 1, Access::kRw, 0, true, true);
-    add(ds::kModesOfOperationDisplay, 0, 1, Access::kRo, 0, true, true);
-    add(ds::kPositionActualValue, 0, 4, Access::kRo, 0, true, true);
-    add(ds::kFollowingErrorWindow, 0, 4, Access::kRw, 0x7FFFFFFF);
-    add(0x6066, 0, 2, Access::kRw, 10);
-    add(0x6067, 0, 4, Access::kRw, 20);
-    add(ds::kVelocityActualValue, 0, 4, Access::kRo, 0, true, true);
-    add(ds::kTargetPosition, 0, 4, Access::kRw, 0, true, true);
-    add(ds::kSoftwarePositionLimit, 0, 1, Access::kConst, 2);
-    add(ds::kSoftwarePositionLimit, 1, 4, Access::kRw, static_cast<std::uint32_t>(min_counts), false, true);
-    add(ds::kSoftwarePositionLimit, 2, 4, Access::kRw, static_cast<std::uint32_t>(max_counts), false, true);
-    add(ds::kProfileVelocity, 0, 4, Access::kRw, 20000);
-    add(ds::kProfileAcceleration, 0, 4, Access::kRw, 50000);
-    add(ds::kProfileDeceleration, 0, 4, Access::kRw, 50000);
-    add(ds::kInterpolationTimePeriod, 0, 1, Access::kConst, 2);
-    add(ds::kInterpolationTimePeriod, 1, 1, Access::kRw, 1);
-    add(ds::kInterpolationTimePeriod, 2, 1, Access::kRw, static_cast<std::uint8_t>(-3), false, true);
-    add(ds::kSupportedDriveModes, 0, 4, Access::kRo, kSupportedModes);
-    od.sort();
-  }
-
-  OdEntry* entry(std::uint16_t index, std::uint8_t sub) noexcept { return od.entry(index, sub); }
-  OdEntry* lookup(std::uint16_t index, std::uint8_t sub, std::uint32_t& code) noexcept {
-    return od.lookup(index, sub, code);
-  }
-  std::uint32_t u32(std::uint16_t index, std::uint8_t sub = 0) noexcept { return od.u32(index, sub); }
-  std::int64_t i64(std::uint16_t index, std::uint8_t sub = 0) noexcept { return od.i64(index, sub); }
-  void set(std::uint16_t index, std::uint8_t sub, std::uint32_t v) noexcept { od.set(index, sub, v); }
-
-  [[nodiscard]] std::int8_t mode() noexcept { return static_cast<std::int8_t>(u32(ds::kModesOfOperation)); }
-  [[nodiscard]] double rad(double counts) const noexcept { return drive_rad_from_counts(cfg, counts); }
-  [[nodiscard]] double counts(double r) const noexcept { return drive_counts_from_rad(cfg, r); }
-
-  std::uint16_t statusword() noexcept {
-    std::uint16_t sw = ds::statusword_bits(state) | ds::kSwRemote;
-    if (powered(state)) sw |= ds::kSwVoltageEnabled;
-    if (state == State::kOperationEnabled) {
-      const double window = static_cast<double>(u32(0x6067));
-      const auto m = static_cast<ds::Mode>(mode());
-      if (m == ds::Mode::kProfilePosition) {
-        const bool done = pp_pos == pp_goal && pp_vel == 0.0 && !pp_has_next;
-        const bool halted = (cw & ds::kCwHalt) != 0 && pp_vel == 0.0;
-        if ((done && std::abs(pp_goal - actual) <= window) || halted) sw |= ds::kSwTargetReached;
-        if (pp_ack) sw |= ds::kSwSetPointAcknowledge;
-      } else if (m == ds::Mode::kCyclicSyncPosition) {
-        sw |= ds::kSwSetPointAcknowledge;  // CSP bit 12: the drive follows the target (bit 10 reserved)
-      }
-    }
-    if (limit) sw |= ds::kSwInternalLimit;
-    if (following_error) sw |= ds::kSwFollowingError;
-    return sw;
-  }
-
-  /// Dynamic objects brought up to date before a read or a TPDO.
-  void refresh() noexcept {
-    set(ds::kStatusword, 0, statusword());
-    set(0x1001, 0, error_register);
-    set(ds::kErrorCode, 0, error_code);
-    set(ds::kModesOfOperationDisplay, 0, u32(ds::kModesOfOperation));
-    set(ds::kPositionActualValue, 0, static_cast<std::uint32_t>(actual));
-    set(ds::kVelocityActualValue, 0, static_cast<std::uint32_t>(velocity_counts));
-  }
-
-  void reset_od(bool communication_only) noexcept { od.reset(communication_only); }
-
-  [[nodiscard]] bool pdo_valid(std::uint16_t comm_index) noexcept {
-    return (u32(comm_index, 1) & co::kPdoCobIdInvalid) == 0;
-  }
-};
 
 CanopenServer::CanopenServer(std::vector<EmulatedDrive> drives, std::span<const tracker::JointSpec> joints) {
   nodes_.resize(drives.size());
@@ -276,37 +68,7 @@ const CanopenServer::Node* CanopenServer::find(std::uint8_t node) const noexcept
 bool CanopenServer::has_node(std::uint8_t node) const noexcept { return find(node) != nullptr; }
 std::size_t CanopenServer::size() const noexcept { return nodes_.size(); }
 
-// ---- the drive ---------------------------------------------------------------------------------
-
-static void emcy(CanopenServer& s, CanopenServer::Node& n, std::uint16_t code, std::vector<Frame>& out);
-
-static void hold_here(CanopenServer::Node& n) noexcept {
-  n.hold_rad = n.present_rad;
-  n.demand_counts = n.actual;
-  n.following_error = false;
-  n.following_ms = 0.0;
-}
-
-static void begin_enabled(CanopenServer::Node& n) noexcept {
-  n.state = State::kOperationEnabled;
-  n.pp_pos = n.pp_goal = n.actual;
-  n.pp_vel = 0.0;
-  n.pp_has_next = false;
-  n.pp_ack = false;
-  n.demand_counts = n.actual;
-  n.following_error = false;
-  n.following_ms = 0.0;
-}
-
-static void enter_fault(CanopenServer& s, CanopenServer::Node& n, std::uint16_t code, std::vector<Frame>& out) {
-  if (n.state != State::kFault) hold_here(n);
-  n.state = State::kFault;
-  n.error_code = code;
-  n.error_register = co::emcy_error_register(code);
-  emcy(s, n, code, out);
-}
-
-static void emcy(CanopenServer& s, CanopenServer::Node& n, std::uint16_t code, std::vector<Frame>& out) {
+void emcy(CanopenServer& s, CanopenServer::Node& n, std::uint16_t code, std::vector<Frame>& out) {
   if (n.nmt == NmtState::kStopped || n.silent || n.booting) return;
   co::Emcy e;
   e.node = n.cfg.node_id;
@@ -316,58 +78,7 @@ static void emcy(CanopenServer& s, CanopenServer::Node& n, std::uint16_t code, s
   ++s.emcys;
 }
 
-static double clamp_target(CanopenServer::Node& n, double target) noexcept {
-  const double lo = static_cast<double>(n.i64(ds::kSoftwarePositionLimit, 1));
-  const double hi = static_cast<double>(n.i64(ds::kSoftwarePositionLimit, 2));
-  if (lo <= hi && (target < lo || target > hi)) {
-    n.limit = true;
-    return std::clamp(target, lo, hi);
-  }
-  n.limit = false;
-  return target;
-}
-
-static void apply_controlword(CanopenServer& s, CanopenServer::Node& n, std::uint16_t cw, std::vector<Frame>& out) {
-  const std::uint16_t prev = n.cw;
-  n.cw = cw;
-  n.set(ds::kControlword, 0, cw);
-  const State before = n.state;
-  const State after = ds::device_transition(before, cw, prev, !n.master_lost);
-  if (before == State::kFault) {
-    if (after != State::kFault) {
-      n.error_code = 0;
-      n.error_register = 0;
-      n.state = after;
-      emcy(s, n, 0x0000, out);
-    }
-    return;
-  }
-  if (before == State::kOperationEnabled && after != State::kOperationEnabled) hold_here(n);
-  if (after == State::kOperationEnabled && before != State::kOperationEnabled) begin_enabled(n);
-  else n.state = after;
-  // Profile position: the new set-point handshake (bit 4), change immediately (bit 5),
-  // relative (bit 6).
-  if (n.state == State::kOperationEnabled && static_cast<ds::Mode>(n.mode()) == ds::Mode::kProfilePosition) {
-    if ((cw & ds::kCwNewSetPoint) && !(prev & ds::kCwNewSetPoint)) {
-      double t = static_cast<double>(n.i64(ds::kTargetPosition));
-      if (cw & ds::kCwRelative) t += n.pp_has_next ? n.pp_next : n.pp_goal;
-      t = clamp_target(n, t);
-      const bool idle = n.pp_pos == n.pp_goal && n.pp_vel == 0.0;
-      if ((cw & ds::kCwChangeImmediately) || idle) {
-        n.pp_goal = t;
-        n.pp_has_next = false;
-        n.pp_ack = true;
-      } else if (!n.pp_has_next) {
-        n.pp_next = t;
-        n.pp_has_next = true;
-        n.pp_ack = true;
-      }
-    }
-  }
-  if (!(cw & ds::kCwNewSetPoint)) n.pp_ack = false;
-}
-
-static void reset_node(CanopenServer& s, CanopenServer::Node& n, bool communication_only, double now_s,
+void reset_node(CanopenServer& s, CanopenServer::Node& n, bool communication_only, double now_s,
                        std::vector<Frame>& out) {
   n.reset_od(communication_only);
   n.nmt = NmtState::kPreOperational;
@@ -397,7 +108,7 @@ static void reset_node(CanopenServer& s, CanopenServer::Node& n, bool communicat
 
 // ---- SDO ---------------------------------------------------------------------------------------
 
-static std::uint32_t check_map_entry(CanopenServer::Node& n, std::uint32_t value, bool receive) noexcept {
+std::uint32_t check_map_entry(CanopenServer::Node& n, std::uint32_t value, bool receive) noexcept {
   const auto m = co::decode_pdo_mapping_entry(value);
   const OdEntry* e = n.entry(m.index, m.sub);
   if (e == nullptr || !e->mappable || e->size * 8 != m.bits) return abort_code(A::kNotMappable);
@@ -406,7 +117,7 @@ static std::uint32_t check_map_entry(CanopenServer::Node& n, std::uint32_t value
 }
 
 /// Validates and stores a write, with its side effects; returns the abort code (0: done).
-static std::uint32_t write_entry(CanopenServer& s, CanopenServer::Node& n, OdEntry& e, std::uint32_t v,
+std::uint32_t write_entry(CanopenServer& s, CanopenServer::Node& n, OdEntry& e, std::uint32_t v,
                                  double now_s, std::vector<Frame>& out) {
   const std::uint16_t idx = e.index;
   const bool rpdo_comm = idx >= 0x1400 && idx < 0x1400 + kPdos;
@@ -473,7 +184,7 @@ static std::uint32_t write_entry(CanopenServer& s, CanopenServer::Node& n, OdEnt
   return 0;
 }
 
-static void sdo_server(CanopenServer& s, CanopenServer::Node& n, const Frame& f, double now_s, std::vector<Frame>& out) {
+void sdo_server(CanopenServer& s, CanopenServer::Node& n, const Frame& f, double now_s, std::vector<Frame>& out) {
   if (f.len != 8) return;  // CiA 301: SDO frames are 8 bytes
   ++s.sdo_requests;
   const std::uint8_t id = n.cfg.node_id;
@@ -585,7 +296,7 @@ static void sdo_server(CanopenServer& s, CanopenServer::Node& n, const Frame& f,
 
 // ---- PDOs --------------------------------------------------------------------------------------
 
-static void apply_rpdo(CanopenServer& s, CanopenServer::Node& n, int k, const std::array<std::uint8_t, 8>& data,
+void apply_rpdo(CanopenServer& s, CanopenServer::Node& n, int k, const std::array<std::uint8_t, 8>& data,
                        double now_s, std::vector<Frame>& out) {
   const auto map = static_cast<std::uint16_t>(0x1600 + k);
   const std::uint32_t count = n.u32(map, 0);
@@ -609,14 +320,14 @@ static void apply_rpdo(CanopenServer& s, CanopenServer::Node& n, int k, const st
   if (have_cw) apply_controlword(s, n, cw, out);
 }
 
-static std::size_t rpdo_bytes(CanopenServer::Node& n, int k) noexcept {
+std::size_t rpdo_bytes(CanopenServer::Node& n, int k) noexcept {
   const auto map = static_cast<std::uint16_t>(0x1600 + k);
   std::size_t bits = 0;
   for (std::uint8_t i = 1; i <= n.u32(map, 0); ++i) bits += n.u32(map, i) & 0xFF;
   return bits / 8;
 }
 
-static Frame build_tpdo(CanopenServer::Node& n, int k) noexcept {
+Frame build_tpdo(CanopenServer::Node& n, int k) noexcept {
   const auto map = static_cast<std::uint16_t>(0x1A00 + k);
   Frame f;
   f.id = n.u32(static_cast<std::uint16_t>(0x1800 + k), 1) & 0x7FF;
@@ -632,7 +343,7 @@ static Frame build_tpdo(CanopenServer::Node& n, int k) noexcept {
   return f;
 }
 
-static void send_tpdo(CanopenServer& s, CanopenServer::Node& n, int k, const Frame& f, double now_s,
+void send_tpdo(CanopenServer& s, CanopenServer::Node& n, int k, const Frame& f, double now_s,
                       std::vector<Frame>& out) {
   auto& t = n.tpdo[k];
   t.last = f.data;
@@ -799,78 +510,6 @@ void CanopenServer::update_present(const drivers::JointState& js) noexcept {
       n.have_present = true;
       hold_here(n);
     }
-  }
-}
-
-namespace {
-
-/// One step of a trapezoidal profile toward `goal` (counts, counts/s, counts/s^2).
-void profile_step(double& pos, double& vel, double goal, double vmax, double acc, double dec, double dt) noexcept {
-  const double e = goal - pos;
-  if (std::abs(e) < 0.5 && std::abs(vel) <= dec * dt) {
-    pos = goal;
-    vel = 0.0;
-    return;
-  }
-  const double dir = e > 0 ? 1.0 : -1.0;
-  const double v_des = dir * std::min(vmax, std::sqrt(2.0 * dec * std::abs(e)));
-  const double dv = v_des - vel;
-  const bool speeding_up = std::abs(v_des) > std::abs(vel) && v_des * vel >= 0.0;
-  const double limit = (speeding_up ? acc : dec) * dt;
-  vel += std::clamp(dv, -limit, limit);
-  pos += vel * dt;
-  if ((goal - pos) * dir < 0.0) {
-    pos = goal;
-    vel = 0.0;
-  }
-}
-
-}  // namespace
-
-void CanopenServer::step(double dt_s, std::vector<Frame>& out) {
-  for (auto& n : nodes_) {
-    if (n.state != State::kOperationEnabled) continue;
-    const auto m = static_cast<ds::Mode>(n.mode());
-    if (m == ds::Mode::kCyclicSyncPosition) {
-      n.demand_counts = clamp_target(n, static_cast<double>(n.i64(ds::kTargetPosition)));
-    } else if (m == ds::Mode::kProfilePosition) {
-      const double vmax = static_cast<double>(n.u32(ds::kProfileVelocity));
-      const double acc = std::max(1.0, static_cast<double>(n.u32(ds::kProfileAcceleration)));
-      const double dec = std::max(1.0, static_cast<double>(n.u32(ds::kProfileDeceleration)));
-      if (n.cw & ds::kCwHalt) {
-        const double dv = std::min(std::abs(n.pp_vel), dec * dt_s);
-        n.pp_vel -= n.pp_vel > 0 ? dv : -dv;
-        n.pp_pos += n.pp_vel * dt_s;
-        n.pp_goal = n.pp_vel == 0.0 ? n.pp_pos : n.pp_goal;
-      } else {
-        profile_step(n.pp_pos, n.pp_vel, n.pp_goal, vmax, acc, dec, dt_s);
-        if (n.pp_pos == n.pp_goal && n.pp_vel == 0.0 && n.pp_has_next) {
-          n.pp_goal = n.pp_next;
-          n.pp_has_next = false;
-        }
-      }
-      n.demand_counts = n.pp_pos;
-    } else {
-      n.demand_counts = n.counts(n.hold_rad);
-    }
-    const std::uint32_t window = n.u32(ds::kFollowingErrorWindow);
-    if (window < 0x7FFFFFFF && std::abs(n.demand_counts - n.actual) > static_cast<double>(window)) {
-      n.following_error = true;
-      n.following_ms += dt_s * 1e3;
-      if (n.following_ms > static_cast<double>(n.u32(0x6066))) enter_fault(*this, n, kEmcyFollowing, out);
-    } else {
-      n.following_error = false;
-      n.following_ms = 0.0;
-    }
-  }
-}
-
-void CanopenServer::goals(drivers::JointCommand& cmd) const noexcept {
-  cmd.count = nodes_.size();
-  for (std::size_t i = 0; i < nodes_.size(); ++i) {
-    const Node& n = nodes_[i];
-    const double r = n.state == State::kOperationEnabled ? n.rad(n.demand_counts) : n.hold_rad;
-    cmd.position_rad[i] = std::clamp(r, n.lower_rad, n.upper_rad);
   }
 }
 
