@@ -174,20 +174,22 @@ TEST(FaultSwitches, BadLinesAreRefusedWithTheirReason) {
 }
 
 TEST(FaultSwitches, SwitchesForDevicesTheCellDoesNotRunAreRefused) {
+  auto refused = [](const std::string& line, const FaultTargets& t, const std::string& reason) {
+    return refusal(line, t).find(reason) != std::string::npos;
+  };
   FaultTargets serial_only;
   serial_only.arm_line = true;
-  EXPECT_NE(refusal("force-hangup", serial_only).find("fault force-hangup: that emulator is not running"),
-            std::string::npos);
-  EXPECT_NE(refusal("can-drop=0.1", serial_only).find("fault can-drop: no CAN bus is emulated"),
-            std::string::npos);
-  EXPECT_NE(refusal("ati-silent", serial_only).find("no CAN bus is emulated"), std::string::npos);
+  EXPECT_TRUE(refused("force-hangup", serial_only,
+                      "fault force-hangup: that emulator is not running"));
+  EXPECT_TRUE(refused("can-drop=0.1", serial_only, "fault can-drop: no CAN bus is emulated"));
+  EXPECT_TRUE(refused("ati-silent", serial_only, "no CAN bus is emulated"));
 
   FaultTargets bus_without_nodes;
   bus_without_nodes.can_bus = true;
-  EXPECT_NE(refusal("ati-silent", bus_without_nodes).find("fault ati-silent: no ATI box is on the bus"),
-            std::string::npos);
-  EXPECT_NE(refusal("can-silent=1", bus_without_nodes).find("fault can-silent: no CANopen drives are on the bus"),
-            std::string::npos);
+  EXPECT_TRUE(refused("ati-silent", bus_without_nodes,
+                      "fault ati-silent: no ATI box is on the bus"));
+  EXPECT_TRUE(refused("can-silent=1", bus_without_nodes,
+                      "fault can-silent: no CANopen drives are on the bus"));
   EXPECT_EQ(refusal("can-bus-off=1", bus_without_nodes), "accepted");
   // Switches for the serial devices' servers apply whether or not their line runs.
   EXPECT_EQ(refusal("arm-drop=0.5", bus_without_nodes), "accepted");
