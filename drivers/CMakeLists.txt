@@ -9,6 +9,7 @@ add_library(contourd_drivers
   src/canopen/sdo.cpp
   src/canopen/cia402.cpp
   src/canopen/slave_od.cpp
+  src/canopen/slave_sdo.cpp
   src/can/error_frame.cpp
   src/ati/netft_can.cpp
   src/transport_error.cpp

@@ -82,7 +82,7 @@ void reset_node(CanopenServer& s, CanopenServer::Node& n, bool communication_onl
                        std::vector<Frame>& out) {
   n.reset_od(communication_only);
   n.nmt = NmtState::kPreOperational;
-  n.sdo = CanopenServer::Node::Sdo::kIdle;
+  n.sdo.reset();
   for (auto& r : n.rpdo) r = {};
   for (auto& t : n.tpdo) t = {};
   n.master_seen = n.master_lost = false;
@@ -185,113 +185,13 @@ std::uint32_t write_entry(CanopenServer& s, CanopenServer::Node& n, OdEntry& e, 
 }
 
 void sdo_server(CanopenServer& s, CanopenServer::Node& n, const Frame& f, double now_s, std::vector<Frame>& out) {
-  if (f.len != 8) return;  // CiA 301: SDO frames are 8 bytes
+  co::SdoServer::Hooks hooks;
+  hooks.refresh = [&] { n.refresh(); };
+  hooks.write = [&](OdEntry& e, std::uint32_t v) { return write_entry(s, n, e, v, now_s, out); };
+  const auto outcome = n.sdo.serve(n.cfg.node_id, n.od, f, out, hooks);
+  if (outcome == co::SdoServer::Outcome::kIgnored) return;
   ++s.sdo_requests;
-  const std::uint8_t id = n.cfg.node_id;
-  using K = co::SdoMessage::Kind;
-  using Sdo = CanopenServer::Node::Sdo;
-  const co::SdoMessage m = co::decode_sdo(f);
-  auto abort = [&](std::uint16_t index, std::uint8_t sub, std::uint32_t code) {
-    out.push_back(co::sdo_abort(id, index, sub, code, true));
-    n.sdo = Sdo::kIdle;
-    ++s.sdo_aborts;
-  };
-  std::uint32_t code = 0;
-  switch (m.kind) {
-    case K::kUploadRequest: {
-      n.sdo = Sdo::kIdle;
-      OdEntry* e = n.lookup(m.index, m.sub, code);
-      if (e == nullptr) return abort(m.index, m.sub, code);
-      n.refresh();
-      if (e->size > 0) {
-        std::array<std::uint8_t, 4> b{};
-        bytes::put_u32_le(b, e->value);
-        out.push_back(co::sdo_upload_expedited_reply(id, m.index, m.sub, std::span(b.data(), e->size)));
-        return;
-      }
-      const std::size_t len = std::min(std::strlen(e->text), n.sdo_buf.size());
-      std::memcpy(n.sdo_buf.data(), e->text, len);
-      if (len <= 4) {
-        out.push_back(co::sdo_upload_expedited_reply(id, m.index, m.sub, std::span(n.sdo_buf.data(), len)));
-        return;
-      }
-      out.push_back(co::sdo_upload_segmented_reply(id, m.index, m.sub, static_cast<std::uint32_t>(len)));
-      n.sdo = Sdo::kUpload;
-      n.sdo_index = m.index;
-      n.sdo_sub = m.sub;
-      n.sdo_len = len;
-      n.sdo_pos = 0;
-      n.sdo_toggle = false;
-      return;
-    }
-    case K::kUploadSegmentRequest: {
-      if (n.sdo != Sdo::kUpload) return abort(n.sdo_index, n.sdo_sub, abort_code(A::kInvalidCommand));
-      if (m.toggle != n.sdo_toggle) return abort(n.sdo_index, n.sdo_sub, abort_code(A::kToggleNotAlternated));
-      const std::size_t k = std::min<std::size_t>(7, n.sdo_len - n.sdo_pos);
-      const bool last = n.sdo_pos + k == n.sdo_len;
-      out.push_back(co::sdo_upload_segment_reply(id, n.sdo_toggle, std::span(n.sdo_buf.data() + n.sdo_pos, k), last));
-      n.sdo_pos += k;
-      n.sdo_toggle = !n.sdo_toggle;
-      if (last) n.sdo = Sdo::kIdle;
-      return;
-    }
-    case K::kDownloadExpedited: {
-      n.sdo = Sdo::kIdle;
-      OdEntry* e = n.lookup(m.index, m.sub, code);
-      if (e == nullptr) return abort(m.index, m.sub, code);
-      if (e->access != Access::kRw) return abort(m.index, m.sub, abort_code(A::kWriteReadOnly));
-      if (m.size_indicated && m.data_size != e->size) return abort(m.index, m.sub, abort_code(A::kLengthMismatch));
-      std::array<std::uint8_t, 4> b{};
-      std::copy_n(m.bytes.begin(), e->size, b.begin());
-      if ((code = write_entry(s, n, *e, bytes::get_u32_le(b), now_s, out)) != 0) return abort(m.index, m.sub, code);
-      out.push_back(co::sdo_download_reply(id, m.index, m.sub));
-      return;
-    }
-    case K::kDownloadInitiate: {
-      n.sdo = Sdo::kIdle;
-      OdEntry* e = n.lookup(m.index, m.sub, code);
-      if (e == nullptr) return abort(m.index, m.sub, code);
-      if (e->access != Access::kRw) return abort(m.index, m.sub, abort_code(A::kWriteReadOnly));
-      if (m.size_indicated && m.size != e->size) return abort(m.index, m.sub, abort_code(A::kLengthMismatch));
-      n.sdo = Sdo::kDownload;
-      n.sdo_index = m.index;
-      n.sdo_sub = m.sub;
-      n.sdo_len = 0;
-      n.sdo_expected = e->size;
-      n.sdo_toggle = false;
-      out.push_back(co::sdo_download_reply(id, m.index, m.sub));
-      return;
-    }
-    case K::kDownloadSegment: {
-      if (n.sdo != Sdo::kDownload) return abort(n.sdo_index, n.sdo_sub, abort_code(A::kInvalidCommand));
-      if (m.toggle != n.sdo_toggle) return abort(n.sdo_index, n.sdo_sub, abort_code(A::kToggleNotAlternated));
-      const auto d = m.data();
-      if (n.sdo_len + d.size() > n.sdo_expected) return abort(n.sdo_index, n.sdo_sub, abort_code(A::kLengthMismatch));
-      std::copy(d.begin(), d.end(), n.sdo_buf.begin() + static_cast<std::ptrdiff_t>(n.sdo_len));
-      n.sdo_len += d.size();
-      if (m.last) {
-        if (n.sdo_len != n.sdo_expected) return abort(n.sdo_index, n.sdo_sub, abort_code(A::kLengthMismatch));
-        OdEntry* e = n.entry(n.sdo_index, n.sdo_sub);
-        std::array<std::uint8_t, 4> b{};
-        std::copy_n(n.sdo_buf.begin(), n.sdo_len, b.begin());
-        if ((code = write_entry(s, n, *e, bytes::get_u32_le(b), now_s, out)) != 0) {
-          return abort(n.sdo_index, n.sdo_sub, code);
-        }
-        n.sdo = Sdo::kIdle;
-      }
-      out.push_back(co::sdo_download_segment_reply(id, m.toggle));
-      n.sdo_toggle = !n.sdo_toggle;
-      return;
-    }
-    case K::kAbort:
-      n.sdo = Sdo::kIdle;
-      return;
-    default: {
-      // Block transfer, or a command specifier a server does not take.
-      const auto index = static_cast<std::uint16_t>(f.data[1] | (f.data[2] << 8));
-      return abort(index, f.data[3], abort_code(A::kInvalidCommand));
-    }
-  }
+  if (outcome == co::SdoServer::Outcome::kAborted) ++s.sdo_aborts;
 }
 
 // ---- PDOs --------------------------------------------------------------------------------------
@@ -373,7 +273,7 @@ void CanopenServer::receive(const Frame& f, double now_s, std::vector<Frame>& ou
         case co::NmtCommand::kStart: n.nmt = NmtState::kOperational; break;
         case co::NmtCommand::kStop:
           n.nmt = NmtState::kStopped;
-          n.sdo = Node::Sdo::kIdle;
+          n.sdo.reset();
           break;
         case co::NmtCommand::kEnterPreOperational: n.nmt = NmtState::kPreOperational; break;
         case co::NmtCommand::kResetNode: reset_node(*this, n, false, now_s, out); break;

@@ -9,6 +9,7 @@
 
 #include "contourd/drivers/canopen/sdo.hpp"
 #include "contourd/drivers/canopen/slave_od.hpp"
+#include "contourd/drivers/canopen/slave_sdo.hpp"
 #include "emulate_can.hpp"
 
 namespace contourd::sim::detail {
@@ -60,14 +61,7 @@ struct CanopenServer::Node {
   double master_heartbeat_s = 0.0;
 
   // SDO server
-  enum class Sdo : std::uint8_t { kIdle, kUpload, kDownload } sdo = Sdo::kIdle;
-  std::uint16_t sdo_index = 0;
-  std::uint8_t sdo_sub = 0;
-  bool sdo_toggle = false;
-  std::array<std::uint8_t, 64> sdo_buf{};
-  std::size_t sdo_len = 0;  // upload: total; download: received
-  std::size_t sdo_pos = 0;
-  std::size_t sdo_expected = 0;
+  co::SdoServer sdo;
 
   // PDOs
   struct Rpdo {
