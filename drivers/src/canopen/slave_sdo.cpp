@@ -11,6 +11,23 @@ namespace contourd::drivers::canopen {
 
 namespace {
 constexpr std::uint32_t code_of(SdoAbort a) noexcept { return static_cast<std::uint32_t>(a); }
+
+/// The entry a download of `size` bytes (when the request gives one) may write, or nullptr with
+/// the abort code: no object / sub-index, read-only, wrong size.
+OdEntry* writable(ObjectDictionary& od, const SdoMessage& m, std::size_t size,
+                  std::uint32_t& code) noexcept {
+  OdEntry* e = od.lookup(m.index, m.sub, code);
+  if (e == nullptr) return nullptr;
+  if (e->access != OdAccess::kRw) {
+    code = code_of(SdoAbort::kWriteReadOnly);
+    return nullptr;
+  }
+  if (m.size_indicated && size != e->size) {
+    code = code_of(SdoAbort::kLengthMismatch);
+    return nullptr;
+  }
+  return e;
+}
 }  // namespace
 
 SdoServer::Outcome SdoServer::serve(std::uint8_t id, ObjectDictionary& od, const can::Frame& f,
@@ -65,14 +82,8 @@ SdoServer::Outcome SdoServer::serve(std::uint8_t id, ObjectDictionary& od, const
     }
     case K::kDownloadExpedited: {
       state_ = State::kIdle;
-      OdEntry* e = od.lookup(m.index, m.sub, code);
+      OdEntry* e = writable(od, m, m.data_size, code);
       if (e == nullptr) return abort(m.index, m.sub, code);
-      if (e->access != OdAccess::kRw) {
-        return abort(m.index, m.sub, code_of(SdoAbort::kWriteReadOnly));
-      }
-      if (m.size_indicated && m.data_size != e->size) {
-        return abort(m.index, m.sub, code_of(SdoAbort::kLengthMismatch));
-      }
       std::array<std::uint8_t, 4> b{};
       std::copy_n(m.bytes.begin(), e->size, b.begin());
       if ((code = hooks.write(*e, bytes::get_u32_le(b))) != 0) return abort(m.index, m.sub, code);
@@ -81,14 +92,8 @@ SdoServer::Outcome SdoServer::serve(std::uint8_t id, ObjectDictionary& od, const
     }
     case K::kDownloadInitiate: {
       state_ = State::kIdle;
-      OdEntry* e = od.lookup(m.index, m.sub, code);
+      OdEntry* e = writable(od, m, m.size, code);
       if (e == nullptr) return abort(m.index, m.sub, code);
-      if (e->access != OdAccess::kRw) {
-        return abort(m.index, m.sub, code_of(SdoAbort::kWriteReadOnly));
-      }
-      if (m.size_indicated && m.size != e->size) {
-        return abort(m.index, m.sub, code_of(SdoAbort::kLengthMismatch));
-      }
       state_ = State::kDownload;
       index_ = m.index;
       sub_ = m.sub;
