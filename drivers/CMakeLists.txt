@@ -10,6 +10,8 @@ add_library(contourd_codecs
   src/canopen/sdo.cpp
   src/canopen/cia402.cpp
   src/canopen/cia402_axis.cpp
+  src/canopen/slave_od.cpp
+  src/canopen/slave_sdo.cpp
   src/ati/netft_can.cpp
 )
 add_library(contourd::codecs ALIAS contourd_codecs)
