@@ -14,7 +14,7 @@ contourd_target_defaults(contourd-simbench)
 
 # The API under load (GetStatus round trips, status stream) and the echo floor.
 add_executable(contourd-apibench apibench.cpp)
-target_link_libraries(contourd-apibench PRIVATE contourd::client Boost::headers Threads::Threads)
+target_link_libraries(contourd-apibench PRIVATE contourd::client contourd::wire Boost::headers Threads::Threads)
 contourd_target_defaults(contourd-apibench)
 
 # Fills a store with synthetic contours through the daemon's Store class.

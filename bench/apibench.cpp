@@ -42,6 +42,7 @@
 #include <boost/asio/write.hpp>
 
 #include "contour/v1/api.pb.h"
+#include "contour/v1/framing.hpp"
 #include "contourd/clients/client.hpp"
 
 namespace asio = boost::asio;
@@ -221,23 +222,8 @@ int run_status(const Options& o) {
 // ------------------------------------------------------------------------------------------
 // echo: the floor.
 
-void put_varint(std::string& out, std::size_t n) {
-  while (n >= 0x80) {
-    out.push_back(static_cast<char>((n & 0x7f) | 0x80));
-    n >>= 7;
-  }
-  out.push_back(static_cast<char>(n));
-}
-
-// Parses a varint32 length prefix at data[0..size); returns the prefix length (0: incomplete).
-std::size_t get_varint(const char* data, std::size_t size, std::size_t& value) {
-  value = 0;
-  for (std::size_t i = 0; i < size && i < 5; ++i) {
-    value |= static_cast<std::size_t>(static_cast<unsigned char>(data[i]) & 0x7f) << (7 * i);
-    if (!(static_cast<unsigned char>(data[i]) & 0x80)) return i + 1;
-  }
-  return 0;
-}
+// Frames of any size the echo may be asked for.
+constexpr std::size_t kMaxEchoFrameBytes = 1U << 30;
 
 template <class Socket>
 class EchoSession : public std::enable_shared_from_this<EchoSession<Socket>> {
@@ -248,24 +234,15 @@ class EchoSession : public std::enable_shared_from_this<EchoSession<Socket>> {
  private:
   void read() {
     auto self = this->shared_from_this();
-    socket_.async_read_some(asio::buffer(buf_.data() + have_, buf_.size() - have_),
-                            [self](boost::system::error_code ec, std::size_t n) {
-                              if (ec) return;
-                              self->have_ += n;
-                              self->consume();
-                            });
+    socket_.async_read_some(asio::buffer(buf_), [self](boost::system::error_code ec, std::size_t n) {
+      if (ec) return;
+      self->decoder_.append(self->buf_.data(), n);
+      self->consume();
+    });
   }
   void consume() {
-    std::size_t frames = 0, pos = 0;
-    for (;;) {
-      std::size_t len = 0;
-      const std::size_t pre = get_varint(buf_.data() + pos, have_ - pos, len);
-      if (pre == 0 || pos + pre + len > have_) break;
-      pos += pre + len;
-      ++frames;
-    }
-    std::memmove(buf_.data(), buf_.data() + pos, have_ - pos);
-    have_ -= pos;
+    std::size_t frames = 0;
+    while (decoder_.next() == contourd::wire::FrameDecoder::Result::kFrame) ++frames;
     if (frames == 0) return read();
     out_.clear();
     for (std::size_t i = 0; i < frames; ++i) out_ += reply_;
@@ -277,7 +254,7 @@ class EchoSession : public std::enable_shared_from_this<EchoSession<Socket>> {
   Socket socket_;
   const std::string& reply_;
   std::array<char, 65536> buf_{};
-  std::size_t have_ = 0;
+  contourd::wire::FrameDecoder decoder_{kMaxEchoFrameBytes};
   std::string out_;
 };
 
@@ -320,7 +297,7 @@ int run_echo(const Options& o) {
                                                             : o.address);
   if (any_port) address.port = 0;
   std::string reply;
-  put_varint(reply, o.reply_bytes);
+  contourd::wire::append_varint32(reply, static_cast<std::uint32_t>(o.reply_bytes));
   reply.append(o.reply_bytes, 'x');
   asio::io_context io;
   std::unique_ptr<asio::local::stream_protocol::acceptor> unix_acceptor;
@@ -343,9 +320,7 @@ int run_echo(const Options& o) {
   contour::v1::Request req;
   req.set_request_id(12345);
   req.mutable_get_status();
-  std::string frame;
-  put_varint(frame, req.ByteSizeLong());
-  frame += req.SerializeAsString();
+  const std::string frame = contourd::wire::encode_frame(req);
 
   std::atomic<bool> go{false}, stop{false};
   std::atomic<int> failures{0};
@@ -365,22 +340,20 @@ int run_echo(const Options& o) {
           ++failures;
           return;
         }
-        std::size_t have = 0;
+        contourd::wire::FrameDecoder decoder(kMaxEchoFrameBytes);
         for (;;) {
           pollfd p{fd, POLLIN, 0};
           if (::poll(&p, 1, 10000) <= 0) {
             ++failures;
             return;
           }
-          const ssize_t n = ::read(fd, buf.data() + have, buf.size() - have);
+          const ssize_t n = ::read(fd, buf.data(), buf.size());
           if (n <= 0) {
             ++failures;
             return;
           }
-          have += static_cast<std::size_t>(n);
-          std::size_t len = 0;
-          const std::size_t pre = get_varint(buf.data(), have, len);
-          if (pre && have >= pre + len) break;
+          decoder.append(buf.data(), static_cast<std::size_t>(n));
+          if (decoder.next() == contourd::wire::FrameDecoder::Result::kFrame) break;
         }
         rtts[i].push_back(std::chrono::duration<double, std::micro>(Clock::now() - t0).count());
       }

@@ -30,3 +30,10 @@ add_custom_command(OUTPUT ${CONTOURD_PROTO_PY_INIT}
   COMMAND ${CMAKE_COMMAND} -E touch ${CONTOURD_PROTO_PY_INIT}
   COMMENT "Python package files for contour.v1")
 add_custom_target(contourd_proto_python ALL DEPENDS ${CONTOURD_PROTO_PY} ${CONTOURD_PROTO_PY_INIT})
+
+# contourd::wire: the varint32 length-delimited framing every C++ peer of the API uses.
+add_library(contourd_wire STATIC contour/v1/framing.cpp)
+add_library(contourd::wire ALIAS contourd_wire)
+target_include_directories(contourd_wire PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(contourd_wire PUBLIC protobuf::libprotobuf)
+contourd_target_defaults(contourd_wire)

@@ -22,6 +22,8 @@
 
 #include "contourd/clients/client.hpp"
 
+#include "contour/v1/framing.hpp"
+
 namespace contourd::clients {
 
 namespace asio = boost::asio;
@@ -120,11 +122,17 @@ std::string ApiError::code_name() const {
 // ---------------------------------------------------------------------------------------------
 // Connection
 
+namespace {
+
+constexpr std::uint32_t kMaxFrameBytes = 64U << 20;
+
+}  // namespace
+
 struct Client::Impl {
   asio::io_context io;
   std::optional<asio::local::stream_protocol::socket> unix_socket;
   std::optional<asio::ip::tcp::socket> tcp_socket;
-  std::string in;  // bytes read but not yet parsed
+  wire::FrameDecoder in{kMaxFrameBytes};  // bytes read but not yet parsed
 
   int fd() {
     return unix_socket ? unix_socket->native_handle() : tcp_socket->native_handle();
@@ -169,48 +177,23 @@ void Client::send_bytes(std::string_view bytes) {
   if (ec) throw ProtocolError("sending to " + address_text_ + " failed: " + ec.message());
 }
 
-namespace {
-
-void append_varint32(std::string& out, std::uint32_t v) {
-  while (v >= 0x80) {
-    out += static_cast<char>((v & 0x7F) | 0x80);
-    v >>= 7;
-  }
-  out += static_cast<char>(v);
-}
-
-// Parses a varint32 at the front of `in`: the value and its size, or nullopt if incomplete.
-// @throws ProtocolError if it is longer than 5 bytes.
-std::optional<std::pair<std::uint32_t, std::size_t>> parse_varint32(const std::string& in) {
-  std::uint32_t v = 0;
-  for (std::size_t i = 0; i < in.size(); ++i) {
-    if (i >= 5) throw ProtocolError("bad frame length prefix from the daemon");
-    const auto b = static_cast<unsigned char>(in[i]);
-    v |= static_cast<std::uint32_t>(b & 0x7F) << (7 * i);
-    if ((b & 0x80) == 0) return std::make_pair(v, i + 1);
-  }
-  return std::nullopt;
-}
-
-constexpr std::uint32_t kMaxFrameBytes = 64U << 20;
-
-}  // namespace
-
 std::optional<v1::ServerMessage> Client::read_message(std::chrono::steady_clock::time_point deadline) {
   for (;;) {
-    if (const auto prefix = parse_varint32(impl_->in)) {
-      const auto [length, prefix_size] = *prefix;
-      if (length > kMaxFrameBytes) {
-        throw ProtocolError("frame of " + std::to_string(length) + " bytes from the daemon exceeds the limit");
+    const auto decoded = impl_->in.next();
+    if (decoded == wire::FrameDecoder::Result::kFrame) {
+      v1::ServerMessage msg;
+      const auto f = impl_->in.frame();
+      if (!msg.ParseFromArray(f.data(), static_cast<int>(f.size()))) {
+        throw ProtocolError("unparsable frame from the daemon at " + address_text_);
       }
-      if (impl_->in.size() >= prefix_size + length) {
-        v1::ServerMessage msg;
-        if (!msg.ParseFromArray(impl_->in.data() + prefix_size, static_cast<int>(length))) {
-          throw ProtocolError("unparsable frame from the daemon at " + address_text_);
-        }
-        impl_->in.erase(0, prefix_size + length);
-        return msg;
-      }
+      return msg;
+    }
+    if (decoded == wire::FrameDecoder::Result::kTooLarge) {
+      throw ProtocolError("frame of " + std::to_string(impl_->in.declared_size()) +
+                          " bytes from the daemon exceeds the limit");
+    }
+    if (decoded == wire::FrameDecoder::Result::kBadPrefix) {
+      throw ProtocolError("bad frame length prefix from the daemon");
     }
     const auto now = std::chrono::steady_clock::now();
     if (now >= deadline) return std::nullopt;
@@ -235,11 +218,7 @@ std::optional<v1::ServerMessage> Client::read_message(std::chrono::steady_clock:
 v1::Response Client::call_raw(v1::Request request, std::chrono::milliseconds timeout) {
   const std::uint64_t id = next_request_id_++;
   request.set_request_id(id);
-  std::string frame;
-  const std::string body = request.SerializeAsString();
-  append_varint32(frame, static_cast<std::uint32_t>(body.size()));
-  frame += body;
-  send_bytes(frame);
+  send_bytes(wire::encode_frame(request));
   const auto deadline = std::chrono::steady_clock::now() + timeout;
   for (;;) {
     auto msg = read_message(deadline);

@@ -2,7 +2,6 @@
 
 #include <cmath>
 
-#include "contourd/daemon/framing.hpp"
 #include "contourd/daemon/params_map.hpp"
 
 namespace contourd::daemon {
@@ -116,17 +115,6 @@ void fill_point(const tracker::ContourPoint& p, v1::ContourPoint& out) {
   out.set_normal_x(p.n_in.x);
   out.set_normal_y(p.n_in.y);
   for (std::size_t i = 0; i < p.q_rad.n; ++i) out.add_q_rad(p.q_rad.v[i]);
-}
-
-std::string encode_frame(const google::protobuf::MessageLite& m) {
-  std::string out;
-  const auto size = m.ByteSizeLong();
-  out.reserve(size + 5);
-  append_varint32(out, static_cast<std::uint32_t>(size));
-  const std::size_t head = out.size();
-  out.resize(head + size);
-  m.SerializeWithCachedSizesToArray(reinterpret_cast<std::uint8_t*>(out.data() + head));
-  return out;
 }
 
 }  // namespace contourd::daemon

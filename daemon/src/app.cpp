@@ -23,9 +23,9 @@
 #include <spdlog/spdlog.h>
 
 #include "contour/v1/api.pb.h"
+#include "contour/v1/framing.hpp"
 #include "contourd/daemon/api_convert.hpp"
 #include "contourd/daemon/backend.hpp"
-#include "contourd/daemon/framing.hpp"
 #include "contourd/daemon/logging.hpp"
 #include "contourd/daemon/notify.hpp"
 #include "contourd/daemon/params_map.hpp"
@@ -47,6 +47,8 @@ using Proto = asio::generic::stream_protocol;
 using Socket = Proto::socket;
 using Acceptor = asio::basic_socket_acceptor<Proto>;
 using namespace std::chrono_literals;
+using wire::encode_frame;
+using wire::FrameDecoder;
 
 constexpr std::uint32_t kMaxPointsPage = 5000;     // keeps a page well under 1 MiB
 constexpr std::uint32_t kMaxContoursPage = 1000;

@@ -7,6 +7,11 @@ contourd_add_test(test_daemon_units
   LABELS daemon)
 target_compile_definitions(test_daemon_units PRIVATE CONTOURD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
+contourd_add_test(test_wire_framing
+  SOURCES test_wire_framing.cpp
+  LIBS contourd::wire contourd::proto
+  LABELS daemon)
+
 if(TARGET contourd_sim)
   contourd_add_test(test_tracker_loop_alloc
     SOURCES test_tracker_loop_alloc.cpp
@@ -17,7 +22,7 @@ if(TARGET contourd_sim)
 
   contourd_add_test(test_daemon_api
     SOURCES test_daemon_api.cpp
-    LIBS contourd::proto
+    LIBS contourd::proto contourd::wire
     TIMEOUT 120
     LABELS daemon)
   target_compile_definitions(test_daemon_api PRIVATE CONTOURD_BIN="$<TARGET_FILE:contourd>")
@@ -25,7 +30,7 @@ if(TARGET contourd_sim)
 
   contourd_add_test(test_daemon_lifecycle
     SOURCES test_daemon_lifecycle.cpp
-    LIBS contourd::proto contourd::part
+    LIBS contourd::proto contourd::wire contourd::part
     TIMEOUT 180
     LABELS daemon)
   target_compile_definitions(test_daemon_lifecycle PRIVATE

@@ -26,6 +26,7 @@
 #include <gtest/gtest.h>
 
 #include "contour/v1/api.pb.h"
+#include "contour/v1/framing.hpp"
 
 namespace contourd::test {
 
@@ -61,18 +62,11 @@ inline fs::path make_temp_dir(const std::string& tag) {
 
 inline std::string varint(std::uint32_t v) {
   std::string out;
-  while (v >= 0x80) {
-    out.push_back(static_cast<char>((v & 0x7F) | 0x80));
-    v >>= 7;
-  }
-  out.push_back(static_cast<char>(v));
+  contourd::wire::append_varint32(out, v);
   return out;
 }
 
-inline std::string frame(const google::protobuf::MessageLite& m) {
-  const std::string body = m.SerializeAsString();
-  return varint(static_cast<std::uint32_t>(body.size())) + body;
-}
+inline std::string frame(const google::protobuf::MessageLite& m) { return contourd::wire::encode_frame(m); }
 
 inline int connect_unix(const std::string& path) {
   const int fd = ::socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
@@ -116,25 +110,14 @@ class Client {
   std::optional<v1::ServerMessage> recv(double timeout_s = 10.0) {
     const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(timeout_s));
     for (;;) {
-      // Decode from the buffer.
-      std::uint64_t len = 0;
-      std::size_t i = 0;
-      bool have_len = false;
-      for (; i < buf_.size() && i < 5; ++i) {
-        const auto b = static_cast<std::uint8_t>(buf_[i]);
-        len |= static_cast<std::uint64_t>(b & 0x7F) << (7 * i);
-        if (!(b & 0x80)) {
-          have_len = true;
-          ++i;
-          break;
-        }
-      }
-      if (have_len && buf_.size() >= i + len) {
+      const auto r = buf_.next();
+      if (r == contourd::wire::FrameDecoder::Result::kFrame) {
         v1::ServerMessage m;
-        if (!m.ParseFromArray(buf_.data() + i, static_cast<int>(len))) throw std::runtime_error("bad server frame");
-        buf_.erase(0, i + len);
+        const auto f = buf_.frame();
+        if (!m.ParseFromArray(f.data(), static_cast<int>(f.size()))) throw std::runtime_error("bad server frame");
         return m;
       }
+      if (r != contourd::wire::FrameDecoder::Result::kNeedMore) throw std::runtime_error("bad server frame prefix");
       const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(deadline - Clock::now()).count();
       if (left <= 0) return std::nullopt;
       pollfd p{fd_, POLLIN, 0};
@@ -183,7 +166,7 @@ class Client {
 
  private:
   int fd_ = -1;
-  std::string buf_;
+  contourd::wire::FrameDecoder buf_{std::size_t{1} << 30};
   bool eof_ = false;
   std::uint64_t next_id_ = 0;
   std::deque<v1::ServerMessage> pushes_;

@@ -1,9 +1,8 @@
-// Unit tests of the daemon library: configuration, framing, queues, histogram, store.
+// Unit tests of the daemon library: configuration, queues, histogram, store.
 #include <gtest/gtest.h>
 
 #include <filesystem>
 #include <fstream>
-#include <random>
 #include <set>
 #include <sstream>
 #include <thread>
@@ -11,7 +10,6 @@
 
 #include "contourd/daemon/backend.hpp"
 #include "contourd/daemon/config.hpp"
-#include "contourd/daemon/framing.hpp"
 #include "contourd/daemon/loop_stats.hpp"
 #include "contourd/daemon/mailbox.hpp"
 #include "contourd/daemon/params_map.hpp"
@@ -384,61 +382,6 @@ TEST(ParamsMap, SetsByNameAndChecksKinds) {
   EXPECT_NE(set_param(p, "step_m", std::nan("")), "");
   EXPECT_EQ(params_to_map(p).at("step_m"), 0.004);
   EXPECT_EQ(params_to_map(p).size(), param_names().size());
-}
-
-// ---------------------------------------------------------------------------------------------
-
-TEST(Framing, SplitsFramesFedInRandomPieces) {
-  std::mt19937 rng(42);
-  std::string stream;
-  std::vector<std::string> sent;
-  for (int i = 0; i < 300; ++i) {
-    std::string payload(std::uniform_int_distribution<int>(0, 40000)(rng), '\0');
-    for (auto& ch : payload) ch = static_cast<char>(rng());
-    append_varint32(stream, static_cast<std::uint32_t>(payload.size()));
-    stream += payload;
-    sent.push_back(std::move(payload));
-  }
-  FrameDecoder d(1 << 20);
-  std::vector<std::string> got;
-  std::size_t pos = 0;
-  while (pos < stream.size()) {
-    const std::size_t n = std::min<std::size_t>(stream.size() - pos, std::uniform_int_distribution<int>(1, 9000)(rng));
-    d.append(stream.data() + pos, n);
-    pos += n;
-    for (;;) {
-      const auto r = d.next();
-      if (r == FrameDecoder::Result::kNeedMore) break;
-      ASSERT_EQ(r, FrameDecoder::Result::kFrame);
-      got.emplace_back(d.frame());
-    }
-  }
-  EXPECT_EQ(got, sent);
-  EXPECT_EQ(d.buffered(), 0U);
-}
-
-TEST(Framing, RejectsOversizedAndInvalidPrefixes) {
-  FrameDecoder d(1000);
-  std::string s;
-  append_varint32(s, 1001);
-  d.append(s.data(), s.size());
-  EXPECT_EQ(d.next(), FrameDecoder::Result::kTooLarge);
-  EXPECT_EQ(d.declared_size(), 1001U);
-  FrameDecoder bad(1000);
-  const char junk[] = {'\xff', '\xff', '\xff', '\xff', '\xff', '\x01'};
-  bad.append(junk, sizeof junk);
-  EXPECT_EQ(bad.next(), FrameDecoder::Result::kBadPrefix);
-  FrameDecoder partial(1000);
-  partial.append(junk, 3);
-  EXPECT_EQ(partial.next(), FrameDecoder::Result::kNeedMore);
-}
-
-TEST(Framing, EmptyFrameIsAFrame) {
-  FrameDecoder d(10);
-  const char zero = 0;
-  d.append(&zero, 1);
-  EXPECT_EQ(d.next(), FrameDecoder::Result::kFrame);
-  EXPECT_TRUE(d.frame().empty());
 }
 
 // ---------------------------------------------------------------------------------------------

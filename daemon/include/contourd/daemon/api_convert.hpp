@@ -23,7 +23,4 @@ void fill_status(const StatusSnapshot& s, double period_s, double sim_speed, con
 void fill_info(const ContourMeta& m, contour::v1::ContourInfo& out);
 void fill_point(const tracker::ContourPoint& p, contour::v1::ContourPoint& out);
 
-/// The message serialised with its varint32 length prefix.
-std::string encode_frame(const google::protobuf::MessageLite& m);
-
 }  // namespace contourd::daemon

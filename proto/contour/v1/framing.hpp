@@ -1,17 +1,28 @@
 #pragma once
 /// @file
-/// varint32 length-delimited framing (protobuf's "delimited" format), independent of protobuf.
+/// The API's wire framing: each message is preceded by its size as a varint32 (protobuf's
+/// "delimited" format). One implementation for the daemon, the C++ client, the bench and the
+/// tests.
 
 #include <cstddef>
 #include <cstdint>
 #include <string>
 #include <string_view>
-#include <vector>
 
-namespace contourd::daemon {
+namespace google::protobuf {
+class MessageLite;
+}
+
+namespace contourd::wire {
+
+/// A varint32 is at most this long.
+inline constexpr std::size_t kMaxVarint32Bytes = 5;
 
 /// Appends the varint encoding of `value` to `out`.
 void append_varint32(std::string& out, std::uint32_t value);
+
+/// `m` serialised behind its varint32 size.
+std::string encode_frame(const google::protobuf::MessageLite& m);
 
 /// Splits a byte stream into frames. Feed bytes with append(); take frames with next().
 class FrameDecoder {
@@ -19,8 +30,8 @@ class FrameDecoder {
   enum class Result {
     kNeedMore,   ///< no complete frame buffered yet
     kFrame,      ///< `frame()` holds the next frame's payload (valid until the next call)
-    kTooLarge,   ///< the length prefix exceeds the limit (`declared_size()` says what it was)
-    kBadPrefix,  ///< the length prefix is not a valid varint32
+    kTooLarge,   ///< the size prefix exceeds the limit (`declared_size()` says what it was)
+    kBadPrefix,  ///< the size prefix is not a valid varint32
   };
 
   explicit FrameDecoder(std::size_t max_frame_bytes) : max_(max_frame_bytes) {}
@@ -43,4 +54,4 @@ class FrameDecoder {
   std::uint64_t declared_ = 0;
 };
 
-}  // namespace contourd::daemon
+}  // namespace contourd::wire

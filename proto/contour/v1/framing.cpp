@@ -1,6 +1,8 @@
-#include "contourd/daemon/framing.hpp"
+#include "contour/v1/framing.hpp"
 
-namespace contourd::daemon {
+#include <google/protobuf/message_lite.h>
+
+namespace contourd::wire {
 
 void append_varint32(std::string& out, std::uint32_t value) {
   while (value >= 0x80U) {
@@ -8,6 +10,17 @@ void append_varint32(std::string& out, std::uint32_t value) {
     value >>= 7;
   }
   out.push_back(static_cast<char>(value));
+}
+
+std::string encode_frame(const google::protobuf::MessageLite& m) {
+  std::string out;
+  const auto size = m.ByteSizeLong();
+  out.reserve(size + kMaxVarint32Bytes);
+  append_varint32(out, static_cast<std::uint32_t>(size));
+  const std::size_t head = out.size();
+  out.resize(head + size);
+  m.SerializeWithCachedSizesToArray(reinterpret_cast<std::uint8_t*>(out.data() + head));
+  return out;
 }
 
 void FrameDecoder::append(const char* data, std::size_t n) {
@@ -27,7 +40,7 @@ FrameDecoder::Result FrameDecoder::next() {
   std::uint64_t len = 0;
   std::size_t i = 0;
   bool done = false;
-  for (; i < avail && i < 5; ++i) {
+  for (; i < avail && i < kMaxVarint32Bytes; ++i) {
     const auto b = static_cast<std::uint8_t>(buf_[pos_ + i]);
     len |= static_cast<std::uint64_t>(b & 0x7FU) << (7 * i);
     if ((b & 0x80U) == 0) {
@@ -38,7 +51,7 @@ FrameDecoder::Result FrameDecoder::next() {
   }
   if (!done) {
     declared_ = 0;
-    if (i >= 5) return Result::kBadPrefix;
+    if (i >= kMaxVarint32Bytes) return Result::kBadPrefix;
     return Result::kNeedMore;
   }
   declared_ = len;
@@ -51,4 +64,4 @@ FrameDecoder::Result FrameDecoder::next() {
   return Result::kFrame;
 }
 
-}  // namespace contourd::daemon
+}  // namespace contourd::wire
