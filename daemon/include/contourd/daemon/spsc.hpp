@@ -1,13 +1,15 @@
 #pragma once
 /// @file
 /// Lock-free single-producer single-consumer ring of fixed capacity. No allocation after
-/// construction. T must be trivially copyable.
+/// construction. Values are moved in and out: plain data, or owning handles (a unique_ptr moves
+/// by copying a pointer), so neither end allocates.
 
 #include <atomic>
 #include <cstddef>
 #include <memory>
 #include <new>
 #include <type_traits>
+#include <utility>
 
 namespace contourd::daemon {
 
@@ -15,7 +17,8 @@ namespace contourd::daemon {
 /// RT-safe: try_push() and try_pop() are noexcept, wait-free and never allocate.
 template <typename T>
 class SpscRing {
-  static_assert(std::is_trivially_copyable_v<T>, "SpscRing holds trivially copyable values");
+  static_assert(std::is_nothrow_default_constructible_v<T> && std::is_nothrow_move_assignable_v<T>,
+                "SpscRing moves values without throwing");
 
  public:
   /// @param capacity rounded up to a power of two; at least 2.
@@ -27,12 +30,18 @@ class SpscRing {
   }
 
   [[nodiscard]] bool try_push(const T& value) noexcept {
+    T copy = value;
+    return try_push(std::move(copy));
+  }
+
+  /// Moves `value` in; on false (full) `value` is left as it was.
+  [[nodiscard]] bool try_push(T&& value) noexcept {
     const std::size_t head = head_.load(std::memory_order_relaxed);
     if (head - tail_cache_ > mask_) {
       tail_cache_ = tail_.load(std::memory_order_acquire);
       if (head - tail_cache_ > mask_) return false;
     }
-    slots_[head & mask_] = value;
+    slots_[head & mask_] = std::move(value);
     head_.store(head + 1, std::memory_order_release);
     return true;
   }
@@ -43,7 +52,7 @@ class SpscRing {
       head_cache_ = head_.load(std::memory_order_acquire);
       if (tail == head_cache_) return false;
     }
-    out = slots_[tail & mask_];
+    out = std::move(slots_[tail & mask_]);
     tail_.store(tail + 1, std::memory_order_release);
     return true;
   }
