@@ -28,7 +28,14 @@ add_library(contourd_daemon_lib STATIC
   src/notify.cpp
   src/store.cpp
   src/tracker_thread.cpp
+  src/tracker_link.cpp
+  src/stall_backend.cpp
   src/api_convert.cpp
+  src/device_health.cpp
+  src/lifecycle.cpp
+  src/api/session.cpp
+  src/api/listener.cpp
+  src/api/request_handler.cpp
   src/backend.cpp
   src/app.cpp
 )
@@ -37,7 +44,8 @@ target_include_directories(contourd_daemon_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR
   PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/gen)
 target_link_libraries(contourd_daemon_lib
   PUBLIC contourd::proto contourd::wire contourd::tracker contourd::drivers Threads::Threads
-  PRIVATE Boost::headers SQLite::SQLite3 spdlog::spdlog fmt::fmt tomlplusplus::tomlplusplus
+         Boost::headers fmt::fmt
+  PRIVATE SQLite::SQLite3 spdlog::spdlog tomlplusplus::tomlplusplus
           nlohmann_json::nlohmann_json PkgConfig::SYSTEMD)
 target_compile_definitions(contourd_daemon_lib PRIVATE
   CONTOURD_VERSION="${PROJECT_VERSION}"
@@ -54,4 +62,6 @@ target_compile_definitions(contourd PRIVATE CONTOURD_VERSION="${PROJECT_VERSION}
 contourd_target_defaults(contourd)
 # GCC 12 warns falsely about Boost 1.74's coroutine frame allocator (awaitable_frame_base's
 # sized operator delete); the allocation and deallocation functions do match.
-set_source_files_properties(src/app.cpp PROPERTIES COMPILE_OPTIONS -Wno-mismatched-new-delete)
+set(CONTOURD_COROUTINE_SOURCES src/app.cpp src/tracker_link.cpp src/device_health.cpp src/lifecycle.cpp
+    src/api/session.cpp src/api/listener.cpp src/api/request_handler.cpp)
+set_source_files_properties(${CONTOURD_COROUTINE_SOURCES} PROPERTIES COMPILE_OPTIONS -Wno-mismatched-new-delete)

@@ -1,6 +1,8 @@
 #include "contourd/daemon/api_convert.hpp"
 
 #include <cmath>
+#include <fmt/format.h>
+#include <map>
 
 #include "contourd/daemon/params_map.hpp"
 
@@ -115,6 +117,119 @@ void fill_point(const tracker::ContourPoint& p, v1::ContourPoint& out) {
   out.set_normal_x(p.n_in.x);
   out.set_normal_y(p.n_in.y);
   for (std::size_t i = 0; i < p.q_rad.n; ++i) out.add_q_rad(p.q_rad.v[i]);
+}
+
+void fill_event(const TrackerEvent& e, const std::string& message, v1::Event& out) {
+  out.set_tracker_time_s(e.t_s);
+  out.set_phase(to_proto(e.phase));
+  out.set_fault(fault_to_proto(static_cast<int>(e.fault)));
+  out.set_message(message);
+  out.set_contour_id(static_cast<std::uint64_t>(e.contour_id));
+}
+
+v1::Fault to_proto(DeviceFault f) noexcept {
+  switch (f) {
+    case DeviceFault::kNone: return v1::FAULT_NONE;
+    case DeviceFault::kArm: return v1::FAULT_ARM;
+    case DeviceFault::kForceRange: return v1::FAULT_SENSOR_RANGE;
+    case DeviceFault::kForceStale: return v1::FAULT_SENSOR_STALE;
+  }
+  return v1::FAULT_NONE;
+}
+
+void set_error(v1::Response& r, v1::Error::Code code, std::string field, std::string message) {
+  auto* e = r.mutable_error();
+  e->set_code(code);
+  e->set_field(std::move(field));
+  e->set_message(std::move(message));
+}
+
+void set_error(v1::Response& r, RequestError e) {
+  set_error(r, e.code, std::move(e.field), std::move(e.message));
+}
+
+namespace {
+
+RequestError invalid(std::string field, std::string message) {
+  return RequestError{v1::Error::INVALID_ARGUMENT, std::move(field), std::move(message)};
+}
+
+}  // namespace
+
+std::optional<RequestError> to_trace_start(const v1::StartTrace& m, const TraceDefaults& defaults,
+                                           const tracker::Kinematics& kin, TraceStart& out) {
+  tracker::TrackerParams p = defaults.params;
+  if (m.mode() == v1::TRACE_MODE_STEPWISE) p.mode = tracker::Mode::kStepwise;
+  else if (m.mode() == v1::TRACE_MODE_CONTINUOUS) p.mode = tracker::Mode::kContinuous;
+  else if (m.mode() != v1::TRACE_MODE_UNSPECIFIED)
+    return invalid("start_trace.mode", fmt::format("unknown mode {}", static_cast<int>(m.mode())));
+  if (m.direction() == v1::DIRECTION_CW) p.direction = tracker::Direction::kCw;
+  else if (m.direction() == v1::DIRECTION_CCW) p.direction = tracker::Direction::kCcw;
+  else if (m.direction() != v1::DIRECTION_UNSPECIFIED)
+    return invalid("start_trace.direction", fmt::format("unknown direction {}", static_cast<int>(m.direction())));
+  // Overrides, in name order so the first bad one reported is deterministic.
+  const std::map<std::string, double> overrides(m.params().begin(), m.params().end());
+  for (const auto& [name, value] : overrides) {
+    const std::string err = set_param(p, name, value);
+    if (!err.empty()) return invalid("start_trace.params." + name, err);
+  }
+  if (const auto issues = tracker::validate(p, kin); !issues.empty()) {
+    std::string msg;
+    for (const auto& i : issues) msg += (msg.empty() ? "" : "; ") + i.parameter + ": " + i.message;
+    return invalid("start_trace.params." + issues.front().parameter, msg);
+  }
+  if (m.has_start_x_mm() != m.has_start_y_mm())
+    return invalid(m.has_start_x_mm() ? "start_trace.start_y_mm" : "start_trace.start_x_mm",
+                   "give both start_x_mm and start_y_mm, or neither");
+  tracker::TraceRequest req;
+  const double x_mm = m.has_start_x_mm() ? m.start_x_mm() : defaults.start_x_mm;
+  const double y_mm = m.has_start_y_mm() ? m.start_y_mm() : defaults.start_y_mm;
+  if (!std::isfinite(x_mm) || !std::isfinite(y_mm))
+    return invalid(std::isfinite(x_mm) ? "start_trace.start_y_mm" : "start_trace.start_x_mm",
+                   "start point must be finite");
+  req.start_m = {x_mm * 1e-3, y_mm * 1e-3};
+  tracker::JointVector q;
+  if (!kin.inverse({req.start_m.x, req.start_m.y, p.tracing_height_m}, kin.spec().home_rad, q))
+    return invalid("start_trace.start_x_mm",
+                   fmt::format("start point ({:.1f}, {:.1f}) mm is not reachable at the tracing height {:.1f} mm",
+                               x_mm, y_mm, p.tracing_height_m * 1e3));
+  if (m.has_heading_deg()) {
+    if (!std::isfinite(m.heading_deg())) return invalid("start_trace.heading_deg", "heading must be finite");
+    req.heading_rad = m.heading_deg() * M_PI / 180.0;
+  } else if (defaults.heading_deg) {
+    req.heading_rad = *defaults.heading_deg * M_PI / 180.0;
+  } else {
+    // + 0.0: no "-0 deg"
+    req.heading_rad = (req.start_m.norm() > 1e-9) ? std::atan2(-req.start_m.y, -req.start_m.x) + 0.0 : 0.0;
+  }
+  // No start point given: the part may lie anywhere on the table, so search the reachable area
+  // (unless the configuration says to use the default start point as one approach line).
+  // The raster is TraceRequest's default (the reachable area, lines 15 mm apart).
+  req.search = m.search() || (!m.has_start_x_mm() && defaults.search_without_start);
+  out.params = p;
+  out.request = req;
+  out.start_x_mm = x_mm;
+  out.start_y_mm = y_mm;
+  return std::nullopt;
+}
+
+std::optional<RequestError> to_replay_start(const v1::StartReplay& m, ReplayStart& out) {
+  const double scale = m.speed_scale() == 0.0 ? 1.0 : m.speed_scale();
+  if (!(scale > 0.0 && scale <= 1.0))
+    return invalid("start_replay.speed_scale", fmt::format("speed_scale must be in (0, 1], got {}", m.speed_scale()));
+  if (!std::isfinite(m.normal_offset_mm()) || m.normal_offset_mm() < 0.0 || m.normal_offset_mm() > 50.0)
+    return invalid("start_replay.normal_offset_mm",
+                   fmt::format("normal_offset_mm must be in 0..50, got {}", m.normal_offset_mm()));
+  out.speed_scale = scale;
+  out.normal_offset_m = m.normal_offset_mm() * 1e-3;
+  return std::nullopt;
+}
+
+std::optional<RequestError> check_subscribe(const v1::Subscribe& m, double max_rate_hz) {
+  const double rate = m.rate_hz();
+  if (!(rate >= 0.1 && rate <= max_rate_hz))
+    return invalid("subscribe.rate_hz", fmt::format("rate_hz must be in 0.1..{}, got {}", max_rate_hz, rate));
+  return std::nullopt;
 }
 
 }  // namespace contourd::daemon

@@ -237,12 +237,12 @@ BackendSetup make_backend(const Config& config, const tracker::ArmSpec& arm) {
   if (config.backend != "sim") throw std::runtime_error(fmt::format("unknown backend '{}'", config.backend));
 #ifdef CONTOURD_HAVE_SIM
   sim::SimOptions o;
-  s.object_path = config.sim_object.empty() ? default_part_path() : config.sim_object;
+  s.object_path = config.sim.object.empty() ? default_part_path() : config.sim.object;
   o.part = sim::load_part(s.object_path);
   s.object_name = o.part.name;
   o.arm = arm;
-  o.seed = config.sim_seed;
-  if (!config.sim_noise) {
+  o.seed = config.sim.seed;
+  if (!config.sim.noise) {
     o.force_noise_sigma_n = 0.0;
     o.torque_noise_sigma_nm = 0.0;
   }

@@ -158,12 +158,12 @@ Config load_config_file(const std::string& path) {
       for (auto&& [k, v] : r.table(node, section)) {
         const std::string name(k.str());
         if (name == "log_level") {
-          c.log_level = r.string(v, "daemon.log_level");
-          if (!valid_log_level(c.log_level))
+          c.daemon.log_level = r.string(v, "daemon.log_level");
+          if (!valid_log_level(c.daemon.log_level))
             fail_at(path, v.source(), fmt::format("daemon.log_level must be one of trace, debug, info, "
-                                                  "warn, error, critical, off; got '{}'", c.log_level));
+                                                  "warn, error, critical, off; got '{}'", c.daemon.log_level));
         } else if (name == "shutdown_timeout_s") {
-          c.shutdown_timeout_s = r.positive(v, "daemon.shutdown_timeout_s");
+          c.daemon.shutdown_timeout_s = r.positive(v, "daemon.shutdown_timeout_s");
         } else {
           r.unknown(k, "daemon." + name);
         }
@@ -174,25 +174,25 @@ Config load_config_file(const std::string& path) {
         if (name == "listen") {
           const toml::array* arr = v.as_array();
           if (arr == nullptr) fail_at(path, v.source(), "api.listen must be an array of strings");
-          c.listen.clear();
+          c.api.listen.clear();
           for (const auto& item : *arr) {
             const std::string s = r.string(item, "api.listen[]");
             try {
-              c.listen.push_back(parse_listen_address(s));
+              c.api.listen.push_back(parse_listen_address(s));
             } catch (const ConfigError& e) {
               fail_at(path, item.source(), e.what());
             }
           }
         } else if (name == "max_frame_bytes") {
-          c.max_frame_bytes = static_cast<std::uint32_t>(r.integer(v, "api.max_frame_bytes", 1024, 64 << 20));
+          c.api.max_frame_bytes = static_cast<std::uint32_t>(r.integer(v, "api.max_frame_bytes", 1024, 64 << 20));
         } else if (name == "max_clients") {
-          c.max_clients = static_cast<std::uint32_t>(r.integer(v, "api.max_clients", 1, 4096));
+          c.api.max_clients = static_cast<std::uint32_t>(r.integer(v, "api.max_clients", 1, 4096));
         } else if (name == "max_subscribe_rate_hz") {
-          c.max_subscribe_rate_hz = r.positive(v, "api.max_subscribe_rate_hz");
-          if (c.max_subscribe_rate_hz > 1000.0)
+          c.api.max_subscribe_rate_hz = r.positive(v, "api.max_subscribe_rate_hz");
+          if (c.api.max_subscribe_rate_hz > 1000.0)
             fail_at(path, v.source(), "api.max_subscribe_rate_hz must be at most 1000");
         } else if (name == "socket_mode") {
-          c.socket_mode = static_cast<std::uint32_t>(r.integer(v, "api.socket_mode", 0, 0777));
+          c.api.socket_mode = static_cast<std::uint32_t>(r.integer(v, "api.socket_mode", 0, 0777));
         } else {
           r.unknown(k, "api." + name);
         }
@@ -201,13 +201,13 @@ Config load_config_file(const std::string& path) {
       for (auto&& [k, v] : r.table(node, section)) {
         const std::string name(k.str());
         if (name == "db") {
-          c.db_path = r.string(v, "store.db");
-          if (c.db_path.empty()) fail_at(path, v.source(), "store.db must not be empty");
+          c.store.db_path = r.string(v, "store.db");
+          if (c.store.db_path.empty()) fail_at(path, v.source(), "store.db must not be empty");
         } else if (name == "batch_points") {
-          c.batch_points = static_cast<std::uint32_t>(r.integer(v, "store.batch_points", 1, 100000));
+          c.store.batch_points = static_cast<std::uint32_t>(r.integer(v, "store.batch_points", 1, 100000));
         } else if (name == "batch_interval_s") {
-          c.batch_interval_s = r.positive(v, "store.batch_interval_s");
-          if (c.batch_interval_s > 10.0) fail_at(path, v.source(), "store.batch_interval_s must be at most 10");
+          c.store.batch_interval_s = r.positive(v, "store.batch_interval_s");
+          if (c.store.batch_interval_s > 10.0) fail_at(path, v.source(), "store.batch_interval_s must be at most 10");
         } else {
           r.unknown(k, "store." + name);
         }
@@ -216,28 +216,28 @@ Config load_config_file(const std::string& path) {
       for (auto&& [k, v] : r.table(node, section)) {
         const std::string name(k.str());
         if (name == "period_s") {
-          c.period_s = r.positive(v, "tracker.period_s");
-          if (c.period_s < 0.0001 || c.period_s > 0.1)
-            fail_at(path, v.source(), fmt::format("tracker.period_s must be in 0.0001..0.1, got {}", c.period_s));
+          c.loop.period_s = r.positive(v, "tracker.period_s");
+          if (c.loop.period_s < 0.0001 || c.loop.period_s > 0.1)
+            fail_at(path, v.source(), fmt::format("tracker.period_s must be in 0.0001..0.1, got {}", c.loop.period_s));
         } else if (name == "realtime") {
-          c.realtime = r.boolean(v, "tracker.realtime");
+          c.loop.realtime = r.boolean(v, "tracker.realtime");
         } else if (name == "rt_priority") {
-          c.rt_priority = static_cast<int>(r.integer(v, "tracker.rt_priority", 1, 99));
+          c.loop.rt_priority = static_cast<int>(r.integer(v, "tracker.rt_priority", 1, 99));
         } else if (name == "start_x_mm") {
-          c.start_x_mm = r.number(v, "tracker.start_x_mm");
+          c.trace.start_x_mm = r.number(v, "tracker.start_x_mm");
         } else if (name == "start_y_mm") {
-          c.start_y_mm = r.number(v, "tracker.start_y_mm");
+          c.trace.start_y_mm = r.number(v, "tracker.start_y_mm");
         } else if (name == "heading_deg") {
-          c.heading_deg = r.number(v, "tracker.heading_deg");
+          c.trace.heading_deg = r.number(v, "tracker.heading_deg");
         } else if (name == "search_without_start") {
-          c.search_without_start = r.boolean(v, "tracker.search_without_start");
+          c.trace.search_without_start = r.boolean(v, "tracker.search_without_start");
         } else if (name == "mode") {
           bool ok = false;
-          c.params.mode = parse_mode(r.string(v, "tracker.mode"), ok);
+          c.trace.params.mode = parse_mode(r.string(v, "tracker.mode"), ok);
           if (!ok) fail_at(path, v.source(), "tracker.mode must be \"continuous\" or \"stepwise\"");
         } else if (name == "direction") {
           bool ok = false;
-          c.params.direction = parse_direction(r.string(v, "tracker.direction"), ok);
+          c.trace.params.direction = parse_direction(r.string(v, "tracker.direction"), ok);
           if (!ok) fail_at(path, v.source(), "tracker.direction must be \"cw\" or \"ccw\"");
         } else if (name == "params") {
           for (auto&& [pk, pv] : r.table(v, "tracker.params")) {
@@ -248,9 +248,9 @@ Config load_config_file(const std::string& path) {
             if (kind == 'b') value = r.boolean(pv, "tracker.params." + pname) ? 1.0 : 0.0;
             else if (kind == 'i') value = static_cast<double>(r.integer(pv, "tracker.params." + pname, -2000000000, 2000000000));
             else value = r.number(pv, "tracker.params." + pname);
-            const std::string err = set_param(c.params, pname, value);
+            const std::string err = set_param(c.trace.params, pname, value);
             if (!err.empty()) fail_at(path, pv.source(), err);
-            c.param_overrides[pname] = value;
+            c.trace.param_overrides[pname] = value;
           }
         } else {
           r.unknown(k, "tracker." + name);
@@ -272,18 +272,18 @@ Config load_config_file(const std::string& path) {
       for (auto&& [k, v] : r.table(node, section)) {
         const std::string name(k.str());
         if (name == "object") {
-          c.sim_object = r.string(v, "sim.object");
+          c.sim.object = r.string(v, "sim.object");
         } else if (name == "speed") {
           try {
-            if (v.is_string()) c.sim_speed = parse_sim_speed(r.string(v, "sim.speed"), "sim.speed");
-            else c.sim_speed = parse_sim_speed(fmt::format("{}", r.number(v, "sim.speed")), "sim.speed");
+            if (v.is_string()) c.sim.speed = parse_sim_speed(r.string(v, "sim.speed"), "sim.speed");
+            else c.sim.speed = parse_sim_speed(fmt::format("{}", r.number(v, "sim.speed")), "sim.speed");
           } catch (const ConfigError& e) {
             fail_at(path, v.source(), e.what());
           }
         } else if (name == "seed") {
-          c.sim_seed = static_cast<std::uint64_t>(r.integer(v, "sim.seed", 0, INT64_MAX));
+          c.sim.seed = static_cast<std::uint64_t>(r.integer(v, "sim.seed", 0, INT64_MAX));
         } else if (name == "noise") {
-          c.sim_noise = r.boolean(v, "sim.noise");
+          c.sim.noise = r.boolean(v, "sim.noise");
         } else {
           r.unknown(k, "sim." + name);
         }
@@ -354,25 +354,25 @@ Config parse_command_line(int argc, const char* const* argv, CommandLine& cmd) {
     } else if (a == "--sim") {
       c.backend = "sim";
     } else if (a == "--object") {
-      c.sim_object = need("a PART.json");
+      c.sim.object = need("a PART.json");
     } else if (a == "--sim-speed") {
-      c.sim_speed = parse_sim_speed(need("max or a FACTOR"), "--sim-speed");
+      c.sim.speed = parse_sim_speed(need("max or a FACTOR"), "--sim-speed");
     } else if (a == "--listen") {
-      if (!listen_from_flags) c.listen.clear();
+      if (!listen_from_flags) c.api.listen.clear();
       listen_from_flags = true;
       try {
-        c.listen.push_back(parse_listen_address(need("unix:PATH or tcp:HOST:PORT")));
+        c.api.listen.push_back(parse_listen_address(need("unix:PATH or tcp:HOST:PORT")));
       } catch (const ConfigError& e) {
         throw ConfigError(fmt::format("--listen: {}", e.what()));
       }
     } else if (a == "--db") {
-      c.db_path = need("a PATH");
-      if (c.db_path.empty()) throw ConfigError("--db: empty path");
+      c.store.db_path = need("a PATH");
+      if (c.store.db_path.empty()) throw ConfigError("--db: empty path");
     } else if (a == "--log-level") {
-      c.log_level = need("a LEVEL");
-      if (!valid_log_level(c.log_level))
+      c.daemon.log_level = need("a LEVEL");
+      if (!valid_log_level(c.daemon.log_level))
         throw ConfigError(fmt::format("--log-level must be one of trace, debug, info, warn, error, "
-                                      "critical, off; got '{}'", c.log_level));
+                                      "critical, off; got '{}'", c.daemon.log_level));
     } else if (a == "--check-config") {
       cmd.check_config = true;
     } else if (a == "--help" || a == "-h") {
@@ -389,7 +389,7 @@ Config parse_command_line(int argc, const char* const* argv, CommandLine& cmd) {
 void resolve_paths(Config& c, std::vector<std::string>& notes) {
   const std::string uid = std::to_string(::getuid());
   const std::string home = env_or("HOME", "/tmp");
-  if (c.listen.empty()) {
+  if (c.api.listen.empty()) {
     fs::path dir = first_dir(env_or("RUNTIME_DIRECTORY", "/run/contourd"));
     if (!dir_writable(dir)) {
       const char* xdg = std::getenv("XDG_RUNTIME_DIR");
@@ -401,9 +401,9 @@ void resolve_paths(Config& c, std::vector<std::string>& notes) {
     }
     ListenAddress a;
     a.path = (dir / "api.sock").string();
-    c.listen.push_back(a);
+    c.api.listen.push_back(a);
   }
-  if (c.db_path.empty()) {
+  if (c.store.db_path.empty()) {
     fs::path dir = first_dir(env_or("STATE_DIRECTORY", "/var/lib/contourd"));
     if (!dir_writable(dir)) {
       const fs::path user = fs::path(env_or("XDG_STATE_HOME", home + "/.local/state")) / "contourd";
@@ -411,36 +411,36 @@ void resolve_paths(Config& c, std::vector<std::string>& notes) {
       dir = user;
       dir_writable(dir);
     }
-    c.db_path = (dir / "contours.db").string();
+    c.store.db_path = (dir / "contours.db").string();
   }
 }
 
 std::string Config::to_toml() const {
   toml::table root;
-  root.insert("daemon", toml::table{{"log_level", log_level}, {"shutdown_timeout_s", shutdown_timeout_s}});
+  root.insert("daemon", toml::table{{"log_level", daemon.log_level}, {"shutdown_timeout_s", daemon.shutdown_timeout_s}});
   toml::array l;
-  for (const auto& a : listen) l.push_back(a.to_string());
+  for (const auto& a : api.listen) l.push_back(a.to_string());
   root.insert("api", toml::table{{"listen", l},
-                                 {"max_frame_bytes", static_cast<std::int64_t>(max_frame_bytes)},
-                                 {"max_clients", static_cast<std::int64_t>(max_clients)},
-                                 {"max_subscribe_rate_hz", max_subscribe_rate_hz},
-                                 {"socket_mode", static_cast<std::int64_t>(socket_mode)}});
+                                 {"max_frame_bytes", static_cast<std::int64_t>(api.max_frame_bytes)},
+                                 {"max_clients", static_cast<std::int64_t>(api.max_clients)},
+                                 {"max_subscribe_rate_hz", api.max_subscribe_rate_hz},
+                                 {"socket_mode", static_cast<std::int64_t>(api.socket_mode)}});
   if (auto* mode = root["api"]["socket_mode"].as_integer()) mode->flags(toml::value_flags::format_as_octal);
-  root.insert("store", toml::table{{"db", db_path},
-                                   {"batch_points", static_cast<std::int64_t>(batch_points)},
-                                   {"batch_interval_s", batch_interval_s}});
+  root.insert("store", toml::table{{"db", store.db_path},
+                                   {"batch_points", static_cast<std::int64_t>(store.batch_points)},
+                                   {"batch_interval_s", store.batch_interval_s}});
   toml::table params;
-  for (const auto& [k, v] : param_overrides) {
+  for (const auto& [k, v] : trace.param_overrides) {
     const char kind = param_kind(k);
     if (kind == 'b') params.insert(k, v != 0.0);
     else if (kind == 'i') params.insert(k, static_cast<std::int64_t>(v));
     else params.insert(k, v);
   }
-  toml::table tr{{"period_s", period_s}, {"realtime", realtime}, {"rt_priority", rt_priority},
-                 {"start_x_mm", start_x_mm}, {"start_y_mm", start_y_mm},
-                 {"search_without_start", search_without_start},
-                 {"mode", to_string(this->params.mode)}, {"direction", to_string(this->params.direction)}};
-  if (heading_deg) tr.insert("heading_deg", *heading_deg);
+  toml::table tr{{"period_s", loop.period_s}, {"realtime", loop.realtime}, {"rt_priority", loop.rt_priority},
+                 {"start_x_mm", trace.start_x_mm}, {"start_y_mm", trace.start_y_mm},
+                 {"search_without_start", trace.search_without_start},
+                 {"mode", to_string(trace.params.mode)}, {"direction", to_string(trace.params.direction)}};
+  if (trace.heading_deg) tr.insert("heading_deg", *trace.heading_deg);
   tr.insert("params", params);
   root.insert("tracker", tr);
   root.insert("backend", toml::table{{"type", backend}});
@@ -451,10 +451,10 @@ std::string Config::to_toml() const {
       // cannot happen: the text is toml++'s own output of a parsed table
     }
   }
-  toml::table sim{{"object", sim_object}, {"seed", static_cast<std::int64_t>(sim_seed)}, {"noise", sim_noise}};
-  if (sim_speed == 0.0) sim.insert("speed", "max");
-  else sim.insert("speed", sim_speed);
-  root.insert("sim", sim);
+  toml::table sim_table{{"object", sim.object}, {"seed", static_cast<std::int64_t>(sim.seed)}, {"noise", sim.noise}};
+  if (sim.speed == 0.0) sim_table.insert("speed", "max");
+  else sim_table.insert("speed", sim.speed);
+  root.insert("sim", sim_table);
   std::ostringstream os;
   os << root;
   return os.str();

@@ -33,7 +33,7 @@ int main(int argc, char** argv) {
     return 0;
   }
   try {
-    setup_logging(config.log_level);
+    setup_logging(config.daemon.log_level);
     std::vector<std::string> notes;
     resolve_paths(config, notes);
     if (cmd.check_config) {

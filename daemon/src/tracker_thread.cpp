@@ -2,8 +2,10 @@
 
 #include <pthread.h>
 #include <sched.h>
+#include <sys/eventfd.h>
 #include <sys/mman.h>
 #include <time.h>
+#include <unistd.h>
 
 #include <cerrno>
 #include <chrono>
@@ -11,6 +13,8 @@
 #include <cstring>
 #include <fmt/format.h>
 #include <future>
+#include <system_error>
+#include <utility>
 
 namespace contourd::daemon {
 namespace {
@@ -43,6 +47,16 @@ bool ends_trace(Phase p) noexcept {
   return p == Phase::kIdle || p == Phase::kDone || p == Phase::kClosed || p == Phase::kFault;
 }
 
+// Store ring slots points leave free, so that an end marker always finds one.
+constexpr std::size_t kEndSlots = 4;
+
+template <class... F>
+struct Overloaded : F... {
+  using F::operator()...;
+};
+template <class... F>
+Overloaded(F...) -> Overloaded<F...>;
+
 }  // namespace
 
 Activity activity_of(Phase p) noexcept {
@@ -60,6 +74,30 @@ Activity activity_of(Phase p) noexcept {
     case Phase::kDone: return Activity::kIdle;
   }
   return Activity::kIdle;
+}
+
+TrackerChannel::TrackerChannel() : wake_fd_(::eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC)) {
+  if (wake_fd_ < 0) throw std::system_error(errno, std::generic_category(), "tracker link: eventfd");
+}
+
+TrackerChannel::~TrackerChannel() { ::close(wake_fd_); }
+
+void TrackerChannel::put_reply(CommandReply&& r) noexcept {
+  // Cannot be full: the I/O end keeps at most kSlots commands outstanding.
+  (void)replies_.try_push(std::move(r));
+  queued_ = true;
+}
+
+bool TrackerChannel::put_event(const TrackerEvent& e) noexcept {
+  if (!events_.try_push(e)) return false;
+  queued_ = true;
+  return true;
+}
+
+void TrackerChannel::wake_io() noexcept {
+  if (!queued_) return;
+  queued_ = false;
+  (void)::eventfd_write(wake_fd_, 1);  // non-blocking; a full counter is still readable
 }
 
 TrackerThread::TrackerThread(drivers::Backend& backend, const tracker::Kinematics& arm,
@@ -108,82 +146,96 @@ void TrackerThread::stop() {
   if (thread_.joinable()) thread_.join();
 }
 
-void TrackerThread::reply(std::uint64_t id, bool ok, tracker::Tracker* dispose, const char* msg) noexcept {
+void TrackerThread::reply(std::uint64_t id, bool ok, const char* msg, Disposal disposal) noexcept {
   CommandReply r;
   r.id = id;
   r.ok = ok;
-  r.dispose = dispose;
+  r.disposal = std::move(disposal);
   copy_text(r.message, sizeof r.message, msg);
-  // The sender never has more than the queue's capacity outstanding; a full queue would lose a
-  // reply and the I/O thread times the command out.
-  (void)replies_.try_push(r);
+  channel_.put_reply(std::move(r));
   ++snap_.commands_done;
 }
 
-void TrackerThread::handle_command(const TrackerCommand& c) noexcept {
-  using K = TrackerCommand::Kind;
+void TrackerThread::start_trace(std::uint64_t id, command::StartTrace& c) noexcept {
   const Phase phase = tracker_->phase();
-  switch (c.kind) {
-    case K::kStartTrace: {
-      if (!(phase == Phase::kIdle || phase == Phase::kDone || phase == Phase::kClosed) || contour_id_ != 0) {
-        reply(c.id, false, c.fresh, "busy: the tracker is not idle");
-        return;
-      }
-      if (!c.fresh->start(c.request)) {
-        reply(c.id, false, c.fresh, "the tracker refused to start");
-        return;
-      }
-      tracker::Tracker* old = tracker_.release();
-      tracker_.reset(c.fresh);
-      contour_id_ = c.contour_id;
-      motion_ = Activity::kTracing;
-      shutdown_abort_ = false;
-      client_abort_ = false;
-      trace_seen_active_ = false;
-      snap_.contour_id = c.contour_id;
-      snap_.points = 0;
-      snap_.mode = tracker_->params().mode;
-      snap_.fault_message[0] = '\0';
-      reply(c.id, true, old, "trace started");
-      return;
-    }
-    case K::kStartReplay:
-      if (tracker_->start_replay(c.plan)) {
-        motion_ = Activity::kReplaying;
-        reply(c.id, true, nullptr, "replay started");
-      }
-      else reply(c.id, false, nullptr, "busy: the tracker is not idle");
-      return;
-    case K::kHome:
-      if (tracker_->home()) {
-        motion_ = Activity::kHoming;
-        reply(c.id, true, nullptr, "homing");
-      }
-      else reply(c.id, false, nullptr, "busy: the tracker is not idle");
-      return;
-    case K::kAbort:
-      if (contour_id_ != 0) client_abort_ = true;
-      tracker_->abort();
-      reply(c.id, true, nullptr, activity_of(phase) == Activity::kIdle ? "nothing to abort" : "aborting: retreating");
-      return;
-    case K::kShutdown:
-      if (contour_id_ != 0) shutdown_abort_ = true;
-      tracker_->abort();
-      reply(c.id, true, nullptr, "stopping: retreating");
-      return;
-    case K::kEStop:
-      tracker_->estop();
-      reply(c.id, true, nullptr, "emergency stop: holding position");
-      return;
-    case K::kResetFault:
-      if (tracker_->reset_fault()) reply(c.id, true, nullptr, "fault reset");
-      else reply(c.id, false, nullptr, "not in fault (or the arm is not backed off yet)");
-      return;
+  Disposal refused;
+  refused.tracker = std::move(c.fresh);
+  if (!(phase == Phase::kIdle || phase == Phase::kDone || phase == Phase::kClosed) || contour_id_ != 0 ||
+      end_held_) {
+    reply(id, false, "busy: the tracker is not idle", std::move(refused));
+    return;
   }
+  if (!refused.tracker || !refused.tracker->start(c.request)) {
+    reply(id, false, "the tracker refused to start", std::move(refused));
+    return;
+  }
+  Disposal old;
+  old.tracker = std::exchange(tracker_, std::move(refused.tracker));
+  contour_id_ = c.contour_id;
+  motion_ = Activity::kTracing;
+  shutdown_abort_ = false;
+  client_abort_ = false;
+  trace_seen_active_ = false;
+  snap_.contour_id = c.contour_id;
+  snap_.points = 0;
+  snap_.mode = tracker_->params().mode;
+  snap_.fault_message[0] = '\0';
+  reply(id, true, "trace started", std::move(old));
+}
+
+void TrackerThread::start_replay(std::uint64_t id, command::StartReplay& c) noexcept {
+  Disposal d;
+  if (!c.plan || !tracker_->start_replay(c.plan.get())) {
+    d.plan = std::move(c.plan);
+    reply(id, false, "busy: the tracker is not idle", std::move(d));
+    return;
+  }
+  // The tracker was idle, so the previous plan is no longer in use.
+  d.plan = std::exchange(plan_, std::move(c.plan));
+  motion_ = Activity::kReplaying;
+  reply(id, true, "replay started", std::move(d));
+}
+
+void TrackerThread::handle_command(TrackerCommand& c) noexcept {
+  const Phase phase = tracker_->phase();
+  const std::uint64_t id = c.id;
+  std::visit(Overloaded{
+                 [&](command::StartTrace& m) { start_trace(id, m); },
+                 [&](command::StartReplay& m) { start_replay(id, m); },
+                 [&](command::Home&) {
+                   if (tracker_->home()) {
+                     motion_ = Activity::kHoming;
+                     reply(id, true, "homing");
+                   } else {
+                     reply(id, false, "busy: the tracker is not idle");
+                   }
+                 },
+                 [&](command::Abort&) {
+                   if (contour_id_ != 0) client_abort_ = true;
+                   tracker_->abort();
+                   reply(id, true,
+                         activity_of(phase) == Activity::kIdle ? "nothing to abort" : "aborting: retreating");
+                 },
+                 [&](command::Shutdown&) {
+                   if (contour_id_ != 0) shutdown_abort_ = true;
+                   tracker_->abort();
+                   reply(id, true, "stopping: retreating");
+                 },
+                 [&](command::EStop&) {
+                   tracker_->estop();
+                   reply(id, true, "emergency stop: holding position");
+                 },
+                 [&](command::ResetFault&) {
+                   if (tracker_->reset_fault()) reply(id, true, "fault reset");
+                   else reply(id, false, "not in fault (or the arm is not backed off yet)");
+                 },
+             },
+             c.body);
 }
 
 void TrackerThread::end_contour(const tracker::TrackerOutput& out) noexcept {
-  StoreRecord r;
+  StoreRecord& r = end_;
+  r = StoreRecord{};
   r.kind = StoreRecord::Kind::kEnd;
   r.contour_id = contour_id_;
   r.closed = out.closed;
@@ -199,9 +251,16 @@ void TrackerThread::end_contour(const tracker::TrackerOutput& out) noexcept {
   }
   r.complete = out.closed && r.fault == 0;
   copy_text(snap_.fault_message, sizeof snap_.fault_message, r.message);
-  // The store thread drains continuously; spin briefly rather than lose the end marker.
-  for (int i = 0; i < 1000 && !store_ring_.try_push(r); ++i) sleep_until_s(mono_s() + 0.001);
+  // Points leave kEndSlots free, so this normally goes at once; if not, it is held (and no
+  // point overtakes it) until the store thread has made room.
+  end_held_ = true;
+  (void)flush_end();
   contour_id_ = 0;
+}
+
+bool TrackerThread::flush_end() noexcept {
+  if (end_held_ && store_ring_.try_push(end_)) end_held_ = false;
+  return !end_held_;
 }
 
 void TrackerThread::publish(const tracker::TrackerOutput& out) noexcept {
@@ -246,24 +305,18 @@ void TrackerThread::run() noexcept {
 
   double next_wake_s = mono_s();
   std::uint64_t cycle = 0;
+  TrackerCommand c;
   while (!stop_.load(std::memory_order_acquire)) {
-    const double stall = stall_s_.exchange(0.0, std::memory_order_acq_rel);
-    if (stall > 0.0) {
-      sleep_until_s(mono_s() + stall);  // test hook: a stalled tracker thread
-      next_wake_s = mono_s();
-    }
     const double t0 = mono_s();
-    if (t0 - next_wake_s > wall_period_s && cycle > 0) {
-      ++snap_.overruns;
-      const double late_us = (t0 - next_wake_s) * 1e6;
-      if (late_us > snap_.jitter_max_us) snap_.jitter_max_us = late_us;
-    } else if (!max_speed && cycle > 0) {
+    // Full-speed lock-step has no schedule to be late for, except after an idle wait.
+    const bool started_late = cycle > 0 && t0 - next_wake_s > wall_period_s;
+    if (cycle > 0 && (started_late || !max_speed)) {
       const double late_us = (t0 - next_wake_s) * 1e6;
       if (late_us > snap_.jitter_max_us) snap_.jitter_max_us = late_us;
     }
 
-    TrackerCommand c;
-    for (int k = 0; k < 4 && commands_.try_pop(c); ++k) handle_command(c);
+    for (int k = 0; k < 4 && channel_.take_command(c); ++k) handle_command(c);
+    const bool end_stored = flush_end();
 
     // Lock-step at full speed must not outrun the store thread: hold the world still instead.
     const bool store_backlog = lockstep && store_ring_.size_approx() + 64 > store_ring_.capacity();
@@ -299,7 +352,8 @@ void TrackerThread::run() noexcept {
         r.kind = StoreRecord::Kind::kPoint;
         r.contour_id = contour_id_;
         r.point = out.point;
-        if (!store_ring_.try_push(r)) ++snap_.dropped_points;
+        const bool room = end_stored && store_ring_.size_approx() + kEndSlots < store_ring_.capacity();
+        if (!room || !store_ring_.try_push(std::move(r))) ++snap_.dropped_points;
       }
       if (out.transition || out.phase != last_phase_) {
         TrackerEvent e;
@@ -310,7 +364,7 @@ void TrackerThread::run() noexcept {
         copy_text(e.message, sizeof e.message, out.message);
         copy_text(snap_.message, sizeof snap_.message, out.message);
         if (out.fault != FaultCode::kNone) copy_text(snap_.fault_message, sizeof snap_.fault_message, out.message);
-        if (!events_.try_push(e)) ++snap_.dropped_events;
+        if (!channel_.put_event(e)) ++snap_.dropped_events;
         last_phase_ = out.phase;
       }
       if (contour_id_ != 0) {
@@ -319,10 +373,12 @@ void TrackerThread::run() noexcept {
       }
     }
 
+    channel_.wake_io();
     const double t1 = mono_s();
     hist_.add((t1 - t0) * 1e6);
     ++snap_.cycles;
-    if ((t1 - t0) > wall_period_s && !max_speed) ++snap_.overruns;
+    // One overrun per cycle that missed its slot, by starting late or by running long.
+    if (started_late || ((t1 - t0) > wall_period_s && !max_speed)) ++snap_.overruns;
     if ((cycle & 255U) == 0) {
       snap_.cycle_p50_us = hist_.quantile_us(0.50);
       snap_.cycle_p99_us = hist_.quantile_us(0.99);
@@ -349,6 +405,10 @@ void TrackerThread::run() noexcept {
     out.fault = FaultCode::kNone;
     end_contour(out);
   }
+  // Stopping, off the loop: the store thread still drains (it stops after this thread), so a
+  // held end marker gets a slot within a few milliseconds.
+  for (int i = 0; i < 1000 && !flush_end(); ++i) sleep_until_s(mono_s() + 0.001);
+  channel_.wake_io();
   snap_.activity = activity_of(out.phase);
   status_.publish(snap_);
 }

@@ -81,14 +81,14 @@ Config from_args(std::vector<const char*> args) {
 TEST(Config, ShippedExampleParsesToTheDefaults) {
   const Config c = load_config_file(CONTOURD_SOURCE_DIR "/systemd/contourd.toml");
   const Config d;
-  EXPECT_EQ(c.log_level, d.log_level);
-  EXPECT_EQ(c.max_frame_bytes, d.max_frame_bytes);
-  EXPECT_EQ(c.socket_mode, 0660U);
-  EXPECT_EQ(c.period_s, d.period_s);
-  EXPECT_EQ(c.batch_points, d.batch_points);
-  EXPECT_EQ(c.sim_speed, d.sim_speed);
-  EXPECT_TRUE(c.listen.empty());
-  EXPECT_TRUE(c.db_path.empty());
+  EXPECT_EQ(c.daemon.log_level, d.daemon.log_level);
+  EXPECT_EQ(c.api.max_frame_bytes, d.api.max_frame_bytes);
+  EXPECT_EQ(c.api.socket_mode, 0660U);
+  EXPECT_EQ(c.loop.period_s, d.loop.period_s);
+  EXPECT_EQ(c.store.batch_points, d.store.batch_points);
+  EXPECT_EQ(c.sim.speed, d.sim.speed);
+  EXPECT_TRUE(c.api.listen.empty());
+  EXPECT_TRUE(c.store.db_path.empty());
 }
 
 TEST(Config, ShippedExampleDocumentsEveryTrackerParameter) {
@@ -326,14 +326,14 @@ TEST(Config, FlagsOverrideTheFile) {
                             "[store]\ndb = \"/tmp/file.db\"\n[daemon]\nlog_level = \"warn\"\n[sim]\nspeed = 2\n");
   const Config c = from_args({"--config", f.c_str(), "--db", "/tmp/flag.db", "--listen", "unix:/tmp/b.sock",
                               "--sim-speed", "max", "--log-level=debug"});
-  EXPECT_EQ(c.db_path, "/tmp/flag.db");
-  ASSERT_EQ(c.listen.size(), 1U);
-  EXPECT_EQ(c.listen[0].to_string(), "unix:/tmp/b.sock");
-  EXPECT_EQ(c.sim_speed, 0.0);
-  EXPECT_EQ(c.log_level, "debug");
+  EXPECT_EQ(c.store.db_path, "/tmp/flag.db");
+  ASSERT_EQ(c.api.listen.size(), 1U);
+  EXPECT_EQ(c.api.listen[0].to_string(), "unix:/tmp/b.sock");
+  EXPECT_EQ(c.sim.speed, 0.0);
+  EXPECT_EQ(c.daemon.log_level, "debug");
   const Config file_only = from_args({"--config", f.c_str()});
-  EXPECT_EQ(file_only.listen.size(), 2U);
-  EXPECT_EQ(file_only.sim_speed, 2.0);
+  EXPECT_EQ(file_only.api.listen.size(), 2U);
+  EXPECT_EQ(file_only.sim.speed, 2.0);
 }
 
 TEST(Config, UnknownFlagIsRejected) {
@@ -361,13 +361,13 @@ TEST(Config, NonLoopbackTcpIsRefusedNamingTheAuthenticatedTransport) {
 TEST(Config, EffectiveTomlReadsBack) {
   const auto dir = temp_dir("toml");
   Config c = from_args({"--listen", "tcp:127.0.0.1:7451", "--db", "/tmp/x.db", "--sim-speed", "3"});
-  c.param_overrides["step_m"] = 0.002;
-  (void)set_param(c.params, "step_m", 0.002);
+  c.trace.param_overrides["step_m"] = 0.002;
+  (void)set_param(c.trace.params, "step_m", 0.002);
   const auto f = write_file(dir / "round.toml", c.to_toml());
   const Config back = load_config_file(f.string());
-  EXPECT_EQ(back.listen.at(0).to_string(), "tcp:127.0.0.1:7451");
-  EXPECT_EQ(back.sim_speed, 3.0);
-  EXPECT_EQ(back.params.step_m, 0.002);
+  EXPECT_EQ(back.api.listen.at(0).to_string(), "tcp:127.0.0.1:7451");
+  EXPECT_EQ(back.sim.speed, 3.0);
+  EXPECT_EQ(back.trace.params.step_m, 0.002);
 }
 
 TEST(ParamsMap, SetsByNameAndChecksKinds) {

@@ -120,36 +120,34 @@ struct Rig {
     if (tt) tt->stop();
   }
 
-  /// Sends a command and waits for its reply; deletes what the reply hands back.
-  bool command(TrackerCommand c) {
+  /// Sends a command and waits for its reply; what the reply hands back is destroyed here.
+  bool command(CommandBody body) {
+    TrackerCommand c;
     c.id = ++next_id;
-    if (!tt->send(c)) return false;
+    c.body = std::move(body);
+    const std::uint64_t id = c.id;
+    if (!tt->send(std::move(c))) return false;
     const auto end = std::chrono::steady_clock::now() + std::chrono::seconds(10);
     CommandReply r;
     while (std::chrono::steady_clock::now() < end) {
       while (tt->poll_reply(r)) {
-        delete r.dispose;
-        if (r.id == c.id) return r.ok;
+        r.disposal = {};
+        if (r.id == id) return r.ok;
       }
       std::this_thread::sleep_for(std::chrono::milliseconds(1));
     }
-    ADD_FAILURE() << "no reply to command " << c.id;
+    ADD_FAILURE() << "no reply to command " << id;
     return false;
   }
   bool start_trace(tracker::Mode mode, std::int64_t contour_id) {
     tracker::TrackerParams p = params;
     p.mode = mode;
-    TrackerCommand c;
-    c.kind = TrackerCommand::Kind::kStartTrace;
-    c.fresh = new tracker::Tracker(kin, p);
+    command::StartTrace c;
+    c.fresh = std::make_unique<tracker::Tracker>(kin, p);
     c.contour_id = contour_id;
-    return command(c);
+    return command(std::move(c));
   }
-  bool simple(TrackerCommand::Kind kind) {
-    TrackerCommand c;
-    c.kind = kind;
-    return command(c);
-  }
+  bool simple(CommandBody body) { return command(std::move(body)); }
   /// Waits until the status satisfies `pred` (the loop publishes every cycle), draining events.
   template <class Pred>
   bool wait_status(Pred pred, double timeout_s = 60.0) {
@@ -194,32 +192,31 @@ TEST(TrackerLoop, NeverAllocatesWhileTracingReplayingAndHandlingCommands) {
 
   // A replay of it (the plan is built off the loop, as the daemon's I/O thread does).
   g_armed = false;
-  const tracker::ReplayPlan plan = tracker::plan_replay(points, rig.kin, {}, rig.tt->options().period_s);
+  command::StartReplay replay;
+  replay.plan = std::make_unique<const tracker::ReplayPlan>(
+      tracker::plan_replay(points, rig.kin, {}, rig.tt->options().period_s));
   g_armed = true;
   ASSERT_TRUE(rig.wait_idle());
-  TrackerCommand replay;
-  replay.kind = TrackerCommand::Kind::kStartReplay;
-  replay.plan = &plan;
-  ASSERT_TRUE(rig.command(replay));
+  ASSERT_TRUE(rig.command(std::move(replay)));
   ASSERT_TRUE(rig.wait_idle());
   EXPECT_GT(rig.tt->status().replay_progress, 0.99);
 
   // A stepwise trace aborted by a client mid-way, then homing.
   ASSERT_TRUE(rig.start_trace(tracker::Mode::kStepwise, 2));
   ASSERT_TRUE(rig.wait_status([](const StatusSnapshot& s) { return s.phase == Phase::kTrace && s.points > 20; }));
-  ASSERT_TRUE(rig.simple(TrackerCommand::Kind::kAbort));
+  ASSERT_TRUE(rig.simple(command::Abort{}));
   ASSERT_TRUE(rig.wait_ends(2));
   ASSERT_TRUE(rig.wait_idle());
-  ASSERT_TRUE(rig.simple(TrackerCommand::Kind::kHome));
+  ASSERT_TRUE(rig.simple(command::Home{}));
   ASSERT_TRUE(rig.wait_idle());
 
   // An emergency stop mid-trace, then the fault reset.
   ASSERT_TRUE(rig.start_trace(tracker::Mode::kContinuous, 3));
   ASSERT_TRUE(rig.wait_status([](const StatusSnapshot& s) { return s.phase == Phase::kTrace && s.points > 20; }));
-  ASSERT_TRUE(rig.simple(TrackerCommand::Kind::kEStop));
+  ASSERT_TRUE(rig.simple(command::EStop{}));
   ASSERT_TRUE(rig.wait_status([](const StatusSnapshot& s) { return s.phase == Phase::kFault; }));
   ASSERT_TRUE(rig.wait_status([&](const StatusSnapshot&) {
-    return rig.simple(TrackerCommand::Kind::kResetFault);
+    return rig.simple(command::ResetFault{});
   }, 20.0));
 
   const std::uint64_t cycles = rig.tt->status().cycles;

@@ -1,12 +1,17 @@
 #pragma once
 /// @file
-/// Conversions between the daemon's internal types (SI) and contour.v1 messages (mm at the edge).
+/// Conversions between the daemon's internal types (SI) and contour.v1 messages (mm at the edge),
+/// both ways: outbound status, contours and events; inbound requests, validated.
 
+#include <optional>
 #include <string>
 
 #include "contour/v1/api.pb.h"
+#include "contourd/daemon/config.hpp"
+#include "contourd/daemon/device_health.hpp"
 #include "contourd/daemon/store.hpp"
 #include "contourd/daemon/tracker_thread.hpp"
+#include "contourd/tracker/kinematics.hpp"
 
 namespace contourd::daemon {
 
@@ -22,5 +27,45 @@ const char* fault_name(int fault) noexcept;
 void fill_status(const StatusSnapshot& s, double period_s, double sim_speed, contour::v1::Status& out);
 void fill_info(const ContourMeta& m, contour::v1::ContourInfo& out);
 void fill_point(const tracker::ContourPoint& p, contour::v1::ContourPoint& out);
+/// A tracker event; `message` is the event's text with what the devices say appended.
+void fill_event(const TrackerEvent& e, const std::string& message, contour::v1::Event& out);
+/// The fault a status shows for a device fault.
+contour::v1::Fault to_proto(DeviceFault f) noexcept;
+
+/// A request refused: what the Error response says.
+struct RequestError {
+  contour::v1::Error::Code code = contour::v1::Error::INVALID_ARGUMENT;
+  std::string field;    ///< "start_trace.params.step_m"; empty: the request as a whole
+  std::string message;
+};
+
+void set_error(contour::v1::Response& r, contour::v1::Error::Code code, std::string field, std::string message);
+void set_error(contour::v1::Response& r, RequestError e);
+
+/// A StartTrace converted: the trace's parameters and request, SI.
+struct TraceStart {
+  tracker::TrackerParams params;
+  tracker::TraceRequest request;
+  double start_x_mm = 0.0, start_y_mm = 0.0;  ///< for the log
+};
+
+/// Converts and validates a StartTrace over the defaults: mode, direction, parameter overrides
+/// (checked by tracker::validate), the start point (mm -> m, reachable at the tracing height)
+/// and the heading (deg -> rad; default towards the table centre).
+/// @return the first problem found, or nullopt with `out` filled.
+std::optional<RequestError> to_trace_start(const contour::v1::StartTrace& m, const TraceDefaults& defaults,
+                                           const tracker::Kinematics& kin, TraceStart& out);
+
+/// A StartReplay's own numbers converted (the contour is looked up by the caller).
+struct ReplayStart {
+  double speed_scale = 1.0;
+  double normal_offset_m = 0.0;
+};
+
+/// Validates speed_scale (0 means 1; (0, 1]) and normal_offset_mm (0..50, mm -> m).
+std::optional<RequestError> to_replay_start(const contour::v1::StartReplay& m, ReplayStart& out);
+
+/// Validates a Subscribe's rate against the configured maximum.
+std::optional<RequestError> check_subscribe(const contour::v1::Subscribe& m, double max_rate_hz);
 
 }  // namespace contourd::daemon

@@ -21,9 +21,9 @@ class App {
   /// Runs until SIGTERM/SIGINT; then stops safely. Returns the process exit code.
   int run();
 
-  struct Impl;  ///< implementation (app.cpp)
 
  private:
+  struct Impl;
   std::unique_ptr<Impl> impl_;
 };
 

@@ -39,25 +39,37 @@ ListenAddress parse_listen_address(const std::string& text);
 /// True for 127.0.0.0/8, ::1 and "localhost".
 bool is_loopback_host(const std::string& host);
 
-struct Config {
-  std::string config_file;                ///< the file read, empty if none
-  // [daemon]
+/// [daemon]
+struct DaemonConfig {
   std::string log_level = "info";         ///< trace, debug, info, warn, error, critical, off
   double shutdown_timeout_s = 30.0;       ///< SIGTERM: longest wait for the safe stop
-  // [api]
+};
+
+/// [api]
+struct ApiConfig {
   std::vector<ListenAddress> listen;      ///< empty: the default Unix socket (resolve_paths)
   std::uint32_t max_frame_bytes = 1U << 20;
   std::uint32_t max_clients = 64;
   double max_subscribe_rate_hz = 200.0;
   std::uint32_t socket_mode = 0660;
-  // [store]
+};
+
+/// [store]
+struct StoreConfig {
   std::string db_path;                    ///< empty: the default (resolve_paths)
   std::uint32_t batch_points = 256;
   double batch_interval_s = 0.050;
-  // [tracker]
+};
+
+/// [tracker]: the tracker thread's loop.
+struct LoopConfig {
   double period_s = 0.001;
   bool realtime = true;                   ///< try SCHED_FIFO and mlockall
   int rt_priority = 80;
+};
+
+/// [tracker]: what a trace uses unless its request says otherwise.
+struct TraceDefaults {
   double start_x_mm = -120.0;             ///< default approach start point
   double start_y_mm = 0.0;
   std::optional<double> heading_deg;      ///< default: towards the table centre
@@ -67,16 +79,30 @@ struct Config {
   tracker::TrackerParams params;          ///< defaults of every trace ([tracker] mode/direction
                                           ///< and [tracker.params])
   std::map<std::string, double> param_overrides;  ///< what [tracker.params] set
+};
+
+/// [sim]
+struct SimConfig {
+  std::string object;                     ///< part file; empty: the shipped square-60
+  double speed = 1.0;                     ///< 0 = as fast as possible ("max"), else real-time factor
+  std::uint64_t seed = 1;
+  bool noise = true;
+};
+
+/// The whole configuration, one struct per section; each component takes its own.
+struct Config {
+  std::string config_file;                ///< the file read, empty if none
+  DaemonConfig daemon;
+  ApiConfig api;
+  StoreConfig store;
+  LoopConfig loop;
+  TraceDefaults trace;
   // [backend]
   std::string backend = "sim";            ///< "sim" or "hardware"
   std::string backend_where;              ///< "FILE:LINE:COL" of backend.type, if set
   // [hardware] (backend "hardware")
   HardwareConfig hardware;
-  // [sim]
-  std::string sim_object;                 ///< part file; empty: the shipped square-60
-  double sim_speed = 1.0;                 ///< 0 = as fast as possible ("max"), else real-time factor
-  std::uint64_t sim_seed = 1;
-  bool sim_noise = true;
+  SimConfig sim;
 
   /// The effective configuration as TOML (GetConfig, --check-config).
   [[nodiscard]] std::string to_toml() const;

@@ -1,15 +1,17 @@
 #pragma once
 /// @file
 /// The tracker thread: runs contourd::tracker::Tracker at a fixed period against a Backend.
-/// Commands arrive through an SPSC queue, replies and events leave through SPSC queues, status
-/// through a latest-value mailbox, recorded points through an SPSC ring to the store thread.
-/// The loop never allocates, blocks on I/O, takes a lock or logs.
+/// Commands arrive and replies and events leave through a TrackerChannel (SPSC queues plus an
+/// eventfd that wakes the I/O thread), status through a latest-value mailbox, recorded points
+/// through an SPSC ring to the store thread. The loop never allocates, blocks on I/O, takes a
+/// lock or logs.
 
 #include <atomic>
 #include <cstdint>
 #include <memory>
 #include <string>
 #include <thread>
+#include <variant>
 #include <vector>
 
 #include "contourd/daemon/loop_stats.hpp"
@@ -17,29 +19,55 @@
 #include "contourd/daemon/spsc.hpp"
 #include "contourd/daemon/store.hpp"
 #include "contourd/drivers/device.hpp"
+#include "contourd/tracker/replay.hpp"
 #include "contourd/tracker/tracker.hpp"
 
 namespace contourd::daemon {
 
 enum class Activity : std::uint8_t { kIdle = 1, kTracing, kReplaying, kHoming, kFault };
 
-struct TrackerCommand {
-  enum class Kind : std::uint8_t { kStartTrace, kStartReplay, kAbort, kEStop, kResetFault, kHome, kShutdown };
-  Kind kind = Kind::kAbort;
-  std::uint64_t id = 0;
-  /// kStartTrace: a fresh tracker built (with the trace's parameters) by the sender; the thread
-  /// swaps it in and hands the old one back in the reply for deletion off the RT thread.
-  tracker::Tracker* fresh = nullptr;
+/// What the I/O thread asks the tracker thread to do. Each travels by value; what the tracker
+/// thread keeps (a fresh tracker, a replay plan) travels as an owning handle.
+namespace command {
+/// Swap in `fresh` (built with the trace's parameters off the tracker thread) and start it.
+struct StartTrace {
+  std::unique_ptr<tracker::Tracker> fresh;
   tracker::TraceRequest request;
   std::int64_t contour_id = 0;
-  const tracker::ReplayPlan* plan = nullptr;  ///< kStartReplay; must outlive the replay
+};
+/// Start a replay of `plan`; the tracker thread keeps it while it is in use.
+struct StartReplay {
+  std::unique_ptr<const tracker::ReplayPlan> plan;
+};
+struct Abort {};
+struct EStop {};
+struct ResetFault {};
+struct Home {};
+/// Abort for a daemon shutdown (the contour is stored as ended by the shutdown).
+struct Shutdown {};
+}  // namespace command
+
+using CommandBody = std::variant<command::Abort, command::StartTrace, command::StartReplay,
+                                 command::EStop, command::ResetFault, command::Home,
+                                 command::Shutdown>;
+
+struct TrackerCommand {
+  std::uint64_t id = 0;
+  CommandBody body;
+};
+
+/// What the tracker thread hands back for destruction off the real-time thread: the tracker a
+/// trace replaced, a plan no longer in use, or what a refused command carried.
+struct Disposal {
+  std::unique_ptr<tracker::Tracker> tracker;
+  std::unique_ptr<const tracker::ReplayPlan> plan;
 };
 
 struct CommandReply {
   std::uint64_t id = 0;
   bool ok = false;
-  tracker::Tracker* dispose = nullptr;  ///< delete this (off the RT thread)
   char message[160] = {};
+  Disposal disposal;
 };
 
 struct TrackerEvent {
@@ -83,6 +111,46 @@ struct StatusSnapshot {
 /// Activity of a phase (tracing covers initialise .. retreat).
 Activity activity_of(tracker::Phase p) noexcept;
 
+/// The link between the I/O thread and the tracker thread: commands one way, replies and events
+/// the other, each through an SPSC queue, and an eventfd the tracker thread signals when it has
+/// queued a reply or an event, so the I/O thread waits on it instead of polling.
+/// Every command gets exactly one reply; the I/O end keeps at most kSlots commands outstanding
+/// (TrackerLink does), so a reply always finds a free slot.
+class TrackerChannel {
+ public:
+  static constexpr std::size_t kSlots = 64;
+
+  /// @throws std::system_error if no eventfd can be made.
+  TrackerChannel();
+  ~TrackerChannel();
+  TrackerChannel(const TrackerChannel&) = delete;
+  TrackerChannel& operator=(const TrackerChannel&) = delete;
+
+  // The I/O end (one thread).
+  /// False if the queue is full (`c` is then left as it was).
+  [[nodiscard]] bool send(TrackerCommand&& c) noexcept { return commands_.try_push(std::move(c)); }
+  [[nodiscard]] bool poll_reply(CommandReply& r) noexcept { return replies_.try_pop(r); }
+  [[nodiscard]] bool poll_event(TrackerEvent& e) noexcept { return events_.try_pop(e); }
+  /// Readable when the tracker end has queued something since it was last read.
+  [[nodiscard]] int wake_fd() const noexcept { return wake_fd_; }
+
+  // The tracker end (the tracker thread). RT-safe.
+  [[nodiscard]] bool take_command(TrackerCommand& c) noexcept { return commands_.try_pop(c); }
+  void put_reply(CommandReply&& r) noexcept;
+  /// False if the event queue is full (the event is lost).
+  [[nodiscard]] bool put_event(const TrackerEvent& e) noexcept;
+  /// Signals the eventfd if a reply or an event was queued since the last call: one
+  /// non-blocking write per cycle at most.
+  void wake_io() noexcept;
+
+ private:
+  SpscRing<TrackerCommand> commands_{kSlots};
+  SpscRing<CommandReply> replies_{kSlots};
+  SpscRing<TrackerEvent> events_{1024};
+  int wake_fd_ = -1;
+  bool queued_ = false;  ///< tracker end: something queued since the last wake_io()
+};
+
 class TrackerThread {
  public:
   struct Options {
@@ -105,22 +173,26 @@ class TrackerThread {
   /// Stops and joins. A contour still being recorded is ended (fault shutdown).
   void stop();
 
-  /// Thread: the one sender (I/O thread). False if the queue is full.
-  [[nodiscard]] bool send(const TrackerCommand& cmd) noexcept { return commands_.try_push(cmd); }
-  [[nodiscard]] bool poll_reply(CommandReply& r) noexcept { return replies_.try_pop(r); }
-  [[nodiscard]] bool poll_event(TrackerEvent& e) noexcept { return events_.try_pop(e); }
+  /// The I/O end of the command link.
+  [[nodiscard]] TrackerChannel& channel() noexcept { return channel_; }
+  /// Shorthands for the channel's I/O end. Thread: the one sender (I/O thread).
+  [[nodiscard]] bool send(TrackerCommand&& cmd) noexcept { return channel_.send(std::move(cmd)); }
+  [[nodiscard]] bool poll_reply(CommandReply& r) noexcept { return channel_.poll_reply(r); }
+  [[nodiscard]] bool poll_event(TrackerEvent& e) noexcept { return channel_.poll_event(e); }
   [[nodiscard]] StatusSnapshot status() const noexcept { return status_.read(); }
   /// Increments once per cycle; the watchdog pings only while it moves.
   [[nodiscard]] std::uint64_t heartbeat() const noexcept { return heartbeat_.load(std::memory_order_acquire); }
-  /// Test hook: the thread sleeps `seconds` at its next cycle (a stalled tracker).
-  void debug_stall(double seconds) noexcept { stall_s_.store(seconds, std::memory_order_release); }
   [[nodiscard]] const Options& options() const noexcept { return options_; }
 
  private:
   void run() noexcept;
-  void handle_command(const TrackerCommand& c) noexcept;
+  void handle_command(TrackerCommand& c) noexcept;
+  void start_trace(std::uint64_t id, command::StartTrace& c) noexcept;
+  void start_replay(std::uint64_t id, command::StartReplay& c) noexcept;
   void end_contour(const tracker::TrackerOutput& out) noexcept;
-  void reply(std::uint64_t id, bool ok, tracker::Tracker* dispose, const char* msg) noexcept;
+  /// Pushes a held end marker; true if none is held (any more).
+  bool flush_end() noexcept;
+  void reply(std::uint64_t id, bool ok, const char* msg, Disposal disposal = {}) noexcept;
   void publish(const tracker::TrackerOutput& out) noexcept;
 
   drivers::Backend& backend_;
@@ -129,19 +201,19 @@ class TrackerThread {
   SpscRing<StoreRecord>& store_ring_;
   Options options_;
 
-  SpscRing<TrackerCommand> commands_{64};
-  SpscRing<CommandReply> replies_{64};
-  SpscRing<TrackerEvent> events_{1024};
+  TrackerChannel channel_;
   Mailbox<StatusSnapshot> status_;
   std::atomic<std::uint64_t> heartbeat_{0};
   std::atomic<bool> stop_{false};
-  std::atomic<double> stall_s_{0.0};
   std::thread thread_;
 
   // Owned by the tracker thread.
   StatusSnapshot snap_;
   CycleHistogram hist_;
   std::int64_t contour_id_ = 0;     ///< contour being recorded, 0 none
+  std::unique_ptr<const tracker::ReplayPlan> plan_;  ///< the replay in use (or last used)
+  StoreRecord end_;                 ///< an end marker the store ring had no room for yet
+  bool end_held_ = false;
   bool shutdown_abort_ = false;
   bool client_abort_ = false;
   tracker::Phase last_phase_ = tracker::Phase::kIdle;

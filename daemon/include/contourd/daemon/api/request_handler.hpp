@@ -1,0 +1,84 @@
+#pragma once
+/// @file
+/// The API's requests: checks the control lease, converts and validates (api_convert), asks the
+/// tracker thread through the TrackerLink or reads the store, and answers. Also words the
+/// tracker's events for the subscribed sessions. Thread: the I/O thread.
+
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
+
+#include <boost/asio/awaitable.hpp>
+#include <chrono>
+#include <functional>
+#include <string>
+
+#include "contour/v1/api.pb.h"
+#include "contourd/daemon/api/lease.hpp"
+#include "contourd/daemon/api/session.hpp"
+#include "contourd/daemon/config.hpp"
+#include "contourd/daemon/device_health.hpp"
+#include "contourd/daemon/notify.hpp"
+#include "contourd/daemon/store.hpp"
+#include "contourd/daemon/tracker_link.hpp"
+#include "contourd/daemon/tracker_thread.hpp"
+#include "contourd/tracker/kinematics.hpp"
+
+namespace contourd::daemon::api {
+
+/// What the handler reports about the backend.
+struct BackendInfo {
+  std::string name;         ///< "sim", "hardware"
+  std::string object_name;  ///< sim: the part's name
+  std::string object_path;  ///< sim: the part file
+};
+
+class RequestHandler final : public RequestSink {
+ public:
+  /// Everything it uses, all outliving it.
+  struct Parts {
+    const Config& config;  ///< GetConfig reports all of it; trace defaults, api limits
+    const tracker::Kinematics& kin;
+    BackendInfo backend;
+    TrackerLink& link;
+    const TrackerThread& tracker;
+    Store& store;
+    const StoreWriter& writer;
+    DeviceHealth& health;
+    Lease& lease;
+    const Sessions& sessions;
+    Notifier& notifier;
+    std::function<bool()> stopping;  ///< true once the daemon is stopping
+  };
+
+  explicit RequestHandler(Parts parts);
+
+  boost::asio::awaitable<void> handle(Session& s, const contour::v1::Request& req) override;
+  void fill_status_for(const Session& s, contour::v1::Status& out) override;
+
+  /// Logs a tracker event, reports it to systemd and words it as the Event pushed to the
+  /// sessions subscribed to events (`sessions` is where it goes).
+  void publish_event(const TrackerEvent& e, Sessions& sessions);
+
+  /// The Response to `req` from `session` (`s` is used for subscriptions only, may be null for
+  /// requests that do not subscribe). What handle() sends.
+  boost::asio::awaitable<void> respond(Session* s, std::uint64_t session, const contour::v1::Request& req,
+                                       contour::v1::Response& r);
+  /// The status as `session` sees it.
+  void fill_status(std::uint64_t session, contour::v1::Status& out);
+
+ private:
+  bool need_lease(std::uint64_t session, contour::v1::Response& r, const char* what);
+  boost::asio::awaitable<void> start_trace(const contour::v1::StartTrace& m, contour::v1::Response& r);
+  boost::asio::awaitable<void> start_replay(const contour::v1::StartReplay& m, contour::v1::Response& r);
+  boost::asio::awaitable<void> simple_command(CommandBody body, contour::v1::Response& r, const char* what);
+  boost::asio::awaitable<void> reset_fault(contour::v1::Response& r);
+  void list_contours(const contour::v1::ListContours& m, contour::v1::Response& r);
+  void get_contour(const contour::v1::GetContour& m, contour::v1::Response& r);
+  void delete_contour(std::uint64_t session, const contour::v1::DeleteContour& m, contour::v1::Response& r);
+  void acquire(std::uint64_t session, const std::string& peer, contour::v1::Response& r);
+  void fill_config(contour::v1::Config& out);
+
+  Parts p_;
+  std::chrono::steady_clock::time_point started_ = std::chrono::steady_clock::now();
+};
+
+}  // namespace contourd::daemon::api

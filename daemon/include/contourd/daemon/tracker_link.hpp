@@ -1,0 +1,71 @@
+#pragma once
+/// @file
+/// The I/O thread's end of the command link to the tracker thread: sends typed commands,
+/// matches each reply to its command by id (or times it out), destroys what replies hand back,
+/// and delivers the tracker's events. It waits on the channel's eventfd: no polling.
+
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
+
+#include <boost/asio/awaitable.hpp>
+#include <boost/asio/io_context.hpp>
+#include <boost/asio/posix/stream_descriptor.hpp>
+#include <boost/asio/steady_timer.hpp>
+#include <chrono>
+#include <cstdint>
+#include <functional>
+#include <map>
+#include <memory>
+#include <optional>
+
+#include "contourd/daemon/tracker_thread.hpp"
+
+namespace contourd::daemon {
+
+class TrackerLink {
+ public:
+  using EventHandler = std::function<void(const TrackerEvent&)>;
+  static constexpr std::chrono::milliseconds kReplyTimeout{5000};
+
+  /// `channel` must outlive this object. Events go to `on_event` (on the I/O thread).
+  /// @throws std::system_error if the channel's eventfd cannot be duplicated.
+  TrackerLink(boost::asio::io_context& io, TrackerChannel& channel, EventHandler on_event);
+  ~TrackerLink();
+  TrackerLink(const TrackerLink&) = delete;
+  TrackerLink& operator=(const TrackerLink&) = delete;
+
+  /// Starts waiting for replies and events.
+  void start();
+  /// Stops waiting: calls in flight return nullopt.
+  void stop();
+
+  /// Sends a command and waits for its reply: nullopt if the queue is full, too many commands
+  /// are outstanding, the link stopped or no reply came within `timeout` (a late reply is
+  /// still taken in, and what it hands back destroyed, when it comes).
+  boost::asio::awaitable<std::optional<CommandReply>> call(
+      CommandBody body, std::chrono::steady_clock::duration timeout = kReplyTimeout);
+
+  /// Takes in every queued reply and event now.
+  void drain();
+  /// Commands sent whose reply has not been taken in yet.
+  [[nodiscard]] std::size_t outstanding() const noexcept { return outstanding_; }
+
+ private:
+  struct Pending {
+    explicit Pending(boost::asio::io_context& io) : timer(io) {}
+    boost::asio::steady_timer timer;
+    std::optional<CommandReply> reply;
+  };
+  void wait_for_wake();
+
+  boost::asio::io_context& io_;
+  TrackerChannel& channel_;
+  EventHandler on_event_;
+  boost::asio::posix::stream_descriptor wake_;
+  std::uint64_t wake_count_ = 0;  ///< the eventfd's counter, read into here
+  std::map<std::uint64_t, std::shared_ptr<Pending>> pending_;
+  std::uint64_t next_id_ = 1;
+  std::size_t outstanding_ = 0;
+  bool stopped_ = false;
+};
+
+}  // namespace contourd::daemon

@@ -1,0 +1,420 @@
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
+
+#include "contourd/daemon/api/request_handler.hpp"
+
+#include <chrono>
+#include <cmath>
+#include <ctime>
+#include <exception>
+#include <fmt/format.h>
+#include <memory>
+#include <spdlog/spdlog.h>
+#include <stdexcept>
+
+#include "contourd/daemon/api_convert.hpp"
+#include "contourd/daemon/params_map.hpp"
+#include "contourd/tracker/replay.hpp"
+
+#ifndef CONTOURD_VERSION
+#define CONTOURD_VERSION "0.0.0"
+#endif
+
+namespace contourd::daemon::api {
+
+namespace asio = boost::asio;
+namespace v1 = contour::v1;
+using asio::awaitable;
+
+namespace {
+
+constexpr std::uint32_t kMaxPointsPage = 5000;  // keeps a page well under 1 MiB
+constexpr std::uint32_t kMaxContoursPage = 1000;
+
+std::string now_name() {
+  const auto t = std::chrono::system_clock::to_time_t(std::chrono::system_clock::now());
+  std::tm tm{};
+  gmtime_r(&t, &tm);
+  char buf[32];
+  std::strftime(buf, sizeof buf, "trace-%Y%m%d-%H%M%S", &tm);
+  return buf;
+}
+
+}  // namespace
+
+RequestHandler::RequestHandler(Parts parts) : p_(std::move(parts)) {}
+
+awaitable<void> RequestHandler::handle(Session& s, const v1::Request& req) {
+  v1::ServerMessage msg;
+  co_await respond(&s, s.id(), req, *msg.mutable_response());
+  s.send(msg);
+}
+
+void RequestHandler::fill_status_for(const Session& s, v1::Status& out) { fill_status(s.id(), out); }
+
+void RequestHandler::fill_status(std::uint64_t session, v1::Status& out) {
+  const StatusSnapshot snap = p_.tracker.status();
+  daemon::fill_status(snap, p_.config.loop.period_s, p_.tracker.options().sim_speed, out);
+  out.set_backend(p_.backend.name);
+  out.set_uptime_s(std::chrono::duration<double>(std::chrono::steady_clock::now() - started_).count());
+  out.set_connected_clients(static_cast<std::uint32_t>(p_.sessions.size()));
+  out.set_lease_held(p_.lease.held());
+  out.set_you_hold_control(p_.lease.held_by(session));
+  out.set_points_stored(p_.writer.committed(snap.contour_id));
+  // A device fault reaches the status with what the driver says (the tracker thread only
+  // knows that the arm or the sensor is not ok). While idle the tracker has no fault of its
+  // own: the device's shows until it recovers or ResetFault resets it.
+  if (const std::string dev = p_.health.describe(); !dev.empty()) {
+    if (out.fault() == v1::FAULT_NONE) {
+      out.set_fault(to_proto(p_.health.fault()));
+      out.set_fault_message(dev);
+    } else {
+      const std::string& tracker_text = out.fault_message();
+      out.set_fault_message(tracker_text.empty() ? dev : tracker_text + " [" + dev + "]");
+    }
+  }
+}
+
+void RequestHandler::publish_event(const TrackerEvent& e, Sessions& sessions) {
+  const char* phase = tracker::to_string(e.phase);
+  if (e.fault != tracker::FaultCode::kNone)
+    spdlog::warn("tracker: {} (fault {}): {}", phase, tracker::to_string(e.fault), e.message);
+  else
+    spdlog::info("tracker: {}{}{}", phase, e.message[0] ? ": " : "", e.message);
+  p_.notifier.status(fmt::format("{}{}", phase, e.contour_id ? fmt::format(", contour {}", e.contour_id) : ""));
+  std::string text = e.message;
+  if (e.fault == tracker::FaultCode::kArm || e.fault == tracker::FaultCode::kSensorStale ||
+      e.fault == tracker::FaultCode::kSensorRange) {
+    if (const std::string dev = p_.health.describe(); !dev.empty()) {
+      text += " [" + dev + "]";
+      spdlog::warn("tracker fault caused by: {}", dev);
+    }
+  }
+  v1::ServerMessage m;
+  fill_event(e, text, *m.mutable_event());
+  sessions.push_event(m);
+}
+
+bool RequestHandler::need_lease(std::uint64_t session, v1::Response& r, const char* what) {
+  std::string why = p_.lease.refusal(session, what);
+  if (why.empty()) return true;
+  set_error(r, v1::Error::NOT_LEASE_HOLDER, "", std::move(why));
+  return false;
+}
+
+awaitable<void> RequestHandler::simple_command(CommandBody body, v1::Response& r, const char* what) {
+  const auto reply = co_await p_.link.call(std::move(body));
+  if (!reply) {
+    set_error(r, v1::Error::UNAVAILABLE, "", fmt::format("{}: the tracker thread did not answer", what));
+  } else if (!reply->ok) {
+    set_error(r, v1::Error::BUSY, "", fmt::format("{}: {}", what, reply->message));
+  } else {
+    r.mutable_ack()->set_message(reply->message);
+  }
+}
+
+awaitable<void> RequestHandler::reset_fault(v1::Response& r) {
+  // The devices first, then the tracker's own fault.
+  const DeviceResetReport devices = co_await p_.health.reset_faulted();
+  const auto reply = co_await p_.link.call(command::ResetFault{});
+  if (!reply) {
+    set_error(r, v1::Error::UNAVAILABLE, "", "ResetFault: the tracker thread did not answer");
+  } else if (!reply->ok && devices.text.empty()) {
+    set_error(r, v1::Error::BUSY, "", fmt::format("ResetFault: {}", reply->message));
+  } else if (devices.failed) {
+    set_error(r, v1::Error::UNAVAILABLE, "", fmt::format("ResetFault: {}", devices.text));
+  } else {
+    r.mutable_ack()->set_message(devices.text.empty() ? std::string(reply->message)
+                                                      : devices.text + "; tracker: " + reply->message);
+  }
+}
+
+awaitable<void> RequestHandler::start_trace(const v1::StartTrace& m, v1::Response& r) {
+  TraceStart start;
+  if (auto err = to_trace_start(m, p_.config.trace, p_.kin, start)) {
+    set_error(r, std::move(*err));
+    co_return;
+  }
+  if (p_.stopping()) {
+    set_error(r, v1::Error::UNAVAILABLE, "", "contourd is stopping");
+    co_return;
+  }
+  if (const auto st = p_.tracker.status(); st.activity != Activity::kIdle) {
+    set_error(r, v1::Error::BUSY, "",
+              fmt::format("the tracker is busy ({}); Abort or ResetFault first", tracker::to_string(st.phase)));
+    co_return;
+  }
+  command::StartTrace c;
+  try {
+    c.fresh = std::make_unique<tracker::Tracker>(p_.kin, start.params);
+  } catch (const std::invalid_argument& e) {
+    set_error(r, v1::Error::INVALID_ARGUMENT, "start_trace.params", e.what());
+    co_return;
+  }
+  ContourMeta meta;
+  meta.name = m.name().empty() ? now_name() : m.name();
+  meta.created_unix_ms = std::chrono::duration_cast<std::chrono::milliseconds>(
+                             std::chrono::system_clock::now().time_since_epoch()).count();
+  meta.params = start.params;
+  meta.start_x_m = start.request.start_m.x;
+  meta.start_y_m = start.request.start_m.y;
+  meta.heading_rad = start.request.heading_rad;
+  meta.backend = p_.backend.name;
+  meta.object = p_.backend.object_name;
+  meta.joint_count = static_cast<std::uint32_t>(p_.kin.joint_count());
+  std::int64_t id = 0;
+  try {
+    id = p_.store.create_contour(meta);
+  } catch (const std::exception& e) {
+    set_error(r, v1::Error::INTERNAL, "", fmt::format("store: {}", e.what()));
+    co_return;
+  }
+  c.request = start.request;
+  c.contour_id = id;
+  const auto reply = co_await p_.link.call(std::move(c));
+  if (!reply) {
+    // The command may still be taken later: keep the contour row so its points have a home
+    // (the tracker thread ends it, or the next start marks it interrupted).
+    set_error(r, v1::Error::UNAVAILABLE, "",
+              fmt::format("the tracker thread did not answer in time; contour {} may still start", id));
+    co_return;
+  }
+  if (!reply->ok) {
+    try {
+      p_.store.remove(id);
+    } catch (const std::exception& e) {
+      // The refusal is the answer; the row stays (the next start marks it interrupted).
+      spdlog::error("store: cannot remove contour {} the tracker refused: {}", id, e.what());
+    }
+    set_error(r, v1::Error::BUSY, "", reply->message);
+    co_return;
+  }
+  const auto& p = start.params;
+  spdlog::info("contour {} '{}': trace started ({}, {}, start ({:.1f}, {:.1f}) mm, heading {:.1f} deg)", id,
+               meta.name, to_string(p.mode), to_string(p.direction), start.start_x_mm, start.start_y_mm,
+               start.request.heading_rad * 180.0 / M_PI);
+  auto* ok = r.mutable_trace_started();
+  ok->set_contour_id(static_cast<std::uint64_t>(id));
+  ok->set_name(meta.name);
+}
+
+awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Response& r) {
+  ReplayStart start;
+  if (auto err = to_replay_start(m, start)) {
+    set_error(r, std::move(*err));
+    co_return;
+  }
+  const auto meta = p_.store.get(static_cast<std::int64_t>(m.contour_id()));
+  if (!meta) {
+    set_error(r, v1::Error::NOT_FOUND, "start_replay.contour_id", fmt::format("no contour {}", m.contour_id()));
+    co_return;
+  }
+  if (meta->in_progress || !meta->closed) {
+    set_error(r, v1::Error::INVALID_ARGUMENT, "start_replay.contour_id",
+              fmt::format("contour {} is {}: only closed contours can be replayed", m.contour_id(),
+                          meta->in_progress ? "still being recorded" : "not closed"));
+    co_return;
+  }
+  const bool stopping = p_.stopping();
+  if (const auto st = p_.tracker.status(); st.activity != Activity::kIdle || stopping) {
+    set_error(r, stopping ? v1::Error::UNAVAILABLE : v1::Error::BUSY, "",
+              fmt::format("the tracker is busy ({})", tracker::to_string(st.phase)));
+    co_return;
+  }
+  tracker::ReplayOptions o;
+  o.speed_scale = start.speed_scale;
+  o.normal_offset_m = start.normal_offset_m;
+  o.tracing_height_m = meta->params.tracing_height_m;
+  o.tip_radius_m = p_.kin.spec().tip_radius_m;
+  o.f_abort_n = meta->params.f_jam_n;
+  command::StartReplay c;
+  try {
+    const auto points = p_.store.points(meta->id, 0, meta->point_count + 1);
+    c.plan = std::make_unique<const tracker::ReplayPlan>(
+        tracker::plan_replay(points, p_.kin, o, p_.config.loop.period_s));
+  } catch (const std::invalid_argument& e) {
+    set_error(r, v1::Error::INVALID_ARGUMENT, "start_replay", e.what());
+    co_return;
+  } catch (const std::exception& e) {
+    set_error(r, v1::Error::INTERNAL, "", e.what());
+    co_return;
+  }
+  const double duration_s = c.plan->duration_s;
+  const double path_length_m = c.plan->path_length_m;
+  // The tracker thread owns the plan from here (a late reply hands it back for destruction).
+  const auto reply = co_await p_.link.call(std::move(c));
+  if (!reply) {
+    set_error(r, v1::Error::UNAVAILABLE, "", "the tracker thread did not answer");
+    co_return;
+  }
+  if (!reply->ok) {
+    set_error(r, v1::Error::BUSY, "", reply->message);
+    co_return;
+  }
+  spdlog::info("replay of contour {} started: {:.1f} mm in {:.2f} s", meta->id, path_length_m * 1e3, duration_s);
+  auto* ok = r.mutable_replay_started();
+  ok->set_contour_id(static_cast<std::uint64_t>(meta->id));
+  ok->set_duration_s(duration_s);
+  ok->set_path_length_mm(path_length_m * 1e3);
+}
+
+void RequestHandler::list_contours(const v1::ListContours& m, v1::Response& r) {
+  const std::uint32_t limit = m.limit() == 0 ? 100 : m.limit();
+  if (limit > kMaxContoursPage) {
+    set_error(r, v1::Error::INVALID_ARGUMENT, "list_contours.limit",
+              fmt::format("limit must be at most {}, got {}", kMaxContoursPage, m.limit()));
+    return;
+  }
+  auto* out = r.mutable_contours();
+  for (const auto& c : p_.store.list(m.offset(), limit)) fill_info(c, *out->add_contours());
+  out->set_total(p_.store.count());
+}
+
+void RequestHandler::get_contour(const v1::GetContour& m, v1::Response& r) {
+  const std::uint32_t limit = m.limit() == 0 ? 1000 : m.limit();
+  if (limit > kMaxPointsPage) {
+    set_error(r, v1::Error::INVALID_ARGUMENT, "get_contour.limit",
+              fmt::format("limit must be at most {}, got {}", kMaxPointsPage, m.limit()));
+    return;
+  }
+  const auto meta = p_.store.get(static_cast<std::int64_t>(m.id()));
+  if (!meta) {
+    set_error(r, v1::Error::NOT_FOUND, "get_contour.id", fmt::format("no contour {}", m.id()));
+    return;
+  }
+  auto* out = r.mutable_contour();
+  fill_info(*meta, *out->mutable_info());
+  const auto pts = p_.store.points(meta->id, m.offset(), limit + 1);
+  const std::size_t n = std::min<std::size_t>(pts.size(), limit);
+  for (std::size_t i = 0; i < n; ++i) fill_point(pts[i], *out->add_points());
+  out->set_offset(m.offset());
+  out->set_more(pts.size() > limit);
+}
+
+void RequestHandler::delete_contour(std::uint64_t session, const v1::DeleteContour& m, v1::Response& r) {
+  const auto id = static_cast<std::int64_t>(m.id());
+  const auto meta = p_.store.get(id);
+  if (!meta) {
+    set_error(r, v1::Error::NOT_FOUND, "delete_contour.id", fmt::format("no contour {}", id));
+    return;
+  }
+  if (meta->in_progress) {
+    set_error(r, v1::Error::BUSY, "delete_contour.id", fmt::format("contour {} is being recorded", id));
+    return;
+  }
+  p_.store.remove(id);
+  spdlog::info("client {} deleted contour {}", session, id);
+  r.mutable_ack()->set_message(fmt::format("contour {} deleted", id));
+}
+
+void RequestHandler::acquire(std::uint64_t session, const std::string& peer, v1::Response& r) {
+  bool newly = false;
+  if (!p_.lease.acquire(session, newly)) {
+    set_error(r, v1::Error::LEASE_HELD, "", fmt::format("client {} holds the control lease", p_.lease.holder()));
+    return;
+  }
+  if (newly) spdlog::info("client {} ({}) acquired the control lease", session, peer);
+  r.mutable_control()->set_holder(true);
+  r.mutable_control()->set_session_id(session);
+}
+
+void RequestHandler::fill_config(v1::Config& out) {
+  const Config& c = p_.config;
+  out.set_version(CONTOURD_VERSION);
+  out.set_toml(c.to_toml());
+  for (const auto& a : c.api.listen) out.add_listen(a.to_string());
+  out.set_backend(p_.backend.name);
+  out.set_object(p_.backend.object_path);
+  out.set_period_s(c.loop.period_s);
+  out.set_db_path(c.store.db_path);
+  out.set_max_frame_bytes(c.api.max_frame_bytes);
+  out.set_max_subscribe_rate_hz(c.api.max_subscribe_rate_hz);
+  auto& dp = *out.mutable_default_params();
+  for (const auto& [k, v] : params_to_map(c.trace.params)) dp[k] = v;
+  out.set_default_mode(to_proto(c.trace.params.mode));
+  out.set_default_direction(to_proto(c.trace.params.direction));
+  out.set_joint_count(static_cast<std::uint32_t>(p_.kin.joint_count()));
+}
+
+awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const v1::Request& req,
+                                        v1::Response& r) {
+  r.set_request_id(req.request_id());
+  using B = v1::Request::BodyCase;
+  try {
+    switch (req.body_case()) {
+      case B::kGetStatus:
+        fill_status(session, *r.mutable_status());
+        break;
+      case B::kSubscribe: {
+        if (auto err = check_subscribe(req.subscribe(), p_.config.api.max_subscribe_rate_hz)) {
+          set_error(r, std::move(*err));
+          break;
+        }
+        if (s != nullptr) s->subscribe(req.subscribe().rate_hz(), req.subscribe().events());
+        r.mutable_subscribed()->set_rate_hz(req.subscribe().rate_hz());
+        break;
+      }
+      case B::kUnsubscribe:
+        if (s != nullptr) s->unsubscribe();
+        r.mutable_ack()->set_message("unsubscribed");
+        break;
+      case B::kStartTrace:
+        if (need_lease(session, r, "StartTrace")) co_await start_trace(req.start_trace(), r);
+        break;
+      case B::kAbort:
+        if (need_lease(session, r, "Abort")) co_await simple_command(command::Abort{}, r, "Abort");
+        break;
+      case B::kEstop:
+        spdlog::warn("client {}: EMERGENCY STOP", session);
+        co_await simple_command(command::EStop{}, r, "EStop");
+        break;
+      case B::kResetFault:
+        if (need_lease(session, r, "ResetFault")) co_await reset_fault(r);
+        break;
+      case B::kHome:
+        if (!need_lease(session, r, "Home")) break;
+        if (p_.stopping()) {
+          set_error(r, v1::Error::UNAVAILABLE, "", "contourd is stopping");
+          break;
+        }
+        co_await simple_command(command::Home{}, r, "Home");
+        break;
+      case B::kAcquireControl:
+        acquire(session, s != nullptr ? s->peer() : std::string(), r);
+        break;
+      case B::kReleaseControl:
+        if (p_.lease.release(session)) spdlog::info("client {} released the control lease", session);
+        r.mutable_control()->set_holder(false);
+        r.mutable_control()->set_session_id(session);
+        break;
+      case B::kListContours:
+        list_contours(req.list_contours(), r);
+        break;
+      case B::kGetContour:
+        get_contour(req.get_contour(), r);
+        break;
+      case B::kDeleteContour:
+        delete_contour(session, req.delete_contour(), r);
+        break;
+      case B::kStartReplay:
+        if (need_lease(session, r, "StartReplay")) co_await start_replay(req.start_replay(), r);
+        break;
+      case B::kGetConfig:
+        fill_config(*r.mutable_config());
+        break;
+      case B::BODY_NOT_SET:
+      default:
+        spdlog::warn("client {}: request {} has no body this server knows", session, req.request_id());
+        set_error(r, v1::Error::UNKNOWN_REQUEST, "body",
+                  "the request has no body, or a request type this server does not know "
+                  "(contour.v1.Request fields 10..24)");
+        break;
+    }
+  } catch (const std::exception& e) {
+    // A request that failed on the way (the store, say) is answered, not the session ended.
+    spdlog::error("client {}: request {}: {}", session, req.request_id(), e.what());
+    r.clear_body();
+    set_error(r, v1::Error::INTERNAL, "", e.what());
+  }
+}
+
+}  // namespace contourd::daemon::api

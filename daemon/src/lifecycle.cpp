@@ -1,0 +1,128 @@
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
+
+#include "contourd/daemon/lifecycle.hpp"
+
+#include <boost/asio/co_spawn.hpp>
+#include <boost/asio/detached.hpp>
+#include <boost/asio/redirect_error.hpp>
+#include <boost/asio/use_awaitable.hpp>
+#include <chrono>
+#include <exception>
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
+
+#include "contourd/daemon/logging.hpp"
+
+namespace contourd::daemon {
+
+namespace asio = boost::asio;
+using asio::use_awaitable;
+using namespace std::chrono_literals;
+
+Lifecycle::Lifecycle(asio::io_context& io, asio::signal_set& signals, Notifier& notifier, TrackerThread& tracker,
+                     TrackerLink& link, std::string config_file, DaemonConfig& daemon, ApiConfig& api,
+                     Hooks hooks)
+    : io_(io), notifier_(notifier), tracker_(tracker), link_(link), config_file_(std::move(config_file)),
+      daemon_(daemon), api_(api), hooks_(std::move(hooks)), signals_(signals), watchdog_timer_(io) {}
+
+void Lifecycle::start() {
+  asio::co_spawn(io_, watchdog_loop(), asio::detached);
+  asio::co_spawn(io_, signal_loop(), asio::detached);
+}
+
+asio::awaitable<void> Lifecycle::watchdog_loop() {
+  const auto interval = notifier_.watchdog_interval();
+  if (interval.count() <= 0) co_return;
+  spdlog::info("systemd watchdog: {} ms; pinging every {} ms while the tracker thread runs",
+               interval.count() / 1000, interval.count() / 4000);
+  std::uint64_t last = tracker_.heartbeat();
+  bool stalled = false;
+  while (!finished_) {
+    watchdog_timer_.expires_after(interval / 4);
+    boost::system::error_code ec;
+    co_await watchdog_timer_.async_wait(asio::redirect_error(use_awaitable, ec));
+    if (finished_) break;
+    const std::uint64_t hb = tracker_.heartbeat();
+    if (hb != last) {
+      notifier_.watchdog();
+      if (stalled) spdlog::warn("tracker thread running again: watchdog pings resumed");
+      stalled = false;
+    } else if (!stalled) {
+      stalled = true;
+      spdlog::error("tracker thread stalled (no cycle for {} ms): withholding watchdog pings",
+                    interval.count() / 4000);
+    }
+    last = hb;
+  }
+}
+
+void Lifecycle::reload() {
+  if (config_file_.empty()) {
+    spdlog::info("SIGHUP: no config file to reload");
+    return;
+  }
+  try {
+    const Config fresh = load_config_file(config_file_);
+    if (fresh.daemon.log_level != daemon_.log_level) {
+      set_log_level(fresh.daemon.log_level);
+      daemon_.log_level = fresh.daemon.log_level;
+    }
+    api_.max_subscribe_rate_hz = fresh.api.max_subscribe_rate_hz;
+    spdlog::info("SIGHUP: reloaded {}: log level {}, api.max_subscribe_rate_hz {}; other settings "
+                 "take effect at the next start", config_file_, daemon_.log_level, api_.max_subscribe_rate_hz);
+  } catch (const std::exception& e) {
+    spdlog::error("SIGHUP: keeping the running configuration: {}", e.what());
+  }
+}
+
+asio::awaitable<void> Lifecycle::signal_loop() {
+  for (;;) {
+    boost::system::error_code ec;
+    const int sig = co_await signals_.async_wait(asio::redirect_error(use_awaitable, ec));
+    if (ec) co_return;
+    if (sig == SIGHUP) {
+      reload();
+      continue;
+    }
+    co_await shutdown(sig == SIGTERM ? "SIGTERM" : "SIGINT");
+    co_return;
+  }
+}
+
+asio::awaitable<void> Lifecycle::shutdown(const char* why) {
+  if (stopping_) co_return;
+  stopping_ = true;
+  spdlog::info("{}: stopping", why);
+  notifier_.stopping(fmt::format("stopping ({})", why));
+  if (hooks_.stop_accepting) hooks_.stop_accepting();
+  const auto st = tracker_.status();
+  if (st.activity == Activity::kTracing || st.activity == Activity::kReplaying || st.activity == Activity::kHoming) {
+    spdlog::info("stopping the running {} safely (retreat)", st.activity == Activity::kTracing ? "trace" : "motion");
+    (void)co_await link_.call(command::Shutdown{});
+    const auto deadline = std::chrono::steady_clock::now() +
+                          std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+                              std::chrono::duration<double>(daemon_.shutdown_timeout_s));
+    asio::steady_timer t(io_);
+    for (;;) {
+      const auto s = tracker_.status();
+      if (s.activity == Activity::kIdle || s.activity == Activity::kFault) {
+        spdlog::info("safe stop done ({})", tracker::to_string(s.phase));
+        break;
+      }
+      if (std::chrono::steady_clock::now() > deadline) {
+        spdlog::error("safe stop did not finish in {} s (phase {}); stopping anyway", daemon_.shutdown_timeout_s,
+                      tracker::to_string(s.phase));
+        exit_code_ = 1;
+        break;
+      }
+      t.expires_after(5ms);
+      co_await t.async_wait(use_awaitable);
+    }
+  }
+  finished_ = true;
+  if (hooks_.finish) hooks_.finish();
+  signals_.cancel();
+  watchdog_timer_.cancel();
+}
+
+}  // namespace contourd::daemon
