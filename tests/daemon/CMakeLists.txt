@@ -7,6 +7,13 @@ contourd_add_test(test_daemon_units
   LABELS daemon)
 target_compile_definitions(test_daemon_units PRIVATE CONTOURD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
+contourd_add_test(test_daemon_rooms
+  SOURCES test_daemon_rooms.cpp
+  LIBS contourd::daemon
+  LABELS daemon)
+# GCC 12 warns falsely about Boost 1.74's coroutine frame allocator (see daemon/CMakeLists.txt).
+set_source_files_properties(test_daemon_rooms.cpp PROPERTIES COMPILE_OPTIONS -Wno-mismatched-new-delete)
+
 contourd_add_test(test_wire_framing
   SOURCES test_wire_framing.cpp
   LIBS contourd::wire contourd::proto
