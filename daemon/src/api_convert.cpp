@@ -166,7 +166,8 @@ std::optional<RequestError> to_trace_start(const v1::StartTrace& m, const TraceD
   if (m.direction() == v1::DIRECTION_CW) p.direction = tracker::Direction::kCw;
   else if (m.direction() == v1::DIRECTION_CCW) p.direction = tracker::Direction::kCcw;
   else if (m.direction() != v1::DIRECTION_UNSPECIFIED)
-    return invalid("start_trace.direction", fmt::format("unknown direction {}", static_cast<int>(m.direction())));
+    return invalid("start_trace.direction",
+                   fmt::format("unknown direction {}", static_cast<int>(m.direction())));
   // Overrides, in name order so the first bad one reported is deterministic.
   const std::map<std::string, double> overrides(m.params().begin(), m.params().end());
   for (const auto& [name, value] : overrides) {
@@ -190,17 +191,21 @@ std::optional<RequestError> to_trace_start(const v1::StartTrace& m, const TraceD
   req.start_m = {x_mm * 1e-3, y_mm * 1e-3};
   tracker::JointVector q;
   if (!kin.inverse({req.start_m.x, req.start_m.y, p.tracing_height_m}, kin.spec().home_rad, q))
-    return invalid("start_trace.start_x_mm",
-                   fmt::format("start point ({:.1f}, {:.1f}) mm is not reachable at the tracing height {:.1f} mm",
-                               x_mm, y_mm, p.tracing_height_m * 1e3));
+    return invalid(
+        "start_trace.start_x_mm",
+        fmt::format(
+            "start point ({:.1f}, {:.1f}) mm is not reachable at the tracing height {:.1f} mm",
+            x_mm, y_mm, p.tracing_height_m * 1e3));
   if (m.has_heading_deg()) {
-    if (!std::isfinite(m.heading_deg())) return invalid("start_trace.heading_deg", "heading must be finite");
+    if (!std::isfinite(m.heading_deg()))
+      return invalid("start_trace.heading_deg", "heading must be finite");
     req.heading_rad = m.heading_deg() * M_PI / 180.0;
   } else if (defaults.heading_deg) {
     req.heading_rad = *defaults.heading_deg * M_PI / 180.0;
   } else {
     // + 0.0: no "-0 deg"
-    req.heading_rad = (req.start_m.norm() > 1e-9) ? std::atan2(-req.start_m.y, -req.start_m.x) + 0.0 : 0.0;
+    req.heading_rad =
+        (req.start_m.norm() > 1e-9) ? std::atan2(-req.start_m.y, -req.start_m.x) + 0.0 : 0.0;
   }
   // No start point given: the part may lie anywhere on the table, so search the reachable area
   // (unless the configuration says to use the default start point as one approach line).
@@ -216,8 +221,10 @@ std::optional<RequestError> to_trace_start(const v1::StartTrace& m, const TraceD
 std::optional<RequestError> to_replay_start(const v1::StartReplay& m, ReplayStart& out) {
   const double scale = m.speed_scale() == 0.0 ? 1.0 : m.speed_scale();
   if (!(scale > 0.0 && scale <= 1.0))
-    return invalid("start_replay.speed_scale", fmt::format("speed_scale must be in (0, 1], got {}", m.speed_scale()));
-  if (!std::isfinite(m.normal_offset_mm()) || m.normal_offset_mm() < 0.0 || m.normal_offset_mm() > 50.0)
+    return invalid("start_replay.speed_scale",
+                   fmt::format("speed_scale must be in (0, 1], got {}", m.speed_scale()));
+  if (!std::isfinite(m.normal_offset_mm()) || m.normal_offset_mm() < 0.0 ||
+      m.normal_offset_mm() > 50.0)
     return invalid("start_replay.normal_offset_mm",
                    fmt::format("normal_offset_mm must be in 0..50, got {}", m.normal_offset_mm()));
   out.speed_scale = scale;
@@ -228,7 +235,8 @@ std::optional<RequestError> to_replay_start(const v1::StartReplay& m, ReplayStar
 std::optional<RequestError> check_subscribe(const v1::Subscribe& m, double max_rate_hz) {
   const double rate = m.rate_hz();
   if (!(rate >= 0.1 && rate <= max_rate_hz))
-    return invalid("subscribe.rate_hz", fmt::format("rate_hz must be in 0.1..{}, got {}", max_rate_hz, rate));
+    return invalid("subscribe.rate_hz",
+                   fmt::format("rate_hz must be in 0.1..{}, got {}", max_rate_hz, rate));
   return std::nullopt;
 }
 

@@ -46,13 +46,15 @@ void fit_move_tolerance(TraceDefaults& trace, const BackendSetup& backend) {
   const double step = backend.position_resolution_rad;
   if (step <= trace.params.move_tolerance_rad) return;
   if (trace.param_overrides.count("move_tolerance_rad") == 0) {
-    spdlog::info("tracker: move_tolerance_rad {:.5f} rad -> {:.5f} rad (one encoder count of the {})",
-                 trace.params.move_tolerance_rad, step, backend.arm_description);
+    spdlog::info(
+        "tracker: move_tolerance_rad {:.5f} rad -> {:.5f} rad (one encoder count of the {})",
+        trace.params.move_tolerance_rad, step, backend.arm_description);
     trace.params.move_tolerance_rad = step;
   } else {
-    spdlog::warn("tracker: move_tolerance_rad {:.5f} rad is below one encoder count ({:.5f} rad) of the {}: "
-                 "stepwise moves may never count as complete (TIMEOUT faults)",
-                 trace.params.move_tolerance_rad, step, backend.arm_description);
+    spdlog::warn(
+        "tracker: move_tolerance_rad {:.5f} rad is below one encoder count ({:.5f} rad) of the {}: "
+        "stepwise moves may never count as complete (TIMEOUT faults)",
+        trace.params.move_tolerance_rad, step, backend.arm_description);
   }
 }
 
@@ -70,7 +72,8 @@ void wrap_debug_stall(BackendSetup& backend) {
     spdlog::warn("debug: CONTOURD_DEBUG_STALL_TRACKER needs a lock-step backend; ignored");
     return;
   }
-  spdlog::warn("debug: the tracker thread will stall for {} s after {} s", plan->for_s, plan->after_s);
+  spdlog::warn("debug: the tracker thread will stall for {} s after {} s", plan->for_s,
+               plan->after_s);
   backend.backend = make_stalling_backend(std::move(backend.backend), *plan);
 }
 
@@ -124,22 +127,28 @@ App::Impl::Impl(Config c) : config(std::move(c)) {
   drivers::Backend& b = *backend.backend;
   writer = std::make_unique<StoreWriter>(*store, store_ring, config.store.batch_points,
                                          config.store.batch_interval_s);
-  tracker = std::make_unique<TrackerThread>(b, kin, std::make_unique<tracker::Tracker>(kin, config.trace.params),
-                                            store_ring, loop_options(config.loop, config.sim, b.lockstep()));
-  health = std::make_unique<DeviceHealth>(io, b, backend.arm_description, backend.force_description);
-  link = std::make_unique<TrackerLink>(io, tracker->channel(),
-                                       [this](const TrackerEvent& e) { handler->publish_event(e, sessions); });
-  lifecycle = std::make_unique<Lifecycle>(io, signals, notifier, *tracker, *link, config.config_file, config.daemon,
-                                          config.api,
-                                          Lifecycle::Hooks{[this] { listener->close(); },
-                                                           [this] {
-                                                             sessions.close_all();
-                                                             link->stop();
-                                                             health->stop();
-                                                           }});
+  tracker = std::make_unique<TrackerThread>(
+      b, kin, std::make_unique<tracker::Tracker>(kin, config.trace.params), store_ring,
+      loop_options(config.loop, config.sim, b.lockstep()));
+  health =
+      std::make_unique<DeviceHealth>(io, b, backend.arm_description, backend.force_description);
+  link = std::make_unique<TrackerLink>(io, tracker->channel(), [this](const TrackerEvent& e) {
+    handler->publish_event(e, sessions);
+  });
+  Lifecycle::Hooks hooks;
+  hooks.stop_accepting = [this] { listener->close(); };
+  hooks.finish = [this] {
+    sessions.close_all();
+    link->stop();
+    health->stop();
+  };
+  lifecycle = std::make_unique<Lifecycle>(io, signals, notifier, *tracker, *link,
+                                          config.config_file, config.daemon, config.api,
+                                          std::move(hooks));
+  const api::BackendInfo info{b.name(), backend.object_name, backend.object_path};
   handler = std::make_unique<api::RequestHandler>(api::RequestHandler::Parts{
-      config, kin, {b.name(), backend.object_name, backend.object_path}, *link, *tracker, *store, *writer,
-      *health, lease, sessions, notifier, [this] { return lifecycle->stopping(); }});
+      config, kin, info, *link, *tracker, *store, *writer, *health, lease, sessions, notifier,
+      [this] { return lifecycle->stopping(); }});
   listener = std::make_unique<api::Listener>(io, config.api, *handler, sessions, lease);
 }
 
@@ -161,7 +170,8 @@ int App::run() {
   const double speed = a.tracker->options().sim_speed;
   spdlog::info("tracker thread running: period {} ms{}", a.config.loop.period_s * 1e3,
                a.backend.backend->lockstep()
-                   ? (speed <= 0.0 ? ", lock-step, as fast as possible" : fmt::format(", lock-step, {}x real time", speed))
+                   ? (speed <= 0.0 ? ", lock-step, as fast as possible"
+                                   : fmt::format(", lock-step, {}x real time", speed))
                    : std::string());
   a.listener->start();
   a.link->start();
@@ -169,12 +179,14 @@ int App::run() {
   a.lifecycle->start();
   std::string where;
   for (const auto& l : a.config.api.listen) where += (where.empty() ? "" : ", ") + l.to_string();
-  a.notifier.ready(fmt::format("ready: {} backend, listening on {}", a.backend.backend->name(), where));
+  a.notifier.ready(
+      fmt::format("ready: {} backend, listening on {}", a.backend.backend->name(), where));
   spdlog::info("contourd {} ready: listening on {}", CONTOURD_VERSION, where);
   a.io.run();
   a.tracker->stop();
   a.writer->stop();
-  if (const auto err = a.writer->last_error(); !err.empty()) spdlog::error("store: last error: {}", err);
+  if (const auto err = a.writer->last_error(); !err.empty())
+    spdlog::error("store: last error: {}", err);
   spdlog::info("stopped");
   return a.lifecycle->exit_code();
 }

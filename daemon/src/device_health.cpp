@@ -22,10 +22,13 @@ bool is_force_saturation(std::string_view last_error) noexcept {
   return last_error.find("saturated") != std::string_view::npos;
 }
 
-DeviceHealth::DeviceHealth(asio::io_context& io, drivers::Backend& backend, std::string arm_description,
-                           std::string force_description)
-    : io_(io), backend_(backend), arm_description_(std::move(arm_description)),
-      force_description_(std::move(force_description)), timer_(io) {
+DeviceHealth::DeviceHealth(asio::io_context& io, drivers::Backend& backend,
+                           std::string arm_description, std::string force_description)
+    : io_(io),
+      backend_(backend),
+      arm_description_(std::move(arm_description)),
+      force_description_(std::move(force_description)),
+      timer_(io) {
   if (arm_description_.empty()) arm_description_ = backend_.name() + " arm";
   if (force_description_.empty()) force_description_ = backend_.name() + " force table";
 }
@@ -82,8 +85,9 @@ asio::awaitable<DeviceResetReport> DeviceHealth::reset_faulted() {
   auto job = std::async(std::launch::async, [this, arm_fault, force_fault, report, done] {
     auto reset_one = [&report](drivers::Device& d, const char* role) {
       const auto ec = d.reset();
-      const std::string line = ec ? fmt::format("{} reset failed: {} ({})", role, ec.message(), d.last_error())
-                                  : fmt::format("{} reset: {}", role, drivers::to_string(d.state()));
+      const std::string line =
+          ec ? fmt::format("{} reset failed: {} ({})", role, ec.message(), d.last_error())
+             : fmt::format("{} reset: {}", role, drivers::to_string(d.state()));
       if (ec) {
         spdlog::error("ResetFault: {}", line);
         report->failed = true;

@@ -19,11 +19,19 @@ namespace asio = boost::asio;
 using asio::use_awaitable;
 using namespace std::chrono_literals;
 
-Lifecycle::Lifecycle(asio::io_context& io, asio::signal_set& signals, Notifier& notifier, TrackerThread& tracker,
-                     TrackerLink& link, std::string config_file, DaemonConfig& daemon, ApiConfig& api,
-                     Hooks hooks)
-    : io_(io), notifier_(notifier), tracker_(tracker), link_(link), config_file_(std::move(config_file)),
-      daemon_(daemon), api_(api), hooks_(std::move(hooks)), signals_(signals), watchdog_timer_(io) {}
+Lifecycle::Lifecycle(asio::io_context& io, asio::signal_set& signals, Notifier& notifier,
+                     TrackerThread& tracker, TrackerLink& link, std::string config_file,
+                     DaemonConfig& daemon, ApiConfig& api, Hooks hooks)
+    : io_(io),
+      notifier_(notifier),
+      tracker_(tracker),
+      link_(link),
+      config_file_(std::move(config_file)),
+      daemon_(daemon),
+      api_(api),
+      hooks_(std::move(hooks)),
+      signals_(signals),
+      watchdog_timer_(io) {}
 
 void Lifecycle::start() {
   asio::co_spawn(io_, watchdog_loop(), asio::detached);
@@ -68,8 +76,10 @@ void Lifecycle::reload() {
       daemon_.log_level = fresh.daemon.log_level;
     }
     api_.max_subscribe_rate_hz = fresh.api.max_subscribe_rate_hz;
-    spdlog::info("SIGHUP: reloaded {}: log level {}, api.max_subscribe_rate_hz {}; other settings "
-                 "take effect at the next start", config_file_, daemon_.log_level, api_.max_subscribe_rate_hz);
+    spdlog::info(
+        "SIGHUP: reloaded {}: log level {}, api.max_subscribe_rate_hz {}; other settings "
+        "take effect at the next start",
+        config_file_, daemon_.log_level, api_.max_subscribe_rate_hz);
   } catch (const std::exception& e) {
     spdlog::error("SIGHUP: keeping the running configuration: {}", e.what());
   }
@@ -96,8 +106,10 @@ asio::awaitable<void> Lifecycle::shutdown(const char* why) {
   notifier_.stopping(fmt::format("stopping ({})", why));
   if (hooks_.stop_accepting) hooks_.stop_accepting();
   const auto st = tracker_.status();
-  if (st.activity == Activity::kTracing || st.activity == Activity::kReplaying || st.activity == Activity::kHoming) {
-    spdlog::info("stopping the running {} safely (retreat)", st.activity == Activity::kTracing ? "trace" : "motion");
+  if (st.activity == Activity::kTracing || st.activity == Activity::kReplaying ||
+      st.activity == Activity::kHoming) {
+    spdlog::info("stopping the running {} safely (retreat)",
+                 st.activity == Activity::kTracing ? "trace" : "motion");
     (void)co_await link_.call(command::Shutdown{});
     const auto deadline = std::chrono::steady_clock::now() +
                           std::chrono::duration_cast<std::chrono::steady_clock::duration>(
@@ -110,8 +122,8 @@ asio::awaitable<void> Lifecycle::shutdown(const char* why) {
         break;
       }
       if (std::chrono::steady_clock::now() > deadline) {
-        spdlog::error("safe stop did not finish in {} s (phase {}); stopping anyway", daemon_.shutdown_timeout_s,
-                      tracker::to_string(s.phase));
+        spdlog::error("safe stop did not finish in {} s (phase {}); stopping anyway",
+                      daemon_.shutdown_timeout_s, tracker::to_string(s.phase));
         exit_code_ = 1;
         break;
       }

@@ -18,14 +18,18 @@ namespace {
 
 int dup_or_throw(int fd) {
   const int copy = ::dup(fd);
-  if (copy < 0) throw std::system_error(errno, std::generic_category(), "tracker link: dup eventfd");
+  if (copy < 0)
+    throw std::system_error(errno, std::generic_category(), "tracker link: dup eventfd");
   return copy;
 }
 
 }  // namespace
 
 TrackerLink::TrackerLink(asio::io_context& io, TrackerChannel& channel, EventHandler on_event)
-    : io_(io), channel_(channel), on_event_(std::move(on_event)), wake_(io, dup_or_throw(channel.wake_fd())) {}
+    : io_(io),
+      channel_(channel),
+      on_event_(std::move(on_event)),
+      wake_(io, dup_or_throw(channel.wake_fd())) {}
 
 TrackerLink::~TrackerLink() = default;
 
@@ -68,8 +72,8 @@ void TrackerLink::drain() {
     if (on_event_) on_event_(e);
 }
 
-asio::awaitable<std::optional<CommandReply>> TrackerLink::call(CommandBody body,
-                                                               std::chrono::steady_clock::duration timeout) {
+asio::awaitable<std::optional<CommandReply>> TrackerLink::call(
+    CommandBody body, std::chrono::steady_clock::duration timeout) {
   if (stopped_ || outstanding_ >= TrackerChannel::kSlots) co_return std::nullopt;
   TrackerCommand c;
   c.id = next_id_++;

@@ -77,7 +77,8 @@ Activity activity_of(Phase p) noexcept {
 }
 
 TrackerChannel::TrackerChannel() : wake_fd_(::eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC)) {
-  if (wake_fd_ < 0) throw std::system_error(errno, std::generic_category(), "tracker link: eventfd");
+  if (wake_fd_ < 0)
+    throw std::system_error(errno, std::generic_category(), "tracker link: eventfd");
 }
 
 TrackerChannel::~TrackerChannel() { ::close(wake_fd_); }
@@ -160,8 +161,8 @@ void TrackerThread::start_trace(std::uint64_t id, command::StartTrace& c) noexce
   const Phase phase = tracker_->phase();
   Disposal refused;
   refused.tracker = std::move(c.fresh);
-  if (!(phase == Phase::kIdle || phase == Phase::kDone || phase == Phase::kClosed) || contour_id_ != 0 ||
-      end_held_) {
+  if (!(phase == Phase::kIdle || phase == Phase::kDone || phase == Phase::kClosed) ||
+      contour_id_ != 0 || end_held_) {
     reply(id, false, "busy: the tracker is not idle", std::move(refused));
     return;
   }
@@ -214,7 +215,8 @@ void TrackerThread::handle_command(TrackerCommand& c) noexcept {
                    if (contour_id_ != 0) client_abort_ = true;
                    tracker_->abort();
                    reply(id, true,
-                         activity_of(phase) == Activity::kIdle ? "nothing to abort" : "aborting: retreating");
+                         activity_of(phase) == Activity::kIdle ? "nothing to abort"
+                                                               : "aborting: retreating");
                  },
                  [&](command::Shutdown&) {
                    if (contour_id_ != 0) shutdown_abort_ = true;
@@ -352,7 +354,8 @@ void TrackerThread::run() noexcept {
         r.kind = StoreRecord::Kind::kPoint;
         r.contour_id = contour_id_;
         r.point = out.point;
-        const bool room = end_stored && store_ring_.size_approx() + kEndSlots < store_ring_.capacity();
+        const bool room =
+            end_stored && store_ring_.size_approx() + kEndSlots < store_ring_.capacity();
         if (!room || !store_ring_.try_push(std::move(r))) ++snap_.dropped_points;
       }
       if (out.transition || out.phase != last_phase_) {

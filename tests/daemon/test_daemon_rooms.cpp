@@ -98,7 +98,8 @@ class FakeBackend : public contourd::drivers::Backend {
 
 /// Awaits `a` into `out`, then stops `io` (the link's wait for its eventfd never ends).
 template <class T>
-asio::awaitable<void> await_into(asio::io_context& io, std::optional<T>& out, asio::awaitable<T> a) {
+asio::awaitable<void> await_into(asio::io_context& io, std::optional<T>& out,
+                                 asio::awaitable<T> a) {
   out = co_await std::move(a);
   io.stop();
 }
@@ -114,7 +115,8 @@ T run(asio::io_context& io, asio::awaitable<T> a) {
 }
 
 /// Awaits a call's reply into `out`; the last of `left` calls stops the link.
-asio::awaitable<void> call_into(TrackerLink& link, CommandBody body, std::optional<CommandReply>& out, int& left) {
+asio::awaitable<void> call_into(TrackerLink& link, CommandBody body,
+                                std::optional<CommandReply>& out, int& left) {
   out = co_await link.call(std::move(body));
   if (--left == 0) link.stop();
 }
@@ -159,7 +161,8 @@ TEST(TrackerLink, MatchesRepliesToTheirCommandsByIdWhateverTheirOrder) {
     for (int i = 1; i >= 0; --i) {
       CommandReply r;
       r.id = got[static_cast<std::size_t>(i)].id;
-      r.ok = std::holds_alternative<contourd::daemon::command::Home>(got[static_cast<std::size_t>(i)].body);
+      r.ok = std::holds_alternative<contourd::daemon::command::Home>(
+          got[static_cast<std::size_t>(i)].body);
       channel.put_reply(std::move(r));
       channel.wake_io();
     }
@@ -224,7 +227,9 @@ TEST(TrackerLink, DeliversEventsWhenTheTrackerEndWakesIt) {
 
 class InboundTest : public ::testing::Test {
  protected:
-  std::optional<RequestError> trace(const v1::StartTrace& m) { return to_trace_start(m, defaults, kin, out); }
+  std::optional<RequestError> trace(const v1::StartTrace& m) {
+    return to_trace_start(m, defaults, kin, out);
+  }
   contourd::tracker::Kinematics kin{contourd::tracker::default_arm()};
   TraceDefaults defaults;
   TraceStart out;
@@ -345,9 +350,11 @@ TEST(DeviceHealth, NamesTheDeviceDownAndTypesItsFault) {
   DeviceHealth health(io, b, "", "ft300 force table on /dev/ttyUSB1");
   EXPECT_TRUE(health.describe().empty());
   EXPECT_EQ(health.fault(), DeviceFault::kNone);
-  b.force_.set(contourd::drivers::DeviceState::kFault, "saturated: fz = 327.67 N (sensor frame), range +-300.00 N");
+  b.force_.set(contourd::drivers::DeviceState::kFault,
+               "saturated: fz = 327.67 N (sensor frame), range +-300.00 N");
   EXPECT_EQ(health.describe(),
-            "force table (ft300 force table on /dev/ttyUSB1): saturated: fz = 327.67 N (sensor frame), range +-300.00 N");
+            "force table (ft300 force table on /dev/ttyUSB1): saturated: fz = 327.67 N (sensor "
+            "frame), range +-300.00 N");
   EXPECT_EQ(health.fault(), DeviceFault::kForceRange);
   b.force_.set(contourd::drivers::DeviceState::kFault, "no sample for 0.2 s");
   EXPECT_EQ(health.fault(), DeviceFault::kForceStale);
@@ -379,12 +386,23 @@ class HandlerTest : public ::testing::Test {
       : dir_(fs::temp_directory_path() / ("contourd-rooms-" + std::to_string(::getpid()))),
         store_((fs::create_directories(dir_), (dir_ / "c.db").string())),
         writer_(store_, ring_, 256, 0.05),
-        tracker_(backend_, kin_, std::make_unique<contourd::tracker::Tracker>(kin_, config_.trace.params), ring_,
+        tracker_(backend_, kin_,
+                 std::make_unique<contourd::tracker::Tracker>(kin_, config_.trace.params), ring_,
                  TrackerThread::Options{}),
         link_(io_, tracker_.channel(), {}),
         health_(io_, backend_, "", ""),
-        handler_(api::RequestHandler::Parts{config_, kin_, {"fake", "", ""}, link_, tracker_, store_, writer_,
-                                            health_, lease_, sessions_, notifier_, [] { return false; }}) {}
+        handler_(api::RequestHandler::Parts{config_,
+                                            kin_,
+                                            {"fake", "", ""},
+                                            link_,
+                                            tracker_,
+                                            store_,
+                                            writer_,
+                                            health_,
+                                            lease_,
+                                            sessions_,
+                                            notifier_,
+                                            [] { return false; }}) {}
   ~HandlerTest() override {
     writer_.stop();
     std::error_code ec;

@@ -29,7 +29,8 @@ TEST(Framing, SplitsFramesFedInRandomPieces) {
   std::vector<std::string> got;
   std::size_t pos = 0;
   while (pos < stream.size()) {
-    const std::size_t n = std::min<std::size_t>(stream.size() - pos, std::uniform_int_distribution<int>(1, 9000)(rng));
+    const std::size_t n = std::min<std::size_t>(stream.size() - pos,
+                                                std::uniform_int_distribution<int>(1, 9000)(rng));
     d.append(stream.data() + pos, n);
     pos += n;
     for (;;) {

@@ -31,8 +31,8 @@ using asio::awaitable;
 using asio::use_awaitable;
 using Proto = asio::generic::stream_protocol;
 
-Listener::Listener(asio::io_context& io, const ApiConfig& config, RequestSink& sink, Sessions& sessions,
-                   Lease& lease)
+Listener::Listener(asio::io_context& io, const ApiConfig& config, RequestSink& sink,
+                   Sessions& sessions, Lease& lease)
     : io_(io), config_(config), sink_(sink), sessions_(sessions), lease_(lease) {
   for (const auto& a : config_.listen) {
     if (a.kind == ListenAddress::Kind::kUnix) listen_unix(a);
@@ -68,8 +68,8 @@ void Listener::listen_unix(const ListenAddress& a) {
   struct stat st {};
   if (::lstat(a.path.c_str(), &st) == 0) {
     if (!S_ISSOCK(st.st_mode))
-      throw std::runtime_error(fmt::format("listen {}: {} exists and is not a socket; not replacing it",
-                                           a.to_string(), a.path));
+      throw std::runtime_error(fmt::format(
+          "listen {}: {} exists and is not a socket; not replacing it", a.to_string(), a.path));
     // A socket file: is anybody listening on it?
     const int fd = ::socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
     sockaddr_un sa{};
@@ -79,8 +79,10 @@ void Listener::listen_unix(const ListenAddress& a) {
     const int err = errno;
     ::close(fd);
     if (r == 0)
-      throw std::runtime_error(fmt::format("listen {}: another process is listening on {} (is contourd "
-                                           "already running?)", a.to_string(), a.path));
+      throw std::runtime_error(
+          fmt::format("listen {}: another process is listening on {} (is contourd "
+                      "already running?)",
+                      a.to_string(), a.path));
     if (err != ECONNREFUSED && err != ENOENT)
       throw std::runtime_error(fmt::format("listen {}: cannot check the existing socket {}: {}",
                                            a.to_string(), a.path, std::strerror(err)));
@@ -107,15 +109,18 @@ void Listener::listen_tcp(const ListenAddress& a) {
   else addrs = {asio::ip::make_address(a.host)};
   for (const auto& addr : addrs) {
     if (!addr.is_loopback())
-      throw std::runtime_error(fmt::format("listen {}: not a loopback address; remote access needs the "
-                                           "authenticated transport", a.to_string()));
+      throw std::runtime_error(
+          fmt::format("listen {}: not a loopback address; remote access needs the "
+                      "authenticated transport",
+                      a.to_string()));
     auto acc = std::make_unique<Acceptor>(io_);
     const Proto::endpoint ep{asio::ip::tcp::endpoint(addr, a.port)};
     acc->open(ep.protocol());
     acc->set_option(asio::socket_base::reuse_address(true));
     boost::system::error_code ec;
     acc->bind(ep, ec);
-    if (ec) throw std::runtime_error(fmt::format("listen {}: bind: {}", a.to_string(), ec.message()));
+    if (ec)
+      throw std::runtime_error(fmt::format("listen {}: bind: {}", a.to_string(), ec.message()));
     acc->listen(asio::socket_base::max_listen_connections);
     acceptors_.push_back(std::move(acc));
     spdlog::info("listening on {}", a.to_string());
@@ -142,7 +147,8 @@ awaitable<void> Listener::accept_loop(Acceptor& acceptor, bool unix_socket) {
       sock.set_option(asio::ip::tcp::no_delay(true), ec);
     }
     if (sessions_.size() >= config_.max_clients) {
-      spdlog::warn("refusing a client ({}): {} clients connected (api.max_clients)", peer, sessions_.size());
+      spdlog::warn("refusing a client ({}): {} clients connected (api.max_clients)", peer,
+                   sessions_.size());
       v1::ServerMessage m;
       set_error(*m.mutable_response(), v1::Error::UNAVAILABLE, "",
                 fmt::format("too many clients ({}); try again later", config_.max_clients));
@@ -152,8 +158,9 @@ awaitable<void> Listener::accept_loop(Acceptor& acceptor, bool unix_socket) {
       continue;
     }
     const std::uint64_t id = next_session_++;
-    auto s = std::make_shared<Session>(io_, sink_, std::move(sock), id, peer, config_.max_frame_bytes,
-                                       [this](Session& done) { finished(done); });
+    auto s =
+        std::make_shared<Session>(io_, sink_, std::move(sock), id, peer, config_.max_frame_bytes,
+                                  [this](Session& done) { finished(done); });
     sessions_.add(s);
     spdlog::info("client {} connected ({}); {} connected", id, peer, sessions_.size());
     s->start();

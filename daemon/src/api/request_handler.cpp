@@ -49,13 +49,16 @@ awaitable<void> RequestHandler::handle(Session& s, const v1::Request& req) {
   s.send(msg);
 }
 
-void RequestHandler::fill_status_for(const Session& s, v1::Status& out) { fill_status(s.id(), out); }
+void RequestHandler::fill_status_for(const Session& s, v1::Status& out) {
+  fill_status(s.id(), out);
+}
 
 void RequestHandler::fill_status(std::uint64_t session, v1::Status& out) {
   const StatusSnapshot snap = p_.tracker.status();
   daemon::fill_status(snap, p_.config.loop.period_s, p_.tracker.options().sim_speed, out);
   out.set_backend(p_.backend.name);
-  out.set_uptime_s(std::chrono::duration<double>(std::chrono::steady_clock::now() - started_).count());
+  out.set_uptime_s(
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - started_).count());
   out.set_connected_clients(static_cast<std::uint32_t>(p_.sessions.size()));
   out.set_lease_held(p_.lease.held());
   out.set_you_hold_control(p_.lease.held_by(session));
@@ -80,7 +83,8 @@ void RequestHandler::publish_event(const TrackerEvent& e, Sessions& sessions) {
     spdlog::warn("tracker: {} (fault {}): {}", phase, tracker::to_string(e.fault), e.message);
   else
     spdlog::info("tracker: {}{}{}", phase, e.message[0] ? ": " : "", e.message);
-  p_.notifier.status(fmt::format("{}{}", phase, e.contour_id ? fmt::format(", contour {}", e.contour_id) : ""));
+  p_.notifier.status(
+      fmt::format("{}{}", phase, e.contour_id ? fmt::format(", contour {}", e.contour_id) : ""));
   std::string text = e.message;
   if (e.fault == tracker::FaultCode::kArm || e.fault == tracker::FaultCode::kSensorStale ||
       e.fault == tracker::FaultCode::kSensorRange) {
@@ -101,10 +105,12 @@ bool RequestHandler::need_lease(std::uint64_t session, v1::Response& r, const ch
   return false;
 }
 
-awaitable<void> RequestHandler::simple_command(CommandBody body, v1::Response& r, const char* what) {
+awaitable<void> RequestHandler::simple_command(CommandBody body, v1::Response& r,
+                                               const char* what) {
   const auto reply = co_await p_.link.call(std::move(body));
   if (!reply) {
-    set_error(r, v1::Error::UNAVAILABLE, "", fmt::format("{}: the tracker thread did not answer", what));
+    set_error(r, v1::Error::UNAVAILABLE, "",
+              fmt::format("{}: the tracker thread did not answer", what));
   } else if (!reply->ok) {
     set_error(r, v1::Error::BUSY, "", fmt::format("{}: {}", what, reply->message));
   } else {
@@ -123,8 +129,9 @@ awaitable<void> RequestHandler::reset_fault(v1::Response& r) {
   } else if (devices.failed) {
     set_error(r, v1::Error::UNAVAILABLE, "", fmt::format("ResetFault: {}", devices.text));
   } else {
-    r.mutable_ack()->set_message(devices.text.empty() ? std::string(reply->message)
-                                                      : devices.text + "; tracker: " + reply->message);
+    r.mutable_ack()->set_message(devices.text.empty()
+                                     ? std::string(reply->message)
+                                     : devices.text + "; tracker: " + reply->message);
   }
 }
 
@@ -140,7 +147,8 @@ awaitable<void> RequestHandler::start_trace(const v1::StartTrace& m, v1::Respons
   }
   if (const auto st = p_.tracker.status(); st.activity != Activity::kIdle) {
     set_error(r, v1::Error::BUSY, "",
-              fmt::format("the tracker is busy ({}); Abort or ResetFault first", tracker::to_string(st.phase)));
+              fmt::format("the tracker is busy ({}); Abort or ResetFault first",
+                          tracker::to_string(st.phase)));
     co_return;
   }
   command::StartTrace c;
@@ -174,8 +182,9 @@ awaitable<void> RequestHandler::start_trace(const v1::StartTrace& m, v1::Respons
   if (!reply) {
     // The command may still be taken later: keep the contour row so its points have a home
     // (the tracker thread ends it, or the next start marks it interrupted).
-    set_error(r, v1::Error::UNAVAILABLE, "",
-              fmt::format("the tracker thread did not answer in time; contour {} may still start", id));
+    set_error(
+        r, v1::Error::UNAVAILABLE, "",
+        fmt::format("the tracker thread did not answer in time; contour {} may still start", id));
     co_return;
   }
   if (!reply->ok) {
@@ -189,9 +198,10 @@ awaitable<void> RequestHandler::start_trace(const v1::StartTrace& m, v1::Respons
     co_return;
   }
   const auto& p = start.params;
-  spdlog::info("contour {} '{}': trace started ({}, {}, start ({:.1f}, {:.1f}) mm, heading {:.1f} deg)", id,
-               meta.name, to_string(p.mode), to_string(p.direction), start.start_x_mm, start.start_y_mm,
-               start.request.heading_rad * 180.0 / M_PI);
+  spdlog::info(
+      "contour {} '{}': trace started ({}, {}, start ({:.1f}, {:.1f}) mm, heading {:.1f} deg)", id,
+      meta.name, to_string(p.mode), to_string(p.direction), start.start_x_mm, start.start_y_mm,
+      start.request.heading_rad * 180.0 / M_PI);
   auto* ok = r.mutable_trace_started();
   ok->set_contour_id(static_cast<std::uint64_t>(id));
   ok->set_name(meta.name);
@@ -205,7 +215,8 @@ awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Respo
   }
   const auto meta = p_.store.get(static_cast<std::int64_t>(m.contour_id()));
   if (!meta) {
-    set_error(r, v1::Error::NOT_FOUND, "start_replay.contour_id", fmt::format("no contour {}", m.contour_id()));
+    set_error(r, v1::Error::NOT_FOUND, "start_replay.contour_id",
+              fmt::format("no contour {}", m.contour_id()));
     co_return;
   }
   if (meta->in_progress || !meta->closed) {
@@ -250,7 +261,8 @@ awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Respo
     set_error(r, v1::Error::BUSY, "", reply->message);
     co_return;
   }
-  spdlog::info("replay of contour {} started: {:.1f} mm in {:.2f} s", meta->id, path_length_m * 1e3, duration_s);
+  spdlog::info("replay of contour {} started: {:.1f} mm in {:.2f} s", meta->id, path_length_m * 1e3,
+               duration_s);
   auto* ok = r.mutable_replay_started();
   ok->set_contour_id(static_cast<std::uint64_t>(meta->id));
   ok->set_duration_s(duration_s);
@@ -290,7 +302,8 @@ void RequestHandler::get_contour(const v1::GetContour& m, v1::Response& r) {
   out->set_more(pts.size() > limit);
 }
 
-void RequestHandler::delete_contour(std::uint64_t session, const v1::DeleteContour& m, v1::Response& r) {
+void RequestHandler::delete_contour(std::uint64_t session, const v1::DeleteContour& m,
+                                    v1::Response& r) {
   const auto id = static_cast<std::int64_t>(m.id());
   const auto meta = p_.store.get(id);
   if (!meta) {
@@ -298,7 +311,8 @@ void RequestHandler::delete_contour(std::uint64_t session, const v1::DeleteConto
     return;
   }
   if (meta->in_progress) {
-    set_error(r, v1::Error::BUSY, "delete_contour.id", fmt::format("contour {} is being recorded", id));
+    set_error(r, v1::Error::BUSY, "delete_contour.id",
+              fmt::format("contour {} is being recorded", id));
     return;
   }
   p_.store.remove(id);
@@ -309,7 +323,8 @@ void RequestHandler::delete_contour(std::uint64_t session, const v1::DeleteConto
 void RequestHandler::acquire(std::uint64_t session, const std::string& peer, v1::Response& r) {
   bool newly = false;
   if (!p_.lease.acquire(session, newly)) {
-    set_error(r, v1::Error::LEASE_HELD, "", fmt::format("client {} holds the control lease", p_.lease.holder()));
+    set_error(r, v1::Error::LEASE_HELD, "",
+              fmt::format("client {} holds the control lease", p_.lease.holder()));
     return;
   }
   if (newly) spdlog::info("client {} ({}) acquired the control lease", session, peer);
@@ -382,7 +397,8 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
         acquire(session, s != nullptr ? s->peer() : std::string(), r);
         break;
       case B::kReleaseControl:
-        if (p_.lease.release(session)) spdlog::info("client {} released the control lease", session);
+        if (p_.lease.release(session))
+          spdlog::info("client {} released the control lease", session);
         r.mutable_control()->set_holder(false);
         r.mutable_control()->set_session_id(session);
         break;
@@ -403,7 +419,8 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
         break;
       case B::BODY_NOT_SET:
       default:
-        spdlog::warn("client {}: request {} has no body this server knows", session, req.request_id());
+        spdlog::warn("client {}: request {} has no body this server knows", session,
+                     req.request_id());
         set_error(r, v1::Error::UNKNOWN_REQUEST, "body",
                   "the request has no body, or a request type this server does not know "
                   "(contour.v1.Request fields 10..24)");

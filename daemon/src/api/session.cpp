@@ -24,11 +24,20 @@ using asio::use_awaitable;
 using namespace std::chrono_literals;
 using wire::FrameDecoder;
 
-Session::Session(asio::io_context& io, RequestSink& sink, Socket socket, std::uint64_t id, std::string peer,
-                 std::size_t max_frame_bytes, std::function<void(Session&)> on_finished)
-    : io_(io), sink_(sink), socket_(std::move(socket)), id_(id), peer_(std::move(peer)),
-      max_frame_bytes_(max_frame_bytes), on_finished_(std::move(on_finished)), decoder_(max_frame_bytes),
-      wake_(io), push_timer_(io), discard_timer_(io) {}
+Session::Session(asio::io_context& io, RequestSink& sink, Socket socket, std::uint64_t id,
+                 std::string peer, std::size_t max_frame_bytes,
+                 std::function<void(Session&)> on_finished)
+    : io_(io),
+      sink_(sink),
+      socket_(std::move(socket)),
+      id_(id),
+      peer_(std::move(peer)),
+      max_frame_bytes_(max_frame_bytes),
+      on_finished_(std::move(on_finished)),
+      decoder_(max_frame_bytes),
+      wake_(io),
+      push_timer_(io),
+      discard_timer_(io) {}
 
 void Session::start() {
   auto self = shared_from_this();
@@ -104,9 +113,10 @@ awaitable<void> Session::reader() {
         if (r == FrameDecoder::Result::kTooLarge) {
           spdlog::warn("client {}: frame of {} bytes exceeds the limit of {} bytes; closing", id_,
                        decoder_.declared_size(), max_frame_bytes_);
-          set_error(*m.mutable_response(), v1::Error::FRAME_TOO_LARGE, "",
-                    fmt::format("frame of {} bytes exceeds the limit of {} bytes; closing the connection",
-                                decoder_.declared_size(), max_frame_bytes_));
+          set_error(
+              *m.mutable_response(), v1::Error::FRAME_TOO_LARGE, "",
+              fmt::format("frame of {} bytes exceeds the limit of {} bytes; closing the connection",
+                          decoder_.declared_size(), max_frame_bytes_));
         } else {
           spdlog::warn("client {}: invalid length prefix; closing", id_);
           set_error(*m.mutable_response(), v1::Error::MALFORMED_FRAME, "",
@@ -121,8 +131,9 @@ awaitable<void> Session::reader() {
       // being read until its queue drains (its memory stays bounded; others are unaffected).
       while (queued_bytes_ > kMaxQueuedBytes && !writer_done_) {
         if (!backpressure_logged_) {
-          spdlog::warn("client {}: not reading its responses ({} bytes queued); pausing its requests", id_,
-                       queued_bytes_);
+          spdlog::warn(
+              "client {}: not reading its responses ({} bytes queued); pausing its requests", id_,
+              queued_bytes_);
           backpressure_logged_ = true;
         }
         discard_timer_.expires_after(5ms);
@@ -148,9 +159,11 @@ awaitable<void> Session::reader() {
     for (;;) (void)co_await socket_.async_read_some(asio::buffer(buf), use_awaitable);
   } catch (const boost::system::system_error& e) {
     if (!sync_lost && decoder_.buffered() > 0)
-      spdlog::warn("client {}: connection ended inside a frame ({} bytes buffered{}): truncated frame dropped",
-                   id_, decoder_.buffered(),
-                   decoder_.pending_size() ? fmt::format(" of {}", decoder_.pending_size()) : std::string());
+      spdlog::warn(
+          "client {}: connection ended inside a frame ({} bytes buffered{}): truncated frame "
+          "dropped",
+          id_, decoder_.buffered(),
+          decoder_.pending_size() ? fmt::format(" of {}", decoder_.pending_size()) : std::string());
     else if (e.code() != asio::error::eof && e.code() != asio::error::operation_aborted &&
              e.code() != asio::error::bad_descriptor)
       spdlog::debug("client {}: read: {}", id_, e.code().message());
@@ -218,7 +231,8 @@ void Session::finish() {
   socket_.close(ec);
   push_timer_.cancel();
   ++sub_gen_;
-  if (dropped_ > 0) spdlog::info("client {}: {} status updates dropped (slow reader)", id_, dropped_);
+  if (dropped_ > 0)
+    spdlog::info("client {}: {} status updates dropped (slow reader)", id_, dropped_);
   if (on_finished_) on_finished_(*this);
 }
 

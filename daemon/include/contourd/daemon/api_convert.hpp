@@ -39,7 +39,8 @@ struct RequestError {
   std::string message;
 };
 
-void set_error(contour::v1::Response& r, contour::v1::Error::Code code, std::string field, std::string message);
+void set_error(contour::v1::Response& r, contour::v1::Error::Code code, std::string field,
+               std::string message);
 void set_error(contour::v1::Response& r, RequestError e);
 
 /// A StartTrace converted: the trace's parameters and request, SI.
@@ -53,7 +54,8 @@ struct TraceStart {
 /// (checked by tracker::validate), the start point (mm -> m, reachable at the tracing height)
 /// and the heading (deg -> rad; default towards the table centre).
 /// @return the first problem found, or nullopt with `out` filled.
-std::optional<RequestError> to_trace_start(const contour::v1::StartTrace& m, const TraceDefaults& defaults,
+std::optional<RequestError> to_trace_start(const contour::v1::StartTrace& m,
+                                           const TraceDefaults& defaults,
                                            const tracker::Kinematics& kin, TraceStart& out);
 
 /// A StartReplay's own numbers converted (the contour is looked up by the caller).

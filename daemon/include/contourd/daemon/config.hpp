@@ -84,7 +84,7 @@ struct TraceDefaults {
 /// [sim]
 struct SimConfig {
   std::string object;                     ///< part file; empty: the shipped square-60
-  double speed = 1.0;                     ///< 0 = as fast as possible ("max"), else real-time factor
+  double speed = 1.0;  ///< 0 = as fast as possible ("max"), else real-time factor
   std::uint64_t seed = 1;
   bool noise = true;
 };

@@ -32,8 +32,8 @@ class Lifecycle {
   /// sees the socket may send SIGTERM at once). `daemon` and `api` are the running
   /// configuration SIGHUP updates. All references must outlive this object.
   Lifecycle(boost::asio::io_context& io, boost::asio::signal_set& signals, Notifier& notifier,
-            TrackerThread& tracker, TrackerLink& link, std::string config_file, DaemonConfig& daemon,
-            ApiConfig& api, Hooks hooks);
+            TrackerThread& tracker, TrackerLink& link, std::string config_file,
+            DaemonConfig& daemon, ApiConfig& api, Hooks hooks);
 
   /// Starts the watchdog and the signal handling.
   void start();

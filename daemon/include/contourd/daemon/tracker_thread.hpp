@@ -181,7 +181,9 @@ class TrackerThread {
   [[nodiscard]] bool poll_event(TrackerEvent& e) noexcept { return channel_.poll_event(e); }
   [[nodiscard]] StatusSnapshot status() const noexcept { return status_.read(); }
   /// Increments once per cycle; the watchdog pings only while it moves.
-  [[nodiscard]] std::uint64_t heartbeat() const noexcept { return heartbeat_.load(std::memory_order_acquire); }
+  [[nodiscard]] std::uint64_t heartbeat() const noexcept {
+    return heartbeat_.load(std::memory_order_acquire);
+  }
   [[nodiscard]] const Options& options() const noexcept { return options_; }
 
  private:

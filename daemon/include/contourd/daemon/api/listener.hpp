@@ -24,8 +24,8 @@ class Listener {
  public:
   /// Binds every address of `config.listen`. All references must outlive this object.
   /// @throws std::runtime_error naming the address and what is wrong.
-  Listener(boost::asio::io_context& io, const ApiConfig& config, RequestSink& sink, Sessions& sessions,
-           Lease& lease);
+  Listener(boost::asio::io_context& io, const ApiConfig& config, RequestSink& sink,
+           Sessions& sessions, Lease& lease);
   /// Removes the Unix socket files.
   ~Listener();
   Listener(const Listener&) = delete;

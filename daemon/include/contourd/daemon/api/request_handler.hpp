@@ -60,20 +60,24 @@ class RequestHandler final : public RequestSink {
 
   /// The Response to `req` from `session` (`s` is used for subscriptions only, may be null for
   /// requests that do not subscribe). What handle() sends.
-  boost::asio::awaitable<void> respond(Session* s, std::uint64_t session, const contour::v1::Request& req,
-                                       contour::v1::Response& r);
+  boost::asio::awaitable<void> respond(Session* s, std::uint64_t session,
+                                       const contour::v1::Request& req, contour::v1::Response& r);
   /// The status as `session` sees it.
   void fill_status(std::uint64_t session, contour::v1::Status& out);
 
  private:
   bool need_lease(std::uint64_t session, contour::v1::Response& r, const char* what);
-  boost::asio::awaitable<void> start_trace(const contour::v1::StartTrace& m, contour::v1::Response& r);
-  boost::asio::awaitable<void> start_replay(const contour::v1::StartReplay& m, contour::v1::Response& r);
-  boost::asio::awaitable<void> simple_command(CommandBody body, contour::v1::Response& r, const char* what);
+  boost::asio::awaitable<void> start_trace(const contour::v1::StartTrace& m,
+                                           contour::v1::Response& r);
+  boost::asio::awaitable<void> start_replay(const contour::v1::StartReplay& m,
+                                            contour::v1::Response& r);
+  boost::asio::awaitable<void> simple_command(CommandBody body, contour::v1::Response& r,
+                                              const char* what);
   boost::asio::awaitable<void> reset_fault(contour::v1::Response& r);
   void list_contours(const contour::v1::ListContours& m, contour::v1::Response& r);
   void get_contour(const contour::v1::GetContour& m, contour::v1::Response& r);
-  void delete_contour(std::uint64_t session, const contour::v1::DeleteContour& m, contour::v1::Response& r);
+  void delete_contour(std::uint64_t session, const contour::v1::DeleteContour& m,
+                      contour::v1::Response& r);
   void acquire(std::uint64_t session, const std::string& peer, contour::v1::Response& r);
   void fill_config(contour::v1::Config& out);
 

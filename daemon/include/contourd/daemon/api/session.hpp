@@ -42,8 +42,8 @@ class Session : public std::enable_shared_from_this<Session> {
   /// Status pushes are dropped while more than this is queued; requests pause above it.
   static constexpr std::size_t kMaxQueuedBytes = 4U << 20;
 
-  Session(boost::asio::io_context& io, RequestSink& sink, Socket socket, std::uint64_t id, std::string peer,
-          std::size_t max_frame_bytes, std::function<void(Session&)> on_finished);
+  Session(boost::asio::io_context& io, RequestSink& sink, Socket socket, std::uint64_t id,
+          std::string peer, std::size_t max_frame_bytes, std::function<void(Session&)> on_finished);
 
   void start();
   /// Queues `m`; a droppable message (a push) is dropped above kMaxQueuedBytes.
