@@ -78,12 +78,7 @@ void wrap_debug_stall(BackendSetup& backend) {
 }
 
 TrackerThread::Options loop_options(const LoopConfig& loop, const SimConfig& sim, bool lockstep) {
-  TrackerThread::Options o;
-  o.period_s = loop.period_s;
-  o.realtime = loop.realtime;
-  o.rt_priority = loop.rt_priority;
-  o.sim_speed = lockstep ? sim.speed : 1.0;
-  return o;
+  return TrackerThread::Options{loop, lockstep ? sim.speed : 1.0};
 }
 
 }  // namespace

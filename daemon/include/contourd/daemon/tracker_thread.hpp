@@ -14,6 +14,7 @@
 #include <variant>
 #include <vector>
 
+#include "contourd/daemon/config.hpp"
 #include "contourd/daemon/loop_stats.hpp"
 #include "contourd/daemon/mailbox.hpp"
 #include "contourd/daemon/spsc.hpp"
@@ -153,11 +154,9 @@ class TrackerChannel {
 
 class TrackerThread {
  public:
-  struct Options {
-    double period_s = 0.001;
-    bool realtime = true;      ///< try SCHED_FIFO + mlockall
-    int rt_priority = 80;
-    double sim_speed = 1.0;    ///< lock-step pacing: 0 = as fast as possible, else real-time factor
+  /// The [tracker] loop section, and the pacing of a lock-step backend.
+  struct Options : LoopConfig {
+    double sim_speed = 1.0;  ///< lock-step pacing: 0 = as fast as possible, else real-time factor
   };
 
   /// The backend must be active. `arm` and `store_ring` must outlive this object.
