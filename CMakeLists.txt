@@ -27,6 +27,7 @@ endif()
 
 # One library target per folder; dependencies point down DESIGN.md's table.
 add_subdirectory(proto)
+add_subdirectory(rt)
 add_subdirectory(tracker)
 add_subdirectory(drivers)
 add_subdirectory(sim)

@@ -37,7 +37,7 @@ add_library(contourd::daemon ALIAS contourd_daemon_lib)
 target_include_directories(contourd_daemon_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include
   PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/gen)
 target_link_libraries(contourd_daemon_lib
-  PUBLIC contourd::proto contourd::tracker contourd::drivers Threads::Threads
+  PUBLIC contourd::proto contourd::rt contourd::tracker contourd::drivers Threads::Threads
   PRIVATE Boost::headers SQLite::SQLite3 spdlog::spdlog fmt::fmt tomlplusplus::tomlplusplus
           nlohmann_json::nlohmann_json PkgConfig::SYSTEMD)
 target_compile_definitions(contourd_daemon_lib PRIVATE

@@ -22,5 +22,5 @@ add_library(contourd_drivers
 )
 add_library(contourd::drivers ALIAS contourd_drivers)
 target_include_directories(contourd_drivers PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
-target_link_libraries(contourd_drivers PUBLIC Boost::headers Threads::Threads)
+target_link_libraries(contourd_drivers PUBLIC contourd::rt Boost::headers Threads::Threads)
 contourd_target_defaults(contourd_drivers)

@@ -107,7 +107,7 @@ struct App::Impl {
   Notifier notifier;
   std::chrono::steady_clock::time_point started = std::chrono::steady_clock::now();
   std::unique_ptr<Store> store;
-  SpscRing<StoreRecord> store_ring{16384};
+  rt::SpscRing<StoreRecord> store_ring{16384};
   std::unique_ptr<StoreWriter> writer;
   tracker::Kinematics kin;
   BackendSetup backend;

@@ -347,7 +347,7 @@ bool Store::remove(std::int64_t id) {
 
 // ---------------------------------------------------------------------------------------------
 
-StoreWriter::StoreWriter(Store& store, SpscRing<StoreRecord>& ring, std::uint32_t batch_points,
+StoreWriter::StoreWriter(Store& store, rt::SpscRing<StoreRecord>& ring, std::uint32_t batch_points,
                          double batch_interval_s)
     : store_(store), ring_(ring), batch_points_(batch_points), batch_interval_s_(batch_interval_s) {
   batch_.reserve(batch_points_);

@@ -63,7 +63,7 @@ Activity activity_of(Phase p) noexcept {
 }
 
 TrackerThread::TrackerThread(drivers::Backend& backend, const tracker::Kinematics& arm,
-                             std::unique_ptr<tracker::Tracker> initial, SpscRing<StoreRecord>& store_ring,
+                             std::unique_ptr<tracker::Tracker> initial, rt::SpscRing<StoreRecord>& store_ring,
                              Options options)
     : backend_(backend), arm_(arm), tracker_(std::move(initial)), store_ring_(store_ring), options_(options) {
   snap_.mode = tracker_->params().mode;

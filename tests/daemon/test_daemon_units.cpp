@@ -1,4 +1,4 @@
-// Unit tests of the daemon library: configuration, framing, queues, histogram, store.
+// Unit tests of the daemon library: configuration, framing, parameters, store.
 #include <gtest/gtest.h>
 
 #include <filesystem>
@@ -12,11 +12,9 @@
 #include "contourd/daemon/backend.hpp"
 #include "contourd/daemon/config.hpp"
 #include "contourd/daemon/framing.hpp"
-#include "contourd/daemon/loop_stats.hpp"
-#include "contourd/daemon/mailbox.hpp"
 #include "contourd/daemon/params_map.hpp"
-#include "contourd/daemon/spsc.hpp"
 #include "contourd/daemon/store.hpp"
+#include "contourd/rt/spsc_ring.hpp"
 
 namespace fs = std::filesystem;
 using namespace contourd::daemon;
@@ -443,68 +441,6 @@ TEST(Framing, EmptyFrameIsAFrame) {
 
 // ---------------------------------------------------------------------------------------------
 
-TEST(SpscRing, DeliversEverythingInOrderAcrossThreads) {
-  SpscRing<std::uint64_t> ring(64);
-  constexpr std::uint64_t kN = 200000;
-  std::thread producer([&] {
-    for (std::uint64_t i = 0; i < kN;)
-      if (ring.try_push(i)) ++i;
-  });
-  std::uint64_t expect = 0, v = 0;
-  while (expect < kN)
-    if (ring.try_pop(v)) {
-      ASSERT_EQ(v, expect++);
-    }
-  producer.join();
-  EXPECT_FALSE(ring.try_pop(v));
-}
-
-TEST(SpscRing, RefusesWhenFull) {
-  SpscRing<int> ring(4);
-  for (int i = 0; i < 4; ++i) EXPECT_TRUE(ring.try_push(i));
-  EXPECT_FALSE(ring.try_push(9));
-}
-
-TEST(Mailbox, ReadersNeverSeeATornValue) {
-  struct Pair {
-    std::uint64_t a = 0;
-    char pad[200] = {};
-    std::uint64_t b = 0;
-  };
-  Mailbox<Pair> box;
-  std::atomic<bool> stop{false};
-  std::thread writer([&] {
-    Pair p;
-    for (std::uint64_t i = 1; !stop.load(); ++i) {
-      p.a = i;
-      p.b = i * 3;
-      box.publish(p);
-    }
-  });
-  std::uint64_t last = 0;
-  for (int i = 0; i < 200000; ++i) {
-    const Pair p = box.read();
-    ASSERT_EQ(p.b, p.a * 3);
-    ASSERT_GE(p.a, last);
-    last = p.a;
-  }
-  stop = true;
-  writer.join();
-}
-
-TEST(CycleHistogram, PercentilesBracketTheSamples) {
-  CycleHistogram h;
-  for (int i = 1; i <= 1000; ++i) h.add(i * 0.01);  // 0.01 .. 10 us
-  EXPECT_NEAR(h.quantile_us(0.5), 5.0, 0.11);
-  EXPECT_NEAR(h.quantile_us(0.99), 9.9, 0.11);
-  EXPECT_DOUBLE_EQ(h.max_us(), 10.0);
-  h.add(5000.0);
-  EXPECT_DOUBLE_EQ(h.max_us(), 5000.0);
-  EXPECT_NEAR(h.quantile_us(1.0), 5000.0, 10.0);
-}
-
-// ---------------------------------------------------------------------------------------------
-
 namespace {
 contourd::tracker::ContourPoint point(std::uint32_t seq, double x, double y) {
   contourd::tracker::ContourPoint p;
@@ -599,7 +535,7 @@ TEST(StoreWriter, WritesBatchesAndEndsContoursInOrder) {
   ContourMeta m;
   m.joint_count = 5;
   const auto id = s.create_contour(m);
-  SpscRing<StoreRecord> ring(1024);
+  contourd::rt::SpscRing<StoreRecord> ring(1024);
   StoreWriter w(s, ring, 16, 0.01);
   for (std::uint32_t i = 0; i < 500; ++i) {
     StoreRecord r;

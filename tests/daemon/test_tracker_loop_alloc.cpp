@@ -18,9 +18,9 @@
 #include <thread>
 #include <vector>
 
-#include "contourd/daemon/spsc.hpp"
 #include "contourd/daemon/store.hpp"
 #include "contourd/daemon/tracker_thread.hpp"
+#include "contourd/rt/spsc_ring.hpp"
 #include "contourd/sim/part.hpp"
 #include "contourd/sim/sim.hpp"
 #include "contourd/tracker/kinematics.hpp"
@@ -55,7 +55,7 @@ using tracker::Phase;
 /// the points of the contour in progress and the end records.
 class Drain {
  public:
-  explicit Drain(SpscRing<StoreRecord>& ring) : ring_(ring), thread_([this] { run(); }) {}
+  explicit Drain(rt::SpscRing<StoreRecord>& ring) : ring_(ring), thread_([this] { run(); }) {}
   ~Drain() {
     stop_ = true;
     thread_.join();
@@ -90,7 +90,7 @@ class Drain {
       if (!any) std::this_thread::sleep_for(std::chrono::milliseconds(1));
     }
   }
-  SpscRing<StoreRecord>& ring_;
+  rt::SpscRing<StoreRecord>& ring_;
   mutable std::mutex mutex_;
   std::vector<tracker::ContourPoint> points_;
   std::int64_t current_ = 0;
@@ -174,7 +174,7 @@ struct Rig {
   tracker::Kinematics kin{tracker::default_arm()};
   tracker::TrackerParams params;
   std::unique_ptr<sim::SimBackend> backend;
-  SpscRing<StoreRecord> ring{16384};
+  rt::SpscRing<StoreRecord> ring{16384};
   Drain drain{ring};
   std::unique_ptr<TrackerThread> tt;
   std::uint64_t next_id = 0;

@@ -21,6 +21,7 @@
 #include "contourd/drivers/can/can_channel.hpp"
 #include "contourd/drivers/can/error_frame.hpp"
 #include "contourd/drivers/canopen/master.hpp"  // percentile()
+#include "contourd/rt/triple_buffer.hpp"
 
 namespace contourd::drivers::ati {
 
@@ -109,7 +110,7 @@ struct AtiCanSensor::Impl {
   std::string fault_text;      // latched
   std::string condition_text;  // current non-latched condition (status, saturation)
 
-  LatestValue<ForceReading> measured;  // producer: the I/O thread only
+  rt::TripleBuffer<ForceReading> measured;  // producer: the I/O thread only
   ForceReading tracker_view;
   ForceReading last_reading;           // I/O thread
 

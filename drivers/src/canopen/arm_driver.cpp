@@ -15,6 +15,7 @@
 #include "contourd/drivers/can/error_frame.hpp"
 #include "contourd/drivers/canopen/master.hpp"
 #include "contourd/drivers/canopen/sdo.hpp"
+#include "contourd/rt/triple_buffer.hpp"
 
 namespace contourd::drivers::canopen {
 
@@ -137,8 +138,8 @@ struct CanopenArm::Impl final : MasterListener {
   std::string setup_error;
 
   // Tracker <-> I/O thread.
-  LatestValue<JointState> measured;
-  LatestValue<TimedCommand> commanded;
+  rt::TripleBuffer<JointState> measured;
+  rt::TripleBuffer<TimedCommand> commanded;
   JointState tracker_view;
   std::atomic<double> active_since_s{1e300};
   std::atomic<bool> cyclic_active{false};

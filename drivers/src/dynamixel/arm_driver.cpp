@@ -11,6 +11,7 @@
 #include "contourd/drivers/bytes.hpp"
 #include "contourd/drivers/dynamixel/control_table.hpp"
 #include "contourd/drivers/dynamixel/protocol.hpp"
+#include "contourd/rt/triple_buffer.hpp"
 
 namespace contourd::drivers::dynamixel {
 
@@ -144,8 +145,8 @@ struct DynamixelArm::Impl : detail::SerialDevice {
   std::vector<std::string> info;
 
   // Tracker <-> I/O thread.
-  LatestValue<JointState> measured;
-  LatestValue<TimedCommand> commanded;
+  rt::TripleBuffer<JointState> measured;
+  rt::TripleBuffer<TimedCommand> commanded;
   JointState tracker_view;          // tracker thread only
   std::atomic<double> active_since_s{0.0};
 

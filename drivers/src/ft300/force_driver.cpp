@@ -9,6 +9,7 @@
 
 #include "../serial_device.hpp"
 #include "contourd/drivers/ft300/modbus_rtu.hpp"
+#include "contourd/rt/triple_buffer.hpp"
 
 namespace contourd::drivers::ft300 {
 
@@ -94,7 +95,7 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
   std::string identity;
   bool was_active = false;
 
-  LatestValue<ForceReading> latest;
+  rt::TripleBuffer<ForceReading> latest;
   ForceReading tracker_view;  // tracker thread only
 
 

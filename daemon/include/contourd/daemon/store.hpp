@@ -13,7 +13,7 @@
 #include <thread>
 #include <vector>
 
-#include "contourd/daemon/spsc.hpp"
+#include "contourd/rt/spsc_ring.hpp"
 #include "contourd/tracker/contour.hpp"
 #include "contourd/tracker/params.hpp"
 
@@ -109,7 +109,7 @@ struct StoreRecord {
 /// (every `batch_points` points or `batch_interval_s`, whichever first).
 class StoreWriter {
  public:
-  StoreWriter(Store& store, SpscRing<StoreRecord>& ring, std::uint32_t batch_points,
+  StoreWriter(Store& store, rt::SpscRing<StoreRecord>& ring, std::uint32_t batch_points,
               double batch_interval_s);
   ~StoreWriter();
   /// Writes everything still queued, then stops the thread.
@@ -125,7 +125,7 @@ class StoreWriter {
   void run();
   bool drain_once();
   Store& store_;
-  SpscRing<StoreRecord>& ring_;
+  rt::SpscRing<StoreRecord>& ring_;
   std::uint32_t batch_points_;
   double batch_interval_s_;
   std::atomic<bool> stop_{false};

@@ -12,11 +12,11 @@
 #include <thread>
 #include <vector>
 
-#include "contourd/daemon/loop_stats.hpp"
-#include "contourd/daemon/mailbox.hpp"
-#include "contourd/daemon/spsc.hpp"
 #include "contourd/daemon/store.hpp"
 #include "contourd/drivers/device.hpp"
+#include "contourd/rt/cycle_histogram.hpp"
+#include "contourd/rt/seqlock_mailbox.hpp"
+#include "contourd/rt/spsc_ring.hpp"
 #include "contourd/tracker/tracker.hpp"
 
 namespace contourd::daemon {
@@ -94,7 +94,7 @@ class TrackerThread {
 
   /// The backend must be active. `arm` and `store_ring` must outlive this object.
   TrackerThread(drivers::Backend& backend, const tracker::Kinematics& arm,
-                std::unique_ptr<tracker::Tracker> initial, SpscRing<StoreRecord>& store_ring,
+                std::unique_ptr<tracker::Tracker> initial, rt::SpscRing<StoreRecord>& store_ring,
                 Options options);
   ~TrackerThread();
   TrackerThread(const TrackerThread&) = delete;
@@ -126,13 +126,13 @@ class TrackerThread {
   drivers::Backend& backend_;
   const tracker::Kinematics& arm_;
   std::unique_ptr<tracker::Tracker> tracker_;
-  SpscRing<StoreRecord>& store_ring_;
+  rt::SpscRing<StoreRecord>& store_ring_;
   Options options_;
 
-  SpscRing<TrackerCommand> commands_{64};
-  SpscRing<CommandReply> replies_{64};
-  SpscRing<TrackerEvent> events_{1024};
-  Mailbox<StatusSnapshot> status_;
+  rt::SpscRing<TrackerCommand> commands_{64};
+  rt::SpscRing<CommandReply> replies_{64};
+  rt::SpscRing<TrackerEvent> events_{1024};
+  rt::SeqlockMailbox<StatusSnapshot> status_;
   std::atomic<std::uint64_t> heartbeat_{0};
   std::atomic<bool> stop_{false};
   std::atomic<double> stall_s_{0.0};
@@ -140,7 +140,7 @@ class TrackerThread {
 
   // Owned by the tracker thread.
   StatusSnapshot snap_;
-  CycleHistogram hist_;
+  rt::CycleHistogram hist_;
   std::int64_t contour_id_ = 0;     ///< contour being recorded, 0 none
   bool shutdown_abort_ = false;
   bool client_abort_ = false;

@@ -1,11 +1,13 @@
 #pragma once
 /// @file
-/// Fixed-size cycle-time histogram for the tracker thread: no allocation, percentiles on demand.
+/// Loop statistics: a fixed-size cycle-time histogram for a periodic real-time loop (the
+/// tracker thread's): no allocation, percentiles on demand.
 
 #include <array>
+#include <cstddef>
 #include <cstdint>
 
-namespace contourd::daemon {
+namespace contourd::rt {
 
 /// Thread: owned by one thread. RT-safe: every member function is noexcept and allocation-free.
 /// Bins: 0.1 us wide up to 100 us, 10 us wide up to 10 ms, then one overflow bin.
@@ -51,4 +53,4 @@ class CycleHistogram {
   double max_us_ = 0.0;
 };
 
-}  // namespace contourd::daemon
+}  // namespace contourd::rt

@@ -1,25 +1,28 @@
 #pragma once
 /// @file
-/// Latest-value mailbox (a seqlock over atomic words): one writer publishes, any number of
-/// readers take consistent copies without blocking the writer.
+/// Latest-value mailbox for many readers (a seqlock over atomic words): one writer publishes,
+/// any number of readers take consistent copies without blocking the writer. For exactly one
+/// reader that must never retry, see TripleBuffer.
 
 #include <atomic>
+#include <cstddef>
 #include <cstdint>
 #include <cstring>
 #include <type_traits>
 
-namespace contourd::daemon {
+namespace contourd::rt {
 
 /// Thread: one writer thread; readers on any thread.
 /// RT-safe: publish() is noexcept, wait-free and never allocates. read() may retry while the
 /// writer is mid-update.
 template <typename T>
-class Mailbox {
-  static_assert(std::is_trivially_copyable_v<T>, "Mailbox holds trivially copyable values");
+class SeqlockMailbox {
+  static_assert(std::is_trivially_copyable_v<T>,
+                "SeqlockMailbox holds trivially copyable values");
   static constexpr std::size_t kWords = (sizeof(T) + 7) / 8;
 
  public:
-  Mailbox() noexcept {
+  SeqlockMailbox() noexcept {
     T empty{};
     publish(empty);
   }
@@ -54,4 +57,4 @@ class Mailbox {
   std::atomic<std::uint64_t> data_[kWords];
 };
 
-}  // namespace contourd::daemon
+}  // namespace contourd::rt

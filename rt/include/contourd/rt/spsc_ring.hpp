@@ -9,7 +9,7 @@
 #include <new>
 #include <type_traits>
 
-namespace contourd::daemon {
+namespace contourd::rt {
 
 /// Thread: one producer thread calls try_push(), one consumer thread calls try_pop().
 /// RT-safe: try_push() and try_pop() are noexcept, wait-free and never allocate.
@@ -64,4 +64,4 @@ class SpscRing {
   std::size_t head_cache_ = 0;  // consumer's view of head_
 };
 
-}  // namespace contourd::daemon
+}  // namespace contourd::rt
