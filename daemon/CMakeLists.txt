@@ -1,23 +1,5 @@
 # contourd: the daemon. contourd_daemon_lib holds everything (tests link it); the contourd
 # executable's main() only wires it together.
-# The parameter-by-name table is generated from TrackerParams so it never misses a field.
-set(CONTOURD_PARAMS_HPP ${PROJECT_SOURCE_DIR}/tracker/include/contourd/tracker/params.hpp)
-set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${CONTOURD_PARAMS_HPP})
-file(READ ${CONTOURD_PARAMS_HPP} _params_text)
-string(FIND "${_params_text}" "struct TrackerParams" _params_begin)
-string(SUBSTRING "${_params_text}" ${_params_begin} -1 _params_text)
-string(FIND "${_params_text}" "\n};" _params_end)
-string(SUBSTRING "${_params_text}" 0 ${_params_end} _params_text)
-string(REGEX MATCHALL "\n[ ]+(double|int|bool) [a-z0-9_]+ = " _params_fields "${_params_text}")
-set(CONTOURD_PARAM_ENTRIES "")
-foreach(_field IN LISTS _params_fields)
-  string(REGEX REPLACE "\n[ ]+(double|int|bool) ([a-z0-9_]+) = " "\\1" _kind "${_field}")
-  string(REGEX REPLACE "\n[ ]+(double|int|bool) ([a-z0-9_]+) = " "\\2" _name "${_field}")
-  string(SUBSTRING ${_kind} 0 1 _k)
-  string(TOUPPER ${_k} _k)
-  string(APPEND CONTOURD_PARAM_ENTRIES "    CONTOURD_${_k}(${_name}),\n")
-endforeach()
-configure_file(src/params_table.inc.in ${CMAKE_CURRENT_BINARY_DIR}/gen/params_table.inc @ONLY)
 
 add_library(contourd_daemon_lib STATIC
   src/config.cpp
@@ -34,8 +16,7 @@ add_library(contourd_daemon_lib STATIC
   src/app.cpp
 )
 add_library(contourd::daemon ALIAS contourd_daemon_lib)
-target_include_directories(contourd_daemon_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include
-  PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/gen)
+target_include_directories(contourd_daemon_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(contourd_daemon_lib
   PUBLIC contourd::proto contourd::rt contourd::tracker contourd::drivers Threads::Threads
   PRIVATE Boost::headers SQLite::SQLite3 spdlog::spdlog fmt::fmt tomlplusplus::tomlplusplus
