@@ -10,7 +10,7 @@ target_compile_definitions(test_daemon_units PRIVATE CONTOURD_SOURCE_DIR="${PROJ
 if(TARGET contourd_sim)
   contourd_add_test(test_tracker_loop_alloc
     SOURCES test_tracker_loop_alloc.cpp
-    LIBS contourd::daemon contourd::sim contourd::part
+    LIBS contourd::daemon contourd::sim contourd::part contourd_test_limit_malloc
     TIMEOUT 120
     LABELS daemon)
   target_compile_definitions(test_tracker_loop_alloc PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")

@@ -2,19 +2,11 @@
 // allocation made on the thread named "contourd-rt" while the loop runs traces (both modes), a
 // replay, homing, an abort, an emergency stop and a fault reset on the lock-step simulated cell,
 // exactly as contourd --sim runs them (the simulator steps inside the loop).
-// The counting operator new below is malloc-based; GCC flags its inlined pairing with free().
-#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
-
-#include <sys/prctl.h>
-
 #include <gtest/gtest.h>
 
 #include <atomic>
 #include <chrono>
-#include <cstdlib>
-#include <cstring>
 #include <memory>
-#include <new>
 #include <thread>
 #include <vector>
 
@@ -26,30 +18,15 @@
 #include "contourd/tracker/kinematics.hpp"
 #include "contourd/tracker/replay.hpp"
 #include "contourd/tracker/tracker.hpp"
-
-namespace {
-std::atomic<bool> g_armed{false};
-std::atomic<long> g_rt_allocs{0};
-
-bool on_rt_thread() noexcept {
-  char name[17] = {};
-  if (::prctl(PR_GET_NAME, name, 0, 0, 0) != 0) return false;
-  return std::strcmp(name, "contourd-rt") == 0;
-}
-}  // namespace
-
-void* operator new(std::size_t n) {
-  if (g_armed.load(std::memory_order_relaxed) && on_rt_thread()) g_rt_allocs.fetch_add(1, std::memory_order_relaxed);
-  if (void* p = std::malloc(n == 0 ? 1 : n)) return p;
-  throw std::bad_alloc();
-}
-void operator delete(void* p) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t) noexcept { std::free(p); }
+#include "limit_malloc.hpp"
 
 namespace contourd::daemon {
 namespace {
 
 using tracker::Phase;
+
+// Only the tracker thread's allocations count (TrackerThread names its thread so).
+constexpr const char* kTrackerThreadName = "contourd-rt";
 
 /// Drains the store ring on a thread of its own (what StoreWriter does, without SQLite), keeping
 /// the points of the contour in progress and the end records.
@@ -183,7 +160,8 @@ struct Rig {
 TEST(TrackerLoop, NeverAllocatesWhileTracingReplayingAndHandlingCommands) {
   Rig rig;
   (void)rig.tt->start();
-  g_armed = true;
+  test::allocations::count_only_on_threads_named(kTrackerThreadName);
+  test::allocations::arm();
 
   // A continuous trace that closes.
   ASSERT_TRUE(rig.start_trace(tracker::Mode::kContinuous, 1));
@@ -193,9 +171,9 @@ TEST(TrackerLoop, NeverAllocatesWhileTracingReplayingAndHandlingCommands) {
   ASSERT_GT(points.size(), 100U);
 
   // A replay of it (the plan is built off the loop, as the daemon's I/O thread does).
-  g_armed = false;
+  test::allocations::disarm();
   const tracker::ReplayPlan plan = tracker::plan_replay(points, rig.kin, {}, rig.tt->options().period_s);
-  g_armed = true;
+  test::allocations::arm();
   ASSERT_TRUE(rig.wait_idle());
   TrackerCommand replay;
   replay.kind = TrackerCommand::Kind::kStartReplay;
@@ -223,26 +201,27 @@ TEST(TrackerLoop, NeverAllocatesWhileTracingReplayingAndHandlingCommands) {
   }, 20.0));
 
   const std::uint64_t cycles = rig.tt->status().cycles;
-  g_armed = false;
+  test::allocations::disarm();
   rig.tt->stop();
   EXPECT_GT(cycles, 50000U);  // the loop really ran the traces (simulated ms)
-  EXPECT_EQ(g_rt_allocs.load(), 0) << "the tracker thread allocated in its loop";
+  EXPECT_EQ(test::allocations::counted(), 0) << "the tracker thread allocated in its loop";
 }
 
 // The counter sees allocations on the tracker thread (it is not blind): a thread named like it
 // that allocates is counted.
 TEST(TrackerLoop, TheCounterSeesAnAllocationOnAThreadNamedLikeTheTrackerThread) {
-  const long before = g_rt_allocs.load();
-  g_armed = true;
+  test::allocations::count_only_on_threads_named(kTrackerThreadName);
+  const long before = test::allocations::counted();
+  test::allocations::arm();
   std::thread t([] {
     pthread_setname_np(pthread_self(), "contourd-rt");
-    auto* v = new std::vector<int>(100);
+    std::vector<int>* volatile v = new std::vector<int>(100);  // volatile: not elided
     delete v;
   });
   t.join();
-  g_armed = false;
-  EXPECT_GE(g_rt_allocs.load() - before, 1);
-  g_rt_allocs = before;
+  test::allocations::disarm();
+  EXPECT_GE(test::allocations::counted() - before, 1);
+  test::allocations::reset(before);
 }
 
 }  // namespace

@@ -10,3 +10,8 @@ contourd_target_defaults(contourd_test_analytic_cell)
 add_executable(tracker_figures tracker_figures.cpp)
 target_link_libraries(tracker_figures PRIVATE contourd_test_analytic_cell)
 contourd_target_defaults(tracker_figures)
+
+# The counting operator new of the no-allocation tests (limit_malloc.hpp).
+add_library(contourd_test_limit_malloc STATIC limit_malloc.cpp)
+target_include_directories(contourd_test_limit_malloc PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+contourd_target_defaults(contourd_test_limit_malloc)

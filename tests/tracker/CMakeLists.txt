@@ -1,10 +1,12 @@
 # Tracker library tests, one binary per topic.
-contourd_add_test(tracker_kinematics_test SOURCES test_kinematics.cpp LIBS contourd::tracker)
+contourd_add_test(tracker_kinematics_test SOURCES test_kinematics.cpp
+  LIBS contourd::tracker contourd_test_limit_malloc)
 contourd_add_test(tracker_urdf_test SOURCES test_urdf.cpp LIBS contourd::tracker)
 contourd_add_test(tracker_replay_test SOURCES test_replay.cpp LIBS contourd::tracker)
 # Tracker parameters, stepping geometry, state machine and closed-loop traces (tracker helper).
 contourd_add_test(tracker_params_test SOURCES test_params.cpp LIBS contourd::tracker)
 contourd_add_test(tracker_params_visit_test SOURCES test_params_visit.cpp LIBS contourd::tracker)
 contourd_add_test(tracker_geometry_test SOURCES test_tracker_geometry.cpp LIBS contourd::tracker)
-contourd_add_test(tracker_state_test SOURCES test_tracker.cpp LIBS contourd_test_analytic_cell)
+contourd_add_test(tracker_state_test SOURCES test_tracker.cpp
+  LIBS contourd_test_analytic_cell contourd_test_limit_malloc)
 contourd_add_test(tracker_closed_loop_test SOURCES test_tracker_closed_loop.cpp LIBS contourd_test_analytic_cell)

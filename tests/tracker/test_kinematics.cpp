@@ -12,25 +12,7 @@
 #include <stdexcept>
 
 #include "contourd/tracker/kinematics.hpp"
-
-// Counts heap allocations while g_count_allocations is set (the RT path must make none).
-// GCC 12 flags free() inside a replaced operator delete once it is inlined next to operator new
-// (a false positive for replacement allocation functions).
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
-#endif
-namespace {
-std::atomic<bool> g_count_allocations{false};
-std::atomic<long> g_allocations{0};
-}  // namespace
-
-void* operator new(std::size_t size) {
-  if (g_count_allocations.load(std::memory_order_relaxed)) g_allocations.fetch_add(1);
-  if (void* p = std::malloc(size == 0 ? 1 : size)) return p;
-  throw std::bad_alloc();
-}
-void operator delete(void* p) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t /*size*/) noexcept { std::free(p); }
+#include "limit_malloc.hpp"
 
 namespace contourd::tracker {
 namespace {
@@ -197,8 +179,8 @@ TEST_F(DefaultArm, RealTimeCallsDoNotAllocate) {
   JointVector q;
   double jac[3][kMaxJoints];
   double sink = 0.0;
-  g_allocations = 0;
-  g_count_allocations = true;
+  test::allocations::reset();
+  test::allocations::arm();
   for (int k = 0; k < 100; ++k) {
     const Vec3 target{0.001 * k, -0.001 * k, 0.010};
     sink += kin_.inverse(target, home, q) ? 1.0 : 0.0;
@@ -206,15 +188,15 @@ TEST_F(DefaultArm, RealTimeCallsDoNotAllocate) {
     kin_.position_jacobian(q, jac);
     sink += jac[0][0] + kin_.compliance_xy(q).xx + (kin_.within_limits(q) ? 1.0 : 0.0);
   }
-  g_count_allocations = false;
-  EXPECT_EQ(g_allocations.load(), 0);
+  test::allocations::disarm();
+  EXPECT_EQ(test::allocations::counted(), 0);
   EXPECT_GT(sink, 100.0);
   // The counter itself works.
-  g_count_allocations = true;
-  auto* probe = new double(1.0);
-  g_count_allocations = false;
+  test::allocations::arm();
+  double* volatile probe = new double(1.0);  // volatile: the pair may not be elided
+  test::allocations::disarm();
   delete probe;
-  EXPECT_EQ(g_allocations.load(), 1);
+  EXPECT_EQ(test::allocations::counted(), 1);
 }
 
 TEST_F(DefaultArm, InverseFromHomeToAFarCornerIsFast) {

@@ -1,9 +1,6 @@
 // The tracker's state machine against the analytic cell: phases and their messages, the
 // initialise/approach/search rules, the faults and their back-off, commands (abort, estop,
 // reset, home, replay), and that step() never allocates.
-// The counting operator new below is malloc-based; GCC flags its inlined pairing with free().
-#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
-
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
@@ -18,19 +15,7 @@
 #include "analytic_cell.hpp"
 #include "contourd/tracker/replay.hpp"
 #include "contourd/tracker/tracker.hpp"
-
-// Allocation counter for the no-allocation test: counts only while armed.
-namespace {
-std::atomic<bool> g_count_allocs{false};
-std::atomic<long> g_allocs{0};
-}  // namespace
-void* operator new(std::size_t n) {
-  if (g_count_allocs.load(std::memory_order_relaxed)) g_allocs.fetch_add(1, std::memory_order_relaxed);
-  if (void* p = std::malloc(n == 0 ? 1 : n)) return p;
-  throw std::bad_alloc();
-}
-void operator delete(void* p) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t) noexcept { std::free(p); }
+#include "limit_malloc.hpp"
 
 namespace contourd::tracker {
 namespace {
@@ -490,11 +475,11 @@ TEST(Tracker, StepNeverAllocates) {
     std::uint32_t points = 0;
     for (int i = 0; i < 400000; ++i) {
       const TrackerInput in = rig.cell.input();
-      g_allocs = 0;
-      g_count_allocs = true;
+      test::allocations::reset();
+      test::allocations::arm();
       rig.tracker.step(in, out);
-      g_count_allocs = false;
-      allocs += g_allocs;
+      test::allocations::disarm();
+      allocs += test::allocations::counted();
       points = out.points;
       rig.cell.step(0.001, out.q_cmd_rad, out.command_valid);
       if (out.phase == Phase::kDone || out.phase == Phase::kFault) break;
