@@ -67,16 +67,11 @@ Figure measure(int n, double seconds) {
     throw std::runtime_error("cannot activate the simulated devices");
   contourd::drivers::JointState js;
   (void)sim->arm().read(js);
-  contourd::tracker::JointVector q;
-  q.n = js.count;
-  for (std::size_t i = 0; i < js.count; ++i) q[i] = js.position_rad[i];
+  contourd::tracker::JointVector q{js.position_rad, js.count};
   auto send = [&](const Vec3& p) {
     contourd::tracker::JointVector out;
     if (kin.inverse(p, q, out)) q = out;
-    contourd::drivers::JointCommand c;
-    c.count = q.n;
-    for (std::size_t i = 0; i < q.n; ++i) c.position_rad[i] = q[i];
-    (void)sim->arm().write(c);
+    (void)sim->arm().write({q.v, q.n});
   };
   auto timed = [&](double sim_s, auto&& target) {
     double wall_s = 0.0, cpu_s = 0.0;

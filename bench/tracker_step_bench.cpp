@@ -66,8 +66,7 @@ Recording record(const std::string& part_name, tr::Mode mode) {
     const bool arm_ok = sim->arm().read(js);
     in.t_s = t_s;
     in.arm_ok = arm_ok && js.ok;
-    in.q_rad.n = js.count;
-    for (std::size_t i = 0; i < js.count; ++i) in.q_rad[i] = js.position_rad[i];
+    in.q_rad = {js.position_rad, js.count};
     const bool force_ok = sim->force_sensor().read(fr);
     in.force.valid = force_ok && fr.ok;
     in.force.f_n = {fr.fx_n, fr.fy_n};
@@ -76,8 +75,7 @@ Recording record(const std::string& part_name, tr::Mode mode) {
     rec.inputs.push_back(in);
     tracker.step(in, out);
     if (out.command_valid) {
-      cmd.count = out.q_cmd_rad.n;
-      for (std::size_t i = 0; i < cmd.count; ++i) cmd.position_rad[i] = out.q_cmd_rad[i];
+      cmd = {out.q_cmd_rad.v, out.q_cmd_rad.n};
       (void)sim->arm().write(cmd);
     }
     if (out.phase == tr::Phase::kDone || out.phase == tr::Phase::kFault || out.phase == tr::Phase::kIdle) break;

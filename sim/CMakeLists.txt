@@ -7,7 +7,7 @@ add_library(contourd::part ALIAS contourd_part)
 target_include_directories(contourd_part PUBLIC
   ${CMAKE_CURRENT_SOURCE_DIR}/include
   ${PROJECT_SOURCE_DIR}/tracker/include)   # tracker/types.hpp only: header-only plain structs
-target_link_libraries(contourd_part PRIVATE nlohmann_json::nlohmann_json)
+target_link_libraries(contourd_part PUBLIC contourd::rt PRIVATE nlohmann_json::nlohmann_json)
 contourd_target_defaults(contourd_part)
 
 # contourd::sim: the ODE cell and its lock-step backend.

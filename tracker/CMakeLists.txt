@@ -14,5 +14,6 @@ add_library(contourd_tracker
 )
 add_library(contourd::tracker ALIAS contourd_tracker)
 target_include_directories(contourd_tracker PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+target_link_libraries(contourd_tracker PUBLIC contourd::rt)
 target_link_libraries(contourd_tracker PRIVATE Eigen3::Eigen PkgConfig::URDFDOM PkgConfig::TINYXML)
 contourd_target_defaults(contourd_tracker)

@@ -240,8 +240,7 @@ void TrackerThread::run() noexcept {
 
   // Hold the measured position until the tracker commands something.
   const bool have_q = arm.read(js);
-  cmd.count = js.count;
-  for (std::size_t i = 0; i < js.count; ++i) cmd.position_rad[i] = js.position_rad[i];
+  cmd = {js.position_rad, js.count};
   bool cmd_valid = have_q && js.ok;
 
   double next_wake_s = mono_s();
@@ -275,8 +274,7 @@ void TrackerThread::run() noexcept {
       const bool arm_read = arm.read(js);
       (void)sensor.read(fr);
       in.t_s = backend_.clock().now_s();
-      in.q_rad.n = js.count;
-      for (std::size_t i = 0; i < js.count; ++i) in.q_rad.v[i] = js.position_rad[i];
+      in.q_rad = {js.position_rad, js.count};
       in.force.f_n = {fr.fx_n, fr.fy_n};
       in.force.t_s = fr.t_s;
       in.force.seq = fr.seq;
@@ -284,12 +282,10 @@ void TrackerThread::run() noexcept {
       in.arm_ok = arm_read && js.ok && arm.state() != drivers::DeviceState::kFault;
       tracker_->step(in, out);
       snap_.t_s = in.t_s;
-      for (std::size_t i = 0; i < js.count; ++i) snap_.q_rad.v[i] = js.position_rad[i];
-      snap_.q_rad.n = js.count;
+      snap_.q_rad = {js.position_rad, js.count};
 
       if (out.command_valid) {
-        cmd.count = out.q_cmd_rad.n;
-        for (std::size_t i = 0; i < cmd.count; ++i) cmd.position_rad[i] = out.q_cmd_rad.v[i];
+        cmd = {out.q_cmd_rad.v, out.q_cmd_rad.n};
         cmd_valid = true;
       }
       if (!lockstep && cmd_valid) (void)arm.write(cmd);

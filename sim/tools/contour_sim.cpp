@@ -285,16 +285,11 @@ int bench(Args args) {
   (void)sim->force_sensor().activate();
   contourd::drivers::JointState js;
   (void)sim->arm().read(js);
-  contourd::tracker::JointVector q;
-  q.n = js.count;
-  for (std::size_t i = 0; i < js.count; ++i) q[i] = js.position_rad[i];
+  contourd::tracker::JointVector q{js.position_rad, js.count};
   auto send = [&](const Vec3& p) {
     contourd::tracker::JointVector out;
     if (kin.inverse(p, q, out)) q = out;
-    contourd::drivers::JointCommand c;
-    c.count = q.n;
-    for (std::size_t i = 0; i < q.n; ++i) c.position_rad[i] = q[i];
-    (void)sim->arm().write(c);
+    (void)sim->arm().write({q.v, q.n});
   };
   // Phase 1: free-space moves; phase 2: pressed 0.8 mm into the 100-gon, sliding round it at
   // 30 mm/s. Only advance() is timed (IK is the tracker's cost, not the cell's).

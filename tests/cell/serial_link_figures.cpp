@@ -48,9 +48,7 @@ Figures measure(std::uint32_t baud, double cycle_period_s, double seconds) {
   // Hold the present position, as the tracker does.
   drivers::JointState js;
   EXPECT_TRUE(wait_until([&] { return arm.read(js); }, 2.0));
-  drivers::JointCommand cmd;
-  cmd.count = js.count;
-  for (std::size_t i = 0; i < js.count; ++i) cmd.position_rad[i] = js.position_rad[i];
+  drivers::JointCommand cmd{js.position_rad, js.count};
   std::this_thread::sleep_for(std::chrono::milliseconds(300));  // settle
   std::vector<double> cycle_ms, rtt_ms;
   const auto t0 = std::chrono::steady_clock::now();

@@ -12,9 +12,11 @@
 #include <string>
 #include <system_error>
 
+#include "contourd/rt/joint_vector.hpp"
+
 namespace contourd::drivers {
 
-inline constexpr std::size_t kMaxJoints = 8;
+using rt::kMaxJoints;  // the one bound the tracker's joint vectors share
 
 enum class DeviceState : std::uint8_t { kUnconfigured, kInactive, kActive, kFault };
 

@@ -7,11 +7,14 @@
 #include <cmath>
 #include <cstddef>
 
+#include "contourd/rt/joint_vector.hpp"
+
 namespace contourd::tracker {
 
-/// Most joints an arm may have. Joint vectors are fixed-size so the real-time path never
-/// allocates.
-inline constexpr std::size_t kMaxJoints = 8;
+/// Joint vectors are the ones every layer shares (fixed-size, so the real-time path never
+/// allocates).
+using rt::JointVector;
+using rt::kMaxJoints;
 
 /// A planar vector; in the table frame unless a name says otherwise. Units are in the names of
 /// the variables that hold it (`p_tip_m`, `f_probe_n`).
@@ -55,16 +58,6 @@ struct Vec3 {
   constexpr Vec3 operator*(double s) const noexcept { return {x * s, y * s, z * s}; }
   [[nodiscard]] double norm() const noexcept { return std::sqrt(x * x + y * y + z * z); }
   [[nodiscard]] constexpr Vec2 xy() const noexcept { return {x, y}; }
-};
-
-/// Joint positions (rad) or any per-joint quantity; `n` entries of `v` are used.
-struct JointVector {
-  std::array<double, kMaxJoints> v{};
-  std::size_t n = 0;
-
-  constexpr double& operator[](std::size_t i) noexcept { return v[i]; }
-  constexpr double operator[](std::size_t i) const noexcept { return v[i]; }
-  [[nodiscard]] constexpr std::size_t size() const noexcept { return n; }
 };
 
 /// A symmetric 2x2 matrix, e.g. the Cartesian compliance at the tip in the table plane (m/N).
