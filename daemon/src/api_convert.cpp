@@ -1,6 +1,7 @@
 #include "contourd/daemon/api_convert.hpp"
 
 #include <cmath>
+#include <numbers>
 
 #include "contourd/daemon/framing.hpp"
 #include "contourd/daemon/params_map.hpp"
@@ -101,7 +102,7 @@ void fill_info(const ContourMeta& m, v1::ContourInfo& out) {
   out.set_object(m.object);
   out.set_start_x_mm(m.start_x_m * 1e3);
   out.set_start_y_mm(m.start_y_m * 1e3);
-  out.set_heading_deg(m.heading_rad * 180.0 / M_PI);
+  out.set_heading_deg(m.heading_rad * 180.0 / std::numbers::pi);
 }
 
 void fill_point(const tracker::ContourPoint& p, v1::ContourPoint& out) {

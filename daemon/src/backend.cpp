@@ -7,6 +7,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fmt/format.h>
+#include <numbers>
 #include <spdlog/spdlog.h>
 #include <stdexcept>
 #include <variant>
@@ -198,12 +199,12 @@ BackendSetup make_hardware_backend(const Config& config, const tracker::ArmSpec&
   if (const auto* dxl = std::get_if<drivers::dynamixel::ArmConfig>(&hw.arm.settings)) {
     for (const auto& j : dxl->joints)
       s.position_resolution_rad = std::max(s.position_resolution_rad,
-                                           2.0 * M_PI / (dxl->counts_per_revolution * j.gear_ratio));
+                                           2.0 * std::numbers::pi / (dxl->counts_per_revolution * j.gear_ratio));
   }
   if (const auto* co = std::get_if<drivers::canopen::CanopenArmConfig>(&hw.arm.settings)) {
     for (const auto& j : co->joints) {
       const double cpr = j.counts_per_revolution > 0 ? j.counts_per_revolution : co->counts_per_revolution;
-      s.position_resolution_rad = std::max(s.position_resolution_rad, 2.0 * M_PI / (cpr * j.gear_ratio));
+      s.position_resolution_rad = std::max(s.position_resolution_rad, 2.0 * std::numbers::pi / (cpr * j.gear_ratio));
     }
   }
   s.arm_description = hw.arm.describe();
