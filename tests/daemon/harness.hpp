@@ -1,5 +1,6 @@
 #pragma once
-// Test harness: starts the built contourd as a child process and talks to it over its API.
+// Test harness: starts the built contourd as a child process (the shared fixture of
+// tests/support) and talks to it over its API.
 
 #include <fcntl.h>
 #include <poll.h>
@@ -25,6 +26,7 @@
 
 #include <gtest/gtest.h>
 
+#include "../support/daemon_process.hpp"
 #include "contour/v1/api.pb.h"
 
 namespace contourd::test {
@@ -72,18 +74,6 @@ inline std::string varint(std::uint32_t v) {
 inline std::string frame(const google::protobuf::MessageLite& m) {
   const std::string body = m.SerializeAsString();
   return varint(static_cast<std::uint32_t>(body.size())) + body;
-}
-
-inline int connect_unix(const std::string& path) {
-  const int fd = ::socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
-  sockaddr_un sa{};
-  sa.sun_family = AF_UNIX;
-  std::strncpy(sa.sun_path, path.c_str(), sizeof sa.sun_path - 1);
-  if (::connect(fd, reinterpret_cast<sockaddr*>(&sa), sizeof sa) != 0) {
-    ::close(fd);
-    return -1;
-  }
-  return fd;
 }
 
 /// One API connection with blocking calls and timeouts.
@@ -189,137 +179,8 @@ class Client {
   std::deque<v1::ServerMessage> pushes_;
 };
 
-struct DaemonOptions {
-  std::string sim_speed = "max";
-  std::string object;                       // empty: default part
-  std::vector<std::string> extra_args;
-  std::vector<std::pair<std::string, std::string>> env;
-  bool wait_ready = true;
-  /// Empty: --listen unix:DIR/api.sock --db DIR/contours.db. Set: no --listen/--db flags (the
-  /// defaults apply) and this is the socket to wait for.
-  std::string default_paths_socket;
-};
-
-/// The built contourd as a child process in its own temporary directory.
-class Daemon {
- public:
-  using Options = DaemonOptions;
-
-  explicit Daemon(fs::path dir, Options o = Options()) : dir_(std::move(dir)), options_(std::move(o)) { start(); }
-  ~Daemon() {
-    if (pid_ > 0) {
-      ::kill(pid_, SIGKILL);
-      int st = 0;
-      ::waitpid(pid_, &st, 0);
-    }
-  }
-  Daemon(const Daemon&) = delete;
-  Daemon& operator=(const Daemon&) = delete;
-
-  void start() {
-    // CONTOURD_TEST_BIN runs the suite against another build of contourd (e.g. a sanitizer build).
-    const char* bin = std::getenv("CONTOURD_TEST_BIN");
-    std::vector<std::string> args = {bin != nullptr && *bin != '\0' ? bin : CONTOURD_BIN, "--sim", "--sim-speed",
-                                     options_.sim_speed};
-    if (options_.default_paths_socket.empty()) {
-      for (const std::string& a : {std::string("--listen"), "unix:" + socket_path(), std::string("--db"), db_path()})
-        args.push_back(a);
-    }
-    if (!options_.object.empty()) {
-      args.push_back("--object");
-      args.push_back(options_.object);
-    }
-    for (const auto& a : options_.extra_args) args.push_back(a);
-    const std::string log = (dir_ / "contourd.log").string();
-    pid_ = ::fork();
-    if (pid_ == 0) {
-      const int fd = ::open(log.c_str(), O_WRONLY | O_CREAT | O_APPEND, 0644);
-      ::dup2(fd, 1);
-      ::dup2(fd, 2);
-      for (const auto& [k, v] : options_.env) ::setenv(k.c_str(), v.c_str(), 1);
-      std::vector<char*> argv;
-      for (auto& a : args) argv.push_back(a.data());
-      argv.push_back(nullptr);
-      ::execv(argv[0], argv.data());
-      _exit(127);
-    }
-    if (options_.wait_ready && !wait_ready(20.0))
-      throw std::runtime_error("contourd did not start listening; log:\n" + log_text());
-  }
-
-  bool wait_ready(double timeout_s) {
-    const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(timeout_s));
-    while (Clock::now() < deadline) {
-      const int fd = connect_unix(socket_path());
-      if (fd >= 0) {
-        ::close(fd);
-        return true;
-      }
-      int st = 0;
-      if (::waitpid(pid_, &st, WNOHANG) == pid_) {
-        pid_ = -1;
-        exit_status_ = st;
-        return false;
-      }
-      std::this_thread::sleep_for(std::chrono::milliseconds(20));
-    }
-    return false;
-  }
-
-  /// Sends `sig` and waits; returns the exit code (or 128 + signal), -1 on timeout.
-  int stop(int sig = SIGTERM, double timeout_s = 30.0) {
-    if (pid_ <= 0) return decode(exit_status_);
-    ::kill(pid_, sig);
-    return wait_exit(timeout_s);
-  }
-  int wait_exit(double timeout_s) {
-    const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(timeout_s));
-    while (Clock::now() < deadline) {
-      int st = 0;
-      if (::waitpid(pid_, &st, WNOHANG) == pid_) {
-        pid_ = -1;
-        exit_status_ = st;
-        return decode(st);
-      }
-      std::this_thread::sleep_for(std::chrono::milliseconds(10));
-    }
-    return -1;
-  }
-  [[nodiscard]] bool running() {
-    if (pid_ <= 0) return false;
-    int st = 0;
-    if (::waitpid(pid_, &st, WNOHANG) == pid_) {
-      pid_ = -1;
-      exit_status_ = st;
-      return false;
-    }
-    return true;
-  }
-
-  [[nodiscard]] std::string socket_path() const {
-    return options_.default_paths_socket.empty() ? (dir_ / "api.sock").string() : options_.default_paths_socket;
-  }
-  [[nodiscard]] std::string db_path() const { return (dir_ / "contours.db").string(); }
-  [[nodiscard]] const fs::path& dir() const { return dir_; }
-  [[nodiscard]] pid_t pid() const { return pid_; }
-  std::string log_text() const {
-    std::ifstream in(dir_ / "contourd.log");
-    std::stringstream ss;
-    ss << in.rdbuf();
-    return ss.str();
-  }
-
- private:
-  static int decode(int st) {
-    if (WIFEXITED(st)) return WEXITSTATUS(st);
-    if (WIFSIGNALED(st)) return 128 + WTERMSIG(st);
-    return -1;
-  }
-  fs::path dir_;
-  Options options_;
-  pid_t pid_ = -1;
-  int exit_status_ = 0;
-};
+/// The built contourd on the simulated cell (tests/support/daemon_process.hpp).
+using Daemon = DaemonProcess;
 
 /// Polls status until `pred` holds or the timeout passes; returns the last status.
 template <typename Pred>

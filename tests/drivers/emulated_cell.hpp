@@ -14,6 +14,7 @@
 #include <thread>
 #include <vector>
 
+#include "../support/process.hpp"
 #include "contourd/drivers/dynamixel/arm_driver.hpp"
 #include "contourd/drivers/ft300/force_driver.hpp"
 #include "contourd/sim/emulator.hpp"
@@ -60,22 +61,7 @@ inline bool wait_until(const std::function<bool()>& pred, double timeout_s) {
 }
 
 /// A temporary directory removed at the end.
-class TempDir {
- public:
-  TempDir() {
-    std::string t = (std::filesystem::temp_directory_path() / "contourd-emu-XXXXXX").string();
-    if (!::mkdtemp(t.data())) throw std::runtime_error("mkdtemp failed");
-    path_ = t;
-  }
-  ~TempDir() {
-    std::error_code ec;
-    std::filesystem::remove_all(path_, ec);
-  }
-  [[nodiscard]] const std::filesystem::path& path() const { return path_; }
-
- private:
-  std::filesystem::path path_;
-};
+using TempDir = contourd::test::TempDir;
 
 /// The emulated cell serving on its own thread.
 struct EmulatedCell {
