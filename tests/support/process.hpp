@@ -62,7 +62,8 @@ inline int exit_code_of(int wait_status) {
 /// `out_file` and `err_file` (may be the same file), and the environment plus `env` ("K=V",
 /// replacing a variable of the same name).
 inline pid_t spawn(const std::vector<std::string>& argv, const std::filesystem::path& out_file,
-                   const std::filesystem::path& err_file, const std::vector<std::string>& env = {}) {
+                   const std::filesystem::path& err_file,
+                   const std::vector<std::string>& env = {}) {
   posix_spawn_file_actions_t fa;
   posix_spawn_file_actions_init(&fa);
   constexpr int kAppend = O_WRONLY | O_CREAT | O_APPEND;
