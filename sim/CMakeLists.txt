@@ -7,7 +7,7 @@ add_library(contourd::part ALIAS contourd_part)
 # Headers: contourd/part/. The outline and contour types are the tracker's (tracker/types.hpp).
 target_include_directories(contourd_part PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(contourd_part
-  PUBLIC contourd::tracker
+  PUBLIC contourd::tracker contourd::rt
   PRIVATE nlohmann_json::nlohmann_json)
 contourd_target_defaults(contourd_part)
 

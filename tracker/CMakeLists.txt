@@ -11,7 +11,8 @@ add_library(contourd_arm_model
 )
 add_library(contourd::arm_model ALIAS contourd_arm_model)
 target_include_directories(contourd_arm_model PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
-target_link_libraries(contourd_arm_model PRIVATE Eigen3::Eigen PkgConfig::URDFDOM PkgConfig::TINYXML)
+target_link_libraries(contourd_arm_model PUBLIC contourd::rt
+  PRIVATE Eigen3::Eigen PkgConfig::URDFDOM PkgConfig::TINYXML)
 contourd_target_defaults(contourd_arm_model)
 
 # contourd::tracker: the algorithm. Pure library: no I/O, no threads, no clocks of its own.
@@ -35,5 +36,5 @@ add_library(contourd_tracker
 add_library(contourd::tracker ALIAS contourd_tracker)
 target_include_directories(contourd_tracker PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 # PUBLIC: kinematics.hpp declares the default arm, which every user of the tracker takes.
-target_link_libraries(contourd_tracker PUBLIC contourd::arm_model PRIVATE Eigen3::Eigen)
+target_link_libraries(contourd_tracker PUBLIC contourd::arm_model contourd::rt PRIVATE Eigen3::Eigen)
 contourd_target_defaults(contourd_tracker)

@@ -3,6 +3,7 @@
 #include <cmath>
 #include <fmt/format.h>
 #include <map>
+#include <numbers>
 
 #include "contourd/daemon/params_map.hpp"
 
@@ -102,7 +103,7 @@ void fill_info(const ContourMeta& m, v1::ContourInfo& out) {
   out.set_object(m.object);
   out.set_start_x_mm(m.start_x_m * 1e3);
   out.set_start_y_mm(m.start_y_m * 1e3);
-  out.set_heading_deg(m.heading_rad * 180.0 / M_PI);
+  out.set_heading_deg(m.heading_rad * 180.0 / std::numbers::pi);
 }
 
 void fill_point(const tracker::ContourPoint& p, v1::ContourPoint& out) {
@@ -199,9 +200,9 @@ std::optional<RequestError> to_trace_start(const v1::StartTrace& m, const TraceD
   if (m.has_heading_deg()) {
     if (!std::isfinite(m.heading_deg()))
       return invalid("start_trace.heading_deg", "heading must be finite");
-    req.heading_rad = m.heading_deg() * M_PI / 180.0;
+    req.heading_rad = m.heading_deg() * std::numbers::pi / 180.0;
   } else if (defaults.heading_deg) {
-    req.heading_rad = *defaults.heading_deg * M_PI / 180.0;
+    req.heading_rad = *defaults.heading_deg * std::numbers::pi / 180.0;
   } else {
     // + 0.0: no "-0 deg"
     req.heading_rad =

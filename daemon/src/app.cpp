@@ -96,7 +96,7 @@ struct App::Impl {
   tracker::Kinematics kin{tracker::default_arm()};
   // Store first: a bad path should fail before the arm moves.
   std::unique_ptr<Store> store = std::make_unique<Store>(config.store.db_path);
-  SpscRing<StoreRecord> store_ring{16384};
+  rt::SpscRing<StoreRecord> store_ring{16384};
   BackendSetup backend;
   std::unique_ptr<StoreWriter> writer;
   std::unique_ptr<TrackerThread> tracker;

@@ -424,7 +424,7 @@ class HandlerTest : public ::testing::Test {
   asio::io_context io_;
   FakeBackend backend_;
   Store store_;
-  SpscRing<StoreRecord> ring_{1024};
+  rt::SpscRing<StoreRecord> ring_{1024};
   StoreWriter writer_;
   TrackerThread tracker_;
   TrackerLink link_;

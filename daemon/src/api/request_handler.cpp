@@ -4,6 +4,7 @@
 
 #include <chrono>
 #include <cmath>
+#include <numbers>
 #include <ctime>
 #include <exception>
 #include <fmt/format.h>
@@ -201,7 +202,7 @@ awaitable<void> RequestHandler::start_trace(const v1::StartTrace& m, v1::Respons
   spdlog::info(
       "contour {} '{}': trace started ({}, {}, start ({:.1f}, {:.1f}) mm, heading {:.1f} deg)", id,
       meta.name, to_string(p.mode), to_string(p.direction), start.start_x_mm, start.start_y_mm,
-      start.request.heading_rad * 180.0 / M_PI);
+      start.request.heading_rad * 180.0 / std::numbers::pi);
   auto* ok = r.mutable_trace_started();
   ok->set_contour_id(static_cast<std::uint64_t>(id));
   ok->set_name(meta.name);

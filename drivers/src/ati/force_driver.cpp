@@ -20,6 +20,7 @@
 #include "contourd/drivers/io_executor.hpp"
 #include "contourd/drivers/lifecycle_device.hpp"
 #include "contourd/drivers/meters.hpp"
+#include "contourd/rt/triple_buffer.hpp"
 
 namespace contourd::drivers::ati {
 
@@ -111,7 +112,7 @@ struct AtiCanSensor::Impl final : LifecycleDevice {
   // Faults are latched in the LifecycleDevice ledger (the first one only); the current
   // non-latched condition (status, saturation) is its error().
 
-  LatestValue<ForceReading> measured;  // producer: the I/O thread only
+  rt::TripleBuffer<ForceReading> measured;  // producer: the I/O thread only
   ForceReading tracker_view;
   ForceReading last_reading;           // I/O thread
 

@@ -19,6 +19,7 @@
 #include "contourd/drivers/canopen/sdo.hpp"
 #include "contourd/drivers/lifecycle_device.hpp"
 #include "contourd/drivers/meters.hpp"
+#include "contourd/rt/triple_buffer.hpp"
 
 namespace contourd::drivers::canopen {
 
@@ -124,8 +125,8 @@ struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
   std::atomic<bool> bus_off{false};
 
   // Tracker <-> I/O thread.
-  LatestValue<JointState> measured;
-  LatestValue<TimedCommand> commanded;
+  rt::TripleBuffer<JointState> measured;
+  rt::TripleBuffer<TimedCommand> commanded;
   JointState tracker_view;
   std::atomic<double> active_since_s{1e300};
   std::atomic<bool> cyclic_active{false};

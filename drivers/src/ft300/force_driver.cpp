@@ -9,6 +9,7 @@
 
 #include "../serial_device.hpp"
 #include "contourd/drivers/ft300/modbus_rtu.hpp"
+#include "contourd/rt/triple_buffer.hpp"
 
 namespace contourd::drivers::ft300 {
 
@@ -93,7 +94,7 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
   mutable std::mutex identity_mutex;
   std::string identity;
 
-  LatestValue<ForceReading> latest;
+  rt::TripleBuffer<ForceReading> latest;
   ForceReading tracker_view;  // tracker thread only
 
 

@@ -15,11 +15,11 @@
 #include <vector>
 
 #include "contourd/daemon/config.hpp"
-#include "contourd/daemon/loop_stats.hpp"
-#include "contourd/daemon/mailbox.hpp"
-#include "contourd/daemon/spsc.hpp"
 #include "contourd/daemon/store.hpp"
 #include "contourd/drivers/device.hpp"
+#include "contourd/rt/cycle_histogram.hpp"
+#include "contourd/rt/seqlock_mailbox.hpp"
+#include "contourd/rt/spsc_ring.hpp"
 #include "contourd/tracker/replay.hpp"
 #include "contourd/tracker/tracker.hpp"
 
@@ -145,9 +145,9 @@ class TrackerChannel {
   void wake_io() noexcept;
 
  private:
-  SpscRing<TrackerCommand> commands_{kSlots};
-  SpscRing<CommandReply> replies_{kSlots};
-  SpscRing<TrackerEvent> events_{1024};
+  rt::SpscRing<TrackerCommand> commands_{kSlots};
+  rt::SpscRing<CommandReply> replies_{kSlots};
+  rt::SpscRing<TrackerEvent> events_{1024};
   int wake_fd_ = -1;
   bool queued_ = false;  ///< tracker end: something queued since the last wake_io()
 };
@@ -161,7 +161,7 @@ class TrackerThread {
 
   /// The backend must be active. `arm` and `store_ring` must outlive this object.
   TrackerThread(drivers::Backend& backend, const tracker::Kinematics& arm,
-                std::unique_ptr<tracker::Tracker> initial, SpscRing<StoreRecord>& store_ring,
+                std::unique_ptr<tracker::Tracker> initial, rt::SpscRing<StoreRecord>& store_ring,
                 Options options);
   ~TrackerThread();
   TrackerThread(const TrackerThread&) = delete;
@@ -199,18 +199,18 @@ class TrackerThread {
   drivers::Backend& backend_;
   const tracker::Kinematics& arm_;
   std::unique_ptr<tracker::Tracker> tracker_;
-  SpscRing<StoreRecord>& store_ring_;
+  rt::SpscRing<StoreRecord>& store_ring_;
   Options options_;
 
   TrackerChannel channel_;
-  Mailbox<StatusSnapshot> status_;
+  rt::SeqlockMailbox<StatusSnapshot> status_;
   std::atomic<std::uint64_t> heartbeat_{0};
   std::atomic<bool> stop_{false};
   std::thread thread_;
 
   // Owned by the tracker thread.
   StatusSnapshot snap_;
-  CycleHistogram hist_;
+  rt::CycleHistogram hist_;
   std::int64_t contour_id_ = 0;     ///< contour being recorded, 0 none
   std::unique_ptr<const tracker::ReplayPlan> plan_;  ///< the replay in use (or last used)
   StoreRecord end_;                 ///< an end marker the store ring had no room for yet
