@@ -29,6 +29,7 @@ add_library(contourd_daemon_lib STATIC
   src/store.cpp
   src/tracker_thread.cpp
   src/tracker_link.cpp
+  src/tracker_wording.cpp
   src/stall_backend.cpp
   src/api_convert.cpp
   src/device_health.cpp
@@ -45,7 +46,7 @@ target_include_directories(contourd_daemon_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR
 target_link_libraries(contourd_daemon_lib
   PUBLIC contourd::proto contourd::wire contourd::tracker contourd::drivers Threads::Threads
          Boost::headers fmt::fmt
-  PRIVATE SQLite::SQLite3 spdlog::spdlog tomlplusplus::tomlplusplus
+  PRIVATE contourd::tracker_wording SQLite::SQLite3 spdlog::spdlog tomlplusplus::tomlplusplus
           nlohmann_json::nlohmann_json PkgConfig::SYSTEMD)
 target_compile_definitions(contourd_daemon_lib PRIVATE
   CONTOURD_VERSION="${PROJECT_VERSION}"

@@ -30,10 +30,17 @@ add_library(contourd_tracker
   src/continuous_trace.cpp
   src/replay_procedure.cpp
   src/replay.cpp
-  src/wording.cpp
 )
 add_library(contourd::tracker ALIAS contourd_tracker)
 target_include_directories(contourd_tracker PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 # PUBLIC: kinematics.hpp declares the default arm, which every user of the tracker takes.
 target_link_libraries(contourd_tracker PUBLIC contourd::arm_model PRIVATE Eigen3::Eigen)
 contourd_target_defaults(contourd_tracker)
+
+# contourd::tracker_wording: words a tracker Transition as the sentence logs and clients show.
+# Apart from the tracker, which only emits the value; the daemon, the simulator and the tests
+# word it where the text is needed, off the real-time thread.
+add_library(contourd_tracker_wording src/wording.cpp)
+add_library(contourd::tracker_wording ALIAS contourd_tracker_wording)
+target_link_libraries(contourd_tracker_wording PUBLIC contourd::tracker)
+contourd_target_defaults(contourd_tracker_wording)

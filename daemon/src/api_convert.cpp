@@ -5,6 +5,8 @@
 #include <map>
 
 #include "contourd/daemon/params_map.hpp"
+#include "contourd/daemon/tracker_wording.hpp"
+#include "contourd/tracker/wording.hpp"
 
 namespace contourd::daemon {
 
@@ -67,8 +69,8 @@ void fill_status(const StatusSnapshot& s, double period_s, double sim_speed, v1:
   out.set_closed(s.closed);
   out.set_replay_progress(s.replay_progress);
   out.set_fault(fault_to_proto(static_cast<int>(s.fault)));
-  out.set_fault_message(s.fault_message);
-  out.set_message(s.message);
+  out.set_fault_message(word(s.fault_note));
+  out.set_message(tracker::word_transition(s.event));
   auto* loop = out.mutable_loop();
   loop->set_cycles(s.cycles);
   loop->set_overruns(s.overruns);

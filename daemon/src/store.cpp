@@ -402,7 +402,8 @@ bool StoreWriter::drain_once() {
     } else {
       flush();
       try {
-        store_.finish_contour(r.contour_id, r.closed, r.complete, r.fault, r.message, r.duration_s);
+        store_.finish_contour(r.contour_id, r.closed, r.complete, r.fault, word(r.note),
+                              r.duration_s);
       } catch (const std::exception& e) {
         std::lock_guard lock(error_mutex_);
         error_ = e.what();

@@ -22,12 +22,6 @@ namespace {
 using tracker::FaultCode;
 using tracker::Phase;
 
-void copy_text(char* dst, std::size_t n, const char* src) noexcept {
-  std::size_t i = 0;
-  for (; src != nullptr && src[i] != '\0' && i + 1 < n; ++i) dst[i] = src[i];
-  dst[i] = '\0';
-}
-
 double mono_s() noexcept {
   timespec ts{};
   clock_gettime(CLOCK_MONOTONIC, &ts);
@@ -152,7 +146,7 @@ void TrackerThread::reply(std::uint64_t id, bool ok, const char* msg, Disposal d
   r.id = id;
   r.ok = ok;
   r.disposal = std::move(disposal);
-  copy_text(r.message, sizeof r.message, msg);
+  r.message = msg;
   channel_.put_reply(std::move(r));
   ++snap_.commands_done;
 }
@@ -180,7 +174,7 @@ void TrackerThread::start_trace(std::uint64_t id, command::StartTrace& c) noexce
   snap_.contour_id = c.contour_id;
   snap_.points = 0;
   snap_.mode = tracker_->params().mode;
-  snap_.fault_message[0] = '\0';
+  snap_.fault_note = {};
   reply(id, true, "trace started", std::move(old));
 }
 
@@ -244,15 +238,15 @@ void TrackerThread::end_contour(const tracker::TrackerOutput& out) noexcept {
   r.duration_s = out.trace_time_s;
   if (out.fault != FaultCode::kNone) {
     r.fault = static_cast<int>(out.fault);
-    copy_text(r.message, sizeof r.message, out.message);
+    r.note = TrackerNote::of(out.event);
   } else if (shutdown_abort_) {
     r.fault = static_cast<int>(StoredFault::kShutdown);
-    copy_text(r.message, sizeof r.message, "contourd stopped during the trace: retreated safely");
+    r.note = TrackerNote::of(TrackerNote::Kind::kShutdown);
   } else if (client_abort_ && !out.closed) {
-    copy_text(r.message, sizeof r.message, "aborted by a client");
+    r.note = TrackerNote::of(TrackerNote::Kind::kClientAbort);
   }
   r.complete = out.closed && r.fault == 0;
-  copy_text(snap_.fault_message, sizeof snap_.fault_message, r.message);
+  snap_.fault_note = r.note;
   // Points leave kEndSlots free, so this normally goes at once; if not, it is held (and no
   // point overtakes it) until the store thread has made room.
   end_held_ = true;
@@ -364,9 +358,9 @@ void TrackerThread::run() noexcept {
         e.phase = out.phase;
         e.fault = out.fault;
         e.contour_id = contour_id_ != 0 ? contour_id_ : snap_.contour_id;
-        copy_text(e.message, sizeof e.message, out.message);
-        copy_text(snap_.message, sizeof snap_.message, out.message);
-        if (out.fault != FaultCode::kNone) copy_text(snap_.fault_message, sizeof snap_.fault_message, out.message);
+        e.event = out.event;
+        snap_.event = out.event;
+        if (out.fault != FaultCode::kNone) snap_.fault_note = TrackerNote::of(out.event);
         if (!channel_.put_event(e)) ++snap_.dropped_events;
         last_phase_ = out.phase;
       }

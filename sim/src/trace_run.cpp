@@ -5,6 +5,8 @@
 #include <cmath>
 #include <ctime>
 
+#include "contourd/tracker/wording.hpp"
+
 namespace contourd::sim {
 
 double thread_cpu_time_s() noexcept {
@@ -40,7 +42,8 @@ TraceRun run_lockstep(SimBackend& sim, tracker::Tracker& tracker, double t_max_s
     if (in.force.valid) run.max_force_n = std::max(run.max_force_n, std::hypot(fr.fx_n, fr.fy_n));
     tracker.step(in, out);
     if (out.transition) {
-      run.messages.push_back(std::string(tracker::to_string(out.phase)) + ": " + out.message);
+      run.messages.push_back(std::string(tracker::to_string(out.phase)) + ": " +
+                             tracker::word_transition(out.event));
     }
     if (out.point_recorded) run.points.push_back(out.point);
     if (out.command_valid) {

@@ -555,7 +555,11 @@ TEST(StoreWriter, WritesBatchesAndEndsContoursInOrder) {
   end.contour_id = id;
   end.closed = false;
   end.fault = 1;
-  std::snprintf(end.message, sizeof end.message, "jam");
+  contourd::tracker::Transition jam;
+  jam.code = contourd::tracker::TransitionCode::kJam;
+  jam.value[0] = 31.5;
+  jam.value[1] = 30.0;
+  end.note = TrackerNote::of(jam);
   while (!ring.try_push(end)) std::this_thread::yield();
   w.stop();
   const auto got = s.get(id);
@@ -563,7 +567,20 @@ TEST(StoreWriter, WritesBatchesAndEndsContoursInOrder) {
   EXPECT_EQ(got->point_count, 500U);
   EXPECT_FALSE(got->in_progress);
   EXPECT_EQ(got->fault, 1);
-  EXPECT_EQ(got->fault_message, "jam");
+  EXPECT_EQ(got->fault_message, "jam: |F| = 31.5 N > f_jam 30 N, backing off");
   EXPECT_NEAR(got->perimeter_m, 0.499, 1e-9);
   EXPECT_EQ(w.ended(), 1U);
+}
+
+TEST(TrackerNote, WordsATransitionAsTheTrackerSentenceAndTheDaemonsOwnEndsInFixedSentences) {
+  contourd::tracker::Transition t;
+  t.code = contourd::tracker::TransitionCode::kEStop;
+  t.phase = contourd::tracker::Phase::kTrace;
+  EXPECT_EQ(word(TrackerNote::of(t)),
+            "estop: emergency stop, holding the measured position (was trace)");
+  EXPECT_EQ(word(TrackerNote::of(TrackerNote::Kind::kShutdown)),
+            "contourd stopped during the trace: retreated safely");
+  EXPECT_EQ(word(TrackerNote::of(TrackerNote::Kind::kClientAbort)), "aborted by a client");
+  EXPECT_EQ(word(TrackerNote{}), "");
+  EXPECT_EQ(word(TrackerNote::of(contourd::tracker::Transition{})), "");
 }

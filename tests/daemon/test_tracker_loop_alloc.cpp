@@ -186,7 +186,7 @@ TEST(TrackerLoop, NeverAllocatesWhileTracingReplayingAndHandlingCommands) {
   // A continuous trace that closes.
   ASSERT_TRUE(rig.start_trace(tracker::Mode::kContinuous, 1));
   ASSERT_TRUE(rig.wait_ends(1));
-  EXPECT_TRUE(rig.drain.last_end().closed) << rig.drain.last_end().message;
+  EXPECT_TRUE(rig.drain.last_end().closed) << word(rig.drain.last_end().note);
   const std::vector<tracker::ContourPoint> points = rig.drain.points();
   ASSERT_GT(points.size(), 100U);
 

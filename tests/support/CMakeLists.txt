@@ -2,7 +2,8 @@
 # program that prints the analytic-model figures of the tracker (points, errors, speeds).
 add_library(contourd_test_analytic_cell STATIC analytic_cell.cpp)
 target_include_directories(contourd_test_analytic_cell PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-target_link_libraries(contourd_test_analytic_cell PUBLIC contourd::tracker contourd::part)
+target_link_libraries(contourd_test_analytic_cell
+  PUBLIC contourd::tracker contourd::tracker_wording contourd::part)
 target_compile_definitions(contourd_test_analytic_cell PRIVATE
   CONTOURD_PARTS_DIR="${CMAKE_SOURCE_DIR}/sim/parts")
 contourd_target_defaults(contourd_test_analytic_cell)

@@ -11,6 +11,7 @@
 
 #include "contourd/tracker/kinematics.hpp"
 #include "contourd/tracker/tracker.hpp"
+#include "contourd/tracker/wording.hpp"
 
 namespace contourd::test {
 
@@ -197,7 +198,8 @@ RunStats run_closed_loop(tracker::Tracker& tr, AnalyticCell& cell, double t_max_
   while (cell.time_s() - t0 < t_max_s) {
     const tracker::TrackerInput in = cell.input();
     tr.step(in, out);
-    if (out.transition) st.messages.push_back(std::string(tracker::to_string(out.phase)) + ": " + out.message);
+    if (out.transition) st.messages.push_back(std::string(tracker::to_string(out.phase)) + ": " +
+                                            tracker::word_transition(out.event));
     if (out.point_recorded) st.points.push_back(out.point);
     if ((out.fault != tracker::FaultCode::kNone || out.phase == Phase::kClosed) && !fault_seen) {
       fault_seen = true;

@@ -12,5 +12,5 @@ contourd_add_test(tracker_parts_test
   SOURCES test_motion.cpp test_force_monitor.cpp test_friction_estimator.cpp
           test_rate_estimator.cpp test_contour_recorder.cpp test_continuous_laws.cpp
           test_wording.cpp
-  LIBS contourd::tracker)
+  LIBS contourd::tracker contourd::tracker_wording)
 target_include_directories(tracker_parts_test PRIVATE ${PROJECT_SOURCE_DIR}/tracker/src)

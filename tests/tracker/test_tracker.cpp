@@ -18,6 +18,7 @@
 #include "analytic_cell.hpp"
 #include "contourd/tracker/replay.hpp"
 #include "contourd/tracker/tracker.hpp"
+#include "contourd/tracker/wording.hpp"
 
 // Allocation counter for the no-allocation test: counts only while armed.
 namespace {
@@ -90,8 +91,9 @@ TEST(Tracker, ReportsEveryTransitionWithAReasonAndValues) {
     rig.tracker.step(rig.cell.input(), out);
     if (out.phase != last) {
       EXPECT_TRUE(out.transition) << to_string(last) << " -> " << to_string(out.phase);
-      EXPECT_GT(std::strlen(out.message), 10u) << to_string(out.phase);
-      seen.emplace_back(out.message);
+      const std::string message = word_transition(out.event);
+      EXPECT_GT(message.size(), 10u) << to_string(out.phase);
+      seen.push_back(message);
       last = out.phase;
     }
     rig.cell.step(0.001, out.q_cmd_rad, out.command_valid);

@@ -77,5 +77,15 @@ TEST(TransitionWording, EveryCodeHasASentenceThatFitsTheBuffer) {
   EXPECT_EQ(word(Transition{}), "");
 }
 
+TEST(TransitionWording, TheWholeSentenceIsTheBufferedOneUntruncated) {
+  const Transition t = make(TransitionCode::kStartBlocked, {0.75, 0.3, -0.12, 0.0});
+  EXPECT_EQ(word_transition(t), word(t));
+  char small[16];
+  const std::size_t len = word_transition(t, small, sizeof small);
+  EXPECT_EQ(word_transition(t).size(), len);
+  EXPECT_EQ(std::string(small), word_transition(t).substr(0, sizeof small - 1));
+  EXPECT_EQ(word_transition(Transition{}), "");
+}
+
 }  // namespace
 }  // namespace contourd::tracker

@@ -9,7 +9,6 @@
 
 #include <algorithm>
 #include <cmath>
-#include "contourd/tracker/wording.hpp"
 
 #include "approach.hpp"
 #include "continuous_trace.hpp"
@@ -234,13 +233,7 @@ struct Tracker::Impl {
     out.phase = c.phase;
     out.fault = c.fault;
     out.transition = c.transition;
-    if (c.transition) {
-      out.event = c.event;
-      word_transition(c.event, out.message, sizeof out.message);
-    } else {
-      out.event = Transition{};
-      out.message[0] = '\0';
-    }
+    out.event = c.transition ? c.event : Transition{};
     c.transition = false;
     out.point_recorded = c.recorder.point_recorded();
     if (out.point_recorded) out.point = c.recorder.point();

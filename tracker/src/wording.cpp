@@ -200,4 +200,13 @@ std::size_t word_transition(const Transition& t, char* buf, std::size_t size) no
   return len > 0 ? static_cast<std::size_t>(len) : 0;
 }
 
+std::string word_transition(const Transition& t) {
+  char buf[256];
+  const std::size_t len = word_transition(t, buf, sizeof buf);
+  if (len < sizeof buf) return std::string(buf, len);
+  std::string text(len, '\0');
+  (void)word_transition(t, text.data(), len + 1);
+  return text;
+}
+
 }  // namespace contourd::tracker

@@ -14,6 +14,7 @@
 #include "contourd/daemon/api_convert.hpp"
 #include "contourd/daemon/params_map.hpp"
 #include "contourd/tracker/replay.hpp"
+#include "contourd/tracker/wording.hpp"
 
 #ifndef CONTOURD_VERSION
 #define CONTOURD_VERSION "0.0.0"
@@ -79,13 +80,13 @@ void RequestHandler::fill_status(std::uint64_t session, v1::Status& out) {
 
 void RequestHandler::publish_event(const TrackerEvent& e, Sessions& sessions) {
   const char* phase = tracker::to_string(e.phase);
+  std::string text = tracker::word_transition(e.event);
   if (e.fault != tracker::FaultCode::kNone)
-    spdlog::warn("tracker: {} (fault {}): {}", phase, tracker::to_string(e.fault), e.message);
+    spdlog::warn("tracker: {} (fault {}): {}", phase, tracker::to_string(e.fault), text);
   else
-    spdlog::info("tracker: {}{}{}", phase, e.message[0] ? ": " : "", e.message);
+    spdlog::info("tracker: {}{}{}", phase, text.empty() ? "" : ": ", text);
   p_.notifier.status(
       fmt::format("{}{}", phase, e.contour_id ? fmt::format(", contour {}", e.contour_id) : ""));
-  std::string text = e.message;
   if (e.fault == tracker::FaultCode::kArm || e.fault == tracker::FaultCode::kSensorStale ||
       e.fault == tracker::FaultCode::kSensorRange) {
     if (const std::string dev = p_.health.describe(); !dev.empty()) {

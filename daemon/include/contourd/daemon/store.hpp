@@ -14,6 +14,7 @@
 #include <vector>
 
 #include "contourd/daemon/spsc.hpp"
+#include "contourd/daemon/tracker_wording.hpp"
 #include "contourd/tracker/contour.hpp"
 #include "contourd/tracker/params.hpp"
 
@@ -102,7 +103,7 @@ struct StoreRecord {
   bool complete = false;
   int fault = 0;
   double duration_s = 0.0;
-  char message[192] = {};
+  TrackerNote note;              ///< how it ended; the store thread words it
 };
 
 /// The store thread: drains StoreRecords from the tracker thread and writes them in batches

@@ -67,7 +67,7 @@ struct Disposal {
 struct CommandReply {
   std::uint64_t id = 0;
   bool ok = false;
-  char message[160] = {};
+  const char* message = "";  ///< static storage: the tracker thread's fixed sentences
   Disposal disposal;
 };
 
@@ -76,7 +76,7 @@ struct TrackerEvent {
   tracker::Phase phase = tracker::Phase::kIdle;
   tracker::FaultCode fault = tracker::FaultCode::kNone;
   std::int64_t contour_id = 0;
-  char message[192] = {};
+  tracker::Transition event;  ///< why; kNone if the phase changed without one
 };
 
 /// What the tracker thread publishes. Plain data.
@@ -98,8 +98,8 @@ struct StatusSnapshot {
   double friction_mu = 0.0;
   double replay_progress = 0.0;
   bool closed = false;
-  char message[192] = {};              ///< last transition message
-  char fault_message[192] = {};
+  tracker::Transition event;           ///< the last transition (worded as the status message)
+  TrackerNote fault_note;              ///< why the last fault or trace end
   // loop statistics
   std::uint64_t cycles = 0;
   std::uint64_t overruns = 0;
@@ -193,6 +193,7 @@ class TrackerThread {
   void end_contour(const tracker::TrackerOutput& out) noexcept;
   /// Pushes a held end marker; true if none is held (any more).
   bool flush_end() noexcept;
+  /// `msg` must have static storage: the reply carries the pointer, not a copy.
   void reply(std::uint64_t id, bool ok, const char* msg, Disposal disposal = {}) noexcept;
   void publish(const tracker::TrackerOutput& out) noexcept;
 

@@ -49,7 +49,8 @@ const char* to_string(Phase p) noexcept;
 const char* to_string(FaultCode f) noexcept;
 
 /// What a phase change (or a fault) was, as a value: the code and the figures it is about. The
-/// tracker never words it; word_transition() (wording.hpp) does, for logs and clients.
+/// tracker never words it; word_transition() (wording.hpp, contourd::tracker_wording) does,
+/// for logs and clients.
 enum class TransitionCode : std::uint8_t {
   kNone,
   kInitialise,            ///< value: start x, y (m)
@@ -133,11 +134,10 @@ struct TrackerOutput {
   bool command_valid = false;
   Phase phase = Phase::kIdle;
   FaultCode fault = FaultCode::kNone;
-  /// Set on the tick a phase changes; `event` then says why, and `message` words it
-  /// (word_transition(), NUL-terminated).
+  /// Set on the tick a phase changes; `event` then says why (word_transition() in
+  /// contourd::tracker_wording words it). Otherwise `event` is empty (kNone).
   bool transition = false;
   Transition event;
-  char message[192] = {};
   /// Set on the tick a point is recorded; `point` holds it.
   bool point_recorded = false;
   ContourPoint point;

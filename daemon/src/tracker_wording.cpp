@@ -1,0 +1,18 @@
+#include "contourd/daemon/tracker_wording.hpp"
+
+#include "contourd/tracker/wording.hpp"
+
+namespace contourd::daemon {
+
+std::string word(const TrackerNote& note) {
+  switch (note.kind) {
+    case TrackerNote::Kind::kNone: return {};
+    case TrackerNote::Kind::kTransition: return tracker::word_transition(note.transition);
+    case TrackerNote::Kind::kShutdown:
+      return "contourd stopped during the trace: retreated safely";
+    case TrackerNote::Kind::kClientAbort: return "aborted by a client";
+  }
+  return {};
+}
+
+}  // namespace contourd::daemon
