@@ -21,7 +21,7 @@ add_library(contourd::sim ALIAS contourd_sim)
 target_include_directories(contourd_sim PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(contourd_sim
   PUBLIC contourd::part contourd::tracker contourd::drivers
-  PRIVATE PkgConfig::ODE Eigen3::Eigen)
+  PRIVATE PkgConfig::ODE contourd::rigid_body)
 contourd_target_defaults(contourd_sim)
 
 # contourd::emulators: Dynamixel and FT 300 emulators on pseudo-terminals and the CAN bus

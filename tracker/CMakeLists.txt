@@ -5,13 +5,23 @@ set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS models/arm5.urdf)
 configure_file(src/arm_model/default_arm_urdf.cpp.in
   ${CMAKE_CURRENT_BINARY_DIR}/default_arm_urdf.cpp @ONLY)
 
+# contourd::rigid_body: the rigid-body maths (rpy, axis rotations, chain frames) the kinematics,
+# the URDF reader and the simulator share. Header-only and Eigen-typed, hence not a public
+# tracker header.
+add_library(contourd_rigid_body INTERFACE)
+add_library(contourd::rigid_body ALIAS contourd_rigid_body)
+target_include_directories(contourd_rigid_body INTERFACE
+  ${CMAKE_CURRENT_SOURCE_DIR}/src/arm_model/include ${CMAKE_CURRENT_SOURCE_DIR}/include)
+target_link_libraries(contourd_rigid_body INTERFACE Eigen3::Eigen)
+
 add_library(contourd_arm_model
   src/arm_model/urdf.cpp
   ${CMAKE_CURRENT_BINARY_DIR}/default_arm_urdf.cpp
 )
 add_library(contourd::arm_model ALIAS contourd_arm_model)
 target_include_directories(contourd_arm_model PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
-target_link_libraries(contourd_arm_model PRIVATE Eigen3::Eigen PkgConfig::URDFDOM PkgConfig::TINYXML)
+target_link_libraries(contourd_arm_model
+  PRIVATE contourd::rigid_body PkgConfig::URDFDOM PkgConfig::TINYXML)
 contourd_target_defaults(contourd_arm_model)
 
 # contourd::tracker: the algorithm. Pure library: no I/O, no threads, no clocks of its own.
@@ -35,5 +45,5 @@ add_library(contourd_tracker
 add_library(contourd::tracker ALIAS contourd_tracker)
 target_include_directories(contourd_tracker PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 # PUBLIC: kinematics.hpp declares the default arm, which every user of the tracker takes.
-target_link_libraries(contourd_tracker PUBLIC contourd::arm_model PRIVATE Eigen3::Eigen)
+target_link_libraries(contourd_tracker PUBLIC contourd::arm_model PRIVATE contourd::rigid_body)
 contourd_target_defaults(contourd_tracker)

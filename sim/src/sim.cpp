@@ -16,6 +16,7 @@
 #include <Eigen/Geometry>
 #include <ode/ode.h>
 
+#include "contourd/arm_model/rigid_body.hpp"
 #include "contourd/drivers/lifecycle_device.hpp"
 #include "mesh.hpp"
 
@@ -25,28 +26,13 @@ namespace {
 using drivers::DeviceState;
 using tracker::JointVector;
 
-// --- rigid-body maths: Eigen's geometry, as the tracker's kinematics and URDF reader use ------
+// --- rigid-body maths: the tracker's kinematics and URDF reader share contourd::rigid_body ---
 
-using Rigid = Eigen::Isometry3d;
+using Rigid = rigid_body::Frame;
+using rigid_body::to_vec3;
 
-Eigen::Vector3d eig(Vec3 v) noexcept { return {v.x, v.y, v.z}; }
-Vec3 vec3(const Eigen::Vector3d& v) noexcept { return {v.x(), v.y(), v.z()}; }
-
-Eigen::Matrix3d axis_angle(Vec3 axis, double angle_rad) noexcept {
-  return Eigen::AngleAxisd(angle_rad, eig(axis).normalized()).toRotationMatrix();
-}
-
-/// URDF rpy: R = Rz(yaw) Ry(pitch) Rx(roll).
-Eigen::Matrix3d rpy(Vec3 r) noexcept {
-  return axis_angle({0, 0, 1}, r.z) * axis_angle({0, 1, 0}, r.y) * axis_angle({1, 0, 0}, r.x);
-}
-
-Rigid rigid(const Eigen::Matrix3d& r, Vec3 p) noexcept {
-  Rigid f = Rigid::Identity();
-  f.linear() = r;
-  f.translation() = eig(p);
-  return f;
-}
+Eigen::Vector3d eig(Vec3 v) noexcept { return rigid_body::to_eigen(v); }
+Vec3 vec3(const Eigen::Vector3d& v) noexcept { return to_vec3(v); }
 
 Vec3 apply(const Rigid& f, Vec3 v) noexcept { return vec3(f * eig(v)); }
 
@@ -521,13 +507,13 @@ SimCell::~SimCell() {
 /// joint i); joints[i] the frame of joint i (before its rotation).
 void chain_frames(const tracker::ArmSpec& spec, const JointVector& q, std::vector<Rigid>& joints,
                   std::vector<Rigid>& links) {
-  Rigid parent = rigid(axis_angle({0, 0, 1}, spec.base_yaw_rad), spec.base_xyz_m);
+  Rigid parent = rigid_body::base_frame(spec);
   joints.clear();
   links.clear();
   for (std::size_t i = 0; i < spec.joints.size(); ++i) {
     const auto& j = spec.joints[i];
-    const Rigid jf = parent * rigid(rpy(j.origin_rpy_rad), j.origin_xyz_m);
-    const Rigid lf = jf * rigid(axis_angle(j.axis, q[i]), {});
+    const Rigid jf = parent * rigid_body::joint_origin(j);
+    const Rigid lf = jf * rigid_body::joint_motion(eig(j.axis).normalized(), q[i]);
     joints.push_back(jf);
     links.push_back(lf);
     parent = lf;

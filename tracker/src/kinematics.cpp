@@ -23,6 +23,7 @@
 #include <string>
 #include <utility>
 
+#include "contourd/arm_model/rigid_body.hpp"
 #include "contourd/tracker/kinematics.hpp"
 
 namespace contourd::tracker {
@@ -31,15 +32,9 @@ namespace {
 using Mat3 = Eigen::Matrix3d;
 using V3 = Eigen::Vector3d;
 
-V3 to_eigen(const Vec3& v) { return {v.x, v.y, v.z}; }
-Vec3 to_vec3(const V3& v) { return {v.x(), v.y(), v.z()}; }
-
-/// URDF rpy: fixed-axis roll about x, then pitch about y, then yaw about z.
-Mat3 rpy_to_matrix(const Vec3& rpy) {
-  return (Eigen::AngleAxisd(rpy.z, V3::UnitZ()) * Eigen::AngleAxisd(rpy.y, V3::UnitY()) *
-          Eigen::AngleAxisd(rpy.x, V3::UnitX()))
-      .toRotationMatrix();
-}
+using rigid_body::axis_rotation;
+using rigid_body::to_eigen;
+using rigid_body::to_vec3;
 
 /// Frame storage: row-major R (9) then t (3).
 void store(std::array<double, 12>& f, const Mat3& r, const V3& t) {
@@ -64,16 +59,6 @@ struct ChainState {
   V3 probe_axis = V3::UnitZ();
 };
 
-/// Rotation by angle about the unit axis a (Rodrigues), one sin/cos.
-Mat3 axis_rotation(const V3& a, double angle_rad) noexcept {
-  const double c = std::cos(angle_rad), s = std::sin(angle_rad), v = 1.0 - c;
-  Mat3 r;
-  r << c + a.x() * a.x() * v, a.x() * a.y() * v - a.z() * s, a.x() * a.z() * v + a.y() * s,
-      a.y() * a.x() * v + a.z() * s, c + a.y() * a.y() * v, a.y() * a.z() * v - a.x() * s,
-      a.z() * a.x() * v - a.y() * s, a.z() * a.y() * v + a.x() * s, c + a.z() * a.z() * v;
-  return r;
-}
-
 }  // namespace
 
 Kinematics::Kinematics(ArmSpec spec) : spec_(std::move(spec)) {
@@ -87,8 +72,6 @@ Kinematics::Kinematics(ArmSpec spec) : spec_(std::move(spec)) {
     throw std::invalid_argument("Kinematics: arm '" + spec_.name +
                                 "': probe_stiffness_n_per_m must be > 0");
   }
-  const Mat3 base_r = Eigen::AngleAxisd(spec_.base_yaw_rad, V3::UnitZ()).toRotationMatrix();
-  const V3 base_t = to_eigen(spec_.base_xyz_m);
   for (std::size_t i = 0; i < n; ++i) {
     JointSpec& j = spec_.joints[i];
     const V3 axis = to_eigen(j.axis);
@@ -106,13 +89,9 @@ Kinematics::Kinematics(ArmSpec spec) : spec_(std::move(spec)) {
     j.axis = to_vec3(unit);
     axes_[i] = j.axis;
     compliance_rad_per_nm_[i] = 1.0 / j.stiffness_nm_per_rad;
-    Mat3 r = rpy_to_matrix(j.origin_rpy_rad);
-    V3 t = to_eigen(j.origin_xyz_m);
-    if (i == 0) {
-      t = base_t + base_r * t;
-      r = base_r * r;
-    }
-    store(origin_frames_[i], r, t);
+    rigid_body::Frame origin = rigid_body::joint_origin(j);
+    if (i == 0) origin = rigid_body::base_frame(spec_) * origin;
+    store(origin_frames_[i], origin.linear(), origin.translation());
   }
   const V3 offset = to_eigen(spec_.tool_offset_m);
   probe_axis_link_ = offset.norm() > 1e-9 ? to_vec3(-offset.normalized()) : Vec3{0.0, 0.0, 1.0};

@@ -30,6 +30,7 @@
 #include <string>
 #include <vector>
 
+#include "contourd/arm_model/rigid_body.hpp"
 #include "contourd/tracker/arm_model.hpp"
 
 namespace contourd::tracker {
@@ -198,21 +199,12 @@ void read_with_tinyxml(const std::string& text, TopExtras& top,
   }
 }
 
-struct Rigid {
-  Mat3 r = Mat3::Identity();
-  V3 t = V3::Zero();
-  Rigid operator*(const Rigid& o) const { return {r * o.r, t + r * o.t}; }
-};
+using rigid_body::Frame;
 
-Rigid to_rigid(const urdf::Pose& p) {
+Frame to_frame(const urdf::Pose& p) {
   const Eigen::Quaterniond q(p.rotation.w, p.rotation.x, p.rotation.y, p.rotation.z);
-  return {q.normalized().toRotationMatrix(), V3(p.position.x, p.position.y, p.position.z)};
-}
-
-/// URDF rpy (fixed axes x, y, z) of a rotation matrix.
-Vec3 matrix_to_rpy(const Mat3& r) {
-  return {std::atan2(r(2, 1), r(2, 2)), std::atan2(-r(2, 0), std::hypot(r(2, 1), r(2, 2))),
-          std::atan2(r(1, 0), r(0, 0))};
+  return rigid_body::frame(q.normalized().toRotationMatrix(),
+                           V3(p.position.x, p.position.y, p.position.z));
 }
 
 /// Mass properties summed in one moving link's frame: inertia about that frame's origin.
@@ -221,14 +213,14 @@ struct MassSum {
   V3 first_moment = V3::Zero();  // sum m c
   Mat3 inertia_origin = Mat3::Zero();
 
-  void add(const urdf::Link& link, const Rigid& link_in_frame) {
+  void add(const urdf::Link& link, const Frame& link_in_frame) {
     if (!link.inertial) return;
     const urdf::Inertial& in = *link.inertial;
-    const Rigid com = link_in_frame * to_rigid(in.origin);
+    const Frame com = link_in_frame * to_frame(in.origin);
     Mat3 i_c;
     i_c << in.ixx, in.ixy, in.ixz, in.ixy, in.iyy, in.iyz, in.ixz, in.iyz, in.izz;
-    const Mat3 i_rot = com.r * i_c * com.r.transpose();
-    const V3& c = com.t;
+    const Mat3 i_rot = com.linear() * i_c * com.linear().transpose();
+    const V3 c = com.translation();
     inertia_origin += i_rot + in.mass * (c.squaredNorm() * Mat3::Identity() - c * c.transpose());
     m_kg += in.mass;
     first_moment += in.mass * c;
@@ -254,7 +246,8 @@ ArmSpec from_model(const urdf::ModelInterface& model, const std::string& tool_li
   urdf::LinkConstSharedPtr link = model.getRoot();
   if (!link) fail("no root link");
 
-  Rigid pending;             // current link in the frame of the last moving link (or the root)
+  // The current link in the frame of the last moving link (or the root).
+  Frame pending = Frame::Identity();
   MassSum mass;              // of the body carried by the last revolute joint
   bool pending_fixed = false;
   bool reached_tool = link->name == tool_link;
@@ -270,7 +263,7 @@ ArmSpec from_model(const urdf::ModelInterface& model, const std::string& tool_li
            tool_link + "'");
     }
     const urdf::Joint& joint = *link->child_joints.front();
-    const Rigid origin = to_rigid(joint.parent_to_joint_origin_transform);
+    const Frame origin = to_frame(joint.parent_to_joint_origin_transform);
     urdf::LinkConstSharedPtr child = model.getLink(joint.child_link_name);
     if (!child) fail("<joint name=\"" + joint.name + "\"> has no child link");
     if (joint.type == urdf::Joint::FIXED) {
@@ -286,9 +279,9 @@ ArmSpec from_model(const urdf::ModelInterface& model, const std::string& tool_li
       JointSpec js;
       js.name = joint.name;
       if (pending_fixed) {
-        const Rigid total = pending * origin;
-        js.origin_xyz_m = {total.t.x(), total.t.y(), total.t.z()};
-        js.origin_rpy_rad = matrix_to_rpy(total.r);
+        const Frame total = pending * origin;
+        js.origin_xyz_m = rigid_body::to_vec3(total.translation());
+        js.origin_rpy_rad = rigid_body::rotation_rpy(total.linear());
       } else {
         const auto& p = joint.parent_to_joint_origin_transform;
         js.origin_xyz_m = {p.position.x, p.position.y, p.position.z};
@@ -311,7 +304,7 @@ ArmSpec from_model(const urdf::ModelInterface& model, const std::string& tool_li
         if (it->second.has_damping) js.damping_nms_per_rad = it->second.damping_nms_per_rad;
       }
       arm.joints.push_back(js);
-      pending = Rigid{};
+      pending = Frame::Identity();
       pending_fixed = false;
       mass = MassSum{};
       mass.add(*child, pending);
@@ -327,7 +320,7 @@ ArmSpec from_model(const urdf::ModelInterface& model, const std::string& tool_li
   }
   if (arm.joints.empty()) fail("no revolute joint between the root and the tool link");
   mass.store(arm.joints.back());
-  arm.tool_offset_m = {pending.t.x(), pending.t.y(), pending.t.z()};
+  arm.tool_offset_m = rigid_body::to_vec3(pending.translation());
 
   if (top.has_base_xyz) arm.base_xyz_m = top.base_xyz_m;
   arm.base_yaw_rad = top.base_yaw_rad;
