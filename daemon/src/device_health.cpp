@@ -16,12 +16,6 @@ namespace contourd::daemon {
 namespace asio = boost::asio;
 using namespace std::chrono_literals;
 
-bool is_force_saturation(std::string_view last_error) noexcept {
-  // The drivers report a reading beyond the range only in words (the FT300 and ATI drivers
-  // both say "saturated ..."); this is the one place that reads them.
-  return last_error.find("saturated") != std::string_view::npos;
-}
-
 DeviceHealth::DeviceHealth(asio::io_context& io, drivers::Backend& backend,
                            std::string arm_description, std::string force_description)
     : io_(io),
@@ -50,8 +44,9 @@ std::string DeviceHealth::describe() const {
 DeviceFault DeviceHealth::fault() const {
   if (backend_.arm().state() != drivers::DeviceState::kActive) return DeviceFault::kArm;
   if (backend_.force_sensor().state() == drivers::DeviceState::kActive) return DeviceFault::kNone;
-  return is_force_saturation(backend_.force_sensor().last_error()) ? DeviceFault::kForceRange
-                                                                   : DeviceFault::kForceStale;
+  return backend_.force_sensor().force_fault() == drivers::ForceFault::kSaturated
+             ? DeviceFault::kForceRange
+             : DeviceFault::kForceStale;
 }
 
 asio::awaitable<void> DeviceHealth::monitor() {

@@ -190,6 +190,7 @@ class SimForce final : public drivers::ForceSensor {
   std::error_code reset() override { return life_.reset(); }
   [[nodiscard]] DeviceState state() const noexcept override { return life_.state(); }
   [[nodiscard]] std::string last_error() const override { return life_.last_error(); }
+  [[nodiscard]] drivers::ForceFault force_fault() const override { return life_.force_fault(); }
   [[nodiscard]] bool read(drivers::ForceReading& out) noexcept override;
   Lifecycle& life() noexcept { return life_; }
 

@@ -47,9 +47,11 @@ class FakeDevice : public Base {
   }
   contourd::drivers::DeviceState state() const noexcept override { return state_; }
   std::string last_error() const override { return error_; }
-  void set(contourd::drivers::DeviceState s, std::string error) {
+  void set(contourd::drivers::DeviceState s, std::string error,
+           contourd::drivers::ForceFault kind = contourd::drivers::ForceFault::kNone) {
     state_ = s;
     error_ = std::move(error);
+    kind_ = kind;
   }
   int resets = 0;
   bool reset_fails = false;
@@ -57,6 +59,9 @@ class FakeDevice : public Base {
  private:
   contourd::drivers::DeviceState state_ = contourd::drivers::DeviceState::kActive;
   std::string error_;
+
+ protected:
+  contourd::drivers::ForceFault kind_ = contourd::drivers::ForceFault::kNone;
 };
 
 class FakeArm : public FakeDevice<contourd::drivers::Arm> {
@@ -73,6 +78,7 @@ class FakeArm : public FakeDevice<contourd::drivers::Arm> {
 
 class FakeForce : public FakeDevice<contourd::drivers::ForceSensor> {
  public:
+  contourd::drivers::ForceFault force_fault() const override { return kind_; }
   bool read(contourd::drivers::ForceReading& out) noexcept override {
     out = {};
     out.ok = true;
@@ -351,7 +357,8 @@ TEST(DeviceHealth, NamesTheDeviceDownAndTypesItsFault) {
   EXPECT_TRUE(health.describe().empty());
   EXPECT_EQ(health.fault(), DeviceFault::kNone);
   b.force_.set(contourd::drivers::DeviceState::kFault,
-               "saturated: fz = 327.67 N (sensor frame), range +-300.00 N");
+               "saturated: fz = 327.67 N (sensor frame), range +-300.00 N",
+               contourd::drivers::ForceFault::kSaturated);
   EXPECT_EQ(health.describe(),
             "force table (ft300 force table on /dev/ttyUSB1): saturated: fz = 327.67 N (sensor "
             "frame), range +-300.00 N");

@@ -187,9 +187,11 @@ TEST_F(AtiTest, SaturatedChannelMakesTheReadingNotOkAndIsNamed) {
   ForceReading r;
   ASSERT_TRUE(poll_until([&] { return !s.read(r) && r.seq > 0 && r.fz_n > 300.0; }));
   EXPECT_EQ(s.last_error(), "ATI 0x010: saturated Fz");
+  EXPECT_EQ(s.force_fault(), ForceFault::kSaturated);
   box.fz_saturated = false;
   ASSERT_TRUE(poll_until([&] { return s.read(r); }));
   EXPECT_TRUE(s.last_error().empty());
+  EXPECT_EQ(s.force_fault(), ForceFault::kNone);
 }
 
 TEST_F(AtiTest, NonZeroStatusNamesItsBits) {

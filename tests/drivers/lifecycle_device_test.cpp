@@ -11,6 +11,7 @@
 namespace {
 
 using contourd::drivers::DeviceState;
+using contourd::drivers::ForceFault;
 using contourd::drivers::LifecycleDevice;
 using contourd::drivers::LifecycleGuards;
 
@@ -122,6 +123,20 @@ TEST(LifecycleDeviceTest, LastErrorIsTheCurrentErrorWhenNoFaultIsLatched) {
   EXPECT_EQ(d.current_state(), DeviceState::kUnconfigured);  // record_fault: no state change
   d.clear_faults();
   EXPECT_EQ(d.last_error(), "saturated fz");
+}
+
+TEST(LifecycleDeviceTest, ForceFaultIsTheCurrentErrorsKindWhenNoFaultIsLatched) {
+  std::vector<std::string> lines;
+  ScriptedDevice d(&lines);
+  EXPECT_EQ(d.force_fault(), ForceFault::kNone);
+  d.set_error("saturated fz", ForceFault::kSaturated);
+  EXPECT_EQ(d.force_fault(), ForceFault::kSaturated);
+  EXPECT_TRUE(d.record_fault("link lost"));
+  EXPECT_EQ(d.force_fault(), ForceFault::kNone);
+  d.clear_faults();
+  EXPECT_EQ(d.force_fault(), ForceFault::kSaturated);
+  d.set_error("stale");
+  EXPECT_EQ(d.force_fault(), ForceFault::kNone);
 }
 
 TEST(LifecycleDeviceTest, ResetOutsideAFaultDoesNothing) {

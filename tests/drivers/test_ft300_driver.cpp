@@ -10,6 +10,7 @@
 
 namespace ft = contourd::drivers::ft300;
 using contourd::drivers::DeviceState;
+using contourd::drivers::ForceFault;
 using contourd::drivers::ForceReading;
 using contourd::testing::EmulatedCell;
 using contourd::testing::LogLines;
@@ -132,6 +133,7 @@ TEST_F(Ft300Driver, ReportsSaturation) {
   cell.emu->apply_fault("force-offset=0,0,400");
   ASSERT_TRUE(faults_with("saturated: fz = 327.67 N")) << sensor->last_error();
   EXPECT_NE(sensor->last_error().find("range +-300.00 N"), std::string::npos);
+  EXPECT_EQ(sensor->force_fault(), ForceFault::kSaturated);
 }
 
 TEST_F(Ft300Driver, CountsCorruptFramesAndKeepsStreaming) {

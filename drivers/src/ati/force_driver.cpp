@@ -251,7 +251,8 @@ struct AtiCanSensor::Impl final : LifecycleDevice {
         cond += (cond.empty() ? "saturated " : ", ") + std::string(kChannel[i]);
       }
     }
-    if (!cond.empty()) saturated.fetch_add(1, std::memory_order_relaxed);
+    const ForceFault kind = cond.empty() ? ForceFault::kNone : ForceFault::kSaturated;
+    if (kind == ForceFault::kSaturated) saturated.fetch_add(1, std::memory_order_relaxed);
     last_status = s.status;
     if (s.status != 0) {
       status_errors.fetch_add(1, std::memory_order_relaxed);
@@ -261,7 +262,7 @@ struct AtiCanSensor::Impl final : LifecycleDevice {
     if (!cond.empty()) cond = name + ": " + cond;
     if (error() != cond) {
       if (!cond.empty()) log(kLogWarning, cond);
-      set_error(cond);
+      set_error(cond, kind);
     }
     measured.publish(r);
     last_reading = r;
@@ -438,6 +439,7 @@ std::error_code AtiCanSensor::reset() { return impl_->reset(); }
 
 DeviceState AtiCanSensor::state() const noexcept { return impl_->state; }
 std::string AtiCanSensor::last_error() const { return impl_->last_error(); }
+ForceFault AtiCanSensor::force_fault() const { return impl_->force_fault(); }
 
 bool AtiCanSensor::read(ForceReading& out) noexcept {
   auto& d = *impl_;

@@ -111,8 +111,8 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
   std::atomic<double> poll_round_trip_s{0.0};
   RateMeter rate;
 
-  void fault(const std::string& e) {
-    set_error(e);
+  void fault(const std::string& e, ForceFault kind = ForceFault::kNone) {
+    set_error(e, kind);
     state = DeviceState::kFault;
     publish_invalid();
     log(kLogError, "fault: " + e);
@@ -366,7 +366,7 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
         std::this_thread::sleep_until(next);
       }
       if (!saturation.empty()) {
-        fault(saturation);
+        fault(saturation, ForceFault::kSaturated);
         return;
       }
     }
@@ -464,6 +464,7 @@ std::error_code Ft300Sensor::reset() { return impl_->reset(); }
 
 DeviceState Ft300Sensor::state() const noexcept { return impl_->state; }
 std::string Ft300Sensor::last_error() const { return impl_->last_error(); }
+ForceFault Ft300Sensor::force_fault() const { return impl_->force_fault(); }
 
 bool Ft300Sensor::read(ForceReading& out) noexcept {
   auto& d = *impl_;

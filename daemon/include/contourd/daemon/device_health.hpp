@@ -25,9 +25,6 @@ enum class DeviceFault : std::uint8_t {
   kForceStale,   ///< the force table is not active for another reason
 };
 
-/// True if a force table's error text reports a reading beyond its range.
-bool is_force_saturation(std::string_view last_error) noexcept;
-
 /// What a reset of the faulted devices did.
 struct DeviceResetReport {
   std::string text;     ///< "arm reset: active; force table reset failed: ..." (empty: none reset)

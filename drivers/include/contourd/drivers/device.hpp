@@ -73,11 +73,20 @@ class Arm : public Device {
   [[nodiscard]] virtual bool write(const JointCommand& cmd) noexcept = 0;
 };
 
+/// The kind of a force table's condition, for callers that act on it rather than report it
+/// (last_error() words it: "saturated: fz = 327.67 N ...").
+enum class ForceFault : std::uint8_t {
+  kNone,       ///< no condition, or one of no particular kind (stale, link lost)
+  kSaturated,  ///< a reading beyond the sensor's range
+};
+
 /// A force table.
 class ForceSensor : public Device {
  public:
   /// Latest sample. Thread: tracker. RT-safe.
   [[nodiscard]] virtual bool read(ForceReading& out) noexcept = 0;
+  /// The kind of the condition last_error() describes. Not RT (may take the error's lock).
+  [[nodiscard]] virtual ForceFault force_fault() const { return ForceFault::kNone; }
 };
 
 /// A clock in seconds. Real backends use a steady clock; the lock-step simulator its own time.

@@ -84,10 +84,18 @@ class LifecycleDevice {
     for (const auto& f : faults_) s += (s.empty() ? "" : "; ") + f;
     return s.empty() ? error_ : s;
   }
-  /// The current, non-latched error or condition (a failed bring-up, a saturation).
-  void set_error(const std::string& text) {
+  /// The current, non-latched error or condition (a failed bring-up, a saturation), with the
+  /// kind a force table gives it (force_fault()).
+  void set_error(const std::string& text, ForceFault kind = ForceFault::kNone) {
     std::lock_guard lock(error_mutex_);
     error_ = text;
+    error_kind_ = kind;
+  }
+  /// The kind of the condition last_error() describes: the current error's, unless latched
+  /// faults (which carry no kind) take its place.
+  [[nodiscard]] ForceFault force_fault() const {
+    std::lock_guard lock(error_mutex_);
+    return faults_.empty() ? error_kind_ : ForceFault::kNone;
   }
   [[nodiscard]] std::string error() const {
     std::lock_guard lock(error_mutex_);
@@ -168,6 +176,7 @@ class LifecycleDevice {
   mutable std::mutex error_mutex_;
   std::vector<std::string> faults_;
   std::string error_;
+  ForceFault error_kind_ = ForceFault::kNone;
 };
 
 }  // namespace contourd::drivers

@@ -98,6 +98,7 @@ class AtiCanSensor final : public ForceSensor {
   std::error_code reset() override;
   [[nodiscard]] DeviceState state() const noexcept override;
   [[nodiscard]] std::string last_error() const override;
+  [[nodiscard]] ForceFault force_fault() const override;
   [[nodiscard]] bool read(ForceReading& out) noexcept override;
 
   /// Sends the bias command (the box stores the current load as zero). Lifecycle thread.

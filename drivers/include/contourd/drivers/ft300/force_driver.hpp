@@ -100,6 +100,7 @@ class Ft300Sensor final : public ForceSensor {
   std::error_code reset() override;
   [[nodiscard]] DeviceState state() const noexcept override;
   [[nodiscard]] std::string last_error() const override;
+  [[nodiscard]] ForceFault force_fault() const override;
   [[nodiscard]] bool read(ForceReading& out) noexcept override;
 
   [[nodiscard]] ForceStats stats() const noexcept;
