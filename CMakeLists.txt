@@ -17,8 +17,15 @@ set(CMAKE_ARCHIVE_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/lib)
 set(CONTOURD_SANITIZE "" CACHE STRING "Sanitizers for project code: '', 'address,undefined' or 'thread'")
 option(CONTOURD_BUILD_TESTS "Build the test suites" ON)
 
+include(GNUInstallDirs)
 include(cmake/contourd.cmake)
 include(cmake/dependencies.cmake)
+
+# contourd::version: the generated contourd/version.hpp (CONTOURD_VERSION from project()).
+configure_file(cmake/version.hpp.in ${CMAKE_BINARY_DIR}/gen/version/contourd/version.hpp @ONLY)
+add_library(contourd_version INTERFACE)
+add_library(contourd::version ALIAS contourd_version)
+target_include_directories(contourd_version INTERFACE ${CMAKE_BINARY_DIR}/gen/version)
 
 if(CONTOURD_BUILD_TESTS)
   enable_testing()
@@ -32,9 +39,8 @@ add_subdirectory(drivers)
 add_subdirectory(sim)
 add_subdirectory(daemon)
 add_subdirectory(clients)
-if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/bench/CMakeLists.txt)
-  add_subdirectory(bench)   # scripts/bench's programs (issue 8)
-endif()
+add_subdirectory(systemd)   # install rules only: unit, sysusers snippet, example configuration
+add_subdirectory(bench)     # scripts/bench's programs
 if(CONTOURD_BUILD_TESTS)
   add_subdirectory(tests)
 endif()

@@ -38,14 +38,12 @@ if(CONTOURD_BUILD_TESTS)
   add_test(NAME bench.store_fill_run
     COMMAND contourd-store-fill ${_bench_tmp}/fill.db --contours 5 --points 50 --json)
   set_tests_properties(bench.store_fill_run PROPERTIES DEPENDS bench.store_fill)
-  if(TARGET contourd)
-    # The report driver in its smoke variant: one trace through the real daemon, each section's
-    # programs for a fraction of a second (apibench status/echo, simbench, store-fill, gbench).
-    add_test(NAME bench.report_smoke
-      COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/run_bench.py --smoke
-              --build ${CMAKE_BINARY_DIR} --out ${_bench_tmp}/out)
-    set_tests_properties(bench.report_smoke PROPERTIES LABELS bench TIMEOUT 120)
-  endif()
+  # The report driver in its smoke variant: one trace through the real daemon, each section's
+  # programs for a fraction of a second (apibench status/echo, simbench, store-fill, gbench).
+  add_test(NAME bench.report_smoke
+    COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/run_bench.py --smoke
+            --build ${CMAKE_BINARY_DIR} --out ${_bench_tmp}/out)
+  set_tests_properties(bench.report_smoke PROPERTIES LABELS bench TIMEOUT 120)
   set_tests_properties(bench.tracker_step bench.simbench bench.api_echo_unix bench.api_echo_tcp
                        bench.store_fill bench.store_fill_run PROPERTIES LABELS bench TIMEOUT 60)
 endif()

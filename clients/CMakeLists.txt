@@ -28,6 +28,7 @@ contourd_target_defaults(contourd_client)
 add_executable(contourctl src/contourctl.cpp)
 target_link_libraries(contourctl PRIVATE contourd::client nlohmann_json::nlohmann_json fmt::fmt)
 contourd_target_defaults(contourctl)
+install(TARGETS contourctl RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 
 # The Python client package, copied next to the generated contour/v1/api_pb2.py so that
 # PYTHONPATH=<build>/python is all a script needs (run with /usr/bin/python3).
@@ -44,3 +45,14 @@ foreach(f ${CONTOURD_CLIENT_PY_FILES})
 endforeach()
 add_custom_target(contourd_client_python ALL DEPENDS ${CONTOURD_CLIENT_PY_OUT})
 add_dependencies(contourd_client_python contourd_proto_python)
+
+# Installed beside the generated contour/ package, into Debian's path for python3 modules
+# (relative to the prefix: /usr/lib/python3/dist-packages for --prefix /usr).
+set(CONTOURD_INSTALL_PYTHONDIR lib/python3/dist-packages CACHE STRING
+    "Where the Python client and contour.v1 modules are installed, relative to the prefix")
+install(DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR}/python/contourd_client
+        DESTINATION ${CONTOURD_INSTALL_PYTHONDIR} FILES_MATCHING PATTERN "*.py")
+install(DIRECTORY ${CONTOURD_PROTO_PYTHON_DIR}/contour
+        DESTINATION ${CONTOURD_INSTALL_PYTHONDIR} FILES_MATCHING PATTERN "*.py")
+install(FILES ${CMAKE_CURRENT_SOURCE_DIR}/python/examples/trace_and_plot.py
+        DESTINATION ${CMAKE_INSTALL_DOCDIR}/examples)

@@ -1,12 +1,19 @@
 # Project-wide helpers: warnings and sanitizers for our own targets only.
 
-set(CONTOURD_WARNINGS -Wall -Wextra -Wpedantic -Werror)
+# -Werror is for development (the dev preset turns it on): a distribution's newer or older
+# compiler, or GCC 12's -O3 false positives (-Wrestrict, -Wstringop-overflow in libstdc++),
+# must not fail a release build.
+option(CONTOURD_WERROR "Treat warnings as errors in project code" OFF)
+set(CONTOURD_WARNINGS -Wall -Wextra -Wpedantic)
+if(CONTOURD_WERROR)
+  list(APPEND CONTOURD_WARNINGS -Werror)
+endif()
 
 if(CONTOURD_SANITIZE)
   set(CONTOURD_SANITIZE_FLAGS -fsanitize=${CONTOURD_SANITIZE} -fno-omit-frame-pointer -fno-sanitize-recover=all)
 endif()
 
-# contourd_target_defaults(<target>): warnings-as-errors and the chosen sanitizers.
+# contourd_target_defaults(<target>): the warnings and the chosen sanitizers.
 function(contourd_target_defaults target)
   target_compile_options(${target} PRIVATE ${CONTOURD_WARNINGS})
   if(CONTOURD_SANITIZE_FLAGS)

@@ -38,21 +38,17 @@ target_include_directories(contourd_daemon_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR
   PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/gen)
 target_link_libraries(contourd_daemon_lib
   PUBLIC contourd::proto contourd::tracker contourd::drivers Threads::Threads
-  PRIVATE Boost::headers SQLite::SQLite3 spdlog::spdlog fmt::fmt tomlplusplus::tomlplusplus
+  PRIVATE contourd::version contourd_sim Boost::headers SQLite::SQLite3 spdlog::spdlog fmt::fmt tomlplusplus::tomlplusplus
           nlohmann_json::nlohmann_json PkgConfig::SYSTEMD)
 target_compile_definitions(contourd_daemon_lib PRIVATE
-  CONTOURD_VERSION="${PROJECT_VERSION}"
+  CONTOURD_HAVE_SIM=1
   CONTOURD_SOURCE_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
-if(TARGET contourd_sim)
-  target_link_libraries(contourd_daemon_lib PRIVATE contourd_sim)
-  target_compile_definitions(contourd_daemon_lib PRIVATE CONTOURD_HAVE_SIM=1)
-endif()
 contourd_target_defaults(contourd_daemon_lib)
 
 add_executable(contourd src/main.cpp)
-target_link_libraries(contourd PRIVATE contourd_daemon_lib spdlog::spdlog fmt::fmt)
-target_compile_definitions(contourd PRIVATE CONTOURD_VERSION="${PROJECT_VERSION}")
+target_link_libraries(contourd PRIVATE contourd_daemon_lib contourd::version spdlog::spdlog fmt::fmt)
 contourd_target_defaults(contourd)
+install(TARGETS contourd RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 # GCC 12 warns falsely about Boost 1.74's coroutine frame allocator (awaitable_frame_base's
 # sized operator delete); the allocation and deallocation functions do match.
 set_source_files_properties(src/app.cpp PROPERTIES COMPILE_OPTIONS -Wno-mismatched-new-delete)

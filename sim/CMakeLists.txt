@@ -40,3 +40,8 @@ add_executable(contour-sim tools/contour_sim.cpp)
 target_link_libraries(contour-sim PRIVATE contourd::sim contourd::emulators)
 target_compile_definitions(contour-sim PRIVATE CONTOURD_PARTS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/parts")
 contourd_target_defaults(contour-sim)
+install(TARGETS contour-sim RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+# The sample parts: contourd --sim without --object loads <bindir>/../share/contourd/parts/
+# square-60.json (default_part_path() in daemon/src/backend.cpp).
+install(FILES parts/square-60.json parts/l-bracket.json parts/disc-40.json parts/README.md
+        DESTINATION ${CMAKE_INSTALL_DATADIR}/contourd/parts)

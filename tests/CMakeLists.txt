@@ -1,7 +1,5 @@
 # Test suites, one folder per area. Each folder registers its GoogleTest binaries with
 # contourd_add_test() (cmake/contourd.cmake), so ctest runs them all.
-foreach(area support tracker drivers sim daemon clients cell)
-  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${area}/CMakeLists.txt)
-    add_subdirectory(${area})
-  endif()
+foreach(area support tracker drivers sim daemon clients cell install)
+  add_subdirectory(${area})
 endforeach()

@@ -32,9 +32,7 @@
 #include "contourd/daemon/store.hpp"
 #include "contourd/daemon/tracker_thread.hpp"
 
-#ifndef CONTOURD_VERSION
-#define CONTOURD_VERSION "0.0.0"
-#endif
+#include "contourd/version.hpp"
 
 namespace contourd::daemon {
 namespace {

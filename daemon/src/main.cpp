@@ -9,9 +9,7 @@
 #include "contourd/daemon/config.hpp"
 #include "contourd/daemon/logging.hpp"
 
-#ifndef CONTOURD_VERSION
-#define CONTOURD_VERSION "0.0.0"
-#endif
+#include "contourd/version.hpp"
 
 int main(int argc, char** argv) {
   using namespace contourd::daemon;

@@ -1,56 +1,50 @@
 # The whole chain through scripts/emulated-cell: the device emulators (contour-sim emulate) and
 # the built contourd on its hardware backend, driven with the built contourctl.
-if(TARGET contourd AND TARGET contour-sim AND TARGET contourctl)
-  add_test(NAME cell_serial_trace
-    COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_cell_serial.py)
-  # RUN_SERIAL: a real-time chain (emulator, ptys, drivers, contourd) next to other tests on 2
-  # cores misses its deadlines (a stalled force loop jams the probe).
-  set_tests_properties(cell_serial_trace PROPERTIES
-    RUN_SERIAL TRUE TIMEOUT 240 LABELS "cell;integration"
-    ENVIRONMENT "CONTOURD_BUILD_DIR=${CMAKE_BINARY_DIR};CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
-  # A stepwise trace through the chain takes about 110 s (label slow: ctest -LE slow skips it).
-  add_test(NAME cell_serial_trace_stepwise
-    COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_cell_serial.py
-            SerialCell.test_1_the_daemon_runs_on_the_hardware_backend_wired_to_the_emulators
-            SerialCell.test_2_traces_close_within_the_simulator_bounds)
-  set_tests_properties(cell_serial_trace_stepwise PROPERTIES
-    RUN_SERIAL TRUE TIMEOUT 300 LABELS "cell;integration;slow"
-    ENVIRONMENT "CONTOURD_BUILD_DIR=${CMAKE_BINARY_DIR};CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR};CELL_TRACE_MODES=stepwise")
-  # The same through scripts/emulated-cell can (CiA 402 drives and the ATI box on one emulated
-  # CAN bus); helpers shared in cell_harness.py.
-  add_test(NAME cell_can_trace
-    COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_cell_can.py)
-  set_tests_properties(cell_can_trace PROPERTIES
-    TIMEOUT 240 LABELS "cell;integration"
-    ENVIRONMENT "CONTOURD_BUILD_DIR=${CMAKE_BINARY_DIR};CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
-  add_test(NAME cell_can_trace_stepwise
-    COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_cell_can.py
-            CanCell.test_1_the_daemon_runs_on_the_hardware_backend_on_the_emulated_can_bus
-            CanCell.test_2_traces_close_within_the_simulator_bounds)
-  set_tests_properties(cell_can_trace_stepwise PROPERTIES
-    TIMEOUT 300 LABELS "cell;integration;slow"
-    ENVIRONMENT "CONTOURD_BUILD_DIR=${CMAKE_BINARY_DIR};CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR};CELL_TRACE_MODES=stepwise")
-  add_test(NAME cell_can_trace_pp_stepwise
-    COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_cell_can.py CanCellProfilePosition)
-  set_tests_properties(cell_can_trace_pp_stepwise PROPERTIES
-    TIMEOUT 300 LABELS "cell;integration;slow"
-    ENVIRONMENT "CONTOURD_BUILD_DIR=${CMAKE_BINARY_DIR};CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR};CELL_TRACE_MODES=stepwise")
-endif()
+add_test(NAME cell_serial_trace
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_cell_serial.py)
+# RUN_SERIAL: a real-time chain (emulator, ptys, drivers, contourd) next to other tests on 2
+# cores misses its deadlines (a stalled force loop jams the probe).
+set_tests_properties(cell_serial_trace PROPERTIES
+  RUN_SERIAL TRUE TIMEOUT 240 LABELS "cell;integration"
+  ENVIRONMENT "CONTOURD_BUILD_DIR=${CMAKE_BINARY_DIR};CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
+# A stepwise trace through the chain takes about 110 s (label slow: ctest -LE slow skips it).
+add_test(NAME cell_serial_trace_stepwise
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_cell_serial.py
+          SerialCell.test_1_the_daemon_runs_on_the_hardware_backend_wired_to_the_emulators
+          SerialCell.test_2_traces_close_within_the_simulator_bounds)
+set_tests_properties(cell_serial_trace_stepwise PROPERTIES
+  RUN_SERIAL TRUE TIMEOUT 300 LABELS "cell;integration;slow"
+  ENVIRONMENT "CONTOURD_BUILD_DIR=${CMAKE_BINARY_DIR};CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR};CELL_TRACE_MODES=stepwise")
+# The same through scripts/emulated-cell can (CiA 402 drives and the ATI box on one emulated
+# CAN bus); helpers shared in cell_harness.py.
+add_test(NAME cell_can_trace
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_cell_can.py)
+set_tests_properties(cell_can_trace PROPERTIES
+  TIMEOUT 240 LABELS "cell;integration"
+  ENVIRONMENT "CONTOURD_BUILD_DIR=${CMAKE_BINARY_DIR};CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
+add_test(NAME cell_can_trace_stepwise
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_cell_can.py
+          CanCell.test_1_the_daemon_runs_on_the_hardware_backend_on_the_emulated_can_bus
+          CanCell.test_2_traces_close_within_the_simulator_bounds)
+set_tests_properties(cell_can_trace_stepwise PROPERTIES
+  TIMEOUT 300 LABELS "cell;integration;slow"
+  ENVIRONMENT "CONTOURD_BUILD_DIR=${CMAKE_BINARY_DIR};CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR};CELL_TRACE_MODES=stepwise")
+add_test(NAME cell_can_trace_pp_stepwise
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_cell_can.py CanCellProfilePosition)
+set_tests_properties(cell_can_trace_pp_stepwise PROPERTIES
+  TIMEOUT 300 LABELS "cell;integration;slow"
+  ENVIRONMENT "CONTOURD_BUILD_DIR=${CMAKE_BINARY_DIR};CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR};CELL_TRACE_MODES=stepwise")
 
-if(TARGET contourd_sim)
-  contourd_add_test(serial_limits_test
-    SOURCES serial_limits_test.cpp
-    LIBS contourd::sim contourd::tracker
-    TIMEOUT 120
-    LABELS cell)
-  target_compile_definitions(serial_limits_test PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
-endif()
+contourd_add_test(serial_limits_test
+  SOURCES serial_limits_test.cpp
+  LIBS contourd::sim contourd::tracker
+  TIMEOUT 120
+  LABELS cell)
+target_compile_definitions(serial_limits_test PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
 
-if(TARGET contourd_emulators)
-  contourd_add_test(serial_link_figures
-    SOURCES serial_link_figures.cpp
-    LIBS contourd::drivers contourd::emulators contourd::sim contourd::part
-    TIMEOUT 120
-    LABELS cell)
-  target_compile_definitions(serial_link_figures PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
-endif()
+contourd_add_test(serial_link_figures
+  SOURCES serial_link_figures.cpp
+  LIBS contourd::drivers contourd::emulators contourd::sim contourd::part
+  TIMEOUT 120
+  LABELS cell)
+target_compile_definitions(serial_link_figures PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")

@@ -7,41 +7,34 @@ contourd_add_test(test_clients_export
   LIBS contourd::export nlohmann_json::nlohmann_json EXPAT::EXPAT
   LABELS clients)
 
-# Against the real daemon: only when the daemon target exists (never registered as passing
-# without running).
-if(TARGET contourd)
-  contourd_add_test(test_contourctl
-    SOURCES test_contourctl.cpp
-    LIBS contourd::client nlohmann_json::nlohmann_json EXPAT::EXPAT
-    TIMEOUT 300
-    LABELS clients integration)
-  target_compile_definitions(test_contourctl PRIVATE
-    CONTOURD_BIN="$<TARGET_FILE:contourd>"
-    CONTOURCTL_BIN="$<TARGET_FILE:contourctl>")
-  add_dependencies(test_contourctl contourd contourctl)
+# Against the real daemon.
+contourd_add_test(test_contourctl
+  SOURCES test_contourctl.cpp
+  LIBS contourd::client nlohmann_json::nlohmann_json EXPAT::EXPAT
+  TIMEOUT 300
+  LABELS clients integration)
+target_compile_definitions(test_contourctl PRIVATE
+  CONTOURD_BIN="$<TARGET_FILE:contourd>"
+  CONTOURCTL_BIN="$<TARGET_FILE:contourctl>")
+add_dependencies(test_contourctl contourd contourctl)
 
-  # The demo's steps (trace, export, score against the true outline, replay) for each sample part.
-  if(TARGET contourd::part)
-    contourd_add_test(test_demo_steps
-      SOURCES test_demo_steps.cpp
-      LIBS contourd::client contourd::part nlohmann_json::nlohmann_json EXPAT::EXPAT fmt::fmt
-      TIMEOUT 300
-      LABELS clients integration)
-    target_compile_definitions(test_demo_steps PRIVATE
-      CONTOURD_BIN="$<TARGET_FILE:contourd>"
-      CONTOURCTL_BIN="$<TARGET_FILE:contourctl>"
-      CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
-    add_dependencies(test_demo_steps contourd contourctl)
-  endif()
+# The demo's steps (trace, export, score against the true outline, replay) for each sample part.
+contourd_add_test(test_demo_steps
+  SOURCES test_demo_steps.cpp
+  LIBS contourd::client contourd::part nlohmann_json::nlohmann_json EXPAT::EXPAT fmt::fmt
+  TIMEOUT 300
+  LABELS clients integration)
+target_compile_definitions(test_demo_steps PRIVATE
+  CONTOURD_BIN="$<TARGET_FILE:contourd>"
+  CONTOURCTL_BIN="$<TARGET_FILE:contourctl>"
+  CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
+add_dependencies(test_demo_steps contourd contourctl)
 
-  # The Python client, with Debian's python3-protobuf (/usr/bin/python3).
-  add_test(NAME python_client
-    COMMAND /usr/bin/python3 -m unittest -v test_python_client
-    WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR})
-  set_tests_properties(python_client PROPERTIES
-    ENVIRONMENT "PYTHONPATH=${CONTOURD_PROTO_PYTHON_DIR};CONTOURD_BIN=$<TARGET_FILE:contourd>;CONTOURD_EXAMPLE=${PROJECT_SOURCE_DIR}/clients/python/examples/trace_and_plot.py;PYTHONDONTWRITEBYTECODE=1"
-    TIMEOUT 600
-    LABELS "clients;integration;python")
-else()
-  message(STATUS "tests/clients: no contourd target yet; contourctl and Python client tests not registered")
-endif()
+# The Python client, with Debian's python3-protobuf (/usr/bin/python3).
+add_test(NAME python_client
+  COMMAND /usr/bin/python3 -m unittest -v test_python_client
+  WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR})
+set_tests_properties(python_client PROPERTIES
+  ENVIRONMENT "PYTHONPATH=${CONTOURD_PROTO_PYTHON_DIR};CONTOURD_BIN=$<TARGET_FILE:contourd>;CONTOURD_EXAMPLE=${PROJECT_SOURCE_DIR}/clients/python/examples/trace_and_plot.py;PYTHONDONTWRITEBYTECODE=1"
+  TIMEOUT 600
+  LABELS "clients;integration;python")

@@ -7,36 +7,34 @@ contourd_add_test(test_daemon_units
   LABELS daemon)
 target_compile_definitions(test_daemon_units PRIVATE CONTOURD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
-if(TARGET contourd_sim)
-  contourd_add_test(test_tracker_loop_alloc
-    SOURCES test_tracker_loop_alloc.cpp
-    LIBS contourd::daemon contourd::sim contourd::part
-    TIMEOUT 120
-    LABELS daemon)
-  target_compile_definitions(test_tracker_loop_alloc PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
+contourd_add_test(test_tracker_loop_alloc
+  SOURCES test_tracker_loop_alloc.cpp
+  LIBS contourd::daemon contourd::sim contourd::part
+  TIMEOUT 120
+  LABELS daemon)
+target_compile_definitions(test_tracker_loop_alloc PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
 
-  contourd_add_test(test_daemon_api
-    SOURCES test_daemon_api.cpp
-    LIBS contourd::proto
-    TIMEOUT 120
-    LABELS daemon)
-  target_compile_definitions(test_daemon_api PRIVATE CONTOURD_BIN="$<TARGET_FILE:contourd>")
-  add_dependencies(test_daemon_api contourd)
+contourd_add_test(test_daemon_api
+  SOURCES test_daemon_api.cpp
+  LIBS contourd::proto
+  TIMEOUT 120
+  LABELS daemon)
+target_compile_definitions(test_daemon_api PRIVATE CONTOURD_BIN="$<TARGET_FILE:contourd>")
+add_dependencies(test_daemon_api contourd)
 
-  contourd_add_test(test_daemon_lifecycle
-    SOURCES test_daemon_lifecycle.cpp
-    LIBS contourd::proto contourd::part
-    TIMEOUT 180
-    LABELS daemon)
-  target_compile_definitions(test_daemon_lifecycle PRIVATE
-    CONTOURD_BIN="$<TARGET_FILE:contourd>"
-    CONTOURD_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
-    CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
-  add_dependencies(test_daemon_lifecycle contourd)
+contourd_add_test(test_daemon_lifecycle
+  SOURCES test_daemon_lifecycle.cpp
+  LIBS contourd::proto contourd::part
+  TIMEOUT 180
+  LABELS daemon)
+target_compile_definitions(test_daemon_lifecycle PRIVATE
+  CONTOURD_BIN="$<TARGET_FILE:contourd>"
+  CONTOURD_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+  CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
+add_dependencies(test_daemon_lifecycle contourd)
 
-  add_test(NAME daemon_python_api
-    COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_api.py)
-  set_tests_properties(daemon_python_api PROPERTIES
-    TIMEOUT 120 LABELS "daemon;integration"
-    ENVIRONMENT "CONTOURD_BIN=$<TARGET_FILE:contourd>;CONTOURD_PYTHON_DIR=${CMAKE_BINARY_DIR}/python")
-endif()
+add_test(NAME daemon_python_api
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_api.py)
+set_tests_properties(daemon_python_api PROPERTIES
+  TIMEOUT 120 LABELS "daemon;integration"
+  ENVIRONMENT "CONTOURD_BIN=$<TARGET_FILE:contourd>;CONTOURD_PYTHON_DIR=${CMAKE_BINARY_DIR}/python")

@@ -68,20 +68,18 @@ if(CONTOURD_LIBFUZZER)
 endif()
 
 # Serial drivers end to end against the emulated cell (Dynamixel chain, FT 300) over ptys.
-if(TARGET contourd::emulators)
-  contourd_add_test(test_dynamixel_driver
-    SOURCES test_dynamixel_driver.cpp
-    LIBS contourd::drivers contourd::emulators
-    TIMEOUT 120
-    LABELS drivers serial)
-  target_compile_definitions(test_dynamixel_driver PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
-  contourd_add_test(test_ft300_driver
-    SOURCES test_ft300_driver.cpp
-    LIBS contourd::drivers contourd::emulators
-    TIMEOUT 120
-    LABELS drivers serial)
-  target_compile_definitions(test_ft300_driver PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
-endif()
+contourd_add_test(test_dynamixel_driver
+  SOURCES test_dynamixel_driver.cpp
+  LIBS contourd::drivers contourd::emulators
+  TIMEOUT 120
+  LABELS drivers serial)
+target_compile_definitions(test_dynamixel_driver PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
+contourd_add_test(test_ft300_driver
+  SOURCES test_ft300_driver.cpp
+  LIBS contourd::drivers contourd::emulators
+  TIMEOUT 120
+  LABELS drivers serial)
+target_compile_definitions(test_ft300_driver PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
 
 # CANopen master, CiA 402 arm driver and ATI CAN driver against a node played by the test over
 # SOCK_SEQPACKET (frames written out from CiA 301/402 and the ATI manual).
@@ -95,11 +93,9 @@ contourd_add_test(drivers_can_master_test
   LABELS drivers)
 
 # CANopen arm + ATI CAN force drivers end to end against the emulated cell's CAN bus.
-if(TARGET contourd::emulators)
-  contourd_add_test(test_can_drivers
-    SOURCES test_can_drivers.cpp
-    LIBS contourd::drivers contourd::emulators
-    TIMEOUT 120
-    LABELS drivers can)
-  target_compile_definitions(test_can_drivers PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
-endif()
+contourd_add_test(test_can_drivers
+  SOURCES test_can_drivers.cpp
+  LIBS contourd::drivers contourd::emulators
+  TIMEOUT 120
+  LABELS drivers can)
+target_compile_definitions(test_can_drivers PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
