@@ -32,7 +32,7 @@ if(CONTOURD_BUILD_TESTS)
   include(GoogleTest)
 endif()
 
-# One library target per folder; dependencies point down DESIGN.md's table.
+# One library target per folder; dependencies point down the table in docs/design.md.
 add_subdirectory(proto)
 add_subdirectory(tracker)
 add_subdirectory(drivers)

@@ -1,4 +1,4 @@
-# bench/: programs scripts/bench runs (issue 8). Each one also runs for a tiny duration as a
+# bench/: programs scripts/bench runs. Each one also runs for a tiny duration as a
 # ctest smoke test (label "bench") so they cannot rot.
 
 # Google Benchmark: Tracker::step alone, fed a recorded lock-step trace.

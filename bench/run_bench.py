@@ -1,5 +1,5 @@
 #!/usr/bin/python3
-"""scripts/bench's measuring and reporting half (issue 8). Run by scripts/bench after the build;
+"""scripts/bench's measuring and reporting half. Run by scripts/bench after the build;
 /usr/bin/python3 (it imports the generated protobuf modules and the contourd_client package).
 
     run_bench.py --build BUILD --out OUT [--quick | --smoke]
@@ -27,7 +27,7 @@ import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-# Targets of issue 8 (and 3, 4).
+# The targets the report holds the figures to.
 TARGET_VT_MM_S = 25.0
 TARGET_SPEEDUP = 10.0
 TARGET_RMS_MM = 0.25

@@ -1,5 +1,5 @@
-// The serial drivers' figures over the emulated link (issue 6's closing note): the Dynamixel
-// driver's cycle rate and transaction times with the emulator pacing the line as a wire at
+// The serial drivers' figures over the emulated link (drivers/src/dynamixel/README.md): the
+// Dynamixel driver's cycle rate and transaction times with the emulator pacing the line as a wire at
 // 1 Mbps and at 57 600 bps, and the FT 300's sample rate. Printed, and checked against what
 // the wire can carry (drivers/include/contourd/drivers/dynamixel/timing.hpp): the measured rate
 // must not beat the wire, the median cycle must take at least the wire time.
