@@ -74,7 +74,7 @@ contourd_add_test(test_unseen_parts
 target_compile_definitions(test_unseen_parts PRIVATE
   CONTOURD_MAKE_TEST_PARTS="${PROJECT_SOURCE_DIR}/scripts/make-test-parts")
 
-# The CAN bus emulator (issue 7): CiA 402 drives and the ATI box fed hand-written frames, the hub
+# The CAN bus emulator: CiA 402 drives and the ATI box fed hand-written frames, the hub
 # and the fault switches over the Unix socket, contour-sim emulate --arm canopen:unix:PATH.
 contourd_add_test(test_can_emulator
   SOURCES test_can_emulator.cpp
