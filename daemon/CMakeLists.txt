@@ -27,21 +27,18 @@ target_include_directories(contourd_daemon_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR
 target_link_libraries(contourd_daemon_lib
   PUBLIC contourd::proto contourd::wire contourd::rt contourd::tracker contourd::drivers
          Threads::Threads Boost::headers fmt::fmt
-  PRIVATE contourd::tracker_wording SQLite::SQLite3 spdlog::spdlog tomlplusplus::tomlplusplus
+  PRIVATE contourd::version contourd::tracker_wording contourd_sim SQLite::SQLite3 spdlog::spdlog
+          tomlplusplus::tomlplusplus
           nlohmann_json::nlohmann_json PkgConfig::SYSTEMD)
 target_compile_definitions(contourd_daemon_lib PRIVATE
-  CONTOURD_VERSION="${PROJECT_VERSION}"
+  CONTOURD_HAVE_SIM=1
   CONTOURD_SOURCE_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
-if(TARGET contourd_sim)
-  target_link_libraries(contourd_daemon_lib PRIVATE contourd_sim)
-  target_compile_definitions(contourd_daemon_lib PRIVATE CONTOURD_HAVE_SIM=1)
-endif()
 contourd_target_defaults(contourd_daemon_lib)
 
 add_executable(contourd src/main.cpp)
-target_link_libraries(contourd PRIVATE contourd_daemon_lib spdlog::spdlog fmt::fmt)
-target_compile_definitions(contourd PRIVATE CONTOURD_VERSION="${PROJECT_VERSION}")
+target_link_libraries(contourd PRIVATE contourd_daemon_lib contourd::version spdlog::spdlog fmt::fmt)
 contourd_target_defaults(contourd)
+install(TARGETS contourd RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 # GCC 12 warns falsely about Boost 1.74's coroutine frame allocator (awaitable_frame_base's
 # sized operator delete); the allocation and deallocation functions do match.
 set(CONTOURD_COROUTINE_SOURCES src/app.cpp src/tracker_link.cpp src/device_health.cpp src/lifecycle.cpp

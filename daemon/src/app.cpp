@@ -28,9 +28,7 @@
 #include "contourd/daemon/tracker_link.hpp"
 #include "contourd/daemon/tracker_thread.hpp"
 
-#ifndef CONTOURD_VERSION
-#define CONTOURD_VERSION "0.0.0"
-#endif
+#include "contourd/version.hpp"
 
 namespace contourd::daemon {
 
