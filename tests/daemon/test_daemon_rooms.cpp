@@ -431,7 +431,7 @@ class HandlerTest : public ::testing::Test {
   asio::io_context io_;
   FakeBackend backend_;
   Store store_;
-  rt::SpscRing<StoreRecord> ring_{1024};
+  contourd::rt::SpscRing<StoreRecord> ring_{1024};
   StoreWriter writer_;
   TrackerThread tracker_;
   TrackerLink link_;
