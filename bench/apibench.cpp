@@ -14,16 +14,21 @@
 //
 // Both client sides use the same blocking pattern as contourd::client (write, poll, read).
 
+#include <arpa/inet.h>
+#include <netinet/in.h>
+#include <netinet/tcp.h>
 #include <poll.h>
 #include <sys/socket.h>
 #include <sys/un.h>
 #include <unistd.h>
-#include <netinet/in.h>
-#include <netinet/tcp.h>
-#include <arpa/inet.h>
 
 #include <algorithm>
 #include <atomic>
+#include <boost/asio/io_context.hpp>
+#include <boost/asio/ip/tcp.hpp>
+#include <boost/asio/local/stream_protocol.hpp>
+#include <boost/asio/read.hpp>
+#include <boost/asio/write.hpp>
 #include <chrono>
 #include <cstdint>
 #include <cstdio>
@@ -34,12 +39,6 @@
 #include <string>
 #include <thread>
 #include <vector>
-
-#include <boost/asio/io_context.hpp>
-#include <boost/asio/ip/tcp.hpp>
-#include <boost/asio/local/stream_protocol.hpp>
-#include <boost/asio/read.hpp>
-#include <boost/asio/write.hpp>
 
 #include "contour/v1/api.pb.h"
 #include "contour/v1/framing.hpp"
@@ -63,13 +62,14 @@ struct Options {
 };
 
 [[noreturn]] void usage(const std::string& why) {
-  std::fprintf(stderr,
-               "contourd-apibench: %s\n"
-               "usage: contourd-apibench status --connect ADDR [--clients N] [--subscribers M --rate HZ] "
-               "[--request-rate HZ] [--seconds S] [--json]\n"
-               "       contourd-apibench echo --listen ADDR [--clients N] [--reply-bytes B] [--seconds S] "
-               "[--json]\n",
-               why.c_str());
+  std::fprintf(
+      stderr,
+      "contourd-apibench: %s\n"
+      "usage: contourd-apibench status --connect ADDR [--clients N] [--subscribers M --rate HZ] "
+      "[--request-rate HZ] [--seconds S] [--json]\n"
+      "       contourd-apibench echo --listen ADDR [--clients N] [--reply-bytes B] [--seconds S] "
+      "[--json]\n",
+      why.c_str());
   std::exit(2);
 }
 
@@ -85,21 +85,31 @@ Options parse(int argc, char** argv) {
       return argv[++i];
     };
     try {
-      if (a == "--connect" || a == "--listen") o.address = value();
-      else if (a == "--clients") o.clients = std::stoi(value());
-      else if (a == "--subscribers") o.subscribers = std::stoi(value());
-      else if (a == "--rate") o.rate_hz = std::stod(value());
-      else if (a == "--request-rate") o.request_rate_hz = std::stod(value());
-      else if (a == "--seconds") o.seconds = std::stod(value());
-      else if (a == "--reply-bytes") o.reply_bytes = static_cast<std::size_t>(std::stoul(value()));
-      else if (a == "--json") o.json = true;
-      else usage("unknown option " + a);
+      if (a == "--connect" || a == "--listen")
+        o.address = value();
+      else if (a == "--clients")
+        o.clients = std::stoi(value());
+      else if (a == "--subscribers")
+        o.subscribers = std::stoi(value());
+      else if (a == "--rate")
+        o.rate_hz = std::stod(value());
+      else if (a == "--request-rate")
+        o.request_rate_hz = std::stod(value());
+      else if (a == "--seconds")
+        o.seconds = std::stod(value());
+      else if (a == "--reply-bytes")
+        o.reply_bytes = static_cast<std::size_t>(std::stoul(value()));
+      else if (a == "--json")
+        o.json = true;
+      else
+        usage("unknown option " + a);
     } catch (const std::logic_error&) {
       usage("bad value for " + a);
     }
   }
   if (o.address.empty()) usage("--connect/--listen is needed");
-  if (o.clients < 0 || o.subscribers < 0 || o.seconds <= 0) usage("counts must be >= 0, seconds > 0");
+  if (o.clients < 0 || o.subscribers < 0 || o.seconds <= 0)
+    usage("counts must be >= 0, seconds > 0");
   return o;
 }
 
@@ -113,7 +123,9 @@ Percentiles percentiles(std::vector<double> v_us) {
   p.n = v_us.size();
   if (v_us.empty()) return p;
   std::sort(v_us.begin(), v_us.end());
-  auto at = [&](double q) { return v_us[std::min(v_us.size() - 1, static_cast<std::size_t>(q * v_us.size()))]; };
+  auto at = [&](double q) {
+    return v_us[std::min(v_us.size() - 1, static_cast<std::size_t>(q * v_us.size()))];
+  };
   p.p50_us = at(0.50);
   p.p99_us = at(0.99);
   p.max_us = v_us.back();
@@ -165,7 +177,8 @@ int run_status(const Options& o) {
         while (!go.load()) std::this_thread::yield();
         auto next = Clock::now();
         const auto period = o.request_rate_hz > 0
-                                ? std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(1.0 / o.request_rate_hz))
+                                ? std::chrono::duration_cast<Clock::duration>(
+                                      std::chrono::duration<double>(1.0 / o.request_rate_hz))
                                 : Clock::duration::zero();
         while (!stop.load()) {
           if (o.request_rate_hz > 0) {
@@ -199,22 +212,25 @@ int run_status(const Options& o) {
   const double push_rate = push_total / elapsed_s;
   const double per_sub = o.subscribers ? push_rate / o.subscribers : 0.0;
   if (o.json) {
-    std::printf("{\"mode\": \"status\", \"address\": \"%s\", \"clients\": %d, \"subscribers\": %d, "
-                "\"rate_hz\": %.1f, \"seconds\": %.3f, \"requests\": %zu, \"requests_per_s\": %.1f, "
-                "\"p50_us\": %.2f, \"p99_us\": %.2f, \"max_us\": %.2f, \"mean_us\": %.2f, "
-                "\"status_response_bytes\": %zu, \"pushes\": %llu, \"pushes_per_s\": %.1f, "
-                "\"pushes_per_s_per_subscriber\": %.2f, \"failures\": %d}\n",
-                o.address.c_str(), o.clients, o.subscribers, o.rate_hz, elapsed_s, p.n, p.n / elapsed_s,
-                p.p50_us, p.p99_us, p.max_us, p.mean_us, status_bytes.load(),
-                static_cast<unsigned long long>(push_total), push_rate, per_sub, failures.load());
+    std::printf(
+        "{\"mode\": \"status\", \"address\": \"%s\", \"clients\": %d, \"subscribers\": %d, "
+        "\"rate_hz\": %.1f, \"seconds\": %.3f, \"requests\": %zu, \"requests_per_s\": %.1f, "
+        "\"p50_us\": %.2f, \"p99_us\": %.2f, \"max_us\": %.2f, \"mean_us\": %.2f, "
+        "\"status_response_bytes\": %zu, \"pushes\": %llu, \"pushes_per_s\": %.1f, "
+        "\"pushes_per_s_per_subscriber\": %.2f, \"failures\": %d}\n",
+        o.address.c_str(), o.clients, o.subscribers, o.rate_hz, elapsed_s, p.n, p.n / elapsed_s,
+        p.p50_us, p.p99_us, p.max_us, p.mean_us, status_bytes.load(),
+        static_cast<unsigned long long>(push_total), push_rate, per_sub, failures.load());
   } else {
-    std::printf("GetStatus over %s, %d clients: %zu round trips in %.2f s (%.0f/s), p50 %.1f us, p99 %.1f us, "
-                "max %.1f us (response %zu bytes)\n",
-                o.address.c_str(), o.clients, p.n, elapsed_s, p.n / elapsed_s, p.p50_us, p.p99_us, p.max_us,
-                status_bytes.load());
+    std::printf(
+        "GetStatus over %s, %d clients: %zu round trips in %.2f s (%.0f/s), p50 %.1f us, p99 %.1f "
+        "us, "
+        "max %.1f us (response %zu bytes)\n",
+        o.address.c_str(), o.clients, p.n, elapsed_s, p.n / elapsed_s, p.p50_us, p.p99_us, p.max_us,
+        status_bytes.load());
     if (o.subscribers)
-      std::printf("status stream: %d subscribers at %.0f Hz: %.0f pushes/s (%.1f per subscriber)\n", o.subscribers,
-                  o.rate_hz, push_rate, per_sub);
+      std::printf("status stream: %d subscribers at %.0f Hz: %.0f pushes/s (%.1f per subscriber)\n",
+                  o.subscribers, o.rate_hz, push_rate, per_sub);
   }
   return failures.load() ? 1 : 0;
 }
@@ -228,17 +244,19 @@ constexpr std::size_t kMaxEchoFrameBytes = 1U << 30;
 template <class Socket>
 class EchoSession : public std::enable_shared_from_this<EchoSession<Socket>> {
  public:
-  EchoSession(Socket socket, const std::string& reply) : socket_(std::move(socket)), reply_(reply) {}
+  EchoSession(Socket socket, const std::string& reply)
+      : socket_(std::move(socket)), reply_(reply) {}
   void start() { read(); }
 
  private:
   void read() {
     auto self = this->shared_from_this();
-    socket_.async_read_some(asio::buffer(buf_), [self](boost::system::error_code ec, std::size_t n) {
-      if (ec) return;
-      self->decoder_.append(self->buf_.data(), n);
-      self->consume();
-    });
+    socket_.async_read_some(asio::buffer(buf_),
+                            [self](boost::system::error_code ec, std::size_t n) {
+                              if (ec) return;
+                              self->decoder_.append(self->buf_.data(), n);
+                              self->consume();
+                            });
   }
   void consume() {
     std::size_t frames = 0;
@@ -247,9 +265,10 @@ class EchoSession : public std::enable_shared_from_this<EchoSession<Socket>> {
     out_.clear();
     for (std::size_t i = 0; i < frames; ++i) out_ += reply_;
     auto self = this->shared_from_this();
-    asio::async_write(socket_, asio::buffer(out_), [self](boost::system::error_code ec, std::size_t) {
-      if (!ec) self->read();
-    });
+    asio::async_write(socket_, asio::buffer(out_),
+                      [self](boost::system::error_code ec, std::size_t) {
+                        if (!ec) self->read();
+                      });
   }
   Socket socket_;
   const std::string& reply_;
@@ -262,7 +281,8 @@ template <class Acceptor, class Socket>
 void accept_loop(Acceptor& acceptor, const std::string& reply) {
   acceptor.async_accept([&acceptor, &reply](boost::system::error_code ec, Socket s) {
     if (ec) return;
-    if constexpr (std::is_same_v<Socket, asio::ip::tcp::socket>) s.set_option(asio::ip::tcp::no_delay(true));
+    if constexpr (std::is_same_v<Socket, asio::ip::tcp::socket>)
+      s.set_option(asio::ip::tcp::no_delay(true));
     std::make_shared<EchoSession<Socket>>(std::move(s), reply)->start();
     accept_loop<Acceptor, Socket>(acceptor, reply);
   });
@@ -282,7 +302,8 @@ int connect_fd(const contourd::clients::Address& a) {
   sockaddr_in sa{};
   sa.sin_family = AF_INET;
   sa.sin_port = htons(a.port);
-  if (::inet_pton(AF_INET, a.host.c_str(), &sa.sin_addr) != 1) throw std::runtime_error("bad IPv4 host " + a.host);
+  if (::inet_pton(AF_INET, a.host.c_str(), &sa.sin_addr) != 1)
+    throw std::runtime_error("bad IPv4 host " + a.host);
   if (::connect(fd, reinterpret_cast<sockaddr*>(&sa), sizeof sa) != 0)
     throw std::runtime_error("cannot connect to " + a.to_string() + ": " + std::strerror(errno));
   int one = 1;
@@ -293,8 +314,8 @@ int connect_fd(const contourd::clients::Address& a) {
 int run_echo(const Options& o) {
   // tcp:HOST:0 picks a free port (parse_address wants 1..65535).
   const bool any_port = o.address.starts_with("tcp:") && o.address.ends_with(":0");
-  auto address = contourd::clients::parse_address(any_port ? o.address.substr(0, o.address.size() - 1) + "1"
-                                                            : o.address);
+  auto address = contourd::clients::parse_address(
+      any_port ? o.address.substr(0, o.address.size() - 1) + "1" : o.address);
   if (any_port) address.port = 0;
   std::string reply;
   contourd::wire::append_varint32(reply, static_cast<std::uint32_t>(o.reply_bytes));
@@ -306,7 +327,8 @@ int run_echo(const Options& o) {
     ::unlink(address.path.c_str());
     unix_acceptor = std::make_unique<asio::local::stream_protocol::acceptor>(
         io, asio::local::stream_protocol::endpoint(address.path));
-    accept_loop<asio::local::stream_protocol::acceptor, asio::local::stream_protocol::socket>(*unix_acceptor, reply);
+    accept_loop<asio::local::stream_protocol::acceptor, asio::local::stream_protocol::socket>(
+        *unix_acceptor, reply);
   } else {
     tcp_acceptor = std::make_unique<asio::ip::tcp::acceptor>(
         io, asio::ip::tcp::endpoint(asio::ip::make_address(address.host), address.port));
@@ -336,7 +358,8 @@ int run_echo(const Options& o) {
       while (!go.load()) std::this_thread::yield();
       while (!stop.load()) {
         const auto t0 = Clock::now();
-        if (::send(fd, frame.data(), frame.size(), MSG_NOSIGNAL) != static_cast<ssize_t>(frame.size())) {
+        if (::send(fd, frame.data(), frame.size(), MSG_NOSIGNAL) !=
+            static_cast<ssize_t>(frame.size())) {
           ++failures;
           return;
         }
@@ -373,15 +396,18 @@ int run_echo(const Options& o) {
   for (auto& v : rtts) all.insert(all.end(), v.begin(), v.end());
   const auto p = percentiles(std::move(all));
   if (o.json) {
-    std::printf("{\"mode\": \"echo\", \"address\": \"%s\", \"clients\": %d, \"reply_bytes\": %zu, "
-                "\"seconds\": %.3f, \"requests\": %zu, \"requests_per_s\": %.1f, \"p50_us\": %.2f, "
-                "\"p99_us\": %.2f, \"max_us\": %.2f, \"mean_us\": %.2f, \"failures\": %d}\n",
-                o.address.c_str(), o.clients, o.reply_bytes, elapsed_s, p.n, p.n / elapsed_s, p.p50_us,
-                p.p99_us, p.max_us, p.mean_us, failures.load());
+    std::printf(
+        "{\"mode\": \"echo\", \"address\": \"%s\", \"clients\": %d, \"reply_bytes\": %zu, "
+        "\"seconds\": %.3f, \"requests\": %zu, \"requests_per_s\": %.1f, \"p50_us\": %.2f, "
+        "\"p99_us\": %.2f, \"max_us\": %.2f, \"mean_us\": %.2f, \"failures\": %d}\n",
+        o.address.c_str(), o.clients, o.reply_bytes, elapsed_s, p.n, p.n / elapsed_s, p.p50_us,
+        p.p99_us, p.max_us, p.mean_us, failures.load());
   } else {
-    std::printf("echo over %s, %d clients, %zu-byte replies: %zu round trips in %.2f s, p50 %.1f us, p99 %.1f us, "
-                "max %.1f us\n",
-                o.address.c_str(), o.clients, o.reply_bytes, p.n, elapsed_s, p.p50_us, p.p99_us, p.max_us);
+    std::printf(
+        "echo over %s, %d clients, %zu-byte replies: %zu round trips in %.2f s, p50 %.1f us, p99 "
+        "%.1f us, "
+        "max %.1f us\n",
+        o.address.c_str(), o.clients, o.reply_bytes, p.n, elapsed_s, p.p50_us, p.p99_us, p.max_us);
   }
   return failures.load() ? 1 : 0;
 }

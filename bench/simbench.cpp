@@ -41,12 +41,14 @@ contourd::sim::Part circleish_part(int n) {
     const double r = kRadiusM + wobble(rng);
     v.push_back({r * std::cos(a), r * std::sin(a)});
   }
-  return contourd::sim::make_part("circleish-" + std::to_string(n), v, 0.025, {0.0, 0.0}, 0.0, "simbench");
+  return contourd::sim::make_part("circleish-" + std::to_string(n), v, 0.025, {0.0, 0.0}, 0.0,
+                                  "simbench");
 }
 
 struct Figure {
   int vertices = 0;
-  double free_wall_us = 0, free_cpu_us = 0, contact_wall_us = 0, contact_cpu_us = 0, contact_share = 0;
+  double free_wall_us = 0, free_cpu_us = 0, contact_wall_us = 0, contact_cpu_us = 0,
+         contact_share = 0;
 };
 
 Figure measure(int n, double seconds) {
@@ -70,11 +72,14 @@ Figure measure(int n, double seconds) {
   });
   const double rad = kRadiusM + o.arm.tip_radius_m - 0.0008;
   timed(1.0, [&](double t) { return Vec3{rad + 0.005, 0.0, 0.060 - 0.05 * std::min(1.0, t)}; });
-  timed(0.5, [&](double t) { return Vec3{rad + 0.005 - 0.005 * std::min(1.0, 4 * t), 0.0, 0.010}; });
-  const double w = 0.030 / rad;
-  std::tie(f.contact_wall_us, f.contact_cpu_us, f.contact_share) = timed(seconds / 2, [&](double t) {
-    return Vec3{rad * std::cos(w * t), rad * std::sin(w * t), 0.010};
+  timed(0.5, [&](double t) {
+    return Vec3{rad + 0.005 - 0.005 * std::min(1.0, 4 * t), 0.0, 0.010};
   });
+  const double w = 0.030 / rad;
+  std::tie(f.contact_wall_us, f.contact_cpu_us, f.contact_share) =
+      timed(seconds / 2, [&](double t) {
+        return Vec3{rad * std::cos(w * t), rad * std::sin(w * t), 0.010};
+      });
   return f;
 }
 
@@ -97,29 +102,36 @@ int main(int argc, char** argv) {
         std::string item;
         while (std::getline(ss, item, ',')) counts.push_back(std::stoi(item));
       } else {
-        std::fprintf(stderr, "usage: contourd-simbench [--vertices 24,100,400,1600] [--seconds S] [--json]\n");
+        std::fprintf(
+            stderr,
+            "usage: contourd-simbench [--vertices 24,100,400,1600] [--seconds S] [--json]\n");
         return 2;
       }
     }
-    if (seconds <= 0 || counts.empty()) throw std::invalid_argument("--seconds must be > 0, --vertices non-empty");
+    if (seconds <= 0 || counts.empty())
+      throw std::invalid_argument("--seconds must be > 0, --vertices non-empty");
     std::vector<Figure> figures;
     for (int n : counts) figures.push_back(measure(n, seconds));
     if (json) {
       std::printf("{\"seconds\": %.3f, \"parts\": [", seconds);
       for (std::size_t i = 0; i < figures.size(); ++i) {
         const auto& f = figures[i];
-        std::printf("%s{\"vertices\": %d, \"free_wall_us_per_sim_ms\": %.3f, \"free_cpu_us_per_sim_ms\": %.3f, "
-                    "\"contact_wall_us_per_sim_ms\": %.3f, \"contact_cpu_us_per_sim_ms\": %.3f, "
-                    "\"contact_share\": %.3f}",
-                    i ? ", " : "", f.vertices, f.free_wall_us, f.free_cpu_us, f.contact_wall_us, f.contact_cpu_us,
-                    f.contact_share);
+        std::printf(
+            "%s{\"vertices\": %d, \"free_wall_us_per_sim_ms\": %.3f, \"free_cpu_us_per_sim_ms\": "
+            "%.3f, "
+            "\"contact_wall_us_per_sim_ms\": %.3f, \"contact_cpu_us_per_sim_ms\": %.3f, "
+            "\"contact_share\": %.3f}",
+            i ? ", " : "", f.vertices, f.free_wall_us, f.free_cpu_us, f.contact_wall_us,
+            f.contact_cpu_us, f.contact_share);
       }
       std::printf("]}\n");
     } else {
-      std::printf("vertices  free wall/CPU us per sim ms  contact wall/CPU us per sim ms  contact share\n");
+      std::printf(
+          "vertices  free wall/CPU us per sim ms  contact wall/CPU us per sim ms  contact share\n");
       for (const auto& f : figures)
-        std::printf("%8d  %10.2f / %-10.2f       %10.2f / %-10.2f          %5.1f %%\n", f.vertices, f.free_wall_us,
-                    f.free_cpu_us, f.contact_wall_us, f.contact_cpu_us, f.contact_share * 100);
+        std::printf("%8d  %10.2f / %-10.2f       %10.2f / %-10.2f          %5.1f %%\n", f.vertices,
+                    f.free_wall_us, f.free_cpu_us, f.contact_wall_us, f.contact_cpu_us,
+                    f.contact_share * 100);
     }
   } catch (const std::exception& e) {
     std::fprintf(stderr, "contourd-simbench: %s\n", e.what());

@@ -24,7 +24,9 @@ namespace fs = std::filesystem;
 
 int main(int argc, char** argv) {
   if (argc < 2) {
-    std::fprintf(stderr, "usage: contourd-store-fill DB [--contours N] [--points P] [--joints J] [--json]\n");
+    std::fprintf(
+        stderr,
+        "usage: contourd-store-fill DB [--contours N] [--points P] [--joints J] [--json]\n");
     return 2;
   }
   const std::string db = argv[1];
@@ -32,16 +34,21 @@ int main(int argc, char** argv) {
   bool json = false;
   for (int i = 2; i < argc; ++i) {
     const std::string a = argv[i];
-    if (a == "--json") json = true;
-    else if (a == "--contours" && i + 1 < argc) contours = std::stoi(argv[++i]);
-    else if (a == "--points" && i + 1 < argc) points = std::stoi(argv[++i]);
-    else if (a == "--joints" && i + 1 < argc) joints = std::stoi(argv[++i]);
+    if (a == "--json")
+      json = true;
+    else if (a == "--contours" && i + 1 < argc)
+      contours = std::stoi(argv[++i]);
+    else if (a == "--points" && i + 1 < argc)
+      points = std::stoi(argv[++i]);
+    else if (a == "--joints" && i + 1 < argc)
+      joints = std::stoi(argv[++i]);
     else {
       std::fprintf(stderr, "contourd-store-fill: unknown option %s\n", a.c_str());
       return 2;
     }
   }
-  if (contours < 0 || points < 1 || joints < 1 || joints > static_cast<int>(contourd::tracker::kMaxJoints)) {
+  if (contours < 0 || points < 1 || joints < 1 ||
+      joints > static_cast<int>(contourd::tracker::kMaxJoints)) {
     std::fprintf(stderr, "contourd-store-fill: bad --contours/--points/--joints\n");
     return 2;
   }
@@ -87,7 +94,8 @@ int main(int argc, char** argv) {
         total_points += static_cast<std::uint64_t>(points);
       }
     }
-    const double elapsed_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    const double elapsed_s =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     std::uintmax_t bytes = 0;
     for (const char* suffix : {"", "-wal", "-shm"}) {
       std::error_code ec;
@@ -96,13 +104,16 @@ int main(int argc, char** argv) {
     }
     const double per_1000 = total_points ? bytes * 1000.0 / static_cast<double>(total_points) : 0.0;
     if (json) {
-      std::printf("{\"db\": \"%s\", \"contours\": %d, \"points_per_contour\": %d, \"joints\": %d, "
-                  "\"total_points\": %llu, \"seconds\": %.3f, \"db_bytes\": %llu, \"bytes_per_1000_points\": %.0f}\n",
-                  db.c_str(), contours, points, joints, static_cast<unsigned long long>(total_points), elapsed_s,
-                  static_cast<unsigned long long>(bytes), per_1000);
+      std::printf(
+          "{\"db\": \"%s\", \"contours\": %d, \"points_per_contour\": %d, \"joints\": %d, "
+          "\"total_points\": %llu, \"seconds\": %.3f, \"db_bytes\": %llu, "
+          "\"bytes_per_1000_points\": %.0f}\n",
+          db.c_str(), contours, points, joints, static_cast<unsigned long long>(total_points),
+          elapsed_s, static_cast<unsigned long long>(bytes), per_1000);
     } else {
-      std::printf("%d contours x %d points (%d joints) in %.2f s: %s is %.2f MB, %.1f kB per 1000 points\n",
-                  contours, points, joints, elapsed_s, db.c_str(), bytes / 1e6, per_1000 / 1e3);
+      std::printf(
+          "%d contours x %d points (%d joints) in %.2f s: %s is %.2f MB, %.1f kB per 1000 points\n",
+          contours, points, joints, elapsed_s, db.c_str(), bytes / 1e6, per_1000 / 1e3);
     }
   } catch (const std::exception& e) {
     std::fprintf(stderr, "contourd-store-fill: %s\n", e.what());

@@ -40,7 +40,8 @@ struct Recording {
 Recording record(const std::string& part_name, tr::Mode mode) {
   Recording rec;
   contourd::sim::SimOptions o;
-  o.part = contourd::sim::load_part(std::string(CONTOURD_BENCH_PARTS_DIR) + "/" + part_name + ".json");
+  o.part =
+      contourd::sim::load_part(std::string(CONTOURD_BENCH_PARTS_DIR) + "/" + part_name + ".json");
   o.seed = 1;
   auto sim = contourd::sim::make_sim_backend(o);
   if (sim->arm().configure() || sim->arm().activate() || sim->force_sensor().configure() ||
@@ -78,7 +79,9 @@ Recording record(const std::string& part_name, tr::Mode mode) {
       cmd = {out.q_cmd_rad.v, out.q_cmd_rad.n};
       (void)sim->arm().write(cmd);
     }
-    if (out.phase == tr::Phase::kDone || out.phase == tr::Phase::kFault || out.phase == tr::Phase::kIdle) break;
+    if (out.phase == tr::Phase::kDone || out.phase == tr::Phase::kFault ||
+        out.phase == tr::Phase::kIdle)
+      break;
     sim->advance(0.001);
   }
   return rec;
@@ -129,9 +132,9 @@ int main(int argc, char** argv) {
     for (const auto mode : {tr::Mode::kStepwise, tr::Mode::kContinuous}) {
       const std::string name = std::string("TrackerStep/") + part + "/" +
                                (mode == tr::Mode::kStepwise ? "stepwise" : "continuous");
-      benchmark::RegisterBenchmark(name.c_str(), [part = std::string(part), mode](benchmark::State& s) {
-        bm_step(s, part, mode);
-      });
+      benchmark::RegisterBenchmark(
+          name.c_str(),
+          [part = std::string(part), mode](benchmark::State& s) { bm_step(s, part, mode); });
     }
   }
   int n = static_cast<int>(args.size());

@@ -1,10 +1,17 @@
 // Blocking API client over Boost.Asio (contourd/clients/client.hpp). The only client TU that
 // includes Asio.
 
+#include "contourd/clients/client.hpp"
+
 #include <poll.h>
 #include <unistd.h>
 
 #include <array>
+#include <boost/asio/connect.hpp>
+#include <boost/asio/io_context.hpp>
+#include <boost/asio/ip/tcp.hpp>
+#include <boost/asio/local/stream_protocol.hpp>
+#include <boost/asio/write.hpp>
 #include <cerrno>
 #include <charconv>
 #include <cstdlib>
@@ -13,14 +20,6 @@
 #include <optional>
 #include <string>
 #include <vector>
-
-#include <boost/asio/connect.hpp>
-#include <boost/asio/io_context.hpp>
-#include <boost/asio/ip/tcp.hpp>
-#include <boost/asio/local/stream_protocol.hpp>
-#include <boost/asio/write.hpp>
-
-#include "contourd/clients/client.hpp"
 
 #include "contour/v1/framing.hpp"
 
@@ -112,7 +111,8 @@ std::string describe(const v1::Error& e) {
 }
 }  // namespace
 
-ApiError::ApiError(v1::Error error) : std::runtime_error(describe(error)), error_(std::move(error)) {}
+ApiError::ApiError(v1::Error error)
+    : std::runtime_error(describe(error)), error_(std::move(error)) {}
 
 std::string ApiError::code_name() const {
   std::string s = v1::Error_Code_Name(error_.code());
@@ -134,9 +134,7 @@ struct Client::Impl {
   std::optional<asio::ip::tcp::socket> tcp_socket;
   wire::FrameDecoder in{kMaxFrameBytes};  // bytes read but not yet parsed
 
-  int fd() {
-    return unix_socket ? unix_socket->native_handle() : tcp_socket->native_handle();
-  }
+  int fd() { return unix_socket ? unix_socket->native_handle() : tcp_socket->native_handle(); }
   std::size_t read_some(char* data, std::size_t size, boost::system::error_code& ec) {
     return unix_socket ? unix_socket->read_some(asio::buffer(data, size), ec)
                        : tcp_socket->read_some(asio::buffer(data, size), ec);
@@ -150,7 +148,8 @@ struct Client::Impl {
   }
 };
 
-Client::Client(const Address& address) : impl_(std::make_unique<Impl>()), address_text_(address.to_string()) {
+Client::Client(const Address& address)
+    : impl_(std::make_unique<Impl>()), address_text_(address.to_string()) {
   boost::system::error_code ec;
   if (address.kind == Address::Kind::kUnix) {
     impl_->unix_socket.emplace(impl_->io);
@@ -177,7 +176,8 @@ void Client::send_bytes(std::string_view bytes) {
   if (ec) throw ProtocolError("sending to " + address_text_ + " failed: " + ec.message());
 }
 
-std::optional<v1::ServerMessage> Client::read_message(std::chrono::steady_clock::time_point deadline) {
+std::optional<v1::ServerMessage> Client::read_message(
+    std::chrono::steady_clock::time_point deadline) {
   for (;;) {
     const auto decoded = impl_->in.next();
     if (decoded == wire::FrameDecoder::Result::kFrame) {
@@ -209,7 +209,8 @@ std::optional<v1::ServerMessage> Client::read_message(std::chrono::steady_clock:
     std::array<char, 65536> buf{};
     boost::system::error_code ec;
     const std::size_t n = impl_->read_some(buf.data(), buf.size(), ec);
-    if (ec == asio::error::eof) throw ProtocolError("the daemon at " + address_text_ + " closed the connection");
+    if (ec == asio::error::eof)
+      throw ProtocolError("the daemon at " + address_text_ + " closed the connection");
     if (ec) throw ProtocolError("reading from " + address_text_ + " failed: " + ec.message());
     impl_->in.append(buf.data(), n);
   }

@@ -1,6 +1,7 @@
 // contourctl: the command-line client of contourd. See clients/README.md for the commands,
 // the --json formats and the exit codes.
 
+#include <fmt/format.h>
 #include <unistd.h>
 
 #include <cctype>
@@ -14,13 +15,11 @@
 #include <fstream>
 #include <iostream>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <optional>
 #include <set>
 #include <string>
 #include <vector>
-
-#include <fmt/format.h>
-#include <nlohmann/json.hpp>
 
 #include "contourd/clients/client.hpp"
 #include "contourd/clients/export.hpp"
@@ -35,12 +34,12 @@ using namespace std::chrono_literals;
 
 // Exit codes (clients/README.md).
 constexpr int kExitOk = 0;
-constexpr int kExitError = 1;         // the daemon refused (Error reply) or a local failure
-constexpr int kExitUsage = 2;         // bad command line
-constexpr int kExitConnect = 3;       // the daemon cannot be reached
-constexpr int kExitFault = 4;         // trace/replay --wait ended in a fault
-constexpr int kExitNotClosed = 5;     // trace/replay --wait ended without closing/completing
-constexpr int kExitConnectionLost = 6;// the connection broke or the daemon spoke nonsense
+constexpr int kExitError = 1;           // the daemon refused (Error reply) or a local failure
+constexpr int kExitUsage = 2;           // bad command line
+constexpr int kExitConnect = 3;         // the daemon cannot be reached
+constexpr int kExitFault = 4;           // trace/replay --wait ended in a fault
+constexpr int kExitNotClosed = 5;       // trace/replay --wait ended without closing/completing
+constexpr int kExitConnectionLost = 6;  // the connection broke or the daemon spoke nonsense
 
 constexpr const char* kVersion = "0.1.0";
 
@@ -49,7 +48,8 @@ class UsageError : public std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
-constexpr const char* kUsage = R"(usage: contourctl [--connect unix:PATH|tcp:HOST:PORT] [--token-file F] COMMAND [ARGS]
+constexpr const char* kUsage =
+    R"(usage: contourctl [--connect unix:PATH|tcp:HOST:PORT] [--token-file F] COMMAND [ARGS]
 
 commands:
   status [--json]                       the daemon's state, force, position, loop statistics
@@ -94,7 +94,8 @@ Parsed parse_args(const std::string& command, const std::vector<std::string>& ar
   Parsed p;
   for (std::size_t i = 0; i < args.size(); ++i) {
     std::string a = args[i];
-    if (a.size() > 1 && a[0] == '-' && !(a.size() > 1 && (std::isdigit(static_cast<unsigned char>(a[1])) || a[1] == '.'))) {
+    if (a.size() > 1 && a[0] == '-' &&
+        !(a.size() > 1 && (std::isdigit(static_cast<unsigned char>(a[1])) || a[1] == '.'))) {
       std::optional<std::string> inline_value;
       if (const auto eq = a.find('='); eq != std::string::npos && a.rfind("--", 0) == 0) {
         inline_value = a.substr(eq + 1);
@@ -160,7 +161,8 @@ ordered_json info_json(const v1::ContourInfo& i, bool full) {
   j["perimeter_mm"] = i.perimeter_mm();
   j["duration_s"] = i.duration_s();
   j["fault"] = fault_json(i.fault(), i.fault_message());
-  j["created"] = cc::format_utc(std::chrono::system_clock::time_point(std::chrono::milliseconds(i.created_unix_ms())));
+  j["created"] = cc::format_utc(
+      std::chrono::system_clock::time_point(std::chrono::milliseconds(i.created_unix_ms())));
   j["in_progress"] = i.in_progress();
   if (full) {
     j["direction"] = cc::direction_name(i.direction());
@@ -183,7 +185,9 @@ ordered_json status_json(const v1::Status& s) {
   j["phase"] = cc::phase_name(s.phase());
   j["mode"] = cc::mode_name(s.mode());
   j["backend"] = s.backend();
-  j["force_n"] = {{"x", s.force_x_n()}, {"y", s.force_y_n()}, {"magnitude", std::hypot(s.force_x_n(), s.force_y_n())}};
+  j["force_n"] = {{"x", s.force_x_n()},
+                  {"y", s.force_y_n()},
+                  {"magnitude", std::hypot(s.force_x_n(), s.force_y_n())}};
   j["tip_mm"] = {{"x", s.tip_x_mm()}, {"y", s.tip_y_mm()}, {"z", s.tip_z_mm()}};
   j["joint_q_rad"] = std::vector<double>(s.joint_q_rad().begin(), s.joint_q_rad().end());
   j["contour_id"] = s.contour_id();
@@ -197,10 +201,14 @@ ordered_json status_json(const v1::Status& s) {
   j["fault"] = fault_json(s.fault(), s.fault_message());
   j["message"] = s.message();
   const auto& l = s.loop();
-  j["loop"] = {{"cycles", l.cycles()},         {"overruns", l.overruns()},
-               {"period_s", l.period_s()},     {"cycle_p50_us", l.cycle_p50_us()},
-               {"cycle_p99_us", l.cycle_p99_us()}, {"cycle_max_us", l.cycle_max_us()},
-               {"jitter_max_us", l.jitter_max_us()}, {"sim_speed", l.sim_speed()}};
+  j["loop"] = {{"cycles", l.cycles()},
+               {"overruns", l.overruns()},
+               {"period_s", l.period_s()},
+               {"cycle_p50_us", l.cycle_p50_us()},
+               {"cycle_p99_us", l.cycle_p99_us()},
+               {"cycle_max_us", l.cycle_max_us()},
+               {"jitter_max_us", l.jitter_max_us()},
+               {"sim_speed", l.sim_speed()}};
   j["tracker_time_s"] = s.tracker_time_s();
   j["uptime_s"] = s.uptime_s();
   j["connected_clients"] = s.connected_clients();
@@ -212,18 +220,21 @@ ordered_json status_json(const v1::Status& s) {
 
 std::string status_text(const v1::Status& s) {
   std::string o;
-  o += fmt::format("activity   {} (phase {}), mode {}, backend {}\n", cc::activity_name(s.activity()),
-                   cc::phase_name(s.phase()), cc::mode_name(s.mode()), s.backend());
-  o += fmt::format("force      {:.3f} N  (fx {:.3f}, fy {:.3f})\n", std::hypot(s.force_x_n(), s.force_y_n()),
-                   s.force_x_n(), s.force_y_n());
-  o += fmt::format("tip        x {:.3f}  y {:.3f}  z {:.3f} mm\n", s.tip_x_mm(), s.tip_y_mm(), s.tip_z_mm());
+  o += fmt::format("activity   {} (phase {}), mode {}, backend {}\n",
+                   cc::activity_name(s.activity()), cc::phase_name(s.phase()),
+                   cc::mode_name(s.mode()), s.backend());
+  o += fmt::format("force      {:.3f} N  (fx {:.3f}, fy {:.3f})\n",
+                   std::hypot(s.force_x_n(), s.force_y_n()), s.force_x_n(), s.force_y_n());
+  o += fmt::format("tip        x {:.3f}  y {:.3f}  z {:.3f} mm\n", s.tip_x_mm(), s.tip_y_mm(),
+                   s.tip_z_mm());
   std::string q;
   for (const double v : s.joint_q_rad()) q += fmt::format(" {:.4f}", v);
   o += fmt::format("joints    {} rad\n", q.empty() ? " -" : q);
   if (s.contour_id() != 0) {
-    o += fmt::format("contour    {}: {} points ({} stored), path {:.1f} mm, {:.1f} mm to start, {:.2f} s{}\n",
-                     s.contour_id(), s.point_count(), s.points_stored(), s.path_length_mm(),
-                     s.distance_to_start_mm(), s.trace_time_s(), s.closed() ? ", closed" : "");
+    o += fmt::format(
+        "contour    {}: {} points ({} stored), path {:.1f} mm, {:.1f} mm to start, {:.2f} s{}\n",
+        s.contour_id(), s.point_count(), s.points_stored(), s.path_length_mm(),
+        s.distance_to_start_mm(), s.trace_time_s(), s.closed() ? ", closed" : "");
   } else {
     o += "contour    none\n";
   }
@@ -231,25 +242,29 @@ std::string status_text(const v1::Status& s) {
     o += fmt::format("replay     {:.0f}%\n", 100.0 * s.replay_progress());
   }
   o += fmt::format("fault      {}\n", s.fault() == v1::FAULT_NONE
-                                         ? std::string("none")
-                                         : cc::fault_name(s.fault()) + ": " + s.fault_message());
+                                          ? std::string("none")
+                                          : cc::fault_name(s.fault()) + ": " + s.fault_message());
   if (!s.message().empty()) o += fmt::format("message    {}\n", s.message());
   const auto& l = s.loop();
-  o += fmt::format("loop       {} cycles, {} overruns, period {:.3f} ms, cycle p50 {:.1f} us p99 {:.1f} us max {:.1f} us\n",
-                   l.cycles(), l.overruns(), 1e3 * l.period_s(), l.cycle_p50_us(), l.cycle_p99_us(), l.cycle_max_us());
+  o += fmt::format(
+      "loop       {} cycles, {} overruns, period {:.3f} ms, cycle p50 {:.1f} us p99 {:.1f} us max "
+      "{:.1f} us\n",
+      l.cycles(), l.overruns(), 1e3 * l.period_s(), l.cycle_p50_us(), l.cycle_p99_us(),
+      l.cycle_max_us());
   o += fmt::format("clients    {} connected, lease {}\n", s.connected_clients(),
                    s.you_hold_control() ? "held by you" : (s.lease_held() ? "held" : "free"));
-  o += fmt::format("uptime     {:.1f} s (tracker clock {:.3f} s)\n", s.uptime_s(), s.tracker_time_s());
+  o += fmt::format("uptime     {:.1f} s (tracker clock {:.3f} s)\n", s.uptime_s(),
+                   s.tracker_time_s());
   return o;
 }
 
 std::string status_line(const v1::Status& s) {
-  return fmt::format("{} phase={} contour={} points={} path_mm={:.1f} to_start_mm={:.1f} force_n={:.3f} "
-                     "tip_mm=({:.2f},{:.2f}) fault={}",
-                     cc::activity_name(s.activity()), cc::phase_name(s.phase()), s.contour_id(),
-                     s.point_count(), s.path_length_mm(), s.distance_to_start_mm(),
-                     std::hypot(s.force_x_n(), s.force_y_n()), s.tip_x_mm(), s.tip_y_mm(),
-                     cc::fault_name(s.fault()));
+  return fmt::format(
+      "{} phase={} contour={} points={} path_mm={:.1f} to_start_mm={:.1f} force_n={:.3f} "
+      "tip_mm=({:.2f},{:.2f}) fault={}",
+      cc::activity_name(s.activity()), cc::phase_name(s.phase()), s.contour_id(), s.point_count(),
+      s.path_length_mm(), s.distance_to_start_mm(), std::hypot(s.force_x_n(), s.force_y_n()),
+      s.tip_x_mm(), s.tip_y_mm(), cc::fault_name(s.fault()));
 }
 
 void print_json(const ordered_json& j) { std::cout << j.dump(2) << std::endl; }
@@ -398,7 +413,8 @@ bool is_end_phase(v1::Phase p) {
 }
 
 std::string event_text(const v1::Event& e) {
-  std::string s = fmt::format("[t {:.3f} s] phase {}", e.tracker_time_s(), cc::phase_name(e.phase()));
+  std::string s =
+      fmt::format("[t {:.3f} s] phase {}", e.tracker_time_s(), cc::phase_name(e.phase()));
   if (e.fault() != v1::FAULT_NONE) s += " fault " + cc::fault_name(e.fault());
   if (!e.message().empty()) s += ": " + e.message();
   return s;
@@ -424,9 +440,10 @@ v1::ContourInfo wait_for_trace(cc::Client& c, std::uint64_t id, const Band& band
       if (s.contour_id() == id) {
         if (s.activity() == v1::ACTIVITY_TRACING) {
           saw_active = true;
-          progress.status(fmt::format("{:<10} {:>6} points  path {:7.1f} mm  to start {:6.1f} mm  {}",
-                                      cc::phase_name(s.phase()), s.point_count(), s.path_length_mm(),
-                                      s.distance_to_start_mm(), force_against_band(s, band)));
+          progress.status(
+              fmt::format("{:<10} {:>6} points  path {:7.1f} mm  to start {:6.1f} mm  {}",
+                          cc::phase_name(s.phase()), s.point_count(), s.path_length_mm(),
+                          s.distance_to_start_mm(), force_against_band(s, band)));
         } else if (saw_active) {
           ended = true;
         }
@@ -485,8 +502,9 @@ ReplayOutcome wait_for_replay(cc::Client& c, const Band& band) {
       if (s.activity() == v1::ACTIVITY_REPLAYING) {
         saw_active = true;
         if (!t_start) t_start = s.tracker_time_s();
-        progress.status(fmt::format("replay {:5.1f}%  {}  tip ({:.1f}, {:.1f}) mm", 100.0 * s.replay_progress(),
-                                    force_against_band(s, band), s.tip_x_mm(), s.tip_y_mm()));
+        progress.status(fmt::format("replay {:5.1f}%  {}  tip ({:.1f}, {:.1f}) mm",
+                                    100.0 * s.replay_progress(), force_against_band(s, band),
+                                    s.tip_x_mm(), s.tip_y_mm()));
       } else if (saw_active && s.activity() != v1::ACTIVITY_UNSPECIFIED) {
         ended = true;
         if (t_end == 0.0) t_end = s.tracker_time_s();
@@ -551,7 +569,9 @@ int cmd_watch(const Ctx& ctx, const std::vector<std::string>& args) {
     if (!msg->has_status_update()) continue;
     const v1::Status& s = msg->status_update();
     if (tty) {
-      std::cout << "\x1b[H\x1b[2J" << "contourd at " << c.address() << "\n\n" << status_text(s);
+      std::cout << "\x1b[H\x1b[2J"
+                << "contourd at " << c.address() << "\n\n"
+                << status_text(s);
       if (!last_event.empty()) std::cout << "last event " << last_event << "\n";
       std::cout << "\n(Ctrl-C to quit)" << std::flush;
     } else {
@@ -565,8 +585,9 @@ int cmd_watch(const Ctx& ctx, const std::vector<std::string>& args) {
 }
 
 int cmd_trace(const Ctx& ctx, const std::vector<std::string>& args) {
-  const Parsed p = parse_args("trace", args, {"--wait", "--json", "--search"},
-                              {"--name", "--mode", "--start", "--heading", "--direction", "--param"}, 0);
+  const Parsed p =
+      parse_args("trace", args, {"--wait", "--json", "--search"},
+                 {"--name", "--mode", "--start", "--heading", "--direction", "--param"}, 0);
   v1::Request req;
   v1::StartTrace* st = req.mutable_start_trace();
   if (const auto v = p.value("--name")) st->set_name(*v);
@@ -581,7 +602,8 @@ int cmd_trace(const Ctx& ctx, const std::vector<std::string>& args) {
   }
   if (const auto v = p.value("--start")) {
     const auto comma = v->find(',');
-    if (comma == std::string::npos) throw UsageError("trace: --start needs X,Y in mm, got '" + *v + "'");
+    if (comma == std::string::npos)
+      throw UsageError("trace: --start needs X,Y in mm, got '" + *v + "'");
     st->set_start_x_mm(parse_number(v->substr(0, comma), "trace --start X"));
     st->set_start_y_mm(parse_number(v->substr(comma + 1), "trace --start Y"));
   }
@@ -631,24 +653,29 @@ int cmd_trace(const Ctx& ctx, const std::vector<std::string>& args) {
     }
     return kExitOk;
   }
-  if (!json) std::cerr << "tracing contour " << id << " '" << resp.trace_started().name() << "'" << std::endl;
+  if (!json)
+    std::cerr << "tracing contour " << id << " '" << resp.trace_started().name() << "'"
+              << std::endl;
   const Band band = find_band(c, try_contour_info(c, id));
   const v1::ContourInfo info = wait_for_trace(c, id, band);
   if (json) {
     print_json(info_json(info, false));
   } else if (info.closed()) {
-    std::cout << fmt::format("contour {} '{}': closed, {} points, perimeter {:.1f} mm, {:.2f} s\n", info.id(),
-                             info.name(), info.point_count(), info.perimeter_mm(), info.duration_s());
+    std::cout << fmt::format("contour {} '{}': closed, {} points, perimeter {:.1f} mm, {:.2f} s\n",
+                             info.id(), info.name(), info.point_count(), info.perimeter_mm(),
+                             info.duration_s());
   } else {
-    std::cout << fmt::format("contour {} '{}': NOT closed, {} points, {:.1f} mm, {:.2f} s{}\n", info.id(),
-                             info.name(), info.point_count(), info.perimeter_mm(), info.duration_s(),
-                             info.fault() == v1::FAULT_NONE
-                                 ? std::string()
-                                 : " — fault " + cc::fault_name(info.fault()) + ": " + info.fault_message());
+    std::cout << fmt::format(
+        "contour {} '{}': NOT closed, {} points, {:.1f} mm, {:.2f} s{}\n", info.id(), info.name(),
+        info.point_count(), info.perimeter_mm(), info.duration_s(),
+        info.fault() == v1::FAULT_NONE
+            ? std::string()
+            : " — fault " + cc::fault_name(info.fault()) + ": " + info.fault_message());
   }
   if (info.closed()) return kExitOk;
   if (!json && info.fault() != v1::FAULT_NONE) {
-    std::cerr << "contourctl: trace fault " << cc::fault_name(info.fault()) << ": " << info.fault_message() << std::endl;
+    std::cerr << "contourctl: trace fault " << cc::fault_name(info.fault()) << ": "
+              << info.fault_message() << std::endl;
   }
   return info.fault() != v1::FAULT_NONE ? kExitFault : kExitNotClosed;
 }
@@ -671,7 +698,8 @@ int cmd_simple(const Ctx& ctx, const std::string& command, const std::vector<std
   cc::Client c(cc::parse_address(ctx.address));
   if (needs_lease) acquire_control(c);
   const v1::Response resp = call(c, std::move(req));
-  std::cout << (resp.ack().message().empty() ? command + ": ok" : resp.ack().message()) << std::endl;
+  std::cout << (resp.ack().message().empty() ? command + ": ok" : resp.ack().message())
+            << std::endl;
   return kExitOk;
 }
 
@@ -699,16 +727,17 @@ int cmd_list(const Ctx& ctx, const std::vector<std::string>& args) {
     std::cout << "no contours stored\n";
     return kExitOk;
   }
-  std::cout << fmt::format("{:>6}  {:<20}  {:<20}  {:<10}  {:>7}  {:>12}  {:<8}  {}\n", "ID", "NAME", "CREATED",
-                           "MODE", "POINTS", "PERIMETER", "CLOSED", "FAULT");
+  std::cout << fmt::format("{:>6}  {:<20}  {:<20}  {:<10}  {:>7}  {:>12}  {:<8}  {}\n", "ID",
+                           "NAME", "CREATED", "MODE", "POINTS", "PERIMETER", "CLOSED", "FAULT");
   for (const auto& i : all) {
     std::string state = i.in_progress() ? "running" : (i.closed() ? "yes" : "no");
     if (!i.complete() && !i.in_progress()) state += "*";
-    std::cout << fmt::format("{:>6}  {:<20}  {:<20}  {:<10}  {:>7}  {:>9.1f} mm  {:<8}  {}\n", i.id(), i.name(),
-                             cc::format_utc(std::chrono::system_clock::time_point(
-                                 std::chrono::milliseconds(i.created_unix_ms()))),
-                             cc::mode_name(i.mode()), i.point_count(), i.perimeter_mm(), state,
-                             i.fault() == v1::FAULT_NONE ? "-" : cc::fault_name(i.fault()));
+    std::cout << fmt::format(
+        "{:>6}  {:<20}  {:<20}  {:<10}  {:>7}  {:>9.1f} mm  {:<8}  {}\n", i.id(), i.name(),
+        cc::format_utc(
+            std::chrono::system_clock::time_point(std::chrono::milliseconds(i.created_unix_ms()))),
+        cc::mode_name(i.mode()), i.point_count(), i.perimeter_mm(), state,
+        i.fault() == v1::FAULT_NONE ? "-" : cc::fault_name(i.fault()));
   }
   if (total > all.size()) std::cout << fmt::format("({} of {} shown)\n", all.size(), total);
   return kExitOk;
@@ -723,20 +752,25 @@ int cmd_show(const Ctx& ctx, const std::vector<std::string>& args) {
     print_json(info_json(i, true));
     return kExitOk;
   }
-  std::cout << fmt::format("id           {}\nname         {}\ncreated      {}\nmode         {}\ndirection    {}\n", i.id(),
-                           i.name(),
-                           cc::format_utc(std::chrono::system_clock::time_point(std::chrono::milliseconds(i.created_unix_ms()))),
-                           cc::mode_name(i.mode()), cc::direction_name(i.direction()));
-  std::cout << fmt::format("closed       {}\ncomplete     {}{}\npoints       {}\nperimeter    {:.3f} mm\nduration     {:.3f} s\n",
-                           i.closed() ? "yes" : "no", i.complete() ? "yes" : "no",
-                           i.in_progress() ? " (recording now)" : "", i.point_count(), i.perimeter_mm(),
-                           i.duration_s());
-  std::cout << fmt::format("fault        {}\n", i.fault() == v1::FAULT_NONE
-                                                   ? std::string("none")
-                                                   : cc::fault_name(i.fault()) + ": " + i.fault_message());
-  std::cout << fmt::format("backend      {}{}\nstart        ({:.2f}, {:.2f}) mm, heading {:.1f} deg\n", i.backend(),
-                           i.object().empty() ? "" : " (object " + i.object() + ")", i.start_x_mm(), i.start_y_mm(),
-                           i.heading_deg());
+  std::cout << fmt::format(
+      "id           {}\nname         {}\ncreated      {}\nmode         {}\ndirection    {}\n",
+      i.id(), i.name(),
+      cc::format_utc(
+          std::chrono::system_clock::time_point(std::chrono::milliseconds(i.created_unix_ms()))),
+      cc::mode_name(i.mode()), cc::direction_name(i.direction()));
+  std::cout << fmt::format(
+      "closed       {}\ncomplete     {}{}\npoints       {}\nperimeter    {:.3f} mm\nduration     "
+      "{:.3f} s\n",
+      i.closed() ? "yes" : "no", i.complete() ? "yes" : "no",
+      i.in_progress() ? " (recording now)" : "", i.point_count(), i.perimeter_mm(), i.duration_s());
+  std::cout << fmt::format("fault        {}\n",
+                           i.fault() == v1::FAULT_NONE
+                               ? std::string("none")
+                               : cc::fault_name(i.fault()) + ": " + i.fault_message());
+  std::cout << fmt::format(
+      "backend      {}{}\nstart        ({:.2f}, {:.2f}) mm, heading {:.1f} deg\n", i.backend(),
+      i.object().empty() ? "" : " (object " + i.object() + ")", i.start_x_mm(), i.start_y_mm(),
+      i.heading_deg());
   std::map<std::string, double> sorted(i.params().begin(), i.params().end());
   if (!sorted.empty()) {
     std::cout << "params\n";
@@ -756,7 +790,8 @@ int cmd_export(const Ctx& ctx, const std::vector<std::string>& args) {
   } else if (out_path && std::filesystem::path(*out_path).has_extension()) {
     format_name = std::filesystem::path(*out_path).extension().string().substr(1);
   } else {
-    throw UsageError("export: --format csv|json|svg|dxf is required (or -o FILE with one of those extensions)");
+    throw UsageError(
+        "export: --format csv|json|svg|dxf is required (or -o FILE with one of those extensions)");
   }
   cc::ExportFormat format{};
   try {
@@ -775,7 +810,8 @@ int cmd_export(const Ctx& ctx, const std::vector<std::string>& args) {
   const std::filesystem::path tmp = target.string() + ".tmp";
   {
     std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    if (!out) throw std::runtime_error("cannot write " + target.string() + ": " + std::strerror(errno));
+    if (!out)
+      throw std::runtime_error("cannot write " + target.string() + ": " + std::strerror(errno));
     if (format == cc::ExportFormat::kDxf) {
       out.close();
       cc::write_dxf(tmp, contour);
@@ -786,7 +822,8 @@ int cmd_export(const Ctx& ctx, const std::vector<std::string>& args) {
     }
   }
   std::filesystem::rename(tmp, target);
-  std::cerr << fmt::format("wrote contour {} ({} points) to {}\n", id, contour.points.size(), target.string());
+  std::cerr << fmt::format("wrote contour {} ({} points) to {}\n", id, contour.points.size(),
+                           target.string());
   return kExitOk;
 }
 
@@ -797,13 +834,15 @@ int cmd_delete(const Ctx& ctx, const std::vector<std::string>& args) {
   v1::Request r;
   r.mutable_delete_contour()->set_id(id);
   const v1::Response resp = call(c, std::move(r));
-  std::cout << (resp.ack().message().empty() ? fmt::format("deleted contour {}", id) : resp.ack().message())
+  std::cout << (resp.ack().message().empty() ? fmt::format("deleted contour {}", id)
+                                             : resp.ack().message())
             << std::endl;
   return kExitOk;
 }
 
 int cmd_replay(const Ctx& ctx, const std::vector<std::string>& args) {
-  const Parsed p = parse_args("replay", args, {"--wait", "--json"}, {"--speed-scale", "--offset-mm"}, 1);
+  const Parsed p =
+      parse_args("replay", args, {"--wait", "--json"}, {"--speed-scale", "--offset-mm"}, 1);
   const std::uint64_t id = parse_id(p, "replay");
   v1::Request req;
   req.mutable_start_replay()->set_contour_id(id);
@@ -826,15 +865,15 @@ int cmd_replay(const Ctx& ctx, const std::vector<std::string>& args) {
                               {"planned_duration_s", rs.duration_s()},
                               {"path_length_mm", rs.path_length_mm()}});
     } else {
-      std::cout << fmt::format("replaying contour {}: path {:.1f} mm, planned {:.2f} s\n", id, rs.path_length_mm(),
-                               rs.duration_s());
+      std::cout << fmt::format("replaying contour {}: path {:.1f} mm, planned {:.2f} s\n", id,
+                               rs.path_length_mm(), rs.duration_s());
     }
     return kExitOk;
   }
   const v1::ContourInfo info = contour_info(c, id);
   if (!json) {
-    std::cerr << fmt::format("replaying contour {} '{}': path {:.1f} mm, planned {:.2f} s\n", id, info.name(),
-                             rs.path_length_mm(), rs.duration_s());
+    std::cerr << fmt::format("replaying contour {} '{}': path {:.1f} mm, planned {:.2f} s\n", id,
+                             info.name(), rs.path_length_mm(), rs.duration_s());
   }
   const ReplayOutcome out = wait_for_replay(c, find_band(c, info));
   if (json) {
@@ -856,12 +895,13 @@ int cmd_replay(const Ctx& ctx, const std::vector<std::string>& args) {
     j["trace_duration_s"] = info.duration_s();
     print_json(j);
   } else {
-    std::cout << fmt::format("replay of contour {}: {}, {:.0f}% of {:.1f} mm in {:.2f} s (trace took {:.2f} s){}\n", id,
-                             out.completed ? "completed" : "NOT completed", 100.0 * out.progress,
-                             rs.path_length_mm(), out.duration_s, info.duration_s(),
-                             out.fault == v1::FAULT_NONE
-                                 ? std::string()
-                                 : " — fault " + cc::fault_name(out.fault) + ": " + out.fault_message);
+    std::cout << fmt::format(
+        "replay of contour {}: {}, {:.0f}% of {:.1f} mm in {:.2f} s (trace took {:.2f} s){}\n", id,
+        out.completed ? "completed" : "NOT completed", 100.0 * out.progress, rs.path_length_mm(),
+        out.duration_s, info.duration_s(),
+        out.fault == v1::FAULT_NONE
+            ? std::string()
+            : " — fault " + cc::fault_name(out.fault) + ": " + out.fault_message);
   }
   if (out.completed) return kExitOk;
   return out.fault != v1::FAULT_NONE ? kExitFault : kExitNotClosed;
@@ -908,7 +948,8 @@ int run(const std::vector<std::string>& argv) {
     throw UsageError(e.what());
   }
   const std::string command = argv[i];
-  const std::vector<std::string> args(argv.begin() + static_cast<std::ptrdiff_t>(i) + 1, argv.end());
+  const std::vector<std::string> args(argv.begin() + static_cast<std::ptrdiff_t>(i) + 1,
+                                      argv.end());
   if (command == "status") return cmd_status(ctx, args);
   if (command == "watch") return cmd_watch(ctx, args);
   if (command == "trace") return cmd_trace(ctx, args);

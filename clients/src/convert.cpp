@@ -22,17 +22,23 @@ std::string lower_without_prefix(const std::string& name, std::string_view prefi
 
 std::string mode_name(v1::TraceMode mode) {
   switch (mode) {
-    case v1::TRACE_MODE_STEPWISE: return "stepwise";
-    case v1::TRACE_MODE_CONTINUOUS: return "continuous";
-    default: return "default";
+    case v1::TRACE_MODE_STEPWISE:
+      return "stepwise";
+    case v1::TRACE_MODE_CONTINUOUS:
+      return "continuous";
+    default:
+      return "default";
   }
 }
 
 std::string direction_name(v1::Direction direction) {
   switch (direction) {
-    case v1::DIRECTION_CW: return "cw";
-    case v1::DIRECTION_CCW: return "ccw";
-    default: return "default";
+    case v1::DIRECTION_CW:
+      return "cw";
+    case v1::DIRECTION_CCW:
+      return "ccw";
+    default:
+      return "default";
   }
 }
 
@@ -63,7 +69,8 @@ ExportMeta to_export_meta(const v1::ContourInfo& info) {
   if (info.fault() != v1::FAULT_NONE) {
     m.fault = ExportFault{fault_name(info.fault()), info.fault_message()};
   }
-  m.created = std::chrono::system_clock::time_point(std::chrono::milliseconds(info.created_unix_ms()));
+  m.created =
+      std::chrono::system_clock::time_point(std::chrono::milliseconds(info.created_unix_ms()));
   return m;
 }
 
@@ -92,7 +99,8 @@ ExportContour fetch_contour(Client& client, std::uint64_t id) {
     get->set_offset(offset);
     get->set_limit(5000);  // the API's largest page (api.proto: GetContour.limit)
     const v1::Response resp = client.call(std::move(req), std::chrono::seconds(30));
-    if (!resp.has_contour()) throw ProtocolError("GetContour: the daemon answered with something else");
+    if (!resp.has_contour())
+      throw ProtocolError("GetContour: the daemon answered with something else");
     const v1::ContourPage& page = resp.contour();
     if (first) {
       c.meta = to_export_meta(page.info());

@@ -1,5 +1,7 @@
 // DXF export and outline reader (contourd/clients/export.hpp), on dxflib.
 
+#include <dxflib/dl_creationadapter.h>
+#include <dxflib/dl_dxf.h>
 #include <unistd.h>
 
 #include <cmath>
@@ -12,16 +14,13 @@
 #include <string>
 #include <system_error>
 
-#include <dxflib/dl_creationadapter.h>
-#include <dxflib/dl_dxf.h>
-
 #include "contourd/clients/export.hpp"
 
 namespace contourd::clients {
 namespace {
 
-constexpr int kDxfClosedFlag = 1;   // group 70 bit 1 of a (LW)POLYLINE
-constexpr int kInsUnitsMm = 4;      // $INSUNITS value for millimetres
+constexpr int kDxfClosedFlag = 1;  // group 70 bit 1 of a (LW)POLYLINE
+constexpr int kInsUnitsMm = 4;     // $INSUNITS value for millimetres
 constexpr const char* kLayer = "CONTOUR";
 
 // A temporary file removed when this goes out of scope.
@@ -145,8 +144,7 @@ void write_dxf(const std::filesystem::path& path, const ExportContour& contour) 
   dw->sectionEntities();
   const int flags = contour.meta.closed ? kDxfClosedFlag : 0;
   const DL_Attributes attributes(kLayer, 256 /* BYLAYER */, -1, "BYLAYER", 1.0);
-  dxf.writePolyline(*dw,
-                    DL_PolylineData(static_cast<int>(contour.points.size()), 0, 0, flags),
+  dxf.writePolyline(*dw, DL_PolylineData(static_cast<int>(contour.points.size()), 0, 0, flags),
                     attributes);
   for (const auto& p : contour.points) {
     if (!std::isfinite(p.x_mm) || !std::isfinite(p.y_mm)) {
@@ -173,10 +171,18 @@ std::string to_dxf(const ExportContour& contour) {
 void write_export(std::ostream& out, const ExportContour& contour, ExportFormat format,
                   const SvgOptions& svg_options) {
   switch (format) {
-    case ExportFormat::kCsv: write_csv(out, contour); break;
-    case ExportFormat::kJson: out << to_json(contour); break;
-    case ExportFormat::kSvg: out << to_svg(contour, svg_options); break;
-    case ExportFormat::kDxf: out << to_dxf(contour); break;
+    case ExportFormat::kCsv:
+      write_csv(out, contour);
+      break;
+    case ExportFormat::kJson:
+      out << to_json(contour);
+      break;
+    case ExportFormat::kSvg:
+      out << to_svg(contour, svg_options);
+      break;
+    case ExportFormat::kDxf:
+      out << to_dxf(contour);
+      break;
   }
 }
 

@@ -6,12 +6,11 @@
 #include <cmath>
 #include <ctime>
 #include <limits>
+#include <nlohmann/json.hpp>
 #include <ostream>
 #include <sstream>
 #include <stdexcept>
 #include <string>
-
-#include <nlohmann/json.hpp>
 
 #include "contourd/clients/export.hpp"
 
@@ -41,11 +40,21 @@ std::string xml_escape(std::string_view text) {
   out.reserve(text.size());
   for (const char c : text) {
     switch (c) {
-      case '&': out += "&amp;"; break;
-      case '<': out += "&lt;"; break;
-      case '>': out += "&gt;"; break;
-      case '"': out += "&quot;"; break;
-      case '\'': out += "&apos;"; break;
+      case '&':
+        out += "&amp;";
+        break;
+      case '<':
+        out += "&lt;";
+        break;
+      case '>':
+        out += "&gt;";
+        break;
+      case '"':
+        out += "&quot;";
+        break;
+      case '\'':
+        out += "&apos;";
+        break;
       default:
         // Control characters other than tab/newline are not allowed in XML 1.0.
         if (static_cast<unsigned char>(c) < 0x20 && c != '\t' && c != '\n') {
@@ -181,11 +190,8 @@ struct Rgb {
 
 // A perceptually ordered map (close to viridis) from 0..1 to a colour.
 Rgb colour_map(double u) {
-  static constexpr std::array<Rgb, 5> kStops{{{68, 1, 84},
-                                              {59, 82, 139},
-                                              {33, 145, 140},
-                                              {94, 201, 98},
-                                              {253, 231, 37}}};
+  static constexpr std::array<Rgb, 5> kStops{
+      {{68, 1, 84}, {59, 82, 139}, {33, 145, 140}, {94, 201, 98}, {253, 231, 37}}};
   if (!std::isfinite(u)) u = 0.0;
   u = std::clamp(u, 0.0, 1.0) * (kStops.size() - 1);
   const auto i = std::min<std::size_t>(static_cast<std::size_t>(u), kStops.size() - 2);
@@ -281,7 +287,9 @@ std::string to_svg(const ExportContour& contour, const SvgOptions& options) {
   if (options.force_min_n) fmin = *options.force_min_n;
   if (options.force_max_n) fmax = *options.force_max_n;
   if (!(fmax > fmin)) fmax = fmin + 1.0;
-  const auto force_colour = [&](double f) { return hex_colour(colour_map((f - fmin) / (fmax - fmin))); };
+  const auto force_colour = [&](double f) {
+    return hex_colour(colour_map((f - fmin) / (fmax - fmin)));
+  };
 
   std::ostringstream o;
   o << "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n";
@@ -310,7 +318,8 @@ std::string to_svg(const ExportContour& contour, const SvgOptions& options) {
   // Major lines every 10 minor lines (every 5 on a 2-20-200 grid).
   const double leading = minor / std::pow(10.0, std::floor(std::log10(minor) + 1e-9));
   const double major = minor * (std::lround(leading) == 2 ? 5.0 : 10.0);
-  o << "<g id=\"grid\" transform=\"matrix(1 0 0 -1 " << num(-vx0) << ' ' << num(vy1) << ")\" fill=\"none\">\n";
+  o << "<g id=\"grid\" transform=\"matrix(1 0 0 -1 " << num(-vx0) << ' ' << num(vy1)
+    << ")\" fill=\"none\">\n";
   const auto grid_lines = [&](double step, const char* colour, double stroke) {
     o << "<path stroke=\"" << colour << "\" stroke-width=\"" << num(stroke) << "\" d=\"";
     for (double x = std::ceil(vx0 / step) * step; x <= vx1 + 1e-9; x += step) {
@@ -336,8 +345,8 @@ std::string to_svg(const ExportContour& contour, const SvgOptions& options) {
   o << "<g id=\"grid-labels\" font-size=\"2.2\" fill=\"#808080\">\n";
   for (double x = std::ceil(vx0 / major) * major; x <= vx1 + 1e-9; x += major) {
     if (sx(x) < 5.0 || sx(x) > draw_w - 5.0) continue;  // keep clear of the corner labels
-    o << "<text x=\"" << num(sx(x) + 0.5) << "\" y=\"" << num(draw_h - 1.0) << "\">"
-      << fixed(x, 0) << "</text>\n";
+    o << "<text x=\"" << num(sx(x) + 0.5) << "\" y=\"" << num(draw_h - 1.0) << "\">" << fixed(x, 0)
+      << "</text>\n";
   }
   for (double y = std::ceil(vy0 / major) * major; y <= vy1 + 1e-9; y += major) {
     if (sy(y) < 3.0 || sy(y) > draw_h - 4.0) continue;
@@ -348,8 +357,8 @@ std::string to_svg(const ExportContour& contour, const SvgOptions& options) {
   // The drawing: raw outline, compensated outline, force-coloured points, start, direction.
   o << "<g id=\"drawing\" transform=\"matrix(1 0 0 -1 " << num(-vx0) << ' ' << num(vy1)
     << ")\" fill=\"none\" stroke-linejoin=\"round\" stroke-linecap=\"round\">\n";
-  const auto polyline = [&](const char* id, auto x_of, auto y_of, const char* colour,
-                            double stroke, const char* extra) {
+  const auto polyline = [&](const char* id, auto x_of, auto y_of, const char* colour, double stroke,
+                            const char* extra) {
     o << "<polyline id=\"" << id << "\" stroke=\"" << colour << "\" stroke-width=\"" << num(stroke)
       << "\"" << extra << " points=\"";
     bool first = true;
@@ -360,11 +369,13 @@ std::string to_svg(const ExportContour& contour, const SvgOptions& options) {
     }
     o << "\"/>\n";
   };
-  polyline("raw", [](const ExportPoint& p) { return p.raw_x_mm; },
-           [](const ExportPoint& p) { return p.raw_y_mm; }, "#e66101", 0.35,
-           " stroke-dasharray=\"1.2 0.8\"");
-  polyline("contour", [](const ExportPoint& p) { return p.x_mm; },
-           [](const ExportPoint& p) { return p.y_mm; }, "#202020", 0.3, "");
+  polyline(
+      "raw", [](const ExportPoint& p) { return p.raw_x_mm; },
+      [](const ExportPoint& p) { return p.raw_y_mm; }, "#e66101", 0.35,
+      " stroke-dasharray=\"1.2 0.8\"");
+  polyline(
+      "contour", [](const ExportPoint& p) { return p.x_mm; },
+      [](const ExportPoint& p) { return p.y_mm; }, "#202020", 0.3, "");
   if (m.closed && pts.size() >= 2) {
     o << "<line id=\"closure\" x1=\"" << num(pts.back().x_mm) << "\" y1=\"" << num(pts.back().y_mm)
       << "\" x2=\"" << num(pts.front().x_mm) << "\" y2=\"" << num(pts.front().y_mm)
@@ -419,8 +430,9 @@ std::string to_svg(const ExportContour& contour, const SvgOptions& options) {
     << "<text x=\"" << num(bx) << "\" y=\"" << num(by - 1.2) << "\" font-size=\"3\">0</text>\n"
     << "<text x=\"" << num(bx + bar) << "\" y=\"" << num(by - 1.2)
     << "\" font-size=\"3\" text-anchor=\"middle\">" << fixed(bar, 0) << " mm</text>\n"
-    << "<text x=\"" << num(bx) << "\" y=\"" << num(by + 4.6) << "\" font-size=\"2.4\" fill=\"#606060\">grid "
-    << fixed(minor, 0) << " mm / " << fixed(major, 0) << " mm</text>\n"
+    << "<text x=\"" << num(bx) << "\" y=\"" << num(by + 4.6)
+    << "\" font-size=\"2.4\" fill=\"#606060\">grid " << fixed(minor, 0) << " mm / "
+    << fixed(major, 0) << " mm</text>\n"
     << "</g>\n";
   const double lx = std::max(bx + bar + 16.0, width - 50.0), lw = 40.0;
   o << "<g id=\"force-legend\">\n"
@@ -434,10 +446,11 @@ std::string to_svg(const ExportContour& contour, const SvgOptions& options) {
     << "\" y2=\"" << num(by + 4.0) << "\" stroke=\"#202020\" stroke-width=\"0.3\"/>\n"
     << "<text x=\"" << num(lx + 7.0) << "\" y=\"" << num(by + 5.0)
     << "\" font-size=\"2.6\">compensated</text>\n"
-    << "<line x1=\"" << num(lx + 27.0) << "\" y1=\"" << num(by + 4.0) << "\" x2=\"" << num(lx + 33.0)
-    << "\" y2=\"" << num(by + 4.0)
+    << "<line x1=\"" << num(lx + 27.0) << "\" y1=\"" << num(by + 4.0) << "\" x2=\""
+    << num(lx + 33.0) << "\" y2=\"" << num(by + 4.0)
     << "\" stroke=\"#e66101\" stroke-width=\"0.35\" stroke-dasharray=\"1.2 0.8\"/>\n"
-    << "<text x=\"" << num(lx + 34.0) << "\" y=\"" << num(by + 5.0) << "\" font-size=\"2.6\">raw</text>\n"
+    << "<text x=\"" << num(lx + 34.0) << "\" y=\"" << num(by + 5.0)
+    << "\" font-size=\"2.6\">raw</text>\n"
     << "</g>\n";
   std::string status = m.closed ? "closed" : "open";
   if (!m.complete) status += ", incomplete";

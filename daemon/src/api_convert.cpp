@@ -1,7 +1,8 @@
 #include "contourd/daemon/api_convert.hpp"
 
-#include <cmath>
 #include <fmt/format.h>
+
+#include <cmath>
 #include <map>
 #include <numbers>
 
@@ -32,11 +33,16 @@ v1::Direction to_proto(tracker::Direction d) noexcept {
 
 v1::Activity to_proto(Activity a) noexcept {
   switch (a) {
-    case Activity::kIdle: return v1::ACTIVITY_IDLE;
-    case Activity::kTracing: return v1::ACTIVITY_TRACING;
-    case Activity::kReplaying: return v1::ACTIVITY_REPLAYING;
-    case Activity::kHoming: return v1::ACTIVITY_HOMING;
-    case Activity::kFault: return v1::ACTIVITY_FAULT;
+    case Activity::kIdle:
+      return v1::ACTIVITY_IDLE;
+    case Activity::kTracing:
+      return v1::ACTIVITY_TRACING;
+    case Activity::kReplaying:
+      return v1::ACTIVITY_REPLAYING;
+    case Activity::kHoming:
+      return v1::ACTIVITY_HOMING;
+    case Activity::kFault:
+      return v1::ACTIVITY_FAULT;
   }
   return v1::ACTIVITY_UNSPECIFIED;
 }
@@ -132,10 +138,14 @@ void fill_event(const TrackerEvent& e, const std::string& message, v1::Event& ou
 
 v1::Fault to_proto(DeviceFault f) noexcept {
   switch (f) {
-    case DeviceFault::kNone: return v1::FAULT_NONE;
-    case DeviceFault::kArm: return v1::FAULT_ARM;
-    case DeviceFault::kForceRange: return v1::FAULT_SENSOR_RANGE;
-    case DeviceFault::kForceStale: return v1::FAULT_SENSOR_STALE;
+    case DeviceFault::kNone:
+      return v1::FAULT_NONE;
+    case DeviceFault::kArm:
+      return v1::FAULT_ARM;
+    case DeviceFault::kForceRange:
+      return v1::FAULT_SENSOR_RANGE;
+    case DeviceFault::kForceStale:
+      return v1::FAULT_SENSOR_STALE;
   }
   return v1::FAULT_NONE;
 }
@@ -162,12 +172,16 @@ RequestError invalid(std::string field, std::string message) {
 std::optional<RequestError> to_trace_start(const v1::StartTrace& m, const TraceDefaults& defaults,
                                            const tracker::Kinematics& kin, TraceStart& out) {
   tracker::TrackerParams p = defaults.params;
-  if (m.mode() == v1::TRACE_MODE_STEPWISE) p.mode = tracker::Mode::kStepwise;
-  else if (m.mode() == v1::TRACE_MODE_CONTINUOUS) p.mode = tracker::Mode::kContinuous;
+  if (m.mode() == v1::TRACE_MODE_STEPWISE)
+    p.mode = tracker::Mode::kStepwise;
+  else if (m.mode() == v1::TRACE_MODE_CONTINUOUS)
+    p.mode = tracker::Mode::kContinuous;
   else if (m.mode() != v1::TRACE_MODE_UNSPECIFIED)
     return invalid("start_trace.mode", fmt::format("unknown mode {}", static_cast<int>(m.mode())));
-  if (m.direction() == v1::DIRECTION_CW) p.direction = tracker::Direction::kCw;
-  else if (m.direction() == v1::DIRECTION_CCW) p.direction = tracker::Direction::kCcw;
+  if (m.direction() == v1::DIRECTION_CW)
+    p.direction = tracker::Direction::kCw;
+  else if (m.direction() == v1::DIRECTION_CCW)
+    p.direction = tracker::Direction::kCcw;
   else if (m.direction() != v1::DIRECTION_UNSPECIFIED)
     return invalid("start_trace.direction",
                    fmt::format("unknown direction {}", static_cast<int>(m.direction())));

@@ -1,9 +1,10 @@
 // The daemon put together: the store, the backend, the tracker thread and its command link,
 // the API (listeners, sessions, requests), device health and the daemon's lifecycle, all but
 // the tracker and store threads on one io_context.
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
-
 #include "contourd/daemon/app.hpp"
+
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
 
 #include <boost/asio/co_spawn.hpp>
 #include <boost/asio/detached.hpp>
@@ -11,9 +12,8 @@
 #include <boost/asio/signal_set.hpp>
 #include <csignal>
 #include <cstdlib>
-#include <fmt/format.h>
 #include <memory>
-#include <spdlog/spdlog.h>
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 
 #include "contourd/daemon/api/lease.hpp"
 #include "contourd/daemon/api/listener.hpp"
@@ -27,7 +27,6 @@
 #include "contourd/daemon/store.hpp"
 #include "contourd/daemon/tracker_link.hpp"
 #include "contourd/daemon/tracker_thread.hpp"
-
 #include "contourd/version.hpp"
 
 namespace contourd::daemon {
@@ -135,9 +134,9 @@ App::Impl::Impl(Config c) : config(std::move(c)) {
     link->stop();
     health->stop();
   };
-  lifecycle = std::make_unique<Lifecycle>(io, signals, notifier, *tracker, *link,
-                                          config.config_file, config.daemon, config.api,
-                                          std::move(hooks));
+  lifecycle =
+      std::make_unique<Lifecycle>(io, signals, notifier, *tracker, *link, config.config_file,
+                                  config.daemon, config.api, std::move(hooks));
   const api::BackendInfo info{b.name(), backend.object_name, backend.object_path};
   handler = std::make_unique<api::RequestHandler>(api::RequestHandler::Parts{
       config, kin, info, *link, *tracker, *store, *writer, *health, lease, sessions, notifier,

@@ -1,14 +1,14 @@
 #include "contourd/daemon/backend.hpp"
 
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
 #include <unistd.h>
 
 #include <algorithm>
 #include <array>
 #include <cmath>
 #include <filesystem>
-#include <fmt/format.h>
 #include <numbers>
-#include <spdlog/spdlog.h>
 #include <stdexcept>
 #include <variant>
 
@@ -33,9 +33,11 @@ fs::path executable_dir() {
 
 void bring_up(drivers::Device& d, const char* what) {
   if (auto ec = d.configure(); ec)
-    throw std::runtime_error(fmt::format("{}: configure failed: {} ({})", what, ec.message(), d.last_error()));
+    throw std::runtime_error(
+        fmt::format("{}: configure failed: {} ({})", what, ec.message(), d.last_error()));
   if (auto ec = d.activate(); ec)
-    throw std::runtime_error(fmt::format("{}: activate failed: {} ({})", what, ec.message(), d.last_error()));
+    throw std::runtime_error(
+        fmt::format("{}: activate failed: {} ({})", what, ec.message(), d.last_error()));
 }
 
 template <class... Fs>
@@ -49,29 +51,40 @@ Overloaded(Fs...) -> Overloaded<Fs...>;
 drivers::LogSink log_sink(std::string prefix) {
   return [prefix = std::move(prefix)](int level, std::string line) {
     switch (level) {
-      case drivers::kLogError: spdlog::error("{}: {}", prefix, line); break;
-      case drivers::kLogWarning: spdlog::warn("{}: {}", prefix, line); break;
+      case drivers::kLogError:
+        spdlog::error("{}: {}", prefix, line);
+        break;
+      case drivers::kLogWarning:
+        spdlog::warn("{}: {}", prefix, line);
+        break;
       case drivers::kLogNotice:
-      case drivers::kLogInfo: spdlog::info("{}: {}", prefix, line); break;
-      default: spdlog::debug("{}: {}", prefix, line); break;
+      case drivers::kLogInfo:
+        spdlog::info("{}: {}", prefix, line);
+        break;
+      default:
+        spdlog::debug("{}: {}", prefix, line);
+        break;
     }
   };
 }
 
 /// Joint limits: the arm model's, or the config's overrides.
-std::pair<double, double> joint_limits(const HardwareArmConfig& h, const tracker::ArmSpec& arm, std::size_t i) {
+std::pair<double, double> joint_limits(const HardwareArmConfig& h, const tracker::ArmSpec& arm,
+                                       std::size_t i) {
   double lo = arm.joints[i].lower_rad, hi = arm.joints[i].upper_rad;
   if (!h.lower_rad.empty()) lo = h.lower_rad[i];
   if (!h.upper_rad.empty()) hi = h.upper_rad[i];
   return {lo, hi};
 }
 
-std::unique_ptr<drivers::Arm> build_dynamixel(const HardwareArmConfig& h, drivers::dynamixel::ArmConfig c,
+std::unique_ptr<drivers::Arm> build_dynamixel(const HardwareArmConfig& h,
+                                              drivers::dynamixel::ArmConfig c,
                                               const tracker::ArmSpec& arm) {
   if (c.joints.size() != arm.joints.size())
-    throw ConfigError(fmt::format("{}: hardware.arm.ids has {} entries but the arm model has {} joints: give one "
-                                  "servo ID per joint, in the arm's joint order",
-                                  h.at("ids"), c.joints.size(), arm.joints.size()));
+    throw ConfigError(
+        fmt::format("{}: hardware.arm.ids has {} entries but the arm model has {} joints: give one "
+                    "servo ID per joint, in the arm's joint order",
+                    h.at("ids"), c.joints.size(), arm.joints.size()));
   for (std::size_t i = 0; i < c.joints.size(); ++i) {
     const auto [lo, hi] = joint_limits(h, arm, i);
     c.joints[i].lower_rad = lo;
@@ -87,7 +100,8 @@ std::unique_ptr<drivers::Arm> build_dynamixel(const HardwareArmConfig& h, driver
   return drivers::dynamixel::make_dynamixel_arm(std::move(c));
 }
 
-std::unique_ptr<drivers::ForceSensor> build_ft300(const HardwareForceConfig& h, drivers::ft300::ForceConfig c) {
+std::unique_ptr<drivers::ForceSensor> build_ft300(const HardwareForceConfig& h,
+                                                  drivers::ft300::ForceConfig c) {
   c.clock = &drivers::SteadyClock::instance();
   c.log = log_sink(h.describe());
   try {
@@ -98,12 +112,14 @@ std::unique_ptr<drivers::ForceSensor> build_ft300(const HardwareForceConfig& h, 
   return drivers::ft300::make_ft300_sensor(std::move(c));
 }
 
-std::unique_ptr<drivers::Arm> build_canopen(const HardwareArmConfig& h, drivers::canopen::CanopenArmConfig c,
+std::unique_ptr<drivers::Arm> build_canopen(const HardwareArmConfig& h,
+                                            drivers::canopen::CanopenArmConfig c,
                                             const tracker::ArmSpec& arm) {
   if (c.joints.size() != arm.joints.size())
-    throw ConfigError(fmt::format("{}: hardware.arm.node_ids has {} entries but the arm model has {} joints: give "
-                                  "one CANopen node ID per joint, in the arm's joint order",
-                                  h.at("node_ids"), c.joints.size(), arm.joints.size()));
+    throw ConfigError(fmt::format(
+        "{}: hardware.arm.node_ids has {} entries but the arm model has {} joints: give "
+        "one CANopen node ID per joint, in the arm's joint order",
+        h.at("node_ids"), c.joints.size(), arm.joints.size()));
   for (std::size_t i = 0; i < c.joints.size(); ++i) {
     const auto [lo, hi] = joint_limits(h, arm, i);
     c.joints[i].lower_rad = lo;
@@ -120,7 +136,8 @@ std::unique_ptr<drivers::Arm> build_canopen(const HardwareArmConfig& h, drivers:
   return drivers::canopen::make_canopen_arm(std::move(c));
 }
 
-std::unique_ptr<drivers::ForceSensor> build_ati_can(const HardwareForceConfig& h, drivers::ati::AtiCanConfig c) {
+std::unique_ptr<drivers::ForceSensor> build_ati_can(const HardwareForceConfig& h,
+                                                    drivers::ati::AtiCanConfig c) {
   c.clock = &drivers::SteadyClock::instance();
   c.log = log_sink(h.describe());
   c.log_device_prefix = false;
@@ -162,15 +179,15 @@ void bring_up_hardware(drivers::Device& d, const std::string& what) {
   if (auto ec = d.configure(); ec) {
     const std::string why = d.last_error();
     (void)d.cleanup();
-    throw std::runtime_error(fmt::format("{}: bring-up failed at configure: {}{}", what, ec.message(),
-                                         why.empty() ? "" : " (" + why + ")"));
+    throw std::runtime_error(fmt::format("{}: bring-up failed at configure: {}{}", what,
+                                         ec.message(), why.empty() ? "" : " (" + why + ")"));
   }
   if (auto ec = d.activate(); ec) {
     const std::string why = d.last_error();
     (void)d.deactivate();
     (void)d.cleanup();
-    throw std::runtime_error(fmt::format("{}: bring-up failed at activate: {}{}", what, ec.message(),
-                                         why.empty() ? "" : " (" + why + ")"));
+    throw std::runtime_error(fmt::format("{}: bring-up failed at activate: {}{}", what,
+                                         ec.message(), why.empty() ? "" : " (" + why + ")"));
   }
 }
 
@@ -191,13 +208,16 @@ BackendSetup make_hardware_backend(const Config& config, const tracker::ArmSpec&
   BackendSetup s;
   if (const auto* dxl = std::get_if<drivers::dynamixel::ArmConfig>(&hw.arm.settings)) {
     for (const auto& j : dxl->joints)
-      s.position_resolution_rad = std::max(s.position_resolution_rad,
-                                           2.0 * std::numbers::pi / (dxl->counts_per_revolution * j.gear_ratio));
+      s.position_resolution_rad =
+          std::max(s.position_resolution_rad,
+                   2.0 * std::numbers::pi / (dxl->counts_per_revolution * j.gear_ratio));
   }
   if (const auto* co = std::get_if<drivers::canopen::CanopenArmConfig>(&hw.arm.settings)) {
     for (const auto& j : co->joints) {
-      const double cpr = j.counts_per_revolution > 0 ? j.counts_per_revolution : co->counts_per_revolution;
-      s.position_resolution_rad = std::max(s.position_resolution_rad, 2.0 * std::numbers::pi / (cpr * j.gear_ratio));
+      const double cpr =
+          j.counts_per_revolution > 0 ? j.counts_per_revolution : co->counts_per_revolution;
+      s.position_resolution_rad =
+          std::max(s.position_resolution_rad, 2.0 * std::numbers::pi / (cpr * j.gear_ratio));
     }
   }
   s.arm_description = hw.arm.describe();
@@ -222,13 +242,15 @@ std::string default_part_path() {
     if (fs::is_regular_file(c, ec)) return c.string();
     tried += (tried.empty() ? "" : ", ") + c.string();
   }
-  throw std::runtime_error(fmt::format("no default part file found (tried {}); give --object PART.json", tried));
+  throw std::runtime_error(
+      fmt::format("no default part file found (tried {}); give --object PART.json", tried));
 }
 
 BackendSetup make_backend(const Config& config, const tracker::ArmSpec& arm) {
   BackendSetup s;
   if (config.backend == "hardware") return make_hardware_backend(config, arm);
-  if (config.backend != "sim") throw std::runtime_error(fmt::format("unknown backend '{}'", config.backend));
+  if (config.backend != "sim")
+    throw std::runtime_error(fmt::format("unknown backend '{}'", config.backend));
 #ifdef CONTOURD_HAVE_SIM
   sim::SimOptions o;
   s.object_path = config.sim.object.empty() ? default_part_path() : config.sim.object;

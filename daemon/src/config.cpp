@@ -1,14 +1,14 @@
 #include "contourd/daemon/config.hpp"
 
+#include <fmt/format.h>
+#include <toml++/toml.h>
 #include <unistd.h>
 
 #include <cerrno>
 #include <cmath>
 #include <cstdlib>
 #include <filesystem>
-#include <fmt/format.h>
 #include <sstream>
-#include <toml++/toml.h>
 
 #include "contourd/daemon/hardware_config.hpp"
 #include "contourd/daemon/params_map.hpp"
@@ -35,9 +35,10 @@ double parse_sim_speed(const std::string& text, const std::string& where) {
   char* end = nullptr;
   errno = 0;
   const double f = std::strtod(text.c_str(), &end);
-  if (end == text.c_str() || *end != '\0' || errno != 0 || !(f > 0.0) || !std::isfinite(f) || f > 1000.0)
-    throw ConfigError(fmt::format("{}: sim speed must be 'max' or a real-time factor in (0, 1000], got '{}'",
-                                  where, text));
+  if (end == text.c_str() || *end != '\0' || errno != 0 || !(f > 0.0) || !std::isfinite(f) ||
+      f > 1000.0)
+    throw ConfigError(fmt::format(
+        "{}: sim speed must be 'max' or a real-time factor in (0, 1000], got '{}'", where, text));
   return f;
 }
 
@@ -74,7 +75,8 @@ std::string env_or(const char* name, const std::string& fallback) {
   return (v != nullptr && *v != '\0') ? std::string(v) : fallback;
 }
 
-std::string first_dir(const std::string& list) {  // $RUNTIME_DIRECTORY may hold several, ':'-separated
+std::string first_dir(
+    const std::string& list) {  // $RUNTIME_DIRECTORY may hold several, ':'-separated
   const auto colon = list.find(':');
   return colon == std::string::npos ? list : list.substr(0, colon);
 }
@@ -101,9 +103,11 @@ ListenAddress parse_listen_address(const std::string& text) {
   if (text.rfind("unix:", 0) == 0) {
     a.kind = ListenAddress::Kind::kUnix;
     a.path = text.substr(5);
-    if (a.path.empty()) throw ConfigError(fmt::format("listen address '{}': empty socket path", text));
+    if (a.path.empty())
+      throw ConfigError(fmt::format("listen address '{}': empty socket path", text));
     if (a.path.size() >= 108)
-      throw ConfigError(fmt::format("listen address '{}': socket path longer than 107 bytes", text));
+      throw ConfigError(
+          fmt::format("listen address '{}': socket path longer than 107 bytes", text));
     return a;
   }
   if (text.rfind("tcp:", 0) == 0) {
@@ -147,9 +151,9 @@ Config load_config_file(const std::string& path) {
     root = toml::parse_file(path);
   } catch (const toml::parse_error& e) {
     const auto& s = e.source();
-    if (s.begin.line == 0)
-      throw ConfigError(fmt::format("{}: {}", path, e.description()));
-    throw ConfigError(fmt::format("{}:{}:{}: {}", path, s.begin.line, s.begin.column, e.description()));
+    if (s.begin.line == 0) throw ConfigError(fmt::format("{}: {}", path, e.description()));
+    throw ConfigError(
+        fmt::format("{}:{}:{}: {}", path, s.begin.line, s.begin.column, e.description()));
   }
   const Reader r{path};
   for (auto&& [key, node] : root) {
@@ -160,8 +164,10 @@ Config load_config_file(const std::string& path) {
         if (name == "log_level") {
           c.daemon.log_level = r.string(v, "daemon.log_level");
           if (!valid_log_level(c.daemon.log_level))
-            fail_at(path, v.source(), fmt::format("daemon.log_level must be one of trace, debug, info, "
-                                                  "warn, error, critical, off; got '{}'", c.daemon.log_level));
+            fail_at(path, v.source(),
+                    fmt::format("daemon.log_level must be one of trace, debug, info, "
+                                "warn, error, critical, off; got '{}'",
+                                c.daemon.log_level));
         } else if (name == "shutdown_timeout_s") {
           c.daemon.shutdown_timeout_s = r.positive(v, "daemon.shutdown_timeout_s");
         } else {
@@ -184,7 +190,8 @@ Config load_config_file(const std::string& path) {
             }
           }
         } else if (name == "max_frame_bytes") {
-          c.api.max_frame_bytes = static_cast<std::uint32_t>(r.integer(v, "api.max_frame_bytes", 1024, 64 << 20));
+          c.api.max_frame_bytes =
+              static_cast<std::uint32_t>(r.integer(v, "api.max_frame_bytes", 1024, 64 << 20));
         } else if (name == "max_clients") {
           c.api.max_clients = static_cast<std::uint32_t>(r.integer(v, "api.max_clients", 1, 4096));
         } else if (name == "max_subscribe_rate_hz") {
@@ -204,10 +211,12 @@ Config load_config_file(const std::string& path) {
           c.store.db_path = r.string(v, "store.db");
           if (c.store.db_path.empty()) fail_at(path, v.source(), "store.db must not be empty");
         } else if (name == "batch_points") {
-          c.store.batch_points = static_cast<std::uint32_t>(r.integer(v, "store.batch_points", 1, 100000));
+          c.store.batch_points =
+              static_cast<std::uint32_t>(r.integer(v, "store.batch_points", 1, 100000));
         } else if (name == "batch_interval_s") {
           c.store.batch_interval_s = r.positive(v, "store.batch_interval_s");
-          if (c.store.batch_interval_s > 10.0) fail_at(path, v.source(), "store.batch_interval_s must be at most 10");
+          if (c.store.batch_interval_s > 10.0)
+            fail_at(path, v.source(), "store.batch_interval_s must be at most 10");
         } else {
           r.unknown(k, "store." + name);
         }
@@ -218,7 +227,9 @@ Config load_config_file(const std::string& path) {
         if (name == "period_s") {
           c.loop.period_s = r.positive(v, "tracker.period_s");
           if (c.loop.period_s < 0.0001 || c.loop.period_s > 0.1)
-            fail_at(path, v.source(), fmt::format("tracker.period_s must be in 0.0001..0.1, got {}", c.loop.period_s));
+            fail_at(
+                path, v.source(),
+                fmt::format("tracker.period_s must be in 0.0001..0.1, got {}", c.loop.period_s));
         } else if (name == "realtime") {
           c.loop.realtime = r.boolean(v, "tracker.realtime");
         } else if (name == "rt_priority") {
@@ -245,9 +256,13 @@ Config load_config_file(const std::string& path) {
             const char kind = param_kind(pname);
             if (kind == '\0') r.unknown(pk, "tracker.params." + pname);
             double value = 0.0;
-            if (kind == 'b') value = r.boolean(pv, "tracker.params." + pname) ? 1.0 : 0.0;
-            else if (kind == 'i') value = static_cast<double>(r.integer(pv, "tracker.params." + pname, -2000000000, 2000000000));
-            else value = r.number(pv, "tracker.params." + pname);
+            if (kind == 'b')
+              value = r.boolean(pv, "tracker.params." + pname) ? 1.0 : 0.0;
+            else if (kind == 'i')
+              value = static_cast<double>(
+                  r.integer(pv, "tracker.params." + pname, -2000000000, 2000000000));
+            else
+              value = r.number(pv, "tracker.params." + pname);
             const std::string err = set_param(c.trace.params, pname, value);
             if (!err.empty()) fail_at(path, pv.source(), err);
             c.trace.param_overrides[pname] = value;
@@ -263,7 +278,9 @@ Config load_config_file(const std::string& path) {
           c.backend = r.string(v, "backend.type");
           c.backend_where = detail::location(path, v.source());
           if (c.backend != "sim" && c.backend != "hardware")
-            fail_at(path, v.source(), fmt::format("backend.type must be \"sim\" or \"hardware\", got '{}'", c.backend));
+            fail_at(
+                path, v.source(),
+                fmt::format("backend.type must be \"sim\" or \"hardware\", got '{}'", c.backend));
         } else {
           r.unknown(k, "backend." + name);
         }
@@ -275,8 +292,11 @@ Config load_config_file(const std::string& path) {
           c.sim.object = r.string(v, "sim.object");
         } else if (name == "speed") {
           try {
-            if (v.is_string()) c.sim.speed = parse_sim_speed(r.string(v, "sim.speed"), "sim.speed");
-            else c.sim.speed = parse_sim_speed(fmt::format("{}", r.number(v, "sim.speed")), "sim.speed");
+            if (v.is_string())
+              c.sim.speed = parse_sim_speed(r.string(v, "sim.speed"), "sim.speed");
+            else
+              c.sim.speed =
+                  parse_sim_speed(fmt::format("{}", r.number(v, "sim.speed")), "sim.speed");
           } catch (const ConfigError& e) {
             fail_at(path, v.source(), e.what());
           }
@@ -296,11 +316,13 @@ Config load_config_file(const std::string& path) {
   }
   if (c.backend == "hardware") {
     if (c.hardware.arm.driver.empty())
-      throw ConfigError(fmt::format("{}: backend.type = \"hardware\" needs a [hardware.arm] section (driver = {})",
-                                    c.backend_where, quoted_list(arm_driver_names())));
+      throw ConfigError(fmt::format(
+          "{}: backend.type = \"hardware\" needs a [hardware.arm] section (driver = {})",
+          c.backend_where, quoted_list(arm_driver_names())));
     if (c.hardware.force.driver.empty())
-      throw ConfigError(fmt::format("{}: backend.type = \"hardware\" needs a [hardware.force] section (driver = {})",
-                                    c.backend_where, quoted_list(force_driver_names())));
+      throw ConfigError(fmt::format(
+          "{}: backend.type = \"hardware\" needs a [hardware.force] section (driver = {})",
+          c.backend_where, quoted_list(force_driver_names())));
   }
   return c;
 }
@@ -309,11 +331,14 @@ std::string usage() {
   return "usage: contourd [--config FILE] [--sim] [--object PART.json] [--sim-speed max|FACTOR]\n"
          "                [--listen unix:PATH | --listen tcp:HOST:PORT]... [--db PATH]\n"
          "                [--log-level LEVEL] [--check-config] [--help] [--version]\n"
-         "  --config FILE      TOML configuration (keys: systemd/contourd.toml); flags override it\n"
+         "  --config FILE      TOML configuration (keys: systemd/contourd.toml); flags override "
+         "it\n"
          "  --sim              run the simulated cell (the default backend)\n"
          "  --object PART.json part outline for the simulator (default: the shipped square-60)\n"
-         "  --sim-speed S      'max' (lock-step, as fast as possible) or a real-time factor (1 = real time)\n"
-         "  --listen ADDR      API address, repeatable; replaces [api] listen; TCP only on loopback\n"
+         "  --sim-speed S      'max' (lock-step, as fast as possible) or a real-time factor (1 = "
+         "real time)\n"
+         "  --listen ADDR      API address, repeatable; replaces [api] listen; TCP only on "
+         "loopback\n"
          "  --db PATH          contour store (SQLite)\n"
          "  --log-level LEVEL  trace, debug, info, warn, error, critical, off\n"
          "  --check-config     print the effective configuration and exit\n";
@@ -371,8 +396,10 @@ Config parse_command_line(int argc, const char* const* argv, CommandLine& cmd) {
     } else if (a == "--log-level") {
       c.daemon.log_level = need("a LEVEL");
       if (!valid_log_level(c.daemon.log_level))
-        throw ConfigError(fmt::format("--log-level must be one of trace, debug, info, warn, error, "
-                                      "critical, off; got '{}'", c.daemon.log_level));
+        throw ConfigError(
+            fmt::format("--log-level must be one of trace, debug, info, warn, error, "
+                        "critical, off; got '{}'",
+                        c.daemon.log_level));
     } else if (a == "--check-config") {
       cmd.check_config = true;
     } else if (a == "--help" || a == "-h") {
@@ -394,8 +421,9 @@ void resolve_paths(Config& c, std::vector<std::string>& notes) {
     if (!dir_writable(dir)) {
       const char* xdg = std::getenv("XDG_RUNTIME_DIR");
       const fs::path user = (xdg != nullptr && *xdg != '\0') ? fs::path(xdg) / "contourd"
-                                                            : fs::path("/tmp/contourd-" + uid);
-      notes.push_back(fmt::format("{} is not writable: the API socket goes to {}", dir.string(), user.string()));
+                                                             : fs::path("/tmp/contourd-" + uid);
+      notes.push_back(fmt::format("{} is not writable: the API socket goes to {}", dir.string(),
+                                  user.string()));
       dir = user;
       dir_writable(dir);
     }
@@ -407,7 +435,8 @@ void resolve_paths(Config& c, std::vector<std::string>& notes) {
     fs::path dir = first_dir(env_or("STATE_DIRECTORY", "/var/lib/contourd"));
     if (!dir_writable(dir)) {
       const fs::path user = fs::path(env_or("XDG_STATE_HOME", home + "/.local/state")) / "contourd";
-      notes.push_back(fmt::format("{} is not writable: the contour store goes to {}", dir.string(), user.string()));
+      notes.push_back(fmt::format("{} is not writable: the contour store goes to {}", dir.string(),
+                                  user.string()));
       dir = user;
       dir_writable(dir);
     }
@@ -417,29 +446,39 @@ void resolve_paths(Config& c, std::vector<std::string>& notes) {
 
 std::string Config::to_toml() const {
   toml::table root;
-  root.insert("daemon", toml::table{{"log_level", daemon.log_level}, {"shutdown_timeout_s", daemon.shutdown_timeout_s}});
+  root.insert("daemon", toml::table{{"log_level", daemon.log_level},
+                                    {"shutdown_timeout_s", daemon.shutdown_timeout_s}});
   toml::array l;
   for (const auto& a : api.listen) l.push_back(a.to_string());
-  root.insert("api", toml::table{{"listen", l},
-                                 {"max_frame_bytes", static_cast<std::int64_t>(api.max_frame_bytes)},
-                                 {"max_clients", static_cast<std::int64_t>(api.max_clients)},
-                                 {"max_subscribe_rate_hz", api.max_subscribe_rate_hz},
-                                 {"socket_mode", static_cast<std::int64_t>(api.socket_mode)}});
-  if (auto* mode = root["api"]["socket_mode"].as_integer()) mode->flags(toml::value_flags::format_as_octal);
+  root.insert("api",
+              toml::table{{"listen", l},
+                          {"max_frame_bytes", static_cast<std::int64_t>(api.max_frame_bytes)},
+                          {"max_clients", static_cast<std::int64_t>(api.max_clients)},
+                          {"max_subscribe_rate_hz", api.max_subscribe_rate_hz},
+                          {"socket_mode", static_cast<std::int64_t>(api.socket_mode)}});
+  if (auto* mode = root["api"]["socket_mode"].as_integer())
+    mode->flags(toml::value_flags::format_as_octal);
   root.insert("store", toml::table{{"db", store.db_path},
                                    {"batch_points", static_cast<std::int64_t>(store.batch_points)},
                                    {"batch_interval_s", store.batch_interval_s}});
   toml::table params;
   for (const auto& [k, v] : trace.param_overrides) {
     const char kind = param_kind(k);
-    if (kind == 'b') params.insert(k, v != 0.0);
-    else if (kind == 'i') params.insert(k, static_cast<std::int64_t>(v));
-    else params.insert(k, v);
+    if (kind == 'b')
+      params.insert(k, v != 0.0);
+    else if (kind == 'i')
+      params.insert(k, static_cast<std::int64_t>(v));
+    else
+      params.insert(k, v);
   }
-  toml::table tr{{"period_s", loop.period_s}, {"realtime", loop.realtime}, {"rt_priority", loop.rt_priority},
-                 {"start_x_mm", trace.start_x_mm}, {"start_y_mm", trace.start_y_mm},
+  toml::table tr{{"period_s", loop.period_s},
+                 {"realtime", loop.realtime},
+                 {"rt_priority", loop.rt_priority},
+                 {"start_x_mm", trace.start_x_mm},
+                 {"start_y_mm", trace.start_y_mm},
                  {"search_without_start", trace.search_without_start},
-                 {"mode", to_string(trace.params.mode)}, {"direction", to_string(trace.params.direction)}};
+                 {"mode", to_string(trace.params.mode)},
+                 {"direction", to_string(trace.params.direction)}};
   if (trace.heading_deg) tr.insert("heading_deg", *trace.heading_deg);
   tr.insert("params", params);
   root.insert("tracker", tr);
@@ -451,9 +490,12 @@ std::string Config::to_toml() const {
       // cannot happen: the text is toml++'s own output of a parsed table
     }
   }
-  toml::table sim_table{{"object", sim.object}, {"seed", static_cast<std::int64_t>(sim.seed)}, {"noise", sim.noise}};
-  if (sim.speed == 0.0) sim_table.insert("speed", "max");
-  else sim_table.insert("speed", sim.speed);
+  toml::table sim_table{
+      {"object", sim.object}, {"seed", static_cast<std::int64_t>(sim.seed)}, {"noise", sim.noise}};
+  if (sim.speed == 0.0)
+    sim_table.insert("speed", "max");
+  else
+    sim_table.insert("speed", sim.speed);
   root.insert("sim", sim_table);
   std::ostringstream os;
   os << root;

@@ -1,15 +1,15 @@
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
-
 #include "contourd/daemon/device_health.hpp"
+
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
 
 #include <boost/asio/post.hpp>
 #include <boost/asio/redirect_error.hpp>
 #include <boost/asio/use_awaitable.hpp>
 #include <chrono>
-#include <fmt/format.h>
-#include <memory>
-#include <spdlog/spdlog.h>
 #include <future>
+#include <memory>
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 
 namespace contourd::daemon {
 
@@ -54,8 +54,10 @@ asio::awaitable<void> DeviceHealth::monitor() {
   while (!stopped_) {
     const std::string now = describe();
     if (now != last) {
-      if (!now.empty()) spdlog::error("device fault: {}", now);
-      else spdlog::info("devices ok again ({} arm and force table active)", backend_.name());
+      if (!now.empty())
+        spdlog::error("device fault: {}", now);
+      else
+        spdlog::info("devices ok again ({} arm and force table active)", backend_.name());
       last = now;
     }
     timer_.expires_after(50ms);

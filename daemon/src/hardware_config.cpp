@@ -1,9 +1,10 @@
 // [hardware.arm] and [hardware.force]: one parse function per driver, a small dispatch table.
 #include "contourd/daemon/hardware_config.hpp"
 
+#include <fmt/format.h>
+
 #include <algorithm>
 #include <array>
-#include <fmt/format.h>
 #include <functional>
 #include <optional>
 #include <sstream>
@@ -26,37 +27,46 @@ using detail::read_keys;
 // --- serial line keys, shared by the serial drivers ---------------------------------------
 
 constexpr std::array<std::uint32_t, 19> kStandardBauds{
-    1200,   2400,   4800,   9600,   19200,  38400,   57600,   115200,  230400, 460800,
+    1200,   2400,   4800,   9600,    19200,   38400,   57600,   115200,  230400, 460800,
     500000, 576000, 921600, 1000000, 1152000, 1500000, 2000000, 3000000, 4000000};
 
 template <typename Draft>
 void add_serial_keys(std::vector<Key<Draft>>& keys, drivers::serial::SerialConfig Draft::*serial) {
-  keys.push_back({"path", [serial](const Reader& r, const toml::node& v, const std::string& q, Draft& d) {
-                    (d.*serial).path = r.string(v, q);
-                    if ((d.*serial).path.empty()) fail_at(r.file, v.source(), q + " must not be empty");
-                  }});
-  keys.push_back({"baud", [serial](const Reader& r, const toml::node& v, const std::string& q, Draft& d) {
-                    const auto b = static_cast<std::uint32_t>(r.integer(v, q, 1, 4000000));
-                    if (std::find(kStandardBauds.begin(), kStandardBauds.end(), b) == kStandardBauds.end())
-                      fail_at(r.file, v.source(),
-                              fmt::format("{} must be a standard termios rate (9600, 19200, 57600, 115200, "
-                                          "1000000, ...), got {}", q, b));
-                    (d.*serial).baud = b;
-                  }});
-  keys.push_back({"parity", [serial](const Reader& r, const toml::node& v, const std::string& q, Draft& d) {
-                    const std::string p = r.string(v, q);
-                    using drivers::serial::Parity;
-                    if (p == "none") (d.*serial).parity = Parity::kNone;
-                    else if (p == "even") (d.*serial).parity = Parity::kEven;
-                    else if (p == "odd") (d.*serial).parity = Parity::kOdd;
-                    else fail_at(r.file, v.source(), fmt::format("{} must be \"none\", \"even\" or \"odd\", got '{}'", q, p));
-                  }});
-  keys.push_back({"stop_bits", [serial](const Reader& r, const toml::node& v, const std::string& q, Draft& d) {
-                    (d.*serial).stop_bits = static_cast<unsigned>(r.integer(v, q, 1, 2));
-                  }});
-  keys.push_back({"exclusive", [serial](const Reader& r, const toml::node& v, const std::string& q, Draft& d) {
-                    (d.*serial).exclusive = r.boolean(v, q);
-                  }});
+  keys.push_back(
+      {"path", [serial](const Reader& r, const toml::node& v, const std::string& q, Draft& d) {
+         (d.*serial).path = r.string(v, q);
+         if ((d.*serial).path.empty()) fail_at(r.file, v.source(), q + " must not be empty");
+       }});
+  keys.push_back(
+      {"baud", [serial](const Reader& r, const toml::node& v, const std::string& q, Draft& d) {
+         const auto b = static_cast<std::uint32_t>(r.integer(v, q, 1, 4000000));
+         if (std::find(kStandardBauds.begin(), kStandardBauds.end(), b) == kStandardBauds.end())
+           fail_at(r.file, v.source(),
+                   fmt::format("{} must be a standard termios rate (9600, 19200, 57600, 115200, "
+                               "1000000, ...), got {}",
+                               q, b));
+         (d.*serial).baud = b;
+       }});
+  keys.push_back(
+      {"parity", [serial](const Reader& r, const toml::node& v, const std::string& q, Draft& d) {
+         const std::string p = r.string(v, q);
+         using drivers::serial::Parity;
+         if (p == "none")
+           (d.*serial).parity = Parity::kNone;
+         else if (p == "even")
+           (d.*serial).parity = Parity::kEven;
+         else if (p == "odd")
+           (d.*serial).parity = Parity::kOdd;
+         else
+           fail_at(r.file, v.source(),
+                   fmt::format("{} must be \"none\", \"even\" or \"odd\", got '{}'", q, p));
+       }});
+  keys.push_back(
+      {"stop_bits", [serial](const Reader& r, const toml::node& v, const std::string& q, Draft& d) {
+         (d.*serial).stop_bits = static_cast<unsigned>(r.integer(v, q, 1, 2));
+       }});
+  keys.push_back({"exclusive", [serial](const Reader& r, const toml::node& v, const std::string& q,
+                                        Draft& d) { (d.*serial).exclusive = r.boolean(v, q); }});
 }
 
 // --- driver = "dynamixel" -----------------------------------------------------------------
@@ -74,77 +84,94 @@ const std::vector<Key<DynamixelDraft>>& dynamixel_keys() {
   static const std::vector<Key<D>> keys = [] {
     std::vector<Key<D>> k;
     add_serial_keys<D>(k, &D::serial);
-    k.push_back({"ids", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   const toml::array* a = v.as_array();
-                   if (a == nullptr || a->empty())
-                     fail_at(r.file, v.source(), q + " must be an array of servo IDs, one per joint in the arm's order");
-                   d.ids.clear();
-                   for (const auto& item : *a) {
-                     const auto id = static_cast<std::uint8_t>(r.integer(item, q + "[]", 0, 252));
-                     if (std::find(d.ids.begin(), d.ids.end(), id) != d.ids.end())
-                       fail_at(r.file, item.source(), fmt::format("{}: ID {} appears twice", q, id));
-                     d.ids.push_back(id);
-                   }
-                   d.ids_where = location(r.file, v.source());
-                 }});
+    k.push_back(
+        {"ids", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
+           const toml::array* a = v.as_array();
+           if (a == nullptr || a->empty())
+             fail_at(r.file, v.source(),
+                     q + " must be an array of servo IDs, one per joint in the arm's order");
+           d.ids.clear();
+           for (const auto& item : *a) {
+             const auto id = static_cast<std::uint8_t>(r.integer(item, q + "[]", 0, 252));
+             if (std::find(d.ids.begin(), d.ids.end(), id) != d.ids.end())
+               fail_at(r.file, item.source(), fmt::format("{}: ID {} appears twice", q, id));
+             d.ids.push_back(id);
+           }
+           d.ids_where = location(r.file, v.source());
+         }});
     add_joint_keys(k);
-    k.push_back({"counts_per_revolution", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.cfg.counts_per_revolution = static_cast<std::int32_t>(r.integer(v, q, 2, 1 << 24));
+    k.push_back({"counts_per_revolution",
+                 [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
+                   d.cfg.counts_per_revolution =
+                       static_cast<std::int32_t>(r.integer(v, q, 2, 1 << 24));
                  }});
-    k.push_back({"extended_position", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.cfg.extended_position = r.boolean(v, q);
+    k.push_back({"extended_position", [](const Reader& r, const toml::node& v, const std::string& q,
+                                         D& d) { d.cfg.extended_position = r.boolean(v, q); }});
+    k.push_back(
+        {"expected_model", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
+           d.cfg.expected_model = static_cast<std::uint16_t>(r.integer(v, q, 0, 65535));
+         }});
+    k.push_back(
+        {"profile_velocity", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
+           d.cfg.profile_velocity = static_cast<std::uint32_t>(r.integer(v, q, 0, 32767));
+         }});
+    k.push_back({"profile_acceleration",
+                 [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
+                   d.cfg.profile_acceleration =
+                       static_cast<std::uint32_t>(r.integer(v, q, 0, 32767));
                  }});
-    k.push_back({"expected_model", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.cfg.expected_model = static_cast<std::uint16_t>(r.integer(v, q, 0, 65535));
-                 }});
-    k.push_back({"profile_velocity", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.cfg.profile_velocity = static_cast<std::uint32_t>(r.integer(v, q, 0, 32767));
-                 }});
-    k.push_back({"profile_acceleration", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.cfg.profile_acceleration = static_cast<std::uint32_t>(r.integer(v, q, 0, 32767));
-                 }});
-    k.push_back({"return_delay_us", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.cfg.return_delay_us = static_cast<int>(r.integer(v, q, -1, 508));
-                 }});
-    k.push_back({"transaction_timeout_s", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
+    k.push_back(
+        {"return_delay_us", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
+           d.cfg.return_delay_us = static_cast<int>(r.integer(v, q, -1, 508));
+         }});
+    k.push_back({"transaction_timeout_s",
+                 [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
                    d.cfg.transaction_timeout_s = r.in_range(v, q, 0.0001, 5.0);
                  }});
     k.push_back({"retries", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
                    d.cfg.retries = static_cast<int>(r.integer(v, q, 0, 20));
                  }});
-    k.push_back({"stale_command_timeout_s", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
+    k.push_back({"stale_command_timeout_s",
+                 [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
                    d.cfg.stale_command_timeout_s = r.in_range(v, q, 0.001, 10.0);
                  }});
-    k.push_back({"cycle_period_s", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.cfg.cycle_period_s = r.in_range(v, q, 0.0, 1.0);
-                 }});
-    k.push_back({"read_current_and_velocity", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
+    k.push_back(
+        {"cycle_period_s", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
+           d.cfg.cycle_period_s = r.in_range(v, q, 0.0, 1.0);
+         }});
+    k.push_back({"read_current_and_velocity",
+                 [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
                    d.cfg.read_current_and_velocity = r.boolean(v, q);
                  }});
-    k.push_back({"reconnect_initial_s", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
+    k.push_back({"reconnect_initial_s",
+                 [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
                    d.cfg.reconnect_initial_s = r.in_range(v, q, 0.001, 60.0);
                  }});
-    k.push_back({"reconnect_max_s", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.cfg.reconnect_max_s = r.in_range(v, q, 0.001, 600.0);
-                 }});
-    k.push_back({"reboot_wait_s", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.cfg.reboot_wait_s = r.in_range(v, q, 0.0, 10.0);
-                 }});
-    k.push_back({"torque_off_on_cleanup", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.cfg.torque_off_on_cleanup = r.boolean(v, q);
-                 }});
+    k.push_back(
+        {"reconnect_max_s", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
+           d.cfg.reconnect_max_s = r.in_range(v, q, 0.001, 600.0);
+         }});
+    k.push_back({"reboot_wait_s", [](const Reader& r, const toml::node& v, const std::string& q,
+                                     D& d) { d.cfg.reboot_wait_s = r.in_range(v, q, 0.0, 10.0); }});
+    k.push_back(
+        {"torque_off_on_cleanup", [](const Reader& r, const toml::node& v, const std::string& q,
+                                     D& d) { d.cfg.torque_off_on_cleanup = r.boolean(v, q); }});
     return k;
   }();
   return keys;
 }
 
-void parse_dynamixel_arm(const Reader& r, const toml::table& t, const std::string& section, HardwareArmConfig& out) {
+void parse_dynamixel_arm(const Reader& r, const toml::table& t, const std::string& section,
+                         HardwareArmConfig& out) {
   DynamixelDraft d;
-  d.serial.baud = 1000000;  // the driver's default is the servos' factory 57600; tracing needs 1 Mbps
+  d.serial.baud =
+      1000000;  // the driver's default is the servos' factory 57600; tracing needs 1 Mbps
   read_keys(r, t, section, dynamixel_keys(), d, out.key_where);
-  if (d.serial.path.empty()) fail_at(r.file, t.source(), section + ": path is required (the servos' serial line)");
+  if (d.serial.path.empty())
+    fail_at(r.file, t.source(), section + ": path is required (the servos' serial line)");
   if (d.ids.empty())
-    fail_at(r.file, t.source(), section + ": ids is required (one Dynamixel ID per joint, in the arm's joint order)");
+    fail_at(r.file, t.source(),
+            section + ": ids is required (one Dynamixel ID per joint, in the arm's joint order)");
   const std::size_t n = d.ids.size();
   d.zero.check_count(n, section + ".zero_offset_counts", section + ".ids");
   d.direction.check_count(n, section + ".direction", section + ".ids");
@@ -152,7 +179,8 @@ void parse_dynamixel_arm(const Reader& r, const toml::table& t, const std::strin
   d.lower.check_count(n, section + ".lower_rad", section + ".ids");
   d.upper.check_count(n, section + ".upper_rad", section + ".ids");
   if (d.cfg.reconnect_max_s < d.cfg.reconnect_initial_s)
-    throw ConfigError(fmt::format("{}: {}.reconnect_max_s must be >= reconnect_initial_s", out.at("reconnect_max_s"), section));
+    throw ConfigError(fmt::format("{}: {}.reconnect_max_s must be >= reconnect_initial_s",
+                                  out.at("reconnect_max_s"), section));
   d.cfg.serial = d.serial;
   for (std::size_t i = 0; i < n; ++i) {
     drivers::dynamixel::JointConfig j;
@@ -184,25 +212,30 @@ const std::vector<Key<Ft300Draft>>& ft300_keys() {
                  }});
     k.push_back({"mode", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
                    const std::string m = r.string(v, q);
-                   if (m == "stream") d.cfg.mode = drivers::ft300::AcquisitionMode::kStream;
-                   else if (m == "poll") d.cfg.mode = drivers::ft300::AcquisitionMode::kPolled;
-                   else fail_at(r.file, v.source(), fmt::format("{} must be \"stream\" or \"poll\", got '{}'", q, m));
+                   if (m == "stream")
+                     d.cfg.mode = drivers::ft300::AcquisitionMode::kStream;
+                   else if (m == "poll")
+                     d.cfg.mode = drivers::ft300::AcquisitionMode::kPolled;
+                   else
+                     fail_at(r.file, v.source(),
+                             fmt::format("{} must be \"stream\" or \"poll\", got '{}'", q, m));
                  }});
-    k.push_back({"poll_period_s", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.cfg.poll_period_s = r.in_range(v, q, 0.001, 1.0);
-                 }});
-    k.push_back({"stream_rate_hz", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.cfg.stream_rate_hz = r.in_range(v, q, 1.0, 10000.0);
-                 }});
-    k.push_back({"stale_periods", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.cfg.stale_periods = static_cast<int>(r.integer(v, q, 1, 1000));
-                 }});
-    k.push_back({"force_range_n", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.cfg.force_range_n = r.positive(v, q);
-                 }});
-    k.push_back({"moment_range_nm", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.cfg.moment_range_nm = r.positive(v, q);
-                 }});
+    k.push_back(
+        {"poll_period_s", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
+           d.cfg.poll_period_s = r.in_range(v, q, 0.001, 1.0);
+         }});
+    k.push_back(
+        {"stream_rate_hz", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
+           d.cfg.stream_rate_hz = r.in_range(v, q, 1.0, 10000.0);
+         }});
+    k.push_back(
+        {"stale_periods", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
+           d.cfg.stale_periods = static_cast<int>(r.integer(v, q, 1, 1000));
+         }});
+    k.push_back({"force_range_n", [](const Reader& r, const toml::node& v, const std::string& q,
+                                     D& d) { d.cfg.force_range_n = r.positive(v, q); }});
+    k.push_back({"moment_range_nm", [](const Reader& r, const toml::node& v, const std::string& q,
+                                       D& d) { d.cfg.moment_range_nm = r.positive(v, q); }});
     k.push_back({"xy_matrix", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
                    detail::read_xy_matrix(r, v, q, d.cfg.xy_matrix);
                  }});
@@ -210,7 +243,8 @@ const std::vector<Key<Ft300Draft>>& ft300_keys() {
                    d.cfg.z_sign = static_cast<double>(r.integer(v, q, -1, 1));
                    if (d.cfg.z_sign == 0.0) fail_at(r.file, v.source(), q + " must be 1 or -1");
                  }});
-    k.push_back({"transaction_timeout_s", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
+    k.push_back({"transaction_timeout_s",
+                 [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
                    d.cfg.transaction_timeout_s = r.in_range(v, q, 0.001, 5.0);
                  }});
     k.push_back({"retries", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
@@ -222,27 +256,31 @@ const std::vector<Key<Ft300Draft>>& ft300_keys() {
     k.push_back({"settle_s", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
                    d.cfg.settle_s = r.in_range(v, q, 0.0, 5.0);
                  }});
-    k.push_back({"jam_timeout_s", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.cfg.jam_timeout_s = r.in_range(v, q, 0.01, 60.0);
-                 }});
-    k.push_back({"check_identity", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.cfg.check_identity = r.boolean(v, q);
-                 }});
-    k.push_back({"reconnect_initial_s", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
+    k.push_back(
+        {"jam_timeout_s", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
+           d.cfg.jam_timeout_s = r.in_range(v, q, 0.01, 60.0);
+         }});
+    k.push_back({"check_identity", [](const Reader& r, const toml::node& v, const std::string& q,
+                                      D& d) { d.cfg.check_identity = r.boolean(v, q); }});
+    k.push_back({"reconnect_initial_s",
+                 [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
                    d.cfg.reconnect_initial_s = r.in_range(v, q, 0.001, 60.0);
                  }});
-    k.push_back({"reconnect_max_s", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
-                   d.cfg.reconnect_max_s = r.in_range(v, q, 0.001, 600.0);
-                 }});
+    k.push_back(
+        {"reconnect_max_s", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
+           d.cfg.reconnect_max_s = r.in_range(v, q, 0.001, 600.0);
+         }});
     return k;
   }();
   return keys;
 }
 
-void parse_ft300_force(const Reader& r, const toml::table& t, const std::string& section, HardwareForceConfig& out) {
+void parse_ft300_force(const Reader& r, const toml::table& t, const std::string& section,
+                       HardwareForceConfig& out) {
   Ft300Draft d;
   read_keys(r, t, section, ft300_keys(), d, out.key_where);
-  if (d.serial.path.empty()) fail_at(r.file, t.source(), section + ": path is required (the sensor's serial line)");
+  if (d.serial.path.empty())
+    fail_at(r.file, t.source(), section + ": path is required (the sensor's serial line)");
   d.cfg.serial = d.serial;
   try {
     drivers::ft300::validate(d.cfg);
@@ -283,15 +321,18 @@ std::string list_names(const Entries& entries) {
 
 /// The entry `driver = "..."` of `t` names, or a ConfigError.
 template <typename Entry, std::size_t N>
-const Entry& pick_driver(const Reader& r, const toml::table& t, const std::string& section, const Entry (&entries)[N],
-                         std::string& driver) {
+const Entry& pick_driver(const Reader& r, const toml::table& t, const std::string& section,
+                         const Entry (&entries)[N], std::string& driver) {
   const toml::node* v = t.get("driver");
   if (v == nullptr)
-    fail_at(r.file, t.source(), fmt::format("[{}] needs driver = {}", section, list_names(entries)));
+    fail_at(r.file, t.source(),
+            fmt::format("[{}] needs driver = {}", section, list_names(entries)));
   driver = r.string(*v, section + ".driver");
   for (const auto& e : entries)
     if (driver == e.name) return e;
-  fail_at(r.file, v->source(), fmt::format("{}.driver must be one of {}; got '{}'", section, list_names(entries), driver));
+  fail_at(
+      r.file, v->source(),
+      fmt::format("{}.driver must be one of {}; got '{}'", section, list_names(entries), driver));
 }
 
 std::string serial_path_of(const drivers::serial::SerialConfig& s) { return s.path; }

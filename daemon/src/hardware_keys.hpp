@@ -3,11 +3,12 @@
 // accepted keys, per-joint values, the sensor-to-table matrix), shared by hardware_config.cpp
 // (the serial drivers and the dispatch table) and hardware_config_can.cpp (the CAN drivers).
 
+#include <fmt/format.h>
+
 #include <algorithm>
 #include <array>
 #include <cmath>
 #include <cstdint>
-#include <fmt/format.h>
 #include <functional>
 #include <map>
 #include <string>
@@ -25,15 +26,18 @@ struct Key {
   std::function<void(const Reader&, const toml::node&, const std::string& qualified, Draft&)> read;
 };
 
-/// Runs `keys` over `table` (skipping `driver`), rejecting unknown keys; records where each was set.
+/// Runs `keys` over `table` (skipping `driver`), rejecting unknown keys; records where each was
+/// set.
 template <typename Draft>
 void read_keys(const Reader& r, const toml::table& table, const std::string& section,
-               const std::vector<Key<Draft>>& keys, Draft& d, std::map<std::string, std::string>& key_where) {
+               const std::vector<Key<Draft>>& keys, Draft& d,
+               std::map<std::string, std::string>& key_where) {
   for (auto&& [k, v] : table) {
     const std::string name(k.str());
     if (name == "driver") continue;
     const std::string qualified = section + "." + name;
-    auto it = std::find_if(keys.begin(), keys.end(), [&](const Key<Draft>& key) { return name == key.name; });
+    auto it = std::find_if(keys.begin(), keys.end(),
+                           [&](const Key<Draft>& key) { return name == key.name; });
     if (it == keys.end()) r.unknown(k, qualified);
     it->read(r, v, qualified, d);
     key_where[name] = location(r.file, v.source());
@@ -45,25 +49,25 @@ void read_keys(const Reader& r, const toml::table& table, const std::string& sec
 /// lower, upper).
 template <typename Draft>
 void add_joint_keys(std::vector<Key<Draft>>& k) {
-    k.push_back({"zero_offset_counts", [](const Reader& r, const toml::node& v, const std::string& q, Draft& d) {
-                   d.zero.read(r, v, q, true);
-                 }});
-    k.push_back({"direction", [](const Reader& r, const toml::node& v, const std::string& q, Draft& d) {
-                   d.direction.read(r, v, q, true);
-                   for (double x : d.direction.values)
-                     if (x != 1.0 && x != -1.0) fail_at(r.file, v.source(), q + " entries must be 1 or -1");
-                 }});
-    k.push_back({"gear_ratio", [](const Reader& r, const toml::node& v, const std::string& q, Draft& d) {
-                   d.gear.read(r, v, q, false);
-                   for (double x : d.gear.values)
-                     if (!(x > 0.0) || !std::isfinite(x)) fail_at(r.file, v.source(), q + " entries must be > 0");
-                 }});
-    k.push_back({"lower_rad", [](const Reader& r, const toml::node& v, const std::string& q, Draft& d) {
-                   d.lower.read(r, v, q, false);
-                 }});
-    k.push_back({"upper_rad", [](const Reader& r, const toml::node& v, const std::string& q, Draft& d) {
-                   d.upper.read(r, v, q, false);
-                 }});
+  k.push_back({"zero_offset_counts", [](const Reader& r, const toml::node& v, const std::string& q,
+                                        Draft& d) { d.zero.read(r, v, q, true); }});
+  k.push_back(
+      {"direction", [](const Reader& r, const toml::node& v, const std::string& q, Draft& d) {
+         d.direction.read(r, v, q, true);
+         for (double x : d.direction.values)
+           if (x != 1.0 && x != -1.0) fail_at(r.file, v.source(), q + " entries must be 1 or -1");
+       }});
+  k.push_back(
+      {"gear_ratio", [](const Reader& r, const toml::node& v, const std::string& q, Draft& d) {
+         d.gear.read(r, v, q, false);
+         for (double x : d.gear.values)
+           if (!(x > 0.0) || !std::isfinite(x))
+             fail_at(r.file, v.source(), q + " entries must be > 0");
+       }});
+  k.push_back({"lower_rad", [](const Reader& r, const toml::node& v, const std::string& q,
+                               Draft& d) { d.lower.read(r, v, q, false); }});
+  k.push_back({"upper_rad", [](const Reader& r, const toml::node& v, const std::string& q,
+                               Draft& d) { d.upper.read(r, v, q, false); }});
 }
 
 template <typename Draft>
@@ -100,8 +104,10 @@ struct PerJoint {
   /// Checks the array's length against the joint count n (from `count_from`).
   void check_count(std::size_t n, const std::string& q, const std::string& count_from) const {
     if (set && !scalar && values.size() != n)
-      throw ConfigError(fmt::format("{}: {} has {} entries, {} has {}: give one per joint (or a single number "
-                                    "for all joints)", where, q, values.size(), count_from, n));
+      throw ConfigError(
+          fmt::format("{}: {} has {} entries, {} has {}: give one per joint (or a single number "
+                      "for all joints)",
+                      where, q, values.size(), count_from, n));
   }
   /// The value for joint i.
   [[nodiscard]] double at(std::size_t i, double fallback) const {
@@ -111,20 +117,25 @@ struct PerJoint {
 };
 
 /// `xy_matrix = [a, b, c, d]`: row-major 2x2, table = R * sensor, a rotation or reflection.
-inline void read_xy_matrix(const Reader& r, const toml::node& v, const std::string& q, std::array<double, 4>& m) {
+inline void read_xy_matrix(const Reader& r, const toml::node& v, const std::string& q,
+                           std::array<double, 4>& m) {
   const toml::array* a = v.as_array();
   if (a == nullptr || a->size() != 4)
-    fail_at(r.file, v.source(), q + " must be an array of 4 numbers (row-major 2x2: table = R * sensor)");
+    fail_at(r.file, v.source(),
+            q + " must be an array of 4 numbers (row-major 2x2: table = R * sensor)");
   for (std::size_t i = 0; i < 4; ++i) m[i] = r.number(*a->get(i), q + "[]");
   const double det = m[0] * m[3] - m[1] * m[2];
   if (!(std::abs(std::abs(det) - 1.0) < 1e-6))
-    fail_at(r.file, v.source(), fmt::format("{} must be a rotation or reflection (|det| = 1), det = {}", q, det));
+    fail_at(r.file, v.source(),
+            fmt::format("{} must be a rotation or reflection (|det| = 1), det = {}", q, det));
 }
 
 /// The CAN drivers' parsers and key lists (hardware_config_can.cpp).
-void parse_canopen_arm(const Reader& r, const toml::table& t, const std::string& section, HardwareArmConfig& out);
+void parse_canopen_arm(const Reader& r, const toml::table& t, const std::string& section,
+                       HardwareArmConfig& out);
 std::vector<std::string> canopen_arm_keys();
-void parse_ati_can_force(const Reader& r, const toml::table& t, const std::string& section, HardwareForceConfig& out);
+void parse_ati_can_force(const Reader& r, const toml::table& t, const std::string& section,
+                         HardwareForceConfig& out);
 std::vector<std::string> ati_can_force_keys();
 
 }  // namespace contourd::daemon::detail

@@ -1,6 +1,7 @@
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
-
 #include "contourd/daemon/lifecycle.hpp"
+
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
 
 #include <boost/asio/co_spawn.hpp>
 #include <boost/asio/detached.hpp>
@@ -8,8 +9,7 @@
 #include <boost/asio/use_awaitable.hpp>
 #include <chrono>
 #include <exception>
-#include <fmt/format.h>
-#include <spdlog/spdlog.h>
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 
 #include "contourd/daemon/logging.hpp"
 

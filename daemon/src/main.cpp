@@ -1,14 +1,14 @@
 // contourd: main() only wires things together. Exit codes: 0 clean stop, 1 runtime failure,
 // 2 bad configuration or command line.
+#include <spdlog/spdlog.h>
+
 #include <csignal>
 #include <cstdio>
 #include <exception>
-#include <spdlog/spdlog.h>
 
 #include "contourd/daemon/app.hpp"
 #include "contourd/daemon/config.hpp"
 #include "contourd/daemon/logging.hpp"
-
 #include "contourd/version.hpp"
 
 int main(int argc, char** argv) {
@@ -41,7 +41,8 @@ int main(int argc, char** argv) {
     }
     for (const auto& n : notes) spdlog::info("{}", n);
     spdlog::info("contourd {} starting{}", CONTOURD_VERSION,
-                 config.config_file.empty() ? std::string(" (no config file)") : " with " + config.config_file);
+                 config.config_file.empty() ? std::string(" (no config file)")
+                                            : " with " + config.config_file);
     App app(std::move(config));
     return app.run();
   } catch (const ConfigError& e) {

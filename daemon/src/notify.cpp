@@ -1,10 +1,10 @@
 #include "contourd/daemon/notify.hpp"
 
+#include <spdlog/spdlog.h>
 #include <systemd/sd-daemon.h>
 
 #include <cstdint>
 #include <cstdlib>
-#include <spdlog/spdlog.h>
 
 namespace contourd::daemon {
 

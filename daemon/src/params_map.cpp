@@ -1,7 +1,8 @@
 #include "contourd/daemon/params_map.hpp"
 
-#include <cmath>
 #include <fmt/format.h>
+
+#include <cmath>
 
 #include "contourd/tracker/params_visit.hpp"
 
@@ -53,9 +54,8 @@ std::string set_param(TrackerParams& p, std::string_view name, double value) {
 
 std::map<std::string, double> params_to_map(const TrackerParams& p) {
   std::map<std::string, double> out;
-  tracker::visit_params(p, [&](const char* name, const auto& field) {
-    out[name] = static_cast<double>(field);
-  });
+  tracker::visit_params(
+      p, [&](const char* name, const auto& field) { out[name] = static_cast<double>(field); });
   return out;
 }
 

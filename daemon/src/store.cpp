@@ -1,13 +1,13 @@
 #include "contourd/daemon/store.hpp"
 
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
 #include <sqlite3.h>
 
 #include <chrono>
 #include <cmath>
 #include <cstring>
-#include <fmt/format.h>
 #include <nlohmann/json.hpp>
-#include <spdlog/spdlog.h>
 #include <stdexcept>
 
 #include "contourd/daemon/params_map.hpp"
@@ -24,13 +24,22 @@ class Stmt {
   ~Stmt() { sqlite3_finalize(s_); }
   Stmt(const Stmt&) = delete;
   Stmt& operator=(const Stmt&) = delete;
-  Stmt& bind(int i, std::int64_t v) { check(sqlite3_bind_int64(s_, i, v)); return *this; }
-  Stmt& bind(int i, double v) { check(sqlite3_bind_double(s_, i, v)); return *this; }
+  Stmt& bind(int i, std::int64_t v) {
+    check(sqlite3_bind_int64(s_, i, v));
+    return *this;
+  }
+  Stmt& bind(int i, double v) {
+    check(sqlite3_bind_double(s_, i, v));
+    return *this;
+  }
   Stmt& bind(int i, const std::string& v) {
     check(sqlite3_bind_text(s_, i, v.data(), static_cast<int>(v.size()), SQLITE_TRANSIENT));
     return *this;
   }
-  Stmt& bind_blob(int i, const void* p, int n) { check(sqlite3_bind_blob(s_, i, p, n, SQLITE_TRANSIENT)); return *this; }
+  Stmt& bind_blob(int i, const void* p, int n) {
+    check(sqlite3_bind_blob(s_, i, p, n, SQLITE_TRANSIENT));
+    return *this;
+  }
   /// true: a row is available.
   bool step() {
     const int r = sqlite3_step(s_);
@@ -38,18 +47,25 @@ class Stmt {
     if (r == SQLITE_DONE) return false;
     throw std::runtime_error(fmt::format("store: {}", sqlite3_errmsg(db_)));
   }
-  void reset() { sqlite3_reset(s_); sqlite3_clear_bindings(s_); }
+  void reset() {
+    sqlite3_reset(s_);
+    sqlite3_clear_bindings(s_);
+  }
   std::int64_t i64(int c) { return sqlite3_column_int64(s_, c); }
   double d(int c) { return sqlite3_column_double(s_, c); }
   std::string text(int c) {
     const auto* t = sqlite3_column_text(s_, c);
     return t == nullptr ? std::string() : std::string(reinterpret_cast<const char*>(t));
   }
-  const void* blob(int c, int& n) { n = sqlite3_column_bytes(s_, c); return sqlite3_column_blob(s_, c); }
+  const void* blob(int c, int& n) {
+    n = sqlite3_column_bytes(s_, c);
+    return sqlite3_column_blob(s_, c);
+  }
 
  private:
   void check(int r) {
-    if (r != SQLITE_OK) throw std::runtime_error(fmt::format("store: bind: {}", sqlite3_errmsg(db_)));
+    if (r != SQLITE_OK)
+      throw std::runtime_error(fmt::format("store: bind: {}", sqlite3_errmsg(db_)));
   }
   sqlite3* db_;
   sqlite3_stmt* s_ = nullptr;
@@ -103,16 +119,20 @@ tracker::TrackerParams params_from_json(const std::string& text) {
   const auto j = nlohmann::json::parse(text, nullptr, false);
   if (!j.is_object()) return p;
   for (auto it = j.begin(); it != j.end(); ++it) {
-    if (it.key() == "mode") p.mode = it.value() == "stepwise" ? tracker::Mode::kStepwise : tracker::Mode::kContinuous;
-    else if (it.key() == "direction") p.direction = it.value() == "ccw" ? tracker::Direction::kCcw : tracker::Direction::kCw;
-    else if (it.value().is_number()) (void)set_param(p, it.key(), it.value().get<double>());
+    if (it.key() == "mode")
+      p.mode = it.value() == "stepwise" ? tracker::Mode::kStepwise : tracker::Mode::kContinuous;
+    else if (it.key() == "direction")
+      p.direction = it.value() == "ccw" ? tracker::Direction::kCcw : tracker::Direction::kCw;
+    else if (it.value().is_number())
+      (void)set_param(p, it.key(), it.value().get<double>());
   }
   return p;
 }
 
 constexpr const char* kMetaColumns =
     "id, name, created_unix_ms, mode, direction, params_json, start_x_m, start_y_m, heading_rad, "
-    "backend, object, in_progress, closed, complete, fault, fault_message, perimeter_m, duration_s, "
+    "backend, object, in_progress, closed, complete, fault, fault_message, perimeter_m, "
+    "duration_s, "
     "point_count, joint_count";
 
 ContourMeta read_meta(Stmt& s) {
@@ -143,7 +163,8 @@ ContourMeta read_meta(Stmt& s) {
 }  // namespace
 
 Store::Store(const std::string& path) : path_(path) {
-  if (sqlite3_open_v2(path.c_str(), &db_, SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_FULLMUTEX,
+  if (sqlite3_open_v2(path.c_str(), &db_,
+                      SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_FULLMUTEX,
                       nullptr) != SQLITE_OK) {
     const std::string msg = db_ ? sqlite3_errmsg(db_) : "out of memory";
     sqlite3_close(db_);
@@ -189,8 +210,10 @@ void Store::migrate() {
     if (s.step()) version = static_cast<int>(s.i64(0));
   }
   if (version > kSchemaVersion)
-    throw std::runtime_error(fmt::format("schema version {} is newer than this contourd ({}); "
-                                         "use a newer contourd or another --db", version, kSchemaVersion));
+    throw std::runtime_error(
+        fmt::format("schema version {} is newer than this contourd ({}); "
+                    "use a newer contourd or another --db",
+                    version, kSchemaVersion));
   // Each step moves the schema from version i to i + 1 in one transaction.
   static const char* const kSteps[] = {kSchemaV1};
   for (int v = version; v < kSchemaVersion; ++v) {
@@ -211,11 +234,14 @@ int Store::mark_interrupted() {
   std::lock_guard lock(mutex_);
   exec("BEGIN IMMEDIATE");
   try {
-    exec("UPDATE contours SET point_count = (SELECT COUNT(*) FROM points WHERE contour_id = contours.id) "
-         "WHERE in_progress = 1");
-    Stmt s(db_, "UPDATE contours SET in_progress = 0, complete = 0, fault = ?, "
-                "fault_message = 'interrupted: contourd stopped unexpectedly while recording' "
-                "WHERE in_progress = 1");
+    exec(
+        "UPDATE contours SET point_count = (SELECT COUNT(*) FROM points WHERE contour_id = "
+        "contours.id) "
+        "WHERE in_progress = 1");
+    Stmt s(db_,
+           "UPDATE contours SET in_progress = 0, complete = 0, fault = ?, "
+           "fault_message = 'interrupted: contourd stopped unexpectedly while recording' "
+           "WHERE in_progress = 1");
     s.bind(1, static_cast<std::int64_t>(StoredFault::kCrash));
     s.step();
     const int n = sqlite3_changes(db_);
@@ -229,12 +255,20 @@ int Store::mark_interrupted() {
 
 std::int64_t Store::create_contour(const ContourMeta& m) {
   std::lock_guard lock(mutex_);
-  Stmt s(db_, "INSERT INTO contours (name, created_unix_ms, mode, direction, params_json, start_x_m, "
-              "start_y_m, heading_rad, backend, object, joint_count) VALUES (?,?,?,?,?,?,?,?,?,?,?)");
-  s.bind(1, m.name).bind(2, m.created_unix_ms).bind(3, std::string(to_string(m.params.mode)))
-      .bind(4, std::string(to_string(m.params.direction))).bind(5, params_json(m.params))
-      .bind(6, m.start_x_m).bind(7, m.start_y_m).bind(8, m.heading_rad).bind(9, m.backend)
-      .bind(10, m.object).bind(11, static_cast<std::int64_t>(m.joint_count));
+  Stmt s(db_,
+         "INSERT INTO contours (name, created_unix_ms, mode, direction, params_json, start_x_m, "
+         "start_y_m, heading_rad, backend, object, joint_count) VALUES (?,?,?,?,?,?,?,?,?,?,?)");
+  s.bind(1, m.name)
+      .bind(2, m.created_unix_ms)
+      .bind(3, std::string(to_string(m.params.mode)))
+      .bind(4, std::string(to_string(m.params.direction)))
+      .bind(5, params_json(m.params))
+      .bind(6, m.start_x_m)
+      .bind(7, m.start_y_m)
+      .bind(8, m.heading_rad)
+      .bind(9, m.backend)
+      .bind(10, m.object)
+      .bind(11, static_cast<std::int64_t>(m.joint_count));
   s.step();
   return sqlite3_last_insert_rowid(db_);
 }
@@ -244,13 +278,22 @@ void Store::append_points(std::int64_t id, std::span<const tracker::ContourPoint
   std::lock_guard lock(mutex_);
   exec("BEGIN IMMEDIATE");
   try {
-    Stmt s(db_, "INSERT OR REPLACE INTO points (contour_id, seq, t_s, x_m, y_m, raw_x_m, raw_y_m, fx_n, "
-                "fy_n, normal_x, normal_y, q_rad) VALUES (?,?,?,?,?,?,?,?,?,?,?,?)");
+    Stmt s(db_,
+           "INSERT OR REPLACE INTO points (contour_id, seq, t_s, x_m, y_m, raw_x_m, raw_y_m, fx_n, "
+           "fy_n, normal_x, normal_y, q_rad) VALUES (?,?,?,?,?,?,?,?,?,?,?,?)");
     for (const auto& p : points) {
       s.reset();
-      s.bind(1, id).bind(2, static_cast<std::int64_t>(p.seq)).bind(3, p.t_s).bind(4, p.p_m.x)
-          .bind(5, p.p_m.y).bind(6, p.p_raw_m.x).bind(7, p.p_raw_m.y).bind(8, p.f_table_n.x)
-          .bind(9, p.f_table_n.y).bind(10, p.n_in.x).bind(11, p.n_in.y)
+      s.bind(1, id)
+          .bind(2, static_cast<std::int64_t>(p.seq))
+          .bind(3, p.t_s)
+          .bind(4, p.p_m.x)
+          .bind(5, p.p_m.y)
+          .bind(6, p.p_raw_m.x)
+          .bind(7, p.p_raw_m.y)
+          .bind(8, p.f_table_n.x)
+          .bind(9, p.f_table_n.y)
+          .bind(10, p.n_in.x)
+          .bind(11, p.n_in.y)
           .bind_blob(12, p.q_rad.v.data(), static_cast<int>(p.q_rad.n * sizeof(double)));
       s.step();
     }
@@ -275,19 +318,29 @@ void Store::finish_contour(std::int64_t id, bool closed, bool complete, int faul
     double x0 = 0, y0 = 0, px = 0, py = 0;
     while (s.step()) {
       const double x = s.d(0), y = s.d(1);
-      if (n == 0) { x0 = x; y0 = y; }
-      else perimeter += std::hypot(x - px, y - py);
+      if (n == 0) {
+        x0 = x;
+        y0 = y;
+      } else
+        perimeter += std::hypot(x - px, y - py);
       px = x;
       py = y;
       ++n;
     }
     if (closed && n > 2) perimeter += std::hypot(x0 - px, y0 - py);
   }
-  Stmt u(db_, "UPDATE contours SET in_progress = 0, closed = ?, complete = ?, fault = ?, fault_message = ?, "
-              "duration_s = ?, perimeter_m = ?, point_count = ? WHERE id = ?");
-  u.bind(1, static_cast<std::int64_t>(closed)).bind(2, static_cast<std::int64_t>(complete))
-      .bind(3, static_cast<std::int64_t>(fault)).bind(4, fault_message).bind(5, duration_s)
-      .bind(6, perimeter).bind(7, n).bind(8, id);
+  Stmt u(db_,
+         "UPDATE contours SET in_progress = 0, closed = ?, complete = ?, fault = ?, fault_message "
+         "= ?, "
+         "duration_s = ?, perimeter_m = ?, point_count = ? WHERE id = ?");
+  u.bind(1, static_cast<std::int64_t>(closed))
+      .bind(2, static_cast<std::int64_t>(complete))
+      .bind(3, static_cast<std::int64_t>(fault))
+      .bind(4, fault_message)
+      .bind(5, duration_s)
+      .bind(6, perimeter)
+      .bind(7, n)
+      .bind(8, id);
   u.step();
 }
 
@@ -301,7 +354,8 @@ std::optional<ContourMeta> Store::get(std::int64_t id) {
 
 std::vector<ContourMeta> Store::list(std::uint32_t offset, std::uint32_t limit) {
   std::lock_guard lock(mutex_);
-  Stmt s(db_, fmt::format("SELECT {} FROM contours ORDER BY id DESC LIMIT ? OFFSET ?", kMetaColumns).c_str());
+  Stmt s(db_, fmt::format("SELECT {} FROM contours ORDER BY id DESC LIMIT ? OFFSET ?", kMetaColumns)
+                  .c_str());
   s.bind(1, static_cast<std::int64_t>(limit)).bind(2, static_cast<std::int64_t>(offset));
   std::vector<ContourMeta> out;
   while (s.step()) out.push_back(read_meta(s));
@@ -314,11 +368,16 @@ std::uint32_t Store::count() {
   return s.step() ? static_cast<std::uint32_t>(s.i64(0)) : 0;
 }
 
-std::vector<tracker::ContourPoint> Store::points(std::int64_t id, std::uint32_t offset, std::uint32_t limit) {
+std::vector<tracker::ContourPoint> Store::points(std::int64_t id, std::uint32_t offset,
+                                                 std::uint32_t limit) {
   std::lock_guard lock(mutex_);
-  Stmt s(db_, "SELECT seq, t_s, x_m, y_m, raw_x_m, raw_y_m, fx_n, fy_n, normal_x, normal_y, q_rad FROM points "
-              "WHERE contour_id = ? ORDER BY seq LIMIT ? OFFSET ?");
-  s.bind(1, id).bind(2, static_cast<std::int64_t>(limit)).bind(3, static_cast<std::int64_t>(offset));
+  Stmt s(db_,
+         "SELECT seq, t_s, x_m, y_m, raw_x_m, raw_y_m, fx_n, fy_n, normal_x, normal_y, q_rad FROM "
+         "points "
+         "WHERE contour_id = ? ORDER BY seq LIMIT ? OFFSET ?");
+  s.bind(1, id)
+      .bind(2, static_cast<std::int64_t>(limit))
+      .bind(3, static_cast<std::int64_t>(offset));
   std::vector<tracker::ContourPoint> out;
   while (s.step()) {
     tracker::ContourPoint p;
@@ -330,7 +389,8 @@ std::vector<tracker::ContourPoint> Store::points(std::int64_t id, std::uint32_t 
     p.n_in = {s.d(8), s.d(9)};
     int n = 0;
     const void* b = s.blob(10, n);
-    p.q_rad.n = std::min<std::size_t>(static_cast<std::size_t>(n) / sizeof(double), tracker::kMaxJoints);
+    p.q_rad.n =
+        std::min<std::size_t>(static_cast<std::size_t>(n) / sizeof(double), tracker::kMaxJoints);
     if (b != nullptr) std::memcpy(p.q_rad.v.data(), b, p.q_rad.n * sizeof(double));
     out.push_back(p);
   }
@@ -362,7 +422,9 @@ void StoreWriter::stop() {
 }
 
 std::uint64_t StoreWriter::committed(std::int64_t id) const noexcept {
-  return last_id_.load(std::memory_order_acquire) == id ? last_committed_.load(std::memory_order_acquire) : 0;
+  return last_id_.load(std::memory_order_acquire) == id
+             ? last_committed_.load(std::memory_order_acquire)
+             : 0;
 }
 
 std::string StoreWriter::last_error() const {

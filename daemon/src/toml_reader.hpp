@@ -2,11 +2,12 @@
 // Private to the daemon library: typed reads of TOML values that throw ConfigError naming
 // "FILE:LINE:COL: key must be ..." (config.cpp and hardware_config.cpp share it).
 
+#include <fmt/format.h>
+#include <toml++/toml.h>
+
 #include <cmath>
 #include <cstdint>
-#include <fmt/format.h>
 #include <string>
-#include <toml++/toml.h>
 
 #include "contourd/daemon/config.hpp"
 

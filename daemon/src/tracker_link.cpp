@@ -1,5 +1,3 @@
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
-
 #include "contourd/daemon/tracker_link.hpp"
 
 #include <unistd.h>
@@ -9,6 +7,7 @@
 #include <boost/asio/use_awaitable.hpp>
 #include <cerrno>
 #include <system_error>
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 
 namespace contourd::daemon {
 

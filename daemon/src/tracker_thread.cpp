@@ -1,5 +1,6 @@
 #include "contourd/daemon/tracker_thread.hpp"
 
+#include <fmt/format.h>
 #include <pthread.h>
 #include <sched.h>
 #include <sys/eventfd.h>
@@ -11,7 +12,6 @@
 #include <chrono>
 #include <cmath>
 #include <cstring>
-#include <fmt/format.h>
 #include <future>
 #include <system_error>
 #include <utility>
@@ -32,7 +32,10 @@ void sleep_until_s(double t_s) noexcept {
   timespec ts{};
   ts.tv_sec = static_cast<time_t>(t_s);
   ts.tv_nsec = static_cast<long>((t_s - static_cast<double>(ts.tv_sec)) * 1e9);
-  if (ts.tv_nsec >= 1000000000L) { ts.tv_sec += 1; ts.tv_nsec -= 1000000000L; }
+  if (ts.tv_nsec >= 1000000000L) {
+    ts.tv_sec += 1;
+    ts.tv_nsec -= 1000000000L;
+  }
   while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, nullptr) == EINTR) {
   }
 }
@@ -59,13 +62,18 @@ Activity activity_of(Phase p) noexcept {
     case Phase::kApproach:
     case Phase::kAcquire:
     case Phase::kTrace:
-    case Phase::kRetreat: return Activity::kTracing;
-    case Phase::kReplay: return Activity::kReplaying;
-    case Phase::kHoming: return Activity::kHoming;
-    case Phase::kFault: return Activity::kFault;
+    case Phase::kRetreat:
+      return Activity::kTracing;
+    case Phase::kReplay:
+      return Activity::kReplaying;
+    case Phase::kHoming:
+      return Activity::kHoming;
+    case Phase::kFault:
+      return Activity::kFault;
     case Phase::kIdle:
     case Phase::kClosed:
-    case Phase::kDone: return Activity::kIdle;
+    case Phase::kDone:
+      return Activity::kIdle;
   }
   return Activity::kIdle;
 }
@@ -96,9 +104,13 @@ void TrackerChannel::wake_io() noexcept {
 }
 
 TrackerThread::TrackerThread(drivers::Backend& backend, const tracker::Kinematics& arm,
-                             std::unique_ptr<tracker::Tracker> initial, rt::SpscRing<StoreRecord>& store_ring,
-                             Options options)
-    : backend_(backend), arm_(arm), tracker_(std::move(initial)), store_ring_(store_ring), options_(options) {
+                             std::unique_ptr<tracker::Tracker> initial,
+                             rt::SpscRing<StoreRecord>& store_ring, Options options)
+    : backend_(backend),
+      arm_(arm),
+      tracker_(std::move(initial)),
+      store_ring_(store_ring),
+      options_(options) {
   snap_.mode = tracker_->params().mode;
 }
 
@@ -114,14 +126,16 @@ std::vector<std::string> TrackerThread::start() {
       sp.sched_priority = options_.rt_priority;
       const int r = pthread_setschedparam(pthread_self(), SCHED_FIFO, &sp);
       if (r != 0)
-        setup_warnings_.push_back(fmt::format(
-            "tracker thread: SCHED_FIFO priority {} not permitted ({}); running with normal scheduling",
-            options_.rt_priority, std::strerror(r)));
+        setup_warnings_.push_back(
+            fmt::format("tracker thread: SCHED_FIFO priority {} not permitted ({}); running with "
+                        "normal scheduling",
+                        options_.rt_priority, std::strerror(r)));
       if (mlockall(MCL_CURRENT | MCL_FUTURE) != 0)
-        setup_warnings_.push_back(fmt::format("tracker thread: mlockall failed ({}); memory may page",
-                                              std::strerror(errno)));
+        setup_warnings_.push_back(fmt::format(
+            "tracker thread: mlockall failed ({}); memory may page", std::strerror(errno)));
     } else {
-      setup_warnings_.push_back("tracker thread: real-time scheduling disabled by tracker.realtime = false");
+      setup_warnings_.push_back(
+          "tracker thread: real-time scheduling disabled by tracker.realtime = false");
     }
     try {
       backend_.prepare_thread();
@@ -222,8 +236,10 @@ void TrackerThread::handle_command(TrackerCommand& c) noexcept {
                    reply(id, true, "emergency stop: holding position");
                  },
                  [&](command::ResetFault&) {
-                   if (tracker_->reset_fault()) reply(id, true, "fault reset");
-                   else reply(id, false, "not in fault (or the arm is not backed off yet)");
+                   if (tracker_->reset_fault())
+                     reply(id, true, "fault reset");
+                   else
+                     reply(id, false, "not in fault (or the arm is not backed off yet)");
                  },
              },
              c.body);
@@ -285,7 +301,8 @@ void TrackerThread::run() noexcept {
   const bool lockstep = backend_.lockstep();
   const double period_s = options_.period_s;
   const bool max_speed = lockstep && options_.sim_speed <= 0.0;
-  const double wall_period_s = lockstep && options_.sim_speed > 0.0 ? period_s / options_.sim_speed : period_s;
+  const double wall_period_s =
+      lockstep && options_.sim_speed > 0.0 ? period_s / options_.sim_speed : period_s;
 
   drivers::JointState js;
   drivers::ForceReading fr;
@@ -361,8 +378,10 @@ void TrackerThread::run() noexcept {
         last_phase_ = out.phase;
       }
       if (contour_id_ != 0) {
-        if (!ends_trace(out.phase)) trace_seen_active_ = true;
-        else if (trace_seen_active_ || out.phase == Phase::kFault) end_contour(out);
+        if (!ends_trace(out.phase))
+          trace_seen_active_ = true;
+        else if (trace_seen_active_ || out.phase == Phase::kFault)
+          end_contour(out);
       }
     }
 

@@ -6,11 +6,14 @@ namespace contourd::daemon {
 
 std::string word(const TrackerNote& note) {
   switch (note.kind) {
-    case TrackerNote::Kind::kNone: return {};
-    case TrackerNote::Kind::kTransition: return tracker::word_transition(note.transition);
+    case TrackerNote::Kind::kNone:
+      return {};
+    case TrackerNote::Kind::kTransition:
+      return tracker::word_transition(note.transition);
     case TrackerNote::Kind::kShutdown:
       return "contourd stopped during the trace: retreated safely";
-    case TrackerNote::Kind::kClientAbort: return "aborted by a client";
+    case TrackerNote::Kind::kClientAbort:
+      return "aborted by a client";
   }
   return {};
 }

@@ -4,10 +4,14 @@ namespace contourd::drivers {
 
 const char* to_string(DeviceState s) noexcept {
   switch (s) {
-    case DeviceState::kUnconfigured: return "unconfigured";
-    case DeviceState::kInactive: return "inactive";
-    case DeviceState::kActive: return "active";
-    case DeviceState::kFault: return "fault";
+    case DeviceState::kUnconfigured:
+      return "unconfigured";
+    case DeviceState::kInactive:
+      return "inactive";
+    case DeviceState::kActive:
+      return "active";
+    case DeviceState::kFault:
+      return "fault";
   }
   return "unknown";
 }

@@ -24,7 +24,8 @@ namespace contourd::drivers::detail {
 class SerialDevice : public LifecycleDevice {
  public:
   SerialDevice(std::string name, const serial::SerialConfig& serial, LogSink sink)
-      : LifecycleDevice(std::move(name) + " " + serial.path + ": ", std::move(sink)), link(serial) {}
+      : LifecycleDevice(std::move(name) + " " + serial.path + ": ", std::move(sink)),
+        link(serial) {}
   ~SerialDevice() override { stop_thread(); }
   [[nodiscard]] std::string link_message() const {
     return "serial " + link.config().path + ": " + link.link_error().message();
@@ -33,9 +34,11 @@ class SerialDevice : public LifecycleDevice {
   /// Sleeps `s` seconds, waking early when stop is set.
   void sleep_interruptible(double s) {
     using Steady = std::chrono::steady_clock;
-    const auto until = Steady::now() + std::chrono::duration_cast<Steady::duration>(std::chrono::duration<double>(s));
+    const auto until = Steady::now() + std::chrono::duration_cast<Steady::duration>(
+                                           std::chrono::duration<double>(s));
     while (!stop && Steady::now() < until) {
-      std::this_thread::sleep_for(std::min<Steady::duration>(until - Steady::now(), std::chrono::milliseconds(10)));
+      std::this_thread::sleep_for(
+          std::min<Steady::duration>(until - Steady::now(), std::chrono::milliseconds(10)));
     }
   }
 

@@ -11,7 +11,8 @@ namespace {
 
 std::string_view trim(std::string_view s) {
   while (!s.empty() && (s.front() == ' ' || s.front() == '\t')) s.remove_prefix(1);
-  while (!s.empty() && (s.back() == ' ' || s.back() == '\t' || s.back() == '\r')) s.remove_suffix(1);
+  while (!s.empty() && (s.back() == ' ' || s.back() == '\t' || s.back() == '\r'))
+    s.remove_suffix(1);
   return s;
 }
 
@@ -20,8 +21,8 @@ std::vector<std::string_view> split(std::string_view line) {
   std::size_t start = 0;
   for (;;) {
     const std::size_t comma = line.find(',', start);
-    out.push_back(trim(line.substr(start, comma == std::string_view::npos ? std::string_view::npos
-                                                                           : comma - start)));
+    out.push_back(trim(line.substr(
+        start, comma == std::string_view::npos ? std::string_view::npos : comma - start)));
     if (comma == std::string_view::npos) break;
     start = comma + 1;
   }
@@ -51,27 +52,35 @@ std::vector<tracker::Vec2> parse_contour_csv(std::string_view text, std::string_
     if (!have_header) {
       bool fx = false, fy = false;
       for (std::size_t i = 0; i < cells.size(); ++i) {
-        if (cells[i] == x_column) { ix = i; fx = true; }
-        if (cells[i] == y_column) { iy = i; fy = true; }
+        if (cells[i] == x_column) {
+          ix = i;
+          fx = true;
+        }
+        if (cells[i] == y_column) {
+          iy = i;
+          fy = true;
+        }
       }
       if (!fx || !fy)
-        fail(source_name, line_no, "header has no column \"" + std::string(fx ? y_column : x_column) +
-                                       "\" (expected seq,t_s,x_mm,y_mm,raw_x_mm,raw_y_mm,...)");
+        fail(source_name, line_no,
+             "header has no column \"" + std::string(fx ? y_column : x_column) +
+                 "\" (expected seq,t_s,x_mm,y_mm,raw_x_mm,raw_y_mm,...)");
       fields = cells.size();
       have_header = true;
       continue;
     }
     if (cells.size() != fields)
-      fail(source_name, line_no, "expected " + std::to_string(fields) + " fields, got " +
-                                     std::to_string(cells.size()));
+      fail(source_name, line_no,
+           "expected " + std::to_string(fields) + " fields, got " + std::to_string(cells.size()));
     double v[2] = {0.0, 0.0};
     const std::size_t idx[2] = {ix, iy};
     for (int k = 0; k < 2; ++k) {
       const std::string_view cell = cells[idx[k]];
       const auto r = std::from_chars(cell.data(), cell.data() + cell.size(), v[k]);
       if (r.ec != std::errc() || r.ptr != cell.data() + cell.size() || !std::isfinite(v[k]))
-        fail(source_name, line_no, "field \"" + std::string(k == 0 ? x_column : y_column) +
-                                       "\" is not a finite number: \"" + std::string(cell) + "\"");
+        fail(source_name, line_no,
+             "field \"" + std::string(k == 0 ? x_column : y_column) +
+                 "\" is not a finite number: \"" + std::string(cell) + "\"");
     }
     points.push_back({v[0] * 1e-3, v[1] * 1e-3});
   }

@@ -155,10 +155,10 @@ class CanHub {
   void set_paused(int key, bool paused) noexcept;
   [[nodiscard]] const std::string& path() const noexcept { return path_; }
 
-  std::uint64_t frames_in = 0;     ///< records received from peers
-  std::uint64_t deliveries = 0;    ///< records written to peers
-  std::uint64_t bad_records = 0;   ///< records that were not 16 bytes
-  std::uint64_t overruns = 0;      ///< frames lost because a peer's queue was full
+  std::uint64_t frames_in = 0;    ///< records received from peers
+  std::uint64_t deliveries = 0;   ///< records written to peers
+  std::uint64_t bad_records = 0;  ///< records that were not 16 bytes
+  std::uint64_t overruns = 0;     ///< frames lost because a peer's queue was full
   std::uint64_t accepted = 0;
 
  private:

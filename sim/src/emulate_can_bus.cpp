@@ -17,7 +17,8 @@
 
 namespace contourd::sim::detail {
 
-// ---- ATI Net F/T, short format -------------------------------------------------------------------
+// ---- ATI Net F/T, short format
+// -------------------------------------------------------------------
 
 std::array<double, 6> AtiServer::raw() const noexcept {
   const auto& r = reading_;
@@ -29,7 +30,8 @@ drivers::ati::ShortSample AtiServer::current() const noexcept {
   const auto v = raw();
   for (std::size_t i = 0; i < 6; ++i) {
     const double c = (v[i] - bias_[i]) * (i < 3 ? cpf_ : cpt_);
-    s.counts[i] = static_cast<std::int16_t>(std::clamp<long>(std::lround(std::clamp(c, -1e6, 1e6)), -32767L, 32767L));
+    s.counts[i] = static_cast<std::int16_t>(
+        std::clamp<long>(std::lround(std::clamp(c, -1e6, 1e6)), -32767L, 32767L));
   }
   s.status = status_;
   s.sample_number = sample_;
@@ -37,7 +39,8 @@ drivers::ati::ShortSample AtiServer::current() const noexcept {
 }
 
 void AtiServer::receive(const Frame& f, std::vector<Frame>& out) {
-  if (silent_ || f.is_error() || f.is_extended() || f.is_remote() || f.id != base_ || f.len != 1) return;
+  if (silent_ || f.is_error() || f.is_extended() || f.is_remote() || f.id != base_ || f.len != 1)
+    return;
   if (f.data[0] == drivers::ati::kRequestShort) {
     ++requests;
     const auto s = current();
@@ -49,20 +52,23 @@ void AtiServer::receive(const Frame& f, std::vector<Frame>& out) {
   }
 }
 
-// ---- the hub -------------------------------------------------------------------------------------
+// ---- the hub
+// -------------------------------------------------------------------------------------
 
 CanHub::CanHub(std::string path) : path_(std::move(path)) {
   ::sockaddr_un addr{};
   addr.sun_family = AF_UNIX;
   if (path_.empty() || path_.size() >= sizeof(addr.sun_path)) {
-    throw std::runtime_error("CAN bus emulator: socket path '" + path_ + "' is empty or longer than " +
+    throw std::runtime_error("CAN bus emulator: socket path '" + path_ +
+                             "' is empty or longer than " +
                              std::to_string(sizeof(addr.sun_path) - 1) + " bytes");
   }
   std::memcpy(addr.sun_path, path_.c_str(), path_.size() + 1);
-  struct stat st{};
+  struct stat st {};
   if (::lstat(path_.c_str(), &st) == 0 && S_ISSOCK(st.st_mode)) ::unlink(path_.c_str());  // stale
   listen_fd_ = ::socket(AF_UNIX, SOCK_SEQPACKET | SOCK_NONBLOCK | SOCK_CLOEXEC, 0);
-  if (listen_fd_ < 0) throw std::runtime_error(std::string("CAN bus emulator: socket: ") + std::strerror(errno));
+  if (listen_fd_ < 0)
+    throw std::runtime_error(std::string("CAN bus emulator: socket: ") + std::strerror(errno));
   if (::bind(listen_fd_, reinterpret_cast<const ::sockaddr*>(&addr), sizeof addr) != 0 ||
       ::listen(listen_fd_, 16) != 0) {
     const std::string err = std::strerror(errno);
@@ -83,7 +89,8 @@ CanHub::~CanHub() {
 void CanHub::add_poll_fds(std::vector<pollfd>& fds) const {
   fds.push_back({listen_fd_, POLLIN, 0});
   for (const auto& p : peers_) {
-    fds.push_back({p.fd, static_cast<short>((p.paused ? 0 : POLLIN) | (p.queue.empty() ? 0 : POLLOUT)), 0});
+    fds.push_back(
+        {p.fd, static_cast<short>((p.paused ? 0 : POLLIN) | (p.queue.empty() ? 0 : POLLOUT)), 0});
   }
 }
 
@@ -232,8 +239,10 @@ void CanBus::deliver(const Frame& f, int from, double now_s) {
 void CanBus::emit(double t_s) {
   for (const auto& f : node_out_) {
     ++frames_out;
-    if (paced()) queue_.push_back({f, 0, t_s});
-    else deliver(f, 0, t_s);
+    if (paced())
+      queue_.push_back({f, 0, t_s});
+    else
+      deliver(f, 0, t_s);
   }
   node_out_.clear();
 }
@@ -270,8 +279,7 @@ double CanBus::pump(double now_s) {
     std::size_t pick = queue_.size();
     for (std::size_t i = 0; i < queue_.size(); ++i) {
       if (queue_[i].t_s > start_s) continue;
-      if (pick == queue_.size() ||
-          arbitration_key(queue_[i].f) < arbitration_key(queue_[pick].f)) {
+      if (pick == queue_.size() || arbitration_key(queue_[i].f) < arbitration_key(queue_[pick].f)) {
         pick = i;
       }
     }

@@ -15,8 +15,10 @@ namespace contourd::sim::detail {
 namespace bytes = drivers::bytes;
 
 std::int32_t drive_counts_from_rad(const EmulatedDrive& d, double rad) noexcept {
-  const double c = std::round(rad * d.gear_ratio * d.counts_per_revolution / (2.0 * std::numbers::pi));
-  return static_cast<std::int32_t>(d.zero_offset_counts + d.direction * static_cast<std::int64_t>(c));
+  const double c =
+      std::round(rad * d.gear_ratio * d.counts_per_revolution / (2.0 * std::numbers::pi));
+  return static_cast<std::int32_t>(d.zero_offset_counts +
+                                   d.direction * static_cast<std::int64_t>(c));
 }
 
 double drive_rad_from_counts(const EmulatedDrive& d, double counts) noexcept {
@@ -24,21 +26,26 @@ double drive_rad_from_counts(const EmulatedDrive& d, double counts) noexcept {
          (d.gear_ratio * d.counts_per_revolution);
 }
 
-CanopenServer::CanopenServer(std::vector<EmulatedDrive> drives, std::span<const tracker::JointSpec> joints) {
+CanopenServer::CanopenServer(std::vector<EmulatedDrive> drives,
+                             std::span<const tracker::JointSpec> joints) {
   nodes_.resize(drives.size());
   for (std::size_t i = 0; i < drives.size(); ++i) {
     Node& n = nodes_[i];
     n.cfg = drives[i];
     if (!co::valid_node_id(n.cfg.node_id)) {
-      throw std::invalid_argument("CAN emulator: node ID " + std::to_string(n.cfg.node_id) + " is not 1..127");
+      throw std::invalid_argument("CAN emulator: node ID " + std::to_string(n.cfg.node_id) +
+                                  " is not 1..127");
     }
-    if (n.cfg.counts_per_revolution <= 0 || !(n.cfg.gear_ratio > 0.0) || (n.cfg.direction != 1 && n.cfg.direction != -1)) {
-      throw std::invalid_argument("CAN emulator: node " + std::to_string(n.cfg.node_id) +
-                                  ": counts_per_revolution and gear_ratio must be > 0, direction +1 or -1");
+    if (n.cfg.counts_per_revolution <= 0 || !(n.cfg.gear_ratio > 0.0) ||
+        (n.cfg.direction != 1 && n.cfg.direction != -1)) {
+      throw std::invalid_argument(
+          "CAN emulator: node " + std::to_string(n.cfg.node_id) +
+          ": counts_per_revolution and gear_ratio must be > 0, direction +1 or -1");
     }
     for (std::size_t j = 0; j < i; ++j) {
       if (nodes_[j].cfg.node_id == n.cfg.node_id) {
-        throw std::invalid_argument("CAN emulator: node ID " + std::to_string(n.cfg.node_id) + " used twice");
+        throw std::invalid_argument("CAN emulator: node ID " + std::to_string(n.cfg.node_id) +
+                                    " used twice");
       }
     }
     if (i < joints.size()) {
@@ -79,7 +86,7 @@ void emcy(CanopenServer& s, CanopenServer::Node& n, std::uint16_t code, std::vec
 }
 
 void reset_node(CanopenServer& s, CanopenServer::Node& n, bool communication_only, double now_s,
-                       std::vector<Frame>& out) {
+                std::vector<Frame>& out) {
   n.reset_od(communication_only);
   n.nmt = NmtState::kPreOperational;
   n.sdo.reset();
@@ -118,7 +125,7 @@ std::uint32_t check_map_entry(CanopenServer::Node& n, std::uint32_t value, bool 
 
 /// Validates and stores a write, with its side effects; returns the abort code (0: done).
 std::uint32_t write_entry(CanopenServer& s, CanopenServer::Node& n, OdEntry& e, std::uint32_t v,
-                                 double now_s, std::vector<Frame>& out) {
+                          double now_s, std::vector<Frame>& out) {
   const std::uint16_t idx = e.index;
   const bool rpdo_comm = idx >= 0x1400 && idx < 0x1400 + kPdos;
   const bool tpdo_comm = idx >= 0x1800 && idx < 0x1800 + kPdos;
@@ -171,11 +178,15 @@ std::uint32_t write_entry(CanopenServer& s, CanopenServer::Node& n, OdEntry& e, 
   e.value = v;
   if (idx == 0x1017) n.next_heartbeat_s = now_s + v * 1e-3;
   if (idx == 0x1016) n.master_seen = n.master_lost = false;
-  if ((rpdo_comm || tpdo_comm) && e.sub == 1 && (old & co::kPdoCobIdInvalid) && !(v & co::kPdoCobIdInvalid)) {
-    if (tpdo_comm) n.tpdo[idx & 0xFF] = {};
-    else n.rpdo[idx & 0xFF] = {};
+  if ((rpdo_comm || tpdo_comm) && e.sub == 1 && (old & co::kPdoCobIdInvalid) &&
+      !(v & co::kPdoCobIdInvalid)) {
+    if (tpdo_comm)
+      n.tpdo[idx & 0xFF] = {};
+    else
+      n.rpdo[idx & 0xFF] = {};
   }
-  if (idx == ds::kModesOfOperation && static_cast<std::int8_t>(old) != static_cast<std::int8_t>(v) &&
+  if (idx == ds::kModesOfOperation &&
+      static_cast<std::int8_t>(old) != static_cast<std::int8_t>(v) &&
       n.state == State::kOperationEnabled) {
     n.pp_pos = n.pp_goal = n.demand_counts;
     n.pp_vel = 0.0;
@@ -184,7 +195,8 @@ std::uint32_t write_entry(CanopenServer& s, CanopenServer::Node& n, OdEntry& e, 
   return 0;
 }
 
-void sdo_server(CanopenServer& s, CanopenServer::Node& n, const Frame& f, double now_s, std::vector<Frame>& out) {
+void sdo_server(CanopenServer& s, CanopenServer::Node& n, const Frame& f, double now_s,
+                std::vector<Frame>& out) {
   co::SdoServer::Hooks hooks;
   hooks.refresh = [&] { n.refresh(); };
   hooks.write = [&](OdEntry& e, std::uint32_t v) { return write_entry(s, n, e, v, now_s, out); };
@@ -196,8 +208,8 @@ void sdo_server(CanopenServer& s, CanopenServer::Node& n, const Frame& f, double
 
 // ---- PDOs --------------------------------------------------------------------------------------
 
-void apply_rpdo(CanopenServer& s, CanopenServer::Node& n, int k, const std::array<std::uint8_t, 8>& data,
-                       double now_s, std::vector<Frame>& out) {
+void apply_rpdo(CanopenServer& s, CanopenServer::Node& n, int k,
+                const std::array<std::uint8_t, 8>& data, double now_s, std::vector<Frame>& out) {
   const auto map = static_cast<std::uint16_t>(0x1600 + k);
   const std::uint32_t count = n.u32(map, 0);
   std::size_t off = 0;
@@ -237,14 +249,15 @@ Frame build_tpdo(CanopenServer::Node& n, int k) noexcept {
     const OdEntry* e = n.entry(m.index, m.sub);
     const std::size_t len = m.bits / 8;
     const std::uint32_t v = e ? e->value : 0;
-    for (std::size_t j = 0; j < len && off < 8; ++j) f.data[off++] = static_cast<std::uint8_t>(v >> (8 * j));
+    for (std::size_t j = 0; j < len && off < 8; ++j)
+      f.data[off++] = static_cast<std::uint8_t>(v >> (8 * j));
   }
   f.len = static_cast<std::uint8_t>(off);
   return f;
 }
 
 void send_tpdo(CanopenServer& s, CanopenServer::Node& n, int k, const Frame& f, double now_s,
-                      std::vector<Frame>& out) {
+               std::vector<Frame>& out) {
   auto& t = n.tpdo[k];
   t.last = f.data;
   t.last_len = f.len;
@@ -270,14 +283,22 @@ void CanopenServer::receive(const Frame& f, double now_s, std::vector<Frame>& ou
     for (auto& n : nodes_) {
       if ((req->node != 0 && req->node != n.cfg.node_id) || n.silent || n.booting) continue;
       switch (req->command) {
-        case co::NmtCommand::kStart: n.nmt = NmtState::kOperational; break;
+        case co::NmtCommand::kStart:
+          n.nmt = NmtState::kOperational;
+          break;
         case co::NmtCommand::kStop:
           n.nmt = NmtState::kStopped;
           n.sdo.reset();
           break;
-        case co::NmtCommand::kEnterPreOperational: n.nmt = NmtState::kPreOperational; break;
-        case co::NmtCommand::kResetNode: reset_node(*this, n, false, now_s, out); break;
-        case co::NmtCommand::kResetCommunication: reset_node(*this, n, true, now_s, out); break;
+        case co::NmtCommand::kEnterPreOperational:
+          n.nmt = NmtState::kPreOperational;
+          break;
+        case co::NmtCommand::kResetNode:
+          reset_node(*this, n, false, now_s, out);
+          break;
+        case co::NmtCommand::kResetCommunication:
+          reset_node(*this, n, true, now_s, out);
+          break;
       }
     }
     return;
@@ -301,7 +322,8 @@ void CanopenServer::receive(const Frame& f, double now_s, std::vector<Frame>& ou
         if (type > 240) continue;
         const Frame t = build_tpdo(n, k);
         if (type == 0) {
-          if (!n.tpdo[k].sent || t.len != n.tpdo[k].last_len || t.data != n.tpdo[k].last) send_tpdo(*this, n, k, t, now_s, out);
+          if (!n.tpdo[k].sent || t.len != n.tpdo[k].last_len || t.data != n.tpdo[k].last)
+            send_tpdo(*this, n, k, t, now_s, out);
         } else if (++n.tpdo[k].syncs >= type) {
           n.tpdo[k].syncs = 0;
           send_tpdo(*this, n, k, t, now_s, out);
@@ -393,7 +415,8 @@ void CanopenServer::tick(double now_s, std::vector<Frame>& out) {
       const double event_s = n.u32(comm, 5) * 1e-3;
       if (now_s - st.last_sent_s < inhibit_s) continue;
       const bool changed = !st.sent || t.len != st.last_len || t.data != st.last;
-      if (changed || (event_s > 0.0 && now_s - st.last_sent_s >= event_s)) send_tpdo(*this, n, k, t, now_s, out);
+      if (changed || (event_s > 0.0 && now_s - st.last_sent_s >= event_s))
+        send_tpdo(*this, n, k, t, now_s, out);
     }
   }
 }
@@ -404,8 +427,9 @@ void CanopenServer::update_present(const drivers::JointState& js) noexcept {
     n.present_rad = js.position_rad[i];
     n.velocity_rad_s = js.velocity_rad_s[i];
     n.actual = drive_counts_from_rad(n.cfg, n.present_rad);
-    n.velocity_counts = static_cast<std::int32_t>(std::lround(
-        n.cfg.direction * n.velocity_rad_s * n.cfg.gear_ratio * n.cfg.counts_per_revolution / (2.0 * std::numbers::pi)));
+    n.velocity_counts = static_cast<std::int32_t>(
+        std::lround(n.cfg.direction * n.velocity_rad_s * n.cfg.gear_ratio *
+                    n.cfg.counts_per_revolution / (2.0 * std::numbers::pi)));
     if (!n.have_present) {
       n.have_present = true;
       hold_here(n);
@@ -419,7 +443,8 @@ bool CanopenServer::set_heartbeat_stopped(std::uint8_t node, bool on) noexcept {
   return n != nullptr;
 }
 
-bool CanopenServer::raise_fault(std::uint8_t node, std::uint16_t code, double /*now_s*/, std::vector<Frame>& out) {
+bool CanopenServer::raise_fault(std::uint8_t node, std::uint16_t code, double /*now_s*/,
+                                std::vector<Frame>& out) {
   Node* n = find(node);
   if (n) enter_fault(*this, *n, code, out);
   return n != nullptr;

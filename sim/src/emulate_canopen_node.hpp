@@ -19,7 +19,6 @@ namespace ds = drivers::cia402;
 using co::NmtState;
 using ds::State;
 
-
 using Access = co::OdAccess;
 using co::OdEntry;
 
@@ -40,7 +39,6 @@ inline bool powered(State s) noexcept {
   return s == State::kReadyToSwitchOn || s == State::kSwitchedOn || s == State::kOperationEnabled ||
          s == State::kQuickStopActive || s == State::kFaultReactionActive;
 }
-
 
 struct CanopenServer::Node {
   EmulatedDrive cfg;
@@ -121,24 +119,28 @@ struct CanopenServer::Node {
     add(0x1019, 0, 1, Access::kRw, 0);
     for (std::uint16_t k = 0; k < kPdos; ++k) {
       add(static_cast<std::uint16_t>(0x1400 + k), 0, 1, Access::kConst, 2);
-      add(static_cast<std::uint16_t>(0x1400 + k), 1, 4, Access::kRw, co::kPdoCobIdInvalid | (0x200U + 0x100U * k + n));
+      add(static_cast<std::uint16_t>(0x1400 + k), 1, 4, Access::kRw,
+          co::kPdoCobIdInvalid | (0x200U + 0x100U * k + n));
       add(static_cast<std::uint16_t>(0x1400 + k), 2, 1, Access::kRw, co::kPdoEventDriven);
     }
     for (std::uint16_t k = 0; k < kPdos; ++k) {
       add(static_cast<std::uint16_t>(0x1600 + k), 0, 1, Access::kRw, 0);
-      for (std::uint8_t s = 1; s <= 8; ++s) add(static_cast<std::uint16_t>(0x1600 + k), s, 4, Access::kRw, 0);
+      for (std::uint8_t s = 1; s <= 8; ++s)
+        add(static_cast<std::uint16_t>(0x1600 + k), s, 4, Access::kRw, 0);
     }
     for (std::uint16_t k = 0; k < kPdos; ++k) {
       const auto i = static_cast<std::uint16_t>(0x1800 + k);
       add(i, 0, 1, Access::kConst, 5);
-      add(i, 1, 4, Access::kRw, co::kPdoCobIdInvalid | co::kPdoCobIdNoRtr | (0x180U + 0x100U * k + n));
+      add(i, 1, 4, Access::kRw,
+          co::kPdoCobIdInvalid | co::kPdoCobIdNoRtr | (0x180U + 0x100U * k + n));
       add(i, 2, 1, Access::kRw, co::kPdoEventDriven);
       add(i, 3, 2, Access::kRw, 0);
       add(i, 5, 2, Access::kRw, 0);
     }
     for (std::uint16_t k = 0; k < kPdos; ++k) {
       add(static_cast<std::uint16_t>(0x1A00 + k), 0, 1, Access::kRw, 0);
-      for (std::uint8_t s = 1; s <= 8; ++s) add(static_cast<std::uint16_t>(0x1A00 + k), s, 4, Access::kRw, 0);
+      for (std::uint8_t s = 1; s <= 8; ++s)
+        add(static_cast<std::uint16_t>(0x1A00 + k), s, 4, Access::kRw, 0);
     }
     add(ds::kErrorCode, 0, 2, Access::kRo, 0);
     add(ds::kControlword, 0, 2, Access::kRw, 0, true);
@@ -152,14 +154,17 @@ struct CanopenServer::Node {
     add(ds::kVelocityActualValue, 0, 4, Access::kRo, 0, true, true);
     add(ds::kTargetPosition, 0, 4, Access::kRw, 0, true, true);
     add(ds::kSoftwarePositionLimit, 0, 1, Access::kConst, 2);
-    add(ds::kSoftwarePositionLimit, 1, 4, Access::kRw, static_cast<std::uint32_t>(min_counts), false, true);
-    add(ds::kSoftwarePositionLimit, 2, 4, Access::kRw, static_cast<std::uint32_t>(max_counts), false, true);
+    add(ds::kSoftwarePositionLimit, 1, 4, Access::kRw, static_cast<std::uint32_t>(min_counts),
+        false, true);
+    add(ds::kSoftwarePositionLimit, 2, 4, Access::kRw, static_cast<std::uint32_t>(max_counts),
+        false, true);
     add(ds::kProfileVelocity, 0, 4, Access::kRw, 20000);
     add(ds::kProfileAcceleration, 0, 4, Access::kRw, 50000);
     add(ds::kProfileDeceleration, 0, 4, Access::kRw, 50000);
     add(ds::kInterpolationTimePeriod, 0, 1, Access::kConst, 2);
     add(ds::kInterpolationTimePeriod, 1, 1, Access::kRw, 1);
-    add(ds::kInterpolationTimePeriod, 2, 1, Access::kRw, static_cast<std::uint8_t>(-3), false, true);
+    add(ds::kInterpolationTimePeriod, 2, 1, Access::kRw, static_cast<std::uint8_t>(-3), false,
+        true);
     add(ds::kSupportedDriveModes, 0, 4, Access::kRo, kSupportedModes);
     od.sort();
   }
@@ -168,12 +173,22 @@ struct CanopenServer::Node {
   OdEntry* lookup(std::uint16_t index, std::uint8_t sub, std::uint32_t& code) noexcept {
     return od.lookup(index, sub, code);
   }
-  std::uint32_t u32(std::uint16_t index, std::uint8_t sub = 0) noexcept { return od.u32(index, sub); }
-  std::int64_t i64(std::uint16_t index, std::uint8_t sub = 0) noexcept { return od.i64(index, sub); }
-  void set(std::uint16_t index, std::uint8_t sub, std::uint32_t v) noexcept { od.set(index, sub, v); }
+  std::uint32_t u32(std::uint16_t index, std::uint8_t sub = 0) noexcept {
+    return od.u32(index, sub);
+  }
+  std::int64_t i64(std::uint16_t index, std::uint8_t sub = 0) noexcept {
+    return od.i64(index, sub);
+  }
+  void set(std::uint16_t index, std::uint8_t sub, std::uint32_t v) noexcept {
+    od.set(index, sub, v);
+  }
 
-  [[nodiscard]] std::int8_t mode() noexcept { return static_cast<std::int8_t>(u32(ds::kModesOfOperation)); }
-  [[nodiscard]] double rad(double counts) const noexcept { return drive_rad_from_counts(cfg, counts); }
+  [[nodiscard]] std::int8_t mode() noexcept {
+    return static_cast<std::int8_t>(u32(ds::kModesOfOperation));
+  }
+  [[nodiscard]] double rad(double counts) const noexcept {
+    return drive_rad_from_counts(cfg, counts);
+  }
   [[nodiscard]] double counts(double r) const noexcept { return drive_counts_from_rad(cfg, r); }
 
   std::uint16_t statusword() noexcept {
@@ -188,7 +203,8 @@ struct CanopenServer::Node {
         if ((done && std::abs(pp_goal - actual) <= window) || halted) sw |= ds::kSwTargetReached;
         if (pp_ack) sw |= ds::kSwSetPointAcknowledge;
       } else if (m == ds::Mode::kCyclicSyncPosition) {
-        sw |= ds::kSwSetPointAcknowledge;  // CSP bit 12: the drive follows the target (bit 10 reserved)
+        sw |= ds::kSwSetPointAcknowledge;  // CSP bit 12: the drive follows the target (bit 10
+                                           // reserved)
       }
     }
     if (limit) sw |= ds::kSwInternalLimit;
@@ -218,11 +234,13 @@ struct CanopenServer::Node {
 void hold_here(CanopenServer::Node& n) noexcept;
 void begin_enabled(CanopenServer::Node& n) noexcept;
 /// Fault with EMCY `code`.
-void enter_fault(CanopenServer& s, CanopenServer::Node& n, std::uint16_t code, std::vector<Frame>& out);
+void enter_fault(CanopenServer& s, CanopenServer::Node& n, std::uint16_t code,
+                 std::vector<Frame>& out);
 /// A target inside the software position limits (0x607D), flagging the clamp.
 double clamp_target(CanopenServer::Node& n, double target) noexcept;
 /// A controlword received (SDO or RPDO): the state machine and the profile-position handshake.
-void apply_controlword(CanopenServer& s, CanopenServer::Node& n, std::uint16_t cw, std::vector<Frame>& out);
+void apply_controlword(CanopenServer& s, CanopenServer::Node& n, std::uint16_t cw,
+                       std::vector<Frame>& out);
 
 // ---- the CiA 301 node (emulate_canopen.cpp) ----
 /// An EMCY frame (nothing while Stopped, silent or booting).

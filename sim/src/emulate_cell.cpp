@@ -37,20 +37,24 @@ struct CellEmulator::Impl {
   explicit Impl(EmulatorOptions o) : opt(std::move(o)), rng(opt.fault_seed) {
     const bool can = !opt.can_bus_path.empty();
     if (opt.arm_link.empty() && opt.force_link.empty() && !can) {
-      throw std::invalid_argument("emulator: neither an arm link, a force link nor a CAN bus is given");
+      throw std::invalid_argument(
+          "emulator: neither an arm link, a force link nor a CAN bus is given");
     }
     if (can && opt.canopen_arm && !opt.arm_link.empty()) {
-      throw std::invalid_argument("emulator: one arm at a time: a Dynamixel chain at " + opt.arm_link +
-                                  " and CANopen drives on " + opt.can_bus_path);
+      throw std::invalid_argument("emulator: one arm at a time: a Dynamixel chain at " +
+                                  opt.arm_link + " and CANopen drives on " + opt.can_bus_path);
     }
-    if (!can && opt.ati_can) throw std::invalid_argument("emulator: the ATI CAN box needs a CAN bus (can_bus_path)");
+    if (!can && opt.ati_can)
+      throw std::invalid_argument("emulator: the ATI CAN box needs a CAN bus (can_bus_path)");
     if (opt.ati_can && opt.ati_base_id > drivers::ati::kMaxBaseId) {
-      throw std::invalid_argument("emulator: ATI base ID " + std::to_string(opt.ati_base_id) + " is over 0x7F9");
+      throw std::invalid_argument("emulator: ATI base ID " + std::to_string(opt.ati_base_id) +
+                                  " is over 0x7F9");
     }
     if (opt.ati_can && !(opt.ati_counts_per_force > 0.0 && opt.ati_counts_per_torque > 0.0)) {
       throw std::invalid_argument("emulator: ATI counts per force and per torque must be > 0");
     }
-    if (!(opt.force_stream_rate_hz > 0.0)) throw std::invalid_argument("emulator: force_stream_rate_hz must be > 0");
+    if (!(opt.force_stream_rate_hz > 0.0))
+      throw std::invalid_argument("emulator: force_stream_rate_hz must be > 0");
     cell = make_sim_backend(opt.sim);
     const auto& joints = opt.sim.arm.joints;
     if (opt.servos.empty()) {
@@ -61,8 +65,8 @@ struct CellEmulator::Impl {
       }
     }
     if (opt.servos.size() != joints.size()) {
-      throw std::invalid_argument("emulator: " + std::to_string(opt.servos.size()) + " servos for " +
-                                  std::to_string(joints.size()) + " joints");
+      throw std::invalid_argument("emulator: " + std::to_string(opt.servos.size()) +
+                                  " servos for " + std::to_string(joints.size()) + " joints");
     }
     dxl = std::make_unique<detail::DynamixelServer>(opt.servos, opt.counts_per_revolution, joints);
     if (can && opt.canopen_arm) {
@@ -74,19 +78,24 @@ struct CellEmulator::Impl {
         }
       }
       if (opt.can_drives.size() != joints.size()) {
-        throw std::invalid_argument("emulator: " + std::to_string(opt.can_drives.size()) + " CAN drives for " +
-                                    std::to_string(joints.size()) + " joints");
+        throw std::invalid_argument("emulator: " + std::to_string(opt.can_drives.size()) +
+                                    " CAN drives for " + std::to_string(joints.size()) + " joints");
       }
       canopen = std::make_unique<detail::CanopenServer>(opt.can_drives, joints);
     }
     if (opt.ati_can) {
-      ati = std::make_unique<detail::AtiServer>(opt.ati_base_id, opt.ati_counts_per_force, opt.ati_counts_per_torque);
+      ati = std::make_unique<detail::AtiServer>(opt.ati_base_id, opt.ati_counts_per_force,
+                                                opt.ati_counts_per_torque);
     }
     ft = std::make_unique<detail::Ft300Server>(opt.force_power_up_stream, opt.force_stream_rate_hz);
-    if (auto ec = cell->arm().configure(); ec) throw std::runtime_error("emulator: sim arm: " + ec.message());
-    if (auto ec = cell->arm().activate(); ec) throw std::runtime_error("emulator: sim arm: " + ec.message());
-    if (auto ec = cell->force_sensor().configure(); ec) throw std::runtime_error("emulator: sim force: " + ec.message());
-    if (auto ec = cell->force_sensor().activate(); ec) throw std::runtime_error("emulator: sim force: " + ec.message());
+    if (auto ec = cell->arm().configure(); ec)
+      throw std::runtime_error("emulator: sim arm: " + ec.message());
+    if (auto ec = cell->arm().activate(); ec)
+      throw std::runtime_error("emulator: sim arm: " + ec.message());
+    if (auto ec = cell->force_sensor().configure(); ec)
+      throw std::runtime_error("emulator: sim force: " + ec.message());
+    if (auto ec = cell->force_sensor().activate(); ec)
+      throw std::runtime_error("emulator: sim force: " + ec.message());
     if (opt.arm_baud > 0) arm.byte_s = 10.0 / opt.arm_baud;
     if (opt.force_baud > 0) force.byte_s = 10.0 / opt.force_baud;
     arm.what = "arm emulator";
@@ -117,7 +126,8 @@ struct CellEmulator::Impl {
         force.destroy();
         throw;
       }
-      if (canopen) log("arm: canopen unix:" + opt.can_bus_path + " (nodes " + node_list(opt.can_drives) + ")");
+      if (canopen)
+        log("arm: canopen unix:" + opt.can_bus_path + " (nodes " + node_list(opt.can_drives) + ")");
       if (ati) log("force: ati-can on unix:" + opt.can_bus_path);
     }
     if (!opt.control_fifo.empty()) fifo = std::make_unique<detail::ControlFifo>(opt.control_fifo);
@@ -147,7 +157,6 @@ struct CellEmulator::Impl {
     return t;
   }
 
-
   // ---- the world ----
   void step_world() {
     drivers::JointState js;
@@ -176,11 +185,11 @@ struct CellEmulator::Impl {
     }
     if (ati) ati->sample();
     std::lock_guard lock(mutex);
-    q_rad.assign(js.position_rad.begin(), js.position_rad.begin() + static_cast<std::ptrdiff_t>(js.count));
+    q_rad.assign(js.position_rad.begin(),
+                 js.position_rad.begin() + static_cast<std::ptrdiff_t>(js.count));
     force_n = Vec3{f.fx_n, f.fy_n, f.fz_n};
     ++counters.world_steps;
   }
-
 
   // ---- the serial lines ----
   void hang_up(PtyLine& l, double back_after_s, double now_s) {
@@ -231,43 +240,81 @@ struct CellEmulator::Impl {
           ati->set_offset(0, 0, 0);
         }
         return;
-      case S::kArmDrop: arm.drop_p = c.value; return;
-      case S::kArmCorrupt: arm.corrupt_p = c.value; return;
-      case S::kForceDrop: force.drop_p = c.value; return;
-      case S::kForceCorrupt: force.corrupt_p = c.value; return;
+      case S::kArmDrop:
+        arm.drop_p = c.value;
+        return;
+      case S::kArmCorrupt:
+        arm.corrupt_p = c.value;
+        return;
+      case S::kForceDrop:
+        force.drop_p = c.value;
+        return;
+      case S::kForceCorrupt:
+        force.corrupt_p = c.value;
+        return;
       case S::kArmSilent:
         dxl->set_silent_all(c.on);
         if (!c.on) {
           for (const auto& s : opt.servos) dxl->set_silent(s.id, false);
         }
         return;
-      case S::kServoSilent: dxl->set_silent(c.id, true); return;
-      case S::kArmHangup: hang_up(arm, c.value, now_s); return;
-      case S::kForceHangup: hang_up(force, c.value, now_s); return;
+      case S::kServoSilent:
+        dxl->set_silent(c.id, true);
+        return;
+      case S::kArmHangup:
+        hang_up(arm, c.value, now_s);
+        return;
+      case S::kForceHangup:
+        hang_up(force, c.value, now_s);
+        return;
       case S::kServoError:
         dxl->raise_hardware_error(c.id, static_cast<std::uint8_t>(c.code));
         return;
       case S::kServoStatusError:
         dxl->set_status_error(c.id, static_cast<std::uint8_t>(c.code));
         return;
-      case S::kForceSilent: ft->set_silent(c.on); return;
-      case S::kForceStreamStop: ft->set_stream_stopped(c.on); return;
-      case S::kForceOffset: ft->set_offset(c.offset_n[0], c.offset_n[1], c.offset_n[2]); return;
-      case S::kCanDrop: bus->set_drop(c.value); return;
-      case S::kCanBusOff: bus->start_bus_off(now_s, c.value); return;
-      case S::kCanHeartbeatStop: canopen->set_heartbeat_stopped(c.id, true); return;
+      case S::kForceSilent:
+        ft->set_silent(c.on);
+        return;
+      case S::kForceStreamStop:
+        ft->set_stream_stopped(c.on);
+        return;
+      case S::kForceOffset:
+        ft->set_offset(c.offset_n[0], c.offset_n[1], c.offset_n[2]);
+        return;
+      case S::kCanDrop:
+        bus->set_drop(c.value);
+        return;
+      case S::kCanBusOff:
+        bus->start_bus_off(now_s, c.value);
+        return;
+      case S::kCanHeartbeatStop:
+        canopen->set_heartbeat_stopped(c.id, true);
+        return;
       case S::kCanHeartbeatResume:
         for (const auto& d : opt.can_drives) canopen->set_heartbeat_stopped(d.node_id, false);
         return;
-      case S::kCanSilentAll: canopen->set_all_silent(c.on); return;
-      case S::kCanSilent: canopen->set_silent(c.id, true); return;
+      case S::kCanSilentAll:
+        canopen->set_all_silent(c.on);
+        return;
+      case S::kCanSilent:
+        canopen->set_silent(c.id, true);
+        return;
       case S::kCanDriveFault:
         canopen->raise_fault(c.id, static_cast<std::uint16_t>(c.code), now_s, bus->node_out());
         return;
-      case S::kCanBootLate: canopen->set_boot_late(c.id, c.value); return;
-      case S::kAtiSilent: ati->set_silent(c.on); return;
-      case S::kAtiStatus: ati->set_status(static_cast<std::uint16_t>(c.code)); return;
-      case S::kAtiOffset: ati->set_offset(c.offset_n[0], c.offset_n[1], c.offset_n[2]); return;
+      case S::kCanBootLate:
+        canopen->set_boot_late(c.id, c.value);
+        return;
+      case S::kAtiSilent:
+        ati->set_silent(c.on);
+        return;
+      case S::kAtiStatus:
+        ati->set_status(static_cast<std::uint16_t>(c.code));
+        return;
+      case S::kAtiOffset:
+        ati->set_offset(c.offset_n[0], c.offset_n[1], c.offset_n[2]);
+        return;
     }
   }
 
@@ -330,7 +377,6 @@ struct CellEmulator::Impl {
     counters.serve_cpu_s = static_cast<double>(cpu.tv_sec) + cpu.tv_nsec * 1e-9;
   }
 
-
   // ---- serving ----
   void serve(const std::atomic<bool>& stop_flag) {
     const auto t0 = SteadyTime::now();
@@ -374,9 +420,18 @@ struct CellEmulator::Impl {
 
       fds.clear();
       int arm_i = -1, force_i = -1, fifo_i = -1;
-      if (arm.master >= 0) { arm_i = static_cast<int>(fds.size()); fds.push_back({arm.master, POLLIN, 0}); }
-      if (force.master >= 0) { force_i = static_cast<int>(fds.size()); fds.push_back({force.master, POLLIN, 0}); }
-      if (fifo) { fifo_i = static_cast<int>(fds.size()); fds.push_back({fifo->fd(), POLLIN, 0}); }
+      if (arm.master >= 0) {
+        arm_i = static_cast<int>(fds.size());
+        fds.push_back({arm.master, POLLIN, 0});
+      }
+      if (force.master >= 0) {
+        force_i = static_cast<int>(fds.size());
+        fds.push_back({force.master, POLLIN, 0});
+      }
+      if (fifo) {
+        fifo_i = static_cast<int>(fds.size());
+        fds.push_back({fifo->fd(), POLLIN, 0});
+      }
       const std::size_t hub_i = fds.size();
       if (bus) bus->hub().add_poll_fds(fds);
       const nfds_t nf = fds.size();
@@ -457,7 +512,8 @@ struct CellEmulator::Impl {
   std::thread thread;
 };
 
-CellEmulator::CellEmulator(EmulatorOptions options) : impl_(std::make_unique<Impl>(std::move(options))) {}
+CellEmulator::CellEmulator(EmulatorOptions options)
+    : impl_(std::make_unique<Impl>(std::move(options))) {}
 
 CellEmulator::~CellEmulator() { stop(); }
 
@@ -496,6 +552,8 @@ EmulatorStats CellEmulator::stats() const {
 
 std::string CellEmulator::arm_slave() const { return impl_->arm.slave_name; }
 std::string CellEmulator::force_slave() const { return impl_->force.slave_name; }
-std::string CellEmulator::can_bus_path() const { return impl_->bus ? impl_->bus->hub().path() : std::string(); }
+std::string CellEmulator::can_bus_path() const {
+  return impl_->bus ? impl_->bus->hub().path() : std::string();
+}
 
 }  // namespace contourd::sim

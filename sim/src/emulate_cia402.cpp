@@ -10,7 +10,6 @@ namespace contourd::sim::detail {
 
 // ---- the drive ---------------------------------------------------------------------------------
 
-
 void hold_here(CanopenServer::Node& n) noexcept {
   n.hold_rad = n.present_rad;
   n.demand_counts = n.actual;
@@ -29,7 +28,8 @@ void begin_enabled(CanopenServer::Node& n) noexcept {
   n.following_ms = 0.0;
 }
 
-void enter_fault(CanopenServer& s, CanopenServer::Node& n, std::uint16_t code, std::vector<Frame>& out) {
+void enter_fault(CanopenServer& s, CanopenServer::Node& n, std::uint16_t code,
+                 std::vector<Frame>& out) {
   if (n.state != State::kFault) hold_here(n);
   n.state = State::kFault;
   n.error_code = code;
@@ -48,7 +48,8 @@ double clamp_target(CanopenServer::Node& n, double target) noexcept {
   return target;
 }
 
-void apply_controlword(CanopenServer& s, CanopenServer::Node& n, std::uint16_t cw, std::vector<Frame>& out) {
+void apply_controlword(CanopenServer& s, CanopenServer::Node& n, std::uint16_t cw,
+                       std::vector<Frame>& out) {
   const std::uint16_t prev = n.cw;
   n.cw = cw;
   n.set(ds::kControlword, 0, cw);
@@ -64,11 +65,14 @@ void apply_controlword(CanopenServer& s, CanopenServer::Node& n, std::uint16_t c
     return;
   }
   if (before == State::kOperationEnabled && after != State::kOperationEnabled) hold_here(n);
-  if (after == State::kOperationEnabled && before != State::kOperationEnabled) begin_enabled(n);
-  else n.state = after;
+  if (after == State::kOperationEnabled && before != State::kOperationEnabled)
+    begin_enabled(n);
+  else
+    n.state = after;
   // Profile position: the new set-point handshake (bit 4), change immediately (bit 5),
   // relative (bit 6).
-  if (n.state == State::kOperationEnabled && static_cast<ds::Mode>(n.mode()) == ds::Mode::kProfilePosition) {
+  if (n.state == State::kOperationEnabled &&
+      static_cast<ds::Mode>(n.mode()) == ds::Mode::kProfilePosition) {
     if ((cw & ds::kCwNewSetPoint) && !(prev & ds::kCwNewSetPoint)) {
       double t = static_cast<double>(n.i64(ds::kTargetPosition));
       if (cw & ds::kCwRelative) t += n.pp_has_next ? n.pp_next : n.pp_goal;
@@ -91,7 +95,8 @@ void apply_controlword(CanopenServer& s, CanopenServer::Node& n, std::uint16_t c
 namespace {
 
 /// One step of a trapezoidal profile toward `goal` (counts, counts/s, counts/s^2).
-void profile_step(double& pos, double& vel, double goal, double vmax, double acc, double dec, double dt) noexcept {
+void profile_step(double& pos, double& vel, double goal, double vmax, double acc, double dec,
+                  double dt) noexcept {
   const double e = goal - pos;
   if (std::abs(e) < 0.5 && std::abs(vel) <= dec * dt) {
     pos = goal;
@@ -143,7 +148,8 @@ void CanopenServer::step(double dt_s, std::vector<Frame>& out) {
     if (window < 0x7FFFFFFF && std::abs(n.demand_counts - n.actual) > static_cast<double>(window)) {
       n.following_error = true;
       n.following_ms += dt_s * 1e3;
-      if (n.following_ms > static_cast<double>(n.u32(0x6066))) enter_fault(*this, n, kEmcyFollowing, out);
+      if (n.following_ms > static_cast<double>(n.u32(0x6066)))
+        enter_fault(*this, n, kEmcyFollowing, out);
     } else {
       n.following_error = false;
       n.following_ms = 0.0;

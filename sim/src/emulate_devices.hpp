@@ -79,7 +79,8 @@ class DynamixelServer {
 /// run of 0xFF bytes).
 class Ft300Server {
  public:
-  Ft300Server(bool stream_at_power_up, double rate_hz) : streaming_(stream_at_power_up), period_s_(1.0 / rate_hz) {}
+  Ft300Server(bool stream_at_power_up, double rate_hz)
+      : streaming_(stream_at_power_up), period_s_(1.0 / rate_hz) {}
 
   void receive(std::span<const std::uint8_t> in, std::vector<std::uint8_t>& out);
   /// Emits the stream frames due by `now_s` into `out`.

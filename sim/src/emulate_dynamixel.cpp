@@ -33,16 +33,18 @@ void put(std::array<std::uint8_t, 256>& t, const xm::Entry& e, std::uint32_t v) 
 }
 std::uint32_t get(const std::array<std::uint8_t, 256>& t, const xm::Entry& e) {
   std::uint32_t v = 0;
-  for (unsigned i = 0; i < e.size; ++i) v |= static_cast<std::uint32_t>(t[e.address + i]) << (8 * i);
+  for (unsigned i = 0; i < e.size; ++i)
+    v |= static_cast<std::uint32_t>(t[e.address + i]) << (8 * i);
   return v;
 }
 
 bool read_only(std::uint16_t address) {
-  for (const auto& e : {xm::kModelNumber, xm::kModelInformation, xm::kFirmwareVersion,
-                        xm::kRegisteredInstruction, xm::kHardwareErrorStatus, xm::kRealtimeTick,
-                        xm::kMoving, xm::kMovingStatus, xm::kPresentPwm, xm::kPresentCurrent,
-                        xm::kPresentVelocity, xm::kPresentPosition, xm::kVelocityTrajectory,
-                        xm::kPositionTrajectory, xm::kPresentInputVoltage, xm::kPresentTemperature}) {
+  for (const auto& e :
+       {xm::kModelNumber, xm::kModelInformation, xm::kFirmwareVersion, xm::kRegisteredInstruction,
+        xm::kHardwareErrorStatus, xm::kRealtimeTick, xm::kMoving, xm::kMovingStatus,
+        xm::kPresentPwm, xm::kPresentCurrent, xm::kPresentVelocity, xm::kPresentPosition,
+        xm::kVelocityTrajectory, xm::kPositionTrajectory, xm::kPresentInputVoltage,
+        xm::kPresentTemperature}) {
     if (address >= e.address && address < e.address + e.size) return true;
   }
   return false;
@@ -120,7 +122,8 @@ void DynamixelServer::update_present(const drivers::JointState& js) noexcept {
     const auto counts = dxl::rad_to_counts(jc, cpr_, js.position_rad[i]);
     put(s.table, xm::kPresentPosition, static_cast<std::uint32_t>(counts));
     const double v_units = js.velocity_rad_s[i] * jc.direction * jc.gear_ratio / kVelocityUnitRadS;
-    put(s.table, xm::kPresentVelocity, static_cast<std::uint32_t>(static_cast<std::int32_t>(std::lround(v_units))));
+    put(s.table, xm::kPresentVelocity,
+        static_cast<std::uint32_t>(static_cast<std::int32_t>(std::lround(v_units))));
     // Present current: a small holding current while the torque is on.
     put(s.table, xm::kPresentCurrent, get(s.table, xm::kTorqueEnable) ? 12u : 0u);
     put(s.table, xm::kMoving, std::abs(v_units) > 0.5 ? 1u : 0u);
@@ -133,7 +136,8 @@ void DynamixelServer::goals(drivers::JointCommand& cmd) const noexcept {
     const auto& s = servos_[i];
     if (get(s.table, xm::kTorqueEnable)) {
       const auto goal = static_cast<std::int32_t>(get(s.table, xm::kGoalPosition));
-      cmd.position_rad[i] = std::clamp(dxl::counts_to_rad(joint_config(s.cfg), cpr_, goal), lower_rad_[i], upper_rad_[i]);
+      cmd.position_rad[i] = std::clamp(dxl::counts_to_rad(joint_config(s.cfg), cpr_, goal),
+                                       lower_rad_[i], upper_rad_[i]);
     } else {
       cmd.position_rad[i] = s.present_rad;  // limp: the motor stays where it is
     }
@@ -156,26 +160,35 @@ void DynamixelServer::status(Servo& s, std::uint8_t error, std::span<const std::
   return_delay_s_ += get(s.table, xm::kReturnDelayTime) * 2e-6;
 }
 
-std::uint8_t DynamixelServer::write(Servo& s, std::uint16_t address, std::span<const std::uint8_t> data) noexcept {
-  if (data.empty() || address + data.size() > s.table.size()) return static_cast<std::uint8_t>(dxl::ErrorNumber::kAccess);
+std::uint8_t DynamixelServer::write(Servo& s, std::uint16_t address,
+                                    std::span<const std::uint8_t> data) noexcept {
+  if (data.empty() || address + data.size() > s.table.size())
+    return static_cast<std::uint8_t>(dxl::ErrorNumber::kAccess);
   for (std::size_t i = 0; i < data.size(); ++i) {
-    if (read_only(static_cast<std::uint16_t>(address + i))) return static_cast<std::uint8_t>(dxl::ErrorNumber::kAccess);
+    if (read_only(static_cast<std::uint16_t>(address + i)))
+      return static_cast<std::uint8_t>(dxl::ErrorNumber::kAccess);
   }
   const bool torque = get(s.table, xm::kTorqueEnable) != 0;
-  if (address < xm::kTorqueEnable.address && torque) return static_cast<std::uint8_t>(dxl::ErrorNumber::kAccess);
+  if (address < xm::kTorqueEnable.address && torque)
+    return static_cast<std::uint8_t>(dxl::ErrorNumber::kAccess);
   if (address == xm::kGoalPosition.address && data.size() >= 4) {
     const auto goal = bytes::get_i32_le(data);
     // Position mode (3) holds the goal to the position limits; extended position mode (4) to
     // +-1,048,575 counts (the limits do not apply).
-    const bool extended = get(s.table, xm::kOperatingMode) == static_cast<std::uint32_t>(xm::OperatingMode::kExtendedPosition);
-    const auto lo = extended ? -xm::kExtendedPositionLimitCounts : static_cast<std::int32_t>(get(s.table, xm::kMinPositionLimit));
-    const auto hi = extended ? xm::kExtendedPositionLimitCounts : static_cast<std::int32_t>(get(s.table, xm::kMaxPositionLimit));
+    const bool extended = get(s.table, xm::kOperatingMode) ==
+                          static_cast<std::uint32_t>(xm::OperatingMode::kExtendedPosition);
+    const auto lo = extended ? -xm::kExtendedPositionLimitCounts
+                             : static_cast<std::int32_t>(get(s.table, xm::kMinPositionLimit));
+    const auto hi = extended ? xm::kExtendedPositionLimitCounts
+                             : static_cast<std::int32_t>(get(s.table, xm::kMaxPositionLimit));
     if (goal < lo || goal > hi) return static_cast<std::uint8_t>(dxl::ErrorNumber::kDataLimit);
   }
-  if (address == xm::kTorqueEnable.address && data[0] > 1) return static_cast<std::uint8_t>(dxl::ErrorNumber::kDataRange);
+  if (address == xm::kTorqueEnable.address && data[0] > 1)
+    return static_cast<std::uint8_t>(dxl::ErrorNumber::kDataRange);
   if (address == xm::kOperatingMode.address) {
     const auto m = data[0];
-    if (m != 0 && m != 1 && m != 3 && m != 4 && m != 5 && m != 16) return static_cast<std::uint8_t>(dxl::ErrorNumber::kDataRange);
+    if (m != 0 && m != 1 && m != 3 && m != 4 && m != 5 && m != 16)
+      return static_cast<std::uint8_t>(dxl::ErrorNumber::kDataRange);
   }
   const bool hw_error = get(s.table, xm::kHardwareErrorStatus) != 0;
   for (std::size_t i = 0; i < data.size(); ++i) {
@@ -267,7 +280,8 @@ void DynamixelServer::handle(const dxl::Packet& p, std::vector<std::uint8_t>& ou
       const auto n = bytes::get_u16_le(prm.subspan(2));
       if (n == 0 || a + n > 256) return;
       for (std::size_t off = 4; off < prm.size(); ++off) {
-        if (auto* s = find(prm[off]); s && level(*s) >= 1) status(*s, 0, std::span(s->table).subspan(a, n), out);
+        if (auto* s = find(prm[off]); s && level(*s) >= 1)
+          status(*s, 0, std::span(s->table).subspan(a, n), out);
       }
       return;
     }
@@ -276,13 +290,15 @@ void DynamixelServer::handle(const dxl::Packet& p, std::vector<std::uint8_t>& ou
         auto* s = find(prm[off]);
         const auto a = bytes::get_u16_le(prm.subspan(off + 1));
         const auto n = bytes::get_u16_le(prm.subspan(off + 3));
-        if (s && n > 0 && a + n <= 256 && level(*s) >= 1) status(*s, 0, std::span(s->table).subspan(a, n), out);
+        if (s && n > 0 && a + n <= 256 && level(*s) >= 1)
+          status(*s, 0, std::span(s->table).subspan(a, n), out);
       }
       return;
     }
     default:
       if (!broadcast) {
-        if (auto* s = find(p.id)) status(*s, static_cast<std::uint8_t>(dxl::ErrorNumber::kInstruction), {}, out);
+        if (auto* s = find(p.id))
+          status(*s, static_cast<std::uint8_t>(dxl::ErrorNumber::kInstruction), {}, out);
       }
       return;
   }

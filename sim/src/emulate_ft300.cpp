@@ -87,7 +87,8 @@ void Ft300Server::receive(std::span<const std::uint8_t> in, std::vector<std::uin
 void Ft300Server::handle(std::span<const std::uint8_t> frame, std::vector<std::uint8_t>& out) {
   mb::Request req;
   const auto st = mb::decode_request(frame, req);
-  if (st == mb::ReplyStatus::kBadCrc || req.slave != ft::kSlaveId) return;  // a real slave stays silent
+  if (st == mb::ReplyStatus::kBadCrc || req.slave != ft::kSlaveId)
+    return;  // a real slave stays silent
   ++requests;
   if (silent_) return;
   auto exception = [&](std::uint8_t code) {
@@ -105,16 +106,22 @@ void Ft300Server::handle(std::span<const std::uint8_t> frame, std::vector<std::u
     for (std::uint16_t i = 0; i < req.count; ++i) {
       const std::uint16_t a = static_cast<std::uint16_t>(req.address + i);
       std::uint16_t v = 0;
-      if (a >= ft::kRegForceX && a < ft::kRegForceX + 6) v = static_cast<std::uint16_t>(c[a - ft::kRegForceX]);
-      else if (a >= ft::kRegAccelX && a < ft::kRegAccelX + 3) v = a == ft::kRegAccelX + 2 ? 1000 : 0;
-      else if (a == ft::kRegFirmware) v = ('F' << 8) | 'T';
-      else if (a == ft::kRegFirmware + 1) v = ('S' << 8) | 3;
-      else if (a == ft::kRegFirmware + 2) v = (0 << 8) | 1;
+      if (a >= ft::kRegForceX && a < ft::kRegForceX + 6)
+        v = static_cast<std::uint16_t>(c[a - ft::kRegForceX]);
+      else if (a >= ft::kRegAccelX && a < ft::kRegAccelX + 3)
+        v = a == ft::kRegAccelX + 2 ? 1000 : 0;
+      else if (a == ft::kRegFirmware)
+        v = ('F' << 8) | 'T';
+      else if (a == ft::kRegFirmware + 1)
+        v = ('S' << 8) | 3;
+      else if (a == ft::kRegFirmware + 2)
+        v = (0 << 8) | 1;
       else if (a >= ft::kRegSerialNumber && a < ft::kRegSerialNumber + 4) {
         static constexpr char kSerial[] = "EMU00300";
         const auto k = 2 * (a - ft::kRegSerialNumber);
         v = static_cast<std::uint16_t>((kSerial[k] << 8) | kSerial[k + 1]);
-      } else if (a == ft::kRegProductionYear) v = 2026;
+      } else if (a == ft::kRegProductionYear)
+        v = 2026;
       else {
         exception(mb::kIllegalDataAddress);
         return;
@@ -129,7 +136,8 @@ void Ft300Server::handle(std::span<const std::uint8_t> frame, std::vector<std::u
   // FC16: only the stream control register.
   if (req.address != ft::kRegStreamControl || req.count != 1 ||
       drivers::bytes::get_u16_be(req.values) != ft::kStreamStartValue) {
-    exception(req.address != ft::kRegStreamControl ? mb::kIllegalDataAddress : mb::kIllegalDataValue);
+    exception(req.address != ft::kRegStreamControl ? mb::kIllegalDataAddress
+                                                   : mb::kIllegalDataValue);
     return;
   }
   std::array<std::uint8_t, 8> echo{};

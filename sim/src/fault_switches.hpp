@@ -26,8 +26,8 @@ struct FaultTargets {
   bool arm_line = false;    ///< the Dynamixel chain's pty
   bool force_line = false;  ///< the FT 300's pty
   bool can_bus = false;
-  bool canopen = false;     ///< CiA 402 drives on the bus
-  bool ati = false;         ///< the ATI box on the bus
+  bool canopen = false;  ///< CiA 402 drives on the bus
+  bool ati = false;      ///< the ATI box on the bus
   std::vector<EmulatedDrive> can_drives;
   /// arm-hangup / force-hangup without seconds, s.
   double hangup_default_s = 0.5;
@@ -52,13 +52,13 @@ enum class FaultSwitch : std::uint8_t {
   kCanBusOff,         ///< value: seconds
   kCanHeartbeatStop,  ///< id: node
   kCanHeartbeatResume,
-  kCanSilentAll,      ///< on
-  kCanSilent,         ///< id: node
-  kCanDriveFault,     ///< id: node, code: EMCY code
-  kCanBootLate,       ///< id: node, value: seconds
-  kAtiSilent,         ///< on
-  kAtiStatus,         ///< code: status bits
-  kAtiOffset,         ///< offset_n
+  kCanSilentAll,   ///< on
+  kCanSilent,      ///< id: node
+  kCanDriveFault,  ///< id: node, code: EMCY code
+  kCanBootLate,    ///< id: node, value: seconds
+  kAtiSilent,      ///< on
+  kAtiStatus,      ///< code: status bits
+  kAtiOffset,      ///< offset_n
 };
 
 /// One parsed fault line; which fields count depends on `what` (see FaultSwitch).

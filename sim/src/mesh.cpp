@@ -29,7 +29,8 @@ std::vector<int> triangulate(std::span<const Vec2> polygon) {
       const int ia = idx[static_cast<std::size_t>((i + m - 1) % m)];
       const int ib = idx[static_cast<std::size_t>(i)];
       const int ic = idx[static_cast<std::size_t>((i + 1) % m)];
-      const Vec2 a = polygon[static_cast<std::size_t>(ia)], b = polygon[static_cast<std::size_t>(ib)],
+      const Vec2 a = polygon[static_cast<std::size_t>(ia)],
+                 b = polygon[static_cast<std::size_t>(ib)],
                  c = polygon[static_cast<std::size_t>(ic)];
       if ((b - a).cross(c - b) <= 0.0) continue;  // reflex or flat: not an ear
       bool empty = true;
@@ -47,9 +48,11 @@ std::vector<int> triangulate(std::span<const Vec2> polygon) {
       // Only flat (collinear) vertices left to clip: drop one, it adds no area.
       bool dropped = false;
       for (int i = 0; i < m && !dropped; ++i) {
-        const Vec2 a = polygon[static_cast<std::size_t>(idx[static_cast<std::size_t>((i + m - 1) % m)])];
+        const Vec2 a =
+            polygon[static_cast<std::size_t>(idx[static_cast<std::size_t>((i + m - 1) % m)])];
         const Vec2 b = polygon[static_cast<std::size_t>(idx[static_cast<std::size_t>(i)])];
-        const Vec2 c = polygon[static_cast<std::size_t>(idx[static_cast<std::size_t>((i + 1) % m)])];
+        const Vec2 c =
+            polygon[static_cast<std::size_t>(idx[static_cast<std::size_t>((i + 1) % m)])];
         if ((b - a).cross(c - b) == 0.0) {
           idx.erase(idx.begin() + i);
           dropped = true;
@@ -73,7 +76,8 @@ Mesh extrude(std::span<const Vec2> polygon, double height_m) {
   for (dTriIndex i = 0; i < n; ++i) {
     const dTriIndex j = (i + 1) % n;
     m.indices.insert(m.indices.end(), {i, j, static_cast<dTriIndex>(n + j)});
-    m.indices.insert(m.indices.end(), {i, static_cast<dTriIndex>(n + j), static_cast<dTriIndex>(n + i)});
+    m.indices.insert(m.indices.end(),
+                     {i, static_cast<dTriIndex>(n + j), static_cast<dTriIndex>(n + i)});
   }
   const std::vector<int> tris = triangulate(polygon);
   for (std::size_t t = 0; t < tris.size(); t += 3) {
@@ -81,7 +85,7 @@ Mesh extrude(std::span<const Vec2> polygon, double height_m) {
                c = static_cast<dTriIndex>(tris[t + 2]);
     m.indices.insert(m.indices.end(), {static_cast<dTriIndex>(n + a), static_cast<dTriIndex>(n + b),
                                        static_cast<dTriIndex>(n + c)});  // top: up
-    m.indices.insert(m.indices.end(), {a, c, b});                         // bottom: down
+    m.indices.insert(m.indices.end(), {a, c, b});                        // bottom: down
   }
   return m;
 }

@@ -1,10 +1,10 @@
 #pragma once
 // Extruded polygon meshes for ODE trimeshes (internal to contourd::sim).
 
+#include <ode/ode.h>
+
 #include <span>
 #include <vector>
-
-#include <ode/ode.h>
 
 #include "contourd/tracker/types.hpp"
 

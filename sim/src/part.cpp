@@ -4,11 +4,10 @@
 #include <cmath>
 #include <fstream>
 #include <limits>
+#include <nlohmann/json.hpp>
 #include <numbers>
 #include <sstream>
 #include <stdexcept>
-
-#include <nlohmann/json.hpp>
 
 namespace contourd::sim {
 namespace {
@@ -79,8 +78,8 @@ std::vector<Vec2> place(const std::vector<Vec2>& local_m, Vec2 pose_xy_m, double
 // ---------------------------------------------------------------------------------------------
 // Reader
 
-Part make_part(std::string name, std::vector<Vec2> local_outline_m, double height_m,
-               Vec2 pose_xy_m, double pose_theta_rad, std::string_view source_name) {
+Part make_part(std::string name, std::vector<Vec2> local_outline_m, double height_m, Vec2 pose_xy_m,
+               double pose_theta_rad, std::string_view source_name) {
   Part part;
   part.name = std::move(name);
   part.source = std::string(source_name);
@@ -97,7 +96,8 @@ Part make_part(std::string name, std::vector<Vec2> local_outline_m, double heigh
     fail(source_name, "pose is not finite");
   // Repeated vertices (including a repeated first vertex at the end).
   double extent_m = 0.0;
-  for (const Vec2& v : local_outline_m) extent_m = std::max({extent_m, std::abs(v.x), std::abs(v.y)});
+  for (const Vec2& v : local_outline_m)
+    extent_m = std::max({extent_m, std::abs(v.x), std::abs(v.y)});
   const double same_tol_m = 1e-9 * std::max(1.0, extent_m);
   for (std::size_t i = 0; i < n; ++i) {
     for (std::size_t j = i + 1; j < n; ++j) {
@@ -173,9 +173,12 @@ Part parse_part(std::string_view json, std::string_view source_name) {
   if (!doc["units"].is_string()) fail(source_name, "\"units\" is not a string");
   const std::string units = doc["units"].get<std::string>();
   double scale = 0.0;
-  if (units == "mm") scale = 1e-3;
-  else if (units == "m") scale = 1.0;
-  else fail(source_name, "unknown units \"" + units + "\" (accepted: \"mm\", \"m\")");
+  if (units == "mm")
+    scale = 1e-3;
+  else if (units == "m")
+    scale = 1.0;
+  else
+    fail(source_name, "unknown units \"" + units + "\" (accepted: \"mm\", \"m\")");
 
   if (!doc.contains("outline")) fail(source_name, "\"outline\" is missing");
   const Json& outline = doc["outline"];
@@ -191,9 +194,12 @@ Part parse_part(std::string_view json, std::string_view source_name) {
   }
 
   double height_m = 0.0;
-  if (doc.contains("height_mm")) height_m = number(doc["height_mm"], source_name, "\"height_mm\"") * 1e-3;
-  else if (doc.contains("height_m")) height_m = number(doc["height_m"], source_name, "\"height_m\"");
-  else fail(source_name, "\"height_mm\" is missing");
+  if (doc.contains("height_mm"))
+    height_m = number(doc["height_mm"], source_name, "\"height_mm\"") * 1e-3;
+  else if (doc.contains("height_m"))
+    height_m = number(doc["height_m"], source_name, "\"height_m\"");
+  else
+    fail(source_name, "\"height_mm\" is missing");
 
   Vec2 pose_m;
   double theta_rad = 0.0;
@@ -201,13 +207,16 @@ Part parse_part(std::string_view json, std::string_view source_name) {
     const Json& pose = doc["pose"];
     if (!pose.is_object()) fail(source_name, "\"pose\" is not an object");
     auto coord = [&](const char* mm_key, const char* m_key) {
-      if (pose.contains(mm_key)) return number(pose[mm_key], source_name, std::string("pose ") + mm_key) * 1e-3;
-      if (pose.contains(m_key)) return number(pose[m_key], source_name, std::string("pose ") + m_key);
+      if (pose.contains(mm_key))
+        return number(pose[mm_key], source_name, std::string("pose ") + mm_key) * 1e-3;
+      if (pose.contains(m_key))
+        return number(pose[m_key], source_name, std::string("pose ") + m_key);
       return 0.0;
     };
     pose_m = {coord("x_mm", "x_m"), coord("y_mm", "y_m")};
     if (pose.contains("theta_deg"))
-      theta_rad = number(pose["theta_deg"], source_name, "pose theta_deg") * std::numbers::pi / 180.0;
+      theta_rad =
+          number(pose["theta_deg"], source_name, "pose theta_deg") * std::numbers::pi / 180.0;
     else if (pose.contains("theta_rad"))
       theta_rad = number(pose["theta_rad"], source_name, "pose theta_rad");
   }
@@ -310,7 +319,10 @@ Vec2 interior_point(std::span<const Vec2> polygon) {
   if (polygon.size() < 3 || point_in_polygon(polygon, c)) return c;
   // Scan horizontal lines through the polygon; take the midpoint of the widest inside span.
   double y_min = polygon[0].y, y_max = polygon[0].y;
-  for (const Vec2& v : polygon) { y_min = std::min(y_min, v.y); y_max = std::max(y_max, v.y); }
+  for (const Vec2& v : polygon) {
+    y_min = std::min(y_min, v.y);
+    y_max = std::max(y_max, v.y);
+  }
   Vec2 best = c;
   double best_width = -1.0;
   constexpr int kLines = 64;
@@ -360,13 +372,15 @@ ContourScore score_contour(const Part& part, std::span<const Vec2> points_m,
   const double spacing_m = options.sample_spacing_m > 0.0 ? options.sample_spacing_m : 0.0005;
   for (std::size_t i = 0; i < n; ++i) {
     const Vec2 a = outline[i], b = outline[(i + 1) % n];
-    const auto steps = static_cast<std::size_t>(std::max(1.0, std::ceil((b - a).norm() / spacing_m)));
+    const auto steps =
+        static_cast<std::size_t>(std::max(1.0, std::ceil((b - a).norm() / spacing_m)));
     for (std::size_t k = 0; k < steps; ++k) {
       const Vec2 q = a + (b - a) * (static_cast<double>(k) / static_cast<double>(steps));
       ++samples;
       bool hit = false;
       for (std::size_t j = 0; j < points_m.size() && !hit; ++j) {
-        if ((points_m[j] - q).norm() <= options.coverage_tolerance_m) hit = true;
+        if ((points_m[j] - q).norm() <= options.coverage_tolerance_m)
+          hit = true;
         else if (j + 1 < points_m.size() &&
                  (points_m[j + 1] - points_m[j]).norm() <= options.join_gap_m &&
                  segment_distance(points_m[j], points_m[j + 1], q) <= options.coverage_tolerance_m)

@@ -1,6 +1,9 @@
 // The ODE cell and its lock-step backend. Design notes: sim/README.md.
 #include "contourd/sim/sim.hpp"
 
+#include <ode/ode.h>
+
+#include <Eigen/Geometry>
 #include <algorithm>
 #include <array>
 #include <atomic>
@@ -12,9 +15,6 @@
 #include <string>
 #include <system_error>
 #include <vector>
-
-#include <Eigen/Geometry>
-#include <ode/ode.h>
 
 #include "contourd/arm_model/rigid_body.hpp"
 #include "contourd/drivers/lifecycle_device.hpp"
@@ -213,8 +213,8 @@ class SimClock final : public drivers::Clock {
   std::atomic<std::uint64_t> steps_{0};
 };
 
-constexpr int kMaxContacts = 16;    // asked of dCollide
-constexpr int kMaxKept = 6;         // kept after merging by normal direction
+constexpr int kMaxContacts = 16;  // asked of dCollide
+constexpr int kMaxKept = 6;       // kept after merging by normal direction
 
 // --- the cell ---------------------------------------------------------------------------------
 
@@ -249,10 +249,16 @@ class SimCell final : public SimBackend {
     if (index < jam_.size()) jam_[index].store(on);
   }
   void set_arm_link_lost(bool on) noexcept override {
-    try { arm_.life().set_link_lost(on); } catch (...) {}
+    try {
+      arm_.life().set_link_lost(on);
+    } catch (...) {
+    }
   }
   void set_force_link_lost(bool on) noexcept override {
-    try { force_.life().set_link_lost(on); } catch (...) {}
+    try {
+      force_.life().set_link_lost(on);
+    } catch (...) {
+    }
   }
 
   Vec3 true_tip_position_m() const noexcept override { return vec(dBodyGetPosition(probe_)); }
@@ -292,8 +298,9 @@ class SimCell final : public SimBackend {
       if (!std::isfinite(cmd.position_rad[i])) return false;
     hold_requested_.store(false);  // a command newer than the re-seed wins
     for (std::size_t i = 0; i < n_; ++i)
-      servo_[i].set_target(std::clamp(cmd.position_rad[i], servo_[i].lower_rad, servo_[i].upper_rad),
-                           clock_.steps(), h_);
+      servo_[i].set_target(
+          std::clamp(cmd.position_rad[i], servo_[i].lower_rad, servo_[i].upper_rad), clock_.steps(),
+          h_);
     return true;
   }
   /// Lifecycle thread: the motors hold where they are from the next advance() (re-seeding, so
@@ -306,7 +313,9 @@ class SimCell final : public SimBackend {
   }
 
  private:
-  struct Move { double dx, dy, dth; };
+  struct Move {
+    double dx, dy, dth;
+  };
 
   void build_arm(const tracker::ArmSpec& spec, const JointVector& q0);
   void place_arm(const JointVector& q);
@@ -317,7 +326,9 @@ class SimCell final : public SimBackend {
   void collide() noexcept;
   void sample_force() noexcept;
   double noise(double sigma) noexcept { return sigma > 0.0 ? sigma * gauss_(rng_) : 0.0; }
-  static double quantise(double v, double q) noexcept { return q > 0.0 ? q * std::round(v / q) : v; }
+  static double quantise(double v, double q) noexcept {
+    return q > 0.0 ? q * std::round(v / q) : v;
+  }
 
   SimOptions opt_;
   std::size_t n_ = 0;
@@ -431,7 +442,8 @@ void check(bool ok, const char* option, const std::string& what) {
 }
 
 SimCell::SimCell(const SimOptions& o) : opt_(o), part_(o.part), rng_(o.seed) {
-  check(o.physics_period_s > 0.0 && o.physics_period_s <= 0.01, "physics_period_s", "must be in (0, 0.01] s");
+  check(o.physics_period_s > 0.0 && o.physics_period_s <= 0.01, "physics_period_s",
+        "must be in (0, 0.01] s");
   check(o.force_rate_hz > 0.0 && o.force_rate_hz <= 1.0 / o.physics_period_s, "force_rate_hz",
         "must be > 0 and at most the physics rate");
   check(o.force_noise_sigma_n >= 0.0 && o.torque_noise_sigma_nm >= 0.0, "force_noise_sigma_n",
@@ -447,8 +459,8 @@ SimCell::SimCell(const SimOptions& o) : opt_(o), part_(o.part), rng_(o.seed) {
         "needs 1.." + std::to_string(tracker::kMaxJoints) + " joints");
   check(o.arm.probe_stiffness_n_per_m > 0.0 && o.arm.tip_radius_m > 0.0, "arm",
         "probe stiffness and tip radius must be > 0");
-  check(part_.outline_m.size() >= 3 && part_.local_outline_m.size() == part_.outline_m.size(), "part",
-        "no outline (load one with load_part())");
+  check(part_.outline_m.size() >= 3 && part_.local_outline_m.size() == part_.outline_m.size(),
+        "part", "no outline (load one with load_part())");
   for (const auto& j : o.arm.joints) {
     check(j.stiffness_nm_per_rad > 0.0 && j.damping_nms_per_rad >= 0.0, "arm",
           "joint " + j.name + ": stiffness must be > 0 and damping >= 0");
@@ -459,11 +471,16 @@ SimCell::SimCell(const SimOptions& o) : opt_(o), part_(o.part), rng_(o.seed) {
   clock_.set_period(h_);
   sample_interval_steps_ = 1.0 / (o.force_rate_hz * h_);
   sample_phase_ = sample_interval_steps_;
-  next_sample_step_ = std::max<std::uint64_t>(1, static_cast<std::uint64_t>(std::llround(sample_phase_)));
-  lowpass_alpha_ = o.force_lowpass_hz > 0.0 ? 1.0 - std::exp(-2.0 * std::numbers::pi * o.force_lowpass_hz / o.force_rate_hz) : 1.0;
+  next_sample_step_ =
+      std::max<std::uint64_t>(1, static_cast<std::uint64_t>(std::llround(sample_phase_)));
+  lowpass_alpha_ =
+      o.force_lowpass_hz > 0.0
+          ? 1.0 - std::exp(-2.0 * std::numbers::pi * o.force_lowpass_hz / o.force_rate_hz)
+          : 1.0;
   pose_xy_m_ = part_.pose_xy_m;
   pose_theta_rad_ = part_.pose_theta_rad;
-  part_weight_n_ = o.part_density_kg_m3 * signed_area(part_.local_outline_m) * part_.height_m * o.gravity_m_s2;
+  part_weight_n_ =
+      o.part_density_kg_m3 * signed_area(part_.local_outline_m) * part_.height_m * o.gravity_m_s2;
   pending_move_.reserve(16);
 
   JointVector q0 = o.initial_q_rad;
@@ -533,7 +550,8 @@ void SimCell::build_arm(const tracker::ArmSpec& spec, const JointVector& q0) {
     dBodyID b = dBodyCreate(world_);
     dMass m;
     const double mass = j.child_mass_kg > 0.0 ? j.child_mass_kg : 0.01;
-    const double ixx = std::max(j.child_inertia_kgm2.x, 1e-7), iyy = std::max(j.child_inertia_kgm2.y, 1e-7),
+    const double ixx = std::max(j.child_inertia_kgm2.x, 1e-7),
+                 iyy = std::max(j.child_inertia_kgm2.y, 1e-7),
                  izz = std::max(j.child_inertia_kgm2.z, 1e-7);
     dMassSetParameters(&m, mass, 0, 0, 0, ixx, iyy, izz, 0, 0, 0);
     dBodySetMass(b, &m);
@@ -674,8 +692,10 @@ void SimCell::apply_hooks() noexcept {
   const bool want = want_present_.load();
   if (want != present_) {
     present_ = want;
-    if (present_) dGeomEnable(part_geom_);
-    else dGeomDisable(part_geom_);
+    if (present_)
+      dGeomEnable(part_geom_);
+    else
+      dGeomDisable(part_geom_);
   }
 }
 
@@ -683,7 +703,10 @@ void SimCell::collide() noexcept {
   kept_ = 0;
   depth_m_ = 0.0;
   dContactGeom found[kMaxContacts];
-  struct Kept { dContactGeom g; dGeomID other; };
+  struct Kept {
+    dContactGeom g;
+    dGeomID other;
+  };
   std::array<Kept, kMaxKept> kept{};
   auto gather = [&](dGeomID other) {
     if (!dGeomIsEnabled(other)) return;
@@ -790,7 +813,9 @@ void SimCell::sample_force() noexcept {
   std::array<double, 6> x{table_force_n_.x + opt_.force_bias_xy_n.x,
                           table_force_n_.y + opt_.force_bias_xy_n.y,
                           table_force_n_.z - weight_n,
-                          table_torque_nm_.x, table_torque_nm_.y, table_torque_nm_.z};
+                          table_torque_nm_.x,
+                          table_torque_nm_.y,
+                          table_torque_nm_.z};
   if (t < spike_until_s_) {
     x[0] += spike_n_.x;
     x[1] += spike_n_.y;
@@ -831,7 +856,8 @@ void SimCell::prepare_thread() {
   dGeomEnable(part_geom_);
   dReal aabb[6];
   dGeomGetAABB(part_geom_, aabb);
-  const double hx = 0.5 * (aabb[1] - aabb[0]), hy = 0.5 * (aabb[3] - aabb[2]), hz = 0.5 * (aabb[5] - aabb[4]);
+  const double hx = 0.5 * (aabb[1] - aabb[0]), hy = 0.5 * (aabb[3] - aabb[2]),
+               hz = 0.5 * (aabb[5] - aabb[4]);
   const dGeomID all = dCreateSphere(nullptr, 1.01 * std::sqrt(hx * hx + hy * hy + hz * hz) + 1e-3);
   dGeomSetPosition(all, aabb[0] + hx, aabb[2] + hy, aabb[4] + hz);
   dContactGeom found[kMaxContacts];

@@ -67,27 +67,35 @@ int score(Args args) {
   contourd::sim::ScoreOptions opt;
   for (std::size_t i = 0; i < args.size(); ++i) {
     const std::string_view a = args[i];
-    if (a == "--raw") raw = true;
-    else if (a == "--json") json = true;
-    else if (a == "--tolerance-mm") opt.coverage_tolerance_m = number_arg(args, i, a) * 1e-3;
-    else if (a == "--closure-mm") opt.closure_tolerance_m = number_arg(args, i, a) * 1e-3;
-    else if (a.starts_with("--")) throw UsageError("unknown option " + std::string(a));
-    else files.push_back(a);
+    if (a == "--raw")
+      raw = true;
+    else if (a == "--json")
+      json = true;
+    else if (a == "--tolerance-mm")
+      opt.coverage_tolerance_m = number_arg(args, i, a) * 1e-3;
+    else if (a == "--closure-mm")
+      opt.closure_tolerance_m = number_arg(args, i, a) * 1e-3;
+    else if (a.starts_with("--"))
+      throw UsageError("unknown option " + std::string(a));
+    else
+      files.push_back(a);
   }
   if (files.size() != 2) throw UsageError("score needs PART.json and CONTOUR.csv");
   const Part part = contourd::sim::load_part(std::string(files[0]));
-  const auto points = contourd::sim::load_contour_csv(std::string(files[1]), raw ? "raw_x_mm" : "x_mm",
-                                                      raw ? "raw_y_mm" : "y_mm");
+  const auto points = contourd::sim::load_contour_csv(
+      std::string(files[1]), raw ? "raw_x_mm" : "x_mm", raw ? "raw_y_mm" : "y_mm");
   const auto s = contourd::sim::score_contour(part, points, opt);
   for (const auto& w : part.warnings) std::fprintf(stderr, "warning: %s\n", w.c_str());
   if (json) {
     std::printf(
         "{\"part\": %s, \"contour\": %s, \"columns\": %s, \"points\": %zu, \"rms_mm\": %.6f, "
-        "\"max_mm\": %.6f, \"mean_signed_mm\": %.6f, \"coverage\": %.6f, \"coverage_tolerance_mm\": %.6f, "
+        "\"max_mm\": %.6f, \"mean_signed_mm\": %.6f, \"coverage\": %.6f, "
+        "\"coverage_tolerance_mm\": %.6f, "
         "\"closed\": %s, \"closure_gap_mm\": %.6f, \"turns\": %.6f}\n",
-        json_string(part.name).c_str(), json_string(files[1]).c_str(), raw ? "\"raw\"" : "\"compensated\"",
-        s.points, s.rms_m * 1e3, s.max_m * 1e3, s.mean_signed_m * 1e3, s.coverage,
-        opt.coverage_tolerance_m * 1e3, s.closed ? "true" : "false", s.closure_gap_m * 1e3, s.turns);
+        json_string(part.name).c_str(), json_string(files[1]).c_str(),
+        raw ? "\"raw\"" : "\"compensated\"", s.points, s.rms_m * 1e3, s.max_m * 1e3,
+        s.mean_signed_m * 1e3, s.coverage, opt.coverage_tolerance_m * 1e3,
+        s.closed ? "true" : "false", s.closure_gap_m * 1e3, s.turns);
   } else {
     std::printf("part      %s (%s)\n", part.name.c_str(), std::string(files[0]).c_str());
     std::printf("points    %zu (%s)\n", s.points, raw ? "raw_x_mm, raw_y_mm" : "x_mm, y_mm");
@@ -97,8 +105,8 @@ int score(Args args) {
                 s.mean_signed_m * 1e3);
     std::printf("coverage  %.1f %% of the outline within %.3f mm\n", s.coverage * 100.0,
                 opt.coverage_tolerance_m * 1e3);
-    std::printf("closed    %s (last point %.2f mm from the first, %.2f turns)\n", s.closed ? "yes" : "no",
-                s.closure_gap_m * 1e3, s.turns);
+    std::printf("closed    %s (last point %.2f mm from the first, %.2f turns)\n",
+                s.closed ? "yes" : "no", s.closure_gap_m * 1e3, s.turns);
   }
   return 0;
 }
@@ -110,9 +118,9 @@ Part polygon_part(int n, double radius_m) {
     const double a = 2.0 * std::numbers::pi * i / n;
     v.push_back({radius_m * std::cos(a), radius_m * std::sin(a)});
   }
-  return contourd::sim::make_part("bench-" + std::to_string(n) + "-gon", v, 0.025, {}, 0.0, "bench");
+  return contourd::sim::make_part("bench-" + std::to_string(n) + "-gon", v, 0.025, {}, 0.0,
+                                  "bench");
 }
-
 
 struct TraceSetup {
   contourd::tracker::Mode mode = contourd::tracker::Mode::kStepwise;
@@ -134,7 +142,8 @@ contourd::sim::TraceRun trace_part(const Part& part, const TraceSetup& t) {
   for (contourd::drivers::Device* d :
        {static_cast<contourd::drivers::Device*>(&sim->arm()),
         static_cast<contourd::drivers::Device*>(&sim->force_sensor())}) {
-    if (d->configure() || d->activate()) throw std::runtime_error("cannot activate the simulated devices");
+    if (d->configure() || d->activate())
+      throw std::runtime_error("cannot activate the simulated devices");
   }
   const contourd::tracker::Kinematics kin(o.arm);
   contourd::tracker::TrackerParams p;
@@ -160,8 +169,8 @@ void write_csv(const std::string& path, const std::vector<contourd::tracker::Con
   for (std::size_t i = 0; i < nq; ++i) std::fprintf(f, ",q%zu_rad", i + 1);
   std::fprintf(f, "\n");
   for (const auto& p : pts) {
-    std::fprintf(f, "%u,%.6f,%.6f,%.6f,%.6f,%.6f,%.6f,%.6f", p.seq, p.t_s, p.p_m.x * 1e3, p.p_m.y * 1e3,
-                 p.p_raw_m.x * 1e3, p.p_raw_m.y * 1e3, p.f_table_n.x, p.f_table_n.y);
+    std::fprintf(f, "%u,%.6f,%.6f,%.6f,%.6f,%.6f,%.6f,%.6f", p.seq, p.t_s, p.p_m.x * 1e3,
+                 p.p_m.y * 1e3, p.p_raw_m.x * 1e3, p.p_raw_m.y * 1e3, p.f_table_n.x, p.f_table_n.y);
     for (std::size_t i = 0; i < nq; ++i) std::fprintf(f, ",%.9f", p.q_rad[i]);
     std::fprintf(f, "\n");
   }
@@ -181,14 +190,20 @@ int trace(Args args) {
     };
     if (a == "--mode") {
       const auto v = value();
-      if (v == "stepwise") t.mode = contourd::tracker::Mode::kStepwise;
-      else if (v == "continuous") t.mode = contourd::tracker::Mode::kContinuous;
-      else throw UsageError("--mode: stepwise or continuous, not " + std::string(v));
+      if (v == "stepwise")
+        t.mode = contourd::tracker::Mode::kStepwise;
+      else if (v == "continuous")
+        t.mode = contourd::tracker::Mode::kContinuous;
+      else
+        throw UsageError("--mode: stepwise or continuous, not " + std::string(v));
     } else if (a == "--direction") {
       const auto v = value();
-      if (v == "cw") t.direction = contourd::tracker::Direction::kCw;
-      else if (v == "ccw") t.direction = contourd::tracker::Direction::kCcw;
-      else throw UsageError("--direction: cw or ccw, not " + std::string(v));
+      if (v == "cw")
+        t.direction = contourd::tracker::Direction::kCw;
+      else if (v == "ccw")
+        t.direction = contourd::tracker::Direction::kCcw;
+      else
+        throw UsageError("--direction: cw or ccw, not " + std::string(v));
     } else if (a == "--seed") {
       t.seed = static_cast<std::uint64_t>(number_arg(args, i, a));
     } else if (a == "--start") {
@@ -228,25 +243,30 @@ int trace(Args args) {
   const auto sr = contourd::sim::score_contour(part, raw);
   const char* mode = t.mode == contourd::tracker::Mode::kStepwise ? "stepwise" : "continuous";
   if (json) {
-    std::printf("{\"part\": %s, \"mode\": \"%s\", \"points\": %zu, \"closed\": %s, \"end\": \"%s\", "
-                "\"fault\": \"%s\", \"rms_mm\": %.6f, \"max_mm\": %.6f, \"mean_signed_mm\": %.6f, "
-                "\"coverage\": %.6f, \"raw_rms_mm\": %.6f, \"raw_mean_signed_mm\": %.6f, "
-                "\"sim_time_s\": %.3f, \"wall_time_s\": %.4f}\n",
-                json_string(part.name).c_str(), mode, run.points.size(), sc.closed ? "true" : "false",
-                contourd::tracker::to_string(run.phase), contourd::tracker::to_string(run.fault),
-                sc.rms_m * 1e3, sc.max_m * 1e3, sc.mean_signed_m * 1e3, sc.coverage, sr.rms_m * 1e3,
-                sr.mean_signed_m * 1e3, run.sim_time_s, run.wall_time_s);
+    std::printf(
+        "{\"part\": %s, \"mode\": \"%s\", \"points\": %zu, \"closed\": %s, \"end\": \"%s\", "
+        "\"fault\": \"%s\", \"rms_mm\": %.6f, \"max_mm\": %.6f, \"mean_signed_mm\": %.6f, "
+        "\"coverage\": %.6f, \"raw_rms_mm\": %.6f, \"raw_mean_signed_mm\": %.6f, "
+        "\"sim_time_s\": %.3f, \"wall_time_s\": %.4f}\n",
+        json_string(part.name).c_str(), mode, run.points.size(), sc.closed ? "true" : "false",
+        contourd::tracker::to_string(run.phase), contourd::tracker::to_string(run.fault),
+        sc.rms_m * 1e3, sc.max_m * 1e3, sc.mean_signed_m * 1e3, sc.coverage, sr.rms_m * 1e3,
+        sr.mean_signed_m * 1e3, run.sim_time_s, run.wall_time_s);
   } else {
     std::printf("trace     %s, %s, seed %llu: %zu points, ended %s%s%s\n", part.name.c_str(), mode,
                 static_cast<unsigned long long>(t.seed), run.points.size(),
-                contourd::tracker::to_string(run.phase), run.fault != contourd::tracker::FaultCode::kNone ? " fault " : "",
-                run.fault != contourd::tracker::FaultCode::kNone ? contourd::tracker::to_string(run.fault) : "");
-    std::printf("compensated  rms %.3f  max %.3f  mean %+.3f mm  coverage %.1f %%  closed %s\n", sc.rms_m * 1e3,
-                sc.max_m * 1e3, sc.mean_signed_m * 1e3, sc.coverage * 100.0, sc.closed ? "yes" : "no");
+                contourd::tracker::to_string(run.phase),
+                run.fault != contourd::tracker::FaultCode::kNone ? " fault " : "",
+                run.fault != contourd::tracker::FaultCode::kNone
+                    ? contourd::tracker::to_string(run.fault)
+                    : "");
+    std::printf("compensated  rms %.3f  max %.3f  mean %+.3f mm  coverage %.1f %%  closed %s\n",
+                sc.rms_m * 1e3, sc.max_m * 1e3, sc.mean_signed_m * 1e3, sc.coverage * 100.0,
+                sc.closed ? "yes" : "no");
     std::printf("raw          rms %.3f  max %.3f  mean %+.3f mm\n", sr.rms_m * 1e3, sr.max_m * 1e3,
                 sr.mean_signed_m * 1e3);
-    std::printf("time         %.1f s simulated in %.2f s wall (%.0fx real time)\n", run.sim_time_s, run.wall_time_s,
-                run.sim_time_s / run.wall_time_s);
+    std::printf("time         %.1f s simulated in %.2f s wall (%.0fx real time)\n", run.sim_time_s,
+                run.wall_time_s, run.sim_time_s / run.wall_time_s);
     if (verbose)
       for (const auto& m : run.messages) std::printf("  %s\n", m.c_str());
   }
@@ -258,10 +278,14 @@ int bench(Args args) {
   bool json = false;
   std::string parts_dir = CONTOURD_PARTS_DIR;
   for (std::size_t i = 0; i < args.size(); ++i) {
-    if (args[i] == "--seconds") seconds = number_arg(args, i, args[i]);
-    else if (args[i] == "--json") json = true;
-    else if (args[i] == "--parts" && i + 1 < args.size()) parts_dir = std::string(args[++i]);
-    else throw UsageError("unknown option " + std::string(args[i]));
+    if (args[i] == "--seconds")
+      seconds = number_arg(args, i, args[i]);
+    else if (args[i] == "--json")
+      json = true;
+    else if (args[i] == "--parts" && i + 1 < args.size())
+      parts_dir = std::string(args[++i]);
+    else
+      throw UsageError("unknown option " + std::string(args[i]));
   }
   contourd::sim::SimOptions o;
   o.part = polygon_part(100, 0.040);
@@ -283,50 +307,66 @@ int bench(Args args) {
   // Get to the start point above, then down beside the part.
   const double rad = 0.040 + r - 0.0008;
   timed(1.0, [&](double t) { return Vec3{rad + 0.005, 0.0, 0.060 - 0.05 * std::min(1.0, t)}; });
-  timed(0.5, [&](double t) { return Vec3{rad + 0.005 - 0.005 * std::min(1.0, 4 * t), 0.0, 0.010}; });
+  timed(0.5, [&](double t) {
+    return Vec3{rad + 0.005 - 0.005 * std::min(1.0, 4 * t), 0.0, 0.010};
+  });
   const double w = 0.030 / rad;
   const auto [contact_s, contact_cpu_s, contact_ms] = timed(seconds / 2, [&](double t) {
     return Vec3{rad * std::cos(w * t), rad * std::sin(w * t), 0.010};
   });
   const double contact_share = contact_ms / (seconds / 2 * 1000.0);
   // Lock-step traces of the sample parts, both modes.
-  struct TraceFigure { std::string part; const char* mode; contourd::sim::TraceRun run; };
+  struct TraceFigure {
+    std::string part;
+    const char* mode;
+    contourd::sim::TraceRun run;
+  };
   std::vector<TraceFigure> traces;
   for (const char* name : {"square-60", "l-bracket", "disc-40"}) {
     const Part part = contourd::sim::load_part(parts_dir + "/" + name + ".json");
-    for (const auto mode : {contourd::tracker::Mode::kStepwise, contourd::tracker::Mode::kContinuous}) {
+    for (const auto mode :
+         {contourd::tracker::Mode::kStepwise, contourd::tracker::Mode::kContinuous}) {
       TraceSetup t;
       t.mode = mode;
-      traces.push_back({name, mode == contourd::tracker::Mode::kStepwise ? "stepwise" : "continuous",
+      traces.push_back({name,
+                        mode == contourd::tracker::Mode::kStepwise ? "stepwise" : "continuous",
                         trace_part(part, t)});
     }
   }
   if (json) {
-    std::printf("{\"part_vertices\": 100, \"free_us_per_sim_ms\": %.3f, \"free_cpu_us_per_sim_ms\": %.3f, "
-                "\"contact_us_per_sim_ms\": %.3f, \"contact_cpu_us_per_sim_ms\": %.3f, "
-                "\"contact_share\": %.3f, \"realtime_factor_contact\": %.1f, \"traces\": [",
-                free_s * 1e6, free_cpu_s * 1e6, contact_s * 1e6, contact_cpu_s * 1e6, contact_share,
-                1e-3 / contact_s);
+    std::printf(
+        "{\"part_vertices\": 100, \"free_us_per_sim_ms\": %.3f, \"free_cpu_us_per_sim_ms\": %.3f, "
+        "\"contact_us_per_sim_ms\": %.3f, \"contact_cpu_us_per_sim_ms\": %.3f, "
+        "\"contact_share\": %.3f, \"realtime_factor_contact\": %.1f, \"traces\": [",
+        free_s * 1e6, free_cpu_s * 1e6, contact_s * 1e6, contact_cpu_s * 1e6, contact_share,
+        1e-3 / contact_s);
     for (std::size_t i = 0; i < traces.size(); ++i) {
       const auto& t = traces[i];
-      std::printf("%s{\"part\": \"%s\", \"mode\": \"%s\", \"points\": %zu, \"closed\": %s, "
-                  "\"sim_time_s\": %.3f, \"wall_time_s\": %.4f, \"cpu_time_s\": %.4f}",
-                  i ? ", " : "", t.part.c_str(), t.mode, t.run.points.size(), t.run.closed ? "true" : "false",
-                  t.run.sim_time_s, t.run.wall_time_s, t.run.cpu_time_s);
+      std::printf(
+          "%s{\"part\": \"%s\", \"mode\": \"%s\", \"points\": %zu, \"closed\": %s, "
+          "\"sim_time_s\": %.3f, \"wall_time_s\": %.4f, \"cpu_time_s\": %.4f}",
+          i ? ", " : "", t.part.c_str(), t.mode, t.run.points.size(),
+          t.run.closed ? "true" : "false", t.run.sim_time_s, t.run.wall_time_s, t.run.cpu_time_s);
     }
     std::printf("]}\n");
   } else {
     std::printf("simulated cell, default arm, 100-vertex part, 1 ms physics step\n");
-    std::printf("  free space     %.2f us wall (%.2f us CPU) per simulated ms\n", free_s * 1e6, free_cpu_s * 1e6);
-    std::printf("  in contact     %.2f us wall (%.2f us CPU) per simulated ms (contact in %.0f %% of the steps)\n",
-                contact_s * 1e6, contact_cpu_s * 1e6, contact_share * 100.0);
+    std::printf("  free space     %.2f us wall (%.2f us CPU) per simulated ms\n", free_s * 1e6,
+                free_cpu_s * 1e6);
+    std::printf(
+        "  in contact     %.2f us wall (%.2f us CPU) per simulated ms (contact in %.0f %% of the "
+        "steps)\n",
+        contact_s * 1e6, contact_cpu_s * 1e6, contact_share * 100.0);
     std::printf("  lock-step      %.0fx faster than real time in contact (%.0fx on an idle core)\n",
                 1e-3 / contact_s, 1e-3 / contact_cpu_s);
     std::printf("lock-step traces (tracker + cell, 1 kHz ticks)\n");
     for (const auto& t : traces)
-      std::printf("  %-10s %-10s %4zu points %-6s %6.1f s simulated in %5.2f s wall, %5.2f s CPU (%3.0fx)\n",
-                  t.part.c_str(), t.mode, t.run.points.size(), t.run.closed ? "closed" : "open",
-                  t.run.sim_time_s, t.run.wall_time_s, t.run.cpu_time_s, t.run.sim_time_s / t.run.wall_time_s);
+      std::printf(
+          "  %-10s %-10s %4zu points %-6s %6.1f s simulated in %5.2f s wall, %5.2f s CPU "
+          "(%3.0fx)\n",
+          t.part.c_str(), t.mode, t.run.points.size(), t.run.closed ? "closed" : "open",
+          t.run.sim_time_s, t.run.wall_time_s, t.run.cpu_time_s,
+          t.run.sim_time_s / t.run.wall_time_s);
   }
   return 0;
 }
@@ -369,7 +409,8 @@ struct Command {
 
 int main(int argc, char** argv) {
   const std::vector<std::string_view> all(argv + 1, argv + argc);
-  const std::vector<Command> commands{{"score", score}, {"trace", trace}, {"bench", bench}, {"emulate", emulate}};
+  const std::vector<Command> commands{
+      {"score", score}, {"trace", trace}, {"bench", bench}, {"emulate", emulate}};
   if (all.empty() || all[0] == "-h" || all[0] == "--help") {
     std::fputs(kUsage, all.empty() ? stderr : stdout);
     return all.empty() ? 2 : 0;
@@ -386,6 +427,7 @@ int main(int argc, char** argv) {
       return 1;
     }
   }
-  std::fprintf(stderr, "contour-sim: unknown command \"%s\"\n%s", std::string(all[0]).c_str(), kUsage);
+  std::fprintf(stderr, "contour-sim: unknown command \"%s\"\n%s", std::string(all[0]).c_str(),
+               kUsage);
   return 2;
 }

@@ -33,7 +33,8 @@ std::vector<std::uint8_t> parse_can_nodes(const std::string& v) {
       used = 0;
     }
     if (used != t.size() || t.empty() || n < 1 || n > 127) {
-      throw std::invalid_argument("--can-nodes: node ID must be 1..127, not '" + t + "' in '" + v + "'");
+      throw std::invalid_argument("--can-nodes: node ID must be 1..127, not '" + t + "' in '" + v +
+                                  "'");
     }
     return static_cast<std::uint8_t>(n);
   };
@@ -53,7 +54,8 @@ std::vector<std::uint8_t> parse_can_nodes(const std::string& v) {
   std::size_t start = 0;
   for (;;) {
     const auto comma = v.find(',', start);
-    ids.push_back(id(v.substr(start, comma == std::string::npos ? std::string::npos : comma - start)));
+    ids.push_back(
+        id(v.substr(start, comma == std::string::npos ? std::string::npos : comma - start)));
     if (comma == std::string::npos) break;
     start = comma + 1;
   }
@@ -66,8 +68,10 @@ const char* emulate_usage() noexcept {
   return "  emulate --part PART.json [--arm dynamixel:PATH | --arm canopen:unix:PATH]\n"
          "          [--force ft300:PATH] [--force ati-can] [--seed N]\n"
          "          [--fault SWITCH]... [--control FIFO] [--no-noise] [--no-power-up-stream]\n"
-         "          [--arm-baud B] [--force-baud B] [--arm-gear-ratio G] [--can-nodes 1..n] [--ati-base 0x010]\n"
-         "          [--can-counts-per-revolution 131072] [--can-gear-ratio 1] [--can-zero-offset 0]\n"
+         "          [--arm-baud B] [--force-baud B] [--arm-gear-ratio G] [--can-nodes 1..n] "
+         "[--ati-base 0x010]\n"
+         "          [--can-counts-per-revolution 131072] [--can-gear-ratio 1] [--can-zero-offset "
+         "0]\n"
          "          [--can-direction 1] [--can-bitrate B] [--ati-counts-per-force N]\n"
          "          [--ati-counts-per-torque N]\n"
          "        serves a Dynamixel servo chain (IDs 1..n, one per joint) and an FT 300 on\n"
@@ -92,7 +96,8 @@ int emulate_main(std::span<const std::string_view> args) {
   };
   for (std::size_t i = 0; i < args.size(); ++i) {
     const std::string_view a = args[i];
-    if (a == "--part") part_path = value(i);
+    if (a == "--part")
+      part_path = value(i);
     else if (a == "--arm") {
       const std::string v = value(i);
       if (v.rfind("dynamixel:", 0) == 0) {
@@ -101,9 +106,11 @@ int emulate_main(std::span<const std::string_view> args) {
         o.can_bus_path = v.substr(13);
         canopen_arm = true;
       } else if (v.rfind("canopen:", 0) == 0) {
-        throw std::invalid_argument("--arm " + v + ": the emulator serves a CAN bus only as canopen:unix:PATH");
+        throw std::invalid_argument("--arm " + v +
+                                    ": the emulator serves a CAN bus only as canopen:unix:PATH");
       } else {
-        throw std::invalid_argument("--arm: expected dynamixel:PATH or canopen:unix:PATH, not " + v);
+        throw std::invalid_argument("--arm: expected dynamixel:PATH or canopen:unix:PATH, not " +
+                                    v);
       }
     } else if (a == "--force") {
       const std::string v = value(i);
@@ -126,7 +133,8 @@ int emulate_main(std::span<const std::string_view> args) {
         used = 0;
       }
       if (used != v.size() || b > drivers::ati::kMaxBaseId) {
-        throw std::invalid_argument("--ati-base: expected an 11-bit ID up to 0x7F9 (e.g. 0x010), not " + v);
+        throw std::invalid_argument(
+            "--ati-base: expected an 11-bit ID up to 0x7F9 (e.g. 0x010), not " + v);
       }
       o.ati_base_id = static_cast<std::uint32_t>(b);
     } else if (a == "--can-bitrate") {
@@ -147,14 +155,22 @@ int emulate_main(std::span<const std::string_view> args) {
       const std::string v = value(i);
       o.sim.seed = std::stoull(v);
       o.fault_seed = o.sim.seed;
-    } else if (a == "--fault") faults.push_back(value(i));
-    else if (a == "--control") o.control_fifo = value(i);
-    else if (a == "--arm-baud") o.arm_baud = std::stoul(value(i));
-    else if (a == "--arm-gear-ratio") arm_gear_ratio = std::stod(value(i));
-    else if (a == "--force-baud") o.force_baud = std::stoul(value(i));
-    else if (a == "--no-noise") noise = false;
-    else if (a == "--no-power-up-stream") o.force_power_up_stream = false;
-    else throw std::invalid_argument("unknown option " + std::string(a));
+    } else if (a == "--fault")
+      faults.push_back(value(i));
+    else if (a == "--control")
+      o.control_fifo = value(i);
+    else if (a == "--arm-baud")
+      o.arm_baud = std::stoul(value(i));
+    else if (a == "--arm-gear-ratio")
+      arm_gear_ratio = std::stod(value(i));
+    else if (a == "--force-baud")
+      o.force_baud = std::stoul(value(i));
+    else if (a == "--no-noise")
+      noise = false;
+    else if (a == "--no-power-up-stream")
+      o.force_power_up_stream = false;
+    else
+      throw std::invalid_argument("unknown option " + std::string(a));
   }
   if (part_path.empty()) throw std::invalid_argument("emulate needs --part PART.json");
   if (!(arm_gear_ratio > 0.0)) throw std::invalid_argument("--arm-gear-ratio must be > 0");
@@ -169,11 +185,15 @@ int emulate_main(std::span<const std::string_view> args) {
   if (o.arm_link.empty() && o.force_link.empty() && o.can_bus_path.empty()) {
     throw std::invalid_argument("emulate needs --arm and/or --force");
   }
-  if (o.ati_can && !canopen_arm) throw std::invalid_argument("--force ati-can needs --arm canopen:unix:PATH (the box sits on the arm's bus)");
-  if (!can_nodes.empty() && !canopen_arm) throw std::invalid_argument("--can-nodes needs --arm canopen:unix:PATH");
+  if (o.ati_can && !canopen_arm)
+    throw std::invalid_argument(
+        "--force ati-can needs --arm canopen:unix:PATH (the box sits on the arm's bus)");
+  if (!can_nodes.empty() && !canopen_arm)
+    throw std::invalid_argument("--can-nodes needs --arm canopen:unix:PATH");
   o.canopen_arm = canopen_arm;
   if (canopen_arm && can_nodes.empty()) {
-    for (std::size_t j = 0; j < o.sim.arm.joints.size(); ++j) can_nodes.push_back(static_cast<std::uint8_t>(j + 1));
+    for (std::size_t j = 0; j < o.sim.arm.joints.size(); ++j)
+      can_nodes.push_back(static_cast<std::uint8_t>(j + 1));
   }
   for (const auto id : can_nodes) {
     EmulatedDrive d = drive;
@@ -188,17 +208,22 @@ int emulate_main(std::span<const std::string_view> args) {
   o.log = [](const std::string& line) {
     std::fprintf(stderr, "contour-sim emulate: %s\n", line.c_str());
   };
-  struct sigaction sa{};
+  struct sigaction sa {};
   sa.sa_handler = on_signal;
   ::sigemptyset(&sa.sa_mask);
   ::sigaction(SIGTERM, &sa, nullptr);
   ::sigaction(SIGINT, &sa, nullptr);
   CellEmulator emu(o);
   for (const auto& f : faults) emu.apply_fault(f);
-  if (!o.arm_link.empty()) std::printf("arm: dynamixel:%s -> %s\n", o.arm_link.c_str(), emu.arm_slave().c_str());
-  if (!o.force_link.empty()) std::printf("force: ft300:%s -> %s\n", o.force_link.c_str(), emu.force_slave().c_str());
-  if (canopen_arm) std::printf("arm: canopen:unix:%s (nodes %s)\n", o.can_bus_path.c_str(), node_list(o.can_drives).c_str());
-  if (o.ati_can) std::printf("force: ati-can base 0x%03X on unix:%s\n", o.ati_base_id, o.can_bus_path.c_str());
+  if (!o.arm_link.empty())
+    std::printf("arm: dynamixel:%s -> %s\n", o.arm_link.c_str(), emu.arm_slave().c_str());
+  if (!o.force_link.empty())
+    std::printf("force: ft300:%s -> %s\n", o.force_link.c_str(), emu.force_slave().c_str());
+  if (canopen_arm)
+    std::printf("arm: canopen:unix:%s (nodes %s)\n", o.can_bus_path.c_str(),
+                node_list(o.can_drives).c_str());
+  if (o.ati_can)
+    std::printf("force: ati-can base 0x%03X on unix:%s\n", o.ati_base_id, o.can_bus_path.c_str());
   std::printf("ready\n");
   std::fflush(stdout);
   emu.run(g_stop);

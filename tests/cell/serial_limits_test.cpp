@@ -55,7 +55,8 @@ Result run(tracker::Mode mode, int counts_per_rev, double force_rate_hz) {
   tracker::TrackerOutput out;
   (void)cell->arm().read(js);
   cmd.count = js.count;
-  for (std::size_t i = 0; i < js.count; ++i) cmd.position_rad[i] = quantise(js.position_rad[i], counts_per_rev);
+  for (std::size_t i = 0; i < js.count; ++i)
+    cmd.position_rad[i] = quantise(js.position_rad[i], counts_per_rev);
   std::vector<sim::Vec2> pts;
   for (int k = 0; k < 300000; ++k) {
     (void)cell->arm().write(cmd);
@@ -64,7 +65,8 @@ Result run(tracker::Mode mode, int counts_per_rev, double force_rate_hz) {
     (void)cell->force_sensor().read(fr);
     in.t_s = cell->clock().now_s();
     in.q_rad.n = js.count;
-    for (std::size_t i = 0; i < js.count; ++i) in.q_rad.v[i] = quantise(js.position_rad[i], counts_per_rev);
+    for (std::size_t i = 0; i < js.count; ++i)
+      in.q_rad.v[i] = quantise(js.position_rad[i], counts_per_rev);
     in.force.f_n = {fr.fx_n, fr.fy_n};
     in.force.t_s = fr.t_s;
     in.force.seq = fr.seq;
@@ -73,7 +75,8 @@ Result run(tracker::Mode mode, int counts_per_rev, double force_rate_hz) {
     tr.step(in, out);
     if (out.command_valid) {
       cmd.count = out.q_cmd_rad.n;
-      for (std::size_t i = 0; i < cmd.count; ++i) cmd.position_rad[i] = quantise(out.q_cmd_rad.v[i], counts_per_rev);
+      for (std::size_t i = 0; i < cmd.count; ++i)
+        cmd.position_rad[i] = quantise(out.q_cmd_rad.v[i], counts_per_rev);
     }
     if (out.point_recorded) pts.push_back(out.point.p_m);
     if (out.phase == tracker::Phase::kDone || out.phase == tracker::Phase::kFault) break;
@@ -87,10 +90,12 @@ Result run(tracker::Mode mode, int counts_per_rev, double force_rate_hz) {
 
 Result report(const char* what, tracker::Mode mode, int cpr, double hz) {
   const Result r = run(mode, cpr, hz);
-  std::printf("%-34s %-10s cpr %6d force %4.0f Hz: %4zu points rms %.3f max %.3f cov %5.1f %% closed %d fault %s\n",
-              what, mode == tracker::Mode::kStepwise ? "stepwise" : "continuous", cpr, hz, r.score.points,
-              r.score.rms_m * 1e3, r.score.max_m * 1e3, r.score.coverage * 100.0, r.closed,
-              tracker::to_string(r.fault));
+  std::printf(
+      "%-34s %-10s cpr %6d force %4.0f Hz: %4zu points rms %.3f max %.3f cov %5.1f %% closed %d "
+      "fault %s\n",
+      what, mode == tracker::Mode::kStepwise ? "stepwise" : "continuous", cpr, hz, r.score.points,
+      r.score.rms_m * 1e3, r.score.max_m * 1e3, r.score.coverage * 100.0, r.closed,
+      tracker::to_string(r.fault));
   return r;
 }
 
@@ -124,9 +129,11 @@ TEST_P(SerialLimits, TheTrackerCopesWithTheFt300RateAndAGearedChainButNotWithDir
   }
 }
 
-INSTANTIATE_TEST_SUITE_P(Modes, SerialLimits, ::testing::Values(tracker::Mode::kContinuous, tracker::Mode::kStepwise),
+INSTANTIATE_TEST_SUITE_P(Modes, SerialLimits,
+                         ::testing::Values(tracker::Mode::kContinuous, tracker::Mode::kStepwise),
                          [](const auto& info) {
-                           return std::string(info.param == tracker::Mode::kStepwise ? "stepwise" : "continuous");
+                           return std::string(
+                               info.param == tracker::Mode::kStepwise ? "stepwise" : "continuous");
                          });
 
 }  // namespace

@@ -1,8 +1,8 @@
 // The serial drivers' figures over the emulated link (drivers/src/dynamixel/README.md): the
-// Dynamixel driver's cycle rate and transaction times with the emulator pacing the line as a wire at
-// 1 Mbps and at 57 600 bps, and the FT 300's sample rate. Printed, and checked against what
-// the wire can carry (drivers/include/contourd/drivers/dynamixel/timing.hpp): the measured rate
-// must not beat the wire, the median cycle must take at least the wire time.
+// Dynamixel driver's cycle rate and transaction times with the emulator pacing the line as a wire
+// at 1 Mbps and at 57 600 bps, and the FT 300's sample rate. Printed, and checked against what the
+// wire can carry (drivers/include/contourd/drivers/dynamixel/timing.hpp): the measured rate must
+// not beat the wire, the median cycle must take at least the wire time.
 #include <gtest/gtest.h>
 
 #include <algorithm>
@@ -19,8 +19,9 @@ namespace {
 
 struct Figures {
   double rate_hz = 0.0;
-  double cycle_p50_ms = 0.0, cycle_p99_ms = 0.0;  ///< between completed cycles (Sync Write + Sync Read)
-  double rtt_p50_ms = 0.0, rtt_p99_ms = 0.0;      ///< Sync Read: request written to last status parsed
+  double cycle_p50_ms = 0.0,
+         cycle_p99_ms = 0.0;                  ///< between completed cycles (Sync Write + Sync Read)
+  double rtt_p50_ms = 0.0, rtt_p99_ms = 0.0;  ///< Sync Read: request written to last status parsed
   double force_rate_hz = 0.0;
 };
 
@@ -71,7 +72,8 @@ Figures measure(std::uint32_t baud, double cycle_period_s, double seconds) {
     }
     std::this_thread::sleep_for(std::chrono::microseconds(200));
   }
-  const double wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  const double wall_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const auto s1 = arm.stats();
   const auto f1 = ft.stats();
   Figures f;
@@ -93,10 +95,12 @@ Figures measure(std::uint32_t baud, double cycle_period_s, double seconds) {
 void check(std::uint32_t baud, double cycle_period_s, double seconds) {
   const auto wire = drivers::dynamixel::timing::sync_cycle(5, 4, 10, baud);
   const Figures f = measure(baud, cycle_period_s, seconds);
-  std::printf("dynamixel %7u bps, cycle_period_s %.3f: %6.1f cycles/s (wire limit %.1f Hz, %.2f ms); "
-              "cycle p50 %.2f p99 %.2f ms; sync read round trip p50 %.2f p99 %.2f ms | ft300 %.1f samples/s\n",
-              baud, cycle_period_s, f.rate_hz, wire.max_rate_hz(), wire.time_s * 1e3, f.cycle_p50_ms,
-              f.cycle_p99_ms, f.rtt_p50_ms, f.rtt_p99_ms, f.force_rate_hz);
+  std::printf(
+      "dynamixel %7u bps, cycle_period_s %.3f: %6.1f cycles/s (wire limit %.1f Hz, %.2f ms); "
+      "cycle p50 %.2f p99 %.2f ms; sync read round trip p50 %.2f p99 %.2f ms | ft300 %.1f "
+      "samples/s\n",
+      baud, cycle_period_s, f.rate_hz, wire.max_rate_hz(), wire.time_s * 1e3, f.cycle_p50_ms,
+      f.cycle_p99_ms, f.rtt_p50_ms, f.rtt_p99_ms, f.force_rate_hz);
   // What must hold on any machine: the link is paced (no cycle beats the wire), cycles run, the
   // stream does not exceed its 100 Hz. How close to the wire it gets is the machine's load.
   EXPECT_LE(f.rate_hz, wire.max_rate_hz() * 1.05);

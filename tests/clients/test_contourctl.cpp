@@ -2,18 +2,17 @@
 // every command's success and error paths, the --json formats, exit codes and exports.
 
 #include <arpa/inet.h>
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
 #include <netinet/in.h>
 #include <sys/socket.h>
 
 #include <csignal>
 #include <filesystem>
 #include <memory>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
-#include <nlohmann/json.hpp>
 
 #include "contourd/clients/client.hpp"
 #include "contourd/clients/export.hpp"
@@ -24,11 +23,11 @@ namespace contourd::clients {
 namespace {
 
 namespace v1 = contour::v1;
-using ::testing::HasSubstr;
-using ::testing::Not;
 using test_support::Daemon;
 using test_support::RunResult;
 using test_support::TempDir;
+using ::testing::HasSubstr;
+using ::testing::Not;
 
 // Exit codes documented in clients/README.md.
 constexpr int kOk = 0, kErrorReply = 1, kUsage = 2, kCannotConnect = 3, kFault = 4, kNotClosed = 5;
@@ -104,7 +103,8 @@ TEST(ContourctlAlone, ReportsADaemonThatIsNotRunningInOneLine) {
   const RunResult r = test_support::run({CONTOURCTL_BIN, "--connect", addr, "status"}, dir.path());
   EXPECT_EQ(r.exit_code, kCannotConnect);
   EXPECT_EQ(r.err, "contourctl: cannot connect to " + addr + ": No such file or directory\n");
-  const RunResult t = test_support::run({CONTOURCTL_BIN, "--connect", "tcp:127.0.0.1:1", "list"}, dir.path());
+  const RunResult t =
+      test_support::run({CONTOURCTL_BIN, "--connect", "tcp:127.0.0.1:1", "list"}, dir.path());
   EXPECT_EQ(t.exit_code, kCannotConnect);
   EXPECT_THAT(t.err, HasSubstr("cannot connect to tcp:127.0.0.1:1: Connection refused"));
 }
@@ -112,15 +112,25 @@ TEST(ContourctlAlone, ReportsADaemonThatIsNotRunningInOneLine) {
 TEST(ContourctlAlone, EveryCommandSaysCannotConnectWhenTheDaemonIsDown) {
   const TempDir dir;
   const std::string addr = "unix:" + (dir.path() / "down.sock").string();
-  for (const auto& args : std::vector<std::vector<std::string>>{
-           {"status"}, {"status", "--json"}, {"watch"}, {"trace", "--wait"}, {"abort"}, {"estop"}, {"reset"},
-           {"home"}, {"list"}, {"show", "1"}, {"export", "1", "--format", "csv"}, {"delete", "1"},
-           {"replay", "1", "--wait"}}) {
+  for (const auto& args : std::vector<std::vector<std::string>>{{"status"},
+                                                                {"status", "--json"},
+                                                                {"watch"},
+                                                                {"trace", "--wait"},
+                                                                {"abort"},
+                                                                {"estop"},
+                                                                {"reset"},
+                                                                {"home"},
+                                                                {"list"},
+                                                                {"show", "1"},
+                                                                {"export", "1", "--format", "csv"},
+                                                                {"delete", "1"},
+                                                                {"replay", "1", "--wait"}}) {
     std::vector<std::string> argv{CONTOURCTL_BIN, "--connect", addr};
     argv.insert(argv.end(), args.begin(), args.end());
     const RunResult r = test_support::run(argv, dir.path());
     EXPECT_EQ(r.exit_code, kCannotConnect) << args[0];
-    EXPECT_EQ(r.err, "contourctl: cannot connect to " + addr + ": No such file or directory\n") << args[0];
+    EXPECT_EQ(r.err, "contourctl: cannot connect to " + addr + ": No such file or directory\n")
+        << args[0];
     EXPECT_TRUE(r.out.empty()) << args[0] << ": " << r.out;
   }
 }
@@ -128,7 +138,8 @@ TEST(ContourctlAlone, EveryCommandSaysCannotConnectWhenTheDaemonIsDown) {
 TEST(ContourctlAlone, TakesTheAddressFromContourdAddr) {
   const TempDir dir;
   const std::string addr = "unix:" + (dir.path() / "from-env.sock").string();
-  const RunResult r = test_support::run({CONTOURCTL_BIN, "status"}, dir.path(), {"CONTOURD_ADDR=" + addr});
+  const RunResult r =
+      test_support::run({CONTOURCTL_BIN, "status"}, dir.path(), {"CONTOURD_ADDR=" + addr});
   EXPECT_EQ(r.exit_code, kCannotConnect);
   EXPECT_THAT(r.err, HasSubstr(addr));
 }
@@ -154,7 +165,8 @@ TEST(ContourctlAlone, RejectsBadCommandLinesWithUsageExitCode) {
   for (const auto& args : bad) {
     std::vector<std::string> argv{CONTOURCTL_BIN};
     argv.insert(argv.end(), args.begin(), args.end());
-    const RunResult r = test_support::run(argv, dir.path(), {"CONTOURD_ADDR=unix:/nonexistent/api.sock"});
+    const RunResult r =
+        test_support::run(argv, dir.path(), {"CONTOURD_ADDR=unix:/nonexistent/api.sock"});
     std::string joined;
     for (const auto& a : args) joined += a + " ";
     EXPECT_EQ(r.exit_code, kUsage) << joined << "\n" << r.err;
@@ -167,8 +179,8 @@ TEST(ContourctlAlone, PrintsHelpAndVersion) {
   const TempDir dir;
   const RunResult h = test_support::run({CONTOURCTL_BIN, "--help"}, dir.path());
   EXPECT_EQ(h.exit_code, kOk);
-  for (const char* cmd : {"status", "watch", "trace", "abort", "estop", "reset", "home", "list", "show",
-                          "export", "delete", "replay"}) {
+  for (const char* cmd : {"status", "watch", "trace", "abort", "estop", "reset", "home", "list",
+                          "show", "export", "delete", "replay"}) {
     EXPECT_THAT(h.out, HasSubstr(std::string("  ") + cmd)) << cmd;
   }
   const RunResult v = test_support::run({CONTOURCTL_BIN, "--version"}, dir.path());
@@ -183,9 +195,9 @@ TEST_F(Contourctl, StatusJsonHasTheDocumentedFields) {
   const RunResult r = ctl({"status", "--json"});
   ASSERT_EQ(r.exit_code, kOk) << r.err;
   const auto j = json_of(r);
-  for (const char* k : {"activity", "phase", "mode", "backend", "force_n", "tip_mm", "joint_q_rad", "contour_id",
-                        "points", "path_length_mm", "distance_to_start_mm", "fault", "loop", "uptime_s",
-                        "connected_clients", "lease_held", "tracker_time_s"}) {
+  for (const char* k : {"activity", "phase", "mode", "backend", "force_n", "tip_mm", "joint_q_rad",
+                        "contour_id", "points", "path_length_mm", "distance_to_start_mm", "fault",
+                        "loop", "uptime_s", "connected_clients", "lease_held", "tracker_time_s"}) {
     EXPECT_TRUE(j.contains(k)) << k << " missing in " << r.out;
   }
   EXPECT_EQ(j.at("backend"), "sim");
@@ -220,7 +232,8 @@ TEST_F(Contourctl, WatchPrintsOnePlainLinePerUpdateWhenNotOnATerminal) {
 
 TEST_F(Contourctl, TraceWaitClosesAndPrintsTheStableJson) {
   const auto j = trace_closed("ctl-json");
-  for (const char* k : {"id", "name", "mode", "closed", "complete", "points", "perimeter_mm", "duration_s", "fault"}) {
+  for (const char* k : {"id", "name", "mode", "closed", "complete", "points", "perimeter_mm",
+                        "duration_s", "fault"}) {
     ASSERT_TRUE(j.contains(k)) << k << " missing in " << j.dump();
   }
   EXPECT_EQ(j.at("name"), "ctl-json");
@@ -236,7 +249,8 @@ TEST_F(Contourctl, TraceWaitClosesAndPrintsTheStableJson) {
   const RunResult s = ctl({"show", id, "--json"});
   ASSERT_EQ(s.exit_code, kOk) << s.err;
   const auto sj = json_of(s);
-  for (const char* k : {"id", "name", "mode", "closed", "complete", "points", "perimeter_mm", "duration_s", "fault"}) {
+  for (const char* k : {"id", "name", "mode", "closed", "complete", "points", "perimeter_mm",
+                        "duration_s", "fault"}) {
     EXPECT_EQ(sj.at(k), j.at(k)) << k;
   }
   EXPECT_TRUE(sj.at("params").contains("step_m"));
@@ -257,7 +271,8 @@ TEST_F(Contourctl, TraceWaitClosesAndPrintsTheStableJson) {
 }
 
 TEST_F(Contourctl, TraceWithoutWaitPrintsTheNewIdAndTheTraceRuns) {
-  const RunResult r = ctl({"trace", "--name", "ctl-nowait", "--mode", "stepwise", "--direction", "ccw"});
+  const RunResult r =
+      ctl({"trace", "--name", "ctl-nowait", "--mode", "stepwise", "--direction", "ccw"});
   ASSERT_EQ(r.exit_code, kOk) << r.err;
   ASSERT_FALSE(r.out.empty());
   EXPECT_EQ(r.out.find_first_not_of("0123456789\n"), std::string::npos) << r.out;
@@ -322,10 +337,12 @@ TEST_F(Contourctl, ExportsEveryFormatWithOneEntryPerStoredPoint) {
 TEST_F(Contourctl, ReplayWaitCompletesAndReportsItsDuration) {
   const auto t = trace_closed("ctl-replay");
   const std::string id = std::to_string(t.at("id").get<std::uint64_t>());
-  const RunResult r = ctl({"replay", id, "--speed-scale", "0.5", "--offset-mm", "1", "--wait", "--json"});
+  const RunResult r =
+      ctl({"replay", id, "--speed-scale", "0.5", "--offset-mm", "1", "--wait", "--json"});
   ASSERT_EQ(r.exit_code, kOk) << r.err;
   const auto j = json_of(r);
-  for (const char* k : {"id", "name", "mode", "closed", "complete", "points", "perimeter_mm", "duration_s", "fault"}) {
+  for (const char* k : {"id", "name", "mode", "closed", "complete", "points", "perimeter_mm",
+                        "duration_s", "fault"}) {
     EXPECT_TRUE(j.contains(k)) << k;
   }
   EXPECT_EQ(j.at("id"), t.at("id"));
@@ -351,8 +368,8 @@ TEST_F(Contourctl, DeleteRemovesTheContourAndASecondDeleteIsNotFound) {
 TEST_F(Contourctl, OpenContoursCannotBeReplayedNorExportedAsDxf) {
   wait_idle();
   // One approach line (a start point given: no search) of at most 1 mm: no contact.
-  const RunResult t = ctl({"trace", "--start", "-120,0", "--param", "approach_max_distance_m=0.001", "--wait",
-                           "--json"});
+  const RunResult t = ctl({"trace", "--start", "-120,0", "--param", "approach_max_distance_m=0.001",
+                           "--wait", "--json"});
   ASSERT_EQ(t.exit_code, kFault) << t.err;
   const std::string id = std::to_string(json_of(t).at("id").get<std::uint64_t>());
   const RunResult r = ctl({"replay", id, "--wait"});
@@ -407,9 +424,11 @@ TEST_F(Contourctl, TraceThatFindsNoPartExitsWithTheFaultCode) {
 // Daemon errors: one line, code and message, non-zero exit
 
 TEST_F(Contourctl, MissingContoursAreNotFoundForEveryCommand) {
-  for (const auto& args : std::vector<std::vector<std::string>>{
-           {"show", "999999"}, {"export", "999999", "--format", "csv"}, {"delete", "999999"},
-           {"replay", "999999"}}) {
+  for (const auto& args :
+       std::vector<std::vector<std::string>>{{"show", "999999"},
+                                             {"export", "999999", "--format", "csv"},
+                                             {"delete", "999999"},
+                                             {"replay", "999999"}}) {
     const RunResult r = ctl(args);
     EXPECT_EQ(r.exit_code, kErrorReply) << args[0] << ": " << r.err;
     expect_one_error_line(r, "NOT_FOUND");
@@ -504,7 +523,8 @@ TEST(ContourctlTcp, ConnectsToADaemonOnLoopbackTcp) {
   const std::string tcp = "tcp:127.0.0.1:" + std::to_string(ntohs(sa.sin_port));
   ::close(fd);
   Daemon daemon({"--listen", tcp});
-  const RunResult r = test_support::run({CONTOURCTL_BIN, "--connect", tcp, "status", "--json"}, daemon.dir());
+  const RunResult r =
+      test_support::run({CONTOURCTL_BIN, "--connect", tcp, "status", "--json"}, daemon.dir());
   ASSERT_EQ(r.exit_code, kOk) << r.err;
   EXPECT_EQ(nlohmann::json::parse(r.out).at("backend"), "sim");
 }
@@ -514,9 +534,11 @@ TEST(ContourctlLost, WatchExitsWithConnectionLostWhenTheDaemonStops) {
   const TempDir dir;
   const auto out = dir.path() / "watch.out";
   const auto err = dir.path() / "watch.err";
-  const pid_t watcher = test_support::spawn({CONTOURCTL_BIN, "--connect", daemon->address(), "watch"}, out, err);
+  const pid_t watcher =
+      test_support::spawn({CONTOURCTL_BIN, "--connect", daemon->address(), "watch"}, out, err);
   // Let it print a few updates, then stop the daemon under it.
-  for (int i = 0; i < 200 && test_support::read_file(out).find("phase=") == std::string::npos; ++i) {
+  for (int i = 0; i < 200 && test_support::read_file(out).find("phase=") == std::string::npos;
+       ++i) {
     std::this_thread::sleep_for(std::chrono::milliseconds(25));
   }
   ASSERT_THAT(test_support::read_file(out), HasSubstr("phase="));
@@ -539,9 +561,9 @@ class ContourctlRealTime : public Contourctl {
 TEST_F(ContourctlRealTime, AbortStopsATraceAndTraceWaitExitsNotClosed) {
   const auto out = daemon_->dir() / "wait.out";
   const auto err = daemon_->dir() / "wait.err";
-  const pid_t waiter = test_support::spawn(
-      {CONTOURCTL_BIN, "--connect", daemon_->address(), "trace", "--name", "ctl-abort", "--wait", "--json"}, out,
-      err);
+  const pid_t waiter = test_support::spawn({CONTOURCTL_BIN, "--connect", daemon_->address(),
+                                            "trace", "--name", "ctl-abort", "--wait", "--json"},
+                                           out, err);
   // Wait until the trace runs, then abort it from a second contourctl.
   bool tracing = false;
   for (int i = 0; i < 400 && !tracing; ++i) {

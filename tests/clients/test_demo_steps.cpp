@@ -2,17 +2,17 @@
 // it with contourctl, export CSV, SVG and DXF, score the exported points against the part's true
 // outline (compensated and raw), replay, and compare the replay's time with the trace's.
 
+#include <fmt/format.h>
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <filesystem>
 #include <iostream>
 #include <memory>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <fmt/format.h>
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
-#include <nlohmann/json.hpp>
 
 #include "contourd/clients/export.hpp"
 #include "contourd/part/contour_csv.hpp"
@@ -83,10 +83,12 @@ TEST_P(DemoSteps, TracesExportsAndScoresThePart) {
   const sim::ContourScore sr = sim::score_contour(part_, raw);
   const double true_mm = 1e3 * sim::perimeter(part_.outline_m);
   const std::string figures = fmt::format(
-      "{}: {} points, perimeter {:.1f} mm (true {:.1f} mm); error vs true outline: compensated rms {:.3f} mm "
+      "{}: {} points, perimeter {:.1f} mm (true {:.1f} mm); error vs true outline: compensated rms "
+      "{:.3f} mm "
       "max {:.3f} mm, raw rms {:.3f} mm max {:.3f} mm; coverage {:.0f}%; trace {:.2f} s",
-      GetParam(), points, tr.at("perimeter_mm").get<double>(), true_mm, 1e3 * sc.rms_m, 1e3 * sc.max_m,
-      1e3 * sr.rms_m, 1e3 * sr.max_m, 100.0 * sc.coverage, tr.at("duration_s").get<double>());
+      GetParam(), points, tr.at("perimeter_mm").get<double>(), true_mm, 1e3 * sc.rms_m,
+      1e3 * sc.max_m, 1e3 * sr.rms_m, 1e3 * sr.max_m, 100.0 * sc.coverage,
+      tr.at("duration_s").get<double>());
   std::cout << figures << std::endl;
   RecordProperty("figures", figures);
 
@@ -106,15 +108,17 @@ TEST_P(DemoSteps, ReplaysTheTracedPart) {
   const auto replay = nlohmann::json::parse(r.out);
   const double trace_s = tr.at("duration_s").get<double>();
   const double replay_s = replay.at("duration_s").get<double>();
-  const std::string figures = fmt::format("{}: trace {:.2f} s, replay {:.2f} s, ratio replay/trace {:.2f}",
-                                          GetParam(), trace_s, replay_s, replay_s / trace_s);
+  const std::string figures =
+      fmt::format("{}: trace {:.2f} s, replay {:.2f} s, ratio replay/trace {:.2f}", GetParam(),
+                  trace_s, replay_s, replay_s / trace_s);
   std::cout << figures << std::endl;
   RecordProperty("figures", figures);
   EXPECT_EQ(replay.at("complete"), true);
   EXPECT_GT(replay_s, 0.0);
 }
 
-INSTANTIATE_TEST_SUITE_P(SampleParts, DemoSteps, ::testing::Values("square-60", "l-bracket", "disc-40"),
+INSTANTIATE_TEST_SUITE_P(SampleParts, DemoSteps,
+                         ::testing::Values("square-60", "l-bracket", "disc-40"),
                          [](const auto& info) {
                            std::string n = info.param;
                            for (auto& c : n) c = c == '-' ? '_' : c;

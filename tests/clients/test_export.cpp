@@ -1,20 +1,20 @@
 // Exports: CSV, JSON, SVG and DXF structure, round trips and edge cases.
 
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <locale>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <numbers>
 #include <random>
 #include <sstream>
 #include <string>
 #include <vector>
-
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
-#include <nlohmann/json.hpp>
 
 #include "contourd/clients/export.hpp"
 #include "xml_check.hpp"
@@ -22,11 +22,11 @@
 namespace contourd::clients {
 namespace {
 
-using ::testing::HasSubstr;
 using test_support::parse_xml;
 using test_support::polyline_points;
 using test_support::XmlDocument;
 using test_support::XmlElement;
+using ::testing::HasSubstr;
 
 // A wobbly closed loop of `n` points round (cx, cy), seeded, with 3 joints.
 ExportContour sample_contour(std::size_t n, unsigned seed, bool closed = true) {
@@ -197,7 +197,8 @@ TEST(CsvExport, IgnoresTheGlobalLocale) {
   const ExportContour c = sample_contour(20, 4);
   std::ostringstream plain;
   write_csv(plain, c);
-  const std::locale previous = std::locale::global(std::locale(std::locale::classic(), new CommaDecimal));
+  const std::locale previous =
+      std::locale::global(std::locale(std::locale::classic(), new CommaDecimal));
   std::ostringstream localized;
   localized.imbue(std::locale());
   write_csv(localized, c);
@@ -455,8 +456,9 @@ TEST_F(DxfExport, ReaderNamesTheFileItCannotUse) {
     EXPECT_THAT(e.what(), HasSubstr("missing.dxf"));
   }
   const auto empty = dir_ / "no-polyline.dxf";
-  std::ofstream(empty) << "  0\nSECTION\n  2\nENTITIES\n  0\nLINE\n  8\n0\n 10\n0\n 20\n0\n 11\n1\n 21\n1\n"
-                          "  0\nENDSEC\n  0\nEOF\n";
+  std::ofstream(empty)
+      << "  0\nSECTION\n  2\nENTITIES\n  0\nLINE\n  8\n0\n 10\n0\n 20\n0\n 11\n1\n 21\n1\n"
+         "  0\nENDSEC\n  0\nEOF\n";
   try {
     (void)read_dxf_outline(empty);
     FAIL() << "file without polyline accepted";

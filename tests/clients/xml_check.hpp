@@ -62,7 +62,8 @@ inline XmlDocument parse_xml(const std::string& text) {
       [](void* user, const XML_Char*) { static_cast<State*>(user)->open.pop_back(); });
   XML_SetCharacterDataHandler(parser, [](void* user, const XML_Char* s, int len) {
     auto* st = static_cast<State*>(user);
-    if (!st->open.empty()) st->doc.elements[st->open.back()].text.append(s, static_cast<std::size_t>(len));
+    if (!st->open.empty())
+      st->doc.elements[st->open.back()].text.append(s, static_cast<std::size_t>(len));
   });
   const auto status = XML_Parse(parser, text.data(), static_cast<int>(text.size()), 1);
   state.doc.well_formed = status == XML_STATUS_OK;

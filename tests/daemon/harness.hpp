@@ -3,6 +3,7 @@
 // tests/support) and talks to it over its API.
 
 #include <fcntl.h>
+#include <gtest/gtest.h>
 #include <poll.h>
 #include <signal.h>
 #include <sys/socket.h>
@@ -23,8 +24,6 @@
 #include <thread>
 #include <utility>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "../support/daemon_process.hpp"
 #include "contour/v1/api.pb.h"
@@ -55,7 +54,8 @@ inline ::testing::Environment* const kTempDirs = ::testing::AddGlobalTestEnviron
 inline fs::path make_temp_dir(const std::string& tag) {
   // Short paths: sun_path holds 107 bytes.
   static int counter = 0;
-  const fs::path d = fs::path("/tmp") / ("cdt-" + std::to_string(::getpid()) + "-" + std::to_string(counter++) + "-" + tag);
+  const fs::path d = fs::path("/tmp") / ("cdt-" + std::to_string(::getpid()) + "-" +
+                                         std::to_string(counter++) + "-" + tag);
   fs::remove_all(d);
   fs::create_directories(d);
   TempDirs::dirs().push_back(d);
@@ -68,13 +68,16 @@ inline std::string varint(std::uint32_t v) {
   return out;
 }
 
-inline std::string frame(const google::protobuf::MessageLite& m) { return contourd::wire::encode_frame(m); }
+inline std::string frame(const google::protobuf::MessageLite& m) {
+  return contourd::wire::encode_frame(m);
+}
 
 /// One API connection with blocking calls and timeouts.
 class Client {
  public:
   explicit Client(const std::string& socket_path) : fd_(connect_unix(socket_path)) {
-    if (fd_ < 0) throw std::runtime_error("cannot connect to " + socket_path + ": " + std::strerror(errno));
+    if (fd_ < 0)
+      throw std::runtime_error("cannot connect to " + socket_path + ": " + std::strerror(errno));
   }
   ~Client() { close(); }
   Client(const Client&) = delete;
@@ -98,17 +101,21 @@ class Client {
 
   /// Next server message, or nullopt on timeout or EOF (eof() tells which).
   std::optional<v1::ServerMessage> recv(double timeout_s = 10.0) {
-    const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(timeout_s));
+    const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                                             std::chrono::duration<double>(timeout_s));
     for (;;) {
       const auto r = buf_.next();
       if (r == contourd::wire::FrameDecoder::Result::kFrame) {
         v1::ServerMessage m;
         const auto f = buf_.frame();
-        if (!m.ParseFromArray(f.data(), static_cast<int>(f.size()))) throw std::runtime_error("bad server frame");
+        if (!m.ParseFromArray(f.data(), static_cast<int>(f.size())))
+          throw std::runtime_error("bad server frame");
         return m;
       }
-      if (r != contourd::wire::FrameDecoder::Result::kNeedMore) throw std::runtime_error("bad server frame prefix");
-      const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(deadline - Clock::now()).count();
+      if (r != contourd::wire::FrameDecoder::Result::kNeedMore)
+        throw std::runtime_error("bad server frame prefix");
+      const auto left =
+          std::chrono::duration_cast<std::chrono::milliseconds>(deadline - Clock::now()).count();
       if (left <= 0) return std::nullopt;
       pollfd p{fd_, POLLIN, 0};
       if (::poll(&p, 1, static_cast<int>(left)) <= 0) return std::nullopt;
@@ -129,11 +136,13 @@ class Client {
     send(r);
     for (;;) {
       auto m = recv(timeout_s);
-      if (!m) throw std::runtime_error(eof_ ? "connection closed before the response" : "no response in time");
+      if (!m)
+        throw std::runtime_error(eof_ ? "connection closed before the response"
+                                      : "no response in time");
       if (m->has_response()) {
         if (m->response().request_id() != r.request_id())
-          throw std::runtime_error("response id " + std::to_string(m->response().request_id()) + " for request " +
-                                   std::to_string(r.request_id()));
+          throw std::runtime_error("response id " + std::to_string(m->response().request_id()) +
+                                   " for request " + std::to_string(r.request_id()));
         return m->response();
       }
       pushes_.push_back(std::move(*m));
@@ -168,7 +177,8 @@ using Daemon = DaemonProcess;
 /// Polls status until `pred` holds or the timeout passes; returns the last status.
 template <typename Pred>
 v1::Status wait_status(Client& c, Pred pred, double timeout_s, bool* ok = nullptr) {
-  const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(timeout_s));
+  const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                                           std::chrono::duration<double>(timeout_s));
   v1::Status s;
   for (;;) {
     s = c.status();

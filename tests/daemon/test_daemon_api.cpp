@@ -1,12 +1,12 @@
 // The built contourd driven through its API: requests, the lease, every error path of the
 // framing, and many clients at once while a trace runs.
 #include <gtest/gtest.h>
+#include <sys/stat.h>
 
 #include <algorithm>
 #include <atomic>
 #include <map>
 #include <random>
-#include <sys/stat.h>
 
 #include "harness.hpp"
 
@@ -14,7 +14,8 @@ using namespace contourd::test;
 
 namespace {
 
-v1::Request start_trace_request(const std::map<std::string, double>& params = {}, const std::string& name = "t") {
+v1::Request start_trace_request(const std::map<std::string, double>& params = {},
+                                const std::string& name = "t") {
   v1::Request r;
   auto* st = r.mutable_start_trace();
   st->set_name(name);
@@ -33,7 +34,8 @@ class DaemonApi : public ::testing::Test {
  protected:
   void SetUp() override { daemon_ = std::make_unique<Daemon>(make_temp_dir("api")); }
   void TearDown() override {
-    if (HasFailure()) std::fprintf(stderr, "--- contourd log ---\n%s\n", daemon_->log_text().c_str());
+    if (HasFailure())
+      std::fprintf(stderr, "--- contourd log ---\n%s\n", daemon_->log_text().c_str());
   }
   std::unique_ptr<Daemon> daemon_;
 };
@@ -112,7 +114,8 @@ TEST_F(DaemonApi, LeaseRulesHold) {
     const auto resp = b.call(r);
     ASSERT_TRUE(resp.has_ack()) << resp.DebugString();
     bool ok = false;
-    const auto s = wait_status(a, [](const v1::Status& s) { return s.activity() == v1::ACTIVITY_FAULT; }, 5.0, &ok);
+    const auto s = wait_status(
+        a, [](const v1::Status& s) { return s.activity() == v1::ACTIVITY_FAULT; }, 5.0, &ok);
     EXPECT_TRUE(ok) << s.DebugString();
     EXPECT_EQ(s.fault(), v1::FAULT_ESTOP);
   }
@@ -340,7 +343,8 @@ TEST_F(DaemonApi, ThirtyTwoClientsAndSubscribersWhileTracing) {
   auto resp = ctl.call(req);
   ASSERT_TRUE(resp.has_trace_started()) << resp.DebugString();
   bool tracing = false;
-  const auto st = wait_status(ctl, [](const v1::Status& s) { return s.phase() == v1::PHASE_TRACE; }, 30.0, &tracing);
+  const auto st = wait_status(
+      ctl, [](const v1::Status& s) { return s.phase() == v1::PHASE_TRACE; }, 30.0, &tracing);
   ASSERT_TRUE(tracing) << st.DebugString();
 
   // One client alone first.
@@ -394,18 +398,23 @@ TEST_F(DaemonApi, ThirtyTwoClientsAndSubscribersWhileTracing) {
     return v[static_cast<std::size_t>(q * static_cast<double>(v.size() - 1))];
   };
   const auto s = ctl.status();
-  std::printf("GetStatus round trip while tracing (phase %s): 1 client p50 %.0f us p99 %.0f us; "
-              "%d clients p50 %.0f us p99 %.0f us\n",
-              s.phase_name().c_str(), pct(solo, 0.5), pct(solo, 0.99), kClients, pct(all, 0.5), pct(all, 0.99));
+  std::printf(
+      "GetStatus round trip while tracing (phase %s): 1 client p50 %.0f us p99 %.0f us; "
+      "%d clients p50 %.0f us p99 %.0f us\n",
+      s.phase_name().c_str(), pct(solo, 0.5), pct(solo, 0.99), kClients, pct(all, 0.5),
+      pct(all, 0.99));
   RecordProperty("rtt_1_p50_us", static_cast<int>(pct(solo, 0.5)));
   RecordProperty("rtt_1_p99_us", static_cast<int>(pct(solo, 0.99)));
   RecordProperty("rtt_32_p50_us", static_cast<int>(pct(all, 0.5)));
   RecordProperty("rtt_32_p99_us", static_cast<int>(pct(all, 0.99)));
   EXPECT_EQ(s.phase(), v1::PHASE_TRACE) << "the trace should still run: " << s.DebugString();
-  std::printf("tracker loop at 1 kHz during the test: %lu cycles, %lu overruns, cycle p50 %.1f us, p99 %.1f us, "
-              "max %.0f us, wake-up lateness max %.0f us\n",
-              static_cast<unsigned long>(s.loop().cycles()), static_cast<unsigned long>(s.loop().overruns()),
-              s.loop().cycle_p50_us(), s.loop().cycle_p99_us(), s.loop().cycle_max_us(), s.loop().jitter_max_us());
+  std::printf(
+      "tracker loop at 1 kHz during the test: %lu cycles, %lu overruns, cycle p50 %.1f us, p99 "
+      "%.1f us, "
+      "max %.0f us, wake-up lateness max %.0f us\n",
+      static_cast<unsigned long>(s.loop().cycles()),
+      static_cast<unsigned long>(s.loop().overruns()), s.loop().cycle_p50_us(),
+      s.loop().cycle_p99_us(), s.loop().cycle_max_us(), s.loop().jitter_max_us());
   EXPECT_LT(pct(all, 0.99), 200000.0);
   v1::Request abort;
   abort.mutable_abort();

@@ -1,8 +1,7 @@
 // The built contourd over its whole life: full traces of the sample parts, replay, kill -9 and
 // restart, SIGTERM mid-trace, sd_notify readiness and watchdog, start-up errors, the unit file.
-#include <gtest/gtest.h>
-
 #include <arpa/inet.h>
+#include <gtest/gtest.h>
 #include <netinet/in.h>
 #include <sys/socket.h>
 #include <sys/un.h>
@@ -18,7 +17,8 @@ using namespace contourd::test;
 
 namespace {
 
-v1::Response start_trace(Client& c, const std::map<std::string, double>& params = {}, const std::string& name = "t") {
+v1::Response start_trace(Client& c, const std::map<std::string, double>& params = {},
+                         const std::string& name = "t") {
   v1::Request r;
   auto* st = r.mutable_start_trace();
   st->set_name(name);
@@ -37,12 +37,16 @@ v1::ContourInfo contour_info(Client& c, std::uint64_t id) {
 
 /// Waits until the contour is no longer being recorded and the tracker is idle (or in fault).
 v1::ContourInfo wait_trace_end(Client& c, std::uint64_t id, double timeout_s) {
-  const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(timeout_s));
+  const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                                           std::chrono::duration<double>(timeout_s));
   for (;;) {
     const auto info = contour_info(c, id);
     const auto s = c.status();
-    if (!info.in_progress() && (s.activity() == v1::ACTIVITY_IDLE || s.activity() == v1::ACTIVITY_FAULT)) return info;
-    if (Clock::now() > deadline) throw std::runtime_error("trace did not end in time: " + s.DebugString());
+    if (!info.in_progress() &&
+        (s.activity() == v1::ACTIVITY_IDLE || s.activity() == v1::ACTIVITY_FAULT))
+      return info;
+    if (Clock::now() > deadline)
+      throw std::runtime_error("trace did not end in time: " + s.DebugString());
     std::this_thread::sleep_for(std::chrono::milliseconds(20));
   }
 }
@@ -66,7 +70,8 @@ std::vector<v1::ContourPoint> all_points(Client& c, std::uint64_t id) {
 class DaemonLife : public ::testing::Test {
  protected:
   void TearDown() override {
-    if (HasFailure() && daemon_) std::fprintf(stderr, "--- contourd log ---\n%s\n", daemon_->log_text().c_str());
+    if (HasFailure() && daemon_)
+      std::fprintf(stderr, "--- contourd log ---\n%s\n", daemon_->log_text().c_str());
   }
   std::unique_ptr<Daemon> daemon_;
 };
@@ -108,9 +113,10 @@ TEST_P(DaemonTrace, TracesTheSamplePartAndStoresAClosedContour) {
     xy.push_back({pts[i].x_mm() * 1e-3, pts[i].y_mm() * 1e-3});
   }
   const auto score = contourd::sim::score_contour(part, xy);
-  std::printf("%s: %zu points, perimeter %.1f mm (true %.1f mm), rms %.3f mm, max %.3f mm, coverage %.3f\n",
-              GetParam(), pts.size(), info.perimeter_mm(), contourd::sim::perimeter(part.outline_m) * 1e3,
-              score.rms_m * 1e3, score.max_m * 1e3, score.coverage);
+  std::printf(
+      "%s: %zu points, perimeter %.1f mm (true %.1f mm), rms %.3f mm, max %.3f mm, coverage %.3f\n",
+      GetParam(), pts.size(), info.perimeter_mm(), contourd::sim::perimeter(part.outline_m) * 1e3,
+      score.rms_m * 1e3, score.max_m * 1e3, score.coverage);
   EXPECT_LT(score.max_m, 0.003);
   EXPECT_GT(score.coverage, 0.8);
   EXPECT_NEAR(info.perimeter_mm(), contourd::sim::perimeter(part.outline_m) * 1e3,
@@ -135,7 +141,8 @@ TEST_P(DaemonTrace, TracesTheSamplePartAndStoresAClosedContour) {
   EXPECT_EQ(l.contours().total(), 1U);
 }
 
-INSTANTIATE_TEST_SUITE_P(SampleParts, DaemonTrace, ::testing::Values("square-60", "l-bracket", "disc-40"),
+INSTANTIATE_TEST_SUITE_P(SampleParts, DaemonTrace,
+                         ::testing::Values("square-60", "l-bracket", "disc-40"),
                          [](const auto& info) {
                            std::string n = info.param;
                            for (auto& ch : n)
@@ -201,7 +208,8 @@ TEST_F(DaemonLife, ReplaysAStoredContourThenDeletesIt) {
   EXPECT_GT(resp.replay_started().path_length_mm(), 100.0);
   // At full speed the replay may be over before the first poll; the events say it ran.
   bool ok = false;
-  const auto s = wait_status(c, [](const v1::Status& s) { return s.activity() == v1::ACTIVITY_IDLE; }, 120.0, &ok);
+  const auto s = wait_status(
+      c, [](const v1::Status& s) { return s.activity() == v1::ACTIVITY_IDLE; }, 120.0, &ok);
   ASSERT_TRUE(ok) << s.DebugString();
   bool saw_replay = false;
   for (const auto& m : c.pushes())
@@ -252,7 +260,8 @@ TEST_F(DaemonLife, KillNineMidTraceKeepsThePointsAndMarksTheContourIncomplete) {
     ASSERT_TRUE(started.has_trace_started()) << started.DebugString();
     id = started.trace_started().contour_id();
     bool ok = false;
-    const auto s = wait_status(c, [](const v1::Status& s) { return s.points_stored() >= 40; }, 60.0, &ok);
+    const auto s = wait_status(
+        c, [](const v1::Status& s) { return s.points_stored() >= 40; }, 60.0, &ok);
     ASSERT_TRUE(ok) << s.DebugString();
     stored_before = s.points_stored();
     recorded_before = s.point_count();
@@ -270,8 +279,8 @@ TEST_F(DaemonLife, KillNineMidTraceKeepsThePointsAndMarksTheContourIncomplete) {
   const auto pts = all_points(c, id);
   ASSERT_EQ(pts.size(), info.point_count());
   for (std::size_t i = 0; i < pts.size(); ++i) ASSERT_EQ(pts[i].seq(), i);
-  std::printf("kill -9: %u points recorded, %lu committed before the kill, %zu kept\n", recorded_before,
-              static_cast<unsigned long>(stored_before), pts.size());
+  std::printf("kill -9: %u points recorded, %lu committed before the kill, %zu kept\n",
+              recorded_before, static_cast<unsigned long>(stored_before), pts.size());
 }
 
 TEST_F(DaemonLife, SigtermMidTraceRetreatsFlushesAndExitsZero) {
@@ -288,7 +297,8 @@ TEST_F(DaemonLife, SigtermMidTraceRetreatsFlushesAndExitsZero) {
     ASSERT_TRUE(started.has_trace_started()) << started.DebugString();
     id = started.trace_started().contour_id();
     bool ok = false;
-    const auto s = wait_status(c, [](const v1::Status& s) { return s.point_count() >= 30; }, 60.0, &ok);
+    const auto s = wait_status(
+        c, [](const v1::Status& s) { return s.point_count() >= 30; }, 60.0, &ok);
     ASSERT_TRUE(ok) << s.DebugString();
     recorded = s.point_count();
     EXPECT_EQ(daemon_->stop(SIGTERM, 60.0), 0);
@@ -319,7 +329,8 @@ class NotifySocket {
     sockaddr_un sa{};
     sa.sun_family = AF_UNIX;
     std::strncpy(sa.sun_path, path_.c_str(), sizeof sa.sun_path - 1);
-    if (::bind(fd_, reinterpret_cast<sockaddr*>(&sa), sizeof sa) != 0) throw std::runtime_error("bind notify socket");
+    if (::bind(fd_, reinterpret_cast<sockaddr*>(&sa), sizeof sa) != 0)
+      throw std::runtime_error("bind notify socket");
   }
   ~NotifySocket() { ::close(fd_); }
   /// Next datagram, or empty on timeout.
@@ -344,14 +355,16 @@ TEST_F(DaemonLife, NotifiesReadyPingsTheWatchdogOnlyWhileTheTrackerRunsAndSaysSt
   NotifySocket ns(dir / "notify.sock");
   Daemon::Options o;
   o.sim_speed = "1";
-  o.env = {{"NOTIFY_SOCKET", ns.path()}, {"WATCHDOG_USEC", "400000"},
+  o.env = {{"NOTIFY_SOCKET", ns.path()},
+           {"WATCHDOG_USEC", "400000"},
            {"CONTOURD_DEBUG_STALL_TRACKER", "1.5:1.5"}};
   daemon_ = std::make_unique<Daemon>(dir, o);
   const auto t_start = Clock::now();
   std::vector<std::pair<double, std::string>> msgs;
   while (std::chrono::duration<double>(Clock::now() - t_start).count() < 5.0) {
     const auto m = ns.recv(0.5);
-    if (!m.empty()) msgs.emplace_back(std::chrono::duration<double>(Clock::now() - t_start).count(), m);
+    if (!m.empty())
+      msgs.emplace_back(std::chrono::duration<double>(Clock::now() - t_start).count(), m);
   }
   ASSERT_FALSE(msgs.empty());
   EXPECT_EQ(msgs.front().second.rfind("READY=1", 0), 0U) << msgs.front().second;
@@ -429,7 +442,8 @@ TEST_F(DaemonLife, NonLoopbackTcpIsRefusedAtStart) {
   o.extra_args = {"--listen", "tcp:0.0.0.0:7450"};
   daemon_ = std::make_unique<Daemon>(dir, o);
   EXPECT_EQ(daemon_->wait_exit(10.0), 2);
-  EXPECT_NE(daemon_->log_text().find("remote access needs the authenticated transport"), std::string::npos)
+  EXPECT_NE(daemon_->log_text().find("remote access needs the authenticated transport"),
+            std::string::npos)
       << daemon_->log_text();
 }
 
@@ -445,15 +459,18 @@ TEST_F(DaemonLife, ReplacesAStaleSocketButNotALiveOne) {
     ::close(fd);
   }
   daemon_ = std::make_unique<Daemon>(dir);
-  EXPECT_NE(daemon_->log_text().find("removing stale socket"), std::string::npos) << daemon_->log_text();
+  EXPECT_NE(daemon_->log_text().find("removing stale socket"), std::string::npos)
+      << daemon_->log_text();
   // A second daemon on the same socket must refuse and leave the first alone.
   const auto dir2 = make_temp_dir("stale2");
   Daemon::Options o;
   o.wait_ready = false;
-  o.extra_args = {"--listen", "unix:" + daemon_->socket_path()};  // the later --listen adds to the list
+  o.extra_args = {"--listen",
+                  "unix:" + daemon_->socket_path()};  // the later --listen adds to the list
   Daemon second(dir2, o);
   EXPECT_EQ(second.wait_exit(10.0), 1);
-  EXPECT_NE(second.log_text().find("another process is listening"), std::string::npos) << second.log_text();
+  EXPECT_NE(second.log_text().find("another process is listening"), std::string::npos)
+      << second.log_text();
   Client c(daemon_->socket_path());
   EXPECT_EQ(c.status().backend(), "sim");
 }
@@ -463,12 +480,18 @@ TEST_F(DaemonLife, FallsBackToUserDirectoriesWhenTheSystemOnesAreNotWritable) {
   Daemon::Options o;
   o.default_paths_socket = (dir / "xdg/contourd/api.sock").string();
   // Paths below /proc cannot be created, not even by root.
-  o.env = {{"RUNTIME_DIRECTORY", "/proc/contourd-test/run"}, {"STATE_DIRECTORY", "/proc/contourd-test/state"},
-           {"XDG_RUNTIME_DIR", (dir / "xdg").string()}, {"XDG_STATE_HOME", (dir / "state").string()}};
+  o.env = {{"RUNTIME_DIRECTORY", "/proc/contourd-test/run"},
+           {"STATE_DIRECTORY", "/proc/contourd-test/state"},
+           {"XDG_RUNTIME_DIR", (dir / "xdg").string()},
+           {"XDG_STATE_HOME", (dir / "state").string()}};
   daemon_ = std::make_unique<Daemon>(dir, o);
   const auto log = daemon_->log_text();
-  EXPECT_NE(log.find("/proc/contourd-test/run is not writable: the API socket goes to"), std::string::npos) << log;
-  EXPECT_NE(log.find("/proc/contourd-test/state is not writable: the contour store goes to"), std::string::npos) << log;
+  EXPECT_NE(log.find("/proc/contourd-test/run is not writable: the API socket goes to"),
+            std::string::npos)
+      << log;
+  EXPECT_NE(log.find("/proc/contourd-test/state is not writable: the contour store goes to"),
+            std::string::npos)
+      << log;
   Client c(daemon_->socket_path());
   v1::Request r;
   r.mutable_get_config();
@@ -479,7 +502,8 @@ TEST_F(DaemonLife, ListensOnLoopbackTcp) {
   const auto dir = make_temp_dir("tcp-ok");
   const int port = 20000 + static_cast<int>(::getpid() % 20000);
   Daemon::Options o;
-  o.extra_args = {"--listen", "tcp:127.0.0.1:" + std::to_string(port)};  // in addition to the Unix socket
+  o.extra_args = {"--listen",
+                  "tcp:127.0.0.1:" + std::to_string(port)};  // in addition to the Unix socket
   daemon_ = std::make_unique<Daemon>(dir, o);
   const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
   sockaddr_in sa{};
@@ -534,7 +558,8 @@ TEST_F(DaemonLife, LogsWithSyslogPrefixesUnderSystemd) {
 }
 
 TEST(SystemdUnit, VerifiesCleanly) {
-  if (std::system("command -v systemd-analyze >/dev/null 2>&1") != 0) GTEST_SKIP() << "systemd-analyze not installed";
+  if (std::system("command -v systemd-analyze >/dev/null 2>&1") != 0)
+    GTEST_SKIP() << "systemd-analyze not installed";
   const auto dir = make_temp_dir("unit");
   std::ifstream in(CONTOURD_SOURCE_DIR "/systemd/contourd.service");
   std::stringstream ss;

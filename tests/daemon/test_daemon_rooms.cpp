@@ -2,6 +2,7 @@
 // (lease rules, validation, unknown requests), the tracker link's reply correlation, inbound
 // request conversion and device health.
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <atomic>
 #include <boost/asio/co_spawn.hpp>
@@ -9,11 +10,10 @@
 #include <boost/asio/io_context.hpp>
 #include <chrono>
 #include <filesystem>
+#include <limits>
 #include <memory>
 #include <optional>
-#include <limits>
 #include <thread>
-#include <unistd.h>
 #include <variant>
 
 #include "contourd/daemon/api/lease.hpp"
@@ -161,8 +161,10 @@ TEST(TrackerLink, MatchesRepliesToTheirCommandsByIdWhateverTheirOrder) {
     std::vector<TrackerCommand> got;
     while (got.size() < 2) {
       TrackerCommand c;
-      if (channel.take_command(c)) got.push_back(std::move(c));
-      else std::this_thread::sleep_for(1ms);
+      if (channel.take_command(c))
+        got.push_back(std::move(c));
+      else
+        std::this_thread::sleep_for(1ms);
     }
     for (int i = 1; i >= 0; --i) {
       CommandReply r;

@@ -36,7 +36,8 @@ class TempDirCleanup : public ::testing::Environment {
 ::testing::Environment* const kCleanup = ::testing::AddGlobalTestEnvironment(new TempDirCleanup);
 
 fs::path temp_dir(const std::string& name) {
-  const fs::path d = fs::temp_directory_path() / ("contourd-unit-" + name + "-" + std::to_string(::getpid()));
+  const fs::path d =
+      fs::temp_directory_path() / ("contourd-unit-" + name + "-" + std::to_string(::getpid()));
   fs::remove_all(d);
   fs::create_directories(d);
   temp_dirs().push_back(d);
@@ -97,7 +98,8 @@ TEST(Config, ShippedExampleDocumentsEveryTrackerParameter) {
 
 TEST(Config, ParameterTableCoversEveryTrackerParamsField) {
   // Drift check: every scalar field of TrackerParams (params.hpp) must be settable by name.
-  const std::string header = read_file(CONTOURD_SOURCE_DIR "/tracker/include/contourd/tracker/params.hpp");
+  const std::string header =
+      read_file(CONTOURD_SOURCE_DIR "/tracker/include/contourd/tracker/params.hpp");
   const auto begin = header.find("struct TrackerParams");
   const auto end = header.find("\n};", begin);
   ASSERT_NE(begin, std::string::npos);
@@ -218,26 +220,32 @@ TEST(Config, ShippedExampleDocumentsEveryHardwareKey) {
     return text.substr(begin, end == std::string::npos ? std::string::npos : end - begin);
   };
   auto documented = [](const std::string& block, const std::string& key) {
-    return block.find("\n" + key + " = ") != std::string::npos || block.find("\n# " + key + " = ") != std::string::npos;
+    return block.find("\n" + key + " = ") != std::string::npos ||
+           block.find("\n# " + key + " = ") != std::string::npos;
   };
   ASSERT_FALSE(arm_driver_names().empty());
   for (const auto& d : arm_driver_names()) {
     const std::string block = block_of(d);
-    ASSERT_FALSE(block.empty()) << "arm driver " << d << " has no '## driver \"" << d << "\"' block";
+    ASSERT_FALSE(block.empty()) << "arm driver " << d << " has no '## driver \"" << d
+                                << "\"' block";
     EXPECT_TRUE(documented(block, "driver")) << d;
-    for (const auto& k : arm_driver_keys(d)) EXPECT_TRUE(documented(block, k)) << "hardware.arm." << k << " (" << d << ")";
+    for (const auto& k : arm_driver_keys(d))
+      EXPECT_TRUE(documented(block, k)) << "hardware.arm." << k << " (" << d << ")";
   }
   ASSERT_FALSE(force_driver_names().empty());
   for (const auto& d : force_driver_names()) {
     const std::string block = block_of(d);
-    ASSERT_FALSE(block.empty()) << "force driver " << d << " has no '## driver \"" << d << "\"' block";
+    ASSERT_FALSE(block.empty()) << "force driver " << d << " has no '## driver \"" << d
+                                << "\"' block";
     EXPECT_TRUE(documented(block, "driver")) << d;
-    for (const auto& k : force_driver_keys(d)) EXPECT_TRUE(documented(block, k)) << "hardware.force." << k << " (" << d << ")";
+    for (const auto& k : force_driver_keys(d))
+      EXPECT_TRUE(documented(block, k)) << "hardware.force." << k << " (" << d << ")";
   }
 }
 
 TEST(Config, BadHardwareValuesNameFileLineAndKey) {
-  std::string e = config_error("[hardware.arm]\ndriver = \"dynamixel\"\npath = \"/dev/x\"\nids = [1]\nbaud = 12345\n");
+  std::string e = config_error(
+      "[hardware.arm]\ndriver = \"dynamixel\"\npath = \"/dev/x\"\nids = [1]\nbaud = 12345\n");
   EXPECT_NE(e.find("c.toml:5:"), std::string::npos) << e;
   EXPECT_NE(e.find("hardware.arm.baud must be a standard termios rate"), std::string::npos) << e;
   e = config_error("[hardware.arm]\ndriver = \"herkulex\"\n");
@@ -245,12 +253,15 @@ TEST(Config, BadHardwareValuesNameFileLineAndKey) {
   EXPECT_NE(e.find("hardware.arm.driver must be one of \"dynamixel\""), std::string::npos) << e;
   e = config_error("[hardware.arm]\npath = \"/dev/x\"\n");
   EXPECT_NE(e.find("needs driver = "), std::string::npos) << e;
-  e = config_error("[hardware.arm]\ndriver = \"dynamixel\"\npath = \"/dev/x\"\nids = [1]\nbaudrate = 1\n");
+  e = config_error(
+      "[hardware.arm]\ndriver = \"dynamixel\"\npath = \"/dev/x\"\nids = [1]\nbaudrate = 1\n");
   EXPECT_NE(e.find("c.toml:5:"), std::string::npos) << e;
   EXPECT_NE(e.find("unknown key 'hardware.arm.baudrate'"), std::string::npos) << e;
   e = config_error("[hardware.arm]\ndriver = \"dynamixel\"\npath = \"/dev/x\"\nids = [1, 2, 1]\n");
   EXPECT_NE(e.find("ID 1 appears twice"), std::string::npos) << e;
-  e = config_error("[hardware.arm]\ndriver = \"dynamixel\"\npath = \"/dev/x\"\nids = [1, 2]\ndirection = [1, 1, 1]\n");
+  e = config_error(
+      "[hardware.arm]\ndriver = \"dynamixel\"\npath = \"/dev/x\"\nids = [1, 2]\ndirection = [1, 1, "
+      "1]\n");
   EXPECT_NE(e.find("c.toml:5:"), std::string::npos) << e;
   EXPECT_NE(e.find("direction has 3 entries, hardware.arm.ids has 2"), std::string::npos) << e;
   e = config_error("[hardware.arm]\ndriver = \"dynamixel\"\nids = [1]\n");
@@ -258,7 +269,8 @@ TEST(Config, BadHardwareValuesNameFileLineAndKey) {
   e = config_error("[hardware.force]\ndriver = \"ft300\"\npath = \"/dev/y\"\nmode = \"burst\"\n");
   EXPECT_NE(e.find("c.toml:4:"), std::string::npos) << e;
   EXPECT_NE(e.find("hardware.force.mode must be \"stream\" or \"poll\""), std::string::npos) << e;
-  e = config_error("[hardware.force]\ndriver = \"ft300\"\npath = \"/dev/y\"\nxy_matrix = [2, 0, 0, 2]\n");
+  e = config_error(
+      "[hardware.force]\ndriver = \"ft300\"\npath = \"/dev/y\"\nxy_matrix = [2, 0, 0, 2]\n");
   EXPECT_NE(e.find("rotation or reflection"), std::string::npos) << e;
   e = config_error("[hardware.table]\n");
   EXPECT_NE(e.find("unknown key 'hardware.table'"), std::string::npos) << e;
@@ -269,25 +281,29 @@ TEST(Config, BadHardwareValuesNameFileLineAndKey) {
 
 TEST(Backend, HardwareJointCountMustMatchTheArmModel) {
   const auto dir = temp_dir("hwjoints");
-  const auto f = write_file(dir / "c.toml",
-                            "[backend]\ntype = \"hardware\"\n[hardware.arm]\ndriver = \"dynamixel\"\npath = \"/tmp/x\"\n"
-                            "ids = [1, 2, 3]\n[hardware.force]\ndriver = \"ft300\"\npath = \"/tmp/y\"\n");
+  const auto f = write_file(
+      dir / "c.toml",
+      "[backend]\ntype = \"hardware\"\n[hardware.arm]\ndriver = \"dynamixel\"\npath = \"/tmp/x\"\n"
+      "ids = [1, 2, 3]\n[hardware.force]\ndriver = \"ft300\"\npath = \"/tmp/y\"\n");
   const Config c = from_args({"--config", f.c_str()});
   try {
     (void)make_backend(c, contourd::tracker::default_arm());
     FAIL() << "accepted 3 servo IDs for a 5-joint arm";
   } catch (const ConfigError& e) {
     EXPECT_NE(std::string(e.what()).find("c.toml:6:"), std::string::npos) << e.what();
-    EXPECT_NE(std::string(e.what()).find("ids has 3 entries but the arm model has 5 joints"), std::string::npos)
+    EXPECT_NE(std::string(e.what()).find("ids has 3 entries but the arm model has 5 joints"),
+              std::string::npos)
         << e.what();
   }
 }
 
 TEST(Backend, AGearedJointInPositionModeIsRefusedNamingExtendedPosition) {
   const auto dir = temp_dir("hwgear");
-  const auto f = write_file(dir / "c.toml",
-                            "[backend]\ntype = \"hardware\"\n[hardware.arm]\ndriver = \"dynamixel\"\npath = \"/tmp/x\"\n"
-                            "ids = [1, 2, 3, 4, 5]\ngear_ratio = 4\n[hardware.force]\ndriver = \"ft300\"\npath = \"/tmp/y\"\n");
+  const auto f = write_file(
+      dir / "c.toml",
+      "[backend]\ntype = \"hardware\"\n[hardware.arm]\ndriver = \"dynamixel\"\npath = \"/tmp/x\"\n"
+      "ids = [1, 2, 3, 4, 5]\ngear_ratio = 4\n[hardware.force]\ndriver = \"ft300\"\npath = "
+      "\"/tmp/y\"\n");
   const Config c = from_args({"--config", f.c_str()});
   try {
     (void)make_backend(c, contourd::tracker::default_arm());
@@ -301,9 +317,13 @@ TEST(Backend, AGearedJointInPositionModeIsRefusedNamingExtendedPosition) {
 TEST(Backend, HardwareBringUpFailureNamesTheDeviceAndPath) {
   const auto dir = temp_dir("hwpath");
   const std::string missing = (dir / "no-such-tty").string();
-  const auto f = write_file(dir / "c.toml", "[backend]\ntype = \"hardware\"\n[hardware.arm]\ndriver = \"dynamixel\"\n"
-                                            "path = \"" + missing + "\"\nids = [1, 2, 3, 4, 5]\n"
-                                            "[hardware.force]\ndriver = \"ft300\"\npath = \"/tmp/y\"\n");
+  const auto f =
+      write_file(dir / "c.toml",
+                 "[backend]\ntype = \"hardware\"\n[hardware.arm]\ndriver = \"dynamixel\"\n"
+                 "path = \"" +
+                     missing +
+                     "\"\nids = [1, 2, 3, 4, 5]\n"
+                     "[hardware.force]\ndriver = \"ft300\"\npath = \"/tmp/y\"\n");
   const Config c = from_args({"--config", f.c_str()});
   try {
     (void)make_backend(c, contourd::tracker::default_arm());
@@ -319,11 +339,12 @@ TEST(Backend, HardwareBringUpFailureNamesTheDeviceAndPath) {
 
 TEST(Config, FlagsOverrideTheFile) {
   const auto dir = temp_dir("flags");
-  const auto f = write_file(dir / "c.toml",
-                            "[api]\nlisten = [\"unix:/tmp/a.sock\", \"tcp:127.0.0.1:7450\"]\n"
-                            "[store]\ndb = \"/tmp/file.db\"\n[daemon]\nlog_level = \"warn\"\n[sim]\nspeed = 2\n");
-  const Config c = from_args({"--config", f.c_str(), "--db", "/tmp/flag.db", "--listen", "unix:/tmp/b.sock",
-                              "--sim-speed", "max", "--log-level=debug"});
+  const auto f = write_file(
+      dir / "c.toml",
+      "[api]\nlisten = [\"unix:/tmp/a.sock\", \"tcp:127.0.0.1:7450\"]\n"
+      "[store]\ndb = \"/tmp/file.db\"\n[daemon]\nlog_level = \"warn\"\n[sim]\nspeed = 2\n");
+  const Config c = from_args({"--config", f.c_str(), "--db", "/tmp/flag.db", "--listen",
+                              "unix:/tmp/b.sock", "--sim-speed", "max", "--log-level=debug"});
   EXPECT_EQ(c.store.db_path, "/tmp/flag.db");
   ASSERT_EQ(c.api.listen.size(), 1U);
   EXPECT_EQ(c.api.listen[0].to_string(), "unix:/tmp/b.sock");
@@ -345,7 +366,8 @@ TEST(Config, NonLoopbackTcpIsRefusedNamingTheAuthenticatedTransport) {
     (void)parse_listen_address("tcp:0.0.0.0:7450");
     FAIL();
   } catch (const ConfigError& e) {
-    EXPECT_NE(std::string(e.what()).find("remote access needs the authenticated transport"), std::string::npos)
+    EXPECT_NE(std::string(e.what()).find("remote access needs the authenticated transport"),
+              std::string::npos)
         << e.what();
   }
   EXPECT_THROW((void)parse_listen_address("tcp:192.168.1.5:7450"), ConfigError);
@@ -409,8 +431,8 @@ TEST(Store, RoundTripsContoursAndPoints) {
   m.params.mode = contourd::tracker::Mode::kStepwise;
   m.joint_count = 5;
   const auto id = s.create_contour(m);
-  std::vector<contourd::tracker::ContourPoint> pts = {point(0, 0, 0), point(1, 0.01, 0), point(2, 0.01, 0.01),
-                                                      point(3, 0, 0.01)};
+  std::vector<contourd::tracker::ContourPoint> pts = {point(0, 0, 0), point(1, 0.01, 0),
+                                                      point(2, 0.01, 0.01), point(3, 0, 0.01)};
   s.append_points(id, pts);
   s.finish_contour(id, true, true, 0, "", 4.5);
   const auto got = s.get(id);

@@ -21,7 +21,8 @@ namespace ati = contourd::drivers::ati;
 namespace {
 
 fs::path can_temp_dir(const std::string& name) {
-  const fs::path d = fs::temp_directory_path() / ("contourd-cancfg-" + name + "-" + std::to_string(::getpid()));
+  const fs::path d =
+      fs::temp_directory_path() / ("contourd-cancfg-" + name + "-" + std::to_string(::getpid()));
   fs::remove_all(d);
   fs::create_directories(d);
   return d;
@@ -49,7 +50,9 @@ Config load(const std::string& toml, const std::string& name) {
   return c;
 }
 
-const char* const kArm = "[hardware.arm]\ndriver = \"canopen\"\nbus = \"unix:/tmp/bus.sock\"\nnode_ids = [1, 2, 3, 4, 5]\n";
+const char* const kArm =
+    "[hardware.arm]\ndriver = \"canopen\"\nbus = \"unix:/tmp/bus.sock\"\nnode_ids = [1, 2, 3, 4, "
+    "5]\n";
 const char* const kForce = "[hardware.force]\ndriver = \"ati-can\"\nbus = \"can0\"\n";
 
 }  // namespace
@@ -188,40 +191,52 @@ TEST(CanConfig, BadCanValuesNameFileLineAndKey) {
   struct Case {
     std::string toml, line, text;
   };
-  const std::string arm = kArm;  // lines 1-4
+  const std::string arm = kArm;      // lines 1-4
   const std::string force = kForce;  // lines 1-3
   const std::vector<Case> cases{
-      {"[hardware.arm]\ndriver = \"canopen\"\nnode_ids = [1]\nbus = \"can 0\"\n", "c.toml:4:",
-       "hardware.arm.bus must be a SocketCAN interface name"},
-      {"[hardware.arm]\ndriver = \"canopen\"\nbus = \"unix:\"\nnode_ids = [1]\n", "c.toml:3:", "needs a socket path"},
+      {"[hardware.arm]\ndriver = \"canopen\"\nnode_ids = [1]\nbus = \"can 0\"\n",
+       "c.toml:4:", "hardware.arm.bus must be a SocketCAN interface name"},
+      {"[hardware.arm]\ndriver = \"canopen\"\nbus = \"unix:\"\nnode_ids = [1]\n",
+       "c.toml:3:", "needs a socket path"},
       {"[hardware.arm]\ndriver = \"canopen\"\nnode_ids = [1]\n", "c.toml:1:", "bus is required"},
-      {"[hardware.arm]\ndriver = \"canopen\"\nbus = \"can0\"\n", "c.toml:1:", "node_ids is required"},
-      {"[hardware.arm]\ndriver = \"canopen\"\nbus = \"can0\"\nnode_ids = [1, 2, 2]\n", "c.toml:4:",
-       "node ID 2 appears twice"},
-      {"[hardware.arm]\ndriver = \"canopen\"\nbus = \"can0\"\nnode_ids = [0]\n", "c.toml:4:",
-       "hardware.arm.node_ids[] must be in 1..127"},
-      {arm + "direction = [1, 1]\n", "c.toml:5:", "direction has 2 entries, hardware.arm.node_ids has 5"},
+      {"[hardware.arm]\ndriver = \"canopen\"\nbus = \"can0\"\n",
+       "c.toml:1:", "node_ids is required"},
+      {"[hardware.arm]\ndriver = \"canopen\"\nbus = \"can0\"\nnode_ids = [1, 2, 2]\n",
+       "c.toml:4:", "node ID 2 appears twice"},
+      {"[hardware.arm]\ndriver = \"canopen\"\nbus = \"can0\"\nnode_ids = [0]\n",
+       "c.toml:4:", "hardware.arm.node_ids[] must be in 1..127"},
+      {arm + "direction = [1, 1]\n",
+       "c.toml:5:", "direction has 2 entries, hardware.arm.node_ids has 5"},
       {arm + "direction = 2\n", "c.toml:5:", "hardware.arm.direction entries must be 1 or -1"},
       {arm + "gear_ratio = 0\n", "c.toml:5:", "hardware.arm.gear_ratio entries must be > 0"},
-      {arm + "counts_per_revolution = 1\n", "c.toml:5:", "hardware.arm.counts_per_revolution entries must be in 2.."},
+      {arm + "counts_per_revolution = 1\n",
+       "c.toml:5:", "hardware.arm.counts_per_revolution entries must be in 2.."},
       {arm + "mode = \"velocity\"\n", "c.toml:5:", "hardware.arm.mode must be \"csp\" or \"pp\""},
-      {arm + "sync_period_s = 0.0015\n", "c.toml:5:", "hardware.arm.sync_period_s must be a whole number of milliseconds"},
-      {arm + "sync_period_s = 0.5\n", "c.toml:5:", "hardware.arm.sync_period_s must be in 0.001..0.255"},
+      {arm + "sync_period_s = 0.0015\n",
+       "c.toml:5:", "hardware.arm.sync_period_s must be a whole number of milliseconds"},
+      {arm + "sync_period_s = 0.5\n",
+       "c.toml:5:", "hardware.arm.sync_period_s must be in 0.001..0.255"},
       {arm + "master_node_id = 3\n", "c.toml:5:", "node_id 3 is the master's node ID"},
-      {arm + "\nheartbeat_timeout_s = 0.05\n", "c.toml:6:", "heartbeat_timeout_s must exceed node_heartbeat_period_s"},
+      {arm + "\nheartbeat_timeout_s = 0.05\n",
+       "c.toml:6:", "heartbeat_timeout_s must exceed node_heartbeat_period_s"},
       {arm + "boot_attempts = 0\n", "c.toml:5:", "hardware.arm.boot_attempts must be in 1..100"},
-      {arm + "io_thread_rt_priority = 100\n", "c.toml:5:", "hardware.arm.io_thread_rt_priority must be in 0..99"},
+      {arm + "io_thread_rt_priority = 100\n",
+       "c.toml:5:", "hardware.arm.io_thread_rt_priority must be in 0..99"},
       {arm + "sdo_timeout = 1\n", "c.toml:5:", "unknown key 'hardware.arm.sdo_timeout'"},
       {arm + "path = \"/dev/ttyUSB0\"\n", "c.toml:5:", "unknown key 'hardware.arm.path'"},
       {force + "base_id = 0x7FA\n", "c.toml:4:", "hardware.force.base_id must be in 0..2041"},
-      {force + "counts_per_force = 0\n", "c.toml:4:", "hardware.force.counts_per_force must be a positive number"},
-      {force + "poll_period_s = 0.01\nstale_timeout_s = 0.005\n", "c.toml:5:", "stale_timeout_s must exceed poll_period_s"},
-      {force + "xy_matrix = [1, 0, 0]\n", "c.toml:4:", "hardware.force.xy_matrix must be an array of 4 numbers"},
+      {force + "counts_per_force = 0\n",
+       "c.toml:4:", "hardware.force.counts_per_force must be a positive number"},
+      {force + "poll_period_s = 0.01\nstale_timeout_s = 0.005\n",
+       "c.toml:5:", "stale_timeout_s must exceed poll_period_s"},
+      {force + "xy_matrix = [1, 0, 0]\n",
+       "c.toml:4:", "hardware.force.xy_matrix must be an array of 4 numbers"},
       {force + "xy_matrix = [2, 0, 0, 2]\n", "c.toml:4:", "rotation or reflection"},
       {force + "z_sign = 0\n", "c.toml:4:", "hardware.force.z_sign must be 1 or -1"},
       {"[hardware.force]\ndriver = \"ati-can\"\n", "c.toml:1:", "bus is required"},
       {"[hardware.force]\ndriver = \"ati\"\n", "c.toml:2:", "\"ft300\", \"ati-can\"; got 'ati'"},
-      {"[hardware.arm]\ndriver = \"cia402\"\n", "c.toml:2:", "\"dynamixel\", \"canopen\"; got 'cia402'"},
+      {"[hardware.arm]\ndriver = \"cia402\"\n",
+       "c.toml:2:", "\"dynamixel\", \"canopen\"; got 'cia402'"},
   };
   for (const auto& c : cases) {
     const std::string e = can_config_error(c.toml);
@@ -231,26 +246,30 @@ TEST(CanConfig, BadCanValuesNameFileLineAndKey) {
 }
 
 TEST(CanConfig, NodeCountMustMatchTheArmModel) {
-  const Config c = load("[backend]\ntype = \"hardware\"\n[hardware.arm]\ndriver = \"canopen\"\nbus = \"can0\"\n"
-                        "node_ids = [1, 2, 3]\n[hardware.force]\ndriver = \"ati-can\"\nbus = \"can0\"\n",
-                        "count");
+  const Config c = load(
+      "[backend]\ntype = \"hardware\"\n[hardware.arm]\ndriver = \"canopen\"\nbus = \"can0\"\n"
+      "node_ids = [1, 2, 3]\n[hardware.force]\ndriver = \"ati-can\"\nbus = \"can0\"\n",
+      "count");
   try {
     (void)make_backend(c, contourd::tracker::default_arm());
     FAIL() << "accepted 3 nodes for a 5-joint arm";
   } catch (const ConfigError& e) {
     const std::string what = e.what();
     EXPECT_NE(what.find("c.toml:6:"), std::string::npos) << what;
-    EXPECT_NE(what.find("node_ids has 3 entries but the arm model has 5 joints"), std::string::npos) << what;
+    EXPECT_NE(what.find("node_ids has 3 entries but the arm model has 5 joints"), std::string::npos)
+        << what;
   }
 }
 
 TEST(CanConfig, BringUpFailureNamesTheDriverAndTheBus) {
   const auto dir = can_temp_dir("nobus");
   const std::string bus = "unix:" + (dir / "no-such-bus.sock").string();
-  const Config c = load("[backend]\ntype = \"hardware\"\n[hardware.arm]\ndriver = \"canopen\"\nbus = \"" + bus +
-                            "\"\nnode_ids = [1, 2, 3, 4, 5]\nboot_timeout_s = 0.05\nboot_attempts = 1\n"
-                            "[hardware.force]\ndriver = \"ati-can\"\nbus = \"" + bus + "\"\n",
-                        "nobusload");
+  const Config c =
+      load("[backend]\ntype = \"hardware\"\n[hardware.arm]\ndriver = \"canopen\"\nbus = \"" + bus +
+               "\"\nnode_ids = [1, 2, 3, 4, 5]\nboot_timeout_s = 0.05\nboot_attempts = 1\n"
+               "[hardware.force]\ndriver = \"ati-can\"\nbus = \"" +
+               bus + "\"\n",
+           "nobusload");
   try {
     (void)make_backend(c, contourd::tracker::default_arm());
     FAIL() << "brought up an arm on a bus that does not exist";

@@ -91,7 +91,8 @@ struct Rig {
     TrackerThread::Options opt;
     opt.realtime = false;
     opt.sim_speed = 0.0;  // lock-step as fast as possible
-    tt = std::make_unique<TrackerThread>(*backend, kin, std::make_unique<tracker::Tracker>(kin, params), ring, opt);
+    tt = std::make_unique<TrackerThread>(
+        *backend, kin, std::make_unique<tracker::Tracker>(kin, params), ring, opt);
   }
   ~Rig() {
     if (tt) tt->stop();
@@ -140,7 +141,9 @@ struct Rig {
   }
   /// Idle in a status published after every command sent so far was handled.
   bool wait_idle() {
-    return wait_status([&](const StatusSnapshot& s) { return s.commands_done >= next_id && s.activity == Activity::kIdle; });
+    return wait_status([&](const StatusSnapshot& s) {
+      return s.commands_done >= next_id && s.activity == Activity::kIdle;
+    });
   }
   bool wait_ends(int n, double timeout_s = 60.0) {
     return wait_status([&](const StatusSnapshot&) { return drain.ends() >= n; }, timeout_s);
@@ -181,7 +184,8 @@ TEST(TrackerLoop, NeverAllocatesWhileTracingReplayingAndHandlingCommands) {
 
   // A stepwise trace aborted by a client mid-way, then homing.
   ASSERT_TRUE(rig.start_trace(tracker::Mode::kStepwise, 2));
-  ASSERT_TRUE(rig.wait_status([](const StatusSnapshot& s) { return s.phase == Phase::kTrace && s.points > 20; }));
+  ASSERT_TRUE(rig.wait_status(
+      [](const StatusSnapshot& s) { return s.phase == Phase::kTrace && s.points > 20; }));
   ASSERT_TRUE(rig.simple(command::Abort{}));
   ASSERT_TRUE(rig.wait_ends(2));
   ASSERT_TRUE(rig.wait_idle());
@@ -190,12 +194,12 @@ TEST(TrackerLoop, NeverAllocatesWhileTracingReplayingAndHandlingCommands) {
 
   // An emergency stop mid-trace, then the fault reset.
   ASSERT_TRUE(rig.start_trace(tracker::Mode::kContinuous, 3));
-  ASSERT_TRUE(rig.wait_status([](const StatusSnapshot& s) { return s.phase == Phase::kTrace && s.points > 20; }));
+  ASSERT_TRUE(rig.wait_status(
+      [](const StatusSnapshot& s) { return s.phase == Phase::kTrace && s.points > 20; }));
   ASSERT_TRUE(rig.simple(command::EStop{}));
   ASSERT_TRUE(rig.wait_status([](const StatusSnapshot& s) { return s.phase == Phase::kFault; }));
-  ASSERT_TRUE(rig.wait_status([&](const StatusSnapshot&) {
-    return rig.simple(command::ResetFault{});
-  }, 20.0));
+  ASSERT_TRUE(rig.wait_status(
+      [&](const StatusSnapshot&) { return rig.simple(command::ResetFault{}); }, 20.0));
 
   const std::uint64_t cycles = rig.tt->status().cycles;
   test::allocations::disarm();

@@ -60,16 +60,20 @@ class TestBox {
       if (f->data[0] != 0x02) continue;
       ++requests;
       if (!answer) continue;
-      const auto ms = std::chrono::duration_cast<std::chrono::milliseconds>(std::chrono::steady_clock::now() - t0_).count();
+      const auto ms = std::chrono::duration_cast<std::chrono::milliseconds>(
+                          std::chrono::steady_clock::now() - t0_)
+                          .count();
       const auto sample = static_cast<std::uint16_t>(ms + sample_offset);
       const std::uint16_t st = status;
       // Fx = 1234 (12.34 N), Tx = -500 (-0.5 N m), Fy = -100 (-1 N), Ty = 250 (0.25 N m)
       peer_.send(0x015, {0xD2, 0x04, 0x0C, 0xFE, 0x9C, 0xFF, 0xFA, 0x00});
       // Fz = 0x0256 = 598 (5.98 N) or 32767 (saturated), Tz = 1000 (1 N m), status, sample
       const bool sat = fz_saturated;
-      peer_.send(0x016, {static_cast<std::uint8_t>(sat ? 0xFF : 0x56), static_cast<std::uint8_t>(sat ? 0x7F : 0x02),
-                         0xE8, 0x03, static_cast<std::uint8_t>(st & 0xFF), static_cast<std::uint8_t>(st >> 8),
-                         static_cast<std::uint8_t>(sample & 0xFF), static_cast<std::uint8_t>(sample >> 8)});
+      peer_.send(0x016, {static_cast<std::uint8_t>(sat ? 0xFF : 0x56),
+                         static_cast<std::uint8_t>(sat ? 0x7F : 0x02), 0xE8, 0x03,
+                         static_cast<std::uint8_t>(st & 0xFF), static_cast<std::uint8_t>(st >> 8),
+                         static_cast<std::uint8_t>(sample & 0xFF),
+                         static_cast<std::uint8_t>(sample >> 8)});
     }
   }
   CanPeer& peer_;
@@ -140,8 +144,8 @@ TEST_F(AtiTest, FrameMatrixMapsTheSensorAxesToTheTable) {
   ASSERT_FALSE(s.activate());
   ForceReading r;
   ASSERT_TRUE(poll_until([&] { return s.read(r); }));
-  EXPECT_DOUBLE_EQ(r.fx_n, 1.0);     // -fy
-  EXPECT_DOUBLE_EQ(r.fy_n, 12.34);   // fx
+  EXPECT_DOUBLE_EQ(r.fx_n, 1.0);    // -fy
+  EXPECT_DOUBLE_EQ(r.fy_n, 12.34);  // fx
   EXPECT_DOUBLE_EQ(r.fz_n, -5.98);
   EXPECT_DOUBLE_EQ(r.tx_nm, -0.25);  // -ty
   EXPECT_DOUBLE_EQ(r.tz_nm, -1.0);
@@ -161,8 +165,10 @@ TEST_F(AtiTest, PollsAtThePollPeriodAndCountsNoGapsThePeriodExplains) {
   EXPECT_GE(st.samples - st0.samples, static_cast<std::uint64_t>(polls * 0.9));
   EXPECT_EQ(st.sample_gaps, 0U);
   EXPECT_GT(st.round_trip_p50_s, 0.0);
-  std::printf("[ figures ] ATI poll over the socketpair: %d requests in 0.4 s, reply p50 %.1f us, max %.1f us\n",
-              polls, st.round_trip_p50_s * 1e6, st.round_trip_max_s * 1e6);
+  std::printf(
+      "[ figures ] ATI poll over the socketpair: %d requests in 0.4 s, reply p50 %.1f us, max %.1f "
+      "us\n",
+      polls, st.round_trip_p50_s * 1e6, st.round_trip_max_s * 1e6);
 }
 
 TEST_F(AtiTest, SampleNumberJumpIsCountedAndLoggedNotAFault) {
@@ -252,7 +258,8 @@ TEST(AtiConfigure, NoBoxOnTheBusFailsConfigure) {
   EXPECT_TRUE(fut.get());
   EXPECT_GT(requests, 10);
   EXPECT_NE(s.last_error().find("ATI 0x010 on unix:"), std::string::npos);
-  EXPECT_NE(s.last_error().find("no reply to short requests within 0.500 s"), std::string::npos) << s.last_error();
+  EXPECT_NE(s.last_error().find("no reply to short requests within 0.500 s"), std::string::npos)
+      << s.last_error();
 }
 
 TEST(AtiConfigure, ValidateRefusesABaseIdWithoutRoomForTheReplies) {

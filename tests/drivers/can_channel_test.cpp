@@ -1,13 +1,14 @@
 // CAN channels: the SOCK_SEQPACKET implementation through a socketpair and through a listening
 // "hub" socket; the SocketCAN implementation where the kernel has AF_CAN (skipped otherwise).
 
+#include "contourd/drivers/can/can_channel.hpp"
+
+#include <gtest/gtest.h>
 #include <linux/can.h>
 #include <linux/can/error.h>
 #include <sys/socket.h>
 #include <sys/un.h>
 #include <unistd.h>
-
-#include <gtest/gtest.h>
 
 #include <boost/asio/io_context.hpp>
 #include <cerrno>
@@ -18,7 +19,6 @@
 #include <string>
 #include <system_error>
 
-#include "contourd/drivers/can/can_channel.hpp"
 #include "contourd/drivers/can/error_frame.hpp"
 #include "contourd/drivers/transport_error.hpp"
 
@@ -170,8 +170,8 @@ TEST(SeqpacketCanChannel, KeepsWriteOrderAndTryWriteDoesNotJumpTheQueue) {
 }
 
 TEST(SeqpacketCanChannel, ConnectsToAHubByUnixPath) {
-  const auto dir = std::filesystem::temp_directory_path() /
-                   ("contourd-can-" + std::to_string(::getpid()));
+  const auto dir =
+      std::filesystem::temp_directory_path() / ("contourd-can-" + std::to_string(::getpid()));
   std::filesystem::create_directories(dir);
   const std::string path = (dir / "bus.sock").string();
   const int hub = ::socket(AF_UNIX, SOCK_SEQPACKET, 0);

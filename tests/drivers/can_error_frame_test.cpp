@@ -1,7 +1,6 @@
 // SocketCAN error frames built per linux/can/error.h and decoded to state and text.
 
 #include <gtest/gtest.h>
-
 #include <linux/can/error.h>
 
 #include "contourd/drivers/can/error_frame.hpp"
@@ -28,7 +27,8 @@ TEST(CanErrorFrame, DecodesErrorPassiveAndWarningWithCounters) {
   EXPECT_FALSE(passive->is_fault());
   EXPECT_EQ(passive->tx_error_count, 130);
   EXPECT_EQ(can::describe(*passive), "controller: TX error passive; counters tx 130 rx 5");
-  const auto warning = can::decode_error_frame(can::make_error_frame(CAN_ERR_CRTL, CAN_ERR_CRTL_RX_WARNING));
+  const auto warning =
+      can::decode_error_frame(can::make_error_frame(CAN_ERR_CRTL, CAN_ERR_CRTL_RX_WARNING));
   ASSERT_TRUE(warning.has_value());
   EXPECT_EQ(warning->state(), can::BusState::kErrorWarning);
 }
@@ -46,7 +46,7 @@ TEST(CanErrorFrame, DecodesLostArbitrationAndProtocolDetails) {
   can::Frame f;
   f.id = CAN_ERR_FLAG | CAN_ERR_LOSTARB | CAN_ERR_PROT;
   f.len = 8;
-  f.data[0] = 12;                                   // bit position
+  f.data[0] = 12;  // bit position
   f.data[2] = CAN_ERR_PROT_STUFF | CAN_ERR_PROT_TX;
   f.data[3] = CAN_ERR_PROT_LOC_DATA;
   const auto e = can::decode_error_frame(f);
@@ -54,15 +54,18 @@ TEST(CanErrorFrame, DecodesLostArbitrationAndProtocolDetails) {
   EXPECT_TRUE(e->lost_arbitration);
   EXPECT_EQ(e->lost_arbitration_bit, 12);
   EXPECT_FALSE(e->state().has_value());
-  EXPECT_EQ(can::describe(*e),
-            "lost arbitration at bit 12; protocol violation: stuff error, on transmission (location 10)");
+  EXPECT_EQ(
+      can::describe(*e),
+      "lost arbitration at bit 12; protocol violation: stuff error, on transmission (location 10)");
 }
 
 TEST(CanErrorFrame, TreatsOverflowAndTxTimeoutAsFaults) {
-  EXPECT_TRUE(can::decode_error_frame(can::make_error_frame(CAN_ERR_CRTL, CAN_ERR_CRTL_RX_OVERFLOW))->is_fault());
+  EXPECT_TRUE(can::decode_error_frame(can::make_error_frame(CAN_ERR_CRTL, CAN_ERR_CRTL_RX_OVERFLOW))
+                  ->is_fault());
   EXPECT_TRUE(can::decode_error_frame(can::make_error_frame(CAN_ERR_TX_TIMEOUT))->is_fault());
   EXPECT_FALSE(can::decode_error_frame(can::make_error_frame(CAN_ERR_ACK))->is_fault());
-  EXPECT_EQ(can::describe(*can::decode_error_frame(can::make_error_frame(CAN_ERR_ACK))), "no ACK on transmission");
+  EXPECT_EQ(can::describe(*can::decode_error_frame(can::make_error_frame(CAN_ERR_ACK))),
+            "no ACK on transmission");
 }
 
 TEST(CanErrorFrame, IgnoresDataFrames) {

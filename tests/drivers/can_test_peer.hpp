@@ -45,7 +45,9 @@ bool poll_until(Pred pred, double timeout_s = 1.0) {
   const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
   while (std::chrono::steady_clock::now() < end) {
     if (pred()) return true;
-    struct timespec ts{0, 500000};
+    struct timespec ts {
+      0, 500000
+    };
     ::nanosleep(&ts, nullptr);
   }
   return pred();
@@ -62,7 +64,8 @@ class CanPeer {
   /// A socketpair: returns the driver's end; this object keeps the other.
   static int make_pair(CanPeer& peer) {
     int sv[2];
-    if (::socketpair(AF_UNIX, SOCK_SEQPACKET | SOCK_CLOEXEC, 0, sv) != 0) throw std::runtime_error("socketpair");
+    if (::socketpair(AF_UNIX, SOCK_SEQPACKET | SOCK_CLOEXEC, 0, sv) != 0)
+      throw std::runtime_error("socketpair");
     peer.fd_ = sv[1];
     return sv[0];
   }
@@ -110,7 +113,8 @@ class CanPeer {
   std::optional<RawFrame> recv_except(std::initializer_list<std::uint32_t> skip, double timeout_s) {
     const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
     while (true) {
-      const double left = std::chrono::duration<double>(end - std::chrono::steady_clock::now()).count();
+      const double left =
+          std::chrono::duration<double>(end - std::chrono::steady_clock::now()).count();
       if (left <= 0) return std::nullopt;
       auto f = recv(left);
       if (!f) return std::nullopt;
@@ -124,7 +128,8 @@ class CanPeer {
   std::optional<RawFrame> recv_id(std::uint32_t id, double timeout_s) {
     const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
     while (true) {
-      const double left = std::chrono::duration<double>(end - std::chrono::steady_clock::now()).count();
+      const double left =
+          std::chrono::duration<double>(end - std::chrono::steady_clock::now()).count();
       if (left <= 0) return std::nullopt;
       auto f = recv(left);
       if (!f) return std::nullopt;

@@ -6,11 +6,10 @@
 #include <gtest/gtest.h>
 #include <net/if.h>
 
-#include <cerrno>
-#include <cstring>
-
 #include <atomic>
+#include <cerrno>
 #include <cmath>
+#include <cstring>
 #include <filesystem>
 #include <future>
 #include <map>
@@ -44,12 +43,16 @@ std::vector<std::pair<RawFrame, RawFrame>> boot_script_node1() {
   };
   return {
       // 0x1000 device type -> 0x00020192
-      {{0x601, {0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0}}, {0x581, {0x43, 0x00, 0x10, 0x00, 0x92, 0x01, 0x02, 0x00}}},
+      {{0x601, {0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0}},
+       {0x581, {0x43, 0x00, 0x10, 0x00, 0x92, 0x01, 0x02, 0x00}}},
       // 0x1018:01 vendor 0x00000C0D, :02 product 0x00000402
-      {{0x601, {0x40, 0x18, 0x10, 0x01, 0, 0, 0, 0}}, {0x581, {0x43, 0x18, 0x10, 0x01, 0x0D, 0x0C, 0x00, 0x00}}},
-      {{0x601, {0x40, 0x18, 0x10, 0x02, 0, 0, 0, 0}}, {0x581, {0x43, 0x18, 0x10, 0x02, 0x02, 0x04, 0x00, 0x00}}},
+      {{0x601, {0x40, 0x18, 0x10, 0x01, 0, 0, 0, 0}},
+       {0x581, {0x43, 0x18, 0x10, 0x01, 0x0D, 0x0C, 0x00, 0x00}}},
+      {{0x601, {0x40, 0x18, 0x10, 0x02, 0, 0, 0, 0}},
+       {0x581, {0x43, 0x18, 0x10, 0x02, 0x02, 0x04, 0x00, 0x00}}},
       // 0x6502 supported drive modes 0x81 (PP, CSP)
-      {{0x601, {0x40, 0x02, 0x65, 0x00, 0, 0, 0, 0}}, {0x581, {0x43, 0x02, 0x65, 0x00, 0x81, 0x00, 0x00, 0x00}}},
+      {{0x601, {0x40, 0x02, 0x65, 0x00, 0, 0, 0, 0}},
+       {0x581, {0x43, 0x02, 0x65, 0x00, 0x81, 0x00, 0x00, 0x00}}},
       // RPDO1: disable, sub0 = 0, controlword, target position, sub0 = 2, synchronous, enable
       {{0x601, {0x23, 0x00, 0x14, 0x01, 0x01, 0x02, 0x00, 0x80}}, dl_ok(0x00, 0x14, 0x01)},
       {{0x601, {0x2F, 0x00, 0x16, 0x00, 0x00, 0, 0, 0}}, dl_ok(0x00, 0x16, 0x00)},
@@ -58,7 +61,8 @@ std::vector<std::pair<RawFrame, RawFrame>> boot_script_node1() {
       {{0x601, {0x2F, 0x00, 0x16, 0x00, 0x02, 0, 0, 0}}, dl_ok(0x00, 0x16, 0x00)},
       {{0x601, {0x2F, 0x00, 0x14, 0x02, 0x01, 0, 0, 0}}, dl_ok(0x00, 0x14, 0x02)},
       {{0x601, {0x23, 0x00, 0x14, 0x01, 0x01, 0x02, 0x00, 0x00}}, dl_ok(0x00, 0x14, 0x01)},
-      // TPDO1: disable (bit 30 no RTR), sub0 = 0, statusword, position actual, sub0 = 2, sync, enable
+      // TPDO1: disable (bit 30 no RTR), sub0 = 0, statusword, position actual, sub0 = 2, sync,
+      // enable
       {{0x601, {0x23, 0x00, 0x18, 0x01, 0x81, 0x01, 0x00, 0xC0}}, dl_ok(0x00, 0x18, 0x01)},
       {{0x601, {0x2F, 0x00, 0x1A, 0x00, 0x00, 0, 0, 0}}, dl_ok(0x00, 0x1A, 0x00)},
       {{0x601, {0x23, 0x00, 0x1A, 0x01, 0x10, 0x00, 0x41, 0x60}}, dl_ok(0x00, 0x1A, 0x01)},
@@ -74,7 +78,8 @@ std::vector<std::pair<RawFrame, RawFrame>> boot_script_node1() {
       {{0x601, {0x2F, 0xC2, 0x60, 0x01, 0x01, 0, 0, 0}}, dl_ok(0xC2, 0x60, 0x01)},
       // 0x6060 = 8 (CSP), read back 0x6061
       {{0x601, {0x2F, 0x60, 0x60, 0x00, 0x08, 0, 0, 0}}, dl_ok(0x60, 0x60, 0x00)},
-      {{0x601, {0x40, 0x61, 0x60, 0x00, 0, 0, 0, 0}}, {0x581, {0x4F, 0x61, 0x60, 0x00, 0x08, 0x00, 0x00, 0x00}}},
+      {{0x601, {0x40, 0x61, 0x60, 0x00, 0, 0, 0, 0}},
+       {0x581, {0x4F, 0x61, 0x60, 0x00, 0x08, 0x00, 0x00, 0x00}}},
   };
 }
 
@@ -147,7 +152,8 @@ class TestDrive {
           const auto c = pending_emcy_;
           pending_emcy_ = 0;
           sw = kSwFault;
-          peer_.send(0x081, {static_cast<std::uint8_t>(c & 0xFF), static_cast<std::uint8_t>(c >> 8), 0x21, 0, 0, 0, 0, 0});
+          peer_.send(0x081, {static_cast<std::uint8_t>(c & 0xFF), static_cast<std::uint8_t>(c >> 8),
+                             0x21, 0, 0, 0, 0, 0});
         }
       }
       auto f = peer_.recv(0.002);
@@ -181,9 +187,11 @@ class TestDrive {
         }
         const std::uint16_t s = sw;
         const std::int32_t p = position_counts;
-        peer_.send(0x181, {static_cast<std::uint8_t>(s & 0xFF), static_cast<std::uint8_t>(s >> 8),
-                           static_cast<std::uint8_t>(p & 0xFF), static_cast<std::uint8_t>((p >> 8) & 0xFF),
-                           static_cast<std::uint8_t>((p >> 16) & 0xFF), static_cast<std::uint8_t>((p >> 24) & 0xFF)});
+        peer_.send(0x181,
+                   {static_cast<std::uint8_t>(s & 0xFF), static_cast<std::uint8_t>(s >> 8),
+                    static_cast<std::uint8_t>(p & 0xFF), static_cast<std::uint8_t>((p >> 8) & 0xFF),
+                    static_cast<std::uint8_t>((p >> 16) & 0xFF),
+                    static_cast<std::uint8_t>((p >> 24) & 0xFF)});
       }
     }
   }
@@ -244,17 +252,30 @@ class TestDrive {
       std::uint32_t v = 0;
       std::uint8_t cmd = 0x43;
       switch (index) {
-        case 0x1000: v = 0x00020192; break;
-        case 0x1018: v = sub == 1 ? 0x0C0D : 0x0402; break;
-        case 0x6502: v = 0x81; break;
-        case 0x6061: v = mode_; cmd = 0x4F; break;
-        case 0x6064: v = static_cast<std::uint32_t>(position_counts.load()); break;
+        case 0x1000:
+          v = 0x00020192;
+          break;
+        case 0x1018:
+          v = sub == 1 ? 0x0C0D : 0x0402;
+          break;
+        case 0x6502:
+          v = 0x81;
+          break;
+        case 0x6061:
+          v = mode_;
+          cmd = 0x4F;
+          break;
+        case 0x6064:
+          v = static_cast<std::uint32_t>(position_counts.load());
+          break;
         default:
           peer_.send(0x581, {0x80, lo, hi, sub, 0x00, 0x00, 0x02, 0x06});
           return;
       }
-      peer_.send(0x581, {cmd, lo, hi, sub, static_cast<std::uint8_t>(v & 0xFF), static_cast<std::uint8_t>((v >> 8) & 0xFF),
-                         static_cast<std::uint8_t>((v >> 16) & 0xFF), static_cast<std::uint8_t>(v >> 24)});
+      peer_.send(0x581,
+                 {cmd, lo, hi, sub, static_cast<std::uint8_t>(v & 0xFF),
+                  static_cast<std::uint8_t>((v >> 8) & 0xFF),
+                  static_cast<std::uint8_t>((v >> 16) & 0xFF), static_cast<std::uint8_t>(v >> 24)});
     }
   }
 
@@ -277,7 +298,7 @@ CanopenArmConfig one_joint_config(const std::string& path) {
   c.joints = default_canopen_joints(1);
   c.joints[0].lower_rad = -3.0;
   c.joints[0].upper_rad = 3.0;
-  c.sdo_timeout_s = 0.5;  // a descheduled test thread must not look like a silent node
+  c.sdo_timeout_s = 0.5;    // a descheduled test thread must not look like a silent node
   c.sync_period_s = 0.001;  // the contract's scripted boot writes 0x60C2:01 = 1 ms
   return c;
 }
@@ -365,17 +386,20 @@ TEST_F(ArmTest, EnablesWithoutMovingThenFollowsClampedCommandsAndHoldsWhenTheySt
   JointCommand cmd;
   cmd.count = 1;
   cmd.position_rad[0] = 0.1;
-  const std::int32_t want = static_cast<std::int32_t>(std::lround(0.1 * 131072 / (2 * std::numbers::pi)));
+  const std::int32_t want =
+      static_cast<std::int32_t>(std::lround(0.1 * 131072 / (2 * std::numbers::pi)));
   ASSERT_TRUE(poll_until([&] {
     (void)arm.write(cmd);
     return drive.position_counts == want;
   }));
   const auto seq0 = js.seq;
-  ASSERT_TRUE(poll_until([&] { return arm.read(js) && std::abs(js.position_rad[0] - 0.1) < 1e-4; }));
+  ASSERT_TRUE(
+      poll_until([&] { return arm.read(js) && std::abs(js.position_rad[0] - 0.1) < 1e-4; }));
   EXPECT_GT(js.seq, seq0);
   // Beyond the upper limit: clamped to 1 rad.
   cmd.position_rad[0] = 2.5;
-  const std::int32_t limit = static_cast<std::int32_t>(std::lround(1.0 * 131072 / (2 * std::numbers::pi)));
+  const std::int32_t limit =
+      static_cast<std::int32_t>(std::lround(1.0 * 131072 / (2 * std::numbers::pi)));
   ASSERT_TRUE(poll_until([&] {
     (void)arm.write(cmd);
     return drive.position_counts == limit;
@@ -403,8 +427,9 @@ TEST_F(ArmTest, EnablesWithoutMovingThenFollowsClampedCommandsAndHoldsWhenTheySt
   ASSERT_FALSE(sdo.empty());
   EXPECT_EQ(sdo.back(), (RawFrame{0x601, {0x23, 0x16, 0x10, 0x01, 0x00, 0x00, 0x00, 0x00}}));
   // NMT has no reply: give the drive's thread the time to take it in.
-  EXPECT_TRUE(poll_until([&] { return drive.nmt().back() == RawFrame{0x000, {0x80, 0x01}}; }))
-      << to_text(drive.nmt().back());
+  EXPECT_TRUE(poll_until([&] {
+    return drive.nmt().back() == RawFrame{0x000, {0x80, 0x01}};
+  })) << to_text(drive.nmt().back());
   drive.stop();
 }
 
@@ -417,7 +442,8 @@ TEST_F(ArmTest, EmcyFaultsTheArmNamingTheNodeAndResetWalksBackToOperationEnabled
   drive.fault(0x8611);
   ASSERT_TRUE(poll_until([&] { return arm.state() == DeviceState::kFault; }));
   const std::string e = arm.last_error();
-  EXPECT_NE(e.find("node 1 (joint 1): EMCY 0x8611 following error (error register: generic, device profile)"),
+  EXPECT_NE(e.find("node 1 (joint 1): EMCY 0x8611 following error (error register: generic, device "
+                   "profile)"),
             std::string::npos)
       << e;
   JointState js;
@@ -446,7 +472,8 @@ TEST_F(ArmTest, ResetRightAfterAMoveHoldsWhereTheJointIsNotWhereItWasEnabled) {
   const std::size_t before = drive.targets().size();
   ASSERT_FALSE(arm.reset()) << arm.last_error();  // well within stale_command_timeout_s
   const auto targets = drive.targets();
-  for (std::size_t i = before; i < targets.size(); ++i) EXPECT_EQ(targets[i], moved) << "target " << i;
+  for (std::size_t i = before; i < targets.size(); ++i)
+    EXPECT_EQ(targets[i], moved) << "target " << i;
   drive.stop();
 }
 
@@ -462,7 +489,8 @@ TEST_F(ArmTest, DeactivateRightAfterAMoveHoldsWhereTheJointIsNotWhereItWasEnable
   ASSERT_FALSE(arm.deactivate()) << arm.last_error();  // well within stale_command_timeout_s
   const auto targets = drive.targets();
   ASSERT_GT(targets.size(), before);
-  for (std::size_t i = before; i < targets.size(); ++i) EXPECT_EQ(targets[i], moved) << "target " << i;
+  for (std::size_t i = before; i < targets.size(); ++i)
+    EXPECT_EQ(targets[i], moved) << "target " << i;
   drive.stop();
 }
 
@@ -474,7 +502,8 @@ TEST_F(ArmTest, FaultStatuswordWithoutEmcyIsAFaultToo) {
   ASSERT_FALSE(arm.activate()) << arm.last_error();
   drive.sw = kSwFault;
   ASSERT_TRUE(poll_until([&] { return arm.state() == DeviceState::kFault; }));
-  EXPECT_NE(arm.last_error().find("node 1 (joint 1): drive in fault (statusword 0x0218)"), std::string::npos)
+  EXPECT_NE(arm.last_error().find("node 1 (joint 1): drive in fault (statusword 0x0218)"),
+            std::string::npos)
       << arm.last_error();
   drive.stop();
 }
@@ -492,7 +521,8 @@ TEST_F(ArmTest, LostHeartbeatFaultsAndResetBootsTheNodeAgain) {
   ASSERT_TRUE(poll_until([&] { return arm.state() == DeviceState::kFault; }, 2.0));
   const double took = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   EXPECT_GT(took, 0.1);
-  EXPECT_NE(arm.last_error().find("node 1 (joint 1): heartbeat lost (none for 0.2"), std::string::npos)
+  EXPECT_NE(arm.last_error().find("node 1 (joint 1): heartbeat lost (none for 0.2"),
+            std::string::npos)
       << arm.last_error();
   drive.heartbeats = true;
   ASSERT_FALSE(arm.reset()) << arm.last_error();
@@ -535,12 +565,15 @@ TEST_F(ArmTest, ProfilePositionUsesTheNewSetPointHandshake) {
   JointCommand cmd;
   cmd.count = 1;
   cmd.position_rad[0] = 0.2;
-  const std::int32_t want = static_cast<std::int32_t>(std::lround(0.2 * 131072 / (2 * std::numbers::pi)));
-  ASSERT_TRUE(poll_until([&] {
-    (void)arm.write(cmd);
-    const auto s = arm.drive_status();
-    return drive.position_counts == want && s[0].target_reached;
-  }, 2.0));
+  const std::int32_t want =
+      static_cast<std::int32_t>(std::lround(0.2 * 131072 / (2 * std::numbers::pi)));
+  ASSERT_TRUE(poll_until(
+      [&] {
+        (void)arm.write(cmd);
+        const auto s = arm.drive_status();
+        return drive.position_counts == want && s[0].target_reached;
+      },
+      2.0));
   // Controlwords: enable operation with change immediately (0x2F), then bit 4 up (0x3F) until
   // the acknowledge, then down again.
   const auto cws = drive.controlwords();
@@ -595,7 +628,9 @@ TEST(CanopenArmConfigTest, ValidateNamesTheBadField) {
     validate(c);
     FAIL() << "repeated node ID accepted";
   } catch (const std::invalid_argument& e) {
-    EXPECT_NE(std::string(e.what()).find("joints[1].node_id 1 repeats joints[0]"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("joints[1].node_id 1 repeats joints[0]"),
+              std::string::npos)
+        << e.what();
   }
   c.joints[1].node_id = 0x7F;
   EXPECT_THROW(validate(c), std::invalid_argument);  // the master's ID
@@ -635,9 +670,12 @@ TEST(CanopenArmSocketCan, AMissingInterfaceOrKernelSupportIsNamedInTheError) {
 
 TEST(CanopenArmSocketCan, SilentVcanBusFailsTheBootLikeTheSeqpacketOne) {
   const int fd = ::socket(PF_CAN, SOCK_RAW, CAN_RAW);
-  if (fd < 0) GTEST_SKIP() << "needs AF_CAN: socket(PF_CAN, SOCK_RAW, CAN_RAW) failed (" << std::strerror(errno) << ")";
+  if (fd < 0)
+    GTEST_SKIP() << "needs AF_CAN: socket(PF_CAN, SOCK_RAW, CAN_RAW) failed ("
+                 << std::strerror(errno) << ")";
   ::close(fd);
-  if (::if_nametoindex("vcan0") == 0) GTEST_SKIP() << "needs a vcan0 interface (ip link add vcan0 type vcan)";
+  if (::if_nametoindex("vcan0") == 0)
+    GTEST_SKIP() << "needs a vcan0 interface (ip link add vcan0 type vcan)";
   CanopenArmConfig c;
   c.bus = "vcan0";
   c.joints = default_canopen_joints(1);

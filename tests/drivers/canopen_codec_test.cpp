@@ -64,13 +64,15 @@ TEST(CanopenCobId, DecodesThePredefinedConnectionSet) {
   EXPECT_EQ(co::decode_cob_id(0x000).kind, co::CobId::Kind::kNmt);
   EXPECT_EQ(co::decode_cob_id(0x7E5).kind, co::CobId::Kind::kLss);
   EXPECT_EQ(co::decode_cob_id(0x700).kind, co::CobId::Kind::kOther);  // node 0
-  EXPECT_EQ(co::decode_cob_id(0x585 | contourd::drivers::can::kEffFlag).kind, co::CobId::Kind::kOther);
+  EXPECT_EQ(co::decode_cob_id(0x585 | contourd::drivers::can::kEffFlag).kind,
+            co::CobId::Kind::kOther);
 }
 
 TEST(CanopenNmt, BuildsCommandFramesAndDecodesThem) {
   EXPECT_EQ(co::nmt_frame(co::NmtCommand::kStart, 5), make_frame(0x000, {0x01, 0x05}));
   EXPECT_EQ(co::nmt_frame(co::NmtCommand::kResetCommunication, 0), make_frame(0x000, {0x82, 0x00}));
-  EXPECT_EQ(co::nmt_frame(co::NmtCommand::kEnterPreOperational, 3), make_frame(0x000, {0x80, 0x03}));
+  EXPECT_EQ(co::nmt_frame(co::NmtCommand::kEnterPreOperational, 3),
+            make_frame(0x000, {0x80, 0x03}));
   const auto r = co::decode_nmt(make_frame(0x000, {0x81, 0x07}));
   ASSERT_TRUE(r.has_value());
   EXPECT_EQ(r->command, co::NmtCommand::kResetNode);
@@ -90,7 +92,8 @@ TEST(CanopenHeartbeat, DecodesBootUpAndStates) {
   hb = co::decode_heartbeat(make_frame(0x701, {0x7F}));
   ASSERT_TRUE(hb.has_value());
   EXPECT_EQ(hb->state, co::NmtState::kPreOperational);
-  EXPECT_EQ(co::decode_heartbeat(make_frame(0x701, {0x84}))->state, co::NmtState::kStopped);  // toggle
+  EXPECT_EQ(co::decode_heartbeat(make_frame(0x701, {0x84}))->state,
+            co::NmtState::kStopped);  // toggle
   EXPECT_FALSE(co::decode_heartbeat(make_frame(0x701, {0x33})).has_value());
   EXPECT_FALSE(co::decode_heartbeat(make_frame(0x701, {})).has_value());
   EXPECT_FALSE(co::decode_heartbeat(make_frame(0x581, {0x05})).has_value());
@@ -135,7 +138,8 @@ TEST(CanopenSdo, DecodesTheNotesExampleReplies) {
   m = co::decode_sdo(frame8(0x585, {0x80, 0x00, 0x20, 0x00, 0x00, 0x00, 0x02, 0x06}));
   ASSERT_EQ(m.kind, co::SdoMessage::Kind::kAbort);
   EXPECT_EQ(m.abort_code, 0x06020000u);
-  EXPECT_STREQ(co::sdo_abort_meaning(m.abort_code), "object does not exist in the object dictionary");
+  EXPECT_STREQ(co::sdo_abort_meaning(m.abort_code),
+               "object does not exist in the object dictionary");
 }
 
 TEST(CanopenSdo, DecodesRequestsOnTheServerSide) {
@@ -229,7 +233,8 @@ TEST(CanopenSdoClient, SegmentedUploadFollowsTheTrace) {
 TEST(CanopenSdoClient, SegmentedDownloadFollowsTheTrace) {
   co::SdoClientTransfer t;
   const std::string text = "A long string";
-  const std::span<const std::uint8_t> data(reinterpret_cast<const std::uint8_t*>(text.data()), text.size());
+  const std::span<const std::uint8_t> data(reinterpret_cast<const std::uint8_t*>(text.data()),
+                                           text.size());
   EXPECT_EQ(t.start_download(2, 0x2000, 0, data),
             frame8(0x602, {0x21, 0x00, 0x20, 0x00, 0x0D, 0x00, 0x00, 0x00}));
   auto s = t.on_frame(frame8(0x582, {0x60, 0x00, 0x20, 0x00, 0x00, 0x00, 0x00, 0x00}));
@@ -293,7 +298,8 @@ TEST(CanopenEmcy, DecodesCodeRegisterAndMeaning) {
   EXPECT_EQ(e->manufacturer[0], 0x01);
   EXPECT_EQ(e->manufacturer[4], 0x05);
   EXPECT_STREQ(co::emcy_code_meaning(0x8611), "following error");
-  EXPECT_EQ(co::describe_emcy(*e), "node 3: 0x8611 following error (register: generic, device profile)");
+  EXPECT_EQ(co::describe_emcy(*e),
+            "node 3: 0x8611 following error (register: generic, device profile)");
   EXPECT_EQ(co::emcy_frame(*e), frame8(0x083, {0x11, 0x86, 0x21, 0x01, 0x02, 0x03, 0x04, 0x05}));
 }
 
@@ -335,9 +341,9 @@ TEST(Cia402State, DecodesTheNotesStatuswordTable) {
   EXPECT_EQ(ds::decode_state(0x0218), ds::State::kFault);
   EXPECT_EQ(ds::decode_state(0x1637), ds::State::kOperationEnabled);  // + target reached, ack
   EXPECT_EQ(ds::decode_state(0x0001), ds::State::kUnknown);
-  for (auto s : {ds::State::kNotReadyToSwitchOn, ds::State::kSwitchOnDisabled, ds::State::kReadyToSwitchOn,
-                 ds::State::kSwitchedOn, ds::State::kOperationEnabled, ds::State::kQuickStopActive,
-                 ds::State::kFaultReactionActive, ds::State::kFault}) {
+  for (auto s : {ds::State::kNotReadyToSwitchOn, ds::State::kSwitchOnDisabled,
+                 ds::State::kReadyToSwitchOn, ds::State::kSwitchedOn, ds::State::kOperationEnabled,
+                 ds::State::kQuickStopActive, ds::State::kFaultReactionActive, ds::State::kFault}) {
     EXPECT_EQ(ds::decode_state(ds::statusword_bits(s)), s) << ds::to_string(s);
   }
 }
@@ -345,14 +351,20 @@ TEST(Cia402State, DecodesTheNotesStatuswordTable) {
 TEST(Cia402State, WalksUpToOperationEnabledAndBackDown) {
   using ds::Command;
   using ds::State;
-  EXPECT_EQ(ds::next_command(State::kSwitchOnDisabled, State::kOperationEnabled), Command::kShutdown);
-  EXPECT_EQ(ds::next_command(State::kReadyToSwitchOn, State::kOperationEnabled), Command::kSwitchOn);
-  EXPECT_EQ(ds::next_command(State::kSwitchedOn, State::kOperationEnabled), Command::kEnableOperation);
+  EXPECT_EQ(ds::next_command(State::kSwitchOnDisabled, State::kOperationEnabled),
+            Command::kShutdown);
+  EXPECT_EQ(ds::next_command(State::kReadyToSwitchOn, State::kOperationEnabled),
+            Command::kSwitchOn);
+  EXPECT_EQ(ds::next_command(State::kSwitchedOn, State::kOperationEnabled),
+            Command::kEnableOperation);
   EXPECT_FALSE(ds::next_command(State::kOperationEnabled, State::kOperationEnabled).has_value());
-  EXPECT_EQ(ds::next_command(State::kOperationEnabled, State::kSwitchOnDisabled), ds::kDisableOperation);
+  EXPECT_EQ(ds::next_command(State::kOperationEnabled, State::kSwitchOnDisabled),
+            ds::kDisableOperation);
   EXPECT_EQ(ds::next_command(State::kSwitchedOn, State::kSwitchOnDisabled), Command::kShutdown);
-  EXPECT_EQ(ds::next_command(State::kReadyToSwitchOn, State::kSwitchOnDisabled), Command::kDisableVoltage);
-  EXPECT_EQ(ds::next_command(State::kQuickStopActive, State::kOperationEnabled), Command::kDisableVoltage);
+  EXPECT_EQ(ds::next_command(State::kReadyToSwitchOn, State::kSwitchOnDisabled),
+            Command::kDisableVoltage);
+  EXPECT_EQ(ds::next_command(State::kQuickStopActive, State::kOperationEnabled),
+            Command::kDisableVoltage);
   EXPECT_FALSE(ds::next_command(State::kNotReadyToSwitchOn, State::kOperationEnabled).has_value());
   EXPECT_FALSE(ds::next_command(State::kFaultReactionActive, State::kOperationEnabled).has_value());
   EXPECT_FALSE(ds::next_command(State::kSwitchedOn, State::kFault).has_value());
@@ -365,8 +377,10 @@ TEST(Cia402State, WalksUpToOperationEnabledAndBackDown) {
 TEST(Cia402State, MakesTheFaultResetARisingEdge) {
   using ds::Command;
   using ds::State;
-  EXPECT_EQ(ds::next_command(State::kFault, State::kOperationEnabled, 0x000F), Command::kFaultReset);
-  EXPECT_EQ(ds::next_command(State::kFault, State::kOperationEnabled, 0x0080), Command::kDisableVoltage);
+  EXPECT_EQ(ds::next_command(State::kFault, State::kOperationEnabled, 0x000F),
+            Command::kFaultReset);
+  EXPECT_EQ(ds::next_command(State::kFault, State::kOperationEnabled, 0x0080),
+            Command::kDisableVoltage);
 }
 
 TEST(Cia402State, EmulatedDriveReachesOperationEnabledByTheHelper) {
@@ -384,11 +398,14 @@ TEST(Cia402State, EmulatedDriveReachesOperationEnabledByTheHelper) {
       return s == State::kOperationEnabled ? State::kQuickStopActive : State::kSwitchOnDisabled;
     }
     if (c == Command::kShutdown) {
-      return (s == State::kSwitchOnDisabled || s == State::kSwitchedOn || s == State::kOperationEnabled)
-                 ? State::kReadyToSwitchOn : s;
+      return (s == State::kSwitchOnDisabled || s == State::kSwitchedOn ||
+              s == State::kOperationEnabled)
+                 ? State::kReadyToSwitchOn
+                 : s;
     }
     if (c == Command::kSwitchOn) {
-      return (s == State::kReadyToSwitchOn || s == State::kOperationEnabled) ? State::kSwitchedOn : s;
+      return (s == State::kReadyToSwitchOn || s == State::kOperationEnabled) ? State::kSwitchedOn
+                                                                             : s;
     }
     return (s == State::kSwitchedOn) ? State::kOperationEnabled : s;
   };
@@ -419,7 +436,8 @@ TEST(Cia402Command, DecodesControlwordsByTheProfileMasks) {
   EXPECT_EQ(ds::decode_command(0x000E), ds::Command::kShutdown);
   EXPECT_EQ(ds::decode_command(0x0007), ds::Command::kSwitchOn);
   EXPECT_EQ(ds::decode_command(0x000F), ds::Command::kEnableOperation);
-  EXPECT_EQ(ds::decode_command(0x003F), ds::Command::kEnableOperation);  // + new set-point, immediate
+  EXPECT_EQ(ds::decode_command(0x003F),
+            ds::Command::kEnableOperation);  // + new set-point, immediate
   EXPECT_EQ(ds::decode_command(0x0000), ds::Command::kDisableVoltage);
   EXPECT_EQ(ds::decode_command(0x000D), ds::Command::kDisableVoltage);
   EXPECT_EQ(ds::decode_command(0x0002), ds::Command::kQuickStop);

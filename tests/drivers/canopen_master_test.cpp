@@ -17,8 +17,8 @@ namespace contourd::drivers::canopen {
 namespace {
 
 using testing::CanPeer;
-using testing::RawFrame;
 using testing::poll_until;
+using testing::RawFrame;
 using testing::to_text;
 
 struct Events : MasterListener {
@@ -112,15 +112,18 @@ TEST_F(MasterTest, ExpeditedUploadOfOneByteSignExtends) {
 }
 
 TEST_F(MasterTest, ExpeditedDownloadsUseTheCommandByteOfTheirSize) {
-  auto a = std::async(std::launch::async, [&] { return master->sdo_download_u8(3, 0x1600, 0x00, 2); });
+  auto a =
+      std::async(std::launch::async, [&] { return master->sdo_download_u8(3, 0x1600, 0x00, 2); });
   expect_frame({0x603, {0x2F, 0x00, 0x16, 0x00, 0x02, 0x00, 0x00, 0x00}});
   peer.send(0x583, {0x60, 0x00, 0x16, 0x00, 0x00, 0x00, 0x00, 0x00});
   EXPECT_TRUE(a.get().ok);
-  auto b = std::async(std::launch::async, [&] { return master->sdo_download_u16(3, 0x1017, 0x00, 100); });
+  auto b = std::async(std::launch::async,
+                      [&] { return master->sdo_download_u16(3, 0x1017, 0x00, 100); });
   expect_frame({0x603, {0x2B, 0x17, 0x10, 0x00, 0x64, 0x00, 0x00, 0x00}});
   peer.send(0x583, {0x60, 0x17, 0x10, 0x00, 0x00, 0x00, 0x00, 0x00});
   EXPECT_TRUE(b.get().ok);
-  auto c = std::async(std::launch::async, [&] { return master->sdo_download_u32(3, 0x1400, 0x01, 0x80000203); });
+  auto c = std::async(std::launch::async,
+                      [&] { return master->sdo_download_u32(3, 0x1400, 0x01, 0x80000203); });
   expect_frame({0x603, {0x23, 0x00, 0x14, 0x01, 0x03, 0x02, 0x00, 0x80}});
   peer.send(0x583, {0x60, 0x00, 0x14, 0x01, 0x00, 0x00, 0x00, 0x00});
   EXPECT_TRUE(c.get().ok);
@@ -147,7 +150,8 @@ TEST_F(MasterTest, SegmentedUploadFollowsTheCanopensolutionsTrace) {
 TEST_F(MasterTest, SegmentedDownloadSendsSevenByteSegmentsWithAlternatingToggle) {
   const std::string text = "A long string";  // 13 bytes: 7 + 6
   auto r = std::async(std::launch::async, [&] {
-    return master->sdo_download(2, 0x2000, 0x00, std::vector<std::uint8_t>(text.begin(), text.end()));
+    return master->sdo_download(2, 0x2000, 0x00,
+                                std::vector<std::uint8_t>(text.begin(), text.end()));
   });
   // 0x21: ccs 1, s = 1 (size in bytes 4..7), e = 0.
   expect_frame({0x602, {0x21, 0x00, 0x20, 0x00, 0x0D, 0x00, 0x00, 0x00}});
@@ -171,7 +175,8 @@ TEST_F(MasterTest, AbortFromTheServerIsReportedWithItsMeaning) {
   EXPECT_FALSE(res.ok);
   EXPECT_FALSE(res.timed_out);
   EXPECT_EQ(res.abort_code, 0x06090011U);
-  EXPECT_NE(res.error.find("node 3: SDO upload 0x1000:05: abort 0x06090011"), std::string::npos) << res.error;
+  EXPECT_NE(res.error.find("node 3: SDO upload 0x1000:05: abort 0x06090011"), std::string::npos)
+      << res.error;
   EXPECT_NE(res.error.find("sub-index"), std::string::npos) << res.error;
   EXPECT_EQ(res.attempts, 1);
 }
@@ -192,7 +197,8 @@ TEST_F(MasterTest, SilentServerTimesOutWithAnAbortAndOneRetry) {
   EXPECT_TRUE(res.timed_out);
   EXPECT_EQ(res.attempts, 2);
   EXPECT_GE(took, 0.1);
-  EXPECT_NE(res.error.find("node 4: SDO upload 0x6064:00: no reply within 0.050 s (2 attempts)"), std::string::npos)
+  EXPECT_NE(res.error.find("node 4: SDO upload 0x6064:00: no reply within 0.050 s (2 attempts)"),
+            std::string::npos)
       << res.error;
 }
 
@@ -220,7 +226,8 @@ TEST_F(MasterTest, SyncHoldsItsPeriodOnAbsoluteDeadlines) {
     }
   }
   master->set_sync(false);
-  const double on_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_on).count();
+  const double on_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t_on).count();
   ASSERT_GT(t.size(), 100U);  // 500 nominal; a starved thread skips deadlines (checked below)
   std::vector<double> periods;
   for (std::size_t i = 1; i < t.size(); ++i) periods.push_back(t[i] - t[i - 1]);
@@ -234,11 +241,12 @@ TEST_F(MasterTest, SyncHoldsItsPeriodOnAbsoluteDeadlines) {
   EXPECT_GE(s.syncs, t.size());
   EXPECT_NEAR(s.p50_s, 0.001, 0.0002);
   EXPECT_GE(events.syncs.load(), static_cast<int>(t.size()));
-  std::printf("[ figures ] SYNC over the socketpair: %zu periods, median %.1f us, mean %.1f us, "
-              "p99 %.1f us, max %.1f us, jitter p99 %.1f us, late p50 %.1f us p99 %.1f us, overruns %llu\n",
-              periods.size(), median * 1e6, mean * 1e6, percentile(periods, 0.99) * 1e6,
-              *std::max_element(periods.begin(), periods.end()) * 1e6, s.jitter_p99_s * 1e6,
-              s.late_p50_s * 1e6, s.late_p99_s * 1e6, static_cast<unsigned long long>(s.overruns));
+  std::printf(
+      "[ figures ] SYNC over the socketpair: %zu periods, median %.1f us, mean %.1f us, "
+      "p99 %.1f us, max %.1f us, jitter p99 %.1f us, late p50 %.1f us p99 %.1f us, overruns %llu\n",
+      periods.size(), median * 1e6, mean * 1e6, percentile(periods, 0.99) * 1e6,
+      *std::max_element(periods.begin(), periods.end()) * 1e6, s.jitter_p99_s * 1e6,
+      s.late_p50_s * 1e6, s.late_p99_s * 1e6, static_cast<unsigned long long>(s.overruns));
 }
 
 TEST_F(MasterTest, HeartbeatProducerSendsOperationalEveryPeriod) {
@@ -275,7 +283,8 @@ TEST_F(MasterTest, HeartbeatConsumerReportsALostNodeOnceAfterItsTimeout) {
     std::lock_guard l(events.m);
     return !events.lost.empty();
   }));
-  const double after = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_last).count();
+  const double after =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t_last).count();
   EXPECT_GE(after, 0.07);
   EXPECT_LT(after, 0.3);
   std::this_thread::sleep_for(std::chrono::milliseconds(100));

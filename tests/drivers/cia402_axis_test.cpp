@@ -1,9 +1,10 @@
 // Cia402Axis: the master's controlword sequencing and profile-position set-point handshake for
 // one drive, stepped by hand (statuswords from the CiA 402 patterns), no bus.
+#include "contourd/drivers/canopen/cia402_axis.hpp"
+
 #include <gtest/gtest.h>
 
 #include "contourd/drivers/canopen/cia402.hpp"
-#include "contourd/drivers/canopen/cia402_axis.hpp"
 
 namespace {
 

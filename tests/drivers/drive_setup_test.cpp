@@ -1,10 +1,10 @@
 // The SDO boot script of a CiA 402 drive (drive_setup_writes and the object checks), read
 // without a bus.
+#include "contourd/drivers/canopen/drive_setup.hpp"
+
 #include <gtest/gtest.h>
 
 #include <algorithm>
-
-#include "contourd/drivers/canopen/drive_setup.hpp"
 
 namespace {
 

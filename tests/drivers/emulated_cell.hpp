@@ -1,9 +1,8 @@
 #pragma once
 // Test helpers for the serial drivers: the emulated cell (Dynamixel chain + FT 300 on ptys,
 // backed by the ODE cell) in a temporary directory, driver configs pointing at it, and waits.
-#include <stdlib.h>
-
 #include <gtest/gtest.h>
+#include <stdlib.h>
 
 #include <chrono>
 #include <filesystem>
@@ -65,7 +64,8 @@ using TempDir = contourd::test::TempDir;
 
 /// The emulated cell serving on its own thread.
 struct EmulatedCell {
-  explicit EmulatedCell(bool power_up_stream = true, std::uint32_t arm_baud = 0, std::uint32_t force_baud = 0) {
+  explicit EmulatedCell(bool power_up_stream = true, std::uint32_t arm_baud = 0,
+                        std::uint32_t force_baud = 0) {
     sim::EmulatorOptions o;
     o.sim.part = sim::load_part(std::filesystem::path(CONTOURD_PARTS_DIR) / "square-60.json");
     o.arm_link = (dir.path() / "dxl").string();

@@ -198,7 +198,8 @@ TEST(Ft300Stream, RejectsACorruptedFrame) {
 TEST(Ft300Stream, HandlesFramesSplitAcrossReads) {
   std::mt19937 rng(77);
   Bytes stream;
-  for (int i = 0; i < 40; ++i) stream.insert(stream.end(), kStreamFrame.begin(), kStreamFrame.end());
+  for (int i = 0; i < 40; ++i)
+    stream.insert(stream.end(), kStreamFrame.begin(), kStreamFrame.end());
   ft::StreamParser p;
   std::size_t frames = 0;
   std::size_t pos = 0;

@@ -1,11 +1,11 @@
 // IoExecutor: the one I/O thread the CAN drivers and the serial drivers run their I/O on.
+#include "contourd/drivers/io_executor.hpp"
+
 #include <gtest/gtest.h>
 
 #include <atomic>
 #include <thread>
 #include <vector>
-
-#include "contourd/drivers/io_executor.hpp"
 
 namespace {
 

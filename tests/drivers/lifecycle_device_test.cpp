@@ -1,12 +1,12 @@
 // LifecycleDevice: the transition guards, the hooks they call, the fault ledger and the log
 // prefix, on a scripted device (each hook's result set by the test).
+#include "contourd/drivers/lifecycle_device.hpp"
+
 #include <gtest/gtest.h>
 
 #include <string>
 #include <system_error>
 #include <vector>
-
-#include "contourd/drivers/lifecycle_device.hpp"
 
 namespace {
 
@@ -71,7 +71,7 @@ TEST(LifecycleDeviceTest, GoesThroughConfigureActivateDeactivateCleanup) {
   EXPECT_FALSE(d.cleanup());
   EXPECT_EQ(d.current_state(), DeviceState::kUnconfigured);
   EXPECT_EQ(d.calls, (std::vector<std::string>{"configure", "activate", "active", "deactivate",
-                                                "inactive", "cleanup"}));
+                                               "inactive", "cleanup"}));
 }
 
 TEST(LifecycleDeviceTest, RefusesConfigureOfAConfiguredDeviceAndActivateOfAnUnconfiguredOne) {

@@ -51,9 +51,10 @@ TEST(CanTiming, FrameLengthsMatchThePublishedWorstCases) {
 TEST(CanTiming, FiveDrivesAndTheForceBoxPerSyncAtOneMegabit) {
   // SYNC, per drive one 6-byte RPDO (controlword + target) and one 6-byte TPDO (statusword +
   // position), the ATI request (1 B) and its two 8-byte replies.
-  const unsigned worst = ct::frame_bits(0) + 5 * 2 * ct::frame_bits(6) + ct::frame_bits(1) +
-                         2 * ct::frame_bits(8);
-  const unsigned nominal = ct::frame_bits(0, false, false) + 5 * 2 * ct::frame_bits(6, false, false) +
+  const unsigned worst =
+      ct::frame_bits(0) + 5 * 2 * ct::frame_bits(6) + ct::frame_bits(1) + 2 * ct::frame_bits(8);
+  const unsigned nominal = ct::frame_bits(0, false, false) +
+                           5 * 2 * ct::frame_bits(6, false, false) +
                            ct::frame_bits(1, false, false) + 2 * ct::frame_bits(8, false, false);
   EXPECT_EQ(worst, 1540u);
   EXPECT_EQ(nominal, 1274u);

@@ -1,5 +1,7 @@
 // ManualClock (time that moves when told) and MemoryCanBus (an in-memory CAN bus that injects
 // lost frames, error frames, bus-off and link loss), stepped by hand on an io_context.
+#include "contourd/drivers/can/memory_bus.hpp"
+
 #include <gtest/gtest.h>
 
 #include <boost/asio/io_context.hpp>
@@ -7,7 +9,6 @@
 #include <optional>
 
 #include "contourd/drivers/can/error_frame.hpp"
-#include "contourd/drivers/can/memory_bus.hpp"
 #include "contourd/drivers/manual_clock.hpp"
 #include "contourd/drivers/transport_error.hpp"
 

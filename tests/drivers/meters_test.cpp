@@ -1,10 +1,10 @@
 // RateMeter (per-second rates of the drivers' stats) and RoundTripWindow (latest round trips).
+#include "contourd/drivers/meters.hpp"
+
 #include <gtest/gtest.h>
 
 #include <algorithm>
 #include <chrono>
-
-#include "contourd/drivers/meters.hpp"
 
 namespace {
 

@@ -1,13 +1,14 @@
 // SerialPort over a pseudo-terminal pair: the test holds the master in raw mode, the port opens
 // the slave path as a driver would open /dev/ttyUSB0.
 
+#include "contourd/drivers/serial/serial_port.hpp"
+
 #include <fcntl.h>
+#include <gtest/gtest.h>
 #include <poll.h>
 #include <pty.h>
 #include <termios.h>
 #include <unistd.h>
-
-#include <gtest/gtest.h>
 
 #include <array>
 #include <boost/asio/io_context.hpp>
@@ -17,7 +18,6 @@
 #include <string>
 #include <vector>
 
-#include "contourd/drivers/serial/serial_port.hpp"
 #include "contourd/drivers/transport_error.hpp"
 
 namespace serial = contourd::drivers::serial;
@@ -92,7 +92,8 @@ TEST(SerialPort, WritesWholeFramesAndReadsWhatArrives) {
   pty.release_slave();
   ASSERT_TRUE(port.is_open());
 
-  const std::vector<std::uint8_t> frame = {0xFF, 0xFF, 0xFD, 0x00, 0x01, 0x03, 0x00, 0x01, 0x19, 0x4E};
+  const std::vector<std::uint8_t> frame = {0xFF, 0xFF, 0xFD, 0x00, 0x01,
+                                           0x03, 0x00, 0x01, 0x19, 0x4E};
   std::error_code write_ec = make_error_code(TransportErrc::kNotOpen);
   port.async_write(frame, [&](std::error_code ec) { write_ec = ec; });
   io.run_for(500ms);
@@ -104,7 +105,8 @@ TEST(SerialPort, WritesWholeFramesAndReadsWhatArrives) {
   ASSERT_EQ(::write(pty.master(), reply.data(), reply.size()), static_cast<ssize_t>(reply.size()));
   std::vector<std::uint8_t> got;
   std::array<std::uint8_t, 64> buf{};
-  std::function<void(std::error_code, std::size_t)> on_read = [&](std::error_code ec, std::size_t n) {
+  std::function<void(std::error_code, std::size_t)> on_read = [&](std::error_code ec,
+                                                                  std::size_t n) {
     ASSERT_FALSE(ec) << ec.message();
     got.insert(got.end(), buf.begin(), buf.begin() + static_cast<std::ptrdiff_t>(n));
     if (got.size() < reply.size()) port.async_read_some(buf, on_read);

@@ -24,7 +24,8 @@ using contourd::testing::TempDir;
 using contourd::testing::wait_until;
 
 struct CanCell {
-  explicit CanCell(const std::vector<std::string>& faults_before_start = {}, std::uint32_t bitrate = 0) {
+  explicit CanCell(const std::vector<std::string>& faults_before_start = {},
+                   std::uint32_t bitrate = 0) {
     sim::EmulatorOptions o;
     o.can_bitrate = bitrate;
     o.sim.part = sim::load_part(std::filesystem::path(CONTOURD_PARTS_DIR) / "square-60.json");
@@ -107,17 +108,22 @@ TEST(CanDrivers, FiveNodesBootAndEnableWithoutMoving) {
   ASSERT_EQ(a.arm.joint_count(), 5U);
   JointState js;
   ASSERT_TRUE(wait_until([&] { return a.arm.read(js); }, 1.0));
-  for (std::size_t j = 0; j < js.count; ++j) EXPECT_NEAR(js.position_rad[j], q0[j], 2e-3) << "joint " << j;
+  for (std::size_t j = 0; j < js.count; ++j)
+    EXPECT_NEAR(js.position_rad[j], q0[j], 2e-3) << "joint " << j;
   hold_for(a.arm, 0.2);
   const auto q1 = cell.emu->joint_positions_rad();
-  for (std::size_t j = 0; j < q1.size(); ++j) EXPECT_NEAR(q1[j], q0[j], 2e-3) << "joint " << j << " jumped";
+  for (std::size_t j = 0; j < q1.size(); ++j)
+    EXPECT_NEAR(q1[j], q0[j], 2e-3) << "joint " << j << " jumped";
   const auto info = a.arm.node_info();
-  EXPECT_NE(info[4].find("node 5: vendor 0x00000C0D product 0x00000402 device type 0x00020192"), std::string::npos)
+  EXPECT_NE(info[4].find("node 5: vendor 0x00000C0D product 0x00000402 device type 0x00020192"),
+            std::string::npos)
       << info[4];
   const auto st = a.arm.stats();
-  std::printf("[ figures ] boot of 5 nodes (reset communication .. mode read back): %.1f ms; "
-              "NMT start .. all Operation enabled: %.1f ms; %llu SDO transfers\n",
-              st.boot_time_s * 1e3, st.enable_time_s * 1e3, static_cast<unsigned long long>(st.sdo_transfers));
+  std::printf(
+      "[ figures ] boot of 5 nodes (reset communication .. mode read back): %.1f ms; "
+      "NMT start .. all Operation enabled: %.1f ms; %llu SDO transfers\n",
+      st.boot_time_s * 1e3, st.enable_time_s * 1e3,
+      static_cast<unsigned long long>(st.sdo_transfers));
 }
 
 /// The PDO exchange with the I/O thread at normal scheduling (0) or SCHED_FIFO (priority).
@@ -172,17 +178,21 @@ TEST_P(PdoExchange, HoldsOneKilohertzAndFollowsACommand) {
   }
   EXPECT_NEAR(s.sync_period_p50_s, 0.001, 0.0002);
   EXPECT_LT(s.round_trip_p50_s, 0.001);
-  std::printf("[ figures ] I/O thread %s: SYNC at 1 kHz with 5 drives over the emulator: %.0f SYNCs in 2 s (%.1f Hz), "
-              "period p50 %.1f us p99 %.1f us max %.1f us, jitter p99 %.1f us, overruns %llu; "
-              "complete TPDO sets %.1f %%; RPDO+SYNC -> last TPDO1 p50 %.1f us p99 %.1f us max %.1f us\n",
-              GetParam() ? "SCHED_FIFO" : "SCHED_OTHER", syncs, syncs / 2.0, s.sync_period_p50_s * 1e6, s.sync_period_p99_s * 1e6, s.sync_period_max_s * 1e6,
-              s.sync_jitter_p99_s * 1e6, static_cast<unsigned long long>(s.sync_overruns - s0.sync_overruns),
-              100.0 * sets / syncs, s.round_trip_p50_s * 1e6, s.round_trip_p99_s * 1e6, s.round_trip_max_s * 1e6);
+  std::printf(
+      "[ figures ] I/O thread %s: SYNC at 1 kHz with 5 drives over the emulator: %.0f SYNCs in 2 s "
+      "(%.1f Hz), "
+      "period p50 %.1f us p99 %.1f us max %.1f us, jitter p99 %.1f us, overruns %llu; "
+      "complete TPDO sets %.1f %%; RPDO+SYNC -> last TPDO1 p50 %.1f us p99 %.1f us max %.1f us\n",
+      GetParam() ? "SCHED_FIFO" : "SCHED_OTHER", syncs, syncs / 2.0, s.sync_period_p50_s * 1e6,
+      s.sync_period_p99_s * 1e6, s.sync_period_max_s * 1e6, s.sync_jitter_p99_s * 1e6,
+      static_cast<unsigned long long>(s.sync_overruns - s0.sync_overruns), 100.0 * sets / syncs,
+      s.round_trip_p50_s * 1e6, s.round_trip_p99_s * 1e6, s.round_trip_max_s * 1e6);
 }
 
 INSTANTIATE_TEST_SUITE_P(CanDrivers, PdoExchange, ::testing::Values(0, 20),
                          [](const ::testing::TestParamInfo<int>& i) {
-                           return i.param ? std::string("RealtimeIoThread") : std::string("NormalIoThread");
+                           return i.param ? std::string("RealtimeIoThread")
+                                          : std::string("NormalIoThread");
                          });
 
 TEST(CanDrivers, StoppedHeartbeatIsReportedAndResetBootsTheNodeAgain) {
@@ -192,7 +202,8 @@ TEST(CanDrivers, StoppedHeartbeatIsReportedAndResetBootsTheNodeAgain) {
   ASSERT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
   cell.emu->apply_fault("can-heartbeat-stop=2");
   ASSERT_TRUE(wait_until([&] { return a.arm.state() == DeviceState::kFault; }, 2.0));
-  EXPECT_NE(a.arm.last_error().find("node 2 (joint 2): heartbeat lost"), std::string::npos) << a.arm.last_error();
+  EXPECT_NE(a.arm.last_error().find("node 2 (joint 2): heartbeat lost"), std::string::npos)
+      << a.arm.last_error();
   cell.emu->apply_fault("clear");
   ASSERT_FALSE(a.arm.reset()) << a.arm.last_error() << "\n" << log.all();
   EXPECT_EQ(a.arm.state(), DeviceState::kActive);
@@ -208,8 +219,9 @@ TEST(CanDrivers, DriveFaultIsReportedWithItsEmcyAndResetClearsIt) {
   ASSERT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
   cell.emu->apply_fault("can-drive-fault=3:0x8611");
   ASSERT_TRUE(wait_until([&] { return a.arm.state() == DeviceState::kFault; }, 1.0));
-  EXPECT_NE(a.arm.last_error().find("node 3 (joint 3): EMCY 0x8611 following error (error register:"),
-            std::string::npos)
+  EXPECT_NE(
+      a.arm.last_error().find("node 3 (joint 3): EMCY 0x8611 following error (error register:"),
+      std::string::npos)
       << a.arm.last_error();
   JointState js;
   EXPECT_FALSE(a.arm.read(js));
@@ -230,11 +242,13 @@ TEST(CanDrivers, BusOffIsReportedAndResetRecoversAfterTheRestart) {
   ASSERT_FALSE(force.activate());
   cell.emu->apply_fault("can-bus-off=0.5");
   ASSERT_TRUE(wait_until([&] { return a.arm.state() == DeviceState::kFault; }, 1.0));
-  EXPECT_NE(a.arm.last_error().find("bus " + cell.bus() + ": bus-off"), std::string::npos) << a.arm.last_error();
+  EXPECT_NE(a.arm.last_error().find("bus " + cell.bus() + ": bus-off"), std::string::npos)
+      << a.arm.last_error();
   ASSERT_TRUE(wait_until([&] { return force.state() == DeviceState::kFault; }, 1.0));
   EXPECT_NE(force.last_error().find("bus-off"), std::string::npos) << force.last_error();
   ASSERT_TRUE(wait_until([&] { return log.contains("controller restarted"); }, 2.0)) << log.all();
-  std::printf("[ figures ] after a 0.5 s bus-off the arm reports: %s\n", a.arm.last_error().c_str());
+  std::printf("[ figures ] after a 0.5 s bus-off the arm reports: %s\n",
+              a.arm.last_error().c_str());
   ASSERT_FALSE(a.arm.reset()) << a.arm.last_error() << "\n" << log.all();
   EXPECT_EQ(a.arm.state(), DeviceState::kActive);
   ASSERT_FALSE(force.reset()) << force.last_error();
@@ -256,9 +270,10 @@ TEST(CanDrivers, DroppedFramesAreCountedNotFatal) {
   const auto s = a.arm.stats();
   EXPECT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
   EXPECT_GT(s.incomplete_sets, s0.incomplete_sets);
-  std::printf("[ figures ] can-drop=0.02 for 1 s: %llu of %llu SYNC periods without a complete TPDO set\n",
-              static_cast<unsigned long long>(s.incomplete_sets - s0.incomplete_sets),
-              static_cast<unsigned long long>(s.syncs - s0.syncs));
+  std::printf(
+      "[ figures ] can-drop=0.02 for 1 s: %llu of %llu SYNC periods without a complete TPDO set\n",
+      static_cast<unsigned long long>(s.incomplete_sets - s0.incomplete_sets),
+      static_cast<unsigned long long>(s.syncs - s0.syncs));
 }
 
 TEST(CanDrivers, LateBootUpWithinTheTimeoutOnlySlowsTheBoot) {
@@ -277,7 +292,8 @@ TEST(CanDrivers, BootUpLaterThanTheRetriesIsReported) {
   canopen::CanopenArm arm(cfg);
   EXPECT_TRUE(arm.configure());
   EXPECT_EQ(arm.last_error(), "node 4: no boot-up after 3 attempts");
-  EXPECT_TRUE(log.contains("node 4 (joint 4): no boot-up within 0.200 s (attempt 1 of 3)")) << log.all();
+  EXPECT_TRUE(log.contains("node 4 (joint 4): no boot-up within 0.200 s (attempt 1 of 3)"))
+      << log.all();
 }
 
 TEST(CanDrivers, SilentNodeIsReportedAndResetBootsItWhenItIsBack) {
@@ -287,7 +303,8 @@ TEST(CanDrivers, SilentNodeIsReportedAndResetBootsItWhenItIsBack) {
   ASSERT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
   cell.emu->apply_fault("can-silent=5");
   ASSERT_TRUE(wait_until([&] { return a.arm.state() == DeviceState::kFault; }, 2.0));
-  EXPECT_NE(a.arm.last_error().find("node 5 (joint 5): heartbeat lost"), std::string::npos) << a.arm.last_error();
+  EXPECT_NE(a.arm.last_error().find("node 5 (joint 5): heartbeat lost"), std::string::npos)
+      << a.arm.last_error();
   JointState js;
   EXPECT_FALSE(a.arm.read(js));
   cell.emu->apply_fault("can-silent=off");
@@ -307,7 +324,8 @@ TEST(CanDrivers, HubGoneIsALinkLossAndResetReconnectsAndBootsAgain) {
   cell.emu->stop();
   cell.emu.reset();  // closes every peer: EOF on the seqpacket sockets
   ASSERT_TRUE(wait_until([&] { return a.arm.state() == DeviceState::kFault; }, 1.0));
-  EXPECT_NE(a.arm.last_error().find("bus " + cell.bus() + ": link lost"), std::string::npos) << a.arm.last_error();
+  EXPECT_NE(a.arm.last_error().find("bus " + cell.bus() + ": link lost"), std::string::npos)
+      << a.arm.last_error();
   ASSERT_TRUE(wait_until([&] { return force.state() == DeviceState::kFault; }, 1.0));
   EXPECT_NE(force.last_error().find("link lost"), std::string::npos) << force.last_error();
   EXPECT_TRUE(a.arm.reset());  // nobody listens yet: the reconnect fails and says so
@@ -344,16 +362,20 @@ TEST(CanDrivers, ForceTableOnTheArmsBusReadsTheCell) {
   EXPECT_NEAR(r.fz_n, f.z, 0.5);
   EXPECT_GT(st.samples - st0.samples, 250U);  // 500 nominal at 2 ms (a loaded machine delays polls)
   EXPECT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
-  std::printf("[ figures ] ATI poll at 2 ms beside 5 drives at 1 kHz: %.1f samples/s, request -> reply 2 "
-              "p50 %.1f us max %.1f us, sample gaps %llu\n",
-              st.rate_hz, st.round_trip_p50_s * 1e6, st.round_trip_max_s * 1e6,
-              static_cast<unsigned long long>(st.sample_gaps));
+  std::printf(
+      "[ figures ] ATI poll at 2 ms beside 5 drives at 1 kHz: %.1f samples/s, request -> reply 2 "
+      "p50 %.1f us max %.1f us, sample gaps %llu\n",
+      st.rate_hz, st.round_trip_p50_s * 1e6, st.round_trip_max_s * 1e6,
+      static_cast<unsigned long long>(st.sample_gaps));
 
   // ati-offset adds a force; ati-status marks the reading not ok; ati-silent latches a fault.
   cell.emu->apply_fault("ati-offset=0,0,5");
-  EXPECT_TRUE(wait_until([&] { return force.read(r) && std::abs(r.fz_n - (cell.emu->table_force_n().z + 5.0)) < 0.5; }, 1.0));
+  EXPECT_TRUE(wait_until(
+      [&] { return force.read(r) && std::abs(r.fz_n - (cell.emu->table_force_n().z + 5.0)) < 0.5; },
+      1.0));
   cell.emu->apply_fault("ati-status=0x8001");
-  EXPECT_TRUE(wait_until([&] { return !force.read(r) && force.state() == DeviceState::kActive; }, 1.0));
+  EXPECT_TRUE(
+      wait_until([&] { return !force.read(r) && force.state() == DeviceState::kActive; }, 1.0));
   EXPECT_EQ(force.last_error(), "ATI 0x010: status 0x8001: bit 15 any error, bit 0");
   cell.emu->apply_fault("ati-status=0");
   EXPECT_TRUE(wait_until([&] { return force.read(r); }, 1.0));
@@ -394,16 +416,20 @@ TEST(CanDrivers, OneMegabitBusCarriesFiveDrivesAt500HzAndTheBoxAt1kHz) {
     const double syncs = static_cast<double>(s.syncs - s0.syncs);
     const double complete = static_cast<double>(s.tpdo_sets - s0.tpdo_sets) / std::max(1.0, syncs);
     const double samples = static_cast<double>(f.samples - f0.samples);
-    std::printf("[ figures ] paced 1 Mbit/s, SYNC %.0f Hz, ATI poll %.0f ms: %.0f SYNCs/s, complete TPDO sets "
-                "%.1f %%, RPDO+SYNC -> last TPDO1 p50 %.0f us p99 %.0f us, ATI %.0f samples/s (reply p50 %.0f us); "
-                "arm %s%s%s, force %s\n",
-                1.0 / sync_s, fc.poll_period_s * 1e3, syncs, 100.0 * complete, s.round_trip_p50_s * 1e6,
-                s.round_trip_p99_s * 1e6, samples, f.round_trip_p50_s * 1e6, to_string(arm.state()),
-                arm.last_error().empty() ? "" : ": ", arm.last_error().substr(0, 120).c_str(), to_string(force.state()));
+    std::printf(
+        "[ figures ] paced 1 Mbit/s, SYNC %.0f Hz, ATI poll %.0f ms: %.0f SYNCs/s, complete TPDO "
+        "sets "
+        "%.1f %%, RPDO+SYNC -> last TPDO1 p50 %.0f us p99 %.0f us, ATI %.0f samples/s (reply p50 "
+        "%.0f us); "
+        "arm %s%s%s, force %s\n",
+        1.0 / sync_s, fc.poll_period_s * 1e3, syncs, 100.0 * complete, s.round_trip_p50_s * 1e6,
+        s.round_trip_p99_s * 1e6, samples, f.round_trip_p50_s * 1e6, to_string(arm.state()),
+        arm.last_error().empty() ? "" : ": ", arm.last_error().substr(0, 120).c_str(),
+        to_string(force.state()));
     if (sync_s == 0.002) {
       EXPECT_EQ(arm.state(), DeviceState::kActive) << arm.last_error();
       EXPECT_EQ(force.state(), DeviceState::kActive) << force.last_error();
-      EXPECT_GT(complete, 0.5);  // 93-96 % on a quiet machine
+      EXPECT_GT(complete, 0.5);   // 93-96 % on a quiet machine
       EXPECT_GT(samples, 600.0);  // 1000 nominal
     } else {
       // 1205 bits of drive traffic per 1000 us: the wire cannot carry every TPDO set.

@@ -49,7 +49,8 @@ class DynamixelDriver : public ::testing::Test {
   }
   /// Writes `cmd` until joint `j` reads `target_rad` (within 1.5 counts) or `timeout_s` passes
   /// (a loaded machine may run the emulated world slower than real time).
-  void drive_until(const JointCommand& cmd, std::size_t j, double target_rad, double timeout_s = 3.0) {
+  void drive_until(const JointCommand& cmd, std::size_t j, double target_rad,
+                   double timeout_s = 3.0) {
     const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
     while (std::chrono::steady_clock::now() < end) {
       (void)arm->write(cmd);
@@ -64,9 +65,12 @@ class DynamixelDriver : public ::testing::Test {
     return c;
   }
   bool faults_with(const std::string& text, double timeout_s = 2.0) {
-    return wait_until([&] { return arm->state() == DeviceState::kFault &&
-                                   arm->last_error().find(text) != std::string::npos; },
-                      timeout_s);
+    return wait_until(
+        [&] {
+          return arm->state() == DeviceState::kFault &&
+                 arm->last_error().find(text) != std::string::npos;
+        },
+        timeout_s);
   }
 
   EmulatedCell cell;
@@ -100,7 +104,8 @@ TEST(DynamixelConfig, RejectsBadConfigurationsNamingTheField) {
     dxl::validate(c);
     FAIL() << "duplicate IDs accepted";
   } catch (const std::invalid_argument& e) {
-    EXPECT_NE(std::string(e.what()).find("joints[1].id 1 repeats joints[0]"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("joints[1].id 1 repeats joints[0]"), std::string::npos)
+        << e.what();
   }
   c.joints[1].id = 2;
   c.joints[1].upper_rad = 4.0;  // beyond half a turn from the zero at 2048
@@ -173,7 +178,12 @@ TEST_F(DynamixelDriver, HoldsTheLastMeasuredPositionWhenTheCommandsStop) {
   JointCommand cmd = command_from(start);
   cmd.position_rad[0] += 0.4;  // a move of about 0.4 s at the joint's speed
   // Under way, then the tracker goes quiet.
-  ASSERT_TRUE(wait_until([&] { return arm->write(cmd) && arm->read(js) && js.position_rad[0] > start.position_rad[0] + 0.03; }, 3.0));
+  ASSERT_TRUE(wait_until(
+      [&] {
+        return arm->write(cmd) && arm->read(js) &&
+               js.position_rad[0] > start.position_rad[0] + 0.03;
+      },
+      3.0));
   std::this_thread::sleep_for(std::chrono::milliseconds(600));
   const JointState held = measure();
   EXPECT_EQ(arm->stats().stale_holds, 1u);
@@ -207,23 +217,27 @@ TEST_F(DynamixelDriver, NamesEveryHardwareErrorBit) {
   cell.emu->apply_fault("servo-error=1:overheating");
   cell.emu->apply_fault("servo-error=5:voltage");
   ASSERT_TRUE(faults_with("servo 1 (joint 1): hardware error: overheating")) << arm->last_error();
-  EXPECT_NE(arm->last_error().find("servo 5 (joint 5): hardware error: input voltage"), std::string::npos)
+  EXPECT_NE(arm->last_error().find("servo 5 (joint 5): hardware error: input voltage"),
+            std::string::npos)
       << arm->last_error();
   ASSERT_FALSE(arm->reset()) << arm->last_error();
   cell.emu->apply_fault("servo-error=2:encoder");
   ASSERT_TRUE(faults_with("servo 2 (joint 2): hardware error: motor encoder")) << arm->last_error();
   ASSERT_FALSE(arm->reset()) << arm->last_error();
   cell.emu->apply_fault("servo-error=4:shock");
-  ASSERT_TRUE(faults_with("servo 4 (joint 4): hardware error: electrical shock")) << arm->last_error();
+  ASSERT_TRUE(faults_with("servo 4 (joint 4): hardware error: electrical shock"))
+      << arm->last_error();
 }
 
 TEST_F(DynamixelDriver, ReportsAStatusErrorByMeaning) {
   bring_up();
   cell.emu->apply_fault("servo-status-error=2:4");
-  ASSERT_TRUE(faults_with("servo 2 (joint 2): status error: data range error")) << arm->last_error();
+  ASSERT_TRUE(faults_with("servo 2 (joint 2): status error: data range error"))
+      << arm->last_error();
   // The servo keeps answering with the error: reset fails and says why.
   EXPECT_TRUE(arm->reset());
-  EXPECT_NE(arm->last_error().find("servo 2 (joint 2): status error"), std::string::npos) << arm->last_error();
+  EXPECT_NE(arm->last_error().find("servo 2 (joint 2): status error"), std::string::npos)
+      << arm->last_error();
   cell.emu->apply_fault("servo-status-error=2:0");
   std::this_thread::sleep_for(std::chrono::milliseconds(20));
   // A failed reset leaves the driver configured (inactive): activate again.
@@ -239,7 +253,8 @@ TEST_F(DynamixelDriver, ReportsAStatusErrorByMeaning) {
 TEST_F(DynamixelDriver, ReportsALostServo) {
   bring_up();
   cell.emu->apply_fault("arm-silent=4");
-  ASSERT_TRUE(faults_with("servo 4 (joint 4): lost: no status after 3 tries (sync read")) << arm->last_error();
+  ASSERT_TRUE(faults_with("servo 4 (joint 4): lost: no status after 3 tries (sync read"))
+      << arm->last_error();
   EXPECT_TRUE(arm->reset());  // still silent
   cell.emu->apply_fault("arm-silent=off");
   std::this_thread::sleep_for(std::chrono::milliseconds(20));
@@ -250,7 +265,8 @@ TEST_F(DynamixelDriver, ReportsALostServo) {
 TEST_F(DynamixelDriver, ReportsATimeoutWhenTheLineGoesSilent) {
   bring_up();
   cell.emu->apply_fault("arm-silent");
-  ASSERT_TRUE(faults_with("timeout: no status from servos 1,2,3,4,5 after 3 tries (sync read")) << arm->last_error();
+  ASSERT_TRUE(faults_with("timeout: no status from servos 1,2,3,4,5 after 3 tries (sync read"))
+      << arm->last_error();
   cell.emu->apply_fault("arm-silent=off");
   std::this_thread::sleep_for(std::chrono::milliseconds(20));
   ASSERT_FALSE(arm->reset()) << arm->last_error();
@@ -259,7 +275,8 @@ TEST_F(DynamixelDriver, ReportsATimeoutWhenTheLineGoesSilent) {
 TEST_F(DynamixelDriver, RetriesThroughOccasionalCorruptedBytesAndFaultsOnACorruptLine) {
   bring_up();
   cell.emu->apply_fault("arm-corrupt=0.0001");
-  EXPECT_TRUE(wait_until([&] { return arm->stats().retries > 0 || arm->state() != DeviceState::kActive; }, 5.0));
+  EXPECT_TRUE(wait_until(
+      [&] { return arm->stats().retries > 0 || arm->state() != DeviceState::kActive; }, 5.0));
   cell.emu->apply_fault("arm-corrupt=0");
   std::this_thread::sleep_for(std::chrono::milliseconds(20));
   EXPECT_EQ(arm->state(), DeviceState::kActive) << arm->last_error();
@@ -275,7 +292,8 @@ TEST_F(DynamixelDriver, RetriesThroughOccasionalCorruptedBytesAndFaultsOnACorrup
 TEST_F(DynamixelDriver, DroppedBytesAreRetriedAndALineDroppingEverythingTimesOut) {
   bring_up();
   cell.emu->apply_fault("arm-drop=0.0001");
-  EXPECT_TRUE(wait_until([&] { return arm->stats().retries > 0 || arm->state() != DeviceState::kActive; }, 5.0));
+  EXPECT_TRUE(wait_until(
+      [&] { return arm->stats().retries > 0 || arm->state() != DeviceState::kActive; }, 5.0));
   cell.emu->apply_fault("arm-drop=0");
   std::this_thread::sleep_for(std::chrono::milliseconds(20));
   EXPECT_EQ(arm->state(), DeviceState::kActive) << arm->last_error();
@@ -290,7 +308,8 @@ TEST_F(DynamixelDriver, ReconnectsAfterAHangUpAndHoldsThePresentPosition) {
   cell.emu->apply_fault("arm-hangup=0.2");
   ASSERT_TRUE(faults_with("serial device hung up", 1.0)) << arm->last_error();
   EXPECT_NE(arm->last_error().find("reconnecting"), std::string::npos);
-  ASSERT_TRUE(wait_until([&] { return arm->state() == DeviceState::kActive; }, 3.0)) << arm->last_error();
+  ASSERT_TRUE(wait_until([&] { return arm->state() == DeviceState::kActive; }, 3.0))
+      << arm->last_error();
   EXPECT_EQ(arm->stats().reconnects, 1u);
   EXPECT_TRUE(log.contains("link lost")) << log.all();
   EXPECT_TRUE(log.contains("reconnected")) << log.all();
@@ -311,9 +330,10 @@ TEST_F(DynamixelDriver, RunsBackToBackCyclesAsFastAsThePtyCarries) {
   RecordProperty("cycle_rate_hz", std::to_string(st.cycle_rate_hz));
   RecordProperty("round_trip_ms", std::to_string(st.round_trip_s * 1e3));
   RecordProperty("mean_round_trip_ms", std::to_string(st.mean_round_trip_s * 1e3));
-  std::printf("dynamixel over pty: %.0f cycles/s (sync write + sync read of 5 servos), sync-read round "
-              "trip mean %.3f ms, max %.3f ms\n",
-              st.cycle_rate_hz, st.mean_round_trip_s * 1e3, st.max_round_trip_s * 1e3);
+  std::printf(
+      "dynamixel over pty: %.0f cycles/s (sync write + sync read of 5 servos), sync-read round "
+      "trip mean %.3f ms, max %.3f ms\n",
+      st.cycle_rate_hz, st.mean_round_trip_s * 1e3, st.max_round_trip_s * 1e3);
   EXPECT_GT(st.cycle_rate_hz, 100.0);
   EXPECT_EQ(arm->state(), DeviceState::kActive) << arm->last_error();
 }
@@ -331,9 +351,12 @@ void expect_paced_rate(std::uint32_t baud, double computed_hz) {
   ASSERT_FALSE(arm.activate()) << arm.last_error();
   std::this_thread::sleep_for(std::chrono::milliseconds(2300));
   const auto st = arm.stats();
-  std::printf("dynamixel over a pty paced at %u baud: %.1f cycles/s (computed %.1f), sync-read round trip mean %.3f ms\n",
-              baud, st.cycle_rate_hz, computed_hz, st.mean_round_trip_s * 1e3);
-  ::testing::Test::RecordProperty("paced_cycle_rate_hz_" + std::to_string(baud), std::to_string(st.cycle_rate_hz));
+  std::printf(
+      "dynamixel over a pty paced at %u baud: %.1f cycles/s (computed %.1f), sync-read round trip "
+      "mean %.3f ms\n",
+      baud, st.cycle_rate_hz, computed_hz, st.mean_round_trip_s * 1e3);
+  ::testing::Test::RecordProperty("paced_cycle_rate_hz_" + std::to_string(baud),
+                                  std::to_string(st.cycle_rate_hz));
   EXPECT_EQ(arm.state(), DeviceState::kActive) << arm.last_error();
   EXPECT_LT(st.cycle_rate_hz, computed_hz * 1.03);
   // Scheduling on a loaded machine only slows it down (2 shared cores at a load average of 15
@@ -355,18 +378,21 @@ TEST_F(DynamixelDriver, RefusesASecondDriverOnTheSamePort) {
   LogLines other_log;
   dxl::DynamixelArm other(cell.arm_config(other_log));
   EXPECT_TRUE(other.configure());
-  EXPECT_NE(other.last_error().find("in use by another process"), std::string::npos) << other.last_error();
+  EXPECT_NE(other.last_error().find("in use by another process"), std::string::npos)
+      << other.last_error();
 }
 
 TEST(HardwareBackend, RunsBothSerialDriversOnTheEmulatedCell) {
   EmulatedCell cell;
   LogLines log;
-  contourd::drivers::HardwareBackend hw(dxl::make_dynamixel_arm(cell.arm_config(log)),
-                                        contourd::drivers::ft300::make_ft300_sensor(cell.force_config(log)));
+  contourd::drivers::HardwareBackend hw(
+      dxl::make_dynamixel_arm(cell.arm_config(log)),
+      contourd::drivers::ft300::make_ft300_sensor(cell.force_config(log)));
   EXPECT_EQ(hw.name(), "hardware");
   EXPECT_FALSE(hw.lockstep());
-  for (contourd::drivers::Device* d : {static_cast<contourd::drivers::Device*>(&hw.arm()),
-                                       static_cast<contourd::drivers::Device*>(&hw.force_sensor())}) {
+  for (contourd::drivers::Device* d :
+       {static_cast<contourd::drivers::Device*>(&hw.arm()),
+        static_cast<contourd::drivers::Device*>(&hw.force_sensor())}) {
     ASSERT_FALSE(d->configure()) << d->last_error();
     ASSERT_FALSE(d->activate()) << d->last_error();
   }
@@ -378,8 +404,9 @@ TEST(HardwareBackend, RunsBothSerialDriversOnTheEmulatedCell) {
   EXPECT_NEAR(js.t_s, hw.clock().now_s(), 0.2);
   EXPECT_NEAR(f.t_s, hw.clock().now_s(), 0.2);
   EXPECT_LT(f.fz_n, -1.0);  // the part's weight
-  for (contourd::drivers::Device* d : {static_cast<contourd::drivers::Device*>(&hw.arm()),
-                                       static_cast<contourd::drivers::Device*>(&hw.force_sensor())}) {
+  for (contourd::drivers::Device* d :
+       {static_cast<contourd::drivers::Device*>(&hw.arm()),
+        static_cast<contourd::drivers::Device*>(&hw.force_sensor())}) {
     EXPECT_FALSE(d->deactivate());
     EXPECT_FALSE(d->cleanup());
     EXPECT_EQ(d->state(), DeviceState::kUnconfigured);

@@ -28,9 +28,12 @@ class Ft300Driver : public ::testing::Test {
   }
   void bring_up() { bring_up(cell.force_config(log)); }
   bool faults_with(const std::string& text, double timeout_s = 2.0) {
-    return wait_until([&] { return sensor->state() == DeviceState::kFault &&
-                                   sensor->last_error().find(text) != std::string::npos; },
-                      timeout_s);
+    return wait_until(
+        [&] {
+          return sensor->state() == DeviceState::kFault &&
+                 sensor->last_error().find(text) != std::string::npos;
+        },
+        timeout_s);
   }
 
   EmulatedCell cell;
@@ -43,7 +46,8 @@ class Ft300Driver : public ::testing::Test {
 
 TEST(Ft300Frame, ScalesAndRotatesIntoTheTableFrame) {
   ft::ForceConfig c;
-  const std::array<std::int16_t, 6> counts{100, -250, 1000, 100, -50, 7};  // docs/protocols.md §3.3 vector
+  const std::array<std::int16_t, 6> counts{100, -250, 1000,
+                                           100, -50,  7};  // docs/protocols.md §3.3 vector
   auto r = ft::to_table_frame(c, counts);
   EXPECT_DOUBLE_EQ(r.fx_n, 1.0);
   EXPECT_DOUBLE_EQ(r.fy_n, -2.5);
@@ -112,7 +116,8 @@ TEST_F(Ft300Driver, PolledModeReadsTheForceRegisters) {
   ASSERT_TRUE(sensor->read(r));
   EXPECT_NEAR(r.fz_n, -2.38, 0.3);
   cell.emu->apply_fault("force-silent");
-  ASSERT_TRUE(faults_with("timeout: no reply to read of registers 180..185 after 3 tries")) << sensor->last_error();
+  ASSERT_TRUE(faults_with("timeout: no reply to read of registers 180..185 after 3 tries"))
+      << sensor->last_error();
 }
 
 TEST_F(Ft300Driver, ReportsAStoppedStreamAsStale) {
@@ -121,7 +126,8 @@ TEST_F(Ft300Driver, ReportsAStoppedStreamAsStale) {
   bring_up(c);
   cell.emu->apply_fault("force-stream-stop");
   ASSERT_TRUE(faults_with("stale: no stream frame for")) << sensor->last_error();
-  EXPECT_NE(sensor->last_error().find("(5 periods at 100.00 Hz"), std::string::npos) << sensor->last_error();
+  EXPECT_NE(sensor->last_error().find("(5 periods at 100.00 Hz"), std::string::npos)
+      << sensor->last_error();
   EXPECT_FALSE(sensor->read(r));
   cell.emu->apply_fault("force-stream-stop=off");
   ASSERT_FALSE(sensor->reset()) << sensor->last_error();
@@ -151,7 +157,8 @@ TEST_F(Ft300Driver, ReconnectsAfterAHangUp) {
   bring_up();
   cell.emu->apply_fault("force-hangup=0.2");
   ASSERT_TRUE(faults_with("serial device hung up", 1.0)) << sensor->last_error();
-  ASSERT_TRUE(wait_until([&] { return sensor->state() == DeviceState::kActive; }, 3.0)) << sensor->last_error();
+  ASSERT_TRUE(wait_until([&] { return sensor->state() == DeviceState::kActive; }, 3.0))
+      << sensor->last_error();
   EXPECT_EQ(sensor->stats().reconnects, 1u);
   const auto seq = r.seq;
   EXPECT_TRUE(wait_until([&] { return sensor->read(r) && r.seq > seq + 5; }, 1.0));
@@ -181,7 +188,8 @@ TEST(Ft300PacedLink, StreamKeepsItsRateAndPollingIsLimitedByTheWireAt19200) {
     std::this_thread::sleep_for(std::chrono::milliseconds(1300));
     std::printf("ft300 stream on a pty paced at 19200 baud: %.1f samples/s\n", s.stats().rate_hz);
     // 16 bytes = 8.3 ms of the 10 ms period: the line carries it (a loaded machine loses some).
-    EXPECT_LT(s.stats().rate_hz, 106.0);  // a late tick sends its frame and the next one close together
+    EXPECT_LT(s.stats().rate_hz,
+              106.0);  // a late tick sends its frame and the next one close together
     EXPECT_GT(s.stats().rate_hz, 60.0);
     EXPECT_EQ(s.state(), DeviceState::kActive) << s.last_error();
   }
@@ -192,8 +200,10 @@ TEST(Ft300PacedLink, StreamKeepsItsRateAndPollingIsLimitedByTheWireAt19200) {
   ASSERT_FALSE(s.activate()) << s.last_error();
   std::this_thread::sleep_for(std::chrono::milliseconds(1300));
   const auto st = s.stats();
-  std::printf("ft300 polled on a pty paced at 19200 baud: %.1f samples/s, round trip %.2f ms (computed 13.0 ms, 77 Hz)\n",
-              st.rate_hz, st.poll_round_trip_s * 1e3);
+  std::printf(
+      "ft300 polled on a pty paced at 19200 baud: %.1f samples/s, round trip %.2f ms (computed "
+      "13.0 ms, 77 Hz)\n",
+      st.rate_hz, st.poll_round_trip_s * 1e3);
   // 8 request + 17 reply bytes = 250 bits = 13.0 ms per poll: at most 77 Hz.
   EXPECT_LT(st.rate_hz, 79.0);
   EXPECT_GT(st.rate_hz, 30.0);

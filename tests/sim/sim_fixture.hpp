@@ -1,11 +1,11 @@
 #pragma once
 // Helpers shared by the simulator's tests: a cell with a sample part, activation, moves.
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <filesystem>
 #include <memory>
 #include <string>
-
-#include <gtest/gtest.h>
 
 #include "contourd/part/part.hpp"
 #include "contourd/sim/sim.hpp"

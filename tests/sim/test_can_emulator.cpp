@@ -3,6 +3,7 @@
 // and ATI's manual (docs/protocols.md; byte values in the comments), not by our encoders; then
 // the bus hub, the world and the fault switches through CellEmulator over the Unix socket.
 #include <fcntl.h>
+#include <gtest/gtest.h>
 #include <poll.h>
 #include <signal.h>
 #include <stdlib.h>
@@ -10,8 +11,6 @@
 #include <sys/un.h>
 #include <sys/wait.h>
 #include <unistd.h>
-
-#include <gtest/gtest.h>
 
 #include <algorithm>
 #include <atomic>
@@ -46,7 +45,8 @@ namespace {
 std::string str(const Frame& f) {
   char b[64];
   int k = std::snprintf(b, sizeof b, "%03X:", f.id);
-  for (std::size_t i = 0; i < f.len && i < 8; ++i) k += std::snprintf(b + k, sizeof b - k, " %02X", f.data[i]);
+  for (std::size_t i = 0; i < f.len && i < 8; ++i)
+    k += std::snprintf(b + k, sizeof b - k, " %02X", f.data[i]);
   return b;
 }
 Strings strs(const std::vector<Frame>& v) {
@@ -68,7 +68,8 @@ constexpr std::int32_t kQ0Counts = 2086;
 /// Five drives (the default arm) on a hand-driven clock; the motors sit at 0.1 rad.
 class CanopenDrives : public ::testing::Test {
  protected:
-  CanopenDrives() : arm(contourd::tracker::default_arm()), server(drives(arm.joints.size()), arm.joints) {
+  CanopenDrives()
+      : arm(contourd::tracker::default_arm()), server(drives(arm.joints.size()), arm.joints) {
     js.count = arm.joints.size();
     for (std::size_t i = 0; i < js.count; ++i) js.position_rad[i] = kQ0Rad;
     server.update_present(js);
@@ -107,27 +108,42 @@ class CanopenDrives : public ::testing::Test {
   /// The contract's PDO configuration of node 1 (CiA 301 order), every step confirmed.
   void configure_pdos_node1() {
     const Strings ok;
-    EXPECT_EQ(send(0x601, {0x23, 0x00, 0x14, 0x01, 0x01, 0x02, 0x00, 0x80}), Strings{"581: 60 00 14 01 00 00 00 00"});
-    EXPECT_EQ(send(0x601, {0x2F, 0x00, 0x16, 0x00, 0x00, 0x00, 0x00, 0x00}), Strings{"581: 60 00 16 00 00 00 00 00"});
-    EXPECT_EQ(send(0x601, {0x23, 0x00, 0x16, 0x01, 0x10, 0x00, 0x40, 0x60}), Strings{"581: 60 00 16 01 00 00 00 00"});
-    EXPECT_EQ(send(0x601, {0x23, 0x00, 0x16, 0x02, 0x20, 0x00, 0x7A, 0x60}), Strings{"581: 60 00 16 02 00 00 00 00"});
-    EXPECT_EQ(send(0x601, {0x2F, 0x00, 0x16, 0x00, 0x02, 0x00, 0x00, 0x00}), Strings{"581: 60 00 16 00 00 00 00 00"});
-    EXPECT_EQ(send(0x601, {0x2F, 0x00, 0x14, 0x02, 0x01, 0x00, 0x00, 0x00}), Strings{"581: 60 00 14 02 00 00 00 00"});
-    EXPECT_EQ(send(0x601, {0x23, 0x00, 0x14, 0x01, 0x01, 0x02, 0x00, 0x00}), Strings{"581: 60 00 14 01 00 00 00 00"});
-    EXPECT_EQ(send(0x601, {0x23, 0x00, 0x18, 0x01, 0x81, 0x01, 0x00, 0xC0}), Strings{"581: 60 00 18 01 00 00 00 00"});
-    EXPECT_EQ(send(0x601, {0x2F, 0x00, 0x1A, 0x00, 0x00, 0x00, 0x00, 0x00}), Strings{"581: 60 00 1A 00 00 00 00 00"});
-    EXPECT_EQ(send(0x601, {0x23, 0x00, 0x1A, 0x01, 0x10, 0x00, 0x41, 0x60}), Strings{"581: 60 00 1A 01 00 00 00 00"});
-    EXPECT_EQ(send(0x601, {0x23, 0x00, 0x1A, 0x02, 0x20, 0x00, 0x64, 0x60}), Strings{"581: 60 00 1A 02 00 00 00 00"});
-    EXPECT_EQ(send(0x601, {0x2F, 0x00, 0x1A, 0x00, 0x02, 0x00, 0x00, 0x00}), Strings{"581: 60 00 1A 00 00 00 00 00"});
-    EXPECT_EQ(send(0x601, {0x2F, 0x00, 0x18, 0x02, 0x01, 0x00, 0x00, 0x00}), Strings{"581: 60 00 18 02 00 00 00 00"});
-    EXPECT_EQ(send(0x601, {0x23, 0x00, 0x18, 0x01, 0x81, 0x01, 0x00, 0x40}), Strings{"581: 60 00 18 01 00 00 00 00"});
+    EXPECT_EQ(send(0x601, {0x23, 0x00, 0x14, 0x01, 0x01, 0x02, 0x00, 0x80}),
+              Strings{"581: 60 00 14 01 00 00 00 00"});
+    EXPECT_EQ(send(0x601, {0x2F, 0x00, 0x16, 0x00, 0x00, 0x00, 0x00, 0x00}),
+              Strings{"581: 60 00 16 00 00 00 00 00"});
+    EXPECT_EQ(send(0x601, {0x23, 0x00, 0x16, 0x01, 0x10, 0x00, 0x40, 0x60}),
+              Strings{"581: 60 00 16 01 00 00 00 00"});
+    EXPECT_EQ(send(0x601, {0x23, 0x00, 0x16, 0x02, 0x20, 0x00, 0x7A, 0x60}),
+              Strings{"581: 60 00 16 02 00 00 00 00"});
+    EXPECT_EQ(send(0x601, {0x2F, 0x00, 0x16, 0x00, 0x02, 0x00, 0x00, 0x00}),
+              Strings{"581: 60 00 16 00 00 00 00 00"});
+    EXPECT_EQ(send(0x601, {0x2F, 0x00, 0x14, 0x02, 0x01, 0x00, 0x00, 0x00}),
+              Strings{"581: 60 00 14 02 00 00 00 00"});
+    EXPECT_EQ(send(0x601, {0x23, 0x00, 0x14, 0x01, 0x01, 0x02, 0x00, 0x00}),
+              Strings{"581: 60 00 14 01 00 00 00 00"});
+    EXPECT_EQ(send(0x601, {0x23, 0x00, 0x18, 0x01, 0x81, 0x01, 0x00, 0xC0}),
+              Strings{"581: 60 00 18 01 00 00 00 00"});
+    EXPECT_EQ(send(0x601, {0x2F, 0x00, 0x1A, 0x00, 0x00, 0x00, 0x00, 0x00}),
+              Strings{"581: 60 00 1A 00 00 00 00 00"});
+    EXPECT_EQ(send(0x601, {0x23, 0x00, 0x1A, 0x01, 0x10, 0x00, 0x41, 0x60}),
+              Strings{"581: 60 00 1A 01 00 00 00 00"});
+    EXPECT_EQ(send(0x601, {0x23, 0x00, 0x1A, 0x02, 0x20, 0x00, 0x64, 0x60}),
+              Strings{"581: 60 00 1A 02 00 00 00 00"});
+    EXPECT_EQ(send(0x601, {0x2F, 0x00, 0x1A, 0x00, 0x02, 0x00, 0x00, 0x00}),
+              Strings{"581: 60 00 1A 00 00 00 00 00"});
+    EXPECT_EQ(send(0x601, {0x2F, 0x00, 0x18, 0x02, 0x01, 0x00, 0x00, 0x00}),
+              Strings{"581: 60 00 18 02 00 00 00 00"});
+    EXPECT_EQ(send(0x601, {0x23, 0x00, 0x18, 0x01, 0x81, 0x01, 0x00, 0x40}),
+              Strings{"581: 60 00 18 01 00 00 00 00"});
   }
   /// Controlword by SDO (2B 40 60 00 lo hi 00 00), confirmed.
   void controlword(std::uint8_t node, std::uint16_t cw) {
     out.clear();
-    server.receive(frame(0x600 + node, {0x2B, 0x40, 0x60, 0x00, static_cast<std::uint8_t>(cw & 0xFF),
-                                        static_cast<std::uint8_t>(cw >> 8), 0, 0}),
-                   t, out);
+    server.receive(
+        frame(0x600 + node, {0x2B, 0x40, 0x60, 0x00, static_cast<std::uint8_t>(cw & 0xFF),
+                             static_cast<std::uint8_t>(cw >> 8), 0, 0}),
+        t, out);
     ASSERT_FALSE(out.empty());
     char b[64];
     std::snprintf(b, sizeof b, "%03X: 60 40 60 00 00 00 00 00", 0x580 + node);
@@ -168,13 +184,16 @@ TEST_F(CanopenDrives, BootUpAtPowerUpAndAfterResetCommunicationOrResetNode) {
 
 TEST_F(CanopenDrives, ResetCommunicationKeepsTheDriveObjectsResetNodeDoesNot) {
   power_up();
-  send(0x601, {0x2F, 0x60, 0x60, 0x00, 0x08, 0, 0, 0});  // 0x6060 = 8
+  send(0x601, {0x2F, 0x60, 0x60, 0x00, 0x08, 0, 0, 0});     // 0x6060 = 8
   send(0x601, {0x2B, 0x17, 0x10, 0x00, 0x64, 0x00, 0, 0});  // 0x1017 = 100 ms
   send(0x000, {0x82, 0x01});
-  EXPECT_EQ(send(0x601, {0x40, 0x17, 0x10, 0x00, 0, 0, 0, 0}), Strings{"581: 4B 17 10 00 00 00 00 00"});
-  EXPECT_EQ(send(0x601, {0x40, 0x60, 0x60, 0x00, 0, 0, 0, 0}), Strings{"581: 4F 60 60 00 08 00 00 00"});
+  EXPECT_EQ(send(0x601, {0x40, 0x17, 0x10, 0x00, 0, 0, 0, 0}),
+            Strings{"581: 4B 17 10 00 00 00 00 00"});
+  EXPECT_EQ(send(0x601, {0x40, 0x60, 0x60, 0x00, 0, 0, 0, 0}),
+            Strings{"581: 4F 60 60 00 08 00 00 00"});
   send(0x000, {0x81, 0x01});
-  EXPECT_EQ(send(0x601, {0x40, 0x60, 0x60, 0x00, 0, 0, 0, 0}), Strings{"581: 4F 60 60 00 00 00 00 00"});
+  EXPECT_EQ(send(0x601, {0x40, 0x60, 0x60, 0x00, 0, 0, 0, 0}),
+            Strings{"581: 4F 60 60 00 00 00 00 00"});
 }
 
 TEST_F(CanopenDrives, EventDrivenTpdoGoesOutOnChange) {
@@ -183,7 +202,8 @@ TEST_F(CanopenDrives, EventDrivenTpdoGoesOutOnChange) {
   send(0x601, {0x23, 0x01, 0x18, 0x01, 0x81, 0x02, 0x00, 0xC0});
   send(0x601, {0x23, 0x01, 0x1A, 0x01, 0x10, 0x00, 0x41, 0x60});
   send(0x601, {0x2F, 0x01, 0x1A, 0x00, 0x01, 0, 0, 0});
-  EXPECT_EQ(send(0x601, {0x23, 0x01, 0x18, 0x01, 0x81, 0x02, 0x00, 0x40}), Strings{"581: 60 01 18 01 00 00 00 00"});
+  EXPECT_EQ(send(0x601, {0x23, 0x01, 0x18, 0x01, 0x81, 0x02, 0x00, 0x40}),
+            Strings{"581: 60 01 18 01 00 00 00 00"});
   EXPECT_TRUE(tick(0.001).empty());  // pre-operational
   send(0x000, {0x01, 0x01});
   EXPECT_EQ(tick(0.001), Strings{"281: 40 02"});  // first one
@@ -196,17 +216,24 @@ TEST_F(CanopenDrives, EventDrivenTpdoGoesOutOnChange) {
 TEST_F(CanopenDrives, SdoExpeditedReadsOfTheIdentity) {
   power_up();
   // 0x1000 device type: 43 = 4 bytes expedited; 0x00020192 (CiA 402 servo drive).
-  EXPECT_EQ(send(0x601, {0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0}), Strings{"581: 43 00 10 00 92 01 02 00"});
+  EXPECT_EQ(send(0x601, {0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0}),
+            Strings{"581: 43 00 10 00 92 01 02 00"});
   // 0x1018:01 vendor 0x00000C0D, :02 product 0x00000402 (node 3 answers on 0x583).
-  EXPECT_EQ(send(0x603, {0x40, 0x18, 0x10, 0x01, 0, 0, 0, 0}), Strings{"583: 43 18 10 01 0D 0C 00 00"});
-  EXPECT_EQ(send(0x603, {0x40, 0x18, 0x10, 0x02, 0, 0, 0, 0}), Strings{"583: 43 18 10 02 02 04 00 00"});
+  EXPECT_EQ(send(0x603, {0x40, 0x18, 0x10, 0x01, 0, 0, 0, 0}),
+            Strings{"583: 43 18 10 01 0D 0C 00 00"});
+  EXPECT_EQ(send(0x603, {0x40, 0x18, 0x10, 0x02, 0, 0, 0, 0}),
+            Strings{"583: 43 18 10 02 02 04 00 00"});
   // 0x6502 supported modes: PP (bit 0) and CSP (bit 7).
-  EXPECT_EQ(send(0x601, {0x40, 0x02, 0x65, 0x00, 0, 0, 0, 0}), Strings{"581: 43 02 65 00 81 00 00 00"});
+  EXPECT_EQ(send(0x601, {0x40, 0x02, 0x65, 0x00, 0, 0, 0, 0}),
+            Strings{"581: 43 02 65 00 81 00 00 00"});
   // 0x1017 (U16): 4B = 2 bytes. 0x6060 (I8): 4F = 1 byte.
-  EXPECT_EQ(send(0x601, {0x40, 0x17, 0x10, 0x00, 0, 0, 0, 0}), Strings{"581: 4B 17 10 00 00 00 00 00"});
-  EXPECT_EQ(send(0x601, {0x40, 0x60, 0x60, 0x00, 0, 0, 0, 0}), Strings{"581: 4F 60 60 00 00 00 00 00"});
+  EXPECT_EQ(send(0x601, {0x40, 0x17, 0x10, 0x00, 0, 0, 0, 0}),
+            Strings{"581: 4B 17 10 00 00 00 00 00"});
+  EXPECT_EQ(send(0x601, {0x40, 0x60, 0x60, 0x00, 0, 0, 0, 0}),
+            Strings{"581: 4F 60 60 00 00 00 00 00"});
   // Position actual (I32): 2086 counts = 26 08 00 00.
-  EXPECT_EQ(send(0x601, {0x40, 0x64, 0x60, 0x00, 0, 0, 0, 0}), Strings{"581: 43 64 60 00 26 08 00 00"});
+  EXPECT_EQ(send(0x601, {0x40, 0x64, 0x60, 0x00, 0, 0, 0, 0}),
+            Strings{"581: 43 64 60 00 26 08 00 00"});
   // An SDO frame shorter than 8 bytes is not a CiA 301 SDO: ignored.
   EXPECT_TRUE(send(0x601, {0x40, 0x00, 0x10, 0x00}).empty());
 }
@@ -214,13 +241,15 @@ TEST_F(CanopenDrives, SdoExpeditedReadsOfTheIdentity) {
 TEST_F(CanopenDrives, SegmentedUploadOfTheDeviceNameWithToggling) {
   power_up();
   // 0x1008 device name, VISIBLE_STRING: 41 = segmented, size indicated (31 = 0x1F bytes).
-  EXPECT_EQ(send(0x601, {0x40, 0x08, 0x10, 0x00, 0, 0, 0, 0}), Strings{"581: 41 08 10 00 1F 00 00 00"});
+  EXPECT_EQ(send(0x601, {0x40, 0x08, 0x10, 0x00, 0, 0, 0, 0}),
+            Strings{"581: 41 08 10 00 1F 00 00 00"});
   // Upload segment requests 60 / 70 (toggle 0 / 1). Replies: 00 / 10 + 7 bytes; the last one
   // carries 3 bytes: toggle 0, n = 4 unused (4 << 1 = 08), c = 1 -> 09.
   std::string name;
   const std::uint8_t expect_cmd[] = {0x00, 0x10, 0x00, 0x10, 0x09};
   for (int i = 0; i < 5; ++i) {
-    const auto r = send(0x601, {static_cast<std::uint8_t>(i % 2 ? 0x70 : 0x60), 0, 0, 0, 0, 0, 0, 0});
+    const auto r =
+        send(0x601, {static_cast<std::uint8_t>(i % 2 ? 0x70 : 0x60), 0, 0, 0, 0, 0, 0, 0});
     ASSERT_EQ(out.size(), 1u);
     EXPECT_EQ(out[0].id, 0x581u);
     EXPECT_EQ(out[0].data[0], expect_cmd[i]) << i;
@@ -237,67 +266,93 @@ TEST_F(CanopenDrives, SegmentedUploadOfTheDeviceNameWithToggling) {
   EXPECT_EQ(send(0x601, {0x60, 0, 0, 0, 0, 0, 0, 0}), Strings{"581: 80 08 10 00 00 00 03 05"});
   // Short strings go expedited: 0x1009 "ODE 1" is 5 bytes -> segmented; fine either way, but
   // the reply must name the size.
-  EXPECT_EQ(send(0x601, {0x40, 0x09, 0x10, 0x00, 0, 0, 0, 0}), Strings{"581: 41 09 10 00 05 00 00 00"});
+  EXPECT_EQ(send(0x601, {0x40, 0x09, 0x10, 0x00, 0, 0, 0, 0}),
+            Strings{"581: 41 09 10 00 05 00 00 00"});
 }
 
 TEST_F(CanopenDrives, SegmentedDownloadOfAU32) {
   power_up();
   // Initiate download 0x6081:00 with size 4 (21 = segmented, size indicated) -> 60.
-  EXPECT_EQ(send(0x601, {0x21, 0x81, 0x60, 0x00, 0x04, 0, 0, 0}), Strings{"581: 60 81 60 00 00 00 00 00"});
+  EXPECT_EQ(send(0x601, {0x21, 0x81, 0x60, 0x00, 0x04, 0, 0, 0}),
+            Strings{"581: 60 81 60 00 00 00 00 00"});
   // One segment, 4 bytes (n = 3 -> 3 << 1 = 06), last (01): 07 + 0x00012345.
-  EXPECT_EQ(send(0x601, {0x07, 0x45, 0x23, 0x01, 0x00, 0, 0, 0}), Strings{"581: 20 00 00 00 00 00 00 00"});
-  EXPECT_EQ(send(0x601, {0x40, 0x81, 0x60, 0x00, 0, 0, 0, 0}), Strings{"581: 43 81 60 00 45 23 01 00"});
+  EXPECT_EQ(send(0x601, {0x07, 0x45, 0x23, 0x01, 0x00, 0, 0, 0}),
+            Strings{"581: 20 00 00 00 00 00 00 00"});
+  EXPECT_EQ(send(0x601, {0x40, 0x81, 0x60, 0x00, 0, 0, 0, 0}),
+            Strings{"581: 43 81 60 00 45 23 01 00"});
   // Initiate with the wrong size (2 for a U32): 0x06070010.
-  EXPECT_EQ(send(0x601, {0x21, 0x81, 0x60, 0x00, 0x02, 0, 0, 0}), Strings{"581: 80 81 60 00 10 00 07 06"});
+  EXPECT_EQ(send(0x601, {0x21, 0x81, 0x60, 0x00, 0x02, 0, 0, 0}),
+            Strings{"581: 80 81 60 00 10 00 07 06"});
   // Block download (C0): not supported -> 0x05040001.
-  EXPECT_EQ(send(0x601, {0xC0, 0x81, 0x60, 0x00, 0, 0, 0, 0}), Strings{"581: 80 81 60 00 01 00 04 05"});
+  EXPECT_EQ(send(0x601, {0xC0, 0x81, 0x60, 0x00, 0, 0, 0, 0}),
+            Strings{"581: 80 81 60 00 01 00 04 05"});
 }
 
 TEST_F(CanopenDrives, SdoAbortsWithTheContractCodes) {
   power_up();
   // No object 0x2000: 0x06020000 (the protocol notes' example frame, node 1).
-  EXPECT_EQ(send(0x601, {0x40, 0x00, 0x20, 0x00, 0, 0, 0, 0}), Strings{"581: 80 00 20 00 00 00 02 06"});
+  EXPECT_EQ(send(0x601, {0x40, 0x00, 0x20, 0x00, 0, 0, 0, 0}),
+            Strings{"581: 80 00 20 00 00 00 02 06"});
   // 0x1018:07 does not exist: 0x06090011.
-  EXPECT_EQ(send(0x601, {0x40, 0x18, 0x10, 0x07, 0, 0, 0, 0}), Strings{"581: 80 18 10 07 11 00 09 06"});
+  EXPECT_EQ(send(0x601, {0x40, 0x18, 0x10, 0x07, 0, 0, 0, 0}),
+            Strings{"581: 80 18 10 07 11 00 09 06"});
   // Write the statusword (read-only): 0x06010002. Write 0x1000 (constant): same.
-  EXPECT_EQ(send(0x601, {0x2B, 0x41, 0x60, 0x00, 0x0F, 0x00, 0, 0}), Strings{"581: 80 41 60 00 02 00 01 06"});
-  EXPECT_EQ(send(0x601, {0x23, 0x00, 0x10, 0x00, 0, 0, 0, 0}), Strings{"581: 80 00 10 00 02 00 01 06"});
+  EXPECT_EQ(send(0x601, {0x2B, 0x41, 0x60, 0x00, 0x0F, 0x00, 0, 0}),
+            Strings{"581: 80 41 60 00 02 00 01 06"});
+  EXPECT_EQ(send(0x601, {0x23, 0x00, 0x10, 0x00, 0, 0, 0, 0}),
+            Strings{"581: 80 00 10 00 02 00 01 06"});
   // 2 bytes into the 32-bit target position: 0x06070010.
-  EXPECT_EQ(send(0x601, {0x2B, 0x7A, 0x60, 0x00, 0x10, 0x27, 0, 0}), Strings{"581: 80 7A 60 00 10 00 07 06"});
+  EXPECT_EQ(send(0x601, {0x2B, 0x7A, 0x60, 0x00, 0x10, 0x27, 0, 0}),
+            Strings{"581: 80 7A 60 00 10 00 07 06"});
   // Mode 3 (profile velocity) is not supported: 0x06090030.
-  EXPECT_EQ(send(0x601, {0x2F, 0x60, 0x60, 0x00, 0x03, 0, 0, 0}), Strings{"581: 80 60 60 00 30 00 09 06"});
+  EXPECT_EQ(send(0x601, {0x2F, 0x60, 0x60, 0x00, 0x03, 0, 0, 0}),
+            Strings{"581: 80 60 60 00 30 00 09 06"});
   // The protocol notes' example: 0x607A = 10000 (23 7A 60 00 10 27 00 00) is confirmed.
-  EXPECT_EQ(send(0x601, {0x23, 0x7A, 0x60, 0x00, 0x10, 0x27, 0, 0}), Strings{"581: 60 7A 60 00 00 00 00 00"});
+  EXPECT_EQ(send(0x601, {0x23, 0x7A, 0x60, 0x00, 0x10, 0x27, 0, 0}),
+            Strings{"581: 60 7A 60 00 00 00 00 00"});
 }
 
 TEST_F(CanopenDrives, PdoMappingFollowsTheCiA301OrderAndRefusesTheRest) {
   power_up();
   // Defaults after reset: RPDO1 disabled (0x80000201), mapping empty.
-  EXPECT_EQ(send(0x601, {0x40, 0x00, 0x14, 0x01, 0, 0, 0, 0}), Strings{"581: 43 00 14 01 01 02 00 80"});
-  EXPECT_EQ(send(0x601, {0x40, 0x00, 0x16, 0x00, 0, 0, 0, 0}), Strings{"581: 4F 00 16 00 00 00 00 00"});
+  EXPECT_EQ(send(0x601, {0x40, 0x00, 0x14, 0x01, 0, 0, 0, 0}),
+            Strings{"581: 43 00 14 01 01 02 00 80"});
+  EXPECT_EQ(send(0x601, {0x40, 0x00, 0x16, 0x00, 0, 0, 0, 0}),
+            Strings{"581: 4F 00 16 00 00 00 00 00"});
   configure_pdos_node1();
   // Mapping writes while RPDO1 is valid: 0x06040043 (sub 0 and entries alike).
-  EXPECT_EQ(send(0x601, {0x2F, 0x00, 0x16, 0x00, 0x00, 0, 0, 0}), Strings{"581: 80 00 16 00 43 00 04 06"});
-  EXPECT_EQ(send(0x601, {0x23, 0x00, 0x16, 0x01, 0x10, 0x00, 0x40, 0x60}), Strings{"581: 80 00 16 01 43 00 04 06"});
+  EXPECT_EQ(send(0x601, {0x2F, 0x00, 0x16, 0x00, 0x00, 0, 0, 0}),
+            Strings{"581: 80 00 16 00 43 00 04 06"});
+  EXPECT_EQ(send(0x601, {0x23, 0x00, 0x16, 0x01, 0x10, 0x00, 0x40, 0x60}),
+            Strings{"581: 80 00 16 01 43 00 04 06"});
   // Changing the COB-ID of a valid PDO: 0x06090030.
-  EXPECT_EQ(send(0x601, {0x23, 0x00, 0x14, 0x01, 0x05, 0x02, 0x00, 0x00}), Strings{"581: 80 00 14 01 30 00 09 06"});
+  EXPECT_EQ(send(0x601, {0x23, 0x00, 0x14, 0x01, 0x05, 0x02, 0x00, 0x00}),
+            Strings{"581: 80 00 14 01 30 00 09 06"});
   // Disable, then an entry while sub 0 is still 2: 0x06040043.
   send(0x601, {0x23, 0x00, 0x14, 0x01, 0x01, 0x02, 0x00, 0x80});
-  EXPECT_EQ(send(0x601, {0x23, 0x00, 0x16, 0x01, 0x10, 0x00, 0x40, 0x60}), Strings{"581: 80 00 16 01 43 00 04 06"});
+  EXPECT_EQ(send(0x601, {0x23, 0x00, 0x16, 0x01, 0x10, 0x00, 0x40, 0x60}),
+            Strings{"581: 80 00 16 01 43 00 04 06"});
   send(0x601, {0x2F, 0x00, 0x16, 0x00, 0x00, 0, 0, 0});
   // Not mappable: 0x1000 (device type), the statusword into an RPDO, a wrong length.
-  EXPECT_EQ(send(0x601, {0x23, 0x00, 0x16, 0x01, 0x20, 0x00, 0x00, 0x10}), Strings{"581: 80 00 16 01 41 00 04 06"});
-  EXPECT_EQ(send(0x601, {0x23, 0x00, 0x16, 0x01, 0x10, 0x00, 0x41, 0x60}), Strings{"581: 80 00 16 01 41 00 04 06"});
-  EXPECT_EQ(send(0x601, {0x23, 0x00, 0x16, 0x01, 0x20, 0x00, 0x40, 0x60}), Strings{"581: 80 00 16 01 41 00 04 06"});
+  EXPECT_EQ(send(0x601, {0x23, 0x00, 0x16, 0x01, 0x20, 0x00, 0x00, 0x10}),
+            Strings{"581: 80 00 16 01 41 00 04 06"});
+  EXPECT_EQ(send(0x601, {0x23, 0x00, 0x16, 0x01, 0x10, 0x00, 0x41, 0x60}),
+            Strings{"581: 80 00 16 01 41 00 04 06"});
+  EXPECT_EQ(send(0x601, {0x23, 0x00, 0x16, 0x01, 0x20, 0x00, 0x40, 0x60}),
+            Strings{"581: 80 00 16 01 41 00 04 06"});
   // Three 32-bit targets = 96 bits: refused when sub 0 is set (0x06040042).
   for (std::uint8_t s = 1; s <= 3; ++s) {
-    EXPECT_EQ(send(0x601, {0x23, 0x00, 0x16, s, 0x20, 0x00, 0x7A, 0x60}).front().substr(5, 2), "60");
+    EXPECT_EQ(send(0x601, {0x23, 0x00, 0x16, s, 0x20, 0x00, 0x7A, 0x60}).front().substr(5, 2),
+              "60");
   }
-  EXPECT_EQ(send(0x601, {0x2F, 0x00, 0x16, 0x00, 0x03, 0, 0, 0}), Strings{"581: 80 00 16 00 42 00 04 06"});
+  EXPECT_EQ(send(0x601, {0x2F, 0x00, 0x16, 0x00, 0x03, 0, 0, 0}),
+            Strings{"581: 80 00 16 00 42 00 04 06"});
   // More than 8 entries: 0x06090031.
-  EXPECT_EQ(send(0x601, {0x2F, 0x00, 0x16, 0x00, 0x09, 0, 0, 0}), Strings{"581: 80 00 16 00 31 00 09 06"});
+  EXPECT_EQ(send(0x601, {0x2F, 0x00, 0x16, 0x00, 0x09, 0, 0, 0}),
+            Strings{"581: 80 00 16 00 31 00 09 06"});
   // A transmission type an RPDO cannot have (252): 0x06090030.
-  EXPECT_EQ(send(0x601, {0x2F, 0x00, 0x14, 0x02, 0xFC, 0, 0, 0}), Strings{"581: 80 00 14 02 30 00 09 06"});
+  EXPECT_EQ(send(0x601, {0x2F, 0x00, 0x14, 0x02, 0xFC, 0, 0, 0}),
+            Strings{"581: 80 00 14 02 30 00 09 06"});
 }
 
 TEST_F(CanopenDrives, SyncLatchesTheRpdoAndSendsTheTpdoWalkingTheStateMachine) {
@@ -386,7 +441,8 @@ TEST_F(CanopenDrives, HeartbeatProducerAndTheMasterHeartbeatConsumer) {
   send(0x000, {0x01, 0x00});
   EXPECT_EQ(tick(0.1), Strings{"701: 05"});
   // Consumer: 0x1016:01 = 0x007F012C (master 0x7F, 300 ms).
-  EXPECT_EQ(send(0x601, {0x23, 0x16, 0x10, 0x01, 0x2C, 0x01, 0x7F, 0x00}), Strings{"581: 60 16 10 01 00 00 00 00"});
+  EXPECT_EQ(send(0x601, {0x23, 0x16, 0x10, 0x01, 0x2C, 0x01, 0x7F, 0x00}),
+            Strings{"581: 60 16 10 01 00 00 00 00"});
   // Nothing is watched before the first master heartbeat.
   t += 1.0;
   EXPECT_EQ(tick(0.0), Strings{"701: 05"});
@@ -402,8 +458,10 @@ TEST_F(CanopenDrives, HeartbeatProducerAndTheMasterHeartbeatConsumer) {
   EXPECT_NE(std::find(lost.begin(), lost.end(), "081: 30 81 11 00 00 00 00 00"), lost.end());
   EXPECT_EQ(server.drive_state(1), State::kFault);
   EXPECT_EQ(read_statusword(1), 0x0208);
-  EXPECT_EQ(send(0x601, {0x40, 0x3F, 0x60, 0x00, 0, 0, 0, 0}), Strings{"581: 4B 3F 60 00 30 81 00 00"});
-  EXPECT_EQ(send(0x601, {0x40, 0x01, 0x10, 0x00, 0, 0, 0, 0}), Strings{"581: 4F 01 10 00 11 00 00 00"});
+  EXPECT_EQ(send(0x601, {0x40, 0x3F, 0x60, 0x00, 0, 0, 0, 0}),
+            Strings{"581: 4B 3F 60 00 30 81 00 00"});
+  EXPECT_EQ(send(0x601, {0x40, 0x01, 0x10, 0x00, 0, 0, 0, 0}),
+            Strings{"581: 4F 01 10 00 11 00 00 00"});
   // A fault reset while the master is still missing does nothing; once it is back it clears:
   // EMCY 0x0000 and Switch on disabled.
   controlword(1, 0x0080);
@@ -426,7 +484,8 @@ TEST_F(CanopenDrives, DriveFaultSendsEmcyAndFaultResetClearsIt) {
   // Fault reset is a rising edge of bit 7.
   controlword(2, 0x0080);
   EXPECT_EQ(server.drive_state(2), State::kSwitchOnDisabled);
-  EXPECT_EQ(send(0x602, {0x40, 0x3F, 0x60, 0x00, 0, 0, 0, 0}), Strings{"582: 4B 3F 60 00 00 00 00 00"});
+  EXPECT_EQ(send(0x602, {0x40, 0x3F, 0x60, 0x00, 0, 0, 0, 0}),
+            Strings{"582: 4B 3F 60 00 00 00 00 00"});
   // A current fault: register generic + current.
   out.clear();
   server.raise_fault(2, 0x2310, t, out);
@@ -459,7 +518,8 @@ TEST_F(CanopenDrives, FollowingErrorFaultsAfterItsTimeout) {
 TEST_F(CanopenDrives, ProfilePositionHandshakeAndTargetReached) {
   power_up();
   send(0x601, {0x2F, 0x60, 0x60, 0x00, 0x01, 0, 0, 0});  // PP
-  EXPECT_EQ(send(0x601, {0x40, 0x61, 0x60, 0x00, 0, 0, 0, 0}), Strings{"581: 4F 61 60 00 01 00 00 00"});
+  EXPECT_EQ(send(0x601, {0x40, 0x61, 0x60, 0x00, 0, 0, 0, 0}),
+            Strings{"581: 4F 61 60 00 01 00 00 00"});
   controlword(1, 0x0006);
   controlword(1, 0x0007);
   controlword(1, 0x000F);
@@ -479,13 +539,15 @@ TEST_F(CanopenDrives, ProfilePositionHandshakeAndTargetReached) {
   // 4000 counts at 20000 counts/s with 50000 counts/s^2 ramps: 0.2 + 0.4 s = ~600 steps.
   EXPECT_GT(steps, 450);
   EXPECT_LT(steps, 800);
-  EXPECT_EQ(send(0x601, {0x40, 0x64, 0x60, 0x00, 0, 0, 0, 0}), Strings{"581: 43 64 60 00 C6 17 00 00"});
+  EXPECT_EQ(send(0x601, {0x40, 0x64, 0x60, 0x00, 0, 0, 0, 0}),
+            Strings{"581: 43 64 60 00 C6 17 00 00"});
   // Relative (bit 6): -1000 from the last target -> 5086.
   send(0x601, {0x23, 0x7A, 0x60, 0x00, 0x18, 0xFC, 0xFF, 0xFF});
   controlword(1, 0x005F);
   controlword(1, 0x004F);
   for (int i = 0; i < 1000; ++i) world_step();
-  EXPECT_EQ(send(0x601, {0x40, 0x64, 0x60, 0x00, 0, 0, 0, 0}), Strings{"581: 43 64 60 00 DE 13 00 00"});
+  EXPECT_EQ(send(0x601, {0x40, 0x64, 0x60, 0x00, 0, 0, 0, 0}),
+            Strings{"581: 43 64 60 00 DE 13 00 00"});
 }
 
 TEST_F(CanopenDrives, SwitchesSilenceStopHeartbeatsAndBootLate) {
@@ -511,7 +573,8 @@ TEST_F(CanopenDrives, SwitchesSilenceStopHeartbeatsAndBootLate) {
 TEST_F(CanopenDrives, RandomFramesNeverGetMoreThanOneSdoAnswerAndNothingMalformed) {
   power_up();
   std::mt19937 rng(7);
-  const std::uint32_t ids[] = {0x000, 0x080, 0x601, 0x602, 0x605, 0x201, 0x301, 0x77F, 0x010, 0x123};
+  const std::uint32_t ids[] = {0x000, 0x080, 0x601, 0x602, 0x605,
+                               0x201, 0x301, 0x77F, 0x010, 0x123};
   std::size_t answers = 0;
   for (int i = 0; i < 100000; ++i) {
     Frame f;
@@ -520,7 +583,8 @@ TEST_F(CanopenDrives, RandomFramesNeverGetMoreThanOneSdoAnswerAndNothingMalforme
     for (std::size_t k = 0; k < f.len; ++k) f.data[k] = static_cast<std::uint8_t>(rng());
     // Keep most SDO requests on objects that exist, and NMT on our nodes, so deep paths run.
     if (f.id >= 0x600 && rng() % 2) {
-      static const std::uint16_t idx[] = {0x1000, 0x1008, 0x1400, 0x1600, 0x1800, 0x1A00, 0x6040, 0x6060, 0x607A, 0x1016};
+      static const std::uint16_t idx[] = {0x1000, 0x1008, 0x1400, 0x1600, 0x1800,
+                                          0x1A00, 0x6040, 0x6060, 0x607A, 0x1016};
       const auto x = idx[rng() % std::size(idx)];
       f.data[1] = static_cast<std::uint8_t>(x);
       f.data[2] = static_cast<std::uint8_t>(x >> 8);
@@ -588,7 +652,8 @@ TEST(AtiBox, ShortRequestGetsTwoRepliesInTheManualsLayout) {
   EXPECT_TRUE(out.empty());
 }
 
-// ---- over the socket -----------------------------------------------------------------------------
+// ---- over the socket
+// -----------------------------------------------------------------------------
 
 namespace {
 
@@ -601,14 +666,17 @@ class Peer {
     ::sockaddr_un a{};
     a.sun_family = AF_UNIX;
     std::strncpy(a.sun_path, path.c_str(), sizeof a.sun_path - 1);
-    if (::connect(fd_, reinterpret_cast<::sockaddr*>(&a), sizeof a) != 0) throw std::runtime_error("connect " + path);
+    if (::connect(fd_, reinterpret_cast<::sockaddr*>(&a), sizeof a) != 0)
+      throw std::runtime_error("connect " + path);
   }
   ~Peer() { close(); }
   void close() {
     if (fd_ >= 0) ::close(fd_);
     fd_ = -1;
   }
-  void send(std::uint32_t id, std::initializer_list<std::uint8_t> b) { send(id, std::vector<std::uint8_t>(b)); }
+  void send(std::uint32_t id, std::initializer_list<std::uint8_t> b) {
+    send(id, std::vector<std::uint8_t>(b));
+  }
   void send(std::uint32_t id, const std::vector<std::uint8_t>& b) {
     std::uint8_t rec[16] = {};
     std::memcpy(rec, &id, 4);
@@ -666,7 +734,8 @@ class Peer {
     return "";
   }
   /// Sends and waits for the reply on `reply_id` (text starting with it).
-  std::string request(std::uint32_t id, const std::vector<std::uint8_t>& b, const std::string& reply_prefix) {
+  std::string request(std::uint32_t id, const std::vector<std::uint8_t>& b,
+                      const std::string& reply_prefix) {
     send(id, b);
     return wait_for(reply_prefix);
   }
@@ -728,14 +797,22 @@ namespace {
 void boot_node1(Peer& m, std::uint8_t heartbeat_ms = 0) {
   ASSERT_EQ(m.request(0x000, {0x82, 0x01}, "701:"), "701: 00");
   const std::vector<std::vector<std::uint8_t>> cmds{
-      {0x23, 0x00, 0x14, 0x01, 0x01, 0x02, 0x00, 0x80}, {0x2F, 0x00, 0x16, 0x00, 0x00, 0, 0, 0},
-      {0x23, 0x00, 0x16, 0x01, 0x10, 0x00, 0x40, 0x60}, {0x23, 0x00, 0x16, 0x02, 0x20, 0x00, 0x7A, 0x60},
-      {0x2F, 0x00, 0x16, 0x00, 0x02, 0, 0, 0},          {0x2F, 0x00, 0x14, 0x02, 0x01, 0, 0, 0},
-      {0x23, 0x00, 0x14, 0x01, 0x01, 0x02, 0x00, 0x00}, {0x23, 0x00, 0x18, 0x01, 0x81, 0x01, 0x00, 0xC0},
-      {0x2F, 0x00, 0x1A, 0x00, 0x00, 0, 0, 0},          {0x23, 0x00, 0x1A, 0x01, 0x10, 0x00, 0x41, 0x60},
-      {0x23, 0x00, 0x1A, 0x02, 0x20, 0x00, 0x64, 0x60}, {0x2F, 0x00, 0x1A, 0x00, 0x02, 0, 0, 0},
-      {0x2F, 0x00, 0x18, 0x02, 0x01, 0, 0, 0},          {0x23, 0x00, 0x18, 0x01, 0x81, 0x01, 0x00, 0x40},
-      {0x2F, 0x60, 0x60, 0x00, 0x08, 0, 0, 0},          {0x2B, 0x17, 0x10, 0x00, heartbeat_ms, 0, 0, 0}};
+      {0x23, 0x00, 0x14, 0x01, 0x01, 0x02, 0x00, 0x80},
+      {0x2F, 0x00, 0x16, 0x00, 0x00, 0, 0, 0},
+      {0x23, 0x00, 0x16, 0x01, 0x10, 0x00, 0x40, 0x60},
+      {0x23, 0x00, 0x16, 0x02, 0x20, 0x00, 0x7A, 0x60},
+      {0x2F, 0x00, 0x16, 0x00, 0x02, 0, 0, 0},
+      {0x2F, 0x00, 0x14, 0x02, 0x01, 0, 0, 0},
+      {0x23, 0x00, 0x14, 0x01, 0x01, 0x02, 0x00, 0x00},
+      {0x23, 0x00, 0x18, 0x01, 0x81, 0x01, 0x00, 0xC0},
+      {0x2F, 0x00, 0x1A, 0x00, 0x00, 0, 0, 0},
+      {0x23, 0x00, 0x1A, 0x01, 0x10, 0x00, 0x41, 0x60},
+      {0x23, 0x00, 0x1A, 0x02, 0x20, 0x00, 0x64, 0x60},
+      {0x2F, 0x00, 0x1A, 0x00, 0x02, 0, 0, 0},
+      {0x2F, 0x00, 0x18, 0x02, 0x01, 0, 0, 0},
+      {0x23, 0x00, 0x18, 0x01, 0x81, 0x01, 0x00, 0x40},
+      {0x2F, 0x60, 0x60, 0x00, 0x08, 0, 0, 0},
+      {0x2B, 0x17, 0x10, 0x00, heartbeat_ms, 0, 0, 0}};
   for (const auto& c : cmds) {
     const std::string r = m.request(0x601, c, "581:");
     ASSERT_EQ(r.substr(0, 7), "581: 60") << r;
@@ -755,8 +832,9 @@ std::int32_t read_actual(Peer& m) {
 
 std::vector<std::uint8_t> rpdo(std::uint16_t cw, std::int32_t target) {
   const auto u = static_cast<std::uint32_t>(target);
-  return {static_cast<std::uint8_t>(cw), static_cast<std::uint8_t>(cw >> 8), static_cast<std::uint8_t>(u),
-          static_cast<std::uint8_t>(u >> 8), static_cast<std::uint8_t>(u >> 16), static_cast<std::uint8_t>(u >> 24)};
+  return {static_cast<std::uint8_t>(cw),      static_cast<std::uint8_t>(cw >> 8),
+          static_cast<std::uint8_t>(u),       static_cast<std::uint8_t>(u >> 8),
+          static_cast<std::uint8_t>(u >> 16), static_cast<std::uint8_t>(u >> 24)};
 }
 
 }  // namespace
@@ -833,7 +911,8 @@ TEST_F(CanCell, EveryNodeSwitchThroughTheCell) {
   const auto t0 = std::chrono::steady_clock::now();
   m.send(0x000, {0x82, 0x02});
   EXPECT_EQ(m.wait_for("702:", 1000ms), "702: 00");
-  const double late_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  const double late_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   EXPECT_GT(late_s, 0.28);
   EXPECT_LT(late_s, 0.9);
   // can-silent: node 3 answers nothing, then comes back.
@@ -843,7 +922,8 @@ TEST_F(CanCell, EveryNodeSwitchThroughTheCell) {
   EXPECT_TRUE(m.receive(50ms, 100ms).empty());
   emu->apply_fault("can-silent=off");
   std::this_thread::sleep_for(10ms);
-  EXPECT_EQ(m.request(0x603, {0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0}, "583:"), "583: 43 00 10 00 92 01 02 00");
+  EXPECT_EQ(m.request(0x603, {0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0}, "583:"),
+            "583: 43 00 10 00 92 01 02 00");
   // can-drive-fault: EMCY with the code.
   emu->apply_fault("can-drive-fault=4:0x2310");
   EXPECT_EQ(m.wait_for("084:"), "084: 10 23 03 00 00 00 00 00");
@@ -943,9 +1023,9 @@ TEST(ContourSimEmulateCan, PrintsTheBusLinesServesAndRemovesTheSocket) {
   if (pid == 0) {
     ::dup2(out[1], 1);
     ::close(out[0]);
-    ::execl(CONTOUR_SIM_PATH, "contour-sim", "emulate", "--part", part.c_str(), "--arm", arm.c_str(), "--force",
-            "ati-can", "--ati-base", "0x020", "--can-nodes", "11..15", "--control", fifo.c_str(),
-            static_cast<char*>(nullptr));
+    ::execl(CONTOUR_SIM_PATH, "contour-sim", "emulate", "--part", part.c_str(), "--arm",
+            arm.c_str(), "--force", "ati-can", "--ati-base", "0x020", "--can-nodes", "11..15",
+            "--control", fifo.c_str(), static_cast<char*>(nullptr));
     ::_exit(127);
   }
   ::close(out[1]);
@@ -959,7 +1039,8 @@ TEST(ContourSimEmulateCan, PrintsTheBusLinesServesAndRemovesTheSocket) {
     if (n <= 0) break;
     text.append(buf, static_cast<std::size_t>(n));
   }
-  EXPECT_EQ(text, "arm: canopen:unix:" + bus + " (nodes 11-15)\nforce: ati-can base 0x020 on unix:" + bus + "\nready\n");
+  EXPECT_EQ(text, "arm: canopen:unix:" + bus +
+                      " (nodes 11-15)\nforce: ati-can base 0x020 on unix:" + bus + "\nready\n");
   {
     Peer m(bus);
     EXPECT_EQ(m.request(0x000, {0x82, 0x0B}, "70B:"), "70B: 00");
@@ -983,23 +1064,31 @@ TEST(ContourSimEmulateCan, PrintsTheBusLinesServesAndRemovesTheSocket) {
   fs::remove_all(dir);
 }
 
-// ---- figures (printed; the bounds only catch a pathological slowdown) ----------------------------
+// ---- figures (printed; the bounds only catch a pathological slowdown)
+// ----------------------------
 
 namespace {
 
 /// The contract's configuration for node `n` (COB-IDs 0x200 + n, 0x180 + n), CSP, operational.
 void configure_node(Peer& m, std::uint8_t n) {
-  const auto r = static_cast<std::uint8_t>(n);            // low byte of 0x200 + n
-  const auto t = static_cast<std::uint8_t>(0x80 + n);     // low byte of 0x180 + n
+  const auto r = static_cast<std::uint8_t>(n);         // low byte of 0x200 + n
+  const auto t = static_cast<std::uint8_t>(0x80 + n);  // low byte of 0x180 + n
   const auto hi_r = std::uint8_t{0x02}, hi_t = std::uint8_t{0x01};
   const std::vector<std::vector<std::uint8_t>> cmds{
-      {0x23, 0x00, 0x14, 0x01, r, hi_r, 0x00, 0x80}, {0x2F, 0x00, 0x16, 0x00, 0x00, 0, 0, 0},
-      {0x23, 0x00, 0x16, 0x01, 0x10, 0x00, 0x40, 0x60}, {0x23, 0x00, 0x16, 0x02, 0x20, 0x00, 0x7A, 0x60},
-      {0x2F, 0x00, 0x16, 0x00, 0x02, 0, 0, 0},          {0x2F, 0x00, 0x14, 0x02, 0x01, 0, 0, 0},
-      {0x23, 0x00, 0x14, 0x01, r, hi_r, 0x00, 0x00},    {0x23, 0x00, 0x18, 0x01, t, hi_t, 0x00, 0xC0},
-      {0x2F, 0x00, 0x1A, 0x00, 0x00, 0, 0, 0},          {0x23, 0x00, 0x1A, 0x01, 0x10, 0x00, 0x41, 0x60},
-      {0x23, 0x00, 0x1A, 0x02, 0x20, 0x00, 0x64, 0x60}, {0x2F, 0x00, 0x1A, 0x00, 0x02, 0, 0, 0},
-      {0x2F, 0x00, 0x18, 0x02, 0x01, 0, 0, 0},          {0x23, 0x00, 0x18, 0x01, t, hi_t, 0x00, 0x40},
+      {0x23, 0x00, 0x14, 0x01, r, hi_r, 0x00, 0x80},
+      {0x2F, 0x00, 0x16, 0x00, 0x00, 0, 0, 0},
+      {0x23, 0x00, 0x16, 0x01, 0x10, 0x00, 0x40, 0x60},
+      {0x23, 0x00, 0x16, 0x02, 0x20, 0x00, 0x7A, 0x60},
+      {0x2F, 0x00, 0x16, 0x00, 0x02, 0, 0, 0},
+      {0x2F, 0x00, 0x14, 0x02, 0x01, 0, 0, 0},
+      {0x23, 0x00, 0x14, 0x01, r, hi_r, 0x00, 0x00},
+      {0x23, 0x00, 0x18, 0x01, t, hi_t, 0x00, 0xC0},
+      {0x2F, 0x00, 0x1A, 0x00, 0x00, 0, 0, 0},
+      {0x23, 0x00, 0x1A, 0x01, 0x10, 0x00, 0x41, 0x60},
+      {0x23, 0x00, 0x1A, 0x02, 0x20, 0x00, 0x64, 0x60},
+      {0x2F, 0x00, 0x1A, 0x00, 0x02, 0, 0, 0},
+      {0x2F, 0x00, 0x18, 0x02, 0x01, 0, 0, 0},
+      {0x23, 0x00, 0x18, 0x01, t, hi_t, 0x00, 0x40},
       {0x2F, 0x60, 0x60, 0x00, 0x08, 0, 0, 0}};
   char prefix[8];
   std::snprintf(prefix, sizeof prefix, "%03X: 60", 0x580 + n);
@@ -1036,20 +1125,24 @@ TEST_F(CanCell, FiguresPdoRoundTripAndServingCostWithFiveDrivesAtOneKilohertz) {
       got += (*r >> 7) == 0x180 >> 7 && *r >= 0x181 && *r <= 0x185;
     }
     tpdos += got;
-    if (got == 5) rtt_us.push_back(std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - t0).count());
+    if (got == 5)
+      rtt_us.push_back(
+          std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - t0).count());
     std::this_thread::sleep_until(t0 + 1ms);
   }
-  const double wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - wall0).count();
+  const double wall_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - wall0).count();
   const auto after = emu->stats();
   ASSERT_FALSE(rtt_us.empty());
   std::sort(rtt_us.begin(), rtt_us.end());
   const double cpu_per_ms_us = (after.serve_cpu_s - before.serve_cpu_s) * 1e6 /
                                static_cast<double>(after.world_steps - before.world_steps);
-  std::printf("[ figures  ] %d cycles of 5 RPDOs + SYNC -> 5 TPDOs in %.2f s: round trip median %.0f us, "
-              "p99 %.0f us, max %.0f us; %zu/%d TPDOs; serving thread %.1f us CPU per emulated ms "
-              "(%.1f %% of a core; %.1f us with no traffic)\n",
-              cycles, wall_s, rtt_us[rtt_us.size() / 2], rtt_us[rtt_us.size() * 99 / 100], rtt_us.back(), tpdos,
-              5 * cycles, cpu_per_ms_us, cpu_per_ms_us / 10.0, idle_us);
+  std::printf(
+      "[ figures  ] %d cycles of 5 RPDOs + SYNC -> 5 TPDOs in %.2f s: round trip median %.0f us, "
+      "p99 %.0f us, max %.0f us; %zu/%d TPDOs; serving thread %.1f us CPU per emulated ms "
+      "(%.1f %% of a core; %.1f us with no traffic)\n",
+      cycles, wall_s, rtt_us[rtt_us.size() / 2], rtt_us[rtt_us.size() * 99 / 100], rtt_us.back(),
+      tpdos, 5 * cycles, cpu_per_ms_us, cpu_per_ms_us / 10.0, idle_us);
   EXPECT_GT(tpdos, static_cast<std::size_t>(4 * cycles));
   EXPECT_LT(rtt_us[rtt_us.size() / 2], 5000.0);
 }
@@ -1086,8 +1179,11 @@ TEST_F(CanCell, FiguresHubForwardsFramesBetweenTwoPeers) {
   reader.join();
   const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   ::close(b_fd);
-  std::printf("[ figures  ] hub: %d of %d frames forwarded peer to peer in %.3f s = %.0f frames/s (overruns %llu)\n",
-              received.load(), n, s, received / s, static_cast<unsigned long long>(emu->stats().can_overruns));
+  std::printf(
+      "[ figures  ] hub: %d of %d frames forwarded peer to peer in %.3f s = %.0f frames/s "
+      "(overruns %llu)\n",
+      received.load(), n, s, received / s,
+      static_cast<unsigned long long>(emu->stats().can_overruns));
   EXPECT_EQ(received.load(), n);
 }
 
@@ -1097,14 +1193,20 @@ TEST_F(CanopenDrives, FiguresServerCostOfOneCycleWithFiveDrives) {
   for (std::uint8_t n = 1; n <= 5; ++n) {
     const auto r = n, tp = static_cast<std::uint8_t>(0x80 + n);
     const std::uint32_t sdo = 0x600U + n;
-    for (const auto& c : std::vector<std::vector<std::uint8_t>>{
-             {0x23, 0x00, 0x14, 0x01, r, 0x02, 0x00, 0x80}, {0x23, 0x00, 0x16, 0x01, 0x10, 0x00, 0x40, 0x60},
-             {0x23, 0x00, 0x16, 0x02, 0x20, 0x00, 0x7A, 0x60}, {0x2F, 0x00, 0x16, 0x00, 0x02, 0, 0, 0},
-             {0x2F, 0x00, 0x14, 0x02, 0x01, 0, 0, 0}, {0x23, 0x00, 0x14, 0x01, r, 0x02, 0x00, 0x00},
-             {0x23, 0x00, 0x18, 0x01, tp, 0x01, 0x00, 0xC0}, {0x23, 0x00, 0x1A, 0x01, 0x10, 0x00, 0x41, 0x60},
-             {0x23, 0x00, 0x1A, 0x02, 0x20, 0x00, 0x64, 0x60}, {0x2F, 0x00, 0x1A, 0x00, 0x02, 0, 0, 0},
-             {0x2F, 0x00, 0x18, 0x02, 0x01, 0, 0, 0}, {0x23, 0x00, 0x18, 0x01, tp, 0x01, 0x00, 0x40},
-             {0x2F, 0x60, 0x60, 0x00, 0x08, 0, 0, 0}}) {
+    for (const auto& c :
+         std::vector<std::vector<std::uint8_t>>{{0x23, 0x00, 0x14, 0x01, r, 0x02, 0x00, 0x80},
+                                                {0x23, 0x00, 0x16, 0x01, 0x10, 0x00, 0x40, 0x60},
+                                                {0x23, 0x00, 0x16, 0x02, 0x20, 0x00, 0x7A, 0x60},
+                                                {0x2F, 0x00, 0x16, 0x00, 0x02, 0, 0, 0},
+                                                {0x2F, 0x00, 0x14, 0x02, 0x01, 0, 0, 0},
+                                                {0x23, 0x00, 0x14, 0x01, r, 0x02, 0x00, 0x00},
+                                                {0x23, 0x00, 0x18, 0x01, tp, 0x01, 0x00, 0xC0},
+                                                {0x23, 0x00, 0x1A, 0x01, 0x10, 0x00, 0x41, 0x60},
+                                                {0x23, 0x00, 0x1A, 0x02, 0x20, 0x00, 0x64, 0x60},
+                                                {0x2F, 0x00, 0x1A, 0x00, 0x02, 0, 0, 0},
+                                                {0x2F, 0x00, 0x18, 0x02, 0x01, 0, 0, 0},
+                                                {0x23, 0x00, 0x18, 0x01, tp, 0x01, 0x00, 0x40},
+                                                {0x2F, 0x60, 0x60, 0x00, 0x08, 0, 0, 0}}) {
       out.clear();
       Frame f;
       f.id = sdo;
@@ -1124,9 +1226,10 @@ TEST_F(CanopenDrives, FiguresServerCostOfOneCycleWithFiveDrives) {
     const std::uint16_t cw = c < 10 ? 0x06 : c < 20 ? 0x07 : 0x0F;
     for (std::uint8_t n = 1; n <= 5; ++n) {
       const auto v = static_cast<std::uint32_t>(kQ0Counts + (c % 200));
-      server.receive(frame(0x200 + n, {static_cast<std::uint8_t>(cw), 0, static_cast<std::uint8_t>(v),
-                                       static_cast<std::uint8_t>(v >> 8), 0, 0}),
-                     t, out);
+      server.receive(
+          frame(0x200 + n, {static_cast<std::uint8_t>(cw), 0, static_cast<std::uint8_t>(v),
+                            static_cast<std::uint8_t>(v >> 8), 0, 0}),
+          t, out);
     }
     server.receive(frame(0x080, {}), t, out);
     tpdos += out.size();
@@ -1134,8 +1237,11 @@ TEST_F(CanopenDrives, FiguresServerCostOfOneCycleWithFiveDrives) {
     server.tick(t, out);
     world_step();
   }
-  const double us = std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - t0).count() / cycles;
-  std::printf("[ figures  ] CAN server: %.2f us per 1 ms cycle (5 RPDOs, SYNC, 5 TPDOs, tick, step)\n", us);
+  const double us =
+      std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - t0).count() /
+      cycles;
+  std::printf(
+      "[ figures  ] CAN server: %.2f us per 1 ms cycle (5 RPDOs, SYNC, 5 TPDOs, tick, step)\n", us);
   EXPECT_EQ(tpdos, static_cast<std::size_t>(5 * cycles));
   EXPECT_EQ(server.drive_state(5), State::kOperationEnabled);
   EXPECT_LT(us, 500.0);
@@ -1168,7 +1274,8 @@ TEST(CanBusPaced, FramesTakeTheirBitTimeAndTheLowestIdentifierWins) {
       const auto id = b.receive_one(500ms);
       if (!id) break;
       order.push_back(*id);
-      at_ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+      at_ms.push_back(
+          std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
     }
     // 0x700 was on the wire first; of the two waiting, 0x100 wins the arbitration (frames
     // ready at the same time go lowest identifier first too).
@@ -1180,7 +1287,8 @@ TEST(CanBusPaced, FramesTakeTheirBitTimeAndTheLowestIdentifierWins) {
     // ATI request (1 byte: 65 bits) and two 8-byte replies: 67 ms until reply 2.
     const auto t1 = std::chrono::steady_clock::now();
     EXPECT_EQ(a.request(0x010, {0x02}, "016:").substr(0, 4), "016:");
-    const double ati_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t1).count();
+    const double ati_ms =
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t1).count();
     EXPECT_GT(ati_ms, 66.0);
     EXPECT_LT(ati_ms, 300.0);
     std::this_thread::sleep_for(20ms);
@@ -1219,20 +1327,25 @@ TEST(CanBusPaced, FiguresFiveDrivesAtOneMegabitPerSecond) {
         next += std::chrono::duration_cast<std::chrono::steady_clock::duration>(period);
         int got = 0;
         while (std::chrono::steady_clock::now() < next) {
-          const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(next - std::chrono::steady_clock::now());
+          const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(
+              next - std::chrono::steady_clock::now());
           const auto id = m.receive_one(std::max(left, 1ms));
           if (id && *id >= 0x181 && *id <= 0x185) ++got;
         }
         complete += got >= 5;
       }
-      const double wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - w0).count();
+      const double wall_s =
+          std::chrono::duration<double>(std::chrono::steady_clock::now() - w0).count();
       const double busy_s = emu.stats().can_bus_busy_s - busy0;
-      std::printf("[ figures  ] 1 Mbit/s, 5 drives, 5 RPDOs + SYNC at %.0f Hz: %d of %d periods got all 5 TPDOs "
-                  "in time; the bus carried %.0f us per period of %.0f us (over %.2f s)\n",
-                  rate_hz, complete, cycles, busy_s * 1e6 / cycles, 1e6 / rate_hz, wall_s);
+      std::printf(
+          "[ figures  ] 1 Mbit/s, 5 drives, 5 RPDOs + SYNC at %.0f Hz: %d of %d periods got all 5 "
+          "TPDOs "
+          "in time; the bus carried %.0f us per period of %.0f us (over %.2f s)\n",
+          rate_hz, complete, cycles, busy_s * 1e6 / cycles, 1e6 / rate_hz, wall_s);
       if (rate_hz <= 500.0) {
         EXPECT_GT(complete, cycles / 2);  // 197-199 of 200 in Release on an idle machine
-        EXPECT_NEAR(busy_s * 1e6 / cycles, 1205.0, 15.0);  // 5 x 115 x 2 + 55 bits (drivers/src/README.md)
+        EXPECT_NEAR(busy_s * 1e6 / cycles, 1205.0,
+                    15.0);  // 5 x 115 x 2 + 55 bits (drivers/src/README.md)
       }
       if (rate_hz >= 1000.0) {
         // 1205 bits per cycle do not fit 1 ms: the bus saturates; the TPDOs (0x181..) win the

@@ -56,7 +56,7 @@ TEST(CanopenSlaveOd, ResetsPutWritableEntriesBackToTheirDefaults) {
   od.set(0x1017, 0, 100);
   od.set(0x6060, 0, 1);
   od.set(0x6041, 0, 0x0237);  // read-only: the device's own value, kept
-  od.reset(true);              // communication only
+  od.reset(true);             // communication only
   EXPECT_EQ(od.u32(0x1017), 0u);
   EXPECT_EQ(od.u32(0x6060), 1u);
   od.reset(false);

@@ -20,27 +20,27 @@ struct Row {
 
 TEST(Cia402Device, FollowsTheTransitionsOfTheStateDiagram) {
   const std::vector<Row> table{
-      {State::kSwitchOnDisabled, 0x0006, State::kReadyToSwitchOn},     // 2
+      {State::kSwitchOnDisabled, 0x0006, State::kReadyToSwitchOn},  // 2
       {State::kNotReadyToSwitchOn, 0x0006, State::kReadyToSwitchOn},
-      {State::kSwitchOnDisabled, 0x000F, State::kSwitchOnDisabled},    // no such transition
-      {State::kReadyToSwitchOn, 0x0007, State::kSwitchedOn},           // 3
-      {State::kReadyToSwitchOn, 0x000F, State::kOperationEnabled},     // 3 + 4
-      {State::kReadyToSwitchOn, 0x0000, State::kSwitchOnDisabled},     // 7
-      {State::kReadyToSwitchOn, 0x0002, State::kSwitchOnDisabled},     // 7 (quick stop)
-      {State::kSwitchedOn, 0x000F, State::kOperationEnabled},          // 4
-      {State::kSwitchedOn, 0x0006, State::kReadyToSwitchOn},           // 6
-      {State::kSwitchedOn, 0x0000, State::kSwitchOnDisabled},          // 10
-      {State::kSwitchedOn, 0x0002, State::kSwitchOnDisabled},          // 10
-      {State::kOperationEnabled, 0x0007, State::kSwitchedOn},          // 5
-      {State::kOperationEnabled, 0x0006, State::kReadyToSwitchOn},     // 8
-      {State::kOperationEnabled, 0x0000, State::kSwitchOnDisabled},    // 9
-      {State::kOperationEnabled, 0x0002, State::kQuickStopActive},     // 11
+      {State::kSwitchOnDisabled, 0x000F, State::kSwitchOnDisabled},  // no such transition
+      {State::kReadyToSwitchOn, 0x0007, State::kSwitchedOn},         // 3
+      {State::kReadyToSwitchOn, 0x000F, State::kOperationEnabled},   // 3 + 4
+      {State::kReadyToSwitchOn, 0x0000, State::kSwitchOnDisabled},   // 7
+      {State::kReadyToSwitchOn, 0x0002, State::kSwitchOnDisabled},   // 7 (quick stop)
+      {State::kSwitchedOn, 0x000F, State::kOperationEnabled},        // 4
+      {State::kSwitchedOn, 0x0006, State::kReadyToSwitchOn},         // 6
+      {State::kSwitchedOn, 0x0000, State::kSwitchOnDisabled},        // 10
+      {State::kSwitchedOn, 0x0002, State::kSwitchOnDisabled},        // 10
+      {State::kOperationEnabled, 0x0007, State::kSwitchedOn},        // 5
+      {State::kOperationEnabled, 0x0006, State::kReadyToSwitchOn},   // 8
+      {State::kOperationEnabled, 0x0000, State::kSwitchOnDisabled},  // 9
+      {State::kOperationEnabled, 0x0002, State::kQuickStopActive},   // 11
       {State::kOperationEnabled, 0x000F, State::kOperationEnabled},
-      {State::kOperationEnabled, 0x008F, State::kOperationEnabled},    // bit 7 ignored
-      {State::kQuickStopActive, 0x0000, State::kSwitchOnDisabled},     // 12
-      {State::kQuickStopActive, 0x000F, State::kOperationEnabled},     // 16
+      {State::kOperationEnabled, 0x008F, State::kOperationEnabled},  // bit 7 ignored
+      {State::kQuickStopActive, 0x0000, State::kSwitchOnDisabled},   // 12
+      {State::kQuickStopActive, 0x000F, State::kOperationEnabled},   // 16
       {State::kQuickStopActive, 0x0006, State::kQuickStopActive},
-      {State::kFault, 0x0080, State::kSwitchOnDisabled},               // 15
+      {State::kFault, 0x0080, State::kSwitchOnDisabled},  // 15
       {State::kFault, 0x000F, State::kFault},
       {State::kFaultReactionActive, 0x0080, State::kFaultReactionActive},
   };
@@ -57,11 +57,10 @@ TEST(Cia402Device, LeavesFaultOnlyOnARisingEdgeOfBitSevenOnceTheCauseIsGone) {
 }
 
 TEST(Cia402Device, TheMastersNextCommandReachesEveryTargetFromEveryOrdinaryState) {
-  const State ordinary[] = {State::kSwitchOnDisabled, State::kReadyToSwitchOn,
-                            State::kSwitchedOn, State::kOperationEnabled,
-                            State::kQuickStopActive, State::kFault};
-  const State targets[] = {State::kSwitchOnDisabled, State::kReadyToSwitchOn,
-                           State::kSwitchedOn, State::kOperationEnabled};
+  const State ordinary[] = {State::kSwitchOnDisabled, State::kReadyToSwitchOn, State::kSwitchedOn,
+                            State::kOperationEnabled, State::kQuickStopActive, State::kFault};
+  const State targets[] = {State::kSwitchOnDisabled, State::kReadyToSwitchOn, State::kSwitchedOn,
+                           State::kOperationEnabled};
   for (const State start : ordinary) {
     for (const State target : targets) {
       State s = start;

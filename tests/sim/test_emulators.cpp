@@ -2,14 +2,13 @@
 // from the ROBOTIS e-Manual and the Robotiq manual) sent over the pty get the documented answers,
 // the fault switch parser, and `contour-sim emulate` as a program (links, control FIFO, SIGTERM).
 #include <fcntl.h>
+#include <gtest/gtest.h>
 #include <poll.h>
 #include <signal.h>
 #include <stdlib.h>
 #include <sys/wait.h>
 #include <termios.h>
 #include <unistd.h>
-
-#include <gtest/gtest.h>
 
 #include <chrono>
 #include <cmath>
@@ -45,7 +44,9 @@ class Port {
     ::tcsetattr(fd_, TCSANOW, &t);
   }
   ~Port() { ::close(fd_); }
-  void send(const Bytes& b) { ASSERT_EQ(::write(fd_, b.data(), b.size()), static_cast<ssize_t>(b.size())); }
+  void send(const Bytes& b) {
+    ASSERT_EQ(::write(fd_, b.data(), b.size()), static_cast<ssize_t>(b.size()));
+  }
   /// Everything that arrives within `quiet` of the last byte (at most `total`).
   Bytes receive(std::chrono::milliseconds quiet = 100ms, std::chrono::milliseconds total = 1000ms) {
     Bytes out;
@@ -122,12 +123,15 @@ TEST_F(Emulators, DynamixelAnswersTheEManualExamples) {
   EXPECT_EQ(params[0], (Bytes{0xFC, 0x03, 46}));
 
   // Write 512 to Goal Position (116) of ID 1: the e-Manual's OK reply, byte for byte.
-  port.send({0xFF, 0xFF, 0xFD, 0x00, 0x01, 0x09, 0x00, 0x03, 0x74, 0x00, 0x00, 0x02, 0x00, 0x00, 0xCA, 0x89});
-  EXPECT_EQ(port.receive(), (Bytes{0xFF, 0xFF, 0xFD, 0x00, 0x01, 0x04, 0x00, 0x55, 0x00, 0xA1, 0x0C}));
+  port.send({0xFF, 0xFF, 0xFD, 0x00, 0x01, 0x09, 0x00, 0x03, 0x74, 0x00, 0x00, 0x02, 0x00, 0x00,
+             0xCA, 0x89});
+  EXPECT_EQ(port.receive(),
+            (Bytes{0xFF, 0xFF, 0xFD, 0x00, 0x01, 0x04, 0x00, 0x55, 0x00, 0xA1, 0x0C}));
 
   // Sync Read of Present Position (132, 4 bytes) for IDs 1 and 2: one status each, in order,
   // with the ODE arm's motor angles in counts.
-  port.send({0xFF, 0xFF, 0xFD, 0x00, 0xFE, 0x09, 0x00, 0x82, 0x84, 0x00, 0x04, 0x00, 0x01, 0x02, 0xCE, 0xFA});
+  port.send({0xFF, 0xFF, 0xFD, 0x00, 0xFE, 0x09, 0x00, 0x82, 0x84, 0x00, 0x04, 0x00, 0x01, 0x02,
+             0xCE, 0xFA});
   params.clear();
   pk = parse_status(port.receive(), params);
   ASSERT_EQ(pk.size(), 2u);
@@ -137,12 +141,14 @@ TEST_F(Emulators, DynamixelAnswersTheEManualExamples) {
   for (int i = 0; i < 2; ++i) {
     dxl::JointConfig j;
     ASSERT_EQ(params[i].size(), 4u);
-    EXPECT_NEAR(contourd::drivers::bytes::get_i32_le(params[i]), dxl::rad_to_counts(j, 4096, q[i]), 1);
+    EXPECT_NEAR(contourd::drivers::bytes::get_i32_le(params[i]), dxl::rad_to_counts(j, 4096, q[i]),
+                1);
   }
 
   // Torque on (generated vector), then Operating Mode (EEPROM) is refused: access error 7.
   port.send({0xFF, 0xFF, 0xFD, 0x00, 0x01, 0x06, 0x00, 0x03, 0x40, 0x00, 0x01, 0xDB, 0x66});
-  EXPECT_EQ(port.receive(), (Bytes{0xFF, 0xFF, 0xFD, 0x00, 0x01, 0x04, 0x00, 0x55, 0x00, 0xA1, 0x0C}));
+  EXPECT_EQ(port.receive(),
+            (Bytes{0xFF, 0xFF, 0xFD, 0x00, 0x01, 0x04, 0x00, 0x55, 0x00, 0xA1, 0x0C}));
   port.send({0xFF, 0xFF, 0xFD, 0x00, 0x01, 0x06, 0x00, 0x03, 0x0B, 0x00, 0x03, 0x48, 0xE3});
   params.clear();
   pk = parse_status(port.receive(), params);
@@ -152,7 +158,8 @@ TEST_F(Emulators, DynamixelAnswersTheEManualExamples) {
   // A hardware error sets the alert bit and shows in Hardware Error Status (70, read vector).
   emu->apply_fault("servo-error=1:overload");
   std::this_thread::sleep_for(20ms);
-  const Bytes read70{0xFF, 0xFF, 0xFD, 0x00, 0x01, 0x07, 0x00, 0x02, 0x46, 0x00, 0x01, 0x00, 0x3C, 0xA3};
+  const Bytes read70{0xFF, 0xFF, 0xFD, 0x00, 0x01, 0x07, 0x00,
+                     0x02, 0x46, 0x00, 0x01, 0x00, 0x3C, 0xA3};
   port.send(read70);
   params.clear();
   pk = parse_status(port.receive(), params);
@@ -194,7 +201,8 @@ TEST_F(Emulators, Ft300AnswersTheManualsFramesAndStreamsAtOneHundredHertz) {
     stream.insert(stream.end(), b.begin(), b.end());
   }
   ASSERT_GE(stream.size(), 8u);
-  EXPECT_EQ(Bytes(stream.begin(), stream.begin() + 8), (Bytes{0x09, 0x10, 0x01, 0x9A, 0x00, 0x01, 0x21, 0x52}));
+  EXPECT_EQ(Bytes(stream.begin(), stream.begin() + 8),
+            (Bytes{0x09, 0x10, 0x01, 0x9A, 0x00, 0x01, 0x21, 0x52}));
   contourd::drivers::ft300::StreamParser parser;
   std::span<const std::uint8_t> in(stream);
   std::size_t frames = 0;
@@ -225,7 +233,8 @@ TEST_F(Emulators, RejectsUnknownFaultSwitchesAndBadValues) {
   };
   EXPECT_NE(message("melt").find("unknown fault switch 'melt'"), std::string::npos);
   EXPECT_NE(message("arm-drop=2").find("probability must be 0..1"), std::string::npos);
-  EXPECT_NE(message("servo-error=3:melting").find("unknown hardware error 'melting'"), std::string::npos);
+  EXPECT_NE(message("servo-error=3:melting").find("unknown hardware error 'melting'"),
+            std::string::npos);
   EXPECT_NE(message("servo-error=300:overload").find("servo ID must be 0..252"), std::string::npos);
   EXPECT_NE(message("force-offset=1,2").find("expected FX,FY,FZ"), std::string::npos);
   EXPECT_EQ(message("force-offset=1,2,3"), "accepted");
@@ -267,8 +276,9 @@ TEST(ContourSimEmulate, ServesUntilSigtermAndRemovesItsLinks) {
   if (pid == 0) {
     ::dup2(out[1], 1);
     ::close(out[0]);
-    ::execl(CONTOUR_SIM_PATH, "contour-sim", "emulate", "--part", part.c_str(), "--arm", arm.c_str(), "--force",
-            force.c_str(), "--control", fifo.c_str(), "--seed", "3", static_cast<char*>(nullptr));
+    ::execl(CONTOUR_SIM_PATH, "contour-sim", "emulate", "--part", part.c_str(), "--arm",
+            arm.c_str(), "--force", force.c_str(), "--control", fifo.c_str(), "--seed", "3",
+            static_cast<char*>(nullptr));
     ::_exit(127);
   }
   ::close(out[1]);

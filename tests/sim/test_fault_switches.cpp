@@ -179,15 +179,15 @@ TEST(FaultSwitches, SwitchesForDevicesTheCellDoesNotRunAreRefused) {
   };
   FaultTargets serial_only;
   serial_only.arm_line = true;
-  EXPECT_TRUE(refused("force-hangup", serial_only,
-                      "fault force-hangup: that emulator is not running"));
+  EXPECT_TRUE(
+      refused("force-hangup", serial_only, "fault force-hangup: that emulator is not running"));
   EXPECT_TRUE(refused("can-drop=0.1", serial_only, "fault can-drop: no CAN bus is emulated"));
   EXPECT_TRUE(refused("ati-silent", serial_only, "no CAN bus is emulated"));
 
   FaultTargets bus_without_nodes;
   bus_without_nodes.can_bus = true;
-  EXPECT_TRUE(refused("ati-silent", bus_without_nodes,
-                      "fault ati-silent: no ATI box is on the bus"));
+  EXPECT_TRUE(
+      refused("ati-silent", bus_without_nodes, "fault ati-silent: no ATI box is on the bus"));
   EXPECT_TRUE(refused("can-silent=1", bus_without_nodes,
                       "fault can-silent: no CANopen drives are on the bus"));
   EXPECT_EQ(refusal("can-bus-off=1", bus_without_nodes), "accepted");

@@ -1,4 +1,7 @@
 // The part reader, polygon geometry and contour scoring.
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <filesystem>
 #include <limits>
@@ -7,9 +10,6 @@
 #include <stdexcept>
 #include <string>
 #include <vector>
-
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
 
 #include "contourd/part/contour_csv.hpp"
 #include "contourd/part/part.hpp"
@@ -81,12 +81,14 @@ TEST(PartFile, RejectsCollinearOnlyVertices) {
 
 TEST(PartFile, RejectsSelfIntersection) {
   // A bow tie.
-  EXPECT_THAT(rejection(part_json("[[0,0],[10,10],[10,0],[0,10]]")), HasSubstr("intersects itself"));
+  EXPECT_THAT(rejection(part_json("[[0,0],[10,10],[10,0],[0,10]]")),
+              HasSubstr("intersects itself"));
   // A vertex touching another edge.
   EXPECT_THAT(rejection(part_json("[[0,0],[20,0],[20,20],[10,0],[0,20]]")),
               HasSubstr("intersects itself"));
   // An edge folding back on its neighbour.
-  EXPECT_THAT(rejection(part_json("[[0,0],[20,0],[10,0],[10,10]]")), HasSubstr("intersects itself"));
+  EXPECT_THAT(rejection(part_json("[[0,0],[20,0],[10,0],[10,10]]")),
+              HasSubstr("intersects itself"));
 }
 
 TEST(PartFile, ReversesAClockwiseOutlineAndSaysSo) {
@@ -105,7 +107,8 @@ TEST(PartFile, RejectsNonFiniteAndNonNumericValues) {
               HasSubstr("pose x_mm is not a number"));
   // Non-finite values reaching make_part() directly.
   const double nan = std::numeric_limits<double>::quiet_NaN();
-  EXPECT_THROW((void)make_part("n", {{0, 0}, {nan, 0}, {0, 0.01}}, 0.01, {}, 0.0), std::invalid_argument);
+  EXPECT_THROW((void)make_part("n", {{0, 0}, {nan, 0}, {0, 0.01}}, 0.01, {}, 0.0),
+               std::invalid_argument);
   EXPECT_THROW((void)make_part("n", {{0, 0}, {0.01, 0}, {0, 0.01}}, 0.01, {nan, 0}, 0.0),
                std::invalid_argument);
 }
@@ -147,7 +150,8 @@ TEST(PartFile, MissingFileThrowsNamingIt) {
 
 const std::vector<Vec2> kSquare{{-0.03, -0.03}, {0.03, -0.03}, {0.03, 0.03}, {-0.03, 0.03}};
 // An L: concave corner at (0.03, 0.03).
-const std::vector<Vec2> kEll{{0, 0}, {0.08, 0}, {0.08, 0.03}, {0.03, 0.03}, {0.03, 0.07}, {0, 0.07}};
+const std::vector<Vec2> kEll{{0, 0},       {0.08, 0},    {0.08, 0.03},
+                             {0.03, 0.03}, {0.03, 0.07}, {0, 0.07}};
 
 TEST(Geometry, ClosestPointOnTheSquare) {
   const OutlinePoint c = closest_point_on_outline(kSquare, {0.05, 0.01});
@@ -166,7 +170,8 @@ TEST(Geometry, SignedDistanceIsNegativeInside) {
   EXPECT_NEAR(signed_distance(kSquare, {0.031, 0.0}), 0.001, 1e-15);
   // In the L's notch (outside, near the concave corner).
   EXPECT_NEAR(signed_distance(kEll, {0.05, 0.05}), 0.02, 1e-15);
-  EXPECT_NEAR(signed_distance(kEll, {0.02, 0.02}), -std::hypot(0.01, 0.01), 1e-15);  // concave corner
+  EXPECT_NEAR(signed_distance(kEll, {0.02, 0.02}), -std::hypot(0.01, 0.01),
+              1e-15);  // concave corner
 }
 
 TEST(Geometry, PointInPolygonHandlesConcaveParts) {
@@ -186,8 +191,8 @@ TEST(Geometry, PerimeterAreaAndCentroid) {
   EXPECT_NEAR(c.y, 0.0, 1e-15);
   EXPECT_TRUE(point_in_polygon(kEll, interior_point(kEll)));
   // A thin C whose centroid is outside it still gets an interior point.
-  const std::vector<Vec2> c_shape{{0, 0}, {0.05, 0}, {0.05, 0.005}, {0.005, 0.005},
-                                  {0.005, 0.045}, {0.05, 0.045}, {0.05, 0.05}, {0, 0.05}};
+  const std::vector<Vec2> c_shape{{0, 0},         {0.05, 0},     {0.05, 0.005}, {0.005, 0.005},
+                                  {0.005, 0.045}, {0.05, 0.045}, {0.05, 0.05},  {0, 0.05}};
   EXPECT_FALSE(point_in_polygon(c_shape, centroid(c_shape)));
   EXPECT_TRUE(point_in_polygon(c_shape, interior_point(c_shape)));
 }
@@ -206,10 +211,16 @@ std::vector<Vec2> around_square(double offset_m, double step_m, double share = 1
   for (double s = 0.0; s <= total + 1e-12; s += step_m) {
     double u = std::fmod(s + h, 4.0 * side);  // start at (h, 0) on the right edge
     Vec2 p;
-    if (u < side) p = {h, -h + u};
-    else if ((u -= side) < side) p = {h - u, h};
-    else if ((u -= side) < side) p = {-h, h - u};
-    else { u -= side; p = {-h + u, -h}; }
+    if (u < side)
+      p = {h, -h + u};
+    else if ((u -= side) < side)
+      p = {h - u, h};
+    else if ((u -= side) < side)
+      p = {-h, h - u};
+    else {
+      u -= side;
+      p = {-h + u, -h};
+    }
     pts.push_back(p);
   }
   return pts;
@@ -258,7 +269,7 @@ TEST(Score, NoisyPointsGiveTheirRms) {
     if (std::abs(std::abs(p.x) - std::abs(p.y)) < 0.002) continue;  // skip corners
     const double d = noise(rng);
     moved.push_back(std::abs(p.x) > std::abs(p.y) ? Vec2{p.x + (p.x > 0 ? d : -d), p.y}
-                                                   : Vec2{p.x, p.y + (p.y > 0 ? d : -d)});
+                                                  : Vec2{p.x, p.y + (p.y > 0 ? d : -d)});
   }
   const ContourScore s = score_contour(square_part(), moved);
   EXPECT_NEAR(s.rms_m, 0.0002, 0.00003);
@@ -280,7 +291,8 @@ TEST(Score, NoPointsScoreNothing) {
 namespace contourd::sim {
 namespace {
 
-std::string csv_rejection(const std::string& text, std::string_view x = "x_mm", std::string_view y = "y_mm") {
+std::string csv_rejection(const std::string& text, std::string_view x = "x_mm",
+                          std::string_view y = "y_mm") {
   try {
     (void)parse_contour_csv(text, "c.csv", x, y);
   } catch (const std::invalid_argument& e) {
@@ -305,7 +317,8 @@ TEST(ContourCsv, ReadsTheExportColumnsInMetres) {
 TEST(ContourCsv, RejectsBadFilesWithTheLineNumber) {
   EXPECT_THAT(csv_rejection(""), HasSubstr("no header"));
   EXPECT_THAT(csv_rejection("seq,t_s,x,y\n"), HasSubstr("c.csv:1: header has no column \"x_mm\""));
-  EXPECT_THAT(csv_rejection("seq,x_mm,y_mm\n0,1,2\n1,2\n"), HasSubstr("c.csv:3: expected 3 fields, got 2"));
+  EXPECT_THAT(csv_rejection("seq,x_mm,y_mm\n0,1,2\n1,2\n"),
+              HasSubstr("c.csv:3: expected 3 fields, got 2"));
   EXPECT_THAT(csv_rejection("seq,x_mm,y_mm\n0,1,2\n1,2,zz\n"),
               HasSubstr("c.csv:3: field \"y_mm\" is not a finite number: \"zz\""));
   EXPECT_THAT(csv_rejection("seq,x_mm,y_mm\n0,1e999,2\n"), HasSubstr("c.csv:2:"));

@@ -1,4 +1,7 @@
 // The SimBackend as a device backend: lifecycle, fault hooks, determinism, no allocation.
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
 #include <atomic>
 #include <cmath>
 #include <cstdlib>
@@ -6,9 +9,6 @@
 #include <numbers>
 #include <thread>
 #include <vector>
-
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
 
 #include "sim_fixture.hpp"
 
@@ -50,9 +50,9 @@ using namespace contourd::sim::testing;
 using drivers::DeviceState;
 using drivers::ForceReading;
 using drivers::JointState;
+using ::testing::HasSubstr;
 using tracker::JointVector;
 using tracker::Kinematics;
-using ::testing::HasSubstr;
 
 constexpr double kTraceZ_m = 0.010;
 
@@ -212,7 +212,7 @@ TEST(SimBackend, MovingThePartMovesItsContactAndItsGroundTruth) {
   sim->move_part(0.0, 0.0, std::numbers::pi / 2);
   sim->advance(0.001);
   const Part turned = sim->true_part();
-  EXPECT_NEAR(turned.outline_m[0].x, 0.0315, 1e-12);   // (-30, -30) + 1.5 -> (31.5, -30)
+  EXPECT_NEAR(turned.outline_m[0].x, 0.0315, 1e-12);  // (-30, -30) + 1.5 -> (31.5, -30)
   EXPECT_NEAR(turned.outline_m[0].y, -0.030, 1e-12);
 }
 
@@ -326,8 +326,8 @@ Record scripted_run(std::uint64_t seed) {
       JointState js;
       EXPECT_TRUE(sim->force_sensor().read(f));
       EXPECT_TRUE(sim->arm().read(js));
-      rec.values.insert(rec.values.end(), {f.fx_n, f.fy_n, f.fz_n, f.tz_nm, f.t_s,
-                                           static_cast<double>(f.seq)});
+      rec.values.insert(rec.values.end(),
+                        {f.fx_n, f.fy_n, f.fz_n, f.tz_nm, f.t_s, static_cast<double>(f.seq)});
       for (std::size_t j = 0; j < js.count; ++j) rec.values.push_back(js.position_rad[j]);
       rec.values.push_back(sim->true_tip_position_m().x);
     }

@@ -1,9 +1,9 @@
 // The extruded part mesh: triangulation of concave outlines, outward normals, closed surface.
+#include <gtest/gtest.h>
+
 #include <array>
 #include <cmath>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "contourd/part/part.hpp"
 #include "mesh.hpp"  // sim/src: internal to contourd::sim
@@ -25,9 +25,16 @@ double triangle_area(const std::vector<Vec2>& p, const std::vector<int>& t) {
 
 TEST(SimMesh, TriangulatesConcaveAndFlatVertexOutlines) {
   const std::vector<std::vector<Vec2>> shapes{
-      {{0, 0}, {0.08, 0}, {0.08, 0.03}, {0.03, 0.03}, {0.03, 0.07}, {0, 0.07}},            // L
-      {{0, 0}, {0.02, 0}, {0.04, 0}, {0.04, 0.04}, {0, 0.04}},                             // flat vertex
-      {{0, 0}, {0.05, 0}, {0.05, 0.05}, {0.04, 0.05}, {0.04, 0.01}, {0.01, 0.01}, {0.01, 0.05}, {0, 0.05}},  // U
+      {{0, 0}, {0.08, 0}, {0.08, 0.03}, {0.03, 0.03}, {0.03, 0.07}, {0, 0.07}},  // L
+      {{0, 0}, {0.02, 0}, {0.04, 0}, {0.04, 0.04}, {0, 0.04}},                   // flat vertex
+      {{0, 0},
+       {0.05, 0},
+       {0.05, 0.05},
+       {0.04, 0.05},
+       {0.04, 0.01},
+       {0.01, 0.01},
+       {0.01, 0.05},
+       {0, 0.05}},  // U
   };
   for (const auto& s : shapes) {
     const auto t = triangulate(s);
@@ -37,7 +44,8 @@ TEST(SimMesh, TriangulatesConcaveAndFlatVertexOutlines) {
 }
 
 TEST(SimMesh, ExtrusionIsClosedWithOutwardNormals) {
-  const std::vector<Vec2> ell{{0, 0}, {0.08, 0}, {0.08, 0.03}, {0.03, 0.03}, {0.03, 0.07}, {0, 0.07}};
+  const std::vector<Vec2> ell{{0, 0},       {0.08, 0},    {0.08, 0.03},
+                              {0.03, 0.03}, {0.03, 0.07}, {0, 0.07}};
   const double h = 0.025;
   const Mesh m = extrude(ell, h);
   // Divergence theorem: sum over faces of (centroid . normal) * area / 3 = volume, positive only
@@ -51,7 +59,8 @@ TEST(SimMesh, ExtrusionIsClosedWithOutwardNormals) {
     const auto a = v(0), b = v(1), c = v(2);
     // a . (b x c) / 6 is the signed volume of the tetrahedron with the origin.
     volume += (a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0]) +
-               a[2] * (b[0] * c[1] - b[1] * c[0])) / 6.0;
+               a[2] * (b[0] * c[1] - b[1] * c[0])) /
+              6.0;
   }
   EXPECT_NEAR(volume, signed_area(ell) * h, 1e-15);
   // Every edge is shared by exactly two triangles, once in each direction: closed and oriented.

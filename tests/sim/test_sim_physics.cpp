@@ -2,12 +2,12 @@
 // static push reads the contact spring force and deflects the tip by C(q) F, the sensor's bias
 // and noise are as configured, friction tilts the force by atan(mu), and the defaults shrink an
 // uncompensated outline as the issue requires.
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <cstdio>
 #include <numbers>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "sim_fixture.hpp"
 
@@ -105,12 +105,15 @@ TEST(SimPhysics, RoundingAConvexEdgeKeepsContactAndTurnsTheForce) {
   const Vec2 corner{0.03, 0.03};
   const double radius_m = o.arm.tip_radius_m - 0.0006;
   const double speed_m_s = 0.010;
-  auto on_arc = [&](double a) { return Vec3{corner.x + radius_m * std::cos(a), corner.y + radius_m * std::sin(a), kTraceZ_m}; };
+  auto on_arc = [&](double a) {
+    return Vec3{corner.x + radius_m * std::cos(a), corner.y + radius_m * std::sin(a), kTraceZ_m};
+  };
   // Start below the arc on the right wall, pressed in.
   const Vec3 start{corner.x + radius_m, corner.y - 0.005, kTraceZ_m};
   JointVector q = measured(*sim);
   q = move_line(*sim, kin, q, kin.tip_position(q), {start.x + 0.004, start.y, 0.06}, 0.2, 0.0);
-  q = move_line(*sim, kin, q, {start.x + 0.004, start.y, 0.06}, {start.x + 0.004, start.y, kTraceZ_m}, 0.1, 0.3);
+  q = move_line(*sim, kin, q, {start.x + 0.004, start.y, 0.06},
+                {start.x + 0.004, start.y, kTraceZ_m}, 0.1, 0.3);
   q = move_line(*sim, kin, q, {start.x + 0.004, start.y, kTraceZ_m}, start, 0.01, 0.3);
   q = move_line(*sim, kin, q, start, on_arc(-0.0), speed_m_s, 0.0);
   const int ticks = static_cast<int>(radius_m * std::numbers::pi / 2 / (speed_m_s * 0.001));
@@ -131,7 +134,7 @@ TEST(SimPhysics, RoundingAConvexEdgeKeepsContactAndTurnsTheForce) {
   // The force turned from the right wall's normal (0) toward the top wall's (pi/2); the tip lags
   // the set-point (the arm is softer along x), so it ends part-way round the edge.
   EXPECT_GT(last_angle, 0.7);
-  EXPECT_LT(max_step_rad, 0.05);        // no jumps: about 0.2 mm/s of turn per tick
+  EXPECT_LT(max_step_rad, 0.05);  // no jumps: about 0.2 mm/s of turn per tick
 }
 
 TEST(SimPhysics, ServoRespectsTheVelocityLimit) {
@@ -168,7 +171,8 @@ JointVector push_wall(SimBackend& sim, const Kinematics& kin, Vec2 p_wall, Vec2 
   const Vec3 now = kin.tip_position(q);
   q = move_line(sim, kin, q, now, {now.x, now.y, kSafeZ_m}, 0.1, 0.0);
   q = move_line(sim, kin, q, {now.x, now.y, kSafeZ_m}, {outside.x, outside.y, kSafeZ_m}, 0.2, 0.0);
-  q = move_line(sim, kin, q, {outside.x, outside.y, kSafeZ_m}, {outside.x, outside.y, kTraceZ_m}, 0.1, 0.8);
+  q = move_line(sim, kin, q, {outside.x, outside.y, kSafeZ_m}, {outside.x, outside.y, kTraceZ_m},
+                0.1, 0.8);
   const Mat2 c = kin.compliance_xy(q);
   const double c_nn = n_in.dot(c * n_in);
   double depth_m = force_n * c_nn;
@@ -193,7 +197,9 @@ TEST(SimPhysics, StaticPushReadsTheContactSpringAndDeflectsTheTipByComplianceTim
   auto sim = make_sim_backend(o);
   activate(*sim);
   const Kinematics kin(o.arm);
-  struct Case { Vec2 p_wall, n_in; };
+  struct Case {
+    Vec2 p_wall, n_in;
+  };
   // Right wall (pushing toward the base: radial), top wall (tangential).
   for (const Case& c : {Case{{0.03, 0.0}, {-1, 0}}, Case{{0.0, 0.03}, {0, -1}}}) {
     double f_n = 0.0;
@@ -237,7 +243,9 @@ TEST(SimPhysics, DefaultsShrinkAnUncompensatedSquareByAtLeastAHalfMillimetreMore
   const double r = o.arm.tip_radius_m;
   double sum_x = 0.0, sum_y = 0.0, sum_comp = 0.0;
   int n_x = 0, n_y = 0;
-  struct Case { Vec2 p_wall, n_in; };
+  struct Case {
+    Vec2 p_wall, n_in;
+  };
   std::vector<Case> cases;
   for (double s : {-0.02, 0.0, 0.02}) {
     cases.push_back({{0.03, s}, {-1, 0}});
@@ -249,8 +257,9 @@ TEST(SimPhysics, DefaultsShrinkAnUncompensatedSquareByAtLeastAHalfMillimetreMore
     double f_n = 0.0;
     const JointVector q = push_wall(*sim, kin, c.p_wall, c.n_in, 3.0, &f_n);
     ASSERT_NEAR(f_n, 3.0, 0.05) << "wall point " << c.p_wall.x << ", " << c.p_wall.y << " tip "
-                                << sim->true_tip_position_m().x << ", " << sim->true_tip_position_m().y
-                                << ", " << sim->true_tip_position_m().z;
+                                << sim->true_tip_position_m().x << ", "
+                                << sim->true_tip_position_m().y << ", "
+                                << sim->true_tip_position_m().z;
     const Vec3 fk = kin.tip_position(q);
     const Vec2 raw = fk.xy() + c.n_in * r;
     const double shrink_m = -signed_distance(part.outline_m, raw);
@@ -263,9 +272,10 @@ TEST(SimPhysics, DefaultsShrinkAnUncompensatedSquareByAtLeastAHalfMillimetreMore
   }
   const double mean_x = sum_x / n_x, mean_y = sum_y / n_y;
   const double mean = (sum_x + sum_y) / (n_x + n_y);
-  std::printf("uncompensated shrink at 3 N: mean %.3f mm, x walls (radial) %.3f mm, y walls %.3f mm; "
-              "compensated mean |error| %.4f mm\n",
-              mean * 1e3, mean_x * 1e3, mean_y * 1e3, sum_comp / (n_x + n_y) * 1e3);
+  std::printf(
+      "uncompensated shrink at 3 N: mean %.3f mm, x walls (radial) %.3f mm, y walls %.3f mm; "
+      "compensated mean |error| %.4f mm\n",
+      mean * 1e3, mean_x * 1e3, mean_y * 1e3, sum_comp / (n_x + n_y) * 1e3);
   EXPECT_GE(mean, 0.0006);
   EXPECT_GT(mean_x, mean_y);
   // Compensation with the model's C(q) recovers the wall to within the contact penetration and
@@ -293,8 +303,11 @@ TEST(SimPhysics, SensorBiasNoiseRateAndQuantisationAreAsConfigured) {
     if (r.seq == last_seq) continue;
     last_seq = r.seq;
     ++n;
-    sx += r.fx_n; sy += r.fy_n; sz += r.fz_n;
-    sxx += r.fx_n * r.fx_n; syy += r.fy_n * r.fy_n;
+    sx += r.fx_n;
+    sy += r.fy_n;
+    sz += r.fz_n;
+    sxx += r.fx_n * r.fx_n;
+    syy += r.fy_n * r.fy_n;
     for (double v : {r.fx_n, r.fy_n, r.fz_n})
       quantised = quantised && std::abs(v / 0.01 - std::round(v / 0.01)) < 1e-6;
   }
@@ -365,8 +378,8 @@ TEST(SimPhysics, FrictionTiltsTheForceByAtanMuWhenSliding) {
       }
     }
     const double tilt_rad = std::atan(sum_ratio / n);
-    std::printf("mu %.1f: force tilt %.2f deg (atan mu = %.2f deg)\n", mu, tilt_rad * 180 / std::numbers::pi,
-                std::atan(mu) * 180 / std::numbers::pi);
+    std::printf("mu %.1f: force tilt %.2f deg (atan mu = %.2f deg)\n", mu,
+                tilt_rad * 180 / std::numbers::pi, std::atan(mu) * 180 / std::numbers::pi);
     EXPECT_NEAR(tilt_rad, std::atan(mu), 1.0 * std::numbers::pi / 180.0);
   }
 }

@@ -1,12 +1,12 @@
 // Closed-loop traces: the tracker against the ODE cell in lock-step (write -> advance(1 ms) ->
 // read), the three sample parts in both modes, default options (noise, bias, friction on).
 // Asserts closure, the compensated error bounds and the raw shrink the issue asks for.
+#include <gtest/gtest.h>
+
 #include <cstdio>
 #include <string>
 #include <tuple>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "contourd/sim/trace_run.hpp"
 #include "contourd/tracker/params.hpp"
@@ -32,7 +32,8 @@ struct TraceCase {
 };
 
 std::string case_name(const ::testing::TestParamInfo<TraceCase>& info) {
-  std::string n = info.param.part + (info.param.mode == Mode::kStepwise ? "_stepwise" : "_continuous");
+  std::string n =
+      info.param.part + (info.param.mode == Mode::kStepwise ? "_stepwise" : "_continuous");
   for (char& c : n)
     if (c == '-') c = '_';
   return n;
@@ -66,12 +67,13 @@ TEST_P(SimTrace, ClosesWithinTheErrorBoundsAndTheRawOutlineShrinks) {
   const Part truth = sim->true_part();
   const ContourScore sc = score_contour(truth, comp);
   const ContourScore sr = score_contour(truth, raw);
-  std::printf("%-10s %-10s points %4zu  comp rms %.3f max %.3f mean %+.3f cov %.1f%%  raw rms %.3f "
-              "mean %+.3f  closed %d  sim %.1f s wall %.2f s (%.0fx)  max|F| %.2f N  end %s\n",
-              tc.part.c_str(), tc.mode == Mode::kStepwise ? "stepwise" : "continuous", run.points.size(),
-              sc.rms_m * 1e3, sc.max_m * 1e3, sc.mean_signed_m * 1e3, sc.coverage * 100, sr.rms_m * 1e3,
-              sr.mean_signed_m * 1e3, run.closed, run.sim_time_s, run.wall_time_s,
-              run.sim_time_s / run.wall_time_s, run.max_force_n, tracker::to_string(run.phase));
+  std::printf(
+      "%-10s %-10s points %4zu  comp rms %.3f max %.3f mean %+.3f cov %.1f%%  raw rms %.3f "
+      "mean %+.3f  closed %d  sim %.1f s wall %.2f s (%.0fx)  max|F| %.2f N  end %s\n",
+      tc.part.c_str(), tc.mode == Mode::kStepwise ? "stepwise" : "continuous", run.points.size(),
+      sc.rms_m * 1e3, sc.max_m * 1e3, sc.mean_signed_m * 1e3, sc.coverage * 100, sr.rms_m * 1e3,
+      sr.mean_signed_m * 1e3, run.closed, run.sim_time_s, run.wall_time_s,
+      run.sim_time_s / run.wall_time_s, run.max_force_n, tracker::to_string(run.phase));
   for (const auto& m : run.messages) std::printf("    %s\n", m.c_str());
 
   EXPECT_TRUE(run.closed);

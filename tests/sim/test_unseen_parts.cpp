@@ -8,6 +8,7 @@
 // 95 %) where the current code meets them; where it does not, the case is in the DISABLED_
 // instantiation at the bottom with the reason, and tests/sim/EVALUATION.md has the diagnosis and
 // the reproduction command (scripts/evaluate-parts covers many more parts and set-ups).
+#include <gtest/gtest.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -18,8 +19,6 @@
 #include <ostream>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "contourd/part/part.hpp"
 #include "contourd/sim/sim.hpp"
@@ -56,11 +55,13 @@ std::string case_name(const ::testing::TestParamInfo<UnseenCase>& info) {
 
 /// Writes the part with the generator (stdlib Python) into a fresh directory and loads it.
 Part generate_part(const std::string& part_class, int seed) {
-  const auto dir = std::filesystem::temp_directory_path() /
-                   ("contourd-unseen-" + std::to_string(::getpid()) + "-" + part_class + "-" + std::to_string(seed));
+  const auto dir =
+      std::filesystem::temp_directory_path() / ("contourd-unseen-" + std::to_string(::getpid()) +
+                                                "-" + part_class + "-" + std::to_string(seed));
   std::filesystem::create_directories(dir);
   const std::string cmd = std::string("'") + CONTOURD_MAKE_TEST_PARTS + "' --out '" + dir.string() +
-                          "' --classes " + part_class + " --seed " + std::to_string(seed) + " --count 1";
+                          "' --classes " + part_class + " --seed " + std::to_string(seed) +
+                          " --count 1";
   const int rc = std::system(cmd.c_str());
   if (rc == -1 || !WIFEXITED(rc) || WEXITSTATUS(rc) != 0)
     throw std::runtime_error("make-test-parts failed: " + cmd);
@@ -102,11 +103,14 @@ TEST_P(UnseenPart, ClosesWithinTheAccuracyTargetsFromAUserStart) {
   std::vector<Vec2> comp;
   for (const auto& pt : run.points) comp.push_back(pt.p_m);
   const ContourScore sc = score_contour(sim->true_part(), comp);
-  std::printf("%s-s%d: start (%.1f, %.1f) mm, %zu points, rms %.3f max %.3f mean %+.3f mm, coverage %.1f %%, "
-              "closed %d, sim %.1f s, wall %.2f s, end %s fault %s\n",
-              tc.part_class.c_str(), tc.seed, req.start_m.x * 1e3, req.start_m.y * 1e3, run.points.size(),
-              sc.rms_m * 1e3, sc.max_m * 1e3, sc.mean_signed_m * 1e3, sc.coverage * 100.0, run.closed,
-              run.sim_time_s, run.wall_time_s, tracker::to_string(run.phase), tracker::to_string(run.fault));
+  std::printf(
+      "%s-s%d: start (%.1f, %.1f) mm, %zu points, rms %.3f max %.3f mean %+.3f mm, coverage %.1f "
+      "%%, "
+      "closed %d, sim %.1f s, wall %.2f s, end %s fault %s\n",
+      tc.part_class.c_str(), tc.seed, req.start_m.x * 1e3, req.start_m.y * 1e3, run.points.size(),
+      sc.rms_m * 1e3, sc.max_m * 1e3, sc.mean_signed_m * 1e3, sc.coverage * 100.0, run.closed,
+      run.sim_time_s, run.wall_time_s, tracker::to_string(run.phase),
+      tracker::to_string(run.fault));
   for (const auto& m : run.messages) std::printf("    %s\n", m.c_str());
 
   EXPECT_EQ(run.fault, tracker::FaultCode::kNone);

@@ -41,9 +41,7 @@ void AnalyticCell::reset(const JointVector& q) {
   step(0.0, q, false);
 }
 
-double AnalyticCell::signed_distance_m(Vec2 p) const {
-  return sim::signed_distance(outline_, p);
-}
+double AnalyticCell::signed_distance_m(Vec2 p) const { return sim::signed_distance(outline_, p); }
 
 int AnalyticCell::find_contacts(Vec2 p, Contact* out, int max) const {
   if (!present_ || tip_.z >= height_m_) return 0;
@@ -137,7 +135,8 @@ void AnalyticCell::solve_tip(Vec2 p0, const Mat2& c_model) {
       anchored_ = true;
       anchor_ = p;
     } else if (e0.nc != contacts_prev_) {
-      const double ft_prev = std::clamp(f_fric_prev_.dot(e0.t), -opt_.mu * e0.n_sum, opt_.mu * e0.n_sum);
+      const double ft_prev =
+          std::clamp(f_fric_prev_.dot(e0.t), -opt_.mu * e0.n_sum, opt_.mu * e0.n_sum);
       anchor_ = p + e0.t * (ft_prev / kt);
     }
   }
@@ -196,7 +195,8 @@ void AnalyticCell::step(double dt_s, const JointVector& q_cmd, bool command_vali
     for (int k = 0; k < sub; ++k) {
       for (std::size_t i = 0; i < q_motor_.n; ++i) {
         const double v = arm_.spec().joints[i].velocity_limit_rad_s * opt_.velocity_scale;
-        const double acc = w * w * (q_cmd[i] - q_motor_[i]) - 2.0 * opt_.servo_damping_ratio * w * qd_motor_[i];
+        const double acc =
+            w * w * (q_cmd[i] - q_motor_[i]) - 2.0 * opt_.servo_damping_ratio * w * qd_motor_[i];
         qd_motor_[i] = std::clamp(qd_motor_[i] + acc * h, -v, v);
         q_motor_[i] += qd_motor_[i] * h;
       }
@@ -301,11 +301,16 @@ ScenarioResult run_scenario(const tracker::Kinematics& arm, const tracker::Track
   r.band_share = r.stats.trace_samples > 0
                      ? static_cast<double>(r.stats.trace_samples_in_band) / r.stats.trace_samples
                      : 0.0;
-  r.mean_speed_m_s = r.stats.tracing_time_s > 0.0 ? r.stats.path_length_m / r.stats.tracing_time_s : 0.0;
+  r.mean_speed_m_s =
+      r.stats.tracing_time_s > 0.0 ? r.stats.path_length_m / r.stats.tracing_time_s : 0.0;
   return r;
 }
 
-const char* mode_name(tracker::Mode m) { return m == tracker::Mode::kStepwise ? "stepwise" : "continuous"; }
-const char* direction_name(tracker::Direction d) { return d == tracker::Direction::kCw ? "cw" : "ccw"; }
+const char* mode_name(tracker::Mode m) {
+  return m == tracker::Mode::kStepwise ? "stepwise" : "continuous";
+}
+const char* direction_name(tracker::Direction d) {
+  return d == tracker::Direction::kCw ? "cw" : "ccw";
+}
 
 }  // namespace contourd::test

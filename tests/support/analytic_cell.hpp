@@ -20,7 +20,7 @@ using tracker::Vec2;
 using tracker::Vec3;
 
 struct AnalyticCellOptions {
-  double contact_stiffness_n_per_m = 2.0e5;     ///< normal spring of the tip against a wall (200 N/mm)
+  double contact_stiffness_n_per_m = 2.0e5;  ///< normal spring of the tip against a wall (200 N/mm)
   double tangential_stiffness_n_per_m = 2.0e5;  ///< stick spring of the friction contact
   double mu = 0.0;                              ///< Coulomb friction coefficient
   double noise_sigma_n = 0.05;                  ///< per-axis force noise (the ODE cell's figure)
@@ -32,7 +32,7 @@ struct AnalyticCellOptions {
   /// stop, like a compliant arm) instead of the first-order lag.
   double servo_natural_hz = 0.0;
   double servo_damping_ratio = 0.3;
-  double compliance_scale = 1.0;                ///< the true compliance relative to the model's
+  double compliance_scale = 1.0;  ///< the true compliance relative to the model's
   std::uint64_t seed = 1;
 };
 
@@ -50,12 +50,12 @@ class AnalyticCell {
   [[nodiscard]] tracker::TrackerInput input() const;
 
   [[nodiscard]] double time_s() const { return t_s_; }
-  [[nodiscard]] Vec3 tip_m() const { return tip_; }          ///< true tip centre
+  [[nodiscard]] Vec3 tip_m() const { return tip_; }  ///< true tip centre
   [[nodiscard]] Vec2 force_on_probe_n() const { return f_probe_; }
   [[nodiscard]] bool in_contact() const { return in_contact_; }
   [[nodiscard]] bool collided() const { return collided_; }  ///< tip centre ever inside the part
   [[nodiscard]] const std::vector<Vec2>& outline() const { return outline_; }
-  [[nodiscard]] double signed_distance_m(Vec2 p) const;     ///< to the outline, + outside
+  [[nodiscard]] double signed_distance_m(Vec2 p) const;  ///< to the outline, + outside
   [[nodiscard]] const JointVector& q_motor() const { return q_motor_; }
   [[nodiscard]] bool part_present() const { return present_; }
 
@@ -71,8 +71,8 @@ class AnalyticCell {
 
  private:
   struct Contact {
-    Vec2 n;       // unit, out of the part toward the tip centre
-    double gap;   // distance of the tip centre from the feature (signed for faces)
+    Vec2 n;      // unit, out of the part toward the tip centre
+    double gap;  // distance of the tip centre from the feature (signed for faces)
     bool vertex;
   };
   struct Eval {
@@ -119,7 +119,7 @@ class AnalyticCell {
 /// A closed-loop run of the tracker against the cell, lock-step at 1 kHz.
 struct RunStats {
   std::vector<tracker::ContourPoint> points;
-  std::vector<std::string> messages;     ///< every transition message, "phase: message"
+  std::vector<std::string> messages;  ///< every transition message, "phase: message"
   tracker::Phase phase = tracker::Phase::kIdle;
   tracker::FaultCode fault = tracker::FaultCode::kNone;
   bool closed = false;
@@ -127,12 +127,12 @@ struct RunStats {
   double approach_time_s = 0.0;
   double tracing_time_s = 0.0;
   double path_length_m = 0.0;
-  std::size_t trace_samples = 0;         ///< force samples while in kTrace and in contact
+  std::size_t trace_samples = 0;  ///< force samples while in kTrace and in contact
   std::size_t trace_samples_in_band = 0;
-  double max_force_n = 0.0;              ///< largest true contact force while tracing
-  Vec3 tip_at_fault_m;                   ///< true tip when the fault (or closure) was raised
-  double gap_at_fault_m = 0.0;           ///< tip centre's distance from the outline then
-  Vec3 tip_end_m;                        ///< true tip at the end
+  double max_force_n = 0.0;     ///< largest true contact force while tracing
+  Vec3 tip_at_fault_m;          ///< true tip when the fault (or closure) was raised
+  double gap_at_fault_m = 0.0;  ///< tip centre's distance from the outline then
+  Vec3 tip_end_m;               ///< true tip at the end
   double gap_end_m = 0.0;
   bool collided = false;
   double mu_estimate = 0.0;
@@ -141,7 +141,8 @@ struct RunStats {
 /// Runs until done/fault/idle or t_max. `on_tick` (optional) runs after each cell step with the
 /// tracker output, e.g. to inject faults.
 template <typename OnTick>
-RunStats run_closed_loop(tracker::Tracker& tr, AnalyticCell& cell, double t_max_s, OnTick&& on_tick);
+RunStats run_closed_loop(tracker::Tracker& tr, AnalyticCell& cell, double t_max_s,
+                         OnTick&& on_tick);
 RunStats run_closed_loop(tracker::Tracker& tr, AnalyticCell& cell, double t_max_s);
 
 /// Loads a sample part from sim/parts/<name>.json (the table-frame outline and height).
@@ -167,15 +168,15 @@ struct Scenario {
   tracker::Mode mode = tracker::Mode::kContinuous;
   tracker::Direction direction = tracker::Direction::kCw;
   tracker::TraceRequest request;
-  Vec2 part_offset_m;          ///< moves the part from its file pose
+  Vec2 part_offset_m;  ///< moves the part from its file pose
   AnalyticCellOptions cell;
   double t_max_s = 600.0;
 };
 struct ScenarioResult {
   RunStats stats;
   Errors comp, raw;
-  double band_share = 0.0;          ///< share of trace force samples inside the band
-  double mean_speed_m_s = 0.0;      ///< path length / time in kTrace
+  double band_share = 0.0;      ///< share of trace force samples inside the band
+  double mean_speed_m_s = 0.0;  ///< path length / time in kTrace
 };
 /// Default parameters for the closed-loop tests (the library defaults, mode and direction set).
 tracker::TrackerParams scenario_params(const Scenario& s);
@@ -186,7 +187,8 @@ const char* direction_name(tracker::Direction d);
 
 // ---------------------------------------------------------------------------------------------
 template <typename OnTick>
-RunStats run_closed_loop(tracker::Tracker& tr, AnalyticCell& cell, double t_max_s, OnTick&& on_tick) {
+RunStats run_closed_loop(tracker::Tracker& tr, AnalyticCell& cell, double t_max_s,
+                         OnTick&& on_tick) {
   using tracker::Phase;
   RunStats st;
   tracker::TrackerOutput out;
@@ -198,8 +200,9 @@ RunStats run_closed_loop(tracker::Tracker& tr, AnalyticCell& cell, double t_max_
   while (cell.time_s() - t0 < t_max_s) {
     const tracker::TrackerInput in = cell.input();
     tr.step(in, out);
-    if (out.transition) st.messages.push_back(std::string(tracker::to_string(out.phase)) + ": " +
-                                            tracker::word_transition(out.event));
+    if (out.transition)
+      st.messages.push_back(std::string(tracker::to_string(out.phase)) + ": " +
+                            tracker::word_transition(out.event));
     if (out.point_recorded) st.points.push_back(out.point);
     if ((out.fault != tracker::FaultCode::kNone || out.phase == Phase::kClosed) && !fault_seen) {
       fault_seen = true;

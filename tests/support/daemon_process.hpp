@@ -39,7 +39,7 @@ inline int connect_unix(const std::string& path) {
 
 struct DaemonOptions {
   std::string sim_speed = "max";
-  std::string object;                       // empty: default part
+  std::string object;  // empty: default part
   std::vector<std::string> extra_args;
   std::vector<std::pair<std::string, std::string>> env;
   bool wait_ready = true;

@@ -20,24 +20,36 @@ int main(int argc, char** argv) {
   const char* dump = nullptr;
   std::vector<tracker::Mode> modes{tracker::Mode::kStepwise, tracker::Mode::kContinuous};
   for (int i = 1; i < argc; ++i) {
-    if (std::strncmp(argv[i], "--mu=", 5) == 0) mu = std::atof(argv[i] + 5);
-    else if (std::strcmp(argv[i], "--verbose") == 0) verbose = true;
-    else if (std::strncmp(argv[i], "--dump=", 7) == 0) dump = argv[i] + 7;
-    else if (std::strncmp(argv[i], "--servo-hz=", 11) == 0) servo_hz = std::atof(argv[i] + 11);
-    else if (std::strncmp(argv[i], "--settle=", 9) == 0) settle = std::atof(argv[i] + 9);
-    else if (std::strncmp(argv[i], "--v=", 4) == 0) v_mm_s = std::atof(argv[i] + 4);
-    else if (std::strncmp(argv[i], "--kp=", 5) == 0) kp = std::atof(argv[i] + 5);
-    else if (std::strncmp(argv[i], "--ki=", 5) == 0) ki = std::atof(argv[i] + 5);
-    else if (std::strncmp(argv[i], "--turn=", 7) == 0) turn = std::atof(argv[i] + 7);
-    else if (std::strcmp(argv[i], "--continuous") == 0) modes = {tracker::Mode::kContinuous};
-    else if (std::strcmp(argv[i], "--stepwise") == 0) modes = {tracker::Mode::kStepwise};
-    else shapes.emplace_back(argv[i]);
+    if (std::strncmp(argv[i], "--mu=", 5) == 0)
+      mu = std::atof(argv[i] + 5);
+    else if (std::strcmp(argv[i], "--verbose") == 0)
+      verbose = true;
+    else if (std::strncmp(argv[i], "--dump=", 7) == 0)
+      dump = argv[i] + 7;
+    else if (std::strncmp(argv[i], "--servo-hz=", 11) == 0)
+      servo_hz = std::atof(argv[i] + 11);
+    else if (std::strncmp(argv[i], "--settle=", 9) == 0)
+      settle = std::atof(argv[i] + 9);
+    else if (std::strncmp(argv[i], "--v=", 4) == 0)
+      v_mm_s = std::atof(argv[i] + 4);
+    else if (std::strncmp(argv[i], "--kp=", 5) == 0)
+      kp = std::atof(argv[i] + 5);
+    else if (std::strncmp(argv[i], "--ki=", 5) == 0)
+      ki = std::atof(argv[i] + 5);
+    else if (std::strncmp(argv[i], "--turn=", 7) == 0)
+      turn = std::atof(argv[i] + 7);
+    else if (std::strcmp(argv[i], "--continuous") == 0)
+      modes = {tracker::Mode::kContinuous};
+    else if (std::strcmp(argv[i], "--stepwise") == 0)
+      modes = {tracker::Mode::kStepwise};
+    else
+      shapes.emplace_back(argv[i]);
   }
   if (shapes.empty()) shapes = {"square-60", "l-bracket", "disc-40"};
   const tracker::Kinematics arm(tracker::default_arm());
-  std::printf("%-10s %-10s %-3s %5s %8s %8s %8s %8s %6s %8s %8s %8s %-12s\n", "shape", "mode", "dir",
-              "pts", "rawRMS", "rawMax", "compRMS", "compMax", "band", "approach", "trace", "v_mm/s",
-              "end");
+  std::printf("%-10s %-10s %-3s %5s %8s %8s %8s %8s %6s %8s %8s %8s %-12s\n", "shape", "mode",
+              "dir", "pts", "rawRMS", "rawMax", "compRMS", "compMax", "band", "approach", "trace",
+              "v_mm/s", "end");
   for (const auto& shape : shapes) {
     for (auto mode : modes) {
       for (auto dir : {tracker::Direction::kCw, tracker::Direction::kCcw}) {
@@ -56,15 +68,16 @@ int main(int argc, char** argv) {
         if (turn > 0.0) p.corner_turn_rate_rad_s = turn;
         if (settle >= 0.0) p.settle_time_s = settle;
         const auto r = test::run_scenario(arm, p, s);
-        std::printf("%-10s %-10s %-3s %5zu %8.3f %8.3f %8.3f %8.3f %5.1f%% %7.1fs %7.1fs %8.1f %s%s\n",
-                    shape.c_str(), test::mode_name(mode), test::direction_name(dir),
-                    r.stats.points.size(), r.raw.rms_m * 1e3, r.raw.max_m * 1e3, r.comp.rms_m * 1e3,
-                    r.comp.max_m * 1e3, r.band_share * 100.0, r.stats.approach_time_s,
-                    r.stats.tracing_time_s, r.mean_speed_m_s * 1e3, tracker::to_string(r.stats.phase),
-                    r.stats.closed ? " closed" : "");
+        std::printf(
+            "%-10s %-10s %-3s %5zu %8.3f %8.3f %8.3f %8.3f %5.1f%% %7.1fs %7.1fs %8.1f %s%s\n",
+            shape.c_str(), test::mode_name(mode), test::direction_name(dir), r.stats.points.size(),
+            r.raw.rms_m * 1e3, r.raw.max_m * 1e3, r.comp.rms_m * 1e3, r.comp.max_m * 1e3,
+            r.band_share * 100.0, r.stats.approach_time_s, r.stats.tracing_time_s,
+            r.mean_speed_m_s * 1e3, tracker::to_string(r.stats.phase),
+            r.stats.closed ? " closed" : "");
         if (dump != nullptr) {
-          const std::string fn = std::string(dump) + "-" + shape + "-" + test::mode_name(mode) + "-" +
-                                 test::direction_name(dir) + ".csv";
+          const std::string fn = std::string(dump) + "-" + shape + "-" + test::mode_name(mode) +
+                                 "-" + test::direction_name(dir) + ".csv";
           if (FILE* f = std::fopen(fn.c_str(), "w")) {
             std::fprintf(f, "seq,t_s,x_mm,y_mm,raw_x_mm,raw_y_mm,fx_n,fy_n,nx,ny\n");
             for (const auto& pt : r.stats.points) {
@@ -77,7 +90,8 @@ int main(int argc, char** argv) {
         }
         if (verbose) {
           for (const auto& m : r.stats.messages) std::printf("    %s\n", m.c_str());
-          std::printf("    mu estimate %.3f, max |F| %.2f N\n", r.stats.mu_estimate, r.stats.max_force_n);
+          std::printf("    mu estimate %.3f, max |F| %.2f N\n", r.stats.mu_estimate,
+                      r.stats.max_force_n);
         }
       }
     }

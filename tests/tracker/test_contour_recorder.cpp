@@ -27,8 +27,8 @@ TEST(ContourRecorder, RecordsTheCompensatedTipCentrePlusTheTipRadiusAlongTheNorm
   p.estimate_friction = false;
   ContourRecorder rec;
   // The part below: 2 N on it along -y; the probe is pushed +y by 0.1 mm/N.
-  const RecordResult r = rec.record(contact(Vec2{0.01, 0.02}, Vec2{0.0, -2.0}, 1e-4), p,
-                                    kTipRadiusM);
+  const RecordResult r =
+      rec.record(contact(Vec2{0.01, 0.02}, Vec2{0.0, -2.0}, 1e-4), p, kTipRadiusM);
   EXPECT_EQ(r.outcome, RecordOutcome::kRecorded);
   ASSERT_TRUE(rec.point_recorded());
   const ContourPoint& pt = rec.point();

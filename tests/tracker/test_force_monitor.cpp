@@ -67,9 +67,9 @@ TEST(ForceMonitor, AReadingBeyondTheRangeOrNotFiniteIsARangeFaultOnlyWhileSensin
   const ForceVerdict v = m.update(sample(150.0, 0.0, 1), 0.001, p, kSensing);
   EXPECT_EQ(v.kind, Kind::kRange);
   EXPECT_DOUBLE_EQ(v.reading_n.x, 150.0);
-  EXPECT_EQ(m.update(sample(std::numeric_limits<double>::quiet_NaN(), 0.0, 2), 0.002, p, kSensing)
-                .kind,
-            Kind::kRange);
+  EXPECT_EQ(
+      m.update(sample(std::numeric_limits<double>::quiet_NaN(), 0.0, 2), 0.002, p, kSensing).kind,
+      Kind::kRange);
   EXPECT_EQ(m.update(sample(150.0, 0.0, 3), 0.003, p, ForceGuards{}).kind, Kind::kOk);
   EXPECT_FALSE(m.fresh());
 }

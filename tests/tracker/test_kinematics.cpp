@@ -219,10 +219,10 @@ TEST_F(DefaultArm, InverseFromHomeToAFarCornerIsFast) {
 TEST_F(DefaultArm, InverseRejectsUnreachableTargets) {
   const JointVector home = kin_.spec().home_rad;
   JointVector q;
-  EXPECT_FALSE(kin_.inverse({1.0, 0.0, 0.010}, home, q));    // 1.35 m from the base
+  EXPECT_FALSE(kin_.inverse({1.0, 0.0, 0.010}, home, q));  // 1.35 m from the base
   EXPECT_FALSE(kin_.inverse({0.0, 1.0, 0.010}, home, q));
-  EXPECT_FALSE(kin_.inverse({0.30, 0.0, 0.010}, home, q));   // needs a straight elbow and more
-  EXPECT_FALSE(kin_.inverse({0.0, 0.0, -0.5}, home, q));     // below the table, out of reach
+  EXPECT_FALSE(kin_.inverse({0.30, 0.0, 0.010}, home, q));  // needs a straight elbow and more
+  EXPECT_FALSE(kin_.inverse({0.0, 0.0, -0.5}, home, q));    // below the table, out of reach
   EXPECT_FALSE(kin_.inverse({NAN, 0.0, 0.010}, home, q));
   JointVector short_seed = joints({0.0, -0.8});
   EXPECT_FALSE(kin_.inverse({0.0, 0.0, 0.010}, short_seed, q));

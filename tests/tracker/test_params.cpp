@@ -85,7 +85,8 @@ TEST(TrackerParams, RejectsABandLowerEdgeAtOrBelowTheContactThreshold) {
 TEST(TrackerParams, RejectsATouchForceOutsideTheBand) {
   TrackerParams p;
   p.f_touch_n = 5.0;  // above f_band_max 4.5
-  EXPECT_THAT(issue_for(validate(p, arm()), "f_touch_n").message, HasSubstr("must lie inside the band"));
+  EXPECT_THAT(issue_for(validate(p, arm()), "f_touch_n").message,
+              HasSubstr("must lie inside the band"));
   p.f_touch_n = 1.0;
   p.f_band_min_n = 1.5;
   EXPECT_TRUE(has_issue(validate(p, arm()), "f_touch_n"));
@@ -130,7 +131,8 @@ TEST(TrackerParams, RejectsTooFewBiasSamples) {
 TEST(TrackerParams, RejectsASafeHeightNotAboveTheTracingHeight) {
   TrackerParams p;
   p.safe_height_m = p.tracing_height_m;
-  EXPECT_THAT(issue_for(validate(p, arm()), "safe_height_m").message, HasSubstr("raise safe_height_m"));
+  EXPECT_THAT(issue_for(validate(p, arm()), "safe_height_m").message,
+              HasSubstr("raise safe_height_m"));
 }
 
 TEST(TrackerParams, RejectsASensorRangeThatAJamWouldExceed) {

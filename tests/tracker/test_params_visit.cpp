@@ -84,8 +84,8 @@ TEST(ParamsVisit, ReachesEachFieldThroughItsName) {
       EXPECT_EQ(field, static_cast<Field>(1000 + k)) << name;
     }
   });
-  EXPECT_EQ(p.step_m, 1000.0 + 18);   // the 18th field in declaration order
-  EXPECT_EQ(p.bias_samples, 1007);    // the 7th
+  EXPECT_EQ(p.step_m, 1000.0 + 18);  // the 18th field in declaration order
+  EXPECT_EQ(p.bias_samples, 1007);   // the 7th
   EXPECT_NE(p.estimate_friction, defaults.estimate_friction);
   EXPECT_EQ(p.mode, defaults.mode);
   EXPECT_EQ(p.direction, defaults.direction);

@@ -46,13 +46,15 @@ std::vector<ContourPoint> circle(Vec2 centre, double radius_m, int count, double
 /// through 90 degrees at the corner point), as a tracer records it.
 std::vector<ContourPoint> square(double half_m) {
   std::vector<ContourPoint> pts;
-  const Vec2 corners[4] = {{-half_m, -half_m}, {half_m, -half_m}, {half_m, half_m}, {-half_m, half_m}};
+  const Vec2 corners[4] = {
+      {-half_m, -half_m}, {half_m, -half_m}, {half_m, half_m}, {-half_m, half_m}};
   const Vec2 normals[4] = {{0, 1}, {-1, 0}, {0, -1}, {1, 0}};  // into the part, edge by edge
   std::uint32_t seq = 0;
   for (int e = 0; e < 4; ++e) {
     const Vec2 a = corners[e], b = corners[(e + 1) % 4];
     const int steps = static_cast<int>(std::lround((b - a).norm() / 0.001));
-    for (int k = 0; k < steps; ++k) pts.push_back(point(seq++, a + (b - a) * (double(k) / steps), normals[e]));
+    for (int k = 0; k < steps; ++k)
+      pts.push_back(point(seq++, a + (b - a) * (double(k) / steps), normals[e]));
     for (int k = 1; k < 9; ++k) {  // roll round corner b from this edge's normal to the next
       const double t = k / 9.0;
       const Vec2 n = (normals[e] * (1 - t) + normals[(e + 1) % 4] * t).normalized();
@@ -107,8 +109,8 @@ class Replay : public ::testing::Test {
         }
       }
       if (k > 0 && k + 1 < plan.p_tip_m.size()) {
-        const Vec2 acc = (plan.p_tip_m[k + 1] - p * 2.0 + plan.p_tip_m[k - 1]) *
-                         (1.0 / (kPeriod_s * kPeriod_s));
+        const Vec2 acc =
+            (plan.p_tip_m[k + 1] - p * 2.0 + plan.p_tip_m[k - 1]) * (1.0 / (kPeriod_s * kPeriod_s));
         a_max = std::max(a_max, acc.norm());
       }
     }
@@ -306,7 +308,6 @@ TEST_F(Replay, RejectsBadInputsWithClearMessages) {
   EXPECT_THAT(message(nan_point, o), HasSubstr("seq 107"));
   const std::vector<ContourPoint> same(5, pts[0]);
   EXPECT_THAT(message(same, o), HasSubstr("3 distinct"));
-
 }
 
 // The tracker records no points while the probe rolls round a convex corner, nor while it is
@@ -314,7 +315,8 @@ TEST_F(Replay, RejectsBadInputsWithClearMessages) {
 TEST_F(Replay, KeepsTheOffsetAtCornersWithoutRecordedPoints) {
   // An L-shaped outline (one concave corner at (0.02, 0.02)), CCW, traced with points every
   // 1 mm along the edges but none within 3 mm of any vertex.
-  const Vec2 v[6] = {{-0.03, -0.03}, {0.03, -0.03}, {0.03, 0.02}, {0.02, 0.02}, {0.02, 0.03}, {-0.03, 0.03}};
+  const Vec2 v[6] = {{-0.03, -0.03}, {0.03, -0.03}, {0.03, 0.02},
+                     {0.02, 0.02},   {0.02, 0.03},  {-0.03, 0.03}};
   std::vector<ContourPoint> pts;
   std::uint32_t seq = 0;
   for (int e = 0; e < 6; ++e) {
@@ -339,7 +341,6 @@ TEST_F(Replay, KeepsTheOffsetAtCornersWithoutRecordedPoints) {
   // Concave corner: the two walls' offsets overlap; no node may sit inside either's disc.
   EXPECT_GT(nearest_point_m, d - 0.1e-3);
 }
-
 
 }  // namespace
 }  // namespace contourd::tracker

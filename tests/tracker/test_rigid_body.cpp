@@ -1,9 +1,9 @@
-#include "contourd/arm_model/rigid_body.hpp"
-
 #include <gtest/gtest.h>
 
 #include <cmath>
 #include <numbers>
+
+#include "contourd/arm_model/rigid_body.hpp"
 
 namespace contourd::rigid_body {
 namespace {
@@ -44,8 +44,8 @@ TEST(RigidBody, BaseFrameThenJointOriginThenJointMotionComposeIntoTheLinkFrame) 
   tracker::JointSpec joint;
   joint.origin_xyz_m = {0.0, 0.0, 0.5};
   joint.origin_rpy_rad = {0.0, 0.0, 0.0};
-  const Frame link = base_frame(arm) * joint_origin(joint) *
-                     joint_motion(Eigen::Vector3d::UnitZ(), kHalfPi);
+  const Frame link =
+      base_frame(arm) * joint_origin(joint) * joint_motion(Eigen::Vector3d::UnitZ(), kHalfPi);
   // The link origin is the joint origin in the table frame; its x axis is yawed twice (-x).
   EXPECT_NEAR((link.translation() - Eigen::Vector3d(1.0, 0.0, 0.5)).norm(), 0.0, kTol);
   EXPECT_NEAR((link.linear() * Eigen::Vector3d::UnitX() + Eigen::Vector3d::UnitX()).norm(), 0.0,

@@ -6,11 +6,11 @@
 
 #include <atomic>
 #include <cmath>
+#include <cstdio>
 #include <cstdlib>
 #include <cstring>
 #include <limits>
 #include <new>
-#include <cstdio>
 
 #include "analytic_cell.hpp"
 #include "contourd/tracker/replay.hpp"
@@ -32,8 +32,8 @@ const Kinematics& arm() {
 }
 
 struct Rig {
-  explicit Rig(const std::string& shape = "square-60", TrackerParams p = {}, AnalyticCellOptions o = {},
-               Vec2 offset = {})
+  explicit Rig(const std::string& shape = "square-60", TrackerParams p = {},
+               AnalyticCellOptions o = {}, Vec2 offset = {})
       : part(test::shape_at(test::load_shape(shape), offset)),
         cell(arm(), part.outline_m, part.height_m, o),
         tracker(arm(), p) {
@@ -88,7 +88,8 @@ TEST(Tracker, ReportsEveryTransitionWithAReasonAndValues) {
   // initialise, approach, acquire, trace, closed, retreat, done.
   ASSERT_EQ(seen.size(), 7u);
   double f_contact = 0.0, dist_mm = 0.0;
-  EXPECT_EQ(std::sscanf(seen[2].c_str(), "contact at |F| = %lf N after %lf mm", &f_contact, &dist_mm), 2)
+  EXPECT_EQ(
+      std::sscanf(seen[2].c_str(), "contact at |F| = %lf N after %lf mm", &f_contact, &dist_mm), 2)
       << seen[2];
   EXPECT_GT(f_contact, p.f_contact_min_n);
   EXPECT_NEAR(dist_mm, 78.0, 2.0);  // start at x = -110 mm, wall at -30 mm, tip radius 2 mm
@@ -227,16 +228,17 @@ TEST(Tracker, BacksOffAtOnceWhenJammed) {
     double gap_at_jam = 0.0;
     double gap_min_after = 1.0;
     bool jammed = false;
-    const RunStats s = test::run_closed_loop(rig.tracker, rig.cell, 300.0, [&](const TrackerOutput& o) {
-      if (o.points == 40 && !jammed) {
-        jammed = true;
-        rig.cell.add_spike(o.f_corrected_n.normalized() * 12.0, 0.010);  // force jumps to 15 N
-        gap_at_jam = rig.cell.signed_distance_m(rig.cell.tip_m().xy());
-      } else if (jammed && o.phase == Phase::kRetreat) {
-        const double g = rig.cell.signed_distance_m(rig.cell.tip_m().xy());
-        gap_min_after = std::min(gap_min_after, g);
-      }
-    });
+    const RunStats s =
+        test::run_closed_loop(rig.tracker, rig.cell, 300.0, [&](const TrackerOutput& o) {
+          if (o.points == 40 && !jammed) {
+            jammed = true;
+            rig.cell.add_spike(o.f_corrected_n.normalized() * 12.0, 0.010);  // force jumps to 15 N
+            gap_at_jam = rig.cell.signed_distance_m(rig.cell.tip_m().xy());
+          } else if (jammed && o.phase == Phase::kRetreat) {
+            const double g = rig.cell.signed_distance_m(rig.cell.tip_m().xy());
+            gap_min_after = std::min(gap_min_after, g);
+          }
+        });
     EXPECT_EQ(s.fault, FaultCode::kJam) << test::mode_name(m);
     EXPECT_EQ(s.phase, Phase::kFault);
     EXPECT_TRUE(any_message(s, "jam: |F| = ")) << s.messages.back();
@@ -254,7 +256,8 @@ TEST(Tracker, FaultsWhenTheSensorStopsAndBacksOff) {
     p.mode = m;
     Rig rig("square-60", p);
     ASSERT_TRUE(rig.tracker.start(from_left()));
-    const RunStats s = trace_then(rig, 30, [&](const TrackerOutput&) { rig.cell.freeze_sensor(true); });
+    const RunStats s =
+        trace_then(rig, 30, [&](const TrackerOutput&) { rig.cell.freeze_sensor(true); });
     EXPECT_EQ(s.fault, FaultCode::kSensorStale) << test::mode_name(m);
     EXPECT_TRUE(any_message(s, "sensor stale: no new force sample for"));
     EXPECT_GT(s.gap_end_m, arm().spec().tip_radius_m + 2e-3);
@@ -290,13 +293,14 @@ TEST(Tracker, FaultsWithLostContactWhenThePartIsRemoved) {
     ASSERT_TRUE(rig.tracker.start(from_left()));
     std::uint32_t max_bisections = 0;
     bool removed = false;
-    const RunStats s = test::run_closed_loop(rig.tracker, rig.cell, 300.0, [&](const TrackerOutput& o) {
-      if (!removed && o.points >= 50) {
-        removed = true;
-        rig.cell.remove_part();
-      }
-      max_bisections = std::max(max_bisections, o.bisections);
-    });
+    const RunStats s =
+        test::run_closed_loop(rig.tracker, rig.cell, 300.0, [&](const TrackerOutput& o) {
+          if (!removed && o.points >= 50) {
+            removed = true;
+            rig.cell.remove_part();
+          }
+          max_bisections = std::max(max_bisections, o.bisections);
+        });
     EXPECT_EQ(s.fault, FaultCode::kLostContact) << test::mode_name(m);
     EXPECT_EQ(max_bisections, static_cast<std::uint32_t>(p.max_bisections));
     EXPECT_TRUE(any_message(s, "after 6 bisections (max_bisections), backing off"));
@@ -422,12 +426,15 @@ TEST(Tracker, HomesThroughTheSafeHeight) {
   rig.cell.reset(q);
   ASSERT_TRUE(rig.tracker.home());
   double z_max_before_home = 0.0;
-  const RunStats s = test::run_closed_loop(rig.tracker, rig.cell, 60.0, [&](const TrackerOutput& o) {
-    if (o.phase == Phase::kHoming) z_max_before_home = std::max(z_max_before_home, rig.cell.tip_m().z);
-  });
+  const RunStats s =
+      test::run_closed_loop(rig.tracker, rig.cell, 60.0, [&](const TrackerOutput& o) {
+        if (o.phase == Phase::kHoming)
+          z_max_before_home = std::max(z_max_before_home, rig.cell.tip_m().z);
+      });
   EXPECT_EQ(s.phase, Phase::kIdle);
   EXPECT_GE(z_max_before_home, TrackerParams{}.safe_height_m - 1e-3);
-  for (std::size_t j = 0; j < q.n; ++j) EXPECT_NEAR(rig.cell.q_motor()[j], arm().spec().home_rad[j], 1e-3);
+  for (std::size_t j = 0; j < q.n; ++j)
+    EXPECT_NEAR(rig.cell.q_motor()[j], arm().spec().home_rad[j], 1e-3);
 }
 
 TEST(Tracker, ReplaysATracedContourAndStopsOnForce) {
@@ -440,10 +447,11 @@ TEST(Tracker, ReplaysATracedContourAndStopsOnForce) {
   const ReplayPlan plan = plan_replay(traced.points, arm(), ro, 0.001);
   ASSERT_TRUE(rig.tracker.start_replay(&plan));
   double progress = 0.0, f_max = 0.0;
-  const RunStats s = test::run_closed_loop(rig.tracker, rig.cell, 120.0, [&](const TrackerOutput& o) {
-    progress = std::max(progress, o.replay_progress);
-    if (o.phase == Phase::kReplay) f_max = std::max(f_max, rig.cell.force_on_probe_n().norm());
-  });
+  const RunStats s =
+      test::run_closed_loop(rig.tracker, rig.cell, 120.0, [&](const TrackerOutput& o) {
+        progress = std::max(progress, o.replay_progress);
+        if (o.phase == Phase::kReplay) f_max = std::max(f_max, rig.cell.force_on_probe_n().norm());
+      });
   EXPECT_EQ(s.phase, Phase::kDone);
   EXPECT_EQ(s.fault, FaultCode::kNone);
   EXPECT_TRUE(any_message(s, "replay done"));
@@ -454,12 +462,13 @@ TEST(Tracker, ReplaysATracedContourAndStopsOnForce) {
   // A force above the plan's limit half way round stops the replay and backs off.
   ASSERT_TRUE(rig.tracker.start_replay(&plan));
   bool spiked = false;
-  const RunStats f = test::run_closed_loop(rig.tracker, rig.cell, 120.0, [&](const TrackerOutput& o) {
-    if (!spiked && o.replay_progress > 0.5) {
-      spiked = true;
-      rig.cell.add_spike(Vec2{0.0, plan.f_abort_n + 2.0}, 0.01);
-    }
-  });
+  const RunStats f =
+      test::run_closed_loop(rig.tracker, rig.cell, 120.0, [&](const TrackerOutput& o) {
+        if (!spiked && o.replay_progress > 0.5) {
+          spiked = true;
+          rig.cell.add_spike(Vec2{0.0, plan.f_abort_n + 2.0}, 0.01);
+        }
+      });
   EXPECT_EQ(f.fault, FaultCode::kReplayForce);
   EXPECT_EQ(f.phase, Phase::kFault);
   EXPECT_TRUE(any_message(f, "replay force: |F| = "));

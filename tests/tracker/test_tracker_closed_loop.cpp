@@ -37,9 +37,11 @@ struct Case {
 };
 
 std::string case_name(const ::testing::TestParamInfo<Case>& info) {
-  std::string s = info.param.shape + "_" + (info.param.mode == Mode::kStepwise ? "stepwise" : "continuous") +
-                  "_" + (info.param.direction == Direction::kCw ? "cw" : "ccw") + "_from_" +
-                  std::to_string(static_cast<int>(std::lround(info.param.heading_rad * 180.0 / std::numbers::pi)));
+  std::string s =
+      info.param.shape + "_" + (info.param.mode == Mode::kStepwise ? "stepwise" : "continuous") +
+      "_" + (info.param.direction == Direction::kCw ? "cw" : "ccw") + "_from_" +
+      std::to_string(
+          static_cast<int>(std::lround(info.param.heading_rad * 180.0 / std::numbers::pi)));
   for (char& c : s) {
     if (c == '-') c = '_';
   }
@@ -95,8 +97,10 @@ std::vector<Case> cases() {
   }
   // Other sides: from the right heading -x, from below heading +y.
   v.push_back({"square-60", Mode::kContinuous, Direction::kCw, {0.110, 0.010}, std::numbers::pi});
-  v.push_back({"l-bracket", Mode::kStepwise, Direction::kCcw, {0.0, -0.110}, 0.5 * std::numbers::pi});
-  v.push_back({"disc-40", Mode::kContinuous, Direction::kCcw, {0.010, 0.110}, -0.5 * std::numbers::pi});
+  v.push_back(
+      {"l-bracket", Mode::kStepwise, Direction::kCcw, {0.0, -0.110}, 0.5 * std::numbers::pi});
+  v.push_back(
+      {"disc-40", Mode::kContinuous, Direction::kCcw, {0.010, 0.110}, -0.5 * std::numbers::pi});
   v.push_back({"l-bracket", Mode::kContinuous, Direction::kCw, {0.110, 0.020}, std::numbers::pi});
   return v;
 }
@@ -136,7 +140,8 @@ TEST(ClosedLoopFriction, EstimatingTheFrictionTiltReducesTheError) {
     EXPECT_NEAR(r_on.stats.mu_estimate, 0.3, 0.05);
     EXPECT_LT(r_on.comp.rms_m, 0.7 * r_off.comp.rms_m)
         << "on " << r_on.comp.rms_m << " off " << r_off.comp.rms_m;
-    EXPECT_LE(r_on.comp.max_m, r_off.comp.max_m);  // equal when the worst point precedes the estimate
+    EXPECT_LE(r_on.comp.max_m,
+              r_off.comp.max_m);  // equal when the worst point precedes the estimate
   }
 }
 
@@ -153,7 +158,8 @@ TEST(ClosedLoopSpeed, ContinuousIsAtLeastTenTimesFasterThanStepwiseAtEqualAccura
   ASSERT_TRUE(cont.stats.closed);
   EXPECT_GE(cont.mean_speed_m_s, 0.025);
   EXPECT_GE(cont.mean_speed_m_s, 10.0 * step.mean_speed_m_s)
-      << "continuous " << cont.mean_speed_m_s * 1e3 << " mm/s, stepwise " << step.mean_speed_m_s * 1e3;
+      << "continuous " << cont.mean_speed_m_s * 1e3 << " mm/s, stepwise "
+      << step.mean_speed_m_s * 1e3;
   EXPECT_LE(cont.comp.rms_m, step.comp.rms_m * 1.5 + 0.01e-3);
 }
 

@@ -61,9 +61,9 @@ TEST(TrackerGeometry, ThePrintedEquations3And4AreNotPerpendicularForAGeneralForc
 TEST(TrackerGeometry, RemovingTheFrictionTiltRecoversTheSurfaceNormal) {
   for (const Direction d : {Direction::kCw, Direction::kCcw}) {
     for (const double mu : {0.0, 0.1, 0.3, 0.6}) {
-      const Vec2 n_true = Vec2{0.6, -0.8};                   // into the part
-      const Vec2 t = tangent_from_force(n_true, d);          // sliding direction
-      const Vec2 f = (n_true + t * mu) * 3.0;                // force on the part: N n + mu N t
+      const Vec2 n_true = Vec2{0.6, -0.8};           // into the part
+      const Vec2 t = tangent_from_force(n_true, d);  // sliding direction
+      const Vec2 f = (n_true + t * mu) * 3.0;        // force on the part: N n + mu N t
       const Vec2 n = remove_friction_tilt(f.normalized(), mu, d);
       EXPECT_NEAR(n.x, n_true.x, 1e-12) << "mu " << mu;
       EXPECT_NEAR(n.y, n_true.y, 1e-12) << "mu " << mu;

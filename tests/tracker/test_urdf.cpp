@@ -41,8 +41,8 @@ std::string robot(const std::string& body) {
 /// base -> j1 -> a -> j2 -> b -> fixed -> probe_tip
 std::string two_joint_arm(const std::string& top = "", const std::string& j1_extra = "") {
   return robot(top + link("base") + link("a") + link("b") + link("probe_tip") +
-               revolute("j1", "base", "a", "0 0 0.1", j1_extra) + revolute("j2", "a", "b", "0.2 0 0") +
-               fixed("tip", "b", "probe_tip", "0 0 -0.05"));
+               revolute("j1", "base", "a", "0 0 0.1", j1_extra) +
+               revolute("j2", "a", "b", "0.2 0 0") + fixed("tip", "b", "probe_tip", "0 0 -0.05"));
 }
 
 std::string message_of(const std::string& xml, const std::string& tool = "probe_tip") {
@@ -105,11 +105,11 @@ TEST(ParseUrdf, FoldsFixedJointsIntoTheNextOriginAndTheirLinksIntoTheMovingBody)
   const std::string inertial_m =
       "<inertial><origin xyz=\"0 0 0\"/><mass value=\"3.0\"/>"
       "<inertia ixx=\"0\" ixy=\"0\" ixz=\"0\" iyy=\"0\" iyz=\"0\" izz=\"0\"/></inertial>";
-  const ArmSpec arm = parse_urdf(robot(
-      link("base") + link("a", inertial_a) + link("m", inertial_m) + link("b") + link("probe_tip") +
-      revolute("j1", "base", "a", "0 0 0.1") +
-      fixed("mount", "a", "m", "0 0 0.1", "0 0 1.5707963267948966") +
-      revolute("j2", "m", "b", "0.2 0 0") + fixed("tip", "b", "probe_tip", "0 0 -0.05")));
+  const ArmSpec arm = parse_urdf(
+      robot(link("base") + link("a", inertial_a) + link("m", inertial_m) + link("b") +
+            link("probe_tip") + revolute("j1", "base", "a", "0 0 0.1") +
+            fixed("mount", "a", "m", "0 0 0.1", "0 0 1.5707963267948966") +
+            revolute("j2", "m", "b", "0.2 0 0") + fixed("tip", "b", "probe_tip", "0 0 -0.05")));
   ASSERT_EQ(arm.joints.size(), 2U);
   EXPECT_NEAR(arm.joints[1].origin_xyz_m.x, 0.0, 1e-12);
   EXPECT_NEAR(arm.joints[1].origin_xyz_m.y, 0.2, 1e-12);
@@ -136,10 +136,9 @@ TEST(ParseUrdf, RejectsPrismaticAndContinuousJointsNamingThem) {
 }
 
 TEST(ParseUrdf, RejectsABranchingTreeNamingTheLink) {
-  const std::string xml =
-      robot(link("base") + link("a") + link("side") + link("probe_tip") +
-            revolute("j1", "base", "a") + revolute("j_side", "a", "side") +
-            fixed("tip", "a", "probe_tip", "0 0 -0.05"));
+  const std::string xml = robot(link("base") + link("a") + link("side") + link("probe_tip") +
+                                revolute("j1", "base", "a") + revolute("j_side", "a", "side") +
+                                fixed("tip", "a", "probe_tip", "0 0 -0.05"));
   const std::string msg = message_of(xml);
   EXPECT_THAT(msg, HasSubstr("\"a\""));
   EXPECT_THAT(msg, HasSubstr("branching"));
@@ -202,9 +201,9 @@ TEST(ParseUrdf, RejectsBadContourdElements) {
 }
 
 TEST(ParseUrdf, RejectsJointsAfterTheToolLink) {
-  const std::string xml = robot(link("base") + link("probe_tip") + link("c") +
-                                revolute("j1", "base", "probe_tip") +
-                                revolute("j2", "probe_tip", "c"));
+  const std::string xml =
+      robot(link("base") + link("probe_tip") + link("c") + revolute("j1", "base", "probe_tip") +
+            revolute("j2", "probe_tip", "c"));
   EXPECT_THAT(message_of(xml), HasSubstr("j2"));
 }
 

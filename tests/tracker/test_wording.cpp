@@ -30,8 +30,9 @@ TEST(TransitionWording, GivesTheFiguresInMillimetresAndMilliseconds) {
             "initialise: rising to the safe height, then to the start (-120.0, 1.5) mm");
   Transition stale = make(TransitionCode::kSensorStale, {0.0612, 0.05});
   stale.flag = false;
-  EXPECT_EQ(word(stale), "sensor stale: no new valid force sample for 61 ms (sensor_stale_s 50 "
-                         "ms), backing off");
+  EXPECT_EQ(word(stale),
+            "sensor stale: no new valid force sample for 61 ms (sensor_stale_s 50 "
+            "ms), backing off");
   stale.flag = true;
   EXPECT_EQ(word(stale),
             "sensor stale: no new force sample for 61 ms (sensor_stale_s 50 ms), backing off");
@@ -47,8 +48,7 @@ TEST(TransitionWording, NamesThePhaseTheFaultTheModeAndTheDirection) {
   Transition backed = make(TransitionCode::kFaultBackedOff);
   backed.fault = FaultCode::kJam;
   EXPECT_EQ(word(backed), "fault jam: backed off and at the safe height; reset_fault() to leave");
-  Transition begins =
-      make(TransitionCode::kTraceBegins, {3.19, 1.75, 4.5, -0.0301, -0.00005}, {1});
+  Transition begins = make(TransitionCode::kTraceBegins, {3.19, 1.75, 4.5, -0.0301, -0.00005}, {1});
   begins.mode = Mode::kStepwise;
   begins.direction = Direction::kCw;
   EXPECT_EQ(word(begins),
@@ -67,8 +67,8 @@ TEST(TransitionWording, TheNoiseSentenceSaysHowToMendIt) {
 TEST(TransitionWording, EveryCodeHasASentenceThatFitsTheBuffer) {
   for (int c = 1; c <= static_cast<int>(TransitionCode::kFaultReset); ++c) {
     // Figures of a usual trace.
-    Transition t = make(static_cast<TransitionCode>(c), {1.25, 0.5, -0.12, 0.05, 0.01},
-                        {500u, 500u});
+    Transition t =
+        make(static_cast<TransitionCode>(c), {1.25, 0.5, -0.12, 0.05, 0.01}, {500u, 500u});
     char buf[192];
     const std::size_t len = word_transition(t, buf, sizeof buf);
     EXPECT_GT(len, 10u) << c;

@@ -12,8 +12,8 @@ void ApproachProcedure::begin(const TraceRequest& request) noexcept {
   state_.request = request;
   state_.heading = Vec2{std::cos(request.heading_rad), std::sin(request.heading_rad)};
   if (request.search) {
-    state_.line_count = 1 + 2 * static_cast<int>(std::floor(request.search_half_width_m /
-                                                             request.search_spacing_m + 1e-9));
+    state_.line_count = 1 + 2 * static_cast<int>(std::floor(
+                                    request.search_half_width_m / request.search_spacing_m + 1e-9));
   }
   state_.line_start_m = search_line_start(0);
   c.hold_measured();
@@ -53,8 +53,7 @@ void ApproachProcedure::next_approach_step() noexcept {
   const TrackerParams& p = core_.p;
   const Vec2 d = state_.heading * p.approach_step_m;
   core_.begin_cart_move(Vec3{core_.sp.p_m.x + d.x, core_.sp.p_m.y + d.y, p.tracing_height_m},
-                        p.step_speed_m_s, p.step_accel_m_s2, p.settle_time_s,
-                        p.force_read_samples);
+                        p.step_speed_m_s, p.step_accel_m_s2, p.settle_time_s, p.force_read_samples);
 }
 
 void ApproachProcedure::contact_made(Vec2 f_n) noexcept {
@@ -257,8 +256,8 @@ bool ApproachProcedure::run_acquire() noexcept {
     if (std::fabs(dn_m) < p.dx_min_m) dn_m = std::copysign(p.dx_min_m, dn_m);
     d = state_.u_last * dn_m;
   }
-  c.begin_cart_move(Vec3{c.sp.p_m.x + d.x, c.sp.p_m.y + d.y, p.tracing_height_m},
-                    p.step_speed_m_s, p.step_accel_m_s2, p.settle_time_s, p.force_read_samples);
+  c.begin_cart_move(Vec3{c.sp.p_m.x + d.x, c.sp.p_m.y + d.y, p.tracing_height_m}, p.step_speed_m_s,
+                    p.step_accel_m_s2, p.settle_time_s, p.force_read_samples);
   return false;
 }
 

@@ -12,14 +12,14 @@ constexpr int kReferenceSamples = 20;
 
 struct ApproachState {
   TraceRequest request;
-  Vec2 heading{1.0, 0.0};      ///< approach direction (unit)
-  Vec2 line_start_m;           ///< start of the present approach line
-  double distance_m = 0.0;     ///< approached along the present line
-  double speed_m_s = 0.0;      ///< continuous approach
+  Vec2 heading{1.0, 0.0};   ///< approach direction (unit)
+  Vec2 line_start_m;        ///< start of the present approach line
+  double distance_m = 0.0;  ///< approached along the present line
+  double speed_m_s = 0.0;   ///< continuous approach
   int line_index = 0;
   int line_count = 1;
   int acquire_moves = 0;
-  Vec2 u_last{1.0, 0.0};       ///< force direction at the last acquire read
+  Vec2 u_last{1.0, 0.0};  ///< force direction at the last acquire read
   // Force read at the safe height above the start, before descending: if the bias read at
   // tracing height differs from it by more than f_contact_min, the probe came down on or against
   // the part (the start point is not clear of it).

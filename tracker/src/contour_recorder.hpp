@@ -14,12 +14,12 @@ constexpr double kVertexTurnRad = 0.25;
 
 /// What a point is recorded from.
 struct RecordInput {
-  Vec2 f_table_n;                    ///< bias-corrected table force
-  Vec2 tip_xy_m;                     ///< FK of the measured joints
-  Mat2 compliance_m_per_n;           ///< C(q) at the measured joints
+  Vec2 f_table_n;                      ///< bias-corrected table force
+  Vec2 tip_xy_m;                       ///< FK of the measured joints
+  Mat2 compliance_m_per_n;             ///< C(q) at the measured joints
   const JointVector* q_rad = nullptr;  ///< the measured joints
-  double t_s = 0.0;                  ///< since the trace started
-  double mu = 0.0;                   ///< current friction estimate
+  double t_s = 0.0;                    ///< since the trace started
+  double mu = 0.0;                     ///< current friction estimate
 };
 
 enum class RecordOutcome : std::uint8_t {
@@ -32,9 +32,9 @@ enum class RecordOutcome : std::uint8_t {
 
 struct RecordResult {
   RecordOutcome outcome = RecordOutcome::kSkipped;
-  Vec2 c_m;    ///< compensated tip centre
-  Vec2 u;      ///< unit direction of the table force
-  Vec2 n_in;   ///< inward normal used (also when skipped)
+  Vec2 c_m;   ///< compensated tip centre
+  Vec2 u;     ///< unit direction of the table force
+  Vec2 n_in;  ///< inward normal used (also when skipped)
 };
 
 /// RT-safe: noexcept, no allocation.

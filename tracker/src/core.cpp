@@ -76,8 +76,12 @@ bool Core::command_cartesian(Vec3 target_m) noexcept {
 }
 
 bool Core::record_point(Vec2 f_table_n) noexcept {
-  const RecordInput in{f_table_n, tip_meas_m.xy(), arm.compliance_xy(q_meas_rad), &q_meas_rad,
-                       clock.t_now_s - clock.t_start_s, friction.mu()};
+  const RecordInput in{f_table_n,
+                       tip_meas_m.xy(),
+                       arm.compliance_xy(q_meas_rad),
+                       &q_meas_rad,
+                       clock.t_now_s - clock.t_start_s,
+                       friction.mu()};
   const RecordResult r = recorder.record(in, p, arm.spec().tip_radius_m);
   contact.n_last = r.n_in;
   if (r.outcome == RecordOutcome::kSkipped) return true;

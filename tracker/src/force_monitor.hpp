@@ -10,9 +10,9 @@ namespace contourd::tracker::detail {
 
 /// Which guards apply this tick (they depend on the phase).
 struct ForceGuards {
-  bool sensing = false;           ///< stale and range readings are faults
-  bool jam = false;               ///< |F| above f_jam_n is a fault
-  bool replay = false;            ///< |F| above replay_abort_n is a fault
+  bool sensing = false;  ///< stale and range readings are faults
+  bool jam = false;      ///< |F| above f_jam_n is a fault
+  bool replay = false;   ///< |F| above replay_abort_n is a fault
   double replay_abort_n = 0.0;
 };
 
@@ -20,8 +20,8 @@ struct ForceGuards {
 struct ForceVerdict {
   enum class Kind : std::uint8_t { kOk, kRange, kStale, kReplayForce, kJam };
   Kind kind = Kind::kOk;
-  Vec2 reading_n;        ///< kRange: the raw reading
-  double value = 0.0;    ///< kStale: time since the last fresh sample, s; kJam/kReplayForce: |F|, N
+  Vec2 reading_n;      ///< kRange: the raw reading
+  double value = 0.0;  ///< kStale: time since the last fresh sample, s; kJam/kReplayForce: |F|, N
   bool sample_valid = true;  ///< kStale: whether the sensor flagged its latest sample valid
 };
 

@@ -34,8 +34,8 @@ void FrictionEstimator::add(Vec2 c_m, Vec2 u, const TrackerParams& p) noexcept {
   Vec2 u_mid = at(mid).u;
   if (back % 2 == 1) u_mid = (at(mid).u + at(mid + 1).u).normalized();
   const double phi_rad = direction_sign(p.direction) * angle_between_rad(n_true, u_mid);
-  const double mu_inst = std::clamp(std::tan(std::clamp(phi_rad, -1.2, 1.2)), -p.friction_mu_max,
-                                    p.friction_mu_max);
+  const double mu_inst =
+      std::clamp(std::tan(std::clamp(phi_rad, -1.2, 1.2)), -p.friction_mu_max, p.friction_mu_max);
   mu_ += p.friction_filter * (mu_inst - mu_);
   mu_ = std::clamp(mu_, 0.0, p.friction_mu_max);
 }

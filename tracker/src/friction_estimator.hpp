@@ -12,8 +12,8 @@ namespace contourd::tracker::detail {
 
 /// A recorded point as the estimate needs it.
 struct RecentPoint {
-  Vec2 c_m;   ///< compensated tip centre
-  Vec2 u;     ///< unit direction of the measured table force
+  Vec2 c_m;  ///< compensated tip centre
+  Vec2 u;    ///< unit direction of the measured table force
 };
 
 /// RT-safe: noexcept, no allocation.

@@ -13,10 +13,11 @@
 // base_yaw_rad about z). The tool point (probe tip centre) is tool_offset_m in the last link's
 // frame; the probe axis points from the tip centre up the probe.
 
+#include "contourd/tracker/kinematics.hpp"
+
 #include <Eigen/Cholesky>
 #include <Eigen/Core>
 #include <Eigen/Geometry>
-
 #include <algorithm>
 #include <cmath>
 #include <stdexcept>
@@ -24,7 +25,6 @@
 #include <utility>
 
 #include "contourd/arm_model/rigid_body.hpp"
-#include "contourd/tracker/kinematics.hpp"
 
 namespace contourd::tracker {
 namespace {
@@ -66,7 +66,8 @@ Kinematics::Kinematics(ArmSpec spec) : spec_(std::move(spec)) {
   if (n == 0) throw std::invalid_argument("Kinematics: arm '" + spec_.name + "' has no joints");
   if (n > kMaxJoints) {
     throw std::invalid_argument("Kinematics: arm '" + spec_.name + "' has " + std::to_string(n) +
-                                " joints; at most " + std::to_string(kMaxJoints) + " are supported");
+                                " joints; at most " + std::to_string(kMaxJoints) +
+                                " are supported");
   }
   if (!(spec_.probe_stiffness_n_per_m > 0.0)) {
     throw std::invalid_argument("Kinematics: arm '" + spec_.name +
@@ -76,14 +77,16 @@ Kinematics::Kinematics(ArmSpec spec) : spec_(std::move(spec)) {
     JointSpec& j = spec_.joints[i];
     const V3 axis = to_eigen(j.axis);
     if (!(axis.norm() > 1e-9) || !axis.allFinite()) {
-      throw std::invalid_argument("Kinematics: joint '" + j.name + "' has a zero or non-finite axis");
+      throw std::invalid_argument("Kinematics: joint '" + j.name +
+                                  "' has a zero or non-finite axis");
     }
     if (!(j.stiffness_nm_per_rad > 0.0)) {
       throw std::invalid_argument("Kinematics: joint '" + j.name +
                                   "': stiffness_nm_per_rad must be > 0");
     }
     if (!(j.lower_rad <= j.upper_rad)) {
-      throw std::invalid_argument("Kinematics: joint '" + j.name + "': lower limit above upper limit");
+      throw std::invalid_argument("Kinematics: joint '" + j.name +
+                                  "': lower limit above upper limit");
     }
     const V3 unit = axis.normalized();
     j.axis = to_vec3(unit);

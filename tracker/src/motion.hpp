@@ -26,7 +26,7 @@ struct Profile {
 /// The joint set-point the tracker commands and the tip position it stands for.
 struct SetPoint {
   JointVector q_rad;
-  Vec3 p_m;            ///< Cartesian set-point of the tip centre (motor-side FK of q_rad)
+  Vec3 p_m;  ///< Cartesian set-point of the tip centre (motor-side FK of q_rad)
   bool valid = false;
 };
 
@@ -49,7 +49,7 @@ struct Move {
   Stage stage = Stage::kIdle;
   bool joint_space = false;
   Vec3 from_m;
-  Vec3 dir;                   ///< unit direction of a Cartesian move
+  Vec3 dir;  ///< unit direction of a Cartesian move
   Profile profile;
   JointVector q_from_rad, q_to_rad;  ///< joint-space move
   double t0_s = 0.0;
@@ -58,7 +58,7 @@ struct Move {
   int reads_needed = 0;
   int reads = 0;
   Vec2 f_sum_n;
-  Vec2 f_avg_n;               ///< mean of the samples read after the move
+  Vec2 f_avg_n;  ///< mean of the samples read after the move
   std::uint64_t seq_at_read = 0;
   double deadline_s = 0.0;
   double guard_force_n = 0.0;  ///< > 0: stop the profile early when |F| exceeds this
@@ -69,9 +69,9 @@ struct Move {
 struct MotionInput {
   double t_now_s = 0.0;
   const JointVector* q_meas_rad = nullptr;
-  bool force_fresh = false;      ///< a new valid force sample this tick
-  Vec2 f_corrected_n;            ///< bias-corrected table force
-  std::uint64_t force_seq = 0;   ///< sequence number of the latest sample
+  bool force_fresh = false;     ///< a new valid force sample this tick
+  Vec2 f_corrected_n;           ///< bias-corrected table force
+  std::uint64_t force_seq = 0;  ///< sequence number of the latest sample
 };
 
 /// Runs one move at a time into a SetPoint. RT-safe: noexcept, no allocation.
@@ -83,8 +83,8 @@ class MotionExecutor {
   /// A straight move of the tip from the present set-point to `to_m`, then `settle_s` standing
   /// still and `reads` fresh force samples averaged. `guard_n` > 0 stops the profile early once
   /// |F| exceeds it.
-  void begin_cartesian(const SetPoint& sp, Vec3 to_m, double v_m_s, double a_m_s2,
-                       double settle_s, int reads, double t_now_s, double guard_n = 0.0) noexcept;
+  void begin_cartesian(const SetPoint& sp, Vec3 to_m, double v_m_s, double a_m_s2, double settle_s,
+                       int reads, double t_now_s, double guard_n = 0.0) noexcept;
   /// A joint-space cosine move from the present set-point to `to_rad` over `duration_s`.
   void begin_joint(const SetPoint& sp, const JointVector& to_rad, double duration_s,
                    double t_now_s) noexcept;

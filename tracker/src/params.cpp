@@ -105,20 +105,20 @@ std::vector<ParamIssue> validate(const TrackerParams& p, const Kinematics& arm) 
   Checker c(issues);
 
   // Finite, positive values.
-  const bool forces_ok = c.positive("f_contact_min_n", p.f_contact_min_n) &
-                         c.positive("f_touch_n", p.f_touch_n) &
-                         c.positive("f_band_max_n", p.f_band_max_n) &
-                         c.positive("f_jam_n", p.f_jam_n);
+  const bool forces_ok =
+      c.positive("f_contact_min_n", p.f_contact_min_n) & c.positive("f_touch_n", p.f_touch_n) &
+      c.positive("f_band_max_n", p.f_band_max_n) & c.positive("f_jam_n", p.f_jam_n);
   bool band_min_ok = true;
   if (!std::isfinite(p.f_band_min_n)) {
-    c.add("f_band_min_n", "f_band_min_n is not a finite number: give a value, or < 0 for the "
-                          "default (f_touch_n + f_contact_min_n) / 2");
+    c.add("f_band_min_n",
+          "f_band_min_n is not a finite number: give a value, or < 0 for the "
+          "default (f_touch_n + f_contact_min_n) / 2");
     band_min_ok = false;
   }
   c.positive("f_sensor_range_n", p.f_sensor_range_n);
   c.positive("noise_k_sigma", p.noise_k_sigma);
-  const bool heights_ok =
-      c.positive("tracing_height_m", p.tracing_height_m) & c.positive("safe_height_m", p.safe_height_m);
+  const bool heights_ok = c.positive("tracing_height_m", p.tracing_height_m) &
+                          c.positive("safe_height_m", p.safe_height_m);
   c.non_negative("bias_settle_s", p.bias_settle_s);
   c.positive("transit_speed_m_s", p.transit_speed_m_s);
   c.positive("transit_accel_m_s2", p.transit_accel_m_s2);
@@ -129,7 +129,8 @@ std::vector<ParamIssue> validate(const TrackerParams& p, const Kinematics& arm) 
   const bool dx_ok = c.positive("dx_min_m", p.dx_min_m);
   if (!std::isfinite(p.contact_stiffness_n_per_m)) {
     c.add("contact_stiffness_n_per_m",
-          "contact_stiffness_n_per_m is not a finite number: give N/m, or <= 0 to derive it from the arm");
+          "contact_stiffness_n_per_m is not a finite number: give N/m, or <= 0 to derive it from "
+          "the arm");
   }
   c.positive("tangential_speed_m_s", p.tangential_speed_m_s);
   c.positive("force_gain_m_per_s_n", p.force_gain_m_per_s_n);
@@ -146,18 +147,18 @@ std::vector<ParamIssue> validate(const TrackerParams& p, const Kinematics& arm) 
   c.positive("normal_speed_max_m_s", p.normal_speed_max_m_s);
   c.positive("corner_turn_rate_rad_s", p.corner_turn_rate_rad_s);
   if (c.positive("min_speed_scale", p.min_speed_scale) && p.min_speed_scale > 1.0) {
-    c.add("min_speed_scale", format("min_speed_scale = %g is above 1: use a share in (0, 1]",
-                                    p.min_speed_scale));
+    c.add("min_speed_scale",
+          format("min_speed_scale = %g is above 1: use a share in (0, 1]", p.min_speed_scale));
   }
   c.positive("friction_window_m", p.friction_window_m);
   if (c.positive("friction_filter", p.friction_filter) && p.friction_filter > 1.0) {
-    c.add("friction_filter", format("friction_filter = %g is above 1: use a weight in (0, 1]",
-                                    p.friction_filter));
+    c.add("friction_filter",
+          format("friction_filter = %g is above 1: use a weight in (0, 1]", p.friction_filter));
   }
   c.non_negative("friction_mu_max", p.friction_mu_max);
   c.positive("retreat_backoff_m", p.retreat_backoff_m);
-  const bool stop_ok =
-      c.positive("stop_radius_m", p.stop_radius_m) & c.positive("stop_arm_distance_m", p.stop_arm_distance_m);
+  const bool stop_ok = c.positive("stop_radius_m", p.stop_radius_m) &
+                       c.positive("stop_arm_distance_m", p.stop_arm_distance_m);
   c.positive("max_path_length_m", p.max_path_length_m);
   c.positive("max_duration_s", p.max_duration_s);
   c.positive("sensor_stale_s", p.sensor_stale_s);

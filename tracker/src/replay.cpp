@@ -35,6 +35,8 @@
 // order) is not stopped at; its curvature cap only keeps the speed low there, and the sampled
 // acceleration can then exceed the limit by some tens of percent.
 
+#include "contourd/tracker/replay.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -43,8 +45,6 @@
 #include <string>
 #include <vector>
 
-#include "contourd/tracker/replay.hpp"
-
 namespace contourd::tracker {
 namespace {
 
@@ -52,7 +52,9 @@ constexpr double kNodeSpacing_m = 0.25e-3;
 constexpr double kSmoothingSigma_m = 0.5e-3;
 constexpr double kCurvatureReserve = 0.9;
 
-[[noreturn]] void fail(const std::string& what) { throw std::invalid_argument("plan_replay: " + what); }
+[[noreturn]] void fail(const std::string& what) {
+  throw std::invalid_argument("plan_replay: " + what);
+}
 
 std::string num(double v) {
   char buf[32];
@@ -61,7 +63,8 @@ std::string num(double v) {
 }
 
 void check_positive(double v, const char* name) {
-  if (!std::isfinite(v) || !(v > 0.0)) fail(std::string(name) + " must be finite and > 0, got " + num(v));
+  if (!std::isfinite(v) || !(v > 0.0))
+    fail(std::string(name) + " must be finite and > 0, got " + num(v));
 }
 
 void validate(const std::vector<ContourPoint>& points, const ReplayOptions& o, double period_s) {
@@ -113,8 +116,9 @@ struct Loop {
 constexpr double kCornerTurn_rad = 0.15;
 constexpr double kArcStep_rad = 0.08;
 
-void append_corner_arc(const ContourPoint& a, const ContourPoint& b, double offset_m, std::size_t src_index,
-                       std::vector<Vec2>& poly, std::vector<std::size_t>& src) {
+void append_corner_arc(const ContourPoint& a, const ContourPoint& b, double offset_m,
+                       std::size_t src_index, std::vector<Vec2>& poly,
+                       std::vector<std::size_t>& src) {
   const Vec2 na = a.n_in.normalized(), nb = b.n_in.normalized();
   const double turn_rad = std::atan2(na.cross(nb), na.dot(nb));
   if (std::fabs(turn_rad) < kCornerTurn_rad) return;
@@ -166,7 +170,8 @@ Loop resample(const std::vector<Vec2>& poly, const std::vector<std::size_t>& src
   std::vector<double> cum(k + 1, 0.0);
   for (std::size_t i = 0; i < k; ++i) cum[i + 1] = cum[i] + (poly[(i + 1) % k] - poly[i]).norm();
   const double length_m = cum[k];
-  if (!(length_m > 10 * step_m)) fail("the recorded points span no usable path (length " + num(length_m) + " m)");
+  if (!(length_m > 10 * step_m))
+    fail("the recorded points span no usable path (length " + num(length_m) + " m)");
   const auto m = static_cast<std::size_t>(std::ceil(length_m / step_m));
   Loop out;
   out.ds_m = length_m / static_cast<double>(m);

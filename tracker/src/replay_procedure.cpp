@@ -28,16 +28,15 @@ void ReplayProcedure::run() noexcept {
     if (c.force.collect_bias(p.bias_samples)) {
       const Vec3 s = c.arm.tip_position(plan.q_rad.front());
       c.stage = Stage::kReplayTransit;
-      c.begin_cart_move(Vec3{s.x, s.y, p.safe_height_m}, p.transit_speed_m_s,
-                        p.transit_accel_m_s2, 0.0, 0);
+      c.begin_cart_move(Vec3{s.x, s.y, p.safe_height_m}, p.transit_speed_m_s, p.transit_accel_m_s2,
+                        0.0, 0);
     }
     return;
   }
   if (c.stage == Stage::kReplayFollow) {
     const std::size_t n = plan.q_rad.size();
     const double period_s = plan.period_s > 0.0 ? plan.period_s : 0.001;
-    std::size_t i =
-        static_cast<std::size_t>(std::max(0.0, (c.t_now_s() - state_.t0_s) / period_s));
+    std::size_t i = static_cast<std::size_t>(std::max(0.0, (c.t_now_s() - state_.t0_s) / period_s));
     if (i >= n) i = n - 1;
     state_.index = i;
     c.sp.q_rad = plan.q_rad[i];

@@ -10,9 +10,9 @@ namespace contourd::tracker::detail {
 
 struct ReplayState {
   const ReplayPlan* plan = nullptr;
-  std::size_t index = 0;       ///< set-point being followed
-  double t0_s = 0.0;           ///< when following began
-  double progress = 0.0;       ///< 0..1
+  std::size_t index = 0;  ///< set-point being followed
+  double t0_s = 0.0;      ///< when following began
+  double progress = 0.0;  ///< 0..1
 
   void reset() noexcept { *this = {}; }
 };

@@ -20,36 +20,60 @@ namespace contourd::tracker {
 
 const char* to_string(Phase p) noexcept {
   switch (p) {
-    case Phase::kIdle: return "idle";
-    case Phase::kInitialise: return "initialise";
-    case Phase::kApproach: return "approach";
-    case Phase::kAcquire: return "acquire";
-    case Phase::kTrace: return "trace";
-    case Phase::kClosed: return "closed";
-    case Phase::kRetreat: return "retreat";
-    case Phase::kDone: return "done";
-    case Phase::kFault: return "fault";
-    case Phase::kReplay: return "replay";
-    case Phase::kHoming: return "homing";
+    case Phase::kIdle:
+      return "idle";
+    case Phase::kInitialise:
+      return "initialise";
+    case Phase::kApproach:
+      return "approach";
+    case Phase::kAcquire:
+      return "acquire";
+    case Phase::kTrace:
+      return "trace";
+    case Phase::kClosed:
+      return "closed";
+    case Phase::kRetreat:
+      return "retreat";
+    case Phase::kDone:
+      return "done";
+    case Phase::kFault:
+      return "fault";
+    case Phase::kReplay:
+      return "replay";
+    case Phase::kHoming:
+      return "homing";
   }
   return "?";
 }
 
 const char* to_string(FaultCode f) noexcept {
   switch (f) {
-    case FaultCode::kNone: return "none";
-    case FaultCode::kJam: return "jam";
-    case FaultCode::kLostContact: return "lost_contact";
-    case FaultCode::kApproachFailed: return "approach_failed";
-    case FaultCode::kSensorStale: return "sensor_stale";
-    case FaultCode::kSensorRange: return "sensor_range";
-    case FaultCode::kNoise: return "noise";
-    case FaultCode::kWorkspace: return "workspace";
-    case FaultCode::kTimeout: return "timeout";
-    case FaultCode::kLimit: return "limit";
-    case FaultCode::kEStop: return "estop";
-    case FaultCode::kArm: return "arm";
-    case FaultCode::kReplayForce: return "replay_force";
+    case FaultCode::kNone:
+      return "none";
+    case FaultCode::kJam:
+      return "jam";
+    case FaultCode::kLostContact:
+      return "lost_contact";
+    case FaultCode::kApproachFailed:
+      return "approach_failed";
+    case FaultCode::kSensorStale:
+      return "sensor_stale";
+    case FaultCode::kSensorRange:
+      return "sensor_range";
+    case FaultCode::kNoise:
+      return "noise";
+    case FaultCode::kWorkspace:
+      return "workspace";
+    case FaultCode::kTimeout:
+      return "timeout";
+    case FaultCode::kLimit:
+      return "limit";
+    case FaultCode::kEStop:
+      return "estop";
+    case FaultCode::kArm:
+      return "arm";
+    case FaultCode::kReplayForce:
+      return "replay_force";
   }
   return "?";
 }
@@ -174,8 +198,7 @@ struct Tracker::Impl {
         c.fault_backoff(FaultCode::kSensorStale);
         return false;
       case Kind::kReplayForce:
-        c.emit(TransitionCode::kReplayForce,
-               {v.value, guards.replay_abort_n, replay.progress()});
+        c.emit(TransitionCode::kReplayForce, {v.value, guards.replay_abort_n, replay.progress()});
         c.fault_backoff(FaultCode::kReplayForce);
         return false;
       case Kind::kJam:
@@ -196,8 +219,12 @@ struct Tracker::Impl {
   void dispatch() noexcept {
     detail::Core& c = core;
     switch (c.phase) {
-      case Phase::kInitialise: approach.run_initialise(); break;
-      case Phase::kApproach: approach.run_approach(); break;
+      case Phase::kInitialise:
+        approach.run_initialise();
+        break;
+      case Phase::kApproach:
+        approach.run_approach();
+        break;
       case Phase::kAcquire:
         if (approach.run_acquire()) begin_trace();
         break;
@@ -215,9 +242,15 @@ struct Tracker::Impl {
           c.begin_retreat(FaultCode::kNone, -c.contact.n_last, true);
         }
         break;
-      case Phase::kRetreat: c.run_retreat(); break;
-      case Phase::kReplay: replay.run(); break;
-      case Phase::kHoming: home.run(); break;
+      case Phase::kRetreat:
+        c.run_retreat();
+        break;
+      case Phase::kReplay:
+        replay.run();
+        break;
+      case Phase::kHoming:
+        home.run();
+        break;
       case Phase::kIdle:
       case Phase::kDone:
       case Phase::kFault:

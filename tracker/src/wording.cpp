@@ -147,8 +147,8 @@ std::size_t word_transition(const Transition& t, char* buf, std::size_t size) no
       len = std::snprintf(buf, size, "%s", "abort: homing stopped; holding");
       break;
     case TransitionCode::kAbort:
-      len = std::snprintf(buf, size, "abort: %s stopped by request, retreating",
-                          to_string(t.phase));
+      len =
+          std::snprintf(buf, size, "abort: %s stopped by request, retreating", to_string(t.phase));
       break;
     case TransitionCode::kSensorRange:
       len = std::snprintf(buf, size,
@@ -189,9 +189,9 @@ std::size_t word_transition(const Transition& t, char* buf, std::size_t size) no
                           v[0] * kMm, v[1] * kMm, v[2] * kMm);
       break;
     case TransitionCode::kEStop:
-      len = std::snprintf(buf, size,
-                          "estop: emergency stop, holding the measured position (was %s)",
-                          to_string(t.phase));
+      len =
+          std::snprintf(buf, size, "estop: emergency stop, holding the measured position (was %s)",
+                        to_string(t.phase));
       break;
     case TransitionCode::kFaultReset:
       len = std::snprintf(buf, size, "idle: fault %s reset", to_string(t.fault));

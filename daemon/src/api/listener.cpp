@@ -1,7 +1,7 @@
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
-
 #include "contourd/daemon/api/listener.hpp"
 
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
 #include <sys/un.h>
@@ -16,9 +16,8 @@
 #include <cerrno>
 #include <cstring>
 #include <filesystem>
-#include <fmt/format.h>
-#include <spdlog/spdlog.h>
 #include <stdexcept>
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 
 #include "contour/v1/framing.hpp"
 #include "contourd/daemon/api_convert.hpp"
@@ -35,8 +34,10 @@ Listener::Listener(asio::io_context& io, const ApiConfig& config, RequestSink& s
                    Sessions& sessions, Lease& lease)
     : io_(io), config_(config), sink_(sink), sessions_(sessions), lease_(lease) {
   for (const auto& a : config_.listen) {
-    if (a.kind == ListenAddress::Kind::kUnix) listen_unix(a);
-    else listen_tcp(a);
+    if (a.kind == ListenAddress::Kind::kUnix)
+      listen_unix(a);
+    else
+      listen_tcp(a);
   }
 }
 
@@ -105,8 +106,10 @@ void Listener::listen_unix(const ListenAddress& a) {
 
 void Listener::listen_tcp(const ListenAddress& a) {
   std::vector<asio::ip::address> addrs;
-  if (a.host == "localhost") addrs = {asio::ip::make_address("127.0.0.1")};
-  else addrs = {asio::ip::make_address(a.host)};
+  if (a.host == "localhost")
+    addrs = {asio::ip::make_address("127.0.0.1")};
+  else
+    addrs = {asio::ip::make_address(a.host)};
   for (const auto& addr : addrs) {
     if (!addr.is_loopback())
       throw std::runtime_error(

@@ -1,16 +1,16 @@
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
-
 #include "contourd/daemon/api/request_handler.hpp"
+
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
 
 #include <chrono>
 #include <cmath>
-#include <numbers>
 #include <ctime>
 #include <exception>
-#include <fmt/format.h>
 #include <memory>
-#include <spdlog/spdlog.h>
+#include <numbers>
 #include <stdexcept>
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 
 #include "contourd/daemon/api_convert.hpp"
 #include "contourd/daemon/params_map.hpp"
@@ -163,7 +163,8 @@ awaitable<void> RequestHandler::start_trace(const v1::StartTrace& m, v1::Respons
   ContourMeta meta;
   meta.name = m.name().empty() ? now_name() : m.name();
   meta.created_unix_ms = std::chrono::duration_cast<std::chrono::milliseconds>(
-                             std::chrono::system_clock::now().time_since_epoch()).count();
+                             std::chrono::system_clock::now().time_since_epoch())
+                             .count();
   meta.params = start.params;
   meta.start_x_m = start.request.start_m.x;
   meta.start_y_m = start.request.start_m.y;

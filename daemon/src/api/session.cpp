@@ -1,6 +1,7 @@
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
-
 #include "contourd/daemon/api/session.hpp"
+
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
 
 #include <boost/asio/co_spawn.hpp>
 #include <boost/asio/detached.hpp>
@@ -9,8 +10,7 @@
 #include <boost/asio/use_awaitable.hpp>
 #include <boost/asio/write.hpp>
 #include <chrono>
-#include <fmt/format.h>
-#include <spdlog/spdlog.h>
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 #include <vector>
 
 #include "contourd/daemon/api_convert.hpp"
@@ -41,8 +41,10 @@ Session::Session(asio::io_context& io, RequestSink& sink, Socket socket, std::ui
 
 void Session::start() {
   auto self = shared_from_this();
-  asio::co_spawn(io_, [self]() { return self->reader(); }, asio::detached);
-  asio::co_spawn(io_, [self]() { return self->writer(); }, asio::detached);
+  asio::co_spawn(
+      io_, [self]() { return self->reader(); }, asio::detached);
+  asio::co_spawn(
+      io_, [self]() { return self->writer(); }, asio::detached);
 }
 
 void Session::send(const v1::ServerMessage& m, bool droppable) {
@@ -65,7 +67,8 @@ void Session::subscribe(double rate_hz, bool events) {
   if (!was) {
     auto self = shared_from_this();
     const std::uint64_t gen = ++sub_gen_;
-    asio::co_spawn(io_, [self, gen]() { return self->pusher(gen); }, asio::detached);
+    asio::co_spawn(
+        io_, [self, gen]() { return self->pusher(gen); }, asio::detached);
   }
 }
 

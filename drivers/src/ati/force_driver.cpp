@@ -2,11 +2,11 @@
 
 #include <algorithm>
 #include <array>
-#include <functional>
 #include <atomic>
 #include <boost/asio/steady_timer.hpp>
 #include <cmath>
 #include <cstdio>
+#include <functional>
 #include <mutex>
 #include <stdexcept>
 #include <string>
@@ -53,10 +53,12 @@ void validate(const AtiCanConfig& c) {
                                   std::to_string(v) + ")");
     }
   };
-  if (c.bus.empty()) throw std::invalid_argument("ati can: bus is empty (\"can0\" or \"unix:PATH\")");
+  if (c.bus.empty())
+    throw std::invalid_argument("ati can: bus is empty (\"can0\" or \"unix:PATH\")");
   if (c.base_id > kMaxBaseId) {
-    throw std::invalid_argument("ati can: base_id " + std::to_string(c.base_id) +
-                                " leaves no room for the replies at base + 5, base + 6 (max 0x7F9)");
+    throw std::invalid_argument(
+        "ati can: base_id " + std::to_string(c.base_id) +
+        " leaves no room for the replies at base + 5, base + 6 (max 0x7F9)");
   }
   positive(c.counts_per_force, "counts_per_force");
   positive(c.counts_per_torque, "counts_per_torque");
@@ -69,7 +71,8 @@ void validate(const AtiCanConfig& c) {
   for (double v : c.xy_matrix) {
     if (!std::isfinite(v)) throw std::invalid_argument("ati can: xy_matrix must be finite");
   }
-  if (c.z_sign != 1.0 && c.z_sign != -1.0) throw std::invalid_argument("ati can: z_sign must be +1 or -1");
+  if (c.z_sign != 1.0 && c.z_sign != -1.0)
+    throw std::invalid_argument("ati can: z_sign must be +1 or -1");
 }
 
 /// Names the set bits of an ATI status word ("bit 15 any error, bit 0").
@@ -77,7 +80,8 @@ std::string describe_status(std::uint16_t status) {
   std::string s;
   for (int b = 15; b >= 0; --b) {
     if (!(status & (1u << b))) continue;
-    s += (s.empty() ? "" : ", ") + std::string("bit ") + std::to_string(b) + (b == 15 ? " any error" : "");
+    s += (s.empty() ? "" : ", ") + std::string("bit ") + std::to_string(b) +
+         (b == 15 ? " any error" : "");
   }
   return s.empty() ? "none" : s;
 }
@@ -114,7 +118,7 @@ struct AtiCanSensor::Impl final : LifecycleDevice {
 
   rt::TripleBuffer<ForceReading> measured;  // producer: the I/O thread only
   ForceReading tracker_view;
-  ForceReading last_reading;           // I/O thread
+  ForceReading last_reading;  // I/O thread
 
   // I/O thread.
   Steady::time_point deadline{}, last_request{}, last_sample{}, last_gap_log{};
@@ -217,7 +221,8 @@ struct AtiCanSensor::Impl final : LifecycleDevice {
             last_gap_log = t;
             log(kLogInfo, "sample number jumped " + std::to_string(last_sample_number) + " -> " +
                               std::to_string(s.sample_number) + " in " + std::to_string(dt * 1e3) +
-                              " ms (" + std::to_string(n) + " samples more than the time explains; " +
+                              " ms (" + std::to_string(n) +
+                              " samples more than the time explains; " +
                               std::to_string(gaps.load()) + " so far)");
           }
         } else {
@@ -257,7 +262,8 @@ struct AtiCanSensor::Impl final : LifecycleDevice {
     last_status = s.status;
     if (s.status != 0) {
       status_errors.fetch_add(1, std::memory_order_relaxed);
-      cond += (cond.empty() ? "" : "; ") + std::string("status ") + hex(s.status, 4) + ": " + describe_status(s.status);
+      cond += (cond.empty() ? "" : "; ") + std::string("status ") + hex(s.status, 4) + ": " +
+              describe_status(s.status);
     }
     r.ok = cond.empty();
     if (!cond.empty()) cond = name + ": " + cond;
@@ -423,7 +429,6 @@ struct AtiCanSensor::Impl final : LifecycleDevice {
     return {};
   }
 };
-
 
 AtiCanSensor::AtiCanSensor(AtiCanConfig config) {
   validate(config);

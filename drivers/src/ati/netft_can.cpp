@@ -32,7 +32,8 @@ Frame reply1_frame(std::uint32_t base_id, const ShortSample& s) noexcept {
 
 Frame reply2_frame(std::uint32_t base_id, const ShortSample& s) noexcept {
   return four_int16(base_id + kReply2Offset, s.counts[2], s.counts[5],
-                    static_cast<std::int16_t>(s.status), static_cast<std::int16_t>(s.sample_number));
+                    static_cast<std::int16_t>(s.status),
+                    static_cast<std::int16_t>(s.sample_number));
 }
 
 ForceTorque to_force_torque(const ShortSample& s, double counts_per_n,

@@ -42,21 +42,21 @@ class Core : public std::enable_shared_from_this<Core> {
 
   void async_read(CanChannel::ReadHandler h) {
     if (!sd_.is_open()) {
-      asio::post(sd_.get_executor(), [h = std::move(h)] {
-        h(make_error_code(TransportErrc::kNotOpen), TimedFrame{});
-      });
+      asio::post(sd_.get_executor(),
+                 [h = std::move(h)] { h(make_error_code(TransportErrc::kNotOpen), TimedFrame{}); });
       return;
     }
-    sd_.async_wait(asio::posix::stream_descriptor::wait_read,
-                   [self = shared_from_this(), h = std::move(h)](
-                       const boost::system::error_code& ec) mutable {
-                     self->on_readable(ec, std::move(h));
-                   });
+    sd_.async_wait(
+        asio::posix::stream_descriptor::wait_read,
+        [self = shared_from_this(), h = std::move(h)](const boost::system::error_code& ec) mutable {
+          self->on_readable(ec, std::move(h));
+        });
   }
 
   void async_write(const Frame& f, CanChannel::WriteHandler h) {
     if (!sd_.is_open()) {
-      asio::post(sd_.get_executor(), [h = std::move(h)] { h(make_error_code(TransportErrc::kNotOpen)); });
+      asio::post(sd_.get_executor(),
+                 [h = std::move(h)] { h(make_error_code(TransportErrc::kNotOpen)); });
       return;
     }
     queue_.push_back({to_can_frame(f), std::move(h)});
@@ -74,7 +74,8 @@ class Core : public std::enable_shared_from_this<Core> {
     if (n == static_cast<ssize_t>(sizeof cf)) return {};
     if (n >= 0) return std::make_error_code(std::errc::message_size);
     const int err = errno;
-    if (err == EAGAIN || err == ENOBUFS) return std::make_error_code(std::errc::operation_would_block);
+    if (err == EAGAIN || err == ENOBUFS)
+      return std::make_error_code(std::errc::operation_would_block);
     if (link_lost_errno(err)) return make_error_code(TransportErrc::kLinkLost);
     return errno_code(err);
   }
@@ -211,7 +212,9 @@ class FdCanChannel final : public CanChannel {
   void async_write(const Frame& frame, WriteHandler handler) override {
     core_->async_write(frame, std::move(handler));
   }
-  std::error_code try_write(const Frame& frame) noexcept override { return core_->try_write(frame); }
+  std::error_code try_write(const Frame& frame) noexcept override {
+    return core_->try_write(frame);
+  }
   void close() noexcept override { core_->close(); }
   bool is_open() const noexcept override { return core_->is_open(); }
   std::string name() const override { return core_->name(); }

@@ -6,10 +6,14 @@ namespace contourd::drivers::can {
 
 const char* to_string(BusState s) noexcept {
   switch (s) {
-    case BusState::kErrorActive: return "error active";
-    case BusState::kErrorWarning: return "error warning";
-    case BusState::kErrorPassive: return "error passive";
-    case BusState::kBusOff: return "bus-off";
+    case BusState::kErrorActive:
+      return "error active";
+    case BusState::kErrorWarning:
+      return "error warning";
+    case BusState::kErrorPassive:
+      return "error passive";
+    case BusState::kBusOff:
+      return "bus-off";
   }
   return "unknown";
 }

@@ -28,8 +28,10 @@ void positive(double v, const char* name) {
 
 const char* to_string(CanopenMode m) noexcept {
   switch (m) {
-    case CanopenMode::kCyclicSyncPosition: return "csp";
-    case CanopenMode::kProfilePosition: return "profile position";
+    case CanopenMode::kCyclicSyncPosition:
+      return "csp";
+    case CanopenMode::kProfilePosition:
+      return "profile position";
   }
   return "?";
 }
@@ -55,7 +57,8 @@ double counts_to_rad(const CanopenJointConfig& j, std::int32_t cpr, std::int32_t
 }
 
 void validate(const CanopenArmConfig& c) {
-  if (c.bus.empty()) throw std::invalid_argument("canopen arm: bus is empty (\"can0\" or \"unix:PATH\")");
+  if (c.bus.empty())
+    throw std::invalid_argument("canopen arm: bus is empty (\"can0\" or \"unix:PATH\")");
   if (c.joints.empty()) throw std::invalid_argument("canopen arm: joints is empty");
   if (c.joints.size() > kMaxJoints) {
     throw std::invalid_argument("canopen arm: " + std::to_string(c.joints.size()) +
@@ -94,7 +97,8 @@ void validate(const CanopenArmConfig& c) {
     if (j.counts_per_revolution < 0) {
       throw std::invalid_argument(at + ".counts_per_revolution must be >= 0 (0: the arm's)");
     }
-    if (!(j.lower_rad < j.upper_rad) || !std::isfinite(j.lower_rad) || !std::isfinite(j.upper_rad)) {
+    if (!(j.lower_rad < j.upper_rad) || !std::isfinite(j.lower_rad) ||
+        !std::isfinite(j.upper_rad)) {
       throw std::invalid_argument(at + ": lower_rad must be below upper_rad (both finite)");
     }
     const double span = std::max(std::abs(j.lower_rad), std::abs(j.upper_rad)) * j.gear_ratio *
@@ -112,16 +116,20 @@ void validate(const CanopenArmConfig& c) {
   positive(c.node_heartbeat_period_s, "node_heartbeat_period_s");
   positive(c.heartbeat_timeout_s, "heartbeat_timeout_s");
   if (c.heartbeat_timeout_s <= c.node_heartbeat_period_s) {
-    throw std::invalid_argument("canopen arm: heartbeat_timeout_s must exceed node_heartbeat_period_s");
+    throw std::invalid_argument(
+        "canopen arm: heartbeat_timeout_s must exceed node_heartbeat_period_s");
   }
   if (c.node_heartbeat_period_s > 65.535) {
-    throw std::invalid_argument("canopen arm: node_heartbeat_period_s must be <= 65.535 s (0x1017 is U16 ms)");
+    throw std::invalid_argument(
+        "canopen arm: node_heartbeat_period_s must be <= 65.535 s (0x1017 is U16 ms)");
   }
   positive(c.master_heartbeat_period_s, "master_heartbeat_period_s");
   if (c.node_heartbeat_consumer_s < 0.0 || c.node_heartbeat_consumer_s > 65.535) {
-    throw std::invalid_argument("canopen arm: node_heartbeat_consumer_s must be 0..65.535 s (0 = off)");
+    throw std::invalid_argument(
+        "canopen arm: node_heartbeat_consumer_s must be 0..65.535 s (0 = off)");
   }
-  if (c.node_heartbeat_consumer_s > 0.0 && c.node_heartbeat_consumer_s <= c.master_heartbeat_period_s) {
+  if (c.node_heartbeat_consumer_s > 0.0 &&
+      c.node_heartbeat_consumer_s <= c.master_heartbeat_period_s) {
     throw std::invalid_argument(
         "canopen arm: node_heartbeat_consumer_s must exceed master_heartbeat_period_s");
   }
@@ -136,7 +144,8 @@ void validate(const CanopenArmConfig& c) {
   positive(c.stale_command_timeout_s, "stale_command_timeout_s");
   positive(c.stale_state_timeout_s, "stale_state_timeout_s");
   if (c.io_thread_rt_priority < 0 || c.io_thread_rt_priority > 99) {
-    throw std::invalid_argument("canopen arm: io_thread_rt_priority must be 0..99 (0 = normal scheduling)");
+    throw std::invalid_argument(
+        "canopen arm: io_thread_rt_priority must be 0..99 (0 = normal scheduling)");
   }
 }
 

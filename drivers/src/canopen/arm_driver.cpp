@@ -92,7 +92,7 @@ struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
       n.id = cfg.joints[j].node_id;
       n.joint = j;
       n.cpr = cfg.joints[j].counts_per_revolution > 0 ? cfg.joints[j].counts_per_revolution
-                                                       : cfg.counts_per_revolution;
+                                                      : cfg.counts_per_revolution;
       node_index[n.id] = static_cast<int>(j);
       nodes.push_back(n);
     }
@@ -180,8 +180,8 @@ struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
       }
     }
     const bool active = cyclic_active.load();
-    const bool fresh = active && have_command &&
-                       clock->now_s() - latest.t_s <= cfg.stale_command_timeout_s;
+    const bool fresh =
+        active && have_command && clock->now_s() - latest.t_s <= cfg.stale_command_timeout_s;
     if (!fresh && !holding) {
       // Commands went stale, or the cyclic exchange stopped (fault, reset, deactivate): hold
       // where the joints are now, never at an older hold position.
@@ -214,7 +214,8 @@ struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
       f.id = cob_id(Function::kRpdo1, n.id);
       f.len = 6;
       bytes::put_u16_le(std::span(f.data).subspan(0, 2), out.controlword);
-      bytes::put_u32_le(std::span(f.data).subspan(2, 4), static_cast<std::uint32_t>(out.target_counts));
+      bytes::put_u32_le(std::span(f.data).subspan(2, 4),
+                        static_cast<std::uint32_t>(out.target_counts));
       if (master.try_send(f)) rpdo_refused.fetch_add(1, std::memory_order_relaxed);
     }
     sync_time = now;
@@ -229,7 +230,8 @@ struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
     if (n == nullptr) return;
     const std::uint16_t old_sw = n->sw;
     n->sw = bytes::get_u16_le(std::span<const std::uint8_t>(f.data).subspan(0, 2));
-    if ((n->sw & cia402::kSwInternalLimit) && !(old_sw & cia402::kSwInternalLimit) && n->have_tpdo) {
+    if ((n->sw & cia402::kSwInternalLimit) && !(old_sw & cia402::kSwInternalLimit) &&
+        n->have_tpdo) {
       internal_limits.fetch_add(1, std::memory_order_relaxed);
       try {
         log(kLogWarning, node_name(*n) + ": internal limit active (statusword " + hex(n->sw, 4) +
@@ -247,18 +249,20 @@ struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
       n->last_state = st;
       n->state_since = tf.received;
     }
-    if ((st == State::kFault || st == State::kFaultReactionActive) && !n->axis.fault_reset_allowed() &&
-        !n->drive_fault) {
+    if ((st == State::kFault || st == State::kFaultReactionActive) &&
+        !n->axis.fault_reset_allowed() && !n->drive_fault) {
       n->drive_fault = true;
       try {
-        latch_fault(node_name(*n) + ": drive in " + cia402::to_string(st) + " (statusword " + hex(n->sw, 4) + ")");
+        latch_fault(node_name(*n) + ": drive in " + cia402::to_string(st) + " (statusword " +
+                    hex(n->sw, 4) + ")");
       } catch (...) {
       }
     }
-    if (cfg.following_error_window_rad > 0.0 && cyclic_active.load() && st == State::kOperationEnabled &&
-        !n->following_fault) {
+    if (cfg.following_error_window_rad > 0.0 && cyclic_active.load() &&
+        st == State::kOperationEnabled && !n->following_fault) {
       const auto& jc = cfg.joints[n->joint];
-      const double err = std::abs(counts_to_rad(jc, n->cpr, n->target) - counts_to_rad(jc, n->cpr, n->actual));
+      const double err =
+          std::abs(counts_to_rad(jc, n->cpr, n->target) - counts_to_rad(jc, n->cpr, n->actual));
       if (err > cfg.following_error_window_rad) {
         n->following_fault = true;
         try {
@@ -270,7 +274,8 @@ struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
         }
       }
     }
-    if (cycle_open && std::all_of(nodes.begin(), nodes.end(), [](const Node& x) { return x.got || !x.pdo_on; })) {
+    if (cycle_open &&
+        std::all_of(nodes.begin(), nodes.end(), [](const Node& x) { return x.got || !x.pdo_on; })) {
       cycle_open = false;
       tpdo_sets.fetch_add(1, std::memory_order_relaxed);
       round_trips.add(std::chrono::duration<double>(tf.received - sync_time).count());
@@ -299,14 +304,13 @@ struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
     measured.publish(s);
   }
 
-
   void on_emcy(const Emcy& e) override {
     Node* n = find(e.node);
     if (n == nullptr) return;
     emcy_received.fetch_add(1, std::memory_order_relaxed);
     const std::string text = node_name(*n) + ": EMCY " + hex(e.error_code, 4) + " " +
-                             emcy_code_meaning(e.error_code) + " (error register: " +
-                             describe_error_register(e.error_register) + ")";
+                             emcy_code_meaning(e.error_code) +
+                             " (error register: " + describe_error_register(e.error_register) + ")";
     if (e.error_code == 0) {
       log(kLogNotice, text);
       return;
@@ -332,7 +336,8 @@ struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
     if (state.load() == DeviceState::kUnconfigured) return;
     n->needs_boot = true;
     n->pdo_on = false;
-    latch_fault(node_name(*n) + ": unexpected boot-up (the node restarted and lost its configuration)");
+    latch_fault(node_name(*n) +
+                ": unexpected boot-up (the node restarted and lost its configuration)");
   }
 
   void on_error_frame(const can::ErrorFrame& e) override {
@@ -404,13 +409,15 @@ struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
                                                 std::chrono::duration<double>(cfg.boot_timeout_s));
       std::vector<std::size_t> still;
       for (std::size_t k = 0; k < pending.size(); ++k) {
-        const double left = std::max(0.0, std::chrono::duration<double>(deadline - Steady::now()).count());
+        const double left =
+            std::max(0.0, std::chrono::duration<double>(deadline - Steady::now()).count());
         if (!master.wait_boot_up(nodes[pending[k]].id, since[k], left)) still.push_back(pending[k]);
       }
       for (auto j : still) {
-        log(kLogWarning, node_name(nodes[j]) + ": no boot-up within " + seconds_text(cfg.boot_timeout_s) +
-                             " (attempt " + std::to_string(attempt) + " of " +
-                             std::to_string(cfg.boot_attempts) + ")");
+        log(kLogWarning, node_name(nodes[j]) + ": no boot-up within " +
+                             seconds_text(cfg.boot_timeout_s) + " (attempt " +
+                             std::to_string(attempt) + " of " + std::to_string(cfg.boot_attempts) +
+                             ")");
       }
       pending = still;
     }
@@ -461,13 +468,15 @@ struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
     const std::uint32_t modes = r.u32();
     const auto mode = drive_mode(cfg.mode);
     if (auto why = check_drive_modes(id, modes, mode); !why.empty()) return why;
-    n.info = "node " + std::to_string(id) + ": vendor " + hex(vendor, 8) + " product " + hex(product, 8) +
-             " device type " + hex(device_type, 8) + " drive modes " + hex(modes, 8);
+    n.info = "node " + std::to_string(id) + ": vendor " + hex(vendor, 8) + " product " +
+             hex(product, 8) + " device type " + hex(device_type, 8) + " drive modes " +
+             hex(modes, 8);
     log(kLogInfo, n.info);
 
     for (const auto& x : drive_setup_writes(cfg, id)) {
       std::vector<std::uint8_t> data(x.size);
-      for (std::size_t i = 0; i < x.size; ++i) data[i] = static_cast<std::uint8_t>(x.value >> (8 * i));
+      for (std::size_t i = 0; i < x.size; ++i)
+        data[i] = static_cast<std::uint8_t>(x.value >> (8 * i));
       r = master.sdo_download(id, x.index, x.sub, std::move(data));
       if (!r.ok) return r.error;
     }
@@ -481,7 +490,8 @@ struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
   std::string start_nodes(const std::vector<std::size_t>& js) {
     for (auto j : js) {
       if (auto ec = master.nmt(NmtCommand::kStart, nodes[j].id)) {
-        return "bus " + cfg.bus + ": NMT start to node " + std::to_string(nodes[j].id) + " not sent: " + ec.message();
+        return "bus " + cfg.bus + ": NMT start to node " + std::to_string(nodes[j].id) +
+               " not sent: " + ec.message();
       }
     }
     for (auto j : js) {
@@ -519,7 +529,8 @@ struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
       for (auto j : js) {
         nodes[j].axis.set_want(want);
         nodes[j].state_since = Steady::now();
-        nodes[j].last_state = nodes[j].have_tpdo ? cia402::decode_state(nodes[j].sw) : State::kUnknown;
+        nodes[j].last_state =
+            nodes[j].have_tpdo ? cia402::decode_state(nodes[j].sw) : State::kUnknown;
       }
     });
     const auto step = std::chrono::duration<double>(cfg.state_step_timeout_s);
@@ -535,8 +546,8 @@ struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
       on_io([&] {
         for (auto j : js) {
           const auto& n = nodes[j];
-          snap.push_back({n.have_tpdo ? cia402::decode_state(n.sw) : State::kUnknown, n.sw, n.have_tpdo,
-                          n.state_since, n.tpdo_count});
+          snap.push_back({n.have_tpdo ? cia402::decode_state(n.sw) : State::kUnknown, n.sw,
+                          n.have_tpdo, n.state_since, n.tpdo_count});
         }
       });
       bool all = true;
@@ -548,7 +559,8 @@ struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
           const Node& n = nodes[js[k]];
           if (!snap[k].have) {
             return node_name(n) + ": no TPDO1 (statusword, position) within " +
-                   seconds_text(cfg.state_step_timeout_s) + " on the way to " + cia402::to_string(want);
+                   seconds_text(cfg.state_step_timeout_s) + " on the way to " +
+                   cia402::to_string(want);
           }
           return node_name(n) + ": stuck in " + cia402::to_string(snap[k].st) + " (statusword " +
                  hex(snap[k].sw, 4) + ") on the way to " + cia402::to_string(want);
@@ -556,7 +568,8 @@ struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
       }
       if (all) break;
       if (has_faults()) return last_error();
-      if (now - t0 > step * 8) return "state machine walk to " + std::string(cia402::to_string(want)) + " timed out";
+      if (now - t0 > step * 8)
+        return "state machine walk to " + std::string(cia402::to_string(want)) + " timed out";
       std::this_thread::sleep_for(std::chrono::milliseconds(1));
     }
     return {};
@@ -584,7 +597,8 @@ struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
       return fail_setup(s, std::errc::no_such_device);
     }
     boot_time_s = std::chrono::duration<double>(Steady::now() - t0).count();
-    log(kLogInfo, "configured " + std::to_string(nodes.size()) + " nodes in " + seconds_text(boot_time_s));
+    log(kLogInfo,
+        "configured " + std::to_string(nodes.size()) + " nodes in " + seconds_text(boot_time_s));
     return {};
   }
 
@@ -796,7 +810,8 @@ std::vector<CanopenDriveStatus> CanopenArm::drive_status() const {
       s.state = n.have_tpdo ? cia402::decode_state(n.sw) : State::kUnknown;
       s.controlword = n.axis.controlword();
       s.actual_counts = n.actual;
-      s.target_counts = d.cfg.mode == CanopenMode::kProfilePosition ? n.axis.set_point_counts() : n.target;
+      s.target_counts =
+          d.cfg.mode == CanopenMode::kProfilePosition ? n.axis.set_point_counts() : n.target;
       s.drive_fault = n.drive_fault;
       s.needs_boot = n.needs_boot;
       s.target_reached = (n.sw & cia402::kSwTargetReached) != 0;

@@ -29,19 +29,53 @@ CobId decode_cob_id(std::uint32_t raw) noexcept {
   if (node == 0) return c;
   c.node = node;
   switch (base) {
-    case 0x080: c.kind = CobId::Kind::kEmcy; break;
-    case 0x180: c.kind = CobId::Kind::kTpdo; c.pdo = 1; break;
-    case 0x200: c.kind = CobId::Kind::kRpdo; c.pdo = 1; break;
-    case 0x280: c.kind = CobId::Kind::kTpdo; c.pdo = 2; break;
-    case 0x300: c.kind = CobId::Kind::kRpdo; c.pdo = 2; break;
-    case 0x380: c.kind = CobId::Kind::kTpdo; c.pdo = 3; break;
-    case 0x400: c.kind = CobId::Kind::kRpdo; c.pdo = 3; break;
-    case 0x480: c.kind = CobId::Kind::kTpdo; c.pdo = 4; break;
-    case 0x500: c.kind = CobId::Kind::kRpdo; c.pdo = 4; break;
-    case 0x580: c.kind = CobId::Kind::kSdoTx; break;
-    case 0x600: c.kind = CobId::Kind::kSdoRx; break;
-    case 0x700: c.kind = CobId::Kind::kHeartbeat; break;
-    default: c.node = 0; break;
+    case 0x080:
+      c.kind = CobId::Kind::kEmcy;
+      break;
+    case 0x180:
+      c.kind = CobId::Kind::kTpdo;
+      c.pdo = 1;
+      break;
+    case 0x200:
+      c.kind = CobId::Kind::kRpdo;
+      c.pdo = 1;
+      break;
+    case 0x280:
+      c.kind = CobId::Kind::kTpdo;
+      c.pdo = 2;
+      break;
+    case 0x300:
+      c.kind = CobId::Kind::kRpdo;
+      c.pdo = 2;
+      break;
+    case 0x380:
+      c.kind = CobId::Kind::kTpdo;
+      c.pdo = 3;
+      break;
+    case 0x400:
+      c.kind = CobId::Kind::kRpdo;
+      c.pdo = 3;
+      break;
+    case 0x480:
+      c.kind = CobId::Kind::kTpdo;
+      c.pdo = 4;
+      break;
+    case 0x500:
+      c.kind = CobId::Kind::kRpdo;
+      c.pdo = 4;
+      break;
+    case 0x580:
+      c.kind = CobId::Kind::kSdoTx;
+      break;
+    case 0x600:
+      c.kind = CobId::Kind::kSdoRx;
+      break;
+    case 0x700:
+      c.kind = CobId::Kind::kHeartbeat;
+      break;
+    default:
+      c.node = 0;
+      break;
   }
   return c;
 }
@@ -53,7 +87,11 @@ Frame nmt_frame(NmtCommand cmd, std::uint8_t node) noexcept {
 std::optional<NmtRequest> decode_nmt(const Frame& f) noexcept {
   if (f.id != 0x000 || f.len != 2 || f.data[1] > kMaxNodeId) return std::nullopt;
   switch (f.data[0]) {
-    case 0x01: case 0x02: case 0x80: case 0x81: case 0x82:
+    case 0x01:
+    case 0x02:
+    case 0x80:
+    case 0x81:
+    case 0x82:
       return NmtRequest{static_cast<NmtCommand>(f.data[0]), f.data[1]};
     default:
       return std::nullopt;
@@ -62,10 +100,14 @@ std::optional<NmtRequest> decode_nmt(const Frame& f) noexcept {
 
 const char* to_string(NmtState s) noexcept {
   switch (s) {
-    case NmtState::kBootUp: return "boot-up";
-    case NmtState::kStopped: return "stopped";
-    case NmtState::kOperational: return "operational";
-    case NmtState::kPreOperational: return "pre-operational";
+    case NmtState::kBootUp:
+      return "boot-up";
+    case NmtState::kStopped:
+      return "stopped";
+    case NmtState::kOperational:
+      return "operational";
+    case NmtState::kPreOperational:
+      return "pre-operational";
   }
   return "unknown";
 }
@@ -79,7 +121,10 @@ std::optional<Heartbeat> decode_heartbeat(const Frame& f) noexcept {
   if (c.kind != CobId::Kind::kHeartbeat || f.len < 1) return std::nullopt;
   const std::uint8_t s = f.data[0] & 0x7F;
   switch (s) {
-    case 0x00: case 0x04: case 0x05: case 0x7F:
+    case 0x00:
+    case 0x04:
+    case 0x05:
+    case 0x7F:
       return Heartbeat{c.node, static_cast<NmtState>(s)};
     default:
       return std::nullopt;
@@ -112,24 +157,42 @@ Frame emcy_frame(const Emcy& e) noexcept {
 
 const char* emcy_code_meaning(std::uint16_t code) noexcept {
   switch (code) {
-    case 0x0000: return "error reset or no error";
-    case 0x1000: return "generic error";
-    case 0x5000: return "device hardware";
-    case 0x6000: return "device software";
-    case 0x7121: return "motor blocked";
-    case 0x8110: return "CAN overrun (objects lost)";
-    case 0x8120: return "CAN in error passive mode";
-    case 0x8130: return "life guard or heartbeat error";
-    case 0x8140: return "recovered from bus off";
-    case 0x8150: return "CAN-ID collision";
-    case 0x8210: return "PDO not processed due to length error";
-    case 0x8220: return "PDO length exceeded";
-    case 0x8240: return "unexpected SYNC data length";
-    case 0x8250: return "RPDO timeout";
-    case 0x8611: return "following error";
-    case 0x8612: return "reference limit";
-    case 0xFF00: return "device specific";
-    default: return emcy_code_class(code);
+    case 0x0000:
+      return "error reset or no error";
+    case 0x1000:
+      return "generic error";
+    case 0x5000:
+      return "device hardware";
+    case 0x6000:
+      return "device software";
+    case 0x7121:
+      return "motor blocked";
+    case 0x8110:
+      return "CAN overrun (objects lost)";
+    case 0x8120:
+      return "CAN in error passive mode";
+    case 0x8130:
+      return "life guard or heartbeat error";
+    case 0x8140:
+      return "recovered from bus off";
+    case 0x8150:
+      return "CAN-ID collision";
+    case 0x8210:
+      return "PDO not processed due to length error";
+    case 0x8220:
+      return "PDO length exceeded";
+    case 0x8240:
+      return "unexpected SYNC data length";
+    case 0x8250:
+      return "RPDO timeout";
+    case 0x8611:
+      return "following error";
+    case 0x8612:
+      return "reference limit";
+    case 0xFF00:
+      return "device specific";
+    default:
+      return emcy_code_class(code);
   }
 }
 
@@ -137,29 +200,40 @@ const char* emcy_code_class(std::uint16_t code) noexcept {
   const unsigned hi = code >> 12;
   const unsigned mid = (code >> 8) & 0xFF;
   switch (hi) {
-    case 0x0: return code == 0 ? "error reset or no error" : "unknown";
-    case 0x1: return "generic error";
-    case 0x2: return "current";
-    case 0x3: return "voltage";
-    case 0x4: return "temperature";
-    case 0x5: return "device hardware";
-    case 0x6: return "device software";
-    case 0x7: return "additional modules";
+    case 0x0:
+      return code == 0 ? "error reset or no error" : "unknown";
+    case 0x1:
+      return "generic error";
+    case 0x2:
+      return "current";
+    case 0x3:
+      return "voltage";
+    case 0x4:
+      return "temperature";
+    case 0x5:
+      return "device hardware";
+    case 0x6:
+      return "device software";
+    case 0x7:
+      return "additional modules";
     case 0x8:
       if (mid == 0x81) return "communication";
       if (mid == 0x82) return "protocol error";
       return "monitoring";
-    case 0x9: return "external error";
-    case 0xF: return mid == 0xFF ? "device specific" : "additional functions";
-    default: return "unknown";
+    case 0x9:
+      return "external error";
+    case 0xF:
+      return mid == 0xFF ? "device specific" : "additional functions";
+    default:
+      return "unknown";
   }
 }
 
 std::string describe_error_register(std::uint8_t reg) {
   if (reg == 0) return "none";
-  static constexpr const char* kNames[8] = {"generic",    "current", "voltage",        "temperature",
-                                            "communication", "device profile", "reserved bit 6",
-                                            "manufacturer"};
+  static constexpr const char* kNames[8] = {"generic",        "current",       "voltage",
+                                            "temperature",    "communication", "device profile",
+                                            "reserved bit 6", "manufacturer"};
   std::string s;
   for (unsigned bit = 0; bit < 8; ++bit) {
     if ((reg & (1u << bit)) == 0) continue;

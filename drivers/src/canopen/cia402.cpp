@@ -4,58 +4,92 @@ namespace contourd::drivers::cia402 {
 
 const char* to_string(Mode m) noexcept {
   switch (m) {
-    case Mode::kNone: return "no mode";
-    case Mode::kProfilePosition: return "profile position";
-    case Mode::kVelocity: return "velocity";
-    case Mode::kProfileVelocity: return "profile velocity";
-    case Mode::kProfileTorque: return "profile torque";
-    case Mode::kHoming: return "homing";
-    case Mode::kInterpolatedPosition: return "interpolated position";
-    case Mode::kCyclicSyncPosition: return "cyclic synchronous position";
-    case Mode::kCyclicSyncVelocity: return "cyclic synchronous velocity";
-    case Mode::kCyclicSyncTorque: return "cyclic synchronous torque";
+    case Mode::kNone:
+      return "no mode";
+    case Mode::kProfilePosition:
+      return "profile position";
+    case Mode::kVelocity:
+      return "velocity";
+    case Mode::kProfileVelocity:
+      return "profile velocity";
+    case Mode::kProfileTorque:
+      return "profile torque";
+    case Mode::kHoming:
+      return "homing";
+    case Mode::kInterpolatedPosition:
+      return "interpolated position";
+    case Mode::kCyclicSyncPosition:
+      return "cyclic synchronous position";
+    case Mode::kCyclicSyncVelocity:
+      return "cyclic synchronous velocity";
+    case Mode::kCyclicSyncTorque:
+      return "cyclic synchronous torque";
   }
   return "unknown mode";
 }
 
 const char* to_string(Command c) noexcept {
   switch (c) {
-    case Command::kShutdown: return "shutdown";
-    case Command::kSwitchOn: return "switch on / disable operation";
-    case Command::kEnableOperation: return "enable operation";
-    case Command::kDisableVoltage: return "disable voltage";
-    case Command::kQuickStop: return "quick stop";
-    case Command::kFaultReset: return "fault reset";
+    case Command::kShutdown:
+      return "shutdown";
+    case Command::kSwitchOn:
+      return "switch on / disable operation";
+    case Command::kEnableOperation:
+      return "enable operation";
+    case Command::kDisableVoltage:
+      return "disable voltage";
+    case Command::kQuickStop:
+      return "quick stop";
+    case Command::kFaultReset:
+      return "fault reset";
   }
   return "unknown command";
 }
 
 const char* to_string(State s) noexcept {
   switch (s) {
-    case State::kUnknown: return "unknown";
-    case State::kNotReadyToSwitchOn: return "not ready to switch on";
-    case State::kSwitchOnDisabled: return "switch on disabled";
-    case State::kReadyToSwitchOn: return "ready to switch on";
-    case State::kSwitchedOn: return "switched on";
-    case State::kOperationEnabled: return "operation enabled";
-    case State::kQuickStopActive: return "quick stop active";
-    case State::kFaultReactionActive: return "fault reaction active";
-    case State::kFault: return "fault";
+    case State::kUnknown:
+      return "unknown";
+    case State::kNotReadyToSwitchOn:
+      return "not ready to switch on";
+    case State::kSwitchOnDisabled:
+      return "switch on disabled";
+    case State::kReadyToSwitchOn:
+      return "ready to switch on";
+    case State::kSwitchedOn:
+      return "switched on";
+    case State::kOperationEnabled:
+      return "operation enabled";
+    case State::kQuickStopActive:
+      return "quick stop active";
+    case State::kFaultReactionActive:
+      return "fault reaction active";
+    case State::kFault:
+      return "fault";
   }
   return "unknown";
 }
 
 std::uint16_t statusword_bits(State s) noexcept {
   switch (s) {
-    case State::kNotReadyToSwitchOn: return 0x0000;
-    case State::kSwitchOnDisabled: return 0x0040;
-    case State::kReadyToSwitchOn: return 0x0021;
-    case State::kSwitchedOn: return 0x0023;
-    case State::kOperationEnabled: return 0x0027;
-    case State::kQuickStopActive: return 0x0007;
-    case State::kFaultReactionActive: return 0x000F;
-    case State::kFault: return 0x0008;
-    case State::kUnknown: break;
+    case State::kNotReadyToSwitchOn:
+      return 0x0000;
+    case State::kSwitchOnDisabled:
+      return 0x0040;
+    case State::kReadyToSwitchOn:
+      return 0x0021;
+    case State::kSwitchedOn:
+      return 0x0023;
+    case State::kOperationEnabled:
+      return 0x0027;
+    case State::kQuickStopActive:
+      return 0x0007;
+    case State::kFaultReactionActive:
+      return 0x000F;
+    case State::kFault:
+      return 0x0008;
+    case State::kUnknown:
+      break;
   }
   return 0x0000;
 }
@@ -64,11 +98,16 @@ namespace {
 // Position of the four ordinary states on the way up; -1 for the others.
 int rank(State s) noexcept {
   switch (s) {
-    case State::kSwitchOnDisabled: return 0;
-    case State::kReadyToSwitchOn: return 1;
-    case State::kSwitchedOn: return 2;
-    case State::kOperationEnabled: return 3;
-    default: return -1;
+    case State::kSwitchOnDisabled:
+      return 0;
+    case State::kReadyToSwitchOn:
+      return 1;
+    case State::kSwitchedOn:
+      return 2;
+    case State::kOperationEnabled:
+      return 3;
+    default:
+      return -1;
   }
 }
 }  // namespace
@@ -94,15 +133,21 @@ std::optional<Command> next_command(State current, State target,
   if (have == want) return std::nullopt;
   if (have < want) {
     switch (have) {
-      case 0: return Command::kShutdown;
-      case 1: return Command::kSwitchOn;
-      default: return Command::kEnableOperation;
+      case 0:
+        return Command::kShutdown;
+      case 1:
+        return Command::kSwitchOn;
+      default:
+        return Command::kEnableOperation;
     }
   }
   switch (have) {
-    case 3: return kDisableOperation;
-    case 2: return Command::kShutdown;
-    default: return Command::kDisableVoltage;
+    case 3:
+      return kDisableOperation;
+    case 2:
+      return Command::kShutdown;
+    default:
+      return Command::kDisableVoltage;
   }
 }
 

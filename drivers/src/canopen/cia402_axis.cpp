@@ -8,10 +8,14 @@ using cia402::State;
 
 std::uint16_t steady_controlword(State s) noexcept {
   switch (s) {
-    case State::kReadyToSwitchOn: return cia402::controlword(cia402::Command::kShutdown);
-    case State::kSwitchedOn: return cia402::controlword(cia402::Command::kSwitchOn);
-    case State::kOperationEnabled: return cia402::controlword(cia402::Command::kEnableOperation);
-    default: return cia402::controlword(cia402::Command::kDisableVoltage);
+    case State::kReadyToSwitchOn:
+      return cia402::controlword(cia402::Command::kShutdown);
+    case State::kSwitchedOn:
+      return cia402::controlword(cia402::Command::kSwitchOn);
+    case State::kOperationEnabled:
+      return cia402::controlword(cia402::Command::kEnableOperation);
+    default:
+      return cia402::controlword(cia402::Command::kDisableVoltage);
   }
 }
 

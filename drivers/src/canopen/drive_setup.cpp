@@ -85,8 +85,8 @@ std::vector<SdoWrite> drive_setup_writes(const CanopenArmConfig& cfg, std::uint8
     }
     if (cfg.position_window_counts > 0) w.push_back({0x6067, 0, 4, cfg.position_window_counts});
   }
-  w.push_back({cia402::kModesOfOperation, 0, 1,
-               static_cast<std::uint8_t>(static_cast<std::int8_t>(mode))});
+  w.push_back(
+      {cia402::kModesOfOperation, 0, 1, static_cast<std::uint8_t>(static_cast<std::int8_t>(mode))});
   return w;
 }
 

@@ -1,17 +1,17 @@
 #include "contourd/drivers/canopen/master.hpp"
 
+#include <pthread.h>
+#include <sched.h>
+
 #include <algorithm>
 #include <array>
 #include <atomic>
 #include <boost/asio/io_context.hpp>
 #include <boost/asio/post.hpp>
 #include <boost/asio/steady_timer.hpp>
-#include <pthread.h>
-#include <sched.h>
-
 #include <cmath>
-#include <cstring>
 #include <cstdio>
+#include <cstring>
 #include <future>
 #include <limits>
 #include <mutex>
@@ -107,10 +107,10 @@ struct Master::Impl {
   std::array<std::atomic<std::uint32_t>, 128> boot_counts{};
   std::array<std::atomic<std::uint8_t>, 128> states{};
   std::array<std::atomic<std::int64_t>, 128> last_heartbeat_ns{};
-  std::array<double, 128> watch_timeout_s{};  // I/O thread
-  std::array<bool, 128> lost{};               // I/O thread
+  std::array<double, 128> watch_timeout_s{};        // I/O thread
+  std::array<bool, 128> lost{};                     // I/O thread
   std::array<std::unique_ptr<SdoSlot>, 128> sdo{};  // I/O thread
-  std::mutex sdo_mutex;                        // one SDO transfer at a time (caller side)
+  std::mutex sdo_mutex;                             // one SDO transfer at a time (caller side)
 
   // Timers (I/O thread).
   std::unique_ptr<asio::steady_timer> sync_timer, hb_timer, check_timer;
@@ -203,7 +203,8 @@ struct Master::Impl {
     const SdoStep step = slot->transfer.on_frame(f);
     using A = SdoStep::Action;
     switch (step.action) {
-      case A::kIgnored: return;
+      case A::kIgnored:
+        return;
       case A::kSend:
         send(step.frame);
         arm_sdo_timer(node);
@@ -211,7 +212,9 @@ struct Master::Impl {
       case A::kDone: {
         SdoResult r;
         r.ok = true;
-        if (slot->upload) r.data.assign(slot->buffer.begin(), slot->buffer.begin() + static_cast<std::ptrdiff_t>(slot->transfer.size()));
+        if (slot->upload)
+          r.data.assign(slot->buffer.begin(),
+                        slot->buffer.begin() + static_cast<std::ptrdiff_t>(slot->transfer.size()));
         finish_sdo(node, std::move(r));
         return;
       }
@@ -339,13 +342,15 @@ struct Master::Impl {
     const auto sent = Clock::now();
     if (ec) {
       sync_refused.fetch_add(1, std::memory_order_relaxed);
-      if (ec == std::errc::operation_would_block && ch) ch->async_write(sync_frame(), [](std::error_code) {});
+      if (ec == std::errc::operation_would_block && ch)
+        ch->async_write(sync_frame(), [](std::error_code) {});
     }
     syncs.fetch_add(1, std::memory_order_relaxed);
     {
       std::lock_guard lock(stats_mutex);
       const double late = std::chrono::duration<double>(sent - sync_deadline).count();
-      const double period = have_last_sync ? std::chrono::duration<double>(sent - last_sync_sent).count() : -1.0;
+      const double period =
+          have_last_sync ? std::chrono::duration<double>(sent - last_sync_sent).count() : -1.0;
       if (period >= 0.0) {
         if (periods.size() < kStatsWindow) {
           periods.push_back(period);
@@ -414,7 +419,8 @@ struct Master::Impl {
 
 Master::Master(MasterConfig config, ChannelFactory open)
     : impl_(std::make_unique<Impl>(std::move(config), std::move(open))) {
-  if (!valid_node_id(impl_->cfg.node_id)) throw std::invalid_argument("canopen master: node_id must be 1..127");
+  if (!valid_node_id(impl_->cfg.node_id))
+    throw std::invalid_argument("canopen master: node_id must be 1..127");
   if (!(impl_->cfg.sync_period_s > 0) || !(impl_->cfg.heartbeat_period_s > 0) ||
       !(impl_->cfg.sdo_timeout_s > 0) || !(impl_->cfg.heartbeat_check_period_s > 0)) {
     throw std::invalid_argument("canopen master: periods and timeouts must be > 0");
@@ -442,8 +448,9 @@ void Master::start(MasterListener* listener) {
       ::sched_param sp{};
       sp.sched_priority = std::min(d.cfg.io_thread_rt_priority, 99);
       if (const int err = ::pthread_setschedparam(::pthread_self(), SCHED_FIFO, &sp)) {
-        d.log(kLogWarning, std::string("I/O thread: SCHED_FIFO ") + std::to_string(sp.sched_priority) +
-                               " refused (" + std::strerror(err) + "); normal scheduling");
+        d.log(kLogWarning, std::string("I/O thread: SCHED_FIFO ") +
+                               std::to_string(sp.sched_priority) + " refused (" +
+                               std::strerror(err) + "); normal scheduling");
       }
     }
   });
@@ -554,17 +561,21 @@ SdoResult Master::sdo_download(std::uint8_t node, std::uint16_t index, std::uint
                                std::vector<std::uint8_t> data) {
   return impl_->transfer(node, index, sub, false, data);
 }
-SdoResult Master::sdo_download_u8(std::uint8_t node, std::uint16_t index, std::uint8_t sub, std::uint8_t v) {
+SdoResult Master::sdo_download_u8(std::uint8_t node, std::uint16_t index, std::uint8_t sub,
+                                  std::uint8_t v) {
   return sdo_download(node, index, sub, {v});
 }
-SdoResult Master::sdo_download_u16(std::uint8_t node, std::uint16_t index, std::uint8_t sub, std::uint16_t v) {
+SdoResult Master::sdo_download_u16(std::uint8_t node, std::uint16_t index, std::uint8_t sub,
+                                   std::uint16_t v) {
   return sdo_download(node, index, sub,
                       {static_cast<std::uint8_t>(v & 0xFF), static_cast<std::uint8_t>(v >> 8)});
 }
-SdoResult Master::sdo_download_u32(std::uint8_t node, std::uint16_t index, std::uint8_t sub, std::uint32_t v) {
-  return sdo_download(node, index, sub,
-                      {static_cast<std::uint8_t>(v & 0xFF), static_cast<std::uint8_t>((v >> 8) & 0xFF),
-                       static_cast<std::uint8_t>((v >> 16) & 0xFF), static_cast<std::uint8_t>(v >> 24)});
+SdoResult Master::sdo_download_u32(std::uint8_t node, std::uint16_t index, std::uint8_t sub,
+                                   std::uint32_t v) {
+  return sdo_download(
+      node, index, sub,
+      {static_cast<std::uint8_t>(v & 0xFF), static_cast<std::uint8_t>((v >> 8) & 0xFF),
+       static_cast<std::uint8_t>((v >> 16) & 0xFF), static_cast<std::uint8_t>(v >> 24)});
 }
 std::uint64_t Master::sdo_transfers() const noexcept { return impl_->transfers.load(); }
 std::uint64_t Master::sdo_retries() const noexcept { return impl_->retries.load(); }

@@ -40,8 +40,8 @@ Frame segment(std::uint32_t base, std::uint8_t node, bool toggle,
   Frame f;
   f.id = base + node;
   f.len = 8;
-  f.data[0] = static_cast<std::uint8_t>((toggle ? kSdoToggleBit : 0) | ((7 - n) << 1) |
-                                        (last ? 1 : 0));
+  f.data[0] =
+      static_cast<std::uint8_t>((toggle ? kSdoToggleBit : 0) | ((7 - n) << 1) | (last ? 1 : 0));
   std::copy_n(data.begin(), n, f.data.begin() + 1);
   return f;
 }
@@ -83,39 +83,68 @@ bool decode_segment(const Frame& f, SdoMessage& m) noexcept {
 
 const char* sdo_abort_meaning(std::uint32_t code) noexcept {
   switch (static_cast<SdoAbort>(code)) {
-    case SdoAbort::kToggleNotAlternated: return "toggle bit not alternated";
-    case SdoAbort::kTimeout: return "SDO protocol timed out";
-    case SdoAbort::kInvalidCommand: return "client/server command specifier not valid or unknown";
-    case SdoAbort::kInvalidBlockSize: return "invalid block size";
-    case SdoAbort::kInvalidSequence: return "invalid sequence number";
-    case SdoAbort::kCrcError: return "CRC error";
-    case SdoAbort::kOutOfMemory: return "out of memory";
-    case SdoAbort::kUnsupportedAccess: return "unsupported access to an object";
-    case SdoAbort::kReadWriteOnly: return "attempt to read a write-only object";
-    case SdoAbort::kWriteReadOnly: return "attempt to write a read-only object";
-    case SdoAbort::kNoObject: return "object does not exist in the object dictionary";
-    case SdoAbort::kNotMappable: return "object cannot be mapped to the PDO";
-    case SdoAbort::kPdoTooLong: return "number and length of mapped objects exceed PDO length";
-    case SdoAbort::kParameterIncompatible: return "general parameter incompatibility";
-    case SdoAbort::kInternalIncompatible: return "general internal incompatibility in the device";
-    case SdoAbort::kHardwareError: return "access failed due to a hardware error";
-    case SdoAbort::kLengthMismatch: return "data type does not match, length does not match";
-    case SdoAbort::kLengthTooHigh: return "data type does not match, length too high";
-    case SdoAbort::kLengthTooLow: return "data type does not match, length too low";
-    case SdoAbort::kNoSubIndex: return "sub-index does not exist";
-    case SdoAbort::kInvalidValue: return "invalid value for parameter (download only)";
-    case SdoAbort::kValueTooHigh: return "value of parameter written too high";
-    case SdoAbort::kValueTooLow: return "value of parameter written too low";
-    case SdoAbort::kMaxLessThanMin: return "maximum value is less than minimum value";
-    case SdoAbort::kNoResource: return "resource not available: SDO connection";
-    case SdoAbort::kGeneral: return "general error";
-    case SdoAbort::kCannotStore: return "data cannot be transferred or stored to the application";
+    case SdoAbort::kToggleNotAlternated:
+      return "toggle bit not alternated";
+    case SdoAbort::kTimeout:
+      return "SDO protocol timed out";
+    case SdoAbort::kInvalidCommand:
+      return "client/server command specifier not valid or unknown";
+    case SdoAbort::kInvalidBlockSize:
+      return "invalid block size";
+    case SdoAbort::kInvalidSequence:
+      return "invalid sequence number";
+    case SdoAbort::kCrcError:
+      return "CRC error";
+    case SdoAbort::kOutOfMemory:
+      return "out of memory";
+    case SdoAbort::kUnsupportedAccess:
+      return "unsupported access to an object";
+    case SdoAbort::kReadWriteOnly:
+      return "attempt to read a write-only object";
+    case SdoAbort::kWriteReadOnly:
+      return "attempt to write a read-only object";
+    case SdoAbort::kNoObject:
+      return "object does not exist in the object dictionary";
+    case SdoAbort::kNotMappable:
+      return "object cannot be mapped to the PDO";
+    case SdoAbort::kPdoTooLong:
+      return "number and length of mapped objects exceed PDO length";
+    case SdoAbort::kParameterIncompatible:
+      return "general parameter incompatibility";
+    case SdoAbort::kInternalIncompatible:
+      return "general internal incompatibility in the device";
+    case SdoAbort::kHardwareError:
+      return "access failed due to a hardware error";
+    case SdoAbort::kLengthMismatch:
+      return "data type does not match, length does not match";
+    case SdoAbort::kLengthTooHigh:
+      return "data type does not match, length too high";
+    case SdoAbort::kLengthTooLow:
+      return "data type does not match, length too low";
+    case SdoAbort::kNoSubIndex:
+      return "sub-index does not exist";
+    case SdoAbort::kInvalidValue:
+      return "invalid value for parameter (download only)";
+    case SdoAbort::kValueTooHigh:
+      return "value of parameter written too high";
+    case SdoAbort::kValueTooLow:
+      return "value of parameter written too low";
+    case SdoAbort::kMaxLessThanMin:
+      return "maximum value is less than minimum value";
+    case SdoAbort::kNoResource:
+      return "resource not available: SDO connection";
+    case SdoAbort::kGeneral:
+      return "general error";
+    case SdoAbort::kCannotStore:
+      return "data cannot be transferred or stored to the application";
     case SdoAbort::kLocalControl:
       return "data cannot be transferred or stored because of local control";
     case SdoAbort::kDeviceState:
       return "data cannot be transferred or stored because of the present device state";
-    case SdoAbort::kNoDictionary: return "object dictionary not present or its generation failed";
-    case SdoAbort::kNoData: return "no data available";
+    case SdoAbort::kNoDictionary:
+      return "object dictionary not present or its generation failed";
+    case SdoAbort::kNoData:
+      return "no data available";
   }
   return "unknown abort code";
 }
@@ -187,8 +216,8 @@ Frame sdo_upload_segmented_reply(std::uint8_t node, std::uint16_t index, std::ui
   return f;
 }
 
-Frame sdo_upload_segment_reply(std::uint8_t node, bool toggle,
-                               std::span<const std::uint8_t> data, bool last) noexcept {
+Frame sdo_upload_segment_reply(std::uint8_t node, bool toggle, std::span<const std::uint8_t> data,
+                               bool last) noexcept {
   return segment(kTx, node, toggle, data, last);
 }
 
@@ -214,7 +243,8 @@ SdoMessage decode_sdo(const Frame& f) noexcept {
   const std::uint8_t cmd = f.data[0];
   const unsigned cs = cmd >> 5;
   // Frames that carry a multiplexer (index, sub).
-  const bool has_mux = from_server ? (cs == 2 || cs == 3 || cs == 4) : (cs == 1 || cs == 2 || cs == 4);
+  const bool has_mux =
+      from_server ? (cs == 2 || cs == 3 || cs == 4) : (cs == 1 || cs == 2 || cs == 4);
   if (has_mux) {
     if (f.len < 4) return m;
     m.index = bytes::get_u16_le(f.payload().subspan(1));
@@ -339,8 +369,9 @@ SdoStep SdoClientTransfer::on_frame(const Frame& f) noexcept {
     step.abort_code = m.abort_code;
     return step;
   }
-  if (initiating && (m.kind == K::kUploadExpeditedReply || m.kind == K::kUploadSegmentedReply ||
-                     m.kind == K::kDownloadReply) &&
+  if (initiating &&
+      (m.kind == K::kUploadExpeditedReply || m.kind == K::kUploadSegmentedReply ||
+       m.kind == K::kDownloadReply) &&
       (m.index != index_ || m.sub != sub_)) {
     return step;  // a late reply to an earlier request
   }
@@ -348,7 +379,8 @@ SdoStep SdoClientTransfer::on_frame(const Frame& f) noexcept {
   switch (state_) {
     case State::kUploadInitiate:
       if (m.kind == K::kUploadExpeditedReply) {
-        if (m.data().size() > buffer_.size()) return fail(static_cast<std::uint32_t>(SdoAbort::kOutOfMemory));
+        if (m.data().size() > buffer_.size())
+          return fail(static_cast<std::uint32_t>(SdoAbort::kOutOfMemory));
         std::copy(m.data().begin(), m.data().end(), buffer_.begin());
         received_ = m.data().size();
         state_ = State::kIdle;
@@ -370,11 +402,13 @@ SdoStep SdoClientTransfer::on_frame(const Frame& f) noexcept {
       break;
     case State::kUploadSegment:
       if (m.kind == K::kUploadSegment) {
-        if (m.toggle != toggle_) return fail(static_cast<std::uint32_t>(SdoAbort::kToggleNotAlternated));
+        if (m.toggle != toggle_)
+          return fail(static_cast<std::uint32_t>(SdoAbort::kToggleNotAlternated));
         if (received_ + m.data().size() > buffer_.size()) {
           return fail(static_cast<std::uint32_t>(SdoAbort::kOutOfMemory));
         }
-        std::copy(m.data().begin(), m.data().end(), buffer_.begin() + static_cast<std::ptrdiff_t>(received_));
+        std::copy(m.data().begin(), m.data().end(),
+                  buffer_.begin() + static_cast<std::ptrdiff_t>(received_));
         received_ += m.data().size();
         if (m.last) {
           if (size_known_ && received_ != expected_size_) {
@@ -406,7 +440,8 @@ SdoStep SdoClientTransfer::on_frame(const Frame& f) noexcept {
       break;
     case State::kDownloadSegment:
       if (m.kind == K::kDownloadSegmentReply) {
-        if (m.toggle != toggle_) return fail(static_cast<std::uint32_t>(SdoAbort::kToggleNotAlternated));
+        if (m.toggle != toggle_)
+          return fail(static_cast<std::uint32_t>(SdoAbort::kToggleNotAlternated));
         if (last_sent_) {
           state_ = State::kIdle;
           step.action = A::kDone;

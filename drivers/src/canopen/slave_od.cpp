@@ -87,15 +87,24 @@ void ObjectDictionary::reset(bool communication_only) noexcept {
 std::uint8_t emcy_error_register(std::uint16_t code) noexcept {
   std::uint8_t reg = kErrRegGeneric;
   switch (code >> 12) {
-    case 0x2: reg |= kErrRegCurrent; break;
-    case 0x3: reg |= kErrRegVoltage; break;
-    case 0x4: reg |= kErrRegTemperature; break;
+    case 0x2:
+      reg |= kErrRegCurrent;
+      break;
+    case 0x3:
+      reg |= kErrRegVoltage;
+      break;
+    case 0x4:
+      reg |= kErrRegTemperature;
+      break;
     case 0x8:
       reg |= ((code >> 8) == 0x81 || (code >> 8) == 0x82) ? kErrRegCommunication
                                                           : kErrRegDeviceProfile;
       break;
-    case 0xF: reg |= kErrRegManufacturer; break;
-    default: break;
+    case 0xF:
+      reg |= kErrRegManufacturer;
+      break;
+    default:
+      break;
   }
   return reg;
 }

@@ -72,15 +72,16 @@ void validate(const ArmConfig& c) {
     const auto a = rad_to_counts(j, c.counts_per_revolution, j.lower_rad);
     const auto b = rad_to_counts(j, c.counts_per_revolution, j.upper_rad);
     const std::int32_t lo = c.extended_position ? -xm430::kExtendedPositionLimitCounts : 0;
-    const std::int32_t hi = c.extended_position ? xm430::kExtendedPositionLimitCounts : c.counts_per_revolution - 1;
+    const std::int32_t hi =
+        c.extended_position ? xm430::kExtendedPositionLimitCounts : c.counts_per_revolution - 1;
     if (std::min(a, b) < lo || std::max(a, b) > hi) {
-      throw std::invalid_argument(at + ": limits [" + std::to_string(j.lower_rad) + ", " +
-                                  std::to_string(j.upper_rad) + "] rad map to counts " +
-                                  std::to_string(std::min(a, b)) + ".." +
-                                  std::to_string(std::max(a, b)) + ", outside " +
-                                  (c.extended_position ? "extended position mode's " : "position mode's ") +
-                                  std::to_string(lo) + ".." + std::to_string(hi) +
-                                  (c.extended_position ? "" : " (a geared joint needs extended_position)"));
+      throw std::invalid_argument(
+          at + ": limits [" + std::to_string(j.lower_rad) + ", " + std::to_string(j.upper_rad) +
+          "] rad map to counts " + std::to_string(std::min(a, b)) + ".." +
+          std::to_string(std::max(a, b)) + ", outside " +
+          (c.extended_position ? "extended position mode's " : "position mode's ") +
+          std::to_string(lo) + ".." + std::to_string(hi) +
+          (c.extended_position ? "" : " (a geared joint needs extended_position)"));
     }
   }
   if (!(c.transaction_timeout_s > 0.0)) {
@@ -146,7 +147,7 @@ struct DynamixelArm::Impl : detail::SerialDevice {
   // Tracker <-> I/O thread.
   rt::TripleBuffer<JointState> measured;
   rt::TripleBuffer<TimedCommand> commanded;
-  JointState tracker_view;          // tracker thread only
+  JointState tracker_view;  // tracker thread only
   std::atomic<double> active_since_s{0.0};
 
   // I/O thread.
@@ -236,11 +237,11 @@ struct DynamixelArm::Impl : detail::SerialDevice {
       if ((want & (1u << j)) && !(got_mask & (1u << j))) silent.push_back(ids[j]);
     }
     const std::string tries = std::to_string(cfg.retries + 1) + " tries";
-    const std::string crc =
-        parser.crc_errors() || parser.dropped_bytes()
-            ? "; " + std::to_string(parser.crc_errors()) + " CRC errors, " +
-                  std::to_string(parser.dropped_bytes()) + " bytes dropped so far"
-            : std::string();
+    const std::string crc = parser.crc_errors() || parser.dropped_bytes()
+                                ? "; " + std::to_string(parser.crc_errors()) + " CRC errors, " +
+                                      std::to_string(parser.dropped_bytes()) +
+                                      " bytes dropped so far"
+                                : std::string();
     if (got_mask == 0 && silent.size() > 1) {
       return "timeout: no status from servos " + join_ids(silent) + " after " + tries + " (" +
              what + crc + ")";
@@ -248,8 +249,8 @@ struct DynamixelArm::Impl : detail::SerialDevice {
     std::string s;
     for (std::size_t j = 0; j < n; ++j) {
       if ((want & (1u << j)) && !(got_mask & (1u << j))) {
-        s += (s.empty() ? "" : "; ") + servo_name(j) + ": lost: no status after " + tries +
-             " (" + what + crc + ")";
+        s += (s.empty() ? "" : "; ") + servo_name(j) + ": lost: no status after " + tries + " (" +
+             what + crc + ")";
       }
     }
     return s;
@@ -270,8 +271,8 @@ struct DynamixelArm::Impl : detail::SerialDevice {
       const auto e = decode_status_error(reply_error[j]);
       if (e.number != 0) {
         faulted[j] = true;
-        s += (s.empty() ? "" : "; ") + servo_name(j) + ": status error: " +
-             error_number_meaning(e.number) + " (" + what + ")";
+        s += (s.empty() ? "" : "; ") + servo_name(j) +
+             ": status error: " + error_number_meaning(e.number) + " (" + what + ")";
       }
     }
     // Alerts: read each alerting servo's Hardware Error Status (after the loop, since the read
@@ -330,19 +331,23 @@ struct DynamixelArm::Impl : detail::SerialDevice {
   std::string bring_up() {
     if (auto s = write_all(xm430::kTorqueEnable, 0, "torque off"); !s.empty()) return s;
     if (cfg.return_delay_us >= 0) {
-      if (auto s = write_all(xm430::kReturnDelayTime, static_cast<std::uint32_t>(cfg.return_delay_us / 2),
-                             "return delay");
+      if (auto s = write_all(xm430::kReturnDelayTime,
+                             static_cast<std::uint32_t>(cfg.return_delay_us / 2), "return delay");
           !s.empty())
         return s;
     }
-    const auto mode = cfg.extended_position ? xm430::OperatingMode::kExtendedPosition : xm430::OperatingMode::kPosition;
-    if (auto s = write_all(xm430::kOperatingMode, static_cast<std::uint32_t>(mode), "operating mode");
+    const auto mode = cfg.extended_position ? xm430::OperatingMode::kExtendedPosition
+                                            : xm430::OperatingMode::kPosition;
+    if (auto s =
+            write_all(xm430::kOperatingMode, static_cast<std::uint32_t>(mode), "operating mode");
         !s.empty())
       return s;
-    if (auto s = write_all(xm430::kProfileAcceleration, cfg.profile_acceleration, "profile acceleration");
+    if (auto s = write_all(xm430::kProfileAcceleration, cfg.profile_acceleration,
+                           "profile acceleration");
         !s.empty())
       return s;
-    if (auto s = write_all(xm430::kProfileVelocity, cfg.profile_velocity, "profile velocity"); !s.empty())
+    if (auto s = write_all(xm430::kProfileVelocity, cfg.profile_velocity, "profile velocity");
+        !s.empty())
       return s;
     if (auto s = read_present(); !s.empty()) return s;
     for (std::size_t j = 0; j < n; ++j) {
@@ -368,8 +373,8 @@ struct DynamixelArm::Impl : detail::SerialDevice {
       bytes::put_u32_le(std::span(data).subspan(4 * j), static_cast<std::uint32_t>(goal_counts[j]));
     }
     std::array<std::uint8_t, 128> pkt{};
-    const auto len = build_sync_write(xm430::kGoalPosition.address, 4, ids,
-                                      std::span(data.data(), 4 * n), pkt);
+    const auto len =
+        build_sync_write(xm430::kGoalPosition.address, 4, ids, std::span(data.data(), 4 * n), pkt);
     const auto r = transact(std::span(pkt.data(), len), 0, 0);
     if (r == TxResult::kLinkDown) return link_message();
     return {};
@@ -378,7 +383,8 @@ struct DynamixelArm::Impl : detail::SerialDevice {
   /// Sync Read of present current + velocity + position (10 bytes at 126) or position alone.
   std::string read_present() {
     const bool all = cfg.read_current_and_velocity;
-    const std::uint16_t address = all ? xm430::kPresentCurrent.address : xm430::kPresentPosition.address;
+    const std::uint16_t address =
+        all ? xm430::kPresentCurrent.address : xm430::kPresentPosition.address;
     const std::uint16_t length = all ? 10 : 4;
     std::array<std::uint8_t, 64> pkt{};
     const auto len = build_sync_read(address, length, ids, pkt);
@@ -398,7 +404,8 @@ struct DynamixelArm::Impl : detail::SerialDevice {
       const auto& jc = cfg.joints[j];
       if (all) {
         present_current_a[j] = bytes::get_i16_le(d) * kCurrentUnitA;
-        present_velocity_rad_s[j] = jc.direction * bytes::get_i32_le(d.subspan(2)) * kVelocityUnitRadS / jc.gear_ratio;
+        present_velocity_rad_s[j] =
+            jc.direction * bytes::get_i32_le(d.subspan(2)) * kVelocityUnitRadS / jc.gear_ratio;
         present_counts[j] = bytes::get_i32_le(d.subspan(6));
       } else {
         present_counts[j] = bytes::get_i32_le(d);
@@ -411,7 +418,8 @@ struct DynamixelArm::Impl : detail::SerialDevice {
     JointState s;
     s.count = n;
     for (std::size_t j = 0; j < n; ++j) {
-      s.position_rad[j] = counts_to_rad(cfg.joints[j], cfg.counts_per_revolution, present_counts[j]);
+      s.position_rad[j] =
+          counts_to_rad(cfg.joints[j], cfg.counts_per_revolution, present_counts[j]);
       s.velocity_rad_s[j] = present_velocity_rad_s[j];
     }
     s.t_s = clock->now_s();
@@ -426,7 +434,8 @@ struct DynamixelArm::Impl : detail::SerialDevice {
     JointState s;
     s.count = n;
     for (std::size_t j = 0; j < n; ++j) {
-      s.position_rad[j] = counts_to_rad(cfg.joints[j], cfg.counts_per_revolution, present_counts[j]);
+      s.position_rad[j] =
+          counts_to_rad(cfg.joints[j], cfg.counts_per_revolution, present_counts[j]);
     }
     s.t_s = clock->now_s();
     s.seq = ++seq;
@@ -463,12 +472,15 @@ struct DynamixelArm::Impl : detail::SerialDevice {
   /// After a hang-up: reopen with back-off and run the bring-up again. Returns false if stopped.
   bool reconnect() {
     publish_invalid();
-    return SerialDevice::reconnect(cfg.reconnect_initial_s, cfg.reconnect_max_s, [this] {
-      std::string err = ping_all();
-      if (err.empty()) err = bring_up();
-      if (err.empty()) std::fill(faulted.begin(), faulted.end(), false);
-      return err;
-    }, "reconnected; bring-up done, holding the present position");
+    return SerialDevice::reconnect(
+        cfg.reconnect_initial_s, cfg.reconnect_max_s,
+        [this] {
+          std::string err = ping_all();
+          if (err.empty()) err = bring_up();
+          if (err.empty()) std::fill(faulted.begin(), faulted.end(), false);
+          return err;
+        },
+        "reconnected; bring-up done, holding the present position");
   }
 
   void cyclic() {

@@ -100,19 +100,32 @@ std::size_t build_addr_data(std::uint8_t id, Instruction inst, std::uint16_t add
 
 const char* to_string(Instruction inst) noexcept {
   switch (inst) {
-    case Instruction::kPing: return "ping";
-    case Instruction::kRead: return "read";
-    case Instruction::kWrite: return "write";
-    case Instruction::kRegWrite: return "reg write";
-    case Instruction::kAction: return "action";
-    case Instruction::kFactoryReset: return "factory reset";
-    case Instruction::kReboot: return "reboot";
-    case Instruction::kClear: return "clear";
-    case Instruction::kStatus: return "status";
-    case Instruction::kSyncRead: return "sync read";
-    case Instruction::kSyncWrite: return "sync write";
-    case Instruction::kBulkRead: return "bulk read";
-    case Instruction::kBulkWrite: return "bulk write";
+    case Instruction::kPing:
+      return "ping";
+    case Instruction::kRead:
+      return "read";
+    case Instruction::kWrite:
+      return "write";
+    case Instruction::kRegWrite:
+      return "reg write";
+    case Instruction::kAction:
+      return "action";
+    case Instruction::kFactoryReset:
+      return "factory reset";
+    case Instruction::kReboot:
+      return "reboot";
+    case Instruction::kClear:
+      return "clear";
+    case Instruction::kStatus:
+      return "status";
+    case Instruction::kSyncRead:
+      return "sync read";
+    case Instruction::kSyncWrite:
+      return "sync write";
+    case Instruction::kBulkRead:
+      return "bulk read";
+    case Instruction::kBulkWrite:
+      return "bulk write";
   }
   return "unknown";
 }
@@ -159,8 +172,7 @@ std::size_t build_instruction(std::uint8_t id, Instruction inst,
   return w.finish();
 }
 
-std::size_t build_status(std::uint8_t id, std::uint8_t error,
-                         std::span<const std::uint8_t> params,
+std::size_t build_status(std::uint8_t id, std::uint8_t error, std::span<const std::uint8_t> params,
                          std::span<std::uint8_t> out) noexcept {
   Writer w(out, id);
   w.put(static_cast<std::uint8_t>(Instruction::kStatus));
@@ -213,8 +225,7 @@ std::size_t build_sync_read(std::uint16_t address, std::uint16_t length,
 }
 
 std::size_t build_sync_write(std::uint16_t address, std::uint16_t length,
-                             std::span<const std::uint8_t> ids,
-                             std::span<const std::uint8_t> data,
+                             std::span<const std::uint8_t> ids, std::span<const std::uint8_t> data,
                              std::span<std::uint8_t> out) noexcept {
   if (data.size() != ids.size() * length) return 0;
   Writer w(out, kBroadcastId);
@@ -325,14 +336,20 @@ bool PacketParser::next(Packet& out) noexcept {
 
 const char* error_number_meaning(std::uint8_t number) noexcept {
   switch (static_cast<ErrorNumber>(number)) {
-    case ErrorNumber::kNone: return "no error";
-    case ErrorNumber::kResultFail: return "result fail (instruction could not be processed)";
+    case ErrorNumber::kNone:
+      return "no error";
+    case ErrorNumber::kResultFail:
+      return "result fail (instruction could not be processed)";
     case ErrorNumber::kInstruction:
       return "instruction error (undefined instruction, or action without reg write)";
-    case ErrorNumber::kCrc: return "CRC error (the device received a corrupted packet)";
-    case ErrorNumber::kDataRange: return "data range error (value out of range)";
-    case ErrorNumber::kDataLength: return "data length error (data shorter than required)";
-    case ErrorNumber::kDataLimit: return "data limit error (value exceeds the limit)";
+    case ErrorNumber::kCrc:
+      return "CRC error (the device received a corrupted packet)";
+    case ErrorNumber::kDataRange:
+      return "data range error (value out of range)";
+    case ErrorNumber::kDataLength:
+      return "data length error (data shorter than required)";
+    case ErrorNumber::kDataLimit:
+      return "data limit error (value exceeds the limit)";
     case ErrorNumber::kAccess:
       return "access error (read-only or undefined address, or EEPROM write with torque on)";
   }
@@ -353,12 +370,18 @@ std::string describe_status_error(std::uint8_t err) {
 
 const char* hardware_error_bit_meaning(unsigned bit) noexcept {
   switch (bit) {
-    case 0: return "input voltage error";
-    case 2: return "overheating";
-    case 3: return "motor encoder error";
-    case 4: return "electrical shock";
-    case 5: return "overload";
-    default: return "unused bit";
+    case 0:
+      return "input voltage error";
+    case 2:
+      return "overheating";
+    case 3:
+      return "motor encoder error";
+    case 4:
+      return "electrical shock";
+    case 5:
+      return "overload";
+    default:
+      return "unused bit";
   }
 }
 

@@ -57,15 +57,18 @@ void validate(const ForceConfig& c) {
   if (c.reconnect_max_s < c.reconnect_initial_s) {
     throw std::invalid_argument("ft300: reconnect_max_s must be >= reconnect_initial_s");
   }
-  if (c.z_sign != 1.0 && c.z_sign != -1.0) throw std::invalid_argument("ft300: z_sign must be +1 or -1");
+  if (c.z_sign != 1.0 && c.z_sign != -1.0)
+    throw std::invalid_argument("ft300: z_sign must be +1 or -1");
   const double det = c.xy_matrix[0] * c.xy_matrix[3] - c.xy_matrix[1] * c.xy_matrix[2];
   if (!(std::abs(std::abs(det) - 1.0) < 1e-6)) {
-    throw std::invalid_argument("ft300: xy_matrix must be a rotation or reflection (|det| = 1), det = " +
-                                std::to_string(det));
+    throw std::invalid_argument(
+        "ft300: xy_matrix must be a rotation or reflection (|det| = 1), det = " +
+        std::to_string(det));
   }
 }
 
-ForceReading to_table_frame(const ForceConfig& c, const std::array<std::int16_t, 6>& counts) noexcept {
+ForceReading to_table_frame(const ForceConfig& c,
+                            const std::array<std::int16_t, 6>& counts) noexcept {
   const Wrench w = to_wrench(counts);
   const auto& m = c.xy_matrix;
   ForceReading r;
@@ -82,7 +85,9 @@ ForceReading to_table_frame(const ForceConfig& c, const std::array<std::int16_t,
 
 struct Ft300Sensor::Impl : detail::SerialDevice {
   explicit Impl(ForceConfig c)
-      : SerialDevice("ft300", c.serial, c.log), cfg(std::move(c)), clock(cfg.clock ? cfg.clock : &SteadyClock::instance()) {
+      : SerialDevice("ft300", c.serial, c.log),
+        cfg(std::move(c)),
+        clock(cfg.clock ? cfg.clock : &SteadyClock::instance()) {
     link.set_consumer([this](std::span<const std::uint8_t> in) { on_bytes(in); });
   }
 
@@ -96,7 +101,6 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
 
   rt::TripleBuffer<ForceReading> latest;
   ForceReading tracker_view;  // tracker thread only
-
 
   // Receive side (whichever thread does the I/O).
   RxMode rx_mode = RxMode::kModbus;
@@ -137,8 +141,9 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
       const bool force = i < 3;
       const double range = force ? cfg.force_range_n : cfg.moment_range_nm;
       if (std::abs(v[i]) >= range || counts[i] == 32767 || counts[i] == -32768) {
-        saturation = std::string("saturated: ") + kNames[i] + " = " + fmt2(v[i]) + (force ? " N" : " N*m") +
-                     " (sensor frame), range +-" + fmt2(range) + (force ? " N" : " N*m");
+        saturation = std::string("saturated: ") + kNames[i] + " = " + fmt2(v[i]) +
+                     (force ? " N" : " N*m") + " (sensor frame), range +-" + fmt2(range) +
+                     (force ? " N" : " N*m");
       }
     }
     r.t_s = clock->now_s();
@@ -177,23 +182,24 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
     while (i + 1 < mb_len && !(mb[i] == cfg.slave_id && (mb[i + 1] & 0x7F) == function)) ++i;
     if (i + 1 >= mb_len && mb_len > 0 && mb[mb_len - 1] != cfg.slave_id) i = mb_len;
     if (i > 0) {
-      std::copy(mb.begin() + static_cast<std::ptrdiff_t>(i), mb.begin() + static_cast<std::ptrdiff_t>(mb_len),
-                mb.begin());
+      std::copy(mb.begin() + static_cast<std::ptrdiff_t>(i),
+                mb.begin() + static_cast<std::ptrdiff_t>(mb_len), mb.begin());
       mb_len -= std::min(i, mb_len);
     }
   }
 
   void drop_front(std::size_t k) {
     k = std::min(k, mb_len);
-    std::copy(mb.begin() + static_cast<std::ptrdiff_t>(k), mb.begin() + static_cast<std::ptrdiff_t>(mb_len),
-              mb.begin());
+    std::copy(mb.begin() + static_cast<std::ptrdiff_t>(k),
+              mb.begin() + static_cast<std::ptrdiff_t>(mb_len), mb.begin());
     mb_len -= k;
   }
 
   /// One Modbus transaction with retries. For FC03, `values` receives `count` registers.
   /// Returns an empty string on success, else the failure in words.
-  std::string modbus(std::span<const std::uint8_t> request, std::uint8_t function, std::uint16_t address,
-                     std::uint16_t count, std::span<std::uint16_t> values, const std::string& what) {
+  std::string modbus(std::span<const std::uint8_t> request, std::uint8_t function,
+                     std::uint16_t address, std::uint16_t count, std::span<std::uint16_t> values,
+                     const std::string& what) {
     std::string last = "no reply";
     for (int attempt = 0; attempt <= cfg.retries; ++attempt) {
       if (attempt > 0) mb_retries.fetch_add(1, std::memory_order_relaxed);
@@ -207,10 +213,14 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
         align(function);
         while (mb_len >= 3) {
           rep = function == modbus::kReadHoldingRegisters
-                    ? modbus::decode_read_reply(std::span(mb.data(), mb_len), cfg.slave_id, count, values)
-                    : modbus::decode_write_echo(std::span(mb.data(), mb_len), cfg.slave_id, address, count);
+                    ? modbus::decode_read_reply(std::span(mb.data(), mb_len), cfg.slave_id, count,
+                                                values)
+                    : modbus::decode_write_echo(std::span(mb.data(), mb_len), cfg.slave_id, address,
+                                                count);
           if (rep.status == modbus::ReplyStatus::kIncomplete) return false;
-          if (rep.status == modbus::ReplyStatus::kOk || rep.status == modbus::ReplyStatus::kException) return true;
+          if (rep.status == modbus::ReplyStatus::kOk ||
+              rep.status == modbus::ReplyStatus::kException)
+            return true;
           drop_front(1);  // bad CRC or a stray frame: resynchronise
           align(function);
         }
@@ -220,7 +230,8 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
       if (link.link_down()) return link_message();
       if (rep.status == modbus::ReplyStatus::kOk) {
         // Whatever followed the reply (stream frames after the start echo) is the stream's.
-        const std::span<const std::uint8_t> rest(mb.data() + rep.frame_bytes, mb_len - rep.frame_bytes);
+        const std::span<const std::uint8_t> rest(mb.data() + rep.frame_bytes,
+                                                 mb_len - rep.frame_bytes);
         mb_len = 0;
         if (function == modbus::kWriteMultipleRegisters && address == kRegStreamControl) {
           rx_mode = RxMode::kStream;
@@ -232,16 +243,20 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
         return "modbus exception " + std::to_string(rep.exception_code) + " (" +
                modbus::exception_meaning(rep.exception_code) + ") to " + what;
       }
-      last = mb_len ? std::string("no valid reply (") + modbus::to_string(rep.status) + ")" : "no reply";
+      last = mb_len ? std::string("no valid reply (") + modbus::to_string(rep.status) + ")"
+                    : "no reply";
     }
-    return "timeout: " + last + " to " + what + " after " + std::to_string(cfg.retries + 1) + " tries";
+    return "timeout: " + last + " to " + what + " after " + std::to_string(cfg.retries + 1) +
+           " tries";
   }
 
-  std::string read_registers(std::uint16_t address, std::uint16_t count, std::span<std::uint16_t> out) {
+  std::string read_registers(std::uint16_t address, std::uint16_t count,
+                             std::span<std::uint16_t> out) {
     std::array<std::uint8_t, 8> req{};
     const auto len = modbus::build_read_request(cfg.slave_id, address, count, req);
     return modbus(std::span(req.data(), len), modbus::kReadHoldingRegisters, address, count, out,
-                  "read of registers " + std::to_string(address) + ".." + std::to_string(address + count - 1));
+                  "read of registers " + std::to_string(address) + ".." +
+                      std::to_string(address + count - 1));
   }
 
   /// Waits for `quiet_s` without a byte. Returns true if the line was quiet.
@@ -263,7 +278,8 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
       if (SteadyTime::now() > give_up) {
         return "the sensor keeps sending after " + fmt2(cfg.jam_timeout_s) + " s of stop bursts";
       }
-      if (link.write(std::span(burst.data(), len), after_s(cfg.transaction_timeout_s))) return link_message();
+      if (link.write(std::span(burst.data(), len), after_s(cfg.transaction_timeout_s)))
+        return link_message();
       jammed = true;
       mb_len = 0;
     }
@@ -280,7 +296,8 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
     if (auto s = read_registers(kRegFirmware, 3, fw); !s.empty()) return s;
     if (cfg.check_identity && (fw[0] >> 8) != 'F') {
       char b[96];
-      std::snprintf(b, sizeof b, "register 500 reads 0x%04X: not an FT sensor ('F' expected in the high byte)",
+      std::snprintf(b, sizeof b,
+                    "register 500 reads 0x%04X: not an FT sensor ('F' expected in the high byte)",
                     fw[0]);
       return b;
     }
@@ -290,13 +307,17 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
     if (auto s = read_registers(kRegProductionYear, 1, year); !s.empty()) return s;
     std::string id;
     for (int i = 0; i < 3; ++i) {
-      for (const unsigned char c : {static_cast<unsigned char>(fw[i] >> 8), static_cast<unsigned char>(fw[i] & 0xFF)}) {
-        if (id.size() < 3) id += (c >= 0x20 && c < 0x7F) ? static_cast<char>(c) : '?';
-        else id += (id.size() > 3 ? "." : " ") + std::to_string(c);
+      for (const unsigned char c :
+           {static_cast<unsigned char>(fw[i] >> 8), static_cast<unsigned char>(fw[i] & 0xFF)}) {
+        if (id.size() < 3)
+          id += (c >= 0x20 && c < 0x7F) ? static_cast<char>(c) : '?';
+        else
+          id += (id.size() > 3 ? "." : " ") + std::to_string(c);
       }
     }
     char b[64];
-    std::snprintf(b, sizeof b, ", serial %04X%04X%04X%04X, year %u", sn[0], sn[1], sn[2], sn[3], year[0]);
+    std::snprintf(b, sizeof b, ", serial %04X%04X%04X%04X, year %u", sn[0], sn[1], sn[2], sn[3],
+                  year[0]);
     std::lock_guard lock(identity_mutex);
     identity = id + b;
     return {};
@@ -308,15 +329,16 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
     stream.clear();
     saturation.clear();
     last_sample_s = clock->now_s();
-    return modbus(std::span(req.data(), len), modbus::kWriteMultipleRegisters, kRegStreamControl, 1, {},
-                  "stream start (register 410)");
+    return modbus(std::span(req.data(), len), modbus::kWriteMultipleRegisters, kRegStreamControl, 1,
+                  {}, "stream start (register 410)");
   }
 
   std::string poll_once() {
     std::array<std::uint16_t, 6> regs{};
     const auto t0 = SteadyTime::now();
     if (auto s = read_registers(kRegForceX, 6, regs); !s.empty()) return s;
-    poll_round_trip_s.store(std::chrono::duration<double>(SteadyTime::now() - t0).count(), std::memory_order_relaxed);
+    poll_round_trip_s.store(std::chrono::duration<double>(SteadyTime::now() - t0).count(),
+                            std::memory_order_relaxed);
     std::array<std::int16_t, 6> counts{};
     for (int i = 0; i < 6; ++i) counts[i] = static_cast<std::int16_t>(regs[i]);
     sample(counts);
@@ -325,17 +347,21 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
 
   bool reconnect() {
     publish_invalid();
-    return SerialDevice::reconnect(cfg.reconnect_initial_s, cfg.reconnect_max_s, [this] {
-      std::string err = jam();
-      if (err.empty()) err = identify();
-      if (err.empty() && cfg.mode == AcquisitionMode::kStream) err = start_stream();
-      if (err.empty()) last_sample_s = clock->now_s();
-      return err;
-    }, "reconnected");
+    return SerialDevice::reconnect(
+        cfg.reconnect_initial_s, cfg.reconnect_max_s,
+        [this] {
+          std::string err = jam();
+          if (err.empty()) err = identify();
+          if (err.empty() && cfg.mode == AcquisitionMode::kStream) err = start_stream();
+          if (err.empty()) last_sample_s = clock->now_s();
+          return err;
+        },
+        "reconnected");
   }
 
   void run() {
-    const double period_s = cfg.mode == AcquisitionMode::kStream ? 1.0 / cfg.stream_rate_hz : cfg.poll_period_s;
+    const double period_s =
+        cfg.mode == AcquisitionMode::kStream ? 1.0 / cfg.stream_rate_hz : cfg.poll_period_s;
     const double stale_s = cfg.stale_periods * period_s;
     auto next = SteadyTime::now();
     while (!stop) {
@@ -349,10 +375,10 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
         if (link.link_down()) continue;
         const double age_s = clock->now_s() - last_sample_s;
         if (age_s > stale_s) {
-          fault("stale: no stream frame for " + std::to_string(static_cast<long>(age_s * 1e3)) + " ms (" +
-                std::to_string(cfg.stale_periods) + " periods at " + fmt2(cfg.stream_rate_hz) + " Hz; " +
-                std::to_string(stream.crc_errors()) + " CRC errors, " + std::to_string(stream.dropped_bytes()) +
-                " bytes dropped)");
+          fault("stale: no stream frame for " + std::to_string(static_cast<long>(age_s * 1e3)) +
+                " ms (" + std::to_string(cfg.stale_periods) + " periods at " +
+                fmt2(cfg.stream_rate_hz) + " Hz; " + std::to_string(stream.crc_errors()) +
+                " CRC errors, " + std::to_string(stream.dropped_bytes()) + " bytes dropped)");
           return;
         }
       } else {
@@ -361,7 +387,8 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
           fault(s);
           return;
         }
-        next += std::chrono::duration_cast<SteadyTime::duration>(std::chrono::duration<double>(period_s));
+        next += std::chrono::duration_cast<SteadyTime::duration>(
+            std::chrono::duration<double>(period_s));
         const auto now = SteadyTime::now();
         if (next < now) next = now;
         std::this_thread::sleep_until(next);
@@ -405,7 +432,8 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
     return {};
   }
   void on_active() override {
-    log(kLogInfo, cfg.mode == AcquisitionMode::kStream ? "streaming" : "polling registers 180..185");
+    log(kLogInfo,
+        cfg.mode == AcquisitionMode::kStream ? "streaming" : "polling registers 180..185");
     start_thread();
   }
 

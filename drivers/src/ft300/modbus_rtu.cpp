@@ -110,13 +110,20 @@ std::size_t request_size(std::span<const std::uint8_t> prefix, bool* unknown) no
 
 const char* to_string(ReplyStatus s) noexcept {
   switch (s) {
-    case ReplyStatus::kOk: return "ok";
-    case ReplyStatus::kIncomplete: return "incomplete frame";
-    case ReplyStatus::kBadCrc: return "CRC mismatch";
-    case ReplyStatus::kWrongSlave: return "reply from another slave";
-    case ReplyStatus::kWrongFunction: return "unexpected function code";
-    case ReplyStatus::kBadLength: return "reply does not match the request";
-    case ReplyStatus::kException: return "exception reply";
+    case ReplyStatus::kOk:
+      return "ok";
+    case ReplyStatus::kIncomplete:
+      return "incomplete frame";
+    case ReplyStatus::kBadCrc:
+      return "CRC mismatch";
+    case ReplyStatus::kWrongSlave:
+      return "reply from another slave";
+    case ReplyStatus::kWrongFunction:
+      return "unexpected function code";
+    case ReplyStatus::kBadLength:
+      return "reply does not match the request";
+    case ReplyStatus::kException:
+      return "exception reply";
   }
   return "unknown";
 }
@@ -202,16 +209,26 @@ ReplyStatus decode_request(std::span<const std::uint8_t> frame, Request& out) no
 
 const char* exception_meaning(std::uint8_t code) noexcept {
   switch (code) {
-    case 0x01: return "illegal function";
-    case 0x02: return "illegal data address";
-    case 0x03: return "illegal data value";
-    case 0x04: return "server device failure";
-    case 0x05: return "acknowledge (long operation in progress)";
-    case 0x06: return "server device busy";
-    case 0x08: return "memory parity error";
-    case 0x0A: return "gateway path unavailable";
-    case 0x0B: return "gateway target device failed to respond";
-    default: return "unknown exception code";
+    case 0x01:
+      return "illegal function";
+    case 0x02:
+      return "illegal data address";
+    case 0x03:
+      return "illegal data value";
+    case 0x04:
+      return "server device failure";
+    case 0x05:
+      return "acknowledge (long operation in progress)";
+    case 0x06:
+      return "server device busy";
+    case 0x08:
+      return "memory parity error";
+    case 0x0A:
+      return "gateway path unavailable";
+    case 0x0B:
+      return "gateway target device failed to respond";
+    default:
+      return "unknown exception code";
   }
 }
 

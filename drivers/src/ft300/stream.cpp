@@ -20,8 +20,8 @@ std::size_t build_stream_stop(std::span<std::uint8_t> out) noexcept {
 }
 
 Wrench to_wrench(const std::array<std::int16_t, 6>& c) noexcept {
-  return Wrench{c[0] / kForceCountsPerNewton,        c[1] / kForceCountsPerNewton,
-                c[2] / kForceCountsPerNewton,        c[3] / kMomentCountsPerNewtonMetre,
+  return Wrench{c[0] / kForceCountsPerNewton,       c[1] / kForceCountsPerNewton,
+                c[2] / kForceCountsPerNewton,       c[3] / kMomentCountsPerNewtonMetre,
                 c[4] / kMomentCountsPerNewtonMetre, c[5] / kMomentCountsPerNewtonMetre};
 }
 

@@ -131,9 +131,8 @@ const SerialConfig& SerialPort::config() const noexcept { return impl_->config; 
 
 void SerialPort::async_read_some(std::span<std::uint8_t> buffer, ReadHandler handler) {
   if (!is_open()) {
-    asio::post(impl_->port.get_executor(), [h = std::move(handler)] {
-      h(make_error_code(TransportErrc::kNotOpen), 0);
-    });
+    asio::post(impl_->port.get_executor(),
+               [h = std::move(handler)] { h(make_error_code(TransportErrc::kNotOpen), 0); });
     return;
   }
   impl_->port.async_read_some(
@@ -150,9 +149,8 @@ void SerialPort::async_read_some(std::span<std::uint8_t> buffer, ReadHandler han
 
 void SerialPort::async_write(std::span<const std::uint8_t> bytes, WriteHandler handler) {
   if (!is_open()) {
-    asio::post(impl_->port.get_executor(), [h = std::move(handler)] {
-      h(make_error_code(TransportErrc::kNotOpen));
-    });
+    asio::post(impl_->port.get_executor(),
+               [h = std::move(handler)] { h(make_error_code(TransportErrc::kNotOpen)); });
     return;
   }
   asio::async_write(impl_->port, asio::buffer(bytes.data(), bytes.size()),

@@ -61,7 +61,8 @@ CONTOURD_FUZZ_TARGET(canopen_frames) {
     if (f.len >= 2) {
       const std::uint16_t sw = static_cast<std::uint16_t>(f.data[0] | (f.data[1] << 8));
       const auto state = contourd::drivers::cia402::decode_state(sw);
-      (void)contourd::drivers::cia402::next_command(state, contourd::drivers::cia402::State::kOperationEnabled, sw);
+      (void)contourd::drivers::cia402::next_command(
+          state, contourd::drivers::cia402::State::kOperationEnabled, sw);
       (void)contourd::drivers::cia402::decode_command(sw);
     }
     if (ati.on_frame(f)) ++contourd_fuzz_stats().ati_samples;

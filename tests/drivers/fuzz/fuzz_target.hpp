@@ -8,18 +8,18 @@
 #include <cstdio>
 #include <cstdlib>
 
-#define CONTOURD_FUZZ_CHECK(cond)                                                        \
-  do {                                                                                   \
-    if (!(cond)) {                                                                       \
+#define CONTOURD_FUZZ_CHECK(cond)                                                            \
+  do {                                                                                       \
+    if (!(cond)) {                                                                           \
       std::fprintf(stderr, "%s:%d: fuzz invariant failed: %s\n", __FILE__, __LINE__, #cond); \
-      std::abort();                                                                      \
-    }                                                                                    \
+      std::abort();                                                                          \
+    }                                                                                        \
   } while (0)
 
 #ifdef CONTOURD_LIBFUZZER
-#define CONTOURD_FUZZ_ENTRY(name)                                                        \
-  extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {   \
-    return contourd_fuzz_##name(data, size);                                             \
+#define CONTOURD_FUZZ_ENTRY(name)                                                     \
+  extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) { \
+    return contourd_fuzz_##name(data, size);                                          \
   }
 #else
 #define CONTOURD_FUZZ_ENTRY(name)
@@ -27,9 +27,9 @@
 
 /// Declares and starts the definition of fuzz target `name`:
 ///   CONTOURD_FUZZ_TARGET(x) { ... return 0; }
-#define CONTOURD_FUZZ_TARGET(name)                                              \
-  int contourd_fuzz_##name(const std::uint8_t* data, std::size_t size);        \
-  CONTOURD_FUZZ_ENTRY(name)                                                     \
+#define CONTOURD_FUZZ_TARGET(name)                                      \
+  int contourd_fuzz_##name(const std::uint8_t* data, std::size_t size); \
+  CONTOURD_FUZZ_ENTRY(name)                                             \
   int contourd_fuzz_##name(const std::uint8_t* data, std::size_t size)
 
 /// Inputs each target accepted as valid packets/frames, so the replay can check that it

@@ -19,7 +19,6 @@
 
 #include <Eigen/Core>
 #include <Eigen/Geometry>
-
 #include <cerrno>
 #include <cmath>
 #include <cstdlib>
@@ -39,9 +38,7 @@ namespace {
 using Mat3 = Eigen::Matrix3d;
 using V3 = Eigen::Vector3d;
 
-[[noreturn]] void fail(const std::string& what) {
-  throw std::invalid_argument("URDF: " + what);
-}
+[[noreturn]] void fail(const std::string& what) { throw std::invalid_argument("URDF: " + what); }
 
 /// Collects urdfdom's console messages during one parse (instead of printing them to stderr),
 /// so an exception can say what urdfdom disliked.
@@ -135,8 +132,8 @@ void read_with_tinyxml(const std::string& text, TopExtras& top,
         where);
     if (auto it = attrs.find("base_xyz_m"); it != attrs.end()) {
       const auto v = parse_numbers(it->second, where + " base_xyz_m");
-      if (v.size() != 3) fail(where + " base_xyz_m: expected 3 numbers \"x y z\", got " +
-                              std::to_string(v.size()));
+      if (v.size() != 3)
+        fail(where + " base_xyz_m: expected 3 numbers \"x y z\", got " + std::to_string(v.size()));
       top.has_base_xyz = true;
       top.base_xyz_m = {v[0], v[1], v[2]};
     }
@@ -151,7 +148,8 @@ void read_with_tinyxml(const std::string& text, TopExtras& top,
     if (auto it = attrs.find("probe_stiffness_n_per_m"); it != attrs.end()) {
       top.has_probe_stiffness = true;
       top.probe_stiffness_n_per_m = parse_number(it->second, where + " probe_stiffness_n_per_m");
-      if (!(top.probe_stiffness_n_per_m > 0.0)) fail(where + " probe_stiffness_n_per_m must be > 0");
+      if (!(top.probe_stiffness_n_per_m > 0.0))
+        fail(where + " probe_stiffness_n_per_m must be > 0");
     }
     if (auto it = attrs.find("home_rad"); it != attrs.end()) {
       top.has_home = true;
@@ -248,7 +246,7 @@ ArmSpec from_model(const urdf::ModelInterface& model, const std::string& tool_li
 
   // The current link in the frame of the last moving link (or the root).
   Frame pending = Frame::Identity();
-  MassSum mass;              // of the body carried by the last revolute joint
+  MassSum mass;  // of the body carried by the last revolute joint
   bool pending_fixed = false;
   bool reached_tool = link->name == tool_link;
   while (!reached_tool) {
@@ -273,8 +271,8 @@ ArmSpec from_model(const urdf::ModelInterface& model, const std::string& tool_li
     } else if (joint.type == urdf::Joint::REVOLUTE) {
       if (!arm.joints.empty()) mass.store(arm.joints.back());
       if (arm.joints.size() == kMaxJoints) {
-        fail("more than " + std::to_string(kMaxJoints) + " revolute joints in the chain (at <joint name=\"" +
-             joint.name + "\">)");
+        fail("more than " + std::to_string(kMaxJoints) +
+             " revolute joints in the chain (at <joint name=\"" + joint.name + "\">)");
       }
       JointSpec js;
       js.name = joint.name;
@@ -349,7 +347,8 @@ ArmSpec from_model(const urdf::ModelInterface& model, const std::string& tool_li
   for (const auto& [name, x] : extras) {
     bool used = false;
     for (const auto& j : arm.joints) used = used || j.name == name;
-    if (!used) fail("<joint name=\"" + name + "\"> has a <contourd> element but is not in the chain");
+    if (!used)
+      fail("<joint name=\"" + name + "\"> has a <contourd> element but is not in the chain");
   }
   return arm;
 }

@@ -94,7 +94,8 @@ class Client {
  private:
   struct Impl;
   // Reads one ServerMessage; nullopt on timeout.
-  std::optional<contour::v1::ServerMessage> read_message(std::chrono::steady_clock::time_point deadline);
+  std::optional<contour::v1::ServerMessage> read_message(
+      std::chrono::steady_clock::time_point deadline);
 
   std::unique_ptr<Impl> impl_;
   std::string address_text_;

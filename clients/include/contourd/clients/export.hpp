@@ -44,11 +44,11 @@ struct ExportMeta {
 struct ExportPoint {
   std::uint32_t seq = 0;
   double t_s = 0.0;
-  double x_mm = 0.0;      ///< compensated contact point
+  double x_mm = 0.0;  ///< compensated contact point
   double y_mm = 0.0;
   double raw_x_mm = 0.0;  ///< contact point from joint sensors and tip radius alone
   double raw_y_mm = 0.0;
-  double fx_n = 0.0;      ///< bias-corrected horizontal force on the part
+  double fx_n = 0.0;  ///< bias-corrected horizontal force on the part
   double fy_n = 0.0;
   std::vector<double> q_rad;  ///< measured joint positions
 };

@@ -24,7 +24,8 @@ contour::v1::Activity to_proto(Activity a) noexcept;
 const char* fault_name(int fault) noexcept;
 
 /// Fills the tracker-thread part of a Status (daemon fields are the caller's).
-void fill_status(const StatusSnapshot& s, double period_s, double sim_speed, contour::v1::Status& out);
+void fill_status(const StatusSnapshot& s, double period_s, double sim_speed,
+                 contour::v1::Status& out);
 void fill_info(const ContourMeta& m, contour::v1::ContourInfo& out);
 void fill_point(const tracker::ContourPoint& p, contour::v1::ContourPoint& out);
 /// A tracker event; `message` is the event's text with what the devices say appended.
@@ -35,7 +36,7 @@ contour::v1::Fault to_proto(DeviceFault f) noexcept;
 /// A request refused: what the Error response says.
 struct RequestError {
   contour::v1::Error::Code code = contour::v1::Error::INVALID_ARGUMENT;
-  std::string field;    ///< "start_trace.params.step_m"; empty: the request as a whole
+  std::string field;  ///< "start_trace.params.step_m"; empty: the request as a whole
   std::string message;
 };
 

@@ -21,7 +21,6 @@ class App {
   /// Runs until SIGTERM/SIGINT; then stops safely. Returns the process exit code.
   int run();
 
-
  private:
   struct Impl;
   std::unique_ptr<Impl> impl_;

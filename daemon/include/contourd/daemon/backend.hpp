@@ -14,8 +14,8 @@ namespace contourd::daemon {
 
 struct BackendSetup {
   std::unique_ptr<drivers::Backend> backend;
-  std::string object_name;   ///< sim: the part's name
-  std::string object_path;   ///< sim: the part file
+  std::string object_name;        ///< sim: the part's name
+  std::string object_path;        ///< sim: the part file
   std::string arm_description;    ///< hardware: "dynamixel arm on /dev/ttyUSB0"
   std::string force_description;  ///< hardware: "ft300 force table on /dev/ttyUSB1"
   /// hardware: the coarsest joint's encoder step, rad (one count); 0: continuous (sim).

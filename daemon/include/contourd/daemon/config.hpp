@@ -25,9 +25,9 @@ class ConfigError : public std::runtime_error {
 struct ListenAddress {
   enum class Kind { kUnix, kTcp };
   Kind kind = Kind::kUnix;
-  std::string path;       ///< kUnix: socket path
-  std::string host;       ///< kTcp: address or "localhost"
-  std::uint16_t port = 0; ///< kTcp
+  std::string path;        ///< kUnix: socket path
+  std::string host;        ///< kTcp: address or "localhost"
+  std::uint16_t port = 0;  ///< kTcp
   /// "unix:/run/contourd/api.sock", "tcp:127.0.0.1:7450", "tcp:[::1]:7450".
   [[nodiscard]] std::string to_string() const;
 };
@@ -41,13 +41,13 @@ bool is_loopback_host(const std::string& host);
 
 /// [daemon]
 struct DaemonConfig {
-  std::string log_level = "info";         ///< trace, debug, info, warn, error, critical, off
-  double shutdown_timeout_s = 30.0;       ///< SIGTERM: longest wait for the safe stop
+  std::string log_level = "info";    ///< trace, debug, info, warn, error, critical, off
+  double shutdown_timeout_s = 30.0;  ///< SIGTERM: longest wait for the safe stop
 };
 
 /// [api]
 struct ApiConfig {
-  std::vector<ListenAddress> listen;      ///< empty: the default Unix socket (resolve_paths)
+  std::vector<ListenAddress> listen;  ///< empty: the default Unix socket (resolve_paths)
   std::uint32_t max_frame_bytes = 1U << 20;
   std::uint32_t max_clients = 64;
   double max_subscribe_rate_hz = 200.0;
@@ -56,7 +56,7 @@ struct ApiConfig {
 
 /// [store]
 struct StoreConfig {
-  std::string db_path;                    ///< empty: the default (resolve_paths)
+  std::string db_path;  ///< empty: the default (resolve_paths)
   std::uint32_t batch_points = 256;
   double batch_interval_s = 0.050;
 };
@@ -64,26 +64,26 @@ struct StoreConfig {
 /// [tracker]: the tracker thread's loop.
 struct LoopConfig {
   double period_s = 0.001;
-  bool realtime = true;                   ///< try SCHED_FIFO and mlockall
+  bool realtime = true;  ///< try SCHED_FIFO and mlockall
   int rt_priority = 80;
 };
 
 /// [tracker]: what a trace uses unless its request says otherwise.
 struct TraceDefaults {
-  double start_x_mm = -120.0;             ///< default approach start point
+  double start_x_mm = -120.0;  ///< default approach start point
   double start_y_mm = 0.0;
-  std::optional<double> heading_deg;      ///< default: towards the table centre
+  std::optional<double> heading_deg;  ///< default: towards the table centre
   /// A StartTrace without a start point searches for the part (parallel approach lines along the
   /// heading, covering the reachable area) instead of one approach line from start_x/y_mm.
   bool search_without_start = true;
-  tracker::TrackerParams params;          ///< defaults of every trace ([tracker] mode/direction
-                                          ///< and [tracker.params])
+  tracker::TrackerParams params;  ///< defaults of every trace ([tracker] mode/direction
+                                  ///< and [tracker.params])
   std::map<std::string, double> param_overrides;  ///< what [tracker.params] set
 };
 
 /// [sim]
 struct SimConfig {
-  std::string object;                     ///< part file; empty: the shipped square-60
+  std::string object;  ///< part file; empty: the shipped square-60
   double speed = 1.0;  ///< 0 = as fast as possible ("max"), else real-time factor
   std::uint64_t seed = 1;
   bool noise = true;
@@ -91,15 +91,15 @@ struct SimConfig {
 
 /// The whole configuration, one struct per section; each component takes its own.
 struct Config {
-  std::string config_file;                ///< the file read, empty if none
+  std::string config_file;  ///< the file read, empty if none
   DaemonConfig daemon;
   ApiConfig api;
   StoreConfig store;
   LoopConfig loop;
   TraceDefaults trace;
   // [backend]
-  std::string backend = "sim";            ///< "sim" or "hardware"
-  std::string backend_where;              ///< "FILE:LINE:COL" of backend.type, if set
+  std::string backend = "sim";  ///< "sim" or "hardware"
+  std::string backend_where;    ///< "FILE:LINE:COL" of backend.type, if set
   // [hardware] (backend "hardware")
   HardwareConfig hardware;
   SimConfig sim;
@@ -116,7 +116,7 @@ Config load_config_file(const std::string& path);
 struct CommandLine {
   bool help = false;
   bool version = false;
-  bool check_config = false;   ///< print the effective config and exit
+  bool check_config = false;  ///< print the effective config and exit
 };
 
 /// Parses the command line: reads --config FILE (if given) first, then applies the other flags

@@ -4,14 +4,13 @@
 /// says, the fault a status shows for it, a monitor that logs changes, and the reset of faulted
 /// devices (run off the I/O thread).
 
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
-
 #include <boost/asio/awaitable.hpp>
 #include <boost/asio/io_context.hpp>
 #include <boost/asio/steady_timer.hpp>
 #include <cstdint>
 #include <string>
 #include <string_view>
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 
 #include "contourd/drivers/device.hpp"
 
@@ -19,10 +18,10 @@ namespace contourd::daemon {
 
 /// Why the devices are not both active, as the status reports it.
 enum class DeviceFault : std::uint8_t {
-  kNone,         ///< both active
-  kArm,          ///< the arm is not active
-  kForceRange,   ///< the force table is not active: a reading beyond its range
-  kForceStale,   ///< the force table is not active for another reason
+  kNone,        ///< both active
+  kArm,         ///< the arm is not active
+  kForceRange,  ///< the force table is not active: a reading beyond its range
+  kForceStale,  ///< the force table is not active for another reason
 };
 
 /// What a reset of the faulted devices did.

@@ -26,15 +26,16 @@ namespace contourd::daemon {
 
 /// `[hardware.arm]`.
 struct HardwareArmConfig {
-  std::string driver;                      ///< "dynamixel", "canopen"; empty: no [hardware.arm] given
-  std::string where;                       ///< "FILE:LINE:COL" of the section, for later errors
+  std::string driver;  ///< "dynamixel", "canopen"; empty: no [hardware.arm] given
+  std::string where;   ///< "FILE:LINE:COL" of the section, for later errors
   std::map<std::string, std::string> key_where;  ///< key -> "FILE:LINE:COL" where it was set
   /// Joint limit overrides, rad, one entry per joint (or empty: the arm model's limits).
   std::vector<double> lower_rad;
   std::vector<double> upper_rad;
   /// The driver's own configuration; joints' limits, clock and log are filled in by the
   /// backend factory (limits from the arm model unless overridden).
-  std::variant<std::monostate, drivers::dynamixel::ArmConfig, drivers::canopen::CanopenArmConfig> settings;
+  std::variant<std::monostate, drivers::dynamixel::ArmConfig, drivers::canopen::CanopenArmConfig>
+      settings;
   /// The device for messages: "dynamixel arm on /dev/ttyUSB0", "canopen arm on can0".
   [[nodiscard]] std::string describe() const;
   /// Where `key` was set, else the section.
@@ -43,7 +44,7 @@ struct HardwareArmConfig {
 
 /// `[hardware.force]`.
 struct HardwareForceConfig {
-  std::string driver;                      ///< "ft300", "ati-can"; empty: no [hardware.force] given
+  std::string driver;  ///< "ft300", "ati-can"; empty: no [hardware.force] given
   std::string where;
   std::map<std::string, std::string> key_where;
   std::variant<std::monostate, drivers::ft300::ForceConfig, drivers::ati::AtiCanConfig> settings;
@@ -55,7 +56,7 @@ struct HardwareForceConfig {
 struct HardwareConfig {
   HardwareArmConfig arm;
   HardwareForceConfig force;
-  std::string toml;                        ///< the [hardware] table as given (for to_toml())
+  std::string toml;  ///< the [hardware] table as given (for to_toml())
 };
 
 /// The drivers the parser knows, for messages and the documentation test.

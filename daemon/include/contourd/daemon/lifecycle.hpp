@@ -4,14 +4,13 @@
 /// thread runs), SIGTERM/SIGINT (a safe stop, then the end), SIGHUP (reload what can change
 /// while running).
 
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
-
 #include <boost/asio/awaitable.hpp>
 #include <boost/asio/io_context.hpp>
 #include <boost/asio/signal_set.hpp>
 #include <boost/asio/steady_timer.hpp>
 #include <functional>
 #include <string>
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 
 #include "contourd/daemon/config.hpp"
 #include "contourd/daemon/notify.hpp"

@@ -35,14 +35,14 @@ struct ContourMeta {
   std::int64_t id = 0;
   std::string name;
   std::int64_t created_unix_ms = 0;
-  tracker::TrackerParams params;   ///< includes mode and direction
+  tracker::TrackerParams params;  ///< includes mode and direction
   double start_x_m = 0.0, start_y_m = 0.0, heading_rad = 0.0;
   std::string backend;
   std::string object;
   bool in_progress = true;
   bool closed = false;
   bool complete = false;
-  int fault = 0;                   ///< tracker::FaultCode value or StoredFault
+  int fault = 0;  ///< tracker::FaultCode value or StoredFault
   std::string fault_message;
   double perimeter_m = 0.0;
   double duration_s = 0.0;
@@ -97,13 +97,13 @@ struct StoreRecord {
   enum class Kind : std::uint8_t { kPoint, kEnd };
   Kind kind = Kind::kPoint;
   std::int64_t contour_id = 0;
-  tracker::ContourPoint point;   ///< kPoint
+  tracker::ContourPoint point;  ///< kPoint
   // kEnd
   bool closed = false;
   bool complete = false;
   int fault = 0;
   double duration_s = 0.0;
-  TrackerNote note;              ///< how it ended; the store thread words it
+  TrackerNote note;  ///< how it ended; the store thread words it
 };
 
 /// The store thread: drains StoreRecords from the tracker thread and writes them in batches
@@ -118,7 +118,9 @@ class StoreWriter {
   /// Points of contour `id` committed so far (0 if not the last one written).
   [[nodiscard]] std::uint64_t committed(std::int64_t id) const noexcept;
   /// Contours ended (kEnd records applied) so far.
-  [[nodiscard]] std::uint64_t ended() const noexcept { return ended_.load(std::memory_order_acquire); }
+  [[nodiscard]] std::uint64_t ended() const noexcept {
+    return ended_.load(std::memory_order_acquire);
+  }
   /// Last store error, empty if none. Thread: any.
   [[nodiscard]] std::string last_error() const;
 

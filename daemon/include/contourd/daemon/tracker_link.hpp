@@ -4,8 +4,6 @@
 /// matches each reply to its command by id (or times it out), destroys what replies hand back,
 /// and delivers the tracker's events. It waits on the channel's eventfd: no polling.
 
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
-
 #include <boost/asio/awaitable.hpp>
 #include <boost/asio/io_context.hpp>
 #include <boost/asio/posix/stream_descriptor.hpp>
@@ -16,6 +14,7 @@
 #include <map>
 #include <memory>
 #include <optional>
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 
 #include "contourd/daemon/tracker_thread.hpp"
 

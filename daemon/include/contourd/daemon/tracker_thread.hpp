@@ -48,9 +48,9 @@ struct Home {};
 struct Shutdown {};
 }  // namespace command
 
-using CommandBody = std::variant<command::Abort, command::StartTrace, command::StartReplay,
-                                 command::EStop, command::ResetFault, command::Home,
-                                 command::Shutdown>;
+using CommandBody =
+    std::variant<command::Abort, command::StartTrace, command::StartReplay, command::EStop,
+                 command::ResetFault, command::Home, command::Shutdown>;
 
 struct TrackerCommand {
   std::uint64_t id = 0;
@@ -82,7 +82,7 @@ struct TrackerEvent {
 /// What the tracker thread publishes. Plain data.
 struct StatusSnapshot {
   std::uint64_t seq = 0;
-  double t_s = 0.0;                    ///< tracker (backend) time
+  double t_s = 0.0;  ///< tracker (backend) time
   Activity activity = Activity::kIdle;
   tracker::Phase phase = tracker::Phase::kIdle;
   tracker::FaultCode fault = tracker::FaultCode::kNone;
@@ -90,7 +90,7 @@ struct StatusSnapshot {
   tracker::Vec2 f_corrected_n;
   tracker::Vec3 tip_m;
   tracker::JointVector q_rad;
-  std::int64_t contour_id = 0;         ///< current or last
+  std::int64_t contour_id = 0;  ///< current or last
   std::uint32_t points = 0;
   double path_length_m = 0.0;
   double distance_to_start_m = 0.0;
@@ -98,8 +98,8 @@ struct StatusSnapshot {
   double friction_mu = 0.0;
   double replay_progress = 0.0;
   bool closed = false;
-  tracker::Transition event;           ///< the last transition (worded as the status message)
-  TrackerNote fault_note;              ///< why the last fault or trace end
+  tracker::Transition event;  ///< the last transition (worded as the status message)
+  TrackerNote fault_note;     ///< why the last fault or trace end
   // loop statistics
   std::uint64_t cycles = 0;
   std::uint64_t overruns = 0;
@@ -212,9 +212,9 @@ class TrackerThread {
   // Owned by the tracker thread.
   StatusSnapshot snap_;
   rt::CycleHistogram hist_;
-  std::int64_t contour_id_ = 0;     ///< contour being recorded, 0 none
+  std::int64_t contour_id_ = 0;                      ///< contour being recorded, 0 none
   std::unique_ptr<const tracker::ReplayPlan> plan_;  ///< the replay in use (or last used)
-  StoreRecord end_;                 ///< an end marker the store ring had no room for yet
+  StoreRecord end_;  ///< an end marker the store ring had no room for yet
   bool end_held_ = false;
   bool shutdown_abort_ = false;
   bool client_abort_ = false;

@@ -28,9 +28,9 @@ struct JointState {
   std::array<double, kMaxJoints> position_rad{};
   std::array<double, kMaxJoints> velocity_rad_s{};
   std::size_t count = 0;
-  double t_s = 0.0;          ///< when measured, on the backend's clock
-  std::uint64_t seq = 0;     ///< increments with every new measurement
-  bool ok = false;           ///< false: no valid measurement (not active, fault, stale)
+  double t_s = 0.0;       ///< when measured, on the backend's clock
+  std::uint64_t seq = 0;  ///< increments with every new measurement
+  bool ok = false;        ///< false: no valid measurement (not active, fault, stale)
 };
 
 /// Joint position set-points, radians.
@@ -44,9 +44,9 @@ struct JointCommand {
 struct ForceReading {
   double fx_n = 0.0, fy_n = 0.0, fz_n = 0.0;
   double tx_nm = 0.0, ty_nm = 0.0, tz_nm = 0.0;
-  double t_s = 0.0;          ///< when measured, on the backend's clock
-  std::uint64_t seq = 0;     ///< increments with every new sample
-  bool ok = false;           ///< false: nothing yet, stale, or the sensor reports a fault
+  double t_s = 0.0;       ///< when measured, on the backend's clock
+  std::uint64_t seq = 0;  ///< increments with every new sample
+  bool ok = false;        ///< false: nothing yet, stale, or the sensor reports a fault
 };
 
 /// Lifecycle shared by all devices. Lifecycle calls are made from a non-real-time thread.

@@ -19,7 +19,8 @@ class HardwareBackend final : public Backend {
   HardwareBackend(std::unique_ptr<Arm> arm, std::unique_ptr<ForceSensor> force,
                   const Clock& clock = SteadyClock::instance())
       : arm_(std::move(arm)), force_(std::move(force)), clock_(clock) {
-    if (!arm_ || !force_) throw std::invalid_argument("HardwareBackend: arm and force sensor are required");
+    if (!arm_ || !force_)
+      throw std::invalid_argument("HardwareBackend: arm and force sensor are required");
   }
   [[nodiscard]] Arm& arm() noexcept override { return *arm_; }
   [[nodiscard]] ForceSensor& force_sensor() noexcept override { return *force_; }

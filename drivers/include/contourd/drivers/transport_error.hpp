@@ -9,12 +9,12 @@
 namespace contourd::drivers {
 
 enum class TransportErrc {
-  kHangUp = 1,        ///< serial device gone (EIO or EOF: a USB adapter unplugged, pty closed)
-  kLinkLost,          ///< CAN link gone: seqpacket peer closed (EOF / EPIPE), or the CAN
-                      ///< interface went down or away (ENETDOWN / ENODEV)
-  kPortBusy,          ///< the serial port is held by another process (exclusive open refused)
-  kNotOpen,           ///< operation on a closed transport
-  kMalformedRecord,   ///< a CAN record of unexpected size (not a 16-byte can_frame)
+  kHangUp = 1,       ///< serial device gone (EIO or EOF: a USB adapter unplugged, pty closed)
+  kLinkLost,         ///< CAN link gone: seqpacket peer closed (EOF / EPIPE), or the CAN
+                     ///< interface went down or away (ENETDOWN / ENODEV)
+  kPortBusy,         ///< the serial port is held by another process (exclusive open refused)
+  kNotOpen,          ///< operation on a closed transport
+  kMalformedRecord,  ///< a CAN record of unexpected size (not a 16-byte can_frame)
 };
 
 const std::error_category& transport_category() noexcept;

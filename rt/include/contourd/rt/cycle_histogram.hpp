@@ -13,8 +13,8 @@ namespace contourd::rt {
 /// Bins: 0.1 us wide up to 100 us, 10 us wide up to 10 ms, then one overflow bin.
 class CycleHistogram {
  public:
-  static constexpr int kFineBins = 1000;    // 0 .. 100 us
-  static constexpr int kCoarseBins = 990;   // 100 us .. 10 ms
+  static constexpr int kFineBins = 1000;   // 0 .. 100 us
+  static constexpr int kCoarseBins = 990;  // 100 us .. 10 ms
   static constexpr int kBins = kFineBins + kCoarseBins + 1;
 
   void add(double t_us) noexcept {

@@ -17,8 +17,7 @@ namespace contourd::rt {
 /// writer is mid-update.
 template <typename T>
 class SeqlockMailbox {
-  static_assert(std::is_trivially_copyable_v<T>,
-                "SeqlockMailbox holds trivially copyable values");
+  static_assert(std::is_trivially_copyable_v<T>, "SeqlockMailbox holds trivially copyable values");
   static constexpr std::size_t kWords = (sizeof(T) + 7) / 8;
 
  public:

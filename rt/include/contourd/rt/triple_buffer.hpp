@@ -22,8 +22,8 @@ class TripleBuffer {
   /// Producer: publishes a copy of `value`.
   void publish(const T& value) noexcept {
     slots_[back_] = value;
-    const std::uint8_t old = middle_.exchange(static_cast<std::uint8_t>(back_ | kFresh),
-                                              std::memory_order_acq_rel);
+    const std::uint8_t old =
+        middle_.exchange(static_cast<std::uint8_t>(back_ | kFresh), std::memory_order_acq_rel);
     back_ = old & kIndexMask;
   }
   /// Consumer: if a value was published since the last take, copies it to `out` and returns
@@ -40,9 +40,9 @@ class TripleBuffer {
   static constexpr std::uint8_t kFresh = 0x4;
   static constexpr std::uint8_t kIndexMask = 0x3;
   std::array<T, 3> slots_{};
-  std::uint8_t back_ = 0;                  // producer's slot
-  std::atomic<std::uint8_t> middle_{1};    // shared slot index | kFresh
-  std::uint8_t front_ = 2;                 // consumer's slot
+  std::uint8_t back_ = 0;                // producer's slot
+  std::atomic<std::uint8_t> middle_{1};  // shared slot index | kFresh
+  std::uint8_t front_ = 2;               // consumer's slot
 };
 
 }  // namespace contourd::rt

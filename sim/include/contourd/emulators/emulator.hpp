@@ -74,8 +74,8 @@ struct EmulatorOptions {
   /// The ATI Net F/T box on the bus (short format), its base ID and scaling.
   bool ati_can = false;
   std::uint32_t ati_base_id = 0x010;
-  double ati_counts_per_force = 100.0;   ///< counts per N
-  double ati_counts_per_torque = 1000.0; ///< counts per N*m
+  double ati_counts_per_force = 100.0;    ///< counts per N
+  double ati_counts_per_torque = 1000.0;  ///< counts per N*m
   /// Seed of the fault switches' randomness (dropped and corrupted bytes).
   std::uint64_t fault_seed = 1;
   /// Optional FIFO path (created, removed at exit) taking fault lines, one per line.
@@ -86,29 +86,29 @@ struct EmulatorOptions {
 
 /// Counters for tests and the log.
 struct EmulatorStats {
-  std::uint64_t instructions = 0;      ///< Dynamixel instruction packets received
-  std::uint64_t status_packets = 0;    ///< Dynamixel status packets sent
+  std::uint64_t instructions = 0;    ///< Dynamixel instruction packets received
+  std::uint64_t status_packets = 0;  ///< Dynamixel status packets sent
   std::uint64_t sync_writes = 0;
   std::uint64_t reboots = 0;
   std::uint64_t modbus_requests = 0;
-  std::uint64_t stream_frames = 0;     ///< FT 300 frames sent
+  std::uint64_t stream_frames = 0;  ///< FT 300 frames sent
   std::uint64_t stream_starts = 0;
-  std::uint64_t stream_stops = 0;      ///< by a run of 0xFF
+  std::uint64_t stream_stops = 0;  ///< by a run of 0xFF
   std::uint64_t world_steps = 0;
-  std::uint64_t arm_links = 0;         ///< times the arm pty was (re)created
+  std::uint64_t arm_links = 0;  ///< times the arm pty was (re)created
   std::uint64_t force_links = 0;
   // CAN bus
-  std::uint64_t can_peers = 0;          ///< peers connected now
-  std::uint64_t can_frames_in = 0;      ///< frames received from peers
-  std::uint64_t can_frames_out = 0;     ///< frames the emulated nodes put on the bus
-  std::uint64_t can_deliveries = 0;     ///< records written to peers
-  std::uint64_t can_dropped = 0;        ///< frames lost by can-drop or bus-off
-  std::uint64_t can_overruns = 0;       ///< frames lost because a peer did not read
+  std::uint64_t can_peers = 0;       ///< peers connected now
+  std::uint64_t can_frames_in = 0;   ///< frames received from peers
+  std::uint64_t can_frames_out = 0;  ///< frames the emulated nodes put on the bus
+  std::uint64_t can_deliveries = 0;  ///< records written to peers
+  std::uint64_t can_dropped = 0;     ///< frames lost by can-drop or bus-off
+  std::uint64_t can_overruns = 0;    ///< frames lost because a peer did not read
   std::uint64_t can_syncs = 0;
   std::uint64_t can_sdo_requests = 0;
   std::uint64_t can_emcys = 0;
   std::uint64_t ati_requests = 0;
-  double can_bus_busy_s = 0.0;          ///< time the paced bus carried frames, s
+  double can_bus_busy_s = 0.0;  ///< time the paced bus carried frames, s
   /// CPU time the serving thread has used (world steps, servers, hub), s.
   double serve_cpu_s = 0.0;
 };

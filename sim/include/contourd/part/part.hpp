@@ -58,8 +58,8 @@ Part parse_part(std::string_view json, std::string_view source_name);
 
 /// Builds a part from an outline in its own frame (metres) and a pose, with the same checks as
 /// parse_part(). @throws std::invalid_argument as parse_part().
-Part make_part(std::string name, std::vector<Vec2> local_outline_m, double height_m,
-               Vec2 pose_xy_m, double pose_theta_rad, std::string_view source_name = "<part>");
+Part make_part(std::string name, std::vector<Vec2> local_outline_m, double height_m, Vec2 pose_xy_m,
+               double pose_theta_rad, std::string_view source_name = "<part>");
 
 /// The same part placed at a different pose (outline_m recomputed; no reachability check).
 Part with_pose(const Part& part, Vec2 pose_xy_m, double pose_theta_rad);

@@ -40,16 +40,16 @@ struct SimOptions {
   double probe_mass_kg = 0.02;
 
   // --- contact ---
-  double friction_mu = 0.3;                        ///< Coulomb friction, probe on part
-  double contact_stiffness_n_per_m = 200000.0;     ///< 200 N/mm: the part is rigid next to the arm
-  double contact_damping_n_s_per_m = 150.0;        ///< about critical for the probe tip's mass
+  double friction_mu = 0.3;                     ///< Coulomb friction, probe on part
+  double contact_stiffness_n_per_m = 200000.0;  ///< 200 N/mm: the part is rigid next to the arm
+  double contact_damping_n_s_per_m = 150.0;     ///< about critical for the probe tip's mass
 
   // --- force table ---
-  double force_rate_hz = 500.0;           ///< sample rate; samples are taken on physics steps
-  double force_noise_sigma_n = 0.05;      ///< Gaussian noise on each force axis, N
-  double torque_noise_sigma_nm = 0.002;   ///< Gaussian noise on each torque axis, N*m
-  double force_quantum_n = 0.01;          ///< force resolution (0: none), N
-  double torque_quantum_nm = 0.0001;      ///< torque resolution (0: none), N*m
+  double force_rate_hz = 500.0;          ///< sample rate; samples are taken on physics steps
+  double force_noise_sigma_n = 0.05;     ///< Gaussian noise on each force axis, N
+  double torque_noise_sigma_nm = 0.002;  ///< Gaussian noise on each torque axis, N*m
+  double force_quantum_n = 0.01;         ///< force resolution (0: none), N
+  double torque_quantum_nm = 0.0001;     ///< torque resolution (0: none), N*m
   /// Cut-off of a first-order low-pass on every channel, Hz (0: off).
   double force_lowpass_hz = 0.0;
   /// Bias in x and y (a slightly tilted table under the part's weight, offsets), N.

@@ -19,14 +19,14 @@ namespace contourd::sim {
 /// What a lock-step run produced.
 struct TraceRun {
   std::vector<tracker::ContourPoint> points;
-  std::vector<std::string> messages;   ///< every transition: "phase: message"
-  tracker::Phase phase = tracker::Phase::kIdle;   ///< at the end
+  std::vector<std::string> messages;             ///< every transition: "phase: message"
+  tracker::Phase phase = tracker::Phase::kIdle;  ///< at the end
   tracker::FaultCode fault = tracker::FaultCode::kNone;
   bool closed = false;
-  double sim_time_s = 0.0;             ///< simulated time of the run
-  double wall_time_s = 0.0;            ///< wall-clock time it took
-  double cpu_time_s = 0.0;             ///< CPU time of the calling thread it took
-  double max_force_n = 0.0;            ///< largest |F| the table measured (bias included)
+  double sim_time_s = 0.0;   ///< simulated time of the run
+  double wall_time_s = 0.0;  ///< wall-clock time it took
+  double cpu_time_s = 0.0;   ///< CPU time of the calling thread it took
+  double max_force_n = 0.0;  ///< largest |F| the table measured (bias included)
 };
 
 /// Runs `tracker` (already started) against `sim` (devices active) until the tracker is done,
@@ -43,9 +43,9 @@ bool activate_devices(SimBackend& sim);
 /// What a run of timed physics steps cost.
 struct StepCost {
   int steps = 0;
-  double wall_s = 0.0;     ///< wall-clock time in advance(), all steps
-  double cpu_s = 0.0;      ///< CPU time in advance(), all steps
-  int contact_steps = 0;   ///< steps that ended with the probe touching the part
+  double wall_s = 0.0;    ///< wall-clock time in advance(), all steps
+  double cpu_s = 0.0;     ///< CPU time in advance(), all steps
+  int contact_steps = 0;  ///< steps that ended with the probe touching the part
 };
 
 /// Moves the cell's tip along Cartesian targets, table frame, m: each target goes through the

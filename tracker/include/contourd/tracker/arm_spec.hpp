@@ -14,10 +14,10 @@ namespace contourd::tracker {
 /// One revolute joint of a serial chain, as a URDF joint plus what URDF does not carry.
 struct JointSpec {
   std::string name;
-  Vec3 origin_xyz_m;        ///< joint frame origin in the parent link frame (URDF <origin xyz>)
-  Vec3 origin_rpy_rad;      ///< joint frame orientation in the parent link frame (URDF <origin rpy>)
-  Vec3 axis{0.0, 0.0, 1.0}; ///< rotation axis in the joint frame, unit length
-  double lower_rad = 0.0;   ///< joint limits
+  Vec3 origin_xyz_m;    ///< joint frame origin in the parent link frame (URDF <origin xyz>)
+  Vec3 origin_rpy_rad;  ///< joint frame orientation in the parent link frame (URDF <origin rpy>)
+  Vec3 axis{0.0, 0.0, 1.0};  ///< rotation axis in the joint frame, unit length
+  double lower_rad = 0.0;    ///< joint limits
   double upper_rad = 0.0;
   double velocity_limit_rad_s = 1.0;
   double effort_limit_nm = 50.0;
@@ -28,14 +28,14 @@ struct JointSpec {
   /// Mass and inertia of the child link (for the simulator), kg and kg*m^2 (diagonal, link frame).
   double child_mass_kg = 0.5;
   Vec3 child_inertia_kgm2{0.001, 0.001, 0.001};
-  Vec3 child_com_m;         ///< centre of mass of the child link in its frame
+  Vec3 child_com_m;  ///< centre of mass of the child link in its frame
 };
 
 /// A whole arm with its probe.
 struct ArmSpec {
   std::string name;
-  Vec3 base_xyz_m;          ///< base frame origin in the table frame
-  double base_yaw_rad = 0.0;///< base frame rotation about z relative to the table frame
+  Vec3 base_xyz_m;            ///< base frame origin in the table frame
+  double base_yaw_rad = 0.0;  ///< base frame rotation about z relative to the table frame
   std::vector<JointSpec> joints;
   /// Centre of the probe tip in the last link's frame. The probe axis runs from this point to
   /// the last link's origin (the last link's +z axis if the offset is zero).

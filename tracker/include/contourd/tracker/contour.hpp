@@ -10,8 +10,8 @@ namespace contourd::tracker {
 
 /// One recorded contact point. Positions in the table frame.
 struct ContourPoint {
-  std::uint32_t seq = 0;   ///< 0, 1, 2, ... in recording order
-  double t_s = 0.0;        ///< tracker time since the trace started
+  std::uint32_t seq = 0;  ///< 0, 1, 2, ... in recording order
+  double t_s = 0.0;       ///< tracker time since the trace started
   /// Compensated contact point: FK(q) + C(q) F + r_tip n.
   Vec2 p_m;
   /// Raw contact point: FK(q) + r_tip n (joint sensors and tip radius alone).

@@ -22,47 +22,50 @@ struct TrackerParams {
   // --- forces (magnitudes of the bias-corrected horizontal contact force) ---
   double f_contact_min_n = 0.5;  ///< eq. 1: contact when |F| exceeds this
   double f_touch_n = 3.0;        ///< desired touch force (continuous mode regulates to it)
-  double f_band_min_n = -1.0;    ///< band lower edge; < 0 means (f_touch + f_contact_min) / 2 (eq. 2)
-  double f_band_max_n = 4.5;     ///< band upper edge; must be below f_jam
-  double f_jam_n = 10.0;         ///< above this: jam fault, back off at once
-  double f_sensor_range_n = 100.0; ///< a reading beyond this is out of range (sensor fault)
+  double f_band_min_n = -1.0;  ///< band lower edge; < 0 means (f_touch + f_contact_min) / 2 (eq. 2)
+  double f_band_max_n = 4.5;   ///< band upper edge; must be below f_jam
+  double f_jam_n = 10.0;       ///< above this: jam fault, back off at once
+  double f_sensor_range_n = 100.0;  ///< a reading beyond this is out of range (sensor fault)
 
   // --- initialise ---
-  int bias_samples = 200;        ///< force samples averaged for the bias and noise estimate
-  double noise_k_sigma = 5.0;    ///< f_contact_min must exceed this many noise sigmas
-  double tracing_height_m = 0.010; ///< tip-centre height above the table while tracing
-  double safe_height_m = 0.060;  ///< tip-centre height for moves above the part
-  double bias_settle_s = 0.100;  ///< wait before the bias samples are taken (arm at rest)
-  double transit_speed_m_s = 0.100;   ///< straight-line moves in free space (rise, transit, descend, retreat)
+  int bias_samples = 200;           ///< force samples averaged for the bias and noise estimate
+  double noise_k_sigma = 5.0;       ///< f_contact_min must exceed this many noise sigmas
+  double tracing_height_m = 0.010;  ///< tip-centre height above the table while tracing
+  double safe_height_m = 0.060;     ///< tip-centre height for moves above the part
+  double bias_settle_s = 0.100;     ///< wait before the bias samples are taken (arm at rest)
+  double transit_speed_m_s =
+      0.100;  ///< straight-line moves in free space (rise, transit, descend, retreat)
   double transit_accel_m_s2 = 0.500;  ///< their acceleration limit
 
   // --- approach ---
-  double approach_step_m = 0.0005;        ///< stepwise approach increment
-  double approach_speed_m_s = 0.015;      ///< continuous approach speed
-  double approach_max_distance_m = 0.150; ///< give up past this without contact
-  int max_acquire_moves = 40;             ///< acquire: moves allowed to bring |F| into the band
+  double approach_step_m = 0.0005;         ///< stepwise approach increment
+  double approach_speed_m_s = 0.015;       ///< continuous approach speed
+  double approach_max_distance_m = 0.150;  ///< give up past this without contact
+  int max_acquire_moves = 40;              ///< acquire: moves allowed to bring |F| into the band
 
   // --- tracing ---
-  double step_m = 0.001;             ///< Δr: tangential step (stepwise) / point spacing (continuous)
-  double dx_min_m = 0.00002;         ///< smallest move the arm resolves (eq. 7)
+  double step_m = 0.001;      ///< Δr: tangential step (stepwise) / point spacing (continuous)
+  double dx_min_m = 0.00002;  ///< smallest move the arm resolves (eq. 7)
   /// Effective contact stiffness for the eq. 7 check, N/m; <= 0 means derive it from the arm's
   /// compliance and the probe stiffness (the stiffest direction over the work area).
   double contact_stiffness_n_per_m = 0.0;
-  double tangential_speed_m_s = 0.060;   ///< continuous mode speed along the contour (peak; corners slow it)
-  double force_gain_m_per_s_n = 0.003;   ///< continuous: normal speed per newton of force error
-  double force_integral_gain_m_per_s2_n = 0.015; ///< continuous: integral term of the force loop
+  double tangential_speed_m_s =
+      0.060;  ///< continuous mode speed along the contour (peak; corners slow it)
+  double force_gain_m_per_s_n = 0.003;  ///< continuous: normal speed per newton of force error
+  double force_integral_gain_m_per_s2_n = 0.015;  ///< continuous: integral term of the force loop
   /// Continuous: when the force is above f_touch and, predicted this far ahead from its rate of
   /// rise, above the band (a wall ahead, a concave corner), the walk slows and backs off early, s.
   /// 0 = no look-ahead. Keep it short: stick-slip ripple has steep but brief rises.
   double force_lookahead_s = 0.010;
-  double settle_time_s = 0.050;          ///< stepwise: wait after a move completes before reading force (a compliant arm rings after a stop)
+  double settle_time_s = 0.050;  ///< stepwise: wait after a move completes before reading force (a
+                                 ///< compliant arm rings after a stop)
   /// continuous: a force below f_contact_min for less than this is a bounce, not a lost
   /// contact: the force loop keeps pushing toward the part along the last normal at reduced
   /// speed; only a longer loss starts the bisection recovery.
   double lost_contact_delay_s = 0.020;
-  double move_timeout_s = 2.0;           ///< stepwise: a move that does not complete in this is a fault
-  double step_speed_m_s = 0.010;         ///< stepwise: speed limit of each small move in contact
-  double step_accel_m_s2 = 0.250;        ///< stepwise: acceleration limit of each small move
+  double move_timeout_s = 2.0;     ///< stepwise: a move that does not complete in this is a fault
+  double step_speed_m_s = 0.010;   ///< stepwise: speed limit of each small move in contact
+  double step_accel_m_s2 = 0.250;  ///< stepwise: acceleration limit of each small move
   /// A move is complete when every measured joint is within this of its set-point.
   double move_tolerance_rad = 0.00005;
   int force_read_samples = 4;            ///< stepwise: fresh samples averaged after settling
@@ -71,23 +74,24 @@ struct TrackerParams {
   /// Continuous: turn rate of the normal allowed at full speed (corners, curves); when the
   /// normal turns faster the tangential speed is scaled down so it turns at this rate.
   double corner_turn_rate_rad_s = 8.0;
-  double min_speed_scale = 0.10;         ///< continuous: lowest tangential speed share (far from f_touch)
-  double friction_window_m = 0.004;      ///< friction estimate: chord length of recent points
-  double friction_filter = 0.15;         ///< friction estimate: low-pass weight per point (0..1]
-  double retreat_backoff_m = 0.004;      ///< retreat: back off this far (plus the deflection) along -n
-  int max_bisections = 6;                ///< lost-contact halvings before the fault
-  bool estimate_friction = true;         ///< estimate the friction tilt online and remove it
-  double friction_mu_max = 0.8;          ///< clamp of the friction estimate
+  double min_speed_scale = 0.10;  ///< continuous: lowest tangential speed share (far from f_touch)
+  double friction_window_m = 0.004;  ///< friction estimate: chord length of recent points
+  double friction_filter = 0.15;     ///< friction estimate: low-pass weight per point (0..1]
+  double retreat_backoff_m = 0.004;  ///< retreat: back off this far (plus the deflection) along -n
+  int max_bisections = 6;            ///< lost-contact halvings before the fault
+  bool estimate_friction = true;     ///< estimate the friction tilt online and remove it
+  double friction_mu_max = 0.8;      ///< clamp of the friction estimate
 
   // --- closure ---
-  double stop_radius_m = 0.003;       ///< stop circle around the first contact point
-  double stop_arm_distance_m = 0.010; ///< the circle arms once the probe was this far from the start
+  double stop_radius_m = 0.003;  ///< stop circle around the first contact point
+  double stop_arm_distance_m =
+      0.010;  ///< the circle arms once the probe was this far from the start
 
   // --- limits ---
   int max_points = 50000;
   double max_path_length_m = 3.0;
   double max_duration_s = 900.0;
-  double sensor_stale_s = 0.050;      ///< no new force sample for this long: sensor fault
+  double sensor_stale_s = 0.050;  ///< no new force sample for this long: sensor fault
 
   /// Band lower edge in effect (resolves the default).
   [[nodiscard]] double band_min_n() const noexcept {

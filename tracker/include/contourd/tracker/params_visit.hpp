@@ -17,7 +17,7 @@ namespace contourd::tracker {
 /// A test checks that the list covers every field of TrackerParams.
 /// RT-safe: yes, when `visit` is.
 template <typename Params, typename Visitor>
-  requires std::same_as<std::remove_const_t<Params>, TrackerParams>
+requires std::same_as<std::remove_const_t<Params>, TrackerParams>
 constexpr void visit_params(Params& p, Visitor&& visit) {
   // forces
   visit("f_contact_min_n", p.f_contact_min_n);

@@ -29,18 +29,18 @@ enum class Phase : std::uint8_t {
 
 enum class FaultCode : std::uint8_t {
   kNone,
-  kJam,              ///< |F| above f_jam
-  kLostContact,      ///< contact not regained within max_bisections
-  kApproachFailed,   ///< no contact within approach_max_distance
-  kSensorStale,      ///< no new force sample for sensor_stale_s
-  kSensorRange,      ///< force reading out of range or not finite
-  kNoise,            ///< measured noise too high for f_contact_min
-  kWorkspace,        ///< target unreachable or outside the joint limits
-  kTimeout,          ///< a move did not complete, or the duration limit was reached
-  kLimit,            ///< point count or path length limit reached without closing
-  kEStop,            ///< external emergency stop
-  kArm,              ///< the arm reported a fault
-  kReplayForce,      ///< force above the replay limit while replaying
+  kJam,             ///< |F| above f_jam
+  kLostContact,     ///< contact not regained within max_bisections
+  kApproachFailed,  ///< no contact within approach_max_distance
+  kSensorStale,     ///< no new force sample for sensor_stale_s
+  kSensorRange,     ///< force reading out of range or not finite
+  kNoise,           ///< measured noise too high for f_contact_min
+  kWorkspace,       ///< target unreachable or outside the joint limits
+  kTimeout,         ///< a move did not complete, or the duration limit was reached
+  kLimit,           ///< point count or path length limit reached without closing
+  kEStop,           ///< external emergency stop
+  kArm,             ///< the arm reported a fault
+  kReplayForce,     ///< force above the replay limit while replaying
 };
 
 /// Name of a phase, e.g. "trace". Static storage.
@@ -53,14 +53,14 @@ const char* to_string(FaultCode f) noexcept;
 /// for logs and clients.
 enum class TransitionCode : std::uint8_t {
   kNone,
-  kInitialise,            ///< value: start x, y (m)
-  kInitialiseSearch,      ///< count[0]: search lines; value[0]: heading (rad)
-  kApproach,              ///< value: bias x, y (N), sigma (N), heading (rad); count[0]: samples; mode
-  kStartBlocked,          ///< value: force change (N), f_contact_min (N), start x, y (m)
-  kNoise,                 ///< value: f_contact_min (N), noise_k_sigma, sigma (N)
-  kContact,               ///< value: |F| (N), distance (m)
-  kContactSearch,         ///< value: |F| (N), distance (m); count: line (1-based), lines
-  kApproachFailed,        ///< value: limit (m), |F| (N), f_contact_min (N)
+  kInitialise,        ///< value: start x, y (m)
+  kInitialiseSearch,  ///< count[0]: search lines; value[0]: heading (rad)
+  kApproach,          ///< value: bias x, y (N), sigma (N), heading (rad); count[0]: samples; mode
+  kStartBlocked,      ///< value: force change (N), f_contact_min (N), start x, y (m)
+  kNoise,             ///< value: f_contact_min (N), noise_k_sigma, sigma (N)
+  kContact,           ///< value: |F| (N), distance (m)
+  kContactSearch,     ///< value: |F| (N), distance (m); count: line (1-based), lines
+  kApproachFailed,    ///< value: limit (m), |F| (N), f_contact_min (N)
   kApproachFailedSearch,  ///< count[0]: lines; value[0]: f_contact_min (N)
   kTraceBegins,           ///< value: |F|, band min, band max (N), x, y (m); count[0]: moves;
                           ///< mode, direction
@@ -76,18 +76,18 @@ enum class TransitionCode : std::uint8_t {
   kReplayDone,            ///< count[0]: set-points; value[0]: time (s)
   kHoming,
   kHomed,
-  kArmFault,              ///< phase: the phase it happened in
+  kArmFault,  ///< phase: the phase it happened in
   kAbortHoming,
-  kAbort,                 ///< phase: the phase stopped
-  kSensorRange,           ///< value: reading x, y (N), f_sensor_range (N)
-  kSensorStale,           ///< value: age, sensor_stale (s); flag: the latest sample was valid
-  kReplayForce,           ///< value: |F|, f_abort (N), progress (0..1)
-  kJam,                   ///< value: |F|, f_jam (N)
-  kDurationTimeout,       ///< value: running time, max_duration (s)
-  kMoveTimeout,           ///< value: move_timeout (s), joint error, move_tolerance (rad)
-  kWorkspace,             ///< value: target x, y, z (m)
-  kEStop,                 ///< phase: the phase it stopped
-  kFaultReset,            ///< fault: the fault left
+  kAbort,            ///< phase: the phase stopped
+  kSensorRange,      ///< value: reading x, y (N), f_sensor_range (N)
+  kSensorStale,      ///< value: age, sensor_stale (s); flag: the latest sample was valid
+  kReplayForce,      ///< value: |F|, f_abort (N), progress (0..1)
+  kJam,              ///< value: |F|, f_jam (N)
+  kDurationTimeout,  ///< value: running time, max_duration (s)
+  kMoveTimeout,      ///< value: move_timeout (s), joint error, move_tolerance (rad)
+  kWorkspace,        ///< value: target x, y, z (m)
+  kEStop,            ///< phase: the phase it stopped
+  kFaultReset,       ///< fault: the fault left
 };
 
 struct Transition {
@@ -114,23 +114,23 @@ Vec2 remove_friction_tilt(Vec2 u, double mu, Direction direction) noexcept;
 
 /// Latest horizontal force sample as the table measures it (raw: bias not removed).
 struct ForceSample {
-  Vec2 f_n;                 ///< table frame, N
-  double t_s = 0.0;         ///< when it was measured, on the tracker's clock
-  std::uint64_t seq = 0;    ///< increments with every new sample
-  bool valid = false;       ///< false: the sensor reported a fault or nothing yet
+  Vec2 f_n;               ///< table frame, N
+  double t_s = 0.0;       ///< when it was measured, on the tracker's clock
+  std::uint64_t seq = 0;  ///< increments with every new sample
+  bool valid = false;     ///< false: the sensor reported a fault or nothing yet
 };
 
 /// What the tracker is given every tick.
 struct TrackerInput {
-  double t_s = 0.0;         ///< tracker time (monotonic), s
-  JointVector q_rad;        ///< measured joint positions (motor-side encoders)
+  double t_s = 0.0;   ///< tracker time (monotonic), s
+  JointVector q_rad;  ///< measured joint positions (motor-side encoders)
   ForceSample force;
-  bool arm_ok = true;       ///< false: the arm driver reports a fault
+  bool arm_ok = true;  ///< false: the arm driver reports a fault
 };
 
 /// What the tracker returns every tick.
 struct TrackerOutput {
-  JointVector q_cmd_rad;          ///< joint set-points to send (always valid after start)
+  JointVector q_cmd_rad;  ///< joint set-points to send (always valid after start)
   bool command_valid = false;
   Phase phase = Phase::kIdle;
   FaultCode fault = FaultCode::kNone;
@@ -142,20 +142,20 @@ struct TrackerOutput {
   bool point_recorded = false;
   ContourPoint point;
   // Status
-  Vec2 f_corrected_n;             ///< bias-corrected table force
-  Vec3 tip_m;                     ///< FK of the measured joints (tip centre)
-  std::uint32_t points = 0;       ///< points recorded in this trace
-  double path_length_m = 0.0;     ///< along the recorded points
+  Vec2 f_corrected_n;          ///< bias-corrected table force
+  Vec3 tip_m;                  ///< FK of the measured joints (tip centre)
+  std::uint32_t points = 0;    ///< points recorded in this trace
+  double path_length_m = 0.0;  ///< along the recorded points
   double distance_to_start_m = 0.0;
-  double trace_time_s = 0.0;      ///< since start()
-  double approach_time_s = 0.0;   ///< time spent in initialise + approach
-  double tracing_time_s = 0.0;    ///< time spent in the trace phase (acquire excluded)
-  Vec2 bias_n;                    ///< force bias measured during initialise (table frame)
-  double noise_sigma_n = 0.0;     ///< force noise (per-axis standard deviation) measured with it
-  std::uint32_t bisections = 0;   ///< lost-contact halvings since the last contact
-  double friction_mu = 0.0;       ///< current friction estimate
-  bool closed = false;            ///< the contour closed
-  double replay_progress = 0.0;   ///< 0..1 while replaying
+  double trace_time_s = 0.0;     ///< since start()
+  double approach_time_s = 0.0;  ///< time spent in initialise + approach
+  double tracing_time_s = 0.0;   ///< time spent in the trace phase (acquire excluded)
+  Vec2 bias_n;                   ///< force bias measured during initialise (table frame)
+  double noise_sigma_n = 0.0;    ///< force noise (per-axis standard deviation) measured with it
+  std::uint32_t bisections = 0;  ///< lost-contact halvings since the last contact
+  double friction_mu = 0.0;      ///< current friction estimate
+  bool closed = false;           ///< the contour closed
+  double replay_progress = 0.0;  ///< 0..1 while replaying
 };
 
 /// Where and how to start a trace.

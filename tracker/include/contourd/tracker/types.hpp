@@ -26,8 +26,16 @@ struct Vec2 {
   constexpr Vec2 operator-(Vec2 o) const noexcept { return {x - o.x, y - o.y}; }
   constexpr Vec2 operator*(double s) const noexcept { return {x * s, y * s}; }
   constexpr Vec2 operator-() const noexcept { return {-x, -y}; }
-  constexpr Vec2& operator+=(Vec2 o) noexcept { x += o.x; y += o.y; return *this; }
-  constexpr Vec2& operator-=(Vec2 o) noexcept { x -= o.x; y -= o.y; return *this; }
+  constexpr Vec2& operator+=(Vec2 o) noexcept {
+    x += o.x;
+    y += o.y;
+    return *this;
+  }
+  constexpr Vec2& operator-=(Vec2 o) noexcept {
+    x -= o.x;
+    y -= o.y;
+    return *this;
+  }
   [[nodiscard]] constexpr double dot(Vec2 o) const noexcept { return x * o.x + y * o.y; }
   /// z component of the 3-D cross product.
   [[nodiscard]] constexpr double cross(Vec2 o) const noexcept { return x * o.y - y * o.x; }
@@ -63,7 +71,9 @@ struct Vec3 {
 /// A symmetric 2x2 matrix, e.g. the Cartesian compliance at the tip in the table plane (m/N).
 struct Mat2 {
   double xx = 0.0, xy = 0.0, yx = 0.0, yy = 0.0;
-  constexpr Vec2 operator*(Vec2 v) const noexcept { return {xx * v.x + xy * v.y, yx * v.x + yy * v.y}; }
+  constexpr Vec2 operator*(Vec2 v) const noexcept {
+    return {xx * v.x + xy * v.y, yx * v.x + yy * v.y};
+  }
 };
 
 }  // namespace contourd::tracker

@@ -3,10 +3,10 @@
 /// The control lease: at most one client session may move the arm. Requests that move it
 /// (StartTrace, Abort, ResetFault, Home, StartReplay) need it; EStop never does.
 
+#include <fmt/format.h>
+
 #include <cstdint>
 #include <string>
-
-#include <fmt/format.h>
 
 namespace contourd::daemon::api {
 

@@ -4,14 +4,13 @@
 /// file gets api.socket_mode) and loopback-only TCP; the accept loops, which refuse clients
 /// beyond api.max_clients with an UNAVAILABLE error and start a Session for each other one.
 
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
-
 #include <boost/asio/awaitable.hpp>
 #include <boost/asio/basic_socket_acceptor.hpp>
 #include <boost/asio/generic/stream_protocol.hpp>
 #include <boost/asio/io_context.hpp>
 #include <memory>
 #include <string>
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 #include <vector>
 
 #include "contourd/daemon/api/lease.hpp"

@@ -4,12 +4,11 @@
 /// tracker thread through the TrackerLink or reads the store, and answers. Also words the
 /// tracker's events for the subscribed sessions. Thread: the I/O thread.
 
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
-
 #include <boost/asio/awaitable.hpp>
 #include <chrono>
 #include <functional>
 #include <string>
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 
 #include "contour/v1/api.pb.h"
 #include "contourd/daemon/api/lease.hpp"

@@ -5,8 +5,6 @@
 /// (back-pressure), drops status pushes above a queue limit, and pushes status at the rate the
 /// client subscribed to. Thread: the I/O thread.
 
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
-
 #include <boost/asio/awaitable.hpp>
 #include <boost/asio/generic/stream_protocol.hpp>
 #include <boost/asio/io_context.hpp>
@@ -17,6 +15,7 @@
 #include <map>
 #include <memory>
 #include <string>
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 
 #include "contour/v1/api.pb.h"
 #include "contour/v1/framing.hpp"

@@ -66,14 +66,14 @@ void validate(const AtiCanConfig& config);
 struct AtiCanStats {
   std::uint64_t requests = 0;
   std::uint64_t samples = 0;
-  std::uint64_t incomplete = 0;        ///< reply 1 without reply 2 (or the other way round)
-  std::uint64_t sample_gaps = 0;       ///< samples skipped beyond what the poll period explains
-  std::uint64_t status_errors = 0;     ///< replies with a non-zero status word
-  std::uint64_t saturated = 0;         ///< samples with a channel at ±32767 counts
+  std::uint64_t incomplete = 0;     ///< reply 1 without reply 2 (or the other way round)
+  std::uint64_t sample_gaps = 0;    ///< samples skipped beyond what the poll period explains
+  std::uint64_t status_errors = 0;  ///< replies with a non-zero status word
+  std::uint64_t saturated = 0;      ///< samples with a channel at ±32767 counts
   std::uint64_t error_frames = 0;
   std::uint64_t write_refused = 0;
-  double rate_hz = 0.0;                ///< samples over the last second
-  double round_trip_p50_s = 0.0;       ///< request written -> reply 2 received
+  double rate_hz = 0.0;           ///< samples over the last second
+  double round_trip_p50_s = 0.0;  ///< request written -> reply 2 received
   double round_trip_max_s = 0.0;
   std::uint16_t last_status = 0;
 };

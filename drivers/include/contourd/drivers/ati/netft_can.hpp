@@ -53,7 +53,8 @@ struct ForceTorque {
 };
 /// Counts to SI with the calibration's counts per force unit and per torque unit (both must
 /// be per newton and per newton-metre: convert the calibration's units first).
-ForceTorque to_force_torque(const ShortSample& s, double counts_per_n, double counts_per_nm) noexcept;
+ForceTorque to_force_torque(const ShortSample& s, double counts_per_n,
+                            double counts_per_nm) noexcept;
 
 /// Samples skipped between two consecutive sample numbers (16-bit wrap-around): 0 when `cur`
 /// directly follows `prev`.

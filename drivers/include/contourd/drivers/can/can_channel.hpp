@@ -88,15 +88,13 @@ std::unique_ptr<CanChannel> open_socketcan(boost::asio::io_context& io,
 
 /// Connects to a bus hub listening on a Unix SOCK_SEQPACKET socket at `path`. Throws
 /// std::system_error naming the path.
-std::unique_ptr<CanChannel> connect_seqpacket(boost::asio::io_context& io,
-                                              const std::string& path);
+std::unique_ptr<CanChannel> connect_seqpacket(boost::asio::io_context& io, const std::string& path);
 /// Wraps a connected SOCK_SEQPACKET descriptor (e.g. one end of a socketpair); takes ownership.
 std::unique_ptr<CanChannel> adopt_seqpacket(boost::asio::io_context& io, int fd,
                                             const std::string& name = "socketpair");
 
 /// "unix:PATH" -> connect_seqpacket(PATH); anything else is a SocketCAN interface name.
-std::unique_ptr<CanChannel> open_can_channel(boost::asio::io_context& io,
-                                             const std::string& spec,
+std::unique_ptr<CanChannel> open_can_channel(boost::asio::io_context& io, const std::string& spec,
                                              const SocketCanConfig& socketcan = {});
 
 }  // namespace contourd::drivers::can

@@ -26,7 +26,7 @@ struct ErrorFrame {
   bool bus_off = false;
   bool bus_error = false;
   bool restarted = false;
-  bool counters = false;  ///< tx/rx_error_count valid (CAN_ERR_CNT)
+  bool counters = false;                  ///< tx/rx_error_count valid (CAN_ERR_CNT)
   std::uint8_t lost_arbitration_bit = 0;  ///< data[0], 0 = unspecified
   std::uint8_t controller_status = 0;     ///< data[1], CAN_ERR_CRTL_*
   std::uint8_t protocol_type = 0;         ///< data[2], CAN_ERR_PROT_*

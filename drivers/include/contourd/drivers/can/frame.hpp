@@ -22,8 +22,8 @@ inline constexpr std::uint32_t kEffMask = 0x1FFFFFFFU;
 inline constexpr std::size_t kMaxDataBytes = 8;
 
 struct Frame {
-  std::uint32_t id = 0;   ///< identifier and flags, as can_frame::can_id
-  std::uint8_t len = 0;   ///< data length 0..8
+  std::uint32_t id = 0;                            ///< identifier and flags, as can_frame::can_id
+  std::uint8_t len = 0;                            ///< data length 0..8
   std::array<std::uint8_t, kMaxDataBytes> data{};  ///< bytes past len are zero
 
   /// The data bytes actually carried.

@@ -25,13 +25,13 @@ namespace contourd::drivers::canopen {
 
 /// One joint = one CiA 402 drive (CANopen node).
 struct CanopenJointConfig {
-  std::uint8_t node_id = 1;              ///< 1..127 (default for joint i: 1 + i)
-  std::int32_t zero_offset_counts = 0;   ///< position actual value at joint angle 0
-  int direction = 1;                     ///< +1: angle grows with the counts, or -1
-  double gear_ratio = 1.0;               ///< motor revolutions per joint revolution (> 0)
+  std::uint8_t node_id = 1;             ///< 1..127 (default for joint i: 1 + i)
+  std::int32_t zero_offset_counts = 0;  ///< position actual value at joint angle 0
+  int direction = 1;                    ///< +1: angle grows with the counts, or -1
+  double gear_ratio = 1.0;              ///< motor revolutions per joint revolution (> 0)
   /// Encoder counts per motor revolution; 0 = the arm-wide CanopenArmConfig value.
   std::int32_t counts_per_revolution = 0;
-  double lower_rad = -3.0;               ///< joint limits; commands are clamped into them
+  double lower_rad = -3.0;  ///< joint limits; commands are clamped into them
   double upper_rad = 3.0;
 };
 
@@ -118,42 +118,42 @@ double counts_to_rad(const CanopenJointConfig& j, std::int32_t cpr, std::int32_t
 
 /// Counters and timing of the cyclic exchange (any thread; a snapshot).
 struct CanopenArmStats {
-  std::uint64_t syncs = 0;              ///< SYNC frames sent
-  std::uint64_t sync_overruns = 0;      ///< SYNC deadlines missed by more than one period
-  std::uint64_t tpdo_sets = 0;          ///< complete sets (one TPDO1 per node after a SYNC)
-  std::uint64_t incomplete_sets = 0;    ///< SYNC periods that ended with a TPDO1 missing
-  std::uint64_t write_refused = 0;      ///< frames the socket did not take (would_block)
+  std::uint64_t syncs = 0;            ///< SYNC frames sent
+  std::uint64_t sync_overruns = 0;    ///< SYNC deadlines missed by more than one period
+  std::uint64_t tpdo_sets = 0;        ///< complete sets (one TPDO1 per node after a SYNC)
+  std::uint64_t incomplete_sets = 0;  ///< SYNC periods that ended with a TPDO1 missing
+  std::uint64_t write_refused = 0;    ///< frames the socket did not take (would_block)
   std::uint64_t sdo_transfers = 0;
   std::uint64_t sdo_retries = 0;
   std::uint64_t emcy_received = 0;
   std::uint64_t error_frames = 0;
-  std::uint64_t clamped_commands = 0;   ///< set-points clamped into the joint limits
-  std::uint64_t stale_holds = 0;        ///< times the stale-command watchdog took over
-  std::uint64_t internal_limits = 0;    ///< statusword bit 11 (internal limit) rising edges, logged
-  double sync_period_mean_s = 0.0;      ///< SYNC-to-SYNC over the last 1000 periods
+  std::uint64_t clamped_commands = 0;  ///< set-points clamped into the joint limits
+  std::uint64_t stale_holds = 0;       ///< times the stale-command watchdog took over
+  std::uint64_t internal_limits = 0;   ///< statusword bit 11 (internal limit) rising edges, logged
+  double sync_period_mean_s = 0.0;     ///< SYNC-to-SYNC over the last 1000 periods
   double sync_period_p50_s = 0.0;
   double sync_period_p99_s = 0.0;
   double sync_period_max_s = 0.0;
-  double sync_jitter_p99_s = 0.0;       ///< |period - nominal|, 99th percentile
-  double round_trip_p50_s = 0.0;        ///< SYNC sent -> last TPDO1 of the set received
+  double sync_jitter_p99_s = 0.0;  ///< |period - nominal|, 99th percentile
+  double round_trip_p50_s = 0.0;   ///< SYNC sent -> last TPDO1 of the set received
   double round_trip_p99_s = 0.0;
   double round_trip_max_s = 0.0;
-  double boot_time_s = 0.0;             ///< last configure(): first NMT reset -> all nodes configured
-  double enable_time_s = 0.0;           ///< last activate(): NMT start -> all Operation enabled
+  double boot_time_s = 0.0;    ///< last configure(): first NMT reset -> all nodes configured
+  double enable_time_s = 0.0;  ///< last activate(): NMT start -> all Operation enabled
 };
 
 /// One drive as the master sees it (a snapshot, any thread).
 struct CanopenDriveStatus {
   std::uint8_t node_id = 0;
-  NmtState nmt = NmtState::kBootUp;        ///< from the node's last heartbeat
-  std::uint16_t statusword = 0;            ///< last TPDO1
+  NmtState nmt = NmtState::kBootUp;  ///< from the node's last heartbeat
+  std::uint16_t statusword = 0;      ///< last TPDO1
   cia402::State state = cia402::State::kUnknown;
-  std::uint16_t controlword = 0;           ///< last RPDO1 sent
+  std::uint16_t controlword = 0;  ///< last RPDO1 sent
   std::int32_t actual_counts = 0;
-  std::int32_t target_counts = 0;          ///< last RPDO1 target
-  bool drive_fault = false;                ///< EMCY or Fault statusword seen, not reset yet
-  bool needs_boot = false;                 ///< heartbeat lost / unexpected boot-up / no boot-up
-  bool target_reached = false;             ///< statusword bit 10
+  std::int32_t target_counts = 0;  ///< last RPDO1 target
+  bool drive_fault = false;        ///< EMCY or Fault statusword seen, not reset yet
+  bool needs_boot = false;         ///< heartbeat lost / unexpected boot-up / no boot-up
+  bool target_reached = false;     ///< statusword bit 10
 };
 
 class CanopenArm final : public Arm {

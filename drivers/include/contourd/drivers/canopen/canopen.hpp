@@ -52,7 +52,17 @@ constexpr std::uint32_t cob_id(Function f, std::uint8_t node) noexcept {
 /// What a received 11-bit COB-ID is, under the predefined connection set.
 struct CobId {
   enum class Kind : std::uint8_t {
-    kNmt, kSync, kEmcy, kTime, kTpdo, kRpdo, kSdoTx, kSdoRx, kHeartbeat, kLss, kOther
+    kNmt,
+    kSync,
+    kEmcy,
+    kTime,
+    kTpdo,
+    kRpdo,
+    kSdoTx,
+    kSdoRx,
+    kHeartbeat,
+    kLss,
+    kOther
   };
   Kind kind = Kind::kOther;
   std::uint8_t node = 0;  ///< 1..127 where the kind carries one
@@ -63,8 +73,8 @@ CobId decode_cob_id(std::uint32_t id) noexcept;
 // ---- NMT --------------------------------------------------------------------------------------
 
 enum class NmtCommand : std::uint8_t {
-  kStart = 0x01,               ///< to Operational
-  kStop = 0x02,                ///< to Stopped
+  kStart = 0x01,  ///< to Operational
+  kStop = 0x02,   ///< to Stopped
   kEnterPreOperational = 0x80,
   kResetNode = 0x81,
   kResetCommunication = 0x82,

@@ -4,8 +4,8 @@
 /// decoding to the power state machine, a pure next-command helper that walks a drive to a
 /// target state one transition at a time, and the modes of operation.
 ///
-/// Sources: docs/protocols.md §2.5 (ros_canopen canopen_402 motor.cpp state decode and transition table,
-/// ros2_canopen's lely CiA 402 fake slave). Pure code; nothing allocates, blocks or throws.
+/// Sources: docs/protocols.md §2.5 (ros_canopen canopen_402 motor.cpp state decode and transition
+/// table, ros2_canopen's lely CiA 402 fake slave). Pure code; nothing allocates, blocks or throws.
 
 #include <cstdint>
 #include <optional>
@@ -66,11 +66,11 @@ inline constexpr std::uint16_t kCwHalt = 0x0100;
 /// Device control commands (the low byte of the controlword).
 enum class Command : std::uint16_t {
   kShutdown = 0x0006,
-  kSwitchOn = 0x0007,          ///< also "disable operation" from Operation enabled
+  kSwitchOn = 0x0007,  ///< also "disable operation" from Operation enabled
   kEnableOperation = 0x000F,
   kDisableVoltage = 0x0000,
   kQuickStop = 0x0002,
-  kFaultReset = 0x0080,        ///< needs bit 7 at 0 in the previous controlword
+  kFaultReset = 0x0080,  ///< needs bit 7 at 0 in the previous controlword
 };
 constexpr std::uint16_t controlword(Command c) noexcept { return static_cast<std::uint16_t>(c); }
 inline constexpr Command kDisableOperation = Command::kSwitchOn;
@@ -107,18 +107,28 @@ const char* to_string(State s) noexcept;
 /// Statusword -> state (the CiA 402 patterns: masks 0x4F / 0x6F).
 constexpr State decode_state(std::uint16_t sw) noexcept {
   switch (sw & 0x4F) {
-    case 0x00: return State::kNotReadyToSwitchOn;
-    case 0x40: return State::kSwitchOnDisabled;
-    case 0x0F: return State::kFaultReactionActive;
-    case 0x08: return State::kFault;
-    default: break;
+    case 0x00:
+      return State::kNotReadyToSwitchOn;
+    case 0x40:
+      return State::kSwitchOnDisabled;
+    case 0x0F:
+      return State::kFaultReactionActive;
+    case 0x08:
+      return State::kFault;
+    default:
+      break;
   }
   switch (sw & 0x6F) {
-    case 0x21: return State::kReadyToSwitchOn;
-    case 0x23: return State::kSwitchedOn;
-    case 0x27: return State::kOperationEnabled;
-    case 0x07: return State::kQuickStopActive;
-    default: return State::kUnknown;
+    case 0x21:
+      return State::kReadyToSwitchOn;
+    case 0x23:
+      return State::kSwitchedOn;
+    case 0x27:
+      return State::kOperationEnabled;
+    case 0x07:
+      return State::kQuickStopActive;
+    default:
+      return State::kUnknown;
   }
 }
 

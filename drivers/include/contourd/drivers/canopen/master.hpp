@@ -41,7 +41,10 @@ class MasterListener {
   /// Every received data frame (after the master's own processing of NMT/heartbeat/EMCY/SDO).
   virtual void on_frame(const can::TimedFrame& f) noexcept { (void)f; }
   virtual void on_emcy(const Emcy& e) { (void)e; }
-  virtual void on_heartbeat_lost(std::uint8_t node, double silent_s) { (void)node; (void)silent_s; }
+  virtual void on_heartbeat_lost(std::uint8_t node, double silent_s) {
+    (void)node;
+    (void)silent_s;
+  }
   /// A boot-up message from a node (also the unsolicited ones after a node reset itself).
   virtual void on_boot_up(std::uint8_t node) { (void)node; }
   virtual void on_error_frame(const can::ErrorFrame& e) { (void)e; }
@@ -50,11 +53,11 @@ class MasterListener {
 };
 
 struct MasterConfig {
-  std::uint8_t node_id = 0x7F;                ///< the master's heartbeat is 0x700 + this
-  double heartbeat_period_s = 0.100;          ///< master heartbeat producer period
+  std::uint8_t node_id = 0x7F;        ///< the master's heartbeat is 0x700 + this
+  double heartbeat_period_s = 0.100;  ///< master heartbeat producer period
   double sync_period_s = 0.001;
-  double sdo_timeout_s = 0.100;               ///< per request (initiate or segment)
-  int sdo_retries = 1;                        ///< extra attempts of a whole transfer after a timeout
+  double sdo_timeout_s = 0.100;  ///< per request (initiate or segment)
+  int sdo_retries = 1;           ///< extra attempts of a whole transfer after a timeout
   /// How often the heartbeat consumer checks the nodes, s.
   double heartbeat_check_period_s = 0.010;
   /// SCHED_FIFO priority of the I/O thread (1..99); 0 leaves it SCHED_OTHER. Refused
@@ -67,9 +70,10 @@ struct MasterConfig {
 struct SdoResult {
   bool ok = false;
   bool timed_out = false;
-  std::uint32_t abort_code = 0;   ///< server's (or our) abort code when !ok && !timed_out
-  std::vector<std::uint8_t> data; ///< uploaded bytes
-  std::string error;              ///< "node 3: SDO upload 0x1000:00: abort 0x06020000 object does not exist ..."
+  std::uint32_t abort_code = 0;    ///< server's (or our) abort code when !ok && !timed_out
+  std::vector<std::uint8_t> data;  ///< uploaded bytes
+  std::string
+      error;  ///< "node 3: SDO upload 0x1000:00: abort 0x06020000 object does not exist ..."
   int attempts = 0;
 
   [[nodiscard]] std::uint32_t u32() const noexcept;
@@ -79,11 +83,11 @@ struct SdoResult {
 /// SYNC timing over the last window of periods.
 struct SyncStats {
   std::uint64_t syncs = 0;
-  std::uint64_t overruns = 0;     ///< deadlines missed by more than a whole period (skipped)
-  std::uint64_t refused = 0;      ///< SYNC frames the socket refused (would_block)
-  std::size_t window = 0;         ///< periods in the statistics below
+  std::uint64_t overruns = 0;  ///< deadlines missed by more than a whole period (skipped)
+  std::uint64_t refused = 0;   ///< SYNC frames the socket refused (would_block)
+  std::size_t window = 0;      ///< periods in the statistics below
   double mean_s = 0, p50_s = 0, p01_s = 0, p99_s = 0, max_s = 0, min_s = 0;
-  double jitter_p99_s = 0;        ///< |period - nominal|, 99th percentile
+  double jitter_p99_s = 0;                                ///< |period - nominal|, 99th percentile
   double late_p50_s = 0, late_p99_s = 0, late_max_s = 0;  ///< send time - deadline
 };
 
@@ -131,9 +135,12 @@ class Master {
   SdoResult sdo_upload(std::uint8_t node, std::uint16_t index, std::uint8_t sub);
   SdoResult sdo_download(std::uint8_t node, std::uint16_t index, std::uint8_t sub,
                          std::vector<std::uint8_t> data);
-  SdoResult sdo_download_u8(std::uint8_t node, std::uint16_t index, std::uint8_t sub, std::uint8_t v);
-  SdoResult sdo_download_u16(std::uint8_t node, std::uint16_t index, std::uint8_t sub, std::uint16_t v);
-  SdoResult sdo_download_u32(std::uint8_t node, std::uint16_t index, std::uint8_t sub, std::uint32_t v);
+  SdoResult sdo_download_u8(std::uint8_t node, std::uint16_t index, std::uint8_t sub,
+                            std::uint8_t v);
+  SdoResult sdo_download_u16(std::uint8_t node, std::uint16_t index, std::uint8_t sub,
+                             std::uint16_t v);
+  SdoResult sdo_download_u32(std::uint8_t node, std::uint16_t index, std::uint8_t sub,
+                             std::uint32_t v);
   [[nodiscard]] std::uint64_t sdo_transfers() const noexcept;
   [[nodiscard]] std::uint64_t sdo_retries() const noexcept;
 

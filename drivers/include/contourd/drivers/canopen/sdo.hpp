@@ -12,8 +12,8 @@
 /// toggle, starting at 0. Every SDO frame is 8 bytes, little-endian (short replies from
 /// devices that omit the padding are accepted).
 ///
-/// Sources: docs/protocols.md §2.3; christiansandberg/canopen sdo/constants.py (command bits) and its
-/// test_sdo.py traces (from canopensolutions.com), used as test vectors.
+/// Sources: docs/protocols.md §2.3; christiansandberg/canopen sdo/constants.py (command bits) and
+/// its test_sdo.py traces (from canopensolutions.com), used as test vectors.
 
 #include <array>
 #include <cstddef>
@@ -97,8 +97,8 @@ Frame sdo_upload_expedited_reply(std::uint8_t node, std::uint16_t index, std::ui
 /// Initiate upload reply for a segmented transfer (0x41, size in bytes 4..7).
 Frame sdo_upload_segmented_reply(std::uint8_t node, std::uint16_t index, std::uint8_t sub,
                                  std::uint32_t size) noexcept;
-Frame sdo_upload_segment_reply(std::uint8_t node, bool toggle,
-                               std::span<const std::uint8_t> data, bool last) noexcept;
+Frame sdo_upload_segment_reply(std::uint8_t node, bool toggle, std::span<const std::uint8_t> data,
+                               bool last) noexcept;
 Frame sdo_download_reply(std::uint8_t node, std::uint16_t index, std::uint8_t sub) noexcept;
 Frame sdo_download_segment_reply(std::uint8_t node, bool toggle) noexcept;
 
@@ -109,20 +109,20 @@ struct SdoMessage {
   enum class Kind : std::uint8_t {
     kInvalid,
     // client -> server
-    kUploadRequest,           ///< index, sub
-    kUploadSegmentRequest,    ///< toggle
-    kDownloadExpedited,       ///< index, sub, data (size known or 4)
-    kDownloadInitiate,        ///< index, sub, size (size_indicated) — segmented follows
-    kDownloadSegment,         ///< toggle, data, last
+    kUploadRequest,         ///< index, sub
+    kUploadSegmentRequest,  ///< toggle
+    kDownloadExpedited,     ///< index, sub, data (size known or 4)
+    kDownloadInitiate,      ///< index, sub, size (size_indicated) — segmented follows
+    kDownloadSegment,       ///< toggle, data, last
     // server -> client
-    kUploadExpeditedReply,    ///< index, sub, data
-    kUploadSegmentedReply,    ///< index, sub, size (size_indicated)
-    kUploadSegment,           ///< toggle, data, last
-    kDownloadReply,           ///< index, sub
-    kDownloadSegmentReply,    ///< toggle
+    kUploadExpeditedReply,  ///< index, sub, data
+    kUploadSegmentedReply,  ///< index, sub, size (size_indicated)
+    kUploadSegment,         ///< toggle, data, last
+    kDownloadReply,         ///< index, sub
+    kDownloadSegmentReply,  ///< toggle
     // both
-    kAbort,                   ///< index, sub, abort_code
-    kBlock,                   ///< block transfer (not supported)
+    kAbort,  ///< index, sub, abort_code
+    kBlock,  ///< block transfer (not supported)
   };
   Kind kind = Kind::kInvalid;
   std::uint8_t node = 0;
@@ -188,7 +188,11 @@ class SdoClientTransfer {
 
  private:
   enum class State : std::uint8_t {
-    kIdle, kUploadInitiate, kUploadSegment, kDownloadInitiate, kDownloadSegment
+    kIdle,
+    kUploadInitiate,
+    kUploadSegment,
+    kDownloadInitiate,
+    kDownloadSegment
   };
   SdoStep fail(std::uint32_t code) noexcept;
   Frame next_download_segment() noexcept;

@@ -28,11 +28,11 @@ namespace contourd::drivers::dynamixel {
 
 /// One joint = one servo.
 struct JointConfig {
-  std::uint8_t id = 1;                   ///< Dynamixel ID, 0..252
-  std::int32_t zero_offset_counts = 2048;///< encoder counts at joint angle 0
-  int direction = 1;                     ///< +1: joint angle grows with the counts (CCW), -1
-  double gear_ratio = 1.0;               ///< motor revolutions per joint revolution (> 0)
-  double lower_rad = -3.0;               ///< joint limits; commands are clamped into them
+  std::uint8_t id = 1;                     ///< Dynamixel ID, 0..252
+  std::int32_t zero_offset_counts = 2048;  ///< encoder counts at joint angle 0
+  int direction = 1;                       ///< +1: joint angle grows with the counts (CCW), -1
+  double gear_ratio = 1.0;                 ///< motor revolutions per joint revolution (> 0)
+  double lower_rad = -3.0;                 ///< joint limits; commands are clamped into them
   double upper_rad = 3.0;
 };
 
@@ -46,7 +46,8 @@ struct ArmConfig {
   /// (position: 0..counts_per_revolution-1, one motor revolution). A joint geared down
   /// (gear_ratio > 1) needs it once its range spans more than one motor revolution; it also
   /// multiplies the joint's resolution by the gear ratio (4096 counts of a direct-drive joint
-  /// are 1.5 mrad, which a force-controlled trace cannot regulate finely: drivers/src/dynamixel/README.md).
+  /// are 1.5 mrad, which a force-controlled trace cannot regulate finely:
+  /// drivers/src/dynamixel/README.md).
   bool extended_position = false;
   /// Model number every servo must report (XM430-W350: 1020); 0 accepts any.
   std::uint16_t expected_model = 1020;
@@ -85,22 +86,24 @@ struct ArmConfig {
 void validate(const ArmConfig& config);
 
 /// Encoder counts of joint angle `q_rad` (rounded), and back.
-std::int32_t rad_to_counts(const JointConfig& j, std::int32_t counts_per_rev, double q_rad) noexcept;
-double counts_to_rad(const JointConfig& j, std::int32_t counts_per_rev, std::int32_t counts) noexcept;
+std::int32_t rad_to_counts(const JointConfig& j, std::int32_t counts_per_rev,
+                           double q_rad) noexcept;
+double counts_to_rad(const JointConfig& j, std::int32_t counts_per_rev,
+                     std::int32_t counts) noexcept;
 
 /// Counters of the cyclic exchange (any thread).
 struct ArmStats {
-  std::uint64_t cycles = 0;           ///< completed Sync Write + Sync Read cycles
-  std::uint64_t retries = 0;          ///< transactions repeated after a timeout or a bad CRC
-  std::uint64_t crc_errors = 0;       ///< status packets dropped for a bad CRC
-  std::uint64_t dropped_bytes = 0;    ///< bytes not part of a valid status packet
-  std::uint64_t clamped_commands = 0; ///< set-points clamped into the joint limits
-  std::uint64_t stale_holds = 0;      ///< times the stale-command watchdog took over
-  std::uint64_t reconnects = 0;       ///< successful reconnects after a hang-up
-  double cycle_rate_hz = 0.0;         ///< over the last second
-  double round_trip_s = 0.0;          ///< last Sync Read: request written to last status parsed
+  std::uint64_t cycles = 0;            ///< completed Sync Write + Sync Read cycles
+  std::uint64_t retries = 0;           ///< transactions repeated after a timeout or a bad CRC
+  std::uint64_t crc_errors = 0;        ///< status packets dropped for a bad CRC
+  std::uint64_t dropped_bytes = 0;     ///< bytes not part of a valid status packet
+  std::uint64_t clamped_commands = 0;  ///< set-points clamped into the joint limits
+  std::uint64_t stale_holds = 0;       ///< times the stale-command watchdog took over
+  std::uint64_t reconnects = 0;        ///< successful reconnects after a hang-up
+  double cycle_rate_hz = 0.0;          ///< over the last second
+  double round_trip_s = 0.0;           ///< last Sync Read: request written to last status parsed
   double max_round_trip_s = 0.0;
-  double mean_round_trip_s = 0.0;     ///< since activation
+  double mean_round_trip_s = 0.0;  ///< since activation
 };
 
 class DynamixelArm final : public Arm {

@@ -19,14 +19,14 @@ struct Entry {
 };
 
 // EEPROM
-inline constexpr Entry kModelNumber{0, 2, true};       ///< XM430-W350: 1020
+inline constexpr Entry kModelNumber{0, 2, true};  ///< XM430-W350: 1020
 inline constexpr Entry kModelInformation{2, 4, true};
 inline constexpr Entry kFirmwareVersion{6, 1, true};
 inline constexpr Entry kId{7, 1, false};
 inline constexpr Entry kBaudRate{8, 1, false};         ///< code, see baud_rate_bps()
 inline constexpr Entry kReturnDelayTime{9, 1, false};  ///< 2 us units, default 250
 inline constexpr Entry kDriveMode{10, 1, false};
-inline constexpr Entry kOperatingMode{11, 1, false};   ///< see OperatingMode
+inline constexpr Entry kOperatingMode{11, 1, false};  ///< see OperatingMode
 inline constexpr Entry kSecondaryId{12, 1, false};
 inline constexpr Entry kProtocolType{13, 1, false};
 inline constexpr Entry kHomingOffset{20, 4, false};
@@ -40,7 +40,7 @@ inline constexpr Entry kAccelerationLimit{40, 4, false};
 inline constexpr Entry kVelocityLimit{44, 4, false};
 inline constexpr Entry kMaxPositionLimit{48, 4, false};
 inline constexpr Entry kMinPositionLimit{52, 4, false};
-inline constexpr Entry kShutdown{63, 1, false};        ///< HardwareErrorBit mask, default 0x34
+inline constexpr Entry kShutdown{63, 1, false};  ///< HardwareErrorBit mask, default 0x34
 // RAM
 inline constexpr Entry kTorqueEnable{64, 1, false};
 inline constexpr Entry kLed{65, 1, false};
@@ -57,15 +57,15 @@ inline constexpr Entry kFeedforward1stGain{90, 2, false};
 inline constexpr Entry kBusWatchdog{98, 1, false};
 inline constexpr Entry kGoalPwm{100, 2, false};
 inline constexpr Entry kGoalCurrent{102, 2, false};
-inline constexpr Entry kGoalVelocity{104, 4, false};     ///< 0.229 rpm units
+inline constexpr Entry kGoalVelocity{104, 4, false};  ///< 0.229 rpm units
 inline constexpr Entry kProfileAcceleration{108, 4, false};
 inline constexpr Entry kProfileVelocity{112, 4, false};
 inline constexpr Entry kGoalPosition{116, 4, false};
-inline constexpr Entry kRealtimeTick{120, 2, true};      ///< ms
+inline constexpr Entry kRealtimeTick{120, 2, true};  ///< ms
 inline constexpr Entry kMoving{122, 1, true};
 inline constexpr Entry kMovingStatus{123, 1, true};
 inline constexpr Entry kPresentPwm{124, 2, true};
-inline constexpr Entry kPresentCurrent{126, 2, true};    ///< about 2.69 mA units
+inline constexpr Entry kPresentCurrent{126, 2, true};  ///< about 2.69 mA units
 inline constexpr Entry kPresentVelocity{128, 4, true};
 inline constexpr Entry kPresentPosition{132, 4, true};
 inline constexpr Entry kVelocityTrajectory{136, 4, true};
@@ -92,8 +92,8 @@ enum class OperatingMode : std::uint8_t {
 
 /// Baud Rate (8) code to bits per second (X430/X540); nullopt for codes above 7.
 constexpr std::optional<std::uint32_t> baud_rate_bps(std::uint8_t code) noexcept {
-  constexpr std::uint32_t kRates[] = {9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000,
-                                      4500000};
+  constexpr std::uint32_t kRates[] = {9600,    57600,   115200,  1000000,
+                                      2000000, 3000000, 4000000, 4500000};
   if (code >= 8) return std::nullopt;
   return kRates[code];
 }

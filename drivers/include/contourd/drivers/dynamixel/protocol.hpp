@@ -73,8 +73,7 @@ std::size_t build_instruction(std::uint8_t id, Instruction inst,
                               std::span<std::uint8_t> out) noexcept;
 
 /// Builds a status packet (the device's reply; used by emulators). Same return convention.
-std::size_t build_status(std::uint8_t id, std::uint8_t error,
-                         std::span<const std::uint8_t> params,
+std::size_t build_status(std::uint8_t id, std::uint8_t error, std::span<const std::uint8_t> params,
                          std::span<std::uint8_t> out) noexcept;
 
 std::size_t build_ping(std::uint8_t id, std::span<std::uint8_t> out) noexcept;
@@ -97,8 +96,7 @@ std::size_t build_sync_read(std::uint16_t address, std::uint16_t length,
 /// Sync Write (broadcast, no reply): `data` holds ids.size() consecutive blocks of `length`
 /// bytes, one per ID in order. Returns 0 if data.size() != ids.size() * length.
 std::size_t build_sync_write(std::uint16_t address, std::uint16_t length,
-                             std::span<const std::uint8_t> ids,
-                             std::span<const std::uint8_t> data,
+                             std::span<const std::uint8_t> ids, std::span<const std::uint8_t> data,
                              std::span<std::uint8_t> out) noexcept;
 
 struct BulkReadEntry {

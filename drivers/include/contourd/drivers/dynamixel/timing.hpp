@@ -38,7 +38,9 @@ constexpr double wire_time_s(std::size_t bytes, std::uint32_t baud) noexcept {
 struct Cycle {
   std::size_t bytes = 0;
   double time_s = 0.0;
-  [[nodiscard]] constexpr double max_rate_hz() const noexcept { return time_s > 0 ? 1.0 / time_s : 0.0; }
+  [[nodiscard]] constexpr double max_rate_hz() const noexcept {
+    return time_s > 0 ? 1.0 / time_s : 0.0;
+  }
 };
 constexpr Cycle sync_cycle(std::size_t servos, std::size_t write_len, std::size_t read_len,
                            std::uint32_t baud, double return_delay_s = 0.0) noexcept {

@@ -73,7 +73,8 @@ struct ForceConfig {
 void validate(const ForceConfig& config);
 
 /// Counts to the table frame: scaling (÷100 N, ÷1000 N·m) then the frame mapping.
-ForceReading to_table_frame(const ForceConfig& config, const std::array<std::int16_t, 6>& counts) noexcept;
+ForceReading to_table_frame(const ForceConfig& config,
+                            const std::array<std::int16_t, 6>& counts) noexcept;
 
 struct ForceStats {
   std::uint64_t samples = 0;

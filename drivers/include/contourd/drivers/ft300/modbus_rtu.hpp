@@ -64,7 +64,7 @@ std::size_t request_size(std::span<const std::uint8_t> prefix, bool* unknown = n
 
 enum class ReplyStatus : std::uint8_t {
   kOk,
-  kIncomplete,     ///< fewer bytes than the frame needs
+  kIncomplete,  ///< fewer bytes than the frame needs
   kBadCrc,
   kWrongSlave,
   kWrongFunction,  ///< neither the expected function nor its exception

@@ -21,12 +21,12 @@ inline constexpr std::uint8_t kSlaveId = 9;
 inline constexpr std::uint32_t kBaudRate = 19200;  ///< 8N1, no flow control
 
 // Holding registers (FC03), int16 big-endian.
-inline constexpr std::uint16_t kRegForceX = 180;        ///< 180..182 Fx Fy Fz, /100 = N
-inline constexpr std::uint16_t kRegMomentX = 183;       ///< 183..185 Mx My Mz, /1000 = N·m
-inline constexpr std::uint16_t kRegAccelX = 190;        ///< 190..192, /1000 = g
-inline constexpr std::uint16_t kRegStreamControl = 410; ///< write kStreamStartValue to start
-inline constexpr std::uint16_t kRegFirmware = 500;      ///< ASCII "FTS" + 3 version bytes
-inline constexpr std::uint16_t kRegSerialNumber = 510;  ///< 510..513
+inline constexpr std::uint16_t kRegForceX = 180;         ///< 180..182 Fx Fy Fz, /100 = N
+inline constexpr std::uint16_t kRegMomentX = 183;        ///< 183..185 Mx My Mz, /1000 = N·m
+inline constexpr std::uint16_t kRegAccelX = 190;         ///< 190..192, /1000 = g
+inline constexpr std::uint16_t kRegStreamControl = 410;  ///< write kStreamStartValue to start
+inline constexpr std::uint16_t kRegFirmware = 500;       ///< ASCII "FTS" + 3 version bytes
+inline constexpr std::uint16_t kRegSerialNumber = 510;   ///< 510..513
 inline constexpr std::uint16_t kRegProductionYear = 514;
 inline constexpr std::uint16_t kStreamStartValue = 0x0200;
 

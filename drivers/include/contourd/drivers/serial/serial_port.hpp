@@ -22,11 +22,11 @@ namespace contourd::drivers::serial {
 enum class Parity : std::uint8_t { kNone, kEven, kOdd };
 
 struct SerialConfig {
-  std::string path;             ///< e.g. /dev/ttyUSB0 or a pty slave
-  std::uint32_t baud = 57600;   ///< a standard termios rate (9600 ... 4000000)
+  std::string path;            ///< e.g. /dev/ttyUSB0 or a pty slave
+  std::uint32_t baud = 57600;  ///< a standard termios rate (9600 ... 4000000)
   Parity parity = Parity::kNone;
-  unsigned stop_bits = 1;       ///< 1 or 2
-  unsigned char_size = 8;       ///< 5..8
+  unsigned stop_bits = 1;  ///< 1 or 2
+  unsigned char_size = 8;  ///< 5..8
   /// Refuse to share the port: flock(LOCK_EX) (honoured by every contourd, root included) and
   /// TIOCEXCL (refuses other programs' opens, except root's).
   bool exclusive = true;
