@@ -12,6 +12,7 @@
 #include <filesystem>
 #include <limits>
 #include <memory>
+#include <numbers>
 #include <optional>
 #include <thread>
 #include <variant>
@@ -257,7 +258,7 @@ TEST_F(InboundTest, AStartTraceIsConvertedToSiUnits) {
   EXPECT_DOUBLE_EQ(out.params.step_m, 0.002);
   EXPECT_DOUBLE_EQ(out.request.start_m.x, -0.100);
   EXPECT_DOUBLE_EQ(out.request.start_m.y, 0.020);
-  EXPECT_DOUBLE_EQ(out.request.heading_rad, M_PI / 2);
+  EXPECT_DOUBLE_EQ(out.request.heading_rad, std::numbers::pi / 2);
   EXPECT_FALSE(out.request.search);
 }
 

@@ -4,7 +4,7 @@ contourd_add_test(tracker_kinematics_test SOURCES test_kinematics.cpp
 contourd_add_test(tracker_urdf_test SOURCES test_urdf.cpp LIBS contourd::arm_model contourd::tracker)
 contourd_add_test(tracker_rigid_body_test SOURCES test_rigid_body.cpp LIBS contourd::rigid_body)
 contourd_add_test(tracker_replay_test SOURCES test_replay.cpp LIBS contourd::tracker)
-# Tracker parameters, stepping geometry, state machine and closed-loop traces (tracker helper).
+# Tracker parameters, stepping geometry, state machine and closed-loop traces.
 contourd_add_test(tracker_params_test SOURCES test_params.cpp LIBS contourd::tracker)
 contourd_add_test(tracker_params_visit_test SOURCES test_params_visit.cpp LIBS contourd::tracker)
 contourd_add_test(tracker_geometry_test SOURCES test_tracker_geometry.cpp LIBS contourd::tracker)
