@@ -12,7 +12,7 @@ add_library(contourd_rigid_body INTERFACE)
 add_library(contourd::rigid_body ALIAS contourd_rigid_body)
 target_include_directories(contourd_rigid_body INTERFACE
   ${CMAKE_CURRENT_SOURCE_DIR}/src/arm_model/include ${CMAKE_CURRENT_SOURCE_DIR}/include)
-target_link_libraries(contourd_rigid_body INTERFACE Eigen3::Eigen)
+target_link_libraries(contourd_rigid_body INTERFACE contourd::rt Eigen3::Eigen)
 
 add_library(contourd_arm_model
   src/arm_model/urdf.cpp

@@ -1,6 +1,9 @@
 // The daemon put together: the store, the backend, the tracker thread and its command link,
 // the API (listeners, sessions, requests), device health and the daemon's lifecycle, all but
 // the tracker and store threads on one io_context.
+// clang-format off
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
+// clang-format on
 #include "contourd/daemon/app.hpp"
 
 #include <fmt/format.h>
@@ -13,7 +16,6 @@
 #include <csignal>
 #include <cstdlib>
 #include <memory>
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 
 #include "contourd/daemon/api/lease.hpp"
 #include "contourd/daemon/api/listener.hpp"

@@ -1,3 +1,6 @@
+// clang-format off
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
+// clang-format on
 #include "contourd/daemon/device_health.hpp"
 
 #include <fmt/format.h>
@@ -9,7 +12,6 @@
 #include <chrono>
 #include <future>
 #include <memory>
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 
 namespace contourd::daemon {
 

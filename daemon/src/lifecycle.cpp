@@ -1,3 +1,6 @@
+// clang-format off
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
+// clang-format on
 #include "contourd/daemon/lifecycle.hpp"
 
 #include <fmt/format.h>
@@ -9,7 +12,6 @@
 #include <boost/asio/use_awaitable.hpp>
 #include <chrono>
 #include <exception>
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 
 #include "contourd/daemon/logging.hpp"
 

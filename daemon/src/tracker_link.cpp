@@ -1,3 +1,6 @@
+// clang-format off
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
+// clang-format on
 #include "contourd/daemon/tracker_link.hpp"
 
 #include <unistd.h>
@@ -7,7 +10,6 @@
 #include <boost/asio/use_awaitable.hpp>
 #include <cerrno>
 #include <system_error>
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 
 namespace contourd::daemon {
 

@@ -1,3 +1,6 @@
+// clang-format off
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
+// clang-format on
 #include "contourd/daemon/api/listener.hpp"
 
 #include <fmt/format.h>
@@ -17,7 +20,6 @@
 #include <cstring>
 #include <filesystem>
 #include <stdexcept>
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 
 #include "contour/v1/framing.hpp"
 #include "contourd/daemon/api_convert.hpp"

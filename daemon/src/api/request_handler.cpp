@@ -1,3 +1,6 @@
+// clang-format off
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
+// clang-format on
 #include "contourd/daemon/api/request_handler.hpp"
 
 #include <fmt/format.h>
@@ -10,7 +13,6 @@
 #include <memory>
 #include <numbers>
 #include <stdexcept>
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 
 #include "contourd/daemon/api_convert.hpp"
 #include "contourd/daemon/params_map.hpp"

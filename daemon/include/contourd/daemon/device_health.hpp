@@ -1,4 +1,7 @@
 #pragma once
+// clang-format off
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
+// clang-format on
 /// @file
 /// The devices' health as the daemon reports it: which device is down and what its driver
 /// says, the fault a status shows for it, a monitor that logs changes, and the reset of faulted
@@ -10,7 +13,6 @@
 #include <cstdint>
 #include <string>
 #include <string_view>
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 
 #include "contourd/drivers/device.hpp"
 

@@ -1,4 +1,7 @@
 #pragma once
+// clang-format off
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
+// clang-format on
 /// @file
 /// The daemon's life on the I/O thread: the systemd watchdog (pinged only while the tracker
 /// thread runs), SIGTERM/SIGINT (a safe stop, then the end), SIGHUP (reload what can change
@@ -10,7 +13,6 @@
 #include <boost/asio/steady_timer.hpp>
 #include <functional>
 #include <string>
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 
 #include "contourd/daemon/config.hpp"
 #include "contourd/daemon/notify.hpp"

@@ -1,4 +1,7 @@
 #pragma once
+// clang-format off
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
+// clang-format on
 /// @file
 /// The I/O thread's end of the command link to the tracker thread: sends typed commands,
 /// matches each reply to its command by id (or times it out), destroys what replies hand back,
@@ -14,7 +17,6 @@
 #include <map>
 #include <memory>
 #include <optional>
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 
 #include "contourd/daemon/tracker_thread.hpp"
 

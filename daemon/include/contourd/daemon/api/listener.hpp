@@ -1,4 +1,7 @@
 #pragma once
+// clang-format off
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
+// clang-format on
 /// @file
 /// The API's listeners: Unix sockets (a stale socket file is replaced, a live one refused; the
 /// file gets api.socket_mode) and loopback-only TCP; the accept loops, which refuse clients
@@ -10,7 +13,6 @@
 #include <boost/asio/io_context.hpp>
 #include <memory>
 #include <string>
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 #include <vector>
 
 #include "contourd/daemon/api/lease.hpp"

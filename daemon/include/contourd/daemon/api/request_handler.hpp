@@ -1,4 +1,7 @@
 #pragma once
+// clang-format off
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
+// clang-format on
 /// @file
 /// The API's requests: checks the control lease, converts and validates (api_convert), asks the
 /// tracker thread through the TrackerLink or reads the store, and answers. Also words the
@@ -8,7 +11,6 @@
 #include <chrono>
 #include <functional>
 #include <string>
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 
 #include "contour/v1/api.pb.h"
 #include "contourd/daemon/api/lease.hpp"

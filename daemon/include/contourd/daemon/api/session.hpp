@@ -1,4 +1,7 @@
 #pragma once
+// clang-format off
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
+// clang-format on
 /// @file
 /// One API client connection: reads framed requests and hands them to a RequestSink one at a
 /// time, writes responses and pushes in order, pauses a client that does not read its answers
@@ -15,7 +18,6 @@
 #include <map>
 #include <memory>
 #include <string>
-#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 
 #include "contour/v1/api.pb.h"
 #include "contour/v1/framing.hpp"
