@@ -215,7 +215,7 @@ void Store::migrate() {
                     "use a newer contourd or another --db",
                     version, kSchemaVersion));
   // Each step moves the schema from version i to i + 1 in one transaction.
-  static const char* const kSteps[] = {kSchemaV1};
+  static constexpr const char* kSteps[] = {kSchemaV1};
   for (int v = version; v < kSchemaVersion; ++v) {
     exec("BEGIN IMMEDIATE");
     try {

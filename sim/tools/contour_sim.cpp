@@ -380,7 +380,7 @@ int emulate(Args args) {
   }
 }
 
-const char* kUsage =
+const char* const kUsage =
     "usage: contour-sim COMMAND [ARGS]\n"
     "  score PART.json CONTOUR.csv [--raw] [--json] [--tolerance-mm T] [--closure-mm C]\n"
     "        distances of the contour's points to the part's true outline: RMS, max, mean\n"

@@ -34,21 +34,21 @@ constexpr int kOk = 0, kErrorReply = 1, kUsage = 2, kCannotConnect = 3, kFault =
 
 class Contourctl : public ::testing::Test {
  protected:
-  static void SetUpTestSuite() { daemon_ = new Daemon(); }
+  static void SetUpTestSuite() { shared_daemon = new Daemon(); }
   static void TearDownTestSuite() {
-    delete daemon_;
-    daemon_ = nullptr;
+    delete shared_daemon;
+    shared_daemon = nullptr;
   }
   void TearDown() override {
-    if (HasFailure()) std::cerr << "---- contourd log ----\n" << daemon_->log() << "----\n";
+    if (HasFailure()) std::cerr << "---- contourd log ----\n" << shared_daemon->log() << "----\n";
   }
 
   // contourctl --connect <daemon> ARGS...
   static RunResult ctl(std::vector<std::string> args,
                        std::chrono::milliseconds timeout = std::chrono::seconds(180)) {
-    std::vector<std::string> argv{CONTOURCTL_BIN, "--connect", daemon_->address()};
+    std::vector<std::string> argv{CONTOURCTL_BIN, "--connect", shared_daemon->address()};
     argv.insert(argv.end(), args.begin(), args.end());
-    return test_support::run(argv, daemon_->dir(), {}, timeout);
+    return test_support::run(argv, shared_daemon->dir(), {}, timeout);
   }
 
   static nlohmann::json json_of(const RunResult& r) {
@@ -89,10 +89,10 @@ class Contourctl : public ::testing::Test {
     EXPECT_THAT(r.err, HasSubstr(needle));
   }
 
-  static Daemon* daemon_;
+  static Daemon* shared_daemon;
 };
 
-Daemon* Contourctl::daemon_ = nullptr;
+Daemon* Contourctl::shared_daemon = nullptr;
 
 // ---------------------------------------------------------------------------------------------
 // No daemon / bad command lines
@@ -289,7 +289,7 @@ TEST_F(Contourctl, ExportsEveryFormatWithOneEntryPerStoredPoint) {
   const std::string id = std::to_string(j.at("id").get<std::uint64_t>());
   const std::size_t n = j.at("points").get<std::size_t>();
   ASSERT_GT(n, 20U);
-  const auto dir = daemon_->dir();
+  const auto dir = shared_daemon->dir();
 
   // CSV to stdout: header and one row per point, every row with every column.
   const RunResult csv = ctl({"export", id, "--format", "csv"});
@@ -399,7 +399,7 @@ TEST_F(Contourctl, ResetWithoutAFaultIsBusyAndAbortWhenIdleIsHarmless) {
 TEST_F(Contourctl, ExportToAnUnwritableFileFailsNamingIt) {
   const auto t = trace_closed("ctl-unwritable");
   const std::string id = std::to_string(t.at("id").get<std::uint64_t>());
-  const std::string target = (daemon_->dir() / "no-such-dir" / "x.csv").string();
+  const std::string target = (shared_daemon->dir() / "no-such-dir" / "x.csv").string();
   const RunResult r = ctl({"export", id, "-o", target});
   EXPECT_EQ(r.exit_code, kErrorReply);
   expect_one_error_line(r, "cannot write " + target);
@@ -456,7 +456,7 @@ TEST_F(Contourctl, ReplayWithASpeedScaleOutOfRangeIsRefused) {
 }
 
 TEST_F(Contourctl, CommandsNeedingTheLeaseSayWhoHasIt) {
-  Client holder(parse_address(daemon_->address()));
+  Client holder(parse_address(shared_daemon->address()));
   v1::Request acquire;
   acquire.mutable_acquire_control();
   ASSERT_TRUE(holder.call(acquire).control().holder());
@@ -471,7 +471,7 @@ TEST_F(Contourctl, CommandsNeedingTheLeaseSayWhoHasIt) {
 }
 
 TEST_F(Contourctl, EstopFaultsTheCellFromAnyClientAndResetClearsIt) {
-  Client holder(parse_address(daemon_->address()));  // someone else holds the lease
+  Client holder(parse_address(shared_daemon->address()));  // someone else holds the lease
   v1::Request acquire;
   acquire.mutable_acquire_control();
   ASSERT_TRUE(holder.call(acquire).control().holder());
@@ -555,13 +555,13 @@ TEST(ContourctlLost, WatchExitsWithConnectionLostWhenTheDaemonStops) {
 
 class ContourctlRealTime : public Contourctl {
  protected:
-  static void SetUpTestSuite() { daemon_ = new Daemon({}, "1"); }
+  static void SetUpTestSuite() { shared_daemon = new Daemon({}, "1"); }
 };
 
 TEST_F(ContourctlRealTime, AbortStopsATraceAndTraceWaitExitsNotClosed) {
-  const auto out = daemon_->dir() / "wait.out";
-  const auto err = daemon_->dir() / "wait.err";
-  const pid_t waiter = test_support::spawn({CONTOURCTL_BIN, "--connect", daemon_->address(),
+  const auto out = shared_daemon->dir() / "wait.out";
+  const auto err = shared_daemon->dir() / "wait.err";
+  const pid_t waiter = test_support::spawn({CONTOURCTL_BIN, "--connect", shared_daemon->address(),
                                             "trace", "--name", "ctl-abort", "--wait", "--json"},
                                            out, err);
   // Wait until the trace runs, then abort it from a second contourctl.

@@ -93,12 +93,12 @@ TEST_F(DefaultArm, JacobianMatchesFiniteDifferencesAtRandomPoses) {
     }
     double jac[3][kMaxJoints];
     kin_.position_jacobian(q, jac);
-    constexpr double h = 1e-6;
+    constexpr double kStep = 1e-6;
     for (std::size_t c = 0; c < q.n; ++c) {
       JointVector qp = q, qm = q;
-      qp[c] += h;
-      qm[c] -= h;
-      const Vec3 d = (kin_.tip_position(qp) - kin_.tip_position(qm)) * (1.0 / (2 * h));
+      qp[c] += kStep;
+      qm[c] -= kStep;
+      const Vec3 d = (kin_.tip_position(qp) - kin_.tip_position(qm)) * (1.0 / (2 * kStep));
       EXPECT_NEAR(jac[0][c], d.x, 1e-8) << "trial " << trial << " joint " << c;
       EXPECT_NEAR(jac[1][c], d.y, 1e-8) << "trial " << trial << " joint " << c;
       EXPECT_NEAR(jac[2][c], d.z, 1e-8) << "trial " << trial << " joint " << c;
@@ -283,12 +283,12 @@ TEST_F(DefaultArm, ComplianceIsJKinvJtPlusProbeComplianceAtRandomPoses) {
     for (Vec2 f : {Vec2{1, 0}, Vec2{0, 1}, Vec2{0.6, -0.8}}) {
       double jac[3][kMaxJoints];
       kin_.position_jacobian(q, jac);
-      constexpr double s = 1e-6;  // small force scale so the deflection stays linear
+      constexpr double kScale = 1e-6;  // small force scale so the deflection stays linear
       JointVector qd = q;
       for (std::size_t i = 0; i < q.n; ++i) {
-        qd[i] += s * (jac[0][i] * f.x + jac[1][i] * f.y) / spec.joints[i].stiffness_nm_per_rad;
+        qd[i] += kScale * (jac[0][i] * f.x + jac[1][i] * f.y) / spec.joints[i].stiffness_nm_per_rad;
       }
-      const Vec3 d = (kin_.tip_position(qd) - kin_.tip_position(q)) * (1.0 / s);
+      const Vec3 d = (kin_.tip_position(qd) - kin_.tip_position(q)) * (1.0 / kScale);
       const Vec2 expected = kin_.compliance_xy(q) * f;
       EXPECT_NEAR(expected.x, d.x + f.x / spec.probe_stiffness_n_per_m, 1e-9);
       EXPECT_NEAR(expected.y, d.y + f.y / spec.probe_stiffness_n_per_m, 1e-9);

@@ -46,9 +46,9 @@ std::int32_t rad_to_counts(const CanopenJointConfig& j, std::int32_t cpr, double
   const double c = static_cast<double>(j.zero_offset_counts) +
                    j.direction * std::round(q_rad * j.gear_ratio * cpr / kTwoPi);
   if (!(c == c)) return j.zero_offset_counts;  // NaN
-  constexpr double lo = std::numeric_limits<std::int32_t>::min();
-  constexpr double hi = std::numeric_limits<std::int32_t>::max();
-  return static_cast<std::int32_t>(c < lo ? lo : (c > hi ? hi : c));
+  constexpr double kLo = std::numeric_limits<std::int32_t>::min();
+  constexpr double kHi = std::numeric_limits<std::int32_t>::max();
+  return static_cast<std::int32_t>(c < kLo ? kLo : (c > kHi ? kHi : c));
 }
 
 double counts_to_rad(const CanopenJointConfig& j, std::int32_t cpr, std::int32_t counts) noexcept {

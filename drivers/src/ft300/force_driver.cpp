@@ -136,7 +136,7 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
     ForceReading r = to_table_frame(cfg, counts);
     const Wrench w = to_wrench(counts);
     const double v[6] = {w.fx_n, w.fy_n, w.fz_n, w.mx_nm, w.my_nm, w.mz_nm};
-    static const char* const kNames[6] = {"fx", "fy", "fz", "mx", "my", "mz"};
+    static constexpr const char* kNames[6] = {"fx", "fy", "fz", "mx", "my", "mz"};
     for (int i = 0; i < 6 && saturation.empty(); ++i) {
       const bool force = i < 3;
       const double range = force ? cfg.force_range_n : cfg.moment_range_nm;
