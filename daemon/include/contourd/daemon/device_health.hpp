@@ -12,7 +12,6 @@
 #include <boost/asio/steady_timer.hpp>
 #include <cstdint>
 #include <string>
-#include <string_view>
 
 #include "contourd/drivers/device.hpp"
 
