@@ -55,3 +55,14 @@ add_library(contourd_tracker_wording src/wording.cpp)
 add_library(contourd::tracker_wording ALIAS contourd_tracker_wording)
 target_link_libraries(contourd_tracker_wording PUBLIC contourd::tracker)
 contourd_target_defaults(contourd_tracker_wording)
+
+# contourd::fit: the outline geometry, touch fitting, locate planning, registration and
+# comparison of outlines. Pure, off the real-time thread (it allocates); the daemon's locate and
+# compare and the calibration build on it. Shares only the plane vocabulary with the tracker.
+add_library(contourd_fit
+  src/fit/outline.cpp
+)
+add_library(contourd::fit ALIAS contourd_fit)
+target_include_directories(contourd_fit PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+target_link_libraries(contourd_fit PUBLIC contourd::rt PRIVATE Eigen3::Eigen)
+contourd_target_defaults(contourd_fit)
