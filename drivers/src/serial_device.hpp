@@ -10,7 +10,6 @@
 #include <functional>
 #include <mutex>
 #include <string>
-#include <thread>
 
 #include "contourd/drivers/device.hpp"
 #include "contourd/drivers/io_executor.hpp"
@@ -23,24 +22,17 @@ namespace contourd::drivers::detail {
 
 class SerialDevice : public LifecycleDevice {
  public:
-  SerialDevice(std::string name, const serial::SerialConfig& serial, LogSink sink)
+  SerialDevice(std::string name, const serial::SerialConfig& serial, const Clock* clock,
+               LogSink sink)
       : LifecycleDevice(std::move(name) + " " + serial.path + ": ", std::move(sink)),
-        link(serial) {}
+        link(serial, clock ? *clock : SteadyClock::instance()) {}
   ~SerialDevice() override { stop_thread(); }
   [[nodiscard]] std::string link_message() const {
     return "serial " + link.config().path + ": " + link.link_error().message();
   }
 
-  /// Sleeps `s` seconds, waking early when stop is set.
-  void sleep_interruptible(double s) {
-    using Steady = std::chrono::steady_clock;
-    const auto until = Steady::now() + std::chrono::duration_cast<Steady::duration>(
-                                           std::chrono::duration<double>(s));
-    while (!stop && Steady::now() < until) {
-      std::this_thread::sleep_for(
-          std::min<Steady::duration>(until - Steady::now(), std::chrono::milliseconds(10)));
-    }
-  }
+  /// Waits `s` seconds on the driver's clock. Returns false when stop_thread() cut it short.
+  bool sleep_s(double s) { return link.sleep_until(link.after_s(s)); }
 
   /// After a hang-up (I/O thread): fault "PATH: ...; reconnecting", then reopen with back-off
   /// (`initial_s` doubling to `max_s`) until `bring_up` (run on the reopened link) returns "";
@@ -55,11 +47,11 @@ class SerialDevice : public LifecycleDevice {
     double backoff = initial_s;
     std::string last;
     while (!stop) {
-      sleep_interruptible(backoff);
-      if (stop) break;
+      if (!sleep_s(backoff) || stop) break;
       std::string err;
       if (!link.open(&err)) {
         err = bring_up();
+        if (stop) break;  // a bring-up cut short is no failed attempt
         if (err.empty()) {
           set_error({});
           state = DeviceState::kActive;
@@ -103,9 +95,13 @@ class SerialDevice : public LifecycleDevice {
     io_.start();
     io_.post(std::move(body));
   }
+  /// Ends the I/O thread: its waits on the link return at once (a reply or a back-off is not
+  /// waited for, on any clock) and its loop, seeing `stop`, returns without a fault.
   void stop_thread() {
     stop = true;
+    link.abort_waits();
     io_.stop();
+    link.allow_waits();
   }
 
   SerialLink link;

@@ -4,9 +4,16 @@
 // bytes go to a consumer callback as they arrive, and run_until() turns the io_context until a
 // condition holds, a deadline passes or the device hangs up. This gives the drivers straight-
 // line transaction code (write, then wait for the reply with a timeout) on top of Asio.
+//
+// Deadlines are times on the driver's Clock and every wait is a drivers::Timer on the link's
+// io_context: on a ManualClock a wait ends when the test advances the clock to its deadline
+// (ManualClock::advance() runs the expiry on the thread waiting here), never on wall time.
 
 #include <array>
+#include <atomic>
+#include <boost/asio/executor_work_guard.hpp>
 #include <boost/asio/io_context.hpp>
+#include <boost/asio/post.hpp>
 #include <chrono>
 #include <cstdint>
 #include <functional>
@@ -14,23 +21,31 @@
 #include <string>
 #include <system_error>
 
+#include "contourd/drivers/device.hpp"
 #include "contourd/drivers/serial/serial_port.hpp"
+#include "contourd/drivers/timer.hpp"
 #include "contourd/drivers/transport_error.hpp"
 
 namespace contourd::drivers::detail {
 
 class SerialLink {
  public:
-  using Clock = std::chrono::steady_clock;
+  using Duration = Clock::Duration;
   using Consumer = std::function<void(std::span<const std::uint8_t>)>;
 
-  explicit SerialLink(serial::SerialConfig config) : config_(std::move(config)), port_(io_) {}
+  SerialLink(serial::SerialConfig config, const Clock& clock)
+      : config_(std::move(config)), clock_(clock), port_(io_), timer_(io_, clock) {}
   ~SerialLink() { close(); }
   SerialLink(const SerialLink&) = delete;
   SerialLink& operator=(const SerialLink&) = delete;
 
   /// Where received bytes go (set before open()).
   void set_consumer(Consumer c) { consumer_ = std::move(c); }
+
+  [[nodiscard]] const Clock& clock() const noexcept { return clock_; }
+  [[nodiscard]] Duration now() const noexcept { return clock_.now(); }
+  /// The clock's time `s` seconds from now (a config value in seconds as a deadline).
+  [[nodiscard]] Duration after_s(double s) const noexcept { return now() + from_seconds(s); }
 
   /// Opens the port and starts reading. On failure fills `why` with the port's message.
   std::error_code open(std::string* why) {
@@ -47,11 +62,7 @@ class SerialLink {
   void close() noexcept {
     if (!port_.is_open() && !reading_) return;
     port_.close();
-    // Let the aborted read's handler run so the next open() starts clean.
-    for (int i = 0; i < 100 && reading_; ++i) {
-      io_.restart();
-      io_.run_one_for(std::chrono::milliseconds(10));
-    }
+    drain([this] { return !reading_; });
     reading_ = false;
   }
 
@@ -64,8 +75,9 @@ class SerialLink {
   /// Discards buffered input and output.
   void flush() noexcept { (void)port_.flush(); }
 
-  /// Writes all of `bytes`, waiting until `deadline`.
-  std::error_code write(std::span<const std::uint8_t> bytes, Clock::time_point deadline) {
+  /// Writes all of `bytes`, waiting until `deadline` (a write is never cut short by
+  /// abort_waits(): half a packet on the line would garble the next one).
+  std::error_code write(std::span<const std::uint8_t> bytes, Duration deadline) {
     if (hung_up_) return link_error_;
     bool done = false;
     std::error_code result;
@@ -73,19 +85,17 @@ class SerialLink {
       done = true;
       result = ec;
     });
-    if (!run_until(deadline, [&] { return done; })) {
-      if (hung_up_) return link_error_;
-      if (!done) {
-        // A write that cannot complete (nobody drains the line): close to abort it safely.
-        port_.close();
+    auto written = [&] { return done; };
+    if (!wait(deadline, written, Ends::kOnHangUp) && !done) {
+      // A write that cannot complete (nobody drains the line, or the device hung up): close to
+      // abort it safely, so that its handler does not outlive this call.
+      port_.close();
+      if (!hung_up_) {
         hung_up_ = true;
         link_error_ = std::make_error_code(std::errc::timed_out);
-        for (int i = 0; i < 100 && !done; ++i) {
-          io_.restart();
-          io_.run_one_for(std::chrono::milliseconds(10));
-        }
-        return link_error_;
       }
+      drain(written);
+      return link_error_;
     }
     if (result && result == make_error_code(TransportErrc::kHangUp)) {
       hung_up_ = true;
@@ -94,19 +104,29 @@ class SerialLink {
     return result;
   }
 
-  /// Runs the io_context until `done()` is true (returns true), or the deadline passes or the
-  /// link goes down (returns false).
+  /// Runs the io_context until `done()` is true (returns true), or the deadline passes, the
+  /// link goes down or abort_waits() is called (returns false).
   template <typename Pred>
-  bool run_until(Clock::time_point deadline, Pred&& done) {
-    while (!done()) {
-      if (hung_up_) return false;
-      const auto now = Clock::now();
-      if (now >= deadline) return false;
-      io_.restart();
-      io_.run_one_for(deadline - now);
-    }
-    return true;
+  bool run_until(Duration deadline, Pred&& done) {
+    return wait(deadline, done, Ends::kOnHangUpOrAbort);
   }
+
+  /// Waits until `deadline`, taking in received bytes meanwhile (whether the link is up or
+  /// not). Returns true at the deadline, false when abort_waits() cut it short.
+  bool sleep_until(Duration deadline) {
+    wait(deadline, [] { return false; }, Ends::kOnAbort);
+    return !aborting_.load();
+  }
+
+  /// Makes the waits in progress and to come return false at once (run_until, sleep_until;
+  /// not write), until allow_waits(): how a driver stops its I/O thread without waiting for a
+  /// reply or the end of a back-off. Thread: any.
+  void abort_waits() {
+    aborting_ = true;
+    boost::asio::post(io_, [] {});  // wakes a wait blocked in run_one()
+  }
+  void allow_waits() noexcept { aborting_ = false; }
+  [[nodiscard]] bool aborted() const noexcept { return aborting_.load(); }
 
   /// Lets the io_context process what is ready (received bytes) without waiting.
   void poll() {
@@ -115,6 +135,45 @@ class SerialLink {
   }
 
  private:
+  enum class Ends { kOnHangUp, kOnHangUpOrAbort, kOnAbort };
+
+  template <typename Pred>
+  bool wait(Duration deadline, Pred&& done, Ends ends) {
+    const bool on_hangup = ends != Ends::kOnAbort;
+    const bool on_abort = ends != Ends::kOnHangUp;
+    auto over = [&] { return (on_hangup && hung_up_) || (on_abort && aborting_.load()); };
+    if (done()) return true;
+    if (over() || clock_.now() >= deadline) return false;
+    timer_expired_ = false;
+    timer_pending_ = true;
+    timer_.expires_at(deadline);
+    timer_.async_wait([this](std::error_code ec) {
+      timer_pending_ = false;
+      if (!ec) timer_expired_ = true;
+    });
+    // The work guard keeps run_one() waiting while no read is outstanding (a closed port in a
+    // back-off) and the timer is not an Asio one (a ManualClock's).
+    auto work = boost::asio::make_work_guard(io_);
+    io_.restart();
+    while (!done() && !timer_expired_ && !over()) io_.run_one();
+    const bool ok = done();
+    if (timer_pending_) {
+      timer_.cancel();
+      while (timer_pending_) io_.run_one();  // the handler refers to this wait
+    }
+    return ok;
+  }
+
+  /// Runs completions already due (an aborted operation's) until `done()`; bounded, since a
+  /// completion that is not due would never come.
+  template <typename Pred>
+  void drain(Pred&& done) {
+    for (int i = 0; i < 100 && !done(); ++i) {
+      io_.restart();
+      io_.run_one_for(std::chrono::milliseconds(10));
+    }
+  }
+
   void arm_read() {
     if (!port_.is_open()) return;
     reading_ = true;
@@ -135,12 +194,17 @@ class SerialLink {
   }
 
   serial::SerialConfig config_;
+  const Clock& clock_;
   boost::asio::io_context io_;
   serial::SerialPort port_;
+  Timer timer_;
   Consumer consumer_;
   std::array<std::uint8_t, 512> rx_{};
   bool reading_ = false;
   bool hung_up_ = false;
+  bool timer_pending_ = false;
+  bool timer_expired_ = false;
+  std::atomic<bool> aborting_{false};
   std::error_code link_error_;
 };
 

@@ -5,7 +5,6 @@
 #include <mutex>
 #include <numbers>
 #include <stdexcept>
-#include <thread>
 
 #include "../serial_device.hpp"
 #include "contourd/drivers/bytes.hpp"
@@ -23,11 +22,9 @@ constexpr double kVelocityUnitRadS = 0.229 * kTwoPi / 60.0;
 /// Present Current unit on the XM430: about 2.69 mA.
 constexpr double kCurrentUnitA = 0.00269;
 
-using SteadyTime = std::chrono::steady_clock;
-
-SteadyTime::time_point after_s(double s) {
-  return SteadyTime::now() +
-         std::chrono::duration_cast<SteadyTime::duration>(std::chrono::duration<double>(s));
+/// A clock time as the steady time point RateMeter counts in (the same rate, another epoch).
+std::chrono::steady_clock::time_point meter_time(Clock::Duration t) {
+  return std::chrono::steady_clock::time_point(t);
 }
 
 std::string join_ids(const std::vector<std::uint8_t>& ids) {
@@ -117,9 +114,9 @@ double counts_to_rad(const JointConfig& j, std::int32_t cpr, std::int32_t counts
 
 struct DynamixelArm::Impl : detail::SerialDevice {
   explicit Impl(ArmConfig c)
-      : SerialDevice("dynamixel", c.serial, c.log),
+      : SerialDevice("dynamixel", c.serial, c.clock, c.log),
         cfg(std::move(c)),
-        clock(cfg.clock ? cfg.clock : &SteadyClock::instance()),
+        clock(&link.clock()),
         n(cfg.joints.size()) {
     for (const auto& j : cfg.joints) ids.push_back(j.id);
     link.set_consumer([this](std::span<const std::uint8_t> in) { on_bytes(in); });
@@ -131,8 +128,8 @@ struct DynamixelArm::Impl : detail::SerialDevice {
     double t_s = 0.0;
   };
 
-  /// Why a transaction failed.
-  enum class TxResult { kOk, kTimeout, kLinkDown };
+  /// Why a transaction failed (kStopped: stop_thread() cut its wait short).
+  enum class TxResult { kOk, kTimeout, kLinkDown, kStopped };
 
   ArmConfig cfg;
   const Clock* clock;
@@ -211,6 +208,7 @@ struct DynamixelArm::Impl : detail::SerialDevice {
   /// with the retries. `got_mask` tells who answered.
   TxResult transact(std::span<const std::uint8_t> packet, std::uint32_t want, std::size_t params) {
     for (int attempt = 0; attempt <= cfg.retries; ++attempt) {
+      if (link.aborted()) return TxResult::kStopped;
       if (attempt > 0) retries.fetch_add(1, std::memory_order_relaxed);
       link.poll();  // take in anything late before clearing
       parser.clear();
@@ -218,7 +216,7 @@ struct DynamixelArm::Impl : detail::SerialDevice {
       got_mask = 0;
       want_params = params;
       reply_error.fill(0);
-      const auto deadline = after_s(cfg.transaction_timeout_s);
+      const auto deadline = link.after_s(cfg.transaction_timeout_s);
       if (link.write(packet, deadline)) return TxResult::kLinkDown;
       if (want == 0) return TxResult::kOk;
       link.run_until(deadline, [&] { return got_mask == want_mask; });
@@ -226,6 +224,7 @@ struct DynamixelArm::Impl : detail::SerialDevice {
       dropped_bytes.store(parser.dropped_bytes(), std::memory_order_relaxed);
       if (link.link_down()) return TxResult::kLinkDown;
       if (got_mask == want) return TxResult::kOk;
+      if (link.aborted()) return TxResult::kStopped;
     }
     return TxResult::kTimeout;
   }
@@ -259,6 +258,7 @@ struct DynamixelArm::Impl : detail::SerialDevice {
   /// Marks the servos of a failed transaction and returns the message (empty: no failure).
   std::string check_replies(TxResult r, std::uint32_t want, const char* what) {
     if (r == TxResult::kLinkDown) return link_message();
+    if (r == TxResult::kStopped) return "stopped";
     if (r == TxResult::kTimeout) {
       for (std::size_t j = 0; j < n; ++j) {
         if ((want & (1u << j)) && !(got_mask & (1u << j))) faulted[j] = true;
@@ -388,10 +388,10 @@ struct DynamixelArm::Impl : detail::SerialDevice {
     const std::uint16_t length = all ? 10 : 4;
     std::array<std::uint8_t, 64> pkt{};
     const auto len = build_sync_read(address, length, ids, pkt);
-    const auto t0 = SteadyTime::now();
+    const auto t0 = link.now();
     const auto r = transact(std::span(pkt.data(), len), all_mask(), length);
     if (auto s = check_replies(r, all_mask(), "sync read"); !s.empty()) return s;
-    const double last_s = std::chrono::duration<double>(SteadyTime::now() - t0).count();
+    const double last_s = to_seconds(link.now() - t0);
     round_trip_s.store(last_s, std::memory_order_relaxed);
     round_trip_sum_s.store(round_trip_sum_s.load(std::memory_order_relaxed) + last_s,
                            std::memory_order_relaxed);
@@ -485,8 +485,9 @@ struct DynamixelArm::Impl : detail::SerialDevice {
   }
 
   void cyclic() {
-    cycle_rate.restart(SteadyTime::now());
-    auto next = SteadyTime::now();
+    const auto period = from_seconds(cfg.cycle_period_s);
+    cycle_rate.restart(meter_time(link.now()));
+    auto next = link.now();
     while (!stop) {
       if (link.link_down()) {
         if (!reconnect()) return;
@@ -496,6 +497,7 @@ struct DynamixelArm::Impl : detail::SerialDevice {
       std::string err = sync_write_goals();
       if (err.empty()) err = read_present();
       if (!err.empty()) {
+        if (stop) return;                // cut short by stop_thread(): no fault
         if (link.link_down()) continue;  // reconnect at the top
         publish_invalid();
         fault(err);
@@ -503,13 +505,12 @@ struct DynamixelArm::Impl : detail::SerialDevice {
       }
       publish_measurement();
       cycles.fetch_add(1, std::memory_order_relaxed);
-      const auto now = SteadyTime::now();
-      cycle_rate.tick(now);
-      if (cfg.cycle_period_s > 0.0) {
-        next += std::chrono::duration_cast<SteadyTime::duration>(
-            std::chrono::duration<double>(cfg.cycle_period_s));
+      const auto now = link.now();
+      cycle_rate.tick(meter_time(now));
+      if (period > Clock::Duration::zero()) {
+        next += period;
         if (next < now) next = now;  // overran: do not try to catch up
-        std::this_thread::sleep_until(next);
+        if (!link.sleep_until(next)) return;
       }
     }
   }
@@ -574,7 +575,7 @@ struct DynamixelArm::Impl : detail::SerialDevice {
       log(kLogNotice, "reboot sent to " + servo_name(j));
       rebooted = true;
     }
-    if (rebooted) sleep_interruptible(cfg.reboot_wait_s);
+    if (rebooted) (void)sleep_s(cfg.reboot_wait_s);
     std::fill(faulted.begin(), faulted.end(), false);
     if (auto s = ping_all(); !s.empty()) {
       set_error(s);

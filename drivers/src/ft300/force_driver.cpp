@@ -5,7 +5,6 @@
 #include <cstdio>
 #include <mutex>
 #include <stdexcept>
-#include <thread>
 
 #include "../serial_device.hpp"
 #include "contourd/drivers/ft300/modbus_rtu.hpp"
@@ -15,11 +14,9 @@ namespace contourd::drivers::ft300 {
 
 namespace {
 
-using SteadyTime = std::chrono::steady_clock;
-
-SteadyTime::time_point after_s(double s) {
-  return SteadyTime::now() +
-         std::chrono::duration_cast<SteadyTime::duration>(std::chrono::duration<double>(s));
+/// A clock time as the steady time point RateMeter counts in (the same rate, another epoch).
+std::chrono::steady_clock::time_point meter_time(Clock::Duration t) {
+  return std::chrono::steady_clock::time_point(t);
 }
 
 std::string fmt2(double v) {
@@ -84,10 +81,13 @@ ForceReading to_table_frame(const ForceConfig& c,
 // ------------------------------------------------------------------------------------------
 
 struct Ft300Sensor::Impl : detail::SerialDevice {
+  /// What a transaction cut short by stop_thread() returns (its I/O loop ends without a fault).
+  static constexpr const char* kStopped = "stopped";
+
   explicit Impl(ForceConfig c)
-      : SerialDevice("ft300", c.serial, c.log),
+      : SerialDevice("ft300", c.serial, c.clock, c.log),
         cfg(std::move(c)),
-        clock(cfg.clock ? cfg.clock : &SteadyClock::instance()) {
+        clock(&link.clock()) {
     link.set_consumer([this](std::span<const std::uint8_t> in) { on_bytes(in); });
   }
 
@@ -109,7 +109,7 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
   std::uint64_t rx_bytes = 0;
   StreamParser stream;
   std::uint64_t seq = 0;
-  double last_sample_s = -1.0;
+  Clock::Duration last_sample{};  // the last sample's stamp (or the stream start)
   std::string saturation;  // set by a sample beyond the range
 
   std::atomic<std::uint64_t> samples{0}, crc_errors{0}, dropped{0}, mb_retries{0};
@@ -146,13 +146,13 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
                      (force ? " N" : " N*m");
       }
     }
-    r.t_s = to_seconds(clock->now());
+    last_sample = clock->now();
+    r.t_s = to_seconds(last_sample);
     r.seq = ++seq;
     r.ok = saturation.empty();
     latest.publish(r);
-    last_sample_s = r.t_s;
     samples.fetch_add(1, std::memory_order_relaxed);
-    rate.tick(SteadyTime::now());
+    rate.tick(meter_time(last_sample));
   }
 
   void on_bytes(std::span<const std::uint8_t> in) {
@@ -202,11 +202,12 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
                      const std::string& what) {
     std::string last = "no reply";
     for (int attempt = 0; attempt <= cfg.retries; ++attempt) {
+      if (link.aborted()) return kStopped;
       if (attempt > 0) mb_retries.fetch_add(1, std::memory_order_relaxed);
       link.poll();
       rx_mode = RxMode::kModbus;
       mb_len = 0;
-      const auto deadline = after_s(cfg.transaction_timeout_s);
+      const auto deadline = link.after_s(cfg.transaction_timeout_s);
       if (link.write(request, deadline)) return link_message();
       modbus::ReadReply rep;
       auto complete = [&] {
@@ -228,6 +229,7 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
       };
       link.run_until(deadline, complete);
       if (link.link_down()) return link_message();
+      if (link.aborted()) return kStopped;
       if (rep.status == modbus::ReplyStatus::kOk) {
         // Whatever followed the reply (stream frames after the start echo) is the stream's.
         const std::span<const std::uint8_t> rest(mb.data() + rep.frame_bytes,
@@ -262,30 +264,31 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
   /// Waits for `quiet_s` without a byte. Returns true if the line was quiet.
   bool quiet() {
     const std::uint64_t before = rx_bytes;
-    link.run_until(after_s(cfg.quiet_s), [&] { return rx_bytes != before; });
+    link.run_until(link.after_s(cfg.quiet_s), [&] { return rx_bytes != before; });
     return rx_bytes == before && !link.link_down();
   }
 
   /// Stops a stream (power-up or ours): 0xFF bursts until the line is quiet.
   std::string jam() {
     rx_mode = RxMode::kModbus;
-    const auto give_up = after_s(cfg.jam_timeout_s);
+    const auto give_up = link.after_s(cfg.jam_timeout_s);
     std::array<std::uint8_t, kStopBurstBytes> burst{};
     const auto len = build_stream_stop(burst);
     bool jammed = false;
     while (!quiet()) {
       if (link.link_down()) return link_message();
-      if (SteadyTime::now() > give_up) {
+      if (link.aborted()) return kStopped;
+      if (link.now() > give_up) {
         return "the sensor keeps sending after " + fmt2(cfg.jam_timeout_s) + " s of stop bursts";
       }
-      if (link.write(std::span(burst.data(), len), after_s(cfg.transaction_timeout_s)))
+      if (link.write(std::span(burst.data(), len), link.after_s(cfg.transaction_timeout_s)))
         return link_message();
       jammed = true;
       mb_len = 0;
     }
     if (link.link_down()) return link_message();
     if (jammed) log(kLogInfo, "stream stopped (0xFF bursts)");
-    std::this_thread::sleep_for(std::chrono::duration<double>(cfg.settle_s));
+    if (!sleep_s(cfg.settle_s)) return kStopped;
     link.poll();
     mb_len = 0;
     return {};
@@ -328,17 +331,16 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
     const auto len = build_stream_start(req);
     stream.clear();
     saturation.clear();
-    last_sample_s = to_seconds(clock->now());
+    last_sample = clock->now();
     return modbus(std::span(req.data(), len), modbus::kWriteMultipleRegisters, kRegStreamControl, 1,
                   {}, "stream start (register 410)");
   }
 
   std::string poll_once() {
     std::array<std::uint16_t, 6> regs{};
-    const auto t0 = SteadyTime::now();
+    const auto t0 = link.now();
     if (auto s = read_registers(kRegForceX, 6, regs); !s.empty()) return s;
-    poll_round_trip_s.store(std::chrono::duration<double>(SteadyTime::now() - t0).count(),
-                            std::memory_order_relaxed);
+    poll_round_trip_s.store(to_seconds(link.now() - t0), std::memory_order_relaxed);
     std::array<std::int16_t, 6> counts{};
     for (int i = 0; i < 6; ++i) counts[i] = static_cast<std::int16_t>(regs[i]);
     sample(counts);
@@ -353,7 +355,7 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
           std::string err = jam();
           if (err.empty()) err = identify();
           if (err.empty() && cfg.mode == AcquisitionMode::kStream) err = start_stream();
-          if (err.empty()) last_sample_s = to_seconds(clock->now());
+          if (err.empty()) last_sample = clock->now();
           return err;
         },
         "reconnected");
@@ -362,20 +364,25 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
   void run() {
     const double period_s =
         cfg.mode == AcquisitionMode::kStream ? 1.0 / cfg.stream_rate_hz : cfg.poll_period_s;
-    const double stale_s = cfg.stale_periods * period_s;
-    auto next = SteadyTime::now();
+    const auto stale = from_seconds(cfg.stale_periods * period_s);
+    const auto period = from_seconds(period_s);
+    auto next = link.now();
     while (!stop) {
       if (link.link_down()) {
         if (!reconnect()) return;
-        next = SteadyTime::now();
+        next = link.now();
         continue;
       }
       if (cfg.mode == AcquisitionMode::kStream) {
-        link.run_until(after_s(period_s / 2), [&] { return stop.load() || !saturation.empty(); });
+        // The stream is checked every half period; bytes are taken in while waiting.
+        link.run_until(link.after_s(period_s / 2),
+                       [&] { return stop.load() || !saturation.empty(); });
+        if (stop) return;
         if (link.link_down()) continue;
-        const double age_s = to_seconds(clock->now()) - last_sample_s;
-        if (age_s > stale_s) {
-          fault("stale: no stream frame for " + std::to_string(static_cast<long>(age_s * 1e3)) +
+        const auto age = clock->now() - last_sample;
+        if (age > stale) {
+          const auto age_ms = std::chrono::duration_cast<std::chrono::milliseconds>(age).count();
+          fault("stale: no stream frame for " + std::to_string(age_ms) +
                 " ms (" + std::to_string(cfg.stale_periods) + " periods at " +
                 fmt2(cfg.stream_rate_hz) + " Hz; " + std::to_string(stream.crc_errors()) +
                 " CRC errors, " + std::to_string(stream.dropped_bytes()) + " bytes dropped)");
@@ -383,15 +390,15 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
         }
       } else {
         if (auto s = poll_once(); !s.empty()) {
+          if (stop) return;
           if (link.link_down()) continue;
           fault(s);
           return;
         }
-        next += std::chrono::duration_cast<SteadyTime::duration>(
-            std::chrono::duration<double>(period_s));
-        const auto now = SteadyTime::now();
-        if (next < now) next = now;
-        std::this_thread::sleep_until(next);
+        // One poll per period on absolute times; after an overrun, start again from now.
+        next += period;
+        if (next < link.now()) next = link.now();
+        if (!link.sleep_until(next)) return;
       }
       if (!saturation.empty()) {
         fault(saturation, ForceFault::kSaturated);
@@ -425,9 +432,9 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
         return std::make_error_code(std::errc::io_error);
       }
     }
-    last_sample_s = to_seconds(clock->now());
+    last_sample = clock->now();
     saturation.clear();
-    rate.restart(SteadyTime::now());
+    rate.restart(meter_time(clock->now()));
     set_error({});
     return {};
   }
