@@ -3,14 +3,20 @@
 // reconnect after a hang-up, and the achieved cycle rate.
 #include <gtest/gtest.h>
 
+#include <atomic>
 #include <cmath>
+#include <future>
+#include <mutex>
 #include <numbers>
 #include <thread>
 
 #include "contourd/drivers/dynamixel/arm_driver.hpp"
+#include "contourd/drivers/dynamixel/protocol.hpp"
 #include "contourd/drivers/hardware_backend.hpp"
+#include "contourd/drivers/manual_clock.hpp"
 #include "contourd/tracker/kinematics.hpp"
 #include "emulated_cell.hpp"
+#include "pty_peer.hpp"
 
 namespace dxl = contourd::drivers::dynamixel;
 using contourd::drivers::DeviceState;
@@ -197,19 +203,6 @@ TEST_F(DynamixelDriver, HoldsTheLastMeasuredPositionWhenTheCommandsStop) {
   // A fresh command is followed again.
   drive_until(cmd, 0, cmd.position_rad[0]);
   EXPECT_NEAR(measure().position_rad[0], cmd.position_rad[0], 1.5 * kCountRad);
-}
-
-TEST_F(DynamixelDriver, ReportsAnOverloadWithTheServoIdAndRecoversByReboot) {
-  bring_up();
-  cell.emu->apply_fault("servo-error=3:overload");
-  ASSERT_TRUE(faults_with("servo 3 (joint 3): hardware error: overload")) << arm->last_error();
-  JointState s;
-  EXPECT_FALSE(arm->read(s));
-  EXPECT_FALSE(arm->write(command_from(js)));
-  ASSERT_FALSE(arm->reset()) << arm->last_error();
-  EXPECT_EQ(arm->state(), DeviceState::kActive);
-  EXPECT_EQ(cell.emu->stats().reboots, 1u);  // only the faulted servo
-  EXPECT_TRUE(wait_until([&] { return arm->read(s); }, 1.0));
 }
 
 TEST_F(DynamixelDriver, NamesEveryHardwareErrorBit) {
@@ -411,4 +404,334 @@ TEST(HardwareBackend, RunsBothSerialDriversOnTheEmulatedCell) {
     EXPECT_FALSE(d->cleanup());
     EXPECT_EQ(d->state(), DeviceState::kUnconfigured);
   }
+}
+
+// ---- On manual time: the chain played by the test -------------------------------------------
+// The driver runs on a ManualClock; a servo chain played here (XM430 e-manual, Protocol 2.0
+// instructions PING 0x01, READ 0x02, WRITE 0x03, REBOOT 0x08, SYNC READ 0x82, SYNC WRITE 0x83)
+// answers every instruction on its own thread, a Sync Read kReplyDelay after the request. The
+// test moves the clock only while the driver sleeps to its next cycle or waits for a reply that
+// will not come, so cycle times, stamps, timeouts and waits are exact.
+
+namespace {
+
+using contourd::drivers::from_seconds;
+using contourd::drivers::ManualClock;
+using contourd::drivers::to_seconds;
+using contourd::testing::driver_waits;
+using contourd::testing::eventually;
+using contourd::testing::PtyPeer;
+using std::chrono::microseconds;
+using std::chrono::milliseconds;
+using std::chrono::nanoseconds;
+
+constexpr auto kReplyDelay = microseconds(300);  // Sync Read request to the last status
+constexpr auto kCycle = milliseconds(1);         // ArmConfig's cycle_period_s
+
+class TestChain {
+ public:
+  struct Servo {
+    std::uint8_t id = 1;
+    std::int32_t position_counts = 2048;
+    std::uint8_t error = 0;           // ERR byte of its status packets
+    std::uint8_t hardware_error = 0;  // Hardware Error Status (70)
+    bool silent = false;
+    std::int32_t goal_counts = 0;  // the last Sync Write
+  };
+
+  TestChain(PtyPeer& pty, ManualClock& clock, std::vector<Servo> servos)
+      : pty_(pty), clock_(clock), servos_(std::move(servos)), thread_([this] { run(); }) {}
+  ~TestChain() {
+    done_ = true;
+    thread_.join();
+  }
+
+  template <typename F>
+  auto with(F f) {
+    std::lock_guard l(mutex_);
+    return f(servos_);
+  }
+  /// Instructions `inst` received (for servo `id`, or any).
+  int received(std::uint8_t inst, int id = -1) const {
+    std::lock_guard l(mutex_);
+    int n = 0;
+    for (const auto& [i, to] : log_) n += i == inst && (id < 0 || to == id);
+    return n;
+  }
+  /// Sync Reads answered (the replies written to the line).
+  int sync_reads_answered() const { return sync_reads_answered_.load(); }
+
+ private:
+  void run() {
+    dxl::PacketParser parser(dxl::PacketParser::Mode::kInstruction);
+    while (!done_) {
+      auto in = pty_.read_some(0.005);
+      std::span<const std::uint8_t> rest(in);
+      while (!rest.empty()) {
+        rest = rest.subspan(parser.feed(rest));
+        dxl::Packet p;
+        while (parser.next(p)) answer(p);
+      }
+    }
+  }
+
+  Servo* servo(std::uint8_t id) {
+    for (auto& s : servos_) {
+      if (s.id == id) return &s;
+    }
+    return nullptr;
+  }
+
+  void status(std::vector<std::uint8_t>& out, const Servo& s, std::vector<std::uint8_t> data) {
+    std::array<std::uint8_t, dxl::kMaxPacketBytes> pkt{};
+    const auto n = dxl::build_status(s.id, s.error, data, pkt);
+    out.insert(out.end(), pkt.begin(), pkt.begin() + static_cast<std::ptrdiff_t>(n));
+  }
+
+  static void put_le(std::vector<std::uint8_t>& d, std::size_t at, std::int32_t v) {
+    for (int k = 0; k < 4; ++k) d[at + k] = static_cast<std::uint8_t>(v >> (8 * k));
+  }
+
+  void answer(const dxl::Packet& p) {
+    std::vector<std::uint8_t> out;
+    const auto u16 = [&](std::size_t at) {
+      return static_cast<std::uint16_t>(p.params[at] | (p.params[at + 1] << 8));
+    };
+    bool sync_read = false;
+    {
+      std::lock_guard l(mutex_);
+      log_.emplace_back(p.instruction, p.id);
+      Servo* s = servo(p.id);
+      switch (p.instruction) {
+        case 0x01:  // PING: model number 1020 (0x03FC), firmware 46
+          if (s && !s->silent) status(out, *s, {0xFC, 0x03, 46});
+          break;
+        case 0x02: {  // READ address, length
+          if (!s || s->silent) break;
+          std::vector<std::uint8_t> d(u16(2), 0);
+          if (u16(0) == 70 && !d.empty()) d[0] = s->hardware_error;
+          status(out, *s, d);
+          break;
+        }
+        case 0x03:  // WRITE
+          if (s && !s->silent) status(out, *s, {});
+          break;
+        case 0x08:  // REBOOT clears the shutdown
+          if (s && !s->silent) {
+            s->error = 0;
+            s->hardware_error = 0;
+            status(out, *s, {});
+          }
+          break;
+        case 0x82: {  // SYNC READ address, length, IDs
+          sync_read = true;
+          const std::uint16_t address = u16(0), length = u16(2);
+          for (std::size_t k = 4; k < p.params.size(); ++k) {
+            Servo* t = servo(p.params[k]);
+            if (!t || t->silent) continue;
+            std::vector<std::uint8_t> d(length, 0);
+            // 126: current (2), velocity (4), position (4); 132: position (4).
+            if (address == 126 && length == 10) put_le(d, 6, t->position_counts);
+            if (address == 132 && length == 4) put_le(d, 0, t->position_counts);
+            status(out, *t, d);
+          }
+          break;
+        }
+        case 0x83: {  // SYNC WRITE address, length, then ID + data per servo
+          const std::uint16_t length = u16(2);
+          for (std::size_t k = 4; k + length < p.params.size() + 1; k += 1 + length) {
+            if (Servo* t = servo(p.params[k]); t && length == 4) {
+              t->goal_counts = static_cast<std::int32_t>(
+                  p.params[k + 1] | (p.params[k + 2] << 8) | (p.params[k + 3] << 16) |
+                  (static_cast<std::uint32_t>(p.params[k + 4]) << 24));
+            }
+          }
+          break;
+        }
+        default:
+          break;
+      }
+    }
+    if (sync_read) clock_.advance(kReplyDelay);
+    if (!out.empty()) pty_.write(out);
+    if (sync_read) ++sync_reads_answered_;
+  }
+
+  PtyPeer& pty_;
+  ManualClock& clock_;
+  mutable std::mutex mutex_;
+  std::vector<Servo> servos_;
+  std::vector<std::pair<std::uint8_t, std::uint8_t>> log_;
+  std::atomic<int> sync_reads_answered_{0};
+  std::atomic<bool> done_{false};
+  std::thread thread_;
+};
+
+class DynamixelOnManualTime : public ::testing::Test {
+ protected:
+  DynamixelOnManualTime() : chain(pty, clock, {{1, 2048}, {2, 3000}}) {}
+
+  dxl::ArmConfig config() {
+    dxl::ArmConfig c;
+    c.serial.path = pty.path();
+    c.serial.baud = 1'000'000;
+    for (std::uint8_t id : {1, 2}) {
+      dxl::JointConfig j;
+      j.id = id;
+      c.joints.push_back(j);
+    }
+    c.clock = &clock;
+    c.log = log.sink();
+    return c;
+  }
+  void bring_up(const dxl::ArmConfig& c) {
+    arm = std::make_unique<dxl::DynamixelArm>(c);
+    ASSERT_FALSE(arm->configure()) << arm->last_error();
+    ASSERT_FALSE(arm->activate()) << arm->last_error();
+    ASSERT_TRUE(at_rest(0));
+  }
+  /// The cycle after `cycles_before` is done: measured, published, asleep to the next one.
+  bool at_rest(std::uint64_t cycles_before) {
+    return eventually([&] { return arm->stats().cycles > cycles_before; }) &&
+           driver_waits(clock);
+  }
+  /// Moves the clock on to the next cycle and waits for that cycle to be done.
+  void next_cycle() {
+    const auto before = arm->stats().cycles;
+    clock.advance(kCycle - kReplyDelay);
+    ASSERT_TRUE(at_rest(before)) << arm->last_error();
+  }
+  static JointCommand command_from(const JointState& s) {
+    JointCommand c;
+    c.count = s.count;
+    c.position_rad = s.position_rad;
+    return c;
+  }
+  bool faults_with(const std::string& text) {
+    return eventually([&] {
+      return arm->state() == DeviceState::kFault &&
+             arm->last_error().find(text) != std::string::npos;
+    });
+  }
+
+  ManualClock clock;
+  PtyPeer pty;
+  TestChain chain;
+  LogLines log;
+  std::unique_ptr<dxl::DynamixelArm> arm;
+  JointState js;
+};
+
+}  // namespace
+
+TEST_F(DynamixelOnManualTime, CyclesOnThePeriodWithExactStampsAndRoundTrips) {
+  bring_up(config());
+  // Bring-up's Sync Read took kReplyDelay; the first cycle starts there and reads at 2x.
+  ASSERT_TRUE(arm->read(js));
+  EXPECT_DOUBLE_EQ(js.t_s, to_seconds(2 * kReplyDelay));
+  EXPECT_NEAR(js.position_rad[1], (3000 - 2048) * kCountRad, 1e-12);
+  constexpr int kCycles = 200;
+  for (int k = 1; k <= kCycles; ++k) {
+    next_cycle();
+    ASSERT_TRUE(arm->read(js));
+    // One cycle per period on absolute times: cycle k starts at kReplyDelay + k periods.
+    ASSERT_DOUBLE_EQ(js.t_s, to_seconds(2 * kReplyDelay + k * kCycle)) << "cycle " << k;
+  }
+  const auto st = arm->stats();
+  EXPECT_EQ(st.cycles, static_cast<std::uint64_t>(kCycles + 1));
+  EXPECT_EQ(st.retries, 0U);
+  EXPECT_DOUBLE_EQ(st.round_trip_s, to_seconds(kReplyDelay));
+  EXPECT_DOUBLE_EQ(st.max_round_trip_s, to_seconds(kReplyDelay));
+  EXPECT_NEAR(st.mean_round_trip_s, to_seconds(kReplyDelay), 1e-15);  // a sum of doubles
+  // Bring-up's Sync Read and Sync Write, then one of each per cycle: nothing in between.
+  EXPECT_EQ(chain.received(0x82), kCycles + 2);
+  EXPECT_EQ(chain.received(0x83), kCycles + 2);
+}
+
+TEST_F(DynamixelOnManualTime, HoldsTheMeasuredPositionExactlyAfterTheStaleCommandTimeout) {
+  bring_up(config());
+  ASSERT_TRUE(arm->read(js));
+  JointCommand cmd = command_from(js);
+  cmd.position_rad[0] += 100 * kCountRad;
+  ASSERT_TRUE(arm->write(cmd));  // at the clock's present time, between two cycles
+  const auto written = clock.now();
+  const auto stale = from_seconds(dxl::ArmConfig{}.stale_command_timeout_s);
+  int commanded = 0;
+  while (clock.now() + kCycle - kReplyDelay - written <= stale) {
+    next_cycle();
+    ++commanded;
+    ASSERT_EQ(chain.with([](auto& s) { return s[0].goal_counts; }), 2048 + 100)
+        << "cycle " << commanded << " after the command";
+  }
+  EXPECT_EQ(commanded, 50);  // cycles at 1, 2, ..., 50 ms after the command
+  EXPECT_EQ(arm->stats().stale_holds, 0U);
+  next_cycle();  // 51 ms: older than the 50 ms timeout
+  EXPECT_EQ(chain.with([](auto& s) { return s[0].goal_counts; }), 2048)
+      << "holds the measured position";
+  EXPECT_EQ(arm->stats().stale_holds, 1U);
+  EXPECT_TRUE(log.contains("no command for 50.000000 ms: holding the last measured position"))
+      << log.all();
+}
+
+TEST_F(DynamixelOnManualTime, ReportsAnOverloadWithTheServoIdAndRecoversByReboot) {
+  auto c = config();
+  bring_up(c);
+  for (int k = 0; k < 3; ++k) next_cycle();
+  // Servo 2 shuts down for an overload (Hardware Error Status bit 5) and sets the alert bit.
+  chain.with([](auto& s) {
+    s[1].error = 0x80;
+    s[1].hardware_error = 0x20;
+  });
+  clock.advance(kCycle - kReplyDelay);
+  // The cycle that saw the alert reads servo 2's Hardware Error Status and faults at once.
+  ASSERT_TRUE(faults_with("hardware error")) << arm->last_error();
+  EXPECT_EQ(arm->last_error(), "servo 2 (joint 2): hardware error: overload");
+  EXPECT_EQ(chain.received(0x02, 2), 1);
+  EXPECT_EQ(chain.received(0x02, 1), 0);
+  JointState s;
+  EXPECT_FALSE(arm->read(s));
+  EXPECT_FALSE(arm->write(command_from(js)));
+  const int pings = chain.received(0x01);
+  const auto cycles = arm->stats().cycles;
+  // reset(): REBOOT to servo 2 only, the reboot wait on the clock, then ping and bring-up.
+  auto reset = std::async(std::launch::async, [&] { return arm->reset(); });
+  // Logged once the REBOOT's reply is in; the driver's next wait is the reboot wait.
+  ASSERT_TRUE(eventually([&] { return log.contains("reboot sent to servo 2 (joint 2)"); }));
+  ASSERT_TRUE(driver_waits(clock));
+  clock.advance(from_seconds(c.reboot_wait_s) - nanoseconds(1));
+  EXPECT_EQ(chain.received(0x01), pings) << "pinged before the reboot wait was over";
+  EXPECT_EQ(reset.wait_for(std::chrono::seconds(0)), std::future_status::timeout);
+  clock.advance(nanoseconds(1));
+  ASSERT_FALSE(reset.get()) << arm->last_error();
+  EXPECT_EQ(arm->state(), DeviceState::kActive);
+  EXPECT_EQ(chain.received(0x08, 2), 1);
+  EXPECT_EQ(chain.received(0x08), 1) << "only the faulted servo is rebooted";
+  EXPECT_EQ(chain.received(0x01), pings + 2);
+  ASSERT_TRUE(at_rest(cycles));
+  EXPECT_TRUE(arm->read(s));
+}
+
+TEST_F(DynamixelOnManualTime, ReportsALostServoAfterExactlyThreeTimeouts) {
+  auto c = config();
+  bring_up(c);
+  next_cycle();
+  chain.with([](auto& s) { s[1].silent = true; });
+  const auto timeout = from_seconds(c.transaction_timeout_s);
+  int answered = chain.sync_reads_answered();
+  clock.advance(kCycle - kReplyDelay);  // the next cycle: servo 2 does not answer
+  for (int attempt = 1; attempt <= c.retries + 1; ++attempt) {
+    ASSERT_TRUE(eventually([&] { return chain.sync_reads_answered() == answered + 1; }));
+    ++answered;
+    // Servo 1's status taken in, the driver waits for servo 2 until the timeout.
+    ASSERT_TRUE(eventually([&] { return pty.unread() == 0; }));
+    ASSERT_TRUE(driver_waits(clock));
+    clock.advance(timeout - kReplyDelay - nanoseconds(1));
+    EXPECT_EQ(arm->state(), DeviceState::kActive) << "attempt " << attempt << " ended early";
+    EXPECT_EQ(chain.received(0x82), answered) << "attempt " << attempt << " retried early";
+    clock.advance(nanoseconds(1));
+  }
+  ASSERT_TRUE(faults_with("lost")) << arm->last_error();
+  EXPECT_EQ(arm->last_error(), "servo 2 (joint 2): lost: no status after 3 tries (sync read)");
+  EXPECT_EQ(arm->stats().retries, 2U);
+  EXPECT_EQ(chain.received(0x82), answered);
 }

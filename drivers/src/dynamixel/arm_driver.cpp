@@ -125,7 +125,7 @@ struct DynamixelArm::Impl : detail::SerialDevice {
   /// A command as the tracker wrote it, stamped on the driver's clock.
   struct TimedCommand {
     JointCommand cmd;
-    double t_s = 0.0;
+    Clock::Duration t{};
   };
 
   /// Why a transaction failed (kStopped: stop_thread() cut its wait short).
@@ -145,7 +145,7 @@ struct DynamixelArm::Impl : detail::SerialDevice {
   rt::TripleBuffer<JointState> measured;
   rt::TripleBuffer<TimedCommand> commanded;
   JointState tracker_view;  // tracker thread only
-  std::atomic<double> active_since_s{0.0};
+  std::atomic<Clock::Duration> active_since{};
 
   // I/O thread.
   std::array<std::int32_t, kMaxJoints> goal_counts{};
@@ -362,7 +362,7 @@ struct DynamixelArm::Impl : detail::SerialDevice {
     if (auto s = write_all(xm430::kTorqueEnable, 1, "torque on"); !s.empty()) return s;
     holding = true;
     have_command = false;
-    active_since_s = to_seconds(clock->now());
+    active_since = clock->now();
     publish_measurement();
     return {};
   }
@@ -448,10 +448,10 @@ struct DynamixelArm::Impl : detail::SerialDevice {
     TimedCommand c;
     if (commanded.take(c)) {
       latest = c;
-      have_command = latest.t_s >= active_since_s.load();
+      have_command = latest.t >= active_since.load();
     }
     const bool fresh =
-        have_command && to_seconds(clock->now()) - latest.t_s <= cfg.stale_command_timeout_s;
+        have_command && clock->now() - latest.t <= from_seconds(cfg.stale_command_timeout_s);
     if (fresh) {
       holding = false;
       for (std::size_t j = 0; j < n; ++j) {
@@ -624,7 +624,7 @@ bool DynamixelArm::write(const JointCommand& cmd) noexcept {
   for (std::size_t j = 0; j < d.n; ++j) {
     if (!std::isfinite(cmd.position_rad[j])) return false;
   }
-  d.commanded.publish(Impl::TimedCommand{cmd, to_seconds(d.clock->now())});
+  d.commanded.publish(Impl::TimedCommand{cmd, d.clock->now()});
   return true;
 }
 
