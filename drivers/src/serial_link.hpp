@@ -114,7 +114,8 @@ class SerialLink {
   /// Waits until `deadline`, taking in received bytes meanwhile (whether the link is up or
   /// not). Returns true at the deadline, false when abort_waits() cut it short.
   bool sleep_until(Duration deadline) {
-    wait(deadline, [] { return false; }, Ends::kOnAbort);
+    wait(
+        deadline, [] { return false; }, Ends::kOnAbort);
     return !aborting_.load();
   }
 

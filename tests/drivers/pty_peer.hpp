@@ -5,8 +5,8 @@
 // timeouts here only bound a failing test; no assertion depends on them.
 #include <fcntl.h>
 #include <poll.h>
-#include <sys/ioctl.h>
 #include <pty.h>
+#include <sys/ioctl.h>
 #include <termios.h>
 #include <unistd.h>
 
@@ -108,8 +108,8 @@ inline bool eventually(const std::function<bool()>& pred, double timeout_s = 2.0
 
 /// Blocks until the driver waits on `clock` (it has armed its next deadline and acted on all it
 /// was given), or `also()` holds (it stopped waiting: a fault). False after 2 s of wall time.
-inline bool driver_waits(const drivers::ManualClock& clock,
-                         const std::function<bool()>& also = [] { return false; }) {
+inline bool driver_waits(
+    const drivers::ManualClock& clock, const std::function<bool()>& also = [] { return false; }) {
   return eventually([&] { return clock.waiting() >= 1 || also(); });
 }
 

@@ -592,8 +592,7 @@ class DynamixelOnManualTime : public ::testing::Test {
   }
   /// The cycle after `cycles_before` is done: measured, published, asleep to the next one.
   bool at_rest(std::uint64_t cycles_before) {
-    return eventually([&] { return arm->stats().cycles > cycles_before; }) &&
-           driver_waits(clock);
+    return eventually([&] { return arm->stats().cycles > cycles_before; }) && driver_waits(clock);
   }
   /// Moves the clock on to the next cycle and waits for that cycle to be done.
   void next_cycle() {

@@ -85,9 +85,7 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
   static constexpr const char* kStopped = "stopped";
 
   explicit Impl(ForceConfig c)
-      : SerialDevice("ft300", c.serial, c.clock, c.log),
-        cfg(std::move(c)),
-        clock(&link.clock()) {
+      : SerialDevice("ft300", c.serial, c.clock, c.log), cfg(std::move(c)), clock(&link.clock()) {
     link.set_consumer([this](std::span<const std::uint8_t> in) { on_bytes(in); });
   }
 
@@ -110,7 +108,7 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
   StreamParser stream;
   std::uint64_t seq = 0;
   Clock::Duration last_sample{};  // the last sample's stamp (or the stream start)
-  std::string saturation;  // set by a sample beyond the range
+  std::string saturation;         // set by a sample beyond the range
 
   std::atomic<std::uint64_t> samples{0}, crc_errors{0}, dropped{0}, mb_retries{0};
   std::atomic<double> poll_round_trip_s{0.0};
@@ -382,10 +380,10 @@ struct Ft300Sensor::Impl : detail::SerialDevice {
         const auto age = clock->now() - last_sample;
         if (age > stale) {
           const auto age_ms = std::chrono::duration_cast<std::chrono::milliseconds>(age).count();
-          fault("stale: no stream frame for " + std::to_string(age_ms) +
-                " ms (" + std::to_string(cfg.stale_periods) + " periods at " +
-                fmt2(cfg.stream_rate_hz) + " Hz; " + std::to_string(stream.crc_errors()) +
-                " CRC errors, " + std::to_string(stream.dropped_bytes()) + " bytes dropped)");
+          fault("stale: no stream frame for " + std::to_string(age_ms) + " ms (" +
+                std::to_string(cfg.stale_periods) + " periods at " + fmt2(cfg.stream_rate_hz) +
+                " Hz; " + std::to_string(stream.crc_errors()) + " CRC errors, " +
+                std::to_string(stream.dropped_bytes()) + " bytes dropped)");
           return;
         }
       } else {

@@ -76,7 +76,8 @@ struct ArmConfig {
   double reboot_wait_s = 0.6;
   /// Torque off on cleanup() (the arm goes limp).
   bool torque_off_on_cleanup = true;
-  /// The clock samples are stamped with (the backend's); nullptr: SteadyClock::instance().
+  /// The clock samples are stamped with (the backend's) and every wait (timeouts, the cycle
+  /// period, back-off, the reboot wait) runs on; nullptr: SteadyClock::instance().
   const Clock* clock = nullptr;
   /// Log lines (state changes, reconnects, faults). May be empty.
   LogSink log;

@@ -64,7 +64,8 @@ struct ForceConfig {
   /// Reconnect back-off after a hang-up, s.
   double reconnect_initial_s = 0.05;
   double reconnect_max_s = 2.0;
-  /// The clock samples are stamped with; nullptr: SteadyClock::instance().
+  /// The clock samples are stamped with and every wait (timeouts, periods, back-off, settle)
+  /// runs on; nullptr: SteadyClock::instance().
   const Clock* clock = nullptr;
   LogSink log;
 };
