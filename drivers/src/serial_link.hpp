@@ -157,6 +157,9 @@ class SerialLink {
     auto work = boost::asio::make_work_guard(io_);
     io_.restart();
     while (!done() && !timer_expired_ && !over()) io_.run_one();
+    // At the deadline, what had arrived by then still counts: the read completion may be
+    // queued behind the expiry (a ManualClock's expiry is posted from the advancing thread).
+    if (timer_expired_ && !done() && !over()) io_.poll();
     const bool ok = done();
     if (timer_pending_) {
       timer_.cancel();

@@ -6,7 +6,6 @@
 #include <fcntl.h>
 #include <poll.h>
 #include <pty.h>
-#include <sys/ioctl.h>
 #include <termios.h>
 #include <unistd.h>
 
@@ -46,13 +45,6 @@ class PtyPeer {
   PtyPeer& operator=(const PtyPeer&) = delete;
 
   [[nodiscard]] const std::string& path() const { return path_; }
-  /// Bytes written to the driver that it has not read yet (the slave's input queue).
-  [[nodiscard]] int unread() const {
-    int n = 0;
-    ::ioctl(slave_, FIONREAD, &n);
-    return n;
-  }
-
   /// Up to `n` bytes, waiting at most `timeout_s` for them (fewer on a timeout).
   std::vector<std::uint8_t> read(std::size_t n, double timeout_s = 2.0) {
     std::vector<std::uint8_t> out;

@@ -711,7 +711,10 @@ TEST_F(DynamixelOnManualTime, ReportsAnOverloadWithTheServoIdAndRecoversByReboot
 }
 
 TEST_F(DynamixelOnManualTime, ReportsALostServoAfterExactlyThreeTimeouts) {
+  // One joint, servo 2: the driver waits for no other status, so nothing here depends on when
+  // the pty hands a reply over (the chain's wording with answering servos: DynamixelDriver).
   auto c = config();
+  c.joints.erase(c.joints.begin());
   bring_up(c);
   next_cycle();
   chain.with([](auto& s) { s[1].silent = true; });
@@ -721,8 +724,6 @@ TEST_F(DynamixelOnManualTime, ReportsALostServoAfterExactlyThreeTimeouts) {
   for (int attempt = 1; attempt <= c.retries + 1; ++attempt) {
     ASSERT_TRUE(eventually([&] { return chain.sync_reads_answered() == answered + 1; }));
     ++answered;
-    // Servo 1's status taken in, the driver waits for servo 2 until the timeout.
-    ASSERT_TRUE(eventually([&] { return pty.unread() == 0; }));
     ASSERT_TRUE(driver_waits(clock));
     clock.advance(timeout - kReplyDelay - nanoseconds(1));
     EXPECT_EQ(arm->state(), DeviceState::kActive) << "attempt " << attempt << " ended early";
@@ -730,7 +731,7 @@ TEST_F(DynamixelOnManualTime, ReportsALostServoAfterExactlyThreeTimeouts) {
     clock.advance(nanoseconds(1));
   }
   ASSERT_TRUE(faults_with("lost")) << arm->last_error();
-  EXPECT_EQ(arm->last_error(), "servo 2 (joint 2): lost: no status after 3 tries (sync read)");
+  EXPECT_EQ(arm->last_error(), "servo 2 (joint 1): lost: no status after 3 tries (sync read)");
   EXPECT_EQ(arm->stats().retries, 2U);
   EXPECT_EQ(chain.received(0x82), answered);
 }
