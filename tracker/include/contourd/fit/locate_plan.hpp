@@ -1,0 +1,71 @@
+#pragma once
+/// @file
+/// The touch plan and stopping rule of locating a placed part against a stored reference
+/// outline: which touches to make, when the pose is known well enough, and the verdict. Pure
+/// (no time, no tracker); the caller makes each touch and hands the result back.
+
+#include <cstddef>
+#include <numbers>
+#include <optional>
+#include <vector>
+
+#include "contourd/fit/outline.hpp"
+#include "contourd/fit/rigid_fit.hpp"
+
+namespace contourd::fit {
+
+struct PlannedTouch {
+  Vec2 start_m;         ///< tip-centre start (outside the part, standoff from the expected contact)
+  Vec2 direction;       ///< unit, into the part (minus the expected outward normal)
+  double travel_max_m;  ///< standoff + search distance beyond the expected contact
+  Vec2 expected_m;      ///< where the contact is expected (on the moved reference)
+  double s_m;           ///< arc length on the reference
+};
+
+struct LocateOptions {
+  int touches_max = 8;
+  double sigma_xy_max_m = 3e-5;  ///< stop when sigma x, y are below ...
+  double sigma_theta_max_rad = 0.03 * std::numbers::pi / 180.0;  ///< ... and sigma theta below
+  double min_gain = 0.1;         ///< stop when another touch reduces sigma by less than a tenth
+  double residual_max_m = 3e-4;  ///< above: not this part (refused)
+  double standoff_m = 0.008;     ///< start this far outside the expected contact
+  double search_m = 0.030;       ///< travel beyond the expected contact before a miss
+  double tip_radius_m = 0.002;   ///< the tip cannot reach into concave corners tighter than it
+  Pose2 near;                    ///< expected pose (default identity)
+  double near_sigma_xy_m = 0.030, near_sigma_theta_rad = 0.35;  ///< how rough the placement is
+  double measurement_sigma_m = 2e-5;
+};
+
+struct LocateResult {
+  enum class Verdict { kLocated, kNotThisPart, kMissed, kTooFewTouches };
+  Verdict verdict = Verdict::kTooFewTouches;
+  FitResult fit;  ///< pose, sigma, determined, residuals of all touches
+  /// Equally good poses (a symmetric outline), nearest first; the pose taken is not among them.
+  std::vector<Pose2> alternatives;
+  std::size_t worst_touch = 0;  ///< for the refusal message
+};
+
+/// The touch plan and the stopping rule; pure (no time, no tracker).
+class LocatePlanner {
+ public:
+  /// @throws std::invalid_argument naming a bad option (touches_max < 3, a non-positive
+  /// distance or sigma).
+  LocatePlanner(Outline reference, const LocateOptions& options);
+  /// The next touch to make, or nullopt when done (then result() holds the verdict).
+  std::optional<PlannedTouch> next();
+  /// The result of the touch next() asked for: found + contact point (m), or a miss.
+  void add(bool found, Vec2 contact_m);
+  [[nodiscard]] const LocateResult& result() const;
+  [[nodiscard]] const std::vector<Vec2>& contacts() const;
+
+ private:
+  Outline reference_;
+  LocateOptions options_;
+  LocateResult result_;
+  std::vector<Vec2> contacts_;
+  std::vector<double> contact_s_m_;
+  std::optional<PlannedTouch> pending_;
+  bool done_ = false;
+};
+
+}  // namespace contourd::fit
