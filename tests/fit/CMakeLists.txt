@@ -1,2 +1,7 @@
 # contourd::fit on synthetic outlines with known answers.
-contourd_add_test(fit_test SOURCES test_outline.cpp LIBS contourd::fit)
+contourd_add_test(fit_test
+  SOURCES
+    test_outline.cpp
+    test_rigid_fit.cpp
+    test_locate_plan.cpp
+  LIBS contourd::fit)

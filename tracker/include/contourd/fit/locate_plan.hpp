@@ -4,9 +4,11 @@
 /// outline: which touches to make, when the pose is known well enough, and the verdict. Pure
 /// (no time, no tracker); the caller makes each touch and hands the result back.
 
+#include <array>
 #include <cstddef>
 #include <numbers>
 #include <optional>
+#include <utility>
 #include <vector>
 
 #include "contourd/fit/outline.hpp"
@@ -59,12 +61,40 @@ class LocatePlanner {
   [[nodiscard]] const std::vector<Vec2>& contacts() const;
 
  private:
+  struct Candidate {
+    double s_m;
+    Vec2 p_m;            // on the reference
+    Vec2 n_out;          // outward normal there (over a short chord)
+    Vec2 tangent;        // along the points' order
+    double clearance_m;  // arc length to the nearest corner
+    bool usable;         // the tip can come from far out along the normal and touch it cleanly
+  };
+  void build_candidates();
+  void detect_symmetry();
+  void update_estimate();
+  void finish();
+  // The best next candidate and the largest normalised sigma predicted after touching it.
+  [[nodiscard]] std::optional<std::pair<std::size_t, double>> choose() const;
+  [[nodiscard]] FitResult global_search() const;
+  [[nodiscard]] double search_cost(const FitResult& f) const;
+
   Outline reference_;
   LocateOptions options_;
+  std::array<bool, 3> free_{true, true, true};
+  int free_count_ = 3;
+  int symmetry_k_ = 0;  // 0: none; k: the outline repeats after 360/k degrees about its centroid
+  std::vector<Candidate> candidates_;
+  std::vector<double> excluded_s_m_;  // where a touch missed
   LocateResult result_;
   std::vector<Vec2> contacts_;
+  std::vector<PlannedTouch> made_;  // the touch of each contact
   std::vector<double> contact_s_m_;
+  Pose2 estimate_;
+  bool have_fit_ = false;
+  int touches_ = 0;
+  int misses_ = 0;
   std::optional<PlannedTouch> pending_;
+  std::optional<std::size_t> pending_candidate_;
   bool done_ = false;
 };
 
