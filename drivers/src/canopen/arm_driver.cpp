@@ -3,12 +3,13 @@
 #include <algorithm>
 #include <array>
 #include <atomic>
+#include <boost/asio/executor_work_guard.hpp>
+#include <boost/asio/io_context.hpp>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <mutex>
 #include <stdexcept>
-#include <thread>
 
 #include "contourd/drivers/bytes.hpp"
 #include "contourd/drivers/can/can_channel.hpp"
@@ -19,6 +20,7 @@
 #include "contourd/drivers/canopen/sdo.hpp"
 #include "contourd/drivers/lifecycle_device.hpp"
 #include "contourd/drivers/meters.hpp"
+#include "contourd/drivers/timer.hpp"
 #include "contourd/rt/triple_buffer.hpp"
 
 namespace contourd::drivers::canopen {
@@ -147,6 +149,9 @@ struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
   std::atomic<std::uint64_t> clamped{0}, stale_holds{0}, rpdo_refused{0}, internal_limits{0};
   RoundTripWindow round_trips{kRoundTripWindow};
   double boot_time_s = 0.0, enable_time_s = 0.0;
+
+  // Lifecycle thread: run only inside pause(), by the thread that waits.
+  boost::asio::io_context lifecycle_io;
 
   // ---- logging and faults (the ledger and log prefix: LifecycleDevice) ----
   std::string node_name(const Node& n) const {
@@ -572,10 +577,24 @@ struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
       if (has_faults()) return last_error();
       if (now - t0 > step * 8)
         return "state machine walk to " + std::string(cia402::to_string(want)) + " timed out";
-      // Only how often the states are looked at: the step timeouts keep the clock.
-      std::this_thread::sleep_for(std::chrono::milliseconds(1));
+      // How often the states are looked at; on the arm's clock as the step timeouts, so that
+      // on a ManualClock the walk looks again only when time moves.
+      pause(std::chrono::milliseconds(1));
     }
     return {};
+  }
+
+  /// Waits `d` on the arm's clock (lifecycle thread): a Timer on lifecycle_io, which this
+  /// thread runs until the timer has fired (on SteadyClock a steady_timer, as a sleep).
+  void pause(Duration d) {
+    Timer timer(lifecycle_io, *clock);
+    bool fired = false;
+    timer.expires_after(d);
+    timer.async_wait([&fired](std::error_code) { fired = true; });
+    // A ManualClock's wait is no Asio work: keep run_one() waiting for its handler.
+    auto work = boost::asio::make_work_guard(lifecycle_io);
+    lifecycle_io.restart();
+    while (!fired) lifecycle_io.run_one();
   }
 
   std::vector<std::size_t> all_joints() const {
