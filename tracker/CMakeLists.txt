@@ -61,6 +61,8 @@ contourd_target_defaults(contourd_tracker_wording)
 # compare and the calibration build on it. Shares only the plane vocabulary with the tracker.
 add_library(contourd_fit
   src/fit/outline.cpp
+  src/fit/register.cpp
+  src/fit/compare.cpp
 )
 add_library(contourd::fit ALIAS contourd_fit)
 target_include_directories(contourd_fit PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
