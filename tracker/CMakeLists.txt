@@ -63,6 +63,7 @@ add_library(contourd_fit
   src/fit/outline.cpp
   src/fit/register.cpp
   src/fit/compare.cpp
+  src/fit/segment_grid.cpp
 )
 add_library(contourd::fit ALIAS contourd_fit)
 target_include_directories(contourd_fit PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
