@@ -25,7 +25,9 @@ target_link_libraries(contourd_client
 contourd_target_defaults(contourd_client)
 
 # contourctl: the command-line client (build/bin/contourctl).
-add_executable(contourctl src/contourctl.cpp)
+add_executable(contourctl src/contourctl.cpp
+  src/compare_report.cpp
+)
 target_link_libraries(contourctl
   PRIVATE contourd::client contourd::textparse nlohmann_json::nlohmann_json fmt::fmt)
 contourd_target_defaults(contourctl)

@@ -19,6 +19,7 @@ add_library(contourd_daemon_lib STATIC
   src/api/session.cpp
   src/api/listener.cpp
   src/api/request_handler.cpp
+  src/api/compare.cpp
   src/backend.cpp
   src/sim_part.cpp
   src/app.cpp
@@ -34,6 +35,8 @@ target_link_libraries(contourd_daemon_lib
 target_compile_definitions(contourd_daemon_lib PRIVATE
   CONTOURD_HAVE_SIM=1
   CONTOURD_SOURCE_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
+# CompareContours registers and compares outlines.
+target_link_libraries(contourd_daemon_lib PRIVATE contourd::fit)
 contourd_target_defaults(contourd_daemon_lib)
 
 add_executable(contourd src/main.cpp)

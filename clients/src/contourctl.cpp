@@ -23,6 +23,7 @@
 #include <vector>
 
 #include "contourd/clients/client.hpp"
+#include "contourd/clients/compare_report.hpp"
 #include "contourd/clients/export.hpp"
 #include "contourd/textparse/number.hpp"
 
@@ -69,6 +70,9 @@ commands:
   delete ID                             delete a stored contour
   replay ID [--speed-scale S] [--offset-mm D] [--wait] [--json]
                                         replay a stored closed contour
+  compare REF_ID OTHER_ID [--location LOC_ID] [--tolerance MM] [--json] [--svg FILE]
+                                        the other contour's deviation from the reference
+                                        along its normal; features beyond the tolerance
   sim place PART.json [--json]          simulator only: put this part on the table in place of
                                         the one there
   sim move DX,DY,DTHETA                 simulator only: turn the part DTHETA degrees about its
@@ -913,6 +917,62 @@ int cmd_replay(const Ctx& ctx, const std::vector<std::string>& args) {
   return out.fault != v1::FAULT_NONE ? kExitFault : kExitNotClosed;
 }
 
+std::uint64_t parse_positive_id(const std::string& t, const std::string& what) {
+  if (t.empty() || t.find_first_not_of("0123456789") != std::string::npos || t.size() > 19 ||
+      std::stoull(t) == 0) {
+    throw UsageError(what + " must be a positive integer, got '" + t + "'");
+  }
+  return std::stoull(t);
+}
+
+// Reads only: no lease.
+int cmd_compare(const Ctx& ctx, const std::vector<std::string>& args) {
+  const Parsed p =
+      parse_args("compare", args, {"--json"}, {"--location", "--tolerance", "--svg"}, 2);
+  if (p.positionals.size() < 2) throw UsageError("compare: needs REF_ID OTHER_ID");
+  v1::Request req;
+  auto* m = req.mutable_compare_contours();
+  m->set_reference_id(parse_positive_id(p.positionals[0], "compare: REF_ID"));
+  m->set_other_id(parse_positive_id(p.positionals[1], "compare: OTHER_ID"));
+  if (const auto v = p.value("--location"))
+    m->set_location_id(parse_positive_id(*v, "compare --location"));
+  if (const auto v = p.value("--tolerance")) {
+    const double tol = parse_number(*v, "compare --tolerance");
+    if (!(tol > 0.0))
+      throw UsageError("compare --tolerance: must be positive (mm), got '" + *v + "'");
+    m->set_tolerance_mm(tol);
+  }
+  cc::Client c(cc::parse_address(ctx.address));
+  const v1::Comparison cmp = call(c, std::move(req)).comparison();
+  if (const auto svg = p.value("--svg")) {
+    const cc::ExportContour other = cc::fetch_contour(c, cmp.other_id());
+    std::ofstream out(*svg, std::ios::binary | std::ios::trunc);
+    if (!out) throw std::runtime_error("cannot write " + *svg + ": " + std::strerror(errno));
+    cc::write_comparison_svg(out, cmp, other.points);
+    out.close();
+    if (!out) throw std::runtime_error("writing " + *svg + " failed");
+    std::cerr << fmt::format("wrote the comparison to {}\n", *svg);
+  }
+  if (p.has("--json")) {
+    print_json(cc::comparison_json(cmp));
+    return kExitOk;
+  }
+  std::cout << fmt::format(
+      "contour {} against reference {} (aligned by {}: {:.3f}, {:.3f} mm, {:.3f} deg)\n"
+      "RMS {:.3f} mm, out {:.3f} mm, in {:.3f} mm; {} feature{} beyond {:g} mm\n",
+      cmp.other_id(), cmp.reference_id(), cmp.method(), cmp.alignment().x_mm(),
+      cmp.alignment().y_mm(), cmp.alignment().theta_deg(), cmp.rms_mm(), cmp.max_out_mm(),
+      cmp.max_in_mm(), cmp.features_size(), cmp.features_size() == 1 ? "" : "s",
+      cmp.tolerance_mm());
+  for (const auto& f : cmp.features()) {
+    std::cout << fmt::format(
+        "  {:<3} {:.3f} mm over {:.2f} mm at ({:.2f}, {:.2f}) mm, s {:.1f} mm\n",
+        f.kind() == v1::Feature::KIND_IN ? "in" : "out", f.height_mm(), f.length_mm(), f.x_mm(),
+        f.y_mm(), f.s_mm());
+  }
+  return kExitOk;
+}
+
 // The simulated table's part (no lease: these do not command the arm).
 int cmd_sim(const Ctx& ctx, const std::vector<std::string>& args) {
   if (args.empty() || (args[0] != "place" && args[0] != "move" && args[0] != "remove"))
@@ -1025,6 +1085,7 @@ int run(const std::vector<std::string>& argv) {
   if (command == "export") return cmd_export(ctx, args);
   if (command == "delete") return cmd_delete(ctx, args);
   if (command == "replay") return cmd_replay(ctx, args);
+  if (command == "compare") return cmd_compare(ctx, args);
   if (command == "sim") return cmd_sim(ctx, args);
   throw UsageError("unknown command '" + command + "'");
 }

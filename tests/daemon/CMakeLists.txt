@@ -60,3 +60,15 @@ add_test(NAME daemon_python_api
 set_tests_properties(daemon_python_api PROPERTIES
   TIMEOUT 120 LABELS "daemon;integration"
   ENVIRONMENT "CONTOURD_BIN=$<TARGET_FILE:contourd>;CONTOURD_PYTHON_DIR=${CMAKE_BINARY_DIR}/python")
+
+# CompareContours on contours stored straight into the database, with contourctl and Python.
+contourd_add_test(test_daemon_compare
+  SOURCES test_daemon_compare.cpp
+  LIBS contourd::daemon nlohmann_json::nlohmann_json
+  TIMEOUT 120
+  LABELS daemon)
+target_compile_definitions(test_daemon_compare PRIVATE
+  CONTOURD_BIN="$<TARGET_FILE:contourd>"
+  CONTOURCTL_BIN="$<TARGET_FILE:contourctl>"
+  CONTOURD_PYTHON_DIR="${CMAKE_BINARY_DIR}/python")
+add_dependencies(test_daemon_compare contourd contourctl contourd_client_python)

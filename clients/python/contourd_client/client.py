@@ -324,6 +324,31 @@ class Client:
         return self.request("start_replay", contour_id=contour_id, speed_scale=float(speed_scale),
                             normal_offset_mm=float(offset_mm)).replay_started
 
+    def compare_contours(self, reference_id, other_id, location_id=0, tolerance_mm=0.0):
+        """contour.v1.Comparison (with every deviation and the alignment); reads only."""
+        return self.request("compare_contours", reference_id=reference_id, other_id=other_id,
+                            location_id=location_id, tolerance_mm=float(tolerance_mm)).comparison
+
+    def compare(self, reference_id, other_id, location=None, tolerance_mm=None):
+        """The other contour's deviation from the reference along its normal, aligned by the
+        location ``location`` of the reference or (None) by registration. Returns the dict of
+        ``contourctl compare --json``: ``reference_id``, ``other_id``, ``rms_mm``,
+        ``max_out_mm``, ``max_in_mm``, ``features`` (largest first; each ``kind`` "out" | "in",
+        ``x_mm``, ``y_mm``, ``s_mm``, ``length_mm``, ``height_mm``)."""
+        c = self.compare_contours(reference_id, other_id, location or 0, tolerance_mm or 0.0)
+        return {
+            "reference_id": c.reference_id,
+            "other_id": c.other_id,
+            "rms_mm": c.rms_mm,
+            "max_out_mm": c.max_out_mm,
+            "max_in_mm": c.max_in_mm,
+            "features": [{
+                "kind": "in" if f.kind == api_pb2.Feature.KIND_IN else "out",
+                "x_mm": f.x_mm, "y_mm": f.y_mm, "s_mm": f.s_mm,
+                "length_mm": f.length_mm, "height_mm": f.height_mm,
+            } for f in c.features],
+        }
+
     # --- the simulated table's part (contourd --sim only; SimOnly on hardware; no lease) ----
 
     def sim_place_part(self, path):

@@ -14,6 +14,7 @@
 #include <numbers>
 #include <stdexcept>
 
+#include "contourd/daemon/api/compare.hpp"
 #include "contourd/daemon/api_convert.hpp"
 #include "contourd/daemon/params_map.hpp"
 #include "contourd/tracker/replay.hpp"
@@ -480,6 +481,9 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
         break;
       case B::kStartReplay:
         if (need_lease(session, r, "StartReplay")) co_await start_replay(req.start_replay(), r);
+        break;
+      case B::kCompareContours:
+        compare_contours(p_.store, req.compare_contours(), r);
         break;
       case B::kGetConfig:
         fill_config(*r.mutable_config());

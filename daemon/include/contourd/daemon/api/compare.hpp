@@ -1,0 +1,26 @@
+#pragma once
+/// @file
+/// CompareContours: two stored closed contours aligned (by a location of the reference, or by
+/// registering the reference onto the other) and the other's deviation along the reference's
+/// normal. Reads the store only. Thread: the I/O thread.
+
+#include <cstdint>
+#include <optional>
+
+#include "contour/v1/api.pb.h"
+#include "contourd/daemon/api_convert.hpp"
+#include "contourd/daemon/store.hpp"
+#include "contourd/fit/outline.hpp"
+
+namespace contourd::daemon::api {
+
+/// The pose a stored location of `reference_id` gives (carries the reference onto the placed
+/// part), or why there is none.
+std::optional<RequestError> location_alignment(Store& store, std::uint64_t reference_id,
+                                               std::uint64_t location_id, fit::Pose2& pose);
+
+/// Answers a CompareContours with a Comparison, or an Error naming the field at fault.
+void compare_contours(Store& store, const contour::v1::CompareContours& m,
+                      contour::v1::Response& r);
+
+}  // namespace contourd::daemon::api
