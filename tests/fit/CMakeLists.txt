@@ -4,4 +4,5 @@ contourd_add_test(fit_test
     test_outline.cpp
     test_rigid_fit.cpp
     test_locate_plan.cpp
+    test_register_compare.cpp
   LIBS contourd::fit)
