@@ -46,6 +46,8 @@ v1::Activity to_proto(Activity a) noexcept {
       return v1::ACTIVITY_HOMING;
     case Activity::kFault:
       return v1::ACTIVITY_FAULT;
+    case Activity::kLocating:
+      return v1::ACTIVITY_LOCATING;
   }
   return v1::ACTIVITY_UNSPECIFIED;
 }

@@ -68,6 +68,8 @@ Activity activity_of(Phase p) noexcept {
       return Activity::kReplaying;
     case Phase::kHoming:
       return Activity::kHoming;
+    case Phase::kTouch:
+      return Activity::kLocating;
     case Phase::kFault:
       return Activity::kFault;
     case Phase::kIdle:

@@ -42,6 +42,8 @@ const char* to_string(Phase p) noexcept {
       return "replay";
     case Phase::kHoming:
       return "homing";
+    case Phase::kTouch:
+      return "touch";
   }
   return "?";
 }
@@ -254,6 +256,8 @@ struct Tracker::Impl {
       case Phase::kHoming:
         home.run();
         break;
+      case Phase::kTouch:
+        break;
       case Phase::kIdle:
       case Phase::kDone:
       case Phase::kFault:
@@ -348,6 +352,11 @@ bool Tracker::start_replay(const ReplayPlan* plan) noexcept {
   m.start_pending = true;
   m.core.enter(Phase::kReplay, Stage::kNone);
   return true;
+}
+
+bool Tracker::start_touch(const TouchRequest& request) noexcept {
+  (void)request;
+  return false;
 }
 
 bool Tracker::home() noexcept {

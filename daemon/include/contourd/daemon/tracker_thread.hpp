@@ -25,7 +25,7 @@
 
 namespace contourd::daemon {
 
-enum class Activity : std::uint8_t { kIdle = 1, kTracing, kReplaying, kHoming, kFault };
+enum class Activity : std::uint8_t { kIdle = 1, kTracing, kReplaying, kHoming, kFault, kLocating };
 
 /// What the I/O thread asks the tracker thread to do. Each travels by value; what the tracker
 /// thread keeps (a fresh tracker, a replay plan) travels as an owning handle.

@@ -25,6 +25,7 @@ enum class Phase : std::uint8_t {
   kFault,       ///< a fault ended the trace; the arm has backed off; reset() leaves it
   kReplay,      ///< following a replay plan
   kHoming,      ///< moving to the home pose
+  kTouch,       ///< a guarded touch (start_touch): approach a line until contact, read, back off
 };
 
 enum class FaultCode : std::uint8_t {
@@ -142,6 +143,23 @@ struct TrackerInput {
   bool arm_ok = true;  ///< false: the arm driver reports a fault
 };
 
+/// A guarded touch: from `start_m` at tracing height, move along `direction` at `speed_m_s` until
+/// |F| > f_contact_min (eq. 1), read and compensate the contact point, back off.
+struct TouchRequest {
+  Vec2 start_m;                 ///< tip-centre start at tracing height, outside the part
+  Vec2 direction;               ///< unit approach direction (into the part)
+  double travel_max_m = 0.040;  ///< no contact within this distance: a miss
+  double speed_m_s = 0.005;     ///< touch speed
+  bool measure_bias = true;     ///< measure the bias first (the first touch of a locate)
+};
+
+/// What a touch found.
+struct TouchResult {
+  bool found = false;
+  ContourPoint point;     ///< compensated contact point, force, normal, joints (found only)
+  double travel_m = 0.0;  ///< along direction to the contact (or the whole travel)
+};
+
 /// What the tracker returns every tick.
 struct TrackerOutput {
   JointVector q_cmd_rad;  ///< joint set-points to send (always valid after start)
@@ -155,6 +173,9 @@ struct TrackerOutput {
   /// Set on the tick a point is recorded; `point` holds it.
   bool point_recorded = false;
   ContourPoint point;
+  /// Set on the tick a touch ends (found or missed; not on a fault); `touch` holds the result.
+  bool touch_done = false;
+  TouchResult touch;
   // Status
   Vec2 f_corrected_n;          ///< bias-corrected table force
   Vec3 tip_m;                  ///< FK of the measured joints (tip centre)
@@ -210,6 +231,10 @@ class Tracker {
   [[nodiscard]] bool start(const TraceRequest& request) noexcept;
   /// Starts a replay of a plan made by plan_replay(); the plan must outlive the replay.
   [[nodiscard]] bool start_replay(const ReplayPlan* plan) noexcept;
+  /// Starts a guarded touch. Returns false (and changes nothing) unless idle, done or closed, or
+  /// if the request is not finite, its direction not a unit vector or its travel or speed not
+  /// positive. The touch ends in kDone (output.touch_done set), or kFault after the back-off.
+  [[nodiscard]] bool start_touch(const TouchRequest& request) noexcept;
   /// Moves to the home pose. Returns false unless idle, done or closed.
   [[nodiscard]] bool home() noexcept;
   /// Ends a trace or replay safely: retreat, then done.
