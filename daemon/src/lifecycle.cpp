@@ -109,7 +109,7 @@ asio::awaitable<void> Lifecycle::shutdown(const char* why) {
   if (hooks_.stop_accepting) hooks_.stop_accepting();
   const auto st = tracker_.status();
   if (st.activity == Activity::kTracing || st.activity == Activity::kReplaying ||
-      st.activity == Activity::kHoming) {
+      st.activity == Activity::kHoming || st.activity == Activity::kLocating) {
     spdlog::info("stopping the running {} safely (retreat)",
                  st.activity == Activity::kTracing ? "trace" : "motion");
     (void)co_await link_.call(command::Shutdown{});

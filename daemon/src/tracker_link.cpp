@@ -9,7 +9,10 @@
 #include <boost/asio/redirect_error.hpp>
 #include <boost/asio/use_awaitable.hpp>
 #include <cerrno>
+#include <cmath>
 #include <system_error>
+
+#include "contourd/tracker/wording.hpp"
 
 namespace contourd::daemon {
 
@@ -45,6 +48,7 @@ void TrackerLink::stop() {
   boost::system::error_code ec;
   wake_.cancel(ec);
   for (auto& [id, p] : pending_) p->timer.cancel();
+  for (auto& [id, t] : touches_) t->timer.cancel();
 }
 
 void TrackerLink::wait_for_wake() {
@@ -71,15 +75,26 @@ void TrackerLink::drain() {
   TrackerEvent e;
   while (channel_.poll_event(e))
     if (on_event_) on_event_(e);
+  TouchEnd t;
+  while (channel_.poll_touch_end(t)) {
+    auto it = touches_.find(t.id);
+    if (it == touches_.end()) continue;  // its caller gave up on it
+    it->second->end = t;
+    it->second->timer.cancel();
+  }
 }
 
 asio::awaitable<std::optional<CommandReply>> TrackerLink::call(
     CommandBody body, std::chrono::steady_clock::duration timeout) {
+  return call_as(next_id_++, std::move(body), timeout);
+}
+
+asio::awaitable<std::optional<CommandReply>> TrackerLink::call_as(
+    std::uint64_t id, CommandBody body, std::chrono::steady_clock::duration timeout) {
   if (stopped_ || outstanding_ >= TrackerChannel::kSlots) co_return std::nullopt;
   TrackerCommand c;
-  c.id = next_id_++;
+  c.id = id;
   c.body = std::move(body);
-  const std::uint64_t id = c.id;
   if (!channel_.send(std::move(c))) co_return std::nullopt;
   ++outstanding_;
   auto p = std::make_shared<Pending>(io_);
@@ -90,6 +105,57 @@ asio::awaitable<std::optional<CommandReply>> TrackerLink::call(
   if (!p->reply) drain();  // a reply may be queued but its wake not handled yet
   pending_.erase(id);
   co_return std::move(p->reply);
+}
+
+std::chrono::steady_clock::duration touch_timeout(const tracker::TouchRequest& r) {
+  const double run_s = r.speed_m_s > 0.0 && std::isfinite(r.travel_max_m / r.speed_m_s)
+                           ? 2.0 * r.travel_max_m / r.speed_m_s
+                           : 0.0;
+  return std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+      std::chrono::duration<double>(60.0 + 2.0 * run_s));
+}
+
+asio::awaitable<TouchOutcome> TrackerLink::touch(tracker::TouchRequest request,
+                                                 std::chrono::steady_clock::duration timeout) {
+  TouchOutcome out;
+  // Waiting before the reply, so that an end queued with it is not missed.
+  auto t = std::make_shared<PendingTouch>(io_);
+  const std::uint64_t id = next_id_++;
+  touches_[id] = t;
+  t->timer.expires_after(timeout);
+  const std::optional<CommandReply> reply = co_await call_as(id, command::Touch{request});
+  if (!reply || !reply->ok) {
+    touches_.erase(id);
+    out.kind = reply ? TouchOutcome::Kind::kRefused : TouchOutcome::Kind::kNoReply;
+    out.message = reply ? reply->message : "the tracker thread did not answer the touch";
+    co_return out;
+  }
+  if (!t->end && !stopped_) {
+    boost::system::error_code ec;
+    co_await t->timer.async_wait(asio::redirect_error(asio::use_awaitable, ec));
+    if (!t->end) drain();  // an end may be queued but its wake not handled yet
+  }
+  touches_.erase(id);
+  if (!t->end) {
+    out.kind = TouchOutcome::Kind::kNoReply;
+    out.message = stopped_ ? "the touch was cut short: the daemon is stopping"
+                           : "no end of the touch within its timeout: aborting it";
+    if (!stopped_) (void)co_await call(command::Abort{});
+    co_return out;
+  }
+  const TouchEnd& end = *t->end;
+  out.result = end.result;
+  out.fault = end.fault;
+  out.message = tracker::word_transition(end.event);
+  if (end.completed) {
+    out.kind = TouchOutcome::Kind::kDone;
+  } else if (end.fault != tracker::FaultCode::kNone) {
+    out.kind = TouchOutcome::Kind::kFault;
+  } else {
+    out.kind = TouchOutcome::Kind::kAborted;
+    if (out.message.empty()) out.message = "the touch was aborted";
+  }
+  co_return out;
 }
 
 }  // namespace contourd::daemon

@@ -99,6 +99,11 @@ bool TrackerChannel::put_event(const TrackerEvent& e) noexcept {
   return true;
 }
 
+void TrackerChannel::put_touch_end(const TouchEnd& t) noexcept {
+  (void)touch_ends_.try_push(t);
+  queued_ = true;
+}
+
 void TrackerChannel::wake_io() noexcept {
   if (!queued_) return;
   queued_ = false;
@@ -207,12 +212,55 @@ void TrackerThread::start_replay(std::uint64_t id, command::StartReplay& c) noex
   reply(id, true, "replay started", std::move(d));
 }
 
+void TrackerThread::start_touch(std::uint64_t id, const command::Touch& c) noexcept {
+  if (contour_id_ != 0 || end_held_ || touch_id_ != 0) {
+    reply(id, false, "busy: the tracker is not idle");
+    return;
+  }
+  if (const char* issue = tracker::touch_request_issue(c.request)) {
+    reply(id, false, issue);
+    return;
+  }
+  if (!tracker_->start_touch(c.request)) {
+    reply(id, false, "busy: the tracker is not idle");
+    return;
+  }
+  touch_id_ = id;
+  touch_fault_ = {};
+  motion_ = Activity::kLocating;
+  reply(id, true, "touch started");
+}
+
+void TrackerThread::watch_touch(const tracker::TrackerOutput& out) noexcept {
+  if (touch_id_ == 0) return;
+  if (out.transition && out.fault != FaultCode::kNone &&
+      touch_fault_.code == tracker::TransitionCode::kNone)
+    touch_fault_ = out.event;
+  if (out.transition && out.event.code == tracker::TransitionCode::kAbort) touch_fault_ = out.event;
+  const bool ended = out.touch_done || out.phase == Phase::kDone || out.phase == Phase::kFault ||
+                     out.phase == Phase::kIdle;
+  if (!ended) return;
+  TouchEnd t;
+  t.id = touch_id_;
+  t.completed = out.touch_done;
+  if (out.touch_done) {
+    t.result = out.touch;
+    t.event = out.event;
+  } else {
+    t.fault = out.fault;
+    t.event = touch_fault_;
+  }
+  channel_.put_touch_end(t);
+  touch_id_ = 0;
+}
+
 void TrackerThread::handle_command(TrackerCommand& c) noexcept {
   const Phase phase = tracker_->phase();
   const std::uint64_t id = c.id;
   std::visit(Overloaded{
                  [&](command::StartTrace& m) { start_trace(id, m); },
                  [&](command::StartReplay& m) { start_replay(id, m); },
+                 [&](command::Touch& m) { start_touch(id, m); },
                  [&](command::Home&) {
                    if (tracker_->home()) {
                      motion_ = Activity::kHoming;
@@ -379,6 +427,7 @@ void TrackerThread::run() noexcept {
         if (!channel_.put_event(e)) ++snap_.dropped_events;
         last_phase_ = out.phase;
       }
+      watch_touch(out);
       if (contour_id_ != 0) {
         if (!ends_trace(out.phase))
           trace_seen_active_ = true;

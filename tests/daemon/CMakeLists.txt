@@ -60,3 +60,11 @@ add_test(NAME daemon_python_api
 set_tests_properties(daemon_python_api PROPERTIES
   TIMEOUT 120 LABELS "daemon;integration"
   ENVIRONMENT "CONTOURD_BIN=$<TARGET_FILE:contourd>;CONTOURD_PYTHON_DIR=${CMAKE_BINARY_DIR}/python")
+
+contourd_add_test(test_tracker_touch
+  SOURCES test_tracker_touch.cpp
+  LIBS contourd::daemon contourd::sim contourd::part contourd_test_limit_malloc
+  TIMEOUT 120
+  LABELS daemon)
+target_compile_definitions(test_tracker_touch PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
+set_source_files_properties(test_tracker_touch.cpp PROPERTIES COMPILE_OPTIONS -Wno-mismatched-new-delete)

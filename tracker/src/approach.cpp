@@ -111,20 +111,16 @@ void ApproachProcedure::run_initialise() noexcept {
     case Stage::kInitTransit:
       if (st == MoveStatus::kDone) {
         c.stage = Stage::kInitReference;
-        state_.reference_sum_n = {};
-        state_.reference_count = 0;
+        state_.start_bias.reset();
         c.begin_cart_move(Vec3{start.x, start.y, p.safe_height_m}, p.transit_speed_m_s,
                           p.transit_accel_m_s2, p.bias_settle_s, 0);
       }
       break;
     case Stage::kInitReference:
-      if (st == MoveStatus::kDone && c.force.fresh()) {
-        state_.reference_sum_n += c.force.raw_n();
-        if (++state_.reference_count >= kReferenceSamples) {
-          c.stage = Stage::kInitDescend;
-          c.begin_cart_move(Vec3{start.x, start.y, p.tracing_height_m}, p.transit_speed_m_s,
-                            p.transit_accel_m_s2, p.bias_settle_s, 0);
-        }
+      if (st == MoveStatus::kDone && c.add_reference_sample(state_.start_bias)) {
+        c.stage = Stage::kInitDescend;
+        c.begin_cart_move(Vec3{start.x, start.y, p.tracing_height_m}, p.transit_speed_m_s,
+                          p.transit_accel_m_s2, p.bias_settle_s, 0);
       }
       break;
     case Stage::kInitDescend:
@@ -135,29 +131,8 @@ void ApproachProcedure::run_initialise() noexcept {
       break;
     case Stage::kInitBias:
       if (c.force.collect_bias(p.bias_samples)) {
-        const Vec2 reference_n =
-            state_.reference_sum_n * (1.0 / std::max(1, state_.reference_count));
-        const double change_n = (c.force.bias_n() - reference_n).norm();
-        if (state_.reference_count > 0 && change_n > p.f_contact_min_n) {
-          c.emit(TransitionCode::kStartBlocked, {change_n, p.f_contact_min_n, start.x, start.y});
-          c.force.set_bias(reference_n);  // the force at the safe height is the honest bias
-          c.begin_retreat(FaultCode::kApproachFailed, -c.force.corrected_n().normalized(), true);
-          return;
-        }
+        if (!c.accept_start_bias(state_.start_bias, start)) return;
         const double sigma_n = c.force.noise_sigma_n();
-        const auto issues = validate_noise(p, sigma_n);  // allocates only on failure
-        if (!issues.empty()) {
-          c.emit(TransitionCode::kNoise, {p.f_contact_min_n, p.noise_k_sigma, sigma_n});
-          c.begin_retreat(FaultCode::kNoise, {}, false);
-          return;
-        }
-        if (state_.reference_count > 0) {
-          c.drift.reset();
-          c.drift.start_n = reference_n;
-          c.drift.t_start_s = c.t_now_s();
-          c.drift.margin_n = p.f_contact_min_n - p.noise_k_sigma * sigma_n;
-          c.drift.known = true;
-        }
         const Vec2 bias_n = c.force.bias_n();
         c.emit(TransitionCode::kApproach, {bias_n.x, bias_n.y, sigma_n, state_.request.heading_rad},
                {u32(p.bias_samples)})

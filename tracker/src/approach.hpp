@@ -7,9 +7,6 @@
 
 namespace contourd::tracker::detail {
 
-/// Force samples averaged at the safe height above the start (the blocked-start check).
-constexpr int kReferenceSamples = 20;
-
 struct ApproachState {
   TraceRequest request;
   Vec2 heading{1.0, 0.0};   ///< approach direction (unit)
@@ -20,11 +17,7 @@ struct ApproachState {
   int line_count = 1;
   int acquire_moves = 0;
   Vec2 u_last{1.0, 0.0};  ///< force direction at the last acquire read
-  // Force read at the safe height above the start, before descending: if the bias read at
-  // tracing height differs from it by more than f_contact_min, the probe came down on or against
-  // the part (the start point is not clear of it).
-  Vec2 reference_sum_n;
-  int reference_count = 0;
+  StartBias start_bias;   ///< the reference above the start and the bias below it
 
   void reset() noexcept { *this = {}; }
 };

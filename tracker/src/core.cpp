@@ -49,6 +49,38 @@ void Core::hold_measured() noexcept {
   sp.valid = true;
 }
 
+bool Core::add_reference_sample(StartBias& b) noexcept {
+  if (!force.fresh()) return false;
+  b.reference_sum_n += force.raw_n();
+  return ++b.reference_count >= kReferenceSamples;
+}
+
+bool Core::accept_start_bias(const StartBias& b, Vec2 start_m) noexcept {
+  const Vec2 reference_n = b.reference_sum_n * (1.0 / std::max(1, b.reference_count));
+  const double change_n = (force.bias_n() - reference_n).norm();
+  if (b.reference_count > 0 && change_n > p.f_contact_min_n) {
+    emit(TransitionCode::kStartBlocked, {change_n, p.f_contact_min_n, start_m.x, start_m.y});
+    force.set_bias(reference_n);  // the force at the safe height is the honest bias
+    begin_retreat(FaultCode::kApproachFailed, -force.corrected_n().normalized(), true);
+    return false;
+  }
+  const double sigma_n = force.noise_sigma_n();
+  const auto issues = validate_noise(p, sigma_n);  // allocates only on failure
+  if (!issues.empty()) {
+    emit(TransitionCode::kNoise, {p.f_contact_min_n, p.noise_k_sigma, sigma_n});
+    begin_retreat(FaultCode::kNoise, {}, false);
+    return false;
+  }
+  if (b.reference_count > 0) {
+    drift.reset();
+    drift.start_n = reference_n;
+    drift.t_start_s = clock.t_now_s;
+    drift.margin_n = p.f_contact_min_n - p.noise_k_sigma * sigma_n;
+    drift.known = true;
+  }
+  return true;
+}
+
 double Core::compliance_along(Vec2 n) const noexcept {
   if (p.contact_stiffness_n_per_m > 0.0) return 1.0 / p.contact_stiffness_n_per_m;
   const Mat2 c = arm.compliance_xy(q_meas_rad);
@@ -169,6 +201,8 @@ bool Core::moving_in_contact() const noexcept {
     case Stage::kApproachStep:
     case Stage::kApproachRun:
     case Stage::kAcquire:
+    case Stage::kTouchRun:
+    case Stage::kTouchSettle:
     case Stage::kTraceStep:
     case Stage::kTraceRun:
     case Stage::kReplayDescend:
@@ -280,7 +314,8 @@ void Core::fault_backoff(FaultCode code) noexcept {
   const Vec2 f = force.corrected_n();
   if (force.bias_known() && f.norm() > p.f_contact_min_n && finite(f)) away = -f.normalized();
   const bool in_contact_phase = phase == Phase::kAcquire || phase == Phase::kTrace ||
-                                phase == Phase::kApproach || phase == Phase::kReplay;
+                                phase == Phase::kApproach || phase == Phase::kReplay ||
+                                phase == Phase::kTouch;
   begin_retreat(code, away, in_contact_phase);
 }
 

@@ -34,6 +34,15 @@ enum class Stage : std::uint8_t {
   kSearchRise,
   kSearchTransit,
   kSearchDescend,
+  kTouchRise,
+  kTouchTransit,
+  kTouchReference,
+  kTouchDescend,
+  kTouchBias,
+  kTouchRun,
+  kTouchSettle,
+  kTouchBackoff,
+  kTouchReturn,
   kAcquire,
   kTraceStep,
   kTraceRun,
@@ -79,6 +88,18 @@ struct BiasDrift {
   bool reported = false;    ///< the drift transition went out this retreat; finish next tick
   double t_fresh_s = 0.0;   ///< last fresh sample while measuring
   Vec2 bias_in_use_n;       ///< the bias the trace ran with (tracing height)
+  void reset() noexcept { *this = {}; }
+};
+
+/// Force samples averaged at the safe height above a start (the blocked-start check).
+constexpr int kReferenceSamples = 20;
+
+/// The bias taken at a start (a trace's initialise, a touch): the raw force at the safe height
+/// above the start is the reference; if the bias read at the tracing height differs from it by
+/// more than f_contact_min, the probe came down on or against the part.
+struct StartBias {
+  Vec2 reference_sum_n;
+  int reference_count = 0;
   void reset() noexcept { *this = {}; }
 };
 
@@ -134,6 +155,14 @@ struct Core {
   void reset_for_trace() noexcept;
   /// Takes the measured pose as the set-point (nothing jumps when a procedure starts).
   void hold_measured() noexcept;
+
+  // -- The bias at a start.
+  /// Adds this tick's fresh raw sample to the reference; true once kReferenceSamples are in.
+  bool add_reference_sample(StartBias& b) noexcept;
+  /// Once force.collect_bias() is done at the tracing height above `start_m`: the blocked-start
+  /// and noise checks (each a fault with its transition, then the retreat), then the reference
+  /// of the lift-off drift check. False if a check failed.
+  bool accept_start_bias(const StartBias& b, Vec2 start_m) noexcept;
 
   // -- Geometry with this trace's parameters.
   [[nodiscard]] double t_now_s() const noexcept { return clock.t_now_s; }

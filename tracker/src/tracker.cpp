@@ -1,7 +1,8 @@
 // The contour tracker's state machine (Ahmad 1987, see docs/method.md): the public Tracker over
 // a shared core (core.hpp) and one procedure per public activity (approach.hpp,
-// stepwise_trace.hpp, continuous_trace.hpp, replay_procedure.hpp). step() reads the input, lets
-// the faults pre-empt, dispatches to the procedure of the phase and writes the output.
+// stepwise_trace.hpp, continuous_trace.hpp, replay_procedure.hpp, touch_procedure.hpp). step()
+// reads the input, lets the faults pre-empt, dispatches to the procedure of the phase and writes
+// the output.
 //
 // Everything here runs on the tracker thread: step() and the command functions are noexcept and
 // allocation-free.
@@ -15,6 +16,7 @@
 #include "core.hpp"
 #include "replay_procedure.hpp"
 #include "stepwise_trace.hpp"
+#include "touch_procedure.hpp"
 
 namespace contourd::tracker {
 
@@ -97,7 +99,13 @@ using detail::Stage;
 
 struct Tracker::Impl {
   Impl(const Kinematics& a, const TrackerParams& prm)
-      : core(a, prm), approach(core), stepwise(core), continuous(core), replay(core), home(core) {}
+      : core(a, prm),
+        approach(core),
+        stepwise(core),
+        continuous(core),
+        replay(core),
+        home(core),
+        touch(core) {}
 
   detail::Core core;
   detail::ApproachProcedure approach;
@@ -105,11 +113,13 @@ struct Tracker::Impl {
   detail::ContinuousTrace continuous;
   detail::ReplayProcedure replay;
   detail::HomeProcedure home;
+  detail::TouchProcedure touch;
 
   // Commands from outside step(), taken up at the next tick.
   bool start_pending = false;
   bool abort_pending = false;
   TraceRequest request;
+  TouchRequest touch_request;
   const ReplayPlan* plan = nullptr;
 
   /// A trace, replay or homing may start from here.
@@ -147,6 +157,8 @@ struct Tracker::Impl {
         replay.begin(plan);
       } else if (c.phase == Phase::kHoming) {
         home.begin();
+      } else if (c.phase == Phase::kTouch) {
+        touch.begin(touch_request);
       } else {
         approach.begin(request);
       }
@@ -171,7 +183,8 @@ struct Tracker::Impl {
         c.emit(TransitionCode::kAbort).phase = c.phase;
         Vec2 away = -c.contact.n_last;
         const bool contact = c.phase == Phase::kAcquire || c.phase == Phase::kTrace ||
-                             c.phase == Phase::kClosed || c.phase == Phase::kReplay;
+                             c.phase == Phase::kClosed || c.phase == Phase::kReplay ||
+                             c.phase == Phase::kTouch;
         const Vec2 f = c.force.corrected_n();
         if (c.force.bias_known() && f.norm() > c.p.f_contact_min_n) away = -f.normalized();
         c.begin_retreat(FaultCode::kNone, away, contact);
@@ -184,8 +197,10 @@ struct Tracker::Impl {
     detail::Core& c = core;
     const TrackerParams& p = c.p;
     detail::ForceGuards guards;
-    guards.sensing = c.sensing();
-    guards.jam = c.trace_active();
+    // A touch senses throughout: its force is read at every stage from the bias on.
+    const bool touching = c.phase == Phase::kTouch;
+    guards.sensing = c.sensing() || touching;
+    guards.jam = c.trace_active() || touching;
     guards.replay = c.phase == Phase::kReplay && replay.plan() != nullptr;
     if (guards.replay) guards.replay_abort_n = replay.plan()->f_abort_n;
     const detail::ForceVerdict v = c.force.update(in.force, c.t_now_s(), p, guards);
@@ -257,6 +272,7 @@ struct Tracker::Impl {
         home.run();
         break;
       case Phase::kTouch:
+        touch.run();
         break;
       case Phase::kIdle:
       case Phase::kDone:
@@ -277,6 +293,9 @@ struct Tracker::Impl {
     c.transition = false;
     out.point_recorded = c.recorder.point_recorded();
     if (out.point_recorded) out.point = c.recorder.point();
+    out.touch_done = touch.done();
+    out.touch = out.touch_done ? touch.result() : TouchResult{};
+    touch.clear_done();
     out.f_corrected_n = c.force.corrected_n();
     out.tip_m = c.tip_meas_m;
     out.points = c.recorder.points();
@@ -355,8 +374,13 @@ bool Tracker::start_replay(const ReplayPlan* plan) noexcept {
 }
 
 bool Tracker::start_touch(const TouchRequest& request) noexcept {
-  (void)request;
-  return false;
+  Impl& m = *impl_;
+  if (!m.startable() || touch_request_issue(request) != nullptr) return false;
+  m.touch_request = request;
+  m.plan = nullptr;
+  m.start_pending = true;
+  m.core.enter(Phase::kTouch, Stage::kNone);
+  return true;
 }
 
 bool Tracker::home() noexcept {

@@ -232,6 +232,36 @@ std::size_t word_transition(const Transition& t, char* buf, std::size_t size) no
                           "the sensor warm up or calibrate it",
                           v[0], v[2], v[1], v[3], v[4]);
       break;
+    case TransitionCode::kTouch:
+      len = std::snprintf(buf, size,
+                          "touch: rising to the safe height, then to (%.1f, %.1f) mm%s; touching "
+                          "along %.0f deg at %.1f mm/s for up to %.1f mm",
+                          v[0] * kMm, v[1] * kMm, t.flag ? " to measure the bias" : "", deg(v[2]),
+                          v[4] * kMm, v[3] * kMm);
+      break;
+    case TransitionCode::kTouchApproach:
+      len = std::snprintf(buf, size,
+                          "touch: bias (%.3f, %.3f) N, noise sigma %.4f N %s; moving along %.0f "
+                          "deg",
+                          v[0], v[1], v[2], t.flag ? "measured" : "kept from before", deg(v[3]));
+      break;
+    case TransitionCode::kTouchContact:
+      len = std::snprintf(buf, size, "touch: contact at |F| = %.2f N after %.2f mm, stopped", v[0],
+                          v[1] * kMm);
+      break;
+    case TransitionCode::kTouchDone:
+      len = std::snprintf(buf, size,
+                          "touch done: contact point (%.3f, %.3f) mm at |F| = %.2f N after %.2f "
+                          "mm; backed off %.1f mm",
+                          v[0] * kMm, v[1] * kMm, v[2], v[3] * kMm, v[4] * kMm);
+      break;
+    case TransitionCode::kTouchMissed:
+      len = std::snprintf(buf, size,
+                          "touch missed: no contact within travel_max %.1f mm (|F| %.2f N < "
+                          "f_contact_min %.2f N), back at the start (%.1f, %.1f) mm: the part is "
+                          "not where expected",
+                          v[0] * kMm, v[1], v[2], v[3] * kMm, v[4] * kMm);
+      break;
   }
   return len > 0 ? static_cast<std::size_t>(len) : 0;
 }

@@ -25,6 +25,7 @@
 
 namespace contourd::daemon {
 
+/// What the tracker thread is doing (kLocating: a touch, its back-off included).
 enum class Activity : std::uint8_t { kIdle = 1, kTracing, kReplaying, kHoming, kFault, kLocating };
 
 /// What the I/O thread asks the tracker thread to do. Each travels by value; what the tracker
@@ -46,11 +47,26 @@ struct ResetFault {};
 struct Home {};
 /// Abort for a daemon shutdown (the contour is stored as ended by the shutdown).
 struct Shutdown {};
+/// Start a guarded touch; its end comes back as a TouchEnd with the command's id.
+struct Touch {
+  tracker::TouchRequest request;
+};
 }  // namespace command
 
 using CommandBody =
     std::variant<command::Abort, command::StartTrace, command::StartReplay, command::EStop,
-                 command::ResetFault, command::Home, command::Shutdown>;
+                 command::ResetFault, command::Home, command::Shutdown, command::Touch>;
+
+/// How a touch the tracker thread started ended: sent once, on the tick it ended.
+struct TouchEnd {
+  std::uint64_t id = 0;         ///< the command::Touch that started it
+  bool completed = false;       ///< ended in kDone with a result (found or missed)
+  tracker::TouchResult result;  ///< completed only
+  tracker::FaultCode fault = tracker::FaultCode::kNone;  ///< not completed: kNone is an abort
+  /// Why: the touch's last transition when completed, else the transition that raised the fault
+  /// (or the abort).
+  tracker::Transition event;
+};
 
 struct TrackerCommand {
   std::uint64_t id = 0;
@@ -132,6 +148,7 @@ class TrackerChannel {
   [[nodiscard]] bool send(TrackerCommand&& c) noexcept { return commands_.try_push(std::move(c)); }
   [[nodiscard]] bool poll_reply(CommandReply& r) noexcept { return replies_.try_pop(r); }
   [[nodiscard]] bool poll_event(TrackerEvent& e) noexcept { return events_.try_pop(e); }
+  [[nodiscard]] bool poll_touch_end(TouchEnd& t) noexcept { return touch_ends_.try_pop(t); }
   /// Readable when the tracker end has queued something since it was last read.
   [[nodiscard]] int wake_fd() const noexcept { return wake_fd_; }
 
@@ -140,6 +157,8 @@ class TrackerChannel {
   void put_reply(CommandReply&& r) noexcept;
   /// False if the event queue is full (the event is lost).
   [[nodiscard]] bool put_event(const TrackerEvent& e) noexcept;
+  /// Cannot be full: one touch runs at a time and each ends once.
+  void put_touch_end(const TouchEnd& t) noexcept;
   /// Signals the eventfd if a reply or an event was queued since the last call: one
   /// non-blocking write per cycle at most.
   void wake_io() noexcept;
@@ -148,6 +167,7 @@ class TrackerChannel {
   rt::SpscRing<TrackerCommand> commands_{kSlots};
   rt::SpscRing<CommandReply> replies_{kSlots};
   rt::SpscRing<TrackerEvent> events_{1024};
+  rt::SpscRing<TouchEnd> touch_ends_{8};
   int wake_fd_ = -1;
   bool queued_ = false;  ///< tracker end: something queued since the last wake_io()
 };
@@ -190,6 +210,9 @@ class TrackerThread {
   void handle_command(TrackerCommand& c) noexcept;
   void start_trace(std::uint64_t id, command::StartTrace& c) noexcept;
   void start_replay(std::uint64_t id, command::StartReplay& c) noexcept;
+  void start_touch(std::uint64_t id, const command::Touch& c) noexcept;
+  /// Sends the TouchEnd of a touch in progress once this tick's output ends it.
+  void watch_touch(const tracker::TrackerOutput& out) noexcept;
   void end_contour(const tracker::TrackerOutput& out) noexcept;
   /// Pushes a held end marker; true if none is held (any more).
   bool flush_end() noexcept;
@@ -221,6 +244,8 @@ class TrackerThread {
   tracker::Phase last_phase_ = tracker::Phase::kIdle;
   bool trace_seen_active_ = false;
   Activity motion_ = Activity::kTracing;  ///< what the current or last motion command started
+  std::uint64_t touch_id_ = 0;            ///< the command of the touch in progress, 0 none
+  tracker::Transition touch_fault_;       ///< the first fault transition of that touch
   std::vector<std::string> setup_warnings_;
 };
 

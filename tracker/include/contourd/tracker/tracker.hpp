@@ -103,6 +103,20 @@ enum class TransitionCode : std::uint8_t {
   /// value: bias drift over the trace (N), contact margin (N), time since the start bias (s),
   /// new bias x, y (N)
   kBiasDrift,
+  /// A touch begins. value: start x, y (m), direction (rad), travel_max (m), speed (m/s);
+  /// flag: the bias is measured first
+  kTouch,
+  /// The touch moves. value: bias x, y (N), sigma (N), direction (rad); count[0]: samples;
+  /// flag: the bias was measured for this touch (else the one in use is kept)
+  kTouchApproach,
+  /// value: |F| (N), travel (m) at the stop
+  kTouchContact,
+  /// A touch found the part (touch_done). value: contact point x, y (m), |F| (N) averaged,
+  /// travel (m), back-off (m)
+  kTouchDone,
+  /// A touch missed (touch_done, found false), back at the start. value: travel_max (m), |F| (N),
+  /// f_contact_min (N), start x, y (m)
+  kTouchMissed,
 };
 
 struct Transition {
@@ -159,6 +173,10 @@ struct TouchResult {
   ContourPoint point;     ///< compensated contact point, force, normal, joints (found only)
   double travel_m = 0.0;  ///< along direction to the contact (or the whole travel)
 };
+
+/// Why `r` cannot start a touch (a sentence naming the field and the fix; static storage), or
+/// nullptr when it can. start_touch() refuses exactly these.
+[[nodiscard]] const char* touch_request_issue(const TouchRequest& r) noexcept;
 
 /// What the tracker returns every tick.
 struct TrackerOutput {

@@ -1,0 +1,222 @@
+#include "touch_procedure.hpp"
+
+#include <algorithm>
+#include <cmath>
+
+namespace contourd::tracker {
+
+const char* touch_request_issue(const TouchRequest& r) noexcept {
+  using detail::finite;
+  if (!finite(r.start_m)) return "touch: start_m is not finite; give the start point in metres";
+  if (!finite(r.direction) || std::fabs(r.direction.norm() - 1.0) > 1e-3) {
+    return "touch: direction is not a unit vector; normalise it";
+  }
+  if (!(std::isfinite(r.travel_max_m) && r.travel_max_m > 0.0)) {
+    return "touch: travel_max_m must be positive; give the search distance in metres";
+  }
+  if (!(std::isfinite(r.speed_m_s) && r.speed_m_s > 0.0)) {
+    return "touch: speed_m_s must be positive; the default is 0.005 m/s";
+  }
+  return nullptr;
+}
+
+namespace detail {
+
+void TouchProcedure::begin(const TouchRequest& request) noexcept {
+  Core& c = core_;
+  const TrackerParams& p = c.p;
+  state_.reset();
+  recorder_.reset();
+  state_.request = request;
+  state_.direction = request.direction.normalized();
+  state_.measure_bias = request.measure_bias || !c.force.bias_known();
+  state_.t0_s = c.t_now_s();
+  c.fault = FaultCode::kNone;
+  c.motion.clear();
+  c.hold_measured();
+  c.force.restart_stale_clock(c.t_now_s());
+  // Until the probe touches, a fault backs off against the touch direction.
+  c.contact.n_last = state_.direction;
+  c.contact.move_dir = state_.direction;
+  c.enter(Phase::kTouch, Stage::kTouchRise);
+  c.begin_cart_move(Vec3{c.sp.p_m.x, c.sp.p_m.y, std::max(p.safe_height_m, c.sp.p_m.z)},
+                    p.transit_speed_m_s, p.transit_accel_m_s2, 0.0, 0);
+  c.emit(TransitionCode::kTouch,
+         {request.start_m.x, request.start_m.y, std::atan2(state_.direction.y, state_.direction.x),
+          request.travel_max_m, request.speed_m_s})
+      .flag = state_.measure_bias;
+}
+
+Vec3 TouchProcedure::on_line(double distance_m, double z_m) const noexcept {
+  const Vec2 at = state_.request.start_m + state_.direction * distance_m;
+  return Vec3{at.x, at.y, z_m};
+}
+
+void TouchProcedure::begin_run(bool measured) noexcept {
+  Core& c = core_;
+  const Vec2 bias_n = c.force.bias_n();
+  c.emit(TransitionCode::kTouchApproach,
+         {bias_n.x, bias_n.y, c.force.noise_sigma_n(),
+          std::atan2(state_.direction.y, state_.direction.x)},
+         {u32(measured ? c.p.bias_samples : 0)})
+      .flag = measured;
+  c.stage = Stage::kTouchRun;
+  c.motion.clear();
+  state_.distance_m = 0.0;
+  state_.speed_m_s = 0.0;
+}
+
+void TouchProcedure::run() noexcept {
+  Core& c = core_;
+  const TrackerParams& p = c.p;
+  if (c.stage == Stage::kTouchRun) {
+    run_line();
+    return;
+  }
+  if (c.stage == Stage::kTouchBias) {
+    if (!c.force.collect_bias(p.bias_samples)) return;
+    if (!c.accept_start_bias(state_.start_bias, state_.request.start_m)) return;
+    begin_run(true);
+    return;
+  }
+  const MoveStatus st = c.run_move();
+  if (st != MoveStatus::kDone) return;  // running, or failed with its fault raised
+  switch (c.stage) {
+    case Stage::kTouchRise:
+      c.stage = Stage::kTouchTransit;
+      c.begin_cart_move(on_line(0.0, std::max(p.safe_height_m, c.sp.p_m.z)), p.transit_speed_m_s,
+                        p.transit_accel_m_s2, 0.0, 0);
+      break;
+    case Stage::kTouchTransit:
+      if (state_.measure_bias) {
+        // Stand above the start and read the reference (the blocked-start check).
+        c.stage = Stage::kTouchReference;
+        state_.start_bias.reset();
+        c.begin_cart_move(c.sp.p_m, p.transit_speed_m_s, p.transit_accel_m_s2, p.bias_settle_s, 0);
+      } else {
+        c.stage = Stage::kTouchDescend;
+        c.begin_cart_move(on_line(0.0, p.tracing_height_m), p.transit_speed_m_s,
+                          p.transit_accel_m_s2, p.settle_time_s, 0);
+      }
+      break;
+    case Stage::kTouchReference:
+      if (c.add_reference_sample(state_.start_bias)) {
+        c.stage = Stage::kTouchDescend;
+        c.begin_cart_move(on_line(0.0, p.tracing_height_m), p.transit_speed_m_s,
+                          p.transit_accel_m_s2, p.bias_settle_s, 0);
+      }
+      break;
+    case Stage::kTouchDescend:
+      if (state_.measure_bias) {
+        c.stage = Stage::kTouchBias;
+        c.force.begin_bias();
+      } else {
+        begin_run(false);
+      }
+      break;
+    case Stage::kTouchSettle:
+      read_contact();
+      break;
+    case Stage::kTouchBackoff:
+    case Stage::kTouchReturn:
+      finish();
+      break;
+    default:
+      break;
+  }
+}
+
+void TouchProcedure::run_line() noexcept {
+  Core& c = core_;
+  const TrackerParams& p = c.p;
+  const TouchRequest& r = state_.request;
+  const Vec2 f = c.force.corrected_n();
+  if (c.force.fresh() && f.norm() > p.f_contact_min_n) {  // eq. 1
+    contact_made(f);
+    return;
+  }
+  if (state_.distance_m >= r.travel_max_m) {
+    // A miss: back along the line to the start, at the tracing height.
+    state_.result.found = false;
+    state_.result.travel_m = state_.distance_m;
+    c.stage = Stage::kTouchReturn;
+    c.begin_cart_move(on_line(0.0, p.tracing_height_m), p.transit_speed_m_s, p.transit_accel_m_s2,
+                      0.0, 0);
+    return;
+  }
+  // Velocity integrated into the set-point, as the continuous approach.
+  const double dt_s = c.clock.dt_s;
+  state_.speed_m_s = std::min(r.speed_m_s, state_.speed_m_s + p.transit_accel_m_s2 * dt_s);
+  state_.distance_m = std::min(r.travel_max_m, state_.distance_m + state_.speed_m_s * dt_s);
+  c.command_cartesian(on_line(state_.distance_m, p.tracing_height_m));
+}
+
+void TouchProcedure::contact_made(Vec2 f_n) noexcept {
+  Core& c = core_;
+  const TrackerParams& p = c.p;
+  c.emit(TransitionCode::kTouchContact, {f_n.norm(), state_.distance_m});
+  // Stop this tick where the arm is: the set-point leads it by the servo's lag, and closing that
+  // lag would press the probe that much further into the wall.
+  c.hold_measured();
+  c.contact.n_last = f_n.normalized();
+  c.stage = Stage::kTouchSettle;
+  c.begin_cart_move(c.sp.p_m, p.step_speed_m_s, p.step_accel_m_s2, p.settle_time_s,
+                    p.force_read_samples);
+}
+
+void TouchProcedure::read_contact() noexcept {
+  Core& c = core_;
+  const TrackerParams& p = c.p;
+  const Vec2 f = c.motion.move().f_avg_n;
+  if (!(f.norm() > p.f_contact_min_n)) {
+    // The contact did not hold through the settle (a bounce, a spike): not a touch; go on.
+    c.stage = Stage::kTouchRun;
+    c.motion.clear();
+    state_.speed_m_s = 0.0;
+    const Vec3 at = c.sp.p_m;
+    state_.distance_m = std::max(0.0, (at.xy() - state_.request.start_m).dot(state_.direction));
+    return;
+  }
+  // The compensated point as a trace records it; no sliding yet, so no friction tilt to remove.
+  const RecordInput in{f,
+                       c.tip_meas_m.xy(),
+                       c.arm.compliance_xy(c.q_meas_rad),
+                       &c.q_meas_rad,
+                       c.t_now_s() - state_.t0_s,
+                       0.0};
+  (void)recorder_.record(in, p, c.arm.spec().tip_radius_m);
+  TouchResult& res = state_.result;
+  res.found = true;
+  res.point = recorder_.point();
+  // How far the compensated tip centre came along the line.
+  const Vec2 centre_m = res.point.p_m - res.point.n_in * c.arm.spec().tip_radius_m;
+  res.travel_m = std::max(0.0, (centre_m - state_.request.start_m).dot(state_.direction));
+  c.contact.n_last = res.point.n_in;
+  // Off the part along the way it came, by the back-off plus the deflection.
+  const Vec2 deflection = in.compliance_m_per_n * (-f);
+  state_.backoff_m = p.retreat_backoff_m + (finite(deflection) ? deflection.norm() : 0.0);
+  const Vec2 to = c.sp.p_m.xy() - state_.direction * state_.backoff_m;
+  c.stage = Stage::kTouchBackoff;
+  c.begin_cart_move(Vec3{to.x, to.y, c.sp.p_m.z}, p.transit_speed_m_s, p.transit_accel_m_s2, 0.0,
+                    0);
+}
+
+void TouchProcedure::finish() noexcept {
+  Core& c = core_;
+  const TrackerParams& p = c.p;
+  const TouchResult& res = state_.result;
+  if (res.found) {
+    c.emit(TransitionCode::kTouchDone,
+           {res.point.p_m.x, res.point.p_m.y, res.point.f_table_n.norm(), res.travel_m,
+            state_.backoff_m});
+  } else {
+    c.emit(TransitionCode::kTouchMissed,
+           {state_.request.travel_max_m, c.force.corrected_n().norm(), p.f_contact_min_n,
+            state_.request.start_m.x, state_.request.start_m.y});
+  }
+  state_.done = true;
+  c.enter(Phase::kDone, Stage::kNone);
+}
+
+}  // namespace detail
+}  // namespace contourd::tracker

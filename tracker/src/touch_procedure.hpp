@@ -1,0 +1,56 @@
+#pragma once
+// The touch procedure: one guarded touch (Tracker::start_touch) — rise, go above the start,
+// descend to the tracing height, measure the bias (as initialise does) if asked, move along the
+// direction at the touch speed until eq. 1 holds, stop, settle, read, record the compensated
+// contact point, back off. A miss goes back to the start. Faults are Core's (back-off, kFault).
+#include "contour_recorder.hpp"
+#include "contourd/tracker/tracker.hpp"
+#include "core.hpp"
+
+namespace contourd::tracker::detail {
+
+struct TouchState {
+  TouchRequest request;
+  Vec2 direction{1.0, 0.0};  ///< unit
+  bool measure_bias = true;  ///< this touch measures the bias (asked, or none known)
+  StartBias start_bias;
+  double distance_m = 0.0;  ///< along the direction from the start, set-point
+  double speed_m_s = 0.0;
+  double t0_s = 0.0;       ///< when the touch began
+  double backoff_m = 0.0;  ///< after a contact: the back-off plus the deflection
+  TouchResult result;
+  bool done = false;  ///< the touch ended this tick (kDone)
+
+  void reset() noexcept { *this = {}; }
+};
+
+class TouchProcedure {
+ public:
+  explicit TouchProcedure(Core& core) noexcept : core_(core) {}
+
+  /// Starts a touch (a request touch_request_issue() accepts).
+  void begin(const TouchRequest& request) noexcept;
+  void run() noexcept;
+
+  /// True on the tick the touch ended in kDone; result() then holds what it found.
+  [[nodiscard]] bool done() const noexcept { return state_.done; }
+  [[nodiscard]] const TouchResult& result() const noexcept { return state_.result; }
+  /// Called once the tick's output is written.
+  void clear_done() noexcept { state_.done = false; }
+
+ private:
+  [[nodiscard]] Vec3 on_line(double distance_m, double z_m) const noexcept;
+  void begin_run(bool measured) noexcept;
+  void run_line() noexcept;
+  void contact_made(Vec2 f_n) noexcept;
+  void read_contact() noexcept;
+  void finish() noexcept;
+
+  Core& core_;
+  TouchState state_;
+  /// Its own recorder: the contact point is compensated exactly as a trace's points, without
+  /// touching the trace's points, path or stop circle.
+  ContourRecorder recorder_;
+};
+
+}  // namespace contourd::tracker::detail
