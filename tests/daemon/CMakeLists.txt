@@ -72,3 +72,10 @@ target_compile_definitions(test_daemon_compare PRIVATE
   CONTOURCTL_BIN="$<TARGET_FILE:contourctl>"
   CONTOURD_PYTHON_DIR="${CMAKE_BINARY_DIR}/python")
 add_dependencies(test_daemon_compare contourd contourctl contourd_client_python)
+contourd_add_test(test_tracker_touch
+  SOURCES test_tracker_touch.cpp
+  LIBS contourd::daemon contourd::sim contourd::part contourd_test_limit_malloc
+  TIMEOUT 120
+  LABELS daemon)
+target_compile_definitions(test_tracker_touch PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
+set_source_files_properties(test_tracker_touch.cpp PROPERTIES COMPILE_OPTIONS -Wno-mismatched-new-delete)
