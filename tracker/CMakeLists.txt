@@ -40,6 +40,7 @@ add_library(contourd_tracker
   src/stepwise_trace.cpp
   src/continuous_trace.cpp
   src/replay_procedure.cpp
+  src/contact_replay.cpp
   src/replay.cpp
 )
 add_library(contourd::tracker ALIAS contourd_tracker)

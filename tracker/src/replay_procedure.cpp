@@ -13,6 +13,9 @@ void ReplayProcedure::begin(const ReplayPlan* plan) noexcept {
   c.force.restart(c.t_now_s());
   state_.reset();
   state_.plan = plan;
+  // The replay's own clock: its duration is reported as a trace's is.
+  c.clock.t_start_s = c.t_now_s();
+  c.recorder.reset();
   c.enter(Phase::kReplay, Stage::kReplayRise);
   c.begin_cart_move(Vec3{c.sp.p_m.x, c.sp.p_m.y, p.safe_height_m}, p.transit_speed_m_s,
                     p.transit_accel_m_s2, p.bias_settle_s, 0);
@@ -26,10 +29,20 @@ void ReplayProcedure::run() noexcept {
   const ReplayPlan& plan = *state_.plan;
   if (c.stage == Stage::kReplayBias) {
     if (c.force.collect_bias(p.bias_samples)) {
-      const Vec3 s = c.arm.tip_position(plan.q_rad.front());
       c.stage = Stage::kReplayTransit;
-      c.begin_cart_move(Vec3{s.x, s.y, p.safe_height_m}, p.transit_speed_m_s, p.transit_accel_m_s2,
-                        0.0, 0);
+      c.begin_cart_move(Vec3{plan.descend_m.x, plan.descend_m.y, p.safe_height_m},
+                        p.transit_speed_m_s, p.transit_accel_m_s2, 0.0, 0);
+    }
+    return;
+  }
+  if (c.stage == Stage::kReplayFollow && plan.mode == ReplayMode::kContact) {
+    if (contact_.run()) {
+      state_.progress = 1.0;
+      c.emit(TransitionCode::kReplayDone, {c.t_now_s() - c.clock.t_start_s},
+             {c.recorder.points()});
+      c.begin_retreat(FaultCode::kNone, -c.contact.n_last, true);
+    } else {
+      state_.progress = contact_.progress();
     }
     return;
   }
@@ -52,7 +65,7 @@ void ReplayProcedure::run() noexcept {
   }
   const MoveStatus st = c.run_move();
   if (st != MoveStatus::kDone) return;
-  const Vec3 s = c.arm.tip_position(plan.q_rad.front());
+  const Vec3 s{plan.descend_m.x, plan.descend_m.y, plan.tracing_height_m};
   switch (c.stage) {
     case Stage::kReplayRise:
       c.stage = Stage::kReplayBias;
@@ -64,8 +77,14 @@ void ReplayProcedure::run() noexcept {
       c.begin_cart_move(s, p.transit_speed_m_s, p.transit_accel_m_s2, 0.0, 0);
       break;
     case Stage::kReplayDescend:
+      if (plan.mode == ReplayMode::kContact) {
+        c.stage = Stage::kReplayFollow;
+        contact_.begin(&plan);
+        break;
+      }
       c.stage = Stage::kReplayBlend;
-      c.begin_joint_move(plan.q_rad.front(), 0.2);
+      // Joints mode joins the pressed recorded joints from beside the part: slowly.
+      c.begin_joint_move(plan.q_rad.front(), plan.mode == ReplayMode::kJoints ? 0.6 : 0.2);
       break;
     case Stage::kReplayBlend:
       c.stage = Stage::kReplayFollow;

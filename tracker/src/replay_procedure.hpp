@@ -1,8 +1,9 @@
 #pragma once
 // The replay and home procedures: following a plan made by plan_replay() (rise, bias, transit,
-// descend, blend, follow), and moving to the home pose (rise, joint move).
+// descend, blend, follow; in contact mode the follow is ContactReplay's), and moving to the home pose (rise, joint move).
 #include <cstddef>
 
+#include "contact_replay.hpp"
 #include "contourd/tracker/replay.hpp"
 #include "core.hpp"
 
@@ -19,7 +20,7 @@ struct ReplayState {
 
 class ReplayProcedure {
  public:
-  explicit ReplayProcedure(Core& core) noexcept : core_(core) {}
+  explicit ReplayProcedure(Core& core) noexcept : core_(core), contact_(core) {}
   /// Starts replaying `plan` (non-null, not empty, outlives the replay).
   void begin(const ReplayPlan* plan) noexcept;
   void run() noexcept;
@@ -29,6 +30,7 @@ class ReplayProcedure {
  private:
   Core& core_;
   ReplayState state_;
+  ContactReplay contact_;
 };
 
 class HomeProcedure {

@@ -1,21 +1,66 @@
 #pragma once
 /// @file
 /// Replay of a stored contour: a joint-space trajectory with a velocity- and
-/// acceleration-limited time law along the tip path.
+/// acceleration-limited time law along the tip path, in one of three modes: the stored joints as
+/// they are, the free-space path at a clearance, or the path in contact holding a force while
+/// recording what it measures.
 
+#include <cstdint>
 #include <vector>
 
 #include "contourd/tracker/contour.hpp"
 #include "contourd/tracker/kinematics.hpp"
+#include "contourd/tracker/params.hpp"
 
 namespace contourd::tracker {
 
+enum class ReplayMode : std::uint8_t {
+  kJoints,   ///< the recorded joint positions as they are (the paper's replay)
+  kPath,     ///< the compensated path at a clearance, in free space
+  kContact,  ///< the path as feed-forward, a force loop holding the process force, recording
+};
+
+/// Contact mode: the force held, the speed planning and the approach.
+struct ContactOptions {
+  double process_force_n = 3.0;  ///< held along the planned normal
+  /// Half-width of the force band the replay counts as "in force"; points are recorded inside
+  /// it, and the speed slows as the error nears it.
+  double band_half_width_n = 1.5;
+  double f_contact_min_n = 0.5;  ///< below this the contact is lost
+  double max_speed_m_s = 0.20;   ///< tip speed limit along the path in contact
+  /// Tangential and centripetal acceleration limit in contact. The compliant arm bends under
+  /// acceleration; in contact that bend is a force error.
+  double max_accel_m_s2 = 0.8;
+  /// Force-limited speed: a path of curvature k followed with a lag of `lag_s` cuts (or
+  /// overshoots) it by about k (v lag_s)^2 / 2 along the normal, which the contact stiffness
+  /// turns into a force error; the speed is held where that error stays below
+  /// `force_error_share` of the band half-width.
+  double lag_s = 0.012;
+  double force_error_share = 0.5;
+  /// Contact stiffness along the normal for the force-limited term, N/m (0: from the arm's
+  /// compliance at the start; set by plan_replay).
+  double contact_stiffness_n_per_m = 0.0;
+  double approach_standoff_m = 0.004;  ///< descend this far outside the start point
+  double approach_speed_m_s = 0.010;   ///< then move in along the normal at this speed
+  double search_m = 0.004;             ///< travel beyond the expected surface before a miss
+  double point_spacing_m = 0.001;      ///< one recorded point per this much compensated path
+  /// Force loop on the normal offset (the continuous trace's PI), m/s per N and m/s^2 per N.
+  double force_gain_m_per_s_n = 0.003;
+  double force_integral_gain_m_per_s2_n = 0.015;
+  double normal_speed_max_m_s = 0.060;
+  /// Lowest share of the planned speed when the force error is at the band edge (and while the
+  /// contact is lost the walk crawls at this share while the loop searches along the normal).
+  double min_speed_share = 0.05;
+  Direction direction = Direction::kCw;  ///< walking direction (set by plan_replay)
+};
+
 struct ReplayOptions {
+  ReplayMode mode = ReplayMode::kPath;
   double speed_scale = 1.0;      ///< multiplies the speed limit (0 < s <= 1)
   double normal_offset_m = 0.0;  ///< tool radius: offset of the path away from the part
   /// Gap kept between the probe tip and the recorded outline on top of the offsets. A rigid part
   /// turns any outline error into force (about 0.1 N per micrometre of overlap on the
-  /// simulated part), so a replay that must not push keeps this margin.
+  /// simulated part), so a replay that must not push keeps this margin. Contact mode: none.
   double clearance_m = 0.0005;
   double max_speed_m_s = 0.25;  ///< tip speed limit along the path
   /// Tangential and centripetal acceleration limit. The arm is compliant: accelerating it bends
@@ -25,22 +70,45 @@ struct ReplayOptions {
   double tracing_height_m = 0.010;  ///< tip-centre height of the path
   double tip_radius_m = 0.002;      ///< probe tip radius (the path keeps the tip just touching)
   double f_abort_n = 10.0;          ///< replay stops with a fault above this force
+  ContactOptions contact;           ///< contact mode only
 };
 
 /// A sampled trajectory, one set-point per tracker period.
 struct ReplayPlan {
+  ReplayMode mode = ReplayMode::kPath;
   double period_s = 0.001;
   std::vector<JointVector> q_rad;  ///< set-points, first = approach-free start on the path
   std::vector<Vec2> p_tip_m;       ///< tip centre of each set-point (for monitoring)
-  double duration_s = 0.0;
+  /// Contact mode: the planned inward normal at each sample (unit), along which the force loop
+  /// offsets the set-point; and the planned speed (m/s).
+  std::vector<Vec2> n_in;
+  std::vector<double> v_m_s;
+  /// Where the tip descends to tracing height before it joins the path (xy, table frame): the
+  /// first sample in path mode, beside it (outside the part) in the joints and contact modes.
+  Vec2 descend_m;
+  double duration_s = 0.0;  ///< of the path alone (contact: at the planned speed)
   double path_length_m = 0.0;
   double f_abort_n = 10.0;
+  double tracing_height_m = 0.010;
+  ContactOptions contact;  ///< contact mode: as planned (stiffness and direction resolved)
 };
 
-/// Makes a plan from recorded points (compensated positions and inward normals).
+/// Makes a plan from recorded points (compensated positions and inward normals; in the table
+/// frame of the part to replay on: a located part's points are moved by its pose first).
 /// @throws std::invalid_argument if there are fewer than 3 points, an option is out of range,
 /// or a path point is unreachable (naming the point's seq).
 ReplayPlan plan_replay(const std::vector<ContourPoint>& points, const Kinematics& arm,
                        const ReplayOptions& options, double period_s);
+
+/// The speed planning along a closed path of nodes `ds_m` apart with curvature `kappa_per_m`
+/// (one entry per node): the speed limit, the curvature (centripetal `a_max` and, if
+/// `contact` is given, the force-limited term), then forward and backward acceleration passes
+/// from rest to rest. Returns m+1 node speeds (the last is node 0 again, at rest).
+std::vector<double> plan_speeds(const std::vector<double>& kappa_per_m, double ds_m,
+                                double v_max_m_s, double a_max_m_s2,
+                                const ContactOptions* contact = nullptr);
+
+/// The force-limited speed at curvature `kappa_per_m` (infinite on a straight).
+double force_limited_speed_m_s(double kappa_per_m, const ContactOptions& contact) noexcept;
 
 }  // namespace contourd::tracker

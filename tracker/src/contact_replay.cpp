@@ -1,0 +1,179 @@
+#include "contact_replay.hpp"
+
+#include <algorithm>
+#include <cmath>
+
+namespace contourd::tracker::detail {
+
+double contact_speed_share(double e_n, const ContactOptions& c) noexcept {
+  const double x = std::min(1.0, std::fabs(e_n) / c.band_half_width_n);
+  return std::clamp(1.0 - x * x, c.min_speed_share, 1.0);
+}
+
+void ContactReplay::begin(const ReplayPlan* plan) noexcept {
+  plan_ = plan;
+  state_.reset();
+  const ContactOptions& o = plan->contact;
+  TrackerParams& p = state_.params;
+  p = core_.p;
+  p.direction = o.direction;
+  p.step_m = o.point_spacing_m;
+  p.f_touch_n = o.process_force_n;
+  p.f_contact_min_n = o.f_contact_min_n;
+  p.f_band_min_n = o.process_force_n - o.band_half_width_n;
+  p.f_band_max_n = o.process_force_n + o.band_half_width_n;
+  p.force_gain_m_per_s_n = o.force_gain_m_per_s_n;
+  p.force_integral_gain_m_per_s2_n = o.force_integral_gain_m_per_s2_n;
+  p.normal_speed_max_m_s = o.normal_speed_max_m_s;
+  state_.offset_m = -o.approach_standoff_m;
+  core_.recorder.reset();
+  core_.friction.reset();
+}
+
+double ContactReplay::progress() const noexcept {
+  if (plan_ == nullptr || plan_->duration_s <= 0.0) return 0.0;
+  return std::clamp(state_.tau_s / plan_->duration_s, 0.0, 1.0);
+}
+
+void ContactReplay::at(double tau_s, Vec2& p_m, Vec2& n_in) const noexcept {
+  const ReplayPlan& plan = *plan_;
+  const std::size_t n = plan.p_tip_m.size();
+  const double x = std::max(0.0, tau_s / plan.period_s);
+  std::size_t i = static_cast<std::size_t>(x);
+  if (i + 1 >= n) {
+    p_m = plan.p_tip_m[n - 1];
+    n_in = plan.n_in[n - 1];
+    return;
+  }
+  const double u = x - static_cast<double>(i);
+  p_m = plan.p_tip_m[i] + (plan.p_tip_m[i + 1] - plan.p_tip_m[i]) * u;
+  const Vec2 nn = plan.n_in[i] * (1.0 - u) + plan.n_in[i + 1] * u;
+  n_in = nn.norm() > 0.0 ? nn.normalized() : plan.n_in[i];
+}
+
+void ContactReplay::record(Vec2 f_n) noexcept {
+  Core& c = core_;
+  const TrackerParams& p = state_.params;
+  const RecordInput in{f_n,
+                       c.tip_meas_m.xy(),
+                       c.arm.compliance_xy(c.q_meas_rad),
+                       &c.q_meas_rad,
+                       c.t_now_s() - c.clock.t_start_s,
+                       c.friction.mu()};
+  const RecordResult r = c.recorder.record(in, p, c.arm.spec().tip_radius_m);
+  state_.last_centre_m = r.c_m;
+  state_.have_centre = true;
+  c.contact.n_last = r.n_in;
+  if (r.outcome == RecordOutcome::kSkipped) return;
+  c.friction.add(r.c_m, r.u, p);
+  if (r.outcome == RecordOutcome::kPointLimit) {
+    c.emit(TransitionCode::kPointLimit, {}, {c.recorder.points()});
+    c.fault_backoff(FaultCode::kLimit);
+  } else if (r.outcome == RecordOutcome::kPathLimit) {
+    c.emit(TransitionCode::kPathLimit, {c.recorder.path_length_m(), p.max_path_length_m});
+    c.fault_backoff(FaultCode::kLimit);
+  }
+}
+
+bool ContactReplay::run() noexcept {
+  Core& c = core_;
+  const ReplayPlan& plan = *plan_;
+  const ContactOptions& o = plan.contact;
+  const TrackerParams& p = state_.params;
+  const double dt_s = c.clock.dt_s;
+  const double t_now_s = c.t_now_s();
+  const bool fresh = c.force.fresh();
+  const Vec2 f = c.force.corrected_n();
+  const double fm = f.norm();
+  const double e_n = o.process_force_n - fm;
+  const double band_min_n = p.f_band_min_n, band_max_n = p.f_band_max_n;
+  ContactReplayState& s = state_;
+  using Step = ContactReplayState::Step;
+
+  if (s.step == Step::kEnd) return true;
+  if (s.step == Step::kApproach) {
+    // In along the planned normal at the approach speed until the contact threshold.
+    if (fresh && fm > o.f_contact_min_n) {
+      s.step = Step::kLoad;
+      s.force_pi.reset();
+      c.emit(TransitionCode::kContact, {fm, s.offset_m + o.approach_standoff_m});
+    } else {
+      s.offset_m += o.approach_speed_m_s * dt_s;
+      if (s.offset_m > o.search_m) {
+        c.emit(TransitionCode::kApproachFailed,
+               {o.approach_standoff_m + o.search_m, fm, o.f_contact_min_n});
+        c.fault_backoff(FaultCode::kApproachFailed);
+        return false;
+      }
+    }
+  } else {
+    // The force loop: the offset along the planned normal, integrated into the set-point.
+    if (fresh) {
+      if (fm < o.f_contact_min_n) {
+        if (s.t_below_s < 0.0) s.t_below_s = t_now_s;
+        if (!s.lost && t_now_s - s.t_below_s >= p.lost_contact_delay_s) {
+          s.lost = true;
+          s.lost_offset_m = s.offset_m;
+          s.force_pi.integral_n_s = 0.0;
+        }
+      } else {
+        s.t_below_s = -1.0;
+        if (s.lost) {
+          s.lost = false;
+          s.t_regained_s = t_now_s;
+          s.force_pi.reset();
+        }
+      }
+    }
+    const bool wall_ahead = fm > band_max_n;
+    const double vn_m_s = s.force_pi.update(e_n, e_n, wall_ahead, dt_s, p);
+    s.offset_m += vn_m_s * dt_s;
+    if (s.lost && s.offset_m - s.lost_offset_m > o.search_m) {
+      c.lost_contact_fault(fm);
+      return false;
+    }
+    if (s.step == Step::kLoad) {
+      // Hold the start until the force has settled in the band.
+      if (fm > band_min_n && fm < band_max_n) {
+        if (s.t_in_band_s < 0.0) s.t_in_band_s = t_now_s;
+        if (t_now_s - s.t_in_band_s >= p.settle_time_s) {
+          s.step = Step::kFollow;
+          s.t_regained_s = t_now_s;
+        }
+      } else {
+        s.t_in_band_s = -1.0;
+      }
+    } else {
+      // Walk on at the planned speed, slower as the force error grows; crawl while lost.
+      const double share = s.lost ? o.min_speed_share : contact_speed_share(e_n, o);
+      const std::size_t k = std::min(plan.v_m_s.size() - 1,
+                                     static_cast<std::size_t>(s.tau_s / plan.period_s));
+      const double v_plan = std::max(plan.v_m_s[k], 0.01);
+      const double d_rate = o.max_accel_m_s2 / v_plan * dt_s;
+      s.rate = share < s.rate ? std::max(share, s.rate - d_rate) : std::min(share, s.rate + d_rate);
+      s.tau_s += s.rate * dt_s;
+    }
+  }
+  Vec2 p_m, n_in;
+  at(s.tau_s, p_m, n_in);
+  const Vec2 target = p_m + n_in * s.offset_m;
+  if (!c.command_cartesian(Vec3{target.x, target.y, plan.tracing_height_m})) return false;
+  c.contact.move_dir = n_in;
+  if (s.step == Step::kFollow) {
+    const bool steady = t_now_s - s.t_regained_s >= p.settle_time_s && !s.lost;
+    if (fresh && steady && fm > band_min_n && fm < band_max_n && !c.recorder.closed()) {
+      const Vec2 centre = c.tip_meas_m.xy() + c.arm.compliance_xy(c.q_meas_rad) * (-f);
+      if (!s.have_centre || (centre - s.last_centre_m).norm() >= p.step_m) {
+        record(f);
+        if (c.phase != Phase::kReplay) return false;
+      }
+    }
+    if (s.tau_s >= plan.duration_s) {
+      s.step = Step::kEnd;
+      return true;
+    }
+  }
+  return false;
+}
+
+}  // namespace contourd::tracker::detail
