@@ -161,3 +161,11 @@ contourd_add_test(test_cell_budget
   TIMEOUT 300)
 target_compile_definitions(test_cell_budget PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts"
   CONTOURD_CELLS_DIR="${PROJECT_SOURCE_DIR}/sim/cells")
+
+# Contact replay on a moved part (lock-step): time against the trace, force band, RMS.
+contourd_add_test(test_sim_contact_replay
+  SOURCES test_sim_contact_replay.cpp
+  LIBS contourd::sim contourd::fit
+  LABELS sim
+  TIMEOUT 300)
+target_compile_definitions(test_sim_contact_replay PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")

@@ -12,6 +12,8 @@ contourd_add_test(tracker_state_test SOURCES test_tracker.cpp
   LIBS contourd_test_analytic_cell contourd_test_limit_malloc)
 contourd_add_test(tracker_cell_faults_test SOURCES test_cell_faults.cpp
   LIBS contourd_test_analytic_cell contourd_test_limit_malloc)
+contourd_add_test(tracker_contact_replay_test SOURCES test_contact_replay.cpp
+  LIBS contourd_test_analytic_cell contourd_test_limit_malloc)
 contourd_add_test(tracker_closed_loop_test SOURCES test_tracker_closed_loop.cpp LIBS contourd_test_analytic_cell)
 # The tracker's parts alone, on synthetic inputs (they are internal: tracker/src headers).
 contourd_add_test(tracker_parts_test

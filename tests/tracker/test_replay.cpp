@@ -342,5 +342,120 @@ TEST_F(Replay, KeepsTheOffsetAtCornersWithoutRecordedPoints) {
   EXPECT_GT(nearest_point_m, d - 0.1e-3);
 }
 
+// --- speed planning (plan_speeds, force_limited_speed_m_s) ---
+
+TEST(ReplaySpeeds, AStraightReachesTheLimitAndStartsAndEndsAtRest) {
+  const double ds = 0.25e-3, v_lim = 0.2, a_lim = 0.8;
+  const std::vector<double> kappa(4000, 0.0);  // 1 m of path
+  const auto v = plan_speeds(kappa, ds, v_lim, a_lim);
+  ASSERT_EQ(v.size(), kappa.size() + 1);
+  EXPECT_EQ(v.front(), 0.0);
+  EXPECT_EQ(v.back(), 0.0);
+  EXPECT_NEAR(v[2000], v_lim, 1e-12);
+  // From rest, v^2 = 2 a s: after 10 mm, sqrt(2 * 0.8 * 0.01) = 0.126 m/s.
+  EXPECT_NEAR(v[40], std::sqrt(2 * a_lim * 0.010), 2e-3);
+  EXPECT_NEAR(v[4000 - 40], std::sqrt(2 * a_lim * 0.010), 2e-3);
+}
+
+TEST(ReplaySpeeds, ACurveIsCappedByTheCentripetalAndTheForceLimitedTerms) {
+  const double ds = 0.25e-3, v_lim = 0.5, a_lim = 0.8;
+  ContactOptions c;
+  c.contact_stiffness_n_per_m = 20000.0;
+  c.lag_s = 0.012;
+  c.force_error_share = 0.5;
+  c.band_half_width_n = 1.5;
+  // kappa (v lag)^2 / 2 = share * half-width / k, solved for v by hand:
+  const double kappa = 40.0;  // a 25 mm radius
+  const double v_force = std::sqrt(2 * 0.75 / (20000.0 * kappa)) / 0.012;
+  EXPECT_NEAR(force_limited_speed_m_s(kappa, c), v_force, 1e-12);
+  EXPECT_TRUE(std::isinf(force_limited_speed_m_s(0.0, c)));
+  const std::vector<double> arc(4000, kappa);
+  const double v_centripetal = std::sqrt(0.9 * a_lim / kappa);
+  const auto free_v = plan_speeds(arc, ds, v_lim, a_lim);
+  EXPECT_NEAR(free_v[2000], v_centripetal, 1e-9);
+  const auto contact_v = plan_speeds(arc, ds, v_lim, a_lim, &c);
+  EXPECT_NEAR(contact_v[2000], std::min(v_centripetal, v_force), 1e-9);
+  EXPECT_LT(v_force, v_centripetal);  // this case is force-limited
+  // A tight turn in a straight: the speed falls to the turn's cap there and no faster than
+  // a_lim allows before it (backward pass).
+  std::vector<double> k(4000, 0.0);
+  for (int i = 1990; i < 2010; ++i) k[i] = 1000.0;  // 1 mm radius
+  const auto v = plan_speeds(k, ds, v_lim, a_lim, &c);
+  EXPECT_LE(v[2000], std::sqrt(0.9 * a_lim / 1000.0) + 1e-12);
+  for (std::size_t i = 1; i < v.size(); ++i) {
+    EXPECT_LE(std::fabs(v[i] * v[i] - v[i - 1] * v[i - 1]), 2 * a_lim * ds * 1.0001) << i;
+  }
+}
+
+// --- contact and joints plans ---
+
+TEST_F(Replay, AContactPlanTouchesTheSurfaceWithNormalsIntoThePartAndStartsBesideIt) {
+  const Vec2 centre{0.01, -0.02};
+  const double r_m = 0.030;
+  for (const bool ccw : {true, false}) {
+    auto pts = circle(centre, r_m, 180);
+    if (!ccw) std::reverse(pts.begin(), pts.end());
+    ReplayOptions o;
+    o.mode = ReplayMode::kContact;
+    const ReplayPlan plan = plan_replay(pts, arm_, o, kPeriod_s);
+    EXPECT_EQ(plan.mode, ReplayMode::kContact);
+    EXPECT_EQ(plan.contact.direction, ccw ? Direction::kCcw : Direction::kCw);
+    ASSERT_EQ(plan.n_in.size(), plan.p_tip_m.size());
+    ASSERT_EQ(plan.v_m_s.size(), plan.p_tip_m.size());
+    EXPECT_GT(plan.contact.contact_stiffness_n_per_m, 0.0);
+    double v_max = 0.0;
+    for (std::size_t k = 0; k < plan.p_tip_m.size(); ++k) {
+      const Vec2 p = plan.p_tip_m[k];
+      // No clearance in contact: the tip centre one tip radius outside the surface.
+      ASSERT_NEAR((p - centre).norm(), r_m + o.tip_radius_m, 0.02e-3) << k;
+      const Vec2 to_centre = (centre - p).normalized();
+      ASSERT_GT(plan.n_in[k].dot(to_centre), 0.999) << k;
+      v_max = std::max(v_max, plan.v_m_s[k]);
+    }
+    // Capped by the force-limited term of this curvature (below the contact speed limit).
+    const double kappa = 1.0 / (r_m + o.tip_radius_m);
+    EXPECT_LE(v_max, force_limited_speed_m_s(kappa, plan.contact) * 1.01);
+    EXPECT_LE(v_max, o.contact.max_speed_m_s);
+    // The descent: standoff outside the first sample, along its normal.
+    EXPECT_NEAR((plan.descend_m - centre).norm(),
+                r_m + o.tip_radius_m + o.contact.approach_standoff_m, 0.05e-3);
+  }
+}
+
+TEST_F(Replay, AJointsPlanFollowsTheRecordedJointsFromFirstToLast) {
+  auto pts = circle({0.0, 0.0}, 0.030, 120);
+  JointVector q = arm_.spec().home_rad;
+  for (auto& c : pts) {  // joints that put the tip at each recorded point
+    ASSERT_TRUE(arm_.inverse({c.p_m.x, c.p_m.y, 0.010}, q, c.q_rad));
+    q = c.q_rad;
+  }
+  ReplayOptions o;
+  o.mode = ReplayMode::kJoints;
+  const ReplayPlan plan = plan_replay(pts, arm_, o, kPeriod_s);
+  EXPECT_EQ(plan.mode, ReplayMode::kJoints);
+  for (std::size_t j = 0; j < arm_.joint_count(); ++j) {
+    EXPECT_NEAR(plan.q_rad.front()[j], pts.front().q_rad[j], 1e-12);
+    EXPECT_NEAR(plan.q_rad.back()[j], pts.back().q_rad[j], 1e-12);
+  }
+  for (std::size_t k = 0; k < plan.p_tip_m.size(); ++k) {
+    ASSERT_LT(min_distance(plan.p_tip_m[k], pts), 1.0e-3) << k;  // between recorded points
+  }
+  EXPECT_NEAR(plan.path_length_m, 2 * kPi * 0.030 * (119.0 / 120.0), 0.5e-3);
+}
+
+TEST_F(Replay, RefusesAContactForceBandBelowTheContactThreshold) {
+  ReplayOptions o;
+  o.mode = ReplayMode::kContact;
+  o.contact.process_force_n = 1.5;
+  o.contact.band_half_width_n = 1.2;
+  try {
+    (void)plan_replay(circle({0, 0}, 0.03, 90), arm_, o, kPeriod_s);
+    FAIL() << "expected std::invalid_argument";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_THAT(e.what(), HasSubstr("lower edge"));
+    EXPECT_THAT(e.what(), HasSubstr("raise the process force"));
+  }
+}
+
 }  // namespace
 }  // namespace contourd::tracker

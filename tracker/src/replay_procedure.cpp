@@ -39,7 +39,7 @@ void ReplayProcedure::run() noexcept {
     if (contact_.run()) {
       state_.progress = 1.0;
       c.emit(TransitionCode::kReplayDone, {c.t_now_s() - c.clock.t_start_s},
-             {c.recorder.points()});
+             {static_cast<std::uint32_t>(plan.q_rad.size())});
       c.begin_retreat(FaultCode::kNone, -c.contact.n_last, true);
     } else {
       state_.progress = contact_.progress();

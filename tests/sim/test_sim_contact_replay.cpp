@@ -1,0 +1,141 @@
+// Contact replay on a moved part, on the ODE cell in lock-step: the part is traced at one pose,
+// moved by a known displacement, and the trace's points, carried by that displacement, are
+// replayed in contact. The displacement comes from the simulator's truth (the locate procedure
+// finds it on the cell; here it is only the input), and the replay's points are scored against
+// the moved part's true outline, which the replay never sees.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstdio>
+#include <string>
+#include <vector>
+
+#include "contourd/fit/outline.hpp"
+#include "contourd/sim/trace_run.hpp"
+#include "contourd/tracker/params.hpp"
+#include "contourd/tracker/replay.hpp"
+#include "contourd/tracker/tracker.hpp"
+#include "sim_fixture.hpp"
+
+namespace contourd::sim {
+namespace {
+
+using namespace contourd::sim::testing;
+using tracker::ContourPoint;
+
+struct MoveCase {
+  std::string part;
+  double dx_m, dy_m, dtheta_rad;
+};
+
+std::string case_name(const ::testing::TestParamInfo<MoveCase>& info) {
+  std::string n = info.param.part;
+  for (char& c : n)
+    if (c == '-') c = '_';
+  return n;
+}
+
+/// The rigid pose carrying outline `a` onto `b` (same vertices, moved), from two vertices.
+fit::Pose2 pose_between(const std::vector<Vec2>& a, const std::vector<Vec2>& b) {
+  const Vec2 ea = a[1] - a[0], eb = b[1] - b[0];
+  fit::Pose2 pose;
+  pose.theta_rad = std::atan2(ea.cross(eb), ea.dot(eb));
+  const Vec2 t = b[0] - a[0].rotated(pose.theta_rad);
+  pose.x_m = t.x;
+  pose.y_m = t.y;
+  return pose;
+}
+
+std::vector<ContourPoint> moved(const std::vector<ContourPoint>& pts, const fit::Pose2& pose) {
+  std::vector<ContourPoint> out = pts;
+  for (ContourPoint& p : out) {
+    p.p_m = pose.apply(p.p_m);
+    p.p_raw_m = pose.apply(p.p_raw_m);
+    p.n_in = pose.rotate(p.n_in);
+    p.f_table_n = pose.rotate(p.f_table_n);
+  }
+  return out;
+}
+
+class SimContactReplay : public ::testing::TestWithParam<MoveCase> {};
+
+TEST_P(SimContactReplay, OnTheMovedPartIsTwiceAsFastAsTheTraceInTheBandAndOnTheOutline) {
+  const MoveCase& mc = GetParam();
+  SimOptions o;
+  o.part = sample_part(mc.part);
+  o.seed = 7;
+  auto sim = make_sim_backend(o);
+  activate(*sim);
+  const tracker::Kinematics kin(o.arm);
+  tracker::TrackerParams p;
+  p.mode = tracker::Mode::kContinuous;
+  tracker::Tracker tr(kin, p);
+  tracker::TraceRequest req;
+  const Vec2 c = centroid(o.part.outline_m);
+  req.start_m = {-0.110, c.y};
+  ASSERT_TRUE(tr.start(req));
+  const TraceRun trace = run_lockstep(*sim, tr, 240.0);
+  ASSERT_TRUE(trace.closed);
+  ASSERT_EQ(trace.fault, tracker::FaultCode::kNone);
+
+  const std::vector<Vec2> before = sim->true_part().outline_m;
+  sim->move_part_about_origin(mc.dx_m, mc.dy_m, mc.dtheta_rad);
+  sim->advance(0.001);
+  const Part truth = sim->true_part();
+  const fit::Pose2 pose = pose_between(before, truth.outline_m);
+
+  tracker::ReplayOptions ro;
+  ro.mode = tracker::ReplayMode::kContact;
+  ro.tracing_height_m = p.tracing_height_m;
+  ro.tip_radius_m = o.arm.tip_radius_m;
+  ro.f_abort_n = p.f_jam_n;
+  ro.contact.process_force_n = p.f_touch_n;
+  const tracker::ReplayPlan plan =
+      tracker::plan_replay(moved(trace.points, pose), kin, ro, 0.001);
+  ASSERT_TRUE(tr.start_replay(&plan));
+  const double lo_n = ro.contact.process_force_n - ro.contact.band_half_width_n;
+  const double hi_n = ro.contact.process_force_n + ro.contact.band_half_width_n;
+  int follow_ticks = 0, in_band = 0;
+  double f_max_n = 0.0;
+  const TickHook hook = [&](const tracker::TrackerOutput& out, double) {
+    if (out.phase != tracker::Phase::kReplay || !(out.replay_progress > 0.0) ||
+        out.replay_progress >= 1.0)
+      return;
+    const double f = out.f_corrected_n.norm();
+    ++follow_ticks;
+    if (f >= lo_n && f <= hi_n) ++in_band;
+    f_max_n = std::max(f_max_n, f);
+  };
+  const TraceRun replay = run_lockstep(*sim, tr, 120.0, 0.001, hook);
+
+  std::vector<Vec2> pts;
+  for (const auto& pt : replay.points) pts.push_back(pt.p_m);
+  const ContourScore sc = score_contour(truth, pts);
+  const double share = follow_ticks > 0 ? double(in_band) / follow_ticks : 0.0;
+  std::printf(
+      "%-10s moved (%+.0f, %+.0f) mm %+.0f deg: trace %.2f s, contact replay %.2f s (%.2f), plan "
+      "%.2f s, points %zu, rms %.3f mm, max %.3f mm, cov %.1f%%, in band %.1f%% of %d ticks, "
+      "max|F| %.2f N, end %s\n",
+      mc.part.c_str(), mc.dx_m * 1e3, mc.dy_m * 1e3, mc.dtheta_rad * 180 / 3.14159265358979,
+      trace.sim_time_s, replay.sim_time_s, replay.sim_time_s / trace.sim_time_s, plan.duration_s,
+      pts.size(), sc.rms_m * 1e3, sc.max_m * 1e3, sc.coverage * 100, share * 100, follow_ticks,
+      f_max_n, tracker::to_string(replay.phase));
+  for (const auto& m : replay.messages) std::printf("    %s\n", m.c_str());
+
+  EXPECT_EQ(replay.fault, tracker::FaultCode::kNone);
+  EXPECT_EQ(replay.phase, tracker::Phase::kDone);
+  EXPECT_TRUE(replay.closed);
+  EXPECT_LE(replay.sim_time_s, 0.5 * trace.sim_time_s);
+  EXPECT_LE(sc.rms_m, 0.15e-3);
+  EXPECT_GT(sc.coverage, 0.9);
+  EXPECT_GT(share, 0.95);
+}
+
+INSTANTIATE_TEST_SUITE_P(SampleParts, SimContactReplay,
+                         ::testing::Values(MoveCase{"square-60", 0.012, -0.008, 0.14},
+                                           MoveCase{"disc-40", -0.020, 0.015, -0.30},
+                                           MoveCase{"l-bracket", 0.006, 0.010, 0.26}),
+                         case_name);
+
+}  // namespace
+}  // namespace contourd::sim
