@@ -20,6 +20,7 @@
 #include <optional>
 #include <set>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "contourd/clients/client.hpp"
@@ -67,8 +68,10 @@ commands:
   export ID [--format csv|json|svg|dxf] [-o FILE]
                                         write a contour (to stdout without -o)
   delete ID                             delete a stored contour
-  replay ID [--speed-scale S] [--offset-mm D] [--wait] [--json]
-                                        replay a stored closed contour
+  replay ID [--location LOC_ID] [--mode joints|path|contact] [--force N]
+         [--speed-scale S] [--offset-mm D] [--wait] [--json]
+                                        replay a stored closed contour (default mode path;
+                                        contact records the part as a new contour)
   sim place PART.json [--json]          simulator only: put this part on the table in place of
                                         the one there
   sim move DX,DY,DTHETA                 simulator only: turn the part DTHETA degrees about its
@@ -170,6 +173,10 @@ ordered_json info_json(const v1::ContourInfo& i, bool full) {
   j["created"] = cc::format_utc(
       std::chrono::system_clock::time_point(std::chrono::milliseconds(i.created_unix_ms())));
   j["in_progress"] = i.in_progress();
+  if (i.parent_id() != 0) {  // a contact replay's recording
+    j["parent_id"] = i.parent_id();
+    j["location_id"] = i.location_id() != 0 ? ordered_json(i.location_id()) : ordered_json(nullptr);
+  }
   if (full) {
     j["direction"] = cc::direction_name(i.direction());
     j["backend"] = i.backend();
@@ -848,15 +855,37 @@ int cmd_delete(const Ctx& ctx, const std::vector<std::string>& args) {
 
 int cmd_replay(const Ctx& ctx, const std::vector<std::string>& args) {
   const Parsed p =
-      parse_args("replay", args, {"--wait", "--json"}, {"--speed-scale", "--offset-mm"}, 1);
+      parse_args("replay", args, {"--wait", "--json"},
+                 {"--speed-scale", "--offset-mm", "--location", "--mode", "--force"}, 1);
   const std::uint64_t id = parse_id(p, "replay");
   v1::Request req;
-  req.mutable_start_replay()->set_contour_id(id);
+  v1::StartReplay& sr = *req.mutable_start_replay();
+  sr.set_contour_id(id);
   double speed = 1.0, offset = 0.0;
   if (const auto v = p.value("--speed-scale")) speed = parse_number(*v, "replay --speed-scale");
   if (const auto v = p.value("--offset-mm")) offset = parse_number(*v, "replay --offset-mm");
-  req.mutable_start_replay()->set_speed_scale(speed);
-  req.mutable_start_replay()->set_normal_offset_mm(offset);
+  sr.set_speed_scale(speed);
+  sr.set_normal_offset_mm(offset);
+  std::string mode = "path";
+  if (const auto v = p.value("--mode")) mode = *v;
+  if (mode == "joints") {
+    sr.set_mode(v1::REPLAY_MODE_JOINTS);
+  } else if (mode == "path") {
+    sr.set_mode(v1::REPLAY_MODE_PATH);
+  } else if (mode == "contact") {
+    sr.set_mode(v1::REPLAY_MODE_CONTACT);
+  } else {
+    throw UsageError("replay --mode: must be joints, path or contact, got '" + mode + "'");
+  }
+  std::uint64_t location = 0;
+  if (const auto v = p.value("--location")) {
+    const double d = parse_number(*v, "replay --location");
+    if (!(d >= 1.0) || d != std::floor(d))
+      throw UsageError("replay --location: must be a location id (1, 2, ...), got '" + *v + "'");
+    location = static_cast<std::uint64_t>(d);
+    sr.set_location_id(location);
+  }
+  if (const auto v = p.value("--force")) sr.set_process_force_n(parse_number(*v, "replay --force"));
   const bool wait = p.has("--wait"), json = p.has("--json");
 
   cc::Client c(cc::parse_address(ctx.address));
@@ -865,33 +894,62 @@ int cmd_replay(const Ctx& ctx, const std::vector<std::string>& args) {
   const v1::Response resp = call(c, std::move(req));
   release_control(c);
   const v1::ReplayStarted& rs = resp.replay_started();
+  const std::uint64_t recording = rs.recording_id();
+  const auto recording_json = [&]() -> ordered_json {
+    return recording != 0 ? ordered_json(recording) : ordered_json(nullptr);
+  };
   if (!wait) {
     if (json) {
       print_json(ordered_json{{"id", id},
+                              {"mode", mode},
+                              {"contour_id", recording_json()},
                               {"planned_duration_s", rs.duration_s()},
                               {"path_length_mm", rs.path_length_mm()}});
     } else {
-      std::cout << fmt::format("replaying contour {}: path {:.1f} mm, planned {:.2f} s\n", id,
-                               rs.path_length_mm(), rs.duration_s());
+      std::cout << fmt::format("replaying contour {} ({}): path {:.1f} mm, planned {:.2f} s{}\n",
+                               id, mode, rs.path_length_mm(), rs.duration_s(),
+                               recording != 0 ? fmt::format(", recording contour {}", recording)
+                                              : std::string());
     }
     return kExitOk;
   }
   const v1::ContourInfo info = contour_info(c, id);
   if (!json) {
-    std::cerr << fmt::format("replaying contour {} '{}': path {:.1f} mm, planned {:.2f} s\n", id,
-                             info.name(), rs.path_length_mm(), rs.duration_s());
+    std::cerr << fmt::format("replaying contour {} '{}' ({}): path {:.1f} mm, planned {:.2f} s\n",
+                             id, info.name(), mode, rs.path_length_mm(), rs.duration_s());
   }
   const ReplayOutcome out = wait_for_replay(c, find_band(c, info));
+  // A contact replay's whole duration (start to the end of its retreat, as a trace's is
+  // counted) and its points are the recording's, once the store has finished it.
+  double duration_s = out.duration_s;
+  std::uint32_t recorded = 0;
+  bool rec_closed = false;
+  if (recording != 0) {
+    const auto until = std::chrono::steady_clock::now() + 5s;
+    for (;;) {
+      const v1::ContourInfo ri = contour_info(c, recording);
+      if (!ri.in_progress() || std::chrono::steady_clock::now() > until) {
+        if (ri.duration_s() > 0.0) duration_s = ri.duration_s();
+        recorded = ri.point_count();
+        rec_closed = ri.closed();
+        break;
+      }
+      std::this_thread::sleep_for(50ms);
+    }
+  }
+  const bool completed = out.completed && (recording == 0 || rec_closed);
   if (json) {
     ordered_json j;
     j["id"] = id;
     j["name"] = info.name();
-    j["mode"] = cc::mode_name(info.mode());
+    j["mode"] = mode;
+    j["location_id"] = location != 0 ? ordered_json(location) : ordered_json(nullptr);
+    j["contour_id"] = recording_json();
     j["closed"] = info.closed();
-    j["complete"] = out.completed;
-    j["points"] = info.point_count();
+    j["complete"] = completed;
+    j["points"] = recording != 0 ? recorded : info.point_count();
     j["perimeter_mm"] = rs.path_length_mm();
-    j["duration_s"] = out.duration_s;
+    j["duration_s"] = duration_s;
     j["fault"] = fault_json(out.fault, out.fault_message);
     j["kind"] = "replay";
     j["speed_scale"] = speed;
@@ -902,14 +960,16 @@ int cmd_replay(const Ctx& ctx, const std::vector<std::string>& args) {
     print_json(j);
   } else {
     std::cout << fmt::format(
-        "replay of contour {}: {}, {:.0f}% of {:.1f} mm in {:.2f} s (trace took {:.2f} s){}\n", id,
-        out.completed ? "completed" : "NOT completed", 100.0 * out.progress, rs.path_length_mm(),
-        out.duration_s, info.duration_s(),
+        "replay of contour {} ({}): {}, {:.0f}% of {:.1f} mm in {:.2f} s (trace took {:.2f} s){}{}\n",
+        id, mode, completed ? "completed" : "NOT completed", 100.0 * out.progress,
+        rs.path_length_mm(), duration_s, info.duration_s(),
+        recording != 0 ? fmt::format("; recorded contour {} ({} points)", recording, recorded)
+                       : std::string(),
         out.fault == v1::FAULT_NONE
             ? std::string()
             : " — fault " + cc::fault_name(out.fault) + ": " + out.fault_message);
   }
-  if (out.completed) return kExitOk;
+  if (completed) return kExitOk;
   return out.fault != v1::FAULT_NONE ? kExitFault : kExitNotClosed;
 }
 

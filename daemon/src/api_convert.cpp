@@ -116,6 +116,8 @@ void fill_info(const ContourMeta& m, v1::ContourInfo& out) {
   out.set_point_count(m.point_count);
   out.set_backend(m.backend);
   out.set_object(m.object);
+  out.set_parent_id(static_cast<std::uint64_t>(m.parent_id));
+  out.set_location_id(static_cast<std::uint64_t>(m.location_id));
   out.set_start_x_mm(m.start_x_m * 1e3);
   out.set_start_y_mm(m.start_y_m * 1e3);
   out.set_heading_deg(m.heading_rad * 180.0 / std::numbers::pi);
@@ -253,6 +255,38 @@ std::optional<RequestError> to_replay_start(const v1::StartReplay& m, ReplayStar
                    fmt::format("normal_offset_mm must be in 0..50, got {}", m.normal_offset_mm()));
   out.speed_scale = scale;
   out.normal_offset_m = m.normal_offset_mm() * 1e-3;
+  switch (m.mode()) {
+    case v1::REPLAY_MODE_UNSPECIFIED:
+    case v1::REPLAY_MODE_PATH:
+      out.mode = tracker::ReplayMode::kPath;
+      break;
+    case v1::REPLAY_MODE_JOINTS:
+      out.mode = tracker::ReplayMode::kJoints;
+      break;
+    case v1::REPLAY_MODE_CONTACT:
+      out.mode = tracker::ReplayMode::kContact;
+      break;
+    default:
+      return invalid("start_replay.mode",
+                     fmt::format("unknown replay mode {}: use joints, path or contact",
+                                 static_cast<int>(m.mode())));
+  }
+  out.location_id = static_cast<std::int64_t>(m.location_id());
+  if (out.mode == tracker::ReplayMode::kJoints && out.location_id != 0)
+    return invalid("start_replay.mode",
+                   fmt::format("joints mode replays the stored joints where they were recorded; "
+                               "it cannot follow location {}: use --mode path or contact",
+                               out.location_id));
+  const double f_n = m.process_force_n();
+  if (f_n != 0.0 && out.mode != tracker::ReplayMode::kContact)
+    return invalid("start_replay.process_force_n",
+                   "process_force_n applies to contact mode only: add --mode contact or leave "
+                   "the force out");
+  if (!std::isfinite(f_n) || f_n < 0.0 || f_n > 50.0)
+    return invalid("start_replay.process_force_n",
+                   fmt::format("process_force_n must be in 0..50 N (0: the tracing force), got {}",
+                               f_n));
+  out.process_force_n = f_n;
   return std::nullopt;
 }
 

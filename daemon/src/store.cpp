@@ -133,7 +133,7 @@ constexpr const char* kMetaColumns =
     "id, name, created_unix_ms, mode, direction, params_json, start_x_m, start_y_m, heading_rad, "
     "backend, object, in_progress, closed, complete, fault, fault_message, perimeter_m, "
     "duration_s, "
-    "point_count, joint_count";
+    "point_count, joint_count, parent_id, location_id";
 
 ContourMeta read_meta(Stmt& s) {
   ContourMeta m;
@@ -157,6 +157,8 @@ ContourMeta read_meta(Stmt& s) {
   m.duration_s = s.d(17);
   m.point_count = static_cast<std::uint32_t>(s.i64(18));
   m.joint_count = static_cast<std::uint32_t>(s.i64(19));
+  m.parent_id = s.i64(20);
+  m.location_id = s.i64(21);
   return m;
 }
 
@@ -177,6 +179,7 @@ Store::Store(const std::string& path) : path_(path) {
     exec("PRAGMA synchronous=NORMAL");
     exec("PRAGMA foreign_keys=ON");
     migrate();
+    add_recording_columns();
   } catch (const std::exception& e) {
     sqlite3_close(db_);
     db_ = nullptr;
@@ -230,6 +233,22 @@ void Store::migrate() {
   }
 }
 
+void Store::add_recording_columns() {
+  // A contact replay's recording names the reference it followed and the location it was
+  // replayed at. Added where missing, whatever the schema version (0: a trace of its own).
+  bool parent = false, location = false;
+  {
+    Stmt s(db_, "PRAGMA table_info(contours)");
+    while (s.step()) {
+      const std::string name = s.text(1);
+      parent = parent || name == "parent_id";
+      location = location || name == "location_id";
+    }
+  }
+  if (!parent) exec("ALTER TABLE contours ADD COLUMN parent_id INTEGER NOT NULL DEFAULT 0");
+  if (!location) exec("ALTER TABLE contours ADD COLUMN location_id INTEGER NOT NULL DEFAULT 0");
+}
+
 int Store::mark_interrupted() {
   std::lock_guard lock(mutex_);
   exec("BEGIN IMMEDIATE");
@@ -257,7 +276,8 @@ std::int64_t Store::create_contour(const ContourMeta& m) {
   std::lock_guard lock(mutex_);
   Stmt s(db_,
          "INSERT INTO contours (name, created_unix_ms, mode, direction, params_json, start_x_m, "
-         "start_y_m, heading_rad, backend, object, joint_count) VALUES (?,?,?,?,?,?,?,?,?,?,?)");
+         "start_y_m, heading_rad, backend, object, joint_count, parent_id, location_id) "
+         "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?)");
   s.bind(1, m.name)
       .bind(2, m.created_unix_ms)
       .bind(3, std::string(to_string(m.params.mode)))
@@ -268,7 +288,9 @@ std::int64_t Store::create_contour(const ContourMeta& m) {
       .bind(8, m.heading_rad)
       .bind(9, m.backend)
       .bind(10, m.object)
-      .bind(11, static_cast<std::int64_t>(m.joint_count));
+      .bind(11, static_cast<std::int64_t>(m.joint_count))
+      .bind(12, m.parent_id)
+      .bind(13, m.location_id);
   s.step();
   return sqlite3_last_insert_rowid(db_);
 }

@@ -194,6 +194,11 @@ void TrackerThread::start_trace(std::uint64_t id, command::StartTrace& c) noexce
 
 void TrackerThread::start_replay(std::uint64_t id, command::StartReplay& c) noexcept {
   Disposal d;
+  if (c.contour_id != 0 && (contour_id_ != 0 || end_held_)) {
+    d.plan = std::move(c.plan);
+    reply(id, false, "busy: the tracker is not idle", std::move(d));
+    return;
+  }
   if (!c.plan || !tracker_->start_replay(c.plan.get())) {
     d.plan = std::move(c.plan);
     reply(id, false, "busy: the tracker is not idle", std::move(d));
@@ -202,6 +207,15 @@ void TrackerThread::start_replay(std::uint64_t id, command::StartReplay& c) noex
   // The tracker was idle, so the previous plan is no longer in use.
   d.plan = std::exchange(plan_, std::move(c.plan));
   motion_ = Activity::kReplaying;
+  if (c.contour_id != 0) {  // a contact replay records as a trace does
+    contour_id_ = c.contour_id;
+    shutdown_abort_ = false;
+    client_abort_ = false;
+    trace_seen_active_ = false;
+    snap_.contour_id = c.contour_id;
+    snap_.points = 0;
+    snap_.fault_note = {};
+  }
   reply(id, true, "replay started", std::move(d));
 }
 
@@ -281,7 +295,7 @@ void TrackerThread::publish(const tracker::TrackerOutput& out) noexcept {
   snap_.activity = activity_of(out.phase);
   // A retreat belongs to whatever motion it ends (a replay also retreats when done).
   if (out.phase == tracker::Phase::kRetreat) snap_.activity = motion_;
-  if (contour_id_ != 0 && snap_.activity == Activity::kIdle) snap_.activity = Activity::kTracing;
+  if (contour_id_ != 0 && snap_.activity == Activity::kIdle) snap_.activity = motion_;
   snap_.f_corrected_n = out.f_corrected_n;
   snap_.tip_m = out.tip_m;
   snap_.points = contour_id_ != 0 || out.points > 0 ? out.points : snap_.points;

@@ -361,6 +361,43 @@ TEST_F(Contourctl, ReplayWaitCompletesAndReportsItsDuration) {
   EXPECT_DOUBLE_EQ(j.at("speed_scale").get<double>(), 0.5);
 }
 
+TEST_F(Contourctl, AContactReplayRecordsTheReferenceAsANewContourInHalfTheTraceTime) {
+  const auto t = trace_closed("ctl-contact");
+  const std::string id = std::to_string(t.at("id").get<std::uint64_t>());
+  const RunResult r = ctl({"replay", id, "--mode", "contact", "--wait", "--json"});
+  ASSERT_EQ(r.exit_code, kOk) << r.err;
+  const auto j = json_of(r);
+  ASSERT_TRUE(j.at("contour_id").is_number()) << j.dump();
+  EXPECT_EQ(j.at("mode"), "contact");
+  EXPECT_EQ(j.at("complete"), true);
+  EXPECT_TRUE(j.at("fault").is_null());
+  EXPECT_GT(j.at("points").get<int>(), 100);
+  // The whole replay (rise, bias, approach, follow, retreat) against the whole trace.
+  EXPECT_LE(j.at("duration_s").get<double>(), 0.5 * t.at("duration_s").get<double>());
+  const std::string rec = std::to_string(j.at("contour_id").get<std::uint64_t>());
+  const RunResult s = ctl({"show", rec, "--json"});
+  ASSERT_EQ(s.exit_code, kOk) << s.err;
+  const auto info = json_of(s);
+  EXPECT_EQ(info.at("closed"), true) << info.dump();
+  EXPECT_EQ(info.at("parent_id"), t.at("id"));
+  EXPECT_TRUE(info.at("location_id").is_null());
+  EXPECT_NEAR(info.at("perimeter_mm").get<double>(), t.at("perimeter_mm").get<double>(), 5.0);
+}
+
+TEST_F(Contourctl, ReplayRefusesJointsModeAtALocationAndAnUnknownLocation) {
+  const auto t = trace_closed("ctl-replay-refused");
+  const std::string id = std::to_string(t.at("id").get<std::uint64_t>());
+  const RunResult a = ctl({"replay", id, "--mode", "joints", "--location", "3"});
+  EXPECT_EQ(a.exit_code, kErrorReply);
+  expect_one_error_line(a, "joints mode");
+  const RunResult b = ctl({"replay", id, "--mode", "contact", "--location", "999"});
+  EXPECT_EQ(b.exit_code, kErrorReply);
+  expect_one_error_line(b, "no location 999");
+  const RunResult c = ctl({"replay", id, "--mode", "sideways"});
+  EXPECT_NE(c.exit_code, kOk);
+  EXPECT_THAT(c.err, HasSubstr("joints, path or contact"));
+}
+
 TEST_F(Contourctl, DeleteRemovesTheContourAndASecondDeleteIsNotFound) {
   const auto t = trace_closed("ctl-delete");
   const std::string id = std::to_string(t.at("id").get<std::uint64_t>());

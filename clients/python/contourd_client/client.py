@@ -319,10 +319,25 @@ class Client:
     def delete_contour(self, contour_id):
         return self.request("delete_contour", id=contour_id).ack
 
-    def start_replay(self, contour_id, speed_scale=1.0, offset_mm=0.0):
-        """Starts a replay (needs the lease). contour.v1.ReplayStarted"""
-        return self.request("start_replay", contour_id=contour_id, speed_scale=float(speed_scale),
-                            normal_offset_mm=float(offset_mm)).replay_started
+    _REPLAY_MODES = {"joints": "REPLAY_MODE_JOINTS", "path": "REPLAY_MODE_PATH",
+                     "contact": "REPLAY_MODE_CONTACT"}
+
+    def start_replay(self, contour_id, speed_scale=1.0, offset_mm=0.0, location=None, mode="path",
+                     force_n=None):
+        """Starts a replay (needs the lease): ``mode`` "joints", "path" or "contact", on the part
+        at ``location`` (a location id; None: where it was traced), contact mode holding
+        ``force_n`` (None: the tracing force). contour.v1.ReplayStarted (``recording_id``: the
+        contour a contact replay records)."""
+        if mode not in self._REPLAY_MODES:
+            raise ValueError(f"replay mode must be joints, path or contact, got {mode!r}")
+        fields = {"contour_id": contour_id, "speed_scale": float(speed_scale),
+                  "normal_offset_mm": float(offset_mm),
+                  "mode": api_pb2.ReplayMode.Value(self._REPLAY_MODES[mode])}
+        if location is not None:
+            fields["location_id"] = int(location)
+        if force_n is not None:
+            fields["process_force_n"] = float(force_n)
+        return self.request("start_replay", **fields).replay_started
 
     # --- the simulated table's part (contourd --sim only; SimOnly on hardware; no lease) ----
 
@@ -408,16 +423,23 @@ class Client:
             self.unsubscribe()
 
     def replay(self, contour_id, speed_scale=1.0, offset_mm=0.0, wait=True, timeout_s=None,
-               on_status=None):
-        """Starts a replay (taking and releasing the lease) and, with ``wait``, waits for it to
-        end. Returns a dict: ``completed``, ``fault`` (None or (code, message)), ``progress``,
-        ``duration_s`` (tracker clock), ``path_length_mm``, ``planned_duration_s``."""
+               on_status=None, location=None, mode="path", force_n=None):
+        """Starts a replay (taking and releasing the lease; ``location``, ``mode``, ``force_n`` as
+        start_replay()) and, with ``wait``, waits for it to end. Returns a dict: ``completed``,
+        ``fault`` (None or (code, message)), ``progress``, ``duration_s`` (tracker clock; contact
+        mode: the recording's whole duration, approach and retreat included), ``path_length_mm``,
+        ``planned_duration_s``, ``contour_id`` (contact mode: the recorded contour, else None)."""
         if wait:
             self.request("subscribe", rate_hz=5.0, events=True)
         self.acquire_control()
-        started = self.start_replay(contour_id, speed_scale, offset_mm)
-        self.release_control()
-        result = {"path_length_mm": started.path_length_mm, "planned_duration_s": started.duration_s}
+        try:
+            started = self.start_replay(contour_id, speed_scale, offset_mm, location=location,
+                                        mode=mode, force_n=force_n)
+        finally:
+            self.release_control()
+        recording = started.recording_id or None
+        result = {"path_length_mm": started.path_length_mm, "planned_duration_s": started.duration_s,
+                  "contour_id": recording}
         if not wait:
             return result
         t0 = time.monotonic()
@@ -459,6 +481,17 @@ class Client:
                         "progress": s.replay_progress,
                         "duration_s": max(0.0, t_end - t_start) if t_start is not None else 0.0,
                     })
+                    if recording is not None:
+                        # The store finishes the recording just after the tracker ends it.
+                        info = self.get_contour(recording, limit=1).info
+                        t_rec = time.monotonic()
+                        while info.in_progress and time.monotonic() - t_rec < 5.0:
+                            time.sleep(0.05)
+                            info = self.get_contour(recording, limit=1).info
+                        if info.duration_s > 0.0:
+                            result["duration_s"] = info.duration_s
+                        result["points"] = info.point_count
+                        result["completed"] = result["completed"] and info.closed
                     return result
                 if deadline is not None and time.monotonic() > deadline:
                     raise errors.ProtocolError(f"replay of {contour_id} still running after {timeout_s} s")

@@ -16,6 +16,7 @@
 
 #include "contourd/daemon/api_convert.hpp"
 #include "contourd/daemon/params_map.hpp"
+#include "contourd/fit/outline.hpp"
 #include "contourd/tracker/replay.hpp"
 #include "contourd/tracker/wording.hpp"
 
@@ -212,6 +213,22 @@ awaitable<void> RequestHandler::start_trace(const v1::StartTrace& m, v1::Respons
   ok->set_name(meta.name);
 }
 
+namespace {
+
+std::optional<RequestError> replay_location_pose(Store& store, std::int64_t location_id,
+                                                 std::int64_t reference_id, fit::Pose2& pose) {
+  // A location's pose comes from the store's locations (LocatePart). This store keeps none yet,
+  // so every location is refused by its id; a replay without one runs on the part as traced.
+  (void)store;
+  (void)reference_id;
+  (void)pose;
+  return RequestError{v1::Error::NOT_FOUND, "start_replay.location_id",
+                      fmt::format("no location {}: locate the part first (contourctl locate)",
+                                  location_id)};
+}
+
+}  // namespace
+
 awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Response& r) {
   ReplayStart start;
   if (auto err = to_replay_start(m, start)) {
@@ -230,25 +247,51 @@ awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Respo
                           meta->in_progress ? "still being recorded" : "not closed"));
     co_return;
   }
+  fit::Pose2 pose;  // identity: the part where it was traced
+  if (start.location_id != 0) {
+    if (auto err = replay_location_pose(p_.store, start.location_id, meta->id, pose)) {
+      set_error(r, std::move(*err));
+      co_return;
+    }
+  }
   const bool stopping = p_.stopping();
   if (const auto st = p_.tracker.status(); st.activity != Activity::kIdle || stopping) {
     set_error(r, stopping ? v1::Error::UNAVAILABLE : v1::Error::BUSY, "",
               fmt::format("the tracker is busy ({})", tracker::to_string(st.phase)));
     co_return;
   }
+  const tracker::TrackerParams& tp = meta->params;
   tracker::ReplayOptions o;
+  o.mode = start.mode;
   o.speed_scale = start.speed_scale;
   o.normal_offset_m = start.normal_offset_m;
-  o.tracing_height_m = meta->params.tracing_height_m;
+  o.tracing_height_m = tp.tracing_height_m;
   o.tip_radius_m = p_.kin.spec().tip_radius_m;
-  o.f_abort_n = meta->params.f_jam_n;
+  o.f_abort_n = tp.f_jam_n;
+  // Contact: the reference trace's force band about the process force.
+  o.contact.process_force_n = start.process_force_n > 0.0 ? start.process_force_n : tp.f_touch_n;
+  o.contact.band_half_width_n = tp.f_band_max_n - tp.f_touch_n;
+  o.contact.f_contact_min_n = tp.f_contact_min_n;
+  o.contact.point_spacing_m = tp.step_m;
   command::StartReplay c;
   try {
-    const auto points = p_.store.points(meta->id, 0, meta->point_count + 1);
+    auto points = p_.store.points(meta->id, 0, meta->point_count + 1);
+    // The path moved onto the located part: positions by the pose, directions by its rotation.
+    for (tracker::ContourPoint& pt : points) {
+      pt.p_m = pose.apply(pt.p_m);
+      pt.p_raw_m = pose.apply(pt.p_raw_m);
+      pt.n_in = pose.rotate(pt.n_in);
+      pt.f_table_n = pose.rotate(pt.f_table_n);
+    }
     c.plan = std::make_unique<const tracker::ReplayPlan>(
         tracker::plan_replay(points, p_.kin, o, p_.config.loop.period_s));
   } catch (const std::invalid_argument& e) {
-    set_error(r, v1::Error::INVALID_ARGUMENT, "start_replay", e.what());
+    set_error(r, v1::Error::INVALID_ARGUMENT, "start_replay",
+              start.location_id == 0
+                  ? std::string(e.what())
+                  : fmt::format("at location {} (x {:.2f} mm, y {:.2f} mm, theta {:.3f} deg): {}",
+                                start.location_id, pose.x_m * 1e3, pose.y_m * 1e3,
+                                pose.theta_rad * 180.0 / std::numbers::pi, e.what()));
     co_return;
   } catch (const std::exception& e) {
     set_error(r, v1::Error::INTERNAL, "", e.what());
@@ -256,6 +299,35 @@ awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Respo
   }
   const double duration_s = c.plan->duration_s;
   const double path_length_m = c.plan->path_length_m;
+  std::int64_t recording_id = 0;
+  if (start.mode == tracker::ReplayMode::kContact) {
+    // What the contact replay measures is a contour of the placed part, its parent the reference.
+    ContourMeta rec;
+    rec.name = fmt::format("{}-contact-{}", meta->name, now_name().substr(6));
+    rec.created_unix_ms = std::chrono::duration_cast<std::chrono::milliseconds>(
+                              std::chrono::system_clock::now().time_since_epoch())
+                              .count();
+    rec.params = tp;
+    rec.params.mode = tracker::Mode::kContinuous;
+    rec.params.direction = c.plan->contact.direction;
+    rec.params.f_touch_n = o.contact.process_force_n;
+    rec.start_x_m = c.plan->descend_m.x;
+    rec.start_y_m = c.plan->descend_m.y;
+    const tracker::Vec2 n0 = c.plan->n_in.front();
+    rec.heading_rad = std::atan2(n0.y, n0.x);
+    rec.backend = p_.backend.name;
+    rec.object = p_.backend.object_name;
+    rec.joint_count = static_cast<std::uint32_t>(p_.kin.joint_count());
+    rec.parent_id = meta->id;
+    rec.location_id = start.location_id;
+    try {
+      recording_id = p_.store.create_contour(rec);
+    } catch (const std::exception& e) {
+      set_error(r, v1::Error::INTERNAL, "", fmt::format("store: {}", e.what()));
+      co_return;
+    }
+    c.contour_id = recording_id;
+  }
   // The tracker thread owns the plan from here (a late reply hands it back for destruction).
   const auto reply = co_await p_.link.call(std::move(c));
   if (!reply) {
@@ -263,16 +335,31 @@ awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Respo
     co_return;
   }
   if (!reply->ok) {
+    if (recording_id != 0) {
+      try {
+        p_.store.remove(recording_id);
+      } catch (const std::exception& e) {
+        spdlog::error("store: cannot remove contour {} the tracker refused: {}", recording_id,
+                      e.what());
+      }
+    }
     set_error(r, v1::Error::BUSY, "", reply->message);
     co_return;
   }
-  spdlog::info("replay of contour {} started: {:.1f} mm in {:.2f} s", meta->id, path_length_m * 1e3,
-               duration_s);
+  spdlog::info("replay of contour {} started ({}{}): {:.1f} mm in {:.2f} s{}", meta->id,
+               start.mode == tracker::ReplayMode::kJoints  ? "joints"
+               : start.mode == tracker::ReplayMode::kPath ? "path"
+                                                           : "contact",
+               start.location_id != 0 ? fmt::format(", location {}", start.location_id) : "",
+               path_length_m * 1e3, duration_s,
+               recording_id != 0 ? fmt::format(", recording contour {}", recording_id) : "");
   auto* ok = r.mutable_replay_started();
   ok->set_contour_id(static_cast<std::uint64_t>(meta->id));
   ok->set_duration_s(duration_s);
   ok->set_path_length_mm(path_length_m * 1e3);
+  ok->set_recording_id(static_cast<std::uint64_t>(recording_id));
 }
+
 
 void RequestHandler::list_contours(const v1::ListContours& m, v1::Response& r) {
   const std::uint32_t limit = m.limit() == 0 ? 100 : m.limit();

@@ -63,9 +63,14 @@ std::optional<RequestError> to_trace_start(const contour::v1::StartTrace& m,
 struct ReplayStart {
   double speed_scale = 1.0;
   double normal_offset_m = 0.0;
+  tracker::ReplayMode mode = tracker::ReplayMode::kPath;
+  std::int64_t location_id = 0;  ///< 0: the part where it was traced
+  double process_force_n = 0.0;  ///< contact mode; 0: the reference trace's f_touch
 };
 
-/// Validates speed_scale (0 means 1; (0, 1]) and normal_offset_mm (0..50, mm -> m).
+/// Validates speed_scale (0 means 1; (0, 1]), normal_offset_mm (0..50, mm -> m), the mode
+/// (unspecified: path; joints refused with a location) and process_force_n (0: the tracing
+/// force; else finite, > 0, contact mode only).
 std::optional<RequestError> to_replay_start(const contour::v1::StartReplay& m, ReplayStart& out);
 
 /// A SimMovePart converted: a shift (table frame) and a turn about the part's own origin, SI.

@@ -48,6 +48,8 @@ struct ContourMeta {
   double duration_s = 0.0;
   std::uint32_t point_count = 0;
   std::uint32_t joint_count = 0;
+  std::int64_t parent_id = 0;    ///< a contact replay's recording: the reference it followed
+  std::int64_t location_id = 0;  ///< ... and the location it was replayed at (0: none)
 };
 
 /// Thread: any; a mutex serialises use of the one connection.
@@ -87,6 +89,7 @@ class Store {
  private:
   void exec(const char* sql);
   void migrate();
+  void add_recording_columns();
   std::string path_;
   sqlite3* db_ = nullptr;
   std::mutex mutex_;

@@ -36,9 +36,11 @@ struct StartTrace {
   tracker::TraceRequest request;
   std::int64_t contour_id = 0;
 };
-/// Start a replay of `plan`; the tracker thread keeps it while it is in use.
+/// Start a replay of `plan`; the tracker thread keeps it while it is in use. A contact replay
+/// records into `contour_id` (made by the caller) as a trace does; 0: nothing is recorded.
 struct StartReplay {
   std::unique_ptr<const tracker::ReplayPlan> plan;
+  std::int64_t contour_id = 0;
 };
 struct Abort {};
 struct EStop {};
