@@ -906,10 +906,10 @@ int cmd_replay(const Ctx& ctx, const std::vector<std::string>& args) {
                               {"planned_duration_s", rs.duration_s()},
                               {"path_length_mm", rs.path_length_mm()}});
     } else {
-      std::cout << fmt::format("replaying contour {} ({}): path {:.1f} mm, planned {:.2f} s{}\n",
-                               id, mode, rs.path_length_mm(), rs.duration_s(),
-                               recording != 0 ? fmt::format(", recording contour {}", recording)
-                                              : std::string());
+      std::cout << fmt::format(
+          "replaying contour {} ({}): path {:.1f} mm, planned {:.2f} s{}\n", id, mode,
+          rs.path_length_mm(), rs.duration_s(),
+          recording != 0 ? fmt::format(", recording contour {}", recording) : std::string());
     }
     return kExitOk;
   }
@@ -960,7 +960,8 @@ int cmd_replay(const Ctx& ctx, const std::vector<std::string>& args) {
     print_json(j);
   } else {
     std::cout << fmt::format(
-        "replay of contour {} ({}): {}, {:.0f}% of {:.1f} mm in {:.2f} s (trace took {:.2f} s){}{}\n",
+        "replay of contour {} ({}): {}, {:.0f}% of {:.1f} mm in {:.2f} s (trace took {:.2f} "
+        "s){}{}\n",
         id, mode, completed ? "completed" : "NOT completed", 100.0 * out.progress,
         rs.path_length_mm(), duration_s, info.duration_s(),
         recording != 0 ? fmt::format("; recorded contour {} ({} points)", recording, recorded)

@@ -283,9 +283,9 @@ std::optional<RequestError> to_replay_start(const v1::StartReplay& m, ReplayStar
                    "process_force_n applies to contact mode only: add --mode contact or leave "
                    "the force out");
   if (!std::isfinite(f_n) || f_n < 0.0 || f_n > 50.0)
-    return invalid("start_replay.process_force_n",
-                   fmt::format("process_force_n must be in 0..50 N (0: the tracing force), got {}",
-                               f_n));
+    return invalid(
+        "start_replay.process_force_n",
+        fmt::format("process_force_n must be in 0..50 N (0: the tracing force), got {}", f_n));
   out.process_force_n = f_n;
   return std::nullopt;
 }

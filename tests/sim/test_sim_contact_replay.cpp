@@ -90,8 +90,7 @@ TEST_P(SimContactReplay, OnTheMovedPartIsTwiceAsFastAsTheTraceInTheBandAndOnTheO
   ro.tip_radius_m = o.arm.tip_radius_m;
   ro.f_abort_n = p.f_jam_n;
   ro.contact.process_force_n = p.f_touch_n;
-  const tracker::ReplayPlan plan =
-      tracker::plan_replay(moved(trace.points, pose), kin, ro, 0.001);
+  const tracker::ReplayPlan plan = tracker::plan_replay(moved(trace.points, pose), kin, ro, 0.001);
   ASSERT_TRUE(tr.start_replay(&plan));
   const double lo_n = ro.contact.process_force_n - ro.contact.band_half_width_n;
   const double hi_n = ro.contact.process_force_n + ro.contact.band_half_width_n;

@@ -38,7 +38,8 @@ Outcome run(Rig& rig, double t_max_s, F&& at) {
   for (int i = 0; i < static_cast<int>(t_max_s / 0.001); ++i) {
     r.allocations += counted_step(rig, out);
     if (out.point_recorded) r.points.push_back(out.point);
-    if (out.phase == Phase::kReplay) r.max_force_n = std::max(r.max_force_n, out.f_corrected_n.norm());
+    if (out.phase == Phase::kReplay)
+      r.max_force_n = std::max(r.max_force_n, out.f_corrected_n.norm());
     at(out, rig.cell.time_s() - t0);
     rig.cell.step(0.001, out.q_cmd_rad, out.command_valid);
     if (i > 10 && (out.phase == Phase::kDone || out.phase == Phase::kFault)) break;

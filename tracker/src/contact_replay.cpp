@@ -146,8 +146,8 @@ bool ContactReplay::run() noexcept {
     } else {
       // Walk on at the planned speed, slower as the force error grows; crawl while lost.
       const double share = s.lost ? o.min_speed_share : contact_speed_share(e_n, o);
-      const std::size_t k = std::min(plan.v_m_s.size() - 1,
-                                     static_cast<std::size_t>(s.tau_s / plan.period_s));
+      const std::size_t k =
+          std::min(plan.v_m_s.size() - 1, static_cast<std::size_t>(s.tau_s / plan.period_s));
       const double v_plan = std::max(plan.v_m_s[k], 0.01);
       const double d_rate = o.max_accel_m_s2 / v_plan * dt_s;
       s.rate = share < s.rate ? std::max(share, s.rate - d_rate) : std::min(share, s.rate + d_rate);

@@ -7,8 +7,8 @@
 // nothing) backs off too.
 #include <cstdint>
 
-#include "contourd/tracker/replay.hpp"
 #include "continuous_trace.hpp"
+#include "contourd/tracker/replay.hpp"
 #include "core.hpp"
 
 namespace contourd::tracker::detail {
@@ -20,12 +20,12 @@ namespace contourd::tracker::detail {
 struct ContactReplayState {
   enum class Step : std::uint8_t { kApproach, kLoad, kFollow, kEnd };
   Step step = Step::kApproach;
-  double tau_s = 0.0;         ///< plan time reached (advances at rate x real time)
-  double rate = 0.0;          ///< share of the planned speed, 0..1
-  double offset_m = 0.0;      ///< set-point beyond the planned tip centre along n_in
-  double t_in_band_s = -1.0;  ///< loading: since when |F| is in the band (< 0: not)
-  double t_below_s = -1.0;    ///< since when |F| < f_contact_min (< 0: it is not)
-  bool lost = false;          ///< contact lost: crawl and search along the normal
+  double tau_s = 0.0;          ///< plan time reached (advances at rate x real time)
+  double rate = 0.0;           ///< share of the planned speed, 0..1
+  double offset_m = 0.0;       ///< set-point beyond the planned tip centre along n_in
+  double t_in_band_s = -1.0;   ///< loading: since when |F| is in the band (< 0: not)
+  double t_below_s = -1.0;     ///< since when |F| < f_contact_min (< 0: it is not)
+  bool lost = false;           ///< contact lost: crawl and search along the normal
   double lost_offset_m = 0.0;  ///< the offset when the contact was lost
   double t_regained_s = -1e9;
   Vec2 last_centre_m;

@@ -464,8 +464,8 @@ ReplayPlan plan_joints(const std::vector<ContourPoint>& points, const Kinematics
       kappa[j] = std::atan2(std::fabs(u.cross(w)), u.dot(w)) / mean_m;
   }
   const double s = o.speed_scale;
-  const std::vector<double> v = plan_speeds(kappa, ds, s * o.max_speed_m_s,
-                                            s * s * o.max_accel_m_s2);
+  const std::vector<double> v =
+      plan_speeds(kappa, ds, s * o.max_speed_m_s, s * s * o.max_accel_m_s2);
   std::vector<double> t(m + 1, 0.0);
   for (std::size_t i = 0; i < m; ++i) t[i + 1] = t[i] + 2.0 * ds / (v[i] + v[i + 1]);
   const auto periods = static_cast<std::size_t>(std::ceil(t[m] / period_s - 1e-9));
@@ -531,9 +531,9 @@ ReplayPlan plan_contact(const std::vector<ContourPoint>& points, const Kinematic
     plan.contact.contact_stiffness_n_per_m = c_m_per_n > 0.0 ? 1.0 / c_m_per_n : 1e4;
   }
   const double s = o.speed_scale;
-  const std::vector<double> v = plan_speeds(loop_curvature(loop), loop.ds_m,
-                                            s * o.contact.max_speed_m_s,
-                                            s * s * o.contact.max_accel_m_s2, &plan.contact);
+  const std::vector<double> v =
+      plan_speeds(loop_curvature(loop), loop.ds_m, s * o.contact.max_speed_m_s,
+                  s * s * o.contact.max_accel_m_s2, &plan.contact);
   Samples smp;
   sample_joints(loop, v, arm, points, o.tracing_height_m, period_s, seed, plan, smp);
   plan.n_in.resize(smp.p.size());
@@ -616,9 +616,8 @@ ReplayPlan plan_replay(const std::vector<ContourPoint>& points, const Kinematics
   const double offset_m = options.tip_radius_m + options.normal_offset_m + options.clearance_m;
   const Loop loop = offset_loop(points, offset_m);
   const double s = options.speed_scale;
-  const std::vector<double> v = plan_speeds(loop_curvature(loop), loop.ds_m,
-                                            s * options.max_speed_m_s,
-                                            s * s * options.max_accel_m_s2);
+  const std::vector<double> v = plan_speeds(
+      loop_curvature(loop), loop.ds_m, s * options.max_speed_m_s, s * s * options.max_accel_m_s2);
   ReplayPlan plan;
   plan.mode = ReplayMode::kPath;
   plan.period_s = period_s;

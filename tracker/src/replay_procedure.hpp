@@ -1,6 +1,7 @@
 #pragma once
 // The replay and home procedures: following a plan made by plan_replay() (rise, bias, transit,
-// descend, blend, follow; in contact mode the follow is ContactReplay's), and moving to the home pose (rise, joint move).
+// descend, blend, follow; in contact mode the follow is ContactReplay's), and moving to the home
+// pose (rise, joint move).
 #include <cstddef>
 
 #include "contact_replay.hpp"

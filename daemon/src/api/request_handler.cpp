@@ -222,9 +222,9 @@ std::optional<RequestError> replay_location_pose(Store& store, std::int64_t loca
   (void)store;
   (void)reference_id;
   (void)pose;
-  return RequestError{v1::Error::NOT_FOUND, "start_replay.location_id",
-                      fmt::format("no location {}: locate the part first (contourctl locate)",
-                                  location_id)};
+  return RequestError{
+      v1::Error::NOT_FOUND, "start_replay.location_id",
+      fmt::format("no location {}: locate the part first (contourctl locate)", location_id)};
 }
 
 }  // namespace
@@ -347,9 +347,9 @@ awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Respo
     co_return;
   }
   spdlog::info("replay of contour {} started ({}{}): {:.1f} mm in {:.2f} s{}", meta->id,
-               start.mode == tracker::ReplayMode::kJoints  ? "joints"
+               start.mode == tracker::ReplayMode::kJoints ? "joints"
                : start.mode == tracker::ReplayMode::kPath ? "path"
-                                                           : "contact",
+                                                          : "contact",
                start.location_id != 0 ? fmt::format(", location {}", start.location_id) : "",
                path_length_m * 1e3, duration_s,
                recording_id != 0 ? fmt::format(", recording contour {}", recording_id) : "");
@@ -359,7 +359,6 @@ awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Respo
   ok->set_path_length_mm(path_length_m * 1e3);
   ok->set_recording_id(static_cast<std::uint64_t>(recording_id));
 }
-
 
 void RequestHandler::list_contours(const v1::ListContours& m, v1::Response& r) {
   const std::uint32_t limit = m.limit() == 0 ? 100 : m.limit();
