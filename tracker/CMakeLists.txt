@@ -41,6 +41,7 @@ add_library(contourd_tracker
   src/continuous_trace.cpp
   src/replay_procedure.cpp
   src/touch_procedure.cpp
+  src/contact_replay.cpp
   src/replay.cpp
 )
 add_library(contourd::tracker ALIAS contourd_tracker)
