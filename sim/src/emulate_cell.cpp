@@ -2,12 +2,14 @@
 // (the serial lines in pty_line.cpp, the CAN bus in emulate_can_bus.cpp, the fault switches in
 // fault_switches.cpp).
 #include <poll.h>
+#include <sys/ioctl.h>
 #include <sys/prctl.h>
 #include <time.h>
 #include <unistd.h>
 
 #include <algorithm>
 #include <chrono>
+#include <cstdio>
 #include <mutex>
 #include <random>
 #include <stdexcept>
@@ -29,7 +31,16 @@ namespace {
 using SteadyTime = std::chrono::steady_clock;
 
 constexpr double kWorldStepS = 0.001;
-constexpr double kSpinS = 0.003;
+/// The serving loop waking this late was descheduled: logged, as a device silent that long.
+constexpr double kStallS = 0.020;
+/// World steps per pass of the loop: a stall's missed time is caught up within a few passes
+/// (a step costs tens of microseconds), so that lag does not pile up over many small stalls.
+constexpr int kCatchUpSteps = 100;
+/// Behind by more than this, the missed time is skipped instead of raced through. Up to it the
+/// world catches up, because that is what the real world does while a device's processor is
+/// busy: the motors go on to their last goals. Skipping would stop them for the missed time,
+/// which reads as a following error.
+constexpr double kMaxCatchUpS = 0.5;
 
 }  // namespace
 
@@ -378,6 +389,26 @@ struct CellEmulator::Impl {
   }
 
   // ---- serving ----
+  /// The loop woke `late_s` after its wait should have ended (`poll_late_s` of it in the wait
+  /// itself): counted, and logged when over kStallS, because the devices were silent that long.
+  /// A wait on a pty ends late when the kernel worker that moves the other side's bytes waits
+  /// for a CPU: poll and read of an empty pty wait for that worker, whatever this thread's
+  /// priority.
+  void note_stall(double late_s, double poll_late_s, double now_s) {
+    std::lock_guard lock(mutex);
+    counters.max_late_s = std::max(counters.max_late_s, late_s);
+    if (late_s < kStallS) return;
+    ++counters.stalls;
+    if (opt.log) {
+      char buf[160];
+      std::snprintf(buf, sizeof buf,
+                    "stall: serving loop woke %.0f ms late at t = %.3f s (the wait ended %.0f ms "
+                    "late, reading and answering took the rest)",
+                    late_s * 1e3, now_s, poll_late_s * 1e3);
+      opt.log(buf);
+    }
+  }
+
   void serve(const std::atomic<bool>& stop_flag) {
     const auto t0 = SteadyTime::now();
     auto now_s = [&] { return std::chrono::duration<double>(SteadyTime::now() - t0).count(); };
@@ -385,12 +416,17 @@ struct CellEmulator::Impl {
     std::array<std::uint8_t, 1024> buf{};
     bool powered_up = false;
     double next_bus_s = 1e300;
-    // A paced bus sleeps for a frame's time (100 us at 1 Mbit/s): no timer slack.
-    if (bus && bus->paced()) ::prctl(PR_SET_TIMERSLACK, 1UL, 0UL, 0UL, 0UL);
+    // Paced lines and a paced bus sleep for a byte's or a frame's time (10 us at 1 Mbaud): no
+    // timer slack. The loop sleeps rather than spins, so that on a loaded machine it stays a
+    // thread that wakes promptly instead of one the scheduler preempts as a CPU hog.
+    ::prctl(PR_SET_TIMERSLACK, 1UL, 0UL, 0UL, 0UL);
+    double wake_s = 0.0;    // when the last wait would have ended at the latest
+    double polled_s = 0.0;  // when it ended
     std::vector<pollfd> fds;
     std::vector<std::pair<Frame, int>> can_in;
     while (!stop_flag.load() && !stop.load()) {
       double t = now_s();
+      note_stall(t - wake_s, polled_s - wake_s, t);
       drain_faults(t);
       if (!powered_up) {
         powered_up = true;
@@ -398,12 +434,18 @@ struct CellEmulator::Impl {
       }
       update_counters();
       int steps = 0;
-      while (world_s <= t && steps < 20) {
+      while (world_s <= t && steps < kCatchUpSteps) {
         step_world();
         world_s += kWorldStepS;
         ++steps;
       }
-      if (world_s < t - 0.050) world_s = t;  // fell behind (a loaded machine): skip, do not race
+      if (world_s < t - kMaxCatchUpS) {
+        log("world: " + std::to_string(static_cast<int>((t - world_s) * 1e3)) +
+            " ms behind at t = " + std::to_string(t) + " s, skipped");
+        world_s = t;
+        std::lock_guard lock(mutex);
+        ++counters.world_skips;
+      }
       if (bus) {
         bus->end_bus_off_if_due(t);
         if (canopen) canopen->tick(t, bus->node_out());
@@ -435,34 +477,42 @@ struct CellEmulator::Impl {
       const std::size_t hub_i = fds.size();
       if (bus) bus->hub().add_poll_fds(fds);
       const nfds_t nf = fds.size();
+      const double top_s = t;
       t = now_s();
+      if (t - top_s >= kStallS) {
+        {
+          std::lock_guard lock(mutex);
+          ++counters.stalls;
+        }
+        log("stall: " + std::to_string(steps) + " world steps and the servers took " +
+            std::to_string(static_cast<int>((t - top_s) * 1e3)) +
+            " ms at t = " + std::to_string(t) + " s");
+      }
       double wait_s = std::max(0.0, std::min(world_s - t, kWorldStepS));
       if (bus && bus->paced()) wait_s = std::max(0.0, std::min(wait_s, next_bus_s - t));
-      bool spin = false;
       for (const PtyLine* l : {&arm, &force}) {
         if (l->queued.empty()) continue;
-        const double due_s = l->queued.front().first - t;
-        // A reply due within a few milliseconds is waited for on the CPU: on a loaded machine a
-        // sleeping thread can wake several milliseconds late, which would not be the wire's time.
-        if (due_s < kSpinS) spin = true;
-        wait_s = std::max(0.0, std::min(wait_s, due_s));
+        wait_s = std::max(0.0, std::min(wait_s, l->queued.front().first - t));
       }
-      if (spin) {
-        const double until_s = t + wait_s;
-        while (now_s() < until_s) {
-        }
-        continue;
-      }
+      wake_s = t + wait_s;
       timespec ts{0, static_cast<long>(wait_s * 1e9)};
       const int r = ::ppoll(fds.data(), nf, &ts, nullptr);
+      polled_s = now_s();
       if (r <= 0) continue;
       auto drain = [&](int i, PtyLine& l, auto&& server) {
         if (i < 0 || !(fds[i].revents & POLLIN)) return;
         const double now = now_s();
         std::size_t received = 0;
-        for (;;) {
-          const ssize_t n = ::read(l.master, buf.data(), buf.size());
+        // Reads only what is there: a read of an empty pty waits for the kernel worker that
+        // moves the other side's bytes (see note_stall), which on a loaded machine can take
+        // 100 ms.
+        int avail = 0;
+        if (::ioctl(l.master, FIONREAD, &avail) != 0) avail = static_cast<int>(buf.size());
+        while (avail > 0) {
+          const ssize_t n =
+              ::read(l.master, buf.data(), std::min(buf.size(), static_cast<std::size_t>(avail)));
           if (n <= 0) break;
+          avail -= static_cast<int>(n);
           received += static_cast<std::size_t>(n);
           server(std::span<const std::uint8_t>(buf.data(), static_cast<std::size_t>(n)), l.out);
         }

@@ -111,6 +111,11 @@ struct EmulatorStats {
   double can_bus_busy_s = 0.0;  ///< time the paced bus carried frames, s
   /// CPU time the serving thread has used (world steps, servers, hub), s.
   double serve_cpu_s = 0.0;
+  /// Times the serving loop woke or worked 20 ms or more late (the devices fell silent), the
+  /// most it woke late, and times the world fell 0.5 s behind and skipped the missed time.
+  std::uint64_t stalls = 0;
+  double max_late_s = 0.0;
+  std::uint64_t world_skips = 0;
 };
 
 /// The emulated cell. Thread: the constructor, start/stop and the accessors from one thread;
