@@ -6,10 +6,12 @@ simulator's accuracy bounds (tests/sim/test_sim_trace.cpp).
 Environment: CONTOURD_BUILD_DIR (the build with bin/contourd, bin/contour-sim, bin/contourctl),
 CONTOURD_SOURCE_DIR (the repository).
 """
+import atexit
 import json
 import os
 import signal
 import subprocess
+import sys
 import tempfile
 import time
 
@@ -50,6 +52,7 @@ class Cell:
         pids = self.lines["pids"].split()
         self.emulator_pid = int(pids[1])
         self.contourd_pid = int(pids[3])
+        self.emulator_scheduling = self.lines.get("emulator scheduling", "?")
 
     def ctl(self, *args, check=True, timeout=120):
         r = subprocess.run([CTL, "--connect", self.api, *args], capture_output=True, text=True, timeout=timeout)
@@ -73,6 +76,12 @@ class Cell:
                 return f.read()
         except OSError:
             return ""
+
+    def stalls(self):
+        """The emulator's stall lines: each time its serving loop woke 20 ms or more late or the
+        world fell behind (the devices were silent that long)."""
+        return [line for line in self.log("emulator.log").splitlines()
+                if ": stall: " in line or ": world: " in line]
 
     def stop(self):
         if self.proc.poll() is None:
@@ -134,28 +143,53 @@ def trace_modes():
     return os.environ.get("CELL_TRACE_MODES", "continuous").split()
 
 
-# Faults a stalled real-time chain causes (the emulator, a driver or the tracker descheduled on a
-# shared 2-core machine), as they appear in a failed trace's message.
-LOAD_FAULTS = ("fault JAM", "fault SENSOR_STALE", "fault ARM")
+# Every retry trace_within_bounds made in this process: (mode, the fault, the emulator's stalls).
+RETRIES = []
+
+
+def _report_retries():
+    print(f"\ncell_harness: {len(RETRIES)} retries" + "".join(
+        f"\n  {mode}: {fault}; emulator stalls: {'; '.join(stalls[:3])}" for mode, fault, stalls in RETRIES),
+        file=sys.stderr, flush=True)
+
+
+atexit.register(_report_retries)
+
+
+def _fault_of(text):
+    for line in text.splitlines():
+        if "fault " in line:
+            return line.strip()[:300]
+    return text.strip().splitlines()[0][:300] if text.strip() else "?"
 
 
 def trace_within_bounds(test, cell, mode, part=PART):
-    """Traces `mode` and holds the contour to the simulator's bounds. A trace that ends in one
-    of LOAD_FAULTS is repeated once (after a reset), saying so; the contour that counts must
-    still meet the bounds. Returns the score."""
-    score = None
+    """Traces `mode` and holds the contour to the simulator's bounds. A failed trace is repeated
+    once only if the emulator logged a stall during it (its serving loop woke 20 ms or more late:
+    the devices fell silent because the machine did not run the emulator, see sim/README.md
+    "Stalls"); the retry is counted in RETRIES, printed with the fault and the stalls, and the
+    count is printed when the tests end. A fault without a stall fails at once: that is the
+    driver's or the tracker's. Returns the score."""
     for attempt in (1, 2):
         test.assertTrue(wait_until(lambda: cell.status()["activity"] in ("idle", "fault"), 30.0))
         if cell.status()["activity"] == "fault":
             cell.ctl("reset", check=False)
         test.assertTrue(wait_until(lambda: cell.status()["activity"] == "idle", 20.0))
+        before = len(cell.stalls())
         try:
             score = trace_and_score(test, cell, mode, part)
-            break
         except AssertionError as e:
-            text = str(e)
-            if attempt == 2 or not any(f in text for f in LOAD_FAULTS):
-                raise
-            print(f"\n{mode}: attempt 1 ended in a fault; retrying once:\n{text[:400]}", flush=True)
-    assert_within_bounds(test, score)
-    return score
+            stalls = cell.stalls()[before:]
+            text = f"{e}\nemulator ({cell.emulator_scheduling}): {len(stalls)} stalls during the trace" + \
+                "".join("\n  " + line for line in stalls[:20])
+            if attempt == 2 or not stalls:
+                raise AssertionError(text) from None
+            RETRIES.append((mode, _fault_of(str(e)), stalls))
+            print(f"\n{mode}: RETRY {len(RETRIES)}: the trace failed while the emulator stalled "
+                  f"({len(stalls)} stalls, first: {stalls[0]}): {_fault_of(str(e))}", flush=True)
+            continue
+        stalls = cell.stalls()[before:]
+        print(f"{mode}: emulator {cell.emulator_scheduling}, {len(stalls)} stalls during the trace"
+              + "".join("\n  " + line for line in stalls[:20]), flush=True)
+        assert_within_bounds(test, score)
+        return score

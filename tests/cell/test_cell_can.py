@@ -38,9 +38,8 @@ class CanCell(unittest.TestCase):
         self.assertIn(f"ati-can force table 0x010 on {bus}", log)
 
     def test_2_traces_close_within_the_simulator_bounds(self):
-        # A trace that ends in a fault a stalled real-time chain causes (the emulator descheduled
-        # on a loaded machine: SENSOR_STALE, ARM) is repeated once, saying so (cell_harness.py);
-        # the contour that counts must meet the bounds.
+        # A failed trace is repeated once only if the emulator stalled during it; each retry is
+        # counted and printed (cell_harness.py).
         for mode in trace_modes():
             with self.subTest(mode=mode):
                 trace_within_bounds(self, self.cell, mode)

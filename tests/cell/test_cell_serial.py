@@ -39,11 +39,9 @@ class SerialCell(unittest.TestCase):
         self.assertIn("error SIM_ONLY: SimRemovePart: sim requests need contourd --sim", r.stderr)
 
     def test_2_traces_close_within_the_simulator_bounds(self):
-        # CELL_TRACE_MODES: "continuous" (default; about 35 s), "stepwise" (about 110 s: ctest
-        # cell_serial_trace_stepwise), or both.
-        # A trace that ends in a fault a stalled real-time chain causes (JAM, SENSOR_STALE, ARM:
-        # the emulator, a driver or the tracker descheduled on the shared 2-core machine) is
-        # repeated once, saying so; the contour that counts must still meet the bounds.
+        # CELL_TRACE_MODES: "continuous" (default; about 20 s), "stepwise" (about 110 s: ctest
+        # cell_serial_trace_stepwise), or both. A failed trace is repeated once only if the
+        # emulator stalled during it; each retry is counted and printed (cell_harness.py).
         for mode in trace_modes():
             with self.subTest(mode=mode):
                 trace_within_bounds(self, self.cell, mode)
