@@ -165,9 +165,9 @@ def _fault_of(text):
 
 def trace_within_bounds(test, cell, mode, part=PART):
     """Traces `mode` and holds the contour to the simulator's bounds. A failed trace is repeated
-    once only if the emulator logged a stall during it (its serving loop woke 20 ms or more late:
-    the devices fell silent because the machine did not run the emulator, see sim/README.md
-    "Stalls"); the retry is counted in RETRIES, printed with the fault and the stalls, and the
+    once only if the emulator logged a stall during it (its serving loop woke or worked 20 ms or
+    more late, so the devices were silent: the machine ran neither the emulator nor, on a serial
+    line, the pty's kernel worker; sim/README.md "Stalls"); the retry is counted in RETRIES, printed with the fault and the stalls, and the
     count is printed when the tests end. A fault without a stall fails at once: that is the
     driver's or the tracker's. Returns the score."""
     for attempt in (1, 2):
