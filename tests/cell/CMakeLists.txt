@@ -2,8 +2,8 @@
 # the built contourd on its hardware backend, driven with the built contourctl.
 add_test(NAME cell_serial_trace
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_cell_serial.py)
-# RUN_SERIAL: a real-time chain (emulator, ptys, drivers, contourd) next to other tests on 2
-# cores misses its deadlines (a stalled force loop jams the probe).
+# RUN_SERIAL: the serial lines are ptys, whose bytes wait for a normal-priority kernel worker;
+# next to other tests on 2 cores they stall past the drivers' timeouts (sim/README.md "Stalls").
 set_tests_properties(cell_serial_trace PROPERTIES
   RUN_SERIAL TRUE TIMEOUT 240 LABELS "cell;integration"
   ENVIRONMENT "CONTOURD_BUILD_DIR=${CMAKE_BINARY_DIR};CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
