@@ -113,6 +113,8 @@ struct App::Impl {
 App::Impl::Impl(Config c) : config(std::move(c)) {
   if (const int n = store->mark_interrupted(); n > 0)
     spdlog::warn("store: {} contour(s) left in progress by the previous run marked incomplete", n);
+  if (const int n = store->mark_locations_interrupted(); n > 0)
+    spdlog::warn("store: {} location(s) left unfinished by the previous run marked refused", n);
   backend = make_backend(config, kin.spec());
   fit_move_tolerance(config.trace, backend);
   sim_part = make_sim_part(*backend.backend);  // before a wrapper hides the simulator

@@ -107,6 +107,40 @@ CREATE TABLE points (
 ) WITHOUT ROWID;
 )sql";
 
+// Locations of a reference go with it; a touch row holds its joints as the points table does.
+constexpr const char* kSchemaV2 = R"sql(
+CREATE TABLE locations (
+  id INTEGER PRIMARY KEY AUTOINCREMENT,
+  reference_id INTEGER NOT NULL REFERENCES contours(id) ON DELETE CASCADE,
+  created_unix_ms INTEGER NOT NULL,
+  done INTEGER NOT NULL DEFAULT 0,
+  ok INTEGER NOT NULL DEFAULT 0,
+  message TEXT NOT NULL DEFAULT '',
+  x_m REAL NOT NULL DEFAULT 0, y_m REAL NOT NULL DEFAULT 0, theta_rad REAL NOT NULL DEFAULT 0,
+  sigma_x_m REAL NOT NULL DEFAULT 0, sigma_y_m REAL NOT NULL DEFAULT 0,
+  sigma_theta_rad REAL NOT NULL DEFAULT 0,
+  x_determined INTEGER NOT NULL DEFAULT 1, y_determined INTEGER NOT NULL DEFAULT 1,
+  theta_determined INTEGER NOT NULL DEFAULT 1,
+  residual_rms_m REAL NOT NULL DEFAULT 0,
+  duration_s REAL NOT NULL DEFAULT 0,
+  calibration TEXT NOT NULL DEFAULT 'none',
+  method TEXT NOT NULL DEFAULT 'touches',
+  trace_id INTEGER NOT NULL DEFAULT 0,
+  alternatives_json TEXT NOT NULL DEFAULT '[]'
+);
+CREATE INDEX locations_by_reference ON locations (reference_id, id);
+CREATE TABLE location_touches (
+  location_id INTEGER NOT NULL REFERENCES locations(id) ON DELETE CASCADE,
+  seq INTEGER NOT NULL,
+  found INTEGER NOT NULL,
+  x_m REAL NOT NULL, y_m REAL NOT NULL,
+  fx_n REAL NOT NULL, fy_n REAL NOT NULL,
+  residual_m REAL NOT NULL,
+  q_rad BLOB NOT NULL,            -- little-endian doubles, as in points
+  PRIMARY KEY (location_id, seq)
+) WITHOUT ROWID;
+)sql";
+
 std::string params_json(const tracker::TrackerParams& p) {
   nlohmann::json j = params_to_map(p);
   j["mode"] = to_string(p.mode);
@@ -158,6 +192,75 @@ ContourMeta read_meta(Stmt& s) {
   m.point_count = static_cast<std::uint32_t>(s.i64(18));
   m.joint_count = static_cast<std::uint32_t>(s.i64(19));
   return m;
+}
+
+constexpr const char* kLocationColumns =
+    "id, reference_id, created_unix_ms, done, ok, message, x_m, y_m, theta_rad, sigma_x_m, "
+    "sigma_y_m, sigma_theta_rad, x_determined, y_determined, theta_determined, residual_rms_m, "
+    "duration_s, calibration, method, trace_id, alternatives_json";
+
+std::string alternatives_json(const std::vector<LocationPose>& poses) {
+  nlohmann::json j = nlohmann::json::array();
+  for (const auto& p : poses) j.push_back({p.x_m, p.y_m, p.theta_rad});
+  return j.dump();
+}
+
+std::vector<LocationPose> alternatives_from_json(const std::string& text) {
+  std::vector<LocationPose> out;
+  const auto j = nlohmann::json::parse(text, nullptr, false);
+  if (!j.is_array()) return out;
+  for (const auto& e : j)
+    if (e.is_array() && e.size() == 3 && e[0].is_number() && e[1].is_number() &&
+        e[2].is_number())
+      out.push_back({e[0].get<double>(), e[1].get<double>(), e[2].get<double>()});
+  return out;
+}
+
+LocationRecord read_location(Stmt& s) {
+  LocationRecord l;
+  l.id = s.i64(0);
+  l.reference_id = s.i64(1);
+  l.created_unix_ms = s.i64(2);
+  l.done = s.i64(3) != 0;
+  l.ok = s.i64(4) != 0;
+  l.message = s.text(5);
+  l.pose = {s.d(6), s.d(7), s.d(8)};
+  l.sigma_x_m = s.d(9);
+  l.sigma_y_m = s.d(10);
+  l.sigma_theta_rad = s.d(11);
+  l.x_determined = s.i64(12) != 0;
+  l.y_determined = s.i64(13) != 0;
+  l.theta_determined = s.i64(14) != 0;
+  l.residual_rms_m = s.d(15);
+  l.duration_s = s.d(16);
+  l.calibration = s.text(17);
+  l.method = s.text(18);
+  l.trace_id = s.i64(19);
+  l.alternatives = alternatives_from_json(s.text(20));
+  return l;
+}
+
+// Binds the location's columns from 2 on (1 is the id or the reference, as the statement says).
+void bind_location(Stmt& s, const LocationRecord& l) {
+  s.bind(2, l.created_unix_ms)
+      .bind(3, static_cast<std::int64_t>(l.done))
+      .bind(4, static_cast<std::int64_t>(l.ok))
+      .bind(5, l.message)
+      .bind(6, l.pose.x_m)
+      .bind(7, l.pose.y_m)
+      .bind(8, l.pose.theta_rad)
+      .bind(9, l.sigma_x_m)
+      .bind(10, l.sigma_y_m)
+      .bind(11, l.sigma_theta_rad)
+      .bind(12, static_cast<std::int64_t>(l.x_determined))
+      .bind(13, static_cast<std::int64_t>(l.y_determined))
+      .bind(14, static_cast<std::int64_t>(l.theta_determined))
+      .bind(15, l.residual_rms_m)
+      .bind(16, l.duration_s)
+      .bind(17, l.calibration)
+      .bind(18, l.method)
+      .bind(19, l.trace_id)
+      .bind(20, alternatives_json(l.alternatives));
 }
 
 }  // namespace
@@ -215,7 +318,7 @@ void Store::migrate() {
                     "use a newer contourd or another --db",
                     version, kSchemaVersion));
   // Each step moves the schema from version i to i + 1 in one transaction.
-  static constexpr const char* kSteps[] = {kSchemaV1};
+  static constexpr const char* kSteps[] = {kSchemaV1, kSchemaV2};
   for (int v = version; v < kSchemaVersion; ++v) {
     exec("BEGIN IMMEDIATE");
     try {
@@ -403,6 +506,132 @@ bool Store::remove(std::int64_t id) {
   s.bind(1, id);
   s.step();
   return sqlite3_changes(db_) > 0;
+}
+
+void Store::write_touches(std::int64_t location_id, const std::vector<LocationTouch>& touches) {
+  Stmt del(db_, "DELETE FROM location_touches WHERE location_id = ?");
+  del.bind(1, location_id);
+  del.step();
+  Stmt s(db_,
+         "INSERT INTO location_touches (location_id, seq, found, x_m, y_m, fx_n, fy_n, "
+         "residual_m, q_rad) VALUES (?,?,?,?,?,?,?,?,?)");
+  for (std::size_t i = 0; i < touches.size(); ++i) {
+    const auto& t = touches[i];
+    s.reset();
+    s.bind(1, location_id)
+        .bind(2, static_cast<std::int64_t>(i))
+        .bind(3, static_cast<std::int64_t>(t.found))
+        .bind(4, t.x_m)
+        .bind(5, t.y_m)
+        .bind(6, t.fx_n)
+        .bind(7, t.fy_n)
+        .bind(8, t.residual_m)
+        .bind_blob(9, t.q_rad.v.data(), static_cast<int>(t.q_rad.n * sizeof(double)));
+    s.step();
+  }
+}
+
+std::int64_t Store::add_location(const LocationRecord& l) {
+  std::lock_guard lock(mutex_);
+  exec("BEGIN IMMEDIATE");
+  try {
+    Stmt s(db_,
+           "INSERT INTO locations (reference_id, created_unix_ms, done, ok, message, x_m, y_m, "
+           "theta_rad, sigma_x_m, sigma_y_m, sigma_theta_rad, x_determined, y_determined, "
+           "theta_determined, residual_rms_m, duration_s, calibration, method, trace_id, "
+           "alternatives_json) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)");
+    s.bind(1, l.reference_id);
+    bind_location(s, l);
+    s.step();
+    const std::int64_t id = sqlite3_last_insert_rowid(db_);
+    write_touches(id, l.touches);
+    exec("COMMIT");
+    return id;
+  } catch (...) {
+    exec("ROLLBACK");
+    throw;
+  }
+}
+
+bool Store::update_location(const LocationRecord& l) {
+  std::lock_guard lock(mutex_);
+  exec("BEGIN IMMEDIATE");
+  try {
+    Stmt s(db_,
+           "UPDATE locations SET created_unix_ms = ?2, done = ?3, ok = ?4, message = ?5, x_m = ?6, "
+           "y_m = ?7, theta_rad = ?8, sigma_x_m = ?9, sigma_y_m = ?10, sigma_theta_rad = ?11, "
+           "x_determined = ?12, y_determined = ?13, theta_determined = ?14, residual_rms_m = "
+           "?15, duration_s = ?16, calibration = ?17, method = ?18, trace_id = ?19, "
+           "alternatives_json = ?20 WHERE id = ?1");
+    s.bind(1, l.id);
+    bind_location(s, l);
+    s.step();
+    const bool found = sqlite3_changes(db_) > 0;
+    if (found) write_touches(l.id, l.touches);
+    exec("COMMIT");
+    return found;
+  } catch (...) {
+    exec("ROLLBACK");
+    throw;
+  }
+}
+
+std::optional<LocationRecord> Store::get_location(std::int64_t id) {
+  std::lock_guard lock(mutex_);
+  Stmt s(db_, fmt::format("SELECT {} FROM locations WHERE id = ?", kLocationColumns).c_str());
+  s.bind(1, id);
+  if (!s.step()) return std::nullopt;
+  LocationRecord l = read_location(s);
+  Stmt t(db_,
+         "SELECT found, x_m, y_m, fx_n, fy_n, residual_m, q_rad FROM location_touches WHERE "
+         "location_id = ? ORDER BY seq");
+  t.bind(1, id);
+  while (t.step()) {
+    LocationTouch touch;
+    touch.found = t.i64(0) != 0;
+    touch.x_m = t.d(1);
+    touch.y_m = t.d(2);
+    touch.fx_n = t.d(3);
+    touch.fy_n = t.d(4);
+    touch.residual_m = t.d(5);
+    int n = 0;
+    const void* b = t.blob(6, n);
+    touch.q_rad.n =
+        std::min<std::size_t>(static_cast<std::size_t>(n) / sizeof(double), tracker::kMaxJoints);
+    if (b != nullptr) std::memcpy(touch.q_rad.v.data(), b, touch.q_rad.n * sizeof(double));
+    l.touches.push_back(touch);
+  }
+  return l;
+}
+
+std::vector<LocationRecord> Store::list_locations(std::int64_t reference_id, std::uint32_t offset,
+                                                  std::uint32_t limit) {
+  std::lock_guard lock(mutex_);
+  Stmt s(db_, fmt::format("SELECT {} FROM locations WHERE ?1 = 0 OR reference_id = ?1 ORDER BY "
+                          "id DESC LIMIT ?2 OFFSET ?3",
+                          kLocationColumns)
+                  .c_str());
+  s.bind(1, reference_id)
+      .bind(2, static_cast<std::int64_t>(limit))
+      .bind(3, static_cast<std::int64_t>(offset));
+  std::vector<LocationRecord> out;
+  while (s.step()) out.push_back(read_location(s));
+  return out;
+}
+
+std::uint32_t Store::count_locations(std::int64_t reference_id) {
+  std::lock_guard lock(mutex_);
+  Stmt s(db_, "SELECT COUNT(*) FROM locations WHERE ?1 = 0 OR reference_id = ?1");
+  s.bind(1, reference_id);
+  return s.step() ? static_cast<std::uint32_t>(s.i64(0)) : 0;
+}
+
+int Store::mark_locations_interrupted() {
+  std::lock_guard lock(mutex_);
+  exec(
+      "UPDATE locations SET done = 1, ok = 0, message = 'interrupted: contourd stopped while "
+      "locating' WHERE done = 0");
+  return sqlite3_changes(db_);
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -3,6 +3,7 @@
 # its API, in C++ and in Python.
 contourd_add_test(test_daemon_units
   SOURCES test_daemon_units.cpp test_hardware_can_config.cpp
+    test_store_locations.cpp
   LIBS contourd::daemon
   LABELS daemon)
 target_compile_definitions(test_daemon_units PRIVATE CONTOURD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

@@ -50,10 +50,47 @@ struct ContourMeta {
   std::uint32_t joint_count = 0;
 };
 
+/// One touch of a location: the compensated contact point (or where the search ended on a miss),
+/// the bias-corrected table force and the joints at the reading, and its residual from the
+/// fitted outline.
+struct LocationTouch {
+  bool found = false;
+  double x_m = 0.0, y_m = 0.0;
+  double fx_n = 0.0, fy_n = 0.0;
+  double residual_m = 0.0;  ///< signed distance from the fitted outline, + outside
+  tracker::JointVector q_rad;
+};
+
+/// A pose that carries the reference onto the placed part: p' = R(theta) p + t.
+struct LocationPose {
+  double x_m = 0.0, y_m = 0.0, theta_rad = 0.0;
+};
+
+/// A location record (LocatePart): where a placed part like the reference lies, how sure that
+/// is, and the touches it came from.
+struct LocationRecord {
+  std::int64_t id = 0;
+  std::int64_t reference_id = 0;
+  std::int64_t created_unix_ms = 0;
+  bool done = false;  ///< false: still touching
+  bool ok = false;    ///< located; only an ok location can be replayed on
+  std::string message;
+  LocationPose pose;
+  double sigma_x_m = 0.0, sigma_y_m = 0.0, sigma_theta_rad = 0.0;  ///< 1 sigma, statistical
+  bool x_determined = true, y_determined = true, theta_determined = true;
+  double residual_rms_m = 0.0;
+  double duration_s = 0.0;
+  std::string calibration = "none";
+  std::string method = "touches";  ///< or "trace+registration" after a fallback
+  std::int64_t trace_id = 0;       ///< the fallback's full trace, else 0
+  std::vector<LocationPose> alternatives;  ///< equally good poses (symmetric outlines)
+  std::vector<LocationTouch> touches;      ///< list_locations leaves them out
+};
+
 /// Thread: any; a mutex serialises use of the one connection.
 class Store {
  public:
-  static constexpr int kSchemaVersion = 1;
+  static constexpr int kSchemaVersion = 2;
 
   /// Opens (creating) the database and migrates it to kSchemaVersion.
   /// @throws std::runtime_error naming the path and SQLite's message.
@@ -81,12 +118,28 @@ class Store {
                                                           std::uint32_t limit);
   /// Deletes a contour and its points; false if there was none.
   bool remove(std::int64_t id);
+  /// Inserts a location record (touches included) and returns its id; `reference_id` must name
+  /// a stored contour.
+  std::int64_t add_location(const LocationRecord& location);
+  /// Replaces the record with `location.id` (its touches too); false if there is none.
+  bool update_location(const LocationRecord& location);
+  [[nodiscard]] std::optional<LocationRecord> get_location(std::int64_t id);
+  /// Newest first, without touches; `reference_id` 0: of every reference.
+  [[nodiscard]] std::vector<LocationRecord> list_locations(std::int64_t reference_id,
+                                                           std::uint32_t offset,
+                                                           std::uint32_t limit);
+  [[nodiscard]] std::uint32_t count_locations(std::int64_t reference_id);
+  /// Ends locations left unfinished by a previous run (done, not ok, "interrupted"). Returns how
+  /// many.
+  int mark_locations_interrupted();
   [[nodiscard]] int schema_version();
   [[nodiscard]] const std::string& path() const noexcept { return path_; }
 
  private:
   void exec(const char* sql);
   void migrate();
+  /// Replaces a location's touches; the caller holds the lock and the transaction.
+  void write_touches(std::int64_t location_id, const std::vector<LocationTouch>& touches);
   std::string path_;
   sqlite3* db_ = nullptr;
   std::mutex mutex_;
