@@ -19,6 +19,8 @@ add_library(contourd_daemon_lib STATIC
   src/api/session.cpp
   src/api/listener.cpp
   src/api/request_handler.cpp
+  src/api/locate.cpp
+  src/locate_options.cpp
   src/backend.cpp
   src/sim_part.cpp
   src/app.cpp
@@ -27,6 +29,7 @@ add_library(contourd::daemon ALIAS contourd_daemon_lib)
 target_include_directories(contourd_daemon_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(contourd_daemon_lib
   PUBLIC contourd::proto contourd::wire contourd::rt contourd::tracker contourd::drivers
+         contourd::fit
          Threads::Threads Boost::headers fmt::fmt
   PRIVATE contourd::version contourd::tracker_wording contourd_sim SQLite::SQLite3 spdlog::spdlog
           tomlplusplus::tomlplusplus
@@ -43,5 +46,5 @@ install(TARGETS contourd RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 # GCC 12 warns falsely about Boost 1.74's coroutine frame allocator (awaitable_frame_base's
 # sized operator delete); the allocation and deallocation functions do match.
 set(CONTOURD_COROUTINE_SOURCES src/app.cpp src/tracker_link.cpp src/device_health.cpp src/lifecycle.cpp
-    src/api/session.cpp src/api/listener.cpp src/api/request_handler.cpp)
+    src/api/session.cpp src/api/listener.cpp src/api/request_handler.cpp src/api/locate.cpp)
 set_source_files_properties(${CONTOURD_COROUTINE_SOURCES} PROPERTIES COMPILE_OPTIONS -Wno-mismatched-new-delete)

@@ -19,7 +19,9 @@
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <set>
+#include <sstream>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "contourd/clients/client.hpp"
@@ -41,6 +43,7 @@ constexpr int kExitConnect = 3;         // the daemon cannot be reached
 constexpr int kExitFault = 4;           // trace/replay --wait ended in a fault
 constexpr int kExitNotClosed = 5;       // trace/replay --wait ended without closing/completing
 constexpr int kExitConnectionLost = 6;  // the connection broke or the daemon spoke nonsense
+constexpr int kExitNotLocated = 7;      // locate --wait ended without locating the part
 
 constexpr const char* kVersion = "0.1.0";
 
@@ -69,6 +72,9 @@ commands:
   delete ID                             delete a stored contour
   replay ID [--speed-scale S] [--offset-mm D] [--wait] [--json]
                                         replay a stored closed contour
+  locate REF_ID [--touches N] [--near X,Y,DEG] [--param KEY=VALUE]... [--wait] [--json]
+                                        find the pose of a placed part like contour REF_ID by
+                                        a few touches; --wait exits 0 only when located
   sim place PART.json [--json]          simulator only: put this part on the table in place of
                                         the one there
   sim move DX,DY,DTHETA                 simulator only: turn the part DTHETA degrees about its
@@ -77,7 +83,7 @@ commands:
 
 The address defaults to $CONTOURD_ADDR, else the daemon's default socket.
 Units: mm, N, degrees, seconds. Exit codes: 0 ok, 1 error reply, 2 usage, 3 cannot connect,
-4 fault, 5 not closed / not completed, 6 connection lost.
+4 fault, 5 not closed / not completed, 6 connection lost, 7 not located.
 )";
 
 // ---------------------------------------------------------------------------------------------
@@ -725,7 +731,12 @@ int cmd_list(const Ctx& ctx, const std::vector<std::string>& args) {
   }
   if (p.has("--json")) {
     ordered_json arr = ordered_json::array();
-    for (const auto& i : all) arr.push_back(info_json(i, false));
+    for (const auto& i : all) {
+      ordered_json j = info_json(i, false);
+      j["parent_id"] = i.parent_id();
+      j["location_id"] = i.location_id();
+      arr.push_back(std::move(j));
+    }
     print_json(arr);
     return kExitOk;
   }
@@ -733,20 +744,149 @@ int cmd_list(const Ctx& ctx, const std::vector<std::string>& args) {
     std::cout << "no contours stored\n";
     return kExitOk;
   }
-  std::cout << fmt::format("{:>6}  {:<20}  {:<20}  {:<10}  {:>7}  {:>12}  {:<8}  {}\n", "ID",
-                           "NAME", "CREATED", "MODE", "POINTS", "PERIMETER", "CLOSED", "FAULT");
+  std::cout << fmt::format("{:>6}  {:<20}  {:<20}  {:<10}  {:>7}  {:>12}  {:<8}  {:<6}  {}\n",
+                           "ID", "NAME", "CREATED", "MODE", "POINTS", "PERIMETER", "CLOSED",
+                           "PARENT", "FAULT");
   for (const auto& i : all) {
     std::string state = i.in_progress() ? "running" : (i.closed() ? "yes" : "no");
     if (!i.complete() && !i.in_progress()) state += "*";
     std::cout << fmt::format(
-        "{:>6}  {:<20}  {:<20}  {:<10}  {:>7}  {:>9.1f} mm  {:<8}  {}\n", i.id(), i.name(),
+        "{:>6}  {:<20}  {:<20}  {:<10}  {:>7}  {:>9.1f} mm  {:<8}  {:<6}  {}\n", i.id(),
+        i.name(),
         cc::format_utc(
             std::chrono::system_clock::time_point(std::chrono::milliseconds(i.created_unix_ms()))),
         cc::mode_name(i.mode()), i.point_count(), i.perimeter_mm(), state,
+        i.parent_id() == 0 ? std::string("-") : std::to_string(i.parent_id()),
         i.fault() == v1::FAULT_NONE ? "-" : cc::fault_name(i.fault()));
   }
   if (total > all.size()) std::cout << fmt::format("({} of {} shown)\n", all.size(), total);
+  v1::Request lr;
+  lr.mutable_list_locations()->set_limit(1000);
+  const v1::Response locs = call(c, std::move(lr));
+  if (locs.locations().locations_size() == 0) return kExitOk;
+  std::cout << fmt::format("\n{:>6}  {:>6}  {:<20}  {:<8}  {:<32}  {:>10}  {}\n", "LOC", "REF",
+                           "CREATED", "LOCATED", "POSE (X, Y mm, THETA deg)", "RESIDUAL",
+                           "METHOD");
+  for (const auto& l : locs.locations().locations()) {
+    std::cout << fmt::format(
+        "{:>6}  {:>6}  {:<20}  {:<8}  {:<32}  {:>7.3f} mm  {}\n", l.id(), l.reference_id(),
+        cc::format_utc(
+            std::chrono::system_clock::time_point(std::chrono::milliseconds(l.created_unix_ms()))),
+        !l.done() ? "running" : (l.ok() ? "yes" : "no"),
+        fmt::format("{:.3f}, {:.3f}, {:.3f}", l.x_mm(), l.y_mm(), l.theta_deg()),
+        l.residual_rms_mm(), l.method());
+  }
+  if (locs.locations().total() > static_cast<std::uint32_t>(locs.locations().locations_size()))
+    std::cout << fmt::format("({} of {} locations shown)\n", locs.locations().locations_size(),
+                             locs.locations().total());
   return kExitOk;
+}
+
+// The stable object of `locate --json` (clients/README.md).
+ordered_json location_json(const v1::Location& l) {
+  ordered_json touches = ordered_json::array();
+  for (const auto& t : l.touches())
+    touches.push_back(ordered_json{{"x_mm", t.x_mm()},
+                                   {"y_mm", t.y_mm()},
+                                   {"fx_n", t.fx_n()},
+                                   {"fy_n", t.fy_n()},
+                                   {"residual_mm", t.residual_mm()}});
+  return ordered_json{{"id", l.id()},
+                      {"reference_id", l.reference_id()},
+                      {"x_mm", l.x_mm()},
+                      {"y_mm", l.y_mm()},
+                      {"theta_deg", l.theta_deg()},
+                      {"sigma_x_mm", l.sigma_x_mm()},
+                      {"sigma_y_mm", l.sigma_y_mm()},
+                      {"sigma_theta_deg", l.sigma_theta_deg()},
+                      {"residual_rms_mm", l.residual_rms_mm()},
+                      {"touches", std::move(touches)},
+                      {"duration_s", l.duration_s()},
+                      {"ok", l.ok()},
+                      {"message", l.message()}};
+}
+
+v1::Location get_location(cc::Client& c, std::uint64_t id) {
+  v1::Request r;
+  r.mutable_get_location()->set_id(id);
+  return call(c, std::move(r)).location();
+}
+
+int cmd_locate(const Ctx& ctx, const std::vector<std::string>& args) {
+  const Parsed p =
+      parse_args("locate", args, {"--wait", "--json"}, {"--touches", "--near", "--param"}, 1);
+  const std::uint64_t ref = parse_id(p, "locate");
+  v1::Request req;
+  auto& m = *req.mutable_locate_part();
+  m.set_reference_id(ref);
+  if (const auto v = p.value("--touches")) {
+    const double n = parse_number(*v, "locate --touches");
+    if (n < 1 || n != std::floor(n) || n > 1000)
+      throw UsageError("locate: --touches needs a whole number of touches, got '" + *v + "'");
+    m.set_touches_max(static_cast<std::uint32_t>(n));
+  }
+  if (const auto v = p.value("--near")) {
+    std::vector<double> xyz;
+    std::stringstream in(*v);
+    std::string part;
+    while (std::getline(in, part, ',')) xyz.push_back(parse_number(part, "locate --near"));
+    if (xyz.size() != 3)
+      throw UsageError("locate: --near needs X,Y,DEG (mm, mm, degrees), got '" + *v + "'");
+    m.set_near_x_mm(xyz[0]);
+    m.set_near_y_mm(xyz[1]);
+    m.set_near_theta_deg(xyz[2]);
+  }
+  if (p.has("--param")) {
+    for (const auto& kv : p.options.at("--param")) {
+      const auto eq = kv.find('=');
+      if (eq == std::string::npos || eq == 0)
+        throw UsageError("locate: --param needs KEY=VALUE, got '" + kv + "'");
+      (*m.mutable_params())[kv.substr(0, eq)] =
+          parse_number(kv.substr(eq + 1), "locate --param " + kv.substr(0, eq));
+    }
+  }
+  const bool wait = p.has("--wait"), json = p.has("--json");
+  cc::Client c(cc::parse_address(ctx.address));
+  acquire_control(c);
+  const v1::Response resp = call(c, std::move(req));
+  release_control(c);
+  const std::uint64_t id = resp.locate_started().location_id();
+  if (!wait) {
+    if (json)
+      print_json(ordered_json{{"id", id}, {"reference_id", ref}});
+    else
+      std::cout << fmt::format("locating against contour {}: location {}\n", ref, id);
+    return kExitOk;
+  }
+  v1::Location l;
+  int shown = -1;
+  for (;;) {
+    l = get_location(c, id);
+    if (!json && l.touches_size() != shown) {
+      shown = l.touches_size();
+      std::cerr << fmt::format("location {}: {} touch(es){}\n", id, shown,
+                               l.trace_id() != 0 ? fmt::format(", tracing ({})", l.trace_id())
+                                                 : std::string());
+    }
+    if (l.done()) break;
+    std::this_thread::sleep_for(100ms);
+  }
+  if (json) {
+    print_json(location_json(l));
+  } else {
+    std::cout << fmt::format("location {} of contour {}: {}\n", id, ref, l.message());
+    if (l.ok())
+      std::cout << fmt::format(
+          "  pose x {:.3f} mm, y {:.3f} mm, theta {:.3f} deg; 1 sigma {:.4f} mm, {:.4f} mm, "
+          "{:.4f} deg (statistical only); residual RMS {:.4f} mm; {} touches, {:.2f} s{}\n",
+          l.x_mm(), l.y_mm(), l.theta_deg(), l.sigma_x_mm(), l.sigma_y_mm(), l.sigma_theta_deg(),
+          l.residual_rms_mm(), l.touches_size(), l.duration_s(),
+          l.theta_determined() ? "" : "; rotation not determined by the outline");
+    for (const auto& a : l.alternatives())
+      std::cout << fmt::format("  fits equally: x {:.3f} mm, y {:.3f} mm, theta {:.3f} deg\n",
+                               a.x_mm(), a.y_mm(), a.theta_deg());
+  }
+  return l.ok() ? kExitOk : kExitNotLocated;
 }
 
 int cmd_show(const Ctx& ctx, const std::vector<std::string>& args) {
@@ -1025,6 +1165,7 @@ int run(const std::vector<std::string>& argv) {
   if (command == "export") return cmd_export(ctx, args);
   if (command == "delete") return cmd_delete(ctx, args);
   if (command == "replay") return cmd_replay(ctx, args);
+  if (command == "locate") return cmd_locate(ctx, args);
   if (command == "sim") return cmd_sim(ctx, args);
   throw UsageError("unknown command '" + command + "'");
 }

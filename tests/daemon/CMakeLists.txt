@@ -61,3 +61,13 @@ add_test(NAME daemon_python_api
 set_tests_properties(daemon_python_api PROPERTIES
   TIMEOUT 120 LABELS "daemon;integration"
   ENVIRONMENT "CONTOURD_BIN=$<TARGET_FILE:contourd>;CONTOURD_PYTHON_DIR=${CMAKE_BINARY_DIR}/python")
+
+contourd_add_test(test_daemon_locate
+  SOURCES test_daemon_locate.cpp
+  LIBS contourd::proto contourd::wire contourd::part
+  TIMEOUT 600
+  LABELS daemon)
+target_compile_definitions(test_daemon_locate PRIVATE
+  CONTOURD_BIN="$<TARGET_FILE:contourd>"
+  CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
+add_dependencies(test_daemon_locate contourd)

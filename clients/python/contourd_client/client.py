@@ -324,6 +324,48 @@ class Client:
         return self.request("start_replay", contour_id=contour_id, speed_scale=float(speed_scale),
                             normal_offset_mm=float(offset_mm)).replay_started
 
+    def start_locate(self, reference_id, touches_max=0, near=None, params=None):
+        """Starts locating a placed part like contour ``reference_id`` (needs the lease).
+        ``near`` is (x_mm, y_mm, theta_deg), the expected pose; ``params`` the locate options
+        by name (GetConfig's locate_params). Returns the new location's id."""
+        fields = {"reference_id": reference_id, "touches_max": int(touches_max)}
+        if near is not None:
+            fields.update(near_x_mm=float(near[0]), near_y_mm=float(near[1]),
+                          near_theta_deg=float(near[2]))
+        if params:
+            fields["params"] = {k: float(v) for k, v in params.items()}
+        return self.request("locate_part", **fields).locate_started.location_id
+
+    def get_location(self, location_id):
+        """contour.v1.Location, touches included."""
+        return self.request("get_location", id=location_id).location
+
+    def list_locations(self, reference_id=0, offset=0, limit=0):
+        """contour.v1.LocationList (newest first, without touches); reference_id 0: all."""
+        return self.request("list_locations", reference_id=reference_id, offset=offset,
+                            limit=limit).locations
+
+    def locate(self, reference_id, touches_max=0, near=None, params=None, wait=True,
+               timeout_s=None, poll_s=0.1):
+        """Locates a placed part like contour ``reference_id`` (taking and releasing the lease)
+        and, with ``wait``, waits until it is done. Returns the contour.v1.Location (check
+        ``ok``; ``message`` says why a part was refused); without ``wait`` the location as it
+        stands just after the start."""
+        self.acquire_control()
+        try:
+            location_id = self.start_locate(reference_id, touches_max, near, params)
+        finally:
+            self.release_control()
+        t0 = time.monotonic()
+        while True:
+            location = self.get_location(location_id)
+            if location.done or not wait:
+                return location
+            if timeout_s is not None and time.monotonic() - t0 > timeout_s:
+                raise errors.ProtocolError(
+                    f"location {location_id} still running after {timeout_s} s")
+            time.sleep(poll_s)
+
     # --- the simulated table's part (contourd --sim only; SimOnly on hardware; no lease) ----
 
     def sim_place_part(self, path):

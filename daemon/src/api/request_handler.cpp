@@ -15,6 +15,7 @@
 #include <stdexcept>
 
 #include "contourd/daemon/api_convert.hpp"
+#include "contourd/daemon/locate_options.hpp"
 #include "contourd/daemon/params_map.hpp"
 #include "contourd/tracker/replay.hpp"
 #include "contourd/tracker/wording.hpp"
@@ -67,6 +68,12 @@ void RequestHandler::fill_status(std::uint64_t session, v1::Status& out) {
   out.set_lease_held(p_.lease.held());
   out.set_you_hold_control(p_.lease.held_by(session));
   out.set_points_stored(p_.writer.committed(snap.contour_id));
+  // Between touches the tracker is idle, and the fallback trace is a trace: the locate is
+  // what it is doing.
+  if (locating_.active && out.activity() != v1::ACTIVITY_FAULT) {
+    out.set_activity(v1::ACTIVITY_LOCATING);
+    out.set_message(locating_.message);
+  }
   // A device fault reaches the status with what the driver says (the tracker thread only
   // knows that the arm or the sensor is not ok). While idle the tracker has no fault of its
   // own: the device's shows until it recovers or ResetFault resets it.
@@ -353,6 +360,8 @@ void RequestHandler::fill_config(v1::Config& out) {
   out.set_default_mode(to_proto(c.trace.params.mode));
   out.set_default_direction(to_proto(c.trace.params.direction));
   out.set_joint_count(static_cast<std::uint32_t>(p_.kin.joint_count()));
+  auto& lp = *out.mutable_locate_params();
+  for (const auto& [k, v] : locate_defaults(p_.kin.spec().tip_radius_m)) lp[k] = v;
 }
 
 void RequestHandler::sim_request(std::uint64_t session, const v1::Request& req, v1::Response& r) {
@@ -440,10 +449,13 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
         r.mutable_ack()->set_message("unsubscribed");
         break;
       case B::kStartTrace:
-        if (need_lease(session, r, "StartTrace")) co_await start_trace(req.start_trace(), r);
+        if (need_lease(session, r, "StartTrace") && !refuse_while_locating(r, "StartTrace"))
+          co_await start_trace(req.start_trace(), r);
         break;
       case B::kAbort:
-        if (need_lease(session, r, "Abort")) co_await simple_command(command::Abort{}, r, "Abort");
+        if (!need_lease(session, r, "Abort")) break;
+        if (locating_.active) locating_.abort = true;
+        co_await simple_command(command::Abort{}, r, "Abort");
         break;
       case B::kEstop:
         spdlog::warn("client {}: EMERGENCY STOP", session);
@@ -453,7 +465,7 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
         if (need_lease(session, r, "ResetFault")) co_await reset_fault(r);
         break;
       case B::kHome:
-        if (!need_lease(session, r, "Home")) break;
+        if (!need_lease(session, r, "Home") || refuse_while_locating(r, "Home")) break;
         if (p_.stopping()) {
           set_error(r, v1::Error::UNAVAILABLE, "", "contourd is stopping");
           break;
@@ -479,7 +491,17 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
         delete_contour(session, req.delete_contour(), r);
         break;
       case B::kStartReplay:
-        if (need_lease(session, r, "StartReplay")) co_await start_replay(req.start_replay(), r);
+        if (need_lease(session, r, "StartReplay") && !refuse_while_locating(r, "StartReplay"))
+          co_await start_replay(req.start_replay(), r);
+        break;
+      case B::kLocatePart:
+        if (need_lease(session, r, "LocatePart")) co_await locate_part(req.locate_part(), r);
+        break;
+      case B::kGetLocation:
+        get_location(req.get_location(), r);
+        break;
+      case B::kListLocations:
+        list_locations(req.list_locations(), r);
         break;
       case B::kGetConfig:
         fill_config(*r.mutable_config());
@@ -495,7 +517,7 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
                      req.request_id());
         set_error(r, v1::Error::UNKNOWN_REQUEST, "body",
                   "the request has no body, or a request type this server does not know "
-                  "(contour.v1.Request fields 10..27)");
+                  "(contour.v1.Request fields 10..30)");
         break;
     }
   } catch (const std::exception& e) {

@@ -9,7 +9,9 @@
 
 #include <boost/asio/awaitable.hpp>
 #include <chrono>
+#include <cstdint>
 #include <functional>
+#include <memory>
 #include <string>
 
 #include "contour/v1/api.pb.h"
@@ -46,7 +48,7 @@ class RequestHandler final : public RequestSink {
     const StoreWriter& writer;
     DeviceHealth& health;
     Lease& lease;
-    const Sessions& sessions;
+    Sessions& sessions;  ///< also where a locate's progress events go
     Notifier& notifier;
     std::function<bool()> stopping;  ///< true once the daemon is stopping
     /// The simulated table's part (make_sim_part()); null on hardware: the Sim* requests are
@@ -89,7 +91,38 @@ class RequestHandler final : public RequestSink {
   void sim_request(std::uint64_t session, const contour::v1::Request& req,
                    contour::v1::Response& r);
 
+  // LocatePart and its records (locate.cpp).
+  struct LocateJob;
+  /// Validates a LocatePart, stores the location (in progress) and starts run_locate().
+  boost::asio::awaitable<void> locate_part(const contour::v1::LocatePart& m,
+                                           contour::v1::Response& r);
+  /// Touches, fits and stores the verdict; on a miss, traces the placed part and registers it.
+  boost::asio::awaitable<void> run_locate(std::shared_ptr<LocateJob> job);
+  /// The fallback of a missed touch: a full trace with search, registered onto the reference.
+  boost::asio::awaitable<void> locate_by_trace(LocateJob& job);
+  struct TouchAttempt {
+    bool ran = false;   ///< false: `error` says why the touch did not end in a reading
+    std::string error;  ///< the fault or refusal, worded
+    tracker::TouchResult result;
+  };
+  boost::asio::awaitable<TouchAttempt> touch(const tracker::TouchRequest& request);
+  void end_locate(LocateJob& job, bool ok, std::string message);
+  void locate_event(const std::string& text);
+  void get_location(const contour::v1::GetLocation& m, contour::v1::Response& r);
+  void list_locations(const contour::v1::ListLocations& m, contour::v1::Response& r);
+  /// A request that moves the arm while a locate runs: refused (true) naming the location.
+  bool refuse_while_locating(contour::v1::Response& r, const char* what);
+
+  /// The locate in progress (one at a time; the tracker is between touches while it runs).
+  struct Locating {
+    bool active = false;
+    bool abort = false;  ///< Abort asked: the locate ends refused after the current touch
+    std::int64_t location_id = 0;
+    std::string message;  ///< the Status message while it runs
+  };
+
   Parts p_;
+  Locating locating_;
   std::chrono::steady_clock::time_point started_ = std::chrono::steady_clock::now();
 };
 
