@@ -71,3 +71,11 @@ target_compile_definitions(test_daemon_locate PRIVATE
   CONTOURD_BIN="$<TARGET_FILE:contourd>"
   CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
 add_dependencies(test_daemon_locate contourd)
+
+contourd_add_test(test_tracker_touch
+  SOURCES test_tracker_touch.cpp
+  LIBS contourd::daemon contourd::sim contourd::part contourd_test_limit_malloc
+  TIMEOUT 120
+  LABELS daemon)
+target_compile_definitions(test_tracker_touch PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
+set_source_files_properties(test_tracker_touch.cpp PROPERTIES COMPILE_OPTIONS -Wno-mismatched-new-delete)
