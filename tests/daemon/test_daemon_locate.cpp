@@ -185,6 +185,9 @@ TEST_F(DaemonLocate, AnOpenUnknownOrBadlyOptionedLocateIsRefusedUpFront) {
   ASSERT_TRUE(c.call(rm).has_ack());
   const auto open = trace(c, "nothing");
   ASSERT_FALSE(open.closed());
+  v1::Request reset;
+  reset.mutable_reset_fault();
+  ASSERT_TRUE(c.call(reset).has_ack());
 
   auto resp = locate_request(c, open.id());
   ASSERT_TRUE(resp.has_error()) << resp.DebugString();

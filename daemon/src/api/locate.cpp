@@ -129,6 +129,11 @@ void RequestHandler::locate_event(const std::string& text) {
 }
 
 awaitable<void> RequestHandler::locate_part(const v1::LocatePart& m, v1::Response& r) {
+  LocateSetup setup;
+  if (auto err = to_locate_setup(m, p_.kin.spec().tip_radius_m, setup)) {
+    set_error(r, std::move(*err));
+    co_return;
+  }
   const auto ref_id = static_cast<std::int64_t>(m.reference_id());
   const auto meta = p_.store.get(ref_id);
   if (!meta) {
@@ -150,11 +155,6 @@ awaitable<void> RequestHandler::locate_part(const v1::LocatePart& m, v1::Respons
               fmt::format("contour {} '{}' {}: a reference must be a closed, complete trace; "
                           "trace the part again until it closes",
                           ref_id, meta->name, why));
-    co_return;
-  }
-  LocateSetup setup;
-  if (auto err = to_locate_setup(m, p_.kin.spec().tip_radius_m, setup)) {
-    set_error(r, std::move(*err));
     co_return;
   }
   std::shared_ptr<LocateJob> job;
@@ -196,9 +196,30 @@ awaitable<void> RequestHandler::locate_part(const v1::LocatePart& m, v1::Respons
   asio::co_spawn(co_await asio::this_coro::executor, run_locate(job), asio::detached);
 }
 
-awaitable<RequestHandler::TouchAttempt> RequestHandler::touch(const tracker::TouchRequest&) {
+awaitable<RequestHandler::TouchAttempt> RequestHandler::touch(const tracker::TouchRequest& req) {
+  const TouchOutcome o = co_await p_.link.touch(req);
   TouchAttempt a;
-  a.error = "this contourd's tracker has no guarded touch";
+  using K = TouchOutcome::Kind;
+  switch (o.kind) {
+    case K::kDone:
+      a.ran = true;
+      a.result = o.result;
+      break;
+    case K::kRefused:
+      a.error = fmt::format("the tracker did not start it: {}", o.message);
+      break;
+    case K::kFault:
+      a.error = fmt::format("fault {}: {}; the arm backed off (ResetFault, then locate again)",
+                            tracker::to_string(o.fault), o.message);
+      break;
+    case K::kAborted:
+      a.error = fmt::format("aborted{}{}", o.message.empty() ? "" : ": ", o.message);
+      break;
+    case K::kNoReply:
+      a.error = fmt::format("the tracker thread did not end it in time{}{}",
+                            o.message.empty() ? "" : ": ", o.message);
+      break;
+  }
   co_return a;
 }
 
