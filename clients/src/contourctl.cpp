@@ -744,15 +744,14 @@ int cmd_list(const Ctx& ctx, const std::vector<std::string>& args) {
     std::cout << "no contours stored\n";
     return kExitOk;
   }
-  std::cout << fmt::format("{:>6}  {:<20}  {:<20}  {:<10}  {:>7}  {:>12}  {:<8}  {:<6}  {}\n",
-                           "ID", "NAME", "CREATED", "MODE", "POINTS", "PERIMETER", "CLOSED",
-                           "PARENT", "FAULT");
+  std::cout << fmt::format("{:>6}  {:<20}  {:<20}  {:<10}  {:>7}  {:>12}  {:<8}  {:<6}  {}\n", "ID",
+                           "NAME", "CREATED", "MODE", "POINTS", "PERIMETER", "CLOSED", "PARENT",
+                           "FAULT");
   for (const auto& i : all) {
     std::string state = i.in_progress() ? "running" : (i.closed() ? "yes" : "no");
     if (!i.complete() && !i.in_progress()) state += "*";
     std::cout << fmt::format(
-        "{:>6}  {:<20}  {:<20}  {:<10}  {:>7}  {:>9.1f} mm  {:<8}  {:<6}  {}\n", i.id(),
-        i.name(),
+        "{:>6}  {:<20}  {:<20}  {:<10}  {:>7}  {:>9.1f} mm  {:<8}  {:<6}  {}\n", i.id(), i.name(),
         cc::format_utc(
             std::chrono::system_clock::time_point(std::chrono::milliseconds(i.created_unix_ms()))),
         cc::mode_name(i.mode()), i.point_count(), i.perimeter_mm(), state,
@@ -765,8 +764,7 @@ int cmd_list(const Ctx& ctx, const std::vector<std::string>& args) {
   const v1::Response locs = call(c, std::move(lr));
   if (locs.locations().locations_size() == 0) return kExitOk;
   std::cout << fmt::format("\n{:>6}  {:>6}  {:<20}  {:<8}  {:<32}  {:>10}  {}\n", "LOC", "REF",
-                           "CREATED", "LOCATED", "POSE (X, Y mm, THETA deg)", "RESIDUAL",
-                           "METHOD");
+                           "CREATED", "LOCATED", "POSE (X, Y mm, THETA deg)", "RESIDUAL", "METHOD");
   for (const auto& l : locs.locations().locations()) {
     std::cout << fmt::format(
         "{:>6}  {:>6}  {:<20}  {:<8}  {:<32}  {:>7.3f} mm  {}\n", l.id(), l.reference_id(),
@@ -864,9 +862,9 @@ int cmd_locate(const Ctx& ctx, const std::vector<std::string>& args) {
     l = get_location(c, id);
     if (!json && l.touches_size() != shown) {
       shown = l.touches_size();
-      std::cerr << fmt::format("location {}: {} touch(es){}\n", id, shown,
-                               l.trace_id() != 0 ? fmt::format(", tracing ({})", l.trace_id())
-                                                 : std::string());
+      std::cerr << fmt::format(
+          "location {}: {} touch(es){}\n", id, shown,
+          l.trace_id() != 0 ? fmt::format(", tracing ({})", l.trace_id()) : std::string());
     }
     if (l.done()) break;
     std::this_thread::sleep_for(100ms);

@@ -32,8 +32,7 @@ constexpr Option kOptions[] = {
     {"residual_max_mm", 1e-3, 0, 50, false, false, nullptr, &fit::LocateOptions::residual_max_m},
     {"standoff_mm", 1e-3, 0, 100, false, false, nullptr, &fit::LocateOptions::standoff_m},
     {"search_mm", 1e-3, 0, 200, false, false, nullptr, &fit::LocateOptions::search_m},
-    {"near_sigma_xy_mm", 1e-3, 0, 500, false, false, nullptr,
-     &fit::LocateOptions::near_sigma_xy_m},
+    {"near_sigma_xy_mm", 1e-3, 0, 500, false, false, nullptr, &fit::LocateOptions::near_sigma_xy_m},
     {"near_sigma_theta_deg", kRadPerDeg, 0, 180, false, false, nullptr,
      &fit::LocateOptions::near_sigma_theta_rad},
     {"measurement_sigma_mm", 1e-3, 0, 5, false, false, nullptr,
@@ -78,9 +77,9 @@ std::optional<RequestError> to_locate_setup(const v1::LocatePart& m, double tip_
       if (name == o.name) opt = &o;
     const std::string field = "locate_part.params." + name;
     if (opt == nullptr)
-      return RequestError{v1::Error::INVALID_ARGUMENT, field,
-                          fmt::format("unknown locate option '{}'; known: {}", name,
-                                      known_names())};
+      return RequestError{
+          v1::Error::INVALID_ARGUMENT, field,
+          fmt::format("unknown locate option '{}'; known: {}", name, known_names())};
     const bool low_ok = opt->min_inclusive ? value >= opt->min : value > opt->min;
     if (!std::isfinite(value) || !low_ok || value > opt->max ||
         (opt->integral && value != std::floor(value)))

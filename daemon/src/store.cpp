@@ -210,8 +210,7 @@ std::vector<LocationPose> alternatives_from_json(const std::string& text) {
   const auto j = nlohmann::json::parse(text, nullptr, false);
   if (!j.is_array()) return out;
   for (const auto& e : j)
-    if (e.is_array() && e.size() == 3 && e[0].is_number() && e[1].is_number() &&
-        e[2].is_number())
+    if (e.is_array() && e.size() == 3 && e[0].is_number() && e[1].is_number() && e[2].is_number())
       out.push_back({e[0].get<double>(), e[1].get<double>(), e[2].get<double>()});
   return out;
 }

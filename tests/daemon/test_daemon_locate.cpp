@@ -123,11 +123,12 @@ TEST_F(DaemonLocate, AMovedPartIsFoundByAFewTouchesWithinATenthOfAMillimetreAndA
   move(c, dx, dy, dth);
   const Truth truth = moved_pose(part::load_part(file), dx, dy, dth);
   const auto l = locate(c, ref.id());
-  std::printf("l-bracket moved (%g, %g) mm, %g deg: located %s (%.3f, %.3f) mm, %.3f deg "
-              "(truth (%.3f, %.3f), %.3f); %d touches, %.2f s, residual %.4f mm; %s\n",
-              dx, dy, dth, l.ok() ? "ok" : "REFUSED", l.x_mm(), l.y_mm(), l.theta_deg(),
-              truth.x_mm, truth.y_mm, truth.theta_deg, l.touches_size(), l.duration_s(),
-              l.residual_rms_mm(), l.message().c_str());
+  std::printf(
+      "l-bracket moved (%g, %g) mm, %g deg: located %s (%.3f, %.3f) mm, %.3f deg "
+      "(truth (%.3f, %.3f), %.3f); %d touches, %.2f s, residual %.4f mm; %s\n",
+      dx, dy, dth, l.ok() ? "ok" : "REFUSED", l.x_mm(), l.y_mm(), l.theta_deg(), truth.x_mm,
+      truth.y_mm, truth.theta_deg, l.touches_size(), l.duration_s(), l.residual_rms_mm(),
+      l.message().c_str());
   ASSERT_TRUE(l.ok()) << l.DebugString();
   EXPECT_EQ(l.method(), "touches");
   EXPECT_LE(l.touches_size(), 8);

@@ -113,8 +113,8 @@ struct RequestHandler::LocateJob {
 bool RequestHandler::refuse_while_locating(v1::Response& r, const char* what) {
   if (!locating_.active) return false;
   set_error(r, v1::Error::BUSY, "",
-            fmt::format("{}: location {} is being found (touching the part); Abort first",
-                        what, locating_.location_id));
+            fmt::format("{}: location {} is being found (touching the part); Abort first", what,
+                        locating_.location_id));
   return true;
 }
 
@@ -163,9 +163,9 @@ awaitable<void> RequestHandler::locate_part(const v1::LocatePart& m, v1::Respons
     for (const auto& p : p_.store.points(ref_id, 0, meta->point_count + 1)) pts.push_back(p.p_m);
     job = std::make_shared<LocateJob>(fit::Outline(std::move(pts)), setup);
   } catch (const std::invalid_argument& e) {
-    set_error(r, v1::Error::INVALID_ARGUMENT, "locate_part",
-              fmt::format("contour {} '{}' cannot be located against: {}", ref_id, meta->name,
-                          e.what()));
+    set_error(
+        r, v1::Error::INVALID_ARGUMENT, "locate_part",
+        fmt::format("contour {} '{}' cannot be located against: {}", ref_id, meta->name, e.what()));
     co_return;
   }
   if (p_.stopping()) {
@@ -188,8 +188,7 @@ awaitable<void> RequestHandler::locate_part(const v1::LocatePart& m, v1::Respons
   job->record.pose = to_record(setup.options.near);
   job->record.id = p_.store.add_location(job->record);
   job->t0_s = p_.tracker.status().t_s;
-  locating_ = {true, false, job->record.id,
-               fmt::format("locating against contour {}", ref_id)};
+  locating_ = {true, false, job->record.id, fmt::format("locating against contour {}", ref_id)};
   r.mutable_locate_started()->set_location_id(static_cast<std::uint64_t>(job->record.id));
   locate_event(fmt::format("location {}: locating a part like contour {} '{}' (at most {} touches)",
                            job->record.id, ref_id, meta->name, setup.options.touches_max));
@@ -247,8 +246,8 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
       const std::size_t n = rec.touches.size() + 1;
       if (locating_.abort || p_.stopping()) {
         end_locate(*job, false,
-                   fmt::format("{} after {} touch(es)", p_.stopping() ? "contourd stopped" : "aborted",
-                               n - 1));
+                   fmt::format("{} after {} touch(es)",
+                               p_.stopping() ? "contourd stopped" : "aborted", n - 1));
         co_return;
       }
       tracker::TouchRequest req;
@@ -280,8 +279,8 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
       locate_event(a.result.found
                        ? fmt::format("location {}: touch {} found the part at ({:.3f}, {:.3f}) mm",
                                      rec.id, n, p.x * 1e3, p.y * 1e3)
-                       : fmt::format("location {}: touch {} found nothing within {:.1f} mm",
-                                     rec.id, n, planned->travel_max_m * 1e3));
+                       : fmt::format("location {}: touch {} found nothing within {:.1f} mm", rec.id,
+                                     n, planned->travel_max_m * 1e3));
       p_.store.update_location(rec);
     }
     const fit::LocateResult& res = planner.result();
@@ -350,7 +349,8 @@ awaitable<void> RequestHandler::locate_by_trace(LocateJob& job) {
   v1::Response tr;
   co_await start_trace(st, tr);
   if (!tr.has_trace_started()) {
-    end_locate(job, false, fmt::format("the fallback trace did not start: {}", tr.error().message()));
+    end_locate(job, false,
+               fmt::format("the fallback trace did not start: {}", tr.error().message()));
     co_return;
   }
   rec.trace_id = static_cast<std::int64_t>(tr.trace_started().contour_id());
@@ -392,19 +392,19 @@ awaitable<void> RequestHandler::locate_by_trace(LocateJob& job) {
   for (const auto& alt : reg.alternatives) rec.alternatives.push_back(to_record(alt));
   if (f.rms_m > o.residual_max_m) {
     const fit::Vec2 w = f.worst < pts.size() ? pts[f.worst] : fit::Vec2{};
-    end_locate(job, false,
-               fmt::format("not part '{}': residual RMS {:.2f} mm over the full trace {}, {:.2f} mm "
-                           "at ({:.2f}, {:.2f})",
-                           job.reference_name, f.rms_m * 1e3, rec.trace_id,
-                           f.worst < f.residuals_m.size() ? std::abs(f.residuals_m[f.worst]) * 1e3
-                                                          : 0.0,
-                           w.x * 1e3, w.y * 1e3));
+    end_locate(
+        job, false,
+        fmt::format("not part '{}': residual RMS {:.2f} mm over the full trace {}, {:.2f} mm "
+                    "at ({:.2f}, {:.2f})",
+                    job.reference_name, f.rms_m * 1e3, rec.trace_id,
+                    f.worst < f.residuals_m.size() ? std::abs(f.residuals_m[f.worst]) * 1e3 : 0.0,
+                    w.x * 1e3, w.y * 1e3));
     co_return;
   }
-  end_locate(job, true,
-             fmt::format("located by a full trace ({}) and registration: {}{}", rec.trace_id,
-                         pose_text(f.pose),
-                         rec.theta_determined ? "" : " (rotation not determined)"));
+  end_locate(
+      job, true,
+      fmt::format("located by a full trace ({}) and registration: {}{}", rec.trace_id,
+                  pose_text(f.pose), rec.theta_determined ? "" : " (rotation not determined)"));
 }
 
 void RequestHandler::get_location(const v1::GetLocation& m, v1::Response& r) {

@@ -81,8 +81,8 @@ struct LocationRecord {
   double residual_rms_m = 0.0;
   double duration_s = 0.0;
   std::string calibration = "none";
-  std::string method = "touches";  ///< or "trace+registration" after a fallback
-  std::int64_t trace_id = 0;       ///< the fallback's full trace, else 0
+  std::string method = "touches";          ///< or "trace+registration" after a fallback
+  std::int64_t trace_id = 0;               ///< the fallback's full trace, else 0
   std::vector<LocationPose> alternatives;  ///< equally good poses (symmetric outlines)
   std::vector<LocationTouch> touches;      ///< list_locations leaves them out
 };
