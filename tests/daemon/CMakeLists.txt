@@ -3,6 +3,7 @@
 # its API, in C++ and in Python.
 contourd_add_test(test_daemon_units
   SOURCES test_daemon_units.cpp test_hardware_can_config.cpp
+    test_store_locations.cpp
   LIBS contourd::daemon
   LABELS daemon)
 target_compile_definitions(test_daemon_units PRIVATE CONTOURD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
@@ -72,6 +73,16 @@ target_compile_definitions(test_daemon_compare PRIVATE
   CONTOURCTL_BIN="$<TARGET_FILE:contourctl>"
   CONTOURD_PYTHON_DIR="${CMAKE_BINARY_DIR}/python")
 add_dependencies(test_daemon_compare contourd contourctl contourd_client_python)
+contourd_add_test(test_daemon_locate
+  SOURCES test_daemon_locate.cpp
+  LIBS contourd::proto contourd::wire contourd::part
+  TIMEOUT 600
+  LABELS daemon)
+target_compile_definitions(test_daemon_locate PRIVATE
+  CONTOURD_BIN="$<TARGET_FILE:contourd>"
+  CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
+add_dependencies(test_daemon_locate contourd)
+
 contourd_add_test(test_tracker_touch
   SOURCES test_tracker_touch.cpp
   LIBS contourd::daemon contourd::sim contourd::part contourd_test_limit_malloc
