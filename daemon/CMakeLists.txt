@@ -20,6 +20,7 @@ add_library(contourd_daemon_lib STATIC
   src/api/listener.cpp
   src/api/request_handler.cpp
   src/api/compare.cpp
+  src/api/location_pose.cpp
   src/api/locate.cpp
   src/locate_options.cpp
   src/backend.cpp

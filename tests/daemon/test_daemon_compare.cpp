@@ -73,6 +73,19 @@ class CompareTest : public DaemonTest {
       open_ = store_contour(store, "open", part(0.0, 0.0, 0.0, 0.0), false, 0);
       faulted_ = store_contour(store, "faulted", part(0.0, 0.0, 0.0, 0.0), true,
                                static_cast<int>(tracker::FaultCode::kJam));
+      // Locations as LocatePart stores them: one that found the true pose, one of another
+      // reference, one refused.
+      daemon::LocationRecord loc;
+      loc.reference_id = static_cast<std::int64_t>(ref_);
+      loc.done = loc.ok = true;
+      loc.pose = {0.008, -0.005, 12.0 * kDeg};
+      located_ = static_cast<std::uint64_t>(store.add_location(loc));
+      loc.reference_id = static_cast<std::int64_t>(other_);
+      foreign_ = static_cast<std::uint64_t>(store.add_location(loc));
+      loc.reference_id = static_cast<std::int64_t>(ref_);
+      loc.ok = false;
+      loc.message = "not part 'ref': residual 1.8 mm at touch 4";
+      refused_ = static_cast<std::uint64_t>(store.add_location(loc));
     }
     daemon_ = std::make_unique<Daemon>(dir_);
     client_ = std::make_unique<Client>(daemon_->socket_path());
@@ -90,6 +103,7 @@ class CompareTest : public DaemonTest {
   fs::path dir_;
   std::unique_ptr<Client> client_;
   std::uint64_t ref_ = 0, other_ = 0, open_ = 0, faulted_ = 0;
+  std::uint64_t located_ = 0, foreign_ = 0, refused_ = 0;
 };
 
 TEST_F(CompareTest, FindsTheBumpOfTheMovedPartByRegistration) {
@@ -112,6 +126,21 @@ TEST_F(CompareTest, FindsTheBumpOfTheMovedPartByRegistration) {
   EXPECT_EQ(c.deviations_size(), static_cast<int>(part(0, 0, 0, 0).size()));
 }
 
+TEST_F(CompareTest, AlignsByTheLocationsPoseWhenOneIsGiven) {
+  const v1::Response r = compare(ref_, other_, located_);
+  ASSERT_TRUE(r.has_comparison()) << r.DebugString();
+  const v1::Comparison& c = r.comparison();
+  EXPECT_EQ(c.method(), "location");
+  EXPECT_EQ(c.location_id(), located_);
+  EXPECT_DOUBLE_EQ(c.alignment().x_mm(), 8.0);
+  EXPECT_DOUBLE_EQ(c.alignment().y_mm(), -5.0);
+  EXPECT_NEAR(c.alignment().theta_deg(), 12.0, 1e-9);
+  ASSERT_EQ(c.features_size(), 1) << c.DebugString();
+  EXPECT_EQ(c.features(0).kind(), v1::Feature::KIND_OUT);
+  EXPECT_NEAR(c.features(0).x_mm(), 15.0, 1.0);
+  EXPECT_NEAR(c.features(0).height_mm(), 0.5, 0.05);
+}
+
 TEST_F(CompareTest, RefusesOpenFaultedMissingContoursAndLocationsNamingTheField) {
   struct Case {
     std::uint64_t ref, other, location;
@@ -126,8 +155,12 @@ TEST_F(CompareTest, RefusesOpenFaultedMissingContoursAndLocationsNamingTheField)
        "contour " + std::to_string(faulted_) + " ended in a fault (jam"},
       {ref_, 999, 0, 0, v1::Error::NOT_FOUND, "compare_contours.other_id", "no contour 999"},
       {0, other_, 0, 0, v1::Error::INVALID_ARGUMENT, "compare_contours.reference_id", "not set"},
-      {ref_, other_, 7, 0, v1::Error::INVALID_ARGUMENT, "compare_contours.location_id",
-       "locations are not available"},
+      {ref_, other_, 999, 0, v1::Error::NOT_FOUND, "compare_contours.location_id",
+       "no location 999"},
+      {ref_, other_, foreign_, 0, v1::Error::INVALID_ARGUMENT, "compare_contours.location_id",
+       "is of contour " + std::to_string(other_) + ", not of contour " + std::to_string(ref_)},
+      {ref_, other_, refused_, 0, v1::Error::INVALID_ARGUMENT, "compare_contours.location_id",
+       "did not locate the part (not part 'ref'"},
       {ref_, other_, 0, -1, v1::Error::INVALID_ARGUMENT, "compare_contours.tolerance_mm",
        "must be positive"},
   };

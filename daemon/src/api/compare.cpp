@@ -10,6 +10,7 @@
 #include <string>
 #include <vector>
 
+#include "contourd/daemon/api/location_pose.hpp"
 #include "contourd/fit/compare.hpp"
 #include "contourd/fit/register.hpp"
 
@@ -60,14 +61,6 @@ std::vector<fit::Vec2> contact_points(Store& store, const ContourMeta& meta) {
 
 }  // namespace
 
-std::optional<RequestError> location_alignment(Store& /*store*/, std::uint64_t /*reference_id*/,
-                                               std::uint64_t location_id, fit::Pose2& /*pose*/) {
-  return RequestError{v1::Error::INVALID_ARGUMENT, "compare_contours.location_id",
-                      fmt::format("location {}: locations are not available in this contourd; "
-                                  "leave location_id 0 to align by registration",
-                                  location_id)};
-}
-
 void compare_contours(Store& store, const v1::CompareContours& m, v1::Response& r) {
   const double tol_mm = m.tolerance_mm() == 0.0 ? kDefaultToleranceMm : m.tolerance_mm();
   if (!(tol_mm > 0.0) || !std::isfinite(tol_mm)) {
@@ -108,7 +101,9 @@ void compare_contours(Store& store, const v1::CompareContours& m, v1::Response& 
   fit::Pose2 alignment;
   const char* method = "registration";
   if (m.location_id() != 0) {
-    if (auto err = location_alignment(store, m.reference_id(), m.location_id(), alignment)) {
+    if (auto err = location_pose(store, static_cast<std::int64_t>(m.reference_id()),
+                                 static_cast<std::int64_t>(m.location_id()),
+                                 "compare_contours.location_id", alignment)) {
       set_error(r, std::move(*err));
       return;
     }

@@ -15,6 +15,7 @@
 #include <stdexcept>
 
 #include "contourd/daemon/api/compare.hpp"
+#include "contourd/daemon/api/location_pose.hpp"
 #include "contourd/daemon/api_convert.hpp"
 #include "contourd/daemon/locate_options.hpp"
 #include "contourd/daemon/params_map.hpp"
@@ -221,21 +222,7 @@ awaitable<void> RequestHandler::start_trace(const v1::StartTrace& m, v1::Respons
   ok->set_name(meta.name);
 }
 
-namespace {
-
-std::optional<RequestError> replay_location_pose(Store& store, std::int64_t location_id,
-                                                 std::int64_t reference_id, fit::Pose2& pose) {
-  // A location's pose comes from the store's locations (LocatePart). This store keeps none yet,
-  // so every location is refused by its id; a replay without one runs on the part as traced.
-  (void)store;
-  (void)reference_id;
-  (void)pose;
-  return RequestError{
-      v1::Error::NOT_FOUND, "start_replay.location_id",
-      fmt::format("no location {}: locate the part first (contourctl locate)", location_id)};
-}
-
-}  // namespace
+namespace {}  // namespace
 
 awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Response& r) {
   ReplayStart start;
@@ -257,7 +244,8 @@ awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Respo
   }
   fit::Pose2 pose;  // identity: the part where it was traced
   if (start.location_id != 0) {
-    if (auto err = replay_location_pose(p_.store, start.location_id, meta->id, pose)) {
+    if (auto err = location_pose(p_.store, meta->id, start.location_id, "start_replay.location_id",
+                                 pose)) {
       set_error(r, std::move(*err));
       co_return;
     }

@@ -14,11 +14,6 @@
 
 namespace contourd::daemon::api {
 
-/// The pose a stored location of `reference_id` gives (carries the reference onto the placed
-/// part), or why there is none.
-std::optional<RequestError> location_alignment(Store& store, std::uint64_t reference_id,
-                                               std::uint64_t location_id, fit::Pose2& pose);
-
 /// Answers a CompareContours with a Comparison, or an Error naming the field at fault.
 void compare_contours(Store& store, const contour::v1::CompareContours& m,
                       contour::v1::Response& r);
