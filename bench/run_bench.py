@@ -562,6 +562,223 @@ def section_store(args, build, work, part, joints):
 
 
 # ------------------------------------------------------------------------------------------------
+# 7: a similar part: locate, contact replay, compare
+
+
+def _rot(theta_deg, p):
+    t = math.radians(theta_deg)
+    return (p[0] * math.cos(t) - p[1] * math.sin(t), p[0] * math.sin(t) + p[1] * math.cos(t))
+
+
+def _apply(pose, p):
+    r = _rot(pose[2], p)
+    return (r[0] + pose[0], r[1] + pose[1])
+
+
+def _inverse_apply(pose, p):
+    return _rot(-pose[2], (p[0] - pose[0], p[1] - pose[1]))
+
+
+def with_bump(outline, centre_s_mm, length_mm, height_mm, step_mm=0.5):
+    """The outline (counter-clockwise, mm) with a raised-cosine bump of `height_mm` standing out
+    of it over `length_mm` of arc centred at arc length `centre_s_mm` from its first vertex (the
+    vertices under the bump replaced by samples every `step_mm`, each pushed out along its own
+    edge's outward normal). Returns (outline, the bump's peak)."""
+    n = len(outline)
+    s0, s1 = centre_s_mm - length_mm / 2, centre_s_mm + length_mm / 2
+    cum = [0.0]
+    for i in range(n):
+        cum.append(cum[-1] + math.dist(outline[i], outline[(i + 1) % n]))
+
+    def at(s):
+        i = max(k for k in range(n) if cum[k] <= s)
+        a, b = outline[i], outline[(i + 1) % n]
+        ln = cum[i + 1] - cum[i]
+        u = ((b[0] - a[0]) / ln, (b[1] - a[1]) / ln)
+        f = s - cum[i]
+        return (a[0] + u[0] * f, a[1] + u[1] * f), (u[1], -u[0])
+
+    samples = max(8, int(round(length_mm / step_mm)))
+    bump = []
+    for k in range(samples + 1):
+        s = s0 + length_mm * k / samples
+        p, nrm = at(s)
+        h = height_mm * (1 - math.cos(2 * math.pi * k / samples)) / 2
+        bump.append((p[0] + nrm[0] * h, p[1] + nrm[1] * h))
+    p, nrm = at(centre_s_mm)
+    peak = (p[0] + nrm[0] * height_mm, p[1] + nrm[1] * height_mm)
+    kept_before = [outline[i] for i in range(n) if cum[i] < s0 - 1e-6]
+    kept_after = [outline[i] for i in range(n) if cum[i] > s1 + 1e-6]
+    return kept_before + bump + kept_after, peak
+
+
+def distance_to_polygon(p, poly):
+    best = math.inf
+    for a, b in zip(poly, poly[1:] + poly[:1]):
+        dx, dy = b[0] - a[0], b[1] - a[1]
+        t = max(0.0, min(1.0, ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / (dx * dx + dy * dy)))
+        best = min(best, math.hypot(p[0] - a[0] - t * dx, p[1] - a[1] - t * dy))
+    return best
+
+
+# Moves of the placed copy (SimMovePart: turn about the part's origin, then shift; mm, mm, deg).
+SIMILAR_MOVES = [(5, -5, 2), (-12, 8, -7), (18, 12, 12), (-25, -10, -16), (30, -20, 20), (-8, 30, -20)]
+SIMILAR_BUMP = {"length_mm": 6.0, "height_mm": 0.5}
+
+
+def _sample_forces(d, stop, samples):
+    """Status pushes at 200 Hz on a connection of its own: (phase, replay_progress, |F|)."""
+    from contour.v1 import api_pb2 as api
+    try:
+        with d.client() as c:
+            c.request("subscribe", rate_hz=200.0)
+            while not stop.is_set():
+                msg = c.next_push(0.2)
+                if msg is not None and msg.WhichOneof("kind") == "status_update":
+                    s = msg.status_update
+                    if s.phase == api.PHASE_REPLAY:
+                        samples.append((s.replay_progress, math.hypot(s.force_x_n, s.force_y_n)))
+    except Exception as e:  # noqa: BLE001 - the share is then missing, the row stays
+        samples.append(("error", str(e)))
+
+
+def similar_once(d, work, part_path, part, ref, move, band):
+    """A bumped copy of `part` placed at its file's pose, moved by `move`, located against `ref`,
+    replayed in contact at the location and compared with `ref` by it; everything scored against
+    the truth known here (the daemon has its touches and its recording only)."""
+    name = part["name"]
+    ensure_idle(d)
+    scale = {"mm": 1.0, "m": 1000.0}[part.get("units", "mm")]
+    outline0 = [(x * scale, y * scale) for x, y in part["outline"]]
+    edges = [math.dist(outline0[i], outline0[(i + 1) % len(outline0)]) for i in range(len(outline0))]
+    longest = max(range(len(edges)), key=lambda i: edges[i])
+    centre_s = sum(edges[:longest]) + 0.6 * edges[longest]  # off the middle: not on a symmetry line
+    outline, peak = with_bump(outline0, centre_s, SIMILAR_BUMP["length_mm"], SIMILAR_BUMP["height_mm"])
+    bumped_path = os.path.join(d.dir, f"{name}-flash.json")
+    with open(bumped_path, "w") as f:
+        json.dump(dict(part, name=name + "-flash", units="mm", outline=[list(p) for p in outline]), f)
+    pp = part.get("pose", {})
+    pose0 = (pp.get("x_mm", 0.0), pp.get("y_mm", 0.0), pp.get("theta_deg", 0.0))
+    dx, dy, dth = move
+    ro = _rot(dth, pose0[:2])
+    truth = (pose0[0] - ro[0] + dx, pose0[1] - ro[1] + dy, dth)
+    true_outline = [_apply((pose0[0] + dx, pose0[1] + dy, pose0[2] + dth), p) for p in outline]
+    row = {"part": name, "move": list(move), "truth": list(truth)}
+    with d.client(timeout=60) as c:
+        c.sim_place_part(bumped_path)
+        c.sim_move_part(dx, dy, dth)
+        t_wall = time.monotonic()
+        loc = c.locate(ref["contour_id"], timeout_s=900)
+        row["locate_wall_s"] = time.monotonic() - t_wall
+        row.update({"located": loc.ok, "location_id": loc.id, "method": loc.method, "message": loc.message,
+                    "touches": len(loc.touches), "locate_s": loc.duration_s,
+                    "pose": [loc.x_mm, loc.y_mm, loc.theta_deg], "theta_determined": loc.theta_determined,
+                    "sigma": [loc.sigma_x_mm, loc.sigma_y_mm, loc.sigma_theta_deg],
+                    "residual_rms_mm": loc.residual_rms_mm})
+        centroid = (sum(p[0] for p in outline0) / len(outline0), sum(p[1] for p in outline0) / len(outline0))
+        c_ref = _apply(pose0, centroid)
+        row["pose_err_mm"] = math.dist(_apply(row["pose"], c_ref), _apply(truth, c_ref))
+        row["pose_err_deg"] = (abs((loc.theta_deg - truth[2] + 180.0) % 360.0 - 180.0)
+                               if loc.theta_determined else None)
+        if not loc.ok:
+            return row
+        stop = threading.Event()
+        samples = []
+        sampler = threading.Thread(target=_sample_forces, args=(d, stop, samples))
+        sampler.start()
+        try:
+            r = c.replay(ref["contour_id"], location=loc.id, mode="contact", timeout_s=900)
+        finally:
+            stop.set()
+            sampler.join(10)
+        row["replay"] = {k: r.get(k) for k in ("completed", "fault", "duration_s", "contour_id", "points")}
+        row["replay_ratio"] = r["duration_s"] / ref["duration_s"] if r.get("duration_s") else None
+        follow = [f for p, f in samples if p != "error" and 0.0 < p < 1.0]
+        row["band_samples"] = len(follow)
+        row["in_band_share"] = (sum(band[0] <= f <= band[1] for f in follow) / len(follow)) if follow else None
+        if not r.get("contour_id"):
+            return row
+        info, points = c.contour(r["contour_id"])
+        row["recording_closed"] = info.closed
+        dist = [distance_to_polygon((p.x_mm, p.y_mm), true_outline) for p in points]
+        row["rms_mm"] = math.sqrt(sum(x * x for x in dist) / len(dist)) if dist else None
+        row["max_mm"] = max(dist) if dist else None
+        if not info.closed:
+            return row
+        cmp = c.compare(ref["contour_id"], info.id, location=loc.id)
+        row["compare"] = cmp
+        # Where the bump should show on the reference: the true peak carried back by the true pose
+        # (by the located one where the outline leaves θ free: a disc's reference has no θ).
+        peak_table = _apply((pose0[0] + dx, pose0[1] + dy, pose0[2] + dth), peak)
+        back = truth if loc.theta_determined else tuple(row["pose"])
+        want = _inverse_apply(back, peak_table)
+        outs = [f for f in cmp["features"] if f["kind"] == "out"]
+        if outs:
+            f = min(outs, key=lambda f: math.dist((f["x_mm"], f["y_mm"]), want))
+            row["bump_place_err_mm"] = math.dist((f["x_mm"], f["y_mm"]), want)
+            row["bump_height_err_mm"] = f["height_mm"] - SIMILAR_BUMP["height_mm"]
+            row["bump_length_mm"] = f["length_mm"]
+        row["features"] = len(cmp["features"])
+        row["features_other"] = len(cmp["features"]) - (1 if outs else 0)
+    return row
+
+
+def section_similar(args, build, work, parts):
+    per_part = 1 if args.quick else 3
+    out = {"moves_per_part": per_part, "bump": SIMILAR_BUMP, "rows": [], "refs": [], "refusal": None}
+    for k, part_path in enumerate(parts):
+        with open(part_path) as f:
+            part = json.load(f)
+        name = part["name"]
+        d = Daemon(build, work, f"similar-{name}", part_path, "max")
+        try:
+            with d.client() as c:
+                dp = c.config().default_params
+            f_touch = dp.get("f_touch_n", 3.0)
+            half = dp.get("f_band_max_n", 4.5) - f_touch
+            band = (f_touch - half, f_touch + half)
+            log(f"similar {name}: reference trace")
+            t = trace_once(d, part_path, "continuous", band)
+            with d.client() as c:
+                info = c.get_contour(t["contour_id"], limit=1).info
+            ref = {"part": name, "contour_id": t["contour_id"], "closed": info.closed,
+                   "duration_s": info.duration_s, "trace_s": t["trace_s"]}
+            out["refs"].append(ref)
+            if not info.closed:
+                continue
+            # A different selection of moves for each part, all of them over the full run.
+            moves = [SIMILAR_MOVES[(k * per_part + j) % len(SIMILAR_MOVES)] for j in range(per_part)]
+            for move in moves:
+                log(f"similar {name}: move {move}")
+                try:
+                    row = similar_once(d, work, part_path, part, ref, move, band)
+                except Exception as e:  # noqa: BLE001 - reported in the table, the run goes on
+                    row = {"part": name, "move": list(move), "error": f"{type(e).__name__}: {e}"}
+                out["rows"].append(row)
+            if k == 0:
+                # A different part on the table: the first reference against the next sample part.
+                other = parts[(k + 1) % len(parts)]
+                log(f"similar {name}: refusal of {os.path.basename(other)}")
+                ensure_idle(d)
+                with d.client(timeout=60) as c:
+                    c.sim_place_part(other)
+                    loc = c.locate(ref["contour_id"], timeout_s=900)
+                    refused = None
+                    if not loc.ok:
+                        try:
+                            c.replay(ref["contour_id"], location=loc.id, mode="contact", timeout_s=60)
+                        except Exception as e:  # noqa: BLE001 - the refusal is what is measured
+                            refused = str(e)
+                    out["refusal"] = {"reference": name, "placed": os.path.basename(other)[:-5], "ok": loc.ok,
+                                      "touches": len(loc.touches), "method": loc.method,
+                                      "locate_s": loc.duration_s, "message": loc.message,
+                                      "replay_refused": refused}
+        finally:
+            d.stop()
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
 # The report
 
 

@@ -90,3 +90,11 @@ contourd_add_test(test_tracker_touch
   LABELS daemon)
 target_compile_definitions(test_tracker_touch PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
 set_source_files_properties(test_tracker_touch.cpp PROPERTIES COMPILE_OPTIONS -Wno-mismatched-new-delete)
+
+# A similar part end to end (Python client): trace, bumped copy moved, locate, contact replay,
+# compare by the location; a different part refused and nothing replayed on it.
+add_test(NAME daemon_similar_part
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_similar_part.py)
+set_tests_properties(daemon_similar_part PROPERTIES
+  TIMEOUT 600 LABELS "daemon;integration"
+  ENVIRONMENT "CONTOURD_BIN=$<TARGET_FILE:contourd>;CONTOURD_PYTHON_DIR=${CMAKE_BINARY_DIR}/python;CONTOURD_PARTS_DIR=${PROJECT_SOURCE_DIR}/sim/parts")
