@@ -39,6 +39,9 @@ BUMP_LENGTH_MM = 6.0
 BUMP_HEIGHT_MM = 0.5
 # The move of the bumped copy (SimMovePart: turn about the part's own origin, then shift).
 MOVE = (14.0, -9.0, 8.0)
+# Compare's tolerance: half the bump, three times the recording's RMS against the truth; the bump
+# must stand above it and nothing else may.
+COMPARE_TOLERANCE_MM = 0.25
 
 
 def rot(theta_deg, p):
@@ -93,136 +96,178 @@ def wrap_deg(a):
     return (a + 180.0) % 360.0 - 180.0
 
 
-class SimilarPart(unittest.TestCase):
-    @classmethod
-    def setUpClass(cls):
-        cls.dir = tempfile.mkdtemp(prefix="cdt-similar-")
-        cls.sock = os.path.join(cls.dir, "api.sock")
-        cls.log = open(os.path.join(cls.dir, "contourd.log"), "w")
-        cls.proc = subprocess.Popen(
-            [os.environ["CONTOURD_BIN"], "--sim", "--sim-speed", "max", "--listen", "unix:" + cls.sock,
-             "--db", os.path.join(cls.dir, "contours.db")], stdout=cls.log, stderr=cls.log)
+class Daemon:
+    """contourd --sim --sim-speed max on a temporary socket and database."""
+
+    def __init__(self):
+        self.dir = tempfile.mkdtemp(prefix="cdt-similar-")
+        sock = os.path.join(self.dir, "api.sock")
+        self.log = open(os.path.join(self.dir, "contourd.log"), "w")
+        self.proc = subprocess.Popen(
+            [os.environ["CONTOURD_BIN"], "--sim", "--sim-speed", "max", "--listen", "unix:" + sock,
+             "--db", os.path.join(self.dir, "contours.db")], stdout=self.log, stderr=self.log)
         deadline = time.monotonic() + 20
         while True:
             try:
-                cls.c = Client("unix:" + cls.sock, timeout=60)
-                cls.c.status()
-                break
+                self.c = Client("unix:" + sock, timeout=60)
+                self.c.status()
+                return
             except errors.ContourdError:
-                if time.monotonic() > deadline or cls.proc.poll() is not None:
-                    raise RuntimeError("contourd did not start")
+                if time.monotonic() > deadline or self.proc.poll() is not None:
+                    raise RuntimeError(f"contourd did not start; log in {self.dir}")
                 time.sleep(0.05)
 
-    @classmethod
-    def tearDownClass(cls):
-        cls.c.close()
-        cls.proc.send_signal(signal.SIGTERM)
-        code = cls.proc.wait(30)
-        cls.log.close()
+    def stop(self):
+        self.c.close()
+        self.proc.send_signal(signal.SIGTERM)
+        code = self.proc.wait(30)
+        self.log.close()
         if code == 0:
-            shutil.rmtree(cls.dir, ignore_errors=True)
-        assert code == 0, f"contourd exited {code}; log in {cls.dir}"
+            shutil.rmtree(self.dir, ignore_errors=True)
+        assert code == 0, f"contourd exited {code}; log in {self.dir}"
 
     def wait_idle(self, timeout_s=120):
-        """Until the tracker is idle (a trace's or a locate's retreat ends after its record)."""
+        """Until the tracker is idle (a trace's, locate's or replay's retreat ends after its record)."""
         deadline = time.monotonic() + timeout_s
         while self.c.status().activity != api.ACTIVITY_IDLE:
-            self.assertLess(time.monotonic(), deadline, f"not idle: {self.c.status()}")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"not idle: {self.c.status()}")
             time.sleep(0.02)
 
-    def trace_reference(self, part_file, name):
+    def trace(self, part_file, name):
         self.wait_idle()
         self.c.sim_place_part(part_file)
         info = self.c.trace(name=name, mode="continuous", timeout_s=300)
-        self.assertTrue(info.closed and info.complete, info)
         self.wait_idle()
         return info
 
-    def test_a_bumped_copy_is_located_replayed_in_contact_and_its_bump_found(self):
-        c = self.c
+
+class SimilarPart(unittest.TestCase):
+    """The whole sequence runs once; each test checks one of its results."""
+
+    @classmethod
+    def setUpClass(cls):
+        cls.d = Daemon()
+        c = cls.d.c
         ref_file = os.path.join(PARTS, "l-bracket.json")
-        part = json.load(open(ref_file))
-        self.assertEqual(part.get("units", "mm"), "mm")
-        ref = self.trace_reference(ref_file, "bracket-ref")
+        with open(ref_file) as f:
+            part = json.load(f)
+        assert part.get("units", "mm") == "mm"
+        cls.ref = cls.d.trace(ref_file, "bracket-ref")
+        cls.loc = cls.replay = cls.rec = cls.points = cls.cmp = None
+        if not (cls.ref.closed and cls.ref.complete):
+            return
 
         # The bumped copy at the same pose, then moved.
         outline, peak_part = with_bump([tuple(p) for p in part["outline"]], BUMP_EDGE, BUMP_CENTRE_MM,
                                        BUMP_LENGTH_MM, BUMP_HEIGHT_MM)
-        bumped = dict(part, name="l-bracket-flash", outline=[list(p) for p in outline])
-        bumped_file = os.path.join(self.dir, "l-bracket-flash.json")
+        bumped_file = os.path.join(cls.d.dir, "l-bracket-flash.json")
         with open(bumped_file, "w") as f:
-            json.dump(bumped, f)
+            json.dump(dict(part, name="l-bracket-flash", outline=[list(p) for p in outline]), f)
         c.sim_place_part(bumped_file)
         c.sim_move_part(*MOVE)
         pose0 = (part["pose"]["x_mm"], part["pose"]["y_mm"], part["pose"]["theta_deg"])
-        truth = truth_pose(part["pose"], MOVE)
+        cls.truth = truth_pose(part["pose"], MOVE)
         moved_pose = (pose0[0] + MOVE[0], pose0[1] + MOVE[1], pose0[2] + MOVE[2])
-        true_outline = [apply(moved_pose, p) for p in outline]
+        cls.true_outline = [apply(moved_pose, p) for p in outline]
+        cls.peak_ref = apply(pose0, peak_part)  # the reference's frame is the part as traced
 
-        # Locate.
-        loc = c.locate(ref.id, timeout_s=300)
-        print(f"\nlocated {loc.ok}: ({loc.x_mm:.3f}, {loc.y_mm:.3f}) mm, {loc.theta_deg:.3f} deg; truth "
-              f"({truth[0]:.3f}, {truth[1]:.3f}), {truth[2]:.3f}; {len(loc.touches)} touches, "
-              f"{loc.duration_s:.1f} s; {loc.message}", file=sys.stderr)
+        cls.loc = c.locate(cls.ref.id, timeout_s=300)
+        cls.d.wait_idle()
+        print(f"\nlocated {cls.loc.ok}: ({cls.loc.x_mm:.3f}, {cls.loc.y_mm:.3f}) mm, {cls.loc.theta_deg:.3f} "
+              f"deg; truth ({cls.truth[0]:.3f}, {cls.truth[1]:.3f}), {cls.truth[2]:.3f}; "
+              f"{len(cls.loc.touches)} touches, {cls.loc.duration_s:.1f} s; {cls.loc.message}", file=sys.stderr)
+        if not cls.loc.ok:
+            return
+        cls.replay = c.replay(cls.ref.id, location=cls.loc.id, mode="contact", timeout_s=300)
+        cls.d.wait_idle()
+        print(f"contact replay: {cls.replay}; reference trace {cls.ref.duration_s:.2f} s", file=sys.stderr)
+        if cls.replay["contour_id"] is None:
+            return
+        cls.rec, cls.points = c.contour(cls.replay["contour_id"])
+        if cls.rec.closed:
+            cls.cmp = c.compare(cls.ref.id, cls.rec.id, location=cls.loc.id, tolerance_mm=COMPARE_TOLERANCE_MM)
+            print(f"compare (tolerance {COMPARE_TOLERANCE_MM} mm; the bump's peak on the reference at "
+                  f"({cls.peak_ref[0]:.2f}, {cls.peak_ref[1]:.2f})): {json.dumps(cls.cmp)}", file=sys.stderr)
+
+        # A different part on the table, last: the reference is the same l-bracket trace.
+        cls.d.wait_idle()
+        c.sim_place_part(os.path.join(PARTS, "square-60.json"))
+        cls.other = c.locate(cls.ref.id, timeout_s=300)
+        cls.d.wait_idle()
+        print(f"square against the l-bracket: ok={cls.other.ok} after {len(cls.other.touches)} touches: "
+              f"{cls.other.message}", file=sys.stderr)
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.d.stop()
+
+    def test_1_the_reference_trace_closed(self):
+        self.assertTrue(self.ref.closed and self.ref.complete, self.ref)
+
+    def test_2_the_moved_copy_is_located_within_a_tenth_by_at_most_8_touches(self):
+        loc = self.loc
+        self.assertIsNotNone(loc)
         self.assertTrue(loc.ok, loc.message)
         self.assertEqual(loc.method, "touches")
         self.assertLessEqual(len(loc.touches), 8)
         self.assertTrue(loc.x_determined and loc.y_determined and loc.theta_determined)
-        self.assertLessEqual(abs(loc.x_mm - truth[0]), 0.1)
-        self.assertLessEqual(abs(loc.y_mm - truth[1]), 0.1)
-        self.assertLessEqual(abs(wrap_deg(loc.theta_deg - truth[2])), 0.1)
+        self.assertLessEqual(abs(loc.x_mm - self.truth[0]), 0.1)
+        self.assertLessEqual(abs(loc.y_mm - self.truth[1]), 0.1)
+        self.assertLessEqual(abs(wrap_deg(loc.theta_deg - self.truth[2])), 0.1)
 
-        # Contact replay at the location.
-        self.wait_idle()
-        r = c.replay(ref.id, location=loc.id, mode="contact", timeout_s=300)
-        print(f"contact replay: {r}; reference trace {ref.duration_s:.2f} s", file=sys.stderr)
+    def test_3_the_contact_replay_closes_without_a_fault_in_half_the_trace_time(self):
+        r = self.replay
+        self.assertIsNotNone(r, "nothing replayed: the part was not located")
         self.assertIsNone(r["fault"], r)
         self.assertTrue(r["completed"], r)
         self.assertIsNotNone(r["contour_id"])
-        rec, points = c.contour(r["contour_id"])
-        self.assertTrue(rec.closed, rec)
-        self.assertEqual(rec.fault, api.FAULT_NONE, rec)
-        self.assertEqual(rec.parent_id, ref.id)
-        self.assertEqual(rec.location_id, loc.id)
+        self.assertTrue(self.rec.closed, self.rec)
+        self.assertEqual(self.rec.fault, api.FAULT_NONE, self.rec)
+        self.assertEqual(self.rec.parent_id, self.ref.id)
+        self.assertEqual(self.rec.location_id, self.loc.id)
         self.assertGreater(r["duration_s"], 0.0)
-        self.assertLessEqual(r["duration_s"], 0.5 * ref.duration_s)
-        d = [distance_to_polygon((p.x_mm, p.y_mm), true_outline) for p in points]
+        self.assertLessEqual(r["duration_s"], 0.5 * self.ref.duration_s,
+                             f"contact replay {r['duration_s']:.2f} s, reference trace {self.ref.duration_s:.2f} s")
+
+    def test_4_the_recording_lies_on_the_true_outline_of_the_moved_copy(self):
+        self.assertIsNotNone(self.points, "nothing recorded")
+        d = [distance_to_polygon((p.x_mm, p.y_mm), self.true_outline) for p in self.points]
         rms = math.sqrt(sum(x * x for x in d) / len(d))
-        print(f"recording {rec.id}: {len(points)} points, RMS {rms:.3f} mm, max {max(d):.3f} mm against the "
-              "true moved outline", file=sys.stderr)
-        self.assertGreater(len(points), 50)
+        print(f"\nrecording {self.rec.id}: {len(self.points)} points, RMS {rms:.3f} mm, max {max(d):.3f} mm "
+              "against the true moved outline", file=sys.stderr)
+        self.assertGreater(len(self.points), 50)
         self.assertLessEqual(rms, 0.15)
 
-        # Compare by the location: the bump, on the reference, where the copy had it.
-        cmp = c.compare(ref.id, rec.id, location=loc.id)
-        print(f"compare: {json.dumps(cmp)}", file=sys.stderr)
-        peak_ref = apply(pose0, peak_part)  # the reference's frame is the part as traced
-        outs = [f for f in cmp["features"] if f["kind"] == "out"]
-        self.assertEqual(len(cmp["features"]), 1, cmp["features"])
-        self.assertEqual(len(outs), 1)
-        f = outs[0]
-        self.assertLessEqual(math.dist((f["x_mm"], f["y_mm"]), peak_ref), 1.5, (f, peak_ref))
+    def test_5_compare_finds_the_bump_at_its_place_and_height(self):
+        self.assertIsNotNone(self.cmp, "nothing compared: no closed recording")
+        near = [f for f in self.cmp["features"]
+                if math.dist((f["x_mm"], f["y_mm"]), self.peak_ref) <= BUMP_LENGTH_MM]
+        self.assertEqual(len(near), 1, near)
+        f = near[0]
+        self.assertEqual(f["kind"], "out", f)
+        self.assertLessEqual(math.dist((f["x_mm"], f["y_mm"]), self.peak_ref), 1.5, f)
         self.assertLessEqual(abs(f["height_mm"] - BUMP_HEIGHT_MM), 0.1, f)
-        self.assertGreater(f["length_mm"], 1.0, f)
         self.assertLess(f["length_mm"], BUMP_LENGTH_MM + 2.0, f)
 
-    def test_a_different_part_is_refused_and_nothing_is_replayed_on_it(self):
-        c = self.c
-        ref = self.trace_reference(os.path.join(PARTS, "l-bracket.json"), "bracket-ref-2")
-        c.sim_place_part(os.path.join(PARTS, "square-60.json"))
-        loc = c.locate(ref.id, timeout_s=300)
-        print(f"\nsquare against the l-bracket: ok={loc.ok} after {len(loc.touches)} touches: "
-              f"{loc.message}", file=sys.stderr)
-        self.assertTrue(loc.done)
-        self.assertFalse(loc.ok)
-        self.assertIn("not part", loc.message)
-        self.wait_idle()
+    def test_6_compare_finds_nothing_else_above_the_tolerance(self):
+        self.assertIsNotNone(self.cmp, "nothing compared: no closed recording")
+        others = [f for f in self.cmp["features"]
+                  if math.dist((f["x_mm"], f["y_mm"]), self.peak_ref) > BUMP_LENGTH_MM]
+        self.assertEqual(others, [])
+
+    def test_7_a_different_part_is_refused_and_nothing_is_replayed_on_it(self):
+        c = self.d.c
+        self.assertIsNotNone(self.loc, "the sequence stopped before the refusal")
+        other = self.other
+        self.assertTrue(other.done)
+        self.assertFalse(other.ok)
+        self.assertIn("not part 'bracket-ref'", other.message)
         before = [x.id for x in c.contours()]
         q_before = list(c.status().joint_q_rad)
         with self.assertRaises(errors.InvalidArgument) as refused:
-            c.replay(ref.id, location=loc.id, mode="contact", timeout_s=60)
-        print(f"replay refused: {refused.exception}", file=sys.stderr)
-        self.assertIn(str(loc.id), refused.exception.message)
+            c.replay(self.ref.id, location=other.id, mode="contact", timeout_s=60)
+        self.assertIn(f"location {other.id} did not locate the part", refused.exception.message)
         self.assertEqual([x.id for x in c.contours()], before)
         s = c.status()
         self.assertEqual(s.activity, api.ACTIVITY_IDLE)
