@@ -35,6 +35,14 @@ TARGET_COMP_OVER_RAW = 1.0 / 3.0
 TARGET_REPLAY_RATIO = 0.2
 TARGET_API_FLOOR_RATIO = 3.0
 TARGET_LOCKSTEP_RT = 20.0
+TARGET_LOCATE_MM = 0.1
+TARGET_LOCATE_DEG = 0.1
+TARGET_LOCATE_TOUCHES = 8
+TARGET_CONTACT_RATIO = 0.5
+TARGET_CONTACT_RMS_MM = 0.15
+TARGET_BUMP_PLACE_MM = 1.5
+TARGET_BUMP_HEIGHT_MM = 0.1
+SIMILAR_TOLERANCE_MM = 0.25
 
 
 def log(*a):
@@ -624,6 +632,9 @@ def distance_to_polygon(p, poly):
 # Moves of the placed copy (SimMovePart: turn about the part's origin, then shift; mm, mm, deg).
 SIMILAR_MOVES = [(5, -5, 2), (-12, 8, -7), (18, 12, 12), (-25, -10, -16), (30, -20, 20), (-8, 30, -20)]
 SIMILAR_BUMP = {"length_mm": 6.0, "height_mm": 0.5}
+# The turn that maps each sample outline onto itself (θ errors are taken modulo it); None: any turn
+# does (the disc: its θ is not scored).
+SIMILAR_SYMMETRY_DEG = {"square-60": 90.0, "l-bracket": 360.0, "disc-40": None}
 
 
 def _sample_forces(d, stop, samples):
@@ -678,8 +689,9 @@ def similar_once(d, work, part_path, part, ref, move, band):
         centroid = (sum(p[0] for p in outline0) / len(outline0), sum(p[1] for p in outline0) / len(outline0))
         c_ref = _apply(pose0, centroid)
         row["pose_err_mm"] = math.dist(_apply(row["pose"], c_ref), _apply(truth, c_ref))
-        row["pose_err_deg"] = (abs((loc.theta_deg - truth[2] + 180.0) % 360.0 - 180.0)
-                               if loc.theta_determined else None)
+        sym = SIMILAR_SYMMETRY_DEG.get(name, 360.0)
+        row["pose_err_deg"] = (abs((loc.theta_deg - truth[2] + sym / 2) % sym - sym / 2)
+                               if sym is not None else None)
         if not loc.ok:
             return row
         stop = threading.Event()
@@ -705,13 +717,12 @@ def similar_once(d, work, part_path, part, ref, move, band):
         row["max_mm"] = max(dist) if dist else None
         if not info.closed:
             return row
-        cmp = c.compare(ref["contour_id"], info.id, location=loc.id)
+        cmp = c.compare(ref["contour_id"], info.id, location=loc.id, tolerance_mm=SIMILAR_TOLERANCE_MM)
         row["compare"] = cmp
-        # Where the bump should show on the reference: the true peak carried back by the true pose
-        # (by the located one where the outline leaves θ free: a disc's reference has no θ).
+        # Where the bump should show on the reference: the true peak carried back by the located
+        # pose (a square's quarter turns and a disc's any turn fit alike; the pose error is above).
         peak_table = _apply((pose0[0] + dx, pose0[1] + dy, pose0[2] + dth), peak)
-        back = truth if loc.theta_determined else tuple(row["pose"])
-        want = _inverse_apply(back, peak_table)
+        want = _inverse_apply(tuple(row["pose"]), peak_table)
         outs = [f for f in cmp["features"] if f["kind"] == "out"]
         if outs:
             f = min(outs, key=lambda f: math.dist((f["x_mm"], f["y_mm"]), want))
@@ -1070,6 +1081,96 @@ def build_report(R):
                  f"after the queries, peak {(so['peak_rss_kb'] or 0) / 1024:.1f} MB.")
         L.append("")
 
+
+    # 7
+    sp = R.get("similar")
+    L.append("## 7. Locate, contact replay, compare")
+    L.append("")
+    if sp:
+        b = sp["bump"]
+        L.append(f"One `contourd --sim --sim-speed max` per sample part: a continuous trace from the section-1 start is "
+                 f"the reference; then, per move, a copy of the part with a raised-cosine bump (flash, "
+                 f"{b['height_mm']} mm high, {b['length_mm']} mm long, at 0.6 of its longest edge) is put on the table "
+                 "at the file's pose (SimPlacePart) and moved (SimMovePart: turn about the part's origin, then shift); "
+                 "`locate()`, a contact replay at the location (`replay(mode=\"contact\")`), and `compare()` of the "
+                 f"recording with the reference by the location (tolerance {SIMILAR_TOLERANCE_MM} mm). The truth (the "
+                 "move, the bumped outline) is known to the bench only. Pose error = distance between the located and the "
+                 "true pose at the part's vertex centroid, and |Δθ| (modulo 90° for the square; none for the disc, "
+                 "whose turn no outline fixes; θ det = the location's theta_determined). Locate "
+                 "time = the location's `duration_s` (tracker clock). Replay / trace = the contact replay's whole "
+                 "`duration_s` over the reference trace's. In band: share of 200 Hz status samples in the replay phase "
+                 "with 0 < progress < 1 whose |F| lies within f_touch ± (f_band_max − f_touch) (samples in brackets; "
+                 "wall-clock sampled at full speed: coarse). RMS / max: the recorded points against the true outline of "
+                 "the moved bumped copy. Bump: the out feature nearest the true bump's place on the reference (the true "
+                 "peak carried back by the located pose), its distance from it and its "
+                 "height − the true height; others = the other features above the tolerance.")
+        L.append("")
+        L.append("| part | move mm, mm, ° | located | method | touches | pose err mm | θ err ° | θ det | locate s | "
+                 "replay s | replay / trace | in band | RMS mm | max mm | bump place err mm | bump height err mm | "
+                 "others | targets |")
+        L.append("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+        refs = {r["part"]: r for r in sp["refs"]}
+        for r in sp["rows"]:
+            mv = ",".join(f"{v:+g}" for v in r["move"])
+            if "error" in r:
+                L.append(f"| {r['part']} | {mv} | error: {r['error']} |" + " |" * 16)
+                continue
+            t = []
+            if r.get("located"):
+                ok = (r["pose_err_mm"] <= TARGET_LOCATE_MM and (r["pose_err_deg"] is None or r["pose_err_deg"] <=
+                      TARGET_LOCATE_DEG) and r["touches"] <= TARGET_LOCATE_TOUCHES)
+                t.append(f"pose {mark(ok)}")
+                summary.append((f"located within {TARGET_LOCATE_MM} mm / {TARGET_LOCATE_DEG}° by ≤ "
+                                f"{TARGET_LOCATE_TOUCHES} touches", f"{r['part']} {mv}", ok,
+                                f"{r['pose_err_mm']:.3f} mm, {fmt(r['pose_err_deg'], 3, '°')}, {r['touches']} touches"))
+            else:
+                summary.append(("located", f"{r['part']} {mv}", False, r.get("message", "")))
+            rr = r.get("replay") or {}
+            if r.get("replay_ratio") is not None:
+                ok = r["replay_ratio"] <= TARGET_CONTACT_RATIO and rr.get("completed")
+                t.append(f"≤0.5× {mark(ok)}")
+                summary.append(("contact replay ≤ 0.5 × trace duration_s, completed", f"{r['part']} {mv}", ok,
+                                f"{r['replay_ratio']:.3f}"))
+            if r.get("rms_mm") is not None:
+                ok = r["rms_mm"] <= TARGET_CONTACT_RMS_MM
+                t.append(f"RMS {mark(ok)}")
+                summary.append((f"contact replay RMS ≤ {TARGET_CONTACT_RMS_MM} mm vs the true outline",
+                                f"{r['part']} {mv}", ok, f"{r['rms_mm']:.3f} mm"))
+            if "compare" in r:
+                pe, he = r.get("bump_place_err_mm"), r.get("bump_height_err_mm")
+                ok = pe is not None and pe <= TARGET_BUMP_PLACE_MM and abs(he) <= TARGET_BUMP_HEIGHT_MM
+                t.append(f"bump {mark(ok)}")
+                summary.append((f"bump found within {TARGET_BUMP_PLACE_MM} mm, height within "
+                                f"{TARGET_BUMP_HEIGHT_MM} mm", f"{r['part']} {mv}", ok,
+                                "not found" if pe is None else f"{pe:.2f} mm, {he:+.2f} mm"))
+                ok = r.get("features_other", 0) == 0
+                summary.append((f"no other feature above {SIMILAR_TOLERANCE_MM} mm", f"{r['part']} {mv}", ok,
+                                f"{r.get('features_other')}"))
+            share = r.get("in_band_share")
+            L.append(f"| {r['part']} | {mv} | {'yes' if r.get('located') else 'no: ' + r.get('message', '')} | "
+                     f"{r.get('method')} | {r.get('touches')} | {fmt(r.get('pose_err_mm'), 3)} | "
+                     f"{fmt(r.get('pose_err_deg'), 3)} | {'yes' if r.get('theta_determined') else 'no'} | "
+                     f"{fmt(r.get('locate_s'), 1)} | {fmt(rr.get('duration_s'), 2)} | {fmt(r.get('replay_ratio'), 3)} | "
+                     f"{fmt(share * 100 if share is not None else None, 0, ' %')} ({r.get('band_samples', 0)}) | "
+                     f"{fmt(r.get('rms_mm'), 3)} | {fmt(r.get('max_mm'), 3)} | {fmt(r.get('bump_place_err_mm'), 2)} | "
+                     f"{fmt(r.get('bump_height_err_mm'), 2)} | {r.get('features_other', '—')} | {', '.join(t) or '—'} |")
+        L.append("")
+        L.append("References: " + "; ".join(f"{r['part']} contour {r['contour_id']} "
+                                            f"{'closed' if r['closed'] else 'NOT closed'}, duration_s "
+                                            f"{fmt(r['duration_s'], 2)} (trace phase {fmt(r['trace_s'], 2)} s)"
+                                            for r in refs.values()) + ".")
+        rf = sp.get("refusal")
+        if rf:
+            ok = not rf["ok"] and rf["replay_refused"] is not None
+            summary.append(("a different part refused, nothing replayed on it", f"{rf['placed']} vs {rf['reference']}",
+                            ok, f"{rf['touches']} touches, {rf['method']}"))
+            L.append("")
+            L.append(f"Refusal: {rf['placed']} on the table located against the {rf['reference']} reference: "
+                     f"{'LOCATED (wrong)' if rf['ok'] else 'refused'} after {rf['touches']} touches ({rf['method']}, "
+                     f"{fmt(rf['locate_s'], 1)} s): \"{rf['message']}\"; a contact replay at that location: "
+                     f"{'refused: ' + rf['replay_refused'] if rf['replay_refused'] else 'NOT refused'}.")
+        L.append("")
+
     if R.get("errors"):
         L.append("## Errors during the run")
         L.append("")
@@ -1094,6 +1195,7 @@ def main():
     ap.add_argument("--out", required=True)
     ap.add_argument("--quick", action="store_true", help="short variant (a few minutes)")
     ap.add_argument("--smoke", action="store_true", help="seconds: one trace, tiny runs (the ctest)")
+    ap.add_argument("--only", choices=["7"], help="run only this section (7: locate, contact replay, compare)")
     args = ap.parse_args()
     build = os.path.abspath(args.build)
     sys.path.insert(0, os.path.join(build, "python"))
@@ -1128,18 +1230,25 @@ def main():
             return None
 
     try:
-        res = section("1/2/6: traces and replays", lambda: section_traces(args, build, work, parts, R["errors"]))
-        if res:
-            R["traces"], R["replays"], R["memory"], R["db_sizes"] = res
-        if not args.smoke:
-            R["loop"] = section("3: tracker loop", lambda: section_loop(args, build, work, square,
-                                                                       15 if args.quick else 62))
-        R["gbench"] = section("3: tracker step (Google Benchmark)", lambda: section_gbench(args, build))
-        R["api"] = section("4: API", lambda: section_api(args, build, work, square,
-                                                         0.5 if args.smoke else (1.5 if args.quick else 3.0)))
-        R["sim"] = section("5: simulator", lambda: section_sim(args, build))
-        joints = next((t["joints"] for t in R.get("traces") or [] if t.get("joints")), 4)
-        R["store"] = section("6: store", lambda: section_store(args, build, work, square, joints))
+        if args.only == "7":
+            R["similar"] = section("7: locate, contact replay, compare",
+                                   lambda: section_similar(args, build, work, parts))
+        else:
+            res = section("1/2/6: traces and replays", lambda: section_traces(args, build, work, parts, R["errors"]))
+            if res:
+                R["traces"], R["replays"], R["memory"], R["db_sizes"] = res
+            if not args.smoke:
+                R["loop"] = section("3: tracker loop", lambda: section_loop(args, build, work, square,
+                                                                           15 if args.quick else 62))
+            R["gbench"] = section("3: tracker step (Google Benchmark)", lambda: section_gbench(args, build))
+            R["api"] = section("4: API", lambda: section_api(args, build, work, square,
+                                                             0.5 if args.smoke else (1.5 if args.quick else 3.0)))
+            R["sim"] = section("5: simulator", lambda: section_sim(args, build))
+            joints = next((t["joints"] for t in R.get("traces") or [] if t.get("joints")), 4)
+            R["store"] = section("6: store", lambda: section_store(args, build, work, square, joints))
+            if not args.smoke:
+                R["similar"] = section("7: locate, contact replay, compare",
+                                       lambda: section_similar(args, build, work, parts))
     finally:
         R["load_end"] = loadavg()
         R["elapsed_s"] = time.monotonic() - t_start
