@@ -1084,9 +1084,9 @@ def build_report(R):
 
     # 7
     sp = R.get("similar")
-    L.append("## 7. Locate, contact replay, compare")
-    L.append("")
     if sp:
+        L.append("## 7. Locate, contact replay, compare")
+        L.append("")
         b = sp["bump"]
         L.append(f"One `contourd --sim --sim-speed max` per sample part: a continuous trace from the section-1 start is "
                  f"the reference; then, per move, a copy of the part with a raised-cosine bump (flash, "

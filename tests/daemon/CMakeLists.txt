@@ -96,5 +96,5 @@ set_source_files_properties(test_tracker_touch.cpp PROPERTIES COMPILE_OPTIONS -W
 add_test(NAME daemon_similar_part
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_similar_part.py)
 set_tests_properties(daemon_similar_part PROPERTIES
-  TIMEOUT 600 LABELS "daemon;integration"
+  TIMEOUT 180 LABELS "daemon;integration"
   ENVIRONMENT "CONTOURD_BIN=$<TARGET_FILE:contourd>;CONTOURD_PYTHON_DIR=${CMAKE_BINARY_DIR}/python;CONTOURD_PARTS_DIR=${PROJECT_SOURCE_DIR}/sim/parts")
