@@ -43,6 +43,8 @@ add_library(contourd_tracker
   src/touch_procedure.cpp
   src/contact_replay.cpp
   src/replay.cpp
+  src/replay_path.cpp
+  src/speed_plan.cpp
 )
 add_library(contourd::tracker ALIAS contourd_tracker)
 target_include_directories(contourd_tracker PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
