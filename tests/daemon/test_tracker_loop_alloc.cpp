@@ -19,6 +19,7 @@
 #include "contourd/tracker/replay.hpp"
 #include "contourd/tracker/tracker.hpp"
 #include "limit_malloc.hpp"
+#include "sim_cell.hpp"
 
 namespace contourd::daemon {
 namespace {
@@ -79,18 +80,8 @@ class Drain {
 
 struct Rig {
   Rig() {
-    sim::SimOptions o;
-    o.part = sim::load_part(std::string(CONTOURD_PARTS_DIR) + "/square-60.json");
-    o.arm = tracker::default_arm();
-    backend = sim::make_sim_backend(o);
-    for (drivers::Device* d : {static_cast<drivers::Device*>(&backend->arm()),
-                               static_cast<drivers::Device*>(&backend->force_sensor())}) {
-      EXPECT_FALSE(d->configure());
-      EXPECT_FALSE(d->activate());
-    }
-    TrackerThread::Options opt;
-    opt.realtime = false;
-    opt.sim_speed = 0.0;  // lock-step as fast as possible
+    backend = test::active_sim_cell("square-60.json");
+    const TrackerThread::Options opt = test::lockstep_options();
     tt = std::make_unique<TrackerThread>(
         *backend, kin, std::make_unique<tracker::Tracker>(kin, params), ring, opt);
   }
