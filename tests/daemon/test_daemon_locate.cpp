@@ -108,55 +108,96 @@ Truth moved_pose(const part::Part& p, double dx_mm, double dy_mm, double dtheta_
 
 class DaemonLocate : public DaemonTest {};
 
+/// The error of a located pose against the truth: the distance between where each puts the
+/// part's vertex mean (mm), and the rotation's (deg) modulo the outline's symmetry (0: none
+/// fixes it, as for a disc).
+struct PoseError {
+  double at_part_mm, theta_deg;
+};
+PoseError pose_error(const part::Part& p, const v1::Location& l, const Truth& t,
+                     double symmetry_deg) {
+  contourd::tracker::Vec2 c{0.0, 0.0};
+  for (const auto& v : p.outline_m) c = c + v * (1.0 / static_cast<double>(p.outline_m.size()));
+  const auto moved = [&](double x_mm, double y_mm, double th_deg) {
+    return c.rotated(th_deg * kRadPerDeg) + contourd::tracker::Vec2{x_mm * 1e-3, y_mm * 1e-3};
+  };
+  const auto d = moved(l.x_mm(), l.y_mm(), l.theta_deg()) - moved(t.x_mm, t.y_mm, t.theta_deg);
+  double dth = 0.0;
+  if (symmetry_deg > 0.0) {
+    dth = std::fmod(l.theta_deg() - t.theta_deg + symmetry_deg * 100.5, symmetry_deg) -
+          symmetry_deg / 2.0;
+  }
+  return {d.norm() * 1e3, std::abs(dth)};
+}
+
+struct Case {
+  const char* file;
+  double dx_mm, dy_mm, dtheta_deg;
+  double symmetry_deg;  ///< 0: the rotation is not determined
+};
+
 }  // namespace
 
-TEST_F(DaemonLocate, AMovedPartIsFoundByAFewTouchesWithinATenthOfAMillimetreAndADegree) {
+// Each sample part traced, moved, and located: within 0.1 mm and 0.1 deg of the truth in at
+// most 8 touches (the target), the disc with its rotation undetermined.
+TEST_F(DaemonLocate, EachSamplePartMovedIsFoundWithinATenthOfAMillimetreAndATenthOfADegree) {
   daemon_ = std::make_unique<Daemon>(make_temp_dir("locate"));
   Client c(daemon_->socket_path());
   ASSERT_TRUE(c.acquire().has_control());
-  const std::string file = kParts + "/l-bracket.json";
-  place(c, file);
-  const auto ref = trace(c, "bracket-ref");
-  ASSERT_TRUE(ref.closed()) << ref.DebugString();
+  const Case cases[] = {{"l-bracket", 12.0, -8.0, 7.0, 360.0},
+                        {"square-60", -18.0, 11.0, -13.0, 90.0},
+                        {"disc-40", 21.0, 9.0, 15.0, 0.0}};
+  for (const Case& k : cases) {
+    SCOPED_TRACE(k.file);
+    const std::string file = kParts + "/" + k.file + ".json";
+    place(c, file);
+    const auto ref = trace(c, std::string(k.file) + "-ref");
+    ASSERT_TRUE(ref.closed()) << ref.DebugString();
+    move(c, k.dx_mm, k.dy_mm, k.dtheta_deg);
+    const part::Part pt = part::load_part(file);
+    const Truth truth = moved_pose(pt, k.dx_mm, k.dy_mm, k.dtheta_deg);
+    const auto l = locate(c, ref.id());
+    const PoseError e = pose_error(pt, l, truth, k.symmetry_deg);
+    std::printf(
+        "%s moved (%g, %g) mm, %g deg: located %s (%.3f, %.3f) mm, %.3f deg (truth (%.3f, "
+        "%.3f), %.3f); error %.3f mm, %.3f deg; %d touches, %.2f s, residual %.4f mm; %s\n",
+        k.file, k.dx_mm, k.dy_mm, k.dtheta_deg, l.ok() ? "ok" : "REFUSED", l.x_mm(), l.y_mm(),
+        l.theta_deg(), truth.x_mm, truth.y_mm, truth.theta_deg, e.at_part_mm, e.theta_deg,
+        l.touches_size(), l.duration_s(), l.residual_rms_mm(), l.message().c_str());
+    ASSERT_TRUE(l.ok()) << l.DebugString();
+    EXPECT_EQ(l.method(), "touches");
+    EXPECT_LE(l.touches_size(), 8);
+    EXPECT_GE(l.touches_size(), 3);
+    EXPECT_LT(e.at_part_mm, 0.1);
+    EXPECT_LT(e.theta_deg, 0.1);
+    EXPECT_TRUE(l.x_determined() && l.y_determined());
+    EXPECT_EQ(l.theta_determined(), k.symmetry_deg > 0.0);
+    // The nearest of equally good turns to the expected pose (identity) is the one taken.
+    EXPECT_LT(std::abs(l.theta_deg() - truth.theta_deg), k.symmetry_deg > 0.0 ? 0.1 : 1e9);
+    EXPECT_GT(l.sigma_x_mm(), 0.0);
+    EXPECT_LT(l.residual_rms_mm(), 0.3);
+    EXPECT_EQ(l.calibration(), "none");
+    EXPECT_GT(l.duration_s(), 0.0);
+    for (const auto& t : l.touches()) {
+      EXPECT_EQ(t.q_rad_size(), c.status().joint_q_rad_size());
+      if (!t.found()) continue;
+      EXPECT_LT(std::abs(t.residual_mm()), 0.3);
+      // Read at the reference's tracing force (3 N by default), as its points were.
+      EXPECT_NEAR(std::hypot(t.fx_n(), t.fy_n()), 3.0, 0.3);
+    }
+    // The locate ends with the probe above the part, clear of a part placed next.
+    EXPECT_GT(c.status().tip_z_mm(), 50.0);
 
-  const double dx = 12.0, dy = -8.0, dth = 7.0;
-  move(c, dx, dy, dth);
-  const Truth truth = moved_pose(part::load_part(file), dx, dy, dth);
-  const auto l = locate(c, ref.id());
-  std::printf(
-      "l-bracket moved (%g, %g) mm, %g deg: located %s (%.3f, %.3f) mm, %.3f deg "
-      "(truth (%.3f, %.3f), %.3f); %d touches, %.2f s, residual %.4f mm; %s\n",
-      dx, dy, dth, l.ok() ? "ok" : "REFUSED", l.x_mm(), l.y_mm(), l.theta_deg(), truth.x_mm,
-      truth.y_mm, truth.theta_deg, l.touches_size(), l.duration_s(), l.residual_rms_mm(),
-      l.message().c_str());
-  ASSERT_TRUE(l.ok()) << l.DebugString();
-  EXPECT_EQ(l.method(), "touches");
-  EXPECT_LE(l.touches_size(), 8);
-  EXPECT_GE(l.touches_size(), 3);
-  EXPECT_NEAR(l.x_mm(), truth.x_mm, 0.1);
-  EXPECT_NEAR(l.y_mm(), truth.y_mm, 0.1);
-  EXPECT_NEAR(l.theta_deg(), truth.theta_deg, 0.1);
-  EXPECT_TRUE(l.x_determined() && l.y_determined() && l.theta_determined());
-  EXPECT_GT(l.sigma_x_mm(), 0.0);
-  EXPECT_LT(l.residual_rms_mm(), 0.3);
-  EXPECT_EQ(l.calibration(), "none");
-  EXPECT_GT(l.duration_s(), 0.0);
-  for (const auto& t : l.touches()) {
-    EXPECT_EQ(t.q_rad_size(), c.status().joint_q_rad_size());
-    if (!t.found()) continue;
-    EXPECT_LT(std::abs(t.residual_mm()), 0.3);
-    EXPECT_GT(std::hypot(t.fx_n(), t.fy_n()), 0.0);
+    // Stored: listed under its reference.
+    v1::Request lr;
+    lr.mutable_list_locations()->set_reference_id(ref.id());
+    const auto list = c.call(lr);
+    ASSERT_TRUE(list.has_locations()) << list.DebugString();
+    ASSERT_EQ(list.locations().total(), 1U);
+    EXPECT_EQ(list.locations().locations(0).id(), l.id());
+    EXPECT_TRUE(list.locations().locations(0).ok());
+    EXPECT_EQ(list.locations().locations(0).touches_size(), 0);
   }
-
-  // Stored: listed under its reference.
-  v1::Request lr;
-  lr.mutable_list_locations()->set_reference_id(ref.id());
-  const auto list = c.call(lr);
-  ASSERT_TRUE(list.has_locations()) << list.DebugString();
-  ASSERT_EQ(list.locations().total(), 1U);
-  EXPECT_EQ(list.locations().locations(0).id(), l.id());
-  EXPECT_TRUE(list.locations().locations(0).ok());
-  EXPECT_EQ(list.locations().locations(0).touches_size(), 0);
 }
 
 TEST_F(DaemonLocate, ADifferentPartIsRefusedNamingTheReference) {

@@ -7,6 +7,7 @@ namespace contourd::tracker {
 
 const char* touch_request_issue(const TouchRequest& r) noexcept {
   using detail::finite;
+  if (r.rise_only) return nullptr;
   if (!finite(r.start_m)) return "touch: start_m is not finite; give the start point in metres";
   if (!finite(r.direction) || std::fabs(r.direction.norm() - 1.0) > 1e-3) {
     return "touch: direction is not a unit vector; normalise it";
@@ -16,6 +17,14 @@ const char* touch_request_issue(const TouchRequest& r) noexcept {
   }
   if (!(std::isfinite(r.speed_m_s) && r.speed_m_s > 0.0)) {
     return "touch: speed_m_s must be positive; the default is 0.005 m/s";
+  }
+  if (!(std::isfinite(r.free_m) && r.free_m >= 0.0 && std::isfinite(r.slow_from_m) &&
+        r.slow_from_m >= 0.0)) {
+    return "touch: free_m and slow_from_m must be finite and not negative; 0 runs the whole line "
+           "at speed_m_s";
+  }
+  if (!(std::isfinite(r.read_force_n) && r.read_force_n >= 0.0)) {
+    return "touch: read_force_n must be finite and not negative; 0 reads at the contact";
   }
   return nullptr;
 }
@@ -38,9 +47,15 @@ void TouchProcedure::begin(const TouchRequest& request) noexcept {
   // Until the probe touches, a fault backs off against the touch direction.
   c.contact.n_last = state_.direction;
   c.contact.move_dir = state_.direction;
-  c.enter(Phase::kTouch, Stage::kTouchRise);
-  c.begin_cart_move(Vec3{c.sp.p_m.x, c.sp.p_m.y, std::max(p.safe_height_m, c.sp.p_m.z)},
-                    p.transit_speed_m_s, p.transit_accel_m_s2, 0.0, 0);
+  if (request.from_low && !request.rise_only && !state_.measure_bias) {
+    c.enter(Phase::kTouch, Stage::kTouchTransit);
+    c.begin_cart_move(on_line(0.0, c.sp.p_m.z), p.transit_speed_m_s, p.transit_accel_m_s2, 0.0, 0);
+  } else {
+    c.enter(Phase::kTouch, Stage::kTouchRise);
+    c.begin_cart_move(Vec3{c.sp.p_m.x, c.sp.p_m.y, std::max(p.safe_height_m, c.sp.p_m.z)},
+                      p.transit_speed_m_s, p.transit_accel_m_s2, 0.0, 0);
+  }
+  if (request.rise_only) return;
   c.emit(TransitionCode::kTouch,
          {request.start_m.x, request.start_m.y, std::atan2(state_.direction.y, state_.direction.x),
           request.travel_max_m, request.speed_m_s})
@@ -83,6 +98,11 @@ void TouchProcedure::run() noexcept {
   if (st != MoveStatus::kDone) return;  // running, or failed with its fault raised
   switch (c.stage) {
     case Stage::kTouchRise:
+      if (state_.request.rise_only) {
+        state_.done = true;
+        c.enter(Phase::kDone, Stage::kNone);
+        break;
+      }
       c.stage = Stage::kTouchTransit;
       c.begin_cart_move(on_line(0.0, std::max(p.safe_height_m, c.sp.p_m.z)), p.transit_speed_m_s,
                         p.transit_accel_m_s2, 0.0, 0);
@@ -146,9 +166,28 @@ void TouchProcedure::run_line() noexcept {
   }
   // Velocity integrated into the set-point, as the continuous approach.
   const double dt_s = c.clock.dt_s;
-  state_.speed_m_s = std::min(r.speed_m_s, state_.speed_m_s + p.transit_accel_m_s2 * dt_s);
+  state_.speed_m_s = std::min(line_speed_m_s(state_.distance_m),
+                              state_.speed_m_s + p.transit_accel_m_s2 * dt_s);
   state_.distance_m = std::min(r.travel_max_m, state_.distance_m + state_.speed_m_s * dt_s);
   c.command_cartesian(on_line(state_.distance_m, p.tracing_height_m));
+}
+
+double TouchProcedure::line_speed_m_s(double distance_m) const noexcept {
+  // Fast where no contact is expected, slower where it may come, the touch speed near it; each
+  // slower stretch is reached already braked down to its speed.
+  const TrackerParams& p = core_.p;
+  const TouchRequest& r = state_.request;
+  const double slow_m = std::max(r.free_m, r.slow_from_m);
+  const double v_free = std::max(r.speed_m_s, p.transit_speed_m_s);
+  const double v_mid = std::max(r.speed_m_s, std::min(p.approach_speed_m_s, v_free));
+  const double a = p.transit_accel_m_s2;
+  const auto braked = [&](double v_then, double at_m) {
+    return std::sqrt(v_then * v_then + 2.0 * a * std::max(0.0, at_m - distance_m));
+  };
+  if (distance_m >= slow_m) return r.speed_m_s;
+  const double to_slow = braked(r.speed_m_s, slow_m);
+  if (distance_m >= r.free_m) return std::min(v_mid, to_slow);
+  return std::min({v_free, to_slow, braked(v_mid, r.free_m)});
 }
 
 void TouchProcedure::contact_made(Vec2 f_n) noexcept {
@@ -175,6 +214,20 @@ void TouchProcedure::read_contact() noexcept {
     state_.speed_m_s = 0.0;
     const Vec3 at = c.sp.p_m;
     state_.distance_m = std::max(0.0, (at.xy() - state_.request.start_m).dot(state_.direction));
+    return;
+  }
+  const TouchRequest& rq = state_.request;
+  const double fm = f.norm();
+  if (rq.read_force_n > 0.0 && state_.loads < p.max_acquire_moves &&
+      std::fabs(fm - rq.read_force_n) > std::max(0.05 * rq.read_force_n, 0.05)) {
+    // Load (or unload) along the force to the reading force, as acquire does, and read again.
+    ++state_.loads;
+    const Vec2 u = f.normalized();
+    double dn_m = (rq.read_force_n - fm) * c.compliance_along(u);
+    if (std::fabs(dn_m) < p.dx_min_m) dn_m = std::copysign(p.dx_min_m, dn_m);
+    const Vec2 to = c.sp.p_m.xy() + u * dn_m;
+    c.begin_cart_move(Vec3{to.x, to.y, c.sp.p_m.z}, p.step_speed_m_s, p.step_accel_m_s2,
+                      p.settle_time_s, p.force_read_samples);
     return;
   }
   // The compensated point as a trace records it; no sliding yet, so no friction tilt to remove.

@@ -18,6 +18,7 @@ struct TouchState {
   double speed_m_s = 0.0;
   double t0_s = 0.0;       ///< when the touch began
   double backoff_m = 0.0;  ///< after a contact: the back-off plus the deflection
+  int loads = 0;           ///< moves made to bring the contact to read_force_n
   TouchResult result;
   bool done = false;  ///< the touch ended this tick (kDone)
 
@@ -40,6 +41,7 @@ class TouchProcedure {
 
  private:
   [[nodiscard]] Vec3 on_line(double distance_m, double z_m) const noexcept;
+  [[nodiscard]] double line_speed_m_s(double distance_m) const noexcept;
   void begin_run(bool measured) noexcept;
   void run_line() noexcept;
   void contact_made(Vec2 f_n) noexcept;

@@ -39,6 +39,9 @@ namespace {
 
 constexpr double kDegPerRad = 180.0 / std::numbers::pi;
 constexpr std::uint32_t kMaxLocationsPage = 1000;
+/// Kept clear of the part (beyond 3 sigma of its pose) by a move between touches at tracing
+/// height.
+constexpr double kLowMargin_m = 0.003;
 
 std::int64_t now_unix_ms() {
   return std::chrono::duration_cast<std::chrono::milliseconds>(
@@ -104,6 +107,7 @@ struct RequestHandler::LocateJob {
   tracker::Mode mode = tracker::Mode::kContinuous;
   tracker::Direction direction = tracker::Direction::kCw;
   std::vector<int> contact_of_touch;  ///< index into planner.contacts(), -1 for a miss
+  double read_force_n = 0.0;          ///< the reference's tracing force: touches read there
   double t0_s = 0.0;                  ///< tracker time at the start
 
   LocateJob(fit::Outline o, const LocateSetup& s)
@@ -182,6 +186,7 @@ awaitable<void> RequestHandler::locate_part(const v1::LocatePart& m, v1::Respons
   job->reference_name = meta->name;
   job->mode = meta->params.mode;
   job->direction = meta->params.direction;
+  job->read_force_n = meta->params.f_touch_n;
   job->record.reference_id = ref_id;
   job->record.created_unix_ms = now_unix_ms();
   job->record.message = "touching";
@@ -256,6 +261,14 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
       req.travel_max_m = planned->travel_max_m;
       req.speed_m_s = job->setup.touch_speed_m_s;
       req.measure_bias = first;
+      req.free_m = planned->free_m;
+      req.slow_from_m = planned->slow_from_m;
+      // Read at the force the reference was traced at: the compliance compensation then errs
+      // alike on both (it is only as good as the arm's model, and that error grows with force).
+      req.read_force_n = job->read_force_n;
+      // Between touches at tracing height where the straight line keeps clear of the part.
+      const auto tip = p_.tracker.status().tip_m;
+      req.from_low = !first && planner.clear_between({tip.x, tip.y}, planned->start_m, kLowMargin_m);
       first = false;
       locating_.message = fmt::format("locating against contour {}: touch {}", rec.reference_id, n);
       const TouchAttempt a = co_await touch(req);
@@ -275,13 +288,29 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
       job->contact_of_touch.push_back(a.result.found ? static_cast<int>(planner.contacts().size())
                                                      : -1);
       rec.touches.push_back(t);
-      planner.add(a.result.found, a.result.point.p_m);
+      if (a.result.found) {
+        planner.add(true, a.result.point.p_m,
+                    a.result.point.p_m - a.result.point.n_in * p_.kin.spec().tip_radius_m);
+      } else {
+        planner.add(false, a.result.point.p_m);
+      }
       locate_event(a.result.found
                        ? fmt::format("location {}: touch {} found the part at ({:.3f}, {:.3f}) mm",
                                      rec.id, n, p.x * 1e3, p.y * 1e3)
                        : fmt::format("location {}: touch {} found nothing within {:.1f} mm", rec.id,
                                      n, planned->travel_max_m * 1e3));
       p_.store.update_location(rec);
+    }
+    if (!rec.touches.empty()) {
+      // The touches end at tracing height beside the part: rise clear of it before the locate
+      // ends, as a trace does, so a part placed or moved next cannot meet the probe.
+      tracker::TouchRequest rise;
+      rise.rise_only = true;
+      const TouchAttempt a = co_await touch(rise);
+      if (!a.ran) {
+        end_locate(*job, false, fmt::format("rising after the touches: {}", a.error));
+        co_return;
+      }
     }
     const fit::LocateResult& res = planner.result();
     const fit::FitResult& f = res.fit;

@@ -16,6 +16,9 @@ using Vec3d = Eigen::Vector3d;
 using Mat3d = Eigen::Matrix3d;
 
 constexpr double kCornerTurnRad = 20.0 * std::numbers::pi / 180.0;
+// Kept between the fast part of a touch line (or a low move between touches) and where the
+// part may be (3 sigma); and run at the touch speed before the expected contact.
+constexpr double kFastMargin_m = 0.002;
 
 void require_positive(double v, const char* name) {
   if (!(v > 0.0) || !std::isfinite(v)) {
@@ -176,13 +179,15 @@ void LocatePlanner::detect_symmetry() {
     const double a = 2.0 * std::numbers::pi / k;
     const Vec2 t = c - c.rotated(a);
     const Pose2 rot{t.x, t.y, a};
-    double sum = 0.0;
+    // The median distance: a traced outline differs from its turned self at its corners
+    // (skipped points cut them unequally) and where the trace closed, which an RMS would count.
+    std::vector<double> d(n);
     for (std::size_t i = 0; i < n; ++i) {
-      const double d =
-          reference_.closest(rot.apply(reference_.at(per * static_cast<double>(i) / n))).distance_m;
-      sum += d * d;
+      d[i] = std::abs(
+          reference_.closest(rot.apply(reference_.at(per * static_cast<double>(i) / n))).distance_m);
     }
-    if (std::sqrt(sum / n) < tol) {
+    std::nth_element(d.begin(), d.begin() + static_cast<std::ptrdiff_t>(n / 2), d.end());
+    if (d[n / 2] < tol) {
       symmetry_k_ = k;
       return;
     }
@@ -280,29 +285,8 @@ std::optional<PlannedTouch> LocatePlanner::next() {
     return std::nullopt;
   }
   const Candidate& c = candidates_[pick->first];
-  // The pose's uncertainty: from the fit once a redundant touch has confirmed it; before, a
-  // fit through as many touches as unknowns may be a wrong match, so the start is planned as
-  // if only the rough placement were known (touches before the first fit narrow it, along
-  // their normals).
-  const bool confirmed = have_fit_ && static_cast<int>(contacts_.size()) > free_count_ &&
-                         result_.fit.rms_m <= options_.residual_max_m;
-  Mat3d cov;
-  if (confirmed) {
-    for (int i = 0; i < 3; ++i)
-      for (int k = 0; k < 3; ++k) cov(i, k) = result_.fit.covariance[i][k];
-  } else {
-    Mat3d hp = Mat3d::Zero();
-    const double s2 = options_.measurement_sigma_m * options_.measurement_sigma_m;
-    for (std::size_t i = 0; i < contacts_.size() && !have_fit_; ++i) {
-      const Outline::Closest cl = reference_.closest(estimate_.inverse().apply(contacts_[i]));
-      const Vec3d j = gradient(estimate_, cl.point_m, cl.normal_out);
-      hp += j * j.transpose() / s2;
-    }
-    hp(0, 0) += 1.0 / (options_.near_sigma_xy_m * options_.near_sigma_xy_m);
-    hp(1, 1) += 1.0 / (options_.near_sigma_xy_m * options_.near_sigma_xy_m);
-    hp(2, 2) += 1.0 / (options_.near_sigma_theta_rad * options_.near_sigma_theta_rad);
-    cov = masked_inverse(hp, free_);
-  }
+  const std::array<double, 9> cv = planning_covariance();
+  const Mat3d cov = Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(cv.data());
   const Vec3d j = gradient(estimate_, c.p_m, c.n_out);
   const double sigma_n = std::sqrt(std::max(j.dot(cov * j), 0.0));
   // 3 sigma of where a point of the outline may lie (both directions).
@@ -322,7 +306,24 @@ std::optional<PlannedTouch> LocatePlanner::next() {
     standoff += need - cl.distance_m + 1e-3;
   }
   const double search = std::max(options_.search_m, 3.0 * sigma_n);
+  // The tip centre meets the expected contact after standoff - r. Before that, nothing within
+  // 3 sigma plus a margin of the line (the expected edge, and any other point of the outline
+  // the line passes) lets it run fast; the last margin before the expected contact is slow.
+  const double r = options_.tip_radius_m;
+  const double to_contact = standoff - r;
+  double free = std::max(0.0, to_contact - 3.0 * sigma_n - kFastMargin_m);
+  const Vec2 start_ref = c.p_m + n_ref * standoff;
+  for (const Candidate& q : candidates_) {
+    const Vec2 d = q.p_m - start_ref;
+    const double along = -d.dot(n_ref);
+    const double lateral = std::abs(d.cross(n_ref));
+    const double need = r + 3.0 * sigma_at(q.p_m) + kFastMargin_m;
+    if (lateral >= need || along < 0.0) continue;
+    free = std::min(free, std::max(0.0, along - std::sqrt(need * need - lateral * lateral)));
+  }
   PlannedTouch t;
+  t.free_m = free;
+  t.slow_from_m = std::max(free, to_contact - kFastMargin_m);
   t.expected_m = estimate_.apply(c.p_m);
   const Vec2 n = estimate_.rotate(c.n_out);
   t.direction = -n;
@@ -332,6 +333,63 @@ std::optional<PlannedTouch> LocatePlanner::next() {
   pending_ = t;
   pending_candidate_ = pick->first;
   return pending_;
+}
+
+std::array<double, 9> LocatePlanner::planning_covariance() const {
+  // From the fit once a redundant touch has confirmed it; before, a fit through as many
+  // touches as unknowns may be a wrong match, so the rough placement is what is known (the
+  // touches before the first fit narrow it, along their normals).
+  const bool confirmed = have_fit_ && static_cast<int>(contacts_.size()) > free_count_ &&
+                         result_.fit.rms_m <= options_.residual_max_m;
+  Mat3d cov;
+  if (confirmed) {
+    for (int i = 0; i < 3; ++i)
+      for (int k = 0; k < 3; ++k) cov(i, k) = result_.fit.covariance[i][k];
+  } else {
+    Mat3d hp = Mat3d::Zero();
+    const double s2 = options_.measurement_sigma_m * options_.measurement_sigma_m;
+    for (std::size_t i = 0; i < contacts_.size() && !have_fit_; ++i) {
+      const Outline::Closest cl = reference_.closest(estimate_.inverse().apply(contacts_[i]));
+      const Vec3d j = gradient(estimate_, cl.point_m, cl.normal_out);
+      hp += j * j.transpose() / s2;
+    }
+    hp(0, 0) += 1.0 / (options_.near_sigma_xy_m * options_.near_sigma_xy_m);
+    hp(1, 1) += 1.0 / (options_.near_sigma_xy_m * options_.near_sigma_xy_m);
+    hp(2, 2) += 1.0 / (options_.near_sigma_theta_rad * options_.near_sigma_theta_rad);
+    cov = masked_inverse(hp, free_);
+  }
+  std::array<double, 9> out{};
+  for (int i = 0; i < 3; ++i)
+    for (int k = 0; k < 3; ++k) out[static_cast<std::size_t>(3 * i + k)] = cov(i, k);
+  return out;
+}
+
+bool LocatePlanner::clear_between(Vec2 a_m, Vec2 b_m, double margin_m) const {
+  const std::array<double, 9> cv = planning_covariance();
+  const Mat3d cov = Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(cv.data());
+  const Vec2 ab = b_m - a_m;
+  const double len2 = ab.dot(ab);
+  for (const Candidate& q : candidates_) {
+    const Vec3d gx = gradient(estimate_, q.p_m, {1.0, 0.0});
+    const Vec3d gy = gradient(estimate_, q.p_m, {0.0, 1.0});
+    const double sigma = std::sqrt(std::max(gx.dot(cov * gx) + gy.dot(cov * gy), 0.0));
+    const Vec2 p = estimate_.apply(q.p_m);
+    const double t = len2 > 0.0 ? std::clamp((p - a_m).dot(ab) / len2, 0.0, 1.0) : 0.0;
+    const double d = (p - (a_m + ab * t)).norm();
+    if (d < options_.tip_radius_m + margin_m + 3.0 * sigma) return false;
+  }
+  // Neither end inside the part (the samples above are only its outline).
+  return !reference_.contains(estimate_.inverse().apply(a_m)) &&
+         !reference_.contains(estimate_.inverse().apply(b_m));
+}
+
+void LocatePlanner::refresh_contacts(const Pose2& pose) {
+  const Pose2 inv = pose.inverse();
+  for (std::size_t i = 0; i < contacts_.size(); ++i) {
+    if (!centres_[i]) continue;
+    const Outline::Closest cl = reference_.closest(inv.apply(*centres_[i]));
+    contacts_[i] = *centres_[i] - pose.rotate(cl.normal_out) * options_.tip_radius_m;
+  }
 }
 
 double LocatePlanner::search_cost(const FitResult& f) const {
@@ -387,10 +445,12 @@ void LocatePlanner::update_estimate() {
   if (n < free_count_) {
     // Too few for a fit: the placement's prior keeps the rest where it was expected.
     const PosePrior prior{options_.near, options_.near_sigma_xy_m, options_.near_sigma_theta_rad};
+    refresh_contacts(estimate_);
     const FitResult f = fit_rigid_with(reference_, contacts_, estimate_, free_, prior, fo);
     estimate_ = f.pose;
     return;
   }
+  refresh_contacts(estimate_);
   FitResult f = fit_rigid_with(reference_, contacts_, estimate_, free_, std::nullopt, fo);
   double worst = 0.0;
   for (const double r : f.residuals_m) worst = std::max(worst, std::abs(r));
@@ -401,12 +461,28 @@ void LocatePlanner::update_estimate() {
     if (search_cost(g) < search_cost(f))
       f = fit_rigid_with(reference_, contacts_, g.pose, free_, std::nullopt, fo);
   }
+  // The contact points follow the pose (second order in its change): two rounds settle them.
+  for (int round = 0; round < 2 && std::any_of(centres_.begin(), centres_.end(),
+                                                [](const auto& c) { return c.has_value(); });
+       ++round) {
+    refresh_contacts(f.pose);
+    FitResult g = fit_rigid_with(reference_, contacts_, f.pose, free_, std::nullopt, fo);
+    // Only a settling step: an exactly determined fit may jump to another match; keep it.
+    if (search_cost(g) > search_cost(f) + 1.0) break;
+    f = std::move(g);
+  }
   have_fit_ = true;
   estimate_ = f.pose;
   result_.fit = std::move(f);
 }
 
-void LocatePlanner::add(bool found, Vec2 contact_m) {
+void LocatePlanner::add(bool found, Vec2 contact_m) { add_touch(found, contact_m, std::nullopt); }
+
+void LocatePlanner::add(bool found, Vec2 contact_m, Vec2 centre_m) {
+  add_touch(found, contact_m, centre_m);
+}
+
+void LocatePlanner::add_touch(bool found, Vec2 contact_m, std::optional<Vec2> centre_m) {
   if (done_ || !pending_) return;
   const PlannedTouch t = *pending_;
   pending_.reset();
@@ -425,6 +501,7 @@ void LocatePlanner::add(bool found, Vec2 contact_m) {
     return;
   }
   contacts_.push_back(contact_m);
+  centres_.push_back(centre_m);
   made_.push_back(t);
   contact_s_m_.push_back(t.s_m);
   update_estimate();
@@ -482,6 +559,7 @@ void LocatePlanner::finish() {
   });
   FitOptions fo;
   fo.measurement_sigma_m = options_.measurement_sigma_m;
+  refresh_contacts(poses.front());
   f = fit_rigid_with(reference_, contacts_, poses.front(), free_, std::nullopt, fo);
   result_.worst_touch = f.worst;
   result_.alternatives.assign(poses.begin() + 1, poses.end());

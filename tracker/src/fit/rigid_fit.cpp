@@ -107,7 +107,9 @@ std::array<bool, 3> outline_determined(const Outline& reference, double ratio_mi
   const double per = reference.perimeter_m();
   const std::size_t n = 2048;
   const double ds = per / static_cast<double>(n);
-  const double w = std::min(0.001, per / 200.0);
+  // A few facets wide: a 96-gon of a traced disc (2.6 mm facets) with its trace noise is still
+  // a disc.
+  const double w = std::min(std::clamp(per / 64.0, 0.001, 0.005), per / 8.0);
   const double l = gyration_radius_m(reference);
   const Vec2 c = reference.centroid_m();
   const bool ccw = reference.counter_clockwise();

@@ -22,6 +22,11 @@ struct PlannedTouch {
   double travel_max_m;  ///< standoff + search distance beyond the expected contact
   Vec2 expected_m;      ///< where the contact is expected (on the moved reference)
   double s_m;           ///< arc length on the reference
+  /// Along the line from the start, no contact within 3 sigma plus a margin up to here: the
+  /// tracker may run it fast (still guarded).
+  double free_m = 0.0;
+  /// Up to here a margin before the expected contact; beyond it the touch speed.
+  double slow_from_m = 0.0;
 };
 
 struct LocateOptions {
@@ -57,6 +62,14 @@ class LocatePlanner {
   std::optional<PlannedTouch> next();
   /// The result of the touch next() asked for: found + contact point (m), or a miss.
   void add(bool found, Vec2 contact_m);
+  /// As add(), with the compensated tip centre of the touch: the contact point is then taken
+  /// where the moved outline's normal meets the tip, not along the measured force (a touch not
+  /// square to the edge sticks and tilts the force by up to atan(mu), which would put the point
+  /// r_tip (1 - cos tilt) off the wall).
+  void add(bool found, Vec2 contact_m, Vec2 centre_m);
+  /// Whether the tip can go straight from a to b at tracing height and keep `margin_m` plus
+  /// 3 sigma of the part's pose clear of the expected outline.
+  [[nodiscard]] bool clear_between(Vec2 a_m, Vec2 b_m, double margin_m) const;
   [[nodiscard]] const LocateResult& result() const;
   [[nodiscard]] const std::vector<Vec2>& contacts() const;
 
@@ -72,6 +85,10 @@ class LocatePlanner {
   void build_candidates();
   void detect_symmetry();
   void update_estimate();
+  void refresh_contacts(const Pose2& pose);
+  void add_touch(bool found, Vec2 contact_m, std::optional<Vec2> centre_m);
+  /// Covariance of the estimate (x, y, theta; row-major) as the start and path planning uses it.
+  [[nodiscard]] std::array<double, 9> planning_covariance() const;
   void finish();
   // The best next candidate and the largest normalised sigma predicted after touching it.
   [[nodiscard]] std::optional<std::pair<std::size_t, double>> choose() const;
@@ -87,6 +104,7 @@ class LocatePlanner {
   std::vector<double> excluded_s_m_;  // where a touch missed
   LocateResult result_;
   std::vector<Vec2> contacts_;
+  std::vector<std::optional<Vec2>> centres_;  // the tip centre of each contact, when given
   std::vector<PlannedTouch> made_;  // the touch of each contact
   std::vector<double> contact_s_m_;
   Pose2 estimate_;

@@ -51,7 +51,7 @@ FitResult fit_rigid(const Outline& reference, std::span<const Vec2> contacts_m,
 /// undetermined where that matrix, with the rotation scaled by the outline's radius of gyration,
 /// has an eigenvalue below `ratio_min` of the largest. Pose-independent.
 [[nodiscard]] std::array<bool, 3> outline_determined(const Outline& reference,
-                                                     double ratio_min = 1e-3);
+                                                     double ratio_min = 1e-2);
 
 /// A Gaussian prior on the pose (a rough placement): regularises a fit with fewer touches than
 /// components. Not part of fit_rigid's answer; the locate planner uses it to plan.

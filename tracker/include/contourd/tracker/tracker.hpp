@@ -165,6 +165,19 @@ struct TouchRequest {
   double travel_max_m = 0.040;  ///< no contact within this distance: a miss
   double speed_m_s = 0.005;     ///< touch speed
   bool measure_bias = true;     ///< measure the bias first (the first touch of a locate)
+  /// Along the line from the start, no contact is expected before this (the caller's 3 sigma
+  /// plus a margin): run at the transit speed, still guarded by eq. 1.
+  double free_m = 0.0;
+  /// From free_m up to this the approach speed (approach_speed_m_s), beyond it speed_m_s.
+  double slow_from_m = 0.0;
+  /// Above 0: after the contact, load it to this force (as a trace's acquire) and read there,
+  /// so the compliance compensation errs as it did on a reference traced at this force.
+  double read_force_n = 0.0;
+  /// Go to the start at the current height (the caller checked that the straight line keeps
+  /// clear of the part) instead of rising to the safe height first.
+  bool from_low = false;
+  /// No touch: rise to the safe height where the probe stands and end (the end of a locate).
+  bool rise_only = false;
 };
 
 /// What a touch found.
