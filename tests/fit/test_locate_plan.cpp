@@ -282,3 +282,55 @@ TEST(LocatePlanner, BadOptionsAreRefusedByName) {
 
 }  // namespace
 }  // namespace contourd::fit
+
+namespace contourd::fit {
+
+TEST(LocatePlanner, ASquareTakesTheQuarterTurnNearestTheExpectedPose) {
+  // A traced square: its corners cut a little (skipped points), unequally, so its quarter-turn
+  // symmetry is only approximate; the answer must still be the turn nearest `near`.
+  std::vector<Vec2> pts;
+  const double h = 0.030;
+  const double cut[4] = {0.0008, 0.0012, 0.0005, 0.0015};
+  const Vec2 corners[4] = {{-h, -h}, {h, -h}, {h, h}, {-h, h}};
+  for (int i = 0; i < 4; ++i) {
+    const Vec2 a = corners[i], b = corners[(i + 1) % 4];
+    const Vec2 d = (b - a).normalized();
+    pts.push_back(a + d * cut[i]);
+    pts.push_back(b - d * cut[(i + 1) % 4]);
+  }
+  const Outline ref(pts);
+  int wrong = 0;
+  for (int k = 0; k < 12; ++k) {
+    const double th = rad(-20.0 + 40.0 * k / 11.0);
+    const Pose2 truth{0.004 * (k % 3) - 0.004, 0.003 * (k % 4) - 0.004, th};
+    const auto run = testing::run_locate(ref, truth, LocateOptions{}, 10e-6, 300u + k);
+    if (run.result.verdict != V::kLocated) continue;
+    const double e = std::abs(wrap_angle_rad(run.result.fit.pose.theta_rad - th));
+    if (e > rad(1.0)) ++wrong;
+    EXPECT_LT(e, rad(0.1)) << "run " << k << ": " << deg(run.result.fit.pose.theta_rad)
+                           << " deg for " << deg(th);
+    EXPECT_EQ(run.result.alternatives.size(), 3U) << "run " << k;
+  }
+  EXPECT_EQ(wrong, 0);
+}
+
+TEST(LocatePlanner, ATracedDiscOf96FacetsWithNoiseLeavesItsRotationUndetermined) {
+  std::mt19937 rng(3);
+  std::normal_distribution<double> noise(0.0, 20e-6);
+  std::vector<Vec2> pts;
+  // The 96-gon's facets, sampled every 0.5 mm as a trace records them.
+  const auto poly = testing::disc(0.040, 96, {0.010, -0.005});
+  for (std::size_t i = 0; i < poly.size(); ++i) {
+    const Vec2 a = poly[i], b = poly[(i + 1) % poly.size()];
+    const int m = static_cast<int>((b - a).norm() / 5e-4);
+    for (int j = 0; j < m; ++j) {
+      const Vec2 p = a + (b - a) * (static_cast<double>(j) / m);
+      pts.push_back(p + (p - Vec2{0.010, -0.005}).normalized() * noise(rng));
+    }
+  }
+  const auto det = outline_determined(Outline(pts));
+  EXPECT_TRUE(det[0] && det[1]);
+  EXPECT_FALSE(det[2]);
+}
+
+}  // namespace contourd::fit

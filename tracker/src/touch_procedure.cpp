@@ -166,8 +166,8 @@ void TouchProcedure::run_line() noexcept {
   }
   // Velocity integrated into the set-point, as the continuous approach.
   const double dt_s = c.clock.dt_s;
-  state_.speed_m_s = std::min(line_speed_m_s(state_.distance_m),
-                              state_.speed_m_s + p.transit_accel_m_s2 * dt_s);
+  state_.speed_m_s =
+      std::min(line_speed_m_s(state_.distance_m), state_.speed_m_s + p.transit_accel_m_s2 * dt_s);
   state_.distance_m = std::min(r.travel_max_m, state_.distance_m + state_.speed_m_s * dt_s);
   c.command_cartesian(on_line(state_.distance_m, p.tracing_height_m));
 }

@@ -107,7 +107,6 @@ struct RequestHandler::LocateJob {
   tracker::Mode mode = tracker::Mode::kContinuous;
   tracker::Direction direction = tracker::Direction::kCw;
   std::vector<int> contact_of_touch;  ///< index into planner.contacts(), -1 for a miss
-  double read_force_n = 0.0;          ///< the reference's tracing force: touches read there
   double t0_s = 0.0;                  ///< tracker time at the start
 
   LocateJob(fit::Outline o, const LocateSetup& s)
@@ -186,7 +185,6 @@ awaitable<void> RequestHandler::locate_part(const v1::LocatePart& m, v1::Respons
   job->reference_name = meta->name;
   job->mode = meta->params.mode;
   job->direction = meta->params.direction;
-  job->read_force_n = meta->params.f_touch_n;
   job->record.reference_id = ref_id;
   job->record.created_unix_ms = now_unix_ms();
   job->record.message = "touching";
@@ -263,12 +261,10 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
       req.measure_bias = first;
       req.free_m = planned->free_m;
       req.slow_from_m = planned->slow_from_m;
-      // Read at the force the reference was traced at: the compliance compensation then errs
-      // alike on both (it is only as good as the arm's model, and that error grows with force).
-      req.read_force_n = job->read_force_n;
       // Between touches at tracing height where the straight line keeps clear of the part.
       const auto tip = p_.tracker.status().tip_m;
-      req.from_low = !first && planner.clear_between({tip.x, tip.y}, planned->start_m, kLowMargin_m);
+      req.from_low =
+          !first && planner.clear_between({tip.x, tip.y}, planned->start_m, kLowMargin_m);
       first = false;
       locating_.message = fmt::format("locating against contour {}: touch {}", rec.reference_id, n);
       const TouchAttempt a = co_await touch(req);

@@ -183,8 +183,8 @@ void LocatePlanner::detect_symmetry() {
     // (skipped points cut them unequally) and where the trace closed, which an RMS would count.
     std::vector<double> d(n);
     for (std::size_t i = 0; i < n; ++i) {
-      d[i] = std::abs(
-          reference_.closest(rot.apply(reference_.at(per * static_cast<double>(i) / n))).distance_m);
+      d[i] = std::abs(reference_.closest(rot.apply(reference_.at(per * static_cast<double>(i) / n)))
+                          .distance_m);
     }
     std::nth_element(d.begin(), d.begin() + static_cast<std::ptrdiff_t>(n / 2), d.end());
     if (d[n / 2] < tol) {
@@ -463,7 +463,7 @@ void LocatePlanner::update_estimate() {
   }
   // The contact points follow the pose (second order in its change): two rounds settle them.
   for (int round = 0; round < 2 && std::any_of(centres_.begin(), centres_.end(),
-                                                [](const auto& c) { return c.has_value(); });
+                                               [](const auto& c) { return c.has_value(); });
        ++round) {
     refresh_contacts(f.pose);
     FitResult g = fit_rigid_with(reference_, contacts_, f.pose, free_, std::nullopt, fo);
@@ -545,12 +545,35 @@ void LocatePlanner::finish() {
     return;
   }
   result_.verdict = LocateResult::Verdict::kLocated;
-  if (symmetry_k_ < 2) return;
+  int k_sym = symmetry_k_;
+  if (k_sym < 2 && free_[2]) {
+    // The outline's test can miss a symmetry a traced reference blurs; the touches cannot tell
+    // a quarter or half turn about the centroid apart when it fits them as well.
+    FitOptions fo;
+    fo.measurement_sigma_m = options_.measurement_sigma_m;
+    const Vec2 c = reference_.centroid_m();
+    for (const int k : {4, 2}) {
+      bool all = true;
+      for (int j = 1; j < k && all; ++j) {
+        const double a = 2.0 * std::numbers::pi * j / k;
+        const Vec2 t = c - c.rotated(a);
+        const Pose2 turned = f.pose * Pose2{t.x, t.y, a};
+        const FitResult g = fit_rigid_with(reference_, contacts_, turned, free_, std::nullopt, fo);
+        all = g.rms_m <= 1.5 * f.rms_m + options_.measurement_sigma_m &&
+              std::abs(wrap_angle_rad(g.pose.theta_rad - turned.theta_rad)) < 0.1;
+      }
+      if (all) {
+        k_sym = k;
+        break;
+      }
+    }
+  }
+  if (k_sym < 2) return;
   // The same outline after each symmetric turn about the centroid: equally good answers.
   const Vec2 c = reference_.centroid_m();
   std::vector<Pose2> poses;
-  for (int j = 0; j < symmetry_k_; ++j) {
-    const double a = 2.0 * std::numbers::pi * j / symmetry_k_;
+  for (int j = 0; j < k_sym; ++j) {
+    const double a = 2.0 * std::numbers::pi * j / k_sym;
     const Vec2 t = c - c.rotated(a);
     poses.push_back(f.pose * Pose2{t.x, t.y, a});
   }

@@ -105,7 +105,7 @@ class LocatePlanner {
   LocateResult result_;
   std::vector<Vec2> contacts_;
   std::vector<std::optional<Vec2>> centres_;  // the tip centre of each contact, when given
-  std::vector<PlannedTouch> made_;  // the touch of each contact
+  std::vector<PlannedTouch> made_;            // the touch of each contact
   std::vector<double> contact_s_m_;
   Pose2 estimate_;
   bool have_fit_ = false;
