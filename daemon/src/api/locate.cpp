@@ -39,6 +39,9 @@ namespace {
 
 constexpr double kDegPerRad = 180.0 / std::numbers::pi;
 constexpr std::uint32_t kMaxLocationsPage = 1000;
+/// Kept clear of the part (beyond 3 sigma of its pose) by a move between touches at tracing
+/// height.
+constexpr double kLowMargin_m = 0.003;
 
 std::int64_t now_unix_ms() {
   return std::chrono::duration_cast<std::chrono::milliseconds>(
@@ -256,6 +259,12 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
       req.travel_max_m = planned->travel_max_m;
       req.speed_m_s = job->setup.touch_speed_m_s;
       req.measure_bias = first;
+      req.free_m = planned->free_m;
+      req.slow_from_m = planned->slow_from_m;
+      // Between touches at tracing height where the straight line keeps clear of the part.
+      const auto tip = p_.tracker.status().tip_m;
+      req.from_low =
+          !first && planner.clear_between({tip.x, tip.y}, planned->start_m, kLowMargin_m);
       first = false;
       locating_.message = fmt::format("locating against contour {}: touch {}", rec.reference_id, n);
       const TouchAttempt a = co_await touch(req);
@@ -275,13 +284,29 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
       job->contact_of_touch.push_back(a.result.found ? static_cast<int>(planner.contacts().size())
                                                      : -1);
       rec.touches.push_back(t);
-      planner.add(a.result.found, a.result.point.p_m);
+      if (a.result.found) {
+        planner.add(true, a.result.point.p_m,
+                    a.result.point.p_m - a.result.point.n_in * p_.kin.spec().tip_radius_m);
+      } else {
+        planner.add(false, a.result.point.p_m);
+      }
       locate_event(a.result.found
                        ? fmt::format("location {}: touch {} found the part at ({:.3f}, {:.3f}) mm",
                                      rec.id, n, p.x * 1e3, p.y * 1e3)
                        : fmt::format("location {}: touch {} found nothing within {:.1f} mm", rec.id,
                                      n, planned->travel_max_m * 1e3));
       p_.store.update_location(rec);
+    }
+    if (!rec.touches.empty()) {
+      // The touches end at tracing height beside the part: rise clear of it before the locate
+      // ends, as a trace does, so a part placed or moved next cannot meet the probe.
+      tracker::TouchRequest rise;
+      rise.rise_only = true;
+      const TouchAttempt a = co_await touch(rise);
+      if (!a.ran) {
+        end_locate(*job, false, fmt::format("rising after the touches: {}", a.error));
+        co_return;
+      }
     }
     const fit::LocateResult& res = planner.result();
     const fit::FitResult& f = res.fit;
