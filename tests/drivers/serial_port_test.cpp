@@ -1,5 +1,6 @@
 // SerialPort over a pseudo-terminal pair: the test holds the master in raw mode, the port opens
-// the slave path as a driver would open /dev/ttyUSB0.
+// the slave path as a driver would open /dev/ttyUSB0. And over a Unix stream socket (path
+// unix:PATH), the test holding the listening end as the emulated cell does.
 
 #include "contourd/drivers/serial/serial_port.hpp"
 
@@ -7,12 +8,16 @@
 #include <gtest/gtest.h>
 #include <poll.h>
 #include <pty.h>
+#include <sys/socket.h>
+#include <sys/un.h>
 #include <termios.h>
 #include <unistd.h>
 
 #include <array>
 #include <boost/asio/io_context.hpp>
 #include <chrono>
+#include <cstdio>
+#include <functional>
 #include <memory>
 #include <stdexcept>
 #include <string>
@@ -247,4 +252,162 @@ TEST(SerialPort, ReopensOnANewDeviceAfterAHangUp) {
   io.run_for(300ms);
   EXPECT_FALSE(ec) << ec.message();
   EXPECT_EQ(second.read_master(bytes.size()), bytes);
+}
+
+namespace {
+
+// The emulator's side of a `unix:PATH` line: a listening Unix stream socket in a fresh directory.
+class SocketPeer {
+ public:
+  SocketPeer() {
+    char dir[] = "/tmp/serial-port-test-XXXXXX";
+    if (::mkdtemp(dir) == nullptr) throw std::runtime_error("mkdtemp failed");
+    dir_ = dir;
+    path_ = dir_ + "/line.sock";
+    listener_ = ::socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
+    ::sockaddr_un addr{};
+    addr.sun_family = AF_UNIX;
+    std::snprintf(addr.sun_path, sizeof addr.sun_path, "%s", path_.c_str());
+    if (::bind(listener_, reinterpret_cast<const ::sockaddr*>(&addr), sizeof addr) != 0 ||
+        ::listen(listener_, 1) != 0) {
+      throw std::runtime_error("cannot listen on " + path_);
+    }
+  }
+  ~SocketPeer() {
+    close_peer();
+    ::close(listener_);
+    ::unlink(path_.c_str());
+    ::rmdir(dir_.c_str());
+  }
+  // Takes the port's connection (connect() has completed by then: it queued on the backlog).
+  void accept() { peer_ = ::accept(listener_, nullptr, nullptr); }
+  void close_peer() {
+    if (peer_ >= 0) ::close(peer_);
+    peer_ = -1;
+  }
+  int peer() const { return peer_; }
+  std::string config_path() const { return "unix:" + path_; }
+
+  std::vector<std::uint8_t> read_peer(std::size_t n) {
+    std::vector<std::uint8_t> out;
+    const auto deadline = std::chrono::steady_clock::now() + 5s;
+    while (out.size() < n && std::chrono::steady_clock::now() < deadline) {
+      ::pollfd p{peer_, POLLIN, 0};
+      if (::poll(&p, 1, 50) <= 0) continue;
+      std::uint8_t buf[256];
+      const ssize_t r = ::read(peer_, buf, std::min(sizeof buf, n - out.size()));
+      if (r <= 0) break;
+      out.insert(out.end(), buf, buf + r);
+    }
+    return out;
+  }
+
+ private:
+  std::string dir_, path_;
+  int listener_ = -1;
+  int peer_ = -1;
+};
+
+// Turns the io_context until `done()` (the bound only ends a broken test; nothing is timed).
+template <typename Pred>
+void run_until(boost::asio::io_context& io, Pred done) {
+  const auto deadline = std::chrono::steady_clock::now() + 10s;
+  while (!done() && std::chrono::steady_clock::now() < deadline) {
+    io.restart();
+    io.run_for(10ms);
+  }
+}
+
+}  // namespace
+
+TEST(SerialPort, UnixPathConnectsASocketAndCarriesBytesBothWaysUnaltered) {
+  SocketPeer peer;
+  boost::asio::io_context io;
+  serial::SerialPort port(io);
+  serial::SerialConfig c;
+  c.path = peer.config_path();
+  c.baud = 1000000;  // no line settings on a socket: accepted and not applied
+  c.parity = serial::Parity::kEven;
+  port.open(c);
+  peer.accept();
+  ASSERT_GE(peer.peer(), 0);
+  ASSERT_TRUE(port.is_open());
+  EXPECT_EQ(port.config().path, c.path);
+
+  const std::vector<std::uint8_t> frame = {0xFF, 0xFF, 0xFD, 0x00, 0x01, 0x03, 0x0D, 0x0A};
+  bool wrote = false;
+  std::error_code write_ec = make_error_code(TransportErrc::kNotOpen);
+  port.async_write(frame, [&](std::error_code ec) {
+    write_ec = ec;
+    wrote = true;
+  });
+  run_until(io, [&] { return wrote; });
+  EXPECT_FALSE(write_ec) << write_ec.message();
+  EXPECT_EQ(peer.read_peer(frame.size()), frame);
+
+  // Bytes that arrived before a flush are discarded; those after it are read.
+  const std::vector<std::uint8_t> stale = {0x11, 0x13};
+  ASSERT_EQ(::write(peer.peer(), stale.data(), stale.size()), 2);
+  // A Unix socket's write() has put the bytes in the reader's buffer when it returns.
+  EXPECT_FALSE(port.flush());
+  const std::vector<std::uint8_t> reply = {0x0D, 0x0A, 0x7F, 0x00, 0xFF, 0x03};
+  ASSERT_EQ(::write(peer.peer(), reply.data(), reply.size()), static_cast<ssize_t>(reply.size()));
+  std::vector<std::uint8_t> got;
+  std::array<std::uint8_t, 64> buf{};
+  std::function<void(std::error_code, std::size_t)> on_read = [&](std::error_code ec,
+                                                                  std::size_t n) {
+    ASSERT_FALSE(ec) << ec.message();
+    got.insert(got.end(), buf.begin(), buf.begin() + static_cast<std::ptrdiff_t>(n));
+    if (got.size() < reply.size()) port.async_read_some(buf, on_read);
+  };
+  port.async_read_some(buf, on_read);
+  run_until(io, [&] { return got.size() >= reply.size(); });
+  EXPECT_EQ(got, reply);
+}
+
+TEST(SerialPort, UnixPathReportsHangUpWhenThePeerCloses) {
+  SocketPeer peer;
+  boost::asio::io_context io;
+  serial::SerialPort port(io);
+  serial::SerialConfig c;
+  c.path = peer.config_path();
+  port.open(c);
+  peer.accept();
+  std::error_code got;
+  bool done = false;
+  std::array<std::uint8_t, 16> buf{};
+  port.async_read_some(buf, [&](std::error_code ec, std::size_t) {
+    got = ec;
+    done = true;
+  });
+  io.poll();
+  EXPECT_FALSE(done);
+  peer.close_peer();  // the emulated line hung up
+  run_until(io, [&] { return done; });
+  ASSERT_TRUE(done);
+  EXPECT_EQ(got, make_error_code(TransportErrc::kHangUp)) << got.message();
+  // Reconnecting works as reopening a tty does.
+  std::string why;
+  EXPECT_FALSE(port.try_open(c, &why)) << why;
+}
+
+TEST(SerialPort, UnixPathWithoutAListenerFailsNamingThePath) {
+  boost::asio::io_context io;
+  serial::SerialPort port(io);
+  serial::SerialConfig c;
+  c.path = "unix:/nonexistent/dxl.sock";
+  try {
+    port.open(c);
+    FAIL() << "connected to a nonexistent socket";
+  } catch (const std::runtime_error& e) {
+    const std::string what = e.what();
+    EXPECT_NE(what.find("unix:/nonexistent/dxl.sock: cannot connect"), std::string::npos) << what;
+  }
+  std::string why;
+  EXPECT_TRUE(port.try_open(c, &why));
+  EXPECT_FALSE(port.is_open());
+  c.path = "unix:";
+  EXPECT_THROW(serial::validate(c), std::invalid_argument);
+  c.path = "unix:/" + std::string(120, 'x');
+  EXPECT_THROW(serial::validate(c), std::invalid_argument);
 }

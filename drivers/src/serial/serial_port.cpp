@@ -2,14 +2,17 @@
 
 #include <sys/file.h>
 #include <sys/ioctl.h>
+#include <sys/socket.h>
 #include <termios.h>
 
 #include <boost/asio/io_context.hpp>
+#include <boost/asio/local/stream_protocol.hpp>
 #include <boost/asio/post.hpp>
 #include <boost/asio/serial_port.hpp>
 #include <boost/asio/write.hpp>
 #include <cerrno>
 #include <stdexcept>
+#include <string_view>
 
 #include "contourd/drivers/transport_error.hpp"
 
@@ -17,8 +20,22 @@ namespace contourd::drivers::serial {
 
 namespace asio = boost::asio;
 
+bool is_unix_socket_path(std::string_view path) noexcept { return path.rfind(kUnixPrefix, 0) == 0; }
+
 void validate(const SerialConfig& c) {
   if (c.path.empty()) throw std::invalid_argument("serial: path is empty");
+  if (is_unix_socket_path(c.path)) {
+    const auto socket_path = c.path.substr(kUnixPrefix.size());
+    if (socket_path.empty()) {
+      throw std::invalid_argument("serial " + c.path +
+                                  ": empty socket path (write unix:PATH, e.g. unix:/tmp/dxl.sock)");
+    }
+    // sockaddr_un::sun_path holds 108 bytes with the terminating NUL.
+    if (socket_path.size() >= 108) {
+      throw std::invalid_argument("serial " + c.path +
+                                  ": socket path longer than 107 bytes; use a shorter directory");
+    }
+  }
   if (c.baud == 0) throw std::invalid_argument("serial " + c.path + ": baud must be > 0");
   if (c.stop_bits != 1 && c.stop_bits != 2) {
     throw std::invalid_argument("serial " + c.path + ": stop_bits must be 1 or 2, not " +
@@ -32,9 +49,11 @@ void validate(const SerialConfig& c) {
 
 namespace {
 
-// EIO is what a tty read gives once its device is gone; EOF what a hung-up tty gives.
+// EIO is what a tty read gives once its device is gone; EOF what a hung-up tty gives; a socket
+// whose peer went away gives EOF on a read and EPIPE / ECONNRESET on a write.
 std::error_code map_error(const boost::system::error_code& ec) {
-  if (ec == asio::error::eof || ec == boost::system::errc::io_error) {
+  if (ec == asio::error::eof || ec == boost::system::errc::io_error ||
+      ec == boost::system::errc::broken_pipe || ec == boost::system::errc::connection_reset) {
     return make_error_code(TransportErrc::kHangUp);
   }
   return ec;
@@ -42,10 +61,34 @@ std::error_code map_error(const boost::system::error_code& ec) {
 
 }  // namespace
 
+// One of the two is open at a time: the tty, or (path unix:PATH) the local stream socket.
 struct SerialPort::Impl {
-  explicit Impl(asio::io_context& io) : port(io) {}
+  explicit Impl(asio::io_context& io) : port(io), socket(io) {}
   asio::serial_port port;
+  asio::local::stream_protocol::socket socket;
+  bool on_socket = false;
   SerialConfig config;
+
+  std::error_code connect(const SerialConfig& c) {
+    boost::system::error_code ec;
+    const asio::local::stream_protocol::endpoint ep(c.path.substr(kUnixPrefix.size()));
+    socket.connect(ep, ec);
+    if (!ec) socket.non_blocking(true, ec);
+    return ec;
+  }
+
+  void close_all() noexcept {
+    boost::system::error_code ignored;
+    if (port.is_open()) {
+      // Closing the descriptor drops the flock and the TIOCEXCL with it.
+      port.cancel(ignored);
+      port.close(ignored);
+    }
+    if (socket.is_open()) {
+      socket.cancel(ignored);
+      socket.close(ignored);
+    }
+  }
 };
 
 SerialPort::SerialPort(asio::io_context& io) : impl_(std::make_unique<Impl>(io)) {}
@@ -59,8 +102,7 @@ void SerialPort::open(const SerialConfig& config) {
 
 std::error_code SerialPort::try_open(const SerialConfig& config, std::string* why) noexcept {
   auto fail = [&](std::error_code ec, const std::string& what) {
-    boost::system::error_code ignored;
-    impl_->port.close(ignored);
+    impl_->close_all();
     if (why) {
       try {
         *why = "serial " + config.path + ": " + what;
@@ -78,6 +120,17 @@ std::error_code SerialPort::try_open(const SerialConfig& config, std::string* wh
   }
   close();
   boost::system::error_code ec;
+  impl_->on_socket = is_unix_socket_path(config.path);
+  if (impl_->on_socket) {
+    // A socket has no line settings and no lock: the peer (an emulator) serves one connection.
+    if (const auto cec = impl_->connect(config)) return fail(cec, "cannot connect");
+    try {
+      impl_->config = config;
+    } catch (...) {
+      return fail(std::make_error_code(std::errc::not_enough_memory), "out of memory");
+    }
+    return {};
+  }
   impl_->port.open(config.path, ec);  // O_RDWR | O_NOCTTY | O_NONBLOCK, raw mode
   if (ec) return fail(ec, "cannot open");
   const int fd = impl_->port.native_handle();
@@ -118,15 +171,11 @@ std::error_code SerialPort::try_open(const SerialConfig& config, std::string* wh
   return {};
 }
 
-void SerialPort::close() noexcept {
-  if (!impl_->port.is_open()) return;
-  boost::system::error_code ignored;
-  // Closing the descriptor drops the flock and the TIOCEXCL with it.
-  impl_->port.cancel(ignored);
-  impl_->port.close(ignored);
-}
+void SerialPort::close() noexcept { impl_->close_all(); }
 
-bool SerialPort::is_open() const noexcept { return impl_->port.is_open(); }
+bool SerialPort::is_open() const noexcept {
+  return impl_->port.is_open() || impl_->socket.is_open();
+}
 const SerialConfig& SerialPort::config() const noexcept { return impl_->config; }
 
 void SerialPort::async_read_some(std::span<std::uint8_t> buffer, ReadHandler handler) {
@@ -135,16 +184,20 @@ void SerialPort::async_read_some(std::span<std::uint8_t> buffer, ReadHandler han
                [h = std::move(handler)] { h(make_error_code(TransportErrc::kNotOpen), 0); });
     return;
   }
-  impl_->port.async_read_some(
-      asio::buffer(buffer.data(), buffer.size()),
-      [h = std::move(handler)](const boost::system::error_code& ec, std::size_t n) {
-        // A read of 0 bytes without error is how a hung-up tty reports EOF.
-        if (!ec && n == 0) {
-          h(make_error_code(TransportErrc::kHangUp), 0);
-          return;
-        }
-        h(ec ? map_error(ec) : std::error_code{}, n);
-      });
+  auto done = [h = std::move(handler)](const boost::system::error_code& ec, std::size_t n) {
+    // A read of 0 bytes without error is how a hung-up tty reports EOF.
+    if (!ec && n == 0) {
+      h(make_error_code(TransportErrc::kHangUp), 0);
+      return;
+    }
+    h(ec ? map_error(ec) : std::error_code{}, n);
+  };
+  const auto b = asio::buffer(buffer.data(), buffer.size());
+  if (impl_->on_socket) {
+    impl_->socket.async_read_some(b, std::move(done));
+  } else {
+    impl_->port.async_read_some(b, std::move(done));
+  }
 }
 
 void SerialPort::async_write(std::span<const std::uint8_t> bytes, WriteHandler handler) {
@@ -153,14 +206,26 @@ void SerialPort::async_write(std::span<const std::uint8_t> bytes, WriteHandler h
                [h = std::move(handler)] { h(make_error_code(TransportErrc::kNotOpen)); });
     return;
   }
-  asio::async_write(impl_->port, asio::buffer(bytes.data(), bytes.size()),
-                    [h = std::move(handler)](const boost::system::error_code& ec, std::size_t) {
-                      h(ec ? map_error(ec) : std::error_code{});
-                    });
+  auto done = [h = std::move(handler)](const boost::system::error_code& ec, std::size_t) {
+    h(ec ? map_error(ec) : std::error_code{});
+  };
+  const auto b = asio::buffer(bytes.data(), bytes.size());
+  if (impl_->on_socket) {
+    asio::async_write(impl_->socket, b, std::move(done));
+  } else {
+    asio::async_write(impl_->port, b, std::move(done));
+  }
 }
 
 std::error_code SerialPort::flush() noexcept {
   if (!is_open()) return make_error_code(TransportErrc::kNotOpen);
+  if (impl_->on_socket) {
+    // Discards what has arrived; bytes already written are in the peer's buffer, out of reach.
+    std::uint8_t sink[256];
+    while (::recv(impl_->socket.native_handle(), sink, sizeof sink, MSG_DONTWAIT) > 0) {
+    }
+    return {};
+  }
   if (::tcflush(impl_->port.native_handle(), TCIOFLUSH) != 0) {
     return {errno, std::generic_category()};
   }
