@@ -1,13 +1,15 @@
 // The emulated cell: the ODE cell stepped in real time and the loop serving the devices on it
-// (the serial lines in pty_line.cpp, the CAN bus in emulate_can_bus.cpp, the fault switches in
-// fault_switches.cpp).
+// (the serial lines, ptys or Unix sockets, in pty_line.cpp, the CAN bus in emulate_can_bus.cpp, the
+// fault switches in fault_switches.cpp).
 #include <poll.h>
 #include <sys/ioctl.h>
 #include <sys/prctl.h>
+#include <sys/socket.h>
 #include <time.h>
 #include <unistd.h>
 
 #include <algorithm>
+#include <cerrno>
 #include <chrono>
 #include <cstdio>
 #include <mutex>
@@ -24,7 +26,7 @@
 namespace contourd::sim {
 
 using detail::Frame;
-using detail::PtyLine;
+using detail::SerialLine;
 
 namespace {
 
@@ -203,7 +205,7 @@ struct CellEmulator::Impl {
   }
 
   // ---- the serial lines ----
-  void hang_up(PtyLine& l, double back_after_s, double now_s) {
+  void hang_up(SerialLine& l, double back_after_s, double now_s) {
     if (!l.enabled() || l.down) return;
     l.destroy();
     l.down = true;
@@ -211,7 +213,7 @@ struct CellEmulator::Impl {
     log(l.what + ": hung up; back in " + std::to_string(back_after_s) + " s");
   }
 
-  void come_back(PtyLine& l, double now_s) {
+  void come_back(SerialLine& l, double now_s) {
     if (!l.down || now_s < l.back_at_s) return;
     try {
       l.create();
@@ -461,7 +463,7 @@ struct CellEmulator::Impl {
       force.transmit_due(t, rng);
 
       fds.clear();
-      int arm_i = -1, force_i = -1, fifo_i = -1;
+      int arm_i = -1, force_i = -1, fifo_i = -1, arm_l = -1, force_l = -1;
       if (arm.master >= 0) {
         arm_i = static_cast<int>(fds.size());
         fds.push_back({arm.master, POLLIN, 0});
@@ -469,6 +471,14 @@ struct CellEmulator::Impl {
       if (force.master >= 0) {
         force_i = static_cast<int>(fds.size());
         fds.push_back({force.master, POLLIN, 0});
+      }
+      if (arm.listener >= 0) {
+        arm_l = static_cast<int>(fds.size());
+        fds.push_back({arm.listener, POLLIN, 0});
+      }
+      if (force.listener >= 0) {
+        force_l = static_cast<int>(fds.size());
+        fds.push_back({force.listener, POLLIN, 0});
       }
       if (fifo) {
         fifo_i = static_cast<int>(fds.size());
@@ -490,7 +500,7 @@ struct CellEmulator::Impl {
       }
       double wait_s = std::max(0.0, std::min(world_s - t, kWorldStepS));
       if (bus && bus->paced()) wait_s = std::max(0.0, std::min(wait_s, next_bus_s - t));
-      for (const PtyLine* l : {&arm, &force}) {
+      for (const SerialLine* l : {&arm, &force}) {
         if (l->queued.empty()) continue;
         wait_s = std::max(0.0, std::min(wait_s, l->queued.front().first - t));
       }
@@ -499,8 +509,22 @@ struct CellEmulator::Impl {
       const int r = ::ppoll(fds.data(), nf, &ts, nullptr);
       polled_s = now_s();
       if (r <= 0) continue;
-      auto drain = [&](int i, PtyLine& l, auto&& server) {
-        if (i < 0 || !(fds[i].revents & POLLIN)) return;
+      auto drain = [&](int i, SerialLine& l, auto&& server) {
+        if (i < 0) return;
+        // A socket whose driver closed its end reads 0 (POLLIN with POLLHUP): wait for the next.
+        if (l.on_socket() && (fds[i].revents & (POLLIN | POLLHUP | POLLERR))) {
+          int avail = 0;
+          std::uint8_t probe = 0;
+          const ssize_t n = ::ioctl(l.master, FIONREAD, &avail) == 0 && avail == 0
+                                ? ::recv(l.master, &probe, 1, MSG_PEEK | MSG_DONTWAIT)
+                                : 1;
+          if (n == 0 || (n < 0 && errno != EAGAIN && errno != EWOULDBLOCK)) {
+            log(l.what + ": the driver closed " + l.slave_name);
+            l.drop_peer();
+            return;
+          }
+        }
+        if (!(fds[i].revents & POLLIN)) return;
         const double now = now_s();
         std::size_t received = 0;
         // Reads only what is there: a read of an empty pty waits for the kernel worker that
@@ -521,12 +545,15 @@ struct CellEmulator::Impl {
         l.send(now, &l == &arm ? dxl->take_return_delay_s() : 0.0, rng);
         l.transmit_due(now, rng);
       };
+      // Accepted after the reads, so that each descriptor read is the one polled above.
       drain(arm_i, arm, [&](auto in, auto& out) {
         if (!arm.down) dxl->receive(in, out);
       });
       drain(force_i, force, [&](auto in, auto& out) {
         if (!force.down) ft->receive(in, out);
       });
+      if (arm_l >= 0 && (fds[arm_l].revents & POLLIN)) arm.accept_peer();
+      if (force_l >= 0 && (fds[force_l].revents & POLLIN)) force.accept_peer();
       if (fifo_i >= 0 && (fds[fifo_i].revents & POLLIN)) read_fifo();
       if (bus) {
         can_in.clear();
@@ -549,7 +576,7 @@ struct CellEmulator::Impl {
   std::unique_ptr<detail::CanopenServer> canopen;
   std::unique_ptr<detail::AtiServer> ati;
   std::unique_ptr<detail::CanBus> bus;
-  PtyLine arm, force;
+  SerialLine arm, force;
   std::unique_ptr<detail::ControlFifo> fifo;
 
   mutable std::mutex mutex;  // guards pending, q_rad, force_n, counters
