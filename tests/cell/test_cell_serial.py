@@ -1,12 +1,12 @@
 #!/usr/bin/python3
 """The whole serial chain: scripts/emulated-cell serial (the Dynamixel chain and the FT 300 on
-pseudo-terminals, backed by the simulated cell, and contourd on its hardware backend wired to
-them), driven with contourctl; the traced contour is scored with contour-sim score against the
+serial lines that are Unix sockets, or ptys with CELL_SERIAL_TRANSPORT=pty, backed by the
+simulated cell, and contourd on its hardware backend wired to them), driven with contourctl; the traced contour is scored with contour-sim score against the
 part's true outline and held to the in-process simulator's bounds (tests/sim/test_sim_trace.cpp:
 closed, no fault, RMS <= 0.25 mm, max <= 1 mm, coverage >= 90 %).
 
 Environment: CONTOURD_BUILD_DIR (the build with bin/contourd, bin/contour-sim, bin/contourctl),
-CONTOURD_SOURCE_DIR (the repository).
+CONTOURD_SOURCE_DIR (the repository), CELL_SERIAL_TRANSPORT (cell_harness.py).
 """
 import os
 import signal
@@ -31,7 +31,10 @@ class SerialCell(unittest.TestCase):
         self.assertEqual(st["backend"], "hardware")
         self.assertEqual(st["activity"], "idle")
         log = self.cell.log()
-        self.assertIn("dynamixel arm on " + os.path.join(self.cell.dir, "dxl"), log)
+        self.assertEqual(len(self.cell.serial_lines), 2, self.cell.lines)
+        arm_line = self.cell.serial_lines[0]
+        self.assertIn(os.path.join(self.cell.dir, "dxl"), arm_line)
+        self.assertIn("dynamixel arm on " + arm_line, log)
         self.assertIn("identified: FTS", log)
         # The simulator's part requests are refused: parts on this cell are moved by hand.
         r = self.cell.ctl("sim", "remove", check=False)
@@ -40,8 +43,8 @@ class SerialCell(unittest.TestCase):
 
     def test_2_traces_close_within_the_simulator_bounds(self):
         # CELL_TRACE_MODES: "continuous" (default; about 20 s), "stepwise" (about 110 s: ctest
-        # cell_serial_trace_stepwise), or both. A failed trace is repeated once only if the
-        # emulator stalled during it; each retry is counted and printed (cell_harness.py).
+        # cell_serial_trace_stepwise), or both. One trace per mode, no retry: the lines are Unix
+        # sockets, which load does not stall (cell_harness.py).
         for mode in trace_modes():
             with self.subTest(mode=mode):
                 trace_within_bounds(self, self.cell, mode)
@@ -71,6 +74,22 @@ class SerialCell(unittest.TestCase):
         for a, b in zip(q_before, q_after):
             self.assertAlmostEqual(a, b, delta=0.01)
         self.assertIn("reboot sent to servo 3", cell.log())
+
+    def test_3a_a_hung_up_line_is_reconnected_without_a_reset(self):
+        # On either transport: the emulator closes the line (a socket: the connection and the
+        # listener, the driver reads EOF), the driver reports it and reconnects once it is back.
+        cell = self.cell
+        self.assertTrue(wait_until(lambda: cell.status()["activity"] in ("idle", "fault"), 20.0))
+        for switch, device in (("arm-hangup=0.5", "arm"), ("force-hangup=0.5", "force table")):
+            lost, before = cell.log().count("link lost"), cell.log().count("reconnected")
+            cell.fault(switch)
+            self.assertTrue(wait_until(lambda: cell.log().count("link lost") > lost, 5.0),
+                            f"{switch}: {cell.log()[-2000:]}")
+            self.assertTrue(wait_until(lambda: cell.log().count("reconnected") > before, 10.0),
+                            f"{switch}: {cell.log()[-3000:]}")
+            self.assertTrue(wait_until(lambda: device + " (" not in cell.fault_message(), 10.0),
+                            f"{switch}: {cell.status()}")
+        self.assertIn("devices ok again", cell.log())
 
     def test_4_sigterm_stops_both_and_removes_the_directory(self):
         rc = self.cell.stop()
