@@ -2,10 +2,10 @@
 # the built contourd on its hardware backend, driven with the built contourctl.
 add_test(NAME cell_serial_trace
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_cell_serial.py)
-# RUN_SERIAL: the serial lines are ptys, whose bytes wait for a normal-priority kernel worker;
-# next to other tests on 2 cores they stall past the drivers' timeouts (sim/README.md "Stalls").
+# The serial lines are Unix sockets (scripts/emulated-cell --serial-transport unix): no kernel
+# worker between the emulator and the driver that load can delay (sim/README.md "Stalls").
 set_tests_properties(cell_serial_trace PROPERTIES
-  RUN_SERIAL TRUE TIMEOUT 240 LABELS "cell;integration"
+  TIMEOUT 240 LABELS "cell;integration"
   ENVIRONMENT "CONTOURD_BUILD_DIR=${CMAKE_BINARY_DIR};CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
 # A stepwise trace through the chain takes about 110 s (label slow: ctest -LE slow skips it).
 add_test(NAME cell_serial_trace_stepwise
@@ -13,7 +13,7 @@ add_test(NAME cell_serial_trace_stepwise
           SerialCell.test_1_the_daemon_runs_on_the_hardware_backend_wired_to_the_emulators
           SerialCell.test_2_traces_close_within_the_simulator_bounds)
 set_tests_properties(cell_serial_trace_stepwise PROPERTIES
-  RUN_SERIAL TRUE TIMEOUT 300 LABELS "cell;integration;slow"
+  TIMEOUT 300 LABELS "cell;integration;slow"
   ENVIRONMENT "CONTOURD_BUILD_DIR=${CMAKE_BINARY_DIR};CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR};CELL_TRACE_MODES=stepwise")
 # The same through scripts/emulated-cell can (CiA 402 drives and the ATI box on one emulated
 # CAN bus); helpers shared in cell_harness.py.

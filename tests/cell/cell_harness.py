@@ -4,14 +4,13 @@ and scored with contour-sim score against the part's true outline, and the in-pr
 simulator's accuracy bounds (tests/sim/test_sim_trace.cpp).
 
 Environment: CONTOURD_BUILD_DIR (the build with bin/contourd, bin/contour-sim, bin/contourctl),
-CONTOURD_SOURCE_DIR (the repository).
+CONTOURD_SOURCE_DIR (the repository), CELL_SERIAL_TRANSPORT (the serial cell's lines: unix, the
+script's default, or pty; scripts/emulated-cell --serial-transport).
 """
-import atexit
 import json
 import os
 import signal
 import subprocess
-import sys
 import tempfile
 import time
 
@@ -33,6 +32,9 @@ class Cell:
 
     def __init__(self, mode, *args, part=PART):
         env = dict(os.environ, BUILD_DIR=BUILD)
+        transport = os.environ.get("CELL_SERIAL_TRANSPORT")
+        if mode == "serial" and transport:
+            args = ("--serial-transport", transport, *args)
         self.proc = subprocess.Popen([SCRIPT, mode, "--part", part, *args], stdout=subprocess.PIPE,
                                      stderr=subprocess.PIPE, text=True, env=env)
         self.lines = {}
@@ -53,6 +55,8 @@ class Cell:
         self.emulator_pid = int(pids[1])
         self.contourd_pid = int(pids[3])
         self.emulator_scheduling = self.lines.get("emulator scheduling", "?")
+        # The serial cell's arm and force lines, as contourd opens them.
+        self.serial_lines = self.lines.get("serial lines", "").split()
 
     def ctl(self, *args, check=True, timeout=120):
         r = subprocess.run([CTL, "--connect", self.api, *args], capture_output=True, text=True, timeout=timeout)
@@ -143,53 +147,26 @@ def trace_modes():
     return os.environ.get("CELL_TRACE_MODES", "continuous").split()
 
 
-# Every retry trace_within_bounds made in this process: (mode, the fault, the emulator's stalls).
-RETRIES = []
-
-
-def _report_retries():
-    print(f"\ncell_harness: {len(RETRIES)} retries" + "".join(
-        f"\n  {mode}: {fault}; emulator stalls: {'; '.join(stalls[:3])}" for mode, fault, stalls in RETRIES),
-        file=sys.stderr, flush=True)
-
-
-atexit.register(_report_retries)
-
-
-def _fault_of(text):
-    for line in text.splitlines():
-        if "fault " in line:
-            return line.strip()[:300]
-    return text.strip().splitlines()[0][:300] if text.strip() else "?"
-
-
 def trace_within_bounds(test, cell, mode, part=PART):
-    """Traces `mode` and holds the contour to the simulator's bounds. A failed trace is repeated
-    once only if the emulator logged a stall during it (its serving loop woke or worked 20 ms or
-    more late, so the devices were silent: the machine ran neither the emulator nor, on a serial
-    line, the pty's kernel worker; sim/README.md "Stalls"); the retry is counted in RETRIES, printed with the fault and the stalls, and the
-    count is printed when the tests end. A fault without a stall fails at once: that is the
-    driver's or the tracker's. Returns the score."""
-    for attempt in (1, 2):
-        test.assertTrue(wait_until(lambda: cell.status()["activity"] in ("idle", "fault"), 30.0))
-        if cell.status()["activity"] == "fault":
-            cell.ctl("reset", check=False)
-        test.assertTrue(wait_until(lambda: cell.status()["activity"] == "idle", 20.0))
-        before = len(cell.stalls())
-        try:
-            score = trace_and_score(test, cell, mode, part)
-        except AssertionError as e:
-            stalls = cell.stalls()[before:]
-            text = f"{e}\nemulator ({cell.emulator_scheduling}): {len(stalls)} stalls during the trace" + \
-                "".join("\n  " + line for line in stalls[:20])
-            if attempt == 2 or not stalls:
-                raise AssertionError(text) from None
-            RETRIES.append((mode, _fault_of(str(e)), stalls))
-            print(f"\n{mode}: RETRY {len(RETRIES)}: the trace failed while the emulator stalled "
-                  f"({len(stalls)} stalls, first: {stalls[0]}): {_fault_of(str(e))}", flush=True)
-            continue
+    """Traces `mode` once and holds the contour to the simulator's bounds. The emulator's stalls
+    during the trace (its serving loop woke or worked 20 ms or more late: the devices were silent
+    that long; sim/README.md "Stalls") are printed, and on a failure given with the fault, so that
+    a fault under load names its cause. There is no retry: the serial lines are Unix sockets
+    (scripts/emulated-cell --serial-transport unix), which a loaded machine does not stall as it
+    does a pty's kernel worker. Returns the score."""
+    test.assertTrue(wait_until(lambda: cell.status()["activity"] in ("idle", "fault"), 30.0))
+    if cell.status()["activity"] == "fault":
+        cell.ctl("reset", check=False)
+    test.assertTrue(wait_until(lambda: cell.status()["activity"] == "idle", 20.0))
+    before = len(cell.stalls())
+    try:
+        score = trace_and_score(test, cell, mode, part)
+    except AssertionError as e:
         stalls = cell.stalls()[before:]
-        print(f"{mode}: emulator {cell.emulator_scheduling}, {len(stalls)} stalls during the trace"
-              + "".join("\n  " + line for line in stalls[:20]), flush=True)
-        assert_within_bounds(test, score)
-        return score
+        raise AssertionError(f"{e}\nemulator ({cell.emulator_scheduling}): {len(stalls)} stalls during the trace"
+                             + "".join("\n  " + line for line in stalls[:20])) from None
+    stalls = cell.stalls()[before:]
+    print(f"{mode}: emulator {cell.emulator_scheduling}, {len(stalls)} stalls during the trace"
+          + "".join("\n  " + line for line in stalls[:20]), flush=True)
+    assert_within_bounds(test, score)
+    return score

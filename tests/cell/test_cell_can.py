@@ -38,8 +38,8 @@ class CanCell(unittest.TestCase):
         self.assertIn(f"ati-can force table 0x010 on {bus}", log)
 
     def test_2_traces_close_within_the_simulator_bounds(self):
-        # A failed trace is repeated once only if the emulator stalled during it; each retry is
-        # counted and printed (cell_harness.py).
+        # One trace per mode, no retry; the emulator's stalls during it are printed
+        # (cell_harness.py).
         for mode in trace_modes():
             with self.subTest(mode=mode):
                 trace_within_bounds(self, self.cell, mode)
