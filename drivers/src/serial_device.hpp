@@ -76,6 +76,9 @@ class SerialDevice : public LifecycleDevice {
       log(kLogError, why);
       return ec;
     }
+    if (serial::is_unix_socket_path(link.config().path)) {
+      log(kLogInfo, "a Unix socket, not a tty: baud, parity, stop_bits and exclusive do not apply");
+    }
     return {};
   }
   /// reset(): reopens the link if it is closed or hung up; on failure records the message.

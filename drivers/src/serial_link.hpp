@@ -144,7 +144,15 @@ class SerialLink {
     const bool on_abort = ends != Ends::kOnHangUp;
     auto over = [&] { return (on_hangup && hung_up_) || (on_abort && aborting_.load()); };
     if (done()) return true;
-    if (over() || clock_.now() >= deadline) return false;
+    if (over()) return false;
+    if (clock_.now() >= deadline) {
+      // This thread ran late (descheduled past the deadline before it could wait): what has
+      // arrived or completed by now was in time for the device, so it is taken in before the
+      // wait counts as timed out. A silent device still times out.
+      io_.restart();
+      io_.poll();
+      return done();
+    }
     timer_expired_ = false;
     timer_pending_ = true;
     timer_.expires_at(deadline);

@@ -23,6 +23,8 @@
 #include <string>
 #include <vector>
 
+#include "../../drivers/src/serial_link.hpp"
+#include "contourd/drivers/manual_clock.hpp"
 #include "contourd/drivers/transport_error.hpp"
 
 namespace serial = contourd::drivers::serial;
@@ -410,4 +412,31 @@ TEST(SerialPort, UnixPathWithoutAListenerFailsNamingThePath) {
   EXPECT_THROW(serial::validate(c), std::invalid_argument);
   c.path = "unix:/" + std::string(120, 'x');
   EXPECT_THROW(serial::validate(c), std::invalid_argument);
+}
+
+TEST(SerialLink, AReplyThatArrivedBeforeALateWaitCountsAsInTime) {
+  // The driver's thread was descheduled past its deadline (the clock is moved past it before
+  // the wait starts): the reply already in the socket is the device's answer in time, not a
+  // timeout. A wait with nothing arrived still times out.
+  SocketPeer peer;
+  contourd::drivers::ManualClock clock;
+  serial::SerialConfig c;
+  c.path = peer.config_path();
+  contourd::drivers::detail::SerialLink link(c, clock);
+  std::vector<std::uint8_t> got;
+  link.set_consumer(
+      [&](std::span<const std::uint8_t> b) { got.insert(got.end(), b.begin(), b.end()); });
+  std::string why;
+  ASSERT_FALSE(link.open(&why)) << why;
+  peer.accept();
+  const auto silent_deadline = link.after_s(0.010);
+  clock.advance(std::chrono::milliseconds(20));
+  EXPECT_FALSE(link.run_until(silent_deadline, [&] { return !got.empty(); }));
+
+  const std::vector<std::uint8_t> reply = {0xFF, 0xFF, 0xFD, 0x00, 0x01, 0x04, 0x00, 0x55};
+  const auto deadline = link.after_s(0.010);
+  ASSERT_EQ(::write(peer.peer(), reply.data(), reply.size()), static_cast<ssize_t>(reply.size()));
+  clock.advance(std::chrono::milliseconds(200));  // the thread ran 200 ms late
+  EXPECT_TRUE(link.run_until(deadline, [&] { return got.size() >= reply.size(); }));
+  EXPECT_EQ(got, reply);
 }
