@@ -37,6 +37,7 @@ add_library(contourd_emulators
   src/emulate_canopen.cpp
   src/emulate_cia402.cpp
   src/emulate_can_bus.cpp
+  src/emulate_can_clocked.cpp
 )
 add_library(contourd::emulators ALIAS contourd_emulators)
 target_link_libraries(contourd_emulators

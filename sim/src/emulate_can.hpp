@@ -19,6 +19,7 @@
 #include <vector>
 
 #include "contourd/drivers/ati/netft_can.hpp"
+#include "contourd/drivers/can/can_channel.hpp"
 #include "contourd/drivers/can/frame.hpp"
 #include "contourd/drivers/canopen/canopen.hpp"
 #include "contourd/drivers/canopen/cia402.hpp"
@@ -250,6 +251,86 @@ class CanBus {
   bool on_wire_ = false;
   double wire_done_s_ = 0.0;
   double bus_free_s_ = 0.0;
+};
+
+/// The CAN side of the emulated cell (the CiA 402 drives, the ATI box and the ODE world they
+/// move) on a handed-in clock, attached to an in-memory bus (drivers::can::MemoryCanBus) instead
+/// of the Unix hub. Its timers are drivers::Timer on that clock: the world's 1 ms step, which
+/// also runs the nodes' timers (boot-ups, heartbeats, the master-heartbeat check, event TPDOs)
+/// and the box's 1 kHz sampling, and the paced wire's frame ends. Unpaced (`can_bitrate` 0), a
+/// frame from a driver is served when it arrives, at the clock's time: SYNC-driven TPDOs, SDO
+/// replies and the box's reply leave at once. Paced, the wire is CanBus's: one frame at a time
+/// for its worst-case bit time, the lowest identifier first among those ready; a driver's frame
+/// is ready at the clock time it was written and reaches the nodes when it has left the wire,
+/// their answers reach the drivers when they have. (The drivers see each other's frames at
+/// once: the in-memory bus carries those.)
+/// On a steady clock (null) the cell runs on its own in real time. On a ManualClock a test
+/// moves time with step() / run_for(): the clock stops at every millisecond, every frame end of
+/// the wire and every write a periodic writer (SYNC, poll, heartbeat) is due to make, and the bus
+/// settles at each stop (every frame sent is taken in and answered before time moves on), so
+/// drivers and emulator run in lock-step.
+/// Thread: its own I/O thread serves the bus; the test calls the rest from one thread.
+class ClockedCanCell {
+ public:
+  using Duration = drivers::Clock::Duration;
+  static constexpr Duration kWorldStep = std::chrono::milliseconds(1);
+
+  /// Uses `o.sim`, `o.canopen_arm` / `o.can_drives`, `o.ati_can` and the ATI scaling.
+  /// @throws std::invalid_argument as CellEmulator does for bad drives or ATI options.
+  ClockedCanCell(EmulatorOptions o, drivers::Clock* clock);
+  ~ClockedCanCell();
+  ClockedCanCell(const ClockedCanCell&) = delete;
+  ClockedCanCell& operator=(const ClockedCanCell&) = delete;
+
+  /// For a driver's config (`open_channel`): a node on the in-memory bus whose handlers run on
+  /// the driver's io_context, which settle() then waits on.
+  [[nodiscard]] drivers::can::ChannelFactory channel_factory();
+  /// Powers the nodes up (boot-ups) and starts the world's step.
+  void start();
+
+  /// ManualClock only: one world step (the clock to the next millisecond), then settle().
+  void step();
+  /// ManualClock only: steps until `d` has passed.
+  void run_for(Duration d);
+  /// ManualClock only: steps until `done()` (checked after every step) or `limit` has passed;
+  /// returns done().
+  bool run_until(const std::function<bool()>& done, Duration limit);
+  /// Waits until every frame sent has been taken in by every node on the bus and nothing more is
+  /// sent in reply (each I/O context ran everything posted to it, twice over, without a frame
+  /// moving).
+  void settle();
+
+  /// Runs `f` on the cell's I/O thread and waits (the fault switches and servers' counters).
+  void run_on_io(const std::function<void(CanopenServer*, AtiServer*, std::vector<Frame>&)>& f);
+  /// Bus-off for `s` of clock time: every node reads CAN_ERR_BUSOFF and cannot send, then
+  /// CAN_ERR_RESTARTED.
+  void bus_off(double s);
+  /// The next `n` frames written by any node are lost.
+  void drop_next(std::size_t n);
+  /// Each frame the emulated nodes send is lost with probability `p` (the seeded `fault_seed`
+  /// draw, so a lock-step run loses the same frames every time).
+  void set_node_drop(double p);
+
+  [[nodiscard]] std::vector<double> joint_positions_rad() const;
+  [[nodiscard]] Vec3 table_force_n() const;
+  [[nodiscard]] std::uint64_t world_steps() const;
+  [[nodiscard]] double now_s() const;
+  /// A frame on the bus: a driver's at the clock time it was written, a node's at the time it
+  /// reached the drivers (paced: when it left the wire).
+  struct BusRecord {
+    Frame f;
+    Duration t{};
+    bool from_node = false;
+  };
+  /// Every frame since the start, in the order recorded.
+  [[nodiscard]] std::vector<BusRecord> bus_record() const;
+  /// Paced: the time the wire carried frames, s.
+  [[nodiscard]] double wire_busy_s();
+
+  struct Impl;
+
+ private:
+  std::unique_ptr<Impl> impl_;
 };
 
 }  // namespace contourd::sim::detail

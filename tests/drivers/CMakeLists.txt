@@ -111,3 +111,4 @@ contourd_add_test(test_can_drivers
   TIMEOUT 120
   LABELS drivers can)
 target_compile_definitions(test_can_drivers PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
+target_include_directories(test_can_drivers PRIVATE ${PROJECT_SOURCE_DIR}/sim/src)
