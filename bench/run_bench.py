@@ -535,6 +535,36 @@ def section_sim(args, build):
 
 
 # ------------------------------------------------------------------------------------------------
+# 8: CAN drivers over the emulated bus on wall time (the machine's throughput; the tests assert
+# the protocol on manual time, this is the one place its real-time rates are measured)
+
+
+def section_can(args, build):
+    exe = os.path.join(build, "tests", "test_can_drivers")
+    if not os.path.exists(exe):
+        raise RuntimeError(f"{exe} not built (scripts/bench builds test_can_drivers)")
+    filt = "CanDriversRealTime.DISABLED_PdoExchange*" if args.smoke else "CanDriversRealTime.DISABLED_*"
+    r = subprocess.run([exe, "--gtest_also_run_disabled_tests", f"--gtest_filter={filt}"], capture_output=True,
+                       text=True, timeout=300)
+    rows = []
+    for line in r.stdout.splitlines():
+        if not line.startswith("[ figures ] realtime "):
+            continue
+        kind, *pairs = line[len("[ figures ] realtime "):].split()
+        row = {"kind": kind}
+        for p in pairs:
+            k, _, v = p.partition("=")
+            try:
+                row[k] = float(v)
+            except ValueError:
+                row[k] = v
+        rows.append(row)
+    if r.returncode != 0 or not rows:
+        raise RuntimeError(f"test_can_drivers exited {r.returncode}: {r.stdout[-400:]} {r.stderr[-400:]}")
+    return rows
+
+
+# ------------------------------------------------------------------------------------------------
 # 6b: memory with 1000 stored contours
 
 
@@ -1171,6 +1201,18 @@ def build_report(R):
                      f"{'refused: ' + rf['replay_refused'] if rf['replay_refused'] else 'NOT refused'}.")
         L.append("")
 
+    can = R.get("can") or []
+    if can:
+        L.append("## 8. CAN drivers over the emulated bus, wall time")
+        L.append("")
+        L.append("`test_can_drivers --gtest_also_run_disabled_tests --gtest_filter='CanDriversRealTime.*'`: the "
+                 "arm (5 CiA 402 drives) and the ATI box over the emulator's Unix hub, on this machine's clock and "
+                 "load (the tests check the protocol on manual time; these are the rates it keeps up here).")
+        L.append("")
+        for x in can:
+            L.append("- " + ", ".join(f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}" for k, v in x.items()))
+        L.append("")
+
     if R.get("errors"):
         L.append("## Errors during the run")
         L.append("")
@@ -1249,6 +1291,7 @@ def main():
             if not args.smoke:
                 R["similar"] = section("7: locate, contact replay, compare",
                                        lambda: section_similar(args, build, work, parts))
+            R["can"] = section("8: CAN drivers, wall time", lambda: section_can(args, build))
     finally:
         R["load_end"] = loadavg()
         R["elapsed_s"] = time.monotonic() - t_start
