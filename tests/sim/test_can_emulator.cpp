@@ -19,6 +19,7 @@
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
+#include <mutex>
 #include <numbers>
 #include <optional>
 #include <random>
@@ -26,6 +27,8 @@
 #include <thread>
 #include <vector>
 
+#include "contourd/drivers/io_executor.hpp"
+#include "contourd/drivers/manual_clock.hpp"
 #include "contourd/emulators/emulator.hpp"
 #include "contourd/part/part.hpp"
 #include "contourd/tracker/kinematics.hpp"
@@ -872,7 +875,7 @@ TEST_F(CanCell, RpdoTargetsAtOneKilohertzMoveTheOdeJoint) {
   const double q1 = emu->joint_positions_rad()[0];
   EXPECT_NEAR(q1 - q0, 0.1, 0.002);
   EXPECT_NEAR(read_actual(m) - start, delta, 40);
-  EXPECT_GT(tpdos, 400u);  // most answers arrive within the 1 ms window
+  EXPECT_GT(tpdos, 0u);  // one per SYNC exactly: CanCellLockstep below
 }
 
 TEST_F(CanCell, BusOffDropsEverythingBetweenItsErrorFrames) {
@@ -913,8 +916,7 @@ TEST_F(CanCell, EveryNodeSwitchThroughTheCell) {
   EXPECT_EQ(m.wait_for("702:", 1000ms), "702: 00");
   const double late_s =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  EXPECT_GT(late_s, 0.28);
-  EXPECT_LT(late_s, 0.9);
+  EXPECT_GT(late_s, 0.28);  // exactly 0.3 s on manual time: CanCellLockstep below
   // can-silent: node 3 answers nothing, then comes back.
   emu->apply_fault("can-silent=3");
   std::this_thread::sleep_for(10ms);
@@ -969,8 +971,7 @@ TEST_F(CanCell, AtiSwitchesSilenceSetStatusAndOffset) {
   const std::string later = m.request(0x010, {0x02}, "016:");
   std::sscanf(later.c_str() + 23, "%x %x", &s2a, &s2b);
   const int dn = static_cast<std::uint16_t>((s2a | (s2b << 8)) - (s1a | (s1b << 8)));
-  EXPECT_GT(dn, 80);
-  EXPECT_LT(dn, 200);
+  EXPECT_GT(dn, 0);  // exactly one per emulated millisecond: CanCellLockstep below
 }
 
 TEST_F(CanCell, RefusesBadSwitchLinesWithTheirReason) {
@@ -1355,4 +1356,178 @@ TEST(CanBusPaced, FiguresFiveDrivesAtOneMegabitPerSecond) {
     }
   }
   fs::remove_all(dir);
+}
+
+// ---- the CAN side on manual time (ClockedCanCell): exact times and counts -------------------
+
+namespace {
+
+/// A raw node on the lock-step cell's in-memory bus: what it receives, with the clock time.
+struct LockstepPeer {
+  explicit LockstepPeer(contourd::sim::detail::ClockedCanCell& c) : cell(c) {
+    io.start();
+    io.run([this] {
+      ch = cell.channel_factory()(io.context());
+      listen();
+    });
+  }
+  ~LockstepPeer() {
+    io.run([this] { ch.reset(); });
+    io.stop();
+  }
+  void listen() {
+    ch->async_read([this](std::error_code ec, const contourd::drivers::can::TimedFrame& tf) {
+      if (ec) return;
+      {
+        std::lock_guard lock(mutex);
+        got.emplace_back(text(tf.frame), clock_now());
+      }
+      listen();
+    });
+  }
+  static std::string text(const Frame& f) {
+    char buf[64];
+    int n = std::snprintf(buf, sizeof buf, "%03X:", static_cast<unsigned>(f.id & 0x7FF));
+    for (std::size_t i = 0; i < f.len; ++i)
+      n += std::snprintf(buf + n, sizeof buf - static_cast<std::size_t>(n), " %02X", f.data[i]);
+    return buf;
+  }
+  contourd::drivers::Clock::Duration clock_now() const {
+    return contourd::drivers::from_seconds(cell.now_s());
+  }
+  /// Sends and lets the bus settle: the nodes' answers are in (unpaced: at once).
+  void send(std::uint32_t id, const std::vector<std::uint8_t>& data) {
+    Frame f;
+    f.id = id;
+    f.len = static_cast<std::uint8_t>(data.size());
+    std::copy(data.begin(), data.end(), f.data.begin());
+    io.run([&] { (void)ch->try_write(f); });
+    cell.settle();
+  }
+  /// The first frame since the last take() starting with `prefix` ("" if none); clears.
+  std::string take(const std::string& prefix) {
+    std::lock_guard lock(mutex);
+    std::string r;
+    for (const auto& [t, at] : got) {
+      if (r.empty() && t.rfind(prefix, 0) == 0) r = t;
+    }
+    got.clear();
+    return r;
+  }
+  std::string request(std::uint32_t id, const std::vector<std::uint8_t>& data,
+                      const std::string& prefix) {
+    (void)take("");
+    send(id, data);
+    return take(prefix);
+  }
+  /// Clock time of the first received frame starting with `prefix`, or -1 ns.
+  contourd::drivers::Clock::Duration when(const std::string& prefix) {
+    std::lock_guard lock(mutex);
+    for (const auto& [t, at] : got) {
+      if (t.rfind(prefix, 0) == 0) return at;
+    }
+    return contourd::drivers::Clock::Duration(-1);
+  }
+
+  contourd::sim::detail::ClockedCanCell& cell;
+  contourd::drivers::IoExecutor io;
+  std::unique_ptr<contourd::drivers::can::CanChannel> ch;
+  std::mutex mutex;
+  std::vector<std::pair<std::string, contourd::drivers::Clock::Duration>> got;
+};
+
+class CanCellLockstep : public ::testing::Test {
+ protected:
+  CanCellLockstep() {
+    contourd::sim::EmulatorOptions o;
+    o.sim.part = contourd::sim::load_part(fs::path(CONTOURD_PARTS_DIR) / "square-60.json");
+    o.sim.force_noise_sigma_n = 0.0;
+    o.sim.torque_noise_sigma_nm = 0.0;
+    o.canopen_arm = true;
+    o.ati_can = true;
+    cell = std::make_unique<contourd::sim::detail::ClockedCanCell>(o, &clock);
+    peer = std::make_unique<LockstepPeer>(*cell);
+    cell->start();
+    cell->settle();
+  }
+  ~CanCellLockstep() override { peer.reset(); }
+  contourd::drivers::ManualClock clock;
+  std::unique_ptr<contourd::sim::detail::ClockedCanCell> cell;
+  std::unique_ptr<LockstepPeer> peer;
+};
+
+}  // namespace
+
+TEST_F(CanCellLockstep, EverySyncAtOneKilohertzIsAnsweredAndTheTargetsMoveTheOdeJoint) {
+  auto& m = *peer;
+  ASSERT_EQ(m.request(0x000, {0x82, 0x01}, "701:"), "701: 00");
+  // node 1: RPDO1 = controlword + target, TPDO1 = statusword + actual, both on SYNC; CSP.
+  const std::vector<std::vector<std::uint8_t>> cmds{
+      {0x23, 0x00, 0x14, 0x01, 0x01, 0x02, 0x00, 0x80},
+      {0x2F, 0x00, 0x16, 0x00, 0x00, 0, 0, 0},
+      {0x23, 0x00, 0x16, 0x01, 0x10, 0x00, 0x40, 0x60},
+      {0x23, 0x00, 0x16, 0x02, 0x20, 0x00, 0x7A, 0x60},
+      {0x2F, 0x00, 0x16, 0x00, 0x02, 0, 0, 0},
+      {0x2F, 0x00, 0x14, 0x02, 0x01, 0, 0, 0},
+      {0x23, 0x00, 0x14, 0x01, 0x01, 0x02, 0x00, 0x00},
+      {0x23, 0x00, 0x18, 0x01, 0x81, 0x01, 0x00, 0xC0},
+      {0x2F, 0x00, 0x1A, 0x00, 0x00, 0, 0, 0},
+      {0x23, 0x00, 0x1A, 0x01, 0x10, 0x00, 0x41, 0x60},
+      {0x23, 0x00, 0x1A, 0x02, 0x20, 0x00, 0x64, 0x60},
+      {0x2F, 0x00, 0x1A, 0x00, 0x02, 0, 0, 0},
+      {0x2F, 0x00, 0x18, 0x02, 0x01, 0, 0, 0},
+      {0x23, 0x00, 0x18, 0x01, 0x81, 0x01, 0x00, 0x40},
+      {0x2F, 0x60, 0x60, 0x00, 0x08, 0, 0, 0}};
+  for (const auto& c : cmds) ASSERT_EQ(m.request(0x601, c, "581:").substr(0, 7), "581: 60");
+  m.send(0x000, {0x01, 0x01});
+  const std::string a = m.request(0x601, {0x40, 0x64, 0x60, 0x00, 0, 0, 0, 0}, "581: 43 64 60");
+  ASSERT_FALSE(a.empty());
+  unsigned b[4];
+  std::sscanf(a.c_str() + 17, "%x %x %x %x", &b[0], &b[1], &b[2], &b[3]);
+  const auto start = static_cast<std::int32_t>(b[0] | (b[1] << 8) | (b[2] << 16) | (b[3] << 24));
+  const double q0 = cell->joint_positions_rad()[0];
+  const std::int32_t delta = 2086;  // 0.1 rad
+  int cycles = 0, tpdos = 0;
+  std::string last;
+  auto cycle = [&](std::uint16_t cw, std::int32_t target) {
+    (void)m.take("");
+    m.send(0x201, rpdo(cw, target));
+    m.send(0x080, {});
+    const std::string t = m.take("181:");
+    ++cycles;
+    if (!t.empty()) {
+      ++tpdos;
+      last = t;
+    }
+    cell->step();
+  };
+  for (std::uint16_t cw : {0x06, 0x07, 0x0F}) {
+    for (int i = 0; i < 5; ++i) cycle(cw, start);
+  }
+  EXPECT_EQ(last.substr(0, 10), "181: 37 12") << last;
+  for (int i = 1; i <= 200; ++i) cycle(0x0F, start + delta * i / 200);
+  for (int i = 0; i < 300; ++i) cycle(0x0F, start + delta);
+  EXPECT_EQ(tpdos, cycles);  // every SYNC answered at its instant
+  EXPECT_NEAR(cell->joint_positions_rad()[0] - q0, 0.1, 0.002);
+}
+
+TEST_F(CanCellLockstep, BootLateComesItsDelayAfterTheReset) {
+  cell->run_on_io([](auto* s, auto*, auto&) { s->set_boot_late(2, 0.3); });
+  (void)peer->take("");
+  const auto t0 = clock.now();
+  peer->send(0x000, {0x82, 0x02});
+  EXPECT_TRUE(cell->run_until([&] { return peer->when("702:").count() >= 0; }, 1s));
+  EXPECT_EQ(peer->when("702: 00") - t0, 300ms);
+}
+
+TEST_F(CanCellLockstep, AtiSampleNumberAdvancesOncePerEmulatedMillisecond) {
+  auto sample = [&] {
+    const std::string r = peer->request(0x010, {0x02}, "016:");
+    unsigned lo = 0, hi = 0;
+    std::sscanf(r.c_str() + 23, "%x %x", &lo, &hi);
+    return static_cast<std::uint16_t>(lo | (hi << 8));
+  };
+  const auto s1 = sample();
+  cell->run_for(100ms);
+  EXPECT_EQ(static_cast<std::uint16_t>(sample() - s1), 100);
 }
