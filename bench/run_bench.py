@@ -561,6 +561,14 @@ def section_can(args, build):
         rows.append(row)
     if r.returncode != 0 or not rows:
         raise RuntimeError(f"test_can_drivers exited {r.returncode}: {r.stdout[-400:]} {r.stderr[-400:]}")
+    if not args.smoke:
+        emu = os.path.join(build, "tests", "test_can_emulator")
+        r = subprocess.run([emu, "--gtest_also_run_disabled_tests", "--gtest_filter=*DISABLED_Figures*"],
+                           capture_output=True, text=True, timeout=300)
+        if r.returncode != 0:
+            raise RuntimeError(f"test_can_emulator exited {r.returncode}: {r.stdout[-400:]}")
+        rows += [{"kind": "emulator", "line": line.split("]", 1)[1].strip()}
+                 for line in r.stdout.splitlines() if line.startswith("[ figures  ]")]
     return rows
 
 
@@ -1210,7 +1218,10 @@ def build_report(R):
                  "load (the tests check the protocol on manual time; these are the rates it keeps up here).")
         L.append("")
         for x in can:
-            L.append("- " + ", ".join(f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}" for k, v in x.items()))
+            if x["kind"] == "emulator":
+                L.append(f"- emulator: {x['line']}")
+            else:
+                L.append("- " + ", ".join(f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}" for k, v in x.items()))
         L.append("")
 
     if R.get("errors"):

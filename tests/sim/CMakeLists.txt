@@ -65,6 +65,7 @@ contourd_add_test(test_emulators
 target_compile_definitions(test_emulators PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts"
   CONTOUR_SIM_PATH="$<TARGET_FILE:contour-sim>")
 add_dependencies(test_emulators contour-sim)
+target_include_directories(test_emulators PRIVATE ${PROJECT_SOURCE_DIR}/sim/src)
 
 # The fault-switch language on its own (sim/src/fault_switches.hpp is private to sim/).
 contourd_add_test(test_fault_switches

@@ -1099,7 +1099,8 @@ void configure_node(Peer& m, std::uint8_t n) {
 
 }  // namespace
 
-TEST_F(CanCell, FiguresPdoRoundTripAndServingCostWithFiveDrivesAtOneKilohertz) {
+// Wall-time throughput of this machine: run and reported by scripts/bench (ctest skips it).
+TEST_F(CanCell, DISABLED_FiguresPdoRoundTripAndServingCostWithFiveDrivesAtOneKilohertz) {
   Peer m(bus());
   std::this_thread::sleep_for(20ms);
   for (std::uint8_t n = 1; n <= 5; ++n) configure_node(m, n);
@@ -1144,8 +1145,6 @@ TEST_F(CanCell, FiguresPdoRoundTripAndServingCostWithFiveDrivesAtOneKilohertz) {
       "(%.1f %% of a core; %.1f us with no traffic)\n",
       cycles, wall_s, rtt_us[rtt_us.size() / 2], rtt_us[rtt_us.size() * 99 / 100], rtt_us.back(),
       tpdos, 5 * cycles, cpu_per_ms_us, cpu_per_ms_us / 10.0, idle_us);
-  EXPECT_GT(tpdos, static_cast<std::size_t>(4 * cycles));
-  EXPECT_LT(rtt_us[rtt_us.size() / 2], 5000.0);
 }
 
 TEST_F(CanCell, FiguresHubForwardsFramesBetweenTwoPeers) {
@@ -1245,7 +1244,6 @@ TEST_F(CanopenDrives, FiguresServerCostOfOneCycleWithFiveDrives) {
       "[ figures  ] CAN server: %.2f us per 1 ms cycle (5 RPDOs, SYNC, 5 TPDOs, tick, step)\n", us);
   EXPECT_EQ(tpdos, static_cast<std::size_t>(5 * cycles));
   EXPECT_EQ(server.drive_state(5), State::kOperationEnabled);
-  EXPECT_LT(us, 500.0);
 }
 
 TEST(CanBusPaced, FramesTakeTheirBitTimeAndTheLowestIdentifierWins) {
@@ -1282,23 +1280,23 @@ TEST(CanBusPaced, FramesTakeTheirBitTimeAndTheLowestIdentifierWins) {
     // ready at the same time go lowest identifier first too).
     EXPECT_EQ(order, (std::vector<std::uint32_t>{0x700, 0x100, 0x300}));
     ASSERT_EQ(at_ms.size(), 3u);
-    EXPECT_GT(at_ms[0], 26.0);
+    EXPECT_GT(at_ms[0], 26.0);  // exact times on manual time: CanBusPacedLockstep below
     EXPECT_GT(at_ms[2], 80.0);
-    EXPECT_LT(at_ms[2], 300.0);
     // ATI request (1 byte: 65 bits) and two 8-byte replies: 67 ms until reply 2.
     const auto t1 = std::chrono::steady_clock::now();
     EXPECT_EQ(a.request(0x010, {0x02}, "016:").substr(0, 4), "016:");
     const double ati_ms =
         std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t1).count();
     EXPECT_GT(ati_ms, 66.0);
-    EXPECT_LT(ati_ms, 300.0);
     std::this_thread::sleep_for(20ms);
     EXPECT_NEAR(emu.stats().can_bus_busy_s, 5 * 0.013 + 3 * 0.027 + 0.013 + 2 * 0.027, 1e-6);
   }
   fs::remove_all(dir);
 }
 
-TEST(CanBusPaced, FiguresFiveDrivesAtOneMegabitPerSecond) {
+// Wall-time throughput of this machine: run and reported by scripts/bench (ctest skips it). The
+// wire's exact times are CanBusPacedLockstep's and test_can_drivers' OneMegabitBus test.
+TEST(CanBusPaced, DISABLED_FiguresFiveDrivesAtOneMegabitPerSecond) {
   std::string tmp = (fs::temp_directory_path() / "contourd-can-XXXXXX").string();
   ASSERT_TRUE(::mkdtemp(tmp.data()));
   const fs::path dir = tmp;
@@ -1343,16 +1341,6 @@ TEST(CanBusPaced, FiguresFiveDrivesAtOneMegabitPerSecond) {
           "TPDOs "
           "in time; the bus carried %.0f us per period of %.0f us (over %.2f s)\n",
           rate_hz, complete, cycles, busy_s * 1e6 / cycles, 1e6 / rate_hz, wall_s);
-      if (rate_hz <= 500.0) {
-        EXPECT_GT(complete, cycles / 2);  // 197-199 of 200 in Release on an idle machine
-        EXPECT_NEAR(busy_s * 1e6 / cycles, 1205.0,
-                    15.0);  // 5 x 115 x 2 + 55 bits (drivers/src/README.md)
-      }
-      if (rate_hz >= 1000.0) {
-        // 1205 bits per cycle do not fit 1 ms: the bus saturates; the TPDOs (0x181..) win the
-        // arbitration over the RPDOs (0x201..), which back up.
-        EXPECT_LT(complete, cycles * 3 / 4);
-      }
     }
   }
   fs::remove_all(dir);
@@ -1438,8 +1426,9 @@ struct LockstepPeer {
 
 class CanCellLockstep : public ::testing::Test {
  protected:
-  CanCellLockstep() {
+  explicit CanCellLockstep(std::uint32_t bitrate = 0) {
     contourd::sim::EmulatorOptions o;
+    o.can_bitrate = bitrate;
     o.sim.part = contourd::sim::load_part(fs::path(CONTOURD_PARTS_DIR) / "square-60.json");
     o.sim.force_noise_sigma_n = 0.0;
     o.sim.torque_noise_sigma_nm = 0.0;
@@ -1530,4 +1519,38 @@ TEST_F(CanCellLockstep, AtiSampleNumberAdvancesOncePerEmulatedMillisecond) {
   const auto s1 = sample();
   cell->run_for(100ms);
   EXPECT_EQ(static_cast<std::uint16_t>(sample() - s1), 100);
+}
+
+/// Paced at 5 kbit/s on manual time (200 us per bit): the wire's times are exact. A 1-byte
+/// frame is 65 bits (13 ms), an 8-byte one 135 bits (27 ms).
+class CanBusPacedLockstep : public CanCellLockstep {
+ protected:
+  CanBusPacedLockstep() : CanCellLockstep(5000) {}
+};
+
+TEST_F(CanBusPacedLockstep, FramesTakeTheirBitTimeAndTheLowestIdentifierWins) {
+  // The five power-up boot-ups go out one after the other, 13 ms each.
+  cell->run_for(100ms);
+  std::vector<contourd::drivers::Clock::Duration> boots;
+  for (const auto& r : cell->bus_record()) {
+    if (r.from_node) boots.push_back(r.t);
+  }
+  ASSERT_EQ(boots.size(), 5u);
+  for (std::size_t i = 0; i < boots.size(); ++i) EXPECT_EQ(boots[i], (i + 1) * 13ms) << i;
+  EXPECT_DOUBLE_EQ(cell->wire_busy_s(), 5 * 0.013);
+  // A peer's 8-byte frame goes on the idle wire at once (27 ms); 10 ms later an SDO upload to
+  // node 1 (0x601) and the box's request (0x010) are both ready: 0x010 wins when the wire is
+  // free (27 -> 40 ms); its replies, ready at 40 ms, win over the waiting 0x601 (40 -> 67 ->
+  // 94 ms); then 0x601 (94 -> 121 ms) and the node's answer (121 -> 148 ms).
+  (void)peer->take("");
+  const auto t0 = clock.now();
+  peer->send(0x700, {1, 2, 3, 4, 5, 6, 7, 8});
+  cell->run_for(10ms);
+  peer->send(0x601, {0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0});
+  peer->send(0x010, {0x02});
+  cell->run_for(200ms);
+  EXPECT_EQ(peer->when("015:") - t0, 67ms);
+  EXPECT_EQ(peer->when("016:") - t0, 94ms);
+  EXPECT_EQ(peer->when("581: 43 00 10 00") - t0, 148ms);
+  EXPECT_DOUBLE_EQ(cell->wire_busy_s(), 5 * 0.013 + 0.027 + 0.013 + 0.027 + 3 * 0.027);
 }

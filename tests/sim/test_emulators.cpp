@@ -24,6 +24,7 @@
 #include "contourd/drivers/ft300/stream.hpp"
 #include "contourd/emulators/emulator.hpp"
 #include "contourd/part/part.hpp"
+#include "emulate_devices.hpp"
 
 namespace fs = std::filesystem;
 namespace dxl = contourd::drivers::dynamixel;
@@ -181,6 +182,34 @@ TEST_F(Emulators, DynamixelAnswersTheEManualExamples) {
   EXPECT_EQ(emu->stats().reboots, 1u);
 }
 
+// The stream's pacing on emulated time: the server alone, ticked every millisecond as the
+// cell's loop does, sends one frame per 10 ms period.
+TEST(Ft300Server, StreamsOneFramePerPeriodAtOneHundredHertzOnEmulatedTime) {
+  contourd::sim::detail::Ft300Server server(true, 100.0);
+  std::vector<std::uint8_t> out;
+  contourd::drivers::ft300::StreamParser parser;
+  std::vector<int> at_ms;
+  for (int ms = 0; ms < 500; ++ms) {
+    out.clear();
+    server.tick(ms * 0.001, out);
+    std::span<const std::uint8_t> in(out);
+    while (!in.empty()) {
+      in = in.subspan(parser.feed(in));
+      contourd::drivers::ft300::StreamFrame f;
+      while (parser.next(f)) at_ms.push_back(ms);
+    }
+  }
+  // The next frame's time adds 0.01 s in floating point, so a frame due on a tick can go out
+  // on the next one: each frame within a tick of its period, none lost or doubled.
+  ASSERT_EQ(at_ms.size(), 50u);
+  for (std::size_t i = 0; i < at_ms.size(); ++i) {
+    EXPECT_GE(at_ms[i], 10 * static_cast<int>(i));
+    EXPECT_LE(at_ms[i], 10 * static_cast<int>(i) + 1);
+  }
+  EXPECT_EQ(server.frames, 50u);
+  EXPECT_EQ(parser.crc_errors(), 0u);
+}
+
 TEST_F(Emulators, Ft300AnswersTheManualsFramesAndStreamsAtOneHundredHertz) {
   namespace mb = contourd::drivers::modbus;
   Port port((dir / "ft300").string());
@@ -211,7 +240,9 @@ TEST_F(Emulators, Ft300AnswersTheManualsFramesAndStreamsAtOneHundredHertz) {
     contourd::drivers::ft300::StreamFrame f;
     while (parser.next(f)) ++frames;
   }
-  EXPECT_NEAR(static_cast<double>(frames), 50.0, 8.0);
+  // Frames flow, whole and with good CRCs; their rate over the pty is wall time (the server's
+  // pacing, exactly 100 Hz, is Ft300Server.StreamsOneFramePerPeriod... above).
+  EXPECT_GT(frames, 0u);
   EXPECT_EQ(parser.crc_errors(), 0u);
 
   // 50 x 0xFF stops it.
