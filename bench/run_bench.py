@@ -541,6 +541,8 @@ def section_sim(args, build):
 
 def section_can(args, build):
     exe = os.path.join(build, "tests", "test_can_drivers")
+    if args.smoke and not os.path.exists(exe):
+        return None  # the smoke ctest may run in a build without the test binaries
     if not os.path.exists(exe):
         raise RuntimeError(f"{exe} not built (scripts/bench builds test_can_drivers)")
     filt = "CanDriversRealTime.DISABLED_PdoExchange*" if args.smoke else "CanDriversRealTime.DISABLED_*"
