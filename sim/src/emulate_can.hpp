@@ -297,8 +297,8 @@ class ClockedCanCell {
   bool run_until(const std::function<bool()>& done, Duration limit);
   /// Waits until every frame sent has been taken in by every node on the bus and nothing more is
   /// sent in reply (each I/O context ran everything posted to it, twice over, without a frame
-  /// moving).
-  void settle();
+  /// moving). Returns whether a frame moved meanwhile.
+  bool settle();
 
   /// Runs `f` on the cell's I/O thread and waits (the fault switches and servers' counters).
   void run_on_io(const std::function<void(CanopenServer*, AtiServer*, std::vector<Frame>&)>& f);

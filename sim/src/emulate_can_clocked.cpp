@@ -443,8 +443,9 @@ void ClockedCanCell::start() {
   });
 }
 
-void ClockedCanCell::settle() {
+bool ClockedCanCell::settle() {
   Impl& d = *impl_;
+  bool moved_any = false;
   for (int quiet = 0; quiet < 2;) {
     const auto moved = [&d] { return d.bus.delivered() + d.reads.load(); };
     const std::uint64_t before = moved();
@@ -455,8 +456,11 @@ void ClockedCanCell::settle() {
       for (const auto& [key, io] : d.driver_ios) ios.push_back(io);
     }
     for (auto* io : ios) (void)barrier(*io);
-    quiet = moved() == before ? quiet + 1 : 0;
+    const bool still = moved() == before;
+    moved_any = moved_any || !still;
+    quiet = still ? quiet + 1 : 0;
   }
+  return moved_any;
 }
 
 void ClockedCanCell::step() {

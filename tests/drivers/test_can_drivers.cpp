@@ -123,10 +123,12 @@ struct LockstepCell {
     });
     while (tid.load() == 0) std::this_thread::yield();
     const auto end = clock.now() + 10s;
-    while (result.wait_for(0s) != std::future_status::ready && clock.now() < end) {
+    const auto done = [&] { return result.wait_for(0s) == std::future_status::ready; };
+    while (!done() && clock.now() < end) {
+      // Asleep, then asleep again after everything posted to the bus's I/O threads has run
+      // without a frame moving: the call waits for the clock, not for work it handed over.
       cell->settle();
-      if (sleeping(tid) && (cell->settle(), sleeping(tid)) &&
-          result.wait_for(0s) != std::future_status::ready) {
+      if (sleeping(tid) && !cell->settle() && sleeping(tid) && !cell->settle() && !done()) {
         cell->step();
       } else {
         std::this_thread::sleep_for(50us);
@@ -417,9 +419,7 @@ TEST(CanDrivers, LateBootUpWithinTheTimeoutOnlySlowsTheBoot) {
   LockstepArm a(cell, log);
   ASSERT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
   // Node 4 boots 0.4 s after the reset (on the world step at that instant), the others at once.
-  // The boot is timed on configure()'s thread, which runs beside the clock's steps: its stamps
-  // are those of the step it ran in, so the figure is exact to one step.
-  EXPECT_NEAR(a.arm.stats().boot_time_s, 0.4, to_seconds(kStep));
+  EXPECT_NEAR(a.arm.stats().boot_time_s, 0.4, 1e-9);
 }
 
 TEST(CanDrivers, BootUpLaterThanTheRetriesIsReported) {
