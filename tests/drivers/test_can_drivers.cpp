@@ -419,7 +419,10 @@ TEST(CanDrivers, LateBootUpWithinTheTimeoutOnlySlowsTheBoot) {
   LockstepArm a(cell, log);
   ASSERT_EQ(a.arm.state(), DeviceState::kActive) << a.arm.last_error();
   // Node 4 boots 0.4 s after the reset (on the world step at that instant), the others at once.
-  EXPECT_NEAR(a.arm.stats().boot_time_s, 0.4, 1e-9);
+  // configure() stamps the boot on its own thread; the clock moves only while that thread
+  // sleeps, but a wake-up it has not yet acted on can still see one step go by (rare: 1 run
+  // in 6 shows it in the boot figure of FiveNodesBoot...), so the figure is exact to one step.
+  EXPECT_NEAR(a.arm.stats().boot_time_s, 0.4, to_seconds(kStep) + 1e-9);
 }
 
 TEST(CanDrivers, BootUpLaterThanTheRetriesIsReported) {
