@@ -26,13 +26,29 @@ using tracker::ContourPoint;
 struct MoveCase {
   std::string part;
   double dx_m, dy_m, dtheta_rad;
+  /// The replay's pose off the truth as a located pose is: this far (m) across the part's
+  /// centroid and this much (rad) turned about it; 0: the exact pose.
+  double pose_error_m = 0.0, pose_error_rad = 0.0;
 };
 
 std::string case_name(const ::testing::TestParamInfo<MoveCase>& info) {
   std::string n = info.param.part;
   for (char& c : n)
     if (c == '-') c = '_';
+  if (info.param.pose_error_m != 0.0 || info.param.pose_error_rad != 0.0) n += "_located";
   return n;
+}
+
+/// `pose` turned by `error_rad` about `about_m` (a point of the moved part) and shifted by
+/// `error_m` diagonally: what a location off the truth by that much gives.
+fit::Pose2 perturbed(fit::Pose2 pose, Vec2 about_m, double error_m, double error_rad) {
+  const Vec2 t{pose.x_m, pose.y_m};
+  const Vec2 t2 = about_m + (t - about_m).rotated(error_rad);
+  const double d_m = error_m / std::sqrt(2.0);
+  pose.theta_rad += error_rad;
+  pose.x_m = t2.x + d_m;
+  pose.y_m = t2.y - d_m;
+  return pose;
 }
 
 /// The rigid pose carrying outline `a` onto `b` (same vertices, moved), from two vertices.
@@ -56,6 +72,8 @@ std::vector<ContourPoint> moved(const std::vector<ContourPoint>& pts, const fit:
   }
   return out;
 }
+
+constexpr double kPoseErrorRad = 0.1 * 3.14159265358979 / 180.0;
 
 class SimContactReplay : public ::testing::TestWithParam<MoveCase> {};
 
@@ -82,7 +100,8 @@ TEST_P(SimContactReplay, OnTheMovedPartIsTwiceAsFastAsTheTraceInTheBandAndOnTheO
   sim->move_part_about_origin(mc.dx_m, mc.dy_m, mc.dtheta_rad);
   sim->advance(0.001);
   const Part truth = sim->true_part();
-  const fit::Pose2 pose = pose_between(before, truth.outline_m);
+  const fit::Pose2 pose = perturbed(pose_between(before, truth.outline_m),
+                                    centroid(truth.outline_m), mc.pose_error_m, mc.pose_error_rad);
 
   tracker::ReplayOptions ro;
   ro.mode = tracker::ReplayMode::kContact;
@@ -130,11 +149,15 @@ TEST_P(SimContactReplay, OnTheMovedPartIsTwiceAsFastAsTheTraceInTheBandAndOnTheO
   EXPECT_GT(share, 0.95);
 }
 
-INSTANTIATE_TEST_SUITE_P(SampleParts, SimContactReplay,
-                         ::testing::Values(MoveCase{"square-60", 0.012, -0.008, 0.14},
-                                           MoveCase{"disc-40", -0.020, 0.015, -0.30},
-                                           MoveCase{"l-bracket", 0.006, 0.010, 0.26}),
-                         case_name);
+INSTANTIATE_TEST_SUITE_P(
+    SampleParts, SimContactReplay,
+    ::testing::Values(MoveCase{"square-60", 0.012, -0.008, 0.14},
+                      MoveCase{"disc-40", -0.020, 0.015, -0.30},
+                      MoveCase{"l-bracket", 0.006, 0.010, 0.26},
+                      MoveCase{"square-60", 0.012, -0.008, 0.14, 1e-4, kPoseErrorRad},
+                      MoveCase{"disc-40", -0.020, 0.015, -0.30, 1e-4, -kPoseErrorRad},
+                      MoveCase{"l-bracket", 0.006, 0.010, 0.26, 1e-4, kPoseErrorRad}),
+    case_name);
 
 }  // namespace
 }  // namespace contourd::sim

@@ -6,8 +6,11 @@
 namespace contourd::tracker::detail {
 
 double contact_speed_share(double e_n, const ContactOptions& c) noexcept {
+  const double x0 = std::clamp(c.full_speed_share_of_band, 0.0, 0.95);
   const double x = std::min(1.0, std::fabs(e_n) / c.band_half_width_n);
-  return std::clamp(1.0 - x * x, c.min_speed_share, 1.0);
+  if (x <= x0) return 1.0;
+  const double y = (x - x0) / (1.0 - x0);
+  return std::clamp(1.0 - y * y, c.min_speed_share, 1.0);
 }
 
 void ContactReplay::begin(const ReplayPlan* plan) noexcept {
@@ -92,13 +95,18 @@ bool ContactReplay::run() noexcept {
 
   if (s.step == Step::kEnd) return true;
   if (s.step == Step::kApproach) {
-    // In along the planned normal at the approach speed until the contact threshold.
-    if (fresh && fm > o.f_contact_min_n) {
+    // In along the planned normal, fast until just before the expected surface, then at the
+    // approach speed, until the contact threshold holds on consecutive fresh samples.
+    if (fresh) s.contact_count = fm > o.f_contact_min_n ? s.contact_count + 1 : 0;
+    if (s.contact_count >= std::max(1, o.contact_samples)) {
       s.step = Step::kLoad;
       s.force_pi.reset();
       c.emit(TransitionCode::kContact, {fm, s.offset_m + o.approach_standoff_m});
     } else {
-      s.offset_m += o.approach_speed_m_s * dt_s;
+      const bool far = s.offset_m < -o.approach_slow_m && s.contact_count == 0;
+      s.offset_m +=
+          (far ? std::max(o.approach_fast_speed_m_s, o.approach_speed_m_s) : o.approach_speed_m_s) *
+          dt_s;
       if (s.offset_m > o.search_m) {
         c.emit(TransitionCode::kApproachFailed,
                {o.approach_standoff_m + o.search_m, fm, o.f_contact_min_n});
@@ -150,7 +158,8 @@ bool ContactReplay::run() noexcept {
           std::min(plan.v_m_s.size() - 1, static_cast<std::size_t>(s.tau_s / plan.period_s));
       const double v_plan = std::max(plan.v_m_s[k], 0.01);
       const double d_rate = o.max_accel_m_s2 / v_plan * dt_s;
-      s.rate = share < s.rate ? std::max(share, s.rate - d_rate) : std::min(share, s.rate + d_rate);
+      s.rate = share < s.rate ? std::max(share, s.rate - std::max(1.0, o.brake_factor) * d_rate)
+                              : std::min(share, s.rate + d_rate);
       s.tau_s += s.rate * dt_s;
     }
   }
@@ -161,7 +170,11 @@ bool ContactReplay::run() noexcept {
   c.contact.move_dir = n_in;
   if (s.step == Step::kFollow) {
     const bool steady = t_now_s - s.t_regained_s >= p.settle_time_s && !s.lost;
-    if (fresh && steady && fm > band_min_n && fm < band_max_n && !c.recorder.closed()) {
+    // Fresh samples only, in the record band: wider than the force band (most above), so a
+    // feature that pushes the force out of the band is recorded where it stands.
+    const double record_max_n = std::min(o.process_force_n + o.record_above_n, plan.f_abort_n);
+    const double record_min_n = 0.5 * (o.f_contact_min_n + band_min_n);
+    if (fresh && steady && fm > record_min_n && fm < record_max_n && !c.recorder.closed()) {
       const Vec2 centre = c.tip_meas_m.xy() + c.arm.compliance_xy(c.q_meas_rad) * (-f);
       if (!s.have_centre || (centre - s.last_centre_m).norm() >= p.step_m) {
         record(f);

@@ -25,6 +25,7 @@ struct ContactReplayState {
   double offset_m = 0.0;       ///< set-point beyond the planned tip centre along n_in
   double t_in_band_s = -1.0;   ///< loading: since when |F| is in the band (< 0: not)
   double t_below_s = -1.0;     ///< since when |F| < f_contact_min (< 0: it is not)
+  int contact_count = 0;       ///< approach: fresh samples in a row above f_contact_min
   bool lost = false;           ///< contact lost: crawl and search along the normal
   double lost_offset_m = 0.0;  ///< the offset when the contact was lost
   double t_regained_s = -1e9;

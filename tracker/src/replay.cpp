@@ -61,6 +61,18 @@ void validate(const std::vector<ContourPoint>& points, const ReplayOptions& o, d
     check_positive(c.max_accel_m_s2, "contact.max_accel_m_s2");
     check_positive(c.approach_standoff_m, "contact.approach_standoff_m");
     check_positive(c.approach_speed_m_s, "contact.approach_speed_m_s");
+    check_positive(c.approach_fast_speed_m_s, "contact.approach_fast_speed_m_s");
+    check_positive(c.record_above_n, "contact.record_above_n");
+    if (!(c.approach_slow_m >= 0.0 && c.approach_slow_m <= c.approach_standoff_m))
+      fail("contact.approach_slow_m must be in [0, approach_standoff_m], got " +
+           num(c.approach_slow_m));
+    if (c.contact_samples < 1 || c.contact_samples > 10)
+      fail("contact.contact_samples must be 1..10, got " + std::to_string(c.contact_samples));
+    if (!(c.brake_factor >= 1.0))
+      fail("contact.brake_factor must be at least 1, got " + num(c.brake_factor));
+    if (!(c.full_speed_share_of_band >= 0.0 && c.full_speed_share_of_band < 1.0))
+      fail("contact.full_speed_share_of_band must be in [0, 1), got " +
+           num(c.full_speed_share_of_band));
     check_positive(c.search_m, "contact.search_m");
     check_positive(c.point_spacing_m, "contact.point_spacing_m");
     check_positive(c.normal_speed_max_m_s, "contact.normal_speed_max_m_s");

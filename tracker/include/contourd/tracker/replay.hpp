@@ -40,10 +40,27 @@ struct ContactOptions {
   /// Contact stiffness along the normal for the force-limited term, N/m (0: from the arm's
   /// compliance at the start; set by plan_replay).
   double contact_stiffness_n_per_m = 0.0;
-  double approach_standoff_m = 0.004;  ///< descend this far outside the start point
-  double approach_speed_m_s = 0.010;   ///< then move in along the normal at this speed
-  double search_m = 0.004;             ///< travel beyond the expected surface before a miss
-  double point_spacing_m = 0.001;      ///< one recorded point per this much compensated path
+  /// Descend this far outside the start point. A located pose is good to about 0.1 mm, so the
+  /// gap only has to clear the descent; the search below covers a surface that is not there.
+  double approach_standoff_m = 0.002;
+  /// Move in along the normal at the fast speed until `approach_slow_m` before the expected
+  /// surface, then at the approach speed (contact is met at that speed, within the search).
+  double approach_fast_speed_m_s = 0.030;
+  double approach_slow_m = 0.0008;
+  double approach_speed_m_s = 0.010;
+  double search_m = 0.004;  ///< travel beyond the expected surface before a miss
+  /// Fresh force samples in a row above f_contact_min that make a contact (one alone can be the
+  /// arm still ringing from the descent).
+  int contact_samples = 2;
+  double point_spacing_m = 0.001;  ///< one recorded point per this much compensated path
+  /// Points are recorded while |F| is within [f_contact_min_n, process_force_n + this]: the
+  /// compensation (C F) holds above the band too, and a feature the plan does not know (a bump)
+  /// pushes the force out of the band for a moment; skipping those points would cut it off.
+  double record_above_n = 4.0;
+  /// Braking when the force error grows: the walk's rate may fall this many times faster than
+  /// the acceleration limit lets it rise (the tangential bend of a stop is along the surface,
+  /// not into it).
+  double brake_factor = 2.0;
   /// Force loop on the normal offset (the continuous trace's PI), m/s per N and m/s^2 per N.
   double force_gain_m_per_s_n = 0.003;
   double force_integral_gain_m_per_s2_n = 0.015;
@@ -51,6 +68,9 @@ struct ContactOptions {
   /// Lowest share of the planned speed when the force error is at the band edge (and while the
   /// contact is lost the walk crawls at this share while the loop searches along the normal).
   double min_speed_share = 0.05;
+  /// Force errors below this share of the band half-width keep the full planned speed (the
+  /// noise and the loop's ripple do not slow the walk); above it the share falls as 1 - x^2.
+  double full_speed_share_of_band = 0.4;
   Direction direction = Direction::kCw;  ///< walking direction (set by plan_replay)
 };
 
