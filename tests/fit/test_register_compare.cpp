@@ -259,5 +259,141 @@ TEST(Compare, TheSameOutlineHasNoFeatureAndABadToleranceIsRefused) {
   EXPECT_THROW((void)compare_outlines(reference, other, NAN), std::invalid_argument);
 }
 
+// A trace records no points while the contact force turns: the points of `pts` within `skip_m`
+// of a corner of the kW x kH rectangle (along either edge) left out, a chord across each corner.
+std::vector<Vec2> without_corners(const std::vector<Vec2>& pts, double skip_m, Vec2 c = kCentre,
+                                  double w = kW, double h = kH) {
+  std::vector<Vec2> out;
+  for (const Vec2 p : pts) {
+    const double dx = w / 2 - std::abs(p.x - c.x), dy = h / 2 - std::abs(p.y - c.y);
+    if (std::abs(dx) < skip_m && std::abs(dy) < skip_m) continue;
+    out.push_back(p);
+  }
+  return out;
+}
+
+double corner_distance(Vec2 p) {
+  const double dx = kW / 2 - std::abs(p.x - kCentre.x), dy = kH / 2 - std::abs(p.y - kCentre.y);
+  return std::max(std::abs(dx), std::abs(dy)) < 0.01 ? std::hypot(dx, dy) : INFINITY;
+}
+
+TEST(Compare, ChordsAcrossCornersDrawnDifferentlyAreNotMeasuredAndGiveNoFeature) {
+  // The reference skips 2 mm at each corner, the other 3 mm, sampled at other spacings and phases
+  // and moved: the two chords across a corner are up to 0.7 mm apart, but neither is surface.
+  const Pose2 truth{0.0071, 0.0042, -11.0 * kDeg};
+  const auto ref_pts = without_corners(rectangle(kCentre, kW, kH, 0.0005, 0.0), 0.002);
+  const auto measured =
+      moved(without_corners(rectangle(kCentre, kW, kH, 0.0004, 0.00013), 0.003), truth, 1e-5, 7);
+  const Comparison c = register_and_compare(ref_pts, measured, 1e-4);
+  for (const Feature& f : c.features) {
+    ADD_FAILURE() << "a feature at (" << f.peak_m.x << ", " << f.peak_m.y << ") " << f.height_m
+                  << " m";
+  }
+  EXPECT_LT(c.max_out_m, 5e-5);
+  EXPECT_LT(c.max_in_m, 5e-5);
+  EXPECT_LT(c.rms_m, 2e-5);
+  // Not measured: the reference's four chords (2 sqrt(2) mm each) and, on each side of each
+  // corner, the stretch from 2 mm to 3 mm where the other has only its chord.
+  // A chord joins points at least 2 mm (at most 2.5 mm) from the corner on either edge.
+  EXPECT_GT(c.unmeasured_length_m, 4 * std::sqrt(2.0) * 0.002 + 8 * 0.0005);
+  EXPECT_LT(c.unmeasured_length_m, 4 * std::sqrt(2.0) * 0.0025 + 8 * 0.0015);
+  for (const Deviation& d : c.deviations) {
+    if (corner_distance(d.p_m) > 0.0035) {
+      EXPECT_TRUE(d.measured) << d.p_m.x << ", " << d.p_m.y;
+    }
+  }
+}
+
+TEST(Compare, ABumpBesideACornerGapIsFoundWholeAndTheCornerIsNot) {
+  // The bump's foot 2 mm from the top-right corner; both outlines skip their corners.
+  const Vec2 corner{kCentre.x + kW / 2, kCentre.y + kH / 2};
+  const Vec2 peak{corner.x - 0.005, corner.y};
+  const auto near_bump = [&](Vec2 p) {
+    return std::abs(p.y - corner.y) < 1e-12 ? kBumpHeight * raised_cosine(p.x - peak.x, kBumpBase)
+                                            : 0.0;
+  };
+  const Pose2 truth{-0.0052, 0.0093, 6.0 * kDeg};
+  const auto ref_pts = without_corners(rectangle(kCentre, kW, kH, 0.0005, 0.0), 0.0015);
+  const auto measured =
+      moved(without_corners(rectangle(kCentre, kW, kH, 0.0003, 0.0001, near_bump), 0.001), truth,
+            1e-5, 9);
+  const Comparison c = register_and_compare(ref_pts, measured, 1e-4);
+  ASSERT_EQ(c.features.size(), 1u);
+  const Feature& f = c.features[0];
+  EXPECT_EQ(f.kind, Feature::Kind::kOut);
+  EXPECT_LT((f.peak_m - peak).norm(), 0.0005);
+  EXPECT_NEAR(f.height_m, kBumpHeight, 5e-5);
+  const double bump_len = kBumpBase / std::numbers::pi * std::acos(2.0 * 1e-4 / kBumpHeight - 1.0);
+  EXPECT_NEAR(f.length_m, bump_len, 3e-4);
+  // The reference's four chords only: the other is measured wherever the reference is.
+  EXPECT_GT(c.unmeasured_length_m, 4 * std::sqrt(2.0) * 0.0015);
+  EXPECT_LT(c.unmeasured_length_m, 4 * std::sqrt(2.0) * 0.002 + 1e-4);
+}
+
+// The bump with a narrow notch at its top down to within the tolerance: the other's sampling (or
+// a burr's shape) splits one defect into two stretches.
+double split_bump(Vec2 p) {
+  if (std::abs(p.y - kBump.y) > 1e-12) return 0.0;
+  const double notch = 0.00045 * raised_cosine(p.x - kBump.x, 0.0012);
+  return kBumpHeight * raised_cosine(p.x - kBump.x, kBumpBase) - notch;
+}
+
+TEST(Compare, TwoStretchesOfOneKindALittleApartAreOneFeature) {
+  const Outline reference(rectangle(kCentre, kW, kH, 0.0005, 0.0));
+  const Outline other(rectangle(kCentre, kW, kH, 0.0001, 0.00003, split_bump));
+  const Comparison c = compare_outlines(reference, other, 1e-4);
+  ASSERT_EQ(c.features.size(), 1u);
+  EXPECT_EQ(c.features[0].kind, Feature::Kind::kOut);
+  EXPECT_LT((c.features[0].peak_m - kBump).norm(), 0.002);
+  EXPECT_GT(c.features[0].height_m, 0.8 * kBumpHeight);
+  // From the outer foot on one side to the other's: the whole bump above the tolerance.
+  const double bump_len = kBumpBase / std::numbers::pi * std::acos(2.0 * 1e-4 / kBumpHeight - 1.0);
+  EXPECT_NEAR(c.features[0].length_m, bump_len, 6e-4);
+  // Without merging, the notch splits it.
+  CompareOptions o;
+  o.merge_gap_m = 0.0;
+  EXPECT_EQ(compare_outlines(reference, other, 1e-4, o).features.size(), 2u);
+}
+
+TEST(Compare, StretchesFartherApartThanTheMergeGapStayTwo) {
+  // Two bumps 8 mm apart on the top edge.
+  const auto two = [](Vec2 p) {
+    if (std::abs(p.y - kBump.y) > 1e-12) return 0.0;
+    return kBumpHeight * (raised_cosine(p.x - kBump.x + 0.004, kBumpBase) +
+                          raised_cosine(p.x - kBump.x - 0.004, kBumpBase));
+  };
+  const Outline reference(rectangle(kCentre, kW, kH, 0.0005, 0.0));
+  const Outline other(rectangle(kCentre, kW, kH, 0.0003, 0.0001, two));
+  EXPECT_EQ(compare_outlines(reference, other, 1e-4).features.size(), 2u);
+}
+
+TEST(Compare, AFeatureDoesNotRunAcrossAGap) {
+  // 0.3 mm larger all round, both with corner gaps: one stretch out per side, not one round.
+  const Outline reference(without_corners(rectangle(kCentre, kW, kH, 0.0005, 0.0), 0.002));
+  const Outline other(without_corners(rectangle(kCentre, kW + 0.0006, kH + 0.0006, 0.0004, 0.0),
+                                      0.002, kCentre, kW + 0.0006, kH + 0.0006));
+  const Comparison c = compare_outlines(reference, other, 1e-4);
+  ASSERT_EQ(c.features.size(), 4u);
+  for (const Feature& f : c.features) {
+    EXPECT_EQ(f.kind, Feature::Kind::kOut);
+    EXPECT_NEAR(f.height_m, 3e-4, 2e-5);
+    EXPECT_LT(f.length_m, kW);
+  }
+  EXPECT_NEAR(c.rms_m, 3e-4, 1e-5);
+}
+
+TEST(Compare, RefusesBadOptions) {
+  const Outline reference(rectangle(kCentre, kW, kH, 0.0005, 0.0));
+  CompareOptions o;
+  o.gap_ratio = 0.5;
+  EXPECT_THROW((void)compare_outlines(reference, reference, 1e-4, o), std::invalid_argument);
+  o = {};
+  o.merge_gap_m = -1.0;
+  EXPECT_THROW((void)compare_outlines(reference, reference, 1e-4, o), std::invalid_argument);
+  o = {};
+  o.gap_min_m = NAN;
+  EXPECT_THROW((void)compare_outlines(reference, reference, 1e-4, o), std::invalid_argument);
+}
+
 }  // namespace
 }  // namespace contourd::fit

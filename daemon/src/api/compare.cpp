@@ -136,6 +136,7 @@ void compare_contours(Store& store, const v1::CompareContours& m, v1::Response& 
     o->set_height_mm(f.height_m * 1e3);
   }
   for (const auto& d : c.deviations) {
+    if (!d.measured) continue;  // not compared there: no figure to report
     auto* o = out->add_deviations();
     o->set_s_mm(d.s_m * 1e3);
     o->set_x_mm(d.p_m.x * 1e3);
@@ -144,9 +145,9 @@ void compare_contours(Store& store, const v1::CompareContours& m, v1::Response& 
   }
   spdlog::info(
       "compare {} with {} ({}): RMS {:.3f} mm, out {:.3f} mm, in {:.3f} mm, {} features beyond "
-      "{:g} mm, {:.0f} ms",
+      "{:g} mm, {:.1f} mm not measured, {:.0f} ms",
       m.reference_id(), m.other_id(), method, c.rms_m * 1e3, c.max_out_m * 1e3, c.max_in_m * 1e3,
-      c.features.size(), tol_mm,
+      c.features.size(), tol_mm, c.unmeasured_length_m * 1e3,
       std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
 }
 

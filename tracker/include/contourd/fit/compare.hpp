@@ -1,7 +1,8 @@
 #pragma once
 /// @file
 /// The deviation of one outline from a reference along the reference's outward normal, and the
-/// stretches where it exceeds a tolerance (flash stands out, a chip stands in). Pure; allocates.
+/// stretches where it exceeds a tolerance (flash stands out, a chip stands in), only where both
+/// outlines were measured. Pure; allocates.
 
 #include <vector>
 
@@ -14,6 +15,9 @@ struct Deviation {
   double s_m;
   Vec2 p_m;
   double d_m;
+  /// false: not compared here (the reference's own normal or the other's crossing lies on a gap
+  /// between measured points); d_m is then 0 and the station counts in no figure.
+  bool measured = true;
 };
 
 struct Feature {
@@ -28,10 +32,25 @@ struct Comparison {
   std::vector<Deviation> deviations;              ///< one per reference point
   double rms_m = 0, max_out_m = 0, max_in_m = 0;  ///< max_in_m is positive (a depth)
   std::vector<Feature> features;                  ///< largest first
+  /// Reference length not compared: its own gaps and the stations marked not measured.
+  double unmeasured_length_m = 0.0;
+};
+
+struct CompareOptions {
+  /// An edge longer than this many times its outline's median edge is a gap (a chord the tracer
+  /// drew across a corner without points), not a measured stretch of surface.
+  double gap_ratio = 4.0;
+  /// ... and longer than this, so a coarsely sampled but uniform outline has no gaps.
+  double gap_min_m = 0.001;
+  /// Two stretches of the same kind closer than this (along the reference, measured in between)
+  /// are one feature: a defect the other outline's sampling split. About the tip radius.
+  double merge_gap_m = 0.002;
 };
 
 /// `other` already in the reference's frame.
-/// @throws std::invalid_argument for a tolerance that is not positive and finite.
-Comparison compare_outlines(const Outline& reference, const Outline& other, double tolerance_m);
+/// @throws std::invalid_argument for a tolerance that is not positive and finite, or options
+/// that are not (gap_ratio >= 1, gap_min_m >= 0, merge_gap_m >= 0).
+Comparison compare_outlines(const Outline& reference, const Outline& other, double tolerance_m,
+                            const CompareOptions& options = {});
 
 }  // namespace contourd::fit
