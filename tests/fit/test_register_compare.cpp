@@ -227,7 +227,10 @@ TEST(Compare, AnOutlineLargerAllRoundIsOneStretchOutOfTheWholeLength) {
   // 0.3 mm larger on every side, in the reference's frame already.
   const Outline reference(rectangle(kCentre, kW, kH, 0.0005, 0.0));
   const Outline other(rectangle(kCentre, kW + 0.0006, kH + 0.0006, 0.0004, 0.0));
-  const Comparison c = compare_outlines(reference, other, 1e-4);
+  // Polygons whose vertices are the true corners: a sharp turn is surface, not a tracer's chord.
+  CompareOptions polygon;
+  polygon.corner_turn_rad = std::numbers::pi;
+  const Comparison c = compare_outlines(reference, other, 1e-4, polygon);
   ASSERT_EQ(c.features.size(), 1u);
   EXPECT_EQ(c.features[0].kind, Feature::Kind::kOut);
   EXPECT_NEAR(c.features[0].length_m, reference.perimeter_m(), 1e-9);
@@ -246,7 +249,9 @@ TEST(Compare, AnOutlineLargerAllRoundIsOneStretchOutOfTheWholeLength) {
 TEST(Compare, TheSameOutlineHasNoFeatureAndABadToleranceIsRefused) {
   const Outline reference(rectangle(kCentre, kW, kH, 0.0005, 0.0));
   const Outline other(rectangle(kCentre, kW, kH, 0.0003, 0.0001));
-  const Comparison c = compare_outlines(reference, other, 1e-4);
+  CompareOptions polygon;
+  polygon.corner_turn_rad = std::numbers::pi;
+  const Comparison c = compare_outlines(reference, other, 1e-4, polygon);
   EXPECT_TRUE(c.features.empty());
   // Only where the other's samples cut the corners does it differ.
   EXPECT_LT(c.rms_m, 1e-5);
@@ -292,13 +297,13 @@ TEST(Compare, ChordsAcrossCornersDrawnDifferentlyAreNotMeasuredAndGiveNoFeature)
   EXPECT_LT(c.max_out_m, 5e-5);
   EXPECT_LT(c.max_in_m, 5e-5);
   EXPECT_LT(c.rms_m, 2e-5);
-  // Not measured: the reference's four chords (2 sqrt(2) mm each) and, on each side of each
-  // corner, the stretch from 2 mm to 3 mm where the other has only its chord.
-  // A chord joins points at least 2 mm (at most 2.5 mm) from the corner on either edge.
-  EXPECT_GT(c.unmeasured_length_m, 4 * std::sqrt(2.0) * 0.002 + 8 * 0.0005);
-  EXPECT_LT(c.unmeasured_length_m, 4 * std::sqrt(2.0) * 0.0025 + 8 * 0.0015);
+  // Not measured: the reference's four chords (2 sqrt(2) mm each, a chord joins points 2 to
+  // 2.5 mm from the corner), the edges ending where a chord turns off and, on each side of each
+  // corner, the stretch from 2 mm to 3 mm where the other has only its chord and the edge before.
+  EXPECT_GT(c.unmeasured_length_m, 4 * std::sqrt(2.0) * 0.002 + 8 * 0.001);
+  EXPECT_LT(c.unmeasured_length_m, 4 * std::sqrt(2.0) * 0.0025 + 8 * 0.0025);
   for (const Deviation& d : c.deviations) {
-    if (corner_distance(d.p_m) > 0.0035) {
+    if (corner_distance(d.p_m) > 0.0045) {
       EXPECT_TRUE(d.measured) << d.p_m.x << ", " << d.p_m.y;
     }
   }
@@ -325,16 +330,17 @@ TEST(Compare, ABumpBesideACornerGapIsFoundWholeAndTheCornerIsNot) {
   EXPECT_NEAR(f.height_m, kBumpHeight, 5e-5);
   const double bump_len = kBumpBase / std::numbers::pi * std::acos(2.0 * 1e-4 / kBumpHeight - 1.0);
   EXPECT_NEAR(f.length_m, bump_len, 3e-4);
-  // The reference's four chords only: the other is measured wherever the reference is.
-  EXPECT_GT(c.unmeasured_length_m, 4 * std::sqrt(2.0) * 0.0015);
-  EXPECT_LT(c.unmeasured_length_m, 4 * std::sqrt(2.0) * 0.002 + 1e-4);
+  // The reference's four chords and the edges either side of them (where the chord turns off):
+  // the other is measured wherever the reference is.
+  EXPECT_GT(c.unmeasured_length_m, 4 * std::sqrt(2.0) * 0.0015 + 8 * 0.0005);
+  EXPECT_LT(c.unmeasured_length_m, 4 * std::sqrt(2.0) * 0.002 + 8 * 0.0005 + 1e-4);
 }
 
 // The bump with a narrow notch at its top down to within the tolerance: the other's sampling (or
 // a burr's shape) splits one defect into two stretches.
 double split_bump(Vec2 p) {
   if (std::abs(p.y - kBump.y) > 1e-12) return 0.0;
-  const double notch = 0.00045 * raised_cosine(p.x - kBump.x, 0.0012);
+  const double notch = 0.00045 * raised_cosine(p.x - kBump.x, 0.002);
   return kBumpHeight * raised_cosine(p.x - kBump.x, kBumpBase) - notch;
 }
 
@@ -345,7 +351,7 @@ TEST(Compare, TwoStretchesOfOneKindALittleApartAreOneFeature) {
   ASSERT_EQ(c.features.size(), 1u);
   EXPECT_EQ(c.features[0].kind, Feature::Kind::kOut);
   EXPECT_LT((c.features[0].peak_m - kBump).norm(), 0.002);
-  EXPECT_GT(c.features[0].height_m, 0.8 * kBumpHeight);
+  EXPECT_GT(c.features[0].height_m, 0.7 * kBumpHeight);
   // From the outer foot on one side to the other's: the whole bump above the tolerance.
   const double bump_len = kBumpBase / std::numbers::pi * std::acos(2.0 * 1e-4 / kBumpHeight - 1.0);
   EXPECT_NEAR(c.features[0].length_m, bump_len, 6e-4);

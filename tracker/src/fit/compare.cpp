@@ -15,9 +15,11 @@ namespace {
 // (no crossing), the signed closest distance stands in.
 constexpr double kReachMin_m = 0.010;
 
-// The edges of `o` that are gaps: longer than ratio x the median edge (and than gap_min_m). A
-// tracer records no points while the contact force turns, so a corner is a chord between two
-// measured points a few mm apart; that chord is not surface.
+// The edges of `o` that are not measured surface. A tracer records no points while the contact
+// force turns, so a traced corner is a chord between two measured points: a gap (longer than
+// ratio x the median edge and than gap_min_m), or an edge ending at a point where the outline
+// turns by more than corner_turn_rad (the surface between its ends is not known to within the
+// chord's sagitta).
 std::vector<char> gap_edges(const Outline& o, const CompareOptions& opt) {
   const auto& q = o.points();
   const std::size_t m = q.size();
@@ -27,8 +29,12 @@ std::vector<char> gap_edges(const Outline& o, const CompareOptions& opt) {
   std::nth_element(sorted.begin(), sorted.begin() + static_cast<std::ptrdiff_t>(m / 2),
                    sorted.end());
   const double limit_m = std::max(opt.gap_ratio * sorted[m / 2], opt.gap_min_m);
+  std::vector<char> sharp(m);
+  for (std::size_t i = 0; i < m; ++i) sharp[i] = std::abs(o.turn_rad(i)) > opt.corner_turn_rad;
   std::vector<char> gap(m);
-  for (std::size_t i = 0; i < m; ++i) gap[i] = len[i] > limit_m ? 1 : 0;
+  for (std::size_t i = 0; i < m; ++i) {
+    gap[i] = len[i] > limit_m || sharp[i] || sharp[(i + 1) % m] ? 1 : 0;
+  }
   return gap;
 }
 
@@ -75,14 +81,16 @@ Comparison compare_outlines(const Outline& reference, const Outline& other, doub
     throw std::invalid_argument("compare_outlines: the tolerance must be positive, got " +
                                 std::to_string(tolerance_m) + " m");
   }
-  if (!(options.gap_ratio >= 1.0) || !(options.gap_min_m >= 0.0) || !(options.merge_gap_m >= 0.0) ||
-      !std::isfinite(options.gap_ratio) || !std::isfinite(options.gap_min_m) ||
-      !std::isfinite(options.merge_gap_m)) {
+  if (!(options.gap_ratio >= 1.0) || !(options.gap_min_m >= 0.0) ||
+      !(options.corner_turn_rad > 0.0) || !std::isfinite(options.corner_turn_rad) ||
+      !(options.merge_gap_m >= 0.0) || !std::isfinite(options.gap_ratio) ||
+      !std::isfinite(options.gap_min_m) || !std::isfinite(options.merge_gap_m)) {
     throw std::invalid_argument(
-        "compare_outlines: options need gap_ratio >= 1, gap_min_m >= 0 and merge_gap_m >= 0 "
-        "(all finite), got " +
+        "compare_outlines: options need gap_ratio >= 1, gap_min_m >= 0, merge_gap_m >= 0 and "
+        "corner_turn_rad > 0 (all finite), got " +
         std::to_string(options.gap_ratio) + ", " + std::to_string(options.gap_min_m) + " m, " +
-        std::to_string(options.merge_gap_m) + " m");
+        std::to_string(options.merge_gap_m) + " m, " + std::to_string(options.corner_turn_rad) +
+        " rad");
   }
   const detail::SegmentGrid grid(other);
   const auto& pts = reference.points();

@@ -42,6 +42,10 @@ struct CompareOptions {
   double gap_ratio = 4.0;
   /// ... and longer than this, so a coarsely sampled but uniform outline has no gaps.
   double gap_min_m = 0.001;
+  /// An edge ending at a point where the outline turns more than this is a chord across a
+  /// corner, not measured surface either. A polygon whose vertices are the true corners (not a
+  /// trace) wants pi here.
+  double corner_turn_rad = 30.0 * 3.14159265358979323846 / 180.0;
   /// Two stretches of the same kind closer than this (along the reference, measured in between)
   /// are one feature: a defect the other outline's sampling split. About the tip radius.
   double merge_gap_m = 0.002;
@@ -49,7 +53,7 @@ struct CompareOptions {
 
 /// `other` already in the reference's frame.
 /// @throws std::invalid_argument for a tolerance that is not positive and finite, or options
-/// that are not (gap_ratio >= 1, gap_min_m >= 0, merge_gap_m >= 0).
+/// that are not (gap_ratio >= 1, gap_min_m >= 0, merge_gap_m >= 0, corner_turn_rad > 0).
 Comparison compare_outlines(const Outline& reference, const Outline& other, double tolerance_m,
                             const CompareOptions& options = {});
 
