@@ -330,9 +330,9 @@ TEST(Compare, ABumpBesideACornerGapIsFoundWholeAndTheCornerIsNot) {
   EXPECT_NEAR(f.height_m, kBumpHeight, 5e-5);
   const double bump_len = kBumpBase / std::numbers::pi * std::acos(2.0 * 1e-4 / kBumpHeight - 1.0);
   EXPECT_NEAR(f.length_m, bump_len, 3e-4);
-  // The reference's four chords and the edges either side of them (where the chord turns off):
-  // the other is measured wherever the reference is.
-  EXPECT_GT(c.unmeasured_length_m, 4 * std::sqrt(2.0) * 0.0015 + 8 * 0.0005);
+  // The reference's four chords and at most the edges either side of them (where a chord turns
+  // off): the other is measured wherever the reference is.
+  EXPECT_GT(c.unmeasured_length_m, 4 * std::sqrt(2.0) * 0.0015);
   EXPECT_LT(c.unmeasured_length_m, 4 * std::sqrt(2.0) * 0.002 + 8 * 0.0005 + 1e-4);
 }
 

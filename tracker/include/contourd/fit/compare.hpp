@@ -45,7 +45,7 @@ struct CompareOptions {
   /// An edge ending at a point where the outline turns more than this is a chord across a
   /// corner, not measured surface either. A polygon whose vertices are the true corners (not a
   /// trace) wants pi here.
-  double corner_turn_rad = 30.0 * 3.14159265358979323846 / 180.0;
+  double corner_turn_rad = 45.0 * 3.14159265358979323846 / 180.0;
   /// Two stretches of the same kind closer than this (along the reference, measured in between)
   /// are one feature: a defect the other outline's sampling split. About the tip radius.
   double merge_gap_m = 0.002;
