@@ -136,7 +136,6 @@ void compare_contours(Store& store, const v1::CompareContours& m, v1::Response& 
     o->set_height_mm(f.height_m * 1e3);
   }
   for (const auto& d : c.deviations) {
-    if (!d.measured) continue;  // not compared there: no figure to report
     auto* o = out->add_deviations();
     o->set_s_mm(d.s_m * 1e3);
     o->set_x_mm(d.p_m.x * 1e3);
