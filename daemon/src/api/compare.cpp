@@ -144,9 +144,9 @@ void compare_contours(Store& store, const v1::CompareContours& m, v1::Response& 
   }
   spdlog::info(
       "compare {} with {} ({}): RMS {:.3f} mm, out {:.3f} mm, in {:.3f} mm, {} features beyond "
-      "{:g} mm, {:.0f} ms",
+      "{:g} mm, {:.1f} mm not measured, {:.0f} ms",
       m.reference_id(), m.other_id(), method, c.rms_m * 1e3, c.max_out_m * 1e3, c.max_in_m * 1e3,
-      c.features.size(), tol_mm,
+      c.features.size(), tol_mm, c.unmeasured_length_m * 1e3,
       std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
 }
 
