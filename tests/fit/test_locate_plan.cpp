@@ -224,6 +224,9 @@ TEST(LocatePlanner, StopsEarlyOnceTheSigmaIsReached) {
   tight.near = {0.012, -0.006, rad(5.0)};
   tight.near_sigma_xy_m = 0.005;
   tight.min_gain = 0.0;  // only the sigma bound or the limit stop it
+  // Tighter than the default, so the bound and not the two redundant touches stops it.
+  tight.sigma_xy_max_m = 1.5e-5;
+  tight.sigma_theta_max_rad = rad(0.015);
   LocateOptions loose = tight;
   loose.sigma_xy_max_m = 1e-4;
   loose.sigma_theta_max_rad = rad(0.1);
@@ -236,7 +239,7 @@ TEST(LocatePlanner, StopsEarlyOnceTheSigmaIsReached) {
   EXPECT_LE(b.result.fit.sigma_y_m, loose.sigma_xy_max_m);
   EXPECT_LE(b.result.fit.sigma_theta_rad, loose.sigma_theta_max_rad);
   std::printf(
-      "[figures] sigma bound 0.1 mm/0.1 deg: %d touches; 0.03 mm/0.03 deg: %d touches "
+      "[figures] sigma bound 0.1 mm/0.1 deg: %d touches; 0.015 mm/0.015 deg: %d touches "
       "(sigma %.4f mm %.4f deg)\n",
       b.touches, a.touches, std::max(a.result.fit.sigma_x_m, a.result.fit.sigma_y_m) * 1e3,
       deg(a.result.fit.sigma_theta_rad));

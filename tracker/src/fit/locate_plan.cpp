@@ -174,7 +174,10 @@ void LocatePlanner::detect_symmetry() {
     const Vec2 d = reference_.at(per * static_cast<double>(i) / n) - c;
     l2 += d.dot(d) / n;
   }
-  const double tol = std::max(3.0 * options_.measurement_sigma_m, 2e-3 * std::sqrt(l2));
+  // A traced reference is off its true outline by about a tenth of a millimetre, differently on
+  // each edge, so its turned self differs by that much; an outline that is not symmetric
+  // differs by millimetres. One percent of the size tells the two apart.
+  const double tol = std::max(3.0 * options_.measurement_sigma_m, 1e-2 * std::sqrt(l2));
   for (int k = 8; k >= 2; --k) {
     const double a = 2.0 * std::numbers::pi / k;
     const Vec2 t = c - c.rotated(a);
@@ -521,6 +524,10 @@ void LocatePlanner::add_touch(bool found, Vec2 contact_m, std::optional<Vec2> ce
   for (std::size_t i = 0; i < 3; ++i) {
     if (free_[i]) m = std::max(m, sig[i] / bound[i]);
   }
+  // Two touches beyond the components they fix, before any stop: the sigma is statistical only,
+  // and the reference's own error (a tenth of a millimetre, different on each edge) averages
+  // down only over more touches than a bare fit needs.
+  if (static_cast<int>(contacts_.size()) < free_count_ + 2) return;
   if (m <= 1.0) {
     finish();
     return;
@@ -545,38 +552,33 @@ void LocatePlanner::finish() {
     return;
   }
   result_.verdict = LocateResult::Verdict::kLocated;
-  int k_sym = symmetry_k_;
-  if (k_sym < 2 && free_[2]) {
-    // The outline's test can miss a symmetry a traced reference blurs; the touches cannot tell
-    // a quarter or half turn about the centroid apart when it fits them as well.
+  // The equally good answers: the outline after each turn of its symmetry about the centroid,
+  // and (where the outline's test misses a symmetry a traced reference blurs) each quarter or
+  // half turn the touches fit as well as the fit itself, since they cannot tell those apart.
+  // The one nearest the expected pose is taken.
+  const Vec2 c = reference_.centroid_m();
+  const auto turn = [&](double a) {
+    const Vec2 t = c - c.rotated(a);
+    return f.pose * Pose2{t.x, t.y, a};
+  };
+  std::vector<Pose2> poses{f.pose};
+  if (symmetry_k_ >= 2) {
+    for (int j = 1; j < symmetry_k_; ++j) {
+      poses.push_back(turn(2.0 * std::numbers::pi * j / symmetry_k_));
+    }
+  } else if (free_[2]) {
     FitOptions fo;
     fo.measurement_sigma_m = options_.measurement_sigma_m;
-    const Vec2 c = reference_.centroid_m();
-    for (const int k : {4, 2}) {
-      bool all = true;
-      for (int j = 1; j < k && all; ++j) {
-        const double a = 2.0 * std::numbers::pi * j / k;
-        const Vec2 t = c - c.rotated(a);
-        const Pose2 turned = f.pose * Pose2{t.x, t.y, a};
-        const FitResult g = fit_rigid_with(reference_, contacts_, turned, free_, std::nullopt, fo);
-        all = g.rms_m <= 1.5 * f.rms_m + options_.measurement_sigma_m &&
-              std::abs(wrap_angle_rad(g.pose.theta_rad - turned.theta_rad)) < 0.1;
-      }
-      if (all) {
-        k_sym = k;
-        break;
+    for (const int quarter : {1, 2, 3}) {
+      const Pose2 turned = turn(std::numbers::pi / 2.0 * quarter);
+      const FitResult g = fit_rigid_with(reference_, contacts_, turned, free_, std::nullopt, fo);
+      if (g.rms_m <= 1.5 * f.rms_m + options_.measurement_sigma_m &&
+          std::abs(wrap_angle_rad(g.pose.theta_rad - turned.theta_rad)) < 0.1) {
+        poses.push_back(g.pose);
       }
     }
   }
-  if (k_sym < 2) return;
-  // The same outline after each symmetric turn about the centroid: equally good answers.
-  const Vec2 c = reference_.centroid_m();
-  std::vector<Pose2> poses;
-  for (int j = 0; j < k_sym; ++j) {
-    const double a = 2.0 * std::numbers::pi * j / k_sym;
-    const Vec2 t = c - c.rotated(a);
-    poses.push_back(f.pose * Pose2{t.x, t.y, a});
-  }
+  if (poses.size() < 2) return;
   std::sort(poses.begin(), poses.end(), [&](const Pose2& a, const Pose2& b) {
     return prior_distance2(a, options_) < prior_distance2(b, options_);
   });
