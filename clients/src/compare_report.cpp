@@ -69,8 +69,8 @@ void write_comparison_svg(std::ostream& out, const v1::Comparison& c,
   const double w = x1 - x0 + 2 * margin, h = y1 - y0 + 2 * margin;
   const double stroke = std::max(w, h) / 400.0;
   // y up on the table, down in SVG.
-  const auto X = [&](double x) { return x - x0 + margin; };
-  const auto Y = [&](double y) { return y1 + margin - y; };
+  const auto svg_x = [&](double x) { return x - x0 + margin; };
+  const auto svg_y = [&](double y) { return y1 + margin - y; };
   out << fmt::format(
       "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n"
       "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{:.1f}mm\" height=\"{:.1f}mm\" "
@@ -82,7 +82,7 @@ void write_comparison_svg(std::ostream& out, const v1::Comparison& c,
   if (!other.empty()) {
     out << "<polygon id=\"other\" fill=\"none\" stroke=\"#000000\" stroke-opacity=\"0.5\" "
         << fmt::format("stroke-width=\"{:.4f}\" points=\"", stroke);
-    for (const auto& [x, y] : other) out << fmt::format("{:.4f},{:.4f} ", X(x), Y(y));
+    for (const auto& [x, y] : other) out << fmt::format("{:.4f},{:.4f} ", svg_x(x), svg_y(y));
     out << "\"/>\n";
   }
   out << fmt::format("<g id=\"reference\" stroke-width=\"{:.4f}\" stroke-linecap=\"round\">\n",
@@ -93,7 +93,7 @@ void write_comparison_svg(std::ostream& out, const v1::Comparison& c,
     const auto& b = c.deviations((i + 1) % n);
     out << fmt::format(
         "<line x1=\"{:.4f}\" y1=\"{:.4f}\" x2=\"{:.4f}\" y2=\"{:.4f}\" stroke=\"{}\"/>\n",
-        X(a.x_mm()), Y(a.y_mm()), X(b.x_mm()), Y(b.y_mm()),
+        svg_x(a.x_mm()), svg_y(a.y_mm()), svg_x(b.x_mm()), svg_y(b.y_mm()),
         deviation_colour(0.5 * (a.d_mm() + b.d_mm()), c.tolerance_mm()));
   }
   out << "</g>\n<g id=\"features\" fill=\"none\">\n";
@@ -105,12 +105,12 @@ void write_comparison_svg(std::ostream& out, const v1::Comparison& c,
         "<circle cx=\"{:.4f}\" cy=\"{:.4f}\" r=\"{:.4f}\" stroke=\"{}\" stroke-width=\"{:.4f}\">"
         "<title>{} {}: {:.3f} mm over {:.2f} mm at ({:.2f}, {:.2f}) mm, s {:.1f} mm</title>"
         "</circle>\n",
-        X(f.x_mm()), Y(f.y_mm()), r, colour, stroke, i + 1,
+        svg_x(f.x_mm()), svg_y(f.y_mm()), r, colour, stroke, i + 1,
         f.kind() == v1::Feature::KIND_IN ? "in" : "out", f.height_mm(), f.length_mm(), f.x_mm(),
         f.y_mm(), f.s_mm());
     out << fmt::format(
         "<text x=\"{:.4f}\" y=\"{:.4f}\" font-size=\"{:.3f}\" fill=\"{}\">{}</text>\n",
-        X(f.x_mm()) + r, Y(f.y_mm()) - r, 10.0 * stroke, colour, i + 1);
+        svg_x(f.x_mm()) + r, svg_y(f.y_mm()) - r, 10.0 * stroke, colour, i + 1);
   }
   out << "</g>\n</svg>\n";
 }
