@@ -159,6 +159,9 @@ void TouchProcedure::run_line() noexcept {
     // A miss: back along the line to the start, at the tracing height.
     state_.result.found = false;
     state_.result.travel_m = state_.distance_m;
+    // Where the search ended, as the joints read it: the record of a miss keeps them too.
+    state_.result.point.q_rad = c.q_meas_rad;
+    state_.result.point.f_table_n = f;
     c.stage = Stage::kTouchReturn;
     c.begin_cart_move(on_line(0.0, p.tracing_height_m), p.transit_speed_m_s, p.transit_accel_m_s2,
                       0.0, 0);

@@ -183,7 +183,8 @@ struct TouchRequest {
 /// What a touch found.
 struct TouchResult {
   bool found = false;
-  ContourPoint point;     ///< compensated contact point, force, normal, joints (found only)
+  ContourPoint point;     ///< compensated contact point, force, normal, joints; on a miss the
+                          ///< joints and force where the search ended
   double travel_m = 0.0;  ///< along direction to the contact (or the whole travel)
 };
 
