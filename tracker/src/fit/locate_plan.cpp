@@ -334,7 +334,6 @@ std::optional<PlannedTouch> LocatePlanner::next() {
   t.travel_max_m = standoff + search;
   t.s_m = c.s_m;
   pending_ = t;
-  pending_candidate_ = pick->first;
   return pending_;
 }
 

@@ -112,7 +112,6 @@ class LocatePlanner {
   int touches_ = 0;
   int misses_ = 0;
   std::optional<PlannedTouch> pending_;
-  std::optional<std::size_t> pending_candidate_;
   bool done_ = false;
 };
 
