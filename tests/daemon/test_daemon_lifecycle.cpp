@@ -8,7 +8,11 @@
 
 #include <cmath>
 #include <cstdio>
+#include <filesystem>
 #include <map>
+#include <string>
+#include <tuple>
+#include <utility>
 
 #include "contourd/part/part.hpp"
 #include "harness.hpp"
@@ -563,4 +567,59 @@ TEST(SystemdUnit, VerifiesCleanly) {
   const int rc = ::pclose(p);
   EXPECT_EQ(rc, 0) << out;
   EXPECT_EQ(out, "") << "systemd-analyze verify printed warnings";
+}
+
+namespace {
+
+/// Output and exit status of a shell command.
+std::pair<std::string, int> run_command(const std::string& cmd) {
+  FILE* p = ::popen((cmd + " 2>&1").c_str(), "r");
+  if (p == nullptr) return {"popen failed", -1};
+  std::string out;
+  char buf[512];
+  while (std::fgets(buf, sizeof buf, p)) out += buf;
+  return {out, ::pclose(p)};
+}
+
+/// The exposure level `systemd-analyze security --offline=true` gives the shipped unit with the
+/// drop-in `dropin` (a file of systemd/dropins/, or empty for none), -1 if it prints none.
+double exposure_of_unit(const std::string& dropin, std::string& out) {
+  const auto root = make_temp_dir("unitroot");
+  const auto units = root / "etc/systemd/system";
+  std::filesystem::create_directories(units / "contourd.service.d");
+  std::filesystem::copy_file(CONTOURD_SOURCE_DIR "/systemd/contourd.service",
+                             units / "contourd.service");
+  if (!dropin.empty())
+    std::filesystem::copy_file(CONTOURD_SOURCE_DIR "/systemd/dropins/" + dropin,
+                               units / "contourd.service.d" / dropin);
+  int rc = 0;
+  std::tie(out, rc) = run_command("systemd-analyze security --offline=true --root=" +
+                                  root.string() + " contourd.service");
+  const std::string key = "Overall exposure level for contourd.service: ";
+  const auto at = out.find(key);
+  if (rc != 0 || at == std::string::npos) return -1.0;
+  return std::stod(out.substr(at + key.size()));
+}
+
+}  // namespace
+
+TEST(SystemdUnit, ShippedUnitExposureIsAtMostOnePointSeven) {
+  if (std::system("command -v systemd-analyze >/dev/null 2>&1") != 0)
+    GTEST_SKIP() << "systemd-analyze not installed";
+  std::string out;
+  const double level = exposure_of_unit("", out);
+  ASSERT_GT(level, 0.0) << out;
+  EXPECT_LE(level, 1.7) << out;
+}
+
+TEST(SystemdUnit, UnixSocketOnlyDropInExposureIsAtMostOnePointFive) {
+  if (std::system("command -v systemd-analyze >/dev/null 2>&1") != 0)
+    GTEST_SKIP() << "systemd-analyze not installed";
+  std::string out;
+  const double level = exposure_of_unit("unix-only.conf", out);
+  ASSERT_GT(level, 0.0) << out;
+  EXPECT_LE(level, 1.5) << out;
+  // The drop-in must have been read: it lowers the shipped unit's level.
+  std::string shipped;
+  EXPECT_LT(level, exposure_of_unit("", shipped)) << out;
 }
