@@ -134,6 +134,7 @@ Part make_part(std::string name, std::vector<Vec2> local_outline_m, double heigh
   part.pose_xy_m = pose_xy_m;
   part.pose_theta_rad = pose_theta_rad;
   part.outline_m = place(part.local_outline_m, pose_xy_m, pose_theta_rad);
+  part.solids = {Solid{part.outline_m, part.local_outline_m, part.height_m}};
   for (std::size_t i = 0; i < n; ++i) {
     const Vec2 v = part.outline_m[i];
     if (std::abs(v.x) > kReachableHalfWidthM || std::abs(v.y) > kReachableHalfWidthM) {
@@ -150,6 +151,8 @@ Part with_pose(const Part& part, Vec2 pose_xy_m, double pose_theta_rad) {
   out.pose_xy_m = pose_xy_m;
   out.pose_theta_rad = pose_theta_rad;
   out.outline_m = place(out.local_outline_m, pose_xy_m, pose_theta_rad);
+  for (Solid& solid : out.solids)
+    solid.outline_m = place(solid.local_outline_m, pose_xy_m, pose_theta_rad);
   return out;
 }
 

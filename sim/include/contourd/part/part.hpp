@@ -22,6 +22,18 @@ using tracker::Vec2;
 /// satisfy |x|, |y| <= this.
 inline constexpr double kReachableHalfWidthM = 0.150;
 
+/// One solid of a part: a footprint extruded to a height. A part file with one `outline` has one
+/// solid; a `solids` list (an artefact of several features) has one per entry.
+struct Solid {
+  /// Footprint in the table frame (the part's pose and the solid's `at` applied), metres,
+  /// counter-clockwise, not closed.
+  std::vector<Vec2> outline_m;
+  /// Footprint in the part's frame (the solid's `at` applied), metres, counter-clockwise.
+  std::vector<Vec2> local_outline_m;
+  /// Extrusion height, metres.
+  double height_m = 0.0;
+};
+
 /// A part: its footprint extruded to a height, placed on the table.
 struct Part {
   std::string name;
@@ -39,6 +51,9 @@ struct Part {
   double pose_theta_rad = 0.0;
   /// Things the reader fixed and the user should know ("outline was clockwise: reversed").
   std::vector<std::string> warnings;
+  /// Every solid of the part, at least one. outline_m, local_outline_m and height_m above are
+  /// solids[0]'s, so code that knows one outline keeps working.
+  std::vector<Solid> solids;
 };
 
 /// Reads and validates an outline file.
