@@ -73,27 +73,69 @@ std::vector<Vec2> place(const std::vector<Vec2>& local_m, Vec2 pose_xy_m, double
   return out;
 }
 
+/// The vertices of an `outline` array, scaled to metres.
+std::vector<Vec2> read_outline(const Json& outline, double scale, std::string_view source,
+                               const std::string& where) {
+  if (!outline.is_array()) fail(source, where + "\"outline\" is not an array of [x, y] pairs");
+  std::vector<Vec2> local_m;
+  local_m.reserve(outline.size());
+  for (std::size_t i = 0; i < outline.size(); ++i) {
+    const Json& v = outline[i];
+    const std::string what = where + "outline vertex " + std::to_string(i);
+    if (!v.is_array() || v.size() != 2) fail(source, what + " is not an [x, y] pair");
+    local_m.push_back(
+        {number(v[0], source, what + " x") * scale, number(v[1], source, what + " y") * scale});
+  }
+  return local_m;
+}
+
+/// `height_mm` (or `height_m`) of `obj`, metres.
+double read_height(const Json& obj, std::string_view source, const std::string& where) {
+  if (obj.contains("height_mm"))
+    return number(obj["height_mm"], source, where + "\"height_mm\"") * 1e-3;
+  if (obj.contains("height_m")) return number(obj["height_m"], source, where + "\"height_m\"");
+  fail(source, where + "\"height_mm\" is missing");
+}
+
+/// A placement object (`pose`, `at`): `x_mm`/`y_mm` (or `x_m`/`y_m`), `theta_deg` (or
+/// `theta_rad`), each 0 when absent.
+void read_placement(const Json& obj, std::string_view source, const std::string& what, Vec2& xy_m,
+                    double& theta_rad) {
+  if (!obj.is_object()) fail(source, "\"" + what + "\" is not an object");
+  auto coord = [&](const char* mm_key, const char* m_key) {
+    if (obj.contains(mm_key)) return number(obj[mm_key], source, what + " " + mm_key) * 1e-3;
+    if (obj.contains(m_key)) return number(obj[m_key], source, what + " " + m_key);
+    return 0.0;
+  };
+  xy_m = {coord("x_mm", "x_m"), coord("y_mm", "y_m")};
+  theta_rad = 0.0;
+  if (obj.contains("theta_deg"))
+    theta_rad = number(obj["theta_deg"], source, what + " theta_deg") * std::numbers::pi / 180.0;
+  else if (obj.contains("theta_rad"))
+    theta_rad = number(obj["theta_rad"], source, what + " theta_rad");
+}
+
 }  // namespace
 
 // ---------------------------------------------------------------------------------------------
 // Reader
 
-Part make_part(std::string name, std::vector<Vec2> local_outline_m, double height_m, Vec2 pose_xy_m,
-               double pose_theta_rad, std::string_view source_name) {
-  Part part;
-  part.name = std::move(name);
-  part.source = std::string(source_name);
+namespace {
+
+/// Checks one outline (its own frame) and makes it counter-clockwise; `where` prefixes every
+/// message ("" for a one-outline part, "solid 2: " for a solid of a list).
+void check_outline(std::vector<Vec2>& local_outline_m, double height_m,
+                   std::string_view source_name, const std::string& where,
+                   std::vector<std::string>& warnings) {
+  const auto bad = [&](const std::string& what) { fail(source_name, where + what); };
   const std::size_t n = local_outline_m.size();
-  if (n < 3) fail(source_name, "outline has " + std::to_string(n) + " vertices, needs at least 3");
+  if (n < 3) bad("outline has " + std::to_string(n) + " vertices, needs at least 3");
   for (std::size_t i = 0; i < n; ++i) {
     const Vec2 v = local_outline_m[i];
     if (!std::isfinite(v.x) || !std::isfinite(v.y))
-      fail(source_name, "outline vertex " + std::to_string(i) + " is not finite");
+      bad("outline vertex " + std::to_string(i) + " is not finite");
   }
-  if (!std::isfinite(height_m) || height_m <= 0.0)
-    fail(source_name, "height must be a positive finite number");
-  if (!std::isfinite(pose_xy_m.x) || !std::isfinite(pose_xy_m.y) || !std::isfinite(pose_theta_rad))
-    fail(source_name, "pose is not finite");
+  if (!std::isfinite(height_m) || height_m <= 0.0) bad("height must be a positive finite number");
   // Repeated vertices (including a repeated first vertex at the end).
   double extent_m = 0.0;
   for (const Vec2& v : local_outline_m)
@@ -102,9 +144,9 @@ Part make_part(std::string name, std::vector<Vec2> local_outline_m, double heigh
   for (std::size_t i = 0; i < n; ++i) {
     for (std::size_t j = i + 1; j < n; ++j) {
       if ((local_outline_m[i] - local_outline_m[j]).norm() <= same_tol_m) {
-        fail(source_name, "outline vertices " + std::to_string(i) + " and " + std::to_string(j) +
-                              " are the same point " + fmt_mm(local_outline_m[i]) +
-                              (j == n - 1 && i == 0 ? " (do not repeat the first vertex)" : ""));
+        bad("outline vertices " + std::to_string(i) + " and " + std::to_string(j) +
+            " are the same point " + fmt_mm(local_outline_m[i]) +
+            (j == n - 1 && i == 0 ? " (do not repeat the first vertex)" : ""));
       }
     }
   }
@@ -118,32 +160,94 @@ Part make_part(std::string name, std::vector<Vec2> local_outline_m, double heigh
     double off_m = 0.0;
     for (const Vec2& v : local_outline_m) off_m = std::max(off_m, std::abs(dir.cross(v - v0)));
     if (off_m <= 1e-9 * std::max(1.0, extent_m))
-      fail(source_name, "outline vertices are all collinear (the polygon has no area)");
+      bad("outline vertices are all collinear (the polygon has no area)");
   }
-  if (self_intersects(local_outline_m)) fail(source_name, "outline intersects itself");
+  if (self_intersects(local_outline_m)) bad("outline intersects itself");
   const double area_m2 = signed_area(local_outline_m);
   const double per_m = perimeter(local_outline_m);
-  if (std::abs(area_m2) <= 1e-9 * per_m * per_m) fail(source_name, "outline has no area");
+  if (std::abs(area_m2) <= 1e-9 * per_m * per_m) bad("outline has no area");
   if (area_m2 < 0.0) {
     std::reverse(local_outline_m.begin(), local_outline_m.end());
-    part.warnings.push_back(std::string(source_name) +
-                            ": outline was clockwise; reversed to counter-clockwise");
+    warnings.push_back(std::string(source_name) + ": " + where +
+                       "outline was clockwise; reversed to counter-clockwise");
   }
-  part.local_outline_m = std::move(local_outline_m);
-  part.height_m = height_m;
-  part.pose_xy_m = pose_xy_m;
-  part.pose_theta_rad = pose_theta_rad;
-  part.outline_m = place(part.local_outline_m, pose_xy_m, pose_theta_rad);
-  part.solids = {Solid{part.outline_m, part.local_outline_m, part.height_m}};
-  for (std::size_t i = 0; i < n; ++i) {
-    const Vec2 v = part.outline_m[i];
-    if (std::abs(v.x) > kReachableHalfWidthM || std::abs(v.y) > kReachableHalfWidthM) {
-      fail(source_name, "part does not fit the reachable area |x|,|y| <= " +
-                            std::to_string(kReachableHalfWidthM * 1000.0) +
-                            " mm: vertex after the pose is at " + fmt_mm(v));
+}
+
+/// True if two simple polygons share a point (edges crossing or touching, or one inside the
+/// other).
+bool polygons_meet(std::span<const Vec2> a, std::span<const Vec2> b) noexcept {
+  Vec2 a_lo = a[0], a_hi = a[0], b_lo = b[0], b_hi = b[0];
+  for (const Vec2& v : a) {
+    a_lo = {std::min(a_lo.x, v.x), std::min(a_lo.y, v.y)};
+    a_hi = {std::max(a_hi.x, v.x), std::max(a_hi.y, v.y)};
+  }
+  for (const Vec2& v : b) {
+    b_lo = {std::min(b_lo.x, v.x), std::min(b_lo.y, v.y)};
+    b_hi = {std::max(b_hi.x, v.x), std::max(b_hi.y, v.y)};
+  }
+  if (a_hi.x < b_lo.x || b_hi.x < a_lo.x || a_hi.y < b_lo.y || b_hi.y < a_lo.y) return false;
+  for (std::size_t i = 0; i < a.size(); ++i)
+    for (std::size_t j = 0; j < b.size(); ++j)
+      if (segments_touch(a[i], a[(i + 1) % a.size()], b[j], b[(j + 1) % b.size()])) return true;
+  return point_in_polygon(b, a[0]) || point_in_polygon(a, b[0]);
+}
+
+}  // namespace
+
+Part make_part_from_solids(std::string name, std::vector<SolidShape> solids, Vec2 pose_xy_m,
+                           double pose_theta_rad, std::string_view source_name) {
+  Part part;
+  part.name = std::move(name);
+  part.source = std::string(source_name);
+  if (solids.empty()) fail(source_name, "no solids (a part needs at least one)");
+  if (!std::isfinite(pose_xy_m.x) || !std::isfinite(pose_xy_m.y) || !std::isfinite(pose_theta_rad))
+    fail(source_name, "pose is not finite");
+  const bool one = solids.size() == 1;
+  const auto where = [&](std::size_t k) {
+    return one ? std::string() : "solid " + std::to_string(k) + ": ";
+  };
+  for (std::size_t k = 0; k < solids.size(); ++k) {
+    SolidShape& shape = solids[k];
+    if (!std::isfinite(shape.at_xy_m.x) || !std::isfinite(shape.at_xy_m.y) ||
+        !std::isfinite(shape.at_theta_rad))
+      fail(source_name, where(k) + "\"at\" is not finite");
+    check_outline(shape.outline_m, shape.height_m, source_name, where(k), part.warnings);
+    Solid solid;
+    solid.local_outline_m = place(shape.outline_m, shape.at_xy_m, shape.at_theta_rad);
+    solid.outline_m = place(solid.local_outline_m, pose_xy_m, pose_theta_rad);
+    solid.height_m = shape.height_m;
+    for (const Vec2& v : solid.outline_m) {
+      if (std::abs(v.x) > kReachableHalfWidthM || std::abs(v.y) > kReachableHalfWidthM) {
+        fail(source_name, where(k) + "part does not fit the reachable area |x|,|y| <= " +
+                              std::to_string(kReachableHalfWidthM * 1000.0) +
+                              " mm: vertex after the pose is at " + fmt_mm(v));
+      }
+    }
+    part.solids.push_back(std::move(solid));
+  }
+  for (std::size_t i = 0; i < part.solids.size(); ++i) {
+    for (std::size_t j = i + 1; j < part.solids.size(); ++j) {
+      if (polygons_meet(part.solids[i].local_outline_m, part.solids[j].local_outline_m)) {
+        fail(source_name, "solids " + std::to_string(i) + " and " + std::to_string(j) +
+                              " overlap or touch (after their \"at\"); move them apart");
+      }
     }
   }
+  part.local_outline_m = part.solids[0].local_outline_m;
+  part.outline_m = part.solids[0].outline_m;
+  part.height_m = part.solids[0].height_m;
+  part.pose_xy_m = pose_xy_m;
+  part.pose_theta_rad = pose_theta_rad;
   return part;
+}
+
+Part make_part(std::string name, std::vector<Vec2> local_outline_m, double height_m, Vec2 pose_xy_m,
+               double pose_theta_rad, std::string_view source_name) {
+  std::vector<SolidShape> one(1);
+  one[0].outline_m = std::move(local_outline_m);
+  one[0].height_m = height_m;
+  return make_part_from_solids(std::move(name), std::move(one), pose_xy_m, pose_theta_rad,
+                               source_name);
 }
 
 Part with_pose(const Part& part, Vec2 pose_xy_m, double pose_theta_rad) {
@@ -183,47 +287,44 @@ Part parse_part(std::string_view json, std::string_view source_name) {
   else
     fail(source_name, "unknown units \"" + units + "\" (accepted: \"mm\", \"m\")");
 
-  if (!doc.contains("outline")) fail(source_name, "\"outline\" is missing");
-  const Json& outline = doc["outline"];
-  if (!outline.is_array()) fail(source_name, "\"outline\" is not an array of [x, y] pairs");
-  std::vector<Vec2> local_m;
-  local_m.reserve(outline.size());
-  for (std::size_t i = 0; i < outline.size(); ++i) {
-    const Json& v = outline[i];
-    const std::string what = "outline vertex " + std::to_string(i);
-    if (!v.is_array() || v.size() != 2) fail(source_name, what + " is not an [x, y] pair");
-    local_m.push_back({number(v[0], source_name, what + " x") * scale,
-                       number(v[1], source_name, what + " y") * scale});
-  }
+  const bool has_outline = doc.contains("outline"), has_solids = doc.contains("solids");
+  if (has_outline && has_solids)
+    fail(source_name,
+         "both \"outline\" and \"solids\" are given (one solid: \"outline\" and "
+         "\"height_mm\"; several: \"solids\", each with its own \"outline\" and \"height_mm\")");
+  if (!has_outline && !has_solids)
+    fail(source_name,
+         "\"outline\" is missing (one solid: \"outline\" and \"height_mm\"; several: "
+         "\"solids\")");
+  if (has_solids && (doc.contains("height_mm") || doc.contains("height_m")))
+    fail(source_name, "\"height_mm\" is given next to \"solids\"; give each solid its own");
 
-  double height_m = 0.0;
-  if (doc.contains("height_mm"))
-    height_m = number(doc["height_mm"], source_name, "\"height_mm\"") * 1e-3;
-  else if (doc.contains("height_m"))
-    height_m = number(doc["height_m"], source_name, "\"height_m\"");
-  else
-    fail(source_name, "\"height_mm\" is missing");
+  std::vector<SolidShape> shapes;
+  if (has_outline) {
+    SolidShape& shape = shapes.emplace_back();
+    shape.outline_m = read_outline(doc["outline"], scale, source_name, "");
+    shape.height_m = read_height(doc, source_name, "");
+  } else {
+    const Json& list = doc["solids"];
+    if (!list.is_array() || list.empty())
+      fail(source_name, "\"solids\" is not a non-empty array of solid objects");
+    for (std::size_t k = 0; k < list.size(); ++k) {
+      const Json& entry = list[k];
+      const std::string where = "solid " + std::to_string(k) + ": ";
+      if (!entry.is_object()) fail(source_name, where + "is not an object");
+      SolidShape& shape = shapes.emplace_back();
+      if (!entry.contains("outline")) fail(source_name, where + "\"outline\" is missing");
+      shape.outline_m = read_outline(entry["outline"], scale, source_name, where);
+      shape.height_m = read_height(entry, source_name, where);
+      if (entry.contains("at"))
+        read_placement(entry["at"], source_name, where + "at", shape.at_xy_m, shape.at_theta_rad);
+    }
+  }
 
   Vec2 pose_m;
   double theta_rad = 0.0;
-  if (doc.contains("pose")) {
-    const Json& pose = doc["pose"];
-    if (!pose.is_object()) fail(source_name, "\"pose\" is not an object");
-    auto coord = [&](const char* mm_key, const char* m_key) {
-      if (pose.contains(mm_key))
-        return number(pose[mm_key], source_name, std::string("pose ") + mm_key) * 1e-3;
-      if (pose.contains(m_key))
-        return number(pose[m_key], source_name, std::string("pose ") + m_key);
-      return 0.0;
-    };
-    pose_m = {coord("x_mm", "x_m"), coord("y_mm", "y_m")};
-    if (pose.contains("theta_deg"))
-      theta_rad =
-          number(pose["theta_deg"], source_name, "pose theta_deg") * std::numbers::pi / 180.0;
-    else if (pose.contains("theta_rad"))
-      theta_rad = number(pose["theta_rad"], source_name, "pose theta_rad");
-  }
-  return make_part(std::move(name), std::move(local_m), height_m, pose_m, theta_rad, source_name);
+  if (doc.contains("pose")) read_placement(doc["pose"], source_name, "pose", pose_m, theta_rad);
+  return make_part_from_solids(std::move(name), std::move(shapes), pose_m, theta_rad, source_name);
 }
 
 Part load_part(const std::filesystem::path& path) {

@@ -61,22 +61,40 @@ struct Part {
 /// and the problem if the content is invalid (see parse_part()).
 Part load_part(const std::filesystem::path& path);
 
-/// Parses and validates outline JSON. Accepted: `units` "mm" or "m" (applies to `outline`);
-/// `height_mm` (or `height_m`); optional `pose` with `x_mm`/`y_mm` (or `x_m`/`y_m`) and
-/// `theta_deg` (or `theta_rad`); optional `name` (default: the source name).
-/// @throws std::invalid_argument starting with `source_name` and naming the problem: malformed
-/// JSON, missing or non-numeric fields, non-finite numbers, unknown units, fewer than 3
-/// vertices, repeated vertices, collinear-only vertices, self-intersection, non-positive
-/// height, or a placed outline outside |x|,|y| <= kReachableHalfWidthM. A clockwise outline is
-/// reversed and a warning recorded.
+/// Parses and validates outline JSON. Accepted: `units` "mm" or "m" (applies to every outline);
+/// either `outline` with `height_mm` (or `height_m`) for a one-solid part, or `solids`, a list
+/// of objects each with `outline`, `height_mm` (or `height_m`) and optional `at` (the solid's
+/// place in the part's frame, keys as `pose`); optional `pose` with `x_mm`/`y_mm` (or
+/// `x_m`/`y_m`) and `theta_deg` (or `theta_rad`); optional `name` (default: the source name).
+/// @throws std::invalid_argument starting with `source_name` and naming the problem (and the
+/// solid's index in a list): malformed JSON, missing or non-numeric fields, non-finite numbers,
+/// unknown units, both or neither of `outline` and `solids`, fewer than 3 vertices, repeated
+/// vertices, collinear-only vertices, self-intersection, non-positive height, solids that
+/// overlap or touch, or a placed outline outside |x|,|y| <= kReachableHalfWidthM. A clockwise
+/// outline is reversed and a warning recorded.
 Part parse_part(std::string_view json, std::string_view source_name);
 
-/// Builds a part from an outline in its own frame (metres) and a pose, with the same checks as
-/// parse_part(). @throws std::invalid_argument as parse_part().
+/// Builds a one-solid part from an outline in its own frame (metres) and a pose, with the same
+/// checks as parse_part(). @throws std::invalid_argument as parse_part().
 Part make_part(std::string name, std::vector<Vec2> local_outline_m, double height_m, Vec2 pose_xy_m,
                double pose_theta_rad, std::string_view source_name = "<part>");
 
-/// The same part placed at a different pose (outline_m recomputed; no reachability check).
+/// One solid as given to make_part_from_solids(): its outline in its own frame and where that
+/// frame sits in the part's frame.
+struct SolidShape {
+  std::vector<Vec2> outline_m;
+  double height_m = 0.0;
+  Vec2 at_xy_m;
+  double at_theta_rad = 0.0;
+};
+
+/// Builds a part of one or more solids placed by `pose`, with the checks of parse_part().
+/// @throws std::invalid_argument as parse_part().
+Part make_part_from_solids(std::string name, std::vector<SolidShape> solids, Vec2 pose_xy_m,
+                           double pose_theta_rad, std::string_view source_name = "<part>");
+
+/// The same part placed at a different pose (outline_m and every solid's recomputed; no
+/// reachability check).
 Part with_pose(const Part& part, Vec2 pose_xy_m, double pose_theta_rad);
 
 // ---------------------------------------------------------------------------------------------
