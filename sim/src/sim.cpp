@@ -333,14 +333,14 @@ class SimCell final : public SimBackend {
   /// A part given to place_part(), built on the caller's thread, waiting for apply_hooks().
   struct Incoming {
     Part part;
-    Mesh mesh;  ///< `data` points into it
-    dTriMeshDataID data = nullptr;
+    std::vector<Mesh> meshes;  ///< one per solid; `data` points into them
+    std::vector<dTriMeshDataID> data;
     double weight_n = 0.0;
     Incoming() = default;
     Incoming(const Incoming&) = delete;
     Incoming& operator=(const Incoming&) = delete;
     ~Incoming() {
-      if (data) dGeomTriMeshDataDestroy(data);
+      for (const dTriMeshDataID d : data) dGeomTriMeshDataDestroy(d);
     }
   };
 
@@ -388,9 +388,10 @@ class SimCell final : public SimBackend {
   dJointID table_joint_ = nullptr;
   dJointFeedback table_feedback_{};
   dGeomID table_geom_ = nullptr;
-  dGeomID part_geom_ = nullptr;
-  dTriMeshDataID mesh_data_ = nullptr;
-  Mesh mesh_;
+  // The part's solids: one mesh, collision data and geom each (same index as part_.solids).
+  std::vector<dGeomID> part_geoms_;
+  std::vector<dTriMeshDataID> mesh_data_;
+  std::vector<Mesh> meshes_;
   std::array<dJointFeedback, kMaxKept> contact_feedback_{};
 
   // Joint model
@@ -416,6 +417,7 @@ class SimCell final : public SimBackend {
   dJointID part_turn_ = nullptr;
   dJointFeedback part_slide_feedback_{};
   Vec2 part_centroid_local_m_;  ///< the body's origin in the part frame
+  double part_body_z_m_ = 0.0;  ///< the body's origin above the table (half the tallest solid)
   Vec2 part_slide_dir_{1.0, 0.0};
 
   // Force table sampling
@@ -582,9 +584,54 @@ bool force_deviates(const ForceDeviation& f) {
   return f.bias_walk_n_per_sqrt_s != 0.0;
 }
 
-/// The part's weight on the table (its footprint x height x density x g), N.
+/// The part's weight on the table (each solid's footprint x height x density x g), N.
 double part_weight_n(const Part& part, const SimOptions& o) {
-  return o.part_density_kg_m3 * signed_area(part.local_outline_m) * part.height_m * o.gravity_m_s2;
+  double volume_m3 = 0.0;
+  for (const Solid& s : part.solids) volume_m3 += signed_area(s.local_outline_m) * s.height_m;
+  return o.part_density_kg_m3 * volume_m3 * o.gravity_m_s2;
+}
+
+/// The area centroid of all the part's footprints, in the part's frame.
+Vec2 part_centroid_local(const Part& part) {
+  double area_m2 = 0.0;
+  Vec2 sum;
+  for (const Solid& s : part.solids) {
+    const double a = signed_area(s.local_outline_m);
+    area_m2 += a;
+    sum += centroid(s.local_outline_m) * a;
+  }
+  return area_m2 > 0.0 ? sum * (1.0 / area_m2) : centroid(part.local_outline_m);
+}
+
+/// `part` with its solids filled in (a part built by hand with one outline and no solids gets
+/// that outline as its one solid), or the reason it cannot be simulated.
+std::string complete_solids(Part& part) {
+  if (part.local_outline_m.size() < 3 || part.outline_m.size() != part.local_outline_m.size())
+    return "no outline (at least 3 vertices; build it with parse_part() or make_part())";
+  if (!(part.height_m > 0.0)) return "height must be > 0";
+  if (part.solids.empty()) {
+    part.solids = {Solid{part.outline_m, part.local_outline_m, part.height_m}};
+    return {};
+  }
+  for (std::size_t k = 0; k < part.solids.size(); ++k) {
+    const Solid& s = part.solids[k];
+    if (s.local_outline_m.size() < 3 || s.outline_m.size() != s.local_outline_m.size() ||
+        !(s.height_m > 0.0))
+      return "solid " + std::to_string(k) +
+             " has no outline or height (build the part with parse_part() or "
+             "make_part_from_solids())";
+  }
+  const Solid& first = part.solids[0];
+  const auto same = [](const std::vector<Vec2>& a, const std::vector<Vec2>& b) {
+    if (a.size() != b.size()) return false;
+    for (std::size_t i = 0; i < a.size(); ++i)
+      if (a[i].x != b[i].x || a[i].y != b[i].y) return false;
+    return true;
+  };
+  if (!same(first.local_outline_m, part.local_outline_m) || first.height_m != part.height_m)
+    return "outline or height differs from solids[0]'s (change a part with make_part(), "
+           "make_part_from_solids() or with_pose(), which keep them the same)";
+  return {};
 }
 
 /// ODE's collision data over `mesh`, which must outlive it.
@@ -617,6 +664,10 @@ SimCell::SimCell(const SimOptions& o)
         "probe stiffness and tip radius must be > 0");
   check(part_.outline_m.size() >= 3 && part_.local_outline_m.size() == part_.outline_m.size(),
         "part", "no outline (load one with load_part())");
+  {
+    const std::string why = complete_solids(part_);
+    check(why.empty(), "part", why);
+  }
   for (const auto& j : o.arm.joints) {
     check(j.stiffness_nm_per_rad > 0.0 && j.damping_nms_per_rad >= 0.0, "arm",
           "joint " + j.name + ": stiffness must be > 0 and damping >= 0");
@@ -843,45 +894,65 @@ Footprint footprint(const std::vector<Vec2>& outline, Vec2 c) {
 }
 
 void SimCell::build_part() {
-  // The part: its outline extruded to its height, in its own frame.
-  mesh_ = extrude(part_.local_outline_m, part_.height_m);
-  mesh_data_ = mesh_data(mesh_);
+  // The part: each solid's outline extruded to its height, in the part's frame.
+  meshes_.clear();
+  for (const Solid& s : part_.solids) meshes_.push_back(extrude(s.local_outline_m, s.height_m));
+  mesh_data_.clear();
+  for (const Mesh& m : meshes_) mesh_data_.push_back(mesh_data(m));
   attach_part();
 }
 
-/// The part's geom over mesh_data_, at its pose. Clamped, the geom is on the table body placed
-/// by its offset; unclamped, it is on the part's own body, held to the table by friction.
+/// The part's geoms over mesh_data_ (one per solid), at its pose. Clamped, the geoms are on the
+/// table body placed by their offsets; unclamped, they are on the part's own body, held to the
+/// table by friction.
 void SimCell::attach_part() {
-  part_geom_ = dCreateTriMesh(space_, mesh_data_, nullptr, nullptr, nullptr);
-  // No temporal coherence: OPCODE would reuse last step's list of touched triangles while the
-  // sphere stays inside a cached bound, and misses a face the sphere reaches as it rounds an
-  // edge (measured: contacts dropping out for a few steps at a convex corner).
-  dGeomTriMeshEnableTC(part_geom_, dSphereClass, 0);
+  part_geoms_.clear();
+  for (const dTriMeshDataID data : mesh_data_) {
+    const dGeomID g = dCreateTriMesh(space_, data, nullptr, nullptr, nullptr);
+    // No temporal coherence: OPCODE would reuse last step's list of touched triangles while the
+    // sphere stays inside a cached bound, and misses a face the sphere reaches as it rounds an
+    // edge (measured: contacts dropping out for a few steps at a convex corner).
+    dGeomTriMeshEnableTC(g, dSphereClass, 0);
+    part_geoms_.push_back(g);
+  }
   if (opt_.cell.part.clamped) {
-    dGeomSetBody(part_geom_, table_);
+    for (const dGeomID g : part_geoms_) dGeomSetBody(g, table_);
     apply_part_pose();
     return;
   }
-  // Unclamped: a body of the part's mass and inertia with its origin at the footprint's centroid
-  // (half-way up), held to the table by friction joints. The world has no gravity, so the
-  // weight's friction is these joints' force and torque limits: mu W against sliding, and
-  // mu W/A times the integral of |r - c| over the footprint against turning (uniform pressure;
-  // the two limits are independent, a box rather than the coupled limit surface).
-  const double h = part_.height_m, rho = opt_.part_density_kg_m3;
-  part_centroid_local_m_ = centroid(part_.local_outline_m);
-  const Footprint fp = footprint(part_.local_outline_m, part_centroid_local_m_);
-  const double mass_kg = rho * fp.area_m2 * h;
+  // Unclamped: one body of the part's mass and inertia (all solids) with its origin at the
+  // footprints' centroid (half-way up the tallest), held to the table by friction joints. The
+  // world has no gravity, so the weight's friction is these joints' force and torque limits:
+  // mu W against sliding, and mu g rho times the sum over solids of h times the integral of
+  // |r - c| over the footprint against turning (pressure rho g h under each solid; the two
+  // limits are independent, a box rather than the coupled limit surface).
+  const double rho = opt_.part_density_kg_m3;
+  part_centroid_local_m_ = part_centroid_local(part_);
+  part_body_z_m_ = 0.0;
+  for (const Solid& s : part_.solids) part_body_z_m_ = std::max(part_body_z_m_, 0.5 * s.height_m);
+  double mass_kg = 0.0, i_xx = 0.0, i_yy = 0.0, i_zz = 0.0, turn_m4 = 0.0;
+  for (const Solid& s : part_.solids) {
+    const double h = s.height_m;
+    const Footprint fp = footprint(s.local_outline_m, part_centroid_local_m_);
+    const double m_kg = rho * fp.area_m2 * h;
+    mass_kg += m_kg;
+    i_xx += rho * h * fp.yy_m4 + m_kg * h * h / 12.0;
+    i_yy += rho * h * fp.xx_m4 + m_kg * h * h / 12.0;
+    i_zz += rho * h * (fp.xx_m4 + fp.yy_m4);
+    turn_m4 += h * fp.r_m3;
+  }
   dMass m;
-  dMassSetParameters(&m, mass_kg, 0, 0, 0, rho * h * fp.yy_m4 + mass_kg * h * h / 12.0,
-                     rho * h * fp.xx_m4 + mass_kg * h * h / 12.0, rho * h * (fp.xx_m4 + fp.yy_m4),
-                     0, 0, 0);
+  dMassSetParameters(&m, mass_kg, 0, 0, 0, i_xx, i_yy, i_zz, 0, 0, 0);
   part_body_ = dBodyCreate(world_);
   dBodySetMass(part_body_, &m);
   dBodySetGyroscopicMode(part_body_, 1);
-  dGeomSetBody(part_geom_, part_body_);
-  dGeomSetOffsetPosition(part_geom_, -part_centroid_local_m_.x, -part_centroid_local_m_.y,
-                         -0.5 * h);
-  const double mu_w_n = opt_.cell.part.table_friction_mu * part_weight_n_;
+  for (const dGeomID g : part_geoms_) {
+    dGeomSetBody(g, part_body_);
+    dGeomSetOffsetPosition(g, -part_centroid_local_m_.x, -part_centroid_local_m_.y,
+                           -part_body_z_m_);
+  }
+  const double mu = opt_.cell.part.table_friction_mu;
+  const double mu_w_n = mu * part_weight_n_;
   part_slide_ = dJointCreateLMotor(world_, nullptr);
   dJointAttach(part_slide_, part_body_, table_);
   dJointSetLMotorNumAxes(part_slide_, 3);
@@ -901,7 +972,7 @@ void SimCell::attach_part() {
   dJointSetAMotorAxis(part_turn_, 2, 0, 0, 0, 1);
   dJointSetAMotorParam(part_turn_, dParamFMax, dInfinity);
   dJointSetAMotorParam(part_turn_, dParamFMax2, dInfinity);
-  dJointSetAMotorParam(part_turn_, dParamFMax3, mu_w_n / std::max(fp.area_m2, 1e-12) * fp.r_m3);
+  dJointSetAMotorParam(part_turn_, dParamFMax3, mu * rho * opt_.gravity_m_s2 * turn_m4);
   apply_part_pose();
 }
 
@@ -909,21 +980,23 @@ void SimCell::destroy_part() noexcept {
   if (part_turn_) dJointDestroy(part_turn_);
   if (part_slide_) dJointDestroy(part_slide_);
   if (part_body_) dBodyDestroy(part_body_);
-  if (part_geom_) dGeomDestroy(part_geom_);
-  if (mesh_data_) dGeomTriMeshDataDestroy(mesh_data_);
+  for (const dGeomID g : part_geoms_) dGeomDestroy(g);
+  for (const dTriMeshDataID d : mesh_data_) dGeomTriMeshDataDestroy(d);
   part_turn_ = part_slide_ = nullptr;
   part_body_ = nullptr;
-  part_geom_ = nullptr;
-  mesh_data_ = nullptr;
+  part_geoms_.clear();
+  mesh_data_.clear();
   part_slide_feedback_ = {};
 }
 
 /// Off the table the part neither touches, moves nor holds on; back on, it does all three.
 void SimCell::enable_part(bool on) noexcept {
-  if (on)
-    dGeomEnable(part_geom_);
-  else
-    dGeomDisable(part_geom_);
+  for (const dGeomID g : part_geoms_) {
+    if (on)
+      dGeomEnable(g);
+    else
+      dGeomDisable(g);
+  }
   if (!part_body_) return;
   if (on) {
     dBodyEnable(part_body_);
@@ -940,12 +1013,14 @@ void SimCell::apply_part_pose() noexcept {
   dMatrix3 r;
   dRFromAxisAndAngle(r, 0, 0, 1, pose_theta_rad_);
   if (!part_body_) {
-    dGeomSetOffsetPosition(part_geom_, pose_xy_m_.x, pose_xy_m_.y, 0.0);
-    dGeomSetOffsetRotation(part_geom_, r);
+    for (const dGeomID g : part_geoms_) {
+      dGeomSetOffsetPosition(g, pose_xy_m_.x, pose_xy_m_.y, 0.0);
+      dGeomSetOffsetRotation(g, r);
+    }
     return;
   }
   const Vec2 c = part_centroid_local_m_.rotated(pose_theta_rad_) + pose_xy_m_;
-  dBodySetPosition(part_body_, c.x, c.y, 0.5 * part_.height_m);
+  dBodySetPosition(part_body_, c.x, c.y, part_body_z_m_);
   dBodySetRotation(part_body_, r);
   dBodySetLinearVel(part_body_, 0, 0, 0);
   dBodySetAngularVel(part_body_, 0, 0, 0);
@@ -976,7 +1051,7 @@ void SimCell::hold_part_on_table() noexcept {
   dJointSetLMotorAxis(part_slide_, 1, 0, -d.y, d.x, 0);
   constexpr double kErp = 0.2;
   const dReal* p = dBodyGetPosition(part_body_);
-  dJointSetLMotorParam(part_slide_, dParamVel3, -kErp / h_ * (p[2] - 0.5 * part_.height_m));
+  dJointSetLMotorParam(part_slide_, dParamVel3, -kErp / h_ * (p[2] - part_body_z_m_));
   // The body's z axis back onto the table's: angular velocity along z_body x z_table.
   const dReal* r = dBodyGetRotation(part_body_);
   dJointSetAMotorParam(part_turn_, dParamVel, kErp / h_ * r[6]);
@@ -996,7 +1071,7 @@ void SimCell::apply_hooks() noexcept {
     for (const Move& mv : pending_move_) {
       // Rotate about the current centroid (or the part's origin), then translate.
       const Vec2 c = mv.about_centroid
-                         ? centroid(part_.local_outline_m).rotated(pose_theta_rad_) + pose_xy_m_
+                         ? part_centroid_local(part_).rotated(pose_theta_rad_) + pose_xy_m_
                          : pose_xy_m_;
       pose_xy_m_ = (pose_xy_m_ - c).rotated(mv.dth) + c + Vec2{mv.dx, mv.dy};
       pose_theta_rad_ += mv.dth;
@@ -1032,14 +1107,14 @@ void SimCell::collide() noexcept {
     dGeomID other;
   };
   std::array<Kept, kMaxKept> kept{};
-  auto gather = [&](dGeomID other) {
+  auto gather = [&](dGeomID other, bool part) {
     if (!dGeomIsEnabled(other)) return;
     const int n = dCollide(tip_geom_, other, kMaxContacts, found, sizeof(dContactGeom));
     const dReal* c = dGeomGetPosition(tip_geom_);
     const double r = dGeomSphereGetRadius(tip_geom_);
     for (int i = 0; i < n; ++i) {
       dContactGeom& g = found[i];
-      if (other == part_geom_) {
+      if (part) {
         // OPCODE reports a sphere on an edge as one contact per adjacent face, each with the
         // face's normal and the penetration projected on it: two springs acting like a concave
         // corner, which makes the tip chatter as it rounds a convex edge. `pos` is the closest
@@ -1068,8 +1143,8 @@ void SimCell::collide() noexcept {
       }
     }
   };
-  gather(part_geom_);
-  gather(table_geom_);
+  for (const dGeomID g : part_geoms_) gather(g, true);
+  gather(table_geom_, false);
 
   const double k = opt_.contact_stiffness_n_per_m, c = opt_.contact_damping_n_s_per_m;
   for (int i = 0; i < kept_; ++i) {
@@ -1220,19 +1295,22 @@ void SimCell::prepare_thread() {
 void SimCell::touch_all_triangles() noexcept {
   // OPCODE keeps the triangles a sphere touches in a container that grows (operator new) the
   // first times more of them are touched, and never shrinks. Touch them all once, with a
-  // sphere holding the whole part, so that collide() in the loop never grows it.
-  const bool was_enabled = dGeomIsEnabled(part_geom_) != 0;
-  dGeomEnable(part_geom_);
-  dReal aabb[6];
-  dGeomGetAABB(part_geom_, aabb);
-  const double hx = 0.5 * (aabb[1] - aabb[0]), hy = 0.5 * (aabb[3] - aabb[2]),
-               hz = 0.5 * (aabb[5] - aabb[4]);
-  const dGeomID all = dCreateSphere(nullptr, 1.01 * std::sqrt(hx * hx + hy * hy + hz * hz) + 1e-3);
-  dGeomSetPosition(all, aabb[0] + hx, aabb[2] + hy, aabb[4] + hz);
-  dContactGeom found[kMaxContacts];
-  (void)dCollide(all, part_geom_, kMaxContacts, found, sizeof(dContactGeom));
-  dGeomDestroy(all);
-  if (!was_enabled) dGeomDisable(part_geom_);
+  // sphere holding each whole solid, so that collide() in the loop never grows it.
+  for (const dGeomID g : part_geoms_) {
+    const bool was_enabled = dGeomIsEnabled(g) != 0;
+    dGeomEnable(g);
+    dReal aabb[6];
+    dGeomGetAABB(g, aabb);
+    const double hx = 0.5 * (aabb[1] - aabb[0]), hy = 0.5 * (aabb[3] - aabb[2]),
+                 hz = 0.5 * (aabb[5] - aabb[4]);
+    const dGeomID all =
+        dCreateSphere(nullptr, 1.01 * std::sqrt(hx * hx + hy * hy + hz * hz) + 1e-3);
+    dGeomSetPosition(all, aabb[0] + hx, aabb[2] + hy, aabb[4] + hz);
+    dContactGeom found[kMaxContacts];
+    (void)dCollide(all, g, kMaxContacts, found, sizeof(dContactGeom));
+    dGeomDestroy(all);
+    if (!was_enabled) dGeomDisable(g);
+  }
 }
 
 // --- placing a part while the cell runs -------------------------------------------------------
@@ -1241,20 +1319,19 @@ void SimCell::place_part(const Part& part) {
   const auto fail = [&](const std::string& what) {
     throw std::invalid_argument("place_part: part '" + part.name + "': " + what);
   };
-  if (part.local_outline_m.size() < 3 || part.outline_m.size() != part.local_outline_m.size())
-    fail("no outline (at least 3 vertices; build it with parse_part() or make_part())");
-  if (!(part.height_m > 0.0)) fail("height must be > 0");
   auto in = std::make_unique<Incoming>();
   in->part = part;
+  if (const std::string why = complete_solids(in->part); !why.empty()) fail(why);
   try {
-    in->mesh = extrude(in->part.local_outline_m, in->part.height_m);
+    for (const Solid& s : in->part.solids)
+      in->meshes.push_back(extrude(s.local_outline_m, s.height_m));
   } catch (const std::invalid_argument& e) {
     fail(e.what());
   }
   // Collision data is a standalone object until a geom in the world's space uses it: built
-  // here, off the stepping thread. The geom itself is made in swap_in_part().
+  // here, off the stepping thread. The geoms themselves are made in swap_in_part().
   ensure_ode_thread();
-  in->data = mesh_data(in->mesh);
+  for (const Mesh& m : in->meshes) in->data.push_back(mesh_data(m));
   in->weight_n = part_weight_n(in->part, opt_);
   std::unique_ptr<Incoming> replaced;  // a placement not yet swapped in: freed outside the lock
   {
@@ -1273,13 +1350,13 @@ void SimCell::place_part(const Part& part) {
 void SimCell::swap_in_part() noexcept {
   Incoming& in = *incoming_;
   destroy_part();
-  mesh_data_ = std::exchange(in.data, nullptr);
-  std::swap(mesh_, in.mesh);
+  std::swap(mesh_data_, in.data);  // in.data is empty after destroy_part(): nothing freed twice
+  std::swap(meshes_, in.meshes);
   std::swap(part_, in.part);
   part_weight_n_ = in.weight_n;
   pose_xy_m_ = part_.pose_xy_m;
   pose_theta_rad_ = part_.pose_theta_rad;
-  attach_part();  // the outline was checked (extruded) by place_part()
+  attach_part();  // the outlines were checked (extruded) by place_part()
   if (!present_) enable_part(false);
   touch_all_triangles();
   incoming_.reset();

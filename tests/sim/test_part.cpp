@@ -146,6 +146,172 @@ TEST(PartFile, MissingFileThrowsNamingIt) {
   }
 }
 
+// --- Parts of several solids ------------------------------------------------------------
+
+/// A part file of solids; each entry of `solids` is the text of one solid object.
+std::string solids_json(const std::vector<std::string>& solids, const std::string& extra = "") {
+  std::string list;
+  for (const std::string& s : solids) list += (list.empty() ? "" : ", ") + s;
+  return R"({"name": "plate", "units": "mm", "solids": [)" + list + "]" + extra + "}";
+}
+
+std::string solid_json(const std::string& outline, const std::string& at,
+                       const std::string& height = R"("height_mm": 20)") {
+  return R"({"outline": )" + outline + ", " + height + (at.empty() ? "" : R"(, "at": )" + at) + "}";
+}
+
+const std::string kTenSquare = "[[0,0],[10,0],[10,10],[0,10]]";
+
+TEST(PartSolids, PlacesEachSolidByItsAtThenThePartByItsPose) {
+  const Part p = parse_part(
+      solids_json({solid_json(kTenSquare, R"({"x_mm": -50, "y_mm": 0})"),
+                   solid_json(kTenSquare, R"({"x_mm": 30, "y_mm": 5, "theta_deg": 90})",
+                              R"("height_mm": 12)")},
+                  R"(, "pose": {"x_mm": 10, "y_mm": -20, "theta_deg": 90})"),
+      "plate.json");
+  ASSERT_EQ(p.solids.size(), 2u);
+  EXPECT_TRUE(p.warnings.empty());
+  // Solid 1's vertex (10, 0): turned by 90 deg to (0, 10), at (30, 5) -> (30, 15) in the part's
+  // frame; the pose turns that to (-15, 30) and moves it to (-5, 10).
+  EXPECT_NEAR(p.solids[1].local_outline_m[1].x, 0.030, 1e-12);
+  EXPECT_NEAR(p.solids[1].local_outline_m[1].y, 0.015, 1e-12);
+  EXPECT_NEAR(p.solids[1].outline_m[1].x, -0.005, 1e-12);
+  EXPECT_NEAR(p.solids[1].outline_m[1].y, 0.010, 1e-12);
+  EXPECT_NEAR(p.solids[1].height_m, 0.012, 1e-12);
+  EXPECT_NEAR(p.solids[0].height_m, 0.020, 1e-12);
+  EXPECT_GT(signed_area(p.solids[1].outline_m), 0.0);
+  // The one-outline fields are solid 0's.
+  EXPECT_EQ(p.outline_m.size(), p.solids[0].outline_m.size());
+  for (std::size_t i = 0; i < p.outline_m.size(); ++i) {
+    EXPECT_EQ(p.outline_m[i].x, p.solids[0].outline_m[i].x);
+    EXPECT_EQ(p.outline_m[i].y, p.solids[0].outline_m[i].y);
+    EXPECT_EQ(p.local_outline_m[i].x, p.solids[0].local_outline_m[i].x);
+  }
+  EXPECT_EQ(p.height_m, p.solids[0].height_m);
+}
+
+TEST(PartSolids, WithPoseMovesEverySolidAndAOneOutlinePartHasOneSolid) {
+  const Part p = parse_part(solids_json({solid_json(kTenSquare, R"({"x_mm": -50})"),
+                                         solid_json(kTenSquare, R"({"x_mm": 50})")}),
+                            "plate.json");
+  const Part moved = with_pose(p, {0.01, 0.02}, std::numbers::pi / 2);
+  ASSERT_EQ(moved.solids.size(), 2u);
+  for (std::size_t k = 0; k < 2; ++k) {
+    for (std::size_t i = 0; i < 4; ++i) {
+      const Vec2 want = p.solids[k].local_outline_m[i].rotated(std::numbers::pi / 2) + Vec2{0.01, 0.02};
+      EXPECT_NEAR(moved.solids[k].outline_m[i].x, want.x, 1e-12);
+      EXPECT_NEAR(moved.solids[k].outline_m[i].y, want.y, 1e-12);
+    }
+  }
+  EXPECT_NEAR(moved.outline_m[0].x, moved.solids[0].outline_m[0].x, 0.0);
+
+  const Part one = make_part("one", {{0, 0}, {0.01, 0}, {0, 0.01}}, 0.005, {0.02, 0}, 0.0);
+  ASSERT_EQ(one.solids.size(), 1u);
+  EXPECT_NEAR(one.solids[0].outline_m[1].x, 0.03, 1e-12);
+  EXPECT_EQ(one.solids[0].height_m, 0.005);
+  const Part file = load_part(kParts / "square-60.json");
+  ASSERT_EQ(file.solids.size(), 1u);
+  EXPECT_EQ(file.solids[0].outline_m.size(), 4u);
+}
+
+TEST(PartSolids, RejectsBothOrNeitherOutlineAndSolids) {
+  EXPECT_THAT(rejection(R"({"units": "mm", "outline": )" + kTenSquare +
+                        R"(, "height_mm": 5, "solids": [)" + solid_json(kTenSquare, "") + "]}"),
+              HasSubstr("both \"outline\" and \"solids\""));
+  EXPECT_THAT(rejection(R"({"units": "mm"})"), HasSubstr("\"solids\""));
+  EXPECT_THAT(rejection(R"({"units": "mm", "height_mm": 5, "solids": [)" +
+                        solid_json(kTenSquare, "") + "]}"),
+              HasSubstr("\"height_mm\" is given next to \"solids\""));
+  EXPECT_THAT(rejection(R"({"units": "mm", "solids": []})"), HasSubstr("non-empty array"));
+  EXPECT_THAT(rejection(R"({"units": "mm", "solids": [5]})"), HasSubstr("solid 0: is not an object"));
+}
+
+TEST(PartSolids, NamesTheSolidThatIsWrong) {
+  const std::string good = solid_json(kTenSquare, R"({"x_mm": -50})");
+  const auto second = [&](const std::string& bad) {
+    const std::string m = rejection(solids_json({good, bad}));
+    EXPECT_THAT(m, HasSubstr("test.json: solid 1: "));
+    return m;
+  };
+  EXPECT_THAT(second(R"({"height_mm": 20})"), HasSubstr("\"outline\" is missing"));
+  EXPECT_THAT(second(solid_json("[[0,0],[10,0]]", "")), HasSubstr("at least 3"));
+  EXPECT_THAT(second(solid_json("[[0,0],[10,10],[10,0],[0,10]]", "")),
+              HasSubstr("intersects itself"));
+  EXPECT_THAT(second(solid_json("[[0,0],[10,0],[10,0],[0,10]]", "")), HasSubstr("same point"));
+  EXPECT_THAT(second(solid_json("[[0,0],[10,0],[20,0]]", "")), HasSubstr("collinear"));
+  EXPECT_THAT(second(solid_json(kTenSquare, "", R"("height_m": 0)")), HasSubstr("height"));
+  EXPECT_THAT(second(solid_json(kTenSquare, "", R"("depth_mm": 3)")),
+              HasSubstr("\"height_mm\" is missing"));
+  EXPECT_THAT(second(solid_json(kTenSquare, R"({"x_mm": "left"})")),
+              HasSubstr("at x_mm is not a number"));
+  EXPECT_THAT(second(solid_json(kTenSquare, R"({"x_mm": 145})")), HasSubstr("reachable area"));
+  EXPECT_THAT(second(solid_json("[[0,0],[1,0],[1,1],[\"a\",1]]", "")),
+              HasSubstr("outline vertex 3 x is not a number"));
+}
+
+TEST(PartSolids, RejectsSolidsThatOverlapTouchOrNest) {
+  const std::string a = solid_json(kTenSquare, "");
+  EXPECT_THAT(rejection(solids_json({a, solid_json(kTenSquare, R"({"x_mm": 5, "y_mm": 5})")})),
+              HasSubstr("solids 0 and 1 overlap or touch"));
+  EXPECT_THAT(rejection(solids_json({a, solid_json(kTenSquare, R"({"x_mm": 10})")})),
+              HasSubstr("solids 0 and 1 overlap or touch"));
+  // One inside the other, no edges crossing.
+  EXPECT_THAT(rejection(solids_json({solid_json("[[-50,-50],[50,-50],[50,50],[-50,50]]", ""),
+                                     solid_json("[[0,0],[40,0],[0,40]]", "")})),
+              HasSubstr("solids 0 and 1 overlap or touch"));
+  // Apart: accepted, clockwise solid reversed and named.
+  const Part p = parse_part(
+      solids_json({a, solid_json("[[0,0],[0,10],[10,10],[10,0]]", R"({"x_mm": 10.5})")}),
+      "apart.json");
+  ASSERT_EQ(p.warnings.size(), 1u);
+  EXPECT_THAT(p.warnings[0], HasSubstr("apart.json: solid 1: outline was clockwise"));
+  EXPECT_THROW((void)make_part_from_solids("none", {}, {}, 0.0), std::invalid_argument);
+}
+
+TEST(PartSolids, TheCalibrationPlateIsFourFineDiscsAndABar) {
+  const Part p = load_part(kParts / "calibration-plate.json");
+  EXPECT_EQ(p.name, "calibration-plate");
+  EXPECT_TRUE(p.warnings.empty());
+  EXPECT_EQ(p.pose_xy_m.x, 0.0);
+  EXPECT_EQ(p.pose_xy_m.y, 0.0);
+  EXPECT_EQ(p.pose_theta_rad, 0.0);
+  ASSERT_EQ(p.solids.size(), 5u);
+  // The file's documented geometry (sim/parts/README.md): 12 mm discs centred on the corners of
+  // a 190 mm square.
+  const double radius_m = 0.012;
+  const Vec2 centres_m[] = {{0.095, 0.095}, {-0.095, 0.095}, {-0.095, -0.095}, {0.095, -0.095}};
+  for (std::size_t k = 0; k < 4; ++k) {
+    const Solid& disc = p.solids[k];
+    EXPECT_NEAR(disc.height_m, 0.020, 1e-12);
+    const Vec2 c = centroid(disc.outline_m);
+    EXPECT_NEAR(c.x, centres_m[k].x, 1e-9) << "disc " << k;
+    EXPECT_NEAR(c.y, centres_m[k].y, 1e-9) << "disc " << k;
+    // Every vertex on the circle, every facet within 5 um of it.
+    double worst_m = 0.0;
+    const std::size_t n = disc.outline_m.size();
+    for (std::size_t i = 0; i < n; ++i) {
+      const Vec2 a = disc.outline_m[i], b = disc.outline_m[(i + 1) % n];
+      EXPECT_NEAR((a - c).norm(), radius_m, 1e-8);
+      worst_m = std::max(worst_m, radius_m - ((a + b) * 0.5 - c).norm());
+    }
+    EXPECT_LT(worst_m, 0.005e-3) << "disc " << k;
+  }
+  const Solid& bar = p.solids[4];
+  ASSERT_EQ(bar.outline_m.size(), 4u);
+  EXPECT_NEAR((bar.outline_m[1] - bar.outline_m[0]).norm(), 0.120, 1e-12);
+  EXPECT_NEAR((bar.outline_m[2] - bar.outline_m[1]).norm(), 0.012, 1e-12);
+  EXPECT_NEAR(bar.height_m, 0.020, 1e-12);
+  // On the -y side, clear of the discs by more than a probe tip and 10 mm of approach.
+  EXPECT_LT(centroid(bar.outline_m).y, -0.1);
+  for (std::size_t k = 0; k < 4; ++k) {
+    const Vec2 c = centroid(p.solids[k].outline_m);
+    double gap_m = std::numeric_limits<double>::infinity();
+    for (const Vec2& v : p.solids[k].outline_m)
+      gap_m = std::min(gap_m, std::abs(signed_distance(bar.outline_m, v)));
+    EXPECT_GT(gap_m, 0.024) << "disc " << k << " at " << c.x << ", " << c.y;
+  }
+}
+
 // --- Geometry -----------------------------------------------------------------------------
 
 const std::vector<Vec2> kSquare{{-0.03, -0.03}, {0.03, -0.03}, {0.03, 0.03}, {-0.03, 0.03}};
