@@ -18,6 +18,13 @@ contourd_add_test(test_sim_backend
   LABELS sim)
 target_compile_definitions(test_sim_backend PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
 
+# A part of several solids (the calibration plate) in the ODE cell, and the arm's reach round it.
+contourd_add_test(test_sim_plate
+  SOURCES test_sim_plate.cpp
+  LIBS contourd::sim
+  LABELS sim)
+target_compile_definitions(test_sim_plate PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
+
 # contour-sim score on a known file: a loop shrunk by 0.5 mm (x_mm) and 1.0 mm (raw).
 add_test(NAME ContourSim.ScoresAShrunkLoop
   COMMAND contour-sim score ${PROJECT_SOURCE_DIR}/sim/parts/square-60.json

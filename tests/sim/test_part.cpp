@@ -163,12 +163,12 @@ std::string solid_json(const std::string& outline, const std::string& at,
 const std::string kTenSquare = "[[0,0],[10,0],[10,10],[0,10]]";
 
 TEST(PartSolids, PlacesEachSolidByItsAtThenThePartByItsPose) {
-  const Part p = parse_part(
-      solids_json({solid_json(kTenSquare, R"({"x_mm": -50, "y_mm": 0})"),
-                   solid_json(kTenSquare, R"({"x_mm": 30, "y_mm": 5, "theta_deg": 90})",
-                              R"("height_mm": 12)")},
-                  R"(, "pose": {"x_mm": 10, "y_mm": -20, "theta_deg": 90})"),
-      "plate.json");
+  const Part p =
+      parse_part(solids_json({solid_json(kTenSquare, R"({"x_mm": -50, "y_mm": 0})"),
+                              solid_json(kTenSquare, R"({"x_mm": 30, "y_mm": 5, "theta_deg": 90})",
+                                         R"("height_mm": 12)")},
+                             R"(, "pose": {"x_mm": 10, "y_mm": -20, "theta_deg": 90})"),
+                 "plate.json");
   ASSERT_EQ(p.solids.size(), 2u);
   EXPECT_TRUE(p.warnings.empty());
   // Solid 1's vertex (10, 0): turned by 90 deg to (0, 10), at (30, 5) -> (30, 15) in the part's
@@ -198,7 +198,8 @@ TEST(PartSolids, WithPoseMovesEverySolidAndAOneOutlinePartHasOneSolid) {
   ASSERT_EQ(moved.solids.size(), 2u);
   for (std::size_t k = 0; k < 2; ++k) {
     for (std::size_t i = 0; i < 4; ++i) {
-      const Vec2 want = p.solids[k].local_outline_m[i].rotated(std::numbers::pi / 2) + Vec2{0.01, 0.02};
+      const Vec2 want =
+          p.solids[k].local_outline_m[i].rotated(std::numbers::pi / 2) + Vec2{0.01, 0.02};
       EXPECT_NEAR(moved.solids[k].outline_m[i].x, want.x, 1e-12);
       EXPECT_NEAR(moved.solids[k].outline_m[i].y, want.y, 1e-12);
     }
@@ -223,7 +224,8 @@ TEST(PartSolids, RejectsBothOrNeitherOutlineAndSolids) {
                         solid_json(kTenSquare, "") + "]}"),
               HasSubstr("\"height_mm\" is given next to \"solids\""));
   EXPECT_THAT(rejection(R"({"units": "mm", "solids": []})"), HasSubstr("non-empty array"));
-  EXPECT_THAT(rejection(R"({"units": "mm", "solids": [5]})"), HasSubstr("solid 0: is not an object"));
+  EXPECT_THAT(rejection(R"({"units": "mm", "solids": [5]})"),
+              HasSubstr("solid 0: is not an object"));
 }
 
 TEST(PartSolids, NamesTheSolidThatIsWrong) {
@@ -260,9 +262,9 @@ TEST(PartSolids, RejectsSolidsThatOverlapTouchOrNest) {
                                      solid_json("[[0,0],[40,0],[0,40]]", "")})),
               HasSubstr("solids 0 and 1 overlap or touch"));
   // Apart: accepted, clockwise solid reversed and named.
-  const Part p = parse_part(
-      solids_json({a, solid_json("[[0,0],[0,10],[10,10],[10,0]]", R"({"x_mm": 10.5})")}),
-      "apart.json");
+  const Part p =
+      parse_part(solids_json({a, solid_json("[[0,0],[0,10],[10,10],[10,0]]", R"({"x_mm": 10.5})")}),
+                 "apart.json");
   ASSERT_EQ(p.warnings.size(), 1u);
   EXPECT_THAT(p.warnings[0], HasSubstr("apart.json: solid 1: outline was clockwise"));
   EXPECT_THROW((void)make_part_from_solids("none", {}, {}, 0.0), std::invalid_argument);
