@@ -1,5 +1,5 @@
 # Test suites, one folder per area. Each folder registers its GoogleTest binaries with
 # contourd_add_test() (cmake/contourd.cmake), so ctest runs them all.
-foreach(area support rt tracker fit drivers sim daemon clients cell install)
+foreach(area support rt tracker fit calib drivers sim daemon clients cell install)
   add_subdirectory(${area})
 endforeach()

@@ -75,3 +75,16 @@ add_library(contourd::fit ALIAS contourd_fit)
 target_include_directories(contourd_fit PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(contourd_fit PUBLIC contourd::rt PRIVATE Eigen3::Eigen)
 contourd_target_defaults(contourd_fit)
+
+# contourd::calib: identification of the cell's compliance and kinematic errors from loaded
+# touches of a known artefact. Pure, off the real-time thread (it allocates); builds the arm
+# models the daemon makes active.
+add_library(contourd_calib
+  src/calib/parameters.cpp
+  src/calib/compliance_fit.cpp
+  src/calib/kinematic_fit.cpp
+)
+add_library(contourd::calib ALIAS contourd_calib)
+target_include_directories(contourd_calib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+target_link_libraries(contourd_calib PUBLIC contourd::tracker PRIVATE contourd::fit Eigen3::Eigen)
+contourd_target_defaults(contourd_calib)

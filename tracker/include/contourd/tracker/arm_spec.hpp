@@ -29,6 +29,9 @@ struct JointSpec {
   double child_mass_kg = 0.5;
   Vec3 child_inertia_kgm2{0.001, 0.001, 0.001};
   Vec3 child_com_m;  ///< centre of mass of the child link in its frame
+  /// The joint's angle in the model is the encoder reading plus this (a calibrated encoder
+  /// zero error; the same sign as a simulated cell's zero_offset_deg), rad.
+  double zero_offset_rad = 0.0;
 };
 
 /// A whole arm with its probe.

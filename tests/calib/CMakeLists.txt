@@ -1,0 +1,5 @@
+# contourd::calib on synthetic readings from a perturbed "true" arm with known answers.
+contourd_add_test(calib_test
+  SOURCES
+    test_parameters.cpp
+  LIBS contourd::calib contourd::tracker)

@@ -1,0 +1,46 @@
+#pragma once
+/// @file
+/// Kinematic calibration: joint zero offsets, in-plane joint origin errors, the tool offset and
+/// the tip radius, fitted by Levenberg-Marquardt to loaded touches of solids of known outline.
+
+#include <span>
+#include <string>
+#include <vector>
+
+#include "contourd/calib/readings.hpp"
+
+namespace contourd::calib {
+
+struct KinematicOptions {
+  int max_iterations = 50;
+  /// RMS residual above this after the fit: the touched solids are not the ones described.
+  double residual_max_m = 3e-4;
+  /// Condition number of the scaled Jacobian of the identifiable parameters above this: refused.
+  double condition_max = 1e6;
+};
+
+struct KinematicResult {
+  bool ok = false;
+  std::string message;
+  std::vector<double> zero_offset_rad, zero_offset_sigma_rad;  ///< per joint
+  std::vector<Vec3> origin_error_m;                            ///< per joint, added to origin_xyz_m
+  Vec3 tool_offset_error_m;
+  double tip_radius_error_m = 0;
+  std::vector<std::string> unidentifiable, warnings;
+  double condition_number = 0, residual_before_m = 0, residual_after_m = 0;
+  ArmSpec calibrated;  ///< `arm` with all of it applied
+};
+
+/// LM over the identifiable parameters: residual of each reading = signed distance of
+/// FK(q) + C(q)F (the tip centre at rest) from solids_m[group.solid] minus the tip radius.
+KinematicResult fit_kinematics(const ArmSpec& arm, std::span<const std::vector<Vec2>> solids_m,
+                               std::span<const ContactGroup> groups,
+                               const KinematicOptions& options = {});
+
+/// The arm with a stored calibration's parameters applied (what the daemon makes active).
+ArmSpec apply_parameters(const ArmSpec& nominal, std::span<const double> stiffness_nm_per_rad,
+                         double probe_stiffness_n_per_m, std::span<const double> zero_offset_rad,
+                         std::span<const Vec3> origin_error_m, const Vec3& tool_offset_error_m,
+                         double tip_radius_error_m);
+
+}  // namespace contourd::calib
