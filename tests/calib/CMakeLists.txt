@@ -2,4 +2,6 @@
 contourd_add_test(calib_test
   SOURCES
     test_parameters.cpp
-  LIBS contourd::calib contourd::tracker)
+    test_zero_offset.cpp
+    test_fits.cpp
+  LIBS contourd::calib contourd::tracker contourd::fit)

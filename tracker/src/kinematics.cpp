@@ -8,7 +8,9 @@
 // vertical" task). urdfdom (urdf.cpp) still does the parsing.
 //
 // Conventions. Frame of joint i = parent link frame * origin_i (URDF <origin>), then a rotation
-// q_i about axis_i expressed in that frame; the result is the child link's frame. The first
+// q_i + zero_offset_i about axis_i expressed in that frame (q is what the encoders read: every
+// public function takes and returns encoder angles, and the limits are on encoder angles, so
+// derivatives by q equal those by the link angle); the result is the child link's frame. The first
 // origin is preceded by the base pose in the table frame (translation base_xyz_m, rotation
 // base_yaw_rad about z). The tool point (probe tip centre) is tool_offset_m in the last link's
 // frame; the probe axis points from the tip centre up the probe.
@@ -23,6 +25,7 @@
 #include <stdexcept>
 #include <string>
 #include <utility>
+#include <vector>
 
 #include "contourd/arm_model/rigid_body.hpp"
 
@@ -84,6 +87,10 @@ Kinematics::Kinematics(ArmSpec spec) : spec_(std::move(spec)) {
       throw std::invalid_argument("Kinematics: joint '" + j.name +
                                   "': stiffness_nm_per_rad must be > 0");
     }
+    if (!std::isfinite(j.zero_offset_rad)) {
+      throw std::invalid_argument("Kinematics: joint '" + j.name +
+                                  "': zero_offset_rad must be finite");
+    }
     if (!(j.lower_rad <= j.upper_rad)) {
       throw std::invalid_argument("Kinematics: joint '" + j.name +
                                   "': lower limit above upper limit");
@@ -102,10 +109,12 @@ Kinematics::Kinematics(ArmSpec spec) : spec_(std::move(spec)) {
 
 namespace {
 
-/// Walks the chain for q. Free function so the private frame arrays stay Eigen-free in the header.
+/// Walks the chain for encoder angles q (each joint turns by q_i plus its zero offset). Free
+/// function so the private frame arrays stay Eigen-free in the header.
 void walk(const std::array<std::array<double, 12>, kMaxJoints>& frames,
-          const std::array<Vec3, kMaxJoints>& axes, std::size_t n, const JointVector& q,
-          const Vec3& tool_offset, const Vec3& probe_axis_link, ChainState& out) noexcept {
+          const std::array<Vec3, kMaxJoints>& axes, const std::vector<JointSpec>& joints,
+          std::size_t n, const JointVector& q, const Vec3& tool_offset, const Vec3& probe_axis_link,
+          ChainState& out) noexcept {
   Mat3 r = Mat3::Identity();
   V3 t = V3::Zero();
   for (std::size_t i = 0; i < n; ++i) {
@@ -117,7 +126,7 @@ void walk(const std::array<std::array<double, 12>, kMaxJoints>& frames,
     const V3 a_local = to_eigen(axes[i]);
     out.axis[i] = r * a_local;
     out.origin[i] = t;
-    r = r * axis_rotation(a_local, q[i]);
+    r = r * axis_rotation(a_local, q[i] + joints[i].zero_offset_rad);
   }
   out.tip = t + r * to_eigen(tool_offset);
   out.probe_axis = r * to_eigen(probe_axis_link);
@@ -127,13 +136,15 @@ void walk(const std::array<std::array<double, 12>, kMaxJoints>& frames,
 
 Vec3 Kinematics::tip_position(const JointVector& q) const noexcept {
   ChainState s;
-  walk(origin_frames_, axes_, joint_count(), q, spec_.tool_offset_m, probe_axis_link_, s);
+  walk(origin_frames_, axes_, spec_.joints, joint_count(), q, spec_.tool_offset_m, probe_axis_link_,
+       s);
   return to_vec3(s.tip);
 }
 
 Vec3 Kinematics::tool_axis(const JointVector& q) const noexcept {
   ChainState s;
-  walk(origin_frames_, axes_, joint_count(), q, spec_.tool_offset_m, probe_axis_link_, s);
+  walk(origin_frames_, axes_, spec_.joints, joint_count(), q, spec_.tool_offset_m, probe_axis_link_,
+       s);
   return to_vec3(s.probe_axis);
 }
 
@@ -141,7 +152,7 @@ void Kinematics::position_jacobian(const JointVector& q,
                                    double (&out)[3][kMaxJoints]) const noexcept {
   ChainState s;
   const std::size_t n = joint_count();
-  walk(origin_frames_, axes_, n, q, spec_.tool_offset_m, probe_axis_link_, s);
+  walk(origin_frames_, axes_, spec_.joints, n, q, spec_.tool_offset_m, probe_axis_link_, s);
   for (std::size_t c = 0; c < kMaxJoints; ++c) {
     V3 col = V3::Zero();
     if (c < n) col = s.axis[c].cross(s.tip - s.origin[c]);
@@ -186,7 +197,7 @@ bool Kinematics::inverse(const Vec3& p_tip_m, const JointVector& seed,
   TaskJacobian jac(5, static_cast<Eigen::Index>(n));
   Eigen::Matrix<double, 5, 1> res;
   for (int iter = 0; iter <= kMaxIterations; ++iter) {
-    walk(origin_frames_, axes_, n, out, spec_.tool_offset_m, probe_axis_link_, s);
+    walk(origin_frames_, axes_, spec_.joints, n, out, spec_.tool_offset_m, probe_axis_link_, s);
     const V3 dp = s.tip - target;
     const V3& a = s.probe_axis;
     if (dp.norm() < kTolerance_m && std::hypot(a.x(), a.y()) < kAxisTolerance && a.z() > 0.0) {

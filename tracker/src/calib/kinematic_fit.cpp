@@ -1,16 +1,414 @@
+// Kinematic calibration: Levenberg-Marquardt over the parameters the touches determine.
+//
+// Parameters, in order of preference: each joint's zero offset, the tip radius, the tool offset
+// (x, y, z in the last link's frame), each joint's origin error (x, y, z in its parent's
+// frame). The residual of a reading is the signed distance of the tip centre at rest,
+// FK(q) + C(q) F, from its solid's outline, minus the tip radius; the Jacobian is numeric (the
+// arm rebuilt with each parameter nudged).
+//
+// Identifiability. Planar touches with a vertical probe cannot tell many of these apart (a
+// shoulder zero offset, a wrist zero offset and a radial tool offset all shift the tip
+// radially by a constant), and some do not act at all (a vertical base offset). At the start
+// each column of the Jacobian is scaled by a typical deviation of its parameter (kTypicalAngle,
+// kTypicalLength), so it reads as the tip motion such a deviation causes, and the columns are
+// taken in the order above: a parameter is fitted only if the part of its column outside the
+// span of those already taken is at least kSelect of the largest column (a Gram-Schmidt pass:
+// the subset an SVD of the scaled Jacobian calls well conditioned, chosen by preference rather
+// than by size). The others keep their nominal values; their effect, where the data see it, is
+// absorbed by the fitted ones, which is what prediction in the touched plane needs.
+
 #include "contourd/calib/kinematic_fit.hpp"
 
+#include <Eigen/Cholesky>
+#include <Eigen/Core>
+#include <Eigen/SVD>
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <exception>
+#include <limits>
+#include <numbers>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "contourd/fit/outline.hpp"
+#include "contourd/tracker/kinematics.hpp"
+
 namespace contourd::calib {
+namespace {
+
+using Eigen::MatrixXd;
+using Eigen::VectorXd;
+
+/// Typical deviations the columns are scaled by.
+constexpr double kTypicalAngle_rad = 1e-3;
+constexpr double kTypicalLength_m = 3e-4;
+/// Least independent part of a scaled column, relative to the largest, for its parameter to be
+/// fitted; below kWarn of its own size it is fitted with a warning (its error is inflated by
+/// more than 1/kWarn by its likeness to the others).
+constexpr double kSelect = 0.01;
+constexpr double kWarn = 0.1;
+/// Numeric-derivative steps (rad for offsets, m for lengths).
+constexpr double kStep = 1e-6;
+/// Plausibility: beyond these the fit has explained a mismatch, not an arm.
+constexpr double kMaxZeroOffset_rad = 0.035;  // 2 degrees
+constexpr double kMaxLengthError_m = 0.005;
+constexpr double kMaxTipRadiusFraction = 0.5;
+
+std::string fmt(double v, const char* spec = "%.3g") {
+  char buf[64];
+  std::snprintf(buf, sizeof buf, spec, v);
+  return buf;
+}
+
+struct Layout {
+  std::size_t n = 0;
+  [[nodiscard]] std::size_t count() const { return 4 * n + 4; }
+  [[nodiscard]] std::size_t zero(std::size_t j) const { return j; }
+  [[nodiscard]] std::size_t tip() const { return n; }
+  [[nodiscard]] std::size_t tool(std::size_t c) const { return n + 1 + c; }
+  [[nodiscard]] std::size_t origin(std::size_t j, std::size_t c) const { return n + 4 + 3 * j + c; }
+  [[nodiscard]] std::string name(std::size_t k) const {
+    static constexpr const char* axis[] = {".x", ".y", ".z"};
+    if (k < n) return "zero_offset_j" + std::to_string(k + 1);
+    if (k == n) return "tip_radius";
+    if (k < n + 4) return std::string("tool_offset") + axis[k - n - 1];
+    const std::size_t j = (k - n - 4) / 3, c = (k - n - 4) % 3;
+    return "origin_error_j" + std::to_string(j + 1) + axis[c];
+  }
+};
+
+struct Params {
+  std::vector<double> zero_rad;
+  std::vector<Vec3> origin_m;
+  Vec3 tool_m;
+  double tip_m = 0.0;
+};
+
+Params unpack(const Layout& l, const VectorXd& theta) {
+  Params p;
+  p.zero_rad.resize(l.n);
+  p.origin_m.resize(l.n);
+  for (std::size_t j = 0; j < l.n; ++j) {
+    p.zero_rad[j] = theta(static_cast<Eigen::Index>(l.zero(j)));
+    p.origin_m[j] = {theta(static_cast<Eigen::Index>(l.origin(j, 0))),
+                     theta(static_cast<Eigen::Index>(l.origin(j, 1))),
+                     theta(static_cast<Eigen::Index>(l.origin(j, 2)))};
+  }
+  p.tool_m = {theta(static_cast<Eigen::Index>(l.tool(0))),
+              theta(static_cast<Eigen::Index>(l.tool(1))),
+              theta(static_cast<Eigen::Index>(l.tool(2)))};
+  p.tip_m = theta(static_cast<Eigen::Index>(l.tip()));
+  return p;
+}
+
+std::optional<ArmSpec> arm_with(const ArmSpec& arm, const Layout& l, const VectorXd& theta) {
+  const Params p = unpack(l, theta);
+  try {
+    return apply_parameters(arm, {}, 0.0, p.zero_rad, p.origin_m, p.tool_m, p.tip_m);
+  } catch (const std::exception&) {
+    return std::nullopt;
+  }
+}
+
+struct Problem {
+  const ArmSpec& arm;
+  Layout layout;
+  std::vector<fit::Outline> outlines;
+  std::span<const ContactGroup> groups;
+  std::size_t readings = 0;
+
+  /// Residuals at theta (false if the parameters make no arm).
+  bool residuals(const VectorXd& theta, VectorXd& out) const {
+    const std::optional<ArmSpec> a = arm_with(arm, layout, theta);
+    if (!a) return false;
+    const tracker::Kinematics kin(*a);
+    out.resize(static_cast<Eigen::Index>(readings));
+    Eigen::Index i = 0;
+    for (const ContactGroup& g : groups) {
+      const fit::Outline& o = outlines[g.solid];
+      for (const Reading& rd : g.readings) {
+        const Vec2 tip = kin.tip_position(rd.q_rad).xy() + kin.compliance_xy(rd.q_rad) * rd.f_n;
+        out(i++) = o.closest(tip).distance_m - a->tip_radius_m;
+      }
+    }
+    return out.allFinite();
+  }
+
+  bool jacobian(const VectorXd& theta, const std::vector<std::size_t>& cols, MatrixXd& jac) const {
+    jac.resize(static_cast<Eigen::Index>(readings), static_cast<Eigen::Index>(cols.size()));
+    VectorXd plus, minus;
+    for (std::size_t c = 0; c < cols.size(); ++c) {
+      VectorXd t = theta;
+      t(static_cast<Eigen::Index>(cols[c])) += kStep;
+      if (!residuals(t, plus)) return false;
+      t(static_cast<Eigen::Index>(cols[c])) -= 2.0 * kStep;
+      if (!residuals(t, minus)) return false;
+      jac.col(static_cast<Eigen::Index>(c)) = (plus - minus) / (2.0 * kStep);
+    }
+    return true;
+  }
+};
+
+double rms(const VectorXd& r) {
+  return r.size() > 0 ? std::sqrt(r.squaredNorm() / static_cast<double>(r.size())) : 0.0;
+}
+
+}  // namespace
 
 KinematicResult fit_kinematics(const ArmSpec& arm, std::span<const std::vector<Vec2>> solids_m,
                                std::span<const ContactGroup> groups,
                                const KinematicOptions& options) {
-  (void)solids_m;
-  (void)groups;
-  (void)options;
   KinematicResult r;
-  r.message = "not built yet";
   r.calibrated = arm;
+  const std::size_t n = arm.joints.size();
+  r.zero_offset_rad.assign(n, 0.0);
+  r.zero_offset_sigma_rad.assign(n, 0.0);
+  r.origin_error_m.assign(n, Vec3{});
+
+  Problem pb{arm, Layout{n}, {}, groups, 0};
+  for (std::size_t s = 0; s < solids_m.size(); ++s) {
+    try {
+      pb.outlines.emplace_back(solids_m[s]);
+    } catch (const std::exception& e) {
+      r.message = "kinematic fit: solid " + std::to_string(s) + " is not an outline: " + e.what();
+      return r;
+    }
+  }
+  std::vector<std::size_t> per_solid(solids_m.size(), 0);
+  for (std::size_t g = 0; g < groups.size(); ++g) {
+    if (groups[g].solid >= solids_m.size()) {
+      r.message = "kinematic fit: group " + std::to_string(g) + " touches solid " +
+                  std::to_string(groups[g].solid) + " but the artefact has " +
+                  std::to_string(solids_m.size()) + " solids";
+      return r;
+    }
+    for (const Reading& rd : groups[g].readings) {
+      if (rd.q_rad.n != n) {
+        r.message = "kinematic fit: group " + std::to_string(g) + " has a reading of " +
+                    std::to_string(rd.q_rad.n) + " joints for an arm of " + std::to_string(n);
+        return r;
+      }
+    }
+    pb.readings += groups[g].readings.size();
+    per_solid[groups[g].solid] += groups[g].readings.size();
+  }
+  const std::size_t touched = static_cast<std::size_t>(
+      std::count_if(per_solid.begin(), per_solid.end(), [](std::size_t c) { return c > 0; }));
+  if (touched < 2) {
+    r.message = "kinematic fit: readings on " + std::to_string(touched) +
+                " solid(s); touch at least 2 solids of the artefact, spread over the table, so "
+                "the fit sees the arm's geometry and not one spot of it";
+    return r;
+  }
+
+  const Layout& l = pb.layout;
+  const std::size_t np = l.count();
+  VectorXd theta = VectorXd::Zero(static_cast<Eigen::Index>(np));
+  VectorXd res;
+  if (!pb.residuals(theta, res)) {
+    r.message =
+        "kinematic fit: the residuals of the nominal arm are not finite (readings with "
+        "non-finite joints or forces?)";
+    return r;
+  }
+  r.residual_before_m = rms(res);
+
+  // The identifiable subset, by preference (see the file comment).
+  std::vector<std::size_t> all(np);
+  for (std::size_t k = 0; k < np; ++k) all[k] = k;
+  MatrixXd j0;
+  if (!pb.jacobian(theta, all, j0)) {
+    r.message = "kinematic fit: the arm cannot be nudged about its nominal parameters";
+    return r;
+  }
+  for (std::size_t k = 0; k < np; ++k) {
+    j0.col(static_cast<Eigen::Index>(k)) *= k < n ? kTypicalAngle_rad : kTypicalLength_m;
+  }
+  const double biggest = j0.colwise().norm().maxCoeff();
+  std::vector<std::size_t> chosen;
+  MatrixXd basis(j0.rows(), 0);
+  for (std::size_t k = 0; k < np; ++k) {
+    const VectorXd col = j0.col(static_cast<Eigen::Index>(k));
+    const double norm = col.norm();
+    VectorXd a = col;
+    a -= basis * (basis.transpose() * a);
+    a -= basis * (basis.transpose() * a);  // twice: Gram-Schmidt keeps its orthogonality
+    const double left = a.norm();
+    if (!(left >= kSelect * biggest)) {
+      r.unidentifiable.push_back(l.name(k));
+      continue;
+    }
+    if (left < kWarn * norm) {
+      r.warnings.push_back(l.name(k) + " is poorly determined: only " +
+                           fmt(100.0 * left / norm, "%.0f") +
+                           " % of its effect differs from the other parameters'");
+    }
+    chosen.push_back(k);
+    basis.conservativeResize(Eigen::NoChange, basis.cols() + 1);
+    basis.col(basis.cols() - 1) = a / left;
+  }
+  const std::size_t ns = chosen.size();
+  if (ns == 0 || pb.readings < 3 * ns) {
+    r.message = "kinematic fit: " + std::to_string(pb.readings) + " readings for " +
+                std::to_string(ns) +
+                " identifiable parameters; at least 3 per parameter are "
+                "needed: touch more points";
+    return r;
+  }
+
+  // Levenberg-Marquardt on the chosen parameters, scaled by their column norms.
+  VectorXd scale(static_cast<Eigen::Index>(ns));
+  for (std::size_t c = 0; c < ns; ++c) {
+    scale(static_cast<Eigen::Index>(c)) = j0.col(static_cast<Eigen::Index>(chosen[c])).norm();
+  }
+  double cost = res.squaredNorm(), lambda = 1e-3;
+  MatrixXd jac;
+  bool fresh = false;
+  for (int it = 0; it < options.max_iterations; ++it) {
+    if (!fresh) {
+      if (!pb.jacobian(theta, chosen, jac)) break;
+      jac = jac * scale.cwiseInverse().asDiagonal();
+      fresh = true;
+    }
+    const MatrixXd a = jac.transpose() * jac;
+    const VectorXd g = jac.transpose() * res;
+    MatrixXd damped = a;
+    damped.diagonal() += lambda * a.diagonal().cwiseMax(1e-12);
+    const VectorXd step = damped.ldlt().solve(-g);
+    VectorXd trial = theta;
+    for (std::size_t c = 0; c < ns; ++c) {
+      const auto ci = static_cast<Eigen::Index>(c);
+      trial(static_cast<Eigen::Index>(chosen[c])) += step(ci) / scale(ci);
+    }
+    VectorXd trial_res;
+    if (pb.residuals(trial, trial_res) && trial_res.squaredNorm() < cost) {
+      const double gain = cost - trial_res.squaredNorm();
+      theta = trial;
+      res = trial_res;
+      cost = res.squaredNorm();
+      lambda = std::max(lambda / 10.0, 1e-12);
+      fresh = false;
+      if (gain < 1e-14 * cost + 1e-30) break;
+    } else {
+      lambda *= 10.0;
+      if (lambda > 1e8) break;
+    }
+  }
+  r.residual_after_m = rms(res);
+
+  // Errors and conditioning at the solution.
+  if (!pb.jacobian(theta, chosen, jac)) {
+    r.message = "kinematic fit: the arm cannot be nudged about the fitted parameters";
+    return r;
+  }
+  MatrixXd jn = jac;
+  for (std::size_t c = 0; c < ns; ++c) {
+    jn.col(static_cast<Eigen::Index>(c)) *= chosen[c] < n ? kTypicalAngle_rad : kTypicalLength_m;
+  }
+  Eigen::JacobiSVD<MatrixXd> svd(jn);
+  const VectorXd sv = svd.singularValues();
+  r.condition_number =
+      sv(sv.size() - 1) > 0.0 ? sv(0) / sv(sv.size() - 1) : std::numeric_limits<double>::infinity();
+  const double dof = static_cast<double>(pb.readings - ns);
+  const double s2 = cost / dof;
+  const MatrixXd cov =
+      (jac.transpose() * jac)
+          .ldlt()
+          .solve(MatrixXd::Identity(static_cast<Eigen::Index>(ns), static_cast<Eigen::Index>(ns))) *
+      s2;
+
+  const Params p = unpack(l, theta);
+  r.zero_offset_rad = p.zero_rad;
+  r.origin_error_m = p.origin_m;
+  r.tool_offset_error_m = p.tool_m;
+  r.tip_radius_error_m = p.tip_m;
+  for (std::size_t c = 0; c < ns; ++c) {
+    if (chosen[c] < n) {
+      r.zero_offset_sigma_rad[chosen[c]] =
+          std::sqrt(cov(static_cast<Eigen::Index>(c), static_cast<Eigen::Index>(c)));
+    }
+  }
+  // Collapse the component names of a fully unidentifiable vector into the vector's name.
+  auto collapse = [&](const std::string& stem) {
+    auto& u = r.unidentifiable;
+    const std::string x = stem + ".x", y = stem + ".y", z = stem + ".z";
+    if (std::count(u.begin(), u.end(), x) && std::count(u.begin(), u.end(), y) &&
+        std::count(u.begin(), u.end(), z)) {
+      u.erase(std::remove_if(u.begin(), u.end(),
+                             [&](const std::string& s) { return s == x || s == y || s == z; }),
+              u.end());
+      u.push_back(stem);
+    }
+  };
+  collapse("tool_offset");
+  for (std::size_t j = 0; j < n; ++j) collapse("origin_error_j" + std::to_string(j + 1));
+
+  // Refusals: conditioning, then what the residual says about the artefact, then plausibility.
+  if (!(r.condition_number <= options.condition_max)) {
+    r.message = "kinematic fit: condition number " + fmt(r.condition_number) + " is above " +
+                fmt(options.condition_max) +
+                ": the touches do not determine the parameters; touch more points, at poses "
+                "spread over the table";
+    return r;
+  }
+  if (!(r.residual_after_m <= options.residual_max_m)) {
+    std::size_t worst = 0;
+    double worst_rms = -1.0;
+    std::vector<double> ss(solids_m.size(), 0.0);
+    Eigen::Index i = 0;
+    for (const ContactGroup& g : groups) {
+      for (std::size_t k = 0; k < g.readings.size(); ++k, ++i) ss[g.solid] += res(i) * res(i);
+    }
+    for (std::size_t s = 0; s < ss.size(); ++s) {
+      if (per_solid[s] == 0) continue;
+      const double v = std::sqrt(ss[s] / static_cast<double>(per_solid[s]));
+      if (v > worst_rms) {
+        worst_rms = v;
+        worst = s;
+      }
+    }
+    r.message = "kinematic fit: residual " + fmt(r.residual_after_m * 1e3) +
+                " mm RMS after the fit, above " + fmt(options.residual_max_m * 1e3) +
+                " mm (worst: solid " + std::to_string(worst) + ", " + fmt(worst_rms * 1e3) +
+                " mm RMS): the touched artefact does not match the one described; check the "
+                "artefact file and the plate's placement";
+    return r;
+  }
+  auto implausible = [&](const std::string& name, double value, double limit, const char* unit,
+                         double unit_scale) {
+    r.message = "kinematic fit: " + name + " comes out at " + fmt(value * unit_scale) + " " + unit +
+                ", beyond the plausible " + fmt(limit * unit_scale) + " " + unit +
+                ": the fit has absorbed a mismatch between the touched artefact and its "
+                "description (check the artefact file, the tip radius, the plate's placement)";
+  };
+  for (std::size_t j = 0; j < n; ++j) {
+    if (std::abs(p.zero_rad[j]) > kMaxZeroOffset_rad) {
+      implausible(l.name(l.zero(j)), p.zero_rad[j], kMaxZeroOffset_rad, "deg",
+                  180.0 / std::numbers::pi);
+      return r;
+    }
+  }
+  for (std::size_t k = n + 1; k < np; ++k) {
+    const double v = theta(static_cast<Eigen::Index>(k));
+    if (std::abs(v) > kMaxLengthError_m) {
+      implausible(l.name(k), v, kMaxLengthError_m, "mm", 1e3);
+      return r;
+    }
+  }
+  if (std::abs(p.tip_m) > kMaxTipRadiusFraction * arm.tip_radius_m) {
+    implausible("tip_radius", p.tip_m, kMaxTipRadiusFraction * arm.tip_radius_m, "mm", 1e3);
+    return r;
+  }
+
+  const std::optional<ArmSpec> cal = arm_with(arm, l, theta);
+  if (!cal) {
+    r.message = "kinematic fit: the fitted parameters make no valid arm";
+    return r;
+  }
+  r.calibrated = *cal;
+  r.ok = true;
   return r;
 }
 

@@ -15,6 +15,10 @@ struct ComplianceOptions {
   /// A compliance whose standard error exceeds this fraction of its value is not determined
   /// by the data: it is named unidentifiable and keeps its nominal value.
   double rel_sigma_max = 0.1;
+  /// Joints whose compliances only act as a sum (reported in compliance_sum_*) are each scaled
+  /// by the sum's factor, so C(q) matches the data; false keeps them nominal. Either way they
+  /// are named unidentifiable.
+  bool scale_sums = true;
 };
 
 struct ComplianceResult {
@@ -24,12 +28,15 @@ struct ComplianceResult {
   std::vector<double> stiffness_nm_per_rad, stiffness_sigma;
   double probe_stiffness_n_per_m = 0, probe_stiffness_sigma = 0;
   std::vector<std::string> unidentifiable, warnings;
-  /// Sums of compliances the data determine where the single ones are not (e.g. two joints
-  /// whose levers are parallel in every pose), with their names ("stiffness_j2+stiffness_j3").
+  /// Sums of compliances the data determine where the single ones are not (joints whose levers
+  /// are parallel in every touched pose), as the Cartesian compliance they add at the mean
+  /// lever of the readings, with their names ("stiffness_j2+stiffness_j4").
   std::vector<double> compliance_sum_m_per_n;
   std::vector<std::string> compliance_sum_names;
   double condition_number = 0, residual_rms_m = 0;
   std::size_t equations = 0;
+  /// Standard error of each compliance_sum_m_per_n.
+  std::vector<double> compliance_sum_sigma_m_per_n;
 };
 
 /// Linear least squares in the compliances from FK(q_i) - FK(q_j) = -(C(q_i)F_i - C(q_j)F_j)

@@ -1,0 +1,251 @@
+// fit_compliance and fit_kinematics on synthetic readings with known answers.
+
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <string>
+#include <vector>
+
+#include "contourd/calib/calib.hpp"
+#include "contourd/fit/outline.hpp"
+#include "synthetic.hpp"
+
+namespace contourd::calib {
+namespace {
+
+using test::Disc;
+using test::make_readings;
+using test::perturbed_truth;
+using test::plate_discs;
+using test::Touches;
+
+bool has(const std::vector<std::string>& v, const std::string& s) {
+  return std::find(v.begin(), v.end(), s) != v.end();
+}
+
+std::vector<std::vector<Vec2>> outlines(const std::vector<Disc>& discs) {
+  std::vector<std::vector<Vec2>> out;
+  for (const Disc& d : discs) out.push_back(test::disc_outline(d));
+  return out;
+}
+
+/// RMS residual of `arm` itself on the readings: the noise level the fit can reach.
+double residual_rms(const ArmSpec& arm, const std::vector<std::vector<Vec2>>& solids,
+                    const std::vector<ContactGroup>& groups) {
+  const tracker::Kinematics kin(arm);
+  double ss = 0.0;
+  std::size_t n = 0;
+  for (const ContactGroup& g : groups) {
+    const fit::Outline o(solids[g.solid]);
+    for (const Reading& r : g.readings) {
+      const Vec2 tip = kin.tip_position(r.q_rad).xy() + kin.compliance_xy(r.q_rad) * r.f_n;
+      const double d = o.closest(tip).distance_m - arm.tip_radius_m;
+      ss += d * d;
+      ++n;
+    }
+  }
+  return std::sqrt(ss / static_cast<double>(n));
+}
+
+class Fits : public ::testing::Test {
+ protected:
+  const ArmSpec nominal = tracker::default_arm();
+  const ArmSpec truth = perturbed_truth(nominal);
+  const std::vector<Disc> discs = plate_discs();
+  const std::vector<std::vector<Vec2>> solids = outlines(discs);
+  const std::vector<ContactGroup> groups = make_readings(truth, discs);
+};
+
+TEST_F(Fits, ComplianceIdentifiesWhatThePlaneDetermines) {
+  const ComplianceResult c = fit_compliance(nominal, groups);
+  ASSERT_TRUE(c.ok) << c.message;
+  // The wrist roll turns about the vertical probe: no lever in the plane. The shoulder and the
+  // wrist pitch are always the same height above the tip at one touch height: their levers are
+  // parallel in every pose and only their sum acts.
+  EXPECT_TRUE(has(c.unidentifiable, "stiffness_j5"));
+  EXPECT_TRUE(has(c.unidentifiable, "stiffness_j2"));
+  EXPECT_TRUE(has(c.unidentifiable, "stiffness_j4"));
+  for (std::size_t j : {std::size_t{0}, std::size_t{2}}) {
+    const std::string name = "stiffness_j" + std::to_string(j + 1);
+    EXPECT_FALSE(has(c.unidentifiable, name));
+    const double k_true = truth.joints[j].stiffness_nm_per_rad;
+    EXPECT_NEAR(c.stiffness_nm_per_rad[j], k_true, 0.03 * k_true) << name;
+    EXPECT_GT(c.stiffness_sigma[j], 0.0);
+    EXPECT_LT(std::abs(c.stiffness_nm_per_rad[j] - k_true), 4.0 * c.stiffness_sigma[j]) << name;
+  }
+  EXPECT_FALSE(has(c.unidentifiable, "probe_stiffness"));
+  EXPECT_NEAR(c.probe_stiffness_n_per_m, truth.probe_stiffness_n_per_m,
+              0.03 * truth.probe_stiffness_n_per_m);
+  EXPECT_EQ(c.stiffness_nm_per_rad[4], nominal.joints[4].stiffness_nm_per_rad);
+
+  // The sum: the Cartesian compliance shoulder and wrist pitch add at the readings' mean lever.
+  ASSERT_EQ(c.compliance_sum_names.size(), 1u);
+  EXPECT_EQ(c.compliance_sum_names[0], "stiffness_j2+stiffness_j4");
+  const tracker::Kinematics kin(nominal);
+  double sum_true = 0.0;
+  std::size_t n = 0;
+  for (const ContactGroup& g : groups) {
+    for (const Reading& r : g.readings) {
+      double jac[3][tracker::kMaxJoints];
+      kin.position_jacobian(r.q_rad, jac);
+      for (std::size_t j : {std::size_t{1}, std::size_t{3}}) {
+        sum_true +=
+            (jac[0][j] * jac[0][j] + jac[1][j] * jac[1][j]) / truth.joints[j].stiffness_nm_per_rad;
+      }
+      ++n;
+    }
+  }
+  sum_true /= static_cast<double>(n);
+  EXPECT_NEAR(c.compliance_sum_m_per_n[0], sum_true, 0.03 * sum_true);
+  ASSERT_EQ(c.compliance_sum_sigma_m_per_n.size(), 1u);
+  EXPECT_LT(std::abs(c.compliance_sum_m_per_n[0] - sum_true),
+            4.0 * c.compliance_sum_sigma_m_per_n[0]);
+  // Applied, the lumped joints share the sum's scale, so the radial compliance is right.
+  const ArmSpec fitted = with_compliance(nominal, c);
+  const JointVector q = groups[5].readings[2].q_rad;
+  const tracker::Mat2 c_fit = tracker::Kinematics(fitted).compliance_xy(q);
+  const tracker::Mat2 c_true = tracker::Kinematics(truth).compliance_xy(q);
+  EXPECT_NEAR(c_fit.xx, c_true.xx, 0.02 * c_true.xx);
+  EXPECT_NEAR(c_fit.yy, c_true.yy, 0.02 * c_true.yy);
+  EXPECT_LT(c.residual_rms_m, 2e-5);
+  EXPECT_GT(c.equations, 100u);
+}
+
+TEST_F(Fits, KinematicsPredictsTheTrueArmInThePlane) {
+  const ComplianceResult c = fit_compliance(nominal, groups);
+  ASSERT_TRUE(c.ok) << c.message;
+  const ArmSpec compliant = with_compliance(nominal, c);
+  const KinematicResult k = fit_kinematics(compliant, solids, groups);
+  ASSERT_TRUE(k.ok) << k.message;
+  const double noise = residual_rms(truth, solids, groups);
+  EXPECT_LT(k.residual_after_m, 1.1 * noise);
+  EXPECT_GT(k.residual_after_m, 0.5 * noise);
+  EXPECT_GT(k.residual_before_m, 10.0 * k.residual_after_m);
+  EXPECT_GT(k.condition_number, 1.0);
+  EXPECT_LT(k.condition_number, 1e4);
+  // Structurally invisible to planar touches with a vertical probe.
+  EXPECT_TRUE(has(k.unidentifiable, "zero_offset_j5"));
+  EXPECT_TRUE(has(k.unidentifiable, "origin_error_j1.z"));
+  EXPECT_FALSE(has(k.unidentifiable, "zero_offset_j1"));
+  EXPECT_FALSE(has(k.unidentifiable, "tip_radius"));
+  // Where it matters: the tip the calibrated model predicts, loaded and unloaded, anywhere on
+  // the table at the touch height, against the true arm's.
+  const tracker::Kinematics true_kin(truth), cal_kin(k.calibrated), nom_kin(nominal);
+  double worst_cal = 0.0, worst_nom = 0.0, ss_cal = 0.0;
+  int points = 0;
+  JointVector seed = truth.home_rad;
+  for (double x = -0.14; x <= 0.141; x += 0.035) {
+    for (double y = -0.14; y <= 0.141; y += 0.035) {
+      JointVector q;
+      ASSERT_TRUE(true_kin.inverse({x, y, 0.010}, seed, q));
+      const Vec2 f{2.0, -1.5};
+      const Vec2 p_true = true_kin.tip_position(q).xy() + true_kin.compliance_xy(q) * f;
+      const Vec2 p_cal = cal_kin.tip_position(q).xy() + cal_kin.compliance_xy(q) * f;
+      const Vec2 p_nom = nom_kin.tip_position(q).xy() + nom_kin.compliance_xy(q) * f;
+      worst_cal = std::max(worst_cal, (p_cal - p_true).norm());
+      ss_cal += (p_cal - p_true).dot(p_cal - p_true);
+      ++points;
+      worst_nom = std::max(worst_nom, (p_nom - p_true).norm());
+    }
+  }
+  // Beyond the discs too (they are at +-95 mm; the grid reaches +-140 mm).
+  EXPECT_LT(worst_cal, 0.02e-3) << "nominal model: " << worst_nom * 1e3 << " mm";
+  EXPECT_LT(std::sqrt(ss_cal / points), 0.01e-3);
+  EXPECT_GT(worst_nom, 0.2e-3);
+  EXPECT_NEAR(k.calibrated.tip_radius_m, nominal.tip_radius_m + k.tip_radius_error_m, 1e-15);
+}
+
+TEST_F(Fits, KinematicsRecoversCleanOffsetsWithinTheirErrors) {
+  // Deviations only in parameters the planar data tell apart: each is then unbiased.
+  ArmSpec t = nominal;
+  t.joints[0].zero_offset_rad = 1.3e-3;
+  t.joints[2].zero_offset_rad = -0.9e-3;
+  t.tip_radius_m += 0.02e-3;
+  const std::vector<ContactGroup> g = make_readings(t, discs);
+  const KinematicResult k = fit_kinematics(nominal, solids, g);
+  ASSERT_TRUE(k.ok) << k.message;
+  for (std::size_t j : {std::size_t{0}, std::size_t{1}, std::size_t{2}}) {
+    const std::string name = "zero_offset_j" + std::to_string(j + 1);
+    ASSERT_FALSE(has(k.unidentifiable, name));
+    EXPECT_GT(k.zero_offset_sigma_rad[j], 0.0) << name;
+    EXPECT_LT(std::abs(k.zero_offset_rad[j] - t.joints[j].zero_offset_rad),
+              3.0 * k.zero_offset_sigma_rad[j])
+        << name;
+  }
+  // The base yaw has the longest lever and nothing like it: it is determined to a few urad.
+  EXPECT_LT(k.zero_offset_sigma_rad[0], 2e-5);
+  EXPECT_NEAR(k.tip_radius_error_m, 0.02e-3, 3e-6);
+}
+
+TEST_F(Fits, RefusesADiscOfAnotherSize) {
+  std::vector<Disc> touched = discs;
+  touched[2].radius_m = 0.014;
+  const std::vector<ContactGroup> g = make_readings(nominal, touched);
+  const KinematicResult k = fit_kinematics(nominal, solids, g);
+  EXPECT_FALSE(k.ok);
+  EXPECT_NE(k.message.find("does not match"), std::string::npos) << k.message;
+  EXPECT_NE(k.message.find("solid 2"), std::string::npos) << k.message;
+}
+
+TEST_F(Fits, RefusesDiscsAllOfAnotherSize) {
+  // The tip radius could absorb it; a tip radius 1.5 mm off is no tip but a wrong artefact.
+  const std::vector<ContactGroup> g = make_readings(nominal, plate_discs(0.0135));
+  const KinematicResult k = fit_kinematics(nominal, solids, g);
+  EXPECT_FALSE(k.ok);
+  EXPECT_NE(k.message.find("tip_radius"), std::string::npos) << k.message;
+}
+
+TEST_F(Fits, RefusesAMeaninglessConditionNumber) {
+  KinematicOptions o;
+  o.condition_max = 1.5;
+  const KinematicResult k = fit_kinematics(nominal, solids, groups, o);
+  EXPECT_FALSE(k.ok);
+  EXPECT_NE(k.message.find("condition number"), std::string::npos) << k.message;
+}
+
+TEST_F(Fits, RefusesNegativeCompliance) {
+  // A force sensor mounted the wrong way round: the arm seems to move towards the force.
+  std::vector<ContactGroup> g = groups;
+  for (ContactGroup& gr : g) {
+    for (Reading& r : gr.readings) r.f_n = -r.f_n;
+  }
+  const ComplianceResult c = fit_compliance(nominal, g);
+  EXPECT_FALSE(c.ok);
+  EXPECT_NE(c.message.find("negative"), std::string::npos) << c.message;
+}
+
+TEST_F(Fits, RefusesAStiffnessWildlyOffNominal) {
+  ArmSpec soft = nominal;
+  soft.joints[0].stiffness_nm_per_rad *= 0.2;
+  const ComplianceResult c = fit_compliance(nominal, make_readings(soft, discs));
+  EXPECT_FALSE(c.ok);
+  EXPECT_NE(c.message.find("stiffness_j1"), std::string::npos) << c.message;
+  EXPECT_NE(c.message.find("factor"), std::string::npos) << c.message;
+}
+
+TEST_F(Fits, RefusesTooFewGroupsOrLevels) {
+  const std::vector<ContactGroup> two(groups.begin(), groups.begin() + 2);
+  ComplianceResult c = fit_compliance(nominal, two);
+  EXPECT_FALSE(c.ok);
+  EXPECT_NE(c.message.find("usable contact groups"), std::string::npos) << c.message;
+  Touches one_level;
+  one_level.forces_n = {3.0, 3.0};
+  one_level.friction = 0.0;
+  c = fit_compliance(nominal, make_readings(truth, discs, one_level));
+  EXPECT_FALSE(c.ok);
+  EXPECT_NE(c.message.find("0 usable"), std::string::npos) << c.message;
+}
+
+TEST_F(Fits, RefusesReadingsOnOneSolidOnly) {
+  std::vector<ContactGroup> g;
+  for (const ContactGroup& gr : groups) {
+    if (gr.solid == 1) g.push_back(gr);
+  }
+  const KinematicResult k = fit_kinematics(nominal, solids, g);
+  EXPECT_FALSE(k.ok);
+  EXPECT_NE(k.message.find("at least 2 solids"), std::string::npos) << k.message;
+}
+
+}  // namespace
+}  // namespace contourd::calib
