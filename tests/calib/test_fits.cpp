@@ -112,6 +112,32 @@ TEST_F(Fits, ComplianceIdentifiesWhatThePlaneDetermines) {
   EXPECT_GT(c.equations, 100u);
 }
 
+TEST_F(Fits, ComplianceLumpsExactlyParallelLeversToo) {
+  // No kinematic error and no noise: the shoulder's and wrist pitch's columns are exactly
+  // parallel (the design is rank deficient), and the sum is still found.
+  ArmSpec t = nominal;
+  t.joints[0].stiffness_nm_per_rad *= 1.1;
+  t.joints[1].stiffness_nm_per_rad *= 0.8;
+  t.joints[3].stiffness_nm_per_rad *= 0.8;
+  Touches exact;
+  exact.q_noise_rad = 0.0;
+  exact.f_noise_n = 0.0;
+  const ComplianceResult c = fit_compliance(nominal, make_readings(t, discs, exact));
+  ASSERT_TRUE(c.ok) << c.message;
+  ASSERT_EQ(c.compliance_sum_names.size(), 1u);
+  EXPECT_EQ(c.compliance_sum_names[0], "stiffness_j2+stiffness_j4");
+  EXPECT_NEAR(c.stiffness_nm_per_rad[1], t.joints[1].stiffness_nm_per_rad,
+              1e-3 * t.joints[1].stiffness_nm_per_rad);
+  EXPECT_NEAR(c.stiffness_nm_per_rad[0], t.joints[0].stiffness_nm_per_rad,
+              1e-3 * t.joints[0].stiffness_nm_per_rad);
+  ComplianceOptions keep;
+  keep.scale_sums = false;
+  const ComplianceResult n = fit_compliance(nominal, make_readings(t, discs, exact), keep);
+  ASSERT_TRUE(n.ok) << n.message;
+  EXPECT_EQ(n.stiffness_nm_per_rad[1], nominal.joints[1].stiffness_nm_per_rad);
+  EXPECT_EQ(n.compliance_sum_m_per_n.size(), 1u);
+}
+
 TEST_F(Fits, KinematicsPredictsTheTrueArmInThePlane) {
   const ComplianceResult c = fit_compliance(nominal, groups);
   ASSERT_TRUE(c.ok) << c.message;

@@ -24,7 +24,8 @@ struct ComplianceOptions {
 struct ComplianceResult {
   bool ok = false;
   std::string message;  ///< when refused: why (negative, wildly off, too few readings)
-  /// Per joint, base first; nominal where unidentifiable.
+  /// Per joint, base first; nominal where unidentifiable, except the members of a sum with
+  /// scale_sums, which carry the sum's factor (and its error as their sigma).
   std::vector<double> stiffness_nm_per_rad, stiffness_sigma;
   double probe_stiffness_n_per_m = 0, probe_stiffness_sigma = 0;
   std::vector<std::string> unidentifiable, warnings;
