@@ -47,41 +47,49 @@ struct Touches {
   unsigned seed = 7;
 };
 
+/// One group: `truth` touching solid `solid` at `edge_m` (a point of its outline, outward normal
+/// `normal`) loaded to each of t.forces_n.
+inline ContactGroup touch_at(const tracker::Kinematics& kin, std::size_t solid, Vec2 edge_m,
+                             Vec2 normal, int turn, const Touches& t, std::mt19937& rng) {
+  std::normal_distribution<double> gauss(0.0, 1.0);
+  const Vec2 rest = edge_m + normal * kin.spec().tip_radius_m;
+  ContactGroup g;
+  g.solid = solid;
+  JointVector q = kin.spec().home_rad;
+  for (std::size_t k = 0; k < t.forces_n.size(); ++k) {
+    const double f = t.forces_n[k];
+    const double side = (turn + static_cast<int>(k)) % 2 == 0 ? 1.0 : -1.0;
+    const Vec2 force = normal * f + normal.perp_ccw() * (side * t.friction * f);
+    // The joints whose deflected tip is at the contact: fixed point of q = IK(P - C(q) F).
+    for (int it = 0; it < 6; ++it) {
+      const Vec2 target = rest - kin.compliance_xy(q) * force;
+      JointVector next;
+      if (!kin.inverse({target.x, target.y, t.height_m}, q, next)) {
+        throw std::runtime_error("synthetic readings: a contact is out of reach");
+      }
+      q = next;
+    }
+    Reading r;
+    r.q_rad = q;
+    for (std::size_t j = 0; j < q.n; ++j) r.q_rad[j] += t.q_noise_rad * gauss(rng);
+    r.f_n = force + Vec2{gauss(rng), gauss(rng)} * t.f_noise_n;
+    g.readings.push_back(r);
+  }
+  return g;
+}
+
 /// Readings of `truth` touching `discs` (group.solid = index into discs).
 inline std::vector<ContactGroup> make_readings(const ArmSpec& truth, const std::vector<Disc>& discs,
                                                const Touches& t = {}) {
   const tracker::Kinematics kin(truth);
   std::mt19937 rng(t.seed);
-  std::normal_distribution<double> gauss(0.0, 1.0);
   std::vector<ContactGroup> groups;
   for (std::size_t s = 0; s < discs.size(); ++s) {
     for (int d = 0; d < t.directions; ++d) {
       const double a = 2.0 * std::numbers::pi * (d + 0.25) / t.directions;
       const Vec2 normal{std::cos(a), std::sin(a)};
-      const Vec2 rest = discs[s].centre_m + normal * (discs[s].radius_m + truth.tip_radius_m);
-      ContactGroup g;
-      g.solid = s;
-      JointVector q = truth.home_rad;
-      for (std::size_t k = 0; k < t.forces_n.size(); ++k) {
-        const double f = t.forces_n[k];
-        const double side = (d + static_cast<int>(k)) % 2 == 0 ? 1.0 : -1.0;
-        const Vec2 force = normal * f + normal.perp_ccw() * (side * t.friction * f);
-        // The joints whose deflected tip is at the contact: fixed point of q = IK(P - C(q) F).
-        for (int it = 0; it < 6; ++it) {
-          const Vec2 target = rest - kin.compliance_xy(q) * force;
-          JointVector next;
-          if (!kin.inverse({target.x, target.y, t.height_m}, q, next)) {
-            throw std::runtime_error("synthetic readings: a contact is out of reach");
-          }
-          q = next;
-        }
-        Reading r;
-        r.q_rad = q;
-        for (std::size_t j = 0; j < q.n; ++j) r.q_rad[j] += t.q_noise_rad * gauss(rng);
-        r.f_n = force + Vec2{gauss(rng), gauss(rng)} * t.f_noise_n;
-        g.readings.push_back(r);
-      }
-      groups.push_back(g);
+      groups.push_back(
+          touch_at(kin, s, discs[s].centre_m + normal * discs[s].radius_m, normal, d, t, rng));
     }
   }
   return groups;

@@ -182,6 +182,30 @@ TEST_F(Fits, KinematicsPredictsTheTrueArmInThePlane) {
   EXPECT_NEAR(k.calibrated.tip_radius_m, nominal.tip_radius_m + k.tip_radius_error_m, 1e-15);
 }
 
+TEST_F(Fits, KinematicsTakesABarAndUnloadedTouchesToo) {
+  // A straight bar beside the discs, touched along both long faces once each (single readings:
+  // no use to the compliance fit, which skips them, but each a kinematic equation).
+  const double x0 = -0.06, x1 = 0.06, y0 = -0.14, y1 = -0.128;
+  std::vector<std::vector<Vec2>> all = solids;
+  all.push_back({{x0, y0}, {x1, y0}, {x1, y1}, {x0, y1}});
+  std::vector<ContactGroup> g = groups;
+  const tracker::Kinematics kin(truth);
+  std::mt19937 rng(11);
+  Touches once;
+  once.forces_n = {3.0};
+  int turn = 0;
+  for (double x = -0.05; x <= 0.051; x += 0.02) {
+    g.push_back(test::touch_at(kin, 4, {x, y1}, {0.0, 1.0}, turn++, once, rng));
+    g.push_back(test::touch_at(kin, 4, {x, y0}, {0.0, -1.0}, turn++, once, rng));
+  }
+  const ComplianceResult c = fit_compliance(nominal, g);
+  ASSERT_TRUE(c.ok) << c.message;
+  EXPECT_EQ(c.equations, fit_compliance(nominal, groups).equations);
+  const KinematicResult k = fit_kinematics(with_compliance(nominal, c), all, g);
+  ASSERT_TRUE(k.ok) << k.message;
+  EXPECT_LT(k.residual_after_m, 1.1 * residual_rms(truth, all, g));
+}
+
 TEST_F(Fits, KinematicsRecoversCleanOffsetsWithinTheirErrors) {
   // Deviations only in parameters the planar data tell apart: each is then unbiased.
   ArmSpec t = nominal;
