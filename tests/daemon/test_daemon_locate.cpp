@@ -57,8 +57,9 @@ v1::ContourInfo trace(Client& c, const std::string& name) {
   (void)wait_status(
       c,
       [&](const v1::Status& s) {
+        // Not the closed phase: it reads as idle for the moment before the retreat begins.
         return (s.activity() == v1::ACTIVITY_IDLE || s.activity() == v1::ACTIVITY_FAULT) &&
-               !contour_info(c, id).in_progress();
+               s.phase() != v1::PHASE_CLOSED && !contour_info(c, id).in_progress();
       },
       180.0, &ok);
   if (!ok) throw std::runtime_error("the trace did not end");

@@ -408,7 +408,7 @@ double LocatePlanner::search_cost(const FitResult& f) const {
   return cost;
 }
 
-FitResult LocatePlanner::global_search() const {
+FitResult LocatePlanner::global_search(bool polish) const {
   const PosePrior prior{options_.near, options_.near_sigma_xy_m, options_.near_sigma_theta_rad};
   FitOptions quick;
   quick.max_iterations = 12;
@@ -428,7 +428,7 @@ FitResult LocatePlanner::global_search() const {
                           options_.near.theta_rad + it * step_t};
         FitResult f = fit_rigid_with(reference_, contacts_, start, free_, prior, quick);
         // Polish without the prior, as the answer will be.
-        f = fit_rigid_with(reference_, contacts_, f.pose, free_, std::nullopt, quick);
+        if (polish) f = fit_rigid_with(reference_, contacts_, f.pose, free_, std::nullopt, quick);
         const double cost = search_cost(f);
         if (cost < best_cost) {
           best_cost = cost;
@@ -448,7 +448,18 @@ void LocatePlanner::update_estimate() {
     // Too few for a fit: the placement's prior keeps the rest where it was expected.
     const PosePrior prior{options_.near, options_.near_sigma_xy_m, options_.near_sigma_theta_rad};
     refresh_contacts(estimate_);
-    const FitResult f = fit_rigid_with(reference_, contacts_, estimate_, free_, prior, fo);
+    FitResult f = fit_rigid_with(reference_, contacts_, estimate_, free_, prior, fo);
+    // A contact taken by the nearer edge of the expected outline may be one the touch could
+    // not have met (its surface facing away from the approach): then the most probable pose
+    // is found from a grid of starts, as for a fit, but keeping the prior.
+    if (search_cost(f) >= 1e4) {
+      const FitResult g = global_search(false);
+      if (search_cost(g) < search_cost(f)) {
+        FitResult h = fit_rigid_with(reference_, contacts_, g.pose, free_, prior, fo);
+        // Polished further only while it stays consistent with the touches.
+        f = search_cost(h) <= search_cost(g) + 1.0 ? std::move(h) : g;
+      }
+    }
     estimate_ = f.pose;
     return;
   }
@@ -459,7 +470,7 @@ void LocatePlanner::update_estimate() {
   const bool suspicious =
       !have_fit_ || worst > 4.0 * options_.measurement_sigma_m || search_cost(f) >= 1e4;
   if (suspicious) {
-    const FitResult g = global_search();
+    const FitResult g = global_search(true);
     if (search_cost(g) < search_cost(f))
       f = fit_rigid_with(reference_, contacts_, g.pose, free_, std::nullopt, fo);
   }

@@ -161,11 +161,17 @@ FitResult fit_rigid_with(const Outline& reference, std::span<const Vec2> contact
       for (std::size_t i = 0; i < 3; ++i) {
         if (!free[i]) g(static_cast<Eigen::Index>(i)) = 0.0;
       }
+      // Marquardt's diag(H) alone lets a component the contacts barely fix (the rotation, with
+      // one or two touches near the pivot) take a long step that lands another edge on a
+      // contact, a match the prior then cannot undo: damp each component at least as a move of
+      // the outline by the same length (the rotation through its radius of gyration).
+      const double len_floor = std::max({ne.h(0, 0), ne.h(1, 1), 1e-12});
+      const Vec3d floor(len_floor, len_floor, len_floor * l * l);
       bool accepted = false;
       Vec3d d = Vec3d::Zero();
       for (int tries = 0; tries < 20 && !accepted; ++tries) {
         Mat3d damped = h;
-        for (int i = 0; i < 3; ++i) damped(i, i) += lambda * std::max(h(i, i), 1e-12);
+        for (int i = 0; i < 3; ++i) damped(i, i) += lambda * std::max(h(i, i), floor(i));
         d = damped.ldlt().solve(-g);
         const Pose2 trial = stepped(pose, d);
         const Normal nt = normal_equations(reference, contacts_m, trial, prior, options);

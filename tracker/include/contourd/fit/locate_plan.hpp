@@ -92,7 +92,10 @@ class LocatePlanner {
   void finish();
   // The best next candidate and the largest normalised sigma predicted after touching it.
   [[nodiscard]] std::optional<std::pair<std::size_t, double>> choose() const;
-  [[nodiscard]] FitResult global_search() const;
+  /// LM from a grid of starts over the placement's prior, each with the prior; `polish` then
+  /// refits each without it (a fit), else keeps the most probable pose (fewer contacts than
+  /// components).
+  [[nodiscard]] FitResult global_search(bool polish) const;
   [[nodiscard]] double search_cost(const FitResult& f) const;
 
   Outline reference_;
