@@ -26,6 +26,19 @@ const char* touch_request_issue(const TouchRequest& r) noexcept {
   if (!(std::isfinite(r.read_force_n) && r.read_force_n >= 0.0)) {
     return "touch: read_force_n must be finite and not negative; 0 reads at the contact";
   }
+  if (r.read_force_count > kMaxReadForces) {
+    return "touch: read_force_count is above kMaxReadForces (6); give at most 6 levels";
+  }
+  for (std::size_t i = 0; i < r.read_force_count; ++i) {
+    if (!(std::isfinite(r.read_forces_n[i]) && r.read_forces_n[i] > 0.0)) {
+      return "touch: read_forces_n holds a level that is not finite and positive; give each "
+             "level in N (e.g. 1, 3, 5, 8)";
+    }
+  }
+  if (!(std::isfinite(r.rebias_s) && r.rebias_s >= 0.0 && r.rebias_s <= 10.0)) {
+    return "touch: rebias_s must be between 0 and 10 s; 0 keeps the bias, about 0.2 s re-measures "
+           "it after the back-off";
+  }
   return nullptr;
 }
 

@@ -3,6 +3,8 @@
 /// The contour tracker: a pure state machine fed samples and time, returning joint set-points
 /// and recorded points. No I/O, no threads, no clock of its own.
 
+#include <array>
+#include <cstddef>
 #include <cstdint>
 #include <memory>
 
@@ -157,6 +159,9 @@ struct TrackerInput {
   bool arm_ok = true;  ///< false: the arm driver reports a fault
 };
 
+/// Most loaded readings one touch takes (TouchRequest::read_forces_n).
+inline constexpr std::size_t kMaxReadForces = 6;
+
 /// A guarded touch: from `start_m` at tracing height, move along `direction` at `speed_m_s` until
 /// |F| > f_contact_min (eq. 1), read and compensate the contact point, back off.
 struct TouchRequest {
@@ -178,6 +183,21 @@ struct TouchRequest {
   bool from_low = false;
   /// No touch: rise to the safe height where the probe stands and end (the end of a locate).
   bool rise_only = false;
+  /// After the contact (and read_force_n's reading, if any), load along the force to each of
+  /// these levels in turn and keep one reading per level, without leaving the contact: no
+  /// tangential motion, so the contact point on the part does not move (compliance
+  /// identification). Levels in N, each above f_contact_min and below f_abort_max.
+  std::array<double, kMaxReadForces> read_forces_n{};
+  std::size_t read_force_count = 0;  ///< levels used in read_forces_n (0: none)
+  /// Above 0: after the back-off (the probe free), re-measure the bias for this long and report
+  /// it (TouchResult::bias_n); the tracker then uses it.
+  double rebias_s = 0.0;
+};
+
+/// One loaded reading of a touch (TouchRequest::read_forces_n).
+struct TouchReading {
+  ContourPoint point;  ///< compensated contact point, averaged force, normal, joints
+  Vec3 tip_m;          ///< FK of the measured joints (tip centre, uncompensated)
 };
 
 /// What a touch found.
@@ -186,6 +206,13 @@ struct TouchResult {
   ContourPoint point;     ///< compensated contact point, force, normal, joints; on a miss the
                           ///< joints and force where the search ended
   double travel_m = 0.0;  ///< along direction to the contact (or the whole travel)
+  /// One reading per read_forces_n level, in the request's order.
+  std::array<TouchReading, kMaxReadForces> readings{};
+  std::size_t reading_count = 0;
+  /// The bias was re-measured after the back-off (rebias_s > 0): bias_n at bias_t_s.
+  bool rebiased = false;
+  Vec2 bias_n;            ///< table frame, N
+  double bias_t_s = 0.0;  ///< tracker time at the middle of the averaging window
 };
 
 /// Why `r` cannot start a touch (a sentence naming the field and the fix; static storage), or
@@ -227,6 +254,14 @@ struct TrackerOutput {
   double following_error_rad = 0.0;
   /// Inward advance of the compensated tip centre over the recent path (the part-moved test), m.
   double normal_advance_m = 0.0;
+  /// Set on the tick a trace or replay ends (kDone) with the bias re-measured after the
+  /// retreat, the probe free (params.liftoff_bias_s): liftoff_bias_n then holds it, measured at
+  /// liftoff_bias_t_s. Both times are trace time (since start(), the clock of ContourPoint::t_s),
+  /// so the drift between them is bias_n -> liftoff_bias_n.
+  bool liftoff_bias_measured = false;
+  Vec2 liftoff_bias_n;            ///< table frame, N
+  double liftoff_bias_t_s = 0.0;  ///< middle of its averaging window, trace time
+  double bias_t_s = 0.0;          ///< when bias_n was measured (middle of its window), trace time
 };
 
 /// Where and how to start a trace.
