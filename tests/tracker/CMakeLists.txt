@@ -22,5 +22,5 @@ contourd_add_test(tracker_parts_test
           test_wording.cpp test_part_motion.cpp
   LIBS contourd::tracker contourd::tracker_wording)
 target_include_directories(tracker_parts_test PRIVATE ${PROJECT_SOURCE_DIR}/tracker/src)
-contourd_add_test(tracker_touch_test SOURCES test_touch.cpp
+contourd_add_test(tracker_touch_test SOURCES test_touch.cpp test_touch_drift.cpp
   LIBS contourd_test_analytic_cell contourd_test_limit_malloc)

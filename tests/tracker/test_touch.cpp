@@ -285,8 +285,12 @@ TEST(Touch, TheNextTouchRisesAndKeepsTheBias) {
 
 TEST(Touch, AnObliqueTouchOnTheDisc) {
   // disc-40 (radius 20 mm about the origin), touched off its centre line: the point is still on
-  // the circle, with the normal of the circle there.
-  Rig rig("disc-40");
+  // the circle, with the normal of the circle there. The normal is the direction of the force
+  // read at about 0.5 N: with the cell's 0.05 N noise averaged over 256 samples its 1 sigma is
+  // 0.006 rad, so 0.02 rad is 3 sigma (the approach direction would be 0.52 rad off).
+  TrackerParams params;
+  params.force_read_samples = 256;
+  Rig rig("disc-40", params);
   TouchRequest req;
   req.start_m = {-0.050, 0.010};
   req.direction = {1.0, 0.0};
@@ -297,7 +301,7 @@ TEST(Touch, AnObliqueTouchOnTheDisc) {
   const Vec2 n_true = inward_normal_of_nearest_edge(rig.cell, p);
   std::printf("disc: normal off the edge's by %.4f rad\n",
               std::acos(std::min(1.0, r.result.point.n_in.dot(n_true))));
-  EXPECT_GT(r.result.point.n_in.dot(n_true), std::cos(0.01));
+  EXPECT_GT(r.result.point.n_in.dot(n_true), std::cos(0.02));
 }
 
 TEST(Touch, RefusesBadRequestsAndWhenBusy) {

@@ -51,8 +51,12 @@ void Core::hold_measured() noexcept {
 
 bool Core::add_reference_sample(StartBias& b) noexcept {
   if (!force.fresh()) return false;
+  if (b.reference_count == 0) b.t_first_s = clock.t_now_s;
   b.reference_sum_n += force.raw_n();
-  return ++b.reference_count >= kReferenceSamples;
+  b.t_sum_s += clock.t_now_s;
+  ++b.reference_count;
+  // As long as the lift-off's window: the drift is the difference of the two means.
+  return b.reference_count >= kReferenceSamples && clock.t_now_s - b.t_first_s >= p.liftoff_bias_s;
 }
 
 bool Core::accept_start_bias(const StartBias& b, Vec2 start_m) noexcept {
@@ -75,10 +79,21 @@ bool Core::accept_start_bias(const StartBias& b, Vec2 start_m) noexcept {
     drift.reset();
     drift.start_n = reference_n;
     drift.t_start_s = clock.t_now_s;
+    drift.t_reference_s = b.t_sum_s / b.reference_count;
+    drift.t_bias_s = force.bias_t_s();
     drift.margin_n = p.f_contact_min_n - p.noise_k_sigma * sigma_n;
     drift.known = true;
   }
   return true;
+}
+
+void Core::watch_drift_from_bias() noexcept {
+  drift.reset();
+  drift.start_n = force.bias_n();
+  drift.t_start_s = clock.t_now_s;
+  drift.t_reference_s = drift.t_bias_s = force.bias_t_s();
+  drift.margin_n = p.f_contact_min_n - p.noise_k_sigma * force.noise_sigma_n();
+  drift.known = true;
 }
 
 double Core::compliance_along(Vec2 n) const noexcept {
@@ -203,6 +218,7 @@ bool Core::moving_in_contact() const noexcept {
     case Stage::kAcquire:
     case Stage::kTouchRun:
     case Stage::kTouchSettle:
+    case Stage::kTouchLoad:
     case Stage::kTraceStep:
     case Stage::kTraceRun:
     case Stage::kReplayDescend:
@@ -291,10 +307,20 @@ bool Core::run_liftoff_bias() noexcept {
     force.begin_bias();
     return false;
   }
-  if (!force.collect_bias(p.bias_samples)) return false;
-  // The bias at the tracing height moved as the one at the safe height did.
+  if (!force.collect_bias_for(p.liftoff_bias_s, 10)) return false;
+  // The bias at the tracing height moved as the one at the safe height did; linear in time, the
+  // change since the bias in use was taken is the change since the reference, scaled.
   const Vec2 moved_n = force.bias_n() - drift.start_n;
-  const Vec2 fresh_n = drift.bias_in_use_n + moved_n;
+  const double t_lift_s = force.bias_t_s();
+  const double span_s = t_lift_s - drift.t_reference_s;
+  const double scale =
+      span_s > 0.0 ? std::clamp((t_lift_s - drift.t_bias_s) / span_s, 0.0, 1.0) : 1.0;
+  liftoff.measured = true;
+  liftoff.drift_n = moved_n * scale;
+  liftoff.bias_n = drift.bias_in_use_n + liftoff.drift_n;
+  liftoff.t_s = t_lift_s;
+  liftoff.t_bias_s = drift.t_bias_s;
+  const Vec2 fresh_n = liftoff.bias_n;
   force.set_bias(fresh_n);
   const double drift_n = moved_n.norm();
   if (drift_n > drift.margin_n) {

@@ -43,6 +43,8 @@ enum class Stage : std::uint8_t {
   kTouchSettle,
   kTouchBackoff,
   kTouchReturn,
+  kTouchLoad,
+  kTouchRebias,
   kAcquire,
   kTraceStep,
   kTraceRun,
@@ -84,14 +86,28 @@ struct BiasDrift {
   double t_start_s = 0.0;
   double margin_n = 0.0;  ///< f_contact_min - noise_k_sigma sigma: the contact threshold's headroom
   bool known = false;
-  bool collecting = false;  ///< settled at the safe height, samples going in
-  bool reported = false;    ///< the drift transition went out this retreat; finish next tick
-  double t_fresh_s = 0.0;   ///< last fresh sample while measuring
-  Vec2 bias_in_use_n;       ///< the bias the trace ran with (tracing height)
+  bool collecting = false;     ///< settled at the safe height, samples going in
+  bool reported = false;       ///< the drift transition went out this retreat; finish next tick
+  double t_fresh_s = 0.0;      ///< last fresh sample while measuring
+  Vec2 bias_in_use_n;          ///< the bias the trace ran with (tracing height)
+  double t_reference_s = 0.0;  ///< when start_n holds (its samples' mean time)
+  double t_bias_s = 0.0;       ///< when the bias in use was measured (its samples' mean time)
   void reset() noexcept { *this = {}; }
 };
 
-/// Force samples averaged at the safe height above a start (the blocked-start check).
+/// The bias measured at the last lift-off, what the trace's points are corrected with: the drift
+/// is taken as linear in time from the bias in use (t_bias_s) to the lift-off (t_s).
+struct LiftoffBias {
+  bool measured = false;
+  Vec2 bias_n;            ///< the bias at the tracing height at t_s (the bias in use plus drift_n)
+  Vec2 drift_n;           ///< change of the bias from t_bias_s to t_s
+  double t_s = 0.0;       ///< tracker clock
+  double t_bias_s = 0.0;  ///< tracker clock
+  void reset() noexcept { *this = {}; }
+};
+
+/// Force samples averaged at least at the safe height above a start (the blocked-start check),
+/// over at least liftoff_bias_s (the reference of the lift-off drift).
 constexpr int kReferenceSamples = 20;
 
 /// The bias taken at a start (a trace's initialise, a touch): the raw force at the safe height
@@ -100,6 +116,8 @@ constexpr int kReferenceSamples = 20;
 struct StartBias {
   Vec2 reference_sum_n;
   int reference_count = 0;
+  double t_sum_s = 0.0;  ///< the reference samples' times
+  double t_first_s = 0.0;
   void reset() noexcept { *this = {}; }
 };
 
@@ -133,6 +151,7 @@ struct Core {
   NormalAdvance advance;
   ClosureWatch closure;
   BiasDrift drift;
+  LiftoffBias liftoff;
   double following_error_rad = 0.0;  ///< largest over the joints, this tick
 
   // -- Messages and phases.
@@ -163,6 +182,9 @@ struct Core {
   /// and noise checks (each a fault with its transition, then the retreat), then the reference
   /// of the lift-off drift check. False if a check failed.
   bool accept_start_bias(const StartBias& b, Vec2 start_m) noexcept;
+  /// The bias just collected (force.collect_bias) at the safe height is the reference of the
+  /// lift-off drift check and the bias in use (a replay's start).
+  void watch_drift_from_bias() noexcept;
 
   // -- Geometry with this trace's parameters.
   [[nodiscard]] double t_now_s() const noexcept { return clock.t_now_s; }

@@ -47,19 +47,40 @@ ForceVerdict ForceMonitor::update(const ForceSample& s, double t_now_s, const Tr
   return ForceVerdict{};
 }
 
-bool ForceMonitor::collect_bias(int samples) noexcept {
+bool ForceMonitor::add_bias_sample() noexcept {
   if (!fresh_) return false;
+  if (bias_acc_.count == 0) bias_acc_.t_first_s = last_fresh_t_s_;
   bias_acc_.sum_n += f_raw_n_;
   bias_acc_.sq_sum_n2 += f_raw_n_.dot(f_raw_n_);
+  bias_acc_.t_sum_s += last_fresh_t_s_;
   ++bias_acc_.count;
-  if (bias_acc_.count < samples) return false;
+  return true;
+}
+
+void ForceMonitor::finish_bias() noexcept {
   const double n = bias_acc_.count;
   bias_n_ = bias_acc_.sum_n * (1.0 / n);
   const double var =
-      std::max(0.0, (bias_acc_.sq_sum_n2 / n - bias_n_.dot(bias_n_)) * n / (n - 1.0));
+      n > 1.0 ? std::max(0.0, (bias_acc_.sq_sum_n2 / n - bias_n_.dot(bias_n_)) * n / (n - 1.0))
+              : 0.0;
   noise_sigma_n_ = std::sqrt(0.5 * var);  // per axis
+  bias_t_s_ = bias_acc_.t_sum_s / n;
   bias_known_ = true;
   f_corr_n_ = f_raw_n_ - bias_n_;
+}
+
+bool ForceMonitor::collect_bias(int samples) noexcept {
+  if (!add_bias_sample()) return false;
+  if (bias_acc_.count < samples) return false;
+  finish_bias();
+  return true;
+}
+
+bool ForceMonitor::collect_bias_for(double window_s, int min_samples) noexcept {
+  if (!add_bias_sample()) return false;
+  if (bias_acc_.count < std::max(2, min_samples)) return false;
+  if (last_fresh_t_s_ - bias_acc_.t_first_s < window_s) return false;
+  finish_bias();
   return true;
 }
 

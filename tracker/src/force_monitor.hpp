@@ -30,6 +30,8 @@ struct BiasAccumulator {
   Vec2 sum_n;
   double sq_sum_n2 = 0.0;
   int count = 0;
+  double t_sum_s = 0.0;    ///< sum of the samples' times (their mean: when the bias holds)
+  double t_first_s = 0.0;  ///< the first sample's time
   void reset() noexcept { *this = {}; }
 };
 
@@ -53,6 +55,9 @@ class ForceMonitor {
   /// Adds this tick's sample if fresh; true once `samples` are in and the bias and noise are
   /// known.
   [[nodiscard]] bool collect_bias(int samples) noexcept;
+  /// As collect_bias(), but until the fresh samples span `window_s` (and at least
+  /// `min_samples` are in): a window in time, whatever the sensor's rate.
+  [[nodiscard]] bool collect_bias_for(double window_s, int min_samples) noexcept;
   /// Replaces the bias (the force corrected with it follows).
   void set_bias(Vec2 bias_n) noexcept;
 
@@ -63,6 +68,8 @@ class ForceMonitor {
   [[nodiscard]] Vec2 bias_n() const noexcept { return bias_n_; }
   [[nodiscard]] double noise_sigma_n() const noexcept { return noise_sigma_n_; }
   [[nodiscard]] bool bias_known() const noexcept { return bias_known_; }
+  /// When the last bias collected holds: the mean time of its samples (tracker clock), s.
+  [[nodiscard]] double bias_t_s() const noexcept { return bias_t_s_; }
 
  private:
   std::uint64_t last_seq_ = 0;
@@ -74,7 +81,13 @@ class ForceMonitor {
   Vec2 bias_n_;
   double noise_sigma_n_ = 0.0;
   bool bias_known_ = false;
+  double bias_t_s_ = 0.0;
   BiasAccumulator bias_acc_;
+
+  /// Adds this tick's fresh sample; false if there was none.
+  bool add_bias_sample() noexcept;
+  /// The bias and noise from what was collected.
+  void finish_bias() noexcept;
 };
 
 }  // namespace contourd::tracker::detail

@@ -170,6 +170,12 @@ std::vector<ParamIssue> validate(const TrackerParams& p, const Kinematics& arm) 
   c.positive("max_path_length_m", p.max_path_length_m);
   c.positive("max_duration_s", p.max_duration_s);
   c.positive("sensor_stale_s", p.sensor_stale_s);
+  if (!(std::isfinite(p.liftoff_bias_s) && p.liftoff_bias_s >= 0.02 && p.liftoff_bias_s <= 10.0)) {
+    c.add("liftoff_bias_s",
+          format("liftoff_bias_s = %g s is outside 0.02..10 s: the lift-off bias needs a few "
+                 "samples and must not hold the arm for long; 0.2 s is the default",
+                 p.liftoff_bias_s));
+  }
   c.at_least("max_points", p.max_points, 3);
   c.at_least("max_bisections", p.max_bisections, 1);
   c.at_least("max_acquire_moves", p.max_acquire_moves, 1);

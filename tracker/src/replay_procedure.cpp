@@ -29,6 +29,7 @@ void ReplayProcedure::run() noexcept {
   const ReplayPlan& plan = *state_.plan;
   if (c.stage == Stage::kReplayBias) {
     if (c.force.collect_bias(p.bias_samples)) {
+      c.watch_drift_from_bias();
       c.stage = Stage::kReplayTransit;
       c.begin_cart_move(Vec3{plan.descend_m.x, plan.descend_m.y, p.safe_height_m},
                         p.transit_speed_m_s, p.transit_accel_m_s2, 0.0, 0);

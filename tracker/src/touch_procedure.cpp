@@ -101,6 +101,10 @@ void TouchProcedure::run() noexcept {
     run_line();
     return;
   }
+  if (c.stage == Stage::kTouchRebias) {
+    run_rebias();
+    return;
+  }
   if (c.stage == Stage::kTouchBias) {
     if (!c.force.collect_bias(p.bias_samples)) return;
     if (!c.accept_start_bias(state_.start_bias, state_.request.start_m)) return;
@@ -150,9 +154,17 @@ void TouchProcedure::run() noexcept {
     case Stage::kTouchSettle:
       read_contact();
       break;
+    case Stage::kTouchLoad:
+      if (!(c.motion.move().f_avg_n.norm() > p.f_contact_min_n)) {
+        // The contact let go under a lighter load: what was read stands; no more levels.
+        back_off(c.motion.move().f_avg_n);
+        break;
+      }
+      load_level(c.motion.move().f_avg_n);
+      break;
     case Stage::kTouchBackoff:
     case Stage::kTouchReturn:
-      finish();
+      after_backoff();
       break;
     default:
       break;
@@ -246,28 +258,113 @@ void TouchProcedure::read_contact() noexcept {
                       p.settle_time_s, p.force_read_samples);
     return;
   }
-  // The compensated point as a trace records it; no sliding yet, so no friction tilt to remove.
-  const RecordInput in{f,
-                       c.tip_meas_m.xy(),
-                       c.arm.compliance_xy(c.q_meas_rad),
-                       &c.q_meas_rad,
-                       c.t_now_s() - state_.t0_s,
-                       0.0};
-  (void)recorder_.record(in, p, c.arm.spec().tip_radius_m);
   TouchResult& res = state_.result;
   res.found = true;
-  res.point = recorder_.point();
+  res.point = compensated_point(f);
   // How far the compensated tip centre came along the line.
   const Vec2 centre_m = res.point.p_m - res.point.n_in * c.arm.spec().tip_radius_m;
   res.travel_m = std::max(0.0, (centre_m - state_.request.start_m).dot(state_.direction));
   c.contact.n_last = res.point.n_in;
-  // Off the part along the way it came, by the back-off plus the deflection.
-  const Vec2 deflection = in.compliance_m_per_n * (-f);
+  if (rq.read_force_count > 0) {
+    // Every load goes along this one line, so the tip presses straight into the contact and
+    // does not slide along the surface: the contact point stays where it is.
+    state_.load_dir = f.normalized();
+    state_.load_sum_n = f;
+    state_.level = 0;
+    state_.level_moves = 0;
+    c.stage = Stage::kTouchLoad;
+    load_level(f);
+    return;
+  }
+  back_off(f);
+}
+
+ContourPoint TouchProcedure::compensated_point(Vec2 f_n) noexcept {
+  Core& c = core_;
+  // The compensated point as a trace records it; no sliding, so no friction tilt to remove. A
+  // fresh recorder each time: one contact point, never a path (no closure, no vertex skip).
+  recorder_.reset();
+  const RecordInput in{f_n,           c.tip_meas_m.xy(),         c.arm.compliance_xy(c.q_meas_rad),
+                       &c.q_meas_rad, c.t_now_s() - state_.t0_s, 0.0};
+  (void)recorder_.record(in, c.p, c.arm.spec().tip_radius_m);
+  return recorder_.point();
+}
+
+void TouchProcedure::load_level(Vec2 f_n) noexcept {
+  Core& c = core_;
+  const TrackerParams& p = c.p;
+  const TouchRequest& rq = state_.request;
+  TouchResult& res = state_.result;
+  while (state_.level < rq.read_force_count) {
+    const double target_n = rq.read_forces_n[state_.level];
+    const double fm = f_n.norm();
+    // Tighter than the 5 % a reading is held to, above the noise of a force_read_samples mean.
+    const double tol_n = std::max(0.03 * target_n, 0.02);
+    if (std::fabs(fm - target_n) > tol_n && state_.level_moves < p.max_acquire_moves) {
+      ++state_.level_moves;
+      // The set-point goes where the model puts the tip's rest position under the new load:
+      // along C u, not u, since an arm stiffer one way than the other would otherwise roll the
+      // tip along the surface. The contact's own give (along u) the next step makes up.
+      const Vec2 u = state_.load_dir;
+      const Vec2 cu = c.arm.compliance_xy(c.q_meas_rad) * u;
+      const Vec2 along = finite(cu) && cu.dot(u) > 0.0 ? cu : u * c.compliance_along(u);
+      const Vec2 to = c.sp.p_m.xy() + along * (target_n - fm);
+      c.begin_cart_move(Vec3{to.x, to.y, c.sp.p_m.z}, p.step_speed_m_s, p.step_accel_m_s2,
+                        p.settle_time_s, p.force_read_samples);
+      return;
+    }
+    // Later loads go along the mean force direction so far: at a higher load the direction is
+    // the better known (the noise is the same, the force larger).
+    state_.load_sum_n += f_n;
+    if (state_.load_sum_n.norm() > 0.0) state_.load_dir = state_.load_sum_n.normalized();
+    TouchReading& r = res.readings[res.reading_count++];
+    r.point = compensated_point(f_n);
+    r.point.seq = static_cast<std::uint32_t>(state_.level);
+    r.tip_m = c.tip_meas_m;
+    ++state_.level;
+    state_.level_moves = 0;
+  }
+  back_off(f_n);
+}
+
+void TouchProcedure::back_off(Vec2 f_n) noexcept {
+  Core& c = core_;
+  const TrackerParams& p = c.p;
+  const Vec2 deflection = c.arm.compliance_xy(c.q_meas_rad) * (-f_n);
   state_.backoff_m = p.retreat_backoff_m + (finite(deflection) ? deflection.norm() : 0.0);
   const Vec2 to = c.sp.p_m.xy() - state_.direction * state_.backoff_m;
   c.stage = Stage::kTouchBackoff;
   c.begin_cart_move(Vec3{to.x, to.y, c.sp.p_m.z}, p.transit_speed_m_s, p.transit_accel_m_s2, 0.0,
                     0);
+}
+
+void TouchProcedure::after_backoff() noexcept {
+  Core& c = core_;
+  if (!(state_.request.rebias_s > 0.0)) {
+    finish();
+    return;
+  }
+  // Clear of the part: settle, then average the bias where the probe stands.
+  c.stage = Stage::kTouchRebias;
+  state_.rebias_collecting = false;
+  c.begin_cart_move(c.sp.p_m, c.p.transit_speed_m_s, c.p.transit_accel_m_s2, c.p.bias_settle_s, 0);
+}
+
+void TouchProcedure::run_rebias() noexcept {
+  Core& c = core_;
+  if (!state_.rebias_collecting) {
+    const MoveStatus st = c.run_move();
+    if (st != MoveStatus::kDone) return;
+    state_.rebias_collecting = true;
+    c.force.begin_bias();
+    return;
+  }
+  if (!c.force.collect_bias_for(state_.request.rebias_s, 5)) return;
+  TouchResult& res = state_.result;
+  res.rebiased = true;
+  res.bias_n = c.force.bias_n();
+  res.bias_t_s = c.force.bias_t_s();
+  finish();
 }
 
 void TouchProcedure::finish() noexcept {

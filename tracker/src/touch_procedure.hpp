@@ -16,9 +16,14 @@ struct TouchState {
   StartBias start_bias;
   double distance_m = 0.0;  ///< along the direction from the start, set-point
   double speed_m_s = 0.0;
-  double t0_s = 0.0;       ///< when the touch began
-  double backoff_m = 0.0;  ///< after a contact: the back-off plus the deflection
-  int loads = 0;           ///< moves made to bring the contact to read_force_n
+  double t0_s = 0.0;               ///< when the touch began
+  double backoff_m = 0.0;          ///< after a contact: the back-off plus the deflection
+  int loads = 0;                   ///< moves made to bring the contact to read_force_n
+  std::size_t level = 0;           ///< read_forces_n level being loaded to
+  int level_moves = 0;             ///< moves made toward it
+  Vec2 load_dir{1.0, 0.0};         ///< unit: the direction loads move along (the mean force so far)
+  Vec2 load_sum_n;                 ///< sum of the forces read at this contact
+  bool rebias_collecting = false;  ///< rebias: settled, samples going in
   TouchResult result;
   bool done = false;  ///< the touch ended this tick (kDone)
 
@@ -46,6 +51,15 @@ class TouchProcedure {
   void run_line() noexcept;
   void contact_made(Vec2 f_n) noexcept;
   void read_contact() noexcept;
+  /// Loaded readings: with `f_n` the force just averaged, read at the level or move toward it.
+  void load_level(Vec2 f_n) noexcept;
+  /// The compensated point of the contact now, under the averaged force `f_n`.
+  [[nodiscard]] ContourPoint compensated_point(Vec2 f_n) noexcept;
+  /// Off the part along the way it came, by the back-off plus the deflection under `f_n`.
+  void back_off(Vec2 f_n) noexcept;
+  /// After the back-off or the return: re-measure the bias if asked, else finish.
+  void after_backoff() noexcept;
+  void run_rebias() noexcept;
   void finish() noexcept;
 
   Core& core_;

@@ -153,6 +153,7 @@ struct Tracker::Impl {
     detail::Core& c = core;
     if (start_pending) {
       start_pending = false;
+      c.liftoff.reset();
       if (plan != nullptr && c.phase == Phase::kReplay) {
         replay.begin(plan);
       } else if (c.phase == Phase::kHoming) {
@@ -312,6 +313,15 @@ struct Tracker::Impl {
     out.bisections = static_cast<std::uint32_t>(std::max(0, c.contact.bisections));
     out.following_error_rad = c.following_error_rad;
     out.normal_advance_m = c.advance.advance_m();
+    // Trace time, the clock of the points.
+    const double t0_s = std::isfinite(c.clock.t_start_s) ? c.clock.t_start_s : 0.0;
+    out.liftoff_bias_measured = c.liftoff.measured;
+    out.liftoff_bias_n = c.liftoff.bias_n;
+    out.liftoff_drift_n = c.liftoff.drift_n;
+    out.liftoff_bias_t_s = c.liftoff.measured ? c.liftoff.t_s - t0_s : 0.0;
+    out.bias_t_s = c.liftoff.measured ? c.liftoff.t_bias_s - t0_s
+                   : c.drift.known    ? c.drift.t_bias_s - t0_s
+                                      : 0.0;
   }
 
   void step(const TrackerInput& in, TrackerOutput& out) noexcept {

@@ -106,6 +106,12 @@ struct TrackerParams {
   double max_duration_s = 900.0;
   double sensor_stale_s = 0.050;  ///< no new force sample for this long: sensor fault
 
+  // --- force drift ---
+  /// At every lift-off (the end of a trace or replay, risen clear after the retreat) the bias
+  /// is averaged again for this long; the change since the start is the trace's drift. 0.2 s:
+  /// 100 samples at 500 Hz, the mean within sigma/10 of the bias.
+  double liftoff_bias_s = 0.2;
+
   /// Band lower edge in effect (resolves the default).
   [[nodiscard]] double band_min_n() const noexcept {
     return f_band_min_n < 0.0 ? 0.5 * (f_touch_n + f_contact_min_n) : f_band_min_n;

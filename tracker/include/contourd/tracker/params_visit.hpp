@@ -81,6 +81,9 @@ constexpr void visit_params(Params& p, Visitor&& visit) {
   visit("max_path_length_m", p.max_path_length_m);
   visit("max_duration_s", p.max_duration_s);
   visit("sensor_stale_s", p.sensor_stale_s);
+
+  // force drift
+  visit("liftoff_bias_s", p.liftoff_bias_s);
 }
 
 }  // namespace contourd::tracker

@@ -254,14 +254,17 @@ struct TrackerOutput {
   double following_error_rad = 0.0;
   /// Inward advance of the compensated tip centre over the recent path (the part-moved test), m.
   double normal_advance_m = 0.0;
-  /// Set on the tick a trace or replay ends (kDone) with the bias re-measured after the
-  /// retreat, the probe free (params.liftoff_bias_s): liftoff_bias_n then holds it, measured at
-  /// liftoff_bias_t_s. Both times are trace time (since start(), the clock of ContourPoint::t_s),
-  /// so the drift between them is bias_n -> liftoff_bias_n.
+  /// The bias re-measured at the lift-off that ended the trace or replay (risen clear after the
+  /// retreat, the probe free, for params.liftoff_bias_s). Set from the tick the retreat ends
+  /// (kDone or kFault) until the next start; false when there was no bias to compare with or
+  /// the sensor was the fault. Times are trace time (since the start, the clock of
+  /// ContourPoint::t_s): the bias in use, measured at bias_t_s, drifted by liftoff_drift_n up to
+  /// liftoff_bias_t_s, linearly in time as far as two measurements tell.
   bool liftoff_bias_measured = false;
-  Vec2 liftoff_bias_n;            ///< table frame, N
-  double liftoff_bias_t_s = 0.0;  ///< middle of its averaging window, trace time
-  double bias_t_s = 0.0;          ///< when bias_n was measured (middle of its window), trace time
+  Vec2 liftoff_bias_n;            ///< bias at the tracing height at liftoff_bias_t_s, table frame
+  double liftoff_bias_t_s = 0.0;  ///< mean time of its averaging window, trace time
+  double bias_t_s = 0.0;          ///< when the bias the trace ran with was measured (its mean time)
+  Vec2 liftoff_drift_n;           ///< liftoff_bias_n minus the bias the trace ran with, N
 };
 
 /// Where and how to start a trace.
