@@ -212,7 +212,7 @@ TEST(TraceDrift, TheLiftOffBiasReportsTheDriftOverTheTrace) {
   // Each end a 0.2 s mean of 0.05 N noise (about 0.005 N per axis).
   EXPECT_LT((last.liftoff_drift_n - expected).norm(), 0.025);
   EXPECT_GT(expected.norm(), 0.1);  // the drift is well above what the test resolves
-  // The bias it reports is the one at the tracing height then: the truth at that cell time.
+  // The fresh bias it reports is the one at the tracing height then: the truth at that time.
   EXPECT_LT((last.liftoff_bias_n - (b0 + rate * (t_start_cell_s + last.liftoff_bias_t_s))).norm(),
             0.025);
 }

@@ -308,20 +308,22 @@ bool Core::run_liftoff_bias() noexcept {
     return false;
   }
   if (!force.collect_bias_for(p.liftoff_bias_s, 10)) return false;
-  // The bias at the tracing height moved as the one at the safe height did; linear in time, the
-  // change since the bias in use was taken is the change since the reference, scaled.
+  // The bias at the tracing height moved as the one at the safe height did: the fresh bias is
+  // the one in use plus that change, however the drift went in time.
   const Vec2 moved_n = force.bias_n() - drift.start_n;
+  const Vec2 fresh_n = drift.bias_in_use_n + moved_n;
+  force.set_bias(fresh_n);
+  // For the points: the drift since the bias in use was taken, linear in time (the reference
+  // came a little before it, at the safe height).
   const double t_lift_s = force.bias_t_s();
   const double span_s = t_lift_s - drift.t_reference_s;
   const double scale =
       span_s > 0.0 ? std::clamp((t_lift_s - drift.t_bias_s) / span_s, 0.0, 1.0) : 1.0;
   liftoff.measured = true;
+  liftoff.bias_n = fresh_n;
   liftoff.drift_n = moved_n * scale;
-  liftoff.bias_n = drift.bias_in_use_n + liftoff.drift_n;
   liftoff.t_s = t_lift_s;
   liftoff.t_bias_s = drift.t_bias_s;
-  const Vec2 fresh_n = liftoff.bias_n;
-  force.set_bias(fresh_n);
   const double drift_n = moved_n.norm();
   if (drift_n > drift.margin_n) {
     emit(TransitionCode::kBiasDrift,

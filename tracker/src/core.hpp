@@ -99,9 +99,9 @@ struct BiasDrift {
 /// is taken as linear in time from the bias in use (t_bias_s) to the lift-off (t_s).
 struct LiftoffBias {
   bool measured = false;
-  Vec2 bias_n;            ///< the bias at the tracing height at t_s (the bias in use plus drift_n)
-  Vec2 drift_n;           ///< change of the bias from t_bias_s to t_s
-  double t_s = 0.0;       ///< tracker clock
+  Vec2 bias_n;       ///< the fresh bias at the tracing height (the one in use plus the change seen)
+  Vec2 drift_n;      ///< change of the bias from t_bias_s to t_s, linear in time
+  double t_s = 0.0;  ///< tracker clock
   double t_bias_s = 0.0;  ///< tracker clock
   void reset() noexcept { *this = {}; }
 };

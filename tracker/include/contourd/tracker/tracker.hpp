@@ -261,10 +261,14 @@ struct TrackerOutput {
   /// ContourPoint::t_s): the bias in use, measured at bias_t_s, drifted by liftoff_drift_n up to
   /// liftoff_bias_t_s, linearly in time as far as two measurements tell.
   bool liftoff_bias_measured = false;
-  Vec2 liftoff_bias_n;            ///< bias at the tracing height at liftoff_bias_t_s, table frame
+  /// The fresh bias at the tracing height (the one in use plus the change seen at the safe
+  /// height), table frame; the tracker uses it from then on.
+  Vec2 liftoff_bias_n;
   double liftoff_bias_t_s = 0.0;  ///< mean time of its averaging window, trace time
   double bias_t_s = 0.0;          ///< when the bias the trace ran with was measured (its mean time)
-  Vec2 liftoff_drift_n;           ///< liftoff_bias_n minus the bias the trace ran with, N
+  /// The drift from bias_t_s to liftoff_bias_t_s, N: the change seen between the safe-height
+  /// reference before the descent and the lift-off, scaled to that span (linear in time).
+  Vec2 liftoff_drift_n;
 };
 
 /// Where and how to start a trace.
