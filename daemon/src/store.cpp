@@ -4,6 +4,7 @@
 #include <spdlog/spdlog.h>
 #include <sqlite3.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstring>
@@ -141,6 +142,14 @@ CREATE TABLE location_touches (
 ) WITHOUT ROWID;
 )sql";
 
+// ---- v3, force drift (Store::correct_drift): the drift a contour's points were corrected for.
+// A block of its own in the v3 step; the calibrations table's statements go beside it.
+constexpr const char* kSchemaV3 = R"sql(
+ALTER TABLE contours ADD COLUMN force_drift_x_n REAL NOT NULL DEFAULT 0;
+ALTER TABLE contours ADD COLUMN force_drift_y_n REAL NOT NULL DEFAULT 0;
+)sql";
+// ---- end of v3, force drift
+
 std::string params_json(const tracker::TrackerParams& p) {
   nlohmann::json j = params_to_map(p);
   j["mode"] = to_string(p.mode);
@@ -167,7 +176,7 @@ constexpr const char* kMetaColumns =
     "id, name, created_unix_ms, mode, direction, params_json, start_x_m, start_y_m, heading_rad, "
     "backend, object, in_progress, closed, complete, fault, fault_message, perimeter_m, "
     "duration_s, "
-    "point_count, joint_count, parent_id, location_id";
+    "point_count, joint_count, parent_id, location_id, force_drift_x_n, force_drift_y_n";
 
 ContourMeta read_meta(Stmt& s) {
   ContourMeta m;
@@ -193,6 +202,7 @@ ContourMeta read_meta(Stmt& s) {
   m.joint_count = static_cast<std::uint32_t>(s.i64(19));
   m.parent_id = s.i64(20);
   m.location_id = s.i64(21);
+  m.force_drift_n = {s.d(22), s.d(23)};
   return m;
 }
 
@@ -320,7 +330,7 @@ void Store::migrate() {
                     "use a newer contourd or another --db",
                     version, kSchemaVersion));
   // Each step moves the schema from version i to i + 1 in one transaction.
-  static constexpr const char* kSteps[] = {kSchemaV1, kSchemaV2};
+  static constexpr const char* kSteps[] = {kSchemaV1, kSchemaV2, kSchemaV3};
   for (int v = version; v < kSchemaVersion; ++v) {
     exec("BEGIN IMMEDIATE");
     try {
@@ -424,6 +434,76 @@ void Store::append_points(std::int64_t id, std::span<const tracker::ContourPoint
     Stmt u(db_, "UPDATE contours SET point_count = point_count + ? WHERE id = ?");
     u.bind(1, static_cast<std::int64_t>(points.size())).bind(2, id);
     u.step();
+    exec("COMMIT");
+  } catch (...) {
+    exec("ROLLBACK");
+    throw;
+  }
+}
+
+tracker::ContourPoint drift_corrected(const tracker::ContourPoint& p, tracker::Vec2 db_n,
+                                      const tracker::Kinematics& kin) noexcept {
+  tracker::ContourPoint out = p;
+  out.f_table_n = p.f_table_n - db_n;
+  // The compensated tip centre is FK - C F: with the force less db it lies C db further out.
+  const tracker::Vec2 dc = kin.compliance_xy(p.q_rad) * db_n;
+  // The normal is the force's direction (friction tilt and all): it turns with the force.
+  tracker::Vec2 n = p.n_in;
+  if (p.f_table_n.norm() > 0.0 && out.f_table_n.norm() > 0.0) {
+    const double turn =
+        std::atan2(out.f_table_n.y, out.f_table_n.x) - std::atan2(p.f_table_n.y, p.f_table_n.x);
+    n = p.n_in.rotated(turn);
+  }
+  const tracker::Vec2 dn = (n - p.n_in) * kin.spec().tip_radius_m;
+  out.n_in = n;
+  out.p_m = p.p_m + dc + dn;
+  out.p_raw_m = p.p_raw_m + dn;
+  return out;
+}
+
+void Store::correct_drift(std::int64_t id, const ForceDrift& d, const tracker::Kinematics& kin) {
+  std::lock_guard lock(mutex_);
+  exec("BEGIN IMMEDIATE");
+  try {
+    Stmt s(db_,
+           "SELECT seq, t_s, x_m, y_m, raw_x_m, raw_y_m, fx_n, fy_n, normal_x, normal_y, q_rad "
+           "FROM points WHERE contour_id = ? ORDER BY seq");
+    s.bind(1, id);
+    Stmt u(db_,
+           "UPDATE points SET x_m = ?, y_m = ?, raw_x_m = ?, raw_y_m = ?, fx_n = ?, fy_n = ?, "
+           "normal_x = ?, normal_y = ? WHERE contour_id = ? AND seq = ?");
+    const double span_s = d.t1_s - d.t0_s;
+    while (s.step()) {
+      tracker::ContourPoint p;
+      p.seq = static_cast<std::uint32_t>(s.i64(0));
+      p.t_s = s.d(1);
+      p.p_m = {s.d(2), s.d(3)};
+      p.p_raw_m = {s.d(4), s.d(5)};
+      p.f_table_n = {s.d(6), s.d(7)};
+      p.n_in = {s.d(8), s.d(9)};
+      int n = 0;
+      const void* b = s.blob(10, n);
+      p.q_rad.n =
+          std::min<std::size_t>(static_cast<std::size_t>(n) / sizeof(double), tracker::kMaxJoints);
+      if (b != nullptr) std::memcpy(p.q_rad.v.data(), b, p.q_rad.n * sizeof(double));
+      const double share = span_s > 0.0 ? std::clamp((p.t_s - d.t0_s) / span_s, 0.0, 1.0) : 1.0;
+      const tracker::ContourPoint c = drift_corrected(p, d.drift_n * share, kin);
+      u.reset();
+      u.bind(1, c.p_m.x)
+          .bind(2, c.p_m.y)
+          .bind(3, c.p_raw_m.x)
+          .bind(4, c.p_raw_m.y)
+          .bind(5, c.f_table_n.x)
+          .bind(6, c.f_table_n.y)
+          .bind(7, c.n_in.x)
+          .bind(8, c.n_in.y)
+          .bind(9, id)
+          .bind(10, static_cast<std::int64_t>(p.seq));
+      u.step();
+    }
+    Stmt m(db_, "UPDATE contours SET force_drift_x_n = ?, force_drift_y_n = ? WHERE id = ?");
+    m.bind(1, d.drift_n.x).bind(2, d.drift_n.y).bind(3, id);
+    m.step();
     exec("COMMIT");
   } catch (...) {
     exec("ROLLBACK");
@@ -714,6 +794,7 @@ bool StoreWriter::drain_once() {
     } else {
       flush();
       try {
+        if (r.drift_kin != nullptr) store_.correct_drift(r.contour_id, r.drift, *r.drift_kin);
         store_.finish_contour(r.contour_id, r.closed, r.complete, r.fault, word(r.note),
                               r.duration_s);
       } catch (const std::exception& e) {

@@ -40,8 +40,10 @@ void sleep_until_s(double t_s) noexcept {
   }
 }
 
+// A closed trace's contour ends after the retreat, not at the closure: the lift-off's bias
+// measures the drift its points are corrected for before the contour is finished.
 bool ends_trace(Phase p) noexcept {
-  return p == Phase::kIdle || p == Phase::kDone || p == Phase::kClosed || p == Phase::kFault;
+  return p == Phase::kIdle || p == Phase::kDone || p == Phase::kFault;
 }
 
 // Store ring slots points leave free, so that an end marker always finds one.
@@ -192,6 +194,7 @@ void TrackerThread::start_trace(std::uint64_t id, command::StartTrace& c) noexce
   shutdown_abort_ = false;
   client_abort_ = false;
   trace_seen_active_ = false;
+  closed_time_s_ = -1.0;
   snap_.contour_id = c.contour_id;
   snap_.points = 0;
   snap_.mode = tracker_->params().mode;
@@ -219,6 +222,7 @@ void TrackerThread::start_replay(std::uint64_t id, command::StartReplay& c) noex
     shutdown_abort_ = false;
     client_abort_ = false;
     trace_seen_active_ = false;
+    closed_time_s_ = -1.0;
     snap_.contour_id = c.contour_id;
     snap_.points = 0;
     snap_.fault_note = {};
@@ -315,7 +319,8 @@ void TrackerThread::end_contour(const tracker::TrackerOutput& out) noexcept {
   r.kind = StoreRecord::Kind::kEnd;
   r.contour_id = contour_id_;
   r.closed = out.closed;
-  r.duration_s = out.trace_time_s;
+  // A closed trace lasted until it closed (the retreat after it is not tracing).
+  r.duration_s = out.closed && closed_time_s_ >= 0.0 ? closed_time_s_ : out.trace_time_s;
   if (out.fault != FaultCode::kNone) {
     r.fault = static_cast<int>(out.fault);
     r.note = TrackerNote::of(out.event);
@@ -326,6 +331,11 @@ void TrackerThread::end_contour(const tracker::TrackerOutput& out) noexcept {
     r.note = TrackerNote::of(TrackerNote::Kind::kClientAbort);
   }
   r.complete = out.closed && r.fault == 0;
+  // The drift the lift-off measured: the store thread takes it out of the points.
+  if (out.liftoff_bias_measured) {
+    r.drift = {out.liftoff_drift_n, out.bias_t_s, out.liftoff_bias_t_s};
+    r.drift_kin = &arm_;
+  }
   snap_.fault_note = r.note;
   // Points leave kEndSlots free, so this normally goes at once; if not, it is held (and no
   // point overtakes it) until the store thread has made room.
@@ -443,6 +453,7 @@ void TrackerThread::run() noexcept {
       }
       watch_touch(out);
       if (contour_id_ != 0) {
+        if (out.phase == Phase::kClosed && closed_time_s_ < 0.0) closed_time_s_ = out.trace_time_s;
         if (!ends_trace(out.phase))
           trace_seen_active_ = true;
         else if (trace_seen_active_ || out.phase == Phase::kFault)

@@ -83,6 +83,16 @@ target_compile_definitions(test_daemon_locate PRIVATE
   CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
 add_dependencies(test_daemon_locate contourd)
 
+# The force drift taken out of a trace's points: Store::correct_drift, and a trace on a drifting
+# simulated cell through the tracker and store threads.
+contourd_add_test(test_store_drift
+  SOURCES test_store_drift.cpp
+  LIBS contourd::daemon contourd::sim contourd::part
+  TIMEOUT 300
+  LABELS daemon)
+target_compile_definitions(test_store_drift PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
+set_source_files_properties(test_store_drift.cpp PROPERTIES COMPILE_OPTIONS -Wno-mismatched-new-delete)
+
 contourd_add_test(test_tracker_touch
   SOURCES test_tracker_touch.cpp
   LIBS contourd::daemon contourd::sim contourd::part contourd_test_limit_malloc

@@ -200,6 +200,8 @@ TEST(StoreLocations, AVersionOneDatabaseIsMigratedKeepingItsContours) {
   // Back to the first schema behind the store's back.
   const std::string cmd = "sqlite3 '" + path +
                           "' 'DROP TABLE location_touches; DROP TABLE locations; "
+                          "ALTER TABLE contours DROP COLUMN force_drift_x_n; "
+                          "ALTER TABLE contours DROP COLUMN force_drift_y_n; "
                           "PRAGMA user_version = 1'";
   if (std::system(cmd.c_str()) != 0) GTEST_SKIP() << "sqlite3 command-line tool not available";
   Store s(path);

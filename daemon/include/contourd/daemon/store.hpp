@@ -16,6 +16,7 @@
 #include "contourd/daemon/tracker_wording.hpp"
 #include "contourd/rt/spsc_ring.hpp"
 #include "contourd/tracker/contour.hpp"
+#include "contourd/tracker/kinematics.hpp"
 #include "contourd/tracker/params.hpp"
 
 struct sqlite3;
@@ -50,7 +51,24 @@ struct ContourMeta {
   std::uint32_t joint_count = 0;
   std::int64_t parent_id = 0;    ///< a contact replay's recording: the reference it followed
   std::int64_t location_id = 0;  ///< ... and the location it was replayed at (0: none)
+  /// The force sensor's drift over the trace (bias at the lift-off minus the bias it ran with),
+  /// removed from the points (Store::correct_drift); zero when none was measured.
+  tracker::Vec2 force_drift_n;
 };
+
+/// A trace's force drift as the tracker measured it at the lift-off: the bias drifted by
+/// `drift_n` from `t0_s` to `t1_s` (trace time, the clock of the points), linearly.
+struct ForceDrift {
+  tracker::Vec2 drift_n;
+  double t0_s = 0.0;
+  double t1_s = 0.0;
+};
+
+/// A point corrected for the drift `db_n` of the bias at its time: the force less it, the
+/// compensated and raw points and the normal as the tracker would have recorded them with the
+/// right bias (C(q) of `kin` at the point's joints; the normal turned as the force turns).
+tracker::ContourPoint drift_corrected(const tracker::ContourPoint& p, tracker::Vec2 db_n,
+                                      const tracker::Kinematics& kin) noexcept;
 
 /// One touch of a location: the compensated contact point (or where the search ended on a miss),
 /// the bias-corrected table force and the joints at the reading, and its residual from the
@@ -92,7 +110,7 @@ struct LocationRecord {
 /// Thread: any; a mutex serialises use of the one connection.
 class Store {
  public:
-  static constexpr int kSchemaVersion = 2;
+  static constexpr int kSchemaVersion = 3;
 
   /// Opens (creating) the database and migrates it to kSchemaVersion.
   /// @throws std::runtime_error naming the path and SQLite's message.
@@ -108,6 +126,10 @@ class Store {
   std::int64_t create_contour(const ContourMeta& meta);
   /// Appends points to a contour in one transaction.
   void append_points(std::int64_t id, std::span<const tracker::ContourPoint> points);
+  /// Corrects every point of contour `id` for the force drift `d` (drift_corrected() with the
+  /// drift linear in the point's t_s, clamped to t0..t1) and records it on the contour, in one
+  /// transaction. `kin`: the model the trace ran with. Before finish_contour (its perimeter).
+  void correct_drift(std::int64_t id, const ForceDrift& d, const tracker::Kinematics& kin);
   /// Ends a contour: sets the flags, counts its points and computes the perimeter.
   void finish_contour(std::int64_t id, bool closed, bool complete, int fault,
                       const std::string& fault_message, double duration_s);
@@ -160,6 +182,10 @@ struct StoreRecord {
   int fault = 0;
   double duration_s = 0.0;
   TrackerNote note;  ///< how it ended; the store thread words it
+  /// The drift measured at the lift-off, corrected for before the end is written (drift_kin
+  /// null: none measured). The model lives as long as the daemon.
+  ForceDrift drift;
+  const tracker::Kinematics* drift_kin = nullptr;
 };
 
 /// The store thread: drains StoreRecords from the tracker thread and writes them in batches

@@ -245,6 +245,7 @@ class TrackerThread {
   bool client_abort_ = false;
   tracker::Phase last_phase_ = tracker::Phase::kIdle;
   bool trace_seen_active_ = false;
+  double closed_time_s_ = -1.0;           ///< trace time when the contour closed, -1 not yet
   Activity motion_ = Activity::kTracing;  ///< what the current or last motion command started
   std::uint64_t touch_id_ = 0;            ///< the command of the touch in progress, 0 none
   tracker::Transition touch_fault_;       ///< the first fault transition of that touch
