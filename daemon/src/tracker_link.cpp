@@ -5,6 +5,7 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <boost/asio/buffer.hpp>
 #include <boost/asio/redirect_error.hpp>
 #include <boost/asio/use_awaitable.hpp>
@@ -111,8 +112,13 @@ std::chrono::steady_clock::duration touch_timeout(const tracker::TouchRequest& r
   const double run_s = r.speed_m_s > 0.0 && std::isfinite(r.travel_max_m / r.speed_m_s)
                            ? 2.0 * r.travel_max_m / r.speed_m_s
                            : 0.0;
+  // Each loaded level takes a few moves, each a settle and a force average; the rebias its
+  // window.
+  const double load_s =
+      10.0 * static_cast<double>(std::min(r.read_force_count, tracker::kMaxReadForces)) +
+      (std::isfinite(r.rebias_s) ? 2.0 * r.rebias_s : 0.0);
   return std::chrono::duration_cast<std::chrono::steady_clock::duration>(
-      std::chrono::duration<double>(60.0 + 2.0 * run_s));
+      std::chrono::duration<double>(60.0 + 2.0 * run_s + load_s));
 }
 
 asio::awaitable<TouchOutcome> TrackerLink::touch(tracker::TouchRequest request,
