@@ -22,6 +22,8 @@ add_library(contourd_daemon_lib STATIC
   src/api/compare.cpp
   src/api/location_pose.cpp
   src/api/locate.cpp
+  src/api/calibration.cpp
+  src/arm_models.cpp
   src/locate_options.cpp
   src/backend.cpp
   src/sim_part.cpp

@@ -120,6 +120,7 @@ void fill_info(const ContourMeta& m, v1::ContourInfo& out) {
   out.set_object(m.object);
   out.set_parent_id(static_cast<std::uint64_t>(m.parent_id));
   out.set_location_id(static_cast<std::uint64_t>(m.location_id));
+  out.set_calibration(m.calibration);
   out.set_start_x_mm(m.start_x_m * 1e3);
   out.set_start_y_mm(m.start_y_m * 1e3);
   out.set_heading_deg(m.heading_rad * 180.0 / std::numbers::pi);

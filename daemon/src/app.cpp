@@ -86,6 +86,9 @@ TrackerThread::Options loop_options(const LoopConfig& loop, const SimConfig& sim
 struct App::Impl {
   explicit Impl(Config c);
   ~Impl();
+  /// Makes the stored active calibration the model in use (before the tracker thread starts),
+  /// or says why the nominal model stays.
+  void activate_stored_calibration();
 
   Config config;
   asio::io_context io;
@@ -93,7 +96,8 @@ struct App::Impl {
   // send SIGTERM at once), and before a slow backend bring-up.
   asio::signal_set signals{io, SIGTERM, SIGINT, SIGHUP};
   Notifier notifier;
-  tracker::Kinematics kin{tracker::default_arm()};
+  /// Every model the tracker thread may point at; outlives the tracker thread.
+  ArmModels models{tracker::default_arm()};
   // Store first: a bad path should fail before the arm moves.
   std::unique_ptr<Store> store = std::make_unique<Store>(config.store.db_path);
   rt::SpscRing<StoreRecord> store_ring{16384};
@@ -115,7 +119,10 @@ App::Impl::Impl(Config c) : config(std::move(c)) {
     spdlog::warn("store: {} contour(s) left in progress by the previous run marked incomplete", n);
   if (const int n = store->mark_locations_interrupted(); n > 0)
     spdlog::warn("store: {} location(s) left unfinished by the previous run marked refused", n);
-  backend = make_backend(config, kin.spec());
+  if (const int n = store->mark_calibrations_interrupted(); n > 0)
+    spdlog::warn("store: {} calibration(s) left unfinished by the previous run marked refused", n);
+  backend = make_backend(config, models.nominal().spec());
+  activate_stored_calibration();
   fit_move_tolerance(config.trace, backend);
   sim_part = make_sim_part(*backend.backend);  // before a wrapper hides the simulator
   spdlog::info("backend {} up{}", backend.backend->name(),
@@ -127,12 +134,23 @@ App::Impl::Impl(Config c) : config(std::move(c)) {
   writer = std::make_unique<StoreWriter>(*store, store_ring, config.store.batch_points,
                                          config.store.batch_interval_s);
   tracker = std::make_unique<TrackerThread>(
-      b, kin, std::make_unique<tracker::Tracker>(kin, config.trace.params), store_ring,
-      loop_options(config.loop, config.sim, b.lockstep()));
+      b, models.active(), std::make_unique<tracker::Tracker>(models.active(), config.trace.params),
+      store_ring, loop_options(config.loop, config.sim, b.lockstep()));
   health =
       std::make_unique<DeviceHealth>(io, b, backend.arm_description, backend.force_description);
   link = std::make_unique<TrackerLink>(io, tracker->channel(), [this](const TrackerEvent& e) {
     handler->publish_event(e, sessions);
+  });
+  models.set_swap([this](const tracker::Kinematics& arm, std::string& why) {
+    if (activity_of(tracker->status().phase) != Activity::kIdle) {
+      why = "the arm is moving: the model changes only while it is idle";
+      return false;
+    }
+    if (!link->post(command::SetArm{&arm})) {
+      why = "the tracker thread's command queue is full: try again";
+      return false;
+    }
+    return true;
   });
   Lifecycle::Hooks hooks;
   hooks.stop_accepting = [this] { listener->close(); };
@@ -146,9 +164,33 @@ App::Impl::Impl(Config c) : config(std::move(c)) {
                                   config.daemon, config.api, std::move(hooks));
   const api::BackendInfo info{b.name(), backend.object_name, backend.object_path};
   handler = std::make_unique<api::RequestHandler>(api::RequestHandler::Parts{
-      config, kin, info, *link, *tracker, *store, *writer, *health, lease, sessions, notifier,
+      config, models, info, *link, *tracker, *store, *writer, *health, lease, sessions, notifier,
       [this] { return lifecycle->stopping(); }, sim_part.get()});
   listener = std::make_unique<api::Listener>(io, config.api, *handler, sessions, lease);
+}
+
+void App::Impl::activate_stored_calibration() {
+  const std::int64_t id = store->active_calibration();
+  if (id == 0) {
+    spdlog::info("arm model: nominal (no calibration active)");
+    return;
+  }
+  const auto rec = store->get_calibration(id);
+  std::string why;
+  if (!rec) {
+    why = "it is not in the store";
+  } else if (rec->backend != backend.backend->name()) {
+    why = fmt::format("it was made on the {} backend, this is {}", rec->backend,
+                      backend.backend->name());
+  } else if (models.activate(*rec, why)) {
+    spdlog::info("arm model: calibration {} (artefact {}, residual {:.3f} mm)", id, rec->artefact,
+                 rec->residual_after_m * 1e3);
+    return;
+  }
+  spdlog::warn(
+      "arm model: nominal: the active calibration {} cannot be used ({}); contourctl "
+      "calibration use ID makes another one active",
+      id, why);
 }
 
 App::Impl::~Impl() {

@@ -141,6 +141,57 @@ CREATE TABLE location_touches (
 ) WITHOUT ROWID;
 )sql";
 
+// Version 3, calibration: the calibrations made (history: none is ever replaced by another),
+// the daemon's settings (the active calibration) and the model each contour was recorded with.
+// Per-joint lists are JSON arrays of SI values.
+constexpr const char* kSchemaV3Calibration = R"sql(
+CREATE TABLE calibrations (
+  id INTEGER PRIMARY KEY AUTOINCREMENT,
+  created_unix_ms INTEGER NOT NULL,
+  done INTEGER NOT NULL DEFAULT 0,
+  ok INTEGER NOT NULL DEFAULT 0,
+  message TEXT NOT NULL DEFAULT '',
+  artefact TEXT NOT NULL DEFAULT '',
+  backend TEXT NOT NULL DEFAULT '',
+  only INTEGER NOT NULL DEFAULT 0,
+  nominal_stiffness_json TEXT NOT NULL DEFAULT '[]',
+  stiffness_json TEXT NOT NULL DEFAULT '[]',
+  stiffness_sigma_json TEXT NOT NULL DEFAULT '[]',
+  nominal_probe_stiffness_n_per_m REAL NOT NULL DEFAULT 0,
+  probe_stiffness_n_per_m REAL NOT NULL DEFAULT 0,
+  probe_stiffness_sigma REAL NOT NULL DEFAULT 0,
+  zero_offset_json TEXT NOT NULL DEFAULT '[]',
+  zero_offset_sigma_json TEXT NOT NULL DEFAULT '[]',
+  origin_error_json TEXT NOT NULL DEFAULT '[]',
+  tool_offset_error_x_m REAL NOT NULL DEFAULT 0,
+  tool_offset_error_y_m REAL NOT NULL DEFAULT 0,
+  tool_offset_error_z_m REAL NOT NULL DEFAULT 0,
+  tip_radius_error_m REAL NOT NULL DEFAULT 0,
+  condition_number REAL NOT NULL DEFAULT 0,
+  residual_before_m REAL NOT NULL DEFAULT 0,
+  residual_after_m REAL NOT NULL DEFAULT 0,
+  unidentifiable_json TEXT NOT NULL DEFAULT '[]',
+  warnings_json TEXT NOT NULL DEFAULT '[]',
+  compliance_sum_json TEXT NOT NULL DEFAULT '[]',
+  compliance_sum_names_json TEXT NOT NULL DEFAULT '[]',
+  duration_s REAL NOT NULL DEFAULT 0,
+  touches INTEGER NOT NULL DEFAULT 0,
+  readings INTEGER NOT NULL DEFAULT 0,
+  force_drift_x_n REAL NOT NULL DEFAULT 0,
+  force_drift_y_n REAL NOT NULL DEFAULT 0
+);
+CREATE TABLE settings (
+  key TEXT PRIMARY KEY,
+  value TEXT NOT NULL
+) WITHOUT ROWID;
+ALTER TABLE contours ADD COLUMN calibration TEXT NOT NULL DEFAULT 'none';
+)sql";
+
+/// Each schema version's statements, run in order in the migration's one transaction.
+struct SchemaStep {
+  std::vector<const char*> blocks;
+};
+
 std::string params_json(const tracker::TrackerParams& p) {
   nlohmann::json j = params_to_map(p);
   j["mode"] = to_string(p.mode);
@@ -167,7 +218,7 @@ constexpr const char* kMetaColumns =
     "id, name, created_unix_ms, mode, direction, params_json, start_x_m, start_y_m, heading_rad, "
     "backend, object, in_progress, closed, complete, fault, fault_message, perimeter_m, "
     "duration_s, "
-    "point_count, joint_count, parent_id, location_id";
+    "point_count, joint_count, parent_id, location_id, calibration";
 
 ContourMeta read_meta(Stmt& s) {
   ContourMeta m;
@@ -193,6 +244,7 @@ ContourMeta read_meta(Stmt& s) {
   m.joint_count = static_cast<std::uint32_t>(s.i64(19));
   m.parent_id = s.i64(20);
   m.location_id = s.i64(21);
+  m.calibration = s.text(22);
   return m;
 }
 
@@ -264,6 +316,169 @@ void bind_location(Stmt& s, const LocationRecord& l) {
       .bind(20, alternatives_json(l.alternatives));
 }
 
+// Every column but the id, in the order bind_calibration() and read_calibration() use.
+constexpr const char* kCalibrationColumns[] = {
+    "created_unix_ms",
+    "done",
+    "ok",
+    "message",
+    "artefact",
+    "backend",
+    "only",
+    "nominal_stiffness_json",
+    "stiffness_json",
+    "stiffness_sigma_json",
+    "nominal_probe_stiffness_n_per_m",
+    "probe_stiffness_n_per_m",
+    "probe_stiffness_sigma",
+    "zero_offset_json",
+    "zero_offset_sigma_json",
+    "origin_error_json",
+    "tool_offset_error_x_m",
+    "tool_offset_error_y_m",
+    "tool_offset_error_z_m",
+    "tip_radius_error_m",
+    "condition_number",
+    "residual_before_m",
+    "residual_after_m",
+    "unidentifiable_json",
+    "warnings_json",
+    "compliance_sum_json",
+    "compliance_sum_names_json",
+    "duration_s",
+    "touches",
+    "readings",
+    "force_drift_x_n",
+    "force_drift_y_n",
+};
+
+std::string calibration_columns() {
+  std::string out;
+  for (const char* c : kCalibrationColumns) out += out.empty() ? c : fmt::format(", {}", c);
+  return out;
+}
+
+template <typename T>
+std::string json_list(const std::vector<T>& v) {
+  return nlohmann::json(v).dump();
+}
+
+std::string vec3_list_json(const std::vector<tracker::Vec3>& v) {
+  nlohmann::json j = nlohmann::json::array();
+  for (const auto& e : v) j.push_back({e.x, e.y, e.z});
+  return j.dump();
+}
+
+std::vector<double> doubles_from_json(const std::string& text) {
+  std::vector<double> out;
+  const auto j = nlohmann::json::parse(text, nullptr, false);
+  if (!j.is_array()) return out;
+  for (const auto& e : j) out.push_back(e.is_number() ? e.get<double>() : 0.0);
+  return out;
+}
+
+std::vector<std::string> strings_from_json(const std::string& text) {
+  std::vector<std::string> out;
+  const auto j = nlohmann::json::parse(text, nullptr, false);
+  if (!j.is_array()) return out;
+  for (const auto& e : j)
+    if (e.is_string()) out.push_back(e.get<std::string>());
+  return out;
+}
+
+std::vector<tracker::Vec3> vec3s_from_json(const std::string& text) {
+  std::vector<tracker::Vec3> out;
+  const auto j = nlohmann::json::parse(text, nullptr, false);
+  if (!j.is_array()) return out;
+  for (const auto& e : j) {
+    tracker::Vec3 v;
+    if (e.is_array() && e.size() == 3 && e[0].is_number() && e[1].is_number() && e[2].is_number())
+      v = {e[0].get<double>(), e[1].get<double>(), e[2].get<double>()};
+    out.push_back(v);
+  }
+  return out;
+}
+
+// Binds kCalibrationColumns from 1 on.
+void bind_calibration(Stmt& s, const CalibrationRecord& r) {
+  int i = 0;
+  const auto i64 = [&](std::int64_t v) { s.bind(++i, v); };
+  const auto real = [&](double v) { s.bind(++i, v); };
+  const auto text = [&](const std::string& v) { s.bind(++i, v); };
+  i64(r.created_unix_ms);
+  i64(r.done ? 1 : 0);
+  i64(r.ok ? 1 : 0);
+  text(r.message);
+  text(r.artefact);
+  text(r.backend);
+  i64(r.only);
+  text(json_list(r.nominal_stiffness_nm_per_rad));
+  text(json_list(r.stiffness_nm_per_rad));
+  text(json_list(r.stiffness_sigma));
+  real(r.nominal_probe_stiffness_n_per_m);
+  real(r.probe_stiffness_n_per_m);
+  real(r.probe_stiffness_sigma);
+  text(json_list(r.zero_offset_rad));
+  text(json_list(r.zero_offset_sigma_rad));
+  text(vec3_list_json(r.origin_error_m));
+  real(r.tool_offset_error_m.x);
+  real(r.tool_offset_error_m.y);
+  real(r.tool_offset_error_m.z);
+  real(r.tip_radius_error_m);
+  real(r.condition_number);
+  real(r.residual_before_m);
+  real(r.residual_after_m);
+  text(json_list(r.unidentifiable));
+  text(json_list(r.warnings));
+  text(json_list(r.compliance_sum_m_per_n));
+  text(json_list(r.compliance_sum_names));
+  real(r.duration_s);
+  i64(r.touches);
+  i64(r.readings);
+  real(r.force_drift_n.x);
+  real(r.force_drift_n.y);
+}
+
+// Reads "id, " then kCalibrationColumns.
+CalibrationRecord read_calibration(Stmt& s) {
+  CalibrationRecord r;
+  int i = 0;
+  r.id = s.i64(i++);
+  r.created_unix_ms = s.i64(i++);
+  r.done = s.i64(i++) != 0;
+  r.ok = s.i64(i++) != 0;
+  r.message = s.text(i++);
+  r.artefact = s.text(i++);
+  r.backend = s.text(i++);
+  r.only = static_cast<int>(s.i64(i++));
+  r.nominal_stiffness_nm_per_rad = doubles_from_json(s.text(i++));
+  r.stiffness_nm_per_rad = doubles_from_json(s.text(i++));
+  r.stiffness_sigma = doubles_from_json(s.text(i++));
+  r.nominal_probe_stiffness_n_per_m = s.d(i++);
+  r.probe_stiffness_n_per_m = s.d(i++);
+  r.probe_stiffness_sigma = s.d(i++);
+  r.zero_offset_rad = doubles_from_json(s.text(i++));
+  r.zero_offset_sigma_rad = doubles_from_json(s.text(i++));
+  r.origin_error_m = vec3s_from_json(s.text(i++));
+  r.tool_offset_error_m.x = s.d(i++);
+  r.tool_offset_error_m.y = s.d(i++);
+  r.tool_offset_error_m.z = s.d(i++);
+  r.tip_radius_error_m = s.d(i++);
+  r.condition_number = s.d(i++);
+  r.residual_before_m = s.d(i++);
+  r.residual_after_m = s.d(i++);
+  r.unidentifiable = strings_from_json(s.text(i++));
+  r.warnings = strings_from_json(s.text(i++));
+  r.compliance_sum_m_per_n = doubles_from_json(s.text(i++));
+  r.compliance_sum_names = strings_from_json(s.text(i++));
+  r.duration_s = s.d(i++);
+  r.touches = static_cast<std::uint32_t>(s.i64(i++));
+  r.readings = static_cast<std::uint32_t>(s.i64(i++));
+  r.force_drift_n.x = s.d(i++);
+  r.force_drift_n.y = s.d(i++);
+  return r;
+}
+
 }  // namespace
 
 Store::Store(const std::string& path) : path_(path) {
@@ -320,11 +535,11 @@ void Store::migrate() {
                     "use a newer contourd or another --db",
                     version, kSchemaVersion));
   // Each step moves the schema from version i to i + 1 in one transaction.
-  static constexpr const char* kSteps[] = {kSchemaV1, kSchemaV2};
+  static const SchemaStep kSteps[] = {{{kSchemaV1}}, {{kSchemaV2}}, {{kSchemaV3Calibration}}};
   for (int v = version; v < kSchemaVersion; ++v) {
     exec("BEGIN IMMEDIATE");
     try {
-      exec(kSteps[v]);
+      for (const char* block : kSteps[v].blocks) exec(block);
       exec(fmt::format("PRAGMA user_version = {}", v + 1).c_str());
       exec("COMMIT");
     } catch (...) {
@@ -378,8 +593,8 @@ std::int64_t Store::create_contour(const ContourMeta& m) {
   std::lock_guard lock(mutex_);
   Stmt s(db_,
          "INSERT INTO contours (name, created_unix_ms, mode, direction, params_json, start_x_m, "
-         "start_y_m, heading_rad, backend, object, joint_count, parent_id, location_id) "
-         "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?)");
+         "start_y_m, heading_rad, backend, object, joint_count, parent_id, location_id, "
+         "calibration) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?)");
   s.bind(1, m.name)
       .bind(2, m.created_unix_ms)
       .bind(3, std::string(to_string(m.params.mode)))
@@ -392,7 +607,8 @@ std::int64_t Store::create_contour(const ContourMeta& m) {
       .bind(10, m.object)
       .bind(11, static_cast<std::int64_t>(m.joint_count))
       .bind(12, m.parent_id)
-      .bind(13, m.location_id);
+      .bind(13, m.location_id)
+      .bind(14, m.calibration);
   s.step();
   return sqlite3_last_insert_rowid(db_);
 }
@@ -743,6 +959,89 @@ void StoreWriter::run() {
     if (next < now) next = now;
   }
   drain_once();
+}
+
+std::int64_t Store::create_calibration(const CalibrationRecord& r) {
+  std::lock_guard lock(mutex_);
+  std::string names, marks;
+  for (const char* c : kCalibrationColumns) {
+    names += names.empty() ? c : fmt::format(", {}", c);
+    marks += marks.empty() ? "?" : ",?";
+  }
+  Stmt s(db_, fmt::format("INSERT INTO calibrations ({}) VALUES ({})", names, marks).c_str());
+  bind_calibration(s, r);
+  s.step();
+  return sqlite3_last_insert_rowid(db_);
+}
+
+void Store::update_calibration(const CalibrationRecord& r) {
+  std::lock_guard lock(mutex_);
+  std::string sets;
+  for (const char* c : kCalibrationColumns)
+    sets += fmt::format("{}{} = ?", sets.empty() ? "" : ", ", c);
+  Stmt s(db_, fmt::format("UPDATE calibrations SET {} WHERE id = ?{}", sets,
+                          std::size(kCalibrationColumns) + 1)
+                  .c_str());
+  bind_calibration(s, r);
+  s.bind(static_cast<int>(std::size(kCalibrationColumns)) + 1, r.id);
+  s.step();
+  if (sqlite3_changes(db_) == 0)
+    throw std::runtime_error(fmt::format("store: no calibration {} to update", r.id));
+}
+
+std::optional<CalibrationRecord> Store::get_calibration(std::int64_t id) {
+  std::lock_guard lock(mutex_);
+  Stmt s(
+      db_,
+      fmt::format("SELECT id, {} FROM calibrations WHERE id = ?", calibration_columns()).c_str());
+  s.bind(1, id);
+  if (!s.step()) return std::nullopt;
+  return read_calibration(s);
+}
+
+std::vector<CalibrationRecord> Store::list_calibrations(std::uint32_t offset, std::uint32_t limit) {
+  std::lock_guard lock(mutex_);
+  Stmt s(db_, fmt::format("SELECT id, {} FROM calibrations ORDER BY id DESC LIMIT ? OFFSET ?",
+                          calibration_columns())
+                  .c_str());
+  s.bind(1, static_cast<std::int64_t>(limit)).bind(2, static_cast<std::int64_t>(offset));
+  std::vector<CalibrationRecord> out;
+  while (s.step()) out.push_back(read_calibration(s));
+  return out;
+}
+
+std::uint32_t Store::count_calibrations() {
+  std::lock_guard lock(mutex_);
+  Stmt s(db_, "SELECT COUNT(*) FROM calibrations");
+  return s.step() ? static_cast<std::uint32_t>(s.i64(0)) : 0U;
+}
+
+void Store::set_active_calibration(std::int64_t id) {
+  std::lock_guard lock(mutex_);
+  Stmt s(db_,
+         "INSERT INTO settings (key, value) VALUES ('active_calibration', ?) "
+         "ON CONFLICT(key) DO UPDATE SET value = excluded.value");
+  s.bind(1, std::to_string(id));
+  s.step();
+}
+
+std::int64_t Store::active_calibration() {
+  std::lock_guard lock(mutex_);
+  Stmt s(db_, "SELECT value FROM settings WHERE key = 'active_calibration'");
+  if (!s.step()) return 0;
+  try {
+    return std::stoll(s.text(0));
+  } catch (const std::exception&) {
+    return 0;  // written only by set_active_calibration(); anything else reads as nominal
+  }
+}
+
+int Store::mark_calibrations_interrupted() {
+  std::lock_guard lock(mutex_);
+  exec(
+      "UPDATE calibrations SET done = 1, ok = 0, message = 'interrupted: contourd stopped "
+      "before the calibration ended; nothing was applied' WHERE done = 0");
+  return sqlite3_changes(db_);
 }
 
 }  // namespace contourd::daemon

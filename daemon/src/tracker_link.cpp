@@ -107,6 +107,16 @@ asio::awaitable<std::optional<CommandReply>> TrackerLink::call_as(
   co_return std::move(p->reply);
 }
 
+bool TrackerLink::post(CommandBody body) {
+  if (stopped_ || outstanding_ >= TrackerChannel::kSlots) return false;
+  TrackerCommand c;
+  c.id = next_id_++;
+  c.body = std::move(body);
+  if (!channel_.send(std::move(c))) return false;
+  ++outstanding_;
+  return true;
+}
+
 std::chrono::steady_clock::duration touch_timeout(const tracker::TouchRequest& r) {
   const double run_s = r.speed_m_s > 0.0 && std::isfinite(r.travel_max_m / r.speed_m_s)
                            ? 2.0 * r.travel_max_m / r.speed_m_s

@@ -245,6 +245,11 @@ void TrackerThread::start_touch(std::uint64_t id, const command::Touch& c) noexc
   reply(id, true, "touch started");
 }
 
+void TrackerThread::take_pending_arm() noexcept {
+  if (pending_arm_ != nullptr && touch_id_ == 0 && tracker_->set_arm(*pending_arm_))
+    pending_arm_ = nullptr;
+}
+
 void TrackerThread::watch_touch(const tracker::TrackerOutput& out) noexcept {
   if (touch_id_ == 0) return;
   if (out.transition && out.fault != FaultCode::kNone &&
@@ -298,6 +303,17 @@ void TrackerThread::handle_command(TrackerCommand& c) noexcept {
                  [&](command::EStop&) {
                    tracker_->estop();
                    reply(id, true, "emergency stop: holding position");
+                 },
+                 [&](command::SetArm& m) {
+                   if (m.arm == nullptr || m.arm->joint_count() != arm_.joint_count()) {
+                     reply(id, false, "the model has another number of joints than the arm");
+                     return;
+                   }
+                   pending_arm_ = m.arm;
+                   take_pending_arm();
+                   reply(id, true,
+                         pending_arm_ == nullptr ? "model in use"
+                                                 : "model taken: in use once the arm is idle");
                  },
                  [&](command::ResetFault&) {
                    if (tracker_->reset_fault())
@@ -392,6 +408,7 @@ void TrackerThread::run() noexcept {
     }
 
     for (int k = 0; k < 4 && channel_.take_command(c); ++k) handle_command(c);
+    take_pending_arm();
     const bool end_stored = flush_end();
 
     // Lock-step at full speed must not outrun the store thread: hold the world still instead.

@@ -59,11 +59,11 @@ void ContactReplay::record(Vec2 f_n) noexcept {
   const TrackerParams& p = state_.params;
   const RecordInput in{f_n,
                        c.tip_meas_m.xy(),
-                       c.arm.compliance_xy(c.q_meas_rad),
+                       c.arm->compliance_xy(c.q_meas_rad),
                        &c.q_meas_rad,
                        c.t_now_s() - c.clock.t_start_s,
                        c.friction.mu()};
-  const RecordResult r = c.recorder.record(in, p, c.arm.spec().tip_radius_m);
+  const RecordResult r = c.recorder.record(in, p, c.arm->spec().tip_radius_m);
   state_.last_centre_m = r.c_m;
   state_.have_centre = true;
   c.contact.n_last = r.n_in;
@@ -175,7 +175,7 @@ bool ContactReplay::run() noexcept {
     const double record_max_n = std::min(o.process_force_n + o.record_above_n, plan.f_abort_n);
     const double record_min_n = 0.5 * (o.f_contact_min_n + band_min_n);
     if (fresh && steady && fm > record_min_n && fm < record_max_n && !c.recorder.closed()) {
-      const Vec2 centre = c.tip_meas_m.xy() + c.arm.compliance_xy(c.q_meas_rad) * (-f);
+      const Vec2 centre = c.tip_meas_m.xy() + c.arm->compliance_xy(c.q_meas_rad) * (-f);
       if (!s.have_centre || (centre - s.last_centre_m).norm() >= p.step_m) {
         record(f);
         if (c.phase != Phase::kReplay) return false;

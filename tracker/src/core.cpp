@@ -6,10 +6,10 @@
 
 namespace contourd::tracker::detail {
 
-Core::Core(const Kinematics& a, const TrackerParams& prm) : arm(a), p(prm), motion(arm, p) {
-  validate_or_throw(p, arm);
-  k_eff_n_per_m = effective_stiffness_n_per_m(p, arm);
-  n_joints = arm.joint_count();
+Core::Core(const Kinematics& a, const TrackerParams& prm) : arm(&a), p(prm), motion(a, p) {
+  validate_or_throw(p, *arm);
+  k_eff_n_per_m = effective_stiffness_n_per_m(p, *arm);
+  n_joints = arm->joint_count();
   sp.q_rad.n = q_meas_rad.n = n_joints;
 }
 
@@ -83,7 +83,7 @@ bool Core::accept_start_bias(const StartBias& b, Vec2 start_m) noexcept {
 
 double Core::compliance_along(Vec2 n) const noexcept {
   if (p.contact_stiffness_n_per_m > 0.0) return 1.0 / p.contact_stiffness_n_per_m;
-  const Mat2 c = arm.compliance_xy(q_meas_rad);
+  const Mat2 c = arm->compliance_xy(q_meas_rad);
   const double cn = n.dot(c * n);
   return cn > 0.0 ? cn : 1.0 / k_eff_n_per_m;
 }
@@ -103,7 +103,7 @@ MoveStatus Core::run_move() noexcept {
 }
 
 bool Core::command_cartesian(Vec3 target_m) noexcept {
-  if (!set_cartesian(arm, target_m, sp)) {
+  if (!set_cartesian(*arm, target_m, sp)) {
     workspace_fault(target_m);
     return false;
   }
@@ -113,11 +113,11 @@ bool Core::command_cartesian(Vec3 target_m) noexcept {
 bool Core::record_point(Vec2 f_table_n) noexcept {
   const RecordInput in{f_table_n,
                        tip_meas_m.xy(),
-                       arm.compliance_xy(q_meas_rad),
+                       arm->compliance_xy(q_meas_rad),
                        &q_meas_rad,
                        clock.t_now_s - clock.t_start_s,
                        friction.mu()};
-  const RecordResult r = recorder.record(in, p, arm.spec().tip_radius_m);
+  const RecordResult r = recorder.record(in, p, arm->spec().tip_radius_m);
   contact.n_last = r.n_in;
   if (r.outcome == RecordOutcome::kSkipped) return true;
   friction.add(r.c_m, r.u, p);
@@ -162,11 +162,11 @@ bool Core::watch_contact(Vec2 f_table_n) noexcept {
     advance.lose();
     return true;
   }
-  const Vec2 c = tip_meas_m.xy() + arm.compliance_xy(q_meas_rad) * (-f_table_n);
+  const Vec2 c = tip_meas_m.xy() + arm->compliance_xy(q_meas_rad) * (-f_table_n);
   const Vec2 n = inward_normal(f_table_n.normalized());
   advance.add(c, n, p);
   if (!advance.exceeded(p)) return true;
-  const Vec2 at = c + n * arm.spec().tip_radius_m;
+  const Vec2 at = c + n * arm->spec().tip_radius_m;
   emit(TransitionCode::kPartSlid, {at.x, at.y, advance.advance_m(), detail::part_moved_limit_m(p)});
   fault_backoff(FaultCode::kPartMoved);
   return false;
@@ -234,7 +234,7 @@ void Core::begin_retreat(FaultCode fault_code, Vec2 away, bool backoff) noexcept
     return;
   }
   const Vec2 f_probe = -force.corrected_n();
-  const Vec2 deflection = arm.compliance_xy(q_meas_rad) * f_probe;
+  const Vec2 deflection = arm->compliance_xy(q_meas_rad) * f_probe;
   const double dist_m = p.retreat_backoff_m + (finite(deflection) ? deflection.norm() : 0.0);
   const Vec2 a = away.normalized() * dist_m;
   begin_cart_move(Vec3{p_sp.x + a.x, p_sp.y + a.y, p_sp.z}, p.transit_speed_m_s,

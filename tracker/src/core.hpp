@@ -108,7 +108,8 @@ struct Core {
   Core(const Core&) = delete;
   Core& operator=(const Core&) = delete;
 
-  Kinematics arm;
+  /// The model in use; Tracker::set_arm() swaps it while idle. Owned by the tracker's caller.
+  const Kinematics* arm;
   TrackerParams p;
   double k_eff_n_per_m = 1.0;
   std::size_t n_joints = 0;

@@ -80,6 +80,9 @@ class MotionExecutor {
   MotionExecutor(const Kinematics& arm, const TrackerParams& params) noexcept
       : arm_(&arm), params_(&params) {}
 
+  /// The model a set_arm() swapped in (between moves).
+  void set_arm(const Kinematics& arm) noexcept { arm_ = &arm; }
+
   /// A straight move of the tip from the present set-point to `to_m`, then `settle_s` standing
   /// still and `reads` fresh force samples averaged. `guard_n` > 0 stops the profile early once
   /// |F| exceeds it.

@@ -54,7 +54,7 @@ void ReplayProcedure::run() noexcept {
     state_.index = i;
     c.sp.q_rad = plan.q_rad[i];
     c.sp.q_rad.n = c.n_joints;
-    c.sp.p_m = c.arm.tip_position(c.sp.q_rad);
+    c.sp.p_m = c.arm->tip_position(c.sp.q_rad);
     state_.progress = n > 1 ? static_cast<double>(i) / static_cast<double>(n - 1) : 1.0;
     if (i + 1 >= n) {
       c.emit(TransitionCode::kReplayDone, {c.t_now_s() - state_.t0_s},
@@ -111,7 +111,7 @@ void HomeProcedure::run() noexcept {
   const MoveStatus st = c.run_move();
   if (st != MoveStatus::kDone) return;
   if (c.stage == Stage::kHomeRise) {
-    const ArmSpec& spec = c.arm.spec();
+    const ArmSpec& spec = c.arm->spec();
     const JointVector& home = spec.home_rad;
     double duration_s = 0.5;
     for (std::size_t i = 0; i < c.n_joints && i < home.n; ++i) {

@@ -236,16 +236,16 @@ void TouchProcedure::read_contact() noexcept {
   // The compensated point as a trace records it; no sliding yet, so no friction tilt to remove.
   const RecordInput in{f,
                        c.tip_meas_m.xy(),
-                       c.arm.compliance_xy(c.q_meas_rad),
+                       c.arm->compliance_xy(c.q_meas_rad),
                        &c.q_meas_rad,
                        c.t_now_s() - state_.t0_s,
                        0.0};
-  (void)recorder_.record(in, p, c.arm.spec().tip_radius_m);
+  (void)recorder_.record(in, p, c.arm->spec().tip_radius_m);
   TouchResult& res = state_.result;
   res.found = true;
   res.point = recorder_.point();
   // How far the compensated tip centre came along the line.
-  const Vec2 centre_m = res.point.p_m - res.point.n_in * c.arm.spec().tip_radius_m;
+  const Vec2 centre_m = res.point.p_m - res.point.n_in * c.arm->spec().tip_radius_m;
   res.travel_m = std::max(0.0, (centre_m - state_.request.start_m).dot(state_.direction));
   c.contact.n_last = res.point.n_in;
   // Off the part along the way it came, by the back-off plus the deflection.

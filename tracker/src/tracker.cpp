@@ -144,7 +144,7 @@ struct Tracker::Impl {
     core.recorder.clear_recorded();
     core.q_meas_rad = in.q_rad;
     core.q_meas_rad.n = core.n_joints;
-    core.tip_meas_m = core.arm.tip_position(core.q_meas_rad);
+    core.tip_meas_m = core.arm->tip_position(core.q_meas_rad);
     core.have_q = true;
     if (!core.sp.valid) core.sp.q_rad = core.q_meas_rad;
   }
@@ -336,9 +336,9 @@ Tracker::Tracker(const Kinematics& arm, const TrackerParams& params)
 Tracker::~Tracker() = default;
 
 void Tracker::set_params(const TrackerParams& params) {
-  validate_or_throw(params, impl_->core.arm);
+  validate_or_throw(params, *impl_->core.arm);
   impl_->core.p = params;
-  impl_->core.k_eff_n_per_m = effective_stiffness_n_per_m(params, impl_->core.arm);
+  impl_->core.k_eff_n_per_m = effective_stiffness_n_per_m(params, *impl_->core.arm);
 }
 
 const TrackerParams& Tracker::params() const noexcept { return impl_->core.p; }
@@ -386,10 +386,22 @@ bool Tracker::start_touch(const TouchRequest& request) noexcept {
 bool Tracker::home() noexcept {
   Impl& m = *impl_;
   if (!m.startable()) return false;
-  if (m.core.arm.spec().home_rad.n != m.core.n_joints) return false;
+  if (m.core.arm->spec().home_rad.n != m.core.n_joints) return false;
   m.plan = nullptr;
   m.start_pending = true;
   m.core.enter(Phase::kHoming, Stage::kNone);
+  return true;
+}
+
+bool Tracker::set_arm(const Kinematics& arm) noexcept {
+  Impl& m = *impl_;
+  if (!m.startable() || m.start_pending || arm.joint_count() != m.core.n_joints) return false;
+  m.core.arm = &arm;
+  m.core.motion.set_arm(arm);
+  m.core.k_eff_n_per_m = effective_stiffness_n_per_m(m.core.p, arm);
+  // The Cartesian set-point of the joints held, as the new model sees them: the next move
+  // starts where the arm is.
+  if (m.core.sp.valid) m.core.sp.p_m = arm.tip_position(m.core.sp.q_rad);
   return true;
 }
 

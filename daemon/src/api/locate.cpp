@@ -133,7 +133,7 @@ void RequestHandler::locate_event(const std::string& text) {
 
 awaitable<void> RequestHandler::locate_part(const v1::LocatePart& m, v1::Response& r) {
   LocateSetup setup;
-  if (auto err = to_locate_setup(m, p_.kin.spec().tip_radius_m, setup)) {
+  if (auto err = to_locate_setup(m, p_.models.active().spec().tip_radius_m, setup)) {
     set_error(r, std::move(*err));
     co_return;
   }
@@ -187,6 +187,7 @@ awaitable<void> RequestHandler::locate_part(const v1::LocatePart& m, v1::Respons
   job->direction = meta->params.direction;
   job->record.reference_id = ref_id;
   job->record.created_unix_ms = now_unix_ms();
+  job->record.calibration = p_.models.active_name();
   job->record.message = "touching";
   job->record.pose = to_record(setup.options.near);
   job->record.id = p_.store.add_location(job->record);
@@ -285,8 +286,9 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
                                                      : -1);
       rec.touches.push_back(t);
       if (a.result.found) {
-        planner.add(true, a.result.point.p_m,
-                    a.result.point.p_m - a.result.point.n_in * p_.kin.spec().tip_radius_m);
+        planner.add(
+            true, a.result.point.p_m,
+            a.result.point.p_m - a.result.point.n_in * p_.models.active().spec().tip_radius_m);
       } else {
         planner.add(false, a.result.point.p_m);
       }

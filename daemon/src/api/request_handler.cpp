@@ -151,7 +151,7 @@ awaitable<void> RequestHandler::reset_fault(v1::Response& r) {
 
 awaitable<void> RequestHandler::start_trace(const v1::StartTrace& m, v1::Response& r) {
   TraceStart start;
-  if (auto err = to_trace_start(m, p_.config.trace, p_.kin, start)) {
+  if (auto err = to_trace_start(m, p_.config.trace, p_.models.active(), start)) {
     set_error(r, std::move(*err));
     co_return;
   }
@@ -167,7 +167,7 @@ awaitable<void> RequestHandler::start_trace(const v1::StartTrace& m, v1::Respons
   }
   command::StartTrace c;
   try {
-    c.fresh = std::make_unique<tracker::Tracker>(p_.kin, start.params);
+    c.fresh = std::make_unique<tracker::Tracker>(p_.models.active(), start.params);
   } catch (const std::invalid_argument& e) {
     set_error(r, v1::Error::INVALID_ARGUMENT, "start_trace.params", e.what());
     co_return;
@@ -182,8 +182,9 @@ awaitable<void> RequestHandler::start_trace(const v1::StartTrace& m, v1::Respons
   meta.start_y_m = start.request.start_m.y;
   meta.heading_rad = start.request.heading_rad;
   meta.backend = p_.backend.name;
+  meta.calibration = p_.models.active_name();
   meta.object = p_.backend.object_name;
-  meta.joint_count = static_cast<std::uint32_t>(p_.kin.joint_count());
+  meta.joint_count = static_cast<std::uint32_t>(p_.models.active().joint_count());
   std::int64_t id = 0;
   try {
     id = p_.store.create_contour(meta);
@@ -262,7 +263,7 @@ awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Respo
   o.speed_scale = start.speed_scale;
   o.normal_offset_m = start.normal_offset_m;
   o.tracing_height_m = tp.tracing_height_m;
-  o.tip_radius_m = p_.kin.spec().tip_radius_m;
+  o.tip_radius_m = p_.models.active().spec().tip_radius_m;
   o.f_abort_n = tp.f_jam_n;
   // Contact: the reference trace's force band about the process force.
   o.contact.process_force_n = start.process_force_n > 0.0 ? start.process_force_n : tp.f_touch_n;
@@ -280,7 +281,7 @@ awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Respo
       pt.f_table_n = pose.rotate(pt.f_table_n);
     }
     c.plan = std::make_unique<const tracker::ReplayPlan>(
-        tracker::plan_replay(points, p_.kin, o, p_.config.loop.period_s));
+        tracker::plan_replay(points, p_.models.active(), o, p_.config.loop.period_s));
   } catch (const std::invalid_argument& e) {
     set_error(r, v1::Error::INVALID_ARGUMENT, "start_replay",
               start.location_id == 0
@@ -312,8 +313,9 @@ awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Respo
     const tracker::Vec2 n0 = c.plan->n_in.front();
     rec.heading_rad = std::atan2(n0.y, n0.x);
     rec.backend = p_.backend.name;
+    rec.calibration = p_.models.active_name();
     rec.object = p_.backend.object_name;
-    rec.joint_count = static_cast<std::uint32_t>(p_.kin.joint_count());
+    rec.joint_count = static_cast<std::uint32_t>(p_.models.active().joint_count());
     rec.parent_id = meta->id;
     rec.location_id = start.location_id;
     try {
@@ -434,9 +436,9 @@ void RequestHandler::fill_config(v1::Config& out) {
   for (const auto& [k, v] : params_to_map(c.trace.params)) dp[k] = v;
   out.set_default_mode(to_proto(c.trace.params.mode));
   out.set_default_direction(to_proto(c.trace.params.direction));
-  out.set_joint_count(static_cast<std::uint32_t>(p_.kin.joint_count()));
+  out.set_joint_count(static_cast<std::uint32_t>(p_.models.active().joint_count()));
   auto& lp = *out.mutable_locate_params();
-  for (const auto& [k, v] : locate_defaults(p_.kin.spec().tip_radius_m)) lp[k] = v;
+  for (const auto& [k, v] : locate_defaults(p_.models.active().spec().tip_radius_m)) lp[k] = v;
 }
 
 void RequestHandler::sim_request(std::uint64_t session, const v1::Request& req, v1::Response& r) {
@@ -580,6 +582,19 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
         break;
       case B::kCompareContours:
         compare_contours(p_.store, req.compare_contours(), r);
+        break;
+      case B::kGetCalibration:
+        get_calibration(req.get_calibration(), r);
+        break;
+      case B::kListCalibrations:
+        list_calibrations(req.list_calibrations(), r);
+        break;
+      case B::kUseCalibration:
+        if (need_lease(session, r, "UseCalibration"))
+          use_calibration(session, req.use_calibration(), r);
+        break;
+      case B::kClearCalibration:
+        if (need_lease(session, r, "ClearCalibration")) clear_calibration(session, r);
         break;
       case B::kGetConfig:
         fill_config(*r.mutable_config());

@@ -48,8 +48,9 @@ struct ContourMeta {
   double duration_s = 0.0;
   std::uint32_t point_count = 0;
   std::uint32_t joint_count = 0;
-  std::int64_t parent_id = 0;    ///< a contact replay's recording: the reference it followed
-  std::int64_t location_id = 0;  ///< ... and the location it was replayed at (0: none)
+  std::int64_t parent_id = 0;        ///< a contact replay's recording: the reference it followed
+  std::int64_t location_id = 0;      ///< ... and the location it was replayed at (0: none)
+  std::string calibration = "none";  ///< the model it was recorded with: "none", "cal-<id>"
 };
 
 /// One touch of a location: the compensated contact point (or where the search ended on a miss),
@@ -89,10 +90,35 @@ struct LocationRecord {
   std::vector<LocationTouch> touches;      ///< list_locations leaves them out
 };
 
+/// A calibration (Calibrate): what was identified on which artefact, how well, and whether it
+/// may be used. SI throughout; per-joint lists are base first.
+struct CalibrationRecord {
+  std::int64_t id = 0;
+  std::int64_t created_unix_ms = 0;
+  bool done = false;  ///< false: still touching or fitting
+  bool ok = false;    ///< only an ok, done record can be made active
+  std::string message, artefact, backend;
+  int only = 0;  ///< contour::v1::Calibrate::Only value
+  std::vector<double> nominal_stiffness_nm_per_rad, stiffness_nm_per_rad, stiffness_sigma;
+  double nominal_probe_stiffness_n_per_m = 0, probe_stiffness_n_per_m = 0,
+         probe_stiffness_sigma = 0;
+  std::vector<double> zero_offset_rad, zero_offset_sigma_rad;
+  std::vector<tracker::Vec3> origin_error_m;  ///< per joint, added to origin_xyz_m
+  tracker::Vec3 tool_offset_error_m;
+  double tip_radius_error_m = 0;
+  double condition_number = 0, residual_before_m = 0, residual_after_m = 0;
+  std::vector<std::string> unidentifiable, warnings;
+  std::vector<double> compliance_sum_m_per_n;
+  std::vector<std::string> compliance_sum_names;
+  double duration_s = 0;
+  std::uint32_t touches = 0, readings = 0;
+  tracker::Vec2 force_drift_n;
+};
+
 /// Thread: any; a mutex serialises use of the one connection.
 class Store {
  public:
-  static constexpr int kSchemaVersion = 2;
+  static constexpr int kSchemaVersion = 3;
 
   /// Opens (creating) the database and migrates it to kSchemaVersion.
   /// @throws std::runtime_error naming the path and SQLite's message.
@@ -134,6 +160,21 @@ class Store {
   /// Ends locations left unfinished by a previous run (done, not ok, "interrupted"). Returns how
   /// many.
   int mark_locations_interrupted();
+  /// Inserts a calibration record and returns its id.
+  std::int64_t create_calibration(const CalibrationRecord& r);
+  /// Replaces the record with `r.id`.
+  /// @throws std::runtime_error if there is none.
+  void update_calibration(const CalibrationRecord& r);
+  [[nodiscard]] std::optional<CalibrationRecord> get_calibration(std::int64_t id);
+  /// Newest first.
+  [[nodiscard]] std::vector<CalibrationRecord> list_calibrations(std::uint32_t offset,
+                                                                 std::uint32_t limit);
+  [[nodiscard]] std::uint32_t count_calibrations();
+  /// The calibration in use from the next start on; 0: the nominal model.
+  void set_active_calibration(std::int64_t id);
+  [[nodiscard]] std::int64_t active_calibration();
+  /// Ends calibrations left unfinished by a previous run (done, not ok, "interrupted").
+  int mark_calibrations_interrupted();
   [[nodiscard]] int schema_version();
   [[nodiscard]] const std::string& path() const noexcept { return path_; }
 

@@ -66,6 +66,10 @@ class TrackerLink {
   boost::asio::awaitable<std::optional<CommandReply>> call(
       CommandBody body, std::chrono::steady_clock::duration timeout = kReplyTimeout);
 
+  /// Sends a command whose reply nobody waits for (it is taken in and dropped): false if the
+  /// queue is full, too many commands are outstanding or the link stopped.
+  bool post(CommandBody body);
+
   /// Starts a guarded touch on the tracker thread and waits for its end (on the I/O thread; no
   /// polling: the tracker thread sends the end, which wakes the link). One touch at a time.
   boost::asio::awaitable<TouchOutcome> touch(tracker::TouchRequest request,

@@ -53,11 +53,16 @@ struct Shutdown {};
 struct Touch {
   tracker::TouchRequest request;
 };
+/// Use `arm` for every motion from the next idle moment on (now, if idle). The caller keeps it
+/// alive for as long as the thread runs: the thread never frees a model.
+struct SetArm {
+  const tracker::Kinematics* arm = nullptr;
+};
 }  // namespace command
 
-using CommandBody =
-    std::variant<command::Abort, command::StartTrace, command::StartReplay, command::EStop,
-                 command::ResetFault, command::Home, command::Shutdown, command::Touch>;
+using CommandBody = std::variant<command::Abort, command::StartTrace, command::StartReplay,
+                                 command::EStop, command::ResetFault, command::Home,
+                                 command::Shutdown, command::Touch, command::SetArm>;
 
 /// How a touch the tracker thread started ended: sent once, on the tick it ended.
 struct TouchEnd {
@@ -213,6 +218,8 @@ class TrackerThread {
   void start_trace(std::uint64_t id, command::StartTrace& c) noexcept;
   void start_replay(std::uint64_t id, command::StartReplay& c) noexcept;
   void start_touch(std::uint64_t id, const command::Touch& c) noexcept;
+  /// Hands a model set_arm() sent to the tracker once it is idle.
+  void take_pending_arm() noexcept;
   /// Sends the TouchEnd of a touch in progress once this tick's output ends it.
   void watch_touch(const tracker::TrackerOutput& out) noexcept;
   void end_contour(const tracker::TrackerOutput& out) noexcept;
@@ -237,8 +244,9 @@ class TrackerThread {
   // Owned by the tracker thread.
   StatusSnapshot snap_;
   rt::CycleHistogram hist_;
-  std::int64_t contour_id_ = 0;                      ///< contour being recorded, 0 none
-  std::unique_ptr<const tracker::ReplayPlan> plan_;  ///< the replay in use (or last used)
+  std::int64_t contour_id_ = 0;                       ///< contour being recorded, 0 none
+  std::unique_ptr<const tracker::ReplayPlan> plan_;   ///< the replay in use (or last used)
+  const tracker::Kinematics* pending_arm_ = nullptr;  ///< sent while moving: taken once idle
   StoreRecord end_;  ///< an end marker the store ring had no room for yet
   bool end_held_ = false;
   bool shutdown_abort_ = false;

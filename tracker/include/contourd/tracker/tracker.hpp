@@ -248,6 +248,7 @@ struct TraceRequest {
 /// RT-safe: step() and the command functions are noexcept and never allocate.
 class Tracker {
  public:
+  /// `arm` must outlive the tracker (or a set_arm() that replaces it).
   /// @throws std::invalid_argument if the parameters fail validate().
   Tracker(const Kinematics& arm, const TrackerParams& params);
   ~Tracker();
@@ -269,6 +270,10 @@ class Tracker {
   [[nodiscard]] bool start_touch(const TouchRequest& request) noexcept;
   /// Moves to the home pose. Returns false unless idle, done or closed.
   [[nodiscard]] bool home() noexcept;
+  /// Makes `arm` the model of the next motion (inverse kinematics, FK of the recorded points,
+  /// compliance, tip radius); it must outlive the tracker. Returns false (and changes nothing)
+  /// unless idle, done or closed with nothing about to start, or if its joint count differs.
+  [[nodiscard]] bool set_arm(const Kinematics& arm) noexcept;
   /// Ends a trace or replay safely: retreat, then done.
   void abort() noexcept;
   /// Emergency stop: hold the measured position at once, fault kEStop.

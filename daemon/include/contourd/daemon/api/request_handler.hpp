@@ -17,6 +17,7 @@
 #include "contour/v1/api.pb.h"
 #include "contourd/daemon/api/lease.hpp"
 #include "contourd/daemon/api/session.hpp"
+#include "contourd/daemon/arm_models.hpp"
 #include "contourd/daemon/config.hpp"
 #include "contourd/daemon/device_health.hpp"
 #include "contourd/daemon/notify.hpp"
@@ -40,7 +41,8 @@ class RequestHandler final : public RequestSink {
   /// Everything it uses, all outliving it.
   struct Parts {
     const Config& config;  ///< GetConfig reports all of it; trace defaults, api limits
-    const tracker::Kinematics& kin;
+    /// The arm models; active() is the one commands, conversions and records use.
+    ArmModels& models;
     BackendInfo backend;
     TrackerLink& link;
     const TrackerThread& tracker;
@@ -112,6 +114,15 @@ class RequestHandler final : public RequestSink {
   void list_locations(const contour::v1::ListLocations& m, contour::v1::Response& r);
   /// A request that moves the arm while a locate runs: refused (true) naming the location.
   bool refuse_while_locating(contour::v1::Response& r, const char* what);
+
+  // Calibration records and the active model (calibration.cpp).
+  void get_calibration(const contour::v1::GetCalibration& m, contour::v1::Response& r);
+  void list_calibrations(const contour::v1::ListCalibrations& m, contour::v1::Response& r);
+  void use_calibration(std::uint64_t session, const contour::v1::UseCalibration& m,
+                       contour::v1::Response& r);
+  void clear_calibration(std::uint64_t session, contour::v1::Response& r);
+  /// While anything moves the model stays: refused (true) with BUSY naming what moves.
+  bool refuse_model_swap(contour::v1::Response& r, const char* what);
 
   /// The locate in progress (one at a time; the tracker is between touches while it runs).
   struct Locating {
