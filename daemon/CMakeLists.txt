@@ -41,6 +41,8 @@ target_link_libraries(contourd_daemon_lib
 target_compile_definitions(contourd_daemon_lib PRIVATE
   CONTOURD_HAVE_SIM=1
   CONTOURD_SOURCE_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
+# The active model applies a stored calibration's parameters.
+target_link_libraries(contourd_daemon_lib PRIVATE contourd::calib)
 # CompareContours registers and compares outlines.
 target_link_libraries(contourd_daemon_lib PRIVATE contourd::fit)
 contourd_target_defaults(contourd_daemon_lib)

@@ -45,6 +45,7 @@ constexpr int kExitFault = 4;           // trace/replay --wait ended in a fault
 constexpr int kExitNotClosed = 5;       // trace/replay --wait ended without closing/completing
 constexpr int kExitConnectionLost = 6;  // the connection broke or the daemon spoke nonsense
 constexpr int kExitNotLocated = 7;      // locate --wait ended without locating the part
+constexpr int kExitNotCalibrated = 8;   // calibrate --wait ended refused
 
 constexpr const char* kVersion = "0.1.0";
 
@@ -81,6 +82,13 @@ commands:
   locate REF_ID [--touches N] [--near X,Y,DEG] [--param KEY=VALUE]... [--wait] [--json]
                                         find the pose of a placed part like contour REF_ID by
                                         a few touches; --wait exits 0 only when located
+  calibrate --artefact FILE [--only compliance|kinematics] [--param KEY=VALUE]... [--wait]
+            [--json]                    calibrate the cell on the artefact FILE describes; the
+                                        result becomes the model in use; --wait exits 0 only
+                                        when it is accepted
+  calibration list|show ID|use ID|clear [--json]
+                                        stored calibrations; make one the model in use, or
+                                        go back to the nominal model
   sim place PART.json [--json]          simulator only: put this part on the table in place of
                                         the one there
   sim move DX,DY,DTHETA                 simulator only: turn the part DTHETA degrees about its
@@ -89,7 +97,7 @@ commands:
 
 The address defaults to $CONTOURD_ADDR, else the daemon's default socket.
 Units: mm, N, degrees, seconds. Exit codes: 0 ok, 1 error reply, 2 usage, 3 cannot connect,
-4 fault, 5 not closed / not completed, 6 connection lost, 7 not located.
+4 fault, 5 not closed / not completed, 6 connection lost, 7 not located, 8 calibration refused.
 )";
 
 // ---------------------------------------------------------------------------------------------
@@ -182,6 +190,7 @@ ordered_json info_json(const v1::ContourInfo& i, bool full) {
   j["created"] = cc::format_utc(
       std::chrono::system_clock::time_point(std::chrono::milliseconds(i.created_unix_ms())));
   j["in_progress"] = i.in_progress();
+  j["calibration"] = i.calibration();
   if (i.parent_id() != 0) {  // a contact replay's recording
     j["parent_id"] = i.parent_id();
     j["location_id"] = i.location_id() != 0 ? ordered_json(i.location_id()) : ordered_json(nullptr);
@@ -234,6 +243,7 @@ ordered_json status_json(const v1::Status& s) {
   j["tracker_time_s"] = s.tracker_time_s();
   j["uptime_s"] = s.uptime_s();
   j["connected_clients"] = s.connected_clients();
+  j["calibration_id"] = s.calibration_id();
   j["lease_held"] = s.lease_held();
   j["friction_mu"] = s.friction_mu();
   j["seq"] = s.seq();
@@ -754,18 +764,20 @@ int cmd_list(const Ctx& ctx, const std::vector<std::string>& args) {
     std::cout << "no contours stored\n";
     return kExitOk;
   }
-  std::cout << fmt::format("{:>6}  {:<20}  {:<20}  {:<10}  {:>7}  {:>12}  {:<8}  {:<6}  {}\n", "ID",
-                           "NAME", "CREATED", "MODE", "POINTS", "PERIMETER", "CLOSED", "PARENT",
-                           "FAULT");
+  std::cout << fmt::format(
+      "{:>6}  {:<20}  {:<20}  {:<10}  {:>7}  {:>12}  {:<8}  {:<6}  {:<11}  {}\n", "ID", "NAME",
+      "CREATED", "MODE", "POINTS", "PERIMETER", "CLOSED", "PARENT", "CALIBRATION", "FAULT");
   for (const auto& i : all) {
     std::string state = i.in_progress() ? "running" : (i.closed() ? "yes" : "no");
     if (!i.complete() && !i.in_progress()) state += "*";
     std::cout << fmt::format(
-        "{:>6}  {:<20}  {:<20}  {:<10}  {:>7}  {:>9.1f} mm  {:<8}  {:<6}  {}\n", i.id(), i.name(),
+        "{:>6}  {:<20}  {:<20}  {:<10}  {:>7}  {:>9.1f} mm  {:<8}  {:<6}  {:<11}  {}\n", i.id(),
+        i.name(),
         cc::format_utc(
             std::chrono::system_clock::time_point(std::chrono::milliseconds(i.created_unix_ms()))),
         cc::mode_name(i.mode()), i.point_count(), i.perimeter_mm(), state,
         i.parent_id() == 0 ? std::string("-") : std::to_string(i.parent_id()),
+        i.calibration().empty() ? std::string("none") : i.calibration(),
         i.fault() == v1::FAULT_NONE ? "-" : cc::fault_name(i.fault()));
   }
   if (total > all.size()) std::cout << fmt::format("({} of {} shown)\n", all.size(), total);
@@ -917,6 +929,8 @@ int cmd_show(const Ctx& ctx, const std::vector<std::string>& args) {
       "{:.3f} s\n",
       i.closed() ? "yes" : "no", i.complete() ? "yes" : "no",
       i.in_progress() ? " (recording now)" : "", i.point_count(), i.perimeter_mm(), i.duration_s());
+  std::cout << fmt::format("calibration  {}\n",
+                           i.calibration().empty() ? std::string("none") : i.calibration());
   std::cout << fmt::format("fault        {}\n",
                            i.fault() == v1::FAULT_NONE
                                ? std::string("none")
@@ -1172,6 +1186,260 @@ int cmd_compare(const Ctx& ctx, const std::vector<std::string>& args) {
 }
 
 // The simulated table's part (no lease: these do not command the arm).
+// ---------------------------------------------------------------------------------------------
+// Calibration
+
+// The stable object of `calibrate --json` and `calibration show --json` (docs/calibration.md):
+// the issue's keys first, then the verdict. Lists are per joint, base first.
+ordered_json calibration_json(const v1::Calibration& k) {
+  const auto list = [](const auto& field) {
+    ordered_json a = ordered_json::array();
+    for (const auto& v : field) a.push_back(v);
+    return a;
+  };
+  ordered_json origin = ordered_json::array();
+  for (const auto& e : k.origin_error_mm()) origin.push_back({e.x_mm(), e.y_mm(), e.z_mm()});
+  const auto& t = k.tool_offset_error_mm();
+  return ordered_json{{"id", k.id()},
+                      {"nominal_stiffness_n_m_per_rad", list(k.nominal_stiffness_n_m_per_rad())},
+                      {"stiffness_n_m_per_rad", list(k.stiffness_n_m_per_rad())},
+                      {"stiffness_sigma", list(k.stiffness_sigma())},
+                      {"zero_offset_deg", list(k.zero_offset_deg())},
+                      {"origin_error_mm", std::move(origin)},
+                      {"tool_offset_error_mm", {t.x_mm(), t.y_mm(), t.z_mm()}},
+                      {"condition_number", k.condition_number()},
+                      {"residual_before_mm", k.residual_before_mm()},
+                      {"residual_after_mm", k.residual_after_mm()},
+                      {"unidentifiable", list(k.unidentifiable())},
+                      {"duration_s", k.duration_s()},
+                      {"ok", k.ok()},
+                      {"active", k.active()},
+                      {"message", k.message()}};
+}
+
+std::string calibration_state(const v1::Calibration& k) {
+  if (!k.done()) return "running";
+  return k.ok() ? (k.active() ? "active" : "ok") : "refused";
+}
+
+void print_calibration(const v1::Calibration& k) {
+  std::cout << fmt::format(
+      "calibration {} ({}): {}\n  artefact {}, {} backend, created {}\n  {} touches, {} "
+      "readings, {:.1f} s\n",
+      k.id(), calibration_state(k), k.message(), k.artefact(), k.backend(),
+      cc::format_utc(
+          std::chrono::system_clock::time_point(std::chrono::milliseconds(k.created_unix_ms()))),
+      k.touches(), k.readings(), k.duration_s());
+  if (!k.done()) return;
+  std::cout << fmt::format(
+      "  residual RMS {:.4f} mm nominal, {:.4f} mm calibrated; condition number {:.3g}\n",
+      k.residual_before_mm(), k.residual_after_mm(), k.condition_number());
+  const int n = std::max(
+      {k.stiffness_n_m_per_rad_size(), k.zero_offset_deg_size(), k.origin_error_mm_size()});
+  if (n > 0)
+    std::cout << fmt::format("  {:<6} {:>12} {:>18} {:>12} {:>26}\n", "joint", "nominal N*m/rad",
+                             "identified (1 sigma)", "zero deg", "origin error mm");
+  for (int j = 0; j < n; ++j) {
+    const auto at = [j](const auto& field) { return j < field.size() ? field[j] : 0.0; };
+    std::string origin = "-";
+    if (j < k.origin_error_mm_size()) {
+      const auto& e = k.origin_error_mm(j);
+      origin = fmt::format("{:.4f}, {:.4f}, {:.4f}", e.x_mm(), e.y_mm(), e.z_mm());
+    }
+    std::cout << fmt::format("  {:<6} {:>12.1f} {:>10.1f} ({:>6.1f}) {:>12.4f} {:>26}\n", j + 1,
+                             at(k.nominal_stiffness_n_m_per_rad()), at(k.stiffness_n_m_per_rad()),
+                             at(k.stiffness_sigma()), at(k.zero_offset_deg()), origin);
+  }
+  const auto& t = k.tool_offset_error_mm();
+  std::cout << fmt::format(
+      "  probe stiffness {:.0f} N/m (nominal {:.0f}, 1 sigma {:.0f}); tool offset error {:.4f}, "
+      "{:.4f}, {:.4f} mm; tip radius error {:.4f} mm\n",
+      k.probe_stiffness_n_per_m(), k.nominal_probe_stiffness_n_per_m(), k.probe_stiffness_sigma(),
+      t.x_mm(), t.y_mm(), t.z_mm(), k.tip_radius_error_mm());
+  if (k.force_drift_n_size() == 2)
+    std::cout << fmt::format("  force drift {:.3f}, {:.3f} N\n", k.force_drift_n(0),
+                             k.force_drift_n(1));
+  for (int i = 0; i < k.compliance_sum_size() && i < k.compliance_sum_names_size(); ++i)
+    std::cout << fmt::format("  determined only as a sum: {} = {:.4g} m/N\n",
+                             k.compliance_sum_names(i), k.compliance_sum(i));
+  if (k.unidentifiable_size() > 0) {
+    std::string names;
+    for (const auto& u : k.unidentifiable()) names += (names.empty() ? "" : ", ") + u;
+    std::cout << "  unidentifiable (kept nominal): " << names << "\n";
+  }
+  for (const auto& w : k.warnings()) std::cout << "  warning: " << w << "\n";
+}
+
+v1::Calibration get_calibration(cc::Client& c, std::uint64_t id) {
+  v1::Request r;
+  r.mutable_get_calibration()->set_id(id);
+  return call(c, std::move(r)).calibration();
+}
+
+std::string read_text_file(const std::string& path, const std::string& what) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw std::runtime_error(what + ": cannot read " + path + ": " + std::strerror(errno));
+  std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  if (in.bad()) throw std::runtime_error(what + ": reading " + path + " failed");
+  return text;
+}
+
+std::uint64_t parse_calibration_id(const Parsed& p, const std::string& command) {
+  if (p.positionals.empty()) throw UsageError(command + ": missing calibration ID");
+  const std::string& t = p.positionals[0];
+  if (t.empty() || t.find_first_not_of("0123456789") != std::string::npos || t.size() > 19 ||
+      std::stoull(t) == 0)
+    throw UsageError(command + ": calibration ID must be a positive integer, got '" + t + "'");
+  return std::stoull(t);
+}
+
+int cmd_calibrate(const Ctx& ctx, const std::vector<std::string>& args) {
+  const Parsed p =
+      parse_args("calibrate", args, {"--wait", "--json"}, {"--artefact", "--only", "--param"}, 0);
+  const auto path = p.value("--artefact");
+  if (!path)
+    throw UsageError(
+        "calibrate: --artefact FILE is required (the artefact's part file, e.g. "
+        "sim/parts/calibration-plate.json)");
+  v1::Request req;
+  auto& m = *req.mutable_calibrate();
+  if (const auto only = p.value("--only")) {
+    if (*only == "compliance")
+      m.set_only(v1::Calibrate::ONLY_COMPLIANCE);
+    else if (*only == "kinematics")
+      m.set_only(v1::Calibrate::ONLY_KINEMATICS);
+    else
+      throw UsageError("calibrate: --only takes compliance or kinematics, got '" + *only + "'");
+  }
+  if (p.has("--param")) {
+    for (const auto& kv : p.options.at("--param")) {
+      const auto eq = kv.find('=');
+      if (eq == std::string::npos || eq == 0)
+        throw UsageError("calibrate: --param needs KEY=VALUE, got '" + kv + "'");
+      (*m.mutable_params())[kv.substr(0, eq)] =
+          parse_number(kv.substr(eq + 1), "calibrate --param " + kv.substr(0, eq));
+    }
+  }
+  // Read here and sent as text: the daemon may run on another machine.
+  m.set_artefact_json(read_text_file(*path, "calibrate --artefact"));
+  m.set_artefact_name(std::filesystem::path(*path).filename().string());
+  const bool wait = p.has("--wait"), json = p.has("--json");
+  cc::Client c(cc::parse_address(ctx.address));
+  acquire_control(c);
+  const v1::Response resp = call(c, std::move(req));
+  release_control(c);
+  const std::uint64_t id = resp.calibrate_started().calibration_id();
+  if (!wait) {
+    if (json)
+      print_json(ordered_json{{"id", id}});
+    else
+      std::cout << fmt::format("calibrating on {}: calibration {}\n", *path, id);
+    return kExitOk;
+  }
+  v1::Calibration k;
+  std::uint32_t shown = 0;
+  for (;;) {
+    k = get_calibration(c, id);
+    if (!json && k.touches() != shown) {
+      shown = k.touches();
+      std::cerr << fmt::format("calibration {}: {} touch(es)\n", id, shown);
+    }
+    if (k.done()) break;
+    std::this_thread::sleep_for(200ms);
+  }
+  if (json)
+    print_json(calibration_json(k));
+  else
+    print_calibration(k);
+  return k.ok() ? kExitOk : kExitNotCalibrated;
+}
+
+int cmd_calibration(const Ctx& ctx, const std::vector<std::string>& args) {
+  if (args.empty() ||
+      (args[0] != "list" && args[0] != "show" && args[0] != "use" && args[0] != "clear"))
+    throw UsageError("calibration: needs list, show ID, use ID or clear" +
+                     (args.empty() ? std::string() : ", got '" + args[0] + "'"));
+  const std::string sub = "calibration " + args[0];
+  const std::vector<std::string> rest(args.begin() + 1, args.end());
+  const bool takes_id = args[0] == "show" || args[0] == "use";
+  const Parsed p = parse_args(sub, rest, {"--json"}, {}, takes_id ? 1 : 0);
+  const bool json = p.has("--json");
+  const std::uint64_t id = takes_id ? parse_calibration_id(p, sub) : 0;
+  cc::Client c(cc::parse_address(ctx.address));
+  if (args[0] == "show") {
+    const v1::Calibration k = get_calibration(c, id);
+    if (json)
+      print_json(calibration_json(k));
+    else
+      print_calibration(k);
+    return kExitOk;
+  }
+  if (args[0] == "list") {
+    std::vector<v1::Calibration> all;
+    std::uint32_t total = 0;
+    std::uint64_t active = 0;
+    for (;;) {
+      v1::Request r;
+      r.mutable_list_calibrations()->set_offset(static_cast<std::uint32_t>(all.size()));
+      r.mutable_list_calibrations()->set_limit(1000);
+      const v1::Response resp = call(c, std::move(r));
+      total = resp.calibrations().total();
+      active = resp.calibrations().active_id();
+      for (const auto& k : resp.calibrations().calibrations()) all.push_back(k);
+      if (resp.calibrations().calibrations_size() == 0 || all.size() >= total) break;
+    }
+    if (json) {
+      ordered_json arr = ordered_json::array();
+      for (const auto& k : all) {
+        ordered_json j = calibration_json(k);
+        j["created"] = cc::format_utc(
+            std::chrono::system_clock::time_point(std::chrono::milliseconds(k.created_unix_ms())));
+        j["artefact"] = k.artefact();
+        j["backend"] = k.backend();
+        j["done"] = k.done();
+        arr.push_back(std::move(j));
+      }
+      print_json(ordered_json{{"active_id", active}, {"calibrations", std::move(arr)}});
+      return kExitOk;
+    }
+    std::cout << fmt::format("in use: {}\n", active == 0 ? std::string("the nominal model")
+                                                         : fmt::format("calibration {}", active));
+    if (all.empty()) {
+      std::cout << "no calibrations stored\n";
+      return kExitOk;
+    }
+    std::cout << fmt::format("{:>6}  {:<20}  {:<28}  {:<9}  {:<8}  {:>14}  {}\n", "ID", "CREATED",
+                             "ARTEFACT", "BACKEND", "STATE", "RESIDUAL", "MESSAGE");
+    for (const auto& k : all)
+      std::cout << fmt::format("{:>6}  {:<20}  {:<28}  {:<9}  {:<8}  {:>11.4f} mm  {}\n", k.id(),
+                               cc::format_utc(std::chrono::system_clock::time_point(
+                                   std::chrono::milliseconds(k.created_unix_ms()))),
+                               k.artefact(), k.backend(), calibration_state(k),
+                               k.residual_after_mm(), k.message());
+    if (total > all.size()) std::cout << fmt::format("({} of {} shown)\n", all.size(), total);
+    return kExitOk;
+  }
+  v1::Request req;
+  if (args[0] == "use")
+    req.mutable_use_calibration()->set_id(id);
+  else
+    req.mutable_clear_calibration();
+  acquire_control(c);
+  const v1::Response resp = call(c, std::move(req));
+  release_control(c);
+  if (args[0] == "use") {
+    if (json)
+      print_json(calibration_json(resp.calibration()));
+    else
+      std::cout << fmt::format("calibration {} is the model in use\n", resp.calibration().id());
+  } else if (json) {
+    print_json(ordered_json{{"active_id", 0}, {"message", resp.ack().message()}});
+  } else {
+    std::cout << resp.ack().message() << "\n";
+  }
+  return kExitOk;
+}
+
 int cmd_sim(const Ctx& ctx, const std::vector<std::string>& args) {
   if (args.empty() || (args[0] != "place" && args[0] != "move" && args[0] != "remove"))
     throw UsageError("sim: needs place PART.json, move DX,DY,DTHETA or remove" +
@@ -1285,6 +1553,8 @@ int run(const std::vector<std::string>& argv) {
   if (command == "replay") return cmd_replay(ctx, args);
   if (command == "compare") return cmd_compare(ctx, args);
   if (command == "locate") return cmd_locate(ctx, args);
+  if (command == "calibrate") return cmd_calibrate(ctx, args);
+  if (command == "calibration") return cmd_calibration(ctx, args);
   if (command == "sim") return cmd_sim(ctx, args);
   throw UsageError("unknown command '" + command + "'");
 }

@@ -142,7 +142,9 @@ App::Impl::Impl(Config c) : config(std::move(c)) {
     handler->publish_event(e, sessions);
   });
   models.set_swap([this](const tracker::Kinematics& arm, std::string& why) {
-    if (activity_of(tracker->status().phase) != Activity::kIdle) {
+    // In a fault the tracker thread takes the model once the fault is reset.
+    const Activity a = tracker->status().activity;
+    if (a != Activity::kIdle && a != Activity::kFault) {
       why = "the arm is moving: the model changes only while it is idle";
       return false;
     }

@@ -4,33 +4,14 @@
 
 #include <stdexcept>
 
+#include "contourd/calib/kinematic_fit.hpp"
+
 namespace contourd::daemon {
 
-namespace {
-
-void check_length(const char* what, std::size_t n, std::size_t joints) {
-  if (n != 0 && n != joints)
-    throw std::invalid_argument(fmt::format(
-        "calibration: {} has {} values for an arm of {} joints; it was made on another arm", what,
-        n, joints));
-}
-
-}  // namespace
-
 tracker::ArmSpec calibrated_arm(const tracker::ArmSpec& nominal, const CalibrationRecord& r) {
-  const std::size_t n = nominal.joints.size();
-  check_length("stiffness_nm_per_rad", r.stiffness_nm_per_rad.size(), n);
-  check_length("zero_offset_rad", r.zero_offset_rad.size(), n);
-  check_length("origin_error_m", r.origin_error_m.size(), n);
-  tracker::ArmSpec arm = nominal;
-  for (std::size_t j = 0; j < r.stiffness_nm_per_rad.size(); ++j)
-    arm.joints[j].stiffness_nm_per_rad = r.stiffness_nm_per_rad[j];
-  for (std::size_t j = 0; j < r.origin_error_m.size(); ++j)
-    arm.joints[j].origin_xyz_m = arm.joints[j].origin_xyz_m + r.origin_error_m[j];
-  if (r.probe_stiffness_n_per_m > 0.0) arm.probe_stiffness_n_per_m = r.probe_stiffness_n_per_m;
-  arm.tool_offset_m = arm.tool_offset_m + r.tool_offset_error_m;
-  arm.tip_radius_m += r.tip_radius_error_m;
-  return arm;
+  return calib::apply_parameters(nominal, r.stiffness_nm_per_rad, r.probe_stiffness_n_per_m,
+                                 r.zero_offset_rad, r.origin_error_m, r.tool_offset_error_m,
+                                 r.tip_radius_error_m);
 }
 
 std::string calibration_name(std::int64_t id) {

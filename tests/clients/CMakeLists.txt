@@ -10,7 +10,7 @@ contourd_add_test(test_clients_export
 # Against the real daemon.
 contourd_add_test(test_contourctl
   SOURCES test_contourctl.cpp
-  LIBS contourd::client nlohmann_json::nlohmann_json EXPAT::EXPAT
+  LIBS contourd::client contourd::daemon nlohmann_json::nlohmann_json EXPAT::EXPAT
   TIMEOUT 300
   LABELS clients integration)
 target_compile_definitions(test_contourctl PRIVATE

@@ -17,6 +17,7 @@
 
 #include "contourd/clients/client.hpp"
 #include "contourd/clients/export.hpp"
+#include "contourd/daemon/store.hpp"
 #include "daemon_fixture.hpp"
 #include "xml_check.hpp"
 
@@ -263,6 +264,7 @@ TEST_F(Contourctl, TraceWaitClosesAndPrintsTheStableJson) {
     EXPECT_EQ(sj.at(k), j.at(k)) << k;
   }
   EXPECT_TRUE(sj.at("params").contains("step_m"));
+  EXPECT_EQ(sj.at("calibration"), "none") << "traced with the nominal model";
 
   // list shows it, in text and JSON.
   const RunResult l = ctl({"list", "--json"});
@@ -516,6 +518,123 @@ TEST_F(Contourctl, TraceThatFindsNoPartExitsWithTheFaultCode) {
 
 // ---------------------------------------------------------------------------------------------
 // Daemon errors: one line, code and message, non-zero exit
+
+// The records are put in the daemon's database directly (the procedure that makes them is
+// tested on its own); contourctl reads them through the daemon.
+TEST_F(Contourctl, CalibrationShowListUseAndClearPrintTheDocumentedJson) {
+  wait_idle();
+  std::int64_t ok_id = 0, refused_id = 0;
+  {
+    contourd::daemon::Store store((shared_daemon->dir() / "contours.db").string());
+    contourd::daemon::CalibrationRecord r;
+    r.created_unix_ms = 1700000000000;
+    r.done = true;
+    r.ok = true;
+    r.message = "calibrated";
+    r.artefact = "calibration-plate.json";
+    r.backend = "sim";
+    r.nominal_stiffness_nm_per_rad = {1000, 1000, 800, 500, 300};
+    r.stiffness_nm_per_rad = {950, 1040, 810, 505, 300};
+    r.stiffness_sigma = {10, 12, 14, 16, 0};
+    r.zero_offset_rad = {0.001, -0.002, 0, 0, 0};
+    r.origin_error_m = {{0, 0, 0}, {0.0001, -0.0002, 0}, {0, 0, 0}, {0, 0, 0}, {0, 0, 0}};
+    r.tool_offset_error_m = {0.00003, -0.00004, 0};
+    r.condition_number = 250;
+    r.residual_before_m = 0.0003;
+    r.residual_after_m = 0.00001;
+    r.unidentifiable = {"stiffness_j5"};
+    r.duration_s = 200;
+    ok_id = store.create_calibration(r);
+    r.ok = false;
+    r.message = "the artefact does not match what was touched";
+    refused_id = store.create_calibration(r);
+  }
+  const std::string ok = std::to_string(ok_id), refused = std::to_string(refused_id);
+
+  const RunResult show = ctl({"calibration", "show", ok, "--json"});
+  ASSERT_EQ(show.exit_code, kOk) << show.err;
+  const auto j = json_of(show);
+  std::vector<std::string> keys;
+  for (const auto& [k, v] : j.items()) keys.push_back(k);
+  const std::vector<std::string> issue_keys = {"id",
+                                               "nominal_stiffness_n_m_per_rad",
+                                               "stiffness_n_m_per_rad",
+                                               "stiffness_sigma",
+                                               "zero_offset_deg",
+                                               "origin_error_mm",
+                                               "tool_offset_error_mm",
+                                               "condition_number",
+                                               "residual_before_mm",
+                                               "residual_after_mm",
+                                               "unidentifiable",
+                                               "duration_s"};
+  ASSERT_GE(keys.size(), issue_keys.size()) << show.out;
+  EXPECT_EQ(std::vector<std::string>(keys.begin(), keys.begin() + 12), issue_keys) << show.out;
+  EXPECT_EQ(j.at("id"), ok_id);
+  EXPECT_EQ(j.at("stiffness_n_m_per_rad").at(0), 950.0) << "per joint, base first";
+  EXPECT_EQ(j.at("nominal_stiffness_n_m_per_rad").size(), 5U);
+  EXPECT_NEAR(j.at("zero_offset_deg").at(1).get<double>(), -0.002 * 180.0 / M_PI, 1e-9);
+  ASSERT_EQ(j.at("origin_error_mm").size(), 5U);
+  EXPECT_NEAR(j.at("origin_error_mm").at(1).at(1).get<double>(), -0.2, 1e-9);
+  EXPECT_NEAR(j.at("tool_offset_error_mm").at(0).get<double>(), 0.03, 1e-9);
+  EXPECT_NEAR(j.at("residual_after_mm").get<double>(), 0.01, 1e-9);
+  EXPECT_EQ(j.at("unidentifiable"), nlohmann::json::array({"stiffness_j5"}));
+  EXPECT_EQ(j.at("ok"), true);
+  EXPECT_EQ(j.at("active"), false);
+
+  const RunResult list = ctl({"calibration", "list", "--json"});
+  ASSERT_EQ(list.exit_code, kOk) << list.err;
+  const auto lj = json_of(list);
+  EXPECT_EQ(lj.at("active_id"), 0);
+  ASSERT_GE(lj.at("calibrations").size(), 2U);
+  EXPECT_EQ(lj.at("calibrations").at(0).at("id"), refused_id) << "newest first";
+  EXPECT_EQ(lj.at("calibrations").at(0).at("ok"), false);
+  const RunResult list_text = ctl({"calibration", "list"});
+  ASSERT_EQ(list_text.exit_code, kOk) << list_text.err;
+  EXPECT_THAT(list_text.out, HasSubstr("in use: the nominal model"));
+  EXPECT_THAT(list_text.out, HasSubstr("refused"));
+
+  const RunResult bad = ctl({"calibration", "use", refused});
+  EXPECT_EQ(bad.exit_code, kErrorReply);
+  expect_one_error_line(bad, "INVALID_ARGUMENT");
+  EXPECT_THAT(bad.err, HasSubstr("does not match"));
+
+  const RunResult use = ctl({"calibration", "use", ok, "--json"});
+  ASSERT_EQ(use.exit_code, kOk) << use.err;
+  EXPECT_EQ(json_of(use).at("active"), true);
+  EXPECT_EQ(json_of(ctl({"status", "--json"})).at("calibration_id"), ok_id);
+  EXPECT_EQ(json_of(ctl({"calibration", "list", "--json"})).at("active_id"), ok_id);
+  const RunResult text = ctl({"calibration", "show", ok});
+  ASSERT_EQ(text.exit_code, kOk) << text.err;
+  EXPECT_THAT(text.out, HasSubstr("(active)"));
+  EXPECT_THAT(text.out, HasSubstr("unidentifiable (kept nominal): stiffness_j5"));
+
+  const RunResult cleared = ctl({"calibration", "clear"});
+  ASSERT_EQ(cleared.exit_code, kOk) << cleared.err;
+  EXPECT_THAT(cleared.out, HasSubstr("nominal model"));
+  EXPECT_EQ(json_of(ctl({"status", "--json"})).at("calibration_id"), 0);
+  const RunResult none = ctl({"calibration", "show", "999999"});
+  EXPECT_EQ(none.exit_code, kErrorReply);
+  expect_one_error_line(none, "NOT_FOUND");
+}
+
+TEST_F(Contourctl, CalibrateAndCalibrationRefuseBadCommandLines) {
+  for (const auto& args : std::vector<std::vector<std::string>>{
+           {"calibrate"},
+           {"calibrate", "--artefact", "plate.json", "--only", "everything"},
+           {"calibrate", "--artefact", "plate.json", "--param", "noequals"},
+           {"calibration"},
+           {"calibration", "bogus"},
+           {"calibration", "show"},
+           {"calibration", "show", "0"},
+           {"calibration", "use", "x1"}}) {
+    const RunResult r = ctl(args);
+    EXPECT_EQ(r.exit_code, kUsage) << args.size() << ": " << r.err;
+  }
+  const RunResult missing = ctl({"calibrate", "--artefact", "/nonexistent/plate.json"});
+  EXPECT_EQ(missing.exit_code, kErrorReply);
+  EXPECT_THAT(missing.err, HasSubstr("/nonexistent/plate.json"));
+}
 
 TEST_F(Contourctl, MissingContoursAreNotFoundForEveryCommand) {
   for (const auto& args :

@@ -182,6 +182,49 @@ class Requests(unittest.TestCase):
             self.c.start_trace(name="bad", params={"step_m": -1})
         self.assertIn("step_m", str(cm.exception))
 
+    def test_calibrations_listed_shown_used_and_cleared(self):
+        # Records put in the daemon's database directly (the procedure that makes them is
+        # tested on its own); the client reads and switches them through the daemon.
+        import sqlite3
+        db = sqlite3.connect(os.path.join(_dir, "contours.db"), timeout=10)
+        rows = [(1, "calibrated", "[1000, 1000, 800, 500, 300]", "[950, 1040, 810, 505, 300]"),
+                (0, "the artefact does not match what was touched", "[]", "[]")]
+        ids = []
+        for ok, message, nominal, stiffness in rows:
+            cur = db.execute(
+                "INSERT INTO calibrations (created_unix_ms, done, ok, message, artefact, backend,"
+                " nominal_stiffness_json, stiffness_json, residual_after_m)"
+                " VALUES (1700000000000, 1, ?, ?, 'plate.json', 'sim', ?, ?, 0.00002)",
+                (ok, message, nominal, stiffness))
+            ids.append(cur.lastrowid)
+        db.commit()
+        db.close()
+        ok_id, refused_id = ids
+        wait_idle(self.c)
+        listed = self.c.calibrations()
+        self.assertGreaterEqual(listed.total, 2)
+        self.assertEqual(listed.calibrations[0].id, refused_id)  # newest first
+        shown = self.c.calibration(ok_id)
+        self.assertTrue(shown.ok)
+        self.assertEqual(list(shown.stiffness_n_m_per_rad), [950, 1040, 810, 505, 300])
+        self.assertAlmostEqual(shown.residual_after_mm, 0.02)
+        with self.assertRaises(errors.InvalidArgument) as cm:
+            self.c.use_calibration(refused_id)
+        self.assertIn("does not match", str(cm.exception))
+        used = self.c.use_calibration(ok_id)
+        self.assertTrue(used.active)
+        self.assertEqual(self.c.status().calibration_id, ok_id)
+        self.assertEqual(self.c.calibration(0).id, ok_id)  # 0: the active one
+        self.assertEqual(self.c.calibrations().active_id, ok_id)
+        self.c.clear_calibration()
+        self.assertEqual(self.c.status().calibration_id, 0)
+        with self.assertRaises(errors.NotFound):
+            self.c.calibration(0)
+        with self.assertRaises(ValueError):
+            self.c.calibrate(os.path.join(_dir, "plate.json"), only="everything")
+        with self.assertRaises(FileNotFoundError):
+            self.c.calibrate(os.path.join(_dir, "no-such-plate.json"))
+
     def test_sim_part_requests_place_move_and_remove_without_the_lease(self):
         original = self.c.config().object
         bracket = os.path.join(os.path.dirname(original), "l-bracket.json")

@@ -3,7 +3,7 @@
 # its API, in C++ and in Python.
 contourd_add_test(test_daemon_units
   SOURCES test_daemon_units.cpp test_hardware_can_config.cpp
-    test_store_locations.cpp
+    test_store_locations.cpp test_store_calibrations.cpp
   LIBS contourd::daemon
   LABELS daemon)
 target_compile_definitions(test_daemon_units PRIVATE CONTOURD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
@@ -98,3 +98,12 @@ add_test(NAME daemon_similar_part
 set_tests_properties(daemon_similar_part PROPERTIES
   TIMEOUT 180 LABELS "daemon;integration"
   ENVIRONMENT "CONTOURD_BIN=$<TARGET_FILE:contourd>;CONTOURD_PYTHON_DIR=${CMAKE_BINARY_DIR}/python;CONTOURD_PARTS_DIR=${PROJECT_SOURCE_DIR}/sim/parts")
+
+# The stored calibrations through the API: list, show, use, clear, and the model at start.
+contourd_add_test(test_daemon_calibration
+  SOURCES test_daemon_calibration.cpp
+  LIBS contourd::daemon contourd::proto contourd::wire
+  TIMEOUT 300
+  LABELS daemon)
+target_compile_definitions(test_daemon_calibration PRIVATE CONTOURD_BIN="$<TARGET_FILE:contourd>")
+add_dependencies(test_daemon_calibration contourd)

@@ -441,7 +441,7 @@ class HandlerTest : public ::testing::Test {
         link_(io_, tracker_.channel(), {}),
         health_(io_, backend_, "", ""),
         handler_(api::RequestHandler::Parts{config_,
-                                            kin_,
+                                            models_,
                                             {"fake", "", ""},
                                             link_,
                                             tracker_,
@@ -471,6 +471,7 @@ class HandlerTest : public ::testing::Test {
   fs::path dir_;
   Config config_;
   contourd::tracker::Kinematics kin_{contourd::tracker::default_arm()};
+  ArmModels models_{contourd::tracker::default_arm()};
   asio::io_context io_;
   FakeBackend backend_;
   Store store_;

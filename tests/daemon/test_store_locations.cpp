@@ -200,7 +200,8 @@ TEST(StoreLocations, AVersionOneDatabaseIsMigratedKeepingItsContours) {
   // Back to the first schema behind the store's back.
   const std::string cmd = "sqlite3 '" + path +
                           "' 'DROP TABLE location_touches; DROP TABLE locations; "
-                          "PRAGMA user_version = 1'";
+                          "DROP TABLE calibrations; DROP TABLE settings; "
+                          "ALTER TABLE contours DROP COLUMN calibration; PRAGMA user_version = 1'";
   if (std::system(cmd.c_str()) != 0) GTEST_SKIP() << "sqlite3 command-line tool not available";
   Store s(path);
   EXPECT_EQ(s.schema_version(), Store::kSchemaVersion);

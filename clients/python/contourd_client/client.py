@@ -406,6 +406,83 @@ class Client:
                     f"location {location_id} still running after {timeout_s} s")
             time.sleep(poll_s)
 
+    # --- calibration ------------------------------------------------------------------------
+
+    _ONLY = {None: 0, "compliance": 1, "kinematics": 2}
+
+    def start_calibrate(self, artefact_path, only=None, params=None):
+        """Starts a calibration on the artefact described by the part file ``artefact_path``
+        (read here and sent as text; needs the lease). ``only``: None (both), "compliance" or
+        "kinematics"; ``params``: calibrate options by name (GetConfig's calibrate_params).
+        Returns the new calibration's id."""
+        if only not in self._ONLY:
+            raise ValueError(f"only must be None, 'compliance' or 'kinematics', got {only!r}")
+        with open(artefact_path, "r", encoding="utf-8") as f:
+            text = f.read()
+        fields = {"artefact_json": text, "artefact_name": os.path.basename(str(artefact_path)),
+                  "only": self._ONLY[only]}
+        if params:
+            fields["params"] = {k: float(v) for k, v in params.items()}
+        return self.request("calibrate", **fields).calibrate_started.calibration_id
+
+    def calibrate(self, artefact_path, only=None, params=None, wait=True, timeout_s=None,
+                  poll_s=0.2):
+        """Calibrates the cell on an artefact (taking and releasing the lease) and, with
+        ``wait``, waits until it is done. Returns the contour.v1.Calibration (check ``ok``;
+        ``message`` says why one was refused); without ``wait`` the record just after the
+        start."""
+        self.acquire_control()
+        try:
+            calibration_id = self.start_calibrate(artefact_path, only, params)
+        finally:
+            self.release_control()
+        t0 = time.monotonic()
+        while True:
+            calibration = self.calibration(calibration_id)
+            if calibration.done or not wait:
+                return calibration
+            if timeout_s is not None and time.monotonic() - t0 > timeout_s:
+                raise errors.ProtocolError(
+                    f"calibration {calibration_id} still running after {timeout_s} s")
+            time.sleep(poll_s)
+
+    def calibration(self, calibration_id=0):
+        """contour.v1.Calibration; 0: the active one (NotFound while the nominal model is in
+        use)."""
+        return self.request("get_calibration", id=calibration_id).calibration
+
+    def calibrations(self):
+        """Every stored calibration, newest first, as a contour.v1.CalibrationList (its
+        ``active_id`` is 0 while the nominal model is in use)."""
+        out = None
+        while True:
+            page = self.request("list_calibrations",
+                                offset=0 if out is None else len(out.calibrations),
+                                limit=1000).calibrations
+            if out is None:
+                out = page
+            else:
+                out.calibrations.extend(page.calibrations)
+            if not page.calibrations or len(out.calibrations) >= page.total:
+                return out
+
+    def use_calibration(self, calibration_id):
+        """Makes a stored, accepted calibration the model in use (taking and releasing the
+        lease); refused (Busy) while the arm moves. Returns the contour.v1.Calibration."""
+        self.acquire_control()
+        try:
+            return self.request("use_calibration", id=calibration_id).calibration
+        finally:
+            self.release_control()
+
+    def clear_calibration(self):
+        """Goes back to the nominal model (taking and releasing the lease); the history stays."""
+        self.acquire_control()
+        try:
+            return self.request("clear_calibration").ack
+        finally:
+            self.release_control()
+
     # --- the simulated table's part (contourd --sim only; SimOnly on hardware; no lease) ----
 
     def sim_place_part(self, path):

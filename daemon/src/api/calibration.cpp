@@ -105,7 +105,7 @@ bool RequestHandler::refuse_model_swap(v1::Response& r, const char* what) {
                       : a == Activity::kHoming    ? "homing"
                       : a == Activity::kLocating  ? "touching"
                                                   : nullptr;
-  if (locating_.active || doing == nullptr) doing = locating_.active ? "locating a part" : doing;
+  if (locating_.active) doing = "locating a part";
   if (doing == nullptr) return false;
   set_error(r, v1::Error::BUSY, "",
             fmt::format("{}: the arm is {}; the model changes only while nothing moves (wait, "

@@ -71,6 +71,7 @@ void RequestHandler::fill_status(std::uint64_t session, v1::Status& out) {
   out.set_lease_held(p_.lease.held());
   out.set_you_hold_control(p_.lease.held_by(session));
   out.set_points_stored(p_.writer.committed(snap.contour_id));
+  out.set_calibration_id(static_cast<std::uint64_t>(p_.models.active_id()));
   // Between touches the tracker is idle, and the fallback trace is a trace: the locate is
   // what it is doing.
   if (locating_.active && out.activity() != v1::ACTIVITY_FAULT) {

@@ -16,10 +16,11 @@
 
 namespace contourd::daemon {
 
-/// The nominal arm with a stored calibration's parameters applied: joint stiffnesses, probe
-/// stiffness, joint zero offsets, joint origin errors, tool offset and tip radius errors (a list
-/// left empty keeps the nominal values).
-/// @throws std::invalid_argument naming the list whose length does not match the arm's joints.
+/// The nominal arm with a stored calibration's parameters applied (calib::apply_parameters):
+/// joint stiffnesses, probe stiffness, joint zero offsets, joint origin errors, tool offset and
+/// tip radius errors (a list left empty keeps the nominal values).
+/// @throws std::invalid_argument naming a list whose length does not match the arm's joints or
+/// a value that leaves no valid arm.
 [[nodiscard]] tracker::ArmSpec calibrated_arm(const tracker::ArmSpec& nominal,
                                               const CalibrationRecord& r);
 

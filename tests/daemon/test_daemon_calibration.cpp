@@ -1,0 +1,210 @@
+// The stored calibrations through the built contourd on the simulated cell: the records are put
+// in the database before the daemon starts (the procedure that makes them is tested on its
+// own); the daemon activates the stored active one at start, lists and shows them, makes an ok
+// one of its own backend active (a refused, unfinished or other backend's one, and any change
+// while the arm moves, are refused naming why), goes back to nominal, records the model in use
+// with each contour, and keeps the choice across a restart.
+#include <gtest/gtest.h>
+
+#include "contourd/daemon/store.hpp"
+#include "contourd/tracker/kinematics.hpp"
+#include "harness.hpp"
+
+using namespace contourd::test;
+using contourd::daemon::CalibrationRecord;
+using contourd::daemon::Store;
+
+namespace {
+
+struct Ids {
+  std::int64_t ok = 0, refused = 0, hardware = 0, running = 0;
+};
+
+CalibrationRecord accepted(const std::string& backend) {
+  const auto arm = contourd::tracker::default_arm();
+  CalibrationRecord r;
+  r.created_unix_ms = 1700000000000;
+  r.done = true;
+  r.ok = true;
+  r.message = "calibrated";
+  r.artefact = "calibration-plate.json";
+  r.backend = backend;
+  for (const auto& j : arm.joints) {
+    r.nominal_stiffness_nm_per_rad.push_back(j.stiffness_nm_per_rad);
+    r.stiffness_nm_per_rad.push_back(j.stiffness_nm_per_rad * 1.05);
+    r.stiffness_sigma.push_back(j.stiffness_nm_per_rad * 0.01);
+    r.zero_offset_rad.push_back(0.0);
+  }
+  r.tip_radius_error_m = 0.00001;
+  r.residual_before_m = 0.0003;
+  r.residual_after_m = 0.00001;
+  r.condition_number = 120.0;
+  r.unidentifiable = {"stiffness_j5"};
+  return r;
+}
+
+Ids put_records(const std::string& db_path) {
+  Store s(db_path);
+  Ids ids;
+  ids.ok = s.create_calibration(accepted("sim"));
+  CalibrationRecord refused = accepted("sim");
+  refused.ok = false;
+  refused.message = "residual 1.9 mm against 0.01 mm of noise: the artefact does not match";
+  ids.refused = s.create_calibration(refused);
+  ids.hardware = s.create_calibration(accepted("hardware"));
+  CalibrationRecord running = accepted("sim");
+  running.done = false;
+  running.ok = false;
+  running.message = "touching";
+  ids.running = s.create_calibration(running);
+  s.set_active_calibration(ids.ok);
+  return ids;
+}
+
+v1::Response use(Client& c, std::int64_t id) {
+  v1::Request r;
+  r.mutable_use_calibration()->set_id(static_cast<std::uint64_t>(id));
+  return c.call(r);
+}
+
+v1::Response get(Client& c, std::int64_t id) {
+  v1::Request r;
+  r.mutable_get_calibration()->set_id(static_cast<std::uint64_t>(id));
+  return c.call(r);
+}
+
+v1::Response clear(Client& c) {
+  v1::Request r;
+  r.mutable_clear_calibration();
+  return c.call(r);
+}
+
+class DaemonCalibration : public DaemonTest {};
+
+}  // namespace
+
+TEST_F(DaemonCalibration, ListsShowsUsesAndClearsStoredCalibrations) {
+  const fs::path dir = make_temp_dir("calib");
+  // The store the daemon will open, written first (it migrates and takes it as it is).
+  const Ids ids = put_records((dir / "contours.db").string());
+  daemon_ = std::make_unique<Daemon>(dir);
+  Client c(daemon_->socket_path());
+
+  EXPECT_EQ(c.status().calibration_id(), static_cast<std::uint64_t>(ids.ok))
+      << "the stored active calibration is the model in use from the start";
+  EXPECT_NE(daemon_->log_text().find("arm model: calibration " + std::to_string(ids.ok)),
+            std::string::npos);
+  auto r = get(c, 0);
+  ASSERT_TRUE(r.has_calibration()) << r.DebugString();
+  EXPECT_EQ(r.calibration().id(), static_cast<std::uint64_t>(ids.ok));
+  EXPECT_TRUE(r.calibration().active());
+  EXPECT_TRUE(r.calibration().ok());
+  ASSERT_EQ(r.calibration().stiffness_n_m_per_rad_size(),
+            r.calibration().nominal_stiffness_n_m_per_rad_size());
+  EXPECT_NEAR(r.calibration().stiffness_n_m_per_rad(0),
+              1.05 * r.calibration().nominal_stiffness_n_m_per_rad(0), 1e-9);
+  EXPECT_NEAR(r.calibration().residual_after_mm(), 0.01, 1e-12);
+  EXPECT_NEAR(r.calibration().tip_radius_error_mm(), 0.01, 1e-12);
+  ASSERT_EQ(r.calibration().unidentifiable_size(), 1);
+  EXPECT_EQ(r.calibration().unidentifiable(0), "stiffness_j5");
+
+  v1::Request list;
+  list.mutable_list_calibrations();
+  r = c.call(list);
+  ASSERT_TRUE(r.has_calibrations()) << r.DebugString();
+  EXPECT_EQ(r.calibrations().total(), 4U);
+  EXPECT_EQ(r.calibrations().active_id(), static_cast<std::uint64_t>(ids.ok));
+  ASSERT_EQ(r.calibrations().calibrations_size(), 4);
+  EXPECT_EQ(r.calibrations().calibrations(0).id(), static_cast<std::uint64_t>(ids.running))
+      << "newest first";
+  EXPECT_EQ(r.calibrations().calibrations(3).id(), static_cast<std::uint64_t>(ids.ok));
+  for (const auto& k : r.calibrations().calibrations())
+    EXPECT_EQ(k.active(), k.id() == static_cast<std::uint64_t>(ids.ok)) << k.id();
+  list.mutable_list_calibrations()->set_limit(5000);
+  r = c.call(list);
+  ASSERT_TRUE(r.has_error());
+  EXPECT_EQ(r.error().code(), v1::Error::INVALID_ARGUMENT);
+  EXPECT_EQ(r.error().field(), "list_calibrations.limit");
+
+  r = get(c, 99);
+  ASSERT_TRUE(r.has_error());
+  EXPECT_EQ(r.error().code(), v1::Error::NOT_FOUND);
+
+  // Changing the model needs the lease.
+  r = use(c, ids.ok);
+  ASSERT_TRUE(r.has_error());
+  EXPECT_EQ(r.error().code(), v1::Error::NOT_LEASE_HOLDER);
+  ASSERT_TRUE(c.acquire().has_control());
+
+  r = use(c, ids.refused);
+  ASSERT_TRUE(r.has_error());
+  EXPECT_EQ(r.error().code(), v1::Error::INVALID_ARGUMENT);
+  EXPECT_NE(r.error().message().find("was refused"), std::string::npos) << r.error().message();
+  EXPECT_NE(r.error().message().find("does not match"), std::string::npos) << r.error().message();
+  r = use(c, ids.hardware);
+  ASSERT_TRUE(r.has_error());
+  EXPECT_EQ(r.error().code(), v1::Error::INVALID_ARGUMENT);
+  EXPECT_NE(r.error().message().find("hardware backend"), std::string::npos) << r.error().message();
+  r = use(c, ids.running);
+  ASSERT_TRUE(r.has_error());
+  EXPECT_EQ(r.error().code(), v1::Error::INVALID_ARGUMENT);
+  EXPECT_NE(r.error().message().find("still running"), std::string::npos) << r.error().message();
+  r = use(c, 99);
+  ASSERT_TRUE(r.has_error());
+  EXPECT_EQ(r.error().code(), v1::Error::NOT_FOUND);
+  EXPECT_EQ(c.status().calibration_id(), static_cast<std::uint64_t>(ids.ok))
+      << "a refusal changes nothing";
+
+  // A contour records the model it was traced with; while it moves the model stays.
+  v1::Request start;
+  start.mutable_start_trace()->set_name("calibrated");
+  r = c.call(start);
+  ASSERT_TRUE(r.has_trace_started()) << r.DebugString();
+  const auto traced = r.trace_started().contour_id();
+  EXPECT_EQ(contour_info(c, traced).calibration(), "cal-" + std::to_string(ids.ok));
+  bool moving = false;
+  (void)wait_status(
+      c, [](const v1::Status& s) { return s.activity() == v1::ACTIVITY_TRACING; }, 30.0, &moving);
+  ASSERT_TRUE(moving);
+  r = clear(c);
+  ASSERT_TRUE(r.has_error());
+  EXPECT_EQ(r.error().code(), v1::Error::BUSY);
+  EXPECT_NE(r.error().message().find("tracing"), std::string::npos) << r.error().message();
+  v1::Request abort;
+  abort.mutable_abort();
+  ASSERT_TRUE(c.call(abort).has_ack());
+  bool idle = false;
+  (void)wait_status(
+      c,
+      [&](const v1::Status& s) {
+        return s.activity() == v1::ACTIVITY_IDLE && !contour_info(c, traced).in_progress();
+      },
+      120.0, &idle);
+  ASSERT_TRUE(idle);
+
+  r = clear(c);
+  ASSERT_TRUE(r.has_ack()) << r.DebugString();
+  EXPECT_EQ(c.status().calibration_id(), 0U);
+  r = get(c, 0);
+  ASSERT_TRUE(r.has_error());
+  EXPECT_EQ(r.error().code(), v1::Error::NOT_FOUND) << "no calibration is active";
+  r = c.call(start);
+  ASSERT_TRUE(r.has_trace_started()) << r.DebugString();
+  EXPECT_EQ(contour_info(c, r.trace_started().contour_id()).calibration(), "none");
+  ASSERT_TRUE(c.call(abort).has_ack());
+  (void)wait_status(
+      c, [](const v1::Status& s) { return s.activity() == v1::ACTIVITY_IDLE; }, 120.0, &idle);
+  ASSERT_TRUE(idle);
+
+  r = use(c, ids.ok);
+  ASSERT_TRUE(r.has_calibration()) << r.DebugString();
+  EXPECT_TRUE(r.calibration().active());
+  EXPECT_EQ(c.status().calibration_id(), static_cast<std::uint64_t>(ids.ok));
+
+  // The choice survives a restart.
+  c.close();
+  ASSERT_EQ(daemon_->stop(), 0) << daemon_->log_text();
+  daemon_ = std::make_unique<Daemon>(dir);
+  Client again(daemon_->socket_path());
+  EXPECT_EQ(again.status().calibration_id(), static_cast<std::uint64_t>(ids.ok));
+}
