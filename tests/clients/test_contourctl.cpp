@@ -554,8 +554,6 @@ TEST_F(Contourctl, CalibrationShowListUseAndClearPrintTheDocumentedJson) {
   const RunResult show = ctl({"calibration", "show", ok, "--json"});
   ASSERT_EQ(show.exit_code, kOk) << show.err;
   const auto j = json_of(show);
-  std::vector<std::string> keys;
-  for (const auto& [k, v] : j.items()) keys.push_back(k);
   const std::vector<std::string> issue_keys = {"id",
                                                "nominal_stiffness_n_m_per_rad",
                                                "stiffness_n_m_per_rad",
@@ -568,8 +566,15 @@ TEST_F(Contourctl, CalibrationShowListUseAndClearPrintTheDocumentedJson) {
                                                "residual_after_mm",
                                                "unidentifiable",
                                                "duration_s"};
-  ASSERT_GE(keys.size(), issue_keys.size()) << show.out;
-  EXPECT_EQ(std::vector<std::string>(keys.begin(), keys.begin() + 12), issue_keys) << show.out;
+  // The issue's keys first, in its order (the top-level keys as printed).
+  std::size_t at = 0;
+  for (const auto& k : issue_keys) {
+    const std::size_t found = show.out.find("\n  \"" + k + "\": ");
+    ASSERT_NE(found, std::string::npos) << k << " missing in " << show.out;
+    EXPECT_GT(found, at) << k << " out of order in " << show.out;
+    at = found;
+  }
+  EXPECT_LT(at, show.out.find("\n  \"ok\": ")) << "the verdict follows the issue's keys";
   EXPECT_EQ(j.at("id"), ok_id);
   EXPECT_EQ(j.at("stiffness_n_m_per_rad").at(0), 950.0) << "per joint, base first";
   EXPECT_EQ(j.at("nominal_stiffness_n_m_per_rad").size(), 5U);

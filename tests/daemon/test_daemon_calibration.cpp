@@ -1,7 +1,7 @@
 // The stored calibrations through the built contourd on the simulated cell: the records are put
 // in the database before the daemon starts (the procedure that makes them is tested on its
 // own); the daemon activates the stored active one at start, lists and shows them, makes an ok
-// one of its own backend active (a refused, unfinished or other backend's one, and any change
+// one of its own backend active (a refused, interrupted or other backend's one, and any change
 // while the arm moves, are refused naming why), goes back to nominal, records the model in use
 // with each contour, and keeps the choice across a restart.
 #include <gtest/gtest.h>
@@ -87,7 +87,10 @@ TEST_F(DaemonCalibration, ListsShowsUsesAndClearsStoredCalibrations) {
   const fs::path dir = make_temp_dir("calib");
   // The store the daemon will open, written first (it migrates and takes it as it is).
   const Ids ids = put_records((dir / "contours.db").string());
-  daemon_ = std::make_unique<Daemon>(dir);
+  // Real time: the trace below is still running when the model change is asked for.
+  Daemon::Options real_time;
+  real_time.sim_speed = "1";
+  daemon_ = std::make_unique<Daemon>(dir, real_time);
   Client c(daemon_->socket_path());
 
   EXPECT_EQ(c.status().calibration_id(), static_cast<std::uint64_t>(ids.ok))
@@ -145,10 +148,11 @@ TEST_F(DaemonCalibration, ListsShowsUsesAndClearsStoredCalibrations) {
   ASSERT_TRUE(r.has_error());
   EXPECT_EQ(r.error().code(), v1::Error::INVALID_ARGUMENT);
   EXPECT_NE(r.error().message().find("hardware backend"), std::string::npos) << r.error().message();
+  // Left unfinished by "the previous run": ended refused at the start.
   r = use(c, ids.running);
   ASSERT_TRUE(r.has_error());
   EXPECT_EQ(r.error().code(), v1::Error::INVALID_ARGUMENT);
-  EXPECT_NE(r.error().message().find("still running"), std::string::npos) << r.error().message();
+  EXPECT_NE(r.error().message().find("interrupted"), std::string::npos) << r.error().message();
   r = use(c, 99);
   ASSERT_TRUE(r.has_error());
   EXPECT_EQ(r.error().code(), v1::Error::NOT_FOUND);
