@@ -71,6 +71,44 @@ TEST(Tracker, ReportsEveryTransitionWithAReasonAndValues) {
   EXPECT_THAT(seen[4], HasSubstr("closed: re-entered the stop circle"));
 }
 
+TEST(Tracker, TakesAnotherArmModelOnlyWhileIdleWithoutAllocating) {
+  Rig rig;
+  TrackerOutput out;
+  rig.tracker.step(rig.cell.input(), out);
+  const Vec3 nominal_tip = out.tip_m;
+  // A calibrated model: the tip 1 mm further along the last link's x axis.
+  ArmSpec shifted = arm().spec();
+  shifted.tool_offset_m.x += 0.001;
+  const Kinematics calibrated(shifted);
+  test::allocations::reset();
+  test::allocations::arm();
+  const bool taken = rig.tracker.set_arm(calibrated);
+  test::allocations::disarm();
+  ASSERT_TRUE(taken);
+  EXPECT_EQ(test::allocations::counted(), 0);
+  rig.tracker.step(rig.cell.input(), out);
+  EXPECT_NEAR((out.tip_m - nominal_tip).norm(), 0.001, 1e-9)
+      << "the measured tip is the new model's forward kinematics";
+
+  ArmSpec fewer = arm().spec();
+  fewer.joints.pop_back();
+  fewer.home_rad.n = fewer.joints.size();
+  const Kinematics other_arm(fewer);
+  EXPECT_FALSE(rig.tracker.set_arm(other_arm)) << "another number of joints";
+
+  ASSERT_TRUE(rig.tracker.start(from_left()));
+  EXPECT_FALSE(rig.tracker.set_arm(arm())) << "a trace about to start keeps its model";
+  for (int i = 0; i < 50; ++i) {
+    rig.tracker.step(rig.cell.input(), out);
+    rig.cell.step(0.001, out.q_cmd_rad, out.command_valid);
+  }
+  EXPECT_NE(out.phase, Phase::kIdle);
+  EXPECT_FALSE(rig.tracker.set_arm(arm())) << "nor one that runs";
+  const RunStats st = test::run_closed_loop(rig.tracker, rig.cell, 120.0);
+  ASSERT_EQ(st.phase, Phase::kDone);
+  EXPECT_TRUE(rig.tracker.set_arm(arm())) << "done: idle again";
+}
+
 TEST(Tracker, RefusesToStartWhileBusyAndAcceptsAfterDone) {
   Rig rig;
   ASSERT_TRUE(rig.tracker.start(from_left()));
