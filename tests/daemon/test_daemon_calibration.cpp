@@ -6,6 +6,8 @@
 // with each contour, and keeps the choice across a restart.
 #include <gtest/gtest.h>
 
+#include <cmath>
+
 #include "contourd/daemon/store.hpp"
 #include "contourd/tracker/kinematics.hpp"
 #include "harness.hpp"
@@ -36,6 +38,7 @@ CalibrationRecord accepted(const std::string& backend) {
     r.zero_offset_rad.push_back(0.0);
   }
   r.tip_radius_error_m = 0.00001;
+  r.tool_offset_error_m = {0.001, 0.0, 0.0};  // the tip 1 mm along the last link's x axis
   r.residual_before_m = 0.0003;
   r.residual_after_m = 0.00001;
   r.condition_number = 120.0;
@@ -200,9 +203,25 @@ TEST_F(DaemonCalibration, ListsShowsUsesAndClearsStoredCalibrations) {
       c, [](const v1::Status& s) { return s.activity() == v1::ACTIVITY_IDLE; }, 120.0, &idle);
   ASSERT_TRUE(idle);
 
+  // The tracker thread takes the model: the measured tip (its forward kinematics of the same
+  // joints) moves by the tool offset error.
+  const v1::Status nominal = c.status();
   r = use(c, ids.ok);
   ASSERT_TRUE(r.has_calibration()) << r.DebugString();
   EXPECT_TRUE(r.calibration().active());
+  bool moved = false;
+  const v1::Status calibrated = wait_status(
+      c,
+      [&](const v1::Status& s) {
+        return std::hypot(s.tip_x_mm() - nominal.tip_x_mm(), s.tip_y_mm() - nominal.tip_y_mm(),
+                          s.tip_z_mm() - nominal.tip_z_mm()) > 0.5;
+      },
+      10.0, &moved);
+  ASSERT_TRUE(moved);
+  EXPECT_NEAR(std::hypot(calibrated.tip_x_mm() - nominal.tip_x_mm(),
+                         calibrated.tip_y_mm() - nominal.tip_y_mm(),
+                         calibrated.tip_z_mm() - nominal.tip_z_mm()),
+              1.0, 0.01);
   EXPECT_EQ(c.status().calibration_id(), static_cast<std::uint64_t>(ids.ok));
 
   // The choice survives a restart.
