@@ -8,6 +8,7 @@
 
 #include <cmath>
 
+#include "contourd/daemon/arm_models.hpp"
 #include "contourd/daemon/store.hpp"
 #include "contourd/tracker/kinematics.hpp"
 #include "harness.hpp"
@@ -203,25 +204,28 @@ TEST_F(DaemonCalibration, ListsShowsUsesAndClearsStoredCalibrations) {
       c, [](const v1::Status& s) { return s.activity() == v1::ACTIVITY_IDLE; }, 120.0, &idle);
   ASSERT_TRUE(idle);
 
-  // The tracker thread takes the model: the measured tip (its forward kinematics of the same
-  // joints) moves by the tool offset error.
-  const v1::Status nominal = c.status();
+  // The tracker thread takes the model: the measured tip it reports is the used model's
+  // forward kinematics of the joints in the same status (the nominal one's before).
+  const contourd::tracker::Kinematics nominal_kin(contourd::tracker::default_arm());
+  const contourd::tracker::Kinematics calibrated_kin(
+      contourd::daemon::calibrated_arm(contourd::tracker::default_arm(), accepted("sim")));
+  const auto off_model_mm = [](const contourd::tracker::Kinematics& k, const v1::Status& s) {
+    contourd::tracker::JointVector q;
+    q.n = static_cast<std::size_t>(s.joint_q_rad_size());
+    for (std::size_t j = 0; j < q.n; ++j) q.v[j] = s.joint_q_rad(static_cast<int>(j));
+    const auto tip = k.tip_position(q);
+    return std::hypot(s.tip_x_mm() - tip.x * 1e3, s.tip_y_mm() - tip.y * 1e3,
+                      s.tip_z_mm() - tip.z * 1e3);
+  };
+  EXPECT_LT(off_model_mm(nominal_kin, c.status()), 1e-6);
+  EXPECT_GT(off_model_mm(calibrated_kin, c.status()), 0.9);
   r = use(c, ids.ok);
   ASSERT_TRUE(r.has_calibration()) << r.DebugString();
   EXPECT_TRUE(r.calibration().active());
-  bool moved = false;
-  const v1::Status calibrated = wait_status(
-      c,
-      [&](const v1::Status& s) {
-        return std::hypot(s.tip_x_mm() - nominal.tip_x_mm(), s.tip_y_mm() - nominal.tip_y_mm(),
-                          s.tip_z_mm() - nominal.tip_z_mm()) > 0.5;
-      },
-      10.0, &moved);
-  ASSERT_TRUE(moved);
-  EXPECT_NEAR(std::hypot(calibrated.tip_x_mm() - nominal.tip_x_mm(),
-                         calibrated.tip_y_mm() - nominal.tip_y_mm(),
-                         calibrated.tip_z_mm() - nominal.tip_z_mm()),
-              1.0, 0.01);
+  bool taken = false;
+  (void)wait_status(
+      c, [&](const v1::Status& s) { return off_model_mm(calibrated_kin, s) < 1e-6; }, 10.0, &taken);
+  EXPECT_TRUE(taken);
   EXPECT_EQ(c.status().calibration_id(), static_cast<std::uint64_t>(ids.ok));
 
   // The choice survives a restart.
