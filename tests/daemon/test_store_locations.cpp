@@ -202,7 +202,8 @@ TEST(StoreLocations, AVersionOneDatabaseIsMigratedKeepingItsContours) {
                           "' 'DROP TABLE location_touches; DROP TABLE locations; "
                           "ALTER TABLE contours DROP COLUMN force_drift_x_n; "
                           "ALTER TABLE contours DROP COLUMN force_drift_y_n; "
-                          "PRAGMA user_version = 1'";
+                          "DROP TABLE calibrations; DROP TABLE settings; "
+                          "ALTER TABLE contours DROP COLUMN calibration; PRAGMA user_version = 1'";
   if (std::system(cmd.c_str()) != 0) GTEST_SKIP() << "sqlite3 command-line tool not available";
   Store s(path);
   EXPECT_EQ(s.schema_version(), Store::kSchemaVersion);

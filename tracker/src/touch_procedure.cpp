@@ -262,7 +262,7 @@ void TouchProcedure::read_contact() noexcept {
   res.found = true;
   res.point = compensated_point(f);
   // How far the compensated tip centre came along the line.
-  const Vec2 centre_m = res.point.p_m - res.point.n_in * c.arm.spec().tip_radius_m;
+  const Vec2 centre_m = res.point.p_m - res.point.n_in * c.arm->spec().tip_radius_m;
   res.travel_m = std::max(0.0, (centre_m - state_.request.start_m).dot(state_.direction));
   c.contact.n_last = res.point.n_in;
   if (rq.read_force_count > 0) {
@@ -284,9 +284,9 @@ ContourPoint TouchProcedure::compensated_point(Vec2 f_n) noexcept {
   // The compensated point as a trace records it; no sliding, so no friction tilt to remove. A
   // fresh recorder each time: one contact point, never a path (no closure, no vertex skip).
   recorder_.reset();
-  const RecordInput in{f_n,           c.tip_meas_m.xy(),         c.arm.compliance_xy(c.q_meas_rad),
+  const RecordInput in{f_n,           c.tip_meas_m.xy(),         c.arm->compliance_xy(c.q_meas_rad),
                        &c.q_meas_rad, c.t_now_s() - state_.t0_s, 0.0};
-  (void)recorder_.record(in, c.p, c.arm.spec().tip_radius_m);
+  (void)recorder_.record(in, c.p, c.arm->spec().tip_radius_m);
   return recorder_.point();
 }
 
@@ -306,7 +306,7 @@ void TouchProcedure::load_level(Vec2 f_n) noexcept {
       // along C u, not u, since an arm stiffer one way than the other would otherwise roll the
       // tip along the surface. The contact's own give (along u) the next step makes up.
       const Vec2 u = state_.load_dir;
-      const Vec2 cu = c.arm.compliance_xy(c.q_meas_rad) * u;
+      const Vec2 cu = c.arm->compliance_xy(c.q_meas_rad) * u;
       const Vec2 along = finite(cu) && cu.dot(u) > 0.0 ? cu : u * c.compliance_along(u);
       const Vec2 to = c.sp.p_m.xy() + along * (target_n - fm);
       c.begin_cart_move(Vec3{to.x, to.y, c.sp.p_m.z}, p.step_speed_m_s, p.step_accel_m_s2,
@@ -330,7 +330,7 @@ void TouchProcedure::load_level(Vec2 f_n) noexcept {
 void TouchProcedure::back_off(Vec2 f_n) noexcept {
   Core& c = core_;
   const TrackerParams& p = c.p;
-  const Vec2 deflection = c.arm.compliance_xy(c.q_meas_rad) * (-f_n);
+  const Vec2 deflection = c.arm->compliance_xy(c.q_meas_rad) * (-f_n);
   state_.backoff_m = p.retreat_backoff_m + (finite(deflection) ? deflection.norm() : 0.0);
   const Vec2 to = c.sp.p_m.xy() - state_.direction * state_.backoff_m;
   c.stage = Stage::kTouchBackoff;
