@@ -250,8 +250,10 @@ void TrackerThread::start_touch(std::uint64_t id, const command::Touch& c) noexc
 }
 
 void TrackerThread::take_pending_arm() noexcept {
-  if (pending_arm_ != nullptr && touch_id_ == 0 && tracker_->set_arm(*pending_arm_))
+  if (pending_arm_ != nullptr && touch_id_ == 0 && tracker_->set_arm(*pending_arm_)) {
+    arm_in_use_ = pending_arm_;
     pending_arm_ = nullptr;
+  }
 }
 
 void TrackerThread::watch_touch(const tracker::TrackerOutput& out) noexcept {
@@ -350,7 +352,7 @@ void TrackerThread::end_contour(const tracker::TrackerOutput& out) noexcept {
   // The drift the lift-off measured: the store thread takes it out of the points.
   if (out.liftoff_bias_measured) {
     r.drift = {out.liftoff_drift_n, out.bias_t_s, out.liftoff_bias_t_s};
-    r.drift_kin = &arm_;
+    r.drift_kin = arm_in_use_ != nullptr ? arm_in_use_ : &arm_;
   }
   snap_.fault_note = r.note;
   // Points leave kEndSlots free, so this normally goes at once; if not, it is held (and no

@@ -247,6 +247,8 @@ class TrackerThread {
   std::int64_t contour_id_ = 0;                       ///< contour being recorded, 0 none
   std::unique_ptr<const tracker::ReplayPlan> plan_;   ///< the replay in use (or last used)
   const tracker::Kinematics* pending_arm_ = nullptr;  ///< sent while moving: taken once idle
+  /// The model the tracker computes with since the last set_arm(); null: `arm_`.
+  const tracker::Kinematics* arm_in_use_ = nullptr;
   StoreRecord end_;  ///< an end marker the store ring had no room for yet
   bool end_held_ = false;
   bool shutdown_abort_ = false;
