@@ -336,4 +336,103 @@ TEST(LocatePlanner, ATracedDiscOf96FacetsWithNoiseLeavesItsRotationUndetermined)
   EXPECT_FALSE(det[2]);
 }
 
+// The sample square moved by +30, -20 mm and +20 degrees with only the default placement
+// (identity, 30 mm / 20 degrees): once three touches fit the pose, the further touches start
+// where the fit says, not as far out as the rough placement would have them (150-200 mm, out of
+// the arm's reach), and every start and line lies on the reachable table.
+TEST(LocatePlanner, AfterThreeTouchesTheStartsFollowTheFitAndStayWithinReach) {
+  const Outline ref(testing::rectangle(0.060, 0.060));
+  const Pose2 truth{0.030, -0.020, rad(20.0)};
+  const auto on_table = [](Vec2 p) { return std::abs(p.x) <= 0.200 && std::abs(p.y) <= 0.200; };
+  const LocateOptions o;
+  double farthest_m = 0.0;
+  for (unsigned seed = 1; seed <= 10; ++seed) {
+    testing::TouchSim sim{ref.transformed(truth), o.tip_radius_m, 10e-6, std::mt19937(seed)};
+    LocatePlanner planner(ref, o);
+    planner.set_reachable(on_table);
+    int touches = 0;
+    while (auto t = planner.next()) {
+      ASSERT_LE(++touches, o.touches_max);
+      EXPECT_TRUE(on_table(t->start_m)) << "seed " << seed << " touch " << touches;
+      EXPECT_TRUE(on_table(t->start_m + t->direction * t->travel_max_m))
+          << "seed " << seed << " touch " << touches;
+      EXPECT_FALSE(sim.truth.contains(t->start_m)) << "seed " << seed << " touch " << touches;
+      const int contacts = static_cast<int>(planner.contacts().size());
+      Vec2 c;
+      const bool found = sim.touch(*t, &c);
+      if (contacts >= 3) {
+        // The fit through the touches so far, at the expected contact: its sigma in position
+        // (a turn about the table origin moves a point by theta times its distance), plus the
+        // floor the planner keeps under a fit not yet confirmed by a redundant touch (2 mm and
+        // 1 degree about the centroid).
+        const FitResult& f = planner.result().fit;
+        const double sigma_m = std::hypot(f.sigma_x_m, f.sigma_y_m) +
+                               f.sigma_theta_rad * t->expected_m.norm() + 0.002 + rad(1.0) * 0.045;
+        const double from_m = (t->start_m - t->expected_m).norm();
+        farthest_m = std::max(farthest_m, from_m);
+        EXPECT_LE(from_m, o.standoff_m + o.tip_radius_m + 4.0 * sigma_m)
+            << "seed " << seed << " touch " << touches;
+        ASSERT_TRUE(found) << "seed " << seed << " touch " << touches;
+        EXPECT_LE((c - t->expected_m).norm(), o.tip_radius_m + 4.0 * sigma_m)
+            << "seed " << seed << " touch " << touches;
+      }
+      planner.add(found, c);
+    }
+    const LocateResult& r = planner.result();
+    ASSERT_EQ(r.verdict, V::kLocated) << "seed " << seed;
+    EXPECT_EQ(r.unreachable, 0) << "seed " << seed;
+    // The square's quarter turns fit alike: compare modulo 90 degrees about its centre.
+    const Pose2 p = r.fit.pose;
+    const double dth = wrap_angle_rad(p.theta_rad - truth.theta_rad);
+    const double quarter = rad(90.0) * std::round(dth / rad(90.0));
+    EXPECT_LT(std::abs(dth - quarter), rad(0.1)) << "seed " << seed;
+    EXPECT_LT((p.apply({0.0, 0.0}) - truth.apply({0.0, 0.0})).norm(), 1e-4) << "seed " << seed;
+  }
+  std::printf(
+      "[figures] square +30, -20 mm, +20 deg: touches after the fit start at most %.1f mm "
+      "from the expected contact\n",
+      farthest_m * 1e3);
+}
+
+// Where the arm cannot reach (here beyond x = 60 mm, across the moved square's right-hand
+// edges), a touch whose start, line or way there would go is replaced by another; none is
+// planned there, and the part is still located from the edges within reach.
+TEST(LocatePlanner, ATouchOutOfReachIsReplacedNeverPlanned) {
+  const Outline ref(testing::rectangle(0.060, 0.060));
+  const Pose2 truth{0.030, -0.020, rad(20.0)};
+  const auto reachable = [](Vec2 p) {
+    return p.x <= 0.060 && std::abs(p.x) <= 0.200 && std::abs(p.y) <= 0.200;
+  };
+  const LocateOptions o;
+  int replaced = 0;
+  for (unsigned seed = 1; seed <= 5; ++seed) {
+    testing::TouchSim sim{ref.transformed(truth), o.tip_radius_m, 10e-6, std::mt19937(seed)};
+    LocatePlanner planner(ref, o);
+    planner.set_reachable(reachable);
+    Vec2 at{-0.100, 0.0};  // where the tip stands before the first touch
+    planner.set_position(at);
+    int touches = 0;
+    while (auto t = planner.next()) {
+      ASSERT_LE(++touches, o.touches_max);
+      for (int i = 0; i <= 50; ++i) {
+        const double u = i / 50.0;
+        EXPECT_TRUE(reachable(at + (t->start_m - at) * u)) << "seed " << seed << " way " << touches;
+        EXPECT_TRUE(reachable(t->start_m + t->direction * (t->travel_max_m * u)))
+            << "seed " << seed << " line " << touches;
+      }
+      Vec2 c;
+      const bool found = sim.touch(*t, &c);
+      planner.add(found, c);
+      at = t->start_m;
+      planner.set_position(at);
+    }
+    const LocateResult& r = planner.result();
+    replaced += r.unreachable;
+    ASSERT_EQ(r.verdict, V::kLocated) << "seed " << seed;
+    const double dth = wrap_angle_rad(r.fit.pose.theta_rad - truth.theta_rad);
+    EXPECT_LT(std::abs(dth - rad(90.0) * std::round(dth / rad(90.0))), rad(0.1));
+  }
+  EXPECT_GT(replaced, 0);  // the test asks for touches out of reach, else it proves nothing
+}
+
 }  // namespace contourd::fit

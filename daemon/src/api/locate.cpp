@@ -106,6 +106,7 @@ struct RequestHandler::LocateJob {
   fit::LocatePlanner planner;
   tracker::Mode mode = tracker::Mode::kContinuous;
   tracker::Direction direction = tracker::Direction::kCw;
+  double tracing_height_m = 0.0, safe_height_m = 0.0;  ///< the reference trace's
   std::vector<int> contact_of_touch;  ///< index into planner.contacts(), -1 for a miss
   double t0_s = 0.0;                  ///< tracker time at the start
 
@@ -185,6 +186,8 @@ awaitable<void> RequestHandler::locate_part(const v1::LocatePart& m, v1::Respons
   job->reference_name = meta->name;
   job->mode = meta->params.mode;
   job->direction = meta->params.direction;
+  job->tracing_height_m = meta->params.tracing_height_m;
+  job->safe_height_m = meta->params.safe_height_m;
   job->record.reference_id = ref_id;
   job->record.created_unix_ms = now_unix_ms();
   job->record.message = "touching";
@@ -244,8 +247,22 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
   auto& rec = job->record;
   auto& planner = job->planner;
   try {
+    // A touch goes to its start at the safe height, descends to the tracing height and runs
+    // its line there: a start or line out of the arm's reach at either is replaced by another
+    // touch, not sent (the tracker would fault on it).
+    const double z_trace = job->tracing_height_m, z_safe = job->safe_height_m;
+    planner.set_reachable([this, z_trace, z_safe](fit::Vec2 p) {
+      const auto& kin = p_.kin;
+      tracker::JointVector q;
+      return kin.inverse({p.x, p.y, z_trace}, kin.spec().home_rad, q) &&
+             kin.inverse({p.x, p.y, z_safe}, kin.spec().home_rad, q);
+    });
     bool first = true;
-    while (auto planned = planner.next()) {
+    for (;;) {
+      const auto tip_now = p_.tracker.status().tip_m;
+      planner.set_position({tip_now.x, tip_now.y});
+      const auto planned = planner.next();
+      if (!planned) break;
       const std::size_t n = rec.touches.size() + 1;
       if (locating_.abort || p_.stopping()) {
         end_locate(*job, false,
@@ -346,8 +363,14 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
       }
       case V::kTooFewTouches:
         end_locate(*job, false,
-                   fmt::format("too few touches found the part ({} of {}) to fix its pose",
-                               planner.contacts().size(), rec.touches.size()));
+                   fmt::format("too few touches found the part ({} of {}) to fix its pose{}",
+                               planner.contacts().size(), rec.touches.size(),
+                               res.unreachable > 0
+                                   ? fmt::format("; {} planned touches were out of the arm's "
+                                                 "reach (place the part nearer the middle of "
+                                                 "the table, or give --near)",
+                                                 res.unreachable)
+                                   : std::string()));
         co_return;
       case V::kMissed:
         co_await locate_by_trace(*job);

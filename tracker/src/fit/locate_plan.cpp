@@ -19,6 +19,13 @@ constexpr double kCornerTurnRad = 20.0 * std::numbers::pi / 180.0;
 // Kept between the fast part of a touch line (or a low move between touches) and where the
 // part may be (3 sigma); and run at the touch speed before the expected contact.
 constexpr double kFastMargin_m = 0.002;
+// Spacing of the reachability checks along a touch line and along the move to its start.
+constexpr double kTouchStep_m = 0.002;
+constexpr double kTransitStep_m = 0.005;
+// The least uncertainty planning assumes of a fit through as many touches as unknowns (1
+// sigma, about the part's centroid): it may have matched a touch to the wrong stretch.
+constexpr double kUnconfirmedSigma_m = 0.002;
+constexpr double kUnconfirmedSigma_rad = 1.0 * std::numbers::pi / 180.0;
 
 void require_positive(double v, const char* name) {
   if (!(v > 0.0) || !std::isfinite(v)) {
@@ -197,7 +204,8 @@ void LocatePlanner::detect_symmetry() {
   }
 }
 
-std::optional<std::pair<std::size_t, double>> LocatePlanner::choose() const {
+std::optional<std::pair<std::size_t, double>> LocatePlanner::choose(
+    const std::vector<bool>* rejected) const {
   const double sigma = have_fit_ ? result_.fit.sigma_used_m : options_.measurement_sigma_m;
   const double s2 = sigma * sigma;
   // Information of the touches so far at the estimate, and with the placement's prior.
@@ -229,7 +237,7 @@ std::optional<std::pair<std::size_t, double>> LocatePlanner::choose() const {
   const double apart_m = 2.0 * options_.tip_radius_m;
   for (std::size_t i = 0; i < candidates_.size(); ++i) {
     const Candidate& c = candidates_[i];
-    if (!c.usable) continue;
+    if (!c.usable || (rejected && (*rejected)[i])) continue;
     const auto near_one = [&](double s) {
       double d = std::abs(c.s_m - s);
       d = std::min(d, reference_.perimeter_m() - d);
@@ -282,12 +290,47 @@ std::optional<PlannedTouch> LocatePlanner::next() {
     finish();
     return std::nullopt;
   }
-  const auto pick = choose();
-  if (!pick) {
-    finish();
-    return std::nullopt;
+  // The best candidate whose touch is within reach; one out of reach is replaced, with its
+  // neighbours (their starts lie as far out), never sent.
+  std::vector<bool> rejected(candidates_.size(), false);
+  const double neighbours_m = 2.0 * options_.tip_radius_m;
+  for (std::size_t attempt = 0; attempt < candidates_.size(); ++attempt) {
+    const auto pick = choose(&rejected);
+    if (!pick) break;
+    if (auto t = plan(pick->first)) {
+      pending_ = t;
+      return pending_;
+    }
+    ++result_.unreachable;
+    const double s0 = candidates_[pick->first].s_m;
+    const double per = reference_.perimeter_m();
+    for (std::size_t k = 0; k < candidates_.size(); ++k) {
+      const double d = std::abs(candidates_[k].s_m - s0);
+      if (std::min(d, per - d) <= neighbours_m) rejected[k] = true;
+    }
   }
-  const Candidate& c = candidates_[pick->first];
+  finish();
+  return std::nullopt;
+}
+
+void LocatePlanner::set_reachable(std::function<bool(Vec2 tip_m)> reachable) {
+  reachable_ = std::move(reachable);
+}
+
+void LocatePlanner::set_position(Vec2 tip_m) { position_m_ = tip_m; }
+
+bool LocatePlanner::line_reachable(Vec2 a_m, Vec2 b_m, double step_m) const {
+  if (!reachable_) return true;
+  const double len = (b_m - a_m).norm();
+  const int n = std::max(1, static_cast<int>(std::ceil(len / step_m)));
+  for (int i = 0; i <= n; ++i) {
+    if (!reachable_(a_m + (b_m - a_m) * (static_cast<double>(i) / n))) return false;
+  }
+  return true;
+}
+
+std::optional<PlannedTouch> LocatePlanner::plan(std::size_t i) const {
+  const Candidate& c = candidates_[i];
   const std::array<double, 9> cv = planning_covariance();
   const Mat3d cov = Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(cv.data());
   const Vec3d j = gradient(estimate_, c.p_m, c.n_out);
@@ -333,25 +376,52 @@ std::optional<PlannedTouch> LocatePlanner::next() {
   t.start_m = t.expected_m + n * standoff;
   t.travel_max_m = standoff + search;
   t.s_m = c.s_m;
-  pending_ = t;
-  return pending_;
+  if (!reachable_) return t;
+  // The start, and the way there (the arm's workspace need not be convex: a straight line
+  // between two reachable points may pass out of reach).
+  if (!reachable_(t.start_m)) return std::nullopt;
+  // (From where the tip stands out of reach, nothing can be judged of the way.)
+  if (position_m_ && reachable_(*position_m_) &&
+      !line_reachable(*position_m_, t.start_m, kTransitStep_m))
+    return std::nullopt;
+  // The touch line: up to 3 sigma beyond the expected contact it must be in reach; the search
+  // beyond is cut where the reach ends.
+  const double needed = to_contact + 3.0 * sigma_n + kFastMargin_m;
+  double reach = 0.0;
+  for (double s = kTouchStep_m; s < t.travel_max_m + kTouchStep_m; s += kTouchStep_m) {
+    const double at = std::min(s, t.travel_max_m);
+    if (!reachable_(t.start_m + t.direction * at)) break;
+    reach = at;
+  }
+  if (reach < std::min(needed, t.travel_max_m)) return std::nullopt;
+  t.travel_max_m = reach;
+  return t;
 }
 
 std::array<double, 9> LocatePlanner::planning_covariance() const {
-  // From the fit once a redundant touch has confirmed it; before, a fit through as many
-  // touches as unknowns may be a wrong match, so the rough placement is what is known (the
-  // touches before the first fit narrow it, along their normals).
+  // Before a fit: the rough placement, narrowed along their normals by the touches so far.
+  // With a fit: its covariance; until a redundant touch confirms it, a fit through as many
+  // touches as unknowns may be a wrong match, so at least a floor about the part's centroid.
+  // (The bare placement would put the next start as far out as the placement is rough,
+  // 150 mm and more, out of the arm's reach, though the touches fix the part far better.)
   const bool confirmed = have_fit_ && static_cast<int>(contacts_.size()) > free_count_ &&
                          result_.fit.rms_m <= options_.residual_max_m;
   Mat3d cov;
-  if (confirmed) {
+  bool finite = have_fit_;
+  if (have_fit_) {
     for (int i = 0; i < 3; ++i)
-      for (int k = 0; k < 3; ++k) cov(i, k) = result_.fit.covariance[i][k];
-  } else {
+      for (int k = 0; k < 3; ++k) {
+        cov(i, k) = result_.fit.covariance[i][k];
+        finite = finite && std::isfinite(cov(i, k));
+      }
+  }
+  if (!finite) {
+    // No fit, or one that leaves a component open (touches all parallel): the information of
+    // the touches at the estimate and the placement's prior.
     Mat3d hp = Mat3d::Zero();
     const double s2 = options_.measurement_sigma_m * options_.measurement_sigma_m;
-    for (std::size_t i = 0; i < contacts_.size() && !have_fit_; ++i) {
-      const Outline::Closest cl = reference_.closest(estimate_.inverse().apply(contacts_[i]));
+    for (const Vec2& contact : contacts_) {
+      const Outline::Closest cl = reference_.closest(estimate_.inverse().apply(contact));
       const Vec3d j = gradient(estimate_, cl.point_m, cl.normal_out);
       hp += j * j.transpose() / s2;
     }
@@ -359,6 +429,24 @@ std::array<double, 9> LocatePlanner::planning_covariance() const {
     hp(1, 1) += 1.0 / (options_.near_sigma_xy_m * options_.near_sigma_xy_m);
     hp(2, 2) += 1.0 / (options_.near_sigma_theta_rad * options_.near_sigma_theta_rad);
     cov = masked_inverse(hp, free_);
+  }
+  if (have_fit_ && !confirmed) {
+    // A shift and a turn about the moved centroid c, in (x, y, theta) about the table origin:
+    // dt = d - dtheta perp(c).
+    const Vec2 c = estimate_.apply(reference_.centroid_m());
+    Mat3d g = Mat3d::Identity();
+    g(0, 2) = c.y;
+    g(1, 2) = -c.x;
+    const Vec3d floor2(kUnconfirmedSigma_m * kUnconfirmedSigma_m,
+                       kUnconfirmedSigma_m * kUnconfirmedSigma_m,
+                       free_[2] ? kUnconfirmedSigma_rad * kUnconfirmedSigma_rad : 0.0);
+    Mat3d add = g * floor2.asDiagonal() * g.transpose();
+    for (int i = 0; i < 3; ++i) {
+      if (free_[static_cast<std::size_t>(i)]) continue;
+      add.row(i).setZero();
+      add.col(i).setZero();
+    }
+    cov += add;
   }
   std::array<double, 9> out{};
   for (int i = 0; i < 3; ++i)
@@ -500,6 +588,8 @@ void LocatePlanner::add_touch(bool found, Vec2 contact_m, std::optional<Vec2> ce
   const PlannedTouch t = *pending_;
   pending_.reset();
   ++touches_;
+  // Until the caller says otherwise, the next move starts about where this touch began.
+  position_m_ = t.start_m;
   if (!found) {
     // With a fit the miss is a surprise worth one re-planned touch elsewhere; without one the
     // part is not where it was expected and touching at random will not find it.

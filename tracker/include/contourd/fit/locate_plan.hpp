@@ -6,6 +6,7 @@
 
 #include <array>
 #include <cstddef>
+#include <functional>
 #include <numbers>
 #include <optional>
 #include <utility>
@@ -50,6 +51,8 @@ struct LocateResult {
   /// Equally good poses (a symmetric outline), nearest first; the pose taken is not among them.
   std::vector<Pose2> alternatives;
   std::size_t worst_touch = 0;  ///< for the refusal message
+  /// Candidates replaced because their start, touch line or the way there was out of reach.
+  int unreachable = 0;
 };
 
 /// The touch plan and the stopping rule; pure (no time, no tracker).
@@ -67,6 +70,13 @@ class LocatePlanner {
   /// square to the edge sticks and tilts the force by up to atan(mu), which would put the point
   /// r_tip (1 - cos tilt) off the wall).
   void add(bool found, Vec2 contact_m, Vec2 centre_m);
+  /// Where the tip can go (the arm's inverse kinematics at the heights a touch uses): every
+  /// planned start, the touch line and the line from the current position are checked, and a
+  /// candidate with any of them out of reach is replaced by another, never planned. Unset:
+  /// everywhere.
+  void set_reachable(std::function<bool(Vec2 tip_m)> reachable);
+  /// The tip's position now (the start of the move to the next touch's start).
+  void set_position(Vec2 tip_m);
   /// Whether the tip can go straight from a to b at tracing height and keep `margin_m` plus
   /// 3 sigma of the part's pose clear of the expected outline.
   [[nodiscard]] bool clear_between(Vec2 a_m, Vec2 b_m, double margin_m) const;
@@ -91,7 +101,12 @@ class LocatePlanner {
   [[nodiscard]] std::array<double, 9> planning_covariance() const;
   void finish();
   // The best next candidate and the largest normalised sigma predicted after touching it.
-  [[nodiscard]] std::optional<std::pair<std::size_t, double>> choose() const;
+  // `rejected`: candidates out of reach this round (nullptr: none).
+  [[nodiscard]] std::optional<std::pair<std::size_t, double>> choose(
+      const std::vector<bool>* rejected = nullptr) const;
+  /// The touch of candidate i at the current estimate; nullopt when out of reach.
+  [[nodiscard]] std::optional<PlannedTouch> plan(std::size_t i) const;
+  [[nodiscard]] bool line_reachable(Vec2 a_m, Vec2 b_m, double step_m) const;
   /// LM from a grid of starts over the placement's prior, each with the prior; `polish` then
   /// refits each without it (a fit), else keeps the most probable pose (fewer contacts than
   /// components).
@@ -115,6 +130,8 @@ class LocatePlanner {
   int touches_ = 0;
   int misses_ = 0;
   std::optional<PlannedTouch> pending_;
+  std::function<bool(Vec2)> reachable_;
+  std::optional<Vec2> position_m_;
   bool done_ = false;
 };
 
