@@ -32,6 +32,16 @@ function(contourd_add_test name)
   if(NOT ARG_TIMEOUT)
     set(ARG_TIMEOUT 300)
   endif()
+  # Per label, so that the sanitizer suites build only the binaries they run (tests/CMakeLists.txt).
+  if(NOT ARG_LABELS)
+    set(ARG_LABELS_FOR_SUITES unlabeled)
+  else()
+    set(ARG_LABELS_FOR_SUITES ${ARG_LABELS})
+  endif()
+  foreach(label ${ARG_LABELS_FOR_SUITES})
+    set_property(GLOBAL APPEND PROPERTY CONTOURD_TESTS_LABELLED_${label} ${name})
+  endforeach()
+  set_property(GLOBAL APPEND PROPERTY CONTOURD_TESTS_ALL ${name})
   gtest_discover_tests(${name}
     WORKING_DIRECTORY ${CMAKE_SOURCE_DIR}
     PROPERTIES TIMEOUT ${ARG_TIMEOUT} LABELS "${ARG_LABELS}"

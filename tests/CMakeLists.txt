@@ -1,5 +1,29 @@
 # Test suites, one folder per area. Each folder registers its GoogleTest binaries with
 # contourd_add_test() (cmake/contourd.cmake), so ctest runs them all.
-foreach(area support rt tracker fit drivers sim daemon clients cell install)
+foreach(area support rt tracker fit drivers sim daemon clients cell install fuzz)
   add_subdirectory(${area})
 endforeach()
+
+# The sanitizer suites of .ci/run build only what they run (see scripts/test-sanitizers):
+#   sanitizer_suite_asan: every test but the whole-cell traces (label cell), bench and install
+#     (ctest -LE '^(cell|bench|install)$');
+#   sanitizer_suite_tsan: the threaded parts, labels daemon and drivers (ctest -L
+#     '^(daemon|drivers)$' -LE '^fuzz$').
+get_property(_all GLOBAL PROPERTY CONTOURD_TESTS_ALL)
+set(_asan ${_all})
+foreach(label cell bench install)
+  get_property(_skip GLOBAL PROPERTY CONTOURD_TESTS_LABELLED_${label})
+  if(_skip)
+    list(REMOVE_ITEM _asan ${_skip})
+  endif()
+endforeach()
+get_property(_daemon GLOBAL PROPERTY CONTOURD_TESTS_LABELLED_daemon)
+get_property(_drivers GLOBAL PROPERTY CONTOURD_TESTS_LABELLED_drivers)
+get_property(_fuzz GLOBAL PROPERTY CONTOURD_TESTS_LABELLED_fuzz)
+set(_tsan ${_daemon} ${_drivers})
+list(REMOVE_ITEM _tsan ${_fuzz})
+# The programs the add_test() tests run (contour-sim, contourd, the Python client).
+add_custom_target(sanitizer_suite_asan)
+add_dependencies(sanitizer_suite_asan ${_asan} contour-sim contourd contourctl contourd_client_python)
+add_custom_target(sanitizer_suite_tsan)
+add_dependencies(sanitizer_suite_tsan ${_tsan} contourd contourctl contourd_client_python)

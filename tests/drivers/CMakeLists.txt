@@ -39,7 +39,8 @@ contourd_add_test(drivers_transport_test
   TIMEOUT 60
   LABELS drivers)
 
-# Fuzz targets (libFuzzer entry points with -DCONTOURD_LIBFUZZER) replayed under GoogleTest.
+# Fuzz targets (libFuzzer entry points with -DCONTOURD_LIBFUZZER) replayed under GoogleTest;
+# canopen_slave_fuzz.cpp is replayed from its corpus by tests/fuzz.
 set(CONTOURD_DRIVERS_FUZZ_SOURCES
   fuzz/fuzz_stats.cpp
   fuzz/dynamixel_status_fuzz.cpp
@@ -51,32 +52,7 @@ contourd_add_test(drivers_fuzz_replay_test
   TIMEOUT 120
   LABELS drivers fuzz)
 
-# Optional: real libFuzzer binaries, built with clang++-14 outside the gcc toolchain from the
-# sources of contourd::codecs (no third-party library). Off by default. Run e.g.
-#   build/fuzz/fuzz_dynamixel_status -max_total_time=60 corpus_dir/
-option(CONTOURD_LIBFUZZER "Build the drivers fuzz targets with clang++-14 -fsanitize=fuzzer" OFF)
-if(CONTOURD_LIBFUZZER)
-  find_program(CONTOURD_CLANGXX NAMES clang++-14 REQUIRED)
-  set(_drivers ${CMAKE_SOURCE_DIR}/drivers)
-  set(_fuzz ${CMAKE_CURRENT_SOURCE_DIR}/fuzz)
-  get_target_property(_codec_dir contourd_codecs SOURCE_DIR)
-  get_target_property(_codec_sources contourd_codecs SOURCES)
-  list(TRANSFORM _codec_sources PREPEND ${_codec_dir}/)
-  set(_fuzzers)
-  foreach(name dynamixel_status ft300_stream canopen_frames)
-    set(_out ${CMAKE_BINARY_DIR}/fuzz/fuzz_${name})
-    add_custom_command(OUTPUT ${_out}
-      COMMAND ${CMAKE_COMMAND} -E make_directory ${CMAKE_BINARY_DIR}/fuzz
-      COMMAND ${CONTOURD_CLANGXX} -std=c++20 -O1 -g -fsanitize=fuzzer,address,undefined
-              -DCONTOURD_LIBFUZZER -I${_drivers}/include -I${_fuzz}
-              ${_fuzz}/${name}_fuzz.cpp ${_fuzz}/fuzz_stats.cpp ${_codec_sources} -o ${_out}
-      DEPENDS ${_fuzz}/${name}_fuzz.cpp ${_fuzz}/fuzz_stats.cpp ${_fuzz}/fuzz_target.hpp ${_codec_sources}
-      COMMENT "libFuzzer target fuzz_${name} (clang++-14)"
-      VERBATIM)
-    list(APPEND _fuzzers ${_out})
-  endforeach()
-  add_custom_target(drivers_fuzzers ALL DEPENDS ${_fuzzers})
-endif()
+# libFuzzer binaries of these targets: tests/fuzz/CMakeLists.txt (the fuzz preset).
 
 # Serial drivers end to end against the emulated cell (Dynamixel chain, FT 300) over ptys.
 contourd_add_test(test_dynamixel_driver

@@ -42,9 +42,25 @@ struct ContourdFuzzStats {
   std::size_t sdo_transfers_done = 0;
   std::size_t emcy = 0;
   std::size_t ati_samples = 0;
+  std::size_t sdo_served = 0;
+  std::size_t rpdos = 0;
+  std::size_t tpdos = 0;
+  std::size_t api_requests = 0;
+  std::size_t api_answers_not_errors = 0;
+  std::size_t configs_accepted = 0;
+  std::size_t parts_accepted = 0;
+  std::size_t cells_accepted = 0;
+  std::size_t urdf_accepted = 0;
 };
 ContourdFuzzStats& contourd_fuzz_stats();
 
 int contourd_fuzz_dynamixel_status(const std::uint8_t* data, std::size_t size);
 int contourd_fuzz_ft300_stream(const std::uint8_t* data, std::size_t size);
 int contourd_fuzz_canopen_frames(const std::uint8_t* data, std::size_t size);
+int contourd_fuzz_canopen_slave(const std::uint8_t* data, std::size_t size);
+// tests/fuzz: the API through a session, the configuration, the part, cell and URDF files.
+int contourd_fuzz_api_session(const std::uint8_t* data, std::size_t size);
+int contourd_fuzz_config_toml(const std::uint8_t* data, std::size_t size);
+int contourd_fuzz_part_file(const std::uint8_t* data, std::size_t size);
+int contourd_fuzz_cell_file(const std::uint8_t* data, std::size_t size);
+int contourd_fuzz_urdf(const std::uint8_t* data, std::size_t size);
