@@ -114,13 +114,24 @@ struct Rig {
       : dir(temp_dir()),
         store(dir + "/contours.db"),
         writer(store, ring, 256, 0.05),
-        tracker(backend, kin, std::make_unique<contourd::tracker::Tracker>(kin, config.trace.params),
-                ring, TrackerThread::Options{}),
+        tracker(backend, kin,
+                std::make_unique<contourd::tracker::Tracker>(kin, config.trace.params), ring,
+                TrackerThread::Options{}),
         link(io, tracker.channel(), {}),
         health(io, backend, "", ""),
-        handler(api::RequestHandler::Parts{config, kin, {"fuzz", "", ""}, link, tracker, store,
-                                           writer, health, lease, sessions, notifier,
-                                           [] { return false; }, nullptr}) {
+        handler(api::RequestHandler::Parts{config,
+                                           kin,
+                                           {"fuzz", "", ""},
+                                           link,
+                                           tracker,
+                                           store,
+                                           writer,
+                                           health,
+                                           lease,
+                                           sessions,
+                                           notifier,
+                                           [] { return false; },
+                                           nullptr}) {
     link.start();
   }
   ~Rig() {
@@ -257,8 +268,8 @@ CONTOURD_FUZZ_TARGET(api_session) {
   bool finished = false, eof = false, done = false;
   std::vector<v1::ServerMessage> got;
   const std::uint64_t id = r.next_session++;
-  auto session = std::make_shared<api::Session>(r.io, r.handler, std::move(server_end), id,
-                                                "fuzz", max_frame, [&](api::Session& s) {
+  auto session = std::make_shared<api::Session>(r.io, r.handler, std::move(server_end), id, "fuzz",
+                                                max_frame, [&](api::Session& s) {
                                                   r.sessions.remove(s.id());
                                                   r.lease.release(s.id());
                                                   finished = true;

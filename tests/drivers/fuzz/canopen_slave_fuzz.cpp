@@ -2,8 +2,9 @@
 // the NMT slave, the SDO server over a drive's object dictionary and the PDOs, on frames cut
 // from the input as in canopen_frames ([id_lo id_hi flags len d0..d7] per frame), with a clock
 // that advances 1 ms a frame. Invariants: each SDO request the server answers or aborts gets
-// exactly one 8-byte reply on 0x580 + node (a client's abort none); services respect the NMT state (no SDO while
-// stopped, PDOs only when operational); TPDOs go out on their own COB-IDs with at most 8 bytes.
+// exactly one 8-byte reply on 0x580 + node (a client's abort none); services respect the NMT state
+// (no SDO while stopped, PDOs only when operational); TPDOs go out on their own COB-IDs with at
+// most 8 bytes.
 
 #include <vector>
 
@@ -39,15 +40,15 @@ CONTOURD_FUZZ_TARGET(canopen_slave) {
   co::SlavePdos pdos;
   co::HeartbeatConsumer consumer;
   nmt.initialise(co::SlaveTime(0.0));
-  const co::SdoServer::Hooks hooks{
-      [] {},
-      [&](co::OdEntry& e, std::uint32_t v) -> std::uint32_t {
-        if (const auto code = co::check_communication_write(od, e, v)) return code;
-        const std::uint32_t old = e.value;
-        e.value = v;
-        pdos.written(e, old);
-        return 0;
-      }};
+  const co::SdoServer::Hooks hooks{[] {},
+                                   [&](co::OdEntry& e, std::uint32_t v) -> std::uint32_t {
+                                     if (const auto code = co::check_communication_write(od, e, v))
+                                       return code;
+                                     const std::uint32_t old = e.value;
+                                     e.value = v;
+                                     pdos.written(e, old);
+                                     return 0;
+                                   }};
   std::vector<can::Frame> out;
   double t_s = 0.0;
   for (std::size_t off = 0; off + kRecord <= size; off += kRecord) {
