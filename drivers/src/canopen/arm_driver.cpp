@@ -148,7 +148,8 @@ struct CanopenArm::Impl final : MasterListener, LifecycleDevice {
   std::atomic<std::uint64_t> tpdo_sets{0}, incomplete_sets{0}, emcy_received{0}, error_frames{0};
   std::atomic<std::uint64_t> clamped{0}, stale_holds{0}, rpdo_refused{0}, internal_limits{0};
   RoundTripWindow round_trips{kRoundTripWindow};
-  double boot_time_s = 0.0, enable_time_s = 0.0;
+  // Written by the lifecycle thread, read by stats() from any thread.
+  std::atomic<double> boot_time_s{0.0}, enable_time_s{0.0};
 
   // Lifecycle thread: run only inside pause(), by the thread that waits.
   boost::asio::io_context lifecycle_io;
