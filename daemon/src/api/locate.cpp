@@ -253,7 +253,7 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
     // touch, not sent (the tracker would fault on it).
     const double z_trace = job->tracing_height_m, z_safe = job->safe_height_m;
     planner.set_reachable([this, z_trace, z_safe](fit::Vec2 p) {
-      const auto& kin = p_.kin;
+      const auto& kin = p_.models.active();
       tracker::JointVector q;
       return kin.inverse({p.x, p.y, z_trace}, kin.spec().home_rad, q) &&
              kin.inverse({p.x, p.y, z_safe}, kin.spec().home_rad, q);
