@@ -149,6 +149,95 @@ TEST_P(SimContactReplay, OnTheMovedPartIsTwiceAsFastAsTheTraceInTheBandAndOnTheO
   EXPECT_GT(share, 0.95);
 }
 
+// An added bump (flash) on the replayed part: a raised cosine 0.5 mm high over 6 mm of the
+// l-bracket's long bottom edge, 50 mm along it, on the part moved after the reference trace. The
+// recording must read it at its height (the compare's feature is that reading) and stay on the
+// outline elsewhere, the stretches after the corners included.
+TEST(SimContactReplayBump, ReadsAnAddedBumpAtItsHeightAndStaysOnTheOutline) {
+  constexpr double kCentre_m = 0.050, kLength_m = 0.006, kHeight_m = 0.0005;
+  SimOptions o;
+  o.part = sample_part("l-bracket");
+  o.seed = 7;
+  auto sim = make_sim_backend(o);
+  activate(*sim);
+  const tracker::Kinematics kin(o.arm);
+  tracker::TrackerParams p;
+  p.mode = tracker::Mode::kContinuous;
+  tracker::Tracker tr(kin, p);
+  tracker::TraceRequest req;
+  req.start_m = {-0.110, centroid(o.part.outline_m).y};
+  ASSERT_TRUE(tr.start(req));
+  const TraceRun trace = run_lockstep(*sim, tr, 240.0);
+  ASSERT_TRUE(trace.closed);
+
+  // The bumped copy at the same pose, then turned about its origin and shifted.
+  const Part& ref = o.part;
+  std::vector<Vec2> local = ref.local_outline_m;
+  const Vec2 a = local[0], b = local[1];
+  const Vec2 u = (b - a).normalized();
+  const Vec2 out{u.y, -u.x};  // counter-clockwise outline: outward is the edge turned clockwise
+  std::vector<Vec2> bumped{a};
+  constexpr int kSamples = 24;
+  for (int k = 0; k <= kSamples; ++k) {
+    const double w = static_cast<double>(k) / kSamples;
+    const double h = kHeight_m * (1.0 - std::cos(2.0 * 3.14159265358979 * w)) / 2.0;
+    bumped.push_back(a + u * (kCentre_m - kLength_m / 2 + kLength_m * w) + out * h);
+  }
+  bumped.insert(bumped.end(), local.begin() + 1, local.end());
+  sim->place_part(
+      make_part("l-bracket-flash", bumped, ref.height_m, ref.pose_xy_m, ref.pose_theta_rad));
+  sim->advance(0.001);
+  const double dx_m = 0.014, dy_m = -0.009, dth_rad = 8.0 * 3.14159265358979 / 180.0;
+  sim->move_part_about_origin(dx_m, dy_m, dth_rad);
+  sim->advance(0.001);
+  fit::Pose2 pose;
+  pose.theta_rad = dth_rad;
+  const Vec2 t = ref.pose_xy_m - ref.pose_xy_m.rotated(dth_rad) + Vec2{dx_m, dy_m};
+  pose.x_m = t.x;
+  pose.y_m = t.y;
+  const Part truth = sim->true_part();
+  std::vector<Vec2> plain;  // the moved outline without the bump
+  for (const Vec2& v : ref.outline_m) plain.push_back(pose.apply(v));
+
+  tracker::ReplayOptions ro;
+  ro.mode = tracker::ReplayMode::kContact;
+  ro.tracing_height_m = p.tracing_height_m;
+  ro.tip_radius_m = o.arm.tip_radius_m;
+  ro.f_abort_n = p.f_jam_n;
+  ro.contact.process_force_n = p.f_touch_n;
+  const tracker::ReplayPlan plan = tracker::plan_replay(moved(trace.points, pose), kin, ro, 0.001);
+  ASSERT_TRUE(tr.start_replay(&plan));
+  const TraceRun replay = run_lockstep(*sim, tr, 120.0);
+  ASSERT_EQ(replay.fault, tracker::FaultCode::kNone);
+  ASSERT_TRUE(replay.closed);
+
+  // The bump as read: the largest standing out of the plain outline near its peak.
+  const Vec2 peak_m =
+      pose.apply(ref.pose_xy_m + (a + u * kCentre_m + out * kHeight_m).rotated(ref.pose_theta_rad));
+  std::vector<Vec2> pts;
+  double read_m = 0.0, off_bump_max_m = 0.0;
+  for (const auto& pt : replay.points) {
+    pts.push_back(pt.p_m);
+    const double d = signed_distance(plain, pt.p_m);
+    if ((pt.p_m - peak_m).norm() < kLength_m) {
+      read_m = std::max(read_m, d);
+    } else {
+      off_bump_max_m =
+          std::max(off_bump_max_m, std::fabs(signed_distance(truth.outline_m, pt.p_m)));
+    }
+  }
+  const ContourScore sc = score_contour(truth, pts);
+  std::printf(
+      "l-bracket with a %.2f mm bump, moved (%+.0f, %+.0f) mm %+.0f deg: contact replay %.2f s "
+      "(trace %.2f s), points %zu, rms %.3f mm, max off the bump %.3f mm, bump read %.3f mm\n",
+      kHeight_m * 1e3, dx_m * 1e3, dy_m * 1e3, dth_rad * 180 / 3.14159265358979, replay.sim_time_s,
+      trace.sim_time_s, pts.size(), sc.rms_m * 1e3, off_bump_max_m * 1e3, read_m * 1e3);
+  EXPECT_LE(replay.sim_time_s, 0.5 * trace.sim_time_s);
+  EXPECT_LE(sc.rms_m, 0.15e-3);
+  EXPECT_NEAR(read_m, kHeight_m, 0.1e-3);
+  EXPECT_LE(off_bump_max_m, 0.3e-3);
+}
+
 INSTANTIATE_TEST_SUITE_P(
     SampleParts, SimContactReplay,
     ::testing::Values(MoveCase{"square-60", 0.012, -0.008, 0.14},

@@ -112,6 +112,26 @@ TEST_F(ContactReplay, FollowsTheShiftedPartInTheBandRecordingItWithoutAllocating
   EXPECT_NEAR(r.tip_z_m, 0.060, 1e-3);  // retreated to the safe height
 }
 
+TEST_F(ContactReplay, APartNearerThanPlannedIsLandedOnGentlyAndLoadedBeforeTheWalk) {
+  const ReplayPlan plan = plan_on_shifted_part({0.008, -0.005});
+  // The part 0.9 mm nearer the descent than the plan expects (a located pose and the reference
+  // both off that way): the contact is met at the slow approach speed all the same.
+  rig_.cell.shift_part(-plan.n_in.front() * 0.9e-3);
+  ASSERT_TRUE(rig_.tracker.start_replay(&plan));
+  double f_landing_max_n = 0.0;
+  bool walking = false;
+  const Outcome r = run(rig_, 120.0, [&](const TrackerOutput& out, double) {
+    if (out.phase != Phase::kReplay) return;
+    if (out.replay_progress > 0.02) walking = true;
+    if (!walking) f_landing_max_n = std::max(f_landing_max_n, out.f_corrected_n.norm());
+  });
+  EXPECT_TRUE(walking);
+  EXPECT_NE(r.fault, FaultCode::kReplayForce);
+  // Up to the walk the force stays in the band about the process force (3 +- 1.5 N).
+  EXPECT_LT(f_landing_max_n, 4.5);
+  EXPECT_GT(f_landing_max_n, 1.5);
+}
+
 TEST_F(ContactReplay, AForceAboveTheAbortBoundBacksOffAndKeepsThePoints) {
   const ReplayPlan plan = plan_on_shifted_part({0.004, 0.004});
   ASSERT_TRUE(rig_.tracker.start_replay(&plan));

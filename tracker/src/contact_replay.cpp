@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <vector>
 
 namespace contourd::tracker::detail {
 
@@ -35,7 +36,84 @@ void ContactReplay::begin(const ReplayPlan* plan) noexcept {
 
 double ContactReplay::progress() const noexcept {
   if (plan_ == nullptr || plan_->duration_s <= 0.0) return 0.0;
-  return std::clamp(state_.tau_s / plan_->duration_s, 0.0, 1.0);
+  return std::clamp(state_.tau_max_s / plan_->duration_s, 0.0, 1.0);
+}
+
+double ContactReplay::tau_along(double tau_s, double d_m) const noexcept {
+  const std::vector<Vec2>& p = plan_->p_tip_m;
+  const std::size_t n = p.size();
+  std::size_t i = std::min(n - 1, static_cast<std::size_t>(std::max(0.0, tau_s / plan_->period_s)));
+  double left_m = std::fabs(d_m);
+  if (d_m >= 0.0) {
+    while (i + 1 < n && left_m > 0.0) {
+      left_m -= (p[i + 1] - p[i]).norm();
+      ++i;
+    }
+  } else {
+    while (i > 0 && left_m > 0.0) {
+      left_m -= (p[i] - p[i - 1]).norm();
+      --i;
+    }
+  }
+  return static_cast<double>(i) * plan_->period_s;
+}
+
+bool ContactReplay::walk(double e_n, double fm, bool fresh) noexcept {
+  const ReplayPlan& plan = *plan_;
+  const ContactOptions& o = plan.contact;
+  ContactReplayState& s = state_;
+  using Pass = ContactReplayState::Pass;
+  const double dt_s = core_.clock.dt_s;
+  const std::size_t k = std::min(plan.v_m_s.size() - 1,
+                                 static_cast<std::size_t>(std::max(0.0, s.tau_s / plan.period_s)));
+  const double v_plan = std::max(plan.v_m_s[k], 0.01);
+  const double d_rate = o.max_accel_m_s2 / v_plan * dt_s;
+  const double brake = std::max(1.0, o.brake_factor) * d_rate;
+  const double again_rate = std::min(1.0, o.feature_speed_m_s / v_plan);
+  const auto toward = [&](double target) {
+    s.rate = target < s.rate ? std::max(target, s.rate - brake) : std::min(target, s.rate + d_rate);
+  };
+  const bool above = fm > state_.params.f_band_max_n;
+  bool record = true;
+  switch (s.pass) {
+    case Pass::kPlan: {
+      // Walk on at the planned speed, slower as the force error grows; crawl while lost.
+      const double share = s.lost ? o.min_speed_share : contact_speed_share(e_n, o);
+      const bool feature = fm > state_.params.f_band_max_n + o.feature_above_band_n;
+      if (fresh && feature && !s.lost && s.rate * v_plan > o.feature_speed_m_s) {
+        s.pass = Pass::kStop;
+        s.tau_back_s = tau_along(s.tau_s, -o.feature_back_m);
+        s.tau_clear_s = tau_along(s.tau_s, o.feature_clear_m);
+        ++s.features;
+        record = false;
+      }
+      toward(s.pass == Pass::kPlan ? share : 0.0);
+      break;
+    }
+    case Pass::kStop:
+      s.rate = std::max(0.0, s.rate - std::max(1.0, o.feature_brake_factor) * d_rate);
+      if (s.rate <= 0.0) s.pass = Pass::kBack;
+      record = false;
+      break;
+    case Pass::kBack:
+      // Back over the stretch unrecorded, faster than the pass to come (nothing is read here).
+      toward(-std::min(1.0, 3.0 * again_rate));
+      if (s.tau_s <= s.tau_back_s) s.pass = Pass::kAgain;
+      record = false;
+      break;
+    case Pass::kAgain:
+      toward(std::min(s.lost ? o.min_speed_share : contact_speed_share(e_n, o), again_rate));
+      if (fresh && above)
+        s.tau_clear_s = std::max(s.tau_clear_s, tau_along(s.tau_s, o.feature_clear_m));
+      if (s.tau_s >= s.tau_clear_s) s.pass = Pass::kPlan;
+      record = s.rate > 0.0;
+      break;
+  }
+  s.tau_s = std::max(0.0, s.tau_s + s.rate * dt_s);
+  s.tau_max_s = std::max(s.tau_max_s, s.tau_s);
+  // At speed a force above the band is a transient the compensation does not hold in.
+  if (above && s.rate * v_plan > o.feature_speed_m_s) record = false;
+  return record;
 }
 
 void ContactReplay::at(double tau_s, Vec2& p_m, Vec2& n_in) const noexcept {
@@ -94,16 +172,19 @@ bool ContactReplay::run() noexcept {
   using Step = ContactReplayState::Step;
 
   if (s.step == Step::kEnd) return true;
+  bool may_record = false;
   if (s.step == Step::kApproach) {
-    // In along the planned normal, fast until just before the expected surface, then at the
+    // In along the planned normal, fast until well before the expected surface, then at the
     // approach speed, until the contact threshold holds on consecutive fresh samples.
     if (fresh) s.contact_count = fm > o.f_contact_min_n ? s.contact_count + 1 : 0;
     if (s.contact_count >= std::max(1, o.contact_samples)) {
       s.step = Step::kLoad;
       s.force_pi.reset();
+      s.f_ref_n = std::min(fm, o.process_force_n);
       c.emit(TransitionCode::kContact, {fm, s.offset_m + o.approach_standoff_m});
-    } else {
-      const bool far = s.offset_m < -o.approach_slow_m && s.contact_count == 0;
+    } else if (s.contact_count == 0) {
+      // A sample above the threshold holds the set-point until the next one confirms it.
+      const bool far = s.offset_m < -o.approach_slow_m;
       s.offset_m +=
           (far ? std::max(o.approach_fast_speed_m_s, o.approach_speed_m_s) : o.approach_speed_m_s) *
           dt_s;
@@ -115,7 +196,8 @@ bool ContactReplay::run() noexcept {
       }
     }
   } else {
-    // The force loop: the offset along the planned normal, integrated into the set-point.
+    // The force loop: the offset along the planned normal, integrated into the set-point. Its
+    // reference ramps from the contact force to the process force while loading.
     if (fresh) {
       if (fm < o.f_contact_min_n) {
         if (s.t_below_s < 0.0) s.t_below_s = t_now_s;
@@ -133,16 +215,29 @@ bool ContactReplay::run() noexcept {
         }
       }
     }
+    s.f_ref_n = std::min(o.process_force_n, s.f_ref_n + o.load_rate_n_per_s * dt_s);
+    const double e_ref_n = s.f_ref_n - fm;
     const bool wall_ahead = fm > band_max_n;
-    const double vn_m_s = s.force_pi.update(e_n, e_n, wall_ahead, dt_s, p);
+    const double integral0 = s.force_pi.integral_n_s;
+    double vn_m_s = s.force_pi.update(e_ref_n, e_ref_n, wall_ahead, dt_s, p);
+    if (fm > band_max_n) {
+      // The limiter: back off in proportion to the excess; the integral holds meanwhile (it
+      // would otherwise wind down and let the contact go once the force is back).
+      const double limit_m_s = -o.limit_gain_m_per_s_n * (fm - band_max_n);
+      if (limit_m_s < vn_m_s) {
+        vn_m_s = std::max(limit_m_s, -o.normal_speed_max_m_s);
+        s.force_pi.integral_n_s = integral0;
+      }
+    }
     s.offset_m += vn_m_s * dt_s;
     if (s.lost && s.offset_m - s.lost_offset_m > o.search_m) {
       c.lost_contact_fault(fm);
       return false;
     }
     if (s.step == Step::kLoad) {
-      // Hold the start until the force has settled in the band.
-      if (fm > band_min_n && fm < band_max_n) {
+      // Hold the start until the reference has reached the process force and the force has
+      // settled in the band.
+      if (s.f_ref_n >= o.process_force_n && fm > band_min_n && fm < band_max_n) {
         if (s.t_in_band_s < 0.0) s.t_in_band_s = t_now_s;
         if (t_now_s - s.t_in_band_s >= p.settle_time_s) {
           s.step = Step::kFollow;
@@ -152,15 +247,7 @@ bool ContactReplay::run() noexcept {
         s.t_in_band_s = -1.0;
       }
     } else {
-      // Walk on at the planned speed, slower as the force error grows; crawl while lost.
-      const double share = s.lost ? o.min_speed_share : contact_speed_share(e_n, o);
-      const std::size_t k =
-          std::min(plan.v_m_s.size() - 1, static_cast<std::size_t>(s.tau_s / plan.period_s));
-      const double v_plan = std::max(plan.v_m_s[k], 0.01);
-      const double d_rate = o.max_accel_m_s2 / v_plan * dt_s;
-      s.rate = share < s.rate ? std::max(share, s.rate - std::max(1.0, o.brake_factor) * d_rate)
-                              : std::min(share, s.rate + d_rate);
-      s.tau_s += s.rate * dt_s;
+      may_record = walk(e_n, fm, fresh);
     }
   }
   Vec2 p_m, n_in;
@@ -174,7 +261,8 @@ bool ContactReplay::run() noexcept {
     // feature that pushes the force out of the band is recorded where it stands.
     const double record_max_n = std::min(o.process_force_n + o.record_above_n, plan.f_abort_n);
     const double record_min_n = 0.5 * (o.f_contact_min_n + band_min_n);
-    if (fresh && steady && fm > record_min_n && fm < record_max_n && !c.recorder.closed()) {
+    if (may_record && fresh && steady && fm > record_min_n && fm < record_max_n &&
+        !c.recorder.closed()) {
       const Vec2 centre = c.tip_meas_m.xy() + c.arm.compliance_xy(c.q_meas_rad) * (-f);
       if (!s.have_centre || (centre - s.last_centre_m).norm() >= p.step_m) {
         record(f);

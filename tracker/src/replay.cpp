@@ -63,6 +63,14 @@ void validate(const std::vector<ContourPoint>& points, const ReplayOptions& o, d
     check_positive(c.approach_speed_m_s, "contact.approach_speed_m_s");
     check_positive(c.approach_fast_speed_m_s, "contact.approach_fast_speed_m_s");
     check_positive(c.record_above_n, "contact.record_above_n");
+    check_positive(c.load_rate_n_per_s, "contact.load_rate_n_per_s");
+    check_positive(c.limit_gain_m_per_s_n, "contact.limit_gain_m_per_s_n");
+    check_positive(c.feature_speed_m_s, "contact.feature_speed_m_s");
+    check_positive(c.feature_back_m, "contact.feature_back_m");
+    check_positive(c.feature_above_band_n, "contact.feature_above_band_n");
+    if (!(c.feature_brake_factor >= 1.0))
+      fail("contact.feature_brake_factor must be at least 1, got " + num(c.feature_brake_factor));
+    check_positive(c.feature_clear_m, "contact.feature_clear_m");
     if (!(c.approach_slow_m >= 0.0 && c.approach_slow_m <= c.approach_standoff_m))
       fail("contact.approach_slow_m must be in [0, approach_standoff_m], got " +
            num(c.approach_slow_m));

@@ -44,10 +44,32 @@ struct ContactOptions {
   /// gap only has to clear the descent; the search below covers a surface that is not there.
   double approach_standoff_m = 0.002;
   /// Move in along the normal at the fast speed until `approach_slow_m` before the expected
-  /// surface, then at the approach speed (contact is met at that speed, within the search).
+  /// surface, then at the approach speed (contact is met at that speed, within the search): a
+  /// part up to that much nearer than planned (a located pose's error, the reference's own) is
+  /// still met at the slow speed, the touch speed of a guarded touch.
   double approach_fast_speed_m_s = 0.030;
-  double approach_slow_m = 0.0008;
-  double approach_speed_m_s = 0.010;
+  double approach_slow_m = 0.0010;
+  double approach_speed_m_s = 0.005;
+  /// After the contact the force loop's reference rises from the contact force to the process
+  /// force at this rate (a load along the normal before the walk starts, not a step).
+  double load_rate_n_per_s = 60.0;
+  /// Force limiter: above the band the normal loop backs off at least this fast per newton of
+  /// excess (m/s per N), so a force that jumps (a landing, a feature) falls back before the
+  /// abort bound; only a force that rises through it anyway is the `replay_force` fault.
+  double limit_gain_m_per_s_n = 0.010;
+  /// Unplanned feature: when |F| rises `feature_above_band_n` above the band while the walk is
+  /// faster than `feature_speed_m_s`, the arm's deflection lags the force (the links are
+  /// accelerated along the normal) and the compliance compensation reads the feature wrong
+  /// (measured: a 0.5 mm bump crossed at 0.2 m/s read 0.69 mm high). The walk then stops
+  /// (`feature_brake_factor` times the acceleration limit: nothing is recorded meanwhile), goes
+  /// back to `feature_back_m` before the point where the force rose, and passes the stretch again
+  /// at `feature_speed_m_s`, recording it there, until the force has stayed in the band for
+  /// `feature_clear_m` of path.
+  double feature_above_band_n = 0.5;
+  double feature_speed_m_s = 0.040;
+  double feature_brake_factor = 2.0;
+  double feature_back_m = 0.0025;
+  double feature_clear_m = 0.002;
   double search_m = 0.004;  ///< travel beyond the expected surface before a miss
   /// Fresh force samples in a row above f_contact_min that make a contact (one alone can be the
   /// arm still ringing from the descent).
