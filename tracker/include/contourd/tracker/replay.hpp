@@ -49,7 +49,7 @@ struct ContactOptions {
   /// still met at the slow speed, the touch speed of a guarded touch.
   double approach_fast_speed_m_s = 0.030;
   double approach_slow_m = 0.0010;
-  double approach_speed_m_s = 0.005;
+  double approach_speed_m_s = 0.006;
   /// After the contact the force loop's reference rises from the contact force to the process
   /// force at this rate (a load along the normal before the walk starts, not a step).
   double load_rate_n_per_s = 60.0;
@@ -65,7 +65,7 @@ struct ContactOptions {
   /// back to `feature_back_m` before the point where the force rose, and passes the stretch again
   /// at `feature_speed_m_s`, recording it there, until the force has stayed in the band for
   /// `feature_clear_m` of path.
-  double feature_above_band_n = 0.5;
+  double feature_above_band_n = 0.75;
   double feature_speed_m_s = 0.040;
   double feature_brake_factor = 2.0;
   double feature_back_m = 0.0025;
