@@ -30,6 +30,7 @@
 #include "contour/v1/framing.hpp"
 #include "contourd/daemon/api/lease.hpp"
 #include "contourd/daemon/api/request_handler.hpp"
+#include "contourd/daemon/arm_models.hpp"
 #include "contourd/daemon/api/session.hpp"
 #include "contourd/daemon/device_health.hpp"
 #include "contourd/daemon/notify.hpp"
@@ -120,7 +121,7 @@ struct Rig {
         link(io, tracker.channel(), {}),
         health(io, backend, "", ""),
         handler(api::RequestHandler::Parts{config,
-                                           kin,
+                                           models,
                                            {"fuzz", "", ""},
                                            link,
                                            tracker,
@@ -143,6 +144,7 @@ struct Rig {
   std::string dir;
   Config config;
   contourd::tracker::Kinematics kin{contourd::tracker::default_arm()};
+  contourd::daemon::ArmModels models{contourd::tracker::default_arm()};
   asio::io_context io;
   StillBackend backend;
   Store store;
