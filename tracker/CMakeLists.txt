@@ -83,8 +83,11 @@ add_library(contourd_calib
   src/calib/parameters.cpp
   src/calib/compliance_fit.cpp
   src/calib/kinematic_fit.cpp
+  src/calib/plan.cpp
 )
 add_library(contourd::calib ALIAS contourd_calib)
 target_include_directories(contourd_calib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(contourd_calib PUBLIC contourd::tracker PRIVATE contourd::fit Eigen3::Eigen)
+# The touch plan words what it leaves out.
+target_link_libraries(contourd_calib PRIVATE fmt::fmt)
 contourd_target_defaults(contourd_calib)

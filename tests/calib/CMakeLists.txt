@@ -2,4 +2,5 @@
 contourd_add_test(calib_test
   SOURCES
     test_parameters.cpp
+    test_plan.cpp
   LIBS contourd::calib contourd::tracker)
