@@ -2,5 +2,7 @@
 contourd_add_test(calib_test
   SOURCES
     test_parameters.cpp
+    test_zero_offset.cpp
+    test_fits.cpp
     test_plan.cpp
-  LIBS contourd::calib contourd::tracker)
+  LIBS contourd::calib contourd::tracker contourd::fit)
