@@ -25,6 +25,8 @@ add_library(contourd_daemon_lib STATIC
   src/api/calibration.cpp
   src/arm_models.cpp
   src/locate_options.cpp
+  src/api/calibrate.cpp
+  src/calibrate_options.cpp
   src/backend.cpp
   src/sim_part.cpp
   src/app.cpp
@@ -41,6 +43,8 @@ target_link_libraries(contourd_daemon_lib
 target_compile_definitions(contourd_daemon_lib PRIVATE
   CONTOURD_HAVE_SIM=1
   CONTOURD_SOURCE_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
+# Calibrate plans its touches and fits the cell's parameters.
+target_link_libraries(contourd_daemon_lib PUBLIC contourd::calib)
 # CompareContours registers and compares outlines.
 target_link_libraries(contourd_daemon_lib PRIVATE contourd::fit)
 contourd_target_defaults(contourd_daemon_lib)
@@ -52,5 +56,6 @@ install(TARGETS contourd RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 # GCC 12 warns falsely about Boost 1.74's coroutine frame allocator (awaitable_frame_base's
 # sized operator delete); the allocation and deallocation functions do match.
 set(CONTOURD_COROUTINE_SOURCES src/app.cpp src/tracker_link.cpp src/device_health.cpp src/lifecycle.cpp
-    src/api/session.cpp src/api/listener.cpp src/api/request_handler.cpp src/api/locate.cpp)
+    src/api/session.cpp src/api/listener.cpp src/api/request_handler.cpp src/api/locate.cpp
+    src/api/calibrate.cpp)
 set_source_files_properties(${CONTOURD_COROUTINE_SOURCES} PROPERTIES COMPILE_OPTIONS -Wno-mismatched-new-delete)

@@ -98,3 +98,16 @@ add_test(NAME daemon_similar_part
 set_tests_properties(daemon_similar_part PROPERTIES
   TIMEOUT 180 LABELS "daemon;integration"
   ENVIRONMENT "CONTOURD_BIN=$<TARGET_FILE:contourd>;CONTOURD_PYTHON_DIR=${CMAKE_BINARY_DIR}/python;CONTOURD_PARTS_DIR=${PROJECT_SOURCE_DIR}/sim/parts")
+
+# Calibrate on the simulated typical cell with the calibration plate: identified against the
+# cell file's truth, a wrong artefact refused, the previous calibration kept.
+contourd_add_test(test_daemon_calibrate
+  SOURCES test_daemon_calibrate.cpp
+  LIBS contourd::proto contourd::wire contourd::tracker nlohmann_json::nlohmann_json
+  TIMEOUT 600
+  LABELS daemon)
+target_compile_definitions(test_daemon_calibrate PRIVATE
+  CONTOURD_BIN="$<TARGET_FILE:contourd>"
+  CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts"
+  CONTOURD_CELLS_DIR="${PROJECT_SOURCE_DIR}/sim/cells")
+add_dependencies(test_daemon_calibrate contourd)

@@ -17,6 +17,7 @@
 #include "contourd/daemon/api/compare.hpp"
 #include "contourd/daemon/api/location_pose.hpp"
 #include "contourd/daemon/api_convert.hpp"
+#include "contourd/daemon/calibrate_options.hpp"
 #include "contourd/daemon/locate_options.hpp"
 #include "contourd/daemon/params_map.hpp"
 #include "contourd/fit/outline.hpp"
@@ -76,6 +77,10 @@ void RequestHandler::fill_status(std::uint64_t session, v1::Status& out) {
   if (locating_.active && out.activity() != v1::ACTIVITY_FAULT) {
     out.set_activity(v1::ACTIVITY_LOCATING);
     out.set_message(locating_.message);
+  }
+  if (calibrating_.active && out.activity() != v1::ACTIVITY_FAULT) {
+    out.set_activity(v1::ACTIVITY_CALIBRATING);
+    out.set_message(calibrating_.message);
   }
   // A device fault reaches the status with what the driver says (the tracker thread only
   // knows that the arm or the sensor is not ok). While idle the tracker has no fault of its
@@ -439,6 +444,8 @@ void RequestHandler::fill_config(v1::Config& out) {
   out.set_joint_count(static_cast<std::uint32_t>(p_.models.active().joint_count()));
   auto& lp = *out.mutable_locate_params();
   for (const auto& [k, v] : locate_defaults(p_.models.active().spec().tip_radius_m)) lp[k] = v;
+  auto& cp = *out.mutable_calibrate_params();
+  for (const auto& [k, v] : calibrate_defaults()) cp[k] = v;
 }
 
 void RequestHandler::sim_request(std::uint64_t session, const v1::Request& req, v1::Response& r) {
@@ -526,12 +533,14 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
         r.mutable_ack()->set_message("unsubscribed");
         break;
       case B::kStartTrace:
-        if (need_lease(session, r, "StartTrace") && !refuse_while_locating(r, "StartTrace"))
+        if (need_lease(session, r, "StartTrace") && !refuse_while_locating(r, "StartTrace") &&
+            !refuse_while_calibrating(r, "StartTrace"))
           co_await start_trace(req.start_trace(), r);
         break;
       case B::kAbort:
         if (!need_lease(session, r, "Abort")) break;
         if (locating_.active) locating_.abort = true;
+        if (calibrating_.active) calibrating_.abort = true;
         co_await simple_command(command::Abort{}, r, "Abort");
         break;
       case B::kEstop:
@@ -542,7 +551,9 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
         if (need_lease(session, r, "ResetFault")) co_await reset_fault(r);
         break;
       case B::kHome:
-        if (!need_lease(session, r, "Home") || refuse_while_locating(r, "Home")) break;
+        if (!need_lease(session, r, "Home") || refuse_while_locating(r, "Home") ||
+            refuse_while_calibrating(r, "Home"))
+          break;
         if (p_.stopping()) {
           set_error(r, v1::Error::UNAVAILABLE, "", "contourd is stopping");
           break;
@@ -568,11 +579,16 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
         delete_contour(session, req.delete_contour(), r);
         break;
       case B::kStartReplay:
-        if (need_lease(session, r, "StartReplay") && !refuse_while_locating(r, "StartReplay"))
+        if (need_lease(session, r, "StartReplay") && !refuse_while_locating(r, "StartReplay") &&
+            !refuse_while_calibrating(r, "StartReplay"))
           co_await start_replay(req.start_replay(), r);
         break;
       case B::kLocatePart:
-        if (need_lease(session, r, "LocatePart")) co_await locate_part(req.locate_part(), r);
+        if (need_lease(session, r, "LocatePart") && !refuse_while_calibrating(r, "LocatePart"))
+          co_await locate_part(req.locate_part(), r);
+        break;
+      case B::kCalibrate:
+        if (need_lease(session, r, "Calibrate")) co_await calibrate(req.calibrate(), r);
         break;
       case B::kGetLocation:
         get_location(req.get_location(), r);
@@ -590,11 +606,14 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
         list_calibrations(req.list_calibrations(), r);
         break;
       case B::kUseCalibration:
-        if (need_lease(session, r, "UseCalibration"))
+        if (need_lease(session, r, "UseCalibration") &&
+            !refuse_while_calibrating(r, "UseCalibration"))
           use_calibration(session, req.use_calibration(), r);
         break;
       case B::kClearCalibration:
-        if (need_lease(session, r, "ClearCalibration")) clear_calibration(session, r);
+        if (need_lease(session, r, "ClearCalibration") &&
+            !refuse_while_calibrating(r, "ClearCalibration"))
+          clear_calibration(session, r);
         break;
       case B::kGetConfig:
         fill_config(*r.mutable_config());

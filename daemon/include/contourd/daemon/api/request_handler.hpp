@@ -124,6 +124,21 @@ class RequestHandler final : public RequestSink {
   /// While anything moves the model stays: refused (true) with BUSY naming what moves.
   bool refuse_model_swap(contour::v1::Response& r, const char* what);
 
+  // Calibrate (calibrate.cpp).
+  struct CalibrateJob;
+  /// Validates a Calibrate (artefact, options, reach), stores the record in progress and
+  /// starts run_calibrate().
+  boost::asio::awaitable<void> calibrate(const contour::v1::Calibrate& m,
+                                         contour::v1::Response& r);
+  /// Makes the planned touches, then finish_calibrate().
+  boost::asio::awaitable<void> run_calibrate(std::shared_ptr<CalibrateJob> job);
+  /// Fits, applies the refusal rules, stores the record and activates the model if accepted.
+  void finish_calibrate(CalibrateJob& job);
+  void end_calibrate(CalibrateJob& job, bool ok, std::string message);
+  void calibrate_event(const std::string& text);
+  /// A request that moves the arm while a calibration runs: refused (true) naming it.
+  bool refuse_while_calibrating(contour::v1::Response& r, const char* what);
+
   /// The locate in progress (one at a time; the tracker is between touches while it runs).
   struct Locating {
     bool active = false;
@@ -132,8 +147,17 @@ class RequestHandler final : public RequestSink {
     std::string message;  ///< the Status message while it runs
   };
 
+  /// The calibration in progress (one at a time, never with a locate).
+  struct Calibrating {
+    bool active = false;
+    bool abort = false;  ///< Abort asked: refused after the current touch, nothing applied
+    std::int64_t calibration_id = 0;
+    std::string message;  ///< the Status message while it runs
+  };
+
   Parts p_;
   Locating locating_;
+  Calibrating calibrating_;
   std::chrono::steady_clock::time_point started_ = std::chrono::steady_clock::now();
 };
 
