@@ -12,7 +12,7 @@ namespace v1 = contour::v1;
 /// The loading levels are made from these three; kept apart from CalibrateSetup so that a
 /// request may set any of them.
 struct Levels {
-  double count = 4, min_n = 1.0, max_n = 8.0;
+  double count = 4, min_n = 1.0, max_n = 5.0;
 };
 
 /// One option: its name (API units), the factor to SI, the accepted range (API units, min

@@ -80,6 +80,21 @@ std::string shifted_plate(std::size_t index, double dx_mm) {
   return doc.dump();
 }
 
+/// The plate described with its first disc 2 mm off is refused as a mismatch; few touches keep
+/// it short: the mismatch shows on any.
+void expect_mismatch_refused(Client& c, std::uint64_t active_before) {
+  const auto wrong =
+      calibrate(c, shifted_plate(0, 2.0), "plate-disc-moved.json",
+                {{"directions_per_solid", 4}, {"points_per_edge", 2}, {"force_levels", 2}});
+  std::printf("wrong artefact: %s\n", wrong.message().c_str());
+  EXPECT_TRUE(wrong.done());
+  EXPECT_FALSE(wrong.ok());
+  EXPECT_FALSE(wrong.active());
+  EXPECT_NE(wrong.message().find("artefact mismatch"), std::string::npos) << wrong.message();
+  EXPECT_NE(wrong.message().find("solid 1"), std::string::npos) << wrong.message();
+  EXPECT_EQ(c.status().calibration_id(), active_before);
+}
+
 class DaemonCalibrate : public DaemonTest {};
 
 }  // namespace
@@ -110,6 +125,9 @@ TEST_F(DaemonCalibrate, IdentifiesTheTypicalCellAndRefusesAWrongArtefact) {
   ASSERT_TRUE(bad.has_error()) << bad.DebugString();
   EXPECT_NE(bad.error().message().find("f_jam_n"), std::string::npos);
   EXPECT_EQ(c.status().calibration_id(), 0U);
+
+  // A wrong artefact with the nominal model in use: refused, the nominal model stays.
+  expect_mismatch_refused(c, 0U);
 
   // The good calibration; while it runs nothing else moves the arm.
   const auto started = calibrate_request(c, plate, "calibration-plate.json");
@@ -206,18 +224,7 @@ TEST_F(DaemonCalibrate, IdentifiesTheTypicalCellAndRefusesAWrongArtefact) {
   EXPECT_TRUE(get_calibration(c, id).active());
   EXPECT_GT(st.tip_z_mm(), 50.0);
 
-  // The plate described with its first disc 2 mm off: refused, the calibration above stays.
-  // Few touches keep it short: the mismatch shows on any.
-  const auto wrong =
-      calibrate(c, shifted_plate(0, 2.0), "plate-disc-moved.json",
-                {{"directions_per_solid", 4}, {"points_per_edge", 2}, {"force_levels", 2}});
-  std::printf("wrong artefact: %s\n", wrong.message().c_str());
-  EXPECT_TRUE(wrong.done());
-  EXPECT_FALSE(wrong.ok());
-  EXPECT_FALSE(wrong.active());
-  EXPECT_NE(wrong.message().find("artefact mismatch"), std::string::npos) << wrong.message();
-  EXPECT_NE(wrong.message().find("solid 1"), std::string::npos) << wrong.message();
-  st = c.status();
-  EXPECT_EQ(st.calibration_id(), id);
+  // A wrong artefact now: refused, the calibration above stays in use.
+  expect_mismatch_refused(c, id);
   EXPECT_TRUE(get_calibration(c, id).active());
 }

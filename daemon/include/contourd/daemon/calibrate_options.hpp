@@ -29,7 +29,7 @@ struct CalibrateSetup {
   /// A stiffness identified outside nominal / this .. nominal * this is refused as wildly off.
   double stiffness_ratio_max = 3.0;
   /// A joint whose stiffness sigma / value is above this is unidentifiable (kept nominal).
-  double rel_sigma_max = 0.1;
+  double rel_sigma_max = 0.05;
 };
 
 /// The defaults by name, in the names' units (what GetConfig lists as calibrate_params).
