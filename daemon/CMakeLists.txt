@@ -43,7 +43,8 @@ target_link_libraries(contourd_daemon_lib
 target_compile_definitions(contourd_daemon_lib PRIVATE
   CONTOURD_HAVE_SIM=1
   CONTOURD_SOURCE_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
-# Calibrate plans its touches and fits the cell's parameters.
+# Calibrate plans its touches and fits the cell's parameters; the active model applies a
+# stored calibration's parameters.
 target_link_libraries(contourd_daemon_lib PUBLIC contourd::calib)
 # CompareContours registers and compares outlines.
 target_link_libraries(contourd_daemon_lib PRIVATE contourd::fit)
