@@ -112,6 +112,32 @@ TEST_F(Fits, ComplianceIdentifiesWhatThePlaneDetermines) {
   EXPECT_GT(c.equations, 100u);
 }
 
+TEST_F(Fits, ComplianceLumpsExactlyParallelLeversToo) {
+  // No kinematic error and no noise: the shoulder's and wrist pitch's columns are exactly
+  // parallel (the design is rank deficient), and the sum is still found.
+  ArmSpec t = nominal;
+  t.joints[0].stiffness_nm_per_rad *= 1.1;
+  t.joints[1].stiffness_nm_per_rad *= 0.8;
+  t.joints[3].stiffness_nm_per_rad *= 0.8;
+  Touches exact;
+  exact.q_noise_rad = 0.0;
+  exact.f_noise_n = 0.0;
+  const ComplianceResult c = fit_compliance(nominal, make_readings(t, discs, exact));
+  ASSERT_TRUE(c.ok) << c.message;
+  ASSERT_EQ(c.compliance_sum_names.size(), 1u);
+  EXPECT_EQ(c.compliance_sum_names[0], "stiffness_j2+stiffness_j4");
+  EXPECT_NEAR(c.stiffness_nm_per_rad[1], t.joints[1].stiffness_nm_per_rad,
+              1e-3 * t.joints[1].stiffness_nm_per_rad);
+  EXPECT_NEAR(c.stiffness_nm_per_rad[0], t.joints[0].stiffness_nm_per_rad,
+              1e-3 * t.joints[0].stiffness_nm_per_rad);
+  ComplianceOptions keep;
+  keep.scale_sums = false;
+  const ComplianceResult n = fit_compliance(nominal, make_readings(t, discs, exact), keep);
+  ASSERT_TRUE(n.ok) << n.message;
+  EXPECT_EQ(n.stiffness_nm_per_rad[1], nominal.joints[1].stiffness_nm_per_rad);
+  EXPECT_EQ(n.compliance_sum_m_per_n.size(), 1u);
+}
+
 TEST_F(Fits, KinematicsPredictsTheTrueArmInThePlane) {
   const ComplianceResult c = fit_compliance(nominal, groups);
   ASSERT_TRUE(c.ok) << c.message;
@@ -154,6 +180,30 @@ TEST_F(Fits, KinematicsPredictsTheTrueArmInThePlane) {
   EXPECT_LT(std::sqrt(ss_cal / points), 0.01e-3);
   EXPECT_GT(worst_nom, 0.2e-3);
   EXPECT_NEAR(k.calibrated.tip_radius_m, nominal.tip_radius_m + k.tip_radius_error_m, 1e-15);
+}
+
+TEST_F(Fits, KinematicsTakesABarAndUnloadedTouchesToo) {
+  // A straight bar beside the discs, touched along both long faces once each (single readings:
+  // no use to the compliance fit, which skips them, but each a kinematic equation).
+  const double x0 = -0.06, x1 = 0.06, y0 = -0.14, y1 = -0.128;
+  std::vector<std::vector<Vec2>> all = solids;
+  all.push_back({{x0, y0}, {x1, y0}, {x1, y1}, {x0, y1}});
+  std::vector<ContactGroup> g = groups;
+  const tracker::Kinematics kin(truth);
+  std::mt19937 rng(11);
+  Touches once;
+  once.forces_n = {3.0};
+  int turn = 0;
+  for (double x = -0.05; x <= 0.051; x += 0.02) {
+    g.push_back(test::touch_at(kin, 4, {x, y1}, {0.0, 1.0}, turn++, once, rng));
+    g.push_back(test::touch_at(kin, 4, {x, y0}, {0.0, -1.0}, turn++, once, rng));
+  }
+  const ComplianceResult c = fit_compliance(nominal, g);
+  ASSERT_TRUE(c.ok) << c.message;
+  EXPECT_EQ(c.equations, fit_compliance(nominal, groups).equations);
+  const KinematicResult k = fit_kinematics(with_compliance(nominal, c), all, g);
+  ASSERT_TRUE(k.ok) << k.message;
+  EXPECT_LT(k.residual_after_m, 1.1 * residual_rms(truth, all, g));
 }
 
 TEST_F(Fits, KinematicsRecoversCleanOffsetsWithinTheirErrors) {
