@@ -247,12 +247,15 @@ class TrackerThread {
   std::int64_t contour_id_ = 0;                       ///< contour being recorded, 0 none
   std::unique_ptr<const tracker::ReplayPlan> plan_;   ///< the replay in use (or last used)
   const tracker::Kinematics* pending_arm_ = nullptr;  ///< sent while moving: taken once idle
+  /// The model the tracker computes with since the last set_arm(); null: `arm_`.
+  const tracker::Kinematics* arm_in_use_ = nullptr;
   StoreRecord end_;  ///< an end marker the store ring had no room for yet
   bool end_held_ = false;
   bool shutdown_abort_ = false;
   bool client_abort_ = false;
   tracker::Phase last_phase_ = tracker::Phase::kIdle;
   bool trace_seen_active_ = false;
+  double closed_time_s_ = -1.0;           ///< trace time when the contour closed, -1 not yet
   Activity motion_ = Activity::kTracing;  ///< what the current or last motion command started
   std::uint64_t touch_id_ = 0;            ///< the command of the touch in progress, 0 none
   tracker::Transition touch_fault_;       ///< the first fault transition of that touch
