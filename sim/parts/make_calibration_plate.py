@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Writes calibration-plate.json: four discs and a straight bar on one dowel-pinned plate.
+"""Writes calibration-plate.json: seven discs and a straight bar on one dowel-pinned plate.
 
 Each disc is a regular polygon with its vertices on a circle of radius DISC_RADIUS_MM about its
 own origin, placed by "at"; its flat facets lie at most DISC_RADIUS_MM * (1 - cos(pi / N)) inside
@@ -15,6 +15,10 @@ DISC_VERTICES = 256
 DISC_CENTRES_MM = [(95.0, 95.0), (-95.0, 95.0), (-95.0, -95.0), (95.0, -95.0)]
 BAR_LENGTH_MM, BAR_WIDTH_MM = 120.0, 12.0
 BAR_CENTRE_MM = (0.0, -120.0)
+# Discs inside the square, where parts are traced: without them the fit sees the arm only at
+# the plate's edge and extrapolates to its middle. After the bar, so the first five keep their
+# indices.
+INNER_DISC_CENTRES_MM = [(0.0, 0.0), (-95.0, 0.0), (95.0, 0.0)]
 HEIGHT_MM = 20.0
 
 
@@ -38,7 +42,8 @@ def main():
     plate = {
         "name": "calibration-plate",
         "units": "mm",
-        "solids": [solid(disc(), c) for c in DISC_CENTRES_MM] + [solid(bar(), BAR_CENTRE_MM)],
+        "solids": [solid(disc(), c) for c in DISC_CENTRES_MM] + [solid(bar(), BAR_CENTRE_MM)] +
+                  [solid(disc(), c) for c in INNER_DISC_CENTRES_MM],
         "pose": {"x_mm": 0.0, "y_mm": 0.0, "theta_deg": 0.0},
     }
     # One vertex per line keeps the file readable and its diffs small.

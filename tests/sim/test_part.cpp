@@ -270,24 +270,27 @@ TEST(PartSolids, RejectsSolidsThatOverlapTouchOrNest) {
   EXPECT_THROW((void)make_part_from_solids("none", {}, {}, 0.0), std::invalid_argument);
 }
 
-TEST(PartSolids, TheCalibrationPlateIsFourFineDiscsAndABar) {
+TEST(PartSolids, TheCalibrationPlateIsSevenFineDiscsAndABar) {
   const Part p = load_part(kParts / "calibration-plate.json");
   EXPECT_EQ(p.name, "calibration-plate");
   EXPECT_TRUE(p.warnings.empty());
   EXPECT_EQ(p.pose_xy_m.x, 0.0);
   EXPECT_EQ(p.pose_xy_m.y, 0.0);
   EXPECT_EQ(p.pose_theta_rad, 0.0);
-  ASSERT_EQ(p.solids.size(), 5u);
+  ASSERT_EQ(p.solids.size(), 8u);
   // The file's documented geometry (sim/parts/README.md): 12 mm discs centred on the corners of
-  // a 190 mm square.
+  // a 190 mm square (solids 0-3), on its centre and the middles of its x sides (5-7).
   const double radius_m = 0.012;
-  const Vec2 centres_m[] = {{0.095, 0.095}, {-0.095, 0.095}, {-0.095, -0.095}, {0.095, -0.095}};
-  for (std::size_t k = 0; k < 4; ++k) {
+  const std::size_t discs[] = {0, 1, 2, 3, 5, 6, 7};
+  const Vec2 centres_m[] = {{0.095, 0.095}, {-0.095, 0.095}, {-0.095, -0.095}, {0.095, -0.095},
+                            {0.0, 0.0},     {-0.095, 0.0},   {0.095, 0.0}};
+  for (std::size_t d = 0; d < 7; ++d) {
+    const std::size_t k = discs[d];
     const Solid& disc = p.solids[k];
     EXPECT_NEAR(disc.height_m, 0.020, 1e-12);
     const Vec2 c = centroid(disc.outline_m);
-    EXPECT_NEAR(c.x, centres_m[k].x, 1e-9) << "disc " << k;
-    EXPECT_NEAR(c.y, centres_m[k].y, 1e-9) << "disc " << k;
+    EXPECT_NEAR(c.x, centres_m[d].x, 1e-9) << "disc " << k;
+    EXPECT_NEAR(c.y, centres_m[d].y, 1e-9) << "disc " << k;
     // Every vertex on the circle, every facet within 5 um of it.
     double worst_m = 0.0;
     const std::size_t n = disc.outline_m.size();
@@ -305,7 +308,7 @@ TEST(PartSolids, TheCalibrationPlateIsFourFineDiscsAndABar) {
   EXPECT_NEAR(bar.height_m, 0.020, 1e-12);
   // On the -y side, clear of the discs by more than a probe tip and 10 mm of approach.
   EXPECT_LT(centroid(bar.outline_m).y, -0.1);
-  for (std::size_t k = 0; k < 4; ++k) {
+  for (const std::size_t k : discs) {
     const Vec2 c = centroid(p.solids[k].outline_m);
     double gap_m = std::numeric_limits<double>::infinity();
     for (const Vec2& v : p.solids[k].outline_m)

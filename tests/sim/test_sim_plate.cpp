@@ -177,8 +177,8 @@ TEST(PlateInTheCell, EverySolidIsTouchedAndTheTableReadsItsForce) {
   const Kinematics kin(o.arm);
   const double r = kin.spec().tip_radius_m;
   const Part truth = sim->true_part();
-  ASSERT_EQ(truth.solids.size(), 5u);
-  for (const std::size_t k : {1u, 2u, 4u, 0u, 3u}) {
+  ASSERT_EQ(truth.solids.size(), 8u);
+  for (const std::size_t k : {1u, 2u, 4u, 0u, 3u, 6u, 5u, 7u}) {
     SCOPED_TRACE("solid " + std::to_string(k));
     const Touch t = touch_solid(*sim, kin, k, 1.0);
     expect_touched(t, truth.solids[k], r, 1.0);
@@ -187,13 +187,13 @@ TEST(PlateInTheCell, EverySolidIsTouchedAndTheTableReadsItsForce) {
     EXPECT_NEAR(sim->true_table_force_n().x, t.f_n.x, 0.05);
     EXPECT_NEAR(sim->true_table_force_n().y, t.f_n.y, 0.05);
   }
-  // The weight is all five solids' (aluminium).
+  // The weight is all the solids' (aluminium).
   double volume_m3 = 0.0;
   for (const Solid& s : truth.solids) volume_m3 += signed_area(s.outline_m) * s.height_m;
   ForceReading f;
   ASSERT_TRUE(sim->force_sensor().read(f));
   EXPECT_NEAR(sim->true_table_force_n().z - f.fz_n, o.part_density_kg_m3 * volume_m3 * 9.81, 1e-3);
-  EXPECT_GT(volume_m3, 4 * 0.95 * std::numbers::pi * 0.012 * 0.012 * 0.020);
+  EXPECT_GT(volume_m3, 7 * 0.95 * std::numbers::pi * 0.012 * 0.012 * 0.020);
 }
 
 TEST(PlateInTheCell, UnclampedItIsOneBodyThatTheTouchOfAnySolidSlides) {
@@ -235,7 +235,7 @@ TEST(PlateInTheCell, PlacedMovedAndRemovedWhileTheCellRuns) {
   sim->advance(0.1);
   sim->place_part(load_part(kParts / "calibration-plate.json"));
   sim->advance(0.01);
-  ASSERT_EQ(sim->true_part().solids.size(), 5u);
+  ASSERT_EQ(sim->true_part().solids.size(), 8u);
   sim->move_part_about_origin(0.004, -0.003, 0.01);
   sim->advance(0.01);
   const Part moved = sim->true_part();

@@ -3,20 +3,26 @@
 //
 // Model. The encoders read the motor side; the link turns further by K^-1 J^T F and the probe
 // bends by F / k_probe, so at a contact the tip centre sits at FK(q) + C(q) F with
-// C(q) = sum_k c_k J_k J_k^T + c_p I (x-y rows of the Jacobian). Within one group (one contact
-// point, several loads) that point does not move, so FK(q_i) + C(q_i) F_i = P_g for every
-// reading i. Removing the group mean eliminates the unknown P_g and leaves equations linear in
-// the compliances c; the kinematic errors cancel to first order in these differences.
+// C(q) = sum_k c_k J_k J_k^T + c_p I (x-y rows of the Jacobian). Within one group (one contact,
+// several loads) the wall holds that point along its normal n (along the wall the tip may slip
+// once friction gives way), so n . (FK(q_i) + C(q_i) F_i) = n . P_g for every reading i.
+// Removing the group mean eliminates the unknown P_g and leaves equations linear in the
+// compliances c; the kinematic errors cancel to first order in these differences.
 //
-// Identifiability. The unknowns are scaled by their nominal values (so each is ~1) and the
-// design's columns normalised before the SVD. A parameter whose standard error exceeds
-// rel_sigma_max of its value is not determined: if it belongs to the nearest-to-null direction
-// together with others whose columns are (almost) parallel to it, only their sum acts on the
-// data, and they are fitted as one lumped parameter (the sum is reported); otherwise it keeps
-// its nominal value. A joint whose column is zero (no lever in the plane) is dropped at once.
+// Identifiability. The unknowns are the compliances as multiples of their nominal values, each
+// with a prior about 1 of options.prior_rel (a cell's typical stiffness deviation), and the fit
+// is the maximum a posteriori one: the data move what they determine, and a combination they
+// do not determine (joints whose levers are nearly parallel in every touched pose) stays near
+// nominal instead of taking large cancelling values. The touches' noise is estimated from the
+// residuals of the unregularised fit. A compliance whose posterior standard error exceeds
+// rel_sigma_max of its value is not determined by the data and is named unidentifiable; those of
+// them whose posteriors are strongly anti-correlated only act as a sum, which is reported (with
+// its error) as the Cartesian compliance they add at the readings' mean lever. A joint whose
+// column is zero (no lever in the plane) is dropped at once and keeps its nominal value.
 
 #include "contourd/calib/compliance_fit.hpp"
 
+#include <Eigen/Cholesky>
 #include <Eigen/Core>
 #include <Eigen/SVD>
 #include <algorithm>
@@ -40,6 +46,8 @@ constexpr double kMinForceSpread_n = 0.5;
 constexpr std::size_t kMinGroups = 3;
 /// Identified compliances more than this factor off the nominal are refused as implausible.
 constexpr double kMaxFactorOffNominal = 3.0;
+/// Posterior correlation below this between two undetermined compliances: they act as a sum.
+constexpr double kSumCorrelation = -0.5;
 /// A column this much smaller than the largest does not act on the data.
 constexpr double kZeroColumn = 1e-9;
 
@@ -115,8 +123,8 @@ ComplianceResult fit_compliance(const ArmSpec& nominal, std::span<const ContactG
   c_nom(static_cast<Eigen::Index>(n)) = 1.0 / nominal.probe_stiffness_n_per_m;
 
   // Rows: x and y of every reading of every usable group, minus the group's mean.
-  std::vector<Eigen::Matrix<double, 2, Eigen::Dynamic>> blocks;
-  std::vector<Eigen::Vector2d> rhs;
+  std::vector<Eigen::RowVectorXd> blocks;
+  std::vector<double> rhs;
   VectorXd lever2 = VectorXd::Zero(static_cast<Eigen::Index>(p));  // mean |J_k,xy|^2
   std::size_t usable = 0, readings = 0;
   double dof = 0.0;
@@ -140,23 +148,29 @@ ComplianceResult fit_compliance(const ArmSpec& nominal, std::span<const ContactG
     }
     ++usable;
     const std::size_t first = blocks.size();
-    Eigen::Matrix<double, 2, Eigen::Dynamic> mean_a =
-        Eigen::Matrix<double, 2, Eigen::Dynamic>::Zero(2, static_cast<Eigen::Index>(p));
-    Eigen::Vector2d mean_b = Eigen::Vector2d::Zero();
+    // The contact holds the tip only along the wall's normal: along the wall it may slip (past
+    // the friction cone), so only the normal component of each reading is an equation. The
+    // normal: the direction of the group's mean force (the wall pushes the tip out).
+    Eigen::Vector2d normal = Eigen::Vector2d::Zero();
+    for (const Reading& reading : rd) normal += Eigen::Vector2d(reading.f_n.x, reading.f_n.y);
+    if (!(normal.norm() > 0.0)) continue;
+    normal.normalize();
+    Eigen::RowVectorXd mean_a = Eigen::RowVectorXd::Zero(static_cast<Eigen::Index>(p));
+    double mean_b = 0.0;
     for (const Reading& reading : rd) {
       double jac[3][tracker::kMaxJoints];
       kin.position_jacobian(reading.q_rad, jac);
       const tracker::Vec3 tip = kin.tip_position(reading.q_rad);
-      Eigen::Matrix<double, 2, Eigen::Dynamic> a(2, static_cast<Eigen::Index>(p));
+      Eigen::RowVectorXd a(static_cast<Eigen::Index>(p));
       const Eigen::Vector2d f(reading.f_n.x, reading.f_n.y);
       for (std::size_t k = 0; k < n; ++k) {
         const Eigen::Vector2d jk(jac[0][k], jac[1][k]);
-        a.col(static_cast<Eigen::Index>(k)) = jk * jk.dot(f);
+        a(static_cast<Eigen::Index>(k)) = normal.dot(jk) * jk.dot(f);
         lever2(static_cast<Eigen::Index>(k)) += jk.squaredNorm();
       }
-      a.col(static_cast<Eigen::Index>(n)) = f;
+      a(static_cast<Eigen::Index>(n)) = normal.dot(f);
       lever2(static_cast<Eigen::Index>(n)) += 1.0;
-      const Eigen::Vector2d b(-tip.x, -tip.y);
+      const double b = -normal.dot(Eigen::Vector2d(tip.x, tip.y));
       blocks.push_back(a);
       rhs.push_back(b);
       mean_a += a;
@@ -168,7 +182,7 @@ ComplianceResult fit_compliance(const ArmSpec& nominal, std::span<const ContactG
       blocks[i] -= mean_a / m;
       rhs[i] -= mean_b / m;
     }
-    dof += 2.0 * (m - 1.0);
+    dof += m - 1.0;
   }
   r.equations = static_cast<std::size_t>(dof);
   if (usable < kMinGroups || dof < 3.0 * static_cast<double>(p)) {
@@ -183,102 +197,88 @@ ComplianceResult fit_compliance(const ArmSpec& nominal, std::span<const ContactG
   }
   lever2 /= static_cast<double>(readings);
 
-  const Eigen::Index rows = static_cast<Eigen::Index>(2 * blocks.size());
+  const Eigen::Index rows = static_cast<Eigen::Index>(blocks.size());
   MatrixXd m_full(rows, static_cast<Eigen::Index>(p));
   VectorXd b(rows);
   for (std::size_t i = 0; i < blocks.size(); ++i) {
-    m_full.middleRows(static_cast<Eigen::Index>(2 * i), 2) = blocks[i] * c_nom.asDiagonal();
-    b.segment(static_cast<Eigen::Index>(2 * i), 2) = rhs[i];
+    m_full.row(static_cast<Eigen::Index>(i)) = blocks[i] * c_nom.asDiagonal();
+    b(static_cast<Eigen::Index>(i)) = rhs[i];
   }
 
-  // Units: each a list of parameters fitted with one common scale of their nominal compliances.
-  std::vector<std::vector<std::size_t>> units;
-  std::vector<std::size_t> dropped;
+  std::vector<std::size_t> fitted, dropped;
   const VectorXd col_norms = m_full.colwise().norm().transpose();
   const double biggest = col_norms.maxCoeff();
   for (std::size_t k = 0; k < p; ++k) {
-    if (col_norms(static_cast<Eigen::Index>(k)) > kZeroColumn * biggest) {
-      units.push_back({k});
-    } else {
-      dropped.push_back(k);
+    (col_norms(static_cast<Eigen::Index>(k)) > kZeroColumn * biggest ? fitted : dropped)
+        .push_back(k);
+  }
+  if (fitted.empty()) {
+    r.message =
+        "compliance fit: the readings determine no compliance at all (no joint has a lever in "
+        "the table plane)";
+    return r;
+  }
+  const auto nf = static_cast<Eigen::Index>(fitted.size());
+  MatrixXd mf(rows, nf);
+  for (Eigen::Index u = 0; u < nf; ++u) mf.col(u) = m_full.col(static_cast<Eigen::Index>(fitted[u]));
+
+  // Noise from the unregularised fit's residuals (over the rank it resolves).
+  const Solve ls = solve(mf, b, 1.0);
+  Eigen::Index rank = 0;
+  for (Eigen::Index j = 0; j < ls.singular.size(); ++j) rank += ls.singular(j) > 1e-9 * ls.singular(0);
+  const double s2 = std::max(ls.rss / std::max(dof - static_cast<double>(rank), 1.0), 1e-30);
+  r.condition_number = ls.singular(0) / ls.singular(ls.singular.size() - 1);
+
+  // MAP: (M^T M / s2 + I / prior^2) x = M^T b / s2 + 1 / prior^2.
+  const double pv = options.prior_rel * options.prior_rel;
+  MatrixXd info = mf.transpose() * mf / s2;
+  info.diagonal().array() += 1.0 / pv;
+  const VectorXd rhs_map = mf.transpose() * b / s2 + VectorXd::Constant(nf, 1.0 / pv);
+  const Eigen::LDLT<MatrixXd> ldlt(info);
+  const VectorXd x = ldlt.solve(rhs_map);
+  const MatrixXd cov = ldlt.solve(MatrixXd::Identity(nf, nf));
+  std::vector<bool> determined(static_cast<std::size_t>(nf));
+  for (Eigen::Index u = 0; u < nf; ++u) {
+    determined[static_cast<std::size_t>(u)] = std::sqrt(cov(u, u)) <= options.rel_sigma_max * x(u);
+  }
+  // Without scale_sums the undetermined keep their nominal values and the determined are fitted
+  // again given that (the same prior), so the model applied is consistent with the data.
+  VectorXd xf = x;
+  if (!options.scale_sums) {
+    std::vector<Eigen::Index> d_idx;
+    VectorXd b_d = b;
+    for (Eigen::Index u = 0; u < nf; ++u) {
+      if (determined[static_cast<std::size_t>(u)]) {
+        d_idx.push_back(u);
+      } else {
+        xf(u) = 1.0;
+        b_d -= mf.col(u);
+      }
+    }
+    if (!d_idx.empty()) {
+      const auto nd = static_cast<Eigen::Index>(d_idx.size());
+      MatrixXd md(rows, nd);
+      for (Eigen::Index c = 0; c < nd; ++c) md.col(c) = mf.col(d_idx[static_cast<std::size_t>(c)]);
+      MatrixXd info_d = md.transpose() * md / s2;
+      info_d.diagonal().array() += 1.0 / pv;
+      const VectorXd xd =
+          info_d.ldlt().solve(md.transpose() * b_d / s2 + VectorXd::Constant(nd, 1.0 / pv));
+      for (Eigen::Index c = 0; c < nd; ++c) xf(d_idx[static_cast<std::size_t>(c)]) = xd(c);
     }
   }
-  Solve s;
-  for (;;) {
-    if (units.empty()) {
-      r.message =
-          "compliance fit: the readings determine no compliance at all (no joint has a "
-          "lever in the table plane)";
-      return r;
-    }
-    MatrixXd mu = MatrixXd::Zero(rows, static_cast<Eigen::Index>(units.size()));
-    for (std::size_t u = 0; u < units.size(); ++u) {
-      for (std::size_t k : units[u]) {
-        mu.col(static_cast<Eigen::Index>(u)) += m_full.col(static_cast<Eigen::Index>(k));
-      }
-    }
-    s = solve(mu, b, dof - static_cast<double>(units.size()));
-    std::size_t worst = 0;
-    double worst_rel = -1.0;
-    for (std::size_t u = 0; u < units.size(); ++u) {
-      const auto ui = static_cast<Eigen::Index>(u);
-      const double rel = std::abs(s.x(ui)) > 0.0 ? s.sigma(ui) / std::abs(s.x(ui))
-                                                 : std::numeric_limits<double>::infinity();
-      if (!(rel <= worst_rel)) {
-        worst_rel = rel;
-        worst = u;
-      }
-    }
-    if (worst_rel <= options.rel_sigma_max) break;
-    // The direction the data determine worst: units with opposite signs in it have (nearly)
-    // parallel columns, so only their sum acts; lump them if the worst one is among them.
-    const auto last = static_cast<Eigen::Index>(units.size() - 1);
-    const VectorXd v = s.v.col(last);
-    const double vmax = v.cwiseAbs().maxCoeff();
-    const auto wi = static_cast<Eigen::Index>(worst);
-    std::vector<std::size_t> partners;
-    if (std::abs(v(wi)) >= 0.25 * vmax) {
-      for (std::size_t u = 0; u < units.size(); ++u) {
-        const auto ui = static_cast<Eigen::Index>(u);
-        if (u != worst && std::abs(v(ui)) >= 0.25 * vmax && v(ui) * v(wi) < 0.0) {
-          partners.push_back(u);
-        }
-      }
-    }
-    if (partners.empty()) {
-      for (std::size_t k : units[worst]) dropped.push_back(k);
-      units.erase(units.begin() + static_cast<std::ptrdiff_t>(worst));
-      continue;
-    }
-    std::vector<std::size_t> merged = units[worst];
-    for (std::size_t u : partners) merged.insert(merged.end(), units[u].begin(), units[u].end());
-    std::sort(merged.begin(), merged.end());
-    std::vector<std::vector<std::size_t>> next;
-    for (std::size_t u = 0; u < units.size(); ++u) {
-      if (u != worst && std::find(partners.begin(), partners.end(), u) == partners.end()) {
-        next.push_back(units[u]);
-      }
-    }
-    next.push_back(merged);
-    units = std::move(next);
-  }
+  r.residual_rms_m = std::sqrt((b - mf * xf).squaredNorm() / dof);
 
-  r.condition_number = s.singular(0) / s.singular(s.singular.size() - 1);
-  r.residual_rms_m = std::sqrt(s.rss / dof);
-
-  // Plausibility before anything is reported as identified.
-  for (std::size_t u = 0; u < units.size(); ++u) {
-    const double x = s.x(static_cast<Eigen::Index>(u));
-    std::string names;
-    for (std::size_t k : units[u]) names += (names.empty() ? "" : "+") + param_name(k, p - 1);
-    if (!(x > 0.0)) {
-      r.message = "compliance fit: " + names + " comes out negative (compliance " + fmt(x) +
+  // Plausibility of what is applied, before anything is reported as identified.
+  for (Eigen::Index u = 0; u < nf; ++u) {
+    const std::string name = param_name(fitted[static_cast<std::size_t>(u)], n);
+    if (!(xf(u) > 0.0)) {
+      r.message = "compliance fit: " + name + " comes out negative (compliance " + fmt(xf(u)) +
                   " x nominal): the arm would move towards the force as it grows; "
                   "check the force sensor's sign and frame and the bias";
       return r;
     }
-    if (x > kMaxFactorOffNominal || x < 1.0 / kMaxFactorOffNominal) {
-      r.message = "compliance fit: " + names + " comes out at " + fmt(1.0 / x) +
+    if (xf(u) > kMaxFactorOffNominal || xf(u) < 1.0 / kMaxFactorOffNominal) {
+      r.message = "compliance fit: " + name + " comes out at " + fmt(1.0 / xf(u)) +
                   " x the nominal stiffness, more than a factor " + fmt(kMaxFactorOffNominal) +
                   " off: check the arm description, the force sensor's gain and the readings";
       return r;
@@ -286,39 +286,62 @@ ComplianceResult fit_compliance(const ArmSpec& nominal, std::span<const ContactG
   }
 
   for (std::size_t k : dropped) r.unidentifiable.push_back(param_name(k, n));
-  for (std::size_t u = 0; u < units.size(); ++u) {
-    const auto ui = static_cast<Eigen::Index>(u);
-    const double x = s.x(ui), sx = s.sigma(ui);
-    if (units[u].size() > 1) {
-      std::string names;
-      double sum_nom = 0.0;
-      for (std::size_t k : units[u]) {
-        names += (names.empty() ? "" : "+") + param_name(k, n);
-        sum_nom += c_nom(static_cast<Eigen::Index>(k)) * lever2(static_cast<Eigen::Index>(k));
-        r.unidentifiable.push_back(param_name(k, n));
-      }
-      r.compliance_sum_names.push_back(names);
-      r.compliance_sum_m_per_n.push_back(x * sum_nom);
-      r.compliance_sum_sigma_m_per_n.push_back(sx * sum_nom);
-      if (!options.scale_sums) continue;
-      r.warnings.push_back(names +
-                           ": only the sum of these compliances acts in the touched "
-                           "poses; each is scaled by the sum's factor " +
-                           fmt(x) + " of its nominal value");
-    } else if (sx > 0.5 * options.rel_sigma_max * x) {
-      r.warnings.push_back(param_name(units[u][0], n) + " is poorly determined (" +
-                           fmt(100.0 * sx / x, "%.1f") + " % standard error)");
+  for (Eigen::Index u = 0; u < nf; ++u) {
+    const auto uu = static_cast<std::size_t>(u);
+    const double sx = std::sqrt(cov(u, u));
+    if (!determined[uu]) {
+      r.unidentifiable.push_back(param_name(fitted[uu], n));
+    } else if (sx > 0.5 * options.rel_sigma_max * xf(u)) {
+      r.warnings.push_back(param_name(fitted[uu], n) + " is poorly determined (" +
+                           fmt(100.0 * sx / xf(u), "%.1f") + " % standard error)");
     }
-    for (std::size_t k : units[u]) {
-      const double k_nom = 1.0 / c_nom(static_cast<Eigen::Index>(k));
-      if (k == n) {
-        r.probe_stiffness_n_per_m = k_nom / x;
-        r.probe_stiffness_sigma = k_nom * sx / (x * x);
-      } else {
-        r.stiffness_nm_per_rad[k] = k_nom / x;
-        r.stiffness_sigma[k] = k_nom * sx / (x * x);
+    const std::size_t k = fitted[uu];
+    const double k_nom = 1.0 / c_nom(static_cast<Eigen::Index>(k));
+    const double value = k_nom / xf(u), sigma = k_nom * sx / (xf(u) * xf(u));
+    if (k == n) {
+      r.probe_stiffness_n_per_m = value;
+      r.probe_stiffness_sigma = sigma;
+    } else {
+      r.stiffness_nm_per_rad[k] = value;
+      r.stiffness_sigma[k] = sigma;
+    }
+  }
+  // Sums: undetermined compliances linked by strongly anti-correlated posteriors.
+  std::vector<int> group(static_cast<std::size_t>(nf), -1);
+  int groups_made = 0;
+  for (Eigen::Index u = 0; u < nf; ++u) {
+    if (determined[static_cast<std::size_t>(u)] || group[static_cast<std::size_t>(u)] >= 0)
+      continue;
+    std::vector<Eigen::Index> members{u};
+    for (std::size_t i = 0; i < members.size(); ++i) {
+      const Eigen::Index a = members[i];
+      for (Eigen::Index v = 0; v < nf; ++v) {
+        const auto vv = static_cast<std::size_t>(v);
+        if (determined[vv] || group[vv] >= 0 || v == u ||
+            std::find(members.begin(), members.end(), v) != members.end())
+          continue;
+        if (cov(a, v) / std::sqrt(cov(a, a) * cov(v, v)) < kSumCorrelation) members.push_back(v);
       }
     }
+    for (Eigen::Index m : members) group[static_cast<std::size_t>(m)] = groups_made;
+    ++groups_made;
+    if (members.size() < 2) continue;
+    std::sort(members.begin(), members.end());
+    VectorXd w = VectorXd::Zero(nf);
+    std::string names;
+    for (Eigen::Index m : members) {
+      const std::size_t k = fitted[static_cast<std::size_t>(m)];
+      w(m) = c_nom(static_cast<Eigen::Index>(k)) * lever2(static_cast<Eigen::Index>(k));
+      names += (names.empty() ? "" : "+") + param_name(k, n);
+    }
+    const double sum = w.dot(x), sum_sigma = std::sqrt(w.dot(cov * w));
+    r.compliance_sum_names.push_back(names);
+    r.compliance_sum_m_per_n.push_back(sum);
+    r.compliance_sum_sigma_m_per_n.push_back(sum_sigma);
+    r.warnings.push_back(names + ": only the sum of these compliances is determined (" +
+                         fmt(100.0 * sum_sigma / sum, "%.1f") + " % standard error)" +
+                         (options.scale_sums ? "; each keeps its estimate under the prior"
+                                             : "; each keeps its nominal value"));
   }
   std::sort(r.unidentifiable.begin(), r.unidentifiable.end());
   r.ok = true;

@@ -8,14 +8,15 @@
 //
 // Identifiability. Planar touches with a vertical probe cannot tell many of these apart (a
 // shoulder zero offset, a wrist zero offset and a radial tool offset all shift the tip
-// radially by a constant), and some do not act at all (a vertical base offset). At the start
-// each column of the Jacobian is scaled by a typical deviation of its parameter (kTypicalAngle,
-// kTypicalLength), so it reads as the tip motion such a deviation causes, and the columns are
-// taken in the order above: a parameter is fitted only if the part of its column outside the
-// span of those already taken is at least kSelect of the largest column (a Gram-Schmidt pass:
-// the subset an SVD of the scaled Jacobian calls well conditioned, chosen by preference rather
-// than by size). The others keep their nominal values; their effect, where the data see it, is
-// absorbed by the fitted ones, which is what prediction in the touched plane needs.
+// radially by a constant), and some do not act at all (a vertical base offset). A fit free in
+// all of them lets a poorly determined combination take large cancelling values that match the
+// touched features and extrapolate badly between them. So the fit is a maximum a posteriori
+// one: each parameter has a prior centred on nominal with the typical deviation of a cell
+// (kPrior*), and the cost is the touches' residuals over their noise plus the parameters over
+// their priors. What the data determine moves freely; what they do not stays within its prior
+// of nominal. A parameter whose posterior standard error is not well below its prior's
+// (above kIdentified of it) is named unidentifiable: the data say little about it beyond the
+// prior.
 
 #include "contourd/calib/kinematic_fit.hpp"
 
@@ -41,13 +42,15 @@ namespace {
 using Eigen::MatrixXd;
 using Eigen::VectorXd;
 
-/// Typical deviations the columns are scaled by.
-constexpr double kTypicalAngle_rad = 1e-3;
-constexpr double kTypicalLength_m = 3e-4;
-/// Least independent part of a scaled column, relative to the largest, for its parameter to be
-/// fitted; below kWarn of its own size it is fitted with a warning (its error is inflated by
-/// more than 1/kWarn by its likeness to the others).
-constexpr double kSelect = 0.01;
+/// Prior standard deviations: the typical deviations of a cell from its description.
+constexpr double kPriorZero_rad = 0.1 * std::numbers::pi / 180.0;
+constexpr double kPriorOrigin_m = 3e-4;
+constexpr double kPriorTool_m = 1e-4;
+constexpr double kPriorTip_m = 2e-5;
+/// Posterior sigma above this fraction of the prior's: not determined by the data.
+constexpr double kIdentified = 0.5;
+/// Below this fraction of its own size a parameter's effect independent of the others': a
+/// warning (its error is inflated by more than 1/kWarn by its likeness to the others).
 constexpr double kWarn = 0.1;
 /// Numeric-derivative steps (rad for offsets, m for lengths).
 constexpr double kStep = 1e-6;
@@ -69,6 +72,12 @@ struct Layout {
   [[nodiscard]] std::size_t tip() const { return n; }
   [[nodiscard]] std::size_t tool(std::size_t c) const { return n + 1 + c; }
   [[nodiscard]] std::size_t origin(std::size_t j, std::size_t c) const { return n + 4 + 3 * j + c; }
+  [[nodiscard]] double prior(std::size_t k) const {
+    if (k < n) return kPriorZero_rad;
+    if (k == n) return kPriorTip_m;
+    if (k < n + 4) return kPriorTool_m;
+    return kPriorOrigin_m;
+  }
   [[nodiscard]] std::string name(std::size_t k) const {
     static constexpr const char* axis[] = {".x", ".y", ".z"};
     if (k < n) return "zero_offset_j" + std::to_string(k + 1);
@@ -215,120 +224,116 @@ KinematicResult fit_kinematics(const ArmSpec& arm, std::span<const std::vector<V
   }
   r.residual_before_m = rms(res);
 
-  // The identifiable subset, by preference (see the file comment).
-  std::vector<std::size_t> all(np);
-  for (std::size_t k = 0; k < np; ++k) all[k] = k;
-  MatrixXd j0;
-  if (!pb.jacobian(theta, all, j0)) {
-    r.message = "kinematic fit: the arm cannot be nudged about its nominal parameters";
+  // Every parameter is fitted under its prior (see the file comment). Scaled by the prior, a
+  // parameter's unknown is theta_k / prior_k, with a unit prior term; the touches' residuals
+  // are divided by their noise.
+  std::vector<std::size_t> chosen(np);
+  for (std::size_t k = 0; k < np; ++k) chosen[k] = k;
+  const std::size_t ns = np;
+  if (pb.readings < 3 * n) {
+    r.message = "kinematic fit: " + std::to_string(pb.readings) + " readings for an arm of " +
+                std::to_string(n) + " joints; at least 3 per joint are needed: touch more points";
     return r;
   }
-  for (std::size_t k = 0; k < np; ++k) {
-    j0.col(static_cast<Eigen::Index>(k)) *= k < n ? kTypicalAngle_rad : kTypicalLength_m;
-  }
-  const double biggest = j0.colwise().norm().maxCoeff();
-  std::vector<std::size_t> chosen;
-  MatrixXd basis(j0.rows(), 0);
-  for (std::size_t k = 0; k < np; ++k) {
-    const VectorXd col = j0.col(static_cast<Eigen::Index>(k));
-    const double norm = col.norm();
-    VectorXd a = col;
-    a -= basis * (basis.transpose() * a);
-    a -= basis * (basis.transpose() * a);  // twice: Gram-Schmidt keeps its orthogonality
-    const double left = a.norm();
-    if (!(left >= kSelect * biggest)) {
-      r.unidentifiable.push_back(l.name(k));
-      continue;
-    }
-    if (left < kWarn * norm) {
-      r.warnings.push_back(l.name(k) + " is poorly determined: only " +
-                           fmt(100.0 * left / norm, "%.0f") +
-                           " % of its effect differs from the other parameters'");
-    }
-    chosen.push_back(k);
-    basis.conservativeResize(Eigen::NoChange, basis.cols() + 1);
-    basis.col(basis.cols() - 1) = a / left;
-  }
-  const std::size_t ns = chosen.size();
-  if (ns == 0 || pb.readings < 3 * ns) {
-    r.message = "kinematic fit: " + std::to_string(pb.readings) + " readings for " +
-                std::to_string(ns) +
-                " identifiable parameters; at least 3 per parameter are "
-                "needed: touch more points";
-    return r;
-  }
-
-  // Levenberg-Marquardt on the chosen parameters, scaled by their column norms.
-  VectorXd scale(static_cast<Eigen::Index>(ns));
-  for (std::size_t c = 0; c < ns; ++c) {
-    scale(static_cast<Eigen::Index>(c)) = j0.col(static_cast<Eigen::Index>(chosen[c])).norm();
-  }
-  double cost = res.squaredNorm(), lambda = 1e-3;
+  VectorXd prior(static_cast<Eigen::Index>(ns));
+  for (std::size_t k = 0; k < ns; ++k) prior(static_cast<Eigen::Index>(k)) = l.prior(k);
+  // The touches' noise: the option at first; then, as long as the residuals say it is larger
+  // (what the model leaves unexplained counts as noise too), fitted again with that, so an
+  // unmodelled error does not drive poorly determined parameters beyond their priors.
+  double noise = options.touch_sigma_m;
+  const VectorXd theta0 = theta, res0 = res;
   MatrixXd jac;
-  bool fresh = false;
-  for (int it = 0; it < options.max_iterations; ++it) {
-    if (!fresh) {
-      if (!pb.jacobian(theta, chosen, jac)) break;
-      jac = jac * scale.cwiseInverse().asDiagonal();
-      fresh = true;
+  for (int pass = 0; pass < 3; ++pass) {
+    theta = theta0;
+    res = res0;
+    auto total_cost = [&](const VectorXd& rr, const VectorXd& th) {
+      return rr.squaredNorm() / (noise * noise) + th.cwiseQuotient(prior).squaredNorm();
+    };
+    double cost = total_cost(res, theta), lambda = 1e-3;
+    bool fresh = false;
+    for (int it = 0; it < options.max_iterations; ++it) {
+      if (!fresh) {
+        if (!pb.jacobian(theta, chosen, jac)) break;
+        jac = jac * prior.asDiagonal() / noise;
+        fresh = true;
+      }
+      const VectorXd u = theta.cwiseQuotient(prior);
+      MatrixXd a = jac.transpose() * jac;
+      a.diagonal().array() += 1.0;
+      const VectorXd g = jac.transpose() * (res / noise) + u;
+      MatrixXd damped = a;
+      damped.diagonal() += lambda * a.diagonal();
+      const VectorXd step = damped.ldlt().solve(-g);
+      const VectorXd trial = theta + step.cwiseProduct(prior);
+      VectorXd trial_res;
+      if (pb.residuals(trial, trial_res) && total_cost(trial_res, trial) < cost) {
+        const double c2 = total_cost(trial_res, trial);
+        const double gain = cost - c2;
+        theta = trial;
+        res = trial_res;
+        cost = c2;
+        lambda = std::max(lambda / 10.0, 1e-12);
+        fresh = false;
+        if (gain < 1e-12 * cost + 1e-30) break;
+      } else {
+        lambda *= 10.0;
+        if (lambda > 1e8) break;
+      }
     }
-    const MatrixXd a = jac.transpose() * jac;
-    const VectorXd g = jac.transpose() * res;
-    MatrixXd damped = a;
-    damped.diagonal() += lambda * a.diagonal().cwiseMax(1e-12);
-    const VectorXd step = damped.ldlt().solve(-g);
-    VectorXd trial = theta;
-    for (std::size_t c = 0; c < ns; ++c) {
-      const auto ci = static_cast<Eigen::Index>(c);
-      trial(static_cast<Eigen::Index>(chosen[c])) += step(ci) / scale(ci);
-    }
-    VectorXd trial_res;
-    if (pb.residuals(trial, trial_res) && trial_res.squaredNorm() < cost) {
-      const double gain = cost - trial_res.squaredNorm();
-      theta = trial;
-      res = trial_res;
-      cost = res.squaredNorm();
-      lambda = std::max(lambda / 10.0, 1e-12);
-      fresh = false;
-      if (gain < 1e-14 * cost + 1e-30) break;
-    } else {
-      lambda *= 10.0;
-      if (lambda > 1e8) break;
-    }
+    const double seen = rms(res);
+    if (!options.widen_noise || !(seen > 1.2 * noise)) break;
+    noise = seen;
   }
   r.residual_after_m = rms(res);
 
-  // Errors and conditioning at the solution.
+  // Posterior errors at the solution. The touches' noise is the larger of the option and what
+  // the residuals show, so an unmodelled error widens the errors rather than hiding.
   if (!pb.jacobian(theta, chosen, jac)) {
     r.message = "kinematic fit: the arm cannot be nudged about the fitted parameters";
     return r;
   }
-  MatrixXd jn = jac;
-  for (std::size_t c = 0; c < ns; ++c) {
-    jn.col(static_cast<Eigen::Index>(c)) *= chosen[c] < n ? kTypicalAngle_rad : kTypicalLength_m;
+  const double s2 = std::max(noise * noise, res.squaredNorm() / static_cast<double>(pb.readings));
+  MatrixXd ju = jac * prior.asDiagonal();  // per unit of prior
+  MatrixXd info = ju.transpose() * ju / s2;
+  info.diagonal().array() += 1.0;
+  const MatrixXd cov_u =
+      info.ldlt().solve(MatrixXd::Identity(static_cast<Eigen::Index>(ns), static_cast<Eigen::Index>(ns)));
+  std::vector<std::size_t> identified;
+  for (std::size_t k = 0; k < ns; ++k) {
+    const auto ki = static_cast<Eigen::Index>(k);
+    if (std::sqrt(cov_u(ki, ki)) > kIdentified) {
+      r.unidentifiable.push_back(l.name(k));
+      continue;
+    }
+    identified.push_back(k);
+    const double alone = std::sqrt(1.0 / info(ki, ki));
+    if (alone < kWarn * std::sqrt(cov_u(ki, ki))) {
+      r.warnings.push_back(l.name(k) + " is poorly determined: only " +
+                           fmt(100.0 * alone / std::sqrt(cov_u(ki, ki)), "%.0f") +
+                           " % of its effect differs from the other parameters'");
+    }
   }
-  Eigen::JacobiSVD<MatrixXd> svd(jn);
-  const VectorXd sv = svd.singularValues();
-  r.condition_number =
-      sv(sv.size() - 1) > 0.0 ? sv(0) / sv(sv.size() - 1) : std::numeric_limits<double>::infinity();
-  const double dof = static_cast<double>(pb.readings - ns);
-  const double s2 = cost / dof;
-  const MatrixXd cov =
-      (jac.transpose() * jac)
-          .ldlt()
-          .solve(MatrixXd::Identity(static_cast<Eigen::Index>(ns), static_cast<Eigen::Index>(ns))) *
-      s2;
+  // The condition number of the data's Jacobian of the identified parameters, each scaled by
+  // its prior: how far the touches alone are from determining them.
+  if (!identified.empty()) {
+    MatrixXd jn(ju.rows(), static_cast<Eigen::Index>(identified.size()));
+    for (std::size_t c = 0; c < identified.size(); ++c) {
+      jn.col(static_cast<Eigen::Index>(c)) = ju.col(static_cast<Eigen::Index>(identified[c]));
+    }
+    Eigen::JacobiSVD<MatrixXd> svd(jn);
+    const VectorXd sv = svd.singularValues();
+    r.condition_number = sv(sv.size() - 1) > 0.0 ? sv(0) / sv(sv.size() - 1)
+                                                 : std::numeric_limits<double>::infinity();
+  }
 
   const Params p = unpack(l, theta);
   r.zero_offset_rad = p.zero_rad;
   r.origin_error_m = p.origin_m;
   r.tool_offset_error_m = p.tool_m;
   r.tip_radius_error_m = p.tip_m;
-  for (std::size_t c = 0; c < ns; ++c) {
-    if (chosen[c] < n) {
-      r.zero_offset_sigma_rad[chosen[c]] =
-          std::sqrt(cov(static_cast<Eigen::Index>(c), static_cast<Eigen::Index>(c)));
-    }
+  for (std::size_t j = 0; j < n; ++j) {
+    const auto ji = static_cast<Eigen::Index>(l.zero(j));
+    r.zero_offset_sigma_rad[j] = std::sqrt(cov_u(ji, ji)) * l.prior(l.zero(j));
   }
   // Collapse the component names of a fully unidentifiable vector into the vector's name.
   auto collapse = [&](const std::string& stem) {

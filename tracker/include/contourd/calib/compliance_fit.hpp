@@ -15,22 +15,25 @@ struct ComplianceOptions {
   /// A compliance whose standard error exceeds this fraction of its value is not determined
   /// by the data: it is named unidentifiable and keeps its nominal value.
   double rel_sigma_max = 0.1;
-  /// Joints whose compliances only act as a sum (reported in compliance_sum_*) are each scaled
-  /// by the sum's factor, so C(q) matches the data; false keeps them nominal. Either way they
-  /// are named unidentifiable.
-  bool scale_sums = true;
+  /// Undetermined compliances take their estimate under the prior (what the data say of them,
+  /// shrunk towards nominal); false keeps them nominal and fits the determined ones given that.
+  /// Either way they are named unidentifiable.
+  bool scale_sums = false;
+  /// Prior standard deviation of each compliance, as a fraction of its nominal value (a cell's
+  /// typical stiffness deviation): what the data do not determine stays near nominal.
+  double prior_rel = 0.25;
 };
 
 struct ComplianceResult {
   bool ok = false;
   std::string message;  ///< when refused: why (negative, wildly off, too few readings)
-  /// Per joint, base first; nominal where unidentifiable, except the members of a sum with
-  /// scale_sums, which carry the sum's factor (and its error as their sigma).
+  /// Per joint, base first: the estimate under the prior; nominal for a joint with no lever in
+  /// the plane and, without scale_sums, for the undetermined ones; sigma: posterior standard error.
   std::vector<double> stiffness_nm_per_rad, stiffness_sigma;
   double probe_stiffness_n_per_m = 0, probe_stiffness_sigma = 0;
   std::vector<std::string> unidentifiable, warnings;
-  /// Sums of compliances the data determine where the single ones are not (joints whose levers
-  /// are parallel in every touched pose), as the Cartesian compliance they add at the mean
+  /// Sums of compliances the data determine better than the single ones (joints whose levers
+  /// are nearly parallel in every touched pose: anti-correlated posteriors), as the Cartesian compliance they add at the mean
   /// lever of the readings, with their names ("stiffness_j2+stiffness_j4").
   std::vector<double> compliance_sum_m_per_n;
   std::vector<std::string> compliance_sum_names;

@@ -17,6 +17,13 @@ struct KinematicOptions {
   double residual_max_m = 3e-4;
   /// Condition number of the scaled Jacobian of the identifiable parameters above this: refused.
   double condition_max = 1e6;
+  /// Standard deviation of a touch's residual (encoder and force noise, surface finish): weighs
+  /// the touches against the parameters' priors.
+  double touch_sigma_m = 2e-5;
+  /// Fit again with the residuals' RMS as the noise where they are larger (a stronger pull
+  /// towards nominal where the model leaves much unexplained). The posterior errors are always
+  /// widened by the residuals.
+  bool widen_noise = false;
 };
 
 struct KinematicResult {
@@ -31,7 +38,7 @@ struct KinematicResult {
   ArmSpec calibrated;  ///< `arm` with all of it applied
 };
 
-/// LM over the identifiable parameters: residual of each reading = signed distance of
+/// Maximum a posteriori LM over the parameters, each with a prior about nominal: residual of each reading = signed distance of
 /// FK(q) + C(q)F (the tip centre at rest) from solids_m[group.solid] minus the tip radius.
 KinematicResult fit_kinematics(const ArmSpec& arm, std::span<const std::vector<Vec2>> solids_m,
                                std::span<const ContactGroup> groups,
