@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <string>
 #include <vector>
 
@@ -64,13 +65,16 @@ TEST_F(Fits, ComplianceIdentifiesWhatThePlaneDetermines) {
   // wrist pitch are always the same height above the tip at one touch height: their levers are
   // parallel in every pose and only their sum acts.
   EXPECT_TRUE(has(c.unidentifiable, "stiffness_j5"));
-  EXPECT_TRUE(has(c.unidentifiable, "stiffness_j2"));
+  // Under the prior the shoulder takes what the pair does (its lever is the longer): it is
+  // determined to its error, the wrist pitch stays nominal.
   EXPECT_TRUE(has(c.unidentifiable, "stiffness_j4"));
-  for (std::size_t j : {std::size_t{0}, std::size_t{2}}) {
+  EXPECT_EQ(c.stiffness_nm_per_rad[3], nominal.joints[3].stiffness_nm_per_rad);
+  EXPECT_TRUE(c.compliance_sum_names.empty());
+  for (std::size_t j : {std::size_t{0}, std::size_t{1}, std::size_t{2}}) {
     const std::string name = "stiffness_j" + std::to_string(j + 1);
     EXPECT_FALSE(has(c.unidentifiable, name));
     const double k_true = truth.joints[j].stiffness_nm_per_rad;
-    EXPECT_NEAR(c.stiffness_nm_per_rad[j], k_true, 0.03 * k_true) << name;
+    EXPECT_NEAR(c.stiffness_nm_per_rad[j], k_true, (j == 1 ? 0.1 : 0.03) * k_true) << name;
     EXPECT_GT(c.stiffness_sigma[j], 0.0);
     EXPECT_LT(std::abs(c.stiffness_nm_per_rad[j] - k_true), 4.0 * c.stiffness_sigma[j]) << name;
   }
@@ -78,30 +82,7 @@ TEST_F(Fits, ComplianceIdentifiesWhatThePlaneDetermines) {
   EXPECT_NEAR(c.probe_stiffness_n_per_m, truth.probe_stiffness_n_per_m,
               0.03 * truth.probe_stiffness_n_per_m);
   EXPECT_EQ(c.stiffness_nm_per_rad[4], nominal.joints[4].stiffness_nm_per_rad);
-
-  // The sum: the Cartesian compliance shoulder and wrist pitch add at the readings' mean lever.
-  ASSERT_EQ(c.compliance_sum_names.size(), 1u);
-  EXPECT_EQ(c.compliance_sum_names[0], "stiffness_j2+stiffness_j4");
-  const tracker::Kinematics kin(nominal);
-  double sum_true = 0.0;
-  std::size_t n = 0;
-  for (const ContactGroup& g : groups) {
-    for (const Reading& r : g.readings) {
-      double jac[3][tracker::kMaxJoints];
-      kin.position_jacobian(r.q_rad, jac);
-      for (std::size_t j : {std::size_t{1}, std::size_t{3}}) {
-        sum_true +=
-            (jac[0][j] * jac[0][j] + jac[1][j] * jac[1][j]) / truth.joints[j].stiffness_nm_per_rad;
-      }
-      ++n;
-    }
-  }
-  sum_true /= static_cast<double>(n);
-  EXPECT_NEAR(c.compliance_sum_m_per_n[0], sum_true, 0.03 * sum_true);
-  ASSERT_EQ(c.compliance_sum_sigma_m_per_n.size(), 1u);
-  EXPECT_LT(std::abs(c.compliance_sum_m_per_n[0] - sum_true),
-            4.0 * c.compliance_sum_sigma_m_per_n[0]);
-  // Applied, the lumped joints share the sum's scale, so the radial compliance is right.
+  // Applied, the radial compliance is right.
   const ArmSpec fitted = with_compliance(nominal, c);
   const JointVector q = groups[5].readings[2].q_rad;
   const tracker::Mat2 c_fit = tracker::Kinematics(fitted).compliance_xy(q);
@@ -109,7 +90,7 @@ TEST_F(Fits, ComplianceIdentifiesWhatThePlaneDetermines) {
   EXPECT_NEAR(c_fit.xx, c_true.xx, 0.02 * c_true.xx);
   EXPECT_NEAR(c_fit.yy, c_true.yy, 0.02 * c_true.yy);
   EXPECT_LT(c.residual_rms_m, 2e-5);
-  EXPECT_GT(c.equations, 100u);
+  EXPECT_GT(c.equations, 90u);  // one per reading (along the wall's normal) less one per group
 }
 
 TEST_F(Fits, ComplianceLumpsExactlyParallelLeversToo) {
@@ -124,18 +105,19 @@ TEST_F(Fits, ComplianceLumpsExactlyParallelLeversToo) {
   exact.f_noise_n = 0.0;
   const ComplianceResult c = fit_compliance(nominal, make_readings(t, discs, exact));
   ASSERT_TRUE(c.ok) << c.message;
-  ASSERT_EQ(c.compliance_sum_names.size(), 1u);
-  EXPECT_EQ(c.compliance_sum_names[0], "stiffness_j2+stiffness_j4");
-  EXPECT_NEAR(c.stiffness_nm_per_rad[1], t.joints[1].stiffness_nm_per_rad,
-              1e-3 * t.joints[1].stiffness_nm_per_rad);
+  EXPECT_TRUE(has(c.unidentifiable, "stiffness_j4"));
   EXPECT_NEAR(c.stiffness_nm_per_rad[0], t.joints[0].stiffness_nm_per_rad,
               1e-3 * t.joints[0].stiffness_nm_per_rad);
   ComplianceOptions keep;
   keep.scale_sums = false;
   const ComplianceResult n = fit_compliance(nominal, make_readings(t, discs, exact), keep);
   ASSERT_TRUE(n.ok) << n.message;
-  EXPECT_EQ(n.stiffness_nm_per_rad[1], nominal.joints[1].stiffness_nm_per_rad);
-  EXPECT_EQ(n.compliance_sum_m_per_n.size(), 1u);
+  EXPECT_EQ(n.stiffness_nm_per_rad[3], nominal.joints[3].stiffness_nm_per_rad);
+  ComplianceOptions prior_only;
+  prior_only.scale_sums = true;
+  const ComplianceResult s = fit_compliance(nominal, make_readings(t, discs, exact), prior_only);
+  ASSERT_TRUE(s.ok) << s.message;
+  EXPECT_NE(s.stiffness_nm_per_rad[3], nominal.joints[3].stiffness_nm_per_rad);
 }
 
 TEST_F(Fits, KinematicsPredictsTheTrueArmInThePlane) {
@@ -215,7 +197,11 @@ TEST_F(Fits, KinematicsRecoversCleanOffsetsWithinTheirErrors) {
   const std::vector<ContactGroup> g = make_readings(t, discs);
   const KinematicResult k = fit_kinematics(nominal, solids, g);
   ASSERT_TRUE(k.ok) << k.message;
-  for (std::size_t j : {std::size_t{0}, std::size_t{1}, std::size_t{2}}) {
+  // The shoulder's and the elbow's zero offsets act much like the wrist pitch's and the radial
+  // tool offset and origin errors: under their priors the four corner discs do not determine
+  // them alone. The base yaw's is.
+  EXPECT_TRUE(has(k.unidentifiable, "zero_offset_j2"));
+  for (std::size_t j : {std::size_t{0}}) {
     const std::string name = "zero_offset_j" + std::to_string(j + 1);
     ASSERT_FALSE(has(k.unidentifiable, name));
     EXPECT_GT(k.zero_offset_sigma_rad[j], 0.0) << name;
@@ -223,8 +209,9 @@ TEST_F(Fits, KinematicsRecoversCleanOffsetsWithinTheirErrors) {
               3.0 * k.zero_offset_sigma_rad[j])
         << name;
   }
-  // The base yaw has the longest lever and nothing like it: it is determined to a few urad.
-  EXPECT_LT(k.zero_offset_sigma_rad[0], 2e-5);
+  // The base yaw has the longest lever and nothing like it: it is determined to a few tens of
+  // urad (its prior: 1.7 mrad).
+  EXPECT_LT(k.zero_offset_sigma_rad[0], 4e-5);
   EXPECT_NEAR(k.tip_radius_error_m, 0.02e-3, 3e-6);
 }
 

@@ -220,12 +220,14 @@ ComplianceResult fit_compliance(const ArmSpec& nominal, std::span<const ContactG
   }
   const auto nf = static_cast<Eigen::Index>(fitted.size());
   MatrixXd mf(rows, nf);
-  for (Eigen::Index u = 0; u < nf; ++u) mf.col(u) = m_full.col(static_cast<Eigen::Index>(fitted[u]));
+  for (Eigen::Index u = 0; u < nf; ++u)
+    mf.col(u) = m_full.col(static_cast<Eigen::Index>(fitted[u]));
 
   // Noise from the unregularised fit's residuals (over the rank it resolves).
   const Solve ls = solve(mf, b, 1.0);
   Eigen::Index rank = 0;
-  for (Eigen::Index j = 0; j < ls.singular.size(); ++j) rank += ls.singular(j) > 1e-9 * ls.singular(0);
+  for (Eigen::Index j = 0; j < ls.singular.size(); ++j)
+    rank += ls.singular(j) > 1e-9 * ls.singular(0);
   const double s2 = std::max(ls.rss / std::max(dof - static_cast<double>(rank), 1.0), 1e-30);
   r.condition_number = ls.singular(0) / ls.singular(ls.singular.size() - 1);
 
@@ -239,7 +241,8 @@ ComplianceResult fit_compliance(const ArmSpec& nominal, std::span<const ContactG
   const MatrixXd cov = ldlt.solve(MatrixXd::Identity(nf, nf));
   std::vector<bool> determined(static_cast<std::size_t>(nf));
   for (Eigen::Index u = 0; u < nf; ++u) {
-    determined[static_cast<std::size_t>(u)] = std::sqrt(cov(u, u)) <= options.rel_sigma_max * x(u);
+    determined[static_cast<std::size_t>(u)] =
+        std::sqrt(cov(u, u)) <= options.rel_sigma_max * std::abs(x(u));
   }
   // Without scale_sums the undetermined keep their nominal values and the determined are fitted
   // again given that (the same prior), so the model applied is consistent with the data.

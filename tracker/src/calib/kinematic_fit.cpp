@@ -296,8 +296,8 @@ KinematicResult fit_kinematics(const ArmSpec& arm, std::span<const std::vector<V
   MatrixXd ju = jac * prior.asDiagonal();  // per unit of prior
   MatrixXd info = ju.transpose() * ju / s2;
   info.diagonal().array() += 1.0;
-  const MatrixXd cov_u =
-      info.ldlt().solve(MatrixXd::Identity(static_cast<Eigen::Index>(ns), static_cast<Eigen::Index>(ns)));
+  const MatrixXd cov_u = info.ldlt().solve(
+      MatrixXd::Identity(static_cast<Eigen::Index>(ns), static_cast<Eigen::Index>(ns)));
   std::vector<std::size_t> identified;
   for (std::size_t k = 0; k < ns; ++k) {
     const auto ki = static_cast<Eigen::Index>(k);

@@ -33,8 +33,9 @@ struct ComplianceResult {
   double probe_stiffness_n_per_m = 0, probe_stiffness_sigma = 0;
   std::vector<std::string> unidentifiable, warnings;
   /// Sums of compliances the data determine better than the single ones (joints whose levers
-  /// are nearly parallel in every touched pose: anti-correlated posteriors), as the Cartesian compliance they add at the mean
-  /// lever of the readings, with their names ("stiffness_j2+stiffness_j4").
+  /// are nearly parallel in every touched pose: anti-correlated posteriors), as the Cartesian
+  /// compliance they add at the mean lever of the readings, with their names
+  /// ("stiffness_j2+stiffness_j4").
   std::vector<double> compliance_sum_m_per_n;
   std::vector<std::string> compliance_sum_names;
   double condition_number = 0, residual_rms_m = 0;

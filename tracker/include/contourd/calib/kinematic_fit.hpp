@@ -38,8 +38,9 @@ struct KinematicResult {
   ArmSpec calibrated;  ///< `arm` with all of it applied
 };
 
-/// Maximum a posteriori LM over the parameters, each with a prior about nominal: residual of each reading = signed distance of
-/// FK(q) + C(q)F (the tip centre at rest) from solids_m[group.solid] minus the tip radius.
+/// Maximum a posteriori LM over the parameters, each with a prior about nominal: residual of each
+/// reading = signed distance of FK(q) + C(q)F (the tip centre at rest) from solids_m[group.solid]
+/// minus the tip radius.
 KinematicResult fit_kinematics(const ArmSpec& arm, std::span<const std::vector<Vec2>> solids_m,
                                std::span<const ContactGroup> groups,
                                const KinematicOptions& options = {});
