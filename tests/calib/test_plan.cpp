@@ -1,4 +1,4 @@
-// The calibration's touch plan on a plate like the shipped one (four discs and a bar) with the
+// The calibration's touch plan on a plate like the shipped one (discs and a bar) with the
 // default arm: every planned touch starts outside its solid at the standoff, runs in along the
 // normal, is reachable, the touches of a solid are made together, and a low move between two of
 // them keeps clear of every solid (checked here by sampling, not by the planner's own test).
