@@ -462,7 +462,8 @@ void RequestHandler::finish_calibrate(CalibrateJob& job) {
       only_name(job.only), rec.touches, rec.readings, rec.duration_s, rec.residual_before_m * 1e3,
       rec.residual_after_m * 1e3);
   if (!rec.unidentifiable.empty())
-    message += fmt::format("; not identifiable (kept): {}", names(rec.unidentifiable));
+    message += fmt::format("; not identifiable (kept near nominal by their priors): {}",
+                           names(rec.unidentifiable));
   rec.message = message;
   p_.store.update_calibration(rec);
   std::string why;
