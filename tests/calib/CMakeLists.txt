@@ -4,4 +4,5 @@ contourd_add_test(calib_test
     test_parameters.cpp
     test_zero_offset.cpp
     test_fits.cpp
+    test_plan.cpp
   LIBS contourd::calib contourd::tracker contourd::fit)
