@@ -545,12 +545,12 @@ void Store::migrate() {
                     "use a newer contourd or another --db",
                     version, kSchemaVersion));
   // Each step moves the schema from version i to i + 1 in one transaction.
-  static const SchemaStep kSteps[] = {
+  static const SchemaStep steps[] = {
       {{kSchemaV1}}, {{kSchemaV2}}, {{kSchemaV3Calibration, kSchemaV3Drift}}};
   for (int v = version; v < kSchemaVersion; ++v) {
     exec("BEGIN IMMEDIATE");
     try {
-      for (const char* block : kSteps[v].blocks) exec(block);
+      for (const char* block : steps[v].blocks) exec(block);
       exec(fmt::format("PRAGMA user_version = {}", v + 1).c_str());
       exec("COMMIT");
     } catch (...) {

@@ -593,8 +593,8 @@ double exposure_of_unit(const std::string& dropin, std::string& out) {
     std::filesystem::copy_file(CONTOURD_SOURCE_DIR "/systemd/dropins/" + dropin,
                                units / "contourd.service.d" / dropin);
   int rc = 0;
-  std::tie(out, rc) = run_command("systemd-analyze security --offline=true --root=" +
-                                  root.string() + " contourd.service");
+  std::tie(out, rc) = run_command(
+      "systemd-analyze security --offline=true --root=" + root.string() + " contourd.service");
   const std::string key = "Overall exposure level for contourd.service: ";
   const auto at = out.find(key);
   if (rc != 0 || at == std::string::npos) return -1.0;

@@ -220,11 +220,12 @@ TEST(StoreCalibrations, AVersionTwoDatabaseIsMigratedKeepingItsContoursAndLocati
     location = s.add_location(l);
   }
   // Back to the second schema behind the store's back.
-  const std::string cmd = "sqlite3 '" + path +
-                          "' 'DROP TABLE calibrations; DROP TABLE settings; "
-                          "ALTER TABLE contours DROP COLUMN calibration; "
-                          "ALTER TABLE contours DROP COLUMN force_drift_x_n; "
-                          "ALTER TABLE contours DROP COLUMN force_drift_y_n; PRAGMA user_version = 2'";
+  const std::string cmd =
+      "sqlite3 '" + path +
+      "' 'DROP TABLE calibrations; DROP TABLE settings; "
+      "ALTER TABLE contours DROP COLUMN calibration; "
+      "ALTER TABLE contours DROP COLUMN force_drift_x_n; "
+      "ALTER TABLE contours DROP COLUMN force_drift_y_n; PRAGMA user_version = 2'";
   if (std::system(cmd.c_str()) != 0) GTEST_SKIP() << "sqlite3 command-line tool not available";
   Store s(path);
   EXPECT_EQ(s.schema_version(), Store::kSchemaVersion);

@@ -79,12 +79,12 @@ struct Layout {
     return kPriorOrigin_m;
   }
   [[nodiscard]] std::string name(std::size_t k) const {
-    static constexpr const char* axis[] = {".x", ".y", ".z"};
+    static constexpr const char* kAxis[] = {".x", ".y", ".z"};
     if (k < n) return "zero_offset_j" + std::to_string(k + 1);
     if (k == n) return "tip_radius";
-    if (k < n + 4) return std::string("tool_offset") + axis[k - n - 1];
+    if (k < n + 4) return std::string("tool_offset") + kAxis[k - n - 1];
     const std::size_t j = (k - n - 4) / 3, c = (k - n - 4) % 3;
-    return "origin_error_j" + std::to_string(j + 1) + axis[c];
+    return "origin_error_j" + std::to_string(j + 1) + kAxis[c];
   }
 };
 

@@ -128,8 +128,7 @@ class RequestHandler final : public RequestSink {
   struct CalibrateJob;
   /// Validates a Calibrate (artefact, options, reach), stores the record in progress and
   /// starts run_calibrate().
-  boost::asio::awaitable<void> calibrate(const contour::v1::Calibrate& m,
-                                         contour::v1::Response& r);
+  boost::asio::awaitable<void> calibrate(const contour::v1::Calibrate& m, contour::v1::Response& r);
   /// Makes the planned touches, then finish_calibrate().
   boost::asio::awaitable<void> run_calibrate(std::shared_ptr<CalibrateJob> job);
   /// Fits, applies the refusal rules, stores the record and activates the model if accepted.
