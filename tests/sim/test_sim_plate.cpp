@@ -11,37 +11,8 @@
 
 #include "contourd/tracker/arm_model.hpp"
 #include "contourd/tracker/params.hpp"
+#include "malloc_counter.hpp"
 #include "sim_fixture.hpp"
-
-// Counts heap allocations (ODE's too: the executable's malloc interposes libode.so's), so a test
-// can assert that touching another solid allocates nothing. glibc only; not under sanitizers.
-#if defined(__SANITIZE_ADDRESS__) || defined(__SANITIZE_THREAD__)
-#define CONTOURD_COUNT_MALLOC 0
-#else
-#define CONTOURD_COUNT_MALLOC 1
-#endif
-namespace {
-std::atomic<long> g_allocations{0};
-}
-#if CONTOURD_COUNT_MALLOC
-extern "C" {
-void* __libc_malloc(std::size_t);
-void* __libc_calloc(std::size_t, std::size_t);
-void* __libc_realloc(void*, std::size_t);
-void* malloc(std::size_t n) {
-  g_allocations.fetch_add(1, std::memory_order_relaxed);
-  return __libc_malloc(n);
-}
-void* calloc(std::size_t n, std::size_t m) {
-  g_allocations.fetch_add(1, std::memory_order_relaxed);
-  return __libc_calloc(n, m);
-}
-void* realloc(void* p, std::size_t n) {
-  g_allocations.fetch_add(1, std::memory_order_relaxed);
-  return __libc_realloc(p, n);
-}
-}
-#endif
 
 namespace contourd::sim {
 namespace {
