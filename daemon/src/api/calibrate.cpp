@@ -124,16 +124,6 @@ bool RequestHandler::refuse_while_calibrating(v1::Response& r, const char* what)
   return true;
 }
 
-void RequestHandler::calibrate_event(const std::string& text) {
-  spdlog::info("{}", text);
-  v1::ServerMessage m;
-  auto& e = *m.mutable_event();
-  e.set_tracker_time_s(p_.tracker.status().t_s);
-  e.set_phase(v1::PHASE_TOUCH);
-  e.set_message(text);
-  p_.sessions.push_event(m);
-}
-
 awaitable<void> RequestHandler::calibrate(const v1::Calibrate& m, v1::Response& r) {
   auto job = std::make_shared<CalibrateJob>();
   if (auto err = to_calibrate_setup(m, p_.config.trace.params, job->setup)) {
@@ -217,7 +207,7 @@ awaitable<void> RequestHandler::calibrate(const v1::Calibrate& m, v1::Response& 
   job->t0_s = p_.tracker.status().t_s;
   calibrating_ = {true, false, rec.id, fmt::format("calibrating on {}", name)};
   r.mutable_calibrate_started()->set_calibration_id(static_cast<std::uint64_t>(rec.id));
-  calibrate_event(
+  touch_event(
       fmt::format("calibration {}: {} on '{}': {} touches on {} solids, each loaded to {} forces{}",
                   rec.id, only_name(job->only), name, job->plan.touches.size(), job->solids.size(),
                   job->setup.force_levels_n.size(),
@@ -239,7 +229,7 @@ void RequestHandler::end_calibrate(CalibrateJob& job, bool ok, std::string messa
     spdlog::error("store: calibration {}: {}", rec.id, e.what());
   }
   calibrating_ = {};
-  calibrate_event(fmt::format("calibration {}: {}", rec.id, rec.message));
+  touch_event(fmt::format("calibration {}: {}", rec.id, rec.message));
 }
 
 awaitable<void> RequestHandler::run_calibrate(std::shared_ptr<CalibrateJob> job) {
@@ -313,7 +303,7 @@ awaitable<void> RequestHandler::run_calibrate(std::shared_ptr<CalibrateJob> job)
       rec.message = fmt::format("touching: {} of {}", n, total);
       p_.store.update_calibration(rec);
       if (n % 8 == 0 || n == total)
-        calibrate_event(fmt::format("calibration {}: {} of {} touches made", rec.id, n, total));
+        touch_event(fmt::format("calibration {}: {} of {} touches made", rec.id, n, total));
     }
     tracker::TouchRequest rise;
     rise.rise_only = true;

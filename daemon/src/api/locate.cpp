@@ -122,7 +122,7 @@ bool RequestHandler::refuse_while_locating(v1::Response& r, const char* what) {
   return true;
 }
 
-void RequestHandler::locate_event(const std::string& text) {
+void RequestHandler::touch_event(const std::string& text) {
   spdlog::info("{}", text);
   v1::ServerMessage m;
   auto& e = *m.mutable_event();
@@ -197,8 +197,8 @@ awaitable<void> RequestHandler::locate_part(const v1::LocatePart& m, v1::Respons
   job->t0_s = p_.tracker.status().t_s;
   locating_ = {true, false, job->record.id, fmt::format("locating against contour {}", ref_id)};
   r.mutable_locate_started()->set_location_id(static_cast<std::uint64_t>(job->record.id));
-  locate_event(fmt::format("location {}: locating a part like contour {} '{}' (at most {} touches)",
-                           job->record.id, ref_id, meta->name, setup.options.touches_max));
+  touch_event(fmt::format("location {}: locating a part like contour {} '{}' (at most {} touches)",
+                          job->record.id, ref_id, meta->name, setup.options.touches_max));
   asio::co_spawn(co_await asio::this_coro::executor, run_locate(job), asio::detached);
 }
 
@@ -241,7 +241,7 @@ void RequestHandler::end_locate(LocateJob& job, bool ok, std::string message) {
     spdlog::error("store: location {}: {}", rec.id, e.what());
   }
   locating_ = {};
-  locate_event(fmt::format("location {}: {}", rec.id, rec.message));
+  touch_event(fmt::format("location {}: {}", rec.id, rec.message));
 }
 
 awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
@@ -309,11 +309,11 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
       } else {
         planner.add(false, a.result.point.p_m);
       }
-      locate_event(a.result.found
-                       ? fmt::format("location {}: touch {} found the part at ({:.3f}, {:.3f}) mm",
-                                     rec.id, n, p.x * 1e3, p.y * 1e3)
-                       : fmt::format("location {}: touch {} found nothing within {:.1f} mm", rec.id,
-                                     n, planned->travel_max_m * 1e3));
+      touch_event(a.result.found
+                      ? fmt::format("location {}: touch {} found the part at ({:.3f}, {:.3f}) mm",
+                                    rec.id, n, p.x * 1e3, p.y * 1e3)
+                      : fmt::format("location {}: touch {} found nothing within {:.1f} mm", rec.id,
+                                    n, planned->travel_max_m * 1e3));
       p_.store.update_location(rec);
     }
     if (!rec.touches.empty()) {
@@ -386,7 +386,7 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
 
 awaitable<void> RequestHandler::locate_by_trace(LocateJob& job) {
   auto& rec = job.record;
-  locate_event(fmt::format(
+  touch_event(fmt::format(
       "location {}: a touch missed the part; tracing it in full (with search) to register it",
       rec.id));
   locating_.message =

@@ -109,7 +109,8 @@ class RequestHandler final : public RequestSink {
   };
   boost::asio::awaitable<TouchAttempt> touch(const tracker::TouchRequest& request);
   void end_locate(LocateJob& job, bool ok, std::string message);
-  void locate_event(const std::string& text);
+  /// Logs a locate's or a calibration's progress and pushes it as a PHASE_TOUCH event.
+  void touch_event(const std::string& text);
   void get_location(const contour::v1::GetLocation& m, contour::v1::Response& r);
   void list_locations(const contour::v1::ListLocations& m, contour::v1::Response& r);
   /// A request that moves the arm while a locate runs: refused (true) naming the location.
@@ -134,7 +135,6 @@ class RequestHandler final : public RequestSink {
   /// Fits, applies the refusal rules, stores the record and activates the model if accepted.
   void finish_calibrate(CalibrateJob& job);
   void end_calibrate(CalibrateJob& job, bool ok, std::string message);
-  void calibrate_event(const std::string& text);
   /// A request that moves the arm while a calibration runs: refused (true) naming it.
   bool refuse_while_calibrating(contour::v1::Response& r, const char* what);
 
