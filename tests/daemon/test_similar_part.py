@@ -101,6 +101,7 @@ class Daemon:
 
     def __init__(self):
         self.dir = tempfile.mkdtemp(prefix="cdt-similar-")
+        self.keep = False  # the log is kept when something failed
         sock = os.path.join(self.dir, "api.sock")
         self.log = open(os.path.join(self.dir, "contourd.log"), "w")
         self.proc = subprocess.Popen(
@@ -122,16 +123,25 @@ class Daemon:
         self.proc.send_signal(signal.SIGTERM)
         code = self.proc.wait(30)
         self.log.close()
-        if code == 0:
+        if code == 0 and not self.keep:
             shutil.rmtree(self.dir, ignore_errors=True)
         assert code == 0, f"contourd exited {code}; log in {self.dir}"
 
     def wait_idle(self, timeout_s=120):
-        """Until the tracker is idle (a trace's, locate's or replay's retreat ends after its record)."""
+        """Until the tracker is idle (a trace's, locate's or replay's retreat ends after its record);
+        a fault fails at once with its message (a faulted tracker never goes idle by itself)."""
         deadline = time.monotonic() + timeout_s
-        while self.c.status().activity != api.ACTIVITY_IDLE:
+        while True:
+            s = self.c.status()
+            if s.activity == api.ACTIVITY_IDLE:
+                return
+            if s.activity == api.ACTIVITY_FAULT:
+                self.keep = True
+                raise RuntimeError(f"tracker fault {api.Fault.Name(s.fault)}: {s.fault_message}; "
+                                   f"log in {self.dir}")
             if time.monotonic() > deadline:
-                raise RuntimeError(f"not idle: {self.c.status()}")
+                self.keep = True
+                raise RuntimeError(f"not idle after {timeout_s} s: {s}")
             time.sleep(0.02)
 
     def trace(self, part_file, name):
@@ -148,6 +158,8 @@ class SimilarPart(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
         cls.d = Daemon()
+        # Runs even when setUpClass fails part way (tearDownClass would not): no daemon is left.
+        cls.addClassCleanup(cls.d.stop)
         c = cls.d.c
         ref_file = os.path.join(PARTS, "l-bracket.json")
         with open(ref_file) as f:
@@ -197,10 +209,6 @@ class SimilarPart(unittest.TestCase):
         cls.d.wait_idle()
         print(f"square against the l-bracket: ok={cls.other.ok} after {len(cls.other.touches)} touches: "
               f"{cls.other.message}", file=sys.stderr)
-
-    @classmethod
-    def tearDownClass(cls):
-        cls.d.stop()
 
     def test_1_the_reference_trace_closed(self):
         self.assertTrue(self.ref.closed and self.ref.complete, self.ref)

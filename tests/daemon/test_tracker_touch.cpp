@@ -148,6 +148,48 @@ TEST(TrackerTouch, AMissIsAResultNotAFault) {
   EXPECT_EQ(rig.tt->status().fault, tracker::FaultCode::kNone);
 }
 
+TEST(TrackerTouch, AStartOnThePartStopsAtTheContactAndRisesInsteadOfJamming) {
+  // A start planned clear of a part that is not there: square-60's top wall is y = 30 mm, so
+  // (-24.3, 29.0) mm is on the part, 1 mm inside that wall (a locate of a different part planned
+  // it so). The descent meets the part; it must stop at the contact force, back off and rise,
+  // with the touch ending blocked and no fault. Both with the bias kept from a touch before and
+  // with the bias to be measured (checked against the reference read above the start).
+  for (const bool measure_bias : {false, true}) {
+    SCOPED_TRACE(measure_bias ? "bias measured" : "bias kept");
+    Rig rig;
+    if (!measure_bias) {
+      const TouchOutcome first = rig.touch(at_left_wall());
+      ASSERT_EQ(first.kind, TouchOutcome::Kind::kDone) << first.message;
+      ASSERT_TRUE(first.result.found);
+    }
+    tracker::TouchRequest r;
+    r.start_m = {-0.0243, 0.0290};
+    r.direction = {std::cos(-2.32), std::sin(-2.32)};
+    r.travel_max_m = 0.040;
+    r.measure_bias = measure_bias;
+    const TouchOutcome out = rig.touch(r);
+    ASSERT_EQ(out.kind, TouchOutcome::Kind::kDone) << out.message;
+    EXPECT_TRUE(out.result.blocked);
+    EXPECT_FALSE(out.result.found);
+    EXPECT_NE(out.message.find("touch blocked"), std::string::npos) << out.message;
+    const tracker::TrackerParams params;
+    // Stopped on the first reading above the contact threshold, far below the jam force.
+    EXPECT_GT(out.result.point.f_table_n.norm(), params.f_contact_min_n);
+    EXPECT_LT(out.result.point.f_table_n.norm(), 0.5 * params.f_jam_n);
+    const StatusSnapshot s = rig.tt->status();
+    EXPECT_EQ(s.fault, tracker::FaultCode::kNone);
+    EXPECT_NE(s.phase, tracker::Phase::kFault);
+    EXPECT_NEAR(s.tip_m.z, params.safe_height_m, 1e-3);
+    std::printf("blocked start (%s): stopped at |F| %.2f N, ended at (%.1f, %.1f, %.1f) mm\n",
+                measure_bias ? "bias measured" : "bias kept", out.result.point.f_table_n.norm(),
+                s.tip_m.x * 1e3, s.tip_m.y * 1e3, s.tip_m.z * 1e3);
+    // Nothing is left stuck: the next touch runs and finds the left wall.
+    const TouchOutcome next = rig.touch(at_left_wall());
+    ASSERT_EQ(next.kind, TouchOutcome::Kind::kDone) << next.message;
+    EXPECT_TRUE(next.result.found);
+  }
+}
+
 TEST(TrackerTouch, ABadRequestIsRefusedWithItsReason) {
   Rig rig;
   tracker::TouchRequest r = at_left_wall();

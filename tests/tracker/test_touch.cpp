@@ -339,7 +339,7 @@ TEST(Touch, TouchesNeverAllocate) {
 TEST(Touch, EveryTouchSentenceFitsTheBuffer) {
   for (const TransitionCode code :
        {TransitionCode::kTouch, TransitionCode::kTouchApproach, TransitionCode::kTouchContact,
-        TransitionCode::kTouchDone, TransitionCode::kTouchMissed}) {
+        TransitionCode::kTouchDone, TransitionCode::kTouchMissed, TransitionCode::kTouchBlocked}) {
     Transition t;
     t.code = code;
     for (double& v : t.value) v = -0.1234;

@@ -45,6 +45,8 @@ enum class Stage : std::uint8_t {
   kTouchReturn,
   kTouchLoad,
   kTouchRebias,
+  kTouchBlockedBackoff,
+  kTouchBlockedRise,
   kAcquire,
   kTraceStep,
   kTraceRun,

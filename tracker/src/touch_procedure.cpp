@@ -105,6 +105,9 @@ void TouchProcedure::run() noexcept {
     run_rebias();
     return;
   }
+  if ((c.stage == Stage::kTouchTransit || c.stage == Stage::kTouchDescend) && stop_if_blocked()) {
+    return;
+  }
   if (c.stage == Stage::kTouchBias) {
     if (!c.force.collect_bias(p.bias_samples)) return;
     if (!c.accept_start_bias(state_.start_bias, state_.request.start_m)) return;
@@ -166,9 +169,55 @@ void TouchProcedure::run() noexcept {
     case Stage::kTouchReturn:
       after_backoff();
       break;
+    case Stage::kTouchBlockedBackoff:
+      c.stage = Stage::kTouchBlockedRise;
+      c.begin_cart_move(Vec3{c.sp.p_m.x, c.sp.p_m.y, std::max(p.safe_height_m, c.sp.p_m.z)},
+                        p.transit_speed_m_s, p.transit_accel_m_s2, 0.0, 0);
+      break;
+    case Stage::kTouchBlockedRise:
+      finish();
+      break;
     default:
       break;
   }
+}
+
+bool TouchProcedure::stop_if_blocked() noexcept {
+  Core& c = core_;
+  const TrackerParams& p = c.p;
+  if (!c.force.fresh()) return false;
+  Vec2 f_n;
+  const StartBias& b = state_.start_bias;
+  if (!state_.measure_bias) {
+    f_n = c.force.corrected_n();  // the bias the line would use
+  } else if (c.stage == Stage::kTouchDescend && b.reference_count > 0) {
+    // The bias is measured at the tracing height, after the descent: against the reference read
+    // above the start until then.
+    f_n = c.force.raw_n() - b.reference_sum_n * (1.0 / b.reference_count);
+  } else {
+    return false;
+  }
+  if (!(f_n.norm() > p.f_contact_min_n)) return false;
+  // Stop where the arm is (as at a contact on the line), then off along the force and up.
+  c.hold_measured();
+  state_.blocked_at_m = c.sp.p_m;
+  state_.blocked_force_n = f_n.norm();
+  TouchResult& res = state_.result;
+  res.found = false;
+  res.blocked = true;
+  res.travel_m = 0.0;
+  res.point.q_rad = c.q_meas_rad;
+  res.point.f_table_n = f_n;
+  const Vec2 away = -f_n.normalized();
+  c.contact.n_last = f_n.normalized();
+  c.contact.move_dir = -away;
+  const Vec2 deflection = c.arm->compliance_xy(c.q_meas_rad) * (-f_n);
+  state_.backoff_m = p.retreat_backoff_m + (finite(deflection) ? deflection.norm() : 0.0);
+  const Vec2 to = c.sp.p_m.xy() + away * state_.backoff_m;
+  c.stage = Stage::kTouchBlockedBackoff;
+  c.begin_cart_move(Vec3{to.x, to.y, c.sp.p_m.z}, p.transit_speed_m_s, p.transit_accel_m_s2, 0.0,
+                    0);
+  return true;
 }
 
 void TouchProcedure::run_line() noexcept {
@@ -371,7 +420,11 @@ void TouchProcedure::finish() noexcept {
   Core& c = core_;
   const TrackerParams& p = c.p;
   const TouchResult& res = state_.result;
-  if (res.found) {
+  if (res.blocked) {
+    const Vec3 at = state_.blocked_at_m;
+    c.emit(TransitionCode::kTouchBlocked,
+           {state_.blocked_force_n, p.f_contact_min_n, at.x, at.y, at.z});
+  } else if (res.found) {
     c.emit(TransitionCode::kTouchDone,
            {res.point.p_m.x, res.point.p_m.y, res.point.f_table_n.norm(), res.travel_m,
             state_.backoff_m});

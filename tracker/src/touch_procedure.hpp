@@ -2,7 +2,10 @@
 // The touch procedure: one guarded touch (Tracker::start_touch) — rise, go above the start,
 // descend to the tracing height, measure the bias (as initialise does) if asked, move along the
 // direction at the touch speed until eq. 1 holds, stop, settle, read, record the compensated
-// contact point, back off. A miss goes back to the start. Faults are Core's (back-off, kFault).
+// contact point, back off. A miss goes back to the start. The way to the start is guarded too:
+// a contact there (a start planned clear of a part that is not where expected) stops, backs off
+// and rises, and the touch ends blocked instead of pressing on to a jam. Faults are Core's
+// (back-off, kFault).
 #include "contour_recorder.hpp"
 #include "contourd/tracker/tracker.hpp"
 #include "core.hpp"
@@ -24,6 +27,8 @@ struct TouchState {
   Vec2 load_dir{1.0, 0.0};         ///< unit: the direction loads move along (the mean force so far)
   Vec2 load_sum_n;                 ///< sum of the forces read at this contact
   bool rebias_collecting = false;  ///< rebias: settled, samples going in
+  Vec3 blocked_at_m;               ///< set-point where a blocked way to the start stopped
+  double blocked_force_n = 0.0;    ///< |F| that stopped it
   TouchResult result;
   bool done = false;  ///< the touch ended this tick (kDone)
 
@@ -60,6 +65,9 @@ class TouchProcedure {
   /// After the back-off or the return: re-measure the bias if asked, else finish.
   void after_backoff() noexcept;
   void run_rebias() noexcept;
+  /// On the way to the start (transit, descent): a contact there stops the arm, backs it off
+  /// along the force and raises it; the touch then ends blocked. True if it did.
+  bool stop_if_blocked() noexcept;
   void finish() noexcept;
 
   Core& core_;

@@ -262,6 +262,13 @@ std::size_t word_transition(const Transition& t, char* buf, std::size_t size) no
                           "not where expected",
                           v[0] * kMm, v[1], v[2], v[3] * kMm, v[4] * kMm);
       break;
+    case TransitionCode::kTouchBlocked:
+      len = std::snprintf(buf, size,
+                          "touch blocked: |F| = %.2f N > f_contact_min %.2f N on the way to the "
+                          "start, stopped at (%.1f, %.1f, %.1f) mm, backing off and rising: the "
+                          "part is not where expected",
+                          v[0], v[1], v[2] * kMm, v[3] * kMm, v[4] * kMm);
+      break;
   }
   return len > 0 ? static_cast<std::size_t>(len) : 0;
 }

@@ -309,6 +309,19 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
       } else {
         planner.add(false, a.result.point.p_m);
       }
+      if (a.result.blocked) {
+        // The part stands where the plan put a start clear of it: no pose the touches so far
+        // give explains it, so the placed part is traced in full and registered (which refuses
+        // a different part), as after a miss. The tracker stopped at the contact and rose.
+        touch_event(
+            fmt::format("location {}: touch {} met the part on the way to its start "
+                        "({:.3f}, {:.3f}) mm and stopped",
+                        rec.id, n, planned->start_m.x * 1e3, planned->start_m.y * 1e3));
+        p_.store.update_location(rec);
+        co_await locate_by_trace(*job,
+                                 fmt::format("touch {} met the part on the way to its start", n));
+        co_return;
+      }
       touch_event(a.result.found
                       ? fmt::format("location {}: touch {} found the part at ({:.3f}, {:.3f}) mm",
                                     rec.id, n, p.x * 1e3, p.y * 1e3)
@@ -375,7 +388,7 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
                                    : std::string()));
         co_return;
       case V::kMissed:
-        co_await locate_by_trace(*job);
+        co_await locate_by_trace(*job, "a touch missed the part");
         co_return;
     }
   } catch (const std::exception& e) {
@@ -384,11 +397,10 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
   }
 }
 
-awaitable<void> RequestHandler::locate_by_trace(LocateJob& job) {
+awaitable<void> RequestHandler::locate_by_trace(LocateJob& job, const std::string& why) {
   auto& rec = job.record;
-  touch_event(fmt::format(
-      "location {}: a touch missed the part; tracing it in full (with search) to register it",
-      rec.id));
+  touch_event(
+      fmt::format("location {}: {}; tracing it in full (with search) to register it", rec.id, why));
   locating_.message =
       fmt::format("locating against contour {}: tracing the placed part", rec.reference_id);
   v1::StartTrace st;

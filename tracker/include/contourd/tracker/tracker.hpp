@@ -119,6 +119,10 @@ enum class TransitionCode : std::uint8_t {
   /// A touch missed (touch_done, found false), back at the start. value: travel_max (m), |F| (N),
   /// f_contact_min (N), start x, y (m)
   kTouchMissed,
+  /// A touch met something on its way to the start (touch_done, found false, blocked true),
+  /// stopped, backed off and rose to the safe height. value: |F| (N), f_contact_min (N), where
+  /// it stopped x, y, z (m)
+  kTouchBlocked,
 };
 
 struct Transition {
@@ -203,6 +207,10 @@ struct TouchReading {
 /// What a touch found.
 struct TouchResult {
   bool found = false;
+  /// The way to the start (the transit, the descent to the tracing height) met the part: the
+  /// part is not where the start was planned clear of it. found is false; point holds the
+  /// joints and force where it stopped.
+  bool blocked = false;
   ContourPoint point;     ///< compensated contact point, force, normal, joints; on a miss the
                           ///< joints and force where the search ended
   double travel_m = 0.0;  ///< along direction to the contact (or the whole travel)

@@ -101,7 +101,7 @@ class RequestHandler final : public RequestSink {
   /// Touches, fits and stores the verdict; on a miss, traces the placed part and registers it.
   boost::asio::awaitable<void> run_locate(std::shared_ptr<LocateJob> job);
   /// The fallback of a missed touch: a full trace with search, registered onto the reference.
-  boost::asio::awaitable<void> locate_by_trace(LocateJob& job);
+  boost::asio::awaitable<void> locate_by_trace(LocateJob& job, const std::string& why);
   struct TouchAttempt {
     bool ran = false;   ///< false: `error` says why the touch did not end in a reading
     std::string error;  ///< the fault or refusal, worded
