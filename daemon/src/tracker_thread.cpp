@@ -64,6 +64,7 @@ Activity activity_of(Phase p) noexcept {
     case Phase::kApproach:
     case Phase::kAcquire:
     case Phase::kTrace:
+    case Phase::kClosed:  // the tick between a trace's closing and its retreat
     case Phase::kRetreat:
       return Activity::kTracing;
     case Phase::kReplay:
@@ -75,7 +76,6 @@ Activity activity_of(Phase p) noexcept {
     case Phase::kFault:
       return Activity::kFault;
     case Phase::kIdle:
-    case Phase::kClosed:
     case Phase::kDone:
       return Activity::kIdle;
   }
@@ -371,8 +371,10 @@ void TrackerThread::publish(const tracker::TrackerOutput& out) noexcept {
   snap_.phase = out.phase;
   snap_.fault = out.fault;
   snap_.activity = activity_of(out.phase);
-  // A retreat belongs to whatever motion it ends (a replay also retreats when done).
-  if (out.phase == tracker::Phase::kRetreat) snap_.activity = motion_;
+  // A retreat belongs to whatever motion it ends (a replay also retreats when done), and so does
+  // the closing tick before it: the contour may already be ended there, the motion is not.
+  if (out.phase == tracker::Phase::kRetreat || out.phase == tracker::Phase::kClosed)
+    snap_.activity = motion_;
   if (contour_id_ != 0 && snap_.activity == Activity::kIdle) snap_.activity = motion_;
   snap_.f_corrected_n = out.f_corrected_n;
   snap_.tip_m = out.tip_m;

@@ -215,5 +215,21 @@ TEST(TrackerTouch, AnAbortEndsTheTouchAsAborted) {
   EXPECT_NE(out.message.find("abort"), std::string::npos) << out.message;
 }
 
+// The status's activity of each tracker phase: a client waiting for idle must not see it while
+// the arm is still to move (the closing tick comes before a trace's back-off and rise).
+TEST(TrackerActivity, OnlyPhasesWithTheArmAtRestReadIdle) {
+  using tracker::Phase;
+  EXPECT_EQ(activity_of(Phase::kClosed), Activity::kTracing);
+  EXPECT_EQ(activity_of(Phase::kRetreat), Activity::kTracing);
+  for (const Phase p : {Phase::kInitialise, Phase::kApproach, Phase::kAcquire, Phase::kTrace})
+    EXPECT_EQ(activity_of(p), Activity::kTracing) << tracker::to_string(p);
+  EXPECT_EQ(activity_of(Phase::kReplay), Activity::kReplaying);
+  EXPECT_EQ(activity_of(Phase::kHoming), Activity::kHoming);
+  EXPECT_EQ(activity_of(Phase::kTouch), Activity::kLocating);
+  EXPECT_EQ(activity_of(Phase::kFault), Activity::kFault);
+  EXPECT_EQ(activity_of(Phase::kIdle), Activity::kIdle);
+  EXPECT_EQ(activity_of(Phase::kDone), Activity::kIdle);
+}
+
 }  // namespace
 }  // namespace contourd::daemon
