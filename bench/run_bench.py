@@ -535,8 +535,9 @@ def section_sim(args, build):
 
 
 # ------------------------------------------------------------------------------------------------
-# 8: CAN drivers over the emulated bus on wall time (the machine's throughput; the tests assert
-# the protocol on manual time, this is the one place its real-time rates are measured)
+# 8: CAN and serial drivers over the emulated links on wall time (the machine's throughput; the
+# tests assert the protocols on manual time, this is the one place their real-time rates are
+# measured)
 
 
 def section_can(args, build):
@@ -571,6 +572,34 @@ def section_can(args, build):
             raise RuntimeError(f"test_can_emulator exited {r.returncode}: {r.stdout[-400:]}")
         rows += [{"kind": "emulator", "line": line.split("]", 1)[1].strip()}
                  for line in r.stdout.splitlines() if line.startswith("[ figures  ]")]
+    # The serial drivers on wall time: the Dynamixel cycle and the FT 300 stream over the paced
+    # emulated line, and the stale-command hold on the ODE arm (the tests assert these on given
+    # times; here is what this machine keeps up).
+    for exe_name, filt in (("serial_link_figures", "SerialLinkFigures.DISABLED_*"),
+                           ("test_dynamixel_driver", "DynamixelDriver.DISABLED_*")):
+        if args.smoke:
+            break
+        exe = os.path.join(build, "tests", exe_name)
+        if not os.path.exists(exe):
+            raise RuntimeError(f"{exe} not built (scripts/bench builds {exe_name})")
+        r = subprocess.run([exe, "--gtest_also_run_disabled_tests", f"--gtest_filter={filt}"],
+                           capture_output=True, text=True, timeout=300)
+        found = False
+        for line in r.stdout.splitlines():
+            if not line.startswith("[ figures ] realtime "):
+                continue
+            found = True
+            kind, *pairs = line[len("[ figures ] realtime "):].split()
+            row = {"kind": kind}
+            for p in pairs:
+                k, _, v = p.partition("=")
+                try:
+                    row[k] = float(v)
+                except ValueError:
+                    row[k] = v
+            rows.append(row)
+        if r.returncode != 0 or not found:
+            raise RuntimeError(f"{exe_name} exited {r.returncode}: {r.stdout[-400:]} {r.stderr[-400:]}")
     return rows
 
 
@@ -1213,11 +1242,13 @@ def build_report(R):
 
     can = R.get("can") or []
     if can:
-        L.append("## 8. CAN drivers over the emulated bus, wall time")
+        L.append("## 8. CAN and serial drivers over the emulated links, wall time")
         L.append("")
         L.append("`test_can_drivers --gtest_also_run_disabled_tests --gtest_filter='CanDriversRealTime.*'`: the "
                  "arm (5 CiA 402 drives) and the ATI box over the emulator's Unix hub, on this machine's clock and "
-                 "load (the tests check the protocol on manual time; these are the rates it keeps up here).")
+                 "load (the tests check the protocol on manual time; these are the rates it keeps up here); "
+                 "`serial_link_figures` and `test_dynamixel_driver` with `--gtest_filter='*.DISABLED_*'`: the "
+                 "Dynamixel chain and the FT 300 over the paced pty, and the stale-command hold.")
         L.append("")
         for x in can:
             if x["kind"] == "emulator":

@@ -1,8 +1,11 @@
 // The serial drivers' figures over the emulated link (drivers/src/dynamixel/README.md): the
 // Dynamixel driver's cycle rate and transaction times with the emulator pacing the line as a wire
-// at 1 Mbps and at 57 600 bps, and the FT 300's sample rate. Printed, and checked against what the
-// wire can carry (drivers/include/contourd/drivers/dynamixel/timing.hpp): the measured rate must
-// not beat the wire, the median cycle must take at least the wire time.
+// at 1 Mbps and at 57 600 bps, and the FT 300's sample rate, on this machine's clock and load.
+// DISABLED_: ctest skips them; scripts/bench (section 8) runs them and reports the
+// "[ figures ] realtime serial" lines. They assert no rate: what must hold on any machine is
+// tested on given times, exactly — the paced line's cycle takes the wire time and no cycle beats
+// it (tests/sim/test_serial_line_pacing.cpp), the driver cycles once per period
+// (DynamixelOnManualTime.*), the FT 300 streams at 100 Hz (Ft300OnManualTime.*).
 #include <gtest/gtest.h>
 
 #include <algorithm>
@@ -23,6 +26,10 @@ struct Figures {
          cycle_p99_ms = 0.0;                  ///< between completed cycles (Sync Write + Sync Read)
   double rtt_p50_ms = 0.0, rtt_p99_ms = 0.0;  ///< Sync Read: request written to last status parsed
   double force_rate_hz = 0.0;
+  /// The devices' states at the end: a loaded machine can stretch a transaction past its
+  /// timeout, which is a figure here, not a failure.
+  const char* arm_state = "";
+  const char* ft_state = "";
 };
 
 double quantile(std::vector<double> v, double q) {
@@ -83,8 +90,8 @@ Figures measure(std::uint32_t baud, double cycle_period_s, double seconds) {
   f.rtt_p50_ms = quantile(rtt_ms, 0.5);
   f.rtt_p99_ms = quantile(rtt_ms, 0.99);
   f.force_rate_hz = static_cast<double>(f1.samples - f0.samples) / wall_s;
-  EXPECT_EQ(arm.state(), drivers::DeviceState::kActive) << arm.last_error();
-  EXPECT_EQ(ft.state(), drivers::DeviceState::kActive) << ft.last_error();
+  f.arm_state = drivers::to_string(arm.state());
+  f.ft_state = drivers::to_string(ft.state());
   (void)ft.deactivate();
   (void)arm.deactivate();
   (void)ft.cleanup();
@@ -96,23 +103,18 @@ void check(std::uint32_t baud, double cycle_period_s, double seconds) {
   const auto wire = drivers::dynamixel::timing::sync_cycle(5, 4, 10, baud);
   const Figures f = measure(baud, cycle_period_s, seconds);
   std::printf(
-      "dynamixel %7u bps, cycle_period_s %.3f: %6.1f cycles/s (wire limit %.1f Hz, %.2f ms); "
-      "cycle p50 %.2f p99 %.2f ms; sync read round trip p50 %.2f p99 %.2f ms | ft300 %.1f "
-      "samples/s\n",
-      baud, cycle_period_s, f.rate_hz, wire.max_rate_hz(), wire.time_s * 1e3, f.cycle_p50_ms,
-      f.cycle_p99_ms, f.rtt_p50_ms, f.rtt_p99_ms, f.force_rate_hz);
-  // What must hold on any machine: the link is paced (no cycle beats the wire), cycles run, the
-  // stream does not exceed its 100 Hz. How close to the wire it gets is the machine's load.
-  EXPECT_LE(f.rate_hz, wire.max_rate_hz() * 1.05);
-  EXPECT_GT(f.rate_hz, 0.0);
-  EXPECT_GE(f.cycle_p50_ms, wire.time_s * 1e3 * 0.95);
-  EXPECT_GT(f.force_rate_hz, 0.0);
-  EXPECT_LE(f.force_rate_hz, 102.0);
+      "[ figures ] realtime serial baud=%u rate_hz=%.1f wire_limit_hz=%.1f wire_ms=%.3f "
+      "cycle_p50_ms=%.3f cycle_p99_ms=%.3f rtt_p50_ms=%.3f rtt_p99_ms=%.3f ft300_samples_s=%.1f "
+      "arm=%s ft300=%s\n",
+      baud, f.rate_hz, wire.max_rate_hz(), wire.time_s * 1e3, f.cycle_p50_ms, f.cycle_p99_ms,
+      f.rtt_p50_ms, f.rtt_p99_ms, f.force_rate_hz, f.arm_state, f.ft_state);
 }
 
-TEST(SerialLinkFigures, DynamixelAtOneMegabitAndTheFt300Stream) { check(1'000'000, 0.0, 4.0); }
+TEST(SerialLinkFigures, DISABLED_DynamixelAtOneMegabitAndTheFt300Stream) {
+  check(1'000'000, 0.0, 4.0);
+}
 
-TEST(SerialLinkFigures, DynamixelAtTheFactory57600) { check(57'600, 0.0, 4.0); }
+TEST(SerialLinkFigures, DISABLED_DynamixelAtTheFactory57600) { check(57'600, 0.0, 4.0); }
 
 }  // namespace
 }  // namespace contourd::testing

@@ -5,6 +5,7 @@
 
 #include <atomic>
 #include <cmath>
+#include <cstdio>
 #include <future>
 #include <mutex>
 #include <numbers>
@@ -178,7 +179,12 @@ TEST_F(DynamixelDriver, ClampsCommandsIntoTheJointLimitsBeforeSending) {
   EXPECT_GT(arm->stats().clamped_commands, 0u);
 }
 
-TEST_F(DynamixelDriver, HoldsTheLastMeasuredPositionWhenTheCommandsStop) {
+// On the wall clock over the emulated ODE arm, so a loaded machine can stretch its sleeps past
+// the move: DISABLED_ (ctest skips it), run by scripts/bench (section 8), which reports its
+// "[ figures ] realtime dynamixel_stale_hold" line. The same properties, exactly, on given
+// times: DynamixelOnManualTime.HoldsTheMeasuredPositionExactlyAfterTheStaleCommandTimeout and
+// .HoldsWhereTheMoveHadGotKeepsItAndFollowsAFreshCommand.
+TEST_F(DynamixelDriver, DISABLED_HoldsTheLastMeasuredPositionWhenTheCommandsStop) {
   bring_up();
   const JointState start = measure();
   JointCommand cmd = command_from(start);
@@ -199,7 +205,14 @@ TEST_F(DynamixelDriver, HoldsTheLastMeasuredPositionWhenTheCommandsStop) {
   EXPECT_GT(held.position_rad[0], start.position_rad[0] + 0.02);
   // ...and stays there.
   std::this_thread::sleep_for(std::chrono::milliseconds(200));
-  EXPECT_NEAR(measure().position_rad[0], held.position_rad[0], 1.5 * kCountRad);
+  const JointState later = measure();
+  EXPECT_NEAR(later.position_rad[0], held.position_rad[0], 1.5 * kCountRad);
+  std::printf(
+      "[ figures ] realtime dynamixel_stale_hold start_rad=%.4f target_rad=%.4f held_rad=%.4f "
+      "drift_counts=%.1f stale_holds=%llu\n",
+      start.position_rad[0], cmd.position_rad[0], held.position_rad[0],
+      (later.position_rad[0] - held.position_rad[0]) / kCountRad,
+      static_cast<unsigned long long>(arm->stats().stale_holds));
   // A fresh command is followed again.
   drive_until(cmd, 0, cmd.position_rad[0]);
   EXPECT_NEAR(measure().position_rad[0], cmd.position_rad[0], 1.5 * kCountRad);
@@ -670,6 +683,43 @@ TEST_F(DynamixelOnManualTime, HoldsTheMeasuredPositionExactlyAfterTheStaleComman
   EXPECT_EQ(arm->stats().stale_holds, 1U);
   EXPECT_TRUE(log.contains("no command for 50.000000 ms: holding the last measured position"))
       << log.all();
+}
+
+TEST_F(DynamixelOnManualTime, HoldsWhereTheMoveHadGotKeepsItAndFollowsAFreshCommand) {
+  bring_up(config());
+  ASSERT_TRUE(arm->read(js));
+  JointCommand cmd = command_from(js);
+  cmd.position_rad[0] += 100 * kCountRad;  // servo 1 from 2048 toward 2148
+  ASSERT_TRUE(arm->write(cmd));
+  const auto written = clock.now();
+  const auto stale = from_seconds(dxl::ArmConfig{}.stale_command_timeout_s);
+  // The move under way: servo 1 reports 30 counts along when the tracker goes quiet.
+  for (int k = 0; k < 10; ++k) next_cycle();
+  chain.with([](auto& s) { s[0].position_counts = 2048 + 30; });
+  while (clock.now() + kCycle - kReplyDelay - written <= stale) next_cycle();
+  ASSERT_EQ(arm->stats().stale_holds, 0U);
+  next_cycle();  // the first cycle with the command older than the timeout
+  // Held where it was measured: short of the target, past the start.
+  EXPECT_EQ(chain.with([](auto& s) { return s[0].goal_counts; }), 2048 + 30);
+  EXPECT_EQ(chain.with([](auto& s) { return s[1].goal_counts; }), 3000);
+  EXPECT_EQ(arm->stats().stale_holds, 1U);
+  // And kept there, counted and logged once, however long the commands stay away.
+  for (int k = 0; k < 200; ++k) {
+    next_cycle();
+    ASSERT_EQ(chain.with([](auto& s) { return s[0].goal_counts; }), 2048 + 30) << "cycle " << k;
+  }
+  EXPECT_EQ(arm->stats().stale_holds, 1U);
+  const std::string all = log.all();
+  const std::string hold = "holding the last measured position";
+  const auto first = all.find(hold);
+  ASSERT_NE(first, std::string::npos) << all;
+  EXPECT_EQ(all.find(hold, first + 1), std::string::npos) << all;
+  // A fresh command is followed again on the next cycle.
+  ASSERT_TRUE(arm->write(cmd));
+  next_cycle();
+  EXPECT_EQ(chain.with([](auto& s) { return s[0].goal_counts; }), 2148);
+  ASSERT_TRUE(arm->read(js));
+  EXPECT_NEAR(js.position_rad[0], 30 * kCountRad, 1e-12);
 }
 
 TEST_F(DynamixelOnManualTime, ReportsAnOverloadWithTheServoIdAndRecoversByReboot) {

@@ -74,6 +74,13 @@ target_compile_definitions(test_emulators PRIVATE CONTOURD_PARTS_DIR="${PROJECT_
 add_dependencies(test_emulators contour-sim)
 target_include_directories(test_emulators PRIVATE ${PROJECT_SOURCE_DIR}/sim/src)
 
+# The emulated serial line's pacing on given times (sim/src/pty_line.hpp is private to sim/).
+contourd_add_test(test_serial_line_pacing
+  SOURCES test_serial_line_pacing.cpp
+  LIBS contourd::emulators contourd::drivers
+  LABELS sim serial)
+target_include_directories(test_serial_line_pacing PRIVATE ${PROJECT_SOURCE_DIR}/sim/src)
+
 # The fault-switch language on its own (sim/src/fault_switches.hpp is private to sim/).
 contourd_add_test(test_fault_switches
   SOURCES test_fault_switches.cpp
