@@ -22,6 +22,11 @@ add_executable(contourd-store-fill store_fill.cpp)
 target_link_libraries(contourd-store-fill PRIVATE contourd::daemon)
 contourd_target_defaults(contourd-store-fill)
 
+# What synchronous=FULL costs a point batch (NORMAL vs FULL commit medians) and a contour's end.
+add_executable(contourd-store-sync-bench store_sync_bench.cpp)
+target_link_libraries(contourd-store-sync-bench PRIVATE contourd::daemon SQLite::SQLite3)
+contourd_target_defaults(contourd-store-sync-bench)
+
 if(CONTOURD_BUILD_TESTS)
   set(_bench_tmp ${CMAKE_CURRENT_BINARY_DIR}/smoke)
   file(MAKE_DIRECTORY ${_bench_tmp})
@@ -38,6 +43,8 @@ if(CONTOURD_BUILD_TESTS)
   add_test(NAME bench.store_fill_run
     COMMAND contourd-store-fill ${_bench_tmp}/fill.db --contours 5 --points 50 --json)
   set_tests_properties(bench.store_fill_run PROPERTIES DEPENDS bench.store_fill)
+  add_test(NAME bench.store_sync
+    COMMAND contourd-store-sync-bench ${_bench_tmp}/sync --batches 4 --points 16 --json)
   # The report driver in its smoke variant: one trace through the real daemon, each section's
   # programs for a fraction of a second (apibench status/echo, simbench, store-fill, gbench).
   add_test(NAME bench.report_smoke
@@ -45,5 +52,6 @@ if(CONTOURD_BUILD_TESTS)
             --build ${CMAKE_BINARY_DIR} --out ${_bench_tmp}/out)
   set_tests_properties(bench.report_smoke PROPERTIES LABELS bench TIMEOUT 120)
   set_tests_properties(bench.tracker_step bench.simbench bench.api_echo_unix bench.api_echo_tcp
-                       bench.store_fill bench.store_fill_run PROPERTIES LABELS bench TIMEOUT 60)
+                       bench.store_fill bench.store_fill_run bench.store_sync
+                       PROPERTIES LABELS bench TIMEOUT 60)
 endif()

@@ -132,7 +132,14 @@ App::Impl::Impl(Config c) : config(std::move(c)) {
   wrap_debug_stall(backend);
   drivers::Backend& b = *backend.backend;
   writer = std::make_unique<StoreWriter>(*store, store_ring, config.store.batch_points,
-                                         config.store.batch_interval_s);
+                                         config.store.batch_interval_s, config.store.keep_contours);
+  // On the store thread: the trace retreats (the tracker thread ignores it for another contour).
+  writer->set_fault_handler([this](std::int64_t id, const std::string&) {
+    asio::post(io, [this, id] {
+      if (link && !link->post(command::StoreFault{id}))
+        spdlog::error("store fault: the tracker thread's command queue is full");
+    });
+  });
   tracker = std::make_unique<TrackerThread>(
       b, models.active(), std::make_unique<tracker::Tracker>(models.active(), config.trace.params),
       store_ring, loop_options(config.loop, config.sim, b.lockstep()));

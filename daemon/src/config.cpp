@@ -217,6 +217,12 @@ Config load_config_file(const std::string& path) {
           c.store.batch_interval_s = r.positive(v, "store.batch_interval_s");
           if (c.store.batch_interval_s > 10.0)
             fail_at(path, v.source(), "store.batch_interval_s must be at most 10");
+        } else if (name == "min_free_mb") {
+          c.store.min_free_mb =
+              static_cast<std::uint32_t>(r.integer(v, "store.min_free_mb", 0, 1000000));
+        } else if (name == "keep_contours") {
+          c.store.keep_contours =
+              static_cast<std::uint32_t>(r.integer(v, "store.keep_contours", 0, 100000000));
         } else {
           r.unknown(k, "store." + name);
         }
@@ -333,7 +339,8 @@ std::string usage() {
   return "usage: contourd [--config FILE] [--sim] [--object PART.json] [--cell FILE.json]\n"
          "                [--sim-speed max|FACTOR]\n"
          "                [--listen unix:PATH | --listen tcp:HOST:PORT]... [--db PATH]\n"
-         "                [--log-level LEVEL] [--check-config] [--help] [--version]\n"
+         "                [--log-level LEVEL] [--check-config] [--db-check] [--db-recover]\n"
+         "                [--help] [--version]\n"
          "  --config FILE      TOML configuration (keys: systemd/contourd.toml); flags override "
          "it\n"
          "  --sim              run the simulated cell (the default backend)\n"
@@ -346,7 +353,11 @@ std::string usage() {
          "loopback\n"
          "  --db PATH          contour store (SQLite)\n"
          "  --log-level LEVEL  trace, debug, info, warn, error, critical, off\n"
-         "  --check-config     print the effective configuration and exit\n";
+         "  --check-config     print the effective configuration and exit\n"
+         "  --db-check         PRAGMA quick_check of the store: prints the result, exit 0 if\n"
+         "                     sound, 1 if damaged\n"
+         "  --db-recover       copy what can be read of the store into a new database (the\n"
+         "                     old file is kept as PATH.damaged-<time>) and exit\n";
 }
 
 Config parse_command_line(int argc, const char* const* argv, CommandLine& cmd) {
@@ -409,6 +420,10 @@ Config parse_command_line(int argc, const char* const* argv, CommandLine& cmd) {
                         c.daemon.log_level));
     } else if (a == "--check-config") {
       cmd.check_config = true;
+    } else if (a == "--db-check") {
+      cmd.db_check = true;
+    } else if (a == "--db-recover") {
+      cmd.db_recover = true;
     } else if (a == "--help" || a == "-h") {
       cmd.help = true;
     } else if (a == "--version") {
@@ -465,9 +480,13 @@ std::string Config::to_toml() const {
                           {"socket_mode", static_cast<std::int64_t>(api.socket_mode)}});
   if (auto* mode = root["api"]["socket_mode"].as_integer())
     mode->flags(toml::value_flags::format_as_octal);
-  root.insert("store", toml::table{{"db", store.db_path},
-                                   {"batch_points", static_cast<std::int64_t>(store.batch_points)},
-                                   {"batch_interval_s", store.batch_interval_s}});
+  toml::table st{{"batch_points", static_cast<std::int64_t>(store.batch_points)},
+                 {"batch_interval_s", store.batch_interval_s},
+                 {"min_free_mb", static_cast<std::int64_t>(store.min_free_mb)},
+                 {"keep_contours", static_cast<std::int64_t>(store.keep_contours)}};
+  // Unset (before resolve_paths) is left out: db = '' would not read back.
+  if (!store.db_path.empty()) st.insert("db", store.db_path);
+  root.insert("store", std::move(st));
   toml::table params;
   for (const auto& [k, v] : trace.param_overrides) {
     const char kind = param_kind(k);

@@ -3,11 +3,14 @@
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 #include <sqlite3.h>
+#include <sys/statvfs.h>
 
 #include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstring>
+#include <ctime>
+#include <filesystem>
 #include <nlohmann/json.hpp>
 #include <stdexcept>
 
@@ -20,7 +23,8 @@ class Stmt {
  public:
   Stmt(sqlite3* db, const char* sql) : db_(db) {
     if (sqlite3_prepare_v2(db, sql, -1, &s_, nullptr) != SQLITE_OK)
-      throw std::runtime_error(fmt::format("store: preparing '{}': {}", sql, sqlite3_errmsg(db)));
+      throw StoreError(fmt::format("store: preparing '{}': {}", sql, sqlite3_errmsg(db)),
+                       sqlite3_extended_errcode(db));
   }
   ~Stmt() { sqlite3_finalize(s_); }
   Stmt(const Stmt&) = delete;
@@ -46,12 +50,13 @@ class Stmt {
     const int r = sqlite3_step(s_);
     if (r == SQLITE_ROW) return true;
     if (r == SQLITE_DONE) return false;
-    throw std::runtime_error(fmt::format("store: {}", sqlite3_errmsg(db_)));
+    throw StoreError(fmt::format("store: {}", sqlite3_errmsg(db_)), sqlite3_extended_errcode(db_));
   }
   void reset() {
     sqlite3_reset(s_);
     sqlite3_clear_bindings(s_);
   }
+  [[nodiscard]] sqlite3_stmt* raw() const noexcept { return s_; }
   std::int64_t i64(int c) { return sqlite3_column_int64(s_, c); }
   double d(int c) { return sqlite3_column_double(s_, c); }
   std::string text(int c) {
@@ -66,7 +71,8 @@ class Stmt {
  private:
   void check(int r) {
     if (r != SQLITE_OK)
-      throw std::runtime_error(fmt::format("store: bind: {}", sqlite3_errmsg(db_)));
+      throw StoreError(fmt::format("store: bind: {}", sqlite3_errmsg(db_)),
+                       sqlite3_extended_errcode(db_));
   }
   sqlite3* db_;
   sqlite3_stmt* s_ = nullptr;
@@ -269,14 +275,26 @@ std::string alternatives_json(const std::vector<LocationPose>& poses) {
   return j.dump();
 }
 
-std::vector<LocationPose> alternatives_from_json(const std::string& text) {
-  std::vector<LocationPose> out;
+// The JSON list columns: an array whose elements `add` takes (or skips); anything else reads
+// as empty. Written only by this file, so a bad value means a damaged row, not bad input.
+template <typename T, typename Add>
+std::vector<T> list_from_json(const std::string& text, Add add) {
+  std::vector<T> out;
   const auto j = nlohmann::json::parse(text, nullptr, false);
   if (!j.is_array()) return out;
-  for (const auto& e : j)
-    if (e.is_array() && e.size() == 3 && e[0].is_number() && e[1].is_number() && e[2].is_number())
-      out.push_back({e[0].get<double>(), e[1].get<double>(), e[2].get<double>()});
+  for (const auto& e : j) add(e, out);
   return out;
+}
+
+bool is_triple(const nlohmann::json& e) {
+  return e.is_array() && e.size() == 3 && e[0].is_number() && e[1].is_number() &&
+         e[2].is_number();
+}
+
+std::vector<LocationPose> alternatives_from_json(const std::string& text) {
+  return list_from_json<LocationPose>(text, [](const nlohmann::json& e, auto& out) {
+    if (is_triple(e)) out.push_back({e[0].get<double>(), e[1].get<double>(), e[2].get<double>()});
+  });
 }
 
 LocationRecord read_location(Stmt& s) {
@@ -368,6 +386,12 @@ std::string calibration_columns() {
   return out;
 }
 
+std::string calibration_marks() {
+  std::string out;
+  for (std::size_t i = 0; i < std::size(kCalibrationColumns); ++i) out += i == 0 ? "?" : ",?";
+  return out;
+}
+
 template <typename T>
 std::string json_list(const std::vector<T>& v) {
   return nlohmann::json(v).dump();
@@ -379,34 +403,25 @@ std::string vec3_list_json(const std::vector<tracker::Vec3>& v) {
   return j.dump();
 }
 
+// Per-joint lists keep their length (a bad element reads as 0), so joint i stays joint i.
 std::vector<double> doubles_from_json(const std::string& text) {
-  std::vector<double> out;
-  const auto j = nlohmann::json::parse(text, nullptr, false);
-  if (!j.is_array()) return out;
-  for (const auto& e : j) out.push_back(e.is_number() ? e.get<double>() : 0.0);
-  return out;
+  return list_from_json<double>(text, [](const nlohmann::json& e, auto& out) {
+    out.push_back(e.is_number() ? e.get<double>() : 0.0);
+  });
 }
 
 std::vector<std::string> strings_from_json(const std::string& text) {
-  std::vector<std::string> out;
-  const auto j = nlohmann::json::parse(text, nullptr, false);
-  if (!j.is_array()) return out;
-  for (const auto& e : j)
+  return list_from_json<std::string>(text, [](const nlohmann::json& e, auto& out) {
     if (e.is_string()) out.push_back(e.get<std::string>());
-  return out;
+  });
 }
 
 std::vector<tracker::Vec3> vec3s_from_json(const std::string& text) {
-  std::vector<tracker::Vec3> out;
-  const auto j = nlohmann::json::parse(text, nullptr, false);
-  if (!j.is_array()) return out;
-  for (const auto& e : j) {
-    tracker::Vec3 v;
-    if (e.is_array() && e.size() == 3 && e[0].is_number() && e[1].is_number() && e[2].is_number())
-      v = {e[0].get<double>(), e[1].get<double>(), e[2].get<double>()};
-    out.push_back(v);
-  }
-  return out;
+  return list_from_json<tracker::Vec3>(text, [](const nlohmann::json& e, auto& out) {
+    out.push_back(is_triple(e) ? tracker::Vec3{e[0].get<double>(), e[1].get<double>(),
+                                               e[2].get<double>()}
+                               : tracker::Vec3{});
+  });
 }
 
 // Binds kCalibrationColumns from 1 on.
@@ -489,18 +504,98 @@ CalibrationRecord read_calibration(Stmt& s) {
   return r;
 }
 
+// PRAGMA quick_check's findings ("ok" when none), at most `rows` of them, or why it could not
+// run (a file that is not a database fails at the first statement).
+std::string quick_check_of(sqlite3* db, int rows) {
+  sqlite3_stmt* s = nullptr;
+  const std::string sql = fmt::format("PRAGMA quick_check({})", rows);
+  if (sqlite3_prepare_v2(db, sql.c_str(), -1, &s, nullptr) != SQLITE_OK) {
+    std::string why = sqlite3_errmsg(db);
+    sqlite3_finalize(s);
+    return why;
+  }
+  std::string out;
+  int r = 0;
+  while ((r = sqlite3_step(s)) == SQLITE_ROW) {
+    const auto* t = sqlite3_column_text(s, 0);
+    if (!out.empty()) out += "; ";
+    out += t != nullptr ? reinterpret_cast<const char*>(t) : "?";
+  }
+  if (r != SQLITE_DONE) out += (out.empty() ? "" : "; ") + std::string(sqlite3_errmsg(db));
+  sqlite3_finalize(s);
+  return out;
+}
+
 }  // namespace
 
-Store::Store(const std::string& path) : path_(path) {
+bool StoreError::full() const noexcept { return (code_ & 0xff) == SQLITE_FULL; }
+
+bool StoreError::damaged() const noexcept {
+  return (code_ & 0xff) == SQLITE_CORRUPT || (code_ & 0xff) == SQLITE_NOTADB;
+}
+
+bool StoreError::transient() const noexcept {
+  switch (code_ & 0xff) {
+    case SQLITE_FULL:
+    case SQLITE_IOERR:
+    case SQLITE_BUSY:
+    case SQLITE_LOCKED:
+    case SQLITE_READONLY:
+    case SQLITE_CANTOPEN:
+      return true;
+    default:
+      return false;
+  }
+}
+
+int control_character_position(std::string_view text) noexcept {
+  int chars = 0;
+  for (std::size_t i = 0; i < text.size(); ++i) {
+    const auto c = static_cast<unsigned char>(text[i]);
+    if ((c & 0xc0) == 0x80) continue;  // a UTF-8 continuation byte: same character
+    if (c < 0x20 || c == 0x7f) return chars;
+    // C1 controls, U+0080..U+009F, are 0xc2 0x80..0x9f in UTF-8.
+    if (c == 0xc2 && i + 1 < text.size()) {
+      const auto n = static_cast<unsigned char>(text[i + 1]);
+      if (n >= 0x80 && n <= 0x9f) return chars;
+    }
+    ++chars;
+  }
+  return -1;
+}
+
+std::string StoreCheck::message() const {
+  if (ok) return fmt::format("store {}: quick_check ok", path);
+  return fmt::format(
+      "store {}: the database is damaged or not a contourd database (PRAGMA quick_check: {}). "
+      "Stop contourd and keep a copy of the file; then `contourd --db-recover --db {}` copies "
+      "what can be read into a new database and keeps the damaged file beside it as "
+      "{}.damaged-<time>, or move the file away to start with an empty store",
+      path, detail, path, path);
+}
+
+Store::Store(const std::string& path) : Store(path, true) {}
+
+Store::Store(const std::string& path, bool check) : path_(path) {
   if (sqlite3_open_v2(path.c_str(), &db_,
                       SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_FULLMUTEX,
                       nullptr) != SQLITE_OK) {
     const std::string msg = db_ ? sqlite3_errmsg(db_) : "out of memory";
+    const int code = db_ ? sqlite3_extended_errcode(db_) : SQLITE_NOMEM;
     sqlite3_close(db_);
     db_ = nullptr;
-    throw std::runtime_error(fmt::format("store {}: cannot open: {}", path, msg));
+    throw StoreError(fmt::format("store {}: cannot open: {}", path, msg), code);
   }
   sqlite3_busy_timeout(db_, 5000);
+  // Before anything writes: a damaged file is reported, not migrated or restart-looped on.
+  if (check) {
+    const std::string found = quick_check_of(db_, 5);
+    if (found != "ok") {
+      sqlite3_close(db_);
+      db_ = nullptr;
+      throw StoreError(StoreCheck{false, path, found}.message(), SQLITE_CORRUPT);
+    }
+  }
   try {
     exec("PRAGMA journal_mode=WAL");
     exec("PRAGMA synchronous=NORMAL");
@@ -508,9 +603,10 @@ Store::Store(const std::string& path) : path_(path) {
     migrate();
     add_recording_columns();
   } catch (const std::exception& e) {
+    const int code = sqlite3_extended_errcode(db_);
     sqlite3_close(db_);
     db_ = nullptr;
-    throw std::runtime_error(fmt::format("store {}: {}", path, e.what()));
+    throw StoreError(fmt::format("store {}: {}", path, e.what()), code);
   }
 }
 
@@ -523,7 +619,33 @@ void Store::exec(const char* sql) {
   if (sqlite3_exec(db_, sql, nullptr, nullptr, &err) != SQLITE_OK) {
     std::string msg = err ? err : "unknown error";
     sqlite3_free(err);
-    throw std::runtime_error(msg);
+    throw StoreError(msg, sqlite3_extended_errcode(db_));
+  }
+}
+
+void Store::set_sync(int level) {
+  if (level == sync_level_) return;
+  exec(level >= 2 ? "PRAGMA synchronous=FULL" : "PRAGMA synchronous=NORMAL");
+  sync_level_ = level;
+}
+
+void Store::begin(bool full) {
+  // Set before BEGIN: the level in force at COMMIT decides whether the WAL is synced there.
+  set_sync(full ? 2 : 1);
+  exec("BEGIN IMMEDIATE");
+}
+
+void Store::commit() {
+  exec("COMMIT");
+  set_sync(1);
+}
+
+void Store::rollback() noexcept {
+  if (sqlite3_get_autocommit(db_) == 0) (void)sqlite3_exec(db_, "ROLLBACK", nullptr, nullptr, nullptr);
+  try {
+    set_sync(1);
+  } catch (const std::exception&) {
+    // The next begin() sets the level again.
   }
 }
 
@@ -554,7 +676,7 @@ void Store::migrate() {
       exec(fmt::format("PRAGMA user_version = {}", v + 1).c_str());
       exec("COMMIT");
     } catch (...) {
-      exec("ROLLBACK");
+      rollback();
       throw;
     }
     spdlog::info("store {}: schema migrated to version {}", path_, v + 1);
@@ -579,7 +701,7 @@ void Store::add_recording_columns() {
 
 int Store::mark_interrupted() {
   std::lock_guard lock(mutex_);
-  exec("BEGIN IMMEDIATE");
+  begin(true);
   try {
     exec(
         "UPDATE contours SET point_count = (SELECT COUNT(*) FROM points WHERE contour_id = "
@@ -592,15 +714,18 @@ int Store::mark_interrupted() {
     s.bind(1, static_cast<std::int64_t>(StoredFault::kCrash));
     s.step();
     const int n = sqlite3_changes(db_);
-    exec("COMMIT");
+    commit();
     return n;
   } catch (...) {
-    exec("ROLLBACK");
+    rollback();
     throw;
   }
 }
 
 std::int64_t Store::create_contour(const ContourMeta& m) {
+  if (const int at = control_character_position(m.name); at >= 0)
+    throw std::invalid_argument(
+        fmt::format("contour name has a control character at position {}", at));
   std::lock_guard lock(mutex_);
   Stmt s(db_,
          "INSERT INTO contours (name, created_unix_ms, mode, direction, params_json, start_x_m, "
@@ -627,7 +752,7 @@ std::int64_t Store::create_contour(const ContourMeta& m) {
 void Store::append_points(std::int64_t id, std::span<const tracker::ContourPoint> points) {
   if (points.empty()) return;
   std::lock_guard lock(mutex_);
-  exec("BEGIN IMMEDIATE");
+  begin();
   try {
     Stmt s(db_,
            "INSERT OR REPLACE INTO points (contour_id, seq, t_s, x_m, y_m, raw_x_m, raw_y_m, fx_n, "
@@ -651,9 +776,9 @@ void Store::append_points(std::int64_t id, std::span<const tracker::ContourPoint
     Stmt u(db_, "UPDATE contours SET point_count = point_count + ? WHERE id = ?");
     u.bind(1, static_cast<std::int64_t>(points.size())).bind(2, id);
     u.step();
-    exec("COMMIT");
+    commit();
   } catch (...) {
-    exec("ROLLBACK");
+    rollback();
     throw;
   }
 }
@@ -680,7 +805,7 @@ tracker::ContourPoint drift_corrected(const tracker::ContourPoint& p, tracker::V
 
 void Store::correct_drift(std::int64_t id, const ForceDrift& d, const tracker::Kinematics& kin) {
   std::lock_guard lock(mutex_);
-  exec("BEGIN IMMEDIATE");
+  begin();
   try {
     Stmt s(db_,
            "SELECT seq, t_s, x_m, y_m, raw_x_m, raw_y_m, fx_n, fy_n, normal_x, normal_y, q_rad "
@@ -721,9 +846,9 @@ void Store::correct_drift(std::int64_t id, const ForceDrift& d, const tracker::K
     Stmt m(db_, "UPDATE contours SET force_drift_x_n = ?, force_drift_y_n = ? WHERE id = ?");
     m.bind(1, d.drift_n.x).bind(2, d.drift_n.y).bind(3, id);
     m.step();
-    exec("COMMIT");
+    commit();
   } catch (...) {
-    exec("ROLLBACK");
+    rollback();
     throw;
   }
 }
@@ -731,6 +856,19 @@ void Store::correct_drift(std::int64_t id, const ForceDrift& d, const tracker::K
 void Store::finish_contour(std::int64_t id, bool closed, bool complete, int fault,
                            const std::string& fault_message, double duration_s) {
   std::lock_guard lock(mutex_);
+  // FULL: this commit syncs the WAL, and with it every batch of the contour before it.
+  begin(true);
+  try {
+    finish_contour_locked(id, closed, complete, fault, fault_message, duration_s);
+    commit();
+  } catch (...) {
+    rollback();
+    throw;
+  }
+}
+
+void Store::finish_contour_locked(std::int64_t id, bool closed, bool complete, int fault,
+                                  const std::string& fault_message, double duration_s) {
   double perimeter = 0.0;
   std::int64_t n = 0;
   {
@@ -820,10 +958,18 @@ std::vector<tracker::ContourPoint> Store::points(std::int64_t id, std::uint32_t 
 
 bool Store::remove(std::int64_t id) {
   std::lock_guard lock(mutex_);
-  Stmt s(db_, "DELETE FROM contours WHERE id = ?");
-  s.bind(1, id);
-  s.step();
-  return sqlite3_changes(db_) > 0;
+  begin(true);
+  try {
+    Stmt s(db_, "DELETE FROM contours WHERE id = ?");
+    s.bind(1, id);
+    s.step();
+    const bool found = sqlite3_changes(db_) > 0;
+    commit();
+    return found;
+  } catch (...) {
+    rollback();
+    throw;
+  }
 }
 
 void Store::write_touches(std::int64_t location_id, const std::vector<LocationTouch>& touches) {
@@ -851,7 +997,7 @@ void Store::write_touches(std::int64_t location_id, const std::vector<LocationTo
 
 std::int64_t Store::add_location(const LocationRecord& l) {
   std::lock_guard lock(mutex_);
-  exec("BEGIN IMMEDIATE");
+  begin(true);
   try {
     Stmt s(db_,
            "INSERT INTO locations (reference_id, created_unix_ms, done, ok, message, x_m, y_m, "
@@ -863,17 +1009,17 @@ std::int64_t Store::add_location(const LocationRecord& l) {
     s.step();
     const std::int64_t id = sqlite3_last_insert_rowid(db_);
     write_touches(id, l.touches);
-    exec("COMMIT");
+    commit();
     return id;
   } catch (...) {
-    exec("ROLLBACK");
+    rollback();
     throw;
   }
 }
 
 bool Store::update_location(const LocationRecord& l) {
   std::lock_guard lock(mutex_);
-  exec("BEGIN IMMEDIATE");
+  begin(true);
   try {
     Stmt s(db_,
            "UPDATE locations SET created_unix_ms = ?2, done = ?3, ok = ?4, message = ?5, x_m = ?6, "
@@ -886,10 +1032,10 @@ bool Store::update_location(const LocationRecord& l) {
     s.step();
     const bool found = sqlite3_changes(db_) > 0;
     if (found) write_touches(l.id, l.touches);
-    exec("COMMIT");
+    commit();
     return found;
   } catch (...) {
-    exec("ROLLBACK");
+    rollback();
     throw;
   }
 }
@@ -956,8 +1102,17 @@ int Store::mark_locations_interrupted() {
 
 StoreWriter::StoreWriter(Store& store, rt::SpscRing<StoreRecord>& ring, std::uint32_t batch_points,
                          double batch_interval_s)
-    : store_(store), ring_(ring), batch_points_(batch_points), batch_interval_s_(batch_interval_s) {
+    : StoreWriter(store, ring, batch_points, batch_interval_s, 0) {}
+
+StoreWriter::StoreWriter(Store& store, rt::SpscRing<StoreRecord>& ring, std::uint32_t batch_points,
+                         double batch_interval_s, std::uint32_t keep_contours)
+    : store_(store),
+      ring_(ring),
+      batch_points_(batch_points),
+      batch_interval_s_(batch_interval_s),
+      keep_contours_(keep_contours) {
   batch_.reserve(batch_points_);
+  held_.reserve(static_cast<std::size_t>(batch_points_) * 2);
   thread_ = std::thread([this] { run(); });
 }
 
@@ -966,6 +1121,13 @@ StoreWriter::~StoreWriter() { stop(); }
 void StoreWriter::stop() {
   stop_.store(true, std::memory_order_release);
   if (thread_.joinable()) thread_.join();
+  if (!held_.empty())
+    spdlog::error("store: {} record(s) could not be written before the stop and are lost ({})",
+                  held_.size(), last_error());
+}
+
+void StoreWriter::set_fault_handler(std::function<void(std::int64_t, const std::string&)> handler) {
+  on_fault_ = std::move(handler);
 }
 
 std::uint64_t StoreWriter::committed(std::int64_t id) const noexcept {
@@ -979,52 +1141,101 @@ std::string StoreWriter::last_error() const {
   return error_;
 }
 
-// Returns true if it wrote or applied anything.
-bool StoreWriter::drain_once() {
+void StoreWriter::note_error(const std::string& what, std::int64_t contour_id, bool held) {
+  bool repeated = false;
+  {
+    std::lock_guard lock(error_mutex_);
+    repeated = error_ == what;
+    error_ = what;
+  }
+  retrying_ = retrying_ || held;
+  if (!repeated) {  // once per error, not once per retry
+    if (held)
+      spdlog::error("{} (contour {}: its records are kept in memory and written once the store "
+                    "accepts them)",
+                    what, contour_id);
+    else
+      spdlog::error("{}", what);
+  }
+  // A contour still recording cannot be kept up with: retreat it (once per contour). One whose
+  // end is already held has stopped recording.
+  if (!held || !on_fault_ || contour_id == 0 || contour_id == faulted_id_) return;
+  const bool ended = std::any_of(held_.begin(), held_.end(), [&](const StoreRecord& r) {
+    return r.kind == StoreRecord::Kind::kEnd && r.contour_id == contour_id;
+  });
+  if (ended) return;
+  faulted_id_ = contour_id;
+  on_fault_(contour_id, what);
+}
+
+bool StoreWriter::write_held() {
+  std::size_t i = 0;
   bool did = false;
-  auto flush = [&] {
-    if (batch_.empty()) return;
+  while (i < held_.size()) {
+    const StoreRecord& r = held_[i];
+    const std::int64_t id = r.contour_id;
     try {
-      store_.append_points(batch_id_, batch_);
-      if (last_id_.load(std::memory_order_relaxed) != batch_id_) {
-        last_committed_.store(0, std::memory_order_relaxed);
-        last_id_.store(batch_id_, std::memory_order_release);
+      if (r.kind == StoreRecord::Kind::kPoint) {
+        // One batch: the run of points of this contour, at most batch_points_ of them.
+        batch_.clear();
+        std::size_t j = i;
+        while (j < held_.size() && held_[j].kind == StoreRecord::Kind::kPoint &&
+               held_[j].contour_id == id && batch_.size() < batch_points_)
+          batch_.push_back(held_[j++].point);
+        store_.append_points(id, batch_);
+        if (last_id_.load(std::memory_order_relaxed) != id) {
+          last_committed_.store(0, std::memory_order_relaxed);
+          last_id_.store(id, std::memory_order_release);
+        }
+        last_committed_.fetch_add(batch_.size(), std::memory_order_acq_rel);
+        i = j;
+      } else {
+        if (r.drift_kin != nullptr) store_.correct_drift(id, r.drift, *r.drift_kin);
+        store_.finish_contour(id, r.closed, r.complete, r.fault, word(r.note), r.duration_s);
+        if (keep_contours_ > 0) {
+          if (const int n = store_.apply_retention(keep_contours_); n > 0)
+            spdlog::info("store: {} old contour(s) deleted (keep_contours = {})", n,
+                         keep_contours_);
+        }
+        ended_.fetch_add(1, std::memory_order_acq_rel);
+        ++i;
       }
-      last_committed_.fetch_add(batch_.size(), std::memory_order_acq_rel);
+      did = true;
+    } catch (const StoreError& e) {
+      if (e.transient()) {
+        note_error(e.what(), id, true);
+        break;  // keep this record and every later one, in order, for the next try
+      }
+      note_error(e.what(), id, false);
+      if (r.kind == StoreRecord::Kind::kEnd) ended_.fetch_add(1, std::memory_order_acq_rel);
+      i = r.kind == StoreRecord::Kind::kPoint ? i + std::max<std::size_t>(batch_.size(), 1) : i + 1;
+      did = true;
     } catch (const std::exception& e) {
-      std::lock_guard lock(error_mutex_);
-      error_ = e.what();
-      spdlog::error("{}", e.what());
-    }
-    batch_.clear();
-    did = true;
-  };
-  StoreRecord r;
-  while (ring_.try_pop(r)) {
-    if (r.kind == StoreRecord::Kind::kPoint) {
-      if (r.contour_id != batch_id_) {
-        flush();
-        batch_id_ = r.contour_id;
-      }
-      batch_.push_back(r.point);
-      if (batch_.size() >= batch_points_) flush();
-    } else {
-      flush();
-      try {
-        if (r.drift_kin != nullptr) store_.correct_drift(r.contour_id, r.drift, *r.drift_kin);
-        store_.finish_contour(r.contour_id, r.closed, r.complete, r.fault, word(r.note),
-                              r.duration_s);
-      } catch (const std::exception& e) {
-        std::lock_guard lock(error_mutex_);
-        error_ = e.what();
-        spdlog::error("{}", e.what());
-      }
-      ended_.fetch_add(1, std::memory_order_acq_rel);
+      // Not SQLite's (a bug, bad data): retrying the same records cannot help.
+      note_error(e.what(), id, false);
+      if (r.kind == StoreRecord::Kind::kEnd) ended_.fetch_add(1, std::memory_order_acq_rel);
+      i = r.kind == StoreRecord::Kind::kPoint ? i + std::max<std::size_t>(batch_.size(), 1) : i + 1;
       did = true;
     }
   }
-  flush();
+  held_.erase(held_.begin(), held_.begin() + static_cast<std::ptrdiff_t>(i));
+  held_count_.store(held_.size(), std::memory_order_release);
+  if (held_.empty() && did && retrying_) {
+    std::lock_guard lock(error_mutex_);
+    spdlog::info("store: every held record written; the store accepts writes again after: {}",
+                 error_);
+    error_.clear();
+    retrying_ = false;
+  }
   return did;
+}
+
+// Returns true if it wrote or applied anything.
+bool StoreWriter::drain_once() {
+  StoreRecord r;
+  while (ring_.try_pop(r)) held_.push_back(r);
+  held_count_.store(held_.size(), std::memory_order_release);
+  return write_held();
 }
 
 void StoreWriter::run() {
@@ -1045,15 +1256,20 @@ void StoreWriter::run() {
 
 std::int64_t Store::create_calibration(const CalibrationRecord& r) {
   std::lock_guard lock(mutex_);
-  std::string names, marks;
-  for (const char* c : kCalibrationColumns) {
-    names += names.empty() ? c : fmt::format(", {}", c);
-    marks += marks.empty() ? "?" : ",?";
+  begin(true);
+  try {
+    Stmt s(db_, fmt::format("INSERT INTO calibrations ({}) VALUES ({})", calibration_columns(),
+                            calibration_marks())
+                    .c_str());
+    bind_calibration(s, r);
+    s.step();
+    const std::int64_t id = sqlite3_last_insert_rowid(db_);
+    commit();
+    return id;
+  } catch (...) {
+    rollback();
+    throw;
   }
-  Stmt s(db_, fmt::format("INSERT INTO calibrations ({}) VALUES ({})", names, marks).c_str());
-  bind_calibration(s, r);
-  s.step();
-  return sqlite3_last_insert_rowid(db_);
 }
 
 void Store::update_calibration(const CalibrationRecord& r) {
@@ -1064,11 +1280,18 @@ void Store::update_calibration(const CalibrationRecord& r) {
   Stmt s(db_, fmt::format("UPDATE calibrations SET {} WHERE id = ?{}", sets,
                           std::size(kCalibrationColumns) + 1)
                   .c_str());
-  bind_calibration(s, r);
-  s.bind(static_cast<int>(std::size(kCalibrationColumns)) + 1, r.id);
-  s.step();
-  if (sqlite3_changes(db_) == 0)
-    throw std::runtime_error(fmt::format("store: no calibration {} to update", r.id));
+  begin(true);
+  try {
+    bind_calibration(s, r);
+    s.bind(static_cast<int>(std::size(kCalibrationColumns)) + 1, r.id);
+    s.step();
+    if (sqlite3_changes(db_) == 0)
+      throw std::runtime_error(fmt::format("store: no calibration {} to update", r.id));
+    commit();
+  } catch (...) {
+    rollback();
+    throw;
+  }
 }
 
 std::optional<CalibrationRecord> Store::get_calibration(std::int64_t id) {
@@ -1104,7 +1327,14 @@ void Store::set_active_calibration(std::int64_t id) {
          "INSERT INTO settings (key, value) VALUES ('active_calibration', ?) "
          "ON CONFLICT(key) DO UPDATE SET value = excluded.value");
   s.bind(1, std::to_string(id));
-  s.step();
+  set_sync(2);  // one statement, its own transaction: committed at FULL
+  try {
+    s.step();
+  } catch (...) {
+    rollback();
+    throw;
+  }
+  set_sync(1);
 }
 
 std::int64_t Store::active_calibration() {
@@ -1124,6 +1354,215 @@ int Store::mark_calibrations_interrupted() {
       "UPDATE calibrations SET done = 1, ok = 0, message = 'interrupted: contourd stopped "
       "before the calibration ended; nothing was applied' WHERE done = 0");
   return sqlite3_changes(db_);
+}
+
+int Store::apply_retention(std::uint32_t keep) {
+  if (keep == 0) return 0;
+  std::lock_guard lock(mutex_);
+  begin(true);
+  try {
+    // Beyond the newest `keep`: ended contours that no location refers to (as its reference or
+    // its fallback trace). Their points go with them (ON DELETE CASCADE).
+    Stmt s(db_,
+           "DELETE FROM contours WHERE in_progress = 0 "
+           "AND id NOT IN (SELECT id FROM contours ORDER BY id DESC LIMIT ?) "
+           "AND id NOT IN (SELECT reference_id FROM locations) "
+           "AND id NOT IN (SELECT trace_id FROM locations)");
+    s.bind(1, static_cast<std::int64_t>(keep));
+    s.step();
+    const int n = sqlite3_changes(db_);
+    commit();
+    return n;
+  } catch (...) {
+    rollback();
+    throw;
+  }
+}
+
+std::optional<std::uint64_t> Store::free_bytes() const {
+  std::filesystem::path dir = std::filesystem::path(path_).parent_path();
+  if (dir.empty()) dir = ".";
+  struct statvfs st {};
+  if (::statvfs(dir.c_str(), &st) != 0) return std::nullopt;
+  return static_cast<std::uint64_t>(st.f_bavail) * static_cast<std::uint64_t>(st.f_frsize);
+}
+
+void Store::set_max_page_count(std::uint32_t pages) {
+  std::lock_guard lock(mutex_);
+  if (pages == 0) return;
+  Stmt s(db_, fmt::format("PRAGMA max_page_count = {}", pages).c_str());
+  (void)s.step();
+}
+
+StoreCheck Store::check(const std::string& path) {
+  StoreCheck out;
+  out.path = path;
+  if (!std::filesystem::exists(path)) {
+    out.detail = "no such file";
+    return out;
+  }
+  sqlite3* db = nullptr;
+  if (sqlite3_open_v2(path.c_str(), &db, SQLITE_OPEN_READONLY, nullptr) != SQLITE_OK) {
+    out.detail = db ? sqlite3_errmsg(db) : "out of memory";
+    sqlite3_close(db);
+    return out;
+  }
+  out.detail = quick_check_of(db, 20);
+  out.ok = out.detail == "ok";
+  sqlite3_close(db);
+  return out;
+}
+
+namespace {
+
+struct Copied {
+  std::uint64_t rows = 0;
+  std::uint64_t refused = 0;  ///< rows read but not accepted by the new schema
+  std::string error;          ///< why reading stopped early, empty if it did not
+};
+
+std::vector<std::string> column_names(sqlite3* db, const std::string& table) {
+  std::vector<std::string> out;
+  sqlite3_stmt* s = nullptr;
+  const std::string sql = fmt::format("PRAGMA table_info({})", table);
+  if (sqlite3_prepare_v2(db, sql.c_str(), -1, &s, nullptr) == SQLITE_OK)
+    while (sqlite3_step(s) == SQLITE_ROW)
+      out.emplace_back(reinterpret_cast<const char*>(sqlite3_column_text(s, 1)));
+  sqlite3_finalize(s);
+  return out;
+}
+
+// Copies the rows of `table` in `src` (those with `key_column` = `key` if one is named) into
+// the same table of `dst`, the columns both have, row by row: a row the new schema refuses is
+// counted and skipped; a read error ends the copy there, keeping what came before.
+Copied copy_rows(sqlite3* src, sqlite3* dst, const std::string& table, const char* key_column,
+                 std::int64_t key) {
+  Copied out;
+  const auto want = column_names(dst, table);
+  const auto have = column_names(src, table);
+  std::string cols, marks;
+  for (const auto& c : want)
+    if (std::find(have.begin(), have.end(), c) != have.end()) {
+      cols += (cols.empty() ? "" : ", ") + c;
+      marks += marks.empty() ? "?" : ",?";
+    }
+  if (cols.empty()) {
+    out.error = have.empty() ? "not readable (or not there)" : "no columns in common";
+    return out;
+  }
+  std::string select = fmt::format("SELECT {} FROM {}", cols, table);
+  if (key_column != nullptr) select += fmt::format(" WHERE {} = ?", key_column);
+  sqlite3_stmt* r = nullptr;
+  sqlite3_stmt* w = nullptr;
+  if (sqlite3_prepare_v2(src, select.c_str(), -1, &r, nullptr) != SQLITE_OK) {
+    out.error = sqlite3_errmsg(src);
+    sqlite3_finalize(r);
+    return out;
+  }
+  const std::string insert = fmt::format("INSERT INTO {} ({}) VALUES ({})", table, cols, marks);
+  if (sqlite3_prepare_v2(dst, insert.c_str(), -1, &w, nullptr) != SQLITE_OK) {
+    out.error = sqlite3_errmsg(dst);
+    sqlite3_finalize(r);
+    sqlite3_finalize(w);
+    return out;
+  }
+  if (key_column != nullptr) sqlite3_bind_int64(r, 1, key);
+  const int n = sqlite3_column_count(r);
+  int rc = 0;
+  while ((rc = sqlite3_step(r)) == SQLITE_ROW) {
+    sqlite3_reset(w);
+    for (int i = 0; i < n; ++i) sqlite3_bind_value(w, i + 1, sqlite3_column_value(r, i));
+    if (sqlite3_step(w) == SQLITE_DONE)
+      ++out.rows;
+    else
+      ++out.refused;
+  }
+  if (rc != SQLITE_DONE) out.error = sqlite3_errmsg(src);
+  sqlite3_finalize(r);
+  sqlite3_finalize(w);
+  return out;
+}
+
+std::vector<std::int64_t> ids_of(sqlite3* db, const char* sql) {
+  std::vector<std::int64_t> out;
+  sqlite3_stmt* s = nullptr;
+  if (sqlite3_prepare_v2(db, sql, -1, &s, nullptr) == SQLITE_OK)
+    while (sqlite3_step(s) == SQLITE_ROW) out.push_back(sqlite3_column_int64(s, 0));
+  sqlite3_finalize(s);
+  return out;
+}
+
+}  // namespace
+
+StoreRecovery Store::recover(const std::string& path) {
+  namespace fs = std::filesystem;
+  StoreRecovery out;
+  if (!fs::exists(path))
+    throw StoreError(fmt::format("store {}: no such file to recover", path), SQLITE_CANTOPEN);
+  out.old_path = fmt::format("{}.damaged-{}", path, static_cast<long long>(std::time(nullptr)));
+  // The WAL and its index go with the file: together they are the old database.
+  for (const char* suffix : {"", "-wal", "-shm"}) {
+    const std::string from = path + suffix;
+    std::error_code ec;
+    if (!fs::exists(from, ec)) continue;
+    fs::rename(from, out.old_path + suffix, ec);
+    if (ec)
+      throw StoreError(fmt::format("store {}: cannot rename {} to {}: {}", path, from,
+                                   out.old_path + suffix, ec.message()),
+                       SQLITE_CANTOPEN);
+  }
+  sqlite3* src = nullptr;
+  if (sqlite3_open_v2(out.old_path.c_str(), &src, SQLITE_OPEN_READONLY, nullptr) != SQLITE_OK) {
+    const std::string why = src ? sqlite3_errmsg(src) : "out of memory";
+    sqlite3_close(src);
+    throw StoreError(fmt::format("store {}: cannot open {}: {}", path, out.old_path, why),
+                     SQLITE_CANTOPEN);
+  }
+  Store fresh(path, false);
+  std::lock_guard lock(fresh.mutex_);
+  sqlite3* dst = fresh.db_;
+  std::string detail;
+  const auto note = [&](const std::string& what, const Copied& c) {
+    out.unreadable_rows += c.refused + (c.error.empty() ? 0 : 1);
+    if (!c.error.empty() || c.refused > 0)
+      detail += fmt::format("{}: {} copied{}{}\n", what, c.rows,
+                            c.refused ? fmt::format(", {} refused", c.refused) : "",
+                            c.error.empty() ? "" : ", then unreadable: " + c.error);
+  };
+  try {
+    fresh.begin();
+    const Copied contours = copy_rows(src, dst, "contours", nullptr, 0);
+    out.contours = contours.rows;
+    note("contours", contours);
+    // Points contour by contour: damage in one contour's pages leaves the others readable.
+    for (const std::int64_t id : ids_of(dst, "SELECT id FROM contours ORDER BY id")) {
+      const Copied p = copy_rows(src, dst, "points", "contour_id", id);
+      out.points += p.rows;
+      note(fmt::format("points of contour {}", id), p);
+    }
+    fresh.exec(
+        "UPDATE contours SET point_count = (SELECT COUNT(*) FROM points WHERE contour_id = "
+        "contours.id)");
+    const Copied locations = copy_rows(src, dst, "locations", nullptr, 0);
+    out.locations = locations.rows;
+    note("locations", locations);
+    for (const std::int64_t id : ids_of(dst, "SELECT id FROM locations ORDER BY id"))
+      note(fmt::format("touches of location {}", id),
+           copy_rows(src, dst, "location_touches", "location_id", id));
+    const Copied calibrations = copy_rows(src, dst, "calibrations", nullptr, 0);
+    out.calibrations = calibrations.rows;
+    note("calibrations", calibrations);
+    note("settings", copy_rows(src, dst, "settings", nullptr, 0));
+    fresh.commit();
+  } catch (...) {
+    fresh.rollback();
+    sqlite3_close(src);
+    throw;
+  }
+  sqlite3_close(src);
+  out.detail = detail.empty() ? "every row was read" : detail;
+  if (!out.detail.empty() && out.detail.back() == '\n') out.detail.pop_back();
+  return out;
 }
 
 }  // namespace contourd::daemon

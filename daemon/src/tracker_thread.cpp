@@ -193,6 +193,7 @@ void TrackerThread::start_trace(std::uint64_t id, command::StartTrace& c) noexce
   motion_ = Activity::kTracing;
   shutdown_abort_ = false;
   client_abort_ = false;
+  store_abort_ = false;
   trace_seen_active_ = false;
   closed_time_s_ = -1.0;
   snap_.contour_id = c.contour_id;
@@ -221,6 +222,7 @@ void TrackerThread::start_replay(std::uint64_t id, command::StartReplay& c) noex
     contour_id_ = c.contour_id;
     shutdown_abort_ = false;
     client_abort_ = false;
+    store_abort_ = false;
     trace_seen_active_ = false;
     closed_time_s_ = -1.0;
     snap_.contour_id = c.contour_id;
@@ -306,6 +308,15 @@ void TrackerThread::handle_command(TrackerCommand& c) noexcept {
                    tracker_->abort();
                    reply(id, true, "stopping: retreating");
                  },
+                 [&](command::StoreFault& m) {
+                   if (contour_id_ == 0 || contour_id_ != m.contour_id) {
+                     reply(id, false, "not recording into that contour");
+                     return;
+                   }
+                   store_abort_ = true;
+                   tracker_->abort();
+                   reply(id, true, "the store cannot write: retreating");
+                 },
                  [&](command::EStop&) {
                    tracker_->estop();
                    reply(id, true, "emergency stop: holding position");
@@ -342,6 +353,9 @@ void TrackerThread::end_contour(const tracker::TrackerOutput& out) noexcept {
   if (out.fault != FaultCode::kNone) {
     r.fault = static_cast<int>(out.fault);
     r.note = TrackerNote::of(out.event);
+  } else if (store_abort_) {
+    r.fault = static_cast<int>(StoredFault::kStore);
+    r.note = TrackerNote::of(TrackerNote::Kind::kStoreFault);
   } else if (shutdown_abort_) {
     r.fault = static_cast<int>(StoredFault::kShutdown);
     r.note = TrackerNote::of(TrackerNote::Kind::kShutdown);

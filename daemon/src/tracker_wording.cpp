@@ -14,6 +14,9 @@ std::string word(const TrackerNote& note) {
       return "contourd stopped during the trace: retreated safely";
     case TrackerNote::Kind::kClientAbort:
       return "aborted by a client";
+    case TrackerNote::Kind::kStoreFault:
+      return "the store could not write (disk full or I/O error): retreated; the points are "
+             "kept in memory and written once the store accepts them";
   }
   return {};
 }

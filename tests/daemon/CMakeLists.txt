@@ -8,6 +8,14 @@ contourd_add_test(test_daemon_units
   LABELS daemon)
 target_compile_definitions(test_daemon_units PRIVATE CONTOURD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
+# Durability: synchronous=FULL where it matters, a full disk, damaged files, retention, names.
+contourd_add_test(test_store_durability
+  SOURCES test_store_durability.cpp
+  LIBS contourd::daemon SQLite::SQLite3
+  LABELS daemon)
+target_compile_definitions(test_store_durability PRIVATE CONTOURD_BIN="$<TARGET_FILE:contourd>")
+add_dependencies(test_store_durability contourd)
+
 contourd_add_test(test_daemon_rooms
   SOURCES test_daemon_rooms.cpp
   LIBS contourd::daemon

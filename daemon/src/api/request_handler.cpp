@@ -72,6 +72,14 @@ void RequestHandler::fill_status(std::uint64_t session, v1::Status& out) {
   out.set_lease_held(p_.lease.held());
   out.set_you_hold_control(p_.lease.held_by(session));
   out.set_points_stored(p_.writer.committed(snap.contour_id));
+  if (std::string err = p_.writer.last_error(); !err.empty()) {
+    // While records wait for the disk the store is at fault, whatever the tracker is doing.
+    if (p_.writer.held() > 0 && out.fault() == v1::FAULT_NONE) {
+      out.set_fault(v1::FAULT_STORE);
+      out.set_fault_message(err);
+    }
+    out.set_store_error(std::move(err));
+  }
   out.set_calibration_id(static_cast<std::uint64_t>(p_.models.active_id()));
   // Between touches the tracker is idle, and the fallback trace is a trace: the locate is
   // what it is doing.
@@ -155,7 +163,40 @@ awaitable<void> RequestHandler::reset_fault(v1::Response& r) {
   }
 }
 
+namespace {
+
+// Why a new recording would be refused for the store's sake (RESOURCE_EXHAUSTED), empty if
+// it would not: records of the last one still wait for the disk, or too little is free.
+std::string store_refusal(Store& store, const StoreWriter& writer, const StoreConfig& config) {
+  if (writer.held() > 0)
+    return fmt::format(
+        "store {}: {} record(s) wait in memory for the disk ({}); free space on its file "
+        "system, then start again",
+        store.path(), writer.held(), writer.last_error());
+  const std::uint64_t min_bytes = static_cast<std::uint64_t>(config.min_free_mb) << 20U;
+  const auto free = store.free_bytes();
+  if (free && *free < min_bytes)
+    return fmt::format(
+        "store {}: {:.1f} MB free on its file system, less than [store] min_free_mb = {}; free "
+        "space (or delete contours) and start again",
+        store.path(), static_cast<double>(*free) / (1024.0 * 1024.0), config.min_free_mb);
+  return {};
+}
+
+}  // namespace
+
 awaitable<void> RequestHandler::start_trace(const v1::StartTrace& m, v1::Response& r) {
+  if (const int at = control_character_position(m.name()); at >= 0) {
+    set_error(r, v1::Error::INVALID_ARGUMENT, "start_trace.name",
+              fmt::format("start_trace.name has a control character at position {} (counting "
+                          "characters from 0); names are printable text",
+                          at));
+    co_return;
+  }
+  if (std::string why = store_refusal(p_.store, p_.writer, p_.config.store); !why.empty()) {
+    set_error(r, v1::Error::RESOURCE_EXHAUSTED, "", std::move(why));
+    co_return;
+  }
   TraceStart start;
   if (auto err = to_trace_start(m, p_.config.trace, p_.models.active(), start)) {
     set_error(r, std::move(*err));
@@ -304,6 +345,10 @@ awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Respo
   const double path_length_m = c.plan->path_length_m;
   std::int64_t recording_id = 0;
   if (start.mode == tracker::ReplayMode::kContact) {
+    if (std::string why = store_refusal(p_.store, p_.writer, p_.config.store); !why.empty()) {
+      set_error(r, v1::Error::RESOURCE_EXHAUSTED, "", std::move(why));
+      co_return;
+    }
     // What the contact replay measures is a contour of the placed part, its parent the reference.
     ContourMeta rec;
     rec.name = fmt::format("{}-contact-{}", meta->name, now_name().substr(6));

@@ -59,6 +59,11 @@ struct StoreConfig {
   std::string db_path;  ///< empty: the default (resolve_paths)
   std::uint32_t batch_points = 256;
   double batch_interval_s = 0.050;
+  /// A trace is refused up front with less than this free on the database's file system.
+  std::uint32_t min_free_mb = 64;
+  /// After a contour ends, the oldest ended contours beyond this many are deleted (never one in
+  /// progress or a location's reference). 0: keep all.
+  std::uint32_t keep_contours = 0;
 };
 
 /// [tracker]: the tracker thread's loop.
@@ -120,6 +125,8 @@ struct CommandLine {
   bool help = false;
   bool version = false;
   bool check_config = false;  ///< print the effective config and exit
+  bool db_check = false;      ///< PRAGMA quick_check of the store, print, exit 0 / 1
+  bool db_recover = false;    ///< copy what can be read into a new store, keep the old file
 };
 
 /// Parses the command line: reads --config FILE (if given) first, then applies the other flags

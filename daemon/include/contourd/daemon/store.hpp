@@ -6,10 +6,13 @@
 #include <atomic>
 #include <condition_variable>
 #include <cstdint>
+#include <functional>
 #include <mutex>
 #include <optional>
 #include <span>
+#include <stdexcept>
 #include <string>
+#include <string_view>
 #include <thread>
 #include <vector>
 
@@ -29,6 +32,49 @@ enum class StoredFault : int {
   kNone = 0,
   kShutdown = 13,  ///< the daemon stopped during the trace (safe stop)
   kCrash = 14,     ///< the daemon died during the trace (found in progress on start)
+  kStore = 17,     ///< the store could not write (disk full, I/O error): the trace retreated
+};
+
+/// A store failure with SQLite's (extended) result code, so that a caller can tell a full disk
+/// from a bug. The message names the database and what failed.
+class StoreError : public std::runtime_error {
+ public:
+  StoreError(const std::string& what, int sqlite_code)
+      : std::runtime_error(what), code_(sqlite_code) {}
+  /// SQLite's extended result code (SQLITE_FULL, SQLITE_IOERR_WRITE ...).
+  [[nodiscard]] int code() const noexcept { return code_; }
+  /// The disk (or the database's page limit) is full.
+  [[nodiscard]] bool full() const noexcept;
+  /// A failure that may pass by itself (full, I/O error, busy, read-only): worth retrying
+  /// with the same data rather than dropping it.
+  [[nodiscard]] bool transient() const noexcept;
+  /// The file is damaged or not a database (quick_check failed at open).
+  [[nodiscard]] bool damaged() const noexcept;
+
+ private:
+  int code_;
+};
+
+/// 0-based position of the first control character (below 0x20, or 0x7f) in `text`, or -1.
+/// Names that go into the store and on to exports and logs must not carry them.
+[[nodiscard]] int control_character_position(std::string_view text) noexcept;
+
+/// What PRAGMA quick_check (or integrity_check) found.
+struct StoreCheck {
+  bool ok = false;
+  std::string path;
+  /// "ok", or SQLite's findings (one per line, at most a few), or why it could not open.
+  std::string detail;
+  /// One paragraph for an operator: the file, what failed and what to do.
+  [[nodiscard]] std::string message() const;
+};
+
+/// What Store::recover() copied.
+struct StoreRecovery {
+  std::string old_path;  ///< where the damaged file went
+  std::uint64_t contours = 0, points = 0, locations = 0, calibrations = 0;
+  std::uint64_t unreadable_rows = 0;  ///< rows (or whole tables) that could not be read
+  std::string detail;                 ///< per table: what was copied, what was lost
 };
 
 /// One stored contour's metadata.
@@ -141,6 +187,8 @@ class Store {
   /// Opens (creating) the database and migrates it to kSchemaVersion.
   /// @throws std::runtime_error naming the path and SQLite's message.
   explicit Store(const std::string& path);
+  /// As above; `check` false skips the PRAGMA quick_check at open (a test's own damage).
+  Store(const std::string& path, bool check);
   ~Store();
   Store(const Store&) = delete;
   Store& operator=(const Store&) = delete;
@@ -200,8 +248,36 @@ class Store {
   [[nodiscard]] int schema_version();
   [[nodiscard]] const std::string& path() const noexcept { return path_; }
 
+  /// Deletes the oldest ended contours beyond the newest `keep` (0: keep all). Never one in
+  /// progress, and never the reference of a stored location. One FULL-synchronous
+  /// transaction. Returns how many were deleted.
+  int apply_retention(std::uint32_t keep);
+  /// Bytes free to this process on the file system of the database's directory (statvfs);
+  /// nullopt if it cannot be read.
+  [[nodiscard]] std::optional<std::uint64_t> free_bytes() const;
+  /// Test hook: PRAGMA max_page_count (0 leaves it), to make the database "full".
+  void set_max_page_count(std::uint32_t pages);
+
+  /// PRAGMA quick_check of the database at `path` (opened read-only, not migrated).
+  [[nodiscard]] static StoreCheck check(const std::string& path);
+  /// Copies what can be read of the database at `path` into a fresh one at `path`, keeping
+  /// the damaged file as `<path>.damaged-<unix time>` (its -wal and -shm beside it).
+  /// @throws StoreError if the old file cannot be opened or renamed, or the new one written.
+  static StoreRecovery recover(const std::string& path);
+
  private:
   void exec(const char* sql);
+  /// BEGIN IMMEDIATE; `full`: at synchronous=FULL, for the commits that must survive a power
+  /// loss (a contour's end, a location, a calibration, a delete). The caller holds the lock.
+  void begin(bool full = false);
+  /// COMMIT, then back to synchronous=NORMAL.
+  void commit();
+  /// Rolls back if a transaction is open, then back to NORMAL; never throws (SQLite may have
+  /// rolled back already, as after SQLITE_FULL).
+  void rollback() noexcept;
+  void set_sync(int level);
+  void finish_contour_locked(std::int64_t id, bool closed, bool complete, int fault,
+                             const std::string& fault_message, double duration_s);
   void migrate();
   void add_recording_columns();
   /// Replaces a location's touches; the caller holds the lock and the transaction.
@@ -209,6 +285,7 @@ class Store {
   std::string path_;
   sqlite3* db_ = nullptr;
   std::mutex mutex_;
+  int sync_level_ = 1;  ///< the connection's PRAGMA synchronous (1 NORMAL, 2 FULL)
 };
 
 /// What the tracker thread sends to the store thread, in order.
@@ -231,10 +308,18 @@ struct StoreRecord {
 
 /// The store thread: drains StoreRecords from the tracker thread and writes them in batches
 /// (every `batch_points` points or `batch_interval_s`, whichever first).
+///
+/// A write that fails for a reason that may pass (disk full, I/O error, read-only) keeps the
+/// records in memory, in order, and retries them on every later batch: nothing is lost while
+/// the daemon runs. The first such failure during a contour calls the fault handler (the
+/// daemon retreats the trace); last_error() says what failed until a write succeeds again.
 class StoreWriter {
  public:
   StoreWriter(Store& store, rt::SpscRing<StoreRecord>& ring, std::uint32_t batch_points,
               double batch_interval_s);
+  /// As above; after each contour ends, Store::apply_retention(`keep_contours`) (0: keep all).
+  StoreWriter(Store& store, rt::SpscRing<StoreRecord>& ring, std::uint32_t batch_points,
+              double batch_interval_s, std::uint32_t keep_contours);
   ~StoreWriter();
   /// Writes everything still queued, then stops the thread.
   void stop();
@@ -246,10 +331,20 @@ class StoreWriter {
   }
   /// Last store error, empty if none. Thread: any.
   [[nodiscard]] std::string last_error() const;
+  /// Records waiting in memory for a write that failed (0 when the store keeps up). Thread: any.
+  [[nodiscard]] std::uint64_t held() const noexcept {
+    return held_count_.load(std::memory_order_acquire);
+  }
+  /// Called on the store thread with the contour's id and the error when a write of a contour
+  /// in progress first fails; set before points flow. Must not block.
+  void set_fault_handler(std::function<void(std::int64_t, const std::string&)> handler);
 
  private:
   void run();
   bool drain_once();
+  /// Writes held_ in order, stopping at the first transient failure. True if it wrote any.
+  bool write_held();
+  void note_error(const std::string& what, std::int64_t contour_id, bool held);
   Store& store_;
   rt::SpscRing<StoreRecord>& ring_;
   std::uint32_t batch_points_;
@@ -261,7 +356,12 @@ class StoreWriter {
   mutable std::mutex error_mutex_;
   std::string error_;
   std::vector<tracker::ContourPoint> batch_;
-  std::int64_t batch_id_ = 0;
+  std::uint32_t keep_contours_ = 0;
+  std::vector<StoreRecord> held_;  ///< popped, not yet written (order kept)
+  std::atomic<std::uint64_t> held_count_{0};
+  std::int64_t faulted_id_ = 0;  ///< the contour the fault handler was called for
+  bool retrying_ = false;        ///< held_ waits on a transient failure
+  std::function<void(std::int64_t, const std::string&)> on_fault_;
   std::thread thread_;
 };
 

@@ -58,11 +58,17 @@ struct Touch {
 struct SetArm {
   const tracker::Kinematics* arm = nullptr;
 };
+/// The store cannot write contour `contour_id` (disk full ...): abort it, stored as a store
+/// fault. Ignored unless that contour is the one recording.
+struct StoreFault {
+  std::int64_t contour_id = 0;
+};
 }  // namespace command
 
 using CommandBody = std::variant<command::Abort, command::StartTrace, command::StartReplay,
                                  command::EStop, command::ResetFault, command::Home,
-                                 command::Shutdown, command::Touch, command::SetArm>;
+                                 command::Shutdown, command::Touch, command::SetArm,
+                                 command::StoreFault>;
 
 /// How a touch the tracker thread started ended: sent once, on the tick it ended.
 struct TouchEnd {
@@ -253,6 +259,7 @@ class TrackerThread {
   bool end_held_ = false;
   bool shutdown_abort_ = false;
   bool client_abort_ = false;
+  bool store_abort_ = false;
   tracker::Phase last_phase_ = tracker::Phase::kIdle;
   bool trace_seen_active_ = false;
   double closed_time_s_ = -1.0;           ///< trace time when the contour closed, -1 not yet
