@@ -56,7 +56,8 @@ contourd::tracker::ContourPoint point(std::uint32_t seq) {
 
 int main(int argc, char** argv) {
   if (argc < 2) {
-    std::fprintf(stderr, "usage: contourd-store-sync-bench DIR [--batches N] [--points P] [--json]\n");
+    std::fprintf(stderr,
+                 "usage: contourd-store-sync-bench DIR [--batches N] [--points P] [--json]\n");
     return 2;
   }
   const fs::path dir = argv[1];
@@ -104,7 +105,7 @@ int main(int argc, char** argv) {
         const auto p = point(seq++);
         sqlite3_reset(ins);
         sqlite3_bind_int64(ins, 1, p.seq);
-        const double v[] = {p.t_s,       p.p_m.x,     p.p_m.y,  p.p_raw_m.x, p.p_raw_m.y,
+        const double v[] = {p.t_s,         p.p_m.x,       p.p_m.y,  p.p_raw_m.x, p.p_raw_m.y,
                             p.f_table_n.x, p.f_table_n.y, p.n_in.x, p.n_in.y};
         for (int c = 0; c < 9; ++c) sqlite3_bind_double(ins, c + 2, v[c]);
         sqlite3_bind_blob(ins, 11, p.q_rad.v.data(), static_cast<int>(p.q_rad.n * sizeof(double)),
@@ -136,8 +137,7 @@ int main(int argc, char** argv) {
             batch.push_back(point(static_cast<std::uint32_t>(b * points + k)));
           const auto t0 = Clock::now();
           store.append_points(id, batch);
-          append_ms.push_back(
-              std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
+          append_ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
         }
         const auto t0 = Clock::now();
         store.finish_contour(id, true, true, 0, "", 1.0);

@@ -287,8 +287,7 @@ std::vector<T> list_from_json(const std::string& text, Add add) {
 }
 
 bool is_triple(const nlohmann::json& e) {
-  return e.is_array() && e.size() == 3 && e[0].is_number() && e[1].is_number() &&
-         e[2].is_number();
+  return e.is_array() && e.size() == 3 && e[0].is_number() && e[1].is_number() && e[2].is_number();
 }
 
 std::vector<LocationPose> alternatives_from_json(const std::string& text) {
@@ -418,9 +417,9 @@ std::vector<std::string> strings_from_json(const std::string& text) {
 
 std::vector<tracker::Vec3> vec3s_from_json(const std::string& text) {
   return list_from_json<tracker::Vec3>(text, [](const nlohmann::json& e, auto& out) {
-    out.push_back(is_triple(e) ? tracker::Vec3{e[0].get<double>(), e[1].get<double>(),
-                                               e[2].get<double>()}
-                               : tracker::Vec3{});
+    out.push_back(is_triple(e)
+                      ? tracker::Vec3{e[0].get<double>(), e[1].get<double>(), e[2].get<double>()}
+                      : tracker::Vec3{});
   });
 }
 
@@ -641,7 +640,8 @@ void Store::commit() {
 }
 
 void Store::rollback() noexcept {
-  if (sqlite3_get_autocommit(db_) == 0) (void)sqlite3_exec(db_, "ROLLBACK", nullptr, nullptr, nullptr);
+  if (sqlite3_get_autocommit(db_) == 0)
+    (void)sqlite3_exec(db_, "ROLLBACK", nullptr, nullptr, nullptr);
   try {
     set_sync(1);
   } catch (const std::exception&) {
@@ -1151,9 +1151,10 @@ void StoreWriter::note_error(const std::string& what, std::int64_t contour_id, b
   retrying_ = retrying_ || held;
   if (!repeated) {  // once per error, not once per retry
     if (held)
-      spdlog::error("{} (contour {}: its records are kept in memory and written once the store "
-                    "accepts them)",
-                    what, contour_id);
+      spdlog::error(
+          "{} (contour {}: its records are kept in memory and written once the store "
+          "accepts them)",
+          what, contour_id);
     else
       spdlog::error("{}", what);
   }

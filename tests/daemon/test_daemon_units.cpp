@@ -390,6 +390,21 @@ TEST(Config, EffectiveTomlReadsBack) {
   EXPECT_EQ(back.trace.params.step_m, 0.002);
 }
 
+TEST(Config, StoreKeysReadBackAndAnUnsetDbIsLeftOut) {
+  const auto dir = temp_dir("toml-store");
+  const auto f = write_file(dir / "store.toml", "[store]\nmin_free_mb = 200\nkeep_contours = 50\n");
+  const Config c = load_config_file(f.string());
+  EXPECT_EQ(c.store.min_free_mb, 200U);
+  EXPECT_EQ(c.store.keep_contours, 50U);
+  // Before resolve_paths the db is unset: db = '' would not read back ("must not be empty").
+  const std::string text = c.to_toml();
+  EXPECT_EQ(text.find("db = "), std::string::npos) << text;
+  const Config back = load_config_file(write_file(dir / "back.toml", text).string());
+  EXPECT_EQ(back.store.min_free_mb, 200U);
+  EXPECT_EQ(back.store.keep_contours, 50U);
+  EXPECT_TRUE(back.store.db_path.empty());
+}
+
 TEST(ParamsMap, SetsByNameAndChecksKinds) {
   contourd::tracker::TrackerParams p;
   EXPECT_EQ(set_param(p, "step_m", 0.004), "");

@@ -89,10 +89,10 @@ int c_unfetch(sqlite3_file* f, sqlite3_int64 o, void* p) {
   return real_of(f)->pMethods->xUnfetch(real_of(f), o, p);
 }
 
-sqlite3_io_methods g_methods = {3,        c_close,      c_read,         c_write,     c_truncate,
-                                c_sync,   c_size,       c_lock,         c_unlock,    c_check,
-                                c_control, c_sector,    c_chars,        c_shm_map,   c_shm_lock,
-                                c_shm_barrier, c_shm_unmap, c_fetch,    c_unfetch};
+sqlite3_io_methods g_methods = {
+    3,          c_close,       c_read,      c_write,   c_truncate, c_sync,  c_size,
+    c_lock,     c_unlock,      c_check,     c_control, c_sector,   c_chars, c_shm_map,
+    c_shm_lock, c_shm_barrier, c_shm_unmap, c_fetch,   c_unfetch};
 
 int c_open(sqlite3_vfs*, sqlite3_filename name, sqlite3_file* f, int flags, int* out_flags) {
   auto* c = reinterpret_cast<CountingFile*>(f);
@@ -344,8 +344,8 @@ TEST(StoreDurability, DbCheckAndDbRecoverFromTheCommandLine) {
   const auto db = dir / "s.db";
   make_db(db, 12);
   const auto run = [&](const std::string& flag, std::string& out) {
-    const std::string cmd = std::string(CONTOURD_BIN) + " " + flag + " --db " + db.string() +
-                            " --log-level off 2>&1";
+    const std::string cmd =
+        std::string(CONTOURD_BIN) + " " + flag + " --db " + db.string() + " --log-level off 2>&1";
     FILE* p = ::popen(cmd.c_str(), "r");
     out.clear();
     char buf[512];

@@ -65,10 +65,10 @@ struct StoreFault {
 };
 }  // namespace command
 
-using CommandBody = std::variant<command::Abort, command::StartTrace, command::StartReplay,
-                                 command::EStop, command::ResetFault, command::Home,
-                                 command::Shutdown, command::Touch, command::SetArm,
-                                 command::StoreFault>;
+using CommandBody =
+    std::variant<command::Abort, command::StartTrace, command::StartReplay, command::EStop,
+                 command::ResetFault, command::Home, command::Shutdown, command::Touch,
+                 command::SetArm, command::StoreFault>;
 
 /// How a touch the tracker thread started ended: sent once, on the tick it ended.
 struct TouchEnd {
