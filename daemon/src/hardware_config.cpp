@@ -139,6 +139,10 @@ const std::vector<Key<DynamixelDraft>>& dynamixel_keys() {
         {"cycle_period_s", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
            d.cfg.cycle_period_s = r.in_range(v, q, 0.0, 1.0);
          }});
+    k.push_back(
+        {"bus_watchdog_s", [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
+           d.cfg.bus_watchdog_s = r.in_range(v, q, 0.0, 2.54);
+         }});
     k.push_back({"read_current_and_velocity",
                  [](const Reader& r, const toml::node& v, const std::string& q, D& d) {
                    d.cfg.read_current_and_velocity = r.boolean(v, q);

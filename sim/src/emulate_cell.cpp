@@ -190,6 +190,7 @@ struct CellEmulator::Impl {
       canopen->step(kWorldStepS, bus->node_out());
     } else {
       dxl->update_present(js);
+      dxl->advance(kWorldStepS);
     }
     drivers::ForceReading f;
     if (cell->force_sensor().read(f)) {
@@ -365,6 +366,10 @@ struct CellEmulator::Impl {
     counters.status_packets = dxl->status_packets;
     counters.sync_writes = dxl->sync_writes;
     counters.reboots = dxl->reboots;
+    counters.torque_offs = dxl->torque_offs;
+    counters.bus_watchdog_trips = dxl->bus_watchdog_trips;
+    counters.bus_watchdog_armed = dxl->bus_watchdog_armed;
+    counters.bus_watchdog_units_min = dxl->bus_watchdog_units_min;
     counters.modbus_requests = ft->requests;
     counters.stream_frames = ft->frames;
     counters.stream_starts = ft->starts;

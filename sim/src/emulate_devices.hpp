@@ -27,6 +27,10 @@ class DynamixelServer {
   void update_present(const drivers::JointState& s) noexcept;
   /// World side: the set-points (torque on: the goal; torque off: where the motor is).
   void goals(drivers::JointCommand& cmd) const noexcept;
+  /// World side: `dt_s` passed; a servo whose Bus Watchdog (98) is armed and that heard no
+  /// instruction for that long trips it: it stops where it is (goal = present position, torque
+  /// stays on), reads -1 and refuses goal writes until 0 is written.
+  void advance(double dt_s) noexcept;
 
   // Fault switches.
   void set_silent_all(bool on) noexcept { silent_all_ = on; }
@@ -49,6 +53,10 @@ class DynamixelServer {
   std::uint64_t status_packets = 0;
   std::uint64_t sync_writes = 0;
   std::uint64_t reboots = 0;
+  std::uint64_t torque_offs = 0;            ///< writes that turned a servo's torque off
+  std::uint64_t bus_watchdog_trips = 0;     ///< servos that stopped on their bus watchdog
+  std::uint32_t bus_watchdog_armed = 0;     ///< servos whose bus watchdog is armed now
+  std::uint8_t bus_watchdog_units_min = 0;  ///< smallest armed value (20 ms units); 0: none
 
  private:
   struct Servo {
@@ -57,7 +65,11 @@ class DynamixelServer {
     bool silent = false;
     std::uint8_t status_error = 0;
     double present_rad = 0.0;
+    double unheard_s = 0.0;  ///< since the last instruction addressed to it
   };
+  /// An instruction reached servo `id` (kBroadcastId: all of them).
+  void heard(std::uint8_t id) noexcept;
+  void count_watchdogs() noexcept;
   Servo* find(std::uint8_t id) noexcept;
   void status(Servo& s, std::uint8_t error, std::span<const std::uint8_t> params,
               std::vector<std::uint8_t>& out);

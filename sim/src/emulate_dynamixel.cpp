@@ -130,6 +130,36 @@ void DynamixelServer::update_present(const drivers::JointState& js) noexcept {
   }
 }
 
+void DynamixelServer::heard(std::uint8_t id) noexcept {
+  for (auto& s : servos_) {
+    if (id == dxl::kBroadcastId || s.cfg.id == id) s.unheard_s = 0.0;
+  }
+}
+
+void DynamixelServer::count_watchdogs() noexcept {
+  bus_watchdog_armed = 0;
+  bus_watchdog_units_min = 0;
+  for (const auto& s : servos_) {
+    const auto v = static_cast<std::int8_t>(s.table[xm::kBusWatchdog.address]);
+    if (v <= 0) continue;
+    ++bus_watchdog_armed;
+    const auto u = static_cast<std::uint8_t>(v);
+    if (bus_watchdog_units_min == 0 || u < bus_watchdog_units_min) bus_watchdog_units_min = u;
+  }
+}
+
+void DynamixelServer::advance(double dt_s) noexcept {
+  for (auto& s : servos_) {
+    s.unheard_s += dt_s;
+    const auto v = static_cast<std::int8_t>(s.table[xm::kBusWatchdog.address]);
+    if (v <= 0 || s.unheard_s < v * 0.020) continue;
+    s.table[xm::kBusWatchdog.address] = 0xFF;  // -1: tripped
+    put(s.table, xm::kGoalPosition, get(s.table, xm::kPresentPosition));
+    ++bus_watchdog_trips;
+  }
+  count_watchdogs();
+}
+
 void DynamixelServer::goals(drivers::JointCommand& cmd) const noexcept {
   cmd.count = servos_.size();
   for (std::size_t i = 0; i < servos_.size(); ++i) {
@@ -171,6 +201,20 @@ std::uint8_t DynamixelServer::write(Servo& s, std::uint16_t address,
   const bool torque = get(s.table, xm::kTorqueEnable) != 0;
   if (address < xm::kTorqueEnable.address && torque)
     return static_cast<std::uint8_t>(dxl::ErrorNumber::kAccess);
+  const bool tripped = s.table[xm::kBusWatchdog.address] == 0xFF;
+  const auto touches = [&](const xm::Entry& e) {
+    const std::size_t from = address, to = from + data.size();
+    return from < std::size_t{e.address} + e.size && to > std::size_t{e.address};
+  };
+  // After a trip the goals stay refused until Bus Watchdog is written 0.
+  if (tripped && (touches(xm::kGoalPwm) || touches(xm::kGoalCurrent) ||
+                  touches(xm::kGoalVelocity) || touches(xm::kGoalPosition)))
+    return static_cast<std::uint8_t>(dxl::ErrorNumber::kDataRange);
+  if (touches(xm::kBusWatchdog)) {
+    const auto v = data[static_cast<std::size_t>(xm::kBusWatchdog.address - address)];
+    if (v > 127 || (tripped && v != 0))
+      return static_cast<std::uint8_t>(dxl::ErrorNumber::kDataRange);
+  }
   if (address == xm::kGoalPosition.address && data.size() >= 4) {
     const auto goal = bytes::get_i32_le(data);
     // Position mode (3) holds the goal to the position limits; extended position mode (4) to
@@ -194,6 +238,7 @@ std::uint8_t DynamixelServer::write(Servo& s, std::uint16_t address,
   for (std::size_t i = 0; i < data.size(); ++i) {
     const auto a = static_cast<std::uint16_t>(address + i);
     if (a == xm::kTorqueEnable.address && hw_error) continue;  // shut down until REBOOT
+    if (a == xm::kTorqueEnable.address && s.table[a] != 0 && data[i] == 0) ++torque_offs;
     s.table[a] = data[i];
   }
   return 0;
@@ -201,6 +246,7 @@ std::uint8_t DynamixelServer::write(Servo& s, std::uint16_t address,
 
 void DynamixelServer::reboot(Servo& s) noexcept {
   put(s.table, xm::kTorqueEnable, 0);
+  s.table[xm::kBusWatchdog.address] = 0;
   put(s.table, xm::kHardwareErrorStatus, 0);
   put(s.table, xm::kGoalPosition, get(s.table, xm::kPresentPosition));
   ++reboots;
@@ -220,6 +266,7 @@ void DynamixelServer::handle(const dxl::Packet& p, std::vector<std::uint8_t>& ou
   const auto inst = static_cast<I>(p.instruction);
   const auto prm = p.params;
   const bool broadcast = p.id == dxl::kBroadcastId;
+  if (inst != I::kSyncWrite && inst != I::kSyncRead && inst != I::kBulkRead) heard(p.id);
   auto level = [](const Servo& s) { return get(s.table, xm::kStatusReturnLevel); };
 
   switch (inst) {
@@ -270,6 +317,7 @@ void DynamixelServer::handle(const dxl::Packet& p, std::vector<std::uint8_t>& ou
       const auto a = bytes::get_u16_le(prm);
       const auto n = bytes::get_u16_le(prm.subspan(2));
       for (std::size_t off = 4; n > 0 && off + 1 + n <= prm.size(); off += 1 + n) {
+        heard(prm[off]);
         if (auto* s = find(prm[off])) (void)write(*s, a, prm.subspan(off + 1, n));
       }
       return;
@@ -280,6 +328,7 @@ void DynamixelServer::handle(const dxl::Packet& p, std::vector<std::uint8_t>& ou
       const auto n = bytes::get_u16_le(prm.subspan(2));
       if (n == 0 || a + n > 256) return;
       for (std::size_t off = 4; off < prm.size(); ++off) {
+        heard(prm[off]);
         if (auto* s = find(prm[off]); s && level(*s) >= 1)
           status(*s, 0, std::span(s->table).subspan(a, n), out);
       }
@@ -287,6 +336,7 @@ void DynamixelServer::handle(const dxl::Packet& p, std::vector<std::uint8_t>& ou
     }
     case I::kBulkRead: {
       for (std::size_t off = 0; off + 5 <= prm.size(); off += 5) {
+        heard(prm[off]);
         auto* s = find(prm[off]);
         const auto a = bytes::get_u16_le(prm.subspan(off + 1));
         const auto n = bytes::get_u16_le(prm.subspan(off + 3));

@@ -319,6 +319,49 @@ TEST(CanDrivers, StoppedHeartbeatIsReportedAndResetBootsTheNodeAgain) {
   EXPECT_TRUE(hold_for(cell, a.arm, 500)) << a.arm.last_error();
 }
 
+/// The daemon dies with the drives enabled (no cleanup: the master just stops). Each drive
+/// misses the master's heartbeat for the consumer time the boot wrote (0x1016:01, 300 ms of
+/// node 0x7F), stops in Fault with EMCY 0x8130 where it stood, and the next run boots the drives
+/// again and holds that position.
+TEST(CanDrivers, DrivesStopWhenTheMastersHeartbeatGoesAndTheNextRunHoldsTheirPosition) {
+  LockstepCell cell;
+  LogLines log;
+  auto arm = std::make_unique<canopen::CanopenArm>(cell.arm_config(log));
+  ASSERT_FALSE(cell.during([&] { return arm->configure(); })) << arm->last_error();
+  ASSERT_FALSE(cell.during([&] { return arm->activate(); })) << arm->last_error();
+  ASSERT_TRUE(hold_for(cell, *arm, 200)) << arm->last_error();
+  const auto q0 = cell.cell->joint_positions_rad();
+  const auto died = cell.clock.now();
+  arm.reset();  // the master stops as a killed process's would: nothing is said to the drives
+  cell.cell->run_for(500ms);
+  const auto beats = cell.times_of(0x77F, died - 200ms);
+  ASSERT_FALSE(beats.empty());
+  const auto consumer = from_seconds(canopen::CanopenArmConfig{}.node_heartbeat_consumer_s);
+  for (std::uint8_t node = 1; node <= 5; ++node) {
+    bool seen = false;
+    for (const auto& r : cell.cell->bus_record()) {
+      if (r.f.id != 0x080U + node || r.t < died || r.f.len < 2) continue;
+      if (r.f.data[0] != 0x30 || r.f.data[1] != 0x81) continue;
+      seen = true;
+      EXPECT_GE(r.t - beats.back(), consumer) << "node " << int(node);
+      EXPECT_LE(r.t - beats.back(), consumer + 2 * kStep) << "node " << int(node);
+      break;
+    }
+    EXPECT_TRUE(seen) << "node " << int(node) << ": no EMCY 0x8130 after the master died";
+    cia402::State st{};
+    cell.cell->run_on_io([&](CanopenServer* s, AtiServer*, auto&) { st = s->drive_state(node); });
+    EXPECT_EQ(st, cia402::State::kFault) << "node " << int(node);
+  }
+  const auto q1 = cell.cell->joint_positions_rad();
+  for (std::size_t j = 0; j < q1.size(); ++j) EXPECT_NEAR(q1[j], q0[j], 2e-3) << "joint " << j;
+  LockstepArm b(cell, log);
+  ASSERT_EQ(b.arm.state(), DeviceState::kActive) << b.arm.last_error() << "\n" << log.all();
+  ASSERT_TRUE(hold_for(cell, b.arm, 200)) << b.arm.last_error();
+  const auto q2 = cell.cell->joint_positions_rad();
+  for (std::size_t j = 0; j < q2.size(); ++j)
+    EXPECT_NEAR(q2[j], q0[j], 2e-3) << "joint " << j << " moved on the restart";
+}
+
 TEST(CanDrivers, DriveFaultIsReportedWithItsEmcyAndResetClearsIt) {
   LockstepCell cell;
   LogLines log;

@@ -3,6 +3,7 @@
 // reconnect after a hang-up, and the achieved cycle rate.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <atomic>
 #include <cmath>
 #include <future>
@@ -437,6 +438,8 @@ class TestChain {
     std::uint8_t hardware_error = 0;  // Hardware Error Status (70)
     bool silent = false;
     std::int32_t goal_counts = 0;  // the last Sync Write
+    std::uint8_t torque = 0;       // Torque Enable (64)
+    std::uint8_t mode = 3;         // Operating Mode (11)
   };
 
   TestChain(PtyPeer& pty, ManualClock& clock, std::vector<Servo> servos)
@@ -457,6 +460,12 @@ class TestChain {
     int n = 0;
     for (const auto& [i, to] : log_) n += i == inst && (id < 0 || to == id);
     return n;
+  }
+  /// The register writes in the order they came: "write ID ADDRESS VALUE" (WRITE, value little
+  /// endian) and "sync write ADDRESS" (SYNC WRITE).
+  std::vector<std::string> writes() const {
+    std::lock_guard l(mutex_);
+    return writes_;
   }
   /// Sync Reads answered (the replies written to the line).
   int sync_reads_answered() const { return sync_reads_answered_.load(); }
@@ -510,12 +519,23 @@ class TestChain {
           if (!s || s->silent) break;
           std::vector<std::uint8_t> d(u16(2), 0);
           if (u16(0) == 70 && !d.empty()) d[0] = s->hardware_error;
+          if (u16(0) == 64 && !d.empty()) d[0] = s->torque;
+          if (u16(0) == 11 && !d.empty()) d[0] = s->mode;
           status(out, *s, d);
           break;
         }
-        case 0x03:  // WRITE
-          if (s && !s->silent) status(out, *s, {});
+        case 0x03: {  // WRITE address, data
+          if (!s || s->silent || p.params.size() < 3) break;
+          std::uint32_t v = 0;
+          for (std::size_t k = 2; k < p.params.size() && k < 6; ++k)
+            v |= static_cast<std::uint32_t>(p.params[k]) << (8 * (k - 2));
+          writes_.push_back("write " + std::to_string(s->id) + " " + std::to_string(u16(0)) + " " +
+                            std::to_string(v));
+          if (u16(0) == 64) s->torque = p.params[2];
+          if (u16(0) == 11) s->mode = p.params[2];
+          status(out, *s, {});
           break;
+        }
         case 0x08:  // REBOOT clears the shutdown
           if (s && !s->silent) {
             s->error = 0;
@@ -539,6 +559,7 @@ class TestChain {
         }
         case 0x83: {  // SYNC WRITE address, length, then ID + data per servo
           const std::uint16_t length = u16(2);
+          writes_.push_back("sync write " + std::to_string(u16(0)));
           for (std::size_t k = 4; k + length < p.params.size() + 1; k += 1 + length) {
             if (Servo* t = servo(p.params[k]); t && length == 4) {
               t->goal_counts = static_cast<std::int32_t>(
@@ -562,6 +583,7 @@ class TestChain {
   mutable std::mutex mutex_;
   std::vector<Servo> servos_;
   std::vector<std::pair<std::uint8_t, std::uint8_t>> log_;
+  std::vector<std::string> writes_;
   std::atomic<int> sync_reads_answered_{0};
   std::atomic<bool> done_{false};
   std::thread thread_;
@@ -676,6 +698,8 @@ TEST_F(DynamixelOnManualTime, ReportsAnOverloadWithTheServoIdAndRecoversByReboot
   auto c = config();
   bring_up(c);
   for (int k = 0; k < 3; ++k) next_cycle();
+  // The bring-up's reads (torque, mode, return delay) come before.
+  const int reads_1 = chain.received(0x02, 1), reads_2 = chain.received(0x02, 2);
   // Servo 2 shuts down for an overload (Hardware Error Status bit 5) and sets the alert bit.
   chain.with([](auto& s) {
     s[1].error = 0x80;
@@ -685,8 +709,8 @@ TEST_F(DynamixelOnManualTime, ReportsAnOverloadWithTheServoIdAndRecoversByReboot
   // The cycle that saw the alert reads servo 2's Hardware Error Status and faults at once.
   ASSERT_TRUE(faults_with("hardware error")) << arm->last_error();
   EXPECT_EQ(arm->last_error(), "servo 2 (joint 2): hardware error: overload");
-  EXPECT_EQ(chain.received(0x02, 2), 1);
-  EXPECT_EQ(chain.received(0x02, 1), 0);
+  EXPECT_EQ(chain.received(0x02, 2), reads_2 + 1);
+  EXPECT_EQ(chain.received(0x02, 1), reads_1);
   JointState s;
   EXPECT_FALSE(arm->read(s));
   EXPECT_FALSE(arm->write(command_from(js)));
@@ -734,4 +758,140 @@ TEST_F(DynamixelOnManualTime, ReportsALostServoAfterExactlyThreeTimeouts) {
   EXPECT_EQ(arm->last_error(), "servo 2 (joint 1): lost: no status after 3 tries (sync read)");
   EXPECT_EQ(arm->stats().retries, 2U);
   EXPECT_EQ(chain.received(0x82), answered);
+}
+
+namespace {
+
+/// Where `what` is in `v` (v.size() if absent).
+std::size_t index_of(const std::vector<std::string>& v, const std::string& what) {
+  return static_cast<std::size_t>(std::find(v.begin(), v.end(), what) - v.begin());
+}
+
+}  // namespace
+
+TEST_F(DynamixelOnManualTime,
+       BringUpAtPowerUpSetsTheModeSeedsTheGoalsThenTorqueOnAndArmsTheWatchdog) {
+  bring_up(config());
+  const auto w = chain.writes();
+  const std::string all = ::testing::PrintToString(w);
+  // Torque off already: nothing to turn off; the goals (116) go out before torque on.
+  EXPECT_EQ(index_of(w, "write 1 64 0"), w.size()) << all;
+  const auto goals = index_of(w, "sync write 116");
+  ASSERT_LT(goals, w.size()) << all;
+  EXPECT_LT(goals, index_of(w, "write 1 64 1")) << all;
+  EXPECT_LT(index_of(w, "write 2 64 1"), w.size()) << all;
+  // Bus Watchdog (98): cleared first, armed last at 0.5 s = 25 units of 20 ms.
+  EXPECT_EQ(index_of(w, "write 1 98 0"), 0u) << all;
+  EXPECT_GT(index_of(w, "write 1 98 25"), index_of(w, "write 1 64 1")) << all;
+  EXPECT_LT(index_of(w, "write 2 98 25"), w.size()) << all;
+  chain.with([](auto& servos) {
+    EXPECT_EQ(servos[0].goal_counts, 2048);
+    EXPECT_EQ(servos[1].goal_counts, 3000);
+    return 0;
+  });
+}
+
+TEST_F(DynamixelOnManualTime, BringUpWithTheTorqueOnNeverTurnsItOffAndHoldsThePresentPosition) {
+  // A restart after a crash: the servos still hold, torque on, in position mode, where the
+  // last run left them.
+  chain.with([](auto& servos) {
+    for (auto& s : servos) s.torque = 1;
+    servos[0].position_counts = 2100;
+    return 0;
+  });
+  bring_up(config());
+  const auto w = chain.writes();
+  const std::string all = ::testing::PrintToString(w);
+  for (const char* id : {"1", "2"}) {
+    EXPECT_EQ(index_of(w, std::string("write ") + id + " 64 0"), w.size()) << all;
+    EXPECT_EQ(index_of(w, std::string("write ") + id + " 11 3"), w.size()) << all;  // EEPROM
+    EXPECT_LT(index_of(w, std::string("write ") + id + " 98 25"), w.size()) << all;
+  }
+  chain.with([](auto& servos) {
+    EXPECT_EQ(servos[0].torque, 1);
+    EXPECT_EQ(servos[0].goal_counts, 2100);
+    EXPECT_EQ(servos[1].goal_counts, 3000);
+    return 0;
+  });
+  EXPECT_TRUE(log.contains("servo 1 (joint 1): torque already on: holding its present position"))
+      << log.all();
+  // And it keeps holding there while no command comes.
+  next_cycle();
+  next_cycle();
+  chain.with([](auto& servos) {
+    EXPECT_EQ(servos[0].goal_counts, 2100);
+    return 0;
+  });
+}
+
+TEST_F(DynamixelOnManualTime, TorqueOnInAnotherModeIsTheOneCaseThatTurnsItOff) {
+  chain.with([](auto& servos) {
+    for (auto& s : servos) s.torque = 1;
+    servos[1].mode = 1;  // velocity mode: Operating Mode is EEPROM, writable only torque off
+    return 0;
+  });
+  bring_up(config());
+  const auto w = chain.writes();
+  const std::string all = ::testing::PrintToString(w);
+  EXPECT_EQ(index_of(w, "write 1 64 0"), w.size()) << all;
+  const auto off = index_of(w, "write 2 64 0");
+  ASSERT_LT(off, w.size()) << all;
+  EXPECT_LT(off, index_of(w, "write 2 11 3")) << all;
+  EXPECT_LT(index_of(w, "write 2 11 3"), index_of(w, "write 2 64 1")) << all;
+  EXPECT_TRUE(log.contains("servo 2 (joint 2): torque on in operating mode 1")) << log.all();
+}
+
+TEST_F(DynamixelOnManualTime, DeactivateDisarmsTheWatchdogSoTheHoldIsNotAWatchdogError) {
+  bring_up(config());
+  ASSERT_FALSE(arm->deactivate());
+  const auto w = chain.writes();
+  const auto armed = index_of(w, "write 1 98 25");
+  ASSERT_LT(armed, w.size());
+  EXPECT_EQ(w.back(), "write 2 98 0") << ::testing::PrintToString(w);
+}
+
+TEST(DynamixelConfig, BusWatchdogOutsideTheRegistersRangeIsRefused) {
+  dxl::ArmConfig c;
+  c.serial.path = "/dev/null";
+  c.joints.resize(1);
+  c.bus_watchdog_s = 3.0;
+  try {
+    dxl::validate(c);
+    FAIL() << "bus_watchdog_s 3 accepted";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("bus_watchdog_s"), std::string::npos) << e.what();
+  }
+  c.bus_watchdog_s = 0.0;
+  EXPECT_NO_THROW(dxl::validate(c));
+}
+
+// On the emulated cell: the daemon dies (the driver goes without cleanup), the servos' watchdog
+// stops them, and the next run's bring-up holds them where they stopped, torque never off.
+TEST_F(DynamixelDriver, RestartAfterACrashHoldsThePositionWithTheTorqueOnAndRearmsTheWatchdog) {
+  bring_up();
+  JointCommand cmd = command_from(measure());
+  cmd.position_rad[0] += 0.10;
+  drive_until(cmd, 0, cmd.position_rad[0]);
+  hold_command(cmd, 0.05);
+  ASSERT_TRUE(wait_until([&] { return cell.emu->stats().bus_watchdog_armed == 5; }, 2.0));
+  EXPECT_EQ(cell.emu->stats().bus_watchdog_units_min, 25u);
+  EXPECT_EQ(cell.emu->stats().torque_offs, 0u);
+  arm.reset();  // no deactivate, no cleanup: the process died
+  ASSERT_TRUE(wait_until([&] { return cell.emu->stats().bus_watchdog_trips == 5; }, 10.0))
+      << "trips: " << cell.emu->stats().bus_watchdog_trips;
+  const auto stopped = cell.emu->joint_positions_rad();
+  EXPECT_NEAR(stopped[0], cmd.position_rad[0], 2 * kCountRad);
+  bring_up();
+  EXPECT_EQ(cell.emu->stats().torque_offs, 0u);
+  EXPECT_TRUE(log.contains("torque already on: holding its present position")) << log.all();
+  std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  const auto held = cell.emu->joint_positions_rad();
+  for (std::size_t i = 0; i < held.size(); ++i)
+    EXPECT_NEAR(held[i], stopped[i], 2 * kCountRad) << "joint " << i + 1;
+  ASSERT_TRUE(wait_until([&] { return cell.emu->stats().bus_watchdog_armed == 5; }, 2.0));
+  // The trip was cleared: goals are taken again.
+  JointCommand back = command_from(measure());
+  back.position_rad[0] -= 0.05;
+  drive_until(back, 0, back.position_rad[0]);
+  EXPECT_NEAR(measure().position_rad[0], back.position_rad[0], 1.5 * kCountRad);
 }

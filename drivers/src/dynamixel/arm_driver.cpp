@@ -21,6 +21,8 @@ constexpr double kTwoPi = 2.0 * std::numbers::pi;
 constexpr double kVelocityUnitRadS = 0.229 * kTwoPi / 60.0;
 /// Present Current unit on the XM430: about 2.69 mA.
 constexpr double kCurrentUnitA = 0.00269;
+/// Bus Watchdog (98) unit: 20 ms; 1..127 arm it.
+constexpr double kBusWatchdogUnitS = 0.020;
 
 /// A clock time as the steady time point RateMeter counts in (the same rate, another epoch).
 std::chrono::steady_clock::time_point meter_time(Clock::Duration t) {
@@ -99,6 +101,17 @@ void validate(const ArmConfig& c) {
         "dynamixel arm: reconnect_initial_s must be > 0 and <= reconnect_max_s");
   }
   if (!(c.reboot_wait_s >= 0.0)) throw std::invalid_argument("dynamixel arm: reboot_wait_s < 0");
+  if (c.bus_watchdog_s != 0.0 &&
+      !(c.bus_watchdog_s >= kBusWatchdogUnitS && c.bus_watchdog_s <= 127 * kBusWatchdogUnitS)) {
+    throw std::invalid_argument("dynamixel arm: bus_watchdog_s " +
+                                std::to_string(c.bus_watchdog_s) +
+                                " must be 0 (off) or 0.02..2.54 s (20 ms units of register 98)");
+  }
+  if (c.bus_watchdog_s != 0.0 && c.bus_watchdog_s <= c.cycle_period_s + c.transaction_timeout_s) {
+    throw std::invalid_argument(
+        "dynamixel arm: bus_watchdog_s must exceed cycle_period_s + transaction_timeout_s, or the "
+        "servos stop between two cycles");
+  }
 }
 
 std::int32_t rad_to_counts(const JointConfig& j, std::int32_t cpr, double q_rad) noexcept {
@@ -327,28 +340,77 @@ struct DynamixelArm::Impl : detail::SerialDevice {
     return {};
   }
 
-  /// Torque off, mode, profile, read positions, seed goals, torque on. Empty: success.
-  std::string bring_up() {
-    if (auto s = write_all(xm430::kTorqueEnable, 0, "torque off"); !s.empty()) return s;
-    if (cfg.return_delay_us >= 0) {
-      if (auto s = write_all(xm430::kReturnDelayTime,
-                             static_cast<std::uint32_t>(cfg.return_delay_us / 2), "return delay");
-          !s.empty())
-        return s;
+  /// Writes `value` at `e` of servo `j` (with its reply). Empty: success.
+  std::string write_one(std::size_t j, const xm430::Entry& e, std::uint32_t value,
+                        const char* what) {
+    std::array<std::uint8_t, 4> data{};
+    bytes::put_u32_le(data, value);
+    std::array<std::uint8_t, 32> pkt{};
+    const auto len = build_write(ids[j], e.address, std::span(data.data(), e.size), pkt);
+    const auto r = transact(std::span(pkt.data(), len), 1u << j, 0);
+    return check_replies(r, 1u << j, what);
+  }
+
+  /// Reads `e` (1 byte) of every servo into `out`. Empty: success.
+  std::string read_all_u8(const xm430::Entry& e, std::array<std::uint8_t, kMaxJoints>& out,
+                          const char* what) {
+    for (std::size_t j = 0; j < n; ++j) {
+      std::array<std::uint8_t, 16> pkt{};
+      const auto len = build_read(ids[j], e.address, 1, pkt);
+      const auto r = transact(std::span(pkt.data(), len), 1u << j, 1);
+      if (auto s = check_replies(r, 1u << j, what); !s.empty()) return s;
+      out[j] = reply_data[j][0];
     }
-    const auto mode = cfg.extended_position ? xm430::OperatingMode::kExtendedPosition
-                                            : xm430::OperatingMode::kPosition;
-    if (auto s =
-            write_all(xm430::kOperatingMode, static_cast<std::uint32_t>(mode), "operating mode");
-        !s.empty())
+    return {};
+  }
+
+  /// Bus Watchdog (98) in its 20 ms units; 0: off.
+  std::uint32_t watchdog_units() const {
+    return static_cast<std::uint32_t>(std::lround(cfg.bus_watchdog_s / kBusWatchdogUnitS));
+  }
+
+  /// Holds the arm where it is: a servo whose torque is already on (a restart after a crash)
+  /// keeps it, so the arm never goes limp; only a servo whose torque is off gets its EEPROM
+  /// settings (return delay, operating mode). Then the profile, the goals seeded from the present
+  /// positions, torque on where it was off, and the bus watchdog armed. Empty: success.
+  std::string bring_up() {
+    // A tripped watchdog (the previous run stopped talking) blocks goal writes until cleared.
+    if (auto s = write_all(xm430::kBusWatchdog, 0, "bus watchdog clear"); !s.empty()) return s;
+    std::array<std::uint8_t, kMaxJoints> torque{}, mode_now{}, delay_now{};
+    if (auto s = read_all_u8(xm430::kTorqueEnable, torque, "torque enable"); !s.empty()) return s;
+    if (auto s = read_all_u8(xm430::kOperatingMode, mode_now, "operating mode"); !s.empty())
       return s;
-    if (auto s = write_all(xm430::kProfileAcceleration, cfg.profile_acceleration,
-                           "profile acceleration");
-        !s.empty())
+    if (auto s = read_all_u8(xm430::kReturnDelayTime, delay_now, "return delay"); !s.empty())
       return s;
-    if (auto s = write_all(xm430::kProfileVelocity, cfg.profile_velocity, "profile velocity");
-        !s.empty())
-      return s;
+    const auto mode =
+        static_cast<std::uint8_t>(cfg.extended_position ? xm430::OperatingMode::kExtendedPosition
+                                                        : xm430::OperatingMode::kPosition);
+    const bool set_delay = cfg.return_delay_us >= 0;
+    const auto delay = static_cast<std::uint8_t>(set_delay ? cfg.return_delay_us / 2 : 0);
+    for (std::size_t j = 0; j < n; ++j) {
+      const bool settings_ok = mode_now[j] == mode && (!set_delay || delay_now[j] == delay);
+      if (torque[j] != 0 && !settings_ok) {
+        // EEPROM is writable only with the torque off: the one case that lets the joint go.
+        log(kLogWarning, servo_name(j) + ": torque on in operating mode " +
+                             std::to_string(mode_now[j]) + " (return delay " +
+                             std::to_string(delay_now[j]) +
+                             "): torque off to change its settings; the joint is unheld briefly");
+        if (auto s = write_one(j, xm430::kTorqueEnable, 0, "torque off"); !s.empty()) return s;
+        torque[j] = 0;
+      }
+      if (torque[j] != 0) {
+        log(kLogInfo, servo_name(j) + ": torque already on: holding its present position");
+        continue;
+      }
+      if (set_delay && delay_now[j] != delay) {
+        if (auto s = write_one(j, xm430::kReturnDelayTime, delay, "return delay"); !s.empty())
+          return s;
+      }
+      if (mode_now[j] != mode) {
+        if (auto s = write_one(j, xm430::kOperatingMode, mode, "operating mode"); !s.empty())
+          return s;
+      }
+    }
     if (auto s = read_present(); !s.empty()) return s;
     for (std::size_t j = 0; j < n; ++j) {
       goal_counts[j] = present_counts[j];
@@ -359,12 +421,34 @@ struct DynamixelArm::Impl : detail::SerialDevice {
       }
     }
     if (auto s = sync_write_goals(); !s.empty()) return s;
-    if (auto s = write_all(xm430::kTorqueEnable, 1, "torque on"); !s.empty()) return s;
+    if (auto s = write_all(xm430::kProfileAcceleration, cfg.profile_acceleration,
+                           "profile acceleration");
+        !s.empty())
+      return s;
+    if (auto s = write_all(xm430::kProfileVelocity, cfg.profile_velocity, "profile velocity");
+        !s.empty())
+      return s;
+    for (std::size_t j = 0; j < n; ++j) {
+      if (torque[j] != 0) continue;
+      if (auto s = write_one(j, xm430::kTorqueEnable, 1, "torque on"); !s.empty()) return s;
+    }
+    if (watchdog_units() != 0) {
+      if (auto s = write_all(xm430::kBusWatchdog, watchdog_units(), "bus watchdog"); !s.empty())
+        return s;
+    }
     holding = true;
     have_command = false;
     active_since = clock->now();
     publish_measurement();
     return {};
+  }
+
+  /// Turns the bus watchdog off before the driver stops talking on purpose (the servos hold
+  /// their goal without a watchdog error).
+  void disarm_watchdog() {
+    if (watchdog_units() == 0 || !link.is_open() || link.link_down()) return;
+    if (auto s = write_all(xm430::kBusWatchdog, 0, "bus watchdog off"); !s.empty())
+      log(kLogWarning, s);
   }
 
   std::string sync_write_goals() {
@@ -547,6 +631,7 @@ struct DynamixelArm::Impl : detail::SerialDevice {
 
   std::error_code on_deactivate() override {
     stop_thread();
+    disarm_watchdog();
     publish_invalid();
     return {};
   }
@@ -555,6 +640,7 @@ struct DynamixelArm::Impl : detail::SerialDevice {
   void on_cleanup() override {
     stop_thread();
     publish_invalid();
+    if (state == DeviceState::kActive || state == DeviceState::kInactive) disarm_watchdog();
     if (cfg.torque_off_on_cleanup && link.is_open() && !link.link_down() &&
         state != DeviceState::kUnconfigured) {
       (void)write_all(xm430::kTorqueEnable, 0, "torque off");

@@ -90,6 +90,10 @@ struct EmulatorStats {
   std::uint64_t status_packets = 0;  ///< Dynamixel status packets sent
   std::uint64_t sync_writes = 0;
   std::uint64_t reboots = 0;
+  std::uint64_t torque_offs = 0;             ///< writes that turned a servo's torque off
+  std::uint64_t bus_watchdog_trips = 0;      ///< servos that stopped on their bus watchdog
+  std::uint32_t bus_watchdog_armed = 0;      ///< servos whose bus watchdog is armed now
+  std::uint32_t bus_watchdog_units_min = 0;  ///< smallest armed value (20 ms units); 0: none
   std::uint64_t modbus_requests = 0;
   std::uint64_t stream_frames = 0;  ///< FT 300 frames sent
   std::uint64_t stream_starts = 0;

@@ -4,9 +4,12 @@
 /// `Arm`: one servo per joint, position mode, Sync Write of the goals and Sync Read of present
 /// current, velocity and position every cycle on the driver's own I/O thread.
 ///
-/// Bring-up (activate): ping every ID, check the model number, read the firmware, torque off,
-/// set the return delay (optional), operating mode 3 (position) and the profile, read the
-/// present positions, seed the goals from them, torque on: nothing jumps.
+/// Bring-up (activate): ping every ID, check the model number, read the firmware; read each
+/// servo's Torque Enable: a servo already holding (torque on, the settings right: a restart
+/// after a crash) is never turned off, one with the torque off gets the return delay (optional)
+/// and operating mode 3 (position); then the profile, the goals seeded from the present
+/// positions, torque on, and the Bus Watchdog (98) armed: nothing jumps, nothing goes limp, and
+/// if the driver stops talking (the daemon died) the servos stop where they are.
 /// Faults: a status packet with the alert bit (the servo's Hardware Error Status is then read and
 /// named: overload, overheating, input voltage, motor encoder, electrical shock), a status error
 /// number, no reply after the retries (timeout, lost servo), a hang-up. reset() reboots the
@@ -76,6 +79,10 @@ struct ArmConfig {
   double reboot_wait_s = 0.6;
   /// Torque off on cleanup() (the arm goes limp).
   bool torque_off_on_cleanup = true;
+  /// Bus Watchdog armed at bring-up, s (20 ms units, 0.02..2.54 s; 0: off): a servo that hears
+  /// no instruction for this long stops and refuses goals until the next bring-up clears it.
+  /// Disarmed by deactivate() and cleanup(), so a clean stop holds without a watchdog error.
+  double bus_watchdog_s = 0.500;
   /// The clock samples are stamped with (the backend's) and every wait (timeouts, the cycle
   /// period, back-off, the reboot wait) runs on; nullptr: SteadyClock::instance().
   const Clock* clock = nullptr;
@@ -117,9 +124,11 @@ class DynamixelArm final : public Arm {
 
   /// Opens the port, pings every servo, checks the model, reads the firmware.
   std::error_code configure() override;
-  /// Bring-up (torque off, mode, profile, seed, torque on) and start of the I/O thread.
+  /// Bring-up (hold what holds, mode, profile, seed, torque on, watchdog) and start of the I/O
+  /// thread.
   std::error_code activate() override;
-  /// Stops the I/O thread; the servos hold their last goal (torque stays on).
+  /// Stops the I/O thread and disarms the bus watchdog; the servos hold their last goal (torque
+  /// stays on).
   std::error_code deactivate() override;
   /// Torque off (if configured) and close the port.
   std::error_code cleanup() override;
