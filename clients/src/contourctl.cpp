@@ -63,19 +63,24 @@ commands:
   trace [--name N] [--mode stepwise|continuous] [--start X,Y] [--heading DEG]
         [--direction cw|ccw] [--param KEY=VALUE]... [--search] [--wait] [--json]
                                         start tracing; prints the new contour id
-  abort                                 stop the running trace or replay safely (retreat)
+  abort [--take-control]                stop the running trace or replay safely (retreat)
   estop                                 emergency stop (hold position, fault ESTOP)
-  reset                                 leave the fault state
-  home                                  move to the home pose
+  reset [--take-control]                leave the fault state; acknowledges an unclean stop
+                                        (status needs_reset) so that motion is allowed again
+  home [--take-control]                 move to the home pose
+                                        --take-control: take the lease from its holder (a
+                                        trace --wait elsewhere, a client gone), logged
   list [--json]                         stored contours, newest first
   show ID [--json]                      one contour's metadata
   export ID [--format csv|json|svg|dxf] [-o FILE]
                                         write a contour (to stdout without -o)
   delete ID                             delete a stored contour
   replay ID [--location LOC_ID] [--mode joints|path|contact] [--force N]
-         [--speed-scale S] [--offset-mm D] [--wait] [--json]
+         [--speed-scale S] [--offset-mm D] [--allow-other-backend] [--wait] [--json]
                                         replay a stored closed contour (default mode path;
-                                        contact records the part as a new contour)
+                                        contact records the part as a new contour); one
+                                        traced on another backend (sim / hardware) needs
+                                        --allow-other-backend
   compare REF_ID OTHER_ID [--location LOC_ID] [--tolerance MM] [--json] [--svg FILE]
                                         the other contour's deviation from the reference
                                         along its normal; features beyond the tolerance
@@ -245,6 +250,7 @@ ordered_json status_json(const v1::Status& s) {
   j["connected_clients"] = s.connected_clients();
   j["calibration_id"] = s.calibration_id();
   j["lease_held"] = s.lease_held();
+  j["needs_reset"] = s.needs_reset();
   j["friction_mu"] = s.friction_mu();
   j["seq"] = s.seq();
   return j;
@@ -283,6 +289,8 @@ std::string status_text(const v1::Status& s) {
       "{:.1f} us\n",
       l.cycles(), l.overruns(), 1e3 * l.period_s(), l.cycle_p50_us(), l.cycle_p99_us(),
       l.cycle_max_us());
+  if (s.needs_reset())
+    o += "reset      needed: motion refused until contourctl reset (see message)\n";
   o += fmt::format("clients    {} connected, lease {}\n", s.connected_clients(),
                    s.you_hold_control() ? "held by you" : (s.lease_held() ? "held" : "free"));
   o += fmt::format("uptime     {:.1f} s (tracker clock {:.3f} s)\n", s.uptime_s(),
@@ -675,8 +683,10 @@ int cmd_trace(const Ctx& ctx, const std::vector<std::string>& args) {
   acquire_control(c);
   const v1::Response resp = call(c, std::move(req));
   const std::uint64_t id = resp.trace_started().contour_id();
-  // Give the lease back at once so that another client (or contourctl abort) can stop the trace.
-  release_control(c);
+  // Without --wait the lease goes back at once; with it, this client holds the lease until the
+  // motion ends (a lost connection aborts it after [lease] grace_s; contourctl abort
+  // --take-control stops it from elsewhere).
+  if (!wait) release_control(c);
   if (!wait) {
     if (json) {
       print_json(ordered_json{{"id", id}, {"name", resp.trace_started().name()}});
@@ -714,7 +724,7 @@ int cmd_trace(const Ctx& ctx, const std::vector<std::string>& args) {
 
 // abort, reset, home: need the lease; estop: does not.
 int cmd_simple(const Ctx& ctx, const std::string& command, const std::vector<std::string>& args) {
-  (void)parse_args(command, args, {}, {}, 0);
+  const Parsed p = parse_args(command, args, {"--take-control"}, {}, 0);
   v1::Request req;
   bool needs_lease = true;
   if (command == "abort") {
@@ -728,7 +738,14 @@ int cmd_simple(const Ctx& ctx, const std::string& command, const std::vector<std
     req.mutable_home();
   }
   cc::Client c(cc::parse_address(ctx.address));
-  if (needs_lease) acquire_control(c);
+  if (needs_lease && p.has("--take-control")) {
+    // Takes the lease from its holder (a trace --wait elsewhere, or a client gone); logged.
+    v1::Request t;
+    t.mutable_take_control()->set_reason("contourctl " + command + " --take-control");
+    (void)call(c, std::move(t));
+  } else if (needs_lease) {
+    acquire_control(c);
+  }
   const v1::Response resp = call(c, std::move(req));
   std::cout << (resp.ack().message().empty() ? command + ": ok" : resp.ack().message())
             << std::endl;
@@ -869,7 +886,7 @@ int cmd_locate(const Ctx& ctx, const std::vector<std::string>& args) {
   cc::Client c(cc::parse_address(ctx.address));
   acquire_control(c);
   const v1::Response resp = call(c, std::move(req));
-  release_control(c);
+  if (!wait) release_control(c);
   const std::uint64_t id = resp.locate_started().location_id();
   if (!wait) {
     if (json)
@@ -1010,7 +1027,7 @@ int cmd_delete(const Ctx& ctx, const std::vector<std::string>& args) {
 
 int cmd_replay(const Ctx& ctx, const std::vector<std::string>& args) {
   const Parsed p =
-      parse_args("replay", args, {"--wait", "--json"},
+      parse_args("replay", args, {"--wait", "--json", "--allow-other-backend"},
                  {"--speed-scale", "--offset-mm", "--location", "--mode", "--force"}, 1);
   const std::uint64_t id = parse_id(p, "replay");
   v1::Request req;
@@ -1041,13 +1058,14 @@ int cmd_replay(const Ctx& ctx, const std::vector<std::string>& args) {
     sr.set_location_id(location);
   }
   if (const auto v = p.value("--force")) sr.set_process_force_n(parse_number(*v, "replay --force"));
+  sr.set_allow_other_backend(p.has("--allow-other-backend"));
   const bool wait = p.has("--wait"), json = p.has("--json");
 
   cc::Client c(cc::parse_address(ctx.address));
   if (wait) subscribe(c, stderr_is_tty() ? 10.0 : 1.0);
   acquire_control(c);
   const v1::Response resp = call(c, std::move(req));
-  release_control(c);
+  if (!wait) release_control(c);
   const v1::ReplayStarted& rs = resp.replay_started();
   const std::uint64_t recording = rs.recording_id();
   const auto recording_json = [&]() -> ordered_json {
@@ -1327,7 +1345,7 @@ int cmd_calibrate(const Ctx& ctx, const std::vector<std::string>& args) {
   cc::Client c(cc::parse_address(ctx.address));
   acquire_control(c);
   const v1::Response resp = call(c, std::move(req));
-  release_control(c);
+  if (!wait) release_control(c);
   const std::uint64_t id = resp.calibrate_started().calibration_id();
   if (!wait) {
     if (json)

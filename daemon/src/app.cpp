@@ -6,16 +6,25 @@
 // clang-format on
 #include "contourd/daemon/app.hpp"
 
+#include <fcntl.h>
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
+#include <unistd.h>
 
 #include <boost/asio/co_spawn.hpp>
 #include <boost/asio/detached.hpp>
 #include <boost/asio/io_context.hpp>
 #include <boost/asio/signal_set.hpp>
+#include <cerrno>
 #include <csignal>
 #include <cstdlib>
+#include <cstring>
+#include <ctime>
+#include <filesystem>
+#include <fstream>
 #include <memory>
+#include <sstream>
+#include <stdexcept>
 
 #include "contourd/daemon/api/lease.hpp"
 #include "contourd/daemon/api/listener.hpp"
@@ -77,6 +86,74 @@ void wrap_debug_stall(BackendSetup& backend) {
   backend.backend = make_stalling_backend(std::move(backend.backend), *plan);
 }
 
+/// The run marker: a file written (and synced) at start and removed at a clean exit. Found at
+/// start, it says the last run did not end cleanly (killed, crashed, power lost): the arm may
+/// have stopped anywhere, so motion waits for an operator. A start-up that fails before the
+/// daemon runs takes its own marker away again (nothing moved under it).
+class RunMarker {
+ public:
+  explicit RunMarker(std::string path) : path_(std::move(path)) {
+    std::error_code ec;
+    found_ = std::filesystem::exists(path_, ec);
+    if (found_) {
+      std::ifstream in(path_);
+      std::getline(in, previous_);
+    }
+    const std::string text =
+        fmt::format("pid {} started {}\n", ::getpid(), static_cast<long long>(std::time(nullptr)));
+    const int fd = ::open(path_.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0640);
+    if (fd < 0 || ::write(fd, text.data(), text.size()) != static_cast<ssize_t>(text.size()) ||
+        ::fsync(fd) != 0) {
+      const int err = errno;
+      if (fd >= 0) ::close(fd);
+      throw std::runtime_error(fmt::format(
+          "cannot write the run marker {}: {} (it records an unclean stop; [restart] marker "
+          "sets another path)",
+          path_, std::strerror(err)));
+    }
+    ::close(fd);
+    sync_dir();
+  }
+  ~RunMarker() {
+    if (!running_ && !found_) remove();
+  }
+  RunMarker(const RunMarker&) = delete;
+  RunMarker& operator=(const RunMarker&) = delete;
+
+  /// The last run left its marker.
+  [[nodiscard]] bool found() const noexcept { return found_; }
+  /// What it said ("pid N started T").
+  [[nodiscard]] const std::string& previous() const noexcept { return previous_; }
+  [[nodiscard]] const std::string& path() const noexcept { return path_; }
+  /// From here on the marker stays unless clean_exit().
+  void running() noexcept { running_ = true; }
+  void clean_exit() {
+    remove();
+    running_ = false;
+    found_ = true;  // nothing left for the destructor to do
+  }
+
+ private:
+  void remove() {
+    std::error_code ec;
+    std::filesystem::remove(path_, ec);
+    if (ec) spdlog::warn("cannot remove the run marker {}: {}", path_, ec.message());
+    sync_dir();
+  }
+  void sync_dir() const {
+    const auto dir = std::filesystem::path(path_).parent_path();
+    const int fd = ::open(dir.empty() ? "." : dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+    if (fd < 0) return;
+    (void)::fsync(fd);
+    ::close(fd);
+  }
+
+  std::string path_;
+  bool found_ = false;
+  bool running_ = false;
+  std::string previous_;
+};
+
 TrackerThread::Options loop_options(const LoopConfig& loop, const SimConfig& sim, bool lockstep) {
   return TrackerThread::Options{loop, lockstep ? sim.speed : 1.0};
 }
@@ -100,6 +177,8 @@ struct App::Impl {
   ArmModels models{tracker::default_arm()};
   // Store first: a bad path should fail before the arm moves.
   std::unique_ptr<Store> store = std::make_unique<Store>(config.store.db_path);
+  // Before the backend's bring-up: a kill during it is an unclean stop too.
+  RunMarker marker{config.restart.marker_path};
   rt::SpscRing<StoreRecord> store_ring{16384};
   BackendSetup backend;
   std::unique_ptr<SimPart> sim_part;  ///< null on hardware
@@ -112,6 +191,7 @@ struct App::Impl {
   std::unique_ptr<api::RequestHandler> handler;
   std::unique_ptr<api::Listener> listener;
   std::unique_ptr<Lifecycle> lifecycle;
+  bool clean_exit = false;  ///< run() ended with exit code 0
 };
 
 App::Impl::Impl(Config c) : config(std::move(c)) {
@@ -165,9 +245,26 @@ App::Impl::Impl(Config c) : config(std::move(c)) {
       std::make_unique<Lifecycle>(io, signals, notifier, *tracker, *link, config.config_file,
                                   config.daemon, config.api, std::move(hooks));
   const api::BackendInfo info{b.name(), backend.object_name, backend.object_path};
+  std::string needs_reset;
+  if (marker.found()) {
+    spdlog::warn("contourd did not stop cleanly last time (the run marker {} was left: {})",
+                 marker.path(), marker.previous().empty() ? "empty" : marker.previous());
+    if (config.restart.require_reset) {
+      needs_reset = fmt::format(
+          "contourd did not stop cleanly last time (killed, crashed or power lost; run marker "
+          "{}): the arm may have stopped anywhere. Check the cell, then send ResetFault "
+          "(contourctl reset) to allow motion",
+          marker.path());
+      spdlog::warn("motion is refused until an operator's ResetFault");
+    }
+  }
   handler = std::make_unique<api::RequestHandler>(api::RequestHandler::Parts{
       config, models, info, *link, *tracker, *store, *writer, *health, lease, sessions, notifier,
-      [this] { return lifecycle->stopping(); }, sim_part.get()});
+      [this] { return lifecycle->stopping(); }, sim_part.get(), std::move(needs_reset)});
+  lease.set_hooks([this] { return handler->motion_running(); },
+                  [this](std::uint64_t generation) {
+                    asio::co_spawn(io, handler->watch_orphaned_lease(generation), asio::detached);
+                  });
   listener = std::make_unique<api::Listener>(io, config.api, *handler, sessions, lease);
 }
 
@@ -202,6 +299,8 @@ App::Impl::~Impl() {
     (void)backend.backend->arm().deactivate();
     (void)backend.backend->force_sensor().deactivate();
   }
+  // Only now, with the drives deactivated: a crash before this is an unclean stop.
+  if (clean_exit) marker.clean_exit();
 }
 
 App::App(Config config) : impl_(std::make_unique<Impl>(std::move(config))) {}
@@ -209,6 +308,7 @@ App::~App() = default;
 
 int App::run() {
   Impl& a = *impl_;
+  a.marker.running();
   for (const auto& w : a.tracker->start()) spdlog::warn("{}", w);
   const double speed = a.tracker->options().sim_speed;
   spdlog::info("tracker thread running: period {} ms{}", a.config.loop.period_s * 1e3,
@@ -230,8 +330,10 @@ int App::run() {
   a.writer->stop();
   if (const auto err = a.writer->last_error(); !err.empty())
     spdlog::error("store: last error: {}", err);
+  const int code = a.lifecycle->exit_code();
+  a.clean_exit = code == 0;
   spdlog::info("stopped");
-  return a.lifecycle->exit_code();
+  return code;
 }
 
 }  // namespace contourd::daemon

@@ -221,6 +221,31 @@ Config load_config_file(const std::string& path) {
           r.unknown(k, "store." + name);
         }
       }
+    } else if (section == "lease") {
+      for (auto&& [k, v] : r.table(node, section)) {
+        const std::string name(k.str());
+        if (name == "grace_s") {
+          c.lease.grace_s = r.number(v, "lease.grace_s");
+          if (!(c.lease.grace_s >= 0.0 && c.lease.grace_s <= 60.0))
+            fail_at(path, v.source(),
+                    fmt::format("lease.grace_s must be in 0..60 s, got {}", c.lease.grace_s));
+        } else {
+          r.unknown(k, "lease." + name);
+        }
+      }
+    } else if (section == "restart") {
+      for (auto&& [k, v] : r.table(node, section)) {
+        const std::string name(k.str());
+        if (name == "require_reset") {
+          c.restart.require_reset = r.boolean(v, "restart.require_reset");
+        } else if (name == "marker") {
+          c.restart.marker_path = r.string(v, "restart.marker");
+          if (c.restart.marker_path.empty())
+            fail_at(path, v.source(), "restart.marker must not be empty (leave it out instead)");
+        } else {
+          r.unknown(k, "restart." + name);
+        }
+      }
     } else if (section == "tracker") {
       for (auto&& [k, v] : r.table(node, section)) {
         const std::string name(k.str());
@@ -333,6 +358,7 @@ std::string usage() {
   return "usage: contourd [--config FILE] [--sim] [--object PART.json] [--cell FILE.json]\n"
          "                [--sim-speed max|FACTOR]\n"
          "                [--listen unix:PATH | --listen tcp:HOST:PORT]... [--db PATH]\n"
+         "                [--lease-grace-s S]\n"
          "                [--log-level LEVEL] [--check-config] [--help] [--version]\n"
          "  --config FILE      TOML configuration (keys: systemd/contourd.toml); flags override "
          "it\n"
@@ -345,6 +371,8 @@ std::string usage() {
          "  --listen ADDR      API address, repeatable; replaces [api] listen; TCP only on "
          "loopback\n"
          "  --db PATH          contour store (SQLite)\n"
+         "  --lease-grace-s S  motion goes on this long after its lease holder's connection is\n"
+         "                     lost, for it to come back with its token ([lease] grace_s)\n"
          "  --log-level LEVEL  trace, debug, info, warn, error, critical, off\n"
          "  --check-config     print the effective configuration and exit\n";
 }
@@ -400,6 +428,13 @@ Config parse_command_line(int argc, const char* const* argv, CommandLine& cmd) {
     } else if (a == "--db") {
       c.store.db_path = need("a PATH");
       if (c.store.db_path.empty()) throw ConfigError("--db: empty path");
+    } else if (a == "--lease-grace-s") {
+      const std::string t = need("SECONDS");
+      char* end = nullptr;
+      const double g = std::strtod(t.c_str(), &end);
+      if (t.empty() || end == nullptr || *end != '\0' || !(g >= 0.0 && g <= 60.0))
+        throw ConfigError(fmt::format("--lease-grace-s must be a number in 0..60, got '{}'", t));
+      c.lease.grace_s = g;
     } else if (a == "--log-level") {
       c.daemon.log_level = need("a LEVEL");
       if (!valid_log_level(c.daemon.log_level))
@@ -449,6 +484,7 @@ void resolve_paths(Config& c, std::vector<std::string>& notes) {
     }
     c.store.db_path = (dir / "contours.db").string();
   }
+  if (c.restart.marker_path.empty()) c.restart.marker_path = c.store.db_path + ".running";
 }
 
 std::string Config::to_toml() const {
@@ -468,6 +504,10 @@ std::string Config::to_toml() const {
   root.insert("store", toml::table{{"db", store.db_path},
                                    {"batch_points", static_cast<std::int64_t>(store.batch_points)},
                                    {"batch_interval_s", store.batch_interval_s}});
+  root.insert("lease", toml::table{{"grace_s", lease.grace_s}});
+  toml::table restart_table{{"require_reset", restart.require_reset}};
+  if (!restart.marker_path.empty()) restart_table.insert("marker", restart.marker_path);
+  root.insert("restart", restart_table);
   toml::table params;
   for (const auto& [k, v] : trace.param_overrides) {
     const char kind = param_kind(k);

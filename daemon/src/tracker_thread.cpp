@@ -193,6 +193,7 @@ void TrackerThread::start_trace(std::uint64_t id, command::StartTrace& c) noexce
   motion_ = Activity::kTracing;
   shutdown_abort_ = false;
   client_abort_ = false;
+  lease_lost_abort_ = false;
   trace_seen_active_ = false;
   closed_time_s_ = -1.0;
   snap_.contour_id = c.contour_id;
@@ -221,6 +222,7 @@ void TrackerThread::start_replay(std::uint64_t id, command::StartReplay& c) noex
     contour_id_ = c.contour_id;
     shutdown_abort_ = false;
     client_abort_ = false;
+    lease_lost_abort_ = false;
     trace_seen_active_ = false;
     closed_time_s_ = -1.0;
     snap_.contour_id = c.contour_id;
@@ -306,6 +308,11 @@ void TrackerThread::handle_command(TrackerCommand& c) noexcept {
                    tracker_->abort();
                    reply(id, true, "stopping: retreating");
                  },
+                 [&](command::LeaseLost&) {
+                   if (contour_id_ != 0) lease_lost_abort_ = true;
+                   tracker_->abort();
+                   reply(id, true, "lease holder gone: retreating");
+                 },
                  [&](command::EStop&) {
                    tracker_->estop();
                    reply(id, true, "emergency stop: holding position");
@@ -345,6 +352,9 @@ void TrackerThread::end_contour(const tracker::TrackerOutput& out) noexcept {
   } else if (shutdown_abort_) {
     r.fault = static_cast<int>(StoredFault::kShutdown);
     r.note = TrackerNote::of(TrackerNote::Kind::kShutdown);
+  } else if (lease_lost_abort_) {
+    r.fault = static_cast<int>(StoredFault::kLeaseLost);
+    r.note = TrackerNote::of(TrackerNote::Kind::kLeaseLost);
   } else if (client_abort_ && !out.closed) {
     r.note = TrackerNote::of(TrackerNote::Kind::kClientAbort);
   }

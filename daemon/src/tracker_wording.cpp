@@ -14,6 +14,9 @@ std::string word(const TrackerNote& note) {
       return "contourd stopped during the trace: retreated safely";
     case TrackerNote::Kind::kClientAbort:
       return "aborted by a client";
+    case TrackerNote::Kind::kLeaseLost:
+      return "the lease holder's connection was lost and it did not come back within the grace: "
+             "aborted, retreated safely";
   }
   return {};
 }

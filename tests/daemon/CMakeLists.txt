@@ -129,3 +129,12 @@ contourd_add_test(test_daemon_calibration
   LABELS daemon)
 target_compile_definitions(test_daemon_calibration PRIVATE CONTOURD_BIN="$<TARGET_FILE:contourd>")
 add_dependencies(test_daemon_calibration contourd)
+
+# After an unclean stop and the control lease of a client that starts motion and waits.
+contourd_add_test(test_daemon_restart
+  SOURCES test_daemon_restart.cpp
+  LIBS contourd::proto contourd::wire SQLite::SQLite3
+  TIMEOUT 300
+  LABELS daemon)
+target_compile_definitions(test_daemon_restart PRIVATE CONTOURD_BIN="$<TARGET_FILE:contourd>")
+add_dependencies(test_daemon_restart contourd)

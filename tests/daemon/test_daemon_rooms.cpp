@@ -150,6 +150,47 @@ TEST(Lease, OneSessionHoldsItUntilItReleasesIt) {
   EXPECT_TRUE(lease.acquire(2, newly));
 }
 
+TEST(Lease, AHolderLostDuringMotionIsKeptForItsTokenAndCanBeTakenOver) {
+  api::Lease lease;
+  bool moving = true;
+  std::vector<std::uint64_t> orphaned;
+  lease.set_hooks([&] { return moving; }, [&](std::uint64_t g) { orphaned.push_back(g); });
+  bool newly = false;
+  ASSERT_TRUE(lease.acquire(1, newly));
+  const std::string token = lease.token();
+  EXPECT_EQ(token.size(), 32u);
+  EXPECT_TRUE(lease.disconnected(1));
+  EXPECT_TRUE(lease.orphaned());
+  ASSERT_EQ(orphaned.size(), 1u);
+  EXPECT_EQ(orphaned[0], lease.generation());
+  EXPECT_FALSE(lease.held_by(1)) << "a gone session cannot use it";
+  EXPECT_FALSE(lease.acquire(2, newly)) << "kept for its holder";
+  EXPECT_NE(lease.refusal(2, "Abort").find("connection was lost"), std::string::npos);
+  EXPECT_FALSE(lease.resume(2, std::string(32, '0')));
+  EXPECT_FALSE(lease.resume(2, ""));
+  ASSERT_TRUE(lease.resume(2, token));
+  EXPECT_TRUE(lease.held_by(2));
+  EXPECT_NE(lease.generation(), orphaned[0]) << "the grace watch of the orphan ends";
+  // Gone again, then an operator takes it over: a new token, the old one is worthless.
+  EXPECT_TRUE(lease.disconnected(2));
+  EXPECT_EQ(lease.take(3), 2u);
+  EXPECT_TRUE(lease.held_by(3));
+  EXPECT_NE(lease.token(), token);
+  EXPECT_FALSE(lease.resume(4, token));
+  // Not moving: a lost connection releases it.
+  moving = false;
+  EXPECT_TRUE(lease.disconnected(3));
+  EXPECT_FALSE(lease.held());
+  EXPECT_EQ(orphaned.size(), 2u);
+  // An orphan whose grace ran out is dropped.
+  moving = true;
+  ASSERT_TRUE(lease.acquire(5, newly));
+  EXPECT_TRUE(lease.disconnected(5));
+  lease.drop_orphan();
+  EXPECT_FALSE(lease.held());
+  EXPECT_TRUE(lease.acquire(6, newly));
+}
+
 // ---------------------------------------------------------------------------------------------
 
 TEST(TrackerLink, MatchesRepliesToTheirCommandsByIdWhateverTheirOrder) {

@@ -560,3 +560,36 @@ TEST(Backend, TheSimCellFileReachesTheSimulatorAndABadOneIsRefusedNamingTheField
   // Without the flag the cell is nominal and needs no file.
   EXPECT_NE(from_args({"--sim"}).to_toml().find("cell = 'nominal'"), std::string::npos);
 }
+
+TEST(Config, LeaseAndRestartSectionsFlagAndMarkerDefault) {
+  const auto dir = temp_dir("lease");
+  const auto f = write_file(dir / "l.toml",
+                            "[lease]\ngrace_s = 0.75\n[restart]\nrequire_reset = false\n"
+                            "marker = \"/tmp/cell.running\"\n");
+  const Config c = load_config_file(f.string());
+  EXPECT_EQ(c.lease.grace_s, 0.75);
+  EXPECT_FALSE(c.restart.require_reset);
+  EXPECT_EQ(c.restart.marker_path, "/tmp/cell.running");
+  const Config d;
+  EXPECT_EQ(d.lease.grace_s, 2.0);
+  EXPECT_TRUE(d.restart.require_reset);
+  const auto bad = write_file(dir / "bad.toml", "[lease]\ngrace_s = 100\n");
+  try {
+    (void)load_config_file(bad.string());
+    FAIL() << "grace_s 100 accepted";
+  } catch (const ConfigError& e) {
+    EXPECT_NE(std::string(e.what()).find("bad.toml:2:"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("lease.grace_s must be in 0..60 s, got 100"),
+              std::string::npos)
+        << e.what();
+  }
+  EXPECT_EQ(from_args({"--lease-grace-s", "0.3"}).lease.grace_s, 0.3);
+  EXPECT_THROW((void)from_args({"--lease-grace-s", "soon"}), ConfigError);
+  Config r = from_args({"--db", "/tmp/x.db"});
+  std::vector<std::string> notes;
+  resolve_paths(r, notes);
+  EXPECT_EQ(r.restart.marker_path, "/tmp/x.db.running");
+  // The effective configuration reads back, marker and all.
+  const auto round = write_file(dir / "round.toml", r.to_toml());
+  EXPECT_EQ(load_config_file(round.string()).restart.marker_path, "/tmp/x.db.running");
+}

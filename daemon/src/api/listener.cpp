@@ -173,8 +173,10 @@ awaitable<void> Listener::accept_loop(Acceptor& acceptor, bool unix_socket) {
 }
 
 void Listener::finished(Session& s) {
-  if (lease_.release(s.id()))
-    spdlog::info("client {} disconnected holding the control lease: lease released", s.id());
+  if (lease_.disconnected(s.id()))
+    spdlog::info(
+        "client {} disconnected holding the control lease: {}", s.id(),
+        lease_.orphaned() ? "kept for its session token while its motion runs" : "lease released");
   sessions_.remove(s.id());
   spdlog::info("client {} disconnected; {} connected", s.id(), sessions_.size());
 }

@@ -6,6 +6,10 @@
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
+#include <boost/asio/redirect_error.hpp>
+#include <boost/asio/steady_timer.hpp>
+#include <boost/asio/this_coro.hpp>
+#include <boost/asio/use_awaitable.hpp>
 #include <chrono>
 #include <cmath>
 #include <ctime>
@@ -50,7 +54,8 @@ std::string now_name() {
 
 }  // namespace
 
-RequestHandler::RequestHandler(Parts parts) : p_(std::move(parts)) {}
+RequestHandler::RequestHandler(Parts parts)
+    : p_(std::move(parts)), needs_reset_(std::move(p_.needs_reset)) {}
 
 awaitable<void> RequestHandler::handle(Session& s, const v1::Request& req) {
   v1::ServerMessage msg;
@@ -73,6 +78,12 @@ void RequestHandler::fill_status(std::uint64_t session, v1::Status& out) {
   out.set_you_hold_control(p_.lease.held_by(session));
   out.set_points_stored(p_.writer.committed(snap.contour_id));
   out.set_calibration_id(static_cast<std::uint64_t>(p_.models.active_id()));
+  out.set_needs_reset(!needs_reset_.empty());
+  if (!lease_lost_.empty() && out.fault() == v1::FAULT_NONE) {
+    out.set_fault(v1::FAULT_LEASE_LOST);
+    out.set_fault_message(lease_lost_);
+  }
+  if (!needs_reset_.empty() && out.activity() == v1::ACTIVITY_IDLE) out.set_message(needs_reset_);
   // Between touches the tracker is idle, and the fallback trace is a trace: the locate is
   // what it is doing.
   if (locating_.active && out.activity() != v1::ACTIVITY_FAULT) {
@@ -138,12 +149,78 @@ awaitable<void> RequestHandler::simple_command(CommandBody body, v1::Response& r
   }
 }
 
-awaitable<void> RequestHandler::reset_fault(v1::Response& r) {
+bool RequestHandler::refuse_needs_reset(v1::Response& r, const char* what) {
+  if (needs_reset_.empty()) return false;
+  set_error(r, v1::Error::NEEDS_RESET, "", fmt::format("{} refused: {}", what, needs_reset_));
+  return true;
+}
+
+bool RequestHandler::motion_running() const {
+  const Activity a = p_.tracker.status().activity;
+  return (a != Activity::kIdle && a != Activity::kFault) || locating_.active || calibrating_.active;
+}
+
+awaitable<void> RequestHandler::watch_orphaned_lease(std::uint64_t generation) {
+  // Polled: the grace runs on the tracker's clock (sim time in lock-step), which no timer
+  // follows.
+  asio::steady_timer timer(co_await asio::this_coro::executor);
+  const std::uint64_t holder = p_.lease.holder();
+  const double t0_s = p_.tracker.status().t_s;
+  const double grace_s = p_.config.lease.grace_s;
+  spdlog::warn(
+      "client {} lost its connection during its motion: the motion goes on for {} s for it to "
+      "come back with its session token, then it is aborted",
+      holder, grace_s);
+  for (;;) {
+    if (p_.stopping() || p_.lease.generation() != generation) co_return;
+    if (!motion_running()) {
+      p_.lease.drop_orphan();
+      spdlog::info("the motion of client {} ended while it was away: lease released", holder);
+      co_return;
+    }
+    const double t_s = p_.tracker.status().t_s;
+    if (t_s - t0_s >= grace_s) break;
+    timer.expires_after(std::chrono::milliseconds(10));
+    boost::system::error_code ec;
+    co_await timer.async_wait(asio::redirect_error(asio::use_awaitable, ec));
+  }
+  p_.lease.drop_orphan();
+  lease_lost_ = fmt::format(
+      "lease lost: client {} held the control lease and its connection was lost during the "
+      "motion; it did not come back within {} s ([lease] grace_s): the motion was aborted",
+      holder, grace_s);
+  needs_reset_ = lease_lost_ + "; check the cell, then send ResetFault (contourctl reset)";
+  if (locating_.active) locating_.abort = true;
+  if (calibrating_.active) calibrating_.abort = true;
+  const auto reply = co_await p_.link.call(command::LeaseLost{});
+  spdlog::error("{}{}", lease_lost_,
+                reply ? fmt::format(" ({})", reply->message)
+                      : std::string(" (the tracker thread did not answer)"));
+  v1::ServerMessage m;
+  auto* e = m.mutable_event();
+  const StatusSnapshot snap = p_.tracker.status();
+  e->set_tracker_time_s(snap.t_s);
+  e->set_phase(to_proto(snap.phase));
+  e->set_fault(v1::FAULT_LEASE_LOST);
+  e->set_message(lease_lost_);
+  p_.sessions.push_event(m);
+}
+
+awaitable<void> RequestHandler::reset_fault(std::uint64_t session, v1::Response& r) {
   // The devices first, then the tracker's own fault.
   const DeviceResetReport devices = co_await p_.health.reset_faulted();
   const auto reply = co_await p_.link.call(command::ResetFault{});
+  std::string acknowledged;
+  if (!needs_reset_.empty() && reply && !devices.failed) {
+    spdlog::warn("client {} acknowledged with ResetFault: {}", session, needs_reset_);
+    acknowledged = "acknowledged: motion allowed again";
+    needs_reset_.clear();
+    lease_lost_.clear();
+  }
   if (!reply) {
     set_error(r, v1::Error::UNAVAILABLE, "", "ResetFault: the tracker thread did not answer");
+  } else if (!reply->ok && !acknowledged.empty() && devices.text.empty()) {
+    r.mutable_ack()->set_message(acknowledged);
   } else if (!reply->ok && devices.text.empty()) {
     set_error(r, v1::Error::BUSY, "", fmt::format("ResetFault: {}", reply->message));
   } else if (devices.failed) {
@@ -248,6 +325,20 @@ awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Respo
               fmt::format("contour {} is {}: only closed contours can be replayed", m.contour_id(),
                           meta->in_progress ? "still being recorded" : "not closed"));
     co_return;
+  }
+  // Joints and paths of the simulator's arm are not the real one's (and the reverse).
+  if (meta->backend != p_.backend.name) {
+    if (!m.allow_other_backend()) {
+      set_error(r, v1::Error::INVALID_ARGUMENT, "start_replay.allow_other_backend",
+                fmt::format("contour {} was traced on the {} backend and this daemon runs the {} "
+                            "backend: it is not replayed here unless start_replay."
+                            "allow_other_backend is set (contourctl replay --allow-other-backend)",
+                            m.contour_id(), meta->backend.empty() ? "?" : meta->backend,
+                            p_.backend.name));
+      co_return;
+    }
+    spdlog::warn("replay of contour {} traced on the {} backend on the {} backend: overridden",
+                 m.contour_id(), meta->backend, p_.backend.name);
   }
   fit::Pose2 pose;  // identity: the part where it was traced
   if (start.location_id != 0) {
@@ -415,16 +506,53 @@ void RequestHandler::delete_contour(std::uint64_t session, const v1::DeleteConto
   r.mutable_ack()->set_message(fmt::format("contour {} deleted", id));
 }
 
-void RequestHandler::acquire(std::uint64_t session, const std::string& peer, v1::Response& r) {
+void RequestHandler::fill_control(std::uint64_t session, v1::Response& r) {
+  auto* c = r.mutable_control();
+  c->set_holder(p_.lease.held_by(session));
+  c->set_session_id(session);
+  if (c->holder()) c->set_session_token(p_.lease.token());
+}
+
+void RequestHandler::acquire(std::uint64_t session, const std::string& peer,
+                             const v1::AcquireControl& m, v1::Response& r) {
+  if (!m.session_token().empty() && p_.lease.orphaned()) {
+    const std::uint64_t was = p_.lease.holder();
+    if (p_.lease.resume(session, m.session_token())) {
+      spdlog::info("client {} ({}) came back as client {} with its session token: lease resumed",
+                   session, peer, was);
+      fill_control(session, r);
+      return;
+    }
+  }
   bool newly = false;
   if (!p_.lease.acquire(session, newly)) {
     set_error(r, v1::Error::LEASE_HELD, "",
-              fmt::format("client {} holds the control lease", p_.lease.holder()));
+              p_.lease.orphaned()
+                  ? fmt::format("client {} holds the control lease: its connection was lost "
+                                "during its motion and the lease waits for its session token{}",
+                                p_.lease.holder(),
+                                m.session_token().empty() ? "" : " (this one does not match)")
+                  : fmt::format("client {} holds the control lease", p_.lease.holder()));
     return;
   }
   if (newly) spdlog::info("client {} ({}) acquired the control lease", session, peer);
-  r.mutable_control()->set_holder(true);
-  r.mutable_control()->set_session_id(session);
+  fill_control(session, r);
+}
+
+void RequestHandler::take_control(std::uint64_t session, const std::string& peer,
+                                  const v1::TakeControl& m, v1::Response& r) {
+  const bool orphaned = p_.lease.orphaned();
+  const std::uint64_t previous = p_.lease.take(session);
+  if (previous == session && !orphaned) {
+    fill_control(session, r);
+    return;
+  }
+  spdlog::warn(
+      "client {} ({}) took over the control lease from {}{}: {}", session, peer,
+      previous == Lease::kNobody ? std::string("nobody") : fmt::format("client {}", previous),
+      orphaned ? " (whose connection was lost)" : "",
+      m.reason().empty() ? std::string("no reason given") : m.reason());
+  fill_control(session, r);
 }
 
 void RequestHandler::fill_config(v1::Config& out) {
@@ -534,8 +662,8 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
         r.mutable_ack()->set_message("unsubscribed");
         break;
       case B::kStartTrace:
-        if (need_lease(session, r, "StartTrace") && !refuse_while_locating(r, "StartTrace") &&
-            !refuse_while_calibrating(r, "StartTrace"))
+        if (need_lease(session, r, "StartTrace") && !refuse_needs_reset(r, "StartTrace") &&
+            !refuse_while_locating(r, "StartTrace") && !refuse_while_calibrating(r, "StartTrace"))
           co_await start_trace(req.start_trace(), r);
         break;
       case B::kAbort:
@@ -549,11 +677,11 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
         co_await simple_command(command::EStop{}, r, "EStop");
         break;
       case B::kResetFault:
-        if (need_lease(session, r, "ResetFault")) co_await reset_fault(r);
+        if (need_lease(session, r, "ResetFault")) co_await reset_fault(session, r);
         break;
       case B::kHome:
-        if (!need_lease(session, r, "Home") || refuse_while_locating(r, "Home") ||
-            refuse_while_calibrating(r, "Home"))
+        if (!need_lease(session, r, "Home") || refuse_needs_reset(r, "Home") ||
+            refuse_while_locating(r, "Home") || refuse_while_calibrating(r, "Home"))
           break;
         if (p_.stopping()) {
           set_error(r, v1::Error::UNAVAILABLE, "", "contourd is stopping");
@@ -562,7 +690,10 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
         co_await simple_command(command::Home{}, r, "Home");
         break;
       case B::kAcquireControl:
-        acquire(session, s != nullptr ? s->peer() : std::string(), r);
+        acquire(session, s != nullptr ? s->peer() : std::string(), req.acquire_control(), r);
+        break;
+      case B::kTakeControl:
+        take_control(session, s != nullptr ? s->peer() : std::string(), req.take_control(), r);
         break;
       case B::kReleaseControl:
         if (p_.lease.release(session))
@@ -580,16 +711,18 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
         delete_contour(session, req.delete_contour(), r);
         break;
       case B::kStartReplay:
-        if (need_lease(session, r, "StartReplay") && !refuse_while_locating(r, "StartReplay") &&
-            !refuse_while_calibrating(r, "StartReplay"))
+        if (need_lease(session, r, "StartReplay") && !refuse_needs_reset(r, "StartReplay") &&
+            !refuse_while_locating(r, "StartReplay") && !refuse_while_calibrating(r, "StartReplay"))
           co_await start_replay(req.start_replay(), r);
         break;
       case B::kLocatePart:
-        if (need_lease(session, r, "LocatePart") && !refuse_while_calibrating(r, "LocatePart"))
+        if (need_lease(session, r, "LocatePart") && !refuse_needs_reset(r, "LocatePart") &&
+            !refuse_while_calibrating(r, "LocatePart"))
           co_await locate_part(req.locate_part(), r);
         break;
       case B::kCalibrate:
-        if (need_lease(session, r, "Calibrate")) co_await calibrate(req.calibrate(), r);
+        if (need_lease(session, r, "Calibrate") && !refuse_needs_reset(r, "Calibrate"))
+          co_await calibrate(req.calibrate(), r);
         break;
       case B::kGetLocation:
         get_location(req.get_location(), r);
@@ -630,7 +763,7 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
                      req.request_id());
         set_error(r, v1::Error::UNKNOWN_REQUEST, "body",
                   "the request has no body, or a request type this server does not know "
-                  "(contour.v1.Request fields 10..30)");
+                  "(contour.v1.Request fields 10..38)");
         break;
     }
   } catch (const std::exception& e) {

@@ -61,6 +61,22 @@ struct StoreConfig {
   double batch_interval_s = 0.050;
 };
 
+/// [lease]: the control lease.
+struct LeaseConfig {
+  /// The holder's connection lost during motion: the motion goes on this long (tracker time) for
+  /// it to come back with its session token, then aborts (fault LEASE_LOST). 0: at once.
+  double grace_s = 2.0;
+};
+
+/// [restart]: after an unclean stop.
+struct RestartConfig {
+  /// No motion after an unclean stop until an operator's ResetFault.
+  bool require_reset = true;
+  /// The marker written at start and removed at a clean exit; empty: the store's path +
+  /// ".running" (resolve_paths).
+  std::string marker_path;
+};
+
 /// [tracker]: the tracker thread's loop.
 struct LoopConfig {
   double period_s = 0.001;
@@ -98,6 +114,8 @@ struct Config {
   DaemonConfig daemon;
   ApiConfig api;
   StoreConfig store;
+  LeaseConfig lease;
+  RestartConfig restart;
   LoopConfig loop;
   TraceDefaults trace;
   // [backend]

@@ -27,8 +27,9 @@ namespace contourd::daemon {
 /// plus the daemon's own.
 enum class StoredFault : int {
   kNone = 0,
-  kShutdown = 13,  ///< the daemon stopped during the trace (safe stop)
-  kCrash = 14,     ///< the daemon died during the trace (found in progress on start)
+  kShutdown = 13,   ///< the daemon stopped during the trace (safe stop)
+  kCrash = 14,      ///< the daemon died during the trace (found in progress on start)
+  kLeaseLost = 18,  ///< the lease holder vanished mid-trace past the grace (safe stop)
 };
 
 /// One stored contour's metadata.

@@ -49,6 +49,8 @@ struct ResetFault {};
 struct Home {};
 /// Abort for a daemon shutdown (the contour is stored as ended by the shutdown).
 struct Shutdown {};
+/// Abort because the lease holder vanished past the grace (stored as fault LEASE_LOST).
+struct LeaseLost {};
 /// Start a guarded touch; its end comes back as a TouchEnd with the command's id.
 struct Touch {
   tracker::TouchRequest request;
@@ -60,9 +62,10 @@ struct SetArm {
 };
 }  // namespace command
 
-using CommandBody = std::variant<command::Abort, command::StartTrace, command::StartReplay,
-                                 command::EStop, command::ResetFault, command::Home,
-                                 command::Shutdown, command::Touch, command::SetArm>;
+using CommandBody =
+    std::variant<command::Abort, command::StartTrace, command::StartReplay, command::EStop,
+                 command::ResetFault, command::Home, command::Shutdown, command::Touch,
+                 command::SetArm, command::LeaseLost>;
 
 /// How a touch the tracker thread started ended: sent once, on the tick it ended.
 struct TouchEnd {
@@ -253,6 +256,7 @@ class TrackerThread {
   bool end_held_ = false;
   bool shutdown_abort_ = false;
   bool client_abort_ = false;
+  bool lease_lost_abort_ = false;
   tracker::Phase last_phase_ = tracker::Phase::kIdle;
   bool trace_seen_active_ = false;
   double closed_time_s_ = -1.0;           ///< trace time when the contour closed, -1 not yet

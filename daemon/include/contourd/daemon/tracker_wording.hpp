@@ -18,6 +18,7 @@ struct TrackerNote {
     kTransition,   ///< `transition` says it (a kNone transition words as "")
     kShutdown,     ///< contourd stopped during the trace, which retreated safely
     kClientAbort,  ///< a client aborted the trace
+    kLeaseLost,    ///< the lease holder vanished mid-motion past the grace: aborted
   };
   Kind kind = Kind::kNone;
   tracker::Transition transition;

@@ -56,6 +56,9 @@ class RequestHandler final : public RequestSink {
     /// The simulated table's part (make_sim_part()); null on hardware: the Sim* requests are
     /// refused with SIM_ONLY.
     SimPart* sim_part = nullptr;
+    /// Not empty: why motion is refused (NEEDS_RESET) until an operator's ResetFault (contourd
+    /// did not stop cleanly last time).
+    std::string needs_reset = {};
   };
 
   explicit RequestHandler(Parts parts);
@@ -74,6 +77,13 @@ class RequestHandler final : public RequestSink {
   /// The status as `session` sees it.
   void fill_status(std::uint64_t session, contour::v1::Status& out);
 
+  /// Something moves the arm (a trace, replay, homing, locate or calibration).
+  [[nodiscard]] bool motion_running() const;
+  /// The lease of generation `generation` was orphaned: waits [lease] grace_s of tracker time
+  /// for its holder to come back; then aborts the motion (fault LEASE_LOST). Ends early when the
+  /// lease is resumed or taken over, or the motion ends.
+  boost::asio::awaitable<void> watch_orphaned_lease(std::uint64_t generation);
+
  private:
   bool need_lease(std::uint64_t session, contour::v1::Response& r, const char* what);
   boost::asio::awaitable<void> start_trace(const contour::v1::StartTrace& m,
@@ -82,12 +92,18 @@ class RequestHandler final : public RequestSink {
                                             contour::v1::Response& r);
   boost::asio::awaitable<void> simple_command(CommandBody body, contour::v1::Response& r,
                                               const char* what);
-  boost::asio::awaitable<void> reset_fault(contour::v1::Response& r);
+  boost::asio::awaitable<void> reset_fault(std::uint64_t session, contour::v1::Response& r);
+  /// A request that moves the arm while a reset is needed: refused (true) saying why.
+  bool refuse_needs_reset(contour::v1::Response& r, const char* what);
+  void take_control(std::uint64_t session, const std::string& peer,
+                    const contour::v1::TakeControl& m, contour::v1::Response& r);
+  void fill_control(std::uint64_t session, contour::v1::Response& r);
   void list_contours(const contour::v1::ListContours& m, contour::v1::Response& r);
   void get_contour(const contour::v1::GetContour& m, contour::v1::Response& r);
   void delete_contour(std::uint64_t session, const contour::v1::DeleteContour& m,
                       contour::v1::Response& r);
-  void acquire(std::uint64_t session, const std::string& peer, contour::v1::Response& r);
+  void acquire(std::uint64_t session, const std::string& peer, const contour::v1::AcquireControl& m,
+               contour::v1::Response& r);
   void fill_config(contour::v1::Config& out);
   /// SimPlacePart, SimMovePart, SimRemovePart (the request's body case tells which).
   void sim_request(std::uint64_t session, const contour::v1::Request& req,
@@ -155,6 +171,8 @@ class RequestHandler final : public RequestSink {
   };
 
   Parts p_;
+  std::string needs_reset_;  ///< why motion waits for ResetFault; empty: it does not
+  std::string lease_lost_;   ///< the LEASE_LOST fault's message until ResetFault
   Locating locating_;
   Calibrating calibrating_;
   std::chrono::steady_clock::time_point started_ = std::chrono::steady_clock::now();
