@@ -194,6 +194,7 @@ void TrackerThread::start_trace(std::uint64_t id, command::StartTrace& c) noexce
   shutdown_abort_ = false;
   client_abort_ = false;
   store_abort_ = false;
+  lease_lost_abort_ = false;
   trace_seen_active_ = false;
   closed_time_s_ = -1.0;
   snap_.contour_id = c.contour_id;
@@ -223,6 +224,7 @@ void TrackerThread::start_replay(std::uint64_t id, command::StartReplay& c) noex
     shutdown_abort_ = false;
     client_abort_ = false;
     store_abort_ = false;
+    lease_lost_abort_ = false;
     trace_seen_active_ = false;
     closed_time_s_ = -1.0;
     snap_.contour_id = c.contour_id;
@@ -317,6 +319,11 @@ void TrackerThread::handle_command(TrackerCommand& c) noexcept {
                    tracker_->abort();
                    reply(id, true, "the store cannot write: retreating");
                  },
+                 [&](command::LeaseLost&) {
+                   if (contour_id_ != 0) lease_lost_abort_ = true;
+                   tracker_->abort();
+                   reply(id, true, "lease holder gone: retreating");
+                 },
                  [&](command::EStop&) {
                    tracker_->estop();
                    reply(id, true, "emergency stop: holding position");
@@ -359,6 +366,9 @@ void TrackerThread::end_contour(const tracker::TrackerOutput& out) noexcept {
   } else if (shutdown_abort_) {
     r.fault = static_cast<int>(StoredFault::kShutdown);
     r.note = TrackerNote::of(TrackerNote::Kind::kShutdown);
+  } else if (lease_lost_abort_) {
+    r.fault = static_cast<int>(StoredFault::kLeaseLost);
+    r.note = TrackerNote::of(TrackerNote::Kind::kLeaseLost);
   } else if (client_abort_ && !out.closed) {
     r.note = TrackerNote::of(TrackerNote::Kind::kClientAbort);
   }

@@ -17,6 +17,9 @@ std::string word(const TrackerNote& note) {
     case TrackerNote::Kind::kStoreFault:
       return "the store could not write (disk full or I/O error): retreated; the points are "
              "kept in memory and written once the store accepts them";
+    case TrackerNote::Kind::kLeaseLost:
+      return "the lease holder's connection was lost and it did not come back within the grace: "
+             "aborted, retreated safely";
   }
   return {};
 }

@@ -30,9 +30,10 @@ namespace contourd::daemon {
 /// plus the daemon's own.
 enum class StoredFault : int {
   kNone = 0,
-  kShutdown = 13,  ///< the daemon stopped during the trace (safe stop)
-  kCrash = 14,     ///< the daemon died during the trace (found in progress on start)
-  kStore = 17,     ///< the store could not write (disk full, I/O error): the trace retreated
+  kShutdown = 13,   ///< the daemon stopped during the trace (safe stop)
+  kCrash = 14,      ///< the daemon died during the trace (found in progress on start)
+  kStore = 17,      ///< the store could not write (disk full, I/O error): the trace retreated
+  kLeaseLost = 18,  ///< the lease holder vanished mid-trace past the grace (safe stop)
 };
 
 /// A store failure with SQLite's (extended) result code, so that a caller can tell a full disk

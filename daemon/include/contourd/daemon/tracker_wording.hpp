@@ -19,6 +19,7 @@ struct TrackerNote {
     kShutdown,     ///< contourd stopped during the trace, which retreated safely
     kClientAbort,  ///< a client aborted the trace
     kStoreFault,   ///< the store could not write: the trace retreated
+    kLeaseLost,    ///< the lease holder vanished mid-motion past the grace: aborted
   };
   Kind kind = Kind::kNone;
   tracker::Transition transition;
