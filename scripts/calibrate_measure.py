@@ -6,7 +6,12 @@ file and the nominal stiffnesses from the record; the daemon only has its touche
 scored against the part files' outlines here (distance of each point to the true outline).
 
     PYTHONPATH=build/python /usr/bin/python3 scripts/calibrate_measure.py build/daemon/contourd \
-        [sim/cells/typical.json sim/cells/worn.json ...] [--param name=value ...]
+        [sim/cells/typical.json sim/cells/worn.json ...] [--param name=value ...] [--away] \
+        [--no-trace]
+
+--away also traces the square placed off the centre (two poses near the reach's corners, away
+from where the plate's discs are); --no-trace only calibrates (identification figures, fast).
+Random cells: scripts/make_random_cell.py SEED OUT.json.
 
 Prints per cell: identified against true stiffness and zero offset per joint (with sigma and what
 the report calls unidentifiable), residuals, condition number, touches, simulated duration, and
@@ -25,6 +30,8 @@ ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
 PARTS = os.path.join(ROOT, "sim", "parts")
 PLATE = os.path.join(PARTS, "calibration-plate.json")
 SAMPLES = ("square-60", "l-bracket", "disc-40")
+# Generated placements away from the table centre: (name, source part, x_mm, y_mm, theta_deg).
+AWAY = (("square-ne", "square-60", 60.0, 50.0, 20.0), ("square-sw", "square-60", -60.0, -55.0, -35.0))
 
 
 def outline_mm(path):
@@ -80,16 +87,31 @@ def trace_points(c, name):
             return pts
 
 
-def trace_all(c, tag):
+def placed_parts(away, tmpdir):
+    """(name, path) of the parts to trace: the samples, and with `away` the generated placements."""
+    out = [(n, os.path.join(PARTS, n + ".json")) for n in SAMPLES]
+    for name, src, x, y, th in (AWAY if away else ()):
+        part = json.load(open(os.path.join(PARTS, src + ".json")))
+        part["name"] = name
+        part["pose"] = {"x_mm": x, "y_mm": y, "theta_deg": th}
+        path = os.path.join(tmpdir, name + ".json")
+        json.dump(part, open(path, "w"))
+        out.append((name, path))
+    return out
+
+
+def trace_all(c, tag, parts):
     out = {}
-    for name in SAMPLES:
-        path = os.path.join(PARTS, name + ".json")
+    for name, path in parts:
         c.sim_place_part(path)
         out[name] = score(trace_points(c, f"{name}-{tag}"), outline_mm(path))
     return out
 
 
 def calibrate(c, params):
+    from contour.v1 import api_pb2
+    if c.status().activity == api_pb2.ACTIVITY_FAULT:
+        c.reset_fault()
     text = open(PLATE).read()
     r = c.request("calibrate", artefact_json=text, artefact_name="calibration-plate.json",
                   params=params)
@@ -103,7 +125,7 @@ def calibrate(c, params):
         time.sleep(0.1)
 
 
-def run_cell(binary, cell_path, params):
+def run_cell(binary, cell_path, params, parts):
     d = tempfile.mkdtemp(prefix="calm-")
     sock = os.path.join(d, "api.sock")
     log = open(os.path.join(d, "log"), "w")
@@ -117,10 +139,10 @@ def run_cell(binary, cell_path, params):
             time.sleep(0.05)
         c = Client("unix:" + sock)
         c.acquire_control()
-        before = trace_all(c, "nominal")
+        before = trace_all(c, "nominal", parts)
         c.sim_place_part(PLATE)
         cal = calibrate(c, params)
-        after = trace_all(c, "calibrated") if cal.ok else {}
+        after = trace_all(c, "calibrated", parts) if cal.ok else {}
         return cal, before, after
     finally:
         proc.terminate()
@@ -130,19 +152,24 @@ def run_cell(binary, cell_path, params):
 def main():
     args = sys.argv[1:]
     binary = args.pop(0)
-    params, cells = {}, []
+    params, cells, away, trace = {}, [], False, True
     while args:
         a = args.pop(0)
-        if a == "--param":
+        if a == "--away":
+            away = True
+        elif a == "--no-trace":
+            trace = False
+        elif a == "--param":
             k, v = args.pop(0).split("=", 1)
             params[k] = float(v)
         else:
             cells.append(a)
     if not cells:
         cells = [os.path.join(ROOT, "sim", "cells", n + ".json") for n in ("typical", "worn")]
+    parts = placed_parts(away, tempfile.mkdtemp(prefix="calm-parts-")) if trace else []
     for cell_path in cells:
         cell = json.load(open(cell_path))
-        cal, before, after = run_cell(binary, cell_path, params)
+        cal, before, after = run_cell(binary, cell_path, params, parts)
         print(f"== {os.path.basename(cell_path)}: {'ok' if cal.ok else 'REFUSED'}: {cal.message}")
         un = set(cal.unidentifiable)
         print(f"{'joint':>5} {'k true':>8} {'k ident':>8} {'sigma':>7} {'err %':>6}  "
@@ -157,12 +184,18 @@ def main():
             mark_z = " (unidentifiable)" if f"zero_offset_j{j + 1}" in un else ""
             print(f"{j + 1:>5} {kt:8.0f} {ki:8.0f} {sg:7.0f} {100 * (ki - kt) / kt:6.1f}{mark_k:<17}"
                   f" {cj.get('zero_offset_deg', 0.0):9.3f} {zi:10.3f}{mark_z}")
+        kp0 = cal.nominal_probe_stiffness_n_per_m
+        kpt = kp0 * cell.get("probe_stiffness_scale", 1.0)
+        kpi = cal.probe_stiffness_n_per_m
+        mark = " (unidentifiable)" if "probe_stiffness" in un else ""
+        print(f"probe {kpt:8.0f} {kpi:8.0f} {cal.probe_stiffness_sigma:7.0f} "
+              f"{100 * (kpi - kpt) / kpt:6.1f}{mark}")
         for name, s in zip(cal.compliance_sum_names, cal.compliance_sum):
             print(f"  sum {name}: {s:.3e} m/N")
         print(f"residual {cal.residual_before_mm:.4f} -> {cal.residual_after_mm:.4f} mm, condition "
               f"{cal.condition_number:.3g}, {cal.touches} touches, {cal.readings} readings, "
               f"{cal.duration_s:.1f} s simulated")
-        for name in SAMPLES:
+        for name, _ in parts:
             b = before.get(name, (float("nan"),) * 2)
             a = after.get(name, (float("nan"),) * 2)
             print(f"  {name:<10} RMS / max: nominal {b[0]:.3f} / {b[1]:.3f} mm, calibrated "
