@@ -74,7 +74,7 @@ SolidResiduals residuals(const tracker::Kinematics& arm,
   for (const auto& g : groups) {
     for (const auto& r : g.readings) {
       const tracker::Vec2 centre =
-          arm.tip_position(r.q_rad).xy() + arm.compliance_xy(r.q_rad) * r.f_n;
+          arm.tip_position(r.q_rad).xy() + arm.compliance_xy(r.q_rad) * r.f_n + r.offset_m;
       const double d = sim::signed_distance(solids[g.solid], centre) - arm.spec().tip_radius_m;
       sum[g.solid] += d * d;
       ++n[g.solid];
@@ -288,7 +288,7 @@ awaitable<void> RequestHandler::run_calibrate(std::shared_ptr<CalibrateJob> job)
       for (std::size_t k = 0; k < a.result.reading_count; ++k) {
         const auto& p = a.result.readings[k].point;
         // The probe feels the opposite of the force on the part the table measures.
-        g.readings.push_back({p.q_rad, -p.f_table_n});
+        g.readings.push_back({p.q_rad, -p.f_table_n, {}});
       }
       if (a.result.rebiased) {
         if (!job->have_first_bias) {
@@ -350,96 +350,112 @@ void RequestHandler::finish_calibrate(CalibrateJob& job) {
                                    r.tip_radius_error_m);
   };
 
-  if (do_compliance) {
-    calib::ComplianceOptions co;
-    co.rel_sigma_max = setup.rel_sigma_max;
-    const calib::ComplianceResult c = calib::fit_compliance(nominal, job.groups, co);
-    if (!c.ok) return refuse(fmt::format("the compliance fit failed: {}", c.message));
-    for (std::size_t j = 0; j < nj && j < c.stiffness_nm_per_rad.size(); ++j) {
-      const std::string pname = fmt::format("stiffness_j{}", j + 1);
-      const bool unidentified = std::find(c.unidentifiable.begin(), c.unidentifiable.end(),
-                                          pname) != c.unidentifiable.end();
-      const double k = c.stiffness_nm_per_rad[j], k0 = rec.nominal_stiffness_nm_per_rad[j];
-      if (unidentified) continue;
-      if (!(k > 0.0))
+  // The compliance equations take the wall's normal at each contact, found on the outline at
+  // the touches' rest points: with the model in use first, then, once the geometry is
+  // identified, with the calibrated one (the contacts move by the kinematic errors, a few
+  // tenths of a millimetre, which turns a 12 mm disc's normal by a degree or more).
+  rec.residual_before_m =
+      residuals(tracker::Kinematics(nominal), job.solids, job.groups).overall_rms_m;
+  calib::set_contact_normals(model_of(rec), job.solids, job.groups);
+  const int passes = do_compliance && do_kinematics ? 2 : 1;
+  double z_friction_mu = 0.0;
+  for (int pass = 0; pass < passes; ++pass) {
+    rec.unidentifiable.clear();
+    rec.warnings.clear();
+    if (do_compliance) {
+      calib::ComplianceOptions co;
+      co.rel_sigma_max = setup.rel_sigma_max;
+      const calib::ComplianceResult c = calib::fit_compliance(nominal, job.groups, co);
+      if (!c.ok) return refuse(fmt::format("the compliance fit failed: {}", c.message));
+      for (std::size_t j = 0; j < nj && j < c.stiffness_nm_per_rad.size(); ++j) {
+        const std::string pname = fmt::format("stiffness_j{}", j + 1);
+        const bool unidentified = std::find(c.unidentifiable.begin(), c.unidentifiable.end(),
+                                            pname) != c.unidentifiable.end();
+        const double k = c.stiffness_nm_per_rad[j], k0 = rec.nominal_stiffness_nm_per_rad[j];
+        if (unidentified) continue;
+        if (!(k > 0.0))
+          return refuse(
+              fmt::format("joint {}'s stiffness came out {:.0f} N*m/rad (not positive): "
+                          "the readings do not fit a compliant arm",
+                          j + 1, k));
+        if (k > k0 * setup.stiffness_ratio_max || k < k0 / setup.stiffness_ratio_max)
+          return refuse(
+              fmt::format("joint {}'s stiffness came out {:.0f} N*m/rad, {:.2f} times "
+                          "the nominal {:.0f} (limit {:g} times either way: "
+                          "stiffness_ratio_max)",
+                          j + 1, k, k / k0, k0, setup.stiffness_ratio_max));
+      }
+      const double kp = c.probe_stiffness_n_per_m, kp0 = rec.nominal_probe_stiffness_n_per_m;
+      if (!(kp > 0.0) || kp > kp0 * setup.stiffness_ratio_max ||
+          kp < kp0 / setup.stiffness_ratio_max)
         return refuse(
-            fmt::format("joint {}'s stiffness came out {:.0f} N*m/rad (not positive): "
-                        "the readings do not fit a compliant arm",
-                        j + 1, k));
-      if (k > k0 * setup.stiffness_ratio_max || k < k0 / setup.stiffness_ratio_max)
+            fmt::format("the probe's stiffness came out {:.0f} N/m against the nominal "
+                        "{:.0f} (limit {:g} times either way: stiffness_ratio_max)",
+                        kp, kp0, setup.stiffness_ratio_max));
+      rec.stiffness_nm_per_rad = c.stiffness_nm_per_rad;
+      rec.stiffness_sigma = c.stiffness_sigma;
+      rec.probe_stiffness_n_per_m = kp;
+      rec.probe_stiffness_sigma = c.probe_stiffness_sigma;
+      rec.compliance_sum_m_per_n = c.compliance_sum_m_per_n;
+      rec.compliance_sum_names = c.compliance_sum_names;
+      rec.unidentifiable.insert(rec.unidentifiable.end(), c.unidentifiable.begin(),
+                                c.unidentifiable.end());
+      rec.warnings.insert(rec.warnings.end(), c.warnings.begin(), c.warnings.end());
+      rec.condition_number = c.condition_number;
+      z_friction_mu = c.z_friction_mu;
+    }
+
+    // The kinematic fit starts from the compliances just identified (or those in use).
+    CalibrationRecord compliant = rec;
+    compliant.zero_offset_rad.assign(nj, 0.0);
+    compliant.origin_error_m.assign(nj, tracker::Vec3{});
+    compliant.tool_offset_error_m = {};
+    compliant.tip_radius_error_m = 0.0;
+    const tracker::ArmSpec with_c = model_of(compliant);
+    calib::set_z_friction_offsets(with_c, z_friction_mu, job.groups);
+
+    if (do_kinematics) {
+      calib::KinematicOptions ko;
+      // The artefact mismatch is judged here, on the fitted model, so it can name the solid.
+      ko.residual_max_m = std::numeric_limits<double>::infinity();
+      ko.condition_max = setup.condition_max;
+      const calib::KinematicResult k = calib::fit_kinematics(with_c, job.solids, job.groups, ko);
+      rec.condition_number = k.condition_number;
+      if (!k.ok) return refuse(fmt::format("the kinematic fit failed: {}", k.message));
+      if (!(k.condition_number <= setup.condition_max))
         return refuse(
-            fmt::format("joint {}'s stiffness came out {:.0f} N*m/rad, {:.2f} times "
-                        "the nominal {:.0f} (limit {:g} times either way: "
-                        "stiffness_ratio_max)",
-                        j + 1, k, k / k0, k0, setup.stiffness_ratio_max));
+            fmt::format("the kinematic fit's condition number is {:.3g}, above {:.3g} "
+                        "(condition_max): the touches do not determine the parameters",
+                        k.condition_number, setup.condition_max));
+      const auto after = residuals(tracker::Kinematics(k.calibrated), job.solids, job.groups);
+      if (after.overall_rms_m > setup.residual_max_m) {
+        std::size_t worst = 0;
+        for (std::size_t s = 1; s < after.rms_m.size(); ++s)
+          if (after.rms_m[s] > after.rms_m[worst]) worst = s;
+        const auto c = vertex_mean(job.solids[worst]);
+        return refuse(fmt::format(
+            "artefact mismatch: the touches fit '{}' to {:.3f} mm RMS after calibration, far "
+            "above the touch noise (limit {:.3f} mm: residual_max_mm); worst solid {} at "
+            "({:.1f}, {:.1f}) mm, {:.3f} mm RMS; check that the artefact placed is the one in the "
+            "file, at its pose",
+            rec.artefact, after.overall_rms_m * 1e3, setup.residual_max_m * 1e3, worst + 1,
+            c.x * 1e3, c.y * 1e3, after.rms_m[worst] * 1e3));
+      }
+      rec.zero_offset_rad = k.zero_offset_rad;
+      rec.zero_offset_sigma_rad = k.zero_offset_sigma_rad;
+      rec.origin_error_m = k.origin_error_m;
+      rec.tool_offset_error_m = k.tool_offset_error_m;
+      rec.tip_radius_error_m = k.tip_radius_error_m;
+      rec.residual_after_m = after.overall_rms_m;
+      rec.unidentifiable.insert(rec.unidentifiable.end(), k.unidentifiable.begin(),
+                                k.unidentifiable.end());
+      rec.warnings.insert(rec.warnings.end(), k.warnings.begin(), k.warnings.end());
+    } else {
+      rec.residual_after_m =
+          residuals(tracker::Kinematics(model_of(rec)), job.solids, job.groups).overall_rms_m;
     }
-    const double kp = c.probe_stiffness_n_per_m, kp0 = rec.nominal_probe_stiffness_n_per_m;
-    if (!(kp > 0.0) || kp > kp0 * setup.stiffness_ratio_max || kp < kp0 / setup.stiffness_ratio_max)
-      return refuse(
-          fmt::format("the probe's stiffness came out {:.0f} N/m against the nominal "
-                      "{:.0f} (limit {:g} times either way: stiffness_ratio_max)",
-                      kp, kp0, setup.stiffness_ratio_max));
-    rec.stiffness_nm_per_rad = c.stiffness_nm_per_rad;
-    rec.stiffness_sigma = c.stiffness_sigma;
-    rec.probe_stiffness_n_per_m = kp;
-    rec.probe_stiffness_sigma = c.probe_stiffness_sigma;
-    rec.compliance_sum_m_per_n = c.compliance_sum_m_per_n;
-    rec.compliance_sum_names = c.compliance_sum_names;
-    rec.unidentifiable.insert(rec.unidentifiable.end(), c.unidentifiable.begin(),
-                              c.unidentifiable.end());
-    rec.warnings.insert(rec.warnings.end(), c.warnings.begin(), c.warnings.end());
-    rec.condition_number = c.condition_number;
-  }
 
-  // The kinematic fit starts from the compliances just identified (or those in use).
-  CalibrationRecord compliant = rec;
-  compliant.zero_offset_rad.assign(nj, 0.0);
-  compliant.origin_error_m.assign(nj, tracker::Vec3{});
-  compliant.tool_offset_error_m = {};
-  compliant.tip_radius_error_m = 0.0;
-  const tracker::ArmSpec with_c = model_of(compliant);
-  const auto before = residuals(tracker::Kinematics(nominal), job.solids, job.groups);
-  rec.residual_before_m = before.overall_rms_m;
-
-  if (do_kinematics) {
-    calib::KinematicOptions ko;
-    // The artefact mismatch is judged here, on the fitted model, so it can name the solid.
-    ko.residual_max_m = std::numeric_limits<double>::infinity();
-    ko.condition_max = setup.condition_max;
-    const calib::KinematicResult k = calib::fit_kinematics(with_c, job.solids, job.groups, ko);
-    rec.condition_number = k.condition_number;
-    if (!k.ok) return refuse(fmt::format("the kinematic fit failed: {}", k.message));
-    if (!(k.condition_number <= setup.condition_max))
-      return refuse(
-          fmt::format("the kinematic fit's condition number is {:.3g}, above {:.3g} "
-                      "(condition_max): the touches do not determine the parameters",
-                      k.condition_number, setup.condition_max));
-    const auto after = residuals(tracker::Kinematics(k.calibrated), job.solids, job.groups);
-    if (after.overall_rms_m > setup.residual_max_m) {
-      std::size_t worst = 0;
-      for (std::size_t s = 1; s < after.rms_m.size(); ++s)
-        if (after.rms_m[s] > after.rms_m[worst]) worst = s;
-      const auto c = vertex_mean(job.solids[worst]);
-      return refuse(fmt::format(
-          "artefact mismatch: the touches fit '{}' to {:.3f} mm RMS after calibration, far "
-          "above the touch noise (limit {:.3f} mm: residual_max_mm); worst solid {} at "
-          "({:.1f}, {:.1f}) mm, {:.3f} mm RMS; check that the artefact placed is the one in the "
-          "file, at its pose",
-          rec.artefact, after.overall_rms_m * 1e3, setup.residual_max_m * 1e3, worst + 1, c.x * 1e3,
-          c.y * 1e3, after.rms_m[worst] * 1e3));
-    }
-    rec.zero_offset_rad = k.zero_offset_rad;
-    rec.zero_offset_sigma_rad = k.zero_offset_sigma_rad;
-    rec.origin_error_m = k.origin_error_m;
-    rec.tool_offset_error_m = k.tool_offset_error_m;
-    rec.tip_radius_error_m = k.tip_radius_error_m;
-    rec.residual_after_m = after.overall_rms_m;
-    rec.unidentifiable.insert(rec.unidentifiable.end(), k.unidentifiable.begin(),
-                              k.unidentifiable.end());
-    rec.warnings.insert(rec.warnings.end(), k.warnings.begin(), k.warnings.end());
-  } else {
-    rec.residual_after_m =
-        residuals(tracker::Kinematics(model_of(rec)), job.solids, job.groups).overall_rms_m;
+    if (pass + 1 < passes) calib::set_contact_normals(model_of(rec), job.solids, job.groups);
   }
 
   // Accepted: the whole record first, then the model built from it.
@@ -451,6 +467,9 @@ void RequestHandler::finish_calibrate(CalibrateJob& job) {
       "mm after",
       only_name(job.only), rec.touches, rec.readings, rec.duration_s, rec.residual_before_m * 1e3,
       rec.residual_after_m * 1e3);
+  if (do_compliance)
+    message +=
+        fmt::format("; the wall's friction in z (unmeasured, modelled) {:.2f}", z_friction_mu);
   if (!rec.unidentifiable.empty())
     message += fmt::format("; not identifiable (kept near nominal by their priors): {}",
                            names(rec.unidentifiable));

@@ -32,6 +32,7 @@
 #include <string>
 #include <vector>
 
+#include "contourd/fit/outline.hpp"
 #include "contourd/tracker/kinematics.hpp"
 
 namespace contourd::calib {
@@ -50,6 +51,40 @@ constexpr double kMaxFactorOffNominal = 3.0;
 constexpr double kSumCorrelation = -0.5;
 /// A column this much smaller than the largest does not act on the data.
 constexpr double kZeroColumn = 1e-9;
+/// Rounds of compliances and stick-slip split of the wall's force in z.
+constexpr int kFrictionRounds = 3;
+/// The friction coefficient is this quantile of the readings' tangential-to-normal force ratio.
+constexpr double kTiltQuantile = 0.9;
+
+/// The group's wall normal (given, else its mean force's direction); zero if it has none.
+Eigen::Vector2d group_normal(const ContactGroup& g) {
+  Eigen::Vector2d normal(g.normal.x, g.normal.y);
+  if (!(normal.norm() > 0.5)) {
+    normal.setZero();
+    for (const Reading& reading : g.readings)
+      normal += Eigen::Vector2d(reading.f_n.x, reading.f_n.y);
+  }
+  if (normal.norm() > 0.0) normal.normalize();
+  return normal;
+}
+
+/// The vertical force the wall's friction puts on the tip at a loaded reading. Loading the
+/// tip against the wall bends the pitch joints, which would move it up or down the wall; the
+/// wall holds it there (stuck: the force that keeps it at its height) up to mu times the normal
+/// force, past which it slides (that force, against the motion). c_now: compliances.
+double z_friction_n(const double (&jac)[3][tracker::kMaxJoints], std::size_t n,
+                    const VectorXd& c_now, const Eigen::Vector2d& f, const Eigen::Vector2d& normal,
+                    double mu) {
+  double czf = 0.0, czz = 0.0;
+  for (std::size_t k = 0; k < n; ++k) {
+    const double c = c_now(static_cast<Eigen::Index>(k));
+    czf += c * jac[2][k] * (jac[0][k] * f.x() + jac[1][k] * f.y());
+    czz += c * jac[2][k] * jac[2][k];
+  }
+  if (!(czz > 0.0) || !(mu > 0.0)) return 0.0;
+  const double limit = mu * std::max(normal.dot(f), 0.0);
+  return std::clamp(-czf / czz, -limit, limit);
+}
 
 std::string param_name(std::size_t k, std::size_t n) {
   return k == n ? std::string("probe_stiffness") : "stiffness_j" + std::to_string(k + 1);
@@ -104,6 +139,44 @@ Solve solve(const MatrixXd& m, const VectorXd& b, double dof) {
 
 }  // namespace
 
+void set_contact_normals(const ArmSpec& arm, std::span<const std::vector<Vec2>> solids_m,
+                         std::span<ContactGroup> groups) {
+  const tracker::Kinematics kin(arm);
+  std::vector<fit::Outline> outlines;
+  outlines.reserve(solids_m.size());
+  for (const auto& s : solids_m) outlines.emplace_back(s);
+  for (ContactGroup& g : groups) {
+    if (g.readings.empty() || g.solid >= outlines.size()) continue;
+    Vec2 mean;
+    for (const Reading& r : g.readings)
+      mean += (kin.tip_position(r.q_rad).xy() + kin.compliance_xy(r.q_rad) * r.f_n) *
+              (1.0 / static_cast<double>(g.readings.size()));
+    g.normal = outlines[g.solid].closest(mean).normal_out;
+  }
+}
+
+void set_z_friction_offsets(const ArmSpec& arm, double mu, std::span<ContactGroup> groups) {
+  const tracker::Kinematics kin(arm);
+  const std::size_t n = arm.joints.size();
+  VectorXd c(static_cast<Eigen::Index>(n));
+  for (std::size_t k = 0; k < n; ++k)
+    c(static_cast<Eigen::Index>(k)) = 1.0 / arm.joints[k].stiffness_nm_per_rad;
+  for (ContactGroup& g : groups) {
+    const Eigen::Vector2d normal = group_normal(g);
+    for (Reading& r : g.readings) {
+      r.offset_m = {};
+      if (r.q_rad.n != n || !(normal.norm() > 0.0)) continue;
+      double jac[3][tracker::kMaxJoints];
+      kin.position_jacobian(r.q_rad, jac);
+      const double fz = z_friction_n(jac, n, c, Eigen::Vector2d(r.f_n.x, r.f_n.y), normal, mu);
+      for (std::size_t k = 0; k < n; ++k) {
+        const double t = c(static_cast<Eigen::Index>(k)) * jac[2][k] * fz;
+        r.offset_m += Vec2{jac[0][k] * t, jac[1][k] * t};
+      }
+    }
+  }
+}
+
 ComplianceResult fit_compliance(const ArmSpec& nominal, std::span<const ContactGroup> groups,
                                 const ComplianceOptions& options) {
   ComplianceResult r;
@@ -122,11 +195,9 @@ ComplianceResult fit_compliance(const ArmSpec& nominal, std::span<const ContactG
     c_nom(static_cast<Eigen::Index>(k)) = 1.0 / nominal.joints[k].stiffness_nm_per_rad;
   c_nom(static_cast<Eigen::Index>(n)) = 1.0 / nominal.probe_stiffness_n_per_m;
 
-  // Rows: x and y of every reading of every usable group, minus the group's mean.
-  std::vector<Eigen::RowVectorXd> blocks;
-  std::vector<double> rhs;
-  VectorXd lever2 = VectorXd::Zero(static_cast<Eigen::Index>(p));  // mean |J_k,xy|^2
-  std::size_t usable = 0, readings = 0;
+  // Validate and pick the usable groups first (the rows are built per friction coefficient).
+  std::vector<std::size_t> use;
+  std::size_t readings = 0;
   double dof = 0.0;
   for (std::size_t g = 0; g < groups.size(); ++g) {
     const auto& rd = groups[g].readings;
@@ -146,44 +217,54 @@ ComplianceResult fit_compliance(const ArmSpec& nominal, std::span<const ContactG
         return r;
       }
     }
-    ++usable;
-    const std::size_t first = blocks.size();
-    // The contact holds the tip only along the wall's normal: along the wall it may slip (past
-    // the friction cone), so only the normal component of each reading is an equation. The
-    // normal: the direction of the group's mean force (the wall pushes the tip out).
-    Eigen::Vector2d normal = Eigen::Vector2d::Zero();
-    for (const Reading& reading : rd) normal += Eigen::Vector2d(reading.f_n.x, reading.f_n.y);
-    if (!(normal.norm() > 0.0)) continue;
-    normal.normalize();
-    Eigen::RowVectorXd mean_a = Eigen::RowVectorXd::Zero(static_cast<Eigen::Index>(p));
-    double mean_b = 0.0;
-    for (const Reading& reading : rd) {
-      double jac[3][tracker::kMaxJoints];
-      kin.position_jacobian(reading.q_rad, jac);
-      const tracker::Vec3 tip = kin.tip_position(reading.q_rad);
-      Eigen::RowVectorXd a(static_cast<Eigen::Index>(p));
-      const Eigen::Vector2d f(reading.f_n.x, reading.f_n.y);
-      for (std::size_t k = 0; k < n; ++k) {
-        const Eigen::Vector2d jk(jac[0][k], jac[1][k]);
-        a(static_cast<Eigen::Index>(k)) = normal.dot(jk) * jk.dot(f);
-        lever2(static_cast<Eigen::Index>(k)) += jk.squaredNorm();
-      }
-      a(static_cast<Eigen::Index>(n)) = normal.dot(f);
-      lever2(static_cast<Eigen::Index>(n)) += 1.0;
-      const double b = -normal.dot(Eigen::Vector2d(tip.x, tip.y));
-      blocks.push_back(a);
-      rhs.push_back(b);
-      mean_a += a;
-      mean_b += b;
-      ++readings;
-    }
-    const double m = static_cast<double>(rd.size());
-    for (std::size_t i = first; i < blocks.size(); ++i) {
-      blocks[i] -= mean_a / m;
-      rhs[i] -= mean_b / m;
-    }
-    dof += m - 1.0;
+    if (!(group_normal(groups[g]).norm() > 0.0)) continue;
+    use.push_back(g);
+    readings += rd.size();
+    dof += static_cast<double>(rd.size()) - 1.0;
   }
+  const std::size_t usable = use.size();
+  VectorXd lever2 = VectorXd::Zero(static_cast<Eigen::Index>(p));  // mean |J_k,xy|^2
+  // Rows: the normal component of every reading of every usable group, minus the group's mean,
+  // given the wall's friction coefficient in z and the compliances it is shared out by.
+  std::vector<Eigen::RowVectorXd> blocks;
+  std::vector<double> rhs;
+  const auto build = [&](double mu, const VectorXd& c_now) {
+    blocks.clear();
+    rhs.clear();
+    lever2.setZero();
+    for (std::size_t g : use) {
+      const auto& rd = groups[g].readings;
+      const std::size_t first = blocks.size();
+      const Eigen::Vector2d normal = group_normal(groups[g]);
+      Eigen::RowVectorXd mean_a = Eigen::RowVectorXd::Zero(static_cast<Eigen::Index>(p));
+      double mean_b = 0.0;
+      for (const Reading& reading : rd) {
+        double jac[3][tracker::kMaxJoints];
+        kin.position_jacobian(reading.q_rad, jac);
+        const tracker::Vec3 tip = kin.tip_position(reading.q_rad);
+        const Eigen::Vector2d f(reading.f_n.x, reading.f_n.y);
+        const double fz = z_friction_n(jac, n, c_now, f, normal, mu);
+        Eigen::RowVectorXd a(static_cast<Eigen::Index>(p));
+        for (std::size_t k = 0; k < n; ++k) {
+          const Eigen::Vector2d jk(jac[0][k], jac[1][k]);
+          a(static_cast<Eigen::Index>(k)) = normal.dot(jk) * (jk.dot(f) + jac[2][k] * fz);
+          lever2(static_cast<Eigen::Index>(k)) += jk.squaredNorm();
+        }
+        a(static_cast<Eigen::Index>(n)) = normal.dot(f);
+        lever2(static_cast<Eigen::Index>(n)) += 1.0;
+        const double b = -normal.dot(Eigen::Vector2d(tip.x, tip.y));
+        blocks.push_back(a);
+        rhs.push_back(b);
+        mean_a += a;
+        mean_b += b;
+      }
+      const double m = static_cast<double>(rd.size());
+      for (std::size_t i = first; i < blocks.size(); ++i) {
+        blocks[i] -= mean_a / m;
+        rhs[i] -= mean_b / m;
+      }
+    }
+  };
   r.equations = static_cast<std::size_t>(dof);
   if (usable < kMinGroups || dof < 3.0 * static_cast<double>(p)) {
     r.message = "compliance fit: " + std::to_string(usable) +
@@ -195,15 +276,67 @@ ComplianceResult fit_compliance(const ArmSpec& nominal, std::span<const ContactG
                 "poses";
     return r;
   }
-  lever2 /= static_cast<double>(readings);
-
-  const Eigen::Index rows = static_cast<Eigen::Index>(blocks.size());
+  const auto rows = static_cast<Eigen::Index>(readings);
   MatrixXd m_full(rows, static_cast<Eigen::Index>(p));
   VectorXd b(rows);
-  for (std::size_t i = 0; i < blocks.size(); ++i) {
-    m_full.row(static_cast<Eigen::Index>(i)) = blocks[i] * c_nom.asDiagonal();
-    b(static_cast<Eigen::Index>(i)) = rhs[i];
+  const auto assemble = [&](double mu, const VectorXd& c_now) {
+    build(mu, c_now);
+    for (std::size_t i = 0; i < blocks.size(); ++i) {
+      m_full.row(static_cast<Eigen::Index>(i)) = blocks[i] * c_nom.asDiagonal();
+      b(static_cast<Eigen::Index>(i)) = rhs[i];
+    }
+  };
+  // The wall's friction coefficient, for its force in z that the sensor does not see: where
+  // the tip slides along the wall (an oblique touch bends the arm sideways more than friction
+  // holds), the force's tangential part is mu times its normal part, so the coefficient is
+  // what the most tilted readings show (a high quantile of the ratio, at the larger loads).
+  // Only with the walls' normals given: the force's own direction says nothing of its tilt.
+  double best_mu = 0.0;
+  if (options.z_friction) {
+    std::vector<double> ratio;
+    for (std::size_t g : use) {
+      const ContactGroup& grp = groups[g];
+      if (!(Eigen::Vector2d(grp.normal.x, grp.normal.y).norm() > 0.5)) continue;
+      const Eigen::Vector2d normal = group_normal(grp);
+      double f_max = 0.0;
+      for (const Reading& reading : grp.readings)
+        f_max = std::max(f_max, normal.dot(Eigen::Vector2d(reading.f_n.x, reading.f_n.y)));
+      for (const Reading& reading : grp.readings) {
+        const Eigen::Vector2d f(reading.f_n.x, reading.f_n.y);
+        const double fn = normal.dot(f);
+        if (!(fn > 0.5 * f_max) || !(fn > 0.0)) continue;
+        ratio.push_back(std::abs(f.x() * normal.y() - f.y() * normal.x()) / fn);
+      }
+    }
+    if (!ratio.empty()) {
+      std::sort(ratio.begin(), ratio.end());
+      best_mu =
+          ratio[static_cast<std::size_t>(kTiltQuantile * static_cast<double>(ratio.size() - 1))];
+    }
   }
+  // The vertical force is shared out by the compliances (stuck: the force that keeps the tip
+  // at its height), so the rows are rebuilt from the compliances they give, a few rounds from
+  // nominal.
+  VectorXd c_now = c_nom;
+  for (int round = 0; round < kFrictionRounds && best_mu > 0.0; ++round) {
+    assemble(best_mu, c_now);
+    // Under the prior (what the data do not determine stays near nominal), the noise from the
+    // unregularised fit.
+    const Solve ls = solve(m_full, b, 1.0);
+    const double s2_now = std::max(ls.rss / std::max(dof - static_cast<double>(p), 1.0), 1e-30);
+    const double pv_now = options.prior_rel * options.prior_rel;
+    MatrixXd info_now = m_full.transpose() * m_full / s2_now;
+    info_now.diagonal().array() += 1.0 / pv_now;
+    const VectorXd x_now = info_now.ldlt().solve(m_full.transpose() * b / s2_now +
+                                                 VectorXd::Constant(m_full.cols(), 1.0 / pv_now));
+    for (Eigen::Index k = 0; k < c_now.size(); ++k) {
+      const double scale = std::isfinite(x_now(k)) ? x_now(k) : 1.0;
+      c_now(k) = c_nom(k) * std::clamp(scale, 1.0 / kMaxFactorOffNominal, kMaxFactorOffNominal);
+    }
+  }
+  assemble(best_mu, c_now);
+  r.z_friction_mu = best_mu;
+  lever2 /= static_cast<double>(readings);
 
   std::vector<std::size_t> fitted, dropped;
   const VectorXd col_norms = m_full.colwise().norm().transpose();
@@ -244,29 +377,61 @@ ComplianceResult fit_compliance(const ArmSpec& nominal, std::span<const ContactG
     determined[static_cast<std::size_t>(u)] =
         std::sqrt(cov(u, u)) <= options.rel_sigma_max * std::abs(x(u));
   }
-  // Without scale_sums the undetermined keep their nominal values and the determined are fitted
-  // again given that (the same prior), so the model applied is consistent with the data.
+  // Sums: undetermined compliances linked by strongly anti-correlated posteriors.
+  std::vector<std::vector<Eigen::Index>> sums;
+  {
+    std::vector<bool> grouped(static_cast<std::size_t>(nf), false);
+    for (Eigen::Index u = 0; u < nf; ++u) {
+      if (determined[static_cast<std::size_t>(u)] || grouped[static_cast<std::size_t>(u)]) continue;
+      std::vector<Eigen::Index> members{u};
+      for (std::size_t i = 0; i < members.size(); ++i) {
+        const Eigen::Index a = members[i];
+        for (Eigen::Index v = 0; v < nf; ++v) {
+          const auto vv = static_cast<std::size_t>(v);
+          if (determined[vv] || grouped[vv] || v == u ||
+              std::find(members.begin(), members.end(), v) != members.end())
+            continue;
+          if (cov(a, v) / std::sqrt(cov(a, a) * cov(v, v)) < kSumCorrelation) members.push_back(v);
+        }
+      }
+      for (Eigen::Index m : members) grouped[static_cast<std::size_t>(m)] = true;
+      if (members.size() < 2) continue;
+      std::sort(members.begin(), members.end());
+      sums.push_back(members);
+    }
+  }
+  // Without scale_sums an undetermined compliance keeps its nominal value, the members of a sum
+  // share one scale of their nominal values (what the data determine of them: their joint
+  // action), and the determined are fitted again given that (the same prior), so the model
+  // applied is consistent with the data.
   VectorXd xf = x;
   if (!options.scale_sums) {
-    std::vector<Eigen::Index> d_idx;
+    std::vector<std::vector<Eigen::Index>> units;  // one column each: a single or a sum
     VectorXd b_d = b;
+    std::vector<bool> in_sum(static_cast<std::size_t>(nf), false);
+    for (const auto& members : sums) {
+      units.push_back(members);
+      for (Eigen::Index m : members) in_sum[static_cast<std::size_t>(m)] = true;
+    }
     for (Eigen::Index u = 0; u < nf; ++u) {
       if (determined[static_cast<std::size_t>(u)]) {
-        d_idx.push_back(u);
-      } else {
+        units.push_back({u});
+      } else if (!in_sum[static_cast<std::size_t>(u)]) {
         xf(u) = 1.0;
         b_d -= mf.col(u);
       }
     }
-    if (!d_idx.empty()) {
-      const auto nd = static_cast<Eigen::Index>(d_idx.size());
-      MatrixXd md(rows, nd);
-      for (Eigen::Index c = 0; c < nd; ++c) md.col(c) = mf.col(d_idx[static_cast<std::size_t>(c)]);
+    if (!units.empty()) {
+      const auto nd = static_cast<Eigen::Index>(units.size());
+      MatrixXd md = MatrixXd::Zero(rows, nd);
+      for (Eigen::Index c = 0; c < nd; ++c)
+        for (Eigen::Index m : units[static_cast<std::size_t>(c)]) md.col(c) += mf.col(m);
       MatrixXd info_d = md.transpose() * md / s2;
       info_d.diagonal().array() += 1.0 / pv;
       const VectorXd xd =
           info_d.ldlt().solve(md.transpose() * b_d / s2 + VectorXd::Constant(nd, 1.0 / pv));
-      for (Eigen::Index c = 0; c < nd; ++c) xf(d_idx[static_cast<std::size_t>(c)]) = xd(c);
+      for (Eigen::Index c = 0; c < nd; ++c)
+        for (Eigen::Index m : units[static_cast<std::size_t>(c)]) xf(m) = xd(c);
     }
   }
   r.residual_rms_m = std::sqrt((b - mf * xf).squaredNorm() / dof);
@@ -309,27 +474,7 @@ ComplianceResult fit_compliance(const ArmSpec& nominal, std::span<const ContactG
       r.stiffness_sigma[k] = sigma;
     }
   }
-  // Sums: undetermined compliances linked by strongly anti-correlated posteriors.
-  std::vector<int> group(static_cast<std::size_t>(nf), -1);
-  int groups_made = 0;
-  for (Eigen::Index u = 0; u < nf; ++u) {
-    if (determined[static_cast<std::size_t>(u)] || group[static_cast<std::size_t>(u)] >= 0)
-      continue;
-    std::vector<Eigen::Index> members{u};
-    for (std::size_t i = 0; i < members.size(); ++i) {
-      const Eigen::Index a = members[i];
-      for (Eigen::Index v = 0; v < nf; ++v) {
-        const auto vv = static_cast<std::size_t>(v);
-        if (determined[vv] || group[vv] >= 0 || v == u ||
-            std::find(members.begin(), members.end(), v) != members.end())
-          continue;
-        if (cov(a, v) / std::sqrt(cov(a, a) * cov(v, v)) < kSumCorrelation) members.push_back(v);
-      }
-    }
-    for (Eigen::Index m : members) group[static_cast<std::size_t>(m)] = groups_made;
-    ++groups_made;
-    if (members.size() < 2) continue;
-    std::sort(members.begin(), members.end());
+  for (const auto& members : sums) {
     VectorXd w = VectorXd::Zero(nf);
     std::string names;
     for (Eigen::Index m : members) {
@@ -343,8 +488,9 @@ ComplianceResult fit_compliance(const ArmSpec& nominal, std::span<const ContactG
     r.compliance_sum_sigma_m_per_n.push_back(sum_sigma);
     r.warnings.push_back(names + ": only the sum of these compliances is determined (" +
                          fmt(100.0 * sum_sigma / sum, "%.1f") + " % standard error)" +
-                         (options.scale_sums ? "; each keeps its estimate under the prior"
-                                             : "; each keeps its nominal value"));
+                         (options.scale_sums
+                              ? "; each keeps its estimate under the prior"
+                              : "; they share one scale of their nominal values, fitted"));
   }
   std::sort(r.unidentifiable.begin(), r.unidentifiable.end());
   r.ok = true;

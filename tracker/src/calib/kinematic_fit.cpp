@@ -138,7 +138,8 @@ struct Problem {
     for (const ContactGroup& g : groups) {
       const fit::Outline& o = outlines[g.solid];
       for (const Reading& rd : g.readings) {
-        const Vec2 tip = kin.tip_position(rd.q_rad).xy() + kin.compliance_xy(rd.q_rad) * rd.f_n;
+        const Vec2 tip =
+            kin.tip_position(rd.q_rad).xy() + kin.compliance_xy(rd.q_rad) * rd.f_n + rd.offset_m;
         out(i++) = o.closest(tip).distance_m - a->tip_radius_m;
       }
     }

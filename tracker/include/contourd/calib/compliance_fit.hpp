@@ -22,6 +22,12 @@ struct ComplianceOptions {
   /// Prior standard deviation of each compliance, as a fraction of its nominal value (a cell's
   /// typical stiffness deviation): what the data do not determine stays near nominal.
   double prior_rel = 0.25;
+  /// Model the wall's friction in z: loading the tip bends the pitch joints, which would move it
+  /// along the wall vertically; friction holds it (stuck) or slides at mu times the normal
+  /// force, and the force sensor does not see that vertical force. The coefficient is read off
+  /// the tilt of the forces against the groups' given normals (where the tip slid along the
+  /// wall); groups without normals, or false here: no vertical force.
+  bool z_friction = true;
 };
 
 struct ComplianceResult {
@@ -40,6 +46,8 @@ struct ComplianceResult {
   std::vector<std::string> compliance_sum_names;
   double condition_number = 0, residual_rms_m = 0;
   std::size_t equations = 0;
+  /// The wall's friction coefficient in z the fit found (0 without options.z_friction).
+  double z_friction_mu = 0;
   /// Standard error of each compliance_sum_m_per_n.
   std::vector<double> compliance_sum_sigma_m_per_n;
 };
@@ -48,6 +56,18 @@ struct ComplianceResult {
 /// within each group (kinematic errors cancel in the differences).
 ComplianceResult fit_compliance(const ArmSpec& nominal, std::span<const ContactGroup> groups,
                                 const ComplianceOptions& options = {});
+
+/// Sets each group's `normal` to the outward normal of its solid's outline (table frame) at the
+/// point nearest to the group's mean tip centre at rest under `arm` (FK + C F). Along the wall
+/// the tip slips once friction gives way, so only the component along this normal is held; the
+/// force's own direction is tilted by that friction (up to atan(mu) off the normal).
+void set_contact_normals(const ArmSpec& arm, std::span<const std::vector<Vec2>> solids_m,
+                         std::span<ContactGroup> groups);
+
+/// Sets every reading's `offset_m` to what the wall's vertical friction force (mu: a
+/// ComplianceResult's z_friction_mu) bends `arm` (with the identified compliances) by in the
+/// table plane, for the kinematic fit's rest points. Needs the groups' normals.
+void set_z_friction_offsets(const ArmSpec& arm, double mu, std::span<ContactGroup> groups);
 
 /// `arm` with the identified stiffnesses (joints and probe) of an ok result.
 ArmSpec with_compliance(const ArmSpec& arm, const ComplianceResult& c);
