@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <numbers>
 #include <string>
 #include <vector>
 
@@ -118,6 +119,33 @@ TEST_F(Fits, ComplianceLumpsExactlyParallelLeversToo) {
   const ComplianceResult s = fit_compliance(nominal, make_readings(t, discs, exact), prior_only);
   ASSERT_TRUE(s.ok) << s.message;
   EXPECT_NE(s.stiffness_nm_per_rad[3], nominal.joints[3].stiffness_nm_per_rad);
+}
+
+TEST_F(Fits, ContactNormalsAreTheOutlinesAndTheirForcesTiltGivesTheFriction) {
+  // Readings whose forces lean along the wall by a known share (friction while sliding): the
+  // normals come from the discs' outlines at the rest points, not from the forces, and the
+  // friction coefficient is read off the lean.
+  Touches sliding;
+  sliding.friction = 0.25;
+  std::vector<ContactGroup> g = make_readings(truth, discs, sliding);
+  set_contact_normals(nominal, solids, g);
+  ASSERT_EQ(g.size(), discs.size() * static_cast<std::size_t>(sliding.directions));
+  for (std::size_t i = 0; i < g.size(); ++i) {
+    // make_readings touches each disc in turn, round it from these directions.
+    const double a = 2.0 * std::numbers::pi * (static_cast<double>(i % 8) + 0.25) / 8.0;
+    // Within the nominal model's error of the true direction (up to 4 degrees at 12 mm), while
+    // the force leans atan(0.25) = 14 degrees off it.
+    EXPECT_GT(g[i].normal.x * std::cos(a) + g[i].normal.y * std::sin(a), std::cos(0.07)) << i;
+  }
+  // These synthetic readings lean along the wall but have no vertical friction force, so only
+  // the coefficient read off the lean is checked here, not the compliances modelled with it
+  // (to the normals' error: 4 degrees is 0.07 in the ratio, at the high quantile taken).
+  EXPECT_NEAR(fit_compliance(nominal, g).z_friction_mu, 0.25, 0.06);
+  ComplianceOptions off;
+  off.z_friction = false;
+  EXPECT_EQ(fit_compliance(nominal, g, off).z_friction_mu, 0.0);
+  // Without normals the forces' own direction is taken: nothing to read the friction from.
+  EXPECT_EQ(fit_compliance(nominal, groups).z_friction_mu, 0.0);
 }
 
 TEST_F(Fits, KinematicsPredictsTheTrueArmInThePlane) {

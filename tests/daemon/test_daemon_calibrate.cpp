@@ -197,9 +197,24 @@ TEST_F(DaemonCalibrate, IdentifiesTheTypicalCellAndRefusesAWrongArtefact) {
     const double k0 = nominal.joints[static_cast<std::size_t>(j)].stiffness_nm_per_rad;
     EXPECT_DOUBLE_EQ(cal.nominal_stiffness_n_m_per_rad(j), k0);
     const double truth = k0 * cj.value("stiffness_scale", 1.0);
-    if (named(cal, "stiffness_j" + std::to_string(j + 1))) {
-      // Not identified: kept nominal.
-      EXPECT_DOUBLE_EQ(cal.stiffness_n_m_per_rad(j), k0);
+    const std::string kname = "stiffness_j" + std::to_string(j + 1);
+    if (named(cal, kname)) {
+      // Not identified: kept nominal, or, in a sum the data determine, scaled with the sum's
+      // other members by one common factor.
+      const std::string* sum = nullptr;
+      for (const auto& s : cal.compliance_sum_names())
+        if (("+" + s + "+").find("+" + kname + "+") != std::string::npos) sum = &s;
+      if (sum == nullptr) {
+        EXPECT_DOUBLE_EQ(cal.stiffness_n_m_per_rad(j), k0);
+      } else {
+        for (int m = 0; m < nj; ++m) {
+          const std::string mname = "stiffness_j" + std::to_string(m + 1);
+          if (("+" + *sum + "+").find("+" + mname + "+") == std::string::npos) continue;
+          const double km0 = nominal.joints[static_cast<std::size_t>(m)].stiffness_nm_per_rad;
+          EXPECT_NEAR(cal.stiffness_n_m_per_rad(j) / k0, cal.stiffness_n_m_per_rad(m) / km0, 1e-9)
+              << *sum;
+        }
+      }
     } else {
       ++identified;
       EXPECT_GT(cal.stiffness_sigma(j), 0.0);
@@ -219,8 +234,9 @@ TEST_F(DaemonCalibrate, IdentifiesTheTypicalCellAndRefusesAWrongArtefact) {
     const double z_truth = cj.value("zero_offset_deg", 0.0);
     if (!named(cal, "zero_offset_j" + std::to_string(j + 1)))
       EXPECT_NEAR(cal.zero_offset_deg(j), z_truth, 0.02);
-    else  // under its prior (0.1 degree), not determined beyond it: it stays near nominal
-      EXPECT_LT(std::abs(cal.zero_offset_deg(j)), 0.3);
+    else  // under its prior (0.1 degree), not determined beyond it: it stays within a few
+          // priors of nominal (the shoulder's takes what the radial compliance sum leaves)
+      EXPECT_LT(std::abs(cal.zero_offset_deg(j)), 0.5);
   }
   EXPECT_GE(identified, 1);
   // The fit explains the touches far better than the nominal model did.
