@@ -45,6 +45,7 @@ add_library(contourd_tracker
   src/replay.cpp
   src/replay_path.cpp
   src/speed_plan.cpp
+  src/safety.cpp
 )
 add_library(contourd::tracker ALIAS contourd_tracker)
 target_include_directories(contourd_tracker PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)

@@ -24,3 +24,6 @@ contourd_add_test(tracker_parts_test
 target_include_directories(tracker_parts_test PRIVATE ${PROJECT_SOURCE_DIR}/tracker/src)
 contourd_add_test(tracker_touch_test SOURCES test_touch.cpp test_touch_drift.cpp
   LIBS contourd_test_analytic_cell contourd_test_limit_malloc)
+# The cell's safety envelope: the safety force in every phase and the command limiter.
+contourd_add_test(tracker_safety_test SOURCES test_safety.cpp
+  LIBS contourd_test_analytic_cell contourd_test_limit_malloc)

@@ -24,11 +24,14 @@ ForceVerdict ForceMonitor::update(const ForceSample& s, double t_now_s, const Tr
                                   const ForceGuards& g) noexcept {
   using Kind = ForceVerdict::Kind;
   fresh_ = false;
+  over_range_ = false;
   if (s.valid && (!seq_seen_ || s.seq != last_seq_)) {
     seq_seen_ = true;
     last_seq_ = s.seq;
     last_fresh_t_s_ = t_now_s;
     if (!finite(s.f_n) || s.f_n.norm() > p.f_sensor_range_n) {
+      over_range_ = finite(s.f_n);
+      f_over_n_ = s.f_n - bias_n_;
       if (g.sensing) return ForceVerdict{Kind::kRange, s.f_n, 0.0, true};
       return ForceVerdict{};
     }

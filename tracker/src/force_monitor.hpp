@@ -62,6 +62,10 @@ class ForceMonitor {
   void set_bias(Vec2 bias_n) noexcept;
 
   [[nodiscard]] bool fresh() const noexcept { return fresh_; }
+  /// This tick's new sample was finite but beyond f_sensor_range_n (not fresh): its
+  /// bias-corrected value, for the safety force that acts on it in every phase.
+  [[nodiscard]] bool over_range() const noexcept { return over_range_; }
+  [[nodiscard]] Vec2 over_range_corrected_n() const noexcept { return f_over_n_; }
   [[nodiscard]] std::uint64_t last_seq() const noexcept { return last_seq_; }
   [[nodiscard]] Vec2 raw_n() const noexcept { return f_raw_n_; }
   [[nodiscard]] Vec2 corrected_n() const noexcept { return f_corr_n_; }
@@ -76,6 +80,8 @@ class ForceMonitor {
   bool seq_seen_ = false;
   double last_fresh_t_s_ = 0.0;
   bool fresh_ = false;
+  bool over_range_ = false;
+  Vec2 f_over_n_;
   Vec2 f_raw_n_;
   Vec2 f_corr_n_;
   Vec2 bias_n_;

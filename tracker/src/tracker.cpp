@@ -10,6 +10,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <stdexcept>
 
 #include "approach.hpp"
 #include "continuous_trace.hpp"
@@ -80,6 +81,8 @@ const char* to_string(FaultCode f) noexcept {
       return "replay_force";
     case FaultCode::kPartMoved:
       return "part_moved";
+    case FaultCode::kSafetyForce:
+      return "safety_force";
   }
   return "?";
 }
@@ -98,8 +101,9 @@ Vec2 remove_friction_tilt(Vec2 u, double mu, Direction direction) noexcept {
 using detail::Stage;
 
 struct Tracker::Impl {
-  Impl(const Kinematics& a, const TrackerParams& prm)
-      : core(a, prm),
+  Impl(const Kinematics& a, const TrackerParams& prm, const SafetyLimits& s)
+      : safety(s),
+        core(a, prm),
         approach(core),
         stepwise(core),
         continuous(core),
@@ -107,6 +111,8 @@ struct Tracker::Impl {
         home(core),
         touch(core) {}
 
+  SafetyLimits safety;
+  CommandLimiter limiter;
   detail::Core core;
   detail::ApproachProcedure approach;
   detail::StepwiseTrace stepwise;
@@ -114,6 +120,9 @@ struct Tracker::Impl {
   detail::ReplayProcedure replay;
   detail::HomeProcedure home;
   detail::TouchProcedure touch;
+
+  /// The sensing guard raised kSensorRange this tick.
+  bool range_raised = false;
 
   // Commands from outside step(), taken up at the next tick.
   bool start_pending = false;
@@ -204,12 +213,14 @@ struct Tracker::Impl {
     guards.jam = c.trace_active() || touching;
     guards.replay = c.phase == Phase::kReplay && replay.plan() != nullptr;
     if (guards.replay) guards.replay_abort_n = replay.plan()->f_abort_n;
+    range_raised = false;
     const detail::ForceVerdict v = c.force.update(in.force, c.t_now_s(), p, guards);
     using Kind = detail::ForceVerdict::Kind;
     switch (v.kind) {
       case Kind::kOk:
         break;
       case Kind::kRange:
+        range_raised = true;
         c.emit(TransitionCode::kSensorRange, {v.reading_n.x, v.reading_n.y, p.f_sensor_range_n});
         c.fault_backoff(FaultCode::kSensorRange);
         return false;
@@ -235,6 +246,42 @@ struct Tracker::Impl {
       return false;
     }
     return true;
+  }
+
+  /// The cell's safety force, in every phase and whatever the procedure (retreat, homing, idle,
+  /// replay, touch included): stop, back off along the force on the probe, fault kSafetyForce.
+  /// False if it fired.
+  /// `phase` is the phase the tick began in (the force guards may have left it already).
+  bool check_safety_force(Phase phase) noexcept {
+    detail::Core& c = core;
+    Vec2 f;
+    if (c.force.fresh()) {
+      f = c.force.corrected_n();
+    } else if (c.force.over_range() && !range_raised && c.fault != FaultCode::kSensorRange) {
+      // Where the sensing guards are on, a reading beyond the range is the sensor's fault (and
+      // backs off already; its later readings are not trusted either); elsewhere nothing else
+      // would act on it.
+      f = c.force.over_range_corrected_n();
+    } else {
+      return true;
+    }
+    const double f_n = f.norm();
+    if (!(f_n > safety.f_safety_n)) return true;
+    // An e-stop or an arm fault holds where it is: nothing moves the arm after either.
+    if (c.phase == Phase::kFault && (c.fault == FaultCode::kEStop || c.fault == FaultCode::kArm))
+      return true;
+    // Already backing off from it: restarting the move every tick would never get away.
+    if (c.phase == Phase::kRetreat && c.stage == Stage::kRetreatBackoff &&
+        c.fault == FaultCode::kSafetyForce)
+      return true;
+    start_pending = false;
+    abort_pending = false;
+    c.emit(TransitionCode::kSafetyForce, {f_n, safety.f_safety_n, -f.x, -f.y}).phase = phase;
+    // Stop where the arm is (the set-point may lead it into whatever pushes), then give way.
+    c.hold_measured();
+    c.motion.clear();
+    c.begin_retreat(FaultCode::kSafetyForce, -f.normalized(), true);
+    return false;
   }
 
   void dispatch() noexcept {
@@ -284,8 +331,17 @@ struct Tracker::Impl {
 
   void write_output(TrackerOutput& out) noexcept {
     detail::Core& c = core;
-    out.q_cmd_rad = c.sp.q_rad;
-    out.q_cmd_rad.n = c.n_joints;
+    // Nothing leaves without the limiter: each joint's step per cycle is bounded.
+    JointVector q_want = c.sp.q_rad;
+    q_want.n = c.n_joints;
+    out.command_limited = false;
+    if (c.sp.valid) {
+      out.command_limited =
+          limiter.limit(q_want, c.q_meas_rad, c.clock.dt_s, safety, out.q_cmd_rad);
+    } else {
+      limiter.reset();
+      out.q_cmd_rad = q_want;
+    }
     out.command_valid = c.sp.valid;
     out.phase = c.phase;
     out.fault = c.fault;
@@ -327,8 +383,10 @@ struct Tracker::Impl {
   void step(const TrackerInput& in, TrackerOutput& out) noexcept {
     read_input(in);
     take_commands(in);
-    // Force first: faults pre-empt the phase's own work.
+    // Force first: faults pre-empt the phase's own work, and the safety force all of them.
+    const Phase phase_before = core.phase;
     preempt_faults(in);
+    check_safety_force(phase_before);
     if (core.phase == Phase::kInitialise || core.phase == Phase::kApproach) {
       core.clock.approach_time_s += core.clock.dt_s;
     }
@@ -340,8 +398,15 @@ struct Tracker::Impl {
 
 // ---------------------------------------------------------------------------------------------
 
-Tracker::Tracker(const Kinematics& arm, const TrackerParams& params)
-    : impl_(std::make_unique<Impl>(arm, params)) {}
+namespace {
+const SafetyLimits& checked(const SafetyLimits& s) {
+  if (const char* issue = safety_limits_issue(s)) throw std::invalid_argument(issue);
+  return s;
+}
+}  // namespace
+
+Tracker::Tracker(const Kinematics& arm, const TrackerParams& params, const SafetyLimits& safety)
+    : impl_(std::make_unique<Impl>(arm, params, checked(safety))) {}
 
 Tracker::~Tracker() = default;
 
@@ -352,6 +417,14 @@ void Tracker::set_params(const TrackerParams& params) {
 }
 
 const TrackerParams& Tracker::params() const noexcept { return impl_->core.p; }
+
+bool Tracker::set_safety(const SafetyLimits& safety) noexcept {
+  if (safety_limits_issue(safety) != nullptr) return false;
+  impl_->safety = safety;
+  return true;
+}
+
+const SafetyLimits& Tracker::safety() const noexcept { return impl_->safety; }
 
 bool Tracker::start(const TraceRequest& request) noexcept {
   Impl& m = *impl_;

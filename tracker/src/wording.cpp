@@ -171,6 +171,12 @@ std::size_t word_transition(const Transition& t, char* buf, std::size_t size) no
     case TransitionCode::kJam:
       len = std::snprintf(buf, size, "jam: |F| = %.1f N > f_jam %.0f N, backing off", v[0], v[1]);
       break;
+    case TransitionCode::kSafetyForce:
+      len = std::snprintf(buf, size,
+                          "safety force: |F| = %.1f N > the cell's f_safety_n %.0f N ([safety]) "
+                          "during %s; stopped, backing off along the force (%.1f, %.1f) N",
+                          v[0], v[1], to_string(t.phase), v[2], v[3]);
+      break;
     case TransitionCode::kDurationTimeout:
       len = std::snprintf(buf, size,
                           "timeout: trace running %.0f s > max_duration_s %.0f s, backing off",

@@ -12,6 +12,7 @@
 #include "contourd/tracker/kinematics.hpp"
 #include "contourd/tracker/params.hpp"
 #include "contourd/tracker/replay.hpp"
+#include "contourd/tracker/safety.hpp"
 
 namespace contourd::tracker {
 
@@ -47,6 +48,8 @@ enum class FaultCode : std::uint8_t {
   /// The part moved or slid under the probe. 15, not 13: the daemon stores 13 and 14 for its own
   /// ends of a trace (shutdown, crash) in the same field.
   kPartMoved = 15,
+  /// |F| above the cell's safety force (SafetyLimits::f_safety_n), in any phase.
+  kSafetyForce = 16,
 };
 
 /// Name of a phase, e.g. "trace". Static storage.
@@ -119,6 +122,9 @@ enum class TransitionCode : std::uint8_t {
   /// A touch missed (touch_done, found false), back at the start. value: travel_max (m), |F| (N),
   /// f_contact_min (N), start x, y (m)
   kTouchMissed,
+  /// |F| above the safety force: stopped, backing off along the force. value: |F|, f_safety_n
+  /// (N), force on the probe x, y (N); phase: the phase it happened in
+  kSafetyForce,
 };
 
 struct Transition {
@@ -250,6 +256,8 @@ struct TrackerOutput {
   double friction_mu = 0.0;      ///< current friction estimate
   bool closed = false;           ///< the contour closed
   double replay_progress = 0.0;  ///< 0..1 while replaying
+  /// The command limiter (SafetyLimits) clamped at least one joint of q_cmd_rad this tick.
+  bool command_limited = false;
   /// Largest joint following error (set-point minus measured) this tick, rad.
   double following_error_rad = 0.0;
   /// Inward advance of the compensated tip centre over the recent path (the part-moved test), m.
@@ -290,9 +298,10 @@ struct TraceRequest {
 /// RT-safe: step() and the command functions are noexcept and never allocate.
 class Tracker {
  public:
-  /// `arm` must outlive the tracker (or a set_arm() that replaces it).
-  /// @throws std::invalid_argument if the parameters fail validate().
-  Tracker(const Kinematics& arm, const TrackerParams& params);
+  /// `arm` must outlive the tracker (or a set_arm() that replaces it). `safety` is the cell's
+  /// envelope, applied every tick in every phase (safety.hpp).
+  /// @throws std::invalid_argument if the parameters fail validate() or `safety` is unusable.
+  Tracker(const Kinematics& arm, const TrackerParams& params, const SafetyLimits& safety = {});
   ~Tracker();
   Tracker(const Tracker&) = delete;
   Tracker& operator=(const Tracker&) = delete;
@@ -301,6 +310,10 @@ class Tracker {
   /// Not RT-safe: call while idle, from any thread that owns the tracker.
   void set_params(const TrackerParams& params);
   [[nodiscard]] const TrackerParams& params() const noexcept;
+  /// Replaces the safety envelope; false (and nothing changes) if safety_limits_issue() names a
+  /// problem.
+  [[nodiscard]] bool set_safety(const SafetyLimits& safety) noexcept;
+  [[nodiscard]] const SafetyLimits& safety() const noexcept;
 
   /// Starts a trace. Returns false (and changes nothing) unless idle, done or closed.
   [[nodiscard]] bool start(const TraceRequest& request) noexcept;
