@@ -6,6 +6,7 @@ add_library(contourd_daemon_lib STATIC
   src/hardware_config.cpp
   src/hardware_config_can.cpp
   src/params_map.cpp
+  src/safety.cpp
   src/logging.cpp
   src/notify.cpp
   src/store.cpp

@@ -184,7 +184,8 @@ RequestError invalid(std::string field, std::string message) {
 }  // namespace
 
 std::optional<RequestError> to_trace_start(const v1::StartTrace& m, const TraceDefaults& defaults,
-                                           const tracker::Kinematics& kin, TraceStart& out) {
+                                           const tracker::Kinematics& kin, TraceStart& out,
+                                           const SafetyConfig& safety) {
   tracker::TrackerParams p = defaults.params;
   if (m.mode() == v1::TRACE_MODE_STEPWISE)
     p.mode = tracker::Mode::kStepwise;
@@ -205,6 +206,8 @@ std::optional<RequestError> to_trace_start(const v1::StartTrace& m, const TraceD
     const std::string err = set_param(p, name, value);
     if (!err.empty()) return invalid("start_trace.params." + name, err);
   }
+  if (auto issue = check_envelope(p, safety))
+    return invalid("start_trace.params." + issue->parameter, std::move(issue->message));
   if (const auto issues = tracker::validate(p, kin); !issues.empty()) {
     std::string msg;
     for (const auto& i : issues) msg += (msg.empty() ? "" : "; ") + i.parameter + ": " + i.message;
@@ -220,6 +223,9 @@ std::optional<RequestError> to_trace_start(const v1::StartTrace& m, const TraceD
     return invalid(std::isfinite(x_mm) ? "start_trace.start_y_mm" : "start_trace.start_x_mm",
                    "start point must be finite");
   req.start_m = {x_mm * 1e-3, y_mm * 1e-3};
+  if (std::string msg = outside_box("start point", req.start_m.x, req.start_m.y, safety);
+      !msg.empty())
+    return invalid("start_trace.start_x_mm", std::move(msg));
   tracker::JointVector q;
   if (!kin.inverse({req.start_m.x, req.start_m.y, p.tracing_height_m}, kin.spec().home_rad, q))
     return invalid(
@@ -249,7 +255,8 @@ std::optional<RequestError> to_trace_start(const v1::StartTrace& m, const TraceD
   return std::nullopt;
 }
 
-std::optional<RequestError> to_replay_start(const v1::StartReplay& m, ReplayStart& out) {
+std::optional<RequestError> to_replay_start(const v1::StartReplay& m, ReplayStart& out,
+                                            const SafetyConfig& safety) {
   const double scale = m.speed_scale() == 0.0 ? 1.0 : m.speed_scale();
   if (!(scale > 0.0 && scale <= 1.0))
     return invalid("start_replay.speed_scale",
@@ -291,6 +298,10 @@ std::optional<RequestError> to_replay_start(const v1::StartReplay& m, ReplayStar
     return invalid(
         "start_replay.process_force_n",
         fmt::format("process_force_n must be in 0..50 N (0: the tracing force), got {}", f_n));
+  if (std::string msg =
+          beyond_limit("process_force_n", f_n, "N", "f_contact_max_n", safety.f_contact_max_n);
+      !msg.empty())
+    return invalid("start_replay.process_force_n", std::move(msg));
   out.process_force_n = f_n;
   return std::nullopt;
 }

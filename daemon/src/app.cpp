@@ -134,7 +134,9 @@ App::Impl::Impl(Config c) : config(std::move(c)) {
   writer = std::make_unique<StoreWriter>(*store, store_ring, config.store.batch_points,
                                          config.store.batch_interval_s);
   tracker = std::make_unique<TrackerThread>(
-      b, models.active(), std::make_unique<tracker::Tracker>(models.active(), config.trace.params),
+      b, models.active(),
+      std::make_unique<tracker::Tracker>(models.active(), config.trace.params,
+                                         config.safety.tracker),
       store_ring, loop_options(config.loop, config.sim, b.lockstep()));
   health =
       std::make_unique<DeviceHealth>(io, b, backend.arm_description, backend.force_description);

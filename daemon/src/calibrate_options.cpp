@@ -4,6 +4,8 @@
 
 #include <cmath>
 
+#include "option_range.hpp"
+
 namespace contourd::daemon {
 namespace {
 
@@ -85,7 +87,7 @@ std::map<std::string, double> calibrate_defaults() {
 
 std::optional<RequestError> to_calibrate_setup(const v1::Calibrate& m,
                                                const tracker::TrackerParams& trace,
-                                               CalibrateSetup& out) {
+                                               CalibrateSetup& out, const SafetyConfig& safety) {
   out = CalibrateSetup{};
   out.plan.tracing_height_m = trace.tracing_height_m;
   out.plan.safe_height_m = trace.safe_height_m;
@@ -100,16 +102,9 @@ std::optional<RequestError> to_calibrate_setup(const v1::Calibrate& m,
       return RequestError{
           v1::Error::INVALID_ARGUMENT, field,
           fmt::format("unknown calibrate option '{}'; known: {}", name, known_names())};
-    const bool low_ok = opt->min_inclusive ? value >= opt->min : value > opt->min;
-    if (!std::isfinite(value) || !low_ok || value > opt->max ||
-        (opt->integral && value != std::floor(value)))
-      return RequestError{
-          v1::Error::INVALID_ARGUMENT, field,
-          opt->min_inclusive
-              ? fmt::format("{} must be {}in {:g} .. {:g}, got {:g}", name,
-                            opt->integral ? "an integer " : "", opt->min, opt->max, value)
-              : fmt::format("{} must be above {:g} and at most {:g}, got {:g}", name, opt->min,
-                            opt->max, value)};
+    std::string issue = detail::option_range_issue(
+        name, {opt->min, opt->max, opt->min_inclusive, opt->integral}, value);
+    if (!issue.empty()) return RequestError{v1::Error::INVALID_ARGUMENT, field, std::move(issue)};
     set(*opt, value, out, levels);
   }
   // The loading stays in contact (above the contact threshold) and clear of the jam fault.
@@ -121,6 +116,16 @@ std::optional<RequestError> to_calibrate_setup(const v1::Calibrate& m,
                     "f_contact_min_n ({:g} N) to below the jam limit f_jam_n ({:g} N); got "
                     "force_min_n {:g} N, force_max_n {:g} N",
                     trace.f_contact_min_n, trace.f_jam_n, levels.min_n, levels.max_n)};
+  if (std::string msg =
+          beyond_limit("force_max_n", levels.max_n, "N", "f_contact_max_n", safety.f_contact_max_n);
+      !msg.empty())
+    return RequestError{v1::Error::INVALID_ARGUMENT, "calibrate.params.force_max_n",
+                        std::move(msg)};
+  if (std::string msg = beyond_limit("touch_speed_mm_s", out.touch_speed_m_s * 1e3, "mm/s",
+                                     "speed_max_m_s (in mm/s)", safety.speed_max_m_s * 1e3);
+      !msg.empty())
+    return RequestError{v1::Error::INVALID_ARGUMENT, "calibrate.params.touch_speed_mm_s",
+                        std::move(msg)};
   const auto n = static_cast<std::size_t>(levels.count);
   out.force_levels_n.clear();
   for (std::size_t i = 0; i < n; ++i)

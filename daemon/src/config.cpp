@@ -312,10 +312,22 @@ Config load_config_file(const std::string& path) {
       }
     } else if (section == "hardware") {
       detail::parse_hardware_section(r, r.table(node, section), c.hardware);
+    } else if (section == "safety") {
+      for (auto&& [k, v] : r.table(node, section)) {
+        const std::string name(k.str());
+        if (safety_to_map(c.safety).count(name) == 0) r.unknown(k, "safety." + name);
+        const std::string err = set_safety_key(c.safety, name, r.number(v, "safety." + name));
+        if (!err.empty()) fail_at(path, v.source(), err);
+      }
+      if (const std::string err = safety_config_issue(c.safety); !err.empty())
+        fail_at(path, node.source(), err);
     } else {
       r.unknown(key, section);
     }
   }
+  // The trace defaults ([tracker.params]) lie inside the envelope like any request's.
+  if (const auto issue = check_envelope(c.trace.params, c.safety))
+    throw ConfigError(fmt::format("{}: [tracker.params] {}", path, issue->message));
   if (c.backend == "hardware") {
     if (c.hardware.arm.driver.empty())
       throw ConfigError(fmt::format(
@@ -506,6 +518,9 @@ std::string Config::to_toml() const {
   else
     sim_table.insert("speed", sim.speed);
   root.insert("sim", sim_table);
+  toml::table safety_table;
+  for (const auto& [k, v] : safety_to_map(safety)) safety_table.insert(k, v);
+  root.insert("safety", safety_table);
   std::ostringstream os;
   os << root;
   return os.str();

@@ -5,6 +5,8 @@
 #include <cmath>
 #include <numbers>
 
+#include "option_range.hpp"
+
 namespace contourd::daemon {
 namespace {
 
@@ -69,7 +71,7 @@ std::map<std::string, double> locate_defaults(double tip_radius_m) {
 }
 
 std::optional<RequestError> to_locate_setup(const v1::LocatePart& m, double tip_radius_m,
-                                            LocateSetup& out) {
+                                            LocateSetup& out, const SafetyConfig& safety) {
   out = defaults(tip_radius_m);
   for (const auto& [name, value] : m.params()) {
     const Option* opt = nullptr;
@@ -80,16 +82,9 @@ std::optional<RequestError> to_locate_setup(const v1::LocatePart& m, double tip_
       return RequestError{
           v1::Error::INVALID_ARGUMENT, field,
           fmt::format("unknown locate option '{}'; known: {}", name, known_names())};
-    const bool low_ok = opt->min_inclusive ? value >= opt->min : value > opt->min;
-    if (!std::isfinite(value) || !low_ok || value > opt->max ||
-        (opt->integral && value != std::floor(value)))
-      return RequestError{
-          v1::Error::INVALID_ARGUMENT, field,
-          opt->min_inclusive
-              ? fmt::format("{} must be {}in {:g} .. {:g}, got {:g}", name,
-                            opt->integral ? "an integer " : "", opt->min, opt->max, value)
-              : fmt::format("{} must be above {:g} and at most {:g}, got {:g}", name, opt->min,
-                            opt->max, value)};
+    std::string issue = detail::option_range_issue(
+        name, {opt->min, opt->max, opt->min_inclusive, opt->integral}, value);
+    if (!issue.empty()) return RequestError{v1::Error::INVALID_ARGUMENT, field, std::move(issue)};
     if (opt->plan != nullptr)
       out.options.*opt->plan = value * opt->to_si;
     else if (opt->setup != nullptr)
@@ -115,6 +110,17 @@ std::optional<RequestError> to_locate_setup(const v1::LocatePart& m, double tip_
                           fmt::format("{} must be finite and at most {:g} in size, got {:g}",
                                       near_names[i], near_max[i], near[i])};
   out.options.near = {near[0] * 1e-3, near[1] * 1e-3, near[2] * kRadPerDeg};
+  if (std::string msg = beyond_limit("touch_speed_mm_s", out.touch_speed_m_s * 1e3, "mm/s",
+                                     "speed_max_m_s (in mm/s)", safety.speed_max_m_s * 1e3);
+      !msg.empty())
+    return RequestError{v1::Error::INVALID_ARGUMENT, "locate_part.params.touch_speed_mm_s",
+                        std::move(msg)};
+  if (m.has_near_x_mm() || m.has_near_y_mm()) {
+    if (std::string msg =
+            outside_box("near pose", out.options.near.x_m, out.options.near.y_m, safety);
+        !msg.empty())
+      return RequestError{v1::Error::INVALID_ARGUMENT, "locate_part.near_x_mm", std::move(msg)};
+  }
   return std::nullopt;
 }
 

@@ -8,6 +8,13 @@ contourd_add_test(test_daemon_units
   LABELS daemon)
 target_compile_definitions(test_daemon_units PRIVATE CONTOURD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
+# The [safety] envelope: configuration, GetConfig's map, requests beyond it refused.
+contourd_add_test(test_daemon_safety
+  SOURCES test_daemon_safety.cpp
+  LIBS contourd::daemon
+  LABELS daemon)
+target_compile_definitions(test_daemon_safety PRIVATE CONTOURD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+
 contourd_add_test(test_daemon_rooms
   SOURCES test_daemon_rooms.cpp
   LIBS contourd::daemon

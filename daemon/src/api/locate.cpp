@@ -134,7 +134,8 @@ void RequestHandler::touch_event(const std::string& text) {
 
 awaitable<void> RequestHandler::locate_part(const v1::LocatePart& m, v1::Response& r) {
   LocateSetup setup;
-  if (auto err = to_locate_setup(m, p_.models.active().spec().tip_radius_m, setup)) {
+  if (auto err =
+          to_locate_setup(m, p_.models.active().spec().tip_radius_m, setup, p_.config.safety)) {
     set_error(r, std::move(*err));
     co_return;
   }

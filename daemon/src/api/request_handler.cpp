@@ -6,6 +6,7 @@
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <ctime>
@@ -157,7 +158,7 @@ awaitable<void> RequestHandler::reset_fault(v1::Response& r) {
 
 awaitable<void> RequestHandler::start_trace(const v1::StartTrace& m, v1::Response& r) {
   TraceStart start;
-  if (auto err = to_trace_start(m, p_.config.trace, p_.models.active(), start)) {
+  if (auto err = to_trace_start(m, p_.config.trace, p_.models.active(), start, p_.config.safety)) {
     set_error(r, std::move(*err));
     co_return;
   }
@@ -173,7 +174,8 @@ awaitable<void> RequestHandler::start_trace(const v1::StartTrace& m, v1::Respons
   }
   command::StartTrace c;
   try {
-    c.fresh = std::make_unique<tracker::Tracker>(p_.models.active(), start.params);
+    c.fresh = std::make_unique<tracker::Tracker>(p_.models.active(), start.params,
+                                                 p_.config.safety.tracker);
   } catch (const std::invalid_argument& e) {
     set_error(r, v1::Error::INVALID_ARGUMENT, "start_trace.params", e.what());
     co_return;
@@ -233,7 +235,7 @@ namespace {}  // namespace
 
 awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Response& r) {
   ReplayStart start;
-  if (auto err = to_replay_start(m, start)) {
+  if (auto err = to_replay_start(m, start, p_.config.safety)) {
     set_error(r, std::move(*err));
     co_return;
   }
@@ -270,7 +272,10 @@ awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Respo
   o.normal_offset_m = start.normal_offset_m;
   o.tracing_height_m = tp.tracing_height_m;
   o.tip_radius_m = p_.models.active().spec().tip_radius_m;
-  o.f_abort_n = tp.f_jam_n;
+  // A contour stored under a wider envelope replays inside today's.
+  o.f_abort_n = std::min(tp.f_jam_n, p_.config.safety.f_jam_max_n);
+  o.max_speed_m_s = std::min(o.max_speed_m_s, p_.config.safety.speed_max_m_s);
+  o.max_accel_m_s2 = std::min(o.max_accel_m_s2, p_.config.safety.accel_max_m_s2);
   // Contact: the reference trace's force band about the process force.
   o.contact.process_force_n = start.process_force_n > 0.0 ? start.process_force_n : tp.f_touch_n;
   o.contact.band_half_width_n = tp.f_band_max_n - tp.f_touch_n;
@@ -447,6 +452,8 @@ void RequestHandler::fill_config(v1::Config& out) {
   for (const auto& [k, v] : locate_defaults(p_.models.active().spec().tip_radius_m)) lp[k] = v;
   auto& cp = *out.mutable_calibrate_params();
   for (const auto& [k, v] : calibrate_defaults()) cp[k] = v;
+  auto& sl = *out.mutable_safety_limits();
+  for (const auto& [k, v] : safety_to_map(c.safety)) sl[k] = v;
 }
 
 void RequestHandler::sim_request(std::uint64_t session, const v1::Request& req, v1::Response& r) {

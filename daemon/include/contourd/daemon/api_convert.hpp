@@ -53,11 +53,13 @@ struct TraceStart {
 
 /// Converts and validates a StartTrace over the defaults: mode, direction, parameter overrides
 /// (checked by tracker::validate), the start point (mm -> m, reachable at the tracing height)
-/// and the heading (deg -> rad; default towards the table centre).
+/// and the heading (deg -> rad; default towards the table centre). Parameters and the start
+/// point beyond `safety` are refused naming the [safety] limit and the value.
 /// @return the first problem found, or nullopt with `out` filled.
 std::optional<RequestError> to_trace_start(const contour::v1::StartTrace& m,
                                            const TraceDefaults& defaults,
-                                           const tracker::Kinematics& kin, TraceStart& out);
+                                           const tracker::Kinematics& kin, TraceStart& out,
+                                           const SafetyConfig& safety = {});
 
 /// A StartReplay's own numbers converted (the contour is looked up by the caller).
 struct ReplayStart {
@@ -70,8 +72,9 @@ struct ReplayStart {
 
 /// Validates speed_scale (0 means 1; (0, 1]), normal_offset_mm (0..50, mm -> m), the mode
 /// (unspecified: path; joints refused with a location) and process_force_n (0: the tracing
-/// force; else finite, > 0, contact mode only).
-std::optional<RequestError> to_replay_start(const contour::v1::StartReplay& m, ReplayStart& out);
+/// force; else finite, > 0, contact mode only, at most [safety] f_contact_max_n).
+std::optional<RequestError> to_replay_start(const contour::v1::StartReplay& m, ReplayStart& out,
+                                            const SafetyConfig& safety = {});
 
 /// A SimMovePart converted: a shift (table frame) and a turn about the part's own origin, SI.
 struct SimMove {

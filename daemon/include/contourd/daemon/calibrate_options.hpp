@@ -39,8 +39,10 @@ std::map<std::string, double> calibrate_defaults();
 /// the trace's force range (above f_contact_min_n, below f_jam_n of `trace`).
 /// @return the first problem found (field "calibrate.params.<name>" and the range), or nullopt
 /// with `out` filled.
+/// The touch speed is at most [safety] speed_max_m_s, the highest level f_contact_max_n.
 std::optional<RequestError> to_calibrate_setup(const contour::v1::Calibrate& m,
                                                const tracker::TrackerParams& trace,
-                                               CalibrateSetup& out);
+                                               CalibrateSetup& out,
+                                               const SafetyConfig& safety = {});
 
 }  // namespace contourd::daemon

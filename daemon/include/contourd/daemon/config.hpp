@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "contourd/daemon/hardware_config.hpp"
+#include "contourd/daemon/safety.hpp"
 #include "contourd/tracker/params.hpp"
 
 namespace contourd::daemon {
@@ -106,6 +107,7 @@ struct Config {
   // [hardware] (backend "hardware")
   HardwareConfig hardware;
   SimConfig sim;
+  SafetyConfig safety;  ///< [safety]: the envelope no request can lift
 
   /// The effective configuration as TOML (GetConfig, --check-config).
   [[nodiscard]] std::string to_toml() const;

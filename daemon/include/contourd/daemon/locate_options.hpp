@@ -21,10 +21,11 @@ struct LocateSetup {
 /// The defaults by name, in the names' units (what GetConfig lists as locate_params).
 std::map<std::string, double> locate_defaults(double tip_radius_m);
 
-/// Converts and validates a LocatePart's touches_max, near pose and params over the defaults.
-/// @return the first problem found (field "locate_part.params.<name>" and the range), or nullopt
-/// with `out` filled.
+/// Converts and validates a LocatePart's touches_max, near pose and params over the defaults; the
+/// touch speed at most [safety] speed_max_m_s, the near pose inside the workspace box.
+/// @return the first problem found (field "locate_part.params.<name>" and the range or the
+/// limit), or nullopt with `out` filled.
 std::optional<RequestError> to_locate_setup(const contour::v1::LocatePart& m, double tip_radius_m,
-                                            LocateSetup& out);
+                                            LocateSetup& out, const SafetyConfig& safety = {});
 
 }  // namespace contourd::daemon
