@@ -123,6 +123,8 @@ struct Tracker::Impl {
 
   /// The sensing guard raised kSensorRange this tick.
   bool range_raised = false;
+  /// The retreat under way is the safety force's back-off.
+  bool safety_backoff = false;
 
   // Commands from outside step(), taken up at the next tick.
   bool start_pending = false;
@@ -254,6 +256,7 @@ struct Tracker::Impl {
   /// `phase` is the phase the tick began in (the force guards may have left it already).
   bool check_safety_force(Phase phase) noexcept {
     detail::Core& c = core;
+    if (c.phase != Phase::kRetreat) safety_backoff = false;
     Vec2 f;
     if (c.force.fresh()) {
       f = c.force.corrected_n();
@@ -271,16 +274,19 @@ struct Tracker::Impl {
     if (c.phase == Phase::kFault && (c.fault == FaultCode::kEStop || c.fault == FaultCode::kArm))
       return true;
     // Already backing off from it: restarting the move every tick would never get away.
-    if (c.phase == Phase::kRetreat && c.stage == Stage::kRetreatBackoff &&
-        c.fault == FaultCode::kSafetyForce)
+    if (c.phase == Phase::kRetreat && c.stage == Stage::kRetreatBackoff && safety_backoff)
       return true;
+    safety_backoff = true;
     start_pending = false;
     abort_pending = false;
     c.emit(TransitionCode::kSafetyForce, {f_n, safety.f_safety_n, -f.x, -f.y}).phase = phase;
     // Stop where the arm is (the set-point may lead it into whatever pushes), then give way.
     c.hold_measured();
     c.motion.clear();
-    c.begin_retreat(FaultCode::kSafetyForce, -f.normalized(), true);
+    // Met while backing off from an earlier fault (a back-off along a misleading force can press
+    // into the part): that fault stays the cause; the transition tells of the safety force.
+    const bool earlier = phase == Phase::kRetreat && c.fault != FaultCode::kNone;
+    c.begin_retreat(earlier ? c.fault : FaultCode::kSafetyForce, -f.normalized(), true);
     return false;
   }
 
