@@ -221,7 +221,9 @@ App::Impl::Impl(Config c) : config(std::move(c)) {
     });
   });
   tracker = std::make_unique<TrackerThread>(
-      b, models.active(), std::make_unique<tracker::Tracker>(models.active(), config.trace.params),
+      b, models.active(),
+      std::make_unique<tracker::Tracker>(models.active(), config.trace.params,
+                                         config.safety.tracker),
       store_ring, loop_options(config.loop, config.sim, b.lockstep()));
   health =
       std::make_unique<DeviceHealth>(io, b, backend.arm_description, backend.force_description);

@@ -15,6 +15,12 @@ contourd_add_test(test_store_durability
   LABELS daemon)
 target_compile_definitions(test_store_durability PRIVATE CONTOURD_BIN="$<TARGET_FILE:contourd>")
 add_dependencies(test_store_durability contourd)
+# The [safety] envelope: configuration, GetConfig's map, requests beyond it refused.
+contourd_add_test(test_daemon_safety
+  SOURCES test_daemon_safety.cpp
+  LIBS contourd::daemon
+  LABELS daemon)
+target_compile_definitions(test_daemon_safety PRIVATE CONTOURD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
 contourd_add_test(test_daemon_rooms
   SOURCES test_daemon_rooms.cpp
