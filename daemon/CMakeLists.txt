@@ -18,6 +18,7 @@ add_library(contourd_daemon_lib STATIC
   src/lifecycle.cpp
   src/api/session.cpp
   src/api/listener.cpp
+  src/api/auth.cpp
   src/api/request_handler.cpp
   src/api/compare.cpp
   src/api/location_pose.cpp

@@ -17,6 +17,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <filesystem>
+#include <fstream>
 #include <optional>
 #include <string>
 #include <vector>
@@ -169,6 +170,22 @@ Client::Client(const Address& address)
 }
 
 Client::~Client() = default;
+
+std::string Client::authenticate(std::string_view token) {
+  v1::Request r;
+  r.mutable_authenticate()->set_token(std::string(token));
+  return call(std::move(r)).authenticated().role();
+}
+
+std::string read_token_file(const std::string& path) {
+  std::ifstream in(path);
+  std::string line;
+  if (!in || !std::getline(in, line)) throw std::runtime_error("token file " + path + ": cannot read it");
+  const auto b = line.find_first_not_of(" \t\r");
+  const auto e = line.find_last_not_of(" \t\r");
+  if (b == std::string::npos) throw std::runtime_error("token file " + path + ": the first line is empty");
+  return line.substr(b, e - b + 1);
+}
 
 void Client::send_bytes(std::string_view bytes) {
   boost::system::error_code ec;

@@ -95,7 +95,9 @@ commands:
                                         origin, then shift it DX, DY mm
   sim remove                            simulator only: take the part off the table
 
-The address defaults to $CONTOURD_ADDR, else the daemon's default socket.
+The address defaults to $CONTOURD_ADDR, else the daemon's default socket. --token-file
+(default $CONTOURD_TOKEN_FILE) holds the bearer token sent first (Authenticate): needed on TCP,
+optional on a Unix socket where the user's groups give the role.
 Units: mm, N, degrees, seconds. Exit codes: 0 ok, 1 error reply, 2 usage, 3 cannot connect,
 4 fault, 5 not closed / not completed, 6 connection lost, 7 not located, 8 calibration refused.
 )";
@@ -245,6 +247,7 @@ ordered_json status_json(const v1::Status& s) {
   j["connected_clients"] = s.connected_clients();
   j["calibration_id"] = s.calibration_id();
   j["lease_held"] = s.lease_held();
+  j["role"] = s.role();
   j["friction_mu"] = s.friction_mu();
   j["seq"] = s.seq();
   return j;
@@ -310,6 +313,18 @@ struct Ctx {
 };
 
 v1::Response call(cc::Client& c, v1::Request r) { return c.call(std::move(r)); }
+
+/// Sends the token first when there is one (--token-file, else $CONTOURD_TOKEN_FILE). An
+/// e-stop goes out even if the token is refused: it needs none.
+void login(cc::Client& c, const Ctx& ctx, bool estop = false) {
+  if (!ctx.token_file) return;
+  try {
+    (void)c.authenticate(cc::read_token_file(*ctx.token_file));
+  } catch (const std::exception& e) {
+    if (!estop) throw;
+    std::cerr << "contourctl: warning: " << e.what() << " (sending the e-stop anyway)" << std::endl;
+  }
+}
 
 v1::Status get_status(cc::Client& c) {
   v1::Request r;
@@ -569,6 +584,7 @@ ReplayOutcome wait_for_replay(cc::Client& c, const Band& band) {
 int cmd_status(const Ctx& ctx, const std::vector<std::string>& args) {
   const Parsed p = parse_args("status", args, {"--json"}, {}, 0);
   cc::Client c(cc::parse_address(ctx.address));
+  login(c, ctx);
   const v1::Status s = get_status(c);
   if (p.has("--json")) {
     print_json(status_json(s));
@@ -587,6 +603,7 @@ int cmd_watch(const Ctx& ctx, const std::vector<std::string>& args) {
   }
   const bool tty = stdout_is_tty();
   cc::Client c(cc::parse_address(ctx.address));
+  login(c, ctx);
   subscribe(c, tty ? 10.0 : 1.0);
   std::string last_event;
   long shown = 0;
@@ -671,6 +688,7 @@ int cmd_trace(const Ctx& ctx, const std::vector<std::string>& args) {
   const bool wait = p.has("--wait"), json = p.has("--json");
 
   cc::Client c(cc::parse_address(ctx.address));
+  login(c, ctx);
   if (wait) subscribe(c, stderr_is_tty() ? 10.0 : 1.0);
   acquire_control(c);
   const v1::Response resp = call(c, std::move(req));
@@ -728,6 +746,7 @@ int cmd_simple(const Ctx& ctx, const std::string& command, const std::vector<std
     req.mutable_home();
   }
   cc::Client c(cc::parse_address(ctx.address));
+  login(c, ctx, command == "estop");
   if (needs_lease) acquire_control(c);
   const v1::Response resp = call(c, std::move(req));
   std::cout << (resp.ack().message().empty() ? command + ": ok" : resp.ack().message())
@@ -738,6 +757,7 @@ int cmd_simple(const Ctx& ctx, const std::string& command, const std::vector<std
 int cmd_list(const Ctx& ctx, const std::vector<std::string>& args) {
   const Parsed p = parse_args("list", args, {"--json"}, {}, 0);
   cc::Client c(cc::parse_address(ctx.address));
+  login(c, ctx);
   std::vector<v1::ContourInfo> all;
   std::uint32_t total = 0;
   for (;;) {
@@ -867,6 +887,7 @@ int cmd_locate(const Ctx& ctx, const std::vector<std::string>& args) {
   }
   const bool wait = p.has("--wait"), json = p.has("--json");
   cc::Client c(cc::parse_address(ctx.address));
+  login(c, ctx);
   acquire_control(c);
   const v1::Response resp = call(c, std::move(req));
   release_control(c);
@@ -913,6 +934,7 @@ int cmd_show(const Ctx& ctx, const std::vector<std::string>& args) {
   const Parsed p = parse_args("show", args, {"--json"}, {}, 1);
   const std::uint64_t id = parse_id(p, "show");
   cc::Client c(cc::parse_address(ctx.address));
+  login(c, ctx);
   const v1::ContourInfo i = contour_info(c, id);
   if (p.has("--json")) {
     print_json(info_json(i, true));
@@ -968,6 +990,7 @@ int cmd_export(const Ctx& ctx, const std::vector<std::string>& args) {
     throw UsageError(std::string("export: ") + e.what());
   }
   cc::Client c(cc::parse_address(ctx.address));
+  login(c, ctx);
   const cc::ExportContour contour = cc::fetch_contour(c, id);
   if (!out_path || *out_path == "-") {
     cc::write_export(std::cout, contour, format);
@@ -999,6 +1022,7 @@ int cmd_delete(const Ctx& ctx, const std::vector<std::string>& args) {
   const Parsed p = parse_args("delete", args, {}, {}, 1);
   const std::uint64_t id = parse_id(p, "delete");
   cc::Client c(cc::parse_address(ctx.address));
+  login(c, ctx);
   v1::Request r;
   r.mutable_delete_contour()->set_id(id);
   const v1::Response resp = call(c, std::move(r));
@@ -1044,6 +1068,7 @@ int cmd_replay(const Ctx& ctx, const std::vector<std::string>& args) {
   const bool wait = p.has("--wait"), json = p.has("--json");
 
   cc::Client c(cc::parse_address(ctx.address));
+  login(c, ctx);
   if (wait) subscribe(c, stderr_is_tty() ? 10.0 : 1.0);
   acquire_control(c);
   const v1::Response resp = call(c, std::move(req));
@@ -1155,6 +1180,7 @@ int cmd_compare(const Ctx& ctx, const std::vector<std::string>& args) {
     m->set_tolerance_mm(tol);
   }
   cc::Client c(cc::parse_address(ctx.address));
+  login(c, ctx);
   const v1::Comparison cmp = call(c, std::move(req)).comparison();
   if (const auto svg = p.value("--svg")) {
     const cc::ExportContour other = cc::fetch_contour(c, cmp.other_id());
@@ -1325,6 +1351,7 @@ int cmd_calibrate(const Ctx& ctx, const std::vector<std::string>& args) {
   m.set_artefact_name(std::filesystem::path(*path).filename().string());
   const bool wait = p.has("--wait"), json = p.has("--json");
   cc::Client c(cc::parse_address(ctx.address));
+  login(c, ctx);
   acquire_control(c);
   const v1::Response resp = call(c, std::move(req));
   release_control(c);
@@ -1366,6 +1393,7 @@ int cmd_calibration(const Ctx& ctx, const std::vector<std::string>& args) {
   const bool json = p.has("--json");
   const std::uint64_t id = takes_id ? parse_calibration_id(p, sub) : 0;
   cc::Client c(cc::parse_address(ctx.address));
+  login(c, ctx);
   if (args[0] == "show") {
     const v1::Calibration k = get_calibration(c, id);
     if (json)
@@ -1477,6 +1505,7 @@ int cmd_sim(const Ctx& ctx, const std::vector<std::string>& args) {
     req.mutable_sim_remove_part();
   }
   cc::Client c(cc::parse_address(ctx.address));
+  login(c, ctx);
   const v1::Response resp = call(c, std::move(req));
   if (!resp.has_sim_part_placed()) {
     std::cout << (resp.ack().message().empty() ? sub + ": ok" : resp.ack().message()) << std::endl;
@@ -1528,6 +1557,10 @@ int run(const std::vector<std::string>& argv) {
     break;
   }
   if (i >= argv.size()) throw UsageError("missing COMMAND");
+  if (!ctx.token_file) {
+    if (const char* env = std::getenv("CONTOURD_TOKEN_FILE"); env != nullptr && *env != '\0')
+      ctx.token_file = env;
+  }
   if (ctx.token_file && ::access(ctx.token_file->c_str(), R_OK) != 0) {
     throw UsageError("--token-file " + *ctx.token_file + ": " + std::strerror(errno));
   }

@@ -17,6 +17,7 @@
 #include <cstdlib>
 #include <memory>
 
+#include "contourd/daemon/api/auth.hpp"
 #include "contourd/daemon/api/lease.hpp"
 #include "contourd/daemon/api/listener.hpp"
 #include "contourd/daemon/api/request_handler.hpp"
@@ -96,6 +97,8 @@ struct App::Impl {
   // send SIGTERM at once), and before a slow backend bring-up.
   asio::signal_set signals{io, SIGTERM, SIGINT, SIGHUP};
   Notifier notifier;
+  /// Token files and groups before anything else: a token file others can read stops the start.
+  api::Authenticator auth{config.auth, config.api.listen};
   /// Every model the tracker thread may point at; outlives the tracker thread.
   ArmModels models{tracker::default_arm()};
   // Store first: a bad path should fail before the arm moves.
@@ -167,7 +170,7 @@ App::Impl::Impl(Config c) : config(std::move(c)) {
   const api::BackendInfo info{b.name(), backend.object_name, backend.object_path};
   handler = std::make_unique<api::RequestHandler>(api::RequestHandler::Parts{
       config, models, info, *link, *tracker, *store, *writer, *health, lease, sessions, notifier,
-      [this] { return lifecycle->stopping(); }, sim_part.get()});
+      [this] { return lifecycle->stopping(); }, sim_part.get(), &auth});
   listener = std::make_unique<api::Listener>(io, config.api, *handler, sessions, lease);
 }
 

@@ -81,6 +81,97 @@ std::string first_dir(
   return colon == std::string::npos ? list : list.substr(0, colon);
 }
 
+// [auth] and its flags (api/auth.hpp reads the token files and resolves the groups).
+
+std::vector<std::string> split_groups(const std::string& list, const std::string& where) {
+  std::vector<std::string> out;
+  std::size_t at = 0;
+  while (at <= list.size()) {
+    const auto comma = list.find(',', at);
+    const std::string name =
+        list.substr(at, comma == std::string::npos ? std::string::npos : comma - at);
+    if (name.empty() && !list.empty())
+      throw ConfigError(fmt::format("{}: empty group name in '{}' (GROUP,GROUP...)", where, list));
+    if (!name.empty()) out.push_back(name);
+    if (comma == std::string::npos) break;
+    at = comma + 1;
+  }
+  return out;
+}
+
+void parse_auth_section(const Reader& r, const toml::table& t, AuthConfig& a) {
+  auto groups = [&](const toml::node& v, const std::string& key) {
+    const toml::array* arr = v.as_array();
+    if (arr == nullptr)
+      fail_at(r.file, v.source(), fmt::format("{} must be an array of group names", key));
+    std::vector<std::string> out;
+    for (const auto& item : *arr) {
+      std::string g = r.string(item, key + "[]");
+      if (g.empty()) fail_at(r.file, item.source(), fmt::format("{}: empty group name", key));
+      out.push_back(std::move(g));
+    }
+    return out;
+  };
+  for (auto&& [k, v] : t) {
+    const std::string name(k.str());
+    if (name == "operator_token_file") {
+      a.operator_token_file = r.string(v, "auth.operator_token_file");
+    } else if (name == "viewer_token_file") {
+      a.viewer_token_file = r.string(v, "auth.viewer_token_file");
+    } else if (name == "unix_operator_groups") {
+      a.unix_operator_groups = groups(v, "auth.unix_operator_groups");
+      a.unix_operator_groups_set = true;
+    } else if (name == "unix_viewer_groups") {
+      a.unix_viewer_groups = groups(v, "auth.unix_viewer_groups");
+    } else if (name == "allow_unauthenticated_status") {
+      a.allow_unauthenticated_status = r.boolean(v, "auth.allow_unauthenticated_status");
+    } else {
+      r.unknown(k, "auth." + name);
+    }
+  }
+}
+
+/// Applies an [auth] flag; false if `flag` is none of them. `value` is the flag's argument.
+template <class Need>
+bool auth_flag(const std::string& flag, bool has_inline, const std::string& inline_value,
+               Need&& need, AuthConfig& a) {
+  if (flag == "--operator-token-file") {
+    a.operator_token_file = need("a FILE");
+  } else if (flag == "--viewer-token-file") {
+    a.viewer_token_file = need("a FILE");
+  } else if (flag == "--unix-operator-groups") {
+    a.unix_operator_groups = split_groups(need("GROUP,GROUP..."), flag);
+    a.unix_operator_groups_set = true;
+  } else if (flag == "--unix-viewer-groups") {
+    a.unix_viewer_groups = split_groups(need("GROUP,GROUP..."), flag);
+  } else if (flag == "--allow-unauthenticated-status") {
+    if (!has_inline || inline_value == "true")
+      a.allow_unauthenticated_status = true;
+    else if (inline_value == "false")
+      a.allow_unauthenticated_status = false;
+    else
+      throw ConfigError(
+          fmt::format("{}={}: expected true or false (or no value)", flag, inline_value));
+  } else {
+    return false;
+  }
+  return true;
+}
+
+toml::table auth_toml(const AuthConfig& a) {
+  toml::array op;
+  for (const auto& g : a.unix_operator_groups) op.push_back(g);
+  toml::array view;
+  for (const auto& g : a.unix_viewer_groups) view.push_back(g);
+  toml::table t{{"operator_token_file", a.operator_token_file},
+                {"viewer_token_file", a.viewer_token_file},
+                {"unix_viewer_groups", view},
+                {"allow_unauthenticated_status", a.allow_unauthenticated_status}};
+  // The default group need not exist; written out it would have to.
+  if (a.unix_operator_groups_set) t.insert("unix_operator_groups", op);
+  return t;
+}
+
 }  // namespace
 
 bool is_loopback_host(const std::string& host) {
@@ -135,8 +226,8 @@ ListenAddress parse_listen_address(const std::string& text) {
     if (!is_loopback_host(a.host))
       throw ConfigError(fmt::format(
           "listen address '{}': '{}' is not a loopback address; remote access needs the "
-          "authenticated transport (TLS and tokens), which is not implemented yet; listen on "
-          "127.0.0.1, ::1 or localhost, or on a Unix socket",
+          "authenticated transport (TLS), which this contourd does not have; listen on "
+          "127.0.0.1, ::1 or localhost with auth tokens, or on a Unix socket",
           text, a.host));
     return a;
   }
@@ -204,6 +295,8 @@ Config load_config_file(const std::string& path) {
           r.unknown(k, "api." + name);
         }
       }
+    } else if (section == "auth") {
+      parse_auth_section(r, r.table(node, section), c.auth);
     } else if (section == "store") {
       for (auto&& [k, v] : r.table(node, section)) {
         const std::string name(k.str());
@@ -346,6 +439,13 @@ std::string usage() {
          "loopback\n"
          "  --db PATH          contour store (SQLite)\n"
          "  --log-level LEVEL  trace, debug, info, warn, error, critical, off\n"
+         "  --operator-token-file F, --viewer-token-file F\n"
+         "                     bearer tokens of TCP clients (mode 0600 or stricter)\n"
+         "  --unix-operator-groups G,G  --unix-viewer-groups G,G\n"
+         "                     Unix-socket roles by group (default operators: root, this\n"
+         "                     user, group contourd)\n"
+         "  --allow-unauthenticated-status[=true|false]\n"
+         "                     GetStatus and Subscribe without a role\n"
          "  --check-config     print the effective configuration and exit\n";
 }
 
@@ -407,6 +507,7 @@ Config parse_command_line(int argc, const char* const* argv, CommandLine& cmd) {
             fmt::format("--log-level must be one of trace, debug, info, warn, error, "
                         "critical, off; got '{}'",
                         c.daemon.log_level));
+    } else if (auth_flag(a, has_inline, value, need, c.auth)) {
     } else if (a == "--check-config") {
       cmd.check_config = true;
     } else if (a == "--help" || a == "-h") {
@@ -465,6 +566,7 @@ std::string Config::to_toml() const {
                           {"socket_mode", static_cast<std::int64_t>(api.socket_mode)}});
   if (auto* mode = root["api"]["socket_mode"].as_integer())
     mode->flags(toml::value_flags::format_as_octal);
+  root.insert("auth", auth_toml(auth));
   root.insert("store", toml::table{{"db", store.db_path},
                                    {"batch_points", static_cast<std::int64_t>(store.batch_points)},
                                    {"batch_interval_s", store.batch_interval_s}});

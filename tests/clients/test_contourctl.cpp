@@ -740,11 +740,23 @@ TEST(ContourctlTcp, ConnectsToADaemonOnLoopbackTcp) {
   ASSERT_EQ(::getsockname(fd, reinterpret_cast<sockaddr*>(&sa), &len), 0);
   const std::string tcp = "tcp:127.0.0.1:" + std::to_string(ntohs(sa.sin_port));
   ::close(fd);
-  Daemon daemon({"--listen", tcp});
-  const RunResult r =
+  // TCP clients need a token; the daemon takes only a file others cannot read.
+  const TempDir keys;
+  const auto token = keys.path() / "operator.token";
+  std::ofstream(token) << "contourctl-test-operator-token\n";
+  std::filesystem::permissions(token, std::filesystem::perms::owner_read |
+                                          std::filesystem::perms::owner_write);
+  Daemon daemon({"--listen", tcp, "--operator-token-file", token.string()});
+  const RunResult no_token =
       test_support::run({CONTOURCTL_BIN, "--connect", tcp, "status", "--json"}, daemon.dir());
+  EXPECT_EQ(no_token.exit_code, 1) << no_token.err;
+  EXPECT_THAT(no_token.err, HasSubstr("UNAUTHENTICATED"));
+  const RunResult r = test_support::run(
+      {CONTOURCTL_BIN, "--connect", tcp, "--token-file", token.string(), "status", "--json"},
+      daemon.dir());
   ASSERT_EQ(r.exit_code, kOk) << r.err;
   EXPECT_EQ(nlohmann::json::parse(r.out).at("backend"), "sim");
+  EXPECT_EQ(nlohmann::json::parse(r.out).at("role"), "operator");
 }
 
 TEST(ContourctlLost, WatchExitsWithConnectionLostWhenTheDaemonStops) {

@@ -29,6 +29,7 @@ _dir = None
 _proc = None
 ADDRESS = None
 TCP_ADDRESS = None
+TOKEN_FILE = None
 
 
 def setUpModule():
@@ -43,9 +44,14 @@ def setUpModule():
     probe.bind(("127.0.0.1", 0))
     TCP_ADDRESS = "tcp:127.0.0.1:%d" % probe.getsockname()[1]
     probe.close()
+    # TCP clients need a token (mode 0600: the daemon refuses a token file others can read).
+    global TOKEN_FILE
+    TOKEN_FILE = os.path.join(_dir, "operator.token")
+    with open(os.open(TOKEN_FILE, os.O_WRONLY | os.O_CREAT, 0o600), "w") as f:
+        f.write("py-client-operator-token-0123456789\n")
     log = open(os.path.join(_dir, "contourd.log"), "w")
     _proc = subprocess.Popen([CONTOURD_BIN, "--sim", "--sim-speed", "max", "--listen", ADDRESS,
-                              "--listen", TCP_ADDRESS,
+                              "--listen", TCP_ADDRESS, "--operator-token-file", TOKEN_FILE,
                               "--db", os.path.join(_dir, "contours.db")],
                              stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     deadline = time.monotonic() + 30
@@ -100,9 +106,24 @@ class Connection(unittest.TestCase):
         self.assertEqual(str(cm.exception), f"cannot connect to {addr}: No such file or directory")
 
     def test_connects_over_loopback_tcp(self):
-        with Client(TCP_ADDRESS) as c:
+        with Client(TCP_ADDRESS, token_file=TOKEN_FILE) as c:
+            self.assertEqual(c.role, "operator")
             self.assertEqual(c.status().backend, "sim")
+            self.assertEqual(c.status().role, "operator")
             self.assertIn(TCP_ADDRESS, list(c.config().listen))
+
+    def test_tcp_without_a_token_is_unauthenticated_and_the_env_names_the_file(self):
+        with Client(TCP_ADDRESS) as c:
+            self.assertIsNone(c.role)
+            with self.assertRaises(errors.Unauthenticated) as cm:
+                c.status()
+            self.assertIn("Authenticate", cm.exception.message)
+        os.environ["CONTOURD_TOKEN_FILE"] = TOKEN_FILE
+        try:
+            with Client(TCP_ADDRESS) as c:
+                self.assertEqual(c.role, "operator")
+        finally:
+            del os.environ["CONTOURD_TOKEN_FILE"]
 
     def test_bad_address_is_a_value_error(self):
         for bad in ["http://x", "tcp:host", "tcp:host:0", "unix:"]:

@@ -2,7 +2,7 @@
 # contourd (--sim --sim-speed max on a temporary socket and database) and drive it through
 # its API, in C++ and in Python.
 contourd_add_test(test_daemon_units
-  SOURCES test_daemon_units.cpp test_hardware_can_config.cpp
+  SOURCES test_daemon_units.cpp test_hardware_can_config.cpp test_daemon_auth.cpp
     test_store_locations.cpp test_store_calibrations.cpp
   LIBS contourd::daemon
   LABELS daemon)
@@ -61,6 +61,13 @@ add_test(NAME daemon_python_api
 set_tests_properties(daemon_python_api PROPERTIES
   TIMEOUT 120 LABELS "daemon;integration"
   ENVIRONMENT "CONTOURD_BIN=$<TARGET_FILE:contourd>;CONTOURD_PYTHON_DIR=${CMAKE_BINARY_DIR}/python")
+
+# Roles and tokens against the daemon (Unix socket and loopback TCP), with the Python client.
+add_test(NAME daemon_python_auth
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_auth.py)
+set_tests_properties(daemon_python_auth PROPERTIES
+  TIMEOUT 120 LABELS "daemon;integration"
+  ENVIRONMENT "CONTOURD_BIN=$<TARGET_FILE:contourd>;CONTOURD_PYTHON_DIR=${CMAKE_BINARY_DIR}/python;PYTHONDONTWRITEBYTECODE=1")
 
 # CompareContours on contours stored straight into the database, with contourctl and Python.
 contourd_add_test(test_daemon_compare

@@ -430,7 +430,7 @@ TEST_F(DaemonLife, NonLoopbackTcpIsRefusedAtStart) {
   o.extra_args = {"--listen", "tcp:0.0.0.0:7450"};
   daemon_ = std::make_unique<Daemon>(dir, o);
   EXPECT_EQ(daemon_->wait_exit(10.0), 2);
-  EXPECT_NE(daemon_->log_text().find("remote access needs the authenticated transport"),
+  EXPECT_NE(daemon_->log_text().find("remote access needs the authenticated transport (TLS)"),
             std::string::npos)
       << daemon_->log_text();
 }
@@ -486,12 +486,18 @@ TEST_F(DaemonLife, FallsBackToUserDirectoriesWhenTheSystemOnesAreNotWritable) {
   EXPECT_EQ(c.call(r).config().db_path(), (dir / "state/contourd/contours.db").string());
 }
 
-TEST_F(DaemonLife, ListensOnLoopbackTcp) {
+TEST_F(DaemonLife, ListensOnLoopbackTcpAndLetsInAClientWithTheToken) {
   const auto dir = make_temp_dir("tcp-ok");
   const int port = 20000 + static_cast<int>(::getpid() % 20000);
+  const auto token = dir / "operator.token";
+  std::FILE* f = std::fopen(token.c_str(), "w");
+  ASSERT_NE(f, nullptr);
+  std::fputs("lifecycle-operator-token-0123\n", f);
+  std::fclose(f);
+  fs::permissions(token, fs::perms::owner_read | fs::perms::owner_write);
   Daemon::Options o;
-  o.extra_args = {"--listen",
-                  "tcp:127.0.0.1:" + std::to_string(port)};  // in addition to the Unix socket
+  o.extra_args = {"--listen", "tcp:127.0.0.1:" + std::to_string(port),  // besides the socket
+                  "--operator-token-file", token.string()};
   daemon_ = std::make_unique<Daemon>(dir, o);
   const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
   sockaddr_in sa{};
@@ -499,39 +505,71 @@ TEST_F(DaemonLife, ListensOnLoopbackTcp) {
   sa.sin_port = htons(static_cast<std::uint16_t>(port));
   sa.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
   ASSERT_EQ(::connect(fd, reinterpret_cast<sockaddr*>(&sa), sizeof sa), 0) << std::strerror(errno);
-  v1::Request r;
-  r.set_request_id(5);
-  r.mutable_get_status();
-  const std::string f = frame(r);
-  ASSERT_EQ(::send(fd, f.data(), f.size(), 0), static_cast<ssize_t>(f.size()));
-  char buf[4096];
-  std::string got;
-  for (int i = 0; i < 100 && got.size() < 2; ++i) {
+  // A status request before the token, the token, the status again.
+  std::string out;
+  for (int id = 4; id <= 6; ++id) {
+    v1::Request r;
+    r.set_request_id(static_cast<std::uint64_t>(id));
+    if (id == 5)
+      r.mutable_authenticate()->set_token("lifecycle-operator-token-0123");
+    else
+      r.mutable_get_status();
+    out += frame(r);
+  }
+  ASSERT_EQ(::send(fd, out.data(), out.size(), 0), static_cast<ssize_t>(out.size()));
+  std::vector<v1::ServerMessage> got;
+  std::string buf;
+  char chunk[4096];
+  while (got.size() < 3) {
     pollfd p{fd, POLLIN, 0};
-    if (::poll(&p, 1, 100) > 0) {
-      const ssize_t n = ::recv(fd, buf, sizeof buf, 0);
-      if (n <= 0) break;
-      got.append(buf, static_cast<std::size_t>(n));
+    ASSERT_GT(::poll(&p, 1, 10000), 0) << "no answer within 10 s";
+    const ssize_t n = ::recv(fd, chunk, sizeof chunk, 0);
+    ASSERT_GT(n, 0);
+    buf.append(chunk, static_cast<std::size_t>(n));
+    for (;;) {  // whole frames off the front
+      std::uint32_t len = 0;
+      std::size_t i = 0;
+      bool complete = false;
+      for (; i < buf.size() && i < 5; ++i) {
+        len |= static_cast<std::uint32_t>(buf[i] & 0x7F) << (7 * i);
+        if (!(buf[i] & 0x80)) {
+          complete = true;
+          break;
+        }
+      }
+      if (!complete || buf.size() < i + 1 + len) break;
+      v1::ServerMessage m;
+      ASSERT_TRUE(m.ParseFromArray(buf.data() + i + 1, static_cast<int>(len)));
+      got.push_back(m);
+      buf.erase(0, i + 1 + len);
     }
   }
-  // Decode one frame.
-  std::uint32_t len = 0;
-  std::size_t i = 0;
-  for (; i < got.size(); ++i) {
-    len |= static_cast<std::uint32_t>(got[i] & 0x7F) << (7 * i);
-    if (!(got[i] & 0x80)) break;
-  }
-  ++i;
-  while (got.size() < i + len) {
-    const ssize_t n = ::recv(fd, buf, sizeof buf, 0);
-    ASSERT_GT(n, 0);
-    got.append(buf, static_cast<std::size_t>(n));
-  }
-  v1::ServerMessage m;
-  ASSERT_TRUE(m.ParseFromArray(got.data() + i, static_cast<int>(len)));
-  EXPECT_EQ(m.response().request_id(), 5U);
-  EXPECT_EQ(m.response().status().backend(), "sim");
+  EXPECT_EQ(got[0].response().request_id(), 4U);
+  EXPECT_EQ(got[0].response().error().code(), v1::Error::UNAUTHENTICATED);
+  EXPECT_EQ(got[1].response().authenticated().role(), "operator");
+  EXPECT_EQ(got[2].response().status().backend(), "sim");
+  EXPECT_EQ(got[2].response().status().role(), "operator");
   ::close(fd);
+}
+
+TEST_F(DaemonLife, RefusesATokenFileOthersCanReadAtStart) {
+  const auto dir = make_temp_dir("token-mode");
+  const auto token = dir / "viewer.token";
+  std::FILE* f = std::fopen(token.c_str(), "w");
+  ASSERT_NE(f, nullptr);
+  std::fputs("lifecycle-viewer-token-012345\n", f);
+  std::fclose(f);
+  fs::permissions(token, fs::perms::owner_read | fs::perms::owner_write | fs::perms::group_read |
+                             fs::perms::others_read);
+  Daemon::Options o;
+  o.wait_ready = false;
+  o.extra_args = {"--viewer-token-file", token.string()};
+  daemon_ = std::make_unique<Daemon>(dir, o);
+  EXPECT_EQ(daemon_->wait_exit(10.0), 2);
+  const std::string log = daemon_->log_text();
+  EXPECT_NE(log.find(token.string() + ": mode 0644 lets group or others read"), std::string::npos)
+      << log;
+  EXPECT_NE(log.find("chmod 600"), std::string::npos) << log;
 }
 
 TEST_F(DaemonLife, LogsWithSyslogPrefixesUnderSystemd) {

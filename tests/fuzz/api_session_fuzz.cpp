@@ -277,6 +277,8 @@ CONTOURD_FUZZ_TARGET(api_session) {
                                                   finished = true;
                                                   if (eof) r.io.stop();
                                                 });
+  // The peer is this process's own user: an operator, so every request reaches its handler.
+  session->auth() = api::capture_peer(fds[0], true);
   r.sessions.add(session);
   session->start();
   asio::co_spawn(r.io, refuse_commands(r, done), asio::detached);

@@ -14,12 +14,14 @@ from ._proto import api_pb2
 from .client import Client, default_address, parse_address, force_magnitude_n
 from .errors import (ApiError, Busy, ConnectError, ContourdError, FrameTooLarge, InternalError,
                      InvalidArgument, LeaseHeld, MalformedFrame, NotFound, NotLeaseHolder,
-                     ProtocolError, SimOnly, Unavailable, UnknownRequest)
+                     PermissionDenied, ProtocolError, SimOnly, Unauthenticated, Unavailable,
+                     UnknownRequest)
 from . import export
 
 __all__ = [
     "api_pb2", "Client", "default_address", "parse_address", "force_magnitude_n", "export",
     "ApiError", "Busy", "ConnectError", "ContourdError", "FrameTooLarge", "InternalError",
     "InvalidArgument", "LeaseHeld", "MalformedFrame", "NotFound", "NotLeaseHolder",
-    "ProtocolError", "SimOnly", "Unavailable", "UnknownRequest",
+    "ProtocolError", "SimOnly", "Unavailable", "UnknownRequest", "Unauthenticated",
+    "PermissionDenied",
 ]

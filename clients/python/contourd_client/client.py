@@ -63,6 +63,18 @@ def default_address():
 # --------------------------------------------------------------------------------------------
 # Framing
 
+def read_token_file(path):
+    """The token in a token file: its first line without surrounding whitespace."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            token = f.readline().strip()
+    except OSError as e:
+        raise errors.ConnectError(f"token file {path}: {e.strerror or e}") from None
+    if not token:
+        raise errors.ConnectError(f"token file {path}: the first line is empty")
+    return token
+
+
 def encode_varint32(value):
     out = bytearray()
     while value >= 0x80:
@@ -110,7 +122,10 @@ class Client:
     answers with an Error, ``errors.ProtocolError`` when the connection breaks or times out.
     """
 
-    def __init__(self, address=None, timeout=DEFAULT_TIMEOUT_S):
+    def __init__(self, address=None, timeout=DEFAULT_TIMEOUT_S, token_file=None):
+        """``token_file`` (default ``$CONTOURD_TOKEN_FILE``): its token is sent first
+        (Authenticate); needed on TCP, optional on a Unix socket. ``self.role`` is the role
+        granted ("operator", "viewer"), None when no token was sent."""
         self.address = address or default_address()
         self.timeout = timeout
         kind, where = parse_address(self.address)
@@ -128,6 +143,14 @@ class Client:
         self._next_id = 1
         self._pushed = collections.deque()
         self._subscribed = False
+        self.role = None
+        token_file = token_file or os.environ.get("CONTOURD_TOKEN_FILE") or None
+        if token_file:
+            try:
+                self.authenticate(read_token_file(token_file))
+            except BaseException:
+                self.close()
+                raise
 
     # --- plumbing ---------------------------------------------------------------------------
 
@@ -232,6 +255,11 @@ class Client:
                 return msg
 
     # --- requests ---------------------------------------------------------------------------
+
+    def authenticate(self, token):
+        """Sends Authenticate; returns the role granted. Raises errors.Unauthenticated."""
+        self.role = self.request("authenticate", token=token).authenticated.role
+        return self.role
 
     def status(self):
         """contour.v1.Status"""

@@ -78,6 +78,14 @@ class SimOnly(ApiError):
     """A simulator request (sim_place_part ...) to a daemon running the hardware backend."""
 
 
+class Unauthenticated(ApiError):
+    """A TCP connection sent a request before a good Authenticate, or a wrong token."""
+
+
+class PermissionDenied(ApiError):
+    """The connection's role (viewer, or none) does not allow this request."""
+
+
 # contour.v1.Error.Code name -> exception class.
 BY_CODE_NAME = {
     "INVALID_ARGUMENT": InvalidArgument,
@@ -91,4 +99,6 @@ BY_CODE_NAME = {
     "UNAVAILABLE": Unavailable,
     "INTERNAL": InternalError,
     "SIM_ONLY": SimOnly,
+    "UNAUTHENTICATED": Unauthenticated,
+    "PERMISSION_DENIED": PermissionDenied,
 }

@@ -115,8 +115,8 @@ void Listener::listen_tcp(const ListenAddress& a) {
   for (const auto& addr : addrs) {
     if (!addr.is_loopback())
       throw std::runtime_error(
-          fmt::format("listen {}: not a loopback address; remote access needs the "
-                      "authenticated transport",
+          fmt::format("listen {}: not a loopback address; remote access needs TLS, which "
+                      "this contourd does not have",
                       a.to_string()));
     auto acc = std::make_unique<Acceptor>(io_);
     const Proto::endpoint ep{asio::ip::tcp::endpoint(addr, a.port)};
@@ -162,10 +162,12 @@ awaitable<void> Listener::accept_loop(Acceptor& acceptor, bool unix_socket) {
       sock.close(ec);
       continue;
     }
+    ConnectionAuth who = capture_peer(sock.native_handle(), unix_socket);
     const std::uint64_t id = next_session_++;
     auto s =
         std::make_shared<Session>(io_, sink_, std::move(sock), id, peer, config_.max_frame_bytes,
                                   [this](Session& done) { finished(done); });
+    s->auth() = std::move(who);
     sessions_.add(s);
     spdlog::info("client {} connected ({}); {} connected", id, peer, sessions_.size());
     s->start();

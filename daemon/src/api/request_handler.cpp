@@ -6,6 +6,10 @@
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
+#include <boost/asio/redirect_error.hpp>
+#include <boost/asio/steady_timer.hpp>
+#include <boost/asio/this_coro.hpp>
+#include <boost/asio/use_awaitable.hpp>
 #include <chrono>
 #include <cmath>
 #include <ctime>
@@ -50,16 +54,77 @@ std::string now_name() {
 
 }  // namespace
 
-RequestHandler::RequestHandler(Parts parts) : p_(std::move(parts)) {}
+RequestHandler::RequestHandler(Parts parts) : p_(std::move(parts)) {
+  if (p_.auth == nullptr) {
+    own_auth_ = std::make_unique<Authenticator>(p_.config.auth, p_.config.api.listen);
+    p_.auth = own_auth_.get();
+  }
+}
 
 awaitable<void> RequestHandler::handle(Session& s, const v1::Request& req) {
   v1::ServerMessage msg;
-  co_await respond(&s, s.id(), req, *msg.mutable_response());
+  ConnectionAuth& who = s.auth();
+  if (who.unix_socket && !who.resolved) {
+    const Role role = p_.auth->role_of(who);
+    spdlog::info("client {} ({}): role {}", s.id(), s.peer(),
+                 role == Role::kNone ? "none (EStop only)" : role_name(role));
+  }
+  // The one place a request is held against the connection's role.
+  const google::protobuf::FieldDescriptor* field =
+      v1::Request::descriptor()->FindFieldByNumber(req.body_case());
+  const std::string what = field != nullptr ? field->message_type()->name() : "the request";
+  if (auto refused = p_.auth->refusal(who, req.body_case(), what)) {
+    // The first refusal of a connection is worth a warning; a client repeating it is not.
+    if (who.refusals++ == 0)
+      spdlog::warn("client {} ({}): {} refused: {}", s.id(), s.peer(), what, refused->message());
+    auto& r = *msg.mutable_response();
+    r.set_request_id(req.request_id());
+    *r.mutable_error() = std::move(*refused);
+  } else {
+    co_await respond(&s, s.id(), req, *msg.mutable_response());
+  }
   s.send(msg);
 }
 
 void RequestHandler::fill_status_for(const Session& s, v1::Status& out) {
   fill_status(s.id(), out);
+  out.set_role(role_name(s.auth().role));
+}
+
+awaitable<void> RequestHandler::authenticate(Session* s, const v1::Authenticate& m,
+                                             v1::Response& r) {
+  if (s == nullptr) {
+    set_error(r, v1::Error::INVALID_ARGUMENT, "", "Authenticate needs a connection");
+    co_return;
+  }
+  ConnectionAuth& who = s->auth();
+  if (who.failures >= kMaxFailures) {
+    set_error(r, v1::Error::UNAUTHENTICATED, "authenticate.token",
+              fmt::format("{} wrong tokens on this connection: it takes no more; reconnect",
+                          who.failures));
+    co_return;
+  }
+  const Role granted = p_.auth->check_token(m.token());
+  if (granted != Role::kNone) {
+    who.role = std::max(p_.auth->role_of(who), granted);
+    spdlog::info("client {} ({}): authenticated as {}", s->id(), s->peer(), role_name(who.role));
+    r.mutable_authenticated()->set_role(role_name(who.role));
+    co_return;
+  }
+  ++who.failures;
+  const FailurePenalty penalty = failure_penalty(who.failures);
+  spdlog::warn("client {} ({}): wrong token ({} bytes), failure {} of {} on this connection", s->id(),
+               s->peer(), m.token().size(), who.failures, kMaxFailures);
+  // The answer waits: a guesser gets a few tries a second at most.
+  asio::steady_timer wait(co_await asio::this_coro::executor);
+  wait.expires_after(penalty.delay);
+  boost::system::error_code ec;
+  co_await wait.async_wait(asio::redirect_error(asio::use_awaitable, ec));
+  set_error(r, v1::Error::UNAUTHENTICATED, "authenticate.token",
+            fmt::format("wrong token (failure {} of {} on this connection{}); the token is the "
+                        "content of the daemon's auth.operator_token_file or viewer_token_file",
+                        who.failures, kMaxFailures,
+                        penalty.locked ? ": no more are taken, reconnect" : ""));
 }
 
 void RequestHandler::fill_status(std::uint64_t session, v1::Status& out) {
@@ -519,6 +584,10 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
     switch (req.body_case()) {
       case B::kGetStatus:
         fill_status(session, *r.mutable_status());
+        if (s != nullptr) r.mutable_status()->set_role(role_name(s->auth().role));
+        break;
+      case B::kAuthenticate:
+        co_await authenticate(s, req.authenticate(), r);
         break;
       case B::kSubscribe: {
         if (auto err = check_subscribe(req.subscribe(), p_.config.api.max_subscribe_rate_hz)) {

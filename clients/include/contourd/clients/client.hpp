@@ -37,6 +37,10 @@ Address parse_address(std::string_view text);
 /// else /run/contourd/api.sock.
 std::string default_address();
 
+/// The token in a token file: its first line without surrounding whitespace.
+/// @throws std::runtime_error naming the file when it cannot be read or holds no token.
+std::string read_token_file(const std::string& path);
+
 /// The daemon could not be reached. what(): "cannot connect to ADDR: reason".
 class ConnectError : public std::runtime_error {
  public:
@@ -84,6 +88,10 @@ class Client {
   /// The next pushed message (status update or event), waiting up to `timeout`; nullopt on
   /// timeout. @throws ProtocolError if the connection breaks.
   std::optional<contour::v1::ServerMessage> next_push(std::chrono::milliseconds timeout);
+
+  /// Sends Authenticate with `token` and returns the role granted ("operator", "viewer").
+  /// @throws ApiError (UNAUTHENTICATED) for a wrong token.
+  std::string authenticate(std::string_view token);
 
   /// Sends raw bytes as they are (tests of the daemon's frame handling).
   void send_bytes(std::string_view bytes);

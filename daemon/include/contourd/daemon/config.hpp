@@ -54,6 +54,17 @@ struct ApiConfig {
   std::uint32_t socket_mode = 0660;
 };
 
+/// [auth]: who may do what (api/auth.hpp).
+struct AuthConfig {
+  std::string operator_token_file;  ///< the operator's bearer token; empty: none
+  std::string viewer_token_file;    ///< the viewer's bearer token; empty: none
+  /// Unix-socket peers in these groups are operators (root and the daemon's user always are).
+  std::vector<std::string> unix_operator_groups{"contourd"};
+  bool unix_operator_groups_set = false;  ///< false: the default, which need not exist
+  std::vector<std::string> unix_viewer_groups;
+  bool allow_unauthenticated_status = false;  ///< GetStatus and Subscribe without a role
+};
+
 /// [store]
 struct StoreConfig {
   std::string db_path;  ///< empty: the default (resolve_paths)
@@ -97,6 +108,7 @@ struct Config {
   std::string config_file;  ///< the file read, empty if none
   DaemonConfig daemon;
   ApiConfig api;
+  AuthConfig auth;
   StoreConfig store;
   LoopConfig loop;
   TraceDefaults trace;

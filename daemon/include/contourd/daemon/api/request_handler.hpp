@@ -15,6 +15,7 @@
 #include <string>
 
 #include "contour/v1/api.pb.h"
+#include "contourd/daemon/api/auth.hpp"
 #include "contourd/daemon/api/lease.hpp"
 #include "contourd/daemon/api/session.hpp"
 #include "contourd/daemon/arm_models.hpp"
@@ -56,6 +57,8 @@ class RequestHandler final : public RequestSink {
     /// The simulated table's part (make_sim_part()); null on hardware: the Sim* requests are
     /// refused with SIM_ONLY.
     SimPart* sim_part = nullptr;
+    /// Roles and tokens; null: one from config.auth (the token files read here).
+    const Authenticator* auth = nullptr;
   };
 
   explicit RequestHandler(Parts parts);
@@ -76,6 +79,9 @@ class RequestHandler final : public RequestSink {
 
  private:
   bool need_lease(std::uint64_t session, contour::v1::Response& r, const char* what);
+  /// Authenticate: grants the token's role, or counts a failure and answers after its delay.
+  boost::asio::awaitable<void> authenticate(Session* s, const contour::v1::Authenticate& m,
+                                            contour::v1::Response& r);
   boost::asio::awaitable<void> start_trace(const contour::v1::StartTrace& m,
                                            contour::v1::Response& r);
   boost::asio::awaitable<void> start_replay(const contour::v1::StartReplay& m,
@@ -154,6 +160,7 @@ class RequestHandler final : public RequestSink {
     std::string message;  ///< the Status message while it runs
   };
 
+  std::unique_ptr<Authenticator> own_auth_;  ///< when Parts::auth is null
   Parts p_;
   Locating locating_;
   Calibrating calibrating_;

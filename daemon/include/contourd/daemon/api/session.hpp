@@ -21,6 +21,7 @@
 
 #include "contour/v1/api.pb.h"
 #include "contour/v1/framing.hpp"
+#include "contourd/daemon/api/auth.hpp"
 
 namespace contourd::daemon::api {
 
@@ -55,6 +56,9 @@ class Session : public std::enable_shared_from_this<Session> {
   void close();
   [[nodiscard]] std::uint64_t id() const noexcept { return id_; }
   [[nodiscard]] const std::string& peer() const noexcept { return peer_; }
+  /// Who the client is and what it has proved (auth.hpp); set at accept.
+  [[nodiscard]] ConnectionAuth& auth() noexcept { return auth_; }
+  [[nodiscard]] const ConnectionAuth& auth() const noexcept { return auth_; }
 
  private:
   boost::asio::awaitable<void> reader();
@@ -86,6 +90,7 @@ class Session : public std::enable_shared_from_this<Session> {
   bool events_ = false;
   double rate_hz_ = 10.0;
   std::uint64_t sub_gen_ = 0;
+  ConnectionAuth auth_;
 };
 
 /// The connected sessions by id.
