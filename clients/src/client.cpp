@@ -180,10 +180,12 @@ std::string Client::authenticate(std::string_view token) {
 std::string read_token_file(const std::string& path) {
   std::ifstream in(path);
   std::string line;
-  if (!in || !std::getline(in, line)) throw std::runtime_error("token file " + path + ": cannot read it");
+  if (!in || !std::getline(in, line))
+    throw std::runtime_error("token file " + path + ": cannot read it");
   const auto b = line.find_first_not_of(" \t\r");
   const auto e = line.find_last_not_of(" \t\r");
-  if (b == std::string::npos) throw std::runtime_error("token file " + path + ": the first line is empty");
+  if (b == std::string::npos)
+    throw std::runtime_error("token file " + path + ": the first line is empty");
   return line.substr(b, e - b + 1);
 }
 

@@ -744,8 +744,8 @@ TEST(ContourctlTcp, ConnectsToADaemonOnLoopbackTcp) {
   const TempDir keys;
   const auto token = keys.path() / "operator.token";
   std::ofstream(token) << "contourctl-test-operator-token\n";
-  std::filesystem::permissions(token, std::filesystem::perms::owner_read |
-                                          std::filesystem::perms::owner_write);
+  std::filesystem::permissions(
+      token, std::filesystem::perms::owner_read | std::filesystem::perms::owner_write);
   Daemon daemon({"--listen", tcp, "--operator-token-file", token.string()});
   const RunResult no_token =
       test_support::run({CONTOURCTL_BIN, "--connect", tcp, "status", "--json"}, daemon.dir());

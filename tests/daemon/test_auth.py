@@ -57,13 +57,13 @@ def setUpModule():
     _dir = tempfile.mkdtemp(prefix="contourd-auth-")
     UNIX = "unix:" + os.path.join(_dir, "api.sock")
     TCP = "tcp:127.0.0.1:%d" % free_port()
-    log = open(os.path.join(_dir, "contourd.log"), "w")
-    _proc = subprocess.Popen(
-        [CONTOURD_BIN, "--sim", "--sim-speed", "max", "--listen", UNIX, "--listen", TCP,
-         "--db", os.path.join(_dir, "contours.db"),
-         "--operator-token-file", write_token("operator.token", OPERATOR_TOKEN),
-         "--viewer-token-file", write_token("viewer.token", VIEWER_TOKEN)],
-        stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    with open(os.path.join(_dir, "contourd.log"), "w") as log:
+        _proc = subprocess.Popen(
+            [CONTOURD_BIN, "--sim", "--sim-speed", "max", "--listen", UNIX, "--listen", TCP,
+             "--db", os.path.join(_dir, "contours.db"),
+             "--operator-token-file", write_token("operator.token", OPERATOR_TOKEN),
+             "--viewer-token-file", write_token("viewer.token", VIEWER_TOKEN)],
+            stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     deadline = time.monotonic() + 30
     while True:
         if _proc.poll() is not None:

@@ -499,12 +499,20 @@ TEST_F(DaemonLife, ListensOnLoopbackTcpAndLetsInAClientWithTheToken) {
   o.extra_args = {"--listen", "tcp:127.0.0.1:" + std::to_string(port),  // besides the socket
                   "--operator-token-file", token.string()};
   daemon_ = std::make_unique<Daemon>(dir, o);
-  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
   sockaddr_in sa{};
   sa.sin_family = AF_INET;
   sa.sin_port = htons(static_cast<std::uint16_t>(port));
   sa.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  ASSERT_EQ(::connect(fd, reinterpret_cast<sockaddr*>(&sa), sizeof sa), 0) << std::strerror(errno);
+  // The Unix socket (what the harness waits for) is bound before the TCP one.
+  int fd = -1;
+  for (int attempt = 0; attempt < 500; ++attempt) {
+    fd = ::socket(AF_INET, SOCK_STREAM, 0);
+    if (::connect(fd, reinterpret_cast<sockaddr*>(&sa), sizeof sa) == 0) break;
+    ::close(fd);
+    fd = -1;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  ASSERT_GE(fd, 0) << "cannot connect to port " << port << "\n" << daemon_->log_text();
   // A status request before the token, the token, the status again.
   std::string out;
   for (int id = 4; id <= 6; ++id) {

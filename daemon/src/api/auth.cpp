@@ -136,10 +136,10 @@ std::string read_token_file(const std::string& path, const std::string& key) {
   const auto mode = static_cast<unsigned>(st.st_mode & 07777);
   if ((mode & 077) != 0) {
     ::close(fd);
-    throw ConfigError(fmt::format(
-        "auth.{} {}: mode {:04o} lets group or others read or change the token; "
-        "chmod 600 {} (owned by the daemon's user)",
-        key, path, mode, path));
+    throw ConfigError(
+        fmt::format("auth.{} {}: mode {:04o} lets group or others read or change the token; "
+                    "chmod 600 {} (owned by the daemon's user)",
+                    key, path, mode, path));
   }
   std::string text;
   std::array<char, 4096> buf{};

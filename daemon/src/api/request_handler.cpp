@@ -113,8 +113,8 @@ awaitable<void> RequestHandler::authenticate(Session* s, const v1::Authenticate&
   }
   ++who.failures;
   const FailurePenalty penalty = failure_penalty(who.failures);
-  spdlog::warn("client {} ({}): wrong token ({} bytes), failure {} of {} on this connection", s->id(),
-               s->peer(), m.token().size(), who.failures, kMaxFailures);
+  spdlog::warn("client {} ({}): wrong token ({} bytes), failure {} of {} on this connection",
+               s->id(), s->peer(), m.token().size(), who.failures, kMaxFailures);
   // The answer waits: a guesser gets a few tries a second at most.
   asio::steady_timer wait(co_await asio::this_coro::executor);
   wait.expires_after(penalty.delay);
