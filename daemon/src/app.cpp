@@ -26,6 +26,7 @@
 #include <sstream>
 #include <stdexcept>
 
+#include "contourd/daemon/api/auth.hpp"
 #include "contourd/daemon/api/lease.hpp"
 #include "contourd/daemon/api/listener.hpp"
 #include "contourd/daemon/api/request_handler.hpp"
@@ -173,6 +174,8 @@ struct App::Impl {
   // send SIGTERM at once), and before a slow backend bring-up.
   asio::signal_set signals{io, SIGTERM, SIGINT, SIGHUP};
   Notifier notifier;
+  /// Token files and groups before anything else: a token file others can read stops the start.
+  api::Authenticator auth{config.auth, config.api.listen};
   /// Every model the tracker thread may point at; outlives the tracker thread.
   ArmModels models{tracker::default_arm()};
   // Store first: a bad path should fail before the arm moves.
@@ -269,7 +272,7 @@ App::Impl::Impl(Config c) : config(std::move(c)) {
   }
   handler = std::make_unique<api::RequestHandler>(api::RequestHandler::Parts{
       config, models, info, *link, *tracker, *store, *writer, *health, lease, sessions, notifier,
-      [this] { return lifecycle->stopping(); }, sim_part.get(), std::move(needs_reset)});
+      [this] { return lifecycle->stopping(); }, sim_part.get(), std::move(needs_reset), &auth});
   lease.set_hooks([this] { return handler->motion_running(); },
                   [this](std::uint64_t generation) {
                     asio::co_spawn(io, handler->watch_orphaned_lease(generation), asio::detached);

@@ -15,6 +15,7 @@
 #include <string>
 
 #include "contour/v1/api.pb.h"
+#include "contourd/daemon/api/auth.hpp"
 #include "contourd/daemon/api/lease.hpp"
 #include "contourd/daemon/api/session.hpp"
 #include "contourd/daemon/arm_models.hpp"
@@ -59,6 +60,8 @@ class RequestHandler final : public RequestSink {
     /// Not empty: why motion is refused (NEEDS_RESET) until an operator's ResetFault (contourd
     /// did not stop cleanly last time).
     std::string needs_reset = {};
+    /// Roles and tokens; null: one from config.auth (the token files read here).
+    const Authenticator* auth = nullptr;
   };
 
   explicit RequestHandler(Parts parts);
@@ -86,6 +89,9 @@ class RequestHandler final : public RequestSink {
 
  private:
   bool need_lease(std::uint64_t session, contour::v1::Response& r, const char* what);
+  /// Authenticate: grants the token's role, or counts a failure and answers after its delay.
+  boost::asio::awaitable<void> authenticate(Session* s, const contour::v1::Authenticate& m,
+                                            contour::v1::Response& r);
   boost::asio::awaitable<void> start_trace(const contour::v1::StartTrace& m,
                                            contour::v1::Response& r);
   boost::asio::awaitable<void> start_replay(const contour::v1::StartReplay& m,
@@ -170,6 +176,7 @@ class RequestHandler final : public RequestSink {
     std::string message;  ///< the Status message while it runs
   };
 
+  std::unique_ptr<Authenticator> own_auth_;  ///< when Parts::auth is null
   Parts p_;
   std::string needs_reset_;  ///< why motion waits for ResetFault; empty: it does not
   std::string lease_lost_;   ///< the LEASE_LOST fault's message until ResetFault
