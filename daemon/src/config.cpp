@@ -204,6 +204,41 @@ Config load_config_file(const std::string& path) {
           r.unknown(k, "api." + name);
         }
       }
+    } else if (section == "io") {
+      for (auto&& [k, v] : r.table(node, section)) {
+        const std::string name(k.str());
+        const auto seconds = [&](const char* key, double lo, double hi) {
+          const double x = r.positive(v, fmt::format("io.{}", key));
+          if (x < lo || x > hi)
+            fail_at(path, v.source(),
+                    fmt::format("io.{} must be in {}..{} s, got {}", key, lo, hi, x));
+          return x;
+        };
+        if (name == "requests_per_batch") {
+          c.io.requests_per_batch =
+              static_cast<std::uint32_t>(r.integer(v, "io.requests_per_batch", 1, 4096));
+        } else if (name == "max_queued_bytes") {
+          c.io.max_queued_bytes =
+              static_cast<std::uint32_t>(r.integer(v, "io.max_queued_bytes", 65536, 256 << 20));
+        } else if (name == "idle_timeout_s") {
+          c.io.idle_timeout_s = seconds("idle_timeout_s", 0.05, 86400.0);
+        } else if (name == "write_timeout_s") {
+          c.io.write_timeout_s = seconds("write_timeout_s", 0.05, 3600.0);
+        } else if (name == "max_clients_per_uid") {
+          c.io.max_clients_per_uid =
+              static_cast<std::uint32_t>(r.integer(v, "io.max_clients_per_uid", 1, 4096));
+        } else if (name == "reserve_slots") {
+          c.io.reserve_slots = static_cast<std::uint32_t>(r.integer(v, "io.reserve_slots", 1, 64));
+        } else if (name == "reserve_timeout_s") {
+          c.io.reserve_timeout_s = seconds("reserve_timeout_s", 0.05, 60.0);
+        } else if (name == "accept_backoff_s") {
+          c.io.accept_backoff_s = seconds("accept_backoff_s", 0.001, 2.0);
+        } else if (name == "log_interval_s") {
+          c.io.log_interval_s = seconds("log_interval_s", 0.001, 3600.0);
+        } else {
+          r.unknown(k, "io." + name);
+        }
+      }
     } else if (section == "store") {
       for (auto&& [k, v] : r.table(node, section)) {
         const std::string name(k.str());
@@ -465,6 +500,16 @@ std::string Config::to_toml() const {
                           {"socket_mode", static_cast<std::int64_t>(api.socket_mode)}});
   if (auto* mode = root["api"]["socket_mode"].as_integer())
     mode->flags(toml::value_flags::format_as_octal);
+  root.insert(
+      "io", toml::table{{"requests_per_batch", static_cast<std::int64_t>(io.requests_per_batch)},
+                        {"max_queued_bytes", static_cast<std::int64_t>(io.max_queued_bytes)},
+                        {"idle_timeout_s", io.idle_timeout_s},
+                        {"write_timeout_s", io.write_timeout_s},
+                        {"max_clients_per_uid", static_cast<std::int64_t>(io.max_clients_per_uid)},
+                        {"reserve_slots", static_cast<std::int64_t>(io.reserve_slots)},
+                        {"reserve_timeout_s", io.reserve_timeout_s},
+                        {"accept_backoff_s", io.accept_backoff_s},
+                        {"log_interval_s", io.log_interval_s}});
   root.insert("store", toml::table{{"db", store.db_path},
                                    {"batch_points", static_cast<std::int64_t>(store.batch_points)},
                                    {"batch_interval_s", store.batch_interval_s}});

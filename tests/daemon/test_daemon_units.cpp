@@ -85,6 +85,10 @@ TEST(Config, ShippedExampleParsesToTheDefaults) {
   EXPECT_EQ(c.api.socket_mode, 0660U);
   EXPECT_EQ(c.loop.period_s, d.loop.period_s);
   EXPECT_EQ(c.store.batch_points, d.store.batch_points);
+  EXPECT_EQ(c.io.max_queued_bytes, d.io.max_queued_bytes);
+  EXPECT_EQ(c.io.idle_timeout_s, d.io.idle_timeout_s);
+  EXPECT_EQ(c.io.max_clients_per_uid, d.io.max_clients_per_uid);
+  EXPECT_EQ(c.io.reserve_slots, d.io.reserve_slots);
   EXPECT_EQ(c.sim.speed, d.sim.speed);
   EXPECT_TRUE(c.api.listen.empty());
   EXPECT_TRUE(c.store.db_path.empty());
@@ -144,6 +148,38 @@ TEST(Config, BadValuesAreRejectedWithTheReason) {
   EXPECT_NE(e.find("bias_samples must be an integer"), std::string::npos) << e;
   e = config_error("[sim]\nspeed = \"fast\"\n");
   EXPECT_NE(e.find("sim speed must be 'max'"), std::string::npos) << e;
+}
+
+TEST(Config, IoSectionIsReadAndItsBoundsNamed) {
+  const auto dir = temp_dir("cfg-io");
+  const auto f = write_file(dir / "c.toml",
+                            "[io]\nrequests_per_batch = 8\nmax_queued_bytes = 131072\n"
+                            "idle_timeout_s = 2.5\nwrite_timeout_s = 4\nmax_clients_per_uid = 3\n"
+                            "reserve_slots = 2\nreserve_timeout_s = 1.5\naccept_backoff_s = 0.02\n"
+                            "log_interval_s = 60\n");
+  const Config c = load_config_file(f.string());
+  EXPECT_EQ(c.io.requests_per_batch, 8U);
+  EXPECT_EQ(c.io.max_queued_bytes, 131072U);
+  EXPECT_EQ(c.io.idle_timeout_s, 2.5);
+  EXPECT_EQ(c.io.write_timeout_s, 4.0);
+  EXPECT_EQ(c.io.max_clients_per_uid, 3U);
+  EXPECT_EQ(c.io.reserve_slots, 2U);
+  EXPECT_EQ(c.io.reserve_timeout_s, 1.5);
+  EXPECT_EQ(c.io.accept_backoff_s, 0.02);
+  EXPECT_EQ(c.io.log_interval_s, 60.0);
+  // The effective configuration carries them (GetConfig, --check-config).
+  EXPECT_NE(c.to_toml().find("max_clients_per_uid = 3"), std::string::npos) << c.to_toml();
+
+  std::string e = config_error("[io]\nmax_queued_bytes = 100\n");
+  EXPECT_NE(e.find("c.toml:2:"), std::string::npos) << e;
+  EXPECT_NE(e.find("io.max_queued_bytes"), std::string::npos) << e;
+  e = config_error("[io]\nidle_timeout_s = 0.001\n");
+  EXPECT_NE(e.find("io.idle_timeout_s must be in 0.05..86400 s, got 0.001"), std::string::npos)
+      << e;
+  e = config_error("[io]\nreserve_slots = 0\n");
+  EXPECT_NE(e.find("io.reserve_slots"), std::string::npos) << e;
+  e = config_error("[io]\nidle_timeout = 3\n");
+  EXPECT_NE(e.find("unknown key 'io.idle_timeout'"), std::string::npos) << e;
 }
 
 TEST(Config, SyntaxErrorNamesFileAndLine) {

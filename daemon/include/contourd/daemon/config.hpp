@@ -54,6 +54,24 @@ struct ApiConfig {
   std::uint32_t socket_mode = 0660;
 };
 
+/// [io]: what one client may cost the I/O thread, and the slots kept for a late e-stop.
+struct IoConfig {
+  std::uint32_t requests_per_batch = 32;  ///< answered from one read before others get a turn
+  /// Outgoing bytes queued for a client above which its requests wait and status pushes drop;
+  /// a client with four times this queued (events it does not read) is disconnected.
+  std::uint32_t max_queued_bytes = 1U << 20;
+  double idle_timeout_s = 300.0;           ///< no request and no subscription for this long: closed
+  double write_timeout_s = 30.0;           ///< one write that does not finish in this long: closed
+  std::uint32_t max_clients_per_uid = 16;  ///< Unix-socket clients of one uid (TCP: all of TCP)
+  /// Connections beyond a cap still get in to one of these slots, where only EStop and
+  /// GetStatus are answered; the oldest is closed to make room, so a new one always gets in.
+  std::uint32_t reserve_slots = 4;
+  double reserve_timeout_s = 5.0;  ///< a reserve connection is closed after this long
+  double accept_backoff_s = 0.1;   ///< first pause after EMFILE/ENFILE on accept (doubles to 2 s)
+  double log_interval_s = 10.0;    ///< per client: at most one bad-frame / e-stop line per interval
+                                   ///< after the first few
+};
+
 /// [store]
 struct StoreConfig {
   std::string db_path;  ///< empty: the default (resolve_paths)
@@ -97,6 +115,7 @@ struct Config {
   std::string config_file;  ///< the file read, empty if none
   DaemonConfig daemon;
   ApiConfig api;
+  IoConfig io;
   StoreConfig store;
   LoopConfig loop;
   TraceDefaults trace;
