@@ -35,34 +35,70 @@ Lifecycle::Lifecycle(asio::io_context& io, asio::signal_set& signals, Notifier& 
       signals_(signals),
       watchdog_timer_(io) {}
 
+Lifecycle::~Lifecycle() { stop_watchdog(); }
+
 void Lifecycle::start() {
-  asio::co_spawn(io_, watchdog_loop(), asio::detached);
+  if (notifier_.watchdog_interval().count() > 0) {
+    asio::co_spawn(io_, io_heartbeat(), asio::detached);
+    watchdog_thread_ = std::thread([this] { watchdog_run(); });
+  }
   asio::co_spawn(io_, signal_loop(), asio::detached);
 }
 
-asio::awaitable<void> Lifecycle::watchdog_loop() {
+asio::awaitable<void> Lifecycle::io_heartbeat() {
+  // The I/O thread's heartbeat is a timer that gets its turn: a flood that keeps the thread
+  // from its timers for a quarter of the watchdog interval stops the pings.
   const auto interval = notifier_.watchdog_interval();
-  if (interval.count() <= 0) co_return;
-  spdlog::info("systemd watchdog: {} ms; pinging every {} ms while the tracker thread runs",
-               interval.count() / 1000, interval.count() / 4000);
-  std::uint64_t last = tracker_.heartbeat();
-  bool stalled = false;
   while (!finished_) {
-    watchdog_timer_.expires_after(interval / 4);
+    io_beat_.fetch_add(1, std::memory_order_release);
+    watchdog_timer_.expires_after(interval / 8);
     boost::system::error_code ec;
     co_await watchdog_timer_.async_wait(asio::redirect_error(use_awaitable, ec));
-    if (finished_) break;
+  }
+}
+
+void Lifecycle::stop_watchdog() {
+  {
+    std::lock_guard lock(watchdog_mutex_);
+    watchdog_stop_ = true;
+  }
+  watchdog_cv_.notify_all();
+  if (watchdog_thread_.joinable()) watchdog_thread_.join();
+}
+
+void Lifecycle::watchdog_run() {
+  const auto interval = notifier_.watchdog_interval();
+  spdlog::info(
+      "systemd watchdog: {} ms; pinging every {} ms while the I/O and tracker threads both run",
+      interval.count() / 1000, interval.count() / 4000);
+  std::uint64_t last_tracker = tracker_.heartbeat();
+  std::uint64_t last_io = io_beat_.load(std::memory_order_acquire);
+  bool tracker_stalled = false, io_stalled = false;
+  std::unique_lock lock(watchdog_mutex_);
+  while (!watchdog_cv_.wait_for(lock, interval / 4, [this] { return watchdog_stop_; })) {
     const std::uint64_t hb = tracker_.heartbeat();
-    if (hb != last) {
+    const std::uint64_t io = io_beat_.load(std::memory_order_acquire);
+    const bool tracker_ok = hb != last_tracker;
+    const bool io_ok = io != last_io;
+    if (tracker_ok && io_ok) {
       notifier_.watchdog();
-      if (stalled) spdlog::warn("tracker thread running again: watchdog pings resumed");
-      stalled = false;
-    } else if (!stalled) {
-      stalled = true;
+      if (tracker_stalled) spdlog::warn("tracker thread running again: watchdog pings resumed");
+      if (io_stalled) spdlog::warn("I/O thread running again: watchdog pings resumed");
+      tracker_stalled = io_stalled = false;
+    }
+    if (!tracker_ok && !tracker_stalled) {
+      tracker_stalled = true;
       spdlog::error("tracker thread stalled (no cycle for {} ms): withholding watchdog pings",
                     interval.count() / 4000);
     }
-    last = hb;
+    if (!io_ok && !io_stalled) {
+      io_stalled = true;
+      spdlog::error(
+          "I/O thread stalled (its heartbeat missed for {} ms): withholding watchdog pings",
+          interval.count() / 4000);
+    }
+    last_tracker = hb;
+    last_io = io;
   }
 }
 
@@ -134,6 +170,7 @@ asio::awaitable<void> Lifecycle::shutdown(const char* why) {
     }
   }
   finished_ = true;
+  stop_watchdog();
   if (hooks_.finish) hooks_.finish();
   signals_.cancel();
   watchdog_timer_.cancel();

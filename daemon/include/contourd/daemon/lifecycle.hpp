@@ -3,16 +3,21 @@
 #include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 // clang-format on
 /// @file
-/// The daemon's life on the I/O thread: the systemd watchdog (pinged only while the tracker
-/// thread runs), SIGTERM/SIGINT (a safe stop, then the end), SIGHUP (reload what can change
-/// while running).
+/// The daemon's life on the I/O thread: the systemd watchdog (pinged, from a thread of its own,
+/// only while both the tracker thread's and the I/O thread's heartbeats advance), SIGTERM/SIGINT (a
+/// safe stop, then the end), SIGHUP (reload what can change while running).
 
+#include <atomic>
 #include <boost/asio/awaitable.hpp>
 #include <boost/asio/io_context.hpp>
 #include <boost/asio/signal_set.hpp>
 #include <boost/asio/steady_timer.hpp>
+#include <condition_variable>
+#include <cstdint>
 #include <functional>
+#include <mutex>
 #include <string>
+#include <thread>
 
 #include "contourd/daemon/config.hpp"
 #include "contourd/daemon/notify.hpp"
@@ -35,6 +40,9 @@ class Lifecycle {
   Lifecycle(boost::asio::io_context& io, boost::asio::signal_set& signals, Notifier& notifier,
             TrackerThread& tracker, TrackerLink& link, std::string config_file,
             DaemonConfig& daemon, ApiConfig& api, Hooks hooks);
+  ~Lifecycle();
+  Lifecycle(const Lifecycle&) = delete;
+  Lifecycle& operator=(const Lifecycle&) = delete;
 
   /// Starts the watchdog and the signal handling.
   void start();
@@ -47,7 +55,9 @@ class Lifecycle {
   [[nodiscard]] int exit_code() const noexcept { return exit_code_; }
 
  private:
-  boost::asio::awaitable<void> watchdog_loop();
+  boost::asio::awaitable<void> io_heartbeat();
+  void watchdog_run();
+  void stop_watchdog();
   boost::asio::awaitable<void> signal_loop();
   void reload();
 
@@ -61,6 +71,11 @@ class Lifecycle {
   Hooks hooks_;
   boost::asio::signal_set& signals_;
   boost::asio::steady_timer watchdog_timer_;
+  std::atomic<std::uint64_t> io_beat_{0};
+  std::thread watchdog_thread_;
+  std::mutex watchdog_mutex_;
+  std::condition_variable watchdog_cv_;
+  bool watchdog_stop_ = false;
   bool stopping_ = false;
   bool finished_ = false;
   int exit_code_ = 0;
