@@ -9,6 +9,7 @@ add_library(contourd_daemon_lib STATIC
   src/logging.cpp
   src/notify.cpp
   src/store.cpp
+  src/store_worker.cpp
   src/tracker_thread.cpp
   src/tracker_link.cpp
   src/tracker_wording.cpp
@@ -58,5 +59,5 @@ install(TARGETS contourd RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 # sized operator delete); the allocation and deallocation functions do match.
 set(CONTOURD_COROUTINE_SOURCES src/app.cpp src/tracker_link.cpp src/device_health.cpp src/lifecycle.cpp
     src/api/session.cpp src/api/listener.cpp src/api/request_handler.cpp src/api/locate.cpp
-    src/api/calibrate.cpp)
+    src/api/calibrate.cpp src/store_worker.cpp)
 set_source_files_properties(${CONTOURD_COROUTINE_SOURCES} PROPERTIES COMPILE_OPTIONS -Wno-mismatched-new-delete)

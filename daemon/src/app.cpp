@@ -13,9 +13,11 @@
 #include <boost/asio/detached.hpp>
 #include <boost/asio/io_context.hpp>
 #include <boost/asio/signal_set.hpp>
+#include <boost/asio/steady_timer.hpp>
 #include <csignal>
 #include <cstdlib>
 #include <memory>
+#include <thread>
 
 #include "contourd/daemon/api/lease.hpp"
 #include "contourd/daemon/api/listener.hpp"
@@ -28,6 +30,7 @@
 #include "contourd/daemon/sim_part.hpp"
 #include "contourd/daemon/stall_backend.hpp"
 #include "contourd/daemon/store.hpp"
+#include "contourd/daemon/store_worker.hpp"
 #include "contourd/daemon/tracker_link.hpp"
 #include "contourd/daemon/tracker_thread.hpp"
 #include "contourd/version.hpp"
@@ -77,6 +80,25 @@ void wrap_debug_stall(BackendSetup& backend) {
   backend.backend = make_stalling_backend(std::move(backend.backend), *plan);
 }
 
+/// The test hook CONTOURD_DEBUG_STALL_IO=AFTER_S:FOR_S: the I/O thread sleeps once (the
+/// watchdog test uses it).
+void schedule_debug_io_stall(asio::io_context& io) {
+  const char* text = std::getenv("CONTOURD_DEBUG_STALL_IO");
+  if (text == nullptr || *text == '\0') return;
+  const auto plan = parse_stall_plan(text);
+  if (!plan) {
+    spdlog::warn("debug: CONTOURD_DEBUG_STALL_IO='{}' is not AFTER_S:FOR_S; ignored", text);
+    return;
+  }
+  spdlog::warn("debug: the I/O thread will stall for {} s after {} s", plan->for_s, plan->after_s);
+  auto t = std::make_shared<asio::steady_timer>(io);
+  t->expires_after(std::chrono::duration_cast<asio::steady_timer::duration>(
+      std::chrono::duration<double>(plan->after_s)));
+  t->async_wait([t, for_s = plan->for_s](boost::system::error_code ec) {
+    if (!ec) std::this_thread::sleep_for(std::chrono::duration<double>(for_s));
+  });
+}
+
 TrackerThread::Options loop_options(const LoopConfig& loop, const SimConfig& sim, bool lockstep) {
   return TrackerThread::Options{loop, lockstep ? sim.speed : 1.0};
 }
@@ -104,6 +126,8 @@ struct App::Impl {
   BackendSetup backend;
   std::unique_ptr<SimPart> sim_part;  ///< null on hardware
   std::unique_ptr<StoreWriter> writer;
+  /// The API's SQLite work, off the I/O thread.
+  std::unique_ptr<StoreWorker> store_worker = std::make_unique<StoreWorker>(io);
   std::unique_ptr<TrackerThread> tracker;
   std::unique_ptr<TrackerLink> link;
   std::unique_ptr<DeviceHealth> health;
@@ -167,8 +191,11 @@ App::Impl::Impl(Config c) : config(std::move(c)) {
   const api::BackendInfo info{b.name(), backend.object_name, backend.object_path};
   handler = std::make_unique<api::RequestHandler>(api::RequestHandler::Parts{
       config, models, info, *link, *tracker, *store, *writer, *health, lease, sessions, notifier,
-      [this] { return lifecycle->stopping(); }, sim_part.get()});
-  listener = std::make_unique<api::Listener>(io, config.api, *handler, sessions, lease);
+      [this] { return lifecycle->stopping(); }, sim_part.get(), store_worker.get()});
+  // An event that ends a contour reaches the clients once the store has committed that end.
+  sessions.set_store_ends([this] { return writer->ended(); },
+                          std::make_shared<asio::steady_timer>(io));
+  listener = std::make_unique<api::Listener>(io, config.api, config.io, *handler, sessions, lease);
 }
 
 void App::Impl::activate_stored_calibration() {
@@ -196,6 +223,7 @@ void App::Impl::activate_stored_calibration() {
 }
 
 App::Impl::~Impl() {
+  if (store_worker) store_worker->stop();
   if (tracker) tracker->stop();
   if (writer) writer->stop();
   if (backend.backend) {
@@ -220,12 +248,14 @@ int App::run() {
   a.link->start();
   asio::co_spawn(a.io, a.health->monitor(), asio::detached);
   a.lifecycle->start();
+  schedule_debug_io_stall(a.io);
   std::string where;
   for (const auto& l : a.config.api.listen) where += (where.empty() ? "" : ", ") + l.to_string();
   a.notifier.ready(
       fmt::format("ready: {} backend, listening on {}", a.backend.backend->name(), where));
   spdlog::info("contourd {} ready: listening on {}", CONTOURD_VERSION, where);
   a.io.run();
+  a.store_worker->stop();
   a.tracker->stop();
   a.writer->stop();
   if (const auto err = a.writer->last_error(); !err.empty())

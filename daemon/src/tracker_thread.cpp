@@ -358,6 +358,7 @@ void TrackerThread::end_contour(const tracker::TrackerOutput& out) noexcept {
   // Points leave kEndSlots free, so this normally goes at once; if not, it is held (and no
   // point overtakes it) until the store thread has made room.
   end_held_ = true;
+  ++ends_sent_;
   (void)flush_end();
   contour_id_ = 0;
 }
@@ -458,8 +459,9 @@ void TrackerThread::run() noexcept {
             end_stored && store_ring_.size_approx() + kEndSlots < store_ring_.capacity();
         if (!room || !store_ring_.try_push(std::move(r))) ++snap_.dropped_points;
       }
-      if (out.transition || out.phase != last_phase_) {
-        TrackerEvent e;
+      const bool has_event = out.transition || out.phase != last_phase_;
+      TrackerEvent e;
+      if (has_event) {
         e.t_s = in.t_s;
         e.phase = out.phase;
         e.fault = out.fault;
@@ -467,7 +469,6 @@ void TrackerThread::run() noexcept {
         e.event = out.event;
         snap_.event = out.event;
         if (out.fault != FaultCode::kNone) snap_.fault_note = TrackerNote::of(out.event);
-        if (!channel_.put_event(e)) ++snap_.dropped_events;
         last_phase_ = out.phase;
       }
       watch_touch(out);
@@ -477,6 +478,11 @@ void TrackerThread::run() noexcept {
           trace_seen_active_ = true;
         else if (trace_seen_active_ || out.phase == Phase::kFault)
           end_contour(out);
+      }
+      // After the end marker, so that the event can say which end it waits for.
+      if (has_event) {
+        e.store_ends = ends_sent_;
+        if (!channel_.put_event(e)) ++snap_.dropped_events;
       }
     }
 

@@ -46,6 +46,15 @@ target_compile_definitions(test_daemon_lifecycle PRIVATE
   CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
 add_dependencies(test_daemon_lifecycle contourd)
 
+# The I/O path under abuse: floods, idle crowds, the watchdog, the order of pushes.
+contourd_add_test(test_daemon_io
+  SOURCES test_daemon_io.cpp
+  LIBS contourd::proto contourd::wire
+  TIMEOUT 300
+  LABELS daemon)
+target_compile_definitions(test_daemon_io PRIVATE CONTOURD_BIN="$<TARGET_FILE:contourd>")
+add_dependencies(test_daemon_io contourd)
+
 contourd_add_test(test_daemon_sim_part
   SOURCES test_daemon_sim_part.cpp
   LIBS contourd::proto contourd::wire contourd::part

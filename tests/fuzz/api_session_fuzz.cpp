@@ -271,7 +271,7 @@ CONTOURD_FUZZ_TARGET(api_session) {
   std::vector<v1::ServerMessage> got;
   const std::uint64_t id = r.next_session++;
   auto session = std::make_shared<api::Session>(r.io, r.handler, std::move(server_end), id, "fuzz",
-                                                max_frame, [&](api::Session& s) {
+                                                max_frame, r.config.io, [&](api::Session& s) {
                                                   r.sessions.remove(s.id());
                                                   r.lease.release(s.id());
                                                   finished = true;

@@ -3,6 +3,7 @@
 // clang-format on
 #include "contourd/daemon/api/listener.hpp"
 
+#include <fcntl.h>
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 #include <sys/socket.h>
@@ -10,11 +11,13 @@
 #include <sys/un.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <boost/asio/co_spawn.hpp>
 #include <boost/asio/detached.hpp>
 #include <boost/asio/ip/tcp.hpp>
 #include <boost/asio/local/stream_protocol.hpp>
 #include <boost/asio/redirect_error.hpp>
+#include <boost/asio/steady_timer.hpp>
 #include <boost/asio/use_awaitable.hpp>
 #include <cerrno>
 #include <cstring>
@@ -32,9 +35,15 @@ using asio::awaitable;
 using asio::use_awaitable;
 using Proto = asio::generic::stream_protocol;
 
-Listener::Listener(asio::io_context& io, const ApiConfig& config, RequestSink& sink,
-                   Sessions& sessions, Lease& lease)
-    : io_(io), config_(config), sink_(sink), sessions_(sessions), lease_(lease) {
+Listener::Listener(asio::io_context& io, const ApiConfig& config, const IoConfig& io_config,
+                   RequestSink& sink, Sessions& sessions, Lease& lease)
+    : io_(io),
+      config_(config),
+      io_config_(io_config),
+      sink_(sink),
+      sessions_(sessions),
+      lease_(lease),
+      spare_fd_(::open("/dev/null", O_RDONLY | O_CLOEXEC)) {
   for (const auto& a : config_.listen) {
     if (a.kind == ListenAddress::Kind::kUnix)
       listen_unix(a);
@@ -45,6 +54,7 @@ Listener::Listener(asio::io_context& io, const ApiConfig& config, RequestSink& s
 
 Listener::~Listener() {
   for (const auto& p : unix_paths_) ::unlink(p.c_str());
+  if (spare_fd_ >= 0) ::close(spare_fd_);
 }
 
 void Listener::start() {
@@ -132,47 +142,118 @@ void Listener::listen_tcp(const ListenAddress& a) {
   }
 }
 
+long Listener::peer_uid(Socket& sock, bool unix_socket, std::string& peer) {
+  peer = unix_socket ? "unix" : "tcp";
+  if (!unix_socket) {
+    boost::system::error_code ec;
+    sock.set_option(asio::ip::tcp::no_delay(true), ec);
+    return -1;
+  }
+  ucred cred{};
+  socklen_t len = sizeof cred;
+  if (::getsockopt(sock.native_handle(), SOL_SOCKET, SO_PEERCRED, &cred, &len) != 0) return -2;
+  peer = fmt::format("unix pid {} uid {}", cred.pid, cred.uid);
+  return static_cast<long>(cred.uid);
+}
+
+void Listener::refuse_one_out_of_fds(Acceptor& acceptor) {
+  if (spare_fd_ < 0) return;
+  ::close(spare_fd_);
+  spare_fd_ = -1;
+  const int fd =
+      ::accept4(acceptor.native_handle(), nullptr, nullptr, SOCK_CLOEXEC | SOCK_NONBLOCK);
+  if (fd >= 0) {
+    v1::ServerMessage m;
+    set_error(*m.mutable_response(), v1::Error::UNAVAILABLE, "",
+              "contourd is out of file descriptors (EMFILE/ENFILE); try again later, or raise "
+              "LimitNOFILE");
+    const std::string f = wire::encode_frame(m);
+    (void)::send(fd, f.data(), f.size(), MSG_DONTWAIT | MSG_NOSIGNAL);
+    ::close(fd);
+  }
+  spare_fd_ = ::open("/dev/null", O_RDONLY | O_CLOEXEC);
+}
+
 awaitable<void> Listener::accept_loop(Acceptor& acceptor, bool unix_socket) {
+  using namespace std::chrono_literals;
+  asio::steady_timer backoff_timer(io_);
+  double backoff_s = 0.0;
+  std::uint64_t fd_failures = 0;
   for (;;) {
     boost::system::error_code ec;
     Socket sock = co_await acceptor.async_accept(asio::redirect_error(use_awaitable, ec));
     if (ec) {
       if (ec == asio::error::operation_aborted || closed_) co_return;
-      spdlog::warn("accept: {}", ec.message());
+      const bool out_of_fds = ec == asio::error::no_descriptors ||
+                              ec == boost::system::errc::too_many_files_open_in_system;
+      if (!out_of_fds) {
+        spdlog::warn("accept: {}", ec.message());
+        continue;
+      }
+      // No spinning on a listen queue we cannot take from: pause, longer each time.
+      backoff_s = backoff_s == 0.0 ? io_config_.accept_backoff_s : std::min(2.0, 2.0 * backoff_s);
+      if (fd_failures++ == 0)
+        spdlog::error("accept: {} ({} clients connected): pausing accepts, {} s at first",
+                      ec.message(), sessions_.size(), backoff_s);
+      refuse_one_out_of_fds(acceptor);
+      backoff_timer.expires_after(std::chrono::duration_cast<asio::steady_timer::duration>(
+          std::chrono::duration<double>(backoff_s)));
+      co_await backoff_timer.async_wait(asio::redirect_error(use_awaitable, ec));
+      if (closed_) co_return;
       continue;
+    }
+    if (fd_failures > 0) {
+      spdlog::info("accept: descriptors available again after {} failed accepts", fd_failures);
+      fd_failures = 0;
+      backoff_s = 0.0;
     }
     if (closed_) continue;
-    std::string peer = unix_socket ? "unix" : "tcp";
-    if (unix_socket) {
-      ucred cred{};
-      socklen_t len = sizeof cred;
-      if (::getsockopt(sock.native_handle(), SOL_SOCKET, SO_PEERCRED, &cred, &len) == 0)
-        peer = fmt::format("unix pid {} uid {}", cred.pid, cred.uid);
-    } else {
-      sock.set_option(asio::ip::tcp::no_delay(true), ec);
-    }
-    if (sessions_.size() >= config_.max_clients) {
-      spdlog::warn("refusing a client ({}): {} clients connected (api.max_clients)", peer,
-                   sessions_.size());
-      v1::ServerMessage m;
-      set_error(*m.mutable_response(), v1::Error::UNAVAILABLE, "",
-                fmt::format("too many clients ({}); try again later", config_.max_clients));
-      const std::string f = wire::encode_frame(m);
-      (void)::send(sock.native_handle(), f.data(), f.size(), MSG_DONTWAIT | MSG_NOSIGNAL);
-      sock.close(ec);
-      continue;
+    std::string peer;
+    const long uid = peer_uid(sock, unix_socket, peer);
+    const std::uint32_t of_uid = per_uid_.count(uid) ? per_uid_[uid] : 0;
+    std::string reserve_why;
+    if (full_slot_.size() >= config_.max_clients)
+      reserve_why = fmt::format("{} clients connected, api.max_clients {}", full_slot_.size(),
+                                config_.max_clients);
+    else if (of_uid >= io_config_.max_clients_per_uid)
+      reserve_why = fmt::format("{} clients of {} connected, io.max_clients_per_uid {}", of_uid,
+                                uid >= 0 ? fmt::format("uid {}", uid) : std::string("TCP"),
+                                io_config_.max_clients_per_uid);
+    if (!reserve_why.empty() && reserve_.size() >= io_config_.reserve_slots) {
+      // The newest connection is the one most likely to carry an e-stop: the oldest reserve
+      // connection makes room.
+      const std::uint64_t oldest = reserve_.front();
+      reserve_.pop_front();
+      if (auto s = sessions_.find(oldest)) {
+        spdlog::info("client {}: reserve slot taken over by a new connection: closing", oldest);
+        s->close();
+      }
     }
     const std::uint64_t id = next_session_++;
     auto s =
         std::make_shared<Session>(io_, sink_, std::move(sock), id, peer, config_.max_frame_bytes,
-                                  [this](Session& done) { finished(done); });
+                                  io_config_, [this](Session& done) { finished(done); });
+    if (reserve_why.empty()) {
+      ++per_uid_[uid];
+      full_slot_[id] = uid;
+      spdlog::info("client {} connected ({}); {} connected", id, peer, sessions_.size() + 1);
+    } else {
+      s->set_reserve(reserve_why);
+      reserve_.push_back(id);
+      spdlog::warn("client {} ({}) given a reserve slot ({}): EStop and GetStatus only", id, peer,
+                   reserve_why);
+    }
     sessions_.add(s);
-    spdlog::info("client {} connected ({}); {} connected", id, peer, sessions_.size());
     s->start();
   }
 }
 
 void Listener::finished(Session& s) {
+  if (const auto it = full_slot_.find(s.id()); it != full_slot_.end()) {
+    if (--per_uid_[it->second] == 0) per_uid_.erase(it->second);
+    full_slot_.erase(it);
+  }
+  std::erase(reserve_, s.id());
   if (lease_.release(s.id()))
     spdlog::info("client {} disconnected holding the control lease: lease released", s.id());
   sessions_.remove(s.id());

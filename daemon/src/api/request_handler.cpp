@@ -10,8 +10,10 @@
 #include <cmath>
 #include <ctime>
 #include <exception>
+#include <functional>
 #include <memory>
 #include <numbers>
+#include <optional>
 #include <stdexcept>
 
 #include "contourd/daemon/api/compare.hpp"
@@ -48,6 +50,14 @@ std::string now_name() {
   return buf;
 }
 
+/// Runs `f` on the store worker (or inline without one); the caller resumes on the I/O thread.
+awaitable<void> on_store(StoreWorker* worker, std::function<void()> f) {
+  if (worker == nullptr)
+    f();
+  else
+    co_await worker->run(std::move(f));
+}
+
 }  // namespace
 
 RequestHandler::RequestHandler(Parts parts) : p_(std::move(parts)) {}
@@ -58,8 +68,12 @@ awaitable<void> RequestHandler::handle(Session& s, const v1::Request& req) {
   s.send(msg);
 }
 
-void RequestHandler::fill_status_for(const Session& s, v1::Status& out) {
+bool RequestHandler::fill_status_for(const Session& s, v1::Status& out) {
   fill_status(s.id(), out);
+  // The tracker queues a cycle's events before it publishes that cycle's status: taking them in
+  // after reading the status pushes every event that happened before it first.
+  p_.link.drain();
+  return !p_.sessions.holding();
 }
 
 void RequestHandler::fill_status(std::uint64_t session, v1::Status& out) {
@@ -115,7 +129,7 @@ void RequestHandler::publish_event(const TrackerEvent& e, Sessions& sessions) {
   }
   v1::ServerMessage m;
   fill_event(e, text, *m.mutable_event());
-  sessions.push_event(m);
+  sessions.push_event(m, e.store_ends);
 }
 
 bool RequestHandler::need_lease(std::uint64_t session, v1::Response& r, const char* what) {
@@ -193,7 +207,7 @@ awaitable<void> RequestHandler::start_trace(const v1::StartTrace& m, v1::Respons
   meta.joint_count = static_cast<std::uint32_t>(p_.models.active().joint_count());
   std::int64_t id = 0;
   try {
-    id = p_.store.create_contour(meta);
+    co_await on_store(p_.store_worker, [&] { id = p_.store.create_contour(meta); });
   } catch (const std::exception& e) {
     set_error(r, v1::Error::INTERNAL, "", fmt::format("store: {}", e.what()));
     co_return;
@@ -211,7 +225,7 @@ awaitable<void> RequestHandler::start_trace(const v1::StartTrace& m, v1::Respons
   }
   if (!reply->ok) {
     try {
-      p_.store.remove(id);
+      co_await on_store(p_.store_worker, [&] { p_.store.remove(id); });
     } catch (const std::exception& e) {
       // The refusal is the answer; the row stays (the next start marks it interrupted).
       spdlog::error("store: cannot remove contour {} the tracker refused: {}", id, e.what());
@@ -237,7 +251,9 @@ awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Respo
     set_error(r, std::move(*err));
     co_return;
   }
-  const auto meta = p_.store.get(static_cast<std::int64_t>(m.contour_id()));
+  std::optional<ContourMeta> meta;
+  co_await on_store(p_.store_worker,
+                    [&] { meta = p_.store.get(static_cast<std::int64_t>(m.contour_id())); });
   if (!meta) {
     set_error(r, v1::Error::NOT_FOUND, "start_replay.contour_id",
               fmt::format("no contour {}", m.contour_id()));
@@ -278,7 +294,9 @@ awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Respo
   o.contact.point_spacing_m = tp.step_m;
   command::StartReplay c;
   try {
-    auto points = p_.store.points(meta->id, 0, meta->point_count + 1);
+    std::vector<tracker::ContourPoint> points;
+    co_await on_store(p_.store_worker,
+                      [&] { points = p_.store.points(meta->id, 0, meta->point_count + 1); });
     // The path moved onto the located part: positions by the pose, directions by its rotation.
     for (tracker::ContourPoint& pt : points) {
       pt.p_m = pose.apply(pt.p_m);
@@ -325,7 +343,7 @@ awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Respo
     rec.parent_id = meta->id;
     rec.location_id = start.location_id;
     try {
-      recording_id = p_.store.create_contour(rec);
+      co_await on_store(p_.store_worker, [&] { recording_id = p_.store.create_contour(rec); });
     } catch (const std::exception& e) {
       set_error(r, v1::Error::INTERNAL, "", fmt::format("store: {}", e.what()));
       co_return;
@@ -341,7 +359,7 @@ awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Respo
   if (!reply->ok) {
     if (recording_id != 0) {
       try {
-        p_.store.remove(recording_id);
+        co_await on_store(p_.store_worker, [&] { p_.store.remove(recording_id); });
       } catch (const std::exception& e) {
         spdlog::error("store: cannot remove contour {} the tracker refused: {}", recording_id,
                       e.what());
@@ -544,8 +562,7 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
         if (calibrating_.active) calibrating_.abort = true;
         co_await simple_command(command::Abort{}, r, "Abort");
         break;
-      case B::kEstop:
-        spdlog::warn("client {}: EMERGENCY STOP", session);
+      case B::kEstop:  // logged by the session, at a rate limit per client
         co_await simple_command(command::EStop{}, r, "EStop");
         break;
       case B::kResetFault:
@@ -571,13 +588,14 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
         r.mutable_control()->set_session_id(session);
         break;
       case B::kListContours:
-        list_contours(req.list_contours(), r);
+        co_await on_store(p_.store_worker, [&] { list_contours(req.list_contours(), r); });
         break;
       case B::kGetContour:
-        get_contour(req.get_contour(), r);
+        co_await on_store(p_.store_worker, [&] { get_contour(req.get_contour(), r); });
         break;
       case B::kDeleteContour:
-        delete_contour(session, req.delete_contour(), r);
+        co_await on_store(p_.store_worker,
+                          [&] { delete_contour(session, req.delete_contour(), r); });
         break;
       case B::kStartReplay:
         if (need_lease(session, r, "StartReplay") && !refuse_while_locating(r, "StartReplay") &&
@@ -592,13 +610,14 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
         if (need_lease(session, r, "Calibrate")) co_await calibrate(req.calibrate(), r);
         break;
       case B::kGetLocation:
-        get_location(req.get_location(), r);
+        co_await on_store(p_.store_worker, [&] { get_location(req.get_location(), r); });
         break;
       case B::kListLocations:
-        list_locations(req.list_locations(), r);
+        co_await on_store(p_.store_worker, [&] { list_locations(req.list_locations(), r); });
         break;
       case B::kCompareContours:
-        compare_contours(p_.store, req.compare_contours(), r);
+        co_await on_store(p_.store_worker,
+                          [&] { compare_contours(p_.store, req.compare_contours(), r); });
         break;
       case B::kGetCalibration:
         get_calibration(req.get_calibration(), r);

@@ -8,6 +8,7 @@
 
 #include <boost/asio/co_spawn.hpp>
 #include <boost/asio/detached.hpp>
+#include <boost/asio/post.hpp>
 #include <boost/asio/read.hpp>
 #include <boost/asio/redirect_error.hpp>
 #include <boost/asio/use_awaitable.hpp>
@@ -26,8 +27,34 @@ using asio::use_awaitable;
 using namespace std::chrono_literals;
 using wire::FrameDecoder;
 
+namespace {
+
+std::chrono::steady_clock::duration seconds(double s) {
+  return std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+      std::chrono::duration<double>(s));
+}
+
+std::string suppressed_note(std::uint64_t n) {
+  return n == 0 ? std::string() : fmt::format(" ({} more like it not logged)", n);
+}
+
+}  // namespace
+
+bool LogLimiter::allow(std::uint64_t& suppressed) {
+  const auto now = std::chrono::steady_clock::now();
+  if (burst_ < kBurst || now - last_ >= seconds(interval_s_)) {
+    if (burst_ < kBurst) ++burst_;
+    last_ = now;
+    suppressed = suppressed_;
+    suppressed_ = 0;
+    return true;
+  }
+  ++suppressed_;
+  return false;
+}
+
 Session::Session(asio::io_context& io, RequestSink& sink, Socket socket, std::uint64_t id,
-                 std::string peer, std::size_t max_frame_bytes,
+                 std::string peer, std::size_t max_frame_bytes, const IoConfig& io_config,
                  std::function<void(Session&)> on_finished)
     : io_(io),
       sink_(sink),
@@ -35,23 +62,35 @@ Session::Session(asio::io_context& io, RequestSink& sink, Socket socket, std::ui
       id_(id),
       peer_(std::move(peer)),
       max_frame_bytes_(max_frame_bytes),
+      cfg_(io_config),
       on_finished_(std::move(on_finished)),
       decoder_(max_frame_bytes),
       wake_(io),
+      work_(io),
+      drained_(io),
+      room_(io),
       push_timer_(io),
-      discard_timer_(io) {}
+      discard_timer_(io),
+      idle_timer_(io),
+      write_timer_(io),
+      frame_log_(io_config.log_interval_s),
+      estop_log_(io_config.log_interval_s) {}
 
 void Session::start() {
   auto self = shared_from_this();
   asio::co_spawn(
       io_, [self]() { return self->reader(); }, asio::detached);
   asio::co_spawn(
+      io_, [self]() { return self->processor(); }, asio::detached);
+  asio::co_spawn(
       io_, [self]() { return self->writer(); }, asio::detached);
+  asio::co_spawn(
+      io_, [self]() { return self->idle_watch(); }, asio::detached);
 }
 
 void Session::send(const v1::ServerMessage& m, bool droppable) {
   if (writer_done_ || (closing_ && droppable)) return;
-  if (droppable && queued_bytes_ > kMaxQueuedBytes) {
+  if (droppable && queued_bytes_ > cfg_.max_queued_bytes) {
     ++dropped_;
     return;
   }
@@ -59,6 +98,19 @@ void Session::send(const v1::ServerMessage& m, bool droppable) {
   queued_bytes_ += f.size();
   outq_.push_back(std::move(f));
   wake_.cancel();
+}
+
+void Session::send_event(const v1::ServerMessage& m) {
+  if (writer_done_ || closing_) return;
+  if (queued_bytes_ > 4 * static_cast<std::size_t>(cfg_.max_queued_bytes)) {
+    spdlog::warn(
+        "client {}: not reading its pushes ({} bytes queued, io.max_queued_bytes {}): events "
+        "would be lost; closing the connection",
+        id_, queued_bytes_, cfg_.max_queued_bytes);
+    close();
+    return;
+  }
+  send(m);
 }
 
 void Session::subscribe(double rate_hz, bool events) {
@@ -79,15 +131,35 @@ void Session::unsubscribe() {
   events_ = false;
   ++sub_gen_;
   push_timer_.cancel();
+  last_request_ = std::chrono::steady_clock::now();
 }
 
 void Session::close() {
+  closing_ = true;
   boost::system::error_code ec;
   socket_.close(ec);
   wake_.cancel();
+  work_.cancel();
+  drained_.cancel();
+  room_.cancel();
   push_timer_.cancel();
   discard_timer_.cancel();
+  idle_timer_.cancel();
+  write_timer_.cancel();
   ++sub_gen_;
+}
+
+awaitable<void> Session::wait_drained() {
+  while (queued_bytes_ > cfg_.max_queued_bytes && !writer_done_) {
+    if (!backpressure_logged_) {
+      spdlog::warn("client {}: not reading its responses ({} bytes queued); pausing its requests",
+                   id_, queued_bytes_);
+      backpressure_logged_ = true;
+    }
+    room_.expires_at(asio::steady_timer::time_point::max());
+    boost::system::error_code ec;
+    co_await room_.async_wait(asio::redirect_error(use_awaitable, ec));
+  }
 }
 
 awaitable<void> Session::reader() {
@@ -96,22 +168,38 @@ awaitable<void> Session::reader() {
   bool sync_lost = false;
   try {
     for (;;) {
-      for (;;) {
+      bool need_more = false;
+      // Every complete frame is taken in ahead of answering, so an EStop behind a backlog is
+      // seen at once; what waits is bounded by kMaxPendingRequestBytes.
+      while (pending_bytes_ < kMaxPendingRequestBytes) {
         const auto r = decoder_.next();
-        if (r == FrameDecoder::Result::kNeedMore) break;
+        if (r == FrameDecoder::Result::kNeedMore) {
+          need_more = true;
+          break;
+        }
         if (r == FrameDecoder::Result::kFrame) {
           v1::Request req;
           const auto f = decoder_.frame();
           if (!req.ParseFromArray(f.data(), static_cast<int>(f.size()))) {
-            spdlog::warn("client {}: malformed frame ({} bytes) ignored", id_, f.size());
+            if (std::uint64_t n = 0; frame_log_.allow(n))
+              spdlog::warn("client {}: malformed frame ({} bytes) ignored{}", id_, f.size(),
+                           suppressed_note(n));
             v1::ServerMessage m;
             set_error(*m.mutable_response(), v1::Error::MALFORMED_FRAME, "",
                       fmt::format("a {}-byte frame did not parse as contour.v1.Request", f.size()));
             send(m);
             continue;
           }
-          co_await sink_.handle(*this, req);
-          if (writer_done_) co_return finish_reader();
+          last_request_ = std::chrono::steady_clock::now();
+          if (req.body_case() == v1::Request::kEstop && !estop_in_flight_) {
+            estop_in_flight_ = true;
+            asio::co_spawn(
+                io_, [self, req]() { return self->estop_now(req); }, asio::detached);
+            continue;
+          }
+          pending_bytes_ += f.size();
+          pending_.emplace_back(std::move(req), f.size());
+          work_.cancel();
           continue;
         }
         v1::ServerMessage m;
@@ -132,27 +220,28 @@ awaitable<void> Session::reader() {
         break;
       }
       if (sync_lost) break;
-      // Back-pressure: a client that sends requests but does not read the answers stops
-      // being read until its queue drains (its memory stays bounded; others are unaffected).
-      while (queued_bytes_ > kMaxQueuedBytes && !writer_done_) {
-        if (!backpressure_logged_) {
-          spdlog::warn(
-              "client {}: not reading its responses ({} bytes queued); pausing its requests", id_,
-              queued_bytes_);
-          backpressure_logged_ = true;
-        }
-        discard_timer_.expires_after(5ms);
+      // Back-pressure: a client that does not read its answers, or whose requests wait
+      // unanswered beyond one read, is not read until they drain (its memory stays bounded;
+      // the other clients are unaffected).
+      while (!writer_done_ && !closing_ &&
+             (pending_bytes_ >= kMaxPendingRequestBytes || queued_bytes_ > cfg_.max_queued_bytes)) {
+        drained_.expires_at(asio::steady_timer::time_point::max());
         boost::system::error_code ec;
-        co_await discard_timer_.async_wait(asio::redirect_error(use_awaitable, ec));
+        co_await drained_.async_wait(asio::redirect_error(use_awaitable, ec));
       }
-      if (writer_done_) break;
+      if (writer_done_ || closing_) break;
+      if (!need_more) continue;  // frames still buffered from the last read
       const std::size_t n = co_await socket_.async_read_some(asio::buffer(buf), use_awaitable);
       decoder_.append(buf.data(), n);
     }
+    if (!sync_lost) co_return finish_reader();
     // The stream is out of sync: let the writer deliver the error, discard what the client
     // still sends (so closing does not reset the connection before it reads the error),
     // and give up after a few seconds.
     closing_ = true;
+    pending_.clear();
+    pending_bytes_ = 0;
+    work_.cancel();
     wake_.cancel();
     discard_timer_.expires_after(3s);
     discard_timer_.async_wait([self](boost::system::error_code ec) {
@@ -180,10 +269,89 @@ awaitable<void> Session::reader() {
 
 void Session::finish_reader() {
   reader_done_ = true;
-  closing_ = true;
   discard_timer_.cancel();
-  wake_.cancel();
-  if (writer_done_) finish();
+  work_.cancel();
+  if (pending_.empty() && !answering_) {
+    closing_ = true;
+    wake_.cancel();
+  }
+  if (writer_done_ && processor_done_) finish();
+}
+
+awaitable<void> Session::answer(const v1::Request& req) {
+  if (reserve_ && req.body_case() != v1::Request::kEstop &&
+      req.body_case() != v1::Request::kGetStatus) {
+    v1::ServerMessage m;
+    m.mutable_response()->set_request_id(req.request_id());
+    set_error(*m.mutable_response(), v1::Error::UNAVAILABLE, "",
+              fmt::format("this connection has a reserve slot ({}): only EStop and GetStatus are "
+                          "answered on it; close other connections, or raise {}",
+                          reserve_why_, "api.max_clients or io.max_clients_per_uid"));
+    send(m);
+    co_return;
+  }
+  co_await sink_.handle(*this, req);
+}
+
+awaitable<void> Session::estop_now(v1::Request req) {
+  auto self = shared_from_this();
+  if (std::uint64_t n = 0; estop_log_.allow(n))
+    spdlog::warn("client {} ({}): EMERGENCY STOP{}", id_, peer_, suppressed_note(n));
+  try {
+    co_await answer(req);
+  } catch (const std::exception& e) {
+    spdlog::error("client {}: EStop: {}", id_, e.what());
+  }
+  estop_in_flight_ = false;
+}
+
+awaitable<void> Session::processor() {
+  auto self = shared_from_this();
+  std::uint32_t in_batch = 0;
+  try {
+    for (;;) {
+      if (closing_) break;
+      if (pending_.empty()) {
+        if (reader_done_) break;
+        in_batch = 0;
+        work_.expires_at(asio::steady_timer::time_point::max());
+        boost::system::error_code ec;
+        co_await work_.async_wait(asio::redirect_error(use_awaitable, ec));
+        continue;
+      }
+      co_await wait_drained();
+      if (writer_done_) break;
+      v1::Request req = std::move(pending_.front().first);
+      pending_bytes_ -= pending_.front().second;
+      pending_.pop_front();
+      drained_.cancel();  // the reader may read again
+      if (req.body_case() == v1::Request::kEstop) {
+        if (std::uint64_t n = 0; estop_log_.allow(n))
+          spdlog::warn("client {} ({}): EMERGENCY STOP{}", id_, peer_, suppressed_note(n));
+      }
+      answering_ = true;
+      co_await answer(req);
+      answering_ = false;
+      last_request_ = std::chrono::steady_clock::now();
+      if (writer_done_) break;
+      // A turn for the other clients, the timers and the tracker's events.
+      if (++in_batch >= cfg_.requests_per_batch) {
+        in_batch = 0;
+        co_await asio::post(io_, use_awaitable);
+      }
+    }
+  } catch (const std::exception& e) {
+    spdlog::error("client {}: {}", id_, e.what());
+  }
+  answering_ = false;
+  processor_done_ = true;
+  pending_.clear();
+  pending_bytes_ = 0;
+  if (reader_done_) {
+    closing_ = true;
+    wake_.cancel();
+  }
+  if (reader_done_ && writer_done_) finish();
 }
 
 awaitable<void> Session::writer() {
@@ -199,8 +367,22 @@ awaitable<void> Session::writer() {
       }
       std::string f = std::move(outq_.front());
       outq_.pop_front();
+      // A client that stops reading with a write in flight is cut off after the write timeout.
+      write_timer_.expires_after(seconds(cfg_.write_timeout_s));
+      write_timer_.async_wait(
+          [self, id = id_, t = cfg_.write_timeout_s](boost::system::error_code ec) {
+            if (ec) return;
+            spdlog::warn("client {}: a write did not finish in {} s (io.write_timeout_s): closing",
+                         id, t);
+            self->close();
+          });
       co_await asio::async_write(socket_, asio::buffer(f), use_awaitable);
+      write_timer_.cancel();
       queued_bytes_ -= f.size();
+      if (queued_bytes_ <= cfg_.max_queued_bytes) {
+        drained_.cancel();
+        room_.cancel();
+      }
     }
     boost::system::error_code ec;
     socket_.shutdown(Socket::shutdown_send, ec);
@@ -210,22 +392,56 @@ awaitable<void> Session::writer() {
     boost::system::error_code ec;
     socket_.close(ec);
   }
+  write_timer_.cancel();
   writer_done_ = true;
   outq_.clear();
-  if (reader_done_) finish();
+  queued_bytes_ = 0;
+  drained_.cancel();
+  room_.cancel();
+  work_.cancel();
+  if (reader_done_ && processor_done_) finish();
+}
+
+awaitable<void> Session::idle_watch() {
+  auto self = shared_from_this();
+  const auto started = std::chrono::steady_clock::now();
+  while (!finished_ && !closing_) {
+    const auto limit = seconds(reserve_ ? cfg_.reserve_timeout_s : cfg_.idle_timeout_s);
+    const auto from = reserve_ ? started : last_request_;
+    idle_timer_.expires_at(from + limit);
+    boost::system::error_code ec;
+    co_await idle_timer_.async_wait(asio::redirect_error(use_awaitable, ec));
+    if (finished_ || closing_) break;
+    if (ec) continue;
+    const auto now = std::chrono::steady_clock::now();
+    if (reserve_) {
+      spdlog::info("client {}: reserve slot held {} s (io.reserve_timeout_s): closing", id_,
+                   cfg_.reserve_timeout_s);
+      close();
+      break;
+    }
+    // A subscriber waits for pushes, and a request being answered is not idleness.
+    if (subscribed_ || answering_ || !pending_.empty() || estop_in_flight_) {
+      last_request_ = now;
+      continue;
+    }
+    if (now - last_request_ < limit) continue;
+    spdlog::info("client {}: no request and no subscription for {} s (io.idle_timeout_s): closing",
+                 id_, cfg_.idle_timeout_s);
+    close();
+    break;
+  }
 }
 
 awaitable<void> Session::pusher(std::uint64_t gen) {
   auto self = shared_from_this();
   while (subscribed_ && gen == sub_gen_ && !writer_done_) {
-    push_timer_.expires_after(std::chrono::duration_cast<std::chrono::steady_clock::duration>(
-        std::chrono::duration<double>(1.0 / rate_hz_)));
+    push_timer_.expires_after(seconds(1.0 / rate_hz_));
     boost::system::error_code ec;
     co_await push_timer_.async_wait(asio::redirect_error(use_awaitable, ec));
     if (!subscribed_ || gen != sub_gen_ || writer_done_) break;
     v1::ServerMessage m;
-    sink_.fill_status_for(*this, *m.mutable_status_update());
-    send(m, true);
+    if (sink_.fill_status_for(*this, *m.mutable_status_update())) send(m, true);
   }
 }
 
@@ -235,10 +451,51 @@ void Session::finish() {
   boost::system::error_code ec;
   socket_.close(ec);
   push_timer_.cancel();
+  idle_timer_.cancel();
+  write_timer_.cancel();
   ++sub_gen_;
   if (dropped_ > 0)
     spdlog::info("client {}: {} status updates dropped (slow reader)", id_, dropped_);
   if (on_finished_) on_finished_(*this);
+}
+
+// ---------------------------------------------------------------------------------------------
+
+void Sessions::deliver(const v1::ServerMessage& m) {
+  for (auto& [id, s] : by_id_)
+    if (s->wants_events()) s->send_event(m);
+}
+
+void Sessions::push_event(const v1::ServerMessage& m, std::uint64_t store_ends) {
+  const bool ready = !committed_ || store_ends == 0 || committed_() >= store_ends;
+  if (held_.empty() && ready) {
+    deliver(m);
+    return;
+  }
+  held_.push_back({m, committed_ ? store_ends : 0});
+  release();
+}
+
+void Sessions::release() {
+  while (!held_.empty()) {
+    const Held& h = held_.front();
+    if (h.store_ends != 0 && committed_ && committed_() < h.store_ends) break;
+    deliver(h.m);
+    held_.pop_front();
+  }
+  if (!held_.empty()) poll_later();
+}
+
+void Sessions::poll_later() {
+  if (polling_ || !poll_) return;
+  polling_ = true;
+  // The store thread commits within its batch interval; checking every 2 ms adds little to it.
+  poll_->expires_after(2ms);
+  poll_->async_wait([this](boost::system::error_code ec) {
+    polling_ = false;
+    if (ec) return;
+    release();
+  });
 }
 
 }  // namespace contourd::daemon::api

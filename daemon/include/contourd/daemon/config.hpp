@@ -62,7 +62,7 @@ struct IoConfig {
   std::uint32_t max_queued_bytes = 1U << 20;
   double idle_timeout_s = 300.0;           ///< no request and no subscription for this long: closed
   double write_timeout_s = 30.0;           ///< one write that does not finish in this long: closed
-  std::uint32_t max_clients_per_uid = 16;  ///< Unix-socket clients of one uid (TCP: all of TCP)
+  std::uint32_t max_clients_per_uid = 48;  ///< Unix-socket clients of one uid (TCP: all of TCP)
   /// Connections beyond a cap still get in to one of these slots, where only EStop and
   /// GetStatus are answered; the oldest is closed to make room, so a new one always gets in.
   std::uint32_t reserve_slots = 4;

@@ -100,6 +100,9 @@ struct TrackerEvent {
   tracker::FaultCode fault = tracker::FaultCode::kNone;
   std::int64_t contour_id = 0;
   tracker::Transition event;  ///< why; kNone if the phase changed without one
+  /// Contour ends sent to the store thread up to and including this event's cycle: a client
+  /// told of the event reads a finished contour once StoreWriter::ended() reaches it.
+  std::uint64_t store_ends = 0;
 };
 
 /// What the tracker thread publishes. Plain data.
@@ -251,6 +254,7 @@ class TrackerThread {
   const tracker::Kinematics* arm_in_use_ = nullptr;
   StoreRecord end_;  ///< an end marker the store ring had no room for yet
   bool end_held_ = false;
+  std::uint64_t ends_sent_ = 0;  ///< end markers made (TrackerEvent::store_ends)
   bool shutdown_abort_ = false;
   bool client_abort_ = false;
   tracker::Phase last_phase_ = tracker::Phase::kIdle;

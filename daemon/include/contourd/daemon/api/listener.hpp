@@ -4,13 +4,20 @@
 // clang-format on
 /// @file
 /// The API's listeners: Unix sockets (a stale socket file is replaced, a live one refused; the
-/// file gets api.socket_mode) and loopback-only TCP; the accept loops, which refuse clients
-/// beyond api.max_clients with an UNAVAILABLE error and start a Session for each other one.
+/// file gets api.socket_mode) and loopback-only TCP; the accept loops, which start a Session for
+/// each client. Up to api.max_clients sessions, at most io.max_clients_per_uid of one uid (TCP
+/// clients count as one uid), get a full slot; one beyond a cap gets one of io.reserve_slots,
+/// where only EStop and GetStatus are answered, closing the oldest reserve connection if they
+/// are all taken: a new client can always get an e-stop through. Out of file descriptors
+/// (EMFILE/ENFILE), accepting pauses, doubling from io.accept_backoff_s to 2 s, and a waiting
+/// client is told why through a spare descriptor kept for it.
 
 #include <boost/asio/awaitable.hpp>
 #include <boost/asio/basic_socket_acceptor.hpp>
 #include <boost/asio/generic/stream_protocol.hpp>
 #include <boost/asio/io_context.hpp>
+#include <deque>
+#include <map>
 #include <memory>
 #include <string>
 #include <vector>
@@ -25,8 +32,8 @@ class Listener {
  public:
   /// Binds every address of `config.listen`. All references must outlive this object.
   /// @throws std::runtime_error naming the address and what is wrong.
-  Listener(boost::asio::io_context& io, const ApiConfig& config, RequestSink& sink,
-           Sessions& sessions, Lease& lease);
+  Listener(boost::asio::io_context& io, const ApiConfig& config, const IoConfig& io_config,
+           RequestSink& sink, Sessions& sessions, Lease& lease);
   /// Removes the Unix socket files.
   ~Listener();
   Listener(const Listener&) = delete;
@@ -43,15 +50,25 @@ class Listener {
   void listen_tcp(const ListenAddress& a);
   boost::asio::awaitable<void> accept_loop(Acceptor& acceptor, bool unix_socket);
   void finished(Session& s);
+  /// Accepts one waiting connection through the spare descriptor and tells it we are out of
+  /// descriptors.
+  void refuse_one_out_of_fds(Acceptor& acceptor);
+  /// The uid a connection counts against (-1: TCP).
+  static long peer_uid(Socket& sock, bool unix_socket, std::string& peer);
 
   boost::asio::io_context& io_;
   const ApiConfig& config_;
+  const IoConfig& io_config_;
   RequestSink& sink_;
   Sessions& sessions_;
   Lease& lease_;
   std::vector<std::unique_ptr<Acceptor>> acceptors_;
   std::vector<std::string> unix_paths_;
   std::uint64_t next_session_ = 1;
+  std::map<long, std::uint32_t> per_uid_;    ///< full-slot sessions by uid
+  std::map<std::uint64_t, long> full_slot_;  ///< session id -> uid, for full slots
+  std::deque<std::uint64_t> reserve_;        ///< reserve-slot session ids, oldest first
+  int spare_fd_ = -1;                        ///< closed to accept once when out of descriptors
   bool closed_ = false;
 };
 

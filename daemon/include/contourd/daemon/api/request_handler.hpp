@@ -4,8 +4,9 @@
 // clang-format on
 /// @file
 /// The API's requests: checks the control lease, converts and validates (api_convert), asks the
-/// tracker thread through the TrackerLink or reads the store, and answers. Also words the
-/// tracker's events for the subscribed sessions. Thread: the I/O thread.
+/// tracker thread through the TrackerLink or reads the store (on the store worker), and answers.
+/// Also words the tracker's events for the subscribed sessions; an event that ends a contour is
+/// pushed once the store has committed its end. Thread: the I/O thread.
 
 #include <boost/asio/awaitable.hpp>
 #include <chrono>
@@ -23,6 +24,7 @@
 #include "contourd/daemon/notify.hpp"
 #include "contourd/daemon/sim_part.hpp"
 #include "contourd/daemon/store.hpp"
+#include "contourd/daemon/store_worker.hpp"
 #include "contourd/daemon/tracker_link.hpp"
 #include "contourd/daemon/tracker_thread.hpp"
 #include "contourd/tracker/kinematics.hpp"
@@ -56,12 +58,16 @@ class RequestHandler final : public RequestSink {
     /// The simulated table's part (make_sim_part()); null on hardware: the Sim* requests are
     /// refused with SIM_ONLY.
     SimPart* sim_part = nullptr;
+    /// Where the requests' SQLite work runs (off the I/O thread); null: inline.
+    StoreWorker* store_worker = nullptr;
   };
 
   explicit RequestHandler(Parts parts);
 
   boost::asio::awaitable<void> handle(Session& s, const contour::v1::Request& req) override;
-  void fill_status_for(const Session& s, contour::v1::Status& out) override;
+  /// The status, after the tracker's events queued before it were pushed; false while an event
+  /// waits for its record to be committed (the status must not overtake it).
+  bool fill_status_for(const Session& s, contour::v1::Status& out) override;
 
   /// Logs a tracker event, reports it to systemd and words it as the Event pushed to the
   /// sessions subscribed to events (`sessions` is where it goes).

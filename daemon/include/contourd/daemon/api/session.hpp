@@ -3,15 +3,20 @@
 #include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
 // clang-format on
 /// @file
-/// One API client connection: reads framed requests and hands them to a RequestSink one at a
-/// time, writes responses and pushes in order, pauses a client that does not read its answers
-/// (back-pressure), drops status pushes above a queue limit, and pushes status at the rate the
-/// client subscribed to. Thread: the I/O thread.
+/// One API client connection, bounded in what it may cost: it reads framed requests ahead of
+/// answering them (an EStop among them is handled at once, ahead of the queued ones), answers
+/// at most io.requests_per_batch before other clients get a turn, stops reading while its
+/// answers are not read (back-pressure) or its queued requests exceed one read, drops status
+/// pushes above io.max_queued_bytes but never an event (a client that lets events pile up to
+/// four times that is disconnected), closes an idle connection (no request, no subscription)
+/// and one whose write does not finish in io.write_timeout_s. A connection in a reserve slot
+/// (Listener) is answered EStop and GetStatus only. Thread: the I/O thread.
 
 #include <boost/asio/awaitable.hpp>
 #include <boost/asio/generic/stream_protocol.hpp>
 #include <boost/asio/io_context.hpp>
 #include <boost/asio/steady_timer.hpp>
+#include <chrono>
 #include <cstdint>
 #include <deque>
 #include <functional>
@@ -21,6 +26,7 @@
 
 #include "contour/v1/api.pb.h"
 #include "contour/v1/framing.hpp"
+#include "contourd/daemon/config.hpp"
 
 namespace contourd::daemon::api {
 
@@ -34,33 +40,69 @@ class RequestSink {
   virtual ~RequestSink() = default;
   /// Handles one request; the response goes out through s.send().
   virtual boost::asio::awaitable<void> handle(Session& s, const contour::v1::Request& req) = 0;
-  /// The status a push to `s` carries.
-  virtual void fill_status_for(const Session& s, contour::v1::Status& out) = 0;
+  /// The status a push to `s` carries; false: no push now (an earlier event is still held
+  /// until its record is committed, and the status must not overtake it).
+  virtual bool fill_status_for(const Session& s, contour::v1::Status& out) = 0;
+};
+
+/// Logs the first few of a kind of line per client, then at most one per interval with a count
+/// of those left out.
+class LogLimiter {
+ public:
+  static constexpr int kBurst = 5;
+  explicit LogLimiter(double interval_s) : interval_s_(interval_s) {}
+  /// True if this line may be logged; `suppressed` is then how many were left out before it.
+  bool allow(std::uint64_t& suppressed);
+
+ private:
+  double interval_s_;
+  int burst_ = 0;
+  std::uint64_t suppressed_ = 0;
+  std::chrono::steady_clock::time_point last_{};
 };
 
 class Session : public std::enable_shared_from_this<Session> {
  public:
-  /// Status pushes are dropped while more than this is queued; requests pause above it.
-  static constexpr std::size_t kMaxQueuedBytes = 4U << 20;
+  /// Requests read ahead of answering are bounded by this many bytes (one read's worth).
+  static constexpr std::size_t kMaxPendingRequestBytes = 64U << 10;
 
   Session(boost::asio::io_context& io, RequestSink& sink, Socket socket, std::uint64_t id,
-          std::string peer, std::size_t max_frame_bytes, std::function<void(Session&)> on_finished);
+          std::string peer, std::size_t max_frame_bytes, const IoConfig& io_config,
+          std::function<void(Session&)> on_finished);
 
   void start();
-  /// Queues `m`; a droppable message (a push) is dropped above kMaxQueuedBytes.
+  /// Queues a response (or another message that must not be lost); `droppable`: a status push,
+  /// dropped above io.max_queued_bytes.
   void send(const contour::v1::ServerMessage& m, bool droppable = false);
+  /// Queues an event push: never dropped; a client with four times io.max_queued_bytes queued
+  /// is not reading and is disconnected.
+  void send_event(const contour::v1::ServerMessage& m);
   void subscribe(double rate_hz, bool events);
   void unsubscribe();
   [[nodiscard]] bool wants_events() const noexcept { return subscribed_ && events_; }
   void close();
+  /// A reserve slot: only EStop and GetStatus are answered, closed after io.reserve_timeout_s.
+  void set_reserve(std::string why) {
+    reserve_ = true;
+    reserve_why_ = std::move(why);
+  }
+  [[nodiscard]] bool reserve() const noexcept { return reserve_; }
   [[nodiscard]] std::uint64_t id() const noexcept { return id_; }
   [[nodiscard]] const std::string& peer() const noexcept { return peer_; }
+  /// Outgoing bytes queued (responses and pushes not yet written).
+  [[nodiscard]] std::size_t queued_bytes() const noexcept { return queued_bytes_; }
 
  private:
   boost::asio::awaitable<void> reader();
-  void finish_reader();
+  boost::asio::awaitable<void> processor();
   boost::asio::awaitable<void> writer();
   boost::asio::awaitable<void> pusher(std::uint64_t gen);
+  boost::asio::awaitable<void> idle_watch();
+  boost::asio::awaitable<void> estop_now(contour::v1::Request req);
+  boost::asio::awaitable<void> answer(const contour::v1::Request& req);
+  /// Waits until the outgoing queue is below io.max_queued_bytes (or the writer ended).
+  boost::asio::awaitable<void> wait_drained();
+  void finish_reader();
   void finish();
 
   boost::asio::io_context& io_;
@@ -69,17 +111,34 @@ class Session : public std::enable_shared_from_this<Session> {
   std::uint64_t id_;
   std::string peer_;
   std::size_t max_frame_bytes_;
+  const IoConfig& cfg_;
   std::function<void(Session&)> on_finished_;
   wire::FrameDecoder decoder_;
+  /// Read, not answered yet, with their frame sizes.
+  std::deque<std::pair<contour::v1::Request, std::size_t>> pending_;
+  std::size_t pending_bytes_ = 0;
   std::deque<std::string> outq_;
   std::size_t queued_bytes_ = 0;
   std::uint64_t dropped_ = 0;
-  boost::asio::steady_timer wake_;
-  boost::asio::steady_timer push_timer_;
+  boost::asio::steady_timer wake_;        ///< the writer waits on it for output
+  boost::asio::steady_timer work_;        ///< the processor waits on it for requests
+  boost::asio::steady_timer drained_;     ///< the reader waits on it to read again
+  boost::asio::steady_timer room_;        ///< the processor waits on it for room in the queue
+  boost::asio::steady_timer push_timer_;  ///< the pusher's tick
   boost::asio::steady_timer discard_timer_;
+  boost::asio::steady_timer idle_timer_;
+  boost::asio::steady_timer write_timer_;
+  std::chrono::steady_clock::time_point last_request_ = std::chrono::steady_clock::now();
+  LogLimiter frame_log_;
+  LogLimiter estop_log_;
+  std::string reserve_why_;
+  bool reserve_ = false;
+  bool estop_in_flight_ = false;
+  bool answering_ = false;
   bool closing_ = false;
   bool backpressure_logged_ = false;
   bool reader_done_ = false;
+  bool processor_done_ = false;
   bool writer_done_ = false;
   bool finished_ = false;
   bool subscribed_ = false;
@@ -88,23 +147,47 @@ class Session : public std::enable_shared_from_this<Session> {
   std::uint64_t sub_gen_ = 0;
 };
 
-/// The connected sessions by id.
+/// The connected sessions by id, and the order of event pushes: an event that must wait for
+/// the store (its contour's end committed) holds every later event and status push back.
 class Sessions {
  public:
   void add(std::shared_ptr<Session> s) { by_id_[s->id()] = std::move(s); }
   void remove(std::uint64_t id) { by_id_.erase(id); }
   [[nodiscard]] std::size_t size() const noexcept { return by_id_.size(); }
-  /// Sends `m` as a push to every session subscribed to events.
-  void push_event(const contour::v1::ServerMessage& m) {
-    for (auto& [id, s] : by_id_)
-      if (s->wants_events()) s->send(m, true);
+  [[nodiscard]] std::shared_ptr<Session> find(std::uint64_t id) const {
+    const auto it = by_id_.find(id);
+    return it == by_id_.end() ? nullptr : it->second;
   }
+  /// How many contour ends the store has committed (StoreWriter::ended()), and the timer that
+  /// polls it while an event waits. Without it nothing is held.
+  void set_store_ends(std::function<std::uint64_t()> committed,
+                      std::shared_ptr<boost::asio::steady_timer> poll) {
+    committed_ = std::move(committed);
+    poll_ = std::move(poll);
+  }
+  /// Pushes `m` to every session subscribed to events, in order, once the store has committed
+  /// `store_ends` contour ends (0: at once, unless an earlier event still waits).
+  void push_event(const contour::v1::ServerMessage& m, std::uint64_t store_ends = 0);
+  /// True while an event waits for the store (status pushes wait with it).
+  [[nodiscard]] bool holding() const noexcept { return !held_.empty(); }
   void close_all() {
     for (auto& [id, s] : std::map(by_id_)) s->close();
+    if (poll_) poll_->cancel();
   }
 
  private:
+  struct Held {
+    contour::v1::ServerMessage m;
+    std::uint64_t store_ends = 0;
+  };
+  void deliver(const contour::v1::ServerMessage& m);
+  void release();
+  void poll_later();
   std::map<std::uint64_t, std::shared_ptr<Session>> by_id_;
+  std::function<std::uint64_t()> committed_;
+  std::shared_ptr<boost::asio::steady_timer> poll_;
+  std::deque<Held> held_;
+  bool polling_ = false;
 };
 
 }  // namespace contourd::daemon::api
