@@ -24,6 +24,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <memory>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -171,7 +172,9 @@ Rig& rig() {
 /// What the server must answer: one Response per frame (request_id, or 0 for a frame that is
 /// not a Request), plus one error if the stream loses sync.
 struct Expected {
-  std::vector<std::uint64_t> ids;
+  std::vector<std::uint64_t> ids;  ///< answered in this order...
+  std::multiset<std::uint64_t>
+      estops;  ///< ... and these at any point: EStop goes ahead of the queue
   bool sync_error = false;
 };
 
@@ -188,8 +191,11 @@ Expected expected_answers(const std::uint8_t* data, std::size_t size, std::size_
     }
     v1::Request req;
     const auto f = d.frame();
-    e.ids.push_back(req.ParseFromArray(f.data(), static_cast<int>(f.size())) ? req.request_id()
-                                                                             : 0);
+    const bool parsed = req.ParseFromArray(f.data(), static_cast<int>(f.size()));
+    if (parsed && req.body_case() == v1::Request::kEstop)
+      e.estops.insert(req.request_id());
+    else
+      e.ids.push_back(parsed ? req.request_id() : 0);
   }
   return e;
 }
@@ -259,7 +265,7 @@ CONTOURD_FUZZ_TARGET(api_session) {
   const std::size_t chunk = 1 + static_cast<std::size_t>(data[0] & 0x3F) * 7;
   const std::uint8_t* in = data + 1;
   const std::size_t n = size - 1;
-  const Expected want = expected_answers(in, n, max_frame);
+  Expected want = expected_answers(in, n, max_frame);
 
   int fds[2];
   if (::socketpair(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0, fds) != 0) std::abort();
@@ -300,17 +306,32 @@ CONTOURD_FUZZ_TARGET(api_session) {
   std::vector<const v1::Response*> responses;
   for (const auto& m : got)
     if (m.has_response()) responses.push_back(&m.response());
-  CONTOURD_FUZZ_CHECK(responses.size() == want.ids.size() + (want.sync_error ? 1 : 0));
+  CONTOURD_FUZZ_CHECK(responses.size() ==
+                      want.ids.size() + want.estops.size() + (want.sync_error ? 1 : 0));
+  std::vector<const v1::Response*> in_order;
+  std::size_t next = 0;
+  for (const auto* resp : responses) {
+    if (next < want.ids.size() && resp->request_id() == want.ids[next]) {
+      in_order.push_back(resp);
+      ++next;
+    } else if (const auto it = want.estops.find(resp->request_id()); it != want.estops.end()) {
+      want.estops.erase(it);
+    } else {
+      in_order.push_back(resp);
+    }
+  }
+  CONTOURD_FUZZ_CHECK(want.estops.empty());
+  CONTOURD_FUZZ_CHECK(in_order.size() == want.ids.size() + (want.sync_error ? 1 : 0));
   for (std::size_t i = 0; i < want.ids.size(); ++i)
-    CONTOURD_FUZZ_CHECK(responses[i]->request_id() == want.ids[i]);
+    CONTOURD_FUZZ_CHECK(in_order[i]->request_id() == want.ids[i]);
   if (want.sync_error) {
-    const v1::Response& last = *responses.back();
+    const v1::Response& last = *in_order.back();
     CONTOURD_FUZZ_CHECK(last.has_error());
     CONTOURD_FUZZ_CHECK(last.error().code() == v1::Error::FRAME_TOO_LARGE ||
                         last.error().code() == v1::Error::MALFORMED_FRAME);
   }
   auto& stats = contourd_fuzz_stats();
-  stats.api_requests += want.ids.size();
+  stats.api_requests += in_order.size();
   for (const auto* resp : responses)
     if (!resp->has_error()) ++stats.api_answers_not_errors;
   return 0;

@@ -184,10 +184,10 @@ awaitable<void> Session::reader() {
             if (std::uint64_t n = 0; frame_log_.allow(n))
               spdlog::warn("client {}: malformed frame ({} bytes) ignored{}", id_, f.size(),
                            suppressed_note(n));
-            v1::ServerMessage m;
-            set_error(*m.mutable_response(), v1::Error::MALFORMED_FRAME, "",
-                      fmt::format("a {}-byte frame did not parse as contour.v1.Request", f.size()));
-            send(m);
+            // Answered in its place among the queued requests.
+            pending_bytes_ += f.size();
+            pending_.push_back({v1::Request(), f.size(), true});
+            work_.cancel();
             continue;
           }
           last_request_ = std::chrono::steady_clock::now();
@@ -198,7 +198,7 @@ awaitable<void> Session::reader() {
             continue;
           }
           pending_bytes_ += f.size();
-          pending_.emplace_back(std::move(req), f.size());
+          pending_.push_back({std::move(req), f.size(), false});
           work_.cancel();
           continue;
         }
@@ -321,9 +321,21 @@ awaitable<void> Session::processor() {
       }
       co_await wait_drained();
       if (writer_done_) break;
-      v1::Request req = std::move(pending_.front().first);
-      pending_bytes_ -= pending_.front().second;
+      Pending p = std::move(pending_.front());
+      pending_bytes_ -= p.bytes;
       pending_.pop_front();
+      if (p.malformed) {
+        v1::ServerMessage m;
+        set_error(*m.mutable_response(), v1::Error::MALFORMED_FRAME, "",
+                  fmt::format("a {}-byte frame did not parse as contour.v1.Request", p.bytes));
+        send(m);
+        if (++in_batch >= cfg_.requests_per_batch) {
+          in_batch = 0;
+          co_await asio::post(io_, use_awaitable);
+        }
+        continue;
+      }
+      const v1::Request& req = p.req;
       drained_.cancel();  // the reader may read again
       if (req.body_case() == v1::Request::kEstop) {
         if (std::uint64_t n = 0; estop_log_.allow(n))

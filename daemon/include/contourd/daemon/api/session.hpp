@@ -114,8 +114,13 @@ class Session : public std::enable_shared_from_this<Session> {
   const IoConfig& cfg_;
   std::function<void(Session&)> on_finished_;
   wire::FrameDecoder decoder_;
-  /// Read, not answered yet, with their frame sizes.
-  std::deque<std::pair<contour::v1::Request, std::size_t>> pending_;
+  /// A request read and not answered yet.
+  struct Pending {
+    contour::v1::Request req;
+    std::size_t bytes = 0;   ///< its frame's size
+    bool malformed = false;  ///< did not parse: answered MALFORMED_FRAME in its turn
+  };
+  std::deque<Pending> pending_;
   std::size_t pending_bytes_ = 0;
   std::deque<std::string> outq_;
   std::size_t queued_bytes_ = 0;
