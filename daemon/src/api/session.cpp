@@ -215,7 +215,8 @@ awaitable<void> Session::reader() {
           set_error(*m.mutable_response(), v1::Error::MALFORMED_FRAME, "",
                     "invalid varint32 length prefix; closing the connection");
         }
-        send(m);
+        pending_.push_back({v1::Request(), 0, false, std::move(m)});
+        work_.cancel();
         sync_lost = true;
         break;
       }
@@ -235,21 +236,9 @@ awaitable<void> Session::reader() {
       decoder_.append(buf.data(), n);
     }
     if (!sync_lost) co_return finish_reader();
-    // The stream is out of sync: let the writer deliver the error, discard what the client
-    // still sends (so closing does not reset the connection before it reads the error),
-    // and give up after a few seconds.
-    closing_ = true;
-    pending_.clear();
-    pending_bytes_ = 0;
-    work_.cancel();
-    wake_.cancel();
-    discard_timer_.expires_after(3s);
-    discard_timer_.async_wait([self](boost::system::error_code ec) {
-      if (!ec) {
-        boost::system::error_code ignored;
-        self->socket_.close(ignored);
-      }
-    });
+    // The stream is out of sync: the requests before the bad frame are answered, then the
+    // error (processor()); meanwhile what the client still sends is discarded, so closing
+    // does not reset the connection before it reads the error.
     for (;;) (void)co_await socket_.async_read_some(asio::buffer(buf), use_awaitable);
   } catch (const boost::system::system_error& e) {
     if (!sync_lost && decoder_.buffered() > 0)
@@ -265,6 +254,20 @@ awaitable<void> Session::reader() {
     spdlog::error("client {}: {}", id_, e.what());
   }
   finish_reader();
+}
+
+void Session::close_after_sync_loss() {
+  // The writer delivers what is queued, the error last, then shuts down its side; a client
+  // that never closes is cut off after a few seconds.
+  closing_ = true;
+  wake_.cancel();
+  discard_timer_.expires_after(3s);
+  discard_timer_.async_wait([self = shared_from_this()](boost::system::error_code ec) {
+    if (!ec) {
+      boost::system::error_code ignored;
+      self->socket_.close(ignored);
+    }
+  });
 }
 
 void Session::finish_reader() {
@@ -324,6 +327,11 @@ awaitable<void> Session::processor() {
       Pending p = std::move(pending_.front());
       pending_bytes_ -= p.bytes;
       pending_.pop_front();
+      if (p.fatal) {
+        send(*p.fatal);
+        close_after_sync_loss();
+        break;
+      }
       if (p.malformed) {
         v1::ServerMessage m;
         set_error(*m.mutable_response(), v1::Error::MALFORMED_FRAME, "",

@@ -22,6 +22,7 @@
 #include <functional>
 #include <map>
 #include <memory>
+#include <optional>
 #include <string>
 
 #include "contour/v1/api.pb.h"
@@ -103,6 +104,7 @@ class Session : public std::enable_shared_from_this<Session> {
   /// Waits until the outgoing queue is below io.max_queued_bytes (or the writer ended).
   boost::asio::awaitable<void> wait_drained();
   void finish_reader();
+  void close_after_sync_loss();
   void finish();
 
   boost::asio::io_context& io_;
@@ -119,6 +121,9 @@ class Session : public std::enable_shared_from_this<Session> {
     contour::v1::Request req;
     std::size_t bytes = 0;   ///< its frame's size
     bool malformed = false;  ///< did not parse: answered MALFORMED_FRAME in its turn
+    /// The stream lost sync here (bad length prefix, frame too large): this error is sent in
+    /// its turn, after the answers to the requests before it, and the connection then closes.
+    std::optional<contour::v1::ServerMessage> fatal;
   };
   std::deque<Pending> pending_;
   std::size_t pending_bytes_ = 0;
