@@ -186,7 +186,7 @@ awaitable<void> Session::reader() {
                            suppressed_note(n));
             // Answered in its place among the queued requests.
             pending_bytes_ += f.size();
-            pending_.push_back({v1::Request(), f.size(), true});
+            pending_.push_back({v1::Request(), f.size(), true, std::nullopt});
             work_.cancel();
             continue;
           }
@@ -198,7 +198,7 @@ awaitable<void> Session::reader() {
             continue;
           }
           pending_bytes_ += f.size();
-          pending_.push_back({std::move(req), f.size(), false});
+          pending_.push_back({std::move(req), f.size(), false, std::nullopt});
           work_.cancel();
           continue;
         }
@@ -274,7 +274,7 @@ void Session::finish_reader() {
   reader_done_ = true;
   discard_timer_.cancel();
   work_.cancel();
-  if (pending_.empty() && !answering_) {
+  if (pending_.empty() && !answering_ && !estop_in_flight_) {
     closing_ = true;
     wake_.cancel();
   }
@@ -306,6 +306,12 @@ awaitable<void> Session::estop_now(v1::Request req) {
     spdlog::error("client {}: EStop: {}", id_, e.what());
   }
   estop_in_flight_ = false;
+  // The client may have closed its side while the EStop was answered: its answer is out, so
+  // the writer may finish once the rest is.
+  if (reader_done_ && pending_.empty() && !answering_) {
+    closing_ = true;
+    wake_.cancel();
+  }
 }
 
 awaitable<void> Session::processor() {
@@ -367,7 +373,7 @@ awaitable<void> Session::processor() {
   processor_done_ = true;
   pending_.clear();
   pending_bytes_ = 0;
-  if (reader_done_) {
+  if (reader_done_ && !estop_in_flight_) {
     closing_ = true;
     wake_.cancel();
   }
