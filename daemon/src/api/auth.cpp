@@ -58,6 +58,7 @@ Role required_role(v1::Request::BodyCase body) noexcept {
     case B::kResetFault:
     case B::kHome:
     case B::kAcquireControl:
+    case B::kTakeControl:  // takes a held lease over: logged
     case B::kDeleteContour:
     case B::kStartReplay:
     case B::kLocatePart:
