@@ -130,7 +130,12 @@ class Daemon:
         cmd = [os.path.join(build, "bin", "contourd"), "--sim", "--sim-speed", str(speed), "--object", part,
                "--listen", self.unix, "--db", self.db, "--log-level", "warn"]
         if self.tcp:
-            cmd += ["--listen", self.tcp]
+            # TCP needs a token file; the status load (GetStatus/Subscribe) goes without one.
+            token = os.path.join(self.dir, "operator.token")
+            fd = os.open(token, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+            os.write(fd, (os.urandom(24).hex() + "\n").encode())
+            os.close(fd)
+            cmd += ["--listen", self.tcp, "--operator-token-file", token, "--allow-unauthenticated-status"]
         self.log_path = os.path.join(self.dir, "contourd.log")
         self.log = open(self.log_path, "w")
         env = dict(os.environ)

@@ -56,7 +56,7 @@ const char* fault_name(int fault) noexcept {
   if (fault == static_cast<int>(StoredFault::kShutdown)) return "shutdown";
   if (fault == static_cast<int>(StoredFault::kCrash)) return "crash";
   if (fault == static_cast<int>(StoredFault::kStore)) return "store";
-  if (fault == static_cast<int>(StoredFault::kLeaseLost)) return "lease lost";
+  if (fault == static_cast<int>(StoredFault::kLeaseLost)) return "lease_lost";
   // Any code the tracker names (to_string gives "?" for none; its codes are not contiguous:
   // 13 and 14 are the store's).
   if (fault >= 0 && fault <= std::numeric_limits<std::uint8_t>::max()) {

@@ -802,7 +802,12 @@ TEST_F(ContourctlRealTime, AbortStopsATraceAndTraceWaitExitsNotClosed) {
   }
   ASSERT_TRUE(tracing);
   std::this_thread::sleep_for(std::chrono::milliseconds(300));
-  const RunResult a = ctl({"abort"});
+  // The waiting client holds the lease until its trace ends: another client's abort is refused,
+  // and goes through when it takes the lease over.
+  const RunResult refused = ctl({"abort"});
+  EXPECT_NE(refused.exit_code, kOk) << refused.out;
+  EXPECT_THAT(refused.err, HasSubstr("--take-control"));
+  const RunResult a = ctl({"abort", "--take-control"});
   EXPECT_EQ(a.exit_code, kOk) << a.err;
   EXPECT_FALSE(a.out.empty());
   const int code = test_support::wait_exit(waiter, std::chrono::seconds(60));

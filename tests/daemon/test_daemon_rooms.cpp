@@ -142,7 +142,9 @@ TEST(Lease, OneSessionHoldsItUntilItReleasesIt) {
   EXPECT_TRUE(lease.acquire(1, newly));
   EXPECT_FALSE(newly) << "taking it again is not news";
   EXPECT_FALSE(lease.acquire(2, newly));
-  EXPECT_EQ(lease.refusal(2, "Abort"), "Abort needs the control lease, which client 1 holds");
+  EXPECT_EQ(lease.refusal(2, "Abort"),
+            "Abort needs the control lease, which client 1 holds (TakeControl, contourctl "
+            "--take-control, takes it over)");
   EXPECT_TRUE(lease.refusal(1, "Abort").empty());
   EXPECT_FALSE(lease.release(2));
   EXPECT_TRUE(lease.release(1));
@@ -292,7 +294,10 @@ TEST(FaultName, NamesEveryTrackerCodeAndTheStoresOwnEndsAndNothingElse) {
   EXPECT_STREQ(fault_name(13), "shutdown");
   EXPECT_STREQ(fault_name(14), "crash");
   EXPECT_STREQ(fault_name(15), "part_moved");
-  EXPECT_STREQ(fault_name(16), "unknown");
+  EXPECT_STREQ(fault_name(16), "safety_force");
+  EXPECT_STREQ(fault_name(17), "store");
+  EXPECT_STREQ(fault_name(18), "lease_lost");
+  EXPECT_STREQ(fault_name(19), "unknown");
   EXPECT_STREQ(fault_name(-1), "unknown");
   EXPECT_STREQ(fault_name(256 + 1), "unknown");  // not taken modulo the enum's byte
 }
@@ -359,7 +364,7 @@ TEST_F(InboundTest, BadStartTraceFieldsAreNamedWithTheReason) {
   e = trace(m);
   ASSERT_TRUE(e);
   EXPECT_EQ(e->field, "start_trace.start_x_mm");
-  EXPECT_NE(e->message.find("not reachable"), std::string::npos) << e->message;
+  EXPECT_NE(e->message.find("outside the cell's workspace box"), std::string::npos) << e->message;
 
   m = {};
   m.set_heading_deg(std::numeric_limits<double>::infinity());
@@ -557,7 +562,9 @@ TEST_F(HandlerTest, MotionRequestsNeedTheLeaseAndOnlyOneClientGetsIt) {
   home.mutable_home();
   r = call(2, home);
   ASSERT_TRUE(r.has_error());
-  EXPECT_EQ(r.error().message(), "Home needs the control lease, which client 1 holds");
+  EXPECT_EQ(r.error().message(),
+            "Home needs the control lease, which client 1 holds (TakeControl, contourctl "
+            "--take-control, takes it over)");
 
   v1::Request release;
   release.mutable_release_control();

@@ -661,7 +661,9 @@ void RequestHandler::acquire(std::uint64_t session, const std::string& peer,
                                 "during its motion and the lease waits for its session token{}",
                                 p_.lease.holder(),
                                 m.session_token().empty() ? "" : " (this one does not match)")
-                  : fmt::format("client {} holds the control lease", p_.lease.holder()));
+                  : fmt::format("client {} holds the control lease (TakeControl, contourctl "
+                                "--take-control, takes it over)",
+                                p_.lease.holder()));
     return;
   }
   if (newly) spdlog::info("client {} ({}) acquired the control lease", session, peer);

@@ -105,8 +105,12 @@ class Lease {
           "{} needs the control lease, which client {} holds: its connection was lost during "
           "its motion and the lease waits for it to come back (TakeControl takes it over)",
           what, holder_);
-    return held() ? fmt::format("{} needs the control lease, which client {} holds", what, holder_)
-                  : fmt::format("{} needs the control lease: send AcquireControl first", what);
+    return held()
+               ? fmt::format(
+                     "{} needs the control lease, which client {} holds (TakeControl, contourctl "
+                     "--take-control, takes it over)",
+                     what, holder_)
+               : fmt::format("{} needs the control lease: send AcquireControl first", what);
   }
 
  private:
