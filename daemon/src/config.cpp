@@ -298,7 +298,9 @@ Config load_config_file(const std::string& path) {
     } else if (section == "auth") {
       parse_auth_section(r, r.table(node, section), c.auth);
     } else if (section == "io") {
-      for (auto&& [k, v] : r.table(node, section)) {
+      for (auto&& [k, value] : r.table(node, section)) {
+        // A plain reference: clang 14 cannot capture a structured binding in the lambda.
+        const auto& v = value;
         const std::string name(k.str());
         const auto seconds = [&](const char* key, double lo, double hi) {
           const double x = r.positive(v, fmt::format("io.{}", key));
