@@ -489,6 +489,13 @@ Config load_config_file(const std::string& path) {
   // The trace defaults ([tracker.params]) lie inside the envelope like any request's.
   if (const auto issue = check_envelope(c.trace.params, c.safety))
     throw ConfigError(fmt::format("{}: [tracker.params] {}", path, issue->message));
+  // Every tick would integrate less motion than its period: the arm would move slower than
+  // planned, everywhere.
+  if (c.trace.params.motion_dt_max_s < c.loop.period_s)
+    throw ConfigError(fmt::format(
+        "{}: [tracker.params] motion_dt_max_s = {} s is below [tracker] period_s = {} s: every "
+        "tick would move less than its time; give motion_dt_max_s >= period_s",
+        path, c.trace.params.motion_dt_max_s, c.loop.period_s));
   if (c.backend == "hardware") {
     if (c.hardware.arm.driver.empty())
       throw ConfigError(fmt::format(

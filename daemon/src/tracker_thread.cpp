@@ -536,7 +536,10 @@ void TrackerThread::run() noexcept {
     }
     next_wake_s += store_backlog ? 0.001 : (max_speed ? period_s : wall_period_s);
     const double now = mono_s();
-    if (next_wake_s < now - 0.1) next_wake_s = now;  // far behind (stall, suspend): resynchronise
+    // Behind after a stall: a hardware loop starts afresh (a burst of catch-up ticks would only
+    // resend the same set-point to drives that take one a period); lock-step keeps the
+    // simulated time up with the wall unless far behind (suspend).
+    if (next_wake_s < now - (lockstep ? 0.1 : 2.0 * wall_period_s)) next_wake_s = now;
     sleep_until_s(next_wake_s);
   }
   if (contour_id_ != 0) {

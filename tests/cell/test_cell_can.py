@@ -46,6 +46,9 @@ class CanCell(unittest.TestCase):
 
     def test_3_a_drive_fault_reaches_the_status_and_reset_recovers_it_without_a_jump(self):
         cell = self.cell
+        # A fault a failed trace left (reported by test_2) is not this test's subject.
+        if cell.status()["activity"] == "fault":
+            cell.ctl("reset", check=False)
         self.assertTrue(wait_until(lambda: cell.status()["activity"] == "idle", 20.0), cell.status())
         q_before = cell.status()["joint_q_rad"]
         cell.fault("can-drive-fault=3:0x8611")

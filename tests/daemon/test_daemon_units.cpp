@@ -140,6 +140,12 @@ TEST(Config, BadValuesAreRejectedWithTheReason) {
   std::string e = config_error("[tracker]\nperiod_s = 5.0\n");
   EXPECT_NE(e.find("c.toml:2:"), std::string::npos) << e;
   EXPECT_NE(e.find("tracker.period_s must be in"), std::string::npos) << e;
+  e = config_error("[tracker]\nperiod_s = 0.005\n");  // above the default motion_dt_max_s
+  EXPECT_NE(e.find("motion_dt_max_s = 0.004 s is below [tracker] period_s = 0.005 s"),
+            std::string::npos)
+      << e;
+  EXPECT_EQ(config_error("[tracker]\nperiod_s = 0.005\n[tracker.params]\nmotion_dt_max_s = 0.01\n"),
+            "");
   e = config_error("[daemon]\nlog_level = \"loud\"\n");
   EXPECT_NE(e.find("log_level must be one of"), std::string::npos) << e;
   e = config_error("[api]\nmax_clients = \"many\"\n");

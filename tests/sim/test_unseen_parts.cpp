@@ -17,6 +17,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <ostream>
+#include <stdexcept>
 #include <string>
 #include <vector>
 
@@ -71,20 +72,22 @@ Part generate_part(const std::string& part_class, int seed) {
   return part;
 }
 
-class UnseenPart : public ::testing::TestWithParam<UnseenCase> {};
+struct CaseRun {
+  TraceRun run;
+  ContourScore score;
+};
 
-TEST_P(UnseenPart, ClosesWithinTheAccuracyTargetsFromAUserStart) {
-  const UnseenCase& tc = GetParam();
+/// Traces the case continuous from the user start (or a search) in lock-step with `p`'s mode
+/// and direction set by the case, prints the figures and every message, and scores it.
+CaseRun run_case(const UnseenCase& tc, tracker::TrackerParams p = {}) {
   SimOptions o;
   o.part = generate_part(tc.part_class, tc.seed);
   o.seed = 1;
   auto sim = make_sim_backend(o);
-  ASSERT_FALSE(sim->arm().configure());
-  ASSERT_FALSE(sim->arm().activate());
-  ASSERT_FALSE(sim->force_sensor().configure());
-  ASSERT_FALSE(sim->force_sensor().activate());
+  if (sim->arm().configure() || sim->arm().activate() || sim->force_sensor().configure() ||
+      sim->force_sensor().activate())
+    throw std::runtime_error("the simulated cell did not come up");
   const tracker::Kinematics kin(o.arm);
-  tracker::TrackerParams p;
   p.mode = Mode::kContinuous;
   p.direction = tc.direction;
   tracker::Tracker tr(kin, p);
@@ -97,7 +100,7 @@ TEST_P(UnseenPart, ClosesWithinTheAccuracyTargetsFromAUserStart) {
     req.search = true;
   }
   req.heading_rad = 0.0;
-  ASSERT_TRUE(tr.start(req));
+  if (!tr.start(req)) throw std::runtime_error("the tracker refused the start");
   const TraceRun run = run_lockstep(*sim, tr, 240.0);
 
   std::vector<Vec2> comp;
@@ -112,7 +115,14 @@ TEST_P(UnseenPart, ClosesWithinTheAccuracyTargetsFromAUserStart) {
       run.sim_time_s, run.wall_time_s, tracker::to_string(run.phase),
       tracker::to_string(run.fault));
   for (const auto& m : run.messages) std::printf("    %s\n", m.c_str());
+  return {run, sc};
+}
 
+class UnseenPart : public ::testing::TestWithParam<UnseenCase> {};
+
+TEST_P(UnseenPart, ClosesWithinTheAccuracyTargetsFromAUserStart) {
+  const UnseenCase& tc = GetParam();
+  const auto [run, sc] = run_case(tc);
   EXPECT_EQ(run.fault, tracker::FaultCode::kNone);
   EXPECT_TRUE(run.closed);
   EXPECT_TRUE(sc.closed) << "gap " << sc.closure_gap_m * 1e3 << " mm, turns " << sc.turns;
@@ -141,17 +151,29 @@ INSTANTIATE_TEST_SUITE_P(ByClass, UnseenPart,
                                            UnseenCase{"steps", 12, 0.00025, 0.001, 0.93},
                                            UnseenCase{"small", 13}, UnseenCase{"large", 14},
                                            UnseenCase{"tee", 8}, UnseenCase{"chamfer", 111},
-                                           UnseenCase{"pentagon", 2, 0.00025, 0.001, 0.95, true}),
+                                           UnseenCase{"pentagon", 2, 0.00025, 0.001, 0.95, true},
+                                           // The links coast into the second wall of a concave
+                                           // vertex (EVALUATION.md class 6): met by the impact
+                                           // reflex, no longer a jam.
+                                           UnseenCase{"star", 204}),
                          case_name);
 
-// Failing today (tests/sim/EVALUATION.md has the diagnosis; enable when fixed):
-// - star-s204: from contour-sim's rounded --start -148.0,55.6 a jam (|F| 2.8 -> 6.4 N in one
-//   sample, 10.1 N within ~14 ms) on hitting the second wall of the concave vertex at (-98.1, 27.8)
-//   mm at ~33 mm/s: the arm's links coast into the wall while the motors stop (EVALUATION.md
-//   class 6). (Fixed since the evaluation: chamfer-s111's chatter after a corner, by the
-//   lost_contact_delay_s bounce rule, and pentagon-s2 without a start, by searching the table.)
-INSTANTIATE_TEST_SUITE_P(DISABLED_FailingToday, UnseenPart,
-                         ::testing::Values(UnseenCase{"star", 204}), case_name);
+// star-s204's concave vertex is an impact: without the reflex (impact_reflex_max = 0) the trace
+// jams there, with it the same start closes and the reflex says where it acted.
+TEST(UnseenPartImpact, TheReflexIsWhatCarriesStarS204PastItsConcaveVertex) {
+  tracker::TrackerParams off;
+  off.impact_reflex_max = 0;
+  const CaseRun without = run_case(UnseenCase{"star", 204}, off);
+  EXPECT_EQ(without.run.fault, tracker::FaultCode::kJam);
+  EXPECT_FALSE(without.run.closed);
+  const CaseRun with = run_case(UnseenCase{"star", 204});
+  EXPECT_EQ(with.run.fault, tracker::FaultCode::kNone);
+  EXPECT_TRUE(with.run.closed);
+  int reflexes = 0;
+  for (const auto& m : with.run.messages) reflexes += m.find("impact: ") != std::string::npos;
+  EXPECT_GE(reflexes, 1);
+  EXPECT_LE(reflexes, tracker::TrackerParams{}.impact_reflex_max);
+}
 
 }  // namespace
 }  // namespace contourd::sim

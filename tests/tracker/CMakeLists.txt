@@ -25,5 +25,6 @@ target_include_directories(tracker_parts_test PRIVATE ${PROJECT_SOURCE_DIR}/trac
 contourd_add_test(tracker_touch_test SOURCES test_touch.cpp test_touch_drift.cpp
   LIBS contourd_test_analytic_cell contourd_test_limit_malloc)
 # The cell's safety envelope: the safety force in every phase and the command limiter.
+contourd_add_test(tracker_late_tick_test SOURCES test_late_tick.cpp LIBS contourd_test_analytic_cell)
 contourd_add_test(tracker_safety_test SOURCES test_safety.cpp
   LIBS contourd_test_analytic_cell contourd_test_limit_malloc)

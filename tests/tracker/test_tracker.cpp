@@ -231,6 +231,8 @@ RunStats trace_then(Rig& rig, std::uint32_t points, Inject&& inject, double t_ma
 }
 
 TEST(Tracker, BacksOffAtOnceWhenJammed) {
+  // Continuous: a force that stays above f_jam past the impact reflex's hold is a jam (a brief
+  // one is an impact: ContinuousTraceMeetsABriefForceAboveTheJamLimitWithTheReflex).
   for (const Mode m : {Mode::kStepwise, Mode::kContinuous}) {
     TrackerParams p;
     p.mode = m;
@@ -243,7 +245,8 @@ TEST(Tracker, BacksOffAtOnceWhenJammed) {
         test::run_closed_loop(rig.tracker, rig.cell, 300.0, [&](const TrackerOutput& o) {
           if (o.points == 40 && !jammed) {
             jammed = true;
-            rig.cell.add_spike(o.f_corrected_n.normalized() * 12.0, 0.010);  // force jumps to 15 N
+            const double hold_s = m == Mode::kContinuous ? 4.0 * p.impact_hold_s : 0.010;
+            rig.cell.add_spike(o.f_corrected_n.normalized() * 12.0, hold_s);  // force jumps to 15 N
             gap_at_jam = rig.cell.signed_distance_m(rig.cell.tip_m().xy());
           } else if (jammed && o.phase == Phase::kRetreat) {
             const double g = rig.cell.signed_distance_m(rig.cell.tip_m().xy());
@@ -259,6 +262,56 @@ TEST(Tracker, BacksOffAtOnceWhenJammed) {
     EXPECT_GT(s.gap_end_m, arm().spec().tip_radius_m + 2e-3);
     EXPECT_NEAR(s.tip_end_m.z, p.safe_height_m, 1e-3);
   }
+}
+
+TEST(Tracker, ContinuousTraceMeetsABriefForceAboveTheJamLimitWithTheReflex) {
+  TrackerParams p;
+  p.mode = Mode::kContinuous;
+  Rig rig("square-60", p);
+  ASSERT_TRUE(rig.tracker.start(from_left()));
+  bool hit = false;
+  Vec3 tip_sp_at_hit_m;
+  double moved_back_m = 0.0;  // the set-point's step away along the force at the reflex
+  Vec2 u;
+  const RunStats s =
+      test::run_closed_loop(rig.tracker, rig.cell, 300.0, [&](const TrackerOutput& o) {
+        if (o.points == 40 && !hit) {
+          hit = true;
+          u = o.f_corrected_n.normalized();
+          rig.cell.add_spike(u * 12.0, 0.010);  // 15 N for 10 ms: an impact
+          tip_sp_at_hit_m = arm().tip_position(o.q_cmd_rad);
+        } else if (hit && moved_back_m == 0.0 && o.transition &&
+                   o.event.code == TransitionCode::kImpactReflex) {
+          moved_back_m = -(arm().tip_position(o.q_cmd_rad) - tip_sp_at_hit_m).xy().dot(u);
+        }
+      });
+  EXPECT_EQ(s.fault, FaultCode::kNone) << s.messages.back();
+  EXPECT_TRUE(s.closed);
+  const std::string m = test_rig::find_message(s, "impact: |F| = ");
+  EXPECT_NE(m.find("> f_jam 10 N"), std::string::npos) << m;
+  EXPECT_NE(m.find("(reflex 1 of 20)"), std::string::npos) << m;
+  EXPECT_FALSE(any_message(s, "jam: |F| = "));
+  // The set-point stepped back along the force (from the motors, which lag the set-point).
+  EXPECT_GT(moved_back_m, 0.0);
+  EXPECT_LE(moved_back_m, p.impact_backoff_max_m + 1e-3);
+}
+
+TEST(Tracker, WithoutTheReflexABriefForceAboveTheJamLimitIsAJam) {
+  TrackerParams p;
+  p.mode = Mode::kContinuous;
+  p.impact_reflex_max = 0;
+  Rig rig("square-60", p);
+  ASSERT_TRUE(rig.tracker.start(from_left()));
+  bool hit = false;
+  const RunStats s =
+      test::run_closed_loop(rig.tracker, rig.cell, 300.0, [&](const TrackerOutput& o) {
+        if (o.points == 40 && !hit) {
+          hit = true;
+          rig.cell.add_spike(o.f_corrected_n.normalized() * 12.0, 0.010);
+        }
+      });
+  EXPECT_EQ(s.fault, FaultCode::kJam);
+  EXPECT_FALSE(any_message(s, "impact: "));
 }
 
 TEST(Tracker, FaultsWhenTheSensorStopsAndBacksOff) {

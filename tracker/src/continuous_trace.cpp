@@ -84,6 +84,38 @@ void ContinuousTrace::run_recovery(double f_n) noexcept {
   c.command_cartesian(Vec3{c.sp.p_m.x + d.x, c.sp.p_m.y + d.y, p.tracing_height_m});
 }
 
+bool ContinuousTrace::absorb_jam(double f_n) noexcept {
+  const TrackerParams& p = core_.p;
+  if (state_.lost) return false;
+  if (state_.t_reflex_s >= 0.0) return core_.t_now_s() - state_.t_reflex_s <= p.impact_hold_s;
+  if (state_.reflexes >= p.impact_reflex_max) return false;
+  start_reflex(f_n);
+  return true;
+}
+
+void ContinuousTrace::start_reflex(double f_n) noexcept {
+  Core& c = core_;
+  const TrackerParams& p = c.p;
+  const Vec2 u = c.force.corrected_n().normalized();  // the force on the part: into the wall
+  const Vec2 cu = c.arm->compliance_xy(c.q_meas_rad) * u;
+  const double c_along_m_n = std::max(0.0, cu.dot(u));
+  const double back_m =
+      std::clamp(c_along_m_n * (f_n - p.f_touch_n), p.impact_backoff_min_m, p.impact_backoff_max_m);
+  // From where the motors are, not from the set-point ahead of them: that stops the tangential
+  // motion too, and the position loop pulls the links back off the wall.
+  const Vec2 tip_m = c.tip_meas_m.xy();
+  const Vec2 to_m = tip_m - u * back_m;
+  ++state_.reflexes;
+  state_.t_reflex_s = c.t_now_s();
+  state_.v_t_m_s = 0.0;
+  state_.force_pi.reset();
+  state_.t_below_s = -1.0;
+  c.emit(TransitionCode::kImpactReflex, {f_n, p.f_jam_n, back_m, tip_m.x, tip_m.y},
+         {static_cast<std::uint32_t>(state_.reflexes),
+          static_cast<std::uint32_t>(p.impact_reflex_max)});
+  (void)c.command_cartesian(Vec3{to_m.x, to_m.y, p.tracing_height_m});
+}
+
 void ContinuousTrace::run() noexcept {
   Core& c = core_;
   const TrackerParams& p = c.p;
@@ -92,6 +124,18 @@ void ContinuousTrace::run() noexcept {
   const bool fresh = c.force.fresh();
   const double t_now_s = c.t_now_s();
   const double dt_s = c.clock.dt_s;
+  if (state_.t_reflex_s >= 0.0) {
+    // Holding after a reflex until the force is back in the band, or at least below f_jam once
+    // impact_hold_s is over (still above it, the jam guard ends the trace on the next fresh
+    // sample); then on, from standstill, slowly.
+    const bool back = fresh && fm < p.f_band_max_n;
+    const bool over = t_now_s - state_.t_reflex_s > p.impact_hold_s && fm <= p.f_jam_n;
+    if (!back && !over) return;
+    state_.t_reflex_s = -1.0;
+    state_.t_regained_s = t_now_s;  // the links ring after the reflex: no points until settled
+    state_.rates.reset();
+    state_.force_pi.reset();
+  }
   if (state_.lost) {
     if (!(fresh && fm >= p.f_contact_min_n)) {
       run_recovery(fm);

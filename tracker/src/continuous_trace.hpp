@@ -33,6 +33,8 @@ struct ContinuousState {
   double t_regained_s = -1e9;     ///< when contact was last regained
   double t_below_s = -1.0;        ///< since when |F| < f_contact_min (< 0: it is not)
   double v_t_m_s = 0.0;           ///< tangential speed
+  double t_reflex_s = -1.0;       ///< when the impact reflex now holding began (< 0: none)
+  int reflexes = 0;               ///< impact reflexes in this trace
   ForcePi force_pi;
   RateEstimator rates;
 
@@ -45,8 +47,14 @@ class ContinuousTrace {
   /// Starts walking along the tangent of the first point's normal.
   void begin() noexcept;
   void run() noexcept;
+  /// |F| `f_n` above f_jam: true if an impact reflex meets it (one starts now, or the one
+  /// holding is within impact_hold_s), false if it is a jam.
+  [[nodiscard]] bool absorb_jam(double f_n) noexcept;
 
  private:
+  /// Steps the set-point back along the force from the measured tip and stops the tangential
+  /// motion; the trace holds there until |F| is back in the band.
+  void start_reflex(double f_n) noexcept;
   /// The stepwise rule over time while contact is lost.
   void run_recovery(double f_n) noexcept;
   void start_recovery() noexcept;

@@ -68,7 +68,8 @@ enum class Stage : std::uint8_t {
 struct TrackerClock {
   double t_now_s = 0.0;
   double t_prev_s = std::numeric_limits<double>::quiet_NaN();
-  double dt_s = 0.0;
+  double dt_s = 0.0;       ///< for motion: the time since the last tick, at most motion_dt_max_s
+  double dt_wall_s = 0.0;  ///< the time since the last tick, for the phase clocks
   double t_start_s = std::numeric_limits<double>::quiet_NaN();  ///< NaN: no trace started
   double approach_time_s = 0.0;
   double tracing_time_s = 0.0;

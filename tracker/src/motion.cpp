@@ -75,6 +75,8 @@ void MotionExecutor::start(bool joint_space, double t_now_s, double settle_s) no
   move_.stage = Move::Stage::kProfile;
   move_.joint_space = joint_space;
   move_.t0_s = t_now_s;
+  move_.t_profile_s = 0.0;
+  move_.t_last_s = t_now_s;
   move_.settle_s = settle_s;
   move_.deadline_s = t_now_s + move_.profile.t_total_s + params_->move_timeout_s + settle_s;
 }
@@ -94,7 +96,9 @@ MoveStatus MotionExecutor::run(const MotionInput& in, SetPoint& sp) noexcept {
     case Move::Stage::kDone:
       return MoveStatus::kDone;
     case Move::Stage::kProfile: {
-      const double t_s = t_now_s - move_.t0_s;
+      move_.t_profile_s += std::clamp(t_now_s - move_.t_last_s, 0.0, p.motion_dt_max_s);
+      move_.t_last_s = t_now_s;
+      const double t_s = move_.t_profile_s;
       if (move_.joint_space) {
         const double total_s = move_.profile.t_total_s;
         const double x = std::clamp(t_s / total_s, 0.0, 1.0);

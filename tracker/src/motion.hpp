@@ -53,6 +53,10 @@ struct Move {
   Profile profile;
   JointVector q_from_rad, q_to_rad;  ///< joint-space move
   double t0_s = 0.0;
+  /// Time along the profile: the ticks' time, each at most motion_dt_max_s, so that a stall
+  /// pauses the move instead of jumping along it.
+  double t_profile_s = 0.0;
+  double t_last_s = 0.0;  ///< the tick t_profile_s was last advanced at
   double t_stage_s = 0.0;
   double settle_s = 0.0;
   int reads_needed = 0;

@@ -170,6 +170,33 @@ std::vector<ParamIssue> validate(const TrackerParams& p, const Kinematics& arm) 
   c.positive("max_path_length_m", p.max_path_length_m);
   c.positive("max_duration_s", p.max_duration_s);
   c.positive("sensor_stale_s", p.sensor_stale_s);
+  if (!(std::isfinite(p.motion_dt_max_s) && p.motion_dt_max_s >= 0.0001 &&
+        p.motion_dt_max_s <= 0.1)) {
+    c.add("motion_dt_max_s",
+          format("motion_dt_max_s = %g s is outside 0.0001..0.1 s: it bounds how far one late "
+                 "tick moves the set-point and must be at least the tracker's period; 0.004 s "
+                 "is the default",
+                 p.motion_dt_max_s));
+  }
+  if (!(std::isfinite(p.impact_hold_s) && p.impact_hold_s > 0.0 && p.impact_hold_s <= 0.5)) {
+    c.add("impact_hold_s",
+          format("impact_hold_s = %g s is outside (0, 0.5] s: a force above f_jam may outlast "
+                 "a reflex only briefly; 0.05 s is the default",
+                 p.impact_hold_s));
+  }
+  if (!(std::isfinite(p.impact_backoff_min_m) && std::isfinite(p.impact_backoff_max_m) &&
+        p.impact_backoff_min_m >= 0.0 && p.impact_backoff_min_m <= p.impact_backoff_max_m &&
+        p.impact_backoff_max_m <= 0.01)) {
+    c.add("impact_backoff_max_m",
+          format("impact_backoff_min_m = %g m and impact_backoff_max_m = %g m must satisfy "
+                 "0 <= min <= max <= 0.01 m; 0.0002 and 0.002 m are the defaults",
+                 p.impact_backoff_min_m, p.impact_backoff_max_m));
+  }
+  if (p.impact_reflex_max < 0 || p.impact_reflex_max > 1000) {
+    c.add("impact_reflex_max",
+          format("impact_reflex_max = %d is outside 0..1000 (0: no reflex); 20 is the default",
+                 p.impact_reflex_max));
+  }
   if (!(std::isfinite(p.liftoff_bias_s) && p.liftoff_bias_s >= 0.02 && p.liftoff_bias_s <= 10.0)) {
     c.add("liftoff_bias_s",
           format("liftoff_bias_s = %g s is outside 0.02..10 s: the lift-off bias needs a few "

@@ -50,7 +50,9 @@ void ReplayProcedure::run() noexcept {
   if (c.stage == Stage::kReplayFollow) {
     const std::size_t n = plan.q_rad.size();
     const double period_s = plan.period_s > 0.0 ? plan.period_s : 0.001;
-    std::size_t i = static_cast<std::size_t>(std::max(0.0, (c.t_now_s() - state_.t0_s) / period_s));
+    // Along the plan by the ticks' capped time: a stall pauses the replay, it does not jump.
+    state_.t_follow_s += c.clock.dt_s;
+    std::size_t i = static_cast<std::size_t>(std::max(0.0, state_.t_follow_s / period_s));
     if (i >= n) i = n - 1;
     state_.index = i;
     c.sp.q_rad = plan.q_rad[i];
@@ -90,6 +92,7 @@ void ReplayProcedure::run() noexcept {
     case Stage::kReplayBlend:
       c.stage = Stage::kReplayFollow;
       state_.t0_s = c.t_now_s();
+      state_.t_follow_s = 0.0;
       break;
     default:
       break;

@@ -12,9 +12,10 @@ namespace contourd::tracker::detail {
 
 struct ReplayState {
   const ReplayPlan* plan = nullptr;
-  std::size_t index = 0;  ///< set-point being followed
-  double t0_s = 0.0;      ///< when following began
-  double progress = 0.0;  ///< 0..1
+  std::size_t index = 0;    ///< set-point being followed
+  double t0_s = 0.0;        ///< when following began
+  double t_follow_s = 0.0;  ///< time along the plan: the ticks' time, capped per tick
+  double progress = 0.0;    ///< 0..1
 
   void reset() noexcept { *this = {}; }
 };

@@ -149,8 +149,9 @@ struct Tracker::Impl {
   void read_input(const TrackerInput& in) noexcept {
     detail::TrackerClock& clock = core.clock;
     clock.t_now_s = in.t_s;
-    clock.dt_s =
+    clock.dt_wall_s =
         std::isfinite(clock.t_prev_s) ? std::clamp(clock.t_now_s - clock.t_prev_s, 0.0, 0.1) : 0.0;
+    clock.dt_s = std::min(clock.dt_wall_s, core.p.motion_dt_max_s);
     clock.t_prev_s = clock.t_now_s;
     core.recorder.clear_recorded();
     core.q_meas_rad = in.q_rad;
@@ -235,6 +236,10 @@ struct Tracker::Impl {
         c.fault_backoff(FaultCode::kReplayForce);
         return false;
       case Kind::kJam:
+        // An impact in the continuous trace is met by the reflex first (continuous_trace.hpp).
+        if (c.phase == Phase::kTrace && c.stage == detail::Stage::kTraceRun &&
+            p.mode == Mode::kContinuous && continuous.absorb_jam(v.value))
+          break;
         c.emit(TransitionCode::kJam, {v.value, p.f_jam_n});
         c.fault_backoff(FaultCode::kJam);
         return false;
@@ -394,9 +399,9 @@ struct Tracker::Impl {
     preempt_faults(in);
     check_safety_force(phase_before);
     if (core.phase == Phase::kInitialise || core.phase == Phase::kApproach) {
-      core.clock.approach_time_s += core.clock.dt_s;
+      core.clock.approach_time_s += core.clock.dt_wall_s;
     }
-    if (core.phase == Phase::kTrace) core.clock.tracing_time_s += core.clock.dt_s;
+    if (core.phase == Phase::kTrace) core.clock.tracing_time_s += core.clock.dt_wall_s;
     dispatch();
     write_output(out);
   }

@@ -275,6 +275,13 @@ std::size_t word_transition(const Transition& t, char* buf, std::size_t size) no
                           "part is not where expected",
                           v[0], v[1], v[2] * kMm, v[3] * kMm, v[4] * kMm);
       break;
+    case TransitionCode::kImpactReflex:
+      len = std::snprintf(buf, size,
+                          "impact: |F| = %.1f N > f_jam %.0f N at (%.1f, %.1f) mm; stepped back "
+                          "%.2f mm along the force and stopped, going on slowly once in the band "
+                          "(reflex %u of %u)",
+                          v[0], v[1], v[3] * kMm, v[4] * kMm, v[2] * kMm, t.count[0], t.count[1]);
+      break;
   }
   return len > 0 ? static_cast<std::size_t>(len) : 0;
 }

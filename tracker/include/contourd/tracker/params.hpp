@@ -105,6 +105,24 @@ struct TrackerParams {
   double max_path_length_m = 3.0;
   double max_duration_s = 900.0;
   double sensor_stale_s = 0.050;  ///< no new force sample for this long: sensor fault
+  /// A tick that comes later than this after the one before (the controller was not scheduled,
+  /// or the machine was frozen) moves the set-point as if it came this late: the trace pauses
+  /// for the stall instead of jumping ahead of its force feedback in one step. At least the
+  /// tracker's period; 4 ms is four 1 kHz ticks.
+  double motion_dt_max_s = 0.004;
+
+  // --- impact reflex (continuous trace) ---
+  // A fresh |F| above f_jam in the continuous trace is first taken for an impact (the links'
+  // momentum carrying the tip into a wall after a corner) and met by a reflex: the set-point
+  // steps back along the force from where the motors are, the tangential motion stops, and the
+  // trace goes on slowly once |F| is back in the band.
+  /// After a reflex |F| may stay above f_jam this long; still above it then: a jam.
+  double impact_hold_s = 0.05;
+  /// The step back: compliance along the force x (|F| - f_touch), within these.
+  double impact_backoff_min_m = 0.0002;
+  double impact_backoff_max_m = 0.002;
+  /// Reflexes allowed in one trace (0: every force above f_jam is a jam at once).
+  int impact_reflex_max = 20;
 
   // --- force drift ---
   /// At every lift-off (the end of a trace or replay, risen clear after the retreat) the bias

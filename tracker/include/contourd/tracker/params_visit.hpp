@@ -81,6 +81,13 @@ constexpr void visit_params(Params& p, Visitor&& visit) {
   visit("max_path_length_m", p.max_path_length_m);
   visit("max_duration_s", p.max_duration_s);
   visit("sensor_stale_s", p.sensor_stale_s);
+  visit("motion_dt_max_s", p.motion_dt_max_s);
+
+  // impact reflex
+  visit("impact_hold_s", p.impact_hold_s);
+  visit("impact_backoff_min_m", p.impact_backoff_min_m);
+  visit("impact_backoff_max_m", p.impact_backoff_max_m);
+  visit("impact_reflex_max", p.impact_reflex_max);
 
   // force drift
   visit("liftoff_bias_s", p.liftoff_bias_s);

@@ -129,6 +129,10 @@ enum class TransitionCode : std::uint8_t {
   /// |F| above the safety force: stopped, backing off along the force. value: |F|, f_safety_n
   /// (N), force on the probe x, y (N); phase: the phase it happened in
   kSafetyForce,
+  /// An impact met by the reflex (continuous trace): stepped back along the force and stopped.
+  /// value: |F|, f_jam (N), the step back (m), the tip x, y (m); count[0]: reflexes in this
+  /// trace, count[1]: impact_reflex_max
+  kImpactReflex,
 };
 
 struct Transition {
