@@ -46,11 +46,13 @@ class CountedChannel final : public drivers::can::CanChannel {
     gone_();
   }
   void async_read(ReadHandler handler) override {
-    inner_->async_read(
-        [this, h = std::move(handler)](std::error_code ec, const drivers::can::TimedFrame& f) {
-          reads_.fetch_add(1);
-          h(ec, f);
-        });
+    // The bus may complete a read it had queued after this channel is gone: the handler holds
+    // the cell's counter, which outlives every channel, not `this`.
+    inner_->async_read([reads = &reads_, h = std::move(handler)](
+                           std::error_code ec, const drivers::can::TimedFrame& f) {
+      reads->fetch_add(1);
+      h(ec, f);
+    });
   }
   void async_write(const Frame& frame, WriteHandler handler) override {
     wrote_(frame, waiting_);
