@@ -21,7 +21,7 @@ add_library(contourd::client ALIAS contourd_client)
 target_include_directories(contourd_client PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(contourd_client
   PUBLIC contourd::proto contourd::export
-  PRIVATE contourd::wire Boost::headers Threads::Threads)
+  PRIVATE contourd::wire Boost::headers Threads::Threads OpenSSL::SSL)
 contourd_target_defaults(contourd_client)
 
 # contourctl: the command-line client (build/bin/contourctl).

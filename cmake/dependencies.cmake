@@ -7,6 +7,7 @@ find_package(Eigen3 3.4 REQUIRED NO_MODULE)
 find_package(Boost 1.74 REQUIRED)                 # Asio is header-only: Boost::headers
 find_package(Protobuf REQUIRED)                   # CMake's FindProtobuf (Debian ships no config)
 find_package(SQLite3 REQUIRED)
+find_package(OpenSSL REQUIRED)                    # TLS on TCP (Asio SSL): OpenSSL::SSL
 find_package(spdlog REQUIRED)
 find_package(fmt REQUIRED)
 find_package(tomlplusplus REQUIRED)

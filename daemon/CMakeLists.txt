@@ -21,6 +21,7 @@ add_library(contourd_daemon_lib STATIC
   src/api/session.cpp
   src/api/listener.cpp
   src/api/auth.cpp
+  src/api/tls.cpp
   src/api/request_handler.cpp
   src/api/compare.cpp
   src/api/location_pose.cpp
@@ -46,6 +47,8 @@ target_link_libraries(contourd_daemon_lib
 target_compile_definitions(contourd_daemon_lib PRIVATE
   CONTOURD_HAVE_SIM=1
   CONTOURD_SOURCE_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
+# TLS on the TCP listeners: Boost.Asio SSL over Debian's OpenSSL (libssl-dev).
+target_link_libraries(contourd_daemon_lib PRIVATE OpenSSL::SSL)
 # Calibrate plans its touches and fits the cell's parameters; the active model applies a
 # stored calibration's parameters.
 target_link_libraries(contourd_daemon_lib PUBLIC contourd::calib)
@@ -60,6 +63,6 @@ install(TARGETS contourd RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 # GCC 12 warns falsely about Boost 1.74's coroutine frame allocator (awaitable_frame_base's
 # sized operator delete); the allocation and deallocation functions do match.
 set(CONTOURD_COROUTINE_SOURCES src/app.cpp src/tracker_link.cpp src/device_health.cpp src/lifecycle.cpp
-    src/api/session.cpp src/api/listener.cpp src/api/request_handler.cpp src/api/locate.cpp
+    src/api/session.cpp src/api/listener.cpp src/api/tls.cpp src/api/request_handler.cpp src/api/locate.cpp
     src/api/calibrate.cpp src/store_worker.cpp)
 set_source_files_properties(${CONTOURD_COROUTINE_SOURCES} PROPERTIES COMPILE_OPTIONS -Wno-mismatched-new-delete)

@@ -11,6 +11,9 @@
 #include <boost/asio/io_context.hpp>
 #include <boost/asio/ip/tcp.hpp>
 #include <boost/asio/local/stream_protocol.hpp>
+#include <boost/asio/ssl/context.hpp>
+#include <boost/asio/ssl/host_name_verification.hpp>
+#include <boost/asio/ssl/stream.hpp>
 #include <boost/asio/write.hpp>
 #include <cerrno>
 #include <charconv>
@@ -133,26 +136,118 @@ struct Client::Impl {
   asio::io_context io;
   std::optional<asio::local::stream_protocol::socket> unix_socket;
   std::optional<asio::ip::tcp::socket> tcp_socket;
+  std::unique_ptr<asio::ssl::context> tls_context;
+  std::optional<asio::ssl::stream<asio::ip::tcp::socket>> tls;
   wire::FrameDecoder in{kMaxFrameBytes};  // bytes read but not yet parsed
+  std::string first_bytes;                // the first bytes the daemon sent (a TLS hint)
 
-  int fd() { return unix_socket ? unix_socket->native_handle() : tcp_socket->native_handle(); }
+  int fd() {
+    if (tls) return tls->lowest_layer().native_handle();
+    return unix_socket ? unix_socket->native_handle() : tcp_socket->native_handle();
+  }
+  /// TLS: one read, waiting until `deadline`; `timed_out` when nothing came. Decrypted bytes
+  /// may wait inside the TLS stream where poll() cannot see them, so the wait is Asio's.
+  std::size_t read_tls(char* data, std::size_t size, std::chrono::steady_clock::time_point deadline,
+                       boost::system::error_code& ec, bool& timed_out) {
+    std::size_t got = 0;
+    bool done = false;
+    tls->async_read_some(asio::buffer(data, size),
+                         [&](const boost::system::error_code& e, std::size_t n) {
+                           ec = e;
+                           got = n;
+                           done = true;
+                         });
+    io.restart();
+    io.run_until(deadline);
+    if (!done) {
+      boost::system::error_code ignored;
+      tls->lowest_layer().cancel(ignored);
+      io.restart();
+      io.run();
+      timed_out = ec == asio::error::operation_aborted;
+      if (timed_out) ec.clear();
+    }
+    return got;
+  }
   std::size_t read_some(char* data, std::size_t size, boost::system::error_code& ec) {
-    return unix_socket ? unix_socket->read_some(asio::buffer(data, size), ec)
-                       : tcp_socket->read_some(asio::buffer(data, size), ec);
+    const std::size_t n = unix_socket ? unix_socket->read_some(asio::buffer(data, size), ec)
+                                      : tcp_socket->read_some(asio::buffer(data, size), ec);
+    return n;
   }
   void write(std::string_view bytes, boost::system::error_code& ec) {
-    if (unix_socket) {
+    if (tls) {
+      asio::write(*tls, asio::buffer(bytes.data(), bytes.size()), ec);
+    } else if (unix_socket) {
       asio::write(*unix_socket, asio::buffer(bytes.data(), bytes.size()), ec);
     } else {
       asio::write(*tcp_socket, asio::buffer(bytes.data(), bytes.size()), ec);
     }
   }
+  /// TLS over a new TCP connection: the daemon's certificate checked, the handshake done.
+  /// @throws ConnectError.
+  void connect_tls(const Address& address, const TlsOptions& o, const std::string& text);
+  /// The daemon answered a plain client with a TLS record (alert or handshake).
+  [[nodiscard]] bool looks_like_tls() const {
+    return !tls && first_bytes.size() >= 2 && (first_bytes[0] == 0x15 || first_bytes[0] == 0x16) &&
+           first_bytes[1] == 0x03;
+  }
 };
 
-Client::Client(const Address& address)
+void Client::Impl::connect_tls(const Address& address, const TlsOptions& o,
+                               const std::string& text) {
+  namespace ssl = asio::ssl;
+  tls_context = std::make_unique<ssl::context>(ssl::context::tls_client);
+  ssl::context& ctx = *tls_context;
+  ctx.set_options(ssl::context::default_workarounds | ssl::context::no_sslv2 |
+                  ssl::context::no_sslv3 | ssl::context::no_tlsv1 | ssl::context::no_tlsv1_1 |
+                  ssl::context::no_compression);
+  SSL_CTX_set_min_proto_version(ctx.native_handle(), TLS1_2_VERSION);
+  boost::system::error_code ec;
+  if (o.ca_file.empty())
+    ctx.set_default_verify_paths(ec);
+  else
+    ctx.load_verify_file(o.ca_file, ec);
+  if (ec)
+    throw ConnectError("CA file " +
+                       (o.ca_file.empty() ? std::string("(the system's)") : o.ca_file) + ": " +
+                       ec.message());
+  if (o.cert_file.empty() != o.key_file.empty())
+    throw ConnectError("a client certificate needs both its certificate and its key file");
+  if (!o.cert_file.empty()) {
+    ctx.use_certificate_chain_file(o.cert_file, ec);
+    if (ec) throw ConnectError("client certificate " + o.cert_file + ": " + ec.message());
+    ctx.use_private_key_file(o.key_file, ssl::context::pem, ec);
+    if (ec) throw ConnectError("client key " + o.key_file + ": " + ec.message());
+  }
+  ctx.set_verify_mode(ssl::verify_peer);
+  // The certificate must name the host connected to (a DNS name or an IP address).
+  ctx.set_verify_callback(ssl::host_name_verification(address.host));
+  tls.emplace(io, ctx);
+  asio::ip::tcp::resolver resolver(io);
+  const auto endpoints = resolver.resolve(address.host, std::to_string(address.port), ec);
+  if (!ec) asio::connect(tls->lowest_layer(), endpoints, ec);
+  if (ec) throw ConnectError("cannot connect to " + text + ": " + ec.message());
+  tls->lowest_layer().set_option(asio::ip::tcp::no_delay(true), ec);
+  boost::system::error_code addr_ec;
+  (void)asio::ip::make_address(address.host, addr_ec);
+  if (addr_ec)  // a name, not an address: sent for the server's certificate choice (SNI)
+    SSL_set_tlsext_host_name(tls->native_handle(), address.host.c_str());
+  tls->handshake(ssl::stream_base::client, ec);
+  if (ec)
+    throw ConnectError("cannot connect to " + text + ": TLS handshake failed: " + ec.message() +
+                       " (is the CA file the one that signed the daemon's certificate, and is " +
+                       address.host + " in it? does the daemon listen with [tls] here?)");
+}
+
+Client::Client(const Address& address, const TlsOptions& tls)
     : impl_(std::make_unique<Impl>()), address_text_(address.to_string()) {
   boost::system::error_code ec;
-  if (address.kind == Address::Kind::kUnix) {
+  if (tls.enabled && address.kind == Address::Kind::kUnix)
+    throw std::invalid_argument("TLS is for tcp: addresses; " + address_text_ +
+                                " is a Unix socket, which never uses it");
+  if (tls.enabled) {
+    impl_->connect_tls(address, tls, address_text_);
+  } else if (address.kind == Address::Kind::kUnix) {
     impl_->unix_socket.emplace(impl_->io);
     impl_->unix_socket->connect(asio::local::stream_protocol::endpoint(address.path), ec);
   } else {
@@ -216,20 +311,38 @@ std::optional<v1::ServerMessage> Client::read_message(
     }
     const auto now = std::chrono::steady_clock::now();
     if (now >= deadline) return std::nullopt;
-    const auto wait_ms =
-        std::chrono::duration_cast<std::chrono::milliseconds>(deadline - now).count() + 1;
-    pollfd p{impl_->fd(), POLLIN, 0};
-    const int r = ::poll(&p, 1, static_cast<int>(std::min<long long>(wait_ms, 60'000)));
-    if (r < 0) {
-      if (errno == EINTR) continue;
-      throw ProtocolError(std::string("poll failed: ") + std::strerror(errno));
-    }
-    if (r == 0) continue;
     std::array<char, 65536> buf{};
     boost::system::error_code ec;
-    const std::size_t n = impl_->read_some(buf.data(), buf.size(), ec);
-    if (ec == asio::error::eof)
-      throw ProtocolError("the daemon at " + address_text_ + " closed the connection");
+    std::size_t n = 0;
+    if (impl_->tls) {
+      bool timed_out = false;
+      n = impl_->read_tls(buf.data(), buf.size(), deadline, ec, timed_out);
+      if (timed_out) continue;
+    } else {
+      const auto wait_ms =
+          std::chrono::duration_cast<std::chrono::milliseconds>(deadline - now).count() + 1;
+      pollfd p{impl_->fd(), POLLIN, 0};
+      const int r = ::poll(&p, 1, static_cast<int>(std::min<long long>(wait_ms, 60'000)));
+      if (r < 0) {
+        if (errno == EINTR) continue;
+        throw ProtocolError(std::string("poll failed: ") + std::strerror(errno));
+      }
+      if (r == 0) continue;
+      n = impl_->read_some(buf.data(), buf.size(), ec);
+    }
+    if (impl_->first_bytes.size() < 2)
+      impl_->first_bytes.append(buf.data(),
+                                std::min<std::size_t>(n, 2 - impl_->first_bytes.size()));
+    if (impl_->looks_like_tls())
+      throw ProtocolError("the daemon at " + address_text_ +
+                          " speaks TLS there: connect with TLS (contourctl --tls, --ca-file F)");
+    if (ec == asio::error::eof || ec == asio::ssl::error::stream_truncated)
+      throw ProtocolError(
+          "the daemon at " + address_text_ + " closed the connection" +
+          (impl_->tcp_socket && impl_->first_bytes.empty()
+               ? std::string(" without a word (a daemon with [tls] closes plain TCP clients: "
+                             "connect with TLS, contourctl --tls --ca-file F)")
+               : std::string()));
     if (ec) throw ProtocolError("reading from " + address_text_ + " failed: " + ec.message());
     impl_->in.append(buf.data(), n);
   }

@@ -55,7 +55,8 @@ class UsageError : public std::runtime_error {
 };
 
 constexpr const char* kUsage =
-    R"(usage: contourctl [--connect unix:PATH|tcp:HOST:PORT] [--token-file F] COMMAND [ARGS]
+    R"(usage: contourctl [--connect unix:PATH|tcp:HOST:PORT] [--token-file F]
+                  [--tls] [--ca-file F] [--cert-file F --key-file F] COMMAND [ARGS]
 
 commands:
   status [--json]                       the daemon's state, force, position, loop statistics
@@ -103,6 +104,11 @@ commands:
 The address defaults to $CONTOURD_ADDR, else the daemon's default socket. --token-file
 (default $CONTOURD_TOKEN_FILE) holds the bearer token sent first (Authenticate): needed on TCP,
 optional on a Unix socket where the user's groups give the role.
+--tls speaks TLS to a tcp: address (a daemon with [tls]); --ca-file F (default
+$CONTOURD_CA_FILE, else the system's CAs) holds the CA certificates the daemon's certificate
+must chain to, and its host must be the one connected to; --cert-file F --key-file F present a
+client certificate (a daemon with tls.client_ca_file). --ca-file and --cert-file imply --tls.
+A Unix socket never uses TLS.
 Units: mm, N, degrees, seconds. Exit codes: 0 ok, 1 error reply, 2 usage, 3 cannot connect,
 4 fault, 5 not closed / not completed, 6 connection lost, 7 not located, 8 calibration refused.
 )";
@@ -318,6 +324,7 @@ void print_json(const ordered_json& j) { std::cout << j.dump(2) << std::endl; }
 struct Ctx {
   std::string address;
   std::optional<std::string> token_file;
+  cc::TlsOptions tls;  ///< --tls, --ca-file, --cert-file, --key-file (TCP only)
 };
 
 v1::Response call(cc::Client& c, v1::Request r) { return c.call(std::move(r)); }
@@ -591,7 +598,7 @@ ReplayOutcome wait_for_replay(cc::Client& c, const Band& band) {
 
 int cmd_status(const Ctx& ctx, const std::vector<std::string>& args) {
   const Parsed p = parse_args("status", args, {"--json"}, {}, 0);
-  cc::Client c(cc::parse_address(ctx.address));
+  cc::Client c(cc::parse_address(ctx.address), ctx.tls);
   login(c, ctx);
   const v1::Status s = get_status(c);
   if (p.has("--json")) {
@@ -610,7 +617,7 @@ int cmd_watch(const Ctx& ctx, const std::vector<std::string>& args) {
     if (count <= 0) throw UsageError("watch: --count must be positive");
   }
   const bool tty = stdout_is_tty();
-  cc::Client c(cc::parse_address(ctx.address));
+  cc::Client c(cc::parse_address(ctx.address), ctx.tls);
   login(c, ctx);
   subscribe(c, tty ? 10.0 : 1.0);
   std::string last_event;
@@ -695,7 +702,7 @@ int cmd_trace(const Ctx& ctx, const std::vector<std::string>& args) {
   }
   const bool wait = p.has("--wait"), json = p.has("--json");
 
-  cc::Client c(cc::parse_address(ctx.address));
+  cc::Client c(cc::parse_address(ctx.address), ctx.tls);
   login(c, ctx);
   if (wait) subscribe(c, stderr_is_tty() ? 10.0 : 1.0);
   acquire_control(c);
@@ -755,7 +762,7 @@ int cmd_simple(const Ctx& ctx, const std::string& command, const std::vector<std
   } else {
     req.mutable_home();
   }
-  cc::Client c(cc::parse_address(ctx.address));
+  cc::Client c(cc::parse_address(ctx.address), ctx.tls);
   login(c, ctx, command == "estop");
   if (needs_lease && p.has("--take-control")) {
     // Takes the lease from its holder (a trace --wait elsewhere, or a client gone); logged.
@@ -773,7 +780,7 @@ int cmd_simple(const Ctx& ctx, const std::string& command, const std::vector<std
 
 int cmd_list(const Ctx& ctx, const std::vector<std::string>& args) {
   const Parsed p = parse_args("list", args, {"--json"}, {}, 0);
-  cc::Client c(cc::parse_address(ctx.address));
+  cc::Client c(cc::parse_address(ctx.address), ctx.tls);
   login(c, ctx);
   std::vector<v1::ContourInfo> all;
   std::uint32_t total = 0;
@@ -903,7 +910,7 @@ int cmd_locate(const Ctx& ctx, const std::vector<std::string>& args) {
     }
   }
   const bool wait = p.has("--wait"), json = p.has("--json");
-  cc::Client c(cc::parse_address(ctx.address));
+  cc::Client c(cc::parse_address(ctx.address), ctx.tls);
   login(c, ctx);
   acquire_control(c);
   const v1::Response resp = call(c, std::move(req));
@@ -950,7 +957,7 @@ int cmd_locate(const Ctx& ctx, const std::vector<std::string>& args) {
 int cmd_show(const Ctx& ctx, const std::vector<std::string>& args) {
   const Parsed p = parse_args("show", args, {"--json"}, {}, 1);
   const std::uint64_t id = parse_id(p, "show");
-  cc::Client c(cc::parse_address(ctx.address));
+  cc::Client c(cc::parse_address(ctx.address), ctx.tls);
   login(c, ctx);
   const v1::ContourInfo i = contour_info(c, id);
   if (p.has("--json")) {
@@ -1006,7 +1013,7 @@ int cmd_export(const Ctx& ctx, const std::vector<std::string>& args) {
   } catch (const std::invalid_argument& e) {
     throw UsageError(std::string("export: ") + e.what());
   }
-  cc::Client c(cc::parse_address(ctx.address));
+  cc::Client c(cc::parse_address(ctx.address), ctx.tls);
   login(c, ctx);
   const cc::ExportContour contour = cc::fetch_contour(c, id);
   if (!out_path || *out_path == "-") {
@@ -1038,7 +1045,7 @@ int cmd_export(const Ctx& ctx, const std::vector<std::string>& args) {
 int cmd_delete(const Ctx& ctx, const std::vector<std::string>& args) {
   const Parsed p = parse_args("delete", args, {}, {}, 1);
   const std::uint64_t id = parse_id(p, "delete");
-  cc::Client c(cc::parse_address(ctx.address));
+  cc::Client c(cc::parse_address(ctx.address), ctx.tls);
   login(c, ctx);
   v1::Request r;
   r.mutable_delete_contour()->set_id(id);
@@ -1085,7 +1092,7 @@ int cmd_replay(const Ctx& ctx, const std::vector<std::string>& args) {
   sr.set_allow_other_backend(p.has("--allow-other-backend"));
   const bool wait = p.has("--wait"), json = p.has("--json");
 
-  cc::Client c(cc::parse_address(ctx.address));
+  cc::Client c(cc::parse_address(ctx.address), ctx.tls);
   login(c, ctx);
   if (wait) subscribe(c, stderr_is_tty() ? 10.0 : 1.0);
   acquire_control(c);
@@ -1197,7 +1204,7 @@ int cmd_compare(const Ctx& ctx, const std::vector<std::string>& args) {
       throw UsageError("compare --tolerance: must be positive (mm), got '" + *v + "'");
     m->set_tolerance_mm(tol);
   }
-  cc::Client c(cc::parse_address(ctx.address));
+  cc::Client c(cc::parse_address(ctx.address), ctx.tls);
   login(c, ctx);
   const v1::Comparison cmp = call(c, std::move(req)).comparison();
   if (const auto svg = p.value("--svg")) {
@@ -1368,7 +1375,7 @@ int cmd_calibrate(const Ctx& ctx, const std::vector<std::string>& args) {
   m.set_artefact_json(read_text_file(*path, "calibrate --artefact"));
   m.set_artefact_name(std::filesystem::path(*path).filename().string());
   const bool wait = p.has("--wait"), json = p.has("--json");
-  cc::Client c(cc::parse_address(ctx.address));
+  cc::Client c(cc::parse_address(ctx.address), ctx.tls);
   login(c, ctx);
   acquire_control(c);
   const v1::Response resp = call(c, std::move(req));
@@ -1410,7 +1417,7 @@ int cmd_calibration(const Ctx& ctx, const std::vector<std::string>& args) {
   const Parsed p = parse_args(sub, rest, {"--json"}, {}, takes_id ? 1 : 0);
   const bool json = p.has("--json");
   const std::uint64_t id = takes_id ? parse_calibration_id(p, sub) : 0;
-  cc::Client c(cc::parse_address(ctx.address));
+  cc::Client c(cc::parse_address(ctx.address), ctx.tls);
   login(c, ctx);
   if (args[0] == "show") {
     const v1::Calibration k = get_calibration(c, id);
@@ -1522,7 +1529,7 @@ int cmd_sim(const Ctx& ctx, const std::vector<std::string>& args) {
     (void)parse_args(sub, rest, {}, {}, 0);
     req.mutable_sim_remove_part();
   }
-  cc::Client c(cc::parse_address(ctx.address));
+  cc::Client c(cc::parse_address(ctx.address), ctx.tls);
   login(c, ctx);
   const v1::Response resp = call(c, std::move(req));
   if (!resp.has_sim_part_placed()) {
@@ -1547,6 +1554,8 @@ int cmd_sim(const Ctx& ctx, const std::vector<std::string>& args) {
 int run(const std::vector<std::string>& argv) {
   Ctx ctx;
   std::optional<std::string> connect;
+  std::optional<std::string> ca_file;
+  bool tls_asked = false;  // --tls, --ca-file or --cert-file on the command line
   std::size_t i = 0;
   for (; i < argv.size(); ++i) {
     const std::string& a = argv[i];
@@ -1561,6 +1570,35 @@ int run(const std::vector<std::string>& argv) {
     if (a == "--connect" || a == "--token-file") {
       if (i + 1 >= argv.size()) throw UsageError(a + " needs a value");
       (a == "--connect" ? connect : ctx.token_file) = argv[++i];
+      continue;
+    }
+    if (a == "--tls") {
+      ctx.tls.enabled = true;
+      tls_asked = true;
+      continue;
+    }
+    if (const auto eq = a.find('='); a.rfind("--ca-file", 0) == 0 ||
+                                     a.rfind("--cert-file", 0) == 0 ||
+                                     a.rfind("--key-file", 0) == 0) {
+      const std::string name = a.substr(0, eq);
+      std::string value;
+      if (eq != std::string::npos) {
+        value = a.substr(eq + 1);
+      } else {
+        if (i + 1 >= argv.size()) throw UsageError(a + " needs a FILE");
+        value = argv[++i];
+      }
+      if (name == "--ca-file")
+        ca_file = value;
+      else if (name == "--cert-file")
+        ctx.tls.cert_file = value;
+      else if (name == "--key-file")
+        ctx.tls.key_file = value;
+      else
+        throw UsageError("unknown option '" + a + "'");
+      if (::access(value.c_str(), R_OK) != 0)
+        throw UsageError(name + " " + value + ": " + std::strerror(errno));
+      if (name != "--key-file") tls_asked = true;
       continue;
     }
     if (a.rfind("--connect=", 0) == 0) {
@@ -1583,11 +1621,28 @@ int run(const std::vector<std::string>& argv) {
     throw UsageError("--token-file " + *ctx.token_file + ": " + std::strerror(errno));
   }
   ctx.address = connect ? *connect : cc::default_address();
+  cc::Address address;
   try {
-    (void)cc::parse_address(ctx.address);
+    address = cc::parse_address(ctx.address);
   } catch (const std::invalid_argument& e) {
     throw UsageError(e.what());
   }
+  if (ctx.tls.cert_file.empty() != ctx.tls.key_file.empty())
+    throw UsageError("--cert-file and --key-file go together (a client certificate and its key)");
+  const bool tcp = address.kind == cc::Address::Kind::kTcp;
+  if (tls_asked && !tcp)
+    throw UsageError("--tls, --ca-file and --cert-file are for tcp: addresses; " + ctx.address +
+                     " is a Unix socket, which never uses TLS");
+  if (!ca_file) {
+    // The environment's CA file means TLS for a TCP address, and nothing for a Unix socket.
+    if (const char* env = std::getenv("CONTOURD_CA_FILE"); env != nullptr && *env != '\0' && tcp) {
+      ca_file = env;
+      if (::access(env, R_OK) != 0)
+        throw UsageError(std::string("CONTOURD_CA_FILE ") + env + ": " + std::strerror(errno));
+    }
+  }
+  if (ca_file) ctx.tls.ca_file = *ca_file;
+  ctx.tls.enabled = tcp && (tls_asked || ca_file.has_value());
   const std::string command = argv[i];
   const std::vector<std::string> args(argv.begin() + static_cast<std::ptrdiff_t>(i) + 1,
                                       argv.end());

@@ -15,6 +15,7 @@
 #include <boost/asio/detached.hpp>
 #include <boost/asio/io_context.hpp>
 #include <boost/asio/signal_set.hpp>
+#include <boost/asio/ssl/context.hpp>
 #include <boost/asio/steady_timer.hpp>
 #include <cerrno>
 #include <csignal>
@@ -33,6 +34,7 @@
 #include "contourd/daemon/api/listener.hpp"
 #include "contourd/daemon/api/request_handler.hpp"
 #include "contourd/daemon/api/session.hpp"
+#include "contourd/daemon/api/tls.hpp"
 #include "contourd/daemon/backend.hpp"
 #include "contourd/daemon/device_health.hpp"
 #include "contourd/daemon/lifecycle.hpp"
@@ -197,6 +199,9 @@ struct App::Impl {
   Notifier notifier;
   /// Token files and groups before anything else: a token file others can read stops the start.
   api::Authenticator auth{config.auth, config.api.listen};
+  /// [tls] read as early: a key file others can read stops the start too.
+  std::unique_ptr<asio::ssl::context> tls =
+      config.tls.enabled() ? api::make_tls_context(config.tls) : nullptr;
   /// Every model the tracker thread may point at; outlives the tracker thread.
   ArmModels models{tracker::default_arm()};
   // Store first: a bad path should fail before the arm moves.
@@ -304,7 +309,8 @@ App::Impl::Impl(Config c) : config(std::move(c)) {
   // An event that ends a contour reaches the clients once the store has committed that end.
   sessions.set_store_ends([this] { return writer->ended(); },
                           std::make_shared<asio::steady_timer>(io));
-  listener = std::make_unique<api::Listener>(io, config.api, config.io, *handler, sessions, lease);
+  listener = std::make_unique<api::Listener>(io, config.api, config.io, *handler, sessions, lease,
+                                             tls.get());
 }
 
 void App::Impl::activate_stored_calibration() {

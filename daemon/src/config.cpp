@@ -172,6 +172,71 @@ toml::table auth_toml(const AuthConfig& a) {
   return t;
 }
 
+// [tls] and its flags (api/tls.hpp reads and checks the files at start).
+
+void parse_tls_section(const Reader& r, const toml::table& t, TlsConfig& tls) {
+  for (auto&& [k, v] : t) {
+    const std::string name(k.str());
+    if (name == "cert_file")
+      tls.cert_file = r.string(v, "tls.cert_file");
+    else if (name == "key_file")
+      tls.key_file = r.string(v, "tls.key_file");
+    else if (name == "client_ca_file")
+      tls.client_ca_file = r.string(v, "tls.client_ca_file");
+    else
+      r.unknown(k, "tls." + name);
+  }
+}
+
+/// Applies a [tls] flag; false if `flag` is none of them.
+template <class Need>
+bool tls_flag(const std::string& flag, Need&& need, TlsConfig& tls) {
+  if (flag == "--tls-cert-file")
+    tls.cert_file = need("a FILE");
+  else if (flag == "--tls-key-file")
+    tls.key_file = need("a FILE");
+  else if (flag == "--tls-client-ca-file")
+    tls.client_ca_file = need("a FILE");
+  else
+    return false;
+  return true;
+}
+
+toml::table tls_toml(const TlsConfig& tls) {
+  // Unset keys are left out: the section reads back as it was.
+  toml::table t;
+  if (!tls.cert_file.empty()) t.insert("cert_file", tls.cert_file);
+  if (!tls.key_file.empty()) t.insert("key_file", tls.key_file);
+  if (!tls.client_ca_file.empty()) t.insert("client_ca_file", tls.client_ca_file);
+  return t;
+}
+
+/// The keys that must fit together once the file and the flags are read: [tls] complete or
+/// absent, and a non-loopback TCP address only with it. `where`: the file, or "command line".
+void check_transport(const Config& c, const std::string& where) {
+  const TlsConfig& t = c.tls;
+  if (t.cert_file.empty() != t.key_file.empty())
+    throw ConfigError(fmt::format(
+        "{}: [tls] needs both cert_file and key_file (--tls-cert-file FILE --tls-key-file FILE); "
+        "only {} is set",
+        where, t.cert_file.empty() ? "key_file" : "cert_file"));
+  if (!t.client_ca_file.empty() && t.cert_file.empty())
+    throw ConfigError(fmt::format(
+        "{}: [tls] client_ca_file {} needs the server's own cert_file and key_file as well", where,
+        t.client_ca_file));
+  for (const auto& a : c.api.listen) {
+    if (a.kind != ListenAddress::Kind::kTcp || is_loopback_host(a.host) || t.enabled()) continue;
+    throw ConfigError(fmt::format(
+        "{}: listen address '{}': '{}' is not a loopback address; remote access needs the "
+        "authenticated transport (TLS): set [tls] cert_file and key_file (--tls-cert-file FILE "
+        "--tls-key-file FILE), or listen on 127.0.0.1, ::1 or localhost with auth tokens, or on "
+        "a Unix socket",
+        where, a.to_string(), a.host));
+  }
+}
+
+Config read_config_file(const std::string& path);
+
 }  // namespace
 
 bool is_loopback_host(const std::string& host) {
@@ -223,18 +288,22 @@ ListenAddress parse_listen_address(const std::string& text) {
     if (port.empty() || *end != '\0' || p < 1 || p > 65535)
       throw ConfigError(fmt::format("listen address '{}': port must be 1..65535", text));
     a.port = static_cast<std::uint16_t>(p);
-    if (!is_loopback_host(a.host))
-      throw ConfigError(fmt::format(
-          "listen address '{}': '{}' is not a loopback address; remote access needs the "
-          "authenticated transport (TLS), which this contourd does not have; listen on "
-          "127.0.0.1, ::1 or localhost with auth tokens, or on a Unix socket",
-          text, a.host));
+    if (a.host.empty())
+      throw ConfigError(fmt::format("listen address '{}': empty host (tcp:HOST:PORT)", text));
     return a;
   }
   throw ConfigError(fmt::format("listen address '{}': expected unix:PATH or tcp:HOST:PORT", text));
 }
 
 Config load_config_file(const std::string& path) {
+  Config c = read_config_file(path);
+  check_transport(c, path);
+  return c;
+}
+
+namespace {
+
+Config read_config_file(const std::string& path) {
   Config c;
   c.config_file = path;
   toml::table root;
@@ -297,6 +366,8 @@ Config load_config_file(const std::string& path) {
       }
     } else if (section == "auth") {
       parse_auth_section(r, r.table(node, section), c.auth);
+    } else if (section == "tls") {
+      parse_tls_section(r, r.table(node, section), c.tls);
     } else if (section == "io") {
       for (auto&& [k, value] : r.table(node, section)) {
         // A plain reference: clang 14 cannot capture a structured binding in the lambda.
@@ -319,6 +390,8 @@ Config load_config_file(const std::string& path) {
           c.io.idle_timeout_s = seconds("idle_timeout_s", 0.05, 86400.0);
         } else if (name == "write_timeout_s") {
           c.io.write_timeout_s = seconds("write_timeout_s", 0.05, 3600.0);
+        } else if (name == "handshake_timeout_s") {
+          c.io.handshake_timeout_s = seconds("handshake_timeout_s", 0.05, 600.0);
         } else if (name == "max_clients_per_uid") {
           c.io.max_clients_per_uid =
               static_cast<std::uint32_t>(r.integer(v, "io.max_clients_per_uid", 1, 4096));
@@ -509,6 +582,8 @@ Config load_config_file(const std::string& path) {
   return c;
 }
 
+}  // namespace
+
 std::string usage() {
   return "usage: contourd [--config FILE] [--sim] [--object PART.json] [--cell FILE.json]\n"
          "                [--sim-speed max|FACTOR]\n"
@@ -524,8 +599,9 @@ std::string usage() {
          "                     (sim/cells/; default nominal: none)\n"
          "  --sim-speed S      'max' (lock-step, as fast as possible) or a real-time factor (1 = "
          "real time)\n"
-         "  --listen ADDR      API address, repeatable; replaces [api] listen; TCP only on "
+         "  --listen ADDR      API address, repeatable; replaces [api] listen; TCP beyond "
          "loopback\n"
+         "                     only with TLS\n"
          "  --db PATH          contour store (SQLite)\n"
          "  --lease-grace-s S  motion goes on this long after its lease holder's connection is\n"
          "                     lost, for it to come back with its token ([lease] grace_s)\n"
@@ -537,6 +613,11 @@ std::string usage() {
          "                     user, group contourd)\n"
          "  --allow-unauthenticated-status[=true|false]\n"
          "                     GetStatus and Subscribe without a role\n"
+         "  --tls-cert-file F, --tls-key-file F\n"
+         "                     TLS on every TCP listener: the server's PEM certificate chain\n"
+         "                     and its private key (mode 0600 or stricter)\n"
+         "  --tls-client-ca-file F\n"
+         "                     TCP clients must present a certificate signed by these CAs\n"
          "  --check-config     print the effective configuration and exit\n"
          "  --db-check         PRAGMA quick_check of the store: prints the result, exit 0 if\n"
          "                     sound, 1 if damaged\n"
@@ -555,7 +636,7 @@ Config parse_command_line(int argc, const char* const* argv, CommandLine& cmd) {
       config_file = a.substr(9);
     }
   }
-  Config c = config_file.empty() ? Config{} : load_config_file(config_file);
+  Config c = config_file.empty() ? Config{} : read_config_file(config_file);
   bool listen_from_flags = false;
   for (int i = 1; i < argc; ++i) {
     std::string a = argv[i];
@@ -610,6 +691,7 @@ Config parse_command_line(int argc, const char* const* argv, CommandLine& cmd) {
                         "critical, off; got '{}'",
                         c.daemon.log_level));
     } else if (auth_flag(a, has_inline, value, need, c.auth)) {
+    } else if (tls_flag(a, need, c.tls)) {
     } else if (a == "--check-config") {
       cmd.check_config = true;
     } else if (a == "--db-check") {
@@ -624,6 +706,8 @@ Config parse_command_line(int argc, const char* const* argv, CommandLine& cmd) {
       throw ConfigError(fmt::format("unknown argument '{}' (see --help)", argv[i]));
     }
   }
+  check_transport(c, config_file.empty() ? std::string("command line")
+                                         : fmt::format("{} and the command line", config_file));
   return c;
 }
 
@@ -678,12 +762,14 @@ std::string Config::to_toml() const {
                         {"max_queued_bytes", static_cast<std::int64_t>(io.max_queued_bytes)},
                         {"idle_timeout_s", io.idle_timeout_s},
                         {"write_timeout_s", io.write_timeout_s},
+                        {"handshake_timeout_s", io.handshake_timeout_s},
                         {"max_clients_per_uid", static_cast<std::int64_t>(io.max_clients_per_uid)},
                         {"reserve_slots", static_cast<std::int64_t>(io.reserve_slots)},
                         {"reserve_timeout_s", io.reserve_timeout_s},
                         {"accept_backoff_s", io.accept_backoff_s},
                         {"log_interval_s", io.log_interval_s}});
   root.insert("auth", auth_toml(auth));
+  root.insert("tls", tls_toml(tls));
   toml::table st{{"batch_points", static_cast<std::int64_t>(store.batch_points)},
                  {"batch_interval_s", store.batch_interval_s},
                  {"min_free_mb", static_cast<std::int64_t>(store.min_free_mb)},

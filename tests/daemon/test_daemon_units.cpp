@@ -403,16 +403,20 @@ TEST(Config, UnknownFlagIsRejected) {
   EXPECT_THROW((void)from_args({"--sim-speed", "-3"}), ConfigError);
 }
 
-TEST(Config, NonLoopbackTcpIsRefusedNamingTheAuthenticatedTransport) {
+TEST(Config, NonLoopbackTcpIsRefusedWithoutTlsNamingTheTlsKeys) {
   try {
-    (void)parse_listen_address("tcp:0.0.0.0:7450");
+    (void)from_args({"--listen", "tcp:0.0.0.0:7450"});
     FAIL();
   } catch (const ConfigError& e) {
-    EXPECT_NE(std::string(e.what()).find("remote access needs the authenticated transport"),
-              std::string::npos)
-        << e.what();
+    const std::string what = e.what();
+    EXPECT_NE(what.find("remote access needs the authenticated transport (TLS)"), std::string::npos)
+        << what;
+    EXPECT_NE(what.find("[tls] cert_file and key_file"), std::string::npos) << what;
+    EXPECT_NE(what.find("--tls-cert-file"), std::string::npos) << what;
   }
-  EXPECT_THROW((void)parse_listen_address("tcp:192.168.1.5:7450"), ConfigError);
+  EXPECT_THROW((void)from_args({"--listen", "tcp:192.168.1.5:7450"}), ConfigError);
+  // Parsed alone, any host is an address; whether it may be used depends on [tls].
+  EXPECT_EQ(parse_listen_address("tcp:192.168.1.5:7450").host, "192.168.1.5");
   EXPECT_EQ(parse_listen_address("tcp:127.0.0.1:7450").port, 7450);
   EXPECT_EQ(parse_listen_address("tcp:[::1]:7450").host, "::1");
   EXPECT_EQ(parse_listen_address("tcp:localhost:1").host, "localhost");

@@ -3,8 +3,10 @@
 // clang-format on
 #include "contourd/daemon/api/listener.hpp"
 
+#include <arpa/inet.h>
 #include <fcntl.h>
 #include <fmt/format.h>
+#include <netinet/in.h>
 #include <spdlog/spdlog.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
@@ -12,6 +14,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <array>
 #include <boost/asio/co_spawn.hpp>
 #include <boost/asio/detached.hpp>
 #include <boost/asio/ip/tcp.hpp>
@@ -36,13 +39,15 @@ using asio::use_awaitable;
 using Proto = asio::generic::stream_protocol;
 
 Listener::Listener(asio::io_context& io, const ApiConfig& config, const IoConfig& io_config,
-                   RequestSink& sink, Sessions& sessions, Lease& lease)
+                   RequestSink& sink, Sessions& sessions, Lease& lease, asio::ssl::context* tls)
     : io_(io),
       config_(config),
       io_config_(io_config),
       sink_(sink),
       sessions_(sessions),
       lease_(lease),
+      tls_(tls),
+      handshake_log_(io_config.log_interval_s),
       spare_fd_(::open("/dev/null", O_RDONLY | O_CLOEXEC)) {
   for (const auto& a : config_.listen) {
     if (a.kind == ListenAddress::Kind::kUnix)
@@ -123,10 +128,10 @@ void Listener::listen_tcp(const ListenAddress& a) {
   else
     addrs = {asio::ip::make_address(a.host)};
   for (const auto& addr : addrs) {
-    if (!addr.is_loopback())
+    if (!addr.is_loopback() && tls_ == nullptr)
       throw std::runtime_error(
-          fmt::format("listen {}: not a loopback address; remote access needs TLS, which "
-                      "this contourd does not have",
+          fmt::format("listen {}: not a loopback address; remote access needs TLS: set [tls] "
+                      "cert_file and key_file (--tls-cert-file, --tls-key-file)",
                       a.to_string()));
     auto acc = std::make_unique<Acceptor>(io_);
     const Proto::endpoint ep{asio::ip::tcp::endpoint(addr, a.port)};
@@ -138,7 +143,7 @@ void Listener::listen_tcp(const ListenAddress& a) {
       throw std::runtime_error(fmt::format("listen {}: bind: {}", a.to_string(), ec.message()));
     acc->listen(asio::socket_base::max_listen_connections);
     acceptors_.push_back(std::move(acc));
-    spdlog::info("listening on {}", a.to_string());
+    spdlog::info("listening on {}{}", a.to_string(), tls_ == nullptr ? "" : " (TLS)");
   }
 }
 
@@ -147,6 +152,20 @@ long Listener::peer_uid(Socket& sock, bool unix_socket, std::string& peer) {
   if (!unix_socket) {
     boost::system::error_code ec;
     sock.set_option(asio::ip::tcp::no_delay(true), ec);
+    sockaddr_storage sa{};
+    socklen_t len = sizeof sa;
+    std::array<char, INET6_ADDRSTRLEN> host{};
+    if (::getpeername(sock.native_handle(), reinterpret_cast<sockaddr*>(&sa), &len) == 0) {
+      if (sa.ss_family == AF_INET) {
+        const auto* in = reinterpret_cast<const sockaddr_in*>(&sa);
+        if (::inet_ntop(AF_INET, &in->sin_addr, host.data(), host.size()) != nullptr)
+          peer = fmt::format("tcp {}:{}", host.data(), ntohs(in->sin_port));
+      } else if (sa.ss_family == AF_INET6) {
+        const auto* in6 = reinterpret_cast<const sockaddr_in6*>(&sa);
+        if (::inet_ntop(AF_INET6, &in6->sin6_addr, host.data(), host.size()) != nullptr)
+          peer = fmt::format("tcp [{}]:{}", host.data(), ntohs(in6->sin6_port));
+      }
+    }
     return -1;
   }
   ucred cred{};
@@ -156,21 +175,22 @@ long Listener::peer_uid(Socket& sock, bool unix_socket, std::string& peer) {
   return static_cast<long>(cred.uid);
 }
 
-void Listener::refuse_one_out_of_fds(Acceptor& acceptor) {
+void Listener::refuse_one_out_of_fds(Acceptor& acceptor, bool unix_socket) {
   if (spare_fd_ < 0) return;
   ::close(spare_fd_);
   spare_fd_ = -1;
   const int fd =
       ::accept4(acceptor.native_handle(), nullptr, nullptr, SOCK_CLOEXEC | SOCK_NONBLOCK);
-  if (fd >= 0) {
+  // A TLS client would read a plain frame as garbage: it is only closed.
+  if (fd >= 0 && (unix_socket || tls_ == nullptr)) {
     v1::ServerMessage m;
     set_error(*m.mutable_response(), v1::Error::UNAVAILABLE, "",
               "contourd is out of file descriptors (EMFILE/ENFILE); try again later, or raise "
               "LimitNOFILE");
     const std::string f = wire::encode_frame(m);
     (void)::send(fd, f.data(), f.size(), MSG_DONTWAIT | MSG_NOSIGNAL);
-    ::close(fd);
   }
+  if (fd >= 0) ::close(fd);
   spare_fd_ = ::open("/dev/null", O_RDONLY | O_CLOEXEC);
 }
 
@@ -195,7 +215,7 @@ awaitable<void> Listener::accept_loop(Acceptor& acceptor, bool unix_socket) {
       if (fd_failures++ == 0)
         spdlog::error("accept: {} ({} clients connected): pausing accepts, {} s at first",
                       ec.message(), sessions_.size(), backoff_s);
-      refuse_one_out_of_fds(acceptor);
+      refuse_one_out_of_fds(acceptor, unix_socket);
       backoff_timer.expires_after(std::chrono::duration_cast<asio::steady_timer::duration>(
           std::chrono::duration<double>(backoff_s)));
       co_await backoff_timer.async_wait(asio::redirect_error(use_awaitable, ec));
@@ -231,14 +251,23 @@ awaitable<void> Listener::accept_loop(Acceptor& acceptor, bool unix_socket) {
     }
     ConnectionAuth who = capture_peer(sock.native_handle(), unix_socket);
     const std::uint64_t id = next_session_++;
-    auto s =
-        std::make_shared<Session>(io_, sink_, std::move(sock), id, peer, config_.max_frame_bytes,
-                                  io_config_, [this](Session& done) { finished(done); });
+    const bool tls = !unix_socket && tls_ != nullptr;
+    auto transport =
+        tls ? Transport::tls(std::move(sock), *tls_) : Transport::plain(std::move(sock));
+    auto s = std::make_shared<Session>(io_, sink_, std::move(transport), id, peer,
+                                       config_.max_frame_bytes, io_config_,
+                                       [this](Session& done) { finished(done); });
     s->auth() = std::move(who);
+    s->set_handshake_log(handshake_log_);
     if (reserve_why.empty()) {
       ++per_uid_[uid];
       full_slot_[id] = uid;
-      spdlog::info("client {} connected ({}); {} connected", id, peer, sessions_.size() + 1);
+      // A TLS client is logged once its handshake succeeded: a flood of failed ones is
+      // counted at a rate limit instead.
+      if (tls)
+        spdlog::debug("client {} connected ({}); {} connected", id, peer, sessions_.size() + 1);
+      else
+        spdlog::info("client {} connected ({}); {} connected", id, peer, sessions_.size() + 1);
     } else {
       s->set_reserve(reserve_why);
       reserve_.push_back(id);
@@ -261,7 +290,10 @@ void Listener::finished(Session& s) {
         "client {} disconnected holding the control lease: {}", s.id(),
         lease_.orphaned() ? "kept for its session token while its motion runs" : "lease released");
   sessions_.remove(s.id());
-  spdlog::info("client {} disconnected; {} connected", s.id(), sessions_.size());
+  if (s.established())
+    spdlog::info("client {} disconnected; {} connected", s.id(), sessions_.size());
+  else
+    spdlog::debug("client {} disconnected; {} connected", s.id(), sessions_.size());
 }
 
 }  // namespace contourd::daemon::api

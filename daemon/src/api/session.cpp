@@ -56,9 +56,15 @@ bool LogLimiter::allow(std::uint64_t& suppressed) {
 Session::Session(asio::io_context& io, RequestSink& sink, Socket socket, std::uint64_t id,
                  std::string peer, std::size_t max_frame_bytes, const IoConfig& io_config,
                  std::function<void(Session&)> on_finished)
+    : Session(io, sink, Transport::plain(std::move(socket)), id, std::move(peer), max_frame_bytes,
+              io_config, std::move(on_finished)) {}
+
+Session::Session(asio::io_context& io, RequestSink& sink, std::unique_ptr<Transport> transport,
+                 std::uint64_t id, std::string peer, std::size_t max_frame_bytes,
+                 const IoConfig& io_config, std::function<void(Session&)> on_finished)
     : io_(io),
       sink_(sink),
-      socket_(std::move(socket)),
+      transport_(std::move(transport)),
       id_(id),
       peer_(std::move(peer)),
       max_frame_bytes_(max_frame_bytes),
@@ -74,9 +80,60 @@ Session::Session(asio::io_context& io, RequestSink& sink, Socket socket, std::ui
       idle_timer_(io),
       write_timer_(io),
       frame_log_(io_config.log_interval_s),
-      estop_log_(io_config.log_interval_s) {}
+      estop_log_(io_config.log_interval_s),
+      own_handshake_log_(io_config.log_interval_s) {}
 
 void Session::start() {
+  if (transport_->is_tls()) {
+    asio::co_spawn(
+        io_, [self = shared_from_this()]() { return self->handshake_then_run(); }, asio::detached);
+    return;
+  }
+  run();
+}
+
+awaitable<void> Session::handshake_then_run() {
+  auto self = shared_from_this();
+  // A client that connects and never completes the handshake holds a slot: it is cut off.
+  idle_timer_.expires_after(seconds(cfg_.handshake_timeout_s));
+  idle_timer_.async_wait([self](boost::system::error_code ec) {
+    if (ec || self->established_) return;
+    self->handshake_timed_out_ = true;
+    self->transport_->close();
+  });
+  boost::system::error_code ec;
+  try {
+    co_await transport_->handshake();
+  } catch (const boost::system::system_error& e) {
+    ec = e.code();
+  }
+  idle_timer_.cancel();
+  if (!ec && !closing_) {
+    established_ = true;
+    spdlog::info("client {} ({}): TLS established, {}", id_, peer_, transport_->describe());
+    run();
+    co_return;
+  }
+  if (std::uint64_t n = 0; handshake_log_->allow(n)) {
+    if (handshake_timed_out_)
+      spdlog::warn(
+          "client {} ({}): no TLS handshake within {} s (io.handshake_timeout_s): "
+          "closed{}",
+          id_, peer_, cfg_.handshake_timeout_s, suppressed_note(n));
+    else if (closing_)
+      spdlog::info("client {} ({}): closed during the TLS handshake{}", id_, peer_,
+                   suppressed_note(n));
+    else
+      spdlog::warn("client {} ({}): TLS handshake failed: {}: closed{}", id_, peer_, ec.message(),
+                   suppressed_note(n));
+  }
+  closing_ = true;
+  reader_done_ = processor_done_ = writer_done_ = true;
+  finish();
+}
+
+void Session::run() {
+  established_ = true;
   auto self = shared_from_this();
   asio::co_spawn(
       io_, [self]() { return self->reader(); }, asio::detached);
@@ -136,8 +193,7 @@ void Session::unsubscribe() {
 
 void Session::close() {
   closing_ = true;
-  boost::system::error_code ec;
-  socket_.close(ec);
+  transport_->close();
   wake_.cancel();
   work_.cancel();
   drained_.cancel();
@@ -232,14 +288,14 @@ awaitable<void> Session::reader() {
       }
       if (writer_done_ || closing_) break;
       if (!need_more) continue;  // frames still buffered from the last read
-      const std::size_t n = co_await socket_.async_read_some(asio::buffer(buf), use_awaitable);
+      const std::size_t n = co_await transport_->read_some(asio::buffer(buf));
       decoder_.append(buf.data(), n);
     }
     if (!sync_lost) co_return finish_reader();
     // The stream is out of sync: the requests before the bad frame are answered, then the
     // error (processor()); meanwhile what the client still sends is discarded, so closing
     // does not reset the connection before it reads the error.
-    for (;;) (void)co_await socket_.async_read_some(asio::buffer(buf), use_awaitable);
+    for (;;) (void)co_await transport_->read_some(asio::buffer(buf));
   } catch (const boost::system::system_error& e) {
     if (!sync_lost && decoder_.buffered() > 0)
       spdlog::warn(
@@ -263,10 +319,7 @@ void Session::close_after_sync_loss() {
   wake_.cancel();
   discard_timer_.expires_after(3s);
   discard_timer_.async_wait([self = shared_from_this()](boost::system::error_code ec) {
-    if (!ec) {
-      boost::system::error_code ignored;
-      self->socket_.close(ignored);
-    }
+    if (!ec) self->transport_->close();
   });
 }
 
@@ -402,7 +455,7 @@ awaitable<void> Session::writer() {
                          id, t);
             self->close();
           });
-      co_await asio::async_write(socket_, asio::buffer(f), use_awaitable);
+      co_await transport_->write(asio::buffer(f));
       write_timer_.cancel();
       queued_bytes_ -= f.size();
       if (queued_bytes_ <= cfg_.max_queued_bytes) {
@@ -410,13 +463,16 @@ awaitable<void> Session::writer() {
         room_.cancel();
       }
     }
-    boost::system::error_code ec;
-    socket_.shutdown(Socket::shutdown_send, ec);
+    // TLS's close_notify exchange is bounded by the write timeout as a write is.
+    write_timer_.expires_after(seconds(cfg_.write_timeout_s));
+    write_timer_.async_wait([self](boost::system::error_code ec) {
+      if (!ec) self->transport_->close();
+    });
+    co_await transport_->end_sending(reader_done_);
   } catch (const boost::system::system_error& e) {
     if (e.code() != asio::error::operation_aborted && e.code() != asio::error::bad_descriptor)
       spdlog::debug("client {}: write: {}", id_, e.code().message());
-    boost::system::error_code ec;
-    socket_.close(ec);
+    transport_->close();
   }
   write_timer_.cancel();
   writer_done_ = true;
@@ -474,8 +530,7 @@ awaitable<void> Session::pusher(std::uint64_t gen) {
 void Session::finish() {
   if (finished_) return;
   finished_ = true;
-  boost::system::error_code ec;
-  socket_.close(ec);
+  transport_->close();
   push_timer_.cancel();
   idle_timer_.cancel();
   write_timer_.cancel();

@@ -1,7 +1,7 @@
 #pragma once
 /// @file
 /// A blocking client of contourd's API (proto/contour/v1/api.proto): connects over a Unix
-/// socket or loopback TCP, sends Request frames and reads ServerMessage frames, each prefixed
+/// socket, TCP or TLS over TCP, sends Request frames and reads ServerMessage frames, each prefixed
 /// by its varint32 length. Used by contourctl and the integration tests.
 
 #include <chrono>
@@ -41,6 +41,16 @@ std::string default_address();
 /// @throws std::runtime_error naming the file when it cannot be read or holds no token.
 std::string read_token_file(const std::string& path);
 
+/// TLS on a TCP connection (the daemon's [tls]). Unix sockets never use it.
+struct TlsOptions {
+  bool enabled = false;
+  /// PEM CA certificates the daemon's certificate must chain to; empty: the system's CAs.
+  std::string ca_file;
+  /// A client certificate and its key (PEM), for a daemon with tls.client_ca_file; both or none.
+  std::string cert_file;
+  std::string key_file;
+};
+
 /// The daemon could not be reached. what(): "cannot connect to ADDR: reason".
 class ConnectError : public std::runtime_error {
  public:
@@ -68,8 +78,11 @@ class ApiError : public std::runtime_error {
 /// One connection to the daemon. Not thread-safe: one thread uses it.
 class Client {
  public:
-  /// Connects. @throws ConnectError ("cannot connect to ADDR: reason").
-  explicit Client(const Address& address);
+  /// Connects; over TLS when `tls.enabled` and the address is TCP (the daemon's certificate is
+  /// checked against tls.ca_file and the address's host). @throws ConnectError ("cannot
+  /// connect to ADDR: reason", a TLS failure or an unreadable file named); std::invalid_argument
+  /// for TLS asked on a Unix socket.
+  explicit Client(const Address& address, const TlsOptions& tls = {});
   ~Client();
   Client(const Client&) = delete;
   Client& operator=(const Client&) = delete;

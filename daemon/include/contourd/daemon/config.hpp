@@ -33,7 +33,8 @@ struct ListenAddress {
   [[nodiscard]] std::string to_string() const;
 };
 
-/// Parses "unix:PATH" or "tcp:HOST:PORT" (IPv6 hosts in brackets). TCP hosts must be loopback.
+/// Parses "unix:PATH" or "tcp:HOST:PORT" (IPv6 hosts in brackets). Any TCP host is parsed; a
+/// non-loopback one is allowed only with [tls] (load_config_file, parse_command_line).
 /// @throws ConfigError naming the address and what is wrong.
 ListenAddress parse_listen_address(const std::string& text);
 
@@ -66,6 +67,15 @@ struct AuthConfig {
   bool allow_unauthenticated_status = false;  ///< GetStatus and Subscribe without a role
 };
 
+/// [tls]: TLS on every TCP listener (api/tls.hpp reads the files). Unix sockets never use TLS.
+struct TlsConfig {
+  std::string cert_file;  ///< PEM certificate chain of the server; empty: no TLS
+  std::string key_file;   ///< PEM private key of cert_file; mode 0600 or stricter
+  /// PEM CA certificates: when set, a TCP client must present a certificate they signed.
+  std::string client_ca_file;
+  [[nodiscard]] bool enabled() const noexcept { return !cert_file.empty(); }
+};
+
 /// [io]: what one client may cost the I/O thread, and the slots kept for a late e-stop.
 struct IoConfig {
   std::uint32_t requests_per_batch = 32;  ///< answered from one read before others get a turn
@@ -74,6 +84,7 @@ struct IoConfig {
   std::uint32_t max_queued_bytes = 1U << 20;
   double idle_timeout_s = 300.0;           ///< no request and no subscription for this long: closed
   double write_timeout_s = 30.0;           ///< one write that does not finish in this long: closed
+  double handshake_timeout_s = 10.0;       ///< a TLS handshake not done in this long: closed
   std::uint32_t max_clients_per_uid = 48;  ///< Unix-socket clients of one uid (TCP: all of TCP)
   /// Connections beyond a cap still get in to one of these slots, where only EStop and
   /// GetStatus are answered; the oldest is closed to make room, so a new one always gets in.
@@ -149,6 +160,7 @@ struct Config {
   DaemonConfig daemon;
   ApiConfig api;
   AuthConfig auth;
+  TlsConfig tls;
   IoConfig io;
   StoreConfig store;
   LeaseConfig lease;
@@ -168,7 +180,8 @@ struct Config {
 };
 
 /// Reads a TOML file. @throws ConfigError "FILE:LINE:COL: reason" on a syntax error, an unknown
-/// key, a wrong type or a bad value.
+/// key, a wrong type or a bad value, and "FILE: reason" for keys that do not fit together (a
+/// non-loopback TCP address without [tls], a [tls] key_file without cert_file).
 Config load_config_file(const std::string& path);
 
 /// What the command line asked for besides configuration.

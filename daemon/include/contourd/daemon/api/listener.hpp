@@ -4,13 +4,14 @@
 // clang-format on
 /// @file
 /// The API's listeners: Unix sockets (a stale socket file is replaced, a live one refused; the
-/// file gets api.socket_mode) and loopback-only TCP; the accept loops, which start a Session for
-/// each client. Up to api.max_clients sessions, at most io.max_clients_per_uid of one uid (TCP
-/// clients count as one uid), get a full slot; one beyond a cap gets one of io.reserve_slots,
-/// where only EStop and GetStatus are answered, closing the oldest reserve connection if they
-/// are all taken: a new client can always get an e-stop through. Out of file descriptors
-/// (EMFILE/ENFILE), accepting pauses, doubling from io.accept_backoff_s to 2 s, and a waiting
-/// client is told why through a spare descriptor kept for it.
+/// file gets api.socket_mode) and TCP, which speaks TLS when a TLS context is given ([tls]) and
+/// is loopback-only without one; the accept loops, which start a Session for each client. Up to
+/// api.max_clients sessions, at most io.max_clients_per_uid of one uid (TCP clients count as one
+/// uid), get a full slot; one beyond a cap gets one of io.reserve_slots, where only EStop and
+/// GetStatus are answered, closing the oldest reserve connection if they are all taken: a new
+/// client can always get an e-stop through. Out of file descriptors (EMFILE/ENFILE), accepting
+/// pauses, doubling from io.accept_backoff_s to 2 s, and a waiting client is told why through a
+/// spare descriptor kept for it.
 
 #include <boost/asio/awaitable.hpp>
 #include <boost/asio/basic_socket_acceptor.hpp>
@@ -30,10 +31,12 @@ namespace contourd::daemon::api {
 
 class Listener {
  public:
-  /// Binds every address of `config.listen`. All references must outlive this object.
+  /// Binds every address of `config.listen`. `tls`: every TCP connection speaks TLS with it
+  /// (null: plain TCP, loopback only). All references must outlive this object.
   /// @throws std::runtime_error naming the address and what is wrong.
   Listener(boost::asio::io_context& io, const ApiConfig& config, const IoConfig& io_config,
-           RequestSink& sink, Sessions& sessions, Lease& lease);
+           RequestSink& sink, Sessions& sessions, Lease& lease,
+           boost::asio::ssl::context* tls = nullptr);
   /// Removes the Unix socket files.
   ~Listener();
   Listener(const Listener&) = delete;
@@ -52,8 +55,8 @@ class Listener {
   void finished(Session& s);
   /// Accepts one waiting connection through the spare descriptor and tells it we are out of
   /// descriptors.
-  void refuse_one_out_of_fds(Acceptor& acceptor);
-  /// The uid a connection counts against (-1: TCP).
+  void refuse_one_out_of_fds(Acceptor& acceptor, bool unix_socket);
+  /// The uid a connection counts against (-1: TCP); `peer` is set to who it is for the logs.
   static long peer_uid(Socket& sock, bool unix_socket, std::string& peer);
 
   boost::asio::io_context& io_;
@@ -62,6 +65,8 @@ class Listener {
   RequestSink& sink_;
   Sessions& sessions_;
   Lease& lease_;
+  boost::asio::ssl::context* tls_;
+  LogLimiter handshake_log_;  ///< failed TLS handshakes, all connections together
   std::vector<std::unique_ptr<Acceptor>> acceptors_;
   std::vector<std::string> unix_paths_;
   std::uint64_t next_session_ = 1;

@@ -10,7 +10,9 @@
 /// pushes above io.max_queued_bytes but never an event (a client that lets events pile up to
 /// four times that is disconnected), closes an idle connection (no request, no subscription)
 /// and one whose write does not finish in io.write_timeout_s. A connection in a reserve slot
-/// (Listener) is answered EStop and GetStatus only. Thread: the I/O thread.
+/// (Listener) is answered EStop and GetStatus only. Over TLS (tls.hpp) nothing is read before
+/// the handshake, which must end within io.handshake_timeout_s; a failed one closes only its
+/// connection and is logged at a rate limit shared by all connections. Thread: the I/O thread.
 
 #include <boost/asio/awaitable.hpp>
 #include <boost/asio/generic/stream_protocol.hpp>
@@ -28,11 +30,10 @@
 #include "contour/v1/api.pb.h"
 #include "contour/v1/framing.hpp"
 #include "contourd/daemon/api/auth.hpp"
+#include "contourd/daemon/api/tls.hpp"
 #include "contourd/daemon/config.hpp"
 
 namespace contourd::daemon::api {
-
-using Socket = boost::asio::generic::stream_protocol::socket;
 
 class Session;
 
@@ -68,6 +69,10 @@ class Session : public std::enable_shared_from_this<Session> {
   /// Requests read ahead of answering are bounded by this many bytes (one read's worth).
   static constexpr std::size_t kMaxPendingRequestBytes = 64U << 10;
 
+  Session(boost::asio::io_context& io, RequestSink& sink, std::unique_ptr<Transport> transport,
+          std::uint64_t id, std::string peer, std::size_t max_frame_bytes,
+          const IoConfig& io_config, std::function<void(Session&)> on_finished);
+  /// A plain stream over `socket`.
   Session(boost::asio::io_context& io, RequestSink& sink, Socket socket, std::uint64_t id,
           std::string peer, std::size_t max_frame_bytes, const IoConfig& io_config,
           std::function<void(Session&)> on_finished);
@@ -89,6 +94,11 @@ class Session : public std::enable_shared_from_this<Session> {
     reserve_why_ = std::move(why);
   }
   [[nodiscard]] bool reserve() const noexcept { return reserve_; }
+  /// Where failed TLS handshakes are counted (shared by a listener's connections); without one
+  /// the session's own limiter is used. `limiter` must outlive the session.
+  void set_handshake_log(LogLimiter& limiter) noexcept { handshake_log_ = &limiter; }
+  /// False until a TLS connection's handshake succeeded (true at once on a plain stream).
+  [[nodiscard]] bool established() const noexcept { return established_; }
   [[nodiscard]] std::uint64_t id() const noexcept { return id_; }
   [[nodiscard]] const std::string& peer() const noexcept { return peer_; }
   /// Who the client is and what it has proved (auth.hpp); set at accept.
@@ -98,6 +108,9 @@ class Session : public std::enable_shared_from_this<Session> {
   [[nodiscard]] std::size_t queued_bytes() const noexcept { return queued_bytes_; }
 
  private:
+  /// TLS: the handshake within io.handshake_timeout_s, then the other coroutines.
+  boost::asio::awaitable<void> handshake_then_run();
+  void run();
   boost::asio::awaitable<void> reader();
   boost::asio::awaitable<void> processor();
   boost::asio::awaitable<void> writer();
@@ -113,7 +126,7 @@ class Session : public std::enable_shared_from_this<Session> {
 
   boost::asio::io_context& io_;
   RequestSink& sink_;
-  Socket socket_;
+  std::unique_ptr<Transport> transport_;
   std::uint64_t id_;
   std::string peer_;
   std::size_t max_frame_bytes_;
@@ -145,6 +158,10 @@ class Session : public std::enable_shared_from_this<Session> {
   std::chrono::steady_clock::time_point last_request_ = std::chrono::steady_clock::now();
   LogLimiter frame_log_;
   LogLimiter estop_log_;
+  LogLimiter own_handshake_log_;
+  LogLimiter* handshake_log_ = &own_handshake_log_;
+  bool established_ = false;
+  bool handshake_timed_out_ = false;
   std::string reserve_why_;
   bool reserve_ = false;
   bool estop_in_flight_ = false;
