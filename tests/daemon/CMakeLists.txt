@@ -69,6 +69,19 @@ contourd_add_test(test_daemon_io
 target_compile_definitions(test_daemon_io PRIVATE CONTOURD_BIN="$<TARGET_FILE:contourd>")
 add_dependencies(test_daemon_io contourd)
 
+# TLS on the TCP listeners ([tls]): contourctl and the client over it, plain and silent clients
+# on the TLS port, client certificates, non-loopback addresses, configuration errors. The
+# certificates are made per run with the openssl command.
+contourd_add_test(test_daemon_tls
+  SOURCES test_daemon_tls.cpp
+  LIBS contourd::daemon contourd::client Boost::headers OpenSSL::SSL
+  TIMEOUT 180
+  LABELS daemon)
+target_compile_definitions(test_daemon_tls PRIVATE
+  CONTOURD_BIN="$<TARGET_FILE:contourd>"
+  CONTOURCTL_BIN="$<TARGET_FILE:contourctl>")
+add_dependencies(test_daemon_tls contourd contourctl)
+
 contourd_add_test(test_daemon_sim_part
   SOURCES test_daemon_sim_part.cpp
   LIBS contourd::proto contourd::wire contourd::part

@@ -11,7 +11,7 @@ contour.v1.api_pb2 from the project's build (``<build>/python`` on PYTHONPATH).
 """
 
 from ._proto import api_pb2
-from .client import Client, default_address, parse_address, force_magnitude_n
+from .client import Client, default_address, parse_address, force_magnitude_n, tls_context
 from .errors import (ApiError, Busy, ConnectError, ContourdError, FrameTooLarge, InternalError,
                      InvalidArgument, LeaseHeld, MalformedFrame, NotFound, NotLeaseHolder,
                      PermissionDenied, ProtocolError, SimOnly, Unauthenticated, Unavailable,
@@ -20,6 +20,7 @@ from . import export
 
 __all__ = [
     "api_pb2", "Client", "default_address", "parse_address", "force_magnitude_n", "export",
+    "tls_context",
     "ApiError", "Busy", "ConnectError", "ContourdError", "FrameTooLarge", "InternalError",
     "InvalidArgument", "LeaseHeld", "MalformedFrame", "NotFound", "NotLeaseHolder",
     "ProtocolError", "SimOnly", "Unavailable", "UnknownRequest", "Unauthenticated",

@@ -9,6 +9,7 @@ import math
 import os
 import select
 import socket
+import ssl
 import time
 
 from . import errors
@@ -75,6 +76,27 @@ def read_token_file(path):
     return token
 
 
+def tls_context(ca_file=None, cert_file=None, key_file=None):
+    """An ``ssl.SSLContext`` for a daemon with [tls]: TLS 1.2 at least, the daemon's certificate
+    checked against ``ca_file`` (PEM; None: the system's CAs) and the host connected to, and
+    with ``cert_file`` and ``key_file`` a client certificate presented (a daemon with
+    tls.client_ca_file). Raises ConnectError naming a file that cannot be used."""
+    try:
+        ctx = ssl.create_default_context(cafile=ca_file)
+    except (OSError, ssl.SSLError) as e:
+        raise errors.ConnectError(f"CA file {ca_file}: {e}") from None
+    ctx.minimum_version = ssl.TLSVersion.TLSv1_2
+    if bool(cert_file) != bool(key_file):
+        raise errors.ConnectError("a client certificate needs both cert_file and key_file")
+    if cert_file:
+        try:
+            ctx.load_cert_chain(cert_file, key_file)
+        except (OSError, ssl.SSLError) as e:
+            raise errors.ConnectError(f"client certificate {cert_file} / key {key_file}: {e}") \
+                from None
+    return ctx
+
+
 def encode_varint32(value):
     out = bytearray()
     while value >= 0x80:
@@ -122,13 +144,35 @@ class Client:
     answers with an Error, ``errors.ProtocolError`` when the connection breaks or times out.
     """
 
-    def __init__(self, address=None, timeout=DEFAULT_TIMEOUT_S, token_file=None):
+    def __init__(self, address=None, timeout=DEFAULT_TIMEOUT_S, token_file=None, tls=None,
+                 ca_file=None, cert_file=None, key_file=None):
         """``token_file`` (default ``$CONTOURD_TOKEN_FILE``): its token is sent first
         (Authenticate); needed on TCP, optional on a Unix socket. ``self.role`` is the role
-        granted ("operator", "viewer"), None when no token was sent."""
+        granted ("operator", "viewer"), None when no token was sent.
+
+        TLS (a daemon with [tls]; TCP only, a Unix socket never uses it): ``tls=True``, or an
+        ``ssl.SSLContext`` of your own; ``ca_file`` (default ``$CONTOURD_CA_FILE``, which alone
+        means TLS on a TCP address) holds the CA certificates the daemon's certificate must
+        chain to; ``cert_file`` and ``key_file`` present a client certificate (tls_context()).
+
+        ``self.session_token`` is the lease holder's secret from the last Control reply that
+        made this client the holder (acquire_control(), take_control()): after a lost
+        connection, ``acquire_control(session_token=...)`` on a new one within [lease] grace_s
+        takes the lease back while the motion goes on."""
         self.address = address or default_address()
         self.timeout = timeout
         kind, where = parse_address(self.address)
+        asked = (tls is not None and tls is not False) or bool(ca_file) or bool(cert_file)
+        if asked and kind != "tcp":
+            raise ValueError(f"TLS is for tcp: addresses; {self.address} is a Unix socket, "
+                             "which never uses it")
+        if kind == "tcp" and not ca_file and tls is None:
+            ca_file = os.environ.get("CONTOURD_CA_FILE") or None
+        use_tls = kind == "tcp" and (asked or bool(ca_file)) and tls is not False
+        context = None
+        if use_tls:
+            context = tls if isinstance(tls, ssl.SSLContext) else \
+                tls_context(ca_file, cert_file, key_file)
         try:
             if kind == "unix":
                 self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -137,13 +181,22 @@ class Client:
             else:
                 self._sock = socket.create_connection(where, timeout=timeout)
                 self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                if context is not None:
+                    self._sock = context.wrap_socket(self._sock, server_hostname=where[0])
+        except ssl.SSLError as e:
+            raise errors.ConnectError(
+                f"cannot connect to {self.address}: TLS handshake failed: {e} (is the CA file "
+                f"the one that signed the daemon's certificate, and is {where[0]} in it?)") \
+                from None
         except OSError as e:
             raise errors.ConnectError(f"cannot connect to {self.address}: {e.strerror or e}") from None
+        self.tls = context is not None
         self._buf = bytearray()
         self._next_id = 1
         self._pushed = collections.deque()
         self._subscribed = False
         self.role = None
+        self.session_token = ""
         token_file = token_file or os.environ.get("CONTOURD_TOKEN_FILE") or None
         if token_file:
             try:
@@ -192,10 +245,15 @@ class Client:
             if remaining <= 0:
                 return None
             try:
-                ready, _, _ = select.select([self._sock], [], [], remaining)
-                if not ready:
-                    continue
+                # TLS may hold decrypted bytes that select() cannot see.
+                pending = self.tls and self._sock.pending() > 0
+                if not pending:
+                    ready, _, _ = select.select([self._sock], [], [], remaining)
+                    if not ready:
+                        continue
                 data = self._sock.recv(65536)
+            except ssl.SSLError as e:
+                raise errors.ProtocolError(f"reading from {self.address} failed: {e}") from None
             except OSError as e:
                 raise errors.ProtocolError(f"reading from {self.address} failed: {e}") from None
             if not data:
@@ -269,12 +327,26 @@ class Client:
         """contour.v1.Config"""
         return self.request("get_config").config
 
-    def acquire_control(self):
-        """Takes the control lease (LeaseHeld if another client has it). contour.v1.Control"""
-        return self.request("acquire_control").control
+    def _control(self, control):
+        self.session_token = control.session_token if control.holder else ""
+        return control
+
+    def acquire_control(self, session_token=None):
+        """Takes the control lease (LeaseHeld if another client has it). ``session_token``:
+        the ``session_token`` of an earlier Control reply (``self.session_token`` of the client
+        whose connection was lost): within [lease] grace_s it takes that lease back while its
+        motion goes on. Returns contour.v1.Control; sets ``self.session_token``."""
+        return self._control(self.request("acquire_control",
+                                          session_token=session_token or None).control)
+
+    def take_control(self, reason=""):
+        """An operator takes the lease from whoever holds it, connected or gone; the daemon logs
+        it with ``reason``, and the motion in progress goes on under this client. Returns
+        contour.v1.Control; sets ``self.session_token``."""
+        return self._control(self.request("take_control", reason=reason).control)
 
     def release_control(self):
-        return self.request("release_control").control
+        return self._control(self.request("release_control").control)
 
     def start_trace(self, name="", mode=None, start_mm=None, heading_deg=None, direction=None,
                     params=None, search=False):

@@ -99,6 +99,11 @@ awaitable<void> Session::handshake_then_run() {
   idle_timer_.async_wait([self](boost::system::error_code ec) {
     if (ec || self->established_) return;
     self->handshake_timed_out_ = true;
+    // Logged before the close, so the line is there when the client sees the connection end.
+    if (std::uint64_t n = 0; self->handshake_log_->allow(n))
+      spdlog::warn(
+          "client {} ({}): no TLS handshake within {} s (io.handshake_timeout_s): closed{}",
+          self->id_, self->peer_, self->cfg_.handshake_timeout_s, suppressed_note(n));
     self->transport_->close();
   });
   boost::system::error_code ec;
@@ -114,13 +119,8 @@ awaitable<void> Session::handshake_then_run() {
     run();
     co_return;
   }
-  if (std::uint64_t n = 0; handshake_log_->allow(n)) {
-    if (handshake_timed_out_)
-      spdlog::warn(
-          "client {} ({}): no TLS handshake within {} s (io.handshake_timeout_s): "
-          "closed{}",
-          id_, peer_, cfg_.handshake_timeout_s, suppressed_note(n));
-    else if (closing_)
+  if (std::uint64_t n = 0; !handshake_timed_out_ && handshake_log_->allow(n)) {
+    if (closing_)
       spdlog::info("client {} ({}): closed during the TLS handshake{}", id_, peer_,
                    suppressed_note(n));
     else

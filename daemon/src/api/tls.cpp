@@ -4,6 +4,7 @@
 #include "contourd/daemon/api/tls.hpp"
 
 #include <fmt/format.h>
+#include <openssl/err.h>
 #include <openssl/ssl.h>
 #include <openssl/x509.h>
 #include <sys/stat.h>
@@ -145,6 +146,11 @@ std::unique_ptr<ssl::context> make_tls_context(const TlsConfig& config) {
         "(then any intermediate CAs) in PEM",
         config.cert_file, ec.message()));
   ctx->use_private_key_file(config.key_file, ssl::context::pem, ec);
+  if (ec && ERR_GET_REASON(static_cast<unsigned long>(ec.value())) == X509_R_KEY_VALUES_MISMATCH)
+    throw ConfigError(fmt::format(
+        "tls.key_file {} is not the private key of the certificate in tls.cert_file {}; give "
+        "the key the certificate was made for",
+        config.key_file, config.cert_file));
   if (ec)
     throw ConfigError(
         fmt::format("tls.key_file {}: not a PEM private key ({}); give the key "
