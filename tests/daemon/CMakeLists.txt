@@ -105,6 +105,14 @@ set_tests_properties(daemon_python_auth PROPERTIES
   TIMEOUT 120 LABELS "daemon;integration"
   ENVIRONMENT "CONTOURD_BIN=$<TARGET_FILE:contourd>;CONTOURD_PYTHON_DIR=${CMAKE_BINARY_DIR}/python;PYTHONDONTWRITEBYTECODE=1")
 
+# The Python client over TLS with client certificates, and its lease helpers (take_control, the
+# session token).
+add_test(NAME daemon_python_tls
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_tls.py)
+set_tests_properties(daemon_python_tls PROPERTIES
+  TIMEOUT 120 LABELS "daemon;integration"
+  ENVIRONMENT "CONTOURD_BIN=$<TARGET_FILE:contourd>;CONTOURD_PYTHON_DIR=${CMAKE_BINARY_DIR}/python;PYTHONDONTWRITEBYTECODE=1")
+
 # CompareContours on contours stored straight into the database, with contourctl and Python.
 contourd_add_test(test_daemon_compare
   SOURCES test_daemon_compare.cpp
