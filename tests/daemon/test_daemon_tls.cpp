@@ -117,6 +117,18 @@ std::string status_as(const std::string& address, const cc::TlsOptions& tls,
   }
 }
 
+/// The daemon's log once it holds `text`: a line written after the client saw its answer (an
+/// alert goes out before the line is logged) is waited for, 20 s at most.
+std::string log_with(Daemon& d, const std::string& text) {
+  const auto deadline = Clock::now() + std::chrono::seconds(20);
+  std::string log = d.log_text();
+  while (log.find(text) == std::string::npos && Clock::now() < deadline) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    log = d.log_text();
+  }
+  return log;
+}
+
 class TlsTest : public DaemonTest {
  protected:
   /// A daemon with the Unix socket, TCP at `host`:port with [tls] (plus `extra` flags).
@@ -184,8 +196,9 @@ TEST_F(TlsTest, TlsBelowOnePointTwoIsRefusedByTheDaemon) {
   EXPECT_NE(std::system((base + " -tls1_1 -cipher 'DEFAULT@SECLEVEL=0' >/dev/null 2>&1").c_str()),
             0);
   EXPECT_EQ(std::system((base + " -tls1_2 -verify_return_error >/dev/null 2>&1").c_str()), 0);
-  const std::string log = daemon_->log_text();
+  std::string log = log_with(*daemon_, "TLS handshake failed: unsupported protocol");
   EXPECT_NE(log.find("TLS handshake failed: unsupported protocol"), std::string::npos) << log;
+  log = log_with(*daemon_, "TLS established, TLSv1.2");
   EXPECT_NE(log.find("TLS established, TLSv1.2"), std::string::npos) << log;
 }
 
@@ -206,9 +219,8 @@ TEST_F(TlsTest, APlainClientOnTheTlsPortFailsCleanlyAndOthersAreStillServed) {
   EXPECT_EQ(before.call(st).status().role(), "operator");
   EXPECT_EQ(status_as(address(), tls_options()), "role operator");
   EXPECT_TRUE(daemon_->running());
-  EXPECT_NE(daemon_->log_text().find("TLS handshake failed: wrong version number"),
-            std::string::npos)
-      << daemon_->log_text();
+  const std::string log = log_with(*daemon_, "TLS handshake failed: wrong version number");
+  EXPECT_NE(log.find("TLS handshake failed: wrong version number"), std::string::npos) << log;
 }
 
 TEST_F(TlsTest, AClientThatNeverHandshakesIsClosedAfterTheHandshakeTimeout) {
@@ -254,7 +266,7 @@ TEST_F(TlsTest, WithAClientCaOnlyAClientWithACertificateItSignedIsServed) {
            (dir_ / "operator.token").string(), "status"},
           dir_);
   EXPECT_EQ(r.exit_code, 0) << r.out << r.err;
-  const std::string log = daemon_->log_text();
+  const std::string log = log_with(*daemon_, "peer did not return a certificate");
   EXPECT_NE(log.find("client certificate /CN=contourd-test-client"), std::string::npos) << log;
   EXPECT_NE(log.find("TLS handshake failed: peer did not return a certificate"), std::string::npos)
       << log;

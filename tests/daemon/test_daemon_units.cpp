@@ -89,6 +89,8 @@ TEST(Config, ShippedExampleParsesToTheDefaults) {
   EXPECT_EQ(c.io.idle_timeout_s, d.io.idle_timeout_s);
   EXPECT_EQ(c.io.max_clients_per_uid, d.io.max_clients_per_uid);
   EXPECT_EQ(c.io.reserve_slots, d.io.reserve_slots);
+  EXPECT_EQ(c.io.handshake_timeout_s, d.io.handshake_timeout_s);
+  EXPECT_FALSE(c.tls.enabled());  // [tls] is documented, its keys commented out
   EXPECT_EQ(c.sim.speed, d.sim.speed);
   EXPECT_TRUE(c.api.listen.empty());
   EXPECT_TRUE(c.store.db_path.empty());
