@@ -145,22 +145,21 @@ std::unique_ptr<ssl::context> make_tls_context(const TlsConfig& config) {
         "tls.cert_file {}: not a PEM certificate chain ({}); give the server's certificate "
         "(then any intermediate CAs) in PEM",
         config.cert_file, ec.message()));
-  ctx->use_private_key_file(config.key_file, ssl::context::pem, ec);
-  if (ec && ERR_GET_REASON(static_cast<unsigned long>(ec.value())) == X509_R_KEY_VALUES_MISMATCH)
-    throw ConfigError(fmt::format(
+  const auto not_its_key = [&] {
+    return ConfigError(fmt::format(
         "tls.key_file {} is not the private key of the certificate in tls.cert_file {}; give "
         "the key the certificate was made for",
         config.key_file, config.cert_file));
+  };
+  ctx->use_private_key_file(config.key_file, ssl::context::pem, ec);
+  if (ec && ERR_GET_REASON(static_cast<unsigned long>(ec.value())) == X509_R_KEY_VALUES_MISMATCH)
+    throw not_its_key();
   if (ec)
     throw ConfigError(
         fmt::format("tls.key_file {}: not a PEM private key ({}); give the key "
                     "of tls.cert_file in PEM, unencrypted",
                     config.key_file, ec.message()));
-  if (SSL_CTX_check_private_key(native) != 1)
-    throw ConfigError(fmt::format(
-        "tls.key_file {} is not the private key of the certificate in tls.cert_file {}; give "
-        "the key the certificate was made for",
-        config.key_file, config.cert_file));
+  if (SSL_CTX_check_private_key(native) != 1) throw not_its_key();
   if (!config.client_ca_file.empty()) {
     ctx->load_verify_file(config.client_ca_file, ec);
     STACK_OF(X509_NAME)* names = SSL_load_client_CA_file(config.client_ca_file.c_str());
