@@ -32,6 +32,7 @@ add_library(contourd_daemon_lib STATIC
   src/calibrate_options.cpp
   src/backend.cpp
   src/sim_part.cpp
+  src/sim_faults.cpp
   src/app.cpp
 )
 add_library(contourd::daemon ALIAS contourd_daemon_lib)

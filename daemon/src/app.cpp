@@ -17,6 +17,7 @@
 #include <boost/asio/signal_set.hpp>
 #include <boost/asio/steady_timer.hpp>
 #include <cerrno>
+#include <cmath>
 #include <csignal>
 #include <cstdlib>
 #include <cstring>
@@ -37,6 +38,7 @@
 #include "contourd/daemon/device_health.hpp"
 #include "contourd/daemon/lifecycle.hpp"
 #include "contourd/daemon/notify.hpp"
+#include "contourd/daemon/sim_faults.hpp"
 #include "contourd/daemon/sim_part.hpp"
 #include "contourd/daemon/stall_backend.hpp"
 #include "contourd/daemon/store.hpp"
@@ -205,7 +207,8 @@ struct App::Impl {
   RunMarker marker{config.restart.marker_path};
   rt::SpscRing<StoreRecord> store_ring{16384};
   BackendSetup backend;
-  std::unique_ptr<SimPart> sim_part;  ///< null on hardware
+  std::unique_ptr<SimPart> sim_part;         ///< null on hardware
+  std::unique_ptr<SimFaultFifo> sim_faults;  ///< the test hook CONTOURD_DEBUG_SIM_FAULTS
   std::unique_ptr<StoreWriter> writer;
   /// The API's SQLite work, off the I/O thread.
   std::unique_ptr<StoreWorker> store_worker = std::make_unique<StoreWorker>(io);
@@ -231,6 +234,8 @@ App::Impl::Impl(Config c) : config(std::move(c)) {
   activate_stored_calibration();
   fit_move_tolerance(config.trace, backend);
   sim_part = make_sim_part(*backend.backend);  // before a wrapper hides the simulator
+  sim_faults = start_debug_sim_faults(
+      io, *backend.backend, [this] { return tracker ? tracker->status().t_s : std::nan(""); });
   spdlog::info("backend {} up{}", backend.backend->name(),
                backend.object_path.empty()
                    ? std::string()
@@ -272,6 +277,7 @@ App::Impl::Impl(Config c) : config(std::move(c)) {
   Lifecycle::Hooks hooks;
   hooks.stop_accepting = [this] { listener->close(); };
   hooks.finish = [this] {
+    sim_faults.reset();  // its pending read would keep the io_context running
     sessions.close_all();
     link->stop();
     health->stop();
