@@ -149,9 +149,11 @@ class Lifecycle final : public drivers::LifecycleDevice {
   std::error_code on_activate() override { return {}; }
   std::error_code on_deactivate() override { return {}; }
   void on_cleanup() override {}
-  std::error_code on_reset(bool) override {
+  std::error_code on_reset(bool reactivate) override {
     if (link_lost()) return std::make_error_code(std::errc::io_error);
     LifecycleDevice::state = DeviceState::kInactive;
+    // As the drivers do: a device that was active before its fault goes back to active.
+    if (reactivate) return enter_active();
     return {};
   }
 
@@ -168,7 +170,7 @@ class SimArm final : public drivers::Arm {
   std::error_code activate() override;
   std::error_code deactivate() override;
   std::error_code cleanup() override { return life_.cleanup(); }
-  std::error_code reset() override { return life_.reset(); }
+  std::error_code reset() override;
   [[nodiscard]] DeviceState state() const noexcept override { return life_.state(); }
   [[nodiscard]] std::string last_error() const override { return life_.last_error(); }
   [[nodiscard]] std::size_t joint_count() const noexcept override;
@@ -470,6 +472,12 @@ std::error_code SimArm::activate() {
   const bool was_active = life_.active();
   const std::error_code ec = life_.activate();
   if (!ec && !was_active) cell_.request_hold();  // re-seed: nothing jumps
+  return ec;
+}
+std::error_code SimArm::reset() {
+  const bool was_active = life_.active();
+  const std::error_code ec = life_.reset();
+  if (!ec && !was_active && life_.active()) cell_.request_hold();  // back active: nothing jumps
   return ec;
 }
 std::error_code SimArm::deactivate() {

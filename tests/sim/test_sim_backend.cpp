@@ -362,8 +362,8 @@ TEST(SimBackend, ArmLinkLossFaultsUntilRestoredAndReset) {
   sim->set_arm_link_lost(false);
   EXPECT_EQ(sim->arm().state(), DeviceState::kFault);  // latched
   EXPECT_FALSE(sim->arm().reset());
-  EXPECT_EQ(sim->arm().state(), DeviceState::kInactive);
-  EXPECT_FALSE(sim->arm().activate());
+  // Active before the fault: back to active, as the drivers' reset goes.
+  EXPECT_EQ(sim->arm().state(), DeviceState::kActive);
   EXPECT_TRUE(sim->arm().read(js));
   // The force table was not affected.
   ForceReading fr;
@@ -381,7 +381,7 @@ TEST(SimBackend, ForceLinkLossFaultsUntilRestoredAndReset) {
   EXPECT_EQ(sim->force_sensor().state(), DeviceState::kFault);
   sim->set_force_link_lost(false);
   EXPECT_FALSE(sim->force_sensor().reset());
-  EXPECT_FALSE(sim->force_sensor().activate());
+  EXPECT_EQ(sim->force_sensor().state(), DeviceState::kActive);
   sim->advance(0.01);
   EXPECT_TRUE(sim->force_sensor().read(fr));
 }
