@@ -359,7 +359,10 @@ void TrackerThread::end_contour(const tracker::TrackerOutput& out) noexcept {
   r.duration_s = out.closed && closed_time_s_ >= 0.0 ? closed_time_s_ : out.trace_time_s;
   if (out.fault != FaultCode::kNone) {
     r.fault = static_cast<int>(out.fault);
-    r.note = TrackerNote::of(out.event);
+    // The cause, as the status gives it (set above when the fault began).
+    r.note = out.fault == snap_.fault && snap_.fault_note.kind == TrackerNote::Kind::kTransition
+                 ? snap_.fault_note
+                 : TrackerNote::of(out.event);
   } else if (store_abort_) {
     r.fault = static_cast<int>(StoredFault::kStore);
     r.note = TrackerNote::of(TrackerNote::Kind::kStoreFault);
@@ -494,7 +497,10 @@ void TrackerThread::run() noexcept {
         e.contour_id = contour_id_ != 0 ? contour_id_ : snap_.contour_id;
         e.event = out.event;
         snap_.event = out.event;
-        if (out.fault != FaultCode::kNone) snap_.fault_note = TrackerNote::of(out.event);
+        // The fault's cause ("|F| = 40 N during trace"), not the back-off's end that follows
+        // with the same code ("backed off and at the safe height"): that is the message.
+        if (out.fault != FaultCode::kNone && out.fault != snap_.fault)
+          snap_.fault_note = TrackerNote::of(out.event);
         last_phase_ = out.phase;
       }
       watch_touch(out);
