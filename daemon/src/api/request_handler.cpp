@@ -321,11 +321,13 @@ namespace {
 // Why a new recording would be refused for the store's sake (RESOURCE_EXHAUSTED), empty if
 // it would not: records of the last one still wait for the disk, or too little is free.
 std::string store_refusal(Store& store, const StoreWriter& writer, const StoreConfig& config) {
-  if (writer.held() > 0)
+  // held() also counts the batch the store thread is writing now: records wait for the disk
+  // only once a write has failed.
+  if (const std::string err = writer.last_error(); writer.held() > 0 && !err.empty())
     return fmt::format(
         "store {}: {} record(s) wait in memory for the disk ({}); free space on its file "
         "system, then start again",
-        store.path(), writer.held(), writer.last_error());
+        store.path(), writer.held(), err);
   const std::uint64_t min_bytes = static_cast<std::uint64_t>(config.min_free_mb) << 20U;
   const auto free = store.free_bytes();
   if (free && *free < min_bytes)
