@@ -168,3 +168,15 @@ contourd_add_test(test_daemon_restart
   LABELS daemon)
 target_compile_definitions(test_daemon_restart PRIVATE CONTOURD_BIN="$<TARGET_FILE:contourd>")
 add_dependencies(test_daemon_restart contourd)
+
+# The fault table (docs/FAULTS.md): every fault brought on while the arm works, through the
+# simulator's fault hooks (CONTOURD_DEBUG_SIM_FAULTS), the API's sim requests and a full disk.
+contourd_add_test(test_fault_table
+  SOURCES test_fault_table.cpp
+  LIBS contourd::daemon contourd::proto contourd::wire
+  TIMEOUT 300
+  LABELS daemon)
+target_compile_definitions(test_fault_table PRIVATE
+  CONTOURD_BIN="$<TARGET_FILE:contourd>"
+  CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
+add_dependencies(test_fault_table contourd)
