@@ -185,7 +185,8 @@ class FaultTable : public DaemonTest {
 
   /// Writes one line to the hook and returns the tracker time at which it was applied.
   double inject(const std::string& line) {
-    const int fd = ::open(fifo_.c_str(), O_WRONLY | O_CLOEXEC);
+    // Non-blocking: a daemon that is gone is an error here, not a hang.
+    const int fd = ::open(fifo_.c_str(), O_WRONLY | O_NONBLOCK | O_CLOEXEC);
     if (fd < 0) throw std::runtime_error("open " + fifo_);
     const std::string text = line + "\n";
     const bool written = ::write(fd, text.data(), text.size()) == static_cast<ssize_t>(text.size());
