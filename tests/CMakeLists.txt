@@ -4,13 +4,27 @@ foreach(area support rt tracker fit calib drivers sim daemon clients cell instal
   add_subdirectory(${area})
 endforeach()
 
+# The sanitizer presets build the test binaries' own sources at CONTOURD_TEST_CODE_FLAGS (-O0:
+# a third less compile time; the code under test, in the libraries, keeps the preset's -O1).
+set(CONTOURD_TEST_CODE_FLAGS "" CACHE STRING "Extra compile options for the test binaries' own sources")
+get_property(_all GLOBAL PROPERTY CONTOURD_TESTS_ALL)
+if(CONTOURD_TEST_CODE_FLAGS)
+  foreach(t ${_all})
+    target_compile_options(${t} PRIVATE ${CONTOURD_TEST_CODE_FLAGS})
+  endforeach()
+endif()
+
 # The sanitizer suites of .ci/run build only what they run (see scripts/test-sanitizers):
-#   sanitizer_suite_asan: every test but the whole-cell traces (label cell), bench and install
-#     (ctest -LE '^(cell|bench|install)$');
+#   sanitizer_suite_asan: every test but the whole-cell traces (label cell), bench, install and
+#     the accuracy runs that trace every sample part on the lock-step simulator (error budgets,
+#     closed-loop accuracy, the cell's fault detectors' margins: _asan_accuracy below; the same
+#     tracker and simulator code runs under ASan in the shorter tests);
+#     ctest -LE '^(cell|bench|install)$';
 #   sanitizer_suite_tsan: the threaded parts, labels daemon and drivers (ctest -L
 #     '^(daemon|drivers)$' -LE '^fuzz$').
-get_property(_all GLOBAL PROPERTY CONTOURD_TESTS_ALL)
+set(_asan_accuracy test_cell_budget test_error_budget test_sim_faults tracker_closed_loop_test)
 set(_asan ${_all})
+list(REMOVE_ITEM _asan ${_asan_accuracy})
 foreach(label cell bench install)
   get_property(_skip GLOBAL PROPERTY CONTOURD_TESTS_LABELLED_${label})
   if(_skip)

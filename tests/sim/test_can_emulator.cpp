@@ -27,6 +27,7 @@
 #include <thread>
 #include <vector>
 
+#include "../support/process.hpp"
 #include "contourd/drivers/io_executor.hpp"
 #include "contourd/drivers/manual_clock.hpp"
 #include "contourd/emulators/emulator.hpp"
@@ -1019,9 +1020,11 @@ TEST(ContourSimEmulateCan, PrintsTheBusLinesServesAndRemovesTheSocket) {
   const std::string bus = (dir / "bus").string();
   const std::string arm = "canopen:unix:" + bus;
   const std::string fifo = (dir / "control").string();
+  const pid_t parent = ::getpid();
   const pid_t pid = ::fork();
   ASSERT_GE(pid, 0);
   if (pid == 0) {
+    contourd::test::die_with_parent(parent);
     ::dup2(out[1], 1);
     ::close(out[0]);
     ::execl(CONTOUR_SIM_PATH, "contour-sim", "emulate", "--part", part.c_str(), "--arm",

@@ -17,6 +17,7 @@
 #include <thread>
 #include <vector>
 
+#include "../support/process.hpp"
 #include "contourd/drivers/bytes.hpp"
 #include "contourd/drivers/dynamixel/arm_driver.hpp"
 #include "contourd/drivers/dynamixel/protocol.hpp"
@@ -302,9 +303,11 @@ TEST(ContourSimEmulate, ServesUntilSigtermAndRemovesItsLinks) {
   const std::string arm = "dynamixel:" + (dir / "dxl").string();
   const std::string force = "ft300:" + (dir / "ft300").string();
   const std::string fifo = (dir / "control").string();
+  const pid_t parent = ::getpid();
   const pid_t pid = ::fork();
   ASSERT_GE(pid, 0);
   if (pid == 0) {
+    contourd::test::die_with_parent(parent);
     ::dup2(out[1], 1);
     ::close(out[0]);
     ::execl(CONTOUR_SIM_PATH, "contour-sim", "emulate", "--part", part.c_str(), "--arm",

@@ -1,15 +1,16 @@
 #pragma once
 /// @file
 /// Test helpers for child processes: a temporary directory, spawning a program with its output
-/// in files, waiting for its exit, running it to completion.
+/// in files (the child dies with the test), waiting for its exit, running it to completion.
 
 #include <fcntl.h>
 #include <signal.h>
-#include <spawn.h>
 #include <stdlib.h>
+#include <sys/prctl.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <cerrno>
 #include <chrono>
 #include <cstring>
 #include <filesystem>
@@ -58,18 +59,22 @@ inline int exit_code_of(int wait_status) {
   return -1;
 }
 
+/// In a child between fork() and exec: asks the kernel to SIGKILL it when the parent goes, so a
+/// test process that a sanitizer or a crash ends takes its daemons and emulators with it. The
+/// "parent" is the forking thread, so spawn from a thread that outlives the child (the test's
+/// own). If the parent died before prctl(), the child was already reparented: it exits.
+/// Async-signal-safe.
+inline void die_with_parent(pid_t parent) {
+  if (::prctl(PR_SET_PDEATHSIG, SIGKILL) != 0 || ::getppid() != parent) ::_exit(127);
+}
+
 /// Spawns `argv` (argv[0] a path) with stdin from /dev/null, stdout and stderr appended to
 /// `out_file` and `err_file` (may be the same file), and the environment plus `env` ("K=V",
-/// replacing a variable of the same name).
+/// replacing a variable of the same name). The child dies with the calling thread
+/// (die_with_parent). Throws if the program cannot be started, with the reason.
 inline pid_t spawn(const std::vector<std::string>& argv, const std::filesystem::path& out_file,
                    const std::filesystem::path& err_file,
                    const std::vector<std::string>& env = {}) {
-  posix_spawn_file_actions_t fa;
-  posix_spawn_file_actions_init(&fa);
-  constexpr int kAppend = O_WRONLY | O_CREAT | O_APPEND;
-  posix_spawn_file_actions_addopen(&fa, STDIN_FILENO, "/dev/null", O_RDONLY, 0);
-  posix_spawn_file_actions_addopen(&fa, STDOUT_FILENO, out_file.c_str(), kAppend, 0644);
-  posix_spawn_file_actions_addopen(&fa, STDERR_FILENO, err_file.c_str(), kAppend, 0644);
   std::vector<std::string> envs;
   for (char** e = environ; *e != nullptr; ++e) {
     const std::string kv(*e);
@@ -83,10 +88,53 @@ inline pid_t spawn(const std::vector<std::string>& argv, const std::filesystem::
   cargv.push_back(nullptr);
   for (const auto& e : envs) cenv.push_back(const_cast<char*>(e.c_str()));
   cenv.push_back(nullptr);
-  pid_t pid = 0;
-  const int rc = posix_spawn(&pid, argv[0].c_str(), &fa, nullptr, cargv.data(), cenv.data());
-  posix_spawn_file_actions_destroy(&fa);
-  if (rc != 0) throw std::runtime_error("cannot start " + argv[0] + ": " + std::strerror(rc));
+  // The child reports a failed open or exec as its errno through this pipe; exec closes it.
+  int report[2];
+  if (::pipe2(report, O_CLOEXEC) != 0) throw std::runtime_error("pipe2 failed");
+  const pid_t parent = ::getpid();
+  const pid_t pid = ::fork();
+  if (pid < 0) {
+    const int e = errno;
+    ::close(report[0]);
+    ::close(report[1]);
+    throw std::runtime_error("cannot start " + argv[0] + ": fork: " + std::strerror(e));
+  }
+  if (pid == 0) {
+    // Only async-signal-safe calls here: the test process may have other threads.
+    die_with_parent(parent);
+    constexpr int kAppend = O_WRONLY | O_CREAT | O_APPEND;
+    const struct {
+      const char* path;
+      int flags;
+      int fd;
+    } opens[] = {{"/dev/null", O_RDONLY, STDIN_FILENO},
+                 {out_file.c_str(), kAppend, STDOUT_FILENO},
+                 {err_file.c_str(), kAppend, STDERR_FILENO}};
+    for (const auto& o : opens) {
+      const int fd = ::open(o.path, o.flags, 0644);
+      if (fd < 0 || ::dup2(fd, o.fd) < 0) {
+        const int e = errno;
+        (void)!::write(report[1], &e, sizeof e);
+        ::_exit(127);
+      }
+      ::close(fd);
+    }
+    ::execve(cargv[0], cargv.data(), cenv.data());
+    const int e = errno;
+    (void)!::write(report[1], &e, sizeof e);
+    ::_exit(127);
+  }
+  ::close(report[1]);
+  int child_errno = 0;
+  ssize_t n = 0;
+  do {
+    n = ::read(report[0], &child_errno, sizeof child_errno);
+  } while (n < 0 && errno == EINTR);
+  ::close(report[0]);
+  if (n > 0) {
+    ::waitpid(pid, nullptr, 0);
+    throw std::runtime_error("cannot start " + argv[0] + ": " + std::strerror(child_errno));
+  }
   return pid;
 }
 
