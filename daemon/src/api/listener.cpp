@@ -38,6 +38,18 @@ using asio::awaitable;
 using asio::use_awaitable;
 using Proto = asio::generic::stream_protocol;
 
+namespace {
+
+std::string out_of_fds_frame() {
+  v1::ServerMessage m;
+  set_error(*m.mutable_response(), v1::Error::UNAVAILABLE, "",
+            "contourd is out of file descriptors (EMFILE/ENFILE); try again later, or raise "
+            "LimitNOFILE");
+  return wire::encode_frame(m);
+}
+
+}  // namespace
+
 Listener::Listener(asio::io_context& io, const ApiConfig& config, const IoConfig& io_config,
                    RequestSink& sink, Sessions& sessions, Lease& lease, asio::ssl::context* tls)
     : io_(io),
@@ -48,7 +60,8 @@ Listener::Listener(asio::io_context& io, const ApiConfig& config, const IoConfig
       lease_(lease),
       tls_(tls),
       handshake_log_(io_config.log_interval_s),
-      spare_fd_(::open("/dev/null", O_RDONLY | O_CLOEXEC)) {
+      spare_fd_(::open("/dev/null", O_RDONLY | O_CLOEXEC)),
+      out_of_fds_frame_(out_of_fds_frame()) {
   for (const auto& a : config_.listen) {
     if (a.kind == ListenAddress::Kind::kUnix)
       listen_unix(a);
@@ -182,14 +195,9 @@ void Listener::refuse_one_out_of_fds(Acceptor& acceptor, bool unix_socket) {
   const int fd =
       ::accept4(acceptor.native_handle(), nullptr, nullptr, SOCK_CLOEXEC | SOCK_NONBLOCK);
   // A TLS client would read a plain frame as garbage: it is only closed.
-  if (fd >= 0 && (unix_socket || tls_ == nullptr)) {
-    v1::ServerMessage m;
-    set_error(*m.mutable_response(), v1::Error::UNAVAILABLE, "",
-              "contourd is out of file descriptors (EMFILE/ENFILE); try again later, or raise "
-              "LimitNOFILE");
-    const std::string f = wire::encode_frame(m);
-    (void)::send(fd, f.data(), f.size(), MSG_DONTWAIT | MSG_NOSIGNAL);
-  }
+  if (fd >= 0 && (unix_socket || tls_ == nullptr))
+    (void)::send(fd, out_of_fds_frame_.data(), out_of_fds_frame_.size(),
+                 MSG_DONTWAIT | MSG_NOSIGNAL);
   if (fd >= 0) ::close(fd);
   spare_fd_ = ::open("/dev/null", O_RDONLY | O_CLOEXEC);
 }

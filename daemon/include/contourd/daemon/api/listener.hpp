@@ -74,6 +74,10 @@ class Listener {
   std::map<std::uint64_t, long> full_slot_;  ///< session id -> uid, for full slots
   std::deque<std::uint64_t> reserve_;        ///< reserve-slot session ids, oldest first
   int spare_fd_ = -1;                        ///< closed to accept once when out of descriptors
+  /// The error frame a client is refused with when out of descriptors, built while there are
+  /// descriptors: that path then does no work that could need one (UBSan's type check probes
+  /// memory through a pipe, and fails without two free descriptors).
+  std::string out_of_fds_frame_;
   bool closed_ = false;
 };
 
