@@ -54,6 +54,18 @@ class TempDirs : public ::testing::Environment {
 };
 inline ::testing::Environment* const kTempDirs = ::testing::AddGlobalTestEnvironment(new TempDirs);
 
+/// CONTOURD_TEST_TIMEOUT_SCALE (at least 1; scripts/test-sanitizers sets it): the factor on the
+/// guard a request's response is awaited with. A sanitizer build on a shared machine answers
+/// slower; the guard catches a daemon that never answers, it measures nothing.
+inline double timeout_scale() {
+  static const double scale = [] {
+    const char* e = std::getenv("CONTOURD_TEST_TIMEOUT_SCALE");
+    const double v = e != nullptr ? std::atof(e) : 1.0;
+    return v > 1.0 ? v : 1.0;
+  }();
+  return scale;
+}
+
 inline fs::path make_temp_dir(const std::string& tag) {
   // Short paths: sun_path holds 107 bytes.
   static int counter = 0;
@@ -138,7 +150,7 @@ class Client {
     r.set_request_id(++next_id_);
     send(r);
     for (;;) {
-      auto m = recv(timeout_s);
+      auto m = recv(timeout_s * timeout_scale());
       if (!m)
         throw std::runtime_error(eof_ ? "connection closed before the response"
                                       : "no response in time");

@@ -197,10 +197,12 @@ TEST_F(DaemonIo, AReadingFlooderDoesNotStarveOthersOrTheWatchdog) {
       }
     }
   });
-  // Pings while the flood runs; the probe's requests are answered meanwhile.
+  // Pings while the flood runs; the probe's requests are answered meanwhile. As long as the flood
+  // takes to get 2000 answers at this machine's speed (a sanitizer build on a loaded machine is
+  // slow), not a fixed time.
   int pings = 0, probes = 0;
   const std::uint64_t answered_before = answered;
-  for (int tries = 0; pings < 3 && tries < 200; ++tries) {
+  for (int tries = 0; (pings < 3 || answered - answered_before <= 2000U) && tries < 1200; ++tries) {
     const auto m = ns.recv(0.1);
     if (m == "WATCHDOG=1") ++pings;
     if (probe.status().uptime_s() > 0.0) ++probes;
