@@ -121,7 +121,14 @@ TEST(TrackerTouch, ATouchThroughTheLinkReturnsTheContactPoint) {
   EXPECT_TRUE(locating.load());
   EXPECT_TRUE(touching.load());
   EXPECT_EQ(test::allocations::counted(), 0);
-  const StatusSnapshot s = rig.tt->status();
+  // The touch's end is handed to the I/O thread before the status of that tick is published
+  // (a status never runs ahead of an event), so the status says so a cycle later at most.
+  StatusSnapshot s = rig.tt->status();
+  for (int i = 0; i < 2000 && (s.phase != tracker::Phase::kDone || s.activity != Activity::kIdle);
+       ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    s = rig.tt->status();
+  }
   EXPECT_EQ(s.phase, tracker::Phase::kDone);
   EXPECT_EQ(s.activity, Activity::kIdle);
 
