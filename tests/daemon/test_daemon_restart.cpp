@@ -153,7 +153,8 @@ TEST_F(DaemonRestart, AfterAnUncleanStopMotionWaitsForResetFault) {
 
 TEST_F(DaemonRestart, LostHolderAbortsItsTraceAfterTheGraceOnTheTrackersClock) {
   const auto dir = make_temp_dir("grace");
-  Daemon::Options o;
+  // Paced: at full speed a descheduled test can find the trace already closed.
+  Daemon::Options o = paced();
   o.extra_args = {"--lease-grace-s", "0.5"};
   daemon_ = std::make_unique<Daemon>(dir, o);
   std::uint64_t id = 0;
