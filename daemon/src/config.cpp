@@ -125,6 +125,11 @@ void parse_auth_section(const Reader& r, const toml::table& t, AuthConfig& a) {
       a.unix_viewer_groups = groups(v, "auth.unix_viewer_groups");
     } else if (name == "allow_unauthenticated_status") {
       a.allow_unauthenticated_status = r.boolean(v, "auth.allow_unauthenticated_status");
+    } else if (name == "token_failure_burst") {
+      a.token_failure_burst =
+          static_cast<std::uint32_t>(r.integer(v, "auth.token_failure_burst", 1, 10000));
+    } else if (name == "token_failures_per_minute") {
+      a.token_failures_per_minute = r.in_range(v, "auth.token_failures_per_minute", 0.01, 6000.0);
     } else {
       r.unknown(k, "auth." + name);
     }
@@ -144,6 +149,20 @@ bool auth_flag(const std::string& flag, bool has_inline, const std::string& inli
     a.unix_operator_groups_set = true;
   } else if (flag == "--unix-viewer-groups") {
     a.unix_viewer_groups = split_groups(need("GROUP,GROUP..."), flag);
+  } else if (flag == "--token-failure-burst") {
+    const std::string text = need("N (1..10000)");
+    char* end = nullptr;
+    const long n = std::strtol(text.c_str(), &end, 10);
+    if (text.empty() || *end != '\0' || n < 1 || n > 10000)
+      throw ConfigError(fmt::format("{} {}: expected a whole number in 1..10000", flag, text));
+    a.token_failure_burst = static_cast<std::uint32_t>(n);
+  } else if (flag == "--token-failures-per-minute") {
+    const std::string text = need("N (0.01..6000)");
+    char* end = nullptr;
+    const double x = std::strtod(text.c_str(), &end);
+    if (text.empty() || *end != '\0' || !(x >= 0.01 && x <= 6000.0))
+      throw ConfigError(fmt::format("{} {}: expected a number in 0.01..6000", flag, text));
+    a.token_failures_per_minute = x;
   } else if (flag == "--allow-unauthenticated-status") {
     if (!has_inline || inline_value == "true")
       a.allow_unauthenticated_status = true;
@@ -166,7 +185,9 @@ toml::table auth_toml(const AuthConfig& a) {
   toml::table t{{"operator_token_file", a.operator_token_file},
                 {"viewer_token_file", a.viewer_token_file},
                 {"unix_viewer_groups", view},
-                {"allow_unauthenticated_status", a.allow_unauthenticated_status}};
+                {"allow_unauthenticated_status", a.allow_unauthenticated_status},
+                {"token_failure_burst", static_cast<std::int64_t>(a.token_failure_burst)},
+                {"token_failures_per_minute", a.token_failures_per_minute}};
   // The default group need not exist; written out it would have to.
   if (a.unix_operator_groups_set) t.insert("unix_operator_groups", op);
   return t;
@@ -537,6 +558,9 @@ std::string usage() {
          "                     user, group contourd)\n"
          "  --allow-unauthenticated-status[=true|false]\n"
          "                     GetStatus and Subscribe without a role\n"
+         "  --token-failure-burst N, --token-failures-per-minute R\n"
+         "                     wrong tokens answered daemon-wide before none are compared,\n"
+         "                     and how many a minute come back (default 10, 6)\n"
          "  --check-config     print the effective configuration and exit\n"
          "  --db-check         PRAGMA quick_check of the store: prints the result, exit 0 if\n"
          "                     sound, 1 if damaged\n"

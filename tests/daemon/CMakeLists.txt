@@ -92,6 +92,13 @@ set_tests_properties(daemon_python_auth PROPERTIES
   TIMEOUT 120 LABELS "daemon;integration"
   ENVIRONMENT "CONTOURD_BIN=$<TARGET_FILE:contourd>;CONTOURD_PYTHON_DIR=${CMAKE_BINARY_DIR}/python;PYTHONDONTWRITEBYTECODE=1")
 
+# The daemon-wide budget of token guesses: many connections guessing at once share it.
+add_test(NAME daemon_python_auth_budget
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_auth_budget.py)
+set_tests_properties(daemon_python_auth_budget PROPERTIES
+  TIMEOUT 120 LABELS "daemon;integration"
+  ENVIRONMENT "CONTOURD_BIN=$<TARGET_FILE:contourd>;CONTOURD_PYTHON_DIR=${CMAKE_BINARY_DIR}/python;PYTHONDONTWRITEBYTECODE=1")
+
 # CompareContours on contours stored straight into the database, with contourctl and Python.
 contourd_add_test(test_daemon_compare
   SOURCES test_daemon_compare.cpp

@@ -2,6 +2,7 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <chrono>
 #include <filesystem>
 #include <fstream>
 #include <set>
@@ -109,6 +110,52 @@ TEST(AuthTokens, FailuresWaitLongerEachTimeAndLockTheConnectionAtTheLimit) {
   EXPECT_FALSE(failure_penalty(kMaxFailures - 1).locked);
   EXPECT_TRUE(failure_penalty(kMaxFailures).locked);
   EXPECT_EQ(failure_penalty(kMaxFailures + 10).delay, failure_penalty(kMaxFailures).delay);
+}
+
+TEST(AuthBudget, ManyConnectionsGuessingTogetherGetTheBudgetNotOneEachAndItRefills) {
+  using namespace std::chrono_literals;
+  // The budget is the daemon's, not a connection's: 40 connections taking turns in one
+  // instant get the burst between them.
+  const auto t0 = GuessBudget::Clock::time_point{} + 1h;
+  GuessBudget b(10, 6.0, t0);
+  int taken = 0;
+  for (int round = 0; round < 5; ++round)
+    for (int conn = 0; conn < 40; ++conn) taken += b.try_take(t0) ? 1 : 0;
+  EXPECT_EQ(taken, 10);
+  EXPECT_EQ(b.left(t0), 0U);
+  EXPECT_DOUBLE_EQ(b.wait_s(t0), 10.0);  // 6 a minute: one back every 10 s
+  // Over a minute of steady guessing the total is the burst plus the refill, whatever the
+  // number of connections.
+  for (int ms = 100; ms <= 60000; ms += 100)
+    for (int conn = 0; conn < 40; ++conn)
+      taken += b.try_take(t0 + std::chrono::milliseconds(ms)) ? 1 : 0;
+  EXPECT_EQ(taken, 10 + 6);
+  // A right token gives its guess back; the refill never exceeds the burst.
+  const auto later = t0 + 1h;
+  EXPECT_EQ(b.left(later), 10U);
+  ASSERT_TRUE(b.try_take(later));
+  b.give_back();
+  EXPECT_EQ(b.left(later), 10U);
+  b.give_back();
+  EXPECT_EQ(b.left(later), 10U);
+  // A clock read out of order gives nothing back.
+  for (int i = 0; i < 10; ++i) ASSERT_TRUE(b.try_take(later));
+  EXPECT_FALSE(b.try_take(t0));
+  EXPECT_FALSE(b.try_take(later));
+}
+
+TEST(AuthBudget, RefusalsLogTheFirstThenOneAnIntervalCountingTheRest) {
+  using namespace std::chrono_literals;
+  const auto t0 = GuessBudget::Clock::time_point{} + 1h;
+  GuessBudget b(1, 1.0, t0);
+  std::uint64_t skipped = 99;
+  EXPECT_TRUE(b.log_refusal(t0, 10s, &skipped));
+  EXPECT_EQ(skipped, 0U);
+  int logged = 0;
+  for (int i = 1; i <= 200; ++i)  // 200 refusals over 20 s
+    logged += b.log_refusal(t0 + i * 100ms, 10s, &skipped) ? 1 : 0;
+  EXPECT_EQ(logged, 2);     // at 10 s and at 20 s
+  EXPECT_EQ(skipped, 99U);  // the 99 between the 10 s line and the 20 s line
 }
 
 TEST_F(TokenDir, ATokenFileOthersCanReadIsRefusedNamingPathAndMode) {
@@ -237,7 +284,9 @@ TEST(AuthConfigFile, SectionAndFlagsAreRead) {
   std::ofstream(toml) << "[auth]\noperator_token_file = \"/etc/contourd/op.token\"\n"
                          "unix_operator_groups = [\"lab\", \"cell\"]\n"
                          "unix_viewer_groups = [\"staff\"]\n"
-                         "allow_unauthenticated_status = true\n";
+                         "allow_unauthenticated_status = true\n"
+                         "token_failure_burst = 3\n"
+                         "token_failures_per_minute = 2\n";
   const std::string file = toml.string();
   const char* argv[] = {"contourd",
                         "--config",
@@ -246,9 +295,11 @@ TEST(AuthConfigFile, SectionAndFlagsAreRead) {
                         "/etc/contourd/view.token",
                         "--unix-viewer-groups",
                         "staff,guests",
-                        "--allow-unauthenticated-status=false"};
+                        "--allow-unauthenticated-status=false",
+                        "--token-failures-per-minute",
+                        "0.5"};
   CommandLine cmd;
-  const auto c = contourd::daemon::parse_command_line(8, argv, cmd);
+  const auto c = contourd::daemon::parse_command_line(10, argv, cmd);
   fs::remove(toml);
   EXPECT_EQ(c.auth.operator_token_file, "/etc/contourd/op.token");
   EXPECT_EQ(c.auth.viewer_token_file, "/etc/contourd/view.token");
@@ -256,6 +307,8 @@ TEST(AuthConfigFile, SectionAndFlagsAreRead) {
   EXPECT_TRUE(c.auth.unix_operator_groups_set);
   EXPECT_EQ(c.auth.unix_viewer_groups, (std::vector<std::string>{"staff", "guests"}));
   EXPECT_FALSE(c.auth.allow_unauthenticated_status);
+  EXPECT_EQ(c.auth.token_failure_burst, 3U);
+  EXPECT_DOUBLE_EQ(c.auth.token_failures_per_minute, 0.5);  // the flag over the file
   EXPECT_NE(c.to_toml().find("operator_token_file = '/etc/contourd/op.token'"), std::string::npos)
       << c.to_toml();
   // Defaults: group contourd (which may not exist), status closed.
@@ -263,6 +316,10 @@ TEST(AuthConfigFile, SectionAndFlagsAreRead) {
   EXPECT_EQ(d.auth.unix_operator_groups, (std::vector<std::string>{"contourd"}));
   EXPECT_FALSE(d.auth.unix_operator_groups_set);
   EXPECT_FALSE(d.auth.allow_unauthenticated_status);
+  EXPECT_EQ(d.auth.token_failure_burst, 10U);
+  EXPECT_DOUBLE_EQ(d.auth.token_failures_per_minute, 6.0);
+  const char* bad[] = {"contourd", "--token-failure-burst", "0"};
+  EXPECT_THROW(contourd::daemon::parse_command_line(3, bad, cmd), ConfigError);
   AuthConfig unknown;
   unknown.unix_viewer_groups = {"no-such-group-contourd-test"};
   EXPECT_THROW(Authenticator(unknown, {}), ConfigError);

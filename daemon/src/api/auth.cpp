@@ -1,8 +1,10 @@
 #include "contourd/daemon/api/auth.hpp"
 
+#include <arpa/inet.h>
 #include <fcntl.h>
 #include <fmt/format.h>
 #include <grp.h>
+#include <netinet/in.h>
 #include <spdlog/spdlog.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
@@ -91,7 +93,22 @@ Role unix_role(const PeerCredentials& peer, const UnixRolePolicy& policy) noexce
 ConnectionAuth capture_peer(int fd, bool unix_socket) {
   ConnectionAuth a;
   a.unix_socket = unix_socket;
-  if (!unix_socket) return a;
+  if (!unix_socket) {
+    sockaddr_storage addr{};
+    socklen_t alen = sizeof addr;
+    if (::getpeername(fd, reinterpret_cast<sockaddr*>(&addr), &alen) != 0) return a;
+    std::array<char, INET6_ADDRSTRLEN> text{};
+    if (addr.ss_family == AF_INET) {
+      const auto* in = reinterpret_cast<const sockaddr_in*>(&addr);
+      if (::inet_ntop(AF_INET, &in->sin_addr, text.data(), text.size()) != nullptr)
+        a.remote = fmt::format("{}:{}", text.data(), ntohs(in->sin_port));
+    } else if (addr.ss_family == AF_INET6) {
+      const auto* in6 = reinterpret_cast<const sockaddr_in6*>(&addr);
+      if (::inet_ntop(AF_INET6, &in6->sin6_addr, text.data(), text.size()) != nullptr)
+        a.remote = fmt::format("[{}]:{}", text.data(), ntohs(in6->sin6_port));
+    }
+    return a;
+  }
   ucred cred{};
   socklen_t len = sizeof cred;
   if (::getsockopt(fd, SOL_SOCKET, SO_PEERCRED, &cred, &len) != 0) return a;
@@ -123,6 +140,58 @@ FailurePenalty failure_penalty(std::uint32_t failures) noexcept {
   p.delay = kFailureDelay * static_cast<int>(std::min(failures, kMaxFailures));
   p.locked = failures >= kMaxFailures;
   return p;
+}
+
+namespace {
+
+GuessBudget::Clock::duration guess_interval(double per_minute) noexcept {
+  return std::chrono::duration_cast<GuessBudget::Clock::duration>(
+      std::chrono::duration<double>(60.0 / per_minute));
+}
+
+}  // namespace
+
+// Kept as the time at which the budget is full again (`full_at_`), each guess pushing it one
+// interval on: whole durations, so no refill is lost to rounding.
+GuessBudget::GuessBudget(std::uint32_t burst, double per_minute, Clock::time_point now) noexcept
+    : burst_(burst),
+      per_minute_(per_minute),
+      interval_(guess_interval(per_minute)),
+      full_at_(now) {}
+
+GuessBudget::Clock::duration GuessBudget::spent(Clock::time_point now) const noexcept {
+  return full_at_ > now ? full_at_ - now : Clock::duration::zero();
+}
+
+bool GuessBudget::try_take(Clock::time_point now) noexcept {
+  const Clock::duration after = spent(now) + interval_;
+  if (after > interval_ * static_cast<Clock::rep>(burst_)) return false;
+  full_at_ = now + after;
+  return true;
+}
+
+void GuessBudget::give_back() noexcept { full_at_ -= interval_; }
+
+std::uint32_t GuessBudget::left(Clock::time_point now) const noexcept {
+  const Clock::duration room = interval_ * static_cast<Clock::rep>(burst_) - spent(now);
+  return static_cast<std::uint32_t>(room / interval_);
+}
+
+double GuessBudget::wait_s(Clock::time_point now) const noexcept {
+  const Clock::duration over = spent(now) + interval_ - interval_ * static_cast<Clock::rep>(burst_);
+  return over > Clock::duration::zero() ? std::chrono::duration<double>(over).count() : 0.0;
+}
+
+bool GuessBudget::log_refusal(Clock::time_point now, Clock::duration interval,
+                              std::uint64_t* skipped) noexcept {
+  if (logged_at_ && now - *logged_at_ < interval) {
+    ++unlogged_;
+    return false;
+  }
+  if (skipped != nullptr) *skipped = unlogged_;
+  unlogged_ = 0;
+  logged_at_ = now;
+  return true;
 }
 
 std::string read_token_file(const std::string& path, const std::string& key) {

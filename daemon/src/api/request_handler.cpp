@@ -120,8 +120,34 @@ awaitable<void> RequestHandler::authenticate(Session* s, const v1::Authenticate&
                           who.failures));
     co_return;
   }
+  const auto now = GuessBudget::Clock::now();
+  if (!guesses_.try_take(now)) {
+    // Spent by all connections together: the token is not looked at, and this connection's
+    // count and delay grow as for a wrong one.
+    ++who.failures;
+    const double wait_s = guesses_.wait_s(now);
+    std::uint64_t skipped = 0;
+    if (guesses_.log_refusal(now, kBudgetLogInterval, &skipped))
+      spdlog::warn(
+          "client {} ({}{}{}): Authenticate refused unread: the daemon-wide budget of wrong "
+          "tokens is spent ({} in a row, {:g} a minute back; auth.token_failure_burst, "
+          "auth.token_failures_per_minute); {} more refused since the last such line",
+          s->id(), s->peer(), who.remote.empty() ? "" : " ", who.remote, guesses_.burst(),
+          guesses_.per_minute(), skipped);
+    asio::steady_timer wait(co_await asio::this_coro::executor);
+    wait.expires_after(failure_penalty(who.failures).delay);
+    boost::system::error_code ec;
+    co_await wait.async_wait(asio::redirect_error(asio::use_awaitable, ec));
+    set_error(r, v1::Error::UNAUTHENTICATED, "authenticate.token",
+              fmt::format("too many wrong tokens on all connections together: no token is "
+                          "compared for {:.0f} s (failure {} of {} on this connection); try "
+                          "again later, or use the Unix socket",
+                          std::ceil(wait_s), who.failures, kMaxFailures));
+    co_return;
+  }
   const Role granted = p_.auth->check_token(m.token());
   if (granted != Role::kNone) {
+    guesses_.give_back();
     who.role = std::max(p_.auth->role_of(who), granted);
     spdlog::info("client {} ({}): authenticated as {}", s->id(), s->peer(), role_name(who.role));
     r.mutable_authenticated()->set_role(role_name(who.role));
@@ -129,8 +155,9 @@ awaitable<void> RequestHandler::authenticate(Session* s, const v1::Authenticate&
   }
   ++who.failures;
   const FailurePenalty penalty = failure_penalty(who.failures);
-  spdlog::warn("client {} ({}): wrong token ({} bytes), failure {} of {} on this connection",
-               s->id(), s->peer(), m.token().size(), who.failures, kMaxFailures);
+  spdlog::warn("client {} ({}{}{}): wrong token ({} bytes), failure {} of {} on this connection",
+               s->id(), s->peer(), who.remote.empty() ? "" : " ", who.remote, m.token().size(),
+               who.failures, kMaxFailures);
   // The answer waits: a guesser gets a few tries a second at most.
   asio::steady_timer wait(co_await asio::this_coro::executor);
   wait.expires_after(penalty.delay);

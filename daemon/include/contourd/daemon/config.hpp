@@ -64,6 +64,10 @@ struct AuthConfig {
   bool unix_operator_groups_set = false;  ///< false: the default, which need not exist
   std::vector<std::string> unix_viewer_groups;
   bool allow_unauthenticated_status = false;  ///< GetStatus and Subscribe without a role
+  /// Wrong tokens the whole daemon answers in a row before it compares no more (all
+  /// connections together), and how many a minute come back (api/auth.hpp GuessBudget).
+  std::uint32_t token_failure_burst = 10;
+  double token_failures_per_minute = 6.0;
 };
 
 /// [io]: what one client may cost the I/O thread, and the slots kept for a late e-stop.

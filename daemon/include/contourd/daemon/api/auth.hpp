@@ -61,6 +61,7 @@ Role unix_role(const PeerCredentials& peer, const UnixRolePolicy& policy) noexce
 struct ConnectionAuth {
   bool unix_socket = false;
   std::optional<PeerCredentials> peer;  ///< Unix: the credentials read at accept
+  std::string remote;                   ///< TCP: the peer's "ADDRESS:PORT", for the log
   bool resolved = false;                ///< role set from the peer credentials
   Role role = Role::kNone;
   std::uint32_t failures = 0;  ///< failed Authenticate requests on this connection
@@ -68,7 +69,8 @@ struct ConnectionAuth {
 };
 
 /// Reads the peer credentials of an accepted socket (`unix_socket`: SO_PEERCRED and
-/// SO_PEERGROUPS; TCP: none). Never throws; unreadable credentials give no role.
+/// SO_PEERGROUPS; TCP: none, the peer's address only). Never throws; unreadable credentials give no
+/// role.
 ConnectionAuth capture_peer(int fd, bool unix_socket);
 
 /// Token equality whose time depends on the length of `expected` only, not on where `given`
@@ -87,6 +89,50 @@ inline constexpr std::chrono::milliseconds kFailureDelay{250};
 inline constexpr std::uint32_t kMaxFailures = 5;
 /// The penalty of the `failures`-th failure (1-based) on one connection.
 FailurePenalty failure_penalty(std::uint32_t failures) noexcept;
+
+/// The daemon-wide budget of token guesses, shared by all connections: the per-connection
+/// delay alone lets a client with many connections guess on all of them at once. A token is
+/// compared only if a guess is left; a wrong one spends it, a right one gives it back. Guesses
+/// come back at `per_minute` up to `burst`. With none left Authenticate is answered
+/// UNAUTHENTICATED without looking at the token (the right one too: a comparison made then
+/// would be a guess beyond the budget). Time is passed in, so tests control it. Thread: the
+/// I/O thread.
+class GuessBudget {
+ public:
+  using Clock = std::chrono::steady_clock;
+
+  GuessBudget(std::uint32_t burst, double per_minute, Clock::time_point now) noexcept;
+
+  /// Takes a guess if one is left at `now`; false when the budget is spent.
+  bool try_take(Clock::time_point now) noexcept;
+  /// A guess that proved right: it was no guess.
+  void give_back() noexcept;
+  /// Whole guesses left at `now`.
+  [[nodiscard]] std::uint32_t left(Clock::time_point now) const noexcept;
+  /// Seconds from `now` until the next guess comes back (0 if one is left).
+  [[nodiscard]] double wait_s(Clock::time_point now) const noexcept;
+  /// Whether a refusal at `now` is worth a log line: the first, then one per `interval`; the
+  /// refusals not logged since the last line are counted in `*skipped`.
+  bool log_refusal(Clock::time_point now, std::chrono::steady_clock::duration interval,
+                   std::uint64_t* skipped) noexcept;
+
+  [[nodiscard]] std::uint32_t burst() const noexcept { return burst_; }
+  [[nodiscard]] double per_minute() const noexcept { return per_minute_; }
+
+ private:
+  /// How much of the budget is used at `now`, as time to wait until it is full.
+  [[nodiscard]] Clock::duration spent(Clock::time_point now) const noexcept;
+
+  std::uint32_t burst_;
+  double per_minute_;
+  Clock::duration interval_;  ///< one guess comes back in this
+  Clock::time_point full_at_;
+  std::optional<Clock::time_point> logged_at_;
+  std::uint64_t unlogged_ = 0;
+};
+
+/// Daemon-wide refusals for a spent budget log one line per this at most.
+inline constexpr std::chrono::seconds kBudgetLogInterval{10};
 
 /// The tokens and the Unix policy, read at start.
 class Authenticator {

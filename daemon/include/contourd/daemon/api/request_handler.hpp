@@ -184,6 +184,10 @@ class RequestHandler final : public RequestSink {
 
   std::unique_ptr<Authenticator> own_auth_;  ///< when Parts::auth is null
   Parts p_;
+  /// Token guesses left to all connections together ([auth] token_failure_burst,
+  /// token_failures_per_minute); after p_, from which it is made.
+  GuessBudget guesses_{p_.config.auth.token_failure_burst, p_.config.auth.token_failures_per_minute,
+                       GuessBudget::Clock::now()};
   std::string needs_reset_;  ///< why motion waits for ResetFault; empty: it does not
   std::string lease_lost_;   ///< the LEASE_LOST fault's message until ResetFault
   Locating locating_;
