@@ -331,6 +331,19 @@ std::optional<RequestError> to_sim_move(const v1::SimMovePart& m, SimMove& out) 
   return std::nullopt;
 }
 
+std::optional<RequestError> check_name(std::string_view text, std::string_view field) {
+  if (const int at = control_character_position(text); at >= 0)
+    return RequestError{v1::Error::INVALID_ARGUMENT, std::string(field),
+                        fmt::format("{} has a control character at position {} (counting "
+                                    "characters from 0); names are printable text: remove it",
+                                    field, at)};
+  if (text.size() > kMaxNameBytes)
+    return RequestError{v1::Error::INVALID_ARGUMENT, std::string(field),
+                        fmt::format("{} is {} bytes long, at most {} are taken; shorten it", field,
+                                    text.size(), kMaxNameBytes)};
+  return std::nullopt;
+}
+
 std::optional<RequestError> check_subscribe(const v1::Subscribe& m, double max_rate_hz) {
   const double rate = m.rate_hz();
   if (!(rate >= 0.1 && rate <= max_rate_hz))

@@ -1,6 +1,11 @@
 #include "contourd/daemon/sim_part.hpp"
 
 #ifdef CONTOURD_HAVE_SIM
+#include <fmt/format.h>
+
+#include <stdexcept>
+
+#include "contourd/daemon/api_convert.hpp"
 #include "contourd/part/part.hpp"
 #include "contourd/sim/sim.hpp"
 #endif
@@ -16,6 +21,9 @@ class SimulatedPart final : public SimPart {
 
   Placed place(std::string_view part_json, std::string_view source) override {
     const sim::Part part = sim::parse_part(part_json, source);
+    // The part's name is stored with every contour traced on it.
+    if (auto bad = check_name(part.name, "the part file's \"name\""))
+      throw std::invalid_argument(fmt::format("{}: {}", source, bad->message));
     sim_.place_part(part);
     return {part.name, part.local_outline_m.size(), part.height_m, part.warnings};
   }

@@ -223,6 +223,55 @@ TEST_F(DaemonApi, BadParametersGetATypedErrorNamingTheField) {
   EXPECT_EQ(c.status().activity(), v1::ACTIVITY_IDLE);
 }
 
+TEST_F(DaemonApi, NamesWithControlCharactersOrTooLongAreRefusedNamingTheField) {
+  Client c(daemon_->socket_path());
+  ASSERT_TRUE(c.acquire().has_control());
+  const auto refused = [&](v1::Request r, const std::string& field, const std::string& says) {
+    const auto resp = c.call(std::move(r));
+    expect_error(resp, v1::Error::INVALID_ARGUMENT, field);
+    EXPECT_NE(resp.error().message().find(says), std::string::npos) << resp.DebugString();
+  };
+  const std::string long_name(257, 'n');
+  refused(start_trace_request({}, "left\nside"), "start_trace.name",
+          "start_trace.name has a control character at position 4");
+  refused(start_trace_request({}, long_name), "start_trace.name",
+          "start_trace.name is 257 bytes long, at most 256");
+  {
+    v1::Request r;
+    r.mutable_calibrate()->set_artefact_name("plate\x1b[2J.json");
+    refused(r, "calibrate.artefact_name", "control character at position 5");
+    r.mutable_calibrate()->set_artefact_name(long_name);
+    refused(r, "calibrate.artefact_name", "257 bytes long");
+  }
+  const std::string part =
+      R"({"name": "sq\u0007", "units": "mm", "outline": [[-30,-30],[30,-30],[30,30],[-30,30]],)"
+      R"( "height_mm": 25, "pose": {"x_mm": 60, "y_mm": 0, "theta_deg": 0}})";
+  {
+    v1::Request r;
+    r.mutable_sim_place_part()->set_part_json(part);
+    r.mutable_sim_place_part()->set_source("sq\xc2\x85.json");  // U+0085, a C1 control
+    refused(r, "sim_place_part.source", "control character at position 2");
+    r.mutable_sim_place_part()->set_source("sq.json");
+    refused(r, "sim_place_part.part_json",
+            "sq.json: the part file's \"name\" has a control character at position 2");
+  }
+  {
+    v1::Request r;
+    r.mutable_take_control()->set_reason("shift\rchange");
+    refused(r, "take_control.reason", "control character at position 5");
+    r.mutable_take_control()->set_reason(std::string(256, 'r'));  // the longest taken
+    EXPECT_TRUE(c.call(r).has_control());
+  }
+  // Nothing was stored or started, and the part on the table is not the refused one.
+  v1::Request list;
+  list.mutable_list_contours();
+  EXPECT_EQ(c.call(list).contours().contours_size(), 0);
+  v1::Request cfg;
+  cfg.mutable_get_config();
+  EXPECT_NE(c.call(cfg).config().object(), "sq.json");
+  EXPECT_EQ(c.status().activity(), v1::ACTIVITY_IDLE);
+}
+
 TEST_F(DaemonApi, UnknownRequestTypeGetsUnknownRequestWithItsId) {
   Client c(daemon_->socket_path());
   // request_id = 7 (field 1), then field 99 (length-delimited, empty): a body from the future.

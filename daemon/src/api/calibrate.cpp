@@ -125,6 +125,10 @@ bool RequestHandler::refuse_while_calibrating(v1::Response& r, const char* what)
 }
 
 awaitable<void> RequestHandler::calibrate(const v1::Calibrate& m, v1::Response& r) {
+  if (auto bad = check_name(m.artefact_name(), "calibrate.artefact_name")) {
+    set_error(r, std::move(*bad));
+    co_return;
+  }
   auto job = std::make_shared<CalibrateJob>();
   if (auto err = to_calibrate_setup(m, p_.config.trace.params, job->setup, p_.config.safety)) {
     set_error(r, std::move(*err));

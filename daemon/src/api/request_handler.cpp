@@ -366,11 +366,8 @@ std::string store_refusal(Store& store, const StoreWriter& writer, const StoreCo
 }  // namespace
 
 awaitable<void> RequestHandler::start_trace(const v1::StartTrace& m, v1::Response& r) {
-  if (const int at = control_character_position(m.name()); at >= 0) {
-    set_error(r, v1::Error::INVALID_ARGUMENT, "start_trace.name",
-              fmt::format("start_trace.name has a control character at position {} (counting "
-                          "characters from 0); names are printable text",
-                          at));
+  if (auto bad = check_name(m.name(), "start_trace.name")) {
+    set_error(r, std::move(*bad));
     co_return;
   }
   if (std::string why = store_refusal(p_.store, p_.writer, p_.config.store); !why.empty()) {
@@ -699,6 +696,11 @@ void RequestHandler::acquire(std::uint64_t session, const std::string& peer,
 
 void RequestHandler::take_control(std::uint64_t session, const std::string& peer,
                                   const v1::TakeControl& m, v1::Response& r) {
+  // The reason goes to the log as it is.
+  if (auto bad = check_name(m.reason(), "take_control.reason")) {
+    set_error(r, std::move(*bad));
+    return;
+  }
   const bool orphaned = p_.lease.orphaned();
   const std::uint64_t previous = p_.lease.take(session);
   if (previous == session && !orphaned) {
@@ -753,6 +755,10 @@ void RequestHandler::sim_request(std::uint64_t session, const v1::Request& req, 
     if (m.part_json().empty()) {
       set_error(r, v1::Error::INVALID_ARGUMENT, "sim_place_part.part_json",
                 "part_json is empty: send the part file's text (contourctl sim place PART.json)");
+      return;
+    }
+    if (auto bad = check_name(m.source(), "sim_place_part.source")) {
+      set_error(r, std::move(*bad));
       return;
     }
     const std::string source = m.source().empty() ? std::string("part") : m.source();

@@ -5,6 +5,7 @@
 
 #include <optional>
 #include <string>
+#include <string_view>
 
 #include "contour/v1/api.pb.h"
 #include "contourd/daemon/config.hpp"
@@ -83,6 +84,15 @@ struct SimMove {
 /// Validates a SimMovePart (each value finite, |dx_mm|, |dy_mm| <= 1000, |dtheta_deg| <= 360)
 /// and converts it (mm -> m, deg -> rad).
 std::optional<RequestError> to_sim_move(const contour::v1::SimMovePart& m, SimMove& out);
+
+/// The longest client-given name taken, in bytes (a contour's name, a calibration's artefact, a
+/// simulated part's source and name, a TakeControl reason).
+inline constexpr std::size_t kMaxNameBytes = 256;
+
+/// Why `text`, the client-given name in `field` (e.g. "start_trace.name"), is refused: a control
+/// character (it would reach the store, exports and logs as it is), or more than kMaxNameBytes
+/// bytes. Nothing when it is printable and short enough.
+std::optional<RequestError> check_name(std::string_view text, std::string_view field);
 
 /// Validates a Subscribe's rate against the configured maximum.
 std::optional<RequestError> check_subscribe(const contour::v1::Subscribe& m, double max_rate_hz);
