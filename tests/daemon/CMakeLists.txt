@@ -161,7 +161,7 @@ add_dependencies(test_daemon_calibrate contourd)
 # The stored calibrations through the API: list, show, use, clear, and the model at start.
 contourd_add_test(test_daemon_calibration
   SOURCES test_daemon_calibration.cpp
-  LIBS contourd::daemon contourd::proto contourd::wire
+  LIBS contourd::daemon contourd::proto contourd::wire SQLite::SQLite3
   TIMEOUT 300
   LABELS daemon)
 target_compile_definitions(test_daemon_calibration PRIVATE CONTOURD_BIN="$<TARGET_FILE:contourd>")

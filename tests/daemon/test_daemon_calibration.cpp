@@ -5,6 +5,7 @@
 // while the arm moves, are refused naming why), goes back to nominal, records the model in use
 // with each contour, and keeps the choice across a restart.
 #include <gtest/gtest.h>
+#include <sqlite3.h>
 
 #include <cmath>
 
@@ -234,4 +235,44 @@ TEST_F(DaemonCalibration, ListsShowsUsesAndClearsStoredCalibrations) {
   daemon_ = std::make_unique<Daemon>(dir);
   Client again(daemon_->socket_path());
   EXPECT_EQ(again.status().calibration_id(), static_cast<std::uint64_t>(ids.ok));
+}
+
+// The model's store write runs on the store worker: while it waits for a database another
+// process holds locked, the I/O thread goes on answering. Run on the I/O thread, the write would
+// hold every client up until the lock went or SQLite's busy timeout (5 s) gave up, and the
+// status below would come after ClearCalibration's answer.
+TEST_F(DaemonCalibration, TheIoThreadAnswersWhileAStoreWriteWaitsForALockedDatabase) {
+  const fs::path dir = make_temp_dir("calib-locked");
+  const Ids ids = put_records((dir / "contours.db").string());
+  daemon_ = std::make_unique<Daemon>(dir);
+  Client holder(daemon_->socket_path());
+  Client other(daemon_->socket_path());
+  ASSERT_TRUE(holder.acquire().has_control());
+  ASSERT_EQ(other.status().calibration_id(), static_cast<std::uint64_t>(ids.ok));
+
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open(daemon_->db_path().c_str(), &db), SQLITE_OK);
+  ASSERT_EQ(sqlite3_exec(db, "BEGIN IMMEDIATE", nullptr, nullptr, nullptr), SQLITE_OK)
+      << sqlite3_errmsg(db);  // the write lock: the daemon's writes wait for it
+  v1::Request clear_req;
+  clear_req.set_request_id(7);
+  clear_req.mutable_clear_calibration();
+  holder.send(clear_req);
+  // Answered while the clear waits on the worker (the model is already the nominal one: the
+  // record of the choice is what waits).
+  const v1::Status during = other.status();
+  EXPECT_EQ(during.activity(), v1::ACTIVITY_IDLE);
+  EXPECT_FALSE(holder.recv(0.05)) << "ClearCalibration was answered while the database was "
+                                     "locked: its write did not wait, or the status waited for it";
+  ASSERT_EQ(sqlite3_exec(db, "ROLLBACK", nullptr, nullptr, nullptr), SQLITE_OK);
+  sqlite3_close(db);
+  const auto answer = holder.recv(30.0);
+  ASSERT_TRUE(answer && answer->has_response());
+  EXPECT_EQ(answer->response().request_id(), 7U);
+  if (answer->response().has_error())
+    // Only if this machine took longer than SQLite's busy timeout over the status above.
+    EXPECT_NE(answer->response().error().message().find("locked"), std::string::npos)
+        << answer->response().DebugString();
+  else
+    EXPECT_TRUE(answer->response().has_ack()) << answer->response().DebugString();
 }

@@ -19,6 +19,7 @@
 #include <cmath>
 #include <limits>
 #include <numbers>
+#include <optional>
 #include <span>
 #include <stdexcept>
 
@@ -195,8 +196,6 @@ awaitable<void> RequestHandler::calibrate(const v1::Calibrate& m, v1::Response& 
     co_return;
   }
   job->only = m.only();
-  if (const auto active = p_.models.active_id(); active != 0)
-    job->base = p_.store.get_calibration(active);
   auto& rec = job->record;
   rec.created_unix_ms = now_unix_ms();
   rec.artefact = name;
@@ -207,9 +206,20 @@ awaitable<void> RequestHandler::calibrate(const v1::Calibrate& m, v1::Response& 
   for (const auto& j : nominal.joints)
     rec.nominal_stiffness_nm_per_rad.push_back(j.stiffness_nm_per_rad);
   rec.nominal_probe_stiffness_n_per_m = nominal.probe_stiffness_n_per_m;
-  rec.id = p_.store.create_calibration(rec);
+  // Held before the store works: nothing else may start meanwhile.
+  calibrating_ = {true, false, 0, fmt::format("calibrating on {}", name)};
+  try {
+    const std::int64_t active = p_.models.active_id();
+    co_await in_store([&] {
+      if (active != 0) job->base = p_.store.get_calibration(active);
+      rec.id = p_.store.create_calibration(rec);
+    });
+  } catch (...) {
+    calibrating_ = {};
+    throw;
+  }
   job->t0_s = p_.tracker.status().t_s;
-  calibrating_ = {true, false, rec.id, fmt::format("calibrating on {}", name)};
+  calibrating_.calibration_id = rec.id;
   r.mutable_calibrate_started()->set_calibration_id(static_cast<std::uint64_t>(rec.id));
   touch_event(
       fmt::format("calibration {}: {} on '{}': {} touches on {} solids, each loaded to {} forces{}",
@@ -221,14 +231,18 @@ awaitable<void> RequestHandler::calibrate(const v1::Calibrate& m, v1::Response& 
   asio::co_spawn(co_await asio::this_coro::executor, run_calibrate(job), asio::detached);
 }
 
-void RequestHandler::end_calibrate(CalibrateJob& job, bool ok, std::string message) {
+awaitable<void> RequestHandler::end_calibrate(CalibrateJob& job, bool ok, std::string message,
+                                              bool active) {
   auto& rec = job.record;
   rec.done = true;
   rec.ok = ok;
   rec.message = std::move(message);
   rec.duration_s = p_.tracker.status().t_s - job.t0_s;
   try {
-    p_.store.update_calibration(rec);
+    co_await in_store([&] {
+      p_.store.update_calibration(rec);
+      if (active) p_.store.set_active_calibration(rec.id);
+    });
   } catch (const std::exception& e) {
     spdlog::error("store: calibration {}: {}", rec.id, e.what());
   }
@@ -240,15 +254,17 @@ awaitable<void> RequestHandler::run_calibrate(std::shared_ptr<CalibrateJob> job)
   auto& rec = job->record;
   const auto& setup = job->setup;
   const double r_tip = p_.models.active().spec().tip_radius_m;
+  std::optional<std::string> failure;  // an exception's: ended after the catch
   try {
     const std::size_t total = job->plan.touches.size();
     for (std::size_t i = 0; i < total; ++i) {
       const calib::PlannedTouch& t = job->plan.touches[i];
       const std::size_t n = i + 1;
       if (calibrating_.abort || p_.stopping()) {
-        end_calibrate(*job, false,
-                      fmt::format("{} after {} of {} touches; the model in use is unchanged",
-                                  p_.stopping() ? "contourd stopped" : "aborted", i, total));
+        co_await end_calibrate(
+            *job, false,
+            fmt::format("{} after {} of {} touches; the model in use is unchanged",
+                        p_.stopping() ? "contourd stopped" : "aborted", i, total));
         co_return;
       }
       tracker::TouchRequest req;
@@ -272,13 +288,14 @@ awaitable<void> RequestHandler::run_calibrate(std::shared_ptr<CalibrateJob> job)
           fmt::format("calibrating on {}: touch {} of {}", rec.artefact, n, total);
       const TouchAttempt a = co_await touch(req);
       if (!a.ran) {
-        end_calibrate(*job, false,
-                      fmt::format("touch {} of {} (solid {}): {}; the model in use is unchanged", n,
-                                  total, t.solid + 1, a.error));
+        co_await end_calibrate(
+            *job, false,
+            fmt::format("touch {} of {} (solid {}): {}; the model in use is unchanged", n, total,
+                        t.solid + 1, a.error));
         co_return;
       }
       if (!a.result.found) {
-        end_calibrate(
+        co_await end_calibrate(
             *job, false,
             fmt::format("artefact mismatch: touch {} on solid {} found nothing within {:.1f} mm "
                         "of where '{}' puts its edge ({:.2f}, {:.2f}) mm; check that the "
@@ -305,33 +322,52 @@ awaitable<void> RequestHandler::run_calibrate(std::shared_ptr<CalibrateJob> job)
       rec.readings += static_cast<std::uint32_t>(g.readings.size());
       job->groups.push_back(std::move(g));
       rec.message = fmt::format("touching: {} of {}", n, total);
-      p_.store.update_calibration(rec);
+      co_await in_store([&] { p_.store.update_calibration(rec); });
       if (n % 8 == 0 || n == total)
         touch_event(fmt::format("calibration {}: {} of {} touches made", rec.id, n, total));
     }
     tracker::TouchRequest rise;
     rise.rise_only = true;
     if (const TouchAttempt a = co_await touch(rise); !a.ran) {
-      end_calibrate(*job, false, fmt::format("rising after the touches: {}", a.error));
+      co_await end_calibrate(*job, false, fmt::format("rising after the touches: {}", a.error));
       co_return;
     }
-    finish_calibrate(*job);
+    co_await finish_calibrate(*job);
   } catch (const std::exception& e) {
     spdlog::error("calibration {}: {}", rec.id, e.what());
-    end_calibrate(*job, false, fmt::format("internal error: {}", e.what()));
+    failure = fmt::format("internal error: {}", e.what());
   }
+  if (failure) co_await end_calibrate(*job, false, std::move(*failure));
 }
 
-void RequestHandler::finish_calibrate(CalibrateJob& job) {
+awaitable<void> RequestHandler::finish_calibrate(CalibrateJob& job) {
+  if (auto refused = fit_calibration(job)) {
+    co_await end_calibrate(job, false,
+                           fmt::format("refused: {}; the model in use is unchanged", *refused));
+    co_return;
+  }
+  auto& rec = job.record;
+  // The model is taken first (whether it is says the message); end_calibrate then stores the
+  // record and the choice of it in one go, record first: a stored choice never names a record
+  // that is not done.
+  std::string why;
+  const bool taken = p_.models.activate(rec, why);
+  if (taken)
+    rec.message += fmt::format("; cal-{} is in use", rec.id);
+  else
+    rec.message +=
+        fmt::format("; not made active ({}): contourctl calibration use {} does it", why, rec.id);
+  co_await end_calibrate(job, true, rec.message, taken);
+}
+
+std::optional<std::string> RequestHandler::fit_calibration(CalibrateJob& job) {
   auto& rec = job.record;
   const auto& setup = job.setup;
   const tracker::ArmSpec& nominal = p_.models.nominal().spec();
   const std::size_t nj = nominal.joints.size();
   const bool do_compliance = job.only != v1::Calibrate::ONLY_KINEMATICS;
   const bool do_kinematics = job.only != v1::Calibrate::ONLY_COMPLIANCE;
-  const auto refuse = [&](const std::string& why) {
-    end_calibrate(job, false, fmt::format("refused: {}; the model in use is unchanged", why));
-  };
+  const auto refuse = [](std::string why) { return std::optional<std::string>(std::move(why)); };
 
   // What this calibration does not identify comes from the one in use (or the nominal arm).
   const CalibrationRecord* base = job.base ? &*job.base : nullptr;
@@ -478,16 +514,7 @@ void RequestHandler::finish_calibrate(CalibrateJob& job) {
     message += fmt::format("; not identifiable (kept near nominal by their priors): {}",
                            names(rec.unidentifiable));
   rec.message = message;
-  p_.store.update_calibration(rec);
-  std::string why;
-  if (p_.models.activate(rec, why)) {
-    p_.store.set_active_calibration(rec.id);
-    rec.message += fmt::format("; cal-{} is in use", rec.id);
-  } else {
-    rec.message +=
-        fmt::format("; not made active ({}): contourctl calibration use {} does it", why, rec.id);
-  }
-  end_calibrate(job, true, rec.message);
+  return std::nullopt;
 }
 
 }  // namespace contourd::daemon::api

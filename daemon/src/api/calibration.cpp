@@ -1,10 +1,14 @@
 // The calibration records and the active model: GetCalibration, ListCalibrations,
 // UseCalibration and ClearCalibration. A calibration made on one backend describes that cell
 // only, and a model is swapped only while nothing moves (the tracker takes it while idle).
+// clang-format off
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
+// clang-format on
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
 #include <numbers>
+#include <optional>
 
 #include "contourd/daemon/api/calibration_convert.hpp"
 #include "contourd/daemon/api/request_handler.hpp"
@@ -13,6 +17,7 @@
 namespace contourd::daemon::api {
 
 namespace v1 = contour::v1;
+using boost::asio::awaitable;
 
 namespace {
 
@@ -63,10 +68,11 @@ void fill_calibration(const CalibrationRecord& r, bool active, v1::Calibration& 
   for (const auto& n : r.compliance_sum_names) out.add_compliance_sum_names(n);
 }
 
-void RequestHandler::get_calibration(const v1::GetCalibration& m, v1::Response& r) {
+void RequestHandler::get_calibration(const v1::GetCalibration& m, std::int64_t active,
+                                     v1::Response& r) {
   auto id = static_cast<std::int64_t>(m.id());
   if (id == 0) {
-    id = p_.models.active_id();
+    id = active;
     if (id == 0) {
       set_error(r, v1::Error::NOT_FOUND, "get_calibration.id",
                 "the nominal model is in use: no calibration is active (contourctl calibration "
@@ -80,10 +86,11 @@ void RequestHandler::get_calibration(const v1::GetCalibration& m, v1::Response& 
               fmt::format("no calibration {}", m.id()));
     return;
   }
-  fill_calibration(*rec, rec->id == p_.models.active_id(), *r.mutable_calibration());
+  fill_calibration(*rec, rec->id == active, *r.mutable_calibration());
 }
 
-void RequestHandler::list_calibrations(const v1::ListCalibrations& m, v1::Response& r) {
+void RequestHandler::list_calibrations(const v1::ListCalibrations& m, std::int64_t active,
+                                       v1::Response& r) {
   const std::uint32_t limit = m.limit() == 0 ? 100 : m.limit();
   if (limit > kMaxCalibrationsPage) {
     set_error(r, v1::Error::INVALID_ARGUMENT, "list_calibrations.limit",
@@ -91,7 +98,6 @@ void RequestHandler::list_calibrations(const v1::ListCalibrations& m, v1::Respon
     return;
   }
   auto* out = r.mutable_calibrations();
-  const std::int64_t active = p_.models.active_id();
   for (const auto& c : p_.store.list_calibrations(m.offset(), limit))
     fill_calibration(c, c.id == active, *out->add_calibrations());
   out->set_total(p_.store.count_calibrations());
@@ -114,59 +120,63 @@ bool RequestHandler::refuse_model_swap(v1::Response& r, const char* what) {
   return true;
 }
 
-void RequestHandler::use_calibration(std::uint64_t session, const v1::UseCalibration& m,
-                                     v1::Response& r) {
+awaitable<void> RequestHandler::use_calibration(std::uint64_t session, const v1::UseCalibration& m,
+                                                v1::Response& r) {
   const auto id = static_cast<std::int64_t>(m.id());
   if (id == 0) {
     set_error(r, v1::Error::INVALID_ARGUMENT, "use_calibration.id",
               "id 0 names no calibration: give a stored one's id, or ClearCalibration "
               "(contourctl calibration clear) for the nominal model");
-    return;
+    co_return;
   }
-  if (refuse_model_swap(r, "UseCalibration")) return;
-  const auto rec = p_.store.get_calibration(id);
+  if (refuse_model_swap(r, "UseCalibration")) co_return;
+  std::optional<CalibrationRecord> rec;
+  co_await in_store([&] { rec = p_.store.get_calibration(id); });
+  // Other requests ran while the store read: what moves is asked again.
+  if (refuse_model_swap(r, "UseCalibration") || refuse_while_calibrating(r, "UseCalibration"))
+    co_return;
   if (!rec) {
     set_error(r, v1::Error::NOT_FOUND, "use_calibration.id", fmt::format("no calibration {}", id));
-    return;
+    co_return;
   }
   if (!rec->done) {
     set_error(r, v1::Error::INVALID_ARGUMENT, "use_calibration.id",
               fmt::format("calibration {} is still running: wait until it is done", id));
-    return;
+    co_return;
   }
   if (!rec->ok) {
     set_error(r, v1::Error::INVALID_ARGUMENT, "use_calibration.id",
               fmt::format("calibration {} was refused ({}); only an ok calibration can be used: "
                           "calibrate again",
                           id, rec->message));
-    return;
+    co_return;
   }
   if (rec->backend != p_.backend.name) {
     set_error(r, v1::Error::INVALID_ARGUMENT, "use_calibration.id",
               fmt::format("calibration {} was made on the {} backend and this daemon runs the "
                           "{} backend: a calibration holds only for the cell it was made on",
                           id, rec->backend, p_.backend.name));
-    return;
+    co_return;
   }
   std::string why;
   if (!p_.models.activate(*rec, why)) {
     set_error(r, v1::Error::BUSY, "", fmt::format("UseCalibration {}: {}", id, why));
-    return;
+    co_return;
   }
-  p_.store.set_active_calibration(id);
+  co_await in_store([&] { p_.store.set_active_calibration(id); });
   spdlog::info("client {}: calibration {} ({}) is the active model", session, id, rec->artefact);
   fill_calibration(*rec, true, *r.mutable_calibration());
 }
 
-void RequestHandler::clear_calibration(std::uint64_t session, v1::Response& r) {
-  if (refuse_model_swap(r, "ClearCalibration")) return;
+awaitable<void> RequestHandler::clear_calibration(std::uint64_t session, v1::Response& r) {
+  if (refuse_model_swap(r, "ClearCalibration")) co_return;
   const std::int64_t was = p_.models.active_id();
   std::string why;
   if (!p_.models.activate(CalibrationRecord{}, why)) {
     set_error(r, v1::Error::BUSY, "", fmt::format("ClearCalibration: {}", why));
-    return;
+    co_return;
   }
-  p_.store.set_active_calibration(0);
+  co_await in_store([&] { p_.store.set_active_calibration(0); });
   if (was != 0)
     spdlog::info("client {}: calibration {} cleared: the nominal model is in use", session, was);
   r.mutable_ack()->set_message(

@@ -140,7 +140,8 @@ awaitable<void> RequestHandler::locate_part(const v1::LocatePart& m, v1::Respons
     co_return;
   }
   const auto ref_id = static_cast<std::int64_t>(m.reference_id());
-  const auto meta = p_.store.get(ref_id);
+  std::optional<ContourMeta> meta;
+  co_await in_store([&] { meta = p_.store.get(ref_id); });
   if (!meta) {
     set_error(r, v1::Error::NOT_FOUND, "locate_part.reference_id",
               fmt::format("no contour {} to locate against (contourctl list shows the stored ones)",
@@ -162,10 +163,12 @@ awaitable<void> RequestHandler::locate_part(const v1::LocatePart& m, v1::Respons
                           ref_id, meta->name, why));
     co_return;
   }
+  std::vector<tracker::ContourPoint> stored;
+  co_await in_store([&] { stored = p_.store.points(ref_id, 0, meta->point_count + 1); });
   std::shared_ptr<LocateJob> job;
   try {
     std::vector<fit::Vec2> pts;
-    for (const auto& p : p_.store.points(ref_id, 0, meta->point_count + 1)) pts.push_back(p.p_m);
+    for (const auto& p : stored) pts.push_back(p.p_m);
     job = std::make_shared<LocateJob>(fit::Outline(std::move(pts)), setup);
   } catch (const std::invalid_argument& e) {
     set_error(
@@ -194,9 +197,16 @@ awaitable<void> RequestHandler::locate_part(const v1::LocatePart& m, v1::Respons
   job->record.calibration = p_.models.active_name();
   job->record.message = "touching";
   job->record.pose = to_record(setup.options.near);
-  job->record.id = p_.store.add_location(job->record);
+  // Held before the record is written: nothing may start while the store works.
+  locating_ = {true, false, 0, fmt::format("locating against contour {}", ref_id)};
+  try {
+    co_await in_store([&] { job->record.id = p_.store.add_location(job->record); });
+  } catch (...) {
+    locating_ = {};
+    throw;
+  }
   job->t0_s = p_.tracker.status().t_s;
-  locating_ = {true, false, job->record.id, fmt::format("locating against contour {}", ref_id)};
+  locating_.location_id = job->record.id;
   r.mutable_locate_started()->set_location_id(static_cast<std::uint64_t>(job->record.id));
   touch_event(fmt::format("location {}: locating a part like contour {} '{}' (at most {} touches)",
                           job->record.id, ref_id, meta->name, setup.options.touches_max));
@@ -230,14 +240,14 @@ awaitable<RequestHandler::TouchAttempt> RequestHandler::touch(const tracker::Tou
   co_return a;
 }
 
-void RequestHandler::end_locate(LocateJob& job, bool ok, std::string message) {
+awaitable<void> RequestHandler::end_locate(LocateJob& job, bool ok, std::string message) {
   auto& rec = job.record;
   rec.done = true;
   rec.ok = ok;
   rec.message = std::move(message);
   rec.duration_s = p_.tracker.status().t_s - job.t0_s;
   try {
-    p_.store.update_location(rec);
+    co_await in_store([&] { p_.store.update_location(rec); });
   } catch (const std::exception& e) {
     spdlog::error("store: location {}: {}", rec.id, e.what());
   }
@@ -248,6 +258,7 @@ void RequestHandler::end_locate(LocateJob& job, bool ok, std::string message) {
 awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
   auto& rec = job->record;
   auto& planner = job->planner;
+  std::optional<std::string> failure;  // an exception's: ended after the catch
   try {
     // A touch goes to its start at the safe height, descends to the tracing height and runs
     // its line there: a start or line out of the arm's reach at either is replaced by another
@@ -267,9 +278,9 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
       if (!planned) break;
       const std::size_t n = rec.touches.size() + 1;
       if (locating_.abort || p_.stopping()) {
-        end_locate(*job, false,
-                   fmt::format("{} after {} touch(es)",
-                               p_.stopping() ? "contourd stopped" : "aborted", n - 1));
+        co_await end_locate(*job, false,
+                            fmt::format("{} after {} touch(es)",
+                                        p_.stopping() ? "contourd stopped" : "aborted", n - 1));
         co_return;
       }
       tracker::TouchRequest req;
@@ -288,7 +299,7 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
       locating_.message = fmt::format("locating against contour {}: touch {}", rec.reference_id, n);
       const TouchAttempt a = co_await touch(req);
       if (!a.ran) {
-        end_locate(*job, false, fmt::format("touch {}: {}", n, a.error));
+        co_await end_locate(*job, false, fmt::format("touch {}: {}", n, a.error));
         co_return;
       }
       LocationTouch t;
@@ -318,7 +329,7 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
             fmt::format("location {}: touch {} met the part on the way to its start "
                         "({:.3f}, {:.3f}) mm and stopped",
                         rec.id, n, planned->start_m.x * 1e3, planned->start_m.y * 1e3));
-        p_.store.update_location(rec);
+        co_await in_store([&] { p_.store.update_location(rec); });
         co_await locate_by_trace(*job,
                                  fmt::format("touch {} met the part on the way to its start", n));
         co_return;
@@ -328,7 +339,7 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
                                     rec.id, n, p.x * 1e3, p.y * 1e3)
                       : fmt::format("location {}: touch {} found nothing within {:.1f} mm", rec.id,
                                     n, planned->travel_max_m * 1e3));
-      p_.store.update_location(rec);
+      co_await in_store([&] { p_.store.update_location(rec); });
     }
     if (!rec.touches.empty()) {
       // The touches end at tracing height beside the part: rise clear of it before the locate
@@ -337,7 +348,7 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
       rise.rise_only = true;
       const TouchAttempt a = co_await touch(rise);
       if (!a.ran) {
-        end_locate(*job, false, fmt::format("rising after the touches: {}", a.error));
+        co_await end_locate(*job, false, fmt::format("rising after the touches: {}", a.error));
         co_return;
       }
     }
@@ -361,9 +372,10 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
     using V = fit::LocateResult::Verdict;
     switch (res.verdict) {
       case V::kLocated:
-        end_locate(*job, true,
-                   fmt::format("located by {} touches: {}{}", rec.touches.size(), pose_text(f.pose),
-                               rec.theta_determined ? "" : " (rotation not determined)"));
+        co_await end_locate(
+            *job, true,
+            fmt::format("located by {} touches: {}{}", rec.touches.size(), pose_text(f.pose),
+                        rec.theta_determined ? "" : " (rotation not determined)"));
         co_return;
       case V::kNotThisPart: {
         // The worst contact, numbered as the touches were made.
@@ -371,22 +383,24 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
         for (std::size_t i = 0; i < rec.touches.size(); ++i)
           if (job->contact_of_touch[i] == static_cast<int>(res.worst_touch)) number = i + 1;
         const auto& w = rec.touches[number > 0 ? number - 1 : 0];
-        end_locate(*job, false,
-                   fmt::format("not part '{}': residual {:.2f} mm at touch {} ({:.2f}, {:.2f})",
-                               job->reference_name, std::abs(w.residual_m) * 1e3, number,
-                               w.x_m * 1e3, w.y_m * 1e3));
+        co_await end_locate(
+            *job, false,
+            fmt::format("not part '{}': residual {:.2f} mm at touch {} ({:.2f}, {:.2f})",
+                        job->reference_name, std::abs(w.residual_m) * 1e3, number, w.x_m * 1e3,
+                        w.y_m * 1e3));
         co_return;
       }
       case V::kTooFewTouches:
-        end_locate(*job, false,
-                   fmt::format("too few touches found the part ({} of {}) to fix its pose{}",
-                               planner.contacts().size(), rec.touches.size(),
-                               res.unreachable > 0
-                                   ? fmt::format("; {} planned touches were out of the arm's "
-                                                 "reach (place the part nearer the middle of "
-                                                 "the table, or give --near)",
-                                                 res.unreachable)
-                                   : std::string()));
+        co_await end_locate(
+            *job, false,
+            fmt::format("too few touches found the part ({} of {}) to fix its pose{}",
+                        planner.contacts().size(), rec.touches.size(),
+                        res.unreachable > 0
+                            ? fmt::format("; {} planned touches were out of the arm's "
+                                          "reach (place the part nearer the middle of "
+                                          "the table, or give --near)",
+                                          res.unreachable)
+                            : std::string()));
         co_return;
       case V::kMissed:
         co_await locate_by_trace(*job, "a touch missed the part");
@@ -394,8 +408,9 @@ awaitable<void> RequestHandler::run_locate(std::shared_ptr<LocateJob> job) {
     }
   } catch (const std::exception& e) {
     spdlog::error("location {}: {}", rec.id, e.what());
-    end_locate(*job, false, fmt::format("internal error: {}", e.what()));
+    failure = fmt::format("internal error: {}", e.what());
   }
+  if (failure) co_await end_locate(*job, false, std::move(*failure));
 }
 
 awaitable<void> RequestHandler::locate_by_trace(LocateJob& job, const std::string& why) {
@@ -412,32 +427,33 @@ awaitable<void> RequestHandler::locate_by_trace(LocateJob& job, const std::strin
   v1::Response tr;
   co_await start_trace(st, tr);
   if (!tr.has_trace_started()) {
-    end_locate(job, false,
-               fmt::format("the fallback trace did not start: {}", tr.error().message()));
+    co_await end_locate(job, false,
+                        fmt::format("the fallback trace did not start: {}", tr.error().message()));
     co_return;
   }
   rec.trace_id = static_cast<std::int64_t>(tr.trace_started().contour_id());
   rec.method = "trace+registration";
-  p_.store.update_location(rec);
+  co_await in_store([&] { p_.store.update_location(rec); });
   asio::steady_timer timer(co_await asio::this_coro::executor);
   std::optional<ContourMeta> meta;
   for (;;) {
     timer.expires_after(std::chrono::milliseconds(20));
     boost::system::error_code ec;
     co_await timer.async_wait(asio::redirect_error(asio::use_awaitable, ec));
-    meta = p_.store.get(rec.trace_id);
+    co_await in_store([&] { meta = p_.store.get(rec.trace_id); });
     if (!meta || !meta->in_progress) break;
   }
   if (!meta || !meta->closed) {
-    end_locate(job, false,
-               fmt::format("the fallback trace {} did not close{}{}", rec.trace_id,
-                           meta && !meta->fault_message.empty() ? ": " : "",
-                           meta ? meta->fault_message : std::string()));
+    co_await end_locate(job, false,
+                        fmt::format("the fallback trace {} did not close{}{}", rec.trace_id,
+                                    meta && !meta->fault_message.empty() ? ": " : "",
+                                    meta ? meta->fault_message : std::string()));
     co_return;
   }
+  std::vector<tracker::ContourPoint> stored;
+  co_await in_store([&] { stored = p_.store.points(rec.trace_id, 0, meta->point_count + 1); });
   std::vector<fit::Vec2> pts;
-  for (const auto& p : p_.store.points(rec.trace_id, 0, meta->point_count + 1))
-    pts.push_back(p.p_m);
+  for (const auto& p : stored) pts.push_back(p.p_m);
   const auto& o = job.setup.options;
   const fit::Registration reg = fit::register_outline(job.outline, pts, o.near);
   fit::FitOptions fo;
@@ -455,7 +471,7 @@ awaitable<void> RequestHandler::locate_by_trace(LocateJob& job, const std::strin
   for (const auto& alt : reg.alternatives) rec.alternatives.push_back(to_record(alt));
   if (f.rms_m > o.residual_max_m) {
     const fit::Vec2 w = f.worst < pts.size() ? pts[f.worst] : fit::Vec2{};
-    end_locate(
+    co_await end_locate(
         job, false,
         fmt::format("not part '{}': residual RMS {:.2f} mm over the full trace {}, {:.2f} mm "
                     "at ({:.2f}, {:.2f})",
@@ -464,7 +480,7 @@ awaitable<void> RequestHandler::locate_by_trace(LocateJob& job, const std::strin
                     w.x * 1e3, w.y * 1e3));
     co_return;
   }
-  end_locate(
+  co_await end_locate(
       job, true,
       fmt::format("located by a full trace ({}) and registration: {}{}", rec.trace_id,
                   pose_text(f.pose), rec.theta_determined ? "" : " (rotation not determined)"));

@@ -65,6 +65,10 @@ awaitable<void> on_store(StoreWorker* worker, std::function<void()> f) {
 
 }  // namespace
 
+awaitable<void> RequestHandler::in_store(std::function<void()> f) {
+  co_await on_store(p_.store_worker, std::move(f));
+}
+
 RequestHandler::RequestHandler(Parts parts)
     : p_(std::move(parts)), needs_reset_(std::move(p_.needs_reset)) {
   if (p_.auth == nullptr) {
@@ -904,21 +908,25 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
         co_await on_store(p_.store_worker,
                           [&] { compare_contours(p_.store, req.compare_contours(), r); });
         break;
-      case B::kGetCalibration:
-        get_calibration(req.get_calibration(), r);
+      case B::kGetCalibration: {
+        const std::int64_t active = p_.models.active_id();
+        co_await in_store([&] { get_calibration(req.get_calibration(), active, r); });
         break;
-      case B::kListCalibrations:
-        list_calibrations(req.list_calibrations(), r);
+      }
+      case B::kListCalibrations: {
+        const std::int64_t active = p_.models.active_id();
+        co_await in_store([&] { list_calibrations(req.list_calibrations(), active, r); });
         break;
+      }
       case B::kUseCalibration:
         if (need_lease(session, r, "UseCalibration") &&
             !refuse_while_calibrating(r, "UseCalibration"))
-          use_calibration(session, req.use_calibration(), r);
+          co_await use_calibration(session, req.use_calibration(), r);
         break;
       case B::kClearCalibration:
         if (need_lease(session, r, "ClearCalibration") &&
             !refuse_while_calibrating(r, "ClearCalibration"))
-          clear_calibration(session, r);
+          co_await clear_calibration(session, r);
         break;
       case B::kGetConfig:
         fill_config(*r.mutable_config());

@@ -13,6 +13,7 @@
 #include <cstdint>
 #include <functional>
 #include <memory>
+#include <optional>
 #include <string>
 
 #include "contour/v1/api.pb.h"
@@ -121,6 +122,9 @@ class RequestHandler final : public RequestSink {
   void sim_request(std::uint64_t session, const contour::v1::Request& req,
                    contour::v1::Response& r);
 
+  /// f() on the store worker (inline without one); resumes on the I/O thread.
+  boost::asio::awaitable<void> in_store(std::function<void()> f);
+
   // LocatePart and its records (locate.cpp).
   struct LocateJob;
   /// Validates a LocatePart, stores the location (in progress) and starts run_locate().
@@ -136,7 +140,9 @@ class RequestHandler final : public RequestSink {
     tracker::TouchResult result;
   };
   boost::asio::awaitable<TouchAttempt> touch(const tracker::TouchRequest& request);
-  void end_locate(LocateJob& job, bool ok, std::string message);
+  /// Stores the verdict (on the store worker), then pushes the event that ends the locate: a
+  /// client that reads the location on that event sees it done.
+  boost::asio::awaitable<void> end_locate(LocateJob& job, bool ok, std::string message);
   /// Logs a locate's or a calibration's progress and pushes it as a PHASE_TOUCH event.
   void touch_event(const std::string& text);
   void get_location(const contour::v1::GetLocation& m, contour::v1::Response& r);
@@ -145,11 +151,16 @@ class RequestHandler final : public RequestSink {
   bool refuse_while_locating(contour::v1::Response& r, const char* what);
 
   // Calibration records and the active model (calibration.cpp).
-  void get_calibration(const contour::v1::GetCalibration& m, contour::v1::Response& r);
-  void list_calibrations(const contour::v1::ListCalibrations& m, contour::v1::Response& r);
-  void use_calibration(std::uint64_t session, const contour::v1::UseCalibration& m,
+  // GetCalibration and ListCalibrations run on the store worker: `active` is the active
+  // calibration's id, read on the I/O thread.
+  void get_calibration(const contour::v1::GetCalibration& m, std::int64_t active,
                        contour::v1::Response& r);
-  void clear_calibration(std::uint64_t session, contour::v1::Response& r);
+  void list_calibrations(const contour::v1::ListCalibrations& m, std::int64_t active,
+                         contour::v1::Response& r);
+  boost::asio::awaitable<void> use_calibration(std::uint64_t session,
+                                               const contour::v1::UseCalibration& m,
+                                               contour::v1::Response& r);
+  boost::asio::awaitable<void> clear_calibration(std::uint64_t session, contour::v1::Response& r);
   /// While anything moves the model stays: refused (true) with BUSY naming what moves.
   bool refuse_model_swap(contour::v1::Response& r, const char* what);
 
@@ -160,9 +171,15 @@ class RequestHandler final : public RequestSink {
   boost::asio::awaitable<void> calibrate(const contour::v1::Calibrate& m, contour::v1::Response& r);
   /// Makes the planned touches, then finish_calibrate().
   boost::asio::awaitable<void> run_calibrate(std::shared_ptr<CalibrateJob> job);
-  /// Fits, applies the refusal rules, stores the record and activates the model if accepted.
-  void finish_calibrate(CalibrateJob& job);
-  void end_calibrate(CalibrateJob& job, bool ok, std::string message);
+  /// Fits and applies the refusal rules: why the calibration is refused, or nothing (the
+  /// record then holds the accepted parameters and message). No store work: the I/O thread.
+  std::optional<std::string> fit_calibration(CalibrateJob& job);
+  /// fit_calibration(), then stores the record and activates the model if accepted.
+  boost::asio::awaitable<void> finish_calibrate(CalibrateJob& job);
+  /// Stores the verdict (on the store worker; `active`: and that the record is the model in
+  /// use), then pushes the event that ends the calibration.
+  boost::asio::awaitable<void> end_calibrate(CalibrateJob& job, bool ok, std::string message,
+                                             bool active = false);
   /// A request that moves the arm while a calibration runs: refused (true) naming it.
   bool refuse_while_calibrating(contour::v1::Response& r, const char* what);
 
