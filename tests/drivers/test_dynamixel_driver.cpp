@@ -5,9 +5,12 @@
 
 #include <algorithm>
 #include <atomic>
+#include <chrono>
 #include <cmath>
+#include <condition_variable>
 #include <cstdio>
 #include <future>
+#include <memory>
 #include <mutex>
 #include <numbers>
 #include <thread>
@@ -453,6 +456,7 @@ class TestChain {
     std::int32_t goal_counts = 0;  // the last Sync Write
     std::uint8_t torque = 0;       // Torque Enable (64)
     std::uint8_t mode = 3;         // Operating Mode (11)
+    std::uint8_t watchdog = 0;     // Bus Watchdog (98): 0xFF (-1) once tripped
   };
 
   TestChain(PtyPeer& pty, ManualClock& clock, std::vector<Servo> servos)
@@ -482,6 +486,8 @@ class TestChain {
   }
   /// Sync Reads answered (the replies written to the line).
   int sync_reads_answered() const { return sync_reads_answered_.load(); }
+  /// Sync Reads of Bus Watchdog (98) received.
+  int watchdog_reads() const { return watchdog_reads_.load(); }
 
  private:
   void run() {
@@ -534,6 +540,7 @@ class TestChain {
           if (u16(0) == 70 && !d.empty()) d[0] = s->hardware_error;
           if (u16(0) == 64 && !d.empty()) d[0] = s->torque;
           if (u16(0) == 11 && !d.empty()) d[0] = s->mode;
+          if (u16(0) == 98 && !d.empty()) d[0] = s->watchdog;
           status(out, *s, d);
           break;
         }
@@ -546,6 +553,7 @@ class TestChain {
                             std::to_string(v));
           if (u16(0) == 64) s->torque = p.params[2];
           if (u16(0) == 11) s->mode = p.params[2];
+          if (u16(0) == 98) s->watchdog = p.params[2];
           status(out, *s, {});
           break;
         }
@@ -559,6 +567,7 @@ class TestChain {
         case 0x82: {  // SYNC READ address, length, IDs
           sync_read = true;
           const std::uint16_t address = u16(0), length = u16(2);
+          if (address == 98) ++watchdog_reads_;
           for (std::size_t k = 4; k < p.params.size(); ++k) {
             Servo* t = servo(p.params[k]);
             if (!t || t->silent) continue;
@@ -566,6 +575,7 @@ class TestChain {
             // 126: current (2), velocity (4), position (4); 132: position (4).
             if (address == 126 && length == 10) put_le(d, 6, t->position_counts);
             if (address == 132 && length == 4) put_le(d, 0, t->position_counts);
+            if (address == 98 && length == 1) d[0] = t->watchdog;
             status(out, *t, d);
           }
           break;
@@ -574,7 +584,8 @@ class TestChain {
           const std::uint16_t length = u16(2);
           writes_.push_back("sync write " + std::to_string(u16(0)));
           for (std::size_t k = 4; k + length < p.params.size() + 1; k += 1 + length) {
-            if (Servo* t = servo(p.params[k]); t && length == 4) {
+            // A tripped servo refuses goals (and Sync Write has no reply to say so).
+            if (Servo* t = servo(p.params[k]); t && length == 4 && t->watchdog != 0xFF) {
               t->goal_counts = static_cast<std::int32_t>(
                   p.params[k + 1] | (p.params[k + 2] << 8) | (p.params[k + 3] << 16) |
                   (static_cast<std::uint32_t>(p.params[k + 4]) << 24));
@@ -598,6 +609,7 @@ class TestChain {
   std::vector<std::pair<std::uint8_t, std::uint8_t>> log_;
   std::vector<std::string> writes_;
   std::atomic<int> sync_reads_answered_{0};
+  std::atomic<int> watchdog_reads_{0};
   std::atomic<bool> done_{false};
   std::thread thread_;
 };
@@ -898,6 +910,116 @@ TEST_F(DynamixelOnManualTime, DeactivateDisarmsTheWatchdogSoTheHoldIsNotAWatchdo
   const auto armed = index_of(w, "write 1 98 25");
   ASSERT_LT(armed, w.size());
   EXPECT_EQ(w.back(), "write 2 98 0") << ::testing::PrintToString(w);
+}
+
+/// Stalls the driver's I/O thread for as long as a test likes: its log sink blocks on the
+/// stale-command line (written at the top of a cycle, before the goals), so manual time can
+/// move on with nothing said on the bus, as when the thread is descheduled.
+class StallOnStaleHold {
+ public:
+  contourd::drivers::LogSink wrap(contourd::drivers::LogSink inner) {
+    return [gate = gate_, inner = std::move(inner)](int level, std::string line) {
+      const bool stall = line.find("holding the last measured position") != std::string::npos;
+      inner(level, std::move(line));
+      if (!stall) return;
+      std::unique_lock l(gate->mutex);
+      gate->stalled = true;
+      gate->changed.notify_all();
+      gate->changed.wait(l, [&] { return gate->released; });
+    };
+  }
+  bool stalled() const {
+    std::lock_guard l(gate_->mutex);
+    return gate_->stalled;
+  }
+  void release() {
+    std::lock_guard l(gate_->mutex);
+    gate_->released = true;
+    gate_->changed.notify_all();
+  }
+  ~StallOnStaleHold() { release(); }
+
+ private:
+  struct Gate {
+    std::mutex mutex;
+    std::condition_variable changed;
+    bool stalled = false, released = false;
+  };
+  std::shared_ptr<Gate> gate_ = std::make_shared<Gate>();
+};
+
+// The I/O thread stalls longer than the bus watchdog (0.5 s): a servo that tripped stopped and
+// takes no goals, and Sync Write would not say so. After a silence of half the watchdog's time
+// the driver asks, and faults naming the servo before it sends another goal.
+class DynamixelWatchdogStall : public DynamixelOnManualTime {
+ protected:
+  /// Brings up with a fresh command, then runs on until the stale hold stalls the thread.
+  void stall() {
+    auto c = config();
+    ASSERT_DOUBLE_EQ(c.bus_watchdog_s, 0.5);
+    c.log = staller.wrap(c.log);
+    bring_up(c);
+    ASSERT_TRUE(arm->read(js));
+    ASSERT_TRUE(arm->write(command_from(js)));
+    next_cycle();
+    // Cycle by cycle (small steps: no reply waits past its deadline) past
+    // stale_command_timeout_s (50 ms), until the hold's log line stalls the thread.
+    for (int i = 0; i < 100 && !staller.stalled(); ++i) {
+      const auto before = arm->stats().cycles;
+      clock.advance(kCycle - kReplyDelay);
+      ASSERT_TRUE(eventually([&] {
+        return staller.stalled() || (arm->stats().cycles > before && clock.waiting() >= 1);
+      })) << arm->last_error();
+    }
+    ASSERT_TRUE(staller.stalled()) << arm->last_error();
+  }
+  long goal_writes() const {
+    const auto w = chain.writes();
+    return std::count(w.begin(), w.end(), std::string("sync write 116"));
+  }
+  StallOnStaleHold staller;
+};
+
+TEST_F(DynamixelWatchdogStall, ASilenceOfHalfTheWatchdogIsAskedAboutOnceAndOnItGoes) {
+  stall();
+  const int asked = chain.watchdog_reads();
+  clock.advance(milliseconds(300));  // more than half the watchdog, nothing tripped
+  const auto cycles = arm->stats().cycles;
+  staller.release();
+  ASSERT_TRUE(at_rest(cycles)) << arm->last_error();
+  EXPECT_EQ(chain.watchdog_reads(), asked + 1);
+  next_cycle();
+  next_cycle();
+  EXPECT_EQ(chain.watchdog_reads(), asked + 1) << "asked once for one silence";
+  EXPECT_EQ(arm->state(), DeviceState::kActive) << arm->last_error();
+}
+
+TEST_F(DynamixelWatchdogStall, ATripWhileRunningFaultsNamingTheServoBeforeAnotherGoal) {
+  stall();
+  EXPECT_EQ(chain.watchdog_reads(), 0) << "on time: no question";
+  const auto goals_before = goal_writes();
+  chain.with([](auto& servos) {
+    servos[1].watchdog = 0xFF;  // what servo 2 does after 0.5 s without an instruction
+    return 0;
+  });
+  clock.advance(milliseconds(600));
+  staller.release();
+  const std::string said = "servo 2 (joint 2): bus watchdog tripped: no instruction for ";
+  ASSERT_TRUE(faults_with(said)) << static_cast<int>(arm->state()) << ": " << arm->last_error();
+  // The 600 ms stall and the cycle it came into (at most a period).
+  const long silent_ms =
+      std::stol(arm->last_error().substr(arm->last_error().find(said) + said.size()));
+  EXPECT_GE(silent_ms, 600) << arm->last_error();
+  EXPECT_LE(silent_ms, 602) << arm->last_error();
+  EXPECT_NE(arm->last_error().find("its limit 500 ms (bus_watchdog_s): it stopped where it was "
+                                   "and refuses goals; reset() clears it"),
+            std::string::npos)
+      << arm->last_error();
+  EXPECT_EQ(arm->last_error().find("servo 1"), std::string::npos) << arm->last_error();
+  EXPECT_EQ(goal_writes(), goals_before) << "a goal was sent to a tripped servo";
+  EXPECT_TRUE(log.contains("fault: " + said)) << log.all();
+  (void)arm->read(js);
+  EXPECT_FALSE(js.ok) << "the measurement is not valid once faulted";
 }
 
 TEST(DynamixelConfig, BusWatchdogOutsideTheRegistersRangeIsRefused) {

@@ -23,6 +23,8 @@ constexpr double kVelocityUnitRadS = 0.229 * kTwoPi / 60.0;
 constexpr double kCurrentUnitA = 0.00269;
 /// Bus Watchdog (98) unit: 20 ms; 1..127 arm it.
 constexpr double kBusWatchdogUnitS = 0.020;
+/// Bus Watchdog reads -1 once it has tripped.
+constexpr std::uint8_t kWatchdogTripped = 0xFF;
 
 /// A clock time as the steady time point RateMeter counts in (the same rate, another epoch).
 std::chrono::steady_clock::time_point meter_time(Clock::Duration t) {
@@ -168,6 +170,11 @@ struct DynamixelArm::Impl : detail::SerialDevice {
   TimedCommand latest{};
   bool have_command = false;
   bool holding = true;
+  // The bus watchdog's view: when the last instruction went out, and the longest silence of
+  // half its time or more not yet asked about (zero: none).
+  Clock::Duration last_instruction{};
+  bool sent_any = false;
+  Clock::Duration watchdog_silence{};
   std::uint64_t seq = 0;
 
   // Reply collection for the transaction in flight (I/O side, filled by on_bytes()).
@@ -219,6 +226,22 @@ struct DynamixelArm::Impl : detail::SerialDevice {
 
   /// Sends `packet` and collects one status packet of `params` bytes from each joint in `want`,
   /// with the retries. `got_mask` tells who answered.
+  /// Called as each instruction goes out: a silence since the last one of half the bus
+  /// watchdog's time (the I/O thread stalled, wherever it was) is kept for cyclic() to ask about.
+  void note_silence() {
+    keep_silence();
+    last_instruction = link.now();
+    sent_any = true;
+  }
+
+  /// Keeps the silence since the last instruction (up to now) if it is half the watchdog or more.
+  void keep_silence() {
+    const auto silence = link.now() - last_instruction;
+    if (watchdog_units() != 0 && sent_any && silence >= from_seconds(0.5 * cfg.bus_watchdog_s) &&
+        silence > watchdog_silence)
+      watchdog_silence = silence;
+  }
+
   TxResult transact(std::span<const std::uint8_t> packet, std::uint32_t want, std::size_t params) {
     for (int attempt = 0; attempt <= cfg.retries; ++attempt) {
       if (link.aborted()) return TxResult::kStopped;
@@ -230,6 +253,7 @@ struct DynamixelArm::Impl : detail::SerialDevice {
       want_params = params;
       reply_error.fill(0);
       const auto deadline = link.after_s(cfg.transaction_timeout_s);
+      note_silence();
       if (link.write(packet, deadline)) return TxResult::kLinkDown;
       if (want == 0) return TxResult::kOk;
       link.run_until(deadline, [&] { return got_mask == want_mask; });
@@ -438,6 +462,8 @@ struct DynamixelArm::Impl : detail::SerialDevice {
     }
     holding = true;
     have_command = false;
+    // The watchdog was cleared and armed afresh just now: a silence before it is no question.
+    watchdog_silence = Clock::Duration::zero();
     active_since = clock->now();
     publish_measurement();
     return {};
@@ -449,6 +475,28 @@ struct DynamixelArm::Impl : detail::SerialDevice {
     if (watchdog_units() == 0 || !link.is_open() || link.link_down()) return;
     if (auto s = write_all(xm430::kBusWatchdog, 0, "bus watchdog off"); !s.empty())
       log(kLogWarning, s);
+  }
+
+  /// After a silence on the bus long enough to matter (the I/O thread stalled), asks every
+  /// servo whether its bus watchdog tripped: a tripped servo stopped where it was and refuses
+  /// every goal, and Sync Write has no reply to say so. `silent_s`: the silence, for the message.
+  /// Empty: none tripped.
+  std::string check_watchdogs(double silent_s) {
+    std::array<std::uint8_t, 64> pkt{};
+    const auto len = build_sync_read(xm430::kBusWatchdog.address, 1, ids, pkt);
+    const auto r = transact(std::span(pkt.data(), len), all_mask(), 1);
+    if (auto s = check_replies(r, all_mask(), "bus watchdog read"); !s.empty()) return s;
+    std::string s;
+    for (std::size_t j = 0; j < n; ++j) {
+      if (reply_data[j][0] != kWatchdogTripped) continue;
+      faulted[j] = true;
+      s += (s.empty() ? "" : "; ") + servo_name(j) + ": bus watchdog tripped: no instruction for " +
+           std::to_string(std::lround(silent_s * 1e3)) + " ms, its limit " +
+           std::to_string(std::lround(cfg.bus_watchdog_s * 1e3)) +
+           " ms (bus_watchdog_s): it stopped where it was and refuses goals; reset() clears it "
+           "and brings up again";
+    }
+    return s;
   }
 
   std::string sync_write_goals() {
@@ -578,7 +626,16 @@ struct DynamixelArm::Impl : detail::SerialDevice {
         continue;
       }
       choose_goals();
-      std::string err = sync_write_goals();
+      std::string err;
+      // Before any goal: a servo whose watchdog tripped in a silence takes none. The silence
+      // may be before this cycle (the thread slept late) or inside the last one (a reply waited
+      // for too long: note_silence() kept it).
+      keep_silence();
+      if (watchdog_silence > Clock::Duration::zero()) {
+        err = check_watchdogs(to_seconds(watchdog_silence));
+        watchdog_silence = Clock::Duration::zero();  // the check's own instruction saw it too
+      }
+      if (err.empty()) err = sync_write_goals();
       if (err.empty()) err = read_present();
       if (!err.empty()) {
         if (stop) return;                // cut short by stop_thread(): no fault
