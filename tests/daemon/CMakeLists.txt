@@ -113,6 +113,13 @@ set_tests_properties(daemon_python_tls PROPERTIES
   TIMEOUT 120 LABELS "daemon;integration"
   ENVIRONMENT "CONTOURD_BIN=$<TARGET_FILE:contourd>;CONTOURD_PYTHON_DIR=${CMAKE_BINARY_DIR}/python;PYTHONDONTWRITEBYTECODE=1")
 
+# The daemon-wide budget of token guesses: many connections guessing at once share it.
+add_test(NAME daemon_python_auth_budget
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_auth_budget.py)
+set_tests_properties(daemon_python_auth_budget PROPERTIES
+  TIMEOUT 120 LABELS "daemon;integration"
+  ENVIRONMENT "CONTOURD_BIN=$<TARGET_FILE:contourd>;CONTOURD_PYTHON_DIR=${CMAKE_BINARY_DIR}/python;PYTHONDONTWRITEBYTECODE=1")
+
 # CompareContours on contours stored straight into the database, with contourctl and Python.
 contourd_add_test(test_daemon_compare
   SOURCES test_daemon_compare.cpp
@@ -175,7 +182,7 @@ add_dependencies(test_daemon_calibrate contourd)
 # The stored calibrations through the API: list, show, use, clear, and the model at start.
 contourd_add_test(test_daemon_calibration
   SOURCES test_daemon_calibration.cpp
-  LIBS contourd::daemon contourd::proto contourd::wire
+  LIBS contourd::daemon contourd::proto contourd::wire SQLite::SQLite3
   TIMEOUT 300
   LABELS daemon)
 target_compile_definitions(test_daemon_calibration PRIVATE CONTOURD_BIN="$<TARGET_FILE:contourd>")

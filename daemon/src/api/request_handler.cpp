@@ -65,6 +65,10 @@ awaitable<void> on_store(StoreWorker* worker, std::function<void()> f) {
 
 }  // namespace
 
+awaitable<void> RequestHandler::in_store(std::function<void()> f) {
+  co_await on_store(p_.store_worker, std::move(f));
+}
+
 RequestHandler::RequestHandler(Parts parts)
     : p_(std::move(parts)), needs_reset_(std::move(p_.needs_reset)) {
   if (p_.auth == nullptr) {
@@ -120,8 +124,34 @@ awaitable<void> RequestHandler::authenticate(Session* s, const v1::Authenticate&
                           who.failures));
     co_return;
   }
+  const auto now = GuessBudget::Clock::now();
+  if (!guesses_.try_take(now)) {
+    // Spent by all connections together: the token is not looked at, and this connection's
+    // count and delay grow as for a wrong one.
+    ++who.failures;
+    const double wait_s = guesses_.wait_s(now);
+    std::uint64_t skipped = 0;
+    if (guesses_.log_refusal(now, kBudgetLogInterval, &skipped))
+      spdlog::warn(
+          "client {} ({}{}{}): Authenticate refused unread: the daemon-wide budget of wrong "
+          "tokens is spent ({} in a row, {:g} a minute back; auth.token_failure_burst, "
+          "auth.token_failures_per_minute); {} more refused since the last such line",
+          s->id(), s->peer(), who.remote.empty() ? "" : " ", who.remote, guesses_.burst(),
+          guesses_.per_minute(), skipped);
+    asio::steady_timer wait(co_await asio::this_coro::executor);
+    wait.expires_after(failure_penalty(who.failures).delay);
+    boost::system::error_code ec;
+    co_await wait.async_wait(asio::redirect_error(asio::use_awaitable, ec));
+    set_error(r, v1::Error::UNAUTHENTICATED, "authenticate.token",
+              fmt::format("too many wrong tokens on all connections together: no token is "
+                          "compared for {:.0f} s (failure {} of {} on this connection); try "
+                          "again later, or use the Unix socket",
+                          std::ceil(wait_s), who.failures, kMaxFailures));
+    co_return;
+  }
   const Role granted = p_.auth->check_token(m.token());
   if (granted != Role::kNone) {
+    guesses_.give_back();
     who.role = std::max(p_.auth->role_of(who), granted);
     spdlog::info("client {} ({}): authenticated as {}", s->id(), s->peer(), role_name(who.role));
     r.mutable_authenticated()->set_role(role_name(who.role));
@@ -129,8 +159,9 @@ awaitable<void> RequestHandler::authenticate(Session* s, const v1::Authenticate&
   }
   ++who.failures;
   const FailurePenalty penalty = failure_penalty(who.failures);
-  spdlog::warn("client {} ({}): wrong token ({} bytes), failure {} of {} on this connection",
-               s->id(), s->peer(), m.token().size(), who.failures, kMaxFailures);
+  spdlog::warn("client {} ({}{}{}): wrong token ({} bytes), failure {} of {} on this connection",
+               s->id(), s->peer(), who.remote.empty() ? "" : " ", who.remote, m.token().size(),
+               who.failures, kMaxFailures);
   // The answer waits: a guesser gets a few tries a second at most.
   asio::steady_timer wait(co_await asio::this_coro::executor);
   wait.expires_after(penalty.delay);
@@ -341,11 +372,8 @@ std::string store_refusal(Store& store, const StoreWriter& writer, const StoreCo
 }  // namespace
 
 awaitable<void> RequestHandler::start_trace(const v1::StartTrace& m, v1::Response& r) {
-  if (const int at = control_character_position(m.name()); at >= 0) {
-    set_error(r, v1::Error::INVALID_ARGUMENT, "start_trace.name",
-              fmt::format("start_trace.name has a control character at position {} (counting "
-                          "characters from 0); names are printable text",
-                          at));
+  if (auto bad = check_name(m.name(), "start_trace.name")) {
+    set_error(r, std::move(*bad));
     co_return;
   }
   if (std::string why = store_refusal(p_.store, p_.writer, p_.config.store); !why.empty()) {
@@ -674,6 +702,11 @@ void RequestHandler::acquire(std::uint64_t session, const std::string& peer,
 
 void RequestHandler::take_control(std::uint64_t session, const std::string& peer,
                                   const v1::TakeControl& m, v1::Response& r) {
+  // The reason goes to the log as it is.
+  if (auto bad = check_name(m.reason(), "take_control.reason")) {
+    set_error(r, std::move(*bad));
+    return;
+  }
   const bool orphaned = p_.lease.orphaned();
   const std::uint64_t previous = p_.lease.take(session);
   if (previous == session && !orphaned) {
@@ -728,6 +761,10 @@ void RequestHandler::sim_request(std::uint64_t session, const v1::Request& req, 
     if (m.part_json().empty()) {
       set_error(r, v1::Error::INVALID_ARGUMENT, "sim_place_part.part_json",
                 "part_json is empty: send the part file's text (contourctl sim place PART.json)");
+      return;
+    }
+    if (auto bad = check_name(m.source(), "sim_place_part.source")) {
+      set_error(r, std::move(*bad));
       return;
     }
     const std::string source = m.source().empty() ? std::string("part") : m.source();
@@ -873,21 +910,25 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
         co_await on_store(p_.store_worker,
                           [&] { compare_contours(p_.store, req.compare_contours(), r); });
         break;
-      case B::kGetCalibration:
-        get_calibration(req.get_calibration(), r);
+      case B::kGetCalibration: {
+        const std::int64_t active = p_.models.active_id();
+        co_await in_store([&] { get_calibration(req.get_calibration(), active, r); });
         break;
-      case B::kListCalibrations:
-        list_calibrations(req.list_calibrations(), r);
+      }
+      case B::kListCalibrations: {
+        const std::int64_t active = p_.models.active_id();
+        co_await in_store([&] { list_calibrations(req.list_calibrations(), active, r); });
         break;
+      }
       case B::kUseCalibration:
         if (need_lease(session, r, "UseCalibration") &&
             !refuse_while_calibrating(r, "UseCalibration"))
-          use_calibration(session, req.use_calibration(), r);
+          co_await use_calibration(session, req.use_calibration(), r);
         break;
       case B::kClearCalibration:
         if (need_lease(session, r, "ClearCalibration") &&
             !refuse_while_calibrating(r, "ClearCalibration"))
-          clear_calibration(session, r);
+          co_await clear_calibration(session, r);
         break;
       case B::kGetConfig:
         fill_config(*r.mutable_config());
