@@ -634,17 +634,14 @@ std::string usage() {
          "                     user, group contourd)\n"
          "  --allow-unauthenticated-status[=true|false]\n"
          "                     GetStatus and Subscribe without a role\n"
-<<<<<<< HEAD
+         "  --token-failure-burst N, --token-failures-per-minute R\n"
+         "                     wrong tokens answered daemon-wide before none are compared,\n"
+         "                     and how many a minute come back (default 10, 6)\n"
          "  --tls-cert-file F, --tls-key-file F\n"
          "                     TLS on every TCP listener: the server's PEM certificate chain\n"
          "                     and its private key (mode 0600 or stricter)\n"
          "  --tls-client-ca-file F\n"
          "                     TCP clients must present a certificate signed by these CAs\n"
-=======
-         "  --token-failure-burst N, --token-failures-per-minute R\n"
-         "                     wrong tokens answered daemon-wide before none are compared,\n"
-         "                     and how many a minute come back (default 10, 6)\n"
->>>>>>> h9/small
          "  --check-config     print the effective configuration and exit\n"
          "  --db-check         PRAGMA quick_check of the store: prints the result, exit 0 if\n"
          "                     sound, 1 if damaged\n"
