@@ -328,7 +328,10 @@ TEST_F(DaemonIo, PushesKeepTheirOrderAndTheDoneEventFollowsTheCommit) {
     const auto started = c.call(st);
     ASSERT_TRUE(started.has_trace_started()) << started.DebugString();
     const auto id = started.trace_started().contour_id();
-    c.pushes().clear();
+    // Not cleared: at full speed the trace's events can arrive before its TraceStarted reply,
+    // and they are kept in pushes() with everything else in order. Events are told apart by
+    // their contour; the statuses queued before this run say idle, which counts only after a
+    // tracing status.
     bool tracing_seen = false, retreat_seen = false, done_seen = false;
     int idle_before_done = 0;
     const auto deadline = Clock::now() + std::chrono::seconds(120);
