@@ -69,14 +69,16 @@ std::optional<SimFault> parse_sim_fault(std::string_view line, std::string& why)
     return f;
   }
   if (name == "joint-jam") {
-    const auto j = w.size() == 3 ? number(w[1]) : std::nullopt;
+    // A plain double: GCC 12 at -O1 (the tsan preset) warns that an optional's value here may
+    // be used uninitialised, a false positive that -Werror makes fatal.
+    const double j = w.size() == 3 ? number(w[1]).value_or(-1.0) : -1.0;
     const auto v = w.size() == 3 ? on_off(w[2]) : std::nullopt;
-    if (!j || *j < 0 || std::floor(*j) != *j || !v) {
+    if (j < 0.0 || std::floor(j) != j || !v) {
       why = "joint-jam: give a joint index (0 = base) and on or off (e.g. 'joint-jam 0 on')";
       return std::nullopt;
     }
     f.kind = K::kJointJam;
-    f.joint = static_cast<std::size_t>(*j);
+    f.joint = static_cast<std::size_t>(j);
     f.on = *v;
     return f;
   }
