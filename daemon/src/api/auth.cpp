@@ -1,10 +1,8 @@
 #include "contourd/daemon/api/auth.hpp"
 
-#include <arpa/inet.h>
 #include <fcntl.h>
 #include <fmt/format.h>
 #include <grp.h>
-#include <netinet/in.h>
 #include <spdlog/spdlog.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
@@ -93,22 +91,7 @@ Role unix_role(const PeerCredentials& peer, const UnixRolePolicy& policy) noexce
 ConnectionAuth capture_peer(int fd, bool unix_socket) {
   ConnectionAuth a;
   a.unix_socket = unix_socket;
-  if (!unix_socket) {
-    sockaddr_storage addr{};
-    socklen_t alen = sizeof addr;
-    if (::getpeername(fd, reinterpret_cast<sockaddr*>(&addr), &alen) != 0) return a;
-    std::array<char, INET6_ADDRSTRLEN> text{};
-    if (addr.ss_family == AF_INET) {
-      const auto* in = reinterpret_cast<const sockaddr_in*>(&addr);
-      if (::inet_ntop(AF_INET, &in->sin_addr, text.data(), text.size()) != nullptr)
-        a.remote = fmt::format("{}:{}", text.data(), ntohs(in->sin_port));
-    } else if (addr.ss_family == AF_INET6) {
-      const auto* in6 = reinterpret_cast<const sockaddr_in6*>(&addr);
-      if (::inet_ntop(AF_INET6, &in6->sin6_addr, text.data(), text.size()) != nullptr)
-        a.remote = fmt::format("[{}]:{}", text.data(), ntohs(in6->sin6_port));
-    }
-    return a;
-  }
+  if (!unix_socket) return a;
   ucred cred{};
   socklen_t len = sizeof cred;
   if (::getsockopt(fd, SOL_SOCKET, SO_PEERCRED, &cred, &len) != 0) return a;

@@ -133,11 +133,10 @@ awaitable<void> RequestHandler::authenticate(Session* s, const v1::Authenticate&
     std::uint64_t skipped = 0;
     if (guesses_.log_refusal(now, kBudgetLogInterval, &skipped))
       spdlog::warn(
-          "client {} ({}{}{}): Authenticate refused unread: the daemon-wide budget of wrong "
+          "client {} ({}): Authenticate refused unread: the daemon-wide budget of wrong "
           "tokens is spent ({} in a row, {:g} a minute back; auth.token_failure_burst, "
           "auth.token_failures_per_minute); {} more refused since the last such line",
-          s->id(), s->peer(), who.remote.empty() ? "" : " ", who.remote, guesses_.burst(),
-          guesses_.per_minute(), skipped);
+          s->id(), s->peer(), guesses_.burst(), guesses_.per_minute(), skipped);
     asio::steady_timer wait(co_await asio::this_coro::executor);
     wait.expires_after(failure_penalty(who.failures).delay);
     boost::system::error_code ec;
@@ -159,9 +158,8 @@ awaitable<void> RequestHandler::authenticate(Session* s, const v1::Authenticate&
   }
   ++who.failures;
   const FailurePenalty penalty = failure_penalty(who.failures);
-  spdlog::warn("client {} ({}{}{}): wrong token ({} bytes), failure {} of {} on this connection",
-               s->id(), s->peer(), who.remote.empty() ? "" : " ", who.remote, m.token().size(),
-               who.failures, kMaxFailures);
+  spdlog::warn("client {} ({}): wrong token ({} bytes), failure {} of {} on this connection",
+               s->id(), s->peer(), m.token().size(), who.failures, kMaxFailures);
   // The answer waits: a guesser gets a few tries a second at most.
   asio::steady_timer wait(co_await asio::this_coro::executor);
   wait.expires_after(penalty.delay);

@@ -61,7 +61,6 @@ Role unix_role(const PeerCredentials& peer, const UnixRolePolicy& policy) noexce
 struct ConnectionAuth {
   bool unix_socket = false;
   std::optional<PeerCredentials> peer;  ///< Unix: the credentials read at accept
-  std::string remote;                   ///< TCP: the peer's "ADDRESS:PORT", for the log
   bool resolved = false;                ///< role set from the peer credentials
   Role role = Role::kNone;
   std::uint32_t failures = 0;  ///< failed Authenticate requests on this connection
@@ -69,8 +68,7 @@ struct ConnectionAuth {
 };
 
 /// Reads the peer credentials of an accepted socket (`unix_socket`: SO_PEERCRED and
-/// SO_PEERGROUPS; TCP: none, the peer's address only). Never throws; unreadable credentials give no
-/// role.
+/// SO_PEERGROUPS; TCP: none). Never throws; unreadable credentials give no role.
 ConnectionAuth capture_peer(int fd, bool unix_socket);
 
 /// Token equality whose time depends on the length of `expected` only, not on where `given`
