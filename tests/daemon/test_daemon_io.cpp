@@ -315,7 +315,11 @@ TEST_F(DaemonIo, TheWatchdogIsWithheldWhileTheIoThreadStalls) {
 // that reads the contour on its DONE event reads it finished.
 TEST_F(DaemonIo, PushesKeepTheirOrderAndTheDoneEventFollowsTheCommit) {
   const auto dir = make_temp_dir("io-order");
-  daemon_ = std::make_unique<Daemon>(dir);
+  // Paced: at full sim speed a trace can end between two pushes when the machine is busy, and the
+  // tracing status this test orders against would never be sent.
+  Daemon::Options o;
+  o.sim_speed = "5";
+  daemon_ = std::make_unique<Daemon>(dir, o);
   Client c(daemon_->socket_path());
   ASSERT_TRUE(c.acquire().has_control());
   v1::Request sub;

@@ -110,14 +110,20 @@ TEST_P(DaemonTrace, TracesTheSamplePartAndStoresAClosedContour) {
   EXPECT_NEAR(info.perimeter_mm(), contourd::sim::perimeter(part.outline_m) * 1e3,
               0.1 * contourd::sim::perimeter(part.outline_m) * 1e3);
 
-  // Subscribers saw the phases go by.
+  // Subscribers saw the phases go by, and get status updates. At full sim speed the whole trace
+  // can pass between two of the 20 Hz updates on a busy machine, so an update that has not come
+  // yet is waited for (the guard only bounds a daemon that never pushes).
   bool saw_trace_event = false, saw_update = false;
   for (const auto& m : c.pushes()) {
     if (m.has_event() && m.event().phase() == v1::PHASE_TRACE) saw_trace_event = true;
     if (m.has_status_update()) saw_update = true;
   }
   EXPECT_TRUE(saw_trace_event);
-  EXPECT_TRUE(saw_update);
+  for (int i = 0; i < 100 && !saw_update; ++i) {
+    const auto m = c.recv(0.1 * timeout_scale());
+    if (m && m->has_status_update()) saw_update = true;
+  }
+  EXPECT_TRUE(saw_update) << "no status update in 10 s after the trace";
 
   // It is listed, newest first.
   v1::Request list;

@@ -152,7 +152,6 @@ Trace trace_with_drift(Vec2 drift_n_per_s, const std::string& tag) {
   opt.sim_speed = 0.0;
   TrackerThread tt(*backend, kin, std::make_unique<tracker::Tracker>(kin, tracker::TrackerParams{}),
                    ring, opt);
-  (void)tt.start();
   ContourMeta m;
   m.name = tag;
   m.joint_count = static_cast<std::uint32_t>(kin.joint_count());
@@ -165,7 +164,11 @@ Trace trace_with_drift(Vec2 drift_n_per_s, const std::string& tag) {
   st.request.heading_rad = 0.0;
   st.contour_id = id;
   c.body = std::move(st);
+  // Queued before the thread starts, so the trace begins on the lock-step cell's first cycle:
+  // started later, it would begin at a simulated time that depends on the machine's load, and
+  // the drifting and the still trace would not be the same trace but for the drift.
   EXPECT_TRUE(tt.send(std::move(c)));
+  (void)tt.start();
   const auto end = std::chrono::steady_clock::now() + std::chrono::seconds(300);
   TrackerEvent e;
   CommandReply r;

@@ -285,8 +285,15 @@ TEST_F(DynamixelDriver, ReportsATimeoutWhenTheLineGoesSilent) {
 TEST_F(DynamixelDriver, RetriesThroughOccasionalCorruptedBytesAndFaultsOnACorruptLine) {
   bring_up();
   cell.emu->apply_fault("arm-corrupt=0.0001");
+  // Waits for a corruption seen, not only a retry: on a busy machine a late reply is retried
+  // before any corrupted byte has come.
   EXPECT_TRUE(wait_until(
-      [&] { return arm->stats().retries > 0 || arm->state() != DeviceState::kActive; }, 5.0));
+      [&] {
+        const auto st = arm->stats();
+        return (st.retries > 0 && st.crc_errors + st.dropped_bytes > 0) ||
+               arm->state() != DeviceState::kActive;
+      },
+      5.0));
   cell.emu->apply_fault("arm-corrupt=0");
   std::this_thread::sleep_for(std::chrono::milliseconds(20));
   EXPECT_EQ(arm->state(), DeviceState::kActive) << arm->last_error();
