@@ -217,6 +217,8 @@ struct App::Impl {
   std::unique_ptr<StoreWriter> writer;
   /// The API's SQLite work, off the I/O thread.
   std::unique_ptr<StoreWorker> store_worker = std::make_unique<StoreWorker>(io);
+  /// The calibration and registration fits, off the I/O thread and the store's worker.
+  std::unique_ptr<StoreWorker> fit_worker = std::make_unique<StoreWorker>(io);
   std::unique_ptr<TrackerThread> tracker;
   std::unique_ptr<TrackerLink> link;
   std::unique_ptr<DeviceHealth> health;
@@ -307,7 +309,7 @@ App::Impl::Impl(Config c) : config(std::move(c)) {
   handler = std::make_unique<api::RequestHandler>(api::RequestHandler::Parts{
       config, models, info, *link, *tracker, *store, *writer, *health, lease, sessions, notifier,
       [this] { return lifecycle->stopping(); }, sim_part.get(), std::move(needs_reset), &auth,
-      store_worker.get()});
+      store_worker.get(), fit_worker.get()});
   lease.set_hooks([this] { return handler->motion_running(); },
                   [this](std::uint64_t generation) {
                     asio::co_spawn(io, handler->watch_orphaned_lease(generation), asio::detached);
@@ -344,6 +346,7 @@ void App::Impl::activate_stored_calibration() {
 }
 
 App::Impl::~Impl() {
+  if (fit_worker) fit_worker->stop();
   if (store_worker) store_worker->stop();
   if (tracker) tracker->stop();
   if (writer) writer->stop();
@@ -379,6 +382,7 @@ int App::run() {
       fmt::format("ready: {} backend, listening on {}", a.backend.backend->name(), where));
   spdlog::info("contourd {} ready: listening on {}", CONTOURD_VERSION, where);
   a.io.run();
+  a.fit_worker->stop();
   a.store_worker->stop();
   a.tracker->stop();
   a.writer->stop();

@@ -9,6 +9,7 @@
 #include <string>
 
 #include "contourd/daemon/api/auth.hpp"
+#include "contourd/daemon/api/session.hpp"
 #include "contourd/daemon/config.hpp"
 
 namespace {
@@ -145,17 +146,31 @@ TEST(AuthBudget, ManyConnectionsGuessingTogetherGetTheBudgetNotOneEachAndItRefil
 }
 
 TEST(AuthBudget, RefusalsLogTheFirstThenOneAnIntervalCountingTheRest) {
+  // The request handler's limiter for the spent budget's refusals (a burst of one).
   using namespace std::chrono_literals;
-  const auto t0 = GuessBudget::Clock::time_point{} + 1h;
-  GuessBudget b(1, 1.0, t0);
+  const auto t0 = LogLimiter::Clock::time_point{} + 1h;
+  LogLimiter log(kBudgetLogInterval_s, 1);
   std::uint64_t skipped = 99;
-  EXPECT_TRUE(b.log_refusal(t0, 10s, &skipped));
+  EXPECT_TRUE(log.allow(skipped, t0));
   EXPECT_EQ(skipped, 0U);
   int logged = 0;
   for (int i = 1; i <= 200; ++i)  // 200 refusals over 20 s
-    logged += b.log_refusal(t0 + i * 100ms, 10s, &skipped) ? 1 : 0;
+    logged += log.allow(skipped, t0 + i * 100ms) ? 1 : 0;
   EXPECT_EQ(logged, 2);     // at 10 s and at 20 s
   EXPECT_EQ(skipped, 99U);  // the 99 between the 10 s line and the 20 s line
+}
+
+TEST(LogLimiter, LogsTheBurstThenOneAnIntervalCountingTheRest) {
+  using namespace std::chrono_literals;
+  const auto t0 = LogLimiter::Clock::time_point{} + 1h;
+  LogLimiter log(1.0);
+  std::uint64_t skipped = 0;
+  int logged = 0;
+  for (int i = 0; i < LogLimiter::kBurst + 3; ++i) logged += log.allow(skipped, t0) ? 1 : 0;
+  EXPECT_EQ(logged, LogLimiter::kBurst);
+  EXPECT_FALSE(log.allow(skipped, t0 + 999ms));
+  ASSERT_TRUE(log.allow(skipped, t0 + 1s));
+  EXPECT_EQ(skipped, 4U);  // the three over the burst and the one just before the second
 }
 
 TEST_F(TokenDir, ATokenFileOthersCanReadIsRefusedNamingPathAndMode) {

@@ -165,18 +165,6 @@ double GuessBudget::wait_s(Clock::time_point now) const noexcept {
   return over > Clock::duration::zero() ? std::chrono::duration<double>(over).count() : 0.0;
 }
 
-bool GuessBudget::log_refusal(Clock::time_point now, Clock::duration interval,
-                              std::uint64_t* skipped) noexcept {
-  if (logged_at_ && now - *logged_at_ < interval) {
-    ++unlogged_;
-    return false;
-  }
-  if (skipped != nullptr) *skipped = unlogged_;
-  unlogged_ = 0;
-  logged_at_ = now;
-  return true;
-}
-
 std::string read_token_file(const std::string& path, const std::string& key) {
   const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC | O_NOFOLLOW);
   if (fd < 0)

@@ -341,7 +341,11 @@ awaitable<void> RequestHandler::run_calibrate(std::shared_ptr<CalibrateJob> job)
 }
 
 awaitable<void> RequestHandler::finish_calibrate(CalibrateJob& job) {
-  if (auto refused = fit_calibration(job)) {
+  // The tracker's clock is read here: its status has one reader, the I/O thread.
+  const double end_s = p_.tracker.status().t_s;
+  std::optional<std::string> refused;
+  co_await in_fit([&] { refused = fit_calibration(job, end_s); });
+  if (refused) {
     co_await end_calibrate(job, false,
                            fmt::format("refused: {}; the model in use is unchanged", *refused));
     co_return;
@@ -360,7 +364,7 @@ awaitable<void> RequestHandler::finish_calibrate(CalibrateJob& job) {
   co_await end_calibrate(job, true, rec.message, taken);
 }
 
-std::optional<std::string> RequestHandler::fit_calibration(CalibrateJob& job) {
+std::optional<std::string> RequestHandler::fit_calibration(CalibrateJob& job, double end_s) {
   auto& rec = job.record;
   const auto& setup = job.setup;
   const tracker::ArmSpec& nominal = p_.models.nominal().spec();
@@ -501,7 +505,7 @@ std::optional<std::string> RequestHandler::fit_calibration(CalibrateJob& job) {
   // Accepted: the whole record first, then the model built from it.
   rec.ok = true;
   rec.done = true;
-  rec.duration_s = p_.tracker.status().t_s - job.t0_s;
+  rec.duration_s = end_s - job.t0_s;
   std::string message = fmt::format(
       "calibrated ({}) by {} touches, {} readings in {:.0f} s: residual {:.3f} mm before, {:.3f} "
       "mm after",

@@ -455,10 +455,14 @@ awaitable<void> RequestHandler::locate_by_trace(LocateJob& job, const std::strin
   std::vector<fit::Vec2> pts;
   for (const auto& p : stored) pts.push_back(p.p_m);
   const auto& o = job.setup.options;
-  const fit::Registration reg = fit::register_outline(job.outline, pts, o.near);
   fit::FitOptions fo;
   fo.measurement_sigma_m = o.measurement_sigma_m;
-  const fit::FitResult f = fit::fit_rigid(job.outline, pts, reg.pose, fo);
+  fit::Registration reg;
+  fit::FitResult f;
+  co_await in_fit([&] {
+    reg = fit::register_outline(job.outline, pts, o.near);
+    f = fit::fit_rigid(job.outline, pts, reg.pose, fo);
+  });
   rec.pose = to_record(f.pose);
   rec.sigma_x_m = f.sigma_x_m;
   rec.sigma_y_m = f.sigma_y_m;

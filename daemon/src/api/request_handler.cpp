@@ -69,6 +69,10 @@ awaitable<void> RequestHandler::in_store(std::function<void()> f) {
   co_await on_store(p_.store_worker, std::move(f));
 }
 
+awaitable<void> RequestHandler::in_fit(std::function<void()> f) {
+  co_await on_store(p_.fit_worker, std::move(f));
+}
+
 RequestHandler::RequestHandler(Parts parts)
     : p_(std::move(parts)), needs_reset_(std::move(p_.needs_reset)) {
   if (p_.auth == nullptr) {
@@ -131,7 +135,7 @@ awaitable<void> RequestHandler::authenticate(Session* s, const v1::Authenticate&
     ++who.failures;
     const double wait_s = guesses_.wait_s(now);
     std::uint64_t skipped = 0;
-    if (guesses_.log_refusal(now, kBudgetLogInterval, &skipped))
+    if (budget_log_.allow(skipped, now))
       spdlog::warn(
           "client {} ({}): Authenticate refused unread: the daemon-wide budget of wrong "
           "tokens is spent ({} in a row, {:g} a minute back; auth.token_failure_burst, "

@@ -40,10 +40,9 @@ std::string suppressed_note(std::uint64_t n) {
 
 }  // namespace
 
-bool LogLimiter::allow(std::uint64_t& suppressed) {
-  const auto now = std::chrono::steady_clock::now();
-  if (burst_ < kBurst || now - last_ >= seconds(interval_s_)) {
-    if (burst_ < kBurst) ++burst_;
+bool LogLimiter::allow(std::uint64_t& suppressed, Clock::time_point now) {
+  if (burst_ < burst_max_ || now - last_ >= seconds(interval_s_)) {
+    if (burst_ < burst_max_) ++burst_;
     last_ = now;
     suppressed = suppressed_;
     suppressed_ = 0;

@@ -7,6 +7,8 @@
 /// of reads does not hold up the I/O thread (its timers, the other clients, the tracker's
 /// events, the watchdog heartbeat). A coroutine on the I/O thread co_awaits run(f): f runs on
 /// the worker, in the order asked, and the coroutine resumes on the I/O thread with its result.
+/// The daemon runs two: the store's, and one for the calibration and registration fits, whose
+/// seconds of CPU must hold up neither the I/O thread nor the other clients' store reads.
 
 #include <boost/asio/awaitable.hpp>
 #include <boost/asio/io_context.hpp>

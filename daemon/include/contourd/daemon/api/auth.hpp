@@ -109,10 +109,6 @@ class GuessBudget {
   [[nodiscard]] std::uint32_t left(Clock::time_point now) const noexcept;
   /// Seconds from `now` until the next guess comes back (0 if one is left).
   [[nodiscard]] double wait_s(Clock::time_point now) const noexcept;
-  /// Whether a refusal at `now` is worth a log line: the first, then one per `interval`; the
-  /// refusals not logged since the last line are counted in `*skipped`.
-  bool log_refusal(Clock::time_point now, std::chrono::steady_clock::duration interval,
-                   std::uint64_t* skipped) noexcept;
 
   [[nodiscard]] std::uint32_t burst() const noexcept { return burst_; }
   [[nodiscard]] double per_minute() const noexcept { return per_minute_; }
@@ -125,12 +121,10 @@ class GuessBudget {
   double per_minute_;
   Clock::duration interval_;  ///< one guess comes back in this
   Clock::time_point full_at_;
-  std::optional<Clock::time_point> logged_at_;
-  std::uint64_t unlogged_ = 0;
 };
 
 /// Daemon-wide refusals for a spent budget log one line per this at most.
-inline constexpr std::chrono::seconds kBudgetLogInterval{10};
+inline constexpr double kBudgetLogInterval_s = 10.0;
 
 /// The tokens and the Unix policy, read at start.
 class Authenticator {

@@ -67,6 +67,8 @@ class RequestHandler final : public RequestSink {
     const Authenticator* auth = nullptr;
     /// Where the requests' SQLite work runs (off the I/O thread); null: inline.
     StoreWorker* store_worker = nullptr;
+    /// Where the calibration and registration fits run (off the I/O thread); null: inline.
+    StoreWorker* fit_worker = nullptr;
   };
 
   explicit RequestHandler(Parts parts);
@@ -124,6 +126,8 @@ class RequestHandler final : public RequestSink {
 
   /// f() on the store worker (inline without one); resumes on the I/O thread.
   boost::asio::awaitable<void> in_store(std::function<void()> f);
+  /// f on the fit worker (CPU work of a calibration or a registration); resumes here.
+  boost::asio::awaitable<void> in_fit(std::function<void()> f);
 
   // LocatePart and its records (locate.cpp).
   struct LocateJob;
@@ -172,8 +176,9 @@ class RequestHandler final : public RequestSink {
   /// Makes the planned touches, then finish_calibrate().
   boost::asio::awaitable<void> run_calibrate(std::shared_ptr<CalibrateJob> job);
   /// Fits and applies the refusal rules: why the calibration is refused, or nothing (the
-  /// record then holds the accepted parameters and message). No store work: the I/O thread.
-  std::optional<std::string> fit_calibration(CalibrateJob& job);
+  /// record then holds the accepted parameters and message). Runs on the fit worker: it reads
+  /// only the job and the nominal arm; `end_s` is the tracker's clock when the touches ended.
+  std::optional<std::string> fit_calibration(CalibrateJob& job, double end_s);
   /// fit_calibration(), then stores the record and activates the model if accepted.
   boost::asio::awaitable<void> finish_calibrate(CalibrateJob& job);
   /// Stores the verdict (on the store worker; `active`: and that the record is the model in
@@ -205,6 +210,8 @@ class RequestHandler final : public RequestSink {
   /// token_failures_per_minute); after p_, from which it is made.
   GuessBudget guesses_{p_.config.auth.token_failure_burst, p_.config.auth.token_failures_per_minute,
                        GuessBudget::Clock::now()};
+  /// The spent budget's refusals: the first logged, then one per kBudgetLogInterval_s.
+  LogLimiter budget_log_{kBudgetLogInterval_s, 1};
   std::string needs_reset_;  ///< why motion waits for ResetFault; empty: it does not
   std::string lease_lost_;   ///< the LEASE_LOST fault's message until ResetFault
   Locating locating_;

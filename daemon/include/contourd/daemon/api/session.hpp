@@ -48,20 +48,25 @@ class RequestSink {
   virtual bool fill_status_for(const Session& s, contour::v1::Status& out) = 0;
 };
 
-/// Logs the first few of a kind of line per client, then at most one per interval with a count
-/// of those left out.
+/// Logs the first `burst` of a kind of line, then at most one per interval with a count of
+/// those left out.
 class LogLimiter {
  public:
+  using Clock = std::chrono::steady_clock;
   static constexpr int kBurst = 5;
-  explicit LogLimiter(double interval_s) : interval_s_(interval_s) {}
+  explicit LogLimiter(double interval_s, int burst = kBurst)
+      : interval_s_(interval_s), burst_max_(burst) {}
   /// True if this line may be logged; `suppressed` is then how many were left out before it.
-  bool allow(std::uint64_t& suppressed);
+  bool allow(std::uint64_t& suppressed) { return allow(suppressed, Clock::now()); }
+  /// The same at `now` (the caller's clock, for tests).
+  bool allow(std::uint64_t& suppressed, Clock::time_point now);
 
  private:
   double interval_s_;
+  int burst_max_;
   int burst_ = 0;
   std::uint64_t suppressed_ = 0;
-  std::chrono::steady_clock::time_point last_{};
+  Clock::time_point last_{};
 };
 
 class Session : public std::enable_shared_from_this<Session> {
