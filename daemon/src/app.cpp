@@ -263,6 +263,15 @@ App::Impl::Impl(Config c) : config(std::move(c)) {
       store_ring, loop_options(config.loop, config.sim, b.lockstep()));
   health =
       std::make_unique<DeviceHealth>(io, b, backend.arm_description, backend.force_description);
+  // The stored contour names what a device said caused its fault, as the status does; read
+  // when the end is written (at the fault, or after the back-off), while the device is down.
+  writer->set_fault_cause([this](int fault) {
+    using tracker::FaultCode;
+    const bool device = fault == static_cast<int>(FaultCode::kArm) ||
+                        fault == static_cast<int>(FaultCode::kSensorStale) ||
+                        fault == static_cast<int>(FaultCode::kSensorRange);
+    return device ? health->describe() : std::string();
+  });
   link = std::make_unique<TrackerLink>(io, tracker->channel(), [this](const TrackerEvent& e) {
     handler->publish_event(e, sessions);
   });

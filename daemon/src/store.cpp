@@ -1130,6 +1130,10 @@ void StoreWriter::set_fault_handler(std::function<void(std::int64_t, const std::
   on_fault_ = std::move(handler);
 }
 
+void StoreWriter::set_fault_cause(std::function<std::string(int)> cause) {
+  fault_cause_ = std::move(cause);
+}
+
 std::uint64_t StoreWriter::committed(std::int64_t id) const noexcept {
   return last_id_.load(std::memory_order_acquire) == id
              ? last_committed_.load(std::memory_order_acquire)
@@ -1192,7 +1196,12 @@ bool StoreWriter::write_held() {
         i = j;
       } else {
         if (r.drift_kin != nullptr) store_.correct_drift(id, r.drift, *r.drift_kin);
-        store_.finish_contour(id, r.closed, r.complete, r.fault, word(r.note), r.duration_s);
+        std::string message = word(r.note);
+        if (r.fault != 0 && fault_cause_) {
+          if (const std::string cause = fault_cause_(r.fault); !cause.empty())
+            message += " [" + cause + "]";
+        }
+        store_.finish_contour(id, r.closed, r.complete, r.fault, message, r.duration_s);
         if (keep_contours_ > 0) {
           if (const int n = store_.apply_retention(keep_contours_); n > 0)
             spdlog::info("store: {} old contour(s) deleted (keep_contours = {})", n,

@@ -35,6 +35,23 @@ set_tests_properties(cell_can_trace_pp_stepwise PROPERTIES
   TIMEOUT 300 LABELS "cell;integration;slow"
   ENVIRONMENT "CONTOURD_BUILD_DIR=${CMAKE_BINARY_DIR};CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR};CELL_TRACE_MODES=stepwise")
 
+# The fault table's link and drive cases mid-trace (docs/FAULTS.md): each cell's cases share one
+# scripts/emulated-cell run, about 65 s (serial) and 55 s (CAN) of real time. Not both at once:
+# two real-time cells on a loaded 2-core machine stall each other's devices into faults of
+# their own (a lost contact at a corner, a silent force box).
+foreach(cell_mode serial can)
+  if(cell_mode STREQUAL "serial")
+    set(cell_class SerialCellFaults)
+  else()
+    set(cell_class CanCellFaults)
+  endif()
+  add_test(NAME cell_faults_${cell_mode}
+    COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_cell_faults.py ${cell_class})
+  set_tests_properties(cell_faults_${cell_mode} PROPERTIES
+    TIMEOUT 300 LABELS "cell;integration" RESOURCE_LOCK emulated_cell_faults
+    ENVIRONMENT "CONTOURD_BUILD_DIR=${CMAKE_BINARY_DIR};CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
+endforeach()
+
 contourd_add_test(serial_limits_test
   SOURCES serial_limits_test.cpp
   LIBS contourd::sim contourd::tracker

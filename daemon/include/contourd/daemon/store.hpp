@@ -339,6 +339,11 @@ class StoreWriter {
   /// Called on the store thread with the contour's id and the error when a write of a contour
   /// in progress first fails; set before points flow. Must not block.
   void set_fault_handler(std::function<void(std::int64_t, const std::string&)> handler);
+  /// Called on the store thread as a contour that ended in a fault (its StoreRecord::fault) is
+  /// finished: what caused it beyond the tracker's wording (a device's own text), added to the
+  /// stored message in brackets as the status gives it; "" for nothing. Set before points
+  /// flow. Must not block.
+  void set_fault_cause(std::function<std::string(int)> cause);
 
  private:
   void run();
@@ -363,6 +368,7 @@ class StoreWriter {
   std::int64_t faulted_id_ = 0;  ///< the contour the fault handler was called for
   bool retrying_ = false;        ///< held_ waits on a transient failure
   std::function<void(std::int64_t, const std::string&)> on_fault_;
+  std::function<std::string(int)> fault_cause_;
   std::thread thread_;
 };
 
