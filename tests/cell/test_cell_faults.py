@@ -14,14 +14,16 @@ checks what the table promises:
 3. every point recorded up to the fault is stored: the stored count equals the count the status
    gave at the fault, seq numbered without a gap;
 4. the daemon keeps serving: status and the contour list answer;
-5. once the cause is gone and the fault reset, a new trace records points; the last case of each
-   cell then traces to the end, and that trace closes.
+5. once the cause is gone and the fault reset, no fault is left and a new trace records points:
+   it is the next case's trace, faulted in its turn; after the last case of each cell it traces
+   to the end, and closes.
 
-Each case prints one "fault-table:" line with what it measured (wall time, read from the
-daemon's log lines: the emulators run in real time, so these figures vary with the load and are
-not asserted): detect_s, from the switch to the tracker's fault; safe_s, from the fault until
-the arm was first seen at rest; back_s, from the link's return to the driver's "reconnected";
-and reset_to_tracing_s, from `contourctl reset` to the new trace's first point.
+Each case prints one "fault-table:" line with what it measured, in wall time (the emulators run
+in real time, so these figures vary with the load and none is asserted): detect_s, from the
+switch to the daemon's log line of the tracker's fault; safe_s, from there until a status first
+showed the arm at rest (sampled every 0.25 s: an upper bound); link back, from the line's return
+to the driver's "reconnected" log line; and reset to tracing, from `contourctl reset` to the new
+trace's first point (the rise, the transit, the bias and the approach).
 
 Environment: CONTOURD_BUILD_DIR, CONTOURD_SOURCE_DIR (cell_harness.py).
 """
@@ -43,6 +45,10 @@ MIN_POINTS = 20
 ON_THE_TOP_WALL = {"y_min_mm": 25.0, "x_min_mm": -22.0, "x_max_mm": 10.0}
 # Traces started to get one there (start_tracing).
 ATTEMPTS = 3
+# The speed along the part of a trace a case faults: at the default 60 mm/s the trace crosses
+# that stretch of wall in half a second, less than a loaded machine's contourctl status calls
+# can be relied on to catch; at 10 mm/s it takes 3 s. The closing trace goes at the default.
+SLOW_SPEED_M_S = 0.01
 # Joints that agree this closely are still: below one count of the serial cell's servos geared
 # 4:1 (2 pi / 4096 / 4 = 0.38 mrad); a walking or backing-off arm moves far more in 0.25 s.
 STILL_TOL_RAD = 3e-4
@@ -154,9 +160,11 @@ class FaultCase(unittest.TestCase):
             cid = None
         self.fail(f"{ATTEMPTS} traces ended before they reached the part's top wall: {seen.get('s')}")
 
-    def trace(self):
-        """contourctl trace (continuous, not waited for): the new contour's id."""
-        r = self.cell.ctl("trace", "--mode", "continuous", "--json", check=False)
+    def trace(self, slow=True):
+        """contourctl trace (continuous, not waited for): the new contour's id. slow: at
+        SLOW_SPEED_M_S, for a case to throw its fault in."""
+        args = ["--param", f"tangential_speed_m_s={SLOW_SPEED_M_S}"] if slow else []
+        r = self.cell.ctl("trace", "--mode", "continuous", *args, "--json", check=False)
         self.assertEqual(r.returncode, 0, r.stdout + r.stderr)
         return json.loads(r.stdout)["id"]
 
@@ -252,7 +260,7 @@ class FaultCase(unittest.TestCase):
                         f"{what}: not idle after the reset: {cell.status()}")
         s = cell.status()
         self.assertIsNone(s["fault"], f"{what}: a fault stayed after the reset: {s}")
-        cid = self.trace()
+        cid = self.trace(slow=not to_the_end)
         seen = {}
 
         def recording():
@@ -271,10 +279,25 @@ class FaultCase(unittest.TestCase):
                         f"{what}: the new trace did not close: {info}\n{cell.log()[-3000:]}")
         return first - t0
 
-    def row(self, what, detect_s, safe_s, kept, back_s, reset_s, doc, end):
+    def walked_on(self, before):
+        """How far the tip went on tracing after the switch, until the trace stopped (mm, along a
+        straight wall: from the tip before the switch to the last tip seen tracing)."""
+        last = before
+        end = time.monotonic() + GUARD_S
+        while time.monotonic() < end:
+            s = self.cell.status()
+            if s["phase"] != "trace" or s["activity"] != "tracing":
+                break
+            last = s
+            time.sleep(0.01)
+        a, b = before["tip_mm"], last["tip_mm"]
+        return ((a["x"] - b["x"]) ** 2 + (a["y"] - b["y"]) ** 2) ** 0.5
+
+    def row(self, what, detect_s, walked_mm, safe_s, kept, back, reset_s, doc, end):
         f = doc["fault"]
-        self.rows.append(f"fault-table: {what} | detect_s {detect_s:.3f} | safe_s {safe_s:.3f} | points kept {kept} "
-                         f"| {end} | link back to reconnected {back_s} | reset to tracing again {reset_s:.2f} s "
+        self.rows.append(f"fault-table: {what} | detect_s {detect_s:.3f} | walked on {walked_mm:.1f} mm "
+                         f"| {end}, safe_s <= {safe_s:.3f} "
+                         f"| points kept {kept} | {back} | reset to tracing again {reset_s:.2f} s "
                          f"| {f['code']}: {f['message']}")
 
     def run_case(self, what, switch, code, status_parts, stored_parts, backs_off, clear=None,
@@ -302,12 +325,13 @@ class FaultCase(unittest.TestCase):
         cid, before = self.start_tracing()
         t_switch = time.time()
         cell.fault(switch)
+        walked_mm = self.walked_on(before)
         fault_line = wait_log_after(cell, r"tracker: \w+ \(fault ", t_switch)
         self.assertIsNotNone(fault_line, f"{what}: no tracker fault logged\n{cell.log()[-3000:]}")
         at_fault = self.wait_fault(cid)
         rest, t_rest = self.wait_rest(what)
+        params = self.exported(cid)["params"]
         if backs_off:
-            params = self.exported(cid)["params"]
             self.assertGreater(rest["tip_mm"]["z"], params["safe_height_m"] * 1e3 - 1.0,
                                f"{what}: the tip did not rise clear: {rest}")
         else:
@@ -315,17 +339,19 @@ class FaultCase(unittest.TestCase):
             # fault (no back-off, no drift).
             self.assertTrue(same_joints(at_fault["joint_q_rad"], rest["joint_q_rad"], 2e-3),
                             f"{what}: the arm moved after the fault:\n{at_fault}\n{rest}")
+            # Holding does not press: the probe keeps about the tracing force, far below a jam.
+            self.assertLess(rest["force_n"]["magnitude"], params["f_jam_n"], f"{what}: {rest}")
         doc = self.expect_recorded(what, cid, at_fault, before["points"], code, status_parts, stored_parts)
         # The cause goes: a switch, or the line's own return.
-        back_s = "-"
+        back = "cause cleared by a switch"
         if clear is not None:
             cell.fault(clear)
         else:
-            back = wait_log_after(cell, "reconnected", t_switch)
-            self.assertIsNotNone(back, f"{what}: the link did not come back\n{cell.log()[-3000:]}")
+            line = wait_log_after(cell, "reconnected", t_switch)
+            self.assertIsNotNone(line, f"{what}: the link did not come back\n{cell.log()[-3000:]}")
             self.assertIsNotNone(wait_log_after(cell, "devices ok again", t_switch),
                                  f"{what}: the devices did not recover\n{cell.log()[-3000:]}")
-            back_s = f"{back[0] - (t_switch + back_after_s):.2f} s"
+            back = f"line back to reconnected {line[0] - (t_switch + back_after_s):.2f} s"
             s = cell.status()
             # Still in fault (a reset is the operator's), the arm where it rested.
             self.assertEqual(s["activity"], "fault", s)
@@ -334,16 +360,19 @@ class FaultCase(unittest.TestCase):
             if backs_off:
                 # The sensor reads again: nothing touches the probe.
                 self.assertLess(s["force_n"]["magnitude"], 1.0, f"{what}: {s}")
-        self.assertGreater(t_rest, 0)
         reset_s = self.reset_and_trace(what, last)
         end = "backed off and rose" if backs_off else "held"
-        self.row(what, fault_line[0] - t_switch, max(0.0, t_rest - fault_line[0]), len(doc["points"]), back_s,
+        # The log's stamps are whole milliseconds: a fault within the switch's millisecond reads
+        # as 0.
+        self.row(what, max(0.0, fault_line[0] - t_switch), walked_mm, max(0.0, t_rest - fault_line[0]), len(doc["points"]), back,
                  reset_s, doc, end)
 
 
 class SerialCellFaults(FaultCase):
     MODE = "serial"
-    # Seconds a hung-up line stays away: long enough to check the arm at rest while it is gone.
+    # Seconds a hung-up line stays away: long enough to see the arm at rest and the contour stored
+    # (after the back-off, about 1 s) while it is gone; the stored message names the device's
+    # cause only while the device is down.
     DOWN_S = 3.0
 
     def test_1_arm_line_unplugged_mid_trace_holds_and_recovers_after_reset(self):
@@ -377,6 +406,7 @@ class CanCellFaults(FaultCase):
 
     def test_2_drive_emcy_mid_trace_holds_and_reset_clears_it(self):
         # Node 3 enters Fault and sends EMCY 0x8611 (following error): the arm faults and holds.
+        # The drive's fault stays until the reset's fault reset ("clear" leaves it).
         self.run_case("drive EMCY 0x8611 (node 3)", "can-drive-fault=3:0x8611", "ARM",
                       ["the arm driver reports a fault in trace", "node 3 (joint 3): EMCY 0x8611"],
                       ["the arm driver reports a fault in trace", "node 3 (joint 3): EMCY 0x8611"],

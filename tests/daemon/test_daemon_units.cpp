@@ -593,6 +593,53 @@ TEST(StoreWriter, WritesBatchesAndEndsContoursInOrder) {
   EXPECT_EQ(w.ended(), 1U);
 }
 
+// The stored message of a fault keeps what the cause source says (a device's own text, as the
+// status gives it); a contour that closed is not asked about.
+TEST(StoreWriter, AddsTheFaultsCauseToTheStoredMessage) {
+  const auto dir = temp_dir("writer-cause");
+  Store s((dir / "c.db").string());
+  ContourMeta m;
+  m.joint_count = 5;
+  const auto faulted = s.create_contour(m);
+  const auto closed = s.create_contour(m);
+  contourd::rt::SpscRing<StoreRecord> ring(64);
+  StoreWriter w(s, ring, 16, 0.01);
+  std::vector<int> asked;
+  w.set_fault_cause([&asked](int fault) {
+    asked.push_back(fault);
+    return std::string("arm (canopen arm on can0): node 3 (joint 3): EMCY 0x8611");
+  });
+  const auto arm = static_cast<int>(contourd::tracker::FaultCode::kArm);
+  for (const auto id : {faulted, closed}) {
+    StoreRecord end;
+    end.kind = StoreRecord::Kind::kEnd;
+    end.contour_id = id;
+    end.closed = id == closed;
+    end.complete = id == closed;
+    end.fault = id == faulted ? arm : 0;
+    if (id == faulted) {
+      contourd::tracker::Transition t;
+      t.code = contourd::tracker::TransitionCode::kArmFault;
+      t.phase = contourd::tracker::Phase::kTrace;
+      end.note = TrackerNote::of(t);
+    }
+    while (!ring.try_push(end)) std::this_thread::yield();
+  }
+  w.stop();
+  const auto got = s.get(faulted);
+  ASSERT_TRUE(got);
+  EXPECT_EQ(got->fault, arm);
+  EXPECT_NE(got->fault_message.find("the arm driver reports a fault in trace"), std::string::npos)
+      << got->fault_message;
+  EXPECT_NE(got->fault_message.find(" [arm (canopen arm on can0): node 3 (joint 3): EMCY 0x8611]"),
+            std::string::npos)
+      << got->fault_message;
+  EXPECT_EQ(asked, std::vector<int>{arm});
+  const auto ok = s.get(closed);
+  ASSERT_TRUE(ok);
+  EXPECT_EQ(ok->fault_message, "");
+}
+
 TEST(TrackerNote, WordsATransitionAsTheTrackerSentenceAndTheDaemonsOwnEndsInFixedSentences) {
   contourd::tracker::Transition t;
   t.code = contourd::tracker::TransitionCode::kEStop;
