@@ -116,9 +116,6 @@ class FaultCase(unittest.TestCase):
 
     # ---- helpers ----
 
-    def status(self):
-        return self.cell.status()
-
     def settle_idle(self):
         cell = self.cell
         self.assertTrue(wait_until(lambda: cell.status()["activity"] in ("idle", "fault"), GUARD_S),
@@ -138,23 +135,24 @@ class FaultCase(unittest.TestCase):
         cid = FaultCase.carried.pop(self.MODE, None)
         seen = {}
 
-        def tracing():
-            s = cell.status()
-            seen["s"] = s
+        def tracing(s):
             return s["contour_id"] == cid and s["phase"] == "trace" and on_the_top_wall(s)
 
-        def ended():
-            s = seen["s"]
-            return s["contour_id"] != cid or s["activity"] in ("idle", "fault")
+        def ended(s):
+            return s["contour_id"] == cid and s["activity"] in ("idle", "fault")
+
+        def settled():
+            seen["s"] = cell.status()
+            return tracing(seen["s"]) or ended(seen["s"])
 
         for attempt in range(1, ATTEMPTS + 1):
             if cid is None:
                 self.settle_idle()
                 cid = self.trace()
-            if wait_until(lambda: tracing() or ended(), GUARD_S) and tracing():
-                return cid, seen["s"]
-            s = seen.get("s")
-            self.assertTrue(ended(), f"not tracing: {s}\n{cell.log()[-3000:]}")
+            self.assertTrue(wait_until(settled, GUARD_S), f"not tracing: {seen.get('s')}\n{cell.log()[-3000:]}")
+            s = seen["s"]
+            if tracing(s):
+                return cid, s
             print(f"\n{self.MODE}: attempt {attempt}: trace {cid} ended before the fault was thrown: "
                   f"{s['activity']}, {s['fault']}; stalls: {cell.stalls()[-5:]}", flush=True)
             cid = None
