@@ -26,5 +26,5 @@ contourd_add_test(tracker_touch_test SOURCES test_touch.cpp test_touch_drift.cpp
   LIBS contourd_test_analytic_cell contourd_test_limit_malloc)
 # The cell's safety envelope: the safety force in every phase and the command limiter.
 contourd_add_test(tracker_late_tick_test SOURCES test_late_tick.cpp LIBS contourd_test_analytic_cell)
-contourd_add_test(tracker_safety_test SOURCES test_safety.cpp
+contourd_add_test(tracker_safety_test SOURCES test_safety.cpp test_workspace_box.cpp
   LIBS contourd_test_analytic_cell contourd_test_limit_malloc)

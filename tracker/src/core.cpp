@@ -245,15 +245,15 @@ void Core::begin_retreat(FaultCode fault_code, Vec2 away, bool backoff) noexcept
   const Vec3 p_sp = sp.p_m;
   if (!backoff || away.norm() < 0.5) {
     stage = Stage::kRetreatRise;
-    begin_cart_move(Vec3{p_sp.x, p_sp.y, std::max(p.safe_height_m, p_sp.z)}, p.transit_speed_m_s,
-                    p.transit_accel_m_s2, 0.0, 0);
+    begin_cart_move(in_box(Vec3{p_sp.x, p_sp.y, std::max(p.safe_height_m, p_sp.z)}),
+                    p.transit_speed_m_s, p.transit_accel_m_s2, 0.0, 0);
     return;
   }
   const Vec2 f_probe = -force.corrected_n();
   const Vec2 deflection = arm->compliance_xy(q_meas_rad) * f_probe;
   const double dist_m = p.retreat_backoff_m + (finite(deflection) ? deflection.norm() : 0.0);
   const Vec2 a = away.normalized() * dist_m;
-  begin_cart_move(Vec3{p_sp.x + a.x, p_sp.y + a.y, p_sp.z}, p.transit_speed_m_s,
+  begin_cart_move(in_box(Vec3{p_sp.x + a.x, p_sp.y + a.y, p_sp.z}), p.transit_speed_m_s,
                   p.transit_accel_m_s2, 0.0, 0);
 }
 
@@ -265,7 +265,7 @@ void Core::run_retreat() noexcept {
     if (st != MoveStatus::kDone) return;
     if (stage == Stage::kRetreatBackoff) {
       stage = Stage::kRetreatRise;
-      begin_cart_move(Vec3{sp.p_m.x, sp.p_m.y, std::max(p.safe_height_m, sp.p_m.z)},
+      begin_cart_move(in_box(Vec3{sp.p_m.x, sp.p_m.y, std::max(p.safe_height_m, sp.p_m.z)}),
                       p.transit_speed_m_s, p.transit_accel_m_s2, 0.0, 0);
       return;
     }

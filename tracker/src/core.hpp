@@ -131,6 +131,8 @@ struct Core {
 
   /// The model in use; Tracker::set_arm() swaps it while idle. Owned by the tracker's caller.
   const Kinematics* arm;
+  /// The cell's safety limits (the tracker's own copy), for the workspace box; null: no box.
+  const SafetyLimits* safety = nullptr;
   TrackerParams p;
   double k_eff_n_per_m = 1.0;
   std::size_t n_joints = 0;
@@ -235,6 +237,11 @@ struct Core {
   /// Jam naming `joint`: its error `err_rad` past `bound_rad`; `held`: a held set-point not
   /// reached within move_timeout_s (else a streamed one outrun).
   void stall_fault(std::size_t joint, double err_rad, double bound_rad, bool held) noexcept;
+
+  /// `p_m` clamped into the workspace box: a retreat's back-off and rise stay inside it.
+  [[nodiscard]] Vec3 in_box(Vec3 p_m) const noexcept {
+    return safety != nullptr ? clamp_to_box(*safety, p_m) : p_m;
+  }
 
   // -- Faults and retreat.
   /// Starts backing off along `away` (unit, table plane) by the back-off distance plus the

@@ -109,7 +109,9 @@ struct Tracker::Impl {
         continuous(core),
         replay(core),
         home(core),
-        touch(core) {}
+        touch(core) {
+    core.safety = &safety;
+  }
 
   SafetyLimits safety;
   CommandLimiter limiter;
@@ -125,6 +127,8 @@ struct Tracker::Impl {
   bool range_raised = false;
   /// The retreat under way is the safety force's back-off.
   bool safety_backoff = false;
+  /// How far outside the workspace box the tip of the last command sent lies (0 inside).
+  double sent_outside_m = 0.0;
 
   // Commands from outside step(), taken up at the next tick.
   bool start_pending = false;
@@ -340,15 +344,77 @@ struct Tracker::Impl {
     }
   }
 
+  /// FK round-off: a tip this close outside the box's edge counts as on it.
+  static constexpr double kBoxToleranceM = 1e-6;
+
+  /// The workspace box, on the command about to be sent (`q_cmd`, the limiter's) and on the
+  /// measured tip, in every phase. A command whose tip would leave the box (or, already outside,
+  /// go farther out than the last one sent: an arm brought back in from outside still moves) is
+  /// replaced by `held`, the last one sent; false then.
+  bool check_box(JointVector& q_cmd, const JointVector& held) noexcept {
+    detail::Core& c = core;
+    const Vec3 tip = c.arm->tip_position(q_cmd);
+    const BoxExcess e = box_excess(safety, tip);
+    if (e.distance_m <= kBoxToleranceM || e.distance_m <= sent_outside_m) {
+      sent_outside_m = e.distance_m;
+      // Farther out than commanded by more than the margin: pushed out, or not following. A
+      // retreat is already taking the arm away; a fault holds already.
+      const BoxExcess m = box_excess(safety, c.tip_meas_m);
+      if (m.distance_m > e.distance_m + safety.box_margin_m && c.phase != Phase::kRetreat &&
+          c.phase != Phase::kFault) {
+        box_fault(m, c.tip_meas_m, true, q_cmd);
+      }
+      return true;
+    }
+    box_fault(e, tip, false, held);
+    q_cmd = held;
+    return false;
+  }
+
+  /// Outside the box: hold `held`, emit kOutsideBox, then stop. In contact (or on the way to it)
+  /// the usual back-off along the force and the rise, both kept inside the box (Core::in_box);
+  /// in a retreat or homing, or for the measured tip, hold where it is (kFault): a retreat that
+  /// met the box again, or an arm that is not where it is commanded, is not moved on.
+  void box_fault(const BoxExcess& e, Vec3 tip, bool measured, const JointVector& held) noexcept {
+    detail::Core& c = core;
+    const Phase phase = c.phase;
+    start_pending = false;
+    abort_pending = false;
+    Transition& t = c.emit(TransitionCode::kOutsideBox,
+                           {tip.x, tip.y, tip.z, box_edge_m(safety, e.edge), e.beyond_m},
+                           {static_cast<std::uint32_t>(e.edge)});
+    t.phase = phase;
+    t.flag = measured;
+    c.sp.q_rad = held;
+    c.sp.q_rad.n = c.n_joints;
+    c.sp.p_m = c.arm->tip_position(held);
+    c.sp.valid = true;
+    // The hold is sent from here on: held, it is no refusal of its own.
+    sent_outside_m = box_excess(safety, c.sp.p_m).distance_m;
+    c.motion.clear();
+    if (measured || phase == Phase::kRetreat || phase == Phase::kHoming || phase == Phase::kIdle ||
+        phase == Phase::kDone || phase == Phase::kFault) {
+      // Met in the retreat of an earlier fault: that fault stays the cause.
+      const bool earlier = phase == Phase::kRetreat && c.fault != FaultCode::kNone;
+      c.hold_fault(earlier ? c.fault : FaultCode::kWorkspace);
+    } else {
+      c.fault_backoff(FaultCode::kWorkspace);
+    }
+  }
+
   void write_output(TrackerOutput& out) noexcept {
     detail::Core& c = core;
-    // Nothing leaves without the limiter: each joint's step per cycle is bounded.
+    // Nothing leaves without the limiter (each joint's step per cycle is bounded) and the box.
     JointVector q_want = c.sp.q_rad;
     q_want.n = c.n_joints;
     out.command_limited = false;
     if (c.sp.valid) {
+      if (!limiter.has_previous()) sent_outside_m = box_excess(safety, c.tip_meas_m).distance_m;
+      JointVector held = limiter.has_previous() ? limiter.previous() : c.q_meas_rad;
+      held.n = c.n_joints;
       out.command_limited =
           limiter.limit(q_want, c.q_meas_rad, c.clock.dt_s, safety, out.q_cmd_rad);
+      if (!check_box(out.q_cmd_rad, held)) limiter.replace_previous(held);
     } else {
       limiter.reset();
       out.q_cmd_rad = q_want;

@@ -282,6 +282,29 @@ std::size_t word_transition(const Transition& t, char* buf, std::size_t size) no
                           "(reflex %u of %u)",
                           v[0], v[1], v[3] * kMm, v[4] * kMm, v[2] * kMm, t.count[0], t.count[1]);
       break;
+    case TransitionCode::kOutsideBox: {
+      const char* edge = to_string(static_cast<BoxEdge>(n0 <= 6 ? n0 : 0));
+      if (t.flag) {
+        len = std::snprintf(buf, size,
+                            "outside the cell's workspace box: the measured tip (%.1f, %.1f, "
+                            "%.1f) mm is %.1f mm beyond [safety] %s = %.3f m, farther than "
+                            "commanded (pushed, or not following) during %s; holding",
+                            v[0] * kMm, v[1] * kMm, v[2] * kMm, v[4] * kMm, edge, v[3],
+                            to_string(t.phase));
+      } else {
+        len = std::snprintf(
+            buf, size,
+            "outside the cell's workspace box: tip (%.1f, %.1f, %.1f) mm beyond "
+            "[safety] %s = %.3f m (by %.2f mm) during %s; not sent, holding the "
+            "last command inside, %s",
+            v[0] * kMm, v[1] * kMm, v[2] * kMm, edge, v[3], v[4] * kMm, to_string(t.phase),
+            t.phase == Phase::kRetreat || t.phase == Phase::kHoming || t.phase == Phase::kIdle ||
+                    t.phase == Phase::kDone || t.phase == Phase::kFault
+                ? "stopped there"
+                : "backing off and rising inside the box");
+      }
+      break;
+    }
   }
   return len > 0 ? static_cast<std::size_t>(len) : 0;
 }

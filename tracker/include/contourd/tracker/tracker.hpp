@@ -39,7 +39,7 @@ enum class FaultCode : std::uint8_t {
   kSensorStale,     ///< no new force sample for sensor_stale_s
   kSensorRange,     ///< force reading out of range or not finite
   kNoise,           ///< measured noise too high for f_contact_min
-  kWorkspace,       ///< target unreachable or outside the joint limits
+  kWorkspace,       ///< target unreachable, outside the joint limits or the workspace box
   kTimeout,         ///< a move did not complete, or the duration limit was reached
   kLimit,           ///< point count or path length limit reached without closing
   kEStop,           ///< external emergency stop
@@ -133,6 +133,11 @@ enum class TransitionCode : std::uint8_t {
   /// value: |F|, f_jam (N), the step back (m), the tip x, y (m); count[0]: reflexes in this
   /// trace, count[1]: impact_reflex_max
   kImpactReflex,
+  /// A tip outside the cell's workspace box (SafetyLimits): the command not sent, the last one
+  /// inside held. value: the tip x, y, z (m), the edge's value (m), how far beyond it (m);
+  /// count[0]: the edge (BoxEdge); flag: the measured tip, farther out than the command sent
+  /// by more than box_margin_m (else a command's); phase: the phase it happened in
+  kOutsideBox,
 };
 
 struct Transition {
