@@ -23,16 +23,18 @@ constexpr Key kKeys[] = {
     {"sensor_stale_max_s", &SafetyConfig::sensor_stale_max_s},
     {"joint_speed_max_rad_s", nullptr, &tracker::SafetyLimits::joint_speed_max_rad_s},
     {"joint_step_max_rad", nullptr, &tracker::SafetyLimits::joint_step_max_rad},
-    {"x_min_m", &SafetyConfig::x_min_m},
-    {"x_max_m", &SafetyConfig::x_max_m},
-    {"y_min_m", &SafetyConfig::y_min_m},
-    {"y_max_m", &SafetyConfig::y_max_m},
-    {"z_min_m", &SafetyConfig::z_min_m},
-    {"z_max_m", &SafetyConfig::z_max_m},
+    {"x_min_m", nullptr, &tracker::SafetyLimits::x_min_m},
+    {"x_max_m", nullptr, &tracker::SafetyLimits::x_max_m},
+    {"y_min_m", nullptr, &tracker::SafetyLimits::y_min_m},
+    {"y_max_m", nullptr, &tracker::SafetyLimits::y_max_m},
+    {"z_min_m", nullptr, &tracker::SafetyLimits::z_min_m},
+    {"z_max_m", nullptr, &tracker::SafetyLimits::z_max_m},
+    {"box_margin_m", nullptr, &tracker::SafetyLimits::box_margin_m},
 };
 
-/// The workspace box's edges ("x_min_m" .. "z_max_m") may be negative.
+/// The workspace box's edges ("x_min_m" .. "z_max_m") may be negative, its margin 0.
 bool is_box_key(std::string_view name) {
+  if (name == "box_margin_m") return true;
   return name.size() == 7 && (name[0] == 'x' || name[0] == 'y' || name[0] == 'z') &&
          (name.substr(1) == "_min_m" || name.substr(1) == "_max_m");
 }
@@ -50,8 +52,13 @@ struct Bound {
   double tracker::TrackerParams::*field;
   const char* unit;
   const char* limit;
-  double SafetyConfig::*max;
+  double SafetyConfig::*max = nullptr;
+  double tracker::SafetyLimits::*tracker_max = nullptr;
 };
+
+double max_of(const SafetyConfig& s, const Bound& b) {
+  return b.max != nullptr ? s.*b.max : s.tracker.*b.tracker_max;
+}
 
 constexpr Bound kBounds[] = {
     {"f_jam_n", &tracker::TrackerParams::f_jam_n, "N", "f_jam_max_n", &SafetyConfig::f_jam_max_n},
@@ -79,10 +86,10 @@ constexpr Bound kBounds[] = {
      "accel_max_m_s2", &SafetyConfig::accel_max_m_s2},
     {"sensor_stale_s", &tracker::TrackerParams::sensor_stale_s, "s", "sensor_stale_max_s",
      &SafetyConfig::sensor_stale_max_s},
-    {"safe_height_m", &tracker::TrackerParams::safe_height_m, "m", "z_max_m",
-     &SafetyConfig::z_max_m},
-    {"tracing_height_m", &tracker::TrackerParams::tracing_height_m, "m", "z_max_m",
-     &SafetyConfig::z_max_m},
+    {"safe_height_m", &tracker::TrackerParams::safe_height_m, "m", "z_max_m", nullptr,
+     &tracker::SafetyLimits::z_max_m},
+    {"tracing_height_m", &tracker::TrackerParams::tracing_height_m, "m", "z_max_m", nullptr,
+     &tracker::SafetyLimits::z_max_m},
 };
 
 }  // namespace
@@ -109,6 +116,19 @@ std::string set_safety_key(SafetyConfig& s, std::string_view name, double value)
 }
 
 std::string safety_config_issue(const SafetyConfig& s) {
+  const tracker::SafetyLimits& t = s.tracker;
+  const struct {
+    const char* axis;
+    double lo, hi;
+  } box[] = {{"x", t.x_min_m, t.x_max_m}, {"y", t.y_min_m, t.y_max_m}, {"z", t.z_min_m, t.z_max_m}};
+  for (const auto& b : box)
+    if (!(b.lo < b.hi))
+      return fmt::format(
+          "safety.{0}_min_m ({1}) must be below safety.{0}_max_m ({2}): the workspace box's "
+          "edges, table frame, m",
+          b.axis, b.lo, b.hi);
+  if (s.tracker.box_margin_m < 0.0)
+    return fmt::format("safety.box_margin_m ({}) must be 0 m or more", s.tracker.box_margin_m);
   if (const char* issue = tracker::safety_limits_issue(s.tracker)) return issue;
   if (!(s.tracker.f_safety_n > s.f_jam_max_n))
     return fmt::format(
@@ -118,14 +138,6 @@ std::string safety_config_issue(const SafetyConfig& s) {
   if (!(s.f_contact_max_n < s.f_jam_max_n))
     return fmt::format("safety.f_contact_max_n ({} N) must be below safety.f_jam_max_n ({} N)",
                        s.f_contact_max_n, s.f_jam_max_n);
-  const struct {
-    const char* axis;
-    double lo, hi;
-  } box[] = {{"x", s.x_min_m, s.x_max_m}, {"y", s.y_min_m, s.y_max_m}, {"z", s.z_min_m, s.z_max_m}};
-  for (const auto& b : box)
-    if (!(b.lo < b.hi))
-      return fmt::format("safety.{0}_min_m ({1}) must be below safety.{0}_max_m ({2})", b.axis,
-                         b.lo, b.hi);
   return {};
 }
 
@@ -138,7 +150,8 @@ std::string beyond_limit(std::string_view what, double value, std::string_view u
       what, value, unit, limit_name, limit, unit, limit, unit);
 }
 
-std::string outside_box(std::string_view what, double x_m, double y_m, const SafetyConfig& s) {
+std::string outside_box(std::string_view what, double x_m, double y_m, const SafetyConfig& sc) {
+  const tracker::SafetyLimits& s = sc.tracker;
   if (x_m >= s.x_min_m && x_m <= s.x_max_m && y_m >= s.y_min_m && y_m <= s.y_max_m) return {};
   return fmt::format(
       "{} ({:.1f}, {:.1f}) mm is outside the cell's workspace box: [safety] x_min_m .. x_max_m "
@@ -150,15 +163,16 @@ std::string outside_box(std::string_view what, double x_m, double y_m, const Saf
 std::optional<EnvelopeIssue> check_envelope(const tracker::TrackerParams& p,
                                             const SafetyConfig& s) {
   for (const Bound& b : kBounds) {
-    std::string msg = beyond_limit(b.param, p.*b.field, b.unit, b.limit, s.*b.max);
+    std::string msg = beyond_limit(b.param, p.*b.field, b.unit, b.limit, max_of(s, b));
     if (!msg.empty()) return EnvelopeIssue{b.param, std::move(msg)};
   }
-  if (p.tracing_height_m < s.z_min_m)
+  const double z_min_m = s.tracker.z_min_m;
+  if (p.tracing_height_m < z_min_m)
     return EnvelopeIssue{
         "tracing_height_m",
         fmt::format("tracing_height_m = {:g} m is below the cell's workspace box: [safety] "
                     "z_min_m = {:g} m; ask for at least {:g} m",
-                    p.tracing_height_m, s.z_min_m, s.z_min_m)};
+                    p.tracing_height_m, z_min_m, z_min_m)};
   return std::nullopt;
 }
 

@@ -208,3 +208,13 @@ target_compile_definitions(test_fault_table PRIVATE
   CONTOURD_BIN="$<TARGET_FILE:contourd>"
   CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
 add_dependencies(test_fault_table contourd)
+
+# The [safety] workspace box on the tracker thread: a trace that would cross it is held inside,
+# faults WORKSPACE and recovers once the part fits.
+contourd_add_test(test_workspace_box
+  SOURCES test_workspace_box.cpp
+  LIBS contourd::proto contourd::wire contourd::tracker contourd::arm_model
+  TIMEOUT 180
+  LABELS daemon)
+target_compile_definitions(test_workspace_box PRIVATE CONTOURD_BIN="$<TARGET_FILE:contourd>")
+add_dependencies(test_workspace_box contourd)

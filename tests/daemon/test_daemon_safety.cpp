@@ -67,7 +67,7 @@ TEST(SafetyConfig, ReadsTheSectionAndReportsIt) {
   EXPECT_DOUBLE_EQ(c.safety.f_jam_max_n, 15.0);
   EXPECT_DOUBLE_EQ(c.safety.tracker.f_safety_n, 18.0);
   EXPECT_DOUBLE_EQ(c.safety.speed_max_m_s, 0.2);
-  EXPECT_DOUBLE_EQ(c.safety.x_min_m, -0.1);
+  EXPECT_DOUBLE_EQ(c.safety.tracker.x_min_m, -0.1);
   EXPECT_DOUBLE_EQ(c.safety.tracker.joint_step_max_rad, 0.005);
   const auto m = safety_to_map(c.safety);
   EXPECT_DOUBLE_EQ(m.at("f_safety_n"), 18.0);
@@ -127,7 +127,7 @@ TEST(SafetyEnvelope, StartTraceParametersBeyondItAreRefusedNamingTheLimit) {
   }
   // A narrower envelope refuses what the default one takes.
   SafetyConfig narrow;
-  narrow.z_min_m = 0.012;
+  narrow.tracker.z_min_m = 0.012;
   const auto low = trace_with("f_jam_n", 10.0, narrow);  // tracing height 10 mm < 12 mm
   ASSERT_TRUE(low.has_value());
   EXPECT_EQ(low->field, "start_trace.params.tracing_height_m");
@@ -136,7 +136,7 @@ TEST(SafetyEnvelope, StartTraceParametersBeyondItAreRefusedNamingTheLimit) {
 
 TEST(SafetyEnvelope, AStartPointOutsideTheWorkspaceBoxIsRefused) {
   SafetyConfig s;
-  s.x_min_m = -0.100;
+  s.tracker.x_min_m = -0.100;
   v1::StartTrace m;
   m.set_start_x_mm(-120.0);
   m.set_start_y_mm(0.0);

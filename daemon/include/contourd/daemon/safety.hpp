@@ -25,11 +25,16 @@ struct SafetyConfig {
   double speed_max_m_s = 0.25;       ///< highest tip speed of any motion parameter
   double accel_max_m_s2 = 1.0;       ///< highest tip acceleration of any motion parameter
   double sensor_stale_max_s = 0.20;  ///< highest sensor_stale_s
-  double x_min_m = -0.25, x_max_m = 0.25;  ///< workspace box, table frame (start points)
-  double y_min_m = -0.25, y_max_m = 0.25;
-  double z_min_m = 0.002, z_max_m = 0.150;  ///< tracing height at least, safe height at most
-  /// The tracker thread's own: f_safety_n, joint_speed_max_rad_s, joint_step_max_rad.
-  tracker::SafetyLimits tracker;
+  /// The tracker thread's own: f_safety_n, joint_speed_max_rad_s, joint_step_max_rad, and the
+  /// workspace box (table frame, tip centre): start points and heights are checked against it
+  /// here, every command's tip on the tracker thread. z: tracing height at least, safe height
+  /// at most.
+  tracker::SafetyLimits tracker{.x_min_m = -0.25,
+                                .x_max_m = 0.25,
+                                .y_min_m = -0.25,
+                                .y_max_m = 0.25,
+                                .z_min_m = 0.002,
+                                .z_max_m = 0.150};
 };
 
 /// Every limit by its [safety] key (the names carry the units).
@@ -38,8 +43,8 @@ std::map<std::string, double> safety_to_map(const SafetyConfig& s);
 /// Sets one [safety] key. Returns "" or what is wrong (unknown key, not positive, not finite).
 std::string set_safety_key(SafetyConfig& s, std::string_view name, double value);
 
-/// The envelope's own consistency (f_safety_n above f_jam_max_n, boxes with min < max, the
-/// tracker's limits usable). "" when fine.
+/// The envelope's own consistency (f_safety_n above f_jam_max_n, the box with min < max on each
+/// axis, the tracker's limits usable). "" when fine.
 std::string safety_config_issue(const SafetyConfig& s);
 
 /// A value beyond the envelope: the field of the request (or config key) and the message.
