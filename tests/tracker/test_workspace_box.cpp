@@ -317,6 +317,33 @@ TEST(WorkspaceBox, AMeasuredTipPushedOutStopsAndHolds) {
   EXPECT_EQ(out.fault, FaultCode::kNone);
 }
 
+TEST(WorkspaceBox, AnEStopHoldsTheMeasuredPoseEvenJustOutside) {
+  // The arm overshot the top by 0.5 mm (within box_margin_m) when the e-stop came: the e-stop's
+  // hold is the measured pose, sent as it is, and the fault stays the e-stop's.
+  SafetyLimits box;
+  box.z_max_m = 0.1005;
+  Rig rig;
+  ASSERT_TRUE(rig.tracker.set_safety(box));
+  ASSERT_TRUE(rig.tracker.home());
+  ASSERT_EQ(run(rig, box, 30.0).phase, Phase::kIdle);
+  JointVector q_over;
+  ASSERT_TRUE(arm().inverse(Vec3{0.0, 0.0, 0.101}, arm().spec().home_rad, q_over));
+  TrackerInput in = rig.cell.input();
+  in.q_rad = q_over;
+  TrackerOutput out;
+  rig.tracker.step(in, out);
+  ASSERT_EQ(out.phase, Phase::kIdle);
+  rig.tracker.estop();
+  in.t_s += kDt;
+  for (int i = 0; i < 10; ++i) {
+    rig.tracker.step(in, out);
+    in.t_s += kDt;
+  }
+  EXPECT_EQ(out.phase, Phase::kFault);
+  EXPECT_EQ(out.fault, FaultCode::kEStop);
+  EXPECT_NEAR(arm().tip_position(out.q_cmd_rad).z, 0.101, 1e-9);
+}
+
 TEST(WorkspaceBox, LimitsRefuseAnInvertedOrNanBoxAndTakeAnInfiniteOne) {
   EXPECT_EQ(safety_limits_issue(SafetyLimits{}), nullptr);
   SafetyLimits s;

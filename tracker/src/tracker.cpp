@@ -348,20 +348,25 @@ struct Tracker::Impl {
   static constexpr double kBoxToleranceM = 1e-6;
 
   /// The workspace box, on the command about to be sent (`q_cmd`, the limiter's) and on the
-  /// measured tip, in every phase. A command whose tip would leave the box (or, already outside,
-  /// go farther out than the last one sent: an arm brought back in from outside still moves) is
-  /// replaced by `held`, the last one sent; false then.
+  /// measured tip, in every phase but kFault. A command whose tip would leave the box (or, already
+  /// outside, go farther out than the last one sent: an arm brought back in from outside still
+  /// moves) is replaced by `held`, the last one sent; false then.
   bool check_box(JointVector& q_cmd, const JointVector& held) noexcept {
     detail::Core& c = core;
     const Vec3 tip = c.arm->tip_position(q_cmd);
     const BoxExcess e = box_excess(safety, tip);
+    if (c.phase == Phase::kFault) {
+      // A fault holds what it set on entering: an e-stop's or an arm fault's measured pose too,
+      // wherever that is (nothing moves the arm after either).
+      sent_outside_m = e.distance_m;
+      return true;
+    }
     if (e.distance_m <= kBoxToleranceM || e.distance_m <= sent_outside_m) {
       sent_outside_m = e.distance_m;
       // Farther out than commanded by more than the margin: pushed out, or not following. A
       // retreat is already taking the arm away; a fault holds already.
       const BoxExcess m = box_excess(safety, c.tip_meas_m);
-      if (m.distance_m > e.distance_m + safety.box_margin_m && c.phase != Phase::kRetreat &&
-          c.phase != Phase::kFault) {
+      if (m.distance_m > e.distance_m + safety.box_margin_m && c.phase != Phase::kRetreat) {
         box_fault(m, c.tip_meas_m, true, q_cmd);
       }
       return true;
@@ -393,7 +398,7 @@ struct Tracker::Impl {
     sent_outside_m = box_excess(safety, c.sp.p_m).distance_m;
     c.motion.clear();
     if (measured || phase == Phase::kRetreat || phase == Phase::kHoming || phase == Phase::kIdle ||
-        phase == Phase::kDone || phase == Phase::kFault) {
+        phase == Phase::kDone) {
       // Met in the retreat of an earlier fault: that fault stays the cause.
       const bool earlier = phase == Phase::kRetreat && c.fault != FaultCode::kNone;
       c.hold_fault(earlier ? c.fault : FaultCode::kWorkspace);
