@@ -406,7 +406,7 @@ TEST(WorkspaceBox, WordingNamesTheTipTheEdgeAndItsValue) {
   t.count[0] = static_cast<std::uint32_t>(BoxEdge::kXMax);
   EXPECT_EQ(word_transition(t),
             "outside the cell's workspace box: tip (100.4, 12.3, 10.0) mm beyond [safety] x_max_m "
-            "= 0.100 m (by 0.40 mm) during trace; not sent, holding the last command inside, "
+            "= 0.100 m (by 0.400 mm) during trace; not sent, holding the last command inside, "
             "backing off and rising inside the box");
 }
 

@@ -364,7 +364,7 @@ struct Tracker::Impl {
     if (e.distance_m <= kBoxToleranceM || e.distance_m <= sent_outside_m) {
       sent_outside_m = e.distance_m;
       // Farther out than commanded by more than the margin: pushed out, or not following. A
-      // retreat is already taking the arm away; a fault holds already.
+      // retreat is already taking the arm away.
       const BoxExcess m = box_excess(safety, c.tip_meas_m);
       if (m.distance_m > e.distance_m + safety.box_margin_m && c.phase != Phase::kRetreat) {
         box_fault(m, c.tip_meas_m, true, q_cmd);

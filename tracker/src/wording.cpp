@@ -295,7 +295,7 @@ std::size_t word_transition(const Transition& t, char* buf, std::size_t size) no
         len = std::snprintf(
             buf, size,
             "outside the cell's workspace box: tip (%.1f, %.1f, %.1f) mm beyond "
-            "[safety] %s = %.3f m (by %.2f mm) during %s; not sent, holding the "
+            "[safety] %s = %.3f m (by %.3f mm) during %s; not sent, holding the "
             "last command inside, %s",
             v[0] * kMm, v[1] * kMm, v[2] * kMm, edge, v[3], v[4] * kMm, to_string(t.phase),
             t.phase == Phase::kRetreat || t.phase == Phase::kHoming || t.phase == Phase::kIdle ||
