@@ -395,6 +395,8 @@ struct HookCase {
   /// timeouts of tracker time (a stalled retreat times out after move_timeout_s, 2 s), which
   /// pacing at 4x real time leaves half a second of wall time for.
   const char* sim_speed = "max";
+  /// Non-null: the status's message at rest (how the safe stop ended) says this.
+  const char* end_message = nullptr;
 };
 // Test names and failures show the case by its name.
 void PrintTo(const HookCase& k, std::ostream* os) { *os << k.name; }
@@ -417,10 +419,14 @@ class FaultTableHook : public FaultTable, public ::testing::WithParamInterface<H
     const auto ev = fault_event();
     EXPECT_EQ(ev.fault(), k.fault) << ev.DebugString();
     if (k.clear_at_fault) inject(k.clear);
-    if (k.backs_off) {
-      (void)expect_backed_off_and_still(k.name, k.sensor_reads);
-    } else {
-      (void)expect_still(k.name);
+    const auto rest =
+        k.backs_off ? expect_backed_off_and_still(k.name, k.sensor_reads) : expect_still(k.name);
+    if (k.end_message != nullptr) {
+      EXPECT_NE(rest.message().find(k.end_message), std::string::npos)
+          << k.name << ": how the safe stop ended: " << rest.message();
+      std::printf("fault-table: %s | at rest: %s | |F| %.2f N | tip z %.1f mm\n", k.name,
+                  rest.message().c_str(), std::hypot(rest.force_x_n(), rest.force_y_n()),
+                  rest.tip_z_mm());
     }
     const auto info = expect_recorded(k.name, id, k.fault, k.message_part, before.point_count());
     if (!k.clear_at_fault) inject(k.clear);
@@ -449,21 +455,21 @@ INSTANTIATE_TEST_SUITE_P(
       return n;
     });
 
-// Finding: readings that keep coming but repeat one value (a frozen converter) are not a
-// sensor fault. The trace walks on blind until something else stops it: a part-moved fault
-// 3.5 s of tracker time later in one run, a workspace fault 24 s later that held at the
-// tracing height instead of backing off in another.
-TEST_F(FaultTableHook, DISABLED_FrozenForceReadingsAreDetected) {
+// Readings that keep coming but repeat one value (a frozen converter behind a link that repeats
+// its last frame): in contact, with the arm moving, the reading must change; unchanged for
+// sensor_frozen_s over sensor_frozen_travel_m of travel it is a stale sensor. The status keeps
+// showing the frozen value, so the force is not asserted at rest.
+TEST_F(FaultTableHook, FrozenForceReadingsAreDetected) {
   run(HookCase{"force readings frozen", "force-freeze on", "force-freeze off",
-               v1::FAULT_SENSOR_STALE, "stale", false, true});
+               v1::FAULT_SENSOR_STALE, "have not changed", false, true});
 }
 
-// Finding: a motor that stays stalled. The jam is detected and the retreat begins, but with the
-// base joint stuck the retreat's move times out: the fault becomes TIMEOUT in the status and in
-// the stored contour (the jam's code is lost) and the arm stays at the tracing height, touching.
-TEST_F(FaultTableHook, DISABLED_AMotorThatStaysStalledKeepsItsJamAndBacksOff) {
-  run(HookCase{"motor stays stalled", "joint-jam 0 on", "joint-jam 0 off", v1::FAULT_JAM, "stalled",
-               true, true, false});
+// A motor that stays stalled through the safe stop: the jam stays the fault (its code and
+// message), the stalled drive is held where it stopped, the other joints back off along the
+// force what they can and rise to the safe height, clear of the part, so no force is left.
+TEST_F(FaultTableHook, AMotorThatStaysStalledKeepsItsJamAndBacksOff) {
+  run(HookCase{"motor stays stalled (base joint)", "joint-jam 0 on", "joint-jam 0 off",
+               v1::FAULT_JAM, "stalled", true, true, false, "max", "held where it stalled"});
 }
 
 namespace {

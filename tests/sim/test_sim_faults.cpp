@@ -78,6 +78,39 @@ TEST(SimFaults, NoDetectorComesNearItsBoundOnTheSampleParts) {
   }
 }
 
+TEST(SimFaults, FrozenReadingsAreNotSeenOnANoiseFreeQuantisedSensor) {
+  // Without noise the table's readings are the contact force quantised to 0.01 N: standing
+  // still or out of contact they repeat, and none of that may read as a frozen sensor. The
+  // longest unchanged run with the tip travelling past sensor_frozen_travel_m is printed.
+  for (const char* part : {"square-60", "l-bracket", "disc-40"}) {
+    for (const Mode m : {Mode::kStepwise, Mode::kContinuous}) {
+      Cell c(part, m);
+      c.o.force_noise_sigma_n = 0.0;
+      c.o.torque_noise_sigma_nm = 0.0;
+      c.sim = make_sim_backend(c.o);
+      activate(*c.sim);
+      const tracker::Kinematics kin(c.o.arm);
+      tracker::Tracker tr(kin, c.p);
+      ASSERT_TRUE(tr.start(c.request()));
+      double longest_s = 0.0, longest_moving_s = 0.0;
+      const TraceRun run =
+          run_lockstep(*c.sim, tr, 240.0, 0.001, [&](const tracker::TrackerOutput& out, double) {
+            longest_s = std::max(longest_s, out.force_unchanged_s);
+            if (out.force_unchanged_travel_m > c.p.sensor_frozen_travel_m)
+              longest_moving_s = std::max(longest_moving_s, out.force_unchanged_s);
+          });
+      std::printf(
+          "%-10s %-10s noise-free: longest unchanged reading in contact %.3f s, with the tip "
+          "travelling > %.1f mm %.3f s (bound %.2f s)\n",
+          part, m == Mode::kStepwise ? "stepwise" : "continuous", longest_s,
+          c.p.sensor_frozen_travel_m * 1e3, longest_moving_s, c.p.sensor_frozen_s);
+      EXPECT_TRUE(run.closed) << part;
+      EXPECT_EQ(run.fault, FaultCode::kNone) << part;
+      EXPECT_LT(longest_moving_s, 0.5 * c.p.sensor_frozen_s) << part;
+    }
+  }
+}
+
 TEST(SimFaults, AJammedMotorMidTraceIsAJamNamingTheJoint) {
   Cell c("square-60", Mode::kContinuous);
   activate(*c.sim);

@@ -239,7 +239,7 @@ void AnalyticCell::step(double dt_s, const JointVector& q_cmd, bool command_vali
       f.x += opt_.noise_sigma_n * noise_(rng_);
       f.y += opt_.noise_sigma_n * noise_(rng_);
       if (t_s_ < spike_until_) f += spike_;
-      sample_.f_n = f;
+      if (!repeat_) sample_.f_n = f;
       sample_.t_s = t_s_;
       ++sample_.seq;
       sample_.valid = true;

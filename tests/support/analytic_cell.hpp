@@ -63,6 +63,8 @@ class AnalyticCell {
   // Fault injection.
   void remove_part() { present_ = false; }
   void freeze_sensor(bool frozen) { frozen_ = frozen; }
+  /// New samples keep coming (seq and time advance) but repeat the last value (a hung converter).
+  void repeat_sensor(bool on) { repeat_ = on; }
   /// Adds `f_table_n` to the table reading for `duration_s` from now.
   void add_spike(Vec2 f_table_n, double duration_s) {
     spike_ = f_table_n;
@@ -115,6 +117,7 @@ class AnalyticCell {
   bool collided_ = false;
   bool present_ = true;
   bool frozen_ = false;
+  bool repeat_ = false;
   bool arm_ok_ = true;
   std::array<bool, tracker::kMaxJoints> stalled_{};
   double f_slide_n_ = 0.0;

@@ -1,11 +1,15 @@
 // The cell's own faults against the analytic cell: a stalled motor (following error -> jam
 // naming the joint), a part that slides when pushed or is knocked mid-trace (part moved), and a
-// force bias that drifts during a trace (reported at lift-off). Also that none of them allocates
-// and that none fires on the sample parts traced as they are.
+// force bias that drifts during a trace (reported at lift-off), readings that freeze in contact
+// (sensor stale). Also that none of them allocates and that none fires on the sample parts traced
+// as they are, the frozen-readings test not even without sensor noise.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <string>
+#include <vector>
 
 #include "analytic_cell.hpp"
 #include "contourd/tracker/tracker.hpp"
@@ -18,6 +22,7 @@ namespace {
 
 using test::AnalyticCellOptions;
 using test::RunStats;
+using test_rig::arm;
 using test_rig::counted_step;
 using test_rig::find_message;
 using test_rig::from_left;
@@ -103,6 +108,130 @@ TEST(CellFaults, AStalledMotorIsAJamNamingTheJointAndTheArmBacksOff) {
     EXPECT_GT(rig.cell.tip_m().z, p.safe_height_m - 0.001);
     std::printf("%-10s stall -> jam after %.2f mm of recorded path: %s\n", test::mode_name(m),
                 (path_at_fault_m - path_at_stall_m) * 1e3, msg.c_str());
+  }
+}
+
+TEST(CellFaults, FrozenReadingsInContactAreASensorFaultAndTheArmBacksOff) {
+  // The samples keep coming, their value repeats (the converter hangs, the link repeats its last
+  // frame): while the trace walks on, the reading must change, and its not changing is the fault.
+  for (const Mode m : {Mode::kStepwise, Mode::kContinuous}) {
+    const TrackerParams p = params_in(m);
+    AnalyticCellOptions o;
+    o.mu = 0.3;
+    Rig rig("square-60", p, o);
+    ASSERT_TRUE(rig.tracker.start(from_left()));
+    bool frozen = false;
+    double t_freeze_s = 0.0, t_fault_s = -1.0;
+    const RunStats s = test::run_closed_loop(rig.tracker, rig.cell, 400.0, [&](const auto& out) {
+      if (!frozen && out.phase == Phase::kTrace && out.path_length_m > 0.020) {
+        frozen = true;
+        t_freeze_s = rig.cell.time_s();
+        rig.cell.repeat_sensor(true);
+      }
+      if (frozen && out.fault != FaultCode::kNone && t_fault_s < 0.0) {
+        t_fault_s = rig.cell.time_s();
+      }
+    });
+    ASSERT_TRUE(frozen);
+    EXPECT_EQ(s.fault, FaultCode::kSensorStale) << test::mode_name(m);
+    EXPECT_EQ(s.phase, Phase::kFault);
+    const std::string msg = find_message(s, "sensor stale: the readings have not changed");
+    EXPECT_FALSE(msg.empty()) << test::mode_name(m);
+    // Soon after the freeze: the unchanged time, or the time to travel the distance, whichever
+    // comes later (the stepwise walk stands still while it settles and reads).
+    const double detect_s = t_fault_s - t_freeze_s;
+    EXPECT_GT(detect_s, p.sensor_frozen_s);
+    EXPECT_LT(detect_s, p.sensor_frozen_s + (m == Mode::kContinuous ? 0.05 : 0.5))
+        << test::mode_name(m);
+    // Backed off along the last trusted normal, clear of the part, and rose; it never pressed
+    // into the part.
+    EXPECT_GT(s.gap_end_m, arm().spec().tip_radius_m + 2e-3) << test::mode_name(m);
+    EXPECT_GT(rig.cell.tip_m().z, p.safe_height_m - 0.001);
+    EXPECT_FALSE(s.collided);
+    std::printf("%-10s frozen -> fault after %.3f s: %s\n", test::mode_name(m), detect_s,
+                msg.c_str());
+  }
+}
+
+TEST(CellFaults, FrozenReadingsAreNotSeenOnANoiseFreeSensor) {
+  // A healthy sensor without noise: out of contact and standing still its reading repeats, and
+  // none of that is frozen. The longest unchanged run with the tip travelling past
+  // sensor_frozen_travel_m is printed; it must stay well below sensor_frozen_s.
+  for (const char* shape : {"square-60", "l-bracket", "disc-40"}) {
+    for (const Mode m : {Mode::kStepwise, Mode::kContinuous}) {
+      for (const double mu : {0.0, 0.3}) {
+        const TrackerParams p = params_in(m);
+        AnalyticCellOptions o;
+        o.mu = mu;
+        o.noise_sigma_n = 0.0;
+        Rig rig(shape, p, o);
+        ASSERT_TRUE(rig.tracker.start(from_left()));
+        double longest_s = 0.0, longest_moving_s = 0.0;
+        const RunStats s =
+            test::run_closed_loop(rig.tracker, rig.cell, 400.0, [&](const TrackerOutput& out) {
+              longest_s = std::max(longest_s, out.force_unchanged_s);
+              if (out.force_unchanged_travel_m > p.sensor_frozen_travel_m)
+                longest_moving_s = std::max(longest_moving_s, out.force_unchanged_s);
+            });
+        std::printf(
+            "%-10s %-10s mu %.1f noise-free: longest unchanged reading in contact %.3f s, with "
+            "the tip travelling > %.1f mm %.3f s (bound %.2f s)\n",
+            shape, test::mode_name(m), mu, longest_s, p.sensor_frozen_travel_m * 1e3,
+            longest_moving_s, p.sensor_frozen_s);
+        EXPECT_TRUE(s.closed) << shape << " " << test::mode_name(m) << " mu " << mu;
+        EXPECT_EQ(s.fault, FaultCode::kNone) << shape << " " << test::mode_name(m) << " mu " << mu;
+        EXPECT_LT(longest_moving_s, 0.5 * p.sensor_frozen_s) << shape << " " << test::mode_name(m);
+      }
+    }
+  }
+}
+
+TEST(CellFaults, AMotorThatStaysStalledKeepsTheJamIsHeldAndTheOthersBackOffAndRise) {
+  // The base motor stalls mid-trace and stays so: the retreat cannot move it. The jam stays the
+  // fault; that drive is held where it stopped, the others back off and rise clear of the part,
+  // without allocating.
+  for (const std::size_t joint : {std::size_t{0}, std::size_t{1}}) {
+    for (const Mode m : {Mode::kStepwise, Mode::kContinuous}) {
+      const TrackerParams p = params_in(m);
+      Rig rig("square-60", p);
+      ASSERT_TRUE(rig.tracker.start(from_left()));
+      TrackerOutput out;
+      long allocs = 0;
+      bool stalled = false;
+      double gap_at_fault_m = -1.0;
+      JointVector q_stall{};
+      std::vector<std::string> messages;
+      for (int i = 0; i < 400000; ++i) {
+        allocs += counted_step(rig, out);
+        if (out.transition) messages.push_back(word_transition(out.event));
+        if (!stalled && out.phase == Phase::kTrace && out.path_length_m > 0.02) {
+          stalled = true;
+          rig.cell.stall_joint(joint, true);
+          q_stall = rig.cell.q_motor();
+        }
+        if (out.fault != FaultCode::kNone && gap_at_fault_m < 0.0)
+          gap_at_fault_m = rig.cell.signed_distance_m(rig.cell.tip_m().xy());
+        rig.cell.step(0.001, out.q_cmd_rad, out.command_valid);
+        if (out.phase == Phase::kDone || out.phase == Phase::kFault) break;
+      }
+      const std::string what = std::string(test::mode_name(m)) + " joint " + std::to_string(joint);
+      ASSERT_TRUE(stalled) << what;
+      EXPECT_EQ(out.phase, Phase::kFault) << what;
+      EXPECT_EQ(out.fault, FaultCode::kJam) << what;
+      EXPECT_EQ(allocs, 0) << what;
+      std::string end;
+      for (const auto& msg : messages)
+        if (msg.find("held where it stalled") != std::string::npos) end = msg;
+      EXPECT_FALSE(end.empty()) << what;
+      // The held drive did not move; the tip did not press further in, and rose clear.
+      EXPECT_NEAR(rig.cell.q_motor()[joint], q_stall[joint], 1e-9) << what;
+      EXPECT_GE(rig.cell.signed_distance_m(rig.cell.tip_m().xy()), gap_at_fault_m - 1e-4) << what;
+      EXPECT_FALSE(rig.cell.in_contact()) << what;
+      if (joint == 0) {
+        EXPECT_GT(rig.cell.tip_m().z, p.safe_height_m - 0.001) << what;
+      }
+      std::printf("%s: %s (tip z %.1f mm)\n", what.c_str(), end.c_str(), rig.cell.tip_m().z * 1e3);
+    }
   }
 }
 

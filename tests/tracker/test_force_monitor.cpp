@@ -1,5 +1,6 @@
 // The force monitor on synthetic samples: freshness, the stale and range guards (only while
-// sensing), jam and replay force (only with the bias known), and the bias and noise estimate.
+// sensing), frozen readings (only in contact, moving), jam and replay force (only with the bias
+// known), and the bias and noise estimate.
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -20,7 +21,7 @@ ForceSample sample(double fx, double fy, std::uint64_t seq, bool valid = true) {
   return s;
 }
 
-constexpr ForceGuards kSensing{true, true, false, 0.0};
+constexpr ForceGuards kSensing{true, true, false, 0.0, false, {}};
 
 TEST(ForceMonitor, ASampleIsFreshOnlyWhenItsSequenceNumberIsNew) {
   ForceMonitor m;
@@ -110,8 +111,10 @@ TEST(ForceMonitor, AboveTheJamForceWithTheBiasKnownIsAJam) {
   EXPECT_EQ(v.kind, Kind::kJam);
   EXPECT_NEAR(v.value, 10.5, 1e-12);
   // Without the jam guard (not tracing) the same force passes.
-  EXPECT_EQ(m.update(sample(11.5, 0.0, 22), 0.022, p, ForceGuards{true, false, false, 0.0}).kind,
-            Kind::kOk);
+  EXPECT_EQ(
+      m.update(sample(11.5, 0.0, 22), 0.022, p, ForceGuards{true, false, false, 0.0, false, {}})
+          .kind,
+      Kind::kOk);
 }
 
 TEST(ForceMonitor, AboveTheReplayLimitWhileReplayingIsAReplayForceFault) {
@@ -121,11 +124,77 @@ TEST(ForceMonitor, AboveTheReplayLimitWhileReplayingIsAReplayForceFault) {
   m.begin_bias();
   (void)m.update(sample(0.0, 0.0, 1), 0.001, p, kSensing);
   ASSERT_TRUE(m.collect_bias(1));
-  const ForceGuards replay{true, false, true, 2.0};
+  const ForceGuards replay{true, false, true, 2.0, false, {}};
   EXPECT_EQ(m.update(sample(1.9, 0.0, 2), 0.002, p, replay).kind, Kind::kOk);
   const ForceVerdict v = m.update(sample(0.0, 2.5, 3), 0.003, p, replay);
   EXPECT_EQ(v.kind, Kind::kReplayForce);
   EXPECT_NEAR(v.value, 2.5, 1e-12);
+}
+
+/// A monitor with the bias known (0, 0) and `n` ticks of 1 ms fed `f` at 500 Hz while the tip
+/// moves `v_m_s` along x under `g`; the first verdict that is not kOk, or kOk.
+ForceVerdict feed_unchanged(ForceMonitor& m, const TrackerParams& p, ForceGuards g, Vec2 f,
+                            double v_m_s, int n, double* t_at_s = nullptr) {
+  m.restart(0.0);
+  m.begin_bias();
+  (void)m.update(sample(0.0, 0.0, 1), 0.001, p, g);
+  EXPECT_TRUE(m.collect_bias(1));
+  std::uint64_t seq = 1;
+  for (int i = 2; i < n; ++i) {
+    const double t_s = 0.001 * i;
+    g.tip_m = Vec2{v_m_s * t_s, 0.0};
+    if (i % 2 == 0) ++seq;
+    const ForceVerdict v = m.update(sample(f.x, f.y, seq), t_s, p, g);
+    if (v.kind != Kind::kOk) {
+      if (t_at_s != nullptr) *t_at_s = t_s;
+      return v;
+    }
+  }
+  return ForceVerdict{};
+}
+
+TEST(ForceMonitor, AContactReadingRepeatedToTheLastBitWhileTheTipMovesIsFrozen) {
+  TrackerParams p;
+  ForceGuards contact = kSensing;
+  contact.frozen = true;
+  ForceMonitor m;
+  double t_s = 0.0;
+  // 3 N in contact, the tip walking at 10 mm/s: frozen once sensor_frozen_s is over.
+  const ForceVerdict v = feed_unchanged(m, p, contact, Vec2{3.0, 0.0}, 0.010, 1000, &t_s);
+  ASSERT_EQ(v.kind, Kind::kFrozen);
+  EXPECT_GT(v.value, p.sensor_frozen_s);
+  EXPECT_LT(v.value, p.sensor_frozen_s + 0.003);
+  EXPECT_GT(v.travel_m, p.sensor_frozen_travel_m);
+  EXPECT_NEAR(v.reading_n.x, 3.0, 1e-12);
+  // Walking slowly (0.5 mm/s) the travel decides: 0.5 mm takes 1 s.
+  const ForceVerdict slow = feed_unchanged(m, p, contact, Vec2{3.0, 0.0}, 0.0005, 3000, &t_s);
+  ASSERT_EQ(slow.kind, Kind::kFrozen);
+  EXPECT_NEAR(slow.value, p.sensor_frozen_travel_m / 0.0005, 0.005);
+  // Standing still, out of contact, or where contact is not expected: never.
+  EXPECT_EQ(feed_unchanged(m, p, contact, Vec2{3.0, 0.0}, 0.0, 3000).kind, Kind::kOk);
+  EXPECT_EQ(feed_unchanged(m, p, contact, Vec2{0.3, 0.0}, 0.010, 3000).kind, Kind::kOk);
+  EXPECT_EQ(feed_unchanged(m, p, kSensing, Vec2{3.0, 0.0}, 0.010, 3000).kind, Kind::kOk);
+}
+
+TEST(ForceMonitor, AReadingThatChangesByOneBitIsNotFrozen) {
+  TrackerParams p;
+  ForceGuards g = kSensing;
+  g.frozen = true;
+  ForceMonitor m;
+  m.restart(0.0);
+  m.begin_bias();
+  (void)m.update(sample(0.0, 0.0, 1), 0.001, p, g);
+  ASSERT_TRUE(m.collect_bias(1));
+  const double f = 3.0;
+  for (int i = 2; i < 3000; ++i) {
+    g.tip_m = Vec2{0.010 * 0.001 * i, 0.0};
+    // Every 100th sample one bit off, and back: a quantised, noise-free sensor sliding on.
+    const double fx = i % 100 == 0 ? std::nextafter(f, 4.0) : f;
+    ASSERT_EQ(m.update(sample(fx, 0.0, static_cast<std::uint64_t>(i)), 0.001 * i, p, g).kind,
+              Kind::kOk)
+        << i;
+    EXPECT_LT(m.unchanged_s(), 0.101);  // never more than the 100 samples between the changes
+  }
 }
 
 }  // namespace

@@ -58,6 +58,30 @@ TEST(TransitionWording, NamesThePhaseTheFaultTheModeAndTheDirection) {
             "contact at |F| = 1.67 N after 113.5 mm (search) on line 1 of 19");
 }
 
+TEST(TransitionWording, FrozenReadingsAndAStalledSafeStopSayWhatWasDone) {
+  const Transition frozen =
+      make(TransitionCode::kSensorFrozen, {0.3012, 0.3, 0.0071, 0.0005, 3.69});
+  EXPECT_EQ(word(frozen),
+            "sensor stale: the readings have not changed for 301 ms (sensor_frozen_s 300 ms) "
+            "while the arm moved 7.1 mm in contact at |F| = 3.69 N: frozen, backing off");
+  Transition held = make(TransitionCode::kFaultBackedOff, {0.0032, 0.0045, 0.060, 0.060}, {0, 5});
+  held.fault = FaultCode::kJam;
+  held.flag = true;
+  EXPECT_EQ(word(held),
+            "fault jam: joint 1 of 5 held where it stalled; the others backed off 3.2 of 4.5 mm "
+            "along the force and rose to the safe height (60 mm); reset_fault() to leave");
+  held.value[2] = 0.025;
+  EXPECT_EQ(word(held),
+            "fault jam: joint 1 of 5 held where it stalled; the others backed off 3.2 of 4.5 mm "
+            "along the force and rose only to 25 mm (safe 60 mm), holding; reset_fault() to leave");
+  Transition timeout = make(TransitionCode::kMoveTimeout, {2.0, 0.0127, 0.00005}, {0, 5});
+  timeout.flag = true;
+  EXPECT_EQ(word(timeout),
+            "timeout: move not completed within move_timeout_s 2.00 s (joint 1 error 0.01270 rad > "
+            "0.00005 rad) during the safe stop: that joint held where it is, the others go on");
+  for (const Transition& t : {frozen, held, timeout}) EXPECT_LT(word_transition(t).size(), 192u);
+}
+
 TEST(TransitionWording, TheNoiseSentenceSaysHowToMendIt) {
   EXPECT_EQ(word(make(TransitionCode::kNoise, {0.5, 5.0, 0.2})),
             "noise: f_contact_min 0.5 N is not above 5.0 x sigma = 1 N (sigma 0.2000 N); raise "

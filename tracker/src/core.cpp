@@ -230,6 +230,19 @@ bool Core::moving_in_contact() const noexcept {
   }
 }
 
+bool Core::contact_expected() const noexcept {
+  switch (stage) {
+    case Stage::kAcquire:
+    case Stage::kTouchLoad:
+    case Stage::kTraceStep:
+    case Stage::kTraceRun:
+    case Stage::kReplayFollow:
+      return true;
+    default:
+      return false;
+  }
+}
+
 void Core::stall_fault(std::size_t joint, double err_rad, double bound_rad, bool held) noexcept {
   emit(TransitionCode::kFollowingError, {err_rad, bound_rad, p.move_timeout_s},
        {static_cast<std::uint32_t>(joint), static_cast<std::uint32_t>(n_joints)})
@@ -237,11 +250,16 @@ void Core::stall_fault(std::size_t joint, double err_rad, double bound_rad, bool
   // The stalled motor is where it is, not at the set-point: back off from the measured pose.
   hold_measured();
   fault_backoff(FaultCode::kJam);
+  stalled.stalled_joint = static_cast<int>(joint);
+  stalled.q_stalled_rad = q_meas_rad[joint];
+  stalled.t_jam_s = clock.t_now_s;
 }
 
 void Core::begin_retreat(FaultCode fault_code, Vec2 away, bool backoff) noexcept {
   fault = fault_code;
   enter(Phase::kRetreat, Stage::kRetreatBackoff);
+  stalled.reset();
+  stalled.tip_start_m = tip_meas_m;
   const Vec3 p_sp = sp.p_m;
   if (!backoff || away.norm() < 0.5) {
     stage = Stage::kRetreatRise;
@@ -253,6 +271,8 @@ void Core::begin_retreat(FaultCode fault_code, Vec2 away, bool backoff) noexcept
   const Vec2 deflection = arm->compliance_xy(q_meas_rad) * f_probe;
   const double dist_m = p.retreat_backoff_m + (finite(deflection) ? deflection.norm() : 0.0);
   const Vec2 a = away.normalized() * dist_m;
+  stalled.away = away.normalized();
+  stalled.backoff_m = dist_m;
   begin_cart_move(Vec3{p_sp.x + a.x, p_sp.y + a.y, p_sp.z}, p.transit_speed_m_s,
                   p.transit_accel_m_s2, 0.0, 0);
 }
@@ -261,12 +281,21 @@ void Core::run_retreat() noexcept {
   if (stage == Stage::kRetreatBias) {
     if (!run_liftoff_bias()) return;
   } else {
+    if (retreat_stall_seen()) return;
     const MoveStatus st = run_move();
     if (st != MoveStatus::kDone) return;
     if (stage == Stage::kRetreatBackoff) {
       stage = Stage::kRetreatRise;
+      if (stalled.degraded()) {
+        if (!begin_pinned_stage()) end_degraded_retreat();
+        return;
+      }
       begin_cart_move(Vec3{sp.p_m.x, sp.p_m.y, std::max(p.safe_height_m, sp.p_m.z)},
                       p.transit_speed_m_s, p.transit_accel_m_s2, 0.0, 0);
+      return;
+    }
+    if (stalled.degraded()) {
+      end_degraded_retreat();  // no lift-off bias: its settle move would fight the held drive
       return;
     }
     // Risen clear of the part: the one moment the probe is known out of contact. Measure the
@@ -367,12 +396,168 @@ void Core::timeout_fault() noexcept {
     stall_fault(joint, err_rad, p.move_tolerance_rad, true);
     return;
   }
-  emit(TransitionCode::kMoveTimeout, {p.move_timeout_s, err_rad, p.move_tolerance_rad});
+  emit(TransitionCode::kMoveTimeout, {p.move_timeout_s, err_rad, p.move_tolerance_rad},
+       {static_cast<std::uint32_t>(joint), static_cast<std::uint32_t>(n_joints)});
+  if (phase == Phase::kRetreat && fault != FaultCode::kNone) {
+    // The safe stop of an earlier fault: that fault stays the cause (the timeout goes to the
+    // log). The joint that did not arrive is held where it is, and the others go on.
+    event.flag = true;
+    if (!pin_and_replan(joint)) end_degraded_retreat();
+    return;
+  }
   if (phase == Phase::kRetreat || phase == Phase::kHoming) {
     hold_fault(FaultCode::kTimeout);
   } else {
     fault_backoff(FaultCode::kTimeout);
   }
+}
+
+namespace {
+/// A drive held this long without following its set-point in a retreat after its jam is still
+/// stalled (a free motor follows within its servo's lag, a few milliseconds).
+constexpr double kStallConfirm_s = 0.1;
+}  // namespace
+
+bool Core::retreat_stall_seen() noexcept {
+  const int j = stalled.stalled_joint;
+  if (j < 0 || fault == FaultCode::kNone || stalled.degraded()) return false;
+  if (stage != Stage::kRetreatBackoff && stage != Stage::kRetreatRise) return false;
+  const auto ju = static_cast<std::size_t>(j);
+  const bool behind = std::fabs(sp.q_rad[ju] - q_meas_rad[ju]) > p.move_tolerance_rad;
+  const bool unmoved = std::fabs(q_meas_rad[ju] - stalled.q_stalled_rad) < p.move_tolerance_rad;
+  if (!(behind && unmoved)) {
+    stalled.t_unmoved_s = -1.0;
+    return false;
+  }
+  if (stalled.t_unmoved_s < 0.0) stalled.t_unmoved_s = clock.t_now_s;
+  if (clock.t_now_s - stalled.t_unmoved_s < kStallConfirm_s) return false;
+  if (!pin_and_replan(ju)) end_degraded_retreat();
+  return true;
+}
+
+bool Core::pin_and_replan(std::size_t joint) noexcept {
+  // Stop where the arm is: the held drive keeps its measured position and is not fought.
+  hold_measured();
+  motion.clear();
+  if (stalled.first_pinned < 0) stalled.first_pinned = static_cast<int>(joint);
+  stalled.pinned_mask |= 1u << joint;
+  stalled.pinned_q_rad = q_meas_rad;
+  if (stage != Stage::kRetreatBackoff && stage != Stage::kRetreatRise) return false;
+  int held = 0;
+  for (std::size_t i = 0; i < n_joints; ++i) held += (stalled.pinned_mask >> i) & 1u;
+  if (held + 1 >= static_cast<int>(n_joints)) return false;
+  if (begin_pinned_stage()) return true;
+  if (stage != Stage::kRetreatBackoff) return false;
+  stage = Stage::kRetreatRise;  // no back-off to be had: rise along the part
+  return begin_pinned_stage();
+}
+
+bool Core::begin_pinned_stage() noexcept {
+  const Vec3 now_m = tip_meas_m;
+  const bool along_known = stalled.away.norm() > 0.5;
+  Vec3 target_m{now_m.x, now_m.y, std::max(p.safe_height_m, now_m.z)};
+  if (stage == Stage::kRetreatBackoff) {
+    if (!along_known) return false;
+    const Vec2 end_m = stalled.tip_start_m.xy() + stalled.away * stalled.backoff_m;
+    target_m = Vec3{end_m.x, end_m.y, now_m.z};
+  }
+  const JointVector q = pinned_solve(target_m);
+  if (!arm->within_limits(q)) return false;
+  const Vec3 d = arm->tip_position(q) - now_m;
+  const double along_m = along_known ? d.xy().dot(stalled.away) : 0.0;
+  // Never further into the part; and a stage that gains nothing is not worth a move.
+  constexpr double kInto_m = 1e-4;
+  if (along_m < -kInto_m) return false;
+  if (stage == Stage::kRetreatBackoff ? along_m < kInto_m : d.z < 1e-3) return false;
+  begin_joint_move(q, std::max(0.2, 2.0 * d.norm() / p.transit_speed_m_s));
+  return true;
+}
+
+JointVector Core::pinned_solve(Vec3 target_m) const noexcept {
+  // Damped Gauss-Newton on the tip position and the probe axis (as Kinematics::inverse), with
+  // the held joints' columns left out: what the others can do of it, in the least-squares sense.
+  constexpr double kAxisWeight_m = 0.1;
+  constexpr double kDiff_rad = 1e-6;
+  constexpr double kMaxStep_rad = 0.2;
+  const std::size_t n = n_joints;
+  JointVector q = q_meas_rad;
+  for (std::size_t i = 0; i < n; ++i) {
+    if ((stalled.pinned_mask >> i) & 1u) q[i] = stalled.pinned_q_rad[i];
+  }
+  double jp[3][kMaxJoints];
+  double jac[5][kMaxJoints];
+  double a[kMaxJoints][kMaxJoints];
+  double b[kMaxJoints];
+  for (int iter = 0; iter < 40; ++iter) {
+    const Vec3 tip = arm->tip_position(q);
+    const Vec3 ax = arm->tool_axis(q);
+    const double r[5] = {tip.x - target_m.x, tip.y - target_m.y, tip.z - target_m.z,
+                         kAxisWeight_m * ax.x, kAxisWeight_m * ax.y};
+    double r2 = 0.0;
+    for (const double v : r) r2 += v * v;
+    if (r2 < 1e-16) break;
+    arm->position_jacobian(q, jp);
+    for (std::size_t c = 0; c < n; ++c) {
+      const bool held = ((stalled.pinned_mask >> c) & 1u) != 0;
+      JointVector qh = q;
+      qh[c] += kDiff_rad;
+      const Vec3 ah = arm->tool_axis(qh);
+      jac[0][c] = held ? 0.0 : jp[0][c];
+      jac[1][c] = held ? 0.0 : jp[1][c];
+      jac[2][c] = held ? 0.0 : jp[2][c];
+      jac[3][c] = held ? 0.0 : kAxisWeight_m * (ah.x - ax.x) / kDiff_rad;
+      jac[4][c] = held ? 0.0 : kAxisWeight_m * (ah.y - ax.y) / kDiff_rad;
+    }
+    // (J^T J + lambda^2 I) dq = -J^T r, by Cholesky (symmetric positive definite).
+    const double lambda2 = std::clamp(0.05 * r2, 1e-10, 1e-2);
+    for (std::size_t i = 0; i < n; ++i) {
+      b[i] = 0.0;
+      for (int k = 0; k < 5; ++k) b[i] -= jac[k][i] * r[k];
+      for (std::size_t j = 0; j < n; ++j) {
+        double v = i == j ? lambda2 : 0.0;
+        for (int k = 0; k < 5; ++k) v += jac[k][i] * jac[k][j];
+        a[i][j] = v;
+      }
+    }
+    for (std::size_t i = 0; i < n; ++i) {
+      for (std::size_t j = 0; j <= i; ++j) {
+        double v = a[i][j];
+        for (std::size_t k = 0; k < j; ++k) v -= a[i][k] * a[j][k];
+        a[i][j] = i == j ? std::sqrt(std::max(v, 1e-300)) : v / a[j][j];
+      }
+    }
+    for (std::size_t i = 0; i < n; ++i) {  // L y = b
+      for (std::size_t k = 0; k < i; ++k) b[i] -= a[i][k] * b[k];
+      b[i] /= a[i][i];
+    }
+    for (std::size_t i = n; i-- > 0;) {  // L^T dq = y
+      for (std::size_t k = i + 1; k < n; ++k) b[i] -= a[k][i] * b[k];
+      b[i] /= a[i][i];
+    }
+    double biggest = 0.0;
+    for (std::size_t i = 0; i < n; ++i) biggest = std::max(biggest, std::fabs(b[i]));
+    const double scale = biggest > kMaxStep_rad ? kMaxStep_rad / biggest : 1.0;
+    for (std::size_t i = 0; i < n; ++i) {
+      if ((stalled.pinned_mask >> i) & 1u) continue;
+      const JointSpec& js = arm->spec().joints[i];
+      q[i] = std::clamp(q[i] + b[i] * scale, js.lower_rad, js.upper_rad);
+    }
+  }
+  return q;
+}
+
+void Core::end_degraded_retreat() noexcept {
+  const Vec3 tip = tip_meas_m;
+  const double backed_m =
+      stalled.away.norm() > 0.5 ? (tip.xy() - stalled.tip_start_m.xy()).dot(stalled.away) : 0.0;
+  Transition& t =
+      emit(TransitionCode::kFaultBackedOff, {backed_m, stalled.backoff_m, tip.z, p.safe_height_m},
+           {u32(stalled.first_pinned), static_cast<std::uint32_t>(n_joints)});
+  t.fault = fault;
+  t.flag = true;
+  enter(Phase::kFault, Stage::kNone);
+  motion.clear();
+  drift.known = false;
 }
 
 void Core::lost_contact_fault(double f_n) noexcept {

@@ -124,6 +124,23 @@ struct StartBias {
   void reset() noexcept { *this = {}; }
 };
 
+/// A safe stop with a motor that stays stalled: the joints held where they stopped (their drives
+/// are not fought), and what the retreat set out to do, to say how much of it was done.
+struct StalledRetreat {
+  int stalled_joint = -1;         ///< the jam's joint (-1: the retreat began without a jam)
+  double q_stalled_rad = 0.0;     ///< its measured position at the jam
+  double t_jam_s = 0.0;           ///< when the jam was raised
+  double t_unmoved_s = -1.0;      ///< since when it has not followed its set-point (-1: it has)
+  std::uint32_t pinned_mask = 0;  ///< bit i: joint i is held at pinned_q_rad[i]
+  JointVector pinned_q_rad;
+  int first_pinned = -1;
+  Vec2 away;               ///< the back-off's direction (unit; zero: none)
+  double backoff_m = 0.0;  ///< the back-off's planned length
+  Vec3 tip_start_m;        ///< the measured tip as the retreat began
+  [[nodiscard]] bool degraded() const noexcept { return pinned_mask != 0; }
+  void reset() noexcept { *this = {}; }
+};
+
 struct Core {
   Core(const Kinematics& a, const TrackerParams& prm);
   Core(const Core&) = delete;
@@ -157,6 +174,7 @@ struct Core {
   BiasDrift drift;
   LiftoffBias liftoff;
   double following_error_rad = 0.0;  ///< largest over the joints, this tick
+  StalledRetreat stalled;
 
   // -- Messages and phases.
   /// Records the transition of this tick (a later one in the same tick replaces it); returns it
@@ -232,6 +250,9 @@ struct Core {
   bool check_following_error() noexcept;
   /// The stages that stream or step set-points with the probe on (or toward) the part.
   [[nodiscard]] bool moving_in_contact() const noexcept;
+  /// The stages where the probe presses on the part as it moves (not toward it): a reading that
+  /// says contact must change there (the frozen-readings guard).
+  [[nodiscard]] bool contact_expected() const noexcept;
   /// Jam naming `joint`: its error `err_rad` past `bound_rad`; `held`: a held set-point not
   /// reached within move_timeout_s (else a streamed one outrun).
   void stall_fault(std::size_t joint, double err_rad, double bound_rad, bool held) noexcept;
@@ -250,6 +271,20 @@ struct Core {
   void hold_fault(FaultCode code) noexcept;
   void workspace_fault(Vec3 target_m) noexcept;
   void timeout_fault() noexcept;
+  /// In a retreat after a jam: the stalled joint still does not move toward its set-point; true
+  /// (and the retreat goes on with it held) once that is clear.
+  bool retreat_stall_seen() noexcept;
+  /// Holds `joint` where it is and plans the retreat's present stage (back-off or rise) again with
+  /// the others. False if nothing safe is left to do (the arm then holds, in fault).
+  bool pin_and_replan(std::size_t joint) noexcept;
+  /// The present retreat stage as a joint move of the joints not held; false if it would not
+  /// move away from the part (or up, for the rise).
+  bool begin_pinned_stage() noexcept;
+  /// Joints that put the tip at `target_m` with the probe vertical as nearly as the joints not
+  /// held allow (least squares from the measured pose; the held ones keep their position).
+  [[nodiscard]] JointVector pinned_solve(Vec3 target_m) const noexcept;
+  /// The retreat ended with joints held: the fault's end, saying so.
+  void end_degraded_retreat() noexcept;
   void lost_contact_fault(double f_n) noexcept;
 };
 

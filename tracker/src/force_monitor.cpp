@@ -1,17 +1,27 @@
 #include "force_monitor.hpp"
 
 #include <algorithm>
+#include <bit>
 #include <cmath>
+#include <cstdint>
 
 namespace contourd::tracker::detail {
 namespace {
 bool finite(Vec2 v) noexcept { return std::isfinite(v.x) && std::isfinite(v.y); }
+bool same_bits(Vec2 a, Vec2 b) noexcept {
+  return std::bit_cast<std::uint64_t>(a.x) == std::bit_cast<std::uint64_t>(b.x) &&
+         std::bit_cast<std::uint64_t>(a.y) == std::bit_cast<std::uint64_t>(b.y);
+}
+/// Identical samples a frozen verdict needs at least, whatever sensor_frozen_s says: a slow
+/// sensor's few samples may repeat by chance (a quantised reading standing still in one step).
+constexpr int kFrozenSamplesMin = 10;
 }  // namespace
 
 void ForceMonitor::restart(double t_now_s) noexcept {
   seq_seen_ = false;
   last_fresh_t_s_ = t_now_s;
   bias_known_ = false;
+  unchanged_known_ = false;
 }
 
 void ForceMonitor::clear_bias() noexcept {
@@ -42,12 +52,45 @@ ForceVerdict ForceMonitor::update(const ForceSample& s, double t_now_s, const Tr
   if (g.sensing && t_now_s - last_fresh_t_s_ > p.sensor_stale_s) {
     return ForceVerdict{Kind::kStale, {}, t_now_s - last_fresh_t_s_, s.valid};
   }
+  if (watch_unchanged(s, t_now_s, p, g)) {
+    return ForceVerdict{Kind::kFrozen, f_corr_n_, unchanged_s_, true, unchanged_travel_m_};
+  }
   if (fresh_ && bias_known_) {
     const double f_n = f_corr_n_.norm();
     if (g.replay && f_n > g.replay_abort_n) return ForceVerdict{Kind::kReplayForce, {}, f_n, true};
     if (g.jam && f_n > p.f_jam_n) return ForceVerdict{Kind::kJam, {}, f_n, true};
   }
   return ForceVerdict{};
+}
+
+bool ForceMonitor::watch_unchanged(const ForceSample& s, double t_now_s, const TrackerParams& p,
+                                   const ForceGuards& g) noexcept {
+  // Only where contact is expected and the reading says contact: out of contact a noise-free
+  // sensor legitimately reads one value however the arm moves, and so does one standing still.
+  const bool armed = g.frozen && g.sensing && bias_known_ && f_corr_n_.norm() > p.f_contact_min_n;
+  if (!armed) {
+    unchanged_known_ = false;
+    unchanged_s_ = unchanged_travel_m_ = 0.0;
+    return false;
+  }
+  if (fresh_) {
+    if (!unchanged_known_ || !same_bits(s.f_n, unchanged_n_)) {
+      unchanged_known_ = true;
+      unchanged_n_ = s.f_n;
+      unchanged_t0_s_ = t_now_s;
+      unchanged_tip_m_ = g.tip_m;
+      unchanged_samples_ = 1;
+    } else {
+      ++unchanged_samples_;
+    }
+  }
+  if (!unchanged_known_) return false;
+  unchanged_s_ = t_now_s - unchanged_t0_s_;
+  const double moved_m = (g.tip_m - unchanged_tip_m_).norm();
+  if (unchanged_samples_ == 1) unchanged_travel_m_ = 0.0;
+  unchanged_travel_m_ = std::max(unchanged_travel_m_, moved_m);
+  return unchanged_samples_ >= kFrozenSamplesMin && unchanged_s_ > p.sensor_frozen_s &&
+         unchanged_travel_m_ > p.sensor_frozen_travel_m;
 }
 
 bool ForceMonitor::add_bias_sample() noexcept {

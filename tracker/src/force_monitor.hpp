@@ -1,6 +1,7 @@
 #pragma once
 // Force monitor: which samples are new, the bias and noise measured standing still, and the
-// guards that pre-empt a procedure (stale sensor, reading out of range, jam, replay force).
+// guards that pre-empt a procedure (stale sensor, frozen readings, reading out of range, jam,
+// replay force).
 #include <cstdint>
 
 #include "contourd/tracker/params.hpp"
@@ -14,15 +15,22 @@ struct ForceGuards {
   bool jam = false;      ///< |F| above f_jam_n is a fault
   bool replay = false;   ///< |F| above replay_abort_n is a fault
   double replay_abort_n = 0.0;
+  /// Contact is expected (the probe presses on the part and moves): a reading that says contact
+  /// and repeats to the last bit while the tip travels is frozen (sensor_frozen_s).
+  bool frozen = false;
+  Vec2 tip_m;  ///< the measured tip this tick (FK of the encoders), table frame
 };
 
 /// The verdict of one tick's force reading.
 struct ForceVerdict {
-  enum class Kind : std::uint8_t { kOk, kRange, kStale, kReplayForce, kJam };
+  enum class Kind : std::uint8_t { kOk, kRange, kStale, kReplayForce, kJam, kFrozen };
   Kind kind = Kind::kOk;
-  Vec2 reading_n;      ///< kRange: the raw reading
-  double value = 0.0;  ///< kStale: time since the last fresh sample, s; kJam/kReplayForce: |F|, N
+  Vec2 reading_n;  ///< kRange: the raw reading
+  /// kStale: time since the last fresh sample, s; kFrozen: how long the reading has not changed,
+  /// s; kJam/kReplayForce: |F|, N
+  double value = 0.0;
   bool sample_valid = true;  ///< kStale: whether the sensor flagged its latest sample valid
+  double travel_m = 0.0;     ///< kFrozen: how far the tip moved meanwhile
 };
 
 /// Running sums of raw samples taken standing still.
@@ -62,6 +70,10 @@ class ForceMonitor {
   void set_bias(Vec2 bias_n) noexcept;
 
   [[nodiscard]] bool fresh() const noexcept { return fresh_; }
+  /// While the frozen guard applies: how long the reading has been the same to the last bit, s,
+  /// and how far the tip moved meanwhile (0 otherwise). The detector's margins.
+  [[nodiscard]] double unchanged_s() const noexcept { return unchanged_s_; }
+  [[nodiscard]] double unchanged_travel_m() const noexcept { return unchanged_travel_m_; }
   /// This tick's new sample was finite but beyond f_sensor_range_n (not fresh): its
   /// bias-corrected value, for the safety force that acts on it in every phase.
   [[nodiscard]] bool over_range() const noexcept { return over_range_; }
@@ -89,6 +101,19 @@ class ForceMonitor {
   bool bias_known_ = false;
   double bias_t_s_ = 0.0;
   BiasAccumulator bias_acc_;
+  // The frozen-readings watch: the reading the run of identical samples began with, when and
+  // where the tip was then.
+  bool unchanged_known_ = false;
+  Vec2 unchanged_n_;
+  double unchanged_t0_s_ = 0.0;
+  Vec2 unchanged_tip_m_;
+  int unchanged_samples_ = 0;
+  double unchanged_s_ = 0.0;
+  double unchanged_travel_m_ = 0.0;
+
+  /// Follows the run of identical readings; true once it is frozen by sensor_frozen_s.
+  bool watch_unchanged(const ForceSample& s, double t_now_s, const TrackerParams& p,
+                       const ForceGuards& g) noexcept;
 
   /// Adds this tick's fresh sample; false if there was none.
   bool add_bias_sample() noexcept;

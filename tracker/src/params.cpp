@@ -170,6 +170,14 @@ std::vector<ParamIssue> validate(const TrackerParams& p, const Kinematics& arm) 
   c.positive("max_path_length_m", p.max_path_length_m);
   c.positive("max_duration_s", p.max_duration_s);
   c.positive("sensor_stale_s", p.sensor_stale_s);
+  if (!(std::isfinite(p.sensor_frozen_s) && p.sensor_frozen_s > 0.0 && p.sensor_frozen_s <= 1.0)) {
+    c.add("sensor_frozen_s",
+          format("sensor_frozen_s = %g s is outside (0, 1] s: readings unchanged this long while "
+                 "the probe moves in contact are a frozen sensor, and the trace walks blind "
+                 "meanwhile; 0.3 s is the default",
+                 p.sensor_frozen_s));
+  }
+  c.positive("sensor_frozen_travel_m", p.sensor_frozen_travel_m);
   if (!(std::isfinite(p.motion_dt_max_s) && p.motion_dt_max_s >= 0.0001 &&
         p.motion_dt_max_s <= 0.1)) {
     c.add("motion_dt_max_s",

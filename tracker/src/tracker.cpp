@@ -216,6 +216,8 @@ struct Tracker::Impl {
     guards.jam = c.trace_active() || touching;
     guards.replay = c.phase == Phase::kReplay && replay.plan() != nullptr;
     if (guards.replay) guards.replay_abort_n = replay.plan()->f_abort_n;
+    guards.frozen = c.contact_expected();
+    guards.tip_m = c.tip_meas_m.xy();
     range_raised = false;
     const detail::ForceVerdict v = c.force.update(in.force, c.t_now_s(), p, guards);
     using Kind = detail::ForceVerdict::Kind;
@@ -229,6 +231,11 @@ struct Tracker::Impl {
         return false;
       case Kind::kStale:
         c.emit(TransitionCode::kSensorStale, {v.value, p.sensor_stale_s}).flag = v.sample_valid;
+        c.fault_backoff(FaultCode::kSensorStale);
+        return false;
+      case Kind::kFrozen:
+        c.emit(TransitionCode::kSensorFrozen, {v.value, p.sensor_frozen_s, v.travel_m,
+                                               p.sensor_frozen_travel_m, v.reading_n.norm()});
         c.fault_backoff(FaultCode::kSensorStale);
         return false;
       case Kind::kReplayForce:
@@ -380,6 +387,8 @@ struct Tracker::Impl {
     out.bisections = static_cast<std::uint32_t>(std::max(0, c.contact.bisections));
     out.following_error_rad = c.following_error_rad;
     out.normal_advance_m = c.advance.advance_m();
+    out.force_unchanged_s = c.force.unchanged_s();
+    out.force_unchanged_travel_m = c.force.unchanged_travel_m();
     // Trace time, the clock of the points.
     const double t0_s = std::isfinite(c.clock.t_start_s) ? c.clock.t_start_s : 0.0;
     out.liftoff_bias_measured = c.liftoff.measured;

@@ -117,9 +117,24 @@ std::size_t word_transition(const Transition& t, char* buf, std::size_t size) no
                           t.flag ? "closed" : "not closed");
       break;
     case TransitionCode::kFaultBackedOff:
-      len = std::snprintf(buf, size,
-                          "fault %s: backed off and at the safe height; reset_fault() to leave",
-                          to_string(t.fault));
+      if (!t.flag) {
+        len = std::snprintf(buf, size,
+                            "fault %s: backed off and at the safe height; reset_fault() to leave",
+                            to_string(t.fault));
+      } else if (v[2] > v[3] - 0.001) {
+        len = std::snprintf(buf, size,
+                            "fault %s: joint %u of %u held where it stalled; the others backed off "
+                            "%.1f of %.1f mm along the force and rose to the safe height (%.0f "
+                            "mm); reset_fault() to leave",
+                            to_string(t.fault), n0 + 1, n1, v[0] * kMm, v[1] * kMm, v[2] * kMm);
+      } else {
+        len = std::snprintf(buf, size,
+                            "fault %s: joint %u of %u held where it stalled; the others backed off "
+                            "%.1f of %.1f mm along the force and rose only to %.0f mm (safe %.0f "
+                            "mm), holding; reset_fault() to leave",
+                            to_string(t.fault), n0 + 1, n1, v[0] * kMm, v[1] * kMm, v[2] * kMm,
+                            v[3] * kMm);
+      }
       break;
     case TransitionCode::kReplay:
       len = std::snprintf(buf, size,
@@ -184,9 +199,12 @@ std::size_t word_transition(const Transition& t, char* buf, std::size_t size) no
       break;
     case TransitionCode::kMoveTimeout:
       len = std::snprintf(buf, size,
-                          "timeout: move not completed within move_timeout_s %.2f s (joint error "
-                          "%.5f rad > %.5f rad), backing off",
-                          v[0], v[1], v[2]);
+                          t.flag ? "timeout: move not completed within move_timeout_s %.2f s "
+                                   "(joint %u error %.5f rad > %.5f rad) during the safe stop: "
+                                   "that joint held where it is, the others go on"
+                                 : "timeout: move not completed within move_timeout_s %.2f s "
+                                   "(joint %u error %.5f rad > %.5f rad), backing off",
+                          v[0], n0 + 1, v[1], v[2]);
       break;
     case TransitionCode::kWorkspace:
       len = std::snprintf(buf, size,
@@ -281,6 +299,13 @@ std::size_t word_transition(const Transition& t, char* buf, std::size_t size) no
                           "%.2f mm along the force and stopped, going on slowly once in the band "
                           "(reflex %u of %u)",
                           v[0], v[1], v[3] * kMm, v[4] * kMm, v[2] * kMm, t.count[0], t.count[1]);
+      break;
+    case TransitionCode::kSensorFrozen:
+      len = std::snprintf(buf, size,
+                          "sensor stale: the readings have not changed for %.0f ms "
+                          "(sensor_frozen_s %.0f ms) while the arm moved %.1f mm in contact at "
+                          "|F| = %.2f N: frozen, backing off",
+                          v[0] * kMs, v[1] * kMs, v[2] * kMm, v[4]);
       break;
   }
   return len > 0 ? static_cast<std::size_t>(len) : 0;

@@ -105,6 +105,19 @@ struct TrackerParams {
   double max_path_length_m = 3.0;
   double max_duration_s = 900.0;
   double sensor_stale_s = 0.050;  ///< no new force sample for this long: sensor fault
+  /// Frozen readings: new samples keep coming but repeat one value to the last bit (a hung
+  /// converter or firmware behind a link that repeats its last frame). Where contact is expected
+  /// (acquire, trace, a touch's loading, a replay's follow) and the reading says contact
+  /// (|F| > f_contact_min), a reading unchanged for longer than this, over at least 10 samples,
+  /// while the tip moved more than sensor_frozen_travel_m is a sensor fault (kSensorStale). Out
+  /// of contact or standing still a noise-free sensor may repeat its value, so neither counts;
+  /// sliding along a straight wall at a steady force a noise-free sensor quantised to 0.01 N
+  /// repeated it for up to 0.12 s on the ODE cell (stepwise: a whole 1 mm step), so 0.3 s keeps
+  /// 2.5x that: 150 samples at the simulator's 500 Hz, 30 at the FT 300's 100 Hz. At most 1 s
+  /// (the walk is blind meanwhile).
+  double sensor_frozen_s = 0.300;
+  /// The tip travel (FK of the encoders) the frozen test needs within the unchanged run, m.
+  double sensor_frozen_travel_m = 0.0005;
   /// A tick that comes later than this after the one before (the controller was not scheduled,
   /// or the machine was frozen) moves the set-point as if it came this late: the trace pauses
   /// for the stall instead of jumping ahead of its force feedback in one step. At least the

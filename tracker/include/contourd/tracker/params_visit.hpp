@@ -81,6 +81,8 @@ constexpr void visit_params(Params& p, Visitor&& visit) {
   visit("max_path_length_m", p.max_path_length_m);
   visit("max_duration_s", p.max_duration_s);
   visit("sensor_stale_s", p.sensor_stale_s);
+  visit("sensor_frozen_s", p.sensor_frozen_s);
+  visit("sensor_frozen_travel_m", p.sensor_frozen_travel_m);
   visit("motion_dt_max_s", p.motion_dt_max_s);
 
   // impact reflex

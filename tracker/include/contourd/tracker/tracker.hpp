@@ -133,6 +133,10 @@ enum class TransitionCode : std::uint8_t {
   /// value: |F|, f_jam (N), the step back (m), the tip x, y (m); count[0]: reflexes in this
   /// trace, count[1]: impact_reflex_max
   kImpactReflex,
+  /// Frozen readings (fault kSensorStale): new samples repeat one value in contact while the arm
+  /// moves. value: how long unchanged (s), sensor_frozen_s (s), tip travel meanwhile (m),
+  /// sensor_frozen_travel_m (m), the frozen reading's |F| (N)
+  kSensorFrozen,
 };
 
 struct Transition {
@@ -274,6 +278,10 @@ struct TrackerOutput {
   double following_error_rad = 0.0;
   /// Inward advance of the compensated tip centre over the recent path (the part-moved test), m.
   double normal_advance_m = 0.0;
+  /// The frozen-readings test's figures this tick: how long the reading has been the same to
+  /// the last bit where contact is expected (0 elsewhere), s, and the tip's travel meanwhile, m.
+  double force_unchanged_s = 0.0;
+  double force_unchanged_travel_m = 0.0;
   /// The bias re-measured at the lift-off that ended the trace or replay (risen clear after the
   /// retreat, the probe free, for params.liftoff_bias_s). Set from the tick the retreat ends
   /// (kDone or kFault) until the next start; false when there was no bias to compare with or
