@@ -53,10 +53,12 @@ class SerialDevice : public LifecycleDevice {
         err = bring_up();
         if (stop) break;  // a bring-up cut short is no failed attempt
         if (err.empty()) {
+          // Counted and logged before the state says active: whoever sees it active (a
+          // reset, a test) finds the reconnection already told.
           set_error({});
-          state = DeviceState::kActive;
           reconnects.fetch_add(1, std::memory_order_relaxed);
           log(kLogNotice, done_message);
+          state = DeviceState::kActive;
           return true;
         }
         link.close();
