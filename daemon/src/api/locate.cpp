@@ -424,6 +424,17 @@ awaitable<void> RequestHandler::locate_by_trace(LocateJob& job, const std::strin
   st.set_search(true);
   st.set_mode(to_proto(job.mode));
   st.set_direction(to_proto(job.direction));
+  // The touch's end reaches this thread as its event, which the tracker queues before it
+  // publishes that cycle's status: until the status says idle, StartTrace would be refused as
+  // busy. Waited for here (at most a second of wall time; after it StartTrace says why).
+  {
+    asio::steady_timer idle(co_await asio::this_coro::executor);
+    for (int i = 0; i < 200 && p_.tracker.status().activity != Activity::kIdle; ++i) {
+      idle.expires_after(std::chrono::milliseconds(5));
+      boost::system::error_code ec;
+      co_await idle.async_wait(asio::redirect_error(asio::use_awaitable, ec));
+    }
+  }
   v1::Response tr;
   co_await start_trace(st, tr);
   if (!tr.has_trace_started()) {
