@@ -9,6 +9,18 @@ if(CONTOURD_WERROR)
   list(APPEND CONTOURD_WARNINGS -Werror)
 endif()
 
+# lld links a test binary in about a third of GNU ld's time, and a build links over a hundred.
+set(CONTOURD_LINKER "lld" CACHE STRING "Linker for every target (-fuse-ld=NAME): lld, gold, bfd, or empty for the compiler's default")
+if(CONTOURD_LINKER)
+  include(CheckLinkerFlag)
+  check_linker_flag(CXX "-fuse-ld=${CONTOURD_LINKER}" CONTOURD_LINKER_WORKS_${CONTOURD_LINKER})
+  if(CONTOURD_LINKER_WORKS_${CONTOURD_LINKER})
+    add_link_options(-fuse-ld=${CONTOURD_LINKER})
+  else()
+    message(STATUS "contourd: the compiler cannot link with -fuse-ld=${CONTOURD_LINKER}: its default linker is used (Debian package lld for lld)")
+  endif()
+endif()
+
 if(CONTOURD_SANITIZE)
   set(CONTOURD_SANITIZE_FLAGS -fsanitize=${CONTOURD_SANITIZE} -fno-omit-frame-pointer -fno-sanitize-recover=all)
 endif()
