@@ -73,6 +73,7 @@ TEST(SafetyConfig, ReadsTheSectionAndReportsIt) {
   EXPECT_DOUBLE_EQ(m.at("f_safety_n"), 18.0);
   EXPECT_DOUBLE_EQ(m.at("joint_step_max_rad"), 0.005);
   EXPECT_DOUBLE_EQ(m.at("sensor_stale_max_s"), SafetyConfig{}.sensor_stale_max_s);
+  EXPECT_DOUBLE_EQ(m.at("sensor_frozen_max_s"), SafetyConfig{}.sensor_frozen_max_s);
   EXPECT_TRUE(contains(c.to_toml(), "[safety]"));
   EXPECT_TRUE(contains(c.to_toml(), "f_jam_max_n = 15"));
 }
@@ -95,6 +96,11 @@ TEST(SafetyConfig, RefusesBadValuesAndAnInconsistentEnvelope) {
       config_error("[tracker.params]\nf_jam_n = 30.0\n[safety]\nf_safety_n = 40\n");
   EXPECT_TRUE(contains(d, "[tracker.params] f_jam_n = 30 N is beyond")) << d;
   EXPECT_TRUE(contains(d, "f_jam_max_n = 20 N")) << d;
+  EXPECT_TRUE(contains(config_error("[safety]\nsensor_frozen_max_s = 0\n"),
+                       "safety.sensor_frozen_max_s must be positive"));
+  const std::string f = config_error("[tracker.params]\nsensor_frozen_s = 0.6\n");
+  EXPECT_TRUE(contains(f, "[tracker.params] sensor_frozen_s = 0.6 s is beyond")) << f;
+  EXPECT_TRUE(contains(f, "sensor_frozen_max_s = 0.5 s")) << f;
 }
 
 TEST(SafetyEnvelope, StartTraceParametersBeyondItAreRefusedNamingTheLimit) {
@@ -110,6 +116,21 @@ TEST(SafetyEnvelope, StartTraceParametersBeyondItAreRefusedNamingTheLimit) {
   ASSERT_TRUE(stale.has_value());
   EXPECT_EQ(stale->field, "start_trace.params.sensor_stale_s");
   EXPECT_TRUE(contains(stale->message, "sensor_stale_max_s = 0.2 s")) << stale->message;
+
+  // The frozen-readings time: inside the tracker's own range (0, 1] s but beyond the cell's cap.
+  EXPECT_FALSE(trace_with("sensor_frozen_s", 0.45).has_value());
+  const auto frozen = trace_with("sensor_frozen_s", 0.8);
+  ASSERT_TRUE(frozen.has_value());
+  EXPECT_EQ(frozen->code, v1::Error::INVALID_ARGUMENT);
+  EXPECT_EQ(frozen->field, "start_trace.params.sensor_frozen_s");
+  EXPECT_TRUE(contains(frozen->message, "sensor_frozen_s = 0.8 s")) << frozen->message;
+  EXPECT_TRUE(contains(frozen->message, "[safety] sensor_frozen_max_s = 0.5 s")) << frozen->message;
+  SafetyConfig strict;
+  strict.sensor_frozen_max_s = 0.2;
+  const auto strict_frozen = trace_with("sensor_frozen_s", 0.25, strict);
+  ASSERT_TRUE(strict_frozen.has_value());
+  EXPECT_TRUE(contains(strict_frozen->message, "sensor_frozen_max_s = 0.2 s"))
+      << strict_frozen->message;
 
   const struct {
     const char* param;

@@ -16,15 +16,16 @@
 namespace contourd::daemon {
 
 /// [safety]. Defaults: today's trace defaults with room (jam 10 N, touch 3 N, band 4.5 N; the
-/// fastest motion the procedures command is a replay's 0.25 m/s at 0.5 m/s^2; stale 50 ms) and
-/// the table the default arm reaches (|x|, |y| <= 150 mm) with a margin.
+/// fastest motion the procedures command is a replay's 0.25 m/s at 0.5 m/s^2; stale 50 ms;
+/// frozen 0.3 s) and the table the default arm reaches (|x|, |y| <= 150 mm) with a margin.
 struct SafetyConfig {
-  double f_jam_max_n = 20.0;         ///< highest f_jam_n a request may set
-  double f_contact_max_n = 8.0;      ///< highest contact force: f_touch_n, f_band_max_n, process
-                                     ///< and loading forces
-  double speed_max_m_s = 0.25;       ///< highest tip speed of any motion parameter
-  double accel_max_m_s2 = 1.0;       ///< highest tip acceleration of any motion parameter
-  double sensor_stale_max_s = 0.20;  ///< highest sensor_stale_s
+  double f_jam_max_n = 20.0;          ///< highest f_jam_n a request may set
+  double f_contact_max_n = 8.0;       ///< highest contact force: f_touch_n, f_band_max_n, process
+                                      ///< and loading forces
+  double speed_max_m_s = 0.25;        ///< highest tip speed of any motion parameter
+  double accel_max_m_s2 = 1.0;        ///< highest tip acceleration of any motion parameter
+  double sensor_stale_max_s = 0.20;   ///< highest sensor_stale_s
+  double sensor_frozen_max_s = 0.50;  ///< highest sensor_frozen_s
   /// The tracker thread's own: f_safety_n, joint_speed_max_rad_s, joint_step_max_rad, and the
   /// workspace box (table frame, tip centre): start points and heights are checked against it
   /// here, every command's tip on the tracker thread. z: tracing height at least, safe height
