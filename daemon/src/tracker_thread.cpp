@@ -468,6 +468,9 @@ void TrackerThread::run() noexcept {
       in.force.t_s = fr.t_s;
       in.force.seq = fr.seq;
       in.force.valid = fr.ok;
+      // As for the arm: a driver in fault (link lost) is stale at once, not after its last
+      // reading has been walked on for sensor_stale_s.
+      in.force.device_ok = sensor.state() != drivers::DeviceState::kFault;
       in.arm_ok = arm_read && js.ok && arm.state() != drivers::DeviceState::kFault;
       tracker_->step(in, out);
       snap_.t_s = in.t_s;

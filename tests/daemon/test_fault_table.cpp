@@ -19,6 +19,7 @@
 #include <cctype>
 #include <cmath>
 #include <cstdio>
+#include <limits>
 #include <map>
 #include <ostream>
 #include <string>
@@ -397,6 +398,9 @@ struct HookCase {
   const char* sim_speed = "max";
   /// Non-null: the status's message at rest (how the safe stop ended) says this.
   const char* end_message = nullptr;
+  /// The fault comes within this much tracker time of the cause (the hook's tracker time is
+  /// read after it applied the line, so the bound holds however the threads are scheduled).
+  double detect_max_s = std::numeric_limits<double>::infinity();
 };
 // Test names and failures show the case by its name.
 void PrintTo(const HookCase& k, std::ostream* os) { *os << k.name; }
@@ -418,6 +422,7 @@ class FaultTableHook : public FaultTable, public ::testing::WithParamInterface<H
     const double t0 = inject(k.cause);
     const auto ev = fault_event();
     EXPECT_EQ(ev.fault(), k.fault) << ev.DebugString();
+    EXPECT_LT(ev.tracker_time_s() - t0, k.detect_max_s) << k.name << ": " << ev.DebugString();
     if (k.clear_at_fault) inject(k.clear);
     const auto rest =
         k.backs_off ? expect_backed_off_and_still(k.name, k.sensor_reads) : expect_still(k.name);
@@ -442,8 +447,12 @@ INSTANTIATE_TEST_SUITE_P(
     Cell, FaultTableHook,
     ::testing::Values(HookCase{"force sensor silent", "force-dropout on", "force-dropout off",
                                v1::FAULT_SENSOR_STALE, "stale", false, true},
+                      // The sensor's device in fault is stale at once, not after
+                      // sensor_stale_s (50 ms) of walking on its last reading.
                       HookCase{"force link lost (garbage, CRC errors)", "force-link-lost on",
-                               "force-link-lost off", v1::FAULT_SENSOR_STALE, "stale", false, true},
+                               "force-link-lost off", v1::FAULT_SENSOR_STALE,
+                               "the force sensor's device is in fault", false, true, false, "max",
+                               nullptr, 0.010},
                       HookCase{"arm link lost", "arm-link-lost on", "arm-link-lost off",
                                v1::FAULT_ARM, "arm driver reports a fault", true, false},
                       HookCase{"motor stall (base joint)", "joint-jam 0 on", "joint-jam 0 off",

@@ -234,7 +234,7 @@ void AnalyticCell::step(double dt_s, const JointVector& q_cmd, bool command_vali
   }
   // Force table: the force on the part (= -force on the probe), plus bias and noise.
   while (t_s_ + 1e-12 >= next_sample_t_) {
-    if (!frozen_) {
+    if (!frozen_ && !device_fault_) {
       Vec2 f = -f_probe_ + opt_.bias_n;
       f.x += opt_.noise_sigma_n * noise_(rng_);
       f.y += opt_.noise_sigma_n * noise_(rng_);
@@ -253,6 +253,7 @@ tracker::TrackerInput AnalyticCell::input() const {
   in.t_s = t_s_;
   in.q_rad = q_motor_;
   in.force = sample_;
+  in.force.device_ok = !device_fault_;
   in.arm_ok = arm_ok_;
   return in;
 }

@@ -65,6 +65,9 @@ class AnalyticCell {
   void freeze_sensor(bool frozen) { frozen_ = frozen; }
   /// New samples keep coming (seq and time advance) but repeat the last value (a hung converter).
   void repeat_sensor(bool on) { repeat_ = on; }
+  /// The sensor's driver in fault (its link lost) while `on`: no new samples, the last one kept
+  /// as it was (valid), and the input says the device is in fault.
+  void sensor_device_fault(bool on) { device_fault_ = on; }
   /// Adds `f_table_n` to the table reading for `duration_s` from now.
   void add_spike(Vec2 f_table_n, double duration_s) {
     spike_ = f_table_n;
@@ -118,6 +121,7 @@ class AnalyticCell {
   bool present_ = true;
   bool frozen_ = false;
   bool repeat_ = false;
+  bool device_fault_ = false;
   bool arm_ok_ = true;
   std::array<bool, tracker::kMaxJoints> stalled_{};
   double f_slide_n_ = 0.0;

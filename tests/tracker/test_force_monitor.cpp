@@ -51,6 +51,7 @@ TEST(ForceMonitor, NoNewSampleForLongerThanTheStaleTimeIsStaleWhileSensing) {
   EXPECT_EQ(v.kind, Kind::kStale);
   EXPECT_NEAR(v.value, p.sensor_stale_s, 0.0015);
   EXPECT_TRUE(v.sample_valid);
+  EXPECT_FALSE(v.device_fault);
   // The same gap while not sensing (free-space moves) is no fault.
   ForceMonitor quiet;
   quiet.restart(0.0);
@@ -59,6 +60,32 @@ TEST(ForceMonitor, NoNewSampleForLongerThanTheStaleTimeIsStaleWhileSensing) {
   const ForceVerdict invalid = quiet.update(sample(0.0, 0.0, 2, false), 0.5, p, kSensing);
   EXPECT_EQ(invalid.kind, Kind::kStale);
   EXPECT_FALSE(invalid.sample_valid);
+}
+
+TEST(ForceMonitor, ASensorDeviceInFaultIsStaleAtOnceWhileSensing) {
+  ForceMonitor m;
+  TrackerParams p;
+  m.restart(0.0);
+  (void)m.update(sample(1.0, 0.0, 1), 0.001, p, kSensing);
+  EXPECT_EQ(m.update(sample(1.0, 0.0, 1), 0.002, p, kSensing).kind, Kind::kOk);
+  // The last sample still looks valid, 2 ms old: the device's fault alone decides.
+  ForceSample s = sample(1.0, 0.0, 1);
+  s.device_ok = false;
+  const ForceVerdict v = m.update(s, 0.003, p, kSensing);
+  EXPECT_EQ(v.kind, Kind::kStale);
+  EXPECT_TRUE(v.device_fault);
+  EXPECT_TRUE(v.sample_valid);
+  EXPECT_NEAR(v.value, 0.002, 1e-12);  // the age of the last fresh sample
+  // A new sample from a device in fault is not taken either.
+  ForceSample next = sample(2.0, 0.0, 2);
+  next.device_ok = false;
+  EXPECT_EQ(m.update(next, 0.004, p, kSensing).kind, Kind::kStale);
+  EXPECT_FALSE(m.fresh());
+  EXPECT_DOUBLE_EQ(m.raw_n().x, 1.0);
+  // Not sensing (free-space moves, a retreat) it is no fault: nothing is walked on.
+  ForceMonitor quiet;
+  quiet.restart(0.0);
+  EXPECT_EQ(quiet.update(s, 0.001, p, ForceGuards{}).kind, Kind::kOk);
 }
 
 TEST(ForceMonitor, AReadingBeyondTheRangeOrNotFiniteIsARangeFaultOnlyWhileSensing) {

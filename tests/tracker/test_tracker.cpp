@@ -329,6 +329,52 @@ TEST(Tracker, FaultsWhenTheSensorStopsAndBacksOff) {
   }
 }
 
+TEST(Tracker, ASensorDeviceInFaultIsStaleInTheNextCycleAndBacksOff) {
+  // The sensor's driver in fault (its link lost) is not walked on until sensor_stale_s runs out;
+  // samples that merely stop coming (a device that says nothing is wrong) still wait for it.
+  for (const Mode m : {Mode::kStepwise, Mode::kContinuous}) {
+    TrackerParams p;
+    p.mode = m;
+    for (const bool device_fault : {true, false}) {
+      Rig rig("square-60", p);
+      ASSERT_TRUE(rig.tracker.start(from_left()));
+      bool injected = false;
+      int cycles = 0;  // tracker cycles from the cause to the first output with the fault
+      bool faulted = false;
+      const RunStats s =
+          test::run_closed_loop(rig.tracker, rig.cell, 300.0, [&](const TrackerOutput& o) {
+            if (injected && !faulted) {
+              ++cycles;
+              faulted = o.fault != FaultCode::kNone;
+            }
+            if (!injected && o.points >= 30) {
+              injected = true;
+              if (device_fault)
+                rig.cell.sensor_device_fault(true);
+              else
+                rig.cell.freeze_sensor(true);
+            }
+          });
+      const char* what = device_fault ? "device in fault" : "samples stopped";
+      ASSERT_TRUE(faulted) << test::mode_name(m) << " " << what;
+      EXPECT_EQ(s.fault, FaultCode::kSensorStale) << test::mode_name(m) << " " << what;
+      if (device_fault) {
+        EXPECT_EQ(cycles, 1) << test::mode_name(m);
+        EXPECT_TRUE(any_message(s, "sensor stale: the force sensor's device is in fault"))
+            << test::mode_name(m);
+      } else {
+        // The last fresh sample came up to one sample period (2 ms) before the cause.
+        EXPECT_GT(cycles * 0.001, p.sensor_stale_s - 0.0025) << test::mode_name(m);
+        EXPECT_TRUE(any_message(s, "sensor stale: no new force sample for"));
+      }
+      // Backed off clear of the part and rose, as for any stale sensor.
+      EXPECT_GT(s.gap_end_m, arm().spec().tip_radius_m + 2e-3) << test::mode_name(m) << what;
+      EXPECT_NEAR(s.tip_end_m.z, p.safe_height_m, 1e-3) << test::mode_name(m) << " " << what;
+      EXPECT_FALSE(s.collided);
+    }
+  }
+}
+
 TEST(Tracker, FaultsOnAnOutOfRangeReading) {
   Rig rig;
   ASSERT_TRUE(rig.tracker.start(from_left()));

@@ -36,6 +36,11 @@ TEST(TransitionWording, GivesTheFiguresInMillimetresAndMilliseconds) {
   stale.flag = true;
   EXPECT_EQ(word(stale),
             "sensor stale: no new force sample for 61 ms (sensor_stale_s 50 ms), backing off");
+  // The sensor's driver in fault: stale at once, whatever the sample's age.
+  Transition device = make(TransitionCode::kSensorStale, {0.0031, 0.05}, {1});
+  EXPECT_EQ(word(device),
+            "sensor stale: the force sensor's device is in fault (its driver reports it; last "
+            "fresh sample 3 ms ago), backing off");
   EXPECT_EQ(word(make(TransitionCode::kClosed, {0.0029, 0.003, 0.2368}, {237})),
             "closed: re-entered the stop circle (2.9 mm from the start, radius 3.0 mm) after "
             "236.8 mm and 237 points");

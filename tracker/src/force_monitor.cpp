@@ -35,6 +35,11 @@ ForceVerdict ForceMonitor::update(const ForceSample& s, double t_now_s, const Tr
   using Kind = ForceVerdict::Kind;
   fresh_ = false;
   over_range_ = false;
+  // A device in fault has lost its link or latched an error: whatever it last gave is not to be
+  // walked on until sensor_stale_s runs out.
+  if (g.sensing && !s.device_ok) {
+    return ForceVerdict{Kind::kStale, {}, t_now_s - last_fresh_t_s_, s.valid, 0.0, true};
+  }
   if (s.valid && (!seq_seen_ || s.seq != last_seq_)) {
     seq_seen_ = true;
     last_seq_ = s.seq;

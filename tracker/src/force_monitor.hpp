@@ -11,7 +11,7 @@ namespace contourd::tracker::detail {
 
 /// Which guards apply this tick (they depend on the phase).
 struct ForceGuards {
-  bool sensing = false;  ///< stale and range readings are faults
+  bool sensing = false;  ///< stale and range readings (and a sensor device in fault) are faults
   bool jam = false;      ///< |F| above f_jam_n is a fault
   bool replay = false;   ///< |F| above replay_abort_n is a fault
   double replay_abort_n = 0.0;
@@ -29,8 +29,9 @@ struct ForceVerdict {
   /// kStale: time since the last fresh sample, s; kFrozen: how long the reading has not changed,
   /// s; kJam/kReplayForce: |F|, N
   double value = 0.0;
-  bool sample_valid = true;  ///< kStale: whether the sensor flagged its latest sample valid
-  double travel_m = 0.0;     ///< kFrozen: how far the tip moved meanwhile
+  bool sample_valid = true;   ///< kStale: whether the sensor flagged its latest sample valid
+  double travel_m = 0.0;      ///< kFrozen: how far the tip moved meanwhile
+  bool device_fault = false;  ///< kStale: the sensor's driver is in fault (ForceSample::device_ok)
 };
 
 /// Running sums of raw samples taken standing still.

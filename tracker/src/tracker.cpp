@@ -233,10 +233,13 @@ struct Tracker::Impl {
         c.emit(TransitionCode::kSensorRange, {v.reading_n.x, v.reading_n.y, p.f_sensor_range_n});
         c.fault_backoff(FaultCode::kSensorRange);
         return false;
-      case Kind::kStale:
-        c.emit(TransitionCode::kSensorStale, {v.value, p.sensor_stale_s}).flag = v.sample_valid;
+      case Kind::kStale: {
+        Transition& t = c.emit(TransitionCode::kSensorStale, {v.value, p.sensor_stale_s});
+        t.flag = v.sample_valid;
+        t.count[0] = v.device_fault ? 1 : 0;
         c.fault_backoff(FaultCode::kSensorStale);
         return false;
+      }
       case Kind::kFrozen:
         c.emit(TransitionCode::kSensorFrozen, {v.value, p.sensor_frozen_s, v.travel_m,
                                                p.sensor_frozen_travel_m, v.reading_n.norm()});

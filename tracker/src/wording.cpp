@@ -172,6 +172,13 @@ std::size_t word_transition(const Transition& t, char* buf, std::size_t size) no
                           v[0], v[1], v[2]);
       break;
     case TransitionCode::kSensorStale:
+      if (n0 != 0) {
+        len = std::snprintf(buf, size,
+                            "sensor stale: the force sensor's device is in fault (its driver "
+                            "reports it; last fresh sample %.0f ms ago), backing off",
+                            v[0] * kMs);
+        break;
+      }
       len = std::snprintf(buf, size,
                           "sensor stale: no new %sforce sample for %.0f ms (sensor_stale_s %.0f "
                           "ms), backing off",

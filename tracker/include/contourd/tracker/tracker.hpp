@@ -87,9 +87,11 @@ enum class TransitionCode : std::uint8_t {
   kHomed,
   kArmFault,  ///< phase: the phase it happened in
   kAbortHoming,
-  kAbort,            ///< phase: the phase stopped
-  kSensorRange,      ///< value: reading x, y (N), f_sensor_range (N)
-  kSensorStale,      ///< value: age, sensor_stale (s); flag: the latest sample was valid
+  kAbort,        ///< phase: the phase stopped
+  kSensorRange,  ///< value: reading x, y (N), f_sensor_range (N)
+  /// value: age of the last fresh sample, sensor_stale (s); flag: the latest sample was valid;
+  /// count[0]: 1 when the sensor's driver is in fault (stale at once, not after sensor_stale)
+  kSensorStale,
   kReplayForce,      ///< value: |F|, f_abort (N), progress (0..1)
   kJam,              ///< value: |F|, f_jam (N)
   kDurationTimeout,  ///< value: running time, max_duration (s)
@@ -172,6 +174,9 @@ struct ForceSample {
   double t_s = 0.0;       ///< when it was measured, on the tracker's clock
   std::uint64_t seq = 0;  ///< increments with every new sample
   bool valid = false;     ///< false: the sensor reported a fault or nothing yet
+  /// false: the sensor's driver is in fault (its link lost, a latched device fault). Where the
+  /// force is sensed that is stale at once: the last reading is not walked on for sensor_stale_s.
+  bool device_ok = true;
 };
 
 /// What the tracker is given every tick.
