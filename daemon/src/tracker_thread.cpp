@@ -269,7 +269,8 @@ void TrackerThread::watch_touch(const tracker::TrackerOutput& out) noexcept {
   const bool ended = out.touch_done || out.phase == Phase::kDone || out.phase == Phase::kFault ||
                      out.phase == Phase::kIdle;
   if (!ended) return;
-  TouchEnd t;
+  TouchEnd& t = touch_end_;
+  t = {};
   t.id = touch_id_;
   t.completed = out.touch_done;
   if (out.touch_done) {
@@ -279,7 +280,7 @@ void TrackerThread::watch_touch(const tracker::TrackerOutput& out) noexcept {
     t.fault = out.fault;
     t.event = touch_fault_;
   }
-  channel_.put_touch_end(t);
+  touch_end_due_ = true;
   touch_id_ = 0;
 }
 
@@ -455,6 +456,8 @@ void TrackerThread::run() noexcept {
 
     // Lock-step at full speed must not outrun the store thread: hold the world still instead.
     const bool store_backlog = lockstep && store_ring_.size_approx() + 64 > store_ring_.capacity();
+    bool has_event = false;
+    TrackerEvent e;
     if (!store_backlog) {
       if (lockstep) {
         if (cmd_valid) (void)arm.write(cmd);
@@ -491,8 +494,7 @@ void TrackerThread::run() noexcept {
             end_stored && store_ring_.size_approx() + kEndSlots < store_ring_.capacity();
         if (!room || !store_ring_.try_push(std::move(r))) ++snap_.dropped_points;
       }
-      const bool has_event = out.transition || out.phase != last_phase_;
-      TrackerEvent e;
+      has_event = out.transition || out.phase != last_phase_;
       if (has_event) {
         e.t_s = in.t_s;
         e.phase = out.phase;
@@ -515,13 +517,9 @@ void TrackerThread::run() noexcept {
           end_contour(out);
       }
       // After the end marker, so that the event can say which end it waits for.
-      if (has_event) {
-        e.store_ends = ends_sent_;
-        if (!channel_.put_event(e)) ++snap_.dropped_events;
-      }
+      if (has_event) e.store_ends = ends_sent_;
     }
 
-    channel_.wake_io();
     const double t1 = mono_s();
     hist_.add((t1 - t0) * 1e6);
     ++snap_.cycles;
@@ -533,6 +531,14 @@ void TrackerThread::run() noexcept {
     }
     snap_.cycle_max_us = hist_.max_us();
     publish(out);
+    // After the status: whoever takes this cycle's event or touch end reads a status at least as
+    // new, so a request it makes next (StartTrace after a touch) is not refused on a stale phase.
+    if (has_event && !channel_.put_event(e)) ++snap_.dropped_events;
+    if (touch_end_due_) {
+      channel_.put_touch_end(touch_end_);
+      touch_end_due_ = false;
+    }
+    channel_.wake_io();
     heartbeat_.fetch_add(1, std::memory_order_acq_rel);
     ++cycle;
 

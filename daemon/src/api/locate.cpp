@@ -28,6 +28,7 @@
 #include "contourd/fit/locate_plan.hpp"
 #include "contourd/fit/register.hpp"
 #include "contourd/fit/rigid_fit.hpp"
+#include "wall_clock.hpp"
 
 namespace contourd::daemon::api {
 
@@ -42,12 +43,6 @@ constexpr std::uint32_t kMaxLocationsPage = 1000;
 /// Kept clear of the part (beyond 3 sigma of its pose) by a move between touches at tracing
 /// height.
 constexpr double kLowMargin_m = 0.003;
-
-std::int64_t now_unix_ms() {
-  return std::chrono::duration_cast<std::chrono::milliseconds>(
-             std::chrono::system_clock::now().time_since_epoch())
-      .count();
-}
 
 LocationPose to_record(const fit::Pose2& p) { return {p.x_m, p.y_m, p.theta_rad}; }
 
@@ -424,17 +419,6 @@ awaitable<void> RequestHandler::locate_by_trace(LocateJob& job, const std::strin
   st.set_search(true);
   st.set_mode(to_proto(job.mode));
   st.set_direction(to_proto(job.direction));
-  // The touch's end reaches this thread as its event, which the tracker queues before it
-  // publishes that cycle's status: until the status says idle, StartTrace would be refused as
-  // busy. Waited for here (at most a second of wall time; after it StartTrace says why).
-  {
-    asio::steady_timer idle(co_await asio::this_coro::executor);
-    for (int i = 0; i < 200 && p_.tracker.status().activity != Activity::kIdle; ++i) {
-      idle.expires_after(std::chrono::milliseconds(5));
-      boost::system::error_code ec;
-      co_await idle.async_wait(asio::redirect_error(asio::use_awaitable, ec));
-    }
-  }
   v1::Response tr;
   co_await start_trace(st, tr);
   if (!tr.has_trace_started()) {
