@@ -21,6 +21,19 @@ if(CONTOURD_LINKER)
   endif()
 endif()
 
+# Unity builds of the libraries and programs: a batch of sources parses and instantiates the
+# heavy headers they share (Asio, protobuf, Eigen) once, about a third less compile time. The
+# test binaries stay one translation unit per source (most have one). OFF for quicker
+# incremental rebuilds of one source while working on it.
+option(CONTOURD_UNITY_BUILD "Unity builds (batches of CMAKE_UNITY_BUILD_BATCH_SIZE sources) of the libraries and programs" ON)
+if(CONTOURD_UNITY_BUILD)
+  set(CMAKE_UNITY_BUILD ON)
+  # A batch includes its sources as headers, so GCC takes a file-local type inside a type with
+  # linkage (a coroutine frame holding one) for the header hazard -Wsubobject-linkage is about;
+  # within one translation unit it is none.
+  add_compile_options($<$<CXX_COMPILER_ID:GNU>:-Wno-subobject-linkage>)
+endif()
+
 if(CONTOURD_SANITIZE)
   set(CONTOURD_SANITIZE_FLAGS -fsanitize=${CONTOURD_SANITIZE} -fno-omit-frame-pointer -fno-sanitize-recover=all)
 endif()
@@ -38,6 +51,7 @@ endfunction()
 function(contourd_add_test name)
   cmake_parse_arguments(ARG "" "TIMEOUT" "SOURCES;LIBS;LABELS" ${ARGN})
   add_executable(${name} ${ARG_SOURCES})
+  set_target_properties(${name} PROPERTIES UNITY_BUILD OFF)
   contourd_target_defaults(${name})
   target_link_libraries(${name} PRIVATE ${ARG_LIBS} GTest::gtest_main GTest::gmock)
   set_target_properties(${name} PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/tests)

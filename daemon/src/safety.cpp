@@ -8,13 +8,13 @@ namespace contourd::daemon {
 namespace {
 
 /// One [safety] key: its name and where it lives.
-struct Key {
+struct SafetyKey {
   const char* name;
   double SafetyConfig::*field = nullptr;
   double tracker::SafetyLimits::*limit = nullptr;
 };
 
-constexpr Key kKeys[] = {
+constexpr SafetyKey kKeys[] = {
     {"f_safety_n", nullptr, &tracker::SafetyLimits::f_safety_n},
     {"f_jam_max_n", &SafetyConfig::f_jam_max_n},
     {"f_contact_max_n", &SafetyConfig::f_contact_max_n},
@@ -40,10 +40,10 @@ bool is_box_key(std::string_view name) {
          (name.substr(1) == "_min_m" || name.substr(1) == "_max_m");
 }
 
-double& at(SafetyConfig& s, const Key& k) {
+double& limit_at(SafetyConfig& s, const SafetyKey& k) {
   return k.field != nullptr ? s.*k.field : s.tracker.*k.limit;
 }
-double at(const SafetyConfig& s, const Key& k) {
+double limit_at(const SafetyConfig& s, const SafetyKey& k) {
   return k.field != nullptr ? s.*k.field : s.tracker.*k.limit;
 }
 
@@ -99,22 +99,22 @@ constexpr Bound kBounds[] = {
 
 std::map<std::string, double> safety_to_map(const SafetyConfig& s) {
   std::map<std::string, double> out;
-  for (const Key& k : kKeys) out[k.name] = at(s, k);
+  for (const SafetyKey& k : kKeys) out[k.name] = limit_at(s, k);
   return out;
 }
 
 std::string set_safety_key(SafetyConfig& s, std::string_view name, double value) {
-  for (const Key& k : kKeys) {
+  for (const SafetyKey& k : kKeys) {
     if (name != k.name) continue;
     if (!std::isfinite(value)) return fmt::format("safety.{} must be finite, got {}", name, value);
     // The box's edges may be negative; every other limit is a magnitude.
     if (!is_box_key(name) && !(value > 0.0))
       return fmt::format("safety.{} must be positive, got {}", name, value);
-    at(s, k) = value;
+    limit_at(s, k) = value;
     return {};
   }
   std::string known;
-  for (const Key& k : kKeys) known += (known.empty() ? "" : ", ") + std::string(k.name);
+  for (const SafetyKey& k : kKeys) known += (known.empty() ? "" : ", ") + std::string(k.name);
   return fmt::format("unknown key safety.{}; known: {}", name, known);
 }
 

@@ -5,9 +5,10 @@
 #include <cmath>
 #include <cstdint>
 
+#include "geometry.hpp"
+
 namespace contourd::tracker::detail {
 namespace {
-bool finite(Vec2 v) noexcept { return std::isfinite(v.x) && std::isfinite(v.y); }
 bool same_bits(Vec2 a, Vec2 b) noexcept {
   return std::bit_cast<std::uint64_t>(a.x) == std::bit_cast<std::uint64_t>(b.x) &&
          std::bit_cast<std::uint64_t>(a.y) == std::bit_cast<std::uint64_t>(b.y);

@@ -29,6 +29,7 @@
 #include "contourd/daemon/api_convert.hpp"
 #include "contourd/daemon/calibrate_options.hpp"
 #include "contourd/part/part.hpp"
+#include "wall_clock.hpp"
 
 namespace contourd::daemon::api {
 
@@ -40,12 +41,6 @@ namespace {
 
 /// A solid touched at fewer points than this cannot be told from a shifted copy of itself.
 constexpr std::size_t kMinTouchesPerSolid = 3;
-
-std::int64_t now_unix_ms() {
-  return std::chrono::duration_cast<std::chrono::milliseconds>(
-             std::chrono::system_clock::now().time_since_epoch())
-      .count();
-}
 
 const char* only_name(v1::Calibrate::Only o) {
   switch (o) {

@@ -30,6 +30,7 @@
 #include "contourd/fit/outline.hpp"
 #include "contourd/tracker/replay.hpp"
 #include "contourd/tracker/wording.hpp"
+#include "wall_clock.hpp"
 
 #ifndef CONTOURD_VERSION
 #define CONTOURD_VERSION "0.0.0"
@@ -407,9 +408,7 @@ awaitable<void> RequestHandler::start_trace(const v1::StartTrace& m, v1::Respons
   }
   ContourMeta meta;
   meta.name = m.name().empty() ? now_name() : m.name();
-  meta.created_unix_ms = std::chrono::duration_cast<std::chrono::milliseconds>(
-                             std::chrono::system_clock::now().time_since_epoch())
-                             .count();
+  meta.created_unix_ms = now_unix_ms();
   meta.params = start.params;
   meta.start_x_m = start.request.start_m.x;
   meta.start_y_m = start.request.start_m.y;
@@ -559,9 +558,7 @@ awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Respo
     // What the contact replay measures is a contour of the placed part, its parent the reference.
     ContourMeta rec;
     rec.name = fmt::format("{}-contact-{}", meta->name, now_name().substr(6));
-    rec.created_unix_ms = std::chrono::duration_cast<std::chrono::milliseconds>(
-                              std::chrono::system_clock::now().time_since_epoch())
-                              .count();
+    rec.created_unix_ms = now_unix_ms();
     rec.params = tp;
     rec.params.mode = tracker::Mode::kContinuous;
     rec.params.direction = c.plan->contact.direction;

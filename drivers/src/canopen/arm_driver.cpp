@@ -22,6 +22,7 @@
 #include "contourd/drivers/meters.hpp"
 #include "contourd/drivers/timer.hpp"
 #include "contourd/rt/triple_buffer.hpp"
+#include "hex_text.hpp"
 
 namespace contourd::drivers::canopen {
 
@@ -29,12 +30,6 @@ namespace {
 
 using Duration = Clock::Duration;
 using cia402::State;
-
-std::string hex(std::uint32_t v, int digits) {
-  char buf[16];
-  std::snprintf(buf, sizeof buf, "0x%0*X", digits, v);
-  return buf;
-}
 
 std::string seconds_text(double s) {
   char buf[32];

@@ -4,16 +4,11 @@
 #include <cstdio>
 
 #include "contourd/drivers/canopen/canopen.hpp"
+#include "hex_text.hpp"
 
 namespace contourd::drivers::canopen {
 
 namespace {
-
-std::string hex(std::uint32_t v, int digits) {
-  char buf[16];
-  std::snprintf(buf, sizeof buf, "0x%0*X", digits, v);
-  return buf;
-}
 
 std::string node_text(std::uint8_t node) { return "node " + std::to_string(node); }
 

@@ -23,6 +23,7 @@
 #include "contourd/drivers/io_executor.hpp"
 #include "contourd/drivers/timer.hpp"
 #include "contourd/drivers/transport_error.hpp"
+#include "hex_text.hpp"
 
 namespace contourd::drivers::canopen {
 
@@ -32,12 +33,6 @@ using Duration = Clock::Duration;
 namespace {
 
 constexpr Duration::rep kNever = std::numeric_limits<Duration::rep>::min();
-
-std::string hex(std::uint32_t v, int digits) {
-  char buf[16];
-  std::snprintf(buf, sizeof buf, "0x%0*X", digits, v);
-  return buf;
-}
 
 std::string object_name(std::uint16_t index, std::uint8_t sub) {
   char buf[24];

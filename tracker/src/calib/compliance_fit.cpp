@@ -34,6 +34,7 @@
 
 #include "contourd/fit/outline.hpp"
 #include "contourd/tracker/kinematics.hpp"
+#include "number_text.hpp"
 
 namespace contourd::calib {
 namespace {
@@ -88,12 +89,6 @@ double z_friction_n(const double (&jac)[3][tracker::kMaxJoints], std::size_t n,
 
 std::string param_name(std::size_t k, std::size_t n) {
   return k == n ? std::string("probe_stiffness") : "stiffness_j" + std::to_string(k + 1);
-}
-
-std::string fmt(double v, const char* spec = "%.3g") {
-  char buf[64];
-  std::snprintf(buf, sizeof buf, spec, v);
-  return buf;
 }
 
 /// The scaled least-squares problem over the current units (single or lumped parameters).

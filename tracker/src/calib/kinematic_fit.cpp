@@ -35,6 +35,7 @@
 
 #include "contourd/fit/outline.hpp"
 #include "contourd/tracker/kinematics.hpp"
+#include "number_text.hpp"
 
 namespace contourd::calib {
 namespace {
@@ -58,12 +59,6 @@ constexpr double kStep = 1e-6;
 constexpr double kMaxZeroOffset_rad = 0.035;  // 2 degrees
 constexpr double kMaxLengthError_m = 0.005;
 constexpr double kMaxTipRadiusFraction = 0.5;
-
-std::string fmt(double v, const char* spec = "%.3g") {
-  char buf[64];
-  std::snprintf(buf, sizeof buf, spec, v);
-  return buf;
-}
 
 struct Layout {
   std::size_t n = 0;
