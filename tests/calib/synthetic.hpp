@@ -45,7 +45,25 @@ struct Touches {
   double f_noise_n = 0.02;
   double friction = 0.1;  // tangential share of the force, alternating sign
   unsigned seed = 7;
+  /// Per joint, half the true dead band (backlash): loaded, the link rests that much further
+  /// on the side its torque turns it to. Empty: none.
+  std::vector<double> half_band_rad;
 };
+
+/// Where the dead bands put the tip loaded by `force` (on the probe): each joint's half band
+/// along its lever, on the side of its torque.
+inline Vec2 dead_band_offset(const tracker::Kinematics& kin, const JointVector& q, Vec2 force,
+                             const std::vector<double>& half_band_rad) {
+  double jac[3][tracker::kMaxJoints];
+  kin.position_jacobian(q, jac);
+  Vec2 out;
+  for (std::size_t k = 0; k < half_band_rad.size() && k < q.n; ++k) {
+    const Vec2 lever{jac[0][k], jac[1][k]};
+    const double torque = lever.dot(force);
+    if (torque != 0.0) out += lever * (torque > 0.0 ? half_band_rad[k] : -half_band_rad[k]);
+  }
+  return out;
+}
 
 /// One group: `truth` touching solid `solid` at `edge_m` (a point of its outline, outward normal
 /// `normal`) loaded to each of t.forces_n.
@@ -62,7 +80,8 @@ inline ContactGroup touch_at(const tracker::Kinematics& kin, std::size_t solid, 
     const Vec2 force = normal * f + normal.perp_ccw() * (side * t.friction * f);
     // The joints whose deflected tip is at the contact: fixed point of q = IK(P - C(q) F).
     for (int it = 0; it < 6; ++it) {
-      const Vec2 target = rest - kin.compliance_xy(q) * force;
+      const Vec2 target =
+          rest - kin.compliance_xy(q) * force - dead_band_offset(kin, q, force, t.half_band_rad);
       JointVector next;
       if (!kin.inverse({target.x, target.y, t.height_m}, q, next)) {
         throw std::runtime_error("synthetic readings: a contact is out of reach");

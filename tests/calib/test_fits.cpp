@@ -243,6 +243,83 @@ TEST_F(Fits, KinematicsRecoversCleanOffsetsWithinTheirErrors) {
   EXPECT_NEAR(k.tip_radius_error_m, 0.02e-3, 3e-6);
 }
 
+TEST_F(Fits, KinematicsLeavesWhatHasNoLeverInThePlaneNominal) {
+  // The compliances left nominal: the kinematic fit sees a compliance error it has no parameter
+  // for. A vertical origin error of a joint whose parent frame stays level, or the tool offset
+  // along the vertical probe, would take it up through C(q)'s levers; they have no lever on the
+  // unloaded tip and stay exactly nominal, named.
+  const KinematicResult k = fit_kinematics(nominal, solids, groups);
+  ASSERT_TRUE(k.ok) << k.message;
+  EXPECT_EQ(k.origin_error_m[0].z, 0.0);
+  EXPECT_EQ(k.origin_error_m[1].z, 0.0);
+  EXPECT_EQ(k.origin_error_m[4].z, 0.0);
+  EXPECT_EQ(k.tool_offset_error_m.z, 0.0);
+  EXPECT_EQ(k.zero_offset_rad[4], 0.0);
+  EXPECT_TRUE(has(k.unidentifiable, "origin_error_j1.z") ||
+              has(k.unidentifiable, "origin_error_j1"));
+  EXPECT_TRUE(has(k.unidentifiable, "origin_error_j5.z") ||
+              has(k.unidentifiable, "origin_error_j5"));
+  EXPECT_TRUE(has(k.unidentifiable, "zero_offset_j5"));
+  // What has a lever is fitted: the elbow's origin error along its parent's (pitched) z.
+  EXPECT_NE(k.origin_error_m[2].z, 0.0);
+}
+
+/// RMS over the readings of how far `arm`'s tip centre at rest (FK + C F, plus `half_band_rad`'s
+/// dead band) is from the solids grown by the tip radius.
+double residual_rms_with_band(const ArmSpec& arm, const std::vector<double>& half_band_rad,
+                              const std::vector<std::vector<Vec2>>& solids,
+                              const std::vector<ContactGroup>& groups) {
+  const tracker::Kinematics kin(arm);
+  double ss = 0.0;
+  std::size_t n = 0;
+  for (const ContactGroup& g : groups) {
+    const fit::Outline o(solids[g.solid]);
+    for (const Reading& r : g.readings) {
+      const Vec2 tip = kin.tip_position(r.q_rad).xy() + kin.compliance_xy(r.q_rad) * r.f_n +
+                       test::dead_band_offset(kin, r.q_rad, r.f_n, half_band_rad);
+      const double d = o.closest(tip).distance_m - arm.tip_radius_m;
+      ss += d * d;
+      ++n;
+    }
+  }
+  return std::sqrt(ss / static_cast<double>(n));
+}
+
+TEST_F(Fits, KinematicsFindsTheDeadBandAndTakesItsMeanIntoTheTipRadius) {
+  // A worn arm: every joint but the roll with a dead band (whole widths 0.06-0.1 degree).
+  const double deg = std::numbers::pi / 180.0;
+  Touches worn;
+  worn.half_band_rad = {0.03 * deg, 0.04 * deg, 0.05 * deg, 0.03 * deg, 0.0};
+  const std::vector<ContactGroup> g = make_readings(truth, discs, worn);
+  const ComplianceResult c = fit_compliance(nominal, g);
+  ASSERT_TRUE(c.ok) << c.message;
+  const KinematicResult k = fit_kinematics(with_compliance(nominal, c), solids, g);
+  ASSERT_TRUE(k.ok) << k.message;
+  // With the band modelled the touches are explained to their noise (its own model's level).
+  EXPECT_LT(k.residual_after_m, 1.5 * residual_rms_with_band(truth, worn.half_band_rad, solids, g));
+  // The base yaw's band: the tangential touches alone show it, to a few thousandths of a degree.
+  ASSERT_EQ(k.dead_band_rad.size(), nominal.joints.size());
+  EXPECT_GT(k.dead_band_sigma_rad[0], 0.0);
+  EXPECT_LT(k.dead_band_sigma_rad[0], 0.01 * deg);
+  EXPECT_NEAR(k.dead_band_rad[0], 2.0 * worn.half_band_rad[0], 3.0 * k.dead_band_sigma_rad[0]);
+  // No joint's band comes out below none (a negative one is held at zero).
+  for (double band_rad : k.dead_band_rad) EXPECT_GE(band_rad, 0.0);
+  // Radially the pitch joints' bands put the tip out by hundreds of micrometres: its mean is in
+  // the tip radius applied (smaller: the centre sits further out)...
+  EXPECT_GT(k.dead_band_mean_m, 0.1e-3);
+  EXPECT_NEAR(k.calibrated.tip_radius_m, nominal.tip_radius_m + k.tip_radius_error_m, 1e-15);
+  EXPECT_LT(k.calibrated.tip_radius_m, truth.tip_radius_m - 0.5 * k.dead_band_mean_m);
+  // ...and what the applied model leaves is what the band does about that mean.
+  const double applied = residual_rms(k.calibrated, solids, g);
+  EXPECT_GT(k.dead_band_rest_rms_m, 0.05e-3);
+  EXPECT_NEAR(applied, std::hypot(k.dead_band_rest_rms_m, k.residual_after_m),
+              0.2 * k.dead_band_rest_rms_m);
+  EXPECT_GE(k.dead_band_rest_max_m, k.dead_band_rest_rms_m);
+  // A zero offset is not made up to stand in for the band: within its prior of the truth.
+  for (std::size_t j = 0; j < 4; ++j)
+    EXPECT_LT(std::abs(k.zero_offset_rad[j] - truth.joints[j].zero_offset_rad), 0.1 * deg) << j;
+}
+
 TEST_F(Fits, RefusesADiscOfAnotherSize) {
   std::vector<Disc> touched = discs;
   touched[2].radius_m = 0.014;

@@ -403,6 +403,7 @@ std::optional<std::string> RequestHandler::fit_calibration(CalibrateJob& job, do
   calib::set_contact_normals(model_of(rec), job.solids, job.groups);
   const int passes = do_compliance && do_kinematics ? 2 : 1;
   double z_friction_mu = 0.0;
+  std::string band_note;
   for (int pass = 0; pass < passes; ++pass) {
     rec.unidentifiable.clear();
     rec.warnings.clear();
@@ -472,7 +473,9 @@ std::optional<std::string> RequestHandler::fit_calibration(CalibrateJob& job, do
                         "(condition_max): the touches do not determine the parameters",
                         k.condition_number, setup.condition_max));
       const auto after = residuals(tracker::Kinematics(k.calibrated), job.solids, job.groups);
-      if (after.overall_rms_m > setup.residual_max_m) {
+      // The mismatch is judged with everything the fit models (the dead band too); what the
+      // model applied cannot follow of the dead band is judged after it.
+      if (k.residual_after_m > setup.residual_max_m) {
         std::size_t worst = 0;
         for (std::size_t s = 1; s < after.rms_m.size(); ++s)
           if (after.rms_m[s] > after.rms_m[worst]) worst = s;
@@ -482,8 +485,28 @@ std::optional<std::string> RequestHandler::fit_calibration(CalibrateJob& job, do
             "above the touch noise (limit {:.3f} mm: residual_max_mm); worst solid {} at "
             "({:.1f}, {:.1f}) mm, {:.3f} mm RMS; check that the artefact placed is the one in the "
             "file, at its pose",
-            rec.artefact, after.overall_rms_m * 1e3, setup.residual_max_m * 1e3, worst + 1,
+            rec.artefact, k.residual_after_m * 1e3, setup.residual_max_m * 1e3, worst + 1,
             c.x * 1e3, c.y * 1e3, after.rms_m[worst] * 1e3));
+      }
+      std::string bands;
+      for (std::size_t j = 0; j < k.dead_band_rad.size(); ++j)
+        if (k.dead_band_rad[j] != 0.0)
+          bands += fmt::format("{}j{} {:.3f} +- {:.3f}", bands.empty() ? "" : ", ", j + 1,
+                               k.dead_band_rad[j] * 180.0 / std::numbers::pi,
+                               k.dead_band_sigma_rad[j] * 180.0 / std::numbers::pi);
+      band_note = fmt::format(
+          "; the joints' dead band (backlash, deg: {}) puts the loaded tip {:.3f} mm out along "
+          "the normal on average, taken into the tip radius, and {:.3f} mm RMS about that with "
+          "the contact's direction, not compensated",
+          bands.empty() ? "none" : bands, k.dead_band_mean_m * 1e3, k.dead_band_rest_rms_m * 1e3);
+      if (k.dead_band_rest_rms_m > setup.residual_max_m) {
+        return refuse(fmt::format(
+            "the joints' dead band (backlash, deg: {}) moves the loaded tip by {:.3f} mm RMS "
+            "(up to {:.3f} mm) with the contact's direction, beyond {:.3f} mm "
+            "(residual_max_mm); the arm model has no dead-band term, so traces would keep that "
+            "error: take up the backlash (preload or service the joints) and calibrate again",
+            bands, k.dead_band_rest_rms_m * 1e3, k.dead_band_rest_max_m * 1e3,
+            setup.residual_max_m * 1e3));
       }
       rec.zero_offset_rad = k.zero_offset_rad;
       rec.zero_offset_sigma_rad = k.zero_offset_sigma_rad;
@@ -514,6 +537,7 @@ std::optional<std::string> RequestHandler::fit_calibration(CalibrateJob& job, do
   if (do_compliance)
     message +=
         fmt::format("; the wall's friction in z (unmeasured, modelled) {:.2f}", z_friction_mu);
+  message += band_note;
   if (!rec.unidentifiable.empty())
     message += fmt::format("; not identifiable (kept near nominal by their priors): {}",
                            names(rec.unidentifiable));

@@ -17,6 +17,24 @@
 // of nominal. A parameter whose posterior standard error is not well below its prior's
 // (above kIdentified of it) is named unidentifiable: the data say little about it beyond the
 // prior.
+//
+// A parameter with no lever on the touches at all (a vertical origin error of a joint whose
+// parent frame stays level, the tool offset along the vertical probe: they move the tip along
+// z only) is not fitted: the planar data cannot determine it, and free under its prior it would
+// act only through the compliance's levers (C(q) F with the tip moved along the probe), taking
+// up whatever the compliance model leaves unexplained (a dead band, friction) with large values.
+// It is named unidentifiable and stays nominal. The test is the geometry alone: the column of
+// the Jacobian with the forces taken out, over a change of its prior's size, against the
+// touches' noise (kNoLever).
+//
+// Dead band. A joint with backlash rests, once loaded, against the stop on the side its torque
+// turns it to: half its dead band beyond the spring's deflection, whatever the load. That is an
+// offset of the tip along J_k sign(J_k^T F), constant in the force's size (the compliance fit
+// does not see it) but not in its direction: radial touches see the pitch joints', tangential
+// ones the base's. No other parameter acts like it, so without it the fit makes one up from the
+// others (a shoulder zero offset of degrees). Each joint's half dead band is a parameter here,
+// under its prior; the arm description has none, so the daemon takes its mean along the contact
+// normals into the tip radius and says what is left.
 
 #include "contourd/calib/kinematic_fit.hpp"
 
@@ -47,6 +65,11 @@ constexpr double kPriorZero_rad = 0.1 * std::numbers::pi / 180.0;
 constexpr double kPriorOrigin_m = 3e-4;
 constexpr double kPriorTool_m = 1e-4;
 constexpr double kPriorTip_m = 2e-5;
+/// Of half a joint's dead band: a worn joint's (the band 0.05 degree wide).
+constexpr double kPriorDeadBand_rad = 0.025 * std::numbers::pi / 180.0;
+/// The joint torque below which the dead band's side is uncertain, per metre of lever: the sign
+/// is smoothed over this (N), so a joint barely loaded does not flip the offset.
+constexpr double kDeadBandForce_n = 0.05;
 /// Posterior sigma above this fraction of the prior's: not determined by the data.
 constexpr double kIdentified = 0.5;
 /// Below this fraction of its own size a parameter's effect independent of the others': a
@@ -58,6 +81,9 @@ constexpr double kStep = 1e-6;
 constexpr double kMaxZeroOffset_rad = 0.035;  // 2 degrees
 constexpr double kMaxLengthError_m = 0.005;
 constexpr double kMaxTipRadiusFraction = 0.5;
+/// A parameter whose prior-sized change moves the unloaded touches by less than this fraction
+/// of their noise (RMS) has no lever in the plane: not fitted, nominal.
+constexpr double kNoLever = 0.02;
 
 std::string fmt(double v, const char* spec = "%.3g") {
   char buf[64];
@@ -67,7 +93,8 @@ std::string fmt(double v, const char* spec = "%.3g") {
 
 struct Layout {
   std::size_t n = 0;
-  [[nodiscard]] std::size_t count() const { return 4 * n + 4; }
+  [[nodiscard]] std::size_t count() const { return 5 * n + 4; }
+  [[nodiscard]] std::size_t dead(std::size_t j) const { return 4 * n + 4 + j; }
   [[nodiscard]] std::size_t zero(std::size_t j) const { return j; }
   [[nodiscard]] std::size_t tip() const { return n; }
   [[nodiscard]] std::size_t tool(std::size_t c) const { return n + 1 + c; }
@@ -76,6 +103,7 @@ struct Layout {
     if (k < n) return kPriorZero_rad;
     if (k == n) return kPriorTip_m;
     if (k < n + 4) return kPriorTool_m;
+    if (k >= 4 * n + 4) return kPriorDeadBand_rad;
     return kPriorOrigin_m;
   }
   [[nodiscard]] std::string name(std::size_t k) const {
@@ -83,13 +111,14 @@ struct Layout {
     if (k < n) return "zero_offset_j" + std::to_string(k + 1);
     if (k == n) return "tip_radius";
     if (k < n + 4) return std::string("tool_offset") + kAxis[k - n - 1];
+    if (k >= 4 * n + 4) return "dead_band_j" + std::to_string(k - 4 * n - 4 + 1);
     const std::size_t j = (k - n - 4) / 3, c = (k - n - 4) % 3;
     return "origin_error_j" + std::to_string(j + 1) + kAxis[c];
   }
 };
 
 struct Params {
-  std::vector<double> zero_rad;
+  std::vector<double> zero_rad, dead_rad;
   std::vector<Vec3> origin_m;
   Vec3 tool_m;
   double tip_m = 0.0;
@@ -99,8 +128,10 @@ Params unpack(const Layout& l, const VectorXd& theta) {
   Params p;
   p.zero_rad.resize(l.n);
   p.origin_m.resize(l.n);
+  p.dead_rad.resize(l.n);
   for (std::size_t j = 0; j < l.n; ++j) {
     p.zero_rad[j] = theta(static_cast<Eigen::Index>(l.zero(j)));
+    p.dead_rad[j] = theta(static_cast<Eigen::Index>(l.dead(j)));
     p.origin_m[j] = {theta(static_cast<Eigen::Index>(l.origin(j, 0))),
                      theta(static_cast<Eigen::Index>(l.origin(j, 1))),
                      theta(static_cast<Eigen::Index>(l.origin(j, 2)))};
@@ -127,6 +158,8 @@ struct Problem {
   std::vector<fit::Outline> outlines;
   std::span<const ContactGroup> groups;
   std::size_t readings = 0;
+  /// Residuals of the unloaded arm (forces and offsets taken out): the geometry alone.
+  bool geometric = false;
 
   /// Residuals at theta (false if the parameters make no arm).
   bool residuals(const VectorXd& theta, VectorXd& out) const {
@@ -138,12 +171,33 @@ struct Problem {
     for (const ContactGroup& g : groups) {
       const fit::Outline& o = outlines[g.solid];
       for (const Reading& rd : g.readings) {
-        const Vec2 tip =
-            kin.tip_position(rd.q_rad).xy() + kin.compliance_xy(rd.q_rad) * rd.f_n + rd.offset_m;
+        Vec2 tip = kin.tip_position(rd.q_rad).xy();
+        if (!geometric) {
+          tip += kin.compliance_xy(rd.q_rad) * rd.f_n + rd.offset_m +
+                 dead_band_xy(kin, theta, rd.q_rad, rd.f_n);
+        }
         out(i++) = o.closest(tip).distance_m - a->tip_radius_m;
       }
     }
     return out.allFinite();
+  }
+
+  /// Where the joints' dead bands put the loaded tip: each joint's half band (theta) along its
+  /// lever, on the side its torque from the force on the probe turns it to.
+  [[nodiscard]] Vec2 dead_band_xy(const tracker::Kinematics& kin, const VectorXd& theta,
+                                  const JointVector& q, Vec2 f_n) const {
+    double jac[3][tracker::kMaxJoints];
+    kin.position_jacobian(q, jac);
+    Vec2 out;
+    for (std::size_t k = 0; k < layout.n; ++k) {
+      const double half = theta(static_cast<Eigen::Index>(layout.dead(k)));
+      if (half == 0.0) continue;
+      const Vec2 lever{jac[0][k], jac[1][k]};
+      const double torque = lever.dot(f_n), soft = kDeadBandForce_n * lever.norm();
+      if (!(soft > 0.0)) continue;
+      out += lever * (half * torque / std::sqrt(torque * torque + soft * soft));
+    }
+    return out;
   }
 
   bool jacobian(const VectorXd& theta, const std::vector<std::size_t>& cols, MatrixXd& jac) const {
@@ -225,65 +279,113 @@ KinematicResult fit_kinematics(const ArmSpec& arm, std::span<const std::vector<V
   }
   r.residual_before_m = rms(res);
 
-  // Every parameter is fitted under its prior (see the file comment). Scaled by the prior, a
-  // parameter's unknown is theta_k / prior_k, with a unit prior term; the touches' residuals
-  // are divided by their noise.
-  std::vector<std::size_t> chosen(np);
-  for (std::size_t k = 0; k < np; ++k) chosen[k] = k;
-  const std::size_t ns = np;
   if (pb.readings < 3 * n) {
     r.message = "kinematic fit: " + std::to_string(pb.readings) + " readings for an arm of " +
                 std::to_string(n) + " joints; at least 3 per joint are needed: touch more points";
     return r;
   }
-  VectorXd prior(static_cast<Eigen::Index>(ns));
-  for (std::size_t k = 0; k < ns; ++k) prior(static_cast<Eigen::Index>(k)) = l.prior(k);
+  // Every parameter with a lever in the plane is fitted under its prior (see the file
+  // comment); those without stay nominal. Scaled by the prior, a parameter's unknown is
+  // theta_k / prior_k, with a unit prior term; the touches' residuals are divided by their
+  // noise.
+  std::vector<std::size_t> all(np), chosen, no_lever;
+  for (std::size_t k = 0; k < np; ++k) all[k] = k;
+  {
+    // The dead band acts only under load: judged on the loaded readings.
+    MatrixXd geo, loaded;
+    pb.geometric = true;
+    bool ok = pb.jacobian(theta, all, geo);
+    pb.geometric = false;
+    VectorXd ones = theta;
+    for (std::size_t j = 0; j < n; ++j) ones(static_cast<Eigen::Index>(l.dead(j))) = 0.0;
+    ok = ok && pb.jacobian(ones, all, loaded);
+    for (std::size_t j = 0; j < n; ++j)
+      geo.col(static_cast<Eigen::Index>(l.dead(j))) =
+          loaded.col(static_cast<Eigen::Index>(l.dead(j)));
+    if (!ok) {
+      r.message = "kinematic fit: the nominal arm cannot be nudged about its parameters";
+      return r;
+    }
+    const double per_reading = 1.0 / std::sqrt(static_cast<double>(pb.readings));
+    for (std::size_t k = 0; k < np; ++k) {
+      const double moved_m =
+          geo.col(static_cast<Eigen::Index>(k)).norm() * per_reading * l.prior(k);
+      (moved_m < kNoLever * options.touch_sigma_m ? no_lever : chosen).push_back(k);
+    }
+  }
+  std::size_t ns = 0;
+  VectorXd prior;
+  // theta over the fitted parameters, and back (the others stay at 0: nominal).
+  const auto sub = [&](const VectorXd& full) {
+    VectorXd v(static_cast<Eigen::Index>(ns));
+    for (std::size_t c = 0; c < ns; ++c)
+      v(static_cast<Eigen::Index>(c)) = full(static_cast<Eigen::Index>(chosen[c]));
+    return v;
+  };
   // The touches' noise: the option at first; then, as long as the residuals say it is larger
   // (what the model leaves unexplained counts as noise too), fitted again with that, so an
   // unmodelled error does not drive poorly determined parameters beyond their priors.
   double noise = options.touch_sigma_m;
   const VectorXd theta0 = theta, res0 = res;
   MatrixXd jac;
-  for (int pass = 0; pass < 3; ++pass) {
-    theta = theta0;
-    res = res0;
-    auto total_cost = [&](const VectorXd& rr, const VectorXd& th) {
-      return rr.squaredNorm() / (noise * noise) + th.cwiseQuotient(prior).squaredNorm();
-    };
-    double cost = total_cost(res, theta), lambda = 1e-3;
-    bool fresh = false;
-    for (int it = 0; it < options.max_iterations; ++it) {
-      if (!fresh) {
-        if (!pb.jacobian(theta, chosen, jac)) break;
-        jac = jac * prior.asDiagonal() / noise;
-        fresh = true;
+  // A dead band is no less than none: one that comes out negative (standing in for something
+  // else that varies with the pose) is held at zero and the fit made again without it.
+  for (std::size_t round = 0; round <= n; ++round) {
+    ns = chosen.size();
+    prior.resize(static_cast<Eigen::Index>(ns));
+    for (std::size_t c = 0; c < ns; ++c) prior(static_cast<Eigen::Index>(c)) = l.prior(chosen[c]);
+    noise = options.touch_sigma_m;
+    for (int pass = 0; pass < 3; ++pass) {
+      theta = theta0;
+      res = res0;
+      auto total_cost = [&](const VectorXd& rr, const VectorXd& th) {
+        return rr.squaredNorm() / (noise * noise) + sub(th).cwiseQuotient(prior).squaredNorm();
+      };
+      double cost = total_cost(res, theta), lambda = 1e-3;
+      bool fresh = false;
+      for (int it = 0; it < options.max_iterations; ++it) {
+        if (!fresh) {
+          if (!pb.jacobian(theta, chosen, jac)) break;
+          jac = jac * prior.asDiagonal() / noise;
+          fresh = true;
+        }
+        const VectorXd u = sub(theta).cwiseQuotient(prior);
+        MatrixXd a = jac.transpose() * jac;
+        a.diagonal().array() += 1.0;
+        const VectorXd g = jac.transpose() * (res / noise) + u;
+        MatrixXd damped = a;
+        damped.diagonal() += lambda * a.diagonal();
+        const VectorXd step = damped.ldlt().solve(-g);
+        VectorXd trial = theta;
+        for (std::size_t c = 0; c < ns; ++c) {
+          const auto ci = static_cast<Eigen::Index>(c);
+          trial(static_cast<Eigen::Index>(chosen[c])) += step(ci) * prior(ci);
+        }
+        VectorXd trial_res;
+        if (pb.residuals(trial, trial_res) && total_cost(trial_res, trial) < cost) {
+          const double c2 = total_cost(trial_res, trial);
+          const double gain = cost - c2;
+          theta = trial;
+          res = trial_res;
+          cost = c2;
+          lambda = std::max(lambda / 10.0, 1e-12);
+          fresh = false;
+          if (gain < 1e-12 * cost + 1e-30) break;
+        } else {
+          lambda *= 10.0;
+          if (lambda > 1e8) break;
+        }
       }
-      const VectorXd u = theta.cwiseQuotient(prior);
-      MatrixXd a = jac.transpose() * jac;
-      a.diagonal().array() += 1.0;
-      const VectorXd g = jac.transpose() * (res / noise) + u;
-      MatrixXd damped = a;
-      damped.diagonal() += lambda * a.diagonal();
-      const VectorXd step = damped.ldlt().solve(-g);
-      const VectorXd trial = theta + step.cwiseProduct(prior);
-      VectorXd trial_res;
-      if (pb.residuals(trial, trial_res) && total_cost(trial_res, trial) < cost) {
-        const double c2 = total_cost(trial_res, trial);
-        const double gain = cost - c2;
-        theta = trial;
-        res = trial_res;
-        cost = c2;
-        lambda = std::max(lambda / 10.0, 1e-12);
-        fresh = false;
-        if (gain < 1e-12 * cost + 1e-30) break;
-      } else {
-        lambda *= 10.0;
-        if (lambda > 1e8) break;
-      }
+      const double seen = rms(res);
+      if (!options.widen_noise || !(seen > 1.2 * noise)) break;
+      noise = seen;
     }
-    const double seen = rms(res);
-    if (!options.widen_noise || !(seen > 1.2 * noise)) break;
-    noise = seen;
+    const std::size_t before = chosen.size();
+    std::erase_if(chosen, [&](std::size_t k) {
+      return k >= l.dead(0) && theta(static_cast<Eigen::Index>(k)) < 0.0;
+    });
+    if (chosen.size() == before) break;
+    for (std::size_t j = 0; j < n; ++j) theta(static_cast<Eigen::Index>(l.dead(j))) = 0.0;
   }
   r.residual_after_m = rms(res);
 
@@ -300,13 +402,15 @@ KinematicResult fit_kinematics(const ArmSpec& arm, std::span<const std::vector<V
   const MatrixXd cov_u = info.ldlt().solve(
       MatrixXd::Identity(static_cast<Eigen::Index>(ns), static_cast<Eigen::Index>(ns)));
   std::vector<std::size_t> identified;
-  for (std::size_t k = 0; k < ns; ++k) {
-    const auto ki = static_cast<Eigen::Index>(k);
+  for (const std::size_t k : no_lever) r.unidentifiable.push_back(l.name(k));
+  for (std::size_t c = 0; c < ns; ++c) {
+    const auto ki = static_cast<Eigen::Index>(c);
+    const std::size_t k = chosen[c];
     if (std::sqrt(cov_u(ki, ki)) > kIdentified) {
       r.unidentifiable.push_back(l.name(k));
       continue;
     }
-    identified.push_back(k);
+    identified.push_back(c);
     const double alone = std::sqrt(1.0 / info(ki, ki));
     if (alone < kWarn * std::sqrt(cov_u(ki, ki))) {
       r.warnings.push_back(l.name(k) + " is poorly determined: only " +
@@ -331,10 +435,68 @@ KinematicResult fit_kinematics(const ArmSpec& arm, std::span<const std::vector<V
   r.zero_offset_rad = p.zero_rad;
   r.origin_error_m = p.origin_m;
   r.tool_offset_error_m = p.tool_m;
-  r.tip_radius_error_m = p.tip_m;
-  for (std::size_t j = 0; j < n; ++j) {
-    const auto ji = static_cast<Eigen::Index>(l.zero(j));
-    r.zero_offset_sigma_rad[j] = std::sqrt(cov_u(ji, ji)) * l.prior(l.zero(j));
+  r.dead_band_rad.assign(n, 0.0);
+  r.dead_band_sigma_rad.assign(n, 0.0);
+  for (std::size_t c = 0; c < ns; ++c) {
+    if (chosen[c] < l.dead(0)) continue;
+    const std::size_t j = chosen[c] - l.dead(0);
+    const auto ci = static_cast<Eigen::Index>(c);
+    r.dead_band_rad[j] = 2.0 * p.dead_rad[j];
+    r.dead_band_sigma_rad[j] = 2.0 * std::sqrt(cov_u(ci, ci)) * l.prior(chosen[c]);
+  }
+  // The arm description has no dead band: its offset's mean along the contact normals goes into
+  // the tip radius (it acts like one), the rest is what the model applied leaves.
+  {
+    const std::optional<ArmSpec> a = arm_with(arm, l, theta);
+    if (a) {
+      const tracker::Kinematics kin(*a);
+      std::vector<double> along;
+      VectorXd unit = VectorXd::Zero(theta.size());
+      for (const ContactGroup& g : groups) {
+        const fit::Outline& o = pb.outlines[g.solid];
+        for (const Reading& rd : g.readings) {
+          const Vec2 rest = kin.tip_position(rd.q_rad).xy() + kin.compliance_xy(rd.q_rad) * rd.f_n;
+          const Vec2 normal = o.closest(rest).normal_out;
+          along.push_back(normal.dot(pb.dead_band_xy(kin, theta, rd.q_rad, rd.f_n)));
+          // Per joint: the mean offset along the normal of a unit half band.
+          for (std::size_t j = 0; j < n; ++j) {
+            VectorXd t1 = VectorXd::Zero(theta.size());
+            t1(static_cast<Eigen::Index>(l.dead(j))) = 1.0;
+            unit(static_cast<Eigen::Index>(l.dead(j))) +=
+                normal.dot(pb.dead_band_xy(kin, t1, rd.q_rad, rd.f_n)) /
+                static_cast<double>(pb.readings);
+          }
+        }
+      }
+      // The tip radius applied is the fitted one less that mean: determined when that
+      // combination is, though the two alone are not told apart.
+      VectorXd g = VectorXd::Zero(static_cast<Eigen::Index>(ns));
+      for (std::size_t c = 0; c < ns; ++c) {
+        const auto ci = static_cast<Eigen::Index>(c);
+        const std::size_t k = chosen[c];
+        if (k == l.tip()) g(ci) = prior(ci);
+        if (k >= l.dead(0)) g(ci) = -unit(static_cast<Eigen::Index>(k)) * prior(ci);
+      }
+      const double sigma_m = std::sqrt(g.dot(cov_u * g));
+      auto& u = r.unidentifiable;
+      if (sigma_m <= kIdentified * l.prior(l.tip()))
+        u.erase(std::remove(u.begin(), u.end(), std::string("tip_radius")), u.end());
+      double mean = 0.0, ss = 0.0, worst = 0.0;
+      for (double v : along) mean += v / static_cast<double>(along.size());
+      for (double v : along) {
+        ss += (v - mean) * (v - mean);
+        worst = std::max(worst, std::abs(v - mean));
+      }
+      r.dead_band_mean_m = mean;
+      r.dead_band_rest_rms_m =
+          along.empty() ? 0.0 : std::sqrt(ss / static_cast<double>(along.size()));
+      r.dead_band_rest_max_m = worst;
+    }
+  }
+  for (std::size_t c = 0; c < ns; ++c) {
+    if (chosen[c] >= n) continue;  // zero offsets come first
+    const auto ci = static_cast<Eigen::Index>(c);
+    r.zero_offset_sigma_rad[chosen[c]] = std::sqrt(cov_u(ci, ci)) * l.prior(chosen[c]);
   }
   // Collapse the component names of a fully unidentifiable vector into the vector's name.
   auto collapse = [&](const std::string& stem) {
@@ -396,19 +558,24 @@ KinematicResult fit_kinematics(const ArmSpec& arm, std::span<const std::vector<V
       return r;
     }
   }
-  for (std::size_t k = n + 1; k < np; ++k) {
+  for (std::size_t k = n + 1; k < l.dead(0); ++k) {
     const double v = theta(static_cast<Eigen::Index>(k));
     if (std::abs(v) > kMaxLengthError_m) {
       implausible(l.name(k), v, kMaxLengthError_m, "mm", 1e3);
       return r;
     }
   }
-  if (std::abs(p.tip_m) > kMaxTipRadiusFraction * arm.tip_radius_m) {
-    implausible("tip_radius", p.tip_m, kMaxTipRadiusFraction * arm.tip_radius_m, "mm", 1e3);
+  if (std::abs(p.tip_m - r.dead_band_mean_m) > kMaxTipRadiusFraction * arm.tip_radius_m) {
+    implausible("tip_radius", p.tip_m - r.dead_band_mean_m,
+                kMaxTipRadiusFraction * arm.tip_radius_m, "mm", 1e3);
     return r;
   }
 
-  const std::optional<ArmSpec> cal = arm_with(arm, l, theta);
+  r.tip_radius_error_m = p.tip_m - r.dead_band_mean_m;
+  VectorXd applied = theta;
+  // The band puts the tip centre further out along the normal: a smaller tip radius.
+  applied(static_cast<Eigen::Index>(l.tip())) -= r.dead_band_mean_m;
+  const std::optional<ArmSpec> cal = arm_with(arm, l, applied);
   if (!cal) {
     r.message = "kinematic fit: the fitted parameters make no valid arm";
     return r;

@@ -33,6 +33,12 @@ struct KinematicResult {
   std::vector<Vec3> origin_error_m;                            ///< per joint, added to origin_xyz_m
   Vec3 tool_offset_error_m;
   double tip_radius_error_m = 0;
+  /// Per joint: the dead band (backlash, whole width) the loaded touches show, and its error.
+  /// The arm description has none: `calibrated` takes the mean offset it gives along the
+  /// contact normals (dead_band_mean_m) into its tip radius; what varies with the contact's
+  /// direction about that mean (RMS and largest over the readings) it cannot compensate.
+  std::vector<double> dead_band_rad, dead_band_sigma_rad;
+  double dead_band_mean_m = 0, dead_band_rest_rms_m = 0, dead_band_rest_max_m = 0;
   std::vector<std::string> unidentifiable, warnings;
   double condition_number = 0, residual_before_m = 0, residual_after_m = 0;
   ArmSpec calibrated;  ///< `arm` with all of it applied
