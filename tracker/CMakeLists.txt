@@ -44,6 +44,7 @@ add_library(contourd_tracker
   src/contact_replay.cpp
   src/replay.cpp
   src/replay_path.cpp
+  src/replay_dynamics.cpp
   src/speed_plan.cpp
   src/safety.cpp
 )

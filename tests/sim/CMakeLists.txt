@@ -184,3 +184,12 @@ contourd_add_test(test_sim_contact_replay
   LABELS sim
   TIMEOUT 300)
 target_compile_definitions(test_sim_contact_replay PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
+
+# Path replay of a continuous trace, on the nominal and the typical cell: time and force.
+contourd_add_test(test_sim_replay
+  SOURCES test_sim_replay.cpp
+  LIBS contourd::sim
+  LABELS sim
+  TIMEOUT 600)
+target_compile_definitions(test_sim_replay PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts"
+  CONTOURD_CELLS_DIR="${PROJECT_SOURCE_DIR}/sim/cells")

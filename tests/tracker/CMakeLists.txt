@@ -4,6 +4,9 @@ contourd_add_test(tracker_kinematics_test SOURCES test_kinematics.cpp
 contourd_add_test(tracker_urdf_test SOURCES test_urdf.cpp LIBS contourd::arm_model contourd::tracker)
 contourd_add_test(tracker_rigid_body_test SOURCES test_rigid_body.cpp LIBS contourd::rigid_body)
 contourd_add_test(tracker_replay_test SOURCES test_replay.cpp LIBS contourd::tracker)
+contourd_add_test(tracker_replay_timing_test SOURCES test_replay_timing.cpp LIBS contourd::tracker)
+target_include_directories(tracker_replay_timing_test PRIVATE ${PROJECT_SOURCE_DIR}/tracker/src
+  ${PROJECT_SOURCE_DIR}/tracker/src/arm_model/include)
 # Tracker parameters, stepping geometry, state machine and closed-loop traces.
 contourd_add_test(tracker_params_test SOURCES test_params.cpp LIBS contourd::tracker)
 contourd_add_test(tracker_params_visit_test SOURCES test_params_visit.cpp LIBS contourd::tracker)

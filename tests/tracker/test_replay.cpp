@@ -70,13 +70,23 @@ double min_distance(Vec2 p, const std::vector<ContourPoint>& pts) {
   return best;
 }
 
+/// Path-mode options whose joints are the links' (no deflection feed-forward).
+ReplayOptions geometry_options() {
+  ReplayOptions o;
+  o.shaping.deflection_feed_forward = false;
+  return o;
+}
+
 class Replay : public ::testing::Test {
  protected:
   Kinematics arm_{default_arm()};
 
-  /// Every property a plan must have, for the given inputs.
+  /// Every property a plan must have, for the given inputs. With the deflection feed-forward
+  /// the joints are the motors', ahead of the links by the springs' bend; the geometry is
+  /// checked on the links' joints, so these plans leave it off (FeedForward tests it).
   void check_plan(const ReplayPlan& plan, const std::vector<ContourPoint>& pts,
                   const ReplayOptions& o) {
+    ASSERT_FALSE(o.mode == ReplayMode::kPath && o.shaping.deflection_feed_forward);
     ASSERT_GT(plan.q_rad.size(), 10U);
     ASSERT_EQ(plan.q_rad.size(), plan.p_tip_m.size());
     EXPECT_EQ(plan.period_s, kPeriod_s);
@@ -85,7 +95,11 @@ class Replay : public ::testing::Test {
     // Closed: ends where it starts, at rest.
     EXPECT_LT((plan.p_tip_m.front() - plan.p_tip_m.back()).norm(), 1e-12);
     const double v_lim = o.speed_scale * o.max_speed_m_s;
-    const double a_lim = o.speed_scale * o.speed_scale * o.max_accel_m_s2;
+    // Path mode: the whole tip acceleration within the tangential limit (which caps the
+    // centripetal one too); joints mode: within max_accel_m_s2.
+    const double a_lim =
+        o.speed_scale * o.speed_scale *
+        (o.mode == ReplayMode::kPath ? o.max_tangential_accel_m_s2 : o.max_accel_m_s2);
     const double d = o.tip_radius_m + o.normal_offset_m + o.clearance_m;
     double v_max = 0.0, a_max = 0.0, length_m = 0.0;
     for (std::size_t k = 0; k < plan.p_tip_m.size(); ++k) {
@@ -131,7 +145,7 @@ class Replay : public ::testing::Test {
 
 TEST_F(Replay, ACirclePlanKeepsTheLimitsAndTheOffsetAndCloses) {
   const auto pts = circle({0.01, -0.02}, 0.030, 180);
-  ReplayOptions o;
+  ReplayOptions o = geometry_options();
   const ReplayPlan plan = plan_replay(pts, arm_, o, kPeriod_s);
   check_plan(plan, pts, o);
   // Offset circle of radius 30 mm + tip radius + clearance, lightly smoothed.
@@ -141,7 +155,7 @@ TEST_F(Replay, ACirclePlanKeepsTheLimitsAndTheOffsetAndCloses) {
 
 TEST_F(Replay, ASquarePlanWithAToolOffsetKeepsTheLimitsAndTheOffsetAndCloses) {
   const auto pts = square(0.040);
-  ReplayOptions o;
+  ReplayOptions o = geometry_options();
   o.normal_offset_m = 0.003;
   o.tracing_height_m = 0.015;
   o.max_speed_m_s = 0.15;
@@ -151,12 +165,11 @@ TEST_F(Replay, ASquarePlanWithAToolOffsetKeepsTheLimitsAndTheOffsetAndCloses) {
 
 TEST_F(Replay, ASmallCircleIsTracedNoFasterThanItsCurvatureAllows) {
   const auto pts = circle({0.0, 0.0}, 0.006, 60);
-  ReplayOptions o;
-  o.max_accel_m_s2 = 2.0;  // a limit high enough that the curvature, not the default, binds
+  ReplayOptions o = geometry_options();
   const ReplayPlan plan = plan_replay(pts, arm_, o, kPeriod_s);
   check_plan(plan, pts, o);
   const double radius_m = 0.006 + o.tip_radius_m + o.clearance_m;
-  const double v_curve = std::sqrt(o.max_accel_m_s2 * radius_m);  // 0.126 m/s < 0.25
+  const double v_curve = std::sqrt(o.max_normal_accel_m_s2 * radius_m);  // 0.13 m/s < 0.25
   double v_max = 0.0;
   for (std::size_t k = 0; k + 1 < plan.p_tip_m.size(); ++k) {
     v_max = std::max(v_max, (plan.p_tip_m[k + 1] - plan.p_tip_m[k]).norm() / kPeriod_s);
@@ -175,7 +188,6 @@ TEST_F(Replay, NoisyRecordedPointsStillGiveASmoothPlan) {
     c.n_in = c.n_in.rotated(angle_rad(rng));
   }
   ReplayOptions o;
-  o.max_accel_m_s2 = 2.0;
   const ReplayPlan plan = plan_replay(pts, arm_, o, kPeriod_s);
   double v_max = 0.0, a_max = 0.0;
   for (std::size_t k = 1; k + 1 < plan.p_tip_m.size(); ++k) {
@@ -189,7 +201,7 @@ TEST_F(Replay, NoisyRecordedPointsStillGiveASmoothPlan) {
   std::printf("noisy circle: %.3f s, v_max %.3f m/s, a_max %.2f m/s^2\n", plan.duration_s, v_max,
               a_max);
   EXPECT_LE(v_max, o.max_speed_m_s * 1.01);
-  EXPECT_LE(a_max, o.max_accel_m_s2 * 1.03);
+  EXPECT_LE(a_max, o.max_tangential_accel_m_s2 * 1.03);
   // The smoothing keeps the noise from forcing a crawl: most of the way at full speed.
   const double ideal_s = 2 * kPi * 0.042 / o.max_speed_m_s;
   EXPECT_LT(plan.duration_s, 2.0 * ideal_s);
@@ -203,7 +215,7 @@ TEST_F(Replay, ATraceThatClosesPastItsStartDoesNotDoubleBack) {
     extra.seq = 1000 + static_cast<std::uint32_t>(i);
     pts.push_back(extra);
   }
-  ReplayOptions o;
+  ReplayOptions o = geometry_options();
   const ReplayPlan plan = plan_replay(pts, arm_, o, kPeriod_s);
   check_plan(plan, pts, o);
   const double r_m = 0.030 + o.tip_radius_m + o.clearance_m;
@@ -212,7 +224,8 @@ TEST_F(Replay, ATraceThatClosesPastItsStartDoesNotDoubleBack) {
 
 TEST_F(Replay, DurationScalesInverselyWithTheSpeedScale) {
   const auto pts = square(0.030);
-  ReplayOptions o;
+  ReplayOptions o = geometry_options();
+  o.shaping.kind = ShaperKind::kNone;  // the shaper's own duration does not scale
   const double full_s = plan_replay(pts, arm_, o, kPeriod_s).duration_s;
   o.speed_scale = 0.5;
   const ReplayPlan half = plan_replay(pts, arm_, o, kPeriod_s);
@@ -221,6 +234,41 @@ TEST_F(Replay, DurationScalesInverselyWithTheSpeedScale) {
   const double quarter_s = plan_replay(pts, arm_, o, kPeriod_s).duration_s;
   EXPECT_NEAR(half.duration_s / full_s, 2.0, 0.02);
   EXPECT_NEAR(quarter_s / full_s, 4.0, 0.04);
+  // The shaper (ZVD on the arm's two lowest link modes, 10 and 18 Hz at the default arm's
+  // working pose) delays the end by about a period of each: between 0.1 and 0.2 s.
+  o.speed_scale = 1.0;
+  o.shaping.kind = ShaperKind::kZvd;
+  const double shaped_s = plan_replay(pts, arm_, o, kPeriod_s).duration_s;
+  EXPECT_GT(shaped_s - full_s, 0.1);
+  EXPECT_LT(shaped_s - full_s, 0.2);
+}
+
+TEST_F(Replay, FeedForwardPutsTheMotorsAheadOnASpeedUpAndNotAtRest) {
+  // The square's first side runs along +x from (-h, -h): the path starts by speeding up
+  // along +x. The motors then lead the links' path along the travel by the springs' bend,
+  // a / w^2 for a mode of w: between the default arm's lowest (about 10 Hz) and its highest
+  // in-plane one (about 25 Hz); at rest at the start and the end, no lead at all.
+  const auto pts = square(0.030);
+  ReplayOptions o = geometry_options();
+  const ReplayPlan links = plan_replay(pts, arm_, o, kPeriod_s);
+  o.shaping.deflection_feed_forward = true;
+  const ReplayPlan motors = plan_replay(pts, arm_, o, kPeriod_s);
+  ASSERT_EQ(links.q_rad.size(), motors.q_rad.size());
+  for (std::size_t j = 0; j < arm_.joint_count(); ++j) {
+    EXPECT_EQ(links.q_rad.front()[j], motors.q_rad.front()[j]);
+    EXPECT_EQ(links.q_rad.back()[j], motors.q_rad.back()[j]);
+  }
+  // 0.3 s in: past the shaper's ramp, speeding up at the tangential limit along the side.
+  const std::size_t k = 60;
+  const Vec2 a_tip = (links.p_tip_m[k + 1] - links.p_tip_m[k] * 2.0 + links.p_tip_m[k - 1]) *
+                     (1.0 / (kPeriod_s * kPeriod_s));
+  ASSERT_GT(a_tip.x, 0.5 * o.max_tangential_accel_m_s2);
+  const Vec2 lead =
+      arm_.tip_position(motors.q_rad[k]).xy() - arm_.tip_position(links.q_rad[k]).xy();
+  const double w_low = 2 * kPi * 10.0, w_high = 2 * kPi * 25.0;
+  EXPECT_GT(lead.x, a_tip.x / (w_high * w_high));
+  EXPECT_LT(lead.x, a_tip.x / (w_low * w_low));
+  EXPECT_LT(std::fabs(lead.y), 0.3 * lead.x);
 }
 
 TEST_F(Replay, StartsAtTheFirstPointsOffsetPosition) {

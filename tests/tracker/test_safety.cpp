@@ -35,7 +35,8 @@ struct SpikeRun {
   FaultCode fault = FaultCode::kNone;
   Vec3 tip_end_m;
   std::vector<std::string> messages;
-  bool limited = false;  ///< the limiter clamped a command at some tick
+  bool limited = false;               ///< the limiter clamped a command at some tick
+  bool limited_before_spike = false;  ///< ... at some tick before the spike
 };
 
 /// Steps the tracker against the cell; once `when(out)` holds, adds a spike of kSpikeN whose
@@ -52,6 +53,7 @@ SpikeRun run_with_spike(Rig& rig, const std::function<bool(const TrackerOutput&)
     if (out.transition)
       r.messages.push_back(std::string(to_string(out.phase)) + ": " + word_transition(out.event));
     r.limited = r.limited || out.command_limited;
+    r.limited_before_spike = r.limited_before_spike || (out.command_limited && !r.spiked);
     rig.cell.step(kDt, out.q_cmd_rad, out.command_valid);
     if (!r.spiked && when(out)) {
       r.spiked = true;
@@ -166,7 +168,9 @@ TEST(SafetyForce, InReplayBacksOffAlongTheForceAndFaults) {
   const SpikeRun r = run_with_spike(
       rig, [&](const TrackerOutput& o) { return o.replay_progress > 0.3; }, outward);
   expect_backed_off(r, Phase::kReplay);
-  EXPECT_FALSE(r.limited) << "the limiter clamped a replay at its full speed";
+  // The replay's own commands pass. The back-off from a fast replay may be held to the
+  // limiter's step (observed: one clamp, in the retreat two cycles after the spike).
+  EXPECT_FALSE(r.limited_before_spike) << "the limiter clamped a replay at its full speed";
 }
 
 TEST(SafetyForce, BelowItNothingHappensInIdle) {

@@ -12,6 +12,7 @@
 #include <string>
 #include <vector>
 
+#include "replay_dynamics.hpp"
 #include "replay_path.hpp"
 
 namespace contourd::tracker {
@@ -19,12 +20,15 @@ namespace {
 
 using replay_detail::fail;
 using replay_detail::kNodeSpacing_m;
+using replay_detail::LinkMode;
 using replay_detail::Loop;
 using replay_detail::loop_curvature;
 using replay_detail::num;
 using replay_detail::offset_loop;
+using replay_detail::PathLimits;
 using replay_detail::sample;
 using replay_detail::Samples;
+using replay_detail::Shaper;
 using replay_detail::signed_area_m2;
 
 void check_positive(double v, const char* name) {
@@ -41,6 +45,21 @@ void validate(const std::vector<ContourPoint>& points, const ReplayOptions& o, d
   }
   check_positive(o.max_speed_m_s, "max_speed_m_s");
   check_positive(o.max_accel_m_s2, "max_accel_m_s2");
+  check_positive(o.max_normal_accel_m_s2, "max_normal_accel_m_s2");
+  check_positive(o.max_tangential_accel_m_s2, "max_tangential_accel_m_s2");
+  check_positive(o.max_joint_accel_rad_s2, "max_joint_accel_rad_s2");
+  if (o.shaping.kind != ShaperKind::kNone && o.shaping.frequency_hz == 0.0 &&
+      !(o.shaping.modes >= 1 && o.shaping.modes <= 2)) {
+    fail("shaping.modes must be 1 or 2 (the lowest link modes shaped), got " +
+         std::to_string(o.shaping.modes));
+  }
+  if (!std::isfinite(o.shaping.frequency_hz) || o.shaping.frequency_hz < 0.0) {
+    fail("shaping.frequency_hz must be finite and >= 0 (0: the arm model's modes), got " +
+         num(o.shaping.frequency_hz));
+  }
+  if (!(o.shaping.damping_ratio >= 0.0 && o.shaping.damping_ratio < 0.9)) {
+    fail("shaping.damping_ratio must be in [0, 0.9), got " + num(o.shaping.damping_ratio));
+  }
   check_positive(o.tip_radius_m, "tip_radius_m");
   check_positive(o.f_abort_n, "f_abort_n");
   check_positive(period_s, "period_s");
@@ -119,10 +138,10 @@ JointVector seed_of(const std::vector<ContourPoint>& points, const Kinematics& a
 /// stretched once if a joint would exceed its velocity limit; fills the plan's samples.
 void sample_joints(const Loop& loop, const std::vector<double>& v, const Kinematics& arm,
                    const std::vector<ContourPoint>& points, double height_m, double period_s,
-                   JointVector& seed, ReplayPlan& plan, Samples& smp) {
+                   JointVector& seed, ReplayPlan& plan, Samples& smp, const Shaper& shaper = {}) {
   double stretch = 1.0;
   for (int attempt = 0; attempt < 2; ++attempt) {
-    smp = sample(loop, v, period_s, stretch);
+    smp = sample(loop, v, period_s, stretch, shaper);
     plan.duration_s = smp.duration_s;
     plan.p_tip_m = smp.p;
     plan.q_rad.assign(smp.p.size(), JointVector{});
@@ -296,6 +315,107 @@ ReplayPlan plan_contact(const std::vector<ContourPoint>& points, const Kinematic
   return plan;
 }
 
+/// The window of the centred mean on the feed-forward (plan_path says why).
+constexpr double kFeedForwardWindow_s = 0.025;
+
+/// The shaper of a path replay: the arm model's lowest modes at `q_rad`, or the one given.
+Shaper path_shaper(const Kinematics& arm, const JointVector& q_rad, const ShapingOptions& o) {
+  if (o.kind == ShaperKind::kNone) return {};
+  if (o.frequency_hz > 0.0)
+    return replay_detail::make_shaper(o.kind, {o.frequency_hz, o.damping_ratio});
+  const std::vector<LinkMode> modes = replay_detail::link_modes(arm.spec(), q_rad);
+  Shaper s;
+  for (std::size_t i = 0; i < modes.size() && i < static_cast<std::size_t>(o.modes); ++i)
+    s = replay_detail::convolve(s, replay_detail::make_shaper(o.kind, modes[i]));
+  return s;
+}
+
+ReplayPlan plan_path(const std::vector<ContourPoint>& points, const Kinematics& arm,
+                     const ReplayOptions& o, double period_s) {
+  // Tip-centre loop, away from the part.
+  const double offset_m = o.tip_radius_m + o.normal_offset_m + o.clearance_m;
+  const Loop loop = offset_loop(points, offset_m);
+  const std::size_t m = loop.p.size();
+  // The joints at each node.
+  JointVector seed = seed_of(points, arm);
+  std::vector<JointVector> q_node(m);
+  for (std::size_t i = 0; i < m; ++i) {
+    const Vec3 target{loop.p[i].x, loop.p[i].y, o.tracing_height_m};
+    if (!arm.inverse(target, i == 0 ? seed : q_node[i - 1], q_node[i])) {
+      const ContourPoint& cp = points[loop.src[i]];
+      fail("the path near recorded point seq " + std::to_string(cp.seq) + " (tip centre at " +
+           num(target.x * 1e3) + ", " + num(target.y * 1e3) + ", " + num(target.z * 1e3) +
+           " mm) is out of the arm's reach or joint limits");
+    }
+  }
+  const std::size_t joints = arm.joint_count();
+  // The joints' derivatives along the path, node to node (the loop is closed).
+  const double ds = loop.ds_m;
+  std::vector<JointVector> dq(m, q_node[0]), d2q(m, q_node[0]);
+  for (std::size_t i = 0; i < m; ++i) {
+    const JointVector& a = q_node[(i + m - 1) % m];
+    const JointVector& b = q_node[i];
+    const JointVector& c = q_node[(i + 1) % m];
+    for (std::size_t j = 0; j < joints; ++j) {
+      dq[i][j] = (c[j] - a[j]) / (2.0 * ds);
+      d2q[i][j] = (c[j] - 2.0 * b[j] + a[j]) / (ds * ds);
+    }
+  }
+  const double s = o.speed_scale;
+  PathLimits lim;
+  lim.v_max_m_s = s * o.max_speed_m_s;
+  lim.a_tangential_m_s2 = s * s * o.max_tangential_accel_m_s2;
+  lim.a_normal_m_s2 = s * s * std::min(o.max_normal_accel_m_s2, o.max_tangential_accel_m_s2);
+  lim.joint_accel_rad_s2 = s * s * o.max_joint_accel_rad_s2;
+  for (std::size_t j = 0; j < joints; ++j)
+    lim.joint_speed_rad_s.push_back(s * arm.spec().joints[j].velocity_limit_rad_s);
+  const Shaper shaper = path_shaper(arm, q_node[0], o.shaping);
+  const std::vector<double> v =
+      replay_detail::plan_path_speeds(loop_curvature(loop), ds, dq, d2q, lim);
+  ReplayPlan plan;
+  plan.mode = ReplayMode::kPath;
+  plan.period_s = period_s;
+  plan.f_abort_n = o.f_abort_n;
+  plan.tracing_height_m = o.tracing_height_m;
+  plan.path_length_m = ds * static_cast<double>(m);
+  Samples smp;
+  sample_joints(loop, v, arm, points, o.tracing_height_m, period_s, seed, plan, smp, shaper);
+  if (o.shaping.deflection_feed_forward) {
+    // The motors ahead by the springs' bend at each sample's acceleration; the links then
+    // follow the planned joints (p_tip_m stays the planned path). The planned acceleration
+    // steps where a limit takes over, and so would the bend: a jump the servos reach only
+    // through their own acceleration limit. A centred mean over kFeedForwardWindow_s turns each
+    // step into a ramp, with no delay (measured on the simulated cell: the tip's largest
+    // distance from the path at speed 0.13 mm with it, 0.34 mm without feed-forward; a
+    // 50 ms mean lags, 0.35 mm).
+    const std::vector<JointVector> q = plan.q_rad;
+    const std::size_t count = q.size();
+    const double inv_dt2 = 1.0 / (period_s * period_s);
+    std::vector<JointVector> bend(count, JointVector{});
+    for (JointVector& b : bend) {
+      b.n = joints;
+      for (std::size_t j = 0; j < joints; ++j) b[j] = 0.0;
+    }
+    for (std::size_t k = 1; k + 1 < count; ++k) {
+      JointVector qdd = q[k];
+      for (std::size_t j = 0; j < joints; ++j)
+        qdd[j] = (q[k + 1][j] - 2.0 * q[k][j] + q[k - 1][j]) * inv_dt2;
+      bend[k] = replay_detail::elastic_deflection(arm.spec(), q[k], qdd);
+    }
+    const auto half = static_cast<std::size_t>(std::lround(0.5 * kFeedForwardWindow_s / period_s));
+    for (std::size_t k = 1; k + 1 < count; ++k) {
+      const std::size_t a = k > half ? k - half : 0, b = std::min(count - 1, k + half);
+      for (std::size_t j = 0; j < joints; ++j) {
+        double sum = 0.0;
+        for (std::size_t i = a; i <= b; ++i) sum += bend[i][j];
+        plan.q_rad[k][j] += sum / static_cast<double>(b - a + 1);
+      }
+    }
+  }
+  plan.descend_m = plan.p_tip_m.front();
+  return plan;
+}
+
 }  // namespace
 
 ReplayPlan plan_replay(const std::vector<ContourPoint>& points, const Kinematics& arm,
@@ -304,23 +424,7 @@ ReplayPlan plan_replay(const std::vector<ContourPoint>& points, const Kinematics
   if (options.mode == ReplayMode::kJoints) return plan_joints(points, arm, options, period_s);
   if (options.mode == ReplayMode::kContact) return plan_contact(points, arm, options, period_s);
 
-  // Tip-centre loop, away from the part.
-  const double offset_m = options.tip_radius_m + options.normal_offset_m + options.clearance_m;
-  const Loop loop = offset_loop(points, offset_m);
-  const double s = options.speed_scale;
-  const std::vector<double> v = plan_speeds(
-      loop_curvature(loop), loop.ds_m, s * options.max_speed_m_s, s * s * options.max_accel_m_s2);
-  ReplayPlan plan;
-  plan.mode = ReplayMode::kPath;
-  plan.period_s = period_s;
-  plan.f_abort_n = options.f_abort_n;
-  plan.tracing_height_m = options.tracing_height_m;
-  plan.path_length_m = loop.ds_m * static_cast<double>(loop.p.size());
-  JointVector seed = seed_of(points, arm);
-  Samples smp;
-  sample_joints(loop, v, arm, points, options.tracing_height_m, period_s, seed, plan, smp);
-  plan.descend_m = plan.p_tip_m.front();
-  return plan;
+  return plan_path(points, arm, options, period_s);
 }
 
 }  // namespace contourd::tracker

@@ -25,11 +25,7 @@
 #include <stdexcept>
 
 namespace contourd::tracker::replay_detail {
-namespace {
-
-constexpr double kSmoothingSigma_m = 0.5e-3;
-
-}  // namespace
+namespace {}  // namespace
 
 void fail(const std::string& what) { throw std::invalid_argument("plan_replay: " + what); }
 
@@ -156,24 +152,44 @@ Vec2 bspline_tangent(const std::vector<Vec2>& p, std::size_t i, double u) {
          0.5;
 }
 
-/// Samples the path every period_s with the node speeds v, time stretched by `stretch` >= 1.
-Samples sample(const Loop& loop, const std::vector<double>& v, double period_s, double stretch) {
+/// Samples the path every period_s (see the header).
+Samples sample(const Loop& loop, const std::vector<double>& v, double period_s, double stretch,
+               const Shaper& shaper) {
   const std::size_t m = loop.p.size();
   const double ds = loop.ds_m;
+  const double length_m = ds * static_cast<double>(m);
   std::vector<double> t(m + 1, 0.0);
   for (std::size_t i = 0; i < m; ++i) t[i + 1] = t[i] + 2.0 * ds / (v[i] + v[i + 1]);
   if (!std::isfinite(t[m]) || !(t[m] > 0.0)) fail("the time law did not give a finite duration");
-  const double raw_duration_s = t[m] * stretch;
+  const double raw_duration_s = t[m] * stretch + shaper.duration_s();
   const auto periods = static_cast<std::size_t>(std::ceil(raw_duration_s / period_s - 1e-9));
   const double duration_s = static_cast<double>(periods) * period_s;
-  const double time_scale = duration_s / t[m];  // >= stretch: slower, never faster
+  const double time_scale = duration_s / raw_duration_s;  // >= 1: slower, never faster
+  // Arc length and speed of the unshaped time law at unscaled time tau.
+  const auto along = [&](double tau, double& s_m, double& v_m_s) {
+    if (!(tau > 0.0)) {
+      s_m = 0.0;
+      v_m_s = 0.0;
+      return;
+    }
+    if (tau >= t[m]) {
+      s_m = length_m;
+      v_m_s = 0.0;
+      return;
+    }
+    const auto seg =
+        static_cast<std::size_t>(std::upper_bound(t.begin(), t.end(), tau) - t.begin()) - 1;
+    const double dt = tau - t[seg];
+    const double acc = (v[seg + 1] * v[seg + 1] - v[seg] * v[seg]) / (2.0 * ds);
+    s_m = ds * static_cast<double>(seg) + std::clamp(v[seg] * dt + 0.5 * acc * dt * dt, 0.0, ds);
+    v_m_s = v[seg] + acc * dt;
+  };
   Samples out;
   out.duration_s = duration_s;
   out.p.reserve(periods + 1);
   out.tangent.reserve(periods + 1);
   out.v_m_s.reserve(periods + 1);
   out.src.reserve(periods + 1);
-  std::size_t seg = 0;
   for (std::size_t k = 0; k <= periods; ++k) {
     if (k == periods) {  // the end is exactly the start: closed
       out.p.push_back(bspline(loop.p, 0, 0.0));
@@ -182,21 +198,26 @@ Samples sample(const Loop& loop, const std::vector<double>& v, double period_s, 
       out.src.push_back(loop.src[0]);
       break;
     }
-    const double tk = static_cast<double>(k) * period_s / time_scale;  // in unscaled time
-    while (seg + 1 < m && t[seg + 1] <= tk) ++seg;
-    const double tau = tk - t[seg];
-    const double acc = (v[seg + 1] * v[seg + 1] - v[seg] * v[seg]) / (2.0 * ds);
-    const double s = std::clamp(v[seg] * tau + 0.5 * acc * tau * tau, 0.0, ds);
-    out.p.push_back(bspline(loop.p, seg, s / ds));
-    out.tangent.push_back(bspline_tangent(loop.p, seg, s / ds).normalized());
-    out.v_m_s.push_back((v[seg] + acc * tau) / time_scale);
+    const double tk = static_cast<double>(k) * period_s / time_scale;  // shaped, unscaled
+    double s_m = 0.0, v_m_s = 0.0;
+    for (std::size_t i = 0; i < shaper.count; ++i) {
+      double si = 0.0, vi = 0.0;
+      along((tk - shaper.t_s[i]) / stretch, si, vi);
+      s_m += shaper.amplitude[i] * si;
+      v_m_s += shaper.amplitude[i] * vi;
+    }
+    const auto seg = std::min(m - 1, static_cast<std::size_t>(std::max(0.0, s_m / ds)));
+    const double u = std::clamp((s_m - ds * static_cast<double>(seg)) / ds, 0.0, 1.0);
+    out.p.push_back(bspline(loop.p, seg, u));
+    out.tangent.push_back(bspline_tangent(loop.p, seg, u).normalized());
+    out.v_m_s.push_back(v_m_s / (stretch * time_scale));
     out.src.push_back(loop.src[seg]);
   }
   return out;
 }
 
 /// The tip-centre loop at `offset_m` from the recorded contact points, smoothed (see the top).
-Loop offset_loop(const std::vector<ContourPoint>& points, double offset_m) {
+Loop offset_loop(const std::vector<ContourPoint>& points, double offset_m, double sigma_m) {
   std::vector<Vec2> poly;
   std::vector<std::size_t> src;
   for (std::size_t i = 0; i < points.size(); ++i) {
@@ -234,8 +255,8 @@ Loop offset_loop(const std::vector<ContourPoint>& points, double offset_m) {
   // Light smoothing: binomial passes approximate a Gaussian of sigma^2 = passes * ds^2 / 2.
   Loop loop = resample(poly, src, kNodeSpacing_m);
   keep_clear(loop.p, points, offset_m, 0.0);
-  const int passes = static_cast<int>(
-      std::lround(2.0 * kSmoothingSigma_m * kSmoothingSigma_m / (loop.ds_m * loop.ds_m)));
+  const int passes =
+      static_cast<int>(std::lround(2.0 * sigma_m * sigma_m / (loop.ds_m * loop.ds_m)));
   const std::size_t m = loop.p.size();
   std::vector<Vec2> tmp(m);
   for (int pass = 0; pass < passes; ++pass) {

@@ -52,7 +52,10 @@ void ReplayProcedure::run() noexcept {
     const double period_s = plan.period_s > 0.0 ? plan.period_s : 0.001;
     // Along the plan by the ticks' capped time: a stall pauses the replay, it does not jump.
     state_.t_follow_s += c.clock.dt_s;
-    std::size_t i = static_cast<std::size_t>(std::max(0.0, state_.t_follow_s / period_s));
+    // The sum of the ticks' times is a whole number of periods only to within rounding: a
+    // plain floor then steps 0 and 2 samples on alternate ticks, a set-point that jumps at
+    // twice the planned speed (a servo that drops its feed-forward for it lags by millimetres).
+    std::size_t i = static_cast<std::size_t>(std::max(0.0, state_.t_follow_s / period_s + 1e-6));
     if (i >= n) i = n - 1;
     state_.index = i;
     c.sp.q_rad = plan.q_rad[i];
@@ -86,8 +89,16 @@ void ReplayProcedure::run() noexcept {
         break;
       }
       c.stage = Stage::kReplayBlend;
-      // Joints mode joins the pressed recorded joints from beside the part: slowly.
-      c.begin_joint_move(plan.q_rad.front(), plan.mode == ReplayMode::kJoints ? 0.6 : 0.2);
+      {
+        // Joints mode joins the pressed recorded joints from beside the part: slowly. Path mode
+        // descends onto its first sample, which differs only by the feed-forward of the first
+        // acceleration: a short blend, unless the descent ended farther off.
+        double off_rad = 0.0;
+        for (std::size_t j = 0; j < c.n_joints; ++j)
+          off_rad = std::max(off_rad, std::fabs(plan.q_rad.front()[j] - c.sp.q_rad[j]));
+        const double blend_s = plan.mode == ReplayMode::kJoints ? 0.6 : off_rad < 2e-3 ? 0.03 : 0.2;
+        c.begin_joint_move(plan.q_rad.front(), blend_s);
+      }
       break;
     case Stage::kReplayBlend:
       c.stage = Stage::kReplayFollow;

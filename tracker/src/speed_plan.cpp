@@ -13,9 +13,19 @@
 // probe vertical, seeded from the previous sample. If some joint would then exceed its velocity
 // limit, time is stretched by the excess and the path resampled (once: a time scaling of a fixed
 // path scales every joint velocity alike).
-// Known limit: a path that doubles back on itself (a cusp, e.g. from points recorded out of
-// order) is not stopped at; its curvature cap only keeps the speed low there, and the sampled
-// acceleration can then exceed the limit by some tens of percent.
+//
+// Path mode (plan_path_speeds) splits the tip's acceleration into a centripetal limit (what
+// swings the links into the part at a corner) and a limit on the whole, and adds the joints: with
+// q' and q'' the joints' derivatives along the path (arc length), a joint moves at q' v and
+// accelerates at q' a + q'' v^2 (a the tangential acceleration). Each node's speed is capped where
+// some limit is reached at a = 0 (speed, joint speed, centripetal and q'' v^2 terms, the latter two
+// with the 10 % reserve); each step of the passes takes the largest (forward) or most negative
+// (backward) tangential acceleration that every limit allows at the step's start and at its end
+// speed. This is the numerical integration of the time-optimal law: every node is as fast as some
+// limit lets it be, so no time law under the same limits is faster, to within what the nodes'
+// spacing resolves. Known limit: a path that doubles back on itself (a cusp, e.g. from points
+// recorded out of order) is not stopped at; its curvature cap only keeps the speed low there, and
+// the sampled acceleration can then exceed the limit by some tens of percent.
 
 #include <algorithm>
 #include <cmath>
@@ -23,6 +33,7 @@
 #include <vector>
 
 #include "contourd/tracker/replay.hpp"
+#include "replay_path.hpp"
 
 namespace contourd::tracker {
 namespace {
@@ -83,5 +94,69 @@ std::vector<double> plan_speeds(const std::vector<double>& kappa_in, double ds, 
   }
   return v;
 }
+
+namespace replay_detail {
+
+std::vector<double> plan_path_speeds(const std::vector<double>& kappa, double ds,
+                                     const std::vector<JointVector>& dq_ds,
+                                     const std::vector<JointVector>& d2q_ds2,
+                                     const PathLimits& lim) {
+  const std::size_t m = kappa.size();
+  const std::size_t joints = lim.joint_speed_rad_s.size();
+  const auto at = [m](std::size_t i) { return i >= m ? i - m : i; };
+  std::vector<double> v(m + 1);
+  for (std::size_t i = 0; i <= m; ++i) {
+    const std::size_t n = at(i);
+    double cap = lim.v_max_m_s;
+    if (kappa[n] > 0.0)
+      cap = std::min(cap, std::sqrt(kCurvatureReserve * lim.a_normal_m_s2 / kappa[n]));
+    for (std::size_t j = 0; j < joints; ++j) {
+      const double d1 = std::fabs(dq_ds[n][j]), d2 = std::fabs(d2q_ds2[n][j]);
+      if (d1 > 0.0) cap = std::min(cap, lim.joint_speed_rad_s[j] / d1);
+      if (d2 > 0.0) cap = std::min(cap, std::sqrt(kCurvatureReserve * lim.joint_accel_rad_s2 / d2));
+    }
+    v[i] = cap;
+  }
+  v[0] = 0.0;
+  v[m] = 0.0;
+  // The tangential accelerations [lo, hi] every limit allows at node n and speed `speed`.
+  const auto bounds = [&](std::size_t n, double speed, double& lo, double& hi) {
+    const double v2 = speed * speed;
+    const double a_n = v2 * kappa[n];
+    const double a_t = lim.a_tangential_m_s2;
+    hi = std::sqrt(std::max(0.0, a_t * a_t - a_n * a_n));
+    lo = -hi;
+    for (std::size_t j = 0; j < joints; ++j) {
+      const double d1 = dq_ds[n][j], d2 = d2q_ds2[n][j];
+      if (std::fabs(d1) < 1e-12) continue;
+      double a = (-lim.joint_accel_rad_s2 - d2 * v2) / d1;
+      double b = (lim.joint_accel_rad_s2 - d2 * v2) / d1;
+      if (a > b) std::swap(a, b);
+      lo = std::max(lo, a);
+      hi = std::min(hi, b);
+    }
+  };
+  for (std::size_t i = 0; i < m; ++i) {
+    double lo = 0.0, hi = 0.0;
+    bounds(at(i), v[i], lo, hi);
+    const double first = std::sqrt(std::max(0.0, v[i] * v[i] + 2.0 * std::max(0.0, hi) * ds));
+    double lo1 = 0.0, hi1 = 0.0;
+    bounds(at(i + 1), std::min(first, v[i + 1]), lo1, hi1);
+    const double a = std::max(0.0, std::min(hi, hi1));
+    v[i + 1] = std::min(v[i + 1], std::sqrt(v[i] * v[i] + 2.0 * a * ds));
+  }
+  for (std::size_t i = m; i > 0; --i) {
+    double lo = 0.0, hi = 0.0;
+    bounds(at(i), v[i], lo, hi);
+    const double first = std::sqrt(std::max(0.0, v[i] * v[i] - 2.0 * std::min(0.0, lo) * ds));
+    double lo1 = 0.0, hi1 = 0.0;
+    bounds(at(i - 1), std::min(first, v[i - 1]), lo1, hi1);
+    const double a = std::max(0.0, -std::max(lo, lo1));
+    v[i - 1] = std::min(v[i - 1], std::sqrt(v[i] * v[i] + 2.0 * a * ds));
+  }
+  return v;
+}
+
+}  // namespace replay_detail
 
 }  // namespace contourd::tracker

@@ -20,6 +20,25 @@ enum class ReplayMode : std::uint8_t {
   kContact,  ///< the path as feed-forward, a force loop holding the process force, recording
 };
 
+/// Input shaper kinds: none, zero vibration (2 impulses over half a period of the mode), zero
+/// vibration and derivative (3 impulses over a period; insensitive to a mode some 20 % off).
+enum class ShaperKind : std::uint8_t { kNone, kZv, kZvd };
+
+/// Path mode: what keeps a fast replay from swinging the compliant links into the part.
+struct ShapingOptions {
+  /// Shaper on the time law along the path (the path itself is kept), tuned to each of the
+  /// `modes` lowest link modes of the arm model at the path's start, in cascade.
+  ShaperKind kind = ShaperKind::kNone;
+  int modes = 2;
+  /// > 0: shape this one mode instead (a tap test's frequency on the real cell), Hz, with
+  /// `damping_ratio`.
+  double frequency_hz = 0.0;
+  double damping_ratio = 0.05;
+  /// Motors ahead of the links by the springs' bend under the planned acceleration
+  /// (K^-1 M(q) qdd): shaping cancels the ringing, this the lag.
+  bool deflection_feed_forward = true;
+};
+
 /// Contact mode: the force held, the speed planning and the approach.
 struct ContactOptions {
   double process_force_n = 3.0;  ///< held along the planned normal
@@ -105,10 +124,23 @@ struct ReplayOptions {
   /// simulated part), so a replay that must not push keeps this margin. Contact mode: none.
   double clearance_m = 0.0005;
   double max_speed_m_s = 0.25;  ///< tip speed limit along the path
-  /// Tangential and centripetal acceleration limit. The arm is compliant: accelerating it bends
-  /// its joint springs, and on the simulated default arm 1-2 m/s^2 moved the tip by ~1 mm, into
-  /// the part at corners; 0.5 m/s^2 kept every replay of the sample parts clear.
+  /// Joints mode: tip acceleration limit, tangential and centripetal together. The arm is
+  /// compliant: accelerating it bends its joint springs, and on the simulated default arm
+  /// 1-2 m/s^2 moved the tip by ~1 mm, into the part at corners; 0.5 m/s^2 kept every replay of
+  /// the sample parts clear.
   double max_accel_m_s2 = 0.5;
+  /// Path mode: centripetal acceleration limit. The shaper delays the time law along the path,
+  /// not the path, so a corner's rise of centripetal acceleration is not shaped; its bend is fed
+  /// forward. Measured on the simulated cell (tests/sim/test_sim_replay.cpp): above 2 m/s^2 the
+  /// sample parts' replays are no faster (the joints' limits bind) and still clear of the part.
+  double max_normal_accel_m_s2 = 2.0;
+  /// Path mode: tangential acceleration limit (within the total of it and the centripetal one).
+  /// Its bend is fed forward and its ringing shaped (`shaping`).
+  double max_tangential_accel_m_s2 = 3.0;
+  /// Path mode: joint acceleration limit (the servos' own, with margin), rad/s^2; the joint
+  /// speed limits are the arm's.
+  double max_joint_accel_rad_s2 = 6.0;
+  ShapingOptions shaping;
   double tracing_height_m = 0.010;  ///< tip-centre height of the path
   double tip_radius_m = 0.002;      ///< probe tip radius (the path keeps the tip just touching)
   double f_abort_n = 10.0;          ///< replay stops with a fault above this force
