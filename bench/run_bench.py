@@ -33,6 +33,7 @@ TARGET_SPEEDUP = 10.0
 TARGET_RMS_MM = 0.25
 TARGET_COMP_OVER_RAW = 1.0 / 3.0
 TARGET_REPLAY_RATIO = 0.2
+TARGET_PATH_REPLAY_RATIO = 0.5  # a path replay over the continuous trace it replays (issue 17)
 TARGET_API_FLOOR_RATIO = 3.0
 TARGET_LOCKSTEP_RT = 20.0
 TARGET_LOCATE_MM = 0.1
@@ -527,6 +528,24 @@ def section_api(args, build, work, part, seconds):
 # 5: simulator
 
 
+def section_replay_cells(args, build, parts):
+    """2b: each part traced continuously in lock-step, then replayed in path mode with each
+    shaper, on the nominal and the typical cell (contour-sim replay, the same build)."""
+    rows = []
+    cells = ["nominal"] if args.smoke else ["nominal", os.path.join(ROOT, "sim", "cells", "typical.json")]
+    for part in parts:
+        if os.path.basename(part).startswith("calibration"):
+            continue
+        for cell in cells:
+            out = run_json([os.path.join(build, "bin", "contour-sim"), "replay", part, "--cell", cell,
+                            "--shapers", "none,zv,zvd", "--json"], timeout=600)
+            for r in out["replays"]:
+                rows.append({"part": os.path.basename(part)[:-5],
+                             "cell": "nominal" if cell == "nominal" else os.path.basename(cell)[:-5],
+                             "trace_s": out["trace_s"], **r})
+    return rows
+
+
 def section_sim(args, build):
     secs = "0.2" if args.smoke else ("1" if args.quick else "6")
     vertices = "24,100" if args.smoke else "24,100,400,1600"
@@ -996,6 +1015,29 @@ def build_report(R):
                  f"{fmt(ratio, 3)} | {'yes' if r.get('completed') else 'no: ' + (' '.join(r['fault']) if r.get('fault') else r.get('error', '?'))} | {mark(ok) if ratio is not None else '—'} |")
     L.append("")
 
+    # 2b
+    rc = R.get("replay_cells")
+    if rc:
+        L.append("## 2b. Path replay in lock-step, with and without shaping (nominal and typical cell)")
+        L.append("")
+        L.append("`contour-sim replay PART --cell C --shapers none,zv,zvd --json`: a continuous lock-step trace, then "
+                 "path replays of its points (the tracker's default options; the daemon caps their accelerations "
+                 "by `[safety] accel_max_m_s2`, this does not). Replay = rise to the end of the follow; trace = "
+                 "first to last point; the first replay starts where the trace ended, the others where a replay ended. Off path = the true tip's largest distance across the planned path "
+                 f"(the path keeps a 0.5 mm clearance). Target ≤ {TARGET_PATH_REPLAY_RATIO}.")
+        L.append("")
+        L.append("| part | cell | replay | trace s | replay s | follow s | replay / trace | max \\|F\\| N | off path mm | completed | target |")
+        L.append("|---|---|---|---|---|---|---|---|---|---|---|")
+        for r in rc:
+            which = ("first, " if r["first"] else "") + ("unshaped" if r["shaper"] == "none" else r["shaper"].upper())
+            ok = r["completed"] and r["ratio"] <= TARGET_PATH_REPLAY_RATIO
+            summary.append((f"path replay / trace ≤ {TARGET_PATH_REPLAY_RATIO}, completed",
+                            f"{r['part']} {r['cell']} {which}", ok, f"{r['ratio']:.3f}"))
+            L.append(f"| {r['part']} | {r['cell']} | {which} | {fmt(r['trace_s'], 2)} | {fmt(r['replay_s'], 2)} | "
+                     f"{fmt(r['follow_s'], 2)} | {fmt(r['ratio'], 3)} | {fmt(r['f_max_n'], 2)} | {fmt(r['off_path_mm'], 3)} | "
+                     f"{'yes' if r['completed'] else 'no: ' + r['fault']} | {mark(ok)} |")
+        L.append("")
+
     # 3
     lp = R.get("loop")
     L.append("## 3. Tracker loop")
@@ -1334,6 +1376,8 @@ def main():
             R["gbench"] = section("3: tracker step (Google Benchmark)", lambda: section_gbench(args, build))
             R["api"] = section("4: API", lambda: section_api(args, build, work, square,
                                                              0.5 if args.smoke else (1.5 if args.quick else 3.0)))
+            R["replay_cells"] = section("2b: path replays in lock-step",
+                                        lambda: section_replay_cells(args, build, parts))
             R["sim"] = section("5: simulator", lambda: section_sim(args, build))
             joints = next((t["joints"] for t in R.get("traces") or [] if t.get("joints")), 4)
             R["store"] = section("6: store", lambda: section_store(args, build, work, square, joints))

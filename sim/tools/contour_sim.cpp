@@ -28,6 +28,7 @@
 #include "contourd/tracker/arm_model.hpp"
 #include "contourd/tracker/kinematics.hpp"
 #include "contourd/tracker/params.hpp"
+#include "contourd/tracker/replay.hpp"
 #include "contourd/tracker/tracker.hpp"
 #include "emulate_main.hpp"
 
@@ -470,6 +471,139 @@ int bench(Args args) {
   return 0;
 }
 
+/// replay: a trace, then path replays of its points with each shaper, on one cell.
+int replay(Args args) {
+  std::vector<std::string_view> files;
+  TraceSetup t;
+  t.mode = contourd::tracker::Mode::kContinuous;
+  std::string cell_path = "nominal";
+  std::vector<contourd::tracker::ShaperKind> shapers{contourd::tracker::ShaperKind::kNone,
+                                                     contourd::tracker::ShaperKind::kZvd};
+  bool json = false, feed_forward = true;
+  for (std::size_t i = 0; i < args.size(); ++i) {
+    const std::string_view a = args[i];
+    if (trace_flag(args, i, t, cell_path)) {
+    } else if (a == "--shapers") {
+      if (i + 1 >= args.size()) throw UsageError("--shapers needs a value");
+      shapers.clear();
+      std::string_view v = args[++i];
+      while (!v.empty()) {
+        const std::string_view w = v.substr(0, v.find(','));
+        if (w == "none")
+          shapers.push_back(contourd::tracker::ShaperKind::kNone);
+        else if (w == "zv")
+          shapers.push_back(contourd::tracker::ShaperKind::kZv);
+        else if (w == "zvd")
+          shapers.push_back(contourd::tracker::ShaperKind::kZvd);
+        else
+          throw UsageError("--shapers: a comma-separated list of none, zv, zvd, not " +
+                           std::string(w));
+        v = w.size() < v.size() ? v.substr(w.size() + 1) : std::string_view{};
+      }
+    } else if (a == "--no-feed-forward") {
+      feed_forward = false;
+    } else if (a == "--json") {
+      json = true;
+    } else if (a.starts_with("--")) {
+      throw UsageError("unknown option " + std::string(a));
+    } else {
+      files.push_back(a);
+    }
+  }
+  if (files.size() != 1) throw UsageError("replay needs PART.json");
+  namespace tk = contourd::tracker;
+  contourd::sim::SimOptions o;
+  o.part = contourd::sim::load_part(std::string(files[0]));
+  o.cell = cell_arg(cell_path);
+  o.seed = t.seed;
+  auto sim = contourd::sim::make_sim_backend(o);
+  if (!contourd::sim::activate_devices(*sim))
+    throw std::runtime_error("cannot activate the simulated devices");
+  const tk::Kinematics kin(o.arm);  // the nominal arm: the cell's deviations are unmeasured
+  tk::TrackerParams p;
+  p.mode = t.mode;
+  p.direction = t.direction;
+  tk::Tracker tr(kin, p);
+  tk::TraceRequest req;
+  req.heading_rad = t.heading_rad;
+  if (t.start_m)
+    req.start_m = *t.start_m;
+  else
+    req.search = true;
+  if (!tr.start(req)) throw std::runtime_error("the tracker refused to start");
+  double tracing_s = 0.0;
+  const auto trace = contourd::sim::run_lockstep(
+      *sim, tr, p.max_duration_s + 60.0, 0.001, [&](const tk::TrackerOutput& out, double) {
+        tracing_s = std::max(tracing_s, out.tracing_time_s);
+      });
+  if (!trace.closed) throw std::runtime_error("the trace did not close: nothing to replay");
+  if (json) {
+    std::printf("{\"part\": %s, \"cell\": %s, \"mode\": \"%s\", \"trace_s\": %.3f, \"replays\": [",
+                json_string(o.part.name).c_str(), json_string(cell_path).c_str(), mode_name(t.mode),
+                tracing_s);
+  } else {
+    std::printf("%s on %s: traced (%s) in %.2f s, first to last point\n", o.part.name.c_str(),
+                cell_path.c_str(), mode_name(t.mode), tracing_s);
+  }
+  // The first replay starts where the trace ended; the next ones where a replay ended (as a
+  // user's hundredth does): each shaper's replay follows a first one with the first shaper.
+  shapers.insert(shapers.begin(), shapers.front());
+  for (std::size_t n = 0; n < shapers.size(); ++n) {
+    tk::ReplayOptions ro;
+    ro.mode = tk::ReplayMode::kPath;
+    ro.tracing_height_m = p.tracing_height_m;
+    ro.tip_radius_m = o.arm.tip_radius_m;
+    ro.f_abort_n = p.f_jam_n;
+    ro.shaping.kind = shapers[n];
+    ro.shaping.deflection_feed_forward = feed_forward;
+    const tk::ReplayPlan plan = tk::plan_replay(trace.points, kin, ro, 0.001);
+    if (!tr.start_replay(&plan)) throw std::runtime_error("the tracker refused the replay");
+    double t_first = -1.0, t_last = -1.0, t_follow = -1.0, f_max_n = 0.0, off_m = 0.0;
+    bool completed = false;
+    const auto on_tick = [&](const tk::TrackerOutput& out, double t_s) {
+      if (out.phase != tk::Phase::kReplay) return;
+      if (t_first < 0.0) t_first = t_s;
+      t_last = t_s;
+      f_max_n = std::max(f_max_n, out.f_corrected_n.norm());
+      completed = out.replay_progress >= 0.999;
+      if (!(out.replay_progress > 0.0) || out.replay_progress >= 1.0) return;
+      if (t_follow < 0.0) t_follow = t_s;
+      // Across the path: the nearest planned sample within 50 ms of the one sent.
+      const std::size_t count = plan.p_tip_m.size();
+      const auto k = static_cast<std::size_t>(out.replay_progress * static_cast<double>(count - 1));
+      const Vec2 tip = sim->true_tip_position_m().xy();
+      double d = 1e9;
+      for (std::size_t i = k > 50 ? k - 50 : 0; i < std::min(count, k + 50); ++i)
+        d = std::min(d, (tip - plan.p_tip_m[i]).norm());
+      off_m = std::max(off_m, d);
+    };
+    const auto run = contourd::sim::run_lockstep(*sim, tr, 600.0, 0.001, on_tick);
+    const double replay_s = t_last - t_first + 0.001, follow_s = t_last - t_follow + 0.001;
+    const char* shaper = shapers[n] == tk::ShaperKind::kNone ? "none"
+                         : shapers[n] == tk::ShaperKind::kZv ? "zv"
+                                                             : "zvd";
+    if (json) {
+      std::printf(
+          "%s{\"first\": %s, \"shaper\": \"%s\", \"feed_forward\": %s, \"completed\": %s, "
+          "\"fault\": \"%s\", "
+          "\"replay_s\": %.3f, \"follow_s\": %.3f, \"plan_s\": %.3f, \"ratio\": %.4f, "
+          "\"f_max_n\": %.3f, \"off_path_mm\": %.4f}",
+          n ? ", " : "", n == 0 ? "true" : "false", shaper, feed_forward ? "true" : "false",
+          completed ? "true" : "false", tk::to_string(run.fault), replay_s, follow_s,
+          plan.duration_s, replay_s / tracing_s, f_max_n, off_m * 1e3);
+    } else {
+      std::printf(
+          "  %s replay (path, shaper %s%s): %.2f s (follow %.2f s), replay / trace %.3f, max |F| "
+          "%.2f N, off the path by up to %.3f mm, %s\n",
+          n == 0 ? "first" : "next ", shaper, feed_forward ? "" : ", no feed-forward", replay_s,
+          follow_s, replay_s / tracing_s, f_max_n, off_m * 1e3,
+          completed ? "completed" : tk::to_string(run.fault));
+    }
+  }
+  if (json) std::printf("]}\n");
+  return 0;
+}
+
 /// emulate: argument errors are usage errors.
 int emulate(Args args) {
   try {
@@ -496,6 +630,13 @@ const char* const kUsage =
     "        error budget: the part traced nominal, with each deviation group of the cell\n"
     "        alone (stiffness, kinematics, backlash, force sensor, torque limit), then all\n"
     "        together; RMS, max, mean signed error, where the largest is, root-sum-square\n"
+    "  replay PART.json [--cell FILE.json|nominal] [--shapers none,zv,zvd] [--no-feed-forward]\n"
+    "        [--mode stepwise|continuous] [--seed N] [--start X_MM,Y_MM] [--json]\n"
+    "        a lock-step trace (continuous unless told), then a path replay of its points\n"
+    "        with each shaper (default none,zvd), after a first one from where the trace\n"
+    "        ended: replay time (rise to the end of the\n"
+    "        follow) over the tracing time (first to last point), peak |F|, the true tip's\n"
+    "        largest distance across the planned path\n"
     "  bench [--seconds S] [--parts DIR] [--json]\n"
     "        cost of one simulated millisecond (default arm, 100-vertex part) and the wall\n"
     "        time of lock-step traces of the sample parts\n"
@@ -516,11 +657,8 @@ struct Command {
 
 int main(int argc, char** argv) {
   const std::vector<std::string_view> all(argv + 1, argv + argc);
-  const std::vector<Command> commands{{"score", score},
-                                      {"trace", trace},
-                                      {"budget", budget},
-                                      {"bench", bench},
-                                      {"emulate", emulate}};
+  const std::vector<Command> commands{{"score", score},   {"trace", trace}, {"budget", budget},
+                                      {"replay", replay}, {"bench", bench}, {"emulate", emulate}};
   if (all.empty() || all[0] == "-h" || all[0] == "--help") {
     std::fputs(kUsage, all.empty() ? stderr : stdout);
     return all.empty() ? 2 : 0;
