@@ -134,10 +134,10 @@ TEST_P(SimPathReplay, IsFastWithinItsForceLimitAndNearerItsPathThanTheClearance)
   ASSERT_GT(r.trace_s, 0.0);
   EXPECT_EQ(r.fault, tracker::FaultCode::kNone);
   EXPECT_TRUE(r.completed);
-  // The target is half the tracing time; the replay's fixed stages (rise, bias, descent, about
-  // 1.45 s) keep it at 0.54-0.63 on these parts, so this bounds what is reached (0.86-0.94 with
-  // the 0.5 m/s^2 law the joints' time law replaced).
-  EXPECT_LE(r.replay_s, 0.65 * r.trace_s);
+  // The target is half the tracing time. The replay's fixed stages (rise, bias, transit, descent:
+  // 1.25 s from a trace's end) keep a first replay at 0.51-0.58 on these parts, so this bounds
+  // what is reached (0.86-0.94 with the 0.5 m/s^2 law the joints' time law replaced).
+  EXPECT_LE(r.replay_s, 0.6 * r.trace_s);
   EXPECT_LT(r.f_max_n, tracker::ReplayOptions{}.f_abort_n);
   // The path keeps the clearance from the outline; a tip that swings off it by less never
   // touches (the typical cell's own geometry errors included).
@@ -152,10 +152,11 @@ INSTANTIATE_TEST_SUITE_P(Parts, SimPathReplay,
                                            ReplayCase{"l-bracket", "typical", 17}),
                          case_name);
 
-// The shaper on the time law: still within the force limit and the time bound, but it does not
-// keep the tip nearer its path here (measured: ZVD 0.49-0.68 mm off, ZV 0.12-0.60 mm, against
-// 0.12-0.44 mm unshaped). A shaped time law lags the planned one by a weighted mean over the
-// shaper's duration, so it reaches a corner's curvature faster than the plan slowed for it.
+// The shaper on the time law: still within the force limit and the time bound (its own length,
+// 0.08-0.16 s, more), but it does not keep the tip nearer its path here (measured: ZVD
+// 0.46-0.77 mm off, ZV 0.10-0.55 mm, against 0.11-0.52 mm unshaped). A shaped time law lags the
+// planned one by a weighted mean over the shaper's duration, so it reaches a corner's curvature
+// faster than the plan slowed for it.
 class SimPathReplayShaped : public ::testing::TestWithParam<ReplayCase> {};
 
 TEST_P(SimPathReplayShaped, CompletesWithinItsForceLimit) {

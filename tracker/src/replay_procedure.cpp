@@ -28,7 +28,13 @@ void ReplayProcedure::run() noexcept {
   const TrackerParams& p = c.p;
   const ReplayPlan& plan = *state_.plan;
   if (c.stage == Stage::kReplayBias) {
-    if (c.force.collect_bias(p.bias_samples)) {
+    // A path replay stays out of contact: its bias only zeroes the force limit and is the drift
+    // check's reference, so it is taken as the lift-off's is (liftoff_bias_s, both ends equally
+    // noisy). The contact and joints modes detect and hold contact: the full bias_samples.
+    const bool biased = plan.mode == ReplayMode::kPath
+                            ? c.force.collect_bias_for(p.liftoff_bias_s, 20)
+                            : c.force.collect_bias(p.bias_samples);
+    if (biased) {
       c.watch_drift_from_bias();
       c.stage = Stage::kReplayTransit;
       c.begin_cart_move(Vec3{plan.descend_m.x, plan.descend_m.y, p.safe_height_m},
