@@ -136,7 +136,7 @@ TEST_P(SimPathReplay, IsFastWithinItsForceLimitAndNearerItsPathThanTheClearance)
   EXPECT_TRUE(r.completed);
   // The target is half the tracing time. The replay's fixed stages (rise, bias, transit, descent:
   // 1.25 s from a trace's end) keep a first replay at 0.51-0.58 on these parts, so this bounds
-  // what is reached (0.86-0.94 with the 0.5 m/s^2 law the joints' time law replaced).
+  // what is reached (a single 0.5 m/s^2 tip limit, as the joints mode's, gives 0.86-0.94).
   EXPECT_LE(r.replay_s, 0.6 * r.trace_s);
   EXPECT_LT(r.f_max_n, tracker::ReplayOptions{}.f_abort_n);
   // The path keeps the clearance from the outline; a tip that swings off it by less never
