@@ -27,7 +27,9 @@ enum class ShaperKind : std::uint8_t { kNone, kZv, kZvd };
 /// Path mode: what keeps a fast replay from swinging the compliant links into the part.
 struct ShapingOptions {
   /// Shaper on the time law along the path (the path itself is kept), tuned to each of the
-  /// `modes` lowest link modes of the arm model at the path's start, in cascade.
+  /// `modes` lowest link modes of the arm model at the path's start, in cascade. None by
+  /// default: on the simulated cell a shaped law passes corners faster than planned and comes
+  /// no nearer its path (docs/replay.md).
   ShaperKind kind = ShaperKind::kNone;
   int modes = 2;
   /// > 0: shape this one mode instead (a tap test's frequency on the real cell), Hz, with
