@@ -193,3 +193,6 @@ contourd_add_test(test_sim_replay
   TIMEOUT 600)
 target_compile_definitions(test_sim_replay PRIVATE CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts"
   CONTOURD_CELLS_DIR="${PROJECT_SOURCE_DIR}/sim/cells")
+# The planner's link modes (tracker/src internals) against the cell's ringing.
+target_include_directories(test_sim_replay PRIVATE ${PROJECT_SOURCE_DIR}/tracker/src
+  ${PROJECT_SOURCE_DIR}/tracker/src/arm_model/include)

@@ -12,6 +12,7 @@
 #include "contourd/tracker/params.hpp"
 #include "contourd/tracker/replay.hpp"
 #include "contourd/tracker/tracker.hpp"
+#include "replay_dynamics.hpp"
 #include "sim_fixture.hpp"
 
 namespace contourd::sim {
@@ -184,6 +185,56 @@ TEST(SimPathReplayFeedForward, KeepsTheTipNearerThePathThanWithout) {
     const Replayed without = trace_and_replay(rc, false);
     EXPECT_TRUE(with.completed && without.completed);
     EXPECT_LT(with.off_path_m, 0.8 * without.off_path_m) << rc.part << " " << rc.cell;
+  }
+}
+
+// A tap test on the simulated cell: a small step of one motor, held, and the link's ringing
+// against it timed by its zero crossings. The planner's modes come from the arm model's
+// inertia M(q) and the joint springs (replay_dynamics.cpp); the cell's ringing from ODE's bodies
+// and joint stops. The lowest three modes are the arm's in-plane ones; each tap must ring at
+// one of them within 10 % (measured: 3.5 % below for the yaw and shoulder taps, which the model
+// lacks the probe tip's mass for, 9.5 % for the elbow's, which rings in two modes at once; a
+// ZVD shaper tolerates some 20 %).
+TEST(SimLinkModes, ATapRingsAtAModeOfTheArmModel) {
+  SimOptions o = quiet_options();
+  auto sim = make_sim_backend(o);
+  activate(*sim);
+  const tracker::Kinematics kin(o.arm);
+  const tracker::JointVector q0 = ik(kin, {0.0, 0.0, 0.06}, o.arm.home_rad);
+  hold(*sim, q0, 1.0);
+  const std::vector<tracker::replay_detail::LinkMode> modes =
+      tracker::replay_detail::link_modes(o.arm, q0);
+  ASSERT_GE(modes.size(), 3u);
+  for (const std::size_t joint : {std::size_t{0}, std::size_t{1}, std::size_t{2}}) {
+    tracker::JointVector q = q0;
+    q[joint] += 0.002;
+    std::vector<double> bend;
+    const auto cmd = command(q);
+    for (int i = 0; i < 400; ++i) {
+      (void)sim->arm().write(cmd);
+      sim->advance(0.001);
+      bend.push_back(sim->link_angles_rad()[joint] - sim->motor_angles_rad()[joint]);
+    }
+    // From 40 ms on (the motor has arrived), crossings of the mean of the last 200 ms.
+    double mean = 0.0;
+    for (std::size_t i = 200; i < bend.size(); ++i) mean += bend[i] / 200.0;
+    std::vector<double> crossings;
+    for (std::size_t i = 41; i < bend.size(); ++i)
+      if ((bend[i - 1] - mean) * (bend[i] - mean) < 0.0) {
+        const double f = (bend[i - 1] - mean) / (bend[i - 1] - bend[i]);
+        crossings.push_back((static_cast<double>(i - 1) + f) * 1e-3);
+      }
+    ASSERT_GE(crossings.size(), 5u) << "joint " << joint << " does not ring";
+    const double half_period_s =
+        (crossings[4] - crossings[0]) / 4.0;  // four half periods, the largest swings
+    const double f_hz = 0.5 / half_period_s;
+    double nearest = modes[0].frequency_hz;
+    for (std::size_t m = 0; m < 3; ++m)
+      if (std::fabs(modes[m].frequency_hz - f_hz) < std::fabs(nearest - f_hz))
+        nearest = modes[m].frequency_hz;
+    std::printf("tap on joint %zu: rings at %.2f Hz; the model's modes %.2f, %.2f, %.2f Hz\n",
+                joint, f_hz, modes[0].frequency_hz, modes[1].frequency_hz, modes[2].frequency_hz);
+    EXPECT_NEAR(f_hz, nearest, 0.10 * nearest) << "joint " << joint;
   }
 }
 
