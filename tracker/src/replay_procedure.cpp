@@ -28,7 +28,13 @@ void ReplayProcedure::run() noexcept {
   const TrackerParams& p = c.p;
   const ReplayPlan& plan = *state_.plan;
   if (c.stage == Stage::kReplayBias) {
-    if (c.force.collect_bias(p.bias_samples)) {
+    // A path replay stays out of contact: its bias only zeroes the force limit and is the drift
+    // check's reference, so it is taken as the lift-off's is (liftoff_bias_s, both ends equally
+    // noisy). The contact and joints modes detect and hold contact: the full bias_samples.
+    const bool biased = plan.mode == ReplayMode::kPath
+                            ? c.force.collect_bias_for(p.liftoff_bias_s, 20)
+                            : c.force.collect_bias(p.bias_samples);
+    if (biased) {
       c.watch_drift_from_bias();
       c.stage = Stage::kReplayTransit;
       c.begin_cart_move(Vec3{plan.descend_m.x, plan.descend_m.y, p.safe_height_m},
@@ -52,7 +58,10 @@ void ReplayProcedure::run() noexcept {
     const double period_s = plan.period_s > 0.0 ? plan.period_s : 0.001;
     // Along the plan by the ticks' capped time: a stall pauses the replay, it does not jump.
     state_.t_follow_s += c.clock.dt_s;
-    std::size_t i = static_cast<std::size_t>(std::max(0.0, state_.t_follow_s / period_s));
+    // The sum of the ticks' times is a whole number of periods only to within rounding: a
+    // plain floor then steps 0 and 2 samples on alternate ticks, a set-point that jumps at
+    // twice the planned speed (a servo that drops its feed-forward for it lags by millimetres).
+    std::size_t i = static_cast<std::size_t>(std::max(0.0, state_.t_follow_s / period_s + 1e-6));
     if (i >= n) i = n - 1;
     state_.index = i;
     c.sp.q_rad = plan.q_rad[i];
@@ -86,8 +95,16 @@ void ReplayProcedure::run() noexcept {
         break;
       }
       c.stage = Stage::kReplayBlend;
-      // Joints mode joins the pressed recorded joints from beside the part: slowly.
-      c.begin_joint_move(plan.q_rad.front(), plan.mode == ReplayMode::kJoints ? 0.6 : 0.2);
+      {
+        // Joints mode joins the pressed recorded joints from beside the part: slowly. Path mode
+        // descends onto its first sample, which differs only by the feed-forward of the first
+        // acceleration: a short blend, unless the descent ended farther off.
+        double off_rad = 0.0;
+        for (std::size_t j = 0; j < c.n_joints; ++j)
+          off_rad = std::max(off_rad, std::fabs(plan.q_rad.front()[j] - c.sp.q_rad[j]));
+        const double blend_s = plan.mode == ReplayMode::kJoints ? 0.6 : off_rad < 2e-3 ? 0.03 : 0.2;
+        c.begin_joint_move(plan.q_rad.front(), blend_s);
+      }
       break;
     case Stage::kReplayBlend:
       c.stage = Stage::kReplayFollow;
