@@ -1024,7 +1024,8 @@ TEST_F(DynamixelWatchdogStall, ATripWhileRunningFaultsNamingTheServoBeforeAnothe
       << arm->last_error();
   EXPECT_EQ(arm->last_error().find("servo 1"), std::string::npos) << arm->last_error();
   EXPECT_EQ(goal_writes(), goals_before) << "a goal was sent to a tripped servo";
-  EXPECT_TRUE(log.contains("fault: " + said)) << log.all();
+  // The driver sets the fault before it logs it (the state first: it is what stops motion).
+  EXPECT_TRUE(eventually([&] { return log.contains("fault: " + said); })) << log.all();
   (void)arm->read(js);
   EXPECT_FALSE(js.ok) << "the measurement is not valid once faulted";
 }
