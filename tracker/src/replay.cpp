@@ -388,7 +388,8 @@ ReplayPlan plan_path(const std::vector<ContourPoint>& points, const Kinematics& 
     // step into a ramp, with no delay (measured on the simulated cell: the tip's largest
     // distance from the path at speed 0.13 mm with it, 0.34 mm without feed-forward; a
     // 50 ms mean lags, 0.35 mm).
-    const std::vector<JointVector> q = plan.q_rad;
+    // Read here before the second loop moves the set-points, which reads only the bends.
+    const std::vector<JointVector>& q = plan.q_rad;
     const std::size_t count = q.size();
     const double inv_dt2 = 1.0 / (period_s * period_s);
     std::vector<JointVector> bend(count, JointVector{});

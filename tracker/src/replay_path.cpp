@@ -25,7 +25,6 @@
 #include <stdexcept>
 
 namespace contourd::tracker::replay_detail {
-namespace {}  // namespace
 
 void fail(const std::string& what) { throw std::invalid_argument("plan_replay: " + what); }
 
