@@ -9,6 +9,23 @@
 
 namespace contourd::sim {
 
+tracker::TrackerParams trace_params(const TraceSetup& setup) {
+  tracker::TrackerParams p;
+  p.mode = setup.mode;
+  p.direction = setup.direction;
+  return p;
+}
+
+tracker::TraceRequest trace_request(const TraceSetup& setup) {
+  tracker::TraceRequest req;
+  req.heading_rad = setup.heading_rad;
+  if (setup.start_m)
+    req.start_m = *setup.start_m;
+  else
+    req.search = true;
+  return req;
+}
+
 TraceRun trace_on_cell(const Part& part, const CellDeviations& cell, const TraceSetup& setup) {
   SimOptions o;
   o.part = part;
@@ -18,17 +35,9 @@ TraceRun trace_on_cell(const Part& part, const CellDeviations& cell, const Trace
   if (!activate_devices(*sim)) throw std::runtime_error("cannot activate the simulated devices");
   // The tracker's model is the nominal arm: the cell's deviations are what nobody measured.
   const tracker::Kinematics kin(o.arm);
-  tracker::TrackerParams p;
-  p.mode = setup.mode;
-  p.direction = setup.direction;
+  const tracker::TrackerParams p = trace_params(setup);
   tracker::Tracker tr(kin, p);
-  tracker::TraceRequest req;
-  req.heading_rad = setup.heading_rad;
-  if (setup.start_m)
-    req.start_m = *setup.start_m;
-  else
-    req.search = true;
-  if (!tr.start(req)) throw std::runtime_error("the tracker refused to start");
+  if (!tr.start(trace_request(setup))) throw std::runtime_error("the tracker refused to start");
   return run_lockstep(*sim, tr, p.max_duration_s + 60.0);
 }
 

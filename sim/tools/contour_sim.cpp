@@ -520,17 +520,10 @@ int replay(Args args) {
   if (!contourd::sim::activate_devices(*sim))
     throw std::runtime_error("cannot activate the simulated devices");
   const tk::Kinematics kin(o.arm);  // the nominal arm: the cell's deviations are unmeasured
-  tk::TrackerParams p;
-  p.mode = t.mode;
-  p.direction = t.direction;
+  const tk::TrackerParams p = contourd::sim::trace_params(t);
   tk::Tracker tr(kin, p);
-  tk::TraceRequest req;
-  req.heading_rad = t.heading_rad;
-  if (t.start_m)
-    req.start_m = *t.start_m;
-  else
-    req.search = true;
-  if (!tr.start(req)) throw std::runtime_error("the tracker refused to start");
+  if (!tr.start(contourd::sim::trace_request(t)))
+    throw std::runtime_error("the tracker refused to start");
   double tracing_s = 0.0;
   const auto trace = contourd::sim::run_lockstep(
       *sim, tr, p.max_duration_s + 60.0, 0.001, [&](const tk::TrackerOutput& out, double) {

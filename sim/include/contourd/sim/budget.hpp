@@ -16,6 +16,7 @@
 #include "contourd/sim/cell.hpp"
 #include "contourd/sim/trace_run.hpp"
 #include "contourd/tracker/params.hpp"
+#include "contourd/tracker/tracker.hpp"
 
 namespace contourd::sim {
 
@@ -29,6 +30,10 @@ struct TraceSetup {
   std::optional<Vec2> start_m;
   double heading_rad = 0.0;
 };
+
+/// The tracker's parameters and start request for `setup`, as trace_on_cell() starts it.
+tracker::TrackerParams trace_params(const TraceSetup& setup);
+tracker::TraceRequest trace_request(const TraceSetup& setup);
 
 /// One lock-step trace of `part` by a tracker with the nominal arm (SimOptions' default) on a
 /// cell that deviates by `cell`.
