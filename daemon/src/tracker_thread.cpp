@@ -260,16 +260,15 @@ void TrackerThread::take_pending_arm() noexcept {
   }
 }
 
-void TrackerThread::watch_touch(const tracker::TrackerOutput& out) noexcept {
-  if (touch_id_ == 0) return;
+bool TrackerThread::watch_touch(const tracker::TrackerOutput& out, TouchEnd& t) noexcept {
+  if (touch_id_ == 0) return false;
   if (out.transition && out.fault != FaultCode::kNone &&
       touch_fault_.code == tracker::TransitionCode::kNone)
     touch_fault_ = out.event;
   if (out.transition && out.event.code == tracker::TransitionCode::kAbort) touch_fault_ = out.event;
   const bool ended = out.touch_done || out.phase == Phase::kDone || out.phase == Phase::kFault ||
                      out.phase == Phase::kIdle;
-  if (!ended) return;
-  TouchEnd& t = touch_end_;
+  if (!ended) return false;
   t = {};
   t.id = touch_id_;
   t.completed = out.touch_done;
@@ -280,8 +279,8 @@ void TrackerThread::watch_touch(const tracker::TrackerOutput& out) noexcept {
     t.fault = out.fault;
     t.event = touch_fault_;
   }
-  touch_end_due_ = true;
   touch_id_ = 0;
+  return true;
 }
 
 void TrackerThread::handle_command(TrackerCommand& c) noexcept {
@@ -456,8 +455,9 @@ void TrackerThread::run() noexcept {
 
     // Lock-step at full speed must not outrun the store thread: hold the world still instead.
     const bool store_backlog = lockstep && store_ring_.size_approx() + 64 > store_ring_.capacity();
-    bool has_event = false;
+    bool has_event = false, touch_ended = false;
     TrackerEvent e;
+    TouchEnd touch_end;
     if (!store_backlog) {
       if (lockstep) {
         if (cmd_valid) (void)arm.write(cmd);
@@ -508,7 +508,7 @@ void TrackerThread::run() noexcept {
           snap_.fault_note = TrackerNote::of(out.event);
         last_phase_ = out.phase;
       }
-      watch_touch(out);
+      touch_ended = watch_touch(out, touch_end);
       if (contour_id_ != 0) {
         if (out.phase == Phase::kClosed && closed_time_s_ < 0.0) closed_time_s_ = out.trace_time_s;
         if (!ends_trace(out.phase))
@@ -534,10 +534,7 @@ void TrackerThread::run() noexcept {
     // After the status: whoever takes this cycle's event or touch end reads a status at least as
     // new, so a request it makes next (StartTrace after a touch) is not refused on a stale phase.
     if (has_event && !channel_.put_event(e)) ++snap_.dropped_events;
-    if (touch_end_due_) {
-      channel_.put_touch_end(touch_end_);
-      touch_end_due_ = false;
-    }
+    if (touch_ended) channel_.put_touch_end(touch_end);
     channel_.wake_io();
     heartbeat_.fetch_add(1, std::memory_order_acq_rel);
     ++cycle;

@@ -231,9 +231,9 @@ class TrackerThread {
   void start_touch(std::uint64_t id, const command::Touch& c) noexcept;
   /// Hands a model set_arm() sent to the tracker once it is idle.
   void take_pending_arm() noexcept;
-  /// Makes the TouchEnd of a touch in progress once this tick's output ends it (sent after the
-  /// tick's status, as its events are).
-  void watch_touch(const tracker::TrackerOutput& out) noexcept;
+  /// Fills `t` with the TouchEnd of a touch in progress once this tick's output ends it, and
+  /// says so (run() sends it after the tick's status, as it does the tick's event).
+  bool watch_touch(const tracker::TrackerOutput& out, TouchEnd& t) noexcept;
   void end_contour(const tracker::TrackerOutput& out) noexcept;
   /// Pushes a held end marker; true if none is held (any more).
   bool flush_end() noexcept;
@@ -274,8 +274,6 @@ class TrackerThread {
   Activity motion_ = Activity::kTracing;  ///< what the current or last motion command started
   std::uint64_t touch_id_ = 0;            ///< the command of the touch in progress, 0 none
   tracker::Transition touch_fault_;       ///< the first fault transition of that touch
-  TouchEnd touch_end_;                    ///< this tick's touch end, sent after its status
-  bool touch_end_due_ = false;
   std::vector<std::string> setup_warnings_;
 };
 
