@@ -1,6 +1,6 @@
 # Test suites, one folder per area. Each folder registers its GoogleTest binaries with
 # contourd_add_test() (cmake/contourd.cmake), so ctest runs them all.
-foreach(area support rt tracker fit calib drivers sim daemon clients cell install fuzz)
+foreach(area support rt tracker fit calib drivers sim daemon clients cell install fuzz web)
   add_subdirectory(${area})
 endforeach()
 
@@ -19,7 +19,7 @@ endif()
 #     the accuracy runs that trace every sample part on the lock-step simulator (error budgets,
 #     closed-loop accuracy, the cell's fault detectors' margins: _asan_accuracy below; the same
 #     tracker and simulator code runs under ASan in the shorter tests);
-#     ctest -LE '^(cell|bench|install)$';
+#     ctest -LE '^(cell|bench|install|browser)$' (browser: tests/web);
 #   sanitizer_suite_tsan: the threaded parts, labels daemon and drivers (ctest -L
 #     '^(daemon|drivers)$' -LE '^fuzz$').
 set(_asan_accuracy test_cell_budget test_error_budget test_sim_faults tracker_closed_loop_test)
