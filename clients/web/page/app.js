@@ -197,15 +197,22 @@
   }
 
   function onStatus(st) {
-    const prev = S.status;
-    S.status = st;
+        S.status = st;
     S.statusCount += 1;
     if (S.wsOpen && S.daemon.connected !== false) document.body.classList.remove("stale");
     const id = num(st.contour_id) ? String(st.contour_id) : null;
     if (id && S.live.id !== id && num(st.point_count) === 0) S.live = { id, points: [] };
     trackHistory(st);
     if (!S.role && st.role) { S.role = st.role; renderRole(); }
-    renderStatus(st, prev);
+    renderStatus(st);
+    // The contour being recorded: its list entry follows the status, not the last list.
+    const c = id && S.contours.find((c) => String(c.id) === id && c.in_progress);
+    const summary = c && document.querySelector(`li.contour[data-id="${id}"] .summary`);
+    if (summary) {
+      summary.textContent = contourSummary(Object.assign({}, c, {
+        point_count: st.point_count, perimeter_mm: st.path_length_mm, closed: st.closed,
+      }));
+    }
     table.dirty = true;
     plotsDirty = true;
   }
