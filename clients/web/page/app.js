@@ -88,6 +88,7 @@
     S.ws = ws;
     ws.onopen = () => {
       S.wsOpen = true;
+      S.everOpen = true;
       $("ws-state").textContent = "live";
       $("ws-state").className = "pill ok";
       if (S.wsDrops > 0) {
@@ -109,7 +110,8 @@
       handle(m);
     };
     ws.onclose = (e) => {
-      const wasOpen = S.wsOpen;
+      if (S.wsOpen) S.wsAttempts = 0;
+      S.wsAttempts = (S.wsAttempts || 0) + 1;
       S.wsOpen = false;
       S.ws = null;
       S.wsDrops += 1;
@@ -118,8 +120,8 @@
       $("ws-state").textContent = "reconnecting…";
       $("ws-state").className = "pill bad";
       const why = e.code === 1000 || !e.code ? "" : ` (code ${e.code}${e.reason ? ": " + e.reason : ""})`;
-      showBanner("ws-banner", (wasOpen ? "Lost the connection to contour-web" : "Cannot reach contour-web") +
-        `${why}. Reconnecting every second; the view shows the last state it had.`);
+      showBanner("ws-banner", (S.everOpen ? "Lost the connection to contour-web" : "Cannot reach contour-web") +
+        `${why}. Reconnecting every second (attempt ${S.wsAttempts}); the view shows the last state it had.`);
       document.body.classList.add("stale");
       setTimeout(connect, 1000);
     };
