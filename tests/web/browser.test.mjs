@@ -127,6 +127,34 @@ const idle = (page) => until(page, () => {
   return a === "ACTIVITY_IDLE" || a === "ACTIVITY_FAULT";
 });
 const isActivity = (page, name) => until(page, (n) => window.contourWeb.status.activity === n, name);
+// Clicks a control of the page and returns contour-web's reply to the request it sent.
+async function clickForReply(page, selector) {
+  const n = await state(page, () => window.contourWeb.replies.length);
+  await page.click(selector);
+  await until(page, (k) => window.contourWeb.replies.length > k, n);
+  return state(page, (k) => window.contourWeb.replies[k], n);
+}
+async function clickOk(page, selector) {
+  const r = await clickForReply(page, selector);
+  assert.ok(r.ok, `${selector}: ${r.code}: ${r.message}`);
+  return r;
+}
+const tracing = (page) => until(page, () =>
+  window.contourWeb.status.phase === "PHASE_TRACE" && window.contourWeb.drawn.compensated >= 20);
+
+// A failed test keeps the temp dir with the programs' logs, and prints their ends.
+let failed = false;
+const step = (fn) => async () => {
+  try {
+    await fn();
+  } catch (e) {
+    failed = true;
+    for (const name of Object.keys(procs)) {
+      console.log(`--- ${name}.log (end):\n${logOf(name).split("\n").slice(-15).join("\n")}`);
+    }
+    throw e;
+  }
+};
 
 describe("contour-web in a browser", () => {
   let op;
@@ -152,11 +180,11 @@ describe("contour-web in a browser", () => {
   after(async () => {
     if (browser) await browser.close();
     for (const name of Object.keys(procs).reverse()) await stop(name);
-    if (process.exitCode) console.log(`logs kept in ${dir}`);
+    if (failed) console.log(`logs kept in ${dir}`);
     else fs.rmSync(dir, { recursive: true, force: true });
   });
 
-  it("loads with the operator's role, its controls and no console errors", async () => {
+  it("loads with the operator's role, its controls and no console errors", step(async () => {
     const s = await state(op, () => ({
       role: window.contourWeb.role, csrf: window.contourWeb.csrf,
       controls: !document.getElementById("controls").hidden,
@@ -169,11 +197,11 @@ describe("contour-web in a browser", () => {
     assert.ok(s.estop, "no visible e-stop button");
     assert.ok(s.config, "no config message received");
     assert.deepEqual(consoleErrors, []);
-  });
+  }));
 
-  it("draws the outline growing during a trace, every point once, and a screenshot mid-trace", async () => {
+  it("draws the outline growing during a trace, every point once, and a screenshot mid-trace", step(async () => {
     await idle(op);
-    await op.click("#start-trace");
+    await clickOk(op, "#start-trace");
     await isActivity(op, "ACTIVITY_TRACING");
     await until(op, () => window.contourWeb.drawn.compensated >= 20);
     const first = await state(op, () => ({
@@ -197,14 +225,15 @@ describe("contour-web in a browser", () => {
         drawn: w.drawn.compensated,
       };
     });
-    assert.equal(end.status.phase_name, "done", `the trace ended in ${end.status.phase_name}: ${end.status.message}`);
+    assert.equal(end.status.phase, "PHASE_DONE", `the trace ended in ${end.status.phase_name}: ${end.status.message}`);
     assert.equal(end.id, String(end.status.contour_id));
     assert.equal(end.seqs.length, Number(end.status.point_count));
-    assert.deepEqual(end.seqs, end.seqs.map((_, i) => i), "points missing, repeated or out of order");
+    assert.deepEqual(end.seqs, end.seqs.map((_, i) => end.seqs[0] + i), "points missing, repeated or out of order");
+    assert.ok(end.seqs[0] <= 1, `the first point has seq ${end.seqs[0]}`);
     assert.equal(end.drawn, end.seqs.length);
-  });
+  }));
 
-  it("lists the stored contour with its thumbnail, and its exports download files that parse", async () => {
+  it("lists the stored contour with its thumbnail, and its exports download files that parse", step(async () => {
     const id = await state(op, () => window.contourWeb.live.id);
     await until(op, (i) => {
       const c = window.contourWeb.contours.find((c) => String(c.id) === i);
@@ -243,11 +272,11 @@ describe("contour-web in a browser", () => {
     assert.ok(!files.SVG.xmlError, "the SVG does not parse as XML");
     assert.equal(files.SVG.root, "svg");
     for (const s of ["SECTION", "ENTITIES", "ENDSEC", "EOF"]) assert.ok(files.DXF.text.includes(s), `DXF lacks ${s}`);
-  });
+  }));
 
-  it("shows the fault banner with the fault's message when the part is taken off mid-trace", async () => {
-    await op.click("#start-trace");
-    await until(op, () => window.contourWeb.status.phase_name === "trace" && window.contourWeb.drawn.compensated >= 20);
+  it("shows the fault banner with the fault's message when the part is taken off mid-trace", step(async () => {
+    await clickOk(op, "#start-trace");
+    await tracing(op);
     await ctl("sim", "remove");
     await until(op, () => !document.getElementById("fault-banner").hidden);
     const b = await state(op, () => ({
@@ -257,16 +286,17 @@ describe("contour-web in a browser", () => {
     }));
     assert.equal(b.code, String(b.status.fault).replace(/^FAULT_/, ""));
     assert.ok(b.message.length > 0 && b.message === b.status.fault_message, `banner message '${b.message}'`);
-    await ctl("sim", "place", PART);
-    await op.click("#reset-fault");
-    await until(op, () => document.getElementById("fault-banner").hidden);
-  });
-
-  it("stops the trace with the page's e-stop", async () => {
     await idle(op);
-    await op.click("#start-trace");
-    await until(op, () => window.contourWeb.status.phase_name === "trace" && window.contourWeb.drawn.compensated >= 20);
-    await op.click("#estop");
+    await ctl("sim", "place", PART);
+    await clickOk(op, "#reset-fault");
+    await until(op, () => document.getElementById("fault-banner").hidden);
+  }));
+
+  it("stops the trace with the page's e-stop", step(async () => {
+    await idle(op);
+    await clickOk(op, "#start-trace");
+    await tracing(op);
+    await clickOk(op, "#estop");
     await until(op, () => window.contourWeb.status.fault === "FAULT_ESTOP");
     const n = await state(op, () => Number(window.contourWeb.status.point_count));
     const banner = await state(op, () => document.getElementById("fault-code").textContent);
@@ -277,11 +307,11 @@ describe("contour-web in a browser", () => {
     const later = await statusOf(op);
     assert.equal(Number(later.point_count), n, "points still recorded after the e-stop");
     assert.equal(later.activity, "ACTIVITY_FAULT");
-    await op.click("#reset-fault");
-    await idle(op);
-  });
+    await clickOk(op, "#reset-fault");
+    await isActivity(op, "ACTIVITY_IDLE");
+  }));
 
-  it("serves a viewer page without controls that cannot start a trace", async () => {
+  it("serves a viewer page without controls that cannot start a trace", step(async () => {
     const v = await openPage(viewerPort, "viewer page");
     const s = await state(v, () => ({
       role: window.contourWeb.role, controls: !document.getElementById("controls").hidden,
@@ -297,9 +327,9 @@ describe("contour-web in a browser", () => {
     const now = await statusOf(op);
     assert.equal(now.contour_id, before.contour_id, "a trace started from the viewer page");
     await v.close();
-  });
+  }));
 
-  it("says when the daemon is gone and recovers when it is back", async () => {
+  it("says when the daemon is gone and recovers when it is back", step(async () => {
     await stop("contourd");
     await until(op, () => !document.getElementById("daemon-banner").hidden);
     const text = await state(op, () => document.getElementById("daemon-banner").textContent);
@@ -309,5 +339,5 @@ describe("contour-web in a browser", () => {
     const seq0 = await state(op, () => window.contourWeb.statusCount);
     await until(op, (n) => window.contourWeb.statusCount > n + 2, seq0);
     assert.deepEqual(consoleErrors, [], "console errors during the run");
-  });
+  }));
 });

@@ -677,8 +677,8 @@
     for (const c of sorted) {
       const id = String(c.id);
       // A contour still being recorded has no stable thumbnail yet.
-      const thumb = c.in_progress
-        ? el("div", { class: "thumb recording", text: "recording…" })
+      const thumb = c.in_progress || num(c.point_count) < 2
+        ? el("div", { class: "thumb recording", text: c.in_progress ? "recording…" : "no outline" })
         : el("img", { class: "thumb", src: `/export/${id}.svg`, alt: `outline of contour ${id}`, loading: "lazy" });
       const when = num(c.created_unix_ms) ? new Date(num(c.created_unix_ms)).toLocaleString() : "";
       const li = el("li", { class: "contour", "data-id": id },
