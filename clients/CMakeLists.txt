@@ -59,3 +59,6 @@ install(DIRECTORY ${CONTOURD_PROTO_PYTHON_DIR}/contour
         DESTINATION ${CONTOURD_INSTALL_PYTHONDIR} FILES_MATCHING PATTERN "*.py")
 install(FILES ${CMAKE_CURRENT_SOURCE_DIR}/python/examples/trace_and_plot.py
         DESTINATION ${CMAKE_INSTALL_DOCDIR}/examples)
+
+# contour-web: the web view (clients/web/).
+add_subdirectory(web)

@@ -1,0 +1,216 @@
+#include "daemon_link.hpp"
+
+#include <exception>
+#include <iostream>
+#include <utility>
+
+namespace contourd::web {
+
+namespace v1 = contour::v1;
+namespace cc = contourd::clients;
+using Clock = std::chrono::steady_clock;
+
+namespace {
+
+// How long a motion command may leave the arm looking idle before the lease goes back: the
+// status that shows the command under way can trail the reply by a tick or two.
+constexpr auto kLeaseSettle = std::chrono::seconds(2);
+// How long one wait for pushes lasts, so that queued jobs start soon after they arrive.
+constexpr auto kPushPoll = std::chrono::milliseconds(20);
+
+bool is_idle(v1::Activity a) {
+  return a == v1::ACTIVITY_IDLE || a == v1::ACTIVITY_FAULT || a == v1::ACTIVITY_UNSPECIFIED;
+}
+
+}  // namespace
+
+class DaemonLink::Session final : public LinkSession {
+ public:
+  Session(DaemonLink& link, cc::Client& client) : link_(link), client_(client) {}
+  cc::Client& client() override { return client_; }
+
+  void acquire_lease() override {
+    v1::Request r;
+    r.mutable_acquire_control()->set_client_name(link_.options_.client_name);
+    (void)client_.call(std::move(r));
+    holding_ = true;
+    seen_busy_ = false;
+    command_at_ = Clock::now();
+  }
+
+  void refresh_contours() override {
+    v1::Request r;
+    r.mutable_list_contours()->set_limit(100);
+    const v1::Response resp = client_.call(std::move(r));
+    if (link_.callbacks_.on_contours) link_.callbacks_.on_contours(resp.contours());
+  }
+
+  // Gives the lease back once the arm is idle after the last motion command.
+  void watch_lease(const v1::Status& s) {
+    if (!holding_) return;
+    if (!is_idle(s.activity())) {
+      seen_busy_ = true;
+      return;
+    }
+    if (!seen_busy_ && Clock::now() - command_at_ < kLeaseSettle) return;
+    holding_ = false;
+    v1::Request r;
+    r.mutable_release_control();
+    (void)client_.call(std::move(r));
+  }
+
+ private:
+  DaemonLink& link_;
+  cc::Client& client_;
+  bool holding_ = false;
+  bool seen_busy_ = false;
+  Clock::time_point command_at_{};
+};
+
+DaemonLink::DaemonLink(LinkOptions options, LinkCallbacks callbacks)
+    : options_(std::move(options)), callbacks_(std::move(callbacks)) {}
+
+DaemonLink::~DaemonLink() { stop(); }
+
+void DaemonLink::start() {
+  thread_ = std::thread([this] { run(); });
+}
+
+void DaemonLink::stop() {
+  {
+    const std::lock_guard lock(mutex_);
+    stopping_ = true;
+  }
+  wake_.notify_all();
+  if (thread_.joinable()) thread_.join();
+}
+
+void DaemonLink::submit(LinkJob job) {
+  {
+    const std::lock_guard lock(mutex_);
+    jobs_.push_back(std::move(job));
+  }
+  wake_.notify_all();
+}
+
+void DaemonLink::run() {
+  std::string last_message;
+  bool reported = false;
+  for (;;) {
+    {
+      const std::lock_guard lock(mutex_);
+      if (stopping_) break;
+    }
+    std::string message;
+    try {
+      cc::Client client(options_.address, options_.tls);
+      if (options_.token) (void)client.authenticate(*options_.token);
+      serve(client);  // returns when stopping
+      break;
+    } catch (const std::exception& e) {
+      message = e.what();
+    }
+    if (connected_ || !reported || message != last_message) {
+      connected_ = false;
+      reported = true;
+      last_message = message;
+      if (callbacks_.on_connection) callbacks_.on_connection(false, message);
+    }
+    // While the daemon is away, jobs fail at once rather than wait for it.
+    std::unique_lock lock(mutex_);
+    const auto retry_at = Clock::now() + options_.retry_interval;
+    while (!stopping_ && Clock::now() < retry_at) {
+      while (!jobs_.empty()) {
+        LinkJob job = std::move(jobs_.front());
+        jobs_.pop_front();
+        lock.unlock();
+        if (job.fail) job.fail("the daemon is not connected: " + message);
+        lock.lock();
+      }
+      wake_.wait_until(lock, retry_at, [&] { return stopping_ || !jobs_.empty(); });
+    }
+  }
+  if (connected_ && callbacks_.on_connection) callbacks_.on_connection(false, "contour-web stops");
+  std::unique_lock lock(mutex_);
+  while (!jobs_.empty()) {
+    LinkJob job = std::move(jobs_.front());
+    jobs_.pop_front();
+    lock.unlock();
+    if (job.fail) job.fail("contour-web stops");
+    lock.lock();
+  }
+}
+
+void DaemonLink::serve(cc::Client& client) {
+  Session session(*this, client);
+  {
+    v1::Request r;
+    r.mutable_get_config();
+    const v1::Response resp = client.call(std::move(r));
+    if (callbacks_.on_config) callbacks_.on_config(resp.config());
+  }
+  {
+    v1::Request r;
+    r.mutable_get_status();
+    const v1::Response resp = client.call(std::move(r));
+    if (callbacks_.on_status) callbacks_.on_status(resp.status());
+  }
+  {
+    v1::Request r;
+    auto* sub = r.mutable_subscribe();
+    sub->set_rate_hz(options_.status_rate_hz);
+    sub->set_events(true);
+    sub->set_points(true);
+    (void)client.call(std::move(r));
+  }
+  connected_ = true;
+  if (callbacks_.on_connection) callbacks_.on_connection(true, "connected to " + client.address());
+  session.refresh_contours();
+
+  for (;;) {
+    std::deque<LinkJob> jobs;
+    {
+      const std::lock_guard lock(mutex_);
+      if (stopping_) return;
+      jobs.swap(jobs_);
+    }
+    while (!jobs.empty()) {
+      LinkJob job = std::move(jobs.front());
+      jobs.pop_front();
+      try {
+        if (job.run) job.run(session);
+      } catch (const std::exception& e) {
+        // The connection broke (or a job let an error out): report it to this job, hand the
+        // rest back to the queue for the next connection's failure path, and reconnect.
+        if (job.fail) job.fail(e.what());
+        const std::lock_guard lock(mutex_);
+        while (!jobs.empty()) {
+          jobs_.push_front(std::move(jobs.back()));
+          jobs.pop_back();
+        }
+        throw;
+      }
+    }
+    std::optional<v1::ServerMessage> push = client.next_push(kPushPoll);
+    while (push) {
+      switch (push->kind_case()) {
+        case v1::ServerMessage::kStatusUpdate:
+          if (callbacks_.on_status) callbacks_.on_status(push->status_update());
+          session.watch_lease(push->status_update());
+          break;
+        case v1::ServerMessage::kEvent:
+          if (callbacks_.on_event) callbacks_.on_event(push->event());
+          session.refresh_contours();
+          break;
+        case v1::ServerMessage::kPoints:
+          if (callbacks_.on_points) callbacks_.on_points(push->points());
+          break;
+        default:
+          break;
+      }
+      push = client.next_push(std::chrono::milliseconds(0));
+    }
+  }
+}
+
+}  // namespace contourd::web
