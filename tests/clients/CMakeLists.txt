@@ -38,3 +38,17 @@ set_tests_properties(python_client PROPERTIES
   ENVIRONMENT "PYTHONPATH=${CONTOURD_PROTO_PYTHON_DIR};CONTOURD_BIN=$<TARGET_FILE:contourd>;CONTOURD_EXAMPLE=${PROJECT_SOURCE_DIR}/clients/python/examples/trace_and_plot.py;PYTHONDONTWRITEBYTECODE=1"
   TIMEOUT 600
   LABELS "clients;integration;python")
+
+# contour-web against the real daemon (HTTP, the page's WebSocket, roles, a daemon restart) and
+# its Foxglove endpoint through the published client library (node, tests/web's node_modules).
+contourd_add_test(test_contour_web
+  SOURCES test_contour_web.cpp
+  LIBS contourd::client Boost::headers nlohmann_json::nlohmann_json
+  TIMEOUT 120
+  LABELS clients integration web)
+target_compile_definitions(test_contour_web PRIVATE
+  CONTOURD_BIN="$<TARGET_FILE:contourd>"
+  CONTOUR_WEB_BIN="$<TARGET_FILE:contour-web>"
+  CONTOUR_WEB_PAGE_DIR="${PROJECT_SOURCE_DIR}/clients/web/page"
+  CONTOUR_WEB_TESTS_DIR="${PROJECT_SOURCE_DIR}/tests/web")
+add_dependencies(test_contour_web contourd contour-web)

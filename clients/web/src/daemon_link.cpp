@@ -167,6 +167,7 @@ void DaemonLink::serve(cc::Client& client) {
   if (callbacks_.on_connection) callbacks_.on_connection(true, "connected to " + client.address());
   session.refresh_contours();
 
+  v1::Activity activity = v1::ACTIVITY_UNSPECIFIED;
   for (;;) {
     std::deque<LinkJob> jobs;
     {
@@ -194,10 +195,17 @@ void DaemonLink::serve(cc::Client& client) {
     std::optional<v1::ServerMessage> push = client.next_push(kPushPoll);
     while (push) {
       switch (push->kind_case()) {
-        case v1::ServerMessage::kStatusUpdate:
-          if (callbacks_.on_status) callbacks_.on_status(push->status_update());
-          session.watch_lease(push->status_update());
+        case v1::ServerMessage::kStatusUpdate: {
+          const v1::Status& s = push->status_update();
+          if (callbacks_.on_status) callbacks_.on_status(s);
+          session.watch_lease(s);
+          // A trace or replay that ended (or began) changed the stored contours.
+          if (s.activity() != activity) {
+            activity = s.activity();
+            session.refresh_contours();
+          }
           break;
+        }
         case v1::ServerMessage::kEvent:
           if (callbacks_.on_event) callbacks_.on_event(push->event());
           session.refresh_contours();

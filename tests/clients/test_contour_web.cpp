@@ -1,0 +1,481 @@
+// contour-web against the real daemon on the simulated cell: the page and its meta tags, the
+// page's files, exports of a traced contour, the page's WebSocket (greeting, the csrf and
+// Origin checks, roles), the lease given back after a trace, a daemon restart, and the Foxglove
+// endpoint checked with the protocol's published client library (tests/web, node).
+
+#include <gtest/gtest.h>
+#include <sys/stat.h>
+#include <sys/wait.h>
+
+#include <boost/asio/connect.hpp>
+#include <boost/asio/ip/tcp.hpp>
+#include <boost/beast/core.hpp>
+#include <boost/beast/http.hpp>
+#include <boost/beast/websocket.hpp>
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <regex>
+#include <sstream>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "daemon_fixture.hpp"
+
+namespace {
+
+namespace asio = boost::asio;
+namespace beast = boost::beast;
+namespace http = beast::http;
+namespace websocket = beast::websocket;
+namespace fs = std::filesystem;
+using tcp = asio::ip::tcp;
+using Json = nlohmann::json;
+using contourd::clients::test_support::Daemon;
+using contourd::test::DaemonOptions;
+using contourd::test::DaemonProcess;
+using contourd::test::read_file;
+using contourd::test::spawn;
+using contourd::test::TempDir;
+using Clock = std::chrono::steady_clock;
+
+constexpr auto kWait = std::chrono::seconds(30);
+
+std::uint16_t free_port() {
+  asio::io_context io;
+  tcp::acceptor a(io, tcp::endpoint(asio::ip::make_address("127.0.0.1"), 0));
+  return a.local_endpoint().port();
+}
+
+// contour-web as a child process on a free port of 127.0.0.1 (--listen 127.0.0.1:0).
+class Web {
+ public:
+  Web(const std::string& daemon_address, std::vector<std::string> extra = {}) {
+    std::vector<std::string> args = {CONTOUR_WEB_BIN, "--connect", daemon_address, "--listen",
+                                     "127.0.0.1:0"};
+    for (auto& a : extra) args.push_back(std::move(a));
+    log_ = dir_.path() / "web.log";
+    pid_ = spawn(args, log_, log_);
+    // It prints the address it serves once it listens.
+    const std::regex serving(R"(serving http://127\.0\.0\.1:([0-9]+)/)");
+    const auto deadline = Clock::now() + kWait;
+    for (;;) {
+      std::smatch m;
+      const std::string text = log();
+      if (std::regex_search(text, m, serving)) {
+        port_ = static_cast<std::uint16_t>(std::stoi(m[1]));
+        break;
+      }
+      int st = 0;
+      if (::waitpid(pid_, &st, WNOHANG) == pid_) {
+        pid_ = -1;
+        throw std::runtime_error("contour-web exited at start:\n" + text);
+      }
+      if (Clock::now() > deadline) throw std::runtime_error("contour-web did not start:\n" + text);
+      std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    }
+  }
+  ~Web() {
+    if (pid_ > 0) {
+      ::kill(pid_, SIGTERM);
+      (void)contourd::test::wait_exit(pid_, std::chrono::seconds(10));
+    }
+  }
+  Web(const Web&) = delete;
+  Web& operator=(const Web&) = delete;
+  [[nodiscard]] std::uint16_t port() const { return port_; }
+  [[nodiscard]] std::string log() const { return read_file(log_); }
+  [[nodiscard]] std::string origin() const { return "http://127.0.0.1:" + std::to_string(port_); }
+
+ private:
+  TempDir dir_;
+  fs::path log_;
+  pid_t pid_ = -1;
+  std::uint16_t port_ = 0;
+};
+
+struct HttpResult {
+  unsigned status = 0;
+  std::string body;
+  std::string content_type;
+  std::string disposition;
+};
+
+HttpResult get(std::uint16_t port, const std::string& target) {
+  asio::io_context io;
+  beast::tcp_stream s(io);
+  s.expires_after(kWait);
+  s.connect(tcp::endpoint(asio::ip::make_address("127.0.0.1"), port));
+  http::request<http::empty_body> req{http::verb::get, target, 11};
+  req.set(http::field::host, "127.0.0.1:" + std::to_string(port));
+  http::write(s, req);
+  beast::flat_buffer buf;
+  http::response_parser<http::string_body> parser;
+  parser.body_limit(64U << 20U);
+  http::read(s, buf, parser);
+  auto res = parser.release();
+  return {res.result_int(), res.body(), std::string(res[http::field::content_type]),
+          std::string(res[http::field::content_disposition])};
+}
+
+// A WebSocket client with deadlines (asynchronous reads run for a bounded time).
+class WsClient {
+ public:
+  // Connects and upgrades; `origin` empty: no Origin header. Returns the HTTP status of a
+  // refused upgrade through refused_status().
+  WsClient(std::uint16_t port, const std::string& protocol, const std::string& origin = {},
+           const std::string& target = "/ws")
+      : ws_(io_) {
+    beast::get_lowest_layer(ws_).connect(tcp::endpoint(asio::ip::make_address("127.0.0.1"), port));
+    ws_.set_option(websocket::stream_base::decorator([=](websocket::request_type& req) {
+      req.set(http::field::sec_websocket_protocol, protocol);
+      if (!origin.empty()) req.set(http::field::origin, origin);
+    }));
+    beast::error_code ec;
+    ws_.handshake(response_, "127.0.0.1:" + std::to_string(port), target, ec);
+    ok_ = !ec;
+  }
+  [[nodiscard]] bool ok() const { return ok_; }
+  [[nodiscard]] unsigned status() const { return response_.result_int(); }
+  [[nodiscard]] std::string protocol() const {
+    return std::string(response_[http::field::sec_websocket_protocol]);
+  }
+
+  void send(const Json& j) { ws_.write(asio::buffer(j.dump())); }
+
+  // The next text message, or nullopt when none arrives in time.
+  std::optional<Json> next(std::chrono::milliseconds timeout) {
+    std::optional<Json> out;
+    bool done = false;
+    beast::error_code error;
+    buf_.clear();
+    ws_.async_read(buf_, [&](beast::error_code ec, std::size_t) {
+      done = true;
+      error = ec;
+    });
+    io_.restart();
+    io_.run_for(timeout);
+    if (!done) {
+      beast::get_lowest_layer(ws_).cancel();
+      io_.restart();
+      io_.run();
+      throw std::runtime_error("no WebSocket message within the deadline");
+    }
+    if (error) throw std::runtime_error("WebSocket read failed: " + error.message());
+    return Json::parse(beast::buffers_to_string(buf_.data()));
+  }
+
+  // Reads until `pred` holds for a message (returned); fails after kWait.
+  Json wait_for(const std::function<bool(const Json&)>& pred, const std::string& what) {
+    const auto deadline = Clock::now() + kWait;
+    while (Clock::now() < deadline) {
+      const auto left =
+          std::chrono::duration_cast<std::chrono::milliseconds>(deadline - Clock::now());
+      Json j = *next(left);
+      seen_.push_back(j);
+      if (pred(j)) return j;
+    }
+    throw std::runtime_error("no message " + what + " within 30 s");
+  }
+  Json wait_type(const std::string& type) {
+    return wait_for([&](const Json& j) { return j.value("type", "") == type; }, "of type " + type);
+  }
+  [[nodiscard]] const std::vector<Json>& seen() const { return seen_; }
+
+ private:
+  asio::io_context io_;
+  websocket::stream<beast::tcp_stream> ws_;
+  websocket::response_type response_;
+  beast::flat_buffer buf_;
+  bool ok_ = false;
+  std::vector<Json> seen_;
+};
+
+std::string meta(const std::string& html, const std::string& name) {
+  const std::regex re("<meta name=\"" + name + "\" content=\"([^\"]*)\">");
+  std::smatch m;
+  return std::regex_search(html, m, re) ? std::string(m[1]) : std::string("<missing>");
+}
+
+// One daemon and one contour-web for the suite: a trace is the costly part.
+class ContourWeb : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    daemon_ = new Daemon();
+    web_ = new Web(daemon_->address());
+  }
+  static void TearDownTestSuite() {
+    delete web_;
+    delete daemon_;
+  }
+  // A page's connection, read up to its first status.
+  static std::unique_ptr<WsClient> page() {
+    auto c = std::make_unique<WsClient>(web_->port(), "contour-web.v1", web_->origin());
+    EXPECT_TRUE(c->ok()) << "upgrade refused: " << c->status() << "\n" << web_->log();
+    return c;
+  }
+  static std::string csrf() { return meta(get(web_->port(), "/").body, "contour-csrf"); }
+
+  // Traces once for the suite through the page's start_trace; returns the contour's id.
+  static std::string traced_contour() {
+    static std::string id;
+    if (!id.empty()) return id;
+    auto c = page();
+    c->wait_for([](const Json& j) { return j["type"] == "daemon" && j["connected"] == true; },
+                "daemon connected");
+    c->send({{"type", "action"},
+             {"id", 7},
+             {"csrf", csrf()},
+             {"action", "start_trace"},
+             {"args", {{"mode", "continuous"}}}});
+    const Json reply =
+        c->wait_for([](const Json& j) { return j["type"] == "reply" && j["id"] == 7; }, "reply 7");
+    EXPECT_TRUE(reply["ok"].get<bool>()) << reply.dump();
+    const std::string contour_id = reply["result"]["contour_id"].get<std::string>();
+    // Done when the list shows it stored, no longer in progress.
+    c->wait_for(
+        [&](const Json& j) {
+          if (j["type"] != "contours") return false;
+          for (const auto& info : j["contours"])
+            if (info["id"] == contour_id && !info["in_progress"].get<bool>()) return true;
+          return false;
+        },
+        "with contour " + contour_id + " stored");
+    id = contour_id;
+    return id;
+  }
+
+  static Daemon* daemon_;
+  static Web* web_;
+};
+Daemon* ContourWeb::daemon_ = nullptr;
+Web* ContourWeb::web_ = nullptr;
+
+TEST_F(ContourWeb, GreetsAPageWithHelloDaemonConfigAndStatus) {
+  auto c = page();
+  EXPECT_EQ(c->protocol(), "contour-web.v1");
+  const Json hello = *c->next(kWait);
+  EXPECT_EQ(hello["type"], "hello") << hello.dump();
+  EXPECT_FALSE(hello["version"].get<std::string>().empty());
+  c->wait_for([](const Json& j) { return j["type"] == "daemon" && j["connected"] == true; },
+              "daemon connected");
+  const Json config = c->wait_type("config");
+  EXPECT_EQ(config["config"]["backend"], "sim");
+  const Json status = c->wait_type("status");
+  EXPECT_EQ(status["status"]["backend"], "sim");
+  EXPECT_TRUE(status["status"].contains("force_x_n"));
+  EXPECT_EQ(status["status"]["role"], "operator");
+  c->wait_type("contours");
+}
+
+TEST_F(ContourWeb, ServesThePageWithRoleAndCsrfFilledIn) {
+  // The role is the daemon connection's, known once a status arrived.
+  page()->wait_type("status");
+  const HttpResult r = get(web_->port(), "/");
+  EXPECT_EQ(r.status, 200U);
+  EXPECT_NE(r.content_type.find("text/html"), std::string::npos);
+  EXPECT_EQ(meta(r.body, "contour-role"), "operator");
+  EXPECT_TRUE(std::regex_match(meta(r.body, "contour-csrf"), std::regex("[0-9a-f]{64}")))
+      << meta(r.body, "contour-csrf");
+  EXPECT_EQ(r.body.find("{{"), std::string::npos);
+  EXPECT_EQ(get(web_->port(), "/healthz").body, "ok");
+}
+
+TEST_F(ContourWeb, ServesThePageFilesCompiledIn) {
+  int served = 0;
+  for (const auto& e : fs::directory_iterator(CONTOUR_WEB_PAGE_DIR)) {
+    const std::string name = e.path().filename().string();
+    if (name == "index.html") continue;
+    const HttpResult r = get(web_->port(), "/static/" + name);
+    EXPECT_EQ(r.status, 200U) << name;
+    EXPECT_EQ(r.body, read_file(e.path())) << name;
+    ++served;
+  }
+  EXPECT_GT(served, 0) << "no page files beside index.html in " << CONTOUR_WEB_PAGE_DIR;
+  EXPECT_EQ(get(web_->port(), "/static/no-such-file.js").status, 404U);
+  EXPECT_EQ(get(web_->port(), "/static/../CMakeLists.txt").status, 404U);
+  EXPECT_EQ(get(web_->port(), "/nowhere").status, 404U);
+}
+
+TEST_F(ContourWeb, RefusesAWebSocketFromAForeignOrigin) {
+  WsClient foreign(web_->port(), "contour-web.v1", "http://evil.example:8080");
+  EXPECT_FALSE(foreign.ok());
+  EXPECT_EQ(foreign.status(), 403U);
+  WsClient localhost(web_->port(), "contour-web.v1",
+                     "http://localhost:" + std::to_string(web_->port()));
+  EXPECT_TRUE(localhost.ok()) << localhost.status();
+  WsClient no_origin(web_->port(), "contour-web.v1");
+  EXPECT_TRUE(no_origin.ok()) << no_origin.status();
+}
+
+TEST_F(ContourWeb, RefusesAnActionWithABadCsrfToken) {
+  auto c = page();
+  c->send({{"type", "action"}, {"id", 3}, {"csrf", "not-the-token"}, {"action", "home"}});
+  const Json r =
+      c->wait_for([](const Json& j) { return j["type"] == "reply" && j["id"] == 3; }, "reply 3");
+  EXPECT_FALSE(r["ok"].get<bool>());
+  EXPECT_EQ(r["code"], "FORBIDDEN");
+  c->send({{"type", "action"}, {"id", 4}, {"action", "estop"}});
+  const Json r4 =
+      c->wait_for([](const Json& j) { return j["type"] == "reply" && j["id"] == 4; }, "reply 4");
+  EXPECT_EQ(r4["code"], "FORBIDDEN");
+  c->send({{"type", "action"},
+           {"id", 5},
+           {"csrf", csrf()},
+           {"action", "start_trace"},
+           {"args", {{"mode", "sideways"}}}});
+  const Json r5 =
+      c->wait_for([](const Json& j) { return j["type"] == "reply" && j["id"] == 5; }, "reply 5");
+  EXPECT_EQ(r5["code"], "INVALID_ARGUMENT");
+  EXPECT_NE(r5["message"].get<std::string>().find("args.mode"), std::string::npos) << r5.dump();
+}
+
+TEST_F(ContourWeb, ExportsATracedContourInEveryFormat) {
+  const std::string id = traced_contour();
+  const HttpResult csv = get(web_->port(), "/export/" + id + ".csv");
+  ASSERT_EQ(csv.status, 200U) << csv.body;
+  EXPECT_EQ(csv.disposition, "attachment; filename=\"contour-" + id + ".csv\"");
+  std::istringstream lines(csv.body);
+  std::string header;
+  std::getline(lines, header);
+  EXPECT_EQ(header.rfind("seq,t_s,x_mm,y_mm", 0), 0U) << header;
+  int rows = 0;
+  for (std::string line; std::getline(lines, line);) {
+    const std::size_t commas = static_cast<std::size_t>(std::count(line.begin(), line.end(), ','));
+    EXPECT_EQ(commas, static_cast<std::size_t>(std::count(header.begin(), header.end(), ',')));
+    ++rows;
+  }
+  const HttpResult json = get(web_->port(), "/export/" + id + ".json");
+  ASSERT_EQ(json.status, 200U);
+  const Json doc = Json::parse(json.body);
+  EXPECT_EQ(doc["format"], "contourd.contour");
+  EXPECT_GT(doc["point_count"].get<int>(), 10);
+  EXPECT_EQ(doc["point_count"].get<int>(), rows);
+  const HttpResult svg = get(web_->port(), "/export/" + id + ".svg");
+  ASSERT_EQ(svg.status, 200U);
+  EXPECT_EQ(svg.content_type, "image/svg+xml");
+  EXPECT_NE(svg.body.find("<polyline id=\"contour\""), std::string::npos);
+  const HttpResult dxf = get(web_->port(), "/export/" + id + ".dxf");
+  ASSERT_EQ(dxf.status, 200U);
+  EXPECT_NE(dxf.body.find("LWPOLYLINE"), std::string::npos);
+
+  const HttpResult missing = get(web_->port(), "/export/987654.csv");
+  EXPECT_EQ(missing.status, 404U);
+  EXPECT_NE(missing.body.find("987654"), std::string::npos) << missing.body;
+  EXPECT_EQ(get(web_->port(), "/export/abc.csv").status, 400U);
+  EXPECT_EQ(get(web_->port(), "/export/" + id + ".pdf").status, 400U);
+}
+
+TEST_F(ContourWeb, GivesTheLeaseBackOnceTheTraceIsOverAndAnswersGetContour) {
+  const std::string id = traced_contour();
+  auto c = page();
+  const Json free = c->wait_for(
+      [](const Json& j) {
+        return j["type"] == "status" && j["status"]["activity"] == "ACTIVITY_IDLE" &&
+               j["status"]["lease_held"] == false;
+      },
+      "status with the lease free");
+  EXPECT_EQ(free["status"]["you_hold_control"], false);
+  c->send({{"type", "get_contour"}, {"id", 11}, {"contour_id", id}});
+  const Json got = c->wait_for(
+      [](const Json& j) {
+        return (j["type"] == "contour" || j["type"] == "reply") && j["id"] == 11;
+      },
+      "the contour");
+  ASSERT_EQ(got["type"], "contour") << got.dump();
+  EXPECT_EQ(got["info"]["id"], id);
+  EXPECT_EQ(got["points"].size(), got["info"]["point_count"].get<std::size_t>());
+  EXPECT_TRUE(got["comparison"].is_null());  // a trace has no parent
+  c->send({{"type", "get_contour"}, {"id", 12}, {"contour_id", "987654"}});
+  const Json none =
+      c->wait_for([](const Json& j) { return j["type"] == "reply" && j["id"] == 12; }, "reply 12");
+  EXPECT_EQ(none["code"], "NOT_FOUND");
+}
+
+// A token file of mode 0600.
+fs::path write_token(const fs::path& dir, const std::string& name, const std::string& token) {
+  const fs::path p = dir / name;
+  std::ofstream(p) << token << "\n";
+  fs::permissions(p, fs::perms::owner_read | fs::perms::owner_write);
+  return p;
+}
+
+TEST(ContourWebRoles, AViewerTokenGivesAViewerPageThatMayOnlyEStop) {
+  TempDir tokens;
+  const auto op = write_token(tokens.path(), "op.token", "web-test-operator-token-0123");
+  const auto view = write_token(tokens.path(), "view.token", "web-test-viewer-token-0123");
+  const std::uint16_t port = free_port();
+  Daemon daemon({"--listen", "tcp:127.0.0.1:" + std::to_string(port), "--operator-token-file",
+                 op.string(), "--viewer-token-file", view.string()});
+  Web web("tcp:127.0.0.1:" + std::to_string(port), {"--token-file", view.string()});
+  WsClient c(web.port(), "contour-web.v1", web.origin());
+  ASSERT_TRUE(c.ok());
+  const Json status = c.wait_type("status");
+  EXPECT_EQ(status["status"]["role"], "viewer");
+  const HttpResult page = get(web.port(), "/");
+  EXPECT_EQ(meta(page.body, "contour-role"), "viewer");
+  const std::string token = meta(page.body, "contour-csrf");
+  c.send({{"type", "action"}, {"id", 1}, {"csrf", token}, {"action", "start_trace"}});
+  const Json denied =
+      c.wait_for([](const Json& j) { return j["type"] == "reply" && j["id"] == 1; }, "reply 1");
+  EXPECT_FALSE(denied["ok"].get<bool>());
+  EXPECT_EQ(denied["code"], "PERMISSION_DENIED");
+  c.send({{"type", "action"}, {"id", 2}, {"csrf", token}, {"action", "estop"}});
+  const Json stopped =
+      c.wait_for([](const Json& j) { return j["type"] == "reply" && j["id"] == 2; }, "reply 2");
+  EXPECT_TRUE(stopped["ok"].get<bool>()) << stopped.dump();
+  c.wait_for(
+      [](const Json& j) { return j["type"] == "status" && j["status"]["fault"] == "FAULT_ESTOP"; },
+      "status with the e-stop fault");
+}
+
+TEST(ContourWebDaemonRestart, TellsPagesWhenTheDaemonGoesAndComesBack) {
+  TempDir dir;
+  DaemonOptions o;
+  DaemonProcess daemon(dir.path(), o);
+  Web web("unix:" + daemon.socket_path());
+  WsClient c(web.port(), "contour-web.v1", web.origin());
+  ASSERT_TRUE(c.ok());
+  c.wait_for([](const Json& j) { return j["type"] == "daemon" && j["connected"] == true; },
+             "daemon connected");
+  c.wait_type("status");
+  ASSERT_EQ(daemon.stop(SIGKILL, 10.0), 128 + SIGKILL);
+  const Json gone =
+      c.wait_for([](const Json& j) { return j["type"] == "daemon" && j["connected"] == false; },
+                 "daemon not connected");
+  EXPECT_FALSE(gone["message"].get<std::string>().empty());
+  EXPECT_EQ(gone["address"], "unix:" + daemon.socket_path());
+  // An action while it is away is answered, not left waiting.
+  c.send({{"type", "action"},
+          {"id", 9},
+          {"csrf", meta(get(web.port(), "/").body, "contour-csrf")},
+          {"action", "estop"}});
+  const Json r9 =
+      c.wait_for([](const Json& j) { return j["type"] == "reply" && j["id"] == 9; }, "reply 9");
+  EXPECT_EQ(r9["code"], "UNAVAILABLE");
+  daemon.start();
+  c.wait_for([](const Json& j) { return j["type"] == "daemon" && j["connected"] == true; },
+             "daemon connected again");
+  c.wait_type("config");
+  c.wait_type("status");
+}
+
+TEST(ContourWebFoxglove, ThePublishedClientSeesChannelsSubscribesAndDecodes) {
+  const fs::path tests_web = fs::path(CONTOUR_WEB_TESTS_DIR);
+  if (!fs::exists(tests_web / "node_modules" / "@foxglove" / "ws-protocol"))
+    GTEST_SKIP() << "tests/web/node_modules is not installed (npm ci in tests/web)";
+  Daemon daemon;
+  Web web(daemon.address());
+  TempDir out;
+  const auto r = contourd::test::run({"node", (tests_web / "foxglove_client.mjs").string(),
+                                      "ws://127.0.0.1:" + std::to_string(web.port())},
+                                     out.path(), {}, std::chrono::seconds(60));
+  EXPECT_EQ(r.exit_code, 0) << r.out << r.err << web.log();
+  EXPECT_NE(r.out.find("decoded contour.v1.Status"), std::string::npos) << r.out << r.err;
+}
+
+}  // namespace
