@@ -41,6 +41,7 @@ set_tests_properties(python_client PROPERTIES
 
 # contour-web against the real daemon (HTTP, the page's WebSocket, roles, a daemon restart) and
 # its Foxglove endpoint through the published client library (node, tests/web's node_modules).
+find_program(CONTOUR_WEB_NODE node)
 contourd_add_test(test_contour_web
   SOURCES test_contour_web.cpp
   LIBS contourd::client Boost::headers nlohmann_json::nlohmann_json
@@ -50,5 +51,6 @@ target_compile_definitions(test_contour_web PRIVATE
   CONTOURD_BIN="$<TARGET_FILE:contourd>"
   CONTOUR_WEB_BIN="$<TARGET_FILE:contour-web>"
   CONTOUR_WEB_PAGE_DIR="${PROJECT_SOURCE_DIR}/clients/web/page"
-  CONTOUR_WEB_TESTS_DIR="${PROJECT_SOURCE_DIR}/tests/web")
+  CONTOUR_WEB_TESTS_DIR="${PROJECT_SOURCE_DIR}/tests/web"
+  CONTOUR_WEB_NODE="${CONTOUR_WEB_NODE}")
 add_dependencies(test_contour_web contourd contour-web)

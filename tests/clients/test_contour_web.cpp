@@ -125,8 +125,7 @@ HttpResult get(std::uint16_t port, const std::string& target) {
 // A WebSocket client with deadlines (asynchronous reads run for a bounded time).
 class WsClient {
  public:
-  // Connects and upgrades; `origin` empty: no Origin header. Returns the HTTP status of a
-  // refused upgrade through refused_status().
+  // Connects and upgrades; `origin` empty: no Origin header; ok() says whether it was accepted.
   WsClient(std::uint16_t port, const std::string& protocol, const std::string& origin = {},
            const std::string& target = "/ws")
       : ws_(io_) {
@@ -140,7 +139,6 @@ class WsClient {
     ok_ = !ec;
   }
   [[nodiscard]] bool ok() const { return ok_; }
-  [[nodiscard]] unsigned status() const { return response_.result_int(); }
   [[nodiscard]] std::string protocol() const {
     return std::string(response_[http::field::sec_websocket_protocol]);
   }
@@ -175,7 +173,16 @@ class WsClient {
     while (Clock::now() < deadline) {
       const auto left =
           std::chrono::duration_cast<std::chrono::milliseconds>(deadline - Clock::now());
-      Json j = *next(left);
+      Json j;
+      try {
+        j = *next(left);
+      } catch (const std::runtime_error& e) {
+        std::string last;
+        for (std::size_t i = seen_.size() > 5 ? seen_.size() - 5 : 0; i < seen_.size(); ++i)
+          last += seen_[i].dump().substr(0, 200) + "\n";
+        throw std::runtime_error(std::string(e.what()) + " waiting for a message " + what +
+                                 "; the last ones:\n" + last);
+      }
       seen_.push_back(j);
       if (pred(j)) return j;
     }
@@ -215,7 +222,7 @@ class ContourWeb : public ::testing::Test {
   // A page's connection, read up to its first status.
   static std::unique_ptr<WsClient> page() {
     auto c = std::make_unique<WsClient>(web_->port(), "contour-web.v1", web_->origin());
-    EXPECT_TRUE(c->ok()) << "upgrade refused: " << c->status() << "\n" << web_->log();
+    EXPECT_TRUE(c->ok()) << "upgrade refused\n" << web_->log();
     return c;
   }
   static std::string csrf() { return meta(get(web_->port(), "/").body, "contour-csrf"); }
@@ -301,15 +308,37 @@ TEST_F(ContourWeb, ServesThePageFilesCompiledIn) {
   EXPECT_EQ(get(web_->port(), "/nowhere").status, 404U);
 }
 
+// The HTTP status of a WebSocket upgrade request to /ws from `origin`.
+unsigned upgrade_status(std::uint16_t port, const std::string& origin) {
+  asio::io_context io;
+  beast::tcp_stream s(io);
+  s.connect(tcp::endpoint(asio::ip::make_address("127.0.0.1"), port));
+  http::request<http::empty_body> req{http::verb::get, "/ws", 11};
+  req.set(http::field::host, "127.0.0.1:" + std::to_string(port));
+  req.set(http::field::connection, "Upgrade");
+  req.set(http::field::upgrade, "websocket");
+  req.set(http::field::sec_websocket_version, "13");
+  req.set(http::field::sec_websocket_key, "dGhlIHNhbXBsZSBub25jZQ==");
+  req.set(http::field::sec_websocket_protocol, "contour-web.v1");
+  req.set(http::field::origin, origin);
+  http::write(s, req);
+  beast::flat_buffer buf;
+  http::response<http::string_body> res;
+  http::read(s, buf, res);
+  return res.result_int();
+}
+
 TEST_F(ContourWeb, RefusesAWebSocketFromAForeignOrigin) {
+  EXPECT_EQ(upgrade_status(web_->port(), "http://evil.example:8080"), 403U);
+  EXPECT_EQ(upgrade_status(web_->port(), "http://127.0.0.1:1"), 403U);  // another port
   WsClient foreign(web_->port(), "contour-web.v1", "http://evil.example:8080");
   EXPECT_FALSE(foreign.ok());
-  EXPECT_EQ(foreign.status(), 403U);
+  EXPECT_EQ(upgrade_status(web_->port(), web_->origin()), 101U);
   WsClient localhost(web_->port(), "contour-web.v1",
                      "http://localhost:" + std::to_string(web_->port()));
-  EXPECT_TRUE(localhost.ok()) << localhost.status();
+  EXPECT_TRUE(localhost.ok());
   WsClient no_origin(web_->port(), "contour-web.v1");
-  EXPECT_TRUE(no_origin.ok()) << no_origin.status();
+  EXPECT_TRUE(no_origin.ok());
 }
 
 TEST_F(ContourWeb, RefusesAnActionWithABadCsrfToken) {
@@ -466,14 +495,16 @@ TEST(ContourWebDaemonRestart, TellsPagesWhenTheDaemonGoesAndComesBack) {
 
 TEST(ContourWebFoxglove, ThePublishedClientSeesChannelsSubscribesAndDecodes) {
   const fs::path tests_web = fs::path(CONTOUR_WEB_TESTS_DIR);
+  if (!fs::exists(CONTOUR_WEB_NODE)) GTEST_SKIP() << "node is not installed";
   if (!fs::exists(tests_web / "node_modules" / "@foxglove" / "ws-protocol"))
     GTEST_SKIP() << "tests/web/node_modules is not installed (npm ci in tests/web)";
   Daemon daemon;
   Web web(daemon.address());
   TempDir out;
-  const auto r = contourd::test::run({"node", (tests_web / "foxglove_client.mjs").string(),
-                                      "ws://127.0.0.1:" + std::to_string(web.port())},
-                                     out.path(), {}, std::chrono::seconds(60));
+  const auto r =
+      contourd::test::run({CONTOUR_WEB_NODE, (tests_web / "foxglove_client.mjs").string(),
+                           "ws://127.0.0.1:" + std::to_string(web.port())},
+                          out.path(), {}, std::chrono::seconds(60));
   EXPECT_EQ(r.exit_code, 0) << r.out << r.err << web.log();
   EXPECT_NE(r.out.find("decoded contour.v1.Status"), std::string::npos) << r.out << r.err;
 }

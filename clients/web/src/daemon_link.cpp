@@ -143,17 +143,17 @@ void DaemonLink::run() {
 
 void DaemonLink::serve(cc::Client& client) {
   Session session(*this, client);
+  v1::Response config;
   {
     v1::Request r;
     r.mutable_get_config();
-    const v1::Response resp = client.call(std::move(r));
-    if (callbacks_.on_config) callbacks_.on_config(resp.config());
+    config = client.call(std::move(r));
   }
+  v1::Response status;
   {
     v1::Request r;
     r.mutable_get_status();
-    const v1::Response resp = client.call(std::move(r));
-    if (callbacks_.on_status) callbacks_.on_status(resp.status());
+    status = client.call(std::move(r));
   }
   {
     v1::Request r;
@@ -164,7 +164,10 @@ void DaemonLink::serve(cc::Client& client) {
     (void)client.call(std::move(r));
   }
   connected_ = true;
+  // Pages hear that the daemon is back before what it says.
   if (callbacks_.on_connection) callbacks_.on_connection(true, "connected to " + client.address());
+  if (callbacks_.on_config) callbacks_.on_config(config.config());
+  if (callbacks_.on_status) callbacks_.on_status(status.status());
   session.refresh_contours();
 
   v1::Activity activity = v1::ACTIVITY_UNSPECIFIED;
