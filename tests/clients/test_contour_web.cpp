@@ -212,20 +212,20 @@ std::string meta(const std::string& html, const std::string& name) {
 class ContourWeb : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
-    daemon_ = new Daemon();
-    web_ = new Web(daemon_->address());
+    daemon = new Daemon();
+    web = new Web(daemon->address());
   }
   static void TearDownTestSuite() {
-    delete web_;
-    delete daemon_;
+    delete web;
+    delete daemon;
   }
   // A page's connection, read up to its first status.
   static std::unique_ptr<WsClient> page() {
-    auto c = std::make_unique<WsClient>(web_->port(), "contour-web.v1", web_->origin());
-    EXPECT_TRUE(c->ok()) << "upgrade refused\n" << web_->log();
+    auto c = std::make_unique<WsClient>(web->port(), "contour-web.v1", web->origin());
+    EXPECT_TRUE(c->ok()) << "upgrade refused\n" << web->log();
     return c;
   }
-  static std::string csrf() { return meta(get(web_->port(), "/").body, "contour-csrf"); }
+  static std::string csrf() { return meta(get(web->port(), "/").body, "contour-csrf"); }
 
   // Traces once for the suite through the page's start_trace; returns the contour's id.
   static std::string traced_contour() {
@@ -256,11 +256,11 @@ class ContourWeb : public ::testing::Test {
     return id;
   }
 
-  static Daemon* daemon_;
-  static Web* web_;
+  static Daemon* daemon;
+  static Web* web;
 };
-Daemon* ContourWeb::daemon_ = nullptr;
-Web* ContourWeb::web_ = nullptr;
+Daemon* ContourWeb::daemon = nullptr;
+Web* ContourWeb::web = nullptr;
 
 TEST_F(ContourWeb, GreetsAPageWithHelloDaemonConfigAndStatus) {
   auto c = page();
@@ -282,14 +282,14 @@ TEST_F(ContourWeb, GreetsAPageWithHelloDaemonConfigAndStatus) {
 TEST_F(ContourWeb, ServesThePageWithRoleAndCsrfFilledIn) {
   // The role is the daemon connection's, known once a status arrived.
   page()->wait_type("status");
-  const HttpResult r = get(web_->port(), "/");
+  const HttpResult r = get(web->port(), "/");
   EXPECT_EQ(r.status, 200U);
   EXPECT_NE(r.content_type.find("text/html"), std::string::npos);
   EXPECT_EQ(meta(r.body, "contour-role"), "operator");
   EXPECT_TRUE(std::regex_match(meta(r.body, "contour-csrf"), std::regex("[0-9a-f]{64}")))
       << meta(r.body, "contour-csrf");
   EXPECT_EQ(r.body.find("{{"), std::string::npos);
-  EXPECT_EQ(get(web_->port(), "/healthz").body, "ok");
+  EXPECT_EQ(get(web->port(), "/healthz").body, "ok");
 }
 
 TEST_F(ContourWeb, ServesThePageFilesCompiledIn) {
@@ -297,15 +297,15 @@ TEST_F(ContourWeb, ServesThePageFilesCompiledIn) {
   for (const auto& e : fs::directory_iterator(CONTOUR_WEB_PAGE_DIR)) {
     const std::string name = e.path().filename().string();
     if (name == "index.html") continue;
-    const HttpResult r = get(web_->port(), "/static/" + name);
+    const HttpResult r = get(web->port(), "/static/" + name);
     EXPECT_EQ(r.status, 200U) << name;
     EXPECT_EQ(r.body, read_file(e.path())) << name;
     ++served;
   }
   EXPECT_GT(served, 0) << "no page files beside index.html in " << CONTOUR_WEB_PAGE_DIR;
-  EXPECT_EQ(get(web_->port(), "/static/no-such-file.js").status, 404U);
-  EXPECT_EQ(get(web_->port(), "/static/../CMakeLists.txt").status, 404U);
-  EXPECT_EQ(get(web_->port(), "/nowhere").status, 404U);
+  EXPECT_EQ(get(web->port(), "/static/no-such-file.js").status, 404U);
+  EXPECT_EQ(get(web->port(), "/static/../CMakeLists.txt").status, 404U);
+  EXPECT_EQ(get(web->port(), "/nowhere").status, 404U);
 }
 
 // The HTTP status of a WebSocket upgrade request to /ws from `origin`.
@@ -329,15 +329,15 @@ unsigned upgrade_status(std::uint16_t port, const std::string& origin) {
 }
 
 TEST_F(ContourWeb, RefusesAWebSocketFromAForeignOrigin) {
-  EXPECT_EQ(upgrade_status(web_->port(), "http://evil.example:8080"), 403U);
-  EXPECT_EQ(upgrade_status(web_->port(), "http://127.0.0.1:1"), 403U);  // another port
-  WsClient foreign(web_->port(), "contour-web.v1", "http://evil.example:8080");
+  EXPECT_EQ(upgrade_status(web->port(), "http://evil.example:8080"), 403U);
+  EXPECT_EQ(upgrade_status(web->port(), "http://127.0.0.1:1"), 403U);  // another port
+  WsClient foreign(web->port(), "contour-web.v1", "http://evil.example:8080");
   EXPECT_FALSE(foreign.ok());
-  EXPECT_EQ(upgrade_status(web_->port(), web_->origin()), 101U);
-  WsClient localhost(web_->port(), "contour-web.v1",
-                     "http://localhost:" + std::to_string(web_->port()));
+  EXPECT_EQ(upgrade_status(web->port(), web->origin()), 101U);
+  WsClient localhost(web->port(), "contour-web.v1",
+                     "http://localhost:" + std::to_string(web->port()));
   EXPECT_TRUE(localhost.ok());
-  WsClient no_origin(web_->port(), "contour-web.v1");
+  WsClient no_origin(web->port(), "contour-web.v1");
   EXPECT_TRUE(no_origin.ok());
 }
 
@@ -365,7 +365,7 @@ TEST_F(ContourWeb, RefusesAnActionWithABadCsrfToken) {
 
 TEST_F(ContourWeb, ExportsATracedContourInEveryFormat) {
   const std::string id = traced_contour();
-  const HttpResult csv = get(web_->port(), "/export/" + id + ".csv");
+  const HttpResult csv = get(web->port(), "/export/" + id + ".csv");
   ASSERT_EQ(csv.status, 200U) << csv.body;
   EXPECT_EQ(csv.disposition, "attachment; filename=\"contour-" + id + ".csv\"");
   std::istringstream lines(csv.body);
@@ -378,25 +378,25 @@ TEST_F(ContourWeb, ExportsATracedContourInEveryFormat) {
     EXPECT_EQ(commas, static_cast<std::size_t>(std::count(header.begin(), header.end(), ',')));
     ++rows;
   }
-  const HttpResult json = get(web_->port(), "/export/" + id + ".json");
+  const HttpResult json = get(web->port(), "/export/" + id + ".json");
   ASSERT_EQ(json.status, 200U);
   const Json doc = Json::parse(json.body);
   EXPECT_EQ(doc["format"], "contourd.contour");
   EXPECT_GT(doc["point_count"].get<int>(), 10);
   EXPECT_EQ(doc["point_count"].get<int>(), rows);
-  const HttpResult svg = get(web_->port(), "/export/" + id + ".svg");
+  const HttpResult svg = get(web->port(), "/export/" + id + ".svg");
   ASSERT_EQ(svg.status, 200U);
   EXPECT_EQ(svg.content_type, "image/svg+xml");
   EXPECT_NE(svg.body.find("<polyline id=\"contour\""), std::string::npos);
-  const HttpResult dxf = get(web_->port(), "/export/" + id + ".dxf");
+  const HttpResult dxf = get(web->port(), "/export/" + id + ".dxf");
   ASSERT_EQ(dxf.status, 200U);
   EXPECT_NE(dxf.body.find("LWPOLYLINE"), std::string::npos);
 
-  const HttpResult missing = get(web_->port(), "/export/987654.csv");
+  const HttpResult missing = get(web->port(), "/export/987654.csv");
   EXPECT_EQ(missing.status, 404U);
   EXPECT_NE(missing.body.find("987654"), std::string::npos) << missing.body;
-  EXPECT_EQ(get(web_->port(), "/export/abc.csv").status, 400U);
-  EXPECT_EQ(get(web_->port(), "/export/" + id + ".pdf").status, 400U);
+  EXPECT_EQ(get(web->port(), "/export/abc.csv").status, 400U);
+  EXPECT_EQ(get(web->port(), "/export/" + id + ".pdf").status, 400U);
 }
 
 TEST_F(ContourWeb, GivesTheLeaseBackOnceTheTraceIsOverAndAnswersGetContour) {

@@ -932,12 +932,12 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
             const cc::ExportContour contour = cc::fetch_contour(s.client(), id);
             std::ostringstream out;
             cc::write_export(out, contour, fmt);
-            static const std::map<cc::ExportFormat, std::string> kTypes = {
+            const std::map<cc::ExportFormat, std::string> types = {
                 {cc::ExportFormat::kCsv, "text/csv; charset=utf-8"},
                 {cc::ExportFormat::kJson, "application/json"},
                 {cc::ExportFormat::kSvg, "image/svg+xml"},
                 {cc::ExportFormat::kDxf, "application/dxf"}};
-            res = make(http::status::ok, kTypes.at(fmt), out.str());
+            res = make(http::status::ok, types.at(fmt), out.str());
             res->set(http::field::content_disposition,
                      "attachment; filename=\"contour-" + std::to_string(id) + "." + ext + "\"");
           } catch (const cc::ApiError& e) {
