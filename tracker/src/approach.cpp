@@ -3,6 +3,35 @@
 #include <algorithm>
 #include <cmath>
 
+namespace contourd::tracker {
+
+int search_line_count(const TraceRequest& request) noexcept {
+  if (!request.search) return 1;
+  return 1 + 2 * static_cast<int>(
+                     std::floor(request.search_half_width_m / request.search_spacing_m + 1e-9));
+}
+
+SearchLine search_line(const TraceRequest& request, int i) noexcept {
+  if (!request.search) return {request.start_m, request.start_m};
+  const Vec2 heading{std::cos(request.heading_rad), std::sin(request.heading_rad)};
+  const int k = (i + 1) / 2;
+  const double off_m = (i % 2 == 1 ? 1.0 : -1.0) * k * request.search_spacing_m;
+  const Vec2 from_m = heading.perp_ccw() * off_m - heading * request.search_half_width_m;
+  // The approach of a search line ends after 2 half widths (approach_limit_m()).
+  return {from_m, from_m + heading * (2.0 * request.search_half_width_m)};
+}
+
+std::vector<SearchLine> search_raster(const TraceRequest& request) {
+  std::vector<SearchLine> lines;
+  if (!request.search) return lines;
+  const int n = search_line_count(request);
+  lines.reserve(static_cast<std::size_t>(n));
+  for (int i = 0; i < n; ++i) lines.push_back(search_line(request, i));
+  return lines;
+}
+
+}  // namespace contourd::tracker
+
 namespace contourd::tracker::detail {
 void ApproachProcedure::begin(const TraceRequest& request) noexcept {
   Core& c = core_;
@@ -11,10 +40,7 @@ void ApproachProcedure::begin(const TraceRequest& request) noexcept {
   state_.reset();
   state_.request = request;
   state_.heading = Vec2{std::cos(request.heading_rad), std::sin(request.heading_rad)};
-  if (request.search) {
-    state_.line_count = 1 + 2 * static_cast<int>(std::floor(
-                                    request.search_half_width_m / request.search_spacing_m + 1e-9));
-  }
+  state_.line_count = search_line_count(request);
   state_.line_start_m = search_line_start(0);
   c.hold_measured();
   c.enter(Phase::kInitialise, Stage::kInitRise);
@@ -28,12 +54,7 @@ void ApproachProcedure::begin(const TraceRequest& request) noexcept {
 }
 
 Vec2 ApproachProcedure::search_line_start(int i) const noexcept {
-  const TraceRequest& r = state_.request;
-  if (!r.search) return r.start_m;
-  const int k = (i + 1) / 2;
-  const double off_m = (i % 2 == 1 ? 1.0 : -1.0) * k * r.search_spacing_m;
-  const Vec2 side = state_.heading.perp_ccw();
-  return side * off_m - state_.heading * r.search_half_width_m;
+  return search_line(state_.request, i).from_m;
 }
 
 double ApproachProcedure::approach_limit_m() const noexcept {

@@ -7,6 +7,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <memory>
+#include <vector>
 
 #include "contourd/tracker/contour.hpp"
 #include "contourd/tracker/kinematics.hpp"
@@ -323,6 +324,24 @@ struct TraceRequest {
   double search_half_width_m = 0.145;
   double search_spacing_m = 0.015;
 };
+
+/// One approach line of a search raster, table frame: the arm runs from `from_m` towards
+/// `to_m` at the tracing height until it touches.
+struct SearchLine {
+  Vec2 from_m;
+  Vec2 to_m;
+};
+
+/// How many approach lines the search of `request` tries: 1 + 2 floor(half width / spacing),
+/// or 1 without search. RT-safe.
+[[nodiscard]] int search_line_count(const TraceRequest& request) noexcept;
+/// Approach line `i` of `request`'s search, in the order tried (centre out: 0, +1, -1, +2 ...
+/// spacings to the left of the heading), each 2 half widths long. Without search: the start
+/// point (both ends). RT-safe.
+[[nodiscard]] SearchLine search_line(const TraceRequest& request, int i) noexcept;
+/// Every approach line of `request`'s search in the order tried; empty without search.
+/// Allocates: not for the tracker thread.
+[[nodiscard]] std::vector<SearchLine> search_raster(const TraceRequest& request);
 
 /// The tracker. Thread: one owning thread (the tracker thread) calls everything.
 /// RT-safe: step() and the command functions are noexcept and never allocate.
