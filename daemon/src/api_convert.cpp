@@ -331,16 +331,17 @@ std::optional<RequestError> to_sim_move(const v1::SimMovePart& m, SimMove& out) 
   return std::nullopt;
 }
 
-std::optional<RequestError> check_name(std::string_view text, std::string_view field) {
+std::optional<RequestError> check_name(std::string_view text, std::string_view field,
+                                       std::size_t max_bytes) {
   if (const int at = control_character_position(text); at >= 0)
     return RequestError{v1::Error::INVALID_ARGUMENT, std::string(field),
                         fmt::format("{} has a control character at position {} (counting "
                                     "characters from 0); names are printable text: remove it",
                                     field, at)};
-  if (text.size() > kMaxNameBytes)
+  if (text.size() > max_bytes)
     return RequestError{v1::Error::INVALID_ARGUMENT, std::string(field),
                         fmt::format("{} is {} bytes long, at most {} are taken; shorten it", field,
-                                    text.size(), kMaxNameBytes)};
+                                    text.size(), max_bytes)};
   return std::nullopt;
 }
 

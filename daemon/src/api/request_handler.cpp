@@ -186,6 +186,19 @@ void RequestHandler::fill_status(std::uint64_t session, v1::Status& out) {
   out.set_connected_clients(static_cast<std::uint32_t>(p_.sessions.size()));
   out.set_lease_held(p_.lease.held());
   out.set_you_hold_control(p_.lease.held_by(session));
+  if (p_.lease.held()) {
+    out.set_lease_holder(p_.lease.orphaned()
+                             ? p_.lease.holder_name() + ", connection lost: its lease waits for it"
+                             : p_.lease.holder_name());
+    out.set_lease_holder_session_id(p_.lease.holder());
+  }
+  for (const tracker::SearchLine& l : search_lines_) {
+    auto* seg = out.add_search_lines();
+    seg->set_x0_mm(l.from_m.x * 1e3);
+    seg->set_y0_mm(l.from_m.y * 1e3);
+    seg->set_x1_mm(l.to_m.x * 1e3);
+    seg->set_y1_mm(l.to_m.y * 1e3);
+  }
   out.set_points_stored(p_.writer.committed(snap.contour_id));
   if (std::string err = p_.writer.last_error(); !err.empty()) {
     // While records wait for the disk the store is at fault, whatever the tracker is doing.
@@ -445,6 +458,7 @@ awaitable<void> RequestHandler::start_trace(const v1::StartTrace& m, v1::Respons
     set_error(r, v1::Error::BUSY, "", reply->message);
     co_return;
   }
+  search_lines_ = tracker::search_raster(start.request);
   const auto& p = start.params;
   spdlog::info(
       "contour {} '{}': trace started ({}, {}, start ({:.1f}, {:.1f}) mm, heading {:.1f} deg)", id,
@@ -674,13 +688,27 @@ void RequestHandler::fill_control(std::uint64_t session, v1::Response& r) {
   if (c->holder()) c->set_session_token(p_.lease.token());
 }
 
-void RequestHandler::acquire(std::uint64_t session, const std::string& peer,
-                             const v1::AcquireControl& m, v1::Response& r) {
+std::string RequestHandler::holder_label(std::uint64_t session, const Session* s,
+                                         const std::string& client_name) {
+  std::string name = client_name;
+  if (name.empty()) name = s != nullptr ? s->peer() : fmt::format("client {}", session);
+  const char* role = s != nullptr ? role_name(s->auth().role) : "";
+  return *role != '\0' ? fmt::format("{} ({})", name, role) : name;
+}
+
+void RequestHandler::acquire(std::uint64_t session, const Session* s, const v1::AcquireControl& m,
+                             v1::Response& r) {
+  if (auto bad = check_name(m.client_name(), "acquire_control.client_name", kMaxClientNameBytes)) {
+    set_error(r, std::move(*bad));
+    return;
+  }
+  const std::string peer = s != nullptr ? s->peer() : std::string();
   if (!m.session_token().empty() && p_.lease.orphaned()) {
     const std::uint64_t was = p_.lease.holder();
     if (p_.lease.resume(session, m.session_token())) {
       spdlog::info("client {} ({}) came back as client {} with its session token: lease resumed",
                    session, peer, was);
+      p_.lease.set_holder_name(holder_label(session, s, m.client_name()));
       fill_control(session, r);
       return;
     }
@@ -699,11 +727,15 @@ void RequestHandler::acquire(std::uint64_t session, const std::string& peer,
     return;
   }
   if (newly) spdlog::info("client {} ({}) acquired the control lease", session, peer);
+  // A holder asking again keeps its name unless it gives a new one.
+  if (newly || !m.client_name().empty())
+    p_.lease.set_holder_name(holder_label(session, s, m.client_name()));
   fill_control(session, r);
 }
 
-void RequestHandler::take_control(std::uint64_t session, const std::string& peer,
-                                  const v1::TakeControl& m, v1::Response& r) {
+void RequestHandler::take_control(std::uint64_t session, const Session* s, const v1::TakeControl& m,
+                                  v1::Response& r) {
+  const std::string peer = s != nullptr ? s->peer() : std::string();
   // The reason goes to the log as it is.
   if (auto bad = check_name(m.reason(), "take_control.reason")) {
     set_error(r, std::move(*bad));
@@ -711,6 +743,7 @@ void RequestHandler::take_control(std::uint64_t session, const std::string& peer
   }
   const bool orphaned = p_.lease.orphaned();
   const std::uint64_t previous = p_.lease.take(session);
+  p_.lease.set_holder_name(holder_label(session, s, ""));
   if (previous == session && !orphaned) {
     fill_control(session, r);
     return;
@@ -867,10 +900,10 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
         co_await simple_command(command::Home{}, r, "Home");
         break;
       case B::kAcquireControl:
-        acquire(session, s != nullptr ? s->peer() : std::string(), req.acquire_control(), r);
+        acquire(session, s, req.acquire_control(), r);
         break;
       case B::kTakeControl:
-        take_control(session, s != nullptr ? s->peer() : std::string(), req.take_control(), r);
+        take_control(session, s, req.take_control(), r);
         break;
       case B::kReleaseControl:
         if (p_.lease.release(session))

@@ -89,10 +89,14 @@ std::optional<RequestError> to_sim_move(const contour::v1::SimMovePart& m, SimMo
 /// simulated part's source and name, a TakeControl reason).
 inline constexpr std::size_t kMaxNameBytes = 256;
 
+/// The longest AcquireControl.client_name taken, in bytes (every client's status shows it).
+inline constexpr std::size_t kMaxClientNameBytes = 64;
+
 /// Why `text`, the client-given name in `field` (e.g. "start_trace.name"), is refused: a control
-/// character (it would reach the store, exports and logs as it is), or more than kMaxNameBytes
+/// character (it would reach the store, exports and logs as it is), or more than `max_bytes`
 /// bytes. Nothing when it is printable and short enough.
-std::optional<RequestError> check_name(std::string_view text, std::string_view field);
+std::optional<RequestError> check_name(std::string_view text, std::string_view field,
+                                       std::size_t max_bytes = kMaxNameBytes);
 
 /// Validates a Subscribe's rate against the configured maximum.
 std::optional<RequestError> check_subscribe(const contour::v1::Subscribe& m, double max_rate_hz);

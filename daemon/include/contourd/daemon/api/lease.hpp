@@ -45,6 +45,13 @@ class Lease {
   [[nodiscard]] std::uint64_t generation() const noexcept { return generation_; }
   /// The holder's session token (empty when nobody holds the lease).
   [[nodiscard]] const std::string& token() const noexcept { return token_; }
+  /// Who holds the lease, as Status.lease_holder shows it (empty when nobody does).
+  [[nodiscard]] const std::string& holder_name() const noexcept { return holder_name_; }
+  /// Names the holder; ignored while nobody holds the lease. Taking, resuming or clearing the
+  /// lease forgets the name.
+  void set_holder_name(std::string name) {
+    if (held()) holder_name_ = std::move(name);
+  }
 
   /// Takes the lease for `session` unless another one holds it. True if `session` holds it
   /// now; `newly` tells whether it just took it.
@@ -81,6 +88,7 @@ class Lease {
     if (!orphaned_ || token.empty() || !same(token, token_)) return false;
     holder_ = session;
     orphaned_ = false;
+    holder_name_.clear();
     ++generation_;
     return true;
   }
@@ -118,12 +126,14 @@ class Lease {
     holder_ = session;
     orphaned_ = false;
     token_ = make_token();
+    holder_name_.clear();
     ++generation_;
   }
   void clear() noexcept {
     holder_ = kNobody;
     orphaned_ = false;
     token_.clear();
+    holder_name_.clear();
     ++generation_;
   }
   /// 128 random bits as hex.
@@ -145,6 +155,7 @@ class Lease {
   bool orphaned_ = false;
   std::uint64_t generation_ = 0;
   std::string token_;
+  std::string holder_name_;
   MotionRunning running_;
   Orphaned orphaned_hook_;
 };

@@ -15,6 +15,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include "contour/v1/api.pb.h"
 #include "contourd/daemon/api/auth.hpp"
@@ -110,15 +111,19 @@ class RequestHandler final : public RequestSink {
   boost::asio::awaitable<void> reset_fault(std::uint64_t session, contour::v1::Response& r);
   /// A request that moves the arm while a reset is needed: refused (true) saying why.
   bool refuse_needs_reset(contour::v1::Response& r, const char* what);
-  void take_control(std::uint64_t session, const std::string& peer,
-                    const contour::v1::TakeControl& m, contour::v1::Response& r);
+  void take_control(std::uint64_t session, const Session* s, const contour::v1::TakeControl& m,
+                    contour::v1::Response& r);
   void fill_control(std::uint64_t session, contour::v1::Response& r);
   void list_contours(const contour::v1::ListContours& m, contour::v1::Response& r);
   void get_contour(const contour::v1::GetContour& m, contour::v1::Response& r);
   void delete_contour(std::uint64_t session, const contour::v1::DeleteContour& m,
                       contour::v1::Response& r);
-  void acquire(std::uint64_t session, const std::string& peer, const contour::v1::AcquireControl& m,
+  void acquire(std::uint64_t session, const Session* s, const contour::v1::AcquireControl& m,
                contour::v1::Response& r);
+  /// Status.lease_holder for the lease held by `s`: `client_name`, else its connection, and
+  /// its role ("contour-web 127.0.0.1:8080 (operator)").
+  static std::string holder_label(std::uint64_t session, const Session* s,
+                                  const std::string& client_name);
   void fill_config(contour::v1::Config& out);
   /// SimPlacePart, SimMovePart, SimRemovePart (the request's body case tells which).
   void sim_request(std::uint64_t session, const contour::v1::Request& req,
@@ -216,6 +221,8 @@ class RequestHandler final : public RequestSink {
   std::string lease_lost_;   ///< the LEASE_LOST fault's message until ResetFault
   Locating locating_;
   Calibrating calibrating_;
+  /// The search raster of the current or last trace (Status.search_lines); empty: it had none.
+  std::vector<tracker::SearchLine> search_lines_;
   std::chrono::steady_clock::time_point started_ = std::chrono::steady_clock::now();
 };
 
