@@ -116,6 +116,33 @@ bool RequestHandler::fill_status_for(const Session& s, v1::Status& out) {
   return !p_.sessions.holding();
 }
 
+awaitable<PointsCursor> RequestHandler::next_points(PointsCursor from, std::uint32_t max_points,
+                                                    v1::PointsUpdate& out) {
+  const std::int64_t id = p_.tracker.status().contour_id;
+  if (id == 0) co_return from;
+  const PointsCursor at = from.contour_id == id ? from : PointsCursor{id, 0};
+  // The writer's count is of the contour it writes (0 for any other): a contour that another
+  // has followed since has nothing more to send.
+  const std::uint64_t committed = p_.writer.committed(id);
+  if (committed <= at.offset) co_return at;
+  const auto n =
+      static_cast<std::uint32_t>(std::min<std::uint64_t>(committed - at.offset, max_points));
+  std::vector<tracker::ContourPoint> pts;
+  try {
+    co_await in_store([&] { pts = p_.store.points(id, at.offset, n); });
+  } catch (const std::exception& e) {
+    // Tried again with the next push; the status reports a store that cannot be read.
+    spdlog::debug("store: points of contour {} from {}: {}", id, at.offset, e.what());
+    co_return at;
+  }
+  // Committed and not there: the contour was deleted meanwhile; nothing of it is left to send.
+  if (pts.empty()) co_return PointsCursor{id, static_cast<std::uint32_t>(committed)};
+  out.set_contour_id(static_cast<std::uint64_t>(id));
+  out.set_offset(at.offset);
+  for (const auto& p : pts) fill_point(p, *out.add_points());
+  co_return PointsCursor{id, at.offset + static_cast<std::uint32_t>(pts.size())};
+}
+
 awaitable<void> RequestHandler::authenticate(Session* s, const v1::Authenticate& m,
                                              v1::Response& r) {
   if (s == nullptr) {
@@ -864,7 +891,9 @@ awaitable<void> RequestHandler::respond(Session* s, std::uint64_t session, const
           set_error(r, std::move(*err));
           break;
         }
-        if (s != nullptr) s->subscribe(req.subscribe().rate_hz(), req.subscribe().events());
+        if (s != nullptr)
+          s->subscribe(req.subscribe().rate_hz(), req.subscribe().events(),
+                       req.subscribe().points());
         r.mutable_subscribed()->set_rate_hz(req.subscribe().rate_hz());
         break;
       }

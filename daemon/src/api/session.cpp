@@ -169,9 +169,12 @@ void Session::send_event(const v1::ServerMessage& m) {
   send(m);
 }
 
-void Session::subscribe(double rate_hz, bool events) {
+void Session::subscribe(double rate_hz, bool events, bool points) {
   rate_hz_ = rate_hz;
   events_ = events;
+  points_ = points;
+  points_at_ = {};
+  ++points_gen_;
   const bool was = subscribed_;
   subscribed_ = true;
   if (!was) {
@@ -185,6 +188,8 @@ void Session::subscribe(double rate_hz, bool events) {
 void Session::unsubscribe() {
   subscribed_ = false;
   events_ = false;
+  points_ = false;
+  ++points_gen_;
   ++sub_gen_;
   push_timer_.cancel();
   last_request_ = std::chrono::steady_clock::now();
@@ -523,7 +528,20 @@ awaitable<void> Session::pusher(std::uint64_t gen) {
     if (!subscribed_ || gen != sub_gen_ || writer_done_) break;
     v1::ServerMessage m;
     if (sink_.fill_status_for(*this, *m.mutable_status_update())) send(m, true);
+    // Points are never dropped: while the client does not read, they wait in the store.
+    if (points_ && queued_bytes_ <= cfg_.max_queued_bytes) co_await push_points(gen);
   }
+}
+
+awaitable<void> Session::push_points(std::uint64_t gen) {
+  const std::uint64_t points_gen = points_gen_;
+  v1::ServerMessage m;
+  const PointsCursor next =
+      co_await sink_.next_points(points_at_, kPointsPerPush, *m.mutable_points());
+  // A Subscribe while the store was read starts over; the read's result is not this one's.
+  if (!subscribed_ || gen != sub_gen_ || writer_done_ || points_gen != points_gen_) co_return;
+  points_at_ = next;
+  if (m.points().points_size() > 0) send(m);
 }
 
 void Session::finish() {

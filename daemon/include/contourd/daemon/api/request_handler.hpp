@@ -78,6 +78,12 @@ class RequestHandler final : public RequestSink {
   /// The status, after the tracker's events queued before it were pushed; false while an event
   /// waits for its record to be committed (the status must not overtake it).
   bool fill_status_for(const Session& s, contour::v1::Status& out) override;
+  /// Reads the committed points on the store worker (StoreWriter::committed() says how far it
+  /// has got: the points reach clients a store batch, [store] batch_interval_s, after the
+  /// tracker recorded them). Points are as recorded: a drift measured at the lift-off is taken
+  /// out of the stored ones when the contour ends (GetContour then has the corrected ones).
+  boost::asio::awaitable<PointsCursor> next_points(PointsCursor from, std::uint32_t max_points,
+                                                   contour::v1::PointsUpdate& out) override;
 
   /// Logs a tracker event, reports it to systemd and words it as the Event pushed to the
   /// sessions subscribed to events (`sessions` is where it goes).

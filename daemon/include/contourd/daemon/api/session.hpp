@@ -8,7 +8,8 @@
 /// at most io.requests_per_batch before other clients get a turn, stops reading while its
 /// answers are not read (back-pressure) or its queued requests exceed one read, drops status
 /// pushes above io.max_queued_bytes but never an event (a client that lets events pile up to
-/// four times that is disconnected), closes an idle connection (no request, no subscription)
+/// four times that is disconnected) nor a point (points wait in the store while that much is
+/// queued, and go a page per push), closes an idle connection (no request, no subscription)
 /// and one whose write does not finish in io.write_timeout_s. A connection in a reserve slot
 /// (Listener) is answered EStop and GetStatus only. Over TLS (tls.hpp) nothing is read before
 /// the handshake, which must end within io.handshake_timeout_s; a failed one closes only its
@@ -37,6 +38,12 @@ namespace contourd::daemon::api {
 
 class Session;
 
+/// How far a points subscriber (Subscribe.points) has been sent the contour being recorded.
+struct PointsCursor {
+  std::int64_t contour_id = 0;  ///< the contour its points came from; 0: none sent yet
+  std::uint32_t offset = 0;     ///< points of `contour_id` sent: the index of the next one
+};
+
 /// What a session hands its requests to.
 class RequestSink {
  public:
@@ -46,6 +53,13 @@ class RequestSink {
   /// The status a push to `s` carries; false: no push now (an earlier event is still held
   /// until its record is committed, and the status must not overtake it).
   virtual bool fill_status_for(const Session& s, contour::v1::Status& out) = 0;
+  /// The points of the contour being recorded (or the last one) that follow `from`, at most
+  /// `max_points`, as far as the store has committed them, into `out` (none: nothing new);
+  /// returns the cursor after them. A cursor on another contour starts at the current one's
+  /// first point.
+  virtual boost::asio::awaitable<PointsCursor> next_points(PointsCursor from,
+                                                           std::uint32_t max_points,
+                                                           contour::v1::PointsUpdate& out) = 0;
 };
 
 /// Logs the first `burst` of a kind of line, then at most one per interval with a count of
@@ -73,6 +87,9 @@ class Session : public std::enable_shared_from_this<Session> {
  public:
   /// Requests read ahead of answering are bounded by this many bytes (one read's worth).
   static constexpr std::size_t kMaxPendingRequestBytes = 64U << 10;
+  /// A points push carries at most this many points (about 70 kB); the rest follow in the next
+  /// pushes, and none is read while io.max_queued_bytes are queued.
+  static constexpr std::uint32_t kPointsPerPush = 500;
 
   Session(boost::asio::io_context& io, RequestSink& sink, std::unique_ptr<Transport> transport,
           std::uint64_t id, std::string peer, std::size_t max_frame_bytes,
@@ -89,7 +106,9 @@ class Session : public std::enable_shared_from_this<Session> {
   /// Queues an event push: never dropped; a client with four times io.max_queued_bytes queued
   /// is not reading and is disconnected.
   void send_event(const contour::v1::ServerMessage& m);
-  void subscribe(double rate_hz, bool events);
+  /// Starts (or changes) the pushes; `points`: PointsUpdates too, from the first point of the
+  /// contour being recorded on.
+  void subscribe(double rate_hz, bool events, bool points = false);
   void unsubscribe();
   [[nodiscard]] bool wants_events() const noexcept { return subscribed_ && events_; }
   void close();
@@ -120,6 +139,8 @@ class Session : public std::enable_shared_from_this<Session> {
   boost::asio::awaitable<void> processor();
   boost::asio::awaitable<void> writer();
   boost::asio::awaitable<void> pusher(std::uint64_t gen);
+  /// One points push: what the store has committed since the last one, a page at most.
+  boost::asio::awaitable<void> push_points(std::uint64_t gen);
   boost::asio::awaitable<void> idle_watch();
   boost::asio::awaitable<void> estop_now(contour::v1::Request req);
   boost::asio::awaitable<void> answer(const contour::v1::Request& req);
@@ -179,6 +200,9 @@ class Session : public std::enable_shared_from_this<Session> {
   bool finished_ = false;
   bool subscribed_ = false;
   bool events_ = false;
+  bool points_ = false;
+  PointsCursor points_at_;
+  std::uint64_t points_gen_ = 0;  ///< changes with each Subscribe: a read in flight is stale
   double rate_hz_ = 10.0;
   std::uint64_t sub_gen_ = 0;
   ConnectionAuth auth_;
