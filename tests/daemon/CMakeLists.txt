@@ -218,3 +218,14 @@ contourd_add_test(test_workspace_box
   LABELS daemon)
 target_compile_definitions(test_workspace_box PRIVATE CONTOURD_BIN="$<TARGET_FILE:contourd>")
 add_dependencies(test_workspace_box contourd)
+
+# Pushes and status fields for a live view: Subscribe.points, the lease holder, the search raster.
+contourd_add_test(test_daemon_push
+  SOURCES test_daemon_push.cpp
+  LIBS contourd::proto contourd::wire
+  TIMEOUT 120
+  LABELS daemon)
+target_compile_definitions(test_daemon_push PRIVATE
+  CONTOURD_BIN="$<TARGET_FILE:contourd>"
+  CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
+add_dependencies(test_daemon_push contourd)
