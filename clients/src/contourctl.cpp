@@ -258,6 +258,8 @@ ordered_json status_json(const v1::Status& s) {
   j["connected_clients"] = s.connected_clients();
   j["calibration_id"] = s.calibration_id();
   j["lease_held"] = s.lease_held();
+  j["lease_holder"] = s.lease_holder();
+  j["lease_holder_session_id"] = s.lease_holder_session_id();
   j["needs_reset"] = s.needs_reset();
   j["role"] = s.role();
   j["friction_mu"] = s.friction_mu();
@@ -300,8 +302,13 @@ std::string status_text(const v1::Status& s) {
       l.cycle_max_us());
   if (s.needs_reset())
     o += "reset      needed: motion refused until contourctl reset (see message)\n";
-  o += fmt::format("clients    {} connected, lease {}\n", s.connected_clients(),
-                   s.you_hold_control() ? "held by you" : (s.lease_held() ? "held" : "free"));
+  std::string lease = "free";
+  if (s.lease_held()) {
+    lease = s.you_hold_control() ? "held by you" : "held";
+    if (!s.lease_holder().empty())
+      lease += fmt::format(" ({}, client {})", s.lease_holder(), s.lease_holder_session_id());
+  }
+  o += fmt::format("clients    {} connected, lease {}\n", s.connected_clients(), lease);
   o += fmt::format("uptime     {:.1f} s (tracker clock {:.3f} s)\n", s.uptime_s(),
                    s.tracker_time_s());
   return o;

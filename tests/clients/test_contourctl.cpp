@@ -215,6 +215,32 @@ TEST_F(Contourctl, StatusJsonHasTheDocumentedFields) {
   EXPECT_FALSE(j.at("joint_q_rad").empty());
 }
 
+TEST_F(Contourctl, StatusNamesWhoHoldsTheLease) {
+  {
+    Client holder(parse_address(shared_daemon->address()));
+    v1::Request acquire;
+    acquire.mutable_acquire_control()->set_client_name("contour-web 127.0.0.1:8080");
+    const auto control = holder.call(acquire).control();
+    ASSERT_TRUE(control.holder());
+    const RunResult t = ctl({"status"});
+    ASSERT_EQ(t.exit_code, kOk) << t.err;
+    EXPECT_THAT(t.out, HasSubstr("lease held (contour-web 127.0.0.1:8080 (operator), client " +
+                                 std::to_string(control.session_id()) + ")"));
+    const auto j = json_of(ctl({"status", "--json"}));
+    EXPECT_EQ(j.at("lease_holder"), "contour-web 127.0.0.1:8080 (operator)");
+    EXPECT_EQ(j.at("lease_holder_session_id").get<std::uint64_t>(), control.session_id());
+  }
+  // The holder's connection ended while idle: the lease is free.
+  auto j = json_of(ctl({"status", "--json"}));
+  for (int i = 0; i < 100 && j.at("lease_held").get<bool>(); ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    j = json_of(ctl({"status", "--json"}));
+  }
+  EXPECT_FALSE(j.at("lease_held").get<bool>());
+  EXPECT_EQ(j.at("lease_holder"), "");
+  EXPECT_EQ(j.at("lease_holder_session_id").get<std::uint64_t>(), 0U);
+}
+
 TEST_F(Contourctl, StatusTextNamesPhaseForceAndLoop) {
   const RunResult r = ctl({"status"});
   ASSERT_EQ(r.exit_code, kOk) << r.err;
