@@ -313,6 +313,21 @@ class Requests(unittest.TestCase):
         # Unsubscribed: requests still work and no more pushes pile up.
         self.assertEqual(self.c.status().backend, "sim")
 
+    def test_lease_holder_shows_the_client_name_to_others(self):
+        other = Client(ADDRESS)
+        try:
+            self.c.acquire_control(client_name="py-client test")
+            s = other.status()
+            self.assertTrue(s.lease_holder.startswith("py-client test ("), s.lease_holder)
+            self.assertNotEqual(s.lease_holder_session_id, 0)
+            self.c.release_control()
+            self.assertEqual(other.status().lease_holder, "")
+            with self.assertRaises(errors.InvalidArgument) as cm:
+                self.c.acquire_control(client_name="x" * 65)
+            self.assertIn("acquire_control.client_name", str(cm.exception))
+        finally:
+            other.close()
+
 
 class TraceReplayExport(unittest.TestCase):
     @classmethod
@@ -365,6 +380,25 @@ class TraceReplayExport(unittest.TestCase):
         self.assertEqual(doc["id"], self.info.id)
         self.assertEqual(len(doc["points"]), n)
         self.assertIsNone(doc["fault"])
+
+    def test_points_subscription_yields_the_last_contour_from_its_first_point(self):
+        wait_idle(self.c)
+        cid = self.c.status().contour_id
+        _, stored = self.c.contour(cid)
+        got = []
+        statuses = 0
+        for m in self.c.subscribe(rate_hz=20, points=True):
+            if isinstance(m, api_pb2.Status):
+                statuses += 1
+                # Each push carries the next page: a few pushes bring them all.
+                self.assertLess(statuses, 100, f"{len(got)} of {len(stored)} points came")
+            if isinstance(m, api_pb2.PointsUpdate):
+                self.assertEqual(m.contour_id, cid)
+                self.assertEqual(m.offset, len(got))
+                got.extend(m.points)
+                if len(got) >= len(stored):
+                    break
+        self.assertEqual([p.seq for p in got], [p.seq for p in stored])
 
     def test_replay_completes(self):
         wait_idle(self.c)

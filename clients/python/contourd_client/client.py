@@ -301,7 +301,8 @@ class Client:
         return self.call(req, timeout)
 
     def next_push(self, timeout):
-        """The next pushed ServerMessage (status_update or event), or None after ``timeout`` s."""
+        """The next pushed ServerMessage (status_update, event or points), or None after
+        ``timeout`` s."""
         if self._pushed:
             return self._pushed.popleft()
         deadline = time.monotonic() + timeout
@@ -331,13 +332,16 @@ class Client:
         self.session_token = control.session_token if control.holder else ""
         return control
 
-    def acquire_control(self, session_token=None):
+    def acquire_control(self, session_token=None, client_name=None):
         """Takes the control lease (LeaseHeld if another client has it). ``session_token``:
         the ``session_token`` of an earlier Control reply (``self.session_token`` of the client
         whose connection was lost): within [lease] grace_s it takes that lease back while its
-        motion goes on. Returns contour.v1.Control; sets ``self.session_token``."""
+        motion goes on. ``client_name``: what every client's Status.lease_holder shows while
+        this one holds the lease (printable, at most 64 bytes; default: the connection).
+        Returns contour.v1.Control; sets ``self.session_token``."""
         return self._control(self.request("acquire_control",
-                                          session_token=session_token or None).control)
+                                          session_token=session_token or None,
+                                          client_name=client_name or None).control)
 
     def take_control(self, reason=""):
         """An operator takes the lease from whoever holds it, connected or gone; the daemon logs
@@ -604,12 +608,15 @@ class Client:
 
     # --- subscriptions ----------------------------------------------------------------------
 
-    def subscribe(self, rate_hz=10.0, events=False, timeout=None):
+    def subscribe(self, rate_hz=10.0, events=False, timeout=None, points=False):
         """Subscribes and yields pushed ``contour.v1.Status`` messages (and ``contour.v1.Event``
-        messages if ``events``) as they arrive. Stop by breaking out of the loop (the generator
-        then unsubscribes). ``timeout``: raise ProtocolError if nothing arrives for that long
-        (default: 5 periods + 5 s)."""
-        self.request("subscribe", rate_hz=float(rate_hz), events=bool(events))
+        messages if ``events``, ``contour.v1.PointsUpdate`` messages if ``points``: the points
+        of the contour being recorded, each once and in order from its first, ``offset`` the
+        index of the first in the contour) as they arrive. Stop by breaking out of the loop (the
+        generator then unsubscribes). ``timeout``: raise ProtocolError if nothing arrives for
+        that long (default: 5 periods + 5 s)."""
+        self.request("subscribe", rate_hz=float(rate_hz), events=bool(events),
+                     points=bool(points))
         self._subscribed = True
         wait = timeout if timeout is not None else 5.0 / max(rate_hz, 0.1) + 5.0
         try:
@@ -622,6 +629,8 @@ class Client:
                     yield msg.status_update
                 elif kind == "event" and events:
                     yield msg.event
+                elif kind == "points" and points:
+                    yield msg.points
         finally:
             if self._sock is not None:
                 try:
