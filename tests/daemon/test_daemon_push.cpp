@@ -337,3 +337,27 @@ TEST_F(DaemonPush, ASearchTraceShowsItsRasterAndATraceWithoutSearchNone) {
   abort_motion(c);
   (void)wait_trace_end(c, straight.trace_started().contour_id(), 60.0);
 }
+
+TEST_F(DaemonPush, ASubscriberJoiningAfterALongContourGetsItAPageAPush) {
+  start_on_disc("pages");
+  Client ctl(daemon_->socket_path());
+  ASSERT_TRUE(ctl.acquire().has_control());
+  // Points 0.1 mm apart: more than two pages of the disc's 126 mm.
+  const auto started = start_trace(ctl, {{"step_m", 0.0001}});
+  ASSERT_TRUE(started.has_trace_started()) << started.DebugString();
+  const auto id = started.trace_started().contour_id();
+  const auto info = wait_trace_end(ctl, id, 60.0);
+  const auto stored = all_points(ctl, id);
+  ASSERT_EQ(stored.size(), info.point_count());
+  ASSERT_GT(stored.size(), 2U * 500U) << info.DebugString();
+
+  Client late(daemon_->socket_path());
+  ASSERT_TRUE(subscribe(late, true).has_subscribed());
+  Received got;
+  collect(late, got, id, stored.size());
+  expect_every_point_once(got, id, stored, has_drift(info));
+  ASSERT_GE(got.updates.size(), 3U);
+  for (const auto& u : got.updates) EXPECT_LE(u.points_size(), 500);
+  EXPECT_EQ(got.updates[1].offset(), 500U);
+  EXPECT_EQ(got.updates[2].offset(), 1000U);
+}
