@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <fstream>
 #include <map>
 #include <string>
 #include <vector>
@@ -360,4 +361,40 @@ TEST_F(DaemonPush, ASubscriberJoiningAfterALongContourGetsItAPageAPush) {
   for (const auto& u : got.updates) EXPECT_LE(u.points_size(), 500);
   EXPECT_EQ(got.updates[1].offset(), 500U);
   EXPECT_EQ(got.updates[2].offset(), 1000U);
+}
+
+TEST_F(DaemonPush, APointsSubscriberThatDoesNotReadIsHeldBackAndLosesNoPoint) {
+  const auto dir = make_temp_dir("slow");
+  const auto config = dir / "io.toml";
+  std::ofstream(config) << "[io]\nmax_queued_bytes = 65536\n";
+  Daemon::Options o;
+  o.object = kDisc;
+  o.extra_args = {"--config", config.string()};
+  daemon_ = std::make_unique<Daemon>(dir, o);
+  Client ctl(daemon_->socket_path()), slow(daemon_->socket_path());
+  ASSERT_TRUE(ctl.acquire().has_control());
+  v1::Request sub;
+  sub.mutable_subscribe()->set_rate_hz(200);
+  sub.mutable_subscribe()->set_points(true);
+  ASSERT_TRUE(slow.call(sub).has_subscribed());
+  // Points 0.05 mm apart: some 5000, over half a megabyte, more than the socket and the 64 kB
+  // queue hold.
+  const auto started = start_trace(ctl, {{"step_m", 0.00005}});
+  ASSERT_TRUE(started.has_trace_started()) << started.DebugString();
+  const auto id = started.trace_started().contour_id();
+  const auto info = wait_trace_end(ctl, id, 60.0);
+  const auto stored = all_points(ctl, id);
+  ASSERT_EQ(stored.size(), info.point_count());
+
+  // Only now does the slow one read: every point is there, once and in order.
+  Received got;
+  collect(slow, got, id, stored.size());
+  expect_every_point_once(got, id, stored, has_drift(info));
+  // The queue did fill: status pushes were dropped meanwhile (logged as the connection ends).
+  slow.close();
+  bool ok = false;
+  const auto s = wait_status(
+      ctl, [](const v1::Status& s) { return s.connected_clients() == 1; }, 10.0, &ok);
+  ASSERT_TRUE(ok) << s.DebugString();
+  EXPECT_NE(daemon_->log_text().find("status updates dropped (slow reader)"), std::string::npos);
 }
