@@ -15,6 +15,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include "contour/v1/api.pb.h"
 #include "contourd/daemon/api/auth.hpp"
@@ -77,6 +78,12 @@ class RequestHandler final : public RequestSink {
   /// The status, after the tracker's events queued before it were pushed; false while an event
   /// waits for its record to be committed (the status must not overtake it).
   bool fill_status_for(const Session& s, contour::v1::Status& out) override;
+  /// Reads the committed points on the store worker (StoreWriter::committed() says how far it
+  /// has got: the points reach clients a store batch, [store] batch_interval_s, after the
+  /// tracker recorded them). Points are as recorded: a drift measured at the lift-off is taken
+  /// out of the stored ones when the contour ends (GetContour then has the corrected ones).
+  boost::asio::awaitable<PointsCursor> next_points(PointsCursor from, std::uint32_t max_points,
+                                                   contour::v1::PointsUpdate& out) override;
 
   /// Logs a tracker event, reports it to systemd and words it as the Event pushed to the
   /// sessions subscribed to events (`sessions` is where it goes).
@@ -110,15 +117,19 @@ class RequestHandler final : public RequestSink {
   boost::asio::awaitable<void> reset_fault(std::uint64_t session, contour::v1::Response& r);
   /// A request that moves the arm while a reset is needed: refused (true) saying why.
   bool refuse_needs_reset(contour::v1::Response& r, const char* what);
-  void take_control(std::uint64_t session, const std::string& peer,
-                    const contour::v1::TakeControl& m, contour::v1::Response& r);
+  void take_control(std::uint64_t session, const Session* s, const contour::v1::TakeControl& m,
+                    contour::v1::Response& r);
   void fill_control(std::uint64_t session, contour::v1::Response& r);
   void list_contours(const contour::v1::ListContours& m, contour::v1::Response& r);
   void get_contour(const contour::v1::GetContour& m, contour::v1::Response& r);
   void delete_contour(std::uint64_t session, const contour::v1::DeleteContour& m,
                       contour::v1::Response& r);
-  void acquire(std::uint64_t session, const std::string& peer, const contour::v1::AcquireControl& m,
+  void acquire(std::uint64_t session, const Session* s, const contour::v1::AcquireControl& m,
                contour::v1::Response& r);
+  /// Status.lease_holder for the lease held by `s`: `client_name`, else its connection, and
+  /// its role ("contour-web 127.0.0.1:8080 (operator)").
+  static std::string holder_label(std::uint64_t session, const Session* s,
+                                  const std::string& client_name);
   void fill_config(contour::v1::Config& out);
   /// SimPlacePart, SimMovePart, SimRemovePart (the request's body case tells which).
   void sim_request(std::uint64_t session, const contour::v1::Request& req,
@@ -216,6 +227,8 @@ class RequestHandler final : public RequestSink {
   std::string lease_lost_;   ///< the LEASE_LOST fault's message until ResetFault
   Locating locating_;
   Calibrating calibrating_;
+  /// The search raster of the current or last trace (Status.search_lines); empty: it had none.
+  std::vector<tracker::SearchLine> search_lines_;
   std::chrono::steady_clock::time_point started_ = std::chrono::steady_clock::now();
 };
 
