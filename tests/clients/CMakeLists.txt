@@ -50,7 +50,8 @@ contourd_add_test(test_contour_web
 target_compile_definitions(test_contour_web PRIVATE
   CONTOURD_BIN="$<TARGET_FILE:contourd>"
   CONTOUR_WEB_BIN="$<TARGET_FILE:contour-web>"
+  CONTOURCTL_BIN="$<TARGET_FILE:contourctl>"
   CONTOUR_WEB_PAGE_DIR="${PROJECT_SOURCE_DIR}/clients/web/page"
   CONTOUR_WEB_TESTS_DIR="${PROJECT_SOURCE_DIR}/tests/web"
   CONTOUR_WEB_NODE="${CONTOUR_WEB_NODE}")
-add_dependencies(test_contour_web contourd contour-web)
+add_dependencies(test_contour_web contourd contourctl contour-web)

@@ -216,6 +216,7 @@ class ContourWeb : public ::testing::Test {
     web = new Web(daemon->address());
   }
   static void TearDownTestSuite() {
+    trace_page.reset();
     delete web;
     delete daemon;
   }
@@ -231,7 +232,8 @@ class ContourWeb : public ::testing::Test {
   static std::string traced_contour() {
     static std::string id;
     if (!id.empty()) return id;
-    auto c = page();
+    trace_page = page();
+    auto& c = trace_page;
     c->wait_for([](const Json& j) { return j["type"] == "daemon" && j["connected"] == true; },
                 "daemon connected");
     c->send({{"type", "action"},
@@ -247,8 +249,12 @@ class ContourWeb : public ::testing::Test {
     c->wait_for(
         [&](const Json& j) {
           if (j["type"] != "contours") return false;
-          for (const auto& info : j["contours"])
-            if (info["id"] == contour_id && !info["in_progress"].get<bool>()) return true;
+          for (const auto& info : j["contours"]) {
+            if (info["id"] == contour_id && !info["in_progress"].get<bool>()) {
+              traced_points = info["point_count"].get<std::size_t>();
+              return true;
+            }
+          }
           return false;
         },
         "with contour " + contour_id + " stored");
@@ -258,9 +264,13 @@ class ContourWeb : public ::testing::Test {
 
   static Daemon* daemon;
   static Web* web;
+  static std::unique_ptr<WsClient> trace_page;  // the page that started the trace
+  static std::size_t traced_points;
 };
 Daemon* ContourWeb::daemon = nullptr;
 Web* ContourWeb::web = nullptr;
+std::unique_ptr<WsClient> ContourWeb::trace_page;
+std::size_t ContourWeb::traced_points = 0;
 
 TEST_F(ContourWeb, GreetsAPageWithHelloDaemonConfigAndStatus) {
   auto c = page();
@@ -425,6 +435,41 @@ TEST_F(ContourWeb, GivesTheLeaseBackOnceTheTraceIsOverAndAnswersGetContour) {
   EXPECT_EQ(none["code"], "NOT_FOUND");
 }
 
+TEST_F(ContourWeb, StreamsATracesPointsOnceInOrderAndNamesItselfAsTheLeaseHolder) {
+  const std::string id = traced_contour();
+  ASSERT_GT(traced_points, 10U);
+  // Every point of the trace reaches the page that watched it, each once, in order (the last
+  // increments may follow the list that shows the contour stored).
+  std::size_t received = 0;
+  bool named = false;
+  const std::string name = "contour-web 127.0.0.1:" + std::to_string(web->port());
+  auto count = [&](const Json& j) {
+    if (j["type"] == "status" && j["status"]["lease_holder"].get<std::string>().find(name) == 0)
+      named = true;
+    if (j["type"] != "points" || j["contour_id"] != id) return;
+    EXPECT_EQ(j["offset"].get<std::size_t>(), received) << "points out of order or repeated";
+    received = j["offset"].get<std::size_t>() + j["points"].size();
+  };
+  for (const Json& j : trace_page->seen()) count(j);
+  if (received < traced_points) {
+    trace_page->wait_for(
+        [&](const Json& j) {
+          count(j);
+          return received >= traced_points;
+        },
+        "with the trace's last points");
+  }
+  EXPECT_EQ(received, traced_points);
+  EXPECT_TRUE(named) << "no status named " << name << " as the lease holder during the trace";
+  // A page that connects later is sent the contour's points so far in one message.
+  auto late = page();
+  const Json points = late->wait_type("points");
+  EXPECT_EQ(points["contour_id"], id);
+  EXPECT_EQ(points["offset"], 0);
+  EXPECT_EQ(points["points"].size(), traced_points);
+  EXPECT_TRUE(points["points"][0].contains("raw_x_mm"));
+}
+
 // A token file of mode 0600.
 fs::path write_token(const fs::path& dir, const std::string& name, const std::string& token) {
   const fs::path p = dir / name;
@@ -501,12 +546,45 @@ TEST(ContourWebFoxglove, ThePublishedClientSeesChannelsSubscribesAndDecodes) {
   Daemon daemon;
   Web web(daemon.address());
   TempDir out;
+  // A recorded contour, so that the contour channel has a line to send.
+  const auto traced =
+      contourd::test::run({CONTOURCTL_BIN, "--connect", daemon.address(), "trace", "--wait"},
+                          out.path(), {}, std::chrono::seconds(60));
+  ASSERT_EQ(traced.exit_code, 0) << traced.out << traced.err;
   const auto r =
       contourd::test::run({CONTOUR_WEB_NODE, (tests_web / "foxglove_client.mjs").string(),
-                           "ws://127.0.0.1:" + std::to_string(web.port())},
+                           "ws://127.0.0.1:" + std::to_string(web.port()), "--expect-contour"},
                           out.path(), {}, std::chrono::seconds(60));
   EXPECT_EQ(r.exit_code, 0) << r.out << r.err << web.log();
   EXPECT_NE(r.out.find("decoded contour.v1.Status"), std::string::npos) << r.out << r.err;
+  EXPECT_NE(r.out.find("decoded foxglove.SceneUpdate"), std::string::npos) << r.out << r.err;
+}
+
+TEST(ContourWebFlags, RefusesBadFlagsAndNonLoopbackAddressesWithAClearError) {
+  TempDir dir;
+  struct Case {
+    std::vector<std::string> args;
+    std::string says;
+  };
+  const std::vector<Case> cases = {
+      {{"--listen", "0.0.0.0:8080"}, "TLS serving is not built"},
+      {{"--listen", "192.0.2.1:8080"}, "not a loopback address"},
+      {{"--listen", "127.0.0.1"}, "expected HOST:PORT"},
+      {{"--listen", "127.0.0.1:99999"}, "not a number 0..65535"},
+      {{"--listen", "example.org:80"}, "not an IP address"},
+      {{"--connect", "ftp:x"}, "--connect"},
+      {{"--tls", "--connect", "unix:/tmp/x.sock"}, "Unix socket"},
+      {{"--token-file", (dir.path() / "none").string()}, "--token-file"},
+      {{"--frobnicate"}, "unknown argument '--frobnicate'"},
+      {{"--listen"}, "--listen needs a value"},
+  };
+  for (const Case& c : cases) {
+    std::vector<std::string> argv = {CONTOUR_WEB_BIN};
+    argv.insert(argv.end(), c.args.begin(), c.args.end());
+    const auto r = contourd::test::run(argv, dir.path(), {}, std::chrono::seconds(10));
+    EXPECT_EQ(r.exit_code, 2) << c.args[0] << "\n" << r.err;
+    EXPECT_NE(r.err.find(c.says), std::string::npos) << r.err;
+  }
 }
 
 }  // namespace

@@ -2,7 +2,9 @@
 // connects with the foxglove.websocket.v1 subprotocol, expects serverInfo and the advertised
 // channels with protobuf schemas, subscribes to each, and decodes a message of every channel
 // with the schema the server advertised (protobufjs from the FileDescriptorSet).
-// Usage: node foxglove_client.mjs ws://127.0.0.1:PORT   (exit 0 when every check passed)
+// Usage: node foxglove_client.mjs ws://127.0.0.1:PORT [--expect-contour]
+// (--expect-contour: a contour was recorded, so its line must arrive too; exit 0 when every
+// check passed)
 
 import wsProtocol from "@foxglove/ws-protocol";
 import protobuf from "protobufjs";
@@ -25,6 +27,7 @@ const expected = {
 };
 // The contour channel carries messages once points are recorded; the others with each status.
 const mustDecode = ["/contourd/status", "/contourd/force", "/contourd/tip"];
+if (process.argv.includes("--expect-contour")) mustDecode.push("/contourd/contour");
 
 function fail(message) {
   console.error("FAIL: " + message);
@@ -75,6 +78,12 @@ client.on("message", ({ subscriptionId, timestamp, data }) => {
     } else if (sub.topic === "/contourd/tip") {
       if (msg.frame_id !== "table" || !msg.pose || !msg.pose.position) fail("tip " + JSON.stringify(msg));
       console.log("decoded foxglove.PoseInFrame: " + JSON.stringify(msg.pose.position));
+    } else if (sub.topic === "/contourd/contour") {
+      const entity = (msg.entities || [])[0];
+      const line = entity && (entity.lines || [])[0];
+      if (!line || !line.points || line.points.length < 2)
+        fail("contour scene without a line: " + JSON.stringify(msg).slice(0, 300));
+      console.log("decoded foxglove.SceneUpdate: entity " + entity.id + ", " + line.points.length + " points");
     } else {
       console.log("decoded " + sub.type.fullName.replace(/^\./, "") + " on " + sub.topic);
     }
