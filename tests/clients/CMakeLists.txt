@@ -55,3 +55,9 @@ target_compile_definitions(test_contour_web PRIVATE
   CONTOUR_WEB_TESTS_DIR="${PROJECT_SOURCE_DIR}/tests/web"
   CONTOUR_WEB_NODE="${CONTOUR_WEB_NODE}")
 add_dependencies(test_contour_web contourd contourctl contour-web)
+
+# contour-web's outgoing frame queue (unit).
+contourd_add_test(test_web_send_queue
+  SOURCES test_web_send_queue.cpp
+  LABELS clients)
+target_include_directories(test_web_send_queue PRIVATE ${PROJECT_SOURCE_DIR}/clients/web/src)

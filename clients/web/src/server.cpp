@@ -29,6 +29,7 @@
 #include "assets.hpp"
 #include "contourd/clients/export.hpp"
 #include "foxglove/schemas.pb.h"
+#include "send_queue.hpp"
 
 namespace contourd::web {
 
@@ -210,44 +211,6 @@ void set_stamp(google::protobuf::Timestamp* t, std::uint64_t ns) {
   t->set_nanos(static_cast<std::int32_t>(ns % 1000000000U));
 }
 
-// A queue of outgoing WebSocket frames. Frames with a non-zero `slot` hold a latest value (a
-// status, a Foxglove channel's message): a newer one replaces the one still waiting, so a slow
-// reader gets fresh values instead of a growing backlog. Other frames (points) are all kept.
-class SendQueue {
- public:
-  struct Item {
-    Frame data;
-    bool binary = false;
-    int slot = 0;
-  };
-  // Returns false when the backlog is beyond kMaxQueuedBytes.
-  bool push(Item item, bool in_flight) {
-    if (item.slot != 0) {
-      for (std::size_t i = in_flight ? 1 : 0; i < items_.size(); ++i) {
-        if (items_[i].slot == item.slot) {
-          bytes_ -= items_[i].data->size();
-          bytes_ += item.data->size();
-          items_[i] = std::move(item);
-          return true;
-        }
-      }
-    }
-    bytes_ += item.data->size();
-    items_.push_back(std::move(item));
-    return bytes_ <= kMaxQueuedBytes;
-  }
-  [[nodiscard]] bool empty() const { return items_.empty(); }
-  [[nodiscard]] const Item& front() const { return items_.front(); }
-  void pop() {
-    bytes_ -= items_.front().data->size();
-    items_.pop_front();
-  }
-
- private:
-  std::deque<Item> items_;
-  std::size_t bytes_ = 0;
-};
-
 // A WebSocket session's writer half, shared by both protocols.
 template <class Derived>
 class WsBase : public std::enable_shared_from_this<Derived> {
@@ -256,7 +219,7 @@ class WsBase : public std::enable_shared_from_this<Derived> {
 
   void send(Frame data, bool binary = false, int slot = 0) {
     if (closed_) return;
-    if (!queue_.push({std::move(data), binary, slot}, writing_)) {
+    if (!queue_.push({std::move(data), binary, slot}, writing_, kMaxQueuedBytes)) {
       std::cerr << "contour-web: a WebSocket client reads too slowly; closing it\n";
       close();
       return;
