@@ -139,8 +139,10 @@ async function clickOk(page, selector) {
   assert.ok(r.ok, `${selector}: ${r.code}: ${r.message}`);
   return r;
 }
+// In the trace phase with some points recorded (by the status: these tests are not about the
+// points' stream).
 const tracing = (page) => until(page, () =>
-  window.contourWeb.status.phase === "PHASE_TRACE" && window.contourWeb.drawn.compensated >= 20);
+  window.contourWeb.status.phase === "PHASE_TRACE" && Number(window.contourWeb.status.point_count) >= 20);
 
 // A failed test keeps the temp dir with the programs' logs, and prints their ends.
 let failed = false;
