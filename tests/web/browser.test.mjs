@@ -93,7 +93,7 @@ async function ready(name, probe) {
 
 function startDaemon() {
   start("contourd", CONTOURD, [
-    "--sim", "--sim-speed", "2", "--object", PART, "--listen", sock,
+    "--sim", "--sim-speed", "4", "--object", PART, "--listen", sock,
     "--listen", `tcp:127.0.0.1:${tcpPort}`, "--db", path.join(dir, "contours.db"),
     "--operator-token-file", writeToken("operator.token", OPERATOR_TOKEN),
     "--viewer-token-file", writeToken("viewer.token", VIEWER_TOKEN),

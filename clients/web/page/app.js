@@ -518,7 +518,8 @@
         box = growBox(box, num(s.x1_mm), num(s.y1_mm));
       }
       if (tip) box = growBox(box, tip.x, tip.y, 10);
-      v.fit(box || { x0: -60, y0: -60, x1: 60, y1: 60 });
+      // Nothing traced yet: about a sample part's size round the tip.
+      v.fit(box || { x0: -60, y0: -60, x1: 60, y1: 60 }, pts.length || lines.length ? 60 : 120);
     }
     g.fillStyle = "#f4f7fa";
     g.fillRect(0, 0, v.w, v.h);
