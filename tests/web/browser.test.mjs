@@ -276,6 +276,56 @@ describe("contour-web in a browser", () => {
     for (const s of ["SECTION", "ENTITIES", "ENDSEC", "EOF"]) assert.ok(files.DXF.text.includes(s), `DXF lacks ${s}`);
   }));
 
+  it("shows a stored contour on its own page", step(async () => {
+    const id = await state(op, () => window.contourWeb.live.id);
+    await op.click(`li.contour[data-id="${id}"] a.name`);
+    await until(op, (i) => {
+      const cv = window.contourWeb.contourView;
+      return cv && cv.id === i && !cv.loading && cv.drawn === cv.points.length;
+    }, id);
+    const cv = await state(op, () => {
+      const v = window.contourWeb.contourView;
+      return {
+        points: v.points.length, count: Number(v.info.point_count), live: !document.getElementById("live-view").hidden,
+        exports: document.querySelectorAll("#cv-exports a").length,
+      };
+    });
+    assert.ok(cv.points > 20 && cv.points === cv.count, `the page has ${cv.points} of the contour's ${cv.count} points`);
+    assert.ok(!cv.live, "the live view is still shown");
+    assert.equal(cv.exports, 4);
+    await op.click("#contour-view a.back");
+    await until(op, () => !document.getElementById("live-view").hidden);
+  }));
+
+  it("replays the contour in contact and shows the new one's deviation from it", step(async () => {
+    const ref = await state(op, () => window.contourWeb.live.id);
+    await op.select("#replay-form select[name=contour_id]", ref);
+    await op.select("#replay-form select[name=mode]", "contact");
+    await clickOk(op, "#replay");
+    await isActivity(op, "ACTIVITY_REPLAYING");
+    await idle(op);
+    await until(op, (r) => window.contourWeb.contours.some((c) => String(c.parent_id) === r && !c.in_progress), ref);
+    const id = await state(op, (r) => String(window.contourWeb.contours.find((c) => String(c.parent_id) === r).id), ref);
+    await op.click(`li.contour[data-id="${id}"] a.name`);
+    await until(op, (i) => {
+      const cv = window.contourWeb.contourView;
+      return cv && cv.id === i && !cv.loading && cv.drawn === cv.points.length;
+    }, id);
+    const cv = await state(op, () => {
+      const v = window.contourWeb.contourView;
+      return {
+        reference: v.comparison && String(v.comparison.reference_id),
+        deviations: v.comparison ? (v.comparison.deviations || []).length : 0,
+        drawn: v.drawnDeviations, heading: document.querySelector("#cv-compare h3")?.textContent || "",
+      };
+    });
+    assert.equal(cv.reference, ref, "no comparison with the reference");
+    assert.ok(cv.deviations > 10 && cv.drawn === cv.deviations, `${cv.drawn} of ${cv.deviations} deviations drawn`);
+    assert.match(cv.heading, new RegExp(`Deviation from #${ref}`));
+    await op.click("#contour-view a.back");
+    await until(op, () => !document.getElementById("live-view").hidden);
+  }));
+
   it("shows the fault banner with the fault's message when the part is taken off mid-trace", step(async () => {
     await clickOk(op, "#start-trace");
     await tracing(op);

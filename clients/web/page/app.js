@@ -250,8 +250,15 @@
   function onReply(m) {
     S.replies.push(m);
     if (S.replies.length > 100) S.replies.shift();
+    const cv = S.contourView;
+    if (cv && cv.requestId === num(m.id) && !m.ok) {
+      cv.loading = false;
+      cv.error = `${m.code}: ${m.message}`;
+      $("cv-compare").replaceChildren(el("p", { class: "bad", text: `Cannot show contour #${cv.id}: ${cv.error}` }));
+      contourCanvas.dirty = true;
+    }
     const p = S.pending.get(num(m.id));
-    const name = p ? p.action : `request ${m.id}`;
+    const name = p ? p.action : cv && cv.requestId === num(m.id) ? `contour #${cv.id}` : `request ${m.id}`;
     if (m.ok) log(`${name}: ok${m.message ? " — " + m.message : ""}`, "ok");
     else log(`${name} refused: ${m.code || "error"}${m.message ? " — " + m.message : ""}`, "error");
     if (p) {
@@ -729,7 +736,9 @@
   }
 
   function requestContourView() {
-    if (S.contourView) send({ type: "get_contour", id: S.nextId++, contour_id: S.contourView.id });
+    if (!S.contourView) return;
+    S.contourView.requestId = S.nextId++;
+    send({ type: "get_contour", id: S.contourView.requestId, contour_id: S.contourView.id });
   }
 
   function onContour(m) {
@@ -738,7 +747,7 @@
     if (String(info.id || S.contourView.id) !== S.contourView.id) return;
     S.contourView = {
       id: S.contourView.id, info, points: (m.points || []).map(point), comparison: m.comparison || null,
-      loading: false,
+      loading: false, requestId: S.contourView.requestId,
     };
     $("cv-title").textContent = `contour #${S.contourView.id} ${info.name || ""}`;
     const dl = $("cv-fields");
@@ -830,6 +839,7 @@
     g.fillStyle = "#334"; g.font = "12px sans-serif";
     g.fillText(cv.loading ? "loading…" : `${cv.points.length} points${devs.length ? ", " + devs.length + " deviations" : ""}`, 10, 16);
     cv.drawn = cv.points.length;
+    cv.drawnDeviations = devs.length;
   }
 
   // ---------------------------------------------------------------------------------------
