@@ -211,7 +211,7 @@ describe("contour-web in a browser", () => {
       dom: Number(document.getElementById("point-count").textContent),
     }));
     assert.ok(first.dom >= 20, `the point count shown is ${first.dom}`);
-    await until(op, (n) => window.contourWeb.drawn.compensated >= n + 40, first.drawn);
+    await until(op, (n) => window.contourWeb.drawn.compensated >= n + 120, first.drawn);
     const second = await state(op, () => ({
       drawn: window.contourWeb.drawn.compensated, raw: window.contourWeb.drawn.raw,
       dom: Number(document.getElementById("point-count").textContent),

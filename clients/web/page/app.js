@@ -518,11 +518,14 @@
     const tip = S.status ? { x: num(st.tip_x_mm), y: num(st.tip_y_mm) } : null;
     const pr = params();
     if (v.auto) {
+      // The outline and the probe once there is an outline; the search raster before.
       let box = null;
       for (const p of pts) { box = growBox(box, p.x, p.y); box = growBox(box, p.rx, p.ry); }
-      for (const s of lines) {
-        box = growBox(box, num(s.x0_mm), num(s.y0_mm));
-        box = growBox(box, num(s.x1_mm), num(s.y1_mm));
+      if (pts.length < 2) {
+        for (const s of lines) {
+          box = growBox(box, num(s.x0_mm), num(s.y0_mm));
+          box = growBox(box, num(s.x1_mm), num(s.y1_mm));
+        }
       }
       if (tip) box = growBox(box, tip.x, tip.y, 10);
       // Nothing traced yet: about a sample part's size round the tip.
