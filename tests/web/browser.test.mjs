@@ -351,8 +351,12 @@ describe("contour-web in a browser", () => {
     await clickOk(op, "#estop");
     await until(op, () => window.contourWeb.status.fault === "FAULT_ESTOP");
     const n = await state(op, () => Number(window.contourWeb.status.point_count));
-    const banner = await state(op, () => document.getElementById("fault-code").textContent);
-    assert.equal(banner, "ESTOP");
+    const banner = await state(op, () => {
+      const r = document.getElementById("fault-banner").getBoundingClientRect();
+      return { code: document.getElementById("fault-code").textContent, inView: r.height > 0 && r.top >= 0 && r.bottom <= innerHeight };
+    });
+    assert.equal(banner.code, "ESTOP");
+    assert.ok(banner.inView, "the fault banner is scrolled out of view");
     // Stopped: the recording ends (no new points while the daemon's clock goes on).
     const t0 = await state(op, () => window.contourWeb.status.tracker_time_s);
     await until(op, (t) => window.contourWeb.status.tracker_time_s > t + 0.5, t0);

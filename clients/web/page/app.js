@@ -777,10 +777,12 @@
         el("div", { class: "dev-scale" },
           el("span", { text: `in ${fmt(-2 * tol, 2)}` }), el("i", { class: "dev-bar" }), el("span", { text: `out +${fmt(2 * tol, 2)} mm` })));
       const ul = el("ul", { class: "features" });
-      for (const f of cmp.features || []) {
+      const features = cmp.features || [];
+      for (const f of features.slice(0, 10)) {
         ul.append(el("li", { text: `${enumName(f.kind, "KIND_")} at s=${fmt(num(f.s_mm))} mm: ${fmt(num(f.height_mm), 3)} mm high, ${fmt(num(f.length_mm))} mm long` }));
       }
-      if ((cmp.features || []).length) box.append(ul);
+      if (features.length > 10) ul.append(el("li", { class: "muted", text: `and ${features.length - 10} smaller` }));
+      if (features.length) box.append(ul);
       else box.append(el("p", { text: "No feature beyond the tolerance." }));
     } else {
       box.append(el("p", { class: "muted", text: "No reference to compare with." }));
