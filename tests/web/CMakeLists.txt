@@ -2,8 +2,8 @@
 # driven by puppeteer-core from tests/web/node_modules (scripts/test runs `npm ci` here first),
 # against contour-web on contourd --sim. Registered only where node is installed and contour-web
 # is built.
-find_program(CONTOURD_NODE node)
-if(NOT CONTOURD_NODE)
+find_program(CONTOUR_WEB_NODE node)
+if(NOT CONTOUR_WEB_NODE)
   message(STATUS "node not found: the browser tests (tests/web) are not registered")
   return()
 endif()
@@ -12,7 +12,7 @@ if(NOT TARGET contour-web)
   return()
 endif()
 add_test(NAME web_browser
-  COMMAND ${CONTOURD_NODE} --test --test-reporter=spec ${CMAKE_CURRENT_SOURCE_DIR}/browser.test.mjs)
+  COMMAND ${CONTOUR_WEB_NODE} --test --test-reporter=spec ${CMAKE_CURRENT_SOURCE_DIR}/browser.test.mjs)
 # Label browser: the sanitizer suites leave it out (chromium's time is not the code under test's,
 # and they do not build contour-web).
 set_tests_properties(web_browser PROPERTIES
