@@ -235,6 +235,30 @@ describe("contour-web in a browser", () => {
     assert.equal(end.drawn, end.seqs.length);
   }));
 
+  it("zooms the table view with the wheel about the cursor, pans by dragging, fits on a double-click", step(async () => {
+    const view = () => state(op, () => {
+      const v = window.contourWeb.views.table;
+      return { scale: v.scale, cx: v.cx, cy: v.cy, auto: v.auto };
+    });
+    const box = await (await op.$("#table")).boundingBox();
+    const x = box.x + box.width / 2, y = box.y + box.height / 2;
+    const fitted = await view();
+    assert.ok(fitted.auto);
+    await op.mouse.move(x, y);
+    await op.mouse.wheel({ deltaY: -400 });
+    await until(op, (s) => window.contourWeb.views.table.scale > s * 1.2, fitted.scale);
+    const zoomed = await view();
+    assert.ok(!zoomed.auto, "still fitting after a zoom");
+    await op.mouse.down();
+    await op.mouse.move(x + 100, y + 50, { steps: 5 });
+    await op.mouse.up();
+    const panned = await view();
+    assert.ok(Math.abs((zoomed.cx - panned.cx) * panned.scale - 100) < 1, `dragged 100 px right: ${JSON.stringify([zoomed, panned])}`);
+    assert.ok(Math.abs((panned.cy - zoomed.cy) * panned.scale - 50) < 1, "dragged 50 px down");
+    await op.mouse.click(x, y, { clickCount: 2 });
+    await until(op, () => window.contourWeb.views.table.auto);
+  }));
+
   it("lists the stored contour with its thumbnail, and its exports download files that parse", step(async () => {
     const id = await state(op, () => window.contourWeb.live.id);
     await until(op, (i) => {

@@ -904,6 +904,7 @@
 
   const table = new View($("table"), drawTable);
   const contourCanvas = new View($("cv-canvas"), drawContourView);
+  S.views = { table, contour: contourCanvas };
   let plotsDirty = true;
   function redrawAll() { table.dirty = true; contourCanvas.dirty = true; plotsDirty = true; }
   window.addEventListener("resize", redrawAll);
