@@ -351,8 +351,14 @@ describe("contour-web in a browser", () => {
   }));
 
   it("shows the fault banner with the fault's message when the part is taken off mid-trace", step(async () => {
+    // From here on the traces start near the part (no search): a short approach.
+    await op.type("#trace-form input[name=start_x_mm]", "-45");
+    await op.type("#trace-form input[name=start_y_mm]", "0");
+    await op.type("#trace-form input[name=heading_deg]", "0");
     await clickOk(op, "#start-trace");
     await tracing(op);
+    const st = await statusOf(op);
+    assert.equal((st.search_lines || []).length, 0, "a trace with a start point searched");
     await ctl("sim", "remove");
     await until(op, () => !document.getElementById("fault-banner").hidden);
     const b = await state(op, () => ({
