@@ -59,7 +59,7 @@ function writeToken(name, token) {
 }
 
 function start(name, bin, args) {
-  const log = fs.openSync(path.join(dir, `${name}.log`), "w");
+  const log = fs.openSync(path.join(dir, `${name}.log`), "a");  // a restart adds to it
   const p = spawn(bin, args, { stdio: ["ignore", log, log] });
   p.exited = new Promise((resolve) => p.once("exit", (code, sig) => resolve({ code, sig })));
   procs[name] = p;
@@ -161,7 +161,7 @@ const step = (fn) => async () => {
 describe("contour-web in a browser", () => {
   let op;
 
-  before(async () => {
+  before(step(async () => {
     [tcpPort, operatorPort, viewerPort] = await Promise.all([freePort(), freePort(), freePort()]);
     await startDaemon();
     start("web-operator", CONTOUR_WEB, ["--connect", sock, "--listen", `127.0.0.1:${operatorPort}`]);
@@ -177,7 +177,7 @@ describe("contour-web in a browser", () => {
       args: ["--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"],
     });
     op = await openPage(operatorPort, "operator page");
-  });
+  }));
 
   after(async () => {
     if (browser) await browser.close();
