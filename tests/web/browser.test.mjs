@@ -59,7 +59,7 @@ function writeToken(name, token) {
 }
 
 function start(name, bin, args) {
-  const log = fs.openSync(path.join(dir, `${name}.log`), "w");
+  const log = fs.openSync(path.join(dir, `${name}.log`), "a");  // a restart adds to it
   const p = spawn(bin, args, { stdio: ["ignore", log, log] });
   p.exited = new Promise((resolve) => p.once("exit", (code, sig) => resolve({ code, sig })));
   procs[name] = p;
@@ -93,7 +93,7 @@ async function ready(name, probe) {
 
 function startDaemon() {
   start("contourd", CONTOURD, [
-    "--sim", "--sim-speed", "2", "--object", PART, "--listen", sock,
+    "--sim", "--sim-speed", "4", "--object", PART, "--listen", sock,
     "--listen", `tcp:127.0.0.1:${tcpPort}`, "--db", path.join(dir, "contours.db"),
     "--operator-token-file", writeToken("operator.token", OPERATOR_TOKEN),
     "--viewer-token-file", writeToken("viewer.token", VIEWER_TOKEN),
@@ -139,8 +139,10 @@ async function clickOk(page, selector) {
   assert.ok(r.ok, `${selector}: ${r.code}: ${r.message}`);
   return r;
 }
+// In the trace phase with some points recorded (by the status: these tests are not about the
+// points' stream).
 const tracing = (page) => until(page, () =>
-  window.contourWeb.status.phase === "PHASE_TRACE" && window.contourWeb.drawn.compensated >= 20);
+  window.contourWeb.status.phase === "PHASE_TRACE" && Number(window.contourWeb.status.point_count) >= 20);
 
 // A failed test keeps the temp dir with the programs' logs, and prints their ends.
 let failed = false;
@@ -159,7 +161,7 @@ const step = (fn) => async () => {
 describe("contour-web in a browser", () => {
   let op;
 
-  before(async () => {
+  before(step(async () => {
     [tcpPort, operatorPort, viewerPort] = await Promise.all([freePort(), freePort(), freePort()]);
     await startDaemon();
     start("web-operator", CONTOUR_WEB, ["--connect", sock, "--listen", `127.0.0.1:${operatorPort}`]);
@@ -175,7 +177,7 @@ describe("contour-web in a browser", () => {
       args: ["--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"],
     });
     op = await openPage(operatorPort, "operator page");
-  });
+  }));
 
   after(async () => {
     if (browser) await browser.close();
@@ -209,7 +211,7 @@ describe("contour-web in a browser", () => {
       dom: Number(document.getElementById("point-count").textContent),
     }));
     assert.ok(first.dom >= 20, `the point count shown is ${first.dom}`);
-    await until(op, (n) => window.contourWeb.drawn.compensated >= n + 40, first.drawn);
+    await until(op, (n) => window.contourWeb.drawn.compensated >= n + 120, first.drawn);
     const second = await state(op, () => ({
       drawn: window.contourWeb.drawn.compensated, raw: window.contourWeb.drawn.raw,
       dom: Number(document.getElementById("point-count").textContent),
@@ -231,6 +233,30 @@ describe("contour-web in a browser", () => {
     assert.deepEqual(end.seqs, end.seqs.map((_, i) => end.seqs[0] + i), "points missing, repeated or out of order");
     assert.ok(end.seqs[0] <= 1, `the first point has seq ${end.seqs[0]}`);
     assert.equal(end.drawn, end.seqs.length);
+  }));
+
+  it("zooms the table view with the wheel about the cursor, pans by dragging, fits on a double-click", step(async () => {
+    const view = () => state(op, () => {
+      const v = window.contourWeb.views.table;
+      return { scale: v.scale, cx: v.cx, cy: v.cy, auto: v.auto };
+    });
+    const box = await (await op.$("#table")).boundingBox();
+    const x = box.x + box.width / 2, y = box.y + box.height / 2;
+    const fitted = await view();
+    assert.ok(fitted.auto);
+    await op.mouse.move(x, y);
+    await op.mouse.wheel({ deltaY: -400 });
+    await until(op, (s) => window.contourWeb.views.table.scale > s * 1.2, fitted.scale);
+    const zoomed = await view();
+    assert.ok(!zoomed.auto, "still fitting after a zoom");
+    await op.mouse.down();
+    await op.mouse.move(x + 100, y + 50, { steps: 5 });
+    await op.mouse.up();
+    const panned = await view();
+    assert.ok(Math.abs((zoomed.cx - panned.cx) * panned.scale - 100) < 1, `dragged 100 px right: ${JSON.stringify([zoomed, panned])}`);
+    assert.ok(Math.abs((panned.cy - zoomed.cy) * panned.scale - 50) < 1, "dragged 50 px down");
+    await op.mouse.click(x, y, { clickCount: 2 });
+    await until(op, () => window.contourWeb.views.table.auto);
   }));
 
   it("lists the stored contour with its thumbnail, and its exports download files that parse", step(async () => {
@@ -274,9 +300,65 @@ describe("contour-web in a browser", () => {
     for (const s of ["SECTION", "ENTITIES", "ENDSEC", "EOF"]) assert.ok(files.DXF.text.includes(s), `DXF lacks ${s}`);
   }));
 
+  it("shows a stored contour on its own page", step(async () => {
+    const id = await state(op, () => window.contourWeb.live.id);
+    await op.click(`li.contour[data-id="${id}"] a.name`);
+    await until(op, (i) => {
+      const cv = window.contourWeb.contourView;
+      return cv && cv.id === i && !cv.loading && cv.drawn === cv.points.length;
+    }, id);
+    const cv = await state(op, () => {
+      const v = window.contourWeb.contourView;
+      return {
+        points: v.points.length, count: Number(v.info.point_count), live: !document.getElementById("live-view").hidden,
+        exports: document.querySelectorAll("#cv-exports a").length,
+      };
+    });
+    assert.ok(cv.points > 20 && cv.points === cv.count, `the page has ${cv.points} of the contour's ${cv.count} points`);
+    assert.ok(!cv.live, "the live view is still shown");
+    assert.equal(cv.exports, 4);
+    await op.click("#contour-view a.back");
+    await until(op, () => !document.getElementById("live-view").hidden);
+  }));
+
+  it("replays the contour in contact and shows the new one's deviation from it", step(async () => {
+    const ref = await state(op, () => window.contourWeb.live.id);
+    await op.select("#replay-form select[name=contour_id]", ref);
+    await op.select("#replay-form select[name=mode]", "contact");
+    await clickOk(op, "#replay");
+    await isActivity(op, "ACTIVITY_REPLAYING");
+    await idle(op);
+    await until(op, (r) => window.contourWeb.contours.some((c) => String(c.parent_id) === r && !c.in_progress), ref);
+    const id = await state(op, (r) => String(window.contourWeb.contours.find((c) => String(c.parent_id) === r).id), ref);
+    await op.click(`li.contour[data-id="${id}"] a.name`);
+    await until(op, (i) => {
+      const cv = window.contourWeb.contourView;
+      return cv && cv.id === i && !cv.loading && cv.drawn === cv.points.length;
+    }, id);
+    const cv = await state(op, () => {
+      const v = window.contourWeb.contourView;
+      return {
+        reference: v.comparison && String(v.comparison.reference_id),
+        deviations: v.comparison ? (v.comparison.deviations || []).length : 0,
+        drawn: v.drawnDeviations, heading: document.querySelector("#cv-compare h3")?.textContent || "",
+      };
+    });
+    assert.equal(cv.reference, ref, "no comparison with the reference");
+    assert.ok(cv.deviations > 10 && cv.drawn === cv.deviations, `${cv.drawn} of ${cv.deviations} deviations drawn`);
+    assert.match(cv.heading, new RegExp(`Deviation from #${ref}`));
+    await op.click("#contour-view a.back");
+    await until(op, () => !document.getElementById("live-view").hidden);
+  }));
+
   it("shows the fault banner with the fault's message when the part is taken off mid-trace", step(async () => {
+    // From here on the traces start near the part (no search): a short approach.
+    await op.type("#trace-form input[name=start_x_mm]", "-45");
+    await op.type("#trace-form input[name=start_y_mm]", "0");
+    await op.type("#trace-form input[name=heading_deg]", "0");
     await clickOk(op, "#start-trace");
     await tracing(op);
+    const st = await statusOf(op);
+    assert.equal((st.search_lines || []).length, 0, "a trace with a start point searched");
     await ctl("sim", "remove");
     await until(op, () => !document.getElementById("fault-banner").hidden);
     const b = await state(op, () => ({
@@ -299,8 +381,12 @@ describe("contour-web in a browser", () => {
     await clickOk(op, "#estop");
     await until(op, () => window.contourWeb.status.fault === "FAULT_ESTOP");
     const n = await state(op, () => Number(window.contourWeb.status.point_count));
-    const banner = await state(op, () => document.getElementById("fault-code").textContent);
-    assert.equal(banner, "ESTOP");
+    const banner = await state(op, () => {
+      const r = document.getElementById("fault-banner").getBoundingClientRect();
+      return { code: document.getElementById("fault-code").textContent, inView: r.height > 0 && r.top >= 0 && r.bottom <= innerHeight };
+    });
+    assert.equal(banner.code, "ESTOP");
+    assert.ok(banner.inView, "the fault banner is scrolled out of view");
     // Stopped: the recording ends (no new points while the daemon's clock goes on).
     const t0 = await state(op, () => window.contourWeb.status.tracker_time_s);
     await until(op, (t) => window.contourWeb.status.tracker_time_s > t + 0.5, t0);

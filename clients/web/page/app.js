@@ -250,8 +250,15 @@
   function onReply(m) {
     S.replies.push(m);
     if (S.replies.length > 100) S.replies.shift();
+    const cv = S.contourView;
+    if (cv && cv.requestId === num(m.id) && !m.ok) {
+      cv.loading = false;
+      cv.error = `${m.code}: ${m.message}`;
+      $("cv-compare").replaceChildren(el("p", { class: "bad", text: `Cannot show contour #${cv.id}: ${cv.error}` }));
+      contourCanvas.dirty = true;
+    }
     const p = S.pending.get(num(m.id));
-    const name = p ? p.action : `request ${m.id}`;
+    const name = p ? p.action : cv && cv.requestId === num(m.id) ? `contour #${cv.id}` : `request ${m.id}`;
     if (m.ok) log(`${name}: ok${m.message ? " — " + m.message : ""}`, "ok");
     else log(`${name} refused: ${m.code || "error"}${m.message ? " — " + m.message : ""}`, "error");
     if (p) {
@@ -511,14 +518,18 @@
     const tip = S.status ? { x: num(st.tip_x_mm), y: num(st.tip_y_mm) } : null;
     const pr = params();
     if (v.auto) {
+      // The outline and the probe once there is an outline; the search raster before.
       let box = null;
       for (const p of pts) { box = growBox(box, p.x, p.y); box = growBox(box, p.rx, p.ry); }
-      for (const s of lines) {
-        box = growBox(box, num(s.x0_mm), num(s.y0_mm));
-        box = growBox(box, num(s.x1_mm), num(s.y1_mm));
+      if (pts.length < 2) {
+        for (const s of lines) {
+          box = growBox(box, num(s.x0_mm), num(s.y0_mm));
+          box = growBox(box, num(s.x1_mm), num(s.y1_mm));
+        }
       }
       if (tip) box = growBox(box, tip.x, tip.y, 10);
-      v.fit(box || { x0: -60, y0: -60, x1: 60, y1: 60 });
+      // Nothing traced yet: about a sample part's size round the tip.
+      v.fit(box || { x0: -60, y0: -60, x1: 60, y1: 60 }, pts.length || lines.length ? 60 : 120);
     }
     g.fillStyle = "#f4f7fa";
     g.fillRect(0, 0, v.w, v.h);
@@ -728,7 +739,9 @@
   }
 
   function requestContourView() {
-    if (S.contourView) send({ type: "get_contour", id: S.nextId++, contour_id: S.contourView.id });
+    if (!S.contourView) return;
+    S.contourView.requestId = S.nextId++;
+    send({ type: "get_contour", id: S.contourView.requestId, contour_id: S.contourView.id });
   }
 
   function onContour(m) {
@@ -737,7 +750,7 @@
     if (String(info.id || S.contourView.id) !== S.contourView.id) return;
     S.contourView = {
       id: S.contourView.id, info, points: (m.points || []).map(point), comparison: m.comparison || null,
-      loading: false,
+      loading: false, requestId: S.contourView.requestId,
     };
     $("cv-title").textContent = `contour #${S.contourView.id} ${info.name || ""}`;
     const dl = $("cv-fields");
@@ -764,10 +777,12 @@
         el("div", { class: "dev-scale" },
           el("span", { text: `in ${fmt(-2 * tol, 2)}` }), el("i", { class: "dev-bar" }), el("span", { text: `out +${fmt(2 * tol, 2)} mm` })));
       const ul = el("ul", { class: "features" });
-      for (const f of cmp.features || []) {
+      const features = cmp.features || [];
+      for (const f of features.slice(0, 10)) {
         ul.append(el("li", { text: `${enumName(f.kind, "KIND_")} at s=${fmt(num(f.s_mm))} mm: ${fmt(num(f.height_mm), 3)} mm high, ${fmt(num(f.length_mm))} mm long` }));
       }
-      if ((cmp.features || []).length) box.append(ul);
+      if (features.length > 10) ul.append(el("li", { class: "muted", text: `and ${features.length - 10} smaller` }));
+      if (features.length) box.append(ul);
       else box.append(el("p", { text: "No feature beyond the tolerance." }));
     } else {
       box.append(el("p", { class: "muted", text: "No reference to compare with." }));
@@ -829,6 +844,7 @@
     g.fillStyle = "#334"; g.font = "12px sans-serif";
     g.fillText(cv.loading ? "loading…" : `${cv.points.length} points${devs.length ? ", " + devs.length + " deviations" : ""}`, 10, 16);
     cv.drawn = cv.points.length;
+    cv.drawnDeviations = devs.length;
   }
 
   // ---------------------------------------------------------------------------------------
@@ -888,6 +904,7 @@
 
   const table = new View($("table"), drawTable);
   const contourCanvas = new View($("cv-canvas"), drawContourView);
+  S.views = { table, contour: contourCanvas };
   let plotsDirty = true;
   function redrawAll() { table.dirty = true; contourCanvas.dirty = true; plotsDirty = true; }
   window.addEventListener("resize", redrawAll);
