@@ -36,7 +36,7 @@ class InstalledPrefix(unittest.TestCase):
         return os.path.join(PREFIX, *parts)
 
     def test_1_installs_the_programs_unit_configuration_parts_and_python_client(self):
-        for rel in ["bin/contourd", "bin/contourctl", "bin/contour-sim",
+        for rel in ["bin/contourd", "bin/contourctl", "bin/contour-sim", "bin/contour-web",
                     "lib/systemd/system/contourd.service", "lib/sysusers.d/contourd.conf",
                     "etc/contourd/contourd.toml", "share/contourd/parts/square-60.json",
                     "share/contourd/cells/typical.json",
