@@ -20,8 +20,8 @@ endif()
 #     closed-loop accuracy, the cell's fault detectors' margins: _asan_accuracy below; the same
 #     tracker and simulator code runs under ASan in the shorter tests);
 #     ctest -LE '^(cell|bench|install|browser)$' (browser: tests/web);
-#   sanitizer_suite_tsan: the threaded parts, labels daemon and drivers (ctest -L
-#     '^(daemon|drivers)$' -LE '^fuzz$').
+#   sanitizer_suite_tsan: the threaded parts, labels daemon, drivers and web (ctest -L
+#     '^(daemon|drivers|web)$' -LE '^fuzz$').
 set(_asan_accuracy test_cell_budget test_error_budget test_sim_faults tracker_closed_loop_test)
 set(_asan ${_all})
 list(REMOVE_ITEM _asan ${_asan_accuracy})
@@ -33,8 +33,9 @@ foreach(label cell bench install)
 endforeach()
 get_property(_daemon GLOBAL PROPERTY CONTOURD_TESTS_LABELLED_daemon)
 get_property(_drivers GLOBAL PROPERTY CONTOURD_TESTS_LABELLED_drivers)
+get_property(_web GLOBAL PROPERTY CONTOURD_TESTS_LABELLED_web)
 get_property(_fuzz GLOBAL PROPERTY CONTOURD_TESTS_LABELLED_fuzz)
-set(_tsan ${_daemon} ${_drivers})
+set(_tsan ${_daemon} ${_drivers} ${_web})
 list(REMOVE_ITEM _tsan ${_fuzz})
 # The programs the add_test() tests run (contour-sim, contourd, the Python client).
 add_custom_target(sanitizer_suite_asan)

@@ -371,6 +371,17 @@ TEST_F(ContourWeb, RefusesAnActionWithABadCsrfToken) {
       c->wait_for([](const Json& j) { return j["type"] == "reply" && j["id"] == 5; }, "reply 5");
   EXPECT_EQ(r5["code"], "INVALID_ARGUMENT");
   EXPECT_NE(r5["message"].get<std::string>().find("args.mode"), std::string::npos) << r5.dump();
+  // A page sends the artefact's text; a path is not read on contour-web's host for it.
+  c->send({{"type", "action"},
+           {"id", 6},
+           {"csrf", csrf()},
+           {"action", "calibrate"},
+           {"args", {{"artefact", "/etc/passwd"}}}});
+  const Json r6 =
+      c->wait_for([](const Json& j) { return j["type"] == "reply" && j["id"] == 6; }, "reply 6");
+  EXPECT_EQ(r6["code"], "INVALID_ARGUMENT");
+  EXPECT_NE(r6["message"].get<std::string>().find("args.artefact_json"), std::string::npos)
+      << r6.dump();
 }
 
 TEST_F(ContourWeb, ExportsATracedContourInEveryFormat) {

@@ -13,8 +13,8 @@ if(NOT TARGET contour-web)
 endif()
 add_test(NAME web_browser
   COMMAND ${CONTOUR_WEB_NODE} --test --test-reporter=spec ${CMAKE_CURRENT_SOURCE_DIR}/browser.test.mjs)
-# Label browser: the sanitizer suites leave it out (chromium's time is not the code under test's,
-# and they do not build contour-web).
+# Label browser: the sanitizer suites leave it out (chromium's time is not the code under test's;
+# contour-web runs under them in test_contour_web).
 set_tests_properties(web_browser PROPERTIES
   TIMEOUT 120 LABELS "browser;integration"
   ENVIRONMENT "CONTOURD_BIN=$<TARGET_FILE:contourd>;CONTOURCTL_BIN=$<TARGET_FILE:contourctl>;CONTOUR_WEB_BIN=$<TARGET_FILE:contour-web>;CONTOURD_SOURCE_DIR=${PROJECT_SOURCE_DIR};CONTOUR_WEB_SCREENSHOT=${CMAKE_BINARY_DIR}/web-view.png")

@@ -894,7 +894,12 @@
     });
     $("calibrate-form").addEventListener("submit", (e) => {
       e.preventDefault();
-      action("calibrate", { artefact: e.target.elements.artefact.value.trim() });
+      // The part file is read here and sent as text: contour-web reads no file on its host.
+      const file = e.target.elements.artefact.files[0];
+      if (!file) return;
+      file.text().then(
+        (text) => action("calibrate", { artefact_json: text, artefact_name: file.name }),
+        (err) => log(`calibrate: cannot read ${file.name}: ${err}`, "error"));
     });
     $("fit").addEventListener("click", () => { table.auto = true; table.dirty = true; });
   }

@@ -3,6 +3,9 @@
 #include <google/protobuf/descriptor.h>
 #include <google/protobuf/descriptor.pb.h>
 #include <google/protobuf/util/json_util.h>
+#include <openssl/crypto.h>
+#include <openssl/evp.h>
+#include <openssl/rand.h>
 
 #include <algorithm>
 #include <array>
@@ -15,11 +18,9 @@
 #include <charconv>
 #include <chrono>
 #include <deque>
-#include <fstream>
 #include <iostream>
 #include <map>
 #include <nlohmann/json.hpp>
-#include <random>
 #include <set>
 #include <sstream>
 #include <string_view>
@@ -69,38 +70,32 @@ std::string body_json(const v1::Response& resp) {
   return pjson(resp.GetReflection()->GetMessage(resp, field));
 }
 
+// 32 bytes from OpenSSL's generator as hex: the page's csrf token, the Foxglove session id.
 std::string random_token() {
-  std::random_device rd;
-  std::array<std::uint32_t, 8> words{};
-  for (auto& w : words) w = rd();
+  std::array<unsigned char, 32> bytes{};
+  if (RAND_bytes(bytes.data(), static_cast<int>(bytes.size())) != 1)
+    throw std::runtime_error("contour-web: OpenSSL's random generator failed");
   static constexpr char kHex[] = "0123456789abcdef";
   std::string out;
-  for (std::uint32_t w : words) {
-    for (int i = 0; i < 8; ++i) out.push_back(kHex[(w >> (4 * i)) & 0xFU]);
+  for (unsigned char b : bytes) {
+    out.push_back(kHex[b >> 4U]);
+    out.push_back(kHex[b & 0xFU]);
   }
   return out;
 }
 
+// Compares in time independent of where the texts differ, so the token cannot be guessed
+// character by character from the answer's timing.
+bool same_token(std::string_view a, std::string_view b) {
+  return a.size() == b.size() && CRYPTO_memcmp(a.data(), b.data(), a.size()) == 0;
+}
+
 std::string base64(std::string_view in) {
-  static constexpr char kAlphabet[] =
-      "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-  std::string out;
-  out.reserve((in.size() + 2) / 3 * 4);
-  std::size_t i = 0;
-  for (; i + 2 < in.size(); i += 3) {
-    const std::uint32_t n = (std::uint32_t(std::uint8_t(in[i])) << 16U) |
-                            (std::uint32_t(std::uint8_t(in[i + 1])) << 8U) |
-                            std::uint8_t(in[i + 2]);
-    for (int k = 3; k >= 0; --k) out.push_back(kAlphabet[(n >> (6 * k)) & 63U]);
-  }
-  if (i < in.size()) {
-    std::uint32_t n = std::uint32_t(std::uint8_t(in[i])) << 16U;
-    if (i + 1 < in.size()) n |= std::uint32_t(std::uint8_t(in[i + 1])) << 8U;
-    out.push_back(kAlphabet[(n >> 18U) & 63U]);
-    out.push_back(kAlphabet[(n >> 12U) & 63U]);
-    out.push_back(i + 1 < in.size() ? kAlphabet[(n >> 6U) & 63U] : '=');
-    out.push_back('=');
-  }
+  std::string out(4 * ((in.size() + 2) / 3) + 1, '\0');
+  const int n = EVP_EncodeBlock(reinterpret_cast<unsigned char*>(out.data()),
+                                reinterpret_cast<const unsigned char*>(in.data()),
+                                static_cast<int>(in.size()));
+  out.resize(static_cast<std::size_t>(n));
   return out;
 }
 
@@ -276,6 +271,9 @@ struct Server::State : std::enable_shared_from_this<Server::State> {
   tcp::acceptor acceptor;
   DaemonLink* link = nullptr;
   std::string csrf = random_token();
+  // Foxglove's serverInfo sessionId: anyone may read it (that endpoint takes any Origin), so it
+  // shares nothing with the csrf token.
+  std::string fox_session_id = random_token().substr(0, 16);
   std::vector<std::string> origins;
 
   bool connected = false;
@@ -553,7 +551,8 @@ class PageSession : public WsBase<PageSession> {
   void action(const Json& id, const Json& j) {
     const std::string name = j.value("action", std::string());
     const auto csrf = j.find("csrf");
-    if (csrf == j.end() || !csrf->is_string() || *csrf != state_->csrf) {
+    if (csrf == j.end() || !csrf->is_string() ||
+        !same_token(csrf->get_ref<const std::string&>(), state_->csrf)) {
       text(reply_json(id, false, "FORBIDDEN",
                       "the request's csrf token is missing or wrong (reload the page)"));
       return;
@@ -624,23 +623,20 @@ class PageSession : public WsBase<PageSession> {
         l->set_touches_max(static_cast<std::uint32_t>(n));
       }
     } else if (name == "calibrate") {
-      // The artefact's part file: its JSON text, or the path of a file on contour-web's host.
-      const auto a = args.find("artefact");
+      // The artefact's part file as text (the page reads it from the operator's own disk):
+      // contour-web reads no file of its host on a page's behalf.
+      const auto a = args.find("artefact_json");
       if (a == args.end() || !a->is_string() || a->get_ref<const std::string&>().empty())
-        throw BadArgument("args.artefact must name the artefact's part file (or hold its JSON)");
-      const std::string& text_or_path = a->get_ref<const std::string&>();
+        throw BadArgument("args.artefact_json must hold the artefact's part file (JSON text)");
       auto* c = r.mutable_calibrate();
-      if (text_or_path.front() == '{') {
-        c->set_artefact_json(text_or_path);
-        c->set_artefact_name("artefact");
-      } else {
-        std::ifstream f(text_or_path);
-        if (!f) throw BadArgument("args.artefact: cannot read " + text_or_path);
-        std::ostringstream ss;
-        ss << f.rdbuf();
-        c->set_artefact_json(ss.str());
-        c->set_artefact_name(text_or_path.substr(text_or_path.rfind('/') + 1));
+      c->set_artefact_json(a->get_ref<const std::string&>());
+      std::string name = "artefact";
+      if (args.contains("artefact_name")) {
+        if (!args["artefact_name"].is_string())
+          throw BadArgument("args.artefact_name must be text");
+        name = args["artefact_name"].get<std::string>();
       }
+      c->set_artefact_name(name);
     } else {
       throw BadArgument("unknown action '" + name +
                         "' (start_trace, abort, home, reset_fault, replay, locate, calibrate, "
@@ -708,7 +704,7 @@ class FoxgloveSession : public WsBase<FoxgloveSession> {
                  {"capabilities", Json::array()},
                  {"supportedEncodings", Json::array()},
                  {"metadata", Json::object()},
-                 {"sessionId", state_->csrf.substr(0, 8)}};
+                 {"sessionId", state_->fox_session_id}};
     send(std::make_shared<const std::string>(info.dump()));
     std::string adv = "{\"op\":\"advertise\",\"channels\":[";
     bool first = true;
