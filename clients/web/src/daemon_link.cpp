@@ -88,7 +88,11 @@ void DaemonLink::stop() {
 void DaemonLink::submit(LinkJob job) {
   {
     const std::lock_guard lock(mutex_);
-    jobs_.push_back(std::move(job));
+    // An e-stop goes before whatever waits (an export of a long contour, a list read).
+    if (job.urgent)
+      jobs_.push_front(std::move(job));
+    else
+      jobs_.push_back(std::move(job));
   }
   wake_.notify_all();
 }
@@ -172,26 +176,22 @@ void DaemonLink::serve(cc::Client& client) {
 
   v1::Activity activity = v1::ACTIVITY_UNSPECIFIED;
   for (;;) {
-    std::deque<LinkJob> jobs;
-    {
-      const std::lock_guard lock(mutex_);
-      if (stopping_) return;
-      jobs.swap(jobs_);
-    }
-    while (!jobs.empty()) {
-      LinkJob job = std::move(jobs.front());
-      jobs.pop_front();
+    // One job at a time off the queue, so an urgent one submitted meanwhile runs next.
+    for (;;) {
+      LinkJob job;
+      {
+        const std::lock_guard lock(mutex_);
+        if (stopping_) return;
+        if (jobs_.empty()) break;
+        job = std::move(jobs_.front());
+        jobs_.pop_front();
+      }
       try {
         if (job.run) job.run(session);
       } catch (const std::exception& e) {
-        // The connection broke (or a job let an error out): report it to this job, hand the
-        // rest back to the queue for the next connection's failure path, and reconnect.
+        // The connection broke (or a job let an error out): report it to this job; the rest
+        // wait in the queue for the next connection's failure path; reconnect.
         if (job.fail) job.fail(e.what());
-        const std::lock_guard lock(mutex_);
-        while (!jobs.empty()) {
-          jobs_.push_front(std::move(jobs.back()));
-          jobs.pop_back();
-        }
         throw;
       }
     }

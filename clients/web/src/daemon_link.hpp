@@ -55,6 +55,7 @@ class LinkSession {
 struct LinkJob {
   std::function<void(LinkSession&)> run;
   std::function<void(const std::string& reason)> fail;
+  bool urgent = false;  ///< runs before the jobs already waiting (e-stop)
 };
 
 class DaemonLink {

@@ -223,6 +223,22 @@ class WsBase : public std::enable_shared_from_this<Derived> {
   }
 
  protected:
+  // Accepts the upgrade with `subprotocol`, then the derived session greets and reads.
+  void accept(const http::request<http::string_body>& req, const char* subprotocol) {
+    beast::get_lowest_layer(ws_).expires_never();
+    ws_.set_option(websocket::stream_base::timeout::suggested(beast::role_type::server));
+    ws_.read_message_max(kMaxPageMessageBytes);
+    ws_.set_option(websocket::stream_base::decorator([subprotocol](websocket::response_type& res) {
+      res.set(http::field::sec_websocket_protocol, subprotocol);
+      res.set(http::field::server, "contour-web");
+    }));
+    ws_.async_accept(req, [self = this->shared_from_this()](beast::error_code ec) {
+      if (ec) return;
+      self->greet();
+      self->read();
+    });
+  }
+
   void close() {
     if (closed_) return;
     closed_ = true;
@@ -400,24 +416,13 @@ using State = Server::State;
 // The page's WebSocket: contour-web.v1.
 
 class PageSession : public WsBase<PageSession> {
+  friend WsBase;  // accept() calls greet() and read()
+
  public:
   PageSession(tcp::socket socket, std::shared_ptr<State> state)
       : WsBase(std::move(socket)), state_(std::move(state)) {}
 
-  void start(http::request<http::string_body> req) {
-    beast::get_lowest_layer(ws_).expires_never();
-    ws_.set_option(websocket::stream_base::timeout::suggested(beast::role_type::server));
-    ws_.read_message_max(kMaxPageMessageBytes);
-    ws_.set_option(websocket::stream_base::decorator([](websocket::response_type& res) {
-      res.set(http::field::sec_websocket_protocol, "contour-web.v1");
-      res.set(http::field::server, "contour-web");
-    }));
-    ws_.async_accept(req, [self = shared_from_this()](beast::error_code ec) {
-      if (ec) return;
-      self->greet();
-      self->read();
-    });
-  }
+  void start(http::request<http::string_body> req) { accept(req, "contour-web.v1"); }
 
  private:
   void text(std::string s) { send(std::make_shared<const std::string>(std::move(s))); }
@@ -480,7 +485,7 @@ class PageSession : public WsBase<PageSession> {
   }
 
   // Runs `run` on the link's thread; its result (a frame) comes back to this page.
-  void submit(const Json& id, std::function<std::string(LinkSession&)> run) {
+  void submit(const Json& id, std::function<std::string(LinkSession&)> run, bool urgent = false) {
     std::weak_ptr<PageSession> weak = weak_from_this();
     asio::io_context& io = state_->io;
     auto deliver = [weak, &io](std::string frame) {
@@ -502,7 +507,8 @@ class PageSession : public WsBase<PageSession> {
                                  },
                                  [deliver, id](const std::string& reason) {
                                    deliver(reply_json(id, false, "UNAVAILABLE", reason));
-                                 }});
+                                 },
+                                 urgent});
   }
 
   void get_contour(const Json& id, const Json& j) {
@@ -648,12 +654,16 @@ class PageSession : public WsBase<PageSession> {
                           "': only e-stop is allowed (start contour-web with an operator token)"));
       return;
     }
-    submit(id, [id, motion, contours_change, r = std::move(r)](LinkSession& s) mutable {
-      if (motion) s.acquire_lease();
-      const v1::Response resp = s.client().call(std::move(r));
-      if (contours_change) s.refresh_contours();
-      return reply_json(id, true, "", resp.has_ack() ? resp.ack().message() : "", body_json(resp));
-    });
+    submit(
+        id,
+        [id, motion, contours_change, r = std::move(r)](LinkSession& s) mutable {
+          if (motion) s.acquire_lease();
+          const v1::Response resp = s.client().call(std::move(r));
+          if (contours_change) s.refresh_contours();
+          return reply_json(id, true, "", resp.has_ack() ? resp.ack().message() : "",
+                            body_json(resp));
+        },
+        /*urgent=*/name == "estop");
   }
 
   std::shared_ptr<State> state_;
@@ -663,24 +673,13 @@ class PageSession : public WsBase<PageSession> {
 // Foxglove WebSocket protocol v1.
 
 class FoxgloveSession : public WsBase<FoxgloveSession> {
+  friend WsBase;  // accept() calls greet() and read()
+
  public:
   FoxgloveSession(tcp::socket socket, std::shared_ptr<State> state)
       : WsBase(std::move(socket)), state_(std::move(state)) {}
 
-  void start(http::request<http::string_body> req) {
-    beast::get_lowest_layer(ws_).expires_never();
-    ws_.set_option(websocket::stream_base::timeout::suggested(beast::role_type::server));
-    ws_.read_message_max(kMaxPageMessageBytes);
-    ws_.set_option(websocket::stream_base::decorator([](websocket::response_type& res) {
-      res.set(http::field::sec_websocket_protocol, "foxglove.websocket.v1");
-      res.set(http::field::server, "contour-web");
-    }));
-    ws_.async_accept(req, [self = shared_from_this()](beast::error_code ec) {
-      if (ec) return;
-      self->greet();
-      self->read();
-    });
-  }
+  void start(http::request<http::string_body> req) { accept(req, "foxglove.websocket.v1"); }
 
   // A channel's message, to this client if it subscribed to the channel.
   void publish(std::uint32_t channel, const std::string& payload, std::uint64_t log_time_ns) {
