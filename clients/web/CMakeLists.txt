@@ -25,7 +25,7 @@ add_executable(contour-web
 target_include_directories(contour-web PRIVATE src)
 target_link_libraries(contour-web PRIVATE
   contourd::client contourd::export contourd::version contour_web_foxglove_proto
-  Boost::headers nlohmann_json::nlohmann_json OpenSSL::Crypto Threads::Threads)
+  Boost::headers nlohmann_json::nlohmann_json OpenSSL::SSL OpenSSL::Crypto Threads::Threads)
 set_target_properties(contour-web PROPERTIES UNITY_BUILD OFF)
 contourd_target_defaults(contour-web)
 install(TARGETS contour-web RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})

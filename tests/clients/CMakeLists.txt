@@ -44,7 +44,7 @@ set_tests_properties(python_client PROPERTIES
 find_program(CONTOUR_WEB_NODE node)
 contourd_add_test(test_contour_web
   SOURCES test_contour_web.cpp
-  LIBS contourd::client Boost::headers nlohmann_json::nlohmann_json
+  LIBS contourd::client Boost::headers nlohmann_json::nlohmann_json OpenSSL::SSL
   TIMEOUT 120
   LABELS clients integration web)
 target_compile_definitions(test_contour_web PRIVATE

@@ -1,18 +1,29 @@
 // contour-web against the real daemon on the simulated cell: the page and its meta tags, the
 // page's files, exports of a traced contour, the page's WebSocket (greeting, the csrf and
 // Origin checks, roles), the lease given back after a trace, a daemon restart, and the Foxglove
-// endpoint checked with the protocol's published client library (tests/web, node).
+// endpoint checked with the protocol's published client library (tests/web, node); serving
+// over TLS (HTTPS and WSS, with a throwaway self-signed certificate) and its flags.
 
+// clang-format off
+#include <utility>  // Boost 1.74's awaitable.hpp uses std::exchange without including it
+// clang-format on
 #include <gtest/gtest.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
 
+#include <boost/asio/co_spawn.hpp>
 #include <boost/asio/connect.hpp>
 #include <boost/asio/ip/tcp.hpp>
+#include <boost/asio/redirect_error.hpp>
+#include <boost/asio/ssl.hpp>
+#include <boost/asio/use_awaitable.hpp>
 #include <boost/beast/core.hpp>
 #include <boost/beast/http.hpp>
+#include <boost/beast/ssl.hpp>
 #include <boost/beast/websocket.hpp>
+#include <boost/beast/websocket/ssl.hpp>
 #include <chrono>
+#include <exception>
 #include <filesystem>
 #include <fstream>
 #include <functional>
@@ -51,23 +62,26 @@ std::uint16_t free_port() {
   return a.local_endpoint().port();
 }
 
-// contour-web as a child process on a free port of 127.0.0.1 (--listen 127.0.0.1:0).
+// contour-web as a child process on a free port (--listen 127.0.0.1:0 unless told).
 class Web {
  public:
-  Web(const std::string& daemon_address, std::vector<std::string> extra = {}) {
+  Web(const std::string& daemon_address, std::vector<std::string> extra = {},
+      const std::string& listen = "127.0.0.1:0") {
     std::vector<std::string> args = {CONTOUR_WEB_BIN, "--connect", daemon_address, "--listen",
-                                     "127.0.0.1:0"};
+                                     listen};
     for (auto& a : extra) args.push_back(std::move(a));
     log_ = dir_.path() / "web.log";
     pid_ = spawn(args, log_, log_);
     // It prints the address it serves once it listens.
-    const std::regex serving(R"(serving http://127\.0\.0\.1:([0-9]+)/)");
+    const std::regex serving(R"(serving (https?)://([^ /]+):([0-9]+)/)");
     const auto deadline = Clock::now() + kWait;
     for (;;) {
       std::smatch m;
       const std::string text = log();
       if (std::regex_search(text, m, serving)) {
-        port_ = static_cast<std::uint16_t>(std::stoi(m[1]));
+        scheme_ = m[1];
+        host_ = m[2];
+        port_ = static_cast<std::uint16_t>(std::stoi(m[3]));
         break;
       }
       int st = 0;
@@ -89,12 +103,18 @@ class Web {
   Web& operator=(const Web&) = delete;
   [[nodiscard]] std::uint16_t port() const { return port_; }
   [[nodiscard]] std::string log() const { return read_file(log_); }
-  [[nodiscard]] std::string origin() const { return "http://127.0.0.1:" + std::to_string(port_); }
+  // The page's origin: the scheme and host:port it says it serves.
+  [[nodiscard]] std::string origin() const {
+    return scheme_ + "://" + host_ + ":" + std::to_string(port_);
+  }
+  [[nodiscard]] const std::string& scheme() const { return scheme_; }
 
  private:
   TempDir dir_;
   fs::path log_;
   pid_t pid_ = -1;
+  std::string scheme_;
+  std::string host_;
   std::uint16_t port_ = 0;
 };
 
@@ -571,14 +591,168 @@ TEST(ContourWebFoxglove, ThePublishedClientSeesChannelsSubscribesAndDecodes) {
   EXPECT_NE(r.out.find("decoded foxglove.SceneUpdate"), std::string::npos) << r.out << r.err;
 }
 
+// A throwaway self-signed certificate for 127.0.0.1 and localhost, made with the openssl
+// command; its key is private to the owner (contour-web refuses a key others may read).
+struct SelfSigned {
+  TempDir dir;
+  fs::path cert = dir.path() / "web.crt";
+  fs::path key = dir.path() / "web.key";
+  SelfSigned() {
+    const fs::path log = dir.path() / "openssl.log";
+    const std::string cmd =
+        "openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes -days 2 "
+        "-subj /CN=contour-web-test -addext subjectAltName=IP:127.0.0.1,DNS:localhost -keyout '" +
+        key.string() + "' -out '" + cert.string() + "' >'" + log.string() + "' 2>&1";
+    if (std::system(cmd.c_str()) != 0)
+      throw std::runtime_error("openssl req failed (Debian package openssl):\n" + read_file(log));
+    fs::permissions(key, fs::perms::owner_read | fs::perms::owner_write);
+  }
+};
+
+// A client context that trusts only `ca` and checks the server's name is 127.0.0.1.
+asio::ssl::context trusting(const fs::path& ca) {
+  asio::ssl::context ctx(asio::ssl::context::tls_client);
+  ctx.load_verify_file(ca.string());
+  ctx.set_verify_mode(asio::ssl::verify_peer);
+  ctx.set_verify_callback(asio::ssl::host_name_verification("127.0.0.1"));
+  return ctx;
+}
+
+template <class T>
+T run_coroutine(asio::awaitable<T> a) {
+  asio::io_context io;
+  std::optional<T> out;
+  std::exception_ptr error;
+  asio::co_spawn(io, std::move(a), [&](std::exception_ptr e, T v) {
+    error = e;
+    if (!e) out = std::move(v);
+  });
+  io.run();
+  if (error) std::rethrow_exception(error);
+  return std::move(*out);
+}
+
+using TlsStream = beast::ssl_stream<beast::tcp_stream>;
+
+asio::awaitable<HttpResult> https_get_on(asio::ssl::context& ctx, std::uint16_t port,
+                                         std::string target) {
+  TlsStream s(co_await asio::this_coro::executor, ctx);
+  beast::get_lowest_layer(s).expires_after(kWait);
+  co_await beast::get_lowest_layer(s).async_connect(
+      tcp::endpoint(asio::ip::make_address("127.0.0.1"), port), asio::use_awaitable);
+  co_await s.async_handshake(asio::ssl::stream_base::client, asio::use_awaitable);
+  http::request<http::empty_body> req{http::verb::get, target, 11};
+  req.set(http::field::host, "127.0.0.1:" + std::to_string(port));
+  co_await http::async_write(s, req, asio::use_awaitable);
+  beast::flat_buffer buf;
+  http::response_parser<http::string_body> parser;
+  co_await http::async_read(s, buf, parser, asio::use_awaitable);
+  auto res = parser.release();
+  co_return HttpResult{res.result_int(), res.body(), std::string(res[http::field::content_type]),
+                       std::string(res[http::field::content_disposition])};
+}
+
+HttpResult https_get(asio::ssl::context& ctx, std::uint16_t port, const std::string& target) {
+  return run_coroutine(https_get_on(ctx, port, target));
+}
+
+// A WSS upgrade to /ws (contour-web.v1) with `origin`: the first message, or
+// {"refused": HTTP status} when the upgrade is declined.
+asio::awaitable<Json> wss_first_on(asio::ssl::context& ctx, std::uint16_t port,
+                                   std::string origin) {
+  websocket::stream<TlsStream> ws(co_await asio::this_coro::executor, ctx);
+  beast::get_lowest_layer(ws).expires_after(kWait);
+  co_await beast::get_lowest_layer(ws).async_connect(
+      tcp::endpoint(asio::ip::make_address("127.0.0.1"), port), asio::use_awaitable);
+  co_await ws.next_layer().async_handshake(asio::ssl::stream_base::client, asio::use_awaitable);
+  ws.set_option(websocket::stream_base::decorator([origin](websocket::request_type& req) {
+    req.set(http::field::sec_websocket_protocol, "contour-web.v1");
+    req.set(http::field::origin, origin);
+  }));
+  websocket::response_type res;
+  beast::error_code ec;
+  co_await ws.async_handshake(res, "127.0.0.1:" + std::to_string(port), "/ws",
+                              asio::redirect_error(asio::use_awaitable, ec));
+  if (ec == websocket::error::upgrade_declined) co_return Json{{"refused", res.result_int()}};
+  if (ec) throw beast::system_error(ec);
+  beast::flat_buffer buf;
+  co_await ws.async_read(buf, asio::use_awaitable);
+  co_return Json::parse(beast::buffers_to_string(buf.data()));
+}
+
+Json wss_first(asio::ssl::context& ctx, std::uint16_t port, const std::string& origin) {
+  return run_coroutine(wss_first_on(ctx, port, origin));
+}
+
+TEST(ContourWebTls, ServesThePageAndItsWebSocketOverTlsAndNothingInClear) {
+  const SelfSigned tls;
+  Daemon daemon;
+  Web web(daemon.address(), {"--tls-cert", tls.cert.string(), "--tls-key", tls.key.string()});
+  ASSERT_EQ(web.scheme(), "https") << web.log();
+  auto ctx = trusting(tls.cert);
+
+  const HttpResult page = https_get(ctx, web.port(), "/");
+  EXPECT_EQ(page.status, 200U);
+  EXPECT_EQ(meta(page.body, "contour-csrf").size(), 64U) << page.body.substr(0, 400);
+  EXPECT_NE(meta(page.body, "contour-role"), "<missing>");
+
+  const Json hello = wss_first(ctx, web.port(), web.origin());
+  EXPECT_EQ(hello.value("type", ""), "hello") << hello.dump();
+  EXPECT_FALSE(hello.value("version", "").empty()) << hello.dump();
+  // The page's origin is https now: the same host and port over http is another origin.
+  const Json plain_origin =
+      wss_first(ctx, web.port(), "http://127.0.0.1:" + std::to_string(web.port()));
+  EXPECT_EQ(plain_origin.value("refused", 0U), 403U) << plain_origin.dump();
+
+  bool answered_in_clear = false;
+  try {
+    const HttpResult clear = get(web.port(), "/");
+    answered_in_clear = true;
+    ADD_FAILURE() << "a plain HTTP request got status " << clear.status;
+  } catch (const boost::system::system_error&) {
+  }
+  EXPECT_FALSE(answered_in_clear);
+  // It still serves over TLS after the clear attempt.
+  EXPECT_EQ(https_get(ctx, web.port(), "/healthz").body, "ok");
+}
+
+TEST(ContourWebTls, ListensBeyondLoopbackWithTls) {
+  const SelfSigned tls;
+  Web web("unix:" + (tls.dir.path() / "no-daemon.sock").string(),
+          {"--tls-cert", tls.cert.string(), "--tls-key", tls.key.string()}, "0.0.0.0:0");
+  EXPECT_EQ(web.origin(), "https://0.0.0.0:" + std::to_string(web.port()));
+  auto ctx = trusting(tls.cert);
+  const HttpResult health = https_get(ctx, web.port(), "/healthz");
+  EXPECT_EQ(health.status, 200U);
+  EXPECT_EQ(health.body, "ok");
+}
+
 TEST(ContourWebFlags, RefusesBadFlagsAndNonLoopbackAddressesWithAClearError) {
   TempDir dir;
+  const SelfSigned tls;
+  const SelfSigned other;
+  const std::string cert = tls.cert.string();
+  const std::string key = tls.key.string();
+  const std::string missing_key = (dir.path() / "none.key").string();
+  const std::string not_pem = (dir.path() / "not-pem.crt").string();
+  std::ofstream(not_pem) << "not a certificate\n";
+  const std::string open_key = (dir.path() / "open.key").string();
+  fs::copy_file(tls.key, open_key);
+  fs::permissions(open_key, fs::perms::owner_read | fs::perms::owner_write | fs::perms::group_read |
+                                fs::perms::others_read);
   struct Case {
     std::vector<std::string> args;
     std::string says;
   };
   const std::vector<Case> cases = {
-      {{"--listen", "0.0.0.0:8080"}, "TLS serving is not built"},
+      {{"--listen", "0.0.0.0:0"}, "give --tls-cert FILE --tls-key FILE"},
+      {{"--tls-cert", cert}, "--tls-cert needs --tls-key"},
+      {{"--tls-key", key}, "--tls-key needs --tls-cert"},
+      {{"--tls-cert", cert, "--tls-key", missing_key},
+       "--tls-key " + missing_key + ": cannot open"},
+      {{"--tls-cert", not_pem, "--tls-key", key}, "--tls-cert " + not_pem + ": not a PEM"},
+      {{"--tls-cert", cert, "--tls-key", open_key}, "chmod 600 " + open_key},
+      {{"--tls-cert", cert, "--tls-key", other.key.string()}, "is not the private key of"},
       {{"--listen", "192.0.2.1:8080"}, "not a loopback address"},
       {{"--listen", "127.0.0.1"}, "expected HOST:PORT"},
       {{"--listen", "127.0.0.1:99999"}, "not a number 0..65535"},

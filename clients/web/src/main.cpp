@@ -30,11 +30,13 @@ namespace web = contourd::web;
 constexpr const char* kUsage =
     R"(usage: contour-web [--connect unix:PATH|tcp:HOST:PORT] [--token-file F]
                    [--tls] [--ca-file F] [--cert-file F --key-file F]
-                   [--listen HOST:PORT]
+                   [--listen HOST:PORT] [--tls-cert FILE --tls-key FILE]
 
 Serves the web view of contourd (a page, its WebSocket at /ws and the Foxglove WebSocket
-protocol) on --listen (default 127.0.0.1:8080; port 0 picks a free port). Only loopback
-addresses are served: serving beyond loopback needs TLS, which contour-web does not have.
+protocol) on --listen (default 127.0.0.1:8080; port 0 picks a free port). With --tls-cert
+(the server's PEM certificate chain) and --tls-key (its unencrypted PEM key, mode 600) every
+connection is HTTPS/WSS (TLS 1.2 at least) and any address may be listened on; without them
+only loopback addresses are served.
 
 The daemon's address defaults to $CONTOURD_ADDR, else the daemon's default socket, as for
 contourctl. --token-file F (else $CONTOURD_TOKEN_FILE) sends the token in F after each connect:
@@ -51,7 +53,7 @@ struct Listen {
   std::uint16_t port = 0;
 };
 
-Listen parse_listen(const std::string& text) {
+Listen parse_listen(const std::string& text, bool tls) {
   Listen l;
   std::string port;
   if (!text.empty() && text.front() == '[') {
@@ -77,11 +79,10 @@ Listen parse_listen(const std::string& text) {
   const auto address = boost::asio::ip::make_address(l.host, bad);
   if (bad)
     throw UsageError("--listen " + text + ": '" + l.host + "' is not an IP address (or localhost)");
-  if (!address.is_loopback())
+  if (!address.is_loopback() && !tls)
     throw UsageError("--listen " + text + ": " + l.host +
-                     " is not a loopback address, and serving beyond loopback needs TLS, which "
-                     "contour-web does not have (TLS serving is not built); listen on "
-                     "127.0.0.1 or ::1");
+                     " is not a loopback address, and serving beyond loopback needs TLS: give "
+                     "--tls-cert FILE --tls-key FILE, or listen on 127.0.0.1 or ::1");
   return l;
 }
 
@@ -92,6 +93,8 @@ int run(const std::vector<std::string>& argv) {
   cc::TlsOptions tls;
   bool tls_asked = false;
   std::string listen_text = "127.0.0.1:8080";
+  std::optional<std::string> serve_cert;
+  std::optional<std::string> serve_key;
   for (std::size_t i = 0; i < argv.size(); ++i) {
     std::string a = argv[i];
     std::optional<std::string> inline_value;
@@ -120,6 +123,10 @@ int run(const std::vector<std::string>& argv) {
       token_file = value();
     } else if (a == "--listen") {
       listen_text = value();
+    } else if (a == "--tls-cert") {
+      serve_cert = value();
+    } else if (a == "--tls-key") {
+      serve_key = value();
     } else if (a == "--tls" && !inline_value) {
       tls.enabled = true;
       tls_asked = true;
@@ -139,7 +146,18 @@ int run(const std::vector<std::string>& argv) {
     if (const char* env = std::getenv("CONTOURD_TOKEN_FILE"); env != nullptr && *env != '\0')
       token_file = env;
   }
-  const Listen listen = parse_listen(listen_text);
+  if (serve_cert.has_value() != serve_key.has_value())
+    throw UsageError(serve_cert ? "--tls-cert needs --tls-key (the certificate's private key)"
+                                : "--tls-key needs --tls-cert (the certificate it is the key of)");
+  std::shared_ptr<boost::asio::ssl::context> serve_tls;
+  if (serve_cert) {
+    try {
+      serve_tls = web::make_tls_context(*serve_cert, *serve_key);
+    } catch (const web::TlsFileError& e) {
+      throw UsageError(e.what());
+    }
+  }
+  const Listen listen = parse_listen(listen_text, serve_tls != nullptr);
   web::LinkOptions link_options;
   const std::string address_text = connect ? *connect : cc::default_address();
   try {
@@ -173,6 +191,7 @@ int run(const std::vector<std::string>& argv) {
   server_options.port = listen.port;
   server_options.version = CONTOURD_VERSION;
   server_options.daemon_address = link_options.address.to_string();
+  server_options.tls = serve_tls;
   web::Server server(io, server_options);
   const std::string host =
       listen.host.find(':') != std::string::npos ? "[" + listen.host + "]" : listen.host;
@@ -184,8 +203,8 @@ int run(const std::vector<std::string>& argv) {
 
   boost::asio::signal_set signals(io, SIGINT, SIGTERM);
   signals.async_wait([&](const boost::system::error_code&, int) { io.stop(); });
-  std::cout << "contour-web: serving http://" << here << "/ for the daemon at "
-            << server_options.daemon_address << std::endl;
+  std::cout << "contour-web: serving " << (serve_tls ? "https://" : "http://") << here
+            << "/ for the daemon at " << server_options.daemon_address << std::endl;
   io.run();
   link.stop();
   return 0;

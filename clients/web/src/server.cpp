@@ -4,19 +4,29 @@
 #include <google/protobuf/descriptor.pb.h>
 #include <google/protobuf/util/json_util.h>
 #include <openssl/crypto.h>
+#include <openssl/err.h>
 #include <openssl/evp.h>
 #include <openssl/rand.h>
+#include <openssl/ssl.h>
+#include <openssl/x509.h>
+#include <sys/stat.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <array>
 #include <boost/asio/ip/tcp.hpp>
 #include <boost/asio/post.hpp>
+#include <boost/asio/ssl/context.hpp>
 #include <boost/asio/steady_timer.hpp>
 #include <boost/beast/core.hpp>
 #include <boost/beast/http.hpp>
+#include <boost/beast/ssl.hpp>
 #include <boost/beast/websocket.hpp>
+#include <boost/beast/websocket/ssl.hpp>
+#include <cerrno>
 #include <charconv>
 #include <chrono>
+#include <cstring>
 #include <deque>
 #include <iostream>
 #include <map>
@@ -24,6 +34,7 @@
 #include <set>
 #include <sstream>
 #include <string_view>
+#include <type_traits>
 #include <utility>
 #include <vector>
 
@@ -43,6 +54,7 @@ namespace cc = contourd::clients;
 using tcp = asio::ip::tcp;
 using Json = nlohmann::json;
 using Frame = std::shared_ptr<const std::string>;
+using TlsStream = beast::ssl_stream<beast::tcp_stream>;
 
 namespace {
 
@@ -206,11 +218,23 @@ void set_stamp(google::protobuf::Timestamp* t, std::uint64_t ns) {
   t->set_nanos(static_cast<std::int32_t>(ns % 1000000000U));
 }
 
-// A WebSocket session's writer half, shared by both protocols.
-template <class Derived>
+// What the server's lists hold of a session, whichever stream (plain or TLS) it runs on.
+struct PageSink {
+  virtual ~PageSink() = default;
+  virtual void deliver(Frame data, int slot) = 0;
+};
+struct FoxSink {
+  virtual ~FoxSink() = default;
+  virtual void publish(std::uint32_t channel, const std::string& payload,
+                       std::uint64_t log_time_ns) = 0;
+};
+
+// A WebSocket session's writer half, shared by both protocols; Stream is beast::tcp_stream or
+// TlsStream (the HTTP session's stream, handed over at the upgrade).
+template <class Derived, class Stream>
 class WsBase : public std::enable_shared_from_this<Derived> {
  public:
-  explicit WsBase(tcp::socket socket) : ws_(std::move(socket)) {}
+  explicit WsBase(Stream stream) : ws_(std::move(stream)) {}
 
   void send(Frame data, bool binary = false, int slot = 0) {
     if (closed_) return;
@@ -262,18 +286,34 @@ class WsBase : public std::enable_shared_from_this<Derived> {
                     });
   }
 
-  websocket::stream<beast::tcp_stream> ws_;
+  websocket::stream<Stream> ws_;
   beast::flat_buffer in_;
   SendQueue queue_;
   bool writing_ = false;
   bool closed_ = false;
 };
 
-class PageSession;
-class FoxgloveSession;
-
 // Foxglove channel ids and their latest-value slots in the send queue.
 enum Channel : std::uint32_t { kStatus = 1, kForce = 2, kTip = 3, kOutline = 4 };
+
+// A file --tls-cert or --tls-key names: there, a regular file, readable; `secret`: not readable
+// or writable by group or others either (a private key), as the daemon asks of its own.
+void check_tls_file(const std::string& path, const std::string& flag, bool secret) {
+  struct stat st {};
+  if (::stat(path.c_str(), &st) != 0)
+    throw TlsFileError(flag + " " + path + ": cannot open: " + std::strerror(errno) +
+                       "; give the path of a PEM file");
+  if (!S_ISREG(st.st_mode)) throw TlsFileError(flag + " " + path + ": not a regular file");
+  const auto mode = static_cast<unsigned>(st.st_mode & 07777U);
+  if (secret && (mode & 077U) != 0) {
+    std::ostringstream m;
+    m << flag << " " << path << ": mode " << std::oct << mode
+      << " lets group or others read or change the private key; chmod 600 " << path;
+    throw TlsFileError(m.str());
+  }
+  if (::access(path.c_str(), R_OK) != 0)
+    throw TlsFileError(flag + " " + path + ": cannot read: " + std::strerror(errno));
+}
 
 }  // namespace
 
@@ -302,8 +342,9 @@ struct Server::State : std::enable_shared_from_this<Server::State> {
   std::uint32_t points_offset = 0;  // index of points[0]
   std::vector<v1::ContourPoint> points;
 
-  std::vector<std::weak_ptr<PageSession>> pages;
-  std::vector<std::weak_ptr<FoxgloveSession>> foxes;
+  std::vector<std::weak_ptr<PageSink>> pages;
+  std::vector<std::weak_ptr<FoxSink>> foxes;
+  std::shared_ptr<asio::ssl::context> tls;           // null: plain HTTP
   std::map<std::uint32_t, std::string> fox_schemas;  // channel -> advertise JSON object
   std::optional<Frame> fox_outline;                  // the latest SceneUpdate
   asio::steady_timer outline_timer;
@@ -415,21 +456,28 @@ using State = Server::State;
 // ---------------------------------------------------------------------------------------------
 // The page's WebSocket: contour-web.v1.
 
-class PageSession : public WsBase<PageSession> {
-  friend WsBase;  // accept() calls greet() and read()
+template <class Stream>
+class PageSession : public WsBase<PageSession<Stream>, Stream>, public PageSink {
+  using Base = WsBase<PageSession, Stream>;
+  friend Base;  // accept() calls greet() and read()
+  using Base::closed_;
+  using Base::in_;
+  using Base::send;
+  using Base::ws_;
 
  public:
-  PageSession(tcp::socket socket, std::shared_ptr<State> state)
-      : WsBase(std::move(socket)), state_(std::move(state)) {}
+  PageSession(Stream stream, std::shared_ptr<State> state)
+      : Base(std::move(stream)), state_(std::move(state)) {}
 
-  void start(http::request<http::string_body> req) { accept(req, "contour-web.v1"); }
+  void start(http::request<http::string_body> req) { this->accept(req, "contour-web.v1"); }
+  void deliver(Frame data, int slot) override { send(std::move(data), false, slot); }
 
  private:
   void text(std::string s) { send(std::make_shared<const std::string>(std::move(s))); }
 
   void greet() {
     auto& st = *state_;
-    st.pages.push_back(weak_from_this());
+    st.pages.push_back(this->weak_from_this());
     text(Json{{"type", "hello"}, {"role", st.role}, {"version", st.options.version}}.dump());
     send(st.daemon_frame());
     if (st.config_json) text("{\"type\":\"config\",\"config\":" + *st.config_json + "}");
@@ -440,7 +488,7 @@ class PageSession : public WsBase<PageSession> {
   }
 
   void read() {
-    ws_.async_read(in_, [self = shared_from_this()](beast::error_code ec, std::size_t) {
+    ws_.async_read(in_, [self = this->shared_from_this()](beast::error_code ec, std::size_t) {
       if (ec) {
         self->closed_ = true;
         return;
@@ -486,7 +534,7 @@ class PageSession : public WsBase<PageSession> {
 
   // Runs `run` on the link's thread; its result (a frame) comes back to this page.
   void submit(const Json& id, std::function<std::string(LinkSession&)> run, bool urgent = false) {
-    std::weak_ptr<PageSession> weak = weak_from_this();
+    std::weak_ptr<PageSession> weak = this->weak_from_this();
     asio::io_context& io = state_->io;
     auto deliver = [weak, &io](std::string frame) {
       asio::post(io, [weak, frame = std::move(frame)]() mutable {
@@ -672,17 +720,24 @@ class PageSession : public WsBase<PageSession> {
 // ---------------------------------------------------------------------------------------------
 // Foxglove WebSocket protocol v1.
 
-class FoxgloveSession : public WsBase<FoxgloveSession> {
-  friend WsBase;  // accept() calls greet() and read()
+template <class Stream>
+class FoxgloveSession : public WsBase<FoxgloveSession<Stream>, Stream>, public FoxSink {
+  using Base = WsBase<FoxgloveSession, Stream>;
+  friend Base;  // accept() calls greet() and read()
+  using Base::closed_;
+  using Base::in_;
+  using Base::send;
+  using Base::ws_;
 
  public:
-  FoxgloveSession(tcp::socket socket, std::shared_ptr<State> state)
-      : WsBase(std::move(socket)), state_(std::move(state)) {}
+  FoxgloveSession(Stream stream, std::shared_ptr<State> state)
+      : Base(std::move(stream)), state_(std::move(state)) {}
 
-  void start(http::request<http::string_body> req) { accept(req, "foxglove.websocket.v1"); }
+  void start(http::request<http::string_body> req) { this->accept(req, "foxglove.websocket.v1"); }
 
   // A channel's message, to this client if it subscribed to the channel.
-  void publish(std::uint32_t channel, const std::string& payload, std::uint64_t log_time_ns) {
+  void publish(std::uint32_t channel, const std::string& payload,
+               std::uint64_t log_time_ns) override {
     const auto it = std::find_if(subs_.begin(), subs_.end(),
                                  [&](const auto& kv) { return kv.second == channel; });
     if (it == subs_.end()) return;
@@ -697,7 +752,7 @@ class FoxgloveSession : public WsBase<FoxgloveSession> {
 
  private:
   void greet() {
-    state_->foxes.push_back(weak_from_this());
+    state_->foxes.push_back(this->weak_from_this());
     Json info = {{"op", "serverInfo"},
                  {"name", "contour-web " + state_->options.version},
                  {"capabilities", Json::array()},
@@ -722,7 +777,7 @@ class FoxgloveSession : public WsBase<FoxgloveSession> {
   }
 
   void read() {
-    ws_.async_read(in_, [self = shared_from_this()](beast::error_code ec, std::size_t) {
+    ws_.async_read(in_, [self = this->shared_from_this()](beast::error_code ec, std::size_t) {
       if (ec) {
         self->closed_ = true;
         return;
@@ -766,15 +821,35 @@ class FoxgloveSession : public WsBase<FoxgloveSession> {
 // ---------------------------------------------------------------------------------------------
 // HTTP.
 
-class HttpSession : public std::enable_shared_from_this<HttpSession> {
+// Stream: beast::tcp_stream (plain HTTP) or TlsStream (HTTPS; the handshake comes first).
+template <class Stream>
+class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
+  using std::enable_shared_from_this<HttpSession>::shared_from_this;
+
  public:
-  HttpSession(tcp::socket socket, std::shared_ptr<State> state)
+  HttpSession(tcp::socket socket,
+              std::shared_ptr<State> state) requires std::is_same_v<Stream, beast::tcp_stream>
       : stream_(std::move(socket)), state_(std::move(state)) {}
+  HttpSession(tcp::socket socket,
+              std::shared_ptr<State> state) requires std::is_same_v<Stream, TlsStream>
+      : stream_(std::move(socket), *state->tls), state_(std::move(state)) {}
+
+  void start() {
+    if constexpr (std::is_same_v<Stream, TlsStream>) {
+      beast::get_lowest_layer(stream_).expires_after(std::chrono::seconds(30));
+      stream_.async_handshake(asio::ssl::stream_base::server,
+                              [self = shared_from_this()](beast::error_code ec) {
+                                if (!ec) self->read();
+                              });
+    } else {
+      read();
+    }
+  }
 
   void read() {
     parser_.emplace();
     parser_->body_limit(64 * 1024);
-    stream_.expires_after(std::chrono::seconds(30));
+    beast::get_lowest_layer(stream_).expires_after(std::chrono::seconds(30));
     http::async_read(stream_, buffer_, *parser_,
                      [self = shared_from_this()](beast::error_code ec, std::size_t) {
                        if (ec) return;
@@ -959,11 +1034,11 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
           return;
         }
       }
-      std::make_shared<PageSession>(stream_.release_socket(), state_)->start(std::move(req));
+      std::make_shared<PageSession<Stream>>(std::move(stream_), state_)->start(std::move(req));
       return;
     }
     if (has("foxglove.websocket.v1")) {
-      std::make_shared<FoxgloveSession>(stream_.release_socket(), state_)->start(std::move(req));
+      std::make_shared<FoxgloveSession<Stream>>(std::move(stream_), state_)->start(std::move(req));
       return;
     }
     refuse(
@@ -976,15 +1051,33 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
     http::async_write(stream_, *msg,
                       [self = shared_from_this(), msg](beast::error_code ec, std::size_t) {
                         if (ec || !msg->keep_alive()) {
-                          beast::error_code ignored;
-                          self->stream_.socket().shutdown(tcp::socket::shutdown_send, ignored);
+                          self->end(!ec);
                           return;
                         }
                         self->read();
                       });
   }
 
-  beast::tcp_stream stream_;
+  // The last answer is written: no more from this side (over TLS the close_notify first,
+  // when the connection is still sound).
+  void end(bool sound) {
+    if constexpr (std::is_same_v<Stream, TlsStream>) {
+      if (sound) {
+        beast::get_lowest_layer(stream_).expires_after(std::chrono::seconds(30));
+        stream_.async_shutdown([self = shared_from_this()](beast::error_code) {
+          beast::error_code ignored;
+          beast::get_lowest_layer(self->stream_)
+              .socket()
+              .shutdown(tcp::socket::shutdown_send, ignored);
+        });
+        return;
+      }
+    }
+    beast::error_code ignored;
+    beast::get_lowest_layer(stream_).socket().shutdown(tcp::socket::shutdown_send, ignored);
+  }
+
+  Stream stream_;
   beast::flat_buffer buffer_;
   std::optional<http::request_parser<http::string_body>> parser_;
   std::shared_ptr<State> state_;
@@ -994,7 +1087,10 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
 
 void Server::State::accept() {
   acceptor.async_accept([self = shared_from_this()](beast::error_code ec, tcp::socket socket) {
-    if (!ec) std::make_shared<HttpSession>(std::move(socket), self)->read();
+    if (!ec && self->tls)
+      std::make_shared<HttpSession<TlsStream>>(std::move(socket), self)->start();
+    else if (!ec)
+      std::make_shared<HttpSession<beast::tcp_stream>>(std::move(socket), self)->start();
     if (ec == asio::error::operation_aborted) return;
     self->accept();
   });
@@ -1003,7 +1099,7 @@ void Server::State::accept() {
 void Server::State::broadcast(const Frame& f, int slot) {
   std::erase_if(pages, [](const auto& w) { return w.expired(); });
   for (const auto& w : pages) {
-    if (auto p = w.lock()) p->send(f, false, slot);
+    if (auto p = w.lock()) p->deliver(f, slot);
   }
 }
 
@@ -1071,10 +1167,13 @@ Server::Server(asio::io_context& io, ServerOptions options)
   const std::string port = std::to_string(this->port());
   const bool v6 = address.is_v6();
   const std::string host_text = v6 ? "[" + address.to_string() + "]" : st.options.host;
-  st.origins.push_back("http://" + host_text + ":" + port);
+  // Under TLS the page is served over https, and a browser names that scheme in its Origin.
+  st.tls = st.options.tls;
+  const std::string scheme = st.tls ? "https://" : "http://";
+  st.origins.push_back(scheme + host_text + ":" + port);
   if (st.options.host != address.to_string() && !v6)
-    st.origins.push_back("http://" + address.to_string() + ":" + port);
-  if (address.is_loopback()) st.origins.push_back("http://localhost:" + port);
+    st.origins.push_back(scheme + address.to_string() + ":" + port);
+  if (address.is_loopback()) st.origins.push_back(scheme + "localhost:" + port);
 
   auto channel = [&](std::uint32_t id, const char* topic, const google::protobuf::Descriptor* d) {
     st.fox_schemas[id] = Json{
@@ -1093,6 +1192,40 @@ Server::Server(asio::io_context& io, ServerOptions options)
 }
 
 Server::~Server() = default;
+
+std::shared_ptr<asio::ssl::context> make_tls_context(const std::string& cert_file,
+                                                     const std::string& key_file) {
+  check_tls_file(cert_file, "--tls-cert", false);
+  check_tls_file(key_file, "--tls-key", true);
+  // The daemon's choices: TLS 1.2 at least, no compression, no renegotiation.
+  auto ctx = std::make_shared<asio::ssl::context>(asio::ssl::context::tls_server);
+  SSL_CTX* native = ctx->native_handle();
+  ctx->set_options(asio::ssl::context::default_workarounds | asio::ssl::context::no_sslv2 |
+                   asio::ssl::context::no_sslv3 | asio::ssl::context::no_tlsv1 |
+                   asio::ssl::context::no_tlsv1_1 | asio::ssl::context::no_compression |
+                   asio::ssl::context::single_dh_use);
+  SSL_CTX_set_options(native, SSL_OP_NO_RENEGOTIATION);
+  if (SSL_CTX_set_min_proto_version(native, TLS1_2_VERSION) != 1)
+    throw TlsFileError("this OpenSSL cannot set TLS 1.2 as the lowest version");
+  beast::error_code ec;
+  ctx->use_certificate_chain_file(cert_file, ec);
+  if (ec)
+    throw TlsFileError("--tls-cert " + cert_file + ": not a PEM certificate chain (" +
+                       ec.message() +
+                       "); give the server's certificate (then any intermediate CAs) in PEM");
+  const std::string not_its_key = "--tls-key " + key_file +
+                                  " is not the private key of the certificate in --tls-cert " +
+                                  cert_file + "; give the key the certificate was made for";
+  ctx->use_private_key_file(key_file, asio::ssl::context::pem, ec);
+  if (ec && ERR_GET_REASON(static_cast<unsigned long>(ec.value())) == X509_R_KEY_VALUES_MISMATCH)
+    throw TlsFileError(not_its_key);
+  if (ec)
+    throw TlsFileError("--tls-key " + key_file + ": not a PEM private key (" + ec.message() +
+                       "); give the key of --tls-cert in PEM, unencrypted");
+  if (SSL_CTX_check_private_key(native) != 1) throw TlsFileError(not_its_key);
+  ctx->set_verify_mode(asio::ssl::verify_none);
+  return ctx;
+}
 
 std::uint16_t Server::port() const { return state_->acceptor.local_endpoint().port(); }
 

@@ -4,8 +4,10 @@
 // protocol (foxglove.websocket.v1). Everything it knows of the daemon comes from a DaemonLink.
 
 #include <boost/asio/io_context.hpp>
+#include <boost/asio/ssl/context.hpp>
 #include <cstdint>
 #include <memory>
+#include <stdexcept>
 #include <string>
 
 #include "daemon_link.hpp"
@@ -17,7 +19,19 @@ struct ServerOptions {
   std::uint16_t port = 8080;       ///< 0: any free port (the bound one is reported)
   std::string version;
   std::string daemon_address;  ///< for the page's "daemon" messages
+  /// Set: every connection is HTTPS/WSS with this context (make_tls_context); null: plain.
+  std::shared_ptr<boost::asio::ssl::context> tls;
 };
+
+/// A --tls-cert or --tls-key file that cannot serve; the message names the flag and the file.
+struct TlsFileError : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+/// The server's TLS context from a PEM certificate chain and its unencrypted PEM key, with the
+/// daemon's choices (TLS 1.2 at least, no renegotiation). @throws TlsFileError
+std::shared_ptr<boost::asio::ssl::context> make_tls_context(const std::string& cert_file,
+                                                            const std::string& key_file);
 
 class Server {
  public:
