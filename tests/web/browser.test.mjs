@@ -130,6 +130,8 @@ const isActivity = (page, name) => until(page, (n) => window.contourWeb.status.a
 // Clicks a control of the page and returns contour-web's reply to the request it sent.
 async function clickForReply(page, selector) {
   const n = await state(page, () => window.contourWeb.replies.length);
+  // In the middle of the window, clear of the pinned header and its banners, then a real click.
+  await page.$eval(selector, (el) => el.scrollIntoView({ block: "center" }));
   await page.click(selector);
   await until(page, (k) => window.contourWeb.replies.length > k, n);
   return state(page, (k) => window.contourWeb.replies[k], n);

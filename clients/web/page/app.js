@@ -147,6 +147,15 @@
   }
   S.action = action;
 
+  // The pinned header grows with its banners: a control scrolled into view stays below them
+  // (else a click on it lands on a banner).
+  if (window.ResizeObserver) {
+    const sticky = document.getElementById("sticky");
+    new ResizeObserver(() => {
+      document.documentElement.style.scrollPaddingTop = `${sticky.offsetHeight + 8}px`;
+    }).observe(sticky);
+  }
+
   function handle(m) {
     switch (m.type) {
       case "hello":
