@@ -35,6 +35,8 @@ std::string fixed(double value, int decimals) {
   return s;
 }
 
+}  // namespace
+
 std::string xml_escape(std::string_view text) {
   std::string out;
   out.reserve(text.size());
@@ -66,6 +68,8 @@ std::string xml_escape(std::string_view text) {
   }
   return out;
 }
+
+namespace {
 
 constexpr int kTimeDecimals = 6;
 constexpr int kMmDecimals = 4;

@@ -144,29 +144,6 @@ void replace_all(std::string& s, std::string_view from, std::string_view to) {
     s.replace(p, from.size(), to);
 }
 
-std::string html_escape(std::string_view s) {
-  std::string out;
-  for (char c : s) {
-    switch (c) {
-      case '&':
-        out += "&amp;";
-        break;
-      case '<':
-        out += "&lt;";
-        break;
-      case '>':
-        out += "&gt;";
-        break;
-      case '"':
-        out += "&quot;";
-        break;
-      default:
-        out.push_back(c);
-    }
-  }
-  return out;
-}
-
 // An id from JSON: a non-negative integer or its decimal text (64-bit ids arrive as strings).
 std::optional<std::uint64_t> json_id(const Json& j) {
   if (j.is_number_unsigned()) return j.get<std::uint64_t>();
@@ -892,7 +869,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
         return;
       }
       std::string html(page->data);
-      replace_all(html, "{{ROLE}}", html_escape(state_->role));
+      replace_all(html, "{{ROLE}}", cc::xml_escape(state_->role));
       replace_all(html, "{{CSRF}}", state_->csrf);
       Response res = respond(http::status::ok, content_type("index.html"), std::move(html));
       res.set(http::field::cache_control, "no-store");

@@ -65,6 +65,10 @@ enum class ExportFormat { kCsv, kJson, kSvg, kDxf };
 /// Parses "csv", "json", "svg" or "dxf". @throws std::invalid_argument naming the bad value.
 ExportFormat parse_export_format(std::string_view name);
 
+/// `text` with &, <, >, " and ' escaped for XML or HTML text and attributes; control characters
+/// XML 1.0 does not allow become spaces.
+std::string xml_escape(std::string_view text);
+
 /// The ISO 8601 UTC form of a time point, e.g. "2026-12-13T20:01:13Z".
 std::string format_utc(std::chrono::system_clock::time_point t);
 
