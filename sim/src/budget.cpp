@@ -3,8 +3,11 @@
 #include <cmath>
 #include <span>
 #include <stdexcept>
+#include <string_view>
+#include <type_traits>
 
 #include "contourd/tracker/kinematics.hpp"
+#include "contourd/tracker/params_visit.hpp"
 #include "contourd/tracker/tracker.hpp"
 
 namespace contourd::sim {
@@ -13,6 +16,25 @@ tracker::TrackerParams trace_params(const TraceSetup& setup) {
   tracker::TrackerParams p;
   p.mode = setup.mode;
   p.direction = setup.direction;
+  for (const auto& [name, value] : setup.params) {
+    bool found = false;
+    tracker::visit_params(p, [&](std::string_view field, auto& v) {
+      if (field != name) return;
+      found = true;
+      using T = std::remove_reference_t<decltype(v)>;
+      if constexpr (std::is_same_v<T, bool>) {
+        v = value != 0.0;
+      } else if constexpr (std::is_same_v<T, int>) {
+        if (value != std::floor(value))
+          throw std::invalid_argument("tracker parameter " + name + " takes a whole number, not " +
+                                      std::to_string(value));
+        v = static_cast<int>(value);
+      } else {
+        v = value;
+      }
+    });
+    if (!found) throw std::invalid_argument("no tracker parameter is called " + name);
+  }
   return p;
 }
 

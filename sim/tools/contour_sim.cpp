@@ -155,7 +155,8 @@ void write_csv(const std::string& path, const std::vector<contourd::tracker::Con
   std::fclose(f);
 }
 
-/// The flags trace and budget share: --mode, --direction, --seed, --start, --heading, --cell.
+/// The flags trace and budget share: --mode, --direction, --seed, --start, --heading, --cell,
+/// --param.
 /// True when args[i] was one of them (i then points at its last word).
 bool trace_flag(Args args, std::size_t& i, TraceSetup& t, std::string& cell) {
   const std::string_view a = args[i];
@@ -194,10 +195,41 @@ bool trace_flag(Args args, std::size_t& i, TraceSetup& t, std::string& cell) {
     t.heading_rad = number_arg(args, i, a) * std::numbers::pi / 180.0;
   } else if (a == "--cell") {
     cell = std::string(value());
+  } else if (a == "--param") {
+    const std::string v(value());
+    const auto eq = v.find('=');
+    std::size_t used = 0;
+    double x = 0.0;
+    try {
+      if (eq == std::string::npos || eq == 0) throw std::invalid_argument(v);
+      x = std::stod(v.substr(eq + 1), &used);
+    } catch (const std::exception&) {
+      throw UsageError("--param: expected NAME=VALUE (a tracker parameter, SI units), got " + v);
+    }
+    if (used != v.size() - eq - 1 || !std::isfinite(x))
+      throw UsageError("--param: expected NAME=VALUE (a tracker parameter, SI units), got " + v);
+    t.params.emplace_back(v.substr(0, eq), x);
   } else {
     return false;
   }
   return true;
+}
+
+/// A trace's pace: from its first to its last point, and its impact reflexes.
+struct Pace {
+  double tracing_time_s = 0.0;
+  double path_m = 0.0;  ///< along the compensated points
+  int impacts = 0;
+  double speed_m_s() const { return tracing_time_s > 0.0 ? path_m / tracing_time_s : 0.0; }
+};
+
+Pace pace_of(const contourd::sim::TraceRun& run) {
+  Pace p;
+  if (run.points.size() >= 2) p.tracing_time_s = run.points.back().t_s - run.points.front().t_s;
+  for (std::size_t i = 1; i < run.points.size(); ++i)
+    p.path_m += (run.points[i].p_m - run.points[i - 1].p_m).norm();
+  for (const auto& m : run.messages) p.impacts += m.find("impact: ") != std::string::npos;
+  return p;
 }
 
 int trace(Args args) {
@@ -235,16 +267,20 @@ int trace(Args args) {
   const auto sc = contourd::sim::score_contour(part, comp);
   const auto sr = contourd::sim::score_contour(part, raw);
   const char* mode = mode_name(t.mode);
+  const Pace pace = pace_of(run);
   if (json) {
     std::printf(
         "{\"part\": %s, \"mode\": \"%s\", \"points\": %zu, \"closed\": %s, \"end\": \"%s\", "
         "\"fault\": \"%s\", \"rms_mm\": %.6f, \"max_mm\": %.6f, \"mean_signed_mm\": %.6f, "
         "\"coverage\": %.6f, \"raw_rms_mm\": %.6f, \"raw_mean_signed_mm\": %.6f, "
-        "\"sim_time_s\": %.3f, \"wall_time_s\": %.4f, \"cell\": %s}\n",
+        "\"sim_time_s\": %.3f, \"wall_time_s\": %.4f, \"cell\": %s, \"tracing_time_s\": %.3f, "
+        "\"path_mm\": %.2f, \"speed_mm_s\": %.2f, \"max_force_n\": %.3f, \"impacts\": %d}\n",
         json_string(part.name).c_str(), mode, run.points.size(), sc.closed ? "true" : "false",
         contourd::tracker::to_string(run.phase), contourd::tracker::to_string(run.fault),
         sc.rms_m * 1e3, sc.max_m * 1e3, sc.mean_signed_m * 1e3, sc.coverage, sr.rms_m * 1e3,
-        sr.mean_signed_m * 1e3, run.sim_time_s, run.wall_time_s, json_string(cell.name).c_str());
+        sr.mean_signed_m * 1e3, run.sim_time_s, run.wall_time_s, json_string(cell.name).c_str(),
+        pace.tracing_time_s, pace.path_m * 1e3, pace.speed_m_s() * 1e3, run.max_force_n,
+        pace.impacts);
   } else {
     std::printf("trace     %s, %s, seed %llu: %zu points, ended %s%s%s\n", part.name.c_str(), mode,
                 static_cast<unsigned long long>(t.seed), run.points.size(),
@@ -261,6 +297,11 @@ int trace(Args args) {
                 sr.mean_signed_m * 1e3);
     std::printf("time         %.1f s simulated in %.2f s wall (%.0fx real time)\n", run.sim_time_s,
                 run.wall_time_s, run.sim_time_s / run.wall_time_s);
+    std::printf(
+        "tracing      %.2f s first to last point, %.1f mm, %.1f mm/s; max |F| %.2f N, "
+        "%d impact reflexes\n",
+        pace.tracing_time_s, pace.path_m * 1e3, pace.speed_m_s() * 1e3, run.max_force_n,
+        pace.impacts);
     if (verbose)
       for (const auto& m : run.messages) std::printf("  %s\n", m.c_str());
   }
@@ -614,17 +655,20 @@ const char* const kUsage =
     "        (--raw scores raw_x_mm,raw_y_mm instead of x_mm,y_mm)\n"
     "  trace PART.json [--mode stepwise|continuous] [--direction cw|ccw] [--seed N]\n"
     "        [--start X_MM,Y_MM] [--heading DEG] [--cell FILE.json|nominal] [--csv OUT.csv]\n"
-    "        [--json] [--verbose]\n"
+    "        [--param NAME=VALUE]... [--json] [--verbose]\n"
     "        one lock-step trace by the tracker on the simulated cell, scored (no --start:\n"
     "        the tracker searches the table for the part, lines 15 mm apart); --cell: the\n"
-    "        true cell's deviations from the arm the tracker compensates with (default nominal)\n"
+    "        true cell's deviations from the arm the tracker compensates with (default nominal);\n"
+    "        --param: a tracker parameter by name, SI units (tangential_speed_m_s=0.08); the\n"
+    "        figures include the tracing speed (first to last point), max |F| and impacts\n"
     "  budget PART.json --cell FILE.json [--mode stepwise|continuous] [--seed N] [--json]\n"
-    "        [--direction cw|ccw] [--start X_MM,Y_MM] [--heading DEG]\n"
+    "        [--direction cw|ccw] [--start X_MM,Y_MM] [--heading DEG] [--param NAME=VALUE]...\n"
     "        error budget: the part traced nominal, with each deviation group of the cell\n"
     "        alone (stiffness, kinematics, backlash, force sensor, torque limit), then all\n"
     "        together; RMS, max, mean signed error, where the largest is, root-sum-square\n"
     "  replay PART.json [--cell FILE.json|nominal] [--shapers none,zv,zvd] [--no-feed-forward]\n"
-    "        [--mode stepwise|continuous] [--seed N] [--start X_MM,Y_MM] [--json]\n"
+    "        [--mode stepwise|continuous] [--seed N] [--start X_MM,Y_MM] [--param NAME=VALUE]...\n"
+    "        [--json]\n"
     "        a lock-step trace (continuous unless told), then a path replay of its points\n"
     "        with each shaper (default none,zvd), after a first one from where the trace\n"
     "        ended: replay time (rise to the end of the\n"

@@ -167,6 +167,24 @@ set_tests_properties(ContourSim.BudgetOnTheNominalCellPrintsEveryGroupAndTheRoot
   PROPERTIES LABELS sim TIMEOUT 120
   PASS_REGULAR_EXPRESSION "nominal .*stiffness .*kinematics .*backlash .*force sensor .*torque limit .*all together .*root-sum-square of the groups .*errors do not add")
 
+# contour-sim trace --param: a name that is not a tracker parameter is refused by name; a value
+# the tracker refuses names the parameter; a slower set speed shows in the trace's own pace.
+add_test(NAME ContourSim.TraceRefusesAnUnknownParameterByName
+  COMMAND contour-sim trace ${PROJECT_SOURCE_DIR}/sim/parts/square-60.json --mode continuous
+          --param tangential_speed=0.05)
+set_tests_properties(ContourSim.TraceRefusesAnUnknownParameterByName PROPERTIES LABELS sim
+  PASS_REGULAR_EXPRESSION "contour-sim trace: no tracker parameter is called tangential_speed")
+add_test(NAME ContourSim.TraceRefusesABadParameterValueNamingIt
+  COMMAND contour-sim trace ${PROJECT_SOURCE_DIR}/sim/parts/square-60.json --mode continuous
+          --param tangential_speed_m_s=-0.05)
+set_tests_properties(ContourSim.TraceRefusesABadParameterValueNamingIt PROPERTIES LABELS sim
+  PASS_REGULAR_EXPRESSION "contour-sim trace: .*tangential_speed_m_s")
+add_test(NAME ContourSim.TraceAtASetSpeedReportsItsPace
+  COMMAND contour-sim trace ${PROJECT_SOURCE_DIR}/sim/parts/square-60.json --mode continuous
+          --start -110,0 --heading 0 --param tangential_speed_m_s=0.02 --json)
+set_tests_properties(ContourSim.TraceAtASetSpeedReportsItsPace PROPERTIES LABELS sim TIMEOUT 120
+  PASS_REGULAR_EXPRESSION "\"closed\": true.*\"speed_mm_s\": 1[0-9]\\.[0-9]+, \"max_force_n\": [3-9]\\.[0-9]+, \"impacts\": 0")
+
 # The cell's deviations against the nominal model: typical.json traces worse than nominal, the
 # budget's root-sum-square against the total, nominal.json as the nominal cell.
 contourd_add_test(test_cell_budget

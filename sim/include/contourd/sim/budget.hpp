@@ -10,6 +10,7 @@
 #include <cstdint>
 #include <optional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "contourd/part/part.hpp"
@@ -29,9 +30,14 @@ struct TraceSetup {
   /// (TraceRequest's default raster), as the daemon does. It is never told where the part is.
   std::optional<Vec2> start_m;
   double heading_rad = 0.0;
+  /// Tracker parameters set by name (TrackerParams' field names, SI units), applied in order
+  /// over the defaults; trace_params() refuses a name that is not a parameter.
+  std::vector<std::pair<std::string, double>> params;
 };
 
 /// The tracker's parameters and start request for `setup`, as trace_on_cell() starts it.
+/// @throws std::invalid_argument for a parameter name that is not one (the tracker validates
+/// the values when it is made).
 tracker::TrackerParams trace_params(const TraceSetup& setup);
 tracker::TraceRequest trace_request(const TraceSetup& setup);
 
