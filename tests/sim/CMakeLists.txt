@@ -113,7 +113,8 @@ contourd_add_test(test_unseen_parts
   LABELS sim
   TIMEOUT 120)
 target_compile_definitions(test_unseen_parts PRIVATE
-  CONTOURD_MAKE_TEST_PARTS="${PROJECT_SOURCE_DIR}/scripts/make-test-parts")
+  CONTOURD_MAKE_TEST_PARTS="${PROJECT_SOURCE_DIR}/scripts/make-test-parts"
+  CONTOURD_PARTS_DIR="${PROJECT_SOURCE_DIR}/sim/parts")
 
 # The CAN bus emulator: CiA 402 drives and the ATI box fed hand-written frames, the hub
 # and the fault switches over the Unix socket, contour-sim emulate --arm canopen:unix:PATH.

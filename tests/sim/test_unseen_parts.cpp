@@ -25,6 +25,7 @@
 #include "contourd/sim/sim.hpp"
 #include "contourd/sim/trace_run.hpp"
 #include "contourd/tracker/params.hpp"
+#include "contourd/tracker/safety.hpp"
 #include "contourd/tracker/tracker.hpp"
 
 namespace contourd::sim {
@@ -173,6 +174,42 @@ TEST(UnseenPartImpact, TheReflexIsWhatCarriesStarS204PastItsConcaveVertex) {
   for (const auto& m : with.run.messages) reflexes += m.find("impact: ") != std::string::npos;
   EXPECT_GE(reflexes, 1);
   EXPECT_LE(reflexes, tracker::TrackerParams{}.impact_reflex_max);
+}
+
+// The links keep pressing after the reflex stepped the motors back: l-bracket's inner corner at a
+// set speed of 0.1 m/s holds |F| above f_jam for longer than impact_hold_s after the reflex, while
+// it falls from its peak. That is the impact dying out, not a jam: the trace closes.
+TEST(UnseenPartImpact, AForceStillFallingPastTheHoldIsTheImpactNotAJam) {
+  SimOptions o;
+  o.part = load_part(std::string(CONTOURD_PARTS_DIR) + "/l-bracket.json");
+  o.seed = 1;
+  auto sim = make_sim_backend(o);
+  ASSERT_TRUE(activate_devices(*sim));
+  const tracker::Kinematics kin(o.arm);
+  tracker::TrackerParams p;
+  p.mode = Mode::kContinuous;
+  p.tangential_speed_m_s = 0.10;
+  tracker::Tracker tr(kin, p);
+  tracker::TraceRequest req;
+  req.search = true;
+  ASSERT_TRUE(tr.start(req));
+  double t_reflex_s = -1.0, above_jam_until_s = -1.0;
+  const TraceRun run =
+      run_lockstep(*sim, tr, 240.0, 0.001, [&](const tracker::TrackerOutput& out, double t_s) {
+        if (out.transition && out.event.code == tracker::TransitionCode::kImpactReflex &&
+            t_reflex_s < 0.0)
+          t_reflex_s = t_s;
+        if (t_reflex_s >= 0.0 && t_s - t_reflex_s < 0.5 && out.f_corrected_n.norm() > p.f_jam_n)
+          above_jam_until_s = t_s;
+      });
+  for (const auto& m : run.messages) std::printf("    %s\n", m.c_str());
+  ASSERT_GE(t_reflex_s, 0.0) << "no impact at this speed: the case tests nothing";
+  std::printf("|F| above f_jam until %.3f s after the reflex, peak %.2f N\n",
+              above_jam_until_s - t_reflex_s, run.max_force_n);
+  EXPECT_GT(above_jam_until_s - t_reflex_s, p.impact_hold_s);
+  EXPECT_EQ(run.fault, tracker::FaultCode::kNone);
+  EXPECT_TRUE(run.closed);
+  EXPECT_LT(run.max_force_n, tracker::SafetyLimits{}.f_safety_n);
 }
 
 }  // namespace

@@ -87,7 +87,17 @@ void ContinuousTrace::run_recovery(double f_n) noexcept {
 bool ContinuousTrace::absorb_jam(double f_n) noexcept {
   const TrackerParams& p = core_.p;
   if (state_.lost) return false;
-  if (state_.t_reflex_s >= 0.0) return core_.t_now_s() - state_.t_reflex_s <= p.impact_hold_s;
+  if (state_.t_reflex_s >= 0.0) {
+    // The links' momentum keeps pressing for a while after the motors stepped back (at 0.1 m/s
+    // into a concave corner |F| peaks some 35 ms after the reflex and is below f_jam by 55 ms):
+    // past the hold a force that has clearly fallen from its peak is that impact dying out; one
+    // that has not is a jam, and so is one that outlasts kImpactHoldMaxFactor holds.
+    state_.f_reflex_peak_n = std::max(state_.f_reflex_peak_n, f_n);
+    const double held_s = core_.t_now_s() - state_.t_reflex_s;
+    if (held_s <= p.impact_hold_s) return true;
+    return held_s <= kImpactHoldMaxFactor * p.impact_hold_s &&
+           f_n < kImpactFallShare * state_.f_reflex_peak_n;
+  }
   if (state_.reflexes >= p.impact_reflex_max) return false;
   start_reflex(f_n);
   return true;
@@ -107,6 +117,7 @@ void ContinuousTrace::start_reflex(double f_n) noexcept {
   const Vec2 to_m = tip_m - u * back_m;
   ++state_.reflexes;
   state_.t_reflex_s = c.t_now_s();
+  state_.f_reflex_peak_n = f_n;
   state_.v_t_m_s = 0.0;
   state_.force_pi.reset();
   state_.t_below_s = -1.0;

@@ -34,6 +34,7 @@ struct ContinuousState {
   double t_below_s = -1.0;        ///< since when |F| < f_contact_min (< 0: it is not)
   double v_t_m_s = 0.0;           ///< tangential speed
   double t_reflex_s = -1.0;       ///< when the impact reflex now holding began (< 0: none)
+  double f_reflex_peak_n = 0.0;   ///< largest |F| since that reflex
   int reflexes = 0;               ///< impact reflexes in this trace
   ForcePi force_pi;
   RateEstimator rates;
@@ -47,8 +48,12 @@ class ContinuousTrace {
   /// Starts walking along the tangent of the first point's normal.
   void begin() noexcept;
   void run() noexcept;
+  /// Past impact_hold_s a reflex goes on holding only while |F| is below this share of its peak
+  /// since the reflex (falling: the impact dying out), and never past this many holds.
+  static constexpr double kImpactFallShare = 0.85;
+  static constexpr double kImpactHoldMaxFactor = 3.0;
   /// |F| `f_n` above f_jam: true if an impact reflex meets it (one starts now, or the one
-  /// holding is within impact_hold_s), false if it is a jam.
+  /// holding is within impact_hold_s, or past it with |F| falling), false if it is a jam.
   [[nodiscard]] bool absorb_jam(double f_n) noexcept;
 
  private:

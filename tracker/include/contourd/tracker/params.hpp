@@ -129,7 +129,8 @@ struct TrackerParams {
   // momentum carrying the tip into a wall after a corner) and met by a reflex: the set-point
   // steps back along the force from where the motors are, the tangential motion stops, and the
   // trace goes on slowly once |F| is back in the band.
-  /// After a reflex |F| may stay above f_jam this long; still above it then: a jam.
+  /// After a reflex |F| may stay above f_jam this long; still above it then it must be falling
+  /// (below 85 % of its peak since the reflex) and below f_jam within 3x this, else a jam.
   double impact_hold_s = 0.05;
   /// The step back: compliance along the force x (|F| - f_touch), within these.
   double impact_backoff_min_m = 0.0002;
