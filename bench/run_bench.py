@@ -36,6 +36,13 @@ TARGET_REPLAY_RATIO = 0.2
 TARGET_PATH_REPLAY_RATIO = 0.5  # a path replay over the continuous trace it replays (issue 17)
 TARGET_API_FLOOR_RATIO = 3.0
 TARGET_LOCKSTEP_RT = 20.0
+# Issue 17's tracing targets, checked on the speed sweep's row at the tracker's default set speed.
+TARGET_SWEEP_SPEED_MM_S = 80.0           # square-60, l-bracket
+TARGET_SWEEP_SPEED_CONCAVE_MM_S = 40.0   # parts with many concave vertices
+TARGET_SWEEP_SPEEDUP = 15.0              # over the stepwise trace's tracing time
+TARGET_SWEEP_RMS_MM = 0.12
+TARGET_SWEEP_RMS_OVER_STEPWISE_MM = 0.03
+F_SAFETY_N = 25.0                        # [safety] f_safety_n's default
 TARGET_LOCATE_MM = 0.1
 TARGET_LOCATE_DEG = 0.1
 TARGET_LOCATE_TOUCHES = 8
@@ -120,7 +127,7 @@ def part_start_mm(path):
 class Daemon:
     """contourd --sim on a temporary socket (and optionally a loopback TCP port)."""
 
-    def __init__(self, build, workdir, name, part, speed, tcp=False, db=None):
+    def __init__(self, build, workdir, name, part, speed, tcp=False, db=None, config=None):
         self.build = build
         self.dir = os.path.join(workdir, name)
         os.makedirs(self.dir, exist_ok=True)
@@ -130,6 +137,11 @@ class Daemon:
         self.tcp = f"tcp:127.0.0.1:{free_port()}" if tcp else None
         cmd = [os.path.join(build, "bin", "contourd"), "--sim", "--sim-speed", str(speed), "--object", part,
                "--listen", self.unix, "--db", self.db, "--log-level", "warn"]
+        if config:
+            path = os.path.join(self.dir, "contourd.toml")
+            with open(path, "w") as f:
+                f.write(config)
+            cmd[1:1] = ["--config", path]
         if self.tcp:
             # TCP needs a token file; the status load (GetStatus/Subscribe) goes without one.
             token = os.path.join(self.dir, "operator.token")
@@ -411,21 +423,43 @@ def keep_tracing(d, part, stop, results):
             time.sleep(0.5)
 
 
+def fifo_granted(d):
+    """Whether the daemon's tracker thread got SCHED_FIFO: it says in its log when it did not (or
+    when tracker.realtime is false)."""
+    d.log.flush()
+    with open(d.log_path) as f:
+        text = f.read()
+    return not ("SCHED_FIFO" in text and "not permitted" in text) and "real-time scheduling disabled" not in text
+
+
+NORMAL_SCHED_CONFIG = "[tracker]\nrealtime = false\n"
+
+
 def section_loop(args, build, work, part, seconds):
-    apibench = os.path.join(build, "bin", "contourd-apibench")
+    """3: the loop idle and under load, each with the tracker thread at SCHED_FIFO (the default;
+    whether the machine granted it is read from the daemon's log) and with normal scheduling
+    (tracker.realtime = false)."""
     out = {"seconds": seconds}
-    log(f"loop idle {seconds} s")
-    d = Daemon(build, work, "loop-idle", part, "1")
+    for sched, config in (("fifo", None), ("normal", NORMAL_SCHED_CONFIG)):
+        out[sched] = section_loop_one(args, build, work, part, seconds, sched, config)
+    return out
+
+
+def section_loop_one(args, build, work, part, seconds, sched, config):
+    apibench = os.path.join(build, "bin", "contourd-apibench")
+    out = {}
+    log(f"loop idle {seconds} s ({sched})")
+    d = Daemon(build, work, f"loop-idle-{sched}", part, "1", config=config)
     try:
         before = loop_stats(d)
         time.sleep(seconds)
         after = loop_stats(d)
         out["idle"] = {"before": before, "after": after, "cycles": after["cycles"] - before["cycles"],
-                       "overruns": after["overruns"] - before["overruns"]}
+                       "overruns": after["overruns"] - before["overruns"], "fifo": fifo_granted(d)}
     finally:
         d.stop()
-    log(f"loop loaded {seconds} s")
-    d = Daemon(build, work, "loop-loaded", part, "1")
+    log(f"loop loaded {seconds} s ({sched})")
+    d = Daemon(build, work, f"loop-loaded-{sched}", part, "1", config=config)
     try:
         stop = threading.Event()
         traces = []
@@ -440,7 +474,8 @@ def section_loop(args, build, work, part, seconds):
         tracer.join(60)
         out["loaded"] = {"before": before, "after": after, "cycles": after["cycles"] - before["cycles"],
                          "overruns": after["overruns"] - before["overruns"], "load": load,
-                         "traces_closed": sum(1 for t in traces if t is True), "traces": len(traces)}
+                         "traces_closed": sum(1 for t in traces if t is True), "traces": len(traces),
+                         "fifo": fifo_granted(d)}
     finally:
         d.stop()
     return out
@@ -883,6 +918,124 @@ def section_similar(args, build, work, parts):
 
 
 # ------------------------------------------------------------------------------------------------
+# 9: the speed sweep (lock-step): set speed -> tracing speed, peak force, faults, RMS
+
+SWEEP_SPEEDS_M_S = (0.04, 0.06, 0.08, 0.10, 0.12)
+SWEEP_DEFAULT_M_S = 0.06  # TrackerParams::tangential_speed_m_s
+# Generated parts with concave vertices (scripts/make-test-parts CLASS-sSEED), beside the samples.
+SWEEP_GENERATED = (("star", 204), ("gear", 3), ("e-slot", 10))
+
+
+def sweep_trace(build, part, cell, seed, params, mode="continuous"):
+    cmd = [os.path.join(build, "bin", "contour-sim"), "trace", part, "--mode", mode, "--cell", cell,
+           "--seed", str(seed), "--json"]
+    for k, v in params.items():
+        cmd += ["--param", f"{k}={v}"]
+    return run_json(cmd, timeout=600)
+
+
+def section_speed_sweep(args, build, work):
+    """9: each part traced continuously in lock-step (contour-sim trace, the tracker's search start
+    as the daemon's) at each set speed, on the nominal and the typical cell, over seeds (the sim's
+    noise); the stepwise trace of each part and cell for the speed-up and the RMS to compare with;
+    and the two parts with the hardest impacts on a cell whose probe mount is twice as compliant."""
+    gen = os.path.join(work, "sweep-parts")
+    os.makedirs(gen, exist_ok=True)
+    parts = [os.path.join(ROOT, "sim", "parts", n + ".json") for n in ("square-60", "l-bracket")]
+    for cls, seed in SWEEP_GENERATED:
+        subprocess.run([os.path.join(ROOT, "scripts", "make-test-parts"), "--out", gen, "--classes", cls,
+                        "--seed", str(seed), "--count", "1"], check=True, stdout=subprocess.DEVNULL)
+        parts.append(os.path.join(gen, f"{cls}-s{seed}.json"))
+    cells = [("nominal", "nominal"), ("typical", os.path.join(ROOT, "sim", "cells", "typical.json"))]
+    speeds, seeds = SWEEP_SPEEDS_M_S, (1, 2, 3)
+    if args.smoke:
+        parts, cells, speeds, seeds = parts[:1], cells[:1], (SWEEP_DEFAULT_M_S,), (1,)
+    elif args.quick:
+        seeds = (1,)
+    soft = os.path.join(work, "soft-probe.json")
+    with open(soft, "w") as f:
+        json.dump({"name": "soft-probe", "probe_stiffness_scale": 0.5}, f)
+    out = {"speeds_m_s": list(speeds), "seeds": list(seeds), "default_m_s": SWEEP_DEFAULT_M_S, "rows": [],
+           "stepwise": [], "soft": []}
+    for part in parts:
+        name = os.path.basename(part)[:-5]
+        for cell_name, cell in cells:
+            log(f"sweep {name} {cell_name}")
+            st = sweep_trace(build, part, cell, 1, {}, mode="stepwise")
+            out["stepwise"].append({"part": name, "cell": cell_name, **st})
+            for v in speeds:
+                runs = [sweep_trace(build, part, cell, seed, {"tangential_speed_m_s": v}) for seed in seeds]
+                out["rows"].append({"part": name, "cell": cell_name, "set_m_s": v, "runs": runs})
+    if not args.smoke:
+        for name in ("l-bracket", "star-s204"):
+            part = next(p for p in parts if os.path.basename(p)[:-5] == name)
+            for v in (0.10, 0.12):
+                r = sweep_trace(build, part, soft, 1, {"tangential_speed_m_s": v})
+                out["soft"].append({"part": name, "set_m_s": v, **r})
+    return out
+
+
+def report_speed_sweep(sw, L, summary):
+    L.append("## 9. Speed sweep (continuous trace, lock-step)")
+    L.append("")
+    L.append("`contour-sim trace PART --mode continuous --cell C --seed S --param tangential_speed_m_s=V --json` "
+             f"(the tracker searches the table for the part, as the daemon does), seeds {sw['seeds']}; tracing speed = "
+             "path along the points / time from the first to the last point; peak = the largest |F| the table "
+             f"measured (the cell's safety force is {F_SAFETY_N:.0f} N); impacts = impact reflexes; speed-up = the "
+             "stepwise trace's tracing time (seed 1) over the continuous one's (median). The tracker's default set "
+             f"speed is {sw['default_m_s']} m/s: the issue's targets are checked on that row.")
+    L.append("")
+    L.append("| part | cell | set mm/s | closed | faults | speed mm/s (median) | peak \\|F\\| N (max) | impacts | "
+             "RMS mm (median) | max mm (max) | speed-up over stepwise | stepwise RMS mm |")
+    L.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    step = {(r["part"], r["cell"]): r for r in sw["stepwise"]}
+    for r in sw["rows"]:
+        runs = r["runs"]
+        closed = sum(1 for x in runs if x["closed"] and x["fault"] == "none")
+        faults = sorted({x["fault"] for x in runs if x["fault"] != "none"})
+        speed = statistics.median(x["speed_mm_s"] for x in runs)
+        peak = max(x["max_force_n"] for x in runs)
+        rms = statistics.median(x["rms_mm"] for x in runs)
+        mx = max(x["max_mm"] for x in runs)
+        impacts = sum(x["impacts"] for x in runs)
+        st = step.get((r["part"], r["cell"]))
+        t_cont = statistics.median(x["tracing_time_s"] for x in runs)
+        speedup = st["tracing_time_s"] / t_cont if st and t_cont > 0 else None
+        L.append(f"| {r['part']} | {r['cell']} | {r['set_m_s'] * 1e3:.0f} | {closed}/{len(runs)} | "
+                 f"{', '.join(faults) or '—'} | {speed:.1f} | {peak:.1f} | {impacts} | {rms:.3f} | {mx:.3f} | "
+                 f"{fmt(speedup, 1)} | {fmt(st['rms_mm'] if st else None, 3)} |")
+        if abs(r["set_m_s"] - sw["default_m_s"]) > 1e-9:
+            continue
+        concave = not r["part"] in ("square-60", "l-bracket")
+        target = TARGET_SWEEP_SPEED_CONCAVE_MM_S if concave else TARGET_SWEEP_SPEED_MM_S
+        case = f"{r['part']} {r['cell']}"
+        summary.append((f"tracing speed ≥ {target:.0f} mm/s at the default set speed (issue 17)", case,
+                        speed >= target, f"{speed:.1f} mm/s"))
+        summary.append(("no fault on any seed, peak \\|F\\| below the safety force", case,
+                        closed == len(runs) and peak < F_SAFETY_N, f"{closed}/{len(runs)} closed, peak {peak:.1f} N"))
+        if speedup is not None:
+            summary.append((f"≥ {TARGET_SWEEP_SPEEDUP:.0f}× faster than stepwise (tracing time)", case,
+                            speedup >= TARGET_SWEEP_SPEEDUP, f"{speedup:.1f}×"))
+        if st:
+            ok = rms <= TARGET_SWEEP_RMS_MM and rms <= st["rms_mm"] + TARGET_SWEEP_RMS_OVER_STEPWISE_MM
+            summary.append((f"RMS ≤ {TARGET_SWEEP_RMS_MM} mm and ≤ stepwise + {TARGET_SWEEP_RMS_OVER_STEPWISE_MM} mm",
+                            case, ok, f"{rms:.3f} vs stepwise {st['rms_mm']:.3f} mm"))
+    L.append("")
+    if sw.get("soft"):
+        L.append("The same parts on a cell whose probe mount is twice as compliant (`probe_stiffness_scale` 0.5, "
+                 "nothing else changed; the tracker still compensates with the nominal probe): what a softer mount "
+                 "does to the impact at an unseen concave corner.")
+        L.append("")
+        L.append("| part | set mm/s | end | speed mm/s | peak \\|F\\| N | impacts | RMS mm |")
+        L.append("|---|---|---|---|---|---|---|")
+        for r in sw["soft"]:
+            end = "closed" if r["closed"] and r["fault"] == "none" else r["fault"]
+            L.append(f"| {r['part']} | {r['set_m_s'] * 1e3:.0f} | {end} | {r['speed_mm_s']:.1f} | "
+                     f"{r['max_force_n']:.1f} | {r['impacts']} | {r['rms_mm']:.3f} |")
+        L.append("")
+
+
+# ------------------------------------------------------------------------------------------------
 # The report
 
 
@@ -1046,27 +1199,34 @@ def build_report(R):
         L.append(f"`contourd --sim --sim-speed 1` (real time, 1 kHz), {lp['seconds']:.0f} s each, a fresh daemon per "
                  "row; cycle time = read + step + write (+ the simulated world's advance(): on the sim backend the "
                  "physics step is part of the cycle), percentiles over the daemon's whole life (its histogram), "
-                 "cycles and overruns counted over the window, from GetStatus `loop`. The daemon runs as an "
-                 "ordinary user here (no SCHED_FIFO, no mlockall), on a shared machine: a wake-up lateness near 100 ms means "
+                 "cycles and overruns counted over the window, from GetStatus `loop`. Each load twice: the tracker "
+                 "thread at SCHED_FIFO (the default, `[tracker] realtime = true`, priority 80, with mlockall; "
+                 "the SCHED_FIFO column says whether the machine granted it, read from the daemon's log) and with "
+                 "normal scheduling (`realtime = false`). On a shared machine a wake-up lateness near 100 ms means "
                  "the process was not scheduled at all for that long, which no code in the loop can cause or cure.")
         L.append("")
-        L.append("| load | cycles | overruns | cycle p50 µs | p99 µs | max µs | max wake-up lateness µs |")
-        L.append("|---|---|---|---|---|---|---|")
-        for key, label in (("idle", "idle"), ("loaded", "32 subscribers × 100 Hz + 8 clients × 100 GetStatus/s + "
-                                                         "continuous traces back to back")):
-            x = lp.get(key)
-            if not x:
-                continue
-            a = x["after"]
-            L.append(f"| {label} | {x['cycles']} | {x['overruns']} | {fmt(a['p50_us'], 1)} | {fmt(a['p99_us'], 1)} | "
-                     f"{fmt(a['max_us'], 0)} | {fmt(a['jitter_max_us'], 0)} |")
-        ld = lp.get("loaded", {}).get("load")
+        L.append("| load | scheduling | SCHED_FIFO granted | cycles | overruns | per 1000 | cycle p50 µs | p99 µs | "
+                 "max µs | max wake-up lateness µs |")
+        L.append("|---|---|---|---|---|---|---|---|---|---|")
+        for sched in ("fifo", "normal"):
+            for key, label in (("idle", "idle"), ("loaded", "API load + traces")):
+                x = (lp.get(sched) or {}).get(key)
+                if not x:
+                    continue
+                a = x["after"]
+                per = x["overruns"] / x["cycles"] * 1e3 if x["cycles"] else None
+                L.append(f"| {label} | {'SCHED_FIFO 80' if sched == 'fifo' else 'normal'} | "
+                         f"{'yes' if x.get('fifo') else 'no'} | {x['cycles']} | {x['overruns']} | {fmt(per, 2)} | "
+                         f"{fmt(a['p50_us'], 1)} | {fmt(a['p99_us'], 1)} | {fmt(a['max_us'], 0)} | "
+                         f"{fmt(a['jitter_max_us'], 0)} |")
+        ld = ((lp.get("fifo") or {}).get("loaded") or {}).get("load")
         if ld:
             L.append("")
-            L.append(f"Load achieved: {ld['requests_per_s']:.0f} GetStatus/s (p50 {ld['p50_us']:.0f} µs, p99 "
-                     f"{ld['p99_us']:.0f} µs), {ld['pushes_per_s']:.0f} status pushes/s "
+            L.append(f"API load (each loaded row): 32 subscribers × 100 Hz + 8 clients × 100 GetStatus/s + continuous "
+                     f"traces back to back; achieved in the SCHED_FIFO row: {ld['requests_per_s']:.0f} GetStatus/s "
+                     f"(p50 {ld['p50_us']:.0f} µs, p99 {ld['p99_us']:.0f} µs), {ld['pushes_per_s']:.0f} status pushes/s "
                      f"({ld['pushes_per_s_per_subscriber']:.1f} per subscriber); traces started in the window: "
-                     f"{lp['loaded']['traces']}, closed: {lp['loaded']['traces_closed']}.")
+                     f"{lp['fifo']['loaded']['traces']}, closed: {lp['fifo']['loaded']['traces_closed']}.")
         L.append("")
     gb = R.get("gbench") or []
     if gb:
@@ -1115,7 +1275,7 @@ def build_report(R):
                      f"{st['pushes_per_s']:.0f} pushes/s in total, {st['pushes_per_s_per_subscriber']:.1f} per "
                      "subscriber.")
         rate = api["overruns_during"] / api["cycles_during"] if api["cycles_during"] else 0.0
-        idle = (lp or {}).get("idle")
+        idle = ((lp or {}).get("fifo") or {}).get("idle")
         idle_rate = idle["overruns"] / idle["cycles"] if idle and idle["cycles"] else None
         ok = api["overruns_during"] == 0
         summary.append(("no tracker overrun during the API load (strict: zero)", "section 4", ok,
@@ -1304,6 +1464,9 @@ def build_report(R):
                 L.append("- " + ", ".join(f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}" for k, v in x.items()))
         L.append("")
 
+    if R.get("sweep"):
+        report_speed_sweep(R["sweep"], L, summary)
+
     if R.get("errors"):
         L.append("## Errors during the run")
         L.append("")
@@ -1328,7 +1491,8 @@ def main():
     ap.add_argument("--out", required=True)
     ap.add_argument("--quick", action="store_true", help="short variant (a few minutes)")
     ap.add_argument("--smoke", action="store_true", help="seconds: one trace, tiny runs (the ctest)")
-    ap.add_argument("--only", choices=["7"], help="run only this section (7: locate, contact replay, compare)")
+    ap.add_argument("--only", choices=["3", "7", "9"],
+                    help="run only this section (3: tracker loop, 7: locate, contact replay, compare, 9: speed sweep)")
     args = ap.parse_args()
     build = os.path.abspath(args.build)
     sys.path.insert(0, os.path.join(build, "python"))
@@ -1366,6 +1530,11 @@ def main():
         if args.only == "7":
             R["similar"] = section("7: locate, contact replay, compare",
                                    lambda: section_similar(args, build, work, parts))
+        elif args.only == "9":
+            R["sweep"] = section("9: speed sweep", lambda: section_speed_sweep(args, build, work))
+        elif args.only == "3":
+            R["loop"] = section("3: tracker loop", lambda: section_loop(args, build, work, square,
+                                                                       15 if args.quick else 62))
         else:
             res = section("1/2/6: traces and replays", lambda: section_traces(args, build, work, parts, R["errors"]))
             if res:
@@ -1385,6 +1554,7 @@ def main():
                 R["similar"] = section("7: locate, contact replay, compare",
                                        lambda: section_similar(args, build, work, parts))
             R["can"] = section("8: CAN drivers, wall time", lambda: section_can(args, build))
+            R["sweep"] = section("9: speed sweep", lambda: section_speed_sweep(args, build, work))
     finally:
         R["load_end"] = loadavg()
         R["elapsed_s"] = time.monotonic() - t_start

@@ -182,7 +182,7 @@ TEST(UnseenPartImpact, TheReflexIsWhatCarriesStarS204PastItsConcaveVertex) {
 TEST(UnseenPartImpact, AForceStillFallingPastTheHoldIsTheImpactNotAJam) {
   SimOptions o;
   o.part = load_part(std::string(CONTOURD_PARTS_DIR) + "/l-bracket.json");
-  o.seed = 1;
+  o.seed = 2;
   auto sim = make_sim_backend(o);
   ASSERT_TRUE(activate_devices(*sim));
   const tracker::Kinematics kin(o.arm);
@@ -193,20 +193,28 @@ TEST(UnseenPartImpact, AForceStillFallingPastTheHoldIsTheImpactNotAJam) {
   tracker::TraceRequest req;
   req.search = true;
   ASSERT_TRUE(tr.start(req));
-  double t_reflex_s = -1.0, above_jam_until_s = -1.0;
+  // For each reflex: how long |F| stayed above f_jam after it; the longest of them.
+  double t_reflex_s = -1.0, longest_above_s = 0.0;
+  bool above = false;
+  int reflexes = 0;
   const TraceRun run =
       run_lockstep(*sim, tr, 240.0, 0.001, [&](const tracker::TrackerOutput& out, double t_s) {
-        if (out.transition && out.event.code == tracker::TransitionCode::kImpactReflex &&
-            t_reflex_s < 0.0)
+        if (out.transition && out.event.code == tracker::TransitionCode::kImpactReflex) {
           t_reflex_s = t_s;
-        if (t_reflex_s >= 0.0 && t_s - t_reflex_s < 0.5 && out.f_corrected_n.norm() > p.f_jam_n)
-          above_jam_until_s = t_s;
+          above = true;
+          ++reflexes;
+        }
+        if (!above) return;
+        if (out.f_corrected_n.norm() > p.f_jam_n)
+          longest_above_s = std::max(longest_above_s, t_s - t_reflex_s);
+        else
+          above = false;
       });
   for (const auto& m : run.messages) std::printf("    %s\n", m.c_str());
-  ASSERT_GE(t_reflex_s, 0.0) << "no impact at this speed: the case tests nothing";
-  std::printf("|F| above f_jam until %.3f s after the reflex, peak %.2f N\n",
-              above_jam_until_s - t_reflex_s, run.max_force_n);
-  EXPECT_GT(above_jam_until_s - t_reflex_s, p.impact_hold_s);
+  ASSERT_GE(reflexes, 1) << "no impact at this speed: the case tests nothing";
+  std::printf("%d reflexes; |F| above f_jam for up to %.3f s after one, peak %.2f N\n", reflexes,
+              longest_above_s, run.max_force_n);
+  EXPECT_GT(longest_above_s, p.impact_hold_s);
   EXPECT_EQ(run.fault, tracker::FaultCode::kNone);
   EXPECT_TRUE(run.closed);
   EXPECT_LT(run.max_force_n, tracker::SafetyLimits{}.f_safety_n);

@@ -189,23 +189,35 @@ TEST(TraceDrift, TheLiftOffBiasReportsTheDriftOverTheTrace) {
   AnalyticCellOptions o;
   o.seed = 3;
   Rig rig("square-60", {}, o);
-  const Vec2 b0 = o.bias_n, rate{0.010, 0.008};  // N/s
+  // N/s. The bias follows the drift while the probe approaches (bias_track_tau_s), so the bias
+  // in use from contact on is close to the truth then, and the lift-off reports the drift from
+  // it: about 6 s of it here.
+  const Vec2 b0 = o.bias_n, rate{0.015, 0.012};
   ASSERT_TRUE(rig.tracker.start(test_rig::from_left()));
   TrackerOutput last;
-  double t_start_cell_s = rig.cell.time_s();
+  Vec2 bias_in_trace_n;
+  double t_first_trace_s = -1.0;
+  const double t_start_cell_s = rig.cell.time_s();
+  const auto truth = [&](double t_tracker_s) { return b0 + rate * (t_start_cell_s + t_tracker_s); };
   const test::RunStats st =
       test::run_closed_loop(rig.tracker, rig.cell, 600.0, [&](const TrackerOutput& out) {
         rig.cell.set_bias(b0 + rate * rig.cell.time_s());
+        if (out.phase == Phase::kTrace) {
+          bias_in_trace_n = out.bias_n;
+          if (t_first_trace_s < 0.0) t_first_trace_s = rig.cell.time_s() - t_start_cell_s;
+        }
         last = out;
       });
   ASSERT_EQ(st.phase, Phase::kDone) << (st.messages.empty() ? "" : st.messages.back());
   ASSERT_TRUE(st.closed);
   ASSERT_TRUE(last.liftoff_bias_measured);
-  // Trace time runs from the start; the cell's clock from the same tick here.
   const double span_s = last.liftoff_bias_t_s - last.bias_t_s;
   EXPECT_GT(last.bias_t_s, 0.0);
   EXPECT_GT(span_s, st.points.back().t_s - st.points.front().t_s);  // it spans the points
-  const Vec2 expected = rate * span_s;
+  // The bias in use was the truth when the approach ended, within the tracking's lag (rate x
+  // tau, 0.01 N) and a 0.05 N sensor's noise through the filter.
+  EXPECT_LT((bias_in_trace_n - truth(t_first_trace_s)).norm(), 0.03);
+  const Vec2 expected = truth(last.liftoff_bias_t_s) - bias_in_trace_n;
   std::printf("trace %.1f s: drift (%.4f, %.4f) N over %.2f s, expected (%.4f, %.4f) N\n",
               st.t_end_s, last.liftoff_drift_n.x, last.liftoff_drift_n.y, span_s, expected.x,
               expected.y);
@@ -213,8 +225,7 @@ TEST(TraceDrift, TheLiftOffBiasReportsTheDriftOverTheTrace) {
   EXPECT_LT((last.liftoff_drift_n - expected).norm(), 0.025);
   EXPECT_GT(expected.norm(), 0.1);  // the drift is well above what the test resolves
   // The fresh bias it reports is the one at the tracing height then: the truth at that time.
-  EXPECT_LT((last.liftoff_bias_n - (b0 + rate * (t_start_cell_s + last.liftoff_bias_t_s))).norm(),
-            0.025);
+  EXPECT_LT((last.liftoff_bias_n - truth(last.liftoff_bias_t_s)).norm(), 0.025);
 }
 
 TEST(TraceDrift, NoDriftReadsNone) {

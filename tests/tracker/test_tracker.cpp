@@ -314,6 +314,38 @@ TEST(Tracker, WithoutTheReflexABriefForceAboveTheJamLimitIsAJam) {
   EXPECT_FALSE(any_message(s, "impact: "));
 }
 
+// A sensor drifting while the probe approaches through free space (0.1 N/s, twenty times what a
+// warming sensor drifts, so that it shows within one approach): the bias follows the free-space
+// reading, so contact is made at the part (78 mm from the start); with the tracking off
+// (bias_track_tau_s = 0) the drift alone reads as contact before the part is reached.
+TEST(Tracker, TheBiasFollowsAFreeSpaceDriftWhileApproaching) {
+  for (const double tau_s : {TrackerParams{}.bias_track_tau_s, 0.0}) {
+    TrackerParams p;
+    p.mode = Mode::kContinuous;
+    p.bias_track_tau_s = tau_s;
+    Rig rig("square-60", p);
+    const Vec2 bias0_n = rig.cell.bias_n();
+    ASSERT_TRUE(rig.tracker.start(from_left()));
+    double t_approach_s = -1.0;
+    const RunStats s =
+        test::run_closed_loop(rig.tracker, rig.cell, 300.0, [&](const TrackerOutput& o) {
+          if (o.phase != Phase::kApproach) return;  // drifts only while approaching
+          if (t_approach_s < 0.0) t_approach_s = rig.cell.time_s();
+          rig.cell.set_bias(bias0_n + Vec2{0.1, 0.0} * (rig.cell.time_s() - t_approach_s));
+        });
+    const std::string m = test_rig::find_message(s, "contact at |F| = ");
+    ASSERT_FALSE(m.empty());
+    const double after_mm = std::atof(m.substr(m.find(" after ") + 7).c_str());
+    if (tau_s > 0.0) {
+      EXPECT_NEAR(after_mm, 78.0, 1.5) << m;
+      EXPECT_EQ(s.fault, FaultCode::kNone) << s.messages.back();
+      EXPECT_TRUE(s.closed);
+    } else {
+      EXPECT_LT(after_mm, 70.0) << m;
+    }
+  }
+}
+
 TEST(Tracker, FaultsWhenTheSensorStopsAndBacksOff) {
   for (const Mode m : {Mode::kStepwise, Mode::kContinuous}) {
     TrackerParams p;

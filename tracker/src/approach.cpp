@@ -171,6 +171,7 @@ void ApproachProcedure::run_approach() noexcept {
   const TrackerParams& p = c.p;
   switch (c.stage) {
     case Stage::kApproachStep: {
+      c.track_free_bias();
       const MoveStatus st = c.run_move();
       if (st != MoveStatus::kDone) return;
       state_.distance_m += p.approach_step_m;
@@ -190,6 +191,7 @@ void ApproachProcedure::run_approach() noexcept {
         contact_made(f);
         return;
       }
+      c.track_free_bias();
       if (state_.distance_m >= approach_limit_m()) {
         approach_missed();
         return;

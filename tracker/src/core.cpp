@@ -96,6 +96,25 @@ void Core::watch_drift_from_bias() noexcept {
   drift.known = true;
 }
 
+void Core::track_free_bias() noexcept {
+  if (p.bias_track_tau_s <= 0.0 || !force.fresh() || !force.bias_known()) return;
+  const double t_s = clock.t_now_s;
+  const double last_s = drift.t_tracked_s;
+  drift.t_tracked_s = t_s;
+  if (last_s < 0.0) return;
+  // Half the margin: a contact's first rise (0.5 N in about 10 ms at the approach speed) is not
+  // followed, and noise beyond it is left out on every side alike.
+  const double margin_n = p.f_contact_min_n - p.noise_k_sigma * force.noise_sigma_n();
+  if (force.corrected_n().norm() > 0.5 * margin_n) return;
+  const double a = std::min(1.0, (t_s - last_s) / p.bias_track_tau_s);
+  const Vec2 delta_n = force.corrected_n() * a;
+  force.set_bias(force.bias_n() + delta_n);
+  // The drift followed here is not the trace's: the lift-off's reference moves with it, and the
+  // points' share of what is left starts now.
+  drift.start_n = drift.start_n + delta_n;
+  drift.t_in_use_s = t_s;
+}
+
 double Core::compliance_along(Vec2 n) const noexcept {
   if (p.contact_stiffness_n_per_m > 0.0) return 1.0 / p.contact_stiffness_n_per_m;
   const Mat2 c = arm->compliance_xy(q_meas_rad);
@@ -338,7 +357,8 @@ bool Core::run_liftoff_bias() noexcept {
   }
   if (!force.collect_bias_for(p.liftoff_bias_s, 10)) return false;
   // The bias at the tracing height moved as the one at the safe height did: the fresh bias is
-  // the one in use plus that change, however the drift went in time.
+  // the one in use plus that change, however the drift went in time (what the approach's
+  // free-space tracking followed is already in both).
   const Vec2 moved_n = force.bias_n() - drift.start_n;
   const Vec2 fresh_n = drift.bias_in_use_n + moved_n;
   force.set_bias(fresh_n);
@@ -352,7 +372,7 @@ bool Core::run_liftoff_bias() noexcept {
   liftoff.bias_n = fresh_n;
   liftoff.drift_n = moved_n * scale;
   liftoff.t_s = t_lift_s;
-  liftoff.t_bias_s = drift.t_bias_s;
+  liftoff.t_bias_s = std::max(drift.t_bias_s, drift.t_in_use_s);
   const double drift_n = moved_n.norm();
   if (drift_n > drift.margin_n) {
     emit(TransitionCode::kBiasDrift,

@@ -95,6 +95,8 @@ struct BiasDrift {
   Vec2 bias_in_use_n;          ///< the bias the trace ran with (tracing height)
   double t_reference_s = 0.0;  ///< when start_n holds (its samples' mean time)
   double t_bias_s = 0.0;       ///< when the bias in use was measured (its samples' mean time)
+  double t_tracked_s = -1.0;   ///< last free-space sample the bias followed (< 0: none yet)
+  double t_in_use_s = -1.0;    ///< when free-space tracking last moved the bias in use
   void reset() noexcept { *this = {}; }
 };
 
@@ -209,6 +211,10 @@ struct Core {
   /// The bias just collected (force.collect_bias) at the safe height is the reference of the
   /// lift-off drift check and the bias in use (a replay's start).
   void watch_drift_from_bias() noexcept;
+  /// In free space before contact (approaching): the bias follows a fresh reading within half
+  /// the contact margin of it, time constant bias_track_tau_s; the lift-off's reference moves
+  /// with it, and the points' share of the drift is counted from then.
+  void track_free_bias() noexcept;
 
   // -- Geometry with this trace's parameters.
   [[nodiscard]] double t_now_s() const noexcept { return clock.t_now_s; }

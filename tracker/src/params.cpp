@@ -205,6 +205,15 @@ std::vector<ParamIssue> validate(const TrackerParams& p, const Kinematics& arm) 
           format("impact_reflex_max = %d is outside 0..1000 (0: no reflex); 20 is the default",
                  p.impact_reflex_max));
   }
+  if (!(std::isfinite(p.bias_track_tau_s) &&
+        (p.bias_track_tau_s == 0.0 ||
+         (p.bias_track_tau_s >= 0.05 && p.bias_track_tau_s <= 60.0)))) {
+    c.add(
+        "bias_track_tau_s",
+        format("bias_track_tau_s = %g s is neither 0 (off) nor within 0.05..60 s: shorter follows "
+               "the noise, longer than a minute cannot follow a drifting sensor",
+               p.bias_track_tau_s));
+  }
   if (!(std::isfinite(p.liftoff_bias_s) && p.liftoff_bias_s >= 0.02 && p.liftoff_bias_s <= 10.0)) {
     c.add("liftoff_bias_s",
           format("liftoff_bias_s = %g s is outside 0.02..10 s: the lift-off bias needs a few "

@@ -143,6 +143,11 @@ struct TrackerParams {
   /// is averaged again for this long; the change since the start is the trace's drift. 0.2 s:
   /// 100 samples at 500 Hz, the mean within sigma/10 of the bias.
   double liftoff_bias_s = 0.2;
+  /// While approaching the part (the search's lines included) the probe is in free space until
+  /// contact: the table then reads its bias alone, and the bias follows it with this time
+  /// constant (samples within half the contact margin of the bias only), so a drifting sensor
+  /// neither makes a false contact nor hides a real one on a long search. 0: off.
+  double bias_track_tau_s = 0.5;
 
   /// Band lower edge in effect (resolves the default).
   [[nodiscard]] double band_min_n() const noexcept {

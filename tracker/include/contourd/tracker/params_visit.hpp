@@ -93,6 +93,7 @@ constexpr void visit_params(Params& p, Visitor&& visit) {
 
   // force drift
   visit("liftoff_bias_s", p.liftoff_bias_s);
+  visit("bias_track_tau_s", p.bias_track_tau_s);
 }
 
 }  // namespace contourd::tracker
