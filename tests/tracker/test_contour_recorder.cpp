@@ -17,7 +17,7 @@ RecordInput contact(Vec2 tip_m, Vec2 f_table_n, double compliance_m_per_n = 0.0)
   RecordInput in;
   in.f_table_n = f_table_n;
   in.tip_xy_m = tip_m;
-  in.compliance_m_per_n = Mat2{compliance_m_per_n, 0.0, 0.0, compliance_m_per_n};
+  in.deflection_m = -f_table_n * compliance_m_per_n;
   in.q_rad = &kQ;
   return in;
 }

@@ -2,6 +2,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <cmath>
@@ -10,6 +11,7 @@
 #include <new>
 #include <random>
 #include <stdexcept>
+#include <string>
 
 #include "contourd/tracker/kinematics.hpp"
 #include "limit_malloc.hpp"
@@ -310,6 +312,115 @@ TEST_F(DefaultArm, AThreeNewtonContactShrinksAnOutlineByMoreThanHalfAMillimetreO
     }
   }
   EXPECT_GE(sum_m / count, 0.6e-3);
+}
+
+/// The default arm with a dead band in every joint (whole widths 0.05-0.1 degree; numbers of
+/// no cell).
+ArmSpec worn_arm() {
+  ArmSpec a = default_arm();
+  const double band_deg[] = {0.06, 0.1, 0.08, 0.05, 0.06, 0.06, 0.06, 0.06};
+  for (std::size_t i = 0; i < a.joints.size(); ++i)
+    a.joints[i].dead_band_rad = band_deg[i] * kPi / 180.0;
+  return a;
+}
+
+TEST(DeadBand, TheCompensatedPointWithTheBandIsWhereTheLoadedLinksPutTheTip) {
+  // The truth by another road: each loaded link turned by its whole half band towards its load
+  // torque (the force well above the side's smoothing), the walked chain's tip, plus the
+  // springs' C(q) F; against it FK + deflection_xy with the band, and the same without it.
+  const Kinematics worn(worn_arm());
+  const Kinematics tight(default_arm());
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<double> pos(-0.12, 0.12), angle(-kPi, kPi);
+  double worst_with_m = 0.0, least_without_m = 1.0;
+  for (int trial = 0; trial < 40; ++trial) {
+    JointVector q;
+    ASSERT_TRUE(worn.inverse({pos(rng), pos(rng), 0.010}, worn.spec().home_rad, q));
+    double jac[3][kMaxJoints];
+    worn.position_jacobian(q, jac);
+    // A force that loads every joint with a lever well past the side's smoothing (a joint
+    // nearly square to it sits inside the smoothing: the next test's case).
+    Vec2 f_probe_n;
+    for (bool clear = false; !clear;) {
+      const double a = angle(rng);
+      f_probe_n = Vec2{std::cos(a), std::sin(a)} * 4.0;
+      clear = true;
+      for (std::size_t i = 0; i < q.n; ++i) {
+        const Vec2 lever{jac[0][i], jac[1][i]};
+        if (lever.norm() > 1e-3 && std::fabs(lever.dot(f_probe_n)) < 1.5 * lever.norm())
+          clear = false;
+      }
+    }
+    JointVector q_link = q;
+    Vec2 band_m;  // J b: what the band moves the tip by, to first order
+    for (std::size_t i = 0; i < q.n; ++i) {
+      const Vec2 lever{jac[0][i], jac[1][i]};
+      const double torque_nm = lever.dot(f_probe_n);
+      const double half_rad = 0.5 * worn.spec().joints[i].dead_band_rad;
+      q_link[i] += torque_nm > 0.0 ? half_rad : -half_rad;
+      band_m += lever * (torque_nm > 0.0 ? half_rad : -half_rad);
+    }
+    const Vec2 truth_m = worn.tip_position(q_link).xy() + worn.compliance_xy(q) * f_probe_n;
+    const Vec2 with_m = worn.tip_position(q).xy() + worn.deflection_xy(q, f_probe_n);
+    const Vec2 without_m = tight.tip_position(q).xy() + tight.deflection_xy(q, f_probe_n);
+    worst_with_m = std::max(worst_with_m, (with_m - truth_m).norm());
+    least_without_m = std::min(least_without_m, (without_m - truth_m).norm());
+    // Without the band the point is off by J b (up to the chain's curvature over the band).
+    EXPECT_NEAR((truth_m - without_m).x, band_m.x, 3e-6) << trial;
+    EXPECT_NEAR((truth_m - without_m).y, band_m.y, 3e-6) << trial;
+  }
+  std::printf("dead band: worst error with it %.4f mm, least without %.4f mm\n", worst_with_m * 1e3,
+              least_without_m * 1e3);
+  // The smoothing of a lightly loaded joint's side and the chain's curvature: micrometres.
+  EXPECT_LT(worst_with_m, 1.5e-6);
+  EXPECT_GT(least_without_m, 0.1e-3);
+}
+
+TEST(DeadBand, ASmallLoadMovesTheTipLittleAndNoBandChangesNothing) {
+  const Kinematics worn(worn_arm());
+  const Kinematics tight(default_arm());
+  JointVector q;
+  ASSERT_TRUE(worn.inverse({0.05, -0.03, 0.010}, worn.spec().home_rad, q));
+  // No jump through zero load: a hundredth of the smoothing force leaves the tip on the band's
+  // centre to within a few percent of the band's lever.
+  const Vec2 tiny = worn.dead_band_xy(q, Vec2{0.6, 0.8} * 5e-4);
+  const Vec2 full = worn.dead_band_xy(q, Vec2{0.6, 0.8} * 5.0);
+  EXPECT_GT(full.norm(), 0.1e-3);
+  EXPECT_LT(tiny.norm(), 0.03 * full.norm());
+  EXPECT_EQ(worn.dead_band_xy(q, Vec2{}).norm(), 0.0);
+  // Opposite loads, opposite sides.
+  const Vec2 back = worn.dead_band_xy(q, Vec2{0.6, 0.8} * -5.0);
+  EXPECT_NEAR(back.x, -full.x, 1e-12);
+  EXPECT_NEAR(back.y, -full.y, 1e-12);
+  // An arm without bands: the deflection is C(q) F, bit for bit.
+  for (Vec2 f : {Vec2{3, 0}, Vec2{-1, 2}, Vec2{0.02, -0.01}}) {
+    const Vec2 d = tight.deflection_xy(q, f), c = tight.compliance_xy(q) * f;
+    EXPECT_EQ(d.x, c.x);
+    EXPECT_EQ(d.y, c.y);
+    EXPECT_EQ(tight.dead_band_xy(q, f).norm(), 0.0);
+  }
+}
+
+TEST(DeadBand, IsRealTimeSafeAndRefusesANegativeOrNonFiniteBand) {
+  const Kinematics worn(worn_arm());
+  const JointVector home = worn.spec().home_rad;
+  double sink = 0.0;
+  test::allocations::reset();
+  test::allocations::arm();
+  for (int k = 0; k < 100; ++k) sink += worn.deflection_xy(home, Vec2{1.0, 0.01 * k}).x;
+  test::allocations::disarm();
+  EXPECT_EQ(test::allocations::counted(), 0);
+  EXPECT_NE(sink, 0.0);
+  for (double bad : {-1e-4, static_cast<double>(NAN), static_cast<double>(INFINITY)}) {
+    ArmSpec a = default_arm();
+    a.joints[2].dead_band_rad = bad;
+    try {
+      (void)Kinematics(a);
+      ADD_FAILURE() << "accepted dead band " << bad;
+    } catch (const std::invalid_argument& e) {
+      EXPECT_NE(std::string(e.what()).find("dead_band_rad"), std::string::npos) << e.what();
+    }
+  }
 }
 
 TEST(Kinematics, RejectsArmsWithoutJointsOrWithTooMany) {

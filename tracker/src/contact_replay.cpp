@@ -137,7 +137,7 @@ void ContactReplay::record(Vec2 f_n) noexcept {
   const TrackerParams& p = state_.params;
   const RecordInput in{f_n,
                        c.tip_meas_m.xy(),
-                       c.arm->compliance_xy(c.q_meas_rad),
+                       c.arm->deflection_xy(c.q_meas_rad, -f_n),
                        &c.q_meas_rad,
                        c.t_now_s() - c.clock.t_start_s,
                        c.friction.mu()};
@@ -263,7 +263,7 @@ bool ContactReplay::run() noexcept {
     const double record_min_n = 0.5 * (o.f_contact_min_n + band_min_n);
     if (may_record && fresh && steady && fm > record_min_n && fm < record_max_n &&
         !c.recorder.closed()) {
-      const Vec2 centre = c.tip_meas_m.xy() + c.arm->compliance_xy(c.q_meas_rad) * (-f);
+      const Vec2 centre = c.tip_meas_m.xy() + c.arm->deflection_xy(c.q_meas_rad, -f);
       if (!s.have_centre || (centre - s.last_centre_m).norm() >= p.step_m) {
         record(f);
         if (c.phase != Phase::kReplay) return false;

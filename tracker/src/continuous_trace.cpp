@@ -172,7 +172,7 @@ void ContinuousTrace::run() noexcept {
   // Pivot of a recovery: where the tip itself was at the last contact (on a moving compliant
   // arm the set-point is not a good guess of that).
   if (measured) {
-    state_.c_last_contact_m = c.tip_meas_m.xy() + c.arm->compliance_xy(c.q_meas_rad) * (-f);
+    state_.c_last_contact_m = c.tip_meas_m.xy() + c.arm->deflection_xy(c.q_meas_rad, -f);
   }
   const Vec2 n = brief_loss ? c.contact.n_last : c.inward_normal(f.normalized());
   const Vec2 t = c.tangent(n);
@@ -201,7 +201,7 @@ void ContinuousTrace::run() noexcept {
   if (!c.command_cartesian(Vec3{c.sp.p_m.x + d.x, c.sp.p_m.y + d.y, p.tracing_height_m})) return;
   // A point every step_m of compensated path, each with its own fresh force sample.
   if (fresh) {
-    const Vec2 centre = c.tip_meas_m.xy() + c.arm->compliance_xy(c.q_meas_rad) * (-f);
+    const Vec2 centre = c.tip_meas_m.xy() + c.arm->deflection_xy(c.q_meas_rad, -f);
     // Not while the arm still rings after a recovery (the static compensation C F does not
     // hold for a swinging link) nor while the normal swings round a vertex faster than the
     // corner turn rate.

@@ -11,8 +11,7 @@ RecordResult ContourRecorder::record(const RecordInput& in, const TrackerParams&
   RecordResult r;
   const Vec2 u = in.f_table_n.normalized();
   const Vec2 fk = in.tip_xy_m;
-  const Vec2 f_probe = -in.f_table_n;
-  const Vec2 c = fk + in.compliance_m_per_n * f_probe;  // compensated tip centre
+  const Vec2 c = fk + in.deflection_m;  // compensated tip centre
   r.c_m = c;
   r.u = u;
   // Friction tilts the force toward the way the tip slid. Normally that is forward along t (and

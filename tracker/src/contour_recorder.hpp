@@ -14,9 +14,11 @@ constexpr double kVertexTurnRad = 0.25;
 
 /// What a point is recorded from.
 struct RecordInput {
-  Vec2 f_table_n;                      ///< bias-corrected table force
-  Vec2 tip_xy_m;                       ///< FK of the measured joints
-  Mat2 compliance_m_per_n;             ///< C(q) at the measured joints
+  Vec2 f_table_n;  ///< bias-corrected table force
+  Vec2 tip_xy_m;   ///< FK of the measured joints
+  /// The loaded tip's offset from tip_xy_m under the probe's force (-f_table_n): C(q) F and the
+  /// dead bands, Kinematics::deflection_xy at the measured joints.
+  Vec2 deflection_m;
   const JointVector* q_rad = nullptr;  ///< the measured joints
   double t_s = 0.0;                    ///< since the trace started
   double mu = 0.0;                     ///< current friction estimate

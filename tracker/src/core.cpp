@@ -128,7 +128,7 @@ bool Core::command_cartesian(Vec3 target_m) noexcept {
 bool Core::record_point(Vec2 f_table_n) noexcept {
   const RecordInput in{f_table_n,
                        tip_meas_m.xy(),
-                       arm->compliance_xy(q_meas_rad),
+                       arm->deflection_xy(q_meas_rad, -f_table_n),
                        &q_meas_rad,
                        clock.t_now_s - clock.t_start_s,
                        friction.mu()};
@@ -177,7 +177,7 @@ bool Core::watch_contact(Vec2 f_table_n) noexcept {
     advance.lose();
     return true;
   }
-  const Vec2 c = tip_meas_m.xy() + arm->compliance_xy(q_meas_rad) * (-f_table_n);
+  const Vec2 c = tip_meas_m.xy() + arm->deflection_xy(q_meas_rad, -f_table_n);
   const Vec2 n = inward_normal(f_table_n.normalized());
   advance.add(c, n, p);
   if (!advance.exceeded(p)) return true;
@@ -268,7 +268,7 @@ void Core::begin_retreat(FaultCode fault_code, Vec2 away, bool backoff) noexcept
     return;
   }
   const Vec2 f_probe = -force.corrected_n();
-  const Vec2 deflection = arm->compliance_xy(q_meas_rad) * f_probe;
+  const Vec2 deflection = arm->deflection_xy(q_meas_rad, f_probe);
   const double dist_m = p.retreat_backoff_m + (finite(deflection) ? deflection.norm() : 0.0);
   const Vec2 a = away.normalized() * dist_m;
   stalled.away = away.normalized();

@@ -91,6 +91,11 @@ Kinematics::Kinematics(ArmSpec spec) : spec_(std::move(spec)) {
       throw std::invalid_argument("Kinematics: joint '" + j.name +
                                   "': zero_offset_rad must be finite");
     }
+    if (!(std::isfinite(j.dead_band_rad) && j.dead_band_rad >= 0.0)) {
+      throw std::invalid_argument("Kinematics: joint '" + j.name +
+                                  "': dead_band_rad must be finite and >= 0 (0: none), got " +
+                                  std::to_string(j.dead_band_rad));
+    }
     if (!(j.lower_rad <= j.upper_rad)) {
       throw std::invalid_argument("Kinematics: joint '" + j.name +
                                   "': lower limit above upper limit");
@@ -99,6 +104,8 @@ Kinematics::Kinematics(ArmSpec spec) : spec_(std::move(spec)) {
     j.axis = to_vec3(unit);
     axes_[i] = j.axis;
     compliance_rad_per_nm_[i] = 1.0 / j.stiffness_nm_per_rad;
+    half_dead_band_rad_[i] = 0.5 * j.dead_band_rad;
+    has_dead_band_ = has_dead_band_ || j.dead_band_rad > 0.0;
     rigid_body::Frame origin = rigid_body::joint_origin(j);
     if (i == 0) origin = rigid_body::base_frame(spec_) * origin;
     store(origin_frames_[i], origin.linear(), origin.translation());
@@ -231,19 +238,64 @@ bool Kinematics::inverse(const Vec3& p_tip_m, const JointVector& seed,
   return false;
 }
 
-Mat2 Kinematics::compliance_xy(const JointVector& q) const noexcept {
-  double jac[3][kMaxJoints];
-  position_jacobian(q, jac);
-  const double c_probe = 1.0 / spec_.probe_stiffness_n_per_m;
+namespace {
+
+/// C(q) = J K_q^-1 J^T + I / K_probe in x-y, from the Jacobian.
+Mat2 compliance_of(const double (&jac)[3][kMaxJoints], std::size_t n,
+                   const std::array<double, kMaxJoints>& k_inv, double c_probe) noexcept {
   Mat2 c{c_probe, 0.0, 0.0, c_probe};
-  for (std::size_t i = 0; i < joint_count(); ++i) {
-    const double k_inv = compliance_rad_per_nm_[i];
-    c.xx += jac[0][i] * jac[0][i] * k_inv;
-    c.xy += jac[0][i] * jac[1][i] * k_inv;
-    c.yy += jac[1][i] * jac[1][i] * k_inv;
+  for (std::size_t i = 0; i < n; ++i) {
+    c.xx += jac[0][i] * jac[0][i] * k_inv[i];
+    c.xy += jac[0][i] * jac[1][i] * k_inv[i];
+    c.yy += jac[1][i] * jac[1][i] * k_inv[i];
   }
   c.yx = c.xy;
   return c;
+}
+
+/// Each joint's half band along its planar lever, on the side of its load torque.
+Vec2 dead_band_of(const double (&jac)[3][kMaxJoints], std::size_t n,
+                  const std::array<double, kMaxJoints>& half_rad, Vec2 f_probe_n) noexcept {
+  Vec2 out;
+  for (std::size_t i = 0; i < n; ++i) {
+    if (half_rad[i] == 0.0) continue;
+    // The planar lever: the table measures no vertical force.
+    const Vec2 lever{jac[0][i], jac[1][i]};
+    out += lever * (half_rad[i] * dead_band_side(lever.dot(f_probe_n), lever.norm()));
+  }
+  return out;
+}
+
+}  // namespace
+
+double dead_band_side(double torque_nm, double lever_m) noexcept {
+  const double soft_nm = kDeadBandSideForce_n * lever_m;
+  if (!(soft_nm > 0.0)) return 0.0;
+  return torque_nm / std::sqrt(torque_nm * torque_nm + soft_nm * soft_nm);
+}
+
+Mat2 Kinematics::compliance_xy(const JointVector& q) const noexcept {
+  double jac[3][kMaxJoints];
+  position_jacobian(q, jac);
+  return compliance_of(jac, joint_count(), compliance_rad_per_nm_,
+                       1.0 / spec_.probe_stiffness_n_per_m);
+}
+
+Vec2 Kinematics::dead_band_xy(const JointVector& q, Vec2 f_probe_n) const noexcept {
+  if (!has_dead_band_) return {};
+  double jac[3][kMaxJoints];
+  position_jacobian(q, jac);
+  return dead_band_of(jac, joint_count(), half_dead_band_rad_, f_probe_n);
+}
+
+Vec2 Kinematics::deflection_xy(const JointVector& q, Vec2 f_probe_n) const noexcept {
+  double jac[3][kMaxJoints];
+  position_jacobian(q, jac);
+  const Mat2 c = compliance_of(jac, joint_count(), compliance_rad_per_nm_,
+                               1.0 / spec_.probe_stiffness_n_per_m);
+  Vec2 out = c * f_probe_n;
+  if (has_dead_band_) out += dead_band_of(jac, joint_count(), half_dead_band_rad_, f_probe_n);
+  return out;
 }
 
 bool Kinematics::within_limits(const JointVector& q) const noexcept {

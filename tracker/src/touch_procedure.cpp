@@ -211,7 +211,7 @@ bool TouchProcedure::stop_if_blocked() noexcept {
   const Vec2 away = -f_n.normalized();
   c.contact.n_last = f_n.normalized();
   c.contact.move_dir = -away;
-  const Vec2 deflection = c.arm->compliance_xy(c.q_meas_rad) * (-f_n);
+  const Vec2 deflection = c.arm->deflection_xy(c.q_meas_rad, -f_n);
   state_.backoff_m = p.retreat_backoff_m + (finite(deflection) ? deflection.norm() : 0.0);
   const Vec2 to = c.sp.p_m.xy() + away * state_.backoff_m;
   c.stage = Stage::kTouchBlockedBackoff;
@@ -333,8 +333,9 @@ ContourPoint TouchProcedure::compensated_point(Vec2 f_n) noexcept {
   // The compensated point as a trace records it; no sliding, so no friction tilt to remove. A
   // fresh recorder each time: one contact point, never a path (no closure, no vertex skip).
   recorder_.reset();
-  const RecordInput in{f_n,           c.tip_meas_m.xy(),         c.arm->compliance_xy(c.q_meas_rad),
-                       &c.q_meas_rad, c.t_now_s() - state_.t0_s, 0.0};
+  const RecordInput in{
+      f_n,           c.tip_meas_m.xy(),         c.arm->deflection_xy(c.q_meas_rad, -f_n),
+      &c.q_meas_rad, c.t_now_s() - state_.t0_s, 0.0};
   (void)recorder_.record(in, c.p, c.arm->spec().tip_radius_m);
   return recorder_.point();
 }
@@ -379,7 +380,7 @@ void TouchProcedure::load_level(Vec2 f_n) noexcept {
 void TouchProcedure::back_off(Vec2 f_n) noexcept {
   Core& c = core_;
   const TrackerParams& p = c.p;
-  const Vec2 deflection = c.arm->compliance_xy(c.q_meas_rad) * (-f_n);
+  const Vec2 deflection = c.arm->deflection_xy(c.q_meas_rad, -f_n);
   state_.backoff_m = p.retreat_backoff_m + (finite(deflection) ? deflection.norm() : 0.0);
   const Vec2 to = c.sp.p_m.xy() - state_.direction * state_.backoff_m;
   c.stage = Stage::kTouchBackoff;

@@ -32,6 +32,10 @@ struct JointSpec {
   /// The joint's angle in the model is the encoder reading plus this (a calibrated encoder
   /// zero error; the same sign as a simulated cell's zero_offset_deg), rad.
   double zero_offset_rad = 0.0;
+  /// Dead band (backlash) of the motor-link coupling, its whole width: loaded, the link rests
+  /// half of it beyond the spring's deflection, on the side its load torque turns it to. Zero
+  /// (none) unless a calibration found one, rad.
+  double dead_band_rad = 0.0;
 };
 
 /// A whole arm with its probe.
