@@ -10,7 +10,8 @@ scored against the part files' outlines here (distance of each point to the true
         [--no-trace]
 
 --away also traces the square placed off the centre (two poses near the reach's corners, away
-from where the plate's discs are); --no-trace only calibrates (identification figures, fast).
+from where the plate's discs are); --no-trace only calibrates (identification figures, fast);
+--dump DIR writes each trace's points and true outline to DIR/CELL/PART-TAG.json.
 Random cells: scripts/make_random_cell.py SEED OUT.json.
 
 Prints per cell: identified against true stiffness and zero offset per joint (with sigma and what
@@ -57,8 +58,9 @@ def score(points, poly):
     d = [min(seg_dist(p, poly[i], poly[(i + 1) % len(poly)]) for i in range(len(poly)))
          for p in points]
     if not d:
-        return float("nan"), float("nan")
-    return math.sqrt(sum(x * x for x in d) / len(d)), max(d)
+        return float("nan"), float("nan"), (float("nan"), float("nan"))
+    worst = max(range(len(d)), key=lambda i: d[i])
+    return math.sqrt(sum(x * x for x in d) / len(d)), max(d), points[worst]
 
 
 def wait_idle(c, what, timeout_s=900):
@@ -100,11 +102,15 @@ def placed_parts(away, tmpdir):
     return out
 
 
-def trace_all(c, tag, parts):
+def trace_all(c, tag, parts, dump=None):
     out = {}
     for name, path in parts:
         c.sim_place_part(path)
-        out[name] = score(trace_points(c, f"{name}-{tag}"), outline_mm(path))
+        pts = trace_points(c, f"{name}-{tag}")
+        out[name] = score(pts, outline_mm(path))
+        if dump:
+            json.dump({"points_mm": pts, "outline_mm": outline_mm(path)},
+                      open(os.path.join(dump, f"{name}-{tag}.json"), "w"))
     return out
 
 
@@ -125,7 +131,7 @@ def calibrate(c, params):
         time.sleep(0.1)
 
 
-def run_cell(binary, cell_path, params, parts):
+def run_cell(binary, cell_path, params, parts, dump=None):
     d = tempfile.mkdtemp(prefix="calm-")
     sock = os.path.join(d, "api.sock")
     log = open(os.path.join(d, "log"), "w")
@@ -139,10 +145,10 @@ def run_cell(binary, cell_path, params, parts):
             time.sleep(0.05)
         c = Client("unix:" + sock)
         c.acquire_control()
-        before = trace_all(c, "nominal", parts)
+        before = trace_all(c, "nominal", parts, dump)
         c.sim_place_part(PLATE)
         cal = calibrate(c, params)
-        after = trace_all(c, "calibrated", parts) if cal.ok else {}
+        after = trace_all(c, "calibrated", parts, dump) if cal.ok else {}
         return cal, before, after
     finally:
         proc.terminate()
@@ -152,13 +158,15 @@ def run_cell(binary, cell_path, params, parts):
 def main():
     args = sys.argv[1:]
     binary = args.pop(0)
-    params, cells, away, trace = {}, [], False, True
+    params, cells, away, trace, dump_root = {}, [], False, True, None
     while args:
         a = args.pop(0)
         if a == "--away":
             away = True
         elif a == "--no-trace":
             trace = False
+        elif a == "--dump":
+            dump_root = args.pop(0)
         elif a == "--param":
             k, v = args.pop(0).split("=", 1)
             params[k] = float(v)
@@ -169,7 +177,11 @@ def main():
     parts = placed_parts(away, tempfile.mkdtemp(prefix="calm-parts-")) if trace else []
     for cell_path in cells:
         cell = json.load(open(cell_path))
-        cal, before, after = run_cell(binary, cell_path, params, parts)
+        dump = None
+        if dump_root:
+            dump = os.path.join(dump_root, os.path.splitext(os.path.basename(cell_path))[0])
+            os.makedirs(dump, exist_ok=True)
+        cal, before, after = run_cell(binary, cell_path, params, parts, dump)
         print(f"== {os.path.basename(cell_path)}: {'ok' if cal.ok else 'REFUSED'}: {cal.message}")
         un = set(cal.unidentifiable)
         print(f"{'joint':>5} {'k true':>8} {'k ident':>8} {'sigma':>7} {'err %':>6}  "
@@ -192,14 +204,19 @@ def main():
               f"{100 * (kpi - kpt) / kpt:6.1f}{mark}")
         for name, s in zip(cal.compliance_sum_names, cal.compliance_sum):
             print(f"  sum {name}: {s:.3e} m/N")
+        bands = [f"{cj.get('backlash_deg', 0.0):.3f}/"
+                 f"{cal.dead_band_deg[j] if j < len(cal.dead_band_deg) else float('nan'):.3f}"
+                 for j, cj in enumerate(cell.get("joints", []))]
+        print("dead band deg, true/identified per joint: " + ", ".join(bands))
         print(f"residual {cal.residual_before_mm:.4f} -> {cal.residual_after_mm:.4f} mm, condition "
               f"{cal.condition_number:.3g}, {cal.touches} touches, {cal.readings} readings, "
               f"{cal.duration_s:.1f} s simulated")
+        nan = (float("nan"), float("nan"), (float("nan"), float("nan")))
         for name, _ in parts:
-            b = before.get(name, (float("nan"),) * 2)
-            a = after.get(name, (float("nan"),) * 2)
+            b = before.get(name, nan)
+            a = after.get(name, nan)
             print(f"  {name:<10} RMS / max: nominal {b[0]:.3f} / {b[1]:.3f} mm, calibrated "
-                  f"{a[0]:.3f} / {a[1]:.3f} mm")
+                  f"{a[0]:.3f} / {a[1]:.3f} mm (worst at {a[2][0]:.1f}, {a[2][1]:.1f} mm)")
 
 
 if __name__ == "__main__":

@@ -1270,6 +1270,8 @@ ordered_json calibration_json(const v1::Calibration& k) {
                       {"residual_after_mm", k.residual_after_mm()},
                       {"unidentifiable", list(k.unidentifiable())},
                       {"duration_s", k.duration_s()},
+                      {"dead_band_deg", list(k.dead_band_deg())},
+                      {"dead_band_sigma_deg", list(k.dead_band_sigma_deg())},
                       {"ok", k.ok()},
                       {"active", k.active()},
                       {"message", k.message()}};
@@ -1314,6 +1316,13 @@ void print_calibration(const v1::Calibration& k) {
       "{:.4f}, {:.4f} mm; tip radius error {:.4f} mm\n",
       k.probe_stiffness_n_per_m(), k.nominal_probe_stiffness_n_per_m(), k.probe_stiffness_sigma(),
       t.x_mm(), t.y_mm(), t.z_mm(), k.tip_radius_error_mm());
+  if (k.dead_band_deg_size() > 0) {
+    std::string bands;
+    for (int j = 0; j < k.dead_band_deg_size(); ++j)
+      bands += fmt::format("{}{:.4f} ({:.4f})", j == 0 ? "" : ", ", k.dead_band_deg(j),
+                           j < k.dead_band_sigma_deg_size() ? k.dead_band_sigma_deg(j) : 0.0);
+    std::cout << "  dead band deg (1 sigma), base first: " << bands << "\n";
+  }
   if (k.force_drift_n_size() == 2)
     std::cout << fmt::format("  force drift {:.3f}, {:.3f} N\n", k.force_drift_n(0),
                              k.force_drift_n(1));

@@ -11,7 +11,7 @@ namespace contourd::daemon {
 tracker::ArmSpec calibrated_arm(const tracker::ArmSpec& nominal, const CalibrationRecord& r) {
   return calib::apply_parameters(nominal, r.stiffness_nm_per_rad, r.probe_stiffness_n_per_m,
                                  r.zero_offset_rad, r.origin_error_m, r.tool_offset_error_m,
-                                 r.tip_radius_error_m);
+                                 r.tip_radius_error_m, r.dead_band_rad);
 }
 
 std::string calibration_name(std::int64_t id) {

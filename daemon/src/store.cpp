@@ -201,6 +201,12 @@ CREATE TABLE settings (
 ALTER TABLE contours ADD COLUMN calibration TEXT NOT NULL DEFAULT 'none';
 )sql";
 
+// A calibration keeps the joints' dead bands (whole widths, rad): older ones had none.
+constexpr const char* kSchemaV4DeadBand = R"sql(
+ALTER TABLE calibrations ADD COLUMN dead_band_json TEXT NOT NULL DEFAULT '[]';
+ALTER TABLE calibrations ADD COLUMN dead_band_sigma_json TEXT NOT NULL DEFAULT '[]';
+)sql";
+
 /// Each schema version's statements, run in order in the migration's one transaction.
 struct SchemaStep {
   std::vector<const char*> blocks;
@@ -377,6 +383,8 @@ constexpr const char* kCalibrationColumns[] = {
     "readings",
     "force_drift_x_n",
     "force_drift_y_n",
+    "dead_band_json",
+    "dead_band_sigma_json",
 };
 
 std::string calibration_columns() {
@@ -461,6 +469,8 @@ void bind_calibration(Stmt& s, const CalibrationRecord& r) {
   i64(r.readings);
   real(r.force_drift_n.x);
   real(r.force_drift_n.y);
+  text(json_list(r.dead_band_rad));
+  text(json_list(r.dead_band_sigma_rad));
 }
 
 // Reads "id, " then kCalibrationColumns.
@@ -500,6 +510,8 @@ CalibrationRecord read_calibration(Stmt& s) {
   r.readings = static_cast<std::uint32_t>(s.i64(i++));
   r.force_drift_n.x = s.d(i++);
   r.force_drift_n.y = s.d(i++);
+  r.dead_band_rad = doubles_from_json(s.text(i++));
+  r.dead_band_sigma_rad = doubles_from_json(s.text(i++));
   return r;
 }
 
@@ -667,8 +679,10 @@ void Store::migrate() {
                     "use a newer contourd or another --db",
                     version, kSchemaVersion));
   // Each step moves the schema from version i to i + 1 in one transaction.
-  static const SchemaStep steps[] = {
-      {{kSchemaV1}}, {{kSchemaV2}}, {{kSchemaV3Calibration, kSchemaV3Drift}}};
+  static const SchemaStep steps[] = {{{kSchemaV1}},
+                                     {{kSchemaV2}},
+                                     {{kSchemaV3Calibration, kSchemaV3Drift}},
+                                     {{kSchemaV4DeadBand}}};
   for (int v = version; v < kSchemaVersion; ++v) {
     exec("BEGIN IMMEDIATE");
     try {
@@ -787,8 +801,10 @@ tracker::ContourPoint drift_corrected(const tracker::ContourPoint& p, tracker::V
                                       const tracker::Kinematics& kin) noexcept {
   tracker::ContourPoint out = p;
   out.f_table_n = p.f_table_n - db_n;
-  // The compensated tip centre is FK - C F: with the force less db it lies C db further out.
-  const tracker::Vec2 dc = kin.compliance_xy(p.q_rad) * db_n;
+  // The compensated tip centre is FK plus the deflection under the probe's force, -F: with the
+  // force less db it lies C db further out (and the dead bands' sides follow the force).
+  const tracker::Vec2 dc =
+      kin.deflection_xy(p.q_rad, -out.f_table_n) - kin.deflection_xy(p.q_rad, -p.f_table_n);
   // The normal is the force's direction (friction tilt and all): it turns with the force.
   tracker::Vec2 n = p.n_in;
   if (p.f_table_n.norm() > 0.0 && out.f_table_n.norm() > 0.0) {

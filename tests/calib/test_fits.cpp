@@ -32,7 +32,8 @@ std::vector<std::vector<Vec2>> outlines(const std::vector<Disc>& discs) {
   return out;
 }
 
-/// RMS residual of `arm` itself on the readings: the noise level the fit can reach.
+/// RMS residual of `arm` itself on the readings (its dead bands too, as the traces compensate
+/// them): the noise level the fit can reach.
 double residual_rms(const ArmSpec& arm, const std::vector<std::vector<Vec2>>& solids,
                     const std::vector<ContactGroup>& groups) {
   const tracker::Kinematics kin(arm);
@@ -41,7 +42,7 @@ double residual_rms(const ArmSpec& arm, const std::vector<std::vector<Vec2>>& so
   for (const ContactGroup& g : groups) {
     const fit::Outline o(solids[g.solid]);
     for (const Reading& r : g.readings) {
-      const Vec2 tip = kin.tip_position(r.q_rad).xy() + kin.compliance_xy(r.q_rad) * r.f_n;
+      const Vec2 tip = kin.tip_position(r.q_rad).xy() + kin.deflection_xy(r.q_rad, r.f_n);
       const double d = o.closest(tip).distance_m - arm.tip_radius_m;
       ss += d * d;
       ++n;
@@ -285,7 +286,7 @@ double residual_rms_with_band(const ArmSpec& arm, const std::vector<double>& hal
   return std::sqrt(ss / static_cast<double>(n));
 }
 
-TEST_F(Fits, KinematicsFindsTheDeadBandAndTakesItsMeanIntoTheTipRadius) {
+TEST_F(Fits, KinematicsFindsTheDeadBandAndTheCalibratedArmCompensatesIt) {
   // A worn arm: every joint but the roll with a dead band (whole widths 0.06-0.1 degree).
   const double deg = std::numbers::pi / 180.0;
   Touches worn;
@@ -304,20 +305,42 @@ TEST_F(Fits, KinematicsFindsTheDeadBandAndTakesItsMeanIntoTheTipRadius) {
   EXPECT_NEAR(k.dead_band_rad[0], 2.0 * worn.half_band_rad[0], 3.0 * k.dead_band_sigma_rad[0]);
   // No joint's band comes out below none (a negative one is held at zero).
   for (double band_rad : k.dead_band_rad) EXPECT_GE(band_rad, 0.0);
-  // Radially the pitch joints' bands put the tip out by hundreds of micrometres: its mean is in
-  // the tip radius applied (smaller: the centre sits further out)...
-  EXPECT_GT(k.dead_band_mean_m, 0.1e-3);
+  // The calibrated arm carries the bands, and with them (as the traces compensate) it explains
+  // the touches as the fit did; the same arm without them is off by the bands' hundreds of
+  // micrometres along the pitch joints' radial levers.
+  for (std::size_t j = 0; j < nominal.joints.size(); ++j)
+    EXPECT_EQ(k.calibrated.joints[j].dead_band_rad, k.dead_band_rad[j]) << j;
   EXPECT_NEAR(k.calibrated.tip_radius_m, nominal.tip_radius_m + k.tip_radius_error_m, 1e-15);
-  EXPECT_LT(k.calibrated.tip_radius_m, truth.tip_radius_m - 0.5 * k.dead_band_mean_m);
-  // ...and what the applied model leaves is what the band does about that mean.
   const double applied = residual_rms(k.calibrated, solids, g);
-  EXPECT_GT(k.dead_band_rest_rms_m, 0.05e-3);
-  EXPECT_NEAR(applied, std::hypot(k.dead_band_rest_rms_m, k.residual_after_m),
-              0.2 * k.dead_band_rest_rms_m);
-  EXPECT_GE(k.dead_band_rest_max_m, k.dead_band_rest_rms_m);
+  EXPECT_NEAR(applied, k.residual_after_m, 0.05 * k.residual_after_m);
+  ArmSpec without = k.calibrated;
+  for (tracker::JointSpec& j : without.joints) j.dead_band_rad = 0.0;
+  const double unbanded = residual_rms(without, solids, g);
+  std::printf("dead band: calibrated residual %.4f mm with the bands, %.4f mm without\n",
+              applied * 1e3, unbanded * 1e3);
+  EXPECT_GT(unbanded, 0.05e-3);
+  EXPECT_GT(unbanded, 3.0 * applied);
   // A zero offset is not made up to stand in for the band: within its prior of the truth.
   for (std::size_t j = 0; j < 4; ++j)
     EXPECT_LT(std::abs(k.zero_offset_rad[j] - truth.joints[j].zero_offset_rad), 0.1 * deg) << j;
+}
+
+TEST_F(Fits, KinematicsFitsItsBandsFromNoneWhateverTheArmItStartsFrom) {
+  // An earlier calibration's bands in the arm handed in do not add to the fitted ones.
+  const double deg = std::numbers::pi / 180.0;
+  Touches worn;
+  worn.half_band_rad = {0.03 * deg, 0.04 * deg, 0.05 * deg, 0.03 * deg, 0.0};
+  const std::vector<ContactGroup> g = make_readings(truth, discs, worn);
+  const ArmSpec start = with_compliance(nominal, fit_compliance(nominal, g));
+  ArmSpec banded = start;
+  for (tracker::JointSpec& j : banded.joints) j.dead_band_rad = 0.3 * deg;
+  const KinematicResult a = fit_kinematics(start, solids, g);
+  const KinematicResult b = fit_kinematics(banded, solids, g);
+  ASSERT_TRUE(a.ok) << a.message;
+  ASSERT_TRUE(b.ok) << b.message;
+  for (std::size_t j = 0; j < nominal.joints.size(); ++j)
+    EXPECT_EQ(a.dead_band_rad[j], b.dead_band_rad[j]) << j;
+  EXPECT_EQ(a.residual_after_m, b.residual_after_m);
 }
 
 TEST_F(Fits, RefusesADiscOfAnotherSize) {

@@ -31,6 +31,14 @@ TEST(ApplyParameters, EachParameterLandsInTheSpec) {
   EXPECT_EQ(a.probe_stiffness_n_per_m, 12345.0);
   EXPECT_NEAR(a.tool_offset_m.x, nominal.tool_offset_m.x + 1e-4, 1e-15);
   EXPECT_NEAR(a.tip_radius_m, nominal.tip_radius_m + 2e-5, 1e-15);
+  // Dead bands replace the nominal's (none).
+  std::vector<double> b(n, 0.001);
+  b[0] = 0.0;
+  const ArmSpec banded = apply_parameters(nominal, {}, 0.0, {}, {}, {}, 0.0, b);
+  for (std::size_t i = 0; i < n; ++i) {
+    EXPECT_EQ(a.joints[i].dead_band_rad, 0.0);
+    EXPECT_EQ(banded.joints[i].dead_band_rad, b[i]);
+  }
 }
 
 TEST(ApplyParameters, EmptyListsKeepNominal) {
@@ -51,6 +59,12 @@ TEST(ApplyParameters, RefusesWrongLengthsAndNonPositiveStiffness) {
   k[2] = -1.0;
   EXPECT_THROW((void)apply_parameters(nominal, k, 0.0, {}, {}, {}, 0.0), std::invalid_argument);
   EXPECT_THROW((void)apply_parameters(nominal, {}, 0.0, {}, {}, {}, -1.0), std::invalid_argument);
+  std::vector<double> band(nominal.joints.size(), 0.0);
+  band[1] = -1e-4;
+  EXPECT_THROW((void)apply_parameters(nominal, {}, 0.0, {}, {}, {}, 0.0, band),
+               std::invalid_argument);
+  EXPECT_THROW((void)apply_parameters(nominal, {}, 0.0, {}, {}, {}, 0.0, two),
+               std::invalid_argument);
 }
 
 TEST(WithCompliance, LeavesTheArmAloneForARefusedResult) {

@@ -59,6 +59,8 @@ CalibrationRecord full_record() {
   r.touches = 36;
   r.readings = 180;
   r.force_drift_n = {0.012, -0.034};
+  r.dead_band_rad = {0.0009, 0.0014, 0.0};
+  r.dead_band_sigma_rad = {7e-5, 3e-4, 0.0};
   return r;
 }
 
@@ -95,6 +97,8 @@ void expect_same(const CalibrationRecord& a, const CalibrationRecord& b) {
   EXPECT_EQ(a.warnings, b.warnings);
   EXPECT_EQ(a.compliance_sum_m_per_n, b.compliance_sum_m_per_n);
   EXPECT_EQ(a.compliance_sum_names, b.compliance_sum_names);
+  EXPECT_EQ(a.dead_band_rad, b.dead_band_rad);
+  EXPECT_EQ(a.dead_band_sigma_rad, b.dead_band_sigma_rad);
   EXPECT_EQ(a.duration_s, b.duration_s);
   EXPECT_EQ(a.touches, b.touches);
   EXPECT_EQ(a.readings, b.readings);
@@ -263,6 +267,7 @@ TEST(ArmModels, AnOkRecordBecomesTheActiveModelAndEveryModelStaysAlive) {
     r.stiffness_nm_per_rad.push_back(nominal.joints[j].stiffness_nm_per_rad * (1.0 + 0.1 * j));
     r.origin_error_m.push_back(Vec3{0.0001 * static_cast<double>(j), 0.0, 0.0});
     r.zero_offset_rad.push_back(0.001 * static_cast<double>(j + 1));
+    r.dead_band_rad.push_back(0.0002 * static_cast<double>(j));
   }
   r.probe_stiffness_n_per_m = nominal.probe_stiffness_n_per_m * 0.9;
   r.tool_offset_error_m = Vec3{0.0, 0.0002, 0.0};
@@ -281,6 +286,7 @@ TEST(ArmModels, AnOkRecordBecomesTheActiveModelAndEveryModelStaysAlive) {
     EXPECT_DOUBLE_EQ(spec.joints[j].zero_offset_rad,
                      nominal.joints[j].zero_offset_rad + r.zero_offset_rad[j])
         << j;
+    EXPECT_EQ(spec.joints[j].dead_band_rad, r.dead_band_rad[j]) << j;
   }
   EXPECT_DOUBLE_EQ(spec.probe_stiffness_n_per_m, r.probe_stiffness_n_per_m);
   EXPECT_DOUBLE_EQ(spec.tool_offset_m.y, nominal.tool_offset_m.y + 0.0002);

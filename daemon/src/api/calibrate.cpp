@@ -27,6 +27,7 @@
 #include "contourd/calib/plan.hpp"
 #include "contourd/daemon/api/request_handler.hpp"
 #include "contourd/daemon/api_convert.hpp"
+#include "contourd/daemon/arm_models.hpp"
 #include "contourd/daemon/calibrate_options.hpp"
 #include "contourd/part/part.hpp"
 #include "wall_clock.hpp"
@@ -70,7 +71,7 @@ SolidResiduals residuals(const tracker::Kinematics& arm,
   for (const auto& g : groups) {
     for (const auto& r : g.readings) {
       const tracker::Vec2 centre =
-          arm.tip_position(r.q_rad).xy() + arm.compliance_xy(r.q_rad) * r.f_n + r.offset_m;
+          arm.tip_position(r.q_rad).xy() + arm.deflection_xy(r.q_rad, r.f_n) + r.offset_m;
       const double d = sim::signed_distance(solids[g.solid], centre) - arm.spec().tip_radius_m;
       sum[g.solid] += d * d;
       ++n[g.solid];
@@ -380,14 +381,12 @@ std::optional<std::string> RequestHandler::fit_calibration(CalibrateJob& job, do
   rec.origin_error_m = base ? base->origin_error_m : std::vector<tracker::Vec3>(nj);
   rec.tool_offset_error_m = base ? base->tool_offset_error_m : tracker::Vec3{};
   rec.tip_radius_error_m = base ? base->tip_radius_error_m : 0.0;
+  rec.dead_band_rad = base ? base->dead_band_rad : std::vector<double>(nj, 0.0);
+  rec.dead_band_sigma_rad = base ? base->dead_band_sigma_rad : std::vector<double>(nj, 0.0);
   rec.unidentifiable.clear();
   rec.warnings.clear();
 
-  const auto model_of = [&](const CalibrationRecord& r) {
-    return calib::apply_parameters(nominal, r.stiffness_nm_per_rad, r.probe_stiffness_n_per_m,
-                                   r.zero_offset_rad, r.origin_error_m, r.tool_offset_error_m,
-                                   r.tip_radius_error_m);
-  };
+  const auto model_of = [&](const CalibrationRecord& r) { return calibrated_arm(nominal, r); };
 
   // The compliance equations take the wall's normal at each contact, found on the outline at
   // the touches' rest points: with the model in use first, then, once the geometry is
@@ -451,6 +450,7 @@ std::optional<std::string> RequestHandler::fit_calibration(CalibrateJob& job, do
     compliant.origin_error_m.assign(nj, tracker::Vec3{});
     compliant.tool_offset_error_m = {};
     compliant.tip_radius_error_m = 0.0;
+    compliant.dead_band_rad.assign(nj, 0.0);
     const tracker::ArmSpec with_c = model_of(compliant);
     calib::set_z_friction_offsets(with_c, z_friction_mu, job.groups);
 
@@ -468,46 +468,38 @@ std::optional<std::string> RequestHandler::fit_calibration(CalibrateJob& job, do
                         "(condition_max): the touches do not determine the parameters",
                         k.condition_number, setup.condition_max));
       const auto after = residuals(tracker::Kinematics(k.calibrated), job.solids, job.groups);
-      // The mismatch is judged with everything the fit models (the dead band too); what the
-      // model applied cannot follow of the dead band is judged after it.
-      if (k.residual_after_m > setup.residual_max_m) {
-        std::size_t worst = 0;
-        for (std::size_t s = 1; s < after.rms_m.size(); ++s)
-          if (after.rms_m[s] > after.rms_m[worst]) worst = s;
-        const auto c = vertex_mean(job.solids[worst]);
-        return refuse(fmt::format(
-            "artefact mismatch: the touches fit '{}' to {:.3f} mm RMS after calibration, far "
-            "above the touch noise (limit {:.3f} mm: residual_max_mm); worst solid {} at "
-            "({:.1f}, {:.1f}) mm, {:.3f} mm RMS; check that the artefact placed is the one in the "
-            "file, at its pose",
-            rec.artefact, k.residual_after_m * 1e3, setup.residual_max_m * 1e3, worst + 1,
-            c.x * 1e3, c.y * 1e3, after.rms_m[worst] * 1e3));
-      }
+      // The bands found, for the messages.
       std::string bands;
       for (std::size_t j = 0; j < k.dead_band_rad.size(); ++j)
         if (k.dead_band_rad[j] != 0.0)
           bands += fmt::format("{}j{} {:.3f} +- {:.3f}", bands.empty() ? "" : ", ", j + 1,
                                k.dead_band_rad[j] * 180.0 / std::numbers::pi,
                                k.dead_band_sigma_rad[j] * 180.0 / std::numbers::pi);
-      band_note = fmt::format(
-          "; the joints' dead band (backlash, deg: {}) puts the loaded tip {:.3f} mm out along "
-          "the normal on average, taken into the tip radius, and {:.3f} mm RMS about that with "
-          "the contact's direction, not compensated",
-          bands.empty() ? "none" : bands, k.dead_band_mean_m * 1e3, k.dead_band_rest_rms_m * 1e3);
-      if (k.dead_band_rest_rms_m > setup.residual_max_m) {
+      // The mismatch is judged on the model applied, the dead bands in it as the traces
+      // compensate them.
+      if (after.overall_rms_m > setup.residual_max_m) {
+        std::size_t worst = 0;
+        for (std::size_t s = 1; s < after.rms_m.size(); ++s)
+          if (after.rms_m[s] > after.rms_m[worst]) worst = s;
+        const auto c = vertex_mean(job.solids[worst]);
         return refuse(fmt::format(
-            "the joints' dead band (backlash, deg: {}) moves the loaded tip by {:.3f} mm RMS "
-            "(up to {:.3f} mm) with the contact's direction, beyond {:.3f} mm "
-            "(residual_max_mm); the arm model has no dead-band term, so traces would keep that "
-            "error: take up the backlash (preload or service the joints) and calibrate again",
-            bands, k.dead_band_rest_rms_m * 1e3, k.dead_band_rest_max_m * 1e3,
-            setup.residual_max_m * 1e3));
+            "artefact mismatch: the touches fit '{}' to {:.3f} mm RMS after calibration (the "
+            "joints' dead bands modelled, deg: {}), far above the touch noise (limit {:.3f} mm: "
+            "residual_max_mm); worst solid {} at ({:.1f}, {:.1f}) mm, {:.3f} mm RMS; check that "
+            "the artefact placed is the one in the file, at its pose",
+            rec.artefact, after.overall_rms_m * 1e3, bands.empty() ? "none" : bands,
+            setup.residual_max_m * 1e3, worst + 1, c.x * 1e3, c.y * 1e3, after.rms_m[worst] * 1e3));
       }
+      band_note = fmt::format(
+          "; the joints' dead band (backlash, deg: {}) is in the model, compensated in traces",
+          bands.empty() ? "none" : bands);
       rec.zero_offset_rad = k.zero_offset_rad;
       rec.zero_offset_sigma_rad = k.zero_offset_sigma_rad;
       rec.origin_error_m = k.origin_error_m;
       rec.tool_offset_error_m = k.tool_offset_error_m;
       rec.tip_radius_error_m = k.tip_radius_error_m;
+      rec.dead_band_rad = k.dead_band_rad;
+      rec.dead_band_sigma_rad = k.dead_band_sigma_rad;
       rec.residual_after_m = after.overall_rms_m;
       rec.unidentifiable.insert(rec.unidentifiable.end(), k.unidentifiable.begin(),
                                 k.unidentifiable.end());

@@ -66,6 +66,8 @@ void fill_calibration(const CalibrationRecord& r, bool active, v1::Calibration& 
   out.set_tip_radius_error_mm(r.tip_radius_error_m * 1e3);
   for (double c : r.compliance_sum_m_per_n) out.add_compliance_sum(c);
   for (const auto& n : r.compliance_sum_names) out.add_compliance_sum_names(n);
+  for (double b : r.dead_band_rad) out.add_dead_band_deg(b * kDegPerRad);
+  for (double s : r.dead_band_sigma_rad) out.add_dead_band_sigma_deg(s * kDegPerRad);
 }
 
 void RequestHandler::get_calibration(const v1::GetCalibration& m, std::int64_t active,

@@ -144,7 +144,7 @@ void set_contact_normals(const ArmSpec& arm, std::span<const std::vector<Vec2>> 
     if (g.readings.empty() || g.solid >= outlines.size()) continue;
     Vec2 mean;
     for (const Reading& r : g.readings)
-      mean += (kin.tip_position(r.q_rad).xy() + kin.compliance_xy(r.q_rad) * r.f_n) *
+      mean += (kin.tip_position(r.q_rad).xy() + kin.deflection_xy(r.q_rad, r.f_n)) *
               (1.0 / static_cast<double>(g.readings.size()));
     g.normal = outlines[g.solid].closest(mean).normal_out;
   }

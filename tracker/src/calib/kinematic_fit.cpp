@@ -33,8 +33,8 @@
 // does not see it) but not in its direction: radial touches see the pitch joints', tangential
 // ones the base's. No other parameter acts like it, so without it the fit makes one up from the
 // others (a shoulder zero offset of degrees). Each joint's half dead band is a parameter here,
-// under its prior; the arm description has none, so the daemon takes its mean along the contact
-// normals into the tip radius and says what is left.
+// under its prior, and the calibrated arm carries the fitted bands: the traces compensate them
+// as the fit models them (Kinematics::deflection_xy, the same smoothed side).
 
 #include "contourd/calib/kinematic_fit.hpp"
 
@@ -68,9 +68,6 @@ constexpr double kPriorTool_m = 1e-4;
 constexpr double kPriorTip_m = 2e-5;
 /// Of half a joint's dead band: a worn joint's (the band 0.05 degree wide).
 constexpr double kPriorDeadBand_rad = 0.025 * std::numbers::pi / 180.0;
-/// The joint torque below which the dead band's side is uncertain, per metre of lever: the sign
-/// is smoothed over this (N), so a joint barely loaded does not flip the offset.
-constexpr double kDeadBandForce_n = 0.05;
 /// Posterior sigma above this fraction of the prior's: not determined by the data.
 constexpr double kIdentified = 0.5;
 /// Below this fraction of its own size a parameter's effect independent of the others': a
@@ -188,9 +185,7 @@ struct Problem {
       const double half = theta(static_cast<Eigen::Index>(layout.dead(k)));
       if (half == 0.0) continue;
       const Vec2 lever{jac[0][k], jac[1][k]};
-      const double torque = lever.dot(f_n), soft = kDeadBandForce_n * lever.norm();
-      if (!(soft > 0.0)) continue;
-      out += lever * (half * torque / std::sqrt(torque * torque + soft * soft));
+      out += lever * (half * tracker::dead_band_side(lever.dot(f_n), lever.norm()));
     }
     return out;
   }
@@ -216,9 +211,12 @@ double rms(const VectorXd& r) {
 
 }  // namespace
 
-KinematicResult fit_kinematics(const ArmSpec& arm, std::span<const std::vector<Vec2>> solids_m,
+KinematicResult fit_kinematics(const ArmSpec& arm_in, std::span<const std::vector<Vec2>> solids_m,
                                std::span<const ContactGroup> groups,
                                const KinematicOptions& options) {
+  // The bands are fitted from none: the arm's own (an earlier calibration's) are not a start.
+  ArmSpec arm = arm_in;
+  for (tracker::JointSpec& j : arm.joints) j.dead_band_rad = 0.0;
   KinematicResult r;
   r.calibrated = arm;
   const std::size_t n = arm.joints.size();
@@ -436,57 +434,8 @@ KinematicResult fit_kinematics(const ArmSpec& arm, std::span<const std::vector<V
     if (chosen[c] < l.dead(0)) continue;
     const std::size_t j = chosen[c] - l.dead(0);
     const auto ci = static_cast<Eigen::Index>(c);
-    r.dead_band_rad[j] = 2.0 * p.dead_rad[j];
+    r.dead_band_rad[j] = 2.0 * std::max(0.0, p.dead_rad[j]);
     r.dead_band_sigma_rad[j] = 2.0 * std::sqrt(cov_u(ci, ci)) * l.prior(chosen[c]);
-  }
-  // The arm description has no dead band: its offset's mean along the contact normals goes into
-  // the tip radius (it acts like one), the rest is what the model applied leaves.
-  {
-    const std::optional<ArmSpec> a = arm_with(arm, l, theta);
-    if (a) {
-      const tracker::Kinematics kin(*a);
-      std::vector<double> along;
-      VectorXd unit = VectorXd::Zero(theta.size());
-      for (const ContactGroup& g : groups) {
-        const fit::Outline& o = pb.outlines[g.solid];
-        for (const Reading& rd : g.readings) {
-          const Vec2 rest = kin.tip_position(rd.q_rad).xy() + kin.compliance_xy(rd.q_rad) * rd.f_n;
-          const Vec2 normal = o.closest(rest).normal_out;
-          along.push_back(normal.dot(pb.dead_band_xy(kin, theta, rd.q_rad, rd.f_n)));
-          // Per joint: the mean offset along the normal of a unit half band.
-          for (std::size_t j = 0; j < n; ++j) {
-            VectorXd t1 = VectorXd::Zero(theta.size());
-            t1(static_cast<Eigen::Index>(l.dead(j))) = 1.0;
-            unit(static_cast<Eigen::Index>(l.dead(j))) +=
-                normal.dot(pb.dead_band_xy(kin, t1, rd.q_rad, rd.f_n)) /
-                static_cast<double>(pb.readings);
-          }
-        }
-      }
-      // The tip radius applied is the fitted one less that mean: determined when that
-      // combination is, though the two alone are not told apart.
-      VectorXd g = VectorXd::Zero(static_cast<Eigen::Index>(ns));
-      for (std::size_t c = 0; c < ns; ++c) {
-        const auto ci = static_cast<Eigen::Index>(c);
-        const std::size_t k = chosen[c];
-        if (k == l.tip()) g(ci) = prior(ci);
-        if (k >= l.dead(0)) g(ci) = -unit(static_cast<Eigen::Index>(k)) * prior(ci);
-      }
-      const double sigma_m = std::sqrt(g.dot(cov_u * g));
-      auto& u = r.unidentifiable;
-      if (sigma_m <= kIdentified * l.prior(l.tip()))
-        u.erase(std::remove(u.begin(), u.end(), std::string("tip_radius")), u.end());
-      double mean = 0.0, ss = 0.0, worst = 0.0;
-      for (double v : along) mean += v / static_cast<double>(along.size());
-      for (double v : along) {
-        ss += (v - mean) * (v - mean);
-        worst = std::max(worst, std::abs(v - mean));
-      }
-      r.dead_band_mean_m = mean;
-      r.dead_band_rest_rms_m =
-          along.empty() ? 0.0 : std::sqrt(ss / static_cast<double>(along.size()));
-      r.dead_band_rest_max_m = worst;
-    }
   }
   for (std::size_t c = 0; c < ns; ++c) {
     if (chosen[c] >= n) continue;  // zero offsets come first
@@ -560,21 +509,19 @@ KinematicResult fit_kinematics(const ArmSpec& arm, std::span<const std::vector<V
       return r;
     }
   }
-  if (std::abs(p.tip_m - r.dead_band_mean_m) > kMaxTipRadiusFraction * arm.tip_radius_m) {
-    implausible("tip_radius", p.tip_m - r.dead_band_mean_m,
-                kMaxTipRadiusFraction * arm.tip_radius_m, "mm", 1e3);
+  if (std::abs(p.tip_m) > kMaxTipRadiusFraction * arm.tip_radius_m) {
+    implausible("tip_radius", p.tip_m, kMaxTipRadiusFraction * arm.tip_radius_m, "mm", 1e3);
     return r;
   }
 
-  r.tip_radius_error_m = p.tip_m - r.dead_band_mean_m;
-  VectorXd applied = theta;
-  // The band puts the tip centre further out along the normal: a smaller tip radius.
-  applied(static_cast<Eigen::Index>(l.tip())) -= r.dead_band_mean_m;
-  const std::optional<ArmSpec> cal = arm_with(arm, l, applied);
+  r.tip_radius_error_m = p.tip_m;
+  std::optional<ArmSpec> cal = arm_with(arm, l, theta);
   if (!cal) {
     r.message = "kinematic fit: the fitted parameters make no valid arm";
     return r;
   }
+  // The bands as the residuals modelled them (a negative one was held at zero).
+  for (std::size_t j = 0; j < n; ++j) cal->joints[j].dead_band_rad = r.dead_band_rad[j];
   r.calibrated = *cal;
   r.ok = true;
   return r;

@@ -171,6 +171,9 @@ struct CalibrationRecord {
   std::vector<tracker::Vec3> origin_error_m;  ///< per joint, added to origin_xyz_m
   tracker::Vec3 tool_offset_error_m;
   double tip_radius_error_m = 0;
+  /// Per joint: the dead band (backlash, whole width) and its 1 sigma error; empty or zeros:
+  /// none (a calibration stored before the bands were kept).
+  std::vector<double> dead_band_rad, dead_band_sigma_rad;
   double condition_number = 0, residual_before_m = 0, residual_after_m = 0;
   std::vector<std::string> unidentifiable, warnings;
   std::vector<double> compliance_sum_m_per_n;
@@ -183,7 +186,7 @@ struct CalibrationRecord {
 /// Thread: any; a mutex serialises use of the one connection.
 class Store {
  public:
-  static constexpr int kSchemaVersion = 3;
+  static constexpr int kSchemaVersion = 4;
 
   /// Opens (creating) the database and migrates it to kSchemaVersion.
   /// @throws std::runtime_error naming the path and SQLite's message.

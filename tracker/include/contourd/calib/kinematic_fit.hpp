@@ -33,28 +33,29 @@ struct KinematicResult {
   std::vector<Vec3> origin_error_m;                            ///< per joint, added to origin_xyz_m
   Vec3 tool_offset_error_m;
   double tip_radius_error_m = 0;
-  /// Per joint: the dead band (backlash, whole width) the loaded touches show, and its error.
-  /// The arm description has none: `calibrated` takes the mean offset it gives along the
-  /// contact normals (dead_band_mean_m) into its tip radius; what varies with the contact's
-  /// direction about that mean (RMS and largest over the readings) it cannot compensate.
+  /// Per joint: the dead band (backlash, whole width) the loaded touches show, and its error;
+  /// `calibrated` carries it (JointSpec::dead_band_rad). Zero for a joint not fitted.
   std::vector<double> dead_band_rad, dead_band_sigma_rad;
-  double dead_band_mean_m = 0, dead_band_rest_rms_m = 0, dead_band_rest_max_m = 0;
   std::vector<std::string> unidentifiable, warnings;
   double condition_number = 0, residual_before_m = 0, residual_after_m = 0;
   ArmSpec calibrated;  ///< `arm` with all of it applied
 };
 
 /// Maximum a posteriori LM over the parameters, each with a prior about nominal: residual of each
-/// reading = signed distance of FK(q) + C(q)F (the tip centre at rest) from solids_m[group.solid]
-/// minus the tip radius.
+/// reading = signed distance of FK(q) + C(q)F plus the joints' dead bands (the tip centre at
+/// rest, Kinematics::deflection_xy) from solids_m[group.solid] minus the tip radius. The bands
+/// are fitted from none, whatever `arm` carries.
 KinematicResult fit_kinematics(const ArmSpec& arm, std::span<const std::vector<Vec2>> solids_m,
                                std::span<const ContactGroup> groups,
                                const KinematicOptions& options = {});
 
 /// The arm with a stored calibration's parameters applied (what the daemon makes active).
+/// Stiffnesses and dead bands (whole widths, rad, >= 0) replace the nominal's, the others are
+/// added to it; an empty list keeps the nominal's values.
+/// @throws std::invalid_argument for a list of the wrong length or a value that makes no arm.
 ArmSpec apply_parameters(const ArmSpec& nominal, std::span<const double> stiffness_nm_per_rad,
                          double probe_stiffness_n_per_m, std::span<const double> zero_offset_rad,
                          std::span<const Vec3> origin_error_m, const Vec3& tool_offset_error_m,
-                         double tip_radius_error_m);
+                         double tip_radius_error_m, std::span<const double> dead_band_rad = {});
 
 }  // namespace contourd::calib
