@@ -207,6 +207,31 @@ TEST(StoreCalibrations, AContourKeepsTheCalibrationItWasRecordedWith) {
   fs::remove_all(dir);
 }
 
+TEST(StoreCalibrations, AVersionThreeDatabaseGainsTheDeadBandsItsCalibrationsHadNone) {
+  const auto dir = fresh_dir("migrate3");
+  const auto path = (dir / "c.db").string();
+  std::int64_t old_id = 0;
+  {
+    Store s(path);
+    old_id = s.create_calibration(full_record());
+  }
+  const std::string cmd = "sqlite3 '" + path +
+                          "' 'ALTER TABLE calibrations DROP COLUMN dead_band_json; "
+                          "ALTER TABLE calibrations DROP COLUMN dead_band_sigma_json; "
+                          "PRAGMA user_version = 3'";
+  if (std::system(cmd.c_str()) != 0) GTEST_SKIP() << "sqlite3 command-line tool not available";
+  Store s(path);
+  EXPECT_EQ(s.schema_version(), Store::kSchemaVersion);
+  const auto old = s.get_calibration(old_id);
+  ASSERT_TRUE(old);
+  EXPECT_EQ(old->artefact, full_record().artefact);
+  EXPECT_TRUE(old->dead_band_rad.empty()) << "stored before bands were kept: none";
+  const auto fresh = s.get_calibration(s.create_calibration(full_record()));
+  ASSERT_TRUE(fresh);
+  EXPECT_EQ(fresh->dead_band_rad, full_record().dead_band_rad);
+  fs::remove_all(dir);
+}
+
 TEST(StoreCalibrations, AVersionTwoDatabaseIsMigratedKeepingItsContoursAndLocations) {
   const auto dir = fresh_dir("migrate");
   const auto path = (dir / "c.db").string();
