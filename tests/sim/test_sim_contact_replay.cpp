@@ -240,6 +240,64 @@ TEST(SimContactReplayBump, ReadsAnAddedBumpAtItsHeightAndStaysOnTheOutline) {
   EXPECT_LE(off_bump_max_m, 0.4e-3);
 }
 
+// The contour a searching trace (the daemon's default: no start point) records of square-60 with
+// the sensor noise of these seeds starts with a misread normal (the first contact's force while
+// it settled, 10 degrees off the edge's) and closes 3 mm before that point. Replayed where it
+// was traced, the path once had a knot there (a corner arc about where the closing points'
+// tangents met, beyond the first point), in which the planned normal turned a full circle; the
+// force loop's set-point, a millimetre into the part along it, swung out and the contact was lost
+// for good at the end of the replay (LOST_CONTACT after 0 bisections). Seeds 14 and 33 of the
+// first 40 did that on every start time tried.
+class SimContactReplaySearched : public ::testing::TestWithParam<std::uint64_t> {};
+
+TEST_P(SimContactReplaySearched, InPlaceKeepsContactToTheEndAndCloses) {
+  SimOptions o;
+  o.part = sample_part("square-60");
+  o.seed = GetParam();
+  auto sim = make_sim_backend(o);
+  activate(*sim);
+  const tracker::Kinematics kin(o.arm);
+  tracker::TrackerParams p;
+  p.mode = tracker::Mode::kContinuous;
+  tracker::Tracker tr(kin, p);
+  tracker::TraceRequest req;
+  req.search = true;
+  ASSERT_TRUE(tr.start(req));
+  const TraceRun trace = run_lockstep(*sim, tr, 240.0);
+  ASSERT_TRUE(trace.closed);
+
+  tracker::ReplayOptions ro;
+  ro.mode = tracker::ReplayMode::kContact;
+  ro.tracing_height_m = p.tracing_height_m;
+  ro.tip_radius_m = o.arm.tip_radius_m;
+  ro.f_abort_n = p.f_jam_n;
+  ro.contact.process_force_n = p.f_touch_n;
+  ro.contact.band_half_width_n = p.f_band_max_n - p.f_touch_n;
+  ro.contact.f_contact_min_n = p.f_contact_min_n;
+  ro.contact.point_spacing_m = p.step_m;
+  const tracker::ReplayPlan plan = tracker::plan_replay(trace.points, kin, ro, 0.001);
+  ASSERT_TRUE(tr.start_replay(&plan));
+  double f_min_n = 1e9;
+  const TickHook hook = [&](const tracker::TrackerOutput& out, double) {
+    // Following, past the load at the start, up to the end of the path.
+    if (out.phase == tracker::Phase::kReplay && out.replay_progress > 0.02 &&
+        out.replay_progress < 1.0)
+      f_min_n = std::min(f_min_n, out.f_corrected_n.norm());
+  };
+  const TraceRun replay = run_lockstep(*sim, tr, 60.0, 0.001, hook);
+  std::printf("square-60 searched, seed %llu: replay %.2f s (trace %.2f s), |F| >= %.2f N\n",
+              static_cast<unsigned long long>(GetParam()), replay.sim_time_s, trace.sim_time_s,
+              f_min_n);
+  for (const auto& m : replay.messages) std::printf("    %s\n", m.c_str());
+  EXPECT_EQ(replay.fault, tracker::FaultCode::kNone);
+  EXPECT_EQ(replay.phase, tracker::Phase::kDone);
+  EXPECT_TRUE(replay.closed);
+  EXPECT_GT(f_min_n, p.f_contact_min_n);
+}
+
+INSTANTIATE_TEST_SUITE_P(MisreadFirstNormal, SimContactReplaySearched,
+                         ::testing::Values(std::uint64_t{14}, std::uint64_t{33}));
+
 INSTANTIATE_TEST_SUITE_P(
     SampleParts, SimContactReplay,
     ::testing::Values(MoveCase{"square-60", 0.012, -0.008, 0.14},

@@ -491,6 +491,59 @@ TEST_F(Replay, AJointsPlanFollowsTheRecordedJointsFromFirstToLast) {
   EXPECT_NEAR(plan.path_length_m, 2 * kPi * 0.030 * (119.0 / 120.0), 0.5e-3);
 }
 
+/// Total turning of the planned inward normal over a contact plan, rad.
+double normal_turning_rad(const ReplayPlan& plan) {
+  double sum = 0.0;
+  for (std::size_t k = 0; k + 1 < plan.n_in.size(); ++k)
+    sum += std::fabs(
+        std::atan2(plan.n_in[k].cross(plan.n_in[k + 1]), plan.n_in[k].dot(plan.n_in[k + 1])));
+  return sum;
+}
+
+TEST_F(Replay, AContactPlanDoesNotLoopWhereAMisreadFirstNormalMeetsTheTracesEnd) {
+  // A 60 mm square traced clockwise from the middle of its left edge, as a trace of the
+  // simulated square-60 recorded it (seed 14): the first point, taken while the force settled,
+  // has its normal 10 degrees off and the next one follows 3 mm later; the trace closes 3 mm
+  // before the start. The closing pair's normals differ by more than a corner's threshold and
+  // their offsets spread, though the edge is straight. A corner arc about where their tangent
+  // lines meet (beyond the first point) made the path double back there: a knot in which the
+  // normal turned a full circle and the force loop's set-point, pressed a millimetre into the
+  // part along it, swung out of contact at the end of the replay.
+  const double h = 0.030;
+  std::vector<ContourPoint> pts;
+  std::uint32_t seq = 0;
+  // The first two points and the last as recorded (mm, the normal's angle from +x in rad).
+  const auto recorded = [&](double x_mm, double y_mm, double n_rad) {
+    pts.push_back(point(seq++, Vec2{x_mm, y_mm} * 1e-3, Vec2{1, 0}.rotated(n_rad)));
+  };
+  recorded(-30.077, -0.357, -0.181);
+  recorded(-29.955, 2.596, 0.276);
+  const Vec2 corners[4] = {{-h, h}, {h, h}, {h, -h}, {-h, -h}};
+  const Vec2 normals[4] = {{1, 0}, {0, -1}, {-1, 0}, {0, 1}};  // into the part, edge by edge
+  Vec2 from{-h, 3.6e-3};
+  for (int e = 0; e < 4; ++e) {
+    const Vec2 b = corners[e];
+    const int steps = static_cast<int>(std::lround((b - from).norm() / 0.001));
+    for (int k = 0; k < steps; ++k)
+      pts.push_back(point(seq++, from + (b - from) * (double(k) / steps), normals[e]));
+    for (int k = 1; k < 9; ++k) {
+      const double t = k / 9.0;
+      pts.push_back(point(seq++, b, (normals[e] * (1 - t) + normals[(e + 1) % 4] * t)));
+    }
+    from = b;
+  }
+  for (int k = 0; k < 26; ++k) pts.push_back(point(seq++, {-h, -h + 0.001 * k}, {1, 0}));
+  recorded(-29.903, -3.350, -0.0056);
+  ReplayOptions o;
+  o.mode = ReplayMode::kContact;
+  const ReplayPlan plan = plan_replay(pts, arm_, o, kPeriod_s);
+  // Once round: the normal turns through one full circle (and the misread normals' wiggle, half
+  // a radian), not two.
+  const double turning_rad = normal_turning_rad(plan);
+  EXPECT_GT(turning_rad, 2 * kPi - 0.01);
+  EXPECT_LT(turning_rad, 2 * kPi + 1.0);
+}
+
 TEST_F(Replay, RefusesAContactForceBandBelowTheContactThreshold) {
   ReplayOptions o;
   o.mode = ReplayMode::kContact;

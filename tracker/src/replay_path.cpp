@@ -53,15 +53,22 @@ void append_corner_arc(const ContourPoint& a, const ContourPoint& b, double offs
   const Vec2 qa = a.p_m - na * offset_m, qb = b.p_m - nb * offset_m;
   if ((qb - qa).norm() <= (b.p_m - a.p_m).norm()) return;  // concave: offsets converge
   // The vertex: where the two sides' tangent lines meet (the points may stop millimetres short of
-  // it), unless that is implausibly far; else the midpoint of the two contact points.
+  // it), unless that is implausibly far or not between the two points along the way from a to b;
+  // else the midpoint of the two contact points. A vertex beyond b (or before a) is no corner
+  // between them: a misread normal on a straight edge meets the other side's tangent there, and an
+  // arc about it would end past b's offset point, so that the path doubles back to it (a knot in
+  // which the normal turns a full circle).
   Vec2 centre = (a.p_m + b.p_m) * 0.5;
   const Vec2 ta = na.perp_ccw(), tb = nb.perp_ccw();
   const double denom = ta.cross(tb);
   if (std::fabs(denom) > 1e-6) {
     const double t = (b.p_m - a.p_m).cross(tb) / denom;
     const Vec2 vertex = a.p_m + ta * t;
-    const double reach_m = 2.0 * (b.p_m - a.p_m).norm() + 1e-3;
-    if ((vertex - a.p_m).norm() < reach_m && (vertex - b.p_m).norm() < reach_m) centre = vertex;
+    const Vec2 chord = b.p_m - a.p_m;
+    const double reach_m = 2.0 * chord.norm() + 1e-3;
+    const bool between = (vertex - a.p_m).dot(chord) >= 0.0 && (b.p_m - vertex).dot(chord) >= 0.0;
+    if (between && (vertex - a.p_m).norm() < reach_m && (vertex - b.p_m).norm() < reach_m)
+      centre = vertex;
   }
   const int steps = static_cast<int>(std::ceil(std::fabs(turn_rad) / kArcStep_rad));
   for (int k = 1; k < steps; ++k) {
