@@ -1342,6 +1342,8 @@ def main():
     except OSError:
         R["build_type"] = "?"
     parts = sorted(glob.glob(os.path.join(ROOT, "sim", "parts", "*.json")))
+    # The sample parts: one outline each (the calibration plate's solids are the calibration's).
+    parts = [p for p in parts if "outline" in json.load(open(p))]
     order = {"square-60": 0, "l-bracket": 1, "disc-40": 2}
     parts.sort(key=lambda p: order.get(os.path.basename(p)[:-5], 9))
     if args.smoke:
