@@ -112,6 +112,40 @@ TEST_F(ContactReplay, FollowsTheShiftedPartInTheBandRecordingItWithoutAllocating
   EXPECT_NEAR(r.tip_z_m, 0.060, 1e-3);  // retreated to the safe height
 }
 
+TEST_F(ContactReplay, MovesInFreeSpaceAtItsOwnLimitsAndStillLandsOnThePartInTheBand) {
+  ReplayPlan plan = plan_on_shifted_part({0.008, -0.005});
+  plan.free_speed_m_s = 0.18;  // above the transit's 0.1 m/s
+  plan.free_accel_m_s2 = 0.9;
+  ASSERT_TRUE(rig_.tracker.start_replay(&plan));
+  // The set-point's speed while it is above the tracing height: before the contact (the rise,
+  // the transit at the safe height, the descent) and after the path (the retreat's rise).
+  const TrackerParams& p = rig_.tracker.params();
+  double v_before_max = 0.0, v_after_max = 0.0, f_landing_max_n = 0.0;
+  bool walking = false;
+  Vec3 prev{};
+  bool have_prev = false;
+  const Outcome r = run(rig_, 120.0, [&](const TrackerOutput& out, double) {
+    const Vec3 sp = arm().tip_position(out.q_cmd_rad);
+    if (have_prev && sp.z > p.tracing_height_m + 1e-3) {
+      double& v_max = walking ? v_after_max : v_before_max;
+      v_max = std::max(v_max, (sp - prev).norm() / 0.001);
+    }
+    prev = sp;
+    have_prev = true;
+    if (out.phase != Phase::kReplay) return;
+    if (out.replay_progress > 0.02) walking = true;
+    if (!walking) f_landing_max_n = std::max(f_landing_max_n, out.f_corrected_n.norm());
+  });
+  EXPECT_EQ(r.phase, Phase::kDone);
+  for (const double v : {v_before_max, v_after_max}) {
+    EXPECT_LE(v, plan.free_speed_m_s * 1.01);
+    EXPECT_GT(v, 0.9 * plan.free_speed_m_s);
+    EXPECT_GT(v, 1.5 * p.transit_speed_m_s);
+  }
+  // The descent ends beside the start and the contact is still met at the approach speed.
+  EXPECT_LT(f_landing_max_n, 4.5);
+}
+
 TEST_F(ContactReplay, APartNearerThanPlannedIsLandedOnGentlyAndLoadedBeforeTheWalk) {
   const ReplayPlan plan = plan_on_shifted_part({0.008, -0.005});
   // The part 0.9 mm nearer the descent than the plan expects (a located pose and the reference

@@ -405,6 +405,30 @@ TEST(ReplaySpeeds, AStraightReachesTheLimitAndStartsAndEndsAtRest) {
   EXPECT_NEAR(v[4000 - 40], std::sqrt(2 * a_lim * 0.010), 2e-3);
 }
 
+TEST(ReplaySpeeds, ATangentialLimitAboveTheCentripetalSpeedsUpStraightsNotCurves) {
+  const double ds = 0.25e-3, v_lim = 0.2, a_n = 0.8, a_t = 1.2;
+  // A straight from rest: v^2 = 2 a_t s (after 10 mm, 0.155 m/s instead of 0.126).
+  const std::vector<double> straight(4000, 0.0);
+  const auto v = plan_speeds(straight, ds, v_lim, a_n, nullptr, a_t);
+  EXPECT_NEAR(v[40], std::sqrt(2 * a_t * 0.010), 2e-3);
+  EXPECT_NEAR(v[4000 - 40], std::sqrt(2 * a_t * 0.010), 2e-3);
+  // An arc keeps the centripetal cap; on it each step's tangential acceleration stays inside
+  // the ellipse: a_t sqrt(1 - (v^2 kappa / a_n)^2).
+  const double kappa = 40.0;
+  const std::vector<double> arc(4000, kappa);
+  const auto w = plan_speeds(arc, ds, v_lim, a_n, nullptr, a_t);
+  EXPECT_NEAR(w[2000], std::sqrt(0.9 * a_n / kappa), 1e-9);
+  for (std::size_t i = 1; i < w.size(); ++i) {
+    const double v_hi = std::max(w[i], w[i - 1]);
+    const double share = v_hi * v_hi * kappa / a_n;
+    const double budget = a_t * std::sqrt(std::max(0.0, 1.0 - share * share));
+    EXPECT_LE(std::fabs(w[i] * w[i] - w[i - 1] * w[i - 1]) / (2 * ds), budget * 1.0001) << i;
+  }
+  // Without the tangential limit (or at most the centripetal) nothing changes.
+  EXPECT_EQ(plan_speeds(arc, ds, v_lim, a_n, nullptr, 0.0), plan_speeds(arc, ds, v_lim, a_n));
+  EXPECT_EQ(plan_speeds(arc, ds, v_lim, a_n, nullptr, a_n), plan_speeds(arc, ds, v_lim, a_n));
+}
+
 TEST(ReplaySpeeds, ACurveIsCappedByTheCentripetalAndTheForceLimitedTerms) {
   const double ds = 0.25e-3, v_lim = 0.5, a_lim = 0.8;
   ContactOptions c;

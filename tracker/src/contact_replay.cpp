@@ -58,6 +58,18 @@ double ContactReplay::tau_along(double tau_s, double d_m) const noexcept {
   return static_cast<double>(i) * plan_->period_s;
 }
 
+double ContactReplay::arc_between(double tau_a_s, double tau_b_s) const noexcept {
+  const std::vector<Vec2>& p = plan_->p_tip_m;
+  const std::size_t n = p.size();
+  const auto index = [&](double tau_s) {
+    return std::min(n - 1, static_cast<std::size_t>(std::max(0.0, tau_s / plan_->period_s)));
+  };
+  const std::size_t a = index(std::min(tau_a_s, tau_b_s)), b = index(std::max(tau_a_s, tau_b_s));
+  double sum_m = 0.0;
+  for (std::size_t i = a; i < b; ++i) sum_m += (p[i + 1] - p[i]).norm();
+  return sum_m;
+}
+
 bool ContactReplay::walk(double e_n, double fm, bool fresh) noexcept {
   const ReplayPlan& plan = *plan_;
   const ContactOptions& o = plan.contact;
@@ -95,12 +107,21 @@ bool ContactReplay::walk(double e_n, double fm, bool fresh) noexcept {
       if (s.rate <= 0.0) s.pass = Pass::kBack;
       record = false;
       break;
-    case Pass::kBack:
-      // Back over the stretch unrecorded, faster than the pass to come (nothing is read here).
-      toward(-std::min(1.0, 3.0 * again_rate));
+    case Pass::kBack: {
+      // Back over the stretch unrecorded, faster than the pass to come (nothing is read here),
+      // braking so as to stop where the pass again begins: a walk that reversed there only once
+      // there would overshoot by its braking distance (some 9 mm from 0.12 m/s), and pass all of
+      // that again slowly.
+      // The crawl's share at least, so that it gets there (the distance is counted in whole
+      // samples: zero within the last one).
+      const double left_m = arc_between(s.tau_back_s, s.tau_s);
+      const double stop_rate =
+          std::max(o.min_speed_share, std::sqrt(2.0 * o.max_accel_m_s2 * left_m) / v_plan);
+      toward(-std::min({1.0, 3.0 * again_rate, stop_rate}));
       if (s.tau_s <= s.tau_back_s) s.pass = Pass::kAgain;
       record = false;
       break;
+    }
     case Pass::kAgain:
       toward(std::min(s.lost ? o.min_speed_share : contact_speed_share(e_n, o), again_rate));
       if (fresh && above)

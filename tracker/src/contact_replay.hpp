@@ -62,6 +62,8 @@ class ContactReplay {
   void at(double tau_s, Vec2& p_m, Vec2& n_in) const noexcept;
   /// The plan time `d_m` of path after (d_m > 0) or before (d_m < 0) plan time tau.
   [[nodiscard]] double tau_along(double tau_s, double d_m) const noexcept;
+  /// The path length between two plan times (either order).
+  [[nodiscard]] double arc_between(double tau_a_s, double tau_b_s) const noexcept;
   /// The walk's rate this tick (the pass logic); false if the walk is not to record.
   bool walk(double e_n, double fm, bool fresh) noexcept;
   void record(Vec2 f_n) noexcept;

@@ -255,8 +255,11 @@ void Core::stall_fault(std::size_t joint, double err_rad, double bound_rad, bool
   stalled.t_jam_s = clock.t_now_s;
 }
 
-void Core::begin_retreat(FaultCode fault_code, Vec2 away, bool backoff) noexcept {
+void Core::begin_retreat(FaultCode fault_code, Vec2 away, bool backoff, double speed_m_s,
+                         double accel_m_s2) noexcept {
   fault = fault_code;
+  retreat_speed_m_s = speed_m_s > 0.0 ? speed_m_s : p.transit_speed_m_s;
+  retreat_accel_m_s2 = accel_m_s2 > 0.0 ? accel_m_s2 : p.transit_accel_m_s2;
   enter(Phase::kRetreat, Stage::kRetreatBackoff);
   stalled.reset();
   stalled.tip_start_m = tip_meas_m;
@@ -264,7 +267,7 @@ void Core::begin_retreat(FaultCode fault_code, Vec2 away, bool backoff) noexcept
   if (!backoff || away.norm() < 0.5) {
     stage = Stage::kRetreatRise;
     begin_cart_move(in_box(Vec3{p_sp.x, p_sp.y, std::max(p.safe_height_m, p_sp.z)}),
-                    p.transit_speed_m_s, p.transit_accel_m_s2, 0.0, 0);
+                    retreat_speed_m_s, retreat_accel_m_s2, 0.0, 0);
     return;
   }
   const Vec2 f_probe = -force.corrected_n();
@@ -273,8 +276,8 @@ void Core::begin_retreat(FaultCode fault_code, Vec2 away, bool backoff) noexcept
   const Vec2 a = away.normalized() * dist_m;
   stalled.away = away.normalized();
   stalled.backoff_m = dist_m;
-  begin_cart_move(in_box(Vec3{p_sp.x + a.x, p_sp.y + a.y, p_sp.z}), p.transit_speed_m_s,
-                  p.transit_accel_m_s2, 0.0, 0);
+  begin_cart_move(in_box(Vec3{p_sp.x + a.x, p_sp.y + a.y, p_sp.z}), retreat_speed_m_s,
+                  retreat_accel_m_s2, 0.0, 0);
 }
 
 void Core::run_retreat() noexcept {
@@ -291,7 +294,7 @@ void Core::run_retreat() noexcept {
         return;
       }
       begin_cart_move(in_box(Vec3{sp.p_m.x, sp.p_m.y, std::max(p.safe_height_m, sp.p_m.z)}),
-                      p.transit_speed_m_s, p.transit_accel_m_s2, 0.0, 0);
+                      retreat_speed_m_s, retreat_accel_m_s2, 0.0, 0);
       return;
     }
     if (stalled.degraded()) {
@@ -305,7 +308,7 @@ void Core::run_retreat() noexcept {
       stage = Stage::kRetreatBias;
       drift.collecting = false;
       drift.t_fresh_s = clock.t_now_s;
-      begin_cart_move(sp.p_m, p.transit_speed_m_s, p.transit_accel_m_s2, p.bias_settle_s, 0);
+      begin_cart_move(sp.p_m, retreat_speed_m_s, retreat_accel_m_s2, p.bias_settle_s, 0);
       return;
     }
   }

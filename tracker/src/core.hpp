@@ -177,6 +177,9 @@ struct Core {
   LiftoffBias liftoff;
   double following_error_rad = 0.0;  ///< largest over the joints, this tick
   StalledRetreat stalled;
+  /// The retreat's move limits (begin_retreat sets them).
+  double retreat_speed_m_s = 0.0;
+  double retreat_accel_m_s2 = 0.0;
 
   // -- Messages and phases.
   /// Records the transition of this tick (a later one in the same tick replaces it); returns it
@@ -267,7 +270,10 @@ struct Core {
   // -- Faults and retreat.
   /// Starts backing off along `away` (unit, table plane) by the back-off distance plus the
   /// current deflection, then rising to the safe height. `fault_code` kNone: a normal retreat.
-  void begin_retreat(FaultCode fault_code, Vec2 away, bool backoff) noexcept;
+  /// Its moves go at `speed_m_s` and `accel_m_s2` when given (> 0; a replay's free-space
+  /// limits), else at the transit's.
+  void begin_retreat(FaultCode fault_code, Vec2 away, bool backoff, double speed_m_s = 0.0,
+                     double accel_m_s2 = 0.0) noexcept;
   void run_retreat() noexcept;
   /// At the safe height, out of contact: settle, measure the bias again, report a drift past the
   /// contact margin and keep the fresh bias. True once done.

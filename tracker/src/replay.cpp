@@ -48,6 +48,8 @@ void validate(const std::vector<ContourPoint>& points, const ReplayOptions& o, d
   check_positive(o.max_normal_accel_m_s2, "max_normal_accel_m_s2");
   check_positive(o.max_tangential_accel_m_s2, "max_tangential_accel_m_s2");
   check_positive(o.max_joint_accel_rad_s2, "max_joint_accel_rad_s2");
+  check_positive(o.free_speed_m_s, "free_speed_m_s");
+  check_positive(o.free_accel_m_s2, "free_accel_m_s2");
   if (o.shaping.kind != ShaperKind::kNone && o.shaping.frequency_hz == 0.0 &&
       !(o.shaping.modes >= 1 && o.shaping.modes <= 2)) {
     fail("shaping.modes must be 1 or 2 (the lowest link modes shaped), got " +
@@ -78,6 +80,7 @@ void validate(const std::vector<ContourPoint>& points, const ReplayOptions& o, d
     check_positive(c.f_contact_min_n, "contact.f_contact_min_n");
     check_positive(c.max_speed_m_s, "contact.max_speed_m_s");
     check_positive(c.max_accel_m_s2, "contact.max_accel_m_s2");
+    check_positive(c.max_tangential_accel_m_s2, "contact.max_tangential_accel_m_s2");
     check_positive(c.approach_standoff_m, "contact.approach_standoff_m");
     check_positive(c.approach_speed_m_s, "contact.approach_speed_m_s");
     check_positive(c.approach_fast_speed_m_s, "contact.approach_fast_speed_m_s");
@@ -295,9 +298,9 @@ ReplayPlan plan_contact(const std::vector<ContourPoint>& points, const Kinematic
     plan.contact.contact_stiffness_n_per_m = c_m_per_n > 0.0 ? 1.0 / c_m_per_n : 1e4;
   }
   const double s = o.speed_scale;
-  const std::vector<double> v =
-      plan_speeds(loop_curvature(loop), loop.ds_m, s * o.contact.max_speed_m_s,
-                  s * s * o.contact.max_accel_m_s2, &plan.contact);
+  const std::vector<double> v = plan_speeds(
+      loop_curvature(loop), loop.ds_m, s * o.contact.max_speed_m_s,
+      s * s * o.contact.max_accel_m_s2, &plan.contact, s * s * o.contact.max_tangential_accel_m_s2);
   Samples smp;
   sample_joints(loop, v, arm, points, o.tracing_height_m, period_s, seed, plan, smp);
   plan.n_in.resize(smp.p.size());
@@ -422,10 +425,13 @@ ReplayPlan plan_path(const std::vector<ContourPoint>& points, const Kinematics& 
 ReplayPlan plan_replay(const std::vector<ContourPoint>& points, const Kinematics& arm,
                        const ReplayOptions& options, double period_s) {
   validate(points, options, period_s);
-  if (options.mode == ReplayMode::kJoints) return plan_joints(points, arm, options, period_s);
-  if (options.mode == ReplayMode::kContact) return plan_contact(points, arm, options, period_s);
-
-  return plan_path(points, arm, options, period_s);
+  ReplayPlan plan =
+      options.mode == ReplayMode::kJoints    ? plan_joints(points, arm, options, period_s)
+      : options.mode == ReplayMode::kContact ? plan_contact(points, arm, options, period_s)
+                                             : plan_path(points, arm, options, period_s);
+  plan.free_speed_m_s = options.free_speed_m_s;
+  plan.free_accel_m_s2 = options.free_accel_m_s2;
+  return plan;
 }
 
 }  // namespace contourd::tracker

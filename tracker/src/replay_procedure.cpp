@@ -17,8 +17,8 @@ void ReplayProcedure::begin(const ReplayPlan* plan) noexcept {
   c.clock.t_start_s = c.t_now_s();
   c.recorder.reset();
   c.enter(Phase::kReplay, Stage::kReplayRise);
-  c.begin_cart_move(Vec3{c.sp.p_m.x, c.sp.p_m.y, p.safe_height_m}, p.transit_speed_m_s,
-                    p.transit_accel_m_s2, p.bias_settle_s, 0);
+  c.begin_cart_move(Vec3{c.sp.p_m.x, c.sp.p_m.y, p.safe_height_m}, plan->free_speed_m_s,
+                    plan->free_accel_m_s2, p.bias_settle_s, 0);
   c.emit(TransitionCode::kReplay, {plan->duration_s, plan->path_length_m},
          {static_cast<std::uint32_t>(plan->q_rad.size())});
 }
@@ -30,15 +30,18 @@ void ReplayProcedure::run() noexcept {
   if (c.stage == Stage::kReplayBias) {
     // A path replay stays out of contact: its bias only zeroes the force limit and is the drift
     // check's reference, so it is taken as the lift-off's is (liftoff_bias_s, both ends equally
-    // noisy). The contact and joints modes detect and hold contact: the full bias_samples.
-    const bool biased = plan.mode == ReplayMode::kPath
+    // noisy). A contact replay detects contact at f_contact_min and holds a band about the
+    // process force: a bias over that window (100 samples at 500 Hz: 1/10 of the noise) errs by
+    // about a hundredth of the threshold, as the lift-off's it is compared with. Joints mode
+    // presses the recorded joints against the part: the full bias_samples.
+    const bool biased = plan.mode != ReplayMode::kJoints
                             ? c.force.collect_bias_for(p.liftoff_bias_s, 20)
                             : c.force.collect_bias(p.bias_samples);
     if (biased) {
       c.watch_drift_from_bias();
       c.stage = Stage::kReplayTransit;
       c.begin_cart_move(Vec3{plan.descend_m.x, plan.descend_m.y, p.safe_height_m},
-                        p.transit_speed_m_s, p.transit_accel_m_s2, 0.0, 0);
+                        plan.free_speed_m_s, plan.free_accel_m_s2, 0.0, 0);
     }
     return;
   }
@@ -47,7 +50,8 @@ void ReplayProcedure::run() noexcept {
       state_.progress = 1.0;
       c.emit(TransitionCode::kReplayDone, {c.t_now_s() - c.clock.t_start_s},
              {static_cast<std::uint32_t>(plan.q_rad.size())});
-      c.begin_retreat(FaultCode::kNone, -c.contact.n_last, true);
+      c.begin_retreat(FaultCode::kNone, -c.contact.n_last, true, plan.free_speed_m_s,
+                      plan.free_accel_m_s2);
     } else {
       state_.progress = contact_.progress();
     }
@@ -71,7 +75,7 @@ void ReplayProcedure::run() noexcept {
     if (i + 1 >= n) {
       c.emit(TransitionCode::kReplayDone, {c.t_now_s() - state_.t0_s},
              {static_cast<std::uint32_t>(n)});
-      c.begin_retreat(FaultCode::kNone, {}, false);
+      c.begin_retreat(FaultCode::kNone, {}, false, plan.free_speed_m_s, plan.free_accel_m_s2);
     }
     return;
   }
@@ -86,7 +90,7 @@ void ReplayProcedure::run() noexcept {
       break;
     case Stage::kReplayTransit:
       c.stage = Stage::kReplayDescend;
-      c.begin_cart_move(s, p.transit_speed_m_s, p.transit_accel_m_s2, 0.0, 0);
+      c.begin_cart_move(s, plan.free_speed_m_s, plan.free_accel_m_s2, 0.0, 0);
       break;
     case Stage::kReplayDescend:
       if (plan.mode == ReplayMode::kContact) {

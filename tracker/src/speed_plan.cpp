@@ -6,7 +6,9 @@
 // acceleration on a curve). A forward pass from rest at the start and a backward pass to rest at
 // the end then bound the speed change between nodes, ds apart, by v_next^2 <= v^2 + 2 a_t ds,
 // where a_t = sqrt(a_lim^2 - (v^2 kappa)^2) is what is left of the acceleration budget after the
-// centripetal part: the tip's total acceleration stays within max_accel (scaled). Between nodes
+// centripetal part: the tip's total acceleration stays within max_accel (scaled). A separate
+// tangential limit (contact mode) makes that an ellipse, a_t = at_lim sqrt(1 - (v^2 kappa /
+// a_lim)^2): the total stays within the larger of the two. Between nodes
 // the tangential acceleration is constant, which fixes the time of each node; the duration is
 // rounded up to a whole number of periods by stretching time uniformly (slower, never faster), and
 // the path is sampled every period. Each sample gets its joints by IK at tracing height with the
@@ -52,7 +54,8 @@ double force_limited_speed_m_s(double kappa_per_m, const ContactOptions& c) noex
 }
 
 std::vector<double> plan_speeds(const std::vector<double>& kappa_in, double ds, double v_lim,
-                                double a_lim, const ContactOptions* contact) {
+                                double a_lim, const ContactOptions* contact, double at_lim) {
+  if (!(at_lim > 0.0)) at_lim = a_lim;
   const std::size_t m = kappa_in.size();
   std::vector<double> kappa(m + 1), v(m + 1);
   for (std::size_t i = 0; i < m; ++i) kappa[i] = kappa_in[i];
@@ -65,17 +68,18 @@ std::vector<double> plan_speeds(const std::vector<double>& kappa_in, double ds, 
   }
   v[0] = 0.0;
   v[m] = 0.0;
-  // Tangential acceleration left at speed v on curvature k.
-  const auto a_t = [a_lim](double speed, double k) {
-    const double a_n = speed * speed * k;
-    return std::sqrt(std::max(0.0, a_lim * a_lim - a_n * a_n));
+  // Tangential acceleration left at speed v on curvature k (the ellipse; a circle when the two
+  // limits are one).
+  const auto a_t = [a_lim, at_lim](double speed, double k) {
+    const double a_n = speed * speed * k / a_lim;
+    return at_lim * std::sqrt(std::max(0.0, 1.0 - a_n * a_n));
   };
   // Highest speed one step (ds) on from speed v0 over curvature at most k: the largest v1 with
   // v1^2 <= v0^2 + 2 a_t(v1, k) ds, the budget taken at the higher end speed (conservative).
   // The left side minus the right grows with v1, so bisection finds it; it is above v0 whenever
   // v0 is below the curvature cap.
   const auto step = [&](double v0, double k) {
-    double lo = v0, hi = std::sqrt(v0 * v0 + 2.0 * a_lim * ds);
+    double lo = v0, hi = std::sqrt(v0 * v0 + 2.0 * std::max(a_lim, at_lim) * ds);
     for (int it = 0; it < 40; ++it) {
       const double mid = 0.5 * (lo + hi);
       if (mid * mid <= v0 * v0 + 2.0 * a_t(mid, k) * ds) {

@@ -560,6 +560,12 @@ awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Respo
   o.max_normal_accel_m_s2 = std::min(o.max_normal_accel_m_s2, p_.config.safety.accel_max_m_s2);
   o.max_tangential_accel_m_s2 =
       std::min(o.max_tangential_accel_m_s2, p_.config.safety.accel_max_m_s2);
+  o.free_speed_m_s = std::min(o.free_speed_m_s, p_.config.safety.speed_max_m_s);
+  o.free_accel_m_s2 = std::min(o.free_accel_m_s2, p_.config.safety.accel_max_m_s2);
+  o.contact.max_speed_m_s = std::min(o.contact.max_speed_m_s, p_.config.safety.speed_max_m_s);
+  o.contact.max_accel_m_s2 = std::min(o.contact.max_accel_m_s2, p_.config.safety.accel_max_m_s2);
+  o.contact.max_tangential_accel_m_s2 =
+      std::min(o.contact.max_tangential_accel_m_s2, p_.config.safety.accel_max_m_s2);
   // Contact: the reference trace's force band about the process force.
   o.contact.process_force_n = start.process_force_n > 0.0 ? start.process_force_n : tp.f_touch_n;
   o.contact.band_half_width_n = tp.f_band_max_n - tp.f_touch_n;

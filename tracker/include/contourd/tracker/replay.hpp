@@ -49,9 +49,15 @@ struct ContactOptions {
   double band_half_width_n = 1.5;
   double f_contact_min_n = 0.5;  ///< below this the contact is lost
   double max_speed_m_s = 0.20;   ///< tip speed limit along the path in contact
-  /// Tangential and centripetal acceleration limit in contact. The compliant arm bends under
-  /// acceleration; in contact that bend is a force error.
+  /// Centripetal acceleration limit in contact. The compliant arm bends under acceleration; in
+  /// contact the bend along the normal is a force error.
   double max_accel_m_s2 = 0.8;
+  /// Tangential acceleration limit in contact, within an ellipse with the centripetal one (on a
+  /// curve what the centripetal part leaves: a_t <= this * sqrt(1 - (a_n / max_accel)^2)). The
+  /// bend of speeding up or braking is mostly along the path, so it may be higher; measured on
+  /// the simulated cell: 1.0 m/s^2 keeps the sample parts' force band and RMS, 1.6 lost the
+  /// disc's contact.
+  double max_tangential_accel_m_s2 = 1.0;
   /// Force-limited speed: a path of curvature k followed with a lag of `lag_s` cuts (or
   /// overshoots) it by about k (v lag_s)^2 / 2 along the normal, which the contact stiffness
   /// turns into a force error; the speed is held where that error stays below
@@ -70,7 +76,7 @@ struct ContactOptions {
   /// still met at the slow speed, the touch speed of a guarded touch.
   double approach_fast_speed_m_s = 0.030;
   double approach_slow_m = 0.0010;
-  double approach_speed_m_s = 0.006;
+  double approach_speed_m_s = 0.012;
   /// After the contact the force loop's reference rises from the contact force to the process
   /// force at this rate (a load along the normal before the walk starts, not a step).
   double load_rate_n_per_s = 60.0;
@@ -143,6 +149,14 @@ struct ReplayOptions {
   /// speed limits are the arm's.
   double max_joint_accel_rad_s2 = 6.0;
   ShapingOptions shaping;
+  /// The replay's own moves in free space: the rise, the transit at the safe height, the descent
+  /// beside the start and, after the path, the retreat's back-off and rise (the trace's transit
+  /// limits, TrackerParams::transit_*, are slower: a trace moves towards a part it has not found
+  /// yet). The descent ends beside the start (contact mode: the approach's stand-off off the
+  /// surface; measured on the simulated cell, its ringing at 1 m/s^2 stays within it). A fault's
+  /// back-off keeps the transit's.
+  double free_speed_m_s = 0.20;
+  double free_accel_m_s2 = 1.0;
   double tracing_height_m = 0.010;  ///< tip-centre height of the path
   double tip_radius_m = 0.002;      ///< probe tip radius (the path keeps the tip just touching)
   double f_abort_n = 10.0;          ///< replay stops with a fault above this force
@@ -166,6 +180,8 @@ struct ReplayPlan {
   double path_length_m = 0.0;
   double f_abort_n = 10.0;
   double tracing_height_m = 0.010;
+  double free_speed_m_s = 0.20;  ///< the free-space moves' limits (ReplayOptions)
+  double free_accel_m_s2 = 1.0;
   ContactOptions contact;  ///< contact mode: as planned (stiffness and direction resolved)
 };
 
@@ -179,10 +195,12 @@ ReplayPlan plan_replay(const std::vector<ContourPoint>& points, const Kinematics
 /// The speed planning along a closed path of nodes `ds_m` apart with curvature `kappa_per_m`
 /// (one entry per node): the speed limit, the curvature (centripetal `a_max` and, if
 /// `contact` is given, the force-limited term), then forward and backward acceleration passes
-/// from rest to rest. Returns m+1 node speeds (the last is node 0 again, at rest).
+/// from rest to rest, the tangential acceleration within `a_tangential_m_s2` (<= 0: `a_max`)
+/// times sqrt(1 - (a_n / a_max)^2). Returns m+1 node speeds (the last is node 0 again, at rest).
 std::vector<double> plan_speeds(const std::vector<double>& kappa_per_m, double ds_m,
                                 double v_max_m_s, double a_max_m_s2,
-                                const ContactOptions* contact = nullptr);
+                                const ContactOptions* contact = nullptr,
+                                double a_tangential_m_s2 = 0.0);
 
 /// The force-limited speed at curvature `kappa_per_m` (infinite on a straight).
 double force_limited_speed_m_s(double kappa_per_m, const ContactOptions& contact) noexcept;
