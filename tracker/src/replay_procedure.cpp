@@ -17,8 +17,10 @@ void ReplayProcedure::begin(const ReplayPlan* plan) noexcept {
   c.clock.t_start_s = c.t_now_s();
   c.recorder.reset();
   c.enter(Phase::kReplay, Stage::kReplayRise);
-  c.begin_cart_move(Vec3{c.sp.p_m.x, c.sp.p_m.y, p.safe_height_m}, plan->free_speed_m_s,
-                    plan->free_accel_m_s2, p.bias_settle_s, 0);
+  // The rise from wherever the arm is (at the safe height already after a trace or a locate)
+  // keeps the transit's limits: it may start beside a part.
+  c.begin_cart_move(Vec3{c.sp.p_m.x, c.sp.p_m.y, p.safe_height_m}, p.transit_speed_m_s,
+                    p.transit_accel_m_s2, p.bias_settle_s, 0);
   c.emit(TransitionCode::kReplay, {plan->duration_s, plan->path_length_m},
          {static_cast<std::uint32_t>(plan->q_rad.size())});
 }
@@ -75,7 +77,7 @@ void ReplayProcedure::run() noexcept {
     if (i + 1 >= n) {
       c.emit(TransitionCode::kReplayDone, {c.t_now_s() - state_.t0_s},
              {static_cast<std::uint32_t>(n)});
-      c.begin_retreat(FaultCode::kNone, {}, false, plan.free_speed_m_s, plan.free_accel_m_s2);
+      c.begin_retreat(FaultCode::kNone, {}, false);
     }
     return;
   }
@@ -90,7 +92,13 @@ void ReplayProcedure::run() noexcept {
       break;
     case Stage::kReplayTransit:
       c.stage = Stage::kReplayDescend;
-      c.begin_cart_move(s, plan.free_speed_m_s, plan.free_accel_m_s2, 0.0, 0);
+      // Path mode descends onto its first sample, a clearance off the part: at the transit's
+      // limits (faster, the links' ringing there would reach the part). The contact and joints
+      // modes descend beside it, the approach's stand-off off the surface.
+      if (plan.mode == ReplayMode::kPath)
+        c.begin_cart_move(s, p.transit_speed_m_s, p.transit_accel_m_s2, 0.0, 0);
+      else
+        c.begin_cart_move(s, plan.free_speed_m_s, plan.free_accel_m_s2, 0.0, 0);
       break;
     case Stage::kReplayDescend:
       if (plan.mode == ReplayMode::kContact) {

@@ -149,12 +149,14 @@ struct ReplayOptions {
   /// speed limits are the arm's.
   double max_joint_accel_rad_s2 = 6.0;
   ShapingOptions shaping;
-  /// The replay's own moves in free space: the rise, the transit at the safe height, the descent
-  /// beside the start and, after the path, the retreat's back-off and rise (the trace's transit
-  /// limits, TrackerParams::transit_*, are slower: a trace moves towards a part it has not found
-  /// yet). The descent ends beside the start (contact mode: the approach's stand-off off the
-  /// surface; measured on the simulated cell, its ringing at 1 m/s^2 stays within it). A fault's
-  /// back-off keeps the transit's.
+  /// The replay's own moves in free space, away from the part: the transit at the safe height,
+  /// the descent beside the start (contact and joints modes: the approach's stand-off off the
+  /// surface; measured on the simulated cell, the links' ringing at 1 m/s^2 stays within it)
+  /// and, after a contact replay's path, the retreat's back-off and rise. The trace's transit
+  /// limits (TrackerParams::transit_*, slower) keep the moves next to the part: the first rise
+  /// (from wherever the arm is), path mode's descent onto its first sample and its rise at the
+  /// end (a clearance off the part: at 1 m/s^2 the tip swung 0.33-0.61 mm about the path's end
+  /// while rising, twice the transit's), and a fault's back-off.
   double free_speed_m_s = 0.20;
   double free_accel_m_s2 = 1.0;
   double tracing_height_m = 0.010;  ///< tip-centre height of the path
