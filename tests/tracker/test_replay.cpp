@@ -405,6 +405,30 @@ TEST(ReplaySpeeds, AStraightReachesTheLimitAndStartsAndEndsAtRest) {
   EXPECT_NEAR(v[4000 - 40], std::sqrt(2 * a_lim * 0.010), 2e-3);
 }
 
+TEST(ReplaySpeeds, ATangentialLimitAboveTheCentripetalSpeedsUpStraightsNotCurves) {
+  const double ds = 0.25e-3, v_lim = 0.2, a_n = 0.8, a_t = 1.2;
+  // A straight from rest: v^2 = 2 a_t s (after 10 mm, 0.155 m/s instead of 0.126).
+  const std::vector<double> straight(4000, 0.0);
+  const auto v = plan_speeds(straight, ds, v_lim, a_n, nullptr, a_t);
+  EXPECT_NEAR(v[40], std::sqrt(2 * a_t * 0.010), 2e-3);
+  EXPECT_NEAR(v[4000 - 40], std::sqrt(2 * a_t * 0.010), 2e-3);
+  // An arc keeps the centripetal cap; on it each step's tangential acceleration stays inside
+  // the ellipse: a_t sqrt(1 - (v^2 kappa / a_n)^2).
+  const double kappa = 40.0;
+  const std::vector<double> arc(4000, kappa);
+  const auto w = plan_speeds(arc, ds, v_lim, a_n, nullptr, a_t);
+  EXPECT_NEAR(w[2000], std::sqrt(0.9 * a_n / kappa), 1e-9);
+  for (std::size_t i = 1; i < w.size(); ++i) {
+    const double v_hi = std::max(w[i], w[i - 1]);
+    const double share = v_hi * v_hi * kappa / a_n;
+    const double budget = a_t * std::sqrt(std::max(0.0, 1.0 - share * share));
+    EXPECT_LE(std::fabs(w[i] * w[i] - w[i - 1] * w[i - 1]) / (2 * ds), budget * 1.0001) << i;
+  }
+  // Without the tangential limit (or at most the centripetal) nothing changes.
+  EXPECT_EQ(plan_speeds(arc, ds, v_lim, a_n, nullptr, 0.0), plan_speeds(arc, ds, v_lim, a_n));
+  EXPECT_EQ(plan_speeds(arc, ds, v_lim, a_n, nullptr, a_n), plan_speeds(arc, ds, v_lim, a_n));
+}
+
 TEST(ReplaySpeeds, ACurveIsCappedByTheCentripetalAndTheForceLimitedTerms) {
   const double ds = 0.25e-3, v_lim = 0.5, a_lim = 0.8;
   ContactOptions c;
@@ -489,6 +513,59 @@ TEST_F(Replay, AJointsPlanFollowsTheRecordedJointsFromFirstToLast) {
     ASSERT_LT(min_distance(plan.p_tip_m[k], pts), 1.0e-3) << k;  // between recorded points
   }
   EXPECT_NEAR(plan.path_length_m, 2 * kPi * 0.030 * (119.0 / 120.0), 0.5e-3);
+}
+
+/// Total turning of the planned inward normal over a contact plan, rad.
+double normal_turning_rad(const ReplayPlan& plan) {
+  double sum = 0.0;
+  for (std::size_t k = 0; k + 1 < plan.n_in.size(); ++k)
+    sum += std::fabs(
+        std::atan2(plan.n_in[k].cross(plan.n_in[k + 1]), plan.n_in[k].dot(plan.n_in[k + 1])));
+  return sum;
+}
+
+TEST_F(Replay, AContactPlanDoesNotLoopWhereAMisreadFirstNormalMeetsTheTracesEnd) {
+  // A 60 mm square traced clockwise from the middle of its left edge, as a trace of the
+  // simulated square-60 recorded it (seed 14): the first point, taken while the force settled,
+  // has its normal 10 degrees off and the next one follows 3 mm later; the trace closes 3 mm
+  // before the start. The closing pair's normals differ by more than a corner's threshold and
+  // their offsets spread, though the edge is straight. A corner arc about where their tangent
+  // lines meet (beyond the first point) made the path double back there: a knot in which the
+  // normal turned a full circle and the force loop's set-point, pressed a millimetre into the
+  // part along it, swung out of contact at the end of the replay.
+  const double h = 0.030;
+  std::vector<ContourPoint> pts;
+  std::uint32_t seq = 0;
+  // The first two points and the last as recorded (mm, the normal's angle from +x in rad).
+  const auto recorded = [&](double x_mm, double y_mm, double n_rad) {
+    pts.push_back(point(seq++, Vec2{x_mm, y_mm} * 1e-3, Vec2{1, 0}.rotated(n_rad)));
+  };
+  recorded(-30.077, -0.357, -0.181);
+  recorded(-29.955, 2.596, 0.276);
+  const Vec2 corners[4] = {{-h, h}, {h, h}, {h, -h}, {-h, -h}};
+  const Vec2 normals[4] = {{1, 0}, {0, -1}, {-1, 0}, {0, 1}};  // into the part, edge by edge
+  Vec2 from{-h, 3.6e-3};
+  for (int e = 0; e < 4; ++e) {
+    const Vec2 b = corners[e];
+    const int steps = static_cast<int>(std::lround((b - from).norm() / 0.001));
+    for (int k = 0; k < steps; ++k)
+      pts.push_back(point(seq++, from + (b - from) * (double(k) / steps), normals[e]));
+    for (int k = 1; k < 9; ++k) {
+      const double t = k / 9.0;
+      pts.push_back(point(seq++, b, (normals[e] * (1 - t) + normals[(e + 1) % 4] * t)));
+    }
+    from = b;
+  }
+  for (int k = 0; k < 26; ++k) pts.push_back(point(seq++, {-h, -h + 0.001 * k}, {1, 0}));
+  recorded(-29.903, -3.350, -0.0056);
+  ReplayOptions o;
+  o.mode = ReplayMode::kContact;
+  const ReplayPlan plan = plan_replay(pts, arm_, o, kPeriod_s);
+  // Once round: the normal turns through one full circle (and the misread normals' wiggle, half
+  // a radian), not two.
+  const double turning_rad = normal_turning_rad(plan);
+  EXPECT_GT(turning_rad, 2 * kPi - 0.01);
+  EXPECT_LT(turning_rad, 2 * kPi + 1.0);
 }
 
 TEST_F(Replay, RefusesAContactForceBandBelowTheContactThreshold) {
