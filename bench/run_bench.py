@@ -982,7 +982,8 @@ def report_speed_sweep(sw, L, summary):
              f"(the tracker searches the table for the part, as the daemon does), seeds {sw['seeds']}; tracing speed = "
              "path along the points / time from the first to the last point; peak = the largest |F| the table "
              f"measured (the cell's safety force is {F_SAFETY_N:.0f} N); impacts = impact reflexes; speed-up = the "
-             "stepwise trace's tracing time (seed 1) over the continuous one's (median). The tracker's default set "
+             "stepwise trace's tracing time (seed 1) over the continuous one's (median of the closed runs; none "
+             "where the stepwise trace did not close). The tracker's default set "
              f"speed is {sw['default_m_s']} m/s: the issue's targets are checked on that row.")
     L.append("")
     L.append("| part | cell | set mm/s | closed | faults | speed mm/s (median) | peak \\|F\\| N (max) | impacts | "
@@ -999,7 +1000,10 @@ def report_speed_sweep(sw, L, summary):
         mx = max(x["max_mm"] for x in runs)
         impacts = sum(x["impacts"] for x in runs)
         st = step.get((r["part"], r["cell"]))
-        t_cont = statistics.median(x["tracing_time_s"] for x in runs)
+        if st and not (st["closed"] and st["fault"] == "none"):
+            st = None  # a stepwise trace that did not close is no baseline
+        good = [x["tracing_time_s"] for x in runs if x["closed"] and x["fault"] == "none"]
+        t_cont = statistics.median(good) if good else 0.0
         speedup = st["tracing_time_s"] / t_cont if st and t_cont > 0 else None
         L.append(f"| {r['part']} | {r['cell']} | {r['set_m_s'] * 1e3:.0f} | {closed}/{len(runs)} | "
                  f"{', '.join(faults) or '—'} | {speed:.1f} | {peak:.1f} | {impacts} | {rms:.3f} | {mx:.3f} | "
