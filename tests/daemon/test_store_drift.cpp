@@ -191,9 +191,10 @@ Trace trace_with_drift(Vec2 drift_n_per_s, const std::string& tag) {
 }
 
 TEST(StoreDrift, ATraceOnADriftingCellIsStoredWithItsDriftAndCorrectedPoints) {
-  // 0.03 N/s along x, -0.015 N/s along y (1.8 and -0.9 N/min): a warming sensor, much worse than
-  // a settled one, so the drift over a trace is several tenths of a newton.
-  const Vec2 rate{0.03, -0.015};
+  // 0.06 N/s along x, -0.03 N/s along y (3.6 and -1.8 N/min): a warming sensor, much worse than
+  // a settled one, so the drift in contact is several tenths of a newton (the approach's is
+  // followed by the bias in free space: the drift recorded starts at the contact).
+  const Vec2 rate{0.06, -0.03};
   const Trace drifting = trace_with_drift(rate, "on");
   const Trace still = trace_with_drift({}, "off");
   ASSERT_TRUE(drifting.meta.closed);
