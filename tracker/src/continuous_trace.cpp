@@ -175,7 +175,15 @@ void ContinuousTrace::run() noexcept {
     state_.t_below_s = -1.0;
   }
   const bool measured = fresh && !brief_loss;
+  // The static compensation C F does not hold while the links swing: after a regained contact
+  // or a reflex (the impact rings them) and round a vertex the centre it gives jumps by up to
+  // about a millimetre along the normal, which the part-moved watch would read as the part
+  // giving way. There the watch starts afresh from the next steady sample.
+  const bool steady = t_now_s - state_.t_regained_s >= p.settle_time_s &&
+                      state_.rates.turn_rate_rad_s() <= 2.0 * p.corner_turn_rate_rad_s;
   if (brief_loss) {
+    c.contact_gap();
+  } else if (measured && !steady) {
     c.contact_gap();
   } else if (measured && !c.watch_contact(f)) {
     return;
@@ -216,10 +224,10 @@ void ContinuousTrace::run() noexcept {
     // Not while the arm still rings after a recovery (the static compensation C F does not
     // hold for a swinging link) nor while the normal swings round a vertex faster than the
     // corner turn rate.
-    const bool steady = t_now_s - state_.t_regained_s >= p.settle_time_s &&
-                        turn_rate_rad_s <= 2.0 * p.corner_turn_rate_rad_s;
+    const bool settled = t_now_s - state_.t_regained_s >= p.settle_time_s &&
+                         turn_rate_rad_s <= 2.0 * p.corner_turn_rate_rad_s;
     if ((centre - c.recorder.last_centre_m()).norm() >= p.step_m && fm > p.band_min_n() &&
-        fm < p.f_band_max_n && steady) {
+        fm < p.f_band_max_n && settled) {
       c.record_point(f);
     }
   }
