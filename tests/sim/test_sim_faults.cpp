@@ -145,35 +145,41 @@ TEST(SimFaults, AJammedMotorMidTraceIsAJamNamingTheJoint) {
               (tip_fault - tip_jam).norm() * 1e3, msg.c_str());
 }
 
-TEST(SimFaults, AConvexCornerOvershotAtSpeedIsNotPartMoved) {
-  // At 0.12 m/s the probe runs off square-60's first convex corner, comes back and hits the
-  // vertex: the impact swings the links and the static compensation C F puts the centre about
-  // 1 mm into the part while they ring. The part did not move.
-  SimOptions o;
-  o.part = sample_part("square-60");
-  o.seed = 1;
-  auto sim = make_sim_backend(o);
-  activate(*sim);
-  const tracker::Kinematics kin(o.arm);
-  tracker::TrackerParams p;
-  p.mode = Mode::kContinuous;
-  p.tangential_speed_m_s = 0.12;
-  tracker::Tracker tr(kin, p);
-  tracker::TraceRequest req;
-  req.search = true;
-  ASSERT_TRUE(tr.start(req));
-  double max_advance_m = 0.0;
-  const TraceRun run =
-      run_lockstep(*sim, tr, 240.0, 0.001, [&](const tracker::TrackerOutput& out, double) {
-        if (out.phase == Phase::kTrace)
-          max_advance_m = std::max(max_advance_m, out.normal_advance_m);
-      });
-  std::printf("square-60 at 0.12 m/s: %zu points, advance max %.3f mm (bound %.1f), %s\n",
-              run.points.size(), max_advance_m * 1e3, p.part_moved_advance_m * 1e3,
-              run.messages.empty() ? "" : run.messages.back().c_str());
-  EXPECT_NE(run.fault, FaultCode::kPartMoved) << find_message(run, "part moved");
-  EXPECT_TRUE(run.closed);
-  EXPECT_LT(max_advance_m, 0.7 * p.part_moved_advance_m);
+TEST(SimFaults, ConvexCornersOvershotAtSpeedAreNeitherPartMovedNorAJam) {
+  // At 0.12 m/s the probe runs off square-60's convex corners and its recovery swings back
+  // into the vertex. Seed 1: the impact rings the links and the static compensation C F put the
+  // centre about 1 mm into the part while they did (read as the part moving). Seed 3: the
+  // impact came during the recovery, where it was a jam without the reflex. The part did not
+  // move and nothing jammed.
+  for (const std::uint64_t seed : {1u, 3u}) {
+    SimOptions o;
+    o.part = sample_part("square-60");
+    o.seed = seed;
+    auto sim = make_sim_backend(o);
+    activate(*sim);
+    const tracker::Kinematics kin(o.arm);
+    tracker::TrackerParams p;
+    p.mode = Mode::kContinuous;
+    p.tangential_speed_m_s = 0.12;
+    tracker::Tracker tr(kin, p);
+    tracker::TraceRequest req;
+    req.search = true;
+    ASSERT_TRUE(tr.start(req));
+    double max_advance_m = 0.0;
+    const TraceRun run =
+        run_lockstep(*sim, tr, 240.0, 0.001, [&](const tracker::TrackerOutput& out, double) {
+          if (out.phase == Phase::kTrace)
+            max_advance_m = std::max(max_advance_m, out.normal_advance_m);
+        });
+    std::printf(
+        "square-60 at 0.12 m/s, seed %u: %zu points, advance max %.3f mm (bound %.1f), %s\n",
+        static_cast<unsigned>(seed), run.points.size(), max_advance_m * 1e3,
+        p.part_moved_advance_m * 1e3, run.messages.empty() ? "" : run.messages.back().c_str());
+    EXPECT_EQ(run.fault, FaultCode::kNone)
+        << "seed " << seed << ": " << (run.messages.empty() ? "" : run.messages.back());
+    EXPECT_TRUE(run.closed) << seed;
+    EXPECT_LT(max_advance_m, 0.7 * p.part_moved_advance_m) << seed;
+  }
 }
 
 TEST(SimFaults, APartMovedUnderTheProbeIsPartMoved) {

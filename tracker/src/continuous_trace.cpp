@@ -86,7 +86,6 @@ void ContinuousTrace::run_recovery(double f_n) noexcept {
 
 bool ContinuousTrace::absorb_jam(double f_n) noexcept {
   const TrackerParams& p = core_.p;
-  if (state_.lost) return false;
   if (state_.t_reflex_s >= 0.0) {
     // The links' momentum keeps pressing for a while after the motors stepped back (at 0.1 m/s
     // into a concave corner |F| peaks some 35 ms after the reflex and is below f_jam by 55 ms):
