@@ -4,10 +4,12 @@
 #include <gtest/gtest.h>
 
 #include <cstdio>
+#include <numbers>
 #include <string>
 #include <tuple>
 #include <vector>
 
+#include "contourd/sim/budget.hpp"
 #include "contourd/sim/trace_run.hpp"
 #include "contourd/tracker/params.hpp"
 #include "contourd/tracker/tracker.hpp"
@@ -96,6 +98,28 @@ INSTANTIATE_TEST_SUITE_P(SampleParts, SimTrace,
                                            TraceCase{"disc-40", Mode::kStepwise},
                                            TraceCase{"disc-40", Mode::kContinuous}),
                          case_name);
+
+// The trace's first vertex met 4 mm after the acquire, before the speed has built up: the tip
+// rolls round it slowly, so the normal's turn rate stays under the corner bound while it turns
+// 1/tip_radius per metre, and a point recorded there (the force still nearly the old edge's)
+// landed 0.65 mm outside the outline. The curvature bound skips it; elsewhere this trace's
+// points are within 0.2 mm.
+TEST(SimTraceStart, NoPointWhileTheTipRollsSlowlyRoundAVertexAtTheStart) {
+  const Part part = make_part("square-60", sample_part("square-60").local_outline_m, 0.025,
+                              {-0.060, -0.055}, -35.0 * std::numbers::pi / 180.0);
+  TraceSetup setup;
+  setup.mode = Mode::kContinuous;
+  setup.start_m = Vec2{-0.110, -0.015};
+  const TraceRun run = trace_on_cell(part, CellDeviations{}, setup);
+  std::vector<Vec2> comp;
+  for (const auto& pt : run.points) comp.push_back(pt.p_m);
+  const ContourScore sc = score_contour(part, comp);
+  std::printf("points %zu  rms %.3f max %.3f mm  closed %d\n", run.points.size(), sc.rms_m * 1e3,
+              sc.max_m * 1e3, run.closed);
+  ASSERT_TRUE(run.closed);
+  EXPECT_EQ(run.fault, tracker::FaultCode::kNone);
+  EXPECT_LE(sc.max_m, 0.00035);
+}
 
 }  // namespace
 }  // namespace contourd::sim

@@ -214,10 +214,12 @@ void ContinuousTrace::run() noexcept {
   if (fresh) {
     const Vec2 centre = c.tip_meas_m.xy() + c.arm->deflection_xy(c.q_meas_rad, -f);
     // Not while the arm still rings after a recovery (the static compensation C F does not
-    // hold for a swinging link) nor while the normal swings round a vertex faster than the
-    // corner turn rate.
+    // hold for a swinging link) nor while the normal swings round a vertex: faster than the
+    // corner turn rate, or (slowly, as before the speed has built up) by more per metre of
+    // path than a curve the probe can follow.
     const bool steady = t_now_s - state_.t_regained_s >= p.settle_time_s &&
-                        turn_rate_rad_s <= 2.0 * p.corner_turn_rate_rad_s;
+                        turn_rate_rad_s <= 2.0 * p.corner_turn_rate_rad_s &&
+                        turn_rate_rad_s <= p.record_curvature_max_per_m * v_t;
     if ((centre - c.recorder.last_centre_m()).norm() >= p.step_m && fm > p.band_min_n() &&
         fm < p.f_band_max_n && steady) {
       c.record_point(f);
