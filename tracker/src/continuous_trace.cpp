@@ -32,6 +32,7 @@ void ContinuousTrace::begin() noexcept {
   core_.enter(Phase::kTrace, Stage::kTraceRun);
   core_.contact.move_dir = core_.tangent(core_.contact.n_last);
   state_.c_last_contact_m = core_.recorder.last_centre_m();
+  state_.t_begin_s = core_.t_now_s();
 }
 
 void ContinuousTrace::start_recovery() noexcept {
@@ -215,11 +216,12 @@ void ContinuousTrace::run() noexcept {
     const Vec2 centre = c.tip_meas_m.xy() + c.arm->deflection_xy(c.q_meas_rad, -f);
     // Not while the arm still rings after a recovery (the static compensation C F does not
     // hold for a swinging link) nor while the normal swings round a vertex: faster than the
-    // corner turn rate, or (slowly, as before the speed has built up) by more per metre of
+    // corner turn rate, or, at the start before the speed has built up, by more per metre of
     // path than a curve the probe can follow.
     const bool steady = t_now_s - state_.t_regained_s >= p.settle_time_s &&
                         turn_rate_rad_s <= 2.0 * p.corner_turn_rate_rad_s &&
-                        turn_rate_rad_s <= p.record_curvature_max_per_m * v_t;
+                        (t_now_s - state_.t_begin_s >= p.start_settle_s ||
+                         turn_rate_rad_s <= p.record_curvature_max_per_m * v_t);
     if ((centre - c.recorder.last_centre_m()).norm() >= p.step_m && fm > p.band_min_n() &&
         fm < p.f_band_max_n && steady) {
       c.record_point(f);

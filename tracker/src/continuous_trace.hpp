@@ -31,6 +31,7 @@ struct ContinuousState {
   double sp_arrived_t_s = -1.0;   ///< when the set-point first reached the target (< 0: not yet)
   Vec2 c_last_contact_m;          ///< compensated tip centre at the last contact
   double t_regained_s = -1e9;     ///< when contact was last regained
+  double t_begin_s = -1e9;        ///< when the trace began (after the acquire)
   double t_below_s = -1.0;        ///< since when |F| < f_contact_min (< 0: it is not)
   double v_t_m_s = 0.0;           ///< tangential speed
   double t_reflex_s = -1.0;       ///< when the impact reflex now holding began (< 0: none)

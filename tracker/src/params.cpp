@@ -146,6 +146,7 @@ std::vector<ParamIssue> validate(const TrackerParams& p, const Kinematics& arm) 
   c.positive("tangential_accel_m_s2", p.tangential_accel_m_s2);
   c.positive("normal_speed_max_m_s", p.normal_speed_max_m_s);
   c.positive("corner_turn_rate_rad_s", p.corner_turn_rate_rad_s);
+  c.non_negative("start_settle_s", p.start_settle_s);
   c.positive("record_curvature_max_per_m", p.record_curvature_max_per_m);
   if (c.positive("min_speed_scale", p.min_speed_scale) && p.min_speed_scale > 1.0) {
     c.add("min_speed_scale",

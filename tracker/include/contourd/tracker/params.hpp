@@ -74,9 +74,12 @@ struct TrackerParams {
   /// Continuous: turn rate of the normal allowed at full speed (corners, curves); when the
   /// normal turns faster the tangential speed is scaled down so it turns at this rate.
   double corner_turn_rate_rad_s = 8.0;
-  /// Continuous: no point while the normal turns more than this per metre of tangential path
-  /// (the tip rolling round a vertex turns it 1/tip_radius; the force's direction there is not
-  /// the surface's). The turn rate bound alone lets a slow roll through, as at a trace's start.
+  /// Continuous: for start_settle_s after the trace begins (the speed and the force loop still
+  /// building up from the acquire's standstill) no point while the normal turns more than
+  /// record_curvature_max_per_m per metre of tangential path: the tip rolling slowly round a
+  /// vertex turns it 1/tip_radius, under the turn rate bound, and the force's direction there is
+  /// not the surface's.
+  double start_settle_s = 0.5;
   double record_curvature_max_per_m = 250.0;
   double min_speed_scale = 0.10;  ///< continuous: lowest tangential speed share (far from f_touch)
   double friction_window_m = 0.004;  ///< friction estimate: chord length of recent points

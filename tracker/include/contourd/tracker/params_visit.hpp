@@ -60,6 +60,7 @@ constexpr void visit_params(Params& p, Visitor&& visit) {
   visit("tangential_accel_m_s2", p.tangential_accel_m_s2);
   visit("normal_speed_max_m_s", p.normal_speed_max_m_s);
   visit("corner_turn_rate_rad_s", p.corner_turn_rate_rad_s);
+  visit("start_settle_s", p.start_settle_s);
   visit("record_curvature_max_per_m", p.record_curvature_max_per_m);
   visit("min_speed_scale", p.min_speed_scale);
   visit("friction_window_m", p.friction_window_m);
