@@ -48,7 +48,8 @@ tracker::TraceRequest trace_request(const TraceSetup& setup) {
   return req;
 }
 
-TraceRun trace_on_cell(const Part& part, const CellDeviations& cell, const TraceSetup& setup) {
+TraceRun trace_on_cell(const Part& part, const CellDeviations& cell, const TraceSetup& setup,
+                       const TickHook& on_tick) {
   SimOptions o;
   o.part = part;
   o.cell = cell;
@@ -60,7 +61,7 @@ TraceRun trace_on_cell(const Part& part, const CellDeviations& cell, const Trace
   const tracker::TrackerParams p = trace_params(setup);
   tracker::Tracker tr(kin, p);
   if (!tr.start(trace_request(setup))) throw std::runtime_error("the tracker refused to start");
-  return run_lockstep(*sim, tr, p.max_duration_s + 60.0);
+  return run_lockstep(*sim, tr, p.max_duration_s + 60.0, 0.001, on_tick);
 }
 
 ScoredTrace score_trace(const Part& truth, const TraceRun& run) {

@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <string>
 
+#include "contourd/sim/budget.hpp"
 #include "contourd/sim/trace_run.hpp"
 #include "contourd/tracker/params.hpp"
 #include "contourd/tracker/tracker.hpp"
@@ -152,22 +153,14 @@ TEST(SimFaults, ConvexCornersOvershotAtSpeedAreNeitherPartMovedNorAJam) {
   // impact came during the recovery, where it was a jam without the reflex. The part did not
   // move and nothing jammed.
   for (const std::uint64_t seed : {1u, 3u}) {
-    SimOptions o;
-    o.part = sample_part("square-60");
-    o.seed = seed;
-    auto sim = make_sim_backend(o);
-    activate(*sim);
-    const tracker::Kinematics kin(o.arm);
-    tracker::TrackerParams p;
-    p.mode = Mode::kContinuous;
-    p.tangential_speed_m_s = 0.12;
-    tracker::Tracker tr(kin, p);
-    tracker::TraceRequest req;
-    req.search = true;
-    ASSERT_TRUE(tr.start(req));
+    TraceSetup setup;
+    setup.mode = Mode::kContinuous;
+    setup.seed = seed;
+    setup.params = {{"tangential_speed_m_s", 0.12}};
+    const tracker::TrackerParams p = trace_params(setup);
     double max_advance_m = 0.0;
-    const TraceRun run =
-        run_lockstep(*sim, tr, 240.0, 0.001, [&](const tracker::TrackerOutput& out, double) {
+    const TraceRun run = trace_on_cell(
+        sample_part("square-60"), {}, setup, [&](const tracker::TrackerOutput& out, double) {
           if (out.phase == Phase::kTrace)
             max_advance_m = std::max(max_advance_m, out.normal_advance_m);
         });

@@ -22,6 +22,7 @@
 #include <vector>
 
 #include "contourd/part/part.hpp"
+#include "contourd/sim/budget.hpp"
 #include "contourd/sim/sim.hpp"
 #include "contourd/sim/trace_run.hpp"
 #include "contourd/tracker/params.hpp"
@@ -180,25 +181,18 @@ TEST(UnseenPartImpact, TheReflexIsWhatCarriesStarS204PastItsConcaveVertex) {
 // set speed of 0.1 m/s holds |F| above f_jam for longer than impact_hold_s after the reflex, while
 // it falls from its peak. That is the impact dying out, not a jam: the trace closes.
 TEST(UnseenPartImpact, AForceStillFallingPastTheHoldIsTheImpactNotAJam) {
-  SimOptions o;
-  o.part = load_part(std::string(CONTOURD_PARTS_DIR) + "/l-bracket.json");
-  o.seed = 2;
-  auto sim = make_sim_backend(o);
-  ASSERT_TRUE(activate_devices(*sim));
-  const tracker::Kinematics kin(o.arm);
-  tracker::TrackerParams p;
-  p.mode = Mode::kContinuous;
-  p.tangential_speed_m_s = 0.10;
-  tracker::Tracker tr(kin, p);
-  tracker::TraceRequest req;
-  req.search = true;
-  ASSERT_TRUE(tr.start(req));
+  TraceSetup setup;
+  setup.mode = Mode::kContinuous;
+  setup.seed = 2;
+  setup.params = {{"tangential_speed_m_s", 0.10}};
+  const tracker::TrackerParams p = trace_params(setup);
   // For each reflex: how long |F| stayed above f_jam after it; the longest of them.
   double t_reflex_s = -1.0, longest_above_s = 0.0;
   bool above = false;
   int reflexes = 0;
-  const TraceRun run =
-      run_lockstep(*sim, tr, 240.0, 0.001, [&](const tracker::TrackerOutput& out, double t_s) {
+  const TraceRun run = trace_on_cell(
+      load_part(std::string(CONTOURD_PARTS_DIR) + "/l-bracket.json"), {}, setup,
+      [&](const tracker::TrackerOutput& out, double t_s) {
         if (out.transition && out.event.code == tracker::TransitionCode::kImpactReflex) {
           t_reflex_s = t_s;
           above = true;

@@ -42,10 +42,11 @@ tracker::TrackerParams trace_params(const TraceSetup& setup);
 tracker::TraceRequest trace_request(const TraceSetup& setup);
 
 /// One lock-step trace of `part` by a tracker with the nominal arm (SimOptions' default) on a
-/// cell that deviates by `cell`.
+/// cell that deviates by `cell`; `on_tick` as run_lockstep()'s.
 /// @throws std::runtime_error if the devices do not come up or the tracker refuses to start;
 /// std::invalid_argument from make_sim_backend() for a cell it refuses.
-TraceRun trace_on_cell(const Part& part, const CellDeviations& cell, const TraceSetup& setup);
+TraceRun trace_on_cell(const Part& part, const CellDeviations& cell, const TraceSetup& setup,
+                       const TickHook& on_tick = {});
 
 /// A compensated contour scored against the true outline, with where its largest error is.
 struct ScoredTrace {
