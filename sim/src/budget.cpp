@@ -16,7 +16,10 @@ tracker::TrackerParams trace_params(const TraceSetup& setup) {
   tracker::TrackerParams p;
   p.mode = setup.mode;
   p.direction = setup.direction;
-  for (const auto& [name, value] : setup.params) {
+  for (const auto& param : setup.params) {
+    // Plain names, not a structured binding: clang 14 cannot capture one in a lambda.
+    const std::string& name = param.first;
+    const double value = param.second;
     bool found = false;
     tracker::visit_params(p, [&](std::string_view field, auto& v) {
       if (field != name) return;
