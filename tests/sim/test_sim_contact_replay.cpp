@@ -21,6 +21,21 @@ namespace contourd::sim {
 namespace {
 
 using namespace contourd::sim::testing;
+
+/// A contact replay held to the trace's own force band, as the daemon plans one.
+tracker::ReplayOptions contact_options(const tracker::TrackerParams& p,
+                                       const tracker::ArmSpec& arm) {
+  tracker::ReplayOptions ro;
+  ro.mode = tracker::ReplayMode::kContact;
+  ro.tracing_height_m = p.tracing_height_m;
+  ro.tip_radius_m = arm.tip_radius_m;
+  ro.f_abort_n = p.f_jam_n;
+  ro.contact.process_force_n = p.f_touch_n;
+  ro.contact.band_half_width_n = p.f_band_max_n - p.f_touch_n;
+  ro.contact.f_contact_min_n = p.f_contact_min_n;
+  ro.contact.point_spacing_m = p.step_m;
+  return ro;
+}
 using tracker::ContourPoint;
 
 struct MoveCase {
@@ -103,12 +118,7 @@ TEST_P(SimContactReplay, OnTheMovedPartIsTwiceAsFastAsTheTraceInTheBandAndOnTheO
   const fit::Pose2 pose = perturbed(pose_between(before, truth.outline_m),
                                     centroid(truth.outline_m), mc.pose_error_m, mc.pose_error_rad);
 
-  tracker::ReplayOptions ro;
-  ro.mode = tracker::ReplayMode::kContact;
-  ro.tracing_height_m = p.tracing_height_m;
-  ro.tip_radius_m = o.arm.tip_radius_m;
-  ro.f_abort_n = p.f_jam_n;
-  ro.contact.process_force_n = p.f_touch_n;
+  const tracker::ReplayOptions ro = contact_options(p, o.arm);
   const tracker::ReplayPlan plan = tracker::plan_replay(moved(trace.points, pose), kin, ro, 0.001);
   ASSERT_TRUE(tr.start_replay(&plan));
   const double lo_n = ro.contact.process_force_n - ro.contact.band_half_width_n;
@@ -199,12 +209,7 @@ TEST(SimContactReplayBump, ReadsAnAddedBumpAtItsHeightAndStaysOnTheOutline) {
   std::vector<Vec2> plain;  // the moved outline without the bump
   for (const Vec2& v : ref.outline_m) plain.push_back(pose.apply(v));
 
-  tracker::ReplayOptions ro;
-  ro.mode = tracker::ReplayMode::kContact;
-  ro.tracing_height_m = p.tracing_height_m;
-  ro.tip_radius_m = o.arm.tip_radius_m;
-  ro.f_abort_n = p.f_jam_n;
-  ro.contact.process_force_n = p.f_touch_n;
+  const tracker::ReplayOptions ro = contact_options(p, o.arm);
   const tracker::ReplayPlan plan = tracker::plan_replay(moved(trace.points, pose), kin, ro, 0.001);
   ASSERT_TRUE(tr.start_replay(&plan));
   const TraceRun replay = run_lockstep(*sim, tr, 120.0);
@@ -266,15 +271,7 @@ TEST_P(SimContactReplaySearched, InPlaceKeepsContactToTheEndAndCloses) {
   const TraceRun trace = run_lockstep(*sim, tr, 240.0);
   ASSERT_TRUE(trace.closed);
 
-  tracker::ReplayOptions ro;
-  ro.mode = tracker::ReplayMode::kContact;
-  ro.tracing_height_m = p.tracing_height_m;
-  ro.tip_radius_m = o.arm.tip_radius_m;
-  ro.f_abort_n = p.f_jam_n;
-  ro.contact.process_force_n = p.f_touch_n;
-  ro.contact.band_half_width_n = p.f_band_max_n - p.f_touch_n;
-  ro.contact.f_contact_min_n = p.f_contact_min_n;
-  ro.contact.point_spacing_m = p.step_m;
+  const tracker::ReplayOptions ro = contact_options(p, o.arm);
   const tracker::ReplayPlan plan = tracker::plan_replay(trace.points, kin, ro, 0.001);
   ASSERT_TRUE(tr.start_replay(&plan));
   double f_min_n = 1e9;
