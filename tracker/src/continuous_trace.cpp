@@ -189,7 +189,7 @@ void ContinuousTrace::run() noexcept {
     return;
   }
   // Pivot of a recovery: where the tip itself was at the last contact (on a moving compliant
-  // arm the set-point is not a good guess of that).
+  // arm the set-point is not a good guess of that). Also this tick's point, if one is recorded.
   if (measured) {
     state_.c_last_contact_m = c.tip_meas_m.xy() + c.arm->deflection_xy(c.q_meas_rad, -f);
   }
@@ -218,9 +218,10 @@ void ContinuousTrace::run() noexcept {
   if (vel.norm() > 0.0) c.contact.move_dir = vel.normalized();
   const Vec2 d = vel * dt_s;
   if (!c.command_cartesian(Vec3{c.sp.p_m.x + d.x, c.sp.p_m.y + d.y, p.tracing_height_m})) return;
-  // A point every step_m of compensated path, each with its own fresh force sample.
-  if (fresh) {
-    const Vec2 centre = c.tip_meas_m.xy() + c.arm->deflection_xy(c.q_meas_rad, -f);
+  // A point every step_m of compensated path, each with its own fresh force sample (a brief loss
+  // is below f_contact_min, so below the band: never a point).
+  if (measured) {
+    const Vec2 centre = state_.c_last_contact_m;
     // Not while the arm still rings after a recovery (the static compensation C F does not
     // hold for a swinging link) nor while the normal swings round a vertex: faster than the
     // corner turn rate, or, at the start before the speed has built up, by more per metre of
