@@ -57,7 +57,9 @@ class CanCell(unittest.TestCase):
         msg = cell.fault_message()
         self.assertIn("node 3", msg)
         self.assertIn("canopen arm on", msg)
-        self.assertIn("device fault: arm", cell.log())
+        # The daemon's device monitor logs the change within its 50 ms poll, after the status
+        # already shows it.
+        self.assertTrue(wait_until(lambda: "device fault: arm" in cell.log(), 2.0), cell.log()[-2000:])
         r = cell.ctl("reset", check=False)
         self.assertEqual(r.returncode, 0, r.stdout + r.stderr)
         self.assertTrue(wait_until(lambda: "EMCY" not in cell.fault_message(), 5.0),

@@ -89,7 +89,8 @@ class SerialCell(unittest.TestCase):
                             f"{switch}: {cell.log()[-3000:]}")
             self.assertTrue(wait_until(lambda: device + " (" not in cell.fault_message(), 10.0),
                             f"{switch}: {cell.status()}")
-        self.assertIn("devices ok again", cell.log())
+        # Logged by the device monitor's 50 ms poll, after the status has cleared.
+        self.assertTrue(wait_until(lambda: "devices ok again" in cell.log(), 2.0), cell.log()[-2000:])
 
     def test_4_sigterm_stops_both_and_removes_the_directory(self):
         rc = self.cell.stop()
