@@ -583,16 +583,15 @@ int replay(Args args) {
   // user's hundredth does): each shaper's replay follows a first one with the first shaper.
   shapers.insert(shapers.begin(), shapers.front());
   for (std::size_t n = 0; n < shapers.size(); ++n) {
-    tk::ReplayOptions ro;
-    ro.mode = tk::ReplayMode::kPath;
-    ro.tracing_height_m = p.tracing_height_m;
-    ro.tip_radius_m = o.arm.tip_radius_m;
-    ro.f_abort_n = p.f_jam_n;
+    tk::ReplayOptions ro = tk::replay_options_for(p, o.arm.tip_radius_m, tk::ReplayMode::kPath);
     ro.shaping.kind = shapers[n];
     ro.shaping.deflection_feed_forward = feed_forward;
     const tk::ReplayPlan plan = tk::plan_replay(trace.points, kin, ro, 0.001);
     if (!tr.start_replay(&plan)) throw std::runtime_error("the tracker refused the replay");
     double t_first = -1.0, t_last = -1.0, t_follow = -1.0, f_max_n = 0.0, off_m = 0.0;
+    // The true tip's least gap to the part's side (tip radius off) while below its top: before
+    // the path (the descent beside its first sample and the blend onto it), and along it.
+    double gap_descent_m = 1e9, gap_follow_m = 1e9;
     bool completed = false;
     const auto on_tick = [&](const tk::TrackerOutput& out, double t_s) {
       if (out.phase != tk::Phase::kReplay) return;
@@ -600,6 +599,13 @@ int replay(Args args) {
       t_last = t_s;
       f_max_n = std::max(f_max_n, out.f_corrected_n.norm());
       completed = out.replay_progress >= 0.999;
+      const Vec3 tip3 = sim->true_tip_position_m();
+      if (tip3.z < o.part.height_m + o.arm.tip_radius_m) {
+        const double gap_m =
+            contourd::sim::signed_distance(o.part.outline_m, tip3.xy()) - o.arm.tip_radius_m;
+        double& least = out.replay_progress > 0.0 ? gap_follow_m : gap_descent_m;
+        least = std::min(least, gap_m);
+      }
       if (!(out.replay_progress > 0.0) || out.replay_progress >= 1.0) return;
       if (t_follow < 0.0) t_follow = t_s;
       // Across the path: the nearest planned sample within 50 ms of the one sent.
@@ -621,17 +627,20 @@ int replay(Args args) {
           "%s{\"first\": %s, \"shaper\": \"%s\", \"feed_forward\": %s, \"completed\": %s, "
           "\"fault\": \"%s\", "
           "\"replay_s\": %.3f, \"follow_s\": %.3f, \"plan_s\": %.3f, \"ratio\": %.4f, "
-          "\"f_max_n\": %.3f, \"off_path_mm\": %.4f}",
+          "\"f_max_n\": %.3f, \"off_path_mm\": %.4f, \"descent_gap_mm\": %.4f, "
+          "\"follow_gap_mm\": %.4f}",
           n ? ", " : "", n == 0 ? "true" : "false", shaper, feed_forward ? "true" : "false",
           completed ? "true" : "false", tk::to_string(run.fault), replay_s, follow_s,
-          plan.duration_s, replay_s / tracing_s, f_max_n, off_m * 1e3);
+          plan.duration_s, replay_s / tracing_s, f_max_n, off_m * 1e3, gap_descent_m * 1e3,
+          gap_follow_m * 1e3);
     } else {
       std::printf(
           "  %s replay (path, shaper %s%s): %.2f s (follow %.2f s), replay / trace %.3f, max |F| "
-          "%.2f N, off the path by up to %.3f mm, %s\n",
+          "%.2f N, off the path by up to %.3f mm, least gap to the part %.3f mm descending, "
+          "%.3f mm along the path, %s\n",
           n == 0 ? "first" : "next ", shaper, feed_forward ? "" : ", no feed-forward", replay_s,
-          follow_s, replay_s / tracing_s, f_max_n, off_m * 1e3,
-          completed ? "completed" : tk::to_string(run.fault));
+          follow_s, replay_s / tracing_s, f_max_n, off_m * 1e3, gap_descent_m * 1e3,
+          gap_follow_m * 1e3, completed ? "completed" : tk::to_string(run.fault));
     }
   }
   if (json) std::printf("]}\n");

@@ -25,16 +25,7 @@ using namespace contourd::sim::testing;
 /// A contact replay held to the trace's own force band, as the daemon plans one.
 tracker::ReplayOptions contact_options(const tracker::TrackerParams& p,
                                        const tracker::ArmSpec& arm) {
-  tracker::ReplayOptions ro;
-  ro.mode = tracker::ReplayMode::kContact;
-  ro.tracing_height_m = p.tracing_height_m;
-  ro.tip_radius_m = arm.tip_radius_m;
-  ro.f_abort_n = p.f_jam_n;
-  ro.contact.process_force_n = p.f_touch_n;
-  ro.contact.band_half_width_n = p.f_band_max_n - p.f_touch_n;
-  ro.contact.f_contact_min_n = p.f_contact_min_n;
-  ro.contact.point_spacing_m = p.step_m;
-  return ro;
+  return tracker::replay_options_for(p, arm.tip_radius_m, tracker::ReplayMode::kContact);
 }
 using tracker::ContourPoint;
 

@@ -45,6 +45,9 @@ struct Replayed {
   double off_path_m = 0.0;  ///< largest distance of the true tip from the planned path (follow)
   double lag_m = 0.0;       ///< largest distance from where the plan was 0-5 ms before (follow)
   double ring_m = 0.0;      ///< largest xy swing about the end point in the 0.2 s after the end
+  /// Least gap between the true tip and the part's side (tip radius off) while below the part's
+  /// top before the follow: the descent beside the first sample and the blend onto it.
+  double descent_gap_m = 1e9;
   bool completed = false;
   tracker::FaultCode fault = tracker::FaultCode::kNone;
 };
@@ -78,13 +81,10 @@ Replayed trace_and_replay(const ReplayCase& rc, bool feed_forward) {
   if (!trace.closed) return r;
   r.trace_s = tracing_s;
 
-  tracker::ReplayOptions ro;
+  tracker::ReplayOptions ro =
+      tracker::replay_options_for(p, o.arm.tip_radius_m, tracker::ReplayMode::kPath);
   ro.shaping.kind = rc.shaper;
   ro.shaping.deflection_feed_forward = feed_forward;
-  ro.mode = tracker::ReplayMode::kPath;
-  ro.tracing_height_m = p.tracing_height_m;
-  ro.tip_radius_m = o.arm.tip_radius_m;
-  ro.f_abort_n = p.f_jam_n;
   const tracker::ReplayPlan plan = tracker::plan_replay(trace.points, kin, ro, 0.001);
   r.plan_s = plan.duration_s;
   EXPECT_TRUE(tr.start_replay(&plan));
@@ -98,6 +98,10 @@ Replayed trace_and_replay(const ReplayCase& rc, bool feed_forward) {
     if (t_first < 0.0) t_first = t_s;
     t_last = t_s;
     if (t_follow0 < 0.0 && out.replay_progress > 0.0) t_follow0 = t_s;
+    const Vec3 tip3 = sim->true_tip_position_m();
+    if (!(out.replay_progress > 0.0) && tip3.z < o.part.height_m + o.arm.tip_radius_m)
+      r.descent_gap_m = std::min(r.descent_gap_m,
+                                 signed_distance(o.part.outline_m, tip3.xy()) - o.arm.tip_radius_m);
     r.f_max_n = std::max(r.f_max_n, out.f_corrected_n.norm());
     r.completed = out.replay_progress >= 0.999;
     if (!(out.replay_progress > 0.0) || out.replay_progress >= 1.0) return;
@@ -120,11 +124,12 @@ Replayed trace_and_replay(const ReplayCase& rc, bool feed_forward) {
   r.follow_s = t_last - t_follow0 + 0.001;
   std::printf(
       "%-10s %-8s seed %llu shaper %d ff %d: trace %.2f s, replay %.2f s (follow %.2f, plan %.2f), "
-      "replay/trace %.3f, max|F| %.2f N, off path %.3f mm, lag %.3f mm, ring %.3f mm, %s\n",
+      "replay/trace %.3f, max|F| %.2f N, off path %.3f mm, lag %.3f mm, ring %.3f mm, descent "
+      "gap %.3f mm, %s\n",
       rc.part.c_str(), rc.cell.c_str(), static_cast<unsigned long long>(rc.seed),
       static_cast<int>(rc.shaper), feed_forward ? 1 : 0, r.trace_s, r.replay_s, r.follow_s,
       r.plan_s, r.replay_s / r.trace_s, r.f_max_n, r.off_path_m * 1e3, r.lag_m * 1e3,
-      r.ring_m * 1e3, tracker::to_string(replay.fault));
+      r.ring_m * 1e3, r.descent_gap_m * 1e3, tracker::to_string(replay.fault));
   return r;
 }
 
@@ -135,14 +140,17 @@ TEST_P(SimPathReplay, IsFastWithinItsForceLimitAndNearerItsPathThanTheClearance)
   ASSERT_GT(r.trace_s, 0.0);
   EXPECT_EQ(r.fault, tracker::FaultCode::kNone);
   EXPECT_TRUE(r.completed);
-  // The target is half the tracing time. The replay's fixed stages (rise, bias, transit, descent:
-  // 1.25 s from a trace's end) keep a first replay at 0.51-0.58 on these parts, so this bounds
-  // what is reached (a single 0.5 m/s^2 tip limit, as the joints mode's, gives 0.86-0.94).
-  EXPECT_LE(r.replay_s, 0.6 * r.trace_s);
+  // The target: half the tracing time, the replay's own stages included (rise, transit with the
+  // bias taken during it, descent: 0.7 s of the 2.4-2.9 s here). A single 0.5 m/s^2 tip limit,
+  // as the joints mode's, gives 0.86-0.94.
+  EXPECT_LE(r.replay_s, 0.5 * r.trace_s);
   EXPECT_LT(r.f_max_n, tracker::ReplayOptions{}.f_abort_n);
   // The path keeps the clearance from the outline; a tip that swings off it by less never
   // touches (the typical cell's own geometry errors included).
   EXPECT_LT(r.off_path_m, tracker::ReplayOptions{}.clearance_m);
+  // The descent beside the first sample runs at the free-space limits: its ringing stays clear
+  // of the part (0.19 mm or more on the sample parts and cells).
+  EXPECT_GT(r.descent_gap_m, 0.1e-3);
 }
 
 INSTANTIATE_TEST_SUITE_P(Parts, SimPathReplay,
@@ -165,8 +173,9 @@ TEST_P(SimPathReplayShaped, CompletesWithinItsForceLimit) {
   ASSERT_GT(r.trace_s, 0.0);
   EXPECT_EQ(r.fault, tracker::FaultCode::kNone);
   EXPECT_TRUE(r.completed);
-  EXPECT_LE(r.replay_s, 0.65 * r.trace_s);
+  EXPECT_LE(r.replay_s, 0.52 * r.trace_s);
   EXPECT_LT(r.f_max_n, tracker::ReplayOptions{}.f_abort_n);
+  EXPECT_GT(r.descent_gap_m, 0.1e-3);
 }
 
 INSTANTIATE_TEST_SUITE_P(

@@ -143,6 +143,30 @@ class Replay : public ::testing::Test {
   }
 };
 
+// What a replay takes from the trace it replays, and what it leaves at the defaults.
+TEST(ReplayOptionsFor, TakesTheTracesHeightJamForceAndForceBand) {
+  TrackerParams t;
+  t.tracing_height_m = 0.014;
+  t.f_jam_n = 12.0;
+  t.f_touch_n = 2.5;
+  t.f_band_max_n = 4.0;
+  t.f_contact_min_n = 0.6;
+  t.step_m = 0.0015;
+  const ReplayOptions o = replay_options_for(t, 0.003, ReplayMode::kContact);
+  EXPECT_EQ(o.mode, ReplayMode::kContact);
+  EXPECT_DOUBLE_EQ(o.tracing_height_m, 0.014);
+  EXPECT_DOUBLE_EQ(o.tip_radius_m, 0.003);
+  EXPECT_DOUBLE_EQ(o.f_abort_n, 12.0);
+  EXPECT_DOUBLE_EQ(o.contact.process_force_n, 2.5);
+  EXPECT_DOUBLE_EQ(o.contact.band_half_width_n, 1.5);
+  EXPECT_DOUBLE_EQ(o.contact.f_contact_min_n, 0.6);
+  EXPECT_DOUBLE_EQ(o.contact.point_spacing_m, 0.0015);
+  const ReplayOptions defaults;
+  EXPECT_DOUBLE_EQ(o.clearance_m, defaults.clearance_m);
+  EXPECT_DOUBLE_EQ(o.free_accel_m_s2, defaults.free_accel_m_s2);
+  EXPECT_EQ(replay_options_for(t, 0.003, ReplayMode::kPath).mode, ReplayMode::kPath);
+}
+
 TEST_F(Replay, ACirclePlanKeepsTheLimitsAndTheOffsetAndCloses) {
   const auto pts = circle({0.01, -0.02}, 0.030, 180);
   ReplayOptions o = geometry_options();

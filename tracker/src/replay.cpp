@@ -422,6 +422,19 @@ ReplayPlan plan_path(const std::vector<ContourPoint>& points, const Kinematics& 
 
 }  // namespace
 
+ReplayOptions replay_options_for(const TrackerParams& trace, double tip_radius_m, ReplayMode mode) {
+  ReplayOptions o;
+  o.mode = mode;
+  o.tracing_height_m = trace.tracing_height_m;
+  o.tip_radius_m = tip_radius_m;
+  o.f_abort_n = trace.f_jam_n;
+  o.contact.process_force_n = trace.f_touch_n;
+  o.contact.band_half_width_n = trace.f_band_max_n - trace.f_touch_n;
+  o.contact.f_contact_min_n = trace.f_contact_min_n;
+  o.contact.point_spacing_m = trace.step_m;
+  return o;
+}
+
 ReplayPlan plan_replay(const std::vector<ContourPoint>& points, const Kinematics& arm,
                        const ReplayOptions& options, double period_s) {
   validate(points, options, period_s);

@@ -18,9 +18,10 @@ void ReplayProcedure::begin(const ReplayPlan* plan) noexcept {
   c.recorder.reset();
   c.enter(Phase::kReplay, Stage::kReplayRise);
   // The rise from wherever the arm is (at the safe height already after a trace or a locate)
-  // keeps the transit's limits: it may start beside a part.
+  // keeps the transit's limits: it may start beside a part. No settle: the bias is taken during
+  // the transit that follows (run()).
   c.begin_cart_move(Vec3{c.sp.p_m.x, c.sp.p_m.y, p.safe_height_m}, p.transit_speed_m_s,
-                    p.transit_accel_m_s2, p.bias_settle_s, 0);
+                    p.transit_accel_m_s2, 0.0, 0);
   c.emit(TransitionCode::kReplay, {plan->duration_s, plan->path_length_m},
          {static_cast<std::uint32_t>(plan->q_rad.size())});
 }
@@ -30,22 +31,21 @@ void ReplayProcedure::run() noexcept {
   const TrackerParams& p = c.p;
   const ReplayPlan& plan = *state_.plan;
   if (c.stage == Stage::kReplayBias) {
-    // A path replay stays out of contact: its bias only zeroes the force limit and is the drift
-    // check's reference, so it is taken as the lift-off's is (liftoff_bias_s, both ends equally
-    // noisy). A contact replay detects contact at f_contact_min and holds a band about the
-    // process force: a bias over that window (100 samples at 500 Hz: 1/10 of the noise) errs by
-    // about a hundredth of the threshold, as the lift-off's it is compared with. Joints mode
-    // presses the recorded joints against the part: the full bias_samples.
+    // Taken while the transit runs at the safe height: the probe is in free space there and the
+    // table under the part reads its bias alone, whether the arm moves or not (the descent waits
+    // for it below). A path replay stays out of contact: its bias only zeroes the force limit and
+    // is the drift check's reference, so it is taken as the lift-off's is (liftoff_bias_s, both
+    // ends equally noisy). A contact replay detects contact at f_contact_min and holds a band
+    // about the process force: a bias over that window (100 samples at 500 Hz: 1/10 of the
+    // noise) errs by about a hundredth of the threshold, as the lift-off's it is compared with.
+    // Joints mode presses the recorded joints against the part: the full bias_samples.
     const bool biased = plan.mode != ReplayMode::kJoints
                             ? c.force.collect_bias_for(p.liftoff_bias_s, 20)
                             : c.force.collect_bias(p.bias_samples);
     if (biased) {
       c.watch_drift_from_bias();
       c.stage = Stage::kReplayTransit;
-      c.begin_cart_move(Vec3{plan.descend_m.x, plan.descend_m.y, p.safe_height_m},
-                        plan.free_speed_m_s, plan.free_accel_m_s2, 0.0, 0);
     }
-    return;
   }
   if (c.stage == Stage::kReplayFollow && plan.mode == ReplayMode::kContact) {
     if (contact_.run()) {
@@ -89,16 +89,19 @@ void ReplayProcedure::run() noexcept {
       c.stage = Stage::kReplayBias;
       c.force.begin_bias();
       c.force.restart_stale_clock(c.t_now_s());
+      c.begin_cart_move(Vec3{plan.descend_m.x, plan.descend_m.y, p.safe_height_m},
+                        plan.free_speed_m_s, plan.free_accel_m_s2, 0.0, 0);
       break;
+    case Stage::kReplayBias:
+      break;  // above the start: the descent waits for the bias
     case Stage::kReplayTransit:
       c.stage = Stage::kReplayDescend;
-      // Path mode descends onto its first sample, a clearance off the part: at the transit's
-      // limits (faster, the links' ringing there would reach the part). The contact and joints
-      // modes descend beside it, the approach's stand-off off the surface.
-      if (plan.mode == ReplayMode::kPath)
-        c.begin_cart_move(s, p.transit_speed_m_s, p.transit_accel_m_s2, 0.0, 0);
-      else
-        c.begin_cart_move(s, plan.free_speed_m_s, plan.free_accel_m_s2, 0.0, 0);
+      // At the free-space limits in every mode. Path mode descends onto its first sample, a
+      // clearance off the part; the links' ringing at these limits left the true tip 0.19 mm or
+      // more off the part's side on the simulated cells (contour-sim replay's descent gap),
+      // where the path itself comes within 0.02 mm. The contact and joints modes descend beside
+      // it, the approach's stand-off off the surface.
+      c.begin_cart_move(s, plan.free_speed_m_s, plan.free_accel_m_s2, 0.0, 0);
       break;
     case Stage::kReplayDescend:
       if (plan.mode == ReplayMode::kContact) {

@@ -547,14 +547,13 @@ awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Respo
     co_return;
   }
   const tracker::TrackerParams& tp = meta->params;
-  tracker::ReplayOptions o;
-  o.mode = start.mode;
+  // The reference trace's height and force band (contact: about the process force).
+  tracker::ReplayOptions o =
+      tracker::replay_options_for(tp, p_.models.active().spec().tip_radius_m, start.mode);
   o.speed_scale = start.speed_scale;
   o.normal_offset_m = start.normal_offset_m;
-  o.tracing_height_m = tp.tracing_height_m;
-  o.tip_radius_m = p_.models.active().spec().tip_radius_m;
   // A contour stored under a wider envelope replays inside today's.
-  o.f_abort_n = std::min(tp.f_jam_n, p_.config.safety.f_jam_max_n);
+  o.f_abort_n = std::min(o.f_abort_n, p_.config.safety.f_jam_max_n);
   o.max_speed_m_s = std::min(o.max_speed_m_s, p_.config.safety.speed_max_m_s);
   o.max_accel_m_s2 = std::min(o.max_accel_m_s2, p_.config.safety.accel_max_m_s2);
   o.max_normal_accel_m_s2 = std::min(o.max_normal_accel_m_s2, p_.config.safety.accel_max_m_s2);
@@ -566,11 +565,7 @@ awaitable<void> RequestHandler::start_replay(const v1::StartReplay& m, v1::Respo
   o.contact.max_accel_m_s2 = std::min(o.contact.max_accel_m_s2, p_.config.safety.accel_max_m_s2);
   o.contact.max_tangential_accel_m_s2 =
       std::min(o.contact.max_tangential_accel_m_s2, p_.config.safety.accel_max_m_s2);
-  // Contact: the reference trace's force band about the process force.
-  o.contact.process_force_n = start.process_force_n > 0.0 ? start.process_force_n : tp.f_touch_n;
-  o.contact.band_half_width_n = tp.f_band_max_n - tp.f_touch_n;
-  o.contact.f_contact_min_n = tp.f_contact_min_n;
-  o.contact.point_spacing_m = tp.step_m;
+  if (start.process_force_n > 0.0) o.contact.process_force_n = start.process_force_n;
   command::StartReplay c;
   try {
     std::vector<tracker::ContourPoint> points;

@@ -149,14 +149,16 @@ struct ReplayOptions {
   /// speed limits are the arm's.
   double max_joint_accel_rad_s2 = 6.0;
   ShapingOptions shaping;
-  /// The replay's own moves in free space, away from the part: the transit at the safe height,
-  /// the descent beside the start (contact and joints modes: the approach's stand-off off the
-  /// surface; measured on the simulated cell, the links' ringing at 1 m/s^2 stays within it)
-  /// and, after a contact replay's path, the retreat's back-off and rise. The trace's transit
-  /// limits (TrackerParams::transit_*, slower) keep the moves next to the part: the first rise
-  /// (from wherever the arm is), path mode's descent onto its first sample and its rise at the
-  /// end (a clearance off the part: at 1 m/s^2 the tip swung 0.33-0.61 mm about the path's end
-  /// while rising, twice the transit's), and a fault's back-off.
+  /// The replay's own moves in free space: the transit at the safe height, the descent beside
+  /// the start (contact and joints modes: the approach's stand-off off the surface; path mode:
+  /// onto its first sample, a clearance off the part) and, after a contact replay's path, the
+  /// retreat's back-off and rise. Measured on the simulated cells (contour-sim replay), the
+  /// links' ringing at 1 m/s^2 kept the true tip 0.19 mm or more off the part's side while
+  /// descending, where the path itself comes within 0.02 mm. The trace's transit limits
+  /// (TrackerParams::transit_*, slower) keep the other moves next to the part: the first rise
+  /// (from wherever the arm is), path mode's rise at the end of the path (at 1 m/s^2 the tip
+  /// swung 0.33-0.61 mm about the path's end while rising, twice the transit's), and a fault's
+  /// back-off.
   double free_speed_m_s = 0.20;
   double free_accel_m_s2 = 1.0;
   double tracing_height_m = 0.010;  ///< tip-centre height of the path
@@ -186,6 +188,13 @@ struct ReplayPlan {
   double free_accel_m_s2 = 1.0;
   ContactOptions contact;  ///< contact mode: as planned (stiffness and direction resolved)
 };
+
+/// The options a replay of a contour traced with `trace` takes from that trace: its tracing
+/// height, the probe's `tip_radius_m`, the jam force as the abort force and, for contact mode,
+/// the trace's force band (its tracing force as the process force, the band's upper half-width,
+/// the contact threshold, the point spacing). The rest keeps the defaults; a caller caps them by
+/// its safety envelope.
+ReplayOptions replay_options_for(const TrackerParams& trace, double tip_radius_m, ReplayMode mode);
 
 /// Makes a plan from recorded points (compensated positions and inward normals; in the table
 /// frame of the part to replay on: a located part's points are moved by its pose first).
