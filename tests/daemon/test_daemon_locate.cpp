@@ -205,9 +205,13 @@ void DaemonLocate::locate_each_sample_part(double bound_mm, double bound_deg) {
 }
 
 // The assertion that holds today: the right pose (not a quarter turn, not another edge), within
-// a quarter of a millimetre and of a degree.
-TEST_F(DaemonLocate, EachSamplePartMovedIsFoundWithinAQuarterMillimetreAndAQuarterDegree) {
-  locate_each_sample_part(0.25, 0.25);
+// 0.3 mm and 0.3 degrees. The daemon runs as fast as it can, so when a request arrives in
+// simulated time, and with it the noise each trace and touch sees, differs from run to run.
+// Over 25 runs square-60 came within 0.247 mm and 0.263 deg (five touches, several on one edge:
+// the reference trace's error there goes into the pose whole), l-bracket within 0.122 mm and
+// 0.07 deg, disc-40 within 0.164 mm; a quarter of a millimetre and of a degree failed 1 in 25.
+TEST_F(DaemonLocate, EachSamplePartMovedIsFoundWithinThreeTenthsOfAMillimetreAndOfADegree) {
+  locate_each_sample_part(0.3, 0.3);
 }
 
 // The target: a tenth of a millimetre and of a degree. Failing today on some moves (up
