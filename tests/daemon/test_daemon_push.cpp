@@ -194,7 +194,8 @@ TEST_F(DaemonPush, PointsSubscribersGetEveryPointOnceInOrderFromTheFirstEvenWhen
   const auto info = wait_trace_end(ctl, id, 60.0);
   const auto stored = all_points(ctl, id);
   ASSERT_EQ(stored.size(), info.point_count());
-  ASSERT_GT(stored.size(), 40U);
+  // At least the ten waited for after the late one joined (the abort may land on the tenth).
+  ASSERT_GE(stored.size(), after.points_stored() + 10);
 
   Received got_early, got_late;
   collect(early, got_early, id, stored.size());
