@@ -370,6 +370,11 @@ double signed_distance(std::span<const Vec2> polygon, Vec2 p_m) noexcept {
   return point_in_polygon(polygon, p_m) ? -d : d;
 }
 
+double side_gap_m(const Part& part, tracker::Vec3 tip_m, double tip_radius_m) noexcept {
+  if (!(tip_m.z < part.height_m + tip_radius_m)) return std::numeric_limits<double>::infinity();
+  return signed_distance(part.outline_m, tip_m.xy()) - tip_radius_m;
+}
+
 double perimeter(std::span<const Vec2> polygon) noexcept {
   double sum = 0.0;
   const std::size_t n = polygon.size();

@@ -599,13 +599,9 @@ int replay(Args args) {
       t_last = t_s;
       f_max_n = std::max(f_max_n, out.f_corrected_n.norm());
       completed = out.replay_progress >= 0.999;
-      const Vec3 tip3 = sim->true_tip_position_m();
-      if (tip3.z < o.part.height_m + o.arm.tip_radius_m) {
-        const double gap_m =
-            contourd::sim::signed_distance(o.part.outline_m, tip3.xy()) - o.arm.tip_radius_m;
-        double& least = out.replay_progress > 0.0 ? gap_follow_m : gap_descent_m;
-        least = std::min(least, gap_m);
-      }
+      double& least = out.replay_progress > 0.0 ? gap_follow_m : gap_descent_m;
+      least = std::min(
+          least, contourd::sim::side_gap_m(o.part, sim->true_tip_position_m(), o.arm.tip_radius_m));
       if (!(out.replay_progress > 0.0) || out.replay_progress >= 1.0) return;
       if (t_follow < 0.0) t_follow = t_s;
       // Across the path: the nearest planned sample within 50 ms of the one sent.

@@ -58,6 +58,15 @@ TEST(PartFile, AppliesThePoseAndConvertsMillimetres) {
   EXPECT_NEAR(p.pose_theta_rad, th, 1e-12);
 }
 
+// A 2 mm tip beside a 10 mm square 20 mm high: its gap to the side while it can meet it, none
+// above the top.
+TEST(PartGeometry, TheSideGapIsTheDistanceOffTheSideLessTheTipWhileBelowTheTop) {
+  const Part p = parse_part(part_json("[[0,0],[10,0],[10,10],[0,10]]"), "sq.json");
+  EXPECT_NEAR(side_gap_m(p, {0.013, 0.005, 0.010}, 0.002), 0.001, 1e-12);
+  EXPECT_NEAR(side_gap_m(p, {0.0115, 0.005, 0.021}, 0.002), -0.0005, 1e-12);
+  EXPECT_EQ(side_gap_m(p, {0.013, 0.005, 0.023}, 0.002), std::numeric_limits<double>::infinity());
+}
+
 TEST(PartFile, AcceptsMetres) {
   const Part p = parse_part(part_json("[[0,0],[0.05,0],[0,0.05]]", "", "m"), "m.json");
   EXPECT_NEAR(p.outline_m[1].x, 0.05, 1e-12);

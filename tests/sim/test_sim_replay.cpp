@@ -98,10 +98,9 @@ Replayed trace_and_replay(const ReplayCase& rc, bool feed_forward) {
     if (t_first < 0.0) t_first = t_s;
     t_last = t_s;
     if (t_follow0 < 0.0 && out.replay_progress > 0.0) t_follow0 = t_s;
-    const Vec3 tip3 = sim->true_tip_position_m();
-    if (!(out.replay_progress > 0.0) && tip3.z < o.part.height_m + o.arm.tip_radius_m)
-      r.descent_gap_m = std::min(r.descent_gap_m,
-                                 signed_distance(o.part.outline_m, tip3.xy()) - o.arm.tip_radius_m);
+    if (!(out.replay_progress > 0.0))
+      r.descent_gap_m = std::min(
+          r.descent_gap_m, side_gap_m(o.part, sim->true_tip_position_m(), o.arm.tip_radius_m));
     r.f_max_n = std::max(r.f_max_n, out.f_corrected_n.norm());
     r.completed = out.replay_progress >= 0.999;
     if (!(out.replay_progress > 0.0) || out.replay_progress >= 1.0) return;

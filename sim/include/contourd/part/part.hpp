@@ -115,6 +115,11 @@ struct OutlinePoint {
 [[nodiscard]] bool point_in_polygon(std::span<const Vec2> polygon, Vec2 p_m) noexcept;
 /// Distance from the boundary, negative inside.
 [[nodiscard]] double signed_distance(std::span<const Vec2> polygon, Vec2 p_m) noexcept;
+/// Gap between a spherical tip (centre `tip_m`, table frame) and the side of `part`'s outline
+/// (negative: overlapping it) while the centre is below the part's top plus the radius, where the
+/// side is what it can meet; +infinity above that.
+[[nodiscard]] double side_gap_m(const Part& part, tracker::Vec3 tip_m,
+                                double tip_radius_m) noexcept;
 /// Boundary length.
 [[nodiscard]] double perimeter(std::span<const Vec2> polygon) noexcept;
 /// Signed area (shoelace): positive for counter-clockwise.
